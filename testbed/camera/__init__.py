@@ -1,0 +1,1 @@
+"""Overhead camera: camera model, renderer, image effects, timing and camera sources."""

@@ -1,0 +1,1 @@
+"""Closed loop: event loop on a virtual or wall clock, scenarios, logging, reports and figures."""

@@ -1,0 +1,1 @@
+"""E-puck robots: kinematics, serial protocol codec, emulated firmware, link, transports and driver."""

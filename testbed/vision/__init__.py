@@ -1,0 +1,1 @@
+"""Vision: marker design, localiser, tracking and calibration."""
