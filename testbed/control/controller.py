@@ -1,0 +1,104 @@
+"""Formation controllers that the closed loop calls: the paper's predictor-based protocol and the baseline.
+
+A controller is any object with ``compute(t, positions) -> u`` (positions (N, 2) m of the control
+points, u (N, 2) m/s desired control-point velocities) and ``record_applied(u_applied)`` (what the
+robots will really execute after saturation and rounding, which the predictor integrates; a
+no-op for controllers without a predictor).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from testbed.control.bounds import settling_time_bound
+from testbed.control.formations import Formation
+from testbed.control.graphs import (algebraic_connectivity, as_adjacency, check_connected, is_symmetric,
+                                    laplacian, mirror_laplacian)
+from testbed.control.predictor import make_integral
+from testbed.control.protocols import FixedTimeProtocol
+from testbed.errors import ConfigurationError
+
+SIGNALS = ("mirror", "in-neighbour", "undirected")
+
+
+def signal_laplacian(adjacency, signal: str) -> np.ndarray:
+    """The Laplacian whose product with y is the neighbourhood signal.
+
+    ``"undirected"``: L of a symmetric graph (eq. 5). ``"mirror"``: the mirror Laplacian L^
+    (eq. 11; for an undirected graph it equals L). ``"in-neighbour"``: L itself on a directed
+    graph, so each robot uses only what it receives (not covered by Theorem 2).
+    """
+    a = as_adjacency(adjacency)
+    check_connected(a)
+    lap = laplacian(a)
+    if signal == "undirected":
+        if not is_symmetric(a):
+            raise ConfigurationError("signal 'undirected' (eq. 5) needs a symmetric adjacency; for a "
+                                     "directed graph use 'mirror' (eq. 11) or 'in-neighbour'")
+        return lap
+    if signal == "mirror":
+        return mirror_laplacian(lap)
+    if signal == "in-neighbour":
+        return lap
+    raise ConfigurationError(f"unknown neighbourhood signal {signal!r}; choose one of {SIGNALS}")
+
+
+class FormationController:
+    """The paper's controller: predictor (eq. 3) + fixed-time protocol (eq. 5 / 11) + feed-forward.
+
+    ``u_i = -alpha sig(zeta_i)^{2-m/n} - beta sig(zeta_i)^{m/n} - gamma sgn(zeta_i) + dF_i(t+h)/dt``
+    with ``zeta = L_signal y`` and ``y_i = x_i - F_i(t+h) + integral_{t-h}^{t} u_i``.
+    ``dt`` is the period at which :meth:`record_applied` is called (the control rate).
+    """
+
+    def __init__(self, adjacency, formation: Formation, alpha: float, beta: float, m: int, n: int,
+                 h: float, dt: float, gamma: float = 0.0, boundary_layer: float | None = None,
+                 integral: str = "zhong", sections: int = 10, signal: str = "mirror") -> None:
+        self.lap = signal_laplacian(adjacency, signal)
+        self.n_robots = self.lap.shape[0]
+        if formation.n_robots != self.n_robots:
+            raise ConfigurationError(f"the formation has {formation.n_robots} robots but the graph has "
+                                     f"{self.n_robots}; give both the same number")
+        self.formation, self.h, self.dt, self.signal = formation, float(h), float(dt), signal
+        self.protocol = FixedTimeProtocol(alpha, beta, m, n, gamma, boundary_layer)
+        self.integral = make_integral(integral, h, dt, (self.n_robots, 2), sections=sections)
+
+    @property
+    def lambda2(self) -> float:
+        """lambda2 of the (symmetrised) signal Laplacian."""
+        return algebraic_connectivity(0.5 * (self.lap + self.lap.T))
+
+    @property
+    def settling_time_bound(self) -> float:
+        """Tmax of Theorem 1 / 2 in the proof's form, seconds."""
+        p = self.protocol
+        return settling_time_bound(p.alpha, p.beta, p.m, p.n, self.n_robots, self.lambda2, self.h)
+
+    def predict(self, t: float, positions) -> np.ndarray:
+        """Predictor state y (N, 2) of eq. 3 from positions (N, 2) at time t."""
+        return np.asarray(positions, dtype=float) - self.formation.positions(t + self.h) + self.integral.value()
+
+    def compute(self, t: float, positions) -> np.ndarray:
+        y = self.predict(t, positions)
+        return self.protocol.control(self.lap @ y) + self.formation.velocities(t + self.h)
+
+    def record_applied(self, u_applied) -> None:
+        self.integral.push(u_applied)
+
+
+class BaselineController:
+    """The controller of the paper's [25] as a formation law: eq. 5 on ``x - F(t)``, no predictor."""
+
+    def __init__(self, adjacency, formation: Formation, alpha: float, beta: float, m: int, n: int,
+                 gamma: float = 0.0, boundary_layer: float | None = None, signal: str = "mirror") -> None:
+        self.lap = signal_laplacian(adjacency, signal)
+        self.n_robots = self.lap.shape[0]
+        self.formation = formation
+        self.protocol = FixedTimeProtocol(alpha, beta, m, n, gamma, boundary_layer)
+
+    def compute(self, t: float, positions) -> np.ndarray:
+        e = np.asarray(positions, dtype=float) - self.formation.positions(t)
+        return self.protocol.control(self.lap @ e) + self.formation.velocities(t)
+
+    def record_applied(self, u_applied) -> None:
+        """Nothing to record: the baseline has no predictor."""

@@ -1,0 +1,192 @@
+"""The predictor of eq. 3 and interchangeable implementations of its integral term.
+
+Eq. 3, rewritten with the closed-form formation part:
+
+    y_i(t) = x_i(t) - F_i(t + h) + integral_{t-h}^{t} u_i(s) ds
+
+The only distributed delay is ``Z(s) = (1 - e^{-hs}) / s`` acting on u. Implementations of
+``integral_{t-h}^{t} u(s) ds`` for a sampled input held over steps of ``dt``:
+
+* :class:`ExactSampledIntegral` - the sum of the held input history (exact for held inputs);
+* :class:`ZhongRationalIntegral` - Zhong's rational approximation (Robust Control of Time-Delay
+  Systems, 2006): ``e^{-tau s} -> 1/(1 + tau s)``, ``tau = h/N``, giving
+  ``Z_N(s) = tau * sum_{k=1..N} (1 + tau s)^{-k}``, a chain of N first-order filters;
+* :class:`NaiveQuadratureIntegral` - a point-delay quadrature with few nodes, kept to show where
+  it fails (Van Assche et al. 1999; Mondie & Michiels 2003; Zhong 2004).
+
+Protocol for every implementation, at each control step: ``value()`` is the integral over
+``[t - h, t]`` of the inputs pushed so far; then the caller computes ``u(t)`` and calls
+``push(u)``, the input held over ``[t, t + dt)``. Arrays are (N, d): robots by coordinates.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from testbed.errors import ConfigurationError
+
+INTEGRAL_KINDS = ("exact", "zhong", "naive")
+
+
+def _check(h: float, dt: float, shape) -> tuple[float, float, tuple[int, ...]]:
+    if not (np.isfinite(h) and h >= 0):
+        raise ConfigurationError(f"the nominal delay h must be >= 0 s, got {h!r}")
+    if not (np.isfinite(dt) and dt > 0):
+        raise ConfigurationError(f"the control period dt must be > 0 s, got {dt!r}")
+    return float(h), float(dt), tuple(int(s) for s in np.atleast_1d(shape))
+
+
+class _InputHistory:
+    """Ring buffer of the last ``length`` held inputs; ``back(j)`` is the input j steps ago (j >= 1)."""
+
+    def __init__(self, length: int, shape: tuple[int, ...]) -> None:
+        self.buffer = np.zeros((max(1, length),) + shape)
+        self.head = 0  # index where the next push goes
+
+    def push(self, u) -> None:
+        self.buffer[self.head] = u
+        self.head = (self.head + 1) % len(self.buffer)
+
+    def back(self, j: int) -> np.ndarray:
+        return self.buffer[(self.head - j) % len(self.buffer)]
+
+
+class ExactSampledIntegral:
+    """Exact integral of a held input: ``dt * sum`` of the last ``h/dt`` inputs (fractional part weighted).
+
+    A running sum keeps each step O(N d); it is re-summed from the ring buffer every
+    ``resum_every`` pushes so rounding cannot accumulate (never an integrator of
+    ``u(t) - u(t-h)``, which would keep any error forever).
+    """
+
+    kind = "exact"
+
+    def __init__(self, h: float, dt: float, shape, resum_every: int | None = None) -> None:
+        self.h, self.dt, self.shape = _check(h, dt, shape)
+        steps = self.h / self.dt
+        self.whole = int(np.floor(steps + 1e-9))
+        self.fraction = max(0.0, steps - self.whole)
+        if self.fraction < 1e-9:
+            self.fraction = 0.0
+        self.history = _InputHistory(self.whole + 1, self.shape)
+        self.running = np.zeros(self.shape)
+        self.resum_every = resum_every or max(64, 4 * (self.whole + 1))
+        self._pushes = 0
+
+    def push(self, u) -> None:
+        u = np.asarray(u, dtype=float)
+        self.history.push(u)
+        # The buffer holds whole + 1 inputs, so the oldest one has just left the whole-step window.
+        self.running += u - self.history.back(self.whole + 1)
+        self._pushes += 1
+        if self._pushes % self.resum_every == 0:
+            self.running = sum((self.history.back(j) for j in range(1, self.whole + 1)),
+                               np.zeros(self.shape))
+
+    def value(self) -> np.ndarray:
+        total = self.running * self.dt
+        if self.fraction:
+            total = total + self.fraction * self.dt * self.history.back(self.whole + 1)
+        return total
+
+
+class ZhongRationalIntegral:
+    """Zhong's rational approximation of the integral: N first-order sections, ``tau = h/N``.
+
+    ``w1' = (u - w1)/tau``, ``wk' = (w_{k-1} - wk)/tau``, integral ~= ``tau * sum_k wk``; static
+    gain exactly h, all poles at ``-N/h``. Discretised exactly for the held input (zero-order hold),
+    so the only approximation is Zhong's, not the time stepping.
+    """
+
+    kind = "zhong"
+
+    def __init__(self, h: float, dt: float, shape, sections: int = 10) -> None:
+        from scipy.linalg import expm
+
+        self.h, self.dt, self.shape = _check(h, dt, shape)
+        if int(sections) != sections or sections < 1:
+            raise ConfigurationError(f"Zhong's approximation needs a whole number of sections >= 1, got {sections!r}")
+        self.sections = int(sections)
+        width = int(np.prod(self.shape))
+        # Two buffers of [w_1 .. w_N; u] (N+1, N*d) so one matrix product advances the chain in place.
+        self._buffers = [np.zeros((self.sections + 1, width)), np.zeros((self.sections + 1, width))]
+        self._current = 0
+        if self.h == 0:
+            self.step_matrix = np.zeros((self.sections, self.sections + 1))
+            self.output = np.zeros(self.sections)
+            return
+        tau = self.h / self.sections
+        a = (np.eye(self.sections, k=-1) - np.eye(self.sections)) / tau
+        augmented = np.zeros((self.sections + 1, self.sections + 1))
+        augmented[: self.sections, : self.sections] = a
+        augmented[0, self.sections] = 1.0 / tau
+        # exp([[A, B], [0, 0]] dt) = [[Phi, Gamma], [0, 1]]: the exact zero-order-hold step.
+        self.step_matrix = expm(augmented * self.dt)[: self.sections]
+        self.output = np.full(self.sections, tau)
+        self.tau = tau
+
+    @property
+    def state(self) -> np.ndarray:
+        """Filter states w_1..w_N, shape (N_sections,) + shape."""
+        return self._buffers[self._current][: self.sections].reshape((self.sections,) + self.shape)
+
+    def push(self, u) -> None:
+        now = self._buffers[self._current]
+        now[self.sections] = np.ravel(u)
+        self._current ^= 1
+        np.matmul(self.step_matrix, now, out=self._buffers[self._current][: self.sections])
+
+    def value(self) -> np.ndarray:
+        return (self.output @ self._buffers[self._current][: self.sections]).reshape(self.shape)
+
+
+class NaiveQuadratureIntegral:
+    """Point-delay quadrature of the integral with ``nodes`` intervals (trapezoid, left or right rule).
+
+    ``integral ~= (h/K) * sum_k w_k u(t - k h / K)``: exact only if u is smooth on the scale
+    ``h/K``. With the fixed-time law's unbounded local gain near consensus this is the
+    implementation that destabilises the loop; it is here to show that.
+    """
+
+    kind = "naive"
+
+    def __init__(self, h: float, dt: float, shape, nodes: int = 4, rule: str = "trapezoid") -> None:
+        self.h, self.dt, self.shape = _check(h, dt, shape)
+        if int(nodes) != nodes or nodes < 1:
+            raise ConfigurationError(f"the quadrature needs a whole number of nodes >= 1, got {nodes!r}")
+        if rule not in ("trapezoid", "left", "right"):
+            raise ConfigurationError(f"quadrature rule must be 'trapezoid', 'left' or 'right', got {rule!r}")
+        self.nodes, self.rule = int(nodes), rule
+        offsets = np.arange(self.nodes + 1) * self.h / self.nodes  # delays 0 .. h
+        weights = np.full(self.nodes + 1, self.h / self.nodes)
+        if rule == "trapezoid":
+            weights[[0, -1]] *= 0.5
+        elif rule == "left":
+            weights[-1] = 0.0
+        else:
+            weights[0] = 0.0
+        # u(t - s) is the input held at that instant: pushed ceil(s/dt) steps ago (the last one at s = 0).
+        self.lags = np.maximum(1, np.ceil(offsets / self.dt - 1e-9).astype(int))
+        self.weights = weights
+        self.history = _InputHistory(int(self.lags.max()), self.shape)
+
+    def push(self, u) -> None:
+        self.history.push(np.asarray(u, dtype=float))
+
+    def value(self) -> np.ndarray:
+        total = np.zeros(self.shape)
+        for lag, weight in zip(self.lags, self.weights):
+            if weight:
+                total += weight * self.history.back(int(lag))
+        return total
+
+
+def make_integral(kind: str, h: float, dt: float, shape, sections: int = 10, nodes: int = 4):
+    """Build an integral-term implementation by name: ``"exact"``, ``"zhong"`` or ``"naive"``."""
+    if kind == "exact":
+        return ExactSampledIntegral(h, dt, shape)
+    if kind == "zhong":
+        return ZhongRationalIntegral(h, dt, shape, sections=sections)
+    if kind == "naive":
+        return NaiveQuadratureIntegral(h, dt, shape, nodes=nodes)
+    raise ConfigurationError(f"unknown integral implementation {kind!r}; choose one of {INTEGRAL_KINDS}")
