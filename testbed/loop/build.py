@@ -1,0 +1,101 @@
+"""Objects a scenario describes: graph, formation, initial poses and the formation controller.
+
+The control core (``testbed.control``) provides graphs, formations and the paper's
+controllers; this module only reads the scenario's choices into calls of it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from testbed.loop.scenario import Scenario, ScenarioError
+
+
+def adjacency_of(scenario: Scenario) -> np.ndarray:
+    """Adjacency (N, N) of the scenario's graph (a_ij = 1 when robot i receives from j)."""
+    from testbed.control import graphs
+
+    g, n = scenario.graph, scenario.n_robots
+    if n < 2:
+        return np.zeros((n, n))
+    makers = {
+        "paper-fig9": graphs.paper_graph_fig9, "paper-fig2": graphs.paper_graph_fig2,
+        "ring": lambda: graphs.ring(n), "line": lambda: graphs.line(n), "star": lambda: graphs.star(n),
+        "complete": lambda: graphs.complete(n), "custom": lambda: np.array(g.adjacency, dtype=float),
+    }
+    a = np.asarray(makers[g.topology](), dtype=float)
+    if g.undirected:
+        a = np.maximum(a, a.T)
+    return a
+
+
+def formation_of(scenario: Scenario):
+    """The scenario's formation: ``positions(t)`` (N, 2) and ``velocities(t)`` (N, 2)."""
+    from testbed.control.formations import PolygonFormation, RotatingFormation
+
+    f, n = scenario.formation, scenario.n_robots
+    if f.shape == "rotating":
+        return RotatingFormation(n, f.radius, f.period, f.phase)
+    return PolygonFormation(n, f.radius, f.phase)
+
+
+def consensus_weights(adjacency: np.ndarray) -> np.ndarray:
+    """Weights (N,) of the quantity the protocol keeps: delta of delta^T L = 0, summing to 1."""
+    n = len(adjacency)
+    if n < 2:
+        return np.ones(n)
+    from testbed.control.graphs import laplacian, left_null_vector
+
+    delta = np.asarray(left_null_vector(laplacian(adjacency)), dtype=float)
+    return delta / delta.sum()
+
+
+def initial_poses(scenario: Scenario) -> np.ndarray:
+    """Initial robot poses (N, 3): given ones, or seeded random non-overlapping placements.
+
+    A random placement also keeps the formation it will settle into inside the arena: the
+    formation's centre settles near the delta-weighted mean of x_i - F_i (the protocol keeps it).
+    """
+    r = scenario.robots
+    if r.placement == "given":
+        return np.array(r.poses, dtype=float)
+    seed = scenario.seed if r.placement_seed < 0 else r.placement_seed
+    rng = np.random.default_rng(seed)
+    n = r.count
+    half_w = scenario.arena.width / 2 - r.wall_margin
+    half_h = scenario.arena.height / 2 - r.wall_margin
+    if half_w <= 0 or half_h <= 0:
+        raise ScenarioError(scenario.source, "robots.wall_margin", "leaves no room in the arena for robots")
+    formation = formation_of(scenario).positions(0.0)
+    weights = consensus_weights(adjacency_of(scenario))
+    room_x = scenario.arena.width / 2 - scenario.formation.radius - r.body_radius - 0.01
+    room_y = scenario.arena.height / 2 - scenario.formation.radius - r.body_radius - 0.01
+    for _ in range(2000):
+        poses = np.empty((n, 3))
+        placed = 0
+        for _ in range(200 * n):
+            xy = rng.uniform((-half_w, -half_h), (half_w, half_h))
+            if placed and np.min(np.hypot(*(poses[:placed, :2] - xy).T)) < r.min_separation:
+                continue
+            poses[placed] = (xy[0], xy[1], rng.uniform(-np.pi, np.pi))
+            placed += 1
+            if placed == n:
+                break
+        if placed < n:
+            continue
+        centre = weights @ (poses[:, :2] - formation)
+        if abs(centre[0]) <= room_x and abs(centre[1]) <= room_y:
+            return poses
+    raise ScenarioError(scenario.source, "robots.min_separation",
+                        f"cannot place {n} robots {r.min_separation} m apart and {r.wall_margin} m from the walls "
+                        "with their formation inside the arena: lower robots.min_separation or robots.wall_margin")
+
+
+def describe_graph(adjacency: np.ndarray) -> dict:
+    """Facts about a graph for reports: directed, lambda2 of the (mirror) Laplacian."""
+    from testbed.control.graphs import algebraic_connectivity, is_symmetric, laplacian, mirror_laplacian
+
+    lap = laplacian(adjacency)
+    directed = not is_symmetric(lap)
+    lam2 = algebraic_connectivity(mirror_laplacian(lap) if directed else lap)
+    return {"directed": directed, "lambda2": float(lam2), "edges": int(np.count_nonzero(adjacency))}

@@ -1,0 +1,136 @@
+"""From desired control-point velocities to whole wheel steps/s, all robots at once.
+
+The paper (Section V-B) controls the point p^ = p + r [cos th, sin th] a distance r ahead of the
+wheel axle, whose velocity u is reached exactly by the unicycle inputs
+
+    [v, w]^T = H(th) u,    H(th) = [[cos th, sin th], [-sin th / r, cos th / r]]   (Sec. V-B)
+
+Real robots also limit speed and acceleration (5 cm/s and 2.5 cm/s^2 in the paper) and take
+whole steps/s within the firmware limit. :class:`DriveMapper` applies all of it and returns the
+control-point velocity the robots will really execute, which is what the predictor must
+integrate (eq. 3).
+
+Arrays: poses (N, 3) [x, y, heading]; u (N, 2) [ux, uy] m/s; vw (N, 2) [v m/s, w rad/s];
+steps (N, 2) int [left, right] steps/s.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from testbed.loop.scenario import LimitsSpec
+
+
+@dataclass(frozen=True)
+class WheelGeometry:
+    """E-puck wheels: 1000 steps per revolution, wheel diameter 41 mm, wheel distance 53 mm."""
+
+    wheel_radius: float = 0.0205
+    axle_length: float = 0.053
+    steps_per_revolution: int = 1000
+
+    @property
+    def metres_per_step(self) -> float:
+        return 2.0 * np.pi * self.wheel_radius / self.steps_per_revolution
+
+
+def control_points(poses: np.ndarray, r: float) -> np.ndarray:
+    """Control points p^ = p + r [cos th, sin th] (Sec. V-B) of poses (N, 3) -> (N, 2)."""
+    poses = np.asarray(poses, dtype=float)
+    return poses[:, :2] + r * np.column_stack((np.cos(poses[:, 2]), np.sin(poses[:, 2])))
+
+
+def h_mapping(u: np.ndarray, headings: np.ndarray, r: float) -> np.ndarray:
+    """[v, w] = H(th) u (Sec. V-B): u (N, 2) control-point velocities -> vw (N, 2)."""
+    c, s = np.cos(headings), np.sin(headings)
+    v = c * u[:, 0] + s * u[:, 1]
+    w = (-s * u[:, 0] + c * u[:, 1]) / r
+    return np.column_stack((v, w))
+
+
+def inverse_h_mapping(vw: np.ndarray, headings: np.ndarray, r: float) -> np.ndarray:
+    """u = H(th)^-1 [v, w] (eq. 13): vw (N, 2) -> control-point velocities (N, 2)."""
+    c, s = np.cos(headings), np.sin(headings)
+    v, rw = vw[:, 0], r * vw[:, 1]
+    return np.column_stack((c * v - s * rw, s * v + c * rw))
+
+
+def saturate(vw: np.ndarray, previous_vw: np.ndarray, dt: float, limits: LimitsSpec) -> tuple[np.ndarray, np.ndarray]:
+    """Clip speed and acceleration: returns (vw (N, 2), saturated (N,) bool).
+
+    The acceleration limit is applied to the change from the previous command over ``dt``.
+    Speed limits scale v and w together, so the turning radius, and hence the direction of the
+    control point's velocity, is kept.
+    """
+    vw = np.array(vw, dtype=float)
+    speed_scale = np.minimum(1.0, np.minimum(
+        limits.max_speed / np.maximum(np.abs(vw[:, 0]), 1e-12),
+        limits.max_angular_speed / np.maximum(np.abs(vw[:, 1]), 1e-12)))
+    vw *= speed_scale[:, None]
+    step = vw - previous_vw
+    max_step = np.array([limits.max_acceleration, limits.max_angular_acceleration]) * max(dt, 0.0)
+    accel_limited = np.any(np.abs(step) > max_step + 1e-12, axis=1)
+    vw = previous_vw + np.clip(step, -max_step, max_step)
+    return vw, (speed_scale < 1.0 - 1e-9) | accel_limited
+
+
+def wheel_steps(vw: np.ndarray, geometry: WheelGeometry, max_steps: int) -> np.ndarray:
+    """Whole wheel speeds (N, 2) int [left, right] steps/s for vw (N, 2), within +-max_steps.
+
+    When a wheel would exceed the limit both wheels are scaled, keeping the turning radius.
+    """
+    half = geometry.axle_length / 2.0
+    wheels = np.column_stack((vw[:, 0] - half * vw[:, 1], vw[:, 0] + half * vw[:, 1])) / geometry.metres_per_step
+    peak = np.max(np.abs(wheels), axis=1)
+    wheels *= np.minimum(1.0, max_steps / np.maximum(peak, 1e-12))[:, None]
+    return np.clip(np.rint(wheels), -max_steps, max_steps).astype(np.int64)
+
+
+def steps_to_vw(steps: np.ndarray, geometry: WheelGeometry) -> np.ndarray:
+    """Unicycle inputs vw (N, 2) that whole wheel speeds (N, 2) steps/s really produce."""
+    wheels = np.asarray(steps, dtype=float) * geometry.metres_per_step
+    return np.column_stack(((wheels[:, 0] + wheels[:, 1]) / 2.0, (wheels[:, 1] - wheels[:, 0]) / geometry.axle_length))
+
+
+@dataclass
+class DriveCommand:
+    """One control step's output for all robots."""
+
+    steps: np.ndarray        # (N, 2) int, left/right steps/s to send
+    vw: np.ndarray           # (N, 2) unicycle inputs the steps produce
+    u_applied: np.ndarray    # (N, 2) control-point velocity the robots will execute
+    saturated: np.ndarray    # (N,) bool: a speed or acceleration limit was active
+
+
+class DriveMapper:
+    """H mapping, saturation and steps conversion with the previous command kept for the
+    acceleration limit (one instance per run).
+
+    ``map(u, headings, dt, stopped)`` -> :class:`DriveCommand`; ``stopped`` (N,) bool robots get 0
+    at once (a stop is never rate limited: it is the safe command).
+    """
+
+    def __init__(self, n_robots: int, limits: LimitsSpec, control_point: float,
+                 geometry: WheelGeometry | None = None) -> None:
+        self.limits = limits
+        self.r = control_point
+        self.geometry = geometry or WheelGeometry()
+        self.previous_vw = np.zeros((n_robots, 2))
+
+    def map(self, u: np.ndarray, headings: np.ndarray, dt: float, stopped: np.ndarray | None = None) -> DriveCommand:
+        u = np.nan_to_num(np.asarray(u, dtype=float))
+        vw_wanted = h_mapping(u, headings, self.r)
+        vw, saturated = saturate(vw_wanted, self.previous_vw, dt, self.limits)
+        if stopped is not None and np.any(stopped):
+            vw[stopped] = 0.0
+            saturated = saturated & ~stopped
+        steps = wheel_steps(vw, self.geometry, self.limits.max_wheel_steps)
+        vw_real = steps_to_vw(steps, self.geometry)
+        self.previous_vw = vw_real
+        return DriveCommand(steps=steps, vw=vw_real, u_applied=inverse_h_mapping(vw_real, headings, self.r),
+                            saturated=saturated)
+
+    def reset(self) -> None:
+        self.previous_vw[:] = 0.0

@@ -1,0 +1,129 @@
+"""Frame feeds: where the loop's observations come from.
+
+:class:`EmulatedFeed` (virtual clock) schedules each frame's exposure start, exposure end and
+ready events on the loop, takes the true poses from the emulated robots at the exposure
+times, and hands them to a vision stage (rendering + localiser, or the ideal stand-in) when the
+frame is ready plus the processing time. :class:`HardwareFeed` (wall clock) grabs frames from a
+real camera in a thread and localises them as they come.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+
+import numpy as np
+
+from testbed.loop.standins import CameraTiming
+
+
+class EmulatedFeed:
+    """Synthetic frames on the loop's clock: ``vision.observe(k, t_exposure, poses_start, poses_end,
+    stage_times)`` -> Observation."""
+
+    def __init__(self, scenario, clock, robots, vision, timing: CameraTiming) -> None:
+        self.s = scenario
+        self.clock = clock
+        self.robots = robots
+        self.vision = vision
+        self.timing = timing
+        self.loop = None
+
+    def start(self, loop) -> None:
+        self.loop = loop
+        loop.queue.call_at(0.0, self._exposure_start, 0)
+
+    def wait(self, until: float) -> list:
+        self.clock.advance_to(until)
+        return []
+
+    def _exposure_start(self, k: int) -> None:
+        loop = self.loop
+        start, end, ready, dropped = self.timing.frame(k)
+        tick = time.perf_counter()
+        poses_start = self.robots.poses_at(self.clock.now())
+        loop.timer.add("robots", time.perf_counter() - tick)
+        loop.log.truth.add(np.concatenate(([self.clock.now()], poses_start.reshape(-1))))
+        loop.summary.frames += 1
+        loop.queue.call_at((k + 1) / self.s.camera.fps, self._exposure_start, k + 1)
+        loop.queue.call_at(end, self._exposure_end, k, start, ready, dropped, poses_start)
+
+    def _exposure_end(self, k: int, start: float, ready: float, dropped: bool, poses_start: np.ndarray) -> None:
+        loop = self.loop
+        tick = time.perf_counter()
+        poses_end = self.robots.poses_at(self.clock.now()) if self.clock.now() > start else poses_start
+        loop.timer.add("robots", time.perf_counter() - tick)
+        if dropped:
+            loop.summary.frames_dropped += 1
+            loop.log.event(ready, 0, "frame_dropped")
+            return
+        loop.queue.call_at(ready + self.s.delays.processing, self._processed, k, start, ready, poses_start, poses_end)
+
+    def _processed(self, k: int, start: float, ready: float, poses_start: np.ndarray, poses_end: np.ndarray) -> None:
+        loop = self.loop
+        tick = time.perf_counter()
+        obs = self.vision.observe(k, start, poses_start, poses_end, loop.timer)
+        loop.timer.add("vision", time.perf_counter() - tick)
+        obs.t_ready = ready
+        obs.frame_index = k
+        loop.handle_observation(obs, true_poses=poses_start)
+
+
+class HardwareFeed:
+    """Frames from a real camera source, localised as they come (wall clock).
+
+    ``source.read()`` -> Frame (image, t_exposure, t_ready, index) or None at the end;
+    ``locate(frame)`` -> Observation. The grabbing thread keeps only the newest frame, so a slow
+    localiser never works on stale images.
+    """
+
+    def __init__(self, clock, source, locate) -> None:
+        self.clock = clock
+        self.source = source
+        self.locate = locate
+        self._frames: queue.Queue = queue.Queue(maxsize=1)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._grab, name="camera", daemon=True)
+        self.error: BaseException | None = None
+        self.loop = None
+
+    def start(self, loop) -> None:
+        self.loop = loop
+        self._thread.start()
+
+    def _grab(self) -> None:
+        try:
+            while not self._stop.is_set():
+                frame = self.source.read()
+                if frame is None:
+                    break
+                try:
+                    self._frames.get_nowait()
+                except queue.Empty:
+                    pass
+                self._frames.put(frame)
+        except BaseException as error:  # handed to the loop's thread, which stops the robots
+            self.error = error
+
+    def wait(self, until: float) -> list:
+        if self.error is not None:
+            raise self.error
+        timeout = until - self.clock.now()
+        try:
+            frame = self._frames.get(timeout=max(0.0, timeout)) if timeout > 0 else self._frames.get_nowait()
+        except queue.Empty:
+            return []
+        self.loop.summary.frames += 1
+        tick = time.perf_counter()
+        obs = self.locate(frame)
+        self.loop.timer.add("vision", time.perf_counter() - tick)
+        obs.t_ready = frame.t_ready
+        obs.frame_index = frame.index
+        return [obs]
+
+    def close(self) -> None:
+        self._stop.set()
+        closer = getattr(self.source, "close", None) or getattr(self.source, "release", None)
+        if closer is not None:
+            closer()

@@ -1,0 +1,277 @@
+"""The closed loop: one event loop for emulation (virtual clock) and real robots (wall clock).
+
+Events, in the order they happen for one frame: exposure start and end (the true poses are
+taken there, in emulation), frame ready, localisation and control step (charged the scenario's
+processing time in emulation, real time on hardware), the command held back by
+``delays.added`` on purpose, then sent to each robot one after another ``link.send_spacing``
+apart, and applied by each robot's firmware when the radio delivers it. The loop delay of every
+robot therefore *emerges* from camera latency, processing, the added hold, its place in the send
+order and the link; it is logged per command (``t_apply - t_exposure``).
+
+The controller sees only detections; a robot whose marker is missing is placed where its last
+pose and the commands sent since put it (:class:`PoseEstimator`) and is stopped once unseen for
+``delays.lost_timeout``. If no frame arrives for ``delays.stale_limit`` every robot is stopped.
+Every way out of :meth:`ClosedLoop.run` (end, Ctrl-C, exception) stops every robot.
+
+Parts the loop drives (duck-typed, so stand-ins and real parts mix):
+
+* ``robots``: ``send(i, left, right, t)`` -> apply time or NaN (unknown on hardware),
+  ``stop_all(t)``; in emulation also ``poses_at(t)`` -> (N, 3) true poses and ``collisions``.
+* ``feed``: ``start(loop)`` and ``wait(until)`` -> list of :class:`Observation` that arrived
+  (emulation feeds schedule their own exposure events and return ``[]``).
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+from testbed.loop.controllers import ControlStep
+from testbed.loop.drive import DriveMapper, control_points
+from testbed.loop.estimator import PoseEstimator
+from testbed.loop.observations import Observation
+from testbed.loop.runlog import RunLog
+from testbed.loop.scenario import Scenario
+
+
+class EventQueue:
+    """Timed callbacks, earliest first; equal times run in the order they were scheduled."""
+
+    def __init__(self) -> None:
+        self._heap: list = []
+        self._order = itertools.count()
+
+    def call_at(self, t: float, callback: Callable, *args: Any) -> None:
+        heapq.heappush(self._heap, (t, next(self._order), callback, args))
+
+    def next_time(self) -> float:
+        return self._heap[0][0] if self._heap else np.inf
+
+    def pop(self):
+        t, _, callback, args = heapq.heappop(self._heap)
+        return t, callback, args
+
+    def __len__(self) -> int:
+        return len(self._heap)
+
+
+@dataclass
+class StageTimer:
+    """Processor time spent per stage (s), to print a per-frame budget."""
+
+    totals: dict = field(default_factory=dict)
+    frames: int = 0
+
+    def add(self, stage: str, seconds: float) -> None:
+        self.totals[stage] = self.totals.get(stage, 0.0) + seconds
+
+    def per_frame_ms(self) -> dict:
+        n = max(self.frames, 1)
+        return {stage: 1000.0 * total / n for stage, total in self.totals.items()}
+
+
+@dataclass
+class LoopSummary:
+    """Counts the report needs that are not in the log tables."""
+
+    frames: int = 0
+    frames_dropped: int = 0
+    control_steps: int = 0
+    markers_lost: int = 0
+    robot_stops: int = 0
+    stale_stops: int = 0
+    collisions: int = 0
+    interrupted: str = ""
+    wall_time: float = 0.0
+    sim_time: float = 0.0
+    stages_ms: dict = field(default_factory=dict)
+
+
+class ClosedLoop:
+    """Runs one scenario's loop: ``run()`` -> :class:`LoopSummary`.
+
+    ``on_frame(t, observation, true_poses)`` is called after every control step (snapshots,
+    video, progress); ``true_poses`` is None on hardware.
+    """
+
+    def __init__(self, scenario: Scenario, clock, robots, feed, controller: ControlStep, log: RunLog,
+                 on_frame: Callable | None = None, progress: Callable[[float], None] | None = None,
+                 dry_run: bool = False) -> None:
+        self.s = scenario
+        self.clock = clock
+        self.robots = robots
+        self.feed = feed
+        self.controller = controller
+        self.log = log
+        self.on_frame = on_frame
+        self.progress = progress
+        self.dry_run = dry_run
+        n = scenario.n_robots
+        self.n = n
+        self.queue = EventQueue()
+        self.timer = StageTimer()
+        self.summary = LoopSummary()
+        self.drive = DriveMapper(n, scenario.limits, scenario.controller.control_point)
+        self.estimator = PoseEstimator(n, horizon=scenario.delays.lost_timeout + scenario.controller.h + 1.0)
+        self.dt = 1.0 / scenario.camera.fps
+        self.lost = np.zeros(n, dtype=bool)
+        self.never_seen = np.ones(n, dtype=bool)
+        self.prev_seen = np.zeros(n, dtype=bool)
+        self.last_t_exposure = -np.inf
+        self.last_u_applied = np.zeros((n, 2))
+        self.last_observation_at = 0.0
+        self.stale = False
+        self.finished = False
+
+    # -- public ---------------------------------------------------------------------------------
+
+    def run(self) -> LoopSummary:
+        wall0 = time.perf_counter()
+        end = self.s.duration
+        try:
+            self.feed.start(self)
+            self.queue.call_at(self.s.delays.stale_limit, self._watchdog)
+            while True:
+                t_next = min(self.queue.next_time(), end)
+                arrived = self.feed.wait(t_next)
+                if arrived:
+                    for observation in arrived:
+                        self.handle_observation(observation)
+                    continue
+                if self.queue.next_time() > end:
+                    break
+                _, callback, args = self.queue.pop()
+                callback(*args)
+        except KeyboardInterrupt:
+            self.summary.interrupted = "interrupted (Ctrl-C)"
+            raise
+        except BaseException as error:
+            self.summary.interrupted = f"stopped by an error: {error!r}"
+            raise
+        finally:
+            self._finish(wall0)
+        return self.summary
+
+    # -- frames ---------------------------------------------------------------------------------
+
+    def handle_observation(self, obs: Observation, true_poses: np.ndarray | None = None) -> None:
+        """One control step from one frame's detections (called at the time the frame is processed)."""
+        tick = time.perf_counter()
+        s = self.s
+        if obs.t_exposure <= self.last_t_exposure:
+            return  # a frame overtaken by a newer one carries nothing new
+        self.summary.control_steps += 1
+        self.last_observation_at = self.clock.now()
+        if self.stale:
+            self.stale = False
+        t_exp = obs.t_exposure
+        seen = obs.seen
+        was_lost = self.lost
+        for i in np.flatnonzero(self.prev_seen & ~seen):
+            self.log.event(t_exp, i + 1, "marker_lost")
+            self.summary.markers_lost += 1
+        for i in np.flatnonzero(~self.prev_seen & seen & ~self.never_seen):
+            self.log.event(t_exp, i + 1, "marker_found")
+        self.prev_seen = seen.copy()
+        self.estimator.observe(t_exp, obs.poses, seen)
+        self.never_seen &= ~seen
+        self.lost = (self.estimator.age(t_exp) > s.delays.lost_timeout) | self.never_seen
+        for i in np.flatnonzero(self.lost & ~was_lost):
+            self.log.event(t_exp, i + 1, "robot_stopped")
+            self.summary.robot_stops += 1
+        poses = obs.poses
+        if not np.all(seen):
+            poses = np.where(seen[:, None], obs.poses, self.estimator.predict(t_exp, ~seen))
+        r = s.controller.control_point
+        cp = np.column_stack((control_points(np.nan_to_num(poses), r), np.nan_to_num(poses[:, 2])))
+        u = self.controller.step(t_exp, cp)
+
+        now = self.clock.now()
+        send_times = now + s.delays.added + s.link.send_spacing * np.arange(self.n)
+        expected_apply = send_times + s.link.latency
+        headings = self.estimator.predict_heading(expected_apply)
+        headings = np.where(np.isfinite(headings), headings, 0.0)
+        elapsed = t_exp - self.last_t_exposure if np.isfinite(self.last_t_exposure) else self.dt
+        command = self.drive.map(u, headings, elapsed, stopped=self.lost)
+        # The predictor's integral counts one sample per control period: a dropped frame means
+        # the previous command was held for another period.
+        missed = int(round(elapsed / self.dt)) - 1 if np.isfinite(self.last_t_exposure) else 0
+        for _ in range(min(max(missed, 0), 30)):
+            self.controller.applied(self.last_u_applied)
+        self.controller.applied(command.u_applied)
+        self.last_u_applied = command.u_applied
+        self.last_t_exposure = t_exp
+        self.estimator.command(expected_apply, command.vw)
+        frame_index = obs.frame_index if obs.frame_index >= 0 else self.summary.control_steps - 1
+        pending = {"frame": frame_index, "t_exposure": t_exp, "u": u, "command": command,
+                   "stopped": self.lost.copy()}
+        for i in range(self.n):
+            self.queue.call_at(send_times[i], self._send_one, i, pending)
+        tock = time.perf_counter()
+        self.timer.add("control", tock - tick)
+
+        det_row = np.empty(4 + 4 * self.n)
+        det_row[:4] = (frame_index, t_exp, obs.t_ready, now)
+        block = det_row[4:].reshape(self.n, 4)
+        block[:, 0] = seen
+        block[:, 1:] = obs.poses
+        self.log.detections.add(det_row)
+        if self.on_frame is not None:
+            self.on_frame(now, obs, true_poses)
+        if self.progress is not None:
+            self.progress(now)
+        self.timer.add("log", time.perf_counter() - tock)
+
+    # -- commands -------------------------------------------------------------------------------
+
+    def _send_one(self, i: int, pending: dict) -> None:
+        tick = time.perf_counter()
+        command = pending["command"]
+        left, right = (int(v) for v in command.steps[i])
+        t_send = self.clock.now()
+        if self.dry_run:
+            t_apply = np.nan
+        else:
+            t_apply = self.robots.send(i, left, right, t_send)
+        t_exp = pending["t_exposure"]
+        self.log.commands.add((pending["frame"], i + 1, t_exp, *pending["u"][i], *command.u_applied[i],
+                               *command.vw[i], left, right, command.saturated[i], pending["stopped"][i],
+                               t_send, t_apply, t_apply - t_exp))
+        self.timer.add("send", time.perf_counter() - tick)
+
+    def stop_all(self, reason: str) -> None:
+        t = self.clock.now()
+        if not self.dry_run:
+            self.robots.stop_all(t)
+        self.drive.reset()
+        self.log.event(t, 0, reason)
+
+    def _watchdog(self) -> None:
+        t = self.clock.now()
+        if not self.stale and t - self.last_observation_at > self.s.delays.stale_limit:
+            self.stale = True
+            self.summary.stale_stops += 1
+            self.stop_all("localisation_stale")
+        self.queue.call_at(t + min(0.1, self.s.delays.stale_limit / 2), self._watchdog)
+
+    def _finish(self, wall0: float) -> None:
+        if self.finished:
+            return
+        self.finished = True
+        try:
+            self.stop_all("robot_stopped")
+        finally:
+            self.summary.sim_time = self.clock.now()
+            self.summary.wall_time = time.perf_counter() - wall0
+            self.summary.collisions = int(getattr(self.robots, "collisions", 0))
+            self.timer.frames = max(self.summary.frames, self.summary.control_steps, 1)
+            self.summary.stages_ms = self.timer.per_frame_ms()
+            self.log.close()
+            closer = getattr(self.feed, "close", None)
+            if closer is not None:
+                closer()

@@ -1,0 +1,579 @@
+"""Scenario files: one TOML file describes a whole run (robots, graph, formation, gains, delays,
+camera, link, duration, seeds).
+
+A scenario is read by :func:`load_scenario` into a :class:`Scenario` (nested frozen dataclasses,
+SI units). Every entry is checked: an unknown key, a wrong type, a value out of range, a graph
+that is not connected, a formation that leaves the arena or gains with ``m >= n`` raise
+:class:`ScenarioError`, whose message names the file, the key and what is allowed.
+
+A file may start from another with ``extends = "paper-static"`` (a shipped scenario's name or a
+path relative to the file) and override only what differs. The format is documented in
+``docs/scenarios.md``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+from dataclasses import dataclass, field, fields
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+from testbed.errors import ConfigurationError
+
+#: Name of the scenario ``testbed emulate`` runs when none is given.
+DEFAULT_SCENARIO = "paper-static"
+
+
+class ScenarioError(ConfigurationError):
+    """A scenario entry that is not allowed; the message names file, key and the allowed values."""
+
+    def __init__(self, source: str, key: str, problem: str) -> None:
+        self.source = source
+        self.key = key
+        self.problem = problem
+        where = f"{source}: " if source else ""
+        super().__init__(f"{where}key '{key}': {problem}" if key else f"{where}{problem}")
+
+
+def _meta(doc: str, *, choices: tuple | None = None, minimum: float | None = None,
+          maximum: float | None = None, exclusive_min: bool = False, shape: str | None = None) -> dict:
+    return {"doc": doc, "choices": choices, "minimum": minimum, "maximum": maximum,
+            "exclusive_min": exclusive_min, "shape": shape}
+
+
+def _f(default: Any, doc: str, **kw: Any) -> Any:
+    if isinstance(default, (list, dict)):
+        return field(default_factory=lambda d=default: d.copy(), metadata=_meta(doc, **kw))
+    return field(default=default, metadata=_meta(doc, **kw))
+
+
+@dataclass(frozen=True)
+class ArenaSpec:
+    width: float = _f(1.0, "arena width along x (m); origin at the arena centre", minimum=0.05, exclusive_min=True)
+    height: float = _f(1.0, "arena depth along y (m)", minimum=0.05, exclusive_min=True)
+
+
+@dataclass(frozen=True)
+class RobotsSpec:
+    count: int = _f(4, "number of robots", minimum=1, maximum=64)
+    marker_ids: list = _f([], "marker id of each robot, in robot order (default 1..count)", shape="ints")
+    placement: str = _f("random", "initial poses: 'random' (seeded, non-overlapping) or 'given'",
+                        choices=("random", "given"))
+    poses: list = _f([], "initial poses [[x, y, heading], ...] (m, m, rad) when placement = 'given'",
+                     shape="poses")
+    placement_seed: int = _f(-1, "seed of the random placement (-1: the scenario's seed)")
+    min_separation: float = _f(0.12, "least distance between robot centres at the start (m)", minimum=0.0)
+    wall_margin: float = _f(0.08, "least distance from a robot centre to a wall at the start (m)", minimum=0.0)
+    body_radius: float = _f(0.037, "robot body radius (m); E-puck: 0.037", minimum=0.0, exclusive_min=True)
+
+
+@dataclass(frozen=True)
+class GraphSpec:
+    topology: str = _f("paper-fig9", "communication graph", choices=(
+        "paper-fig9", "paper-fig2", "ring", "line", "star", "complete", "custom"))
+    adjacency: list = _f([], "adjacency matrix (a_ij = 1 when robot i receives from j) for topology = 'custom'",
+                         shape="matrix")
+    undirected: bool = _f(False, "make the graph undirected (a_ij = a_ji = 1 for every edge)")
+
+
+@dataclass(frozen=True)
+class FormationSpec:
+    shape: str = _f("polygon", "'polygon' (static, Sec. V-C) or 'rotating' (time-varying, Sec. V-D)",
+                    choices=("polygon", "rotating"))
+    radius: float = _f(0.30, "formation radius R (m)", minimum=0.0, exclusive_min=True)
+    phase: float = _f(math.pi / 4, "angle psi of robot 1 from the x axis (rad)")
+    period: float = _f(50.2655, "rotation period T (s) of a rotating formation", minimum=0.0, exclusive_min=True)
+
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    law: str = _f("fixed-time", "'fixed-time' (eq. 5/11 with predictor), 'baseline' (no predictor) "
+                  "or 'module:attribute' naming a user controller", choices=None)
+    alpha: float = _f(0.5, "gain alpha of eq. 5", minimum=0.0, exclusive_min=True)
+    beta: float = _f(0.5, "gain beta of eq. 5", minimum=0.0, exclusive_min=True)
+    m: int = _f(19, "exponent numerator m (positive odd integer, m < n)", minimum=1)
+    n: int = _f(21, "exponent denominator n (positive odd integer, m < n)", minimum=1)
+    gamma: float = _f(0.0, "gain gamma of the sgn term (>= R1*R2 in theory; 0 disables it)", minimum=0.0)
+    boundary_layer: float = _f(0.0, "width of the boundary layer replacing sgn (0: plain sgn)", minimum=0.0)
+    h: float = _f(0.5, "nominal input delay h the predictor compensates (s)", minimum=0.0)
+    signal: str = _f("mirror", "neighbour signal of a directed graph",
+                     choices=("mirror", "in-neighbour", "undirected"))
+    integral: str = _f("zhong", "predictor integral: 'zhong' (rational chain), 'exact' (sampled sum), 'naive'",
+                       choices=("zhong", "exact", "naive"))
+    sections: int = _f(8, "number of sections of Zhong's approximation", minimum=1, maximum=1000)
+    control_point: float = _f(0.025, "distance r of the controlled point ahead of the wheel axle (m)",
+                              minimum=0.0, exclusive_min=True)
+    options: dict = _f({}, "keyword arguments passed to a user controller", shape="table")
+
+
+@dataclass(frozen=True)
+class LimitsSpec:
+    max_speed: float = _f(0.05, "linear speed limit (m/s); the paper: 5 cm/s", minimum=0.0, exclusive_min=True)
+    max_angular_speed: float = _f(2.0, "angular speed limit (rad/s); 2 rad/s = 5 cm/s at r = 2.5 cm",
+                                  minimum=0.0, exclusive_min=True)
+    max_acceleration: float = _f(0.025, "linear acceleration limit (m/s^2); the paper: 2.5 cm/s^2",
+                                 minimum=0.0, exclusive_min=True)
+    max_angular_acceleration: float = _f(1.0, "angular acceleration limit (rad/s^2)", minimum=0.0,
+                                         exclusive_min=True)
+    max_wheel_steps: int = _f(1000, "firmware wheel speed limit (steps/s); e-puck1: 1000", minimum=1, maximum=1200)
+
+
+@dataclass(frozen=True)
+class DelaySpec:
+    added: float = _f(0.5, "delay the host adds on purpose before sending each command (s); "
+                      "the paper's reading: h = 0.5 s added, the inherent 0.15-0.195 s is dh_i", minimum=0.0)
+    processing: float = _f(0.015, "localisation and control time charged per frame in emulation (s)", minimum=0.0)
+    lost_timeout: float = _f(1.0, "a robot whose marker is unseen this long is stopped (s)", minimum=0.0,
+                             exclusive_min=True)
+    stale_limit: float = _f(0.5, "all robots stop when the newest localisation is older than this (s)",
+                            minimum=0.0, exclusive_min=True)
+
+
+@dataclass(frozen=True)
+class CameraSpec:
+    fps: float = _f(30.0, "frame rate (1/s)", minimum=0.0, exclusive_min=True)
+    width: int = _f(1280, "image width (px)", minimum=16, maximum=8192)
+    height: int = _f(720, "image height (px)", minimum=16, maximum=8192)
+    latency: float = _f(0.10, "time from the end of exposure to the frame being ready (s)", minimum=0.0)
+    latency_jitter: float = _f(0.005, "standard deviation of the latency (s)", minimum=0.0)
+    exposure: float = _f(0.008, "exposure time (s); robots moving during it blur", minimum=0.0)
+    drop_rate: float = _f(0.0, "probability that a frame is lost", minimum=0.0, maximum=0.99)
+    height_above_floor: float = _f(1.5, "camera height above the floor (m)", minimum=0.1)
+    noise: float = _f(2.0, "image noise standard deviation (grey levels)", minimum=0.0)
+
+
+@dataclass(frozen=True)
+class LinkSpec:
+    latency: float = _f(0.030, "one-way radio latency of a command (s)", minimum=0.0)
+    jitter: float = _f(0.003, "standard deviation of the latency (s)", minimum=0.0)
+    send_spacing: float = _f(0.012, "time the host spends on one robot before the next (s); "
+                             "robots are served one after another", minimum=0.0)
+    loss: float = _f(0.0, "probability that a command is lost", minimum=0.0, maximum=0.99)
+
+
+@dataclass(frozen=True)
+class VisionSpec:
+    mode: str = _f("localiser", "'localiser' (render frames, locate markers) or 'ideal' "
+                   "(true poses plus noise, no images)", choices=("localiser", "ideal"))
+    position_noise: float = _f(0.0005, "position noise of 'ideal' detections (m)", minimum=0.0)
+    heading_noise: float = _f(0.005, "heading noise of 'ideal' detections (rad)", minimum=0.0)
+    miss_rate: float = _f(0.0, "probability that a marker is missed in a frame ('ideal')", minimum=0.0,
+                          maximum=1.0)
+
+
+@dataclass(frozen=True)
+class ReportSpec:
+    tolerance: float = _f(0.01, "formation reached when every pairwise error is within this (m)",
+                          minimum=0.0, exclusive_min=True)
+    tracking_after: float = _f(30.0, "RMS tracking error is measured after this time (s)", minimum=0.0)
+    snapshot_times: list = _f([0.0, 6.0, 12.0, 18.0, 24.0, 30.0], "times of the annotated camera snapshots (s)",
+                              shape="floats")
+
+
+SECTIONS: dict[str, type] = {
+    "arena": ArenaSpec, "robots": RobotsSpec, "graph": GraphSpec, "formation": FormationSpec,
+    "controller": ControllerSpec, "limits": LimitsSpec, "delays": DelaySpec, "camera": CameraSpec,
+    "link": LinkSpec, "vision": VisionSpec, "report": ReportSpec,
+}
+TOP_KEYS = {
+    "name": "scenario name (default: the file name)",
+    "description": "one line saying what the scenario shows",
+    "duration": "length of the run (s)",
+    "seed": "seed of every random choice (placement, noise, jitter)",
+    "extends": "a shipped scenario name or a path this file starts from",
+}
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario. ``source`` is the file it came from (for messages)."""
+
+    name: str
+    description: str
+    duration: float
+    seed: int
+    arena: ArenaSpec
+    robots: RobotsSpec
+    graph: GraphSpec
+    formation: FormationSpec
+    controller: ControllerSpec
+    limits: LimitsSpec
+    delays: DelaySpec
+    camera: CameraSpec
+    link: LinkSpec
+    vision: VisionSpec
+    report: ReportSpec
+    source: str = ""
+
+    @property
+    def n_robots(self) -> int:
+        return self.robots.count
+
+    @property
+    def marker_ids(self) -> list[int]:
+        return list(self.robots.marker_ids) or list(range(1, self.robots.count + 1))
+
+    def replace(self, **sections: Any) -> "Scenario":
+        """A copy with whole entries replaced, e.g. ``replace(duration=5.0)`` or with a section."""
+        return dataclasses.replace(self, **sections)
+
+    def with_overrides(self, overrides: dict[str, Any]) -> "Scenario":
+        """A copy with dotted keys changed (``{"controller.h": 0.2}``), validated again."""
+        data = scenario_to_dict(self)
+        for dotted, value in overrides.items():
+            parts = dotted.split(".")
+            target = data
+            for part in parts[:-1]:
+                if not isinstance(target.get(part), dict):
+                    raise ScenarioError(self.source or self.name, dotted, "no such section; sections are "
+                                        + ", ".join(SECTIONS))
+                target = target[part]
+            target[parts[-1]] = value
+        return scenario_from_dict(data, source=self.source or self.name)
+
+    def to_toml(self) -> str:
+        return dict_to_toml(scenario_to_dict(self))
+
+
+# ---------------------------------------------------------------------------------------------
+# Finding and reading files
+
+
+def shipped_scenarios() -> list[str]:
+    """Names of the scenarios shipped with the package (without ``.toml``), sorted."""
+    root = resources.files("testbed.scenarios")
+    return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".toml"))
+
+
+def resolve_scenario_path(name_or_path: str | Path, relative_to: Path | None = None) -> Path:
+    """The file of a scenario given as a path or as the name of a shipped scenario."""
+    text = str(name_or_path)
+    candidates = []
+    path = Path(text)
+    if relative_to is not None and not path.is_absolute():
+        candidates.append(relative_to / path)
+    candidates.append(path)
+    if not text.endswith(".toml"):
+        candidates.append(Path(text + ".toml"))
+    for candidate in candidates:
+        if candidate.is_file():
+            return candidate
+    shipped = resources.files("testbed.scenarios") / (path.stem + ".toml" if text.endswith(".toml") else text + ".toml")
+    if "/" not in text and shipped.is_file():
+        return Path(str(shipped))
+    raise ConfigurationError(
+        f"no scenario file '{text}': give a path to a .toml file or one of the shipped scenarios: "
+        + ", ".join(shipped_scenarios()))
+
+
+def load_scenario(name_or_path: str | Path = DEFAULT_SCENARIO) -> Scenario:
+    """Read, merge (``extends``) and validate a scenario file or shipped scenario name."""
+    path = resolve_scenario_path(name_or_path)
+    data = _read_with_extends(path, seen=())
+    data.setdefault("name", path.stem)
+    return scenario_from_dict(data, source=str(path))
+
+
+def _read_toml(path: Path) -> dict:
+    try:
+        with open(path, "rb") as handle:
+            return tomllib.load(handle)
+    except tomllib.TOMLDecodeError as error:
+        raise ScenarioError(str(path), "", f"is not valid TOML ({error})") from None
+    except OSError as error:
+        raise ScenarioError(str(path), "", f"cannot be read ({error.strerror})") from None
+
+
+def _read_with_extends(path: Path, seen: tuple) -> dict:
+    if path.resolve() in seen:
+        raise ScenarioError(str(path), "extends", "scenarios extend each other in a circle: "
+                            + " -> ".join(str(p) for p in (*seen, path.resolve())))
+    data = _read_toml(path)
+    parent = data.pop("extends", None)
+    if parent is None:
+        return data
+    if not isinstance(parent, str):
+        raise ScenarioError(str(path), "extends", "must be a string: a shipped scenario name or a path")
+    try:
+        parent_path = resolve_scenario_path(parent, relative_to=path.parent)
+    except ConfigurationError as error:
+        raise ScenarioError(str(path), "extends", str(error)) from None
+    base = _read_with_extends(parent_path, seen=(*seen, path.resolve()))
+    base.pop("name", None)
+    base.pop("description", None)
+    return _deep_merge(base, data)
+
+
+def _deep_merge(base: dict, override: dict) -> dict:
+    merged = dict(base)
+    for key, value in override.items():
+        if isinstance(value, dict) and isinstance(merged.get(key), dict) and key != "options":
+            merged[key] = _deep_merge(merged[key], value)
+        else:
+            merged[key] = value
+    return merged
+
+
+# ---------------------------------------------------------------------------------------------
+# Validation
+
+
+def scenario_from_dict(data: dict, source: str = "") -> Scenario:
+    """Validate a nested dict (as read from TOML) into a :class:`Scenario`."""
+    data = dict(data)
+    data.pop("extends", None)
+    for key, value in data.items():
+        if key in SECTIONS:
+            if not isinstance(value, dict):
+                raise ScenarioError(source, key, f"must be a table [{key}]")
+        elif key not in TOP_KEYS:
+            raise ScenarioError(source, key, "unknown key; allowed at the top level: "
+                                + ", ".join([*TOP_KEYS, *(f"[{s}]" for s in SECTIONS)]))
+    name = _check_str(source, "name", data.get("name", Path(source).stem if source else "scenario"))
+    description = _check_str(source, "description", data.get("description", ""))
+    duration = _check_number(source, "duration", data.get("duration", 30.0), float)
+    if not duration > 0:
+        raise ScenarioError(source, "duration", f"must be a positive number of seconds (got {duration})")
+    seed = _check_number(source, "seed", data.get("seed", 1), int)
+    sections = {name_: _section(source, name_, cls, data.get(name_, {})) for name_, cls in SECTIONS.items()}
+    scenario = Scenario(name=name, description=description, duration=duration, seed=seed, source=source,
+                        **sections)
+    _check_consistency(scenario)
+    return scenario
+
+
+def _check_str(source: str, key: str, value: Any) -> str:
+    if not isinstance(value, str):
+        raise ScenarioError(source, key, f"must be a string (got {value!r})")
+    return value
+
+
+def _check_number(source: str, key: str, value: Any, kind: type) -> Any:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ScenarioError(source, key, f"must be {'an integer' if kind is int else 'a number'} (got {value!r})")
+    if kind is int:
+        if isinstance(value, float):
+            raise ScenarioError(source, key, f"must be an integer (got {value!r})")
+        return int(value)
+    if not math.isfinite(value):
+        raise ScenarioError(source, key, f"must be a finite number (got {value!r})")
+    return float(value)
+
+
+def _section(source: str, section: str, cls: type, values: dict) -> Any:
+    known = {f.name: f for f in fields(cls)}
+    kwargs = {}
+    for key, value in values.items():
+        dotted = f"{section}.{key}"
+        if key not in known:
+            raise ScenarioError(source, dotted, f"unknown key; allowed in [{section}]: " + ", ".join(known))
+        kwargs[key] = _check_value(source, dotted, known[key], value)
+    return cls(**kwargs)
+
+
+def _describe(meta: dict) -> str:
+    doc = meta["doc"]
+    if meta["choices"]:
+        return f"{doc}; one of " + ", ".join(repr(c) for c in meta["choices"])
+    return doc
+
+
+def _check_value(source: str, key: str, spec: dataclasses.Field, value: Any) -> Any:
+    meta = spec.metadata
+    kind = spec.type
+    if kind in ("float", float) or kind in ("int", int):
+        number = _check_number(source, key, value, float if kind in ("float", float) else int)
+        low, high = meta["minimum"], meta["maximum"]
+        if low is not None and (number < low or (meta["exclusive_min"] and number == low)):
+            bound = f"greater than {low:g}" if meta["exclusive_min"] else f"at least {low:g}"
+            raise ScenarioError(source, key, f"must be {bound} (got {number!r}): {meta['doc']}")
+        if high is not None and number > high:
+            raise ScenarioError(source, key, f"must be at most {high:g} (got {number!r}): {meta['doc']}")
+        return number
+    if kind in ("bool", bool):
+        if not isinstance(value, bool):
+            raise ScenarioError(source, key, f"must be true or false (got {value!r}): {meta['doc']}")
+        return value
+    if kind in ("str", str):
+        if not isinstance(value, str):
+            raise ScenarioError(source, key, f"must be a string (got {value!r}): {_describe(meta)}")
+        if meta["choices"] and value not in meta["choices"]:
+            raise ScenarioError(source, key, f"{value!r} is not allowed: {_describe(meta)}")
+        return value
+    if kind in ("dict", dict):
+        if not isinstance(value, dict):
+            raise ScenarioError(source, key, f"must be a table (got {value!r}): {meta['doc']}")
+        return dict(value)
+    return _check_list(source, key, meta, value)
+
+
+def _check_list(source: str, key: str, meta: dict, value: Any) -> list:
+    shape = meta["shape"]
+    if not isinstance(value, list):
+        raise ScenarioError(source, key, f"must be a list (got {value!r}): {meta['doc']}")
+
+    def numbers(items: list, where: str, kind: type = float) -> list:
+        if not isinstance(items, list):
+            raise ScenarioError(source, where, f"must be a list of numbers (got {items!r}): {meta['doc']}")
+        return [_check_number(source, where, item, kind) for item in items]
+
+    if shape == "ints":
+        return numbers(value, key, int)
+    if shape == "floats":
+        return numbers(value, key)
+    if shape == "xy":
+        out = numbers(value, key)
+        if len(out) != 2:
+            raise ScenarioError(source, key, f"must be two numbers [x, y] (got {value!r})")
+        return out
+    if shape == "poses":
+        rows = [numbers(row, f"{key}[{i}]") for i, row in enumerate(value)]
+        for i, row in enumerate(rows):
+            if len(row) != 3:
+                raise ScenarioError(source, f"{key}[{i}]", f"must be [x, y, heading] in m, m, rad (got {row!r})")
+        return rows
+    if shape == "matrix":
+        rows = [numbers(row, f"{key}[{i}]") for i, row in enumerate(value)]
+        if rows and any(len(row) != len(rows) for row in rows):
+            raise ScenarioError(source, key, "must be a square matrix (one row per robot, as many columns)")
+        return rows
+    raise AssertionError(shape)  # a field without a known shape is a programming error
+
+
+def _check_consistency(s: Scenario) -> None:
+    src = s.source or s.name
+    n = s.robots.count
+    c = s.controller
+    for key, value in (("controller.m", c.m), ("controller.n", c.n)):
+        if value % 2 == 0:
+            raise ScenarioError(src, key, f"must be a positive odd integer (got {value}); the exponents "
+                                "m/n and 2 - m/n of eq. 5 need odd m and n")
+    if not c.m < c.n:
+        raise ScenarioError(src, "controller.m", f"must be less than controller.n (got m = {c.m}, n = {c.n}); "
+                            "the fixed-time protocol needs m < n, e.g. m = 19, n = 21")
+    if c.law not in ("fixed-time", "baseline") and ":" not in c.law:
+        raise ScenarioError(src, "controller.law", f"{c.law!r} is not allowed: 'fixed-time', 'baseline' or "
+                            "'module:attribute' naming a user controller")
+    ids = s.marker_ids
+    if len(ids) != n:
+        raise ScenarioError(src, "robots.marker_ids", f"must list one id per robot ({n}), got {len(ids)}")
+    if len(set(ids)) != n:
+        raise ScenarioError(src, "robots.marker_ids", f"ids must differ (got {ids})")
+    if s.robots.placement == "given":
+        if len(s.robots.poses) != n:
+            raise ScenarioError(src, "robots.poses", f"must give {n} poses [x, y, heading] when "
+                                f"placement = 'given' (got {len(s.robots.poses)})")
+        half_w, half_h = s.arena.width / 2, s.arena.height / 2
+        for i, (x, y, _) in enumerate(s.robots.poses):
+            if abs(x) > half_w - s.robots.body_radius or abs(y) > half_h - s.robots.body_radius:
+                raise ScenarioError(src, f"robots.poses[{i}]", f"({x}, {y}) puts the robot outside the arena "
+                                    f"(x within +-{half_w - s.robots.body_radius:.3f} m, "
+                                    f"y within +-{half_h - s.robots.body_radius:.3f} m)")
+    elif s.robots.poses:
+        raise ScenarioError(src, "robots.poses", "is only used with placement = 'given'; remove it or set "
+                            "robots.placement = 'given'")
+    g = s.graph
+    if g.topology == "custom":
+        if len(g.adjacency) != n:
+            raise ScenarioError(src, "graph.adjacency", f"must be a {n} x {n} matrix for {n} robots "
+                                f"(got {len(g.adjacency)} rows)")
+    elif g.adjacency:
+        raise ScenarioError(src, "graph.adjacency", "is only used with topology = 'custom'")
+    elif g.topology == "paper-fig9" and n != 4:
+        raise ScenarioError(src, "graph.topology", f"'paper-fig9' is the paper's 4-robot graph; robots.count is "
+                            f"{n}: choose ring, line, star, complete or custom")
+    elif g.topology == "paper-fig2" and n != 6:
+        raise ScenarioError(src, "graph.topology", f"'paper-fig2' is the paper's 6-robot graph; robots.count "
+                            f"is {n}")
+    from testbed.loop.build import adjacency_of  # late: pulls in the control core
+
+    adjacency = adjacency_of(s)
+    if not _connected(adjacency, directed=not _symmetric(adjacency)):
+        raise ScenarioError(src, "graph", "the graph is not connected"
+                            + (" (strongly)" if not _symmetric(adjacency) else "")
+                            + ": every robot must be reachable from every other one; add edges")
+    f = s.formation
+    # Consensus on y = x - F leaves the formation's centre free; it settles near the robots'
+    # starting centroid, which random placement keeps near the arena centre.
+    room = min(s.arena.width, s.arena.height) / 2 - s.robots.body_radius
+    if f.radius > room:
+        raise ScenarioError(src, "formation.radius", f"a formation of radius {f.radius} m does not fit the "
+                            f"{s.arena.width} x {s.arena.height} m arena with {s.robots.body_radius} m robots: "
+                            f"radius at most {room:.3f} m")
+    if n > 1:
+        spacing = 2 * f.radius * math.sin(math.pi / n)
+        if spacing < 2 * s.robots.body_radius:
+            raise ScenarioError(src, "formation.radius", f"{n} robots on radius {f.radius} m are {spacing:.3f} m "
+                                f"apart, closer than two bodies ({2 * s.robots.body_radius:.3f} m): enlarge the radius")
+
+
+def _symmetric(adjacency) -> bool:
+    import numpy as np
+
+    return bool(np.allclose(adjacency, np.asarray(adjacency).T))
+
+
+def _connected(adjacency, directed: bool) -> bool:
+    import numpy as np
+
+    a = np.asarray(adjacency) > 0
+    n = len(a)
+    for start in range(n if directed else 1):
+        seen = {start}
+        frontier = [start]
+        while frontier:
+            i = frontier.pop()
+            for j in np.nonzero(a[:, i] | (a[i, :] if not directed else False))[0]:
+                if j not in seen:
+                    seen.add(int(j))
+                    frontier.append(int(j))
+        if len(seen) != n:
+            return False
+    return True
+
+
+# ---------------------------------------------------------------------------------------------
+# Writing
+
+
+def scenario_to_dict(s: Scenario) -> dict:
+    data: dict[str, Any] = {"name": s.name, "description": s.description, "duration": s.duration, "seed": s.seed}
+    for section in SECTIONS:
+        data[section] = dataclasses.asdict(getattr(s, section))
+    return data
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        return repr(value) if math.isfinite(value) else ("inf" if value > 0 else "-inf")
+    if isinstance(value, str):
+        escaped = value.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n")
+        return f'"{escaped}"'
+    if isinstance(value, list):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{ " + ", ".join(f"{k} = {_toml_value(v)}" for k, v in value.items()) + " }"
+    raise TypeError(f"cannot write {value!r} as TOML")
+
+
+def dict_to_toml(data: dict) -> str:
+    """Nested dict of scalars, lists and one level of tables as TOML text."""
+    lines = [f"{k} = {_toml_value(v)}" for k, v in data.items() if not isinstance(v, dict)]
+    for key, value in data.items():
+        if isinstance(value, dict):
+            lines.append("")
+            lines.append(f"[{key}]")
+            lines.extend(f"{k} = {_toml_value(v)}" for k, v in value.items())
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,138 @@
+"""Light stand-ins for the camera + localiser and for the robots, selectable from the command line.
+
+``IdealVision`` (``--vision ideal``) skips images: detections are the true poses at mid-exposure
+plus Gaussian noise and random misses, with the scenario's camera timing. It isolates the
+controller from localisation effects and runs in milliseconds.
+
+``KinematicRobots`` (``--robots kinematic``) moves unicycles with exact arcs from whole wheel
+steps/s, applying each command after the scenario's link latency, without protocol bytes. It
+isolates the controller from the serial stack.
+"""
+
+from __future__ import annotations
+
+import heapq
+
+import numpy as np
+
+from testbed.loop.drive import WheelGeometry, steps_to_vw
+from testbed.loop.estimator import unicycle_advance
+from testbed.loop.observations import Observation
+from testbed.loop.scenario import Scenario
+
+
+class CameraTiming:
+    """Exposure k starts at k / fps; ready ``exposure + latency (+ jitter)`` later; frames may drop."""
+
+    def __init__(self, scenario: Scenario, rng: np.random.Generator) -> None:
+        self.spec = scenario.camera
+        self.rng = rng
+
+    def frame(self, k: int) -> tuple[float, float, float, bool]:
+        """(t_exposure_start, t_exposure_end, t_ready, dropped) of frame k."""
+        c = self.spec
+        start = k / c.fps
+        end = start + c.exposure
+        latency = max(0.0, c.latency + (self.rng.normal(0.0, c.latency_jitter) if c.latency_jitter else 0.0))
+        dropped = bool(c.drop_rate and self.rng.random() < c.drop_rate)
+        return start, end, end + latency, dropped
+
+
+class IdealVision:
+    """Detections = true poses at mid-exposure + noise; no image (``image`` is None)."""
+
+    name = "ideal"
+
+    def __init__(self, scenario: Scenario, rng: np.random.Generator) -> None:
+        self.spec = scenario.vision
+        self.n = scenario.n_robots
+        self.rng = rng
+
+    def observe(self, k: int, t_exposure: float, poses_start: np.ndarray, poses_end: np.ndarray,
+                stage_times: dict | None = None) -> Observation:
+        v = self.spec
+        mid = poses_start.copy()
+        mid[:, :2] = (poses_start[:, :2] + poses_end[:, :2]) / 2
+        mid[:, 2] = poses_start[:, 2] + np.angle(np.exp(1j * (poses_end[:, 2] - poses_start[:, 2]))) / 2
+        noisy = mid.copy()
+        if v.position_noise:
+            noisy[:, :2] += self.rng.normal(0.0, v.position_noise, (self.n, 2))
+        if v.heading_noise:
+            noisy[:, 2] += self.rng.normal(0.0, v.heading_noise, self.n)
+        seen = np.ones(self.n, dtype=bool)
+        if v.miss_rate:
+            seen = self.rng.random(self.n) >= v.miss_rate
+        noisy[~seen] = np.nan
+        return Observation(t_exposure=t_exposure, poses=noisy, seen=seen, image=None)
+
+
+class KinematicRobots:
+    """Unicycles driven by whole wheel steps/s, each command applied after the link latency.
+
+    ``send(i, left, right, t)`` -> the time the command takes effect; ``poses_at(t)`` -> (N, 3).
+    Walls stop robots (the body stays inside the arena); contacts between bodies are counted.
+    """
+
+    name = "kinematic"
+
+    def __init__(self, scenario: Scenario, initial: np.ndarray, rng: np.random.Generator,
+                 geometry: WheelGeometry | None = None) -> None:
+        self.geometry = geometry or WheelGeometry()
+        self.link = scenario.link
+        self.rng = rng
+        self.n = scenario.n_robots
+        self.body = scenario.robots.body_radius
+        self.half = np.array([scenario.arena.width / 2, scenario.arena.height / 2]) - self.body
+        self.poses = np.array(initial, dtype=float)
+        self.steps = np.zeros((self.n, 2), dtype=np.int64)
+        self.t = 0.0
+        self._pending: list[tuple[float, int, int, int, int]] = []
+        self._count = 0
+        self.wall_contacts = np.zeros(self.n, dtype=bool)
+        self.touching = np.zeros((self.n, self.n), dtype=bool)
+        self.collisions = 0
+
+    def send(self, i: int, left: int, right: int, t: float) -> float:
+        if self.link.loss and self.rng.random() < self.link.loss:
+            return np.nan
+        latency = max(0.0, self.link.latency + (self.rng.normal(0.0, self.link.jitter) if self.link.jitter else 0.0))
+        t_apply = t + latency
+        self._count += 1
+        heapq.heappush(self._pending, (t_apply, self._count, i, int(left), int(right)))
+        return t_apply
+
+    def stop_all(self, t: float) -> None:
+        """Zero every wheel at time t (an emergency stop acts at once)."""
+        self.poses_at(t)
+        self._pending.clear()
+        self.steps[:] = 0
+
+    def poses_at(self, t: float) -> np.ndarray:
+        while self._pending and self._pending[0][0] <= t:
+            t_apply, _, i, left, right = heapq.heappop(self._pending)
+            self._integrate(t_apply)
+            self.steps[i] = (left, right)
+        self._integrate(t)
+        return self.poses.copy()
+
+    def _integrate(self, t: float) -> None:
+        dt = t - self.t
+        if dt <= 0:
+            return
+        vw = steps_to_vw(self.steps, self.geometry)
+        moved = unicycle_advance(self.poses, vw, np.full(self.n, dt))
+        clipped = np.clip(moved[:, :2], -self.half, self.half)
+        self.wall_contacts = np.any(clipped != moved[:, :2], axis=1)
+        moved[:, :2] = clipped
+        self.poses = moved
+        self.t = t
+        if self.n > 1:
+            d = np.hypot(*(self.poses[:, None, :2] - self.poses[None, :, :2]).transpose(2, 0, 1))
+            touching = d < 2 * self.body
+            np.fill_diagonal(touching, False)
+            self.collisions += int(np.count_nonzero(np.triu(touching & ~self.touching)))
+            self.touching = touching
+
+    @property
+    def applied_steps(self) -> np.ndarray:
+        return self.steps.copy()
