@@ -1,0 +1,536 @@
+"""An emulated E-puck firmware: a bytes-in, bytes-out state machine driving a robot of a World.
+
+It follows the advanced sercom protocol as the GCtronic firmware implements it (e-puck1
+``Asercom.c`` 1.2.2 and e-puck2 ``Asercom2.c`` 2.0; see docs/protocol.md):
+
+- the first byte of a command decides the mode: negative (as a signed char) starts a binary
+  sequence, positive an ASCII line, a lone 0 is ignored;
+- ASCII: leading ``\\r``/``\\n`` skipped, the line ends at the first ``\\r`` or ``\\n``, the first
+  letter is upper-cased unless it is ``b`` or ``g``; arguments are read like ``sscanf``, so a
+  missing or malformed argument keeps the old value and the command is still acknowledged;
+  unknown commands answer ``z,Command not found``;
+- binary: command bytes up to a 0x00, all replies of the sequence sent together after the 0x00,
+  little-endian, no header; setters reply nothing; unknown codes are ignored;
+- speeds clamped to +-1000 (e-puck1) / +-1100 (e-puck2); the e-puck1 motor runs at
+  ``10000 / floor(10000 / |v|)`` steps/s; step counters wrap at 16 bits (e-puck1) or 32 bits
+  (e-puck2; binary replies carry the low 16 bits);
+- boot banner (twice at power-on on e-puck1, and after ``R``); e-puck2 ignores ``R``;
+- the e-puck1 receive buffer holds 64 bytes, and the firmware does not read while it sends a
+  reply (it blocks until the reply is on the wire at the baud rate): bytes beyond a full buffer
+  are lost.
+
+Time: :meth:`EmulatedFirmware.feed` takes the arrival time of each byte; a command takes
+effect at the arrival of its last byte (or when the firmware is free again), which is when the
+robot's wheels change speed in the World. Replies come out as ``(start_time, bytes)``; the
+link puts them on the wire.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass
+
+from testbed.errors import ConfigurationError
+from testbed.robots import codec
+from testbed.robots.sensors import AMBIENT_VALUE, proximity_readings
+
+BANNER = (b"\x0c\x07WELCOME to the SerCom protocol on e-Puck\r\n"
+          b'the EPFL education robot type "H" for help\r\n')
+NOT_FOUND = b"z,Command not found\r\n"
+
+HELP_LINES = (
+    '"A"         Accelerometer',
+    '"B,#"       Body led 0=off 1=on 2=inverse',
+    '"C"         Selector position',
+    '"D,#,#"     Set motor speed left,right',
+    '"E"         Get motor speed left,right',
+    '"F,#"       Front led 0=off 1=on 2=inverse',
+    '"G"         IR receiver',
+    '"H"         Help',
+    '"I"         Get camera parameter',
+    '"J,#,#,#,#" Set camera parameter mode,width,heigth,zoom(1,4 or 8)',
+    '"K"         Calibrate proximity sensors',
+    '"L,#,#"     Led number,0=off 1=on 2=inverse',
+    '"M"         Floor sensors',
+    '"N"         Proximity',
+    '"O"         Light sensors',
+    '"P,#,#"     Set motor position left,right',
+    '"Q"         Get motor position left,right',
+    '"R"         Reset e-puck',
+    '"S"         Stop e-puck and turn off leds',
+    '"T,#"       Play sound 1-5 else stop sound',
+    '"U"         Get microphone amplitude',
+    '"V"         Version of SerCom',
+    '"W"         Write I2C (mod,reg,val)',
+    '"Y"         Read I2C val=(mod,reg)',
+)
+
+
+@dataclass(frozen=True)
+class Flavour:
+    """What differs between firmware versions."""
+
+    name: str
+    version_line: str
+    hw_version: int
+    max_speed: int
+    counter_bits: int          # inside the firmware; binary replies always carry 16 bits
+    int_bits: int              # width of the C ``int`` sscanf writes into
+    quantised_steps: bool      # e-puck1 step timer: 10000 / floor(10000 / |v|)
+    resets_on_r: bool
+    power_on_banners: int
+    selector_line: bool
+    rx_buffer: int
+    epuck2_commands: bool
+
+
+EPUCK1 = Flavour("epuck1", "v,Version 1.2.2 August 2008 GCtronic", 0x1110, 1000, 16, 16, True,
+                 True, 2, True, 64, False)
+# The e-puck2's ESP32 and main processor buffer more than the e-puck1 UART; no documented size.
+EPUCK2 = Flavour("epuck2", "v,Version 2.0 January 2018 GCtronic", 0x2000, 1100, 32, 32, False,
+                 False, 1, False, 1024, True)
+FLAVOURS = {"epuck1": EPUCK1, "epuck2": EPUCK2}
+
+
+def flavour_by_name(name: str) -> Flavour:
+    try:
+        return FLAVOURS[str(name).lower().replace("-", "")]
+    except KeyError:
+        raise ConfigurationError(
+            f"unknown firmware flavour {name!r}; choose one of: {', '.join(FLAVOURS)}"
+        ) from None
+
+
+def quantised_rate(speed: int) -> float:
+    """e-puck1 real step rate for a commanded speed: the step timer counts 0.1 ms ticks."""
+    if speed == 0:
+        return 0.0
+    rate = 10000.0 / math.floor(10000.0 / abs(speed))
+    return rate if speed > 0 else -rate
+
+
+def _wrap(value: int, bits: int) -> int:
+    half = 1 << (bits - 1)
+    return ((value + half) & ((1 << bits) - 1)) - half
+
+
+def scan_ints(text: str, count: int) -> list[int]:
+    """Arguments after ``X`` like ``sscanf(text, "X,%d,%d...")``: stops at the first mismatch."""
+    values = []
+    pos = 1
+    n = len(text)
+    for _ in range(count):
+        if pos >= n or text[pos] != ",":
+            break
+        pos += 1
+        while pos < n and text[pos] in " \t\n\v\f\r":
+            pos += 1
+        start = pos
+        if pos < n and text[pos] in "+-":
+            pos += 1
+        digits = pos
+        while pos < n and "0" <= text[pos] <= "9":
+            pos += 1
+        if pos == digits:
+            break
+        values.append(int(text[start:pos]))
+    return values
+
+
+_IDLE, _ASCII_SKIP, _ASCII_LINE, _BINARY, _BINARY_ARGS = range(5)
+_MAX_LINE = 100
+_PAIR = struct.Struct("<hh")
+_U16X8 = struct.Struct("<8H")
+
+
+class EmulatedFirmware:
+    """The firmware of one emulated robot (index ``robot`` of ``world``).
+
+    Parameters
+    ----------
+    world: the :class:`~testbed.robots.world.World` whose robot it drives.
+    robot: index of the robot in the world.
+    flavour: "epuck1" (GCtronic 1.2.2) or "epuck2" (2.0), or a :class:`Flavour`.
+    byte_time: seconds per byte on the serial line (10 bits at 115200 baud), used for how long
+        the firmware is busy sending a reply.
+    selector: selector position reported by ``C`` and the e-puck1 banner.
+    power_on_time: time of the boot banner(s); ``None`` for no banner (as if booted long ago).
+    """
+
+    def __init__(self, world, robot: int, flavour="epuck1", byte_time: float = 10 / 115200,
+                 selector: int = 3, power_on_time: float | None = 0.0):
+        self.world = world
+        self.robot = int(robot)
+        if not 0 <= self.robot < world.n_robots:
+            raise ConfigurationError(f"robot index {robot} is not in the world (0..{world.n_robots - 1})")
+        self.flavour = flavour if isinstance(flavour, Flavour) else flavour_by_name(flavour)
+        self.byte_time = float(byte_time)
+        self.selector = int(selector)
+        self.outputs: list[tuple[float, bytes]] = []
+        self.dropped_bytes = 0
+        self._busy_until = -math.inf
+        self._fifo: list[int] = []
+        self._reset_state()
+        self._state = _IDLE
+        if power_on_time is not None:
+            for _ in range(self.flavour.power_on_banners):
+                self._emit(power_on_time, self._banner())
+
+    # -- state -------------------------------------------------------------------------------
+
+    def _reset_state(self) -> None:
+        self.speed_left = 0            # last commanded, as sent (what ``E`` reports)
+        self.speed_right = 0
+        self.ring_leds = [0] * 8
+        self.body_led = 0
+        self.front_led = 0
+        self.rgb_leds = (0,) * 12
+        self.obstacle_avoidance = False
+        self._state = _IDLE
+        self._line = bytearray()
+        self._reply = bytearray()
+        self._cmd = 0
+        self._args = bytearray()
+        self._need = 0
+        t = max(self.world.time, self._busy_until)
+        steps_l, steps_r = self.world.wheel_steps(self.robot, t)
+        self._step_offset = [-math.floor(steps_l + 1e-9), -math.floor(steps_r + 1e-9)]
+
+    def _banner(self) -> bytes:
+        head = f"Selector pos {self.selector}\r\n".encode() if self.flavour.selector_line else b""
+        return head + BANNER
+
+    def step_counters(self, t: float) -> tuple[int, int]:
+        """Step counters at ``t`` as the firmware holds them (16 or 32 bits, wrapped)."""
+        sl, sr = self.world.wheel_steps(self.robot, t)
+        bits = self.flavour.counter_bits
+        return (_wrap(math.floor(sl + 1e-9) + self._step_offset[0], bits),
+                _wrap(math.floor(sr + 1e-9) + self._step_offset[1], bits))
+
+    def _set_counters(self, t: float, left: int, right: int) -> None:
+        sl, sr = self.world.wheel_steps(self.robot, t)
+        self._step_offset = [left - math.floor(sl + 1e-9), right - math.floor(sr + 1e-9)]
+
+    def _set_speeds(self, t: float, left: int, right: int) -> None:
+        self.speed_left, self.speed_right = left, right
+        limit = self.flavour.max_speed
+        cl = min(max(left, -limit), limit)
+        cr = min(max(right, -limit), limit)
+        if self.flavour.quantised_steps:
+            rl, rr = quantised_rate(cl), quantised_rate(cr)
+        else:
+            rl, rr = float(cl), float(cr)
+        self.world.set_wheel_rates(self.robot, t, rl, rr)
+
+    def _set_led(self, led: int, state: int) -> None:
+        """Binary -'L' numbering: 0-7 ring, 8 body, 9 front."""
+        if 0 <= led <= 7:
+            self.ring_leds[led] = _led_state(self.ring_leds[led], state)
+        elif led == 8:
+            self.body_led = _led_state(self.body_led, state)
+        elif led == 9:
+            self.front_led = _led_state(self.front_led, state)
+
+    # -- bytes in ----------------------------------------------------------------------------
+
+    def feed(self, data: bytes, t_first: float, byte_interval: float) -> None:
+        """Take ``data`` whose byte k arrives at ``t_first + k * byte_interval``.
+
+        Replies are appended to :attr:`outputs` as ``(start_time, bytes)``.
+        """
+        fifo = self._fifo
+        cap = self.flavour.rx_buffer
+        t = t_first
+        for b in data:
+            if fifo and t >= self._busy_until:
+                self._drain(t)
+            if t < self._busy_until:
+                if len(fifo) < cap:
+                    fifo.append(b)
+                else:
+                    self.dropped_bytes += 1
+            else:
+                self._byte(b, t)
+            t += byte_interval
+        if fifo:
+            self._drain(math.inf)
+
+    def _drain(self, until: float) -> None:
+        """Read buffered bytes once the firmware is free again (at its busy-until time)."""
+        fifo = self._fifo
+        while fifo and self._busy_until <= until:
+            b = fifo.pop(0)
+            self._byte(b, self._busy_until)
+
+    def _emit(self, t: float, data: bytes) -> None:
+        start = max(t, self._busy_until)
+        self.outputs.append((start, bytes(data)))
+        self._busy_until = start + len(data) * self.byte_time
+
+    def _byte(self, b: int, t: float) -> None:
+        state = self._state
+        if state == _BINARY:
+            if b == 0:
+                self._state = _IDLE
+                if self._reply:
+                    reply = bytes(self._reply)
+                    self._reply = bytearray()
+                    self._emit(t, reply)
+                return
+            need = self._binary_arguments(b)
+            if need:
+                self._cmd, self._need, self._args = b, need, bytearray()
+                self._state = _BINARY_ARGS
+            else:
+                self._binary_query(b, t)
+        elif state == _BINARY_ARGS:
+            self._args.append(b)
+            if len(self._args) == self._need:
+                self._state = _BINARY
+                self._binary_setter(self._cmd, bytes(self._args), t)
+        elif state == _ASCII_LINE:
+            if b == 10 or b == 13:
+                self._state = _IDLE
+                line = bytes(self._line)
+                self._line = bytearray()
+                self._ascii(line, t)
+            elif len(self._line) < _MAX_LINE:
+                self._line.append(b)
+        elif state == _ASCII_SKIP:
+            if b != 10 and b != 13:
+                self._line = bytearray((b,))
+                self._state = _ASCII_LINE
+        else:  # idle: the first byte decides the mode
+            if b == 0:
+                return
+            if b >= 0x80:
+                self._state = _BINARY
+                self._reply = bytearray()
+                self._byte(b, t)
+            elif b == 10 or b == 13:
+                self._state = _ASCII_SKIP
+            else:
+                self._line = bytearray((b,))
+                self._state = _ASCII_LINE
+
+    # -- binary ------------------------------------------------------------------------------
+
+    def _binary_arguments(self, code: int) -> int:
+        if code == codec.SET_ALL_ACTUATORS and not self.flavour.epuck2_commands:
+            return 0
+        return codec.BINARY_ARGUMENTS.get(code, 0)
+
+    def _binary_setter(self, code: int, args: bytes, t: float) -> None:
+        if code == codec.SET_SPEED:
+            self._set_speeds(t, *_PAIR.unpack(args))
+        elif code == codec.SET_STEPS:
+            self._set_counters(t, *_PAIR.unpack(args))
+        elif code == codec.SET_LED:
+            self._set_led(args[0], args[1])
+        elif code == codec.SET_ALL_ACTUATORS:
+            self.apply_actuators(codec.Actuators.decode(args), t)
+
+    def _binary_query(self, code: int, t: float) -> None:
+        reply = self._reply
+        if code == codec.GET_STEPS:
+            left, right = self.step_counters(t)
+            reply += _PAIR.pack(_wrap(left, 16), _wrap(right, 16))
+        elif code == codec.GET_SPEED:
+            reply += _PAIR.pack(_wrap(self.speed_left, 16), _wrap(self.speed_right, 16))
+        elif code == codec.GET_PROXIMITY:
+            reply += _U16X8.pack(*proximity_readings(self.world, self.robot, t))
+        elif code == codec.GET_AMBIENT:
+            reply += _U16X8.pack(*([AMBIENT_VALUE] * 8))
+        elif code == codec.GET_ACCEL_RAW:
+            reply += struct.pack("<3h", *self._accel_raw())
+        elif code == codec.GET_ACCEL:
+            reply += struct.pack("<3f", 0.0, 0.0, 0.0)
+        elif code == codec.GET_FLOOR:
+            reply += struct.pack("<3H", 700, 700, 700)
+        elif code == codec.GET_ALL_SENSORS and self.flavour.epuck2_commands:
+            reply += self.sensor_block(t)
+        # anything else: ignored, as the firmware does
+
+    def _accel_raw(self) -> tuple[int, int, int]:
+        # Level robot at rest: gravity on z only (e-puck1 raw offsets about 2048).
+        return (2048, 2048, 2048 + 650) if self.flavour.name == "epuck1" else (0, 0, 2000)
+
+    def apply_actuators(self, act: codec.Actuators, t: float) -> None:
+        """The e-puck2 actuator block (0xF7 or Wi-Fi)."""
+        if act.values_are_steps:
+            self._set_counters(t, act.left, act.right)
+        else:
+            self._set_speeds(t, act.left, act.right)
+        self.obstacle_avoidance = act.obstacle_avoidance
+        bits = act.leds
+        for k, led in enumerate((0, 2, 4, 6)):
+            self.ring_leds[led] = (bits >> k) & 1
+        self.body_led = (bits >> 4) & 1
+        self.front_led = (bits >> 5) & 1
+        self.rgb_leds = tuple(act.rgb)
+
+    def sensor_block(self, t: float) -> bytes:
+        """The e-puck2 103-byte sensor block at time ``t``."""
+        steps = self.step_counters(t)
+        return codec.Sensors(
+            accel_raw=self._accel_raw(), acceleration=0.0, orientation=0.0, inclination=0.0,
+            gyro_raw=(0, 0, 0), magnetometer=(0.0, 0.0, 0.0), temperature=25,
+            proximity=tuple(proximity_readings(self.world, self.robot, t)),
+            ambient=(AMBIENT_VALUE,) * 8, tof_mm=2000, microphones=(0, 0, 0, 0), steps=steps,
+            battery=3700, sd_state=0, tv_remote=(0, 0, 0), selector=self.selector,
+            ground_proximity=(700, 700, 700), ground_ambient=(1000, 1000, 1000),
+        ).encode()
+
+    # -- ASCII -------------------------------------------------------------------------------
+
+    def _ascii(self, raw: bytes, t: float) -> None:
+        raw = raw.split(b"\x00", 1)[0]  # a NUL ends the C string the firmware parses
+        if not raw:
+            self._emit(t, NOT_FOUND)
+            return
+        text = raw.decode("latin-1")
+        first = text[0]
+        if first not in "bg" and "a" <= first <= "z":
+            text = first.upper() + text[1:]
+        handler = self._ASCII_HANDLERS.get(text[0])
+        if handler is None or (text[0] == "g" and not self.flavour.epuck2_commands):
+            self._emit(t, NOT_FOUND)
+            return
+        reply = handler(self, text, t)
+        if reply:
+            self._emit(t, reply)
+
+    def _int_arg(self, value: int) -> int:
+        return _wrap(value, self.flavour.int_bits)
+
+    def _cmd_D(self, text, t):
+        args = scan_ints(text, 2)
+        left = self._int_arg(args[0]) if len(args) > 0 else self.speed_left
+        right = self._int_arg(args[1]) if len(args) > 1 else self.speed_right
+        self._set_speeds(t, left, right)
+        return b"d\r\n"
+
+    def _cmd_E(self, text, t):
+        return f"e,{self.speed_left},{self.speed_right}\r\n".encode()
+
+    def _cmd_P(self, text, t):
+        args = scan_ints(text, 2)
+        cur = self.step_counters(t)
+        left = self._int_arg(args[0]) if len(args) > 0 else cur[0]
+        right = self._int_arg(args[1]) if len(args) > 1 else cur[1]
+        self._set_counters(t, left, right)
+        return b"p\r\n"
+
+    def _cmd_Q(self, text, t):
+        left, right = self.step_counters(t)
+        return f"q,{left},{right}\r\n".encode()
+
+    def _cmd_S(self, text, t):
+        self._set_speeds(t, 0, 0)
+        self.ring_leds = [0] * 8
+        return b"s\r\n"
+
+    def _cmd_R(self, text, t):
+        if not self.flavour.resets_on_r:
+            return b""
+        self._emit(t, b"r\r\n")
+        # The reboot stops the motors and clears the counters once "r" is on the wire.
+        self._set_speeds(self._busy_until, 0, 0)
+        self._reset_state()
+        return self._banner()
+
+    def _cmd_V(self, text, t):
+        return f"{self.flavour.version_line}\r\nHW version: {self.flavour.hw_version:X}\r\n".encode()
+
+    def _cmd_L(self, text, t):
+        args = scan_ints(text, 2)
+        # sscanf leaves unparsed variables as they were; the firmware's are zero-initialised.
+        led = args[0] if len(args) > 0 else 0
+        state = args[1] if len(args) > 1 else 0
+        if 0 <= led <= 7:
+            self.ring_leds[led] = _led_state(self.ring_leds[led], state)
+        else:
+            self.ring_leds = [_led_state(s, state) for s in self.ring_leds]
+        return b"l\r\n"
+
+    def _cmd_B(self, text, t):
+        args = scan_ints(text, 1)
+        if args:
+            self.body_led = _led_state(self.body_led, args[0])
+        return b"b\r\n"
+
+    def _cmd_F(self, text, t):
+        args = scan_ints(text, 1)
+        if args:
+            self.front_led = _led_state(self.front_led, args[0])
+        return b"f\r\n"
+
+    def _cmd_N(self, text, t):
+        values = proximity_readings(self.world, self.robot, t)
+        return ("n," + ",".join(str(v) for v in values) + "\r\n").encode()
+
+    def _cmd_O(self, text, t):
+        return ("o," + ",".join([str(AMBIENT_VALUE)] * 8) + "\r\n").encode()
+
+    def _cmd_C(self, text, t):
+        return f"c,{self.selector}\r\n".encode()
+
+    def _cmd_H(self, text, t):
+        return ("\r\n".join(HELP_LINES) + "\r\n").encode()
+
+    def _cmd_K(self, text, t):
+        return (b"k, Starting calibration - Remove any object in sensors range\r\n"
+                b"k, Calibration finished\r\n")
+
+    def _cmd_A(self, text, t):
+        x, y, z = self._accel_raw()
+        return f"a,{x},{y},{z}\r\n".encode()
+
+    def _cmd_b(self, text, t):
+        return b"b,3700\r\n"
+
+    def _cmd_g(self, text, t):
+        return b"g,0,0,0\r\n"
+
+    def _cmd_G(self, text, t):
+        return b"g IR check : 0x0, address : 0x0, data : 0x0\r\n"
+
+    def _cmd_M(self, text, t):
+        return b"m,700,700,700\r\n"
+
+    def _cmd_U(self, text, t):
+        return b"u,0,0,0\r\n"
+
+    def _cmd_I(self, text, t):
+        return b"i,1,40,40,8,3200\r\n"
+
+    def _cmd_J(self, text, t):
+        return b"j\r\n"
+
+    def _cmd_T(self, text, t):
+        return b"t\r\n"
+
+    def _cmd_W(self, text, t):
+        return b"w\r\n"
+
+    def _cmd_Y(self, text, t):
+        return b"y,0\r\n"
+
+    _ASCII_HANDLERS = {
+        "A": _cmd_A, "B": _cmd_B, "C": _cmd_C, "D": _cmd_D, "E": _cmd_E, "F": _cmd_F,
+        "G": _cmd_G, "H": _cmd_H, "I": _cmd_I, "J": _cmd_J, "K": _cmd_K, "L": _cmd_L,
+        "M": _cmd_M, "N": _cmd_N, "O": _cmd_O, "P": _cmd_P, "Q": _cmd_Q, "R": _cmd_R,
+        "S": _cmd_S, "T": _cmd_T, "U": _cmd_U, "V": _cmd_V, "W": _cmd_W, "Y": _cmd_Y,
+        "b": _cmd_b, "g": _cmd_g,
+    }
+
+
+def _led_state(current: int, state: int) -> int:
+    if state == 0:
+        return 0
+    if state == 1:
+        return 1
+    if state == 2:
+        return 1 - current
+    return current

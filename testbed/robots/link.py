@@ -1,0 +1,257 @@
+"""The radio link between the host and one emulated robot: latency, byte pacing and faults.
+
+Bytes leave the host no faster than the serial rate (10 bits per byte at 115200 baud, about
+87 us each), cross the link with a per-message latency (mean plus Gaussian jitter, never
+reordering bytes: RFCOMM is an ordered stream), and arrive at the firmware; replies come back
+the same way. For fault tests bytes can be lost or corrupted, the robot can stop answering
+(``mute``: bytes vanish, the host sees time-outs) and the connection can drop (``disconnect``:
+the host's port raises).
+
+Nothing here reads a clock: every call gets the time from its caller, and deliveries happen
+when the World processes events in time order (the link is a World event source).
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from collections import deque
+from dataclasses import dataclass, replace
+
+from testbed.errors import ConfigurationError
+
+
+class LinkDown(Exception):
+    """The connection is down at ``time`` (raised to the transport, which reports it)."""
+
+    def __init__(self, time: float):
+        super().__init__(f"link down at t={time:.6f} s")
+        self.time = time
+
+
+@dataclass(frozen=True)
+class LinkSettings:
+    """One robot's link. Times in s, probabilities per byte.
+
+    latency: mean one-way latency of a message (a write, or a reply).
+    jitter: standard deviation of the latency (the latency never goes below ``min_latency``).
+    baudrate, bits_per_byte: serial pacing (8N1 = 10 bits).
+    loss, corruption: probability that a byte is lost / has one bit flipped (both directions).
+    mute_at, unmute_at: interval during which the robot receives nothing (it stops answering).
+    disconnect_at, reconnect_at: interval during which the port itself fails.
+    """
+
+    latency: float = 0.008
+    jitter: float = 0.002
+    min_latency: float = 0.0
+    baudrate: int = 115200
+    bits_per_byte: int = 10
+    loss: float = 0.0
+    corruption: float = 0.0
+    mute_at: float | None = None
+    unmute_at: float | None = None
+    disconnect_at: float | None = None
+    reconnect_at: float | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("latency", "jitter", "min_latency"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ConfigurationError(f"link {name} must be a finite number >= 0 s, got {value!r}")
+        if not (isinstance(self.baudrate, int) and self.baudrate > 0):
+            raise ConfigurationError(f"link baudrate must be a positive integer, got {self.baudrate!r}")
+        for name in ("loss", "corruption"):
+            value = getattr(self, name)
+            if not 0 <= value <= 1:
+                raise ConfigurationError(f"link {name} is a probability per byte in [0, 1], got {value!r}")
+
+    @property
+    def byte_time(self) -> float:
+        return self.bits_per_byte / self.baudrate
+
+    def with_(self, **changes) -> "LinkSettings":
+        return replace(self, **changes)
+
+
+def _in(t: float, start: float | None, end: float | None) -> bool:
+    return start is not None and t >= start and (end is None or t < end)
+
+
+class Link:
+    """Bytes between a host port and one :class:`~testbed.robots.firmware.EmulatedFirmware`."""
+
+    def __init__(self, firmware, settings: LinkSettings | None = None, seed: int | str = 0,
+                 register: bool = True):
+        self.firmware = firmware
+        self.world = firmware.world
+        self.settings = settings or LinkSettings()
+        self.byte_time = self.settings.byte_time
+        self._rng = random.Random(f"link-{seed}")
+        self._to_robot: deque = deque()     # [first_arrival, interval, bytes]
+        self._to_host: deque = deque()      # [first_arrival, interval, bytes, position]
+        self.host_tx_free = -math.inf       # when the host's last byte has left
+        self._robot_last = -math.inf        # arrival of the last byte queued to the robot
+        self._host_last = -math.inf         # arrival of the last byte queued to the host
+        self.bytes_to_robot = 0
+        self.bytes_to_host = 0
+        self.mute_at = self.settings.mute_at
+        self.unmute_at = self.settings.unmute_at
+        self.disconnect_at = self.settings.disconnect_at
+        self.reconnect_at = self.settings.reconnect_at
+        self._faulty = self.settings.loss > 0 or self.settings.corruption > 0
+        firmware.byte_time = self.byte_time
+        if register:
+            self.world.add_event_source(self)
+        self._collect()
+
+    # -- faults, at run time -----------------------------------------------------------------
+
+    def disconnect(self, t: float, until: float | None = None) -> None:
+        """Drop the connection from ``t`` (until ``until``, or for good)."""
+        self.disconnect_at, self.reconnect_at = t, until
+
+    def mute(self, t: float, until: float | None = None) -> None:
+        """Make the robot stop answering from ``t`` (until ``until``, or for good)."""
+        self.mute_at, self.unmute_at = t, until
+
+    def is_down(self, t: float) -> bool:
+        return _in(t, self.disconnect_at, self.reconnect_at)
+
+    def _latency(self) -> float:
+        s = self.settings
+        if s.jitter > 0:
+            return max(s.min_latency, self._rng.gauss(s.latency, s.jitter))
+        return max(s.min_latency, s.latency)
+
+    def _damage(self, data: bytes) -> bytes:
+        rng = self._rng
+        loss, corruption = self.settings.loss, self.settings.corruption
+        out = bytearray()
+        for b in data:
+            if loss and rng.random() < loss:
+                continue
+            if corruption and rng.random() < corruption:
+                b ^= 1 << rng.randrange(8)
+            out.append(b)
+        return bytes(out)
+
+    # -- host -> robot -----------------------------------------------------------------------
+
+    def host_write(self, data: bytes, t: float) -> float:
+        """Queue ``data`` written by the host at ``t``; returns when its last byte has left."""
+        if self.disconnect_at is not None and self.is_down(t):
+            raise LinkDown(t)
+        n = len(data)
+        if n == 0:
+            return max(t, self.host_tx_free)
+        bt = self.byte_time
+        start = t if t > self.host_tx_free else self.host_tx_free
+        self.host_tx_free = start + n * bt
+        first = start + bt + self._latency()
+        if first < self._robot_last + bt:
+            first = self._robot_last + bt
+        self._robot_last = first + (n - 1) * bt
+        if ((self.mute_at is not None and _in(first, self.mute_at, self.unmute_at))
+                or (self.disconnect_at is not None and _in(first, self.disconnect_at, self.reconnect_at))):
+            return self.host_tx_free  # lost in the air
+        if self._faulty:
+            data = self._damage(data)
+        self._to_robot.append((first, bt, bytes(data)))
+        self.bytes_to_robot += len(data)
+        return self.host_tx_free
+
+    def next_event_time(self) -> float:
+        return self._to_robot[0][0] if self._to_robot else math.inf
+
+    def process_next_event(self) -> None:
+        first, bt, data = self._to_robot.popleft()
+        self.firmware.feed(data, first, bt)
+        self._collect()
+
+    # -- robot -> host -----------------------------------------------------------------------
+
+    def _collect(self) -> None:
+        outputs = self.firmware.outputs
+        if not outputs:
+            return
+        bt = self.byte_time
+        for start, data in outputs:
+            first = start + bt + self._latency()
+            if first < self._host_last + bt:
+                first = self._host_last + bt
+            self._host_last = first + (len(data) - 1) * bt
+            if self.disconnect_at is not None and _in(first, self.disconnect_at, self.reconnect_at):
+                continue
+            if self._faulty:
+                data = self._damage(data)
+            if data:
+                self._to_host.append([first, bt, data, 0])
+                self.bytes_to_host += len(data)
+        outputs.clear()
+
+    def _arrival_of(self, count: int) -> float:
+        """Arrival time of the ``count``-th queued byte for the host (inf if not queued yet)."""
+        for first, bt, data, pos in self._to_host:
+            left = len(data) - pos
+            if count <= left:
+                return first + (pos + count - 1) * bt
+            count -= left
+        return math.inf
+
+    def host_available(self, t: float) -> int:
+        """Bytes that have reached the host by ``t`` (events up to ``t`` processed first)."""
+        self.world.process_events_until(t)
+        n = 0
+        for first, bt, data, pos in self._to_host:
+            if first + pos * bt > t:
+                break
+            arrived = min(len(data), int((t - first) / bt + 1e-9) + 1)
+            n += arrived - pos
+            if arrived < len(data):
+                break
+        return n
+
+    def _take(self, size: int, t: float) -> bytes:
+        """Remove and return up to ``size`` bytes that have arrived by ``t``."""
+        out = []
+        queue = self._to_host
+        while size > 0 and queue:
+            chunk = queue[0]
+            first, bt, data, pos = chunk
+            if first + pos * bt > t:
+                break
+            arrived = min(len(data), int((t - first) / bt + 1e-9) + 1)
+            k = min(arrived, pos + size)
+            out.append(data[pos:k])
+            size -= k - pos
+            if k == len(data):
+                queue.popleft()
+            else:
+                chunk[3] = k
+                break
+        return b"".join(out)
+
+    def host_read(self, size: int, now: float, deadline: float) -> tuple[bytes, float]:
+        """Read up to ``size`` bytes: returns them and the time the read returns.
+
+        That time is the arrival of the ``size``-th byte if it comes by ``deadline``, else the
+        deadline. Raises :class:`LinkDown` (with the time it happened) if the connection is or
+        goes down before the bytes arrive.
+        """
+        if self.disconnect_at is not None and self.is_down(now):
+            raise LinkDown(now)
+        world = self.world
+        while True:
+            t_n = self._arrival_of(size)
+            if t_n <= deadline:
+                break
+            if not world.process_next_event(deadline):
+                break
+        t_end = t_n if t_n <= deadline else deadline
+        if self.disconnect_at is not None and now <= self.disconnect_at <= t_end:
+            raise LinkDown(self.disconnect_at)
+        return self._take(size, t_end), t_end
+
+    def discard_host_input(self, t: float) -> int:
+        """Throw away what has reached the host by ``t``; returns how many bytes."""
+        return len(self._take(1 << 30, t)) if self.host_available(t) else 0

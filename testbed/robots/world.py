@@ -1,0 +1,365 @@
+"""The emulated world: N differential-drive robots in a walled arena, in the arena frame.
+
+Arena frame (shared by every part of the testbed): origin at the arena centre, x to the right
+and y up as seen from above, heading counter-clockwise from +x; metres and radians. The paper's
+arena is 1.0 m x 1.0 m, so x, y lie in [-0.5, 0.5].
+
+Each robot's motion is a list of segments of constant wheel speeds, one per command the
+firmware applied. A pose at any time is computed from the segment that holds it, in closed
+form (:func:`~testbed.robots.kinematics.integrate_arc`), so the result does not depend on how
+often or in which order the world is asked. Poses may be asked for at any time from a few
+seconds in the past (``history``) onwards; a command applied by a firmware at time ``t`` starts
+a new segment at ``t``.
+
+Walls stop robots: a segment whose arc would take the body through a wall is integrated in
+small sub-steps with the body held inside the arena (it slides along the wall and keeps
+turning), and the contact is reported. Robot-robot contacts are detected and reported; there
+is no rigid-body response between robots.
+
+Events from the outside (bytes arriving at a firmware over a link) are processed by the world
+in time order before it answers for a later time: see :meth:`World.add_event_source`.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+import random
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from testbed.errors import ConfigurationError
+from testbed.robots.kinematics import RobotGeometry, arc_bounding_box, integrate_arc
+
+
+@dataclass(frozen=True)
+class Arena:
+    """A rectangular arena centred on the origin; width along x, height along y (m)."""
+
+    width: float = 1.0
+    height: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not (self.width > 0 and self.height > 0):
+            raise ConfigurationError(
+                f"arena size must be positive, got width={self.width!r}, height={self.height!r} (m)"
+            )
+
+    def centre_limits(self, body_radius: float) -> tuple[float, float]:
+        """Largest |x| and |y| the centre of a round robot of ``body_radius`` can reach."""
+        return 0.5 * self.width - body_radius, 0.5 * self.height - body_radius
+
+
+@dataclass(frozen=True)
+class WheelNoise:
+    """Ground-speed errors; the step counters still follow the motors exactly.
+
+    relative_std: each applied command scales each wheel's ground speed by ``1 + N(0, std)``.
+    slip: fraction of the wheel's rim speed lost on the floor (0 = none), always.
+    """
+
+    relative_std: float = 0.0
+    slip: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not self.relative_std >= 0:
+            raise ConfigurationError(f"wheel noise relative_std must be >= 0, got {self.relative_std!r}")
+        if not 0 <= self.slip < 1:
+            raise ConfigurationError(f"wheel slip must be in [0, 1), got {self.slip!r}")
+
+
+@dataclass(frozen=True)
+class Contact:
+    """The start of a contact: ``kind`` is "wall" (``other`` is None) or "robot"."""
+
+    time: float
+    kind: str
+    robot: int
+    other: int | None = None
+
+
+class EventSource(Protocol):
+    """Something that changes the world at known future times (a link delivering bytes)."""
+
+    def next_event_time(self) -> float: ...
+
+    def process_next_event(self) -> None: ...
+
+
+class _Segment:
+    """Constant wheel speeds from ``t0`` on; pose and step counts at ``t0``."""
+
+    __slots__ = ("t0", "x", "y", "th", "v", "w", "rate_l", "rate_r", "steps_l", "steps_r",
+                 "_safe_until", "_sub_t", "_sub_pose")
+
+    def __init__(self, t0, x, y, th, v, w, rate_l, rate_r, steps_l, steps_r):
+        self.t0 = t0
+        self.x, self.y, self.th = x, y, th
+        self.v, self.w = v, w
+        self.rate_l, self.rate_r = rate_l, rate_r
+        self.steps_l, self.steps_r = steps_l, steps_r
+        self._safe_until = t0  # the arc up to here is known to stay inside the arena
+        self._sub_t = None     # last sub-stepped time and pose (walls only)
+        self._sub_pose = None
+
+
+class World:
+    """N robots' true poses (N, 3) [x, y, heading] in the arena frame, with exact kinematics.
+
+    Parameters
+    ----------
+    initial_poses: (N, 3) starting poses (m, m, rad).
+    geometry: the robots' :class:`RobotGeometry` (one for all robots).
+    arena: :class:`Arena`; ``None`` for no walls.
+    noise: optional :class:`WheelNoise` on ground speed.
+    seed: seed of the noise generator (each robot draws from its own stream).
+    start_time: time of ``initial_poses`` (s).
+    history: how far back (s) poses stay available for :meth:`poses_at`.
+    wall_substep: sub-step (s) used only while a robot presses against a wall.
+    """
+
+    def __init__(self, initial_poses, geometry: RobotGeometry | None = None,
+                 arena: Arena | None = Arena(), noise: WheelNoise | None = None, seed: int = 0,
+                 start_time: float = 0.0, history: float = 10.0, wall_substep: float = 0.002):
+        poses = np.asarray(initial_poses, dtype=float)
+        if poses.ndim != 2 or poses.shape[1] != 3 or poses.shape[0] < 1:
+            raise ConfigurationError(
+                f"initial_poses must be an (N, 3) array of [x, y, heading], got shape {poses.shape}"
+            )
+        if not np.all(np.isfinite(poses)):
+            raise ConfigurationError("initial_poses contain NaN or infinite values")
+        self.geometry = geometry or RobotGeometry()
+        self.arena = arena
+        self.noise = noise or WheelNoise()
+        self.history = float(history)
+        self.wall_substep = float(wall_substep)
+        if arena is not None:
+            lim_x, lim_y = arena.centre_limits(self.geometry.body_radius)
+            if lim_x <= 0 or lim_y <= 0:
+                raise ConfigurationError("arena is smaller than one robot; make it larger")
+            self._limits = (lim_x, lim_y)
+            for i, (x, y, _) in enumerate(poses):
+                if abs(x) > lim_x + 1e-12 or abs(y) > lim_y + 1e-12:
+                    raise ConfigurationError(
+                        f"robot {i} starts at ({x:.3f}, {y:.3f}) m, outside the arena "
+                        f"(its centre must satisfy |x| <= {lim_x:.3f}, |y| <= {lim_y:.3f}); "
+                        "move it inside or enlarge the arena"
+                    )
+        else:
+            self._limits = None
+        self.n_robots = poses.shape[0]
+        self.time = float(start_time)
+        self._metres_per_step = self.geometry.metres_per_step
+        self._rngs = [random.Random(f"{seed}-wheels-{i}") for i in range(self.n_robots)]
+        self._tracks: list[list[_Segment]] = [
+            [_Segment(self.time, float(x), float(y), float(th), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)]
+            for x, y, th in poses
+        ]
+        self._starts: list[list[float]] = [[self.time] for _ in range(self.n_robots)]
+        self._sources: list[EventSource] = []
+        self.contacts: list[Contact] = []
+        #: Filled by :func:`testbed.robots.emulation.make_emulated_fleet`: robot i's parts.
+        self.firmwares: list = []
+        self.links: list = []
+        self._active: set[tuple] = set()
+
+    # -- events ------------------------------------------------------------------------------
+
+    def add_event_source(self, source: EventSource) -> None:
+        """Register a source (e.g. a link) whose events must happen before later queries."""
+        self._sources.append(source)
+
+    def process_next_event(self, until: float) -> bool:
+        """Process the earliest pending event if it is due at or before ``until``."""
+        best = None
+        best_t = until
+        for source in self._sources:
+            te = source.next_event_time()
+            if te <= best_t:
+                best, best_t = source, te
+        if best is None:
+            return False
+        best.process_next_event()
+        return True
+
+    def process_events_until(self, t: float) -> None:
+        """Process every pending event due at or before ``t``, in time order."""
+        while self.process_next_event(t):
+            pass
+
+    # -- time --------------------------------------------------------------------------------
+
+    def advance_to(self, t: float) -> None:
+        """Process events up to ``t``, move the world's time to ``t`` and record new contacts.
+
+        Times are never moved backwards (an earlier ``t`` is ignored, like the clocks).
+        """
+        t = float(t)
+        self.process_events_until(t)
+        if t > self.time:
+            self.time = t
+        self._detect_contacts(self.time)
+
+    def poses(self) -> np.ndarray:
+        """True poses at the world's time, (N, 3) [x, y, heading]; heading is continuous (not wrapped)."""
+        return self.poses_at(self.time)
+
+    def poses_at(self, t: float) -> np.ndarray:
+        """True poses at time ``t``, (N, 3). ``t`` may lie up to ``history`` s in the past.
+
+        Pending events before ``t`` are processed first, so the answer is final.
+        """
+        if self._sources:
+            self.process_events_until(t)
+        out = np.empty((self.n_robots, 3))
+        for i in range(self.n_robots):
+            out[i] = self._pose(i, t)
+        return out
+
+    def pose_of(self, robot: int, t: float) -> tuple[float, float, float]:
+        """One robot's pose at ``t`` without processing events (used by firmware sensors)."""
+        return self._pose(robot, t)
+
+    def wheel_steps(self, robot: int, t: float) -> tuple[float, float]:
+        """Motor positions (steps, float, since start) of one robot's (left, right) wheels at ``t``."""
+        seg = self._segment(robot, t)
+        dt = t - seg.t0
+        return seg.steps_l + seg.rate_l * dt, seg.steps_r + seg.rate_r * dt
+
+    def wheel_rates(self, t: float | None = None) -> np.ndarray:
+        """Motor rates (N, 2) in steps/s [left, right] in force at ``t`` (default: world time)."""
+        t = self.time if t is None else t
+        return np.array([[s.rate_l, s.rate_r] for s in (self._segment(i, t) for i in range(self.n_robots))])
+
+    # -- motor interface (the firmware side) ------------------------------------------------
+
+    def set_wheel_rates(self, robot: int, t: float, left: float, right: float) -> float:
+        """Set one robot's motor rates (steps/s) from time ``t`` on; returns the time used.
+
+        This is the firmware's motor interface (the protocol boundary, hence steps/s). A ``t``
+        before the robot's last change is moved to that change (commands never reorder).
+        """
+        track = self._tracks[robot]
+        last = track[-1]
+        if t < last.t0:
+            t = last.t0
+        x, y, th = self._pose_in(last, t)
+        dt = t - last.t0
+        steps_l = last.steps_l + last.rate_l * dt
+        steps_r = last.steps_r + last.rate_r * dt
+        scale = self._metres_per_step * (1.0 - self.noise.slip)
+        v_l = left * scale
+        v_r = right * scale
+        if self.noise.relative_std > 0:
+            rng = self._rngs[robot]
+            v_l *= 1.0 + rng.gauss(0.0, self.noise.relative_std)
+            v_r *= 1.0 + rng.gauss(0.0, self.noise.relative_std)
+        v = 0.5 * (v_r + v_l)
+        w = (v_r - v_l) / self.geometry.axle_length
+        seg = _Segment(t, x, y, th, v, w, float(left), float(right), steps_l, steps_r)
+        starts = self._starts[robot]
+        if t == last.t0:
+            track[-1] = seg
+        else:
+            track.append(seg)
+            starts.append(t)
+            horizon = max(self.time, t) - self.history
+            if len(starts) > 8 and starts[1] < horizon:
+                cut = bisect.bisect_right(starts, horizon) - 1
+                if cut > 0:
+                    del track[:cut]
+                    del starts[:cut]
+        return t
+
+    def set_wheel_velocities(self, robot: int, t: float, v_left: float, v_right: float) -> float:
+        """Like :meth:`set_wheel_rates` but with wheel rim speeds in m/s."""
+        mps = self._metres_per_step
+        return self.set_wheel_rates(robot, t, v_left / mps, v_right / mps)
+
+    # -- contacts ----------------------------------------------------------------------------
+
+    def active_contacts(self) -> set[tuple]:
+        """Contacts at the world's time: ("wall", i) and ("robot", i, j) tuples with i < j."""
+        return set(self._active)
+
+    def _detect_contacts(self, t: float) -> None:
+        poses = [self._pose(i, t) for i in range(self.n_robots)]
+        active: set[tuple] = set()
+        if self._limits is not None:
+            lim_x, lim_y = self._limits
+            for i, (x, y, _) in enumerate(poses):
+                if abs(x) >= lim_x - 1e-9 or abs(y) >= lim_y - 1e-9:
+                    active.add(("wall", i))
+        touch2 = (2.0 * self.geometry.body_radius) ** 2
+        for i in range(self.n_robots):
+            xi, yi, _ = poses[i]
+            for j in range(i + 1, self.n_robots):
+                dx = poses[j][0] - xi
+                dy = poses[j][1] - yi
+                if dx * dx + dy * dy < touch2:
+                    active.add(("robot", i, j))
+        for key in sorted(active - self._active):
+            if key[0] == "wall":
+                self.contacts.append(Contact(t, "wall", key[1]))
+            else:
+                self.contacts.append(Contact(t, "robot", key[1], key[2]))
+        self._active = active
+
+    # -- internals ---------------------------------------------------------------------------
+
+    def _segment(self, robot: int, t: float) -> _Segment:
+        track = self._tracks[robot]
+        if t >= track[-1].t0:
+            return track[-1]
+        starts = self._starts[robot]
+        k = bisect.bisect_right(starts, t) - 1
+        if k < 0:
+            raise ConfigurationError(
+                f"time {t:.6f} s is before the oldest kept state of robot {robot} "
+                f"({starts[0]:.6f} s); poses are kept for history={self.history} s"
+            )
+        return track[k]
+
+    def _pose(self, robot: int, t: float) -> tuple[float, float, float]:
+        return self._pose_in(self._segment(robot, t), t)
+
+    def _pose_in(self, seg: _Segment, t: float) -> tuple[float, float, float]:
+        dt = t - seg.t0
+        if dt <= 0.0:
+            return seg.x, seg.y, seg.th
+        if self._limits is None or t <= seg._safe_until:
+            return integrate_arc(seg.x, seg.y, seg.th, seg.v, seg.w, dt)
+        lim_x, lim_y = self._limits
+        if seg._sub_t is None:
+            x0, x1, y0, y1 = arc_bounding_box(seg.x, seg.y, seg.th, seg.v, seg.w, dt)
+            if x0 >= -lim_x and x1 <= lim_x and y0 >= -lim_y and y1 <= lim_y:
+                seg._safe_until = t
+                return integrate_arc(seg.x, seg.y, seg.th, seg.v, seg.w, dt)
+        return self._pose_against_walls(seg, t, lim_x, lim_y)
+
+    def _pose_against_walls(self, seg: _Segment, t: float, lim_x: float, lim_y: float):
+        """Sub-step the arc, holding the body inside the arena (it slides along walls)."""
+        h = self.wall_substep
+        if seg._sub_t is not None and seg._sub_t <= t:
+            tk, (x, y, th) = seg._sub_t, seg._sub_pose
+        else:
+            tk, x, y, th = seg.t0, seg.x, seg.y, seg.th
+        # Sub-steps sit on a grid anchored at the segment start, so any query order agrees.
+        k = int(round((tk - seg.t0) / h))
+        while True:
+            t_next = seg.t0 + (k + 1) * h
+            if t_next > t:
+                break
+            x, y, th = integrate_arc(x, y, th, seg.v, seg.w, t_next - tk)
+            x = min(max(x, -lim_x), lim_x)
+            y = min(max(y, -lim_y), lim_y)
+            tk = t_next
+            k += 1
+        seg._sub_t, seg._sub_pose = tk, (x, y, th)
+        if t > tk:
+            x, y, th = integrate_arc(x, y, th, seg.v, seg.w, t - tk)
+            x = min(max(x, -lim_x), lim_x)
+            y = min(max(y, -lim_y), lim_y)
+        return x, y, th
