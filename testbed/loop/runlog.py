@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 EVENT_CODES = {"frame_dropped": 1, "marker_lost": 2, "marker_found": 3, "robot_stopped": 4,
-               "localisation_stale": 5, "command_lost": 6}
+               "localisation_stale": 5, "command_lost": 6, "all_stopped": 7}
 
 COMMAND_COLUMNS = ("frame", "robot", "t_exposure", "u_x", "u_y", "u_applied_x", "u_applied_y", "v", "w",
                    "left", "right", "saturated", "stopped", "t_send", "t_apply", "delay")

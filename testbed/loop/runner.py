@@ -264,7 +264,7 @@ class ClosedLoop:
             return
         self.finished = True
         try:
-            self.stop_all("robot_stopped")
+            self.stop_all("all_stopped")
         finally:
             self.summary.sim_time = self.clock.now()
             self.summary.wall_time = time.perf_counter() - wall0

@@ -237,7 +237,8 @@ class Scenario:
                                         + ", ".join(SECTIONS))
                 target = target[part]
             target[parts[-1]] = value
-        return scenario_from_dict(data, source=self.source or self.name)
+        source = f"{self.source or self.name} with overrides of {', '.join(overrides)}"
+        return scenario_from_dict(data, source=source)
 
     def to_toml(self) -> str:
         return dict_to_toml(scenario_to_dict(self))
@@ -258,11 +259,11 @@ def resolve_scenario_path(name_or_path: str | Path, relative_to: Path | None = N
     text = str(name_or_path)
     candidates = []
     path = Path(text)
-    if relative_to is not None and not path.is_absolute():
-        candidates.append(relative_to / path)
-    candidates.append(path)
-    if not text.endswith(".toml"):
-        candidates.append(Path(text + ".toml"))
+    bases = [relative_to] if relative_to is not None and not path.is_absolute() else []
+    for base in [*bases, None]:
+        candidates.append(base / path if base else path)
+        if not text.endswith(".toml"):
+            candidates.append(base / (text + ".toml") if base else Path(text + ".toml"))
     for candidate in candidates:
         if candidate.is_file():
             return candidate

@@ -1,0 +1,157 @@
+"""Sub-commands ``emulate``, ``run`` and ``measure-delay``.
+
+Imports of the heavy parts happen inside the handlers so that ``testbed --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def _scenario_help() -> str:
+    return ("a scenario file (.toml) or the name of a shipped one (default: paper-static, the paper's "
+            "static formation; --list shows them all)")
+
+
+def _add_common(parser: argparse.ArgumentParser, default_scenario: bool) -> None:
+    parser.add_argument("scenario", nargs="?" if default_scenario else None, default=None, metavar="SCENARIO",
+                        help=_scenario_help())
+    parser.add_argument("--out", metavar="DIR", help="run folder (default: runs/<scenario>-<date>-<time>)")
+    parser.add_argument("--duration", type=float, metavar="S", help="override the scenario's duration (s)")
+    parser.add_argument("--seed", type=int, help="override the scenario's seed")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="override any scenario entry, e.g. --set controller.h=0.2 --set delays.added=0 "
+                             "(VALUE is read as TOML: numbers, true/false, \"strings\", [lists])")
+    parser.add_argument("--no-figures", action="store_true", help="skip the figures (faster)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def register(subparsers) -> None:
+    emulate = subparsers.add_parser(
+        "emulate", help="run a scenario in closed-loop emulation (camera, localiser, radio, firmware)",
+        description="Run a scenario in closed loop with a synthetic camera, the localiser and emulated E-pucks "
+                    "on a virtual clock (much faster than real time, deterministic for a seed), and write a run "
+                    "folder with the log, a report and the paper-style figures.")
+    _add_common(emulate, default_scenario=True)
+    emulate.add_argument("--vision", choices=("auto", "localiser", "ideal"), default="auto",
+                         help="'localiser': render frames and locate markers; 'ideal': true poses plus noise, no "
+                              "images (fast); 'auto': the scenario's vision.mode")
+    emulate.add_argument("--robots", choices=("auto", "emulated", "kinematic"), default="auto",
+                         help="'emulated': protocol bytes through emulated firmware; 'kinematic': wheel speeds "
+                              "applied directly (no serial stack); 'auto': emulated if available")
+    emulate.add_argument("--video", action="store_true", help="also write video.mp4 of the annotated camera view")
+    emulate.add_argument("--realtime", action="store_true",
+                         help="run on the wall clock (as with real robots) instead of the virtual clock")
+    emulate.add_argument("--ports", choices=("inprocess", "pty"), default="inprocess",
+                         help="with --realtime: 'pty' runs the emulated robots in another process behind "
+                              "pseudo-terminals, so the operating system's serial path is used")
+    emulate.add_argument("--list", action="store_true", help="list the shipped scenarios and exit")
+    emulate.add_argument("--check", action="store_true", help="validate the scenario, print it as used, and exit")
+    emulate.set_defaults(func=emulate_command)
+
+    run = subparsers.add_parser(
+        "run", help="run a scenario on real E-pucks with a webcam",
+        description="Run the same closed loop on real robots on the wall clock. Every robot is stopped at the end, "
+                    "on Ctrl-C, on any error, and whenever localisation is older than delays.stale_limit.")
+    _add_common(run, default_scenario=False)
+    run.add_argument("--camera", required=True, metavar="SOURCE",
+                     help="camera index (0), device path, or a video file to replay")
+    run.add_argument("--calib", required=True, metavar="FILE", help="calibration file (calib/NAME.json)")
+    run.add_argument("--robot", action="append", default=[], metavar="ID=PORT", required=True,
+                     help="robot number (1..N, in scenario order) and its serial port, e.g. 1=/dev/rfcomm0; "
+                          "repeat for each robot")
+    run.add_argument("--dry-run", action="store_true",
+                     help="show the detections and the commands it would send, without moving anything")
+    run.add_argument("--video", action="store_true", help="also write video.mp4 of the annotated camera view")
+    run.set_defaults(func=run_command)
+
+    measure = subparsers.add_parser(
+        "measure-delay", help="measure the loop delay per robot and suggest h",
+        description="Command a known motion (a short turn on the spot) to each robot and time when it appears in "
+                    "the detections; print the delay per robot, and the h and uncertainty bound to put in the "
+                    "scenario. Emulated by default; with --camera/--calib/--robot it measures real robots.")
+    measure.add_argument("scenario", nargs="?", default=None, metavar="SCENARIO", help=_scenario_help())
+    measure.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override scenario entries")
+    measure.add_argument("--trials", type=int, default=5, help="motions per robot (default 5)")
+    measure.add_argument("--vision", choices=("auto", "localiser", "ideal"), default="auto",
+                         help="vision stage in emulation")
+    measure.add_argument("--robots", choices=("auto", "emulated", "kinematic"), default="auto",
+                         help="robot stage in emulation")
+    measure.add_argument("--camera", metavar="SOURCE", help="real camera (with --calib and --robot)")
+    measure.add_argument("--calib", metavar="FILE", help="calibration file for the real camera")
+    measure.add_argument("--robot", action="append", default=[], metavar="ID=PORT", help="real robot ports")
+    measure.add_argument("--json", metavar="FILE", help="also write the measurement as JSON")
+    measure.set_defaults(func=measure_delay_command)
+
+
+def parse_overrides(items: list[str]) -> dict:
+    """``["controller.h=0.2", ...]`` -> ``{"controller.h": 0.2}`` (values read as TOML)."""
+    from testbed.errors import ConfigurationError
+    from testbed.loop.scenario import tomllib
+
+    out = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigurationError(f"--set {item!r}: write KEY=VALUE, e.g. --set controller.h=0.2")
+        try:
+            value = tomllib.loads(f"v = {text.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = text.strip()  # a bare word is a string: --set controller.integral=exact
+        out[key.strip()] = value
+    return out
+
+
+def load_for_command(args) -> "Scenario":  # noqa: F821 - imported lazily
+    from testbed.loop.scenario import DEFAULT_SCENARIO, load_scenario
+
+    scenario = load_scenario(args.scenario or DEFAULT_SCENARIO)
+    overrides = parse_overrides(getattr(args, "set", []))
+    if getattr(args, "duration", None) is not None:
+        overrides["duration"] = args.duration
+    if getattr(args, "seed", None) is not None:
+        overrides["seed"] = args.seed
+    return scenario.with_overrides(overrides) if overrides else scenario
+
+
+def emulate_command(args) -> int:
+    from testbed.loop.scenario import shipped_scenarios
+
+    if args.list:
+        from testbed.loop.scenario import load_scenario
+
+        for name in shipped_scenarios():
+            print(f"{name:28s} {load_scenario(name).description}")
+        return 0
+    scenario = load_for_command(args)
+    if args.check:
+        print(f"# {scenario.source}: valid\n" + scenario.to_toml(), end="")
+        return 0
+    if args.realtime:
+        from testbed.loop.realtime import emulate_realtime
+
+        return emulate_realtime(scenario, args)
+    if args.ports != "inprocess":
+        from testbed.errors import ConfigurationError
+
+        raise ConfigurationError("--ports pty needs --realtime: pseudo-terminals carry bytes in real time")
+    from testbed.loop.session import default_run_folder, emulate, print_summary
+
+    folder = args.out or default_run_folder(scenario)
+    result = emulate(scenario, folder, vision=args.vision, robots=args.robots, figures=not args.no_figures,
+                     video=args.video, progress=not args.no_progress and sys.stderr.isatty())
+    print_summary(result)
+    return 0
+
+
+def run_command(args) -> int:
+    from testbed.loop.hardware import run_on_robots
+
+    return run_on_robots(load_for_command(args), args)
+
+
+def measure_delay_command(args) -> int:
+    from testbed.loop.delay import measure_delay_command as handler
+
+    return handler(args)

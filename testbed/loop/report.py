@@ -1,0 +1,208 @@
+"""Run report: what the run measured, as JSON (for scripts) and Markdown (for people).
+
+Formation errors are taken on the robots' *true* control points (Sec. V-B), never on detections:
+the pairwise error of robots i, j is ``|(p_i - p_j) - (F_i(t) - F_j(t))|``, and the formation is
+reached when every pairwise error stays within ``report.tolerance`` (1 cm) until the end. The
+settling-time bound is eq. 10's (the proof's form, which the paper's numbers use), with the
+Theorem as printed beside it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from testbed.loop.drive import control_points
+from testbed.loop.runlog import EVENT_CODES, LogData
+from testbed.loop.scenario import Scenario
+
+
+def formation_errors(truth: np.ndarray, formation, r: float) -> dict[str, np.ndarray]:
+    """From the truth table (T, 1 + 3N): times (T,), worst pairwise error (T,) and each robot's
+    deviation from the formation around its free centre (T, N), metres."""
+    t = truth[:, 0]
+    n = (truth.shape[1] - 1) // 3
+    poses = truth[:, 1:].reshape(len(t), n, 3)
+    cp = control_points(poses.reshape(-1, 3), r).reshape(len(t), n, 2)
+    target = np.stack([formation.positions(float(ti)) for ti in t]) if len(t) else np.empty((0, n, 2))
+    offset = cp - target                                        # x_i - F_i, (T, N, 2)
+    pair = offset[:, :, None, :] - offset[:, None, :, :]
+    worst = np.max(np.linalg.norm(pair, axis=3).reshape(len(t), -1), axis=1) if n > 1 else np.zeros(len(t))
+    deviation = np.linalg.norm(offset - offset.mean(axis=1, keepdims=True), axis=2)
+    return {"t": t, "worst_pair": worst, "deviation": deviation}
+
+
+def settling_time(t: np.ndarray, worst_pair: np.ndarray, tolerance: float) -> float:
+    """First time after which the worst pairwise error stays within tolerance (NaN if never)."""
+    outside = np.flatnonzero(worst_pair > tolerance)
+    if len(t) == 0:
+        return math.nan
+    if outside.size == 0:
+        return float(t[0])
+    last = outside[-1]
+    return float(t[last + 1]) if last + 1 < len(t) else math.nan
+
+
+def bounds_for(scenario: Scenario, adjacency: np.ndarray) -> dict:
+    """Settling-time bound (eq. 10 + h) and the printed Theorem's value for the scenario's gains."""
+    from testbed.control.bounds import printed_theorem_bound, settling_time_bound
+    from testbed.control.controller import signal_laplacian
+    from testbed.control.graphs import algebraic_connectivity
+
+    c = scenario.controller
+    n = scenario.n_robots
+    if n < 2:
+        return {}
+    signal = c.signal if not (c.signal == "undirected" and not np.allclose(adjacency, adjacency.T)) else "mirror"
+    lap = signal_laplacian(adjacency, signal)
+    lam2 = algebraic_connectivity(0.5 * (lap + lap.T))
+    return {"lambda2": lam2,
+            "bound": settling_time_bound(c.alpha, c.beta, c.m, c.n, n, lam2, c.h),
+            "printed_theorem_bound": printed_theorem_bound(c.alpha, c.beta, c.m, c.n, n, lam2, c.h)}
+
+
+def _stats(values: np.ndarray) -> dict:
+    values = values[np.isfinite(values)]
+    if values.size == 0:
+        return {"count": 0}
+    return {"count": int(values.size), "mean": float(values.mean()), "std": float(values.std()),
+            "min": float(values.min()), "p50": float(np.median(values)), "p95": float(np.percentile(values, 95)),
+            "max": float(values.max())}
+
+
+def build_report(scenario: Scenario, log: LogData, formation, adjacency: np.ndarray, summary,
+                 extra: dict | None = None) -> dict:
+    """Every figure of merit of a run, as a JSON-ready dict."""
+    n = scenario.n_robots
+    truth = log.table("truth")
+    errors = formation_errors(truth, formation, scenario.controller.control_point)
+    t, worst = errors["t"], errors["worst_pair"]
+    tol = scenario.report.tolerance
+    settle = settling_time(t, worst, tol)
+    after = t >= scenario.report.tracking_after
+    rms_after = float(np.sqrt(np.mean(errors["deviation"][after] ** 2))) if np.any(after) else math.nan
+    worst_after = float(np.max(worst[after])) if np.any(after) else math.nan
+    commands = log.table("commands")
+    col = {name: i for i, name in enumerate(log.columns["commands"])}
+    per_robot = []
+    for i in range(1, n + 1):
+        rows = commands[commands[:, col["robot"]] == i]
+        delay = rows[:, col["delay"]]
+        per_robot.append({
+            "robot": i, "marker_id": scenario.marker_ids[i - 1],
+            "loop_delay_s": _stats(delay),
+            "inherent_delay_s": _stats(delay - scenario.delays.added),
+            "saturated_fraction": float(rows[:, col["saturated"]].mean()) if len(rows) else math.nan,
+            "stopped_fraction": float(rows[:, col["stopped"]].mean()) if len(rows) else math.nan,
+        })
+    events = log.table("events")
+    counts = {name: int(np.count_nonzero(events[:, 2] == code)) for name, code in EVENT_CODES.items()}
+    report = {
+        "scenario": scenario.name, "description": scenario.description, "duration_s": scenario.duration,
+        "seed": scenario.seed, "controller": scenario.controller.law, "h_s": scenario.controller.h,
+        "added_delay_s": scenario.delays.added, "integral": scenario.controller.integral,
+        "formation": scenario.formation.shape, "tolerance_m": tol,
+        "settling_time_s": settle, "reached": bool(np.isfinite(settle)),
+        "final_worst_pair_error_mm": float(worst[-1] * 1000) if len(worst) else math.nan,
+        "final_rms_deviation_mm": float(np.sqrt(np.mean(errors["deviation"][-1] ** 2)) * 1000) if len(t) else math.nan,
+        "tracking_after_s": scenario.report.tracking_after,
+        "rms_deviation_after_mm": rms_after * 1000,
+        "worst_pair_error_after_mm": worst_after * 1000,
+        "saturated_fraction": float(commands[:, col["saturated"]].mean()) if len(commands) else math.nan,
+        "loop_delay_s": _stats(commands[:, col["delay"]]),
+        "robots": per_robot,
+        "frames": int(summary.frames), "frames_dropped": int(summary.frames_dropped),
+        "control_steps": int(summary.control_steps),
+        "markers_lost": counts["marker_lost"], "robot_stops": counts["robot_stopped"],
+        "localisation_stale_stops": counts["localisation_stale"], "collisions": int(summary.collisions),
+        "interrupted": summary.interrupted, "wall_time_s": float(summary.wall_time),
+        "sim_time_s": float(summary.sim_time),
+        "speed_vs_realtime": float(summary.sim_time / summary.wall_time) if summary.wall_time else math.nan,
+        "stage_ms_per_frame": summary.stages_ms,
+    }
+    report.update(bounds_for(scenario, adjacency) if scenario.controller.law in ("fixed-time", "baseline") else {})
+    if "bound" in report:
+        report["reached_before_bound"] = bool(report["reached"] and settle <= report["bound"])
+    report.update(extra or {})
+    return report
+
+
+def _fmt(value, unit: str = "", digits: int = 2) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "-"
+    return f"{value:.{digits}f}{unit}"
+
+
+def report_markdown(report: dict) -> str:
+    """The report as a short Markdown page."""
+    lines = [f"# Run report: {report['scenario']}", "", report.get("description", ""), ""]
+    settle = report["settling_time_s"]
+    verdict = (f"reached at **{_fmt(settle, ' s')}**" if report["reached"]
+               else "**not reached** within the run")
+    lines += ["## Formation", "",
+              f"- Formation ({report['formation']}, tolerance {report['tolerance_m'] * 100:.1f} cm on every pairwise "
+              f"error): {verdict}.",
+              ]
+    if "bound" in report:
+        lines.append(f"- Settling-time bound (eq. 10 + h, lambda2 = {report['lambda2']:.3f}): "
+                     f"{_fmt(report['bound'], ' s')}; the Theorem as printed gives "
+                     f"{_fmt(report['printed_theorem_bound'], ' s')}. "
+                     + ("Reached before the bound." if report.get("reached_before_bound") else "Not reached before the bound."))
+    lines += [f"- Final worst pairwise error: {_fmt(report['final_worst_pair_error_mm'], ' mm', 1)}; "
+              f"final RMS deviation from the formation: {_fmt(report['final_rms_deviation_mm'], ' mm', 1)}.",
+              f"- After t = {report['tracking_after_s']:g} s: RMS deviation {_fmt(report['rms_deviation_after_mm'], ' mm', 1)}, "
+              f"worst pairwise error {_fmt(report['worst_pair_error_after_mm'], ' mm', 1)}.",
+              f"- Controller: {report['controller']}, h = {report['h_s']:g} s (integral: {report['integral']}), "
+              f"commands held back {report['added_delay_s']:g} s on purpose.",
+              "", "## Delays and limits per robot", "",
+              "| robot | marker | loop delay mean (s) | min | max | inherent part mean (s) | saturated | stopped |",
+              "|---|---|---|---|---|---|---|---|"]
+    for r in report["robots"]:
+        d, inh = r["loop_delay_s"], r["inherent_delay_s"]
+        lines.append(f"| {r['robot']} | {r['marker_id']} | {_fmt(d.get('mean'), '', 3)} | {_fmt(d.get('min'), '', 3)} | "
+                     f"{_fmt(d.get('max'), '', 3)} | {_fmt(inh.get('mean'), '', 3)} | "
+                     f"{_fmt(100 * r['saturated_fraction'], ' %', 1)} | {_fmt(100 * r['stopped_fraction'], ' %', 1)} |")
+    lines += ["", "## Run", "",
+              f"- Time in saturation (all robots): {_fmt(100 * report['saturated_fraction'], ' %', 1)}.",
+              f"- Frames: {report['frames']} exposed, {report['frames_dropped']} dropped; control steps: "
+              f"{report['control_steps']}; markers lost: {report['markers_lost']}; robots stopped for a lost "
+              f"marker: {report['robot_stops']}; stops for stale localisation: {report['localisation_stale_stops']}.",
+              f"- Collisions between robots: {report['collisions']}.",
+              f"- {report['sim_time_s']:.1f} s of robot time in {report['wall_time_s']:.2f} s "
+              f"({_fmt(report['speed_vs_realtime'], 'x', 1)} real time)."
+              + (f" {report['interrupted'].capitalize()}." if report["interrupted"] else "")]
+    if report.get("stage_ms_per_frame"):
+        budget = ", ".join(f"{k} {v:.3f}" for k, v in report["stage_ms_per_frame"].items())
+        lines.append(f"- Processor time per frame (ms): {budget}.")
+    if report.get("figures"):
+        lines += ["", "## Figures", ""]
+        lines += [f"![{name}]({path})" for name, path in report["figures"].items()]
+    return "\n".join(lines) + "\n"
+
+
+def write_report(folder: Path, report: dict) -> None:
+    folder = Path(folder)
+    (folder / "report.json").write_text(json.dumps(_finite(report), indent=2, default=_json_default) + "\n")
+    (folder / "report.md").write_text(report_markdown(report))
+
+
+def _finite(value):
+    """JSON has no NaN: unknown values are written as null."""
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    if isinstance(value, (float, np.floating)) and not math.isfinite(value):
+        return None
+    return value
+
+
+def _json_default(value):
+    if isinstance(value, (np.floating, np.integer)):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(repr(value))

@@ -1,0 +1,261 @@
+"""A whole emulated run: scenario in, run folder out.
+
+:func:`emulate` builds the parts a scenario describes (robots, camera and localiser or their
+stand-ins, the controller), runs the closed loop on a virtual clock, and leaves a run folder:
+
+    scenario.toml     the scenario exactly as used (after ``extends`` and overrides)
+    truth.csv, detections.csv, commands.csv, events.csv   streamed while running
+    log.npz           the same tables, compact, written when the run ends (also on errors)
+    report.md, report.json
+    figures/          snapshots.png, trajectories.png, states.png, error.png, delays.png
+    video.mp4         annotated camera view (with ``video=True``)
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from testbed.clock import VirtualClock
+from testbed.loop import figures as fig
+from testbed.loop.build import adjacency_of, formation_of, initial_poses
+from testbed.loop.controllers import make_controller
+from testbed.loop.feeds import EmulatedFeed
+from testbed.loop.progress import ProgressBar
+from testbed.loop.report import build_report, formation_errors, settling_time, write_report
+from testbed.loop.runlog import LogData, RunLog, read_log
+from testbed.loop.runner import ClosedLoop, LoopSummary
+from testbed.loop.scenario import Scenario
+from testbed.loop.standins import CameraTiming, IdealVision, KinematicRobots
+
+VISION_MODES = ("auto", "localiser", "ideal")
+ROBOT_MODES = ("auto", "emulated", "kinematic")
+
+
+@dataclass
+class RunResult:
+    """What :func:`emulate` returns: the folder (None if kept in memory), the report dict, the log."""
+
+    folder: Path | None
+    report: dict
+    log: LogData
+    summary: LoopSummary
+
+
+def default_run_folder(scenario: Scenario, root: str | Path = "runs") -> Path:
+    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    folder = Path(root) / f"{scenario.name}-{stamp}"
+    k = 1
+    while folder.exists():
+        k += 1
+        folder = Path(root) / f"{scenario.name}-{stamp}-{k}"
+    return folder
+
+
+class FrameRecorder:
+    """Annotated pictures at the scenario's snapshot times, and optionally every frame to a video."""
+
+    def __init__(self, scenario: Scenario, formation, to_pixels=None, video_path: Path | None = None) -> None:
+        self.s = scenario
+        self.formation = formation
+        self.view = fig.TopView(scenario.arena.width, scenario.arena.height)
+        self.to_pixels = to_pixels
+        self.times = sorted(t for t in scenario.report.snapshot_times if t <= scenario.duration + 1e-9)
+        self.snapshots: list[tuple[float, np.ndarray]] = []
+        self.video_path = video_path
+        self._writer = None
+
+    def __call__(self, now: float, obs, true_poses) -> None:
+        want_snapshot = len(self.snapshots) < len(self.times) and obs.t_exposure >= self.times[len(self.snapshots)] - 1e-9
+        if not want_snapshot and self.video_path is None:
+            return
+        image = self._picture(obs)
+        if want_snapshot:
+            self.snapshots.append((self.times[len(self.snapshots)], image))
+        if self.video_path is not None:
+            self._write(image)
+
+    def _picture(self, obs) -> np.ndarray:
+        from testbed.loop.drive import control_points
+
+        seen = obs.seen
+        targets = None
+        if np.any(seen):
+            r = self.s.controller.control_point
+            cp = control_points(np.nan_to_num(obs.poses), r)
+            f = self.formation.positions(obs.t_exposure)
+            centre = np.mean(cp[seen] - f[seen], axis=0)
+            # targets are drawn for the axle centres the formation implies
+            heading = np.nan_to_num(obs.poses[:, 2])
+            targets = f + centre - r * np.column_stack((np.cos(heading), np.sin(heading)))
+        image = obs.image if self.to_pixels is not None else None
+        return fig.annotate(image, self.to_pixels, self.view, obs.t_exposure, obs.poses, seen, targets)
+
+    def _write(self, image: np.ndarray) -> None:
+        import cv2
+
+        if self._writer is None:
+            h, w = image.shape[:2]
+            self._writer = cv2.VideoWriter(str(self.video_path), cv2.VideoWriter_fourcc(*"mp4v"),
+                                           self.s.camera.fps, (w, h))
+        self._writer.write(image)
+
+    def close(self) -> None:
+        if self._writer is not None:
+            self._writer.release()
+            self._writer = None
+
+
+def make_vision(scenario: Scenario, mode: str, rng: np.random.Generator):
+    """The vision stage: ``(vision, to_pixels or None, mode used)``."""
+    if mode not in VISION_MODES:
+        from testbed.errors import ConfigurationError
+
+        raise ConfigurationError(f"vision mode {mode!r} is not allowed: one of {', '.join(VISION_MODES)}")
+    if mode == "auto":
+        mode = scenario.vision.mode
+    if mode == "ideal":
+        return IdealVision(scenario, rng), None, "ideal"
+    from testbed.loop.rendered import RenderedVision, vision_available
+
+    if not vision_available():
+        from testbed.errors import TestbedError
+
+        raise TestbedError("the synthetic camera or the localiser is not installed; run with --vision ideal")
+    vision = RenderedVision(scenario, rng)
+    return vision, vision.to_pixels, "localiser"
+
+
+def make_robots(scenario: Scenario, mode: str, clock, initial: np.ndarray, rng: np.random.Generator):
+    """The robots: ``(robots, mode used)``; 'emulated' drives emulated firmware through protocol bytes."""
+    if mode not in ROBOT_MODES:
+        from testbed.errors import ConfigurationError
+
+        raise ConfigurationError(f"robots mode {mode!r} is not allowed: one of {', '.join(ROBOT_MODES)}")
+    if mode in ("auto", "emulated"):
+        try:
+            from testbed.loop.fleet import EmulatedRobots, fleet_available
+        except ImportError:
+            fleet_available = None
+        if fleet_available is not None and fleet_available():
+            return EmulatedRobots(scenario, clock, initial, rng), "emulated"
+        if mode == "emulated":
+            from testbed.errors import TestbedError
+
+            raise TestbedError("the emulated robots (testbed.robots) are not installed; run with --robots kinematic")
+    return KinematicRobots(scenario, initial, rng), "kinematic"
+
+
+def emulate(scenario: Scenario, folder: str | Path | None = None, *, vision: str = "auto", robots: str = "auto",
+            figures: bool = True, video: bool = False, progress: bool = False, controller=None,
+            keep_images: bool = False) -> RunResult:
+    """Run one scenario on a virtual clock. ``folder`` None keeps everything in memory (no figures).
+
+    ``controller`` overrides the scenario's law with a user controller object or function
+    (see :mod:`testbed.loop.controllers`). Deterministic for the scenario's seed.
+    """
+    from testbed.loop.controllers import ControlStep
+
+    folder = Path(folder) if folder is not None else None
+    rng = np.random.default_rng(scenario.seed)
+    clock = VirtualClock()
+    adjacency = adjacency_of(scenario)
+    formation = formation_of(scenario)
+    start = initial_poses(scenario)
+    robot_side, robots_used = make_robots(scenario, robots, clock, start, np.random.default_rng([scenario.seed, 1]))
+    vision_stage, to_pixels, vision_used = make_vision(scenario, vision, np.random.default_rng([scenario.seed, 2]))
+    timing = CameraTiming(scenario, np.random.default_rng([scenario.seed, 3]))
+    step = ControlStep(controller) if controller is not None else make_controller(scenario, adjacency, formation)
+    if folder is not None:
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / "scenario.toml").write_text(
+            f"# Scenario as used for this run (from {scenario.source or scenario.name}).\n" + scenario.to_toml())
+    log = RunLog(folder, scenario.n_robots)
+    recorder = None
+    if folder is not None and (figures or video):
+        recorder = FrameRecorder(scenario, formation, to_pixels, folder / "video.mp4" if video else None)
+    bar = ProgressBar(scenario.duration, label=scenario.name) if progress else None
+    feed = EmulatedFeed(scenario, clock, robot_side, vision_stage, timing)
+    loop = ClosedLoop(scenario, clock, robot_side, feed, step, log, on_frame=recorder,
+                      progress=bar.update if bar else None)
+    try:
+        summary = loop.run()
+    finally:
+        if bar is not None:
+            bar.close(clock.now())
+        if recorder is not None:
+            recorder.close()
+        if folder is not None and loop.summary.interrupted:
+            # the log is complete up to the interruption; a report says what happened
+            _finish_folder(scenario, folder, read_log(folder), formation, adjacency, loop.summary, recorder,
+                           {"vision_mode": vision_used, "robots_mode": robots_used}, figures=False)
+    data = read_log(folder) if folder is not None else LogData(log.arrays(), {t.name: t.columns for t in log.tables})
+    report = _finish_folder(scenario, folder, data, formation, adjacency, summary, recorder,
+                            {"vision_mode": vision_used, "robots_mode": robots_used}, figures=figures)
+    return RunResult(folder=folder, report=report, log=data, summary=summary)
+
+
+def _finish_folder(scenario, folder, data, formation, adjacency, summary, recorder, extra, figures: bool) -> dict:
+    report = build_report(scenario, data, formation, adjacency, summary, extra)
+    if folder is None:
+        return report
+    if figures:
+        report["figures"] = write_figures(scenario, folder, data, formation, report,
+                                          recorder.snapshots if recorder else [])
+    write_report(folder, report)
+    return report
+
+
+def write_figures(scenario: Scenario, folder: Path, data: LogData, formation, report: dict,
+                  snapshots: list) -> dict:
+    """The paper-style figures of a run; returns {name: path relative to the folder}."""
+    out = folder / "figures"
+    out.mkdir(exist_ok=True)
+    made = {}
+    title = scenario.name
+    if snapshots:
+        fig.snapshot_grid(snapshots, out / "snapshots.png", f"{title}: camera view")
+        made["snapshots"] = "figures/snapshots.png"
+    marks = [10.0] if scenario.formation.shape == "polygon" else [10.0 * k for k in range(1, 7)]
+    fig.trajectories(data, out / "trajectories.png", (scenario.arena.width, scenario.arena.height),
+                     [m for m in marks if m < scenario.duration], f"{title}: positions")
+    made["trajectories"] = "figures/trajectories.png"
+    fig.states(data, out / "states.png", f"{title}: states against time")
+    made["states"] = "figures/states.png"
+    errors = formation_errors(data.table("truth"), formation, scenario.controller.control_point)
+    settle = settling_time(errors["t"], errors["worst_pair"], scenario.report.tolerance)
+    fig.formation_error(errors["t"], errors["worst_pair"], scenario.report.tolerance, report.get("bound"), settle,
+                        out / "error.png", f"{title}: formation error")
+    made["error"] = "figures/error.png"
+    fig.delays(data, scenario.delays.added, out / "delays.png", f"{title}: loop delay per robot")
+    made["delays"] = "figures/delays.png"
+    return made
+
+
+def print_summary(result: RunResult, stream=None) -> None:
+    """A few lines a user reads after a run."""
+    stream = stream or sys.stdout
+    r = result.report
+    settle = r["settling_time_s"]
+    lines = [f"scenario {r['scenario']}: {r['description']}"]
+    lines.append(f"  robots: {r['robots_mode']}; vision: {r['vision_mode']}")
+    if r["reached"]:
+        lines.append(f"  formation reached at {settle:.2f} s (every pairwise error within "
+                     f"{r['tolerance_m'] * 100:g} cm)" + (f"; bound {r['bound']:.2f} s" if "bound" in r else ""))
+    else:
+        lines.append("  formation NOT reached within the run" + (f" (bound {r['bound']:.2f} s)" if "bound" in r else ""))
+    lines.append(f"  final worst pairwise error {r['final_worst_pair_error_mm']:.1f} mm; RMS after "
+                 f"{r['tracking_after_s']:g} s: {r['rms_deviation_after_mm']:.1f} mm")
+    d = r["loop_delay_s"]
+    if d.get("count"):
+        lines.append(f"  loop delay {d['min']:.3f}-{d['max']:.3f} s (mean {d['mean']:.3f} s, of which "
+                     f"{r['added_delay_s']:g} s added on purpose); saturated {100 * r['saturated_fraction']:.0f} % of commands")
+    lines.append(f"  {r['sim_time_s']:.1f} s emulated in {r['wall_time_s']:.1f} s; frames dropped {r['frames_dropped']}, "
+                 f"markers lost {r['markers_lost']}, collisions {r['collisions']}")
+    if result.folder is not None:
+        lines.append(f"  run folder: {result.folder}  (report.md, figures/)")
+    stream.write("\n".join(lines) + "\n")
