@@ -1,0 +1,409 @@
+"""Renderer: the arena floor with landmarks, E-puck bodies and their markers, through the camera.
+
+Everything is drawn through the full camera model (pinhole + distortion) with exact area
+anti-aliasing. Speed comes from doing once what does not change:
+
+* the floor, the surround and the landmarks are rasterised once per camera, with the gain map
+  (illumination, vignetting) applied: a sharp copy (for compositing) and a lens-blurred copy
+  (the frame's starting point);
+* each marker ID (with the robot's top around its card) is rasterised once into a texture in
+  the marker's own plane, with a texel about one pixel across;
+* per frame, each robot touches only a small patch: its body outline (the hull of the projected
+  bottom and top circles) is filled, its texture is warped in with the local homography of its
+  top plane (corrected so the marker centre lands exactly on its projection, distortion
+  included), and for motion blur both are averaged over sub-poses spread over the exposure;
+  the patch is then lens-blurred and pasted. Robots whose patches overlap share one patch.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+from testbed.camera.effects import Effects, NoiseSource, gain_map, gamma_lut, jpeg_roundtrip
+from testbed.camera.model import CameraModel
+from testbed.camera.raster import rasterise
+from testbed.camera.scene import MarkerShapes, Scene, place
+
+#: Samples per pixel (per axis) of the static rasterisation.
+SUPERSAMPLE = 4
+#: Largest image motion (px) between two sub-poses of the motion blur (the lens blur smooths
+#: what is left).
+BLUR_STEP_PX = 0.75
+#: Most sub-poses per robot per frame.
+MAX_SUBPOSES = 16
+#: Vertices of the circles of a robot's body outline.
+BODY_VERTICES = 32
+
+
+def interpolate_poses(start: np.ndarray, end: np.ndarray, fraction: float) -> np.ndarray:
+    """Poses (N,3) a ``fraction`` of the way from ``start`` to ``end`` (N,3); heading the short way."""
+    d = end - start
+    d[:, 2] = (d[:, 2] + np.pi) % (2.0 * np.pi) - np.pi
+    return start + fraction * d
+
+
+def _subdivide(polygon: np.ndarray, max_edge: float) -> np.ndarray:
+    """Polygon (K,2) with long edges split so that none exceeds ``max_edge`` (same units)."""
+    out = []
+    n = len(polygon)
+    for i in range(n):
+        a, b = polygon[i], polygon[(i + 1) % n]
+        pieces = max(1, int(math.ceil(np.linalg.norm(b - a) / max_edge)))
+        t = np.arange(pieces)[:, None] / pieces
+        out.append(a + t * (b - a))
+    return np.vstack(out)
+
+
+class Renderer:
+    """Draws frames of one camera over one scene; caches everything static.
+
+    Args:
+        camera: the camera model.
+        scene: arena, landmarks and robot body appearance.
+        effects: image effects.
+        seed: seed of the noise and fixed-pattern noise.
+        shapes: marker drawings (the design module's, by default).
+    """
+
+    def __init__(self, camera: CameraModel, scene: Scene, effects: Effects, seed: int = 0,
+                 shapes: MarkerShapes | None = None) -> None:
+        self.camera = camera
+        self.scene = scene
+        self.effects = effects
+        self.shapes = shapes or MarkerShapes()
+        scene.check(self.shapes)
+        self.channels = 3 if effects.colour else 1
+        self.seed = int(seed)
+        self._gain = gain_map(camera, effects, seed)  # (H, W)
+        self._gain_white = (self._gain * np.float32(effects.white_level))[:, :, None]
+        self._background_sharp = self._render_background()  # (H, W, C) float32, grey levels
+        self._background = self._blur_to_uint8(self._background_sharp)
+        self._textures: dict[int, tuple[np.ndarray, float]] = {}
+        top = scene.body.top_height
+        self.marker_height = self.shapes.robot_marker_height
+        self.top_height = self.marker_height if top is None else float(top)
+        self._texel = camera.ground_sampling_distance(self.marker_height)
+        self._noise = NoiseSource(self._background.shape if self.channels == 3 else
+                                  self._background.shape[:2], effects, seed) if effects.has_noise else None
+        self._background16 = self._background.astype(np.int16)
+        self._sigma_map = self._noise.sigma_map(self._background) if self._noise is not None else None
+        self._touched: list[tuple[int, int, int, int]] = []
+        self._gamma = gamma_lut(effects.gamma)
+        self._margin = int(math.ceil(3.0 * effects.psf_sigma)) + 1
+        circle = np.linspace(0.0, 2.0 * np.pi, BODY_VERTICES, endpoint=False)
+        self._body_circle = np.column_stack([np.cos(circle), np.sin(circle)]) * scene.body.radius
+
+    # ------------------------------------------------------------------ colours
+    def _colour(self, grey: float, bgr: tuple[float, float, float] | None = None):
+        if self.channels == 1:
+            return float(grey)
+        if bgr is None:
+            return (float(grey),) * 3
+        return tuple(float(c) for c in bgr)
+
+    # ------------------------------------------------------------------ static parts
+    def _floor_layers(self) -> list:
+        cam = self.camera
+        sc = self.scene
+        w, h = cam.width, cam.height
+        big = 4.0 * max(w, h)
+        layers = [(np.array([[-big, -big], [w + big, -big], [w + big, h + big], [-big, h + big]]),
+                   self._colour(sc.surround_reflectance, sc.surround_colour))]
+        hx, hy = sc.arena_width / 2, sc.arena_depth / 2
+        arena = _subdivide(np.array([[-hx, -hy], [hx, -hy], [hx, hy], [-hx, hy]]), 0.005)
+        layers.append((self._project_floor(arena), self._colour(sc.floor_reflectance, sc.floor_colour)))
+        for lm in sc.landmarks:
+            for polygon, reflectance in self.shapes.landmark(lm.landmark_id):
+                world = place(_subdivide(np.asarray(polygon, dtype=float), 0.002), lm.x, lm.y, lm.heading, 0.0)
+                layers.append((cam.project(world), self._colour(reflectance)))
+        return layers
+
+    def _project_floor(self, polygon_xy: np.ndarray) -> np.ndarray:
+        """Pixels of a floor polygon (K,2) m; parts behind the camera are clamped to a far ring."""
+        world = np.column_stack([polygon_xy, np.zeros(len(polygon_xy))])
+        cam_pts = self.camera.to_camera(world)
+        cam_pts[:, 2] = np.maximum(cam_pts[:, 2], 1e-3)
+        return self.camera.distort_normalised(cam_pts[:, :2] / cam_pts[:, 2:3])
+
+    def _render_background(self) -> np.ndarray:
+        cam = self.camera
+        layers = self._floor_layers()
+        out = np.empty((cam.height, cam.width, self.channels), dtype=np.float32)
+        tile = 64
+        for v0 in range(0, cam.height, tile):
+            rows = min(tile, cam.height - v0)
+            colour, _ = rasterise(layers, (0.0, float(v0)), (rows, cam.width), self.channels, SUPERSAMPLE)
+            out[v0:v0 + rows] = colour
+        out *= self._gain_white
+        return out
+
+    def _blur_to_uint8(self, image: np.ndarray) -> np.ndarray:
+        sigma = self.effects.psf_sigma
+        blurred = cv2.GaussianBlur(image, (0, 0), sigma, borderType=cv2.BORDER_REFLECT) if sigma > 0 else image
+        if blurred.ndim == 2:
+            blurred = blurred[:, :, None]
+        u8 = np.clip(np.round(blurred), 0, 255).astype(np.uint8)
+        return u8 if self.channels == 3 else u8[:, :, 0]
+
+    @property
+    def background(self) -> np.ndarray:
+        """The frame without robots and without noise: (H, W) or (H, W, 3) uint8."""
+        return self._background
+
+    def marker_texture(self, marker_id: int) -> tuple[np.ndarray, float]:
+        """Texture (n, n, 3 or 4) float32 of a robot's top, and its half-size (texels).
+
+        Channels: premultiplied colour (1 or 3), alpha, and for grey a zero pad (warping 3 or
+        4 channels is much faster in OpenCV than 2).
+
+        Texel (i, j) shows the point (u, v) = ((j - c) t, (i - c) t) of the marker plane, with
+        c = (n - 1) / 2 and t the texel size; u is the robot's heading, v its left.
+        """
+        marker_id = int(marker_id)
+        if marker_id not in self._textures:
+            texel = self._texel
+            radius = self.scene.body.radius
+            half = int(math.ceil(radius / texel)) + 2
+            n = 2 * half + 1
+            c = float(half)
+            body = self.scene.body
+            layers = [(self._body_circle / texel + c, self._colour(body.top_reflectance, body.top_colour))]
+            for polygon, reflectance in self.shapes.robot(marker_id):
+                layers.append((np.asarray(polygon, dtype=float) / texel + c, self._colour(reflectance)))
+            colour, alpha = rasterise(layers, (0.0, 0.0), (n, n), self.channels, SUPERSAMPLE)
+            planes = [colour, alpha[:, :, None]]
+            if self.channels == 1:
+                planes.append(np.zeros_like(alpha)[:, :, None])
+            texture = np.concatenate(planes, axis=2).astype(np.float32)
+            self._textures[marker_id] = (np.ascontiguousarray(texture), c)
+        return self._textures[marker_id]
+
+    # ------------------------------------------------------------------ per frame
+    def marker_centres(self, poses: np.ndarray) -> np.ndarray:
+        """True projections (N,2) px of the marker centres of robots at poses (N,3)."""
+        poses = np.asarray(poses, dtype=float).reshape(-1, 3)
+        pts = np.column_stack([poses[:, :2], np.full(len(poses), self.marker_height)])
+        return self.camera.project(pts)
+
+    def _subpose_count(self, start: np.ndarray, end: np.ndarray) -> np.ndarray:
+        """Sub-poses (N,) needed so that no image point moves more than BLUR_STEP_PX between them."""
+        if not self.effects.motion_blur:
+            return np.ones(len(start), dtype=int)
+        c0 = self.marker_centres(start)
+        c1 = self.marker_centres(end)
+        gsd = self._texel
+        dtheta = np.abs((end[:, 2] - start[:, 2] + np.pi) % (2 * np.pi) - np.pi)
+        motion = np.linalg.norm(c1 - c0, axis=1) + dtheta * self.scene.body.radius / gsd
+        k = np.ceil(motion / BLUR_STEP_PX).astype(int)
+        return np.clip(k, 1, MAX_SUBPOSES)
+
+    def _outline_and_homography(self, poses: np.ndarray, half_sizes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Body outline points (M, 2V, 2) px and texture-to-image homographies (M, 3, 3).
+
+        Args:
+            poses: robot poses (M,3).
+            half_sizes: texture centre index c (M,) of each robot's texture.
+
+        The homography is the exact pinhole image of the marker plane followed by the first-order
+        (affine) expansion of the lens distortion about the marker centre, so the centre lands
+        exactly on its projection and the rest of the marker within a few hundredths of a pixel.
+        """
+        cam = self.camera
+        m = len(poses)
+        v = BODY_VERTICES
+        circ = self._body_circle
+        bx = poses[:, 0:1] + circ[None, :, 0]
+        by = poses[:, 1:2] + circ[None, :, 1]
+        bottom = np.stack([bx, by, np.zeros_like(bx)], axis=-1)
+        top = np.stack([bx, by, np.full_like(bx, self.top_height)], axis=-1)
+        outline = cam.project(np.concatenate([bottom, top], axis=1).reshape(-1, 3)).reshape(m, 2 * v, 2)
+
+        r = cam.rotation
+        c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+        a_u = c[:, None] * r[:, 0] + s[:, None] * r[:, 1]  # (M,3): d X_c / d u
+        a_v = -s[:, None] * r[:, 0] + c[:, None] * r[:, 1]
+        centres = np.column_stack([poses[:, :2], np.full(m, self.marker_height)])
+        b = centres @ r.T + cam.tvec  # (M,3): marker centre in the camera frame
+        plane = np.stack([a_u, a_v, b], axis=2)  # (M,3,3): (u, v, 1) -> X_c
+        tau = self._texel
+        tex = np.zeros((m, 3, 3))
+        tex[:, 0, 0] = tau
+        tex[:, 1, 1] = tau
+        tex[:, 0, 2] = -half_sizes * tau
+        tex[:, 1, 2] = -half_sizes * tau
+        tex[:, 2, 2] = 1.0
+        h_norm = plane @ tex
+        xc = b[:, :2] / b[:, 2:3]
+        jac, dist = self._distortion_jacobian(xc)
+        affine = np.zeros((m, 3, 3))
+        affine[:, :2, :2] = jac
+        affine[:, :2, 2] = dist - np.einsum("mij,mj->mi", jac, xc)
+        affine[:, 2, 2] = 1.0
+        k = cam.camera_matrix
+        return outline, k[None] @ affine @ h_norm
+
+    def _distortion_jacobian(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Distorted normalised points (M,2) and the Jacobian (M,2,2) of the distortion at xy (M,2)."""
+        k1, k2, p1, p2, k3 = self.camera.distortion
+        x, y = xy[:, 0], xy[:, 1]
+        r2 = x * x + y * y
+        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        g = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)  # d radial / d r^2
+        xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+        yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+        jac = np.empty((len(xy), 2, 2))
+        jac[:, 0, 0] = radial + 2.0 * g * x * x + 2.0 * p1 * y + 6.0 * p2 * x
+        jac[:, 0, 1] = 2.0 * g * x * y + 2.0 * p1 * x + 2.0 * p2 * y
+        jac[:, 1, 0] = jac[:, 0, 1]
+        jac[:, 1, 1] = radial + 2.0 * g * y * y + 6.0 * p1 * y + 2.0 * p2 * x
+        return jac, np.column_stack([xd, yd])
+
+    def render(self, poses_start: np.ndarray, poses_end: np.ndarray, ids, frame_index: int = 0) -> np.ndarray:
+        """One image of robots moving from ``poses_start`` to ``poses_end`` (N,3) during the exposure.
+
+        Args:
+            poses_start, poses_end: true poses (N,3) [x, y, heading] at exposure start and end.
+            ids: marker IDs (N,).
+            frame_index: selects the noise realisation (same index, same noise).
+
+        Returns:
+            (H, W) or (H, W, 3) uint8.
+        """
+        start = np.asarray(poses_start, dtype=float).reshape(-1, 3)
+        end = np.asarray(poses_end, dtype=float).reshape(-1, 3)
+        ids = np.asarray(ids, dtype=int).reshape(-1)
+        if not (len(start) == len(end) == len(ids)):
+            raise ValueError(f"poses_start {start.shape}, poses_end {end.shape} and ids {ids.shape} "
+                             "must describe the same N robots")
+        image = self._background16.copy()
+        self._touched = []
+        if len(ids):
+            self._draw_robots(image, start, end, ids)
+        if self._noise is not None:
+            image = self._noise.apply(image, frame_index, self._sigma_map, self._touched)
+        else:
+            image = np.clip(image, 0, 255).astype(np.uint8)
+        if self._gamma is not None:
+            image = cv2.LUT(image, self._gamma)
+        if self.effects.jpeg_quality > 0:
+            image = jpeg_roundtrip(image, self.effects.jpeg_quality)
+        return image
+
+    def _draw_robots(self, image: np.ndarray, start: np.ndarray, end: np.ndarray, ids: np.ndarray) -> None:
+        cam = self.camera
+        textures = [self.marker_texture(i) for i in ids]
+        counts = self._subpose_count(start, end)
+        kmax = int(counts.max())
+        # Sub-pose j of robot i sits at fraction (j + 0.5) / counts[i] of the exposure.
+        n = len(ids)
+        j = np.arange(kmax)
+        fractions = np.where(j[None, :] < counts[:, None], (j[None, :] + 0.5) / counts[:, None], 0.5)  # (N,K)
+        delta = self._pose_delta(start, end)
+        poses = (start[:, None, :] + fractions[:, :, None] * delta[:, None, :]).reshape(-1, 3)
+        half_sizes = np.repeat([t[1] for t in textures], kmax)
+        outlines, homs = self._outline_and_homography(poses, half_sizes)
+        outlines = outlines.reshape(n, kmax, -1, 2)
+        homs = homs.reshape(n, kmax, 3, 3)
+        m = self._margin
+        lo = np.floor(np.min(outlines, axis=(1, 2))).astype(int) - m - 1
+        hi = np.ceil(np.max(outlines, axis=(1, 2))).astype(int) + m + 2
+        lo = np.maximum(lo, 0)
+        hi[:, 0] = np.minimum(hi[:, 0], cam.width)
+        hi[:, 1] = np.minimum(hi[:, 1], cam.height)
+        visible = np.all(hi > lo, axis=1)
+        for group in _overlapping_groups(lo, hi, visible):
+            g_lo = lo[group].min(axis=0)
+            g_hi = hi[group].max(axis=0)
+            self._draw_group(image, group, g_lo, g_hi, outlines, homs, counts, textures)
+
+    @staticmethod
+    def _pose_delta(start: np.ndarray, end: np.ndarray) -> np.ndarray:
+        d = end - start
+        d[:, 2] = (d[:, 2] + np.pi) % (2.0 * np.pi) - np.pi
+        return d
+
+    def _draw_group(self, image, group, lo, hi, outlines, homs, counts, textures) -> None:
+        x0, y0 = int(lo[0]), int(lo[1])
+        x1, y1 = int(hi[0]), int(hi[1])
+        pw, ph = x1 - x0, y1 - y0
+        nc = self.channels
+        patch = self._background_sharp[y0:y1, x0:x1].copy()  # (ph, pw, C)
+        gain = self._gain_white[y0:y1, x0:x1]
+        body = self.scene.body
+        side = np.asarray(self._colour(body.side_reflectance, body.side_colour), dtype=np.float32).reshape(-1)
+        offset = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]])
+        shift = 4
+        mask = np.empty((ph, pw), dtype=np.uint8)
+        for i in group:
+            k = int(counts[i])
+            texture = textures[i][0]
+            warped_sum = None
+            hull_sum = None
+            for j in range(k):
+                mask.fill(0)
+                hull = cv2.convexHull(np.round((outlines[i, j] - (x0, y0)) * (1 << shift)).astype(np.int32))
+                cv2.fillConvexPoly(mask, hull, 255, lineType=cv2.LINE_AA, shift=shift)
+                warped = cv2.warpPerspective(texture, offset @ homs[i, j], (pw, ph), flags=cv2.INTER_LINEAR,
+                                             borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+                if warped_sum is None:
+                    warped_sum = warped
+                    hull_sum = mask.astype(np.float32)
+                else:
+                    warped_sum += warped
+                    hull_sum += mask
+            # The outline (hull of the body) covers the textured top entirely, so the body's side
+            # is whatever the outline covers and the top does not.
+            inv_k = np.float32(1.0 / k)
+            alpha = hull_sum * np.float32(1.0 / 255.0 / k)
+            top_alpha = warped_sum[:, :, nc] * inv_k
+            side_alpha = np.maximum(alpha - top_alpha, 0.0)[:, :, None]
+            colour = warped_sum[:, :, :nc] * inv_k + side_alpha * side
+            patch *= (1.0 - alpha)[:, :, None]
+            patch += colour * gain
+        sigma = self.effects.psf_sigma
+        if sigma > 0:
+            patch = cv2.GaussianBlur(patch, (0, 0), sigma, borderType=cv2.BORDER_REFLECT)
+            if patch.ndim == 2:
+                patch = patch[:, :, None]
+        # The lens blur is wrong within `margin` of the patch edge (the background there is
+        # already blurred in the frame), except at the image border.
+        m = self._margin
+        ix0 = 0 if x0 == 0 else m
+        iy0 = 0 if y0 == 0 else m
+        ix1 = pw if x1 == self.camera.width else pw - m
+        iy1 = ph if y1 == self.camera.height else ph - m
+        inner = np.round(patch[iy0:iy1, ix0:ix1])
+        target = image[y0 + iy0:y0 + iy1, x0 + ix0:x0 + ix1]
+        if nc == 1:
+            target[...] = inner[:, :, 0]
+        else:
+            target[...] = inner
+        self._touched.append((y0 + iy0, y0 + iy1, x0 + ix0, x0 + ix1))
+
+
+def _overlapping_groups(lo: np.ndarray, hi: np.ndarray, visible: np.ndarray) -> list[list[int]]:
+    """Indices of robots whose patches [lo, hi) (N,2) overlap, grouped (transitively)."""
+    idx = [i for i in range(len(lo)) if visible[i]]
+    parent = {i: i for i in idx}
+
+    def find(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    if len(idx) > 1:
+        order = sorted(idx, key=lambda i: lo[i, 0])
+        for a_pos, a in enumerate(order):
+            for b in order[a_pos + 1:]:
+                if lo[b, 0] >= hi[a, 0]:
+                    break
+                if lo[b, 1] < hi[a, 1] and lo[a, 1] < hi[b, 1]:
+                    parent[find(a)] = find(b)
+    groups: dict[int, list[int]] = {}
+    for i in idx:
+        groups.setdefault(find(i), []).append(i)
+    return list(groups.values())
