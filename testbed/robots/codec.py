@@ -271,12 +271,19 @@ class StepUnwrapper:
         self._offset = [0, 0]
 
     def __call__(self, left: int, right: int) -> tuple[int, int]:
-        if self._last is not None:
-            for k, (new, old) in enumerate(((left, self._last[0]), (right, self._last[1]))):
-                jump = new - old
-                if jump > self.threshold:
-                    self._offset[k] -= 65536
-                elif jump < -self.threshold:
-                    self._offset[k] += 65536
+        last = self._last
+        offset = self._offset
+        if last is not None:
+            threshold = self.threshold
+            jump = left - last[0]
+            if jump > threshold:
+                offset[0] -= 65536
+            elif jump < -threshold:
+                offset[0] += 65536
+            jump = right - last[1]
+            if jump > threshold:
+                offset[1] -= 65536
+            elif jump < -threshold:
+                offset[1] += 65536
         self._last = (left, right)
-        return left + self._offset[0], right + self._offset[1]
+        return left + offset[0], right + offset[1]

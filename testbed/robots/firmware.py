@@ -110,6 +110,10 @@ def quantised_rate(speed: int) -> float:
     return rate if speed > 0 else -rate
 
 
+# Table over every clamped e-puck1 speed (negative indices wrap to the negative speeds).
+_QUANTISED = [quantised_rate(v) for v in range(0, 1001)] + [quantised_rate(v) for v in range(-1000, 0)]
+
+
 def _wrap(value: int, bits: int) -> int:
     half = 1 << (bits - 1)
     return ((value + half) & ((1 << bits) - 1)) - half
@@ -171,6 +175,9 @@ class EmulatedFirmware:
         self.dropped_bytes = 0
         self._busy_until = -math.inf
         self._fifo: list[int] = []
+        self._arguments = dict(codec.BINARY_ARGUMENTS)
+        if not self.flavour.epuck2_commands:
+            del self._arguments[codec.SET_ALL_ACTUATORS]
         self._reset_state()
         self._state = _IDLE
         if power_on_time is not None:
@@ -218,7 +225,7 @@ class EmulatedFirmware:
         cl = min(max(left, -limit), limit)
         cr = min(max(right, -limit), limit)
         if self.flavour.quantised_steps:
-            rl, rr = quantised_rate(cl), quantised_rate(cr)
+            rl, rr = _QUANTISED[cl], _QUANTISED[cr]
         else:
             rl, rr = float(cl), float(cr)
         self.world.set_wheel_rates(self.robot, t, rl, rr)
@@ -241,18 +248,39 @@ class EmulatedFirmware:
         """
         fifo = self._fifo
         cap = self.flavour.rx_buffer
-        t = t_first
-        for b in data:
+        arguments = self._arguments
+        n = len(data)
+        i = 0
+        while i < n:
+            t = t_first + i * byte_interval
             if fifo and t >= self._busy_until:
                 self._drain(t)
             if t < self._busy_until:
                 if len(fifo) < cap:
-                    fifo.append(b)
+                    fifo.append(data[i])
                 else:
                     self.dropped_bytes += 1
-            else:
-                self._byte(b, t)
-            t += byte_interval
+                i += 1
+                continue
+            b = data[i]
+            state = self._state
+            if state == _IDLE and b >= 0x80:
+                self._state = state = _BINARY
+                self._reply = bytearray()
+            if state == _BINARY and b:
+                # Fast path for whole binary commands: setters emit nothing, so the firmware
+                # stays free while their argument bytes arrive.
+                need = arguments.get(b)
+                if need is None:
+                    self._binary_query(b, t)
+                    i += 1
+                    continue
+                if i + need < n:
+                    self._binary_setter(b, data[i + 1:i + 1 + need], t_first + (i + need) * byte_interval)
+                    i += need + 1
+                    continue
+            self._byte(b, t)
+            i += 1
         if fifo:
             self._drain(math.inf)
 
@@ -317,9 +345,7 @@ class EmulatedFirmware:
     # -- binary ------------------------------------------------------------------------------
 
     def _binary_arguments(self, code: int) -> int:
-        if code == codec.SET_ALL_ACTUATORS and not self.flavour.epuck2_commands:
-            return 0
-        return codec.BINARY_ARGUMENTS.get(code, 0)
+        return self._arguments.get(code) or 0
 
     def _binary_setter(self, code: int, args: bytes, t: float) -> None:
         if code == codec.SET_SPEED:
@@ -334,8 +360,11 @@ class EmulatedFirmware:
     def _binary_query(self, code: int, t: float) -> None:
         reply = self._reply
         if code == codec.GET_STEPS:
-            left, right = self.step_counters(t)
-            reply += _PAIR.pack(_wrap(left, 16), _wrap(right, 16))
+            sl, sr = self.world.wheel_steps(self.robot, t)
+            offset = self._step_offset
+            # the low 16 bits, as int16, whatever the counter width inside
+            reply += _PAIR.pack(((math.floor(sl + 1e-9) + offset[0] + 0x8000) & 0xFFFF) - 0x8000,
+                                ((math.floor(sr + 1e-9) + offset[1] + 0x8000) & 0xFFFF) - 0x8000)
         elif code == codec.GET_SPEED:
             reply += _PAIR.pack(_wrap(self.speed_left, 16), _wrap(self.speed_right, 16))
         elif code == codec.GET_PROXIMITY:

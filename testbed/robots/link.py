@@ -99,6 +99,10 @@ class Link:
         self.disconnect_at = self.settings.disconnect_at
         self.reconnect_at = self.settings.reconnect_at
         self._faulty = self.settings.loss > 0 or self.settings.corruption > 0
+        s = self.settings
+        self._mean_latency, self._jitter, self._min_latency = s.latency, s.jitter, s.min_latency
+        self._fixed_latency = max(s.min_latency, s.latency)
+        self._gauss = self._rng.gauss
         firmware.byte_time = self.byte_time
         if register:
             self.world.add_event_source(self)
@@ -118,10 +122,10 @@ class Link:
         return _in(t, self.disconnect_at, self.reconnect_at)
 
     def _latency(self) -> float:
-        s = self.settings
-        if s.jitter > 0:
-            return max(s.min_latency, self._rng.gauss(s.latency, s.jitter))
-        return max(s.min_latency, s.latency)
+        if self._jitter > 0:
+            latency = self._gauss(self._mean_latency, self._jitter)
+            return latency if latency > self._min_latency else self._min_latency
+        return self._fixed_latency
 
     def _damage(self, data: bytes) -> bytes:
         rng = self._rng
@@ -198,6 +202,17 @@ class Link:
             count -= left
         return math.inf
 
+    def next_host_arrival(self) -> float:
+        """When the next byte not yet read by the host arrives (inf if none is on its way)."""
+        if not self._to_host:
+            return math.inf
+        first, bt, _, pos = self._to_host[0]
+        return first + pos * bt
+
+    def take_arrived(self, t: float) -> bytes:
+        """Remove and return every byte that has reached the host by ``t`` (events not processed)."""
+        return self._take(1 << 30, t)
+
     def host_available(self, t: float) -> int:
         """Bytes that have reached the host by ``t`` (events up to ``t`` processed first)."""
         self.world.process_events_until(t)
@@ -205,7 +220,7 @@ class Link:
         for first, bt, data, pos in self._to_host:
             if first + pos * bt > t:
                 break
-            arrived = min(len(data), int((t - first) / bt + 1e-9) + 1)
+            arrived = len(data) if t - first >= (len(data) - 1) * bt else int((t - first) / bt + 1e-9) + 1
             n += arrived - pos
             if arrived < len(data):
                 break
@@ -213,14 +228,20 @@ class Link:
 
     def _take(self, size: int, t: float) -> bytes:
         """Remove and return up to ``size`` bytes that have arrived by ``t``."""
-        out = []
         queue = self._to_host
+        if queue:
+            first, bt, data, pos = queue[0]
+            n = len(data)
+            if pos == 0 and size == n and first + (n - 1) * bt <= t:
+                queue.popleft()  # the usual case: exactly one whole reply
+                return data
+        out = []
         while size > 0 and queue:
             chunk = queue[0]
             first, bt, data, pos = chunk
             if first + pos * bt > t:
                 break
-            arrived = min(len(data), int((t - first) / bt + 1e-9) + 1)
+            arrived = len(data) if t - first >= (len(data) - 1) * bt else int((t - first) / bt + 1e-9) + 1
             k = min(arrived, pos + size)
             out.append(data[pos:k])
             size -= k - pos

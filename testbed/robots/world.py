@@ -152,6 +152,9 @@ class World:
         self.n_robots = poses.shape[0]
         self.time = float(start_time)
         self._metres_per_step = self.geometry.metres_per_step
+        self._ground_scale = self._metres_per_step * (1.0 - self.noise.slip)
+        self._noise_std = self.noise.relative_std
+        self._inverse_axle = 1.0 / self.geometry.axle_length
         self._rngs = [random.Random(f"{seed}-wheels-{i}") for i in range(self.n_robots)]
         self._tracks: list[list[_Segment]] = [
             [_Segment(self.time, float(x), float(y), float(th), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)]
@@ -249,15 +252,16 @@ class World:
         dt = t - last.t0
         steps_l = last.steps_l + last.rate_l * dt
         steps_r = last.steps_r + last.rate_r * dt
-        scale = self._metres_per_step * (1.0 - self.noise.slip)
+        scale = self._ground_scale
         v_l = left * scale
         v_r = right * scale
-        if self.noise.relative_std > 0:
+        std = self._noise_std
+        if std > 0:
             rng = self._rngs[robot]
-            v_l *= 1.0 + rng.gauss(0.0, self.noise.relative_std)
-            v_r *= 1.0 + rng.gauss(0.0, self.noise.relative_std)
+            v_l *= 1.0 + rng.gauss(0.0, std)
+            v_r *= 1.0 + rng.gauss(0.0, std)
         v = 0.5 * (v_r + v_l)
-        w = (v_r - v_l) / self.geometry.axle_length
+        w = (v_r - v_l) * self._inverse_axle
         seg = _Segment(t, x, y, th, v, w, float(left), float(right), steps_l, steps_r)
         starts = self._starts[robot]
         if t == last.t0:
@@ -332,6 +336,9 @@ class World:
         if self._limits is None or t <= seg._safe_until:
             return integrate_arc(seg.x, seg.y, seg.th, seg.v, seg.w, dt)
         lim_x, lim_y = self._limits
+        reach = abs(seg.v) * dt  # the arc stays within this distance of its start
+        if abs(seg.x) + reach <= lim_x and abs(seg.y) + reach <= lim_y:
+            return integrate_arc(seg.x, seg.y, seg.th, seg.v, seg.w, dt)
         if seg._sub_t is None:
             x0, x1, y0, y1 = arc_bounding_box(seg.x, seg.y, seg.th, seg.v, seg.w, dt)
             if x0 >= -lim_x and x1 <= lim_x and y0 >= -lim_y and y1 <= lim_y:

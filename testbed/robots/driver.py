@@ -1,0 +1,359 @@
+"""The E-puck driver: one class for emulated and real robots, since a robot is just a port URL.
+
+``EPuck("/dev/rfcomm0")``, ``EPuck("COM5")``, ``EPuck("socket://127.0.0.1:5000")`` and
+``EPuck("emu://fleet1-0", clock=clock)`` behave the same. The driver connects the way the real
+drivers do (throw-away bytes that end any pending command, drain until quiet, ``V``, firmware
+flavour from the version line, stop), sends wheel speeds and reads step counters in binary,
+unwraps the 16-bit counters, and retries with a resynchronisation on time-outs. Every error
+names the robot and its port. Used as a context manager it stops the motors on every way out.
+
+Speeds are in steps/s here (the protocol boundary): 1000 steps/s is about 12.9 cm/s.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import struct
+
+import numpy as np
+import serial
+
+from testbed.clock import WallClock
+from testbed.errors import TestbedError
+from testbed.robots import codec
+from testbed.robots.urlhandler import register_url_handlers
+
+register_url_handlers()
+log = logging.getLogger(__name__)
+
+#: Bytes that end whatever the firmware was in the middle of: enough zeros to complete the
+#: longest binary argument (19 bytes) and close the sequence, then one ASCII terminator.
+RESYNC = b"\x00" * 20 + codec.TERMINATOR
+_PAIR = struct.Struct("<hh")
+_SET_SPEED = codec.SET_SPEED
+_GET_STEPS_END = bytes((codec.GET_STEPS, 0))
+
+
+class EPuckError(TestbedError):
+    """A robot did not do what was asked; the message names the robot and its port."""
+
+
+class EPuckTimeout(EPuckError):
+    """No (complete) answer within the time-out, after the retries."""
+
+
+class EPuckProtocolError(EPuckError):
+    """The robot answered something that is not the expected reply."""
+
+
+class EPuckDisconnected(EPuckError):
+    """The port failed or closed (robot out of reach, switched off, unpaired)."""
+
+
+class EPuck:
+    """One E-puck behind a serial port URL.
+
+    Parameters
+    ----------
+    url: a port (``/dev/rfcomm0``, ``/dev/cu.e-puck2_04214-UART``, ``COM5``) or any pyserial URL
+        (``socket://127.0.0.1:PORT``, ``emu://NAME``).
+    clock: the run's clock (time stamps of sends, quiet periods). Must be the clock the port
+        waits on: the emulated ports' clock, or a :class:`~testbed.clock.WallClock` (default)
+        for real ports and emulators in another process.
+    name: how errors and logs call the robot (default: the URL).
+    timeout: seconds to wait for each reply.
+    retries: extra attempts after a time-out (each preceded by a resynchronisation).
+    quiet_time: a drain ends after this long without bytes.
+    connect: open and resynchronise now (else call :meth:`connect`).
+    """
+
+    def __init__(self, url: str, clock=None, *, name: str | None = None, timeout: float = 0.5,
+                 retries: int = 2, quiet_time: float = 0.3, connect: bool = True):
+        self.url = str(url)
+        self.clock = clock if clock is not None else WallClock()
+        self.name = name or self.url
+        self.timeout = float(timeout)
+        self.retries = int(retries)
+        self.quiet_time = float(quiet_time)
+        self.version: str | None = None
+        self.hardware: str | None = None
+        self.flavour: str | None = None
+        self.max_speed = 1000
+        self.last_sent_at = math.nan
+        self._unwrap = codec.StepUnwrapper()
+        self._port = None
+        if connect:
+            self.connect()
+
+    # -- connection --------------------------------------------------------------------------
+
+    def __repr__(self) -> str:
+        return f"EPuck({self.url!r}, flavour={self.flavour!r})"
+
+    def _where(self) -> str:
+        return f"robot {self.name}" if self.name == self.url else f"robot {self.name} on {self.url}"
+
+    def connect(self) -> None:
+        """Open the port, resynchronise, read the version and stop the motors."""
+        self._close_port()
+        try:
+            self._port = serial.serial_for_url(self.url, baudrate=115200, timeout=self.timeout,
+                                               write_timeout=max(self.timeout, 1.0))
+        except (serial.SerialException, OSError, ValueError) as error:
+            raise EPuckDisconnected(
+                f"{self._where()}: cannot open the port ({error}). Check the robot is on with the "
+                "selector at 3, paired and bound (Linux: rfcomm bind), and that no other program "
+                "has the port open."
+            ) from None
+        self._resync()
+        self._unwrap.reset()
+        self.stop()
+
+    def reconnect(self) -> None:
+        """Close and reopen the port, then resynchronise as :meth:`connect` does."""
+        self.connect()
+
+    @property
+    def is_open(self) -> bool:
+        return self._port is not None and self._port.is_open
+
+    def close(self) -> None:
+        """Stop the motors (best effort) and close the port."""
+        if self._port is None:
+            return
+        try:
+            self.set_speeds(0, 0)
+        except EPuckError as error:
+            log.warning("%s: could not stop the motors before closing: %s", self._where(), error)
+        self._close_port()
+
+    def _close_port(self) -> None:
+        if self._port is not None:
+            try:
+                self._port.close()
+            except (serial.SerialException, OSError):
+                pass
+            self._port = None
+
+    def __enter__(self) -> "EPuck":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # -- bytes -------------------------------------------------------------------------------
+
+    def _require_port(self):
+        if self._port is None:
+            raise EPuckDisconnected(f"{self._where()}: not connected; call connect() or reconnect()")
+        return self._port
+
+    def _write(self, data: bytes) -> None:
+        port = self._require_port()
+        self.last_sent_at = self.clock.now()
+        try:
+            port.write(data)
+        except (serial.SerialException, OSError) as error:
+            self._close_port()
+            raise EPuckDisconnected(f"{self._where()}: write failed, robot disconnected? ({error})") from None
+
+    def _read(self, size: int) -> bytes:
+        port = self._require_port()
+        try:
+            return port.read(size)
+        except (serial.SerialException, OSError) as error:
+            self._close_port()
+            raise EPuckDisconnected(f"{self._where()}: read failed, robot disconnected? ({error})") from None
+
+    def _drain(self) -> bytes:
+        """Read until the robot has been quiet for ``quiet_time``; returns what was read."""
+        port = self._require_port()
+        port.timeout = self.quiet_time
+        got = []
+        try:
+            start = self.clock.now()
+            while True:
+                chunk = self._read(4096)
+                if not chunk:
+                    break
+                got.append(chunk)
+                if self.clock.now() - start > 10 * max(self.quiet_time, 0.1) + 2.0:
+                    raise EPuckProtocolError(
+                        f"{self._where()}: the robot does not stop sending; is another program "
+                        "talking to it, or is it not running the sercom protocol (selector 3)?"
+                    )
+        finally:
+            if self._port is not None:
+                self._port.timeout = self.timeout
+        return b"".join(got)
+
+    def _read_line(self, deadline: float) -> bytes | None:
+        """One line up to ``\\n``; None if the deadline passes first."""
+        port = self._require_port()
+        line = bytearray()
+        while True:
+            remaining = deadline - self.clock.now()
+            if remaining <= 0:
+                return None
+            if port.timeout != remaining:
+                port.timeout = remaining
+            b = self._read(1)
+            if not b:
+                return None
+            line += b
+            if b == b"\n":
+                return bytes(line)
+
+    def _resync(self) -> None:
+        """Throw-away bytes, drain until quiet, ``V``, flavour; retried like any command."""
+        last = None
+        for _ in range(self.retries + 1):
+            self._write(RESYNC)
+            self._drain()
+            try:
+                lines = self._ascii_exchange(b"V", "v", lines=2)
+            except EPuckTimeout as error:
+                last = error
+                continue
+            self._set_version(lines)
+            return
+        raise EPuckTimeout(
+            f"{self._where()}: no answer to 'V' ({last}). Is the robot on with the selector at 3 "
+            "(e-puck2: 3 Bluetooth, 8 USB) and in range?"
+        )
+
+    def _set_version(self, lines: list[str]) -> None:
+        self.version = lines[0][2:].strip()
+        self.hardware = lines[1].strip() if len(lines) > 1 else ""
+        if "Webots" in self.version:
+            self.flavour, self.max_speed = "webots", 1200
+        elif "Version 2." in self.version:
+            self.flavour, self.max_speed = "epuck2", 1100
+        else:
+            self.flavour, self.max_speed = "epuck1", 1000
+
+    def _ascii_exchange(self, command: bytes, letter: str, lines: int = 1) -> list[str]:
+        """Send an ASCII command; return its reply line(s) (the first matched by letter)."""
+        port = self._require_port()
+        self._write(command + codec.TERMINATOR)
+        deadline = self.clock.now() + self.timeout
+        out: list[str] = []
+        try:
+            while len(out) < lines:
+                raw = self._read_line(deadline)
+                if raw is None:
+                    raise EPuckTimeout(
+                        f"{self._where()}: no reply to {command.decode(errors='replace')!r} "
+                        f"within {self.timeout} s"
+                    )
+                text = raw.decode("latin-1").strip("\r\n\x0c\x07")
+                if not out:
+                    if text.startswith("z,"):
+                        raise EPuckProtocolError(
+                            f"{self._where()}: the robot does not know {command.decode(errors='replace')!r} ({text})"
+                        )
+                    if not text.startswith(letter):
+                        continue  # banner or a late reply: skip, as the real drivers do
+                out.append(text)
+        finally:
+            if self._port is not None:
+                port.timeout = self.timeout
+        return out
+
+    def _binary(self, message: bytes, reply_size: int) -> bytes:
+        """Send a binary sequence; read its reply by exact length, resync and retry if short."""
+        self._write(message)
+        if reply_size == 0:
+            return b""
+        data = self._read(reply_size)
+        if len(data) == reply_size:
+            return data
+        for attempt in range(self.retries):
+            log.info("%s: short binary reply (%d of %d bytes), resynchronising", self._where(),
+                     len(data), reply_size)
+            self._recover()
+            self._write(message)
+            data = self._read(reply_size)
+            if len(data) == reply_size:
+                return data
+        raise EPuckTimeout(
+            f"{self._where()}: got {len(data)} of {reply_size} reply bytes within {self.timeout} s "
+            f"after {self.retries} retries; the robot stopped answering (out of range, battery, reset?)"
+        )
+
+    def _recover(self) -> None:
+        try:
+            self._resync()
+        except EPuckTimeout:
+            pass  # the retry that follows reports the failure
+
+    # -- commands ----------------------------------------------------------------------------
+
+    def _speeds(self, left, right) -> tuple[int, int]:
+        try:
+            l, r = int(round(float(left))), int(round(float(right)))
+        except (TypeError, ValueError):
+            raise EPuckError(f"{self._where()}: wheel speeds must be numbers in steps/s, got {left!r}, {right!r}") from None
+        if not (-32768 <= l <= 32767 and -32768 <= r <= 32767):
+            raise EPuckError(
+                f"{self._where()}: wheel speeds {left}, {right} steps/s do not fit the protocol's "
+                f"int16; the firmware clamps at +-{self.max_speed} anyway"
+            )
+        return l, r
+
+    def set_speeds(self, left, right) -> None:
+        """Wheel speeds in steps/s (binary -'D'); returns once the bytes have left the host."""
+        l, r = self._speeds(left, right)
+        self._binary(bytes((_SET_SPEED,)) + _PAIR.pack(l, r) + b"\x00", 0)
+        try:
+            self._port.flush()
+        except (serial.SerialException, OSError, AttributeError):
+            pass
+
+    def read_steps(self) -> tuple[int, int]:
+        """Step counters (left, right), unwrapped across the 16-bit wrap (binary -'Q')."""
+        return self._unwrap(*_PAIR.unpack(self._binary(_GET_STEPS_END, 4)))
+
+    def set_speeds_and_read_steps(self, left, right) -> tuple[int, int]:
+        """Set wheel speeds and read the step counters in one binary sequence (one round trip).
+
+        The counters are read just after the new speeds took effect.
+        """
+        l, r = self._speeds(left, right)
+        return self._unwrap(*_PAIR.unpack(self._binary(bytes((_SET_SPEED,)) + _PAIR.pack(l, r) + _GET_STEPS_END, 4)))
+
+    def read_speeds(self) -> tuple[int, int]:
+        """Last commanded speeds as the firmware holds them (binary -'E')."""
+        return _PAIR.unpack(self._binary(bytes((codec.GET_SPEED, 0)), 4))
+
+    def set_step_counters(self, left: int = 0, right: int = 0) -> None:
+        """Set the step counters (binary -'P'); does not move the robot."""
+        self._binary(codec.sequence(codec.set_steps(left, right)), 0)
+        self._unwrap.reset()
+
+    def stop(self) -> None:
+        """Motors to 0 and ring LEDs off (ASCII ``S``, acknowledged)."""
+        self._ascii_exchange(b"S", "s")
+
+    def set_led(self, led: int, state: int) -> None:
+        """LED 0-7 ring, 8 body, 9 front; state 0 off, 1 on, 2 toggle (binary -'L')."""
+        self._binary(codec.sequence(codec.set_led(led, state)), 0)
+
+    def proximity(self) -> np.ndarray:
+        """Eight calibrated proximity readings (8,), sensor 0 front right, clockwise."""
+        return np.array(codec.decode_uint16s(self._binary(bytes((codec.GET_PROXIMITY, 0)), 16)))
+
+    def sensors(self) -> codec.Sensors:
+        """The e-puck2 sensor block (0xF8); e-puck1 robots do not have it."""
+        if self.flavour != "epuck2":
+            raise EPuckError(f"{self._where()}: the all-sensors block (0xF8) needs an e-puck2, this is {self.flavour}")
+        return codec.Sensors.decode(self._binary(bytes((codec.GET_ALL_SENSORS, 0)), codec.SENSOR_BLOCK_SIZE))
+
+    def ascii(self, command: str, lines: int = 1) -> list[str]:
+        """Any ASCII command (e.g. ``"C"``); returns its reply line(s) without terminators."""
+        text = command.strip()
+        if not text:
+            raise EPuckError(f"{self._where()}: empty ASCII command")
+        letter = text[0].lower() if text[0] not in "bg" else text[0]
+        return self._ascii_exchange(text.encode("latin-1"), letter, lines)

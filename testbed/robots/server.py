@@ -1,0 +1,257 @@
+"""Emulated robots in real time on pseudo-terminals or TCP, for programs in other processes.
+
+``testbed emulator`` runs this: each robot is an :class:`~testbed.robots.firmware.EmulatedFirmware`
+behind a :class:`~testbed.robots.link.Link` on the wall clock, reachable as
+
+- a pseudo-terminal (``--pty``): a device path such as ``/dev/pts/7``, opened like ``/dev/rfcomm0``;
+- a TCP port (``--tcp``): ``socket://127.0.0.1:PORT`` for pyserial, one port per robot;
+- the e-puck2 Wi-Fi framing (``--wifi``): TCP, one loopback address (port 1000 as on the robot)
+  or one port per robot.
+
+One thread, one ``select`` loop: bytes read from a client go onto the link at the time they
+were read; the link's latency and byte pacing decide when the firmware sees them and when
+the reply bytes are written back.
+"""
+
+from __future__ import annotations
+
+import errno
+import ipaddress
+import math
+import os
+import selectors
+import socket
+from dataclasses import dataclass
+
+import numpy as np
+
+from testbed.clock import WallClock
+from testbed.errors import ConfigurationError, TestbedError
+from testbed.robots.emulation import make_emulated_fleet, release_ports
+from testbed.robots.link import LinkSettings
+from testbed.robots.wifi import WifiFirmware
+
+TRANSPORTS = ("pty", "tcp", "wifi")
+
+
+def default_poses(n_robots: int, radius: float = 0.3) -> np.ndarray:
+    """(N, 3) poses on a circle of ``radius`` m around the arena centre, facing it."""
+    angles = 2 * np.pi * np.arange(n_robots) / n_robots
+    return np.column_stack([radius * np.cos(angles), radius * np.sin(angles), angles + np.pi])
+
+
+def check_loopback(host: str, allow_remote: bool) -> None:
+    try:
+        loopback = ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        loopback = host == "localhost"
+    if not loopback and not allow_remote:
+        raise ConfigurationError(
+            f"address {host} is not a loopback address; the emulator serves 127.0.0.1 only "
+            "unless you pass --allow-remote"
+        )
+
+
+@dataclass
+class _Robot:
+    index: int
+    link: object
+    endpoint: str
+    fd: int | None = None            # pty master
+    slave_fd: int | None = None
+    listener: socket.socket | None = None
+    client: socket.socket | None = None
+    wifi: WifiFirmware | None = None
+    pending: list | None = None      # Wi-Fi replies: [time, bytes]
+
+
+class RealTimeEmulator:
+    """N emulated robots served in real time. Use :meth:`open`, then :meth:`run`, then :meth:`close`.
+
+    transport: "pty", "tcp" or "wifi".
+    host, port: where TCP/Wi-Fi listen; robot i gets ``port + i`` (or, with
+        ``per_address=True``, address ``host + i`` on ``port``).
+    link: :class:`LinkSettings` (or one per robot) for latency, jitter and pacing.
+    """
+
+    def __init__(self, n_robots: int, transport: str = "pty", *, host: str = "127.0.0.1",
+                 port: int | None = None, per_address: bool = False, flavour: str = "epuck1",
+                 link: LinkSettings | None = None, seed: int = 0, initial_poses=None,
+                 allow_remote: bool = False):
+        if transport not in TRANSPORTS:
+            raise ConfigurationError(f"transport must be one of {', '.join(TRANSPORTS)}, got {transport!r}")
+        if transport == "wifi" and str(flavour).lower().replace("-", "") != "epuck2":
+            raise ConfigurationError("the Wi-Fi framing exists only on the e-puck2: use --flavour epuck2")
+        if transport != "pty":
+            check_loopback(host, allow_remote)
+        self.transport = transport
+        self.host = host
+        self.port = port if port is not None else (1000 if transport == "wifi" else 5000)
+        self.per_address = per_address
+        self.clock = WallClock()
+        poses = default_poses(n_robots) if initial_poses is None else initial_poses
+        self.world, self._urls = make_emulated_fleet(
+            n_robots, poses, self.clock, link, flavour, seed,
+            boot_banner=transport != "wifi")
+        self._selector = selectors.DefaultSelector()
+        self.robots: list[_Robot] = []
+        self._stop = False
+
+    # -- setup -------------------------------------------------------------------------------
+
+    def open(self) -> list[str]:
+        """Create the endpoints; returns one per robot (a device path or a URL)."""
+        try:
+            for i, link in enumerate(self.world.links):
+                if self.transport == "pty":
+                    self.robots.append(self._open_pty(i, link))
+                else:
+                    self.robots.append(self._open_tcp(i, link))
+        except BaseException:
+            self.close()
+            raise
+        return [r.endpoint for r in self.robots]
+
+    def _open_pty(self, i: int, link) -> _Robot:
+        import tty
+
+        master, slave = os.openpty()
+        tty.setraw(slave)           # no echo, no CR/LF translation: bytes as on a serial line
+        os.set_blocking(master, False)
+        robot = _Robot(i, link, os.ttyname(slave), fd=master, slave_fd=slave)
+        self._selector.register(master, selectors.EVENT_READ, ("pty", robot))
+        return robot
+
+    def _open_tcp(self, i: int, link) -> _Robot:
+        if self.per_address:
+            host = str(ipaddress.ip_address(self.host) + i)
+            port = self.port
+        else:
+            host, port = self.host, self.port + i
+        listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            listener.bind((host, port))
+        except OSError as error:
+            listener.close()
+            hint = (" (ports below 1024 need root: pass another port, e.g. --wifi 127.0.0.1:11000)"
+                    if error.errno == errno.EACCES else "")
+            raise TestbedError(f"cannot listen on {host}:{port} for robot {i}: {error.strerror}{hint}") from None
+        listener.listen(1)
+        listener.setblocking(False)
+        scheme = "socket://" if self.transport == "tcp" else "tcp://"
+        robot = _Robot(i, link, f"{scheme}{host}:{port}", listener=listener)
+        if self.transport == "wifi":
+            robot.wifi = WifiFirmware(link.firmware)
+            robot.pending = []
+        self._selector.register(listener, selectors.EVENT_READ, ("listen", robot))
+        return robot
+
+    # -- running -----------------------------------------------------------------------------
+
+    def stop(self) -> None:
+        """Ask :meth:`run` to return (safe from another thread or a signal handler)."""
+        self._stop = True
+
+    def run(self, duration: float | None = None) -> None:
+        """Serve until :meth:`stop` or for ``duration`` seconds."""
+        clock = self.clock
+        end = math.inf if duration is None else clock.now() + duration
+        world = self.world
+        while not self._stop:
+            now = clock.now()
+            if now >= end:
+                break
+            world.process_events_until(now)
+            wake = end
+            for robot in self.robots:
+                if robot.wifi is None:
+                    data = robot.link.take_arrived(now)
+                    if data:
+                        self._send(robot, data)
+                    wake = min(wake, robot.link.next_host_arrival(), robot.link.next_event_time())
+                else:
+                    while robot.pending and robot.pending[0][0] <= now:
+                        self._send(robot, robot.pending.pop(0)[1])
+                    if robot.pending:
+                        wake = min(wake, robot.pending[0][0])
+            timeout = min(max(wake - clock.now(), 0.0), 0.05)
+            for key, _ in self._selector.select(timeout):
+                kind, robot = key.data
+                if kind == "listen":
+                    self._accept(robot)
+                else:
+                    self._receive(robot, kind)
+
+    def _accept(self, robot: _Robot) -> None:
+        try:
+            client, _ = robot.listener.accept()
+        except BlockingIOError:
+            return
+        if robot.client is not None:  # one client at a time, as the robot's radio
+            self._drop_client(robot)
+        client.settimeout(2.0)  # select says when to read; sends may wait for the reader
+        client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        robot.client = client
+        robot.link.take_arrived(math.inf)
+        self._selector.register(client, selectors.EVENT_READ, ("client", robot))
+
+    def _drop_client(self, robot: _Robot) -> None:
+        try:
+            self._selector.unregister(robot.client)
+        except (KeyError, ValueError):
+            pass
+        robot.client.close()
+        robot.client = None
+
+    def _receive(self, robot: _Robot, kind: str) -> None:
+        now = self.clock.now()
+        try:
+            data = os.read(robot.fd, 4096) if kind == "pty" else robot.client.recv(4096)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            data = b""
+        if not data:
+            if kind == "client":
+                self._drop_client(robot)
+            return
+        if robot.wifi is None:
+            robot.link.host_write(data, now)
+        else:
+            latency = robot.link._latency()
+            for reply in robot.wifi.feed(data, now + latency):
+                robot.pending.append([now + 2 * latency, reply])
+
+    def _send(self, robot: _Robot, data: bytes) -> None:
+        try:
+            if robot.fd is not None:
+                os.write(robot.fd, data)
+            elif robot.client is not None:
+                robot.client.sendall(data)
+        except (BlockingIOError, BrokenPipeError, ConnectionError, OSError):
+            if robot.client is not None:
+                self._drop_client(robot)
+
+    def close(self) -> None:
+        for robot in self.robots:
+            for fd in (robot.fd, robot.slave_fd):
+                if fd is not None:
+                    try:
+                        os.close(fd)
+                    except OSError:
+                        pass
+            if robot.client is not None:
+                robot.client.close()
+            if robot.listener is not None:
+                robot.listener.close()
+        self.robots = []
+        self._selector.close()
+        release_ports(self._urls)
+
+    def __enter__(self) -> "RealTimeEmulator":
+        self.open()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
