@@ -1,0 +1,221 @@
+"""Renderer: geometry of the rendered markers against the ground truth, effects, determinism."""
+
+import numpy as np
+import pytest
+
+from testbed.camera.effects import Effects
+from testbed.camera.model import CameraModel
+from testbed.camera.scene import Landmark, RobotBody, Scene
+from testbed.camera.synthetic import SyntheticCamera, camera_from_settings
+from testbed.vision import markers
+
+FLOOR = 0.62
+WHITE = 235.0
+
+
+def _invisible_body_scene(**kw):
+    """Robot bodies with the floor's reflectance, so only the marker differs from the floor."""
+    return Scene(body=RobotBody(side_reflectance=FLOOR, top_reflectance=FLOOR), landmarks=(),
+                 floor_reflectance=FLOOR, **kw)
+
+
+def _darkness_centroid(image, centre, half=32):
+    x0, y0 = int(round(centre[0])) - half, int(round(centre[1])) - half
+    patch = image[y0:y0 + 2 * half, x0:x0 + 2 * half].astype(float)
+    background = np.median(np.concatenate([patch[0], patch[-1], patch[:, 0], patch[:, -1]]))
+    dark = np.clip(background - patch, 0, None)
+    yy, xx = np.mgrid[y0:y0 + 2 * half, x0:x0 + 2 * half]
+    return np.array([(dark * xx).sum() / dark.sum(), (dark * yy).sum() / dark.sum()])
+
+
+@pytest.mark.parametrize("pose", [[0.0, 0.0, 0.0], [0.31, 0.27, 1.0], [-0.42, -0.40, 2.0], [0.41, -0.43, -1.3]])
+def test_rendered_marker_centre_matches_truth(pose, disc_shapes):
+    """Before noise, the rendered disc's centroid is its true projected centre within 0.1 px."""
+    camera = SyntheticCamera(CameraModel.c525(height=1.6), _invisible_body_scene(), Effects.ideal(),
+                             shapes=disc_shapes)
+    frame, truth = camera.snapshot(np.array([pose]), [0])
+    centroid = _darkness_centroid(frame.image, truth.marker_centres_px[0])
+    assert np.linalg.norm(centroid - truth.marker_centres_px[0]) < 0.1
+
+
+def test_rendered_centre_with_tilt_and_distortion_matches_projected_shape(disc_shapes):
+    """With tilt and strong distortion the image of the disc is its projected outline (within 0.05 px).
+
+    (Its centroid then differs from the projected centre by the perspective bias, which is real.)
+    """
+    model = CameraModel.c525(height=1.5, tilt_deg=15.0, distortion=(-0.12, 0.05, 0.001, -0.001, 0.0))
+    camera = SyntheticCamera(model, _invisible_body_scene(), Effects.ideal(), shapes=disc_shapes)
+    import cv2
+    for pose in ([0.35, 0.3, 0.5], [-0.38, -0.35, -2.0]):
+        frame, truth = camera.snapshot(np.array([pose]), [0])
+        a = np.linspace(0, 2 * np.pi, 4000, endpoint=False)
+        outline = np.column_stack([pose[0] + 0.025 * np.cos(a), pose[1] + 0.025 * np.sin(a),
+                                   np.full(a.size, markers.ROBOT_MARKER_HEIGHT)])
+        m = cv2.moments(model.project(outline).astype(np.float32))
+        expected = np.array([m["m10"] / m["m00"], m["m01"] / m["m00"]])
+        centroid = _darkness_centroid(frame.image, truth.marker_centres_px[0])
+        assert np.linalg.norm(centroid - expected) < 0.05
+
+
+def test_marker_code_and_heading_are_drawn_where_the_design_says():
+    """Sectors of the code ring read back as the design's bits, rotated by the heading."""
+    camera = SyntheticCamera(CameraModel.c525(height=1.5), Scene(landmarks=()), Effects.ideal())
+    geometry = markers.ROBOT_GEOMETRY
+    mid = 0.5 * (geometry.code_inner + geometry.code_outer)
+    sector = 2 * np.pi / markers.CODE_BITS
+    for marker_id, pose in [(3, [0.1, -0.2, 0.7]), (11, [-0.3, 0.25, -2.2])]:
+        frame, _ = camera.snapshot(np.array([pose]), [marker_id])
+        angles = pose[2] + (np.arange(markers.CODE_BITS) + 0.5) * sector
+        pts = np.column_stack([pose[0] + mid * np.cos(angles), pose[1] + mid * np.sin(angles),
+                               np.full(angles.size, markers.ROBOT_MARKER_HEIGHT)])
+        px = np.round(camera.model.project(pts)).astype(int)
+        values = frame.image[px[:, 1], px[:, 0]]
+        bits = values > 0.5 * WHITE * (markers.WHITE + markers.BLACK)
+        np.testing.assert_array_equal(bits, markers.robot_marker_code(marker_id))
+
+
+def test_marker_sits_at_its_height_parallax():
+    camera = camera_from_settings({"effects": "ideal"})
+    pose = np.array([[0.4, 0.35, 0.0]])
+    _, truth = camera.snapshot(pose, [0])
+    floor_px = camera.model.project(np.array([[0.4, 0.35, 0.0]]))[0]
+    top_px = camera.model.project(np.array([[0.4, 0.35, markers.ROBOT_MARKER_HEIGHT]]))[0]
+    np.testing.assert_allclose(truth.marker_centres_px[0], top_px)
+    # 5.3 cm up at ~0.5 m off-axis seen from 1.5 m: ~13 px outwards at 720p.
+    assert np.linalg.norm(top_px - floor_px) > 10
+
+
+def test_body_hides_the_floor_and_landmarks():
+    scene = Scene(landmarks=(Landmark(2, 0.0, 0.0),))
+    camera = SyntheticCamera(CameraModel.c525(), scene, Effects.ideal())
+    empty = camera.renderer.background
+    frame, truth = camera.snapshot(np.array([[0.0, 0.0, 0.0]]), [0])
+    # The landmark's dark outer ring is 34-36 mm from its centre: covered by the 35 mm body.
+    ring = camera.model.project(np.array([[0.0, 0.0335, 0.0]]))[0]
+    r, c = int(round(ring[1])), int(round(ring[0]))
+    assert empty[r, c] < 40
+    assert frame.image[r, c] > 50
+    # Away from the robot the background is untouched.
+    assert np.array_equal(frame.image[:100, :100], empty[:100, :100])
+
+
+def test_robot_outside_the_image_is_clipped_not_an_error():
+    camera = camera_from_settings({"effects": "ideal"})
+    frame, truth = camera.snapshot(np.array([[0.98, 0.0, 0.0], [3.0, 3.0, 0.0]]), [0, 1])
+    assert frame.image.shape == (720, 1280)
+    assert truth.in_view.tolist() == [True, False] or truth.in_view.tolist() == [False, False]
+
+
+def test_touching_robots_are_both_drawn():
+    camera = SyntheticCamera(CameraModel.c525(), Scene(landmarks=()), Effects())
+    poses = np.array([[0.0, 0.0, 0.0], [0.070, 0.0, 1.0], [0.035, 0.0606, 2.0]])
+    frame, truth = camera.snapshot(poses, [0, 1, 2])
+    for c in truth.marker_centres_px:  # the white centres of all three markers
+        assert frame.image[int(round(c[1])), int(round(c[0]))] > 150
+
+
+def test_same_seed_same_frame_other_seed_other_noise():
+    poses = np.array([[0.1, 0.1, 0.3], [-0.2, 0.05, 2.0]])
+    end = poses + [0.002, 0.001, 0.05]
+    a = camera_from_settings({"seed": 5})
+    b = camera_from_settings({"seed": 5})
+    c = camera_from_settings({"seed": 6})
+    ea, eb, ec = a.next_exposure(), b.next_exposure(), c.next_exposure()
+    fa, _ = a.capture(ea, poses, end, [0, 1])
+    fb, _ = b.capture(eb, poses, end, [0, 1])
+    fc, _ = c.capture(ec, poses, end, [0, 1])
+    assert np.array_equal(fa.image, fb.image)
+    assert fa.t_ready == fb.t_ready
+    assert not np.array_equal(fa.image, fc.image)
+    # The next frame has new noise even with the robots in the same place.
+    f2, _ = a.capture(a.next_exposure(), poses, end, [0, 1])
+    assert not np.array_equal(fa.image, f2.image)
+
+
+def test_noise_grows_with_the_signal():
+    effects = Effects(illumination_gradient=(0, 0), vignetting=0.0, fixed_pattern=0.0, psf_sigma=0.0,
+                      read_noise=1.0, shot_noise=4.0)
+    camera = SyntheticCamera(CameraModel.c525(), Scene(landmarks=(), floor_reflectance=0.8,
+                                                        surround_reflectance=0.1), effects, seed=3)
+    frames = np.stack([camera.renderer.render(np.zeros((0, 3)), np.zeros((0, 3)), [], k).astype(float)
+                       for k in range(40)])
+    bright = frames[:, 300:420, 560:720]  # arena floor
+    dark = frames[:, 300:420, 0:120]  # surround
+    for region, reflectance in ((bright, 0.8), (dark, 0.1)):
+        level = reflectance * 235.0
+        measured = region.std(axis=0).mean() / np.sqrt(39.0 / 40.0)
+        assert measured == pytest.approx(float(effects.noise_sigma(level)), rel=0.08)
+        assert region.mean() == pytest.approx(level, abs=0.6)
+
+
+def test_motion_blur_smears_along_the_motion_and_keeps_the_centre(disc_shapes):
+    effects = Effects.ideal()
+    blurred = Effects(**{**effects.__dict__, "motion_blur": True})
+    model = CameraModel.c525(height=1.6)
+    static = SyntheticCamera(model, _invisible_body_scene(), effects, shapes=disc_shapes)
+    moving = SyntheticCamera(model, _invisible_body_scene(), blurred, shapes=disc_shapes)
+    start = np.array([[0.0, 0.0, 0.0]])
+    end = np.array([[0.012, 0.0, 0.0]])  # 12 mm during the exposure: ~9 px
+    exposure = moving.next_exposure()
+    frame, truth = moving.capture(exposure, start, end, [0])
+    sharp, _ = static.capture(exposure, start, end, [0])
+    c = truth.marker_centres_px[0]
+    centroid = _darkness_centroid(frame.image, c, half=40)
+    assert np.linalg.norm(centroid - c) < 0.15
+    u, v = int(round(c[0])), int(round(c[1]))
+    row = frame.image[v, u - 40:u + 40].astype(float)
+    col = frame.image[v - 40:v + 40, u].astype(float)
+    sharp_row = sharp.image[v, u - 40:u + 40].astype(float)
+    # Transition widths (pixels strictly between dark and floor) along x grow; along y do not.
+    def transition(profile):
+        lo, hi = profile.min(), np.median(profile)
+        return int(np.sum((profile > lo + 0.1 * (hi - lo)) & (profile < hi - 0.1 * (hi - lo))))
+    assert transition(row) >= transition(sharp_row) + 6
+    assert transition(col) <= transition(sharp_row) + 2
+
+
+def test_illumination_and_vignetting_darken_the_corners():
+    camera = camera_from_settings({"noise": 0.0, "illumination_gradient": [0.0, 0.0], "vignetting": 0.3,
+                                   "fixed_pattern": 0.0})
+    bg = camera.renderer.background.astype(float)
+    assert bg[360, 640] > bg[20, 640]
+    camera = camera_from_settings({"noise": 0.0, "illumination_gradient": [0.3, 0.0], "vignetting": 0.0,
+                                   "fixed_pattern": 0.0})
+    tilted = camera.renderer.background.astype(float)
+    # Brighter towards +x (image right) by 30 % per metre of floor.
+    x = camera.model.pixel_to_plane(np.array([[900.0, 360.0], [380.0, 360.0]]))[:, 0]
+    expected = (1 + 0.3 * x[0]) / (1 + 0.3 * x[1])
+    assert tilted[360, 900] / tilted[360, 380] == pytest.approx(expected, rel=0.01)
+
+
+def test_colour_and_jpeg():
+    poses = np.array([[0.1, 0.1, 0.3]])
+    grey = camera_from_settings({"seed": 1, "noise": 0.0})
+    colour = camera_from_settings({"seed": 1, "noise": 0.0, "colour": True})
+    jpeg = camera_from_settings({"seed": 1, "noise": 0.0, "jpeg_quality": 80})
+    g, _ = grey.snapshot(poses, [0])
+    c, _ = colour.snapshot(poses, [0])
+    j, _ = jpeg.snapshot(poses, [0])
+    assert g.image.shape == (720, 1280) and c.image.shape == (720, 1280, 3) and c.image.dtype == np.uint8
+    # The marker is printed grey: all channels agree on it.
+    centre = _.marker_centres_px[0].round().astype(int)
+    assert np.ptp(c.image[centre[1], centre[0]].astype(int)) <= 2
+    diff = np.abs(j.image.astype(int) - g.image.astype(int))
+    assert 0 < diff.mean() < 2.0
+
+
+def test_ground_truth_is_not_in_the_frame():
+    import dataclasses
+    from testbed.camera.frame import Frame
+    assert {f.name for f in dataclasses.fields(Frame)} == {"image", "t_exposure", "t_ready", "index", "exposure"}
+
+
+def test_bad_robot_input_is_named():
+    from testbed.errors import ConfigurationError
+    camera = camera_from_settings({})
+    with pytest.raises(ConfigurationError, match="marker ID"):
+        camera.snapshot(np.zeros((1, 3)), [999])
+    with pytest.raises(ConfigurationError, match="same robots"):
+        camera.snapshot(np.zeros((2, 3)), [0])
+    with pytest.raises(ConfigurationError, match="repeat"):
+        camera.snapshot(np.array([[0, 0, 0], [0.2, 0, 0]]), [1, 1])
