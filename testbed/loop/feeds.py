@@ -42,17 +42,18 @@ class EmulatedFeed:
         loop = self.loop
         start, end, ready, dropped = self.timing.frame(k)
         tick = time.perf_counter()
-        poses_start = self.robots.poses_at(self.clock.now())
+        poses_start = self.robots.poses_at(start)
         loop.timer.add("robots", time.perf_counter() - tick)
-        loop.log.truth.add(np.concatenate(([self.clock.now()], poses_start.reshape(-1))))
+        loop.log.truth.add(np.concatenate(([start], poses_start.reshape(-1))))
         loop.summary.frames += 1
         loop.queue.call_at((k + 1) / self.s.camera.fps, self._exposure_start, k + 1)
-        loop.queue.call_at(end, self._exposure_end, k, start, ready, dropped, poses_start)
+        loop.queue.call_at(end, self._exposure_end, k, start, end, ready, dropped, poses_start)
 
-    def _exposure_end(self, k: int, start: float, ready: float, dropped: bool, poses_start: np.ndarray) -> None:
+    def _exposure_end(self, k: int, start: float, end: float, ready: float, dropped: bool,
+                      poses_start: np.ndarray) -> None:
         loop = self.loop
         tick = time.perf_counter()
-        poses_end = self.robots.poses_at(self.clock.now()) if self.clock.now() > start else poses_start
+        poses_end = self.robots.poses_at(end) if end > start else poses_start
         loop.timer.add("robots", time.perf_counter() - tick)
         if dropped:
             loop.summary.frames_dropped += 1

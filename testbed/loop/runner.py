@@ -3,8 +3,8 @@
 Events, in the order they happen for one frame: exposure start and end (the true poses are
 taken there, in emulation), frame ready, localisation and control step (charged the scenario's
 processing time in emulation, real time on hardware), the command held back by
-``delays.added`` on purpose, then sent to each robot one after another ``link.send_spacing``
-apart, and applied by each robot's firmware when the radio delivers it. The loop delay of every
+``delays.added`` on purpose, then sent to each robot one after another (each waits for the
+previous robot's exchange, as the paper's host did), and applied by each robot's firmware when the radio delivers it. The loop delay of every
 robot therefore *emerges* from camera latency, processing, the added hold, its place in the send
 order and the link; it is logged per command (``t_apply - t_exposure``).
 
@@ -15,7 +15,8 @@ Every way out of :meth:`ClosedLoop.run` (end, Ctrl-C, exception) stops every rob
 
 Parts the loop drives (duck-typed, so stand-ins and real parts mix):
 
-* ``robots``: ``send(i, left, right, t)`` -> apply time or NaN (unknown on hardware),
+* ``robots``: ``send_all(steps (N, 2))`` sends every robot its wheel speeds one after another
+  and returns ``(sent (N,), applied (N,))`` times (applied NaN where unknown, as on hardware);
   ``stop_all(t)``; in emulation also ``poses_at(t)`` -> (N, 3) true poses and ``collisions``.
 * ``feed``: ``start(loop)`` and ``wait(until)`` -> list of :class:`Observation` that arrived
   (emulation feeds schedule their own exposure events and return ``[]``).
@@ -24,6 +25,7 @@ Parts the loop drives (duck-typed, so stand-ins and real parts mix):
 from __future__ import annotations
 
 import heapq
+from collections import deque
 import itertools
 import time
 from dataclasses import dataclass, field
@@ -35,8 +37,33 @@ from testbed.loop.controllers import ControlStep
 from testbed.loop.drive import DriveMapper, control_points
 from testbed.loop.estimator import PoseEstimator
 from testbed.loop.observations import Observation
-from testbed.loop.runlog import RunLog
-from testbed.loop.scenario import Scenario
+from testbed.loop.runlog import COMMAND_COLUMNS, RunLog
+from testbed.loop.scenario import Scenario, link_latencies
+
+
+class RunClock:
+    """The run's time: a clock's time minus the moment the run started (``t0``).
+
+    Connecting to robots takes time (seconds on hardware, jumps on the virtual clock); the loop,
+    its log and the formation's F(t) count from the start of the run instead.
+    """
+
+    def __init__(self, base) -> None:
+        self.base = base
+        self.t0 = base.now()
+        self.realtime = getattr(base, "realtime", False)
+
+    def now(self) -> float:
+        return self.base.now() - self.t0
+
+    def advance_to(self, t: float) -> None:
+        self.base.advance_to(t + self.t0)
+
+    def sleep_until(self, t: float) -> None:
+        self.base.sleep_until(t + self.t0)
+
+    def sleep(self, dt: float) -> None:
+        self.base.sleep(dt)
 
 
 class EventQueue:
@@ -119,6 +146,7 @@ class ClosedLoop:
         self.drive = DriveMapper(n, scenario.limits, scenario.controller.control_point)
         self.estimator = PoseEstimator(n, horizon=scenario.delays.lost_timeout + scenario.controller.h + 1.0)
         self.dt = 1.0 / scenario.camera.fps
+        self.latencies = np.array(link_latencies(scenario.link, n))
         self.lost = np.zeros(n, dtype=bool)
         self.never_seen = np.ones(n, dtype=bool)
         self.prev_seen = np.zeros(n, dtype=bool)
@@ -127,6 +155,7 @@ class ClosedLoop:
         self.last_observation_at = 0.0
         self.stale = False
         self.finished = False
+        self._unlogged: deque = deque()
 
     # -- public ---------------------------------------------------------------------------------
 
@@ -192,8 +221,8 @@ class ClosedLoop:
         u = self.controller.step(t_exp, cp)
 
         now = self.clock.now()
-        send_times = now + s.delays.added + s.link.send_spacing * np.arange(self.n)
-        expected_apply = send_times + s.link.latency
+        send_time = now + s.delays.added
+        expected_apply = send_time + self.latencies
         headings = self.estimator.predict_heading(expected_apply)
         headings = np.where(np.isfinite(headings), headings, 0.0)
         elapsed = t_exp - self.last_t_exposure if np.isfinite(self.last_t_exposure) else self.dt
@@ -210,8 +239,7 @@ class ClosedLoop:
         frame_index = obs.frame_index if obs.frame_index >= 0 else self.summary.control_steps - 1
         pending = {"frame": frame_index, "t_exposure": t_exp, "u": u, "command": command,
                    "stopped": self.lost.copy()}
-        for i in range(self.n):
-            self.queue.call_at(send_times[i], self._send_one, i, pending)
+        self.queue.call_at(send_time, self._send_batch, pending)
         tock = time.perf_counter()
         self.timer.add("control", tock - tick)
 
@@ -229,20 +257,42 @@ class ClosedLoop:
 
     # -- commands -------------------------------------------------------------------------------
 
-    def _send_one(self, i: int, pending: dict) -> None:
+    def _send_batch(self, pending: dict) -> None:
         tick = time.perf_counter()
         command = pending["command"]
-        left, right = (int(v) for v in command.steps[i])
-        t_send = self.clock.now()
         if self.dry_run:
-            t_apply = np.nan
+            sent = np.full(self.n, self.clock.now())
+            applied = np.full(self.n, np.nan)
         else:
-            t_apply = self.robots.send(i, left, right, t_send)
+            sent, applied = self.robots.send_all(command.steps)
         t_exp = pending["t_exposure"]
-        self.log.commands.add((pending["frame"], i + 1, t_exp, *pending["u"][i], *command.u_applied[i],
-                               *command.vw[i], left, right, command.saturated[i], pending["stopped"][i],
-                               t_send, t_apply, t_apply - t_exp))
+        rows = np.empty((self.n, len(COMMAND_COLUMNS)))
+        rows[:, 0] = pending["frame"]
+        rows[:, 1] = np.arange(1, self.n + 1)
+        rows[:, 2] = t_exp
+        rows[:, 3:5] = pending["u"]
+        rows[:, 5:7] = command.u_applied
+        rows[:, 7:9] = command.vw
+        rows[:, 9:11] = command.steps
+        rows[:, 11] = command.saturated
+        rows[:, 12] = pending["stopped"]
+        rows[:, 13] = sent
+        self._unlogged.append((rows, applied, t_exp))
+        self._log_commands(force=False)
         self.timer.add("send", time.perf_counter() - tick)
+
+    def _log_commands(self, force: bool) -> None:
+        """Log command rows once their apply times are known (emulated firmware reports them as
+        the bytes arrive; on hardware they stay unknown), or at the latest 2 s after sending."""
+        now = self.clock.now()
+        while self._unlogged:
+            rows, applied, t_exp = self._unlogged[0]
+            if not (force or np.all(np.isfinite(applied)) or now - rows[0, 13] > 2.0):
+                break
+            self._unlogged.popleft()
+            rows[:, 14] = applied
+            rows[:, 15] = applied - t_exp
+            self.log.commands.add(rows)
 
     def stop_all(self, reason: str) -> None:
         t = self.clock.now()
@@ -266,6 +316,7 @@ class ClosedLoop:
         try:
             self.stop_all("all_stopped")
         finally:
+            self._log_commands(force=True)
             self.summary.sim_time = self.clock.now()
             self.summary.wall_time = time.perf_counter() - wall0
             self.summary.collisions = int(getattr(self.robots, "collisions", 0))

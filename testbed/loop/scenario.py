@@ -142,7 +142,7 @@ class CameraSpec:
     fps: float = _f(30.0, "frame rate (1/s)", minimum=0.0, exclusive_min=True)
     width: int = _f(1280, "image width (px)", minimum=16, maximum=8192)
     height: int = _f(720, "image height (px)", minimum=16, maximum=8192)
-    latency: float = _f(0.10, "time from the end of exposure to the frame being ready (s)", minimum=0.0)
+    latency: float = _f(0.115, "time from the end of exposure to the frame being ready (s)", minimum=0.0)
     latency_jitter: float = _f(0.005, "standard deviation of the latency (s)", minimum=0.0)
     exposure: float = _f(0.008, "exposure time (s); robots moving during it blur", minimum=0.0)
     drop_rate: float = _f(0.0, "probability that a frame is lost", minimum=0.0, maximum=0.99)
@@ -152,11 +152,23 @@ class CameraSpec:
 
 @dataclass(frozen=True)
 class LinkSpec:
-    latency: float = _f(0.030, "one-way radio latency of a command (s)", minimum=0.0)
-    jitter: float = _f(0.003, "standard deviation of the latency (s)", minimum=0.0)
-    send_spacing: float = _f(0.012, "time the host spends on one robot before the next (s); "
-                             "robots are served one after another", minimum=0.0)
-    loss: float = _f(0.0, "probability that a command is lost", minimum=0.0, maximum=0.99)
+    latency: float = _f(0.008, "one-way radio latency of a message (s)", minimum=0.0)
+    latency_per_robot: list = _f([], "one-way latency of each robot's link (s), in robot order; replaces "
+                                 "latency. A sequential Bluetooth broadcast reaches later robots later",
+                                 shape="floats")
+    jitter: float = _f(0.002, "standard deviation of the latency (s)", minimum=0.0)
+    exchange: str = _f("send", "'send': set the speeds (binary -'D', no reply); 'send-and-read': also read "
+                       "the step counters and wait for each reply before the next robot, so the round "
+                       "trips stagger the robots (needs N round trips per frame)",
+                       choices=("send", "send-and-read"))
+    loss: float = _f(0.0, "probability that a byte is lost on the link", minimum=0.0, maximum=0.99)
+    flavour: str = _f("epuck1", "emulated firmware: 'epuck1' (1000 steps/s, quantised rates) or 'epuck2'",
+                      choices=("epuck1", "epuck2"))
+
+
+def link_latencies(link: "LinkSpec", n_robots: int) -> list[float]:
+    """One-way latency of each robot's link (s)."""
+    return list(link.latency_per_robot) or [link.latency] * n_robots
 
 
 @dataclass(frozen=True)
@@ -463,6 +475,11 @@ def _check_consistency(s: Scenario) -> None:
     if c.law not in ("fixed-time", "baseline") and ":" not in c.law:
         raise ScenarioError(src, "controller.law", f"{c.law!r} is not allowed: 'fixed-time', 'baseline' or "
                             "'module:attribute' naming a user controller")
+    if s.link.latency_per_robot and len(s.link.latency_per_robot) != n:
+        raise ScenarioError(src, "link.latency_per_robot", f"must give one latency per robot ({n}), "
+                            f"got {len(s.link.latency_per_robot)}")
+    if any(v < 0 for v in s.link.latency_per_robot):
+        raise ScenarioError(src, "link.latency_per_robot", "latencies must be >= 0 s")
     ids = s.marker_ids
     if len(ids) != n:
         raise ScenarioError(src, "robots.marker_ids", f"must list one id per robot ({n}), got {len(ids)}")

@@ -28,7 +28,7 @@ from testbed.loop.feeds import EmulatedFeed
 from testbed.loop.progress import ProgressBar
 from testbed.loop.report import build_report, formation_errors, settling_time, write_report
 from testbed.loop.runlog import LogData, RunLog, read_log
-from testbed.loop.runner import ClosedLoop, LoopSummary
+from testbed.loop.runner import ClosedLoop, LoopSummary, RunClock
 from testbed.loop.scenario import Scenario
 from testbed.loop.standins import CameraTiming, IdealVision, KinematicRobots
 
@@ -147,7 +147,7 @@ def make_robots(scenario: Scenario, mode: str, clock, initial: np.ndarray, rng: 
             from testbed.errors import TestbedError
 
             raise TestbedError("the emulated robots (testbed.robots) are not installed; run with --robots kinematic")
-    return KinematicRobots(scenario, initial, rng), "kinematic"
+    return KinematicRobots(scenario, clock, initial, rng), "kinematic"
 
 
 def emulate(scenario: Scenario, folder: str | Path | None = None, *, vision: str = "auto", robots: str = "auto",
@@ -167,6 +167,9 @@ def emulate(scenario: Scenario, folder: str | Path | None = None, *, vision: str
     formation = formation_of(scenario)
     start = initial_poses(scenario)
     robot_side, robots_used = make_robots(scenario, robots, clock, start, np.random.default_rng([scenario.seed, 1]))
+    clock = RunClock(clock)  # the run starts once the robots are connected
+    if hasattr(robot_side, "set_time_origin"):
+        robot_side.set_time_origin(clock.t0)
     vision_stage, to_pixels, vision_used = make_vision(scenario, vision, np.random.default_rng([scenario.seed, 2]))
     timing = CameraTiming(scenario, np.random.default_rng([scenario.seed, 3]))
     step = ControlStep(controller) if controller is not None else make_controller(scenario, adjacency, formation)
@@ -185,6 +188,9 @@ def emulate(scenario: Scenario, folder: str | Path | None = None, *, vision: str
     try:
         summary = loop.run()
     finally:
+        closer = getattr(robot_side, "close", None)
+        if closer is not None:
+            closer()
         if bar is not None:
             bar.close(clock.now())
         if recorder is not None:

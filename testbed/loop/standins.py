@@ -18,7 +18,11 @@ import numpy as np
 from testbed.loop.drive import WheelGeometry, steps_to_vw
 from testbed.loop.estimator import unicycle_advance
 from testbed.loop.observations import Observation
-from testbed.loop.scenario import Scenario
+from testbed.loop.scenario import Scenario, link_latencies
+
+#: A binary set-speed command: -'D', four bytes, the closing 0x00 (8N1 at 115200 baud).
+COMMAND_BYTES = 6
+BYTE_TIME = 10 / 115200
 
 
 class CameraTiming:
@@ -69,16 +73,18 @@ class IdealVision:
 class KinematicRobots:
     """Unicycles driven by whole wheel steps/s, each command applied after the link latency.
 
-    ``send(i, left, right, t)`` -> the time the command takes effect; ``poses_at(t)`` -> (N, 3).
+    ``send_all(steps)`` -> (sent, applied) times; ``poses_at(t)`` -> (N, 3).
     Walls stop robots (the body stays inside the arena); contacts between bodies are counted.
     """
 
     name = "kinematic"
 
-    def __init__(self, scenario: Scenario, initial: np.ndarray, rng: np.random.Generator,
+    def __init__(self, scenario: Scenario, clock, initial: np.ndarray, rng: np.random.Generator,
                  geometry: WheelGeometry | None = None) -> None:
+        self.clock = clock
         self.geometry = geometry or WheelGeometry()
         self.link = scenario.link
+        self.latency = np.array(link_latencies(scenario.link, scenario.n_robots))
         self.rng = rng
         self.n = scenario.n_robots
         self.body = scenario.robots.body_radius
@@ -92,14 +98,21 @@ class KinematicRobots:
         self.touching = np.zeros((self.n, self.n), dtype=bool)
         self.collisions = 0
 
-    def send(self, i: int, left: int, right: int, t: float) -> float:
-        if self.link.loss and self.rng.random() < self.link.loss:
-            return np.nan
-        latency = max(0.0, self.link.latency + (self.rng.normal(0.0, self.link.jitter) if self.link.jitter else 0.0))
-        t_apply = t + latency
-        self._count += 1
-        heapq.heappush(self._pending, (t_apply, self._count, i, int(left), int(right)))
-        return t_apply
+    def send_all(self, steps: np.ndarray, t: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Robot i's command leaves after the bytes of the ones before it (115200 baud) and acts
+        after its link latency; returns (sent (N,), applied (N,)) times (NaN: command lost)."""
+        t0 = self.clock.now() if t is None else t
+        sent = t0 + COMMAND_BYTES * BYTE_TIME * np.arange(self.n)
+        latency = self.latency + (self.rng.normal(0.0, self.link.jitter, self.n) if self.link.jitter else 0.0)
+        applied = sent + COMMAND_BYTES * BYTE_TIME + np.maximum(latency, 0.0)
+        if self.link.loss:
+            lost = self.rng.random(self.n) >= (1.0 - self.link.loss) ** COMMAND_BYTES
+            applied[lost] = np.nan
+        for i in range(self.n):
+            if np.isfinite(applied[i]):
+                self._count += 1
+                heapq.heappush(self._pending, (applied[i], self._count, i, int(steps[i, 0]), int(steps[i, 1])))
+        return sent, applied
 
     def stop_all(self, t: float) -> None:
         """Zero every wheel at time t (an emergency stop acts at once)."""

@@ -1,0 +1,72 @@
+import numpy as np
+
+from testbed.loop.drive import (DriveMapper, WheelGeometry, control_points, h_mapping, inverse_h_mapping, saturate,
+                                steps_to_vw, wheel_steps)
+from testbed.loop.estimator import PoseEstimator, unicycle_advance
+from testbed.loop.scenario import LimitsSpec
+
+
+def test_h_mapping_moves_the_control_point_with_the_wanted_velocity():
+    rng = np.random.default_rng(0)
+    poses = rng.uniform(-1, 1, (6, 3))
+    u = rng.uniform(-0.05, 0.05, (6, 2))
+    r = 0.025
+    vw = h_mapping(u, poses[:, 2], r)
+    np.testing.assert_allclose(inverse_h_mapping(vw, poses[:, 2], r), u, atol=1e-15)
+    # a small step of the unicycle moves the control point by u dt (eq. 13)
+    dt = 1e-6
+    after = unicycle_advance(poses, vw, np.full(6, dt))
+    moved = (control_points(after, r) - control_points(poses, r)) / dt
+    np.testing.assert_allclose(moved, u, atol=1e-6)
+
+
+def test_saturation_keeps_speed_and_acceleration_within_limits():
+    limits = LimitsSpec()
+    wanted = np.array([[0.2, 0.0], [0.0, 10.0], [0.01, 0.1], [-0.3, 5.0]])
+    vw, saturated = saturate(wanted, np.zeros((4, 2)), 10.0, limits)
+    assert np.all(np.abs(vw[:, 0]) <= limits.max_speed + 1e-12)
+    assert np.all(np.abs(vw[:, 1]) <= limits.max_angular_speed + 1e-12)
+    assert saturated.tolist() == [True, True, False, True]
+    np.testing.assert_allclose(vw[2], wanted[2])
+    # turning radius kept when scaled
+    np.testing.assert_allclose(vw[3, 1] / vw[3, 0], wanted[3, 1] / wanted[3, 0])
+    stepped, saturated = saturate(wanted, np.zeros((4, 2)), 0.1, limits)
+    assert np.all(np.abs(stepped[:, 0]) <= limits.max_acceleration * 0.1 + 1e-12)
+    assert np.all(np.abs(stepped[:, 1]) <= limits.max_angular_acceleration * 0.1 + 1e-12)
+    assert saturated.all()
+
+
+def test_wheel_steps_are_whole_and_within_the_firmware_limit():
+    g = WheelGeometry()
+    vw = np.array([[0.05, 0.0], [0.0, 2.0], [1.0, 0.0], [0.0123, -0.7]])
+    steps = wheel_steps(vw, g, 1000)
+    assert steps.dtype.kind == "i" and np.all(np.abs(steps) <= 1000)
+    assert steps[0, 0] == steps[0, 1] == round(0.05 / g.metres_per_step)
+    assert steps[2, 0] == 1000
+    error = np.abs(steps_to_vw(steps, g)[3] - vw[3])
+    assert error[0] <= g.metres_per_step / 2 and error[1] <= g.metres_per_step / g.axle_length
+
+
+def test_drive_mapper_reports_what_the_robots_really_execute():
+    mapper = DriveMapper(3, LimitsSpec(), 0.025)
+    headings = np.array([0.0, 1.0, -2.0])
+    u = np.array([[0.003, 0.001], [0.2, 0.2], [0.0, 0.0]])
+    command = mapper.map(u, headings, 1.0, stopped=np.array([False, False, True]))
+    np.testing.assert_allclose(command.u_applied, inverse_h_mapping(steps_to_vw(command.steps, WheelGeometry()),
+                                                                    headings, 0.025))
+    assert command.saturated.tolist() == [False, True, False]
+    assert np.all(command.steps[2] == 0)
+    # the applied velocity differs from the wanted one only by the limits and rounding
+    assert np.linalg.norm(command.u_applied[0] - u[0]) < 2e-4
+
+
+def test_estimator_predicts_through_commands_and_headings():
+    est = PoseEstimator(2)
+    est.observe(0.0, np.array([[0.0, 0.0, 0.0], [0.1, 0.1, np.pi / 2]]), np.array([True, True]))
+    est.command(np.array([0.5, 0.5]), np.array([[0.04, 0.0], [0.0, 1.0]]))
+    est.command(np.array([1.5, 1.5]), np.array([[0.0, 0.0], [0.0, 0.0]]))
+    pose = est.predict(2.0)
+    np.testing.assert_allclose(pose[0], [0.04, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(pose[1], [0.1, 0.1, np.pi / 2 + 1.0], atol=1e-12)
+    np.testing.assert_allclose(est.predict_heading(np.array([1.0, 1.0])), [0.0, np.pi / 2 + 0.5])
+    np.testing.assert_allclose(est.age(2.0), [2.0, 2.0])
