@@ -14,7 +14,7 @@ from testbed.control.bounds import settling_time_bound
 from testbed.control.formations import Formation
 from testbed.control.graphs import (algebraic_connectivity, as_adjacency, check_connected, is_symmetric,
                                     laplacian, mirror_laplacian)
-from testbed.control.predictor import make_integral
+from testbed.control.predictor import DEFAULT_SECTIONS, make_integral
 from testbed.control.protocols import FixedTimeProtocol
 from testbed.errors import ConfigurationError
 
@@ -53,7 +53,7 @@ class FormationController:
 
     def __init__(self, adjacency, formation: Formation, alpha: float, beta: float, m: int, n: int,
                  h: float, dt: float, gamma: float = 0.0, boundary_layer: float | None = None,
-                 integral: str = "zhong", sections: int = 10, signal: str = "mirror") -> None:
+                 integral: str = "zhong", sections: int = DEFAULT_SECTIONS, signal: str = "mirror") -> None:
         self.lap = signal_laplacian(adjacency, signal)
         self.n_robots = self.lap.shape[0]
         if formation.n_robots != self.n_robots:

@@ -22,7 +22,7 @@ def as_adjacency(adjacency) -> np.ndarray:
     if not np.all(np.isfinite(a)) or np.any(a < 0):
         raise ConfigurationError("adjacency entries must be finite and non-negative (a_ij >= 0)")
     if np.any(np.diag(a) != 0):
-        robots = [i + 1 for i in np.flatnonzero(np.diag(a))]
+        robots = [int(i) + 1 for i in np.flatnonzero(np.diag(a))]
         raise ConfigurationError(f"adjacency has self-loops at robots {robots}; set a_ii = 0")
     return a
 
@@ -84,7 +84,7 @@ def check_connected(adjacency, directed: bool | None = None) -> None:
     from_first = _reachable(a, 0, transpose=False)
     if not directed:
         if not from_first.all():
-            missing = [i + 1 for i in np.flatnonzero(~from_first)]
+            missing = [int(i) + 1 for i in np.flatnonzero(~from_first)]
             raise ConfigurationError(
                 f"the undirected graph is not connected: robots {missing} cannot be reached from "
                 "robot 1; add edges so every robot has a path to every other"
@@ -93,11 +93,11 @@ def check_connected(adjacency, directed: bool | None = None) -> None:
     to_first = _reachable(a, 0, transpose=True)
     problems = []
     if not from_first.all():
-        problems.append(f"robots {[i + 1 for i in np.flatnonzero(~from_first)]} never receive "
+        problems.append(f"robots {[int(i) + 1 for i in np.flatnonzero(~from_first)]} never receive "
                         "information from robot 1")
     if not to_first.all():
         problems.append(f"robot 1 never receives information from robots "
-                        f"{[i + 1 for i in np.flatnonzero(~to_first)]}")
+                        f"{[int(i) + 1 for i in np.flatnonzero(~to_first)]}")
     if problems:
         raise ConfigurationError(
             "the directed graph is not strongly connected (paper Assumption 5): "

@@ -27,6 +27,10 @@ from testbed.errors import ConfigurationError
 
 INTEGRAL_KINDS = ("exact", "zhong", "naive")
 
+#: Sections of Zhong's chain. 50 for h = 0.3 s at 1 ms steps put every random initial condition of
+#: the Section IV study under the bound; 20 and 200 did not (scripts/study_fixed_time.py).
+DEFAULT_SECTIONS = 50
+
 
 def _check(h: float, dt: float, shape) -> tuple[float, float, tuple[int, ...]]:
     if not (np.isfinite(h) and h >= 0):
@@ -100,7 +104,7 @@ class ZhongRationalIntegral:
 
     kind = "zhong"
 
-    def __init__(self, h: float, dt: float, shape, sections: int = 10) -> None:
+    def __init__(self, h: float, dt: float, shape, sections: int = DEFAULT_SECTIONS) -> None:
         from scipy.linalg import expm
 
         self.h, self.dt, self.shape = _check(h, dt, shape)
@@ -181,7 +185,7 @@ class NaiveQuadratureIntegral:
         return total
 
 
-def make_integral(kind: str, h: float, dt: float, shape, sections: int = 10, nodes: int = 4):
+def make_integral(kind: str, h: float, dt: float, shape, sections: int = DEFAULT_SECTIONS, nodes: int = 4):
     """Build an integral-term implementation by name: ``"exact"``, ``"zhong"`` or ``"naive"``."""
     if kind == "exact":
         return ExactSampledIntegral(h, dt, shape)

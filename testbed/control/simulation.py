@@ -12,7 +12,7 @@ import numpy as np
 
 from testbed.control.formations import Formation
 from testbed.control.plant import DelayModel, DelayedIntegratorPlant
-from testbed.control.predictor import make_integral
+from testbed.control.predictor import DEFAULT_SECTIONS, make_integral
 from testbed.errors import ConfigurationError
 
 
@@ -28,10 +28,25 @@ class SimulationResult:
     error: np.ndarray
     diverged: bool = False
     info: dict = field(default_factory=dict)
+    offsets: np.ndarray | None = None
 
     def settling_time(self, tolerance: float) -> float:
         """Last time the formation error exceeds ``tolerance`` (inf if it never ends below it)."""
         return settling_time(self.t, self.error, tolerance)
+
+    def coordinate_errors(self) -> np.ndarray:
+        """Largest pairwise error per coordinate ``max_i e_ic - min_i e_ic`` (K, d).
+
+        Coordinates are independent under the protocol (paper: p = 1), so independent runs can be
+        simulated at once as columns of x and read back here one column each.
+        """
+        e = self.x - self.offsets if self.offsets is not None else self.x
+        return e.max(axis=1) - e.min(axis=1)
+
+    def column_settling_times(self, tolerance: float) -> np.ndarray:
+        """:meth:`settling_time` of each coordinate column (d,)."""
+        errors = self.coordinate_errors()
+        return np.array([settling_time(self.t, errors[:, c], tolerance) for c in range(errors.shape[1])])
 
     def residual(self, settle: float, window: float | None = None) -> float:
         """Largest formation error after ``settle`` (or over the last ``window`` seconds)."""
@@ -58,8 +73,9 @@ def formation_error(x, offsets) -> np.ndarray:
     return (e.max(axis=1) - e.min(axis=1)).max(axis=-1)
 
 
+@np.errstate(over="ignore", invalid="ignore")  # a diverging run overflows before the check stops it
 def simulate(lap, protocol, x0, t_end: float, dt: float, delay: DelayModel, h_predictor: float | None = None,
-             integral: str = "exact", sections: int = 10, nodes: int = 4, predictor: bool = True,
+             integral: str = "exact", sections: int = DEFAULT_SECTIONS, nodes: int = 4, predictor: bool = True,
              formation: Formation | None = None, record_every: int = 1,
              divergence_limit: float = 1e12) -> SimulationResult:
     """Simulate ``dx_i/dt = u_i(t - h_i(t))`` under ``protocol`` with or without the predictor.
@@ -130,6 +146,6 @@ def simulate(lap, protocol, x0, t_end: float, dt: float, delay: DelayModel, h_pr
         error = formation_error(x_rec, f_rec)
     if diverged:
         error[-1] = np.inf
-    return SimulationResult(t_rec, x_rec, u_rec, error, diverged,
+    return SimulationResult(t_rec, x_rec, u_rec, error, diverged, offsets=f_rec if formation is not None else None,
                             info={"h_predictor": h, "integral": integral if predictor else "none",
                                   "dt": dt, "t_end": t_end})
