@@ -205,6 +205,11 @@ class EPuck:
             if b == b"\n":
                 return bytes(line)
 
+    def resync(self) -> None:
+        """Bring the robot back to a known state after garbage or a time-out: end any pending
+        command, drain until quiet, re-read the version (the motors keep their speeds)."""
+        self._resync()
+
     def _resync(self) -> None:
         """Throw-away bytes, drain until quiet, ``V``, flavour; retried like any command."""
         last = None

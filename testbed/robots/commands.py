@@ -1,0 +1,174 @@
+"""Sub-commands ``testbed emulator``, ``testbed ports`` and ``testbed drive``.
+
+Imports of the robot stack happen inside the handlers so that ``testbed --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+from testbed.errors import ConfigurationError
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "emulator",
+        help="run emulated E-pucks in real time on pseudo-terminals or TCP ports",
+        description=(
+            "Run N emulated E-pucks in real time. Each speaks the robot's serial protocol byte "
+            "for byte, with Bluetooth-like latency and 115200-baud pacing, and moves in a shared "
+            "1 m x 1 m arena. Connect a driver to the printed device path or URL exactly as to "
+            "/dev/rfcommN. Serves on loopback only unless --allow-remote."
+        ),
+    )
+    where = p.add_mutually_exclusive_group(required=True)
+    where.add_argument("--pty", action="store_true", help="one pseudo-terminal per robot (prints its path)")
+    where.add_argument("--tcp", metavar="HOST:PORT", help="robot i on TCP port PORT+i (pyserial socket://)")
+    where.add_argument("--wifi", metavar="HOST:PORT", nargs="?", const="127.0.0.1:1000",
+                       help="e-puck2 Wi-Fi framing over TCP (default 127.0.0.1:1000: robot i on "
+                            "address 127.0.0.(1+i), port 1000; with another port, robot i on PORT+i)")
+    p.add_argument("--robots", type=int, default=1, metavar="N", help="number of robots (default 1)")
+    p.add_argument("--flavour", default=None, choices=("epuck1", "epuck2"),
+                   help="firmware: epuck1 (GCtronic 1.2.2, default) or epuck2 (2.0; implied by --wifi)")
+    p.add_argument("--latency", type=float, default=0.008, metavar="S",
+                   help="mean one-way link latency in seconds (default 0.008)")
+    p.add_argument("--jitter", type=float, default=0.002, metavar="S",
+                   help="standard deviation of the latency in seconds (default 0.002)")
+    p.add_argument("--seed", type=int, default=0, help="seed of latency jitter (default 0)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="stop after S seconds (default: until Ctrl-C)")
+    p.add_argument("--allow-remote", action="store_true",
+                   help="allow a non-loopback listening address (exposes the robots on the network)")
+    p.set_defaults(func=_emulator)
+
+    p = subparsers.add_parser(
+        "ports",
+        help="list serial ports (Bluetooth rfcomm included) where robots may be",
+        description="List the serial ports of this computer, Bluetooth RFCOMM ports included, "
+                    "and mark the ones that look like E-pucks.",
+    )
+    p.add_argument("--all", action="store_true", help="also list ports without a known device behind them")
+    p.set_defaults(func=_ports)
+
+    p = subparsers.add_parser(
+        "drive",
+        help="smoke-test one robot: version, step counters, drive, stop",
+        description=(
+            "Connect to one robot, print its firmware version and step counters, drive the "
+            "wheels at the given speeds for a while, print the counters again and stop. "
+            "URL is a port (/dev/rfcomm0, COM5, /dev/cu.e-puck2_04214-UART), a pyserial URL "
+            "(socket://127.0.0.1:5000 from `testbed emulator --tcp`) or 'emulated' for a robot "
+            "emulated inside this command on a virtual clock."
+        ),
+    )
+    p.add_argument("url", help="the robot's port or URL")
+    p.add_argument("--speed", default="200,200", metavar="L,R",
+                   help="wheel speeds in steps/s (1000 steps/s ~ 12.9 cm/s; default 200,200)")
+    p.add_argument("--duration", type=float, default=1.0, metavar="S", help="seconds to drive (default 1)")
+    p.add_argument("--timeout", type=float, default=1.0, metavar="S", help="reply time-out in seconds (default 1)")
+    p.set_defaults(func=_drive)
+
+
+def parse_host_port(text: str, option: str) -> tuple[str, int]:
+    host, sep, port = str(text).rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ConfigurationError(f"{option} expects HOST:PORT such as 127.0.0.1:5000, got {text!r}")
+    return host, int(port)
+
+
+def parse_speeds(text: str) -> tuple[int, int]:
+    try:
+        left, right = (int(v) for v in str(text).split(","))
+    except ValueError:
+        raise ConfigurationError(f"--speed expects two integers L,R in steps/s such as 300,300, got {text!r}") from None
+    return left, right
+
+
+def _emulator(args) -> int:
+    from testbed.robots.link import LinkSettings
+    from testbed.robots.server import RealTimeEmulator
+
+    if args.robots < 1:
+        raise ConfigurationError(f"--robots must be at least 1, got {args.robots}")
+    if args.duration is not None and args.duration <= 0:
+        raise ConfigurationError(f"--duration must be positive seconds, got {args.duration}")
+    link = LinkSettings(latency=args.latency, jitter=args.jitter)
+    options = dict(link=link, seed=args.seed, allow_remote=args.allow_remote)
+    if args.pty:
+        emulator = RealTimeEmulator(args.robots, "pty", flavour=args.flavour or "epuck1", **options)
+    elif args.tcp:
+        host, port = parse_host_port(args.tcp, "--tcp")
+        emulator = RealTimeEmulator(args.robots, "tcp", host=host, port=port,
+                                    flavour=args.flavour or "epuck1", **options)
+    else:
+        if args.flavour == "epuck1":
+            raise ConfigurationError("--wifi serves the e-puck2 Wi-Fi framing; drop --flavour epuck1")
+        host, port = parse_host_port(args.wifi, "--wifi")
+        emulator = RealTimeEmulator(args.robots, "wifi", host=host, port=port, flavour="epuck2",
+                                    per_address=(port == 1000), **options)
+    with emulator:
+        for i, endpoint in enumerate(robot.endpoint for robot in emulator.robots):
+            print(f"robot {i}: {endpoint}", flush=True)
+        print("emulated robots running in real time; Ctrl-C to stop", flush=True)
+        try:
+            emulator.run(args.duration)
+        except KeyboardInterrupt:
+            pass
+        for i, link in enumerate(emulator.world.links):
+            print(f"robot {i}: {link.bytes_to_robot} bytes received, {link.bytes_to_host} bytes sent")
+    return 0
+
+
+def _ports(args) -> int:
+    from serial.tools import list_ports
+
+    ports = sorted(list_ports.comports(include_links=True), key=lambda p: p.device)
+    shown = 0
+    for port in ports:
+        description = port.description or ""
+        likely = ("rfcomm" in port.device or "e-puck" in port.device.lower()
+                  or "e-puck" in description.lower())
+        if not args.all and description in ("", "n/a") and not likely:
+            continue
+        mark = "  <- Bluetooth serial: possibly an E-puck" if likely else ""
+        print(f"{port.device}\t{description}\t{port.hwid}{mark}")
+        shown += 1
+    if not shown:
+        print("no serial ports found. A paired E-puck appears after `sudo rfcomm bind 0 <MAC> 1` "
+              "(Linux) as /dev/rfcomm0; on macOS as /dev/cu.e-puck2_NNNNN-UART; on Windows as COMn."
+              + ("" if args.all else " (--all lists ports without a device description too)"))
+    return 0
+
+
+def _drive(args) -> int:
+    from testbed.robots.driver import EPuck
+
+    left, right = parse_speeds(args.speed)
+    if args.duration <= 0:
+        raise ConfigurationError(f"--duration must be positive seconds, got {args.duration}")
+    if args.url == "emulated":
+        from testbed.clock import VirtualClock
+        from testbed.robots.emulation import make_emulated_fleet
+
+        clock = VirtualClock()
+        _, (url,) = make_emulated_fleet(1, [[0.0, 0.0, 0.0]], clock)
+    else:
+        from testbed.clock import WallClock
+
+        clock, url = WallClock(), args.url
+    with EPuck(url, clock=clock, timeout=args.timeout) as robot:
+        print(f"{url}: {robot.version} ({robot.hardware}), flavour {robot.flavour}")
+        if max(abs(left), abs(right)) > robot.max_speed:
+            print(f"note: the firmware clamps speeds to +-{robot.max_speed} steps/s")
+        before = robot.read_steps()
+        print(f"step counters before: left {before[0]}, right {before[1]}")
+        robot.set_speeds(left, right)
+        clock.sleep(args.duration)
+        after = robot.set_speeds_and_read_steps(0, 0)
+        robot.stop()
+        dl, dr = after[0] - before[0], after[1] - before[1]
+        print(f"step counters after:  left {after[0]}, right {after[1]} "
+              f"(moved {dl}, {dr} steps in {args.duration:g} s: {dl / args.duration:.0f}, "
+              f"{dr / args.duration:.0f} steps/s)")
+        print("stopped")
+    return 0
+
+

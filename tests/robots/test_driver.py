@@ -1,0 +1,248 @@
+"""The driver and the fleet against emulated firmware through the in-process emu:// scheme."""
+
+import math
+
+import numpy as np
+import pytest
+import serial
+from hypothesis import HealthCheck, given, settings, strategies as st
+
+from testbed.clock import VirtualClock
+from testbed.robots import codec
+from testbed.robots.driver import EPuck, EPuckDisconnected, EPuckError, EPuckProtocolError, EPuckTimeout
+from testbed.robots.emulation import emulated_port, make_emulated_fleet, release_ports
+from testbed.robots.fleet import Fleet
+from testbed.robots.link import LinkSettings
+
+from .conftest import BT
+
+
+@pytest.mark.parametrize("flavour, version, limit", [
+    ("epuck1", "Version 1.2.2 August 2008 GCtronic", 1000),
+    ("epuck2", "Version 2.0 January 2018 GCtronic", 1100),
+])
+def test_connect_detects_flavour_and_stops(emulated, flavour, version, limit):
+    clock, world, (url,) = emulated(1, flavour)
+    world.firmwares[0]._set_speeds(0.0, 300, 300)   # a robot left running
+    robot = EPuck(url, clock=clock)
+    assert (robot.version, robot.flavour, robot.max_speed) == (version, flavour, limit)
+    assert tuple(world.wheel_rates(clock.now())[0]) == (0, 0)
+    assert robot.hardware.startswith("HW version")
+
+
+def test_speeds_steps_proximity_leds(emulated):
+    clock, world, (url,) = emulated(1, "epuck2")
+    robot = EPuck(url, clock=clock)
+    robot.set_step_counters(0, 0)
+    robot.set_speeds(400, -200)
+    clock.sleep(0.02)
+    world.advance_to(clock.now())
+    assert tuple(world.wheel_rates()[0]) == (400, -200)
+    assert robot.read_speeds() == (400, -200)
+    t0 = clock.now()
+    clock.sleep(1.0)
+    left, right = robot.read_steps()
+    fw = world.firmwares[0]
+    assert (left, right) == fw.step_counters(clock.now() - 4 * BT - 0.01)  # read when the query arrived
+    assert left == pytest.approx(400 * (clock.now() - t0), abs=10)
+    robot.set_led(3, 1)
+    robot.set_led(8, 1)
+    clock.sleep(0.02)
+    world.advance_to(clock.now())
+    assert fw.ring_leds[3] == 1 and fw.body_led == 1
+    prox = robot.proximity()
+    assert prox.shape == (8,) and np.all(prox >= 0)
+    assert robot.sensors().selector == 3
+    assert robot.ascii("C") == ["c,3"]
+    with pytest.raises(EPuckProtocolError, match="does not know"):
+        robot.ascii("X")
+
+
+def test_blocking_read_advances_virtual_clock_to_reply_arrival(emulated):
+    clock, world, (url,) = emulated(1, link=LinkSettings(latency=0.01, jitter=0.0))
+    robot = EPuck(url, clock=clock)
+    t0 = clock.now()
+    robot.set_speeds_and_read_steps(100, 100)
+    # 7 bytes out, 4 back, one latency each way
+    assert clock.now() - t0 == pytest.approx(11 * BT + 0.02, abs=1e-9)
+    assert robot.last_sent_at == t0
+    # the speed took effect when the command's last argument byte reached the robot
+    assert world._starts[0][-1] == pytest.approx(t0 + 5 * BT + 0.01, abs=1e-9)
+
+
+def test_counters_are_unwrapped_across_16_bit_wrap(emulated):
+    clock, world, (url,) = emulated(1, "epuck1", arena=None)
+    robot = EPuck(url, clock=clock)
+    robot.set_step_counters(0, 0)
+    robot.set_speeds(1000, -1000)
+    readings = []
+    for _ in range(80):
+        clock.sleep(1.0)
+        readings.append(robot.read_steps())
+    left = np.array([r[0] for r in readings])
+    right = np.array([r[1] for r in readings])
+    assert left[-1] > 70000 and right[-1] < -70000       # past two 16-bit wraps
+    assert np.all(np.diff(left) > 900) and np.all(np.diff(right) < -900)
+
+
+def test_disconnect_mid_run_raises_within_the_timeout(emulated):
+    clock, world, (url,) = emulated(1)
+    robot = EPuck(url, clock=clock, timeout=0.3)
+    robot.set_speeds_and_read_steps(200, 200)
+    world.links[0].disconnect(clock.now() + 0.005)
+    t0 = clock.now()
+    with pytest.raises(EPuckDisconnected, match="disconnected") as info:
+        robot.set_speeds_and_read_steps(200, 200)
+    assert url in str(info.value)
+    assert clock.now() - t0 <= 0.3
+    with pytest.raises(EPuckDisconnected, match="not connected"):
+        robot.read_steps()
+    with pytest.raises(EPuckDisconnected, match="cannot open"):
+        robot.reconnect()
+    world.links[0].disconnect(world.links[0].disconnect_at, until=clock.now() + 1.0)
+    clock.sleep(1.0)
+    robot.reconnect()
+    assert robot.read_speeds() == (0, 0)
+
+
+def test_robot_that_stops_answering_times_out_with_retries(emulated):
+    clock, world, (url,) = emulated(1)
+    robot = EPuck(url, clock=clock, timeout=0.2, retries=1, quiet_time=0.1, name="left-bot")
+    world.links[0].mute(clock.now())
+    t0 = clock.now()
+    with pytest.raises(EPuckTimeout) as info:
+        robot.read_steps()
+    assert "left-bot" in str(info.value) and url in str(info.value)
+    # one try, one resync (drain + V) and one retry: bounded
+    assert clock.now() - t0 < 2 * 0.2 + 3 * 0.2 + 0.1 * 2 + 0.1
+
+
+def test_context_manager_stops_motors_on_error(emulated):
+    clock, world, (url,) = emulated(1)
+    with pytest.raises(ZeroDivisionError):
+        with EPuck(url, clock=clock) as robot:
+            robot.set_speeds(500, 500)
+            clock.sleep(0.02)
+            world.advance_to(clock.now())
+            assert tuple(world.wheel_rates()[0]) == (500, 500)
+            1 / 0
+    world.advance_to(clock.now() + 1.0)
+    assert tuple(world.wheel_rates()[0]) == (0, 0)
+
+
+def test_bad_port_and_bad_speeds_have_clear_errors(emulated):
+    with pytest.raises(EPuckDisconnected, match="rfcomm bind"):
+        EPuck("/dev/does-not-exist-epuck", timeout=0.1)
+    with pytest.raises(EPuckDisconnected, match="no emulated robot"):
+        EPuck("emu://nobody-here", clock=VirtualClock())
+    clock, world, (url,) = emulated(1)
+    robot = EPuck(url, clock=clock)
+    with pytest.raises(EPuckError, match="int16"):
+        robot.set_speeds(40000, 0)
+    with pytest.raises(EPuckError, match="numbers"):
+        robot.set_speeds("fast", 0)
+
+
+def test_fleet_sends_one_after_another_and_records_send_times(emulated):
+    link = [LinkSettings(latency=0.005 * (i + 1), jitter=0.0) for i in range(4)]
+    clock, world, urls = emulated(4, link=link)
+    fleet = Fleet.connect(urls, clock)
+    reply = fleet.command(np.full((4, 2), 300.0))
+    gaps = np.diff(reply.sent_at)
+    # each robot's command leaves once the previous robot's reply is back: 11 bytes + 2 latencies
+    assert gaps == pytest.approx([11 * BT + 2 * 0.005 * (i + 1) for i in range(3)], abs=1e-9)
+    assert reply.answered.all() and reply.steps.shape == (4, 2)
+    np.testing.assert_allclose(world.wheel_rates(clock.now()), quantised := np.full((4, 2), 10000 / 33))
+    with pytest.raises(Exception, match=r"\(N, 2\)"):
+        fleet.command(np.zeros((3, 2)))
+
+
+def test_fleet_keeps_the_other_robots_going(emulated):
+    clock, world, urls = emulated(4)
+    fleet = Fleet.connect(urls, clock, retry_interval=1.0, timeout=0.1, retries=0)
+    world.links[1].mute(clock.now(), until=clock.now() + 3.0)
+    answered = []
+    for k in range(60):
+        speeds = np.full((4, 2), 100.0 + k)
+        answered.append(fleet.command(speeds).answered.copy())
+        clock.sleep(0.05)
+    answered = np.array(answered)
+    assert answered[:, [0, 2, 3]].all()                  # the others never missed a round
+    assert not answered[0, 1] and answered[-1, 1]        # robot 1 lost, then back
+    kinds = [(e.robot, e.what) for e in fleet.events]
+    assert kinds == [(1, "lost"), (1, "back")]
+    assert "driving the other 3" in fleet.events[0].detail
+    # while lost it was tried about once per retry interval, not every round
+    assert answered[:, 1].sum() > 0 and (~answered[:, 1]).sum() < 60
+    rates = world.wheel_rates(clock.now())
+    assert rates[0, 0] == pytest.approx(10000 / math.floor(10000 / 159))
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(junk=st.binary(max_size=120))
+def test_driver_recovers_after_arbitrary_bytes(emulated, junk):
+    clock, world, (url,) = emulated(1, "epuck2")
+    robot = EPuck(url, clock=clock, timeout=0.2, quiet_time=0.1)
+    emulated_port(url).link.host_write(junk, clock.now())   # garbage on the line
+    try:
+        robot.read_steps()                                   # may fail or read garbage
+    except EPuckError:
+        pass
+    robot.resync()
+    robot.set_speeds(123, -45)
+    assert robot.read_speeds() == (123, -45)
+    steps = robot.set_speeds_and_read_steps(0, 0)
+    fw = world.firmwares[0]
+    assert tuple(np.array(steps) & 0xFFFF) == tuple(np.array(fw.step_counters(clock.now())) & 0xFFFF)
+
+
+def test_driver_survives_a_lossy_corrupting_link(emulated):
+    clock, world, (url,) = emulated(1, link=LinkSettings(latency=0.01, jitter=0.002, loss=0.02,
+                                                         corruption=0.02), seed=5)
+    robot = EPuck(url, clock=clock, timeout=0.1, quiet_time=0.05, connect=False)
+    ok = failures = 0
+    for _ in range(200):
+        try:
+            if not robot.is_open:
+                robot.connect()
+            robot.set_speeds_and_read_steps(100, 100)
+            ok += 1
+        except EPuckError:
+            failures += 1
+    assert ok > 100 and failures > 0
+    link = world.links[0]
+    link._faulty = False
+    robot.resync()
+    robot.set_speeds(77, 78)
+    assert robot.read_speeds() == (77, 78)
+
+
+def test_urls_open_with_plain_pyserial(emulated):
+    clock, world, (url,) = emulated(1)
+    port = serial.serial_for_url(url, timeout=0.5)
+    port.read(1000)
+    port.write(codec.ascii_command("V"))
+    assert port.readline().startswith(b"v,Version")
+    assert port.in_waiting == 0          # the second line is still on the wire
+    clock.sleep(0.01)
+    assert port.in_waiting == len(b"HW version: 1110\r\n")
+    port.reset_input_buffer()
+    assert port.in_waiting == 0
+    port.close()
+    with pytest.raises(serial.SerialException, match="emu://NAME"):
+        serial.serial_for_url("emu://", timeout=0.1)
+
+
+def test_factory_validates_its_arguments():
+    clock = VirtualClock()
+    with pytest.raises(Exception, match="one pose per robot"):
+        make_emulated_fleet(3, np.zeros((2, 3)), clock)
+    with pytest.raises(Exception, match="exactly 2"):
+        make_emulated_fleet(2, np.zeros((2, 3)), clock, link=[LinkSettings()] * 3)
+    with pytest.raises(Exception, match="flavour"):
+        make_emulated_fleet(1, np.zeros((1, 3)), clock, flavour="epuck9")
+    with pytest.raises(Exception, match="latency"):
+        LinkSettings(latency=-1)
+    world, urls = make_emulated_fleet(2, np.zeros((2, 3)) + [[0.1, 0, 0], [-0.1, 0, 0]], clock, name="named")
+    assert urls == ["emu://named-0", "emu://named-1"]
+    release_ports(urls)
