@@ -1,0 +1,129 @@
+"""The driver against the real-time emulator: a real pseudo-terminal, TCP, the Wi-Fi framing, the CLI."""
+
+import re
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from testbed.cli import main
+from testbed.robots import codec
+from testbed.robots.driver import EPuck
+from testbed.robots.link import LinkSettings
+from testbed.robots.server import RealTimeEmulator
+
+FAST = LinkSettings(latency=0.001, jitter=0.0)
+
+
+def free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def serve():
+    running = []
+
+    def start(n, transport, **kw):
+        emulator = RealTimeEmulator(n, transport, link=FAST, **kw)
+        endpoints = emulator.open()
+        thread = threading.Thread(target=emulator.run, daemon=True)
+        thread.start()
+        running.append((emulator, thread))
+        return emulator, endpoints
+
+    yield start
+    for emulator, thread in running:
+        emulator.stop()
+        thread.join(5)
+        emulator.close()
+
+
+@pytest.mark.parametrize("transport", ["pty", "tcp"])
+def test_driver_over_real_transport(serve, transport):
+    kw = {"port": free_port()} if transport == "tcp" else {}
+    emulator, endpoints = serve(2, transport, **kw)
+    assert len(endpoints) == 2
+    if transport == "pty":
+        assert endpoints[0].startswith("/dev/")
+    else:
+        assert endpoints[1] == f"socket://127.0.0.1:{kw['port'] + 1}"
+    with EPuck(endpoints[1], quiet_time=0.05, timeout=0.5) as robot:
+        assert robot.flavour == "epuck1"
+        robot.set_step_counters(0, 0)
+        t0 = time.monotonic()
+        start = robot.set_speeds_and_read_steps(500, 500)
+        time.sleep(0.3)
+        end = robot.read_steps()
+        elapsed = time.monotonic() - t0
+        assert 0.9 * 500 * 0.3 < end[0] - start[0] < 500 * elapsed + 5   # steps follow wall time
+        assert robot.ascii("E") == ["e,500,500"]
+    time.sleep(0.05)
+    assert tuple(emulator.world.wheel_rates(emulator.clock.now())[1]) == (0, 0)   # stopped on exit
+
+
+def test_wifi_framing_over_tcp(serve):
+    port = free_port()
+    emulator, endpoints = serve(1, "wifi", port=port, flavour="epuck2")
+    assert endpoints == [f"tcp://127.0.0.1:{port}"]
+    with socket.create_connection(("127.0.0.1", port), timeout=2) as sock:
+        sock.sendall(codec.wifi_packet(codec.Actuators(left=300, right=-300), image=False, sensors=True))
+        data = b""
+        while len(data) < 1 + codec.WIFI_SENSOR_SIZE:
+            data += sock.recv(4096)
+        assert data[0] == codec.WIFI_SENSORS_REPLY
+        sensors = codec.Sensors.decode(data[1:1 + codec.WIFI_SENSOR_SIZE])
+        assert sensors.selector == 3 and len(sensors.proximity) == 8
+        sock.sendall(codec.wifi_packet(codec.Actuators(), image=False, sensors=False))
+        assert sock.recv(1) == bytes([codec.WIFI_EMPTY_REPLY])
+        sock.sendall(codec.wifi_packet(codec.Actuators(), image=True, sensors=False))
+        image = b""
+        while len(image) < 1 + codec.WIFI_IMAGE_SIZE:
+            image += sock.recv(65536)
+        assert image[0] == codec.WIFI_IMAGE_REPLY and len(image) == 1 + codec.WIFI_IMAGE_SIZE
+    assert emulator.world.firmwares[0].speed_left == 0
+
+
+def test_emulator_command_prints_paths_and_serves(tmp_path):
+    proc = subprocess.Popen([sys.executable, "-m", "testbed", "emulator", "--robots", "2", "--pty",
+                             "--duration", "4", "--latency", "0.001", "--jitter", "0"],
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        first = proc.stdout.readline()
+        second = proc.stdout.readline()
+        assert first.startswith("robot 0: /dev/") and second.startswith("robot 1: /dev/")
+        path = second.split(": ", 1)[1].strip()
+        with EPuck(path, quiet_time=0.05) as robot:
+            assert robot.version.startswith("Version 1.2.2")
+    finally:
+        out, _ = proc.communicate(timeout=10)
+    assert proc.returncode == 0
+    assert "bytes received" in out
+
+
+def test_cli_errors_are_clear(capsys):
+    assert main(["emulator", "--tcp", "10.1.2.3:5000"]) == 2
+    assert "--allow-remote" in capsys.readouterr().err
+    assert main(["emulator", "--tcp", "nonsense"]) == 2
+    assert "HOST:PORT" in capsys.readouterr().err
+    assert main(["emulator", "--wifi", "--flavour", "epuck1"]) == 2
+    assert "e-puck2" in capsys.readouterr().err
+    assert main(["drive", "emulated", "--speed", "fast"]) == 2
+    assert "L,R" in capsys.readouterr().err
+
+
+def test_drive_command_on_an_emulated_robot(capsys):
+    assert main(["drive", "emulated", "--speed", "500,-500", "--duration", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "Version 1.2.2" in out and "stopped" in out
+    moved = re.search(r"moved (-?\d+), (-?\d+) steps", out)
+    assert abs(int(moved.group(1)) - 1000) < 10 and abs(int(moved.group(2)) + 1000) < 10
+
+
+def test_ports_command_runs(capsys):
+    assert main(["ports", "--all"]) == 0
+    assert capsys.readouterr().out.strip()
