@@ -173,7 +173,7 @@ def report_markdown(report: dict) -> str:
               f"- Collisions between robots: {report['collisions']}.",
               f"- {report['sim_time_s']:.1f} s of robot time in {report['wall_time_s']:.2f} s "
               f"({_fmt(report['speed_vs_realtime'], 'x', 1)} real time)."
-              + (f" {report['interrupted'].capitalize()}." if report["interrupted"] else "")]
+              + (f" The run was {report['interrupted']}." if report["interrupted"] else "")]
     if report.get("stage_ms_per_frame"):
         budget = ", ".join(f"{k} {v:.3f}" for k, v in report["stage_ms_per_frame"].items())
         lines.append(f"- Processor time per frame (ms): {budget}.")

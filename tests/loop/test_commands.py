@@ -1,0 +1,28 @@
+import json
+
+from testbed.cli import main
+
+
+def test_emulate_writes_a_run_folder(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["emulate", "--vision", "ideal", "--duration", "2", "--out", str(out), "--no-progress"]) == 0
+    for name in ("scenario.toml", "truth.csv", "detections.csv", "commands.csv", "events.csv", "log.npz",
+                 "report.md", "report.json", "figures/trajectories.png", "figures/states.png"):
+        assert (out / name).is_file(), name
+    report = json.loads((out / "report.json").read_text())
+    assert report["scenario"] == "paper-static" and report["duration_s"] == 2.0
+    assert "run folder" in capsys.readouterr().out
+
+
+def test_bad_override_is_a_clear_error(capsys):
+    assert main(["emulate", "--set", "controller.m=21", "--check"]) == 2
+    err = capsys.readouterr().err
+    assert "controller.m" in err and "less than controller.n" in err
+    assert main(["emulate", "--set", "controller=1", "--check"]) == 2
+
+
+def test_list_and_check(capsys):
+    assert main(["emulate", "--list"]) == 0
+    assert "paper-rotating" in capsys.readouterr().out
+    assert main(["emulate", "paper-rotating", "--check"]) == 0
+    assert "period = 50.2655" in capsys.readouterr().out
