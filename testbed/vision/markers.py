@@ -8,9 +8,9 @@ behind the sizes.
 Layout of a robot marker, radii in metres (a landmark is the same drawing scaled by
 ``LANDMARK_DIAMETER / ROBOT_MARKER_DIAMETER`` with a black dot in its white centre)::
 
-    0      .. 0.009   white centre            (landmark: black dot up to 0.00375 scaled)
-    0.009  .. 0.0125  inner black ring
-    0.0125 .. 0.0225  code ring: 14 sectors of 360/14 deg, white = 1, black = 0
+    0      .. 0.008   white centre            (landmark: black dot up to 0.00375 scaled)
+    0.008  .. 0.013   inner black ring
+    0.013  .. 0.0225  code ring: 14 sectors of 360/14 deg, white = 1, black = 0
     0.0225 .. 0.027   outer black ring
     0.027  .. 0.030   white margin (the card)
 
@@ -56,8 +56,8 @@ BLACK = 0.05
 WHITE = 0.92
 
 # Radii as fractions of the card radius; identical for robot markers and landmarks.
-CENTRE_FRACTION = 0.009 / 0.030
-INNER_RING_FRACTION = 0.0125 / 0.030
+CENTRE_FRACTION = 0.008 / 0.030
+INNER_RING_FRACTION = 0.013 / 0.030
 CODE_OUTER_FRACTION = 0.0225 / 0.030
 BLACK_OUTER_FRACTION = 0.027 / 0.030
 #: Radius of the landmark's black centre dot, as a fraction of the card radius.

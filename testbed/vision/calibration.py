@@ -1,0 +1,309 @@
+"""Camera calibration for the localiser: floor homography, intrinsics, marker height; file formats.
+
+A :class:`Calibration` holds
+
+* ``camera_matrix`` K (3,3) and ``distortion`` (5,) (OpenCV's k1, k2, p1, p2, k3): from a
+  circle-grid calibration, given by the user, or estimated from the floor homography (then the
+  distortion is zero and the principal point is the image centre);
+* ``image_to_floor`` (3,3): the homography from undistorted pixels (K times normalised
+  coordinates) to arena-frame floor coordinates (m);
+* ``marker_height`` (m): height of the robot-marker plane above the floor.
+
+From these it derives the homography of any plane parallel to the floor (the marker plane), so
+a robot's position is where its marker's plane meets the vertical through the marker centre:
+the parallax of the raised marker is removed exactly rather than approximated.
+
+Files: JSON (``.json``) and OpenCV FileStorage YAML (``.yaml``/``.yml``), with the same content;
+:func:`save_calibration` and :func:`load_calibration` pick the format from the extension.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from testbed.errors import ConfigurationError, TestbedError
+from testbed.vision import geometry
+from testbed.vision.markers import ROBOT_MARKER_HEIGHT
+
+FORMAT_NAME = "testbed-calibration"
+FORMAT_VERSION = 1
+
+
+class CalibrationError(TestbedError):
+    """A calibration could not be made or read; the message says what to fix."""
+
+
+@dataclass
+class LandmarkResidual:
+    """One landmark used by the floor calibration (arena m, image px, error mm)."""
+
+    landmark_id: int
+    x: float
+    y: float
+    u: float
+    v: float
+    error_mm: float
+    inlier: bool = True
+
+
+@dataclass
+class Calibration:
+    """Everything the localiser needs to turn pixels into arena coordinates.
+
+    Attributes:
+        image_width, image_height: image size (px) the calibration is valid for.
+        camera_matrix: K (3,3) px.
+        distortion: (5,) OpenCV distortion coefficients.
+        image_to_floor: (3,3) homography, undistorted px -> floor (m), arena frame.
+        marker_height: robot-marker plane height above the floor (m).
+        intrinsics_source: "calibrated", "given" or "estimated".
+        landmarks: the landmarks of the floor fit with their errors.
+        max_error_mm: the threshold the fit was checked against.
+        note: free text (where the calibration came from).
+    """
+
+    image_width: int
+    image_height: int
+    camera_matrix: np.ndarray
+    distortion: np.ndarray
+    image_to_floor: np.ndarray | None
+    marker_height: float = ROBOT_MARKER_HEIGHT
+    intrinsics_source: str = "given"
+    landmarks: list[LandmarkResidual] = field(default_factory=list)
+    max_error_mm: float = float("nan")
+    note: str = ""
+
+    def __post_init__(self) -> None:
+        self.camera_matrix = np.asarray(self.camera_matrix, dtype=float).reshape(3, 3)
+        self.distortion = np.asarray(self.distortion, dtype=float).reshape(-1)
+        if self.distortion.size < 5:
+            self.distortion = np.concatenate([self.distortion, np.zeros(5 - self.distortion.size)])
+        self.distortion = self.distortion[:5]
+        if self.image_to_floor is not None:
+            self.image_to_floor = np.asarray(self.image_to_floor, dtype=float).reshape(3, 3)
+        self._k_inv = np.linalg.inv(self.camera_matrix)
+        self._planes: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+
+    # ------------------------------------------------------------------ derived geometry
+    @property
+    def has_floor(self) -> bool:
+        return self.image_to_floor is not None
+
+    @property
+    def rms_error_mm(self) -> float:
+        errors = [lm.error_mm for lm in self.landmarks if lm.inlier]
+        return float(np.sqrt(np.mean(np.square(errors)))) if errors else float("nan")
+
+    def _floor_to_normalised(self) -> tuple[np.ndarray, np.ndarray]:
+        """Floor -> normalised homography scaled so its columns 1, 2 are ~unit; and r3 (3,)."""
+        if self.image_to_floor is None:
+            raise CalibrationError("this calibration has intrinsics only; run `testbed calibrate` "
+                                   "with the landmarks in view to add the floor homography")
+        m = self._k_inv @ np.linalg.inv(self.image_to_floor)
+        rotation, _ = geometry.pose_from_homography(m)
+        scale = 2.0 / (np.linalg.norm(m[:, 0]) + np.linalg.norm(m[:, 1]))
+        if m[2, 2] * scale < 0:
+            scale = -scale
+        return m * scale, rotation[:, 2]
+
+    def plane_to_normalised(self, z: float) -> np.ndarray:
+        """Homography (3,3): points (x, y) m of the horizontal plane at height z -> normalised coordinates.
+
+        The floor homography with its third column moved along the floor normal, z r3 (the
+        camera rotation's third column): exact for a pinhole camera and equal to the floor
+        homography at z = 0.
+        """
+        key = round(float(z), 9)
+        if key not in self._planes:
+            m, r3 = self._floor_to_normalised()
+            hz = m.copy()
+            hz[:, 2] = hz[:, 2] + z * r3
+            self._planes[key] = (hz, np.linalg.inv(hz))
+        return self._planes[key][0]
+
+    def normalised_to_plane(self, z: float) -> np.ndarray:
+        """Inverse of :meth:`plane_to_normalised`."""
+        self.plane_to_normalised(z)
+        return self._planes[round(float(z), 9)][1]
+
+    def camera_centre(self) -> np.ndarray:
+        """Camera centre (3,) in the arena frame (m), from the floor homography."""
+        m, _ = self._floor_to_normalised()
+        rotation, t = geometry.pose_from_homography(m)
+        return -rotation.T @ t
+
+    def undistort(self, pixels: np.ndarray) -> np.ndarray:
+        """Normalised coordinates (..., 2) of distorted pixels (..., 2)."""
+        return geometry.undistort(pixels, self.camera_matrix, self.distortion)
+
+    def distort(self, normalised: np.ndarray) -> np.ndarray:
+        """Pixels (..., 2) of normalised coordinates (..., 2)."""
+        return geometry.distort(normalised, self.camera_matrix, self.distortion)
+
+    def pixels_to_plane(self, pixels: np.ndarray, z: float = 0.0) -> np.ndarray:
+        """Arena points (..., 2) m on the plane at height z seen at pixels (..., 2)."""
+        return geometry.apply_homography(self.normalised_to_plane(z), self.undistort(pixels))
+
+    def plane_to_pixels(self, points: np.ndarray, z: float = 0.0) -> np.ndarray:
+        """Pixels (..., 2) of arena points (..., 2) m on the plane at height z."""
+        return self.distort(geometry.apply_homography(self.plane_to_normalised(z), points))
+
+    def metres_per_pixel(self, z: float = 0.0) -> float:
+        """Size on the plane at height z of one pixel at the image centre (m)."""
+        c = np.array([[(self.image_width - 1) / 2, (self.image_height - 1) / 2]])
+        p = self.pixels_to_plane(np.vstack([c, c + [1.0, 0.0]]), z)
+        return float(np.linalg.norm(p[1] - p[0]))
+
+    def check_image(self, shape: tuple[int, ...]) -> None:
+        h, w = shape[:2]
+        if (w, h) != (self.image_width, self.image_height):
+            raise CalibrationError(
+                f"the image is {w}x{h} px but the calibration is for {self.image_width}x"
+                f"{self.image_height} px; calibrate this camera mode (`testbed calibrate`) or set "
+                "the camera to the calibrated size")
+
+    # ------------------------------------------------------------------ serialisation
+    def to_dict(self) -> dict:
+        return {
+            "format": FORMAT_NAME,
+            "version": FORMAT_VERSION,
+            "image_size": [self.image_width, self.image_height],
+            "camera_matrix": self.camera_matrix.tolist(),
+            "distortion": self.distortion.tolist(),
+            "intrinsics_source": self.intrinsics_source,
+            "image_to_floor": None if self.image_to_floor is None else self.image_to_floor.tolist(),
+            "marker_height_m": self.marker_height,
+            "landmarks": [
+                {"id": lm.landmark_id, "x_m": lm.x, "y_m": lm.y, "u_px": lm.u, "v_px": lm.v,
+                 "error_mm": lm.error_mm, "inlier": lm.inlier} for lm in self.landmarks],
+            "rms_error_mm": _finite_or_none(self.rms_error_mm),
+            "max_error_threshold_mm": _finite_or_none(self.max_error_mm),
+            "note": self.note,
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict, source: str = "calibration") -> "Calibration":
+        if data.get("format") != FORMAT_NAME:
+            raise CalibrationError(f"{source} is not a testbed calibration (no \"format\": "
+                                   f"\"{FORMAT_NAME}\"); make one with `testbed calibrate`")
+        try:
+            w, h = data["image_size"]
+            landmarks = [LandmarkResidual(int(d["id"]), float(d["x_m"]), float(d["y_m"]), float(d["u_px"]),
+                                          float(d["v_px"]), float(d["error_mm"]), bool(d.get("inlier", True)))
+                         for d in data.get("landmarks", [])]
+            h_floor = data.get("image_to_floor")
+            return cls(int(w), int(h), np.array(data["camera_matrix"], float), np.array(data["distortion"], float),
+                       None if h_floor is None else np.array(h_floor, float),
+                       float(data.get("marker_height_m", ROBOT_MARKER_HEIGHT)),
+                       str(data.get("intrinsics_source", "given")), landmarks,
+                       float(data.get("max_error_threshold_mm") or float("nan")), str(data.get("note", "")))
+        except (KeyError, TypeError, ValueError) as error:
+            raise CalibrationError(f"{source} is damaged or incomplete ({error!r}); "
+                                   "recreate it with `testbed calibrate`") from None
+
+
+def _finite_or_none(value: float):
+    return value if value is not None and math.isfinite(value) else None
+
+
+def save_calibration(calibration: Calibration, path: str) -> None:
+    """Write ``calibration`` as JSON or, for .yaml/.yml, OpenCV FileStorage YAML."""
+    ext = os.path.splitext(path)[1].lower()
+    directory = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(directory):
+        raise ConfigurationError(f"cannot write {path}: directory {directory} does not exist; create it first")
+    if ext == ".json":
+        tmp = path + ".tmp"
+        with open(tmp, "w", encoding="utf-8") as handle:
+            json.dump(calibration.to_dict(), handle, indent=2)
+            handle.write("\n")
+        os.replace(tmp, path)
+    elif ext in (".yaml", ".yml"):
+        _save_yaml(calibration, path)
+    else:
+        raise ConfigurationError(f"calibration file {path}: use the extension .json, .yaml or .yml")
+
+
+def load_calibration(path: str) -> Calibration:
+    """Read a calibration written by :func:`save_calibration` (format from the extension)."""
+    if not os.path.isfile(path):
+        raise CalibrationError(f"calibration file {path} does not exist; make one with "
+                               "`testbed calibrate --image FRAME --landmarks LAYOUT --out calib/NAME.json`"
+                               " or use the shipped calib/synthetic.json")
+    ext = os.path.splitext(path)[1].lower()
+    if ext in (".yaml", ".yml"):
+        return _load_yaml(path)
+    try:
+        with open(path, encoding="utf-8") as handle:
+            data = json.load(handle)
+    except json.JSONDecodeError as error:
+        raise CalibrationError(f"{path} is not valid JSON ({error}); recreate it with `testbed calibrate`") from None
+    return Calibration.from_dict(data, path)
+
+
+def _save_yaml(calibration: Calibration, path: str) -> None:
+    import cv2
+
+    fs = cv2.FileStorage(path, cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_FORMAT_YAML)
+    if not fs.isOpened():
+        raise ConfigurationError(f"cannot write {path}; check the directory and permissions")
+    try:
+        fs.write("format", FORMAT_NAME)
+        fs.write("version", FORMAT_VERSION)
+        fs.write("image_width", calibration.image_width)
+        fs.write("image_height", calibration.image_height)
+        fs.write("camera_matrix", calibration.camera_matrix)
+        fs.write("distortion_coefficients", calibration.distortion.reshape(1, 5))
+        fs.write("intrinsics_source", calibration.intrinsics_source)
+        if calibration.image_to_floor is not None:
+            fs.write("image_to_floor", calibration.image_to_floor)
+        fs.write("marker_height", float(calibration.marker_height))
+        if calibration.landmarks:
+            rows = np.array([[lm.landmark_id, lm.x, lm.y, lm.u, lm.v, lm.error_mm, float(lm.inlier)]
+                             for lm in calibration.landmarks], float)
+            fs.write("landmarks_id_x_y_u_v_errormm_inlier", rows)
+        if math.isfinite(calibration.rms_error_mm):
+            fs.write("rms_error_mm", calibration.rms_error_mm)
+        if math.isfinite(calibration.max_error_mm):
+            fs.write("max_error_threshold_mm", float(calibration.max_error_mm))
+        fs.write("note", calibration.note or "-")
+    finally:
+        fs.release()
+
+
+def _load_yaml(path: str) -> Calibration:
+    import cv2
+
+    try:
+        fs = cv2.FileStorage(path, cv2.FILE_STORAGE_READ)
+    except cv2.error:
+        fs = None
+    if fs is None or not fs.isOpened():
+        raise CalibrationError(f"{path} is not readable OpenCV YAML; recreate it with `testbed calibrate`")
+    try:
+        if fs.getNode("format").string() != FORMAT_NAME:
+            raise CalibrationError(f"{path} is not a testbed calibration; make one with `testbed calibrate`")
+        k = fs.getNode("camera_matrix").mat()
+        dist = fs.getNode("distortion_coefficients").mat()
+        if k is None or dist is None:
+            raise CalibrationError(f"{path} lacks camera_matrix or distortion_coefficients; recreate it")
+        h_node = fs.getNode("image_to_floor")
+        h_floor = None if h_node.empty() else h_node.mat()
+        rows = fs.getNode("landmarks_id_x_y_u_v_errormm_inlier")
+        landmarks = []
+        if not rows.empty():
+            for r in np.atleast_2d(rows.mat()):
+                landmarks.append(LandmarkResidual(int(r[0]), r[1], r[2], r[3], r[4], r[5], bool(r[6])))
+        thr = fs.getNode("max_error_threshold_mm")
+        note = fs.getNode("note").string()
+        return Calibration(int(fs.getNode("image_width").real()), int(fs.getNode("image_height").real()),
+                           k, dist.reshape(-1), h_floor, fs.getNode("marker_height").real(),
+                           fs.getNode("intrinsics_source").string() or "given", landmarks,
+                           thr.real() if not thr.empty() else float("nan"), "" if note == "-" else note)
+    finally:
+        fs.release()

@@ -1,0 +1,486 @@
+"""Finding and reading the project's circle markers in an image (pixels only).
+
+Stages, each vectorised over all candidates of a frame:
+
+1. :func:`find_candidates`: a local threshold of a half-resolution minimum image and the outer contours of dark
+   blobs; a blob is kept when its outline is a filled ellipse of plausible size that does not
+   touch the image border (markers cut by the border are dropped here).
+2. :func:`refine_edges`: the outer edge (black disc to white card) and the inner edge (white
+   centre to black ring) are located to sub-pixel precision along normals of the current
+   ellipse, from the centroid of the squared intensity gradient of the expected polarity,
+   then re-fitted (3 rounds, narrowing the window; outlying edge points are dropped, which
+   removes the part of a marker hidden by another robot or a cable).
+3. :func:`read_patterns`: the pattern is sampled through a caller-supplied mapping from the
+   marker's own plane to pixels (the fitted ellipse, or the calibrated homography): black
+   rings, white centre, the landmark's dot, and the code ring. The code's sector phase comes
+   from the 14-fold circular mean of the ring's edge strengths, the bits are read at the
+   sector centres, and the ID and rotation are the best match against every rotation of every
+   code (soft decision, at most ``max_bit_errors`` hard errors, and a margin to the runner-up).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from testbed.vision import geometry, markers
+
+#: Radii of the pattern, as fractions of the black disc's radius.
+_R = markers.ROBOT_GEOMETRY
+CENTRE_RHO = _R.centre / _R.black_outer
+INNER_RING_RHO = _R.code_inner / _R.black_outer
+CODE_OUTER_RHO = _R.code_outer / _R.black_outer
+DOT_RHO = markers.DOT_FRACTION / markers.BLACK_OUTER_FRACTION
+CARD_RHO = _R.card / _R.black_outer
+
+ROBOT = 0
+LANDMARK = 1
+
+LANDMARK_SCALE = markers.LANDMARK_DIAMETER / markers.ROBOT_MARKER_DIAMETER
+
+CODE_SAMPLES = markers.CODE_BITS * 12
+_CODE_RHOS = np.linspace(INNER_RING_RHO + 0.06, CODE_OUTER_RHO - 0.06, 4)
+
+
+@dataclass
+class DetectorSettings:
+    """Tuning of the detector; the defaults suit 640x480 to 1920x1080 cameras.
+
+    Attributes:
+        min_radius_px, max_radius_px: accepted radius of the black disc (px).
+        downscale: factor of the candidate search image (0: 2 when the image is >= 960 px wide).
+        threshold_block: local-threshold window at the search scale (px, odd; 0: from
+            max_radius_px, at most 61).
+        threshold_offset: how much darker than its neighbourhood a pixel must be (grey levels).
+        rays: edge points per edge.
+        min_contrast: least white-minus-black difference of a marker (grey levels).
+        max_bit_errors: code sectors that may be misread (the codes are 3 bits apart).
+        min_code_margin: least normalised score lead of the best code over any other reading.
+    """
+
+    min_radius_px: float = 5.0
+    max_radius_px: float = 120.0
+    downscale: int = 0
+    threshold_block: int = 0
+    threshold_offset: float = 12.0
+    rays: int = 48
+    min_contrast: float = 30.0
+    max_bit_errors: int = 1
+    min_code_margin: float = 0.25
+    #: Optional (Gh, Gw) grid of the robot marker's black-disc radius (px) expected at each
+    #: image region (cell size ``radius_map_step`` px), from a calibration; narrows the search.
+    radius_map: np.ndarray | None = field(default=None, repr=False)
+    radius_map_step: int = 40
+
+    def expected_radius(self, u: float, v: float) -> float:
+        """Expected robot black-disc radius (px) at pixel (u, v); nan without a map."""
+        if self.radius_map is None:
+            return float("nan")
+        gh, gw = self.radius_map.shape
+        j = min(gw - 1, max(0, int(u // self.radius_map_step)))
+        i = min(gh - 1, max(0, int(v // self.radius_map_step)))
+        return float(self.radius_map[i, j])
+
+
+def to_gray(image: np.ndarray) -> np.ndarray:
+    """uint8 (H, W) grey image of an (H, W) or (H, W, 3) BGR image."""
+    if image.ndim == 3:
+        image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    if image.dtype != np.uint8:
+        image = np.clip(image, 0, 255).astype(np.uint8)
+    return image
+
+
+# ----------------------------------------------------------------------------- stage 1
+
+
+def _min_pool(gray: np.ndarray, s: int) -> np.ndarray:
+    """Darkest pixel of each s x s block: thin black rings stay closed at the search scale."""
+    if s <= 1:
+        return gray
+    h, w = (gray.shape[0] // s) * s, (gray.shape[1] // s) * s
+    # Erosion with an s x s kernel anchored at the block's first pixel, then every s-th pixel.
+    eroded = cv2.erode(gray[:h, :w], np.ones((s, s), np.uint8), anchor=(0, 0),
+                       borderType=cv2.BORDER_REPLICATE)
+    return np.ascontiguousarray(eroded[0::s, 0::s])
+
+
+def find_candidates(gray: np.ndarray, settings: DetectorSettings,
+                    roi: tuple[int, int, int, int] | None = None
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Candidate markers: centres (M, 2), shapes (M, 3) px (full resolution), from_centre (M,) bool.
+
+    A candidate is either a dark filled elliptic blob (the black disc; its ellipse is returned)
+    or, where the black disc has merged with a dark robot top around the card, a round white
+    hole in a dark blob that is not itself a candidate (the white centre; ``from_centre`` is
+    True and its ellipse is returned). See :mod:`testbed.vision.geometry` for the shape form of
+    an ellipse. ``roi`` (x, y, w, h) limits the search to part of the image.
+    """
+    height, width = gray.shape
+    ox = oy = 0
+    if roi is not None:
+        x0, y0, w, h = roi
+        x0, y0 = max(0, x0), max(0, y0)
+        x1, y1 = min(width, x0 + w), min(height, y0 + h)
+        gray = gray[y0:y1, x0:x1]
+        ox, oy = x0, y0
+    s = settings.downscale or (2 if width >= 960 else 1)
+    small = _min_pool(gray, s)
+    block = settings.threshold_block or int(min(61, 2 * (settings.max_radius_px / s) + 1))
+    block = max(3, block | 1)
+    mask = cv2.adaptiveThreshold(small, 255, cv2.ADAPTIVE_THRESH_MEAN_C, cv2.THRESH_BINARY_INV,
+                                 block, settings.threshold_offset)
+    contours, hierarchy = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
+    empty = (np.zeros((0, 2)), np.zeros((0, 3)), np.zeros(0, bool))
+    if hierarchy is None:
+        return empty
+    r_min = settings.min_radius_px / s
+    r_max = settings.max_radius_px / s
+    sh, sw = small.shape
+    parents = hierarchy[0][:, 3]
+    use_map = settings.radius_map is not None
+    lengths = np.fromiter((len(c) for c in contours), int, len(contours))
+    is_hole = parents >= 0
+    lo = np.where(is_hole, r_min * CENTRE_RHO, r_min)
+    hi = np.where(is_hole, r_max * CENTRE_RHO, r_max)
+    plausible = (lengths >= np.maximum(6, 2.0 * lo)) & (lengths <= 8.0 * hi)
+
+    def fit(indices, hole):
+        rows = []
+        for index in indices:
+            contour = contours[index]
+            x, y, w, h = cv2.boundingRect(contour)
+            if x <= 0 or y <= 0 or x + w >= sw or y + h >= sh:
+                continue  # touches the border: possibly cut
+            if max(w, h) < 2 * lo[index] or max(w, h) > 2 * hi[index] + 2 or min(w, h) < 0.3 * max(w, h):
+                continue
+            (cx, cy), (ea, eb), angle = cv2.fitEllipse(contour)
+            # A circle seen up to ~50 deg off the optical axis; a white centre is small, so its
+            # outline is rougher at the search scale.
+            if min(ea, eb) < (0.55 if hole else 0.6) * max(ea, eb):
+                continue
+            if use_map:
+                # The major axis keeps the marker's size whatever the tilt.
+                r = settings.expected_radius(cx * s, cy * s) / s
+                major = 0.5 * max(ea, eb)
+                if hole:
+                    if not 0.7 * CENTRE_RHO * r < major < 1.4 * CENTRE_RHO * LANDMARK_SCALE * r:
+                        continue
+                elif not 0.75 * r < major < 1.3 * LANDMARK_SCALE * r:
+                    continue
+            area = cv2.contourArea(contour)
+            if hole:
+                # A hole's contour runs through the dark pixels around it, half a pixel
+                # outside, and the minimum image has shrunk it by about half a pixel.
+                filled = area / (np.pi * max(0.5 * ea, 0.5) * max(0.5 * eb, 0.5))
+            else:
+                # An outer contour runs through the boundary pixels' centres, half a pixel
+                # inside, and the minimum image has grown the dark blob by about as much.
+                filled = area / (np.pi * max(0.5 * ea - 0.5, 0.5) * max(0.5 * eb - 0.5, 0.5))
+            a, b = 0.5 * ea, 0.5 * eb
+            if 0.8 < filled < 1.2 and min(a, b) > 0.5:
+                rows.append((cx, cy, a, b, np.deg2rad(angle), float(hole), index))
+        if not rows:
+            return np.zeros((0, 7))
+        e = np.array(rows, dtype=float)
+        return e[_rings_look_right(mask, e)]
+
+    discs = fit(np.flatnonzero(plausible & ~is_hole), False)
+    # Holes of a blob that is a marker disc are its own centre and code sectors: skip them.
+    found = np.zeros(len(contours), bool)
+    found[discs[:, 6].astype(int)] = True
+    holes = fit(np.flatnonzero(plausible & is_hole & ~found[np.maximum(parents, 0)]), True)
+    e = np.vstack([discs, holes])
+    if not len(e):
+        return empty
+    centres = e[:, :2] * s + (s - 1) / 2.0 + np.array([ox, oy], float)
+    shapes = geometry.shapes_from_axes(e[:, 2] * s, e[:, 3] * s, e[:, 4])
+    return centres, shapes, e[:, 5] > 0
+
+
+_RING_DIRECTIONS = np.column_stack([np.cos(np.arange(16) * np.pi / 8 + 0.2),
+                                    np.sin(np.arange(16) * np.pi / 8 + 0.2)])
+
+
+def _rings_look_right(mask: np.ndarray, e: np.ndarray) -> np.ndarray:
+    """Quick test on the search mask (255 = dark) of candidate rows [cx, cy, a, b, angle, is_hole].
+
+    A marker's inner and outer black rings must be dark all round, its white centre light. For
+    a white centre candidate the rings lie at fixed multiples of its radius; a white code sector
+    (also a round hole) fails because such a ring around it crosses the white centre.
+    """
+    shapes = geometry.shapes_from_axes(e[:, 2], e[:, 3], e[:, 4])
+    hole = e[:, 5] > 0
+    unit = np.where(hole, 1.0 / CENTRE_RHO, 1.0)  # pattern radius 1 = black disc
+    h, w = mask.shape
+    ok = np.ones(len(e), bool)
+    # (rho, must be dark, least fraction, applies to holes); the outer ring is too far out to
+    # place from a white centre's few pixels.
+    tests = ((0.5 * (CENTRE_RHO + INNER_RING_RHO), True, 0.85, True),
+             (0.5 * (CODE_OUTER_RHO + 1.0), True, 0.85, False),
+             (0.5 * (DOT_RHO + CENTRE_RHO), False, 0.5, True))
+    for rho, dark, need, for_holes in tests:
+        pts = e[:, None, :2] + geometry.shape_apply(shapes * (rho * unit)[:, None], _RING_DIRECTIONS)
+        cols = np.clip(np.round(pts[..., 0]).astype(int), 0, w - 1)
+        rows = np.clip(np.round(pts[..., 1]).astype(int), 0, h - 1)
+        values = mask[rows, cols] > 0
+        passed = (values == dark).mean(axis=1) >= need
+        ok &= passed | (hole & (not for_holes))
+    return ok
+
+
+# ----------------------------------------------------------------------------- sampling
+def sample(gray: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Bilinear grey values (...,) at pixel coordinates (..., 2); 0 outside the image."""
+    shape = points.shape[:-1]
+    flat = points.reshape(-1, 2).astype(np.float32)
+    n = flat.shape[0]
+    if n == 0:
+        return np.zeros(shape)
+    cols = 1024
+    rows = -(-n // cols)
+    pad = np.full((rows * cols, 2), -10.0, np.float32)
+    pad[:n] = flat
+    maps = pad.reshape(rows, cols, 2)
+    values = cv2.remap(gray, maps, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    return values.reshape(-1)[:n].astype(np.float64).reshape(shape)
+
+
+# ----------------------------------------------------------------------------- stage 2
+@dataclass
+class EdgeFit:
+    """Sub-pixel edges of M candidates.
+
+    Attributes:
+        outer, inner: edge points (M, P, 2) px (distorted image) of the black disc's outline
+            and of the white centre's outline.
+        outer_w, inner_w: their weights (M, P); 0 for rejected points.
+        centres, shapes: the fitted outer ellipses ((M, 2), (M, 3)).
+        valid: (M,) bool; rms: outer edge RMS residual (M,) px.
+    """
+
+    outer: np.ndarray
+    outer_w: np.ndarray
+    inner: np.ndarray
+    inner_w: np.ndarray
+    centres: np.ndarray
+    shapes: np.ndarray
+    valid: np.ndarray
+    rms: np.ndarray
+
+    def take(self, keep: np.ndarray) -> "EdgeFit":
+        return EdgeFit(*(getattr(self, f)[keep] for f in
+                         ("outer", "outer_w", "inner", "inner_w", "centres", "shapes", "valid", "rms")))
+
+
+def _edge_round(gray, centres, shapes, ux, uy, half_widths, polarity, min_step, steps=9):
+    """Edge points x, y (M, P) and weights (M, P) along ellipse normals (one refinement round).
+
+    half_widths (M,) px: the search window on each side of the current ellipse.
+    """
+    x, y, nx, ny = geometry.ellipse_points(centres, shapes, ux, uy)
+    offsets = np.linspace(-1.0, 1.0, steps)[None, :] * half_widths[:, None]  # (M, S)
+    pts = np.empty(x.shape + (steps, 2), np.float32)
+    pts[..., 0] = x[..., None] + offsets[:, None, :] * nx[..., None]
+    pts[..., 1] = y[..., None] + offsets[:, None, :] * ny[..., None]
+    profile = sample(gray, pts)
+    g = np.diff(profile, axis=2)
+    if polarity < 0:
+        g = -g
+    np.clip(g, 0.0, None, out=g)
+    mids = 0.5 * (offsets[:, 1:] + offsets[:, :-1])[:, None, :]
+    g2 = g * g
+    shift = (g2 * mids).sum(axis=2) / np.maximum(g2.sum(axis=2), 1e-12)
+    weights = (g.sum(axis=2) > min_step).astype(float)  # the step height across the window
+    return x + shift * nx, y + shift * ny, weights
+
+
+def _drop_outliers(residuals, weights):
+    """Zero the weights of edge points far from the fit (more than 3 RMS and 0.3 px)."""
+    w_sum = np.maximum(weights.sum(axis=1), 1.0)
+    rms = np.sqrt((residuals * residuals * weights).sum(axis=1) / w_sum)
+    limit = np.maximum(3.0 * rms, 0.3)
+    return weights * (np.abs(residuals) <= limit[:, None])
+
+
+def _fit_round(gray, centres, shapes, ux, uy, half_widths, polarity, min_step, min_count, steps):
+    """One round of edge location and ellipse fit: points (M, P, 2), weights, centres, shapes, ok."""
+    x, y, w = _edge_round(gray, centres, shapes, ux, uy, half_widths, polarity, min_step, steps)
+    w = _drop_outliers(geometry.radial_residuals(centres, shapes, x, y), w)
+    new_c, new_s, ok = geometry.fit_ellipses(x, y, w)
+    ok &= w.sum(axis=1) >= min_count
+    centres = np.where(ok[:, None], new_c, centres)
+    shapes = np.where(ok[:, None], new_s, shapes)
+    return x, y, w, centres, shapes, ok
+
+
+def refine_edges(gray: np.ndarray, centres: np.ndarray, shapes: np.ndarray, settings: DetectorSettings,
+                 from_centre: np.ndarray | None = None, wide_first: bool = False) -> EdgeFit:
+    """Sub-pixel outer and inner edges of candidates with approximate ellipses ((M, 2), (M, 3)).
+
+    ``from_centre`` (M,) marks candidates whose ellipse is the white centre's rather than the
+    black disc's: their inner edge is located first and scaled out to start the outer edge.
+    ``wide_first`` widens the first search window (for predicted ellipses while tracking).
+    """
+    p = settings.rays
+    angles = np.arange(p) * (2 * np.pi / p)
+    ux, uy = np.cos(angles), np.sin(angles)
+    min_step = 0.5 * settings.min_contrast
+    # Windows stay clear of neighbouring edges of the same polarity: the code ring's inner
+    # edge is (INNER_RING_RHO - CENTRE_RHO) R from the white centre's edge.
+    inner_limit = 0.45 * (INNER_RING_RHO - CENTRE_RHO)
+    m = len(centres)
+    ok = np.ones(m, bool)
+    centres = centres.copy()
+    shapes = shapes.copy()
+    wide = np.full(m, bool(wide_first))
+    if from_centre is not None and from_centre.any():
+        sel = np.flatnonzero(from_centre)
+        size = geometry.shape_size(shapes[sel]) / CENTRE_RHO
+        _, _, _, c0, s0, ok0 = _fit_round(gray, centres[sel], shapes[sel], ux, uy,
+                                          np.minimum(2.0, inner_limit * size + 0.3), -1.0, min_step, 0.6 * p, 9)
+        centres[sel], shapes[sel] = c0, s0 / CENTRE_RHO
+        ok[sel] &= ok0
+        wide[sel] = True
+    size = geometry.shape_size(shapes)
+    # Outer edge (black disc to white card); the card's own outer edge and the code ring's
+    # outer edge have the other polarity and are ignored.
+    hw = np.minimum(np.where(wide, 4.0, 3.0), 0.2 * size + 0.3)
+    _, _, _, c, s, ok1 = _fit_round(gray, centres, shapes, ux, uy, hw, +1.0, min_step, 0.7 * p, 13)
+    hw = np.minimum(1.5, 0.1 * size + 0.3)
+    x, y, outer_w, c, s, ok2 = _fit_round(gray, c, s, ux, uy, hw, +1.0, min_step, 0.7 * p, 9)
+    res = geometry.radial_residuals(c, s, x, y)
+    outer_w = _drop_outliers(res, outer_w)
+    rms = np.sqrt((res ** 2 * outer_w).sum(axis=1) / np.maximum(outer_w.sum(axis=1), 1))
+    ok &= ok1 & ok2 & (outer_w.sum(axis=1) >= 0.7 * p)
+    outer = np.stack([x, y], axis=2)
+    # Inner edge (white centre to black ring), from the outer ellipse scaled down.
+    hw = np.minimum(1.5, inner_limit * size + 0.3)
+    xi, yi, inner_w, _, _, ok3 = _fit_round(gray, c, s * CENTRE_RHO, ux, uy, hw, -1.0, min_step, 0.6 * p, 9)
+    return EdgeFit(outer, outer_w, np.stack([xi, yi], axis=2), inner_w, c, s, ok & ok3, rms)
+
+
+# ----------------------------------------------------------------------------- stage 3
+@dataclass
+class Readings:
+    """What the pattern of M candidates says.
+
+    Attributes:
+        kind: (M,) ROBOT or LANDMARK (-1 if neither).
+        ids: (M,) decoded ID within its kind (-1 if none).
+        rotation: (M,) marker x axis angle in the sampling frame (rad).
+        bit_errors: (M,) sectors that disagree with the decoded code.
+        margin: (M,) normalised score lead over the best other reading.
+        contrast: (M,) white minus black grey level.
+        valid: (M,) all tests passed.
+    """
+
+    kind: np.ndarray
+    ids: np.ndarray
+    rotation: np.ndarray
+    bit_errors: np.ndarray
+    margin: np.ndarray
+    contrast: np.ndarray
+    valid: np.ndarray
+
+
+def _code_rotations(table: np.ndarray) -> np.ndarray:
+    """(C, 14, 14) +-1: [c, r, j] = bit (j - r) mod 14 of code c, i.e. the code turned by r sectors."""
+    n = table.shape[1]
+    signs = np.where(table, 1.0, -1.0)
+    idx = (np.arange(n)[None, :] - np.arange(n)[:, None]) % n
+    return signs[:, idx]
+
+
+_ALL_CODES = np.vstack([markers.robot_code_table(), markers.landmark_code_table()])
+_ALL_KINDS = np.array([ROBOT] * len(markers.ROBOT_IDS) + [LANDMARK] * len(markers.LANDMARK_IDS))
+_ALL_IDS = np.concatenate([np.arange(len(markers.ROBOT_IDS)), np.arange(len(markers.LANDMARK_IDS))])
+_ROTATED = _code_rotations(_ALL_CODES)
+
+
+def pattern_points(to_pixels, rhos: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    """Pixels (M, len(rhos), len(angles), 2) of polar points of the marker plane.
+
+    ``to_pixels(plane_points (M, K, 2)) -> (M, K, 2)`` maps points of each marker's own plane,
+    in units of its black disc radius with its centre at the origin, to pixels.
+    """
+    rr, aa = np.meshgrid(rhos, angles, indexing="ij")
+    local = np.stack([rr * np.cos(aa), rr * np.sin(aa)], axis=-1).reshape(-1, 2)
+    px = to_pixels(local)
+    return px.reshape(px.shape[0], len(rhos), len(angles), 2)
+
+
+def read_patterns(gray: np.ndarray, to_pixels, count: int, settings: DetectorSettings) -> Readings:
+    """Test and decode the patterns of ``count`` candidates through ``to_pixels`` (see :func:`pattern_points`)."""
+    n_bits = markers.CODE_BITS
+    sector = 2 * np.pi / n_bits
+    code_angles = (np.arange(CODE_SAMPLES) + 0.5) * (2 * np.pi / CODE_SAMPLES)
+    ring_angles = np.arange(28) * (2 * np.pi / 28) + 0.05
+    rhos = np.concatenate([[0.5 * (CENTRE_RHO + DOT_RHO), 0.5 * (CENTRE_RHO + INNER_RING_RHO),
+                            0.5 * (CODE_OUTER_RHO + 1.0), 0.45 * DOT_RHO]], axis=0)
+    rings = sample(gray, pattern_points(to_pixels, rhos, ring_angles))  # (M, 4, 28)
+    code = sample(gray, pattern_points(to_pixels, _CODE_RHOS, code_angles)).mean(axis=1)  # (M, K)
+    white = np.median(rings[:, 0], axis=1)
+    black = np.median(rings[:, 2], axis=1)
+    contrast = white - black
+    mid = 0.5 * (white + black)
+    scale = np.maximum(contrast, 1e-6)
+    ok = contrast >= settings.min_contrast
+    ok &= (rings[:, 0] > mid[:, None]).mean(axis=1) >= 0.9   # white centre
+    ok &= (rings[:, 1] < mid[:, None]).mean(axis=1) >= 0.9   # inner black ring
+    ok &= (rings[:, 2] < mid[:, None]).mean(axis=1) >= 0.9   # outer black ring
+    dot = np.median(rings[:, 3], axis=1)
+    centre_dark = dot < mid
+    q = (code - mid[:, None]) / scale[:, None]
+    # Sector phase: sector edges lie at phase + k * sector, so 14 x edge angle is constant.
+    grad = np.abs(np.roll(q, -1, axis=1) - q)
+    edge_angles = code_angles + 0.5 * (2 * np.pi / CODE_SAMPLES)
+    phasor = (grad * np.exp(1j * n_bits * edge_angles)[None, :]).sum(axis=1)
+    phase = np.angle(phasor) / n_bits
+    ok &= np.abs(phasor) > 0.5  # there are edges at all
+    # Soft bits at the sector centres, by linear interpolation around the ring.
+    centres = phase[:, None] + (np.arange(n_bits)[None, :] + 0.5) * sector
+    pos = (centres / (2 * np.pi) * CODE_SAMPLES - 0.5) % CODE_SAMPLES
+    i0 = np.floor(pos).astype(int)
+    frac = pos - i0
+    rows = np.arange(count)[:, None]
+    soft = q[rows, i0 % CODE_SAMPLES] * (1 - frac) + q[rows, (i0 + 1) % CODE_SAMPLES] * frac
+    scores = np.einsum("mj,crj->mcr", soft, _ROTATED) / np.maximum(np.abs(soft).sum(axis=1), 1e-9)[:, None, None]
+    flat = scores.reshape(count, -1)
+    best = np.argmax(flat, axis=1) if count else np.zeros(0, int)
+    code_idx, rot = np.divmod(best, n_bits)
+    best_score = flat[rows[:, 0], best] if count else np.zeros(0)
+    flat2 = flat.copy()
+    if count:
+        flat2[rows[:, 0], best] = -np.inf
+    runner_up = flat2.max(axis=1) if count else np.zeros(0)
+    margin = best_score - runner_up
+    hard = np.sign(soft)
+    expected = _ROTATED[code_idx, rot] if count else np.zeros((0, n_bits))
+    errors = (hard != expected).sum(axis=1)
+    ok &= errors <= settings.max_bit_errors
+    ok &= margin >= settings.min_code_margin
+    kind = _ALL_KINDS[code_idx] if count else np.zeros(0, int)
+    # The centre must agree with the code: white for a robot, the black dot for a landmark.
+    ok &= np.where(kind == LANDMARK, centre_dark, ~centre_dark)
+    rotation = phase + rot * sector
+    ids = _ALL_IDS[code_idx] if count else np.zeros(0, int)
+    return Readings(np.where(ok, kind, -1), np.where(ok, ids, -1), np.angle(np.exp(1j * rotation)),
+                    errors, margin, contrast, ok)
+
+
+def ellipse_mapping(centres: np.ndarray, shapes: np.ndarray):
+    """A ``to_pixels`` for :func:`read_patterns` that uses the fitted outer ellipses.
+
+    Angles are taken counter-clockwise as the image is displayed (rows grow downwards), which
+    is counter-clockwise seen from above for a camera looking down. Under perspective the
+    affine frame of an ellipse is only close to the marker's frame: good for the ID, not for a
+    precise heading.
+    """
+    def to_pixels(local):
+        flipped = local * np.array([1.0, -1.0])
+        return centres[:, None, :] + geometry.shape_apply(shapes, flipped)
+
+    return to_pixels

@@ -1,0 +1,236 @@
+"""Geometry for the localiser: lens distortion, homographies, conics and circle fits.
+
+Pixel convention (OpenCV's): the centre of pixel (column j, row i) is at (u, v) = (j, i).
+Distortion follows OpenCV's 5-parameter model (k1, k2, p1, p2, k3); see ``cv2.projectPoints``.
+All functions take arrays of many points at once and state their shapes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+# ----------------------------------------------------------------------------- distortion
+def distort(normalised: np.ndarray, camera_matrix: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """Pixels (..., 2) of normalised pinhole coordinates (..., 2) (x = X/Z, y = Y/Z)."""
+    k1, k2, p1, p2, k3 = np.asarray(dist, dtype=float).reshape(-1)[:5]
+    x = normalised[..., 0]
+    y = normalised[..., 1]
+    r2 = x * x + y * y
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+    yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+    k = camera_matrix
+    return np.stack([k[0, 0] * xd + k[0, 1] * yd + k[0, 2], k[1, 1] * yd + k[1, 2]], axis=-1)
+
+
+def undistort(pixels: np.ndarray, camera_matrix: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """Normalised pinhole coordinates (..., 2) of distorted pixels (..., 2).
+
+    The inverse of :func:`distort`, by OpenCV's iteration run to 1e-10 (for webcam-like
+    distortion, a few iterations).
+    """
+    import cv2
+
+    shape = pixels.shape
+    pts = np.ascontiguousarray(pixels, dtype=np.float64).reshape(-1, 1, 2)
+    if pts.shape[0] == 0:
+        return np.zeros(shape)
+    if not np.any(dist):
+        k = camera_matrix
+        yd = (pts[:, 0, 1] - k[1, 2]) / k[1, 1]
+        xd = (pts[:, 0, 0] - k[0, 2] - k[0, 1] * yd) / k[0, 0]
+        return np.stack([xd, yd], axis=-1).reshape(shape)
+    out = cv2.undistortPoints(pts, camera_matrix, np.asarray(dist, float).reshape(-1), None, None, None,
+                              (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 1e-10))
+    return out.reshape(shape)
+
+
+# ----------------------------------------------------------------------------- homographies
+def apply_homography(h: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Points (..., 2) mapped by the 3x3 homography ``h``."""
+    p = points @ h[:, :2].T + h[:, 2]
+    return p[..., :2] / p[..., 2:3]
+
+
+def pose_from_homography(floor_to_normalised: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Camera pose ``(R (3,3), t (3,))`` from the homography floor (m) -> normalised image coordinates.
+
+    With X_c = R X_w + t and the floor at z = 0, the homography is proportional to
+    [r1 r2 t] (Zhang 2000, eq. 2); the scale makes r1, r2 unit, the sign puts the floor in front
+    of the camera (t_z > 0), and an SVD gives the nearest proper rotation.
+    """
+    m = np.asarray(floor_to_normalised, dtype=float)
+    scale = 2.0 / (np.linalg.norm(m[:, 0]) + np.linalg.norm(m[:, 1]))
+    if m[2, 2] * scale < 0:
+        scale = -scale
+    r1, r2, t = m[:, 0] * scale, m[:, 1] * scale, m[:, 2] * scale
+    approx = np.column_stack([r1, r2, np.cross(r1, r2)])
+    u, _, vt = np.linalg.svd(approx)
+    rotation = u @ vt
+    if np.linalg.det(rotation) < 0:
+        rotation = u @ np.diag([1.0, 1.0, -1.0]) @ vt
+    return rotation, t
+
+
+def plane_homography(rotation: np.ndarray, t: np.ndarray, z: float) -> np.ndarray:
+    """Homography plane (x, y) at height z (m) -> normalised image coordinates: [r1 r2 t + z r3]."""
+    return np.column_stack([rotation[:, 0], rotation[:, 1], t + z * rotation[:, 2]])
+
+
+def focal_from_homography(floor_to_pixels: np.ndarray, principal_point: tuple[float, float]) -> float:
+    """Focal length (px) from one floor homography, given the principal point, square pixels.
+
+    The two columns h1, h2 of K^-1 H are orthogonal and of equal length (Zhang 2000, eq. 3-4);
+    with K = [[f, 0, cx], [0, f, cy], [0, 0, 1]] each condition gives f^2 in closed form; the
+    orthogonality one is used, the other as fallback when it is degenerate (camera looking
+    straight down, where the homography carries no information about f and the mean of both is
+    returned if positive).
+    """
+    cx, cy = principal_point
+    shift = np.array([[1.0, 0.0, -cx], [0.0, 1.0, -cy], [0.0, 0.0, 1.0]])
+    g = shift @ floor_to_pixels
+    a, b = g[:, 0], g[:, 1]
+    estimates = []
+    den = a[2] * b[2]
+    if abs(den) > 1e-12:
+        f2 = -(a[0] * b[0] + a[1] * b[1]) / den
+        if f2 > 0:
+            estimates.append(f2)
+    den = a[2] ** 2 - b[2] ** 2
+    if abs(den) > 1e-12:
+        f2 = -(a[0] ** 2 + a[1] ** 2 - b[0] ** 2 - b[1] ** 2) / den
+        if f2 > 0:
+            estimates.append(f2)
+    if not estimates:
+        return float("nan")
+    return float(np.sqrt(estimates[0]))
+
+
+# ----------------------------------------------------------------------------- ellipses
+# An ellipse is kept as a centre c (M, 2) and a symmetric positive 2x2 shape S, stored as
+# (M, 3) [s11, s12, s22]: its points are c + S u for unit vectors u. S is the symmetric square
+# root of the inverse of the conic's quadratic part, so it is unique (no free rotation). The
+# component form keeps the batched arithmetic to a few element-wise operations.
+
+def shapes_from_axes(a: np.ndarray, b: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """Shapes (M, 3) of ellipses with semi-axes a (along angle, rad) and b, all (M,)."""
+    c, s = np.cos(angle), np.sin(angle)
+    return np.stack([a * c * c + b * s * s, (a - b) * c * s, a * s * s + b * c * c], axis=1)
+
+
+def shape_size(shapes: np.ndarray) -> np.ndarray:
+    """Geometric-mean radius sqrt(a b) (M,) of shapes (M, 3)."""
+    return np.sqrt(np.abs(shapes[:, 0] * shapes[:, 2] - shapes[:, 1] ** 2))
+
+
+def fit_ellipses(x: np.ndarray, y: np.ndarray, weights: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Least-squares ellipses through point sets, one per row.
+
+    x, y, weights (M, P) (weight 0 drops a point). Fits the conic
+    A x^2 + B xy + C y^2 + D x + E y + F = 0 with A + C = 1 (a constraint invariant to rotation
+    and translation, never met by a degenerate ellipse) after centring each set. Returns centres
+    (M, 2), shapes (M, 3) and valid (M,) bool.
+    """
+    m, p = x.shape
+    total = np.maximum(weights.sum(axis=1), 1e-9)
+    mx = (weights * x).sum(axis=1) / total
+    my = (weights * y).sum(axis=1) / total
+    x = x - mx[:, None]
+    y = y - my[:, None]
+    design = np.empty((m, p, 5))
+    design[..., 0] = x * x - y * y
+    design[..., 1] = x * y
+    design[..., 2] = x
+    design[..., 3] = y
+    design[..., 4] = 1.0
+    dwt = (design * weights[..., None]).transpose(0, 2, 1)
+    normal = dwt @ design
+    normal += np.eye(5) * 1e-12
+    right = dwt @ (-(y * y))[..., None]
+    A, B, D, E, F = np.linalg.solve(normal, right)[..., 0].T
+    C = 1.0 - A
+    det = 4 * A * C - B * B
+    valid = det > 1e-12
+    det = np.where(valid, det, 1.0)
+    cx = (B * E - 2 * C * D) / det
+    cy = (B * D - 2 * A * E) / det
+    f0 = -(F + 0.5 * (D * cx + E * cy))
+    valid &= f0 > 0
+    f0 = np.where(valid, f0, 1.0)
+    # Q = [[A, B/2], [B/2, C]] / f0 and S = Q^(-1/2); with M = Q^-1,
+    # sqrt(M) = (M + sqrt(det M) I) / sqrt(tr M + 2 sqrt(det M)).
+    qdet = (A * C - 0.25 * B * B) / (f0 * f0)
+    qdet = np.where(valid, qdet, 1.0)
+    ia, ib, ic = C / f0 / qdet, -0.5 * B / f0 / qdet, A / f0 / qdet
+    sd = np.sqrt(np.abs(ia * ic - ib * ib))
+    norm = np.sqrt(np.abs(ia + ic + 2 * sd))
+    norm = np.where(norm > 0, norm, 1.0)
+    shapes = np.stack([(ia + sd) / norm, ib / norm, (ic + sd) / norm], axis=1)
+    valid &= np.isfinite(shapes).all(axis=1)
+    return np.stack([cx + mx, cy + my], axis=1), shapes, valid
+
+
+def ellipse_points(centres: np.ndarray, shapes: np.ndarray, ux: np.ndarray, uy: np.ndarray):
+    """Points on ellipses and unit outward normals: (x, y, nx, ny), each (M, P).
+
+    centres (M, 2), shapes (M, 3), unit directions u = (ux, uy), each (P,).
+    """
+    sa, sb, sd = shapes[:, 0:1], shapes[:, 1:2], shapes[:, 2:3]
+    x = centres[:, 0:1] + sa * ux + sb * uy
+    y = centres[:, 1:2] + sb * ux + sd * uy
+    nx = sd * ux - sb * uy  # S^-1 u up to a positive factor
+    ny = sa * uy - sb * ux
+    norm = np.sqrt(nx * nx + ny * ny)
+    return x, y, nx / norm, ny / norm
+
+
+def radial_residuals(centres: np.ndarray, shapes: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Approximate distances (M, P) px of points (x, y each (M, P)) from their ellipses (outside > 0)."""
+    sa, sb, sd = shapes[:, 0:1], shapes[:, 1:2], shapes[:, 2:3]
+    det = sa * sd - sb * sb
+    dx = x - centres[:, 0:1]
+    dy = y - centres[:, 1:2]
+    lx = (sd * dx - sb * dy) / det
+    ly = (sa * dy - sb * dx) / det
+    return (np.sqrt(lx * lx + ly * ly) - 1.0) * np.sqrt(np.abs(det))
+
+
+def shape_apply(shapes: np.ndarray, local: np.ndarray) -> np.ndarray:
+    """S @ v for shapes (M, 3) and local vectors (K, 2): (M, K, 2)."""
+    sa, sb, sd = shapes[:, 0:1], shapes[:, 1:2], shapes[:, 2:3]
+    vx, vy = local[None, :, 0], local[None, :, 1]
+    return np.stack([sa * vx + sb * vy, sb * vx + sd * vy], axis=-1)
+
+
+# ----------------------------------------------------------------------------- circles
+def fit_concentric_circles(outer: np.ndarray, outer_w: np.ndarray, inner: np.ndarray,
+                           inner_w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Common centre of two circles through two point sets, one fit per row (Kasa's linear fit).
+
+    outer, inner (M, P, 2) with weights (M, P). Solves x^2 + y^2 + D x + E y + F_k = 0 with a
+    shared (D, E) and one F per circle by weighted least squares. Returns centres (M, 2), radii
+    (M, 2) [outer, inner] and the RMS radial residual (M,).
+    """
+    pts = np.concatenate([outer, inner], axis=1)
+    w = np.concatenate([outer_w, inner_w], axis=1)
+    ref = (pts * w[..., None]).sum(axis=1) / np.maximum(w.sum(axis=1), 1e-12)[:, None]
+    p = pts - ref[:, None, :]
+    n_out = outer.shape[1]
+    is_outer = np.zeros(pts.shape[1])
+    is_outer[:n_out] = 1.0
+    design = np.stack([p[..., 0], p[..., 1], np.broadcast_to(is_outer, w.shape),
+                       np.broadcast_to(1.0 - is_outer, w.shape)], axis=2)
+    rhs = -(p ** 2).sum(axis=2)
+    dw = design * w[..., None]
+    normal = np.einsum("mpi,mpj->mij", dw, design) + np.eye(4) * 1e-15
+    right = np.einsum("mpi,mp->mi", dw, rhs)
+    sol = np.linalg.solve(normal, right[..., None])[..., 0]
+    centre_local = -0.5 * sol[:, :2]
+    r_out = np.sqrt(np.maximum((centre_local ** 2).sum(axis=1) - sol[:, 2], 0.0))
+    r_in = np.sqrt(np.maximum((centre_local ** 2).sum(axis=1) - sol[:, 3], 0.0))
+    dist = np.linalg.norm(p - centre_local[:, None, :], axis=2)
+    target = np.where(is_outer[None, :] > 0, r_out[:, None], r_in[:, None])
+    rms = np.sqrt(((dist - target) ** 2 * w).sum(axis=1) / np.maximum(w.sum(axis=1), 1e-12))
+    return centre_local + ref, np.stack([r_out, r_in], axis=1), rms

@@ -1,0 +1,348 @@
+"""The localiser: frames in, robot poses in arena coordinates out.
+
+``Localiser(calibration).locate(frame) -> Detections`` (see docs/vision.md). Per frame:
+
+1. candidates: the predicted ellipses of the tracked markers (tracking), or a full search of
+   the image (:func:`testbed.vision.detector.find_candidates`) on the first frame, every
+   ``full_search_interval`` frames, and whenever a tracked marker is not found again;
+2. sub-pixel edges and pattern decoding (:mod:`testbed.vision.detector`); duplicates of one
+   marker (found as a disc and as a white centre) are merged;
+3. geometry, with a calibration: the edge points are undistorted and mapped onto the marker's
+   own plane (the robot-marker plane at ``marker_height`` for robots, the floor for
+   landmarks) and a pair of concentric circles is fitted there. The centre of that fit is the
+   marker centre in arena coordinates: because the fit is done on the plane, the centre is free
+   of the ellipse-centre bias of perspective (the centre of a circle's image is not the centre
+   of the image ellipse) and of the parallax of the raised marker. The heading is read from the
+   code ring sampled on the same plane, so it is in the arena frame.
+
+Without a floor homography the localiser reports pixel coordinates (ellipse centres) and the
+heading in the image (counter-clockwise as displayed).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from testbed.vision import detector, geometry, markers
+from testbed.vision.calibration import Calibration
+from testbed.vision.detector import LANDMARK, ROBOT, DetectorSettings
+
+_GEOMETRY = {ROBOT: markers.ROBOT_GEOMETRY, LANDMARK: markers.LANDMARK_GEOMETRY}
+
+
+@dataclass
+class Detections:
+    """Robots (and landmarks) found in one frame.
+
+    Attributes:
+        ids: (N,) robot marker IDs, ascending.
+        poses: (N, 3) [x, y, heading] in the arena frame (m, m, rad); with no floor
+            calibration, [u, v] in px and the heading in the image.
+        confidence: (N,) in [0, 1].
+        t_exposure: exposure time of the frame (s).
+        pixels: (N, 2) marker centres in the image (px).
+        landmark_ids: (L,) landmark IDs; landmark_positions (L, 2) arena m (or px).
+        frame_index: index of the frame, or -1.
+        in_arena_frame: whether poses are arena coordinates (a floor calibration was used).
+        full_search: whether the frame was searched in full (else only the tracking windows).
+    """
+
+    ids: np.ndarray
+    poses: np.ndarray
+    confidence: np.ndarray
+    t_exposure: float
+    pixels: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    landmark_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    landmark_positions: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    landmark_pixels: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    frame_index: int = -1
+    in_arena_frame: bool = True
+    full_search: bool = True
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def pose_of(self, marker_id: int) -> np.ndarray | None:
+        """Pose (3,) of robot ``marker_id``, or None if it was not seen."""
+        hit = np.flatnonzero(self.ids == marker_id)
+        return self.poses[hit[0]] if len(hit) else None
+
+    def to_dict(self) -> dict:
+        return {
+            "frame_index": self.frame_index,
+            "t_exposure": self.t_exposure,
+            "units": "m, rad (arena frame)" if self.in_arena_frame else "px, rad (image)",
+            "robots": [{"id": int(i), "x": float(p[0]), "y": float(p[1]), "heading": float(p[2]),
+                        "confidence": float(c), "u_px": float(q[0]), "v_px": float(q[1])}
+                       for i, p, c, q in zip(self.ids, self.poses, self.confidence, self.pixels)],
+            "landmarks": [{"id": int(i), "x": float(p[0]), "y": float(p[1]), "u_px": float(q[0]), "v_px": float(q[1])}
+                          for i, p, q in zip(self.landmark_ids, self.landmark_positions, self.landmark_pixels)],
+        }
+
+
+@dataclass
+class RawMarkers:
+    """Decoded markers of one image, in pixels (M rows).
+
+    Attributes:
+        kind, ids: (M,) ROBOT/LANDMARK and ID.
+        centres, shapes: outer ellipses ((M, 2), (M, 3)) px.
+        edges: :class:`testbed.vision.detector.EdgeFit` of the rows.
+        margin, bit_errors, rms: decoding margin, misread sectors, outer edge RMS (px).
+        image_heading: (M,) heading in the image (rad, counter-clockwise as displayed).
+    """
+
+    kind: np.ndarray
+    ids: np.ndarray
+    centres: np.ndarray
+    shapes: np.ndarray
+    edges: detector.EdgeFit
+    margin: np.ndarray
+    bit_errors: np.ndarray
+    rms: np.ndarray
+    image_heading: np.ndarray
+
+    def take(self, keep) -> "RawMarkers":
+        return RawMarkers(self.kind[keep], self.ids[keep], self.centres[keep], self.shapes[keep],
+                          self.edges.take(keep), self.margin[keep], self.bit_errors[keep], self.rms[keep],
+                          self.image_heading[keep])
+
+    def confidence(self) -> np.ndarray:
+        """(M,) in [0, 1]: code margin, edge residual and misread sectors combined."""
+        c = np.clip(self.margin / 0.35, 0.0, 1.0) * np.exp(-((self.rms / 0.6) ** 2))
+        return c * np.where(self.bit_errors > 0, 0.6, 1.0)
+
+
+def detect_markers(gray: np.ndarray, settings: DetectorSettings, centres=None, shapes=None,
+                   from_centre=None, wide_first: bool = False) -> RawMarkers:
+    """All markers that pass every test, in pixels; candidates from a full search unless given."""
+    if centres is None:
+        centres, shapes, from_centre = detector.find_candidates(gray, settings)
+    edges = detector.refine_edges(gray, centres, shapes, settings, from_centre, wide_first)
+    keep = np.flatnonzero(edges.valid)
+    edges = edges.take(keep)
+    readings = detector.read_patterns(gray, detector.ellipse_mapping(edges.centres, edges.shapes),
+                                      len(keep), settings)
+    ok = readings.valid
+    c, s = edges.centres[ok], edges.shapes[ok]
+    rot = readings.rotation[ok]
+    # The marker's x axis in the image, through the ellipse's affine frame (with y flipped).
+    vx = s[:, 0] * np.cos(rot) - s[:, 1] * np.sin(rot)
+    vy = s[:, 1] * np.cos(rot) - s[:, 2] * np.sin(rot)
+    raw = RawMarkers(readings.kind[ok], readings.ids[ok], c, s, edges.take(np.flatnonzero(ok)),
+                     readings.margin[ok], readings.bit_errors[ok], edges.rms[ok], np.arctan2(-vy, vx))
+    return _merge_duplicates(raw)
+
+
+def _merge_duplicates(raw: RawMarkers) -> RawMarkers:
+    """One row per physical marker: of overlapping rows keep the most confident."""
+    m = len(raw.ids)
+    if m < 2:
+        return raw
+    size = geometry.shape_size(raw.shapes)
+    d = np.linalg.norm(raw.centres[:, None, :] - raw.centres[None, :, :], axis=2)
+    overlap = d < 0.5 * np.maximum(size[:, None], size[None, :])
+    order = np.argsort(-raw.confidence(), kind="stable")
+    taken = np.zeros(m, bool)
+    keep = []
+    for i in order:
+        if taken[i]:
+            continue
+        keep.append(i)
+        taken |= overlap[i]
+    return raw.take(np.sort(np.array(keep)))
+
+
+def radius_settings(calibration: Calibration, step: int = 40) -> dict:
+    """Detector settings sized from a calibration: the expected marker radius over the image.
+
+    The robot marker's black-disc radius (px) is computed on a grid of ``step`` px cells from
+    the local scale of the marker plane; the accepted radius range spans the whole image.
+    """
+    w, h = calibration.image_width, calibration.image_height
+    us = np.arange(step / 2, w, step)
+    vs = np.arange(step / 2, h, step)
+    grid = np.stack(np.meshgrid(us, vs), axis=-1)  # (Gh, Gw, 2)
+    z = calibration.marker_height
+    p0 = calibration.pixels_to_plane(grid, z)
+    px = calibration.pixels_to_plane(grid + [1.0, 0.0], z)
+    py = calibration.pixels_to_plane(grid + [0.0, 1.0], z)
+    # local area scale (m^2 per px^2) gives the mean metres per pixel
+    ex, ey = px - p0, py - p0
+    m_per_px = np.sqrt(np.abs(ex[..., 0] * ey[..., 1] - ex[..., 1] * ey[..., 0]))
+    radius = markers.ROBOT_GEOMETRY.black_outer / m_per_px
+    return {"min_radius_px": max(4.0, 0.6 * float(radius.min())),
+            "max_radius_px": 1.6 * detector.LANDMARK_SCALE * float(radius.max()),
+            "radius_map": radius, "radius_map_step": step}
+
+
+@dataclass
+class _Track:
+    centre: np.ndarray
+    shape: np.ndarray
+    velocity: np.ndarray
+    misses: int = 0
+
+
+class Localiser:
+    """Robot poses from frames, with tracking windows and a full-search fallback.
+
+    Args:
+        calibration: a :class:`Calibration` with a floor homography, or None for pixel output.
+        settings: detector tuning (defaults sized from the calibration when given).
+        tracking: search only around the markers of the previous frame when possible.
+        full_search_interval: search the whole image at least every this many frames (to find
+            markers that came into view); 1 disables tracking.
+        bias_correction: fit the circles on the marker plane (True) or map the image ellipse
+            centre through the homography (False; for comparison only).
+        expected_robots: robot IDs that should be in view; when tracking finds fewer of them
+            than it tracks, the frame is searched in full. None: all previously seen.
+    """
+
+    def __init__(self, calibration: Calibration | None = None, settings: DetectorSettings | None = None,
+                 tracking: bool = True, full_search_interval: int = 15, bias_correction: bool = True,
+                 marker_height: float | None = None):
+        self.calibration = calibration
+        self.settings = settings or self._default_settings(calibration)
+        self.tracking = tracking
+        self.full_search_interval = max(1, int(full_search_interval))
+        self.bias_correction = bias_correction
+        if calibration is not None and marker_height is None:
+            marker_height = calibration.marker_height
+        self.marker_height = markers.ROBOT_MARKER_HEIGHT if marker_height is None else float(marker_height)
+        self._tracks: dict[int, _Track] = {}
+        self._frames = 0
+
+    @staticmethod
+    def _default_settings(calibration: Calibration | None) -> DetectorSettings:
+        if calibration is None or not calibration.has_floor:
+            return DetectorSettings()
+        return DetectorSettings(**radius_settings(calibration))
+
+    def reset(self) -> None:
+        """Forget the tracks (the next frame is searched in full)."""
+        self._tracks.clear()
+        self._frames = 0
+
+    # ------------------------------------------------------------------ main entry
+    def locate(self, frame) -> Detections:
+        """Detections of one frame: an object with ``image`` (and ``t_exposure``, ``index``) or an image array."""
+        image = getattr(frame, "image", frame)
+        t_exposure = float(getattr(frame, "t_exposure", float("nan")))
+        index = int(getattr(frame, "index", -1))
+        gray = detector.to_gray(np.asarray(image))
+        if self.calibration is not None:
+            self.calibration.check_image(gray.shape)
+        full = (not self.tracking or not self._tracks or self._frames % self.full_search_interval == 0)
+        raw = None
+        if not full:
+            raw = self._track(gray)
+            tracked_robots = set(int(i) for i in raw.ids[raw.kind == ROBOT])
+            if not set(self._tracks) <= tracked_robots:
+                full = True  # a marker was lost: look everywhere
+        if full:
+            raw = detect_markers(gray, self.settings)
+        self._frames += 1
+        detections = self._to_detections(raw, gray, t_exposure, index, full)
+        self._update_tracks(raw, detections, full)
+        return detections
+
+    def _track(self, gray: np.ndarray) -> RawMarkers:
+        ids = sorted(self._tracks)
+        centres = np.array([self._tracks[i].centre + self._tracks[i].velocity for i in ids])
+        shapes = np.array([self._tracks[i].shape for i in ids])
+        return detect_markers(gray, self.settings, centres, shapes, np.zeros(len(ids), bool), wide_first=True)
+
+    def _update_tracks(self, raw: RawMarkers, detections: Detections, full: bool) -> None:
+        robots = raw.kind == ROBOT
+        seen = {}
+        for i, c, s in zip(raw.ids[robots], raw.centres[robots], raw.shapes[robots]):
+            seen[int(i)] = (c, s)
+        for marker_id in list(self._tracks):
+            if marker_id not in seen:
+                del self._tracks[marker_id]
+        for marker_id in detections.ids:
+            c, s = seen[int(marker_id)]
+            old = self._tracks.get(int(marker_id))
+            velocity = np.zeros(2) if old is None else 0.5 * (c - old.centre) + 0.5 * old.velocity
+            self._tracks[int(marker_id)] = _Track(c, s, velocity)
+
+    # ------------------------------------------------------------------ geometry
+    def _to_detections(self, raw: RawMarkers, gray, t_exposure, index, full) -> Detections:
+        raw = self._unique_ids(raw)
+        conf = raw.confidence()
+        calib = self.calibration
+        if calib is None or not calib.has_floor:
+            robots = raw.kind == ROBOT
+            lms = raw.kind == LANDMARK
+            order = np.argsort(raw.ids[robots])
+            poses = np.column_stack([raw.centres[robots], raw.image_heading[robots]])[order]
+            lorder = np.argsort(raw.ids[lms])
+            return Detections(raw.ids[robots][order], poses, conf[robots][order], t_exposure,
+                              raw.centres[robots][order], raw.ids[lms][lorder], raw.centres[lms][lorder],
+                              raw.centres[lms][lorder], index, in_arena_frame=False, full_search=full)
+        out = {}
+        for kind, z in ((ROBOT, self.marker_height), (LANDMARK, 0.0)):
+            sel = np.flatnonzero(raw.kind == kind)
+            if len(sel) == 0:
+                out[kind] = (np.zeros(0, int), np.zeros((0, 3)), np.zeros(0), np.zeros((0, 2)))
+                continue
+            poses, ok, plane_conf = self._plane_poses(gray, raw.take(sel), kind, z)
+            keep = sel[ok]
+            order = np.argsort(raw.ids[keep])
+            out[kind] = (raw.ids[keep][order], poses[ok][order], (conf[keep] * plane_conf[ok])[order],
+                         raw.centres[keep][order])
+        rid, rpose, rconf, rpx = out[ROBOT]
+        lid, lpose, _, lpx = out[LANDMARK]
+        return Detections(rid, rpose, rconf, t_exposure, rpx, lid, lpose[:, :2], lpx, index,
+                          in_arena_frame=True, full_search=full)
+
+    def _unique_ids(self, raw: RawMarkers) -> RawMarkers:
+        """One detection per ID: the one nearest its track, else the most confident."""
+        keep = np.ones(len(raw.ids), bool)
+        conf = raw.confidence()
+        for kind in (ROBOT, LANDMARK):
+            for marker_id in np.unique(raw.ids[raw.kind == kind]):
+                rows = np.flatnonzero((raw.kind == kind) & (raw.ids == marker_id))
+                if len(rows) < 2:
+                    continue
+                track = self._tracks.get(int(marker_id)) if kind == ROBOT else None
+                if track is not None:
+                    best = rows[np.argmin(np.linalg.norm(raw.centres[rows] - track.centre, axis=1))]
+                else:
+                    best = rows[np.argmax(conf[rows])]
+                keep[rows] = False
+                keep[best] = True
+        return raw.take(np.flatnonzero(keep))
+
+    def _plane_poses(self, gray, raw: RawMarkers, kind: int, z: float):
+        """Poses (M, 3) on the plane at height z, valid (M,), geometric confidence (M,)."""
+        calib = self.calibration
+        g = _GEOMETRY[kind]
+        to_plane = calib.normalised_to_plane(z)
+        e = raw.edges
+        if self.bias_correction:
+            outer = geometry.apply_homography(to_plane, calib.undistort(e.outer))
+            inner = geometry.apply_homography(to_plane, calib.undistort(e.inner))
+            centres, radii, rms = geometry.fit_concentric_circles(outer, e.outer_w, inner, e.inner_w)
+            ok = (np.abs(radii[:, 0] / g.black_outer - 1) < 0.15) & (np.abs(radii[:, 1] / g.centre - 1) < 0.25)
+        else:
+            centres = geometry.apply_homography(to_plane, calib.undistort(raw.centres))
+            rms = np.zeros(len(centres))
+            ok = np.ones(len(centres), bool)
+        heading = np.zeros(len(centres))
+        if kind == ROBOT and len(centres):
+            to_norm = calib.plane_to_normalised(z)
+
+            def to_pixels(local):
+                pts = centres[:, None, :] + local[None, :, :] * g.black_outer
+                return calib.distort(geometry.apply_homography(to_norm, pts))
+
+            readings = detector.read_patterns(gray, to_pixels, len(centres), self.settings)
+            ok &= readings.valid & (readings.ids == raw.ids) & (readings.kind == ROBOT)
+            heading = readings.rotation
+        mm_per_px = calib.metres_per_pixel(z) * 1e3
+        plane_conf = np.exp(-((rms * 1e3 / mm_per_px / 0.6) ** 2))
+        return np.column_stack([centres, heading]), ok, plane_conf
