@@ -1,0 +1,184 @@
+"""Sub-commands ``testbed snapshot`` and ``testbed patterns``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+from testbed.errors import ConfigurationError, TestbedError
+
+
+def register(subparsers) -> None:
+    snap = subparsers.add_parser(
+        "snapshot", help="write one synthetic camera frame (PNG) and its ground truth (JSON)",
+        description=(
+            "Render one frame of the synthetic overhead camera for a scenario: the robots at their "
+            "initial poses, with the scenario's camera settings. Writes the image and, beside it, a "
+            "JSON file with the ground truth (marker IDs, poses, projected centres, landmarks) and "
+            "the camera's parameters. SCENARIO is a scenario name or .toml file, or a camera "
+            "snapshot file ([camera] settings and [[robots]] id + pose; see docs/camera.md)."))
+    snap.add_argument("scenario", metavar="SCENARIO", help="scenario name or file (e.g. paper-static)")
+    snap.add_argument("--out", default="frame.png", help="image to write (default frame.png); PNG keeps it lossless")
+    snap.add_argument("--seed", type=int, default=None, help="noise seed (default: the scenario's)")
+    snap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                      help="override a camera setting, e.g. --set tilt_deg=10 --set colour=true (repeatable)")
+    snap.add_argument("--ideal", action="store_true", help="no noise, blur or shading (geometry only)")
+    snap.set_defaults(func=_snapshot)
+
+    pat = subparsers.add_parser(
+        "patterns", help="write the printable marker, landmark and calibration sheets",
+        description=("Write print-ready A4 sheets at true scale (SVG per page and one PDF per set, "
+                     "optionally 300-dpi PNG): robot markers by ID, the floor landmarks, and an "
+                     "asymmetric circle grid for intrinsic calibration. Each sheet states its scale "
+                     "and carries a 100 mm ruler."))
+    pat.add_argument("--out", default="patterns", help="output folder (default ./patterns)")
+    pat.add_argument("--png", action="store_true", help="also write PNG pages")
+    pat.add_argument("--dpi", type=int, default=300, help="PNG resolution (default 300)")
+    pat.set_defaults(func=_patterns)
+
+
+# ------------------------------------------------------------------------------ snapshot
+def _parse_value(text: str):
+    lowered = text.strip().lower()
+    if lowered in ("true", "false"):
+        return lowered == "true"
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def _overrides(items: list[str]) -> dict:
+    out = {}
+    for item in items:
+        if "=" not in item:
+            raise ConfigurationError(f"--set {item!r}: write KEY=VALUE, e.g. --set tilt_deg=10")
+        key, value = item.split("=", 1)
+        out[key.strip()] = _parse_value(value)
+    return out
+
+
+def _read_toml(path: Path) -> dict:
+    if sys.version_info >= (3, 11):
+        import tomllib
+    else:  # pragma: no cover
+        import tomli as tomllib
+    try:
+        with open(path, "rb") as handle:
+            return tomllib.load(handle)
+    except tomllib.TOMLDecodeError as error:
+        raise ConfigurationError(f"{path}: not valid TOML ({error})") from None
+
+
+def paper_static_layout() -> tuple[dict, list[int], list[list[float]]]:
+    """Built-in layout: the paper's four robots on the static square (R = 0.3 m, psi = pi/4)."""
+    poses = [[0.3 * math.cos(math.pi / 4 + k * math.pi / 2), 0.3 * math.sin(math.pi / 4 + k * math.pi / 2),
+              math.pi / 4 + k * math.pi / 2 + math.pi / 2] for k in range(4)]
+    return {}, [1, 2, 3, 4], poses
+
+
+def load_snapshot_setup(name: str) -> tuple[dict, list[int], list[list[float]]]:
+    """Camera settings, marker IDs and poses (N,3) for ``testbed snapshot``.
+
+    ``name`` is a camera snapshot file (``[camera]`` table of settings and ``[[robots]]`` entries
+    with ``id`` and ``pose = [x, y, heading]``), or a loop scenario (name or file): its camera
+    section, arena and the robots' initial poses.
+    """
+    path = Path(name)
+    if path.suffix == ".toml" and path.is_file():
+        data = _read_toml(path)
+        if isinstance(data.get("robots"), list):
+            return _snapshot_file(data, path)
+    try:
+        from testbed.loop.scenario import load_scenario
+    except ImportError:  # pragma: no cover - only without the loop package
+        load_scenario = None
+    if load_scenario is not None:
+        scenario = load_scenario(name)
+        return _from_scenario(scenario)
+    if name == "paper-static":  # pragma: no cover
+        return paper_static_layout()
+    raise ConfigurationError(f"no scenario '{name}': give a .toml file or 'paper-static'")  # pragma: no cover
+
+
+def _snapshot_file(data: dict, path: Path) -> tuple[dict, list[int], list[list[float]]]:
+    unknown = set(data) - {"camera", "robots", "seed", "description"}
+    if unknown:
+        raise ConfigurationError(f"{path}: unknown top-level key(s) {sorted(unknown)}; a snapshot file has "
+                                 "[camera], [[robots]] (id, pose) and optional seed")
+    settings = dict(data.get("camera", {}))
+    if "seed" in data:
+        settings.setdefault("seed", data["seed"])
+    ids, poses = [], []
+    for k, robot in enumerate(data["robots"]):
+        if not isinstance(robot, dict) or set(robot) - {"id", "pose"} or "id" not in robot or "pose" not in robot:
+            raise ConfigurationError(f"{path}: robots entry {k} must have id = <marker id> and "
+                                     "pose = [x, y, heading] (m, m, rad)")
+        pose = robot["pose"]
+        if not (isinstance(pose, list) and len(pose) == 3):
+            raise ConfigurationError(f"{path}: robots entry {k}: pose must be [x, y, heading], got {pose!r}")
+        ids.append(int(robot["id"]))
+        poses.append([float(v) for v in pose])
+    return settings, ids, poses
+
+
+def scenario_camera_settings(scenario) -> dict:
+    """Camera settings (for :func:`~testbed.camera.synthetic.camera_from_settings`) of a loop scenario."""
+    import dataclasses
+
+    settings = dict(dataclasses.asdict(scenario.camera))
+    settings["arena_width"] = scenario.arena.width
+    settings["arena_depth"] = scenario.arena.height
+    settings["body_radius"] = scenario.robots.body_radius
+    settings["seed"] = scenario.seed
+    return settings
+
+
+def _from_scenario(scenario) -> tuple[dict, list[int], list[list[float]]]:
+    from testbed.loop.build import initial_poses
+
+    poses = initial_poses(scenario)
+    return scenario_camera_settings(scenario), list(scenario.marker_ids), poses.tolist()
+
+
+def _snapshot(args: argparse.Namespace) -> int:
+    import cv2
+    import numpy as np
+
+    from testbed.camera.synthetic import camera_from_settings
+
+    settings, ids, poses = load_snapshot_setup(args.scenario)
+    if args.ideal:
+        settings["effects"] = "ideal"
+        settings.pop("noise", None)
+    settings.update(_overrides(args.overrides))
+    camera = camera_from_settings(settings, seed=args.seed)
+    frame, truth = camera.snapshot(np.array(poses, dtype=float).reshape(-1, 3), ids)
+    out = Path(args.out)
+    if out.suffix.lower() not in (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"):
+        raise ConfigurationError(f"--out {out}: use an image file name ending in .png (lossless) or .jpg")
+    if not out.parent.exists():
+        raise TestbedError(f"--out {out}: folder {out.parent} does not exist; create it first")
+    if not cv2.imwrite(str(out), frame.image):
+        raise TestbedError(f"could not write {out}")
+    truth_path = out.with_suffix(".json")
+    record = {"image": out.name, "scenario": args.scenario, "t_exposure": frame.t_exposure,
+              "t_ready": frame.t_ready, "camera": camera.describe(), "truth": truth.to_dict()}
+    truth_path.write_text(json.dumps(record, indent=2) + "\n")
+    print(f"wrote {out} ({frame.image.shape[1]}x{frame.image.shape[0]}) and its ground truth {truth_path}")
+    return 0
+
+
+# ------------------------------------------------------------------------------ patterns
+def _patterns(args: argparse.Namespace) -> int:
+    from testbed.camera.patterns import write_patterns
+
+    if not 72 <= args.dpi <= 1200:
+        raise ConfigurationError(f"--dpi {args.dpi}: use 72-1200 (300 is print quality)")
+    written = write_patterns(args.out, png=args.png, dpi=args.dpi)
+    for path in written:
+        print(path)
+    return 0
