@@ -171,7 +171,7 @@ def emulate(scenario: Scenario, folder: str | Path | None = None, *, vision: str
     if hasattr(robot_side, "set_time_origin"):
         robot_side.set_time_origin(clock.t0)
     vision_stage, to_pixels, vision_used = make_vision(scenario, vision, np.random.default_rng([scenario.seed, 2]))
-    timing = CameraTiming(scenario, np.random.default_rng([scenario.seed, 3]))
+    timing = getattr(vision_stage, "timing", None) or CameraTiming(scenario, np.random.default_rng([scenario.seed, 3]))
     step = ControlStep(controller) if controller is not None else make_controller(scenario, adjacency, formation)
     if folder is not None:
         folder.mkdir(parents=True, exist_ok=True)
