@@ -54,7 +54,7 @@ def _header(sheet: Sheet, title: str, note: str | list[str]) -> float:
 def _ruler(sheet: Sheet, x0: float, y0: float) -> float:
     """A 100 mm ruler with mm ticks and cm labels; returns the y below it."""
     y_base = y0 + 6.0
-    sheet.line(x0, y_base, x0 + RULER_LENGTH, y_base, 0.25, 0.0)
+    sheet.line(x0, y_base, x0 + RULER_LENGTH, y_base, 0.25, 0.0, tag="ruler")
     for k in range(int(RULER_LENGTH) + 1):
         tick = 4.0 if k % 10 == 0 else (2.8 if k % 5 == 0 else 1.8)
         sheet.line(x0 + k, y_base, x0 + k, y_base - tick, 0.15, 0.0)

@@ -27,7 +27,7 @@ class Sheet:
     width: float = A4[0]
     height: float = A4[1]
     polygons: list = field(default_factory=list)  # (points (K,2) mm, grey 0 black .. 1 white)
-    lines: list = field(default_factory=list)  # (x0, y0, x1, y1, width mm, grey)
+    lines: list = field(default_factory=list)  # (points (K,2) mm, width mm, grey, closed, tag)
     texts: list = field(default_factory=list)  # (x, y baseline, text, size mm, anchor)
     _order: list = field(default_factory=list)
 
@@ -35,8 +35,14 @@ class Sheet:
         self.polygons.append((np.asarray(points, dtype=float), float(grey)))
         self._order.append(("p", len(self.polygons) - 1))
 
-    def line(self, x0: float, y0: float, x1: float, y1: float, width: float = 0.2, grey: float = 0.0) -> None:
-        self.lines.append((x0, y0, x1, y1, width, grey))
+    def line(self, x0: float, y0: float, x1: float, y1: float, width: float = 0.2, grey: float = 0.0,
+             tag: str = "") -> None:
+        """A straight stroke; ``tag`` names it in the SVG (id) and PDF (comment) for checking."""
+        self.stroke(np.array([[x0, y0], [x1, y1]]), width, grey, False, tag)
+
+    def stroke(self, points: np.ndarray, width: float = 0.2, grey: float = 0.0, closed: bool = False,
+               tag: str = "") -> None:
+        self.lines.append((np.asarray(points, dtype=float), float(width), float(grey), bool(closed), tag))
         self._order.append(("l", len(self.lines) - 1))
 
     def text(self, x: float, y: float, text: str, size: float = 3.5, anchor: str = "start") -> None:
@@ -46,11 +52,8 @@ class Sheet:
 
     def circle_outline(self, cx: float, cy: float, r: float, width: float = 0.15, grey: float = 0.6,
                        segments: int = 180) -> None:
-        a = np.linspace(0.0, 2.0 * np.pi, segments + 1)
-        x = cx + r * np.cos(a)
-        y = cy + r * np.sin(a)
-        for k in range(segments):
-            self.line(x[k], y[k], x[k + 1], y[k + 1], width, grey)
+        a = np.linspace(0.0, 2.0 * np.pi, segments, endpoint=False)
+        self.stroke(np.column_stack([cx + r * np.cos(a), cy + r * np.sin(a)]), width, grey, closed=True)
 
     # ------------------------------------------------------------------ SVG
     def to_svg(self) -> str:
@@ -63,12 +66,13 @@ class Sheet:
         for kind, i in self._order:
             if kind == "p":
                 pts, grey = self.polygons[i]
-                d = "M" + " L".join(f"{x:.4f} {y:.4f}" for x, y in pts) + " Z"
+                d = "M" + " L".join(f"{x:.3f} {y:.3f}" for x, y in pts) + " Z"
                 out.append(f'<path d="{d}" fill="{_hex(grey)}"/>')
             elif kind == "l":
-                x0, y0, x1, y1, w, grey = self.lines[i]
-                out.append(f'<line x1="{x0:.4f}" y1="{y0:.4f}" x2="{x1:.4f}" y2="{y1:.4f}" '
-                           f'stroke="{_hex(grey)}" stroke-width="{w:g}"/>')
+                pts, w, grey, closed, tag = self.lines[i]
+                d = "M" + " L".join(f"{x:.3f} {y:.3f}" for x, y in pts) + (" Z" if closed else "")
+                ident = f' id="{tag}"' if tag else ""
+                out.append(f'<path{ident} d="{d}" fill="none" stroke="{_hex(grey)}" stroke-width="{w:g}"/>')
             else:
                 x, y, text, size, anchor = self.texts[i]
                 out.append(f'<text x="{x:.3f}" y="{y:.3f}" font-family="Helvetica, Arial, sans-serif" '
@@ -83,11 +87,14 @@ class Sheet:
         for kind, i in self._order:
             if kind == "p":
                 pts, grey = self.polygons[i]
-                path = [f"{pts[0, 0]:.4f} {pts[0, 1]:.4f} m"] + [f"{x:.4f} {y:.4f} l" for x, y in pts[1:]]
+                path = [f"{pts[0, 0]:.3f} {pts[0, 1]:.3f} m"] + [f"{x:.3f} {y:.3f} l" for x, y in pts[1:]]
                 ops.append(f"{grey:.4f} g " + " ".join(path) + " h f")
             elif kind == "l":
-                x0, y0, x1, y1, w, grey = self.lines[i]
-                ops.append(f"{grey:.4f} G {w:.4f} w {x0:.4f} {y0:.4f} m {x1:.4f} {y1:.4f} l S")
+                pts, w, grey, closed, tag = self.lines[i]
+                path = [f"{pts[0, 0]:.3f} {pts[0, 1]:.3f} m"] + [f"{x:.3f} {y:.3f} l" for x, y in pts[1:]]
+                if tag:
+                    ops.append(f"% {tag}")
+                ops.append(f"{grey:.4f} G {w:.4f} w " + " ".join(path) + (" h S" if closed else " S"))
             else:
                 x, y, text, size, anchor = self.texts[i]
                 width = _helvetica_width(text) * size
@@ -113,11 +120,10 @@ class Sheet:
                 px = np.round((pts * scale - 0.5) * (1 << shift)).astype(np.int32)
                 cv2.fillPoly(image, [px], int(round(255 * grey)), lineType=cv2.LINE_AA, shift=shift)
             elif kind == "l":
-                x0, y0, x1, y1, lw, grey = self.lines[i]
-                p0 = tuple(int(round((v * scale - 0.5) * (1 << shift))) for v in (x0, y0))
-                p1 = tuple(int(round((v * scale - 0.5) * (1 << shift))) for v in (x1, y1))
-                cv2.line(image, p0, p1, int(round(255 * grey)), max(1, int(round(lw * scale))),
-                         lineType=cv2.LINE_AA, shift=shift)
+                pts, lw, grey, closed, _ = self.lines[i]
+                px = np.round((pts * scale - 0.5) * (1 << shift)).astype(np.int32)
+                cv2.polylines(image, [px], closed, int(round(255 * grey)), max(1, int(round(lw * scale))),
+                              lineType=cv2.LINE_AA, shift=shift)
             else:
                 x, y, text, size, anchor = self.texts[i]
                 font = cv2.FONT_HERSHEY_SIMPLEX
