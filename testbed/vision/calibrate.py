@@ -1,0 +1,231 @@
+"""Making calibrations: the floor homography from landmarks, intrinsics from circle grids.
+
+Floor calibration (:func:`calibrate_floor`): the landmarks are found in one image, matched by ID
+to their arena coordinates in a layout file, and ``cv2.findHomography`` with RANSAC fits the
+homography from undistorted pixels to the floor. The landmark centres are then corrected for the
+perspective bias of ellipse centres (each landmark's edge points are mapped to the floor with
+the current homography and a circle pair is fitted there; its centre is mapped back) and the
+homography re-fitted, twice. Each landmark's residual in mm and the RMS are stored.
+
+Refusals (:class:`CalibrationError`, each saying what to fix): fewer than 4 landmarks found; a
+landmark ID found twice; a landmark found that the layout does not list; the landmarks nearly
+collinear; a residual above the threshold; a focal length that cannot be estimated when no
+intrinsics are given.
+
+Intrinsic calibration (:func:`calibrate_intrinsics`): ``cv2.findCirclesGrid`` on each image and
+``cv2.calibrateCamera``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+
+import cv2
+import numpy as np
+
+from testbed.errors import ConfigurationError
+from testbed.vision import detector, geometry, markers
+from testbed.vision.calibration import Calibration, CalibrationError, LandmarkResidual
+from testbed.vision.detector import LANDMARK, DetectorSettings
+from testbed.vision.localiser import detect_markers
+
+#: Default largest accepted landmark residual (mm).
+DEFAULT_MAX_ERROR_MM = 3.0
+#: Smallest ratio of the landmarks' spread across to along their main direction.
+MIN_SPREAD_RATIO = 0.1
+
+
+# ----------------------------------------------------------------------------- layout files
+def load_layout(path: str) -> dict[int, tuple[float, float]]:
+    """Landmark layout {id: (x, y) m} from a JSON or TOML file.
+
+    Format: ``{"landmarks": [{"id": 0, "x": 0.45, "y": 0.45}, ...]}`` (JSON), or the same as
+    ``[[landmarks]]`` tables (TOML); arena frame, metres.
+    """
+    if not os.path.isfile(path):
+        raise ConfigurationError(f"landmark layout {path} does not exist; write one with entries "
+                                 "{\"id\": ID, \"x\": X_M, \"y\": Y_M} (see docs/vision.md)")
+    try:
+        if path.lower().endswith(".toml"):
+            try:
+                import tomllib
+            except ImportError:  # Python 3.10
+                import tomli as tomllib
+            with open(path, "rb") as handle:
+                data = tomllib.load(handle)
+        else:
+            with open(path, encoding="utf-8") as handle:
+                data = json.load(handle)
+    except (ValueError, OSError) as error:
+        raise ConfigurationError(f"landmark layout {path} cannot be read ({error}); use JSON or TOML") from None
+    return parse_layout(data, path)
+
+
+def parse_layout(data, source: str = "layout") -> dict[int, tuple[float, float]]:
+    """{id: (x, y)} from ``{"landmarks": [{"id", "x", "y"}, ...]}``; checks IDs and numbers."""
+    entries = data.get("landmarks") if isinstance(data, dict) else None
+    if not isinstance(entries, list) or not entries:
+        raise ConfigurationError(f"{source}: expected a list 'landmarks' of {{id, x, y}} entries (m)")
+    layout: dict[int, tuple[float, float]] = {}
+    for k, item in enumerate(entries):
+        try:
+            lid, x, y = int(item["id"]), float(item["x"]), float(item["y"])
+        except (KeyError, TypeError, ValueError):
+            raise ConfigurationError(f"{source}: landmark entry {k} must have numeric id, x, y (m), got {item!r}") from None
+        if lid not in markers.LANDMARK_IDS:
+            raise ConfigurationError(f"{source}: landmark ID {lid} does not exist; landmark IDs are "
+                                     f"{markers.LANDMARK_IDS[0]}-{markers.LANDMARK_IDS[-1]}")
+        if lid in layout:
+            raise ConfigurationError(f"{source}: landmark ID {lid} is listed twice; each landmark once")
+        if not (np.isfinite(x) and np.isfinite(y)) or max(abs(x), abs(y)) > 20:
+            raise ConfigurationError(f"{source}: landmark {lid} at ({x}, {y}) is not a plausible position in metres")
+        layout[lid] = (x, y)
+    return layout
+
+
+def layout_from_scene(scene) -> dict[int, tuple[float, float]]:
+    """{id: (x, y)} of a camera scene's landmarks (testbed.camera.Scene)."""
+    return {int(lm.landmark_id): (float(lm.x), float(lm.y)) for lm in scene.landmarks}
+
+
+# ----------------------------------------------------------------------------- floor
+def calibrate_floor(image: np.ndarray, layout: dict[int, tuple[float, float]],
+                    camera_matrix: np.ndarray | None = None, distortion: np.ndarray | None = None,
+                    marker_height: float = markers.ROBOT_MARKER_HEIGHT,
+                    max_error_mm: float = DEFAULT_MAX_ERROR_MM, focal_px: float | None = None,
+                    settings: DetectorSettings | None = None, intrinsics_source: str = "given",
+                    note: str = "") -> Calibration:
+    """Calibration from one image of the landmarks (see the module docstring for the method).
+
+    Args:
+        image: (H, W) or (H, W, 3) uint8 frame with the landmarks in view.
+        layout: {landmark id: (x, y) m} in the arena frame.
+        camera_matrix, distortion: known intrinsics; if None, the distortion is taken as zero
+            and the focal length is ``focal_px`` or estimated from the homography (principal
+            point at the image centre).
+        marker_height: robot-marker plane height above the floor (m).
+        max_error_mm: largest accepted landmark residual.
+    """
+    gray = detector.to_gray(np.asarray(image))
+    h, w = gray.shape
+    raw = detect_markers(gray, settings or DetectorSettings())
+    lms = raw.take(np.flatnonzero(raw.kind == LANDMARK))
+    ids = [int(i) for i in lms.ids]
+    found_text = f"found landmark(s) {sorted(ids)}" if ids else "found no landmark"
+    dupes = sorted({i for i in ids if ids.count(i) > 1})
+    if dupes:
+        raise CalibrationError(f"landmark ID(s) {dupes} appear more than once in the image; each printed "
+                               "landmark must have its own ID: replace the duplicates")
+    unknown = sorted(set(ids) - set(layout))
+    if unknown:
+        raise CalibrationError(f"landmark(s) {unknown} are in the image but not in the layout (which lists "
+                               f"{sorted(layout)}); add their positions to the layout or remove them")
+    if len(ids) < 4:
+        missing = sorted(set(layout) - set(ids))
+        raise CalibrationError(f"{found_text}, need at least 4 (layout lists {sorted(layout)}; not found: "
+                               f"{missing}); make sure they are in view, lit evenly, in focus and not covered")
+    floor = np.array([layout[i] for i in ids], float)
+    centred = floor - floor.mean(axis=0)
+    sv = np.linalg.svd(centred, compute_uv=False)
+    if sv[1] < MIN_SPREAD_RATIO * sv[0]:
+        raise CalibrationError(f"landmarks {sorted(ids)} are nearly collinear (spread ratio {sv[1] / sv[0]:.3f} < "
+                               f"{MIN_SPREAD_RATIO}); place them around the arena, e.g. in its four corners")
+    given = camera_matrix is not None
+    if given:
+        k = np.asarray(camera_matrix, float)
+        dist = np.zeros(5) if distortion is None else np.asarray(distortion, float)
+    else:
+        f0 = focal_px if focal_px else float(max(w, h))
+        k = np.array([[f0, 0, (w - 1) / 2], [0, f0, (h - 1) / 2], [0, 0, 1.0]])
+        dist = np.zeros(5)
+
+    def ideal(px):
+        return geometry.apply_homography(k, calib_undistort(px))
+
+    def calib_undistort(px):
+        return geometry.undistort(px, k, dist)
+
+    centres = ideal(lms.centres)
+    homography, inliers = cv2.findHomography(centres, floor, cv2.RANSAC, 0.01)
+    if homography is None:
+        raise CalibrationError(f"no homography fits landmarks {sorted(ids)}; check the layout coordinates")
+    inliers = inliers.reshape(-1).astype(bool)
+    outer = ideal(lms.edges.outer)
+    inner = ideal(lms.edges.inner)
+    g = markers.LANDMARK_GEOMETRY
+    for _ in range(2):
+        # Circle fit on the floor: the true landmark centres, free of the ellipse-centre bias.
+        on_floor, radii, _ = geometry.fit_concentric_circles(
+            geometry.apply_homography(homography, outer), lms.edges.outer_w,
+            geometry.apply_homography(homography, inner), lms.edges.inner_w)
+        centres = geometry.apply_homography(np.linalg.inv(homography), on_floor)
+        refit, _ = cv2.findHomography(centres[inliers], floor[inliers], 0)
+        if refit is None:
+            break
+        homography = refit
+    estimated = geometry.apply_homography(homography, centres)
+    errors_mm = np.linalg.norm(estimated - floor, axis=1) * 1e3
+    residuals = [LandmarkResidual(i, float(x), float(y), float(u), float(v), float(e), bool(ok))
+                 for i, (x, y), (u, v), e, ok in zip(ids, floor, lms.centres, errors_mm, inliers)]
+    worst = int(np.argmax(errors_mm))
+    if errors_mm[worst] > max_error_mm:
+        raise CalibrationError(
+            f"landmark {ids[worst]} is {errors_mm[worst]:.1f} mm from where the layout puts it "
+            f"({floor[worst, 0]:.3f}, {floor[worst, 1]:.3f}) m (threshold {max_error_mm:g} mm); measure its "
+            "position again and fix the layout, or flatten the landmark"
+            + ("" if given else "; a lens with visible distortion needs intrinsics (--intrinsics)"))
+    source = intrinsics_source if given else "estimated"
+    if not given and focal_px is None:
+        f = geometry.focal_from_homography(np.linalg.inv(homography), (k[0, 2], k[1, 2]))
+        if not np.isfinite(f) or not 0.2 * w < f < 20 * w:
+            raise CalibrationError(
+                "the focal length cannot be estimated from this view (the camera looks almost straight "
+                "down); give it with --focal-px or calibrate the intrinsics (--intrinsics FILE)")
+        k_new = np.array([[f, 0, k[0, 2]], [0, f, k[1, 2]], [0, 0, 1.0]])
+        # Ideal pixels do not depend on f when there is no distortion: the homography stands.
+        k = k_new
+    calib = Calibration(w, h, k, dist, homography, marker_height, source, residuals, max_error_mm, note)
+    return calib
+
+
+# ----------------------------------------------------------------------------- intrinsics
+def calibrate_intrinsics(images, grid: tuple[int, int], spacing: float, asymmetric: bool = True,
+                         note: str = "") -> tuple[Calibration, float]:
+    """Intrinsics from images of a circle grid; returns (Calibration without floor, RMS px).
+
+    ``grid`` is (columns, rows) of circles as ``cv2.findCirclesGrid`` counts them, ``spacing``
+    the distance between neighbouring circle centres (m; for an asymmetric grid, between a
+    circle and the next one in its row is 2 x spacing).
+    """
+    cols, rows = grid
+    flags = cv2.CALIB_CB_ASYMMETRIC_GRID if asymmetric else cv2.CALIB_CB_SYMMETRIC_GRID
+    object_points = []
+    for i in range(rows):
+        for j in range(cols):
+            if asymmetric:
+                object_points.append(((2 * j + i % 2) * spacing, i * spacing, 0.0))
+            else:
+                object_points.append((j * spacing, i * spacing, 0.0))
+    obj = np.array(object_points, np.float32)
+    found_obj, found_img, size, used = [], [], None, 0
+    for k, image in enumerate(images):
+        gray = detector.to_gray(np.asarray(image))
+        if size is None:
+            size = gray.shape[::-1]
+        elif gray.shape[::-1] != size:
+            raise CalibrationError(f"image {k} is {gray.shape[1]}x{gray.shape[0]} px, the first was "
+                                   f"{size[0]}x{size[1]}; use images of one camera mode")
+        ok, centres = cv2.findCirclesGrid(gray, (cols, rows), flags=flags)
+        if ok:
+            found_obj.append(obj)
+            found_img.append(centres.astype(np.float32))
+            used += 1
+    if used < 3:
+        raise CalibrationError(f"the {cols}x{rows} {'asymmetric' if asymmetric else 'symmetric'} circle grid was "
+                               f"found in {used} image(s), need at least 3 (better 10+ from different angles); "
+                               "check --grid (circles per row x rows) and that the whole grid is in view")
+    rms, k, dist, _, _ = cv2.calibrateCamera(found_obj, found_img, size, None, None)
+    calib = Calibration(size[0], size[1], k, dist.reshape(-1)[:5], None, intrinsics_source="calibrated",
+                        note=note or f"circle grid {cols}x{rows}, {used} images, RMS {rms:.3f} px")
+    return calib, float(rms)

@@ -1,0 +1,224 @@
+"""Sub-commands ``testbed calibrate``, ``testbed calibrate-intrinsics`` and ``testbed locate``."""
+
+from __future__ import annotations
+
+import glob
+import json
+import math
+import os
+
+from testbed.errors import ConfigurationError
+
+
+def register(subparsers) -> None:
+    cal = subparsers.add_parser(
+        "calibrate", help="fit the floor homography from the landmarks in a frame",
+        description=(
+            "Find the floor landmarks in one frame (an image file, a live camera, or the synthetic "
+            "camera), match them by ID to the arena coordinates in a layout file, fit the homography "
+            "from the image to the floor (RANSAC) and write the calibration as JSON and, beside it, "
+            "as OpenCV FileStorage YAML. Prints each landmark's residual in mm and the RMS. Refuses, "
+            "saying what to fix, when fewer than 4 landmarks are found, when they are nearly "
+            "collinear, when an ID is duplicated or not in the layout, or when a residual exceeds "
+            "--max-error-mm."))
+    src = cal.add_mutually_exclusive_group(required=True)
+    src.add_argument("--image", metavar="FRAME", help="image file of the arena with the landmarks in view")
+    src.add_argument("--camera", metavar="DEVICE", help="live camera: index (0, 1, ...), /dev/videoN or URL")
+    src.add_argument("--synthetic", action="store_true",
+                     help="the synthetic camera (settings from --set); uses its lens model as intrinsics")
+    cal.add_argument("--landmarks", metavar="LAYOUT",
+                     help="layout file (JSON or TOML): landmarks = [{id, x, y}] in metres, arena frame "
+                          "(default with --synthetic: the synthetic scene's landmarks)")
+    cal.add_argument("--out", required=True, metavar="FILE", help="calibration to write (.json; a .yaml copy is written beside it)")
+    cal.add_argument("--intrinsics", metavar="FILE", help="calibration file with the camera matrix and distortion "
+                                                          "(from `testbed calibrate-intrinsics`)")
+    cal.add_argument("--focal-px", type=float, help="focal length (px) when no intrinsics are given and the "
+                                                    "camera looks straight down")
+    cal.add_argument("--marker-height", type=float, default=None,
+                     help="height of the robot-marker plane above the floor (m; default 0.053)")
+    cal.add_argument("--max-error-mm", type=float, default=None, help="largest accepted landmark residual (default 3 mm)")
+    cal.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                     help="synthetic camera setting (with --synthetic), e.g. --set tilt_deg=15")
+    cal.add_argument("--width", type=int, default=1280, help="live camera mode width (default 1280)")
+    cal.add_argument("--height", type=int, default=720, help="live camera mode height (default 720)")
+    cal.add_argument("--no-yaml", action="store_true", help="write only the JSON file")
+    cal.set_defaults(func=_calibrate)
+
+    intr = subparsers.add_parser(
+        "calibrate-intrinsics", help="camera matrix and lens distortion from circle-grid images",
+        description=("Find an OpenCV circle grid (the sheet from `testbed patterns`) in each image "
+                     "and run cv2.calibrateCamera. Take 10-20 images with the sheet at different "
+                     "angles and positions, filling the image. The result is passed to "
+                     "`testbed calibrate --intrinsics FILE`."))
+    intr.add_argument("images", nargs="+", metavar="IMAGE", help="image files or glob patterns")
+    intr.add_argument("--grid", default="4x11", help="circles per row x rows as cv2.findCirclesGrid counts them (default 4x11)")
+    intr.add_argument("--spacing", type=float, default=0.02, help="circle spacing (m; default 0.02)")
+    intr.add_argument("--symmetric", action="store_true", help="a symmetric grid (default: asymmetric)")
+    intr.add_argument("--out", required=True, metavar="FILE", help="intrinsics file to write (.json or .yaml)")
+    intr.set_defaults(func=_calibrate_intrinsics)
+
+    loc = subparsers.add_parser(
+        "locate", help="print the robots and landmarks found in a frame",
+        description=("Run the localiser on one image: robot IDs, positions (m) and headings (deg) in "
+                     "the arena frame, with confidence, and the landmarks. Without --calib, pixel "
+                     "positions are printed."))
+    loc.add_argument("frame", metavar="FRAME", help="image file")
+    loc.add_argument("--calib", metavar="FILE", help="calibration file (.json or .yaml), e.g. calib/synthetic.json")
+    loc.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    loc.set_defaults(func=_locate)
+
+
+# ------------------------------------------------------------------------------ helpers
+def _read_image(path: str):
+    import cv2
+
+    if not os.path.isfile(path):
+        raise ConfigurationError(f"image {path} does not exist")
+    image = cv2.imread(path, cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise ConfigurationError(f"{path} is not an image OpenCV can read (use PNG, JPEG, BMP or TIFF)")
+    if image.ndim == 3 and image.shape[2] == 4:
+        image = image[:, :, :3]
+    if image.dtype != "uint8":
+        raise ConfigurationError(f"{path} has {image.dtype} pixels; save it as 8-bit")
+    return image
+
+
+def _parse_overrides(items):
+    out = {}
+    for item in items:
+        if "=" not in item:
+            raise ConfigurationError(f"--set {item!r}: write KEY=VALUE, e.g. --set tilt_deg=10")
+        key, value = item.split("=", 1)
+        text = value.strip()
+        if text.lower() in ("true", "false"):
+            out[key.strip()] = text.lower() == "true"
+            continue
+        try:
+            out[key.strip()] = json.loads(text)
+        except json.JSONDecodeError:
+            out[key.strip()] = text
+    return out
+
+
+def _yaml_path(path: str) -> str:
+    return os.path.splitext(path)[0] + ".yaml"
+
+
+# ------------------------------------------------------------------------------ calibrate
+def _calibrate(args) -> int:
+    from testbed.vision import calibrate as fit
+    from testbed.vision.calibration import load_calibration, save_calibration
+    from testbed.vision.markers import ROBOT_MARKER_HEIGHT
+
+    if not args.out.lower().endswith((".json", ".yaml", ".yml")):
+        raise ConfigurationError(f"--out {args.out}: use a .json (or .yaml) file name, e.g. calib/mycam.json")
+    k = dist = None
+    source = "given"
+    note = ""
+    marker_height = args.marker_height if args.marker_height is not None else ROBOT_MARKER_HEIGHT
+    if args.intrinsics:
+        intr = load_calibration(args.intrinsics)
+        k, dist = intr.camera_matrix, intr.distortion
+        source = intr.intrinsics_source if intr.intrinsics_source != "estimated" else "given"
+    layout = fit.load_layout(args.landmarks) if args.landmarks else None
+    if args.synthetic:
+        from testbed.camera import camera_from_settings
+
+        settings = _parse_overrides(args.overrides)
+        camera = camera_from_settings(settings)
+        frame, _ = camera.snapshot([], [], t=0.0)
+        image = frame.image
+        if k is None:
+            k, dist = camera.model.camera_matrix, camera.model.distortion
+            source = "given"
+            note = "synthetic camera, intrinsics from its lens model; settings " + json.dumps(settings, sort_keys=True)
+        if layout is None:
+            layout = fit.layout_from_scene(camera.scene)
+        if args.marker_height is None:
+            marker_height = camera.renderer.marker_height
+    elif args.camera is not None:
+        from testbed.camera import VideoCaptureSource
+        from testbed.clock import WallClock
+
+        with VideoCaptureSource(args.camera, WallClock(), width=args.width, height=args.height) as cam:
+            for _ in range(5):  # let exposure and white balance settle
+                frame = cam.read()
+        image = frame.image
+        note = f"live camera {args.camera}"
+    else:
+        if args.overrides:
+            raise ConfigurationError("--set only applies with --synthetic")
+        image = _read_image(args.image)
+        note = f"image {args.image}"
+    if layout is None:
+        raise ConfigurationError("give the landmark layout with --landmarks LAYOUT (JSON or TOML, see docs/vision.md)")
+    calib = fit.calibrate_floor(
+        image, layout, k, dist, marker_height=marker_height,
+        max_error_mm=args.max_error_mm if args.max_error_mm is not None else fit.DEFAULT_MAX_ERROR_MM,
+        focal_px=args.focal_px, intrinsics_source=source, note=note)
+    save_calibration(calib, args.out)
+    written = [args.out]
+    if not args.no_yaml and args.out.lower().endswith(".json"):
+        save_calibration(calib, _yaml_path(args.out))
+        written.append(_yaml_path(args.out))
+    print("landmark   x (m)    y (m)    u (px)    v (px)   error (mm)")
+    for lm in calib.landmarks:
+        print(f"{lm.landmark_id:8d} {lm.x:8.3f} {lm.y:8.3f} {lm.u:9.2f} {lm.v:9.2f} {lm.error_mm:11.3f}"
+              + ("" if lm.inlier else "  (outlier)"))
+    print(f"RMS error {calib.rms_error_mm:.3f} mm over {len(calib.landmarks)} landmarks "
+          f"(threshold {calib.max_error_mm:g} mm); intrinsics: {calib.intrinsics_source}")
+    if len(calib.landmarks) == 4:
+        print("note: with exactly 4 landmarks the homography fits them exactly, so these errors do not "
+              "check it; place 5 or more landmarks for a checked calibration")
+    centre = calib.camera_centre()
+    print(f"camera centre ({centre[0]:.3f}, {centre[1]:.3f}, {centre[2]:.3f}) m; marker plane "
+          f"{calib.marker_height:.3f} m above the floor")
+    print("wrote " + ", ".join(written))
+    return 0
+
+
+def _calibrate_intrinsics(args) -> int:
+    from testbed.vision.calibrate import calibrate_intrinsics
+    from testbed.vision.calibration import save_calibration
+
+    try:
+        cols, rows = (int(v) for v in args.grid.lower().split("x"))
+    except ValueError:
+        raise ConfigurationError(f"--grid {args.grid!r}: write COLUMNSxROWS, e.g. 4x11") from None
+    paths = []
+    for pattern in args.images:
+        hits = sorted(glob.glob(pattern))
+        paths.extend(hits if hits else [pattern])
+    images = [_read_image(p) for p in paths]
+    calib, rms = calibrate_intrinsics(images, (cols, rows), args.spacing, asymmetric=not args.symmetric)
+    save_calibration(calib, args.out)
+    k = calib.camera_matrix
+    print(f"fx {k[0, 0]:.2f} fy {k[1, 1]:.2f} cx {k[0, 2]:.2f} cy {k[1, 2]:.2f} px; distortion "
+          + " ".join(f"{v:.5f}" for v in calib.distortion))
+    print(f"reprojection RMS {rms:.3f} px over {len(paths)} images; wrote {args.out}")
+    return 0
+
+
+# ------------------------------------------------------------------------------ locate
+def _locate(args) -> int:
+    from testbed.vision.calibration import load_calibration
+    from testbed.vision.localiser import Localiser
+
+    image = _read_image(args.frame)
+    calib = load_calibration(args.calib) if args.calib else None
+    detections = Localiser(calib, tracking=False).locate(image)
+    if args.json:
+        print(json.dumps(detections.to_dict(), indent=2))
+        return 0
+    unit = "m" if detections.in_arena_frame else "px"
+    print(f"{len(detections.ids)} robot(s), {len(detections.landmark_ids)} landmark(s)"
+          + ("" if calib else " (no --calib: image coordinates)"))
+    if len(detections.ids):
+        print(f"robot   x ({unit})    y ({unit})  heading (deg)  confidence")
+        for i, p, c in zip(detections.ids, detections.poses, detections.confidence):
+            fmt = "{:9.4f}" if unit == "m" else "{:9.2f}"
+            print(f"{i:5d} {fmt.format(p[0])} {fmt.format(p[1])} {math.degrees(p[2]):13.2f} {c:11.2f}")
+    for i, p in zip(detections.landmark_ids, detections.landmark_positions):
+        print(f"landmark {i}: ({p[0]:.4f}, {p[1]:.4f}) {unit}")
+    return 0
