@@ -152,17 +152,18 @@ def make_robots(scenario: Scenario, mode: str, clock, initial: np.ndarray, rng: 
 
 def emulate(scenario: Scenario, folder: str | Path | None = None, *, vision: str = "auto", robots: str = "auto",
             figures: bool = True, video: bool = False, progress: bool = False, controller=None,
-            keep_images: bool = False) -> RunResult:
+            clock=None) -> RunResult:
     """Run one scenario on a virtual clock. ``folder`` None keeps everything in memory (no figures).
 
     ``controller`` overrides the scenario's law with a user controller object or function
-    (see :mod:`testbed.loop.controllers`). Deterministic for the scenario's seed.
+    (see :mod:`testbed.loop.controllers`). Deterministic for the scenario's seed on the default
+    virtual clock; ``clock=WallClock()`` runs the same emulation in real time.
     """
     from testbed.loop.controllers import ControlStep
 
     folder = Path(folder) if folder is not None else None
     rng = np.random.default_rng(scenario.seed)
-    clock = VirtualClock()
+    clock = clock if clock is not None else VirtualClock()
     adjacency = adjacency_of(scenario)
     formation = formation_of(scenario)
     start = initial_poses(scenario)

@@ -1,0 +1,118 @@
+"""``testbed run``: the same closed loop on real E-pucks and a real webcam, on the wall clock.
+
+Every robot is stopped on a normal end, on Ctrl-C, on any exception (the loop's ``finally``
+and this module's own ``finally`` both send zero speeds), and whenever the newest localisation
+is older than ``delays.stale_limit``. ``--dry-run`` opens no robot port: it prints the
+detections and the wheel speeds it would send.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from testbed.clock import WallClock
+from testbed.loop.build import adjacency_of, formation_of
+from testbed.loop.controllers import make_controller
+from testbed.loop.feeds import HardwareFeed
+from testbed.loop.observations import rows_from_detections
+from testbed.loop.report import build_report, write_report
+from testbed.loop.runlog import RunLog, read_log
+from testbed.loop.runner import ClosedLoop, RunClock
+from testbed.loop.scenario import Scenario
+
+
+class _NoRobots:
+    """Dry run: nothing is sent; the loop logs what would have been."""
+
+    collisions = 0
+
+    def send_all(self, steps):
+        return np.full(len(steps), np.nan), np.full(len(steps), np.nan)
+
+    def stop_all(self, t):
+        pass
+
+
+def open_camera(source: str, clock, scenario: Scenario):
+    from pathlib import Path
+
+    from testbed.camera.sources import RecordedVideoSource, VideoCaptureSource
+
+    c = scenario.camera
+    if Path(source).is_file():
+        return RecordedVideoSource(source, clock=clock)
+    return VideoCaptureSource(source, clock, width=c.width, height=c.height, fps=c.fps, latency=c.latency,
+                              exposure=c.exposure)
+
+
+def run_on_robots(scenario: Scenario, args) -> int:
+    from testbed.loop.fleet import FleetRobots, parse_robot_ports
+    from testbed.loop.session import default_run_folder, print_summary, RunResult, write_figures
+    from testbed.vision.calibration import load_calibration
+    from testbed.vision.localiser import Localiser
+
+    ports = parse_robot_ports(args.robot, scenario.n_robots)
+    adjacency, formation = adjacency_of(scenario), formation_of(scenario)
+    calibration = load_calibration(args.calib)
+    base = WallClock()
+    folder = default_run_folder(scenario) if args.out is None else args.out
+    from pathlib import Path
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "scenario.toml").write_text(f"# Scenario as used on the robots (from {scenario.source}).\n"
+                                          + scenario.to_toml())
+    robots = _NoRobots()
+    fleet = None
+    camera = None
+    try:
+        if not args.dry_run:
+            from testbed.robots.fleet import Fleet
+
+            fleet = Fleet.connect(ports, clock=base)
+            robots = FleetRobots(fleet, base, read_back=scenario.link.exchange == "send-and-read")
+        camera = open_camera(args.camera, base, scenario)
+        localiser = Localiser(calibration)
+        clock = RunClock(base)
+        if hasattr(robots, "set_time_origin"):
+            robots.set_time_origin(clock.t0)
+
+        log = RunLog(folder, scenario.n_robots)
+
+        def locate(frame):
+            obs = rows_from_detections(localiser.locate(frame), scenario.marker_ids, image=frame.image)
+            obs.t_exposure -= clock.t0
+            # no ground truth on hardware: the truth table holds the detections (NaN when unseen)
+            log.truth.add(np.concatenate(([obs.t_exposure], obs.poses.reshape(-1))))
+            return obs
+
+        feed = HardwareFeed(clock, camera, locate)
+
+        def show(now, obs, _truth):
+            if args.dry_run:
+                rows = log.commands.rows[-1] if log.commands.rows else None
+                seen = ", ".join(f"{i + 1}:({p[0]:+.3f},{p[1]:+.3f},{np.degrees(p[2]):+.0f}deg)" if s else f"{i + 1}:-"
+                                 for i, (p, s) in enumerate(zip(obs.poses, obs.seen)))
+                wheels = "" if rows is None else " wheels " + " ".join(f"{int(l)}/{int(r)}" for l, r in rows[:, 9:11])
+                print(f"t={now:6.2f} s  {seen}{wheels}", flush=True)
+
+        loop = ClosedLoop(scenario, clock, robots, feed, make_controller(scenario, adjacency, formation), log,
+                          on_frame=show, dry_run=args.dry_run)
+        summary = loop.run()
+    finally:
+        if fleet is not None:
+            fleet.stop()
+            fleet.close()
+        if camera is not None:
+            closer = getattr(camera, "close", None) or getattr(camera, "release", None)
+            if closer is not None:
+                closer()
+    data = read_log(folder)
+    report = build_report(scenario, data, formation, adjacency, summary,
+                          {"vision_mode": "webcam", "robots_mode": "dry run" if args.dry_run else "real",
+                           "note": "no ground truth on hardware: formation errors are those of the detections"})
+    if not args.no_figures:
+        report["figures"] = write_figures(scenario, folder, data, formation, report, [])
+    write_report(folder, report)
+    print_summary(RunResult(folder, report, data, summary))
+    return 0
