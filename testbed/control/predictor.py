@@ -112,12 +112,13 @@ class ZhongRationalIntegral:
             raise ConfigurationError(f"Zhong's approximation needs a whole number of sections >= 1, got {sections!r}")
         self.sections = int(sections)
         width = int(np.prod(self.shape))
-        # Two buffers of [w_1 .. w_N; u] (N+1, N*d) so one matrix product advances the chain in place.
+        # Two buffers of rows [w_1 .. w_N, slot]. push() writes u into the slot and one matrix
+        # product gives the next states and, in the slot of the other buffer, the integral itself:
+        # the hot path is one product per step.
         self._buffers = [np.zeros((self.sections + 1, width)), np.zeros((self.sections + 1, width))]
         self._current = 0
         if self.h == 0:
-            self.step_matrix = np.zeros((self.sections, self.sections + 1))
-            self.output = np.zeros(self.sections)
+            self.step_matrix = np.zeros((self.sections + 1, self.sections + 1))
             return
         tau = self.h / self.sections
         a = (np.eye(self.sections, k=-1) - np.eye(self.sections)) / tau
@@ -125,8 +126,9 @@ class ZhongRationalIntegral:
         augmented[: self.sections, : self.sections] = a
         augmented[0, self.sections] = 1.0 / tau
         # exp([[A, B], [0, 0]] dt) = [[Phi, Gamma], [0, 1]]: the exact zero-order-hold step.
-        self.step_matrix = expm(augmented * self.dt)[: self.sections]
-        self.output = np.full(self.sections, tau)
+        transition = expm(augmented * self.dt)[: self.sections]
+        output = np.full(self.sections, tau)
+        self.step_matrix = np.vstack([transition, output @ transition])
         self.tau = tau
 
     @property
@@ -138,10 +140,10 @@ class ZhongRationalIntegral:
         now = self._buffers[self._current]
         now[self.sections] = np.ravel(u)
         self._current ^= 1
-        np.matmul(self.step_matrix, now, out=self._buffers[self._current][: self.sections])
+        np.matmul(self.step_matrix, now, out=self._buffers[self._current])
 
     def value(self) -> np.ndarray:
-        return (self.output @ self._buffers[self._current][: self.sections]).reshape(self.shape)
+        return self._buffers[self._current][self.sections].reshape(self.shape).copy()
 
 
 class NaiveQuadratureIntegral:

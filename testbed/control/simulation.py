@@ -77,14 +77,16 @@ def formation_error(x, offsets) -> np.ndarray:
 def simulate(lap, protocol, x0, t_end: float, dt: float, delay: DelayModel, h_predictor: float | None = None,
              integral: str = "exact", sections: int = DEFAULT_SECTIONS, nodes: int = 4, predictor: bool = True,
              formation: Formation | None = None, record_every: int = 1,
-             divergence_limit: float = 1e12) -> SimulationResult:
+             divergence_limit: float = 1e12, independent_columns: bool = False) -> SimulationResult:
     """Simulate ``dx_i/dt = u_i(t - h_i(t))`` under ``protocol`` with or without the predictor.
 
     ``lap`` (N, N) dense or sparse: the signal Laplacian (L, L^ or in-neighbour L). ``x0`` (N,) or
     (N, d). ``delay`` gives each robot's true delay; ``h_predictor`` is the controller's nominal h
     (defaults to ``delay.h``). ``predictor=False`` gives the baseline [25]: the law on ``x - F``.
     ``formation`` None means consensus (F = 0). A run whose state passes ``divergence_limit``
-    stops early and is marked ``diverged``.
+    stops early and is marked ``diverged``. With ``independent_columns`` the columns of x0 are
+    separate runs (coordinates never mix under the protocol): a column that diverges is set to NaN
+    and the others go on; ``info["diverged_at"]`` (d,) says when each column diverged (NaN if never).
     """
     x0 = np.array(x0, dtype=float)
     if x0.ndim == 1:
@@ -107,6 +109,7 @@ def simulate(lap, protocol, x0, t_end: float, dt: float, delay: DelayModel, h_pr
     f_rec = np.zeros((n_rec, n_robots, dims))
     x = plant.x
     diverged = False
+    diverged_at = np.full(dims, np.nan)
     r = 0
     offsets = np.zeros((n_robots, dims))
     feed_forward = None
@@ -130,7 +133,16 @@ def simulate(lap, protocol, x0, t_end: float, dt: float, delay: DelayModel, h_pr
             if formation is not None:
                 f_rec[r] = formation.positions(t)
             r += 1
-            if r % 64 == 0 and not (np.abs(x).max() <= divergence_limit):
+        if k % 64 == 0:
+            if independent_columns:
+                bad = ~(np.abs(x).max(axis=0) <= divergence_limit) & np.isnan(diverged_at)
+                if bad.any():
+                    diverged_at[bad] = t
+                    x[:, bad] = np.nan
+                    if not np.isnan(diverged_at).any():
+                        diverged = True
+                        break
+            elif not (np.abs(x).max() <= divergence_limit):
                 diverged = True
                 break
         plant.step(u)
@@ -148,4 +160,5 @@ def simulate(lap, protocol, x0, t_end: float, dt: float, delay: DelayModel, h_pr
         error[-1] = np.inf
     return SimulationResult(t_rec, x_rec, u_rec, error, diverged, offsets=f_rec if formation is not None else None,
                             info={"h_predictor": h, "integral": integral if predictor else "none",
+                                  "diverged_at": diverged_at,
                                   "dt": dt, "t_end": t_end})
