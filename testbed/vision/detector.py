@@ -188,10 +188,14 @@ def find_candidates(gray: np.ndarray, settings: DetectorSettings,
         return e[_rings_look_right(mask, e)]
 
     discs = fit(np.flatnonzero(plausible & ~is_hole), False)
-    # Holes of a blob that is a marker disc are its own centre and code sectors: skip them.
-    found = np.zeros(len(contours), bool)
-    found[discs[:, 6].astype(int)] = True
-    holes = fit(np.flatnonzero(plausible & is_hole & ~found[np.maximum(parents, 0)]), True)
+    holes = fit(np.flatnonzero(plausible & is_hole), True)
+    if len(discs) and len(holes):
+        # A white centre of the size and place a disc candidate predicts is that disc's own.
+        d = np.hypot(holes[:, None, 0] - discs[None, :, 0], holes[:, None, 1] - discs[None, :, 1])
+        r_disc = np.sqrt(discs[:, 2] * discs[:, 3])
+        ratio = np.sqrt(holes[:, 2] * holes[:, 3])[:, None] / r_disc[None, :]
+        same = (d < 0.15 * r_disc[None, :]) & (np.abs(ratio / CENTRE_RHO - 1.0) < 0.15)
+        holes = holes[~same.any(axis=1)]
     e = np.vstack([discs, holes])
     if not len(e):
         return empty
@@ -216,18 +220,21 @@ def _rings_look_right(mask: np.ndarray, e: np.ndarray) -> np.ndarray:
     unit = np.where(hole, 1.0 / CENTRE_RHO, 1.0)  # pattern radius 1 = black disc
     h, w = mask.shape
     ok = np.ones(len(e), bool)
-    # (rho, must be dark, least fraction, applies to holes); the outer ring is too far out to
-    # place from a white centre's few pixels.
-    tests = ((0.5 * (CENTRE_RHO + INNER_RING_RHO), True, 0.85, True),
-             (0.5 * (CODE_OUTER_RHO + 1.0), True, 0.85, False),
-             (0.5 * (DOT_RHO + CENTRE_RHO), False, 0.5, True))
-    for rho, dark, need, for_holes in tests:
+    # (rho, must be dark, least fraction, for discs, for white centres). The outer ring is too
+    # far out to place from a white centre's few pixels; the light test of a white centre stays
+    # well inside it (the minimum image shrinks it by half a pixel); a landmark's centre dot
+    # makes the light test meaningless for discs.
+    tests = ((0.5 * (CENTRE_RHO + INNER_RING_RHO), True, 0.85, True, True),
+             (0.5 * (CODE_OUTER_RHO + 1.0), True, 0.85, True, False),
+             (0.4 * CENTRE_RHO, False, 0.5, False, True))
+    for rho, dark, need, for_discs, for_holes in tests:
         pts = e[:, None, :2] + geometry.shape_apply(shapes * (rho * unit)[:, None], _RING_DIRECTIONS)
         cols = np.clip(np.round(pts[..., 0]).astype(int), 0, w - 1)
         rows = np.clip(np.round(pts[..., 1]).astype(int), 0, h - 1)
         values = mask[rows, cols] > 0
         passed = (values == dark).mean(axis=1) >= need
-        ok &= passed | (hole & (not for_holes))
+        applies = np.where(hole, for_holes, for_discs)
+        ok &= passed | ~applies
     return ok
 
 
