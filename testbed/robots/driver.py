@@ -33,6 +33,8 @@ RESYNC = b"\x00" * 20 + codec.TERMINATOR
 _PAIR = struct.Struct("<hh")
 _SET_SPEED = codec.SET_SPEED
 _GET_STEPS_END = bytes((codec.GET_STEPS, 0))
+_SET = struct.Struct("<BhhB")
+_SET_AND_GET = struct.Struct("<BhhBB")
 
 
 class EPuckError(TestbedError):
@@ -268,10 +270,18 @@ class EPuck:
 
     def _binary(self, message: bytes, reply_size: int) -> bytes:
         """Send a binary sequence; read its reply by exact length, resync and retry if short."""
-        self._write(message)
-        if reply_size == 0:
-            return b""
-        data = self._read(reply_size)
+        port = self._port
+        if port is None:
+            self._require_port()
+        self.last_sent_at = self.clock.now()
+        try:
+            port.write(message)
+            if reply_size == 0:
+                return b""
+            data = port.read(reply_size)
+        except (serial.SerialException, OSError) as error:
+            self._close_port()
+            raise EPuckDisconnected(f"{self._where()}: port failed, robot disconnected? ({error})") from None
         if len(data) == reply_size:
             return data
         for attempt in range(self.retries):
@@ -297,8 +307,8 @@ class EPuck:
 
     def _speeds(self, left, right) -> tuple[int, int]:
         try:
-            l, r = int(round(float(left))), int(round(float(right)))
-        except (TypeError, ValueError):
+            l, r = round(float(left)), round(float(right))
+        except (TypeError, ValueError, OverflowError):
             raise EPuckError(f"{self._where()}: wheel speeds must be numbers in steps/s, got {left!r}, {right!r}") from None
         if not (-32768 <= l <= 32767 and -32768 <= r <= 32767):
             raise EPuckError(
@@ -310,7 +320,7 @@ class EPuck:
     def set_speeds(self, left, right) -> None:
         """Wheel speeds in steps/s (binary -'D'); returns once the bytes have left the host."""
         l, r = self._speeds(left, right)
-        self._binary(bytes((_SET_SPEED,)) + _PAIR.pack(l, r) + b"\x00", 0)
+        self._binary(_SET.pack(_SET_SPEED, l, r, 0), 0)
         try:
             self._port.flush()
         except (serial.SerialException, OSError, AttributeError):
@@ -326,7 +336,7 @@ class EPuck:
         The counters are read just after the new speeds took effect.
         """
         l, r = self._speeds(left, right)
-        return self._unwrap(*_PAIR.unpack(self._binary(bytes((_SET_SPEED,)) + _PAIR.pack(l, r) + _GET_STEPS_END, 4)))
+        return self._unwrap(*_PAIR.unpack(self._binary(_SET_AND_GET.pack(_SET_SPEED, l, r, codec.GET_STEPS, 0), 4)))
 
     def read_speeds(self) -> tuple[int, int]:
         """Last commanded speeds as the firmware holds them (binary -'E')."""

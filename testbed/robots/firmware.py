@@ -251,6 +251,9 @@ class EmulatedFirmware:
         arguments = self._arguments
         n = len(data)
         i = 0
+        if not fifo and t_first >= self._busy_until and n and (self._state == _BINARY or (
+                self._state == _IDLE and data[0] >= 0x80)):
+            i = self._feed_binary(data, t_first, byte_interval)
         while i < n:
             t = t_first + i * byte_interval
             if fifo and t >= self._busy_until:
@@ -283,6 +286,38 @@ class EmulatedFirmware:
             i += 1
         if fifo:
             self._drain(math.inf)
+
+    def _feed_binary(self, data: bytes, t_first: float, byte_interval: float) -> int:
+        """Whole binary commands while the firmware is free; returns where it stopped.
+
+        The firmware only becomes busy when it sends, at the sequence's 0x00, so up to there
+        no byte has to wait in the receive buffer.
+        """
+        arguments = self._arguments
+        if self._state == _IDLE:
+            self._state = _BINARY
+            self._reply = bytearray()
+        n = len(data)
+        i = 0
+        while i < n:
+            b = data[i]
+            if b == 0:
+                self._state = _IDLE
+                if self._reply:
+                    reply = bytes(self._reply)
+                    self._reply = bytearray()
+                    self._emit(t_first + i * byte_interval, reply)
+                return i + 1
+            need = arguments.get(b)
+            if need is None:
+                self._binary_query(b, t_first + i * byte_interval)
+                i += 1
+            elif i + need < n:
+                self._binary_setter(b, data[i + 1:i + 1 + need], t_first + (i + need) * byte_interval)
+                i += need + 1
+            else:
+                return i
+        return i
 
     def _drain(self, until: float) -> None:
         """Read buffered bytes once the firmware is free again (at its busy-until time)."""

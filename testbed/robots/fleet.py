@@ -85,35 +85,47 @@ class Fleet:
         """Indices of robots that are not answering."""
         return sorted(self._lost_since)
 
-    def _check(self, speeds) -> np.ndarray:
+    def _check(self, speeds) -> list:
+        """(N, 2) speeds -> list of N [left, right] rows, or a ConfigurationError saying why not."""
         speeds = np.asarray(speeds, dtype=float)
-        if speeds.shape != (self.n_robots, 2):
+        if speeds.shape != (len(self.robots), 2):
             raise ConfigurationError(
                 f"wheel speeds must be an (N, 2) array [left, right] in steps/s with N = "
                 f"{self.n_robots}, got shape {speeds.shape}"
             )
-        if not np.all(np.isfinite(speeds)):
+        rows = speeds.tolist()
+        if not math.isfinite(sum(map(sum, rows))):  # any NaN or infinity makes the sum non-finite
             raise ConfigurationError("wheel speeds contain NaN or infinite values")
-        return speeds
+        return rows
 
-    def _each(self, action):
-        """Run ``action(i, robot)`` for every robot in turn, handling lost robots."""
+    def _each(self, method: str, args=None):
+        """Call ``robot.<method>(*args[i])`` on every robot in turn, handling lost robots."""
         n = self.n_robots
         results = [None] * n
-        sent_at = np.full(n, math.nan)
-        answered = np.zeros(n, dtype=bool)
+        sent_at = [math.nan] * n
+        answered = [False] * n
+        lost = self._lost_since
         for i, robot in enumerate(self.robots):
-            now = self.clock.now()
-            lost = i in self._lost_since
-            if lost and now < self._next_try[i]:
+            call = getattr(robot, method)
+            arguments = args[i] if args is not None else ()
+            if i not in lost:
+                try:
+                    results[i] = call(*arguments)
+                except EPuckError as error:
+                    sent_at[i] = robot.last_sent_at
+                    self._mark_lost(i, error)
+                    continue
+                sent_at[i] = robot.last_sent_at
+                answered[i] = True
+                continue
+            if self.clock.now() < self._next_try[i]:
                 continue
             saved_retries = robot.retries
+            robot.retries = 0  # a lost robot gets one attempt, so the others keep their rate
             try:
-                if lost:
-                    robot.retries = 0
-                    if not robot.is_open:
-                        robot.connect()
-                results[i] = action(i, robot)
+                if not robot.is_open:
+                    robot.connect()
+                results[i] = call(*arguments)
             except EPuckError as error:
                 sent_at[i] = robot.last_sent_at
                 self._mark_lost(i, error)
@@ -122,10 +134,12 @@ class Fleet:
                 robot.retries = saved_retries
             sent_at[i] = robot.last_sent_at
             answered[i] = True
-            if lost:
-                del self._lost_since[i], self._next_try[i]
-                self._event(i, "back", f"robot {robot.name} answers again")
-        return results, sent_at, answered
+            del self._lost_since[i], self._next_try[i]
+            self._event(i, "back", f"robot {robot.name} answers again")
+        return results, np.array(sent_at), np.array(answered)
+
+    def _steps(self, results) -> np.ndarray:
+        return np.array([r if r is not None else (math.nan, math.nan) for r in results], dtype=float)
 
     def _mark_lost(self, i: int, error: Exception) -> None:
         now = self.clock.now()
@@ -144,29 +158,18 @@ class Fleet:
 
     def command(self, speeds) -> FleetReply:
         """Send (N, 2) wheel speeds (steps/s) one robot after another, reading each one's counters."""
-        speeds = self._check(speeds)
-        results, sent_at, answered = self._each(
-            lambda i, robot: robot.set_speeds_and_read_steps(speeds[i, 0], speeds[i, 1]))
-        steps = np.full((self.n_robots, 2), math.nan)
-        for i, r in enumerate(results):
-            if r is not None:
-                steps[i] = r
-        return FleetReply(steps, sent_at, answered)
+        results, sent_at, answered = self._each("set_speeds_and_read_steps", self._check(speeds))
+        return FleetReply(self._steps(results), sent_at, answered)
 
     def set_speeds(self, speeds) -> FleetReply:
         """Send (N, 2) wheel speeds (steps/s) one after another without reading anything back."""
-        speeds = self._check(speeds)
-        _, sent_at, answered = self._each(lambda i, robot: robot.set_speeds(speeds[i, 0], speeds[i, 1]))
+        _, sent_at, answered = self._each("set_speeds", self._check(speeds))
         return FleetReply(np.full((self.n_robots, 2), math.nan), sent_at, answered)
 
     def read_steps(self) -> FleetReply:
         """Step counters (N, 2) of every robot, one after another."""
-        results, sent_at, answered = self._each(lambda i, robot: robot.read_steps())
-        steps = np.full((self.n_robots, 2), math.nan)
-        for i, r in enumerate(results):
-            if r is not None:
-                steps[i] = r
-        return FleetReply(steps, sent_at, answered)
+        results, sent_at, answered = self._each("read_steps")
+        return FleetReply(self._steps(results), sent_at, answered)
 
     def stop(self) -> None:
         """Zero speeds to every robot that can be reached (lost ones are tried too)."""

@@ -122,7 +122,7 @@ class World:
 
     def __init__(self, initial_poses, geometry: RobotGeometry | None = None,
                  arena: Arena | None = Arena(), noise: WheelNoise | None = None, seed: int = 0,
-                 start_time: float = 0.0, history: float = 10.0, wall_substep: float = 0.002):
+                 start_time: float = 0.0, history: float = 10.0, wall_substep: float = 0.005):
         poses = np.asarray(initial_poses, dtype=float)
         if poses.ndim != 2 or poses.shape[1] != 3 or poses.shape[0] < 1:
             raise ConfigurationError(
@@ -347,26 +347,38 @@ class World:
         return self._pose_against_walls(seg, t, lim_x, lim_y)
 
     def _pose_against_walls(self, seg: _Segment, t: float, lim_x: float, lim_y: float):
-        """Sub-step the arc, holding the body inside the arena (it slides along walls)."""
+        """Sub-step the arc, holding the body inside the arena (it slides along walls).
+
+        Sub-steps sit on a grid anchored at the segment start, so any query order gives the
+        same poses; as soon as the rest of the arc is clear of the walls it is taken whole.
+        """
         h = self.wall_substep
+        v, w = seg.v, seg.w
         if seg._sub_t is not None and seg._sub_t <= t:
             tk, (x, y, th) = seg._sub_t, seg._sub_pose
         else:
             tk, x, y, th = seg.t0, seg.x, seg.y, seg.th
-        # Sub-steps sit on a grid anchored at the segment start, so any query order agrees.
         k = int(round((tk - seg.t0) / h))
+        clamped = tk > seg.t0
         while True:
+            if not clamped:
+                x0, x1, y0, y1 = arc_bounding_box(x, y, th, v, w, t - tk)
+                if x0 >= -lim_x and x1 <= lim_x and y0 >= -lim_y and y1 <= lim_y:
+                    seg._sub_t, seg._sub_pose = tk, (x, y, th)
+                    return integrate_arc(x, y, th, v, w, t - tk)
             t_next = seg.t0 + (k + 1) * h
             if t_next > t:
                 break
-            x, y, th = integrate_arc(x, y, th, seg.v, seg.w, t_next - tk)
-            x = min(max(x, -lim_x), lim_x)
-            y = min(max(y, -lim_y), lim_y)
+            x, y, th = integrate_arc(x, y, th, v, w, t_next - tk)
+            cx = -lim_x if x < -lim_x else (lim_x if x > lim_x else x)
+            cy = -lim_y if y < -lim_y else (lim_y if y > lim_y else y)
+            clamped = cx != x or cy != y
+            x, y = cx, cy
             tk = t_next
             k += 1
         seg._sub_t, seg._sub_pose = tk, (x, y, th)
         if t > tk:
-            x, y, th = integrate_arc(x, y, th, seg.v, seg.w, t - tk)
+            x, y, th = integrate_arc(x, y, th, v, w, t - tk)
             x = min(max(x, -lim_x), lim_x)
             y = min(max(y, -lim_y), lim_y)
         return x, y, th

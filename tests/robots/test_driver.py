@@ -246,3 +246,15 @@ def test_factory_validates_its_arguments():
     world, urls = make_emulated_fleet(2, np.zeros((2, 3)) + [[0.1, 0, 0], [-0.1, 0, 0]], clock, name="named")
     assert urls == ["emu://named-0", "emu://named-1"]
     release_ports(urls)
+
+
+def test_fleet_refuses_bad_speed_arrays(emulated):
+    clock, world, urls = emulated(2)
+    fleet = Fleet.connect(urls, clock)
+    with pytest.raises(Exception, match="NaN"):
+        fleet.command([[1.0, float("nan")], [0.0, 0.0]])
+    sent = fleet.set_speeds([[100, 100], [200, 200]]).sent_at
+    assert sent[1] > sent[0]                      # one after another: 6 bytes of pacing
+    assert sent[1] - sent[0] == pytest.approx(6 * BT, abs=1e-9)
+    fleet.close()
+    assert not any(r.is_open for r in fleet.robots)

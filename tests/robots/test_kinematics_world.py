@@ -123,3 +123,19 @@ def test_bad_initial_poses_are_refused_with_reason():
         World([[0.49, 0.0, 0.0]])
     with pytest.raises(ConfigurationError, match=r"\(N, 3\)"):
         World([[0.0, 0.0]])
+
+
+def test_wall_sliding_is_the_same_whatever_the_query_pattern():
+    start = [[0.40, 0.0, 0.3]]
+    a, b = World(start), World(start)
+    for world in (a, b):
+        world.set_wheel_rates(0, 0.0, 900, 1000)     # curving into the +x wall, sliding up it
+        world.set_wheel_rates(0, 2.0, -800, -600)    # then backing away
+    for t in np.linspace(0.0, 4.0, 333):
+        a.advance_to(t)
+    b.advance_to(4.0)
+    assert np.allclose(a.poses(), b.poses(), atol=1e-9)
+    lim = 0.5 - GEOM.body_radius
+    path = np.array([b.poses_at(t)[0] for t in np.linspace(0, 4.0, 200)])
+    assert path[:, 0].max() <= lim + 1e-12 and path[:, 1].max() > 0.05   # held at the wall, slid along
+    assert path[-1, 0] < lim - 0.05                                        # and left it again

@@ -84,7 +84,8 @@ class Serial(SerialBase):
     def write(self, data) -> int:
         if not self.is_open:
             raise PortNotOpenError()
-        data = bytes(data)
+        if type(data) is not bytes:
+            data = bytes(data)
         try:
             self._link.host_write(data, self._clock.now())
         except LinkDown as error:
