@@ -26,3 +26,15 @@ def test_list_and_check(capsys):
     assert "paper-rotating" in capsys.readouterr().out
     assert main(["emulate", "paper-rotating", "--check"]) == 0
     assert "period = 50.2655" in capsys.readouterr().out
+
+
+def test_measure_delay_finds_the_inherent_delay(tmp_path, capsys):
+    out = tmp_path / "delay.json"
+    assert main(["measure-delay", "--vision", "ideal", "--set", "delays.added=0", "--trials", "1",
+                 "--json", str(out)]) == 0
+    result = json.loads(out.read_text())
+    # camera 0.123 s + processing 0.015 s + links 0.010-0.055 s, seen to within about a frame
+    assert 0.13 < result["suggested_h_s"] < 0.24
+    means = [r["mean_s"] for r in result["robots"]]
+    assert means[-1] > means[0]  # later robots in the send order and on slower links see it later
+    assert "suggested controller.h" in capsys.readouterr().out
