@@ -163,6 +163,9 @@ class World:
         self._starts: list[list[float]] = [[self.time] for _ in range(self.n_robots)]
         self._sources: list[EventSource] = []
         self.contacts: list[Contact] = []
+        #: Called as ``listener(robot, t, left, right)`` whenever a robot's motor rates change
+        #: (e.g. to record when each command really took effect).
+        self.wheel_listeners: list = []
         #: Filled by :func:`testbed.robots.emulation.make_emulated_fleet`: robot i's parts.
         self.firmwares: list = []
         self.links: list = []
@@ -263,6 +266,9 @@ class World:
         v = 0.5 * (v_r + v_l)
         w = (v_r - v_l) * self._inverse_axle
         seg = _Segment(t, x, y, th, v, w, float(left), float(right), steps_l, steps_r)
+        if self.wheel_listeners:
+            for listener in self.wheel_listeners:
+                listener(robot, t, left, right)
         starts = self._starts[robot]
         if t == last.t0:
             track[-1] = seg

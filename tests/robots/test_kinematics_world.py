@@ -139,3 +139,12 @@ def test_wall_sliding_is_the_same_whatever_the_query_pattern():
     path = np.array([b.poses_at(t)[0] for t in np.linspace(0, 4.0, 200)])
     assert path[:, 0].max() <= lim + 1e-12 and path[:, 1].max() > 0.05   # held at the wall, slid along
     assert path[-1, 0] < lim - 0.05                                        # and left it again
+
+
+def test_wheel_listeners_see_each_change_with_its_time():
+    world = World([[0, 0, 0]])
+    seen = []
+    world.wheel_listeners.append(lambda robot, t, left, right: seen.append((robot, t, left, right)))
+    world.set_wheel_rates(0, 0.5, 100, 200)
+    world.set_wheel_rates(0, 0.2, 300, 300)   # earlier than the last change: moved to it
+    assert seen == [(0, 0.5, 100, 200), (0, 0.5, 300, 300)]
