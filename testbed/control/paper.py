@@ -225,8 +225,12 @@ def report_tables(study: dict) -> tuple[str, dict]:
     ]
     for integral, cases in study["protocol"].items():
         for case, summary in cases.items():
-            ours = (f"{_fmt(summary.settling_time)} s (residual {_fmt(summary.residual)})"
-                    if not summary.diverged else f"diverged at t = {summary.diverged_at:.2f} s")
+            if summary.diverged:
+                ours = f"diverged at t = {summary.diverged_at:.2f} s"
+            elif math.isinf(summary.settling_time):
+                ours = f"not settled (residual {_fmt(summary.residual)})"
+            else:
+                ours = f"{_fmt(summary.settling_time)} s (residual {_fmt(summary.residual)})"
             paper = "about 5 s" if integral == "zhong" else "-"
             rows.append((f"Settling, {case}, integral '{integral}'", paper, ours,
                          f"eq. 10 estimate {summary.estimate_eq10:.3f} s"))

@@ -122,3 +122,19 @@ def test_simulate_command_writes_report_with_paper_and_ours(tmp_path, capsys):
 def test_simulate_command_rejects_unknown_integral(capsys):
     assert main(["simulate", "--integrals", "simpson"]) == 2
     assert "unknown ['simpson']" in capsys.readouterr().err
+
+
+def test_directed_graph_mirror_and_in_neighbour_signals_both_reach_consensus():
+    from testbed.control.controller import signal_laplacian
+
+    adjacency = graphs.paper_graph_fig9()
+    mirror = signal_laplacian(adjacency, "mirror")
+    in_neighbour = signal_laplacian(adjacency, "in-neighbour")
+    assert not np.allclose(mirror, in_neighbour)
+    law = paper.section4_protocol()
+    x0 = np.array([3.0, -2.0, 1.0, 0.5])
+    for lap in (mirror, in_neighbour):
+        result = simulation.simulate(lap, law, x0, 8.0, 1e-3, plant.DelayModel(0.3), integral="exact")
+        assert result.error[-1] < 1e-6
+    with pytest.raises(Exception, match="symmetric adjacency"):
+        signal_laplacian(adjacency, "undirected")
