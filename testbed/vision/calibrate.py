@@ -147,7 +147,7 @@ def calibrate_floor(image: np.ndarray, layout: dict[int, tuple[float, float]],
         return geometry.undistort(px, k, dist)
 
     centres = ideal(lms.centres)
-    homography, inliers = cv2.findHomography(centres, floor, cv2.RANSAC, 0.01)
+    homography, inliers = cv2.findHomography(centres, floor, cv2.RANSAC, min(0.002, 0.5e-3 * max_error_mm))
     if homography is None:
         raise CalibrationError(f"no homography fits landmarks {sorted(ids)}; check the layout coordinates")
     inliers = inliers.reshape(-1).astype(bool)
@@ -169,7 +169,26 @@ def calibrate_floor(image: np.ndarray, layout: dict[int, tuple[float, float]],
     residuals = [LandmarkResidual(i, float(x), float(y), float(u), float(v), float(e), bool(ok))
                  for i, (x, y), (u, v), e, ok in zip(ids, floor, lms.centres, errors_mm, inliers)]
     worst = int(np.argmax(errors_mm))
+    if errors_mm[worst] > max_error_mm and len(ids) >= 6:
+        # A projective fit can bend to a misplaced landmark and blame a good one; the culprit is
+        # the one whose removal lets all the others agree best.
+        spreads = []
+        for i in range(len(ids)):
+            rest = np.arange(len(ids)) != i
+            h_rest, _ = cv2.findHomography(centres[rest], floor[rest], 0)
+            res = np.linalg.norm(geometry.apply_homography(h_rest, centres[rest]) - floor[rest], axis=1)
+            pred = np.linalg.norm(geometry.apply_homography(h_rest, centres[i:i + 1]) - floor[i:i + 1]) * 1e3
+            spreads.append((float(np.sqrt(np.mean(res ** 2))), pred, i))
+        _, predicted, culprit = min(spreads)
+        worst = culprit
+        errors_mm = errors_mm.copy()
+        errors_mm[worst] = max(errors_mm[worst], predicted)
     if errors_mm[worst] > max_error_mm:
+        if len(ids) == 5:
+            raise CalibrationError(
+                f"the landmarks disagree with the layout by up to {errors_mm[worst]:.1f} mm (threshold "
+                f"{max_error_mm:g} mm) and with 5 landmarks the misplaced one cannot be told; measure the "
+                f"positions of landmarks {sorted(ids)} again and fix the layout, or add a sixth landmark")
         raise CalibrationError(
             f"landmark {ids[worst]} is {errors_mm[worst]:.1f} mm from where the layout puts it "
             f"({floor[worst, 0]:.3f}, {floor[worst, 1]:.3f}) m (threshold {max_error_mm:g} mm); measure its "

@@ -69,3 +69,22 @@ def render(cam, robots=(), landmarks=(), ss=4, blur=0.6, noise=2.0, light=0.0, s
     rng = np.random.default_rng(seed)
     image = image + rng.normal(0, noise, image.shape).astype(np.float32)
     return np.clip(np.round(image), 0, 255).astype(np.uint8)
+
+
+def circle_grid(k, dist, rvec, tvec, size, cols, rows, spacing, radius_fraction=0.3, ss=4):
+    """Grey image of an asymmetric circle grid (black circles on white) seen by a camera."""
+    w, h = size
+    canvas = np.full((h * ss, w * ss), 40.0, np.float32)
+    extent = np.array([[-1.5, -1.5], [2 * cols + 0.5, -1.5], [2 * cols + 0.5, rows + 0.5], [-1.5, rows + 0.5]]) * spacing
+    sheet, _ = cv2.projectPoints(np.column_stack([extent, np.zeros(4)]), rvec, tvec, k, dist)
+    cv2.fillPoly(canvas, [np.round((sheet.reshape(-1, 2) * ss + (ss - 1) / 2) * 16).astype(np.int32)], 230.0, shift=4)
+    ang = np.linspace(0, 2 * np.pi, 64, endpoint=False)
+    for i in range(rows):
+        for j in range(cols):
+            c = np.array([(2 * j + i % 2) * spacing, i * spacing])
+            pts = np.column_stack([c[0] + radius_fraction * spacing * np.cos(ang),
+                                   c[1] + radius_fraction * spacing * np.sin(ang), np.zeros(64)])
+            px, _ = cv2.projectPoints(pts, rvec, tvec, k, dist)
+            cv2.fillPoly(canvas, [np.round((px.reshape(-1, 2) * ss + (ss - 1) / 2) * 16).astype(np.int32)], 20.0, shift=4)
+    image = cv2.resize(canvas, (w, h), interpolation=cv2.INTER_AREA)
+    return np.clip(image + np.random.default_rng(1).normal(0, 1.5, image.shape), 0, 255).astype(np.uint8)

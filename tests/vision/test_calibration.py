@@ -1,0 +1,174 @@
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from testbed.errors import ConfigurationError
+from testbed.vision import benchset, calibrate, geometry
+from testbed.vision.calibration import Calibration, CalibrationError, load_calibration, save_calibration
+from testbed.vision.localiser import Localiser
+
+from . import render
+
+LAYOUT6 = {lm["id"]: (lm["x"], lm["y"]) for lm in benchset.BENCH_CAMERA["landmarks"]}
+
+
+@pytest.fixture(scope="module")
+def landmark_frame(bench_camera):
+    frame, _ = bench_camera.snapshot([], [], t=0.0)
+    return frame.image
+
+
+def _fit(image, layout, model, **kw):
+    return calibrate.calibrate_floor(image, layout, model.camera_matrix, model.distortion, **kw)
+
+
+def test_fit_recovers_camera_and_reports_small_errors(landmark_frame, bench_camera):
+    calib = _fit(landmark_frame, LAYOUT6, bench_camera.model)
+    assert len(calib.landmarks) == 6
+    assert calib.rms_error_mm < 0.2
+    assert all(lm.error_mm < 0.5 for lm in calib.landmarks)
+    assert np.allclose(calib.camera_centre(), bench_camera.model.centre, atol=3e-3)
+
+
+def test_fewer_than_four_landmarks_refused(landmark_frame, bench_camera):
+    image = landmark_frame.copy()
+    model = bench_camera.model
+    for lid in (0, 1, 4):  # cover three landmarks with floor-grey paper
+        u, v = model.project(np.array([[*LAYOUT6[lid], 0.0]]))[0]
+        cv2.circle(image, (int(u), int(v)), 45, 150, -1)
+    with pytest.raises(CalibrationError, match="need at least 4"):
+        _fit(image, LAYOUT6, model)
+
+
+def test_collinear_landmarks_refused(bench_camera):
+    camera = benchset.bench_camera(settings={"landmarks": [
+        {"id": i, "x": -0.42 + 0.28 * i, "y": 0.05 + 0.001 * i} for i in range(4)]})
+    frame, _ = camera.snapshot([], [], t=0.0)
+    layout = {lm.landmark_id: (lm.x, lm.y) for lm in camera.scene.landmarks}
+    with pytest.raises(CalibrationError, match="collinear"):
+        _fit(frame.image, layout, camera.model)
+
+
+def test_duplicate_landmark_refused(bench_camera):
+    camera = benchset.bench_camera(settings={"landmarks": [
+        {"id": 0, "x": 0.45, "y": 0.45}, {"id": 1, "x": -0.45, "y": 0.45}, {"id": 2, "x": -0.45, "y": -0.45},
+        {"id": 3, "x": 0.45, "y": -0.45}]})
+    frame, _ = camera.snapshot([], [], t=0.0)
+    image = frame.image.copy()
+    # paste landmark 0 a second time in the middle of the arena
+    u, v = camera.model.project(np.array([[0.45, 0.45, 0.0]]))[0].astype(int)
+    patch = image[v - 40:v + 40, u - 40:u + 40].copy()
+    c = camera.model.project(np.array([[0.0, 0.0, 0.0]]))[0].astype(int)
+    image[c[1] - 40:c[1] + 40, c[0] - 40:c[0] + 40] = patch
+    layout = {lm.landmark_id: (lm.x, lm.y) for lm in camera.scene.landmarks}
+    with pytest.raises(CalibrationError, match="more than once"):
+        _fit(image, layout, camera.model)
+
+
+def test_unknown_landmark_refused(landmark_frame, bench_camera):
+    layout = {k: v for k, v in LAYOUT6.items() if k != 5}
+    with pytest.raises(CalibrationError, match=r"\[5\] are in the image but not in the layout"):
+        _fit(landmark_frame, layout, bench_camera.model)
+
+
+def test_error_above_threshold_refused(landmark_frame, bench_camera):
+    layout = dict(LAYOUT6)
+    layout[4] = (0.012, 0.45)  # measured 12 mm off
+    with pytest.raises(CalibrationError, match="landmark 4 is .* mm from where the layout puts it"):
+        _fit(landmark_frame, layout, bench_camera.model, max_error_mm=3.0)
+    calib = _fit(landmark_frame, layout, bench_camera.model, max_error_mm=30.0)
+    assert max(lm.error_mm for lm in calib.landmarks) > 3.0  # accepted, and the error is on record
+
+
+def test_focal_length_estimated_without_intrinsics():
+    camera = benchset.bench_camera(settings={"distortion": [0, 0, 0, 0, 0]})
+    frame, _ = camera.snapshot([], [], t=0.0)
+    calib = calibrate.calibrate_floor(frame.image, LAYOUT6)
+    assert calib.intrinsics_source == "estimated"
+    f_true = camera.model.camera_matrix[0, 0]
+    assert abs(calib.camera_matrix[0, 0] - f_true) < 0.02 * f_true
+    assert np.allclose(calib.camera_centre(), camera.model.centre, atol=0.03)
+
+
+@pytest.mark.parametrize("ext", [".json", ".yaml"])
+def test_file_round_trip(tmp_path, landmark_frame, bench_camera, ext):
+    calib = _fit(landmark_frame, LAYOUT6, bench_camera.model)
+    path = str(tmp_path / f"cam{ext}")
+    save_calibration(calib, path)
+    back = load_calibration(path)
+    assert np.allclose(back.camera_matrix, calib.camera_matrix)
+    assert np.allclose(back.distortion, calib.distortion)
+    assert np.allclose(back.image_to_floor, calib.image_to_floor)
+    assert back.marker_height == pytest.approx(calib.marker_height)
+    assert [lm.landmark_id for lm in back.landmarks] == [lm.landmark_id for lm in calib.landmarks]
+    assert back.rms_error_mm == pytest.approx(calib.rms_error_mm)
+    px = np.array([[100.0, 200.0], [900.0, 600.0]])
+    assert np.allclose(back.pixels_to_plane(px, 0.05), calib.pixels_to_plane(px, 0.05))
+
+
+def test_yaml_is_readable_by_opencv(tmp_path, landmark_frame, bench_camera):
+    calib = _fit(landmark_frame, LAYOUT6, bench_camera.model)
+    path = str(tmp_path / "cam.yaml")
+    save_calibration(calib, path)
+    fs = cv2.FileStorage(path, cv2.FILE_STORAGE_READ)
+    assert np.allclose(fs.getNode("camera_matrix").mat(), calib.camera_matrix)
+    assert np.allclose(fs.getNode("image_to_floor").mat(), calib.image_to_floor)
+    fs.release()
+
+
+def test_damaged_files_are_explained(tmp_path):
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    with pytest.raises(CalibrationError, match="not valid JSON"):
+        load_calibration(str(bad))
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps({"hello": 1}))
+    with pytest.raises(CalibrationError, match="not a testbed calibration"):
+        load_calibration(str(other))
+    with pytest.raises(CalibrationError, match="does not exist"):
+        load_calibration(str(tmp_path / "missing.json"))
+
+
+def test_layout_files(tmp_path):
+    good = tmp_path / "layout.toml"
+    good.write_text("[[landmarks]]\nid = 0\nx = 0.45\ny = 0.45\n[[landmarks]]\nid = 1\nx = -0.45\ny = 0.45\n")
+    assert calibrate.load_layout(str(good)) == {0: (0.45, 0.45), 1: (-0.45, 0.45)}
+    with pytest.raises(ConfigurationError, match="listed twice"):
+        calibrate.parse_layout({"landmarks": [{"id": 0, "x": 0, "y": 0}, {"id": 0, "x": 1, "y": 0}]})
+    with pytest.raises(ConfigurationError, match="does not exist"):
+        calibrate.parse_layout({"landmarks": [{"id": 99, "x": 0, "y": 0}]})
+
+
+def test_plane_homography_is_exact_at_marker_height(bench_camera):
+    from .conftest import true_calibration
+
+    calib = true_calibration(bench_camera.model)
+    pts = np.array([[0.3, -0.2], [-0.4, 0.4], [0.0, 0.0]])
+    for z in (0.0, 0.053, 0.2):
+        px = bench_camera.model.project(np.column_stack([pts, np.full(3, z)]))
+        assert np.allclose(calib.pixels_to_plane(px, z), pts, atol=1e-9)
+
+
+def test_intrinsics_from_circle_grid_images():
+    k = np.array([[900.0, 0, 639.5], [0, 900.0, 359.5], [0, 0, 1]])
+    dist = np.array([-0.05, 0.03, 0.0, 0.0, 0.0])
+    cols, rows, spacing = 4, 11, 0.02
+    images = []
+    rng = np.random.default_rng(0)
+    for view in range(8):
+        rvec = np.array([rng.uniform(-0.4, 0.4), rng.uniform(-0.4, 0.4), rng.uniform(-0.3, 0.3)]) + [np.pi, 0, 0]
+        tvec = np.array([rng.uniform(-0.08, 0.02), rng.uniform(0.07, 0.13), rng.uniform(0.45, 0.6)])
+        images.append(render.circle_grid(k, dist, rvec, tvec, (1280, 720), cols, rows, spacing))
+    calib, rms = calibrate.calibrate_intrinsics(images, (cols, rows), spacing)
+    assert rms < 0.3
+    assert abs(calib.camera_matrix[0, 0] - 900) < 9
+    assert abs(calib.distortion[0] - dist[0]) < 0.02
+    assert calib.image_to_floor is None
+
+
+def test_too_few_grid_images_refused():
+    blank = np.full((720, 1280), 200, np.uint8)
+    with pytest.raises(CalibrationError, match="found in 0 image"):
+        calibrate.calibrate_intrinsics([blank] * 3, (4, 11), 0.02)
