@@ -45,16 +45,20 @@ def control_points(poses: np.ndarray, r: float) -> np.ndarray:
 def h_mapping(u: np.ndarray, headings: np.ndarray, r: float) -> np.ndarray:
     """[v, w] = H(th) u (Sec. V-B): u (N, 2) control-point velocities -> vw (N, 2)."""
     c, s = np.cos(headings), np.sin(headings)
-    v = c * u[:, 0] + s * u[:, 1]
-    w = (-s * u[:, 0] + c * u[:, 1]) / r
-    return np.column_stack((v, w))
+    out = np.empty_like(u, dtype=float)
+    out[:, 0] = c * u[:, 0] + s * u[:, 1]
+    out[:, 1] = (c * u[:, 1] - s * u[:, 0]) / r
+    return out
 
 
 def inverse_h_mapping(vw: np.ndarray, headings: np.ndarray, r: float) -> np.ndarray:
     """u = H(th)^-1 [v, w] (eq. 13): vw (N, 2) -> control-point velocities (N, 2)."""
     c, s = np.cos(headings), np.sin(headings)
     v, rw = vw[:, 0], r * vw[:, 1]
-    return np.column_stack((c * v - s * rw, s * v + c * rw))
+    out = np.empty_like(vw, dtype=float)
+    out[:, 0] = c * v - s * rw
+    out[:, 1] = s * v + c * rw
+    return out
 
 
 def saturate(vw: np.ndarray, previous_vw: np.ndarray, dt: float, limits: LimitsSpec) -> tuple[np.ndarray, np.ndarray]:
@@ -64,16 +68,14 @@ def saturate(vw: np.ndarray, previous_vw: np.ndarray, dt: float, limits: LimitsS
     Speed limits scale v and w together, so the turning radius, and hence the direction of the
     control point's velocity, is kept.
     """
-    vw = np.array(vw, dtype=float)
-    speed_scale = np.minimum(1.0, np.minimum(
-        limits.max_speed / np.maximum(np.abs(vw[:, 0]), 1e-12),
-        limits.max_angular_speed / np.maximum(np.abs(vw[:, 1]), 1e-12)))
-    vw *= speed_scale[:, None]
-    step = vw - previous_vw
+    speed_limits = np.array([limits.max_speed, limits.max_angular_speed])
+    ratio = np.max(np.abs(vw) / speed_limits, axis=1)
+    speed_limited = ratio > 1.0 + 1e-9
+    vw = vw / np.maximum(ratio, 1.0)[:, None]
     max_step = np.array([limits.max_acceleration, limits.max_angular_acceleration]) * max(dt, 0.0)
+    step = vw - previous_vw
     accel_limited = np.any(np.abs(step) > max_step + 1e-12, axis=1)
-    vw = previous_vw + np.clip(step, -max_step, max_step)
-    return vw, (speed_scale < 1.0 - 1e-9) | accel_limited
+    return previous_vw + np.clip(step, -max_step, max_step), speed_limited | accel_limited
 
 
 def wheel_steps(vw: np.ndarray, geometry: WheelGeometry, max_steps: int) -> np.ndarray:
@@ -81,17 +83,17 @@ def wheel_steps(vw: np.ndarray, geometry: WheelGeometry, max_steps: int) -> np.n
 
     When a wheel would exceed the limit both wheels are scaled, keeping the turning radius.
     """
-    half = geometry.axle_length / 2.0
-    wheels = np.column_stack((vw[:, 0] - half * vw[:, 1], vw[:, 0] + half * vw[:, 1])) / geometry.metres_per_step
-    peak = np.max(np.abs(wheels), axis=1)
-    wheels *= np.minimum(1.0, max_steps / np.maximum(peak, 1e-12))[:, None]
+    half_turn = (geometry.axle_length / 2.0) * vw[:, 1:2]
+    wheels = (vw[:, 0:1] + np.array([-1.0, 1.0]) * half_turn) / geometry.metres_per_step
+    peak = np.max(np.abs(wheels), axis=1, keepdims=True)
+    wheels *= np.minimum(1.0, max_steps / np.maximum(peak, 1e-12))
     return np.clip(np.rint(wheels), -max_steps, max_steps).astype(np.int64)
 
 
 def steps_to_vw(steps: np.ndarray, geometry: WheelGeometry) -> np.ndarray:
     """Unicycle inputs vw (N, 2) that whole wheel speeds (N, 2) steps/s really produce."""
-    wheels = np.asarray(steps, dtype=float) * geometry.metres_per_step
-    return np.column_stack(((wheels[:, 0] + wheels[:, 1]) / 2.0, (wheels[:, 1] - wheels[:, 0]) / geometry.axle_length))
+    m = geometry.metres_per_step
+    return steps @ np.array([[m / 2.0, -m / geometry.axle_length], [m / 2.0, m / geometry.axle_length]])
 
 
 @dataclass
@@ -120,10 +122,11 @@ class DriveMapper:
         self.previous_vw = np.zeros((n_robots, 2))
 
     def map(self, u: np.ndarray, headings: np.ndarray, dt: float, stopped: np.ndarray | None = None) -> DriveCommand:
-        u = np.nan_to_num(np.asarray(u, dtype=float))
-        vw_wanted = h_mapping(u, headings, self.r)
-        vw, saturated = saturate(vw_wanted, self.previous_vw, dt, self.limits)
-        if stopped is not None and np.any(stopped):
+        u = np.asarray(u, dtype=float)
+        if not np.all(np.isfinite(u)):
+            u = np.nan_to_num(u)
+        vw, saturated = saturate(h_mapping(u, headings, self.r), self.previous_vw, dt, self.limits)
+        if stopped is not None and stopped.any():
             vw[stopped] = 0.0
             saturated = saturated & ~stopped
         steps = wheel_steps(vw, self.geometry, self.limits.max_wheel_steps)

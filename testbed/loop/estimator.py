@@ -33,39 +33,58 @@ class PoseEstimator:
     ``age(t)`` -> (N,) seconds since each robot was last seen (inf if never).
     """
 
-    def __init__(self, n_robots: int, horizon: float = 3.0) -> None:
+    def __init__(self, n_robots: int, horizon: float = 0.0) -> None:
         self.n = n_robots
         self.horizon = horizon
         self.pose = np.full((n_robots, 3), np.nan)
         self.seen_at = np.full(n_robots, -np.inf)
-        self._times: list[np.ndarray] = []   # each (N,): expected apply times
-        self._vw: list[np.ndarray] = []      # each (N, 2)
+        # commands as rows [start, end) of growing arrays: expected apply times (K, N), vw (K, N, 2)
+        self._t = np.empty((64, n_robots))
+        self._vw = np.empty((64, n_robots, 2))
+        self._start = 0
+        self._end = 0
 
     def observe(self, t: float, poses: np.ndarray, seen: np.ndarray) -> None:
         self.pose[seen] = poses[seen]
         self.seen_at[seen] = t
 
     def command(self, t_apply: np.ndarray, vw: np.ndarray) -> None:
-        self._times.append(np.asarray(t_apply, dtype=float))
-        self._vw.append(np.asarray(vw, dtype=float))
-        oldest_needed = np.min(self.seen_at[np.isfinite(self.seen_at)], initial=np.inf) - self.horizon
-        while len(self._times) > 2 and np.all(self._times[1] <= oldest_needed):
-            del self._times[0], self._vw[0]
+        if self._end == len(self._t):
+            kept = self._end - self._start
+            if kept > len(self._t) // 2:
+                self._t = np.concatenate((self._t, np.empty_like(self._t)))
+                self._vw = np.concatenate((self._vw, np.empty_like(self._vw)))
+            self._t[:kept] = self._t[self._start:self._end]
+            self._vw[:kept] = self._vw[self._start:self._end]
+            self._start, self._end = 0, kept
+        self._t[self._end] = t_apply
+        self._vw[self._end] = vw
+        self._end += 1
+        # a command is needed while it may still be in force at some robot's last sighting
+        seen = self.seen_at[np.isfinite(self.seen_at)]
+        # robots never seen need nothing; one unseen for long is predicted over 10 s at most
+        oldest_needed = max(np.min(seen, initial=np.inf), float(np.max(t_apply)) - 10.0) - self.horizon
+        while self._end - self._start > 2 and np.all(self._t[self._start + 1] <= oldest_needed):
+            self._start += 1
 
     def age(self, t: float) -> np.ndarray:
         return t - self.seen_at
 
+    def _history(self) -> tuple[np.ndarray, np.ndarray]:
+        return self._t[self._start:self._end], self._vw[self._start:self._end]
+
     def predict(self, t: float, robots: np.ndarray | None = None) -> np.ndarray:
         """Poses (N, 3) at time t (rows of never-seen robots stay NaN); only ``robots`` if given."""
         pose = self.pose.copy()
-        if not self._times:
+        times_all, vw_all = self._history()
+        if len(times_all) == 0:
             return pose
         rows = np.arange(self.n) if robots is None else np.flatnonzero(robots)
         if rows.size == 0:
             return pose
         start = np.where(np.isfinite(self.seen_at[rows]), self.seen_at[rows], t)
-        times = np.stack(self._times)[:, rows]             # (K, n)
-        vw = np.stack(self._vw)[:, rows]                    # (K, n, 2)
+        times = times_all[:, rows]                          # (K, n)
+        vw = vw_all[:, rows]                                # (K, n, 2)
         ends = np.vstack((times[1:], np.full((1, rows.size), np.inf)))
         seg_start = np.clip(times, start, t)
         seg_end = np.clip(ends, start, t)
@@ -78,14 +97,16 @@ class PoseEstimator:
         pose[rows] = current
         return pose
 
-    def predict_heading(self, t: float) -> np.ndarray:
-        """Headings (N,) at time t: the last seen heading plus the turns commanded since."""
+    def predict_heading(self, t) -> np.ndarray:
+        """Headings (N,) at time(s) t (scalar or (N,)): the last seen heading plus the turns
+        commanded since."""
         heading = self.pose[:, 2].copy()
-        if not self._times:
+        times, vw = self._history()
+        if len(times) == 0:
             return heading
         start = np.where(np.isfinite(self.seen_at), self.seen_at, t)
-        times = np.stack(self._times)
-        w = np.stack(self._vw)[:, :, 1]
-        ends = np.vstack((times[1:], np.full((1, self.n), np.inf)))
-        overlap = np.clip(ends, start, t) - np.clip(times, start, t)
-        return heading + np.sum(w * overlap, axis=0)
+        ends = np.empty_like(times)
+        ends[:-1] = times[1:]
+        ends[-1] = np.inf
+        overlap = np.minimum(np.maximum(ends, start), t) - np.minimum(np.maximum(times, start), t)
+        return heading + np.einsum("kn,kn->n", vw[:, :, 1], overlap)

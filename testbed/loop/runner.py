@@ -144,7 +144,7 @@ class ClosedLoop:
         self.timer = StageTimer()
         self.summary = LoopSummary()
         self.drive = DriveMapper(n, scenario.limits, scenario.controller.control_point)
-        self.estimator = PoseEstimator(n, horizon=scenario.delays.lost_timeout + scenario.controller.h + 1.0)
+        self.estimator = PoseEstimator(n)
         self.dt = 1.0 / scenario.camera.fps
         self.latencies = np.array(link_latencies(scenario.link, n))
         self.lost = np.zeros(n, dtype=bool)
