@@ -143,6 +143,7 @@ def scan_ints(text: str, count: int) -> list[int]:
 
 
 _IDLE, _ASCII_SKIP, _ASCII_LINE, _BINARY, _BINARY_ARGS = range(5)
+_SET_SPEED_CODE = codec.SET_SPEED
 _MAX_LINE = 100
 _PAIR = struct.Struct("<hh")
 _U16X8 = struct.Struct("<8H")
@@ -222,8 +223,8 @@ class EmulatedFirmware:
     def _set_speeds(self, t: float, left: int, right: int) -> None:
         self.speed_left, self.speed_right = left, right
         limit = self.flavour.max_speed
-        cl = min(max(left, -limit), limit)
-        cr = min(max(right, -limit), limit)
+        cl = left if -limit <= left <= limit else (limit if left > 0 else -limit)
+        cr = right if -limit <= right <= limit else (limit if right > 0 else -limit)
         if self.flavour.quantised_steps:
             rl, rr = _QUANTISED[cl], _QUANTISED[cr]
         else:
@@ -308,6 +309,11 @@ class EmulatedFirmware:
                     self._reply = bytearray()
                     self._emit(t_first + i * byte_interval, reply)
                 return i + 1
+            if b == _SET_SPEED_CODE and i + 4 < n:   # the command of every control tick
+                left, right = _PAIR.unpack_from(data, i + 1)
+                self._set_speeds(t_first + (i + 4) * byte_interval, left, right)
+                i += 5
+                continue
             need = arguments.get(b)
             if need is None:
                 self._binary_query(b, t_first + i * byte_interval)
@@ -327,7 +333,7 @@ class EmulatedFirmware:
             self._byte(b, self._busy_until)
 
     def _emit(self, t: float, data: bytes) -> None:
-        start = max(t, self._busy_until)
+        start = t if t > self._busy_until else self._busy_until
         self.outputs.append((start, bytes(data)))
         self._busy_until = start + len(data) * self.byte_time
 

@@ -160,7 +160,7 @@ class Link:
             return self.host_tx_free  # lost in the air
         if self._faulty:
             data = self._damage(data)
-        self._to_robot.append((first, bt, bytes(data)))
+        self._to_robot.append((first, bt, data if type(data) is bytes else bytes(data)))
         self.bytes_to_robot += len(data)
         return self.host_tx_free
 

@@ -275,8 +275,10 @@ class World:
         else:
             track.append(seg)
             starts.append(t)
-            horizon = max(self.time, t) - self.history
-            if len(starts) > 8 and starts[1] < horizon:
+            # Forget segments older than the history, in batches (up to twice the history is
+            # kept) so that the cost per command stays constant.
+            if starts[0] < t - 2.0 * self.history and len(starts) > 8:
+                horizon = (self.time if self.time > t else t) - self.history
                 cut = bisect.bisect_right(starts, horizon) - 1
                 if cut > 0:
                     del track[:cut]
