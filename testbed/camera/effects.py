@@ -161,6 +161,11 @@ class NoiseSource:
         (row0, row1, col0, col1) were redrawn, so their level is looked up from ``image16``
         there (and restored afterwards).
         """
+        if len(touched) > 12:
+            # Many robots: one look-up over the whole frame is cheaper than one per robot.
+            image8 = np.clip(image16, 0, 255).astype(np.uint8)
+            sigma_map = cv2.LUT(image8, self._sigma_lut)
+            touched = ()
         saved = []
         for r0, r1, c0, c1 in touched:
             region = image16[r0:r1, c0:c1]

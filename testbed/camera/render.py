@@ -4,15 +4,15 @@ Everything is drawn through the full camera model (pinhole + distortion) with ex
 anti-aliasing. Speed comes from doing once what does not change:
 
 * the floor, the surround and the landmarks are rasterised once per camera, with the gain map
-  (illumination, vignetting) applied: a sharp copy (for compositing) and a lens-blurred copy
-  (the frame's starting point);
+  (illumination, vignetting) and the lens blur applied: the frame's starting point;
 * each marker ID (with the robot's top around its card) is rasterised once into a texture in
   the marker's own plane, with a texel about one pixel across;
 * per frame, each robot touches only a small patch: its body outline (the hull of the projected
   bottom and top circles) is filled, its texture is warped in with the local homography of its
   top plane (corrected so the marker centre lands exactly on its projection, distortion
   included), and for motion blur both are averaged over sub-poses spread over the exposure;
-  the patch is then lens-blurred and pasted. Robots whose patches overlap share one patch.
+  the robot's layer is then lens-blurred and laid over the frame;
+* noise comes from a buffer drawn once (see :class:`~testbed.camera.effects.NoiseSource`).
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ from testbed.camera.scene import MarkerShapes, Scene, place
 SUPERSAMPLE = 4
 #: Largest image motion (px) between two sub-poses of the motion blur (the lens blur smooths
 #: what is left).
-BLUR_STEP_PX = 0.75
+BLUR_STEP_PX = 1.0
 #: Most sub-poses per robot per frame.
 MAX_SUBPOSES = 16
 #: Vertices of the circles of a robot's body outline.
@@ -79,8 +79,11 @@ class Renderer:
         self.seed = int(seed)
         self._gain = gain_map(camera, effects, seed)  # (H, W)
         self._gain_white = (self._gain * np.float32(effects.white_level))[:, :, None]
-        self._background_sharp = self._render_background()  # (H, W, C) float32, grey levels
-        self._background = self._blur_to_uint8(self._background_sharp)
+        body = scene.body
+        self._side = np.asarray(self._colour(body.side_reflectance, body.side_colour), dtype=np.float32).reshape(-1)
+        gain_side = self._gain_white * self._side.reshape(1, 1, -1)
+        self._gain_side = gain_side[:, :, 0] if self.channels == 1 else gain_side
+        self._background = self._blur_to_uint8(self._render_background())
         self._textures: dict[int, tuple[np.ndarray, float]] = {}
         top = scene.body.top_height
         self.marker_height = self.shapes.robot_marker_height
@@ -92,7 +95,7 @@ class Renderer:
         self._sigma_map = self._noise.sigma_map(self._background) if self._noise is not None else None
         self._touched: list[tuple[int, int, int, int]] = []
         self._gamma = gamma_lut(effects.gamma)
-        self._margin = int(math.ceil(3.0 * effects.psf_sigma)) + 1
+        self._margin = 2
         circle = np.linspace(0.0, 2.0 * np.pi, BODY_VERTICES, endpoint=False)
         self._body_circle = np.column_stack([np.cos(circle), np.sin(circle)]) * scene.body.radius
 
@@ -156,8 +159,8 @@ class Renderer:
     def marker_texture(self, marker_id: int) -> tuple[np.ndarray, float]:
         """Texture (n, n, 3 or 4) float32 of a robot's top, and its half-size (texels).
 
-        Channels: premultiplied colour (1 or 3), alpha, and for grey a zero pad (warping 3 or
-        4 channels is much faster in OpenCV than 2).
+        Channels: premultiplied colour minus the body side's colour times alpha (1 or 3), alpha,
+        and for grey a zero pad (warping 3 or 4 channels is much faster in OpenCV than 2).
 
         Texel (i, j) shows the point (u, v) = ((j - c) t, (i - c) t) of the marker plane, with
         c = (n - 1) / 2 and t the texel size; u is the robot's heading, v its left.
@@ -166,7 +169,7 @@ class Renderer:
         if marker_id not in self._textures:
             texel = self._texel
             radius = self.scene.body.radius
-            half = int(math.ceil(radius / texel)) + 2
+            half = int(math.ceil(radius / texel)) + 2 + int(math.ceil(3.0 * self.effects.psf_sigma))
             n = 2 * half + 1
             c = float(half)
             body = self.scene.body
@@ -174,6 +177,16 @@ class Renderer:
             for polygon, reflectance in self.shapes.robot(marker_id):
                 layers.append((np.asarray(polygon, dtype=float) / texel + c, self._colour(reflectance)))
             colour, alpha = rasterise(layers, (0.0, 0.0), (n, n), self.channels, SUPERSAMPLE)
+            if self.effects.psf_sigma > 0:
+                # The lens blur of the robot's top, applied in its own plane where a texel is about
+                # a pixel: per frame only the warp remains.
+                sigma = self.effects.psf_sigma * self.camera.ground_sampling_distance(self.marker_height) / texel
+                colour = cv2.GaussianBlur(colour, (0, 0), sigma, borderType=cv2.BORDER_CONSTANT)
+                if colour.ndim == 2:
+                    colour = colour[:, :, None]
+                alpha = cv2.GaussianBlur(alpha, (0, 0), sigma, borderType=cv2.BORDER_CONSTANT)
+            # Stored relative to the body side's colour (see _draw_robot): c - side * alpha.
+            colour = colour - self._side.reshape(1, 1, -1) * alpha[:, :, None]
             planes = [colour, alpha[:, :, None]]
             if self.channels == 1:
                 planes.append(np.zeros_like(alpha)[:, :, None])
@@ -313,11 +326,15 @@ class Renderer:
         lo = np.maximum(lo, 0)
         hi[:, 0] = np.minimum(hi[:, 0], cam.width)
         hi[:, 1] = np.minimum(hi[:, 1], cam.height)
-        visible = np.all(hi > lo, axis=1)
-        for group in _overlapping_groups(lo, hi, visible):
-            g_lo = lo[group].min(axis=0)
-            g_hi = hi[group].max(axis=0)
-            self._draw_group(image, group, g_lo, g_hi, outlines, homs, counts, textures)
+        # Patch coordinates, fixed-point outlines (1/16 px) and patch homographies for all at once.
+        shift = 4
+        outlines_fx = np.round((outlines - lo[:, None, None, :]) * (1 << shift)).astype(np.int32)
+        to_patch = np.zeros((n, 1, 3, 3))
+        to_patch[:, 0, 0, 0] = to_patch[:, 0, 1, 1] = to_patch[:, 0, 2, 2] = 1.0
+        to_patch[:, 0, :2, 2] = -lo
+        homs = to_patch @ homs
+        for i in np.flatnonzero(np.all(hi > lo, axis=1)):
+            self._draw_robot(image, lo[i], hi[i], outlines_fx[i], homs[i], int(counts[i]), textures[i][0], shift)
 
     @staticmethod
     def _pose_delta(start: np.ndarray, end: np.ndarray) -> np.ndarray:
@@ -325,85 +342,53 @@ class Renderer:
         d[:, 2] = (d[:, 2] + np.pi) % (2.0 * np.pi) - np.pi
         return d
 
-    def _draw_group(self, image, group, lo, hi, outlines, homs, counts, textures) -> None:
+    def _draw_robot(self, image, lo, hi, outlines, homs, k, texture, shift) -> None:
+        """Composite one robot (averaged over its k sub-poses) into ``image`` (int16) over [lo, hi).
+
+        ``outlines`` (K, 2V, 2) int32 are the body outlines in patch pixels with ``shift``
+        fractional bits, ``homs`` (K, 3, 3) the texture-to-patch homographies.
+
+        The robot's layer (premultiplied colour with the gain applied, and coverage) is laid over
+        the frame as it is, so robots drawn earlier stay under it where they touch. The lens blur
+        of the top is in its texture; the body outline is anti-aliased.
+        """
         x0, y0 = int(lo[0]), int(lo[1])
         x1, y1 = int(hi[0]), int(hi[1])
         pw, ph = x1 - x0, y1 - y0
         nc = self.channels
-        patch = self._background_sharp[y0:y1, x0:x1].copy()  # (ph, pw, C)
-        gain = self._gain_white[y0:y1, x0:x1]
-        body = self.scene.body
-        side = np.asarray(self._colour(body.side_reflectance, body.side_colour), dtype=np.float32).reshape(-1)
-        offset = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]])
-        shift = 4
-        mask = np.empty((ph, pw), dtype=np.uint8)
-        for i in group:
-            k = int(counts[i])
-            texture = textures[i][0]
-            warped_sum = None
-            hull_sum = None
-            for j in range(k):
+        mask = np.zeros((ph, pw), dtype=np.uint8)
+        warped_sum = hull_sum = None
+        for j in range(k):
+            if j:
                 mask.fill(0)
-                hull = cv2.convexHull(np.round((outlines[i, j] - (x0, y0)) * (1 << shift)).astype(np.int32))
-                cv2.fillConvexPoly(mask, hull, 255, lineType=cv2.LINE_AA, shift=shift)
-                warped = cv2.warpPerspective(texture, offset @ homs[i, j], (pw, ph), flags=cv2.INTER_LINEAR,
-                                             borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-                if warped_sum is None:
-                    warped_sum = warped
-                    hull_sum = mask.astype(np.float32)
-                else:
-                    warped_sum += warped
-                    hull_sum += mask
-            # The outline (hull of the body) covers the textured top entirely, so the body's side
-            # is whatever the outline covers and the top does not.
-            inv_k = np.float32(1.0 / k)
-            alpha = hull_sum * np.float32(1.0 / 255.0 / k)
-            top_alpha = warped_sum[:, :, nc] * inv_k
-            side_alpha = np.maximum(alpha - top_alpha, 0.0)[:, :, None]
-            colour = warped_sum[:, :, :nc] * inv_k + side_alpha * side
-            patch *= (1.0 - alpha)[:, :, None]
-            patch += colour * gain
-        sigma = self.effects.psf_sigma
-        if sigma > 0:
-            patch = cv2.GaussianBlur(patch, (0, 0), sigma, borderType=cv2.BORDER_REFLECT)
-            if patch.ndim == 2:
-                patch = patch[:, :, None]
-        # The lens blur is wrong within `margin` of the patch edge (the background there is
-        # already blurred in the frame), except at the image border.
-        m = self._margin
-        ix0 = 0 if x0 == 0 else m
-        iy0 = 0 if y0 == 0 else m
-        ix1 = pw if x1 == self.camera.width else pw - m
-        iy1 = ph if y1 == self.camera.height else ph - m
-        inner = np.round(patch[iy0:iy1, ix0:ix1])
-        target = image[y0 + iy0:y0 + iy1, x0 + ix0:x0 + ix1]
+            cv2.fillConvexPoly(mask, cv2.convexHull(outlines[j]), 255, lineType=cv2.LINE_AA, shift=shift)
+            warped = cv2.warpPerspective(texture, homs[j], (pw, ph), flags=cv2.INTER_LINEAR,
+                                         borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+            if warped_sum is None:
+                warped_sum = warped
+                hull_sum = mask.astype(np.float32) if k > 1 else mask
+            else:
+                warped_sum += warped
+                hull_sum += mask
+        # Over the floor T lies the body: its outline (coverage m, side colour s) under its top
+        # (texture: colour c, coverage a). With alpha = max(m, a) the frame becomes
+        #     T (1 - alpha) + G (c - s a + s alpha) = T + alpha (G s - T) + G (c - s a),
+        # G the gain; the texture stores c - s a and G s is precomputed for the whole frame.
+        alpha = hull_sum * np.float32(1.0 / 255.0 / k)
+        if k > 1:
+            warped_sum *= np.float32(1.0 / k)
+        np.maximum(alpha, warped_sum[:, :, nc], out=alpha)
+        target = image[y0:y1, x0:x1]
         if nc == 1:
-            target[...] = inner[:, :, 0]
+            out = self._gain_side[y0:y1, x0:x1] - target
+            out *= alpha
+            out += target
+            out += self._gain_white[y0:y1, x0:x1, 0] * warped_sum[:, :, 0]
         else:
-            target[...] = inner
-        self._touched.append((y0 + iy0, y0 + iy1, x0 + ix0, x0 + ix1))
-
-
-def _overlapping_groups(lo: np.ndarray, hi: np.ndarray, visible: np.ndarray) -> list[list[int]]:
-    """Indices of robots whose patches [lo, hi) (N,2) overlap, grouped (transitively)."""
-    idx = [i for i in range(len(lo)) if visible[i]]
-    parent = {i: i for i in idx}
-
-    def find(i: int) -> int:
-        while parent[i] != i:
-            parent[i] = parent[parent[i]]
-            i = parent[i]
-        return i
-
-    if len(idx) > 1:
-        order = sorted(idx, key=lambda i: lo[i, 0])
-        for a_pos, a in enumerate(order):
-            for b in order[a_pos + 1:]:
-                if lo[b, 0] >= hi[a, 0]:
-                    break
-                if lo[b, 1] < hi[a, 1] and lo[a, 1] < hi[b, 1]:
-                    parent[find(a)] = find(b)
-    groups: dict[int, list[int]] = {}
-    for i in idx:
-        groups.setdefault(find(i), []).append(i)
-    return list(groups.values())
+            out = self._gain_side[y0:y1, x0:x1] - target
+            out *= alpha[:, :, None]
+            out += target
+            out += self._gain_white[y0:y1, x0:x1] * warped_sum[:, :, :3]
+        np.rint(out, out=out)
+        target[...] = out
+        self._touched.append((y0, y1, x0, x1))

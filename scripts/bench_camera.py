@@ -1,0 +1,131 @@
+"""Speed and memory of the synthetic camera.
+
+Targets: a 1280x720 frame with 4 moving robots and every effect but JPEG in <= 4 ms (median);
+100 robots at 1920x1080 in <= 20 ms; memory flat over 10 000 frames.
+
+    .venv/bin/python scripts/bench_camera.py            # all cases
+    .venv/bin/python scripts/bench_camera.py --frames 200 --memory-frames 2000
+
+Each case renders frames of robots driving circles (5 cm/s, 1 rad/s: about 0.5 px of motion
+during the 8 ms exposure at 720p, so motion blur is on) and prints median, min and max per
+frame. Cases run interleaved in rounds, so a busy machine slows them all alike and the ratios
+between them are fair.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from testbed.camera.synthetic import camera_from_settings
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/status") as handle:
+        for line in handle:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    return float("nan")
+
+
+def _grid_poses(n: int, spacing: float) -> np.ndarray:
+    side = int(np.ceil(np.sqrt(n)))
+    xs = (np.arange(side) - (side - 1) / 2) * spacing
+    xx, yy = np.meshgrid(xs, xs)
+    poses = np.column_stack([xx.ravel(), yy.ravel(), np.linspace(0, 2 * np.pi, side * side)])[:n]
+    return poses
+
+
+class Motion:
+    """Robots moving at speed v along their heading while turning at omega."""
+
+    def __init__(self, poses: np.ndarray, speed: float = 0.05, omega: float = 1.0) -> None:
+        self.start = poses.copy()
+        self.speed = speed
+        self.omega = omega
+
+    def at(self, t: float) -> np.ndarray:
+        p = self.start.copy()
+        theta = p[:, 2] + self.omega * t
+        # Exact arc from the start pose (circles of radius v / omega).
+        r = self.speed / self.omega
+        p[:, 0] += r * (np.sin(theta) - np.sin(p[:, 2]))
+        p[:, 1] -= r * (np.cos(theta) - np.cos(p[:, 2]))
+        p[:, 2] = theta
+        return p
+
+
+def make_case(name: str, settings: dict, n_robots: int, spacing: float):
+    camera = camera_from_settings(settings, seed=1)
+    ids = np.array([i % 20 for i in range(n_robots)])
+    if n_robots > 20:
+        # More robots than marker IDs: the renderer does not care, IDs repeat only in this benchmark.
+        camera._check_robots = lambda a, b, i: (np.asarray(a, float), np.asarray(b, float), np.asarray(i, int))
+    motion = Motion(_grid_poses(n_robots, spacing))
+
+    def frame():
+        exposure = camera.next_exposure()
+        # Stay inside the arena: restart the motion every 10 s.
+        t0 = exposure.t_start % 10.0
+        camera.capture(exposure, motion.at(t0), motion.at(t0 + exposure.duration), ids)
+
+    frame()  # warm-up: textures of every ID
+    return name, frame
+
+
+def bench(cases, frames: int) -> dict:
+    times = {name: [] for name, _ in cases}
+    rounds = 10
+    per_round = max(1, frames // rounds)
+    for _ in range(rounds):
+        for name, frame in cases:
+            for _ in range(per_round):
+                t = time.perf_counter()
+                frame()
+                times[name].append(time.perf_counter() - t)
+    return times
+
+
+def memory(frames: int) -> None:
+    _, frame = make_case("720p", {}, 4, 0.2)
+    samples = []
+    checkpoints = set(np.linspace(0, frames, 11).astype(int)[1:])
+    frame()
+    start = _rss_mb()
+    for k in range(1, frames + 1):
+        frame()
+        if k in checkpoints:
+            samples.append((k, _rss_mb()))
+    print(f"memory over {frames} frames (1280x720, 4 robots): RSS at start {start:.1f} MB")
+    print("  " + ", ".join(f"{k}: {mb:.1f}" for k, mb in samples))
+    print(f"  growth from frame {samples[0][0]} to {samples[-1][0]}: {samples[-1][1] - samples[0][1]:+.2f} MB")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=300, help="frames per case (default 300)")
+    parser.add_argument("--memory-frames", type=int, default=10000, help="frames of the memory run (0: skip)")
+    args = parser.parse_args()
+
+    cases = [
+        make_case("720p 4 robots, all effects but JPEG (target <= 4 ms)", {}, 4, 0.2),
+        make_case("1080p 100 robots, all effects but JPEG (target <= 20 ms)", {"width": 1920, "height": 1080}, 100,
+                  0.088),
+        make_case("720p 4 robots, colour", {"colour": True}, 4, 0.2),
+        make_case("720p 4 robots, all effects + JPEG q=85", {"jpeg_quality": 85}, 4, 0.2),
+        make_case("720p 4 robots, ideal (no effects)", {"effects": "ideal"}, 4, 0.2),
+    ]
+    times = bench(cases, args.frames)
+    base = np.median(times[cases[0][0]])
+    print(f"{'case':60s} {'median':>8s} {'min':>8s} {'max':>8s}  ratio to first")
+    for name, values in times.items():
+        v = np.array(values) * 1e3
+        print(f"{name:60s} {np.median(v):7.2f}ms {v.min():7.2f}ms {v.max():7.2f}ms  {np.median(v) / base / 1e3:6.2f}")
+    if args.memory_frames:
+        memory(args.memory_frames)
+
+
+if __name__ == "__main__":
+    main()
