@@ -87,19 +87,30 @@ def bench_fleet(rounds: int) -> float:
     return _rates(2 * N_ROBOTS * rounds, t0, c0, urls)
 
 
-def bench_closed_loop_sized() -> tuple[float, float]:
-    """4 robots x 30 Hz x 60 s: wall seconds, and virtual seconds covered."""
+def bench_closed_loop_sized(read_back: bool) -> tuple[float, float]:
+    """4 robots x 30 Hz x 60 s of ticks: wall seconds, and virtual seconds covered.
+
+    Each tick advances the World to the tick, reads the true poses and sends every robot its
+    speeds, one after another. Send-only keeps 30 Hz (6 bytes per robot); with read-back each
+    robot's round trip (about 17 ms with the default link) makes a round of 4 longer than a
+    tick, so the run covers more virtual time.
+    """
     clock = VirtualClock()
     world, urls = emulated_robots(clock)
     fleet = Fleet.connect(urls, clock)
-    speeds = np.full((N_ROBOTS, 2), 200.0)
+    speeds = np.array([[200.0, -200.0]] * N_ROBOTS)
     t_start = clock.now()
     t0 = time.perf_counter()
-    for k in range(30 * 60):  # as fast as the fleet allows, at most 30 Hz
+    for k in range(30 * 60):
         clock.sleep_until(t_start + k / 30)
         world.advance_to(clock.now())
         world.poses()
-        fleet.command(speeds)
+        speeds[:, 0] = 100 + (k % 200)
+        speeds[:, 1] = -speeds[:, 0]
+        if read_back:
+            fleet.command(speeds)
+        else:
+            fleet.set_speeds(speeds)
     elapsed = time.perf_counter() - t0
     release_ports(urls)
     return elapsed, clock.now() - t_start
@@ -149,10 +160,11 @@ def main() -> None:
     print("  (CPU: commands per second of this process's CPU time; wall time also counts other "
           "load on the machine)")
 
-    runs = [bench_closed_loop_sized() for _ in range(max(1, repeats // 2))]
-    print("closed-loop-sized run, 4 robots x 30 Hz x 60 s (Fleet.command + World.poses each tick)")
-    print(f"  wall time                         {summary([r[0] for r in runs], 's', '{:.3f}')}"
-          f"  for {runs[0][1]:.1f} virtual s")
+    print("closed-loop-sized run, 4 robots x 30 Hz x 60 s of ticks (World.poses + Fleet each tick)")
+    for read_back, label in ((False, "Fleet.set_speeds (send only)   "), (True, "Fleet.command (send and read)  ")):
+        runs = [bench_closed_loop_sized(read_back) for _ in range(max(1, repeats // 2))]
+        print(f"  {label} wall time {summary([r[0] for r in runs], 's', '{:.3f}')}, "
+              f"covering {runs[0][1]:.1f} virtual s")
 
     n = 100 if args.quick else 300
     for label, link in (("zero link latency", LinkSettings(latency=0.0, jitter=0.0)),
