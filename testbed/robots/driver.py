@@ -194,12 +194,13 @@ class EPuck:
         """One line up to ``\\n``; None if the deadline passes first."""
         port = self._require_port()
         line = bytearray()
+        remaining = deadline - self.clock.now()
+        if remaining <= 0:
+            return None
+        port.timeout = remaining  # once per line: on real ports each change reconfigures the tty
         while True:
-            remaining = deadline - self.clock.now()
-            if remaining <= 0:
+            if self.clock.now() > deadline:
                 return None
-            if port.timeout != remaining:
-                port.timeout = remaining
             b = self._read(1)
             if not b:
                 return None

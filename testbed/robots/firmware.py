@@ -33,7 +33,7 @@ from dataclasses import dataclass
 
 from testbed.errors import ConfigurationError
 from testbed.robots import codec
-from testbed.robots.sensors import AMBIENT_VALUE, proximity_readings
+from testbed.robots.sensors import AMBIENT_VALUE, proximity_readings, tof_distance_mm
 
 BANNER = (b"\x0c\x07WELCOME to the SerCom protocol on e-Puck\r\n"
           b'the EPFL education robot type "H" for help\r\n')
@@ -447,7 +447,7 @@ class EmulatedFirmware:
             accel_raw=self._accel_raw(), acceleration=0.0, orientation=0.0, inclination=0.0,
             gyro_raw=(0, 0, 0), magnetometer=(0.0, 0.0, 0.0), temperature=25,
             proximity=tuple(proximity_readings(self.world, self.robot, t)),
-            ambient=(AMBIENT_VALUE,) * 8, tof_mm=2000, microphones=(0, 0, 0, 0), steps=steps,
+            ambient=(AMBIENT_VALUE,) * 8, tof_mm=tof_distance_mm(self.world, self.robot, t), microphones=(0, 0, 0, 0), steps=steps,
             battery=3700, sd_state=0, tv_remote=(0, 0, 0), selector=self.selector,
             ground_proximity=(700, 700, 700), ground_ambient=(1000, 1000, 1000),
         ).encode()

@@ -50,6 +50,28 @@ def _ray_to_circle(x, y, dx, dy, cx, cy, radius):
     return t if t >= 0 else math.inf
 
 
+def _free_distance(world, x, y, dx, dy, robot, others) -> float:
+    """Free distance along the unit ray from (x, y) to the arena walls or another robot."""
+    free = math.inf
+    arena = world.arena
+    if arena is not None:
+        free = _ray_to_box(x, y, dx, dy, 0.5 * arena.width, 0.5 * arena.height)
+    r = world.geometry.body_radius
+    for ox, oy, _ in others:
+        free = min(free, _ray_to_circle(x, y, dx, dy, ox, oy, r))
+    return max(free, 0.0)
+
+
+def tof_distance_mm(world, robot: int, t: float, max_range_mm: int = 2000) -> int:
+    """The e-puck2 front time-of-flight sensor: free distance ahead of the rim, mm (capped)."""
+    x, y, th = world.pose_of(robot, t)
+    r = world.geometry.body_radius
+    others = [world.pose_of(j, t) for j in range(world.n_robots) if j != robot]
+    dx, dy = math.cos(th), math.sin(th)
+    free = _free_distance(world, x + r * dx, y + r * dy, dx, dy, robot, others)
+    return int(min(free * 1000.0, max_range_mm))
+
+
 def proximity_readings(world, robot: int, t: float) -> list[int]:
     """Eight proximity values (calibrated: raw minus offset, clipped at 0) of one robot at ``t``."""
     x, y, th = world.pose_of(robot, t)

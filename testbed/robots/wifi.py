@@ -58,3 +58,60 @@ class WifiFirmware:
         if not request & 3:
             out.append(bytes((codec.WIFI_EMPTY_REPLY,)))
         return out
+
+
+class WifiClient:
+    """Host side of the Wi-Fi framing: one TCP connection to an e-puck2 (port 1000).
+
+    ``exchange(actuators, image=False, sensors=True)`` sends one packet and returns
+    ``(image bytes or None, Sensors or None)``. Errors are ``TestbedError`` naming the address.
+    """
+
+    def __init__(self, host: str, port: int = codec.WIFI_DEFAULT_PORT, timeout: float = 1.0):
+        import socket
+
+        from testbed.errors import TestbedError
+
+        self.address = f"{host}:{port}"
+        self._error = TestbedError
+        try:
+            self._sock = socket.create_connection((host, port), timeout=timeout)
+        except OSError as error:
+            raise TestbedError(f"e-puck2 at {self.address}: cannot connect ({error}); is it on, "
+                               "selector 15, on this network?") from None
+        self._sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+
+    def _read_exact(self, size: int) -> bytes:
+        data = bytearray()
+        while len(data) < size:
+            try:
+                chunk = self._sock.recv(size - len(data))
+            except OSError as error:
+                raise self._error(f"e-puck2 at {self.address}: {error} after {len(data)} of {size} bytes") from None
+            if not chunk:
+                raise self._error(f"e-puck2 at {self.address}: connection closed after {len(data)} of {size} bytes")
+            data += chunk
+        return bytes(data)
+
+    def exchange(self, actuators: codec.Actuators, image: bool = False, sensors: bool = True):
+        self._sock.sendall(codec.wifi_packet(actuators, image=image, sensors=sensors))
+        got_image = got_sensors = None
+        expected = int(image) + int(sensors) or 1
+        for _ in range(expected):
+            kind = self._read_exact(1)[0]
+            if kind == codec.WIFI_IMAGE_REPLY:
+                got_image = self._read_exact(codec.WIFI_IMAGE_SIZE)
+            elif kind == codec.WIFI_SENSORS_REPLY:
+                got_sensors = codec.Sensors.decode(self._read_exact(codec.WIFI_SENSOR_SIZE))
+            elif kind != codec.WIFI_EMPTY_REPLY:
+                raise self._error(f"e-puck2 at {self.address}: unexpected reply type 0x{kind:02X}")
+        return got_image, got_sensors
+
+    def close(self) -> None:
+        self._sock.close()
+
+    def __enter__(self) -> "WifiClient":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

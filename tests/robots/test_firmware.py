@@ -222,8 +222,9 @@ def test_binary_sequence_replies_together_after_zero_little_endian(flavour):
     assert send(fw, b"V\r").startswith(b"v,")
 
 
-def test_other_binary_queries_have_documented_sizes():
-    _, fw = make("epuck1")
+@pytest.mark.parametrize("flavour", FLAVOURS)
+def test_other_binary_queries_have_documented_sizes(flavour):
+    _, fw = make(flavour)
     for code in (codec.GET_AMBIENT, codec.GET_ACCEL_RAW, codec.GET_ACCEL, codec.GET_FLOOR):
         assert len(send(fw, codec.sequence(codec.query(code)))) == codec.BINARY_REPLY_SIZES[code]
 
@@ -297,3 +298,9 @@ def test_arbitrary_bytes_never_crash_and_resync_recovers(flavour, junk):
     fw.outputs.clear()
     fw.feed(codec.sequence(codec.set_speed(123, -45), codec.query(codec.GET_SPEED)), 3.0, BT)
     assert b"".join(d for _, d in fw.outputs) == struct.pack("<hh", 123, -45)
+
+
+def test_epuck2_time_of_flight_measures_the_free_distance_ahead():
+    _, fw = make("epuck2", pose=(0.2, 0.0, 0.0))
+    sensors = codec.Sensors.decode(send(fw, bytes([codec.GET_ALL_SENSORS, 0])))
+    assert abs(sensors.tof_mm - (0.5 - 0.2 - 0.037) * 1000) <= 1

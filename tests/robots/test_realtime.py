@@ -127,3 +127,17 @@ def test_drive_command_on_an_emulated_robot(capsys):
 def test_ports_command_runs(capsys):
     assert main(["ports", "--all"]) == 0
     assert capsys.readouterr().out.strip()
+
+
+def test_wifi_client_drives_an_emulated_epuck2(serve):
+    from testbed.robots.wifi import WifiClient
+
+    port = free_port()
+    emulator, _ = serve(1, "wifi", port=port, flavour="epuck2")
+    with WifiClient("127.0.0.1", port) as client:
+        _, first = client.exchange(codec.Actuators(left=500, right=500))
+        time.sleep(0.3)
+        image, later = client.exchange(codec.Actuators(left=0, right=0), image=True)
+        assert len(image) == codec.WIFI_IMAGE_SIZE
+        assert later.steps[0] - first.steps[0] > 100      # ~150 steps in 0.3 s
+        assert client.exchange(codec.Actuators(), sensors=False) == (None, None)
