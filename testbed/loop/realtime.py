@@ -1,7 +1,9 @@
 """``testbed emulate --realtime``: the emulation on the wall clock, as a run on real robots goes.
 
-With ``--ports inprocess`` the emulated robots sit behind in-process serial ports; the whole
-loop (rendering, localisation, control, protocol bytes) then has to keep up with real time.
+With ``--ports inprocess`` the emulated robots sit behind in-process serial ports; with
+``--ports pty`` they run in another process behind pseudo-terminals, so the operating system's
+serial path is used as with real robots. The whole loop (rendering, localisation, control,
+protocol bytes) then has to keep up with real time.
 """
 
 from __future__ import annotations
@@ -12,14 +14,16 @@ from testbed.errors import TestbedError
 
 
 def emulate_realtime(scenario, args) -> int:
+    robots = args.robots
     if args.ports == "pty":
-        raise TestbedError("--ports pty is not available yet: run 'testbed emulator' (pseudo-terminals) "
-                           "and drive it with 'testbed run ... --robot 1=/dev/pts/N', or use --ports inprocess")
+        if robots == "kinematic":
+            raise TestbedError("--ports pty serves emulated robots; it cannot be combined with --robots kinematic")
+        robots = "pty"
     from testbed.clock import WallClock
     from testbed.loop.session import default_run_folder, emulate, print_summary
 
     folder = args.out or default_run_folder(scenario)
-    result = emulate(scenario, folder, vision=args.vision, robots=args.robots, figures=not args.no_figures,
+    result = emulate(scenario, folder, vision=args.vision, robots=robots, figures=not args.no_figures,
                      video=args.video, progress=not args.no_progress and sys.stderr.isatty(), clock=WallClock())
     print_summary(result)
     return 0

@@ -33,7 +33,7 @@ from testbed.loop.scenario import Scenario
 from testbed.loop.standins import CameraTiming, IdealVision, KinematicRobots
 
 VISION_MODES = ("auto", "localiser", "ideal")
-ROBOT_MODES = ("auto", "emulated", "kinematic")
+ROBOT_MODES = ("auto", "emulated", "kinematic", "pty")
 
 
 @dataclass
@@ -131,11 +131,16 @@ def make_vision(scenario: Scenario, mode: str, rng: np.random.Generator):
 
 
 def make_robots(scenario: Scenario, mode: str, clock, initial: np.ndarray, rng: np.random.Generator):
-    """The robots: ``(robots, mode used)``; 'emulated' drives emulated firmware through protocol bytes."""
+    """The robots: ``(robots, mode used)``; 'emulated' drives emulated firmware through protocol bytes
+    in this process, 'pty' in another process behind pseudo-terminals (wall clock only)."""
     if mode not in ROBOT_MODES:
         from testbed.errors import ConfigurationError
 
         raise ConfigurationError(f"robots mode {mode!r} is not allowed: one of {', '.join(ROBOT_MODES)}")
+    if mode == "pty":
+        from testbed.loop.ptyrobots import PtyRobots
+
+        return PtyRobots(scenario, clock, initial, rng), "pty"
     if mode in ("auto", "emulated"):
         try:
             from testbed.loop.fleet import EmulatedRobots, fleet_available
@@ -168,9 +173,6 @@ def emulate(scenario: Scenario, folder: str | Path | None = None, *, vision: str
     formation = formation_of(scenario)
     start = initial_poses(scenario)
     robot_side, robots_used = make_robots(scenario, robots, clock, start, np.random.default_rng([scenario.seed, 1]))
-    clock = RunClock(clock)  # the run starts once the robots are connected
-    if hasattr(robot_side, "set_time_origin"):
-        robot_side.set_time_origin(clock.t0)
     vision_stage, to_pixels, vision_used = make_vision(scenario, vision, np.random.default_rng([scenario.seed, 2]))
     timing = getattr(vision_stage, "timing", None) or CameraTiming(scenario, np.random.default_rng([scenario.seed, 3]))
     step = ControlStep(controller) if controller is not None else make_controller(scenario, adjacency, formation)
@@ -183,6 +185,9 @@ def emulate(scenario: Scenario, folder: str | Path | None = None, *, vision: str
     if folder is not None and (figures or video):
         recorder = FrameRecorder(scenario, formation, to_pixels, folder / "video.mp4" if video else None)
     bar = ProgressBar(scenario.duration, label=scenario.name) if progress else None
+    clock = RunClock(clock)  # the run starts now that the robots are connected and the parts built
+    if hasattr(robot_side, "set_time_origin"):
+        robot_side.set_time_origin(clock.t0)
     feed = EmulatedFeed(scenario, clock, robot_side, vision_stage, timing)
     loop = ClosedLoop(scenario, clock, robot_side, feed, step, log, on_frame=recorder,
                       progress=bar.update if bar else None)

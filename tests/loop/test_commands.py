@@ -38,3 +38,16 @@ def test_measure_delay_finds_the_inherent_delay(tmp_path, capsys):
     means = [r["mean_s"] for r in result["robots"]]
     assert means[-1] > means[0]  # later robots in the send order and on slower links see it later
     assert "suggested controller.h" in capsys.readouterr().out
+
+
+def test_realtime_pty_drives_robots_in_another_process_through_pseudo_terminals(tmp_path):
+    out = tmp_path / "pty"
+    assert main(["emulate", "--realtime", "--ports", "pty", "--vision", "ideal", "--duration", "2.5",
+                 "--set", "delays.added=0", "--out", str(out), "--no-figures", "--no-progress"]) == 0
+    report = json.loads((out / "report.json").read_text())
+    assert report["robots_mode"] == "pty"
+    from testbed.loop.runlog import read_log
+
+    truth = read_log(out).table("truth")
+    moved = abs(truth[-1, 1:] - truth[0, 1:]).reshape(-1, 3)[:, :2].max()
+    assert moved > 0.01  # the poses published by the other process show the commanded motion
