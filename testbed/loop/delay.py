@@ -50,17 +50,37 @@ def onsets(t: np.ndarray, heading: np.ndarray, start: float, threshold: float = 
     return float(t[np.argmax(moved)] - threshold / TURN_RATE)
 
 
-def measure_emulated(scenario, trials: int, vision: str, robots: str) -> dict:
-    from testbed.loop.session import emulate
-
+def measurement_scenario(scenario, trials: int):
     n = scenario.n_robots
     schedule = turn_schedule(n, trials)
     s = scenario.with_overrides({"duration": schedule[-1][1] + SPACING + 1.0, "robots.placement": "given",
                                  "robots.poses": [[-0.3 + 0.6 * i / max(n - 1, 1), 0.0, 0.0] for i in range(n)],
                                  "limits.max_angular_acceleration": 1000.0})
+    return s, schedule
+
+
+def measure_emulated(scenario, trials: int, vision: str, robots: str) -> dict:
+    from testbed.loop.session import emulate
+
+    s, schedule = measurement_scenario(scenario, trials)
     result = emulate(s, None, vision=vision, robots=robots, figures=False,
                      controller=make_turn_controller(schedule, s.controller.control_point))
-    det = result.log.table("detections")
+    return delays_from_log(result.log, schedule, s)
+
+
+def measure_hardware(scenario, trials: int, camera: str, calib: str, ports: list[str]) -> dict:
+    """The same motions on real robots (each turns on the spot where it stands)."""
+    from testbed.loop.hardware import run_hardware
+
+    s, schedule = measurement_scenario(scenario, trials)
+    result = run_hardware(s, camera, calib, ports, None, figures=False,
+                          controller=make_turn_controller(schedule, s.controller.control_point))
+    return delays_from_log(result.log, schedule, s)
+
+
+def delays_from_log(log, schedule, s) -> dict:
+    n = s.n_robots
+    det = log.table("detections")
     t = det[:, 1]
     per_robot: dict[int, list[float]] = {i: [] for i in range(n)}
     for i, start in schedule:
@@ -95,11 +115,16 @@ def summarise(per_robot: dict[int, list[float]], added: float) -> dict:
 def measure_delay_command(args) -> int:
     from testbed.loop.commands import load_for_command
 
-    if args.camera or args.robot or args.calib:
-        raise TestbedError("measuring real robots is not available yet; measure-delay runs on the emulation "
-                           "(omit --camera, --calib and --robot)")
     scenario = load_for_command(args)
-    result = measure_emulated(scenario, args.trials, args.vision, args.robots)
+    if args.camera or args.robot or args.calib:
+        from testbed.loop.fleet import parse_robot_ports
+
+        if not (args.camera and args.calib and args.robot):
+            raise TestbedError("to measure real robots give --camera, --calib and one --robot N=PORT per robot")
+        ports = parse_robot_ports(args.robot, scenario.n_robots)
+        result = measure_hardware(scenario, args.trials, args.camera, args.calib, ports)
+    else:
+        result = measure_emulated(scenario, args.trials, args.vision, args.robots)
     print(f"loop delay per robot (command frame's exposure -> motion seen), {args.trials} motions each:")
     for r in result["robots"]:
         if r["trials"]:

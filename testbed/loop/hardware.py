@@ -46,19 +46,35 @@ def open_camera(source: str, clock, scenario: Scenario):
 
 
 def run_on_robots(scenario: Scenario, args) -> int:
-    from testbed.loop.fleet import FleetRobots, parse_robot_ports
-    from testbed.loop.session import default_run_folder, print_summary, RunResult, write_figures
+    """The ``testbed run`` command."""
+    from testbed.loop.fleet import parse_robot_ports
+    from testbed.loop.session import print_summary
+
+    ports = parse_robot_ports(args.robot, scenario.n_robots)
+    result = run_hardware(scenario, args.camera, args.calib, ports, args.out, dry_run=args.dry_run,
+                          figures=not args.no_figures)
+    print_summary(result)
+    return 0
+
+
+def run_hardware(scenario: Scenario, camera_source: str, calib: str, ports: list[str], out=None, *,
+                 dry_run: bool = False, figures: bool = True, controller=None):
+    """Run the loop on real robots (ports in robot order) and a real camera; -> RunResult.
+
+    ``controller`` overrides the scenario's law (a user controller, see docs/loop.md).
+    """
+    from pathlib import Path
+
+    from testbed.loop.controllers import ControlStep
+    from testbed.loop.fleet import FleetRobots
+    from testbed.loop.session import RunResult, default_run_folder, write_figures
     from testbed.vision.calibration import load_calibration
     from testbed.vision.localiser import Localiser
 
-    ports = parse_robot_ports(args.robot, scenario.n_robots)
     adjacency, formation = adjacency_of(scenario), formation_of(scenario)
-    calibration = load_calibration(args.calib)
+    calibration = load_calibration(calib)
     base = WallClock()
-    folder = default_run_folder(scenario) if args.out is None else args.out
-    from pathlib import Path
-
-    folder = Path(folder)
+    folder = Path(default_run_folder(scenario) if out is None else out)
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "scenario.toml").write_text(f"# Scenario as used on the robots (from {scenario.source}).\n"
                                           + scenario.to_toml())
@@ -66,22 +82,20 @@ def run_on_robots(scenario: Scenario, args) -> int:
     fleet = None
     camera = None
     try:
-        if not args.dry_run:
+        if not dry_run:
             from testbed.robots.fleet import Fleet
 
             fleet = Fleet.connect(ports, clock=base)
             robots = FleetRobots(fleet, base, read_back=scenario.link.exchange == "send-and-read")
-        camera = open_camera(args.camera, base, scenario)
-        localiser = Localiser(calibration)
-        clock = RunClock(base)
+        clock = RunClock(base)  # the run's time starts once the robots are connected
         if hasattr(robots, "set_time_origin"):
             robots.set_time_origin(clock.t0)
-
+        camera = open_camera(camera_source, clock, scenario)
+        localiser = Localiser(calibration)
         log = RunLog(folder, scenario.n_robots)
 
         def locate(frame):
             obs = rows_from_detections(localiser.locate(frame), scenario.marker_ids, image=frame.image)
-            obs.t_exposure -= clock.t0
             # no ground truth on hardware: the truth table holds the detections (NaN when unseen)
             log.truth.add(np.concatenate(([obs.t_exposure], obs.poses.reshape(-1))))
             return obs
@@ -89,15 +103,15 @@ def run_on_robots(scenario: Scenario, args) -> int:
         feed = HardwareFeed(clock, camera, locate)
 
         def show(now, obs, _truth):
-            if args.dry_run:
-                rows = log.commands.rows[-1] if log.commands.rows else None
+            if dry_run:
+                command = loop.last_command
                 seen = ", ".join(f"{i + 1}:({p[0]:+.3f},{p[1]:+.3f},{np.degrees(p[2]):+.0f}deg)" if s else f"{i + 1}:-"
                                  for i, (p, s) in enumerate(zip(obs.poses, obs.seen)))
-                wheels = "" if rows is None else " wheels " + " ".join(f"{int(l)}/{int(r)}" for l, r in rows[:, 9:11])
+                wheels = "" if command is None else " wheels " + " ".join(f"{l}/{r}" for l, r in command.steps)
                 print(f"t={now:6.2f} s  {seen}{wheels}", flush=True)
 
-        loop = ClosedLoop(scenario, clock, robots, feed, make_controller(scenario, adjacency, formation), log,
-                          on_frame=show, dry_run=args.dry_run)
+        step = ControlStep(controller) if controller is not None else make_controller(scenario, adjacency, formation)
+        loop = ClosedLoop(scenario, clock, robots, feed, step, log, on_frame=show, dry_run=dry_run)
         summary = loop.run()
     finally:
         if fleet is not None:
@@ -109,10 +123,9 @@ def run_on_robots(scenario: Scenario, args) -> int:
                 closer()
     data = read_log(folder)
     report = build_report(scenario, data, formation, adjacency, summary,
-                          {"vision_mode": "webcam", "robots_mode": "dry run" if args.dry_run else "real",
+                          {"vision_mode": "webcam", "robots_mode": "dry run" if dry_run else "real",
                            "note": "no ground truth on hardware: formation errors are those of the detections"})
-    if not args.no_figures:
+    if figures:
         report["figures"] = write_figures(scenario, folder, data, formation, report, [])
     write_report(folder, report)
-    print_summary(RunResult(folder, report, data, summary))
-    return 0
+    return RunResult(folder, report, data, summary)

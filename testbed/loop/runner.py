@@ -156,6 +156,7 @@ class ClosedLoop:
         self.stale = False
         self.finished = False
         self._unlogged: deque = deque()
+        self.last_command = None
 
     # -- public ---------------------------------------------------------------------------------
 
@@ -234,6 +235,7 @@ class ClosedLoop:
             self.controller.applied(self.last_u_applied)
         self.controller.applied(command.u_applied)
         self.last_u_applied = command.u_applied
+        self.last_command = command
         self.last_t_exposure = t_exp
         self.estimator.command(expected_apply, command.vw)
         frame_index = obs.frame_index if obs.frame_index >= 0 else self.summary.control_steps - 1
