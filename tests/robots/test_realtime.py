@@ -141,3 +141,16 @@ def test_wifi_client_drives_an_emulated_epuck2(serve):
         assert len(image) == codec.WIFI_IMAGE_SIZE
         assert later.steps[0] - first.steps[0] > 100      # ~150 steps in 0.3 s
         assert client.exchange(codec.Actuators(), sensors=False) == (None, None)
+
+
+def test_wifi_one_loopback_address_per_robot(serve):
+    from testbed.robots.wifi import WifiClient
+
+    port = free_port()
+    emulator, endpoints = serve(2, "wifi", port=port, per_address=True, flavour="epuck2")
+    assert endpoints == [f"tcp://127.0.0.1:{port}", f"tcp://127.0.0.2:{port}"]
+    with WifiClient("127.0.0.2", port) as client:
+        client.exchange(codec.Actuators(left=-250, right=250), sensors=False)
+        time.sleep(0.05)
+    assert emulator.world.firmwares[1].speed_left == -250
+    assert emulator.world.firmwares[0].speed_left == 0
