@@ -83,6 +83,8 @@ class EPuck:
         self.flavour: str | None = None
         self.max_speed = 1000
         self.last_sent_at = math.nan
+        #: How many times the robot was seen restarting (boot banner) since the driver started.
+        self.restarts = 0
         self._unwrap = codec.StepUnwrapper()
         self._port = None
         if connect:
@@ -274,8 +276,10 @@ class EPuck:
         port = self._port
         if port is None:
             self._require_port()
-        self.last_sent_at = self.clock.now()
         try:
+            if port.in_waiting:
+                self._discard_unsolicited(port)
+            self.last_sent_at = self.clock.now()
             port.write(message)
             if reply_size == 0:
                 return b""
@@ -297,6 +301,17 @@ class EPuck:
             f"{self._where()}: got {len(data)} of {reply_size} reply bytes within {self.timeout} s "
             f"after {self.retries} retries; the robot stopped answering (out of range, battery, reset?)"
         )
+
+    def _discard_unsolicited(self, port) -> None:
+        """Bytes nobody asked for (a late reply, or the banner of a robot that restarted) would
+        shift every following binary reply: throw them away, and say so if it was a restart."""
+        stray = port.read(port.in_waiting)
+        if b"WELCOME" in stray:
+            self.restarts += 1
+            log.warning("%s: the robot restarted (boot banner received); its motors stopped and "
+                        "its step counters restarted from 0", self._where())
+        else:
+            log.info("%s: discarded %d unexpected bytes", self._where(), len(stray))
 
     def _recover(self) -> None:
         try:

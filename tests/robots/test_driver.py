@@ -258,3 +258,18 @@ def test_fleet_refuses_bad_speed_arrays(emulated):
     assert sent[1] - sent[0] == pytest.approx(6 * BT, abs=1e-9)
     fleet.close()
     assert not any(r.is_open for r in fleet.robots)
+
+
+def test_driver_notices_a_robot_restart_and_stays_in_step(emulated):
+    clock, world, (url,) = emulated(1, "epuck1")
+    robot = EPuck(url, clock=clock)
+    robot.set_speeds(300, 300)
+    clock.sleep(1.0)
+    assert robot.read_steps()[0] > 250
+    # the robot reboots (as on a low battery): banner bytes arrive unasked
+    emulated_port(url).link.host_write(b"R\r", clock.now())
+    clock.sleep(0.1)
+    steps = robot.read_steps()
+    assert robot.restarts == 1
+    assert steps == world.firmwares[0].step_counters(clock.now()) == (0, 0)
+    assert robot.read_speeds() == (0, 0)
