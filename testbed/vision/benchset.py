@@ -45,7 +45,7 @@ def bench_camera(seed: int = 0, settings: dict | None = None):
 
 
 def random_poses(rng: np.random.Generator, count: int, obstacles: np.ndarray, half: float = 0.5,
-                 min_gap: float = 0.005, obstacle_radius: float = markers.LANDMARK_DIAMETER / 2) -> np.ndarray:
+                 min_gap: float = 0.03, obstacle_radius: float = markers.LANDMARK_DIAMETER / 2) -> np.ndarray:
     """Poses (count, 3) uniformly over the arena, bodies apart from each other and from obstacles (K, 2)."""
     poses = []
     limit = half - WALL_CLEARANCE

@@ -173,13 +173,15 @@ def find_candidates(gray: np.ndarray, settings: DetectorSettings,
             area = cv2.contourArea(contour)
             if hole:
                 # A hole's contour runs through the dark pixels around it, half a pixel
-                # outside, and the minimum image has shrunk it by about half a pixel.
+                # outside; the minimum image, blur and threshold shrink a small white region
+                # by a little more than that.
                 filled = area / (np.pi * max(0.5 * ea, 0.5) * max(0.5 * eb, 0.5))
+                a, b = 0.5 * ea + 0.25, 0.5 * eb + 0.25
             else:
                 # An outer contour runs through the boundary pixels' centres, half a pixel
                 # inside, and the minimum image has grown the dark blob by about as much.
                 filled = area / (np.pi * max(0.5 * ea - 0.5, 0.5) * max(0.5 * eb - 0.5, 0.5))
-            a, b = 0.5 * ea, 0.5 * eb
+                a, b = 0.5 * ea, 0.5 * eb
             if 0.8 < filled < 1.2 and min(a, b) > 0.5:
                 rows.append((cx, cy, a, b, np.deg2rad(angle), float(hole), index))
         if not rows:
@@ -189,12 +191,14 @@ def find_candidates(gray: np.ndarray, settings: DetectorSettings,
 
     discs = fit(np.flatnonzero(plausible & ~is_hole), False)
     holes = fit(np.flatnonzero(plausible & is_hole), True)
+    # (white code sectors also pass as round holes; the edge fit and the decoding reject them)
     if len(discs) and len(holes):
         # A white centre of the size and place a disc candidate predicts is that disc's own.
+        # (The tolerance stays clear of a white centre inside a 70 mm robot top, 0.23 of it.)
         d = np.hypot(holes[:, None, 0] - discs[None, :, 0], holes[:, None, 1] - discs[None, :, 1])
         r_disc = np.sqrt(discs[:, 2] * discs[:, 3])
         ratio = np.sqrt(holes[:, 2] * holes[:, 3])[:, None] / r_disc[None, :]
-        same = (d < 0.15 * r_disc[None, :]) & (np.abs(ratio / CENTRE_RHO - 1.0) < 0.15)
+        same = (d < 0.15 * r_disc[None, :]) & (np.abs(ratio / CENTRE_RHO - 1.0) < 0.1)
         holes = holes[~same.any(axis=1)]
     e = np.vstack([discs, holes])
     if not len(e):
@@ -202,6 +206,27 @@ def find_candidates(gray: np.ndarray, settings: DetectorSettings,
     centres = e[:, :2] * s + (s - 1) / 2.0 + np.array([ox, oy], float)
     shapes = geometry.shapes_from_axes(e[:, 2] * s, e[:, 3] * s, e[:, 4])
     return centres, shapes, e[:, 5] > 0
+
+
+def _suppress_code_sectors(holes: np.ndarray) -> np.ndarray:
+    """Of white holes that lie within one marker, keep the largest: the white centre.
+
+    "Largest" weighs the area by the squared axis ratio: a single code sector has 0.39 of the
+    centre's area; two adjacent ones have 0.75 but an axis ratio near 0.6, against 0.85-1 for
+    the centre up to 30 deg off the optical axis; three or more fail the roundness test.
+    """
+    if len(holes) < 2:
+        return holes
+    a, b = holes[:, 2], holes[:, 3]
+    order = np.argsort(-(a * b * (np.minimum(a, b) / np.maximum(a, b)) ** 2))
+    kept = []
+    for i in order:
+        x, y, r = holes[i, 0], holes[i, 1], np.sqrt(holes[i, 2] * holes[i, 3])
+        if any(np.hypot(x - holes[k, 0], y - holes[k, 1]) < 0.9 * np.sqrt(holes[k, 2] * holes[k, 3]) / CENTRE_RHO
+               for k in kept):
+            continue
+        kept.append(i)
+    return holes[np.sort(kept)]
 
 
 _RING_DIRECTIONS = np.column_stack([np.cos(np.arange(16) * np.pi / 8 + 0.2),
@@ -224,15 +249,20 @@ def _rings_look_right(mask: np.ndarray, e: np.ndarray) -> np.ndarray:
     # far out to place from a white centre's few pixels; the light test of a white centre stays
     # well inside it (the minimum image shrinks it by half a pixel); a landmark's centre dot
     # makes the light test meaningless for discs.
-    tests = ((0.5 * (CENTRE_RHO + INNER_RING_RHO), True, 0.85, True, True),
-             (0.5 * (CODE_OUTER_RHO + 1.0), True, 0.85, True, False),
-             (0.4 * CENTRE_RHO, False, 0.5, False, True))
-    for rho, dark, need, for_discs, for_holes in tests:
-        pts = e[:, None, :2] + geometry.shape_apply(shapes * (rho * unit)[:, None], _RING_DIRECTIONS)
-        cols = np.clip(np.round(pts[..., 0]).astype(int), 0, w - 1)
-        rows = np.clip(np.round(pts[..., 1]).astype(int), 0, h - 1)
-        values = mask[rows, cols] > 0
-        passed = (values == dark).mean(axis=1) >= need
+    # Each test: radii (a band, so that one of them falls on a ring whose place is only known
+    # to a pixel), dark or light, least fraction of directions, for discs, for white centres.
+    inner = 0.5 * (CENTRE_RHO + INNER_RING_RHO)
+    tests = (((0.85 * inner, inner, 1.15 * inner), True, 0.85, True, True),
+             ((0.5 * (CODE_OUTER_RHO + 1.0),), True, 0.85, True, False),
+             ((0.4 * CENTRE_RHO,), False, 0.5, False, True))
+    for rhos, dark, need, for_discs, for_holes in tests:
+        hit = np.zeros((len(e), len(_RING_DIRECTIONS)), bool)
+        for rho in rhos:
+            pts = e[:, None, :2] + geometry.shape_apply(shapes * (rho * unit)[:, None], _RING_DIRECTIONS)
+            cols = np.clip(np.round(pts[..., 0]).astype(int), 0, w - 1)
+            rows = np.clip(np.round(pts[..., 1]).astype(int), 0, h - 1)
+            hit |= (mask[rows, cols] > 0) == dark
+        passed = hit.mean(axis=1) >= need
         applies = np.where(hole, for_holes, for_discs)
         ok &= passed | ~applies
     return ok
@@ -345,23 +375,25 @@ def refine_edges(gray: np.ndarray, centres: np.ndarray, shapes: np.ndarray, sett
     wide = np.full(m, bool(wide_first))
     if from_centre is not None and from_centre.any():
         sel = np.flatnonzero(from_centre)
-        size = geometry.shape_size(shapes[sel]) / CENTRE_RHO
-        _, _, _, c0, s0, ok0 = _fit_round(gray, centres[sel], shapes[sel], ux, uy,
-                                          np.minimum(2.0, inner_limit * size + 0.3), -1.0, min_step, 0.6 * p, 9)
+        c0, s0 = centres[sel], shapes[sel]
+        for width in (2.0, 1.5):
+            size = geometry.shape_size(s0) / CENTRE_RHO
+            _, _, _, c0, s0, ok0 = _fit_round(gray, c0, s0, ux, uy, np.minimum(width, inner_limit * size + 0.3),
+                                              -1.0, min_step, 0.6 * p, 9)
         centres[sel], shapes[sel] = c0, s0 / CENTRE_RHO
         ok[sel] &= ok0
         wide[sel] = True
     size = geometry.shape_size(shapes)
     # Outer edge (black disc to white card); the card's own outer edge and the code ring's
-    # outer edge have the other polarity and are ignored.
-    hw = np.minimum(np.where(wide, 4.0, 3.0), 0.2 * size + 0.3)
-    _, _, _, c, s, ok1 = _fit_round(gray, centres, shapes, ux, uy, hw, +1.0, min_step, 0.7 * p, 13)
+    # outer edge have the other polarity and are ignored. Only the last round must succeed.
+    hw = np.minimum(np.where(wide, 5.0, 3.0), np.where(wide, 0.25, 0.2) * size + 0.3)
+    _, _, _, c, s, _ = _fit_round(gray, centres, shapes, ux, uy, hw, +1.0, min_step, 0.6 * p, 13)
     hw = np.minimum(1.5, 0.1 * size + 0.3)
     x, y, outer_w, c, s, ok2 = _fit_round(gray, c, s, ux, uy, hw, +1.0, min_step, 0.7 * p, 9)
     res = geometry.radial_residuals(c, s, x, y)
     outer_w = _drop_outliers(res, outer_w)
     rms = np.sqrt((res ** 2 * outer_w).sum(axis=1) / np.maximum(outer_w.sum(axis=1), 1))
-    ok &= ok1 & ok2 & (outer_w.sum(axis=1) >= 0.7 * p)
+    ok &= ok2 & (outer_w.sum(axis=1) >= 0.7 * p)
     outer = np.stack([x, y], axis=2)
     # Inner edge (white centre to black ring), from the outer ellipse scaled down.
     hw = np.minimum(1.5, inner_limit * size + 0.3)
