@@ -139,6 +139,7 @@ class NoiseSource:
         sigma = effects.noise_sigma(np.arange(256)) * self.SIGMA_SCALE
         self._sigma_lut = np.clip(np.round(sigma), 0, 32767).astype(np.int16)
         self._scale = 1.0 / (self.UNIT * self.SIGMA_SCALE)
+        self._work: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def offset(self, frame_index: int) -> int:
         """Window offset for a frame: a fixed hash of (seed, index), so any frame renders alike."""
@@ -155,30 +156,37 @@ class NoiseSource:
 
     def apply(self, image16: np.ndarray, frame_index: int, sigma_map: np.ndarray,
               touched: list[tuple[int, int, int, int]] = ()) -> np.ndarray:
-        """Noisy uint8 copy of an int16 image.
+        """Add the noise of frame ``frame_index`` to an int16 image in place; return it as uint8.
 
         ``sigma_map`` holds the noise level of the static background; the regions ``touched``
         (row0, row1, col0, col1) were redrawn, so their level is looked up from ``image16``
-        there (and restored afterwards).
+        there (and restored afterwards). Work buffers are kept between frames: allocating
+        fresh megabyte arrays costs more than the arithmetic.
         """
+        if self._work is None:
+            self._work = (np.empty(self.shape, np.uint8), np.empty(self.shape, np.int16),
+                          np.empty(self.shape, np.int16))
+        image8, sigma_buffer, noise = self._work
+        saved = []
         if len(touched) > 12:
             # Many robots: one look-up over the whole frame is cheaper than one per robot.
-            image8 = np.clip(image16, 0, 255).astype(np.uint8)
-            sigma_map = cv2.LUT(image8, self._sigma_lut)
+            np.clip(image16, 0, 255, out=image16)
+            np.copyto(image8, image16, casting="unsafe")
+            sigma_map = cv2.LUT(image8, self._sigma_lut, dst=sigma_buffer)
             touched = ()
-        saved = []
         for r0, r1, c0, c1 in touched:
             region = image16[r0:r1, c0:c1]
             saved.append(sigma_map[r0:r1, c0:c1].copy())
             sigma_map[r0:r1, c0:c1] = self._sigma_lut[np.clip(region, 0, 255)]
         o = self.offset(frame_index)
         unit = self._buffer[o:o + self.size].reshape(self.shape)
-        noise = cv2.multiply(unit, sigma_map, scale=self._scale, dtype=cv2.CV_16S)
-        for (r0, r1, c0, c1), old in zip(touched, saved):
+        cv2.multiply(unit, sigma_map, dst=noise, scale=self._scale, dtype=cv2.CV_16S)
+        # Restore in reverse order: overlapping regions then end with the background's levels.
+        for (r0, r1, c0, c1), old in reversed(list(zip(touched, saved))):
             sigma_map[r0:r1, c0:c1] = old
-        noisy = cv2.add(image16, noise)
-        np.clip(noisy, 0, 255, out=noisy)
-        return noisy.astype(np.uint8)
+        cv2.add(image16, noise, dst=image16)
+        np.clip(image16, 0, 255, out=image16)
+        return image16.astype(np.uint8)
 
     @property
     def nbytes(self) -> int:

@@ -79,6 +79,7 @@ class Renderer:
         self.seed = int(seed)
         self._gain = gain_map(camera, effects, seed)  # (H, W)
         self._gain_white = (self._gain * np.float32(effects.white_level))[:, :, None]
+        self._gain_white2d = np.ascontiguousarray(self._gain_white[:, :, 0])
         body = scene.body
         self._side = np.asarray(self._colour(body.side_reflectance, body.side_colour), dtype=np.float32).reshape(-1)
         gain_side = self._gain_white * self._side.reshape(1, 1, -1)
@@ -92,10 +93,11 @@ class Renderer:
         self._noise = NoiseSource(self._background.shape if self.channels == 3 else
                                   self._background.shape[:2], effects, seed) if effects.has_noise else None
         self._background16 = self._background.astype(np.int16)
+        self._work16 = np.empty_like(self._background16)  # the frame being drawn, reused
         self._sigma_map = self._noise.sigma_map(self._background) if self._noise is not None else None
         self._touched: list[tuple[int, int, int, int]] = []
         self._gamma = gamma_lut(effects.gamma)
-        self._margin = 2
+        self._margin = 1  # px beyond the outline: the blurred rim of the top and the anti-aliased edge
         circle = np.linspace(0.0, 2.0 * np.pi, BODY_VERTICES, endpoint=False)
         self._body_circle = np.column_stack([np.cos(circle), np.sin(circle)]) * scene.body.radius
 
@@ -291,14 +293,16 @@ class Renderer:
         if not (len(start) == len(end) == len(ids)):
             raise ValueError(f"poses_start {start.shape}, poses_end {end.shape} and ids {ids.shape} "
                              "must describe the same N robots")
-        image = self._background16.copy()
+        image = self._work16
+        np.copyto(image, self._background16)
         self._touched = []
         if len(ids):
             self._draw_robots(image, start, end, ids)
         if self._noise is not None:
             image = self._noise.apply(image, frame_index, self._sigma_map, self._touched)
         else:
-            image = np.clip(image, 0, 255).astype(np.uint8)
+            np.clip(image, 0, 255, out=image)
+            image = image.astype(np.uint8)
         if self._gamma is not None:
             image = cv2.LUT(image, self._gamma)
         if self.effects.jpeg_quality > 0:
@@ -383,7 +387,7 @@ class Renderer:
             out = self._gain_side[y0:y1, x0:x1] - target
             out *= alpha
             out += target
-            out += self._gain_white[y0:y1, x0:x1, 0] * warped_sum[:, :, 0]
+            out += self._gain_white2d[y0:y1, x0:x1] * warped_sum[:, :, 0]
         else:
             out = self._gain_side[y0:y1, x0:x1] - target
             out *= alpha[:, :, None]

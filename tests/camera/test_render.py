@@ -219,3 +219,14 @@ def test_bad_robot_input_is_named():
         camera.snapshot(np.zeros((2, 3)), [0])
     with pytest.raises(ConfigurationError, match="repeat"):
         camera.snapshot(np.array([[0, 0, 0], [0.2, 0, 0]]), [1, 1])
+
+
+def test_noise_level_map_is_restored_after_touching_robots():
+    """Frames after a frame with overlapping robot patches have the same noise as before it."""
+    camera = camera_from_settings({"seed": 8})
+    empty = np.zeros((0, 3))
+    before = camera.renderer.render(empty, empty, [], frame_index=3)
+    close = np.array([[0.0, 0.0, 0.0], [0.072, 0.0, 1.0], [0.036, 0.062, 2.0]])
+    camera.renderer.render(close, close, [0, 1, 2], frame_index=4)
+    after = camera.renderer.render(empty, empty, [], frame_index=3)
+    assert np.array_equal(before, after)
