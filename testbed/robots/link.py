@@ -93,6 +93,8 @@ class Link:
         self._robot_last = -math.inf        # arrival of the last byte queued to the robot
         self._host_last = -math.inf         # arrival of the last byte queued to the host
         self.bytes_to_robot = 0
+        #: Arrival at the firmware of the next bytes in flight (the World reads it; inf if none).
+        self.next_time = math.inf
         self.bytes_to_host = 0
         self.mute_at = self.settings.mute_at
         self.unmute_at = self.settings.unmute_at
@@ -160,15 +162,21 @@ class Link:
             return self.host_tx_free  # lost in the air
         if self._faulty:
             data = self._damage(data)
-        self._to_robot.append((first, bt, data if type(data) is bytes else bytes(data)))
+        queue = self._to_robot
+        queue.append((first, bt, data if type(data) is bytes else bytes(data)))
+        if len(queue) == 1:
+            self.next_time = first
         self.bytes_to_robot += len(data)
         return self.host_tx_free
 
     def next_event_time(self) -> float:
-        return self._to_robot[0][0] if self._to_robot else math.inf
+        """When the next bytes reach the firmware (inf if none are in flight)."""
+        return self.next_time
 
     def process_next_event(self) -> None:
-        first, bt, data = self._to_robot.popleft()
+        queue = self._to_robot
+        first, bt, data = queue.popleft()
+        self.next_time = queue[0][0] if queue else math.inf
         self.firmware.feed(data, first, bt)
         self._collect()
 
@@ -216,6 +224,8 @@ class Link:
     def host_available(self, t: float) -> int:
         """Bytes that have reached the host by ``t`` (events up to ``t`` processed first)."""
         self.world.process_events_until(t)
+        if not self._to_host:
+            return 0
         n = 0
         for first, bt, data, pos in self._to_host:
             if first + pos * bt > t:

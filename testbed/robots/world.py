@@ -81,9 +81,13 @@ class Contact:
 
 
 class EventSource(Protocol):
-    """Something that changes the world at known future times (a link delivering bytes)."""
+    """Something that changes the world at known future times (a link delivering bytes).
 
-    def next_event_time(self) -> float: ...
+    ``next_time`` is the time of its next event (inf if none); an attribute rather than a
+    method because the World reads it for every source before every event.
+    """
+
+    next_time: float
 
     def process_next_event(self) -> None: ...
 
@@ -182,7 +186,7 @@ class World:
         best = None
         best_t = until
         for source in self._sources:
-            te = source.next_event_time()
+            te = source.next_time
             if te <= best_t:
                 best, best_t = source, te
         if best is None:
