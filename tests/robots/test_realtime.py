@@ -18,6 +18,16 @@ from testbed.robots.server import RealTimeEmulator
 FAST = LinkSettings(latency=0.001, jitter=0.0)
 
 
+def wait_for(condition, timeout=5.0):
+    """Poll ``condition`` (the emulator runs in another thread) until true or ``timeout``."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if condition():
+            return True
+        time.sleep(0.01)
+    return condition()
+
+
 def free_port():
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -62,8 +72,7 @@ def test_driver_over_real_transport(serve, transport):
         elapsed = time.monotonic() - t0
         assert 0.9 * 500 * 0.3 < end[0] - start[0] < 500 * elapsed + 5   # steps follow wall time
         assert robot.ascii("E") == ["e,500,500"]
-    time.sleep(0.05)
-    assert tuple(emulator.world.wheel_rates(emulator.clock.now())[1]) == (0, 0)   # stopped on exit
+    assert wait_for(lambda: tuple(emulator.world.wheel_rates(emulator.clock.now())[1]) == (0, 0))  # stopped on exit
 
 
 def test_wifi_framing_over_tcp(serve):
@@ -151,6 +160,5 @@ def test_wifi_one_loopback_address_per_robot(serve):
     assert endpoints == [f"tcp://127.0.0.1:{port}", f"tcp://127.0.0.2:{port}"]
     with WifiClient("127.0.0.2", port) as client:
         client.exchange(codec.Actuators(left=-250, right=250), sensors=False)
-        time.sleep(0.05)
-    assert emulator.world.firmwares[1].speed_left == -250
+    assert wait_for(lambda: emulator.world.firmwares[1].speed_left == -250)
     assert emulator.world.firmwares[0].speed_left == 0
