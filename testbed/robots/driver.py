@@ -110,9 +110,13 @@ class EPuck:
                 "selector at 3, paired and bound (Linux: rfcomm bind), and that no other program "
                 "has the port open."
             ) from None
-        self._resync()
-        self._unwrap.reset()
-        self.stop()
+        try:
+            self._resync()
+            self._unwrap.reset()
+            self.stop()
+        except EPuckError:
+            self._close_port()
+            raise
 
     def reconnect(self) -> None:
         """Close and reopen the port, then resynchronise as :meth:`connect` does."""
@@ -364,8 +368,15 @@ class EPuck:
         self._unwrap.reset()
 
     def stop(self) -> None:
-        """Motors to 0 and ring LEDs off (ASCII ``S``, acknowledged)."""
-        self._ascii_exchange(b"S", "s")
+        """Motors to 0 and ring LEDs off (ASCII ``S``, acknowledged; retried after a resync)."""
+        for attempt in range(self.retries + 1):
+            try:
+                self._ascii_exchange(b"S", "s")
+                return
+            except EPuckTimeout:
+                if attempt == self.retries:
+                    raise
+                self._recover()
 
     def set_led(self, led: int, state: int) -> None:
         """LED 0-7 ring, 8 body, 9 front; state 0 off, 1 on, 2 toggle (binary -'L')."""
