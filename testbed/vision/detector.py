@@ -192,14 +192,9 @@ def find_candidates(gray: np.ndarray, settings: DetectorSettings,
     discs = fit(np.flatnonzero(plausible & ~is_hole), False)
     holes = fit(np.flatnonzero(plausible & is_hole), True)
     # (white code sectors also pass as round holes; the edge fit and the decoding reject them)
-    if len(discs) and len(holes):
-        # A white centre of the size and place a disc candidate predicts is that disc's own.
-        # (The tolerance stays clear of a white centre inside a 70 mm robot top, 0.23 of it.)
-        d = np.hypot(holes[:, None, 0] - discs[None, :, 0], holes[:, None, 1] - discs[None, :, 1])
-        r_disc = np.sqrt(discs[:, 2] * discs[:, 3])
-        ratio = np.sqrt(holes[:, 2] * holes[:, 3])[:, None] / r_disc[None, :]
-        same = (d < 0.15 * r_disc[None, :]) & (np.abs(ratio / CENTRE_RHO - 1.0) < 0.1)
-        holes = holes[~same.any(axis=1)]
+    # A disc's own white centre is also found as a hole; both are refined and the duplicate
+    # is merged after decoding (a size test here cannot tell a marker's disc from a robot top
+    # merged with it, whose white centre must be kept).
     e = np.vstack([discs, holes])
     if not len(e):
         return empty
