@@ -148,3 +148,13 @@ def test_wheel_listeners_see_each_change_with_its_time():
     world.set_wheel_rates(0, 0.5, 100, 200)
     world.set_wheel_rates(0, 0.2, 300, 300)   # earlier than the last change: moved to it
     assert seen == [(0, 0.5, 100, 200), (0, 0.5, 300, 300)]
+
+
+def test_package_exports_the_main_names():
+    import testbed.robots as robots
+
+    assert robots.World is World and robots.RobotGeometry is RobotGeometry
+    from testbed.robots.driver import EPuck
+    assert robots.EPuck is EPuck
+    with pytest.raises(AttributeError):
+        robots.NoSuchThing
