@@ -158,11 +158,11 @@ class Renderer:
         """The frame without robots and without noise: (H, W) or (H, W, 3) uint8."""
         return self._background
 
-    def marker_texture(self, marker_id: int) -> tuple[np.ndarray, float]:
-        """Texture (n, n, 3 or 4) float32 of a robot's top, and its half-size (texels).
+    def marker_texture(self, marker_id: int) -> tuple[tuple[np.ndarray, ...], float]:
+        """Texture of a robot's top, and its half-size (texels).
 
-        Channels: premultiplied colour minus the body side's colour times alpha (1 or 3), alpha,
-        and for grey a zero pad (warping 3 or 4 channels is much faster in OpenCV than 2).
+        The texture holds the premultiplied colour minus the body side's colour times alpha, and
+        the alpha: for grey as two (n, n) float32 planes, for colour as one (n, n, 4) array.
 
         Texel (i, j) shows the point (u, v) = ((j - c) t, (i - c) t) of the marker plane, with
         c = (n - 1) / 2 and t the texel size; u is the robot's heading, v its left.
@@ -189,11 +189,14 @@ class Renderer:
                 alpha = cv2.GaussianBlur(alpha, (0, 0), sigma, borderType=cv2.BORDER_CONSTANT)
             # Stored relative to the body side's colour (see _draw_robot): c - side * alpha.
             colour = colour - self._side.reshape(1, 1, -1) * alpha[:, :, None]
-            planes = [colour, alpha[:, :, None]]
             if self.channels == 1:
-                planes.append(np.zeros_like(alpha)[:, :, None])
-            texture = np.concatenate(planes, axis=2).astype(np.float32)
-            self._textures[marker_id] = (np.ascontiguousarray(texture), c)
+                # Two single-channel planes warp as fast as one 3-channel image and leave the
+                # per-frame arithmetic on contiguous arrays.
+                texture = (np.ascontiguousarray(colour[:, :, 0], dtype=np.float32),
+                           np.ascontiguousarray(alpha, dtype=np.float32))
+            else:
+                texture = (np.ascontiguousarray(np.dstack([colour, alpha]), dtype=np.float32),)
+            self._textures[marker_id] = (texture, c)
         return self._textures[marker_id]
 
     # ------------------------------------------------------------------ per frame
@@ -361,38 +364,44 @@ class Renderer:
         pw, ph = x1 - x0, y1 - y0
         nc = self.channels
         mask = np.zeros((ph, pw), dtype=np.uint8)
-        warped_sum = hull_sum = None
+        sums = hull_sum = None
         for j in range(k):
             if j:
                 mask.fill(0)
             cv2.fillConvexPoly(mask, cv2.convexHull(outlines[j]), 255, lineType=cv2.LINE_AA, shift=shift)
-            warped = cv2.warpPerspective(texture, homs[j], (pw, ph), flags=cv2.INTER_LINEAR,
-                                         borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-            if warped_sum is None:
-                warped_sum = warped
+            warped = [cv2.warpPerspective(plane, homs[j], (pw, ph), flags=cv2.INTER_LINEAR,
+                                          borderMode=cv2.BORDER_CONSTANT, borderValue=0) for plane in texture]
+            if sums is None:
+                sums = warped
                 hull_sum = mask.astype(np.float32) if k > 1 else mask
             else:
-                warped_sum += warped
+                for total, w in zip(sums, warped):
+                    total += w
                 hull_sum += mask
+        if nc == 1:
+            colour, top_alpha = sums
+        else:
+            colour, top_alpha = sums[0][:, :, :3], sums[0][:, :, 3]
         # Over the floor T lies the body: its outline (coverage m, side colour s) under its top
         # (texture: colour c, coverage a). With alpha = max(m, a) the frame becomes
         #     T (1 - alpha) + G (c - s a + s alpha) = T + alpha (G s - T) + G (c - s a),
         # G the gain; the texture stores c - s a and G s is precomputed for the whole frame.
         alpha = hull_sum * np.float32(1.0 / 255.0 / k)
         if k > 1:
-            warped_sum *= np.float32(1.0 / k)
-        np.maximum(alpha, warped_sum[:, :, nc], out=alpha)
+            for total in sums:
+                total *= np.float32(1.0 / k)
+        np.maximum(alpha, top_alpha, out=alpha)
         target = image[y0:y1, x0:x1]
+        out = self._gain_side[y0:y1, x0:x1] - target
         if nc == 1:
-            out = self._gain_side[y0:y1, x0:x1] - target
             out *= alpha
             out += target
-            out += self._gain_white2d[y0:y1, x0:x1] * warped_sum[:, :, 0]
+            colour *= self._gain_white2d[y0:y1, x0:x1]
         else:
-            out = self._gain_side[y0:y1, x0:x1] - target
             out *= alpha[:, :, None]
             out += target
-            out += self._gain_white[y0:y1, x0:x1] * warped_sum[:, :, :3]
+            colour *= self._gain_white[y0:y1, x0:x1]
+        out += colour
         np.rint(out, out=out)
         target[...] = out
         self._touched.append((y0, y1, x0, x1))
