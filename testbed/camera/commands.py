@@ -129,7 +129,10 @@ def scenario_camera_settings(scenario) -> dict:
     """Camera settings (for :func:`~testbed.camera.synthetic.camera_from_settings`) of a loop scenario."""
     import dataclasses
 
-    settings = dict(dataclasses.asdict(scenario.camera))
+    from testbed.camera.synthetic import SETTINGS_KEYS
+
+    # Only the keys the camera knows: a scenario section may carry entries for other parts.
+    settings = {k: v for k, v in dataclasses.asdict(scenario.camera).items() if k in SETTINGS_KEYS}
     settings["arena_width"] = scenario.arena.width
     settings["arena_depth"] = scenario.arena.height
     settings["body_radius"] = scenario.robots.body_radius

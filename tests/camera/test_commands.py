@@ -52,3 +52,15 @@ def test_patterns_command_writes_the_sheets(tmp_path, capsys):
     assert main(["patterns", "--out", str(tmp_path), "--png", "--dpi", "100"]) == 0
     names = {p.name for p in tmp_path.iterdir()}
     assert {"robot-markers.pdf", "landmarks.pdf", "circle-grid.pdf", "circle-grid.svg", "circle-grid.png"} <= names
+
+
+def test_every_shipped_scenario_gives_a_camera():
+    from testbed.camera.commands import scenario_camera_settings
+    from testbed.camera.synthetic import camera_from_settings
+    from testbed.loop.scenario import load_scenario, shipped_scenarios
+
+    for name in shipped_scenarios():
+        scenario = load_scenario(name)
+        camera = camera_from_settings(scenario_camera_settings(scenario))
+        assert camera.timing.fps == scenario.camera.fps
+        assert camera.model.centre[2] == scenario.camera.height_above_floor

@@ -230,3 +230,20 @@ def test_noise_level_map_is_restored_after_touching_robots():
     camera.renderer.render(close, close, [0, 1, 2], frame_index=4)
     after = camera.renderer.render(empty, empty, [], frame_index=3)
     assert np.array_equal(before, after)
+
+
+@pytest.mark.parametrize("marker_id, pose", [(0, [0.0, 0.0, 0.0]), (5, [0.33, -0.28, 2.5]), (17, [-0.41, 0.39, -0.8])])
+def test_real_marker_white_centre_is_at_the_true_centre(marker_id, pose):
+    """The design's white centre disc, rendered through the C525 model, is centred on the truth."""
+    camera = camera_from_settings({"effects": "ideal"})
+    frame, truth = camera.snapshot(np.array([pose]), [marker_id])
+    c = truth.marker_centres_px[0]
+    g = markers.ROBOT_GEOMETRY
+    radius_px = 0.5 * (g.centre + g.code_inner) / camera.model.ground_sampling_distance(markers.ROBOT_MARKER_HEIGHT)
+    x0, y0 = int(c[0]) - 12, int(c[1]) - 12
+    patch = frame.image[y0:y0 + 25, x0:x0 + 25].astype(float)
+    yy, xx = np.mgrid[y0:y0 + 25, x0:x0 + 25]
+    inside = np.hypot(xx - c[0], yy - c[1]) < radius_px
+    weight = np.clip(patch - markers.BLACK * WHITE, 0, None) * inside
+    centroid = np.array([(weight * xx).sum(), (weight * yy).sum()]) / weight.sum()
+    assert np.linalg.norm(centroid - c) < 0.1
