@@ -191,6 +191,8 @@ def find_candidates(gray: np.ndarray, settings: DetectorSettings,
 
     discs = fit(np.flatnonzero(plausible & ~is_hole), False)
     holes = fit(np.flatnonzero(plausible & is_hole), True)
+    if use_map and len(holes):
+        holes = holes[_centre_rings_full(gray, holes, s, settings)]
     # (white code sectors also pass as round holes; the edge fit and the decoding reject them)
     # A disc's own white centre is also found as a hole; both are refined and the duplicate
     # is merged after decoding (a size test here cannot tell a marker's disc from a robot top
@@ -222,6 +224,31 @@ def _suppress_code_sectors(holes: np.ndarray) -> np.ndarray:
             continue
         kept.append(i)
     return holes[np.sort(kept)]
+
+
+def _centre_rings_full(gray: np.ndarray, holes: np.ndarray, s: int, settings: DetectorSettings) -> np.ndarray:
+    """(K,) bool: white centre candidates (search-scale rows) that look like a robot marker's.
+
+    Around a robot marker's white centre, on two circles inside the inner black ring at the
+    radii the calibration predicts, the image is dark all round, and light near the middle.
+    This rejects noise and most holes that are not markers; a white code sector often passes
+    and is rejected by the edge fit or the decoding. (A landmark is found by its disc: it does
+    not sit inside a robot top.)
+    """
+    cx = holes[:, 0] * s + (s - 1) / 2.0
+    cy = holes[:, 1] * s + (s - 1) / 2.0
+    r = np.array([settings.expected_radius(u, v) for u, v in zip(cx, cy)])
+    angles = np.arange(16) * (np.pi / 8)
+    cos, sin = np.cos(angles), np.sin(angles)
+    radii = np.array([CENTRE_RHO + 0.25 * (INNER_RING_RHO - CENTRE_RHO),
+                      CENTRE_RHO + 0.75 * (INNER_RING_RHO - CENTRE_RHO), 0.4 * CENTRE_RHO])
+    rr = r[:, None, None] * radii[None, :, None]
+    pts = np.stack([cx[:, None, None] + rr * cos, cy[:, None, None] + rr * sin], axis=-1)  # (K, 3, 16, 2)
+    values = sample(gray, pts)
+    white = np.median(values[:, 2], axis=1)
+    level = white - 0.5 * settings.min_contrast
+    dark = (values[:, :2] < level[:, None, None]).mean(axis=2).min(axis=1)
+    return (dark >= 0.93) & ((values[:, 2] > level[:, None]).mean(axis=1) >= 0.6)
 
 
 _RING_DIRECTIONS = np.column_stack([np.cos(np.arange(16) * np.pi / 8 + 0.2),
