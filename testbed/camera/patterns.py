@@ -21,8 +21,8 @@ MARGIN = 12.0  # mm
 RULER_LENGTH = 100.0  # mm
 #: Asymmetric circle grid (OpenCV's CALIB_CB_ASYMMETRIC_GRID): points per row, rows, spacing (mm).
 CIRCLE_GRID_SIZE = (4, 11)
-CIRCLE_GRID_SPACING = 18.0
-CIRCLE_GRID_DIAMETER = 12.0
+CIRCLE_GRID_SPACING = 20.0
+CIRCLE_GRID_DIAMETER = 13.0
 
 
 def _ink(reflectance: float, black: float, white: float) -> float:
@@ -153,7 +153,8 @@ def circle_grid_sheet(size=CIRCLE_GRID_SIZE, spacing: float = CIRCLE_GRID_SPACIN
     sheet = Sheet()
     cols, rows = size
     note = [f"Asymmetric circle grid {cols} x {rows} (OpenCV CALIB_CB_ASYMMETRIC_GRID), circles {diameter:g} mm.",
-            f"Spacing s = {spacing:g} mm: circle j of row i is at ((2 j + i mod 2) s, i s). Glue flat on card."]
+            f"Spacing s = {spacing:g} mm: circle j of row i is at ((2 j + i mod 2) s, i s). Glue flat on card.",
+            f"Calibrate: testbed calibrate-intrinsics IMAGES --grid {cols}x{rows} --spacing {spacing / 1000:g}"]
     top = _header(sheet, "Camera calibration circle grid", note)
     pts = circle_grid_points(size, spacing)
     w = pts[:, 0].max()

@@ -98,6 +98,7 @@ class VideoCaptureSource(_ContextMixin):
         fourcc: e.g. "MJPG" to ask a webcam for its compressed stream (needed for 720p at 30
             fps on many USB 2 webcams).
         backend: a ``cv2.CAP_*`` constant (default: OpenCV's choice).
+        exposure: the exposure time to record in each frame (s; informative, not set on the device).
     """
 
     def __init__(self, device: int | str, clock, width: int | None = 1280, height: int | None = 720,
