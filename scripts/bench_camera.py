@@ -8,8 +8,9 @@ Targets: a 1280x720 frame with 4 moving robots and every effect but JPEG in <= 4
 
 Each case renders frames of robots driving circles (5 cm/s, 1 rad/s: about 0.5 px of motion
 during the 8 ms exposure at 720p, so motion blur is on) and prints median, min and max per
-frame. Cases run interleaved in rounds, so a busy machine slows them all alike and the ratios
-between them are fair.
+frame (wall clock), and the median CPU time of the process per frame, which other programs on
+a shared machine disturb less. Cases run interleaved in rounds, so a busy machine slows them
+all alike and the ratios between them are fair.
 """
 
 from __future__ import annotations
@@ -75,17 +76,20 @@ def make_case(name: str, settings: dict, n_robots: int, spacing: float):
     return name, frame
 
 
-def bench(cases, frames: int) -> dict:
-    times = {name: [] for name, _ in cases}
+def bench(cases, frames: int) -> tuple[dict, dict]:
+    """Wall-clock and CPU seconds per frame of each case, interleaved in rounds."""
+    wall = {name: [] for name, _ in cases}
+    cpu = {name: [] for name, _ in cases}
     rounds = 10
     per_round = max(1, frames // rounds)
     for _ in range(rounds):
         for name, frame in cases:
             for _ in range(per_round):
-                t = time.perf_counter()
+                t, c = time.perf_counter(), time.process_time()
                 frame()
-                times[name].append(time.perf_counter() - t)
-    return times
+                wall[name].append(time.perf_counter() - t)
+                cpu[name].append(time.process_time() - c)
+    return wall, cpu
 
 
 def memory(frames: int) -> None:
@@ -117,12 +121,18 @@ def main() -> None:
         make_case("720p 4 robots, all effects + JPEG q=85", {"jpeg_quality": 85}, 4, 0.2),
         make_case("720p 4 robots, ideal (no effects)", {"effects": "ideal"}, 4, 0.2),
     ]
-    times = bench(cases, args.frames)
-    base = np.median(times[cases[0][0]])
-    print(f"{'case':60s} {'median':>8s} {'min':>8s} {'max':>8s}  ratio to first")
-    for name, values in times.items():
-        v = np.array(values) * 1e3
-        print(f"{name:60s} {np.median(v):7.2f}ms {v.min():7.2f}ms {v.max():7.2f}ms  {np.median(v) / base / 1e3:6.2f}")
+    wall, cpu = bench(cases, args.frames)
+    with open("/proc/loadavg") as handle:
+        load = handle.read().split()[0]
+    print(f"load average during the run: {load} (2 cores); CPU time is the process's own, so less "
+          "sensitive to other programs than wall time")
+    base = np.median(wall[cases[0][0]])
+    print(f"{'case':58s} {'median':>8s} {'min':>8s} {'max':>8s} {'CPU med':>8s}  ratio")
+    for name in wall:
+        v = np.array(wall[name]) * 1e3
+        c = np.array(cpu[name]) * 1e3
+        print(f"{name:58s} {np.median(v):6.2f}ms {v.min():6.2f}ms {v.max():6.2f}ms {np.median(c):6.2f}ms  "
+              f"{np.median(v) / base / 1e3:5.2f}")
     if args.memory_frames:
         memory(args.memory_frames)
 

@@ -68,14 +68,15 @@ def hundred_robot_frame():
     g = (np.arange(10) - 4.5) * 0.132
     xy = np.array([(x, y) for x in g for y in g]) + rng.uniform(-0.012, 0.012, (100, 2))
     poses = np.column_stack([xy, rng.uniform(-np.pi, np.pi, 100)])
-    ids = np.arange(100) % 20  # 20 IDs: the frame shows each five times, so score positions only
-    frame, truth = camera.snapshot(poses[:20], ids[:20])  # noqa: F841  (warm the renderer)
-    # Render the 100 markers as five groups of 20 distinct IDs on one image: draw each group
-    # and keep the darker pixel, which composes non-overlapping markers exactly.
-    image = None
+    ids = np.arange(100) % 20  # 20 IDs: each appears five times, so positions are scored, not IDs
+    # The camera refuses repeated IDs in one frame: render five groups of 20 distinct IDs with
+    # the same frame index (the same noise) and paste each group's robots onto the empty scene.
+    base, _ = camera.snapshot([], [], index=0)
+    image = base.image.copy()
     for k in range(5):
-        f, _ = camera.snapshot(poses[20 * k:20 * k + 20], ids[20 * k:20 * k + 20])
-        image = f.image if image is None else np.minimum(image, f.image)
+        f, _ = camera.snapshot(poses[20 * k:20 * k + 20], ids[20 * k:20 * k + 20], index=0)
+        changed = f.image != base.image
+        image[changed] = f.image[changed]
     return calibration, image, poses
 
 
@@ -119,7 +120,7 @@ def main(argv=None) -> int:
     assert not tracker.locate(still).full_search
 
     calibration100, image100, poses100 = hundred_robot_frame()
-    loc100 = Localiser(calibration100, tracking=False)
+    loc100 = Localiser(calibration100, tracking=False, unique_ids=False)
     found = loc100.locate(image100)
     results["full_1080p_100_robots"] = timings(lambda: loc100.locate(image100), max(20, args.repeat // 5))
     d = np.hypot(*(found.poses[:, None, :2] - poses100[None, :, :2]).transpose(2, 0, 1)).min(axis=1)

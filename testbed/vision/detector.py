@@ -74,6 +74,13 @@ class DetectorSettings:
     radius_map: np.ndarray | None = field(default=None, repr=False)
     radius_map_step: int = 40
 
+    def expected_radii(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """:meth:`expected_radius` at many pixels (arrays of one shape)."""
+        gh, gw = self.radius_map.shape
+        j = np.clip((np.asarray(u) // self.radius_map_step).astype(int), 0, gw - 1)
+        i = np.clip((np.asarray(v) // self.radius_map_step).astype(int), 0, gh - 1)
+        return self.radius_map[i, j]
+
     def expected_radius(self, u: float, v: float) -> float:
         """Expected robot black-disc radius (px) at pixel (u, v); nan without a map."""
         if self.radius_map is None:
@@ -148,14 +155,29 @@ def find_candidates(gray: np.ndarray, settings: DetectorSettings,
     plausible = (lengths >= np.maximum(6, 2.0 * lo)) & (lengths <= 8.0 * hi)
 
     def fit(indices, hole):
+        if len(indices) == 0:
+            return np.zeros((0, 7))
+        # Cheap tests on bounding boxes and areas of all contours at once, then ellipse fits
+        # only for the few that pass.
+        rects = np.array([cv2.boundingRect(contours[i]) for i in indices], float).reshape(-1, 4)
+        areas = np.array([cv2.contourArea(contours[i]) for i in indices], float)
+        x, y, w, h = rects.T
+        big, small_side = np.maximum(w, h), np.minimum(w, h)
+        keep = (x > 0) & (y > 0) & (x + w < sw) & (y + h < sh)  # touching the border: maybe cut
+        keep &= (big >= 2 * lo[indices]) & (big <= 2 * hi[indices] + 2) & (small_side >= 0.3 * big)
+        if use_map:
+            r = settings.expected_radii((x + 0.5 * w) * s, (y + 0.5 * h) * s) / s
+            if hole:
+                # The minimum image shrinks a white centre to about 0.6-0.85 of its area; a
+                # single white code sector is a third of that.
+                rc = CENTRE_RHO * r
+                keep &= (0.5 * big > 0.55 * rc) & (0.5 * big < 1.5 * LANDMARK_SCALE * rc)
+                keep &= areas > 0.45 * np.pi * rc * rc
+            else:
+                keep &= (0.5 * big > 0.6 * r) & (0.5 * big < 1.45 * LANDMARK_SCALE * r)
         rows = []
-        for index in indices:
+        for index, area in zip(np.asarray(indices)[keep], areas[keep]):
             contour = contours[index]
-            x, y, w, h = cv2.boundingRect(contour)
-            if x <= 0 or y <= 0 or x + w >= sw or y + h >= sh:
-                continue  # touches the border: possibly cut
-            if max(w, h) < 2 * lo[index] or max(w, h) > 2 * hi[index] + 2 or min(w, h) < 0.3 * max(w, h):
-                continue
             (cx, cy), (ea, eb), angle = cv2.fitEllipse(contour)
             # A circle seen up to ~50 deg off the optical axis; a white centre is small, so its
             # outline is rougher at the search scale.
@@ -170,7 +192,6 @@ def find_candidates(gray: np.ndarray, settings: DetectorSettings,
                         continue
                 elif not 0.75 * r < major < 1.3 * LANDMARK_SCALE * r:
                     continue
-            area = cv2.contourArea(contour)
             if hole:
                 # A hole's contour runs through the dark pixels around it, half a pixel
                 # outside; the minimum image, blur and threshold shrink a small white region
@@ -237,7 +258,7 @@ def _centre_rings_full(gray: np.ndarray, holes: np.ndarray, s: int, settings: De
     """
     cx = holes[:, 0] * s + (s - 1) / 2.0
     cy = holes[:, 1] * s + (s - 1) / 2.0
-    r = np.array([settings.expected_radius(u, v) for u, v in zip(cx, cy)])
+    r = settings.expected_radii(cx, cy)
     angles = np.arange(16) * (np.pi / 8)
     cos, sin = np.cos(angles), np.sin(angles)
     radii = np.array([CENTRE_RHO + 0.25 * (INNER_RING_RHO - CENTRE_RHO),

@@ -197,18 +197,21 @@ class Localiser:
             markers that came into view); 1 disables tracking.
         bias_correction: fit the circles on the marker plane (True) or map the image ellipse
             centre through the homography (False; for comparison only).
-        expected_robots: robot IDs that should be in view; when tracking finds fewer of them
-            than it tracks, the frame is searched in full. None: all previously seen.
+        marker_height: robot-marker plane height (m); default the calibration's.
+        unique_ids: keep one detection per ID (the one nearest its track, else the most
+            confident); False reports every marker, for test scenes that repeat IDs (tracking
+            then follows one of each).
     """
 
     def __init__(self, calibration: Calibration | None = None, settings: DetectorSettings | None = None,
                  tracking: bool = True, full_search_interval: int = 15, bias_correction: bool = True,
-                 marker_height: float | None = None):
+                 marker_height: float | None = None, unique_ids: bool = True):
         self.calibration = calibration
         self.settings = settings or self._default_settings(calibration)
         self.tracking = tracking
         self.full_search_interval = max(1, int(full_search_interval))
         self.bias_correction = bias_correction
+        self.unique_ids = unique_ids
         if calibration is not None and marker_height is None:
             marker_height = calibration.marker_height
         self.marker_height = markers.ROBOT_MARKER_HEIGHT if marker_height is None else float(marker_height)
@@ -253,7 +256,15 @@ class Localiser:
         ids = sorted(self._tracks)
         centres = np.array([self._tracks[i].centre + self._tracks[i].velocity for i in ids])
         shapes = np.array([self._tracks[i].shape for i in ids])
-        return detect_markers(gray, self.settings, centres, shapes, np.zeros(len(ids), bool), wide_first=True)
+        if self.calibration is None or not self.calibration.has_floor:
+            return detect_markers(gray, self.settings, centres, shapes, np.zeros(len(ids), bool), wide_first=True)
+        # With a calibration the code is read once, on the marker plane (in _plane_poses), which
+        # also checks that each window still holds its track's ID.
+        edges = detector.refine_edges(gray, centres, shapes, self.settings, wide_first=True)
+        keep = np.flatnonzero(edges.valid)
+        m = len(keep)
+        return RawMarkers(np.full(m, ROBOT), np.array(ids, int)[keep], edges.centres[keep], edges.shapes[keep],
+                          edges.take(keep), np.full(m, 0.35), np.zeros(m, int), edges.rms[keep], np.zeros(m))
 
     def _update_tracks(self, raw: RawMarkers, detections: Detections, full: bool) -> None:
         robots = raw.kind == ROBOT
@@ -271,7 +282,8 @@ class Localiser:
 
     # ------------------------------------------------------------------ geometry
     def _to_detections(self, raw: RawMarkers, gray, t_exposure, index, full) -> Detections:
-        raw = self._unique_ids(raw)
+        if self.unique_ids:
+            raw = self._unique_ids(raw)
         conf = raw.confidence()
         calib = self.calibration
         if calib is None or not calib.has_floor:
@@ -345,4 +357,8 @@ class Localiser:
             heading = readings.rotation
         mm_per_px = calib.metres_per_pixel(z) * 1e3
         plane_conf = np.exp(-((rms * 1e3 / mm_per_px / 0.6) ** 2))
+        if kind == ROBOT and len(centres):
+            # the reading on the plane is the better one: its margin and misread sectors count
+            plane_conf = plane_conf * np.clip(readings.margin / 0.35, 0.0, 1.0) / np.clip(raw.margin / 0.35, 1e-3, 1.0)
+            plane_conf = plane_conf * np.where(readings.bit_errors > raw.bit_errors, 0.6, 1.0)
         return np.column_stack([centres, heading]), ok, plane_conf
