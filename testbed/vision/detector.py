@@ -496,6 +496,9 @@ def pattern_points(to_pixels, rhos: np.ndarray, angles: np.ndarray) -> np.ndarra
 
 def read_patterns(gray: np.ndarray, to_pixels, count: int, settings: DetectorSettings) -> Readings:
     """Test and decode the patterns of ``count`` candidates through ``to_pixels`` (see :func:`pattern_points`)."""
+    if count == 0:
+        z = np.zeros(0)
+        return Readings(np.zeros(0, int), np.zeros(0, int), z, np.zeros(0, int), z, z, np.zeros(0, bool))
     n_bits = markers.CODE_BITS
     sector = 2 * np.pi / n_bits
     code_angles = (np.arange(CODE_SAMPLES) + 0.5) * (2 * np.pi / CODE_SAMPLES)
