@@ -97,7 +97,8 @@ class Renderer:
         self._sigma_map = self._noise.sigma_map(self._background) if self._noise is not None else None
         self._touched: list[tuple[int, int, int, int]] = []
         self._gamma = gamma_lut(effects.gamma)
-        self._margin = 1  # px beyond the outline: the blurred rim of the top and the anti-aliased edge
+        # px beyond the outline: its anti-aliased and lens-blurred edge
+        self._margin = 1 + int(math.ceil(2.0 * effects.psf_sigma))
         circle = np.linspace(0.0, 2.0 * np.pi, BODY_VERTICES, endpoint=False)
         self._body_circle = np.column_stack([np.cos(circle), np.sin(circle)]) * scene.body.radius
 
@@ -158,11 +159,11 @@ class Renderer:
         """The frame without robots and without noise: (H, W) or (H, W, 3) uint8."""
         return self._background
 
-    def marker_texture(self, marker_id: int) -> tuple[tuple[np.ndarray, ...], float]:
+    def marker_texture(self, marker_id: int) -> tuple[np.ndarray, float]:
         """Texture of a robot's top, and its half-size (texels).
 
-        The texture holds the premultiplied colour minus the body side's colour times alpha, and
-        the alpha: for grey as two (n, n) float32 planes, for colour as one (n, n, 4) array.
+        The texture, (n, n) or (n, n, 3) float32, holds the top's premultiplied colour c minus
+        the body side's colour s times the top's coverage a: c - s a (see :meth:`_draw_robot`).
 
         Texel (i, j) shows the point (u, v) = ((j - c) t, (i - c) t) of the marker plane, with
         c = (n - 1) / 2 and t the texel size; u is the robot's heading, v its left.
@@ -190,12 +191,9 @@ class Renderer:
             # Stored relative to the body side's colour (see _draw_robot): c - side * alpha.
             colour = colour - self._side.reshape(1, 1, -1) * alpha[:, :, None]
             if self.channels == 1:
-                # Two single-channel planes warp as fast as one 3-channel image and leave the
-                # per-frame arithmetic on contiguous arrays.
-                texture = (np.ascontiguousarray(colour[:, :, 0], dtype=np.float32),
-                           np.ascontiguousarray(alpha, dtype=np.float32))
+                texture = np.ascontiguousarray(colour[:, :, 0], dtype=np.float32)
             else:
-                texture = (np.ascontiguousarray(np.dstack([colour, alpha]), dtype=np.float32),)
+                texture = np.ascontiguousarray(colour, dtype=np.float32)
             self._textures[marker_id] = (texture, c)
         return self._textures[marker_id]
 
@@ -357,40 +355,38 @@ class Renderer:
 
         The robot's layer (premultiplied colour with the gain applied, and coverage) is laid over
         the frame as it is, so robots drawn earlier stay under it where they touch. The lens blur
-        of the top is in its texture; the body outline is anti-aliased.
+        of the top is in its texture; the outline is blurred the same way.
         """
         x0, y0 = int(lo[0]), int(lo[1])
         x1, y1 = int(hi[0]), int(hi[1])
         pw, ph = x1 - x0, y1 - y0
         nc = self.channels
         mask = np.zeros((ph, pw), dtype=np.uint8)
-        sums = hull_sum = None
+        colour = hull_sum = None
         for j in range(k):
             if j:
                 mask.fill(0)
             cv2.fillConvexPoly(mask, cv2.convexHull(outlines[j]), 255, lineType=cv2.LINE_AA, shift=shift)
-            warped = [cv2.warpPerspective(plane, homs[j], (pw, ph), flags=cv2.INTER_LINEAR,
-                                          borderMode=cv2.BORDER_CONSTANT, borderValue=0) for plane in texture]
-            if sums is None:
-                sums = warped
+            warped = cv2.warpPerspective(texture, homs[j], (pw, ph), flags=cv2.INTER_LINEAR,
+                                         borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+            if colour is None:
+                colour = warped
                 hull_sum = mask.astype(np.float32) if k > 1 else mask
             else:
-                for total, w in zip(sums, warped):
-                    total += w
+                colour += warped
                 hull_sum += mask
-        if nc == 1:
-            colour, top_alpha = sums
-        else:
-            colour, top_alpha = sums[0][:, :, :3], sums[0][:, :, 3]
         # Over the floor T lies the body: its outline (coverage m, side colour s) under its top
-        # (texture: colour c, coverage a). With alpha = max(m, a) the frame becomes
-        #     T (1 - alpha) + G (c - s a + s alpha) = T + alpha (G s - T) + G (c - s a),
+        # (colour c, coverage a inside the outline). The frame becomes
+        #     T (1 - m) + G (c - s a + s m) = T + m (G s - T) + G (c - s a),
         # G the gain; the texture stores c - s a and G s is precomputed for the whole frame.
-        alpha = hull_sum * np.float32(1.0 / 255.0 / k)
+        # Where the top's rim is the outline, m = a once the outline gets the same lens blur.
+        sigma = self.effects.psf_sigma
         if k > 1:
-            for total in sums:
-                total *= np.float32(1.0 / k)
-        np.maximum(alpha, top_alpha, out=alpha)
+            colour *= np.float32(1.0 / k)
+            hull_sum *= np.float32(1.0 / k)
+        if sigma > 0:
+            hull_sum = cv2.GaussianBlur(hull_sum, (0, 0), sigma, borderType=cv2.BORDER_CONSTANT)
+        alpha = hull_sum * np.float32(1.0 / 255.0)
         target = image[y0:y1, x0:x1]
         out = self._gain_side[y0:y1, x0:x1] - target
         if nc == 1:
