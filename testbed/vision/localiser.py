@@ -236,129 +236,169 @@ class Localiser:
         t_exposure = float(getattr(frame, "t_exposure", float("nan")))
         index = int(getattr(frame, "index", -1))
         gray = detector.to_gray(np.asarray(image))
+        calibrated = self.calibration is not None and self.calibration.has_floor
         if self.calibration is not None:
             self.calibration.check_image(gray.shape)
         full = (not self.tracking or not self._tracks or self._frames % self.full_search_interval == 0)
-        raw = None
+        self._frames += 1
+        found = None
         if not full:
-            raw = self._track(gray)
-            tracked_robots = set(int(i) for i in raw.ids[raw.kind == ROBOT])
-            if not set(self._tracks) <= tracked_robots:
+            ids = sorted(self._tracks)
+            centres = np.array([self._tracks[i].centre + self._tracks[i].velocity for i in ids])
+            shapes = np.array([self._tracks[i].shape for i in ids])
+            if calibrated:
+                edges = detector.refine_edges(gray, centres, shapes, self.settings, wide_first=True)
+                found = self._on_planes(gray, edges, np.array(ids))
+            else:
+                found = self._in_pixels(detect_markers(gray, self.settings, centres, shapes,
+                                                       np.zeros(len(ids), bool), wide_first=True))
+            if not set(self._tracks) <= set(int(i) for i in found.ids[found.kind == ROBOT]):
                 full = True  # a marker was lost: look everywhere
         if full:
-            raw = detect_markers(gray, self.settings)
-        self._frames += 1
-        detections = self._to_detections(raw, gray, t_exposure, index, full)
-        self._update_tracks(raw, detections, full)
-        return detections
+            if calibrated:
+                centres, shapes, from_centre = detector.find_candidates(gray, self.settings)
+                edges = detector.refine_edges(gray, centres, shapes, self.settings, from_centre)
+                found = self._on_planes(gray, edges)
+            else:
+                found = self._in_pixels(detect_markers(gray, self.settings))
+        found = _merge_overlapping(found)
+        if self.unique_ids:
+            found = self._unique_ids(found)
+        self._update_tracks(found)
+        return found.detections(t_exposure, index, calibrated, full)
 
-    def _track(self, gray: np.ndarray) -> RawMarkers:
-        ids = sorted(self._tracks)
-        centres = np.array([self._tracks[i].centre + self._tracks[i].velocity for i in ids])
-        shapes = np.array([self._tracks[i].shape for i in ids])
-        if self.calibration is None or not self.calibration.has_floor:
-            return detect_markers(gray, self.settings, centres, shapes, np.zeros(len(ids), bool), wide_first=True)
-        # With a calibration the code is read once, on the marker plane (in _plane_poses), which
-        # also checks that each window still holds its track's ID.
-        edges = detector.refine_edges(gray, centres, shapes, self.settings, wide_first=True)
-        keep = np.flatnonzero(edges.valid)
-        m = len(keep)
-        return RawMarkers(np.full(m, ROBOT), np.array(ids, int)[keep], edges.centres[keep], edges.shapes[keep],
-                          edges.take(keep), np.full(m, 0.35), np.zeros(m, int), edges.rms[keep], np.zeros(m))
-
-    def _update_tracks(self, raw: RawMarkers, detections: Detections, full: bool) -> None:
-        robots = raw.kind == ROBOT
-        seen = {}
-        for i, c, s in zip(raw.ids[robots], raw.centres[robots], raw.shapes[robots]):
-            seen[int(i)] = (c, s)
+    def _update_tracks(self, found: "_Found") -> None:
+        robots = np.flatnonzero(found.kind == ROBOT)
+        seen = {int(found.ids[k]): k for k in robots}
         for marker_id in list(self._tracks):
             if marker_id not in seen:
                 del self._tracks[marker_id]
-        for marker_id in detections.ids:
-            c, s = seen[int(marker_id)]
-            old = self._tracks.get(int(marker_id))
+        for marker_id, k in seen.items():
+            c, s = found.pixels[k], found.shapes[k]
+            old = self._tracks.get(marker_id)
             velocity = np.zeros(2) if old is None else 0.5 * (c - old.centre) + 0.5 * old.velocity
-            self._tracks[int(marker_id)] = _Track(c, s, velocity)
+            self._tracks[marker_id] = _Track(c, s, velocity)
 
-    # ------------------------------------------------------------------ geometry
-    def _to_detections(self, raw: RawMarkers, gray, t_exposure, index, full) -> Detections:
-        if self.unique_ids:
-            raw = self._unique_ids(raw)
-        conf = raw.confidence()
-        calib = self.calibration
-        if calib is None or not calib.has_floor:
-            robots = raw.kind == ROBOT
-            lms = raw.kind == LANDMARK
-            order = np.argsort(raw.ids[robots])
-            poses = np.column_stack([raw.centres[robots], raw.image_heading[robots]])[order]
-            lorder = np.argsort(raw.ids[lms])
-            return Detections(raw.ids[robots][order], poses, conf[robots][order], t_exposure,
-                              raw.centres[robots][order], raw.ids[lms][lorder], raw.centres[lms][lorder],
-                              raw.centres[lms][lorder], index, in_arena_frame=False, full_search=full)
-        out = {}
-        for kind, z in ((ROBOT, self.marker_height), (LANDMARK, 0.0)):
-            sel = np.flatnonzero(raw.kind == kind)
-            if len(sel) == 0:
-                out[kind] = (np.zeros(0, int), np.zeros((0, 3)), np.zeros(0), np.zeros((0, 2)))
-                continue
-            poses, ok, plane_conf = self._plane_poses(gray, raw.take(sel), kind, z)
-            keep = sel[ok]
-            order = np.argsort(raw.ids[keep])
-            out[kind] = (raw.ids[keep][order], poses[ok][order], (conf[keep] * plane_conf[ok])[order],
-                         raw.centres[keep][order])
-        rid, rpose, rconf, rpx = out[ROBOT]
-        lid, lpose, _, lpx = out[LANDMARK]
-        return Detections(rid, rpose, rconf, t_exposure, rpx, lid, lpose[:, :2], lpx, index,
-                          in_arena_frame=True, full_search=full)
-
-    def _unique_ids(self, raw: RawMarkers) -> RawMarkers:
+    def _unique_ids(self, found: "_Found") -> "_Found":
         """One detection per ID: the one nearest its track, else the most confident."""
-        keep = np.ones(len(raw.ids), bool)
-        conf = raw.confidence()
+        keep = np.ones(len(found.ids), bool)
         for kind in (ROBOT, LANDMARK):
-            for marker_id in np.unique(raw.ids[raw.kind == kind]):
-                rows = np.flatnonzero((raw.kind == kind) & (raw.ids == marker_id))
+            for marker_id in np.unique(found.ids[found.kind == kind]):
+                rows = np.flatnonzero((found.kind == kind) & (found.ids == marker_id))
                 if len(rows) < 2:
                     continue
                 track = self._tracks.get(int(marker_id)) if kind == ROBOT else None
                 if track is not None:
-                    best = rows[np.argmin(np.linalg.norm(raw.centres[rows] - track.centre, axis=1))]
+                    best = rows[np.argmin(np.linalg.norm(found.pixels[rows] - track.centre, axis=1))]
                 else:
-                    best = rows[np.argmax(conf[rows])]
+                    best = rows[np.argmax(found.confidence[rows])]
                 keep[rows] = False
                 keep[best] = True
-        return raw.take(np.flatnonzero(keep))
+        return found.take(np.flatnonzero(keep))
 
-    def _plane_poses(self, gray, raw: RawMarkers, kind: int, z: float):
-        """Poses (M, 3) on the plane at height z, valid (M,), geometric confidence (M,)."""
+    # ------------------------------------------------------------------ geometry
+    def _in_pixels(self, raw: RawMarkers) -> "_Found":
+        return _Found(raw.kind, raw.ids, np.column_stack([raw.centres, raw.image_heading]), raw.confidence(),
+                      raw.centres, raw.shapes)
+
+    def _on_planes(self, gray: np.ndarray, edges: detector.EdgeFit, expected_ids: np.ndarray | None = None
+                   ) -> "_Found":
+        """Decode and place candidates on their planes (robot-marker plane, floor for landmarks).
+
+        The outer and inner edge points are undistorted and mapped onto the robot-marker plane,
+        where a pair of concentric circles is fitted; the code is read there, around the fitted
+        centre and scaled by the fitted radius, which also reads landmarks (whose plane differs
+        only slightly in scale). Landmarks are then re-fitted on the floor. With
+        ``expected_ids`` (tracking) every row must decode to its track's ID.
+        """
         calib = self.calibration
-        g = _GEOMETRY[kind]
+        keep = np.flatnonzero(edges.valid)
+        e = edges.take(keep)
+        if expected_ids is not None:
+            expected_ids = expected_ids[keep]
+        m = len(keep)
+        z = self.marker_height
+        und_outer = calib.undistort(e.outer)
+        und_inner = calib.undistort(e.inner)
         to_plane = calib.normalised_to_plane(z)
-        e = raw.edges
-        if self.bias_correction:
-            outer = geometry.apply_homography(to_plane, calib.undistort(e.outer))
-            inner = geometry.apply_homography(to_plane, calib.undistort(e.inner))
-            centres, radii, rms = geometry.fit_concentric_circles(outer, e.outer_w, inner, e.inner_w)
-            ok = (np.abs(radii[:, 0] / g.black_outer - 1) < 0.15) & (np.abs(radii[:, 1] / g.centre - 1) < 0.25)
-        else:
-            centres = geometry.apply_homography(to_plane, calib.undistort(raw.centres))
-            rms = np.zeros(len(centres))
-            ok = np.ones(len(centres), bool)
-        heading = np.zeros(len(centres))
-        if kind == ROBOT and len(centres):
-            to_norm = calib.plane_to_normalised(z)
+        centres, radii, rms = geometry.fit_concentric_circles(
+            geometry.apply_homography(to_plane, und_outer), e.outer_w,
+            geometry.apply_homography(to_plane, und_inner), e.inner_w)
+        to_norm = calib.plane_to_normalised(z)
+        scale = radii[:, 0:1, None]
 
-            def to_pixels(local):
-                pts = centres[:, None, :] + local[None, :, :] * g.black_outer
-                return calib.distort(geometry.apply_homography(to_norm, pts))
+        def to_pixels(local):
+            return calib.distort(geometry.apply_homography(to_norm, centres[:, None, :] + local[None] * scale))
 
-            readings = detector.read_patterns(gray, to_pixels, len(centres), self.settings)
-            ok &= readings.valid & (readings.ids == raw.ids) & (readings.kind == ROBOT)
-            heading = readings.rotation
-        mm_per_px = calib.metres_per_pixel(z) * 1e3
-        plane_conf = np.exp(-((rms * 1e3 / mm_per_px / 0.6) ** 2))
-        if kind == ROBOT and len(centres):
-            # the reading on the plane is the better one: its margin and misread sectors count
-            plane_conf = plane_conf * np.clip(readings.margin / 0.35, 0.0, 1.0) / np.clip(raw.margin / 0.35, 1e-3, 1.0)
-            plane_conf = plane_conf * np.where(readings.bit_errors > raw.bit_errors, 0.6, 1.0)
-        return np.column_stack([centres, heading]), ok, plane_conf
+        readings = detector.read_patterns(gray, to_pixels, m, self.settings)
+        ok = readings.valid
+        if expected_ids is not None:
+            ok &= (readings.kind == ROBOT) & (readings.ids == expected_ids)
+        robot = ok & (readings.kind == ROBOT)
+        g = markers.ROBOT_GEOMETRY
+        robot &= (np.abs(radii[:, 0] / g.black_outer - 1) < 0.15) & (np.abs(radii[:, 1] / g.centre - 1) < 0.25)
+        landmark = ok & (readings.kind == LANDMARK)
+        xy = centres.copy()
+        if not self.bias_correction:
+            xy = geometry.apply_homography(to_plane, calib.undistort(e.centres))
+        lm = np.flatnonzero(landmark)
+        if len(lm):
+            floor = calib.normalised_to_plane(0.0)
+            c0, r0, rms0 = geometry.fit_concentric_circles(
+                geometry.apply_homography(floor, und_outer[lm]), e.outer_w[lm],
+                geometry.apply_homography(floor, und_inner[lm]), e.inner_w[lm])
+            gl = markers.LANDMARK_GEOMETRY
+            good = (np.abs(r0[:, 0] / gl.black_outer - 1) < 0.15) & (np.abs(r0[:, 1] / gl.centre - 1) < 0.25)
+            landmark[lm] = good
+            xy[lm] = c0 if self.bias_correction else geometry.apply_homography(floor, calib.undistort(e.centres[lm]))
+            rms[lm] = rms0
+        use = np.flatnonzero(robot | landmark)
+        m_per_px = np.array([calib.metres_per_pixel(z)])
+        conf = (np.clip(readings.margin / 0.35, 0.0, 1.0) * np.exp(-((rms / m_per_px / 0.6) ** 2))
+                * np.where(readings.bit_errors > 0, 0.6, 1.0))
+        poses = np.column_stack([xy, readings.rotation])
+        return _Found(readings.kind[use], readings.ids[use], poses[use], conf[use], e.centres[use], e.shapes[use])
+
+
+@dataclass
+class _Found:
+    """Markers of one frame: kind, ids (M,), poses (M, 3), confidence (M,), pixel centres and shapes."""
+
+    kind: np.ndarray
+    ids: np.ndarray
+    poses: np.ndarray
+    confidence: np.ndarray
+    pixels: np.ndarray
+    shapes: np.ndarray
+
+    def take(self, rows) -> "_Found":
+        return _Found(self.kind[rows], self.ids[rows], self.poses[rows], self.confidence[rows], self.pixels[rows],
+                      self.shapes[rows])
+
+    def detections(self, t_exposure: float, index: int, arena: bool, full: bool) -> Detections:
+        r = np.flatnonzero(self.kind == ROBOT)
+        r = r[np.argsort(self.ids[r], kind="stable")]
+        lm = np.flatnonzero(self.kind == LANDMARK)
+        lm = lm[np.argsort(self.ids[lm], kind="stable")]
+        return Detections(self.ids[r], self.poses[r], self.confidence[r], t_exposure, self.pixels[r],
+                          self.ids[lm], self.poses[lm, :2], self.pixels[lm], index, in_arena_frame=arena,
+                          full_search=full)
+
+
+def _merge_overlapping(found: _Found) -> _Found:
+    """One row per physical marker: of rows whose image centres overlap keep the most confident."""
+    m = len(found.ids)
+    if m < 2:
+        return found
+    size = geometry.shape_size(found.shapes)
+    d = np.linalg.norm(found.pixels[:, None, :] - found.pixels[None, :, :], axis=2)
+    overlap = d < 0.5 * np.maximum(size[:, None], size[None, :])
+    if not (overlap.sum(axis=1) > 1).any():
+        return found
+    taken = np.zeros(m, bool)
+    keep = []
+    for i in np.argsort(-found.confidence, kind="stable"):
+        if not taken[i]:
+            keep.append(i)
+            taken |= overlap[i]
+    return found.take(np.sort(np.array(keep)))
