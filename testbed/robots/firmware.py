@@ -195,6 +195,12 @@ class EmulatedFirmware:
         self.front_led = 0
         self.rgb_leds = (0,) * 12
         self.obstacle_avoidance = False
+        # The variables the firmware's sscanf writes into live across commands (statics of its
+        # main loop): a missing argument reuses the last value given, and B, F and L share one
+        # LED action variable.
+        self._position = [0, 0]
+        self._led_number = 0
+        self._led_action = 0
         self._state = _IDLE
         self._line = bytearray()
         self._reply = bytearray()
@@ -232,13 +238,20 @@ class EmulatedFirmware:
         self.world.set_wheel_rates(self.robot, t, rl, rr)
 
     def _set_led(self, led: int, state: int) -> None:
-        """Binary -'L' numbering: 0-7 ring, 8 body, 9 front."""
-        if 0 <= led <= 7:
-            self.ring_leds[led] = _led_state(self.ring_leds[led], state)
-        elif led == 8:
+        """Binary -'L' numbering: 0-7 ring, 8 body, 9 front, any other: all eight ring LEDs."""
+        if led == 8:
             self.body_led = _led_state(self.body_led, state)
         elif led == 9:
             self.front_led = _led_state(self.front_led, state)
+        else:
+            self._set_ring_led(led, state)
+
+    def _set_ring_led(self, led: int, state: int) -> None:
+        """``e_set_led``: LED 0-7, any other number sets all eight."""
+        if 0 <= led <= 7:
+            self.ring_leds[led] = _led_state(self.ring_leds[led], state)
+        else:
+            self.ring_leds = [_led_state(s, state) for s in self.ring_leds]
 
     # -- bytes in ----------------------------------------------------------------------------
 
@@ -392,7 +405,8 @@ class EmulatedFirmware:
         if code == codec.SET_SPEED:
             self._set_speeds(t, *_PAIR.unpack(args))
         elif code == codec.SET_STEPS:
-            self._set_counters(t, *_PAIR.unpack(args))
+            self._position = list(_PAIR.unpack(args))
+            self._set_counters(t, *self._position)
         elif code == codec.SET_LED:
             self._set_led(args[0], args[1])
         elif code == codec.SET_ALL_ACTUATORS:
@@ -463,11 +477,14 @@ class EmulatedFirmware:
         first = text[0]
         if first not in "bg" and "a" <= first <= "z":
             text = first.upper() + text[1:]
-        handler = self._ASCII_HANDLERS.get(text[0])
-        if handler is None or (text[0] == "g" and not self.flavour.epuck2_commands):
-            self._emit(t, NOT_FOUND)
-            return
-        reply = handler(self, text, t)
+        letter = text[0]
+        handler = self._ASCII_HANDLERS.get(letter)
+        if handler is not None:
+            reply = handler(self, text, t)
+        elif letter == "g" and not self.flavour.epuck2_commands:
+            reply = NOT_FOUND
+        else:
+            reply = self._CONSTANT_REPLIES.get(letter, NOT_FOUND)
         if reply:
             self._emit(t, reply)
 
@@ -486,10 +503,10 @@ class EmulatedFirmware:
 
     def _cmd_P(self, text, t):
         args = scan_ints(text, 2)
-        cur = self.step_counters(t)
-        left = self._int_arg(args[0]) if len(args) > 0 else cur[0]
-        right = self._int_arg(args[1]) if len(args) > 1 else cur[1]
-        self._set_counters(t, left, right)
+        position = self._position
+        for k, value in enumerate(args):
+            position[k] = self._int_arg(value)
+        self._set_counters(t, *position)
         return b"p\r\n"
 
     def _cmd_Q(self, text, t):
@@ -515,25 +532,25 @@ class EmulatedFirmware:
 
     def _cmd_L(self, text, t):
         args = scan_ints(text, 2)
-        # sscanf leaves unparsed variables as they were; the firmware's are zero-initialised.
-        led = args[0] if len(args) > 0 else 0
-        state = args[1] if len(args) > 1 else 0
-        if 0 <= led <= 7:
-            self.ring_leds[led] = _led_state(self.ring_leds[led], state)
-        else:
-            self.ring_leds = [_led_state(s, state) for s in self.ring_leds]
+        if len(args) > 0:
+            self._led_number = self._int_arg(args[0])
+        if len(args) > 1:
+            self._led_action = self._int_arg(args[1])
+        self._set_ring_led(self._led_number, self._led_action)
         return b"l\r\n"
 
-    def _cmd_B(self, text, t):
+    def _led_action_arg(self, text) -> int:
         args = scan_ints(text, 1)
         if args:
-            self.body_led = _led_state(self.body_led, args[0])
+            self._led_action = self._int_arg(args[0])
+        return self._led_action
+
+    def _cmd_B(self, text, t):
+        self.body_led = _led_state(self.body_led, self._led_action_arg(text))
         return b"b\r\n"
 
     def _cmd_F(self, text, t):
-        args = scan_ints(text, 1)
-        if args:
-            self.front_led = _led_state(self.front_led, args[0])
+        self.front_led = _led_state(self.front_led, self._led_action_arg(text))
         return b"f\r\n"
 
     def _cmd_N(self, text, t):
@@ -549,58 +566,36 @@ class EmulatedFirmware:
     def _cmd_H(self, text, t):
         return ("\r\n".join(HELP_LINES) + "\r\n").encode()
 
-    def _cmd_K(self, text, t):
-        return (b"k, Starting calibration - Remove any object in sensors range\r\n"
-                b"k, Calibration finished\r\n")
-
     def _cmd_A(self, text, t):
         x, y, z = self._accel_raw()
         return f"a,{x},{y},{z}\r\n".encode()
 
-    def _cmd_b(self, text, t):
-        return b"b,3700\r\n"
-
-    def _cmd_g(self, text, t):
-        return b"g,0,0,0\r\n"
-
-    def _cmd_G(self, text, t):
-        return b"g IR check : 0x0, address : 0x0, data : 0x0\r\n"
-
-    def _cmd_M(self, text, t):
-        return b"m,700,700,700\r\n"
-
-    def _cmd_U(self, text, t):
-        return b"u,0,0,0\r\n"
-
-    def _cmd_I(self, text, t):
-        return b"i,1,40,40,8,3200\r\n"
-
-    def _cmd_J(self, text, t):
-        return b"j\r\n"
-
-    def _cmd_T(self, text, t):
-        return b"t\r\n"
-
-    def _cmd_W(self, text, t):
-        return b"w\r\n"
-
-    def _cmd_Y(self, text, t):
-        return b"y,0\r\n"
-
     _ASCII_HANDLERS = {
         "A": _cmd_A, "B": _cmd_B, "C": _cmd_C, "D": _cmd_D, "E": _cmd_E, "F": _cmd_F,
-        "G": _cmd_G, "H": _cmd_H, "I": _cmd_I, "J": _cmd_J, "K": _cmd_K, "L": _cmd_L,
-        "M": _cmd_M, "N": _cmd_N, "O": _cmd_O, "P": _cmd_P, "Q": _cmd_Q, "R": _cmd_R,
-        "S": _cmd_S, "T": _cmd_T, "U": _cmd_U, "V": _cmd_V, "W": _cmd_W, "Y": _cmd_Y,
-        "b": _cmd_b, "g": _cmd_g,
+        "H": _cmd_H, "L": _cmd_L, "N": _cmd_N, "O": _cmd_O, "P": _cmd_P, "Q": _cmd_Q,
+        "R": _cmd_R, "S": _cmd_S, "V": _cmd_V,
+    }
+
+    #: Commands whose emulated reply does not depend on the robot's state (sensors of a robot
+    #: at rest, acknowledgements of camera, sound and I2C settings the emulator has not got).
+    _CONSTANT_REPLIES = {
+        "G": b"g IR check : 0x0, address : 0x0, data : 0x0\r\n",
+        "I": b"i,1,40,40,8,3200\r\n",
+        "J": b"j\r\n",
+        "K": (b"k, Starting calibration - Remove any object in sensors range\r\n"
+              b"k, Calibration finished\r\n"),
+        "M": b"m,700,700,700\r\n",
+        "T": b"t\r\n",
+        "U": b"u,0,0,0\r\n",
+        "W": b"w\r\n",
+        "Y": b"y,0\r\n",
+        "b": b"b,3700\r\n",
+        "g": b"g,0,0,0\r\n",
     }
 
 
 def _led_state(current: int, state: int) -> int:
-    if state == 0:
-        return 0
-    if state == 1:
-        return 1
-    if state == 2:
-        return 1 - current
-    return current
+    """``e_set_led`` and friends take an unsigned value: 0 off, 1 on, anything else toggles."""
+    if state == 0 or state == 1:
+        return state
+    return 1 - current

@@ -78,6 +78,64 @@ def test_sscanf_semantics_keep_old_values_and_acknowledge(flavour):
     assert send(fw, b"E\r") == b"e,-50,200\r\n"     # the space after -50 stops the scan
 
 
+@pytest.mark.parametrize("flavour", FLAVOURS)
+def test_sscanf_reuses_the_last_value_given_not_the_current_state(flavour):
+    # The firmware's sscanf targets are statics of its main loop: a missing argument of P is
+    # the last P value, even after the wheels have moved the counters on.
+    _, fw = make(flavour)
+    send(fw, b"P,5,6\r")
+    send(fw, b"D,500,500\r")
+    send(fw, b"S\r", t=1.0)
+    assert fw.step_counters(1.1)[1] > 400
+    assert send(fw, b"P,10\r", t=1.1) == b"p\r\n"
+    assert fw.step_counters(1.2) == (10, 6)
+    send(fw, codec.sequence(codec.set_steps(-7, 8)), t=2.0)
+    send(fw, b"P,,\r", t=2.1)                            # malformed: both last values (binary P's)
+    assert fw.step_counters(2.2) == (-7, 8)
+
+
+@pytest.mark.parametrize("flavour", FLAVOURS)
+def test_b_f_and_l_share_one_led_action_variable(flavour):
+    _, fw = make(flavour)
+    send(fw, b"L,2,1\r")
+    assert send(fw, b"B\r") == b"b\r\n" and fw.body_led == 1     # action 1 from L
+    send(fw, b"F,2\r")                                           # action 2: toggle
+    assert fw.front_led == 1
+    send(fw, b"B\r")
+    assert fw.body_led == 0                                      # toggled with action 2
+    send(fw, b"L,5\r")                                           # LED 5, action still 2
+    assert fw.ring_leds[5] == 1
+    send(fw, b"L\r")                                             # LED 5 again, toggled back
+    assert fw.ring_leds[5] == 0
+
+
+@pytest.mark.parametrize("flavour", FLAVOURS)
+def test_led_values_above_one_toggle_and_binary_led_beyond_nine_sets_all(flavour):
+    _, fw = make(flavour)
+    send(fw, b"L,0,3\r")                                         # unsigned value > 1: toggle
+    assert fw.ring_leds[0] == 1
+    send(fw, b"B,-1\r")
+    assert fw.body_led == 1
+    send(fw, codec.sequence(codec.set_led(12, 1)))               # e_set_led default: all eight
+    assert fw.ring_leds == [1] * 8
+    send(fw, codec.sequence(codec.set_led(255, 0)))
+    assert fw.ring_leds == [0] * 8 and fw.body_led == 1 and fw.front_led == 0
+
+
+@pytest.mark.parametrize("flavour", FLAVOURS)
+def test_binary_accelerometer_a_is_raw_and_capital_a_is_floats(flavour):
+    # -'a' (0x9F): the raw axes as three int16, the values ASCII "A" prints;
+    # -'A' (0xBF): acceleration, orientation, inclination as three float32.
+    _, fw = make(flavour)
+    raw = codec.parse_ascii_reply(send(fw, b"A\r")).ints()
+    reply = send(fw, bytes([0x9F, 0]))
+    assert len(reply) == 6 and list(struct.unpack("<3h", reply)) == raw
+    spheric = send(fw, bytes([0xBF, 0]))
+    assert len(spheric) == 12
+    assert all(math.isfinite(v) for v in struct.unpack("<3f", spheric))
+    assert codec.GET_ACCEL_RAW == 0x9F and codec.GET_ACCEL == 0xBF
+
+
 def test_epuck1_int_is_16_bits_in_sscanf():
     _, fw = make("epuck1")
     send(fw, b"D,65636,0\r")
