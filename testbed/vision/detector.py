@@ -190,7 +190,9 @@ def find_candidates(gray: np.ndarray, settings: DetectorSettings,
                 if hole:
                     if not 0.7 * CENTRE_RHO * r < major < 1.4 * CENTRE_RHO * LANDMARK_SCALE * r:
                         continue
-                elif not 0.75 * r < major < 1.3 * LANDMARK_SCALE * r:
+                elif not 0.75 * r < major < 1.05 * LANDMARK_SCALE * r:
+                    # (a landmark on the floor looks a little smaller than LANDMARK_SCALE r; a
+                    # 70 mm robot top merged with its marker is 1.45 r or more)
                     continue
             if hole:
                 # A hole's contour runs through the dark pixels around it, half a pixel
@@ -215,9 +217,19 @@ def find_candidates(gray: np.ndarray, settings: DetectorSettings,
     if use_map and len(holes):
         holes = holes[_centre_rings_full(gray, holes, s, settings)]
     # (white code sectors also pass as round holes; the edge fit and the decoding reject them)
-    # A disc's own white centre is also found as a hole; both are refined and the duplicate
-    # is merged after decoding (a size test here cannot tell a marker's disc from a robot top
-    # merged with it, whose white centre must be kept).
+    if len(discs) and len(holes):
+        # A white centre of the size and place a disc candidate predicts is that disc's own.
+        # (The tolerance stays clear of a white centre inside a 70 mm robot top, 0.23 of it;
+        # a duplicate that slips through is merged after decoding.)
+        d = np.hypot(holes[:, None, 0] - discs[None, :, 0], holes[:, None, 1] - discs[None, :, 1])
+        r_disc = np.sqrt(discs[:, 2] * discs[:, 3])
+        ratio = np.sqrt(holes[:, 2] * holes[:, 3])[:, None] / r_disc[None, :]
+        same = (d < 0.15 * r_disc[None, :]) & (np.abs(ratio / CENTRE_RHO - 1.0) < 0.07)
+        # White holes inside a disc candidate but away from its centre are code sectors: of a
+        # landmark or robot marker found whole, or of a marker merged with its robot's top
+        # (the card is centred on the robot, so the white centre stays at the blob's centre).
+        inside = (d < 0.95 * r_disc[None, :]) & (d > 0.2 * r_disc[None, :])
+        holes = holes[~(same.any(axis=1) | inside.any(axis=1))]
     e = np.vstack([discs, holes])
     if not len(e):
         return empty
@@ -294,8 +306,12 @@ def _rings_look_right(mask: np.ndarray, e: np.ndarray) -> np.ndarray:
     # makes the light test meaningless for discs.
     # Each test: radii (a band, so that one of them falls on a ring whose place is only known
     # to a pixel), dark or light, least fraction of directions, for discs, for white centres.
+    # A disc's outline gives its size well, so its inner ring is tested at one radius: a robot
+    # top merged with its marker (a dark disc 1.3 times the marker's) puts that radius on the
+    # code ring and fails.
     inner = 0.5 * (CENTRE_RHO + INNER_RING_RHO)
-    tests = (((0.85 * inner, inner, 1.15 * inner), True, 0.85, True, True),
+    tests = (((0.85 * inner, inner, 1.15 * inner), True, 0.85, False, True),
+             ((inner,), True, 0.85, True, False),
              ((0.5 * (CODE_OUTER_RHO + 1.0),), True, 0.85, True, False),
              ((0.4 * CENTRE_RHO,), False, 0.5, False, True))
     for rhos, dark, need, for_discs, for_holes in tests:
