@@ -217,19 +217,19 @@ def find_candidates(gray: np.ndarray, settings: DetectorSettings,
     if use_map and len(holes):
         holes = holes[_centre_rings_full(gray, holes, s, settings)]
     # (white code sectors also pass as round holes; the edge fit and the decoding reject them)
-    if len(discs) and len(holes):
-        # A white centre of the size and place a disc candidate predicts is that disc's own.
-        # (The tolerance stays clear of a white centre inside a 70 mm robot top, 0.23 of it;
-        # a duplicate that slips through is merged after decoding.)
-        d = np.hypot(holes[:, None, 0] - discs[None, :, 0], holes[:, None, 1] - discs[None, :, 1])
-        r_disc = np.sqrt(discs[:, 2] * discs[:, 3])
-        ratio = np.sqrt(holes[:, 2] * holes[:, 3])[:, None] / r_disc[None, :]
-        same = (d < 0.15 * r_disc[None, :]) & (np.abs(ratio / CENTRE_RHO - 1.0) < 0.07)
+    if use_map and len(discs) and len(holes):
+        # (Only with a calibration: then the size test has dropped robot tops whose visible
+        # side shifts the blob's centre from the marker's.)
         # White holes inside a disc candidate but away from its centre are code sectors: of a
         # landmark or robot marker found whole, or of a marker merged with its robot's top
         # (the card is centred on the robot, so the white centre stays at the blob's centre).
+        # A hole at a disc's centre is kept even when it could be that disc's own white centre:
+        # a 70 mm robot top and an 80 mm landmark card look alike here; the duplicate is merged
+        # after decoding.
+        d = np.hypot(holes[:, None, 0] - discs[None, :, 0], holes[:, None, 1] - discs[None, :, 1])
+        r_disc = np.sqrt(discs[:, 2] * discs[:, 3])
         inside = (d < 0.95 * r_disc[None, :]) & (d > 0.2 * r_disc[None, :])
-        holes = holes[~(same.any(axis=1) | inside.any(axis=1))]
+        holes = holes[~inside.any(axis=1)]
     e = np.vstack([discs, holes])
     if not len(e):
         return empty
