@@ -45,7 +45,7 @@ def test_run_drives_real_ports_and_stops_every_robot_when_localisation_goes_stal
     video, calib, ports, emulator = recorded_setup
     out = tmp_path / "run"
     args = ["run", "paper-static", "--camera", str(video), "--calib", str(calib), "--out", str(out),
-            "--duration", "3.0", "--set", "delays.added=0", "--no-figures", "--no-progress"]
+            "--duration", "4.0", "--set", "delays.added=0", "--no-figures", "--no-progress"]
     for i, port in enumerate(ports, start=1):
         args += ["--robot", f"{i}={port}"]
     assert main(args) == 0
@@ -64,7 +64,7 @@ def test_run_drives_real_ports_and_stops_every_robot_when_localisation_goes_stal
 def test_dry_run_moves_nothing(recorded_setup, tmp_path, capsys):
     video, calib, ports, emulator = recorded_setup
     args = ["run", "paper-static", "--camera", str(video), "--calib", str(calib), "--out", str(tmp_path / "dry"),
-            "--duration", "1.0", "--dry-run", "--no-figures"]
+            "--duration", "2.0", "--dry-run", "--no-figures"]
     for i, port in enumerate(ports, start=1):
         args += ["--robot", f"{i}={port}"]
     assert main(args) == 0
