@@ -97,6 +97,13 @@ class Renderer:
         self._sigma_map = self._noise.sigma_map(self._background) if self._noise is not None else None
         self._touched: list[tuple[int, int, int, int]] = []
         self._gamma = gamma_lut(effects.gamma)
+        if effects.psf_sigma > 0:
+            radius = max(1, int(math.ceil(2.0 * effects.psf_sigma)))
+            taps = np.exp(-0.5 * (np.arange(-radius, radius + 1) / effects.psf_sigma) ** 2)
+            taps = (taps / taps.sum()).astype(np.float32)
+            self._outline_kernel = (taps, taps / np.float32(255.0))
+        else:
+            self._outline_kernel = None
         # px beyond the outline: its anti-aliased and lens-blurred edge
         self._margin = 1 + int(math.ceil(2.0 * effects.psf_sigma))
         circle = np.linspace(0.0, 2.0 * np.pi, BODY_VERTICES, endpoint=False)
@@ -380,13 +387,15 @@ class Renderer:
         #     T (1 - m) + G (c - s a + s m) = T + m (G s - T) + G (c - s a),
         # G the gain; the texture stores c - s a and G s is precomputed for the whole frame.
         # Where the top's rim is the outline, m = a once the outline gets the same lens blur.
-        sigma = self.effects.psf_sigma
         if k > 1:
             colour *= np.float32(1.0 / k)
-            hull_sum *= np.float32(1.0 / k)
-        if sigma > 0:
-            hull_sum = cv2.GaussianBlur(hull_sum, (0, 0), sigma, borderType=cv2.BORDER_CONSTANT)
-        alpha = hull_sum * np.float32(1.0 / 255.0)
+        if self._outline_kernel is not None:
+            # Lens blur and the scaling to coverage (1/255 per sub-pose) in one separable pass.
+            row, col = self._outline_kernel
+            alpha = cv2.sepFilter2D(hull_sum, cv2.CV_32F, row, col * np.float32(1.0 / k),
+                                    borderType=cv2.BORDER_CONSTANT)
+        else:
+            alpha = hull_sum * np.float32(1.0 / 255.0 / k)
         target = image[y0:y1, x0:x1]
         out = self._gain_side[y0:y1, x0:x1] - target
         if nc == 1:
