@@ -51,3 +51,18 @@ def test_realtime_pty_drives_robots_in_another_process_through_pseudo_terminals(
     truth = read_log(out).table("truth")
     moved = abs(truth[-1, 1:] - truth[0, 1:]).reshape(-1, 3)[:, :2].max()
     assert moved > 0.01  # the poses published by the other process show the commanded motion
+
+
+def test_video_of_the_annotated_camera_view(tmp_path):
+    import cv2
+
+    out = tmp_path / "video"
+    assert main(["emulate", "--vision", "localiser", "--duration", "1", "--out", str(out), "--video",
+                 "--no-progress"]) == 0
+    capture = cv2.VideoCapture(str(out / "video.mp4"))
+    frames = 0
+    while capture.read()[0]:
+        frames += 1
+    capture.release()
+    assert frames >= 25
+    assert (out / "figures" / "snapshots.png").is_file()
