@@ -30,6 +30,9 @@ log = logging.getLogger(__name__)
 #: Bytes that end whatever the firmware was in the middle of: enough zeros to complete the
 #: longest binary argument (19 bytes) and close the sequence, then one ASCII terminator.
 RESYNC = b"\x00" * 20 + codec.TERMINATOR
+#: A stop that works whatever the firmware was in the middle of (a binary argument cut short by
+#: an interrupted write, an open sequence, half an ASCII line): RESYNC ends it, then ``S``.
+STOP_FROM_ANY_STATE = RESYNC + b"S" + codec.TERMINATOR
 _PAIR = struct.Struct("<hh")
 _SET_SPEED = codec.SET_SPEED
 _GET_STEPS_END = bytes((codec.GET_STEPS, 0))
@@ -114,7 +117,7 @@ class EPuck:
             self._resync()
             self._unwrap.reset()
             self.stop()
-        except EPuckError:
+        except BaseException:  # KeyboardInterrupt too: never leave the port open behind
             self._close_port()
             raise
 
@@ -126,15 +129,56 @@ class EPuck:
     def is_open(self) -> bool:
         return self._port is not None and self._port.is_open
 
-    def close(self) -> None:
-        """Stop the motors (best effort) and close the port."""
+    @property
+    def give_up_after(self) -> float:
+        """Longest a command waits on a robot that has stopped answering before it raises
+        :class:`EPuckTimeout` (s): the first reply time-out, then per retry one resynchronisation
+        (a quiet period and a ``V`` time-out) and the retried reply's time-out. Byte times on the
+        wire come on top (about 2 ms per retry at 115200 baud)."""
+        return self.timeout + self.retries * (self.quiet_time + 2 * self.timeout)
+
+    def close(self, stop: bool = True) -> None:
+        """Stop the motors (best effort, whatever the robot was in the middle of) and close
+        the port. A stop that is not acknowledged within ``timeout`` is logged as a warning.
+        ``stop=False`` only closes the port (for a caller that has stopped the robot itself)."""
         if self._port is None:
             return
         try:
-            self.set_speeds(0, 0)
+            if stop:
+                self.stop_from_any_state()
         except EPuckError as error:
             log.warning("%s: could not stop the motors before closing: %s", self._where(), error)
-        self._close_port()
+        finally:
+            self._close_port()
+
+    def stop_from_any_state(self) -> None:
+        """Stop the motors even if an interrupted write left a command half sent
+        (:meth:`send_stop`), and wait up to ``timeout`` for the acknowledgement (no retries)."""
+        self.send_stop()
+        self.await_stop_acknowledgement()
+
+    def send_stop(self) -> None:
+        """Send a stop that works whatever the firmware was in the middle of: 20 zero bytes and
+        a terminator end it (a set-speed cut short would eat a binary stop as its arguments),
+        then ``S``. Does not wait: see :meth:`await_stop_acknowledgement`."""
+        self._write(STOP_FROM_ANY_STATE)
+
+    def await_stop_acknowledgement(self) -> None:
+        """Wait up to ``timeout`` for the ``s`` that acknowledges :meth:`send_stop`."""
+        port = self._require_port()
+        deadline = self.clock.now() + self.timeout
+        try:
+            while True:
+                raw = self._read_line(deadline)
+                if raw is None:
+                    raise EPuckTimeout(f"{self._where()}: the stop was sent but not acknowledged "
+                                       f"within {self.timeout} s")
+                # Late binary replies have no line end and may sit in front of the "s".
+                if raw.rstrip(b"\r\n").endswith(b"s"):
+                    return
+        finally:
+            if self._port is not None:
+                port.timeout = self.timeout
 
     def _close_port(self) -> None:
         if self._port is not None:
@@ -219,10 +263,11 @@ class EPuck:
         command, drain until quiet, re-read the version (the motors keep their speeds)."""
         self._resync()
 
-    def _resync(self) -> None:
-        """Throw-away bytes, drain until quiet, ``V``, flavour; retried like any command."""
+    def _resync(self, attempts: int | None = None) -> None:
+        """Throw-away bytes, drain until quiet, ``V``, flavour; ``retries + 1`` attempts unless
+        told otherwise."""
         last = None
-        for _ in range(self.retries + 1):
+        for _ in range(self.retries + 1 if attempts is None else attempts):
             self._write(RESYNC)
             self._drain()
             try:
@@ -318,8 +363,10 @@ class EPuck:
             log.info("%s: discarded %d unexpected bytes", self._where(), len(stray))
 
     def _recover(self) -> None:
+        """One resynchronisation attempt before a retry (not ``retries`` of them, which would
+        multiply the time a silent robot holds up the caller: see :attr:`give_up_after`)."""
         try:
-            self._resync()
+            self._resync(attempts=1)
         except EPuckTimeout:
             pass  # the retry that follows reports the failure
 

@@ -172,18 +172,30 @@ class Fleet:
         return FleetReply(self._steps(results), sent_at, answered)
 
     def stop(self) -> None:
-        """Zero speeds to every robot that can be reached (lost ones are tried too)."""
+        """Stop every robot whose port is open (lost ones are tried too), whatever each was in
+        the middle of: the stops go out to all robots first, then each acknowledgement is
+        awaited (up to that robot's ``timeout``), so no robot waits for another's reply."""
+        sent = []
         for i, robot in enumerate(self.robots):
             try:
                 if robot.is_open:
-                    robot.set_speeds(0, 0)
+                    robot.send_stop()
+                    sent.append(i)
+            except EPuckError as error:
+                log.warning("fleet robot %d: could not stop: %s", i, error)
+        for i in sent:
+            try:
+                self.robots[i].await_stop_acknowledgement()
             except EPuckError as error:
                 log.warning("fleet robot %d: could not stop: %s", i, error)
 
     def close(self) -> None:
-        """Stop and close every robot."""
-        for robot in self.robots:
-            robot.close()
+        """Stop every robot (as :meth:`stop`) and close every port."""
+        try:
+            self.stop()
+        finally:
+            for robot in self.robots:
+                robot.close(stop=False)
 
     def __enter__(self) -> "Fleet":
         return self

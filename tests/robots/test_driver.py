@@ -105,16 +105,20 @@ def test_disconnect_mid_run_raises_within_the_timeout(emulated):
     assert robot.read_speeds() == (0, 0)
 
 
-def test_robot_that_stops_answering_times_out_with_retries(emulated):
+@pytest.mark.parametrize("retries", [0, 1, 2])
+def test_robot_that_stops_answering_raises_within_give_up_after(emulated, retries):
     clock, world, (url,) = emulated(1)
-    robot = EPuck(url, clock=clock, timeout=0.2, retries=1, quiet_time=0.1, name="left-bot")
+    robot = EPuck(url, clock=clock, timeout=0.2, retries=retries, quiet_time=0.1, name="left-bot")
+    robot.set_speeds_and_read_steps(100, 100)
     world.links[0].mute(clock.now())
     t0 = clock.now()
     with pytest.raises(EPuckTimeout) as info:
-        robot.read_steps()
+        robot.set_speeds_and_read_steps(100, 100)
+    elapsed = clock.now() - t0
     assert "left-bot" in str(info.value) and url in str(info.value)
-    # one try, one resync (drain + V) and one retry: bounded
-    assert clock.now() - t0 < 2 * 0.2 + 3 * 0.2 + 0.1 * 2 + 0.1
+    assert robot.give_up_after == pytest.approx(0.2 + retries * (0.1 + 2 * 0.2))
+    # every retry really waited (drain, V, reply), and no longer than documented
+    assert robot.give_up_after <= elapsed <= robot.give_up_after + retries * 0.005
 
 
 def test_context_manager_stops_motors_on_error(emulated):
@@ -128,6 +132,56 @@ def test_context_manager_stops_motors_on_error(emulated):
             1 / 0
     world.advance_to(clock.now() + 1.0)
     assert tuple(world.wheel_rates()[0]) == (0, 0)
+    assert not robot.is_open
+
+
+def test_context_manager_stops_motors_on_keyboard_interrupt_mid_write(emulated):
+    # Ctrl-C while a set-speed is half written leaves the firmware waiting for argument bytes;
+    # the stop on the way out must not be eaten as those arguments.
+    clock, world, (url,) = emulated(1)
+    with pytest.raises(KeyboardInterrupt):
+        with EPuck(url, clock=clock) as robot:
+            robot.set_speeds(500, 500)
+            port = robot._port
+            real_write = port.write
+
+            def interrupted(data):
+                port.write = real_write
+                real_write(data[:2])
+                raise KeyboardInterrupt
+
+            port.write = interrupted
+            robot.set_speeds(-200, 300)
+    world.advance_to(clock.now() + 1.0)
+    assert tuple(world.wheel_rates()[0]) == (0, 0)
+    assert not robot.is_open
+
+
+@pytest.mark.parametrize("left_behind", [
+    b"\xbc\x10",            # half a binary set-speed
+    b"\xbc\x10\x01\x10\x01", # a whole one, its sequence still open
+    b"D,300",              # half an ASCII line
+    b"\r",                 # a terminator: the firmware is skipping line ends
+])
+def test_close_stops_the_robot_whatever_it_was_in_the_middle_of(emulated, left_behind):
+    clock, world, (url,) = emulated(1)
+    robot = EPuck(url, clock=clock)
+    robot.set_speeds(500, 500)
+    emulated_port(url).link.host_write(left_behind, clock.now())
+    robot.close()
+    world.advance_to(clock.now() + 1.0)
+    assert tuple(world.wheel_rates()[0]) == (0, 0)
+
+
+def test_close_of_a_silent_robot_warns_and_closes_within_the_timeout(emulated, caplog):
+    clock, world, (url,) = emulated(1)
+    robot = EPuck(url, clock=clock, timeout=0.2)
+    world.links[0].mute(clock.now())
+    t0 = clock.now()
+    robot.close()
+    assert clock.now() - t0 <= 0.2 + 0.005
+    assert not robot.is_open
+    assert "could not stop the motors" in caplog.text and "not acknowledged" in caplog.text
 
 
 def test_bad_port_and_bad_speeds_have_clear_errors(emulated):
@@ -273,3 +327,20 @@ def test_driver_notices_a_robot_restart_and_stays_in_step(emulated):
     assert robot.restarts == 1
     assert steps == world.firmwares[0].step_counters(clock.now()) == (0, 0)
     assert robot.read_speeds() == (0, 0)
+
+
+def test_fleet_stop_reaches_every_robot_without_waiting_for_the_others(emulated):
+    clock, world, urls = emulated(4, link=LinkSettings(latency=0.01, jitter=0.0))
+    fleet = Fleet.connect(urls, clock)
+    fleet.set_speeds(np.full((4, 2), 400.0))
+    emulated_port(urls[2]).link.host_write(b"\xbc\x10", clock.now())   # robot 2 left mid-command
+    applied = {}
+    world.wheel_listeners.append(lambda i, t, left, right: applied.setdefault(i, t) if left == right == 0 else None)
+    fleet.close()
+    world.advance_to(clock.now() + 1.0)
+    assert np.all(world.wheel_rates() == 0)
+    assert sorted(applied) == [0, 1, 2, 3]
+    times = np.array([applied[i] for i in range(4)])
+    # all stops left together: they land within a few byte times, not one round trip apart
+    assert times.max() - times.min() < 0.002
+    assert not any(r.is_open for r in fleet.robots)
