@@ -319,7 +319,8 @@ class Renderer:
 
     def _draw_robots(self, image: np.ndarray, start: np.ndarray, end: np.ndarray, ids: np.ndarray) -> None:
         cam = self.camera
-        textures = [self.marker_texture(i) for i in ids]
+        cache = self._textures
+        textures = [cache[i] if i in cache else self.marker_texture(i) for i in ids.tolist()]
         counts = self._subpose_count(start, end)
         kmax = int(counts.max())
         # Sub-pose j of robot i sits at fraction (j + 0.5) / counts[i] of the exposure.
@@ -333,8 +334,9 @@ class Renderer:
         outlines = outlines.reshape(n, kmax, -1, 2)
         homs = homs.reshape(n, kmax, 3, 3)
         m = self._margin
-        lo = np.floor(np.min(outlines, axis=(1, 2))).astype(int) - m - 1
-        hi = np.ceil(np.max(outlines, axis=(1, 2))).astype(int) + m + 2
+        flat = outlines.reshape(n, -1, 2)
+        lo = np.floor(flat.min(axis=1)).astype(int) - m - 1
+        hi = np.ceil(flat.max(axis=1)).astype(int) + m + 2
         lo = np.maximum(lo, 0)
         hi[:, 0] = np.minimum(hi[:, 0], cam.width)
         hi[:, 1] = np.minimum(hi[:, 1], cam.height)
