@@ -21,19 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from testbed.loop.scenario import LimitsSpec
-
-
-@dataclass(frozen=True)
-class WheelGeometry:
-    """E-puck wheels: 1000 steps per revolution, wheel diameter 41 mm, wheel distance 53 mm."""
-
-    wheel_radius: float = 0.0205
-    axle_length: float = 0.053
-    steps_per_revolution: int = 1000
-
-    @property
-    def metres_per_step(self) -> float:
-        return 2.0 * np.pi * self.wheel_radius / self.steps_per_revolution
+from testbed.robots.kinematics import RobotGeometry
 
 
 def control_points(poses: np.ndarray, r: float) -> np.ndarray:
@@ -78,7 +66,7 @@ def saturate(vw: np.ndarray, previous_vw: np.ndarray, dt: float, limits: LimitsS
     return previous_vw + np.clip(step, -max_step, max_step), speed_limited | accel_limited
 
 
-def wheel_steps(vw: np.ndarray, geometry: WheelGeometry, max_steps: int) -> np.ndarray:
+def wheel_steps(vw: np.ndarray, geometry: RobotGeometry, max_steps: int) -> np.ndarray:
     """Whole wheel speeds (N, 2) int [left, right] steps/s for vw (N, 2), within +-max_steps.
 
     When a wheel would exceed the limit both wheels are scaled, keeping the turning radius.
@@ -90,7 +78,7 @@ def wheel_steps(vw: np.ndarray, geometry: WheelGeometry, max_steps: int) -> np.n
     return np.clip(np.rint(wheels), -max_steps, max_steps).astype(np.int64)
 
 
-def steps_to_vw(steps: np.ndarray, geometry: WheelGeometry) -> np.ndarray:
+def steps_to_vw(steps: np.ndarray, geometry: RobotGeometry) -> np.ndarray:
     """Unicycle inputs vw (N, 2) that whole wheel speeds (N, 2) steps/s really produce."""
     m = geometry.metres_per_step
     return steps @ np.array([[m / 2.0, -m / geometry.axle_length], [m / 2.0, m / geometry.axle_length]])
@@ -115,10 +103,10 @@ class DriveMapper:
     """
 
     def __init__(self, n_robots: int, limits: LimitsSpec, control_point: float,
-                 geometry: WheelGeometry | None = None) -> None:
+                 geometry: RobotGeometry | None = None) -> None:
         self.limits = limits
         self.r = control_point
-        self.geometry = geometry or WheelGeometry()
+        self.geometry = geometry or RobotGeometry()
         self.previous_vw = np.zeros((n_robots, 2))
 
     def map(self, u: np.ndarray, headings: np.ndarray, dt: float, stopped: np.ndarray | None = None) -> DriveCommand:

@@ -12,17 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-
-def unicycle_advance(poses: np.ndarray, vw: np.ndarray, durations: np.ndarray) -> np.ndarray:
-    """Exact arc motion of poses (N, 3) under constant vw (N, 2) for durations (N,) -> (N, 3)."""
-    x, y, th = poses[:, 0], poses[:, 1], poses[:, 2]
-    v, w = vw[:, 0], vw[:, 1]
-    dth = w * durations
-    straight = np.abs(dth) < 1e-9
-    safe_w = np.where(straight, 1.0, w)
-    dx = np.where(straight, v * durations * np.cos(th + dth / 2), v / safe_w * (np.sin(th + dth) - np.sin(th)))
-    dy = np.where(straight, v * durations * np.sin(th + dth / 2), -v / safe_w * (np.cos(th + dth) - np.cos(th)))
-    return np.column_stack((x + dx, y + dy, th + dth))
+from testbed.robots.kinematics import integrate_arcs
 
 
 class PoseEstimator:
@@ -93,7 +83,7 @@ class PoseEstimator:
             duration = seg_end[k] - seg_start[k]
             moving = duration > 0
             if np.any(moving):
-                current = np.where(moving[:, None], unicycle_advance(current, vw[k], duration), current)
+                current = np.where(moving[:, None], integrate_arcs(current, vw[k][:, 0], vw[k][:, 1], duration), current)
         pose[rows] = current
         return pose
 

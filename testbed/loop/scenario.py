@@ -511,13 +511,14 @@ def _check_consistency(s: Scenario) -> None:
     elif g.topology == "paper-fig2" and n != 6:
         raise ScenarioError(src, "graph.topology", f"'paper-fig2' is the paper's 6-robot graph; robots.count "
                             f"is {n}")
-    from testbed.loop.build import adjacency_of  # late: pulls in the control core
+    from testbed.control.graphs import check_connected  # late: pulls in the control core
+    from testbed.loop.build import adjacency_of
 
-    adjacency = adjacency_of(s)
-    if not _connected(adjacency, directed=not _symmetric(adjacency)):
-        raise ScenarioError(src, "graph", "the graph is not connected"
-                            + (" (strongly)" if not _symmetric(adjacency) else "")
-                            + ": every robot must be reachable from every other one; add edges")
+    if n >= 2:
+        try:
+            check_connected(adjacency_of(s))
+        except ConfigurationError as error:
+            raise ScenarioError(src, "graph", str(error)) from None
     f = s.formation
     # Consensus on y = x - F leaves the formation's centre free; it settles near the robots'
     # starting centroid, which random placement keeps near the arena centre.
@@ -531,31 +532,6 @@ def _check_consistency(s: Scenario) -> None:
         if spacing < 2 * s.robots.body_radius:
             raise ScenarioError(src, "formation.radius", f"{n} robots on radius {f.radius} m are {spacing:.3f} m "
                                 f"apart, closer than two bodies ({2 * s.robots.body_radius:.3f} m): enlarge the radius")
-
-
-def _symmetric(adjacency) -> bool:
-    import numpy as np
-
-    return bool(np.allclose(adjacency, np.asarray(adjacency).T))
-
-
-def _connected(adjacency, directed: bool) -> bool:
-    import numpy as np
-
-    a = np.asarray(adjacency) > 0
-    n = len(a)
-    for start in range(n if directed else 1):
-        seen = {start}
-        frontier = [start]
-        while frontier:
-            i = frontier.pop()
-            for j in np.nonzero(a[:, i] | (a[i, :] if not directed else False))[0]:
-                if j not in seen:
-                    seen.add(int(j))
-                    frontier.append(int(j))
-        if len(seen) != n:
-            return False
-    return True
 
 
 # ---------------------------------------------------------------------------------------------

@@ -15,10 +15,10 @@ import heapq
 
 import numpy as np
 
-from testbed.loop.drive import WheelGeometry, steps_to_vw
-from testbed.loop.estimator import unicycle_advance
+from testbed.loop.drive import steps_to_vw
 from testbed.loop.observations import Observation
 from testbed.loop.scenario import Scenario, link_latencies
+from testbed.robots.kinematics import RobotGeometry, integrate_arcs
 
 #: A binary set-speed command: -'D', four bytes, the closing 0x00 (8N1 at 115200 baud).
 COMMAND_BYTES = 6
@@ -80,9 +80,9 @@ class KinematicRobots:
     name = "kinematic"
 
     def __init__(self, scenario: Scenario, clock, initial: np.ndarray, rng: np.random.Generator,
-                 geometry: WheelGeometry | None = None) -> None:
+                 geometry: RobotGeometry | None = None) -> None:
         self.clock = clock
-        self.geometry = geometry or WheelGeometry()
+        self.geometry = geometry or RobotGeometry(body_radius=scenario.robots.body_radius)
         self.link = scenario.link
         self.latency = np.array(link_latencies(scenario.link, scenario.n_robots))
         self.rng = rng
@@ -133,7 +133,7 @@ class KinematicRobots:
         if dt <= 0:
             return
         vw = steps_to_vw(self.steps, self.geometry)
-        moved = unicycle_advance(self.poses, vw, np.full(self.n, dt))
+        moved = integrate_arcs(self.poses, vw[:, 0], vw[:, 1], dt)
         clipped = np.clip(moved[:, :2], -self.half, self.half)
         self.wall_contacts = np.any(clipped != moved[:, :2], axis=1)
         moved[:, :2] = clipped

@@ -1,8 +1,9 @@
 import numpy as np
 
-from testbed.loop.drive import (DriveMapper, WheelGeometry, control_points, h_mapping, inverse_h_mapping, saturate,
-                                steps_to_vw, wheel_steps)
-from testbed.loop.estimator import PoseEstimator, unicycle_advance
+from testbed.loop.drive import (DriveMapper, control_points, h_mapping, inverse_h_mapping, saturate, steps_to_vw,
+                                wheel_steps)
+from testbed.loop.estimator import PoseEstimator
+from testbed.robots.kinematics import RobotGeometry, integrate_arcs
 from testbed.loop.scenario import LimitsSpec
 
 
@@ -15,7 +16,7 @@ def test_h_mapping_moves_the_control_point_with_the_wanted_velocity():
     np.testing.assert_allclose(inverse_h_mapping(vw, poses[:, 2], r), u, atol=1e-15)
     # a small step of the unicycle moves the control point by u dt (eq. 13)
     dt = 1e-6
-    after = unicycle_advance(poses, vw, np.full(6, dt))
+    after = integrate_arcs(poses, vw[:, 0], vw[:, 1], dt)
     moved = (control_points(after, r) - control_points(poses, r)) / dt
     np.testing.assert_allclose(moved, u, atol=1e-6)
 
@@ -37,7 +38,7 @@ def test_saturation_keeps_speed_and_acceleration_within_limits():
 
 
 def test_wheel_steps_are_whole_and_within_the_firmware_limit():
-    g = WheelGeometry()
+    g = RobotGeometry()
     vw = np.array([[0.05, 0.0], [0.0, 2.0], [1.0, 0.0], [0.0123, -0.7]])
     steps = wheel_steps(vw, g, 1000)
     assert steps.dtype.kind == "i" and np.all(np.abs(steps) <= 1000)
@@ -52,7 +53,7 @@ def test_drive_mapper_reports_what_the_robots_really_execute():
     headings = np.array([0.0, 1.0, -2.0])
     u = np.array([[0.003, 0.001], [0.2, 0.2], [0.0, 0.0]])
     command = mapper.map(u, headings, 1.0, stopped=np.array([False, False, True]))
-    np.testing.assert_allclose(command.u_applied, inverse_h_mapping(steps_to_vw(command.steps, WheelGeometry()),
+    np.testing.assert_allclose(command.u_applied, inverse_h_mapping(steps_to_vw(command.steps, RobotGeometry()),
                                                                     headings, 0.025))
     assert command.saturated.tolist() == [False, True, False]
     assert np.all(command.steps[2] == 0)
