@@ -104,8 +104,8 @@ class Renderer:
             self._outline_kernel = (taps, taps / np.float32(255.0))
         else:
             self._outline_kernel = None
-        # px beyond the outline: its anti-aliased and lens-blurred edge
-        self._margin = 1 + int(math.ceil(2.0 * effects.psf_sigma))
+        # px the lens blur reaches beyond the outline's anti-aliased edge (patch bounds add that pixel)
+        self._margin = int(math.ceil(2.0 * effects.psf_sigma))
         circle = np.linspace(0.0, 2.0 * np.pi, BODY_VERTICES, endpoint=False)
         self._body_circle = np.column_stack([np.cos(circle), np.sin(circle)]) * scene.body.radius
 

@@ -247,3 +247,15 @@ def test_real_marker_white_centre_is_at_the_true_centre(marker_id, pose):
     weight = np.clip(patch - markers.BLACK * WHITE, 0, None) * inside
     centroid = np.array([(weight * xx).sum(), (weight * yy).sum()]) / weight.sum()
     assert np.linalg.norm(centroid - c) < 0.1
+
+
+def test_robot_patches_hold_the_whole_blurred_robot():
+    """Drawing with generous patch margins changes nothing: the default patch misses no pixel."""
+    poses = np.array([[0.2, 0.1, 0.4], [-0.3, -0.25, 2.0], [0.44, -0.44, 1.0]])
+    end = poses + [0.006, -0.004, 0.3]
+    tight = camera_from_settings({"noise": 0.0, "psf_sigma": 1.2})
+    loose = camera_from_settings({"noise": 0.0, "psf_sigma": 1.2})
+    loose.renderer._margin = 12
+    a = tight.renderer.render(poses, end, [0, 1, 2])
+    b = loose.renderer.render(poses, end, [0, 1, 2])
+    assert np.array_equal(a, b)
