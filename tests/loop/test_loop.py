@@ -16,15 +16,17 @@ from testbed.loop.session import emulate
 from testbed.loop.standins import CameraTiming, IdealVision, KinematicRobots
 
 
-@pytest.mark.parametrize("seed", [1, 2, 3])
-def test_static_formation_reached_before_the_bound(seed):
-    s = load_scenario("paper-static").replace(seed=seed)
-    report = emulate(s, None, vision="ideal", robots="emulated").report
-    assert report["robots_mode"] == "emulated"
-    assert report["reached"], report
-    assert report["settling_time_s"] <= report["bound"]
-    assert report["final_worst_pair_error_mm"] < 10.0
+def test_static_formation_reached_before_the_bound_from_20_random_placements():
+    base = load_scenario("paper-static")
+    settle = []
+    for seed in range(1, 21):
+        report = emulate(base.replace(seed=seed), None, vision="ideal", robots="emulated").report
+        assert report["robots_mode"] == "emulated"
+        assert report["reached"] and report["settling_time_s"] <= report["bound"], (seed, report["settling_time_s"])
+        assert report["final_worst_pair_error_mm"] < 10.0
+        settle.append(report["settling_time_s"])
     assert 34.5 < report["bound"] < 34.7  # the paper's 34.5951 s
+    assert sum(t <= 20.0 for t in settle) >= 10  # the paper: before 20 s
     # the loop delay emerges from camera, processing, the 0.5 s hold and each robot's link
     delays = [r["inherent_delay_s"]["mean"] for r in report["robots"]]
     assert 0.14 < min(delays) and max(delays) < 0.21 and delays == sorted(delays)
