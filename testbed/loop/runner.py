@@ -315,11 +315,11 @@ class ClosedLoop:
         if self.finished:
             return
         self.finished = True
+        self.summary.sim_time = self.clock.now()
         try:
             self.stop_all("all_stopped")
         finally:
             self._log_commands(force=True)
-            self.summary.sim_time = self.clock.now()
             self.summary.wall_time = time.perf_counter() - wall0
             self.summary.collisions = int(getattr(self.robots, "collisions", 0))
             self.timer.frames = max(self.summary.frames, self.summary.control_steps, 1)
