@@ -168,8 +168,11 @@ def _snapshot(args: argparse.Namespace) -> int:
     if not cv2.imwrite(str(out), frame.image):
         raise TestbedError(f"could not write {out}")
     truth_path = out.with_suffix(".json")
+    # "landmarks" at the top level is the layout format of `testbed calibrate --landmarks`.
+    landmarks = [{"id": lm.landmark_id, "x": lm.x, "y": lm.y, "heading": lm.heading} for lm in camera.scene.landmarks]
     record = {"image": out.name, "scenario": args.scenario, "t_exposure": frame.t_exposure,
-              "t_ready": frame.t_ready, "camera": camera.describe(), "truth": truth.to_dict()}
+              "t_ready": frame.t_ready, "landmarks": landmarks, "camera": camera.describe(),
+              "truth": truth.to_dict()}
     truth_path.write_text(json.dumps(record, indent=2) + "\n")
     print(f"wrote {out} ({frame.image.shape[1]}x{frame.image.shape[0]}) and its ground truth {truth_path}")
     return 0

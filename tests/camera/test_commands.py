@@ -22,6 +22,10 @@ def test_snapshot_of_a_shipped_scenario(tmp_path, capsys):
         u, v = np.round(r["marker_centre_px"]).astype(int)
         assert image[v, u] > 150
     assert record["camera"]["model"]["width"] == 1280
+    # The top-level landmark list is a layout `testbed calibrate --landmarks` reads.
+    from testbed.vision.calibrate import load_layout
+    layout = load_layout(str(out.with_suffix(".json")))
+    assert layout == {lm["id"]: tuple(lm["pose"][:2]) for lm in record["truth"]["landmarks"]}
 
 
 def test_snapshot_of_a_camera_file_with_overrides(tmp_path):
