@@ -152,7 +152,9 @@ def find_candidates(gray: np.ndarray, settings: DetectorSettings,
     is_hole = parents >= 0
     lo = np.where(is_hole, r_min * CENTRE_RHO, r_min)
     hi = np.where(is_hole, r_max * CENTRE_RHO, r_max)
-    plausible = (lengths >= np.maximum(6, 2.0 * lo)) & (lengths <= 8.0 * hi)
+    # A closed contour of a blob of radius r has about 5.6 r boundary pixels; the smallest
+    # white centre (far side of a tilted view, shrunk by the minimum image) has r >= 1.5.
+    plausible = (lengths >= np.where(is_hole, 8, np.maximum(8, 3.0 * lo))) & (lengths <= 8.0 * hi)
 
     def fit(indices, hole):
         if len(indices) == 0:
@@ -175,41 +177,40 @@ def find_candidates(gray: np.ndarray, settings: DetectorSettings,
                 keep &= areas > 0.45 * np.pi * rc * rc
             else:
                 keep &= (0.5 * big > 0.6 * r) & (0.5 * big < 1.45 * LANDMARK_SCALE * r)
-        rows = []
-        for index, area in zip(np.asarray(indices)[keep], areas[keep]):
-            contour = contours[index]
-            (cx, cy), (ea, eb), angle = cv2.fitEllipse(contour)
-            # A circle seen up to ~50 deg off the optical axis; a white centre is small, so its
-            # outline is rougher at the search scale.
-            if min(ea, eb) < (0.55 if hole else 0.6) * max(ea, eb):
-                continue
-            if use_map:
-                # The major axis keeps the marker's size whatever the tilt.
-                r = settings.expected_radius(cx * s, cy * s) / s
-                major = 0.5 * max(ea, eb)
-                if hole:
-                    if not 0.7 * CENTRE_RHO * r < major < 1.4 * CENTRE_RHO * LANDMARK_SCALE * r:
-                        continue
-                elif not 0.75 * r < major < 1.05 * LANDMARK_SCALE * r:
-                    # (a landmark on the floor looks a little smaller than LANDMARK_SCALE r; a
-                    # 70 mm robot top merged with its marker is 1.45 r or more)
-                    continue
-            if hole:
-                # A hole's contour runs through the dark pixels around it, half a pixel
-                # outside; the minimum image, blur and threshold shrink a small white region
-                # by a little more than that.
-                filled = area / (np.pi * max(0.5 * ea, 0.5) * max(0.5 * eb, 0.5))
-                a, b = 0.5 * ea + 0.25, 0.5 * eb + 0.25
-            else:
-                # An outer contour runs through the boundary pixels' centres, half a pixel
-                # inside, and the minimum image has grown the dark blob by about as much.
-                filled = area / (np.pi * max(0.5 * ea - 0.5, 0.5) * max(0.5 * eb - 0.5, 0.5))
-                a, b = 0.5 * ea, 0.5 * eb
-            if 0.8 < filled < 1.2 and min(a, b) > 0.5:
-                rows.append((cx, cy, a, b, np.deg2rad(angle), float(hole), index))
-        if not rows:
+        chosen = np.asarray(indices)[keep]
+        if not len(chosen):
             return np.zeros((0, 7))
-        e = np.array(rows, dtype=float)
+        fits = np.array([(*c, *ax, ang) for c, ax, ang in (cv2.fitEllipse(contours[i]) for i in chosen)], float)
+        cx, cy, ea, eb, angle = fits.T
+        area = areas[keep]
+        major, minor = 0.5 * np.maximum(ea, eb), 0.5 * np.minimum(ea, eb)
+        # A circle seen up to ~50 deg off the optical axis; a white centre is small, so its
+        # outline is rougher at the search scale.
+        good = minor >= (0.55 if hole else 0.6) * major
+        if use_map:
+            # The major axis keeps the marker's size whatever the tilt.
+            r = settings.expected_radii(cx * s, cy * s) / s
+            if hole:
+                good &= (major > 0.7 * CENTRE_RHO * r) & (major < 1.4 * CENTRE_RHO * LANDMARK_SCALE * r)
+            else:
+                # (a landmark on the floor looks a little smaller than LANDMARK_SCALE r; a
+                # 70 mm robot top merged with its marker is 1.45 r or more)
+                good &= (major > 0.75 * r) & (major < 1.05 * LANDMARK_SCALE * r)
+        if hole:
+            # A hole's contour runs through the dark pixels around it, half a pixel outside;
+            # the minimum image, blur and threshold shrink a small white region by a little
+            # more than that.
+            filled = area / (np.pi * np.maximum(0.5 * ea, 0.5) * np.maximum(0.5 * eb, 0.5))
+            a, b = 0.5 * ea + 0.25, 0.5 * eb + 0.25
+        else:
+            # An outer contour runs through the boundary pixels' centres, half a pixel inside,
+            # and the minimum image has grown the dark blob by about as much.
+            filled = area / (np.pi * np.maximum(0.5 * ea - 0.5, 0.5) * np.maximum(0.5 * eb - 0.5, 0.5))
+            a, b = 0.5 * ea, 0.5 * eb
+        good &= (filled > 0.8) & (filled < 1.2) & (np.minimum(a, b) > 0.5)
+        e = np.column_stack([cx, cy, a, b, np.deg2rad(angle), np.full(len(cx), float(hole)), chosen])[good]
+        if not len(e):
+            return np.zeros((0, 7))
         return e[_rings_look_right(mask, e)]
 
     discs = fit(np.flatnonzero(plausible & ~is_hole), False)
@@ -289,41 +290,33 @@ _RING_DIRECTIONS = np.column_stack([np.cos(np.arange(16) * np.pi / 8 + 0.2),
 
 
 def _rings_look_right(mask: np.ndarray, e: np.ndarray) -> np.ndarray:
-    """Quick test on the search mask (255 = dark) of candidate rows [cx, cy, a, b, angle, is_hole].
+    """Quick test on the search mask (255 = dark) of candidate rows [cx, cy, a, b, angle, is_hole, ...].
 
-    A marker's inner and outer black rings must be dark all round, its white centre light. For
-    a white centre candidate the rings lie at fixed multiples of its radius; a white code sector
-    (also a round hole) fails because such a ring around it crosses the white centre.
+    A marker's inner and outer black rings must be dark all round, its white centre light.
+    White centre candidates: the inner ring is tested on a band of three radii (its place is
+    known only to a pixel from a few-pixel hole), and the middle must be light; the outer ring
+    is too far out to place from so small a hole. Discs: their outline gives their size well,
+    so the inner ring is tested at one radius (a robot top merged with its marker, a dark disc
+    1.3 times the marker's, puts that radius on the code ring and fails) and the outer ring too;
+    a landmark's centre dot makes a light test meaningless for discs.
     """
     shapes = geometry.shapes_from_axes(e[:, 2], e[:, 3], e[:, 4])
     hole = e[:, 5] > 0
-    unit = np.where(hole, 1.0 / CENTRE_RHO, 1.0)  # pattern radius 1 = black disc
-    h, w = mask.shape
-    ok = np.ones(len(e), bool)
-    # (rho, must be dark, least fraction, for discs, for white centres). The outer ring is too
-    # far out to place from a white centre's few pixels; the light test of a white centre stays
-    # well inside it (the minimum image shrinks it by half a pixel); a landmark's centre dot
-    # makes the light test meaningless for discs.
-    # Each test: radii (a band, so that one of them falls on a ring whose place is only known
-    # to a pixel), dark or light, least fraction of directions, for discs, for white centres.
-    # A disc's outline gives its size well, so its inner ring is tested at one radius: a robot
-    # top merged with its marker (a dark disc 1.3 times the marker's) puts that radius on the
-    # code ring and fails.
     inner = 0.5 * (CENTRE_RHO + INNER_RING_RHO)
-    tests = (((0.85 * inner, inner, 1.15 * inner), True, 0.85, False, True),
-             ((inner,), True, 0.85, True, False),
-             ((0.5 * (CODE_OUTER_RHO + 1.0),), True, 0.85, True, False),
-             ((0.4 * CENTRE_RHO,), False, 0.5, False, True))
-    for rhos, dark, need, for_discs, for_holes in tests:
-        hit = np.zeros((len(e), len(_RING_DIRECTIONS)), bool)
-        for rho in rhos:
-            pts = e[:, None, :2] + geometry.shape_apply(shapes * (rho * unit)[:, None], _RING_DIRECTIONS)
-            cols = np.clip(np.round(pts[..., 0]).astype(int), 0, w - 1)
-            rows = np.clip(np.round(pts[..., 1]).astype(int), 0, h - 1)
-            hit |= (mask[rows, cols] > 0) == dark
-        passed = hit.mean(axis=1) >= need
-        applies = np.where(hole, for_holes, for_discs)
-        ok &= passed | ~applies
+    # radii (pattern units, black disc = 1) of the five circles, for holes and for discs
+    hole_rhos = np.array([0.85 * inner, inner, 1.15 * inner, 0.4 * CENTRE_RHO, 0.4 * CENTRE_RHO]) / CENTRE_RHO
+    disc_rhos = np.array([inner, inner, inner, 0.5 * (CODE_OUTER_RHO + 1.0), 0.5 * (CODE_OUTER_RHO + 1.0)])
+    rhos = np.where(hole[:, None], hole_rhos[None, :], disc_rhos[None, :])  # (K, 5)
+    d = _RING_DIRECTIONS
+    sa, sb, sd = shapes[:, 0:1, None], shapes[:, 1:2, None], shapes[:, 2:3, None]
+    r = rhos[:, :, None]
+    h, w = mask.shape
+    cols = np.clip(np.rint(e[:, 0:1, None] + r * (sa * d[:, 0] + sb * d[:, 1])).astype(np.intp), 0, w - 1)
+    rows = np.clip(np.rint(e[:, 1:2, None] + r * (sb * d[:, 0] + sd * d[:, 1])).astype(np.intp), 0, h - 1)
+    dark = mask[rows, cols] > 0  # (K, 5, 16)
+    inner_ok = dark[:, :3].any(axis=1).mean(axis=1) >= 0.85
+    fifth = dark[:, 3].mean(axis=1)
+    ok = inner_ok & np.where(hole, (1.0 - fifth) >= 0.5, fifth >= 0.85)
     return ok
 
 
