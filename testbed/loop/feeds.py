@@ -65,7 +65,7 @@ class EmulatedFeed:
         loop = self.loop
         tick = time.perf_counter()
         obs = self.vision.observe(k, start, poses_start, poses_end, loop.timer)
-        loop.timer.add("vision", time.perf_counter() - tick)
+        loop.timer.add("vision_total", time.perf_counter() - tick)
         obs.t_ready = ready
         obs.frame_index = k
         loop.handle_observation(obs, true_poses=poses_start)

@@ -218,7 +218,11 @@ class ClosedLoop:
         if not np.all(seen):
             poses = np.where(seen[:, None], obs.poses, self.estimator.predict(t_exp, ~seen))
         r = s.controller.control_point
-        cp = np.column_stack((control_points(np.nan_to_num(poses), r), np.nan_to_num(poses[:, 2])))
+        if not np.isfinite(poses).all():
+            poses = np.nan_to_num(poses)  # robots never seen yet: stopped anyway
+        cp = np.empty((self.n, 3))
+        cp[:, :2] = control_points(poses, r)
+        cp[:, 2] = poses[:, 2]
         u = self.controller.step(t_exp, cp)
 
         now = self.clock.now()
