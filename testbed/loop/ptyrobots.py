@@ -21,12 +21,26 @@ PUBLISH_EVERY = 0.003  # s
 
 
 def _serve(n: int, poses: list, latencies: list, jitter: float, flavour: str, seed: int,
-           conn, shared, stop) -> None:
+           conn, shared, applied, stop) -> None:
     from testbed.robots.link import LinkSettings
     from testbed.robots.server import RealTimeEmulator
 
     links = [LinkSettings(latency=latency, jitter=jitter) for latency in latencies]
     emulator = RealTimeEmulator(n, "pty", link=links, initial_poses=np.array(poses), seed=seed, flavour=flavour)
+    # every wheel change the firmware makes: [count, time.monotonic() of the latest] per robot
+    changes = np.frombuffer(applied.get_obj(), dtype=np.float64).reshape(n, 2)
+    world = emulator.world
+    set_rates = world.set_wheel_rates
+    offset = time.monotonic() - emulator.clock.now()
+
+    def recording(robot, t, left, right):
+        used = set_rates(robot, t, left, right)
+        with applied.get_lock():
+            changes[robot, 0] += 1
+            changes[robot, 1] = used + offset
+        return used
+
+    world.set_wheel_rates = recording
     try:
         conn.send(emulator.open())
         view = np.frombuffer(shared.get_obj(), dtype=np.float64)
@@ -49,7 +63,9 @@ def _serve(n: int, poses: list, latencies: list, jitter: float, flavour: str, se
 class PtyRobots(FleetRobots):
     """The loop's robot interface to robots served by another process over pseudo-terminals.
 
-    Apply times are not known here (as on hardware): the log's per-robot delay is then NaN.
+    The other process reports each firmware wheel change (count and time); they are matched to
+    the commands in send order, as the link keeps order. When two changes of one robot come
+    between two looks, both commands get the later time.
     """
 
     name = "pty"
@@ -60,12 +76,14 @@ class PtyRobots(FleetRobots):
         n = scenario.n_robots
         context = mp.get_context("spawn")
         self._shared = context.Array("d", 1 + 3 * n)
+        self._applied = context.Array("d", 2 * n)
         self._stop = context.Event()
         parent, child = context.Pipe()
         self._process = context.Process(
             target=_serve, daemon=True,
             args=(n, initial.tolist(), link_latencies(scenario.link, n), scenario.link.jitter,
-                  scenario.link.flavour, int(rng.integers(0, 2**31 - 1)), child, self._shared, self._stop))
+                  scenario.link.flavour, int(rng.integers(0, 2**31 - 1)), child, self._shared, self._applied,
+                  self._stop))
         self._process.start()
         if not parent.poll(20.0):
             self.close_process()
@@ -76,6 +94,9 @@ class PtyRobots(FleetRobots):
             raise TestbedError(f"the robot emulator process failed: {endpoints}")
         self.endpoints = endpoints
         self._view = np.frombuffer(self._shared.get_obj(), dtype=np.float64)
+        self._changes = np.frombuffer(self._applied.get_obj(), dtype=np.float64).reshape(n, 2)
+        self._counted = np.zeros(n)
+        self._clock = clock
         self._initial = np.array(initial, dtype=float)
         try:
             fleet = Fleet.connect(endpoints, clock=clock)
@@ -83,10 +104,30 @@ class PtyRobots(FleetRobots):
             self.close_process()
             raise
         super().__init__(fleet, clock, read_back=scenario.link.exchange == "send-and-read")
+        with self._applied.get_lock():
+            self._counted = self._changes[:, 0].copy()  # the stops sent while connecting
         self.collisions = 0
+
+    def send_all(self, steps):
+        result = super().send_all(steps)
+        self._collect_apply_times()
+        return result
+
+    def _collect_apply_times(self) -> None:
+        with self._applied.get_lock():
+            counts = self._changes[:, 0].copy()
+            times = self._changes[:, 1].copy()
+        # run time of a monotonic stamp: the wall clock counts monotonic time from its start
+        to_run = time.monotonic() - self._clock.now() + self.t0
+        for i in range(self.n):
+            for _ in range(int(counts[i] - self._counted[i])):
+                if self._awaiting[i]:
+                    self._awaiting[i].popleft()[i] = times[i] - to_run
+            self._counted[i] = counts[i]
 
     def poses_at(self, t: float) -> np.ndarray:
         """The newest published poses (a few ms old at most): on the wall clock ``t`` is now."""
+        self._collect_apply_times()
         with self._shared.get_lock():
             stamp = self._view[0]
             poses = self._view[1:].reshape(-1, 3).copy()
@@ -98,6 +139,11 @@ class PtyRobots(FleetRobots):
         if self._process.is_alive():
             self._process.terminate()
             self._process.join(timeout=2.0)
+
+    def stop_all(self, t: float) -> None:
+        super().stop_all(t)
+        for waiting in self._awaiting:
+            waiting.clear()
 
     def close(self) -> None:
         try:

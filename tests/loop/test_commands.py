@@ -51,6 +51,8 @@ def test_realtime_pty_drives_robots_in_another_process_through_pseudo_terminals(
     truth = read_log(out).table("truth")
     moved = abs(truth[-1, 1:] - truth[0, 1:]).reshape(-1, 3)[:, :2].max()
     assert moved > 0.01  # the poses published by the other process show the commanded motion
+    # the other process reports when each firmware took its command: delays are measured
+    assert report["loop_delay_s"]["count"] > 100 and 0.12 < report["loop_delay_s"]["mean"] < 0.5
 
 
 def test_video_of_the_annotated_camera_view(tmp_path):
