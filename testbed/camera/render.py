@@ -82,8 +82,6 @@ class Renderer:
         self._gain_white2d = np.ascontiguousarray(self._gain_white[:, :, 0])
         body = scene.body
         self._side = np.asarray(self._colour(body.side_reflectance, body.side_colour), dtype=np.float32).reshape(-1)
-        gain_side = self._gain_white * self._side.reshape(1, 1, -1)
-        self._gain_side = gain_side[:, :, 0] if self.channels == 1 else gain_side
         self._background = self._blur_to_uint8(self._render_background())
         self._textures: dict[int, tuple[np.ndarray, float]] = {}
         top = scene.body.top_height
@@ -347,8 +345,10 @@ class Renderer:
         to_patch[:, 0, 0, 0] = to_patch[:, 0, 1, 1] = to_patch[:, 0, 2, 2] = 1.0
         to_patch[:, 0, :2, 2] = -lo
         homs = to_patch @ homs
-        for i in np.flatnonzero(np.all(hi > lo, axis=1)):
-            self._draw_robot(image, lo[i], hi[i], outlines_fx[i], homs[i], int(counts[i]), textures[i][0], shift)
+        lo_list, hi_list, count_list = lo.tolist(), hi.tolist(), counts.tolist()
+        for i in np.flatnonzero(np.all(hi > lo, axis=1)).tolist():
+            self._draw_robot(image, lo_list[i], hi_list[i], outlines_fx[i], homs[i], count_list[i],
+                             textures[i][0], shift)
 
     @staticmethod
     def _pose_delta(start: np.ndarray, end: np.ndarray) -> np.ndarray:
@@ -359,6 +359,7 @@ class Renderer:
     def _draw_robot(self, image, lo, hi, outlines, homs, k, texture, shift) -> None:
         """Composite one robot (averaged over its k sub-poses) into ``image`` (int16) over [lo, hi).
 
+        ``lo`` and ``hi`` are (u, v) pixel bounds as Python ints.
         ``outlines`` (K, 2V, 2) int32 are the body outlines in patch pixels with ``shift``
         fractional bits, ``homs`` (K, 3, 3) the texture-to-patch homographies.
 
@@ -366,49 +367,54 @@ class Renderer:
         the frame as it is, so robots drawn earlier stay under it where they touch. The lens blur
         of the top is in its texture; the outline is blurred the same way.
         """
-        x0, y0 = int(lo[0]), int(lo[1])
-        x1, y1 = int(hi[0]), int(hi[1])
+        x0, y0 = lo
+        x1, y1 = hi
         pw, ph = x1 - x0, y1 - y0
         nc = self.channels
         mask = np.zeros((ph, pw), dtype=np.uint8)
-        colour = hull_sum = None
-        for j in range(k):
-            if j:
-                mask.fill(0)
-            cv2.fillConvexPoly(mask, cv2.convexHull(outlines[j]), 255, lineType=cv2.LINE_AA, shift=shift)
-            warped = cv2.warpPerspective(texture, homs[j], (pw, ph), flags=cv2.INTER_LINEAR,
+        if k == 1:
+            cv2.fillConvexPoly(mask, cv2.convexHull(outlines[0]), 255, lineType=cv2.LINE_AA, shift=shift)
+            colour = cv2.warpPerspective(texture, homs[0], (pw, ph), flags=cv2.INTER_LINEAR,
                                          borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-            if colour is None:
-                colour = warped
-                hull_sum = mask.astype(np.float32) if k > 1 else mask
-            else:
-                colour += warped
+            hull_sum = mask
+        else:
+            colour = np.zeros((ph, pw) if nc == 1 else (ph, pw, nc), dtype=np.float32)
+            hull_sum = np.zeros((ph, pw), dtype=np.float32)
+            for j in range(k):
+                if j:
+                    mask.fill(0)
+                cv2.fillConvexPoly(mask, cv2.convexHull(outlines[j]), 255, lineType=cv2.LINE_AA, shift=shift)
+                colour += cv2.warpPerspective(texture, homs[j], (pw, ph), flags=cv2.INTER_LINEAR,
+                                              borderMode=cv2.BORDER_CONSTANT, borderValue=0)
                 hull_sum += mask
         # Over the floor T lies the body: its outline (coverage m, side colour s) under its top
         # (colour c, coverage a inside the outline). The frame becomes
-        #     T (1 - m) + G (c - s a + s m) = T + m (G s - T) + G (c - s a),
-        # G the gain; the texture stores c - s a and G s is precomputed for the whole frame.
-        # Where the top's rim is the outline, m = a once the outline gets the same lens blur.
+        #     T (1 - m) + G (c - s a + s m),
+        # G the gain; the texture stores c - s a. Where the top's rim is the outline, m = a once
+        # the outline gets the same lens blur.
         if k > 1:
             colour *= np.float32(1.0 / k)
         if self._outline_kernel is not None:
             # Lens blur and the scaling to coverage (1/255 per sub-pose) in one separable pass.
             row, col = self._outline_kernel
-            alpha = cv2.sepFilter2D(hull_sum, cv2.CV_32F, row, col * np.float32(1.0 / k),
+            alpha = cv2.sepFilter2D(hull_sum, cv2.CV_32F, row, col if k == 1 else col * np.float32(1.0 / k),
                                     borderType=cv2.BORDER_CONSTANT)
         else:
             alpha = hull_sum * np.float32(1.0 / 255.0 / k)
         target = image[y0:y1, x0:x1]
-        out = self._gain_side[y0:y1, x0:x1] - target
+        side = self._side
         if nc == 1:
-            out *= alpha
-            out += target
-            colour *= self._gain_white2d[y0:y1, x0:x1]
+            layer = alpha * side[0]
+            layer += colour
+            layer *= self._gain_white2d[y0:y1, x0:x1]
+            out = target * alpha
         else:
-            out *= alpha[:, :, None]
-            out += target
-            colour *= self._gain_white[y0:y1, x0:x1]
-        out += colour
+            layer = alpha[:, :, None] * side
+            layer += colour
+            layer *= self._gain_white[y0:y1, x0:x1]
+            out = target * alpha[:, :, None]
+        np.subtract(target, out, out=out)
+        out += layer
         np.rint(out, out=out)
         target[...] = out
         self._touched.append((y0, y1, x0, x1))
