@@ -65,7 +65,7 @@ class DetectorSettings:
     downscale: int = 0
     threshold_block: int = 0
     threshold_offset: float = 12.0
-    rays: int = 48
+    rays: int = 32
     min_contrast: float = 30.0
     max_bit_errors: int = 1
     min_code_margin: float = 0.25
@@ -489,6 +489,7 @@ _ALL_CODES = np.vstack([markers.robot_code_table(), markers.landmark_code_table(
 _ALL_KINDS = np.array([ROBOT] * len(markers.ROBOT_IDS) + [LANDMARK] * len(markers.LANDMARK_IDS))
 _ALL_IDS = np.concatenate([np.arange(len(markers.ROBOT_IDS)), np.arange(len(markers.LANDMARK_IDS))])
 _ROTATED = _code_rotations(_ALL_CODES)
+_ROTATED_FLAT_T = np.ascontiguousarray(_ROTATED.reshape(-1, markers.CODE_BITS).T)  # (14, C * 14)
 
 
 def pattern_points(to_pixels, rhos: np.ndarray, angles: np.ndarray) -> np.ndarray:
@@ -503,6 +504,25 @@ def pattern_points(to_pixels, rhos: np.ndarray, angles: np.ndarray) -> np.ndarra
     return px.reshape(px.shape[0], len(rhos), len(angles), 2)
 
 
+_CODE_ANGLES = (np.arange(CODE_SAMPLES) + 0.5) * (2 * np.pi / CODE_SAMPLES)
+_RING_ANGLES = np.arange(28) * (2 * np.pi / 28) + 0.05
+#: Radii of the test rings: white centre (between dot and edge), inner ring, outer ring, dot.
+_TEST_RHOS = np.array([0.5 * (CENTRE_RHO + DOT_RHO), 0.5 * (CENTRE_RHO + INNER_RING_RHO),
+                       0.5 * (CODE_OUTER_RHO + 1.0), 0.45 * DOT_RHO])
+
+
+def _polar(rhos, angles):
+    rr, aa = np.meshgrid(rhos, angles, indexing="ij")
+    return np.stack([rr * np.cos(aa), rr * np.sin(aa)], axis=-1).reshape(-1, 2)
+
+
+#: All sampling points of a pattern reading in marker units: test rings, then the code ring.
+_PATTERN_LOCAL = np.vstack([_polar(_TEST_RHOS, _RING_ANGLES), _polar(_CODE_RHOS, _CODE_ANGLES)])
+_N_RING = len(_TEST_RHOS) * len(_RING_ANGLES)
+_EDGE_ANGLES = markers.CODE_BITS * (_CODE_ANGLES + 0.5 * (2 * np.pi / CODE_SAMPLES))
+_EDGE_COS, _EDGE_SIN = np.cos(_EDGE_ANGLES), np.sin(_EDGE_ANGLES)
+
+
 def read_patterns(gray: np.ndarray, to_pixels, count: int, settings: DetectorSettings) -> Readings:
     """Test and decode the patterns of ``count`` candidates through ``to_pixels`` (see :func:`pattern_points`)."""
     if count == 0:
@@ -510,30 +530,28 @@ def read_patterns(gray: np.ndarray, to_pixels, count: int, settings: DetectorSet
         return Readings(np.zeros(0, int), np.zeros(0, int), z, np.zeros(0, int), z, z, np.zeros(0, bool))
     n_bits = markers.CODE_BITS
     sector = 2 * np.pi / n_bits
-    code_angles = (np.arange(CODE_SAMPLES) + 0.5) * (2 * np.pi / CODE_SAMPLES)
-    ring_angles = np.arange(28) * (2 * np.pi / 28) + 0.05
-    rhos = np.concatenate([[0.5 * (CENTRE_RHO + DOT_RHO), 0.5 * (CENTRE_RHO + INNER_RING_RHO),
-                            0.5 * (CODE_OUTER_RHO + 1.0), 0.45 * DOT_RHO]], axis=0)
-    rings = sample(gray, pattern_points(to_pixels, rhos, ring_angles))  # (M, 4, 28)
-    code = sample(gray, pattern_points(to_pixels, _CODE_RHOS, code_angles)).mean(axis=1)  # (M, K)
-    white = np.median(rings[:, 0], axis=1)
-    black = np.median(rings[:, 2], axis=1)
+    values = sample(gray, to_pixels(_PATTERN_LOCAL))  # (M, rings + code)
+    rings = values[:, :_N_RING].reshape(count, len(_TEST_RHOS), len(_RING_ANGLES))
+    code = values[:, _N_RING:].reshape(count, len(_CODE_RHOS), CODE_SAMPLES).mean(axis=1)  # (M, K)
+    levels = np.median(rings, axis=2)  # (M, 4)
+    white, black, dot = levels[:, 0], levels[:, 2], levels[:, 3]
     contrast = white - black
     mid = 0.5 * (white + black)
     scale = np.maximum(contrast, 1e-6)
+    below = rings < mid[:, None, None]
+    fraction_below = below.mean(axis=2)
     ok = contrast >= settings.min_contrast
-    ok &= (rings[:, 0] > mid[:, None]).mean(axis=1) >= 0.9   # white centre
-    ok &= (rings[:, 1] < mid[:, None]).mean(axis=1) >= 0.9   # inner black ring
-    ok &= (rings[:, 2] < mid[:, None]).mean(axis=1) >= 0.9   # outer black ring
-    dot = np.median(rings[:, 3], axis=1)
+    ok &= fraction_below[:, 0] <= 0.1   # white centre
+    ok &= fraction_below[:, 1] >= 0.9   # inner black ring
+    ok &= fraction_below[:, 2] >= 0.9   # outer black ring
     centre_dark = dot < mid
     q = (code - mid[:, None]) / scale[:, None]
     # Sector phase: sector edges lie at phase + k * sector, so 14 x edge angle is constant.
     grad = np.abs(np.roll(q, -1, axis=1) - q)
-    edge_angles = code_angles + 0.5 * (2 * np.pi / CODE_SAMPLES)
-    phasor = (grad * np.exp(1j * n_bits * edge_angles)[None, :]).sum(axis=1)
-    phase = np.angle(phasor) / n_bits
-    ok &= np.abs(phasor) > 0.5  # there are edges at all
+    # (element-wise products rather than a complex matrix product, which can be slow to start)
+    pc, ps = (grad * _EDGE_COS).sum(axis=1), (grad * _EDGE_SIN).sum(axis=1)
+    phase = np.arctan2(ps, pc) / n_bits
+    ok &= np.hypot(pc, ps) > 0.5  # there are edges at all
     # Soft bits at the sector centres, by linear interpolation around the ring.
     centres = phase[:, None] + (np.arange(n_bits)[None, :] + 0.5) * sector
     pos = (centres / (2 * np.pi) * CODE_SAMPLES - 0.5) % CODE_SAMPLES
@@ -541,7 +559,7 @@ def read_patterns(gray: np.ndarray, to_pixels, count: int, settings: DetectorSet
     frac = pos - i0
     rows = np.arange(count)[:, None]
     soft = q[rows, i0 % CODE_SAMPLES] * (1 - frac) + q[rows, (i0 + 1) % CODE_SAMPLES] * frac
-    scores = np.einsum("mj,crj->mcr", soft, _ROTATED) / np.maximum(np.abs(soft).sum(axis=1), 1e-9)[:, None, None]
+    scores = (soft @ _ROTATED_FLAT_T) / np.maximum(np.abs(soft).sum(axis=1), 1e-9)[:, None]
     flat = scores.reshape(count, -1)
     best = np.argmax(flat, axis=1) if count else np.zeros(0, int)
     code_idx, rot = np.divmod(best, n_bits)

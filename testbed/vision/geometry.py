@@ -223,10 +223,10 @@ def fit_concentric_circles(outer: np.ndarray, outer_w: np.ndarray, inner: np.nda
     design = np.stack([p[..., 0], p[..., 1], np.broadcast_to(is_outer, w.shape),
                        np.broadcast_to(1.0 - is_outer, w.shape)], axis=2)
     rhs = -(p ** 2).sum(axis=2)
-    dw = design * w[..., None]
-    normal = np.einsum("mpi,mpj->mij", dw, design) + np.eye(4) * 1e-15
-    right = np.einsum("mpi,mp->mi", dw, rhs)
-    sol = np.linalg.solve(normal, right[..., None])[..., 0]
+    dwt = (design * w[..., None]).transpose(0, 2, 1)
+    normal = dwt @ design + np.eye(4) * 1e-15
+    right = dwt @ rhs[..., None]
+    sol = np.linalg.solve(normal, right)[..., 0]
     centre_local = -0.5 * sol[:, :2]
     r_out = np.sqrt(np.maximum((centre_local ** 2).sum(axis=1) - sol[:, 2], 0.0))
     r_in = np.sqrt(np.maximum((centre_local ** 2).sum(axis=1) - sol[:, 3], 0.0))
