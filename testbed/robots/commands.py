@@ -5,6 +5,8 @@ Imports of the robot stack happen inside the handlers so that ``testbed --help``
 
 from __future__ import annotations
 
+import argparse
+
 from testbed.errors import ConfigurationError
 
 
@@ -18,6 +20,16 @@ def register(subparsers) -> None:
             "1 m x 1 m arena. Connect a driver to the printed device path or URL exactly as to "
             "/dev/rfcommN. Serves on loopback only unless --allow-remote."
         ),
+        epilog=(
+            "examples:\n"
+            "  testbed emulator --robots 4 --pty              # robot i: /dev/pts/N\n"
+            "  testbed emulator --robots 4 --tcp 127.0.0.1:5000  # robot i: socket://127.0.0.1:500i\n"
+            "  testbed emulator --robots 2 --wifi 127.0.0.1:11000  # e-puck2 Wi-Fi, ports 11000, 11001\n"
+            "then, in another terminal or program:\n"
+            "  testbed drive /dev/pts/N --speed 300,300       # or EPuck('/dev/pts/N') in Python\n"
+            "Ctrl-C (or SIGTERM) stops the emulator and prints the bytes each robot exchanged."
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     where = p.add_mutually_exclusive_group(required=True)
     where.add_argument("--pty", action="store_true", help="one pseudo-terminal per robot (prints its path)")
@@ -43,7 +55,10 @@ def register(subparsers) -> None:
         "ports",
         help="list serial ports (Bluetooth rfcomm included) where robots may be",
         description="List the serial ports of this computer, Bluetooth RFCOMM ports included, "
-                    "and mark the ones that look like E-pucks.",
+                    "and mark the ones that look like E-pucks (rfcomm, e-puck in the name).",
+        epilog="A robot that is paired but not listed needs binding first (Linux: "
+               "sudo rfcomm bind 0 <MAC> 1 gives /dev/rfcomm0; macOS: /dev/cu.e-puck2_NNNNN-UART "
+               "appears after pairing; Windows: the outgoing COM port of the pairing).",
     )
     p.add_argument("--all", action="store_true", help="also list ports without a known device behind them")
     p.set_defaults(func=_ports)
@@ -58,6 +73,14 @@ def register(subparsers) -> None:
             "(socket://127.0.0.1:5000 from `testbed emulator --tcp`) or 'emulated' for a robot "
             "emulated inside this command on a virtual clock."
         ),
+        epilog=(
+            "examples:\n"
+            "  testbed drive /dev/rfcomm0 --speed 300,300 --duration 2\n"
+            "  testbed drive socket://127.0.0.1:5000          # a robot of `testbed emulator --tcp`\n"
+            "  testbed drive emulated --speed 500,-500        # no hardware needed\n"
+            "The robot is stopped at the end, on errors and on Ctrl-C."
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("url", help="the robot's port or URL")
     p.add_argument("--speed", default="200,200", metavar="L,R",
@@ -104,6 +127,11 @@ def _emulator(args) -> int:
         host, port = parse_host_port(args.wifi, "--wifi")
         emulator = RealTimeEmulator(args.robots, "wifi", host=host, port=port, flavour="epuck2",
                                     per_address=(port == 1000), **options)
+    import signal
+
+    # SIGTERM (a service manager, a test harness, `kill`) ends the run as Ctrl-C does: cleanly,
+    # with the summary, instead of killing the process with the ports still open.
+    signal.signal(signal.SIGTERM, lambda *_: emulator.stop())
     with emulator:
         for i, endpoint in enumerate(robot.endpoint for robot in emulator.robots):
             print(f"robot {i}: {endpoint}", flush=True)

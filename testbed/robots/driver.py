@@ -56,6 +56,36 @@ class EPuckDisconnected(EPuckError):
     """The port failed or closed (robot out of reach, switched off, unpaired)."""
 
 
+def open_failure_advice(url: str, error: Exception) -> str:
+    """What to do when ``url`` does not open, from the kind of URL and the error."""
+    text = str(error)
+    scheme = url.split("://", 1)[0].lower() if "://" in url else ""
+    if scheme == "emu":
+        return ("emu:// robots exist only inside the Python process that made them "
+                "(make_emulated_fleet); from the command line use 'emulated', or run "
+                "`testbed emulator --pty` and give the device path it prints.")
+    if scheme == "socket":
+        return ("Nothing answers at that address: start `testbed emulator --tcp HOST:PORT` first "
+                "(robot i listens on PORT+i), or check the host and port.")
+    if scheme and "protocol" in text and "not known" in text:
+        return ("Give a port (/dev/rfcomm0, /dev/cu.e-puck2_04214-UART, COM5), socket://HOST:PORT "
+                "or 'emulated'.")
+    if "Permission denied" in text:
+        return ("Your user may not open serial ports: on Linux add it to the dialout group "
+                "(sudo usermod -aG dialout $USER, then log in again).")
+    if "Is a directory" in text or "Inappropriate ioctl" in text:
+        return "That is not a serial port; `testbed ports` lists the ports there are."
+    if "No such file" in text:
+        number = url[len("/dev/rfcomm"):] if url.startswith("/dev/rfcomm") else "0"
+        number = number if number.isdigit() else "0"
+        return (f"No such port: pair the robot and bind it (Linux: sudo rfcomm bind {number} <MAC> 1 "
+                f"gives /dev/rfcomm{number}); `testbed ports` lists the ports there are.")
+    if "busy" in text.lower():
+        return "Another program has the port open: close it (only one client at a time)."
+    return ("Check the robot is on with the selector at 3, paired and bound (Linux: rfcomm bind), "
+            "and that no other program has the port open.")
+
+
 class EPuck:
     """One E-puck behind a serial port URL.
 
@@ -109,9 +139,7 @@ class EPuck:
                                                write_timeout=max(self.timeout, 1.0))
         except (serial.SerialException, OSError, ValueError) as error:
             raise EPuckDisconnected(
-                f"{self._where()}: cannot open the port ({error}). Check the robot is on with the "
-                "selector at 3, paired and bound (Linux: rfcomm bind), and that no other program "
-                "has the port open."
+                f"{self._where()}: cannot open the port ({error}). {open_failure_advice(self.url, error)}"
             ) from None
         try:
             self._resync()

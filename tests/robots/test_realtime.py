@@ -97,9 +97,9 @@ def test_wifi_framing_over_tcp(serve):
     assert emulator.world.firmwares[0].speed_left == 0
 
 
-def test_emulator_command_prints_paths_and_serves(tmp_path):
+def test_emulator_command_prints_paths_serves_and_ends_cleanly_on_sigterm():
     proc = subprocess.Popen([sys.executable, "-m", "testbed", "emulator", "--robots", "2", "--pty",
-                             "--duration", "4", "--latency", "0.001", "--jitter", "0"],
+                             "--latency", "0.001", "--jitter", "0"],
                             stdout=subprocess.PIPE, text=True)
     try:
         first = proc.stdout.readline()
@@ -109,9 +109,29 @@ def test_emulator_command_prints_paths_and_serves(tmp_path):
         with EPuck(path, quiet_time=0.05) as robot:
             assert robot.version.startswith("Version 1.2.2")
     finally:
+        proc.terminate()
         out, _ = proc.communicate(timeout=10)
-    assert proc.returncode == 0
-    assert "bytes received" in out
+    assert proc.returncode == 0                          # SIGTERM ends it as Ctrl-C does
+    assert re.search(r"robot 1: [1-9]\d* bytes received", out)
+
+
+@pytest.mark.parametrize("url, advice", [
+    ("/dev/rfcomm7", "sudo rfcomm bind 7 <MAC> 1"),
+    ("/tmp", "not a serial port"),
+    ("bogus://x", "socket://HOST:PORT or 'emulated'"),
+    ("emu://elsewhere", "testbed emulator --pty"),
+])
+def test_drive_open_errors_are_one_line_saying_what_to_do(capsys, url, advice):
+    assert main(["drive", url, "--timeout", "0.1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and url in err and advice in err
+
+
+def test_drive_refused_tcp_says_to_start_the_emulator(capsys):
+    url = f"socket://127.0.0.1:{free_port()}"
+    assert main(["drive", url, "--timeout", "0.1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "testbed emulator --tcp" in err
 
 
 def test_cli_errors_are_clear(capsys):
@@ -133,9 +153,24 @@ def test_drive_command_on_an_emulated_robot(capsys):
     assert abs(int(moved.group(1)) - 1000) < 10 and abs(int(moved.group(2)) + 1000) < 10
 
 
-def test_ports_command_runs(capsys):
+def test_ports_command_marks_epucks_and_hides_bare_ports(capsys, monkeypatch):
+    from types import SimpleNamespace
+
+    from serial.tools import list_ports
+
+    fake = [SimpleNamespace(device="/dev/ttyS0", description="n/a", hwid="n/a"),
+            SimpleNamespace(device="/dev/rfcomm0", description="n/a", hwid="n/a"),
+            SimpleNamespace(device="/dev/ttyUSB0", description="FT232R USB UART", hwid="USB VID:PID=0403:6001")]
+    monkeypatch.setattr(list_ports, "comports", lambda include_links=False: fake)
+    assert main(["ports"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert [line.split("\t")[0] for line in lines] == ["/dev/rfcomm0", "/dev/ttyUSB0"]
+    assert "possibly an E-puck" in lines[0] and "E-puck" not in lines[1]
     assert main(["ports", "--all"]) == 0
-    assert capsys.readouterr().out.strip()
+    assert len(capsys.readouterr().out.strip().splitlines()) == 3
+    monkeypatch.setattr(list_ports, "comports", lambda include_links=False: [])
+    assert main(["ports"]) == 0
+    assert "rfcomm bind" in capsys.readouterr().out
 
 
 def test_wifi_client_drives_an_emulated_epuck2(serve):
