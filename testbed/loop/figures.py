@@ -189,14 +189,20 @@ def delays(log: LogData, added: float, path: Path, title: str) -> None:
     cols = log.columns["commands"]
     robot, delay = commands[:, cols.index("robot")], commands[:, cols.index("delay")]
     fig, ax = plt.subplots(figsize=(7, 3.2))
+    drawn = 0
     for i in range(1, log.n_robots + 1):
         d = delay[(robot == i) & np.isfinite(delay)] - added
         if d.size:
             ax.hist(d * 1000, bins=40, histtype="step", lw=1.2, label=f"robot {i}")
+            drawn += 1
+    if not drawn:
+        ax.text(0.5, 0.5, "apply times unknown (real robots): see testbed measure-delay",
+                ha="center", va="center", transform=ax.transAxes)
     ax.set_xlabel(f"inherent loop delay (ms){' beyond the added ' + format(added, 'g') + ' s' if added else ''}")
     ax.set_ylabel("commands")
     ax.set_title(title)
-    ax.legend(fontsize=8)
+    if drawn:
+        ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

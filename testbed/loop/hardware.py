@@ -8,6 +8,8 @@ detections and the wheel speeds it would send.
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 
 from testbed.clock import WallClock
@@ -52,13 +54,15 @@ def run_on_robots(scenario: Scenario, args) -> int:
 
     ports = parse_robot_ports(args.robot, scenario.n_robots)
     result = run_hardware(scenario, args.camera, args.calib, ports, args.out, dry_run=args.dry_run,
-                          figures=not args.no_figures)
+                          figures=not args.no_figures, video=args.video,
+                          progress=not args.no_progress and sys.stderr.isatty())
     print_summary(result)
     return 0
 
 
 def run_hardware(scenario: Scenario, camera_source: str, calib: str, ports: list[str], out=None, *,
-                 dry_run: bool = False, figures: bool = True, controller=None):
+                 dry_run: bool = False, figures: bool = True, controller=None, video: bool = False,
+                 progress: bool = False):
     """Run the loop on real robots (ports in robot order) and a real camera; -> RunResult.
 
     ``controller`` overrides the scenario's law (a user controller, see docs/loop.md).
@@ -67,7 +71,8 @@ def run_hardware(scenario: Scenario, camera_source: str, calib: str, ports: list
 
     from testbed.loop.controllers import ControlStep
     from testbed.loop.fleet import FleetRobots
-    from testbed.loop.session import RunResult, default_run_folder, write_figures
+    from testbed.loop.progress import ProgressBar
+    from testbed.loop.session import FrameRecorder, RunResult, default_run_folder, write_figures
     from testbed.vision.calibration import load_calibration
     from testbed.vision.localiser import Localiser
 
@@ -81,6 +86,8 @@ def run_hardware(scenario: Scenario, camera_source: str, calib: str, ports: list
     robots = _NoRobots()
     fleet = None
     camera = None
+    recorder = None
+    bar = ProgressBar(scenario.duration, label=scenario.name) if progress and not dry_run else None
     try:
         if not dry_run:
             from testbed.robots.fleet import Fleet
@@ -102,7 +109,15 @@ def run_hardware(scenario: Scenario, camera_source: str, calib: str, ports: list
 
         feed = HardwareFeed(clock, camera, locate)
 
-        def show(now, obs, _truth):
+        marker_height = localiser.marker_height
+        recorder = FrameRecorder(scenario, formation, lambda xy: calibration.plane_to_pixels(xy, marker_height),
+                                 folder / "video.mp4" if video else None) if (figures or video) else None
+
+        def show(now, obs, truth):
+            if recorder is not None:
+                recorder(now, obs, truth)
+            if bar is not None:
+                bar.update(now)
             if dry_run:
                 command = loop.last_command
                 seen = ", ".join(f"{i + 1}:({p[0]:+.3f},{p[1]:+.3f},{np.degrees(p[2]):+.0f}deg)" if s else f"{i + 1}:-"
@@ -117,6 +132,10 @@ def run_hardware(scenario: Scenario, camera_source: str, calib: str, ports: list
         if fleet is not None:
             fleet.stop()
             fleet.close()
+        if bar is not None:
+            bar.close()
+        if recorder is not None:
+            recorder.close()
         if camera is not None:
             closer = getattr(camera, "close", None) or getattr(camera, "release", None)
             if closer is not None:
@@ -126,6 +145,7 @@ def run_hardware(scenario: Scenario, camera_source: str, calib: str, ports: list
                           {"vision_mode": "webcam", "robots_mode": "dry run" if dry_run else "real",
                            "note": "no ground truth on hardware: formation errors are those of the detections"})
     if figures:
-        report["figures"] = write_figures(scenario, folder, data, formation, report, [])
+        report["figures"] = write_figures(scenario, folder, data, formation, report,
+                                          recorder.snapshots if recorder is not None else [])
     write_report(folder, report)
     return RunResult(folder, report, data, summary)

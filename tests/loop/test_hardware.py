@@ -45,7 +45,8 @@ def test_run_drives_real_ports_and_stops_every_robot_when_localisation_goes_stal
     video, calib, ports, emulator = recorded_setup
     out = tmp_path / "run"
     args = ["run", "paper-static", "--camera", str(video), "--calib", str(calib), "--out", str(out),
-            "--duration", "4.0", "--set", "delays.added=0", "--no-figures", "--no-progress"]
+            "--duration", "4.0", "--set", "delays.added=0", "--no-progress", "--video",
+            "--set", "report.snapshot_times=[0.0, 1.0]"]
     for i, port in enumerate(ports, start=1):
         args += ["--robot", f"{i}={port}"]
     assert main(args) == 0
@@ -59,6 +60,7 @@ def test_run_drives_real_ports_and_stops_every_robot_when_localisation_goes_stal
     assert EVENT_CODES["localisation_stale"] in events and EVENT_CODES["all_stopped"] in events
     rates = emulator.world.wheel_rates(emulator.clock.now() + 0.5)
     assert np.all(rates == 0)
+    assert (out / "video.mp4").stat().st_size > 0 and (out / "figures" / "snapshots.png").is_file()
 
 
 def test_dry_run_moves_nothing(recorded_setup, tmp_path, capsys):
