@@ -187,8 +187,8 @@ def main(argv=None) -> int:
                     # pupil-apriltags starts its corner list at another corner: find which quarter turn
                     k = [truth.ids.tolist().index(i) for i in ids if i in truth.ids]
                     j = [n for n, i in enumerate(ids) if i in truth.ids]
-                    diff = np.angle(np.exp(1j * (truth.poses[k, 2] - headings[j])))
-                    offset = float(np.round(np.median(diff) / (np.pi / 2)) * (np.pi / 2))
+                    mean = np.angle(np.mean(np.exp(1j * (truth.poses[k, 2] - headings[j]))))
+                    offset = float(np.round(mean / (np.pi / 2)) * (np.pi / 2))
                 headings = headings + (offset or 0.0)
             score(ids, centres, headings, truth, stats)
         ms = np.array(times) * 1e3

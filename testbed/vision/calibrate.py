@@ -179,7 +179,16 @@ def calibrate_floor(image: np.ndarray, layout: dict[int, tuple[float, float]],
             res = np.linalg.norm(geometry.apply_homography(h_rest, centres[rest]) - floor[rest], axis=1)
             pred = np.linalg.norm(geometry.apply_homography(h_rest, centres[i:i + 1]) - floor[i:i + 1]) * 1e3
             spreads.append((float(np.sqrt(np.mean(res ** 2))), pred, i))
-        _, predicted, culprit = min(spreads)
+        spreads.sort()
+        _, predicted, culprit = spreads[0]
+        # Landmarks on one line leave a shift along that line undetermined: several removals
+        # then fit equally well, and the layout cannot say which landmark moved.
+        suspects = sorted(ids[i] for rms, _, i in spreads if rms < max(0.3e-3, 0.1e-3 * max_error_mm))
+        if len(suspects) > 1:
+            raise CalibrationError(
+                f"one of landmarks {suspects} is about {predicted:.1f} mm from where the layout puts it "
+                f"(threshold {max_error_mm:g} mm), and their arrangement cannot tell which; measure "
+                "their positions again and fix the layout, or add a landmark off their lines")
         worst = culprit
         errors_mm = errors_mm.copy()
         errors_mm[worst] = max(errors_mm[worst], predicted)

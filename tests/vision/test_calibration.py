@@ -76,10 +76,22 @@ def test_unknown_landmark_refused(landmark_frame, bench_camera):
 def test_error_above_threshold_refused(landmark_frame, bench_camera):
     layout = dict(LAYOUT6)
     layout[4] = (0.012, 0.45)  # measured 12 mm off
-    with pytest.raises(CalibrationError, match="landmark 4 is .* mm from where the layout puts it"):
+    with pytest.raises(CalibrationError, match="mm from where the layout puts it") as refused:
         _fit(landmark_frame, layout, bench_camera.model, max_error_mm=3.0)
+    assert "4" in str(refused.value).split("from where")[0]  # the misplaced one is named
     calib = _fit(landmark_frame, layout, bench_camera.model, max_error_mm=30.0)
     assert max(lm.error_mm for lm in calib.landmarks) > 3.0  # accepted, and the error is on record
+
+
+def test_misplaced_landmark_off_the_lines_is_named(bench_camera):
+    camera = benchset.bench_camera(settings={"landmarks": [
+        {"id": 0, "x": 0.45, "y": 0.45}, {"id": 1, "x": -0.45, "y": 0.45}, {"id": 2, "x": -0.45, "y": -0.45},
+        {"id": 3, "x": 0.45, "y": -0.45}, {"id": 4, "x": 0.1, "y": 0.2}, {"id": 5, "x": -0.2, "y": -0.1}]})
+    frame, _ = camera.snapshot([], [], t=0.0)
+    layout = {lm.landmark_id: (lm.x, lm.y) for lm in camera.scene.landmarks}
+    layout[5] = (-0.2, -0.11)  # 10 mm off
+    with pytest.raises(CalibrationError, match=r"^landmark 5 is 1\d\.\d mm from where the layout puts it"):
+        _fit(frame.image, layout, camera.model)
 
 
 def test_focal_length_estimated_without_intrinsics():
