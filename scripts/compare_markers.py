@@ -8,7 +8,8 @@ ArUco DICT_4X4_50 tag and an AprilTag tag36h11, each with a 54 mm black square o
 card. Robot bodies are 90 mm across here so the square cards fit on them. All three use the same
 calibration (lens model intrinsics, floor homography from the landmarks, marker plane at 53 mm):
 
-* ours: Localiser.locate (full search; tracking timed separately);
+* ours: Localiser.locate with tracking off (every frame searched in full; landmarks, which
+  the tags do not have to find, are read on the first frame only); tracking timed separately;
 * ArUco: cv2.aruco.ArucoDetector with sub-pixel corner refinement; the centre is the crossing
   of the diagonals of the four corners on the marker plane (exact under perspective), the
   heading the direction of the tag's top edge;
@@ -161,16 +162,23 @@ def main(argv=None) -> int:
             frames[name].append(frame.image)
         truths.append(truth)
 
+    # Time the methods interleaved, frame by frame, so that changes of the machine's load
+    # (it may be shared) affect them alike.
+    results = {label: [] for label in methods}
+    times = {label: [] for label in methods}
+    for k in range(len(truths)):
+        for label, (family, detect) in methods.items():
+            image = frames[family][k]
+            if k == 0:
+                detect(image)  # warm up
+            t = time.perf_counter()
+            results[label].append(detect(image))
+            times[label].append(time.perf_counter() - t)
     rows = []
     for label, (family, detect) in methods.items():
         stats = {"visible": 0, "detected": 0, "wrong": 0, "pos": [], "head": []}
-        times = []
         offset = None
-        for image, truth in zip(frames[family], truths):
-            detect(image)  # warm caches equally
-            t = time.perf_counter()
-            result = detect(image)
-            times.append(time.perf_counter() - t)
+        for result, truth in zip(results[label], truths):
             if family == "ours":
                 score(result.ids, result.poses[:, :2], result.poses[:, 2], truth, stats)
                 continue
@@ -191,7 +199,7 @@ def main(argv=None) -> int:
                     offset = float(np.round(mean / (np.pi / 2)) * (np.pi / 2))
                 headings = headings + (offset or 0.0)
             score(ids, centres, headings, truth, stats)
-        ms = np.array(times) * 1e3
+        ms = np.array(times[label]) * 1e3
         pos = np.array(stats["pos"]) * 1e3
         head = np.degrees(np.array(stats["head"]))
         rows.append((label, np.median(ms), ms.min(), ms.max(),
@@ -202,12 +210,12 @@ def main(argv=None) -> int:
 
     tracker = Localiser(calibration, tracking=True, full_search_interval=10 ** 9)
     tracker.locate(frames["ours"][0])
-    times = []
+    track_times = []
     for _ in range(min(60, 3 * args.frames)):
         t = time.perf_counter()
         tracker.locate(frames["ours"][0])
-        times.append(time.perf_counter() - t)
-    ms = np.array(times) * 1e3
+        track_times.append(time.perf_counter() - t)
+    ms = np.array(track_times) * 1e3
     tracking = (np.median(ms), ms.min(), ms.max())
 
     h = w = None

@@ -201,11 +201,14 @@ class Localiser:
         unique_ids: keep one detection per ID (the one nearest its track, else the most
             confident); False reports every marker, for test scenes that repeat IDs (tracking
             then follows one of each).
+        landmark_interval: landmarks do not move, so full searches skip the image regions of
+            the landmarks last read and report those, reading them again every this many full
+            searches (1: every time).
     """
 
     def __init__(self, calibration: Calibration | None = None, settings: DetectorSettings | None = None,
                  tracking: bool = True, full_search_interval: int = 15, bias_correction: bool = True,
-                 marker_height: float | None = None, unique_ids: bool = True):
+                 marker_height: float | None = None, unique_ids: bool = True, landmark_interval: int = 30):
         self.calibration = calibration
         self.settings = settings or self._default_settings(calibration)
         self.tracking = tracking
@@ -217,6 +220,9 @@ class Localiser:
         self.marker_height = markers.ROBOT_MARKER_HEIGHT if marker_height is None else float(marker_height)
         self._tracks: dict[int, _Track] = {}
         self._frames = 0
+        self.landmark_interval = max(1, int(landmark_interval))
+        self._landmarks: _Found | None = None
+        self._landmark_age = 0
 
     @staticmethod
     def _default_settings(calibration: Calibration | None) -> DetectorSettings:
@@ -228,6 +234,7 @@ class Localiser:
         """Forget the tracks (the next frame is searched in full)."""
         self._tracks.clear()
         self._frames = 0
+        self._landmarks = None
 
     # ------------------------------------------------------------------ main entry
     def locate(self, frame) -> Detections:
@@ -257,15 +264,43 @@ class Localiser:
         if full:
             if calibrated:
                 centres, shapes, from_centre = detector.find_candidates(gray, self.settings)
+                centres, shapes, from_centre, known = self._skip_known_landmarks(centres, shapes, from_centre)
                 edges = detector.refine_edges(gray, centres, shapes, self.settings, from_centre)
                 found = self._on_planes(gray, edges)
+                if known is not None:
+                    found = _Found(*(np.concatenate([getattr(found, f), getattr(known, f)])
+                                     for f in ("kind", "ids", "poses", "confidence", "pixels", "shapes")))
+                else:
+                    self._remember_landmarks(found)
             else:
                 found = self._in_pixels(detect_markers(gray, self.settings))
+        elif self._landmarks is not None:
+            found = _Found(*(np.concatenate([getattr(found, f), getattr(self._landmarks, f)])
+                             for f in ("kind", "ids", "poses", "confidence", "pixels", "shapes")))
         found = _merge_overlapping(found)
         if self.unique_ids:
             found = self._unique_ids(found)
         self._update_tracks(found)
         return found.detections(t_exposure, index, calibrated, full)
+
+    def _skip_known_landmarks(self, centres, shapes, from_centre):
+        """Drop candidates on the landmarks seen recently (they do not move); re-read them
+        every ``landmark_interval`` full searches. Returns the kept candidates and the known
+        landmarks (None when they are to be read again)."""
+        if self._landmarks is None or self._landmark_age >= self.landmark_interval or not len(centres):
+            self._landmark_age = 0
+            return centres, shapes, from_centre, None
+        self._landmark_age += 1
+        lm = self._landmarks
+        d = np.linalg.norm(centres[:, None, :] - lm.pixels[None, :, :], axis=2)
+        on_landmark = (d < geometry.shape_size(lm.shapes)[None, :]).any(axis=1) if len(lm.ids) else np.zeros(len(d), bool)
+        keep = ~on_landmark
+        return centres[keep], shapes[keep], from_centre[keep], lm
+
+    def _remember_landmarks(self, found: "_Found") -> None:
+        rows = np.flatnonzero(found.kind == LANDMARK)
+        self._landmarks = found.take(rows)
+        self._landmark_age = 0
 
     def _update_tracks(self, found: "_Found") -> None:
         robots = np.flatnonzero(found.kind == ROBOT)
