@@ -262,12 +262,8 @@ class EmulatedFirmware:
         """
         fifo = self._fifo
         cap = self.flavour.rx_buffer
-        arguments = self._arguments
         n = len(data)
         i = 0
-        if not fifo and t_first >= self._busy_until and n and (self._state == _BINARY or (
-                self._state == _IDLE and data[0] >= 0x80)):
-            i = self._feed_binary(data, t_first, byte_interval)
         while i < n:
             t = t_first + i * byte_interval
             if fifo and t >= self._busy_until:
@@ -281,38 +277,29 @@ class EmulatedFirmware:
                 continue
             b = data[i]
             state = self._state
-            if state == _IDLE and b >= 0x80:
-                self._state = state = _BINARY
-                self._reply = bytearray()
-            if state == _BINARY and b:
-                # Fast path for whole binary commands: setters emit nothing, so the firmware
-                # stays free while their argument bytes arrive.
-                need = arguments.get(b)
-                if need is None:
-                    self._binary_query(b, t)
-                    i += 1
-                    continue
-                if i + need < n:
-                    self._binary_setter(b, data[i + 1:i + 1 + need], t_first + (i + need) * byte_interval)
-                    i += need + 1
+            if b and (state == _BINARY or (state == _IDLE and b >= 0x80)):
+                j = self._feed_binary(data, t_first, byte_interval, i)
+                if j != i:
+                    i = j
                     continue
             self._byte(b, t)
             i += 1
         if fifo:
             self._drain(math.inf)
 
-    def _feed_binary(self, data: bytes, t_first: float, byte_interval: float) -> int:
-        """Whole binary commands while the firmware is free; returns where it stopped.
+    def _feed_binary(self, data: bytes, t_first: float, byte_interval: float, start: int) -> int:
+        """Whole binary commands from ``data[start]`` on, the firmware being free; returns
+        where it stopped (``start`` if the first command is not complete in ``data``).
 
         The firmware only becomes busy when it sends, at the sequence's 0x00, so up to there
-        no byte has to wait in the receive buffer.
+        no byte has to wait in the receive buffer and no byte-by-byte state is needed.
         """
         arguments = self._arguments
         if self._state == _IDLE:
             self._state = _BINARY
             self._reply = bytearray()
         n = len(data)
-        i = 0
+        i = start
         while i < n:
             b = data[i]
             if b == 0:

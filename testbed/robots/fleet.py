@@ -106,37 +106,36 @@ class Fleet:
         answered = [False] * n
         lost = self._lost_since
         for i, robot in enumerate(self.robots):
-            call = getattr(robot, method)
             arguments = args[i] if args is not None else ()
             if i not in lost:
+                answered[i] = self._attempt(i, method, arguments, results)
+            elif self.clock.now() >= self._next_try[i]:
+                saved_retries = robot.retries
+                robot.retries = 0  # a lost robot gets one attempt, so the others keep their rate
                 try:
-                    results[i] = call(*arguments)
-                except EPuckError as error:
-                    sent_at[i] = robot.last_sent_at
-                    self._mark_lost(i, error)
-                    continue
-                sent_at[i] = robot.last_sent_at
-                answered[i] = True
+                    answered[i] = self._attempt(i, method, arguments, results, reopen=True)
+                finally:
+                    robot.retries = saved_retries
+                if answered[i]:
+                    del self._lost_since[i], self._next_try[i]
+                    self._event(i, "back", f"robot {robot.name} answers again")
+            else:
                 continue
-            if self.clock.now() < self._next_try[i]:
-                continue
-            saved_retries = robot.retries
-            robot.retries = 0  # a lost robot gets one attempt, so the others keep their rate
-            try:
-                if not robot.is_open:
-                    robot.connect()
-                results[i] = call(*arguments)
-            except EPuckError as error:
-                sent_at[i] = robot.last_sent_at
-                self._mark_lost(i, error)
-                continue
-            finally:
-                robot.retries = saved_retries
             sent_at[i] = robot.last_sent_at
-            answered[i] = True
-            del self._lost_since[i], self._next_try[i]
-            self._event(i, "back", f"robot {robot.name} answers again")
         return results, np.array(sent_at), np.array(answered)
+
+    def _attempt(self, i: int, method: str, arguments, results: list, reopen: bool = False) -> bool:
+        """One call on robot ``i`` (its result into ``results[i]``); False, and the robot marked
+        lost, if it fails. ``reopen``: first reopen its port if that had failed."""
+        robot = self.robots[i]
+        try:
+            if reopen and not robot.is_open:
+                robot.connect()
+            results[i] = getattr(robot, method)(*arguments)
+        except EPuckError as error:
+            self._mark_lost(i, error)
+            return False
+        return True
 
     def _steps(self, results) -> np.ndarray:
         return np.array([r if r is not None else (math.nan, math.nan) for r in results], dtype=float)
