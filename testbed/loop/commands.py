@@ -103,7 +103,8 @@ def parse_overrides(items: list[str]) -> dict:
     return out
 
 
-def load_for_command(args) -> "Scenario":  # noqa: F821 - imported lazily
+def load_for_command(args):
+    """The scenario named on the command line with its --set, --duration and --seed applied."""
     from testbed.loop.scenario import DEFAULT_SCENARIO, load_scenario
 
     scenario = load_scenario(args.scenario or DEFAULT_SCENARIO)

@@ -23,9 +23,8 @@ class PoseEstimator:
     ``age(t)`` -> (N,) seconds since each robot was last seen (inf if never).
     """
 
-    def __init__(self, n_robots: int, horizon: float = 0.0) -> None:
+    def __init__(self, n_robots: int) -> None:
         self.n = n_robots
-        self.horizon = horizon
         self.pose = np.full((n_robots, 3), np.nan)
         self.seen_at = np.full(n_robots, -np.inf)
         # commands as rows [start, end) of growing arrays: expected apply times (K, N), vw (K, N, 2)
@@ -53,7 +52,7 @@ class PoseEstimator:
         # a command is needed while it may still be in force at some robot's last sighting
         seen = self.seen_at[np.isfinite(self.seen_at)]
         # robots never seen need nothing; one unseen for long is predicted over 10 s at most
-        oldest_needed = max(np.min(seen, initial=np.inf), float(np.max(t_apply)) - 10.0) - self.horizon
+        oldest_needed = max(np.min(seen, initial=np.inf), float(np.max(t_apply)) - 10.0)
         while self._end - self._start > 2 and np.all(self._t[self._start + 1] <= oldest_needed):
             self._start += 1
 

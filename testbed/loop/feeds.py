@@ -59,12 +59,14 @@ class EmulatedFeed:
             loop.summary.frames_dropped += 1
             loop.log.event(ready, 0, "frame_dropped")
             return
-        loop.queue.call_at(ready + self.s.delays.processing, self._processed, k, start, ready, poses_start, poses_end)
+        loop.queue.call_at(ready + self.s.delays.processing, self._processed, k, 0.5 * (start + end), ready,
+                           poses_start, poses_end)
 
-    def _processed(self, k: int, start: float, ready: float, poses_start: np.ndarray, poses_end: np.ndarray) -> None:
+    def _processed(self, k: int, t_exposure: float, ready: float, poses_start: np.ndarray,
+                   poses_end: np.ndarray) -> None:
         loop = self.loop
         tick = time.perf_counter()
-        obs = self.vision.observe(k, start, poses_start, poses_end, loop.timer)
+        obs = self.vision.observe(k, t_exposure, poses_start, poses_end, loop.timer)
         loop.timer.add("vision_total", time.perf_counter() - tick)
         obs.t_ready = ready
         obs.frame_index = k

@@ -123,11 +123,6 @@ class EmulatedRobots(FleetRobots):
         # let the stop commands reach the robots before the run ends
         self.world.advance_to(self.world.time + 0.2)
 
-    def stopped(self) -> bool:
-        """Whether every emulated robot's wheels are at rest now."""
-        rates = self.world.wheel_rates(self.world.time)
-        return bool(np.all(rates == 0))
-
     def close(self) -> None:
         try:
             self.fleet.close()

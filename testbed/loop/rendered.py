@@ -81,7 +81,7 @@ class RenderedVision:
         points = np.column_stack((xy, np.full(len(xy), self.marker_height)))
         return self.model.project(points)
 
-    def observe(self, k: int, t_start: float, poses_start: np.ndarray, poses_end: np.ndarray, timer=None):
+    def observe(self, k: int, t_exposure: float, poses_start: np.ndarray, poses_end: np.ndarray, timer=None):
         exposure = self.timing.exposures.pop(k)
         tick = time.perf_counter()
         frame, _truth = self.camera.capture(exposure, poses_start, poses_end, self.marker_ids)

@@ -442,11 +442,6 @@ def _check_list(source: str, key: str, meta: dict, value: Any) -> list:
         return numbers(value, key, int)
     if shape == "floats":
         return numbers(value, key)
-    if shape == "xy":
-        out = numbers(value, key)
-        if len(out) != 2:
-            raise ScenarioError(source, key, f"must be two numbers [x, y] (got {value!r})")
-        return out
     if shape == "poses":
         rows = [numbers(row, f"{key}[{i}]") for i, row in enumerate(value)]
         for i, row in enumerate(rows):

@@ -43,7 +43,10 @@ class CameraTiming:
 
 
 class IdealVision:
-    """Detections = true poses at mid-exposure + noise; no image (``image`` is None)."""
+    """Detections = true poses at mid-exposure + noise; no image (``image`` is None).
+
+    ``observe(k, t_exposure, poses_start, poses_end, timer)``: ``t_exposure`` is mid-exposure.
+    """
 
     name = "ideal"
 
@@ -82,6 +85,7 @@ class KinematicRobots:
     def __init__(self, scenario: Scenario, clock, initial: np.ndarray, rng: np.random.Generator,
                  geometry: RobotGeometry | None = None) -> None:
         self.clock = clock
+        self.t0 = 0.0
         self.geometry = geometry or RobotGeometry(body_radius=scenario.robots.body_radius)
         self.link = scenario.link
         self.latency = np.array(link_latencies(scenario.link, scenario.n_robots))
@@ -101,7 +105,7 @@ class KinematicRobots:
     def send_all(self, steps: np.ndarray, t: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Robot i's command leaves after the bytes of the ones before it (115200 baud) and acts
         after its link latency; returns (sent (N,), applied (N,)) times (NaN: command lost)."""
-        t0 = self.clock.now() if t is None else t
+        t0 = self.clock.now() - self.t0 if t is None else t
         sent = t0 + COMMAND_BYTES * BYTE_TIME * np.arange(self.n)
         latency = self.latency + (self.rng.normal(0.0, self.link.jitter, self.n) if self.link.jitter else 0.0)
         applied = sent + COMMAND_BYTES * BYTE_TIME + np.maximum(latency, 0.0)
@@ -113,6 +117,10 @@ class KinematicRobots:
                 self._count += 1
                 heapq.heappush(self._pending, (applied[i], self._count, i, int(steps[i, 0]), int(steps[i, 1])))
         return sent, applied
+
+    def set_time_origin(self, t0: float) -> None:
+        """Take and report times on the run's clock (the clock's time minus ``t0``)."""
+        self.t0 = float(t0)
 
     def stop_all(self, t: float) -> None:
         """Zero every wheel at time t (an emergency stop acts at once)."""
