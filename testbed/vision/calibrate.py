@@ -153,7 +153,6 @@ def calibrate_floor(image: np.ndarray, layout: dict[int, tuple[float, float]],
     inliers = inliers.reshape(-1).astype(bool)
     outer = ideal(lms.edges.outer)
     inner = ideal(lms.edges.inner)
-    g = markers.LANDMARK_GEOMETRY
     for _ in range(2):
         # Circle fit on the floor: the true landmark centres, free of the ellipse-centre bias.
         on_floor, radii, _ = geometry.fit_concentric_circles(

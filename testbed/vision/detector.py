@@ -33,7 +33,6 @@ CENTRE_RHO = _R.centre / _R.black_outer
 INNER_RING_RHO = _R.code_inner / _R.black_outer
 CODE_OUTER_RHO = _R.code_outer / _R.black_outer
 DOT_RHO = markers.DOT_FRACTION / markers.BLACK_OUTER_FRACTION
-CARD_RHO = _R.card / _R.black_outer
 
 ROBOT = 0
 LANDMARK = 1
@@ -237,27 +236,6 @@ def find_candidates(gray: np.ndarray, settings: DetectorSettings,
     centres = e[:, :2] * s + (s - 1) / 2.0 + np.array([ox, oy], float)
     shapes = geometry.shapes_from_axes(e[:, 2] * s, e[:, 3] * s, e[:, 4])
     return centres, shapes, e[:, 5] > 0
-
-
-def _suppress_code_sectors(holes: np.ndarray) -> np.ndarray:
-    """Of white holes that lie within one marker, keep the largest: the white centre.
-
-    "Largest" weighs the area by the squared axis ratio: a single code sector has 0.39 of the
-    centre's area; two adjacent ones have 0.75 but an axis ratio near 0.6, against 0.85-1 for
-    the centre up to 30 deg off the optical axis; three or more fail the roundness test.
-    """
-    if len(holes) < 2:
-        return holes
-    a, b = holes[:, 2], holes[:, 3]
-    order = np.argsort(-(a * b * (np.minimum(a, b) / np.maximum(a, b)) ** 2))
-    kept = []
-    for i in order:
-        x, y, r = holes[i, 0], holes[i, 1], np.sqrt(holes[i, 2] * holes[i, 3])
-        if any(np.hypot(x - holes[k, 0], y - holes[k, 1]) < 0.9 * np.sqrt(holes[k, 2] * holes[k, 3]) / CENTRE_RHO
-               for k in kept):
-            continue
-        kept.append(i)
-    return holes[np.sort(kept)]
 
 
 def _centre_rings_full(gray: np.ndarray, holes: np.ndarray, s: int, settings: DetectorSettings) -> np.ndarray:

@@ -29,9 +29,6 @@ from testbed.vision import detector, geometry, markers
 from testbed.vision.calibration import Calibration
 from testbed.vision.detector import LANDMARK, ROBOT, DetectorSettings
 
-_GEOMETRY = {ROBOT: markers.ROBOT_GEOMETRY, LANDMARK: markers.LANDMARK_GEOMETRY}
-
-
 @dataclass
 class Detections:
     """Robots (and landmarks) found in one frame.

@@ -5,9 +5,8 @@ import numpy as np
 import pytest
 
 from testbed.errors import ConfigurationError
-from testbed.vision import benchset, calibrate, geometry
-from testbed.vision.calibration import Calibration, CalibrationError, load_calibration, save_calibration
-from testbed.vision.localiser import Localiser
+from testbed.vision import benchset, calibrate
+from testbed.vision.calibration import CalibrationError, load_calibration, save_calibration
 
 from . import render
 

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from testbed.vision import benchset, markers
+from testbed.vision import benchset
 from testbed.vision.localiser import Localiser
 from . import render
 
