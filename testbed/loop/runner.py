@@ -157,6 +157,7 @@ class ClosedLoop:
         self.finished = False
         self._unlogged: deque = deque()
         self.last_command = None
+        self._stops = 0  # commands computed before a stop are never sent after it
 
     # -- public ---------------------------------------------------------------------------------
 
@@ -244,7 +245,7 @@ class ClosedLoop:
         self.estimator.command(expected_apply, command.vw)
         frame_index = obs.frame_index if obs.frame_index >= 0 else self.summary.control_steps - 1
         pending = {"frame": frame_index, "t_exposure": t_exp, "u": u, "command": command,
-                   "stopped": self.lost.copy()}
+                   "stopped": self.lost.copy(), "stops": self._stops}
         self.queue.call_at(send_time, self._send_batch, pending)
         tock = time.perf_counter()
         self.timer.add("control", tock - tick)
@@ -266,6 +267,8 @@ class ClosedLoop:
     def _send_batch(self, pending: dict) -> None:
         tick = time.perf_counter()
         command = pending["command"]
+        if pending["stops"] != self._stops:
+            return  # held back across a stop (stale localisation): it would restart the robots
         if self.dry_run:
             sent = np.full(self.n, self.clock.now())
             applied = np.full(self.n, np.nan)
@@ -304,6 +307,7 @@ class ClosedLoop:
         t = self.clock.now()
         if not self.dry_run:
             self.robots.stop_all(t)
+        self._stops += 1
         self.drive.reset()
         self.log.event(t, 0, reason)
 

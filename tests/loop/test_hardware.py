@@ -58,6 +58,9 @@ def test_run_drives_real_ports_and_stops_every_robot_when_localisation_goes_stal
     events = log.table("events")[:, 2]
     # the video ends after 1.5 s: localisation goes stale and every robot is stopped, then again at the end
     assert EVENT_CODES["localisation_stale"] in events and EVENT_CODES["all_stopped"] in events
+    t_stale = log.table("events")[events == EVENT_CODES["localisation_stale"], 0][0]
+    sent_after = commands[commands[:, log.columns["commands"].index("t_send")] > t_stale]
+    assert np.all(sent_after[:, 9:11] == 0)  # nothing computed before the stop restarts a robot
     rates = emulator.world.wheel_rates(emulator.clock.now() + 0.5)
     assert np.all(rates == 0)
     assert (out / "video.mp4").stat().st_size > 0 and (out / "figures" / "snapshots.png").is_file()
