@@ -107,6 +107,22 @@ def focal_from_homography(floor_to_pixels: np.ndarray, principal_point: tuple[fl
     return float(np.sqrt(estimates[0]))
 
 
+def solve_batched(normal: np.ndarray, right: np.ndarray) -> np.ndarray:
+    """Solutions (M, n, 1) of normal equations (M, n, n) x = right (M, n, 1).
+
+    A degenerate row (too few or collinear points) gets a tiny ridge scaled to its matrix, so it
+    yields a meaningless but finite solution that the caller's validity tests reject, instead
+    of stopping the whole batch.
+    """
+    n = normal.shape[-1]
+    scale = np.trace(normal, axis1=1, axis2=2)[:, None, None] / n
+    ridge = np.eye(n) * (1e-10 * scale + 1e-12)
+    try:
+        return np.linalg.solve(normal + ridge, right)
+    except np.linalg.LinAlgError:
+        return np.stack([np.linalg.lstsq(a, b, rcond=None)[0] for a, b in zip(normal + ridge, right)])
+
+
 # ----------------------------------------------------------------------------- ellipses
 # An ellipse is kept as a centre c (M, 2) and a symmetric positive 2x2 shape S, stored as
 # (M, 3) [s11, s12, s22]: its points are c + S u for unit vectors u. S is the symmetric square
@@ -147,9 +163,8 @@ def fit_ellipses(x: np.ndarray, y: np.ndarray, weights: np.ndarray
     design[..., 4] = 1.0
     dwt = (design * weights[..., None]).transpose(0, 2, 1)
     normal = dwt @ design
-    normal += np.eye(5) * 1e-12
     right = dwt @ (-(y * y))[..., None]
-    A, B, D, E, F = np.linalg.solve(normal, right)[..., 0].T
+    A, B, D, E, F = solve_batched(normal, right)[..., 0].T
     C = 1.0 - A
     det = 4 * A * C - B * B
     valid = det > 1e-12
@@ -224,9 +239,9 @@ def fit_concentric_circles(outer: np.ndarray, outer_w: np.ndarray, inner: np.nda
                        np.broadcast_to(1.0 - is_outer, w.shape)], axis=2)
     rhs = -(p ** 2).sum(axis=2)
     dwt = (design * w[..., None]).transpose(0, 2, 1)
-    normal = dwt @ design + np.eye(4) * 1e-15
+    normal = dwt @ design
     right = dwt @ rhs[..., None]
-    sol = np.linalg.solve(normal, right)[..., 0]
+    sol = solve_batched(normal, right)[..., 0]
     centre_local = -0.5 * sol[:, :2]
     r_out = np.sqrt(np.maximum((centre_local ** 2).sum(axis=1) - sol[:, 2], 0.0))
     r_in = np.sqrt(np.maximum((centre_local ** 2).sum(axis=1) - sol[:, 3], 0.0))
