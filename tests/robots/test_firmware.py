@@ -362,3 +362,55 @@ def test_epuck2_time_of_flight_measures_the_free_distance_ahead():
     _, fw = make("epuck2", pose=(0.2, 0.0, 0.0))
     sensors = codec.Sensors.decode(send(fw, bytes([codec.GET_ALL_SENSORS, 0])))
     assert abs(sensors.tof_mm - (0.5 - 0.2 - 0.037) * 1000) <= 1
+
+
+def test_epuck2_blocks_have_the_reference_byte_offsets():
+    # Offsets from the reference, read with struct directly (not through the codec's own layout).
+    sensors = codec.Sensors(
+        accel_raw=(1, -2, 3), acceleration=1.5, orientation=-2.5, inclination=3.25,
+        gyro_raw=(-4, 5, -6), magnetometer=(0.5, 0.25, -0.125), temperature=27,
+        proximity=tuple(range(100, 108)), ambient=tuple(range(200, 208)), tof_mm=1234,
+        microphones=(11, 12, 13, 14), steps=(-300, 40000), battery=3750, sd_state=1,
+        tv_remote=(7, 8, 9), selector=5, ground_proximity=(301, 302, 303),
+        ground_ambient=(401, 402, 403))
+    block = sensors.encode()
+    assert len(block) == 103
+    assert struct.unpack_from("<3h", block, 0) == (1, -2, 3)
+    assert [struct.unpack_from("<f", block, k)[0] for k in (6, 10, 14)] == [1.5, -2.5, 3.25]
+    assert struct.unpack_from("<3h", block, 18) == (-4, 5, -6)
+    assert struct.unpack_from("<3f", block, 24) == (0.5, 0.25, -0.125)
+    assert block[36] == 27
+    assert struct.unpack_from("<8H", block, 37) == tuple(range(100, 108))
+    assert struct.unpack_from("<8H", block, 53) == tuple(range(200, 208))
+    assert struct.unpack_from("<H", block, 69) == (1234,)
+    assert struct.unpack_from("<4H", block, 71) == (11, 12, 13, 14)
+    assert struct.unpack_from("<hh", block, 79) == (-300, 40000 - 65536)   # low 16 bits
+    assert struct.unpack_from("<H", block, 83) == (3750,)
+    assert (block[85], tuple(block[86:89]), block[89]) == (1, (7, 8, 9), 5)
+    assert struct.unpack_from("<3H", block, 90) == (301, 302, 303)
+    assert struct.unpack_from("<3H", block, 96) == (401, 402, 403)
+
+    actuators = codec.Actuators(left=-2, right=513, calibrate_proximity=True, values_are_steps=True,
+                                leds=0b100101, rgb=tuple(range(20, 32)), sound=0x20).encode()
+    assert len(actuators) == 19
+    assert actuators[0] == 0b101                                   # bit0 calibrate, bit2 steps
+    assert struct.unpack_from("<hh", actuators, 1) == (-2, 513)
+    assert (actuators[5], tuple(actuators[6:18]), actuators[18]) == (0b100101, tuple(range(20, 32)), 0x20)
+    packet = codec.wifi_packet(codec.Actuators(left=7), image=True, sensors=True)
+    assert len(packet) == 21 and packet[:2] == bytes([0x80, 0b11]) and packet[2:] == codec.Actuators(left=7).encode()
+
+
+def test_wifi_sensor_reply_is_104_bytes_with_the_button_at_102():
+    from testbed.robots.wifi import WifiFirmware
+
+    world, fw = make("epuck2", pose=(0.1, 0.0, 0.0))
+    send(fw, b"P,-5,70000\r")
+    wifi = WifiFirmware(fw, button=1)
+    (reply,) = wifi.feed(b"\x55" + codec.wifi_packet(codec.Actuators(), sensors=True), 1.0)
+    assert reply[0] == codec.WIFI_SENSORS_REPLY and len(reply) == 1 + 104
+    body = reply[1:]
+    assert (body[102], body[103]) == (1, 0)
+    assert struct.unpack_from("<hh", body, 79) == (-5, 70000 - 65536)
+    assert body[89] == 3
+    assert wifi.skipped_bytes == 1                                 # the stray byte before 0x80
+    assert codec.Sensors.decode(body).button == 1
