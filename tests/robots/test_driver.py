@@ -215,6 +215,10 @@ def test_fleet_keeps_the_other_robots_going(emulated):
     clock, world, urls = emulated(4)
     fleet = Fleet.connect(urls, clock, retry_interval=1.0, timeout=0.1, retries=0)
     world.links[1].mute(clock.now(), until=clock.now() + 3.0)
+    calls = []
+    robot1 = fleet.robots[1]
+    real_call = robot1.set_speeds_and_read_steps
+    robot1.set_speeds_and_read_steps = lambda *a: (calls.append(clock.now()), real_call(*a))[1]
     answered = []
     for k in range(60):
         speeds = np.full((4, 2), 100.0 + k)
@@ -226,8 +230,11 @@ def test_fleet_keeps_the_other_robots_going(emulated):
     kinds = [(e.robot, e.what) for e in fleet.events]
     assert kinds == [(1, "lost"), (1, "back")]
     assert "driving the other 3" in fleet.events[0].detail
-    # while lost it was tried about once per retry interval, not every round
-    assert answered[:, 1].sum() > 0 and (~answered[:, 1]).sum() < 60
+    # while lost it was tried once per retry interval (about 3 times in 3 s), not every round
+    lost_rounds = int((~answered[:, 1]).sum())
+    failed_calls = len(calls) - int(answered[:, 1].sum())
+    assert lost_rounds > 15 and 3 <= failed_calls <= 4
+    assert np.all(np.diff(calls[:failed_calls]) >= 1.0)
     rates = world.wheel_rates(clock.now())
     assert rates[0, 0] == pytest.approx(10000 / math.floor(10000 / 159))
 
