@@ -28,10 +28,27 @@ def wait_for(condition, timeout=5.0):
     return condition()
 
 
-def free_port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+def free_port(count=1):
+    """A loopback port P with P .. P+count-1 all free just now (robot i listens on P+i)."""
+    for _ in range(50):
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            base = s.getsockname()[1]
+        if base + count > 65535:
+            continue
+        held = []
+        try:
+            for port in range(base, base + count):
+                probe = socket.socket()
+                held.append(probe)
+                probe.bind(("127.0.0.1", port))
+        except OSError:
+            continue
+        finally:
+            for probe in held:
+                probe.close()
+        return base
+    raise RuntimeError("no block of free loopback ports")
 
 
 @pytest.fixture
@@ -55,7 +72,7 @@ def serve():
 
 @pytest.mark.parametrize("transport", ["pty", "tcp"])
 def test_driver_over_real_transport(serve, transport):
-    kw = {"port": free_port()} if transport == "tcp" else {}
+    kw = {"port": free_port(2)} if transport == "tcp" else {}
     emulator, endpoints = serve(2, transport, **kw)
     assert len(endpoints) == 2
     if transport == "pty":
