@@ -201,8 +201,10 @@ class EPuck:
                 if raw is None:
                     raise EPuckTimeout(f"{self._where()}: the stop was sent but not acknowledged "
                                        f"within {self.timeout} s")
-                # Late binary replies have no line end and may sit in front of the "s".
-                if raw.rstrip(b"\r\n").endswith(b"s"):
+                # Late binary replies have no line end and may sit in front of the "s"; a text
+                # line that merely ends in "s" (help text: "... sensors") is not the answer.
+                line = raw.rstrip(b"\r\n")
+                if line.endswith(b"s") and not line[-2:-1].isalpha():
                     return
         finally:
             if self._port is not None:

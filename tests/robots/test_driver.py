@@ -351,3 +351,15 @@ def test_fleet_stop_reaches_every_robot_without_waiting_for_the_others(emulated)
     # all stops left together: they land within a few byte times, not one round trip apart
     assert times.max() - times.min() < 0.002
     assert not any(r.is_open for r in fleet.robots)
+
+
+def test_stop_acknowledgement_is_not_fooled_by_text_ending_in_s(emulated):
+    clock, world, (url,) = emulated(1)
+    robot = EPuck(url, clock=clock)
+    robot.set_speeds(300, 300)
+    emulated_port(url).link.host_write(b"H\r", clock.now())      # ~900 bytes of help first
+    t0 = clock.now()
+    robot.stop_from_any_state()
+    # returned on the real "s", after the help text ('"O" ... Light sensors') was on the wire
+    assert clock.now() - t0 > 800 * BT
+    assert tuple(world.wheel_rates(clock.now())[0]) == (0, 0)
