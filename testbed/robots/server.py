@@ -134,8 +134,15 @@ class RealTimeEmulator:
             listener.bind((host, port))
         except OSError as error:
             listener.close()
-            hint = (" (ports below 1024 need root: pass another port, e.g. --wifi 127.0.0.1:11000)"
-                    if error.errno == errno.EACCES else "")
+            if error.errno == errno.EACCES:
+                hint = " (ports below 1024 need root: pass another port, e.g. --wifi 127.0.0.1:11000)"
+            elif error.errno == errno.EADDRINUSE:
+                hint = (f"; another program (an emulator already running?) holds it: stop it or "
+                        f"pass another PORT (robot i listens on PORT+i)")
+            elif error.errno == errno.EADDRNOTAVAIL:
+                hint = "; that address is not on this computer: use 127.0.0.1"
+            else:
+                hint = ""
             raise TestbedError(f"cannot listen on {host}:{port} for robot {i}: {error.strerror}{hint}") from None
         listener.listen(1)
         listener.setblocking(False)

@@ -214,3 +214,13 @@ def test_wifi_one_loopback_address_per_robot(serve):
         client.exchange(codec.Actuators(left=-250, right=250), sensors=False)
     assert wait_for(lambda: emulator.world.firmwares[1].speed_left == -250)
     assert emulator.world.firmwares[0].speed_left == 0
+
+
+def test_emulator_on_a_busy_port_says_what_to_do(capsys):
+    with socket.socket() as holder:
+        holder.bind(("127.0.0.1", 0))
+        holder.listen(1)
+        port = holder.getsockname()[1]
+        assert main(["emulator", "--tcp", f"127.0.0.1:{port}", "--duration", "0.1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and f"127.0.0.1:{port}" in err and "pass another PORT" in err
