@@ -406,7 +406,7 @@ def refine_edges(gray: np.ndarray, centres: np.ndarray, shapes: np.ndarray, sett
     if from_centre is not None and from_centre.any():
         sel = np.flatnonzero(from_centre)
         c0, s0 = centres[sel], shapes[sel]
-        for width in (2.0, 1.5):
+        for width in (2.0,):
             size = geometry.shape_size(s0) / CENTRE_RHO
             _, _, _, c0, s0, ok0 = _fit_round(gray, c0, s0, ux, uy, np.minimum(width, inner_limit * size + 0.3),
                                               -1.0, min_step, 0.6 * p, 9)
@@ -417,7 +417,7 @@ def refine_edges(gray: np.ndarray, centres: np.ndarray, shapes: np.ndarray, sett
     # Outer edge (black disc to white card); the card's own outer edge and the code ring's
     # outer edge have the other polarity and are ignored. Only the last round must succeed.
     hw = np.minimum(np.where(wide, 5.0, 3.0), np.where(wide, 0.25, 0.2) * size + 0.3)
-    _, _, _, c, s, _ = _fit_round(gray, centres, shapes, ux, uy, hw, +1.0, min_step, 0.6 * p, 13)
+    _, _, _, c, s, _ = _fit_round(gray, centres, shapes, ux, uy, hw, +1.0, min_step, 0.6 * p, 9)
     hw = np.minimum(1.5, 0.1 * size + 0.3)
     x, y, outer_w, c, s, ok2 = _fit_round(gray, c, s, ux, uy, hw, +1.0, min_step, 0.7 * p, 9)
     res = geometry.radial_residuals(c, s, x, y)
