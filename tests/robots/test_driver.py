@@ -363,3 +363,27 @@ def test_stop_acknowledgement_is_not_fooled_by_text_ending_in_s(emulated):
     # returned on the real "s", after the help text ('"O" ... Light sensors') was on the wire
     assert clock.now() - t0 > 800 * BT
     assert tuple(world.wheel_rates(clock.now())[0]) == (0, 0)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(junk=st.binary(max_size=120), flavour=st.sampled_from(["epuck1", "epuck2"]))
+def test_driver_gets_back_in_step_by_itself_after_garbage(emulated, junk, flavour):
+    # No explicit resync: the driver's own retries and its discarding of unasked bytes must
+    # bring a control loop (one command per 50 ms tick) back to correct answers within a few ticks.
+    clock, world, (url,) = emulated(1, flavour)
+    robot = EPuck(url, clock=clock, timeout=0.2, quiet_time=0.1)
+    emulated_port(url).link.host_write(junk, clock.now())
+    fw = world.firmwares[0]
+    correct_in_a_row = 0
+    for k in range(6):
+        clock.sleep(0.05)
+        try:
+            steps = robot.set_speeds_and_read_steps(100 + k, -50)
+        except EPuckError:
+            correct_in_a_row = 0
+            continue
+        queried_at = clock.now() - 0.01 - 4 * BT        # the reply's latency and its 4 bytes
+        right = (tuple(np.array(steps) & 0xFFFF) == tuple(np.array(fw.step_counters(queried_at)) & 0xFFFF)
+                 and (fw.speed_left, fw.speed_right) == (100 + k, -50))
+        correct_in_a_row = correct_in_a_row + 1 if right else 0
+    assert correct_in_a_row >= 2
