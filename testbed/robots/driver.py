@@ -470,9 +470,16 @@ class EPuck:
         return codec.Sensors.decode(self._binary(bytes((codec.GET_ALL_SENSORS, 0)), codec.SENSOR_BLOCK_SIZE))
 
     def ascii(self, command: str, lines: int = 1) -> list[str]:
-        """Any ASCII command (e.g. ``"C"``); returns its reply line(s) without terminators."""
+        """Any ASCII command (e.g. ``"C"``); returns its reply line(s) without terminators
+        (``"H"``: every help line, however many the firmware prints)."""
         text = command.strip()
         if not text:
             raise EPuckError(f"{self._where()}: empty ASCII command")
         letter = text[0].lower() if text[0] not in "bg" else text[0]
+        if letter == "h":
+            # The help text has no reply letter and no end marker: it is over when the robot
+            # has been quiet for ``quiet_time``.
+            self._write(text.encode("latin-1") + codec.TERMINATOR)
+            got = self._drain().decode("latin-1").replace("\r", "").split("\n")
+            return [line for line in got if line.strip()]
         return self._ascii_exchange(text.encode("latin-1"), letter, lines)

@@ -54,6 +54,9 @@ def test_speeds_steps_proximity_leds(emulated):
     assert prox.shape == (8,) and np.all(prox >= 0)
     assert robot.sensors().selector == 3
     assert robot.ascii("C") == ["c,3"]
+    help_lines = robot.ascii("H")
+    assert len(help_lines) == 24 and help_lines[0].startswith('"A"') and help_lines[-1].startswith('"Y"')
+    assert robot.ascii("C") == ["c,3"]                     # and in step afterwards
     with pytest.raises(EPuckProtocolError, match="does not know"):
         robot.ascii("X")
 
