@@ -53,8 +53,9 @@ def consensus_weights(adjacency: np.ndarray) -> np.ndarray:
 def initial_poses(scenario: Scenario) -> np.ndarray:
     """Initial robot poses (N, 3): given ones, or seeded random non-overlapping placements.
 
-    A random placement also keeps the formation it will settle into inside the arena: the
-    formation's centre settles near the delta-weighted mean of x_i - F_i (the protocol keeps it).
+    A random placement also keeps the formation it will settle into inside the arena, 6 cm from
+    the walls: the formation's centre settles near the delta-weighted mean of x_i - F_i (the
+    protocol keeps it while no robot saturates).
     """
     r = scenario.robots
     if r.placement == "given":
@@ -68,8 +69,9 @@ def initial_poses(scenario: Scenario) -> np.ndarray:
         raise ScenarioError(scenario.source, "robots.wall_margin", "leaves no room in the arena for robots")
     formation = formation_of(scenario).positions(0.0)
     weights = consensus_weights(adjacency_of(scenario))
-    room_x = scenario.arena.width / 2 - scenario.formation.radius - r.body_radius - 0.01
-    room_y = scenario.arena.height / 2 - scenario.formation.radius - r.body_radius - 0.01
+    # the centre drifts while robots saturate, so keep a margin from the walls
+    room_x = scenario.arena.width / 2 - scenario.formation.radius - r.body_radius - 0.06
+    room_y = scenario.arena.height / 2 - scenario.formation.radius - r.body_radius - 0.06
     for _ in range(2000):
         poses = np.empty((n, 3))
         placed = 0
