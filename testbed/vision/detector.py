@@ -537,7 +537,9 @@ def read_patterns(gray: np.ndarray, to_pixels, count: int, settings: DetectorSet
     frac = pos - i0
     rows = np.arange(count)[:, None]
     soft = q[rows, i0 % CODE_SAMPLES] * (1 - frac) + q[rows, (i0 + 1) % CODE_SAMPLES] * frac
-    scores = (soft @ _ROTATED_FLAT_T) / np.maximum(np.abs(soft).sum(axis=1), 1e-9)[:, None]
+    # einsum rather than a BLAS product: a threaded BLAS can take milliseconds on such small
+    # matrices when the machine is busy
+    scores = np.einsum("mj,jk->mk", soft, _ROTATED_FLAT_T) / np.maximum(np.abs(soft).sum(axis=1), 1e-9)[:, None]
     flat = scores.reshape(count, -1)
     best = np.argmax(flat, axis=1) if count else np.zeros(0, int)
     code_idx, rot = np.divmod(best, n_bits)

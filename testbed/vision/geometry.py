@@ -49,8 +49,10 @@ def undistort(pixels: np.ndarray, camera_matrix: np.ndarray, dist: np.ndarray) -
 # ----------------------------------------------------------------------------- homographies
 def apply_homography(h: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Points (..., 2) mapped by the 3x3 homography ``h``."""
-    p = points @ h[:, :2].T + h[:, 2]
-    return p[..., :2] / p[..., 2:3]
+    # element-wise rather than a matrix product (no threaded BLAS start-up on many points)
+    x, y = points[..., 0], points[..., 1]
+    w = h[2, 0] * x + h[2, 1] * y + h[2, 2]
+    return np.stack([(h[0, 0] * x + h[0, 1] * y + h[0, 2]) / w, (h[1, 0] * x + h[1, 1] * y + h[1, 2]) / w], axis=-1)
 
 
 def pose_from_homography(floor_to_normalised: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
