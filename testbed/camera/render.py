@@ -18,6 +18,7 @@ anti-aliasing. Speed comes from doing once what does not change:
 from __future__ import annotations
 
 import math
+from concurrent.futures import ThreadPoolExecutor
 
 import cv2
 import numpy as np
@@ -36,6 +37,20 @@ BLUR_STEP_PX = 1.0
 MAX_SUBPOSES = 16
 #: Vertices of the circles of a robot's body outline.
 BODY_VERTICES = 32
+#: Largest error (px) anywhere on a marker's texture for which its warp is made affine.
+AFFINE_TOLERANCE_PX = 1e-3
+#: Robots in a frame from which their layers are drawn on two threads.
+PARALLEL_MIN_ROBOTS = 16
+
+_POOL: ThreadPoolExecutor | None = None
+
+
+def _layer_pool() -> ThreadPoolExecutor:
+    """The one worker thread that draws half of the robots' layers in crowded frames."""
+    global _POOL
+    if _POOL is None:
+        _POOL = ThreadPoolExecutor(max_workers=1, thread_name_prefix="camera-layers")
+    return _POOL
 
 
 def interpolate_poses(start: np.ndarray, end: np.ndarray, fraction: float) -> np.ndarray:
@@ -55,6 +70,36 @@ def _subdivide(polygon: np.ndarray, max_edge: float) -> np.ndarray:
         t = np.arange(pieces)[:, None] / pieces
         out.append(a + t * (b - a))
     return np.vstack(out)
+
+
+def _affine_where_exact(homs: np.ndarray, half_sizes: np.ndarray) -> list[np.ndarray]:
+    """Each robot's warps: affine (K, 2, 3) where that is exact enough, else the homographies (K, 3, 3).
+
+    Args:
+        homs: texture-to-image homographies (N, K, 3, 3) of N robots' K sub-poses.
+        half_sizes: texture centre index c (N, K); a texture spans [0, 2c] on both axes.
+
+    The affine map is the first-order expansion of the homography H about the texture centre p0,
+    so the marker centre lands where it did. With x0 = x(p0), w the third row's value and J the
+    Jacobian, the expansion's error at p is |x(p) - x0| |w(p) - w0| / |w0|, which over the
+    texture is at most  c (|J e_u| + |J e_v|) D / (|w0| - D),  D = c (|h20| + |h21|).
+    Where that bound is below AFFINE_TOLERANCE_PX (a camera looking straight down gives
+    D = 0), the cheaper affine warp draws the same image.
+    """
+    c = half_sizes[..., None]
+    n0 = homs[..., :, 0] * c + homs[..., :, 1] * c + homs[..., :, 2]  # (N,K,3): H (c, c, 1)
+    w0 = n0[..., 2:3]
+    x0 = n0[..., :2] / w0
+    jac = (homs[..., :2, :2] - x0[..., :, None] * homs[..., 2:3, :2]) / w0[..., None]  # (N,K,2,2)
+    reach = np.abs(homs[..., 2, 0]) + np.abs(homs[..., 2, 1])
+    d = c[..., 0] * reach
+    spread = c[..., 0] * np.linalg.norm(jac, axis=-2).sum(axis=-1)
+    with np.errstate(divide="ignore"):
+        bound = np.where(d < np.abs(w0[..., 0]), spread * d / (np.abs(w0[..., 0]) - d), np.inf)
+    exact = np.all(bound < AFFINE_TOLERANCE_PX, axis=1)
+    affine = np.concatenate([jac, (x0 - (jac @ np.concatenate([c, c], axis=-1)[..., None])[..., 0])[..., None]],
+                            axis=-1)
+    return [affine[i] if exact[i] else homs[i] for i in range(len(homs))]
 
 
 class Renderer:
@@ -82,6 +127,8 @@ class Renderer:
         self._gain_white2d = np.ascontiguousarray(self._gain_white[:, :, 0])
         body = scene.body
         self._side = np.asarray(self._colour(body.side_reflectance, body.side_colour), dtype=np.float32).reshape(-1)
+        # G s: the gain times the body side's colour, (H, W) or (H, W, 3)
+        self._gain_side = self._gain_white2d * self._side[0] if self.channels == 1 else self._gain_white * self._side
         self._background = self._blur_to_uint8(self._render_background())
         self._textures: dict[int, tuple[np.ndarray, float]] = {}
         top = scene.body.top_height
@@ -168,7 +215,7 @@ class Renderer:
         """Texture of a robot's top, and its half-size (texels).
 
         The texture, (n, n) or (n, n, 3) float32, holds the top's premultiplied colour c minus
-        the body side's colour s times the top's coverage a: c - s a (see :meth:`_draw_robot`).
+        the body side's colour s times the top's coverage a: c - s a (see :meth:`_composite`).
 
         Texel (i, j) shows the point (u, v) = ((j - c) t, (i - c) t) of the marker plane, with
         c = (n - 1) / 2 and t the texel size; u is the robot's heading, v its left.
@@ -193,7 +240,7 @@ class Renderer:
                 if colour.ndim == 2:
                     colour = colour[:, :, None]
                 alpha = cv2.GaussianBlur(alpha, (0, 0), sigma, borderType=cv2.BORDER_CONSTANT)
-            # Stored relative to the body side's colour (see _draw_robot): c - side * alpha.
+            # Stored relative to the body side's colour (see _composite): c - side * alpha.
             colour = colour - self._side.reshape(1, 1, -1) * alpha[:, :, None]
             if self.channels == 1:
                 texture = np.ascontiguousarray(colour[:, :, 0], dtype=np.float32)
@@ -332,9 +379,10 @@ class Renderer:
         outlines = outlines.reshape(n, kmax, -1, 2)
         homs = homs.reshape(n, kmax, 3, 3)
         m = self._margin
-        flat = outlines.reshape(n, -1, 2)
-        lo = np.floor(flat.min(axis=1)).astype(int) - m - 1
-        hi = np.ceil(flat.max(axis=1)).astype(int) + m + 2
+        # (N, 2, K*2V): a reduction over the last, contiguous axis is much faster than over the middle one.
+        flat = np.ascontiguousarray(outlines.reshape(n, -1, 2).transpose(0, 2, 1))
+        lo = np.floor(flat.min(axis=2)).astype(int) - m - 1
+        hi = np.ceil(flat.max(axis=2)).astype(int) + m + 2
         lo = np.maximum(lo, 0)
         hi[:, 0] = np.minimum(hi[:, 0], cam.width)
         hi[:, 1] = np.minimum(hi[:, 1], cam.height)
@@ -345,10 +393,22 @@ class Renderer:
         to_patch[:, 0, 0, 0] = to_patch[:, 0, 1, 1] = to_patch[:, 0, 2, 2] = 1.0
         to_patch[:, 0, :2, 2] = -lo
         homs = to_patch @ homs
+        warps = _affine_where_exact(homs, half_sizes.reshape(n, kmax))
         lo_list, hi_list, count_list = lo.tolist(), hi.tolist(), counts.tolist()
-        for i in np.flatnonzero(np.all(hi > lo, axis=1)).tolist():
-            self._draw_robot(image, lo_list[i], hi_list[i], outlines_fx[i], homs[i], count_list[i],
-                             textures[i][0], shift)
+        visible = np.flatnonzero(np.all(hi > lo, axis=1)).tolist()
+        jobs = [(lo_list[i], hi_list[i], outlines_fx[i], warps[i], count_list[i], textures[i][0]) for i in visible]
+        if len(jobs) >= PARALLEL_MIN_ROBOTS:
+            # The layers are independent (OpenCV releases the GIL while it draws): half of them are
+            # drawn on a second thread. Compositing stays in robot order, so the image is the same.
+            other = _layer_pool().submit(self._robot_layers, jobs[1::2], shift)
+            mine = self._robot_layers(jobs[0::2], shift)
+            theirs = other.result()
+            layers = [None] * len(jobs)
+            layers[0::2], layers[1::2] = mine, theirs
+        else:
+            layers = self._robot_layers(jobs, shift)
+        for (lo_i, hi_i, *_), (colour, alpha) in zip(jobs, layers):
+            self._composite(image, lo_i, hi_i, colour, alpha)
 
     @staticmethod
     def _pose_delta(start: np.ndarray, end: np.ndarray) -> np.ndarray:
@@ -356,26 +416,33 @@ class Renderer:
         d[:, 2] = (d[:, 2] + np.pi) % (2.0 * np.pi) - np.pi
         return d
 
-    def _draw_robot(self, image, lo, hi, outlines, homs, k, texture, shift) -> None:
-        """Composite one robot (averaged over its k sub-poses) into ``image`` (int16) over [lo, hi).
+    def _robot_layers(self, jobs, shift) -> list[tuple[np.ndarray, np.ndarray]]:
+        """:meth:`_robot_layer` of each ``(lo, hi, outlines, warps, k, texture)`` in ``jobs``."""
+        return [self._robot_layer(lo, hi, outlines, warps, k, texture, shift)
+                for lo, hi, outlines, warps, k, texture in jobs]
+
+    def _robot_layer(self, lo, hi, outlines, warps, k, texture, shift) -> tuple[np.ndarray, np.ndarray]:
+        """One robot's top colour and body coverage over the patch [lo, hi), averaged over its k sub-poses.
 
         ``lo`` and ``hi`` are (u, v) pixel bounds as Python ints.
         ``outlines`` (K, 2V, 2) int32 are the body outlines in patch pixels with ``shift``
-        fractional bits, ``homs`` (K, 3, 3) the texture-to-patch homographies.
+        fractional bits, ``warps`` the texture-to-patch maps: affine (K, 2, 3) or homographies
+        (K, 3, 3).
 
-        The robot's layer (premultiplied colour with the gain applied, and coverage) is laid over
-        the frame as it is, so robots drawn earlier stay under it where they touch. The lens blur
-        of the top is in its texture; the outline is blurred the same way.
+        Returns ``(colour, alpha)``: the warped texture (c - s a, see :meth:`_composite`) and the
+        lens-blurred coverage m of the body outline, (h, w) float32 (colour (h, w, 3) in colour).
+        The lens blur of the top is in its texture; the outline is blurred the same way.
         """
         x0, y0 = lo
         x1, y1 = hi
         pw, ph = x1 - x0, y1 - y0
         nc = self.channels
+        warp = cv2.warpAffine if warps.shape[1] == 2 else cv2.warpPerspective
         mask = np.zeros((ph, pw), dtype=np.uint8)
         if k == 1:
             cv2.fillConvexPoly(mask, cv2.convexHull(outlines[0]), 255, lineType=cv2.LINE_AA, shift=shift)
-            colour = cv2.warpPerspective(texture, homs[0], (pw, ph), flags=cv2.INTER_LINEAR,
-                                         borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+            colour = warp(texture, warps[0], (pw, ph), flags=cv2.INTER_LINEAR,
+                          borderMode=cv2.BORDER_CONSTANT, borderValue=0)
             hull_sum = mask
         else:
             colour = np.zeros((ph, pw) if nc == 1 else (ph, pw, nc), dtype=np.float32)
@@ -384,14 +451,9 @@ class Renderer:
                 if j:
                     mask.fill(0)
                 cv2.fillConvexPoly(mask, cv2.convexHull(outlines[j]), 255, lineType=cv2.LINE_AA, shift=shift)
-                colour += cv2.warpPerspective(texture, homs[j], (pw, ph), flags=cv2.INTER_LINEAR,
-                                              borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+                colour += warp(texture, warps[j], (pw, ph), flags=cv2.INTER_LINEAR,
+                               borderMode=cv2.BORDER_CONSTANT, borderValue=0)
                 hull_sum += mask
-        # Over the floor T lies the body: its outline (coverage m, side colour s) under its top
-        # (colour c, coverage a inside the outline). The frame becomes
-        #     T (1 - m) + G (c - s a + s m),
-        # G the gain; the texture stores c - s a. Where the top's rim is the outline, m = a once
-        # the outline gets the same lens blur.
         if k > 1:
             colour *= np.float32(1.0 / k)
         if self._outline_kernel is not None:
@@ -401,20 +463,28 @@ class Renderer:
                                     borderType=cv2.BORDER_CONSTANT)
         else:
             alpha = hull_sum * np.float32(1.0 / 255.0 / k)
+        return colour, alpha
+
+    def _composite(self, image, lo, hi, colour, alpha) -> None:
+        """Lay a robot's layer (from :meth:`_robot_layer`) over ``image`` (int16) in [lo, hi).
+
+        Over the floor T lies the body: its outline (coverage m, side colour s) under its top
+        (colour c, coverage a inside the outline). The frame becomes
+            T (1 - m) + G (c - s a + s m)  =  T + m (G s - T) + G (c - s a),
+        G the gain; the texture stores c - s a. Where the top's rim is the outline, m = a once
+        the outline gets the same lens blur. Robots drawn earlier stay under it where they touch.
+        """
+        x0, y0 = lo
+        x1, y1 = hi
         target = image[y0:y1, x0:x1]
-        side = self._side
-        if nc == 1:
-            layer = alpha * side[0]
-            layer += colour
-            layer *= self._gain_white2d[y0:y1, x0:x1]
-            out = target * alpha
+        change = self._gain_side[y0:y1, x0:x1] - target
+        if self.channels == 1:
+            change *= alpha
+            cv2.accumulateProduct(colour, self._gain_white2d[y0:y1, x0:x1], change)
         else:
-            layer = alpha[:, :, None] * side
-            layer += colour
-            layer *= self._gain_white[y0:y1, x0:x1]
-            out = target * alpha[:, :, None]
-        np.subtract(target, out, out=out)
-        out += layer
-        np.rint(out, out=out)
-        target[...] = out
+            change *= alpha[:, :, None]
+            colour *= self._gain_white[y0:y1, x0:x1]
+            change += colour
+        np.rint(change, out=change)
+        np.add(target, change, out=target, casting="unsafe")
         self._touched.append((y0, y1, x0, x1))
