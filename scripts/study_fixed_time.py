@@ -95,6 +95,28 @@ def run(args) -> dict:
             "elapsed_s": time.perf_counter() - started}
 
 
+def sections_sweep(args, t_max: float) -> list[dict]:
+    """Zhong's chain with several section counts on 100 random starts up to 10x case 1, A = 0.05."""
+    lap = graphs.laplacian(graphs.paper_graph_fig2())
+    law = paper.section4_protocol()
+    x0 = paper.random_initial_conditions(0.1, 10, args.sweep_starts, seed=args.seed + 1000)
+    rows = []
+    for sections in args.sections:
+        t0 = time.perf_counter()
+        result = simulation.simulate(lap, law, x0, args.duration, args.dt,
+                                     plant.DelayModel(paper.SEC4_H, paper.SEC4_DELAY_AMPLITUDE), integral="zhong",
+                                     sections=sections, independent_columns=True)
+        settle = result.column_settling_times(args.tolerance)
+        tail = result.coordinate_errors()[result.t >= result.t[-1] - paper.RESIDUAL_WINDOW]
+        rows.append({"sections": sections, "tau_ms": 1e3 * paper.SEC4_H / sections,
+                     "over_bound": int(np.sum(~(settle < t_max))), "starts": int(x0.shape[1]),
+                     "worst": float(settle.max()), "median": float(np.median(settle)),
+                     "residual": float(np.nanmax(tail))})
+        print(f"sections={sections:4d}: over Tmax {rows[-1]['over_bound']}/{x0.shape[1]}, worst {settle.max():.2f} s "
+              f"({time.perf_counter() - t0:.1f} s)", flush=True)
+    return rows
+
+
 def verdict(row: dict, t_max: float) -> str:
     """Table cell: worst settling time, '*' when over Tmax, 'not settled (final error)', or 'diverged'."""
     if row["diverged"]:
@@ -191,6 +213,15 @@ def write(study: dict, out: Path) -> list[Path]:
                      if r["integral"] == integral and r["amplitude"] == a and r["scale"] == s]
             lines.append(f"| {s:.3g} | " + " | ".join(cells) + " |")
         lines.append("")
+    if study.get("sections_sweep"):
+        lines += ["## Sections of Zhong's chain", "",
+                  f"{study['sections_sweep'][0]['starts']} random starts between 0.1 and 10 times case 1, "
+                  "dh_i = 0.05 sin(i t).", "",
+                  "| sections | tau = h/N (ms) | starts over Tmax | worst (s) | median (s) | residual |",
+                  "|---|---|---|---|---|---|"]
+        lines += [f"| {r['sections']} | {r['tau_ms']:.1f} | {r['over_bound']}/{r['starts']} | {r['worst']:.2f} | "
+                  f"{r['median']:.2f} | {r['residual']:.1e} |" for r in study["sections_sweep"]]
+        lines.append("")
     path = out / "study.md"
     path.write_text("\n".join(lines) + "\n")
     files.append(path)
@@ -213,12 +244,18 @@ def main(argv=None) -> int:
     parser.add_argument("--dt", type=float, default=1e-3)
     parser.add_argument("--tolerance", type=float, default=paper.DEFAULT_TOLERANCE)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--sections", default="10,20,50,100,200",
+                        help="section counts of Zhong's chain to compare (empty to skip)")
+    parser.add_argument("--sweep-starts", type=int, default=100)
     args = parser.parse_args(argv)
     args.amplitudes = [float(a) for a in args.amplitudes.split(",")]
     args.integrals = [s.strip() for s in args.integrals.split(",")]
+    args.sections = [int(v) for v in args.sections.split(",") if v.strip()]
     if args.quick:
         args.scales, args.repeats, args.amplitudes = 7, 3, [0.0, 0.05, 0.1]
+        args.sections, args.sweep_starts = [20, 50], 20
     study = run(args)
+    study["sections_sweep"] = sections_sweep(args, study["t_max"]) if args.sections else []
     files = write(study, args.out)
     print(f"done in {study['elapsed_s']:.0f} s; wrote " + ", ".join(map(str, files)))
     return 0

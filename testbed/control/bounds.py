@@ -78,11 +78,14 @@ def initial_condition_estimate(alpha: float, beta: float, m: int, n: int, lap, y
     m, n = check_exponents(m, n)
     _check_gains(alpha, beta)
     lap = np.asarray(lap, dtype=float)
+    if not np.allclose(lap, lap.T):
+        raise ConfigurationError("the eq. 10 estimate needs a symmetric Laplacian: for a directed graph "
+                                 "pass its mirror Laplacian (graphs.mirror_laplacian), as in Theorem 2")
     y0 = np.asarray(y0, dtype=float)
     if y0.ndim == 1:
         y0 = y0[:, None]
     n_robots = lap.shape[0]
-    lambda2 = float(np.linalg.eigvalsh(0.5 * (lap + lap.T))[1])
+    lambda2 = float(np.linalg.eigvalsh(lap)[1])
     v = 0.5 * np.einsum("ic,ij,jc->c", y0, lap, y0)
     xi0 = np.sqrt(np.maximum(2.0 * lambda2 * v, 0.0))
     a = alpha * n_robots ** (-(n - m) / (2.0 * n)) * lambda2
@@ -104,3 +107,30 @@ def design_gains(t_max: float, m: int, n: int, n_robots: int, lambda2: float, h:
             f"the requested settling time {t_max} s must exceed the delay h = {h} s: no gain can "
             "settle the formation before the first delayed input arrives")
     return np.pi * n * _graph_factor(m, n, n_robots) / (2.0 * lambda2 * (n - m) * (t_max - h))
+
+
+def bound_for_signal(adjacency, signal: str, alpha: float, beta: float, m: int, n: int, h: float) -> dict:
+    """Settling-time bound for a graph and neighbourhood signal, with whether a theorem covers it.
+
+    ``"undirected"`` (Theorem 1) and ``"mirror"`` (Theorem 2) are covered, with lambda2 of L or L^.
+    ``"in-neighbour"`` on a directed graph is not covered by either theorem: ``bound`` is None and
+    ``mirror_bound`` gives the mirror signal's bound for the same graph, for reference only.
+    Returns ``{"lambda2", "bound", "printed_theorem_bound", "covered", "note", ...}``.
+    """
+    from testbed.control.controller import signal_laplacian
+    from testbed.control.graphs import as_adjacency, is_symmetric
+
+    a = as_adjacency(adjacency)
+    n_robots = a.shape[0]
+    if signal == "in-neighbour" and not is_symmetric(a):
+        mirror = bound_for_signal(a, "mirror", alpha, beta, m, n, h)
+        return {"lambda2": None, "bound": None, "printed_theorem_bound": None, "covered": False,
+                "mirror_bound": mirror["bound"],
+                "note": "the in-neighbour signal on a directed graph is not covered by Theorem 2 (which "
+                        "uses the mirror graph); no bound is claimed"}
+    lap = signal_laplacian(a, signal)
+    lambda2 = float(np.linalg.eigvalsh(lap)[1])
+    theorem = "Theorem 1" if is_symmetric(a) else "Theorem 2"
+    return {"lambda2": lambda2, "covered": True, "note": f"{theorem}, proof's form (eq. 10) + h",
+            "bound": settling_time_bound(alpha, beta, m, n, n_robots, lambda2, h),
+            "printed_theorem_bound": printed_theorem_bound(alpha, beta, m, n, n_robots, lambda2, h)}

@@ -10,10 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from testbed.control.bounds import settling_time_bound
+from testbed.control.bounds import bound_for_signal
 from testbed.control.formations import Formation
-from testbed.control.graphs import (algebraic_connectivity, as_adjacency, check_connected, is_symmetric,
-                                    laplacian, mirror_laplacian)
+from testbed.control.graphs import as_adjacency, check_connected, is_symmetric, laplacian, mirror_laplacian
 from testbed.control.predictor import DEFAULT_SECTIONS, make_integral
 from testbed.control.protocols import FixedTimeProtocol
 from testbed.errors import ConfigurationError
@@ -54,6 +53,7 @@ class FormationController:
     def __init__(self, adjacency, formation: Formation, alpha: float, beta: float, m: int, n: int,
                  h: float, dt: float, gamma: float = 0.0, boundary_layer: float | None = None,
                  integral: str = "zhong", sections: int = DEFAULT_SECTIONS, signal: str = "mirror") -> None:
+        self.adjacency = as_adjacency(adjacency)
         self.lap = signal_laplacian(adjacency, signal)
         self.n_robots = self.lap.shape[0]
         if formation.n_robots != self.n_robots:
@@ -64,15 +64,15 @@ class FormationController:
         self.integral = make_integral(integral, h, dt, (self.n_robots, 2), sections=sections)
 
     @property
-    def lambda2(self) -> float:
-        """lambda2 of the (symmetrised) signal Laplacian."""
-        return algebraic_connectivity(0.5 * (self.lap + self.lap.T))
+    def bound(self) -> dict:
+        """The settling-time bound of this graph and signal: see :func:`testbed.control.bounds.bound_for_signal`."""
+        p = self.protocol
+        return bound_for_signal(self.adjacency, self.signal, p.alpha, p.beta, p.m, p.n, self.h)
 
     @property
-    def settling_time_bound(self) -> float:
-        """Tmax of Theorem 1 / 2 in the proof's form, seconds."""
-        p = self.protocol
-        return settling_time_bound(p.alpha, p.beta, p.m, p.n, self.n_robots, self.lambda2, self.h)
+    def settling_time_bound(self) -> float | None:
+        """Tmax of Theorem 1 / 2 in the proof's form, seconds; None where no theorem covers the signal."""
+        return self.bound["bound"]
 
     def predict(self, t: float, positions) -> np.ndarray:
         """Predictor state y (N, 2) of eq. 3 from positions (N, 2) at time t."""
@@ -82,8 +82,9 @@ class FormationController:
         y = self.predict(t, positions)
         return self.protocol.control(self.lap @ y) + self.formation.velocities(t + self.h)
 
-    def record_applied(self, u_applied) -> None:
-        self.integral.push(u_applied)
+    def record_applied(self, u_applied, duration: float | None = None) -> None:
+        """Feed the predictor what the robots execute, held for ``duration`` s (default: dt)."""
+        self.integral.push(u_applied, duration)
 
 
 class BaselineController:
@@ -100,5 +101,5 @@ class BaselineController:
         e = np.asarray(positions, dtype=float) - self.formation.positions(t)
         return self.protocol.control(self.lap @ e) + self.formation.velocities(t)
 
-    def record_applied(self, u_applied) -> None:
+    def record_applied(self, u_applied, duration: float | None = None) -> None:
         """Nothing to record: the baseline has no predictor."""

@@ -119,7 +119,7 @@ def left_null_vector(lap) -> np.ndarray:
                                  "strongly connected, so no positive left null vector exists")
     delta = np.real(vectors[:, k])
     delta = delta / delta.sum() * len(delta)
-    if np.any(delta <= 0):
+    if np.any(delta <= 1e-12 * len(delta)):
         raise ConfigurationError("the left null vector of L is not positive: the graph is not "
                                  "strongly connected (paper Lemma 6)")
     return delta

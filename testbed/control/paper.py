@@ -133,10 +133,14 @@ def summarise(label: str, result: SimulationResult, tolerance: float, column: in
     settle = settling_time(result.t, errors, tolerance)
     tail = errors[result.t >= result.t[-1] - RESIDUAL_WINDOW]
     finite = errors[np.isfinite(errors)]
+    diverged_at = result.info["diverged_at"][column]
+    if np.isnan(diverged_at) and result.diverged:  # a single-column run stopped by its divergence
+        diverged_at = float(result.t[-1])
+    diverged = bool(np.isfinite(diverged_at))
     return RunSummary(
         label=label, integral=result.info["integral"], settling_time=settle,
-        residual=float(tail.max()) if not result.diverged else float("inf"),
-        diverged=result.diverged, diverged_at=float(result.t[-1]) if result.diverged else None,
+        residual=float(tail.max()) if not diverged else float("inf"),
+        diverged=diverged, diverged_at=float(diverged_at) if diverged else None,
         estimate_eq10=estimate, peak_error=float(finite.max()) if len(finite) else float("nan"),
     )
 
@@ -158,7 +162,8 @@ def run_section4(integrals=("zhong", "exact", "naive"), duration: float = 15.0, 
            "settings": {"duration": duration, "dt": dt, "tolerance": tolerance, "sections": sections,
                         "gamma": gamma, "delay": f"h_i = {SEC4_H} + {SEC4_DELAY_AMPLITUDE} sin(i t)"}}
     for integral in integrals:
-        result = simulate(lap, protocol, x0, duration, dt, delay, integral=integral, sections=sections)
+        result = simulate(lap, protocol, x0, duration, dt, delay, integral=integral, sections=sections,
+                          independent_columns=True)
         out["results"][f"protocol-{integral}"] = result
         out["protocol"][integral] = {}
         for column, (case, x_case) in enumerate(SEC4_INITIAL_CONDITIONS.items()):

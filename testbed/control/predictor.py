@@ -16,7 +16,9 @@ The only distributed delay is ``Z(s) = (1 - e^{-hs}) / s`` acting on u. Implemen
 
 Protocol for every implementation, at each control step: ``value()`` is the integral over
 ``[t - h, t]`` of the inputs pushed so far; then the caller computes ``u(t)`` and calls
-``push(u)``, the input held over ``[t, t + dt)``. Arrays are (N, d): robots by coordinates.
+``push(u)``, the input held over ``[t, t + dt)``, or ``push(u, duration)`` when it is held for
+another time (a camera loop that skipped a frame, a jittery control period). Arrays are (N, d):
+robots by coordinates.
 """
 
 from __future__ import annotations
@@ -55,6 +57,53 @@ class _InputHistory:
         return self.buffer[(self.head - j) % len(self.buffer)]
 
 
+class _TimedHistory:
+    """Inputs with the time each was held, newest last, covering at least the last ``h`` seconds."""
+
+    def __init__(self, h: float) -> None:
+        from collections import deque
+
+        self.h = h
+        self.entries = deque()  # (input, duration)
+        self.total = 0.0
+
+    def push(self, u, duration: float) -> None:
+        self.entries.append((np.array(u, dtype=float), float(duration)))
+        self.total += duration
+        while len(self.entries) > 1 and self.total - self.entries[0][1] >= self.h:
+            self.total -= self.entries.popleft()[1]
+
+    def integral(self, shape) -> np.ndarray:
+        """Integral of the held inputs over the last h seconds (zero before the first push)."""
+        total = np.zeros(shape)
+        remaining = self.h
+        for u, duration in reversed(self.entries):
+            if remaining <= 0:
+                break
+            total += min(duration, remaining) * u
+            remaining -= duration
+        return total
+
+    def at_lag(self, lag: float, shape) -> np.ndarray:
+        """The input being applied ``lag`` seconds ago (the newest at lag 0)."""
+        elapsed = 0.0
+        for u, duration in reversed(self.entries):
+            elapsed += duration
+            if lag <= elapsed + 1e-12:
+                return u
+        return np.zeros(shape)
+
+
+def _checked_duration(duration, dt: float) -> float | None:
+    """None for the nominal step (the fast path), else the duration in seconds."""
+    if duration is None:
+        return None
+    duration = float(duration)
+    if not (np.isfinite(duration) and duration > 0):
+        raise ConfigurationError(f"an input must be held for a duration > 0 s, got {duration!r}")
+    return None if abs(duration - dt) <= 1e-9 * dt else duration
+
+
 class ExactSampledIntegral:
     """Exact integral of a held input: ``dt * sum`` of the last ``h/dt`` inputs (fractional part weighted).
 
@@ -76,8 +125,21 @@ class ExactSampledIntegral:
         self.running = np.zeros(self.shape)
         self.resum_every = resum_every or max(64, 4 * (self.whole + 1))
         self._pushes = 0
+        self._timed: _TimedHistory | None = None  # used from the first push held for another duration
 
-    def push(self, u) -> None:
+    def _to_timed(self) -> _TimedHistory:
+        timed = _TimedHistory(self.h)
+        for j in range(min(self._pushes, self.whole + 1), 0, -1):
+            timed.push(self.history.back(j), self.dt)
+        return timed
+
+    def push(self, u, duration: float | None = None) -> None:
+        duration = _checked_duration(duration, self.dt)
+        if duration is not None and self._timed is None:
+            self._timed = self._to_timed()
+        if self._timed is not None:
+            self._timed.push(u, self.dt if duration is None else duration)
+            return
         u = np.asarray(u, dtype=float)
         self.history.push(u)
         # The buffer holds whole + 1 inputs, so the oldest one has just left the whole-step window.
@@ -88,6 +150,8 @@ class ExactSampledIntegral:
                                np.zeros(self.shape))
 
     def value(self) -> np.ndarray:
+        if self._timed is not None:
+            return self._timed.integral(self.shape)
         total = self.running * self.dt
         if self.fraction:
             total = total + self.fraction * self.dt * self.history.back(self.whole + 1)
@@ -105,8 +169,6 @@ class ZhongRationalIntegral:
     kind = "zhong"
 
     def __init__(self, h: float, dt: float, shape, sections: int = DEFAULT_SECTIONS) -> None:
-        from scipy.linalg import expm
-
         self.h, self.dt, self.shape = _check(h, dt, shape)
         if int(sections) != sections or sections < 1:
             raise ConfigurationError(f"Zhong's approximation needs a whole number of sections >= 1, got {sections!r}")
@@ -117,30 +179,44 @@ class ZhongRationalIntegral:
         # the hot path is one product per step.
         self._buffers = [np.zeros((self.sections + 1, width)), np.zeros((self.sections + 1, width))]
         self._current = 0
+        self.tau = self.h / self.sections
+        self._step_matrices: dict[float, np.ndarray] = {}
+        self.step_matrix = self._step_matrix(self.dt)
+
+    def _step_matrix(self, duration: float) -> np.ndarray:
+        """(N+1, N+1) map from [w; u] to [w(t + duration); integral], cached per duration."""
+        key = round(duration, 12)
+        cached = self._step_matrices.get(key)
+        if cached is not None:
+            return cached
         if self.h == 0:
-            self.step_matrix = np.zeros((self.sections + 1, self.sections + 1))
-            return
-        tau = self.h / self.sections
-        a = (np.eye(self.sections, k=-1) - np.eye(self.sections)) / tau
-        augmented = np.zeros((self.sections + 1, self.sections + 1))
-        augmented[: self.sections, : self.sections] = a
-        augmented[0, self.sections] = 1.0 / tau
-        # exp([[A, B], [0, 0]] dt) = [[Phi, Gamma], [0, 1]]: the exact zero-order-hold step.
-        transition = expm(augmented * self.dt)[: self.sections]
-        output = np.full(self.sections, tau)
-        self.step_matrix = np.vstack([transition, output @ transition])
-        self.tau = tau
+            matrix = np.zeros((self.sections + 1, self.sections + 1))
+        else:
+            from scipy.linalg import expm
+
+            a = (np.eye(self.sections, k=-1) - np.eye(self.sections)) / self.tau
+            augmented = np.zeros((self.sections + 1, self.sections + 1))
+            augmented[: self.sections, : self.sections] = a
+            augmented[0, self.sections] = 1.0 / self.tau
+            # exp([[A, B], [0, 0]] T) = [[Phi, Gamma], [0, 1]]: the exact zero-order-hold step.
+            transition = expm(augmented * duration)[: self.sections]
+            matrix = np.vstack([transition, np.full(self.sections, self.tau) @ transition])
+        if len(self._step_matrices) < 256:  # jittery periods would otherwise grow it without end
+            self._step_matrices[key] = matrix
+        return matrix
 
     @property
     def state(self) -> np.ndarray:
         """Filter states w_1..w_N, shape (N_sections,) + shape."""
         return self._buffers[self._current][: self.sections].reshape((self.sections,) + self.shape)
 
-    def push(self, u) -> None:
+    def push(self, u, duration: float | None = None) -> None:
+        duration = _checked_duration(duration, self.dt)
+        matrix = self.step_matrix if duration is None else self._step_matrix(duration)
         now = self._buffers[self._current]
         now[self.sections] = np.ravel(u)
         self._current ^= 1
-        np.matmul(self.step_matrix, now, out=self._buffers[self._current])
+        np.matmul(matrix, now, out=self._buffers[self._current])
 
     def value(self) -> np.ndarray:
         return self._buffers[self._current][self.sections].reshape(self.shape).copy()
@@ -174,12 +250,27 @@ class NaiveQuadratureIntegral:
         # u(t - s) is the input held at that instant: pushed ceil(s/dt) steps ago (the last one at s = 0).
         self.lags = np.maximum(1, np.ceil(offsets / self.dt - 1e-9).astype(int))
         self.weights = weights
+        self.offsets = offsets
         self.history = _InputHistory(int(self.lags.max()), self.shape)
+        self._pushes = 0
+        self._timed: _TimedHistory | None = None  # used from the first push held for another duration
 
-    def push(self, u) -> None:
+    def push(self, u, duration: float | None = None) -> None:
+        duration = _checked_duration(duration, self.dt)
+        if duration is not None and self._timed is None:
+            self._timed = _TimedHistory(self.h + self.dt)
+            for j in range(min(self._pushes, len(self.history.buffer)), 0, -1):
+                self._timed.push(self.history.back(j), self.dt)
+        if self._timed is not None:
+            self._timed.push(u, self.dt if duration is None else duration)
+            return
         self.history.push(np.asarray(u, dtype=float))
+        self._pushes += 1
 
     def value(self) -> np.ndarray:
+        if self._timed is not None:
+            return sum((w * self._timed.at_lag(s, self.shape) for s, w in zip(self.offsets, self.weights) if w),
+                       np.zeros(self.shape))
         total = np.zeros(self.shape)
         for lag, weight in zip(self.lags, self.weights):
             if weight:

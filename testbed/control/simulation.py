@@ -75,7 +75,7 @@ def formation_error(x, offsets) -> np.ndarray:
 
 @np.errstate(over="ignore", invalid="ignore")  # a diverging run overflows before the check stops it
 def simulate(lap, protocol, x0, t_end: float, dt: float, delay: DelayModel, h_predictor: float | None = None,
-             integral: str = "exact", sections: int = DEFAULT_SECTIONS, nodes: int = 4, predictor: bool = True,
+             integral: str = "zhong", sections: int = DEFAULT_SECTIONS, nodes: int = 4, predictor: bool = True,
              formation: Formation | None = None, record_every: int = 1,
              divergence_limit: float = 1e12, independent_columns: bool = False) -> SimulationResult:
     """Simulate ``dx_i/dt = u_i(t - h_i(t))`` under ``protocol`` with or without the predictor.

@@ -115,3 +115,17 @@ def test_initial_condition_estimate_grows_with_scale_and_stays_under_bound():
     assert all(a < b for a, b in zip(estimates, estimates[1:]))
     assert estimates[-1] < bounds.settling_time_bound(4, 4, 7, 9, 6, 0.4131, 0.3)
     assert bounds.initial_condition_estimate(4, 4, 7, 9, lap, np.full(6, 3.0)) == 0.0  # already in consensus
+
+
+def test_no_bound_is_claimed_for_the_in_neighbour_signal_on_a_directed_graph():
+    a = np.zeros((4, 4))
+    a[1, 0] = a[2, 1] = a[3, 2] = a[0, 3] = a[0, 2] = 1  # strongly connected, not balanced
+    covered = bounds.bound_for_signal(a, "mirror", 0.5, 0.5, 19, 21, 0.5)
+    assert covered["covered"] and covered["bound"] > 0.5
+    lap_sym = 0.5 * (graphs.laplacian(a) + graphs.laplacian(a).T)
+    assert np.linalg.eigvalsh(lap_sym)[0] < -1e-6  # why the symmetric part cannot stand in for L^
+    uncovered = bounds.bound_for_signal(a, "in-neighbour", 0.5, 0.5, 19, 21, 0.5)
+    assert uncovered["bound"] is None and not uncovered["covered"]
+    assert uncovered["mirror_bound"] == pytest.approx(covered["bound"])
+    with pytest.raises(ConfigurationError, match="mirror Laplacian"):
+        bounds.initial_condition_estimate(0.5, 0.5, 19, 21, graphs.laplacian(a), np.arange(4.0))

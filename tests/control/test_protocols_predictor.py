@@ -112,3 +112,41 @@ def test_plant_applies_each_robots_own_delay():
         p.step(np.ones((2, 1)))
     # robot 1 started moving after 10 ms, robot 2 after 30 ms
     np.testing.assert_allclose(p.x[:, 0], [0.090, 0.070], atol=1.5e-3)
+
+
+@pytest.mark.parametrize("kind", ["exact", "zhong", "naive"])
+def test_an_input_held_twice_as_long_equals_two_pushes(kind):
+    """A loop that skips a frame pushes once with the longer hold; the integral must not notice."""
+    rng = np.random.default_rng(4)
+    inputs = rng.normal(size=(60, 3, 2))
+    once = predictor.make_integral(kind, 0.3, 0.01, (3, 2), sections=20, nodes=6)
+    twice = predictor.make_integral(kind, 0.3, 0.01, (3, 2), sections=20, nodes=6)
+    for k, u in enumerate(inputs):
+        if k % 7 == 3:
+            once.push(u, duration=0.02)
+            twice.push(u)
+            twice.push(u)
+        else:
+            once.push(u)
+            twice.push(u)
+        np.testing.assert_allclose(once.value(), twice.value(), atol=1e-12)
+
+
+def test_exact_integral_with_jittery_holds_matches_the_held_signal():
+    rng = np.random.default_rng(5)
+    term = predictor.ExactSampledIntegral(0.5, 1 / 30, (1, 1))
+    holds, values = [], []
+    for _ in range(80):
+        hold = float(rng.uniform(0.02, 0.06))
+        u = float(rng.normal())
+        term.push(np.array([[u]]), duration=hold)
+        holds.append(hold)
+        values.append(u)
+    # the integral of the last 0.5 s of the piecewise-constant input, computed independently
+    ends = np.cumsum(holds)
+    starts = ends - np.array(holds)
+    now = ends[-1]
+    overlap = np.clip(np.minimum(ends, now) - np.maximum(starts, now - 0.5), 0, None)
+    assert term.value()[0, 0] == pytest.approx(float(overlap @ np.array(values)), abs=1e-12)
+    with pytest.raises(ConfigurationError, match="duration > 0"):
+        term.push(np.zeros((1, 1)), duration=0.0)

@@ -138,3 +138,14 @@ def test_directed_graph_mirror_and_in_neighbour_signals_both_reach_consensus():
         assert result.error[-1] < 1e-6
     with pytest.raises(Exception, match="symmetric adjacency"):
         signal_laplacian(adjacency, "undirected")
+
+
+def test_independent_columns_keep_going_when_one_diverges():
+    x0 = np.column_stack([paper.SEC4_X0, 10 * paper.SEC4_X0])
+    result = simulation.simulate(LAP, LAW, x0, 4.0, 1e-3, plant.DelayModel(0.03), predictor=False,
+                                 independent_columns=True)
+    diverged_at = result.info["diverged_at"]
+    assert np.isnan(diverged_at[0]) and diverged_at[1] < 2.0
+    assert result.t[-1] == pytest.approx(4.0)
+    assert np.isfinite(result.x[-1, :, 0]).all() and np.isnan(result.x[-1, :, 1]).all()
+    assert result.coordinate_errors()[-1, 0] < 0.05
