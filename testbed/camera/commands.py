@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
+import textwrap
 from pathlib import Path
 
 from testbed.errors import ConfigurationError, TestbedError
@@ -14,12 +14,20 @@ from testbed.errors import ConfigurationError, TestbedError
 def register(subparsers) -> None:
     snap = subparsers.add_parser(
         "snapshot", help="write one synthetic camera frame (PNG) and its ground truth (JSON)",
-        description=(
+        description=textwrap.fill(
             "Render one frame of the synthetic overhead camera for a scenario: the robots at their "
             "initial poses, with the scenario's camera settings. Writes the image and, beside it, a "
             "JSON file with the ground truth (marker IDs, poses, projected centres, landmarks) and "
             "the camera's parameters. SCENARIO is a scenario name or .toml file, or a camera "
-            "snapshot file ([camera] settings and [[robots]] id + pose; see docs/camera.md)."))
+            "snapshot file ([camera] settings and [[robots]] id + pose; see docs/camera.md)."),
+        epilog=("examples:\n"
+                "  testbed snapshot paper-static --out frame.png\n"
+                "  testbed snapshot paper-static --out tilted.png --set tilt_deg=10 --set height_above_floor=1.6\n"
+                "  testbed snapshot paper-static --out geometry.png --ideal   # no noise, blur or shading\n"
+                + textwrap.fill("camera settings for --set (width, height, fps, tilt_deg, distortion, jpeg_quality, "
+                                "...) are listed in docs/camera.md; an unknown key is refused with the list of "
+                                "known ones.")),
+        formatter_class=argparse.RawDescriptionHelpFormatter)
     snap.add_argument("scenario", metavar="SCENARIO", help="scenario name or file (e.g. paper-static)")
     snap.add_argument("--out", default="frame.png", help="image to write (default frame.png); PNG keeps it lossless")
     snap.add_argument("--seed", type=int, default=None, help="noise seed (default: the scenario's)")
@@ -30,10 +38,15 @@ def register(subparsers) -> None:
 
     pat = subparsers.add_parser(
         "patterns", help="write the printable marker, landmark and calibration sheets",
-        description=("Write print-ready A4 sheets at true scale (SVG per page and one PDF per set, "
+        description=textwrap.fill("Write print-ready A4 sheets at true scale (SVG per page and one PDF per set, "
                      "optionally 300-dpi PNG): robot markers by ID, the floor landmarks, and an "
                      "asymmetric circle grid for intrinsic calibration. Each sheet states its scale "
-                     "and carries a 100 mm ruler."))
+                     "and carries a 100 mm ruler. Existing files of the same names are overwritten."),
+        epilog=("examples:\n"
+                "  testbed patterns                      # into ./patterns\n"
+                "  testbed patterns --out sheets --png   # also 300-dpi PNG pages\n"
+                "print at 100 % (no 'fit to page') and check the 100 mm ruler with a real one."),
+        formatter_class=argparse.RawDescriptionHelpFormatter)
     pat.add_argument("--out", default="patterns", help="output folder (default ./patterns)")
     pat.add_argument("--png", action="store_true", help="also write PNG pages")
     pat.add_argument("--dpi", type=int, default=300, help="PNG resolution (default 300)")
@@ -73,13 +86,6 @@ def _read_toml(path: Path) -> dict:
         raise ConfigurationError(f"{path}: not valid TOML ({error})") from None
 
 
-def paper_static_layout() -> tuple[dict, list[int], list[list[float]]]:
-    """Built-in layout: the paper's four robots on the static square (R = 0.3 m, psi = pi/4)."""
-    poses = [[0.3 * math.cos(math.pi / 4 + k * math.pi / 2), 0.3 * math.sin(math.pi / 4 + k * math.pi / 2),
-              math.pi / 4 + k * math.pi / 2 + math.pi / 2] for k in range(4)]
-    return {}, [1, 2, 3, 4], poses
-
-
 def load_snapshot_setup(name: str) -> tuple[dict, list[int], list[list[float]]]:
     """Camera settings, marker IDs and poses (N,3) for ``testbed snapshot``.
 
@@ -92,16 +98,9 @@ def load_snapshot_setup(name: str) -> tuple[dict, list[int], list[list[float]]]:
         data = _read_toml(path)
         if isinstance(data.get("robots"), list):
             return _snapshot_file(data, path)
-    try:
-        from testbed.loop.scenario import load_scenario
-    except ImportError:  # pragma: no cover - only without the loop package
-        load_scenario = None
-    if load_scenario is not None:
-        scenario = load_scenario(name)
-        return _from_scenario(scenario)
-    if name == "paper-static":  # pragma: no cover
-        return paper_static_layout()
-    raise ConfigurationError(f"no scenario '{name}': give a .toml file or 'paper-static'")  # pragma: no cover
+    from testbed.loop.scenario import load_scenario
+
+    return _from_scenario(load_scenario(name))
 
 
 def _snapshot_file(data: dict, path: Path) -> tuple[dict, list[int], list[list[float]]]:
@@ -153,6 +152,12 @@ def _snapshot(args: argparse.Namespace) -> int:
 
     from testbed.camera.synthetic import camera_from_settings
 
+    out = Path(args.out)
+    # Checked before the scenario is read and the frame drawn, so a typo costs nothing.
+    if out.suffix.lower() not in (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"):
+        raise ConfigurationError(f"--out {out}: use an image file name ending in .png (lossless) or .jpg")
+    if not out.parent.exists():
+        raise TestbedError(f"--out {out}: folder {out.parent} does not exist; create it first")
     settings, ids, poses = load_snapshot_setup(args.scenario)
     if args.ideal:
         settings["effects"] = "ideal"
@@ -160,13 +165,8 @@ def _snapshot(args: argparse.Namespace) -> int:
     settings.update(_overrides(args.overrides))
     camera = camera_from_settings(settings, seed=args.seed)
     frame, truth = camera.snapshot(np.array(poses, dtype=float).reshape(-1, 3), ids)
-    out = Path(args.out)
-    if out.suffix.lower() not in (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"):
-        raise ConfigurationError(f"--out {out}: use an image file name ending in .png (lossless) or .jpg")
-    if not out.parent.exists():
-        raise TestbedError(f"--out {out}: folder {out.parent} does not exist; create it first")
     if not cv2.imwrite(str(out), frame.image):
-        raise TestbedError(f"could not write {out}")
+        raise TestbedError(f"could not write {out}: check that the folder is writable and the disk not full")
     truth_path = out.with_suffix(".json")
     # "landmarks" at the top level is the layout format of `testbed calibrate --landmarks`.
     landmarks = [{"id": lm.landmark_id, "x": lm.x, "y": lm.y, "heading": lm.heading} for lm in camera.scene.landmarks]

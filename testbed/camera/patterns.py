@@ -31,11 +31,9 @@ def _ink(reflectance: float, black: float, white: float) -> float:
 
 
 def _design_levels() -> tuple[float, float]:
-    try:
-        from testbed.vision import markers
-        return float(markers.BLACK), float(markers.WHITE)
-    except (ImportError, AttributeError):  # pragma: no cover
-        return 0.05, 0.92
+    from testbed.vision import markers
+
+    return float(markers.BLACK), float(markers.WHITE)
 
 
 def _header(sheet: Sheet, title: str, note: str | list[str]) -> float:
@@ -114,31 +112,31 @@ def _grid_pages(items: list, diameter_mm: float, title: str, note: str, label, d
 def robot_marker_sheets(ids=None, shapes: MarkerShapes | None = None) -> list[Sheet]:
     """Pages of robot markers (default: every robot ID), forward (the robot's heading) up."""
     shapes = shapes or MarkerShapes()
-    ids = list(shapes.robot_ids if ids is None else ids)
-    black, white = _design_levels()
     d = shapes.robot_marker_diameter * 1000.0
     note = (f"Robot markers: card {d:g} mm across (cut on the grey circle). Arrow = robot forward. "
             f"Glue flat, centred on the top of the robot.")
-
-    def draw(sheet, marker_id, cx, cy, label):
-        _draw_marker(sheet, shapes.robot(marker_id), cx, cy, d / 2.0, label, black, white, True)
-
-    return _grid_pages(ids, d, "E-puck robot markers", note, lambda i: f"robot ID {i}", draw)
+    return _marker_pages(shapes.robot, shapes.robot_ids if ids is None else ids, d, "E-puck robot markers",
+                         note, "robot ID")
 
 
 def landmark_sheets(ids=None, shapes: MarkerShapes | None = None) -> list[Sheet]:
     """Pages of floor landmarks (default: every landmark ID)."""
     shapes = shapes or MarkerShapes()
-    ids = list(shapes.landmark_ids if ids is None else ids)
-    black, white = _design_levels()
     d = shapes.landmark_diameter * 1000.0
     note = (f"Floor landmarks: card {d:g} mm across. Default layout: IDs 0-3 in the arena corners, "
             f"centres 50 mm from both walls, arrow along +x.")
+    return _marker_pages(shapes.landmark, shapes.landmark_ids if ids is None else ids, d, "Floor landmarks",
+                         note, "landmark ID")
 
-    def draw(sheet, landmark_id, cx, cy, label):
-        _draw_marker(sheet, shapes.landmark(landmark_id), cx, cy, d / 2.0, label, black, white, True)
 
-    return _grid_pages(ids, d, "Floor landmarks", note, lambda i: f"landmark ID {i}", draw)
+def _marker_pages(polygons, ids, diameter_mm: float, title: str, note: str, kind: str) -> list[Sheet]:
+    """Pages of markers drawn from ``polygons(id)``, each ``diameter_mm`` across, labelled "<kind> <id>"."""
+    black, white = _design_levels()
+
+    def draw(sheet, marker_id, cx, cy, label):
+        _draw_marker(sheet, polygons(marker_id), cx, cy, diameter_mm / 2.0, label, black, white, True)
+
+    return _grid_pages(list(ids), diameter_mm, title, note, lambda i: f"{kind} {i}", draw)
 
 
 def circle_grid_points(size=CIRCLE_GRID_SIZE, spacing: float = CIRCLE_GRID_SPACING) -> np.ndarray:

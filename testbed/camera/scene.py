@@ -2,8 +2,7 @@
 
 The marker and landmark drawings come only from ``testbed.vision.markers`` (the shapes interface:
 filled polygons with a reflectance, in the marker's own plane), so a change of the design shows up
-in the renderer and the printed sheets alike. :class:`MarkerShapes` wraps that interface; a
-plain black ring stands in when the design module is missing.
+in the renderer and the printed sheets alike. :class:`MarkerShapes` wraps that interface.
 """
 
 from __future__ import annotations
@@ -14,55 +13,34 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from testbed.errors import ConfigurationError
+from testbed.vision import markers
 
 Shapes = list  # list[tuple[np.ndarray (K, 2) metres, float reflectance]]
-
-
-def _ring_placeholder(radius: float) -> Shapes:
-    angles = np.linspace(0.0, 2.0 * np.pi, 128, endpoint=False)
-    circle = np.column_stack([np.cos(angles), np.sin(angles)])
-    return [(circle * radius, 0.92), (circle * radius * 0.9, 0.05), (circle * radius * 0.42, 0.92)]
 
 
 class MarkerShapes:
     """Robot-marker and landmark drawings, sizes and IDs from the marker design module."""
 
     def __init__(self) -> None:
-        try:
-            from testbed.vision import markers
-        except ImportError:  # pragma: no cover - only before the design module exists
-            markers = None
-        self._markers = markers
-        if markers is not None:
-            self.robot_marker_diameter = float(markers.ROBOT_MARKER_DIAMETER)
-            self.landmark_diameter = float(markers.LANDMARK_DIAMETER)
-            self.robot_marker_height = float(markers.ROBOT_MARKER_HEIGHT)
-            self.robot_ids = tuple(int(i) for i in markers.ROBOT_IDS)
-            self.landmark_ids = tuple(int(i) for i in markers.LANDMARK_IDS)
-        else:  # pragma: no cover
-            self.robot_marker_diameter, self.landmark_diameter = 0.060, 0.080
-            self.robot_marker_height = 0.053
-            self.robot_ids, self.landmark_ids = tuple(range(16)), tuple(range(8))
+        self.robot_marker_diameter = float(markers.ROBOT_MARKER_DIAMETER)
+        self.landmark_diameter = float(markers.LANDMARK_DIAMETER)
+        self.robot_marker_height = float(markers.ROBOT_MARKER_HEIGHT)
+        self.robot_ids = tuple(int(i) for i in markers.ROBOT_IDS)
+        self.landmark_ids = tuple(int(i) for i in markers.LANDMARK_IDS)
         self._cache: dict[tuple[str, int], Shapes] = {}
 
     def robot(self, marker_id: int) -> Shapes:
         """Polygons of robot marker ``marker_id`` (list of ((K,2) m, reflectance))."""
-        key = ("robot", int(marker_id))
-        if key not in self._cache:
-            if self._markers is None:  # pragma: no cover
-                self._cache[key] = _ring_placeholder(self.robot_marker_diameter / 2)
-            else:
-                self._cache[key] = self._markers.robot_marker_shapes(int(marker_id))
-        return self._cache[key]
+        return self._shapes(markers.robot_marker_shapes, "robot", marker_id)
 
     def landmark(self, landmark_id: int) -> Shapes:
         """Polygons of landmark ``landmark_id``."""
-        key = ("landmark", int(landmark_id))
+        return self._shapes(markers.landmark_shapes, "landmark", landmark_id)
+
+    def _shapes(self, draw, kind: str, marker_id: int) -> Shapes:
+        key = (kind, int(marker_id))
         if key not in self._cache:
-            if self._markers is None:  # pragma: no cover
-                self._cache[key] = _ring_placeholder(self.landmark_diameter / 2)
-            else:
-                self._cache[key] = self._markers.landmark_shapes(int(landmark_id))
+            self._cache[key] = draw(int(marker_id))
         return self._cache[key]
 
 

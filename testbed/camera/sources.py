@@ -149,7 +149,8 @@ class VideoCaptureSource(_ContextMixin):
         ok, image = self._cap.read()
         t_ready = self.clock.now()
         if not ok or image is None:
-            raise CameraOpenError(f"camera {self.device!r} stopped delivering frames (unplugged?)")
+            raise CameraOpenError(f"camera {self.device!r} stopped delivering frames: check its cable "
+                                  "(unplugged?) and that no other program took it, then open it again")
         if self.grey and image.ndim == 3:
             image = self._cv2.cvtColor(image, self._cv2.COLOR_BGR2GRAY)
         frame = Frame(image, t_ready - self.latency, t_ready, self._index, self.exposure)
@@ -236,7 +237,8 @@ class RecordedVideoSource(_ContextMixin):
         if ts_path.exists():
             self._stamps = _read_timestamps(ts_path)
         elif timestamps:
-            raise CameraOpenError(f"timestamps file {ts_path} does not exist")
+            raise CameraOpenError(f"timestamps file {ts_path} does not exist: put the CSV written with the "
+                                  "recording beside the video, or give none to replay at the video's frame rate")
         self._k = 0
 
     def read(self) -> Frame | None:
