@@ -5,6 +5,8 @@ Targets: a 1280x720 frame with 4 moving robots and every effect but JPEG in <= 4
 
     .venv/bin/python scripts/bench_camera.py            # all cases
     .venv/bin/python scripts/bench_camera.py --frames 200 --memory-frames 2000
+    git show REV:testbed/camera/render.py > /tmp/render_rev.py
+    .venv/bin/python scripts/bench_camera.py --baseline /tmp/render_rev.py   # + that renderer, same run
 
 Each case renders frames of robots driving circles (5 cm/s, 1 rad/s: about 0.5 px of motion
 during the 8 ms exposure at 720p, so motion blur is on) and prints median, min and max per
@@ -16,10 +18,12 @@ all alike and the ratios between them are fair.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import time
 
 import numpy as np
 
+import testbed.camera.synthetic as synthetic
 from testbed.camera.synthetic import camera_from_settings
 
 
@@ -111,6 +115,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=300, help="frames per case (default 300)")
     parser.add_argument("--memory-frames", type=int, default=10000, help="frames of the memory run (0: skip)")
+    parser.add_argument("--baseline", metavar="RENDER_PY", default=None,
+                        help="another version of testbed/camera/render.py: its 1080p and 720p cases run "
+                             "interleaved with these, for before/after figures from one run")
     args = parser.parse_args()
 
     cases = [
@@ -121,6 +128,18 @@ def main() -> None:
         make_case("720p 4 robots, all effects + JPEG q=85", {"jpeg_quality": 85}, 4, 0.2),
         make_case("720p 4 robots, ideal (no effects)", {"effects": "ideal"}, 4, 0.2),
     ]
+    if args.baseline:
+        spec = importlib.util.spec_from_file_location("baseline_render", args.baseline)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        current = synthetic.Renderer
+        synthetic.Renderer = module.Renderer
+        try:
+            cases += [make_case("baseline: 720p 4 robots, all effects but JPEG", {}, 4, 0.2),
+                      make_case("baseline: 1080p 100 robots, all effects but JPEG",
+                                {"width": 1920, "height": 1080}, 100, 0.088)]
+        finally:
+            synthetic.Renderer = current
     wall, cpu = bench(cases, args.frames)
     with open("/proc/loadavg") as handle:
         load = handle.read().split()[0]
