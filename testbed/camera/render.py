@@ -10,8 +10,9 @@ anti-aliasing. Speed comes from doing once what does not change:
 * per frame, each robot touches only a small patch: its body outline (the hull of the projected
   bottom and top circles) is filled, its texture is warped in with the local homography of its
   top plane (corrected so the marker centre lands exactly on its projection, distortion
-  included), and for motion blur both are averaged over sub-poses spread over the exposure;
-  the robot's layer is then lens-blurred and laid over the frame;
+  included; an affine warp where that is the same to 1e-3 px), and for motion blur both are
+  averaged over sub-poses spread over the exposure; the robot's layer is then lens-blurred and
+  laid over the frame, in robot order (in crowded frames the layers are drawn on two threads);
 * noise comes from a buffer drawn once (see :class:`~testbed.camera.effects.NoiseSource`).
 """
 
