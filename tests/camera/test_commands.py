@@ -50,6 +50,10 @@ def test_snapshot_errors_are_clear(tmp_path, capsys):
     bad.write_text("[[robots]]\nid = 1\n")
     assert main(["snapshot", str(bad), "--out", str(tmp_path / "f.png")]) == 2
     assert "pose" in capsys.readouterr().err
+    # A wrong image name is refused before the scenario is even read.
+    assert main(["snapshot", "no-such-scenario", "--out", str(tmp_path / "f.txt")]) == 2
+    assert "ending in .png" in capsys.readouterr().err
+    assert not (tmp_path / "f.txt").exists()
 
 
 def test_patterns_command_writes_the_sheets(tmp_path, capsys):
