@@ -66,16 +66,38 @@ def saturate(vw: np.ndarray, previous_vw: np.ndarray, dt: float, limits: LimitsS
     return previous_vw + np.clip(step, -max_step, max_step), speed_limited | accel_limited
 
 
-def wheel_steps(vw: np.ndarray, geometry: RobotGeometry, max_steps: int) -> np.ndarray:
+def wheel_steps(vw: np.ndarray, geometry: RobotGeometry, max_steps: int, quantised: bool = False) -> np.ndarray:
     """Whole wheel speeds (N, 2) int [left, right] steps/s for vw (N, 2), within +-max_steps.
 
     When a wheel would exceed the limit both wheels are scaled, keeping the turning radius.
+    ``quantised``: pick the commands an e-puck1 runs closest to the wanted rates.
     """
     half_turn = (geometry.axle_length / 2.0) * vw[:, 1:2]
     wheels = (vw[:, 0:1] + np.array([-1.0, 1.0]) * half_turn) / geometry.metres_per_step
     peak = np.max(np.abs(wheels), axis=1, keepdims=True)
     wheels *= np.minimum(1.0, max_steps / np.maximum(peak, 1e-12))
+    if quantised:
+        return epuck1_commands(wheels, max_steps)
     return np.clip(np.rint(wheels), -max_steps, max_steps).astype(np.int64)
+
+
+def epuck1_rates(steps: np.ndarray) -> np.ndarray:
+    """Step rates (steps/s) an e-puck1 really runs for whole commands: its step timer counts
+    0.1 ms ticks, so a command v runs at 10000 / floor(10000 / |v|) (700 runs at 714.3)."""
+    steps = np.asarray(steps, dtype=float)
+    magnitude = np.abs(steps)
+    periods = np.floor(10000.0 / np.maximum(magnitude, 1.0))
+    return np.where(magnitude > 0, np.sign(steps) * 10000.0 / periods, 0.0)
+
+
+def epuck1_commands(wanted: np.ndarray, max_steps: int) -> np.ndarray:
+    """Whole commands (N, 2) whose e-puck1 rates come closest to the wanted rates (steps/s)."""
+    plain = np.clip(np.rint(wanted), -max_steps, max_steps)
+    # the fastest command of the tick period nearest the wanted rate
+    periods = np.maximum(np.rint(10000.0 / np.maximum(np.abs(wanted), 1e-9)), 1.0)
+    timed = np.clip(np.sign(wanted) * np.floor(10000.0 / periods), -max_steps, max_steps)
+    better = np.abs(epuck1_rates(timed) - wanted) < np.abs(epuck1_rates(plain) - wanted)
+    return np.where(better, timed, plain).astype(np.int64)
 
 
 def steps_to_vw(steps: np.ndarray, geometry: RobotGeometry) -> np.ndarray:
@@ -96,14 +118,17 @@ class DriveCommand:
 
 class DriveMapper:
     """H mapping, saturation and steps conversion with the previous command kept for the
-    acceleration limit (one instance per run).
+    acceleration limit (one instance per run). ``quantised``: the robots are e-puck1s, whose
+    step timer runs a command at a slightly different rate; commands are chosen for it and the
+    applied velocity is the rate they really run.
 
     ``map(u, headings, dt, stopped)`` -> :class:`DriveCommand`; ``stopped`` (N,) bool robots get 0
     at once (a stop is never rate limited: it is the safe command).
     """
 
     def __init__(self, n_robots: int, limits: LimitsSpec, control_point: float,
-                 geometry: RobotGeometry | None = None) -> None:
+                 geometry: RobotGeometry | None = None, quantised: bool = False) -> None:
+        self.quantised = quantised
         self.limits = limits
         self.r = control_point
         self.geometry = geometry or RobotGeometry()
@@ -117,9 +142,11 @@ class DriveMapper:
         if stopped is not None and stopped.any():
             vw[stopped] = 0.0
             saturated = saturated & ~stopped
-        steps = wheel_steps(vw, self.geometry, self.limits.max_wheel_steps)
-        vw_real = steps_to_vw(steps, self.geometry)
-        self.previous_vw = vw_real
+        steps = wheel_steps(vw, self.geometry, self.limits.max_wheel_steps, self.quantised)
+        vw_real = steps_to_vw(epuck1_rates(steps) if self.quantised else steps, self.geometry)
+        # the acceleration limit follows the continuous command: measured from the rounded one
+        # it could never climb over a rounding step larger than one period's allowed change
+        self.previous_vw = vw
         return DriveCommand(steps=steps, vw=vw_real, u_applied=inverse_h_mapping(vw_real, headings, self.r),
                             saturated=saturated)
 

@@ -143,7 +143,8 @@ class ClosedLoop:
         self.queue = EventQueue()
         self.timer = StageTimer()
         self.summary = LoopSummary()
-        self.drive = DriveMapper(n, scenario.limits, scenario.controller.control_point)
+        self.drive = DriveMapper(n, scenario.limits, scenario.controller.control_point,
+                                 quantised=scenario.link.flavour == "epuck1")
         self.estimator = PoseEstimator(n)
         self.dt = 1.0 / scenario.camera.fps
         self.latencies = np.array(link_latencies(scenario.link, n))

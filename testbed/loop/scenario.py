@@ -162,7 +162,8 @@ class LinkSpec:
                        "trips stagger the robots (needs N round trips per frame)",
                        choices=("send", "send-and-read"))
     loss: float = _f(0.0, "probability that a byte is lost on the link", minimum=0.0, maximum=0.99)
-    flavour: str = _f("epuck1", "emulated firmware: 'epuck1' (1000 steps/s, quantised rates) or 'epuck2'",
+    flavour: str = _f("epuck1", "the robots' firmware: 'epuck1' (1000 steps/s, its step timer quantises "
+                      "rates; the host allows for it) or 'epuck2'",
                       choices=("epuck1", "epuck2"))
 
 

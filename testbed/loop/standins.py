@@ -15,7 +15,7 @@ import heapq
 
 import numpy as np
 
-from testbed.loop.drive import steps_to_vw
+from testbed.loop.drive import epuck1_rates, steps_to_vw
 from testbed.loop.observations import Observation
 from testbed.loop.scenario import Scenario, link_latencies
 from testbed.robots.kinematics import RobotGeometry, integrate_arcs
@@ -140,7 +140,8 @@ class KinematicRobots:
         dt = t - self.t
         if dt <= 0:
             return
-        vw = steps_to_vw(self.steps, self.geometry)
+        rates = epuck1_rates(self.steps) if self.link.flavour == "epuck1" else self.steps
+        vw = steps_to_vw(rates, self.geometry)
         moved = integrate_arcs(self.poses, vw[:, 0], vw[:, 1], dt)
         clipped = np.clip(moved[:, :2], -self.half, self.half)
         self.wall_contacts = np.any(clipped != moved[:, :2], axis=1)

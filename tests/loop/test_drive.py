@@ -71,3 +71,26 @@ def test_estimator_predicts_through_commands_and_headings():
     np.testing.assert_allclose(pose[1], [0.1, 0.1, np.pi / 2 + 1.0], atol=1e-12)
     np.testing.assert_allclose(est.predict_heading(np.array([1.0, 1.0])), [0.0, np.pi / 2 + 0.5])
     np.testing.assert_allclose(est.age(2.0), [2.0, 2.0])
+
+
+def test_epuck1_rates_and_commands_match_the_firmware():
+    from testbed.loop.drive import epuck1_commands, epuck1_rates
+    from testbed.robots.firmware import quantised_rate
+
+    speeds = np.arange(-1000, 1001)
+    np.testing.assert_allclose(epuck1_rates(speeds), [quantised_rate(int(v)) for v in speeds])
+    wanted = np.linspace(-999.0, 999.0, 401).reshape(-1, 1)
+    chosen = epuck1_commands(wanted, 1000)
+    error = np.abs(epuck1_rates(chosen) - wanted)
+    plain = np.abs(epuck1_rates(np.rint(wanted)) - wanted)
+    assert np.all(error <= plain + 1e-9) and error.mean() < 0.6 * plain.mean()
+
+
+def test_quantised_mapper_reports_the_rate_an_epuck1_runs():
+    mapper = DriveMapper(1, LimitsSpec(), 0.025, quantised=True)
+    command = mapper.map(np.array([[0.0465, 0.0]]), np.array([0.0]), 10.0)
+    from testbed.loop.drive import epuck1_rates
+
+    real = steps_to_vw(epuck1_rates(command.steps), RobotGeometry())
+    np.testing.assert_allclose(command.vw, real)
+    assert abs(command.u_applied[0, 0] - 0.0465) < 0.0005
