@@ -260,8 +260,9 @@ def print_summary(result: RunResult, stream=None) -> None:
                      f"{r['tolerance_m'] * 100:g} cm)" + (f"; bound {r['bound']:.2f} s" if "bound" in r else ""))
     else:
         lines.append("  formation NOT reached within the run" + (f" (bound {r['bound']:.2f} s)" if "bound" in r else ""))
-    lines.append(f"  final worst pairwise error {r['final_worst_pair_error_mm']:.1f} mm; RMS after "
-                 f"{r['tracking_after_s']:g} s: {r['rms_deviation_after_mm']:.1f} mm")
+    rms = r["rms_deviation_after_mm"]
+    lines.append(f"  final worst pairwise error {r['final_worst_pair_error_mm']:.1f} mm"
+                 + (f"; RMS after {r['tracking_after_s']:g} s: {rms:.1f} mm" if np.isfinite(rms) else ""))
     d = r["loop_delay_s"]
     if d.get("count"):
         lines.append(f"  loop delay {d['min']:.3f}-{d['max']:.3f} s (mean {d['mean']:.3f} s, of which "
