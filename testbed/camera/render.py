@@ -12,7 +12,8 @@ anti-aliasing. Speed comes from doing once what does not change:
   top plane (corrected so the marker centre lands exactly on its projection, distortion
   included; an affine warp where that is the same to 1e-3 px), and for motion blur both are
   averaged over sub-poses spread over the exposure; the robot's layer is then lens-blurred and
-  laid over the frame, in robot order (in crowded frames the layers are drawn on two threads);
+  laid over the frame, far robots first (see :func:`far_to_near`; in crowded frames the layers
+  are drawn on two threads and still laid in that order);
 * noise comes from a buffer drawn once (see :class:`~testbed.camera.effects.NoiseSource`).
 """
 
@@ -59,6 +60,27 @@ def interpolate_poses(start: np.ndarray, end: np.ndarray, fraction: float) -> np
     d = end - start
     d[:, 2] = (d[:, 2] + np.pi) % (2.0 * np.pi) - np.pi
     return start + fraction * d
+
+
+def far_to_near(camera_centre: np.ndarray, marker_centres: np.ndarray) -> np.ndarray:
+    """Order (N,) int in which to lay robots' layers: the farthest from the camera first.
+
+    Args:
+        camera_centre: the camera's optical centre (3,) in the arena frame, m.
+        marker_centres: the robots' marker centres (N, 3) in the arena frame, m.
+
+    Every robot is the same vertical cylinder on the floor with its top below the camera, so a
+    ray to a robot's top never passes through another robot (it descends towards the top and
+    stays above every top), and a robot can hide only the side of a robot farther out from the
+    camera's foot: the bisector between two disjoint, equal footprints separates them, and a
+    ray from a camera whose foot lies on the far robot's side of it never reaches the near
+    footprint. With all markers at one height, distance from the camera centre to the marker
+    centre orders robots as their horizontal distance does, so laying the layers far-to-near
+    is exact painter's order, for a tilted camera too. Equal distances keep the list order
+    (such robots cannot hide each other), so the order, and the image, are deterministic.
+    """
+    d2 = np.sum((np.asarray(marker_centres, dtype=float) - np.asarray(camera_centre, dtype=float)) ** 2, axis=1)
+    return np.argsort(-d2, kind="stable")
 
 
 def _subdivide(polygon: np.ndarray, max_edge: float) -> np.ndarray:
@@ -152,6 +174,7 @@ class Renderer:
             self._outline_kernel = None
         # px the lens blur reaches beyond the outline's anti-aliased edge (patch bounds add that pixel)
         self._margin = int(math.ceil(2.0 * effects.psf_sigma))
+        self._camera_centre = camera.centre  # robots' layers are laid far-to-near from it
         circle = np.linspace(0.0, 2.0 * np.pi, BODY_VERTICES, endpoint=False)
         self._body_circle = np.column_stack([np.cos(circle), np.sin(circle)]) * scene.body.radius
 
@@ -396,11 +419,15 @@ class Renderer:
         homs = to_patch @ homs
         warps = _affine_where_exact(homs, half_sizes.reshape(n, kmax))
         lo_list, hi_list, count_list = lo.tolist(), hi.tolist(), counts.tolist()
-        visible = np.flatnonzero(np.all(hi > lo, axis=1)).tolist()
-        jobs = [(lo_list[i], hi_list[i], outlines_fx[i], warps[i], count_list[i], textures[i][0]) for i in visible]
+        visible = np.flatnonzero(np.all(hi > lo, axis=1))
+        # Painter's order: a near robot's body hides the side of a far one, never the reverse.
+        mid = start[visible] + 0.5 * delta[visible]
+        markers_mid = np.column_stack([mid[:, :2], np.full(len(mid), self.marker_height)])
+        order = visible[far_to_near(self._camera_centre, markers_mid)].tolist()
+        jobs = [(lo_list[i], hi_list[i], outlines_fx[i], warps[i], count_list[i], textures[i][0]) for i in order]
         if len(jobs) >= PARALLEL_MIN_ROBOTS:
             # The layers are independent (OpenCV releases the GIL while it draws): half of them are
-            # drawn on a second thread. Compositing stays in robot order, so the image is the same.
+            # drawn on a second thread. Compositing stays far-to-near, so the image is the same.
             other = _layer_pool().submit(self._robot_layers, jobs[1::2], shift)
             mine = self._robot_layers(jobs[0::2], shift)
             theirs = other.result()
@@ -473,7 +500,8 @@ class Renderer:
         (colour c, coverage a inside the outline). The frame becomes
             T (1 - m) + G (c - s a + s m)  =  T + m (G s - T) + G (c - s a),
         G the gain; the texture stores c - s a. Where the top's rim is the outline, m = a once
-        the outline gets the same lens blur. Robots drawn earlier stay under it where they touch.
+        the outline gets the same lens blur. Robots laid earlier (farther from the camera, see
+        :func:`far_to_near`) stay under it where they overlap in the image.
         """
         x0, y0 = lo
         x1, y1 = hi

@@ -295,11 +295,85 @@ def test_crowded_frames_drawn_on_two_threads_equal_one_thread(monkeypatch):
     xs = np.linspace(-0.4, 0.4, 5)
     poses = np.array([[x, y, x + 3 * y] for x in xs for y in xs[:4]])  # 20 robots, some touching
     poses[1, :2] = poses[0, :2] + [0.05, 0.02]
+    # A far robot listed after the near one it touches (it leans over the near top in the image).
+    poses[6, :2] = poses[5, :2] * (1 + 0.071 / np.linalg.norm(poses[5, :2]))
     ids = np.arange(len(poses))
     end = poses + [0.003, -0.002, 0.1]
     monkeypatch.setattr(render, "PARALLEL_MIN_ROBOTS", 2)
     threaded = camera.renderer.render(poses, end, ids, 3).copy()
+    reverse = slice(None, None, -1)
+    threaded_reversed = camera.renderer.render(poses[reverse], end[reverse], ids[reverse], 3).copy()
     monkeypatch.setattr(render, "PARALLEL_MIN_ROBOTS", 10 ** 6)
     single = camera.renderer.render(poses, end, ids, 3)
     assert np.array_equal(threaded, single)
+    assert np.array_equal(threaded_reversed, single)
     assert (threaded != camera.renderer.render(poses[:0], end[:0], ids[:0], 3)).any()
+
+
+def _touching_pair_outwards(camera, near_xy, gap=0.0):
+    """Poses (2,3) of a near robot and a far one touching it (``gap`` m apart) straight out from the camera's foot."""
+    foot = camera.model.centre[:2]
+    near = np.asarray(near_xy, dtype=float)
+    out = (near - foot) / np.linalg.norm(near - foot)
+    far = near + (2 * camera.scene.body.radius + gap) * out
+    return np.array([[*near, 0.4], [*far, 1.3]])
+
+
+def _card_pixels(camera, pose, radius=0.0275):
+    """Rows and columns of the pixels the card of a robot at ``pose`` covers (its image, sampled densely)."""
+    r, a = np.meshgrid(np.linspace(0.0, radius, 60), np.linspace(0.0, 2 * np.pi, 360, endpoint=False))
+    pts = np.column_stack([pose[0] + (r * np.cos(a)).ravel(), pose[1] + (r * np.sin(a)).ravel(),
+                           np.full(r.size, markers.ROBOT_MARKER_HEIGHT)])
+    px = np.unique(np.round(camera.model.project(pts)).astype(int), axis=0)
+    return px[:, 1], px[:, 0]
+
+
+@pytest.mark.parametrize("settings, near_xy", [
+    ({"noise": 0.0}, [0.33, 0.30]),  # overhead, lens blur and shading on
+    ({"effects": "ideal", "tilt_deg": 15.0, "height_above_floor": 1.7}, [0.30, 0.30]),
+    ({"noise": 0.0, "yaw_deg": 90.0}, [-0.36, -0.28]),
+])
+def test_far_robot_does_not_paint_over_the_near_marker(settings, near_xy):
+    """A touching robot farther from the camera hides none of the near robot's card, in either list order.
+
+    The far robot's side leans towards the image centre by perspective and covers part of the near
+    robot's top in the image; the near top is nearer the camera, so it must stay on top.
+    """
+    camera = camera_from_settings(settings)
+    renderer = camera.renderer
+    poses = _touching_pair_outwards(camera, near_xy)
+    near, far = poses[:1], poses[1:]
+    rows, cols = _card_pixels(camera, poses[0])
+    alone = renderer.render(near, near, [0]).astype(int)[rows, cols]
+    # The setup is the reported one: the far robot alone darkens much of the near card's image.
+    far_alone = renderer.render(far, far, [1]).astype(int)[rows, cols]
+    background = renderer.background.astype(int)[rows, cols]
+    assert np.sum(np.abs(far_alone - background) > 20) > 50
+    for order in ([0, 1], [1, 0]):
+        image = renderer.render(poses[order], poses[order], np.array([0, 1])[order]).astype(int)
+        np.testing.assert_array_equal(image[rows, cols], alone)
+
+
+def test_image_does_not_depend_on_the_order_robots_are_listed():
+    """A cluster of touching, moving robots gives the same frame (noise included) for any list order."""
+    camera = camera_from_settings({"seed": 2})
+    ring = np.linspace(0.0, 2 * np.pi, 6, endpoint=False)
+    centre = np.array([0.30, -0.28])
+    xy = np.vstack([centre, centre + 0.0705 * np.column_stack([np.cos(ring), np.sin(ring)])])
+    poses = np.column_stack([xy, np.linspace(0.0, 3.0, len(xy))])
+    end = poses + [0.002, -0.001, 0.08]
+    ids = np.arange(len(poses))
+    reference = camera.renderer.render(poses, end, ids, 5).copy()
+    rng = np.random.default_rng(0)
+    for _ in range(4):
+        p = rng.permutation(len(poses))
+        assert np.array_equal(camera.renderer.render(poses[p], end[p], ids[p], 5), reference)
+
+
+def test_far_to_near_orders_by_distance_from_the_camera_and_keeps_ties_in_list_order():
+    from testbed.camera.render import far_to_near
+    centre = np.array([0.0, -0.4, 1.6])
+    markers_xyz = np.array([[0.0, 0.0, 0.05], [0.3, 0.3, 0.05], [0.0, -0.8, 0.05], [0.0, 0.3, 0.05],
+                            [0.3, -0.4 + 0.5, 0.05]])
+    # Horizontal distances from the foot (0, -0.4): 0.4, 0.76, 0.4, 0.7, 0.58.
+    assert far_to_near(centre, markers_xyz).tolist() == [1, 3, 4, 0, 2]
