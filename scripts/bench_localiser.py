@@ -5,19 +5,30 @@ Accuracy: the benchmark set of testbed.vision.benchset (default 500 generated fr
 robots each, tilted distorted camera with noise, blur, uneven light and motion blur), scored
 against ground truth: position and heading errors, detection rate, ID errors, false detections.
 
-Speed (median, min, max over repeated calls on the same frames):
+Speed (median, min, max of wall time per call, and the median process CPU time, over repeated
+calls on the same frames):
   * full-frame search, 1280x720, 4 robots + 4 landmarks;
   * tracking (search windows only), same frames;
   * full-frame search, 1920x1080, 100 robots.
 
-Usage: python scripts/bench_localiser.py [--frames 500] [--repeat 200] [--json out.json]
+``--baseline REV`` also times the localiser of git revision REV on the same frames, call by
+call in turn with the current one (so load changes from other jobs hit both alike), and prints
+the ratio of medians. The load average (/proc/loadavg) is printed before and after.
+
+Usage: python scripts/bench_localiser.py [--frames 500] [--repeat 200] [--baseline REV]
+           [--skip-accuracy] [--json out.json]
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
+import os
+import re
+import subprocess
 import sys
+import tempfile
 import time
 
 import numpy as np
@@ -26,15 +37,58 @@ from testbed.vision import benchset
 from testbed.vision.localiser import Localiser
 
 
-def timings(fn, repeat: int) -> dict:
-    fn()  # warm up
-    samples = []
-    for _ in range(repeat):
-        t = time.perf_counter()
-        fn()
-        samples.append(time.perf_counter() - t)
+def _stats(samples: list[float]) -> dict:
     ms = np.array(samples) * 1e3
-    return {"median_ms": float(np.median(ms)), "min_ms": float(ms.min()), "max_ms": float(ms.max()), "n": repeat}
+    return {"median_ms": float(np.median(ms)), "min_ms": float(ms.min()), "max_ms": float(ms.max()), "n": len(ms)}
+
+
+def timings(fns: dict, repeat: int) -> dict:
+    """Wall and CPU time per call of each function in ``fns`` (name -> callable), called in turn."""
+    for fn in fns.values():
+        fn()  # warm up
+    wall = {k: [] for k in fns}
+    cpu = {k: [] for k in fns}
+    for _ in range(repeat):
+        for name, fn in fns.items():
+            c = time.process_time()
+            t = time.perf_counter()
+            fn()
+            wall[name].append(time.perf_counter() - t)
+            cpu[name].append(time.process_time() - c)
+    out = {}
+    for name in fns:
+        out[name] = _stats(wall[name])
+        out[name]["cpu_median_ms"] = float(np.median(cpu[name]) * 1e3)
+    return out
+
+
+def load_average() -> str:
+    try:
+        with open("/proc/loadavg", encoding="ascii") as handle:
+            return " ".join(handle.read().split()[:3])
+    except OSError:
+        return "n/a"
+
+
+def baseline_localiser_class(rev: str):
+    """The Localiser class of git revision ``rev``, imported as a private copy of testbed.vision."""
+    root = subprocess.run(["git", "rev-parse", "--show-toplevel"], capture_output=True, text=True,
+                          check=True).stdout.strip()
+    names = subprocess.run(["git", "ls-tree", "--name-only", rev, "testbed/vision/"], cwd=root,
+                           capture_output=True, text=True, check=True).stdout.split()
+    package = "_baseline_vision_" + re.sub(r"\W", "_", rev)
+    folder = os.path.join(tempfile.mkdtemp(prefix="bench-localiser-"), package)
+    os.makedirs(folder)
+    for name in names:
+        if not name.endswith(".py"):
+            continue
+        text = subprocess.run(["git", "show", f"{rev}:{name}"], cwd=root, capture_output=True, text=True,
+                              check=True).stdout
+        text = text.replace("testbed.vision", package)
+        with open(os.path.join(folder, os.path.basename(name)), "w", encoding="utf-8") as handle:
+            handle.write(text)
+    sys.path.insert(0, os.path.dirname(folder))
+    return importlib.import_module(package + ".localiser").Localiser
 
 
 def accuracy(frames: int, seed: int) -> dict:
@@ -87,6 +141,7 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", help="also write the results to this JSON file")
     parser.add_argument("--skip-accuracy", action="store_true")
+    parser.add_argument("--baseline", metavar="REV", help="also time the localiser of this git revision, in turn")
     args = parser.parse_args(argv)
     results = {}
     if not args.skip_accuracy:
@@ -100,39 +155,57 @@ def main(argv=None) -> int:
         print(f"  detection rate {100 * a['detection_rate']:.3f} % ({a['detected']}/{a['visible']}), "
               f"ID errors {a['id_errors']}, false detections {a['false_detections']}")
 
+    variants = {"current": Localiser}
+    if args.baseline:
+        variants[f"baseline {args.baseline}"] = baseline_localiser_class(args.baseline)
+    results["load_average_before"] = load_average()
+    print(f"load average before the speed cases: {results['load_average_before']}")
     calibration, frames = four_robot_frames()
-    full = Localiser(calibration, tracking=False)
-    cycle = iter(())
 
-    def next_frame():
-        nonlocal cycle
-        try:
-            return next(cycle)
-        except StopIteration:
-            cycle = iter(frames)
-            return next(cycle)
+    def cycling(localiser):
+        state = {"i": 0}
 
-    results["full_720p_4_robots_4_landmarks"] = timings(lambda: full.locate(next_frame()), args.repeat)
-    tracker = Localiser(calibration, tracking=True, full_search_interval=10 ** 9)
+        def call():
+            localiser.locate(frames[state["i"] % len(frames)])
+            state["i"] += 1
+        return call
+
+    fns = {k: cycling(cls(calibration, tracking=False)) for k, cls in variants.items()}
+    results["full_720p_4_robots_4_landmarks"] = timings(fns, args.repeat)
     still = frames[0]
-    tracker.locate(still)
-    results["tracking_720p_4_robots"] = timings(lambda: tracker.locate(still), args.repeat)
-    assert not tracker.locate(still).full_search
+    fns = {}
+    for k, cls in variants.items():
+        tracker = cls(calibration, tracking=True, full_search_interval=10 ** 9)
+        tracker.locate(still)
+        assert not tracker.locate(still).full_search
+        fns[k] = (lambda t: (lambda: t.locate(still)))(tracker)
+    results["tracking_720p_4_robots"] = timings(fns, args.repeat)
 
     calibration100, image100, poses100 = hundred_robot_frame()
-    loc100 = Localiser(calibration100, tracking=False, unique_ids=False)
-    found = loc100.locate(image100)
-    results["full_1080p_100_robots"] = timings(lambda: loc100.locate(image100), max(20, args.repeat // 5))
-    d = np.hypot(*(found.poses[:, None, :2] - poses100[None, :, :2]).transpose(2, 0, 1)).min(axis=1)
-    results["full_1080p_100_robots"]["found"] = int(len(found.ids))
-    results["full_1080p_100_robots"]["position_rms_mm"] = float(np.sqrt(np.mean(d ** 2)) * 1e3)
+    fns = {}
+    found100 = {}
+    for k, cls in variants.items():
+        loc100 = cls(calibration100, tracking=False, unique_ids=False)
+        found100[k] = loc100.locate(image100)
+        fns[k] = (lambda t: (lambda: t.locate(image100)))(loc100)
+    results["full_1080p_100_robots"] = timings(fns, max(20, args.repeat // 5))
+    for k, found in found100.items():
+        d = np.hypot(*(found.poses[:, None, :2] - poses100[None, :, :2]).transpose(2, 0, 1)).min(axis=1)
+        results["full_1080p_100_robots"][k]["found"] = int(len(found.ids))
+        results["full_1080p_100_robots"][k]["position_rms_mm"] = float(np.sqrt(np.mean(d ** 2)) * 1e3)
+    results["load_average_after"] = load_average()
+    print(f"load average after the speed cases: {load_average()}")
 
     targets = {"full_720p_4_robots_4_landmarks": 3.0, "tracking_720p_4_robots": 0.5, "full_1080p_100_robots": 15.0}
     for name, target in targets.items():
-        r = results[name]
-        extra = f", found {r['found']}/100, RMS {r['position_rms_mm']:.3f} mm" if "found" in r else ""
-        print(f"{name}: median {r['median_ms']:.2f} ms, min {r['min_ms']:.2f}, max {r['max_ms']:.2f} "
-              f"(target {target} ms, n={r['n']}{extra})")
+        print(f"{name} (target {target} ms):")
+        for k, r in results[name].items():
+            extra = f", found {r['found']}/100, RMS {r['position_rms_mm']:.3f} mm" if "found" in r else ""
+            print(f"  {k:>24}: median {r['median_ms']:.2f} ms, min {r['min_ms']:.2f}, max {r['max_ms']:.2f}, "
+                  f"CPU median {r['cpu_median_ms']:.2f} ms (n={r['n']}{extra})")
+        if len(variants) > 1:
+            base = results[name][list(variants)[1]]["median_ms"]
+            print(f"  {'speed-up (median)':>24}: {base / results[name]['current']['median_ms']:.2f}x")
     if args.json:
         with open(args.json, "w", encoding="utf-8") as handle:
             json.dump(results, handle, indent=2)

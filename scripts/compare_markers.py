@@ -17,7 +17,7 @@ calibration (lens model intrinsics, floor homography from the landmarks, marker 
   reference measurements; its corners are shifted by -0.5 px to OpenCV's pixel convention
   (pupil-apriltags puts pixel centres at +0.5), then treated as ArUco's.
 
-Prints one table: time per frame (median, min, max) and position / heading errors against
+Prints one table: time per frame (median, min, max of wall time; median process CPU time) and position / heading errors against
 ground truth (RMS, max) and the detection rate.
 
 Usage: python scripts/compare_markers.py [--frames 60] [--markdown]
@@ -128,6 +128,15 @@ def score(found_ids, centres, headings, truth, stats) -> None:
         stats["head"].append(np.angle(np.exp(1j * (h - truth.poses[hit[0], 2]))))
 
 
+def load_average() -> str:
+    """The 1, 5 and 15 minute load averages of the machine, as /proc/loadavg gives them."""
+    try:
+        with open("/proc/loadavg", encoding="ascii") as handle:
+            return " ".join(handle.read().split()[:3])
+    except OSError:
+        return "n/a"
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--frames", type=int, default=60)
@@ -166,14 +175,18 @@ def main(argv=None) -> int:
     # (it may be shared) affect them alike.
     results = {label: [] for label in methods}
     times = {label: [] for label in methods}
+    cpu = {label: [] for label in methods}
+    load_before = load_average()
     for k in range(len(truths)):
         for label, (family, detect) in methods.items():
             image = frames[family][k]
             if k == 0:
                 detect(image)  # warm up
+            c = time.process_time()
             t = time.perf_counter()
             results[label].append(detect(image))
             times[label].append(time.perf_counter() - t)
+            cpu[label].append(time.process_time() - c)
     rows = []
     for label, (family, detect) in methods.items():
         stats = {"visible": 0, "detected": 0, "wrong": 0, "pos": [], "head": []}
@@ -202,7 +215,7 @@ def main(argv=None) -> int:
         ms = np.array(times[label]) * 1e3
         pos = np.array(stats["pos"]) * 1e3
         head = np.degrees(np.array(stats["head"]))
-        rows.append((label, np.median(ms), ms.min(), ms.max(),
+        rows.append((label, np.median(ms), ms.min(), ms.max(), np.median(cpu[label]) * 1e3,
                      np.sqrt(np.mean(pos ** 2)) if len(pos) else np.nan, pos.max() if len(pos) else np.nan,
                      np.sqrt(np.mean(head ** 2)) if len(head) else np.nan,
                      np.abs(head).max() if len(head) else np.nan,
@@ -211,35 +224,40 @@ def main(argv=None) -> int:
     tracker = Localiser(calibration, tracking=True, full_search_interval=10 ** 9)
     tracker.locate(frames["ours"][0])
     track_times = []
+    track_cpu = []
     for _ in range(min(60, 3 * args.frames)):
+        c = time.process_time()
         t = time.perf_counter()
         tracker.locate(frames["ours"][0])
         track_times.append(time.perf_counter() - t)
+        track_cpu.append(time.process_time() - c)
     ms = np.array(track_times) * 1e3
-    tracking = (np.median(ms), ms.min(), ms.max())
+    tracking = (np.median(ms), ms.min(), ms.max(), np.median(track_cpu) * 1e3)
+    load_after = load_average()
 
     h = w = None
     h, w = frames["ours"][0].shape[:2]
     title = (f"{args.frames} frames {w}x{h}, 12 robots each, same scenes and camera for every family")
-    header = ("method", "time median (ms)", "min", "max", "pos RMS (mm)", "pos max (mm)", "heading RMS (deg)",
+    header = ("method", "time median (ms)", "min", "max", "CPU median (ms)", "pos RMS (mm)", "pos max (mm)", "heading RMS (deg)",
               "heading max (deg)", "detected (%)", "wrong ID/pos")
     if args.markdown:
-        print(title + "\n")
+        print(title + f" (load average {load_before} before, {load_after} after)\n")
         print("| " + " | ".join(header) + " |")
         print("|" + "---|" * len(header))
         for r in rows:
-            print(f"| {r[0]} | {r[1]:.2f} | {r[2]:.2f} | {r[3]:.2f} | {r[4]:.3f} | {r[5]:.3f} | {r[6]:.3f} | "
-                  f"{r[7]:.3f} | {r[8]:.1f} | {r[9]} |")
+            print(f"| {r[0]} | {r[1]:.2f} | {r[2]:.2f} | {r[3]:.2f} | {r[4]:.2f} | {r[5]:.3f} | {r[6]:.3f} | "
+                  f"{r[7]:.3f} | {r[8]:.3f} | {r[9]:.1f} | {r[10]} |")
         print(f"| ours, tracking (same 12 robots, static) | {tracking[0]:.2f} | {tracking[1]:.2f} | "
-              f"{tracking[2]:.2f} | | | | | | |")
+              f"{tracking[2]:.2f} | {tracking[3]:.2f} | | | | | | |")
     else:
-        print(title)
-        print(f"{header[0]:34s} {'time ms med/min/max':>22s} {'pos mm RMS/max':>16s} {'head deg RMS/max':>17s} "
+        print(title + f" (load average {load_before} before, {load_after} after)")
+        print(f"{header[0]:34s} {'time ms med/min/max':>22s} {'CPU ms':>7s} {'pos mm RMS/max':>16s} {'head deg RMS/max':>17s} "
               f"{'det %':>6s} {'wrong':>5s}")
         for r in rows:
-            print(f"{r[0]:34s} {r[1]:8.2f}/{r[2]:6.2f}/{r[3]:6.2f} {r[4]:8.3f}/{r[5]:6.3f} {r[6]:8.3f}/{r[7]:7.3f} "
-                  f"{r[8]:6.1f} {r[9]:5d}")
-        print(f"{'ours, tracking (static scene)':34s} {tracking[0]:8.2f}/{tracking[1]:6.2f}/{tracking[2]:6.2f}")
+            print(f"{r[0]:34s} {r[1]:8.2f}/{r[2]:6.2f}/{r[3]:6.2f} {r[4]:7.2f} {r[5]:8.3f}/{r[6]:6.3f} "
+                  f"{r[7]:8.3f}/{r[8]:7.3f} {r[9]:6.1f} {r[10]:5d}")
+        print(f"{'ours, tracking (static scene)':34s} {tracking[0]:8.2f}/{tracking[1]:6.2f}/{tracking[2]:6.2f} "
+              f"{tracking[3]:7.2f}")
     return 0
 
 

@@ -155,27 +155,27 @@ def find_candidates(gray: np.ndarray, settings: DetectorSettings,
     # white centre (far side of a tilted view, shrunk by the minimum image) has r >= 1.5.
     plausible = (lengths >= np.where(is_hole, 8, np.maximum(8, 3.0 * lo))) & (lengths <= 8.0 * hi)
 
-    def fit(indices, hole):
+    def fit(indices, hole, discs=None):
         if len(indices) == 0:
             return np.zeros((0, 7))
         # Cheap tests on bounding boxes and areas of all contours at once, then ellipse fits
         # only for the few that pass.
-        rects = np.array([cv2.boundingRect(contours[i]) for i in indices], float).reshape(-1, 4)
-        areas = np.array([cv2.contourArea(contours[i]) for i in indices], float)
-        x, y, w, h = rects.T
+        x, y, w, h, areas = _contour_boxes_and_areas([contours[i] for i in indices])
         big, small_side = np.maximum(w, h), np.minimum(w, h)
         keep = (x > 0) & (y > 0) & (x + w < sw) & (y + h < sh)  # touching the border: maybe cut
         keep &= (big >= 2 * lo[indices]) & (big <= 2 * hi[indices] + 2) & (small_side >= 0.3 * big)
-        if use_map:
-            r = settings.expected_radii((x + 0.5 * w) * s, (y + 0.5 * h) * s) / s
-            if hole:
-                # The minimum image shrinks a white centre to about 0.6-0.85 of its area; a
-                # single white code sector is a third of that.
-                rc = CENTRE_RHO * r
-                keep &= (0.5 * big > 0.55 * rc) & (0.5 * big < 1.5 * LANDMARK_SCALE * rc)
-                keep &= areas > 0.45 * np.pi * rc * rc
-            else:
-                keep &= (0.5 * big > 0.6 * r) & (0.5 * big < 1.45 * LANDMARK_SCALE * r)
+        if discs is not None and len(discs):
+            # Code sectors (see below), told apart before their ellipse fits by their bounding
+            # boxes' centres, with a margin for the difference from the fitted centre.
+            d = np.hypot((x + 0.5 * (w - 1))[:, None] - discs[None, :, 0], (y + 0.5 * (h - 1))[:, None] - discs[None, :, 1])
+            r_disc = np.sqrt(discs[:, 2] * discs[:, 3])
+            keep &= ~((d < 0.9 * r_disc[None, :]) & (d > 0.3 * r_disc[None, :])).any(axis=1)
+        if hole and use_map and keep.any():
+            # The ring test of white centres (below), on the bounding boxes' centres: it needs
+            # only the centre, and drops most code sectors before their ellipse fits.
+            rows = np.flatnonzero(keep)
+            boxes = np.column_stack([x[rows] + 0.5 * (w[rows] - 1), y[rows] + 0.5 * (h[rows] - 1)])
+            keep[rows] = _centre_rings_full(gray, boxes, s, settings)
         chosen = np.asarray(indices)[keep]
         if not len(chosen):
             return np.zeros((0, 7))
@@ -213,7 +213,7 @@ def find_candidates(gray: np.ndarray, settings: DetectorSettings,
         return e[_rings_look_right(mask, e)]
 
     discs = fit(np.flatnonzero(plausible & ~is_hole), False)
-    holes = fit(np.flatnonzero(plausible & is_hole), True)
+    holes = fit(np.flatnonzero(plausible & is_hole), True, discs if use_map else None)
     if use_map and len(holes):
         holes = holes[_centre_rings_full(gray, holes, s, settings)]
     # (white code sectors also pass as round holes; the edge fit and the decoding reject them)
@@ -236,6 +236,27 @@ def find_candidates(gray: np.ndarray, settings: DetectorSettings,
     centres = e[:, :2] * s + (s - 1) / 2.0 + np.array([ox, oy], float)
     shapes = geometry.shapes_from_axes(e[:, 2] * s, e[:, 3] * s, e[:, 4])
     return centres, shapes, e[:, 5] > 0
+
+
+def _contour_boxes_and_areas(contours: list) -> tuple[np.ndarray, ...]:
+    """Bounding boxes x, y, w, h and polygon areas (K,) of K contours, in a few array operations.
+
+    The same values as ``cv2.boundingRect`` and ``cv2.contourArea`` per contour, without one
+    OpenCV call per contour (the call overhead, not the pixels, is the cost).
+    """
+    lengths = np.array([len(c) for c in contours])
+    pts = np.concatenate(contours).reshape(-1, 2).astype(np.float64)
+    starts = np.zeros(len(lengths), np.intp)
+    np.cumsum(lengths[:-1], out=starts[1:])
+    px, py = pts[:, 0], pts[:, 1]
+    x0, y0 = np.minimum.reduceat(px, starts), np.minimum.reduceat(py, starts)
+    x1, y1 = np.maximum.reduceat(px, starts), np.maximum.reduceat(py, starts)
+    # shoelace formula, each contour closed onto its own first point
+    following = np.arange(1, len(px) + 1)
+    following[starts + lengths - 1] = starts
+    cross = px * py[following] - px[following] * py
+    areas = 0.5 * np.abs(np.add.reduceat(cross, starts))
+    return x0, y0, x1 - x0 + 1, y1 - y0 + 1, areas
 
 
 def _centre_rings_full(gray: np.ndarray, holes: np.ndarray, s: int, settings: DetectorSettings) -> np.ndarray:
@@ -345,7 +366,8 @@ class EdgeFit:
 def _edge_round(gray, centres, shapes, ux, uy, half_widths, polarity, min_step, steps=9):
     """Edge points x, y (M, P) and weights (M, P) along ellipse normals (one refinement round).
 
-    half_widths (M,) px: the search window on each side of the current ellipse.
+    half_widths (M,) px: the search window on each side of the current ellipse; polarity +1
+    (dark inside) or -1 (light inside), one for all or (M,).
     """
     x, y, nx, ny = geometry.ellipse_points(centres, shapes, ux, uy)
     offsets = np.linspace(-1.0, 1.0, steps)[None, :] * half_widths[:, None]  # (M, S)
@@ -354,7 +376,9 @@ def _edge_round(gray, centres, shapes, ux, uy, half_widths, polarity, min_step, 
     pts[..., 1] = y[..., None] + offsets[:, None, :] * ny[..., None]
     profile = sample(gray, pts)
     g = np.diff(profile, axis=2)
-    if polarity < 0:
+    if np.ndim(polarity):
+        g *= np.asarray(polarity)[:, None, None]
+    elif polarity < 0:
         g = -g
     np.clip(g, 0.0, None, out=g)
     mids = 0.5 * (offsets[:, 1:] + offsets[:, :-1])[:, None, :]
@@ -390,6 +414,9 @@ def refine_edges(gray: np.ndarray, centres: np.ndarray, shapes: np.ndarray, sett
     ``from_centre`` (M,) marks candidates whose ellipse is the white centre's rather than the
     black disc's: their inner edge is located first and scaled out to start the outer edge.
     ``wide_first`` widens the first search window (for predicted ellipses while tracking).
+
+    Two sampling passes for all candidates at once: a first outer edge and ellipse fit, then
+    the narrow outer edge and the inner edge together in one pass around that ellipse.
     """
     p = settings.rays
     angles = np.arange(p) * (2 * np.pi / p)
@@ -400,16 +427,16 @@ def refine_edges(gray: np.ndarray, centres: np.ndarray, shapes: np.ndarray, sett
     inner_limit = 0.45 * (INNER_RING_RHO - CENTRE_RHO)
     m = len(centres)
     ok = np.ones(m, bool)
-    centres = centres.copy()
-    shapes = shapes.copy()
-    wide = np.full(m, bool(wide_first))
+    wide = bool(wide_first)
     if from_centre is not None and from_centre.any():
+        centres = centres.copy()
+        shapes = shapes.copy()
+        wide = np.full(m, wide)
         sel = np.flatnonzero(from_centre)
         c0, s0 = centres[sel], shapes[sel]
-        for width in (2.0,):
-            size = geometry.shape_size(s0) / CENTRE_RHO
-            _, _, _, c0, s0, ok0 = _fit_round(gray, c0, s0, ux, uy, np.minimum(width, inner_limit * size + 0.3),
-                                              -1.0, min_step, 0.6 * p, 9)
+        size = geometry.shape_size(s0) / CENTRE_RHO
+        _, _, _, c0, s0, ok0 = _fit_round(gray, c0, s0, ux, uy, np.minimum(2.0, inner_limit * size + 0.3),
+                                          -1.0, min_step, 0.6 * p, 9)
         centres[sel], shapes[sel] = c0, s0 / CENTRE_RHO
         ok[sel] &= ok0
         wide[sel] = True
@@ -418,17 +445,26 @@ def refine_edges(gray: np.ndarray, centres: np.ndarray, shapes: np.ndarray, sett
     # outer edge have the other polarity and are ignored. Only the last round must succeed.
     hw = np.minimum(np.where(wide, 5.0, 3.0), np.where(wide, 0.25, 0.2) * size + 0.3)
     _, _, _, c, s, _ = _fit_round(gray, centres, shapes, ux, uy, hw, +1.0, min_step, 0.6 * p, 9)
-    hw = np.minimum(1.5, 0.1 * size + 0.3)
-    x, y, outer_w, c, s, ok2 = _fit_round(gray, c, s, ux, uy, hw, +1.0, min_step, 0.7 * p, 9)
-    res = geometry.radial_residuals(c, s, x, y)
+    # Narrow outer edge and inner edge (white centre to black ring, on the outer ellipse
+    # scaled down) in one sampling pass: rows 0..m-1 outer, m..2m-1 inner.
+    hw_out = np.minimum(1.5, 0.1 * size + 0.3)
+    hw_in = np.minimum(1.5, inner_limit * size + 0.3)
+    both_c = np.concatenate([c, c])
+    both_s = np.concatenate([s, s * CENTRE_RHO])
+    polarity = np.concatenate([np.ones(m), -np.ones(m)])
+    x, y, w = _edge_round(gray, both_c, both_s, ux, uy, np.concatenate([hw_out, hw_in]), polarity, min_step, 9)
+    w = _drop_outliers(geometry.radial_residuals(both_c, both_s, x, y), w)
+    xo, yo, outer_w = x[:m], y[:m], w[:m]
+    new_c, new_s, ok2 = geometry.fit_ellipses(xo, yo, outer_w)
+    ok2 &= outer_w.sum(axis=1) >= 0.7 * p
+    c = np.where(ok2[:, None], new_c, c)
+    s = np.where(ok2[:, None], new_s, s)
+    res = geometry.radial_residuals(c, s, xo, yo)
     outer_w = _drop_outliers(res, outer_w)
-    rms = np.sqrt((res ** 2 * outer_w).sum(axis=1) / np.maximum(outer_w.sum(axis=1), 1))
-    ok &= ok2 & (outer_w.sum(axis=1) >= 0.7 * p)
-    outer = np.stack([x, y], axis=2)
-    # Inner edge (white centre to black ring), from the outer ellipse scaled down.
-    hw = np.minimum(1.5, inner_limit * size + 0.3)
-    xi, yi, inner_w, _, _, ok3 = _fit_round(gray, c, s * CENTRE_RHO, ux, uy, hw, -1.0, min_step, 0.6 * p, 9)
-    return EdgeFit(outer, outer_w, np.stack([xi, yi], axis=2), inner_w, c, s, ok & ok3, rms)
+    rms = np.sqrt((res * res * outer_w).sum(axis=1) / np.maximum(outer_w.sum(axis=1), 1))
+    inner_w = w[m:]
+    ok &= ok2 & (outer_w.sum(axis=1) >= 0.7 * p) & (inner_w.sum(axis=1) >= 0.6 * p)
+    return EdgeFit(np.stack([xo, yo], axis=2), outer_w, np.stack([x[m:], y[m:]], axis=2), inner_w, c, s, ok, rms)
 
 
 # ----------------------------------------------------------------------------- stage 3

@@ -313,6 +313,9 @@ class Localiser:
 
     def _unique_ids(self, found: "_Found") -> "_Found":
         """One detection per ID: the one nearest its track, else the most confident."""
+        keys = found.kind * 1000 + found.ids
+        if len(np.unique(keys)) == len(keys):
+            return found
         keep = np.ones(len(found.ids), bool)
         for kind in (ROBOT, LANDMARK):
             for marker_id in np.unique(found.ids[found.kind == kind]):
@@ -350,12 +353,14 @@ class Localiser:
             expected_ids = expected_ids[keep]
         m = len(keep)
         z = self.marker_height
-        und_outer = calib.undistort(e.outer)
-        und_inner = calib.undistort(e.inner)
+        # (one undistortion and one mapping for both edges: the per-call cost dominates)
+        n_out = e.outer.shape[1]
+        und = calib.undistort(np.concatenate([e.outer, e.inner], axis=1))
+        und_outer, und_inner = und[:, :n_out], und[:, n_out:]
         to_plane = calib.normalised_to_plane(z)
+        on_plane = geometry.apply_homography(to_plane, und)
         centres, radii, rms = geometry.fit_concentric_circles(
-            geometry.apply_homography(to_plane, und_outer), e.outer_w,
-            geometry.apply_homography(to_plane, und_inner), e.inner_w)
+            on_plane[:, :n_out], e.outer_w, on_plane[:, n_out:], e.inner_w)
         to_norm = calib.plane_to_normalised(z)
         scale = radii[:, 0:1, None]
 
