@@ -62,25 +62,25 @@ def interpolate_poses(start: np.ndarray, end: np.ndarray, fraction: float) -> np
     return start + fraction * d
 
 
-def far_to_near(camera_centre: np.ndarray, marker_centres: np.ndarray) -> np.ndarray:
+def far_to_near(camera_centre: np.ndarray, robots_xy: np.ndarray) -> np.ndarray:
     """Order (N,) int in which to lay robots' layers: the farthest from the camera first.
 
     Args:
-        camera_centre: the camera's optical centre (3,) in the arena frame, m.
-        marker_centres: the robots' marker centres (N, 3) in the arena frame, m.
+        camera_centre: the camera's optical centre (3,) (or its foot (2,)) in the arena frame, m.
+        robots_xy: the robots' positions (N, 2) on the floor, m.
 
     Every robot is the same vertical cylinder on the floor with its top below the camera, so a
     ray to a robot's top never passes through another robot (it descends towards the top and
     stays above every top), and a robot can hide only the side of a robot farther out from the
     camera's foot: the bisector between two disjoint, equal footprints separates them, and a
     ray from a camera whose foot lies on the far robot's side of it never reaches the near
-    footprint. With all markers at one height, distance from the camera centre to the marker
-    centre orders robots as their horizontal distance does, so laying the layers far-to-near
-    is exact painter's order, for a tilted camera too. Equal distances keep the list order
-    (such robots cannot hide each other), so the order, and the image, are deterministic.
+    footprint. So laying the layers by decreasing horizontal distance from the camera's foot
+    (the same order as the distance from the camera centre to the marker centres, all at one
+    height) is exact painter's order, for a tilted camera too. Equal distances keep the list
+    order (such robots cannot hide each other), so the order, and the image, are deterministic.
     """
-    d2 = np.sum((np.asarray(marker_centres, dtype=float) - np.asarray(camera_centre, dtype=float)) ** 2, axis=1)
-    return np.argsort(-d2, kind="stable")
+    d = np.asarray(robots_xy, dtype=float)[:, :2] - np.asarray(camera_centre, dtype=float)[:2]
+    return np.argsort(-np.einsum("ij,ij->i", d, d), kind="stable")
 
 
 def _subdivide(polygon: np.ndarray, max_edge: float) -> np.ndarray:
@@ -419,12 +419,11 @@ class Renderer:
         homs = to_patch @ homs
         warps = _affine_where_exact(homs, half_sizes.reshape(n, kmax))
         lo_list, hi_list, count_list = lo.tolist(), hi.tolist(), counts.tolist()
-        visible = np.flatnonzero(np.all(hi > lo, axis=1))
+        visible = np.all(hi > lo, axis=1).tolist()
         # Painter's order: a near robot's body hides the side of a far one, never the reverse.
-        mid = start[visible] + 0.5 * delta[visible]
-        markers_mid = np.column_stack([mid[:, :2], np.full(len(mid), self.marker_height)])
-        order = visible[far_to_near(self._camera_centre, markers_mid)].tolist()
-        jobs = [(lo_list[i], hi_list[i], outlines_fx[i], warps[i], count_list[i], textures[i][0]) for i in order]
+        order = far_to_near(self._camera_centre, start[:, :2] + 0.5 * delta[:, :2]).tolist()  # mid-exposure
+        jobs = [(lo_list[i], hi_list[i], outlines_fx[i], warps[i], count_list[i], textures[i][0])
+                for i in order if visible[i]]
         if len(jobs) >= PARALLEL_MIN_ROBOTS:
             # The layers are independent (OpenCV releases the GIL while it draws): half of them are
             # drawn on a second thread. Compositing stays far-to-near, so the image is the same.

@@ -373,7 +373,7 @@ def test_image_does_not_depend_on_the_order_robots_are_listed():
 def test_far_to_near_orders_by_distance_from_the_camera_and_keeps_ties_in_list_order():
     from testbed.camera.render import far_to_near
     centre = np.array([0.0, -0.4, 1.6])
-    markers_xyz = np.array([[0.0, 0.0, 0.05], [0.3, 0.3, 0.05], [0.0, -0.8, 0.05], [0.0, 0.3, 0.05],
-                            [0.3, -0.4 + 0.5, 0.05]])
+    robots_xy = np.array([[0.0, 0.0], [0.3, 0.3], [0.0, -0.8], [0.0, 0.3], [0.3, 0.1]])
     # Horizontal distances from the foot (0, -0.4): 0.4, 0.76, 0.4, 0.7, 0.58.
-    assert far_to_near(centre, markers_xyz).tolist() == [1, 3, 4, 0, 2]
+    assert far_to_near(centre, robots_xy).tolist() == [1, 3, 4, 0, 2]
+    assert far_to_near(centre[:2], robots_xy[::-1]).tolist() == [3, 1, 0, 2, 4]
