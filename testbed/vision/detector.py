@@ -323,17 +323,24 @@ def _rings_look_right(mask: np.ndarray, e: np.ndarray) -> np.ndarray:
 def sample(gray: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Bilinear grey values (...,) at pixel coordinates (..., 2); 0 outside the image."""
     shape = points.shape[:-1]
-    flat = points.reshape(-1, 2).astype(np.float32)
-    n = flat.shape[0]
-    if n == 0:
+    if points.size == 0:
         return np.zeros(shape)
-    cols = 1024
-    rows = -(-n // cols)
-    pad = np.full((rows * cols, 2), -10.0, np.float32)
-    pad[:n] = flat
-    maps = pad.reshape(rows, cols, 2)
+    # The points themselves are the remap's map (rows x last axis), without a copy when they
+    # are float32 already; a map side is limited to 32767.
+    maps = points.reshape(-1, shape[-1] if len(shape) > 1 else 1, 2)
+    if maps.shape[0] >= 32767 or maps.shape[1] >= 32767:
+        n = maps.shape[0] * maps.shape[1]
+        rows = -(-n // 1024)
+        pad = np.full((rows * 1024, 2), -10.0, np.float32)
+        pad[:n] = maps.reshape(-1, 2)
+        maps = pad.reshape(rows, 1024, 2)
+    elif maps.dtype != np.float32:
+        maps = maps.astype(np.float32)
     values = cv2.remap(gray, maps, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-    return values.reshape(-1)[:n].astype(np.float64).reshape(shape)
+    return values.reshape(-1)[:int(np.prod(shape))].astype(np.float64).reshape(shape)
+
+
+_STEP_FRACTIONS = {}
 
 
 # ----------------------------------------------------------------------------- stage 2
@@ -370,7 +377,10 @@ def _edge_round(gray, centres, shapes, ux, uy, half_widths, polarity, min_step, 
     (dark inside) or -1 (light inside), one for all or (M,).
     """
     x, y, nx, ny = geometry.ellipse_points(centres, shapes, ux, uy)
-    offsets = np.linspace(-1.0, 1.0, steps)[None, :] * half_widths[:, None]  # (M, S)
+    fractions = _STEP_FRACTIONS.get(steps)
+    if fractions is None:
+        fractions = _STEP_FRACTIONS.setdefault(steps, np.linspace(-1.0, 1.0, steps)[None, :])
+    offsets = fractions * half_widths[:, None]  # (M, S)
     pts = np.empty(x.shape + (steps, 2), np.float32)
     pts[..., 0] = x[..., None] + offsets[:, None, :] * nx[..., None]
     pts[..., 1] = y[..., None] + offsets[:, None, :] * ny[..., None]

@@ -114,15 +114,18 @@ def solve_batched(normal: np.ndarray, right: np.ndarray) -> np.ndarray:
 
     A degenerate row (too few or collinear points) gets a tiny ridge scaled to its matrix, so it
     yields a meaningless but finite solution that the caller's validity tests reject, instead
-    of stopping the whole batch.
+    of stopping the whole batch. (``normal`` is changed in place.)
     """
     n = normal.shape[-1]
-    scale = np.trace(normal, axis1=1, axis2=2)[:, None, None] / n
-    ridge = np.eye(n) * (1e-10 * scale + 1e-12)
+    if normal.shape[0] == 0:
+        return np.zeros(right.shape)
+    normal = np.ascontiguousarray(normal)  # (no copy when it is already; the diagonal below is a view)
+    diagonal = normal.reshape(normal.shape[0], -1)[:, ::n + 1]  # a view of each matrix's diagonal
+    diagonal += (1e-10 / n) * diagonal.sum(axis=1, keepdims=True) + 1e-12
     try:
-        return np.linalg.solve(normal + ridge, right)
+        return np.linalg.solve(normal, right)
     except np.linalg.LinAlgError:
-        return np.stack([np.linalg.lstsq(a, b, rcond=None)[0] for a, b in zip(normal + ridge, right)])
+        return np.stack([np.linalg.lstsq(a, b, rcond=None)[0] for a, b in zip(normal, right)])
 
 
 # ----------------------------------------------------------------------------- ellipses
@@ -157,16 +160,17 @@ def fit_ellipses(x: np.ndarray, y: np.ndarray, weights: np.ndarray
     my = (weights * y).sum(axis=1) / total
     x = x - mx[:, None]
     y = y - my[:, None]
-    design = np.empty((m, p, 5))
-    design[..., 0] = x * x - y * y
-    design[..., 1] = x * y
+    # columns of the design matrix, then the right-hand side -y^2: one product gives both
+    design = np.empty((m, p, 6))
+    yy = y * y
+    np.subtract(x * x, yy, out=design[..., 0])
+    np.multiply(x, y, out=design[..., 1])
     design[..., 2] = x
     design[..., 3] = y
     design[..., 4] = 1.0
-    dwt = (design * weights[..., None]).transpose(0, 2, 1)
-    normal = dwt @ design
-    right = dwt @ (-(y * y))[..., None]
-    A, B, D, E, F = solve_batched(normal, right)[..., 0].T
+    np.negative(yy, out=design[..., 5])
+    products = (design[..., :5] * weights[..., None]).transpose(0, 2, 1) @ design  # (M, 5, 6)
+    A, B, D, E, F = solve_batched(np.ascontiguousarray(products[..., :5]), products[..., 5:])[..., 0].T
     C = 1.0 - A
     det = 4 * A * C - B * B
     valid = det > 1e-12

@@ -332,6 +332,13 @@ class Localiser:
         return found.take(np.flatnonzero(keep))
 
     # ------------------------------------------------------------------ geometry
+    def _metres_per_pixel(self, z: float) -> float:
+        """The calibration's metres per pixel at height z, computed once per calibration."""
+        key = (id(self.calibration), z)
+        if getattr(self, "_scale_key", None) != key:
+            self._scale_key, self._scale = key, self.calibration.metres_per_pixel(z)
+        return self._scale
+
     def _in_pixels(self, raw: RawMarkers) -> "_Found":
         return _Found(raw.kind, raw.ids, np.column_stack([raw.centres, raw.image_heading]), raw.confidence(),
                       raw.centres, raw.shapes)
@@ -390,7 +397,7 @@ class Localiser:
             xy[lm] = c0 if self.bias_correction else geometry.apply_homography(floor, calib.undistort(e.centres[lm]))
             rms[lm] = rms0
         use = np.flatnonzero(robot | landmark)
-        m_per_px = np.array([calib.metres_per_pixel(z)])
+        m_per_px = self._metres_per_pixel(z)
         conf = (np.clip(readings.margin / 0.35, 0.0, 1.0) * np.exp(-((rms / m_per_px / 0.6) ** 2))
                 * np.where(readings.bit_errors > 0, 0.6, 1.0))
         poses = np.column_stack([xy, readings.rotation])
