@@ -370,10 +370,20 @@ def test_image_does_not_depend_on_the_order_robots_are_listed():
         assert np.array_equal(camera.renderer.render(poses[p], end[p], ids[p], 5), reference)
 
 
-def test_far_to_near_orders_by_distance_from_the_camera_and_keeps_ties_in_list_order():
-    from testbed.camera.render import far_to_near
+def test_painter_order_is_far_to_near_among_overlapping_patches_and_list_order_between_groups():
+    from testbed.camera.render import painter_order
     centre = np.array([0.0, -0.4, 1.6])
     robots_xy = np.array([[0.0, 0.0], [0.3, 0.3], [0.0, -0.8], [0.0, 0.3], [0.3, 0.1]])
     # Horizontal distances from the foot (0, -0.4): 0.4, 0.76, 0.4, 0.7, 0.58.
-    assert far_to_near(centre, robots_xy).tolist() == [1, 3, 4, 0, 2]
-    assert far_to_near(centre[:2], robots_xy[::-1]).tolist() == [3, 1, 0, 2, 4]
+    lo = np.zeros((5, 2), dtype=int)
+    hi = np.full((5, 2), 100)
+    assert painter_order(centre, robots_xy, lo, hi) == [1, 3, 4, 0, 2]  # one group: ties in list order
+    assert painter_order(centre[:2], robots_xy[::-1], lo, hi) == [3, 1, 0, 2, 4]
+    # Patches side by side in a row: robots 0-1 overlap, 2 stands alone, 3-4 overlap through their edges.
+    lo = np.array([[0, 0], [90, 0], [300, 0], [500, 0], [590, 0]])
+    hi = lo + 100
+    assert painter_order(centre, robots_xy, lo, hi) == [1, 0, 2, 3, 4]
+    # A chain links groups: 4 overlaps 0 too, so 0, 1 and 4 are one group laid where 0 was.
+    lo[4] = [50, 50]
+    hi[4] = [150, 150]
+    assert painter_order(centre, robots_xy, lo, hi) == [1, 4, 0, 2, 3]
