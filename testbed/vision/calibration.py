@@ -147,7 +147,7 @@ class Calibration:
 
     def pixels_to_plane(self, pixels: np.ndarray, z: float = 0.0) -> np.ndarray:
         """Arena points (..., 2) m on the plane at height z seen at pixels (..., 2)."""
-        return geometry.apply_homography(self.normalised_to_plane(z), self.undistort(pixels))
+        return geometry.undistort_and_map(pixels, self.camera_matrix, self.distortion, self.normalised_to_plane(z))
 
     def plane_to_pixels(self, points: np.ndarray, z: float = 0.0) -> np.ndarray:
         """Pixels (..., 2) of arena points (..., 2) m on the plane at height z."""

@@ -52,7 +52,10 @@ class DetectorSettings:
         downscale: factor of the candidate search image (0: 2 when the image is >= 960 px wide).
         threshold_block: local-threshold window at the search scale (px, odd; 0: from
             max_radius_px, at most 61).
-        threshold_offset: how much darker than its neighbourhood a pixel must be (grey levels).
+        threshold_offset: how much darker than its neighbourhood a pixel must be (grey levels);
+            a marker's black is ~contrast/2 below its local mean, so 16 keeps markers of
+            contrast ~40 and up while floor texture and noise make far fewer blobs to trace
+            (lower it for a dim, low-contrast camera).
         rays: edge points per edge.
         min_contrast: least white-minus-black difference of a marker (grey levels).
         max_bit_errors: code sectors that may be misread (the codes are 3 bits apart).
@@ -63,7 +66,7 @@ class DetectorSettings:
     max_radius_px: float = 120.0
     downscale: int = 0
     threshold_block: int = 0
-    threshold_offset: float = 12.0
+    threshold_offset: float = 16.0
     rays: int = 32
     min_contrast: float = 30.0
     max_bit_errors: int = 1
@@ -418,12 +421,16 @@ def _fit_round(gray, centres, shapes, ux, uy, half_widths, polarity, min_step, m
 
 
 def refine_edges(gray: np.ndarray, centres: np.ndarray, shapes: np.ndarray, settings: DetectorSettings,
-                 from_centre: np.ndarray | None = None, wide_first: bool = False) -> EdgeFit:
+                 from_centre: np.ndarray | None = None, wide_first: bool = False,
+                 final_fit: bool = True) -> EdgeFit:
     """Sub-pixel outer and inner edges of candidates with approximate ellipses ((M, 2), (M, 3)).
 
     ``from_centre`` (M,) marks candidates whose ellipse is the white centre's rather than the
     black disc's: their inner edge is located first and scaled out to start the outer edge.
     ``wide_first`` widens the first search window (for predicted ellipses while tracking).
+    ``final_fit`` False keeps the ellipses of the first pass (a tenth of a pixel from the
+    final ones) and skips the last ellipse fit: for callers that fit the edge points
+    themselves on the marker plane.
 
     Two sampling passes for all candidates at once: a first outer edge and ellipse fit, then
     the narrow outer edge and the inner edge together in one pass around that ellipse.
@@ -463,14 +470,19 @@ def refine_edges(gray: np.ndarray, centres: np.ndarray, shapes: np.ndarray, sett
     both_s = np.concatenate([s, s * CENTRE_RHO])
     polarity = np.concatenate([np.ones(m), -np.ones(m)])
     x, y, w = _edge_round(gray, both_c, both_s, ux, uy, np.concatenate([hw_out, hw_in]), polarity, min_step, 9)
-    w = _drop_outliers(geometry.radial_residuals(both_c, both_s, x, y), w)
+    res = geometry.radial_residuals(both_c, both_s, x, y)
+    w = _drop_outliers(res, w)
     xo, yo, outer_w = x[:m], y[:m], w[:m]
-    new_c, new_s, ok2 = geometry.fit_ellipses(xo, yo, outer_w)
-    ok2 &= outer_w.sum(axis=1) >= 0.7 * p
-    c = np.where(ok2[:, None], new_c, c)
-    s = np.where(ok2[:, None], new_s, s)
-    res = geometry.radial_residuals(c, s, xo, yo)
-    outer_w = _drop_outliers(res, outer_w)
+    if final_fit:
+        new_c, new_s, ok2 = geometry.fit_ellipses(xo, yo, outer_w)
+        ok2 &= outer_w.sum(axis=1) >= 0.7 * p
+        c = np.where(ok2[:, None], new_c, c)
+        s = np.where(ok2[:, None], new_s, s)
+        res = geometry.radial_residuals(c, s, xo, yo)
+        outer_w = _drop_outliers(res, outer_w)
+    else:
+        res = res[:m]
+        ok2 = True
     rms = np.sqrt((res * res * outer_w).sum(axis=1) / np.maximum(outer_w.sum(axis=1), 1))
     inner_w = w[m:]
     ok &= ok2 & (outer_w.sum(axis=1) >= 0.7 * p) & (inner_w.sum(axis=1) >= 0.6 * p)

@@ -46,6 +46,25 @@ def undistort(pixels: np.ndarray, camera_matrix: np.ndarray, dist: np.ndarray) -
     return out.reshape(shape)
 
 
+def undistort_and_map(pixels: np.ndarray, camera_matrix: np.ndarray, dist: np.ndarray,
+                      homography: np.ndarray) -> np.ndarray:
+    """``apply_homography(homography, undistort(pixels, ...))`` (..., 2) in one OpenCV call.
+
+    ``cv2.undistortPoints`` applies its projection argument to the undistorted normalised
+    coordinates, with the division, so any 3x3 homography can go there.
+    """
+    import cv2
+
+    shape = pixels.shape
+    if not np.any(dist) or pixels.size == 0:
+        return apply_homography(homography, undistort(pixels, camera_matrix, dist))
+    pts = np.ascontiguousarray(pixels, dtype=np.float64).reshape(-1, 1, 2)
+    out = cv2.undistortPoints(pts, camera_matrix, np.asarray(dist, float).reshape(-1), None,
+                              np.asarray(homography, float), None,
+                              (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 1e-10))
+    return out.reshape(shape)
+
+
 # ----------------------------------------------------------------------------- homographies
 def apply_homography(h: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Points (..., 2) mapped by the 3x3 homography ``h``."""

@@ -251,7 +251,7 @@ class Localiser:
             centres = np.array([self._tracks[i].centre + self._tracks[i].velocity for i in ids])
             shapes = np.array([self._tracks[i].shape for i in ids])
             if calibrated:
-                edges = detector.refine_edges(gray, centres, shapes, self.settings, wide_first=True)
+                edges = detector.refine_edges(gray, centres, shapes, self.settings, wide_first=True, final_fit=False)
                 found = self._on_planes(gray, edges, np.array(ids))
             else:
                 found = self._in_pixels(detect_markers(gray, self.settings, centres, shapes,
@@ -262,7 +262,7 @@ class Localiser:
             if calibrated:
                 centres, shapes, from_centre = detector.find_candidates(gray, self.settings)
                 centres, shapes, from_centre, known = self._skip_known_landmarks(centres, shapes, from_centre)
-                edges = detector.refine_edges(gray, centres, shapes, self.settings, from_centre)
+                edges = detector.refine_edges(gray, centres, shapes, self.settings, from_centre, final_fit=False)
                 found = self._on_planes(gray, edges)
                 if known is not None:
                     found = _Found(*(np.concatenate([getattr(found, f), getattr(known, f)])
@@ -360,12 +360,11 @@ class Localiser:
             expected_ids = expected_ids[keep]
         m = len(keep)
         z = self.marker_height
-        # (one undistortion and one mapping for both edges: the per-call cost dominates)
+        # (both edges undistorted and mapped in one OpenCV call: the per-call cost dominates)
         n_out = e.outer.shape[1]
-        und = calib.undistort(np.concatenate([e.outer, e.inner], axis=1))
-        und_outer, und_inner = und[:, :n_out], und[:, n_out:]
+        edge_pixels = np.concatenate([e.outer, e.inner], axis=1)
         to_plane = calib.normalised_to_plane(z)
-        on_plane = geometry.apply_homography(to_plane, und)
+        on_plane = geometry.undistort_and_map(edge_pixels, calib.camera_matrix, calib.distortion, to_plane)
         centres, radii, rms = geometry.fit_concentric_circles(
             on_plane[:, :n_out], e.outer_w, on_plane[:, n_out:], e.inner_w)
         to_norm = calib.plane_to_normalised(z)
@@ -388,9 +387,9 @@ class Localiser:
         lm = np.flatnonzero(landmark)
         if len(lm):
             floor = calib.normalised_to_plane(0.0)
+            on_floor = geometry.undistort_and_map(edge_pixels[lm], calib.camera_matrix, calib.distortion, floor)
             c0, r0, rms0 = geometry.fit_concentric_circles(
-                geometry.apply_homography(floor, und_outer[lm]), e.outer_w[lm],
-                geometry.apply_homography(floor, und_inner[lm]), e.inner_w[lm])
+                on_floor[:, :n_out], e.outer_w[lm], on_floor[:, n_out:], e.inner_w[lm])
             gl = markers.LANDMARK_GEOMETRY
             good = (np.abs(r0[:, 0] / gl.black_outer - 1) < 0.15) & (np.abs(r0[:, 1] / gl.centre - 1) < 0.25)
             landmark[lm] = good
