@@ -79,8 +79,9 @@ class DetectorSettings:
     def expected_radii(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
         """:meth:`expected_radius` at many pixels (arrays of one shape)."""
         gh, gw = self.radius_map.shape
-        j = np.clip((np.asarray(u) // self.radius_map_step).astype(int), 0, gw - 1)
-        i = np.clip((np.asarray(v) // self.radius_map_step).astype(int), 0, gh - 1)
+        # (np.minimum/np.maximum: np.clip's wrapper costs several times a ufunc call)
+        j = np.minimum(np.maximum((np.asarray(u) // self.radius_map_step).astype(int), 0), gw - 1)
+        i = np.minimum(np.maximum((np.asarray(v) // self.radius_map_step).astype(int), 0), gh - 1)
         return self.radius_map[i, j]
 
     def expected_radius(self, u: float, v: float) -> float:
@@ -182,8 +183,7 @@ def find_candidates(gray: np.ndarray, settings: DetectorSettings,
         chosen = np.asarray(indices)[keep]
         if not len(chosen):
             return np.zeros((0, 7))
-        fits = np.array([(*c, *ax, ang) for c, ax, ang in (cv2.fitEllipse(contours[i]) for i in chosen)], float)
-        cx, cy, ea, eb, angle = fits.T
+        cx, cy, ea, eb, angle = _fit_contour_ellipses([contours[i] for i in chosen])
         area = areas[keep]
         major, minor = 0.5 * np.maximum(ea, eb), 0.5 * np.minimum(ea, eb)
         # A circle seen up to ~50 deg off the optical axis; a white centre is small, so its
@@ -241,6 +241,24 @@ def find_candidates(gray: np.ndarray, settings: DetectorSettings,
     return centres, shapes, e[:, 5] > 0
 
 
+def _fit_contour_ellipses(contours: list) -> tuple[np.ndarray, ...]:
+    """Least-squares ellipses of K contours at once: centres cx, cy, full axes ea, eb, angle (deg), each (K,).
+
+    One batched fit (:func:`testbed.vision.geometry.fit_ellipses_ragged`) instead of one
+    ``cv2.fitEllipse`` call per contour. A degenerate fit gets zero axes (rejected by the
+    callers' size tests).
+    """
+    lengths = np.array([len(c) for c in contours])
+    pts = np.concatenate(contours).reshape(-1, 2).astype(np.float64)
+    centres, shapes, valid = geometry.fit_ellipses_ragged(pts, lengths)
+    a, b, d = shapes.T
+    # semi-axes are the eigenvalues of the symmetric shape matrix
+    mean, spread = 0.5 * (a + d), np.hypot(0.5 * (a - d), b)
+    major, minor = np.where(valid, mean + spread, 0.0), np.where(valid, mean - spread, 0.0)
+    angle = np.degrees(0.5 * np.arctan2(2 * b, a - d))
+    return centres[:, 0], centres[:, 1], 2 * major, 2 * minor, angle
+
+
 def _contour_boxes_and_areas(contours: list) -> tuple[np.ndarray, ...]:
     """Bounding boxes x, y, w, h and polygon areas (K,) of K contours, in a few array operations.
 
@@ -262,6 +280,13 @@ def _contour_boxes_and_areas(contours: list) -> tuple[np.ndarray, ...]:
     return x0, y0, x1 - x0 + 1, y1 - y0 + 1, areas
 
 
+#: Test points of :func:`_centre_rings_full` around a white centre, (3, 16, 2) in units of the
+#: black disc's radius: two circles in the inner black ring and one in the white centre.
+_CENTRE_TEST_OFFSETS = (np.array([CENTRE_RHO + 0.25 * (INNER_RING_RHO - CENTRE_RHO),
+                                  CENTRE_RHO + 0.75 * (INNER_RING_RHO - CENTRE_RHO), 0.4 * CENTRE_RHO])[:, None, None]
+                        * np.stack([np.cos(np.arange(16) * (np.pi / 8)), np.sin(np.arange(16) * (np.pi / 8))], axis=-1))
+
+
 def _centre_rings_full(gray: np.ndarray, holes: np.ndarray, s: int, settings: DetectorSettings) -> np.ndarray:
     """(K,) bool: white centre candidates (search-scale rows) that look like a robot marker's.
 
@@ -274,14 +299,11 @@ def _centre_rings_full(gray: np.ndarray, holes: np.ndarray, s: int, settings: De
     cx = holes[:, 0] * s + (s - 1) / 2.0
     cy = holes[:, 1] * s + (s - 1) / 2.0
     r = settings.expected_radii(cx, cy)
-    angles = np.arange(16) * (np.pi / 8)
-    cos, sin = np.cos(angles), np.sin(angles)
-    radii = np.array([CENTRE_RHO + 0.25 * (INNER_RING_RHO - CENTRE_RHO),
-                      CENTRE_RHO + 0.75 * (INNER_RING_RHO - CENTRE_RHO), 0.4 * CENTRE_RHO])
-    rr = r[:, None, None] * radii[None, :, None]
-    pts = np.stack([cx[:, None, None] + rr * cos, cy[:, None, None] + rr * sin], axis=-1)  # (K, 3, 16, 2)
+    pts = np.empty((len(cx), 3, 16, 2), np.float32)
+    pts[..., 0] = cx[:, None, None] + r[:, None, None] * _CENTRE_TEST_OFFSETS[..., 0]
+    pts[..., 1] = cy[:, None, None] + r[:, None, None] * _CENTRE_TEST_OFFSETS[..., 1]
     values = sample(gray, pts)
-    white = np.median(values[:, 2], axis=1)
+    white = np.partition(values[:, 2], (7, 8), axis=1)[:, 7:9].mean(axis=1)  # median of 16
     level = white - 0.5 * settings.min_contrast
     dark = (values[:, :2] < level[:, None, None]).mean(axis=2).min(axis=1)
     return (dark >= 0.93) & ((values[:, 2] > level[:, None]).mean(axis=1) >= 0.6)
@@ -313,8 +335,8 @@ def _rings_look_right(mask: np.ndarray, e: np.ndarray) -> np.ndarray:
     sa, sb, sd = shapes[:, 0:1, None], shapes[:, 1:2, None], shapes[:, 2:3, None]
     r = rhos[:, :, None]
     h, w = mask.shape
-    cols = np.clip(np.rint(e[:, 0:1, None] + r * (sa * d[:, 0] + sb * d[:, 1])).astype(np.intp), 0, w - 1)
-    rows = np.clip(np.rint(e[:, 1:2, None] + r * (sb * d[:, 0] + sd * d[:, 1])).astype(np.intp), 0, h - 1)
+    cols = np.minimum(np.maximum(np.rint(e[:, 0:1, None] + r * (sa * d[:, 0] + sb * d[:, 1])).astype(np.intp), 0), w - 1)
+    rows = np.minimum(np.maximum(np.rint(e[:, 1:2, None] + r * (sb * d[:, 0] + sd * d[:, 1])).astype(np.intp), 0), h - 1)
     dark = mask[rows, cols] > 0  # (K, 5, 16)
     inner_ok = dark[:, :3].any(axis=1).mean(axis=1) >= 0.85
     fifth = dark[:, 3].mean(axis=1)
@@ -393,7 +415,7 @@ def _edge_round(gray, centres, shapes, ux, uy, half_widths, polarity, min_step, 
         g *= np.asarray(polarity)[:, None, None]
     elif polarity < 0:
         g = -g
-    np.clip(g, 0.0, None, out=g)
+    np.maximum(g, 0.0, out=g)
     mids = 0.5 * (offsets[:, 1:] + offsets[:, :-1])[:, None, :]
     g2 = g * g
     shift = (g2 * mids).sum(axis=2) / np.maximum(g2.sum(axis=2), 1e-12)
@@ -569,7 +591,9 @@ def read_patterns(gray: np.ndarray, to_pixels, count: int, settings: DetectorSet
     values = sample(gray, to_pixels(_PATTERN_LOCAL))  # (M, rings + code)
     rings = values[:, :_N_RING].reshape(count, len(_TEST_RHOS), len(_RING_ANGLES))
     code = values[:, _N_RING:].reshape(count, len(_CODE_RHOS), CODE_SAMPLES).mean(axis=1)  # (M, K)
-    levels = np.median(rings, axis=2)  # (M, 4)
+    # the median of the 28 samples of each ring (np.median costs several times more)
+    half = len(_RING_ANGLES) // 2
+    levels = np.partition(rings, (half - 1, half), axis=2)[..., half - 1:half + 1].mean(axis=2)  # (M, 4)
     white, black, dot = levels[:, 0], levels[:, 2], levels[:, 3]
     contrast = white - black
     mid = 0.5 * (white + black)
@@ -583,7 +607,7 @@ def read_patterns(gray: np.ndarray, to_pixels, count: int, settings: DetectorSet
     centre_dark = dot < mid
     q = (code - mid[:, None]) / scale[:, None]
     # Sector phase: sector edges lie at phase + k * sector, so 14 x edge angle is constant.
-    grad = np.abs(np.roll(q, -1, axis=1) - q)
+    grad = np.abs(np.concatenate([q[:, 1:], q[:, :1]], axis=1) - q)
     # (element-wise products rather than a complex matrix product, which can be slow to start)
     pc, ps = (grad * _EDGE_COS).sum(axis=1), (grad * _EDGE_SIN).sum(axis=1)
     phase = np.arctan2(ps, pc) / n_bits

@@ -189,6 +189,36 @@ def fit_ellipses(x: np.ndarray, y: np.ndarray, weights: np.ndarray
     design[..., 4] = 1.0
     np.negative(yy, out=design[..., 5])
     products = (design[..., :5] * weights[..., None]).transpose(0, 2, 1) @ design  # (M, 5, 6)
+    return _ellipses_from_products(products, mx, my)
+
+
+def fit_ellipses_ragged(points: np.ndarray, lengths: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`fit_ellipses` of K point sets of different sizes, stored one after another.
+
+    points (N, 2), lengths (K,) (summing to N, each > 0); every point has weight 1. The sums
+    of the normal equations are taken per set with ``np.add.reduceat``, without padding.
+    """
+    starts = np.cumsum(lengths) - lengths
+    x, y = points[:, 0], points[:, 1]
+    mx = np.add.reduceat(x, starts) / lengths
+    my = np.add.reduceat(y, starts) / lengths
+    x = x - np.repeat(mx, lengths)
+    y = y - np.repeat(my, lengths)
+    design = np.empty((len(x), 6))
+    yy = y * y
+    np.subtract(x * x, yy, out=design[:, 0])
+    np.multiply(x, y, out=design[:, 1])
+    design[:, 2] = x
+    design[:, 3] = y
+    design[:, 4] = 1.0
+    np.negative(yy, out=design[:, 5])
+    outer = (design[:, :5, None] * design[:, None, :]).reshape(len(x), 30)
+    products = np.add.reduceat(outer, starts, axis=0).reshape(-1, 5, 6)
+    return _ellipses_from_products(products, mx, my)
+
+
+def _ellipses_from_products(products: np.ndarray, mx: np.ndarray, my: np.ndarray):
+    """Centres, shapes, valid of the ellipse fits with normal equations ``products`` (M, 5, 6) [N | r]."""
     A, B, D, E, F = solve_batched(np.ascontiguousarray(products[..., :5]), products[..., 5:])[..., 0].T
     C = 1.0 - A
     det = 4 * A * C - B * B

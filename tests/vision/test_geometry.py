@@ -51,3 +51,36 @@ def test_focal_length_from_a_tilted_view():
     t = np.array([0.02, -0.1, 1.5])
     h = k @ np.column_stack([r[:, 0], r[:, 1], t])
     assert abs(geometry.focal_from_homography(h, (639.5, 359.5)) - f) < 1e-6 * f
+
+
+def test_ragged_ellipse_fit_equals_the_padded_fit():
+    rng = np.random.default_rng(3)
+    sets = []
+    for n, (a, b, phi) in zip((12, 40, 77), ((5.0, 3.0, 0.3), (9.0, 8.5, -1.2), (20.0, 11.0, 2.0))):
+        t = np.sort(rng.uniform(0, 2 * np.pi, n))
+        c = rng.uniform(-50, 50, 2)
+        pts = np.column_stack([c[0] + a * np.cos(t) * np.cos(phi) - b * np.sin(t) * np.sin(phi),
+                               c[1] + a * np.cos(t) * np.sin(phi) + b * np.sin(t) * np.cos(phi)])
+        sets.append(pts + rng.normal(0, 0.05, pts.shape))
+    lengths = np.array([len(s) for s in sets])
+    x = np.zeros((3, lengths.max()))
+    y = np.zeros_like(x)
+    w = np.zeros_like(x)
+    for k, s in enumerate(sets):
+        x[k, :len(s)], y[k, :len(s)], w[k, :len(s)] = s[:, 0], s[:, 1], 1.0
+    padded = geometry.fit_ellipses(x, y, w)
+    ragged = geometry.fit_ellipses_ragged(np.vstack(sets), lengths)
+    assert ragged[2].all()
+    for p, r in zip(padded, ragged):
+        assert np.allclose(p, r, atol=1e-9)
+
+
+def test_undistort_and_map_is_undistort_then_homography():
+    k = np.array([[1000.0, 0, 640], [0, 1000.0, 360], [0, 0, 1]])
+    dist = np.array([-0.04, 0.02, 0.0005, -0.0003, 0.001])
+    h = np.array([[0.9, 0.1, 0.02], [-0.05, 1.1, -0.01], [0.03, -0.02, 1.0]])
+    px = np.random.default_rng(1).uniform(0, 1280, (4, 30, 2))
+    expected = geometry.apply_homography(h, geometry.undistort(px, k, dist))
+    assert np.abs(geometry.undistort_and_map(px, k, dist, h) - expected).max() < 1e-9
+    no_lens = geometry.undistort_and_map(px, k, np.zeros(5), h)
+    assert np.abs(no_lens - geometry.apply_homography(h, geometry.undistort(px, k, np.zeros(5)))).max() < 1e-12
