@@ -69,7 +69,7 @@ def painter_order(camera_centre: np.ndarray, robots_xy: np.ndarray, lo: np.ndarr
     Args:
         camera_centre: the camera's optical centre (3,) (or its foot (2,)) in the arena frame, m.
         robots_xy: the robots' positions (N, 2) on the floor, m.
-        lo, hi: each robot's image patch [lo, hi) (N, 2) px; an empty patch overlaps nothing.
+        lo, hi: each robot's image patch [lo, hi) (N, 2) px, (u, v).
 
     Returns:
         Robot indices, a permutation of range(N).
@@ -83,13 +83,14 @@ def painter_order(camera_centre: np.ndarray, robots_xy: np.ndarray, lo: np.ndarr
     order of the distances from the camera centre to the marker centres, all at one height) is
     therefore exact painter's order, for a tilted camera too.
 
-    Only robots whose patches overlap, directly or through others, need that order: they are
-    laid as groups (connected by overlapping patches), each group far-to-near, the groups in the
-    order of their first robot in the list. Layers of different groups touch disjoint pixels, so
-    the image is that of the plain far-to-near order, while the patches stay in about list
-    order, which for large formations keeps memory access local (a full sort by distance costs
-    ~5 % more at 100 robots). Equal distances keep the list order (such robots cannot hide each
-    other), so the order, and the image, are deterministic.
+    Only robots whose patches overlap need that order between them, so the result is the list
+    order changed just enough for that: each robot takes the place (in the list) of the
+    earliest of the nearer robots it overlaps, directly or through a chain, if that is earlier
+    than its own, and goes just before it. Layers that do not overlap touch disjoint pixels, so
+    the image is that of a full far-to-near sort, while the patches stay in about list order,
+    which for large formations keeps memory access local (a full sort by distance costs ~5 %
+    more at 100 robots). Equal distances keep the list order, so the order, and the image, are
+    deterministic.
     """
     n = len(robots_xy)
     overlap = np.less.outer(lo[:, 0], hi[:, 0])  # (N, N): patch i starts before patch j ends, ...
@@ -97,23 +98,27 @@ def painter_order(camera_centre: np.ndarray, robots_xy: np.ndarray, lo: np.ndarr
     overlap &= overlap.T  # ... and the other way round, on both axes
     if np.count_nonzero(overlap) == np.count_nonzero(overlap.diagonal()):
         return list(range(n))  # no two patches overlap: any order gives the same image
-    first_of_pair, second_of_pair = np.nonzero(np.triu(overlap, 1))
+    first, second = np.nonzero(overlap)
+    upper = first < second  # each overlapping pair once, first < second in the list
+    first, second = first[upper], second[upper]
     d = np.asarray(robots_xy, dtype=float)[:, :2] - np.asarray(camera_centre, dtype=float)[:2]
-    d2 = np.einsum("ij,ij->i", d, d).tolist()
-    group = list(range(n))  # union-find: each robot's link towards its group's first robot
-
-    def first(i: int) -> int:
-        while group[i] != i:
-            group[i] = group[group[i]]
-            i = group[i]
-        return i
-
-    for i, j in zip(first_of_pair.tolist(), second_of_pair.tolist()):
-        a, b = first(i), first(j)
-        if a != b:
-            group[max(a, b)] = min(a, b)
-    heads = [first(i) for i in range(n)]
-    return sorted(range(n), key=lambda i: (heads[i], -d2[i]))
+    d2 = np.einsum("ij,ij->i", d, d)
+    second_is_farther = d2[second] > d2[first]  # equal distances: the first in the list counts as farther
+    if not second_is_farther.any():
+        return list(range(n))  # the list already lays every far robot before its near neighbours
+    # Depth rank: 0 for the nearest robot; at equal distance the later in the list is nearer.
+    rank = np.empty(n, dtype=int)
+    rank[np.lexsort((-np.arange(n), d2))] = np.arange(n)
+    far = np.where(second_is_farther, second, first)
+    near = np.where(second_is_farther, first, second)
+    place = list(range(n))
+    # Near before far, so a robot's nearer neighbours have their final place when it takes one.
+    by_depth = np.argsort(rank[far], kind="stable")
+    for f, m in zip(far[by_depth].tolist(), near[by_depth].tolist()):
+        if place[m] < place[f]:
+            place[f] = place[m]
+    # Same place: the farther first. Every far robot ends at or before its near neighbours' place.
+    return np.lexsort((-rank, place)).tolist()
 
 
 def _subdivide(polygon: np.ndarray, max_edge: float) -> np.ndarray:

@@ -370,20 +370,43 @@ def test_image_does_not_depend_on_the_order_robots_are_listed():
         assert np.array_equal(camera.renderer.render(poses[p], end[p], ids[p], 5), reference)
 
 
-def test_painter_order_is_far_to_near_among_overlapping_patches_and_list_order_between_groups():
+def test_painter_order_lays_far_before_near_where_patches_overlap_and_keeps_list_order_elsewhere():
     from testbed.camera.render import painter_order
     centre = np.array([0.0, -0.4, 1.6])
     robots_xy = np.array([[0.0, 0.0], [0.3, 0.3], [0.0, -0.8], [0.0, 0.3], [0.3, 0.1]])
     # Horizontal distances from the foot (0, -0.4): 0.4, 0.76, 0.4, 0.7, 0.58.
     lo = np.zeros((5, 2), dtype=int)
     hi = np.full((5, 2), 100)
-    assert painter_order(centre, robots_xy, lo, hi) == [1, 3, 4, 0, 2]  # one group: ties in list order
+    assert painter_order(centre, robots_xy, lo, hi) == [1, 3, 4, 0, 2]  # all overlap: ties in list order
     assert painter_order(centre[:2], robots_xy[::-1], lo, hi) == [3, 1, 0, 2, 4]
     # Patches side by side in a row: robots 0-1 overlap, 2 stands alone, 3-4 overlap through their edges.
     lo = np.array([[0, 0], [90, 0], [300, 0], [500, 0], [590, 0]])
     hi = lo + 100
     assert painter_order(centre, robots_xy, lo, hi) == [1, 0, 2, 3, 4]
-    # A chain links groups: 4 overlaps 0 too, so 0, 1 and 4 are one group laid where 0 was.
+    # Robot 4 moved onto 0 and 1: it goes before 0 (nearer), 1 before it (farther); 2 and 3 keep their places.
     lo[4] = [50, 50]
     hi[4] = [150, 150]
     assert painter_order(centre, robots_xy, lo, hi) == [1, 4, 0, 2, 3]
+    # Far robots already listed before the near ones they overlap: the list order stands.
+    lo = np.zeros((5, 2), dtype=int)
+    hi = np.full((5, 2), 100)
+    assert painter_order(centre, robots_xy[[1, 3, 4, 0, 2]], lo, hi) == [0, 1, 2, 3, 4]
+
+
+def test_painter_order_on_random_layouts():
+    """A permutation in which every robot comes after all farther robots whose patches overlap it."""
+    from testbed.camera.render import painter_order
+    rng = np.random.default_rng(7)
+    for n in (2, 5, 30, 100):
+        xy = rng.uniform(-0.5, 0.5, (n, 2))
+        lo = rng.integers(0, 1000, (n, 2))
+        hi = lo + rng.integers(0, 120, (n, 2))  # some empty
+        order = painter_order(np.array([0.05, -0.1, 1.5]), xy, lo, hi)
+        assert sorted(order) == list(range(n))
+        place = np.empty(n, dtype=int)
+        place[order] = np.arange(n)
+        d2 = np.sum((xy - [0.05, -0.1]) ** 2, axis=1)
+        for i in range(n):
+            for j in range(n):
+                if i != j and np.all(lo[i] < hi[j]) and np.all(lo[j] < hi[i]) and d2[i] > d2[j]:
+                    assert place[i] < place[j]
