@@ -118,8 +118,8 @@ def _min_pool(gray: np.ndarray, s: int) -> np.ndarray:
 
 
 def find_candidates(gray: np.ndarray, settings: DetectorSettings,
-                    roi: tuple[int, int, int, int] | None = None
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                    roi: tuple[int, int, int, int] | None = None, with_reserve: bool = False
+                    ) -> tuple[np.ndarray, ...]:
     """Candidate markers: centres (M, 2), shapes (M, 3) px (full resolution), from_centre (M,) bool.
 
     A candidate is either a dark filled elliptic blob (the black disc; its ellipse is returned)
@@ -127,6 +127,10 @@ def find_candidates(gray: np.ndarray, settings: DetectorSettings,
     hole in a dark blob that is not itself a candidate (the white centre; ``from_centre`` is
     True and its ellipse is returned). See :mod:`testbed.vision.geometry` for the shape form of
     an ellipse. ``roi`` (x, y, w, h) limits the search to part of the image.
+
+    ``with_reserve`` adds a fourth array, reserve (M,) bool: white holes next to a likelier
+    white centre of the same marker (most often its code sectors), worth refining only if no
+    marker is found at that place from the other candidates.
     """
     height, width = gray.shape
     ox = oy = 0
@@ -143,7 +147,7 @@ def find_candidates(gray: np.ndarray, settings: DetectorSettings,
     mask = cv2.adaptiveThreshold(small, 255, cv2.ADAPTIVE_THRESH_MEAN_C, cv2.THRESH_BINARY_INV,
                                  block, settings.threshold_offset)
     contours, hierarchy = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
-    empty = (np.zeros((0, 2)), np.zeros((0, 3)), np.zeros(0, bool))
+    empty = (np.zeros((0, 2)), np.zeros((0, 3)), np.zeros(0, bool)) + ((np.zeros(0, bool),) if with_reserve else ())
     if hierarchy is None:
         return empty
     r_min = settings.min_radius_px / s
@@ -232,13 +236,45 @@ def find_candidates(gray: np.ndarray, settings: DetectorSettings,
         d = np.hypot(holes[:, None, 0] - discs[None, :, 0], holes[:, None, 1] - discs[None, :, 1])
         r_disc = np.sqrt(discs[:, 2] * discs[:, 3])
         inside = (d < 0.95 * r_disc[None, :]) & (d > 0.2 * r_disc[None, :])
-        holes = holes[~inside.any(axis=1)]
+        # A disc of the robot marker's own size is neither a robot top nor a landmark card: the
+        # hole at its centre is its white centre, a duplicate not worth refining twice.
+        marker_sized = np.abs(np.maximum(discs[:, 2], discs[:, 3]) * s
+                              / settings.expected_radii(discs[:, 0] * s, discs[:, 1] * s) - 1.0) < 0.15
+        own_centre = (d <= 0.2 * r_disc[None, :]) & marker_sized[None, :]
+        holes = holes[~(inside | own_centre).any(axis=1)]
+    first = np.ones(len(discs) + len(holes), bool)
+    if use_map and len(holes) > 1:
+        first[len(discs):] = _one_hole_per_marker(holes, s, settings)
     e = np.vstack([discs, holes])
     if not len(e):
         return empty
     centres = e[:, :2] * s + (s - 1) / 2.0 + np.array([ox, oy], float)
     shapes = geometry.shapes_from_axes(e[:, 2] * s, e[:, 3] * s, e[:, 4])
+    if with_reserve:
+        return centres, shapes, e[:, 5] > 0, ~first
     return centres, shapes, e[:, 5] > 0
+
+
+def _one_hole_per_marker(holes: np.ndarray, s: int, settings: DetectorSettings) -> np.ndarray:
+    """(K,) bool: of white-hole candidates closer together than one marker allows, the one
+    that looks most like a white centre (the others are most likely code sectors of it).
+
+    Two markers' centres are at least two card radii apart, so holes within 0.75 black-disc
+    radii belong to one marker. A white centre is round and the largest white part inside
+    the rings; a code sector is an annular piece, and the minimum image thins it. The score
+    is the hole's area times its roundness; the holes not chosen are kept in reserve.
+    """
+    r = settings.expected_radii(holes[:, 0] * s, holes[:, 1] * s) / s
+    d = np.hypot(holes[:, None, 0] - holes[None, :, 0], holes[:, None, 1] - holes[None, :, 1])
+    close = d < 0.75 * np.maximum(r[:, None], r[None, :])
+    np.fill_diagonal(close, False)
+    if not close.any():
+        return np.ones(len(holes), bool)
+    major, minor = np.maximum(holes[:, 2], holes[:, 3]), np.minimum(holes[:, 2], holes[:, 3])
+    score = minor * minor * minor / major
+    order = np.arange(len(holes))
+    better = (score[None, :] > score[:, None]) | ((score[None, :] == score[:, None]) & (order[None, :] < order[:, None]))
+    return ~(close & better).any(axis=1)
 
 
 def _fit_contour_ellipses(contours: list) -> tuple[np.ndarray, ...]:

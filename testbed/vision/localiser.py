@@ -260,10 +260,18 @@ class Localiser:
                 full = True  # a marker was lost: look everywhere
         if full:
             if calibrated:
-                centres, shapes, from_centre = detector.find_candidates(gray, self.settings)
-                centres, shapes, from_centre, known = self._skip_known_landmarks(centres, shapes, from_centre)
-                edges = detector.refine_edges(gray, centres, shapes, self.settings, from_centre, final_fit=False)
+                centres, shapes, from_centre, reserve = detector.find_candidates(gray, self.settings,
+                                                                                 with_reserve=True)
+                keep = self._off_known_landmarks(centres)
+                known = None if keep is None else self._landmarks
+                if keep is not None:
+                    centres, shapes, from_centre, reserve = centres[keep], shapes[keep], from_centre[keep], reserve[keep]
+                first = ~reserve
+                edges = detector.refine_edges(gray, centres[first], shapes[first], self.settings, from_centre[first],
+                                              final_fit=False)
                 found = self._on_planes(gray, edges)
+                if reserve.any():
+                    found = self._try_reserve(gray, found, centres[reserve], shapes[reserve], from_centre[reserve])
                 if known is not None:
                     found = _Found(*(np.concatenate([getattr(found, f), getattr(known, f)])
                                      for f in ("kind", "ids", "poses", "confidence", "pixels", "shapes")))
@@ -280,19 +288,31 @@ class Localiser:
         self._update_tracks(found)
         return found.detections(t_exposure, index, calibrated, full)
 
-    def _skip_known_landmarks(self, centres, shapes, from_centre):
-        """Drop candidates on the landmarks seen recently (they do not move); re-read them
-        every ``landmark_interval`` full searches. Returns the kept candidates and the known
-        landmarks (None when they are to be read again)."""
+    def _off_known_landmarks(self, centres: np.ndarray) -> np.ndarray | None:
+        """(M,) bool: candidates away from the landmarks seen recently (they do not move), or
+        None when the landmarks are to be read again (every ``landmark_interval`` full searches)."""
         if self._landmarks is None or self._landmark_age >= self.landmark_interval or not len(centres):
             self._landmark_age = 0
-            return centres, shapes, from_centre, None
+            return None
         self._landmark_age += 1
         lm = self._landmarks
+        if not len(lm.ids):
+            return np.ones(len(centres), bool)
         d = np.linalg.norm(centres[:, None, :] - lm.pixels[None, :, :], axis=2)
-        on_landmark = (d < geometry.shape_size(lm.shapes)[None, :]).any(axis=1) if len(lm.ids) else np.zeros(len(d), bool)
-        keep = ~on_landmark
-        return centres[keep], shapes[keep], from_centre[keep], lm
+        return ~(d < geometry.shape_size(lm.shapes)[None, :]).any(axis=1)
+
+    def _try_reserve(self, gray, found: "_Found", centres, shapes, from_centre) -> "_Found":
+        """``found`` plus what the reserve candidates give where ``found`` has no marker."""
+        if len(found.ids):
+            d = np.linalg.norm(centres[:, None, :] - found.pixels[None, :, :], axis=2)
+            near = (d < geometry.shape_size(found.shapes)[None, :]).any(axis=1)
+            centres, shapes, from_centre = centres[~near], shapes[~near], from_centre[~near]
+        if not len(centres):
+            return found
+        edges = detector.refine_edges(gray, centres, shapes, self.settings, from_centre, final_fit=False)
+        more = self._on_planes(gray, edges)
+        return _Found(*(np.concatenate([getattr(found, f), getattr(more, f)])
+                        for f in ("kind", "ids", "poses", "confidence", "pixels", "shapes")))
 
     def _remember_landmarks(self, found: "_Found") -> None:
         rows = np.flatnonzero(found.kind == LANDMARK)
