@@ -8,6 +8,9 @@ Targets: a 1280x720 frame with 4 moving robots and every effect but JPEG in <= 4
     git show REV:testbed/camera/render.py > /tmp/render_rev.py
     .venv/bin/python scripts/bench_camera.py --baseline /tmp/render_rev.py   # + that renderer, same run
 
+    .venv/bin/python scripts/bench_camera.py --frames 0 --memory-frames 0 --touching-pairs 60 \
+        --baseline /tmp/render_rev.py   # localiser on touching robots, this renderer and that one
+
 Each case renders frames of robots driving circles (5 cm/s, 1 rad/s: about 0.5 px of motion
 during the 8 ms exposure at 720p, so motion blur is on) and prints median, min and max per
 frame (wall clock), and the median CPU time of the process per frame, which other programs on
@@ -111,10 +114,66 @@ def memory(frames: int) -> None:
     print(f"  growth from frame {samples[0][0]} to {samples[-1][0]}: {samples[-1][1] - samples[0][1]:+.2f} MB")
 
 
+def _touching_pairs(count: int, seed: int = 5) -> np.ndarray:
+    """Poses (count, 2, 3) of touching robot pairs (gap 0-1 cm), the near one 0.40-0.58 m off-centre
+    and listed first, the far one straight out from it, both inside the arena."""
+    rng = np.random.default_rng(seed)
+    pairs = []
+    while len(pairs) < count:
+        r, a, gap = rng.uniform(0.40, 0.58), rng.uniform(0.0, 2 * np.pi), rng.uniform(0.0, 0.01)
+        out = np.array([np.cos(a), np.sin(a)])
+        near, far = r * out, (r + 0.070 + gap) * out
+        if max(np.abs(near).max(), np.abs(far).max()) < 0.46:
+            pairs.append([[*near, rng.uniform(-3, 3)], [*far, rng.uniform(-3, 3)]])
+    return np.array(pairs)
+
+
+def touching(renderers: dict, count: int) -> None:
+    """Localiser on touching pairs: the near marker's centre error and confidence, per renderer.
+
+    The far robot's side leans over the near robot's top in the image; a renderer that lays
+    layers in the wrong order paints it over the near marker.
+    """
+    from testbed.vision.calibration import Calibration
+    from testbed.vision.localiser import Localiser
+
+    pairs = _touching_pairs(count)
+    ids = np.random.default_rng(6).permuted(np.tile(np.arange(20), (count, 1)), axis=1)[:, :2]
+    print(f"localiser on {count} touching pairs (gap 0-1 cm, near robot 0.40-0.58 m off-centre and listed "
+          "first, webcam effects, camera 1.55 m up):")
+    for name, renderer_class in renderers.items():
+        current = synthetic.Renderer
+        synthetic.Renderer = renderer_class
+        try:
+            camera = camera_from_settings({"height_above_floor": 1.55}, seed=3)
+        finally:
+            synthetic.Renderer = current
+        m = camera.model
+        floor_to_px = m.camera_matrix @ np.column_stack([m.rotation[:, 0], m.rotation[:, 1], m.tvec])
+        calibration = Calibration(m.width, m.height, m.camera_matrix, m.distortion, np.linalg.inv(floor_to_px),
+                                  camera.renderer.marker_height)
+        localiser = Localiser(calibration, tracking=False)
+        errors, confidence, missed = [], [], 0
+        for poses, pair_ids in zip(pairs, ids):
+            frame, truth = camera.snapshot(poses, pair_ids)
+            found = localiser.locate(frame)
+            hit = np.flatnonzero(found.ids == pair_ids[0])
+            if not len(hit):
+                missed += 1
+                continue
+            errors.append(np.linalg.norm(found.pixels[hit[0]] - truth.marker_centres_px[0]))
+            confidence.append(found.confidence[hit[0]])
+        e = np.array(errors)
+        print(f"  {name:12s} near marker missed {missed}/{count}; centre error median {np.median(e):.3f} px, "
+              f"max {e.max():.3f} px; confidence min {min(confidence):.2f}, median {np.median(confidence):.2f}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=300, help="frames per case (default 300)")
     parser.add_argument("--memory-frames", type=int, default=10000, help="frames of the memory run (0: skip)")
+    parser.add_argument("--touching-pairs", type=int, default=0,
+                        help="also run the localiser on this many touching robot pairs (default 0: skip)")
     parser.add_argument("--baseline", metavar="RENDER_PY", default=None,
                         help="another version of testbed/camera/render.py: its 1080p and 720p cases run "
                              "interleaved with these, for before/after figures from one run")
@@ -128,10 +187,12 @@ def main() -> None:
         make_case("720p 4 robots, all effects + JPEG q=85", {"jpeg_quality": 85}, 4, 0.2),
         make_case("720p 4 robots, ideal (no effects)", {"effects": "ideal"}, 4, 0.2),
     ]
+    renderers = {"this": synthetic.Renderer}
     if args.baseline:
         spec = importlib.util.spec_from_file_location("baseline_render", args.baseline)
         module = importlib.util.module_from_spec(spec)
         spec.loader.exec_module(module)
+        renderers["baseline"] = module.Renderer
         current = synthetic.Renderer
         synthetic.Renderer = module.Renderer
         try:
@@ -140,6 +201,12 @@ def main() -> None:
                                 {"width": 1920, "height": 1080}, 100, 0.088)]
         finally:
             synthetic.Renderer = current
+    if args.touching_pairs:
+        touching(renderers, args.touching_pairs)
+    if args.frames <= 0:
+        if args.memory_frames:
+            memory(args.memory_frames)
+        return
     wall, cpu = bench(cases, args.frames)
     with open("/proc/loadavg") as handle:
         load = handle.read().split()[0]
