@@ -172,6 +172,16 @@ def find_candidates(gray: np.ndarray, settings: DetectorSettings,
         big, small_side = np.maximum(w, h), np.minimum(w, h)
         keep = (x > 0) & (y > 0) & (x + w < sw) & (y + h < sh)  # touching the border: maybe cut
         keep &= (big >= 2 * lo[indices]) & (big <= 2 * hi[indices] + 2) & (small_side >= 0.3 * big)
+        if use_map:
+            r = settings.expected_radii((x + 0.5 * w) * s, (y + 0.5 * h) * s) / s
+            if hole:
+                # The minimum image shrinks a white centre to about 0.6-0.85 of its area; a
+                # single white code sector is a third of that.
+                rc = CENTRE_RHO * r
+                keep &= (0.5 * big > 0.55 * rc) & (0.5 * big < 1.5 * LANDMARK_SCALE * rc)
+                keep &= areas > 0.45 * np.pi * rc * rc
+            else:
+                keep &= (0.5 * big > 0.6 * r) & (0.5 * big < 1.45 * LANDMARK_SCALE * r)
         if discs is not None and len(discs):
             # Code sectors (see below), told apart before their ellipse fits by their bounding
             # boxes' centres, with a margin for the difference from the fitted centre.
