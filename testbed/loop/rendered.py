@@ -13,6 +13,7 @@ import numpy as np
 
 from testbed.loop.observations import rows_from_detections
 from testbed.loop.scenario import Scenario
+from testbed.loop.standins import CameraTiming
 
 
 def vision_available() -> bool:
@@ -46,19 +47,6 @@ def calibration_of(model, marker_height: float | None = None):
                        note="from the synthetic camera's model", **kwargs)
 
 
-class CameraTimingAdapter:
-    """The synthetic camera's own frame schedule as ``frame(k)`` -> (start, end, ready, dropped)."""
-
-    def __init__(self, camera) -> None:
-        self.camera = camera
-        self.exposures: dict[int, object] = {}
-
-    def frame(self, k: int) -> tuple[float, float, float, bool]:
-        exposure = self.camera.next_exposure()
-        self.exposures[exposure.index] = exposure
-        return exposure.t_start, exposure.t_end, exposure.t_ready, exposure.dropped
-
-
 class RenderedVision:
     """``observe(k, t_start, poses_start, poses_end, timer)`` -> Observation from a rendered image."""
 
@@ -73,7 +61,7 @@ class RenderedVision:
         self.model = self.camera.model
         self.calibration = calibration_of(self.model)
         self.localiser = Localiser(self.calibration)
-        self.timing = CameraTimingAdapter(self.camera)
+        self.timing = CameraTiming(self.camera.next_exposure, keep=True)
         self.marker_height = self.localiser.marker_height
 
     def to_pixels(self, xy: np.ndarray) -> np.ndarray:

@@ -174,7 +174,7 @@ def emulate(scenario: Scenario, folder: str | Path | None = None, *, vision: str
     start = initial_poses(scenario)
     robot_side, robots_used = make_robots(scenario, robots, clock, start, np.random.default_rng([scenario.seed, 1]))
     vision_stage, to_pixels, vision_used = make_vision(scenario, vision, np.random.default_rng([scenario.seed, 2]))
-    timing = getattr(vision_stage, "timing", None) or CameraTiming(scenario, np.random.default_rng([scenario.seed, 3]))
+    timing = getattr(vision_stage, "timing", None) or CameraTiming.for_scenario(scenario, scenario.seed)
     step = ControlStep(controller) if controller is not None else make_controller(scenario, adjacency, formation)
     if folder is not None:
         folder.mkdir(parents=True, exist_ok=True)

@@ -26,20 +26,32 @@ BYTE_TIME = 10 / 115200
 
 
 class CameraTiming:
-    """Exposure k starts at k / fps; ready ``exposure + latency (+ jitter)`` later; frames may drop."""
+    """A frame schedule as ``frame(k)`` -> (t_start, t_end, t_ready, dropped), frames in order.
 
-    def __init__(self, scenario: Scenario, rng: np.random.Generator) -> None:
-        self.spec = scenario.camera
-        self.rng = rng
+    ``next_exposure`` is the camera's own (:class:`testbed.camera.timing.FrameSchedule`'s
+    ``next`` or a synthetic camera's ``next_exposure``); :meth:`for_scenario` builds one from the
+    scenario's camera entries for runs without images.
+    """
+
+    def __init__(self, next_exposure, keep: bool = False) -> None:
+        self._next = next_exposure
+        self.keep = keep
+        self.exposures: dict[int, object] = {}  # with ``keep``: until the renderer takes them
+
+    @classmethod
+    def for_scenario(cls, scenario: Scenario, seed: int) -> "CameraTiming":
+        from testbed.camera.timing import FrameSchedule, TimingModel
+
+        c = scenario.camera
+        model = TimingModel(fps=c.fps, exposure=c.exposure, latency=c.latency, latency_jitter=c.latency_jitter,
+                            drop_rate=c.drop_rate)
+        return cls(FrameSchedule(model, seed).next)
 
     def frame(self, k: int) -> tuple[float, float, float, bool]:
-        """(t_exposure_start, t_exposure_end, t_ready, dropped) of frame k."""
-        c = self.spec
-        start = k / c.fps
-        end = start + c.exposure
-        latency = max(0.0, c.latency + (self.rng.normal(0.0, c.latency_jitter) if c.latency_jitter else 0.0))
-        dropped = bool(c.drop_rate and self.rng.random() < c.drop_rate)
-        return start, end, end + latency, dropped
+        exposure = self._next()
+        if self.keep and not exposure.dropped:
+            self.exposures[exposure.index] = exposure
+        return exposure.t_start, exposure.t_end, exposure.t_ready, exposure.dropped
 
 
 class IdealVision:

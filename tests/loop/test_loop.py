@@ -100,7 +100,7 @@ def test_lost_marker_is_predicted_then_the_robot_is_stopped_after_the_timeout():
     clock = VirtualClock()
     robots = KinematicRobots(s, clock, initial_poses(s), rng)
     vision = HideRobot(IdealVision(s, rng), robot=1, after=2.0)
-    feed = EmulatedFeed(s, clock, robots, vision, CameraTiming(s, rng))
+    feed = EmulatedFeed(s, clock, robots, vision, CameraTiming.for_scenario(s, 0))
     log = RunLog(None, 4)
     loop = ClosedLoop(s, clock, robots, feed, make_controller(s, adjacency_of(s), formation_of(s)), log)
     summary = loop.run()
