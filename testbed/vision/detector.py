@@ -169,6 +169,7 @@ def find_candidates(gray: np.ndarray, settings: DetectorSettings,
         # Cheap tests on bounding boxes and areas of all contours at once, then ellipse fits
         # only for the few that pass.
         x, y, w, h, areas = _contour_boxes_and_areas([contours[i] for i in indices])
+        bx, by = x + 0.5 * (w - 1), y + 0.5 * (h - 1)  # the boxes' centres
         big, small_side = np.maximum(w, h), np.minimum(w, h)
         keep = (x > 0) & (y > 0) & (x + w < sw) & (y + h < sh)  # touching the border: maybe cut
         keep &= (big >= 2 * lo[indices]) & (big <= 2 * hi[indices] + 2) & (small_side >= 0.3 * big)
@@ -185,15 +186,14 @@ def find_candidates(gray: np.ndarray, settings: DetectorSettings,
         if discs is not None and len(discs):
             # Code sectors (see below), told apart before their ellipse fits by their bounding
             # boxes' centres, with a margin for the difference from the fitted centre.
-            d = np.hypot((x + 0.5 * (w - 1))[:, None] - discs[None, :, 0], (y + 0.5 * (h - 1))[:, None] - discs[None, :, 1])
+            d = np.hypot(bx[:, None] - discs[None, :, 0], by[:, None] - discs[None, :, 1])
             r_disc = np.sqrt(discs[:, 2] * discs[:, 3])
             keep &= ~((d < 0.9 * r_disc[None, :]) & (d > 0.3 * r_disc[None, :])).any(axis=1)
         if hole and use_map and keep.any():
             # The ring test of white centres (below), on the bounding boxes' centres: it needs
             # only the centre, and drops most code sectors before their ellipse fits.
             rows = np.flatnonzero(keep)
-            boxes = np.column_stack([x[rows] + 0.5 * (w[rows] - 1), y[rows] + 0.5 * (h[rows] - 1)])
-            keep[rows] = _centre_rings_full(gray, boxes, s, settings)
+            keep[rows] = _centre_rings_full(gray, np.column_stack([bx[rows], by[rows]]), s, settings)
         chosen = np.asarray(indices)[keep]
         if not len(chosen):
             return np.zeros((0, 7))
@@ -224,15 +224,21 @@ def find_candidates(gray: np.ndarray, settings: DetectorSettings,
             filled = area / (np.pi * np.maximum(0.5 * ea - 0.5, 0.5) * np.maximum(0.5 * eb - 0.5, 0.5))
             a, b = 0.5 * ea, 0.5 * eb
         good &= (filled > 0.8) & (filled < 1.2) & (np.minimum(a, b) > 0.5)
-        e = np.column_stack([cx, cy, a, b, np.deg2rad(angle), np.full(len(cx), float(hole)), chosen])[good]
-        if not len(e):
-            return np.zeros((0, 7))
-        return e[_rings_look_right(mask, e)]
+        if hole and use_map:
+            # the ring test again where the fitted centre is off the box's centre
+            moved = np.flatnonzero(good & (np.hypot(cx - bx[keep], cy - by[keep]) > 0.35))
+            if len(moved):
+                good[moved] = _centre_rings_full(gray, np.column_stack([cx[moved], cy[moved]]), s, settings)
+        return np.column_stack([cx, cy, a, b, np.deg2rad(angle), np.full(len(cx), float(hole)), chosen])[good]
 
     discs = fit(np.flatnonzero(plausible & ~is_hole), False)
     holes = fit(np.flatnonzero(plausible & is_hole), True, discs if use_map else None)
-    if use_map and len(holes):
-        holes = holes[_centre_rings_full(gray, holes, s, settings)]
+    # The quick ring test of both kinds at once (the disc list used above has not had it: a
+    # disc that fails it still marks the code sectors around its centre as such).
+    if len(discs) or len(holes):
+        both = np.vstack([discs, holes])
+        passed = _rings_look_right(mask, both)
+        discs, holes = discs[passed[:len(discs)]], holes[passed[len(discs):]]
     # (white code sectors also pass as round holes; the edge fit and the decoding reject them)
     if use_map and len(discs) and len(holes):
         # (Only with a calibration: then the size test has dropped robot tops whose visible
