@@ -456,21 +456,22 @@ def _edge_round(gray, centres, shapes, ux, uy, half_widths, polarity, min_step, 
     x, y, nx, ny = geometry.ellipse_points(centres, shapes, ux, uy)
     fractions = _STEP_FRACTIONS.get(steps)
     if fractions is None:
-        fractions = _STEP_FRACTIONS.setdefault(steps, np.linspace(-1.0, 1.0, steps)[None, :])
-    offsets = fractions * half_widths[:, None]  # (M, S)
+        f = np.linspace(-1.0, 1.0, steps)
+        fractions = _STEP_FRACTIONS.setdefault(steps, (f[None, :], 0.5 * (f[1:] + f[:-1])))
+    offsets = fractions[0] * half_widths[:, None]  # (M, S)
     pts = np.empty(x.shape + (steps, 2), np.float32)
     pts[..., 0] = x[..., None] + offsets[:, None, :] * nx[..., None]
     pts[..., 1] = y[..., None] + offsets[:, None, :] * ny[..., None]
     profile = sample(gray, pts)
-    g = np.diff(profile, axis=2)
+    g = profile[..., 1:] - profile[..., :-1]
     if np.ndim(polarity):
         g *= np.asarray(polarity)[:, None, None]
     elif polarity < 0:
         g = -g
     np.maximum(g, 0.0, out=g)
-    mids = 0.5 * (offsets[:, 1:] + offsets[:, :-1])[:, None, :]
     g2 = g * g
-    shift = (g2 * mids).sum(axis=2) / np.maximum(g2.sum(axis=2), 1e-12)
+    # centroid of g^2 over the sample midpoints, in units of the half width
+    shift = (g2 * fractions[1]).sum(axis=2) * (half_widths[:, None] / np.maximum(g2.sum(axis=2), 1e-12))
     weights = (g.sum(axis=2) > min_step).astype(float)  # the step height across the window
     return x + shift * nx, y + shift * ny, weights
 

@@ -283,24 +283,30 @@ def fit_concentric_circles(outer: np.ndarray, outer_w: np.ndarray, inner: np.nda
     shared (D, E) and one F per circle by weighted least squares. Returns centres (M, 2), radii
     (M, 2) [outer, inner] and the RMS radial residual (M,).
     """
-    pts = np.concatenate([outer, inner], axis=1)
-    w = np.concatenate([outer_w, inner_w], axis=1)
+    return fit_concentric_circles_joined(np.concatenate([outer, inner], axis=1),
+                                         np.concatenate([outer_w, inner_w], axis=1), outer.shape[1])
+
+
+def fit_concentric_circles_joined(pts: np.ndarray, w: np.ndarray, n_out: int
+                                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`fit_concentric_circles` of points (M, P, 2) and weights (M, P) whose first
+    ``n_out`` columns are the outer circle's and the rest the inner circle's."""
     ref = (pts * w[..., None]).sum(axis=1) / np.maximum(w.sum(axis=1), 1e-12)[:, None]
     p = pts - ref[:, None, :]
-    n_out = outer.shape[1]
-    is_outer = np.zeros(pts.shape[1])
-    is_outer[:n_out] = 1.0
-    design = np.stack([p[..., 0], p[..., 1], np.broadcast_to(is_outer, w.shape),
-                       np.broadcast_to(1.0 - is_outer, w.shape)], axis=2)
-    rhs = -(p ** 2).sum(axis=2)
-    dwt = (design * w[..., None]).transpose(0, 2, 1)
-    normal = dwt @ design
-    right = dwt @ rhs[..., None]
-    sol = solve_batched(normal, right)[..., 0]
+    # columns x, y, [outer], [inner], then the right-hand side -(x^2 + y^2): one product
+    design = np.zeros(w.shape + (5,))
+    design[..., :2] = p
+    design[:, :n_out, 2] = 1.0
+    design[:, n_out:, 3] = 1.0
+    squared = (p * p).sum(axis=2)
+    np.negative(squared, out=design[..., 4])
+    products = (design[..., :4] * w[..., None]).transpose(0, 2, 1) @ design  # (M, 4, 5)
+    sol = solve_batched(np.ascontiguousarray(products[..., :4]), products[..., 4:])[..., 0]
     centre_local = -0.5 * sol[:, :2]
-    r_out = np.sqrt(np.maximum((centre_local ** 2).sum(axis=1) - sol[:, 2], 0.0))
-    r_in = np.sqrt(np.maximum((centre_local ** 2).sum(axis=1) - sol[:, 3], 0.0))
-    dist = np.linalg.norm(p - centre_local[:, None, :], axis=2)
-    target = np.where(is_outer[None, :] > 0, r_out[:, None], r_in[:, None])
-    rms = np.sqrt(((dist - target) ** 2 * w).sum(axis=1) / np.maximum(w.sum(axis=1), 1e-12))
-    return centre_local + ref, np.stack([r_out, r_in], axis=1), rms
+    c2 = (centre_local * centre_local).sum(axis=1)
+    radii = np.sqrt(np.maximum(c2[:, None] - sol[:, 2:4], 0.0))  # (M, 2) outer, inner
+    dist = np.sqrt(((p - centre_local[:, None, :]) ** 2).sum(axis=2))
+    dist[:, :n_out] -= radii[:, 0:1]
+    dist[:, n_out:] -= radii[:, 1:2]
+    rms = np.sqrt((dist * dist * w).sum(axis=1) / np.maximum(w.sum(axis=1), 1e-12))
+    return centre_local + ref, radii, rms

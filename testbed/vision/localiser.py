@@ -385,8 +385,8 @@ class Localiser:
         edge_pixels = np.concatenate([e.outer, e.inner], axis=1)
         to_plane = calib.normalised_to_plane(z)
         on_plane = geometry.undistort_and_map(edge_pixels, calib.camera_matrix, calib.distortion, to_plane)
-        centres, radii, rms = geometry.fit_concentric_circles(
-            on_plane[:, :n_out], e.outer_w, on_plane[:, n_out:], e.inner_w)
+        edge_w = np.concatenate([e.outer_w, e.inner_w], axis=1)
+        centres, radii, rms = geometry.fit_concentric_circles_joined(on_plane, edge_w, n_out)
         to_norm = calib.plane_to_normalised(z)
         scale = radii[:, 0:1, None]
 
@@ -408,8 +408,7 @@ class Localiser:
         if len(lm):
             floor = calib.normalised_to_plane(0.0)
             on_floor = geometry.undistort_and_map(edge_pixels[lm], calib.camera_matrix, calib.distortion, floor)
-            c0, r0, rms0 = geometry.fit_concentric_circles(
-                on_floor[:, :n_out], e.outer_w[lm], on_floor[:, n_out:], e.inner_w[lm])
+            c0, r0, rms0 = geometry.fit_concentric_circles_joined(on_floor, edge_w[lm], n_out)
             gl = markers.LANDMARK_GEOMETRY
             good = (np.abs(r0[:, 0] / gl.black_outer - 1) < 0.15) & (np.abs(r0[:, 1] / gl.centre - 1) < 0.25)
             landmark[lm] = good
