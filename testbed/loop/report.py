@@ -47,21 +47,22 @@ def settling_time(t: np.ndarray, worst_pair: np.ndarray, tolerance: float) -> fl
 
 
 def bounds_for(scenario: Scenario, adjacency: np.ndarray) -> dict:
-    """Settling-time bound (eq. 10 + h) and the printed Theorem's value for the scenario's gains."""
-    from testbed.control.bounds import printed_theorem_bound, settling_time_bound
-    from testbed.control.controller import signal_laplacian
-    from testbed.control.graphs import algebraic_connectivity
+    """Settling-time bound (eq. 10 + h) and the printed Theorem's value for the scenario's gains.
+
+    No ``bound`` where no theorem covers the signal (in-neighbour on a directed graph): then
+    ``bound_note`` says why.
+    """
+    from testbed.control.bounds import bound_for_signal
 
     c = scenario.controller
-    n = scenario.n_robots
-    if n < 2:
+    if scenario.n_robots < 2:
         return {}
     signal = c.signal if not (c.signal == "undirected" and not np.allclose(adjacency, adjacency.T)) else "mirror"
-    lap = signal_laplacian(adjacency, signal)
-    lam2 = algebraic_connectivity(0.5 * (lap + lap.T))
-    return {"lambda2": lam2,
-            "bound": settling_time_bound(c.alpha, c.beta, c.m, c.n, n, lam2, c.h),
-            "printed_theorem_bound": printed_theorem_bound(c.alpha, c.beta, c.m, c.n, n, lam2, c.h)}
+    found = bound_for_signal(adjacency, signal, c.alpha, c.beta, c.m, c.n, c.h)
+    if not found["covered"]:
+        return {"bound_note": found["note"]}
+    return {"lambda2": found["lambda2"], "bound": found["bound"],
+            "printed_theorem_bound": found["printed_theorem_bound"]}
 
 
 def _stats(values: np.ndarray) -> dict:
@@ -151,6 +152,8 @@ def report_markdown(report: dict) -> str:
                      f"{_fmt(report['bound'], ' s')}; the Theorem as printed gives "
                      f"{_fmt(report['printed_theorem_bound'], ' s')}. "
                      + ("Reached before the bound." if report.get("reached_before_bound") else "Not reached before the bound."))
+    elif "bound_note" in report:
+        lines.append(f"- Settling-time bound: none claimed ({report['bound_note']}).")
     lines += [f"- Final worst pairwise error: {_fmt(report['final_worst_pair_error_mm'], ' mm', 1)}; "
               f"final RMS deviation from the formation: {_fmt(report['final_rms_deviation_mm'], ' mm', 1)}.",
               f"- After t = {report['tracking_after_s']:g} s: RMS deviation {_fmt(report['rms_deviation_after_mm'], ' mm', 1)}, "
