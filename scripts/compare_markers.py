@@ -20,7 +20,7 @@ calibration (lens model intrinsics, floor homography from the landmarks, marker 
 Prints one table: time per frame (median, min, max of wall time; median process CPU time) and position / heading errors against
 ground truth (RMS, max) and the detection rate.
 
-Usage: python scripts/compare_markers.py [--frames 60] [--markdown]
+Usage: python scripts/compare_markers.py [--frames 60] [--markdown] [--opencv-threads N]
 (pupil-apriltags is optional: pip install pupil-apriltags; without it the AprilTag row is skipped)
 """
 
@@ -142,7 +142,12 @@ def main(argv=None) -> int:
     parser.add_argument("--frames", type=int, default=60)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--markdown", action="store_true", help="print the table as Markdown")
+    parser.add_argument("--opencv-threads", type=int, default=None, metavar="N",
+                        help="cv2.setNumThreads(N) first (ArUco parallelises over OpenCV's worker threads; "
+                             "1 compares single-threaded work)")
     args = parser.parse_args(argv)
+    if args.opencv_threads is not None:
+        cv2.setNumThreads(args.opencv_threads)
 
     base, cams = cameras(args.seed)
     calibration = benchset.calibrate_bench_camera(base)
@@ -237,7 +242,8 @@ def main(argv=None) -> int:
 
     h = w = None
     h, w = frames["ours"][0].shape[:2]
-    title = (f"{args.frames} frames {w}x{h}, 12 robots each, same scenes and camera for every family")
+    title = (f"{args.frames} frames {w}x{h}, 12 robots each, same scenes and camera for every family, "
+             f"{cv2.getNumThreads()} OpenCV threads")
     header = ("method", "time median (ms)", "min", "max", "CPU median (ms)", "pos RMS (mm)", "pos max (mm)", "heading RMS (deg)",
               "heading max (deg)", "detected (%)", "wrong ID/pos")
     if args.markdown:
