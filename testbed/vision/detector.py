@@ -632,6 +632,8 @@ _PATTERN_LOCAL = np.vstack([_polar(_TEST_RHOS, _RING_ANGLES), _polar(_CODE_RHOS,
 _N_RING = len(_TEST_RHOS) * len(_RING_ANGLES)
 _EDGE_ANGLES = markers.CODE_BITS * (_CODE_ANGLES + 0.5 * (2 * np.pi / CODE_SAMPLES))
 _EDGE_COS, _EDGE_SIN = np.cos(_EDGE_ANGLES), np.sin(_EDGE_ANGLES)
+#: Code-ring sample index (fractional) of each sector centre at phase 0.
+_SECTOR_CENTRE_SAMPLES = (np.arange(markers.CODE_BITS) + 0.5) * (CODE_SAMPLES / markers.CODE_BITS) - 0.5
 
 
 def read_patterns(gray: np.ndarray, to_pixels, count: int, settings: DetectorSettings) -> Readings:
@@ -643,20 +645,21 @@ def read_patterns(gray: np.ndarray, to_pixels, count: int, settings: DetectorSet
     sector = 2 * np.pi / n_bits
     values = sample(gray, to_pixels(_PATTERN_LOCAL))  # (M, rings + code)
     rings = values[:, :_N_RING].reshape(count, len(_TEST_RHOS), len(_RING_ANGLES))
-    code = values[:, _N_RING:].reshape(count, len(_CODE_RHOS), CODE_SAMPLES).mean(axis=1)  # (M, K)
+    code = values[:, _N_RING:].reshape(count, len(_CODE_RHOS), CODE_SAMPLES).sum(axis=1) * (1.0 / len(_CODE_RHOS))
     # the median of the 28 samples of each ring (np.median costs several times more)
     half = len(_RING_ANGLES) // 2
-    levels = np.partition(rings, (half - 1, half), axis=2)[..., half - 1:half + 1].mean(axis=2)  # (M, 4)
+    ordered = np.partition(rings, (half - 1, half), axis=2)
+    levels = 0.5 * (ordered[..., half - 1] + ordered[..., half])  # (M, 4)
     white, black, dot = levels[:, 0], levels[:, 2], levels[:, 3]
     contrast = white - black
     mid = 0.5 * (white + black)
     scale = np.maximum(contrast, 1e-6)
-    below = rings < mid[:, None, None]
-    fraction_below = below.mean(axis=2)
+    below = (rings < mid[:, None, None]).sum(axis=2)  # samples darker than mid, of 28 per ring
+    n_ring = len(_RING_ANGLES)
     ok = contrast >= settings.min_contrast
-    ok &= fraction_below[:, 0] <= 0.1   # white centre
-    ok &= fraction_below[:, 1] >= 0.9   # inner black ring
-    ok &= fraction_below[:, 2] >= 0.9   # outer black ring
+    ok &= below[:, 0] <= 0.1 * n_ring   # white centre
+    ok &= below[:, 1] >= 0.9 * n_ring   # inner black ring
+    ok &= below[:, 2] >= 0.9 * n_ring   # outer black ring
     centre_dark = dot < mid
     q = (code - mid[:, None]) / scale[:, None]
     # Sector phase: sector edges lie at phase + k * sector, so 14 x edge angle is constant.
@@ -666,34 +669,31 @@ def read_patterns(gray: np.ndarray, to_pixels, count: int, settings: DetectorSet
     phase = np.arctan2(ps, pc) / n_bits
     ok &= np.hypot(pc, ps) > 0.5  # there are edges at all
     # Soft bits at the sector centres, by linear interpolation around the ring.
-    centres = phase[:, None] + (np.arange(n_bits)[None, :] + 0.5) * sector
-    pos = (centres / (2 * np.pi) * CODE_SAMPLES - 0.5) % CODE_SAMPLES
-    i0 = np.floor(pos).astype(int)
+    # (sample index of each sector centre: phase + (k + 0.5) sector, samples at (j + 0.5) K / 2 pi)
+    pos = (phase[:, None] * (CODE_SAMPLES / (2 * np.pi)) + _SECTOR_CENTRE_SAMPLES) % CODE_SAMPLES
+    i0 = pos.astype(int)  # (pos >= 0)
     frac = pos - i0
     rows = np.arange(count)[:, None]
-    soft = q[rows, i0 % CODE_SAMPLES] * (1 - frac) + q[rows, (i0 + 1) % CODE_SAMPLES] * frac
+    soft = q[rows, i0] * (1 - frac) + q[rows, (i0 + 1) % CODE_SAMPLES] * frac
     # einsum rather than a BLAS product: a threaded BLAS can take milliseconds on such small
     # matrices when the machine is busy
     scores = np.einsum("mj,jk->mk", soft, _ROTATED_FLAT_T) / np.maximum(np.abs(soft).sum(axis=1), 1e-9)[:, None]
     flat = scores.reshape(count, -1)
-    best = np.argmax(flat, axis=1) if count else np.zeros(0, int)
+    best = np.argmax(flat, axis=1)
     code_idx, rot = np.divmod(best, n_bits)
-    best_score = flat[rows[:, 0], best] if count else np.zeros(0)
-    flat2 = flat.copy()
-    if count:
-        flat2[rows[:, 0], best] = -np.inf
-    runner_up = flat2.max(axis=1) if count else np.zeros(0)
-    margin = best_score - runner_up
+    best_score = flat[rows[:, 0], best]
+    flat[rows[:, 0], best] = -np.inf
+    margin = best_score - flat.max(axis=1)  # over the runner-up
     hard = np.sign(soft)
-    expected = _ROTATED[code_idx, rot] if count else np.zeros((0, n_bits))
+    expected = _ROTATED[code_idx, rot]
     errors = (hard != expected).sum(axis=1)
     ok &= errors <= settings.max_bit_errors
     ok &= margin >= settings.min_code_margin
-    kind = _ALL_KINDS[code_idx] if count else np.zeros(0, int)
+    kind = _ALL_KINDS[code_idx]
     # The centre must agree with the code: white for a robot, the black dot for a landmark.
     ok &= np.where(kind == LANDMARK, centre_dark, ~centre_dark)
     rotation = phase + rot * sector
-    ids = _ALL_IDS[code_idx] if count else np.zeros(0, int)
+    ids = _ALL_IDS[code_idx]
     return Readings(np.where(ok, kind, -1), np.where(ok, ids, -1), np.angle(np.exp(1j * rotation)),
                     errors, margin, contrast, ok)
 
