@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from testbed.camera.timing import Exposure
 from testbed.vision import markers
 
 #: Camera settings of the benchmark (keys of testbed.camera.SETTINGS_KEYS).
@@ -81,26 +82,9 @@ def generate(n_frames: int, seed: int = 0, robots: tuple[int, int] = (4, 12), ca
         delta = np.column_stack([speed * np.cos(mid[:, 2]) * half, speed * np.sin(mid[:, 2]) * half, turn * half])
         ids = rng.choice(markers.ROBOT_IDS, count, replace=False)
         t = index / camera.timing.fps
-        exp = _Exposure(index, t - half, t + half, t + half + camera.timing.latency)
+        exp = Exposure(index, t - half, t + half, t + half + camera.timing.latency, False)
         frame, truth = camera.capture(exp, mid - delta, mid + delta, ids)
         yield frame, truth
-
-
-@dataclass
-class _Exposure:
-    index: int
-    t_start: float
-    t_end: float
-    t_ready: float
-    dropped: bool = False
-
-    @property
-    def t_exposure(self) -> float:
-        return 0.5 * (self.t_start + self.t_end)
-
-    @property
-    def duration(self) -> float:
-        return self.t_end - self.t_start
 
 
 @dataclass
