@@ -26,6 +26,8 @@ import time
 
 import numpy as np
 
+from benchutil import load_average
+
 import testbed.camera.synthetic as synthetic
 from testbed.camera.synthetic import camera_from_settings
 
@@ -208,8 +210,7 @@ def main() -> None:
             memory(args.memory_frames)
         return
     wall, cpu = bench(cases, args.frames)
-    with open("/proc/loadavg") as handle:
-        load = handle.read().split()[0]
+    load = load_average().split()[0]
     print(f"load average during the run: {load} (2 cores); CPU time is the process's own, so less "
           "sensitive to other programs than wall time")
     base = np.median(wall[cases[0][0]])

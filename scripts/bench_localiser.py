@@ -33,6 +33,8 @@ import time
 
 import numpy as np
 
+from benchutil import load_average
+
 from testbed.vision import benchset
 from testbed.vision.localiser import Localiser
 
@@ -60,14 +62,6 @@ def timings(fns: dict, repeat: int) -> dict:
         out[name] = _stats(wall[name])
         out[name]["cpu_median_ms"] = float(np.median(cpu[name]) * 1e3)
     return out
-
-
-def load_average() -> str:
-    try:
-        with open("/proc/loadavg", encoding="ascii") as handle:
-            return " ".join(handle.read().split()[:3])
-    except OSError:
-        return "n/a"
 
 
 def baseline_localiser_class(rev: str):

@@ -49,7 +49,8 @@ def _rates(commands, t0, c0, urls):
     return commands / wall, commands / cpu
 
 
-def bench_driver(rounds: int) -> float:
+def _bench_exchange(rounds: int, exchange) -> tuple[float, float]:
+    """Rates of ``exchange(robot, speed)`` (one set-speed and one read-steps) over every robot."""
     clock = VirtualClock()
     world, urls = emulated_robots(clock)
     robots = [EPuck(u, clock=clock) for u in urls]
@@ -57,21 +58,21 @@ def bench_driver(rounds: int) -> float:
     for k in range(rounds):
         speed = 100 + (k % 200)
         for robot in robots:
-            robot.set_speeds_and_read_steps(speed, -speed)
+            exchange(robot, speed)
     return _rates(2 * N_ROBOTS * rounds, t0, c0, urls)
 
 
-def bench_separate(rounds: int) -> float:
-    clock = VirtualClock()
-    world, urls = emulated_robots(clock)
-    robots = [EPuck(u, clock=clock) for u in urls]
-    t0, c0 = time.perf_counter(), time.process_time()
-    for k in range(rounds):
-        speed = 100 + (k % 200)
-        for robot in robots:
-            robot.set_speeds(speed, -speed)
-            robot.read_steps()
-    return _rates(2 * N_ROBOTS * rounds, t0, c0, urls)
+def bench_driver(rounds: int) -> tuple[float, float]:
+    """Set-speed and read-steps in one binary sequence."""
+    return _bench_exchange(rounds, lambda robot, speed: robot.set_speeds_and_read_steps(speed, -speed))
+
+
+def bench_separate(rounds: int) -> tuple[float, float]:
+    """Set-speed and read-steps as two messages."""
+    def exchange(robot, speed):
+        robot.set_speeds(speed, -speed)
+        robot.read_steps()
+    return _bench_exchange(rounds, exchange)
 
 
 def bench_fleet(rounds: int) -> float:

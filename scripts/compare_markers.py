@@ -34,6 +34,8 @@ import time
 import cv2
 import numpy as np
 
+from benchutil import load_average
+
 from testbed.camera.scene import MarkerShapes, RobotBody
 from testbed.camera.synthetic import SyntheticCamera
 from testbed.vision import benchset, markers
@@ -126,15 +128,6 @@ def score(found_ids, centres, headings, truth, stats) -> None:
         stats["detected"] += 1
         stats["pos"].append(np.hypot(*(truth.poses[hit[0], :2] - c)))
         stats["head"].append(np.angle(np.exp(1j * (h - truth.poses[hit[0], 2]))))
-
-
-def load_average() -> str:
-    """The 1, 5 and 15 minute load averages of the machine, as /proc/loadavg gives them."""
-    try:
-        with open("/proc/loadavg", encoding="ascii") as handle:
-            return " ".join(handle.read().split()[:3])
-    except OSError:
-        return "n/a"
 
 
 def main(argv=None) -> int:
