@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from testbed.vision import detector, geometry, markers
+from testbed.vision import detector, geometry, marker_measurement, markers
 from testbed.vision.calibration import Calibration
 from testbed.vision.detector import LANDMARK, ROBOT, DetectorSettings
 
@@ -251,8 +251,7 @@ class Localiser:
             centres = np.array([self._tracks[i].centre + self._tracks[i].velocity for i in ids])
             shapes = np.array([self._tracks[i].shape for i in ids])
             if calibrated:
-                edges = detector.refine_edges(gray, centres, shapes, self.settings, wide_first=True, final_fit=False)
-                found = self._on_planes(gray, edges, np.array(ids))
+                found = self._measure(gray, centres, shapes, None, True, np.array(ids))
             else:
                 found = self._in_pixels(detect_markers(gray, self.settings, centres, shapes,
                                                        np.zeros(len(ids), bool), wide_first=True))
@@ -267,9 +266,7 @@ class Localiser:
                 if keep is not None:
                     centres, shapes, from_centre, reserve = centres[keep], shapes[keep], from_centre[keep], reserve[keep]
                 first = ~reserve
-                edges = detector.refine_edges(gray, centres[first], shapes[first], self.settings, from_centre[first],
-                                              final_fit=False)
-                found = self._on_planes(gray, edges)
+                found = self._measure(gray, centres[first], shapes[first], from_centre[first])
                 if reserve.any():
                     found = self._try_reserve(gray, found, centres[reserve], shapes[reserve], from_centre[reserve])
                 if known is not None:
@@ -309,8 +306,7 @@ class Localiser:
             centres, shapes, from_centre = centres[~near], shapes[~near], from_centre[~near]
         if not len(centres):
             return found
-        edges = detector.refine_edges(gray, centres, shapes, self.settings, from_centre, final_fit=False)
-        more = self._on_planes(gray, edges)
+        more = self._measure(gray, centres, shapes, from_centre)
         return _Found(*(np.concatenate([getattr(found, f), getattr(more, f)])
                         for f in ("kind", "ids", "poses", "confidence", "pixels", "shapes")))
 
@@ -358,6 +354,30 @@ class Localiser:
         if getattr(self, "_scale_key", None) != key:
             self._scale_key, self._scale = key, self.calibration.metres_per_pixel(z)
         return self._scale
+
+    def _measure(self, gray: np.ndarray, centres: np.ndarray, shapes: np.ndarray, from_centre=None,
+                 wide: bool = False, expected_ids: np.ndarray | None = None) -> "_Found":
+        """Candidate ellipses (M, 2), (M, 3) px to markers on their planes (see :meth:`_on_planes`).
+
+        The compiled per-marker kernel (:func:`testbed.vision.marker_measurement.measure_markers`);
+        without the bias correction, the NumPy stages, which also serve as its reference.
+        """
+        if not self.bias_correction:
+            edges = detector.refine_edges(gray, centres, shapes, self.settings, from_centre, wide_first=wide,
+                                          final_fit=False)
+            return self._on_planes(gray, edges, expected_ids)
+        calib = self.calibration
+        z = self.marker_height
+        m = len(centres)
+        if from_centre is None:
+            from_centre = np.zeros(m, bool)
+        if expected_ids is None:
+            expected_ids = np.full(m, -1, np.int64)
+        use, kind, ids, poses, conf, pixels, shapes = marker_measurement.measure_image_markers(
+            gray, centres, shapes, from_centre, wide, expected_ids, self.settings, calib.camera_matrix,
+            calib.distortion, calib.normalised_to_plane(z), calib.plane_to_normalised(z),
+            calib.normalised_to_plane(0.0), self._metres_per_pixel(z))
+        return _Found(kind[use], ids[use], poses[use], conf[use], pixels[use], shapes[use])
 
     def _in_pixels(self, raw: RawMarkers) -> "_Found":
         return _Found(raw.kind, raw.ids, np.column_stack([raw.centres, raw.image_heading]), raw.confidence(),

@@ -1,0 +1,752 @@
+"""Compiled per-marker measurement: sub-pixel edges, circle fit on the marker plane, code reading.
+
+The same computation as :func:`testbed.vision.detector.refine_edges` (with ``final_fit=False``),
+the plane fit of :class:`testbed.vision.localiser.Localiser` and
+:func:`testbed.vision.detector.read_patterns`, written as one loop per marker instead of one
+array operation per step: on a few markers of 32 edge points each, NumPy's per-call cost
+(1-5 us an operation) was almost all of the time. Those NumPy functions stay as the reference
+the kernels are tested against (tests/vision/test_marker_measurement.py).
+
+Two deliberate differences from the reference, both small and in the direction of precision:
+
+* grey values are interpolated bilinearly in double precision, where ``cv2.remap`` rounds the
+  position to 1/32 px and the value to an integer grey level;
+* points are kept in double precision throughout (the reference hands float32 maps to OpenCV).
+
+Kernels are ``@njit(cache=True, nogil=True)``: compiled once per machine (cached next to the
+module), and they release the GIL, so another thread can run while they do. Everything else
+here is a thin wrapper that prepares the constant tables once.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from testbed.vision import markers
+
+_R = markers.ROBOT_GEOMETRY
+CENTRE_RHO = _R.centre / _R.black_outer
+INNER_RING_RHO = _R.code_inner / _R.black_outer
+CODE_OUTER_RHO = _R.code_outer / _R.black_outer
+DOT_RHO = markers.DOT_FRACTION / markers.BLACK_OUTER_FRACTION
+#: Half width of the inner edge's search window, as a fraction of the black disc's radius: it
+#: stays clear of the code ring's inner edge (same polarity), (INNER_RING_RHO - CENTRE_RHO) R out.
+INNER_LIMIT = 0.45 * (INNER_RING_RHO - CENTRE_RHO)
+#: Samples across each edge window (edge_round's ``steps``).
+EDGE_STEPS = 9
+
+
+# ----------------------------------------------------------------------------- sampling
+@njit(cache=True, nogil=True)
+def bilinear(gray, x, y):
+    """Grey value at pixel coordinates (x, y) (OpenCV's convention: pixel centres at integers),
+    bilinear, with 0 outside the image (as ``cv2.remap`` with a constant 0 border)."""
+    h, w = gray.shape
+    if not (x > -1.0 and y > -1.0 and x < w and y < h):  # (also false for nan)
+        return 0.0
+    fx0 = math.floor(x)
+    fy0 = math.floor(y)
+    j = int(fx0)
+    i = int(fy0)
+    fx = x - fx0
+    fy = y - fy0
+    if j >= 0 and i >= 0 and j + 1 < w and i + 1 < h:
+        top = gray[i, j] * (1.0 - fx) + gray[i, j + 1] * fx
+        bottom = gray[i + 1, j] * (1.0 - fx) + gray[i + 1, j + 1] * fx
+        return top * (1.0 - fy) + bottom * fy
+    v00 = float(gray[i, j]) if (i >= 0 and j >= 0) else 0.0
+    v01 = float(gray[i, j + 1]) if (i >= 0 and j + 1 < w) else 0.0
+    v10 = float(gray[i + 1, j]) if (i + 1 < h and j >= 0) else 0.0
+    v11 = float(gray[i + 1, j + 1]) if (i + 1 < h and j + 1 < w) else 0.0
+    return (v00 * (1.0 - fx) + v01 * fx) * (1.0 - fy) + (v10 * (1.0 - fx) + v11 * fx) * fy
+
+
+@njit(cache=True, nogil=True)
+def sample_points(gray, points):
+    """Bilinear grey values (K,) at pixel coordinates (K, 2); 0 outside the image."""
+    out = np.empty(points.shape[0])
+    for k in range(points.shape[0]):
+        out[k] = bilinear(gray, points[k, 0], points[k, 1])
+    return out
+
+
+# ----------------------------------------------------------------------------- linear algebra
+@njit(cache=True, nogil=True)
+def _solve_ridged(a, b):
+    """Solve a x = b in place for a small (n, n) normal matrix ``a`` and (n,) ``b``; returns (x, ok).
+
+    The same tiny ridge as :func:`testbed.vision.geometry.solve_batched` (1e-10 / n of the
+    trace, plus 1e-12), then Gaussian elimination with partial pivoting. A singular matrix gives
+    ok False (the reference falls back to a least-squares solution that its tests reject).
+    """
+    n = a.shape[0]
+    trace = 0.0
+    for i in range(n):
+        trace += a[i, i]
+    for i in range(n):
+        a[i, i] += (1e-10 / n) * trace + 1e-12
+    for col in range(n):
+        piv = col
+        best = abs(a[col, col])
+        for r in range(col + 1, n):
+            if abs(a[r, col]) > best:
+                best = abs(a[r, col])
+                piv = r
+        if not best > 0.0:
+            return b, False
+        if piv != col:
+            for c in range(n):
+                a[col, c], a[piv, c] = a[piv, c], a[col, c]
+            b[col], b[piv] = b[piv], b[col]
+        d = a[col, col]
+        for r in range(col + 1, n):
+            f = a[r, col] / d
+            if f != 0.0:
+                for c in range(col, n):
+                    a[r, c] -= f * a[col, c]
+                b[r] -= f * b[col]
+    for r in range(n - 1, -1, -1):
+        s = b[r]
+        for c in range(r + 1, n):
+            s -= a[r, c] * b[c]
+        b[r] = s / a[r, r]
+    return b, True
+
+
+# ----------------------------------------------------------------------------- ellipses
+@njit(cache=True, nogil=True)
+def fit_ellipse(x, y, w):
+    """Weighted least-squares ellipse through points x, y (P,) with weights w (P,).
+
+    As :func:`testbed.vision.geometry.fit_ellipses` (conic with A + C = 1 after centring).
+    Returns (cx, cy, s11, s12, s22, valid): the centre and the shape S (points c + S u).
+    """
+    p = x.shape[0]
+    total = 0.0
+    mx = 0.0
+    my = 0.0
+    for k in range(p):
+        total += w[k]
+        mx += w[k] * x[k]
+        my += w[k] * y[k]
+    total = max(total, 1e-9)
+    mx /= total
+    my /= total
+    a = np.zeros((5, 5))
+    b = np.zeros(5)
+    d = np.empty(5)
+    for k in range(p):
+        wk = w[k]
+        if wk == 0.0:
+            continue
+        xc = x[k] - mx
+        yc = y[k] - my
+        d[0] = xc * xc - yc * yc
+        d[1] = xc * yc
+        d[2] = xc
+        d[3] = yc
+        d[4] = 1.0
+        rhs = -yc * yc
+        for i in range(5):
+            wi = wk * d[i]
+            b[i] += wi * rhs
+            for j in range(5):
+                a[i, j] += wi * d[j]
+    sol, ok = _solve_ridged(a, b)
+    if not ok:
+        return mx, my, 0.0, 0.0, 0.0, False
+    return _ellipse_from_conic(sol[0], sol[1], sol[2], sol[3], sol[4], mx, my)
+
+
+@njit(cache=True, nogil=True)
+def _ellipse_from_conic(ca, cb, cd, ce, cf, mx, my):
+    """Centre and shape of the conic A x^2 + B xy + (1 - A) y^2 + D x + E y + F = 0 (centred at mx, my)."""
+    cc = 1.0 - ca
+    det = 4.0 * ca * cc - cb * cb
+    valid = det > 1e-12
+    if not valid:
+        det = 1.0
+    cx = (cb * ce - 2.0 * cc * cd) / det
+    cy = (cb * cd - 2.0 * ca * ce) / det
+    f0 = -(cf + 0.5 * (cd * cx + ce * cy))
+    valid = valid and f0 > 0.0
+    if not valid:
+        f0 = 1.0
+    qdet = (ca * cc - 0.25 * cb * cb) / (f0 * f0)
+    if not valid:
+        qdet = 1.0
+    ia = cc / f0 / qdet
+    ib = -0.5 * cb / f0 / qdet
+    ic = ca / f0 / qdet
+    sd = math.sqrt(abs(ia * ic - ib * ib))
+    norm = math.sqrt(abs(ia + ic + 2.0 * sd))
+    if not norm > 0.0:
+        norm = 1.0
+    s11 = (ia + sd) / norm
+    s12 = ib / norm
+    s22 = (ic + sd) / norm
+    valid = valid and math.isfinite(s11) and math.isfinite(s12) and math.isfinite(s22)
+    return cx + mx, cy + my, s11, s12, s22, valid
+
+
+@njit(cache=True, nogil=True)
+def _radial_residual(cx, cy, s11, s12, s22, x, y):
+    """Approximate distance (px) of (x, y) from the ellipse (outside > 0), as geometry.radial_residuals."""
+    det = s11 * s22 - s12 * s12
+    dx = x - cx
+    dy = y - cy
+    lx = (s22 * dx - s12 * dy) / det
+    ly = (s11 * dy - s12 * dx) / det
+    return (math.sqrt(lx * lx + ly * ly) - 1.0) * math.sqrt(abs(det))
+
+
+@njit(cache=True, nogil=True)
+def _drop_outliers(res, w):
+    """Zero the weights (in place) of points more than 3 RMS (and 0.3 px) off; returns the weight sum."""
+    w_sum = 0.0
+    acc = 0.0
+    for k in range(w.shape[0]):
+        w_sum += w[k]
+        acc += res[k] * res[k] * w[k]
+    rms = math.sqrt(acc / max(w_sum, 1.0))
+    limit = max(3.0 * rms, 0.3)
+    total = 0.0
+    for k in range(w.shape[0]):
+        if not abs(res[k]) <= limit:  # (a nan residual drops its point too)
+            w[k] = 0.0
+        total += w[k]
+    return total
+
+
+# ----------------------------------------------------------------------------- sub-pixel edges
+@njit(cache=True, nogil=True)
+def _edge_round(gray, cx, cy, s11, s12, s22, ux, uy, half_width, polarity, min_step, xs, ys, ws):
+    """Edge points along the normals of one ellipse (one pass of detector._edge_round).
+
+    Writes the points into xs, ys (P,) and their weights (1 when the step of the expected
+    polarity across the window exceeds ``min_step``, else 0) into ws (P,). The edge is the
+    centroid of the squared positive gradient (polarity +1: dark inside) over the sample
+    midpoints of a window of ``EDGE_STEPS`` samples spanning +-half_width px.
+    """
+    steps = EDGE_STEPS
+    profile = np.empty(steps)
+    for k in range(ux.shape[0]):
+        px = cx + s11 * ux[k] + s12 * uy[k]
+        py = cy + s12 * ux[k] + s22 * uy[k]
+        nx = s22 * ux[k] - s12 * uy[k]
+        ny = s11 * uy[k] - s12 * ux[k]
+        nn = math.sqrt(nx * nx + ny * ny)
+        nx /= nn
+        ny /= nn
+        for j in range(steps):
+            f = -1.0 + 2.0 * j / (steps - 1)
+            off = f * half_width
+            profile[j] = bilinear(gray, px + off * nx, py + off * ny)
+        g2_sum = 0.0
+        g_sum = 0.0
+        moment = 0.0
+        for j in range(steps - 1):
+            g = (profile[j + 1] - profile[j]) * polarity
+            if g > 0.0:
+                g2 = g * g
+                g_sum += g
+                g2_sum += g2
+                moment += g2 * (-1.0 + (2.0 * j + 1.0) / (steps - 1))
+        shift = moment * (half_width / max(g2_sum, 1e-12))
+        xs[k] = px + shift * nx
+        ys[k] = py + shift * ny
+        ws[k] = 1.0 if g_sum > min_step else 0.0
+
+
+@njit(cache=True, nogil=True)
+def _fit_round(gray, e, ux, uy, half_width, polarity, min_step, min_count, xs, ys, ws, res):
+    """One round of edge location and ellipse fit on ellipse e = [cx, cy, s11, s12, s22] (updated
+    in place when the fit succeeds); returns whether it did."""
+    _edge_round(gray, e[0], e[1], e[2], e[3], e[4], ux, uy, half_width, polarity, min_step, xs, ys, ws)
+    for k in range(xs.shape[0]):
+        res[k] = _radial_residual(e[0], e[1], e[2], e[3], e[4], xs[k], ys[k])
+    count = _drop_outliers(res, ws)
+    cx, cy, s11, s12, s22, ok = fit_ellipse(xs, ys, ws)
+    ok = ok and count >= min_count
+    if ok:
+        e[0], e[1], e[2], e[3], e[4] = cx, cy, s11, s12, s22
+    return ok
+
+
+@njit(cache=True, nogil=True)
+def refine_one(gray, e, from_centre, wide, ux, uy, min_step, outer, outer_w, inner, inner_w):
+    """Sub-pixel outer and inner edges of one candidate (detector.refine_edges, final_fit False).
+
+    e: [cx, cy, s11, s12, s22] the approximate ellipse (of the black disc, or of the white
+    centre when ``from_centre``), replaced by the outer ellipse of the first pass. Writes the
+    outer and inner edge points (P, 2) and weights (P,). Returns (valid, outer RMS residual px).
+    """
+    p = ux.shape[0]
+    xs = np.empty(p)
+    ys = np.empty(p)
+    ws = np.empty(p)
+    res = np.empty(p)
+    ok = True
+    if from_centre:
+        size = math.sqrt(abs(e[2] * e[4] - e[3] * e[3])) / CENTRE_RHO
+        ok = _fit_round(gray, e, ux, uy, min(2.0, INNER_LIMIT * size + 0.3), -1.0, min_step, 0.6 * p,
+                        xs, ys, ws, res)
+        e[2] /= CENTRE_RHO
+        e[3] /= CENTRE_RHO
+        e[4] /= CENTRE_RHO
+        wide = True
+    size = math.sqrt(abs(e[2] * e[4] - e[3] * e[3]))
+    if wide:
+        hw = min(5.0, 0.25 * size + 0.3)
+    else:
+        hw = min(3.0, 0.2 * size + 0.3)
+    _fit_round(gray, e, ux, uy, hw, 1.0, min_step, 0.6 * p, xs, ys, ws, res)
+    # narrow outer edge, then the inner edge on the outer ellipse scaled down
+    hw_out = min(1.5, 0.1 * size + 0.3)
+    hw_in = min(1.5, INNER_LIMIT * size + 0.3)
+    _edge_round(gray, e[0], e[1], e[2], e[3], e[4], ux, uy, hw_out, 1.0, min_step, xs, ys, ws)
+    for k in range(p):
+        res[k] = _radial_residual(e[0], e[1], e[2], e[3], e[4], xs[k], ys[k])
+    n_out = _drop_outliers(res, ws)
+    acc = 0.0
+    for k in range(p):
+        outer[k, 0] = xs[k]
+        outer[k, 1] = ys[k]
+        outer_w[k] = ws[k]
+        acc += res[k] * res[k] * ws[k]
+    rms = math.sqrt(acc / max(n_out, 1.0))
+    c = CENTRE_RHO
+    _edge_round(gray, e[0], e[1], c * e[2], c * e[3], c * e[4], ux, uy, hw_in, -1.0, min_step, xs, ys, ws)
+    for k in range(p):
+        res[k] = _radial_residual(e[0], e[1], c * e[2], c * e[3], c * e[4], xs[k], ys[k])
+    n_in = _drop_outliers(res, ws)
+    for k in range(p):
+        inner[k, 0] = xs[k]
+        inner[k, 1] = ys[k]
+        inner_w[k] = ws[k]
+    ok = ok and n_out >= 0.7 * p and n_in >= 0.6 * p
+    return ok, rms
+
+
+@njit(cache=True, nogil=True)
+def refine_edges(gray, centres, shapes, from_centre, wide, rays, min_step):
+    """:func:`testbed.vision.detector.refine_edges` with ``final_fit=False``, compiled.
+
+    centres (M, 2), shapes (M, 3), from_centre (M,) bool. Returns outer (M, P, 2), outer_w
+    (M, P), inner (M, P, 2), inner_w (M, P), centres (M, 2), shapes (M, 3), valid (M,), rms (M,).
+    """
+    m = centres.shape[0]
+    ux, uy = _directions(rays)
+    outer = np.empty((m, rays, 2))
+    inner = np.empty((m, rays, 2))
+    outer_w = np.empty((m, rays))
+    inner_w = np.empty((m, rays))
+    out_c = np.empty((m, 2))
+    out_s = np.empty((m, 3))
+    valid = np.empty(m, np.bool_)
+    rms = np.empty(m)
+    e = np.empty(5)
+    for i in range(m):
+        e[0], e[1] = centres[i, 0], centres[i, 1]
+        e[2], e[3], e[4] = shapes[i, 0], shapes[i, 1], shapes[i, 2]
+        valid[i], rms[i] = refine_one(gray, e, from_centre[i], wide, ux, uy, min_step,
+                                      outer[i], outer_w[i], inner[i], inner_w[i])
+        out_c[i, 0], out_c[i, 1] = e[0], e[1]
+        out_s[i, 0], out_s[i, 1], out_s[i, 2] = e[2], e[3], e[4]
+    return outer, outer_w, inner, inner_w, out_c, out_s, valid, rms
+
+
+@njit(cache=True, nogil=True)
+def _directions(rays):
+    ux = np.empty(rays)
+    uy = np.empty(rays)
+    for k in range(rays):
+        a = k * (2.0 * math.pi / rays)
+        ux[k] = math.cos(a)
+        uy[k] = math.sin(a)
+    return ux, uy
+
+
+# ----------------------------------------------------------------------------- camera model
+@njit(cache=True, nogil=True)
+def undistort_and_map(u, v, k, dist, h):
+    """Point on a plane (x, y) of distorted pixel (u, v): undistorted, then homography h (3, 3).
+
+    OpenCV's ``cv2.undistortPoints`` iteration (20 rounds at most, stopping when the
+    re-distorted point is within 1e-10 px; skew ignored, as OpenCV does), so the same numbers
+    as :func:`testbed.vision.geometry.undistort_and_map`.
+    """
+    fx, fy, cx, cy = k[0, 0], k[1, 1], k[0, 2], k[1, 2]
+    k1, k2, p1, p2, k3 = dist[0], dist[1], dist[2], dist[3], dist[4]
+    x0 = (u - cx) / fx
+    y0 = (v - cy) / fy
+    x = x0
+    y = y0
+    if k1 != 0.0 or k2 != 0.0 or p1 != 0.0 or p2 != 0.0 or k3 != 0.0:
+        error = 1e300
+        for _ in range(20):
+            if error < 1e-10:
+                break
+            r2 = x * x + y * y
+            icdist = 1.0 / (1.0 + ((k3 * r2 + k2) * r2 + k1) * r2)
+            if icdist < 0.0:
+                x = x0
+                y = y0
+                break
+            dx = 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+            dy = p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+            x = (x0 - dx) * icdist
+            y = (y0 - dy) * icdist
+            r2 = x * x + y * y
+            cdist = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            xd = x * cdist + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+            yd = y * cdist + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+            ex = xd * fx + cx - u
+            ey = yd * fy + cy - v
+            error = math.sqrt(ex * ex + ey * ey)
+    wz = h[2, 0] * x + h[2, 1] * y + h[2, 2]
+    return (h[0, 0] * x + h[0, 1] * y + h[0, 2]) / wz, (h[1, 0] * x + h[1, 1] * y + h[1, 2]) / wz
+
+
+@njit(cache=True, nogil=True)
+def map_and_distort(x, y, h, k, dist):
+    """Pixel (u, v) of plane point (x, y): homography h (3, 3) to normalised coordinates, then
+    the lens (OpenCV's 5-parameter model, as :func:`testbed.vision.geometry.distort`)."""
+    wz = h[2, 0] * x + h[2, 1] * y + h[2, 2]
+    xn = (h[0, 0] * x + h[0, 1] * y + h[0, 2]) / wz
+    yn = (h[1, 0] * x + h[1, 1] * y + h[1, 2]) / wz
+    k1, k2, p1, p2, k3 = dist[0], dist[1], dist[2], dist[3], dist[4]
+    r2 = xn * xn + yn * yn
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xd = xn * radial + 2.0 * p1 * xn * yn + p2 * (r2 + 2.0 * xn * xn)
+    yd = yn * radial + p1 * (r2 + 2.0 * yn * yn) + 2.0 * p2 * xn * yn
+    return k[0, 0] * xd + k[0, 1] * yd + k[0, 2], k[1, 1] * yd + k[1, 2]
+
+
+# ----------------------------------------------------------------------------- circles
+@njit(cache=True, nogil=True)
+def fit_concentric(px, py, w, n_out):
+    """Common centre of two circles (Kasa's linear fit), as geometry.fit_concentric_circles_joined.
+
+    px, py, w (P,): points and weights, the first ``n_out`` of the outer circle, the rest of the
+    inner one. Returns (cx, cy, r_outer, r_inner, rms).
+    """
+    n = px.shape[0]
+    total = 0.0
+    rx = 0.0
+    ry = 0.0
+    for k in range(n):
+        total += w[k]
+        rx += w[k] * px[k]
+        ry += w[k] * py[k]
+    total = max(total, 1e-12)
+    rx /= total
+    ry /= total
+    a = np.zeros((4, 4))
+    b = np.zeros(4)
+    d = np.zeros(4)
+    for k in range(n):
+        wk = w[k]
+        if wk == 0.0:
+            continue
+        x = px[k] - rx
+        y = py[k] - ry
+        d[0] = x
+        d[1] = y
+        d[2] = 1.0 if k < n_out else 0.0
+        d[3] = 0.0 if k < n_out else 1.0
+        rhs = -(x * x + y * y)
+        for i in range(4):
+            wi = wk * d[i]
+            b[i] += wi * rhs
+            for j in range(4):
+                a[i, j] += wi * d[j]
+    sol, ok = _solve_ridged(a, b)
+    if not ok:
+        return rx, ry, 0.0, 0.0, math.inf
+    cx = -0.5 * sol[0]
+    cy = -0.5 * sol[1]
+    c2 = cx * cx + cy * cy
+    r_out = math.sqrt(max(c2 - sol[2], 0.0))
+    r_in = math.sqrt(max(c2 - sol[3], 0.0))
+    acc = 0.0
+    for k in range(n):
+        dx = px[k] - rx - cx
+        dy = py[k] - ry - cy
+        dd = math.sqrt(dx * dx + dy * dy) - (r_out if k < n_out else r_in)
+        acc += dd * dd * w[k]
+    return cx + rx, cy + ry, r_out, r_in, math.sqrt(acc / total)
+
+
+@njit(cache=True, nogil=True)
+def _fit_on_plane(outer, outer_w, inner, inner_w, k, dist, to_plane, qx, qy, qw):
+    """Both edges mapped onto a plane and the concentric fit there: (cx, cy, r_out, r_in, rms)."""
+    p = outer.shape[0]
+    for j in range(p):
+        qx[j], qy[j] = undistort_and_map(outer[j, 0], outer[j, 1], k, dist, to_plane)
+        qw[j] = outer_w[j]
+        qx[p + j], qy[p + j] = undistort_and_map(inner[j, 0], inner[j, 1], k, dist, to_plane)
+        qw[p + j] = inner_w[j]
+    return fit_concentric(qx, qy, qw, p)
+
+
+# ----------------------------------------------------------------------------- code reading
+@njit(cache=True, nogil=True)
+def _median_of(values):
+    s = np.sort(values)
+    n = s.shape[0]
+    return 0.5 * (s[(n - 1) // 2] + s[n // 2])
+
+
+@njit(cache=True, nogil=True)
+def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sector_centres,
+                 rotated, min_contrast, max_bit_errors, min_code_margin):
+    """Test and decode one pattern from its grey values (one row of detector.read_patterns).
+
+    values: (n_rings * ring_len + n_code_rhos * S,) samples at detector._PATTERN_LOCAL (the test
+    rings: white centre, inner ring, outer ring, dot; then the code ring at S angles and
+    ``n_code_rhos`` radii). edge_cos, edge_sin (S,): cos, sin of CODE_BITS times the angle of
+    each gap between code samples; sector_centres (CODE_BITS,): fractional code-sample index of
+    each sector centre at phase 0; rotated (C * CODE_BITS, CODE_BITS) +-1: every code under
+    every rotation, row c * CODE_BITS + r.
+
+    Returns (ok, code row, rotation rad in (-pi, pi], bit errors, margin, contrast, centre dark).
+    """
+    n_bits = sector_centres.shape[0]
+    samples = edge_cos.shape[0]
+    levels = np.empty(n_rings)
+    for r in range(n_rings):
+        levels[r] = _median_of(values[r * ring_len:(r + 1) * ring_len])
+    white, black, dot = levels[0], levels[2], levels[3]
+    contrast = white - black
+    mid = 0.5 * (white + black)
+    scale = max(contrast, 1e-6)
+    below = np.zeros(3, np.int64)
+    for r in range(3):
+        for j in range(ring_len):
+            if values[r * ring_len + j] < mid:
+                below[r] += 1
+    ok = contrast >= min_contrast
+    ok = ok and below[0] <= 0.1 * ring_len and below[1] >= 0.9 * ring_len and below[2] >= 0.9 * ring_len
+    centre_dark = dot < mid
+    base = n_rings * ring_len
+    q = np.empty(samples)
+    for j in range(samples):
+        acc = 0.0
+        for r in range(n_code_rhos):
+            acc += values[base + r * samples + j]
+        q[j] = (acc * (1.0 / n_code_rhos) - mid) / scale
+    pc = 0.0
+    ps = 0.0
+    for j in range(samples):
+        g = abs(q[(j + 1) % samples] - q[j])
+        pc += g * edge_cos[j]
+        ps += g * edge_sin[j]
+    phase = math.atan2(ps, pc) / n_bits
+    ok = ok and math.hypot(pc, ps) > 0.5
+    soft = np.empty(n_bits)
+    norm = 0.0
+    for b in range(n_bits):
+        pos = phase * (samples / (2.0 * math.pi)) + sector_centres[b]
+        pos -= math.floor(pos / samples) * samples
+        i0 = int(pos)
+        if i0 >= samples:
+            i0 -= samples
+        frac = pos - i0
+        soft[b] = q[i0] * (1.0 - frac) + q[(i0 + 1) % samples] * frac
+        norm += abs(soft[b])
+    norm = max(norm, 1e-9)
+    best = -math.inf
+    best_row = 0
+    second = -math.inf
+    for row in range(rotated.shape[0]):
+        acc = 0.0
+        for b in range(n_bits):
+            acc += soft[b] * rotated[row, b]
+        score = acc / norm
+        if score > best:
+            second = best
+            best = score
+            best_row = row
+        elif score > second:
+            second = score
+    margin = best - second
+    errors = 0
+    for b in range(n_bits):
+        s = 1.0 if soft[b] > 0.0 else (-1.0 if soft[b] < 0.0 else 0.0)
+        if s != rotated[best_row, b]:
+            errors += 1
+    ok = ok and errors <= max_bit_errors and margin >= min_code_margin
+    rotation = phase + (best_row % n_bits) * (2.0 * math.pi / n_bits)
+    rotation = math.atan2(math.sin(rotation), math.cos(rotation))
+    return ok, best_row // n_bits, rotation, errors, margin, contrast, centre_dark
+
+
+@njit(cache=True, nogil=True)
+def read_patterns_on_plane(gray, plane_centres, radii, pattern_local, to_norm, k, dist, n_rings, ring_len,
+                           n_code_rhos, edge_cos, edge_sin, sector_centres, rotated, min_contrast,
+                           max_bit_errors, min_code_margin):
+    """Patterns read around plane centres (M, 2) scaled by radii (M,), through to_norm and the lens.
+
+    The batched form of :func:`read_pattern` for tests against detector.read_patterns. Returns
+    ok (M,), code rows (M,), rotation (M,), bit errors (M,), margin (M,), contrast (M,).
+    """
+    m = plane_centres.shape[0]
+    ok = np.empty(m, np.bool_)
+    code = np.empty(m, np.int64)
+    rotation = np.empty(m)
+    errors = np.empty(m, np.int64)
+    margin = np.empty(m)
+    contrast = np.empty(m)
+    values = np.empty(pattern_local.shape[0])
+    for i in range(m):
+        _sample_pattern(gray, plane_centres[i, 0], plane_centres[i, 1], radii[i], pattern_local, to_norm, k, dist,
+                        values)
+        o, c, rot, err, mar, con, dark = read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin,
+                                                      sector_centres, rotated, min_contrast, max_bit_errors,
+                                                      min_code_margin)
+        ok[i], code[i], rotation[i], errors[i], margin[i], contrast[i] = o, c, rot, err, mar, con
+    return ok, code, rotation, errors, margin, contrast
+
+
+@njit(cache=True, nogil=True)
+def _sample_pattern(gray, cx, cy, radius, pattern_local, to_norm, k, dist, values):
+    for j in range(pattern_local.shape[0]):
+        u, v = map_and_distort(cx + pattern_local[j, 0] * radius, cy + pattern_local[j, 1] * radius, to_norm, k,
+                               dist)
+        values[j] = bilinear(gray, u, v)
+
+
+# ----------------------------------------------------------------------------- whole markers
+@njit(cache=True, nogil=True)
+def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays, min_step,
+                    k, dist, to_plane, to_norm, to_floor, pattern_local, n_rings, ring_len, n_code_rhos,
+                    edge_cos, edge_sin, sector_centres, rotated, code_kinds, code_ids, min_contrast,
+                    max_bit_errors, min_code_margin, robot_radii, landmark_radii, m_per_px):
+    """Candidates (M) to markers on their planes: Localiser._on_planes after refine_edges, compiled.
+
+    For each candidate ellipse (centres (M, 2), shapes (M, 3) px; from_centre (M,) bool; all
+    widened first windows when ``wide``): sub-pixel edges (:func:`refine_one`), both edges
+    undistorted and mapped onto the robot-marker plane (``to_plane``, normalised -> plane m) and
+    a pair of concentric circles fitted there, the code read around that centre through
+    ``to_norm`` (plane -> normalised) and the lens, and for landmarks the circles fitted again on
+    the floor (``to_floor``). Robots must have the printed radii ``robot_radii`` (black disc,
+    white centre; m) within 15 % and 25 %, landmarks ``landmark_radii``; with expected_ids (M,)
+    >= 0 (tracking) a candidate must read as that robot.
+
+    Returns use (M,) bool, kind (M,), ids (M,), poses (M, 3) [x, y, heading], confidence (M,),
+    pixel centres (M, 2) and shapes (M, 3) of the outer ellipses.
+    """
+    m = centres.shape[0]
+    ux, uy = _directions(rays)
+    outer = np.empty((rays, 2))
+    inner = np.empty((rays, 2))
+    outer_w = np.empty(rays)
+    inner_w = np.empty(rays)
+    qx = np.empty(2 * rays)
+    qy = np.empty(2 * rays)
+    qw = np.empty(2 * rays)
+    values = np.empty(pattern_local.shape[0])
+    e = np.empty(5)
+    use = np.zeros(m, np.bool_)
+    kind = np.full(m, -1, np.int64)
+    ids = np.full(m, -1, np.int64)
+    poses = np.zeros((m, 3))
+    conf = np.zeros(m)
+    pix = np.zeros((m, 2))
+    shp = np.zeros((m, 3))
+    for i in range(m):
+        e[0], e[1] = centres[i, 0], centres[i, 1]
+        e[2], e[3], e[4] = shapes[i, 0], shapes[i, 1], shapes[i, 2]
+        valid, _ = refine_one(gray, e, from_centre[i], wide, ux, uy, min_step, outer, outer_w, inner, inner_w)
+        pix[i, 0], pix[i, 1] = e[0], e[1]
+        shp[i, 0], shp[i, 1], shp[i, 2] = e[2], e[3], e[4]
+        if not valid:
+            continue
+        cx, cy, r_out, r_in, rms = _fit_on_plane(outer, outer_w, inner, inner_w, k, dist, to_plane, qx, qy, qw)
+        _sample_pattern(gray, cx, cy, r_out, pattern_local, to_norm, k, dist, values)
+        ok, row, rotation, errors, margin, _, centre_dark = read_pattern(
+            values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sector_centres, rotated, min_contrast,
+            max_bit_errors, min_code_margin)
+        if not ok:
+            continue
+        kd = code_kinds[row]
+        # the centre must agree with the code: white for a robot, the black dot for a landmark
+        if centre_dark != (kd == 1):
+            continue
+        if expected_ids[i] >= 0 and (kd != 0 or code_ids[row] != expected_ids[i]):
+            continue
+        if kd == 0:
+            if not (abs(r_out / robot_radii[0] - 1.0) < 0.15 and abs(r_in / robot_radii[1] - 1.0) < 0.25):
+                continue
+        else:
+            cx, cy, r_out, r_in, rms = _fit_on_plane(outer, outer_w, inner, inner_w, k, dist, to_floor, qx, qy, qw)
+            if not (abs(r_out / landmark_radii[0] - 1.0) < 0.15 and abs(r_in / landmark_radii[1] - 1.0) < 0.25):
+                continue
+        use[i] = True
+        kind[i] = kd
+        ids[i] = code_ids[row]
+        poses[i, 0], poses[i, 1], poses[i, 2] = cx, cy, rotation
+        t = rms / m_per_px / 0.6
+        conf[i] = min(max(margin / 0.35, 0.0), 1.0) * math.exp(-t * t) * (0.6 if errors > 0 else 1.0)
+    return use, kind, ids, poses, conf, pix, shp
+
+
+# ----------------------------------------------------------------------------- callers' entry
+class _PatternTables:
+    """The reading tables of testbed.vision.detector, in the dtypes and layout the kernels take."""
+
+    def __init__(self):
+        from testbed.vision import detector
+
+        self.local = np.ascontiguousarray(detector._PATTERN_LOCAL, dtype=np.float64)
+        self.n_rings = len(detector._TEST_RHOS)
+        self.ring_len = len(detector._RING_ANGLES)
+        self.n_code_rhos = len(detector._CODE_RHOS)
+        self.edge_cos = np.ascontiguousarray(detector._EDGE_COS, dtype=np.float64)
+        self.edge_sin = np.ascontiguousarray(detector._EDGE_SIN, dtype=np.float64)
+        self.sector_centres = np.ascontiguousarray(detector._SECTOR_CENTRE_SAMPLES, dtype=np.float64)
+        self.rotated = np.ascontiguousarray(detector._ROTATED.reshape(-1, markers.CODE_BITS), dtype=np.float64)
+        self.kinds = np.ascontiguousarray(detector._ALL_KINDS, dtype=np.int64)
+        self.ids = np.ascontiguousarray(detector._ALL_IDS, dtype=np.int64)
+        g, gl = markers.ROBOT_GEOMETRY, markers.LANDMARK_GEOMETRY
+        self.robot_radii = np.array([g.black_outer, g.centre])
+        self.landmark_radii = np.array([gl.black_outer, gl.centre])
+
+
+_TABLES: _PatternTables | None = None
+
+
+def tables() -> _PatternTables:
+    """The pattern tables (built on first use)."""
+    global _TABLES
+    if _TABLES is None:
+        _TABLES = _PatternTables()
+    return _TABLES
+
+
+def _f64(a, shape_tail):
+    return np.ascontiguousarray(a, dtype=np.float64).reshape((-1,) + shape_tail)
+
+
+def measure_image_markers(gray, centres, shapes, from_centre, wide, expected_ids, settings, camera_matrix,
+                          distortion, to_plane, to_norm, to_floor, m_per_px):
+    """:func:`measure_markers` with the detector settings and pattern tables filled in.
+
+    gray: uint8 (H, W); centres (M, 2), shapes (M, 3) px; from_centre (M,) bool; expected_ids
+    (M,) (-1: any); camera_matrix (3, 3), distortion (5,); to_plane, to_norm, to_floor (3, 3)
+    (normalised -> marker plane, marker plane -> normalised, normalised -> floor); m_per_px:
+    metres per pixel on the marker plane. Returns what :func:`measure_markers` returns.
+    """
+    t = tables()
+    return measure_markers(
+        np.ascontiguousarray(gray), _f64(centres, (2,)), _f64(shapes, (3,)),
+        np.ascontiguousarray(from_centre, dtype=np.bool_), bool(wide),
+        np.ascontiguousarray(expected_ids, dtype=np.int64), int(settings.rays), 0.5 * float(settings.min_contrast),
+        _f64(camera_matrix, (3,)), _f64(distortion, ())[:5], _f64(to_plane, (3,)), _f64(to_norm, (3,)),
+        _f64(to_floor, (3,)), t.local, t.n_rings, t.ring_len, t.n_code_rhos, t.edge_cos, t.edge_sin,
+        t.sector_centres, t.rotated, t.kinds, t.ids, float(settings.min_contrast), int(settings.max_bit_errors),
+        float(settings.min_code_margin), t.robot_radii, t.landmark_radii, float(m_per_px))
