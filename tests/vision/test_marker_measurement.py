@@ -1,0 +1,191 @@
+"""The compiled per-marker kernels against the NumPy code they replace (same inputs, stated tolerances)."""
+
+import cv2
+import numpy as np
+import pytest
+
+from testbed.vision import detector, geometry
+from testbed.vision import marker_measurement as mm
+from testbed.vision.localiser import Localiser
+
+
+def _bilinear_reference(gray, pts):
+    """Exact bilinear interpolation with 0 outside the image, in NumPy."""
+    h, w = gray.shape
+    x, y = pts[:, 0], pts[:, 1]
+    j, i = np.floor(x).astype(int), np.floor(y).astype(int)
+    fx, fy = x - j, y - i
+
+    def at(ii, jj):
+        inside = (ii >= 0) & (ii < h) & (jj >= 0) & (jj < w)
+        return np.where(inside, gray[np.clip(ii, 0, h - 1), np.clip(jj, 0, w - 1)], 0).astype(float)
+
+    return ((at(i, j) * (1 - fx) + at(i, j + 1) * fx) * (1 - fy)
+            + (at(i + 1, j) * (1 - fx) + at(i + 1, j + 1) * fx) * fy)
+
+
+def test_bilinear_matches_exact_interpolation_and_opencv_inside_and_at_the_border():
+    rng = np.random.default_rng(0)
+    gray = rng.integers(0, 256, (37, 53), dtype=np.uint8)
+    pts = np.column_stack([rng.uniform(-3, 56, 4000), rng.uniform(-3, 40, 4000)])
+    got = mm.sample_points(gray, pts)
+    assert np.abs(got - _bilinear_reference(gray, pts)).max() < 1e-9
+    assert mm.sample_points(gray, np.array([[np.nan, 3.0], [1e30, 2.0], [-1e30, 2.0]])).tolist() == [0, 0, 0]
+    # cv2.remap rounds the position to 1/32 px and the value to an integer: on a smooth image
+    # (gradient <= 8 grey levels per px) they agree to within a grey level.
+    yy, xx = np.mgrid[0:37, 0:53]
+    smooth = (128 + 100 * np.sin(xx / 13.0) * np.cos(yy / 11.0)).astype(np.uint8)
+    ref = detector.sample(smooth, pts)
+    assert np.abs(mm.sample_points(smooth, pts) - ref).max() < 1.0
+
+
+def _noisy_ellipses(rng, m, p=32):
+    t = np.linspace(0, 2 * np.pi, p, endpoint=False)[None, :] + rng.uniform(0, 0.2, (m, 1))
+    a, b = rng.uniform(5, 40, (m, 1)), rng.uniform(3, 30, (m, 1))
+    phi = rng.uniform(0, np.pi, (m, 1))
+    cx, cy = rng.uniform(0, 1000, (m, 1)), rng.uniform(0, 700, (m, 1))
+    x = cx + a * np.cos(t) * np.cos(phi) - b * np.sin(t) * np.sin(phi) + rng.normal(0, 0.1, (m, p))
+    y = cy + a * np.cos(t) * np.sin(phi) + b * np.sin(t) * np.cos(phi) + rng.normal(0, 0.1, (m, p))
+    w = (rng.uniform(0, 1, (m, p)) > 0.2).astype(float)
+    return x, y, w
+
+
+def test_ellipse_fit_matches_the_batched_numpy_fit():
+    rng = np.random.default_rng(1)
+    x, y, w = _noisy_ellipses(rng, 200)
+    w[3] = 0.0  # no points: invalid in both
+    x[4] = np.arange(32.0)  # collinear
+    y[4] = 2 * x[4]
+    centres, shapes, valid = geometry.fit_ellipses(x, y, w)
+    for i in range(len(x)):
+        cx, cy, s11, s12, s22, ok = mm.fit_ellipse(x[i], y[i], w[i])
+        assert ok == valid[i]
+        if ok:
+            # (1e-7 px: the same normal equations, solved by a different elimination)
+            assert np.abs(np.array([cx, cy]) - centres[i]).max() < 1e-7
+            assert np.abs(np.array([s11, s12, s22]) - shapes[i]).max() < 1e-7
+    assert not valid[3] and not valid[4]
+
+
+def test_concentric_circle_fit_matches_numpy():
+    rng = np.random.default_rng(2)
+    m, p = 50, 32
+    t = np.linspace(0, 2 * np.pi, p, endpoint=False)
+    c = rng.uniform(-0.5, 0.5, (m, 1, 2))
+    r_out, r_in = rng.uniform(0.02, 0.04, (m, 1, 1)), rng.uniform(0.005, 0.012, (m, 1, 1))
+    ring = np.stack([np.cos(t), np.sin(t)], -1)[None]
+    pts = np.concatenate([c + r_out * ring, c + r_in * ring], axis=1) + rng.normal(0, 2e-5, (m, 2 * p, 2))
+    w = (rng.uniform(0, 1, (m, 2 * p)) > 0.15).astype(float)
+    centres, radii, rms = geometry.fit_concentric_circles_joined(pts, w, p)
+    for i in range(m):
+        cx, cy, ro, ri, e = mm.fit_concentric(pts[i, :, 0].copy(), pts[i, :, 1].copy(), w[i], p)
+        assert np.abs([cx - centres[i, 0], cy - centres[i, 1]]).max() < 1e-10
+        assert np.abs([ro - radii[i, 0], ri - radii[i, 1]]).max() < 1e-10
+        assert abs(e - rms[i]) < 1e-10
+
+
+def test_undistortion_and_projection_match_opencv_and_geometry():
+    k = np.array([[1000.0, 0, 640], [0, 990.0, 360], [0, 0, 1]])
+    dist = np.array([-0.04, 0.02, 0.0005, -0.0003, 0.001])
+    h = np.array([[0.9, 0.05, 0.01], [-0.03, 1.1, -0.02], [0.01, 0.02, 1.0]])
+    rng = np.random.default_rng(3)
+    px = np.column_stack([rng.uniform(0, 1280, 300), rng.uniform(0, 720, 300)])
+    ref = geometry.undistort_and_map(px, k, dist, h)
+    got = np.array([mm.undistort_and_map(u, v, k, dist, h) for u, v in px])
+    assert np.abs(got - ref).max() < 1e-9
+    got0 = np.array([mm.undistort_and_map(u, v, k, np.zeros(5), h) for u, v in px])
+    assert np.abs(got0 - geometry.undistort_and_map(px, k, np.zeros(5), h)).max() < 1e-12
+    plane = rng.uniform(-0.4, 0.4, (300, 2))
+    ref = geometry.distort(geometry.apply_homography(h, plane), k, dist)
+    got = np.array([mm.map_and_distort(x, y, h, k, dist) for x, y in plane])
+    assert np.abs(got - ref).max() < 1e-9
+
+
+@pytest.fixture(scope="module")
+def candidates(bench_frames, bench_calibration):
+    """(localiser, gray, centres, shapes, from_centre) of the first benchmark frames' full searches."""
+    loc = Localiser(bench_calibration, tracking=False)
+    out = []
+    for frame, _ in bench_frames[:4]:
+        gray = detector.to_gray(frame.image)
+        c, s, fc = detector.find_candidates(gray, loc.settings)
+        out.append((gray, c, s, fc))
+    return loc, out
+
+
+def test_compiled_edges_match_refine_edges(candidates):
+    loc, frames = candidates
+    count = 0
+    for gray, c, s, fc in frames:
+        for wide in (False, True):
+            ref = detector.refine_edges(gray, c, s, loc.settings, fc, wide_first=wide, final_fit=False)
+            outer, outer_w, inner, inner_w, centres, shapes, valid, rms = mm.refine_edges(
+                gray, c, s, fc, wide, loc.settings.rays, 0.5 * loc.settings.min_contrast)
+            ok = ref.valid & valid
+            # Validity may differ only on candidates at a threshold; on these frames it does not.
+            assert (ref.valid == valid).all()
+            count += ok.sum()
+            # Sub-pixel edges agree to 0.25 px each and 0.015 px RMS (the reference samples
+            # through cv2.remap, which rounds positions to 1/32 px and grey values to integers),
+            # ellipses to 0.02 px.
+            both = ok[:, None] & (ref.outer_w > 0) & (outer_w > 0)
+            diff = np.abs(outer - ref.outer)[both]
+            assert diff.max() < 0.25 and np.sqrt(np.mean(diff ** 2)) < 0.015
+            assert np.abs(centres - ref.centres)[ok].max() < 0.02
+            assert np.abs(shapes - ref.shapes)[ok].max() < 0.02
+            # at most a point or two per edge sits at the outlier limit and flips
+            assert (np.abs(outer_w - ref.outer_w)[ok].sum(axis=1) <= 2).all()
+            assert (np.abs(inner_w - ref.inner_w)[ok].sum(axis=1) <= 2).all()
+    assert count >= 20
+
+
+def test_compiled_pattern_reading_matches_read_patterns(candidates, bench_calibration):
+    loc, frames = candidates
+    calib = bench_calibration
+    z = loc.marker_height
+    to_norm = calib.plane_to_normalised(z)
+    t = mm.tables()
+    read = 0
+    for gray, c, s, fc in frames:
+        e = detector.refine_edges(gray, c, s, loc.settings, fc, final_fit=False)
+        e = e.take(np.flatnonzero(e.valid))
+        edge_px = np.concatenate([e.outer, e.inner], axis=1)
+        plane = geometry.undistort_and_map(edge_px, calib.camera_matrix, calib.distortion,
+                                           calib.normalised_to_plane(z))
+        centres, radii, _ = geometry.fit_concentric_circles_joined(
+            plane, np.concatenate([e.outer_w, e.inner_w], axis=1), e.outer.shape[1])
+
+        def to_pixels(local):
+            return calib.distort(geometry.apply_homography(to_norm, centres[:, None, :] + local[None] * radii[:, 0:1, None]))
+
+        ref = detector.read_patterns(gray, to_pixels, len(centres), loc.settings)
+        ok, code, rotation, errors, margin, contrast = mm.read_patterns_on_plane(
+            gray, np.ascontiguousarray(centres), np.ascontiguousarray(radii[:, 0]), t.local, to_norm,
+            calib.camera_matrix, calib.distortion, t.n_rings, t.ring_len, t.n_code_rhos, t.edge_cos, t.edge_sin,
+            t.sector_centres, t.rotated, loc.settings.min_contrast, loc.settings.max_bit_errors,
+            loc.settings.min_code_margin)
+        # the kernel leaves the centre-colour test to its caller; the reference applies it
+        agree = ok & ref.valid
+        assert (ref.valid <= ok).all()
+        assert (t.ids[code][agree] == ref.ids[agree]).all() and (t.kinds[code][agree] == ref.kind[agree]).all()
+        assert np.abs(np.angle(np.exp(1j * (rotation - ref.rotation))))[agree].max() < 2e-3  # rad
+        assert np.abs(margin - ref.margin)[agree].max() < 0.02
+        assert np.abs(contrast - ref.contrast).max() < 1.0  # grey levels
+        assert (errors[agree] == ref.bit_errors[agree]).all()
+        read += agree.sum()
+    assert read >= 20
+
+
+def test_compiled_measurement_matches_the_numpy_stages(candidates):
+    loc, frames = candidates
+    n = 0
+    for gray, c, s, fc in frames:
+        ref = loc._on_planes(gray, detector.refine_edges(gray, c, s, loc.settings, fc, final_fit=False))
+        new = loc._measure(gray, c, s, fc)
+        assert (new.ids == ref.ids).all() and (new.kind == ref.kind).all()
+        assert np.abs(new.poses[:, :2] - ref.poses[:, :2]).max() < 2e-5  # m: 0.02 mm
+        assert np.abs(np.angle(np.exp(1j * (new.poses[:, 2] - ref.poses[:, 2])))).max() < 2e-3  # rad
+        assert np.abs(new.confidence - ref.confidence).max() < 0.02
+        assert np.abs(new.pixels - ref.pixels).max() < 0.02  # px
+        n += len(ref.ids)
+    assert n >= 20
