@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from testbed.control.fixed_time_feedback import SAT, SGN, TANH, fixed_time_feedback
 from testbed.errors import ConfigurationError
 
 
@@ -99,7 +100,18 @@ class FixedTimeProtocol:
         return 2.0 - self.m / self.n
 
     def control(self, zeta) -> np.ndarray:
-        """Feedback input for neighbourhood signal ``zeta`` (N, d) -> (N, d)."""
+        """Feedback input for neighbourhood signal ``zeta`` (N, d) -> (N, d) (compiled kernel)."""
+        zeta = np.asarray(zeta, dtype=float)
+        if zeta.ndim != 2:
+            return self.control_reference(zeta)
+        out = np.empty_like(zeta)
+        boundary = SGN if self.boundary_layer is None else (TANH if self.boundary_shape == "tanh" else SAT)
+        fixed_time_feedback(zeta, self.high_power, self.low_power, float(self.alpha), float(self.beta),
+                            float(self.gamma), boundary, float(self.boundary_layer or 1.0), out)
+        return out
+
+    def control_reference(self, zeta) -> np.ndarray:
+        """:meth:`control` in NumPy, any shape (the kernel's reference)."""
         zeta = np.asarray(zeta, dtype=float)
         magnitude = np.abs(zeta)
         # Both powers in one ufunc call: this runs once per control step for every robot.

@@ -64,17 +64,49 @@ class ControlStep:
             raise ScenarioError("", "controller.law", f"{controller!r} is neither an object with compute(t, positions) "
                                 "nor a function f(t, poses)")
         self._record = getattr(controller, "record_applied", None)
+        self._record_takes_duration = self._record is not None and _takes_duration(self._record)
+        if hasattr(controller, "compute"):
+            self.step = self._step_checked  # the paper's controllers skip the lambda
 
     def step(self, t: float, poses: np.ndarray) -> np.ndarray:
+        """Desired control-point velocities (N, 2) for poses (N, 3) at time t."""
         u = np.asarray(self._step(t, poses), dtype=float)
         if u.shape != (len(poses), 2):
             raise ValueError(f"the controller returned an array of shape {u.shape}; it must return "
                              f"desired control-point velocities of shape ({len(poses)}, 2) in m/s")
         return u
 
-    def applied(self, u_applied: np.ndarray) -> None:
-        if self._record is not None:
+    def _step_checked(self, t: float, poses: np.ndarray) -> np.ndarray:
+        u = self.controller.compute(t, poses[:, :2])
+        if type(u) is not np.ndarray or u.dtype != np.float64:
+            u = np.asarray(u, dtype=float)
+        if u.shape != (len(poses), 2):
+            raise ValueError(f"the controller returned an array of shape {u.shape}; it must return "
+                             f"desired control-point velocities of shape ({len(poses)}, 2) in m/s")
+        return u
+
+    def applied(self, u_applied: np.ndarray, duration: float | None = None, period: float | None = None) -> None:
+        """Forward ``u_applied`` (N, 2), held for ``duration`` s (default: one control period).
+
+        A ``record_applied`` without a ``duration`` parameter gets the input once per control
+        ``period`` of the duration instead.
+        """
+        if self._record is None:
+            return
+        if duration is None:
             self._record(u_applied)
+        elif self._record_takes_duration:
+            self._record(u_applied, duration=duration)
+        else:
+            for _ in range(max(1, int(round(duration / (period or duration))))):
+                self._record(u_applied)
+
+
+def _takes_duration(record: Callable) -> bool:
+    try:
+        return "duration" in inspect.signature(record).parameters
+    except (TypeError, ValueError):
+        return False
 
 
 def context_for(scenario: Scenario, adjacency: np.ndarray, formation: Any) -> ControllerContext:

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from testbed.loop.scenario import LimitsSpec
+from testbed.loop.wheel_commands import map_wheel_commands
 from testbed.robots.kinematics import RobotGeometry
 
 
@@ -133,8 +134,31 @@ class DriveMapper:
         self.r = control_point
         self.geometry = geometry or RobotGeometry()
         self.previous_vw = np.zeros((n_robots, 2))
+        self._limits = np.array([limits.max_speed, limits.max_angular_speed, limits.max_acceleration,
+                                 limits.max_angular_acceleration, float(limits.max_wheel_steps)])
+        self._geometry = np.array([control_point, self.geometry.axle_length, self.geometry.metres_per_step])
+        self._no_stops = np.zeros(n_robots, dtype=bool)
 
     def map(self, u: np.ndarray, headings: np.ndarray, dt: float, stopped: np.ndarray | None = None) -> DriveCommand:
+        u = np.asarray(u, dtype=float)
+        if not np.isfinite(u).all():
+            u = np.nan_to_num(u)
+        n = len(u)
+        steps = np.empty((n, 2), dtype=np.int64)
+        vw = np.empty((n, 2))
+        u_applied = np.empty((n, 2))
+        saturated = np.empty(n, dtype=bool)
+        # The acceleration limit follows the continuous command (the kernel keeps it in
+        # previous_vw): measured from the rounded one it could never climb over a rounding step
+        # larger than one period's allowed change.
+        map_wheel_commands(u, np.asarray(headings, dtype=float), self.previous_vw,
+                           self._no_stops if stopped is None else stopped, float(dt), self._limits,
+                           self._geometry, self.quantised, steps, vw, u_applied, saturated)
+        return DriveCommand(steps=steps, vw=vw, u_applied=u_applied, saturated=saturated)
+
+    def map_reference(self, u: np.ndarray, headings: np.ndarray, dt: float,
+                      stopped: np.ndarray | None = None) -> DriveCommand:
+        """:meth:`map` written with the NumPy functions of this module (the kernel's reference)."""
         u = np.asarray(u, dtype=float)
         if not np.all(np.isfinite(u)):
             u = np.nan_to_num(u)
@@ -144,8 +168,6 @@ class DriveMapper:
             saturated = saturated & ~stopped
         steps = wheel_steps(vw, self.geometry, self.limits.max_wheel_steps, self.quantised)
         vw_real = steps_to_vw(epuck1_rates(steps) if self.quantised else steps, self.geometry)
-        # the acceleration limit follows the continuous command: measured from the rounded one
-        # it could never climb over a rounding step larger than one period's allowed change
         self.previous_vw = vw
         return DriveCommand(steps=steps, vw=vw_real, u_applied=inverse_h_mapping(vw_real, headings, self.r),
                             saturated=saturated)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from testbed.loop.dead_reckoning import first_needed_command, predict_headings
 from testbed.robots.kinematics import integrate_arcs
 
 
@@ -50,11 +51,9 @@ class PoseEstimator:
         self._vw[self._end] = vw
         self._end += 1
         # a command is needed while it may still be in force at some robot's last sighting
-        seen = self.seen_at[np.isfinite(self.seen_at)]
         # robots never seen need nothing; one unseen for long is predicted over 10 s at most
-        oldest_needed = max(np.min(seen, initial=np.inf), float(np.max(t_apply)) - 10.0)
-        while self._end - self._start > 2 and np.all(self._t[self._start + 1] <= oldest_needed):
-            self._start += 1
+        self._start = first_needed_command(self._t, self._start, self._end, self.seen_at,
+                                           float(np.max(t_apply)), 10.0)
 
     def age(self, t: float) -> np.ndarray:
         return t - self.seen_at
@@ -89,6 +88,16 @@ class PoseEstimator:
     def predict_heading(self, t) -> np.ndarray:
         """Headings (N,) at time(s) t (scalar or (N,)): the last seen heading plus the turns
         commanded since."""
+        heading = self.pose[:, 2].copy()
+        if self._end == self._start:
+            return heading
+        targets = np.broadcast_to(np.asarray(t, dtype=float), (self.n,))
+        predict_headings(self.pose[:, 2], self.seen_at, self._t[self._start:self._end],
+                         self._vw[self._start:self._end, :, 1], np.ascontiguousarray(targets), heading)
+        return heading
+
+    def predict_heading_reference(self, t) -> np.ndarray:
+        """:meth:`predict_heading` in NumPy (the kernel's reference)."""
         heading = self.pose[:, 2].copy()
         times, vw = self._history()
         if len(times) == 0:

@@ -33,12 +33,14 @@ from typing import Any, Callable
 
 import numpy as np
 
+from testbed.loop.command_rows import fill_command_rows
 from testbed.loop.controllers import ControlStep
-from testbed.loop.drive import DriveMapper, control_points
+from testbed.loop.drive import DriveMapper
 from testbed.loop.estimator import PoseEstimator
 from testbed.loop.observations import Observation
 from testbed.loop.runlog import COMMAND_COLUMNS, RunLog
 from testbed.loop.scenario import Scenario, link_latencies
+from testbed.loop.wheel_commands import control_point_poses
 
 
 class RunClock:
@@ -151,6 +153,8 @@ class ClosedLoop:
         self.lost = np.zeros(n, dtype=bool)
         self.never_seen = np.ones(n, dtype=bool)
         self.prev_seen = np.zeros(n, dtype=bool)
+        self._prev_seen_flags = self.prev_seen.tolist()
+        self._any_never_seen = True
         self.last_t_exposure = -np.inf
         self.last_u_applied = np.zeros((n, 2))
         self.last_observation_at = 0.0
@@ -204,41 +208,49 @@ class ClosedLoop:
         t_exp = obs.t_exposure
         seen = obs.seen
         was_lost = self.lost
-        for i in np.flatnonzero(self.prev_seen & ~seen):
-            self.log.event(t_exp, i + 1, "marker_lost")
-            self.summary.markers_lost += 1
-        for i in np.flatnonzero(~self.prev_seen & seen & ~self.never_seen):
-            self.log.event(t_exp, i + 1, "marker_found")
-        self.prev_seen = seen.copy()
+        seen_flags = seen.tolist()
+        if seen_flags != self._prev_seen_flags:  # markers lost or found: rare, so checked in NumPy
+            for i in np.flatnonzero(self.prev_seen & ~seen):
+                self.log.event(t_exp, i + 1, "marker_lost")
+                self.summary.markers_lost += 1
+            for i in np.flatnonzero(~self.prev_seen & seen & ~self.never_seen):
+                self.log.event(t_exp, i + 1, "marker_found")
+            self.prev_seen = seen.copy()
+            self._prev_seen_flags = seen_flags
+        all_seen = all(seen_flags)
         self.estimator.observe(t_exp, obs.poses, seen)
-        self.never_seen &= ~seen
-        self.lost = (self.estimator.age(t_exp) > s.delays.lost_timeout) | self.never_seen
-        for i in np.flatnonzero(self.lost & ~was_lost):
-            self.log.event(t_exp, i + 1, "robot_stopped")
-            self.summary.robot_stops += 1
+        if self._any_never_seen:
+            self.never_seen &= ~seen
+            self._any_never_seen = bool(self.never_seen.any())
+        self.lost = self.estimator.age(t_exp) > s.delays.lost_timeout
+        if self._any_never_seen:
+            self.lost |= self.never_seen
+        if self.lost.any():
+            for i in np.flatnonzero(self.lost & ~was_lost):
+                self.log.event(t_exp, i + 1, "robot_stopped")
+                self.summary.robot_stops += 1
         poses = obs.poses
-        if not np.all(seen):
+        if not all_seen:
             poses = np.where(seen[:, None], obs.poses, self.estimator.predict(t_exp, ~seen))
-        r = s.controller.control_point
-        if not np.isfinite(poses).all():
-            poses = np.nan_to_num(poses)  # robots never seen yet: stopped anyway
         cp = np.empty((self.n, 3))
-        cp[:, :2] = control_points(poses, r)
-        cp[:, 2] = poses[:, 2]
+        control_point_poses(poses, s.controller.control_point, cp)  # robots never seen: at 0, stopped anyway
         u = self.controller.step(t_exp, cp)
 
         now = self.clock.now()
         send_time = now + s.delays.added
         expected_apply = send_time + self.latencies
         headings = self.estimator.predict_heading(expected_apply)
-        headings = np.where(np.isfinite(headings), headings, 0.0)
-        elapsed = t_exp - self.last_t_exposure if np.isfinite(self.last_t_exposure) else self.dt
+        if self._any_never_seen:
+            headings = np.where(np.isfinite(headings), headings, 0.0)
+        first_step = self.last_t_exposure == -np.inf
+        elapsed = self.dt if first_step else t_exp - self.last_t_exposure
         command = self.drive.map(u, headings, elapsed, stopped=self.lost)
-        # The predictor's integral counts one sample per control period: a dropped frame means
-        # the previous command was held for another period.
-        missed = int(round(elapsed / self.dt)) - 1 if np.isfinite(self.last_t_exposure) else 0
-        for _ in range(min(max(missed, 0), 30)):
-            self.controller.applied(self.last_u_applied)
+        # The predictor's integral counts what the robots executed: with dropped frames the
+        # previous command was held for the missed periods too (30 at most: beyond that the
+        # robots have been stopped by the watchdog).
+        missed = 0 if first_step else min(max(int(round(elapsed / self.dt)) - 1, 0), 30)
+        if missed:
+            self.controller.applied(self.last_u_applied, missed * self.dt, self.dt)
         self.controller.applied(command.u_applied)
         self.last_u_applied = command.u_applied
         self.last_command = command
@@ -277,16 +289,8 @@ class ClosedLoop:
             sent, applied = self.robots.send_all(command.steps)
         t_exp = pending["t_exposure"]
         rows = np.empty((self.n, len(COMMAND_COLUMNS)))
-        rows[:, 0] = pending["frame"]
-        rows[:, 1] = np.arange(1, self.n + 1)
-        rows[:, 2] = t_exp
-        rows[:, 3:5] = pending["u"]
-        rows[:, 5:7] = command.u_applied
-        rows[:, 7:9] = command.vw
-        rows[:, 9:11] = command.steps
-        rows[:, 11] = command.saturated
-        rows[:, 12] = pending["stopped"]
-        rows[:, 13] = sent
+        fill_command_rows(rows, float(pending["frame"]), float(t_exp), pending["u"], command.u_applied, command.vw,
+                          command.steps, command.saturated, pending["stopped"], np.asarray(sent, dtype=float))
         self._unlogged.append((rows, applied, t_exp))
         self._log_commands(force=False)
         self.timer.add("send", time.perf_counter() - tick)

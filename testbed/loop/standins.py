@@ -16,6 +16,7 @@ import heapq
 import numpy as np
 
 from testbed.loop.drive import epuck1_rates, steps_to_vw
+from testbed.loop.ideal_detections import ideal_detections
 from testbed.loop.observations import Observation
 from testbed.loop.scenario import Scenario, link_latencies
 from testbed.robots.kinematics import RobotGeometry, integrate_arcs
@@ -66,22 +67,25 @@ class IdealVision:
         self.spec = scenario.vision
         self.n = scenario.n_robots
         self.rng = rng
+        self._no_noise = np.zeros(3 * self.n)
+        self._all_seen = np.ones(self.n, dtype=bool)
 
     def observe(self, k: int, t_exposure: float, poses_start: np.ndarray, poses_end: np.ndarray,
                 stage_times: dict | None = None) -> Observation:
         v = self.spec
-        mid = poses_start.copy()
-        mid[:, :2] = (poses_start[:, :2] + poses_end[:, :2]) / 2
-        mid[:, 2] = poses_start[:, 2] + np.angle(np.exp(1j * (poses_end[:, 2] - poses_start[:, 2]))) / 2
-        noisy = mid.copy()
-        if v.position_noise:
-            noisy[:, :2] += self.rng.normal(0.0, v.position_noise, (self.n, 2))
-        if v.heading_noise:
-            noisy[:, 2] += self.rng.normal(0.0, v.heading_noise, self.n)
-        seen = np.ones(self.n, dtype=bool)
-        if v.miss_rate:
-            seen = self.rng.random(self.n) >= v.miss_rate
-        noisy[~seen] = np.nan
+        n = self.n
+        # the same draws as normal(0, s, (n, 2)) then normal(0, s, n), in one call
+        if v.position_noise and v.heading_noise:
+            noise = self.rng.standard_normal(3 * n)
+        elif v.position_noise:
+            noise = np.concatenate((self.rng.standard_normal(2 * n), self._no_noise[:n]))
+        elif v.heading_noise:
+            noise = np.concatenate((self._no_noise[:2 * n], self.rng.standard_normal(n)))
+        else:
+            noise = self._no_noise
+        seen = self.rng.random(n) >= v.miss_rate if v.miss_rate else self._all_seen.copy()
+        noisy = np.empty((n, 3))
+        ideal_detections(poses_start, poses_end, noise, v.position_noise, v.heading_noise, seen, noisy)
         return Observation(t_exposure=t_exposure, poses=noisy, seen=seen, image=None)
 
 

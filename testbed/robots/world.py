@@ -174,6 +174,7 @@ class World:
         self.firmwares: list = []
         self.links: list = []
         self._active: set[tuple] = set()
+        self._pose_cache: tuple | None = None  # (t, poses) of the last poses asked for
 
     # -- events ------------------------------------------------------------------------------
 
@@ -223,10 +224,17 @@ class World:
         """
         if self._sources:
             self.process_events_until(t)
-        out = np.empty((self.n_robots, 3))
-        for i in range(self.n_robots):
-            out[i] = self._pose(i, t)
-        return out
+        return np.array(self._poses_list(t))
+
+    def _poses_list(self, t: float) -> list:
+        """Every robot's pose at ``t`` as tuples; the last answer is kept until a robot's wheels
+        change (the loop asks for contacts and poses at the same time)."""
+        cached = self._pose_cache
+        if cached is not None and cached[0] == t:
+            return cached[1]
+        poses = [self._pose(i, t) for i in range(self.n_robots)]
+        self._pose_cache = (t, poses)
+        return poses
 
     def pose_of(self, robot: int, t: float) -> tuple[float, float, float]:
         """One robot's pose at ``t`` without processing events (used by firmware sensors)."""
@@ -251,6 +259,7 @@ class World:
         This is the firmware's motor interface (the protocol boundary, hence steps/s). A ``t``
         before the robot's last change is moved to that change (commands never reorder).
         """
+        self._pose_cache = None
         track = self._tracks[robot]
         last = track[-1]
         if t < last.t0:
@@ -301,7 +310,7 @@ class World:
         return set(self._active)
 
     def _detect_contacts(self, t: float) -> None:
-        poses = [self._pose(i, t) for i in range(self.n_robots)]
+        poses = self._poses_list(t)
         active: set[tuple] = set()
         if self._limits is not None:
             lim_x, lim_y = self._limits
@@ -316,6 +325,8 @@ class World:
                 dy = poses[j][1] - yi
                 if dx * dx + dy * dy < touch2:
                     active.add(("robot", i, j))
+        if active == self._active:
+            return
         for key in sorted(active - self._active):
             if key[0] == "wall":
                 self.contacts.append(Contact(t, "wall", key[1]))

@@ -1,0 +1,48 @@
+"""Compiled kernels of the host's dead reckoning (:class:`testbed.loop.estimator.PoseEstimator`):
+the heading each robot will have when a command reaches it, and how much command history is
+still needed. For 4 robots and ~20 commands NumPy's per-call overhead was most of the cost.
+
+Arrays: times (K, N) expected apply times of the commands in force one after another;
+turn_rates (K, N) rad/s; headings, seen_at (N,).
+"""
+
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+
+@njit(cache=True, nogil=True)
+def predict_headings(headings, seen_at, times, turn_rates, targets, out):
+    """``out[n]`` = heading last seen plus the turns commanded between the sighting and
+    ``targets[n]`` (each command acts from its apply time until the next one's)."""
+    k_count = times.shape[0]
+    for n in range(headings.shape[0]):
+        target = targets[n]
+        start = seen_at[n] if math.isfinite(seen_at[n]) else target
+        turned = 0.0
+        for k in range(k_count):
+            end = times[k + 1, n] if k + 1 < k_count else math.inf
+            lo = min(max(times[k, n], start), target)
+            hi = min(max(end, start), target)
+            turned += turn_rates[k, n] * (hi - lo)
+        out[n] = headings[n] + turned
+
+
+@njit(cache=True, nogil=True)
+def first_needed_command(times, start, end, seen_at, newest_apply, horizon):
+    """Index of the oldest command still needed: one that may be in force at some robot's last
+    sighting (robots never seen need none), and none older than ``horizon`` s before
+    ``newest_apply``; at least two commands are kept."""
+    oldest = math.inf
+    for n in range(seen_at.shape[0]):
+        if math.isfinite(seen_at[n]) and seen_at[n] < oldest:
+            oldest = seen_at[n]
+    oldest = max(oldest, newest_apply - horizon)
+    while end - start > 2:
+        for n in range(times.shape[1]):
+            if times[start + 1, n] > oldest:
+                return start
+        start += 1
+    return start
