@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from testbed.vision import geometry, markers
+from testbed.vision import contour_measures, geometry, markers
 
 #: Radii of the pattern, as fractions of the black disc's radius.
 _R = markers.ROBOT_GEOMETRY
@@ -155,7 +155,7 @@ def find_candidates(gray: np.ndarray, settings: DetectorSettings,
     sh, sw = small.shape
     parents = hierarchy[0][:, 3]
     use_map = settings.radius_map is not None
-    lengths = np.fromiter((len(c) for c in contours), int, len(contours))
+    lengths = np.array(list(map(len, contours)))
     is_hole = parents >= 0
     lo = np.where(is_hole, r_min * CENTRE_RHO, r_min)
     hi = np.where(is_hole, r_max * CENTRE_RHO, r_max)
@@ -163,81 +163,37 @@ def find_candidates(gray: np.ndarray, settings: DetectorSettings,
     # white centre (far side of a tilted view, shrunk by the minimum image) has r >= 1.5.
     plausible = (lengths >= np.where(is_hole, 8, np.maximum(8, 3.0 * lo))) & (lengths <= 8.0 * hi)
 
-    def fit(indices, hole, discs=None):
-        if len(indices) == 0:
-            return np.zeros((0, 7))
-        # Cheap tests on bounding boxes and areas of all contours at once, then ellipse fits
-        # only for the few that pass.
-        x, y, w, h, areas = _contour_boxes_and_areas([contours[i] for i in indices])
-        bx, by = x + 0.5 * (w - 1), y + 0.5 * (h - 1)  # the boxes' centres
-        big, small_side = np.maximum(w, h), np.minimum(w, h)
-        keep = (x > 0) & (y > 0) & (x + w < sw) & (y + h < sh)  # touching the border: maybe cut
-        keep &= (big >= 2 * lo[indices]) & (big <= 2 * hi[indices] + 2) & (small_side >= 0.3 * big)
-        if use_map:
-            r = settings.expected_radii((x + 0.5 * w) * s, (y + 0.5 * h) * s) / s
-            if hole:
-                # The minimum image shrinks a white centre to about 0.6-0.85 of its area; a
-                # single white code sector is a third of that.
-                rc = CENTRE_RHO * r
-                keep &= (0.5 * big > 0.55 * rc) & (0.5 * big < 1.5 * LANDMARK_SCALE * rc)
-                keep &= areas > 0.45 * np.pi * rc * rc
-            else:
-                keep &= (0.5 * big > 0.6 * r) & (0.5 * big < 1.45 * LANDMARK_SCALE * r)
-        if discs is not None and len(discs):
-            # Code sectors (see below), told apart before their ellipse fits by their bounding
-            # boxes' centres, with a margin for the difference from the fitted centre.
-            d = np.hypot(bx[:, None] - discs[None, :, 0], by[:, None] - discs[None, :, 1])
-            r_disc = np.sqrt(discs[:, 2] * discs[:, 3])
-            keep &= ~((d < 0.9 * r_disc[None, :]) & (d > 0.3 * r_disc[None, :])).any(axis=1)
-        if hole and use_map and keep.any():
-            # The ring test of white centres (below), on the bounding boxes' centres: it needs
-            # only the centre, and drops most code sectors before their ellipse fits.
-            rows = np.flatnonzero(keep)
-            keep[rows] = _centre_rings_full(gray, np.column_stack([bx[rows], by[rows]]), s, settings)
-        chosen = np.asarray(indices)[keep]
-        if not len(chosen):
-            return np.zeros((0, 7))
-        cx, cy, ea, eb, angle = _fit_contour_ellipses([contours[i] for i in chosen])
-        area = areas[keep]
-        major, minor = 0.5 * np.maximum(ea, eb), 0.5 * np.minimum(ea, eb)
-        # A circle seen up to ~50 deg off the optical axis; a white centre is small, so its
-        # outline is rougher at the search scale.
-        good = minor >= (0.55 if hole else 0.6) * major
-        if use_map:
-            # The major axis keeps the marker's size whatever the tilt.
-            r = settings.expected_radii(cx * s, cy * s) / s
-            if hole:
-                good &= (major > 0.7 * CENTRE_RHO * r) & (major < 1.4 * CENTRE_RHO * LANDMARK_SCALE * r)
-            else:
-                # (a landmark on the floor looks a little smaller than LANDMARK_SCALE r; a
-                # 70 mm robot top merged with its marker is 1.45 r or more)
-                good &= (major > 0.75 * r) & (major < 1.05 * LANDMARK_SCALE * r)
-        if hole:
-            # A hole's contour runs through the dark pixels around it, half a pixel outside;
-            # the minimum image, blur and threshold shrink a small white region by a little
-            # more than that.
-            filled = area / (np.pi * np.maximum(0.5 * ea, 0.5) * np.maximum(0.5 * eb, 0.5))
-            a, b = 0.5 * ea + 0.25, 0.5 * eb + 0.25
-        else:
-            # An outer contour runs through the boundary pixels' centres, half a pixel inside,
-            # and the minimum image has grown the dark blob by about as much.
-            filled = area / (np.pi * np.maximum(0.5 * ea - 0.5, 0.5) * np.maximum(0.5 * eb - 0.5, 0.5))
-            a, b = 0.5 * ea, 0.5 * eb
-        good &= (filled > 0.8) & (filled < 1.2) & (np.minimum(a, b) > 0.5)
-        if hole and use_map:
-            # the ring test again where the fitted centre is off the box's centre
-            moved = np.flatnonzero(good & (np.hypot(cx - bx[keep], cy - by[keep]) > 0.35))
-            if len(moved):
-                good[moved] = _centre_rings_full(gray, np.column_stack([cx[moved], cy[moved]]), s, settings)
-        return np.column_stack([cx, cy, a, b, np.deg2rad(angle), np.full(len(cx), float(hole)), chosen])[good]
+    # Boxes, areas and ellipses of the plausible contours, in one compiled pass over their points.
+    measured = np.flatnonzero(plausible)
+    if len(measured):
+        chains = [contours[i] for i in measured]
+        sizes = lengths[measured]
+        starts = np.zeros(len(measured), np.intp)
+        np.cumsum(sizes[:-1], out=starts[1:])
+        measures = contour_measures.contour_measures(np.concatenate(chains).reshape(-1, 2), starts, sizes)
+    else:
+        measures = np.zeros((0, 10))
 
-    discs = fit(np.flatnonzero(plausible & ~is_hole), False)
-    holes = fit(np.flatnonzero(plausible & is_hole), True, discs if use_map else None)
+    measured_hole = is_hole[measured]
+    radius_map = settings.radius_map if use_map else np.ones((1, 1))
+    radius_map = np.ascontiguousarray(radius_map, dtype=np.float64)
+    centre_rho, landmark_scale = float(CENTRE_RHO), float(LANDMARK_SCALE)
+
+    def fit(hole, discs):
+        sel = np.flatnonzero(measured_hole == hole)
+        return contour_measures.candidate_rows(
+            np.ascontiguousarray(measures[sel]), measured[sel].astype(np.int64), hole,
+            float(r_min * CENTRE_RHO if hole else r_min), float(r_max * CENTRE_RHO if hole else r_max), s, sw, sh,
+            radius_map, float(settings.radius_map_step), use_map, discs, gray, _CENTRE_TEST_OFFSETS,
+            float(settings.min_contrast), centre_rho, landmark_scale)
+
+    discs = fit(False, np.zeros((0, 7)))
+    holes = fit(True, discs if use_map else np.zeros((0, 7)))
     # The quick ring test of both kinds at once (the disc list used above has not had it: a
     # disc that fails it still marks the code sectors around its centre as such).
     if len(discs) or len(holes):
         both = np.vstack([discs, holes])
-        passed = _rings_look_right(mask, both)
+        passed = contour_measures.rings_look_right(mask, both, _HOLE_RING_RHOS, _DISC_RING_RHOS, _RING_DIRECTIONS)
         discs, holes = discs[passed[:len(discs)]], holes[passed[len(discs):]]
     # (white code sectors also pass as round holes; the edge fit and the decoding reject them)
     if use_map and len(discs) and len(holes):
@@ -361,8 +317,25 @@ def _centre_rings_full(gray: np.ndarray, holes: np.ndarray, s: int, settings: De
     return (dark >= 0.93) & ((values[:, 2] > level[:, None]).mean(axis=1) >= 0.6)
 
 
+def _centre_rings_compiled(gray, bx, by, s, settings):
+    """:func:`_centre_rings_full` of search-scale centres bx, by (K,), compiled."""
+    cx = bx * s + (s - 1) / 2.0
+    cy = by * s + (s - 1) / 2.0
+    return contour_measures.centre_rings_full(gray, cx, cy, settings.expected_radii(cx, cy).astype(np.float64),
+                                              _CENTRE_TEST_OFFSETS, float(settings.min_contrast))
+
+
 _RING_DIRECTIONS = np.column_stack([np.cos(np.arange(16) * np.pi / 8 + 0.2),
                                     np.sin(np.arange(16) * np.pi / 8 + 0.2)])
+
+
+_INNER_RING_MID = 0.5 * (CENTRE_RHO + INNER_RING_RHO)
+#: Radii (pattern units, black disc = 1) of the five circles of the quick ring test, for holes
+#: (in units of the white centre's radius) and for discs.
+_HOLE_RING_RHOS = np.array([0.85 * _INNER_RING_MID, _INNER_RING_MID, 1.15 * _INNER_RING_MID, 0.4 * CENTRE_RHO,
+                            0.4 * CENTRE_RHO]) / CENTRE_RHO
+_DISC_RING_RHOS = np.array([_INNER_RING_MID, _INNER_RING_MID, _INNER_RING_MID, 0.5 * (CODE_OUTER_RHO + 1.0),
+                            0.5 * (CODE_OUTER_RHO + 1.0)])
 
 
 def _rings_look_right(mask: np.ndarray, e: np.ndarray) -> np.ndarray:
@@ -378,11 +351,7 @@ def _rings_look_right(mask: np.ndarray, e: np.ndarray) -> np.ndarray:
     """
     shapes = geometry.shapes_from_axes(e[:, 2], e[:, 3], e[:, 4])
     hole = e[:, 5] > 0
-    inner = 0.5 * (CENTRE_RHO + INNER_RING_RHO)
-    # radii (pattern units, black disc = 1) of the five circles, for holes and for discs
-    hole_rhos = np.array([0.85 * inner, inner, 1.15 * inner, 0.4 * CENTRE_RHO, 0.4 * CENTRE_RHO]) / CENTRE_RHO
-    disc_rhos = np.array([inner, inner, inner, 0.5 * (CODE_OUTER_RHO + 1.0), 0.5 * (CODE_OUTER_RHO + 1.0)])
-    rhos = np.where(hole[:, None], hole_rhos[None, :], disc_rhos[None, :])  # (K, 5)
+    rhos = np.where(hole[:, None], _HOLE_RING_RHOS[None, :], _DISC_RING_RHOS[None, :])  # (K, 5)
     d = _RING_DIRECTIONS
     sa, sb, sd = shapes[:, 0:1, None], shapes[:, 1:2, None], shapes[:, 2:3, None]
     r = rhos[:, :, None]

@@ -373,10 +373,14 @@ class Localiser:
             from_centre = np.zeros(m, bool)
         if expected_ids is None:
             expected_ids = np.full(m, -1, np.int64)
-        use, kind, ids, poses, conf, pixels, shapes = marker_measurement.measure_image_markers(
-            gray, centres, shapes, from_centre, wide, expected_ids, self.settings, calib.camera_matrix,
-            calib.distortion, calib.normalised_to_plane(z), calib.plane_to_normalised(z),
-            calib.normalised_to_plane(0.0), self._metres_per_pixel(z))
+        key = (id(calib), z)
+        if getattr(self, "_measurer_key", None) != key:
+            self._measurer_key = key
+            self._measurer = marker_measurement.PlaneMeasurer(
+                calib.camera_matrix, calib.distortion, calib.normalised_to_plane(z), calib.plane_to_normalised(z),
+                calib.normalised_to_plane(0.0), self._metres_per_pixel(z))
+        use, kind, ids, poses, conf, pixels, shapes = self._measurer(gray, centres, shapes, from_centre, wide,
+                                                                     expected_ids, self.settings)
         return _Found(kind[use], ids[use], poses[use], conf[use], pixels[use], shapes[use])
 
     def _in_pixels(self, raw: RawMarkers) -> "_Found":

@@ -375,49 +375,46 @@ def _directions(rays):
 def undistort_and_map(u, v, k, dist, h):
     """Point on a plane (x, y) of distorted pixel (u, v): undistorted, then homography h (3, 3).
 
-    OpenCV's ``cv2.undistortPoints`` iteration (20 rounds at most, stopping when the
-    re-distorted point is within 1e-10 px; skew ignored, as OpenCV does), so the same numbers
-    as :func:`testbed.vision.geometry.undistort_and_map`.
+    The normalised point whose distorted image is (u, v), found by Newton's method (three or
+    four steps where OpenCV's fixed-point iteration takes ten or more), to within 1e-10 px as
+    with the criteria of :func:`testbed.vision.geometry.undistort_and_map`; skew is ignored, as
+    ``cv2.undistortPoints`` does, so the numbers are the same to 1e-9.
     """
     fx, fy, cx, cy = k[0, 0], k[1, 1], k[0, 2], k[1, 2]
     k1, k2, p1, p2, k3 = dist[0], dist[1], dist[2], dist[3], dist[4]
-    x0 = (u - cx) / fx
-    y0 = (v - cy) / fy
-    x = x0
-    y = y0
+    xd0 = (u - cx) / fx
+    yd0 = (v - cy) / fy
+    x = xd0
+    y = yd0
     if k1 != 0.0 or k2 != 0.0 or p1 != 0.0 or p2 != 0.0 or k3 != 0.0:
-        error = 1e300
         for _ in range(20):
-            if error < 1e-10:
-                break
             r2 = x * x + y * y
-            icdist = 1.0 / (1.0 + ((k3 * r2 + k2) * r2 + k1) * r2)
-            if icdist < 0.0:
-                x = x0
-                y = y0
+            radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            ex = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x) - xd0
+            ey = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y - yd0
+            if (ex * fx) * (ex * fx) + (ey * fy) * (ey * fy) < 1e-20:
                 break
-            dx = 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
-            dy = p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
-            x = (x0 - dx) * icdist
-            y = (y0 - dy) * icdist
-            r2 = x * x + y * y
-            cdist = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-            xd = x * cdist + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
-            yd = y * cdist + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
-            ex = xd * fx + cx - u
-            ey = yd * fy + cy - v
-            error = math.sqrt(ex * ex + ey * ey)
-    wz = h[2, 0] * x + h[2, 1] * y + h[2, 2]
-    return (h[0, 0] * x + h[0, 1] * y + h[0, 2]) / wz, (h[1, 0] * x + h[1, 1] * y + h[1, 2]) / wz
+            dr = 2.0 * (k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2))  # d radial / dx = x dr
+            j11 = radial + x * x * dr + 2.0 * p1 * y + 6.0 * p2 * x
+            j12 = x * y * dr + 2.0 * p1 * x + 2.0 * p2 * y
+            j21 = j12
+            j22 = radial + y * y * dr + 6.0 * p1 * y + 2.0 * p2 * x
+            det = j11 * j22 - j12 * j21
+            if not abs(det) > 1e-12:
+                break
+            x -= (j22 * ex - j12 * ey) / det
+            y -= (j11 * ey - j21 * ex) / det
+    inv = 1.0 / (h[2, 0] * x + h[2, 1] * y + h[2, 2])
+    return (h[0, 0] * x + h[0, 1] * y + h[0, 2]) * inv, (h[1, 0] * x + h[1, 1] * y + h[1, 2]) * inv
 
 
 @njit(cache=True, nogil=True)
 def map_and_distort(x, y, h, k, dist):
     """Pixel (u, v) of plane point (x, y): homography h (3, 3) to normalised coordinates, then
     the lens (OpenCV's 5-parameter model, as :func:`testbed.vision.geometry.distort`)."""
-    wz = h[2, 0] * x + h[2, 1] * y + h[2, 2]
-    xn = (h[0, 0] * x + h[0, 1] * y + h[0, 2]) / wz
-    yn = (h[1, 0] * x + h[1, 1] * y + h[1, 2]) / wz
+    inv = 1.0 / (h[2, 0] * x + h[2, 1] * y + h[2, 2])
+    xn = (h[0, 0] * x + h[0, 1] * y + h[0, 2]) * inv
+    yn = (h[1, 0] * x + h[1, 1] * y + h[1, 2]) * inv
     k1, k2, p1, p2, k3 = dist[0], dist[1], dist[2], dist[3], dist[4]
     r2 = xn * xn + yn * yn
     radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
@@ -503,15 +500,15 @@ def _median_of(values):
 
 @njit(cache=True, nogil=True)
 def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sector_centres,
-                 rotated, min_contrast, max_bit_errors, min_code_margin):
+                 rotated_t, min_contrast, max_bit_errors, min_code_margin):
     """Test and decode one pattern from its grey values (one row of detector.read_patterns).
 
     values: (n_rings * ring_len + n_code_rhos * S,) samples at detector._PATTERN_LOCAL (the test
     rings: white centre, inner ring, outer ring, dot; then the code ring at S angles and
     ``n_code_rhos`` radii). edge_cos, edge_sin (S,): cos, sin of CODE_BITS times the angle of
     each gap between code samples; sector_centres (CODE_BITS,): fractional code-sample index of
-    each sector centre at phase 0; rotated (C * CODE_BITS, CODE_BITS) +-1: every code under
-    every rotation, row c * CODE_BITS + r.
+    each sector centre at phase 0; rotated_t (CODE_BITS, C * CODE_BITS) +-1: every code under
+    every rotation, column c * CODE_BITS + r.
 
     Returns (ok, code row, rotation rad in (-pi, pi], bit errors, margin, contrast, centre dark).
     """
@@ -559,14 +556,17 @@ def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sec
         soft[b] = q[i0] * (1.0 - frac) + q[(i0 + 1) % samples] * frac
         norm += abs(soft[b])
     norm = max(norm, 1e-9)
+    rows = rotated_t.shape[1]
+    scores = np.zeros(rows)
+    for b in range(n_bits):  # (rows innermost: independent sums, which the compiler vectorises)
+        sb = soft[b]
+        for row in range(rows):
+            scores[row] += sb * rotated_t[b, row]
     best = -math.inf
     best_row = 0
     second = -math.inf
-    for row in range(rotated.shape[0]):
-        acc = 0.0
-        for b in range(n_bits):
-            acc += soft[b] * rotated[row, b]
-        score = acc / norm
+    for row in range(rows):
+        score = scores[row] / norm
         if score > best:
             second = best
             best = score
@@ -577,7 +577,7 @@ def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sec
     errors = 0
     for b in range(n_bits):
         s = 1.0 if soft[b] > 0.0 else (-1.0 if soft[b] < 0.0 else 0.0)
-        if s != rotated[best_row, b]:
+        if s != rotated_t[b, best_row]:
             errors += 1
     ok = ok and errors <= max_bit_errors and margin >= min_code_margin
     rotation = phase + (best_row % n_bits) * (2.0 * math.pi / n_bits)
@@ -709,7 +709,7 @@ class _PatternTables:
         self.edge_cos = np.ascontiguousarray(detector._EDGE_COS, dtype=np.float64)
         self.edge_sin = np.ascontiguousarray(detector._EDGE_SIN, dtype=np.float64)
         self.sector_centres = np.ascontiguousarray(detector._SECTOR_CENTRE_SAMPLES, dtype=np.float64)
-        self.rotated = np.ascontiguousarray(detector._ROTATED.reshape(-1, markers.CODE_BITS), dtype=np.float64)
+        self.rotated_t = np.ascontiguousarray(detector._ROTATED.reshape(-1, markers.CODE_BITS).T, dtype=np.float64)
         self.kinds = np.ascontiguousarray(detector._ALL_KINDS, dtype=np.int64)
         self.ids = np.ascontiguousarray(detector._ALL_IDS, dtype=np.int64)
         g, gl = markers.ROBOT_GEOMETRY, markers.LANDMARK_GEOMETRY
@@ -732,21 +732,33 @@ def _f64(a, shape_tail):
     return np.ascontiguousarray(a, dtype=np.float64).reshape((-1,) + shape_tail)
 
 
-def measure_image_markers(gray, centres, shapes, from_centre, wide, expected_ids, settings, camera_matrix,
-                          distortion, to_plane, to_norm, to_floor, m_per_px):
-    """:func:`measure_markers` with the detector settings and pattern tables filled in.
+class PlaneMeasurer:
+    """:func:`measure_markers` for one calibration and marker height, its arrays converted once.
 
-    gray: uint8 (H, W); centres (M, 2), shapes (M, 3) px; from_centre (M,) bool; expected_ids
-    (M,) (-1: any); camera_matrix (3, 3), distortion (5,); to_plane, to_norm, to_floor (3, 3)
-    (normalised -> marker plane, marker plane -> normalised, normalised -> floor); m_per_px:
-    metres per pixel on the marker plane. Returns what :func:`measure_markers` returns.
+    camera_matrix (3, 3), distortion (5,); to_plane, to_norm, to_floor (3, 3) (normalised ->
+    marker plane, marker plane -> normalised, normalised -> floor); m_per_px: metres per pixel
+    on the marker plane.
     """
-    t = tables()
-    return measure_markers(
-        np.ascontiguousarray(gray), _f64(centres, (2,)), _f64(shapes, (3,)),
-        np.ascontiguousarray(from_centre, dtype=np.bool_), bool(wide),
-        np.ascontiguousarray(expected_ids, dtype=np.int64), int(settings.rays), 0.5 * float(settings.min_contrast),
-        _f64(camera_matrix, (3,)), _f64(distortion, ())[:5], _f64(to_plane, (3,)), _f64(to_norm, (3,)),
-        _f64(to_floor, (3,)), t.local, t.n_rings, t.ring_len, t.n_code_rhos, t.edge_cos, t.edge_sin,
-        t.sector_centres, t.rotated, t.kinds, t.ids, float(settings.min_contrast), int(settings.max_bit_errors),
-        float(settings.min_code_margin), t.robot_radii, t.landmark_radii, float(m_per_px))
+
+    def __init__(self, camera_matrix, distortion, to_plane, to_norm, to_floor, m_per_px):
+        self.camera_matrix = _f64(camera_matrix, (3,))
+        self.distortion = _f64(distortion, ())[:5].copy()
+        self.to_plane = _f64(to_plane, (3,))
+        self.to_norm = _f64(to_norm, (3,))
+        self.to_floor = _f64(to_floor, (3,))
+        self.m_per_px = float(m_per_px)
+        self.tables = tables()
+
+    def __call__(self, gray, centres, shapes, from_centre, wide, expected_ids, settings):
+        """Markers of candidates: gray uint8 (H, W); centres (M, 2), shapes (M, 3) px; from_centre
+        (M,) bool; expected_ids (M,) (-1: any). Returns what :func:`measure_markers` returns."""
+        t = self.tables
+        return measure_markers(
+            np.ascontiguousarray(gray), _f64(centres, (2,)), _f64(shapes, (3,)),
+            np.ascontiguousarray(from_centre, dtype=np.bool_), bool(wide),
+            np.ascontiguousarray(expected_ids, dtype=np.int64), int(settings.rays),
+            0.5 * float(settings.min_contrast), self.camera_matrix, self.distortion, self.to_plane, self.to_norm,
+            self.to_floor, t.local, t.n_rings, t.ring_len, t.n_code_rhos, t.edge_cos, t.edge_sin,
+            t.sector_centres, t.rotated_t, t.kinds, t.ids, float(settings.min_contrast),
+            int(settings.max_bit_errors), float(settings.min_code_margin), t.robot_radii, t.landmark_radii,
+            self.m_per_px)

@@ -1,0 +1,265 @@
+"""Compiled measurements of traced contours and the quick ring tests of the candidate search.
+
+:func:`contour_measures` gives, for every contour of a ``cv2.findContours`` result at once, what
+the candidate tests of :func:`testbed.vision.detector.find_candidates` look at: the bounding
+box (as ``cv2.boundingRect``), the polygon area (as ``cv2.contourArea``) and the least-squares
+ellipse of the contour's points (the conic fit of :func:`testbed.vision.geometry.fit_ellipses`).
+The NumPy versions (``detector._contour_boxes_and_areas``, ``detector._fit_contour_ellipses``)
+remain as the reference the kernels are tested against; these loops replace a few dozen array
+operations (and one array per contour) with one pass over the points.
+
+:func:`centre_rings_full` and :func:`rings_look_right` are the two ring tests of the candidate
+search, sampling the image (bilinear) or the search mask (nearest) one candidate at a time.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from testbed.vision.marker_measurement import bilinear, fit_ellipse
+
+
+@njit(cache=True, nogil=True)
+def contour_measures(points, starts, lengths):
+    """Boxes, areas and ellipses of K contours stored one after another.
+
+    points (N, 2) int (x, y) pixels; starts, lengths (K,). Returns a (K, 10) float array with
+    columns x, y, w, h (bounding box), area (shoelace, closed onto the first point), cx, cy
+    (ellipse centre), ea, eb (full axes, major first; 0 when the fit is degenerate) and angle
+    (deg, of the major axis, as ``cv2.fitEllipse`` would give up to its own conventions).
+    """
+    k = starts.shape[0]
+    out = np.zeros((k, 10))
+    longest = 0
+    for c in range(k):
+        longest = max(longest, lengths[c])
+    xs = np.empty(longest)
+    ys = np.empty(longest)
+    ws = np.ones(longest)
+    for c in range(k):
+        s = starts[c]
+        n = lengths[c]
+        x0 = x1 = points[s, 0]
+        y0 = y1 = points[s, 1]
+        cross = 0.0
+        for j in range(n):
+            px = points[s + j, 0]
+            py = points[s + j, 1]
+            x0 = min(x0, px)
+            x1 = max(x1, px)
+            y0 = min(y0, py)
+            y1 = max(y1, py)
+            nxt = s + j + 1 if j + 1 < n else s
+            cross += float(px) * points[nxt, 1] - float(points[nxt, 0]) * py
+            xs[j] = px
+            ys[j] = py
+        out[c, 0] = x0
+        out[c, 1] = y0
+        out[c, 2] = x1 - x0 + 1
+        out[c, 3] = y1 - y0 + 1
+        out[c, 4] = 0.5 * abs(cross)
+        cx, cy, a, b, d, valid = fit_ellipse(xs[:n], ys[:n], ws[:n])
+        mean = 0.5 * (a + d)
+        spread = math.hypot(0.5 * (a - d), b)
+        out[c, 5] = cx
+        out[c, 6] = cy
+        if valid:
+            out[c, 7] = 2.0 * (mean + spread)
+            out[c, 8] = 2.0 * (mean - spread)
+        out[c, 9] = math.degrees(0.5 * math.atan2(2.0 * b, a - d))
+    return out
+
+
+@njit(cache=True, nogil=True)
+def centre_rings_full(gray, cx, cy, radius, offsets, min_contrast):
+    """(K,) bool: white-centre candidates at full-resolution pixels cx, cy (K,) that look like a
+    robot marker's (detector._centre_rings_full): with the expected black-disc radius (K,) px,
+    ``offsets`` (3, S, 2) in disc radii (two circles inside the inner black ring, one in the
+    white centre), the ring circles must be dark all round and the centre mostly light.
+    """
+    k = cx.shape[0]
+    n_dir = offsets.shape[1]
+    ok = np.zeros(k, np.bool_)
+    vals = np.empty((3, n_dir))
+    for c in range(k):
+        for r in range(3):
+            for j in range(n_dir):
+                vals[r, j] = bilinear(gray, cx[c] + radius[c] * offsets[r, j, 0], cy[c] + radius[c] * offsets[r, j, 1])
+        centre = np.sort(vals[2])
+        white = 0.5 * (centre[(n_dir - 1) // 2] + centre[n_dir // 2])
+        level = white - 0.5 * min_contrast
+        dark_min = 1.0
+        for r in range(2):
+            dark = 0
+            for j in range(n_dir):
+                if vals[r, j] < level:
+                    dark += 1
+            dark_min = min(dark_min, dark / n_dir)
+        light = 0
+        for j in range(n_dir):
+            if vals[2, j] > level:
+                light += 1
+        ok[c] = dark_min >= 0.93 and light / n_dir >= 0.6
+    return ok
+
+
+@njit(cache=True, nogil=True)
+def rings_look_right(mask, e, hole_rhos, disc_rhos, directions):
+    """(K,) bool: the quick ring test on the search mask (255 = dark) of candidate rows e (K, >= 6)
+    [cx, cy, a, b, angle rad, is_hole, ...] at the search scale (detector._rings_look_right).
+
+    Four circles per candidate at radii hole_rhos or disc_rhos (>= 4,) (of the candidate's
+    ellipse) along ``directions`` (S, 2): of the first three, at least one dark at 85 % of the
+    directions; the fourth light at half of them for a hole, dark at 85 % for a disc.
+    """
+    h, w = mask.shape
+    k = e.shape[0]
+    n_dir = directions.shape[0]
+    ok = np.zeros(k, np.bool_)
+    for c in range(k):
+        ca, sa = math.cos(e[c, 4]), math.sin(e[c, 4])
+        a, b = e[c, 2], e[c, 3]
+        s11 = a * ca * ca + b * sa * sa
+        s12 = (a - b) * ca * sa
+        s22 = a * sa * sa + b * ca * ca
+        hole = e[c, 5] > 0
+        rhos = hole_rhos if hole else disc_rhos
+        inner = 0
+        fifth = 0
+        for j in range(n_dir):
+            dx = s11 * directions[j, 0] + s12 * directions[j, 1]
+            dy = s12 * directions[j, 0] + s22 * directions[j, 1]
+            any_dark = False
+            for r in range(4):  # (the reference's fifth circle repeats the fourth)
+                col = min(max(int(np.rint(e[c, 0] + rhos[r] * dx)), 0), w - 1)
+                row = min(max(int(np.rint(e[c, 1] + rhos[r] * dy)), 0), h - 1)
+                dark = mask[row, col] > 0
+                if r < 3:
+                    any_dark = any_dark or dark
+                elif dark:
+                    fifth += 1
+            if any_dark:
+                inner += 1
+        if inner / n_dir >= 0.85:
+            if hole:
+                ok[c] = 1.0 - fifth / n_dir >= 0.5
+            else:
+                ok[c] = fifth / n_dir >= 0.85
+    return ok
+
+
+@njit(cache=True, nogil=True)
+def _expected_radius(radius_map, step, u, v):
+    """DetectorSettings.expected_radius: the map's value at full-resolution pixel (u, v)."""
+    gh, gw = radius_map.shape
+    j = min(max(int(math.floor(u / step)), 0), gw - 1)
+    i = min(max(int(math.floor(v / step)), 0), gh - 1)
+    return radius_map[i, j]
+
+
+@njit(cache=True, nogil=True)
+def candidate_rows(measures, contour_index, hole, lo, hi, s, sw, sh, radius_map, step, use_map, discs,
+                   gray, centre_offsets, min_contrast, centre_rho, landmark_scale):
+    """The shape tests of one kind of candidate (dark blobs or white holes) of find_candidates.
+
+    measures (K, 10) rows of :func:`contour_measures` of the contours ``contour_index`` (K,),
+    all blobs (``hole`` False) or all holes, at the search scale ``s`` (image sw x sh there);
+    lo, hi: the accepted radius range (search px). With ``use_map`` the robot marker's radius
+    expected at each place (``radius_map`` (Gh, Gw) full-resolution px per ``step`` px cell)
+    narrows the sizes, and holes must pass :func:`centre_rings_full` (and lie away from the
+    code ring of any disc row in ``discs`` (D, >= 4)). Returns rows (n, 7)
+    [cx, cy, a, b, angle rad, hole, contour] of the candidates that pass.
+    """
+    k = measures.shape[0]
+    rows = np.empty((k, 7))
+    n = 0
+    one = np.empty(1)
+    one_y = np.empty(1)
+    one_r = np.empty(1)
+    n_discs = discs.shape[0]
+    for c in range(k):
+        x, y, w, h, area = measures[c, 0], measures[c, 1], measures[c, 2], measures[c, 3], measures[c, 4]
+        bx = x + 0.5 * (w - 1)
+        by = y + 0.5 * (h - 1)
+        big = max(w, h)
+        small_side = min(w, h)
+        # touching the border: maybe cut
+        if not (x > 0 and y > 0 and x + w < sw and y + h < sh):
+            continue
+        if not (big >= 2 * lo and big <= 2 * hi + 2 and small_side >= 0.3 * big):
+            continue
+        if use_map:
+            r = _expected_radius(radius_map, step, (x + 0.5 * w) * s, (y + 0.5 * h) * s) / s
+            if hole:
+                # the minimum image shrinks a white centre to about 0.6-0.85 of its area; a
+                # single white code sector is a third of that
+                rc = centre_rho * r
+                if not (0.5 * big > 0.55 * rc and 0.5 * big < 1.5 * landmark_scale * rc
+                        and area > 0.45 * math.pi * rc * rc):
+                    continue
+            elif not (0.5 * big > 0.6 * r and 0.5 * big < 1.45 * landmark_scale * r):
+                continue
+        if n_discs:
+            # code sectors of a disc, told apart before the ellipse tests by their boxes' centres
+            sector = False
+            for d in range(n_discs):
+                dist = math.hypot(bx - discs[d, 0], by - discs[d, 1])
+                r_disc = math.sqrt(discs[d, 2] * discs[d, 3])
+                if dist < 0.9 * r_disc and dist > 0.3 * r_disc:
+                    sector = True
+                    break
+            if sector:
+                continue
+        if hole and use_map:
+            one[0] = bx * s + (s - 1) / 2.0
+            one_y[0] = by * s + (s - 1) / 2.0
+            one_r[0] = _expected_radius(radius_map, step, one[0], one_y[0])
+            if not centre_rings_full(gray, one, one_y, one_r, centre_offsets, min_contrast)[0]:
+                continue
+        cx, cy, ea, eb, angle = measures[c, 5], measures[c, 6], measures[c, 7], measures[c, 8], measures[c, 9]
+        major = 0.5 * max(ea, eb)
+        minor = 0.5 * min(ea, eb)
+        # a circle seen up to ~50 deg off the optical axis; a white centre is small, so its
+        # outline is rougher at the search scale
+        if not minor >= (0.55 if hole else 0.6) * major:
+            continue
+        if use_map:
+            r = _expected_radius(radius_map, step, cx * s, cy * s) / s
+            if hole:
+                if not (major > 0.7 * centre_rho * r and major < 1.4 * centre_rho * landmark_scale * r):
+                    continue
+            elif not (major > 0.75 * r and major < 1.05 * landmark_scale * r):
+                continue
+        if hole:
+            # a hole's contour runs half a pixel outside it, and the minimum image, blur and
+            # threshold shrink a small white region by a little more than that
+            filled = area / (math.pi * max(0.5 * ea, 0.5) * max(0.5 * eb, 0.5))
+            a = 0.5 * ea + 0.25
+            b = 0.5 * eb + 0.25
+        else:
+            # an outer contour runs half a pixel inside, and the minimum image has grown the
+            # dark blob by about as much
+            filled = area / (math.pi * max(0.5 * ea - 0.5, 0.5) * max(0.5 * eb - 0.5, 0.5))
+            a = 0.5 * ea
+            b = 0.5 * eb
+        if not (filled > 0.8 and filled < 1.2 and min(a, b) > 0.5):
+            continue
+        if hole and use_map and math.hypot(cx - bx, cy - by) > 0.35:
+            # the ring test again where the fitted centre is off the box's centre
+            one[0] = cx * s + (s - 1) / 2.0
+            one_y[0] = cy * s + (s - 1) / 2.0
+            one_r[0] = _expected_radius(radius_map, step, one[0], one_y[0])
+            if not centre_rings_full(gray, one, one_y, one_r, centre_offsets, min_contrast)[0]:
+                continue
+        rows[n, 0] = cx
+        rows[n, 1] = cy
+        rows[n, 2] = a
+        rows[n, 3] = b
+        rows[n, 4] = math.radians(angle)
+        rows[n, 5] = 1.0 if hole else 0.0
+        rows[n, 6] = contour_index[c]
+        n += 1
+    return rows[:n]
