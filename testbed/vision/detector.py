@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from testbed.vision import contour_measures, geometry, markers
+from testbed.vision import contour_measures, geometry, markers, search_mask
 
 #: Radii of the pattern, as fractions of the black disc's radius.
 _R = markers.ROBOT_GEOMETRY
@@ -141,11 +141,13 @@ def find_candidates(gray: np.ndarray, settings: DetectorSettings,
         gray = gray[y0:y1, x0:x1]
         ox, oy = x0, y0
     s = settings.downscale or (2 if width >= 960 else 1)
-    small = _min_pool(gray, s)
+    small = search_mask.block_minimum(gray, s) if s > 1 else gray
     block = settings.threshold_block or int(min(61, 2 * (settings.max_radius_px / s) + 1))
     block = max(3, block | 1)
     mask = cv2.adaptiveThreshold(small, 255, cv2.ADAPTIVE_THRESH_MEAN_C, cv2.THRESH_BINARY_INV,
                                  block, settings.threshold_offset)
+    # (pinholes are never candidates, and tracing them was most of the contour time)
+    search_mask.fill_pinholes(mask)
     contours, hierarchy = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
     empty = (np.zeros((0, 2)), np.zeros((0, 3)), np.zeros(0, bool)) + ((np.zeros(0, bool),) if with_reserve else ())
     if hierarchy is None:

@@ -1,0 +1,109 @@
+"""The compiled candidate-search kernels against the NumPy and OpenCV code they replace."""
+
+import cv2
+import numpy as np
+
+from testbed.vision import contour_measures, detector, search_mask
+from testbed.vision.localiser import Localiser
+
+
+def _noisy_mask(seed=0, shape=(200, 260)):
+    rng = np.random.default_rng(seed)
+    mask = np.where(rng.uniform(0, 1, shape) < 0.12, 255, 0).astype(np.uint8)
+    for _ in range(20):
+        c = tuple(int(v) for v in rng.uniform((15, 15), (shape[1] - 15, shape[0] - 15)))
+        cv2.circle(mask, c, int(rng.uniform(4, 14)), 255, -1)
+        cv2.circle(mask, c, int(rng.uniform(1, 3)), 0, -1)
+    holes = rng.uniform(0, 1, shape) < 0.05  # pinholes inside the discs
+    mask[holes & (mask > 0)] = 0
+    return mask
+
+
+def test_block_minimum_equals_the_erosion_reference():
+    rng = np.random.default_rng(1)
+    for shape in ((37, 53), (720, 1280), (41, 60)):
+        gray = rng.integers(0, 256, shape, dtype=np.uint8)
+        for s in (2, 3):
+            assert np.array_equal(search_mask.block_minimum(gray, s), detector._min_pool(gray, s))
+
+
+def test_fill_pinholes_removes_small_holes_and_keeps_every_candidate_contour():
+    mask = _noisy_mask()
+    before, _ = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
+    filled = mask.copy()
+    n = search_mask.fill_pinholes(filled)
+    after, hierarchy = cv2.findContours(filled, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
+    assert n > 100 and len(after) < len(before) - 50
+    assert ((filled != mask) <= (mask == 0)).all()  # only background pixels change
+    assert n == int((filled != mask).sum())
+    # every contour a candidate could come from (8 points or more) is unchanged
+    long_before = sorted(c.tobytes() for c in before if len(c) >= 8)
+    long_after = sorted(c.tobytes() for c in after if len(c) >= 8)
+    assert long_before == long_after
+    # no hole of one or two pixels is left away from the border
+    lengths = np.array([len(c) for c in after])
+    inner = np.array([c[:, 0, 0].min() >= 2 and c[:, 0, 1].min() >= 2 and c[:, 0, 0].max() < mask.shape[1] - 2
+                      and c[:, 0, 1].max() < mask.shape[0] - 2 for c in after])
+    is_hole = hierarchy[0][:, 3] >= 0
+    assert not (is_hole & inner & (lengths <= 6)).any()
+
+
+def test_fill_pinholes_leaves_the_border_band_alone():
+    mask = np.full((20, 20), 255, np.uint8)
+    mask[1, 5] = 0
+    mask[10, 10] = 0
+    mask[14, 4:6] = 0
+    mask[5, 12:15] = 0  # three pixels: not a pinhole
+    out = mask.copy()
+    assert search_mask.fill_pinholes(out) == 3
+    assert out[1, 5] == 0 and out[10, 10] == 255 and (out[14, 4:6] == 255).all() and (out[5, 12:15] == 0).all()
+
+
+def test_contour_measures_equal_the_numpy_reference():
+    mask = _noisy_mask(2)
+    contours, _ = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
+    contours = [c for c in contours if len(c) >= 5]
+    lengths = np.array([len(c) for c in contours])
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+    got = contour_measures.contour_measures(np.concatenate(contours).reshape(-1, 2), starts, lengths)
+    x, y, w, h, areas = detector._contour_boxes_and_areas(contours)
+    assert np.array_equal(got[:, :4], np.column_stack([x, y, w, h]))
+    assert np.abs(got[:, 4] - areas).max() < 1e-9
+    cx, cy, ea, eb, angle = detector._fit_contour_ellipses(contours)
+    round_ = eb > 0.5 * ea  # (the angle of a near-circle is ill-defined; compare it on the others)
+    # (1e-4 px: the same normal equations, solved by another elimination; contours of 5 to 8
+    # points are ill-conditioned)
+    assert np.abs(got[:, 5] - cx).max() < 1e-4 and np.abs(got[:, 6] - cy).max() < 1e-4
+    assert (np.abs(got[:, 7] - ea) <= 1e-4 * np.maximum(ea, 1)).all()  # (degenerate fits: huge axes)
+    assert (np.abs(got[:, 8] - eb) <= 1e-4 * np.maximum(eb, 1)).all()
+    elongated = (ea > 1.1 * eb) & round_
+    assert np.abs(got[elongated, 9] - angle[elongated]).max() < 1e-3  # deg
+
+
+def test_ring_tests_match_the_numpy_reference(bench_frames, bench_calibration):
+    loc = Localiser(bench_calibration, tracking=False)
+    st = loc.settings
+    checked = agree = 0
+    for frame, _ in bench_frames[:4]:
+        gray = detector.to_gray(frame.image)
+        small = detector._min_pool(gray, 2)
+        mask = cv2.adaptiveThreshold(small, 255, cv2.ADAPTIVE_THRESH_MEAN_C, cv2.THRESH_BINARY_INV, 61, 16)
+        contours, hierarchy = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
+        contours = [c for c in contours if len(c) >= 8]
+        cx, cy, ea, eb, angle = detector._fit_contour_ellipses(contours)
+        rows = np.column_stack([cx, cy, 0.5 * ea, 0.5 * eb, np.radians(angle), np.arange(len(cx)) % 2,
+                                np.arange(len(cx))])
+        rows = rows[eb > 2.0]
+        ref = detector._rings_look_right(mask, rows)
+        got = contour_measures.rings_look_right(mask, rows, detector._HOLE_RING_RHOS, detector._DISC_RING_RHOS,
+                                                detector._RING_DIRECTIONS)
+        assert np.array_equal(got, ref)
+        # white-centre test: the same decision except where a sample sits within rounding of
+        # the threshold (cv2.remap rounds grey values to integers)
+        centres = rows[:, :2]
+        ref = detector._centre_rings_full(gray, centres, 2, st)
+        got = detector._centre_rings_compiled(gray, centres[:, 0], centres[:, 1], 2, st)
+        checked += len(ref)
+        agree += int((got == ref).sum())
+        assert ref.any()
+    assert checked > 100 and agree >= checked - 2
