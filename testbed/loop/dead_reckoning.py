@@ -46,3 +46,27 @@ def first_needed_command(times, start, end, seen_at, newest_apply, horizon):
                 return start
         start += 1
     return start
+
+
+@njit(cache=True, nogil=True)
+def predict_poses(poses, seen_at, times, vw, rows, t, out):
+    """``out[n]`` for each robot n in ``rows``: its last seen pose advanced along the exact arcs
+    (:func:`testbed.robots.kinematics.integrate_arcs`) of the commands in force between its
+    sighting and ``t``; poses, out (N, 3), vw (K, N, 2)."""
+    k_count = times.shape[0]
+    for n in rows:
+        start = seen_at[n] if math.isfinite(seen_at[n]) else t
+        x, y, th = poses[n, 0], poses[n, 1], poses[n, 2]
+        for k in range(k_count):
+            end = times[k + 1, n] if k + 1 < k_count else math.inf
+            duration = min(max(end, start), t) - min(max(times[k, n], start), t)
+            if duration > 0.0:
+                v, w = vw[k, n, 0], vw[k, n, 1]
+                half = 0.5 * w * duration
+                sinc = math.sin(half) / half if half != 0.0 else 1.0
+                chord = v * duration * sinc
+                mid = th + half
+                x += chord * math.cos(mid)
+                y += chord * math.sin(mid)
+                th += w * duration
+        out[n, 0], out[n, 1], out[n, 2] = x, y, th

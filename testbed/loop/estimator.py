@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from testbed.loop.dead_reckoning import first_needed_command, predict_headings
+from testbed.loop.dead_reckoning import first_needed_command, predict_headings, predict_poses
 from testbed.robots.kinematics import integrate_arcs
 
 
@@ -63,6 +63,16 @@ class PoseEstimator:
 
     def predict(self, t: float, robots: np.ndarray | None = None) -> np.ndarray:
         """Poses (N, 3) at time t (rows of never-seen robots stay NaN); only ``robots`` if given."""
+        pose = self.pose.copy()
+        if self._end == self._start:
+            return pose
+        rows = np.arange(self.n) if robots is None else np.flatnonzero(robots)
+        predict_poses(self.pose, self.seen_at, self._t[self._start:self._end], self._vw[self._start:self._end],
+                      rows, float(t), pose)
+        return pose
+
+    def predict_reference(self, t: float, robots: np.ndarray | None = None) -> np.ndarray:
+        """:meth:`predict` in NumPy (the kernel's reference)."""
         pose = self.pose.copy()
         times_all, vw_all = self._history()
         if len(times_all) == 0:

@@ -20,15 +20,35 @@ from testbed.loop.standins import CameraTiming
 
 class EmulatedFeed:
     """Synthetic frames on the loop's clock: ``vision.observe(k, t_exposure, poses_start, poses_end,
-    stage_times)`` -> Observation."""
+    stage_times)`` -> Observation.
 
-    def __init__(self, scenario, clock, robots, vision, timing: CameraTiming) -> None:
+    ``render_thread``: with a vision stage that can render and locate apart (``overlappable``),
+    each frame is rendered on one worker thread as soon as its exposure ends (the poses are
+    known then), while the loop's thread localises and controls the frames before it; the frame
+    is collected when it is processed, about the camera latency later. Frames are rendered one
+    at a time in frame order, and the render depends only on the poses and the frame index, so
+    the run is the same with and without the worker.
+    """
+
+    def __init__(self, scenario, clock, robots, vision, timing: CameraTiming, render_thread: bool = False) -> None:
         self.s = scenario
         self.clock = clock
         self.robots = robots
         self.vision = vision
         self.timing = timing
         self.loop = None
+        self._fps = scenario.camera.fps
+        self._worker = None
+        self._rendering: dict = {}  # frame index -> Future of (frame, seconds)
+        if render_thread and getattr(vision, "overlappable", False):
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="render")
+
+    @property
+    def overlapped(self) -> bool:
+        """Whether frames are rendered on the worker thread."""
+        return self._worker is not None
 
     def start(self, loop) -> None:
         self.loop = loop
@@ -44,9 +64,12 @@ class EmulatedFeed:
         tick = time.perf_counter()
         poses_start = self.robots.poses_at(start)
         loop.timer.add("robots", time.perf_counter() - tick)
-        loop.log.truth.add(np.concatenate(([start], poses_start.reshape(-1))))
+        truth = np.empty(1 + poses_start.size)
+        truth[0] = start
+        truth[1:] = poses_start.reshape(-1)
+        loop.log.truth.add(truth)
         loop.summary.frames += 1
-        loop.queue.call_at((k + 1) / self.s.camera.fps, self._exposure_start, k + 1)
+        loop.queue.call_at((k + 1) / self._fps, self._exposure_start, k + 1)
         loop.queue.call_at(end, self._exposure_end, k, start, end, ready, dropped, poses_start)
 
     def _exposure_end(self, k: int, start: float, end: float, ready: float, dropped: bool,
@@ -59,6 +82,9 @@ class EmulatedFeed:
             loop.summary.frames_dropped += 1
             loop.log.event(ready, 0, "frame_dropped")
             return
+        if self._worker is not None:
+            self._rendering[k] = self._worker.submit(self.vision.render, self.vision.take_exposure(k),
+                                                     poses_start, poses_end)
         loop.queue.call_at(ready + self.s.delays.processing, self._processed, k, 0.5 * (start + end), ready,
                            poses_start, poses_end)
 
@@ -66,11 +92,25 @@ class EmulatedFeed:
                    poses_end: np.ndarray) -> None:
         loop = self.loop
         tick = time.perf_counter()
-        obs = self.vision.observe(k, t_exposure, poses_start, poses_end, loop.timer)
+        rendering = self._rendering.pop(k, None)
+        if rendering is not None:
+            frame, seconds = rendering.result()
+            loop.timer.add("render_wait", time.perf_counter() - tick)
+            loop.timer.add("render", seconds)
+            obs = self.vision.locate(frame, loop.timer)
+        else:
+            obs = self.vision.observe(k, t_exposure, poses_start, poses_end, loop.timer)
         loop.timer.add("vision_total", time.perf_counter() - tick)
         obs.t_ready = ready
         obs.frame_index = k
         loop.handle_observation(obs, true_poses=poses_start)
+
+    def close(self) -> None:
+        """Stop the render worker (frames not yet collected are dropped with it)."""
+        if self._worker is not None:
+            self._worker.shutdown(wait=True, cancel_futures=True)
+            self._worker = None
+            self._rendering.clear()
 
 
 class HardwareFeed:

@@ -47,10 +47,31 @@ def calibration_of(model, marker_height: float | None = None):
                        note="from the synthetic camera's model", **kwargs)
 
 
+#: The loop's localiser searches the whole image every this many frames (5 s at 30 fps). A
+#: tracked marker that is not found again triggers a full search at once anyway; the periodic
+#: one only picks up markers that came into view, and in the arena every robot stays in view.
+LOOP_FULL_SEARCH_INTERVAL = 150
+
+#: Landmarks are read again every this many full searches (about once a minute at the interval
+#: above). The loop's calibration is fixed (the camera's own model), so the landmarks are only
+#: read to be reported; re-reading them on every full search would cost a marker decode each.
+LOOP_LANDMARK_INTERVAL = 12
+
+#: The loop knows which markers to expect: when one is missing, the next frame is searched in
+#: full, at most every this many frames (a tracked-only localiser would not look for a marker
+#: it never found, e.g. one missed in the first frame, until its next periodic full search).
+LOOP_MISSING_RETRY_FRAMES = 10
+
+
 class RenderedVision:
-    """``observe(k, t_start, poses_start, poses_end, timer)`` -> Observation from a rendered image."""
+    """``observe(k, t_start, poses_start, poses_end, timer)`` -> Observation from a rendered image.
+
+    The two halves can also run apart: :meth:`render` (safe on a worker thread, one frame at a
+    time in frame order) and :meth:`locate` (on the loop's thread).
+    """
 
     name = "localiser"
+    overlappable = True
 
     def __init__(self, scenario: Scenario, rng: np.random.Generator) -> None:
         from testbed.camera.synthetic import camera_from_settings
@@ -60,23 +81,42 @@ class RenderedVision:
         self.camera = camera_from_settings(camera_settings(scenario), seed=int(rng.integers(0, 2**31 - 1)))
         self.model = self.camera.model
         self.calibration = calibration_of(self.model)
-        self.localiser = Localiser(self.calibration)
+        self.localiser = Localiser(self.calibration, full_search_interval=LOOP_FULL_SEARCH_INTERVAL,
+                                   landmark_interval=LOOP_LANDMARK_INTERVAL)
         self.timing = CameraTiming(self.camera.next_exposure, keep=True)
         self.marker_height = self.localiser.marker_height
+        self._since_full_search = 0
 
     def to_pixels(self, xy: np.ndarray) -> np.ndarray:
         xy = np.asarray(xy, dtype=float).reshape(-1, 2)
         points = np.column_stack((xy, np.full(len(xy), self.marker_height)))
         return self.model.project(points)
 
-    def observe(self, k: int, t_exposure: float, poses_start: np.ndarray, poses_end: np.ndarray, timer=None):
-        exposure = self.timing.exposures.pop(k)
+    def take_exposure(self, k: int):
+        """The schedule entry of frame k (taken once, on the loop's thread)."""
+        return self.timing.exposures.pop(k)
+
+    def render(self, exposure, poses_start: np.ndarray, poses_end: np.ndarray):
+        """``(frame, seconds)``: the rendered frame of ``exposure`` and the processor time it took."""
         tick = time.perf_counter()
         frame, _truth = self.camera.capture(exposure, poses_start, poses_end, self.marker_ids)
-        tock = time.perf_counter()
+        return frame, time.perf_counter() - tick
+
+    def locate(self, frame, timer=None):
+        """Observation from a rendered frame."""
+        tick = time.perf_counter()
         detections = self.localiser.locate(frame)
-        done = time.perf_counter()
+        observation = rows_from_detections(detections, self.marker_ids, image=frame.image)
+        self._since_full_search = 0 if detections.full_search else self._since_full_search + 1
+        if not observation.seen.all() and self._since_full_search >= LOOP_MISSING_RETRY_FRAMES:
+            self.localiser.reset()  # the next frame is searched in full
+            self._since_full_search = 0
         if timer is not None:
-            timer.add("render", tock - tick)
-            timer.add("locate", done - tock)
-        return rows_from_detections(detections, self.marker_ids, image=frame.image)
+            timer.add("locate", time.perf_counter() - tick)
+        return observation
+
+    def observe(self, k: int, t_exposure: float, poses_start: np.ndarray, poses_end: np.ndarray, timer=None):
+        frame, seconds = self.render(self.take_exposure(k), poses_start, poses_end)
+        if timer is not None:
+            timer.add("render", seconds)
+        return self.locate(frame, timer)

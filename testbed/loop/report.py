@@ -123,6 +123,7 @@ def build_report(scenario: Scenario, log: LogData, formation, adjacency: np.ndar
         "sim_time_s": float(summary.sim_time),
         "speed_vs_realtime": float(summary.sim_time / summary.wall_time) if summary.wall_time else math.nan,
         "stage_ms_per_frame": summary.stages_ms,
+        "overlapped_stages": list(getattr(summary, "overlapped", [])),
     }
     report.update(bounds_for(scenario, adjacency) if scenario.controller.law in ("fixed-time", "baseline") else {})
     if "bound" in report:
@@ -179,7 +180,9 @@ def report_markdown(report: dict) -> str:
               + (f" The run was {report['interrupted']}." if report["interrupted"] else "")]
     if report.get("stage_ms_per_frame"):
         budget = ", ".join(f"{k} {v:.3f}" for k, v in report["stage_ms_per_frame"].items())
-        lines.append(f"- Processor time per frame (ms): {budget}.")
+        lines.append(f"- Processor time per frame (ms): {budget}."
+                     + (f" Run on a worker thread, overlapped with the rest: {', '.join(report['overlapped_stages'])}."
+                        if report.get("overlapped_stages") else ""))
     if report.get("figures"):
         lines += ["", "## Figures", ""]
         lines += [f"![{name}]({path})" for name, path in report["figures"].items()]

@@ -119,6 +119,7 @@ class LoopSummary:
     wall_time: float = 0.0
     sim_time: float = 0.0
     stages_ms: dict = field(default_factory=dict)
+    overlapped: list = field(default_factory=list)   # stages run on a worker thread
 
 
 class ClosedLoop:
@@ -337,6 +338,8 @@ class ClosedLoop:
             self.summary.collisions = int(getattr(self.robots, "collisions", 0))
             self.timer.frames = max(self.summary.frames, self.summary.control_steps, 1)
             self.summary.stages_ms = self.timer.per_frame_ms()
+            if getattr(self.feed, "overlapped", False):
+                self.summary.overlapped = ["render"]
             self.log.close()
             closer = getattr(self.feed, "close", None)
             if closer is not None:

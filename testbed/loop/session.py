@@ -157,12 +157,14 @@ def make_robots(scenario: Scenario, mode: str, clock, initial: np.ndarray, rng: 
 
 def emulate(scenario: Scenario, folder: str | Path | None = None, *, vision: str = "auto", robots: str = "auto",
             figures: bool = True, video: bool = False, progress: bool = False, controller=None,
-            clock=None) -> RunResult:
+            clock=None, render_thread: bool = True) -> RunResult:
     """Run one scenario on a virtual clock. ``folder`` None keeps everything in memory (no figures).
 
     ``controller`` overrides the scenario's law with a user controller object or function
     (see :mod:`testbed.loop.controllers`). Deterministic for the scenario's seed on the default
     virtual clock; ``clock=WallClock()`` runs the same emulation in real time.
+    ``render_thread``: render each frame on a worker thread while the loop's thread localises
+    and controls the frames before it (same results, less wall time on two or more cores).
     """
     from testbed.loop.controllers import ControlStep
 
@@ -188,7 +190,7 @@ def emulate(scenario: Scenario, folder: str | Path | None = None, *, vision: str
     clock = RunClock(clock)  # the run starts now that the robots are connected and the parts built
     if hasattr(robot_side, "set_time_origin"):
         robot_side.set_time_origin(clock.t0)
-    feed = EmulatedFeed(scenario, clock, robot_side, vision_stage, timing)
+    feed = EmulatedFeed(scenario, clock, robot_side, vision_stage, timing, render_thread=render_thread)
     loop = ClosedLoop(scenario, clock, robot_side, feed, step, log, on_frame=recorder,
                       progress=bar.update if bar else None)
     try:

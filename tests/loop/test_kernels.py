@@ -103,3 +103,19 @@ def test_command_rows_kernel_lays_out_the_log_columns():
     np.testing.assert_array_equal(rows[:, [col["left"], col["right"]]], steps)
     assert rows[:, col["saturated"]].tolist() == [1, 0, 1] and rows[:, col["stopped"]].tolist() == [0, 0, 1]
     np.testing.assert_array_equal(rows[:, col["t_send"]], sent)
+
+
+def test_pose_prediction_kernel_matches_the_numpy_arcs():
+    rng = np.random.default_rng(9)
+    est = PoseEstimator(4)
+    t = 0.0
+    for k in range(90):
+        t += 1 / 30
+        seen = rng.random(4) < [1.0, 0.5, 0.05, 0.0]  # robot 4 is never seen: its row stays NaN
+        est.observe(t, rng.normal(size=(4, 3)), seen)
+        est.command(t + 0.5 + rng.uniform(0.0, 0.06, 4), rng.normal(0.0, [0.05, 2.0], (4, 2)))
+        for when in (t, t + 0.3, t + 2.0):
+            for robots in (None, ~seen):
+                np.testing.assert_allclose(est.predict(when, robots), est.predict_reference(when, robots),
+                                           rtol=0, atol=1e-12)
+    assert np.isnan(est.predict(t)[3]).all()

@@ -1,0 +1,94 @@
+"""Rendering on a worker thread: the same run folder as rendering in line, and held inputs
+pushed to the predictor as one duration."""
+
+import json
+
+import numpy as np
+import pytest
+
+from testbed.loop.controllers import ControlStep
+from testbed.loop.scenario import load_scenario
+from testbed.loop.session import emulate
+
+#: Report entries that measure the machine, not the run.
+TIMING_KEYS = {"wall_time_s", "speed_vs_realtime", "stage_ms_per_frame", "overlapped_stages"}
+
+
+def _folder_contents(folder):
+    files = {}
+    for path in sorted(folder.rglob("*")):
+        if path.is_file() and path.suffix in (".csv", ".toml"):
+            files[path.name] = path.read_bytes()
+    with np.load(folder / "log.npz") as npz:
+        arrays = {name: npz[name] for name in npz.files}
+    report = {k: v for k, v in json.loads((folder / "report.json").read_text()).items() if k not in TIMING_KEYS}
+    return files, arrays, report
+
+
+@pytest.mark.parametrize("seed", [1, 4])
+def test_the_render_worker_leaves_the_same_run_folder(tmp_path, seed):
+    # 1.5 s: the first control steps, a dropped frame or two and the first commands applied
+    s = load_scenario("paper-static").with_overrides({"duration": 1.5, "seed": seed, "camera.drop_rate": 0.05})
+    inline = emulate(s, tmp_path / "inline", vision="localiser", robots="emulated", figures=False,
+                     render_thread=False)
+    worker = emulate(s, tmp_path / "worker", vision="localiser", robots="emulated", figures=False,
+                     render_thread=True)
+    assert inline.report["overlapped_stages"] == [] and worker.report["overlapped_stages"] == ["render"]
+    assert worker.report["frames_dropped"] > 0 and worker.report["control_steps"] > 30
+    files_a, arrays_a, report_a = _folder_contents(tmp_path / "inline")
+    files_b, arrays_b, report_b = _folder_contents(tmp_path / "worker")
+    assert files_a.keys() == files_b.keys() and files_a == files_b
+    for name in arrays_a:
+        np.testing.assert_array_equal(arrays_a[name], arrays_b[name])
+    assert report_a == report_b
+    assert np.isfinite(arrays_b["detections"][:, 5]).any()  # the localiser did find robots
+
+
+def test_a_render_error_on_the_worker_stops_the_run_and_the_robots(monkeypatch):
+    from testbed.loop import rendered
+
+    def broken(self, exposure, poses_start, poses_end):
+        raise RuntimeError("renderer broke")
+
+    monkeypatch.setattr(rendered.RenderedVision, "render", broken)
+    s = load_scenario("paper-static").with_overrides({"duration": 1.0})
+    with pytest.raises(RuntimeError, match="renderer broke"):
+        emulate(s, None, vision="localiser", robots="emulated", figures=False, render_thread=True)
+
+
+class _Recorder:
+    """A controller whose integral logs every push (with and without a held duration)."""
+
+    def __init__(self, with_duration):
+        self.pushes = []
+        if with_duration:
+            self.record_applied = lambda u, duration=None: self.pushes.append((u.copy(), duration))
+        else:
+            self.record_applied = lambda u: self.pushes.append((u.copy(), None))
+
+    def compute(self, t, positions):
+        return np.zeros((len(positions), 2))
+
+
+def test_held_inputs_are_pushed_once_with_their_duration_or_once_per_period():
+    u = np.ones((4, 2))
+    with_duration = _Recorder(True)
+    ControlStep(with_duration).applied(u, 3 / 30, 1 / 30)
+    assert len(with_duration.pushes) == 1 and with_duration.pushes[0][1] == pytest.approx(0.1)
+    without = _Recorder(False)
+    ControlStep(without).applied(u, 3 / 30, 1 / 30)
+    assert len(without.pushes) == 3
+
+
+def test_dropped_frames_reach_the_predictor_as_held_durations():
+    s = load_scenario("paper-static").with_overrides({"duration": 4.0, "camera.drop_rate": 0.2})
+    recorder = _Recorder(True)
+    result = emulate(s, None, vision="ideal", robots="emulated", figures=False, controller=recorder)
+    held = [d for _, d in recorder.pushes if d is not None]
+    assert result.report["frames_dropped"] > 5 and held
+    # every held push covers whole missed periods; with the nominal pushes they span the run
+    periods = np.array(held) * 30
+    np.testing.assert_allclose(periods, np.round(periods), atol=1e-6)
+    nominal = sum(d is None for _, d in recorder.pushes)
+    assert nominal == result.report["control_steps"]
+    assert (nominal + periods.sum()) / 30 == pytest.approx(4.0, abs=0.2)
