@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from testbed.vision import detector, geometry, marker_measurement, markers
+from testbed.vision import detection_merging, detector, geometry, marker_measurement, markers
 from testbed.vision.calibration import Calibration
 from testbed.vision.detector import LANDMARK, ROBOT, DetectorSettings
 
@@ -176,11 +176,33 @@ def radius_settings(calibration: Calibration, step: int = 40) -> dict:
 
 
 @dataclass
-class _Track:
-    centre: np.ndarray
-    shape: np.ndarray
-    velocity: np.ndarray
-    misses: int = 0
+class _Tracks:
+    """The tracked robot markers, one row each, IDs ascending: ids (N,), image centres (N, 2),
+    outer ellipse shapes (N, 3) and velocities (N, 2) px per frame."""
+
+    ids: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    centres: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    shapes: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    velocities: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def centre_of(self, marker_id: int) -> np.ndarray | None:
+        row = np.flatnonzero(self.ids == marker_id)
+        return self.centres[row[0]] if len(row) else None
+
+    def updated(self, ids: np.ndarray, centres: np.ndarray, shapes: np.ndarray) -> "_Tracks":
+        """The tracks of the robots seen now (ids (K,) distinct, centres (K, 2), shapes (K, 3)):
+        velocity smoothed over the frames where a robot was tracked, zero when it is new."""
+        order = np.argsort(ids, kind="stable")
+        ids, centres, shapes = ids[order], centres[order], shapes[order]
+        velocities = np.zeros_like(centres)
+        if len(self.ids) and len(ids):
+            row = np.minimum(np.searchsorted(self.ids, ids), len(self.ids) - 1)
+            had = self.ids[row] == ids
+            velocities[had] = 0.5 * (centres[had] - self.centres[row[had]]) + 0.5 * self.velocities[row[had]]
+        return _Tracks(ids, centres, shapes, velocities)
 
 
 class Localiser:
@@ -215,7 +237,7 @@ class Localiser:
         if calibration is not None and marker_height is None:
             marker_height = calibration.marker_height
         self.marker_height = markers.ROBOT_MARKER_HEIGHT if marker_height is None else float(marker_height)
-        self._tracks: dict[int, _Track] = {}
+        self._tracks = _Tracks()
         self._frames = 0
         self.landmark_interval = max(1, int(landmark_interval))
         self._landmarks: _Found | None = None
@@ -229,7 +251,7 @@ class Localiser:
 
     def reset(self) -> None:
         """Forget the tracks (the next frame is searched in full)."""
-        self._tracks.clear()
+        self._tracks = _Tracks()
         self._frames = 0
         self._landmarks = None
 
@@ -243,19 +265,21 @@ class Localiser:
         calibrated = self.calibration is not None and self.calibration.has_floor
         if self.calibration is not None:
             self.calibration.check_image(gray.shape)
-        full = (not self.tracking or not self._tracks or self._frames % self.full_search_interval == 0)
+        tracks = self._tracks
+        full = (not self.tracking or not len(tracks) or self._frames % self.full_search_interval == 0)
         self._frames += 1
         found = None
         if not full:
-            ids = sorted(self._tracks)
-            centres = np.array([self._tracks[i].centre + self._tracks[i].velocity for i in ids])
-            shapes = np.array([self._tracks[i].shape for i in ids])
+            centres = tracks.centres + tracks.velocities
             if calibrated:
-                found = self._measure(gray, centres, shapes, None, True, np.array(ids))
+                # (every row found decodes to its own track's ID, so none was lost if all are found)
+                found = self._measure(gray, centres, tracks.shapes, None, True, tracks.ids)
+                lost = len(found.ids) < len(tracks)
             else:
-                found = self._in_pixels(detect_markers(gray, self.settings, centres, shapes,
-                                                       np.zeros(len(ids), bool), wide_first=True))
-            if not set(self._tracks) <= set(int(i) for i in found.ids[found.kind == ROBOT]):
+                found = self._in_pixels(detect_markers(gray, self.settings, centres, tracks.shapes,
+                                                       np.zeros(len(tracks), bool), wide_first=True))
+                lost = not set(tracks.ids.tolist()) <= set(found.ids[found.kind == ROBOT].tolist())
+            if lost:
                 full = True  # a marker was lost: look everywhere
         if full:
             if calibrated:
@@ -279,7 +303,10 @@ class Localiser:
         elif self._landmarks is not None:
             found = _Found(*(np.concatenate([getattr(found, f), getattr(self._landmarks, f)])
                              for f in ("kind", "ids", "poses", "confidence", "pixels", "shapes")))
-        found = _merge_overlapping(found)
+        if len(found.ids) > 1:
+            keep = detection_merging.most_confident_apart(found.pixels, found.shapes, found.confidence)
+            if not keep.all():
+                found = found.take(np.flatnonzero(keep))
         if self.unique_ids:
             found = self._unique_ids(found)
         self._update_tracks(found)
@@ -317,20 +344,16 @@ class Localiser:
 
     def _update_tracks(self, found: "_Found") -> None:
         robots = np.flatnonzero(found.kind == ROBOT)
-        seen = {int(found.ids[k]): k for k in robots}
-        for marker_id in list(self._tracks):
-            if marker_id not in seen:
-                del self._tracks[marker_id]
-        for marker_id, k in seen.items():
-            c, s = found.pixels[k], found.shapes[k]
-            old = self._tracks.get(marker_id)
-            velocity = np.zeros(2) if old is None else 0.5 * (c - old.centre) + 0.5 * old.velocity
-            self._tracks[marker_id] = _Track(c, s, velocity)
+        if not self.unique_ids and len(robots) > 1:
+            # (scenes that repeat IDs: follow the last row of each)
+            _, last = np.unique(found.ids[robots][::-1], return_index=True)
+            robots = robots[len(robots) - 1 - last]
+        self._tracks = self._tracks.updated(found.ids[robots], found.pixels[robots], found.shapes[robots])
 
     def _unique_ids(self, found: "_Found") -> "_Found":
         """One detection per ID: the one nearest its track, else the most confident."""
-        keys = found.kind * 1000 + found.ids
-        if len(np.unique(keys)) == len(keys):
+        keys = (found.kind * 1000 + found.ids).tolist()
+        if len(set(keys)) == len(keys):
             return found
         keep = np.ones(len(found.ids), bool)
         for kind in (ROBOT, LANDMARK):
@@ -338,9 +361,9 @@ class Localiser:
                 rows = np.flatnonzero((found.kind == kind) & (found.ids == marker_id))
                 if len(rows) < 2:
                     continue
-                track = self._tracks.get(int(marker_id)) if kind == ROBOT else None
+                track = self._tracks.centre_of(int(marker_id)) if kind == ROBOT else None
                 if track is not None:
-                    best = rows[np.argmin(np.linalg.norm(found.pixels[rows] - track.centre, axis=1))]
+                    best = rows[np.argmin(np.linalg.norm(found.pixels[rows] - track, axis=1))]
                 else:
                     best = rows[np.argmax(found.confidence[rows])]
                 keep[rows] = False
@@ -462,17 +485,23 @@ class _Found:
                       self.shapes[rows])
 
     def detections(self, t_exposure: float, index: int, arena: bool, full: bool) -> Detections:
-        r = np.flatnonzero(self.kind == ROBOT)
-        r = r[np.argsort(self.ids[r], kind="stable")]
-        lm = np.flatnonzero(self.kind == LANDMARK)
-        lm = lm[np.argsort(self.ids[lm], kind="stable")]
-        return Detections(self.ids[r], self.poses[r], self.confidence[r], t_exposure, self.pixels[r],
-                          self.ids[lm], self.poses[lm, :2], self.pixels[lm], index, in_arena_frame=arena,
+        # robots (kind 0) then landmarks, each by ID (stable: repeated IDs keep their order)
+        order = np.argsort(self.kind * 100000 + self.ids, kind="stable")
+        n = int(np.count_nonzero(self.kind == ROBOT))
+        r, lm = order[:n], order[n:]
+        poses, pixels = self.poses[order], self.pixels[order]
+        ids = self.ids[order]
+        return Detections(ids[:n], poses[:n], self.confidence[r], t_exposure, pixels[:n],
+                          ids[n:], poses[n:, :2], pixels[n:], index, in_arena_frame=arena,
                           full_search=full)
 
 
 def _merge_overlapping(found: _Found) -> _Found:
-    """One row per physical marker: of rows whose image centres overlap keep the most confident."""
+    """One row per physical marker: of rows whose image centres overlap keep the most confident.
+
+    The reference of :func:`testbed.vision.detection_merging.most_confident_apart`, which
+    :meth:`Localiser.locate` uses (tests/vision/test_localiser_kernels.py compares the two).
+    """
     m = len(found.ids)
     if m < 2:
         return found

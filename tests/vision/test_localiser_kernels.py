@@ -1,0 +1,42 @@
+"""The localiser's compiled bookkeeping against its NumPy reference, and tracking state."""
+
+import numpy as np
+
+from testbed.vision import detection_merging
+from testbed.vision.localiser import Localiser, _Found, _merge_overlapping
+
+
+def test_overlap_merging_keeps_the_same_rows_as_the_reference():
+    rng = np.random.default_rng(4)
+    merged = 0
+    for trial in range(300):
+        m = int(rng.integers(0, 12))
+        pixels = rng.uniform(0, 120, (m, 2))
+        a, b = rng.uniform(5, 20, m), rng.uniform(5, 20, m)
+        shapes = np.column_stack([a, rng.uniform(-2, 2, m), b])
+        confidence = rng.choice([0.3, 0.6, 0.9], m) if trial % 2 else rng.uniform(0, 1, m)  # with ties
+        found = _Found(np.zeros(m, int), np.arange(m), np.zeros((m, 3)), confidence, pixels, shapes)
+        ref = _merge_overlapping(found)
+        keep = detection_merging.most_confident_apart(pixels, shapes, confidence)
+        assert np.array_equal(np.flatnonzero(keep), ref.ids)
+        merged += m - len(ref.ids)
+    assert merged > 50
+
+
+def test_tracking_follows_moving_robots_without_full_searches(bench_camera, bench_calibration):
+    from testbed.vision import benchset
+
+    frames = list(benchset.generate(6, seed=21, robots=(5, 5), camera=bench_camera))
+    loc = Localiser(bench_calibration, tracking=True, full_search_interval=10 ** 6)
+    first = loc.locate(frames[0][0])
+    assert first.full_search and len(first.ids) == 5
+    # the same robots seen again: tracking windows only, same IDs, the same poses as a full search
+    again = loc.locate(frames[0][0])
+    assert not again.full_search and np.array_equal(again.ids, first.ids)
+    assert np.abs(again.poses[:, :2] - first.poses[:, :2]).max() < 1e-4
+    assert np.array_equal(loc._tracks.ids, first.ids)
+    assert np.abs(loc._tracks.velocities).max() < 0.05  # px per frame: nothing moved
+    # a new scene: tracks are lost, the frame is searched in full and the tracks replaced
+    other = loc.locate(frames[1][0])
+    assert other.full_search
+    assert np.array_equal(loc._tracks.ids, other.ids)
