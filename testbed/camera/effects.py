@@ -192,6 +192,21 @@ class NoiseSource:
     def nbytes(self) -> int:
         return self._buffer.nbytes
 
+    @property
+    def unit_buffer(self) -> np.ndarray:
+        """The unit normal samples (2 * size,) int16, UNIT per standard deviation (read-only use)."""
+        return self._buffer
+
+    @property
+    def sigma_lut(self) -> np.ndarray:
+        """Noise standard deviation (256,) int16 per linear grey level, SIGMA_SCALE per grey level."""
+        return self._sigma_lut
+
+    @property
+    def scale(self) -> float:
+        """Grey levels per unit of ``unit_buffer * sigma_lut``."""
+        return self._scale
+
 
 def gamma_lut(gamma: float) -> np.ndarray | None:
     """uint8 look-up table for the output gamma, or None for gamma 1."""

@@ -21,14 +21,14 @@ anti-aliasing. Speed comes from doing once what does not change:
 from __future__ import annotations
 
 import math
-from concurrent.futures import ThreadPoolExecutor
-
 import cv2
 import numpy as np
 
+from testbed.camera.compositing import SUBROWS, TEXTURE_PAD, draw_robots, finish_patches, pad_texture
 from testbed.camera.effects import Effects, NoiseSource, gain_map, gamma_lut, jpeg_roundtrip
 from testbed.camera.model import CameraModel
 from testbed.camera.raster import rasterise
+from testbed.camera.robot_geometry import project_points, robot_patches, subpose_counts
 from testbed.camera.scene import MarkerShapes, Scene, place
 
 #: Samples per pixel (per axis) of the static rasterisation.
@@ -40,20 +40,13 @@ BLUR_STEP_PX = 1.0
 MAX_SUBPOSES = 16
 #: Vertices of the circles of a robot's body outline.
 BODY_VERTICES = 32
-#: Largest error (px) anywhere on a marker's texture for which its warp is made affine.
-AFFINE_TOLERANCE_PX = 1e-3
-#: Robots in a frame from which their layers are drawn on two threads.
-PARALLEL_MIN_ROBOTS = 16
+#: Noisy background frames prepared per camera (at most this many, and at most
+#: BACKGROUND_POOL_BYTES of them): frame k shows pool frame k modulo the pool size outside the
+#: robots' patches and the landmark cards.
+BACKGROUND_POOL_FRAMES = 16
+BACKGROUND_POOL_BYTES = 64 * 2 ** 20
 
-_POOL: ThreadPoolExecutor | None = None
-
-
-def _layer_pool() -> ThreadPoolExecutor:
-    """The one worker thread that draws half of the robots' layers in crowded frames."""
-    global _POOL
-    if _POOL is None:
-        _POOL = ThreadPoolExecutor(max_workers=1, thread_name_prefix="camera-layers")
-    return _POOL
+_NO_NOISE = np.zeros(1, dtype=np.int16)
 
 
 def interpolate_poses(start: np.ndarray, end: np.ndarray, fraction: float) -> np.ndarray:
@@ -133,36 +126,6 @@ def _subdivide(polygon: np.ndarray, max_edge: float) -> np.ndarray:
     return np.vstack(out)
 
 
-def _affine_where_exact(homs: np.ndarray, half_sizes: np.ndarray) -> list[np.ndarray]:
-    """Each robot's warps: affine (K, 2, 3) where that is exact enough, else the homographies (K, 3, 3).
-
-    Args:
-        homs: texture-to-image homographies (N, K, 3, 3) of N robots' K sub-poses.
-        half_sizes: texture centre index c (N, K); a texture spans [0, 2c] on both axes.
-
-    The affine map is the first-order expansion of the homography H about the texture centre p0,
-    so the marker centre lands where it did. With x0 = x(p0), w the third row's value and J the
-    Jacobian, the expansion's error at p is |x(p) - x0| |w(p) - w0| / |w0|, which over the
-    texture is at most  c (|J e_u| + |J e_v|) D / (|w0| - D),  D = c (|h20| + |h21|).
-    Where that bound is below AFFINE_TOLERANCE_PX (a camera looking straight down gives
-    D = 0), the cheaper affine warp draws the same image.
-    """
-    c = half_sizes[..., None]
-    n0 = homs[..., :, 0] * c + homs[..., :, 1] * c + homs[..., :, 2]  # (N,K,3): H (c, c, 1)
-    w0 = n0[..., 2:3]
-    x0 = n0[..., :2] / w0
-    jac = (homs[..., :2, :2] - x0[..., :, None] * homs[..., 2:3, :2]) / w0[..., None]  # (N,K,2,2)
-    reach = np.abs(homs[..., 2, 0]) + np.abs(homs[..., 2, 1])
-    d = c[..., 0] * reach
-    spread = c[..., 0] * np.linalg.norm(jac, axis=-2).sum(axis=-1)
-    with np.errstate(divide="ignore"):
-        bound = np.where(d < np.abs(w0[..., 0]), spread * d / (np.abs(w0[..., 0]) - d), np.inf)
-    exact = np.all(bound < AFFINE_TOLERANCE_PX, axis=1)
-    affine = np.concatenate([jac, (x0 - (jac @ np.concatenate([c, c], axis=-1)[..., None])[..., 0])[..., None]],
-                            axis=-1)
-    return [affine[i] if exact[i] else homs[i] for i in range(len(homs))]
-
-
 class Renderer:
     """Draws frames of one camera over one scene; caches everything static.
 
@@ -198,23 +161,38 @@ class Renderer:
         self._texel = camera.ground_sampling_distance(self.marker_height)
         self._noise = NoiseSource(self._background.shape if self.channels == 3 else
                                   self._background.shape[:2], effects, seed) if effects.has_noise else None
-        self._background16 = self._background.astype(np.int16)
-        self._work16 = np.empty_like(self._background16)  # the frame being drawn, reused
-        self._sigma_map = self._noise.sigma_map(self._background) if self._noise is not None else None
-        self._touched: list[tuple[int, int, int, int]] = []
+        # Per-frame work runs on planes (C, H, W): each channel contiguous.
+        shape3 = (camera.height, camera.width, self.channels)
+        self._background16 = np.ascontiguousarray(self._background.astype(np.int16).reshape(shape3).transpose(2, 0, 1))
+        self._work16 = self._background16.copy()  # the noise-free frame being drawn; reset after each frame
+        self._gain_side_planes = np.ascontiguousarray(
+            np.asarray(self._gain_side, dtype=np.float32).reshape(shape3).transpose(2, 0, 1))
+        self._out_shape = (camera.height, camera.width * self.channels)  # channels interleaved
         self._gamma = gamma_lut(effects.gamma)
+        self._output_lut = self._gamma if self._gamma is not None else np.zeros(0, dtype=np.uint8)
         if effects.psf_sigma > 0:
             radius = max(1, int(math.ceil(2.0 * effects.psf_sigma)))
             taps = np.exp(-0.5 * (np.arange(-radius, radius + 1) / effects.psf_sigma) ** 2)
-            taps = (taps / taps.sum()).astype(np.float32)
-            self._outline_kernel = (taps, taps / np.float32(255.0))
+            self._blur_taps = (taps / taps.sum()).astype(np.float32)
         else:
-            self._outline_kernel = None
+            self._blur_taps = np.ones(1, dtype=np.float32)
         # px the lens blur reaches beyond the outline's anti-aliased edge (patch bounds add that pixel)
         self._margin = int(math.ceil(2.0 * effects.psf_sigma))
         self._camera_centre = camera.centre  # robots' layers are laid far-to-near from it
         circle = np.linspace(0.0, 2.0 * np.pi, BODY_VERTICES, endpoint=False)
         self._body_circle = np.column_stack([np.cos(circle), np.sin(circle)]) * scene.body.radius
+        self._camera_arrays = (np.ascontiguousarray(camera.camera_matrix, dtype=float),
+                               np.ascontiguousarray(camera.distortion, dtype=float),
+                               np.ascontiguousarray(camera.rotation, dtype=float),
+                               np.ascontiguousarray(camera.tvec, dtype=float).reshape(3))
+        # Noisy backgrounds, drawn once each on first use (see background_pool_size).
+        frame_bytes = self._background.nbytes
+        self.background_pool_size = (max(2, min(BACKGROUND_POOL_FRAMES, BACKGROUND_POOL_BYTES // frame_bytes))
+                                     if self._noise is not None else 1)
+        self._pool: list[np.ndarray | None] = [None] * self.background_pool_size
+        self._fresh_rects = self._landmark_rects()  # (L, 4): regions that get fresh noise every frame
+        self._texture_stack = np.zeros((0, self.channels, 1, 1), dtype=np.float32)  # (T, C, n + 2P, n + 2P)
+        self._texture_slots: dict[int, int] = {}
 
     # ------------------------------------------------------------------ colours
     def _colour(self, grey: float, bgr: tuple[float, float, float] | None = None):
@@ -311,85 +289,70 @@ class Renderer:
             self._textures[marker_id] = (texture, c)
         return self._textures[marker_id]
 
+    def _landmark_rects(self) -> np.ndarray:
+        """Regions (L, 4) [row0, row1, col0, col1) of the landmarks' cards, lens blur included."""
+        cam = self.camera
+        reach = self._margin + 2
+        rects = []
+        for lm in self.scene.landmarks:
+            pts = np.vstack([place(np.asarray(polygon, dtype=float), lm.x, lm.y, lm.heading, 0.0)
+                             for polygon, _ in self.shapes.landmark(lm.landmark_id)])
+            px = self._project_floor(pts[:, :2])
+            c0, r0 = np.floor(px.min(axis=0)).astype(int) - reach
+            c1, r1 = np.ceil(px.max(axis=0)).astype(int) + reach + 1
+            r0, r1 = max(r0, 0), min(r1, cam.height)
+            c0, c1 = max(c0, 0), min(c1, cam.width)
+            if r1 > r0 and c1 > c0:
+                rects.append((r0, r1, c0, c1))
+        return np.array(rects, dtype=np.int64).reshape(-1, 4)
+
+    def noisy_background(self, frame_index: int) -> np.ndarray:
+        """The background with the noise of pool frame ``frame_index % background_pool_size``:
+        (H, W * C) uint8 (channels interleaved), gamma applied; drawn on first use and kept (read-only)."""
+        slot = int(frame_index) % self.background_pool_size
+        frame = self._pool[slot]
+        if frame is None:
+            frame = np.empty(self._out_shape, dtype=np.uint8)
+            everything = np.array([[0, self.camera.height, 0, self.camera.width]], dtype=np.int64)
+            # Pool frames read their noise at the offsets of negative indices: never a frame's own.
+            self._finish(frame, self._background16.copy(), everything, -1 - slot)
+            frame.flags.writeable = False
+            self._pool[slot] = frame
+        return frame
+
+    def _finish(self, out: np.ndarray, work: np.ndarray, rects: np.ndarray, frame_index: int) -> None:
+        """Noise and gamma of ``rects`` (R, 4) of ``work`` into ``out`` (see :func:`finish_patches`)."""
+        noise = self._noise
+        effects = self.effects
+        if noise is None:
+            unit, offset, read, shot = _NO_NOISE, 0, 0.0, 0.0
+        else:
+            unit, offset = noise.unit_buffer, noise.offset(frame_index)
+            read, shot = effects.read_noise ** 2, effects.shot_noise ** 2 / 255.0
+        finish_patches(out, work, self._background16, rects, unit, offset, read, shot, self._output_lut)
+
     # ------------------------------------------------------------------ per frame
     def marker_centres(self, poses: np.ndarray) -> np.ndarray:
         """True projections (N,2) px of the marker centres of robots at poses (N,3)."""
         poses = np.asarray(poses, dtype=float).reshape(-1, 3)
-        pts = np.column_stack([poses[:, :2], np.full(len(poses), self.marker_height)])
-        return self.camera.project(pts)
+        pts = np.empty((len(poses), 3))
+        pts[:, :2] = poses[:, :2]
+        pts[:, 2] = self.marker_height
+        return project_points(pts, *self._camera_arrays)
 
-    def _subpose_count(self, start: np.ndarray, end: np.ndarray) -> np.ndarray:
-        """Sub-poses (N,) needed so that no image point moves more than BLUR_STEP_PX between them."""
-        if not self.effects.motion_blur:
-            return np.ones(len(start), dtype=int)
-        c0 = self.marker_centres(start)
-        c1 = self.marker_centres(end)
-        gsd = self._texel
-        dtheta = np.abs((end[:, 2] - start[:, 2] + np.pi) % (2 * np.pi) - np.pi)
-        motion = np.linalg.norm(c1 - c0, axis=1) + dtheta * self.scene.body.radius / gsd
-        k = np.ceil(motion / BLUR_STEP_PX).astype(int)
-        return np.clip(k, 1, MAX_SUBPOSES)
-
-    def _outline_and_homography(self, poses: np.ndarray, half_sizes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Body outline points (M, 2V, 2) px and texture-to-image homographies (M, 3, 3).
-
-        Args:
-            poses: robot poses (M,3).
-            half_sizes: texture centre index c (M,) of each robot's texture.
-
-        The homography is the exact pinhole image of the marker plane followed by the first-order
-        (affine) expansion of the lens distortion about the marker centre, so the centre lands
-        exactly on its projection and the rest of the marker within a few hundredths of a pixel.
-        """
-        cam = self.camera
-        m = len(poses)
-        v = BODY_VERTICES
-        circ = self._body_circle
-        bx = poses[:, 0:1] + circ[None, :, 0]
-        by = poses[:, 1:2] + circ[None, :, 1]
-        bottom = np.stack([bx, by, np.zeros_like(bx)], axis=-1)
-        top = np.stack([bx, by, np.full_like(bx, self.top_height)], axis=-1)
-        outline = cam.project(np.concatenate([bottom, top], axis=1).reshape(-1, 3)).reshape(m, 2 * v, 2)
-
-        r = cam.rotation
-        c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
-        a_u = c[:, None] * r[:, 0] + s[:, None] * r[:, 1]  # (M,3): d X_c / d u
-        a_v = -s[:, None] * r[:, 0] + c[:, None] * r[:, 1]
-        centres = np.column_stack([poses[:, :2], np.full(m, self.marker_height)])
-        b = centres @ r.T + cam.tvec  # (M,3): marker centre in the camera frame
-        plane = np.stack([a_u, a_v, b], axis=2)  # (M,3,3): (u, v, 1) -> X_c
-        tau = self._texel
-        tex = np.zeros((m, 3, 3))
-        tex[:, 0, 0] = tau
-        tex[:, 1, 1] = tau
-        tex[:, 0, 2] = -half_sizes * tau
-        tex[:, 1, 2] = -half_sizes * tau
-        tex[:, 2, 2] = 1.0
-        h_norm = plane @ tex
-        xc = b[:, :2] / b[:, 2:3]
-        jac, dist = self._distortion_jacobian(xc)
-        affine = np.zeros((m, 3, 3))
-        affine[:, :2, :2] = jac
-        affine[:, :2, 2] = dist - np.einsum("mij,mj->mi", jac, xc)
-        affine[:, 2, 2] = 1.0
-        k = cam.camera_matrix
-        return outline, k[None] @ affine @ h_norm
-
-    def _distortion_jacobian(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Distorted normalised points (M,2) and the Jacobian (M,2,2) of the distortion at xy (M,2)."""
-        k1, k2, p1, p2, k3 = self.camera.distortion
-        x, y = xy[:, 0], xy[:, 1]
-        r2 = x * x + y * y
-        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        g = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)  # d radial / d r^2
-        xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
-        yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
-        jac = np.empty((len(xy), 2, 2))
-        jac[:, 0, 0] = radial + 2.0 * g * x * x + 2.0 * p1 * y + 6.0 * p2 * x
-        jac[:, 0, 1] = 2.0 * g * x * y + 2.0 * p1 * x + 2.0 * p2 * y
-        jac[:, 1, 0] = jac[:, 0, 1]
-        jac[:, 1, 1] = radial + 2.0 * g * y * y + 6.0 * p1 * y + 2.0 * p2 * x
-        return jac, np.column_stack([xd, yd])
+    def _texture_slot_array(self, ids: list[int]) -> np.ndarray:
+        """Slots (N,) of the robots' textures in the texture stack, rasterising new IDs."""
+        slots = self._texture_slots
+        if any(i not in slots for i in ids):
+            for i in ids:
+                if i not in slots:
+                    texture, _ = self.marker_texture(i)
+                    slots[i] = len(slots)
+                    planes = texture.reshape(texture.shape[0], texture.shape[1], self.channels).transpose(2, 0, 1)
+                    shaped = pad_texture(planes)
+                    self._texture_stack = (shaped[None] if len(self._texture_stack) == 0 else
+                                           np.concatenate([self._texture_stack, shaped[None]]))
+        return np.array([slots[i] for i in ids], dtype=np.int64)
 
     def render(self, poses_start: np.ndarray, poses_end: np.ndarray, ids, frame_index: int = 0) -> np.ndarray:
         """One image of robots moving from ``poses_start`` to ``poses_end`` (N,3) during the exposure.
@@ -400,7 +363,11 @@ class Renderer:
             frame_index: selects the noise realisation (same index, same noise).
 
         Returns:
-            (H, W) or (H, W, 3) uint8.
+            (H, W) or (H, W, 3) uint8, a new array.
+
+        The frame is a copy of a prepared noisy background (pool frame ``frame_index`` modulo
+        :attr:`background_pool_size`) with fresh noise drawn for this frame index in every
+        robot's patch and on every landmark card: whole-frame work per frame is that one copy.
         """
         start = np.asarray(poses_start, dtype=float).reshape(-1, 3)
         end = np.asarray(poses_end, dtype=float).reshape(-1, 3)
@@ -408,149 +375,35 @@ class Renderer:
         if not (len(start) == len(end) == len(ids)):
             raise ValueError(f"poses_start {start.shape}, poses_end {end.shape} and ids {ids.shape} "
                              "must describe the same N robots")
-        image = self._work16
-        np.copyto(image, self._background16)
-        self._touched = []
+        out = self.noisy_background(frame_index).copy()
+        rects = self._fresh_rects
         if len(ids):
-            self._draw_robots(image, start, end, ids)
-        if self._noise is not None:
-            image = self._noise.apply(image, frame_index, self._sigma_map, self._touched)
-        else:
-            np.clip(image, 0, 255, out=image)
-            image = image.astype(np.uint8)
-        if self._gamma is not None:
-            image = cv2.LUT(image, self._gamma)
+            rects = np.concatenate([rects, self._draw_robots(start, end, ids)])
+        if len(rects):
+            self._finish(out, self._work16, rects, frame_index)
+        image = out.reshape(self.camera.height, self.camera.width, 3) if self.channels == 3 else out
         if self.effects.jpeg_quality > 0:
             image = jpeg_roundtrip(image, self.effects.jpeg_quality)
         return image
 
-    def _draw_robots(self, image: np.ndarray, start: np.ndarray, end: np.ndarray, ids: np.ndarray) -> None:
-        cam = self.camera
-        cache = self._textures
-        textures = [cache[i] if i in cache else self.marker_texture(i) for i in ids.tolist()]
-        counts = self._subpose_count(start, end)
-        kmax = int(counts.max())
-        # Sub-pose j of robot i sits at fraction (j + 0.5) / counts[i] of the exposure.
-        n = len(ids)
-        j = np.arange(kmax)
-        fractions = np.where(j[None, :] < counts[:, None], (j[None, :] + 0.5) / counts[:, None], 0.5)  # (N,K)
-        delta = self._pose_delta(start, end)
-        poses = (start[:, None, :] + fractions[:, :, None] * delta[:, None, :]).reshape(-1, 3)
-        half_sizes = np.repeat([t[1] for t in textures], kmax)
-        outlines, homs = self._outline_and_homography(poses, half_sizes)
-        outlines = outlines.reshape(n, kmax, -1, 2)
-        homs = homs.reshape(n, kmax, 3, 3)
-        m = self._margin
-        # (N, 2, K*2V): a reduction over the last, contiguous axis is much faster than over the middle one.
-        flat = np.ascontiguousarray(outlines.reshape(n, -1, 2).transpose(0, 2, 1))
-        lo = np.floor(flat.min(axis=2)).astype(int) - m - 1
-        hi = np.ceil(flat.max(axis=2)).astype(int) + m + 2
-        lo = np.maximum(lo, 0)
-        hi[:, 0] = np.minimum(hi[:, 0], cam.width)
-        hi[:, 1] = np.minimum(hi[:, 1], cam.height)
-        # Patch coordinates, fixed-point outlines (1/16 px) and patch homographies for all at once.
-        shift = 4
-        outlines_fx = np.round((outlines - lo[:, None, None, :]) * (1 << shift)).astype(np.int32)
-        to_patch = np.zeros((n, 1, 3, 3))
-        to_patch[:, 0, 0, 0] = to_patch[:, 0, 1, 1] = to_patch[:, 0, 2, 2] = 1.0
-        to_patch[:, 0, :2, 2] = -lo
-        homs = to_patch @ homs
-        warps = _affine_where_exact(homs, half_sizes.reshape(n, kmax))
-        lo_list, hi_list, count_list = lo.tolist(), hi.tolist(), counts.tolist()
-        visible = np.all(hi > lo, axis=1).tolist()
+    def _draw_robots(self, start: np.ndarray, end: np.ndarray, ids: np.ndarray) -> np.ndarray:
+        """Draw the robots into the noise-free work frame; return their patches (N, 4) [row0, row1, col0, col1)."""
+        slots = self._texture_slot_array(ids.tolist())
+        half = np.full(len(ids), (self._texture_stack.shape[2] - 2 * TEXTURE_PAD - 1) / 2.0)
+        k_mat, dist, rot, tvec = self._camera_arrays
+        if self.effects.motion_blur:
+            counts = subpose_counts(start, end, k_mat, dist, rot, tvec, self.marker_height,
+                                    self.scene.body.radius / self._texel, BLUR_STEP_PX, MAX_SUBPOSES)
+        else:
+            counts = np.ones(len(ids), dtype=np.int64)
+        lo, hi, hulls, hull_sizes, maps = robot_patches(
+            start, end, counts, half, k_mat, dist, rot, tvec, self._body_circle, self.marker_height,
+            self.top_height, self._texel, self._margin, self.camera.width, self.camera.height)
         # Painter's order: a near robot's body hides the side of a far one, never the reverse.
-        order = painter_order(self._camera_centre, start[:, :2] + 0.5 * delta[:, :2], lo, hi)  # mid-exposure
-        jobs = [(lo_list[i], hi_list[i], outlines_fx[i], warps[i], count_list[i], textures[i][0])
-                for i in order if visible[i]]
-        if len(jobs) >= PARALLEL_MIN_ROBOTS:
-            # The layers are independent (OpenCV releases the GIL while it draws): half of them are
-            # drawn on a second thread. Compositing keeps the painter's order, so the image is the same.
-            other = _layer_pool().submit(self._robot_layers, jobs[1::2], shift)
-            mine = self._robot_layers(jobs[0::2], shift)
-            theirs = other.result()
-            layers = [None] * len(jobs)
-            layers[0::2], layers[1::2] = mine, theirs
-        else:
-            layers = self._robot_layers(jobs, shift)
-        for (lo_i, hi_i, *_), (colour, alpha) in zip(jobs, layers):
-            self._composite(image, lo_i, hi_i, colour, alpha)
-
-    @staticmethod
-    def _pose_delta(start: np.ndarray, end: np.ndarray) -> np.ndarray:
-        d = end - start
-        d[:, 2] = (d[:, 2] + np.pi) % (2.0 * np.pi) - np.pi
-        return d
-
-    def _robot_layers(self, jobs, shift) -> list[tuple[np.ndarray, np.ndarray]]:
-        """:meth:`_robot_layer` of each ``(lo, hi, outlines, warps, k, texture)`` in ``jobs``."""
-        return [self._robot_layer(lo, hi, outlines, warps, k, texture, shift)
-                for lo, hi, outlines, warps, k, texture in jobs]
-
-    def _robot_layer(self, lo, hi, outlines, warps, k, texture, shift) -> tuple[np.ndarray, np.ndarray]:
-        """One robot's top colour and body coverage over the patch [lo, hi), averaged over its k sub-poses.
-
-        ``lo`` and ``hi`` are (u, v) pixel bounds as Python ints.
-        ``outlines`` (K, 2V, 2) int32 are the body outlines in patch pixels with ``shift``
-        fractional bits, ``warps`` the texture-to-patch maps: affine (K, 2, 3) or homographies
-        (K, 3, 3).
-
-        Returns ``(colour, alpha)``: the warped texture (c - s a, see :meth:`_composite`) and the
-        lens-blurred coverage m of the body outline, (h, w) float32 (colour (h, w, 3) in colour).
-        The lens blur of the top is in its texture; the outline is blurred the same way.
-        """
-        x0, y0 = lo
-        x1, y1 = hi
-        pw, ph = x1 - x0, y1 - y0
-        nc = self.channels
-        warp = cv2.warpAffine if warps.shape[1] == 2 else cv2.warpPerspective
-        mask = np.zeros((ph, pw), dtype=np.uint8)
-        if k == 1:
-            cv2.fillConvexPoly(mask, cv2.convexHull(outlines[0]), 255, lineType=cv2.LINE_AA, shift=shift)
-            colour = warp(texture, warps[0], (pw, ph), flags=cv2.INTER_LINEAR,
-                          borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-            hull_sum = mask
-        else:
-            colour = np.zeros((ph, pw) if nc == 1 else (ph, pw, nc), dtype=np.float32)
-            hull_sum = np.zeros((ph, pw), dtype=np.float32)
-            for j in range(k):
-                if j:
-                    mask.fill(0)
-                cv2.fillConvexPoly(mask, cv2.convexHull(outlines[j]), 255, lineType=cv2.LINE_AA, shift=shift)
-                colour += warp(texture, warps[j], (pw, ph), flags=cv2.INTER_LINEAR,
-                               borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-                hull_sum += mask
-        if k > 1:
-            colour *= np.float32(1.0 / k)
-        if self._outline_kernel is not None:
-            # Lens blur and the scaling to coverage (1/255 per sub-pose) in one separable pass.
-            row, col = self._outline_kernel
-            alpha = cv2.sepFilter2D(hull_sum, cv2.CV_32F, row, col if k == 1 else col * np.float32(1.0 / k),
-                                    borderType=cv2.BORDER_CONSTANT)
-        else:
-            alpha = hull_sum * np.float32(1.0 / 255.0 / k)
-        return colour, alpha
-
-    def _composite(self, image, lo, hi, colour, alpha) -> None:
-        """Lay a robot's layer (from :meth:`_robot_layer`) over ``image`` (int16) in [lo, hi).
-
-        Over the floor T lies the body: its outline (coverage m, side colour s) under its top
-        (colour c, coverage a inside the outline). The frame becomes
-            T (1 - m) + G (c - s a + s m)  =  T + m (G s - T) + G (c - s a),
-        G the gain; the texture stores c - s a. Where the top's rim is the outline, m = a once
-        the outline gets the same lens blur. Robots laid earlier (farther from the camera, see
-        :func:`painter_order`) stay under it where they overlap in the image.
-        """
-        x0, y0 = lo
-        x1, y1 = hi
-        target = image[y0:y1, x0:x1]
-        change = self._gain_side[y0:y1, x0:x1] - target
-        if self.channels == 1:
-            change *= alpha
-            cv2.accumulateProduct(colour, self._gain_white2d[y0:y1, x0:x1], change)
-        else:
-            change *= alpha[:, :, None]
-            colour *= self._gain_white[y0:y1, x0:x1]
-            change += colour
-        np.rint(change, out=change)
-        np.add(target, change, out=target, casting="unsafe")
-        self._touched.append((y0, y1, x0, x1))
+        mid = start[:, :2] + 0.5 * (end[:, :2] - start[:, :2])
+        order = np.asarray(painter_order(self._camera_centre, mid, lo, hi), dtype=np.int64)
+        draw_robots(self._work16, self._gain_side_planes, self._gain_white2d, self._texture_stack, slots, order, counts,
+                    lo, hi, hulls, hull_sizes, maps, self._blur_taps, SUBROWS)
+        rects = np.empty((len(ids), 4), dtype=np.int64)
+        rects[:, 0], rects[:, 1], rects[:, 2], rects[:, 3] = lo[:, 1], hi[:, 1], lo[:, 0], hi[:, 0]
+        return rects[np.all(hi > lo, axis=1)]

@@ -261,55 +261,6 @@ def test_robot_patches_hold_the_whole_blurred_robot():
     assert np.array_equal(a, b)
 
 
-def _homographies(camera, poses):
-    r = camera.renderer
-    textures = [r.marker_texture(0)[1]] * len(poses)
-    _, homs = r._outline_and_homography(np.asarray(poses, dtype=float), np.array(textures))
-    return homs[:, None], np.array(textures)[:, None]
-
-
-def test_affine_warp_is_used_only_where_it_matches_the_homography():
-    """Straight down: affine maps within 1e-3 px of the homography; tilted: the homography is kept."""
-    from testbed.camera.render import AFFINE_TOLERANCE_PX, _affine_where_exact
-    poses = [[0.0, 0.0, 0.3], [0.4, -0.35, 2.0]]
-    overhead = camera_from_settings({}, seed=0)
-    homs, half = _homographies(overhead, poses)
-    warps = _affine_where_exact(homs, half)
-    c = half[0, 0]
-    grid = np.stack(np.meshgrid(np.linspace(0, 2 * c, 9), np.linspace(0, 2 * c, 9)), -1).reshape(-1, 2)
-    points = np.column_stack([grid, np.ones(len(grid))])
-    for h, w in zip(homs[:, 0], warps):
-        assert w.shape == (1, 2, 3)
-        exact = points @ h.T
-        exact = exact[:, :2] / exact[:, 2:]
-        assert np.abs(points @ w[0].T - exact).max() < AFFINE_TOLERANCE_PX
-    tilted = camera_from_settings({"tilt_deg": 15.0, "height_above_floor": 1.7}, seed=0)
-    homs, half = _homographies(tilted, poses)
-    assert all(w.shape == (1, 3, 3) for w in _affine_where_exact(homs, half))
-
-
-def test_crowded_frames_drawn_on_two_threads_equal_one_thread(monkeypatch):
-    """Robot layers drawn on a second thread composite into exactly the single-thread image."""
-    import testbed.camera.render as render
-    camera = camera_from_settings({}, seed=4)
-    xs = np.linspace(-0.4, 0.4, 5)
-    poses = np.array([[x, y, x + 3 * y] for x in xs for y in xs[:4]])  # 20 robots, some touching
-    poses[1, :2] = poses[0, :2] + [0.05, 0.02]
-    # A far robot listed after the near one it touches (it leans over the near top in the image).
-    poses[6, :2] = poses[5, :2] * (1 + 0.071 / np.linalg.norm(poses[5, :2]))
-    ids = np.arange(len(poses))
-    end = poses + [0.003, -0.002, 0.1]
-    monkeypatch.setattr(render, "PARALLEL_MIN_ROBOTS", 2)
-    threaded = camera.renderer.render(poses, end, ids, 3).copy()
-    reverse = slice(None, None, -1)
-    threaded_reversed = camera.renderer.render(poses[reverse], end[reverse], ids[reverse], 3).copy()
-    monkeypatch.setattr(render, "PARALLEL_MIN_ROBOTS", 10 ** 6)
-    single = camera.renderer.render(poses, end, ids, 3)
-    assert np.array_equal(threaded, single)
-    assert np.array_equal(threaded_reversed, single)
-    assert (threaded != camera.renderer.render(poses[:0], end[:0], ids[:0], 3)).any()
-
-
 def _touching_pair_outwards(camera, near_xy, gap=0.0):
     """Poses (2,3) of a near robot and a far one touching it (``gap`` m apart) straight out from the camera's foot."""
     foot = camera.model.centre[:2]

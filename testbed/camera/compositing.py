@@ -1,0 +1,295 @@
+"""Per-frame pixel work of the renderer: robots' layers laid over the frame, noise in their patches.
+
+Compiled kernels (``@njit(cache=True, nogil=True)``): a frame's robots are drawn by one call
+that releases the GIL, so another thread (the loop localising the previous frame) runs meanwhile.
+
+Images here are (H, W, C) arrays (C = 1 for grey: pass ``image[:, :, None]``), pixel centres at
+integer (u, v) = (column, row), as in OpenCV.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+#: Sub-scanlines per pixel row of the outline coverage: each is cut exactly along x, so the
+#: coverage is the exact area to within about 1/SUBROWS^2 of a pixel.
+SUBROWS = 16
+
+
+@njit(cache=True, nogil=True)
+def outline_coverage(hulls, hull_sizes, count, ph, pw, subrows):
+    """Area coverage (ph, pw) float32 of convex polygons, averaged over the first ``count``.
+
+    Args:
+        hulls: polygons (K, P, 2) px, (u, v) in patch coordinates, vertices in order around.
+        hull_sizes: vertices of each (K,).
+        count: how many polygons to average (the sub-poses of the motion blur).
+        ph, pw: patch size (rows, columns).
+        subrows: sub-scanlines per pixel row.
+
+    Pixel (i, j) is the square [j - 0.5, j + 0.5] x [i - 0.5, i + 0.5]. Each sub-scanline's
+    span [x_left, x_right] of a polygon is cut exactly at the pixel edges; the sub-scanlines sit
+    at the middle of their slab, so the area is exact where an edge is straight within the slab.
+    """
+    lines = ph * subrows
+    left = np.empty(lines)
+    right = np.empty(lines)
+    partial = np.zeros((ph, pw + 1))
+    runs = np.zeros((ph, pw + 1))
+    weight = 1.0 / (subrows * count)
+    for j in range(count):
+        left[:] = np.inf
+        right[:] = -np.inf
+        m = hull_sizes[j]
+        for e in range(m):
+            ax, ay = hulls[j, e, 0], hulls[j, e, 1]
+            bx, by = hulls[j, (e + 1) % m, 0], hulls[j, (e + 1) % m, 1]
+            if ay == by:
+                continue
+            if ay > by:
+                ax, ay, bx, by = bx, by, ax, ay
+            # Sub-scanline g sits at y = (g + 0.5) / subrows - 0.5; the edge covers [ay, by).
+            g0 = max(int(math.ceil((ay + 0.5) * subrows - 0.5)), 0)
+            g1 = min(int(math.ceil((by + 0.5) * subrows - 0.5)), lines)
+            slope = (bx - ax) / (by - ay)
+            for g in range(g0, g1):
+                x = ax + ((g + 0.5) / subrows - 0.5 - ay) * slope
+                if x < left[g]:
+                    left[g] = x
+                if x > right[g]:
+                    right[g] = x
+        for g in range(lines):
+            if not left[g] < right[g]:
+                continue
+            row = g // subrows
+            a = min(max(left[g] + 0.5, 0.0), float(pw))  # pixel j spans [j, j + 1] here
+            b = min(max(right[g] + 0.5, 0.0), float(pw))
+            ja, jb = int(a), int(b)
+            if ja == jb:
+                partial[row, ja] += weight * (b - a)
+            else:
+                partial[row, ja] += weight * (ja + 1 - a)
+                runs[row, ja + 1] += weight
+                runs[row, jb] -= weight
+                partial[row, jb] += weight * (b - jb)
+    out = np.empty((ph, pw), dtype=np.float32)
+    for i in range(ph):
+        run = 0.0
+        for jx in range(pw):
+            run += runs[i, jx]
+            out[i, jx] = partial[i, jx] + run
+    return out
+
+
+@njit(cache=True, nogil=True)
+def separable_blur(image, taps):
+    """``image`` (h, w) float32 convolved with ``taps`` (2R+1,) along both axes; zero outside."""
+    h, w = image.shape
+    r = (taps.shape[0] - 1) // 2
+    if r == 0:
+        return image * taps[0]
+    # Zero-padded copies keep the inner loops free of bounds tests (so they vectorise).
+    padded = np.zeros((h, w + 2 * r), dtype=np.float32)
+    padded[:, r:r + w] = image
+    rows = np.zeros((h + 2 * r, w), dtype=np.float32)
+    for i in range(h):
+        src = padded[i]
+        dst = rows[i + r]
+        for t in range(2 * r + 1):
+            tap = taps[t]
+            for jx in range(w):
+                dst[jx] += tap * src[jx + t]
+    out = np.zeros((h, w), dtype=np.float32)
+    for i in range(h):
+        dst = out[i]
+        for t in range(2 * r + 1):
+            tap = taps[t]
+            src = rows[i + t]
+            for jx in range(w):
+                dst[jx] += tap * src[jx]
+    return out
+
+
+#: Zero texels around each texture (:func:`pad_texture`): a clamped sample position then reads
+#: only zeros where the exact one would fall outside the texture.
+TEXTURE_PAD = 2
+
+
+def pad_texture(texture: np.ndarray) -> np.ndarray:
+    """Texture planes (C, n, n) float32 inside a border of TEXTURE_PAD zero texels: (C, n + 2P, n + 2P)."""
+    p = TEXTURE_PAD
+    n = texture.shape[1]
+    out = np.zeros((texture.shape[0], n + 2 * p, n + 2 * p), dtype=np.float32)
+    out[:, p:p + n, p:p + n] = texture
+    return out
+
+
+@njit(cache=True, nogil=True)
+def warp_texture(padded, maps, count, ph, pw):
+    """Bilinear samples (ph, pw) float32 of one texture plane, averaged over ``count`` maps.
+
+    ``padded`` is the plane (n, n) with its zero border (:func:`pad_texture`); ``maps``
+    (K, 3, 3) take patch pixels (x, y, 1) to texture coordinates of the unpadded texture
+    (homogeneous; texel (i, j) at (j, i)). Samples outside the texture are 0: the same as
+    OpenCV's ``warpPerspective`` with ``WARP_INVERSE_MAP``, bilinear, a zero constant border.
+    """
+    p = TEXTURE_PAD
+    top = np.float32(padded.shape[0] - p) + np.float32(0.5)  # clamped positions stay on zero texels
+    zero = np.float32(0.0)
+    out = np.zeros((ph, pw), dtype=np.float32)
+    for j in range(count):
+        h = maps[j]
+        # Affine where the third row changes w by less than 1e-9 over the patch (a camera looking
+        # straight down; rounding leaves ~1e-17 there): positions then move by < 1e-7 px.
+        affine = abs(h[2, 0]) * pw + abs(h[2, 1]) * ph < 1e-9 * abs(h[2, 2])
+        for y in range(ph):
+            # Along a row the map is affine in homogeneous coordinates: step it.
+            sx = h[0, 1] * y + h[0, 2]
+            sy = h[1, 1] * y + h[1, 2]
+            sw = h[2, 1] * y + h[2, 2]
+            row = out[y]
+            if affine:
+                u0 = np.float32(sx / sw + p)
+                v0 = np.float32(sy / sw + p)
+                du = np.float32(h[0, 0] / sw)
+                dv = np.float32(h[1, 0] / sw)
+                for x in range(pw):
+                    u = min(max(u0 + du * np.float32(x), zero), top)
+                    v = min(max(v0 + dv * np.float32(x), zero), top)
+                    j0 = np.int32(u)
+                    i0 = np.int32(v)
+                    fu = u - np.float32(j0)
+                    fv = v - np.float32(i0)
+                    a = padded[i0, j0] + fu * (padded[i0, j0 + 1] - padded[i0, j0])
+                    b = padded[i0 + 1, j0] + fu * (padded[i0 + 1, j0 + 1] - padded[i0 + 1, j0])
+                    row[x] += a + fv * (b - a)
+            else:
+                for x in range(pw):
+                    w = 1.0 / (sw + h[2, 0] * x)
+                    u = min(max(np.float32((sx + h[0, 0] * x) * w + p), zero), top)
+                    v = min(max(np.float32((sy + h[1, 0] * x) * w + p), zero), top)
+                    j0 = np.int32(u)
+                    i0 = np.int32(v)
+                    fu = u - np.float32(j0)
+                    fv = v - np.float32(i0)
+                    a = padded[i0, j0] + fu * (padded[i0, j0 + 1] - padded[i0, j0])
+                    b = padded[i0 + 1, j0] + fu * (padded[i0 + 1, j0 + 1] - padded[i0 + 1, j0])
+                    row[x] += a + fv * (b - a)
+    if count > 1:
+        out *= np.float32(1.0 / count)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def composite(work, lo, hi, colour, alpha, gain_side, gain_white):
+    """Lay one robot's layer over one plane ``work`` (H, W) int16 in the patch [lo, hi) (u, v).
+
+    Over the floor T lies the body: its outline (coverage m = ``alpha`` (h, w), side colour s)
+    under its top (colour c, coverage a inside the outline). The frame becomes
+    ``T (1 - m) + G (c - s a + s m)  =  T + m (G s - T) + G (c - s a)``, G the gain
+    (``gain_white`` (H, W)), ``gain_side`` (H, W) = G s and ``colour`` (h, w) = c - s a,
+    rounded to the nearest grey level (ties up).
+    """
+    x0, y0 = lo[0], lo[1]
+    ph, pw = hi[1] - y0, hi[0] - x0
+    # Rounding as floor(x + 0.5) of a shifted, positive value: branch-free, so the loop vectorises.
+    shift = np.float32(32768.5)
+    for y in range(ph):
+        target = work[y0 + y, x0:x0 + pw]
+        side = gain_side[y0 + y, x0:x0 + pw]
+        gain = gain_white[y0 + y, x0:x0 + pw]
+        m = alpha[y]
+        col = colour[y]
+        for x in range(pw):
+            t = np.float32(target[x])
+            change = (side[x] - t) * m[x] + col[x] * gain[x]
+            target[x] += np.int16(np.int32(change + shift) - 32768)
+
+
+@njit(cache=True, nogil=True)
+def draw_robots(work, gain_side, gain_white, textures, slots, order, counts, lo, hi, hulls, hull_sizes, maps,
+                taps, subrows):
+    """Draw robots ``order`` (M,) (painter's order: far first) into the planes ``work`` (C, H, W) int16.
+
+    Per robot i: the coverage of its body outlines (:func:`outline_coverage`, then the lens
+    blur ``taps``) and its top's texture ``textures[slots[i]]`` (T, C, n + 2P, n + 2P), padded,
+    warped by its ``maps`` (:func:`warp_texture`), both averaged over its ``counts[i]``
+    sub-poses, composited in its patch [lo[i], hi[i]) (:func:`composite`); ``gain_side``
+    (C, H, W). Arrays as :func:`~testbed.camera.robot_geometry.robot_patches` returns them.
+    """
+    for r in range(order.shape[0]):
+        i = order[r]
+        ph = hi[i, 1] - lo[i, 1]
+        pw = hi[i, 0] - lo[i, 0]
+        if ph <= 0 or pw <= 0:
+            continue
+        coverage = outline_coverage(hulls[i], hull_sizes[i], counts[i], ph, pw, subrows)
+        alpha = separable_blur(coverage, taps)
+        for c in range(work.shape[0]):
+            colour = warp_texture(textures[slots[i], c], maps[i], counts[i], ph, pw)
+            composite(work[c], lo[i], hi[i], colour, alpha, gain_side[c], gain_white)
+
+
+@njit(cache=True, nogil=True)
+def finish_patches(out, work, background, rects, unit, offset, variance_read, variance_shot, output_lut):
+    """Write the noisy pixels of the regions ``rects`` of ``work`` into ``out``.
+
+    Args:
+        out: the frame (H, W * C) uint8 (channels interleaved), already holding a noisy
+            background elsewhere.
+        work: the noise-free frame as planes (C, H, W) int16 (linear grey levels); reset to
+            ``background`` in ``rects`` afterwards.
+        background: the noise-free background planes (C, H, W) int16.
+        rects: regions (R, 4) [row0, row1, col0, col1); they may overlap.
+        unit: unit normal samples (flat int16, 256 per standard deviation); pixel (i, j, c)
+            reads ``unit[offset + (i W + j) C + c]``, so its noise depends only on the pixel and
+            the frame's offset, and overlapping regions agree.
+        variance_read, variance_shot: the noise model's ``read_noise^2`` and
+            ``shot_noise^2 / 255`` (grey levels^2); both 0 for no noise.
+        output_lut: (256,) uint8 output map (the gamma), or an empty array for none.
+
+    Per pixel, with T the noise-free level: ``out = lut[clip(round(T + n sigma(T)), 0, 255)]``,
+    ``sigma(T)^2 = read_noise^2 + shot_noise^2 clip(T, 0, 255) / 255``, n the unit sample
+    (the model of :class:`~testbed.camera.effects.Effects`).
+    """
+    channels, height, width = work.shape
+    row_length = width * channels
+    # Unit samples are 256 per standard deviation.
+    read = np.float32(variance_read / 65536.0)
+    shot = np.float32(variance_shot / 65536.0)
+    has_lut = output_lut.shape[0] == 256
+    for r in range(rects.shape[0]):
+        r0, r1, c0, c1 = rects[r, 0], rects[r, 1], rects[r, 2], rects[r, 3]
+        for i in range(r0, r1):
+            base = offset + i * row_length
+            dst = out[i]
+            if channels == 1:  # contiguous rows: the loop vectorises
+                src = work[0, i, c0:c1]
+                noise = unit[base + c0:base + c1]
+                row = dst[c0:c1]
+                for q in range(c1 - c0):
+                    t = np.float32(src[q])
+                    level = min(max(t, np.float32(0.0)), np.float32(255.0))
+                    v = t + np.float32(noise[q]) * np.sqrt(read + shot * level) + np.float32(256.5)
+                    v = min(max(v, np.float32(256.0)), np.float32(511.0))
+                    row[q] = np.uint8(np.int32(v) - 256)
+            else:
+                for c in range(channels):
+                    src = work[c, i]
+                    for q in range(c0, c1):
+                        t = np.float32(src[q])
+                        level = min(max(t, np.float32(0.0)), np.float32(255.0))
+                        k = q * channels + c
+                        # Shifted by 256 so that truncation rounds (half up) and the clip is branch-free.
+                        v = t + np.float32(unit[base + k]) * np.sqrt(read + shot * level) + np.float32(256.5)
+                        v = min(max(v, np.float32(256.0)), np.float32(511.0))
+                        dst[k] = np.uint8(np.int32(v) - 256)
+            if has_lut:
+                for k in range(c0 * channels, c1 * channels):
+                    dst[k] = output_lut[dst[k]]
+    for r in range(rects.shape[0]):
+        r0, r1, c0, c1 = rects[r, 0], rects[r, 1], rects[r, 2], rects[r, 3]
+        work[:, r0:r1, c0:c1] = background[:, r0:r1, c0:c1]
