@@ -1,7 +1,7 @@
 """Speed and memory of the synthetic camera.
 
-Targets: a 1280x720 frame with 4 moving robots and every effect but JPEG in <= 4 ms (median);
-100 robots at 1920x1080 in <= 20 ms; memory flat over 10 000 frames.
+Targets: a 1280x720 frame with 4 moving robots and every effect but JPEG in <= 0.4 ms (median;
+issue 6's loop budget); 100 robots at 1920x1080 in <= 20 ms; memory flat over 10 000 frames.
 
     .venv/bin/python scripts/bench_camera.py            # all cases
     .venv/bin/python scripts/bench_camera.py --frames 200 --memory-frames 2000
@@ -13,8 +13,10 @@ Targets: a 1280x720 frame with 4 moving robots and every effect but JPEG in <= 4
 
 Each case renders frames of robots driving circles (5 cm/s, 1 rad/s: about 0.5 px of motion
 during the 8 ms exposure at 720p, so motion blur is on) and prints median, min and max per
-frame (wall clock), and the median CPU time of the process per frame, which other programs on
-a shared machine disturb less. Cases run interleaved in rounds, so a busy machine slows them
+frame of ``SyntheticCamera.capture`` (wall clock; the poses are computed outside the timed
+call), and the median CPU time of the process per frame, which other programs on a shared
+machine disturb less. Compiled kernels, textures and the pool of noisy backgrounds are
+warmed up before timing. Cases run interleaved in rounds, so a busy machine slows them
 all alike and the ratios between them are fair.
 """
 
@@ -75,13 +77,19 @@ def make_case(name: str, settings: dict, n_robots: int, spacing: float):
         camera._check_robots = lambda a, b, i: (np.asarray(a, float), np.asarray(b, float), np.asarray(i, int))
     motion = Motion(_grid_poses(n_robots, spacing))
 
-    def frame():
+    def frame() -> tuple[float, float]:
+        """Render the next frame; return the wall and CPU seconds of ``camera.capture`` alone."""
         exposure = camera.next_exposure()
         # Stay inside the arena: restart the motion every 10 s.
         t0 = exposure.t_start % 10.0
-        camera.capture(exposure, motion.at(t0), motion.at(t0 + exposure.duration), ids)
+        start, end = motion.at(t0), motion.at(t0 + exposure.duration)
+        t, c = time.perf_counter(), time.process_time()
+        camera.capture(exposure, start, end, ids)
+        return time.perf_counter() - t, time.process_time() - c
 
-    frame()  # warm-up: textures of every ID
+    # Warm-up: compiled kernels, textures of every ID, the pool of prepared noisy backgrounds.
+    for _ in range(getattr(camera.renderer, "background_pool_size", 1) + 1):
+        frame()
     return name, frame
 
 
@@ -94,10 +102,9 @@ def bench(cases, frames: int) -> tuple[dict, dict]:
     for _ in range(rounds):
         for name, frame in cases:
             for _ in range(per_round):
-                t, c = time.perf_counter(), time.process_time()
-                frame()
-                wall[name].append(time.perf_counter() - t)
-                cpu[name].append(time.process_time() - c)
+                w, c = frame()
+                wall[name].append(w)
+                cpu[name].append(c)
     return wall, cpu
 
 
@@ -182,7 +189,7 @@ def main() -> None:
     args = parser.parse_args()
 
     cases = [
-        make_case("720p 4 robots, all effects but JPEG (target <= 4 ms)", {}, 4, 0.2),
+        make_case("720p 4 robots, all effects but JPEG (target <= 0.4 ms)", {}, 4, 0.2),
         make_case("1080p 100 robots, all effects but JPEG (target <= 20 ms)", {"width": 1920, "height": 1080}, 100,
                   0.088),
         make_case("720p 4 robots, colour", {"colour": True}, 4, 0.2),
@@ -209,10 +216,10 @@ def main() -> None:
         if args.memory_frames:
             memory(args.memory_frames)
         return
+    load_before = load_average()
     wall, cpu = bench(cases, args.frames)
-    load = load_average().split()[0]
-    print(f"load average during the run: {load} (2 cores); CPU time is the process's own, so less "
-          "sensitive to other programs than wall time")
+    print(f"load average (1, 5, 15 min) before: {load_before}, after: {load_average()} (2 cores); CPU time is "
+          "the process's own, so less sensitive to other programs than wall time")
     base = np.median(wall[cases[0][0]])
     print(f"{'case':58s} {'median':>8s} {'min':>8s} {'max':>8s} {'CPU med':>8s}  ratio")
     for name in wall:

@@ -28,7 +28,7 @@ from testbed.camera.compositing import SUBROWS, TEXTURE_PAD, draw_robots, finish
 from testbed.camera.effects import Effects, NoiseSource, gain_map, gamma_lut, jpeg_roundtrip
 from testbed.camera.model import CameraModel
 from testbed.camera.raster import rasterise
-from testbed.camera.robot_geometry import project_points, robot_patches, subpose_counts
+from testbed.camera.robot_geometry import patch_rects, project_points, robot_patches, subpose_counts
 from testbed.camera.scene import MarkerShapes, Scene, place
 
 #: Samples per pixel (per axis) of the static rasterisation.
@@ -376,9 +376,7 @@ class Renderer:
             raise ValueError(f"poses_start {start.shape}, poses_end {end.shape} and ids {ids.shape} "
                              "must describe the same N robots")
         out = self.noisy_background(frame_index).copy()
-        rects = self._fresh_rects
-        if len(ids):
-            rects = np.concatenate([rects, self._draw_robots(start, end, ids)])
+        rects = self._draw_robots(start, end, ids) if len(ids) else self._fresh_rects
         if len(rects):
             self._finish(out, self._work16, rects, frame_index)
         image = out.reshape(self.camera.height, self.camera.width, 3) if self.channels == 3 else out
@@ -387,7 +385,8 @@ class Renderer:
         return image
 
     def _draw_robots(self, start: np.ndarray, end: np.ndarray, ids: np.ndarray) -> np.ndarray:
-        """Draw the robots into the noise-free work frame; return their patches (N, 4) [row0, row1, col0, col1)."""
+        """Draw the robots into the noise-free work frame; return the regions (R, 4) [row0, row1,
+        col0, col1) that get fresh noise: the landmark cards, then the robots' patches."""
         slots = self._texture_slot_array(ids.tolist())
         half = np.full(len(ids), (self._texture_stack.shape[2] - 2 * TEXTURE_PAD - 1) / 2.0)
         k_mat, dist, rot, tvec = self._camera_arrays
@@ -399,11 +398,13 @@ class Renderer:
         lo, hi, hulls, hull_sizes, maps = robot_patches(
             start, end, counts, half, k_mat, dist, rot, tvec, self._body_circle, self.marker_height,
             self.top_height, self._texel, self._margin, self.camera.width, self.camera.height)
-        # Painter's order: a near robot's body hides the side of a far one, never the reverse.
-        mid = start[:, :2] + 0.5 * (end[:, :2] - start[:, :2])
-        order = np.asarray(painter_order(self._camera_centre, mid, lo, hi), dtype=np.int64)
+        rects, overlap = patch_rects(lo, hi, self._fresh_rects)
+        if overlap:
+            # Painter's order: a near robot's body hides the side of a far one, never the reverse.
+            mid = start[:, :2] + 0.5 * (end[:, :2] - start[:, :2])
+            order = np.asarray(painter_order(self._camera_centre, mid, lo, hi), dtype=np.int64)
+        else:
+            order = np.arange(len(ids), dtype=np.int64)  # disjoint patches: any order, the same image
         draw_robots(self._work16, self._gain_side_planes, self._gain_white2d, self._texture_stack, slots, order, counts,
                     lo, hi, hulls, hull_sizes, maps, self._blur_taps, SUBROWS)
-        rects = np.empty((len(ids), 4), dtype=np.int64)
-        rects[:, 0], rects[:, 1], rects[:, 2], rects[:, 3] = lo[:, 1], hi[:, 1], lo[:, 0], hi[:, 0]
-        return rects[np.all(hi > lo, axis=1)]
+        return rects

@@ -231,3 +231,27 @@ def robot_patches(start, end, counts, half_sizes, camera_matrix, distortion, rot
                 shifted[2, c] = forward[j, 2, c]
             _invert3(shifted, maps[i, j])
     return lo, hi, hulls, hull_sizes, maps
+
+
+@njit(cache=True, nogil=True)
+def patch_rects(lo, hi, fixed):
+    """The regions ``fixed`` (L, 4) followed by the non-empty patches [lo, hi) (N, 2) as
+    (row0, row1, col0, col1) rows, and whether any two patches overlap (then their painter's
+    order matters)."""
+    n = lo.shape[0]
+    keep = 0
+    for i in range(n):
+        if hi[i, 0] > lo[i, 0] and hi[i, 1] > lo[i, 1]:
+            keep += 1
+    rects = np.empty((fixed.shape[0] + keep, 4), dtype=np.int64)
+    rects[:fixed.shape[0]] = fixed
+    r = fixed.shape[0]
+    overlap = False
+    for i in range(n):
+        if hi[i, 0] > lo[i, 0] and hi[i, 1] > lo[i, 1]:
+            rects[r, 0], rects[r, 1], rects[r, 2], rects[r, 3] = lo[i, 1], hi[i, 1], lo[i, 0], hi[i, 0]
+            r += 1
+            for j in range(i):
+                if lo[i, 0] < hi[j, 0] and lo[j, 0] < hi[i, 0] and lo[i, 1] < hi[j, 1] and lo[j, 1] < hi[i, 1]:
+                    overlap = True
+    return rects, overlap

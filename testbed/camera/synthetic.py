@@ -56,6 +56,15 @@ class SyntheticCamera:
             self.check_view()
         self.renderer = Renderer(model, self.scene, self.effects, self.seed, self.shapes)
         self._schedule = FrameSchedule(self.timing, self.seed)
+        # The landmarks' truth is the same in every frame (arrays shared by all frames, read-only).
+        lms = self.scene.landmarks
+        lm_poses = np.array([[lm.x, lm.y, lm.heading] for lm in lms], dtype=float).reshape(-1, 3)
+        lm_px = (model.project(np.column_stack([lm_poses[:, :2], np.zeros(len(lms))])) if lms
+                 else np.zeros((0, 2)))
+        lm_ids = np.array([lm.landmark_id for lm in lms], dtype=int)
+        for array in (lm_poses, lm_px, lm_ids):
+            array.flags.writeable = False
+        self._landmark_truth = (lm_ids, lm_poses, lm_px)
 
     @property
     def width(self) -> int:
@@ -113,15 +122,12 @@ class SyntheticCamera:
         mid = interpolate_poses(start, end, 0.5)
         mid[:, 2] = (mid[:, 2] + np.pi) % (2 * np.pi) - np.pi
         centres = self.renderer.marker_centres(mid)
-        lms = self.scene.landmarks
-        lm_poses = np.array([[lm.x, lm.y, lm.heading] for lm in lms]).reshape(-1, 3)
-        lm_px = self.model.project(np.column_stack([lm_poses[:, :2], np.zeros(len(lms))])) if lms else np.zeros((0, 2))
+        lm_ids, lm_poses, lm_px = self._landmark_truth
         return FrameTruth(
-            index=int(index), t_exposure=float(t_exposure), ids=np.asarray(ids, dtype=int).copy(),
+            index=int(index), t_exposure=float(t_exposure), ids=np.array(ids, dtype=int),
             poses=mid, poses_start=start.copy(), poses_end=end.copy(), marker_centres_px=centres,
             in_view=self.model.in_image(centres),
-            landmark_ids=np.array([lm.landmark_id for lm in lms], dtype=int),
-            landmark_poses=lm_poses, landmark_centres_px=lm_px)
+            landmark_ids=lm_ids, landmark_poses=lm_poses, landmark_centres_px=lm_px)
 
     def _check_robots(self, poses_start, poses_end, ids):
         start = np.array(poses_start, dtype=float).reshape(-1, 3) if np.size(poses_start) else np.zeros((0, 3))
