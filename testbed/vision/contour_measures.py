@@ -23,13 +23,52 @@ from testbed.vision.marker_measurement import bilinear, fit_ellipse
 
 
 @njit(cache=True, nogil=True)
+def _box_and_area(points, s, n, out):
+    """Bounding box x, y, w, h and shoelace area of the contour points[s:s + n] into out[0:5]."""
+    x0 = x1 = points[s, 0]
+    y0 = y1 = points[s, 1]
+    cross = 0.0
+    for j in range(n):
+        px = points[s + j, 0]
+        py = points[s + j, 1]
+        x0 = min(x0, px)
+        x1 = max(x1, px)
+        y0 = min(y0, py)
+        y1 = max(y1, py)
+        nxt = s + j + 1 if j + 1 < n else s
+        cross += float(px) * points[nxt, 1] - float(points[nxt, 0]) * py
+    out[0] = x0
+    out[1] = y0
+    out[2] = x1 - x0 + 1
+    out[3] = y1 - y0 + 1
+    out[4] = 0.5 * abs(cross)
+
+
+@njit(cache=True, nogil=True)
+def _contour_ellipse(points, s, n, xs, ys, ws, out):
+    """Ellipse of the contour points[s:s + n] into out[5:10]: cx, cy, full axes (major first; 0
+    when degenerate) and the major axis' angle (deg). xs, ys, ws: scratch (>= n,), ws all 1."""
+    for j in range(n):
+        xs[j] = points[s + j, 0]
+        ys[j] = points[s + j, 1]
+    cx, cy, a, b, d, valid = fit_ellipse(xs[:n], ys[:n], ws[:n])
+    mean = 0.5 * (a + d)
+    spread = math.hypot(0.5 * (a - d), b)
+    out[5] = cx
+    out[6] = cy
+    out[7] = 2.0 * (mean + spread) if valid else 0.0
+    out[8] = 2.0 * (mean - spread) if valid else 0.0
+    out[9] = math.degrees(0.5 * math.atan2(2.0 * b, a - d))
+
+
+@njit(cache=True, nogil=True)
 def contour_measures(points, starts, lengths):
     """Boxes, areas and ellipses of K contours stored one after another.
 
     points (N, 2) int (x, y) pixels; starts, lengths (K,). Returns a (K, 10) float array with
     columns x, y, w, h (bounding box), area (shoelace, closed onto the first point), cx, cy
     (ellipse centre), ea, eb (full axes, major first; 0 when the fit is degenerate) and angle
-    (deg, of the major axis, as ``cv2.fitEllipse`` would give up to its own conventions).
+    (deg, of the major axis).
     """
     k = starts.shape[0]
     out = np.zeros((k, 10))
@@ -40,36 +79,8 @@ def contour_measures(points, starts, lengths):
     ys = np.empty(longest)
     ws = np.ones(longest)
     for c in range(k):
-        s = starts[c]
-        n = lengths[c]
-        x0 = x1 = points[s, 0]
-        y0 = y1 = points[s, 1]
-        cross = 0.0
-        for j in range(n):
-            px = points[s + j, 0]
-            py = points[s + j, 1]
-            x0 = min(x0, px)
-            x1 = max(x1, px)
-            y0 = min(y0, py)
-            y1 = max(y1, py)
-            nxt = s + j + 1 if j + 1 < n else s
-            cross += float(px) * points[nxt, 1] - float(points[nxt, 0]) * py
-            xs[j] = px
-            ys[j] = py
-        out[c, 0] = x0
-        out[c, 1] = y0
-        out[c, 2] = x1 - x0 + 1
-        out[c, 3] = y1 - y0 + 1
-        out[c, 4] = 0.5 * abs(cross)
-        cx, cy, a, b, d, valid = fit_ellipse(xs[:n], ys[:n], ws[:n])
-        mean = 0.5 * (a + d)
-        spread = math.hypot(0.5 * (a - d), b)
-        out[c, 5] = cx
-        out[c, 6] = cy
-        if valid:
-            out[c, 7] = 2.0 * (mean + spread)
-            out[c, 8] = 2.0 * (mean - spread)
-        out[c, 9] = math.degrees(0.5 * math.atan2(2.0 * b, a - d))
+        _box_and_area(points, starts[c], lengths[c], out[c])
+        _contour_ellipse(points, starts[c], lengths[c], xs, ys, ws, out[c])
     return out
 
 
@@ -161,27 +172,36 @@ def _expected_radius(radius_map, step, u, v):
 
 
 @njit(cache=True, nogil=True)
-def candidate_rows(measures, contour_index, hole, lo, hi, s, sw, sh, radius_map, step, use_map, discs,
-                   gray, centre_offsets, min_contrast, centre_rho, landmark_scale):
+def candidate_rows(points, starts, lengths, contour_index, hole, lo, hi, s, sw, sh, radius_map, step, use_map,
+                   discs, gray, centre_offsets, min_contrast, centre_rho, landmark_scale):
     """The shape tests of one kind of candidate (dark blobs or white holes) of find_candidates.
 
-    measures (K, 10) rows of :func:`contour_measures` of the contours ``contour_index`` (K,),
-    all blobs (``hole`` False) or all holes, at the search scale ``s`` (image sw x sh there);
+    Contours ``contour_index`` (K,) stored as in :func:`contour_measures` (points, starts,
+    lengths), all blobs (``hole`` False) or all holes, at the search scale ``s`` (image
+    sw x sh there); their ellipses are fitted only when the box tests pass;
     lo, hi: the accepted radius range (search px). With ``use_map`` the robot marker's radius
     expected at each place (``radius_map`` (Gh, Gw) full-resolution px per ``step`` px cell)
     narrows the sizes, and holes must pass :func:`centre_rings_full` (and lie away from the
     code ring of any disc row in ``discs`` (D, >= 4)). Returns rows (n, 7)
     [cx, cy, a, b, angle rad, hole, contour] of the candidates that pass.
     """
-    k = measures.shape[0]
+    k = starts.shape[0]
     rows = np.empty((k, 7))
     n = 0
+    longest = 0
+    for c in range(k):
+        longest = max(longest, lengths[c])
+    xs = np.empty(longest)
+    ys = np.empty(longest)
+    ws = np.ones(longest)
+    m = np.empty(10)
     one = np.empty(1)
     one_y = np.empty(1)
     one_r = np.empty(1)
     n_discs = discs.shape[0]
     for c in range(k):
-        x, y, w, h, area = measures[c, 0], measures[c, 1], measures[c, 2], measures[c, 3], measures[c, 4]
+        _box_and_area(points, starts[c], lengths[c], m)
+        x, y, w, h, area = m[0], m[1], m[2], m[3], m[4]
         bx = x + 0.5 * (w - 1)
         by = y + 0.5 * (h - 1)
         big = max(w, h)
@@ -219,7 +239,8 @@ def candidate_rows(measures, contour_index, hole, lo, hi, s, sw, sh, radius_map,
             one_r[0] = _expected_radius(radius_map, step, one[0], one_y[0])
             if not centre_rings_full(gray, one, one_y, one_r, centre_offsets, min_contrast)[0]:
                 continue
-        cx, cy, ea, eb, angle = measures[c, 5], measures[c, 6], measures[c, 7], measures[c, 8], measures[c, 9]
+        _contour_ellipse(points, starts[c], lengths[c], xs, ys, ws, m)
+        cx, cy, ea, eb, angle = m[5], m[6], m[7], m[8], m[9]
         major = 0.5 * max(ea, eb)
         minor = 0.5 * min(ea, eb)
         # a circle seen up to ~50 deg off the optical axis; a white centre is small, so its
@@ -263,3 +284,43 @@ def candidate_rows(measures, contour_index, hole, lo, hi, s, sw, sh, radius_map,
         rows[n, 6] = contour_index[c]
         n += 1
     return rows[:n]
+
+
+@njit(cache=True, nogil=True)
+def holes_off_discs(holes, discs, disc_marker_sized):
+    """(H,) bool: white-hole rows (H, >= 4) [cx, cy, a, b, ...] that are neither inside a disc row
+    (D, >= 4) away from its centre (code sectors: 0.2 to 0.95 disc radii off) nor at the centre
+    of a disc of the robot marker's own size (``disc_marker_sized`` (D,) bool; its white centre).
+    """
+    keep = np.ones(holes.shape[0], np.bool_)
+    for i in range(holes.shape[0]):
+        for d in range(discs.shape[0]):
+            dist = math.hypot(holes[i, 0] - discs[d, 0], holes[i, 1] - discs[d, 1])
+            r_disc = math.sqrt(discs[d, 2] * discs[d, 3])
+            if (dist < 0.95 * r_disc and dist > 0.2 * r_disc) or (dist <= 0.2 * r_disc and disc_marker_sized[d]):
+                keep[i] = False
+                break
+    return keep
+
+
+@njit(cache=True, nogil=True)
+def one_hole_per_marker(holes, radius):
+    """(K,) bool: detector._one_hole_per_marker, compiled: of hole rows (K, >= 4) closer together
+    than 0.75 expected disc radii (``radius`` (K,), search px), the one of highest score
+    minor^3 / major (ties: the first)."""
+    k = holes.shape[0]
+    score = np.empty(k)
+    for i in range(k):
+        major = max(holes[i, 2], holes[i, 3])
+        minor = min(holes[i, 2], holes[i, 3])
+        score[i] = minor * minor * minor / major
+    first = np.ones(k, np.bool_)
+    for i in range(k):
+        for j in range(k):
+            if j == i:
+                continue
+            if math.hypot(holes[i, 0] - holes[j, 0], holes[i, 1] - holes[j, 1]) < 0.75 * max(radius[i], radius[j]):
+                if score[j] > score[i] or (score[j] == score[i] and j < i):
+                    first[i] = False
+                    break
+    return first

@@ -165,17 +165,14 @@ def find_candidates(gray: np.ndarray, settings: DetectorSettings,
     # white centre (far side of a tilted view, shrunk by the minimum image) has r >= 1.5.
     plausible = (lengths >= np.where(is_hole, 8, np.maximum(8, 3.0 * lo))) & (lengths <= 8.0 * hi)
 
-    # Boxes, areas and ellipses of the plausible contours, in one compiled pass over their points.
+    # The plausible contours' points one after another, for the compiled tests (which measure
+    # boxes and areas first and fit ellipses only to the contours that pass).
     measured = np.flatnonzero(plausible)
-    if len(measured):
-        chains = [contours[i] for i in measured]
-        sizes = lengths[measured]
-        starts = np.zeros(len(measured), np.intp)
-        np.cumsum(sizes[:-1], out=starts[1:])
-        measures = contour_measures.contour_measures(np.concatenate(chains).reshape(-1, 2), starts, sizes)
-    else:
-        measures = np.zeros((0, 10))
-
+    sizes = lengths[measured]
+    starts = np.zeros(len(measured), np.int64)
+    np.cumsum(sizes[:-1], out=starts[1:])
+    points = (np.concatenate([contours[i] for i in measured]).reshape(-1, 2) if len(measured)
+              else np.zeros((0, 2), np.int32))
     measured_hole = is_hole[measured]
     radius_map = settings.radius_map if use_map else np.ones((1, 1))
     radius_map = np.ascontiguousarray(radius_map, dtype=np.float64)
@@ -184,7 +181,7 @@ def find_candidates(gray: np.ndarray, settings: DetectorSettings,
     def fit(hole, discs):
         sel = np.flatnonzero(measured_hole == hole)
         return contour_measures.candidate_rows(
-            np.ascontiguousarray(measures[sel]), measured[sel].astype(np.int64), hole,
+            points, starts[sel], sizes[sel], measured[sel].astype(np.int64), hole,
             float(r_min * CENTRE_RHO if hole else r_min), float(r_max * CENTRE_RHO if hole else r_max), s, sw, sh,
             radius_map, float(settings.radius_map_step), use_map, discs, gray, _CENTRE_TEST_OFFSETS,
             float(settings.min_contrast), centre_rho, landmark_scale)
@@ -207,18 +204,15 @@ def find_candidates(gray: np.ndarray, settings: DetectorSettings,
         # A hole at a disc's centre is kept even when it could be that disc's own white centre:
         # a 70 mm robot top and an 80 mm landmark card look alike here; the duplicate is merged
         # after decoding.
-        d = np.hypot(holes[:, None, 0] - discs[None, :, 0], holes[:, None, 1] - discs[None, :, 1])
-        r_disc = np.sqrt(discs[:, 2] * discs[:, 3])
-        inside = (d < 0.95 * r_disc[None, :]) & (d > 0.2 * r_disc[None, :])
         # A disc of the robot marker's own size is neither a robot top nor a landmark card: the
         # hole at its centre is its white centre, a duplicate not worth refining twice.
         marker_sized = np.abs(np.maximum(discs[:, 2], discs[:, 3]) * s
                               / settings.expected_radii(discs[:, 0] * s, discs[:, 1] * s) - 1.0) < 0.15
-        own_centre = (d <= 0.2 * r_disc[None, :]) & marker_sized[None, :]
-        holes = holes[~(inside | own_centre).any(axis=1)]
+        holes = holes[contour_measures.holes_off_discs(holes, discs, marker_sized)]
     first = np.ones(len(discs) + len(holes), bool)
     if use_map and len(holes) > 1:
-        first[len(discs):] = _one_hole_per_marker(holes, s, settings)
+        radius = settings.expected_radii(holes[:, 0] * s, holes[:, 1] * s).astype(np.float64) / s
+        first[len(discs):] = contour_measures.one_hole_per_marker(holes, radius)
     e = np.vstack([discs, holes])
     if not len(e):
         return empty

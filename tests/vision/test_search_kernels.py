@@ -107,3 +107,45 @@ def test_ring_tests_match_the_numpy_reference(bench_frames, bench_calibration):
         agree += int((got == ref).sum())
         assert ref.any()
     assert checked > 100 and agree >= checked - 2
+
+
+def _random_holes_and_discs(rng, k=60, d=25):
+    holes = np.column_stack([rng.uniform(0, 200, k), rng.uniform(0, 150, k), rng.uniform(1, 4, k), rng.uniform(1, 4, k)])
+    holes[k // 2:, :2] = holes[:k - k // 2, :2] + rng.normal(0, 3, (k - k // 2, 2))  # close pairs
+    holes[-3:, 2:4] = holes[:3, 2:4]  # equal scores
+    discs = np.column_stack([rng.uniform(0, 200, d), rng.uniform(0, 150, d), rng.uniform(5, 15, d), rng.uniform(5, 15, d)])
+    discs[:5, :2] = holes[:5, :2]  # holes at disc centres
+    return holes, discs
+
+
+def test_holes_off_discs_match_the_array_formulation():
+    rng = np.random.default_rng(6)
+    dropped = 0
+    for _ in range(20):
+        holes, discs = _random_holes_and_discs(rng)
+        marker_sized = rng.uniform(0, 1, len(discs)) < 0.5
+        # the array formulation the kernel replaced in find_candidates
+        d = np.hypot(holes[:, None, 0] - discs[None, :, 0], holes[:, None, 1] - discs[None, :, 1])
+        r_disc = np.sqrt(discs[:, 2] * discs[:, 3])
+        inside = (d < 0.95 * r_disc[None, :]) & (d > 0.2 * r_disc[None, :])
+        own_centre = (d <= 0.2 * r_disc[None, :]) & marker_sized[None, :]
+        ref = ~(inside | own_centre).any(axis=1)
+        got = contour_measures.holes_off_discs(holes, discs, marker_sized)
+        assert np.array_equal(got, ref)
+        dropped += int((~ref).sum())
+    assert dropped > 50
+
+
+def test_one_hole_per_marker_matches_the_reference(bench_calibration):
+    st = Localiser(bench_calibration).settings
+    rng = np.random.default_rng(7)
+    reserved = 0
+    for _ in range(20):
+        holes, _ = _random_holes_and_discs(rng)
+        holes[:, :2] *= 3  # search-scale pixels over the whole 720p image at s = 2
+        ref = detector._one_hole_per_marker(holes, 2, st)
+        radius = st.expected_radii(holes[:, 0] * 2, holes[:, 1] * 2).astype(float) / 2
+        got = contour_measures.one_hole_per_marker(holes, radius)
+        assert np.array_equal(got, ref)
+        reserved += int((~ref).sum())
+    assert reserved > 20
