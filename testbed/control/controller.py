@@ -80,7 +80,9 @@ class FormationController:
 
     def compute(self, t: float, positions) -> np.ndarray:
         y = self.predict(t, positions)
-        return self.protocol.control(self.lap @ y) + self.formation.velocities(t + self.h)
+        u = self.protocol.control(self.lap @ y)
+        u += self.formation.velocities(t + self.h)
+        return u
 
     def record_applied(self, u_applied, duration: float | None = None) -> None:
         """Feed the predictor what the robots execute, held for ``duration`` s (default: dt)."""

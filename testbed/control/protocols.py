@@ -88,6 +88,9 @@ class FixedTimeProtocol:
             raise ConfigurationError(f"boundary_shape must be 'sat' or 'tanh', got {self.boundary_shape!r}")
         object.__setattr__(self, "_exponents", np.array([[2.0 - m / n], [m / n]]))
         object.__setattr__(self, "_weights", np.array([-float(self.alpha), -float(self.beta)]))
+        boundary = SGN if self.boundary_layer is None else (TANH if self.boundary_shape == "tanh" else SAT)
+        object.__setattr__(self, "_kernel_args", (2.0 - m / n, m / n, float(self.alpha), float(self.beta),
+                                                  float(self.gamma), boundary, float(self.boundary_layer or 1.0)))
 
     @property
     def low_power(self) -> float:
@@ -101,13 +104,12 @@ class FixedTimeProtocol:
 
     def control(self, zeta) -> np.ndarray:
         """Feedback input for neighbourhood signal ``zeta`` (N, d) -> (N, d) (compiled kernel)."""
-        zeta = np.asarray(zeta, dtype=float)
+        if type(zeta) is not np.ndarray or zeta.dtype != np.float64:
+            zeta = np.asarray(zeta, dtype=float)
         if zeta.ndim != 2:
             return self.control_reference(zeta)
         out = np.empty_like(zeta)
-        boundary = SGN if self.boundary_layer is None else (TANH if self.boundary_shape == "tanh" else SAT)
-        fixed_time_feedback(zeta, self.high_power, self.low_power, float(self.alpha), float(self.beta),
-                            float(self.gamma), boundary, float(self.boundary_layer or 1.0), out)
+        fixed_time_feedback(zeta, *self._kernel_args, out)
         return out
 
     def control_reference(self, zeta) -> np.ndarray:

@@ -2,8 +2,9 @@
 the heading each robot will have when a command reaches it, and how much command history is
 still needed. For 4 robots and ~20 commands NumPy's per-call overhead was most of the cost.
 
-Arrays: times (K, N) expected apply times of the commands in force one after another;
-turn_rates (K, N) rad/s; headings, seen_at (N,).
+Arrays: times (K, N) expected apply times of the commands in force one after another (rows
+``start:end`` of the estimator's buffers); vw (K, N, 2) their [v m/s, w rad/s]; headings,
+seen_at (N,).
 """
 
 from __future__ import annotations
@@ -14,19 +15,18 @@ from numba import njit
 
 
 @njit(cache=True, nogil=True)
-def predict_headings(headings, seen_at, times, turn_rates, targets, out):
+def predict_headings(headings, seen_at, times, vw, start, end, targets, out):
     """``out[n]`` = heading last seen plus the turns commanded between the sighting and
     ``targets[n]`` (each command acts from its apply time until the next one's)."""
-    k_count = times.shape[0]
     for n in range(headings.shape[0]):
         target = targets[n]
-        start = seen_at[n] if math.isfinite(seen_at[n]) else target
+        since = seen_at[n] if math.isfinite(seen_at[n]) else target
         turned = 0.0
-        for k in range(k_count):
-            end = times[k + 1, n] if k + 1 < k_count else math.inf
-            lo = min(max(times[k, n], start), target)
-            hi = min(max(end, start), target)
-            turned += turn_rates[k, n] * (hi - lo)
+        for k in range(start, end):
+            until = times[k + 1, n] if k + 1 < end else math.inf
+            lo = min(max(times[k, n], since), target)
+            hi = min(max(until, since), target)
+            turned += vw[k, n, 1] * (hi - lo)
         out[n] = headings[n] + turned
 
 
@@ -49,17 +49,16 @@ def first_needed_command(times, start, end, seen_at, newest_apply, horizon):
 
 
 @njit(cache=True, nogil=True)
-def predict_poses(poses, seen_at, times, vw, rows, t, out):
+def predict_poses(poses, seen_at, times, vw, start, end, rows, t, out):
     """``out[n]`` for each robot n in ``rows``: its last seen pose advanced along the exact arcs
     (:func:`testbed.robots.kinematics.integrate_arcs`) of the commands in force between its
-    sighting and ``t``; poses, out (N, 3), vw (K, N, 2)."""
-    k_count = times.shape[0]
+    sighting and ``t``; poses, out (N, 3)."""
     for n in rows:
-        start = seen_at[n] if math.isfinite(seen_at[n]) else t
+        since = seen_at[n] if math.isfinite(seen_at[n]) else t
         x, y, th = poses[n, 0], poses[n, 1], poses[n, 2]
-        for k in range(k_count):
-            end = times[k + 1, n] if k + 1 < k_count else math.inf
-            duration = min(max(end, start), t) - min(max(times[k, n], start), t)
+        for k in range(start, end):
+            until = times[k + 1, n] if k + 1 < end else math.inf
+            duration = min(max(until, since), t) - min(max(times[k, n], since), t)
             if duration > 0.0:
                 v, w = vw[k, n, 0], vw[k, n, 1]
                 half = 0.5 * w * duration

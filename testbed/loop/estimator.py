@@ -35,8 +35,12 @@ class PoseEstimator:
         self._end = 0
 
     def observe(self, t: float, poses: np.ndarray, seen: np.ndarray) -> None:
-        self.pose[seen] = poses[seen]
-        self.seen_at[seen] = t
+        if seen.all():
+            self.pose[:] = poses
+            self.seen_at.fill(t)
+        else:
+            self.pose[seen] = poses[seen]
+            self.seen_at[seen] = t
 
     def command(self, t_apply: np.ndarray, vw: np.ndarray) -> None:
         if self._end == len(self._t):
@@ -53,7 +57,7 @@ class PoseEstimator:
         # a command is needed while it may still be in force at some robot's last sighting
         # robots never seen need nothing; one unseen for long is predicted over 10 s at most
         self._start = first_needed_command(self._t, self._start, self._end, self.seen_at,
-                                           float(np.max(t_apply)), 10.0)
+                                           float(t_apply.max()), 10.0)
 
     def age(self, t: float) -> np.ndarray:
         return t - self.seen_at
@@ -67,8 +71,7 @@ class PoseEstimator:
         if self._end == self._start:
             return pose
         rows = np.arange(self.n) if robots is None else np.flatnonzero(robots)
-        predict_poses(self.pose, self.seen_at, self._t[self._start:self._end], self._vw[self._start:self._end],
-                      rows, float(t), pose)
+        predict_poses(self.pose, self.seen_at, self._t, self._vw, self._start, self._end, rows, float(t), pose)
         return pose
 
     def predict_reference(self, t: float, robots: np.ndarray | None = None) -> np.ndarray:
@@ -101,9 +104,9 @@ class PoseEstimator:
         heading = self.pose[:, 2].copy()
         if self._end == self._start:
             return heading
-        targets = np.broadcast_to(np.asarray(t, dtype=float), (self.n,))
-        predict_headings(self.pose[:, 2], self.seen_at, self._t[self._start:self._end],
-                         self._vw[self._start:self._end, :, 1], np.ascontiguousarray(targets), heading)
+        targets = t if type(t) is np.ndarray and t.shape == (self.n,) else np.full(self.n, t, dtype=float)
+        predict_headings(heading, self.seen_at, self._t, self._vw, self._start, self._end,
+                         targets.astype(float, copy=False), heading)
         return heading
 
     def predict_heading_reference(self, t) -> np.ndarray:

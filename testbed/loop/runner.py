@@ -25,6 +25,7 @@ Parts the loop drives (duck-typed, so stand-ins and real parts mix):
 from __future__ import annotations
 
 import heapq
+import math
 from collections import deque
 import itertools
 import time
@@ -302,7 +303,7 @@ class ClosedLoop:
         now = self.clock.now()
         while self._unlogged:
             rows, applied, t_exp = self._unlogged[0]
-            if not (force or np.all(np.isfinite(applied)) or now - rows[0, 13] > 2.0):
+            if not (force or all(map(math.isfinite, applied.tolist())) or now - rows[0, 13] > 2.0):
                 break
             self._unlogged.popleft()
             rows[:, 14] = applied
