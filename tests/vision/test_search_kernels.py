@@ -149,3 +149,15 @@ def test_one_hole_per_marker_matches_the_reference(bench_calibration):
         assert np.array_equal(got, ref)
         reserved += int((~ref).sum())
     assert reserved > 20
+
+
+def test_fill_pinholes_word_skipping_and_padded_paths_agree():
+    mask = _noisy_mask(3, shape=(200, 264))  # a multiple of 8 wide: the word path
+    words = mask.copy()
+    n_words = search_mask.fill_pinholes(words)
+    wide = np.zeros((200, 272), np.uint8)
+    wide[:, :264] = mask
+    view = wide[:, :264]  # not contiguous: the padded path
+    n_padded = search_mask.fill_pinholes(view)
+    assert n_words == n_padded > 100
+    assert np.array_equal(words, view) and not wide[:, 264:].any()
