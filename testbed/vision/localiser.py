@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from testbed.vision import detection_merging, detector, geometry, marker_measurement, markers
+from testbed.vision import detection_merging, detector, geometry, marker_measurement, markers, track_update
 from testbed.vision.calibration import Calibration
 from testbed.vision.detector import LANDMARK, ROBOT, DetectorSettings
 
@@ -194,7 +194,17 @@ class _Tracks:
 
     def updated(self, ids: np.ndarray, centres: np.ndarray, shapes: np.ndarray) -> "_Tracks":
         """The tracks of the robots seen now (ids (K,) distinct, centres (K, 2), shapes (K, 3)):
-        velocity smoothed over the frames where a robot was tracked, zero when it is new."""
+        velocity smoothed over the frames where a robot was tracked, zero when it is new.
+
+        The compiled :func:`testbed.vision.track_update.updated_tracks`; :meth:`updated_reference`
+        is the array code it is tested against.
+        """
+        return _Tracks(*track_update.updated_tracks(
+            self.ids, self.centres, self.velocities, np.ascontiguousarray(ids, dtype=np.int64),
+            np.ascontiguousarray(centres, dtype=np.float64), np.ascontiguousarray(shapes, dtype=np.float64)))
+
+    def updated_reference(self, ids: np.ndarray, centres: np.ndarray, shapes: np.ndarray) -> "_Tracks":
+        """:meth:`updated` with array operations."""
         order = np.argsort(ids, kind="stable")
         ids, centres, shapes = ids[order], centres[order], shapes[order]
         velocities = np.zeros_like(centres)

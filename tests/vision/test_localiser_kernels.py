@@ -40,3 +40,24 @@ def test_tracking_follows_moving_robots_without_full_searches(bench_camera, benc
     other = loc.locate(frames[1][0])
     assert other.full_search
     assert np.array_equal(loc._tracks.ids, other.ids)
+
+
+def test_compiled_track_update_matches_the_array_code():
+    from testbed.vision.localiser import _Tracks
+
+    rng = np.random.default_rng(8)
+    carried = 0
+    tracks = _Tracks()
+    for _ in range(200):
+        k = int(rng.integers(0, 9))
+        ids = rng.choice(20, k, replace=False).astype(np.int64)
+        centres = rng.uniform(0, 1280, (k, 2))
+        shapes = rng.uniform(5, 30, (k, 3))
+        ref = tracks.updated_reference(ids, centres, shapes)
+        got = tracks.updated(ids, centres, shapes)
+        assert np.array_equal(got.ids, ref.ids)
+        for name in ("centres", "shapes", "velocities"):
+            assert np.allclose(getattr(got, name), getattr(ref, name), rtol=0, atol=1e-12)
+        carried += int(np.isin(ids, tracks.ids).sum())
+        tracks = got
+    assert carried > 100
