@@ -293,3 +293,39 @@ def finish_patches(out, work, background, rects, unit, offset, variance_read, va
     for r in range(rects.shape[0]):
         r0, r1, c0, c1 = rects[r, 0], rects[r, 1], rects[r, 2], rects[r, 3]
         work[:, r0:r1, c0:c1] = background[:, r0:r1, c0:c1]
+
+
+@njit(cache=True, nogil=True)
+def robot_layers(robots, textures, slots, counts, lo, hi, hulls, hull_sizes, maps, taps, subrows, offsets,
+                 alpha_buffer, colour_buffer):
+    """The layers of ``robots`` (M,) without laying them: coverage (blurred) and warped texture of
+    robot i go to ``alpha_buffer[offsets[i]:offsets[i + 1]]`` and each plane of ``colour_buffer``
+    (C, total), row-major over its patch; :func:`composite_layers` lays them. Arguments as
+    :func:`draw_robots`. Robots touch disjoint parts of the buffers, so two threads can each
+    take some."""
+    for r in range(robots.shape[0]):
+        i = robots[r]
+        ph = hi[i, 1] - lo[i, 1]
+        pw = hi[i, 0] - lo[i, 0]
+        if ph <= 0 or pw <= 0:
+            continue
+        a, b = offsets[i], offsets[i + 1]
+        coverage = outline_coverage(hulls[i], hull_sizes[i], counts[i], ph, pw, subrows)
+        alpha_buffer[a:b] = separable_blur(coverage, taps).ravel()
+        for c in range(colour_buffer.shape[0]):
+            colour_buffer[c, a:b] = warp_texture(textures[slots[i], c], maps[i], counts[i], ph, pw).ravel()
+
+
+@njit(cache=True, nogil=True)
+def composite_layers(work, gain_side, gain_white, order, lo, hi, offsets, alpha_buffer, colour_buffer):
+    """Lay the layers of :func:`robot_layers` over the planes ``work`` (C, H, W) in ``order``."""
+    for r in range(order.shape[0]):
+        i = order[r]
+        ph = hi[i, 1] - lo[i, 1]
+        pw = hi[i, 0] - lo[i, 0]
+        if ph <= 0 or pw <= 0:
+            continue
+        a, b = offsets[i], offsets[i + 1]
+        alpha = alpha_buffer[a:b].reshape(ph, pw)
+        for c in range(work.shape[0]):
+            composite(work[c], lo[i], hi[i], colour_buffer[c, a:b].reshape(ph, pw), alpha, gain_side[c], gain_white)

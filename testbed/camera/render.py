@@ -21,10 +21,13 @@ anti-aliasing. Speed comes from doing once what does not change:
 from __future__ import annotations
 
 import math
+from concurrent.futures import ThreadPoolExecutor
+
 import cv2
 import numpy as np
 
-from testbed.camera.compositing import SUBROWS, TEXTURE_PAD, draw_robots, finish_patches, pad_texture
+from testbed.camera.compositing import (SUBROWS, TEXTURE_PAD, composite_layers, draw_robots, finish_patches,
+                                        pad_texture, robot_layers)
 from testbed.camera.effects import Effects, NoiseSource, gain_map, gamma_lut, jpeg_roundtrip
 from testbed.camera.model import CameraModel
 from testbed.camera.raster import rasterise
@@ -46,7 +49,19 @@ BODY_VERTICES = 32
 BACKGROUND_POOL_FRAMES = 16
 BACKGROUND_POOL_BYTES = 64 * 2 ** 20
 
+#: Robots in a frame from which their layers are drawn on two threads.
+PARALLEL_MIN_ROBOTS = 16
+
 _NO_NOISE = np.zeros(1, dtype=np.int16)
+_POOL: ThreadPoolExecutor | None = None
+
+
+def _layer_pool() -> ThreadPoolExecutor:
+    """The one worker thread that draws half of the robots' layers in crowded frames."""
+    global _POOL
+    if _POOL is None:
+        _POOL = ThreadPoolExecutor(max_workers=1, thread_name_prefix="camera-layers")
+    return _POOL
 
 
 def interpolate_poses(start: np.ndarray, end: np.ndarray, fraction: float) -> np.ndarray:
@@ -405,6 +420,23 @@ class Renderer:
             order = np.asarray(painter_order(self._camera_centre, mid, lo, hi), dtype=np.int64)
         else:
             order = np.arange(len(ids), dtype=np.int64)  # disjoint patches: any order, the same image
-        draw_robots(self._work16, self._gain_side_planes, self._gain_white2d, self._texture_stack, slots, order, counts,
-                    lo, hi, hulls, hull_sizes, maps, self._blur_taps, SUBROWS)
+        if len(ids) < PARALLEL_MIN_ROBOTS:
+            draw_robots(self._work16, self._gain_side_planes, self._gain_white2d, self._texture_stack, slots, order,
+                        counts, lo, hi, hulls, hull_sizes, maps, self._blur_taps, SUBROWS)
+            return rects
+        # Crowded frames: the layers (the costly part, compiled code without the GIL) are drawn on
+        # two threads, half of the robots each; laying them stays in painter's order on this one,
+        # so the image is the same.
+        sizes = np.maximum(hi[:, 0] - lo[:, 0], 0) * np.maximum(hi[:, 1] - lo[:, 1], 0)
+        offsets = np.zeros(len(ids) + 1, dtype=np.int64)
+        np.cumsum(sizes, out=offsets[1:])
+        alpha = np.empty(offsets[-1], dtype=np.float32)
+        colour = np.empty((self.channels, offsets[-1]), dtype=np.float32)
+        common = (self._texture_stack, slots, counts, lo, hi, hulls, hull_sizes, maps, self._blur_taps, SUBROWS,
+                  offsets, alpha, colour)
+        robots = np.arange(len(ids), dtype=np.int64)
+        other = _layer_pool().submit(robot_layers, robots[1::2], *common)
+        robot_layers(robots[0::2], *common)
+        other.result()
+        composite_layers(self._work16, self._gain_side_planes, self._gain_white2d, order, lo, hi, offsets, alpha, colour)
         return rects

@@ -235,3 +235,25 @@ def test_still_scene_frames_differ_where_a_robot_is_and_the_background_repeats_w
     # The landmark cards get fresh noise in every frame.
     r0, r1, c0, c1 = r._fresh_rects[0]
     assert np.mean(a[r0:r1, c0:c1] != c[r0:r1, c0:c1]) > 0.5
+
+
+def test_crowded_frames_drawn_on_two_threads_equal_one_thread(monkeypatch):
+    """Robot layers drawn on a second thread composite into exactly the single-thread image."""
+    import testbed.camera.render as render
+    camera = camera_from_settings({}, seed=4)
+    xs = np.linspace(-0.4, 0.4, 5)
+    poses = np.array([[x, y, x + 3 * y] for x in xs for y in xs[:4]])  # 20 robots, some touching
+    poses[1, :2] = poses[0, :2] + [0.05, 0.02]
+    # A far robot listed after the near one it touches (it leans over the near top in the image).
+    poses[6, :2] = poses[5, :2] * (1 + 0.071 / np.linalg.norm(poses[5, :2]))
+    ids = np.arange(len(poses))
+    end = poses + [0.003, -0.002, 0.1]
+    monkeypatch.setattr(render, "PARALLEL_MIN_ROBOTS", 2)
+    threaded = camera.renderer.render(poses, end, ids, 3)
+    reverse = slice(None, None, -1)
+    threaded_reversed = camera.renderer.render(poses[reverse], end[reverse], ids[reverse], 3)
+    monkeypatch.setattr(render, "PARALLEL_MIN_ROBOTS", 10 ** 6)
+    single = camera.renderer.render(poses, end, ids, 3)
+    assert np.array_equal(threaded, single)
+    assert np.array_equal(threaded_reversed, single)
+    assert (threaded != camera.renderer.render(poses[:0], end[:0], ids[:0], 3)).any()
