@@ -111,9 +111,11 @@ class EmulatedRobots(FleetRobots):
     def poses_at(self, t: float) -> np.ndarray:
         t = t + self.t0
         self.world.advance_to(t)
-        contacts = {c for c in self.world.active_contacts() if c[0] == "robot"}
-        self.collisions += len(contacts - self._contacts_seen)
-        self._contacts_seen = contacts
+        active = self.world.active_contacts()
+        if active or self._contacts_seen:
+            contacts = {c for c in active if c[0] == "robot"}
+            self.collisions += len(contacts - self._contacts_seen)
+            self._contacts_seen = contacts
         return self.world.poses_at(t)
 
     def stop_all(self, t: float) -> None:

@@ -174,16 +174,19 @@ class ClosedLoop:
         try:
             self.feed.start(self)
             self.queue.call_at(self.s.delays.stale_limit, self._watchdog)
+            heap = self.queue._heap  # the loop's hottest lines: the queue's heap used directly
+            wait = self.feed.wait
+            pop = heapq.heappop
             while True:
-                t_next = min(self.queue.next_time(), end)
-                arrived = self.feed.wait(t_next)
+                t_next = heap[0][0] if heap else math.inf
+                arrived = wait(t_next if t_next < end else end)
                 if arrived:
                     for observation in arrived:
                         self.handle_observation(observation)
                     continue
-                if self.queue.next_time() > end:
+                if t_next > end:
                     break
-                _, callback, args = self.queue.pop()
+                _, _, callback, args = pop(heap)
                 callback(*args)
         except KeyboardInterrupt:
             self.summary.interrupted = "interrupted (Ctrl-C)"

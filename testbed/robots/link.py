@@ -223,6 +223,10 @@ class Link:
 
     def host_available(self, t: float) -> int:
         """Bytes that have reached the host by ``t`` (events up to ``t`` processed first)."""
+        if not self._to_host and self.next_time > t:
+            # nothing on its way back and no byte reaches this firmware by t, so no reply can
+            # have arrived (the world still processes the other robots' events, later, in order)
+            return 0
         self.world.process_events_until(t)
         if not self._to_host:
             return 0

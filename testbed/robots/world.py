@@ -175,6 +175,7 @@ class World:
         self.links: list = []
         self._active: set[tuple] = set()
         self._pose_cache: tuple | None = None  # (t, poses) of the last poses asked for
+        self._touch2 = (2.0 * self.geometry.body_radius) ** 2
 
     # -- events ------------------------------------------------------------------------------
 
@@ -317,7 +318,7 @@ class World:
             for i, (x, y, _) in enumerate(poses):
                 if abs(x) >= lim_x - 1e-9 or abs(y) >= lim_y - 1e-9:
                     active.add(("wall", i))
-        touch2 = (2.0 * self.geometry.body_radius) ** 2
+        touch2 = self._touch2
         for i in range(self.n_robots):
             xi, yi, _ = poses[i]
             for j in range(i + 1, self.n_robots):
