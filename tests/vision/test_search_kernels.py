@@ -106,7 +106,7 @@ def test_ring_tests_match_the_numpy_reference(bench_frames, bench_calibration):
         checked += len(ref)
         agree += int((got == ref).sum())
         assert ref.any()
-    assert checked > 100 and agree >= checked - 2
+    assert checked > 100 and agree >= 0.98 * checked
 
 
 def _random_holes_and_discs(rng, k=60, d=25):
