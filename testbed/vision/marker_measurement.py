@@ -47,12 +47,11 @@ def bilinear(gray, x, y):
     h, w = gray.shape
     if not (x > -1.0 and y > -1.0 and x < w and y < h):  # (also false for nan)
         return 0.0
-    fx0 = math.floor(x)
-    fy0 = math.floor(y)
-    j = int(fx0)
-    i = int(fy0)
-    fx = x - fx0
-    fy = y - fy0
+    # floor by truncation of a positive number (x, y > -1 here): cheaper than math.floor
+    j = int(x + 1.0) - 1
+    i = int(y + 1.0) - 1
+    fx = x - j
+    fy = y - i
     if j >= 0 and i >= 0 and j + 1 < w and i + 1 < h:
         top = gray[i, j] * (1.0 - fx) + gray[i, j + 1] * fx
         bottom = gray[i + 1, j] * (1.0 - fx) + gray[i + 1, j + 1] * fx
@@ -492,10 +491,18 @@ def _fit_on_plane(outer, outer_w, inner, inner_w, k, dist, to_plane, qx, qy, qw)
 
 # ----------------------------------------------------------------------------- code reading
 @njit(cache=True, nogil=True)
-def _median_of(values):
-    s = np.sort(values)
-    n = s.shape[0]
-    return 0.5 * (s[(n - 1) // 2] + s[n // 2])
+def _median_of(values, scratch):
+    """Median of values (n,) (the mean of the two middle ones for even n), sorted by insertion
+    into scratch (>= n,): for a ring of 28 samples several times quicker than np.sort."""
+    n = values.shape[0]
+    for i in range(n):
+        v = values[i]
+        j = i - 1
+        while j >= 0 and scratch[j] > v:
+            scratch[j + 1] = scratch[j]
+            j -= 1
+        scratch[j + 1] = v
+    return 0.5 * (scratch[(n - 1) // 2] + scratch[n // 2])
 
 
 @njit(cache=True, nogil=True)
@@ -515,8 +522,9 @@ def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sec
     n_bits = sector_centres.shape[0]
     samples = edge_cos.shape[0]
     levels = np.empty(n_rings)
+    scratch = np.empty(ring_len)
     for r in range(n_rings):
-        levels[r] = _median_of(values[r * ring_len:(r + 1) * ring_len])
+        levels[r] = _median_of(values[r * ring_len:(r + 1) * ring_len], scratch)
     white, black, dot = levels[0], levels[2], levels[3]
     contrast = white - black
     mid = 0.5 * (white + black)
