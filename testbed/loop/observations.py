@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,21 +31,27 @@ def rows_from_detections(detections, marker_ids: list[int], image=None) -> Obser
     Markers of other ids are ignored; if an id is reported twice the more confident one is kept.
     """
     n = len(marker_ids)
-    poses = np.full((n, 3), np.nan)
-    seen = np.zeros(n, dtype=bool)
-    confidence = np.zeros(n)
-    index = {marker: row for row, marker in enumerate(marker_ids)}
+    t_exposure = float(detections.t_exposure)
     ids = np.asarray(getattr(detections, "ids", []), dtype=int).reshape(-1)
-    found = np.asarray(getattr(detections, "poses", np.empty((0, 3))), dtype=float).reshape(-1, 3)
+    if not len(ids):
+        return Observation(t_exposure=t_exposure, poses=np.full((n, 3), np.nan), seen=np.zeros(n, dtype=bool),
+                           image=image, confidence=np.zeros(n))
+    # plain Python over a handful of markers: NumPy's fancy indexing costs more than the work
+    found = np.asarray(getattr(detections, "poses", np.empty((0, 3))), dtype=float).reshape(-1, 3).tolist()
     conf = getattr(detections, "confidence", None)
-    conf = np.ones(len(ids)) if conf is None else np.asarray(conf, dtype=float).reshape(-1)
-    for k, marker in enumerate(ids):
-        row = index.get(int(marker))
-        if row is None or not np.all(np.isfinite(found[k])):
+    conf = [1.0] * len(ids) if conf is None else np.asarray(conf, dtype=float).reshape(-1).tolist()
+    index = {marker: row for row, marker in enumerate(marker_ids)}
+    missing = [math.nan] * 3
+    poses, seen, confidence = [missing] * n, [False] * n, [0.0] * n
+    isfinite = math.isfinite
+    for k, marker in enumerate(ids.tolist()):
+        row = index.get(marker)
+        if row is None:
+            continue
+        x, y, heading = found[k]
+        if not (isfinite(x) and isfinite(y) and isfinite(heading)):
             continue
         if not seen[row] or conf[k] > confidence[row]:
-            poses[row] = found[k]
-            seen[row] = True
-            confidence[row] = conf[k]
-    return Observation(t_exposure=float(detections.t_exposure), poses=poses, seen=seen, image=image,
-                       confidence=confidence)
+            poses[row], seen[row], confidence[row] = found[k], True, conf[k]
+    return Observation(t_exposure=t_exposure, poses=np.array(poses, dtype=float), seen=np.array(seen, dtype=bool),
+                       image=image, confidence=np.array(confidence, dtype=float))

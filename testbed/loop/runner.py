@@ -34,7 +34,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from testbed.loop.command_rows import fill_command_rows
+from testbed.loop.log_rows import fill_command_rows, fill_detection_row
 from testbed.loop.controllers import ControlStep
 from testbed.loop.drive import DriveMapper
 from testbed.loop.estimator import PoseEstimator
@@ -269,10 +269,8 @@ class ClosedLoop:
         self.timer.add("control", tock - tick)
 
         det_row = np.empty(4 + 4 * self.n)
-        det_row[:4] = (frame_index, t_exp, obs.t_ready, now)
-        block = det_row[4:].reshape(self.n, 4)
-        block[:, 0] = seen
-        block[:, 1:] = obs.poses
+        fill_detection_row(det_row, float(frame_index), float(t_exp), float(obs.t_ready), float(now), seen,
+                           obs.poses)
         self.log.detections.add(det_row)
         if self.on_frame is not None:
             self.on_frame(now, obs, true_poses)

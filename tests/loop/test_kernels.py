@@ -85,7 +85,7 @@ def test_ideal_detections_kernel_matches_the_numpy_stand_in():
 
 
 def test_command_rows_kernel_lays_out_the_log_columns():
-    from testbed.loop.command_rows import fill_command_rows
+    from testbed.loop.log_rows import fill_command_rows
     from testbed.loop.runlog import COMMAND_COLUMNS
 
     rng = np.random.default_rng(8)
@@ -119,3 +119,18 @@ def test_pose_prediction_kernel_matches_the_numpy_arcs():
                 np.testing.assert_allclose(est.predict(when, robots), est.predict_reference(when, robots),
                                            rtol=0, atol=1e-12)
     assert np.isnan(est.predict(t)[3]).all()
+
+
+def test_detection_row_kernel_lays_out_the_log_columns():
+    from testbed.loop.log_rows import fill_detection_row
+    from testbed.loop.runlog import detection_columns
+
+    poses = np.array([[0.1, 0.2, 0.3], [np.nan, np.nan, np.nan], [0.4, 0.5, 0.6]])
+    seen = np.array([True, False, True])
+    row = np.zeros(len(detection_columns(3)))
+    fill_detection_row(row, 7.0, 0.25, 0.37, 0.39, seen, poses)
+    named = dict(zip(detection_columns(3), row))
+    assert (named["frame"], named["t_exposure"], named["t_ready"], named["t_control"]) == (7, 0.25, 0.37, 0.39)
+    assert [named[f"seen_{i}"] for i in (1, 2, 3)] == [1, 0, 1]
+    assert [named["x_3"], named["y_3"], named["heading_3"]] == [0.4, 0.5, 0.6]
+    assert np.isnan(named["x_2"]) and named["heading_1"] == 0.3

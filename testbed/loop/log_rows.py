@@ -1,6 +1,6 @@
-"""Compiled kernel that lays out one control step's command-log rows (columns of
-:data:`testbed.loop.runlog.COMMAND_COLUMNS`), one row per robot, in one call instead of a dozen
-small-array assignments per frame.
+"""Compiled kernels that lay out one control step's log rows (the columns of
+:data:`testbed.loop.runlog.COMMAND_COLUMNS` and :func:`testbed.loop.runlog.detection_columns`)
+in one call each, instead of a dozen small-array assignments per frame.
 """
 
 from __future__ import annotations
@@ -24,3 +24,12 @@ def fill_command_rows(rows, frame, t_exposure, u, u_applied, vw, steps, saturate
         rows[i, 12] = 1.0 if stopped[i] else 0.0
         rows[i, 13] = sent[i]
         rows[i, 14] = rows[i, 15] = 0.0
+
+
+@njit(cache=True, nogil=True)
+def fill_detection_row(row, frame, t_exposure, t_ready, t_control, seen, poses):
+    """row (4 + 4N,): frame, t_exposure, t_ready, t_control, then per robot seen, x, y, heading."""
+    row[0], row[1], row[2], row[3] = frame, t_exposure, t_ready, t_control
+    for i in range(seen.shape[0]):
+        row[4 + 4 * i] = 1.0 if seen[i] else 0.0
+        row[5 + 4 * i], row[6 + 4 * i], row[7 + 4 * i] = poses[i, 0], poses[i, 1], poses[i, 2]
