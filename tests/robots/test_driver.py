@@ -43,7 +43,8 @@ def test_speeds_steps_proximity_leds(emulated):
     clock.sleep(1.0)
     left, right = robot.read_steps()
     fw = world.firmwares[0]
-    assert (left, right) == fw.step_counters(clock.now() - 4 * BT - 0.01)  # read when the query arrived
+    # read when the -'Q' arrived, one byte before the 0x00 that sends the 4-byte reply
+    assert (left, right) == fw.step_counters(clock.now() - 5 * BT - 0.01)
     assert left == pytest.approx(400 * (clock.now() - t0), abs=10)
     robot.set_led(3, 1)
     robot.set_led(8, 1)
@@ -385,7 +386,9 @@ def test_driver_gets_back_in_step_by_itself_after_garbage(emulated, junk, flavou
         except EPuckError:
             correct_in_a_row = 0
             continue
-        queried_at = clock.now() - 0.01 - 4 * BT        # the reply's latency and its 4 bytes
+        # the counters are read when the -'Q' byte arrives, one byte before the closing 0x00 that
+        # sends the reply: back from the reply's last byte by its latency, its 4 bytes and that one
+        queried_at = clock.now() - 0.01 - 5 * BT
         right = (tuple(np.array(steps) & 0xFFFF) == tuple(np.array(fw.step_counters(queried_at)) & 0xFFFF)
                  and (fw.speed_left, fw.speed_right) == (100 + k, -50))
         correct_in_a_row = correct_in_a_row + 1 if right else 0
