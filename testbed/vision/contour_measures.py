@@ -22,7 +22,7 @@ from numba import njit
 from testbed.vision.marker_measurement import bilinear, fit_ellipse
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _box_and_area(points, s, n, out):
     """Bounding box x, y, w, h and shoelace area of the contour points[s:s + n] into out[0:5]."""
     x0 = x1 = points[s, 0]
@@ -44,7 +44,7 @@ def _box_and_area(points, s, n, out):
     out[4] = 0.5 * abs(cross)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _contour_ellipse(points, s, n, xs, ys, ws, out):
     """Ellipse of the contour points[s:s + n] into out[5:10]: cx, cy, full axes (major first; 0
     when degenerate) and the major axis' angle (deg). xs, ys, ws: scratch (>= n,), ws all 1."""
@@ -61,7 +61,7 @@ def _contour_ellipse(points, s, n, xs, ys, ws, out):
     out[9] = math.degrees(0.5 * math.atan2(2.0 * b, a - d))
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def contour_measures(points, starts, lengths):
     """Boxes, areas and ellipses of K contours stored one after another.
 
@@ -84,7 +84,7 @@ def contour_measures(points, starts, lengths):
     return out
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def centre_rings_full(gray, cx, cy, radius, offsets, min_contrast):
     """(K,) bool: white-centre candidates at full-resolution pixels cx, cy (K,) that look like a
     robot marker's (detector._centre_rings_full): with the expected black-disc radius (K,) px,
@@ -117,7 +117,7 @@ def centre_rings_full(gray, cx, cy, radius, offsets, min_contrast):
     return ok
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def rings_look_right(mask, e, hole_rhos, disc_rhos, directions):
     """(K,) bool: the quick ring test on the search mask (255 = dark) of candidate rows e (K, >= 6)
     [cx, cy, a, b, angle rad, is_hole, ...] at the search scale (detector._rings_look_right).
@@ -162,7 +162,7 @@ def rings_look_right(mask, e, hole_rhos, disc_rhos, directions):
     return ok
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _expected_radius(radius_map, step, u, v):
     """DetectorSettings.expected_radius: the map's value at full-resolution pixel (u, v)."""
     gh, gw = radius_map.shape
@@ -171,7 +171,7 @@ def _expected_radius(radius_map, step, u, v):
     return radius_map[i, j]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def candidate_rows(points, starts, lengths, contour_index, hole, lo, hi, s, sw, sh, radius_map, step, use_map,
                    discs, gray, centre_offsets, min_contrast, centre_rho, landmark_scale):
     """The shape tests of one kind of candidate (dark blobs or white holes) of find_candidates.
@@ -286,7 +286,7 @@ def candidate_rows(points, starts, lengths, contour_index, hole, lo, hi, s, sw, 
     return rows[:n]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def holes_off_discs(holes, discs, disc_marker_sized):
     """(H,) bool: white-hole rows (H, >= 4) [cx, cy, a, b, ...] that are neither inside a disc row
     (D, >= 4) away from its centre (code sectors: 0.2 to 0.95 disc radii off) nor at the centre
@@ -303,7 +303,7 @@ def holes_off_discs(holes, discs, disc_marker_sized):
     return keep
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def one_hole_per_marker(holes, radius):
     """(K,) bool: detector._one_hole_per_marker, compiled: of hole rows (K, >= 4) closer together
     than 0.75 expected disc radii (``radius`` (K,), search px), the one of highest score

@@ -13,7 +13,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def most_confident_apart(pixels, shapes, confidence):
     """(M,) bool: rows to keep of markers with image centres pixels (M, 2), outer ellipse shapes
     (M, 3) and confidence (M,). Two rows overlap when their centres are closer than half the

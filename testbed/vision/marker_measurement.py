@@ -13,9 +13,11 @@ Two deliberate differences from the reference, both small and in the direction o
   position to 1/32 px and the value to an integer grey level;
 * points are kept in double precision throughout (the reference hands float32 maps to OpenCV).
 
-Kernels are ``@njit(cache=True, nogil=True)``: compiled once per machine (cached next to the
-module), and they release the GIL, so another thread can run while they do. Everything else
-here is a thin wrapper that prepares the constant tables once.
+Kernels are ``@njit(cache=True, nogil=True, error_model="numpy")``: compiled once per machine
+(cached next to the module); they release the GIL, so another thread can run while they do;
+and a division by zero gives inf or nan as in the NumPy reference (whose validity tests then
+reject the candidate) instead of raising. Everything else here is a thin wrapper that
+prepares the constant tables once.
 """
 
 from __future__ import annotations
@@ -40,7 +42,7 @@ EDGE_STEPS = 9
 
 
 # ----------------------------------------------------------------------------- sampling
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def bilinear(gray, x, y):
     """Grey value at pixel coordinates (x, y) (OpenCV's convention: pixel centres at integers),
     bilinear, with 0 outside the image (as ``cv2.remap`` with a constant 0 border)."""
@@ -63,7 +65,7 @@ def bilinear(gray, x, y):
     return (v00 * (1.0 - fx) + v01 * fx) * (1.0 - fy) + (v10 * (1.0 - fx) + v11 * fx) * fy
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def sample_points(gray, points):
     """Bilinear grey values (K,) at pixel coordinates (K, 2); 0 outside the image."""
     out = np.empty(points.shape[0])
@@ -73,7 +75,7 @@ def sample_points(gray, points):
 
 
 # ----------------------------------------------------------------------------- linear algebra
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _solve_ridged(a, b):
     """Solve a x = b in place for a small (n, n) normal matrix ``a`` and (n,) ``b``; returns (x, ok).
 
@@ -116,7 +118,7 @@ def _solve_ridged(a, b):
 
 
 # ----------------------------------------------------------------------------- ellipses
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def fit_ellipse(x, y, w):
     """Weighted least-squares ellipse through points x, y (P,) with weights w (P,).
 
@@ -160,7 +162,7 @@ def fit_ellipse(x, y, w):
     return _ellipse_from_conic(sol[0], sol[1], sol[2], sol[3], sol[4], mx, my)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _ellipse_from_conic(ca, cb, cd, ce, cf, mx, my):
     """Centre and shape of the conic A x^2 + B xy + (1 - A) y^2 + D x + E y + F = 0 (centred at mx, my)."""
     cc = 1.0 - ca
@@ -191,7 +193,7 @@ def _ellipse_from_conic(ca, cb, cd, ce, cf, mx, my):
     return cx + mx, cy + my, s11, s12, s22, valid
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _radial_residual(cx, cy, s11, s12, s22, x, y):
     """Approximate distance (px) of (x, y) from the ellipse (outside > 0), as geometry.radial_residuals."""
     det = s11 * s22 - s12 * s12
@@ -202,7 +204,7 @@ def _radial_residual(cx, cy, s11, s12, s22, x, y):
     return (math.sqrt(lx * lx + ly * ly) - 1.0) * math.sqrt(abs(det))
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _drop_outliers(res, w):
     """Zero the weights (in place) of points more than 3 RMS (and 0.3 px) off; returns the weight sum."""
     w_sum = 0.0
@@ -221,7 +223,7 @@ def _drop_outliers(res, w):
 
 
 # ----------------------------------------------------------------------------- sub-pixel edges
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _edge_round(gray, cx, cy, s11, s12, s22, ux, uy, half_width, polarity, min_step, xs, ys, ws):
     """Edge points along the normals of one ellipse (one pass of detector._edge_round).
 
@@ -260,7 +262,7 @@ def _edge_round(gray, cx, cy, s11, s12, s22, ux, uy, half_width, polarity, min_s
         ws[k] = 1.0 if g_sum > min_step else 0.0
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _fit_round(gray, e, ux, uy, half_width, polarity, min_step, min_count, xs, ys, ws, res):
     """One round of edge location and ellipse fit on ellipse e = [cx, cy, s11, s12, s22] (updated
     in place when the fit succeeds); returns whether it did."""
@@ -275,7 +277,7 @@ def _fit_round(gray, e, ux, uy, half_width, polarity, min_step, min_count, xs, y
     return ok
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def refine_one(gray, e, from_centre, wide, ux, uy, min_step, outer, outer_w, inner, inner_w):
     """Sub-pixel outer and inner edges of one candidate (detector.refine_edges, final_fit False).
 
@@ -330,7 +332,7 @@ def refine_one(gray, e, from_centre, wide, ux, uy, min_step, outer, outer_w, inn
     return ok, rms
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def refine_edges(gray, centres, shapes, from_centre, wide, rays, min_step):
     """:func:`testbed.vision.detector.refine_edges` with ``final_fit=False``, compiled.
 
@@ -358,7 +360,7 @@ def refine_edges(gray, centres, shapes, from_centre, wide, rays, min_step):
     return outer, outer_w, inner, inner_w, out_c, out_s, valid, rms
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _directions(rays):
     ux = np.empty(rays)
     uy = np.empty(rays)
@@ -370,7 +372,7 @@ def _directions(rays):
 
 
 # ----------------------------------------------------------------------------- camera model
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def undistort_and_map(u, v, k, dist, h):
     """Point on a plane (x, y) of distorted pixel (u, v): undistorted, then homography h (3, 3).
 
@@ -407,7 +409,7 @@ def undistort_and_map(u, v, k, dist, h):
     return (h[0, 0] * x + h[0, 1] * y + h[0, 2]) * inv, (h[1, 0] * x + h[1, 1] * y + h[1, 2]) * inv
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def map_and_distort(x, y, h, k, dist):
     """Pixel (u, v) of plane point (x, y): homography h (3, 3) to normalised coordinates, then
     the lens (OpenCV's 5-parameter model, as :func:`testbed.vision.geometry.distort`)."""
@@ -423,7 +425,7 @@ def map_and_distort(x, y, h, k, dist):
 
 
 # ----------------------------------------------------------------------------- circles
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def fit_concentric(px, py, w, n_out):
     """Common centre of two circles (Kasa's linear fit), as geometry.fit_concentric_circles_joined.
 
@@ -477,7 +479,7 @@ def fit_concentric(px, py, w, n_out):
     return cx + rx, cy + ry, r_out, r_in, math.sqrt(acc / total)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _fit_on_plane(outer, outer_w, inner, inner_w, k, dist, to_plane, qx, qy, qw):
     """Both edges mapped onto a plane and the concentric fit there: (cx, cy, r_out, r_in, rms)."""
     p = outer.shape[0]
@@ -490,7 +492,7 @@ def _fit_on_plane(outer, outer_w, inner, inner_w, k, dist, to_plane, qx, qy, qw)
 
 
 # ----------------------------------------------------------------------------- code reading
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _median_of(values, scratch):
     """Median of values (n,) (the mean of the two middle ones for even n), sorted by insertion
     into scratch (>= n,): for a ring of 28 samples several times quicker than np.sort."""
@@ -505,7 +507,7 @@ def _median_of(values, scratch):
     return 0.5 * (scratch[(n - 1) // 2] + scratch[n // 2])
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sector_centres,
                  rotated_t, min_contrast, max_bit_errors, min_code_margin):
     """Test and decode one pattern from its grey values (one row of detector.read_patterns).
@@ -593,7 +595,7 @@ def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sec
     return ok, best_row // n_bits, rotation, errors, margin, contrast, centre_dark
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def read_patterns_on_plane(gray, plane_centres, radii, pattern_local, to_norm, k, dist, n_rings, ring_len,
                            n_code_rhos, edge_cos, edge_sin, sector_centres, rotated, min_contrast,
                            max_bit_errors, min_code_margin):
@@ -620,7 +622,7 @@ def read_patterns_on_plane(gray, plane_centres, radii, pattern_local, to_norm, k
     return ok, code, rotation, errors, margin, contrast
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _sample_pattern(gray, cx, cy, radius, pattern_local, to_norm, k, dist, values):
     for j in range(pattern_local.shape[0]):
         u, v = map_and_distort(cx + pattern_local[j, 0] * radius, cy + pattern_local[j, 1] * radius, to_norm, k,
@@ -629,7 +631,7 @@ def _sample_pattern(gray, cx, cy, radius, pattern_local, to_norm, k, dist, value
 
 
 # ----------------------------------------------------------------------------- whole markers
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays, min_step,
                     k, dist, to_plane, to_norm, to_floor, pattern_local, n_rings, ring_len, n_code_rhos,
                     edge_cos, edge_sin, sector_centres, rotated, code_kinds, code_ids, min_contrast,

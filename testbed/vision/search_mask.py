@@ -16,7 +16,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def block_minimum(gray, s):
     """(H // s, W // s) uint8: the darkest pixel of each s x s block of gray (H, W) uint8."""
     h, w = gray.shape[0] // s, gray.shape[1] // s
@@ -38,7 +38,7 @@ def block_minimum(gray, s):
     return out
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _fill_pinholes_rows(mask, words, width):
     """fill_pinholes of the first ``width`` columns of a mask (H, W) uint8 seen also as words
     (H, W // 8) uint64 (W a multiple of 8): eight pixels are skipped at once where the row above

@@ -11,7 +11,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def updated_tracks(old_ids, old_centres, old_velocities, ids, centres, shapes):
     """The track table of the robots seen now, IDs ascending.
 

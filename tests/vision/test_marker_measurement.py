@@ -189,3 +189,18 @@ def test_compiled_measurement_matches_the_numpy_stages(candidates):
         assert np.abs(new.pixels - ref.pixels).max() < 0.02  # px
         n += len(ref.ids)
     assert n >= 20
+
+
+def test_degenerate_candidates_are_rejected_without_errors(candidates):
+    loc, frames = candidates
+    gray = frames[0][0]
+    centres = np.array([[100.0, 100.0], [np.nan, 5.0], [-50.0, 3000.0], [640.0, 360.0], [10.0, 10.0]])
+    shapes = np.array([[0.0, 0.0, 0.0], [5.0, 0.0, 5.0], [8.0, 0.0, 8.0], [1e9, 0.0, 1e9], [4.0, 4.0, 4.0]])
+    found = loc._measure(gray, centres, shapes, np.array([True, False, False, True, False]))
+    assert len(found.ids) == 0
+    outer, outer_w, inner, inner_w, c, s, valid, rms = mm.refine_edges(
+        gray, centres, shapes, np.zeros(5, bool), True, 32, 15.0)
+    assert not valid.any()
+    assert mm.fit_ellipse(np.zeros(4), np.zeros(4), np.zeros(4))[5] is False
+    empty = loc.locate(np.zeros_like(gray))
+    assert len(empty.ids) == 0 and len(empty.landmark_ids) == 0
