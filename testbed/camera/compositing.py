@@ -34,15 +34,23 @@ def outline_coverage(hulls, hull_sizes, count, ph, pw, subrows):
     span [x_left, x_right] of a polygon is cut exactly at the pixel edges; the sub-scanlines sit
     at the middle of their slab, so the area is exact where an edge is straight within the slab.
     """
+    out = np.empty((ph, pw), dtype=np.float32)
     lines = ph * subrows
-    left = np.empty(lines)
-    right = np.empty(lines)
-    partial = np.zeros((ph, pw + 1))
-    runs = np.zeros((ph, pw + 1))
-    weight = 1.0 / (subrows * count)
+    outline_coverage_into(hulls, hull_sizes, count, ph, pw, subrows, np.empty(count * lines),
+                          np.empty(count * lines), np.empty(pw + 1), np.empty(pw + 1), out, 0)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def outline_coverage_into(hulls, hull_sizes, count, ph, pw, subrows, left, right, partial, runs, out, col0):
+    """:func:`outline_coverage` written to ``out[:ph, col0:col0 + pw]``, with scratch ``left``
+    and ``right`` (>= count ph subrows,) and row buffers ``partial``, ``runs`` (>= pw + 1,)."""
+    lines = ph * subrows
+    step = 1.0 / subrows
     for j in range(count):
-        left[:] = np.inf
-        right[:] = -np.inf
+        base = j * lines
+        left[base:base + lines] = np.inf
+        right[base:base + lines] = -np.inf
         m = hull_sizes[j]
         for e in range(m):
             ax, ay = hulls[j, e, 0], hulls[j, e, 1]
@@ -55,33 +63,35 @@ def outline_coverage(hulls, hull_sizes, count, ph, pw, subrows):
             g0 = max(int(math.ceil((ay + 0.5) * subrows - 0.5)), 0)
             g1 = min(int(math.ceil((by + 0.5) * subrows - 0.5)), lines)
             slope = (bx - ax) / (by - ay)
-            for g in range(g0, g1):
-                x = ax + ((g + 0.5) / subrows - 0.5 - ay) * slope
-                if x < left[g]:
-                    left[g] = x
-                if x > right[g]:
-                    right[g] = x
-        for g in range(lines):
-            if not left[g] < right[g]:
-                continue
-            row = g // subrows
-            a = min(max(left[g] + 0.5, 0.0), float(pw))  # pixel j spans [j, j + 1] here
-            b = min(max(right[g] + 0.5, 0.0), float(pw))
-            ja, jb = int(a), int(b)
-            if ja == jb:
-                partial[row, ja] += weight * (b - a)
-            else:
-                partial[row, ja] += weight * (ja + 1 - a)
-                runs[row, ja + 1] += weight
-                runs[row, jb] -= weight
-                partial[row, jb] += weight * (b - jb)
-    out = np.empty((ph, pw), dtype=np.float32)
-    for i in range(ph):
+            x = ax + ((g0 + 0.5) * step - 0.5 - ay) * slope
+            dx = slope * step
+            for g in range(base + g0, base + g1):
+                left[g] = min(left[g], x)
+                right[g] = max(right[g], x)
+                x += dx
+    weight = 1.0 / (subrows * count)
+    for row in range(ph):
+        partial[:pw + 1] = 0.0
+        runs[:pw + 1] = 0.0
+        for j in range(count):
+            for g in range(j * lines + row * subrows, j * lines + (row + 1) * subrows):
+                if not left[g] < right[g]:
+                    continue
+                a = min(max(left[g] + 0.5, 0.0), float(pw))  # pixel x spans [x, x + 1] here
+                b = min(max(right[g] + 0.5, 0.0), float(pw))
+                ja, jb = int(a), int(b)
+                if ja == jb:
+                    partial[ja] += weight * (b - a)
+                else:
+                    partial[ja] += weight * (ja + 1 - a)
+                    runs[ja + 1] += weight
+                    runs[jb] -= weight
+                    partial[jb] += weight * (b - jb)
+        target = out[row]
         run = 0.0
-        for jx in range(pw):
-            run += runs[i, jx]
-            out[i, jx] = partial[i, jx] + run
-    return out
+        for x in range(pw):
+            run += runs[x]
+            target[col0 + x] = partial[x] + run
 
 
 @njit(cache=True, nogil=True)
@@ -89,28 +99,38 @@ def separable_blur(image, taps):
     """``image`` (h, w) float32 convolved with ``taps`` (2R+1,) along both axes; zero outside."""
     h, w = image.shape
     r = (taps.shape[0] - 1) // 2
-    if r == 0:
-        return image * taps[0]
-    # Zero-padded copies keep the inner loops free of bounds tests (so they vectorise).
     padded = np.zeros((h, w + 2 * r), dtype=np.float32)
     padded[:, r:r + w] = image
-    rows = np.zeros((h + 2 * r, w), dtype=np.float32)
+    out = np.empty((h, w), dtype=np.float32)
+    separable_blur_into(padded, taps, np.empty((h + 2 * r, w), dtype=np.float32), out)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def separable_blur_into(padded, taps, rows, out):
+    """:func:`separable_blur` of the image in ``padded`` (h, w + 2R) (zero in its R outer columns on
+    each side) into ``out`` (h, w), with scratch ``rows`` (h + 2R, w)."""
+    h, w = out.shape
+    r = (taps.shape[0] - 1) // 2
+    rows[:r] = 0.0
+    rows[r + h:] = 0.0
+    # Zero-padded buffers keep the inner loops free of bounds tests.
     for i in range(h):
         src = padded[i]
         dst = rows[i + r]
+        dst[:] = 0.0
         for t in range(2 * r + 1):
             tap = taps[t]
-            for jx in range(w):
-                dst[jx] += tap * src[jx + t]
-    out = np.zeros((h, w), dtype=np.float32)
+            for x in range(w):
+                dst[x] += tap * src[x + t]
     for i in range(h):
         dst = out[i]
+        dst[:] = 0.0
         for t in range(2 * r + 1):
             tap = taps[t]
             src = rows[i + t]
-            for jx in range(w):
-                dst[jx] += tap * src[jx]
-    return out
+            for x in range(w):
+                dst[x] += tap * src[x]
 
 
 #: Zero texels around each texture (:func:`pad_texture`): a clamped sample position then reads
@@ -127,6 +147,24 @@ def pad_texture(texture: np.ndarray) -> np.ndarray:
     return out
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _bilinear(flat, n, u, v):
+    """Bilinear sample at (u, v) >= 0 of a row-major (n, n) plane ``flat``; unsigned indices spare
+    the negative-index checks."""
+    j0 = np.uint32(u)
+    i0 = np.uint32(v)
+    fu = u - np.float32(j0)
+    fv = v - np.float32(i0)
+    k = np.uintp(i0) * np.uintp(n) + np.uintp(j0)
+    a0 = flat[k]
+    a1 = flat[k + np.uintp(1)]
+    b0 = flat[k + np.uintp(n)]
+    b1 = flat[k + np.uintp(n + 1)]
+    a = a0 + fu * (a1 - a0)
+    b = b0 + fu * (b1 - b0)
+    return a + fv * (b - a)
+
+
 @njit(cache=True, nogil=True)
 def warp_texture(padded, maps, count, ph, pw):
     """Bilinear samples (ph, pw) float32 of one texture plane, averaged over ``count`` maps.
@@ -136,10 +174,21 @@ def warp_texture(padded, maps, count, ph, pw):
     (homogeneous; texel (i, j) at (j, i)). Samples outside the texture are 0: the same as
     OpenCV's ``warpPerspective`` with ``WARP_INVERSE_MAP``, bilinear, a zero constant border.
     """
+    out = np.empty((ph, pw), dtype=np.float32)
+    warp_texture_into(padded, maps, count, out)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def warp_texture_into(padded, maps, count, out):
+    """:func:`warp_texture` into ``out`` (ph, pw)."""
+    ph, pw = out.shape
     p = TEXTURE_PAD
     top = np.float32(padded.shape[0] - p) + np.float32(0.5)  # clamped positions stay on zero texels
     zero = np.float32(0.0)
-    out = np.zeros((ph, pw), dtype=np.float32)
+    n = padded.shape[1]
+    flat = padded.ravel()
+    out[:] = 0.0
     for j in range(count):
         h = maps[j]
         # Affine where the third row changes w by less than 1e-9 over the patch (a camera looking
@@ -159,28 +208,15 @@ def warp_texture(padded, maps, count, ph, pw):
                 for x in range(pw):
                     u = min(max(u0 + du * np.float32(x), zero), top)
                     v = min(max(v0 + dv * np.float32(x), zero), top)
-                    j0 = np.int32(u)
-                    i0 = np.int32(v)
-                    fu = u - np.float32(j0)
-                    fv = v - np.float32(i0)
-                    a = padded[i0, j0] + fu * (padded[i0, j0 + 1] - padded[i0, j0])
-                    b = padded[i0 + 1, j0] + fu * (padded[i0 + 1, j0 + 1] - padded[i0 + 1, j0])
-                    row[x] += a + fv * (b - a)
+                    row[x] += _bilinear(flat, n, u, v)
             else:
                 for x in range(pw):
                     w = 1.0 / (sw + h[2, 0] * x)
                     u = min(max(np.float32((sx + h[0, 0] * x) * w + p), zero), top)
                     v = min(max(np.float32((sy + h[1, 0] * x) * w + p), zero), top)
-                    j0 = np.int32(u)
-                    i0 = np.int32(v)
-                    fu = u - np.float32(j0)
-                    fv = v - np.float32(i0)
-                    a = padded[i0, j0] + fu * (padded[i0, j0 + 1] - padded[i0, j0])
-                    b = padded[i0 + 1, j0] + fu * (padded[i0 + 1, j0 + 1] - padded[i0 + 1, j0])
-                    row[x] += a + fv * (b - a)
+                    row[x] += _bilinear(flat, n, u, v)
     if count > 1:
         out *= np.float32(1.0 / count)
-    return out
 
 
 @njit(cache=True, nogil=True)
@@ -210,6 +246,45 @@ def composite(work, lo, hi, colour, alpha, gain_side, gain_white):
 
 
 @njit(cache=True, nogil=True)
+def _scratch(robots, counts, lo, hi, subrows, radius, channels):
+    """Work buffers for the layers of ``robots``, sized for the largest patch, reused robot by robot."""
+    ph, pw, k = 1, 1, 1
+    for r in range(robots.shape[0]):
+        i = robots[r]
+        ph = max(ph, hi[i, 1] - lo[i, 1])
+        pw = max(pw, hi[i, 0] - lo[i, 0])
+        k = max(k, counts[i])
+    lines = k * ph * subrows
+    return (np.empty(lines), np.empty(lines), np.empty(pw + 1), np.empty(pw + 1),
+            np.empty(ph * (pw + 2 * radius), dtype=np.float32), np.empty((ph + 2 * radius) * pw, dtype=np.float32),
+            np.empty(ph * pw, dtype=np.float32), np.empty(channels * ph * pw, dtype=np.float32))
+
+
+@njit(cache=True, nogil=True)
+def _layer(i, textures, slots, counts, lo, hi, hulls, hull_sizes, maps, taps, subrows, scratch):
+    """Robot i's blurred outline coverage (ph, pw) and warped texture planes (C, ph, pw), in ``scratch``."""
+    left, right, partial, runs, padded_flat, rows_flat, alpha_flat, colour_flat = scratch
+    ph = hi[i, 1] - lo[i, 1]
+    pw = hi[i, 0] - lo[i, 0]
+    r = (taps.shape[0] - 1) // 2
+    padded = padded_flat[:ph * (pw + 2 * r)].reshape(ph, pw + 2 * r)
+    padded[:, :r] = 0.0
+    padded[:, r + pw:] = 0.0
+    outline_coverage_into(hulls[i], hull_sizes[i], counts[i], ph, pw, subrows, left, right, partial, runs,
+                          padded, r)
+    alpha = alpha_flat[:ph * pw].reshape(ph, pw)
+    if r == 0:
+        alpha[:] = padded * taps[0]
+    else:
+        separable_blur_into(padded, taps, rows_flat[:(ph + 2 * r) * pw].reshape(ph + 2 * r, pw), alpha)
+    channels = textures.shape[1]
+    colour = colour_flat[:channels * ph * pw].reshape(channels, ph, pw)
+    for c in range(channels):
+        warp_texture_into(textures[slots[i], c], maps[i], counts[i], colour[c])
+    return alpha, colour
+
+
+@njit(cache=True, nogil=True)
 def draw_robots(work, gain_side, gain_white, textures, slots, order, counts, lo, hi, hulls, hull_sizes, maps,
                 taps, subrows):
     """Draw robots ``order`` (M,) (painter's order: far first) into the planes ``work`` (C, H, W) int16.
@@ -220,17 +295,14 @@ def draw_robots(work, gain_side, gain_white, textures, slots, order, counts, lo,
     sub-poses, composited in its patch [lo[i], hi[i]) (:func:`composite`); ``gain_side``
     (C, H, W). Arrays as :func:`~testbed.camera.robot_geometry.robot_patches` returns them.
     """
+    scratch = _scratch(order, counts, lo, hi, subrows, (taps.shape[0] - 1) // 2, textures.shape[1])
     for r in range(order.shape[0]):
         i = order[r]
-        ph = hi[i, 1] - lo[i, 1]
-        pw = hi[i, 0] - lo[i, 0]
-        if ph <= 0 or pw <= 0:
+        if hi[i, 1] <= lo[i, 1] or hi[i, 0] <= lo[i, 0]:
             continue
-        coverage = outline_coverage(hulls[i], hull_sizes[i], counts[i], ph, pw, subrows)
-        alpha = separable_blur(coverage, taps)
+        alpha, colour = _layer(i, textures, slots, counts, lo, hi, hulls, hull_sizes, maps, taps, subrows, scratch)
         for c in range(work.shape[0]):
-            colour = warp_texture(textures[slots[i], c], maps[i], counts[i], ph, pw)
-            composite(work[c], lo[i], hi[i], colour, alpha, gain_side[c], gain_white)
+            composite(work[c], lo[i], hi[i], colour[c], alpha, gain_side[c], gain_white)
 
 
 @njit(cache=True, nogil=True)
@@ -303,17 +375,16 @@ def robot_layers(robots, textures, slots, counts, lo, hi, hulls, hull_sizes, map
     (C, total), row-major over its patch; :func:`composite_layers` lays them. Arguments as
     :func:`draw_robots`. Robots touch disjoint parts of the buffers, so two threads can each
     take some."""
+    scratch = _scratch(robots, counts, lo, hi, subrows, (taps.shape[0] - 1) // 2, textures.shape[1])
     for r in range(robots.shape[0]):
         i = robots[r]
-        ph = hi[i, 1] - lo[i, 1]
-        pw = hi[i, 0] - lo[i, 0]
-        if ph <= 0 or pw <= 0:
+        if hi[i, 1] <= lo[i, 1] or hi[i, 0] <= lo[i, 0]:
             continue
         a, b = offsets[i], offsets[i + 1]
-        coverage = outline_coverage(hulls[i], hull_sizes[i], counts[i], ph, pw, subrows)
-        alpha_buffer[a:b] = separable_blur(coverage, taps).ravel()
+        alpha, colour = _layer(i, textures, slots, counts, lo, hi, hulls, hull_sizes, maps, taps, subrows, scratch)
+        alpha_buffer[a:b] = alpha.ravel()
         for c in range(colour_buffer.shape[0]):
-            colour_buffer[c, a:b] = warp_texture(textures[slots[i], c], maps[i], counts[i], ph, pw).ravel()
+            colour_buffer[c, a:b] = colour[c].ravel()
 
 
 @njit(cache=True, nogil=True)

@@ -346,6 +346,11 @@ class Renderer:
             read, shot = effects.read_noise ** 2, effects.shot_noise ** 2 / 255.0
         finish_patches(out, work, self._background16, rects, unit, offset, read, shot, self._output_lut)
 
+    @property
+    def camera_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The camera model as the compiled kernels take it: K (3,3), distortion (5,), R (3,3), t (3,)."""
+        return self._camera_arrays
+
     # ------------------------------------------------------------------ per frame
     def marker_centres(self, poses: np.ndarray) -> np.ndarray:
         """True projections (N,2) px of the marker centres of robots at poses (N,3)."""

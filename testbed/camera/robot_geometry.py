@@ -255,3 +255,21 @@ def patch_rects(lo, hi, fixed):
                 if lo[i, 0] < hi[j, 0] and lo[j, 0] < hi[i, 0] and lo[i, 1] < hi[j, 1] and lo[j, 1] < hi[i, 1]:
                     overlap = True
     return rects, overlap
+
+
+@njit(cache=True, nogil=True)
+def mid_exposure_markers(start, end, camera_matrix, distortion, rotation, tvec, marker_height, width, height):
+    """Poses (N, 3) half-way from ``start`` to ``end`` (heading the short way, wrapped to
+    [-pi, pi)), their marker centres' pixels (N, 2) and whether each lies inside the image (N,)."""
+    n = start.shape[0]
+    mid = np.empty((n, 3))
+    centres = np.empty((n, 2))
+    inside = np.empty(n, dtype=np.bool_)
+    for i in range(n):
+        mid[i, 0] = start[i, 0] + 0.5 * (end[i, 0] - start[i, 0])
+        mid[i, 1] = start[i, 1] + 0.5 * (end[i, 1] - start[i, 1])
+        mid[i, 2] = _wrap(start[i, 2] + 0.5 * _wrap(end[i, 2] - start[i, 2]))
+        u, v = _project(camera_matrix, distortion, rotation, tvec, mid[i, 0], mid[i, 1], marker_height)
+        centres[i, 0], centres[i, 1] = u, v
+        inside[i] = -0.5 <= u <= width - 0.5 and -0.5 <= v <= height - 0.5
+    return mid, centres, inside

@@ -22,7 +22,8 @@ from testbed.camera.frame import Frame, FrameTruth
 from testbed.camera.model import (C525_DIAGONAL_FOV_DEG, C525_DISTORTION, DEFAULT_HEIGHT, DEFAULT_MOUNT_HEIGHT,
                                   DEFAULT_WIDTH, CameraModel, ViewError, focal_from_diagonal_fov,
                                   overhead_pose, required_height)
-from testbed.camera.render import Renderer, interpolate_poses
+from testbed.camera.render import Renderer
+from testbed.camera.robot_geometry import mid_exposure_markers
 from testbed.camera.scene import Landmark, MarkerShapes, RobotBody, Scene, default_landmarks, place
 from testbed.camera.timing import Exposure, FrameSchedule, TimingModel
 from testbed.errors import ConfigurationError
@@ -65,6 +66,10 @@ class SyntheticCamera:
         for array in (lm_poses, lm_px, lm_ids):
             array.flags.writeable = False
         self._landmark_truth = (lm_ids, lm_poses, lm_px)
+        robot_ids = np.asarray(self.shapes.robot_ids, dtype=int)
+        self._known_ids = np.zeros(int(robot_ids.max()) + 1 if len(robot_ids) else 0, dtype=bool)
+        self._known_ids[robot_ids[robot_ids >= 0]] = True
+        self._known_ids = self._known_ids.tolist()
 
     @property
     def width(self) -> int:
@@ -119,31 +124,37 @@ class SyntheticCamera:
 
     def truth(self, index: int, t_exposure: float, start: np.ndarray, end: np.ndarray, ids) -> FrameTruth:
         """Ground truth for robots moving from ``start`` to ``end`` (N,3) during an exposure."""
-        mid = interpolate_poses(start, end, 0.5)
-        mid[:, 2] = (mid[:, 2] + np.pi) % (2 * np.pi) - np.pi
-        centres = self.renderer.marker_centres(mid)
+        start = np.ascontiguousarray(start, dtype=float).reshape(-1, 3)
+        end = np.ascontiguousarray(end, dtype=float).reshape(-1, 3)
+        mid, centres, in_view = mid_exposure_markers(start, end, *self.renderer.camera_arrays,
+                                                     self.renderer.marker_height, self.model.width, self.model.height)
         lm_ids, lm_poses, lm_px = self._landmark_truth
         return FrameTruth(
             index=int(index), t_exposure=float(t_exposure), ids=np.array(ids, dtype=int),
             poses=mid, poses_start=start.copy(), poses_end=end.copy(), marker_centres_px=centres,
-            in_view=self.model.in_image(centres),
-            landmark_ids=lm_ids, landmark_poses=lm_poses, landmark_centres_px=lm_px)
+            in_view=in_view, landmark_ids=lm_ids, landmark_poses=lm_poses, landmark_centres_px=lm_px)
 
     def _check_robots(self, poses_start, poses_end, ids):
-        start = np.array(poses_start, dtype=float).reshape(-1, 3) if np.size(poses_start) else np.zeros((0, 3))
-        end = np.array(poses_end, dtype=float).reshape(-1, 3) if np.size(poses_end) else np.zeros((0, 3))
+        start = np.array(poses_start, dtype=float)
+        end = np.array(poses_end, dtype=float)
+        start = start.reshape(-1, 3) if start.size else np.zeros((0, 3))
+        end = end.reshape(-1, 3) if end.size else np.zeros((0, 3))
         ids = np.asarray(ids if ids is not None else [], dtype=int).reshape(-1)
         if not (len(start) == len(end) == len(ids)):
             raise ConfigurationError(
                 f"poses_start ({len(start)} rows), poses_end ({len(end)} rows) and ids ({len(ids)}) "
                 "must describe the same robots: pass (N,3) poses and N marker IDs")
-        bad = [int(i) for i in ids if int(i) not in self.shapes.robot_ids]
-        if bad:
+        known = self._known_ids
+        listed = ids.tolist()
+        if any(not (0 <= i < len(known) and known[i]) for i in listed):
+            bad = [i for i in listed if not (0 <= i < len(known) and known[i])]
             raise ConfigurationError(f"robot marker ID(s) {bad} do not exist; use IDs "
                                      f"{self.shapes.robot_ids[0]}-{self.shapes.robot_ids[-1]}")
-        if len(set(ids.tolist())) != len(ids):
-            raise ConfigurationError(f"robot marker IDs {ids.tolist()} repeat; each robot needs its own marker")
-        if not (np.isfinite(start).all() and np.isfinite(end).all()):
+        if len(set(listed)) != len(listed):
+            raise ConfigurationError(f"robot marker IDs {listed} repeat; each robot needs its own marker")
+        # One sum is NaN or infinite if any pose is (or, harmlessly, if it overflows: then check each).
+        if not math.isfinite(float(start.sum() + end.sum())) and not (np.isfinite(start).all()
+                                                                       and np.isfinite(end).all()):
             raise ConfigurationError("robot poses contain NaN or infinity")
         return start, end, ids
 
