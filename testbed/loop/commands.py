@@ -46,6 +46,9 @@ def register(subparsers) -> None:
     emulate.add_argument("--ports", choices=("inprocess", "pty"), default="inprocess",
                          help="with --realtime: 'pty' runs the emulated robots in another process behind "
                               "pseudo-terminals, so the operating system's serial path is used")
+    emulate.add_argument("--render-inline", action="store_true",
+                         help="render each frame on the loop's thread instead of a worker thread (same results; "
+                              "slower on two or more cores)")
     emulate.add_argument("--list", action="store_true", help="list the shipped scenarios and exit")
     emulate.add_argument("--check", action="store_true", help="validate the scenario, print it as used, and exit")
     emulate.set_defaults(func=emulate_command)
@@ -141,7 +144,8 @@ def emulate_command(args) -> int:
 
     folder = args.out or default_run_folder(scenario)
     result = emulate(scenario, folder, vision=args.vision, robots=args.robots, figures=not args.no_figures,
-                     video=args.video, progress=not args.no_progress and sys.stderr.isatty())
+                     video=args.video, progress=not args.no_progress and sys.stderr.isatty(),
+                     render_thread=not args.render_inline)
     print_summary(result)
     return 0
 

@@ -24,6 +24,7 @@ def emulate_realtime(scenario, args) -> int:
 
     folder = args.out or default_run_folder(scenario)
     result = emulate(scenario, folder, vision=args.vision, robots=robots, figures=not args.no_figures,
-                     video=args.video, progress=not args.no_progress and sys.stderr.isatty(), clock=WallClock())
+                     video=args.video, progress=not args.no_progress and sys.stderr.isatty(), clock=WallClock(),
+                     render_thread=not getattr(args, "render_inline", False))
     print_summary(result)
     return 0
