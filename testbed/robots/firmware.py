@@ -261,8 +261,15 @@ class EmulatedFirmware:
         Replies are appended to :attr:`outputs` as ``(start_time, bytes)``.
         """
         fifo = self._fifo
-        cap = self.flavour.rx_buffer
         n = len(data)
+        if (n == 6 and data[0] == _SET_SPEED_CODE and data[5] == 0 and not fifo and self._state == _IDLE
+                and t_first >= self._busy_until):
+            # the loop's command of every control tick, whole and with the firmware free: what the
+            # byte-by-byte path below does with it, without the per-byte state changes
+            left, right = _PAIR.unpack_from(data, 1)
+            self._set_speeds(t_first + 4 * byte_interval, left, right)
+            return
+        cap = self.flavour.rx_buffer
         i = 0
         while i < n:
             t = t_first + i * byte_interval
