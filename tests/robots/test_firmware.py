@@ -414,3 +414,28 @@ def test_wifi_sensor_reply_is_104_bytes_with_the_button_at_102():
     assert body[89] == 3
     assert wifi.skipped_bytes == 1                                 # the stray byte before 0x80
     assert codec.Sensors.decode(body).button == 1
+
+
+@pytest.mark.parametrize("flavour", FLAVOURS)
+@settings(max_examples=40, deadline=None)
+@given(left=st.integers(-1200, 1200), right=st.integers(-1200, 1200), busy=st.booleans(), after_ascii=st.booleans())
+def test_whole_set_speed_command_has_the_same_effect_as_byte_by_byte(flavour, left, right, busy, after_ascii):
+    # the loop's 6-byte -'D' is taken in one step when the firmware is free; fed in pieces it goes
+    # through the byte-by-byte state machine: same speeds, same time, same state afterwards
+    message = struct.pack("<bhhb", -ord("D"), left, right, 0)
+    runs = []
+    for pieces in ((message,), (message[:2], message[2:])):
+        world, fw = make(flavour)
+        if busy:
+            send(fw, b"H\r", 0.0)  # a long reply keeps the firmware busy, so bytes wait in its buffer
+        if after_ascii:
+            send(fw, b"E", 0.001)  # an unterminated ASCII line is pending
+        t = 0.01
+        for piece in pieces:
+            fw.feed(piece, t, BT)
+            t += len(piece) * BT
+        world.advance_to(1.0)
+        runs.append((fw.speed_left, fw.speed_right, tuple(world.wheel_rates(1.0)[0]), fw._state,
+                     b"".join(d for _, d in fw.outputs), world._starts[0][-1]))
+    assert runs[0][:-1] == runs[1][:-1]
+    assert runs[0][-1] == pytest.approx(runs[1][-1], abs=1e-12)  # the apply time (pieces add rounding)
