@@ -92,3 +92,35 @@ def test_dropped_frames_reach_the_predictor_as_held_durations():
     nominal = sum(d is None for _, d in recorder.pushes)
     assert nominal == result.report["control_steps"]
     assert (nominal + periods.sum()) / 30 == pytest.approx(4.0, abs=0.2)
+
+
+def test_a_missing_marker_makes_the_loop_search_the_next_frame_in_full():
+    from types import SimpleNamespace
+
+    from testbed.loop.rendered import LOOP_MISSING_RETRY_FRAMES, RenderedVision
+
+    s = load_scenario("paper-static")
+    vision = RenderedVision(s, np.random.default_rng(0))
+    assert vision.localiser.full_search_interval > LOOP_MISSING_RETRY_FRAMES
+
+    class Stub:
+        def __init__(self):
+            self.resets, self.calls, self.full_next = 0, 0, True
+
+        def locate(self, frame):
+            self.calls += 1
+            full, self.full_next = self.full_next, False
+            ids = [1, 2, 3] if self.calls < 40 else [1, 2, 3, 4]   # robot 4 missing at first
+            return SimpleNamespace(ids=np.array(ids), poses=np.zeros((len(ids), 3)), confidence=np.ones(len(ids)),
+                                   t_exposure=0.0, full_search=full)
+
+        def reset(self):
+            self.resets += 1
+            self.full_next = True
+
+    stub = vision.localiser = Stub()
+    frame = SimpleNamespace(image=None)
+    seen = [vision.locate(frame).seen.all() for _ in range(60)]
+    # a full search every LOOP_MISSING_RETRY_FRAMES frames while robot 4 is missing, none after
+    assert stub.resets == 39 // (LOOP_MISSING_RETRY_FRAMES + 1)
+    assert not any(seen[:39]) and all(seen[39:])
