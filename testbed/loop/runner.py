@@ -251,8 +251,8 @@ class ClosedLoop:
         elapsed = self.dt if first_step else t_exp - self.last_t_exposure
         command = self.drive.map(u, headings, elapsed, stopped=self.lost)
         # The predictor's integral counts what the robots executed: with dropped frames the
-        # previous command was held for the missed periods too (30 at most: beyond that the
-        # robots have been stopped by the watchdog).
+        # previous command was held for the missed periods too (capped at 30 periods; with the
+        # default delays.stale_limit the watchdog has stopped the robots well before that).
         missed = 0 if first_step else min(max(int(round(elapsed / self.dt)) - 1, 0), 30)
         if missed:
             self.controller.applied(self.last_u_applied, missed * self.dt, self.dt)
