@@ -48,6 +48,10 @@ BODY_VERTICES = 32
 #: robots' patches and the landmark cards.
 BACKGROUND_POOL_FRAMES = 16
 BACKGROUND_POOL_BYTES = 64 * 2 ** 20
+#: Noisy versions of the landmark cards (small regions, so many): frame k shows version k
+#: modulo this prime, so a landmark looked at every n frames (n not a multiple of 61) cycles
+#: through all of them.
+LANDMARK_POOL_FRAMES = 61
 
 #: Robots in a frame from which their layers are drawn on two threads.
 PARALLEL_MIN_ROBOTS = 16
@@ -205,7 +209,10 @@ class Renderer:
         self.background_pool_size = (max(2, min(BACKGROUND_POOL_FRAMES, BACKGROUND_POOL_BYTES // frame_bytes))
                                      if self._noise is not None else 1)
         self._pool: list[np.ndarray | None] = [None] * self.background_pool_size
-        self._fresh_rects = self._landmark_rects()  # (L, 4): regions that get fresh noise every frame
+        self._landmark_rects = self._card_rects()  # (L, 4)
+        self._landmark_pool: list[list[np.ndarray] | None] = [None] * LANDMARK_POOL_FRAMES
+        self._no_rects = np.zeros((0, 4), dtype=np.int64)
+        self._landmark_rect_list = self._landmark_rects.tolist()
         self._texture_stack = np.zeros((0, self.channels, 1, 1), dtype=np.float32)  # (T, C, n + 2P, n + 2P)
         self._texture_slots: dict[int, int] = {}
 
@@ -304,7 +311,7 @@ class Renderer:
             self._textures[marker_id] = (texture, c)
         return self._textures[marker_id]
 
-    def _landmark_rects(self) -> np.ndarray:
+    def _card_rects(self) -> np.ndarray:
         """Regions (L, 4) [row0, row1, col0, col1) of the landmarks' cards, lens blur included."""
         cam = self.camera
         reach = self._margin + 2
@@ -334,6 +341,20 @@ class Renderer:
             frame.flags.writeable = False
             self._pool[slot] = frame
         return frame
+
+    def _landmark_cards(self, frame_index: int) -> list[np.ndarray]:
+        """The landmark cards' noisy pixels of landmark pool frame ``frame_index % LANDMARK_POOL_FRAMES``:
+        one (rows, cols * C) uint8 array per landmark region; drawn on first use and kept."""
+        slot = int(frame_index) % LANDMARK_POOL_FRAMES
+        cards = self._landmark_pool[slot]
+        if cards is None:
+            scratch = np.empty(self._out_shape, dtype=np.uint8)
+            # The work frame is the background where the cards are, and stays so.
+            self._finish(scratch, self._background16, self._landmark_rects, -1 - BACKGROUND_POOL_FRAMES - slot)
+            c = self.channels
+            cards = [scratch[r0:r1, c0 * c:c1 * c].copy() for r0, r1, c0, c1 in self._landmark_rects.tolist()]
+            self._landmark_pool[slot] = cards
+        return cards
 
     def _finish(self, out: np.ndarray, work: np.ndarray, rects: np.ndarray, frame_index: int) -> None:
         """Noise and gamma of ``rects`` (R, 4) of ``work`` into ``out`` (see :func:`finish_patches`)."""
@@ -386,8 +407,9 @@ class Renderer:
             (H, W) or (H, W, 3) uint8, a new array.
 
         The frame is a copy of a prepared noisy background (pool frame ``frame_index`` modulo
-        :attr:`background_pool_size`) with fresh noise drawn for this frame index in every
-        robot's patch and on every landmark card: whole-frame work per frame is that one copy.
+        :attr:`background_pool_size`), the landmark cards of landmark pool frame ``frame_index``
+        modulo LANDMARK_POOL_FRAMES, and fresh noise drawn for this frame index in every robot's
+        patch: whole-frame work per frame is that one copy.
         """
         start = np.asarray(poses_start, dtype=float).reshape(-1, 3)
         end = np.asarray(poses_end, dtype=float).reshape(-1, 3)
@@ -396,7 +418,10 @@ class Renderer:
             raise ValueError(f"poses_start {start.shape}, poses_end {end.shape} and ids {ids.shape} "
                              "must describe the same N robots")
         out = self.noisy_background(frame_index).copy()
-        rects = self._draw_robots(start, end, ids) if len(ids) else self._fresh_rects
+        c = self.channels
+        for (r0, r1, c0, c1), card in zip(self._landmark_rect_list, self._landmark_cards(frame_index)):
+            out[r0:r1, c0 * c:c1 * c] = card
+        rects = self._draw_robots(start, end, ids) if len(ids) else self._no_rects
         if len(rects):
             self._finish(out, self._work16, rects, frame_index)
         image = out.reshape(self.camera.height, self.camera.width, 3) if self.channels == 3 else out
@@ -405,8 +430,8 @@ class Renderer:
         return image
 
     def _draw_robots(self, start: np.ndarray, end: np.ndarray, ids: np.ndarray) -> np.ndarray:
-        """Draw the robots into the noise-free work frame; return the regions (R, 4) [row0, row1,
-        col0, col1) that get fresh noise: the landmark cards, then the robots' patches."""
+        """Draw the robots into the noise-free work frame; return their patches (R, 4) [row0, row1,
+        col0, col1), the regions that get fresh noise."""
         slots = self._texture_slot_array(ids.tolist())
         half = np.full(len(ids), (self._texture_stack.shape[2] - 2 * TEXTURE_PAD - 1) / 2.0)
         k_mat, dist, rot, tvec = self._camera_arrays
@@ -418,7 +443,7 @@ class Renderer:
         lo, hi, hulls, hull_sizes, maps = robot_patches(
             start, end, counts, half, k_mat, dist, rot, tvec, self._body_circle, self.marker_height,
             self.top_height, self._texel, self._margin, self.camera.width, self.camera.height)
-        rects, overlap = patch_rects(lo, hi, self._fresh_rects)
+        rects, overlap = patch_rects(lo, hi, self._no_rects)
         if overlap:
             # Painter's order: a near robot's body hides the side of a far one, never the reverse.
             mid = start[:, :2] + 0.5 * (end[:, :2] - start[:, :2])

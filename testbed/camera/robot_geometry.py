@@ -161,7 +161,17 @@ def texture_homography(camera_matrix, distortion, rotation, tvec, x, y, heading,
     affine[0, 2] = xd - (j00 * xc + j01 * yc)
     affine[1, 2] = yd - (j01 * xc + j11 * yc)
     affine[2, 2] = 1.0
-    return camera_matrix @ (affine @ plane)
+    return _matmul3(camera_matrix, _matmul3(affine, plane))
+
+
+@njit(cache=True, nogil=True)
+def _matmul3(a, b):
+    """a @ b for 3 x 3 matrices, written out (NumPy's product calls BLAS: slower at this size)."""
+    out = np.empty((3, 3))
+    for r in range(3):
+        for c in range(3):
+            out[r, c] = a[r, 0] * b[0, c] + a[r, 1] * b[1, c] + a[r, 2] * b[2, c]
+    return out
 
 
 @njit(cache=True, nogil=True)

@@ -219,6 +219,7 @@ def test_noise_statistics_in_robot_patches_and_background_follow_the_model():
 
 
 def test_still_scene_frames_differ_where_a_robot_is_and_the_background_repeats_with_the_pool():
+    """Fresh noise in a robot's patch every frame; the background and the landmark cards repeat with their pools."""
     camera = camera_from_settings({"seed": 12})
     r = camera.renderer
     pool = r.background_pool_size
@@ -232,9 +233,13 @@ def test_still_scene_frames_differ_where_a_robot_is_and_the_background_repeats_w
     assert np.mean(a[:200] != b[:200]) > 0.5  # neighbouring frames: other pool frames
     far = (slice(150, 250), slice(500, 700))  # bare floor away from the robot and the landmarks
     assert np.array_equal(a[far], c[far])  # the same pool frame: the background's noise repeats
-    # The landmark cards get fresh noise in every frame.
-    r0, r1, c0, c1 = r._fresh_rects[0]
+    # The landmark cards have a pool of their own, 61 versions: other noise 16 frames on, the same 61 on.
+    from testbed.camera.render import LANDMARK_POOL_FRAMES
+    r0, r1, c0, c1 = r._landmark_rects[0]
     assert np.mean(a[r0:r1, c0:c1] != c[r0:r1, c0:c1]) > 0.5
+    d = r.render(pose, pose, [1], 5 + LANDMARK_POOL_FRAMES)
+    assert np.array_equal(a[r0:r1, c0:c1], d[r0:r1, c0:c1])
+    assert not np.array_equal(a[far], d[far])
 
 
 def test_crowded_frames_drawn_on_two_threads_equal_one_thread(monkeypatch):
@@ -257,3 +262,4 @@ def test_crowded_frames_drawn_on_two_threads_equal_one_thread(monkeypatch):
     assert np.array_equal(threaded, single)
     assert np.array_equal(threaded_reversed, single)
     assert (threaded != camera.renderer.render(poses[:0], end[:0], ids[:0], 3)).any()
+
