@@ -19,7 +19,7 @@ import math
 import numpy as np
 from numba import njit
 
-from testbed.vision.marker_measurement import bilinear, fit_ellipse
+from testbed.vision.marker_measurement import _median_of, bilinear, fit_ellipse
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -85,6 +85,29 @@ def contour_measures(points, starts, lengths):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def _centre_ring_ok(gray, cx, cy, radius, offsets, min_contrast, vals, scratch):
+    """:func:`centre_rings_full` of one candidate; vals (3, S) and scratch (S,) are work space."""
+    n_dir = offsets.shape[1]
+    for r in range(3):
+        for j in range(n_dir):
+            vals[r, j] = bilinear(gray, cx + radius * offsets[r, j, 0], cy + radius * offsets[r, j, 1])
+    white = _median_of(vals[2], scratch)
+    level = white - 0.5 * min_contrast
+    for r in range(2):
+        dark = 0
+        for j in range(n_dir):
+            if vals[r, j] < level:
+                dark += 1
+        if dark / n_dir < 0.93:
+            return False
+    light = 0
+    for j in range(n_dir):
+        if vals[2, j] > level:
+            light += 1
+    return light / n_dir >= 0.6
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def centre_rings_full(gray, cx, cy, radius, offsets, min_contrast):
     """(K,) bool: white-centre candidates at full-resolution pixels cx, cy (K,) that look like a
     robot marker's (detector._centre_rings_full): with the expected black-disc radius (K,) px,
@@ -92,28 +115,11 @@ def centre_rings_full(gray, cx, cy, radius, offsets, min_contrast):
     white centre), the ring circles must be dark all round and the centre mostly light.
     """
     k = cx.shape[0]
-    n_dir = offsets.shape[1]
     ok = np.zeros(k, np.bool_)
-    vals = np.empty((3, n_dir))
+    vals = np.empty((3, offsets.shape[1]))
+    scratch = np.empty(offsets.shape[1])
     for c in range(k):
-        for r in range(3):
-            for j in range(n_dir):
-                vals[r, j] = bilinear(gray, cx[c] + radius[c] * offsets[r, j, 0], cy[c] + radius[c] * offsets[r, j, 1])
-        centre = np.sort(vals[2])
-        white = 0.5 * (centre[(n_dir - 1) // 2] + centre[n_dir // 2])
-        level = white - 0.5 * min_contrast
-        dark_min = 1.0
-        for r in range(2):
-            dark = 0
-            for j in range(n_dir):
-                if vals[r, j] < level:
-                    dark += 1
-            dark_min = min(dark_min, dark / n_dir)
-        light = 0
-        for j in range(n_dir):
-            if vals[2, j] > level:
-                light += 1
-        ok[c] = dark_min >= 0.93 and light / n_dir >= 0.6
+        ok[c] = _centre_ring_ok(gray, cx[c], cy[c], radius[c], offsets, min_contrast, vals, scratch)
     return ok
 
 
@@ -195,9 +201,8 @@ def candidate_rows(points, starts, lengths, contour_index, hole, lo, hi, s, sw, 
     ys = np.empty(longest)
     ws = np.ones(longest)
     m = np.empty(10)
-    one = np.empty(1)
-    one_y = np.empty(1)
-    one_r = np.empty(1)
+    vals = np.empty((3, centre_offsets.shape[1]))
+    scratch = np.empty(centre_offsets.shape[1])
     n_discs = discs.shape[0]
     for c in range(k):
         _box_and_area(points, starts[c], lengths[c], m)
@@ -234,10 +239,10 @@ def candidate_rows(points, starts, lengths, contour_index, hole, lo, hi, s, sw, 
             if sector:
                 continue
         if hole and use_map:
-            one[0] = bx * s + (s - 1) / 2.0
-            one_y[0] = by * s + (s - 1) / 2.0
-            one_r[0] = _expected_radius(radius_map, step, one[0], one_y[0])
-            if not centre_rings_full(gray, one, one_y, one_r, centre_offsets, min_contrast)[0]:
+            ux = bx * s + (s - 1) / 2.0
+            uy = by * s + (s - 1) / 2.0
+            if not _centre_ring_ok(gray, ux, uy, _expected_radius(radius_map, step, ux, uy), centre_offsets,
+                                   min_contrast, vals, scratch):
                 continue
         _contour_ellipse(points, starts[c], lengths[c], xs, ys, ws, m)
         cx, cy, ea, eb, angle = m[5], m[6], m[7], m[8], m[9]
@@ -270,10 +275,10 @@ def candidate_rows(points, starts, lengths, contour_index, hole, lo, hi, s, sw, 
             continue
         if hole and use_map and math.hypot(cx - bx, cy - by) > 0.35:
             # the ring test again where the fitted centre is off the box's centre
-            one[0] = cx * s + (s - 1) / 2.0
-            one_y[0] = cy * s + (s - 1) / 2.0
-            one_r[0] = _expected_radius(radius_map, step, one[0], one_y[0])
-            if not centre_rings_full(gray, one, one_y, one_r, centre_offsets, min_contrast)[0]:
+            ux = cx * s + (s - 1) / 2.0
+            uy = cy * s + (s - 1) / 2.0
+            if not _centre_ring_ok(gray, ux, uy, _expected_radius(radius_map, step, ux, uy), centre_offsets,
+                                   min_contrast, vals, scratch):
                 continue
         rows[n, 0] = cx
         rows[n, 1] = cy
@@ -317,10 +322,12 @@ def one_hole_per_marker(holes, radius):
     first = np.ones(k, np.bool_)
     for i in range(k):
         for j in range(k):
-            if j == i:
+            if j == i or not (score[j] > score[i] or (score[j] == score[i] and j < i)):
                 continue
-            if math.hypot(holes[i, 0] - holes[j, 0], holes[i, 1] - holes[j, 1]) < 0.75 * max(radius[i], radius[j]):
-                if score[j] > score[i] or (score[j] == score[i] and j < i):
-                    first[i] = False
-                    break
+            dx = holes[i, 0] - holes[j, 0]
+            dy = holes[i, 1] - holes[j, 1]
+            limit = 0.75 * max(radius[i], radius[j])
+            if abs(dx) < limit and abs(dy) < limit and math.hypot(dx, dy) < limit:
+                first[i] = False
+                break
     return first
