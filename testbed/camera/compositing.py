@@ -175,19 +175,35 @@ def warp_texture(padded, maps, count, ph, pw):
     OpenCV's ``warpPerspective`` with ``WARP_INVERSE_MAP``, bilinear, a zero constant border.
     """
     out = np.empty((ph, pw), dtype=np.float32)
-    warp_texture_into(padded, maps, count, out)
+    warp_texture_into(padded, maps, count, out, texture_reach(padded))
     return out
 
 
 @njit(cache=True, nogil=True)
-def warp_texture_into(padded, maps, count, out):
-    """:func:`warp_texture` into ``out`` (ph, pw)."""
+def texture_reach(padded):
+    """Distance (texels) from the centre of a padded plane beyond which every bilinear sample is
+    zero: the farthest non-zero texel plus 1.5 (a sample reads texels up to sqrt(2) away)."""
+    n = padded.shape[0]
+    centre = 0.5 * (n - 1)
+    far2 = 0.0
+    for i in range(n):
+        for j in range(n):
+            if padded[i, j] != 0.0:
+                far2 = max(far2, (i - centre) ** 2 + (j - centre) ** 2)
+    return math.sqrt(far2) + 1.5
+
+
+@njit(cache=True, nogil=True)
+def warp_texture_into(padded, maps, count, out, reach):
+    """:func:`warp_texture` into ``out`` (ph, pw); ``reach`` (texels): every texel farther than
+    ``reach - 1.5`` from the texture centre is zero, so affine rows are sampled only inside it."""
     ph, pw = out.shape
     p = TEXTURE_PAD
     top = np.float32(padded.shape[0] - p) + np.float32(0.5)  # clamped positions stay on zero texels
     zero = np.float32(0.0)
     n = padded.shape[1]
     flat = padded.ravel()
+    centre = 0.5 * (n - 1)
     out[:] = 0.0
     for j in range(count):
         h = maps[j]
@@ -205,10 +221,25 @@ def warp_texture_into(padded, maps, count, out):
                 v0 = np.float32(sy / sw + p)
                 du = np.float32(h[0, 0] / sw)
                 dv = np.float32(h[1, 0] / sw)
-                for x in range(pw):
-                    u = min(max(u0 + du * np.float32(x), zero), top)
-                    v = min(max(v0 + dv * np.float32(x), zero), top)
-                    row[x] += _bilinear(flat, n, u, v)
+                # Only where the row crosses the disc of radius `reach` about the texture centre:
+                # every sample outside it is zero. (u - c)^2 + (v - c)^2 < reach^2 is a quadratic in x.
+                qa = float(du) * du + float(dv) * dv
+                qb = 2.0 * (du * (u0 - centre) + dv * (v0 - centre))
+                qc = (u0 - centre) ** 2 + (v0 - centre) ** 2 - reach * reach
+                disc = qb * qb - 4.0 * qa * qc
+                if disc <= 0.0 or qa <= 0.0:
+                    continue
+                root = math.sqrt(disc)
+                xa = max(int(math.floor((-qb - root) / (2.0 * qa))), 0)
+                xb = min(int(math.ceil((-qb + root) / (2.0 * qa))) + 1, pw)
+                if xb <= xa:
+                    continue
+                span = row[xa:xb]
+                for x in range(xb - xa):
+                    step = np.float32(xa + x)
+                    u = min(max(u0 + du * step, zero), top)
+                    v = min(max(v0 + dv * step, zero), top)
+                    span[x] += _bilinear(flat, n, u, v)
             else:
                 for x in range(pw):
                     w = 1.0 / (sw + h[2, 0] * x)
@@ -261,7 +292,7 @@ def _scratch(robots, counts, lo, hi, subrows, radius, channels):
 
 
 @njit(cache=True, nogil=True)
-def _layer(i, textures, slots, counts, lo, hi, hulls, hull_sizes, maps, taps, subrows, scratch):
+def _layer(i, textures, reaches, slots, counts, lo, hi, hulls, hull_sizes, maps, taps, subrows, scratch):
     """Robot i's blurred outline coverage (ph, pw) and warped texture planes (C, ph, pw), in ``scratch``."""
     left, right, partial, runs, padded_flat, rows_flat, alpha_flat, colour_flat = scratch
     ph = hi[i, 1] - lo[i, 1]
@@ -280,18 +311,18 @@ def _layer(i, textures, slots, counts, lo, hi, hulls, hull_sizes, maps, taps, su
     channels = textures.shape[1]
     colour = colour_flat[:channels * ph * pw].reshape(channels, ph, pw)
     for c in range(channels):
-        warp_texture_into(textures[slots[i], c], maps[i], counts[i], colour[c])
+        warp_texture_into(textures[slots[i], c], maps[i], counts[i], colour[c], reaches[slots[i], c])
     return alpha, colour
 
 
 @njit(cache=True, nogil=True)
-def draw_robots(work, gain_side, gain_white, textures, slots, order, counts, lo, hi, hulls, hull_sizes, maps,
+def draw_robots(work, gain_side, gain_white, textures, reaches, slots, order, counts, lo, hi, hulls, hull_sizes, maps,
                 taps, subrows):
     """Draw robots ``order`` (M,) (painter's order: far first) into the planes ``work`` (C, H, W) int16.
 
     Per robot i: the coverage of its body outlines (:func:`outline_coverage`, then the lens
     blur ``taps``) and its top's texture ``textures[slots[i]]`` (T, C, n + 2P, n + 2P), padded,
-    warped by its ``maps`` (:func:`warp_texture`), both averaged over its ``counts[i]``
+    (non-zero within ``reaches`` (T, C) of its centre, :func:`texture_reach`) warped by its ``maps`` (:func:`warp_texture`), both averaged over its ``counts[i]``
     sub-poses, composited in its patch [lo[i], hi[i]) (:func:`composite`); ``gain_side``
     (C, H, W). Arrays as :func:`~testbed.camera.robot_geometry.robot_patches` returns them.
     """
@@ -300,7 +331,7 @@ def draw_robots(work, gain_side, gain_white, textures, slots, order, counts, lo,
         i = order[r]
         if hi[i, 1] <= lo[i, 1] or hi[i, 0] <= lo[i, 0]:
             continue
-        alpha, colour = _layer(i, textures, slots, counts, lo, hi, hulls, hull_sizes, maps, taps, subrows, scratch)
+        alpha, colour = _layer(i, textures, reaches, slots, counts, lo, hi, hulls, hull_sizes, maps, taps, subrows, scratch)
         for c in range(work.shape[0]):
             composite(work[c], lo[i], hi[i], colour[c], alpha, gain_side[c], gain_white)
 
@@ -368,7 +399,7 @@ def finish_patches(out, work, background, rects, unit, offset, variance_read, va
 
 
 @njit(cache=True, nogil=True)
-def robot_layers(robots, textures, slots, counts, lo, hi, hulls, hull_sizes, maps, taps, subrows, offsets,
+def robot_layers(robots, textures, reaches, slots, counts, lo, hi, hulls, hull_sizes, maps, taps, subrows, offsets,
                  alpha_buffer, colour_buffer):
     """The layers of ``robots`` (M,) without laying them: coverage (blurred) and warped texture of
     robot i go to ``alpha_buffer[offsets[i]:offsets[i + 1]]`` and each plane of ``colour_buffer``
@@ -381,7 +412,7 @@ def robot_layers(robots, textures, slots, counts, lo, hi, hulls, hull_sizes, map
         if hi[i, 1] <= lo[i, 1] or hi[i, 0] <= lo[i, 0]:
             continue
         a, b = offsets[i], offsets[i + 1]
-        alpha, colour = _layer(i, textures, slots, counts, lo, hi, hulls, hull_sizes, maps, taps, subrows, scratch)
+        alpha, colour = _layer(i, textures, reaches, slots, counts, lo, hi, hulls, hull_sizes, maps, taps, subrows, scratch)
         alpha_buffer[a:b] = alpha.ravel()
         for c in range(colour_buffer.shape[0]):
             colour_buffer[c, a:b] = colour[c].ravel()

@@ -27,7 +27,7 @@ import cv2
 import numpy as np
 
 from testbed.camera.compositing import (SUBROWS, TEXTURE_PAD, composite_layers, draw_robots, finish_patches,
-                                        pad_texture, robot_layers)
+                                        pad_texture, robot_layers, texture_reach)
 from testbed.camera.effects import Effects, NoiseSource, gain_map, gamma_lut, jpeg_roundtrip
 from testbed.camera.model import CameraModel
 from testbed.camera.raster import rasterise
@@ -214,6 +214,7 @@ class Renderer:
         self._no_rects = np.zeros((0, 4), dtype=np.int64)
         self._landmark_rect_list = self._landmark_rects.tolist()
         self._texture_stack = np.zeros((0, self.channels, 1, 1), dtype=np.float32)  # (T, C, n + 2P, n + 2P)
+        self._texture_reach = np.zeros((0, self.channels))  # (T, C) texels
         self._texture_slots: dict[int, int] = {}
 
     # ------------------------------------------------------------------ colours
@@ -391,8 +392,10 @@ class Renderer:
                     slots[i] = len(slots)
                     planes = texture.reshape(texture.shape[0], texture.shape[1], self.channels).transpose(2, 0, 1)
                     shaped = pad_texture(planes)
+                    reach = np.array([[texture_reach(plane) for plane in shaped]])
                     self._texture_stack = (shaped[None] if len(self._texture_stack) == 0 else
                                            np.concatenate([self._texture_stack, shaped[None]]))
+                    self._texture_reach = np.concatenate([self._texture_reach, reach])
         return np.array([slots[i] for i in ids], dtype=np.int64)
 
     def render(self, poses_start: np.ndarray, poses_end: np.ndarray, ids, frame_index: int = 0) -> np.ndarray:
@@ -451,7 +454,8 @@ class Renderer:
         else:
             order = np.arange(len(ids), dtype=np.int64)  # disjoint patches: any order, the same image
         if len(ids) < PARALLEL_MIN_ROBOTS:
-            draw_robots(self._work16, self._gain_side_planes, self._gain_white2d, self._texture_stack, slots, order,
+            draw_robots(self._work16, self._gain_side_planes, self._gain_white2d, self._texture_stack, self._texture_reach,
+                        slots, order,
                         counts, lo, hi, hulls, hull_sizes, maps, self._blur_taps, SUBROWS)
             return rects
         # Crowded frames: the layers (the costly part, compiled code without the GIL) are drawn on
@@ -462,7 +466,7 @@ class Renderer:
         np.cumsum(sizes, out=offsets[1:])
         alpha = np.empty(offsets[-1], dtype=np.float32)
         colour = np.empty((self.channels, offsets[-1]), dtype=np.float32)
-        common = (self._texture_stack, slots, counts, lo, hi, hulls, hull_sizes, maps, self._blur_taps, SUBROWS,
+        common = (self._texture_stack, self._texture_reach, slots, counts, lo, hi, hulls, hull_sizes, maps, self._blur_taps, SUBROWS,
                   offsets, alpha, colour)
         robots = np.arange(len(ids), dtype=np.int64)
         other = _layer_pool().submit(robot_layers, robots[1::2], *common)
