@@ -66,6 +66,8 @@ class SyntheticCamera:
         for array in (lm_poses, lm_px, lm_ids):
             array.flags.writeable = False
         self._landmark_truth = (lm_ids, lm_poses, lm_px)
+        self._camera_arrays = tuple(np.ascontiguousarray(a, dtype=float) for a in (
+            model.camera_matrix, model.distortion, model.rotation, np.reshape(model.tvec, 3)))
         robot_ids = np.asarray(self.shapes.robot_ids, dtype=int)
         self._known_ids = np.zeros(int(robot_ids.max()) + 1 if len(robot_ids) else 0, dtype=bool)
         self._known_ids[robot_ids[robot_ids >= 0]] = True
@@ -126,7 +128,7 @@ class SyntheticCamera:
         """Ground truth for robots moving from ``start`` to ``end`` (N,3) during an exposure."""
         start = np.ascontiguousarray(start, dtype=float).reshape(-1, 3)
         end = np.ascontiguousarray(end, dtype=float).reshape(-1, 3)
-        mid, centres, in_view = mid_exposure_markers(start, end, *self.renderer.camera_arrays,
+        mid, centres, in_view = mid_exposure_markers(start, end, *self._camera_arrays,
                                                      self.renderer.marker_height, self.model.width, self.model.height)
         lm_ids, lm_poses, lm_px = self._landmark_truth
         return FrameTruth(
