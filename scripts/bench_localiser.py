@@ -15,8 +15,13 @@ calls on the same frames):
 call in turn with the current one (so load changes from other jobs hit both alike), and prints
 the ratio of medians. The load average (/proc/loadavg) is printed before and after.
 
+``--stages`` also prints where the time of the current localiser goes, stage by stage (median
+wall time of each stage called alone on the same frame): the image passes, the candidate
+tests, the compiled per-marker measurement of the candidates a full search measures (the known
+landmarks are skipped between their readings), and the rest of ``locate`` (bookkeeping).
+
 Usage: python scripts/bench_localiser.py [--frames 500] [--repeat 200] [--baseline REV]
-           [--skip-accuracy] [--json out.json]
+           [--skip-accuracy] [--stages] [--json out.json]
 """
 
 from __future__ import annotations
@@ -61,6 +66,56 @@ def timings(fns: dict, repeat: int) -> dict:
     for name in fns:
         out[name] = _stats(wall[name])
         out[name]["cpu_median_ms"] = float(np.median(cpu[name]) * 1e3)
+    return out
+
+
+def stage_times(calibration, image, repeat: int, unique_ids: bool = True) -> dict:
+    """Median wall time (ms) of each stage of one full search of ``image``, each called alone."""
+    import cv2
+
+    from testbed.vision import detector, search_mask
+
+    def median_ms(fn):
+        fn()
+        samples = []
+        for _ in range(repeat):
+            t = time.perf_counter()
+            fn()
+            samples.append(time.perf_counter() - t)
+        return float(np.median(samples) * 1e3)
+
+    loc = Localiser(calibration, tracking=False, unique_ids=unique_ids)
+    settings = loc.settings
+    gray = detector.to_gray(image)
+    s = settings.downscale or (2 if gray.shape[1] >= 960 else 1)
+    small = search_mask.block_minimum(gray, s)
+    block = max(3, (settings.threshold_block or int(min(61, 2 * (settings.max_radius_px / s) + 1))) | 1)
+
+    def threshold():
+        return cv2.adaptiveThreshold(small, 255, cv2.ADAPTIVE_THRESH_MEAN_C, cv2.THRESH_BINARY_INV, block,
+                                     settings.threshold_offset)
+
+    mask = threshold()
+    filled = mask.copy()
+    search_mask.fill_pinholes(filled)
+    out = {"min_image": median_ms(lambda: search_mask.block_minimum(gray, s)),
+           "threshold": median_ms(threshold),
+           "pinholes": median_ms(lambda: search_mask.fill_pinholes(mask.copy())),
+           "contours": median_ms(lambda: cv2.findContours(filled, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE))}
+    candidates = median_ms(lambda: detector.find_candidates(gray, settings, with_reserve=True))
+    out["candidate_tests"] = candidates - sum(out.values())
+    centres, shapes, from_centre, reserve = detector.find_candidates(gray, settings, with_reserve=True)
+    loc.locate(image)
+    # as locate does between landmark readings: the candidates away from the landmarks it knows
+    known = loc._landmarks
+    first = ~reserve
+    if len(known.ids):
+        d = np.linalg.norm(centres[:, None, :] - known.pixels[None, :, :], axis=2)
+        first &= ~(d < np.sqrt(np.abs(known.shapes[:, 0] * known.shapes[:, 2] - known.shapes[:, 1] ** 2))).any(axis=1)
+    out["measured"] = int(first.sum())
+    out["measurement"] = median_ms(lambda: loc._measure(gray, centres[first], shapes[first], from_centre[first]))
+    out["locate"] = median_ms(lambda: loc.locate(image))
+    out["rest"] = out["locate"] - candidates - out["measurement"]
     return out
 
 
@@ -136,6 +191,7 @@ def main(argv=None) -> int:
     parser.add_argument("--json", help="also write the results to this JSON file")
     parser.add_argument("--skip-accuracy", action="store_true")
     parser.add_argument("--baseline", metavar="REV", help="also time the localiser of this git revision, in turn")
+    parser.add_argument("--stages", action="store_true", help="also time the stages of the current localiser")
     args = parser.parse_args(argv)
     results = {}
     if not args.skip_accuracy:
@@ -187,6 +243,23 @@ def main(argv=None) -> int:
         d = np.hypot(*(found.poses[:, None, :2] - poses100[None, :, :2]).transpose(2, 0, 1)).min(axis=1)
         results["full_1080p_100_robots"][k]["found"] = int(len(found.ids))
         results["full_1080p_100_robots"][k]["position_rms_mm"] = float(np.sqrt(np.mean(d ** 2)) * 1e3)
+    if args.stages:
+        rows = {"full_720p_4_robots_4_landmarks": stage_times(calibration, frames[0].image, args.repeat),
+                "full_1080p_100_robots": stage_times(calibration100, image100, max(20, args.repeat // 5), False)}
+        tracker = Localiser(calibration, tracking=True, full_search_interval=10 ** 9)
+        tracker.locate(still)
+        tracks = tracker._tracks
+        from testbed.vision import detector
+
+        gray = detector.to_gray(np.asarray(still.image))
+        measure = timings({"m": lambda: tracker._measure(gray, tracks.centres + tracks.velocities, tracks.shapes, None,
+                                                          True, tracks.ids)}, args.repeat)["m"]["median_ms"]
+        whole = timings({"t": lambda: tracker.locate(still)}, args.repeat)["t"]["median_ms"]
+        rows["tracking_720p_4_robots"] = {"measurement": measure, "locate": whole, "rest": whole - measure}
+        results["stages"] = rows
+        print("stages of the current localiser (median ms, each stage called alone):")
+        for name, r in rows.items():
+            print(f"  {name}: " + ", ".join(f"{k} {v:.3f}" if isinstance(v, float) else f"{k} {v}" for k, v in r.items()))
     results["load_average_after"] = load_average()
     print(f"load average after the speed cases: {load_average()}")
 
