@@ -43,11 +43,12 @@ BLUR_STEP_PX = 1.0
 MAX_SUBPOSES = 16
 #: Vertices of the circles of a robot's body outline.
 BODY_VERTICES = 32
-#: Noisy background frames prepared per camera (at most this many, and at most
-#: BACKGROUND_POOL_BYTES of them): frame k shows pool frame k modulo the pool size outside the
-#: robots' patches and the landmark cards.
+#: Noisy background frames prepared per camera by default: as many as fit in
+#: BACKGROUND_POOL_BYTES (so that they stay in the processor's cache: copying a frame from main
+#: memory costs twice as much), at least 2, at most BACKGROUND_POOL_FRAMES. Frame k shows pool
+#: frame k modulo the pool size outside the robots' patches and the landmark cards.
 BACKGROUND_POOL_FRAMES = 16
-BACKGROUND_POOL_BYTES = 64 * 2 ** 20
+BACKGROUND_POOL_BYTES = 4 * 2 ** 20
 #: Noisy versions of the landmark cards (small regions, so many): frame k shows version k
 #: modulo this prime, so a landmark looked at every n frames (n not a multiple of 61) cycles
 #: through all of them.
@@ -157,7 +158,7 @@ class Renderer:
     """
 
     def __init__(self, camera: CameraModel, scene: Scene, effects: Effects, seed: int = 0,
-                 shapes: MarkerShapes | None = None) -> None:
+                 shapes: MarkerShapes | None = None, background_pool: int | None = None) -> None:
         self.camera = camera
         self.scene = scene
         self.effects = effects
@@ -206,8 +207,12 @@ class Renderer:
                                np.ascontiguousarray(camera.tvec, dtype=float).reshape(3))
         # Noisy backgrounds, drawn once each on first use (see background_pool_size).
         frame_bytes = self._background.nbytes
-        self.background_pool_size = (max(2, min(BACKGROUND_POOL_FRAMES, BACKGROUND_POOL_BYTES // frame_bytes))
-                                     if self._noise is not None else 1)
+        if self._noise is None:
+            self.background_pool_size = 1
+        elif background_pool is not None:
+            self.background_pool_size = int(background_pool)
+        else:
+            self.background_pool_size = max(2, min(BACKGROUND_POOL_FRAMES, BACKGROUND_POOL_BYTES // frame_bytes))
         self._pool: list[np.ndarray | None] = [None] * self.background_pool_size
         self._landmark_rects = self._card_rects()  # (L, 4)
         self._landmark_pool: list[list[np.ndarray] | None] = [None] * LANDMARK_POOL_FRAMES
@@ -351,7 +356,7 @@ class Renderer:
         if cards is None:
             scratch = np.empty(self._out_shape, dtype=np.uint8)
             # The work frame is the background where the cards are, and stays so.
-            self._finish(scratch, self._background16, self._landmark_rects, -1 - BACKGROUND_POOL_FRAMES - slot)
+            self._finish(scratch, self._background16, self._landmark_rects, -(1 << 20) - slot)  # apart from the background pool's
             c = self.channels
             cards = [scratch[r0:r1, c0 * c:c1 * c].copy() for r0, r1, c0, c1 in self._landmark_rects.tolist()]
             self._landmark_pool[slot] = cards

@@ -41,11 +41,14 @@ class SyntheticCamera:
         seed: seed of noise, fixed-pattern noise, latency jitter and drops.
         check_view: raise :class:`~testbed.camera.model.ViewError` unless the arena, the robots'
             tops over it and the landmarks are all in view.
+        background_pool: prepared noisy backgrounds (see
+            :attr:`~testbed.camera.render.Renderer.background_pool_size`); default: as many as
+            fit in 4 MB, 2-16.
     """
 
     def __init__(self, model: CameraModel, scene: Scene | None = None, effects: Effects | None = None,
                  timing: TimingModel | None = None, seed: int = 0, check_view: bool = True,
-                 shapes: MarkerShapes | None = None) -> None:
+                 shapes: MarkerShapes | None = None, background_pool: int | None = None) -> None:
         self.model = model
         self.scene = scene or Scene()
         self.effects = effects or Effects()
@@ -55,7 +58,11 @@ class SyntheticCamera:
         self.scene.check(self.shapes)
         if check_view:
             self.check_view()
-        self.renderer = Renderer(model, self.scene, self.effects, self.seed, self.shapes)
+        if background_pool is None:
+            self.renderer = Renderer(model, self.scene, self.effects, self.seed, self.shapes)
+        else:
+            self.renderer = Renderer(model, self.scene, self.effects, self.seed, self.shapes,
+                                     background_pool=background_pool)
         self._schedule = FrameSchedule(self.timing, self.seed)
         # The landmarks' truth is the same in every frame (arrays shared by all frames, read-only).
         lms = self.scene.landmarks
@@ -237,6 +244,8 @@ SETTINGS_KEYS: dict[str, str] = {
     "seed": "seed of noise, jitter and drops",
     "check_view": "true (default): arena and landmarks must be in view; 'strict': also the tops of "
                   "robots touching the walls; false: no check",
+    "background_pool": "prepared noisy backgrounds cycled by frame index (1-256); the bare floor's noise "
+                       "repeats with this period; default as many as fit in 4 MB (4 at 720p grey)",
 }
 
 _EFFECT_KEYS = ("read_noise", "shot_noise", "white_level", "illumination_gradient", "vignetting",
@@ -379,4 +388,10 @@ def camera_from_settings(settings: dict | None = None, seed: int | None = None) 
             hint = (f"; with this tilt and field of view the camera must be at least {needed:.3f} m above "
                     "the floor (setting height_above_floor)") if needed is not None else ""
             raise ViewError(f"{error}{hint}") from None
-    return SyntheticCamera(model, scene, effects, timing, seed_value, check_view=False, shapes=shapes)
+    pool = None
+    if "background_pool" in settings:
+        pool = _number(settings, "background_pool", 4, int)
+        if not 1 <= pool <= 256:
+            raise ConfigurationError(f"camera setting 'background_pool' must be 1-256 frames, got {pool}")
+    return SyntheticCamera(model, scene, effects, timing, seed_value, check_view=False, shapes=shapes,
+                           background_pool=pool)

@@ -199,23 +199,22 @@ def _noise_free_twin(settings):
 def test_noise_statistics_in_robot_patches_and_background_follow_the_model():
     """Over frames of a still scene: mean = noise-free frame, s.d. = the model's, where a robot is and elsewhere."""
     settings = {"seed": 11}
-    camera = camera_from_settings(settings)
+    camera = camera_from_settings({**settings, "background_pool": 32})  # 32 independent backgrounds
     effects = camera.effects
     clean_camera = _noise_free_twin(settings)
     pose = np.array([[0.1, -0.05, 0.7]])
     clean = clean_camera.renderer.render(pose, pose, [3], 0).astype(float)
-    pool = camera.renderer.background_pool_size
-    frames = np.stack([camera.renderer.render(pose, pose, [3], k).astype(float) for k in range(pool)])
+    frames = np.stack([camera.renderer.render(pose, pose, [3], k).astype(float) for k in range(32)])
     c = camera.renderer.marker_centres(pose)[0].round().astype(int)
     robot = (slice(c[1] - 20, c[1] + 20), slice(c[0] - 20, c[0] + 20))
     floor = (slice(300, 420), slice(200, 320))
     for region in (robot, floor):
         diff = frames[(slice(None),) + region] - clean[region]
-        sigma = effects.noise_sigma(clean[region])
+        # The model's variance plus that of rounding to whole grey levels (1/12).
+        variance = effects.noise_sigma(clean[region]) ** 2 + 1.0 / 12.0
         assert abs(diff.mean()) < 0.05
-        assert np.sqrt(np.mean(diff ** 2)) == pytest.approx(np.sqrt(np.mean(sigma ** 2)), rel=0.03)
-        z = diff / sigma
-        assert np.std(z) == pytest.approx(1.0, rel=0.03)
+        assert np.sqrt(np.mean(diff ** 2)) == pytest.approx(np.sqrt(np.mean(variance)), rel=0.03)
+        assert np.std(diff / np.sqrt(variance)) == pytest.approx(1.0, rel=0.03)
 
 
 def test_still_scene_frames_differ_where_a_robot_is_and_the_background_repeats_with_the_pool():
@@ -263,3 +262,19 @@ def test_crowded_frames_drawn_on_two_threads_equal_one_thread(monkeypatch):
     assert np.array_equal(threaded_reversed, single)
     assert (threaded != camera.renderer.render(poses[:0], end[:0], ids[:0], 3)).any()
 
+
+
+def test_background_pool_setting():
+    from testbed.errors import ConfigurationError
+    assert camera_from_settings({}).renderer.background_pool_size == 4  # 720p grey: 4 frames in 4 MB
+    assert camera_from_settings({"noise": 0.0}).renderer.background_pool_size == 1  # nothing to vary
+    camera = camera_from_settings({"background_pool": 7})
+    r = camera.renderer
+    assert r.background_pool_size == 7
+    empty = np.zeros((0, 3))
+    floor = (slice(150, 250), slice(500, 700))
+    assert np.array_equal(r.render(empty, empty, [], 2)[floor], r.render(empty, empty, [], 9)[floor])
+    assert not np.array_equal(r.render(empty, empty, [], 2)[floor], r.render(empty, empty, [], 6)[floor])
+    for bad in (0, 300, 2.5, "many"):
+        with pytest.raises(ConfigurationError, match="background_pool"):
+            camera_from_settings({"background_pool": bad})

@@ -135,8 +135,10 @@ def test_same_seed_same_frame_other_seed_other_noise():
 def test_noise_grows_with_the_signal():
     effects = Effects(illumination_gradient=(0, 0), vignetting=0.0, fixed_pattern=0.0, psf_sigma=0.0,
                       read_noise=1.0, shot_noise=4.0)
+    # 40 prepared backgrounds: 40 independent noise draws on the bare floor.
     camera = SyntheticCamera(CameraModel.c525(), Scene(landmarks=(), floor_reflectance=0.8,
-                                                        surround_reflectance=0.1), effects, seed=3)
+                                                        surround_reflectance=0.1), effects, seed=3,
+                             background_pool=40)
     frames = np.stack([camera.renderer.render(np.zeros((0, 3)), np.zeros((0, 3)), [], k).astype(float)
                        for k in range(40)])
     bright = frames[:, 300:420, 560:720]  # arena floor
