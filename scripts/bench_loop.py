@@ -3,7 +3,8 @@ localisation at 1280x720, 30 fps, 4 robots, emulated E-pucks behind the serial d
 
 Target: at least 20x faster than real time (3 s or less for the 60 s run, 1.67 ms per frame for
 everything). Prints, per configuration, the wall time of each repeat (median, min, max), the speed
-against real time, the wall time per frame, the processor time per frame of each stage (render,
+against real time, the wall time per frame (all of it, and the event loop alone without
+building the parts and the report), the processor time per frame of each stage (render,
 locate, control, send, robots, log; ``render_wait`` is the time the loop's thread waited for the
 render worker) and which stages ran overlapped on the worker thread, with the load average.
 
@@ -55,7 +56,7 @@ def run_once(duration: float, vision: str, render_thread: bool) -> dict:
     result = emulate(scenario(duration), None, **options)
     wall = time.perf_counter() - t0
     report = result.report
-    return {"wall": wall, "frames": report["frames"], "stages": report["stage_ms_per_frame"],
+    return {"wall": wall, "loop": report["wall_time_s"], "frames": report["frames"], "stages": report["stage_ms_per_frame"],
             "overlapped": report.get("overlapped_stages", []), "settling": report["settling_time_s"]}
 
 
@@ -109,6 +110,8 @@ def main() -> None:
         runs = results[config]
         walls = [r["wall"] for r in runs]
         per_frame = [1000.0 * r["wall"] / max(r["frames"], 1) for r in runs]
+        loop_per_frame = [1000.0 * r["loop"] / max(r["frames"], 1) for r in runs]
+        outside = [r["wall"] - r["loop"] for r in runs]
         med = statistics.median(walls)
         overlapped = runs[0]["overlapped"]
         worker = "render on a worker thread" if overlapped else "all stages in line"
@@ -116,6 +119,8 @@ def main() -> None:
         print(f"  wall time        median {med:.2f} s  min {min(walls):.2f} s  max {max(walls):.2f} s")
         print(f"  speed            {args.duration / med:.1f}x real time (target >= 20x, i.e. <= {args.duration / 20:.1f} s)")
         print(f"  wall per frame   {_spread(per_frame)} ms (budget for 20x: {budget:.2f} ms)")
+        print(f"    of which loop  {_spread(loop_per_frame)} ms; building the parts and the report "
+              f"{_spread(outside)} s per run")
         print("  per-frame processor time by stage (ms, over repeats):")
         for stage in runs[0]["stages"]:
             values = [r["stages"].get(stage, 0.0) for r in runs]
