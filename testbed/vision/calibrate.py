@@ -34,6 +34,9 @@ from testbed.vision.localiser import detect_markers
 DEFAULT_MAX_ERROR_MM = 3.0
 #: Smallest ratio of the landmarks' spread across to along their main direction.
 MIN_SPREAD_RATIO = 0.1
+#: Least camera tilt (deg) from the floor normal at which the focal length is estimated from
+#: the floor homography; a camera closer to straight down must be given its intrinsics.
+MIN_TILT_FOR_FOCAL_DEG = 2.5
 
 
 # ----------------------------------------------------------------------------- layout files
@@ -205,7 +208,14 @@ def calibrate_floor(image: np.ndarray, layout: dict[int, tuple[float, float]],
     source = intrinsics_source if given else "estimated"
     if not given and focal_px is None:
         f = geometry.focal_from_homography(np.linalg.inv(homography), (k[0, 2], k[1, 2]))
-        if not np.isfinite(f) or not 0.2 * w < f < 20 * w:
+        tilt_deg = 0.0
+        if np.isfinite(f):
+            k_f = np.array([[f, 0, k[0, 2]], [0, f, k[1, 2]], [0, 0, 1.0]])
+            rotation, _ = geometry.pose_from_homography(np.linalg.inv(k_f) @ np.linalg.inv(homography))
+            tilt_deg = float(np.degrees(np.arccos(min(1.0, abs(rotation[2, 2])))))
+        # (below a few degrees of tilt the view carries almost no information about f: at 1 deg
+        # the estimate is 20 % off on the benchmark camera, at 3 deg about 1 %)
+        if not np.isfinite(f) or not 0.2 * w < f < 20 * w or tilt_deg < MIN_TILT_FOR_FOCAL_DEG:
             raise CalibrationError(
                 "the focal length cannot be estimated from this view (the camera looks almost straight "
                 "down); give it with --focal-px or calibrate the intrinsics (--intrinsics FILE)")

@@ -102,30 +102,28 @@ def plane_homography(rotation: np.ndarray, t: np.ndarray, z: float) -> np.ndarra
 def focal_from_homography(floor_to_pixels: np.ndarray, principal_point: tuple[float, float]) -> float:
     """Focal length (px) from one floor homography, given the principal point, square pixels.
 
-    The two columns h1, h2 of K^-1 H are orthogonal and of equal length (Zhang 2000, eq. 3-4);
-    with K = [[f, 0, cx], [0, f, cy], [0, 0, 1]] each condition gives f^2 in closed form; the
-    orthogonality one is used, the other as fallback when it is degenerate (camera looking
-    straight down, where the homography carries no information about f and the mean of both is
-    returned if positive).
+    The two columns h1, h2 of K^-1 H are orthogonal and of equal length (Zhang 2000, eq. 3-4).
+    With K = [[f, 0, cx], [0, f, cy], [0, 0, 1]] and u = 1 / f^2 each condition is linear in u:
+    (a0 b0 + a1 b1) u + a2 b2 = 0 and (a0^2 + a1^2 - b0^2 - b1^2) u + a2^2 - b2^2 = 0 for the
+    shifted columns a, b. Both are solved together by least squares: either alone can be
+    degenerate (a camera tilted about one image axis makes a2 b2 nearly zero, and the
+    orthogonality condition alone then turns pixel noise into focal errors of tens of percent),
+    and a camera looking straight down makes both so (nan is returned when u is not positive).
     """
     cx, cy = principal_point
     shift = np.array([[1.0, 0.0, -cx], [0.0, 1.0, -cy], [0.0, 0.0, 1.0]])
     g = shift @ floor_to_pixels
+    g = g / np.linalg.norm(g[:, :2])
     a, b = g[:, 0], g[:, 1]
-    estimates = []
-    den = a[2] * b[2]
-    if abs(den) > 1e-12:
-        f2 = -(a[0] * b[0] + a[1] * b[1]) / den
-        if f2 > 0:
-            estimates.append(f2)
-    den = a[2] ** 2 - b[2] ** 2
-    if abs(den) > 1e-12:
-        f2 = -(a[0] ** 2 + a[1] ** 2 - b[0] ** 2 - b[1] ** 2) / den
-        if f2 > 0:
-            estimates.append(f2)
-    if not estimates:
+    c1, d1 = a[0] * b[0] + a[1] * b[1], a[2] * b[2]
+    c2, d2 = a[0] ** 2 + a[1] ** 2 - b[0] ** 2 - b[1] ** 2, a[2] ** 2 - b[2] ** 2
+    den = c1 * c1 + c2 * c2
+    if not den > 0:
         return float("nan")
-    return float(np.sqrt(estimates[0]))
+    u = -(c1 * d1 + c2 * d2) / den
+    if not u > 0:
+        return float("nan")
+    return float(1.0 / np.sqrt(u))
 
 
 def solve_batched(normal: np.ndarray, right: np.ndarray) -> np.ndarray:

@@ -94,13 +94,25 @@ def test_misplaced_landmark_off_the_lines_is_named(bench_camera):
 
 
 def test_focal_length_estimated_without_intrinsics():
-    camera = benchset.bench_camera(settings={"distortion": [0, 0, 0, 0, 0]})
+    # several noise draws: the estimate must hold for each, not for a lucky one
+    for seed in range(4):
+        camera = benchset.bench_camera(seed=seed, settings={"distortion": [0, 0, 0, 0, 0]})
+        frame, _ = camera.snapshot([], [], t=0.0)
+        calib = calibrate.calibrate_floor(frame.image, LAYOUT6)
+        assert calib.intrinsics_source == "estimated"
+        f_true = camera.model.camera_matrix[0, 0]
+        assert abs(calib.camera_matrix[0, 0] - f_true) < 0.01 * f_true
+        assert np.allclose(calib.camera_centre(), camera.model.centre, atol=0.03)
+
+
+def test_focal_length_refused_for_a_camera_looking_almost_straight_down():
+    camera = benchset.bench_camera(settings={"distortion": [0, 0, 0, 0, 0], "tilt_deg": 1.0})
     frame, _ = camera.snapshot([], [], t=0.0)
-    calib = calibrate.calibrate_floor(frame.image, LAYOUT6)
-    assert calib.intrinsics_source == "estimated"
-    f_true = camera.model.camera_matrix[0, 0]
-    assert abs(calib.camera_matrix[0, 0] - f_true) < 0.02 * f_true
-    assert np.allclose(calib.camera_centre(), camera.model.centre, atol=0.03)
+    with pytest.raises(CalibrationError, match="the focal length cannot be estimated"):
+        calibrate.calibrate_floor(frame.image, LAYOUT6)
+    # with the focal length given the same view calibrates
+    calib = calibrate.calibrate_floor(frame.image, LAYOUT6, focal_px=camera.model.camera_matrix[0, 0])
+    assert calib.rms_error_mm < 0.5
 
 
 @pytest.mark.parametrize("ext", [".json", ".yaml"])
