@@ -31,7 +31,7 @@ from testbed.camera.compositing import (SUBROWS, TEXTURE_PAD, composite_layers, 
 from testbed.camera.effects import Effects, NoiseSource, gain_map, gamma_lut, jpeg_roundtrip
 from testbed.camera.model import CameraModel
 from testbed.camera.raster import rasterise
-from testbed.camera.robot_geometry import patch_rects, project_points, robot_patches, subpose_counts
+from testbed.camera.robot_geometry import frame_geometry, project_points
 from testbed.camera.scene import MarkerShapes, Scene, place
 
 #: Samples per pixel (per axis) of the static rasterisation.
@@ -221,6 +221,8 @@ class Renderer:
         self._texture_stack = np.zeros((0, self.channels, 1, 1), dtype=np.float32)  # (T, C, n + 2P, n + 2P)
         self._texture_reach = np.zeros((0, self.channels))  # (T, C) texels
         self._texture_slots: dict[int, int] = {}
+        self._last_ids = b""
+        self._last_slots: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     # ------------------------------------------------------------------ colours
     def _colour(self, grey: float, bgr: tuple[float, float, float] | None = None):
@@ -440,24 +442,23 @@ class Renderer:
     def _draw_robots(self, start: np.ndarray, end: np.ndarray, ids: np.ndarray) -> np.ndarray:
         """Draw the robots into the noise-free work frame; return their patches (R, 4) [row0, row1,
         col0, col1), the regions that get fresh noise."""
-        slots = self._texture_slot_array(ids.tolist())
-        half = np.full(len(ids), (self._texture_stack.shape[2] - 2 * TEXTURE_PAD - 1) / 2.0)
+        key = ids.tobytes()
+        if key != self._last_ids:  # the loop draws the same robots frame after frame
+            slots = self._texture_slot_array(ids.tolist())
+            half = np.full(len(ids), (self._texture_stack.shape[2] - 2 * TEXTURE_PAD - 1) / 2.0)
+            self._last_ids, self._last_slots = key, (slots, half, np.arange(len(ids), dtype=np.int64))
+        slots, half, list_order = self._last_slots
         k_mat, dist, rot, tvec = self._camera_arrays
-        if self.effects.motion_blur:
-            counts = subpose_counts(start, end, k_mat, dist, rot, tvec, self.marker_height,
-                                    self.scene.body.radius / self._texel, BLUR_STEP_PX, MAX_SUBPOSES)
-        else:
-            counts = np.ones(len(ids), dtype=np.int64)
-        lo, hi, hulls, hull_sizes, maps = robot_patches(
-            start, end, counts, half, k_mat, dist, rot, tvec, self._body_circle, self.marker_height,
-            self.top_height, self._texel, self._margin, self.camera.width, self.camera.height)
-        rects, overlap = patch_rects(lo, hi, self._no_rects)
+        counts, lo, hi, hulls, hull_sizes, maps, rects, overlap = frame_geometry(
+            start, end, half, k_mat, dist, rot, tvec, self._body_circle, self.marker_height, self.top_height,
+            self._texel, self._margin, self.camera.width, self.camera.height, self.effects.motion_blur,
+            self.scene.body.radius / self._texel, BLUR_STEP_PX, MAX_SUBPOSES, self._no_rects)
         if overlap:
             # Painter's order: a near robot's body hides the side of a far one, never the reverse.
             mid = start[:, :2] + 0.5 * (end[:, :2] - start[:, :2])
             order = np.asarray(painter_order(self._camera_centre, mid, lo, hi), dtype=np.int64)
         else:
-            order = np.arange(len(ids), dtype=np.int64)  # disjoint patches: any order, the same image
+            order = list_order  # disjoint patches: any order, the same image
         if len(ids) < PARALLEL_MIN_ROBOTS:
             draw_robots(self._work16, self._gain_side_planes, self._gain_white2d, self._texture_stack, self._texture_reach,
                         slots, order,

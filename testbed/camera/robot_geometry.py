@@ -283,3 +283,21 @@ def mid_exposure_markers(start, end, camera_matrix, distortion, rotation, tvec, 
         centres[i, 0], centres[i, 1] = u, v
         inside[i] = -0.5 <= u <= width - 0.5 and -0.5 <= v <= height - 0.5
     return mid, centres, inside
+
+
+@njit(cache=True, nogil=True)
+def frame_geometry(start, end, half_sizes, camera_matrix, distortion, rotation, tvec, circle, marker_height,
+                   top_height, texel, margin, width, height, motion_blur, radius_px, blur_step_px, max_subposes,
+                   fixed_rects):
+    """:func:`subpose_counts` (1 each without ``motion_blur``), :func:`robot_patches` and
+    :func:`patch_rects` in one call: ``(counts, lo, hi, hulls, hull_sizes, maps, rects, overlap)``."""
+    if motion_blur:
+        counts = subpose_counts(start, end, camera_matrix, distortion, rotation, tvec, marker_height, radius_px,
+                                blur_step_px, max_subposes)
+    else:
+        counts = np.ones(start.shape[0], dtype=np.int64)
+    lo, hi, hulls, hull_sizes, maps = robot_patches(start, end, counts, half_sizes, camera_matrix, distortion,
+                                                    rotation, tvec, circle, marker_height, top_height, texel,
+                                                    margin, width, height)
+    rects, overlap = patch_rects(lo, hi, fixed_rects)
+    return counts, lo, hi, hulls, hull_sizes, maps, rects, overlap
