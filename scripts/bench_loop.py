@@ -52,11 +52,11 @@ def run_once(duration: float, vision: str, render_thread: bool) -> dict:
     if "render_thread" in inspect.signature(emulate).parameters:  # a checkout from before the worker
         options["render_thread"] = render_thread
     emulate(scenario(2.0), None, **options)
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     result = emulate(scenario(duration), None, **options)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - cpu0
     report = result.report
-    return {"wall": wall, "loop": report["wall_time_s"], "frames": report["frames"], "stages": report["stage_ms_per_frame"],
+    return {"wall": wall, "cpu": cpu, "loop": report["wall_time_s"], "frames": report["frames"], "stages": report["stage_ms_per_frame"],
             "overlapped": report.get("overlapped_stages", []), "settling": report["settling_time_s"]}
 
 
@@ -121,6 +121,8 @@ def main() -> None:
         print(f"  wall per frame   {_spread(per_frame)} ms (budget for 20x: {budget:.2f} ms)")
         print(f"    of which loop  {_spread(loop_per_frame)} ms; building the parts and the report "
               f"{_spread(outside)} s per run")
+        busy = [r["cpu"] / r["wall"] for r in runs]
+        print(f"  cores busy       {_spread(busy)} (process time / wall time: above 1 where stages overlapped)")
         print("  per-frame processor time by stage (ms, over repeats):")
         for stage in runs[0]["stages"]:
             values = [r["stages"].get(stage, 0.0) for r in runs]
