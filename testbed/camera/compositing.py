@@ -251,13 +251,13 @@ def warp_texture_into(padded, maps, count, out, reach):
 
 
 @njit(cache=True, nogil=True)
-def composite(work, lo, hi, colour, alpha, gain_side, gain_white):
+def composite(work, lo, hi, colour, alpha, side, gain_white):
     """Lay one robot's layer over one plane ``work`` (H, W) int16 in the patch [lo, hi) (u, v).
 
     Over the floor T lies the body: its outline (coverage m = ``alpha`` (h, w), side colour s)
     under its top (colour c, coverage a inside the outline). The frame becomes
     ``T (1 - m) + G (c - s a + s m)  =  T + m (G s - T) + G (c - s a)``, G the gain
-    (``gain_white`` (H, W)), ``gain_side`` (H, W) = G s and ``colour`` (h, w) = c - s a,
+    (``gain_white`` (H, W)), ``side`` = s (float32) and ``colour`` (h, w) = c - s a,
     rounded to the nearest grey level (ties up).
     """
     x0, y0 = lo[0], lo[1]
@@ -266,13 +266,12 @@ def composite(work, lo, hi, colour, alpha, gain_side, gain_white):
     shift = np.float32(32768.5)
     for y in range(ph):
         target = work[y0 + y, x0:x0 + pw]
-        side = gain_side[y0 + y, x0:x0 + pw]
         gain = gain_white[y0 + y, x0:x0 + pw]
         m = alpha[y]
         col = colour[y]
         for x in range(pw):
             t = np.float32(target[x])
-            change = (side[x] - t) * m[x] + col[x] * gain[x]
+            change = (side * gain[x] - t) * m[x] + col[x] * gain[x]
             target[x] += np.int16(np.int32(change + shift) - 32768)
 
 
@@ -316,15 +315,15 @@ def _layer(i, textures, reaches, slots, counts, lo, hi, hulls, hull_sizes, maps,
 
 
 @njit(cache=True, nogil=True)
-def draw_robots(work, gain_side, gain_white, textures, reaches, slots, order, counts, lo, hi, hulls, hull_sizes, maps,
+def draw_robots(work, side, gain_white, textures, reaches, slots, order, counts, lo, hi, hulls, hull_sizes, maps,
                 taps, subrows):
     """Draw robots ``order`` (M,) (painter's order: far first) into the planes ``work`` (C, H, W) int16.
 
     Per robot i: the coverage of its body outlines (:func:`outline_coverage`, then the lens
     blur ``taps``) and its top's texture ``textures[slots[i]]`` (T, C, n + 2P, n + 2P), padded,
     (non-zero within ``reaches`` (T, C) of its centre, :func:`texture_reach`) warped by its ``maps`` (:func:`warp_texture`), both averaged over its ``counts[i]``
-    sub-poses, composited in its patch [lo[i], hi[i]) (:func:`composite`); ``gain_side``
-    (C, H, W). Arrays as :func:`~testbed.camera.robot_geometry.robot_patches` returns them.
+    sub-poses, composited in its patch [lo[i], hi[i]) (:func:`composite`); ``side`` (C,)
+    float32 is the body side's colour. Arrays as :func:`~testbed.camera.robot_geometry.robot_patches` returns them.
     """
     scratch = _scratch(order, counts, lo, hi, subrows, (taps.shape[0] - 1) // 2, textures.shape[1])
     for r in range(order.shape[0]):
@@ -333,7 +332,7 @@ def draw_robots(work, gain_side, gain_white, textures, reaches, slots, order, co
             continue
         alpha, colour = _layer(i, textures, reaches, slots, counts, lo, hi, hulls, hull_sizes, maps, taps, subrows, scratch)
         for c in range(work.shape[0]):
-            composite(work[c], lo[i], hi[i], colour[c], alpha, gain_side[c], gain_white)
+            composite(work[c], lo[i], hi[i], colour[c], alpha, side[c], gain_white)
 
 
 @njit(cache=True, nogil=True)
@@ -419,7 +418,7 @@ def robot_layers(robots, textures, reaches, slots, counts, lo, hi, hulls, hull_s
 
 
 @njit(cache=True, nogil=True)
-def composite_layers(work, gain_side, gain_white, order, lo, hi, offsets, alpha_buffer, colour_buffer):
+def composite_layers(work, side, gain_white, order, lo, hi, offsets, alpha_buffer, colour_buffer):
     """Lay the layers of :func:`robot_layers` over the planes ``work`` (C, H, W) in ``order``."""
     for r in range(order.shape[0]):
         i = order[r]
@@ -430,4 +429,5 @@ def composite_layers(work, gain_side, gain_white, order, lo, hi, offsets, alpha_
         a, b = offsets[i], offsets[i + 1]
         alpha = alpha_buffer[a:b].reshape(ph, pw)
         for c in range(work.shape[0]):
-            composite(work[c], lo[i], hi[i], colour_buffer[c, a:b].reshape(ph, pw), alpha, gain_side[c], gain_white)
+            composite(work[c], lo[i], hi[i], colour_buffer[c, a:b].reshape(ph, pw), alpha, side[c],
+                      gain_white)

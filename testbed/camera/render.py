@@ -171,8 +171,6 @@ class Renderer:
         self._gain_white2d = np.ascontiguousarray(self._gain_white[:, :, 0])
         body = scene.body
         self._side = np.asarray(self._colour(body.side_reflectance, body.side_colour), dtype=np.float32).reshape(-1)
-        # G s: the gain times the body side's colour, (H, W) or (H, W, 3)
-        self._gain_side = self._gain_white2d * self._side[0] if self.channels == 1 else self._gain_white * self._side
         self._background = self._blur_to_uint8(self._render_background())
         self._textures: dict[int, tuple[np.ndarray, float]] = {}
         top = scene.body.top_height
@@ -185,8 +183,6 @@ class Renderer:
         shape3 = (camera.height, camera.width, self.channels)
         self._background16 = np.ascontiguousarray(self._background.astype(np.int16).reshape(shape3).transpose(2, 0, 1))
         self._work16 = self._background16.copy()  # the noise-free frame being drawn; reset after each frame
-        self._gain_side_planes = np.ascontiguousarray(
-            np.asarray(self._gain_side, dtype=np.float32).reshape(shape3).transpose(2, 0, 1))
         self._out_shape = (camera.height, camera.width * self.channels)  # channels interleaved
         self._gamma = gamma_lut(effects.gamma)
         self._output_lut = self._gamma if self._gamma is not None else np.zeros(0, dtype=np.uint8)
@@ -460,7 +456,7 @@ class Renderer:
         else:
             order = list_order  # disjoint patches: any order, the same image
         if len(ids) < PARALLEL_MIN_ROBOTS:
-            draw_robots(self._work16, self._gain_side_planes, self._gain_white2d, self._texture_stack, self._texture_reach,
+            draw_robots(self._work16, self._side, self._gain_white2d, self._texture_stack, self._texture_reach,
                         slots, order,
                         counts, lo, hi, hulls, hull_sizes, maps, self._blur_taps, SUBROWS)
             return rects
@@ -478,5 +474,5 @@ class Renderer:
         other = _layer_pool().submit(robot_layers, robots[1::2], *common)
         robot_layers(robots[0::2], *common)
         other.result()
-        composite_layers(self._work16, self._gain_side_planes, self._gain_white2d, order, lo, hi, offsets, alpha, colour)
+        composite_layers(self._work16, self._side, self._gain_white2d, order, lo, hi, offsets, alpha, colour)
         return rects

@@ -148,14 +148,14 @@ def test_warp_texture_matches_opencv(perspective):
 def test_composite_is_the_layer_formula():
     rng = np.random.default_rng(3)
     work = rng.integers(0, 256, (40, 50)).astype(np.int16)
-    side = rng.uniform(0, 200, (40, 50)).astype(np.float32)
+    side = np.float32(0.37)
     gain = rng.uniform(100, 240, (40, 50)).astype(np.float32)
     colour = rng.uniform(-0.5, 0.5, (12, 15)).astype(np.float32)
     alpha = rng.uniform(0, 1, (12, 15)).astype(np.float32)
     lo, hi = np.array([20, 9]), np.array([35, 21])
     expected = work.astype(np.float64)
     t = expected[9:21, 20:35]
-    expected[9:21, 20:35] = t + np.floor((side[9:21, 20:35] - t) * alpha + colour * gain[9:21, 20:35] + 0.5)
+    expected[9:21, 20:35] = t + np.floor((side * gain[9:21, 20:35] - t) * alpha + colour * gain[9:21, 20:35] + 0.5)
     composite(work, lo, hi, colour, alpha, side, gain)
     assert np.abs(work - expected).max() <= 1  # float32 arithmetic in the kernel
     assert np.mean(work != expected) < 0.01
