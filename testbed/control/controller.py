@@ -76,7 +76,9 @@ class FormationController:
 
     def predict(self, t: float, positions) -> np.ndarray:
         """Predictor state y (N, 2) of eq. 3 from positions (N, 2) at time t."""
-        return np.asarray(positions, dtype=float) - self.formation.positions(t + self.h) + self.integral.value()
+        y = np.subtract(positions, self.formation.positions(t + self.h), dtype=float)
+        y += self.integral.value()
+        return y
 
     def compute(self, t: float, positions) -> np.ndarray:
         y = self.predict(t, positions)
