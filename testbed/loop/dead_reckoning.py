@@ -31,10 +31,13 @@ def predict_headings(headings, seen_at, times, vw, start, end, targets, out):
 
 
 @njit(cache=True, nogil=True)
-def first_needed_command(times, start, end, seen_at, newest_apply, horizon):
+def first_needed_command(times, start, end, seen_at, horizon):
     """Index of the oldest command still needed: one that may be in force at some robot's last
-    sighting (robots never seen need none), and none older than ``horizon`` s before
-    ``newest_apply``; at least two commands are kept."""
+    sighting (robots never seen need none), and none older than ``horizon`` s before the newest
+    command's latest apply time; at least two commands are kept."""
+    newest_apply = -math.inf
+    for n in range(times.shape[1]):
+        newest_apply = max(newest_apply, times[end - 1, n])
     oldest = math.inf
     for n in range(seen_at.shape[0]):
         if math.isfinite(seen_at[n]) and seen_at[n] < oldest:

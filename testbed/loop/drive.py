@@ -140,9 +140,7 @@ class DriveMapper:
         self._no_stops = np.zeros(n_robots, dtype=bool)
 
     def map(self, u: np.ndarray, headings: np.ndarray, dt: float, stopped: np.ndarray | None = None) -> DriveCommand:
-        u = np.asarray(u, dtype=float)
-        if not np.isfinite(u).all():
-            u = np.nan_to_num(u)
+        u = np.asarray(u, dtype=float)  # non-finite entries are taken as np.nan_to_num takes them
         n = len(u)
         steps = np.empty((n, 2), dtype=np.int64)
         vw = np.empty((n, 2))

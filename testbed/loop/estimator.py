@@ -56,8 +56,7 @@ class PoseEstimator:
         self._end += 1
         # a command is needed while it may still be in force at some robot's last sighting
         # robots never seen need nothing; one unseen for long is predicted over 10 s at most
-        self._start = first_needed_command(self._t, self._start, self._end, self.seen_at,
-                                           float(t_apply.max()), 10.0)
+        self._start = first_needed_command(self._t, self._start, self._end, self.seen_at, 10.0)
 
     def age(self, t: float) -> np.ndarray:
         return t - self.seen_at

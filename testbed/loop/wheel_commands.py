@@ -7,7 +7,7 @@ It computes exactly what :mod:`testbed.loop.drive`'s NumPy functions compute one
 tests pin this kernel against. For 4 robots NumPy spends ~1-5 us of call overhead on each of its
 ~60 small-array operations; the kernel does the same arithmetic in one compiled loop.
 
-Arrays: u (N, 2) m/s; headings (N,) rad; previous_vw (N, 2) [v m/s, w rad/s], updated in place;
+Arrays: u (N, 2) m/s (NaN taken as 0, as ``np.nan_to_num`` does); headings (N,) rad; previous_vw (N, 2) [v m/s, w rad/s], updated in place;
 stopped (N,) bool; outputs steps (N, 2) int64, vw (N, 2), u_applied (N, 2), saturated (N,) bool.
 """
 
@@ -29,6 +29,16 @@ def _epuck1_rate(command: float) -> float:
         return 0.0
     period = math.floor(TICKS_PER_SECOND / max(magnitude, 1.0))
     return math.copysign(TICKS_PER_SECOND / period, command)
+
+
+@njit(cache=True, nogil=True)
+def _finite(value: float) -> float:
+    """``np.nan_to_num`` of one value: NaN -> 0, +-inf -> the largest finite float."""
+    if math.isnan(value):
+        return 0.0
+    if math.isinf(value):
+        return math.copysign(1.7976931348623157e308, value)
+    return value
 
 
 @njit(cache=True, nogil=True)
@@ -66,7 +76,7 @@ def map_wheel_commands(u, headings, previous_vw, stopped, dt, limits, geometry, 
     v_per_step, w_per_step = metres_per_step / 2.0, metres_per_step / axle
     for i in range(u.shape[0]):
         c, s = math.cos(headings[i]), math.sin(headings[i])
-        ux, uy = u[i, 0], u[i, 1]
+        ux, uy = _finite(u[i, 0]), _finite(u[i, 1])
         v = c * ux + s * uy                       # [v, w] = H(th) u, Sec. V-B
         w = (c * uy - s * ux) / r
         ratio = max(abs(v) / max_v, abs(w) / max_w)
