@@ -121,6 +121,8 @@ def main() -> None:
         print(f"  wall per frame   {_spread(per_frame)} ms (budget for 20x: {budget:.2f} ms)")
         print(f"    of which loop  {_spread(loop_per_frame)} ms; building the parts and the report "
               f"{_spread(outside)} s per run")
+        cpu_per_frame = [1000.0 * r["cpu"] / max(r["frames"], 1) for r in runs]
+        print(f"  process time     {_spread(cpu_per_frame)} ms per frame (all threads; less sensitive to the load)")
         busy = [r["cpu"] / r["wall"] for r in runs]
         print(f"  cores busy       {_spread(busy)} (process time / wall time: above 1 where stages overlapped)")
         print("  per-frame processor time by stage (ms, over repeats):")
