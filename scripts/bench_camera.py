@@ -60,6 +60,9 @@ class Motion:
 
     def at(self, t: float) -> np.ndarray:
         p = self.start.copy()
+        if self.omega == 0.0:
+            p[:, :2] += self.speed * t * np.column_stack([np.cos(p[:, 2]), np.sin(p[:, 2])])
+            return p
         theta = p[:, 2] + self.omega * t
         # Exact arc from the start pose (circles of radius v / omega).
         r = self.speed / self.omega
@@ -69,13 +72,13 @@ class Motion:
         return p
 
 
-def make_case(name: str, settings: dict, n_robots: int, spacing: float):
+def make_case(name: str, settings: dict, n_robots: int, spacing: float, speed: float = 0.05):
     camera = camera_from_settings(settings, seed=1)
     ids = np.array([i % 20 for i in range(n_robots)])
     if n_robots > 20:
         # More robots than marker IDs: the renderer does not care, IDs repeat only in this benchmark.
         camera._check_robots = lambda a, b, i: (np.asarray(a, float), np.asarray(b, float), np.asarray(i, int))
-    motion = Motion(_grid_poses(n_robots, spacing))
+    motion = Motion(_grid_poses(n_robots, spacing), speed=speed, omega=1.0 if speed else 0.0)
 
     def frame() -> tuple[float, float]:
         """Render the next frame; return the wall and CPU seconds of ``camera.capture`` alone."""
@@ -195,6 +198,7 @@ def main() -> None:
         make_case("720p 4 robots, colour", {"colour": True}, 4, 0.2),
         make_case("720p 4 robots, all effects + JPEG q=85", {"jpeg_quality": 85}, 4, 0.2),
         make_case("720p 4 robots, ideal (no effects)", {"effects": "ideal"}, 4, 0.2),
+        make_case("720p 4 robots standing still (a reached formation)", {}, 4, 0.2, speed=0.0),
     ]
     renderers = {"this": synthetic.Renderer}
     if args.baseline:

@@ -431,3 +431,31 @@ def composite_layers(work, side, gain_white, order, lo, hi, offsets, alpha_buffe
         for c in range(work.shape[0]):
             composite(work[c], lo[i], hi[i], colour_buffer[c, a:b].reshape(ph, pw), alpha, side[c],
                       gain_white)
+
+
+@njit(cache=True, nogil=True)
+def draw_robots_reusing(work, side, gain_white, textures, reaches, slots, order, counts, lo, hi, hulls,
+                        hull_sizes, maps, taps, subrows, reuse, capacity, alpha_store, colour_store):
+    """:func:`draw_robots`, keeping each robot's layer: robot i's layer lives in
+    ``alpha_store[i * capacity:]`` and ``colour_store[:, i * capacity:]`` (row-major over its
+    patch, ``capacity`` >= every patch's size); where ``reuse[i]`` it is the one drawn for the
+    same pose in an earlier frame and is laid again as it is, else it is drawn afresh and kept."""
+    scratch = _scratch(order, counts, lo, hi, subrows, (taps.shape[0] - 1) // 2, textures.shape[1])
+    channels = work.shape[0]
+    for r in range(order.shape[0]):
+        i = order[r]
+        ph = hi[i, 1] - lo[i, 1]
+        pw = hi[i, 0] - lo[i, 0]
+        if ph <= 0 or pw <= 0:
+            continue
+        a = i * capacity
+        b = a + ph * pw
+        if not reuse[i]:
+            alpha, colour = _layer(i, textures, reaches, slots, counts, lo, hi, hulls, hull_sizes, maps, taps,
+                                   subrows, scratch)
+            alpha_store[a:b] = alpha.ravel()
+            for c in range(channels):
+                colour_store[c, a:b] = colour[c].ravel()
+        alpha = alpha_store[a:b].reshape(ph, pw)
+        for c in range(channels):
+            composite(work[c], lo[i], hi[i], colour_store[c, a:b].reshape(ph, pw), alpha, side[c], gain_white)

@@ -26,7 +26,8 @@ from concurrent.futures import ThreadPoolExecutor
 import cv2
 import numpy as np
 
-from testbed.camera.compositing import (SUBROWS, TEXTURE_PAD, composite_layers, draw_robots, finish_patches,
+from testbed.camera.compositing import (SUBROWS, TEXTURE_PAD, composite_layers, draw_robots, draw_robots_reusing,
+                                        finish_patches,
                                         pad_texture, robot_layers, texture_reach)
 from testbed.camera.effects import Effects, NoiseSource, gain_map, gamma_lut, jpeg_roundtrip
 from testbed.camera.model import CameraModel
@@ -218,6 +219,11 @@ class Renderer:
         self._texture_reach = np.zeros((0, self.channels))  # (T, C) texels
         self._texture_slots: dict[int, int] = {}
         self._last_ids = b""
+        # Robots' layers of the last frame (robots standing still are not drawn again), see _reusable_layers.
+        self._last_layers: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._layer_capacity = 0
+        self._layer_alpha = np.empty(0, dtype=np.float32)
+        self._layer_colour = np.empty((self.channels, 0), dtype=np.float32)
         self._last_slots: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     # ------------------------------------------------------------------ colours
@@ -435,6 +441,25 @@ class Renderer:
             image = jpeg_roundtrip(image, self.effects.jpeg_quality)
         return image
 
+    def _reusable_layers(self, start, end, ids, lo, hi) -> tuple[np.ndarray, int]:
+        """Which robots' layers (N,) bool can be laid again as drawn last frame (same ID at the same
+        place in the list, the same start and end poses: the layer is a function of these), and
+        the layer store's room per robot (grown, and then nothing reused, when a patch needs more)."""
+        sizes = np.maximum(hi - lo, 0).prod(axis=1)
+        need = int(sizes.max()) if len(sizes) else 0
+        last = self._last_layers
+        if need > self._layer_capacity or len(ids) * self._layer_capacity > self._layer_alpha.size:
+            self._layer_capacity = max(need, self._layer_capacity)
+            self._layer_alpha = np.empty(len(ids) * self._layer_capacity, dtype=np.float32)
+            self._layer_colour = np.empty((self.channels, len(ids) * self._layer_capacity), dtype=np.float32)
+            last = None
+        if last is not None and last[0].shape == start.shape:
+            reuse = (last[2] == ids) & (last[0] == start).all(axis=1) & (last[1] == end).all(axis=1)
+        else:
+            reuse = np.zeros(len(ids), dtype=np.bool_)
+        self._last_layers = (start.copy(), end.copy(), ids.copy())
+        return reuse, self._layer_capacity
+
     def _draw_robots(self, start: np.ndarray, end: np.ndarray, ids: np.ndarray) -> np.ndarray:
         """Draw the robots into the noise-free work frame; return their patches (R, 4) [row0, row1,
         col0, col1), the regions that get fresh noise."""
@@ -456,9 +481,10 @@ class Renderer:
         else:
             order = list_order  # disjoint patches: any order, the same image
         if len(ids) < PARALLEL_MIN_ROBOTS:
-            draw_robots(self._work16, self._side, self._gain_white2d, self._texture_stack, self._texture_reach,
-                        slots, order,
-                        counts, lo, hi, hulls, hull_sizes, maps, self._blur_taps, SUBROWS)
+            reuse, capacity = self._reusable_layers(start, end, ids, lo, hi)
+            draw_robots_reusing(self._work16, self._side, self._gain_white2d, self._texture_stack,
+                                self._texture_reach, slots, order, counts, lo, hi, hulls, hull_sizes, maps,
+                                self._blur_taps, SUBROWS, reuse, capacity, self._layer_alpha, self._layer_colour)
             return rects
         # Crowded frames: the layers (the costly part, compiled code without the GIL) are drawn on
         # two threads, half of the robots each; laying them stays in painter's order on this one,

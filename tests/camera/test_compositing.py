@@ -278,3 +278,28 @@ def test_background_pool_setting():
     for bad in (0, 300, 2.5, "many"):
         with pytest.raises(ConfigurationError, match="background_pool"):
             camera_from_settings({"background_pool": bad})
+
+
+def test_robots_standing_still_are_laid_again_from_their_kept_layers():
+    """Layers reused for robots whose poses did not change give the frame a fresh renderer draws."""
+    poses = np.array([[0.1, 0.1, 0.3], [-0.2, 0.05, 2.0], [0.3, -0.3, -1.0], [0.0, 0.0, 0.0]])
+    end = poses + [0.002, -0.001, 0.05]
+    ids = np.array([2, 5, 8, 11])
+    camera = camera_from_settings({"seed": 9})
+    r = camera.renderer
+    r.render(poses, end, ids, 0)
+    moved, moved_end = poses.copy(), end.copy()
+    moved[1, 0] += 0.01
+    moved_end[1, 0] += 0.01
+    frames = [(poses, end, ids, 1), (moved, moved_end, ids, 2), (moved, moved_end, ids[::-1].copy(), 3),
+              (moved[:3], moved_end[:3], ids[:3], 4), (moved, moved_end, ids, 5)]
+    for p, e, i, k in frames:
+        image = r.render(p, e, i, k)
+        fresh = camera_from_settings({"seed": 9}).renderer.render(p, e, i, k)
+        assert np.array_equal(image, fresh)
+    # The still robots were not drawn again in the second frame: their kept layers were used.
+    r.render(poses, end, ids, 6)
+    reuse, _ = r._reusable_layers(poses, end, ids, np.zeros((4, 2), int), np.ones((4, 2), int))
+    assert reuse.all()
+    reuse, _ = r._reusable_layers(moved, moved_end, ids, np.zeros((4, 2), int), np.ones((4, 2), int))
+    assert reuse.tolist() == [True, False, True, True]
