@@ -10,12 +10,17 @@ real camera in a thread and localises them as they come.
 from __future__ import annotations
 
 import queue
+import sys
 import threading
 import time
 
 import numpy as np
 
 from testbed.loop.standins import CameraTiming
+
+#: Thread switch interval (s) while frames are rendered on the worker thread (the interpreter's
+#: default is 5 ms); the previous value is restored when the feed closes.
+RENDER_SWITCH_INTERVAL = 0.0001
 
 
 class EmulatedFeed:
@@ -27,7 +32,8 @@ class EmulatedFeed:
     known then), while the loop's thread localises and controls the frames before it; the frame
     is collected when it is processed, about the camera latency later. Frames are rendered one
     at a time in frame order, and the render depends only on the poses and the frame index, so
-    the run is the same with and without the worker.
+    the run is the same with and without the worker. While the worker runs, the interpreter's
+    thread switch interval is lowered to :data:`RENDER_SWITCH_INTERVAL` (restored on close).
     """
 
     def __init__(self, scenario, clock, robots, vision, timing: CameraTiming, render_thread: bool = False) -> None:
@@ -39,6 +45,7 @@ class EmulatedFeed:
         self.loop = None
         self._fps = scenario.camera.fps
         self._worker = None
+        self._switch_interval: float | None = None  # the interpreter's, while the worker runs
         self._rendering: dict = {}  # frame index -> Future of (frame, seconds)
         if render_thread and getattr(vision, "overlappable", False):
             from concurrent.futures import ThreadPoolExecutor
@@ -52,6 +59,12 @@ class EmulatedFeed:
 
     def start(self, loop) -> None:
         self.loop = loop
+        if self._worker is not None and self._switch_interval is None:
+            # The renderer takes the GIL back after each of its compiled (GIL-free) stages; with
+            # the default 5 ms switch interval it can wait that long behind the loop's Python
+            # (measured: render_wait 0.3-0.4 ms per frame at 5 ms, 0.2 ms at 0.1 ms).
+            self._switch_interval = sys.getswitchinterval()
+            sys.setswitchinterval(min(self._switch_interval, RENDER_SWITCH_INTERVAL))
         loop.queue.call_at(0.0, self._exposure_start, 0)
 
     def wait(self, until: float) -> list:
@@ -111,6 +124,9 @@ class EmulatedFeed:
             self._worker.shutdown(wait=True, cancel_futures=True)
             self._worker = None
             self._rendering.clear()
+        if self._switch_interval is not None:
+            sys.setswitchinterval(self._switch_interval)
+            self._switch_interval = None
 
 
 class HardwareFeed:

@@ -124,3 +124,29 @@ def test_a_missing_marker_makes_the_loop_search_the_next_frame_in_full():
     # a full search every LOOP_MISSING_RETRY_FRAMES frames while robot 4 is missing, none after
     assert stub.resets == 39 // (LOOP_MISSING_RETRY_FRAMES + 1)
     assert not any(seen[:39]) and all(seen[39:])
+
+
+def test_the_switch_interval_is_lowered_while_the_worker_renders_and_restored_after():
+    import sys
+
+    from testbed.loop import feeds
+
+    seen = []
+    original = feeds.EmulatedFeed._processed
+
+    def spy(self, *args):
+        seen.append(sys.getswitchinterval())
+        return original(self, *args)
+
+    before = sys.getswitchinterval()
+    s = load_scenario("paper-static").with_overrides({"duration": 0.5})
+    try:
+        feeds.EmulatedFeed._processed = spy
+        emulate(s, None, vision="localiser", robots="emulated", figures=False, render_thread=True)
+        assert seen and max(seen) <= feeds.RENDER_SWITCH_INTERVAL
+        assert sys.getswitchinterval() == before
+        seen.clear()
+        emulate(s, None, vision="localiser", robots="emulated", figures=False, render_thread=False)
+        assert seen and min(seen) == before
+    finally:
+        feeds.EmulatedFeed._processed = original
