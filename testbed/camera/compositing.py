@@ -459,3 +459,24 @@ def draw_robots_reusing(work, side, gain_white, textures, reaches, slots, order,
         alpha = alpha_store[a:b].reshape(ph, pw)
         for c in range(channels):
             composite(work[c], lo[i], hi[i], colour_store[c, a:b].reshape(ph, pw), alpha, side[c], gain_white)
+
+
+@njit(cache=True, nogil=True)
+def draw_frame(out, pool_frame, cards, card_rects, card_offsets, work, background, side, gain_white, textures,
+               reaches, slots, order, counts, lo, hi, hulls, hull_sizes, maps, taps, subrows, reuse, capacity,
+               alpha_store, colour_store, rects, unit, offset, variance_read, variance_shot, output_lut):
+    """A whole frame in one call (one release of the GIL): ``out`` (H, W * C) becomes the prepared
+    background ``pool_frame``, then the landmark cards (``cards`` flat uint8; card r, rows x
+    cols * C, at ``card_offsets[r]``, placed at ``card_rects[r]`` [row0, row1, col0, col1)), then
+    the robots (:func:`draw_robots_reusing`, into the noise-free ``work``), then their noise in
+    ``rects`` (:func:`finish_patches`). Arguments as there."""
+    out[:] = pool_frame
+    channels = work.shape[0]
+    for r in range(card_rects.shape[0]):
+        r0, r1, c0, c1 = card_rects[r, 0], card_rects[r, 1], card_rects[r, 2] * channels, card_rects[r, 3] * channels
+        out[r0:r1, c0:c1] = cards[card_offsets[r]:card_offsets[r + 1]].reshape(r1 - r0, c1 - c0)
+    if order.shape[0]:
+        draw_robots_reusing(work, side, gain_white, textures, reaches, slots, order, counts, lo, hi, hulls,
+                            hull_sizes, maps, taps, subrows, reuse, capacity, alpha_store, colour_store)
+    if rects.shape[0]:
+        finish_patches(out, work, background, rects, unit, offset, variance_read, variance_shot, output_lut)

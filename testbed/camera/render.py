@@ -26,13 +26,13 @@ from concurrent.futures import ThreadPoolExecutor
 import cv2
 import numpy as np
 
-from testbed.camera.compositing import (SUBROWS, TEXTURE_PAD, composite_layers, draw_robots, draw_robots_reusing,
-                                        finish_patches,
+from testbed.camera.compositing import (SUBROWS, TEXTURE_PAD, composite_layers, draw_frame, finish_patches,
                                         pad_texture, robot_layers, texture_reach)
 from testbed.camera.effects import Effects, NoiseSource, gain_map, gamma_lut, jpeg_roundtrip
 from testbed.camera.model import CameraModel
 from testbed.camera.raster import rasterise
-from testbed.camera.robot_geometry import frame_geometry, project_points
+from testbed.camera.robot_geometry import (frame_geometry, frame_geometry_and_markers, mid_exposure_markers,
+                                           project_points)
 from testbed.camera.scene import MarkerShapes, Scene, place
 
 #: Samples per pixel (per axis) of the static rasterisation.
@@ -215,10 +215,17 @@ class Renderer:
         self._landmark_pool: list[list[np.ndarray] | None] = [None] * LANDMARK_POOL_FRAMES
         self._no_rects = np.zeros((0, 4), dtype=np.int64)
         self._landmark_rect_list = self._landmark_rects.tolist()
+        sizes = [(r1 - r0) * (c1 - c0) * self.channels for r0, r1, c0, c1 in self._landmark_rect_list]
+        self._card_offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
         self._texture_stack = np.zeros((0, self.channels, 1, 1), dtype=np.float32)  # (T, C, n + 2P, n + 2P)
         self._texture_reach = np.zeros((0, self.channels))  # (T, C) texels
         self._texture_slots: dict[int, int] = {}
         self._last_ids = b""
+        v = BODY_VERTICES
+        self._no_robots = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64),
+                           np.zeros((0, 2), np.int64), np.zeros((0, 2), np.int64), np.zeros((0, 1, 2 * v + 1, 2)),
+                           np.zeros((0, 1), np.int64), np.zeros((0, 1, 3, 3)), np.zeros((0, 4), np.int64),
+                           np.zeros(0, np.bool_))
         # Robots' layers of the last frame (robots standing still are not drawn again), see _reusable_layers.
         self._last_layers: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._layer_capacity = 0
@@ -352,9 +359,10 @@ class Renderer:
             self._pool[slot] = frame
         return frame
 
-    def _landmark_cards(self, frame_index: int) -> list[np.ndarray]:
+    def _landmark_cards(self, frame_index: int) -> np.ndarray:
         """The landmark cards' noisy pixels of landmark pool frame ``frame_index % LANDMARK_POOL_FRAMES``:
-        one (rows, cols * C) uint8 array per landmark region; drawn on first use and kept."""
+        flat uint8, card r (rows x cols * C of its region) at ``_card_offsets[r]``; drawn on first
+        use and kept."""
         slot = int(frame_index) % LANDMARK_POOL_FRAMES
         cards = self._landmark_pool[slot]
         if cards is None:
@@ -362,20 +370,23 @@ class Renderer:
             # The work frame is the background where the cards are, and stays so.
             self._finish(scratch, self._background16, self._landmark_rects, -(1 << 20) - slot)  # apart from the background pool's
             c = self.channels
-            cards = [scratch[r0:r1, c0 * c:c1 * c].copy() for r0, r1, c0, c1 in self._landmark_rects.tolist()]
+            parts = [scratch[r0:r1, c0 * c:c1 * c].ravel() for r0, r1, c0, c1 in self._landmark_rect_list]
+            cards = np.concatenate(parts) if parts else np.zeros(0, dtype=np.uint8)
             self._landmark_pool[slot] = cards
         return cards
 
     def _finish(self, out: np.ndarray, work: np.ndarray, rects: np.ndarray, frame_index: int) -> None:
         """Noise and gamma of ``rects`` (R, 4) of ``work`` into ``out`` (see :func:`finish_patches`)."""
-        noise = self._noise
-        effects = self.effects
-        if noise is None:
-            unit, offset, read, shot = _NO_NOISE, 0, 0.0, 0.0
-        else:
-            unit, offset = noise.unit_buffer, noise.offset(frame_index)
-            read, shot = effects.read_noise ** 2, effects.shot_noise ** 2 / 255.0
+        unit, offset, read, shot = self._noise_arguments(frame_index)
         finish_patches(out, work, self._background16, rects, unit, offset, read, shot, self._output_lut)
+
+    def _noise_arguments(self, frame_index: int) -> tuple[np.ndarray, int, float, float]:
+        """The noise kernels' (unit samples, offset, read_noise^2, shot_noise^2 / 255) of a frame."""
+        noise = self._noise
+        if noise is None:
+            return _NO_NOISE, 0, 0.0, 0.0
+        return (noise.unit_buffer, noise.offset(frame_index), self.effects.read_noise ** 2,
+                self.effects.shot_noise ** 2 / 255.0)
 
     @property
     def camera_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -423,23 +434,81 @@ class Renderer:
         modulo LANDMARK_POOL_FRAMES, and fresh noise drawn for this frame index in every robot's
         patch: whole-frame work per frame is that one copy.
         """
+        return self.render_with_markers(poses_start, poses_end, ids, frame_index)[0]
+
+    def render_with_markers(self, poses_start: np.ndarray, poses_end: np.ndarray, ids,
+                            frame_index: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`render`, and the robots' mid-exposure poses (N,3), the true pixels of their
+        marker centres (N,2) and whether those lie in the image (N,) bool, from the same compiled
+        pass: with fewer than PARALLEL_MIN_ROBOTS robots a frame takes two compiled calls (the
+        geometry, then the pixels), so a thread rendering frames gives the GIL back to the others
+        for nearly all of its time and needs it back only twice."""
         start = np.asarray(poses_start, dtype=float).reshape(-1, 3)
         end = np.asarray(poses_end, dtype=float).reshape(-1, 3)
         ids = np.asarray(ids, dtype=int).reshape(-1)
         if not (len(start) == len(end) == len(ids)):
             raise ValueError(f"poses_start {start.shape}, poses_end {end.shape} and ids {ids.shape} "
                              "must describe the same N robots")
-        out = self.noisy_background(frame_index).copy()
-        c = self.channels
-        for (r0, r1, c0, c1), card in zip(self._landmark_rect_list, self._landmark_cards(frame_index)):
-            out[r0:r1, c0 * c:c1 * c] = card
-        rects = self._draw_robots(start, end, ids) if len(ids) else self._no_rects
-        if len(rects):
-            self._finish(out, self._work16, rects, frame_index)
+        pool_frame = self.noisy_background(frame_index)
+        cards = self._landmark_cards(frame_index)
+        out = np.empty(self._out_shape, dtype=np.uint8)
+        unit, offset, read, shot = self._noise_arguments(frame_index)
+        n = len(ids)
+        if n >= PARALLEL_MIN_ROBOTS:
+            mid, centres, inside = self._draw_crowded(out, pool_frame, cards, start, end, ids, frame_index)
+        else:
+            if n:
+                slots, half, list_order = self._robot_slots(ids)
+                k_mat, dist, rot, tvec = self._camera_arrays
+                (counts, lo, hi, hulls, hull_sizes, maps, rects, overlap, mid, centres,
+                 inside) = frame_geometry_and_markers(
+                    start, end, half, k_mat, dist, rot, tvec, self._body_circle, self.marker_height,
+                    self.top_height, self._texel, self._margin, self.camera.width, self.camera.height,
+                    self.effects.motion_blur, self.scene.body.radius / self._texel, BLUR_STEP_PX, MAX_SUBPOSES,
+                    self._no_rects)
+                order = self._painter_order(start, end, lo, hi) if overlap else list_order
+                reuse, capacity = self._reusable_layers(start, end, ids, lo, hi)
+            else:
+                slots, order, counts, lo, hi, hulls, hull_sizes, maps, rects, reuse = self._no_robots
+                capacity = 0
+                mid, centres, inside = np.zeros((0, 3)), np.zeros((0, 2)), np.zeros(0, dtype=bool)
+            draw_frame(out, pool_frame, cards, self._landmark_rects, self._card_offsets, self._work16,
+                       self._background16, self._side, self._gain_white2d, self._texture_stack, self._texture_reach,
+                       slots, order, counts, lo, hi, hulls, hull_sizes, maps, self._blur_taps, SUBROWS, reuse,
+                       capacity, self._layer_alpha, self._layer_colour, rects, unit, offset, read, shot,
+                       self._output_lut)
         image = out.reshape(self.camera.height, self.camera.width, 3) if self.channels == 3 else out
         if self.effects.jpeg_quality > 0:
             image = jpeg_roundtrip(image, self.effects.jpeg_quality)
-        return image
+        return image, mid, centres, inside
+
+    def _robot_slots(self, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Texture slots (N,), texture centre indices (N,) and list order (N,) of the robots ``ids``."""
+        key = ids.tobytes()
+        if key != self._last_ids:  # the loop draws the same robots frame after frame
+            slots = self._texture_slot_array(ids.tolist())
+            half = np.full(len(ids), (self._texture_stack.shape[2] - 2 * TEXTURE_PAD - 1) / 2.0)
+            self._last_ids, self._last_slots = key, (slots, half, np.arange(len(ids), dtype=np.int64))
+        return self._last_slots
+
+    def _painter_order(self, start, end, lo, hi) -> np.ndarray:
+        """Painter's order: a near robot's body hides the side of a far one, never the reverse."""
+        mid = start[:, :2] + 0.5 * (end[:, :2] - start[:, :2])
+        return np.asarray(painter_order(self._camera_centre, mid, lo, hi), dtype=np.int64)
+
+    def _draw_crowded(self, out, pool_frame, cards, start, end, ids, frame_index):
+        """Many robots: their layers drawn on two threads (see :meth:`_draw_robots`)."""
+        out[:] = pool_frame
+        c = self.channels
+        for r, (r0, r1, c0, c1) in enumerate(self._landmark_rect_list):
+            a, b = self._card_offsets[r], self._card_offsets[r + 1]
+            out[r0:r1, c0 * c:c1 * c] = cards[a:b].reshape(r1 - r0, (c1 - c0) * c)
+        rects = self._draw_robots(start, end, ids)
+        if len(rects):
+            self._finish(out, self._work16, rects, frame_index)
+        k_mat, dist, rot, tvec = self._camera_arrays
+        return mid_exposure_markers(start, end, k_mat, dist, rot, tvec, self.marker_height, self.camera.width,
+                                    self.camera.height)
 
     def _reusable_layers(self, start, end, ids, lo, hi) -> tuple[np.ndarray, int]:
         """Which robots' layers (N,) bool can be laid again as drawn last frame (same ID at the same
@@ -461,31 +530,15 @@ class Renderer:
         return reuse, self._layer_capacity
 
     def _draw_robots(self, start: np.ndarray, end: np.ndarray, ids: np.ndarray) -> np.ndarray:
-        """Draw the robots into the noise-free work frame; return their patches (R, 4) [row0, row1,
+        """Draw many robots into the noise-free work frame; return their patches (R, 4) [row0, row1,
         col0, col1), the regions that get fresh noise."""
-        key = ids.tobytes()
-        if key != self._last_ids:  # the loop draws the same robots frame after frame
-            slots = self._texture_slot_array(ids.tolist())
-            half = np.full(len(ids), (self._texture_stack.shape[2] - 2 * TEXTURE_PAD - 1) / 2.0)
-            self._last_ids, self._last_slots = key, (slots, half, np.arange(len(ids), dtype=np.int64))
-        slots, half, list_order = self._last_slots
+        slots, half, list_order = self._robot_slots(ids)
         k_mat, dist, rot, tvec = self._camera_arrays
         counts, lo, hi, hulls, hull_sizes, maps, rects, overlap = frame_geometry(
             start, end, half, k_mat, dist, rot, tvec, self._body_circle, self.marker_height, self.top_height,
             self._texel, self._margin, self.camera.width, self.camera.height, self.effects.motion_blur,
             self.scene.body.radius / self._texel, BLUR_STEP_PX, MAX_SUBPOSES, self._no_rects)
-        if overlap:
-            # Painter's order: a near robot's body hides the side of a far one, never the reverse.
-            mid = start[:, :2] + 0.5 * (end[:, :2] - start[:, :2])
-            order = np.asarray(painter_order(self._camera_centre, mid, lo, hi), dtype=np.int64)
-        else:
-            order = list_order  # disjoint patches: any order, the same image
-        if len(ids) < PARALLEL_MIN_ROBOTS:
-            reuse, capacity = self._reusable_layers(start, end, ids, lo, hi)
-            draw_robots_reusing(self._work16, self._side, self._gain_white2d, self._texture_stack,
-                                self._texture_reach, slots, order, counts, lo, hi, hulls, hull_sizes, maps,
-                                self._blur_taps, SUBROWS, reuse, capacity, self._layer_alpha, self._layer_colour)
-            return rects
+        order = self._painter_order(start, end, lo, hi) if overlap else list_order
         # Crowded frames: the layers (the costly part, compiled code without the GIL) are drawn on
         # two threads, half of the robots each; laying them stays in painter's order on this one,
         # so the image is the same.
@@ -494,8 +547,8 @@ class Renderer:
         np.cumsum(sizes, out=offsets[1:])
         alpha = np.empty(offsets[-1], dtype=np.float32)
         colour = np.empty((self.channels, offsets[-1]), dtype=np.float32)
-        common = (self._texture_stack, self._texture_reach, slots, counts, lo, hi, hulls, hull_sizes, maps, self._blur_taps, SUBROWS,
-                  offsets, alpha, colour)
+        common = (self._texture_stack, self._texture_reach, slots, counts, lo, hi, hulls, hull_sizes, maps,
+                  self._blur_taps, SUBROWS, offsets, alpha, colour)
         robots = np.arange(len(ids), dtype=np.int64)
         other = _layer_pool().submit(robot_layers, robots[1::2], *common)
         robot_layers(robots[0::2], *common)

@@ -301,3 +301,17 @@ def frame_geometry(start, end, half_sizes, camera_matrix, distortion, rotation, 
                                                     margin, width, height)
     rects, overlap = patch_rects(lo, hi, fixed_rects)
     return counts, lo, hi, hulls, hull_sizes, maps, rects, overlap
+
+
+@njit(cache=True, nogil=True)
+def frame_geometry_and_markers(start, end, half_sizes, camera_matrix, distortion, rotation, tvec, circle,
+                               marker_height, top_height, texel, margin, width, height, motion_blur, radius_px,
+                               blur_step_px, max_subposes, fixed_rects):
+    """:func:`frame_geometry` and :func:`mid_exposure_markers` in one call: the former's eight
+    results, then ``mid``, ``centres``, ``inside``."""
+    counts, lo, hi, hulls, hull_sizes, maps, rects, overlap = frame_geometry(
+        start, end, half_sizes, camera_matrix, distortion, rotation, tvec, circle, marker_height, top_height,
+        texel, margin, width, height, motion_blur, radius_px, blur_step_px, max_subposes, fixed_rects)
+    mid, centres, inside = mid_exposure_markers(start, end, camera_matrix, distortion, rotation, tvec,
+                                                marker_height, width, height)
+    return counts, lo, hi, hulls, hull_sizes, maps, rects, overlap, mid, centres, inside

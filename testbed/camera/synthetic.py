@@ -118,18 +118,29 @@ class SyntheticCamera:
             ``(Frame, FrameTruth)``; hand only the frame to the vision side.
         """
         start, end, ids = self._check_robots(poses_start, poses_end, ids)
-        image = self.renderer.render(start, end, ids, exposure.index)
-        frame = Frame(image, exposure.t_exposure, exposure.t_ready, exposure.index, exposure.duration)
-        return frame, self.truth(exposure.index, exposure.t_exposure, start, end, ids)
+        image, truth = self._render(exposure.index, exposure.t_exposure, start, end, ids)
+        return Frame(image, exposure.t_exposure, exposure.t_ready, exposure.index, exposure.duration), truth
 
     def snapshot(self, poses: np.ndarray, ids, t: float = 0.0, index: int = 0) -> tuple[Frame, FrameTruth]:
         """One frame of robots standing still at poses (N,3), exposed at ``t`` (no schedule used)."""
         start, end, ids = self._check_robots(poses, poses, ids)
-        image = self.renderer.render(start, end, ids, index)
+        image, truth = self._render(index, t, start, end, ids)
         latency = self.timing.latency
         half = self.timing.exposure / 2
-        frame = Frame(image, t, t + half + latency, index, self.timing.exposure)
-        return frame, self.truth(index, t, start, end, ids)
+        return Frame(image, t, t + half + latency, index, self.timing.exposure), truth
+
+    def _render(self, index: int, t_exposure: float, start: np.ndarray, end: np.ndarray, ids: np.ndarray):
+        """The image and its truth; the renderer computes the markers' truth in its own pass."""
+        with_markers = getattr(self.renderer, "render_with_markers", None)
+        if with_markers is None:  # a renderer without it (e.g. an earlier version, for comparisons)
+            return self.renderer.render(start, end, ids, index), self.truth(index, t_exposure, start, end, ids)
+        image, mid, centres, in_view = with_markers(start, end, ids, index)
+        lm_ids, lm_poses, lm_px = self._landmark_truth
+        # start and end are this call's own arrays (copies made by _check_robots).
+        return image, FrameTruth(
+            index=int(index), t_exposure=float(t_exposure), ids=ids.copy(), poses=mid, poses_start=start,
+            poses_end=end, marker_centres_px=centres, in_view=in_view, landmark_ids=lm_ids,
+            landmark_poses=lm_poses, landmark_centres_px=lm_px)
 
     def truth(self, index: int, t_exposure: float, start: np.ndarray, end: np.ndarray, ids) -> FrameTruth:
         """Ground truth for robots moving from ``start`` to ``end`` (N,3) during an exposure."""
