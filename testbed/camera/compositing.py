@@ -204,7 +204,9 @@ def warp_texture_into(padded, maps, count, out, reach):
     n = padded.shape[1]
     flat = padded.ravel()
     centre = 0.5 * (n - 1)
-    out[:] = 0.0
+    flat_out = out.ravel()
+    for q in range(flat_out.shape[0]):
+        flat_out[q] = 0.0
     for j in range(count):
         h = maps[j]
         # Affine where the third row changes w by less than 1e-9 over the patch (a camera looking
@@ -298,8 +300,11 @@ def _layer(i, textures, reaches, slots, counts, lo, hi, hulls, hull_sizes, maps,
     pw = hi[i, 0] - lo[i, 0]
     r = (taps.shape[0] - 1) // 2
     padded = padded_flat[:ph * (pw + 2 * r)].reshape(ph, pw + 2 * r)
-    padded[:, :r] = 0.0
-    padded[:, r + pw:] = 0.0
+    for y in range(ph):
+        row = padded[y]
+        for q in range(r):
+            row[q] = 0.0
+            row[r + pw + q] = 0.0
     outline_coverage_into(hulls[i], hull_sizes[i], counts[i], ph, pw, subrows, left, right, partial, runs,
                           padded, r)
     alpha = alpha_flat[:ph * pw].reshape(ph, pw)
@@ -394,7 +399,13 @@ def finish_patches(out, work, background, rects, unit, offset, variance_read, va
                     dst[k] = output_lut[dst[k]]
     for r in range(rects.shape[0]):
         r0, r1, c0, c1 = rects[r, 0], rects[r, 1], rects[r, 2], rects[r, 3]
-        work[:, r0:r1, c0:c1] = background[:, r0:r1, c0:c1]
+        for c in range(channels):
+            for i in range(r0, r1):
+                # Explicit loops: Numba's multi-dimensional slice copies are several times slower.
+                dst = work[c, i, c0:c1]
+                src = background[c, i, c0:c1]
+                for q in range(c1 - c0):
+                    dst[q] = src[q]
 
 
 @njit(cache=True, nogil=True)
@@ -470,11 +481,20 @@ def draw_frame(out, pool_frame, cards, card_rects, card_offsets, work, backgroun
     cols * C, at ``card_offsets[r]``, placed at ``card_rects[r]`` [row0, row1, col0, col1)), then
     the robots (:func:`draw_robots_reusing`, into the noise-free ``work``), then their noise in
     ``rects`` (:func:`finish_patches`). Arguments as there."""
-    out[:] = pool_frame
+    flat_out = out.ravel()
+    flat_pool = pool_frame.ravel()
+    for q in range(flat_out.shape[0]):  # a flat loop: as fast as memcpy (a 2-D slice copy is not)
+        flat_out[q] = flat_pool[q]
     channels = work.shape[0]
     for r in range(card_rects.shape[0]):
         r0, r1, c0, c1 = card_rects[r, 0], card_rects[r, 1], card_rects[r, 2] * channels, card_rects[r, 3] * channels
-        out[r0:r1, c0:c1] = cards[card_offsets[r]:card_offsets[r + 1]].reshape(r1 - r0, c1 - c0)
+        card = cards[card_offsets[r]:card_offsets[r + 1]]
+        width = c1 - c0
+        for i in range(r1 - r0):
+            dst = out[r0 + i, c0:c1]
+            src = card[i * width:(i + 1) * width]
+            for q in range(width):
+                dst[q] = src[q]
     if order.shape[0]:
         draw_robots_reusing(work, side, gain_white, textures, reaches, slots, order, counts, lo, hi, hulls,
                             hull_sizes, maps, taps, subrows, reuse, capacity, alpha_store, colour_store)
