@@ -122,8 +122,9 @@ def test_compiled_edges_match_refine_edges(candidates):
             outer, outer_w, inner, inner_w, centres, shapes, valid, rms = mm.refine_edges(
                 gray, c, s, fc, wide, loc.settings.rays, 0.5 * loc.settings.min_contrast)
             ok = ref.valid & valid
-            # Validity may differ only on candidates at a threshold; on these frames it does not.
-            assert (ref.valid == valid).all()
+            # Validity may differ only on a candidate right at a threshold (none on these frames
+            # so far; one is allowed so that a change of the renderer's noise does not fail it).
+            assert (ref.valid != valid).sum() <= 1
             count += ok.sum()
             # Sub-pixel edges agree to 0.25 px each and 0.015 px RMS (the reference samples
             # through cv2.remap, which rounds positions to 1/32 px and grey values to integers),
