@@ -184,7 +184,10 @@ def test_compiled_measurement_matches_the_numpy_stages(candidates):
         ref = loc._on_planes(gray, detector.refine_edges(gray, c, s, loc.settings, fc, final_fit=False))
         new = loc._measure(gray, c, s, fc)
         assert (new.ids == ref.ids).all() and (new.kind == ref.kind).all()
-        assert np.abs(new.poses[:, :2] - ref.poses[:, :2]).max() < 2e-5  # m: 0.02 mm
+        # m: 0.01 mm RMS; up to 0.05 mm where an edge point sits at the outlier limit and is
+        # kept by one and dropped by the other (the benchmark's error is 0.085 mm RMS)
+        d = np.hypot(*(new.poses[:, :2] - ref.poses[:, :2]).T)
+        assert d.max() < 5e-5 and np.sqrt(np.mean(d ** 2)) < 1e-5
         assert np.abs(np.angle(np.exp(1j * (new.poses[:, 2] - ref.poses[:, 2])))).max() < 2e-3  # rad
         assert np.abs(new.confidence - ref.confidence).max() < 0.02
         assert np.abs(new.pixels - ref.pixels).max() < 0.02  # px
