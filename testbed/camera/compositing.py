@@ -14,6 +14,8 @@ import math
 import numpy as np
 from numba import njit
 
+from testbed.camera.robot_geometry import frame_geometry_and_markers
+
 #: Sub-scanlines per pixel row of the outline coverage: each is cut exactly along x, so the
 #: coverage is the exact area to within about 1/SUBROWS^2 of a pixel.
 SUBROWS = 16
@@ -500,3 +502,44 @@ def draw_frame(out, pool_frame, cards, card_rects, card_offsets, work, backgroun
                             hull_sizes, maps, taps, subrows, reuse, capacity, alpha_store, colour_store)
     if rects.shape[0]:
         finish_patches(out, work, background, rects, unit, offset, variance_read, variance_shot, output_lut)
+
+
+@njit(cache=True, nogil=True)
+def render_frame(out, pool_frame, cards, card_rects, card_offsets, work, background, side, gain_white, textures,
+                 reaches, slots, list_order, start, end, ids, half_sizes, camera_matrix, distortion, rotation, tvec,
+                 circle, marker_height, top_height, texel, margin, width, height, motion_blur, radius_px,
+                 blur_step_px, max_subposes, taps, subrows, last_start, last_end, last_ids, last_valid, capacity,
+                 alpha_store, colour_store, unit, offset, variance_read, variance_shot, output_lut):
+    """A frame of robots in one call (one release of the GIL): the geometry and the markers' truth
+    (:func:`~testbed.camera.robot_geometry.frame_geometry_and_markers`), which robots stand where
+    they stood in the last frame drawn here (``last_start``, ``last_end`` (N, 3), ``last_ids``
+    (N,), valid if ``last_valid``; updated in place), then :func:`draw_frame` in list order.
+
+    Returns ``(drawn, overlap, counts, lo, hi, hulls, hull_sizes, maps, rects, mid, centres, inside)``.
+    Nothing is drawn (``drawn`` False, the ``last_*`` arrays untouched) where patches overlap
+    (the caller orders them first) or a patch needs more room than ``capacity``: the caller then
+    draws with :func:`draw_frame` from the returned geometry.
+    """
+    (counts, lo, hi, hulls, hull_sizes, maps, rects, overlap, mid, centres,
+     inside) = frame_geometry_and_markers(start, end, half_sizes, camera_matrix, distortion, rotation, tvec, circle,
+                                          marker_height, top_height, texel, margin, width, height, motion_blur,
+                                          radius_px, blur_step_px, max_subposes, np.zeros((0, 4), dtype=np.int64))
+    n = start.shape[0]
+    need = 0
+    for i in range(n):
+        need = max(need, max(hi[i, 0] - lo[i, 0], 0) * max(hi[i, 1] - lo[i, 1], 0))
+    if overlap or need > capacity or n * capacity > alpha_store.shape[0]:
+        return False, overlap, counts, lo, hi, hulls, hull_sizes, maps, rects, mid, centres, inside
+    reuse = np.zeros(n, dtype=np.bool_)
+    for i in range(n):
+        same = last_valid and last_ids[i] == ids[i]
+        for k in range(3):
+            same = same and last_start[i, k] == start[i, k] and last_end[i, k] == end[i, k]
+            last_start[i, k] = start[i, k]
+            last_end[i, k] = end[i, k]
+        last_ids[i] = ids[i]
+        reuse[i] = same
+    draw_frame(out, pool_frame, cards, card_rects, card_offsets, work, background, side, gain_white, textures,
+               reaches, slots, list_order, counts, lo, hi, hulls, hull_sizes, maps, taps, subrows, reuse, capacity,
+               alpha_store, colour_store, rects, unit, offset, variance_read, variance_shot, output_lut)
+    return True, overlap, counts, lo, hi, hulls, hull_sizes, maps, rects, mid, centres, inside

@@ -27,7 +27,7 @@ import cv2
 import numpy as np
 
 from testbed.camera.compositing import (SUBROWS, TEXTURE_PAD, composite_layers, draw_frame, finish_patches,
-                                        pad_texture, robot_layers, texture_reach)
+                                        pad_texture, render_frame, robot_layers, texture_reach)
 from testbed.camera.effects import Effects, NoiseSource, gain_map, gamma_lut, jpeg_roundtrip
 from testbed.camera.model import CameraModel
 from testbed.camera.raster import rasterise
@@ -227,7 +227,10 @@ class Renderer:
                            np.zeros((0, 1), np.int64), np.zeros((0, 1, 3, 3)), np.zeros((0, 4), np.int64),
                            np.zeros(0, np.bool_))
         # Robots' layers of the last frame (robots standing still are not drawn again), see _reusable_layers.
-        self._last_layers: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._last_start = np.zeros((0, 3))
+        self._last_end = np.zeros((0, 3))
+        self._last_ids_array = np.zeros(0, dtype=int)
+        self._last_valid = False
         self._layer_capacity = 0
         self._layer_alpha = np.empty(0, dtype=np.float32)
         self._layer_colour = np.empty((self.channels, 0), dtype=np.float32)
@@ -440,9 +443,10 @@ class Renderer:
                             frame_index: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """:meth:`render`, and the robots' mid-exposure poses (N,3), the true pixels of their
         marker centres (N,2) and whether those lie in the image (N,) bool, from the same compiled
-        pass: with fewer than PARALLEL_MIN_ROBOTS robots a frame takes two compiled calls (the
-        geometry, then the pixels), so a thread rendering frames gives the GIL back to the others
-        for nearly all of its time and needs it back only twice."""
+        pass: with fewer than PARALLEL_MIN_ROBOTS robots whose patches do not overlap, a frame is
+        one compiled call (:func:`~testbed.camera.compositing.render_frame`), so a thread
+        rendering frames leaves the GIL to the others for nearly all of its time and takes it
+        back once."""
         start = np.asarray(poses_start, dtype=float).reshape(-1, 3)
         end = np.asarray(poses_end, dtype=float).reshape(-1, 3)
         ids = np.asarray(ids, dtype=int).reshape(-1)
@@ -456,31 +460,45 @@ class Renderer:
         n = len(ids)
         if n >= PARALLEL_MIN_ROBOTS:
             mid, centres, inside = self._draw_crowded(out, pool_frame, cards, start, end, ids, frame_index)
-        else:
-            if n:
-                slots, half, list_order = self._robot_slots(ids)
-                k_mat, dist, rot, tvec = self._camera_arrays
-                (counts, lo, hi, hulls, hull_sizes, maps, rects, overlap, mid, centres,
-                 inside) = frame_geometry_and_markers(
-                    start, end, half, k_mat, dist, rot, tvec, self._body_circle, self.marker_height,
-                    self.top_height, self._texel, self._margin, self.camera.width, self.camera.height,
-                    self.effects.motion_blur, self.scene.body.radius / self._texel, BLUR_STEP_PX, MAX_SUBPOSES,
-                    self._no_rects)
+        elif n:
+            slots, half, list_order = self._robot_slots(ids)
+            k_mat, dist, rot, tvec = self._camera_arrays
+            if self._last_start.shape != start.shape:
+                self._last_start, self._last_end = np.empty_like(start), np.empty_like(end)
+                self._last_ids_array, self._last_valid = np.empty_like(ids), False
+            (drawn, overlap, counts, lo, hi, hulls, hull_sizes, maps, rects, mid, centres,
+             inside) = render_frame(
+                out, pool_frame, cards, self._landmark_rects, self._card_offsets, self._work16, self._background16,
+                self._side, self._gain_white2d, self._texture_stack, self._texture_reach, slots, list_order,
+                start, end, ids, half, k_mat, dist, rot, tvec, self._body_circle, self.marker_height,
+                self.top_height, self._texel, self._margin, self.camera.width, self.camera.height,
+                self.effects.motion_blur, self.scene.body.radius / self._texel, BLUR_STEP_PX, MAX_SUBPOSES,
+                self._blur_taps, SUBROWS, self._last_start, self._last_end, self._last_ids_array,
+                self._last_valid, self._layer_capacity, self._layer_alpha, self._layer_colour, unit, offset,
+                read, shot, self._output_lut)
+            if drawn:
+                self._last_valid = True
+            else:  # overlapping patches (painter's order first), or a patch larger than the layer store
                 order = self._painter_order(start, end, lo, hi) if overlap else list_order
                 reuse, capacity = self._reusable_layers(start, end, ids, lo, hi)
-            else:
-                slots, order, counts, lo, hi, hulls, hull_sizes, maps, rects, reuse = self._no_robots
-                capacity = 0
-                mid, centres, inside = np.zeros((0, 3)), np.zeros((0, 2)), np.zeros(0, dtype=bool)
-            draw_frame(out, pool_frame, cards, self._landmark_rects, self._card_offsets, self._work16,
-                       self._background16, self._side, self._gain_white2d, self._texture_stack, self._texture_reach,
-                       slots, order, counts, lo, hi, hulls, hull_sizes, maps, self._blur_taps, SUBROWS, reuse,
-                       capacity, self._layer_alpha, self._layer_colour, rects, unit, offset, read, shot,
-                       self._output_lut)
+                self._draw_frame(out, pool_frame, cards, slots, order, counts, lo, hi, hulls, hull_sizes, maps,
+                                 reuse, capacity, rects, unit, offset, read, shot)
+        else:
+            slots, order, counts, lo, hi, hulls, hull_sizes, maps, rects, reuse = self._no_robots
+            mid, centres, inside = np.zeros((0, 3)), np.zeros((0, 2)), np.zeros(0, dtype=bool)
+            self._draw_frame(out, pool_frame, cards, slots, order, counts, lo, hi, hulls, hull_sizes, maps, reuse, 0,
+                             rects, unit, offset, read, shot)
         image = out.reshape(self.camera.height, self.camera.width, 3) if self.channels == 3 else out
         if self.effects.jpeg_quality > 0:
             image = jpeg_roundtrip(image, self.effects.jpeg_quality)
         return image, mid, centres, inside
+
+    def _draw_frame(self, out, pool_frame, cards, slots, order, counts, lo, hi, hulls, hull_sizes, maps, reuse,
+                    capacity, rects, unit, offset, read, shot) -> None:
+        draw_frame(out, pool_frame, cards, self._landmark_rects, self._card_offsets, self._work16, self._background16,
+                   self._side, self._gain_white2d, self._texture_stack, self._texture_reach, slots, order, counts, lo,
+                   hi, hulls, hull_sizes, maps, self._blur_taps, SUBROWS, reuse, capacity, self._layer_alpha,
+                   self._layer_colour, rects, unit, offset, read, shot, self._output_lut)
 
     def _robot_slots(self, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Texture slots (N,), texture centre indices (N,) and list order (N,) of the robots ``ids``."""
@@ -516,17 +534,19 @@ class Renderer:
         the layer store's room per robot (grown, and then nothing reused, when a patch needs more)."""
         sizes = np.maximum(hi - lo, 0).prod(axis=1)
         need = int(sizes.max()) if len(sizes) else 0
-        last = self._last_layers
+        valid = self._last_valid and self._last_start.shape == start.shape
         if need > self._layer_capacity or len(ids) * self._layer_capacity > self._layer_alpha.size:
             self._layer_capacity = max(need, self._layer_capacity)
             self._layer_alpha = np.empty(len(ids) * self._layer_capacity, dtype=np.float32)
             self._layer_colour = np.empty((self.channels, len(ids) * self._layer_capacity), dtype=np.float32)
-            last = None
-        if last is not None and last[0].shape == start.shape:
-            reuse = (last[2] == ids) & (last[0] == start).all(axis=1) & (last[1] == end).all(axis=1)
+            valid = False
+        if valid:
+            reuse = ((self._last_ids_array == ids) & (self._last_start == start).all(axis=1)
+                     & (self._last_end == end).all(axis=1))
         else:
             reuse = np.zeros(len(ids), dtype=np.bool_)
-        self._last_layers = (start.copy(), end.copy(), ids.copy())
+        self._last_start, self._last_end, self._last_ids_array = start.copy(), end.copy(), ids.copy()
+        self._last_valid = True
         return reuse, self._layer_capacity
 
     def _draw_robots(self, start: np.ndarray, end: np.ndarray, ids: np.ndarray) -> np.ndarray:
