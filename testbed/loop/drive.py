@@ -150,7 +150,8 @@ class DriveMapper:
         # previous_vw): measured from the rounded one it could never climb over a rounding step
         # larger than one period's allowed change.
         map_wheel_commands(u, np.asarray(headings, dtype=float), self.previous_vw,
-                           self._no_stops if stopped is None else stopped, float(dt), self._limits,
+                           self._no_stops if stopped is None else np.asarray(stopped, dtype=bool), float(dt),
+                           self._limits,
                            self._geometry, self.quantised, steps, vw, u_applied, saturated)
         return DriveCommand(steps=steps, vw=vw, u_applied=u_applied, saturated=saturated)
 

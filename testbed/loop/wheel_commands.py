@@ -7,8 +7,9 @@ It computes exactly what :mod:`testbed.loop.drive`'s NumPy functions compute one
 tests pin this kernel against. For 4 robots NumPy spends ~1-5 us of call overhead on each of its
 ~60 small-array operations; the kernel does the same arithmetic in one compiled loop.
 
-Arrays: u (N, 2) m/s (NaN taken as 0, as ``np.nan_to_num`` does); headings (N,) rad; previous_vw (N, 2) [v m/s, w rad/s], updated in place;
-stopped (N,) bool; outputs steps (N, 2) int64, vw (N, 2), u_applied (N, 2), saturated (N,) bool.
+Arrays: u (N, 2) m/s (non-finite values taken as ``np.nan_to_num`` takes them); headings (N,)
+rad; previous_vw (N, 2) [v m/s, w rad/s], updated in place; stopped (N,) bool; outputs steps
+(N, 2) int64, vw (N, 2), u_applied (N, 2), saturated (N,) bool.
 """
 
 from __future__ import annotations
