@@ -122,8 +122,10 @@ class NoiseSource:
 
     One buffer of unit normal samples (twice the image size, int16 in 1/256 units) is drawn at
     construction; each frame reads a window starting at a pseudo-random offset, so a pixel's
-    noise is independent from frame to frame while the per-frame cost is three vectorised
-    passes (look-up of the standard deviation, multiply, saturating add).
+    noise is independent from frame to frame. The renderer's compiled kernels
+    (:func:`~testbed.camera.compositing.finish_patches`) read the same windows with the model's
+    exact standard deviation; :meth:`apply` is the whole-frame NumPy/OpenCV version (standard
+    deviation from a table in 1/8 grey levels), kept as their reference.
     """
 
     UNIT = 256  # int16 units per standard deviation

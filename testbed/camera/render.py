@@ -4,18 +4,21 @@ Everything is drawn through the full camera model (pinhole + distortion) with ex
 anti-aliasing. Speed comes from doing once what does not change:
 
 * the floor, the surround and the landmarks are rasterised once per camera, with the gain map
-  (illumination, vignetting) and the lens blur applied: the frame's starting point;
+  (illumination, vignetting) and the lens blur applied; a small pool of noisy versions of that
+  background (and a larger one of the landmark cards) is prepared, so per frame the background
+  is one copy;
 * each marker ID (with the robot's top around its card) is rasterised once into a texture in
   the marker's own plane, with a texel about one pixel across;
 * per frame, each robot touches only a small patch: its body outline (the hull of the projected
-  bottom and top circles) is filled, its texture is warped in with the local homography of its
-  top plane (corrected so the marker centre lands exactly on its projection, distortion
-  included; an affine warp where that is the same to 1e-3 px), and for motion blur both are
-  averaged over sub-poses spread over the exposure; the robot's layer is then lens-blurred and
-  laid over the frame, far robots before near ones where they overlap (see
-  :func:`painter_order`; in crowded frames the layers are drawn on two threads and still laid
-  in that order);
-* noise comes from a buffer drawn once (see :class:`~testbed.camera.effects.NoiseSource`).
+  bottom and top circles) is filled with its exact area coverage, its texture is warped in with
+  the local homography of its top plane (corrected so the marker centre lands exactly on its
+  projection, distortion included), and for motion blur both are averaged over sub-poses
+  spread over the exposure; the robot's layer is then lens-blurred and laid over the frame, far
+  robots before near ones where they overlap (see :func:`painter_order`), and the patch gets
+  fresh noise. A robot whose poses repeat is laid again from its kept layer.
+* the per-frame work is compiled code that releases the GIL
+  (:mod:`testbed.camera.robot_geometry`, :mod:`testbed.camera.compositing`): a frame of
+  separate robots is one call; crowded frames draw their layers on two threads.
 """
 
 from __future__ import annotations
