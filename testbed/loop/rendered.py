@@ -109,7 +109,7 @@ class RenderedVision:
         observation = rows_from_detections(detections, self.marker_ids, image=frame.image)
         self._since_full_search = 0 if detections.full_search else self._since_full_search + 1
         if not observation.seen.all() and self._since_full_search >= LOOP_MISSING_RETRY_FRAMES:
-            self.localiser.reset()  # the next frame is searched in full
+            self.localiser.request_full_search()
             self._since_full_search = 0
         if timer is not None:
             timer.add("locate", time.perf_counter() - tick)

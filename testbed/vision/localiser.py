@@ -252,6 +252,7 @@ class Localiser:
         self.landmark_interval = max(1, int(landmark_interval))
         self._landmarks: _Found | None = None
         self._landmark_age = 0
+        self._full_search_requested = False
 
     @staticmethod
     def _default_settings(calibration: Calibration | None) -> DetectorSettings:
@@ -265,6 +266,11 @@ class Localiser:
         self._frames = 0
         self._landmarks = None
 
+    def request_full_search(self) -> None:
+        """Search the next frame in full, keeping the tracks (IDs stay matched to them) and the
+        landmarks already read; e.g. when a marker that should be in view was not reported."""
+        self._full_search_requested = True
+
     # ------------------------------------------------------------------ main entry
     def locate(self, frame) -> Detections:
         """Detections of one frame: an object with ``image`` (and ``t_exposure``, ``index``) or an image array."""
@@ -276,7 +282,9 @@ class Localiser:
         if self.calibration is not None:
             self.calibration.check_image(gray.shape)
         tracks = self._tracks
-        full = (not self.tracking or not len(tracks) or self._frames % self.full_search_interval == 0)
+        full = (not self.tracking or not len(tracks) or self._frames % self.full_search_interval == 0
+                or self._full_search_requested)
+        self._full_search_requested = False
         self._frames += 1
         found = None
         if not full:

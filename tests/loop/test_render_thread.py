@@ -105,7 +105,7 @@ def test_a_missing_marker_makes_the_loop_search_the_next_frame_in_full():
 
     class Stub:
         def __init__(self):
-            self.resets, self.calls, self.full_next = 0, 0, True
+            self.requests, self.calls, self.full_next = 0, 0, True
 
         def locate(self, frame):
             self.calls += 1
@@ -114,15 +114,15 @@ def test_a_missing_marker_makes_the_loop_search_the_next_frame_in_full():
             return SimpleNamespace(ids=np.array(ids), poses=np.zeros((len(ids), 3)), confidence=np.ones(len(ids)),
                                    t_exposure=0.0, full_search=full)
 
-        def reset(self):
-            self.resets += 1
+        def request_full_search(self):
+            self.requests += 1
             self.full_next = True
 
     stub = vision.localiser = Stub()
     frame = SimpleNamespace(image=None)
     seen = [vision.locate(frame).seen.all() for _ in range(60)]
     # a full search every LOOP_MISSING_RETRY_FRAMES frames while robot 4 is missing, none after
-    assert stub.resets == 39 // (LOOP_MISSING_RETRY_FRAMES + 1)
+    assert stub.requests == 39 // (LOOP_MISSING_RETRY_FRAMES + 1)
     assert not any(seen[:39]) and all(seen[39:])
 
 

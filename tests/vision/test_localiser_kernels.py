@@ -63,3 +63,19 @@ def test_compiled_track_update_matches_the_array_code():
         carried += int(np.isin(ids, tracks.ids).sum())
         tracks = got
     assert carried > 100
+
+
+def test_requested_full_search_keeps_the_tracks(bench_camera, bench_calibration):
+    from testbed.vision import benchset
+
+    frame = next(iter(benchset.generate(1, seed=23, robots=(4, 4), camera=bench_camera)))[0]
+    loc = Localiser(bench_calibration, tracking=True, full_search_interval=10 ** 6)
+    first = loc.locate(frame)
+    assert first.full_search and len(first.ids) == 4
+    assert not loc.locate(frame).full_search
+    loc.request_full_search()
+    searched = loc.locate(frame)
+    assert searched.full_search and np.array_equal(searched.ids, first.ids)
+    assert np.array_equal(loc._tracks.ids, first.ids)
+    # the request is for one frame only
+    assert not loc.locate(frame).full_search
