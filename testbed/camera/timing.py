@@ -87,7 +87,7 @@ class FrameSchedule:
         self._next_index += 1
         t_start = t.start + k * t.period
         t_end = t_start + t.exposure
-        jitter = float(np.clip(self._rng.standard_normal(), -3.0, 3.0)) * t.latency_jitter
+        jitter = min(max(float(self._rng.standard_normal()), -3.0), 3.0) * t.latency_jitter
         dropped = bool(self._rng.random() < t.drop_rate)
         t_ready = t_end + max(0.0, t.latency + jitter)
         if not dropped:
