@@ -34,6 +34,9 @@ from testbed.loop.standins import CameraTiming, IdealVision, KinematicRobots
 
 VISION_MODES = ("auto", "localiser", "ideal")
 ROBOT_MODES = ("auto", "emulated", "kinematic", "pty")
+#: Shown until the first frame is through: the first run on a machine compiles the numba
+#: kernels (about a minute on 2 cores); later runs load them from the cache.
+FIRST_FRAME_NOTE = "starting (the first run on this machine compiles the kernels, about a minute)"
 
 
 @dataclass
@@ -186,7 +189,7 @@ def emulate(scenario: Scenario, folder: str | Path | None = None, *, vision: str
     recorder = None
     if folder is not None and (figures or video):
         recorder = FrameRecorder(scenario, formation, to_pixels, folder / "video.mp4" if video else None)
-    bar = ProgressBar(scenario.duration, label=scenario.name) if progress else None
+    bar = ProgressBar(scenario.duration, label=scenario.name, starting=FIRST_FRAME_NOTE) if progress else None
     clock = RunClock(clock)  # the run starts now that the robots are connected and the parts built
     if hasattr(robot_side, "set_time_origin"):
         robot_side.set_time_origin(clock.t0)

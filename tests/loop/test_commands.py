@@ -68,3 +68,17 @@ def test_video_of_the_annotated_camera_view(tmp_path):
     capture.release()
     assert frames >= 25
     assert (out / "figures" / "snapshots.png").is_file()
+
+
+def test_progress_bar_shows_the_starting_note_until_the_first_update():
+    import io
+
+    from testbed.loop.progress import ProgressBar
+
+    stream = io.StringIO()
+    bar = ProgressBar(10.0, "run", stream=stream, width=4, starting="starting " + "q" * 80)
+    assert stream.getvalue() == "\rrun starting " + "q" * 80
+    bar.update(5.0)
+    last = stream.getvalue().split("\r")[-1]
+    # the bar line is padded over the longer note, so nothing of the note is left on screen
+    assert last.startswith("run [##..]") and "q" not in last and len(last) == len("run starting ") + 80
