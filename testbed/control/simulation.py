@@ -1,7 +1,12 @@
 """Fast simulation of the delayed single-integrator network under the paper's protocols (Section IV).
 
-One control step per plant step (``dt``, 1 ms in the study); the whole loop keeps to a handful of
-array operations per step so 1000 robots for 10 s stay within seconds.
+One control step per plant step (``dt``, 1 ms in the study). Two engines give the same run:
+
+* a compiled kernel (:mod:`testbed.control.delayed_network_run`) for a dense Laplacian and the
+  fixed-time protocol, the small-N case (the paper's 6 robots) where NumPy's per-call overhead
+  dominated;
+* the NumPy loop, the reference, for everything else (sparse Laplacians, other protocols); it
+  keeps to a handful of array operations per step so 1000 robots for 10 s stay within seconds.
 """
 
 from __future__ import annotations
@@ -12,7 +17,9 @@ import numpy as np
 
 from testbed.control.formations import Formation
 from testbed.control.plant import DelayModel, DelayedIntegratorPlant
-from testbed.control.predictor import DEFAULT_SECTIONS, make_integral
+from testbed.control.predictor import (DEFAULT_SECTIONS, ExactSampledIntegral, NaiveQuadratureIntegral,
+                                       ZhongRationalIntegral, make_integral)
+from testbed.control.protocols import FixedTimeProtocol
 from testbed.errors import ConfigurationError
 
 
@@ -77,7 +84,8 @@ def formation_error(x, offsets) -> np.ndarray:
 def simulate(lap, protocol, x0, t_end: float, dt: float, delay: DelayModel, h_predictor: float | None = None,
              integral: str = "zhong", sections: int = DEFAULT_SECTIONS, nodes: int = 4, predictor: bool = True,
              formation: Formation | None = None, record_every: int = 1,
-             divergence_limit: float = 1e12, independent_columns: bool = False) -> SimulationResult:
+             divergence_limit: float = 1e12, independent_columns: bool = False,
+             reference: bool = False) -> SimulationResult:
     """Simulate ``dx_i/dt = u_i(t - h_i(t))`` under ``protocol`` with or without the predictor.
 
     ``lap`` (N, N) dense or sparse: the signal Laplacian (L, L^ or in-neighbour L). ``x0`` (N,) or
@@ -87,6 +95,10 @@ def simulate(lap, protocol, x0, t_end: float, dt: float, delay: DelayModel, h_pr
     stops early and is marked ``diverged``. With ``independent_columns`` the columns of x0 are
     separate runs (coordinates never mix under the protocol): a column that diverges is set to NaN
     and the others go on; ``info["diverged_at"]`` (d,) says when each column diverged (NaN if never).
+
+    A dense ``lap`` (``numpy.ndarray``) with a :class:`FixedTimeProtocol` runs in the compiled
+    kernel; ``reference=True`` forces the NumPy loop (the kernel's reference, same results to
+    rounding). ``info["engine"]`` says which ran: ``"compiled"`` or ``"numpy"``.
     """
     x0 = np.array(x0, dtype=float)
     if x0.ndim == 1:
@@ -101,6 +113,9 @@ def simulate(lap, protocol, x0, t_end: float, dt: float, delay: DelayModel, h_pr
     plant = DelayedIntegratorPlant(x0, dt, delay, t_end)
     term = make_integral(integral, h, dt, (n_robots, dims), sections=sections, nodes=nodes) if predictor else None
     lead = h if predictor else 0.0
+    if not reference and _kernel_covers(lap, protocol, formation, steps, n_robots, dims):
+        return _simulate_compiled(lap, protocol, plant, term, formation, lead, steps, dt, record_every,
+                                  divergence_limit, independent_columns, h, integral, t_end)
 
     n_rec = steps // record_every + 1
     t_rec = np.empty(n_rec)
@@ -160,5 +175,83 @@ def simulate(lap, protocol, x0, t_end: float, dt: float, delay: DelayModel, h_pr
         error[-1] = np.inf
     return SimulationResult(t_rec, x_rec, u_rec, error, diverged, offsets=f_rec if formation is not None else None,
                             info={"h_predictor": h, "integral": integral if predictor else "none",
-                                  "diverged_at": diverged_at,
+                                  "diverged_at": diverged_at, "engine": "numpy",
+                                  "dt": dt, "t_end": t_end})
+
+
+#: Largest ``steps * N * d`` for which the kernel takes a formation: it is tabulated per step first.
+_MAX_TABULATED_FORMATION = 4_000_000
+
+
+def _kernel_covers(lap, protocol, formation, steps: int, n_robots: int, dims: int) -> bool:
+    """Whether the compiled kernel runs this case (else the NumPy loop does)."""
+    if type(lap) is not np.ndarray or type(protocol) is not FixedTimeProtocol:
+        return False
+    return formation is None or steps * n_robots * dims <= _MAX_TABULATED_FORMATION
+
+
+def _simulate_compiled(lap, protocol, plant, term, formation, lead, steps, dt, record_every,
+                       divergence_limit, independent_columns, h, integral, t_end) -> SimulationResult:
+    """:func:`simulate` through :func:`run_delayed_network`, with the same integral term and plant tables."""
+    from testbed.control import delayed_network_run as kernel
+
+    x = plant.x
+    n_robots, dims = x.shape
+    zhong_matrix, zhong_last = np.zeros((1, 1)), np.zeros(1, dtype=np.int64)
+    whole, fraction, resum_every = 0, 0.0, 1
+    lags, weights = np.ones(1, dtype=np.int64), np.zeros(1)
+    if term is None:
+        kind = kernel.NO_INTEGRAL
+    elif isinstance(term, ZhongRationalIntegral):
+        kind = kernel.ZHONG
+        zhong_matrix = np.ascontiguousarray(term.step_matrix, dtype=float)
+        state_part = zhong_matrix[:, : term.sections] != 0
+        # last non-zero column of each row (the chain is lower triangular): the product skips exact zeros
+        zhong_last = np.where(state_part.any(axis=1), term.sections - 1 - np.argmax(state_part[:, ::-1], axis=1),
+                              -1).astype(np.int64)
+    elif isinstance(term, ExactSampledIntegral):
+        kind = kernel.EXACT
+        whole, fraction, resum_every = term.whole, term.fraction, term.resum_every
+    elif isinstance(term, NaiveQuadratureIntegral):
+        kind = kernel.NAIVE
+        lags, weights = np.asarray(term.lags, dtype=np.int64), np.asarray(term.weights, dtype=float)
+    else:  # pragma: no cover - make_integral builds only the three above
+        raise ConfigurationError(f"no compiled form of the integral {type(term).__name__}")
+
+    if formation is not None:
+        offsets = np.empty((steps, n_robots, dims))
+        feed_forward = np.empty((steps, n_robots, dims))
+        for k in range(steps):
+            t = k * dt
+            offsets[k] = formation.positions(t + lead)
+            feed_forward[k] = formation.velocities(t + lead)
+    else:
+        offsets = feed_forward = np.zeros((1, n_robots, dims))
+
+    n_rec = steps // record_every + 1
+    t_rec = np.empty(n_rec)
+    x_rec = np.empty((n_rec, n_robots, dims))
+    u_rec = np.zeros((n_rec, n_robots, dims))
+    diverged_at = np.full(dims, np.nan)
+    high, low, alpha, beta, gamma, boundary, width = protocol._kernel_args
+    gather = np.ascontiguousarray(plant._gather, dtype=np.int64)
+    recorded, diverged = kernel.run_delayed_network(
+        np.ascontiguousarray(lap, dtype=float), x, gather, int(plant.history_length), float(dt), int(steps),
+        kind, zhong_matrix, zhong_last, int(whole), float(fraction), int(resum_every), lags, weights,
+        high, low, alpha, beta, gamma, boundary, width,
+        formation is not None, offsets, feed_forward,
+        int(record_every), float(divergence_limit), bool(independent_columns),
+        t_rec, x_rec, u_rec, diverged_at)
+    t_rec, x_rec, u_rec = t_rec[:recorded], x_rec[:recorded], u_rec[:recorded]
+    f_rec = np.zeros((recorded, n_robots, dims))
+    if formation is not None:
+        for r, t in enumerate(t_rec):
+            f_rec[r] = formation.positions(float(t))
+    with np.errstate(invalid="ignore", over="ignore"):
+        error = formation_error(x_rec, f_rec)
+    if diverged:
+        error[-1] = np.inf
+    return SimulationResult(t_rec, x_rec, u_rec, error, diverged, offsets=f_rec if formation is not None else None,
+                            info={"h_predictor": h, "integral": integral if term is not None else "none",
+                                  "diverged_at": diverged_at, "engine": "compiled",
                                   "dt": dt, "t_end": t_end})
