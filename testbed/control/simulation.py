@@ -117,7 +117,7 @@ def simulate(lap, protocol, x0, t_end: float, dt: float, delay: DelayModel, h_pr
         return _simulate_compiled(lap, protocol, plant, term, formation, lead, steps, dt, record_every,
                                   divergence_limit, independent_columns, h, integral, t_end)
 
-    n_rec = steps // record_every + 1
+    n_rec = -(-steps // record_every) + 1  # rows at k = 0, r, 2r, ... < steps and the final one
     t_rec = np.empty(n_rec)
     x_rec = np.empty((n_rec, n_robots, dims))
     u_rec = np.zeros((n_rec, n_robots, dims))
@@ -228,7 +228,7 @@ def _simulate_compiled(lap, protocol, plant, term, formation, lead, steps, dt, r
     else:
         offsets = feed_forward = np.zeros((1, n_robots, dims))
 
-    n_rec = steps // record_every + 1
+    n_rec = -(-steps // record_every) + 1  # rows at k = 0, r, 2r, ... < steps and the final one
     t_rec = np.empty(n_rec)
     x_rec = np.empty((n_rec, n_robots, dims))
     u_rec = np.zeros((n_rec, n_robots, dims))
