@@ -34,6 +34,60 @@ NO_INTEGRAL, EXACT, ZHONG, NAIVE = 0, 1, 2, 3
 
 
 @njit(cache=True, nogil=True)
+def chain_step(matrix, last, w, u, w_next, integral):
+    """One zero-order-hold step of Zhong's chain: ``[w_next; integral] = matrix @ [w; u]``.
+
+    matrix (S+1, S+1); last (S+1,) the last non-zero column of each row's state part (exact zeros
+    beyond it are skipped); w, w_next (S, W); u, integral (W,). Each entry sums its terms in
+    column order; four rows go together so that four independent sums are in flight at once (a
+    single sum is bound by the latency of its additions).
+    """
+    sections = matrix.shape[0] - 1
+    width = u.shape[0]
+    row = 0
+    while row + 3 <= sections:
+        common = min(last[row], last[row + 1], last[row + 2], last[row + 3])
+        for f in range(width):
+            a0 = a1 = a2 = a3 = 0.0
+            for j in range(common + 1):
+                wj = w[j, f]
+                a0 += matrix[row, j] * wj
+                a1 += matrix[row + 1, j] * wj
+                a2 += matrix[row + 2, j] * wj
+                a3 += matrix[row + 3, j] * wj
+            for j in range(common + 1, last[row] + 1):
+                a0 += matrix[row, j] * w[j, f]
+            for j in range(common + 1, last[row + 1] + 1):
+                a1 += matrix[row + 1, j] * w[j, f]
+            for j in range(common + 1, last[row + 2] + 1):
+                a2 += matrix[row + 2, j] * w[j, f]
+            for j in range(common + 1, last[row + 3] + 1):
+                a3 += matrix[row + 3, j] * w[j, f]
+            uf = u[f]
+            a0 += matrix[row, sections] * uf
+            a1 += matrix[row + 1, sections] * uf
+            a2 += matrix[row + 2, sections] * uf
+            a3 += matrix[row + 3, sections] * uf
+            for q, value in ((0, a0), (1, a1), (2, a2), (3, a3)):
+                if row + q < sections:
+                    w_next[row + q, f] = value
+                else:
+                    integral[f] = value
+        row += 4
+    while row <= sections:
+        for f in range(width):
+            total = 0.0
+            for j in range(last[row] + 1):
+                total += matrix[row, j] * w[j, f]
+            total += matrix[row, sections] * u[f]
+            if row < sections:
+                w_next[row, f] = total
+            else:
+                integral[f] = total
+        row += 1
+
+
+@njit(cache=True, nogil=True)
 def run_delayed_network(lap, x, gather, history_length, dt, steps,
                         integral_kind, zhong_matrix, zhong_last,
                         exact_whole, exact_fraction, exact_resum_every,
@@ -123,18 +177,7 @@ def run_delayed_network(lap, x, gather, history_length, dt, steps,
 
         # push u into the integral term
         if integral_kind == ZHONG:
-            for row in range(sections + 1):
-                last = zhong_last[row]
-                u_weight = zhong_matrix[row, sections]
-                for f in range(width_flat):
-                    chain_next_value = 0.0
-                    for j in range(last + 1):
-                        chain_next_value += zhong_matrix[row, j] * chain_now[j, f]
-                    chain_next_value += u_weight * u[f // dims, f % dims]
-                    if row < sections:
-                        chain_next[row, f] = chain_next_value
-                    else:
-                        chain_integral[f] = chain_next_value
+            chain_step(zhong_matrix, zhong_last, chain_now, u.reshape(width_flat), chain_next, chain_integral)
             chain_now, chain_next = chain_next, chain_now
         elif integral_kind == EXACT or integral_kind == NAIVE:
             ring[head] = u
