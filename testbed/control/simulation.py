@@ -96,9 +96,10 @@ def simulate(lap, protocol, x0, t_end: float, dt: float, delay: DelayModel, h_pr
     separate runs (coordinates never mix under the protocol): a column that diverges is set to NaN
     and the others go on; ``info["diverged_at"]`` (d,) says when each column diverged (NaN if never).
 
-    A dense ``lap`` (``numpy.ndarray``) with a :class:`FixedTimeProtocol` runs in the compiled
-    kernel; ``reference=True`` forces the NumPy loop (the kernel's reference, same results to
-    rounding). ``info["engine"]`` says which ran: ``"compiled"`` or ``"numpy"``.
+    A dense ``lap`` (``numpy.ndarray``) of up to 128 robots with a :class:`FixedTimeProtocol`
+    runs in the compiled kernel (with Zhong's chain only up to ``sections^2 N d = 50^2 * 96``,
+    where BLAS starts to win: a batch of 100 Section IV starts stays on the NumPy loop);
+    ``reference=True`` forces the NumPy loop (the kernel's reference, same results to rounding). ``info["engine"]`` says which ran: ``"compiled"`` or ``"numpy"``.
     """
     x0 = np.array(x0, dtype=float)
     if x0.ndim == 1:
@@ -113,7 +114,7 @@ def simulate(lap, protocol, x0, t_end: float, dt: float, delay: DelayModel, h_pr
     plant = DelayedIntegratorPlant(x0, dt, delay, t_end)
     term = make_integral(integral, h, dt, (n_robots, dims), sections=sections, nodes=nodes) if predictor else None
     lead = h if predictor else 0.0
-    if not reference and _kernel_covers(lap, protocol, formation, steps, n_robots, dims):
+    if not reference and _kernel_covers(lap, protocol, formation, term, steps, n_robots, dims):
         return _simulate_compiled(lap, protocol, plant, term, formation, lead, steps, dt, record_every,
                                   divergence_limit, independent_columns, h, integral, t_end)
 
@@ -181,11 +182,18 @@ def simulate(lap, protocol, x0, t_end: float, dt: float, delay: DelayModel, h_pr
 
 #: Largest ``steps * N * d`` for which the kernel takes a formation: it is tabulated per step first.
 _MAX_TABULATED_FORMATION = 4_000_000
+#: Largest dense network for the kernel: its ``L y`` is a plain loop, BLAS wins from about 150 robots.
+_MAX_KERNEL_ROBOTS = 128
+#: Largest ``sections^2 * N * d`` for the kernel with Zhong's chain: beyond about 50^2 * 100 the
+#: chain's matrix product is faster in BLAS than in the kernel's loop (scripts/bench_control.py).
+_MAX_KERNEL_CHAIN_WORK = 50 ** 2 * 96
 
 
-def _kernel_covers(lap, protocol, formation, steps: int, n_robots: int, dims: int) -> bool:
-    """Whether the compiled kernel runs this case (else the NumPy loop does)."""
-    if type(lap) is not np.ndarray or type(protocol) is not FixedTimeProtocol:
+def _kernel_covers(lap, protocol, formation, term, steps: int, n_robots: int, dims: int) -> bool:
+    """Whether the compiled kernel runs this case (faster there; else the NumPy loop does)."""
+    if type(lap) is not np.ndarray or type(protocol) is not FixedTimeProtocol or n_robots > _MAX_KERNEL_ROBOTS:
+        return False
+    if isinstance(term, ZhongRationalIntegral) and term.sections ** 2 * n_robots * dims > _MAX_KERNEL_CHAIN_WORK:
         return False
     return formation is None or steps * n_robots * dims <= _MAX_TABULATED_FORMATION
 

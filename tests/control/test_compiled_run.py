@@ -190,6 +190,17 @@ def test_a_run_whose_length_is_not_a_multiple_of_the_recording_interval_keeps_ev
     assert_same_run(compiled, reference)
 
 
+def test_cases_where_blas_is_faster_take_the_numpy_loop():
+    batch = simulation.simulate(LAP, LAW, np.tile(paper.SEC4_X0[:, None], (1, 100)), 0.05, 1e-3, PAPER_DELAY,
+                                independent_columns=True)
+    few = simulation.simulate(LAP, LAW, np.tile(paper.SEC4_X0[:, None], (1, 16)), 0.05, 1e-3, PAPER_DELAY,
+                              independent_columns=True)
+    assert batch.info["engine"] == "numpy" and few.info["engine"] == "compiled"
+    np.testing.assert_allclose(few.x[:, :, 0], batch.x[:, :, 0], rtol=RTOL)
+    big = graphs.laplacian(graphs.ring(200))
+    assert simulation.simulate(big, LAW, np.arange(200.0), 0.01, 1e-3, PAPER_DELAY).info["engine"] == "numpy"
+
+
 def test_a_zero_length_run_records_the_start_only():
     compiled, reference = both_engines(LAP, LAW, paper.SEC4_X0, 0.0, 1e-3, PAPER_DELAY)
     assert len(compiled.t) == 1
