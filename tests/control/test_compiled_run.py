@@ -201,6 +201,12 @@ def test_cases_where_blas_is_faster_take_the_numpy_loop():
     assert simulation.simulate(big, LAW, np.arange(200.0), 0.01, 1e-3, PAPER_DELAY).info["engine"] == "numpy"
 
 
+@pytest.mark.parametrize("integral", ["zhong", "exact", "naive"])
+def test_an_undelayed_predictor_matches_with_each_integral(integral):
+    compiled, reference = both_engines(LAP, LAW, paper.SEC4_X0, 1.0, 1e-3, plant.DelayModel(0.0), integral=integral)
+    assert_same_run(compiled, reference)
+
+
 def test_a_zero_length_run_records_the_start_only():
     compiled, reference = both_engines(LAP, LAW, paper.SEC4_X0, 0.0, 1e-3, PAPER_DELAY)
     assert len(compiled.t) == 1
