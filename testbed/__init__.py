@@ -6,3 +6,7 @@ the paper's predictor and protocols, and the E-puck serial protocol end to end.
 """
 
 __version__ = "0.1.0"
+
+from testbed.kernel_cache import use_source_keyed_cache as _use_source_keyed_cache
+
+_use_source_keyed_cache()
