@@ -104,6 +104,14 @@ def _checked_duration(duration, dt: float) -> float | None:
     return None if abs(duration - dt) <= 1e-9 * dt else duration
 
 
+def _whole_periods(duration: float | None, dt: float) -> int:
+    """k when ``duration`` is k >= 2 whole periods dt (an input held over missed frames), else 0."""
+    if duration is None:
+        return 0
+    k = round(duration / dt)
+    return k if k >= 2 and abs(duration - k * dt) <= 1e-9 * duration else 0
+
+
 class ExactSampledIntegral:
     """Exact integral of a held input: ``dt * sum`` of the last ``h/dt`` inputs (fractional part weighted).
 
@@ -135,6 +143,10 @@ class ExactSampledIntegral:
 
     def push(self, u, duration: float | None = None) -> None:
         duration = _checked_duration(duration, self.dt)
+        if self._timed is None and (k := _whole_periods(duration, self.dt)):
+            for _ in range(k):  # the same sum as one held push, and it keeps the fast ring buffer
+                self.push(u)
+            return
         if duration is not None and self._timed is None:
             self._timed = self._to_timed()
         if self._timed is not None:
@@ -257,6 +269,10 @@ class NaiveQuadratureIntegral:
 
     def push(self, u, duration: float | None = None) -> None:
         duration = _checked_duration(duration, self.dt)
+        if self._timed is None and (k := _whole_periods(duration, self.dt)):
+            for _ in range(k):  # the same samples as one held push, on the fast ring buffer
+                self.push(u)
+            return
         if duration is not None and self._timed is None:
             self._timed = _TimedHistory(self.h + self.dt)
             for j in range(min(self._pushes, len(self.history.buffer)), 0, -1):

@@ -335,14 +335,17 @@ class ClosedLoop:
         try:
             self.stop_all("all_stopped")
         finally:
-            self._log_commands(force=True)
-            self.summary.wall_time = time.perf_counter() - wall0
-            self.summary.collisions = int(getattr(self.robots, "collisions", 0))
-            self.timer.frames = max(self.summary.frames, self.summary.control_steps, 1)
-            self.summary.stages_ms = self.timer.per_frame_ms()
-            if getattr(self.feed, "overlapped", False):
-                self.summary.overlapped = ["render"]
-            self.log.close()
-            closer = getattr(self.feed, "close", None)
-            if closer is not None:
-                closer()
+            try:
+                self._log_commands(force=True)
+                self.summary.wall_time = time.perf_counter() - wall0
+                self.summary.collisions = int(getattr(self.robots, "collisions", 0))
+                self.timer.frames = max(self.summary.frames, self.summary.control_steps, 1)
+                self.summary.stages_ms = self.timer.per_frame_ms()
+                if getattr(self.feed, "overlapped", False):
+                    self.summary.overlapped = ["render"]
+                self.log.close()
+            finally:
+                # The render worker and the interpreter's switch interval go back however this ends.
+                closer = getattr(self.feed, "close", None)
+                if closer is not None:
+                    closer()

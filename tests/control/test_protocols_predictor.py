@@ -130,6 +130,9 @@ def test_an_input_held_twice_as_long_equals_two_pushes(kind):
             once.push(u)
             twice.push(u)
         np.testing.assert_allclose(once.value(), twice.value(), atol=1e-12)
+    if kind != "zhong":
+        # whole periods held stay on the ring buffer (the general held-time path is much slower)
+        assert once._timed is None
 
 
 def test_exact_integral_with_jittery_holds_matches_the_held_signal():

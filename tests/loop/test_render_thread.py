@@ -2,6 +2,8 @@
 pushed to the predictor as one duration."""
 
 import json
+import sys
+import threading
 
 import numpy as np
 import pytest
@@ -52,8 +54,26 @@ def test_a_render_error_on_the_worker_stops_the_run_and_the_robots(monkeypatch):
 
     monkeypatch.setattr(rendered.RenderedVision, "render", broken)
     s = load_scenario("paper-static").with_overrides({"duration": 1.0})
+    before = sys.getswitchinterval()
     with pytest.raises(RuntimeError, match="renderer broke"):
         emulate(s, None, vision="localiser", robots="emulated", figures=False, render_thread=True)
+    assert sys.getswitchinterval() == before
+    assert not [t for t in threading.enumerate() if t.name.startswith("render")]
+
+
+def test_the_worker_and_switch_interval_go_back_when_finishing_the_log_fails(monkeypatch):
+    from testbed.loop.runner import ClosedLoop
+
+    def broken(self, force):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(ClosedLoop, "_log_commands", broken)
+    s = load_scenario("paper-static").with_overrides({"duration": 0.5})
+    before = sys.getswitchinterval()
+    with pytest.raises(OSError, match="disk full"):
+        emulate(s, None, vision="localiser", robots="emulated", figures=False, render_thread=True)
+    assert sys.getswitchinterval() == before
+    assert not [t for t in threading.enumerate() if t.name.startswith("render")]
 
 
 class _Recorder:
