@@ -73,8 +73,7 @@ class SyntheticCamera:
         for array in (lm_poses, lm_px, lm_ids):
             array.flags.writeable = False
         self._landmark_truth = (lm_ids, lm_poses, lm_px)
-        self._camera_arrays = tuple(np.ascontiguousarray(a, dtype=float) for a in (
-            model.camera_matrix, model.distortion, model.rotation, np.reshape(model.tvec, 3)))
+        self._camera_arrays = self.renderer.camera_arrays
         robot_ids = np.asarray(self.shapes.robot_ids, dtype=int)
         self._known_ids = np.zeros(int(robot_ids.max()) + 1 if len(robot_ids) else 0, dtype=bool)
         self._known_ids[robot_ids[robot_ids >= 0]] = True

@@ -79,12 +79,23 @@ class EventQueue:
     def call_at(self, t: float, callback: Callable, *args: Any) -> None:
         heapq.heappush(self._heap, (t, next(self._order), callback, args))
 
-    def next_time(self) -> float:
-        return self._heap[0][0] if self._heap else np.inf
-
-    def pop(self):
-        t, _, callback, args = heapq.heappop(self._heap)
-        return t, callback, args
+    def run_until(self, end: float, wait: Callable[[float], list], on_arrival: Callable[[Any], None]) -> None:
+        """Run the callbacks in time order up to ``end``. Before each, ``wait(t)`` lets the clock
+        reach its time t (at most ``end``) and returns what arrived meanwhile (frames on
+        hardware), which goes to ``on_arrival`` first."""
+        heap = self._heap  # the loop's hottest lines: no method call per event
+        pop = heapq.heappop
+        while True:
+            t_next = heap[0][0] if heap else math.inf
+            arrived = wait(t_next if t_next < end else end)
+            if arrived:
+                for item in arrived:
+                    on_arrival(item)
+                continue
+            if t_next > end:
+                return
+            _, _, callback, args = pop(heap)
+            callback(*args)
 
     def __len__(self) -> int:
         return len(self._heap)
@@ -174,20 +185,7 @@ class ClosedLoop:
         try:
             self.feed.start(self)
             self.queue.call_at(self.s.delays.stale_limit, self._watchdog)
-            heap = self.queue._heap  # the loop's hottest lines: the queue's heap used directly
-            wait = self.feed.wait
-            pop = heapq.heappop
-            while True:
-                t_next = heap[0][0] if heap else math.inf
-                arrived = wait(t_next if t_next < end else end)
-                if arrived:
-                    for observation in arrived:
-                        self.handle_observation(observation)
-                    continue
-                if t_next > end:
-                    break
-                _, _, callback, args = pop(heap)
-                callback(*args)
+            self.queue.run_until(end, self.feed.wait, self.handle_observation)
         except KeyboardInterrupt:
             self.summary.interrupted = "interrupted (Ctrl-C)"
             raise

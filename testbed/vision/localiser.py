@@ -504,7 +504,7 @@ class _Found:
 
     def detections(self, t_exposure: float, index: int, arena: bool, full: bool) -> Detections:
         # robots (kind 0) then landmarks, each by ID (stable: repeated IDs keep their order)
-        order = np.argsort(self.kind * 100000 + self.ids, kind="stable")
+        order = np.lexsort((self.ids, self.kind))
         n = int(np.count_nonzero(self.kind == ROBOT))
         r, lm = order[:n], order[n:]
         poses, pixels = self.poses[order], self.pixels[order]
