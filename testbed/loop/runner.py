@@ -242,9 +242,7 @@ class ClosedLoop:
         now = self.clock.now()
         send_time = now + s.delays.added
         expected_apply = send_time + self.latencies
-        headings = self.estimator.predict_heading(expected_apply)
-        if self._any_never_seen:
-            headings = np.where(np.isfinite(headings), headings, 0.0)
+        headings = self.estimator.predict_heading(expected_apply)  # NaN where never seen: 0 rad
         first_step = self.last_t_exposure == -np.inf
         elapsed = self.dt if first_step else t_exp - self.last_t_exposure
         command = self.drive.map(u, headings, elapsed, stopped=self.lost)

@@ -76,7 +76,8 @@ def map_wheel_commands(u, headings, previous_vw, stopped, dt, limits, geometry, 
     step_v, step_w = acc_v * span, acc_w * span
     v_per_step, w_per_step = metres_per_step / 2.0, metres_per_step / axle
     for i in range(u.shape[0]):
-        c, s = math.cos(headings[i]), math.sin(headings[i])
+        th = headings[i] if math.isfinite(headings[i]) else 0.0  # a robot never seen yet: 0 rad
+        c, s = math.cos(th), math.sin(th)
         ux, uy = _finite(u[i, 0]), _finite(u[i, 1])
         v = c * ux + s * uy                       # [v, w] = H(th) u, Sec. V-B
         w = (c * uy - s * ux) / r

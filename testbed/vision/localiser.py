@@ -253,6 +253,8 @@ class Localiser:
         self._landmarks: _Found | None = None
         self._landmark_age = 0
         self._full_search_requested = False
+        self._measurer = None  # the compiled measurer of (calibration, marker height) in _measurer_for
+        self._measurer_for: tuple = (None, None)
 
     @staticmethod
     def _default_settings(calibration: Calibration | None) -> DetectorSettings:
@@ -414,9 +416,8 @@ class Localiser:
             from_centre = np.zeros(m, bool)
         if expected_ids is None:
             expected_ids = np.full(m, -1, np.int64)
-        key = (id(calib), z)
-        if getattr(self, "_measurer_key", None) != key:
-            self._measurer_key = key
+        if self._measurer is None or self._measurer_for[0] is not calib or self._measurer_for[1] != z:
+            self._measurer_for = (calib, z)
             self._measurer = marker_measurement.PlaneMeasurer(
                 calib.camera_matrix, calib.distortion, calib.normalised_to_plane(z), calib.plane_to_normalised(z),
                 calib.normalised_to_plane(0.0), self._metres_per_pixel(z))

@@ -41,6 +41,14 @@ def test_drive_kernel_treats_nan_commands_as_zero():
     assert np.all(np.isfinite(command.u_applied))
 
 
+def test_drive_kernel_takes_an_unknown_heading_as_zero():
+    u = np.array([[0.01, 0.02], [0.02, -0.01]])
+    unknown = DriveMapper(2, LimitsSpec(), 0.025).map(u, np.array([np.nan, 0.7]), 1.0)
+    known = DriveMapper(2, LimitsSpec(), 0.025).map(u, np.array([0.0, 0.7]), 1.0)
+    np.testing.assert_array_equal(unknown.steps, known.steps)
+    assert np.all(np.isfinite(unknown.vw)) and np.all(unknown.steps[0] != 0)
+
+
 def test_heading_kernel_matches_the_numpy_prediction():
     rng = np.random.default_rng(4)
     est = PoseEstimator(4)
