@@ -62,6 +62,15 @@ def _contour_ellipse(points, s, n, xs, ys, ws, out):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def _fit_buffers(lengths):
+    """Work space for the ellipse fit of the longest contour: x, y (empty) and unit weights."""
+    longest = 0
+    for c in range(lengths.shape[0]):
+        longest = max(longest, lengths[c])
+    return np.empty(longest), np.empty(longest), np.ones(longest)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def contour_measures(points, starts, lengths):
     """Boxes, areas and ellipses of K contours stored one after another.
 
@@ -72,12 +81,7 @@ def contour_measures(points, starts, lengths):
     """
     k = starts.shape[0]
     out = np.zeros((k, 10))
-    longest = 0
-    for c in range(k):
-        longest = max(longest, lengths[c])
-    xs = np.empty(longest)
-    ys = np.empty(longest)
-    ws = np.ones(longest)
+    xs, ys, ws = _fit_buffers(lengths)
     for c in range(k):
         _box_and_area(points, starts[c], lengths[c], out[c])
         _contour_ellipse(points, starts[c], lengths[c], xs, ys, ws, out[c])
@@ -194,12 +198,7 @@ def candidate_rows(points, starts, lengths, contour_index, hole, lo, hi, s, sw, 
     k = starts.shape[0]
     rows = np.empty((k, 7))
     n = 0
-    longest = 0
-    for c in range(k):
-        longest = max(longest, lengths[c])
-    xs = np.empty(longest)
-    ys = np.empty(longest)
-    ws = np.ones(longest)
+    xs, ys, ws = _fit_buffers(lengths)
     m = np.empty(10)
     vals = np.empty((3, centre_offsets.shape[1]))
     scratch = np.empty(centre_offsets.shape[1])

@@ -119,6 +119,20 @@ def _solve_ridged(a, b):
 
 # ----------------------------------------------------------------------------- ellipses
 @njit(cache=True, nogil=True, error_model="numpy")
+def _weighted_centroid(x, y, w, least_weight):
+    """(mx, my, total): weighted mean of points x, y (P,), the total weight at least ``least_weight``."""
+    total = 0.0
+    mx = 0.0
+    my = 0.0
+    for k in range(x.shape[0]):
+        total += w[k]
+        mx += w[k] * x[k]
+        my += w[k] * y[k]
+    total = max(total, least_weight)
+    return mx / total, my / total, total
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def fit_ellipse(x, y, w):
     """Weighted least-squares ellipse through points x, y (P,) with weights w (P,).
 
@@ -126,16 +140,7 @@ def fit_ellipse(x, y, w):
     Returns (cx, cy, s11, s12, s22, valid): the centre and the shape S (points c + S u).
     """
     p = x.shape[0]
-    total = 0.0
-    mx = 0.0
-    my = 0.0
-    for k in range(p):
-        total += w[k]
-        mx += w[k] * x[k]
-        my += w[k] * y[k]
-    total = max(total, 1e-9)
-    mx /= total
-    my /= total
+    mx, my, total = _weighted_centroid(x, y, w, 1e-9)
     a = np.zeros((5, 5))
     b = np.zeros(5)
     d = np.empty(5)
@@ -433,16 +438,7 @@ def fit_concentric(px, py, w, n_out):
     inner one. Returns (cx, cy, r_outer, r_inner, rms).
     """
     n = px.shape[0]
-    total = 0.0
-    rx = 0.0
-    ry = 0.0
-    for k in range(n):
-        total += w[k]
-        rx += w[k] * px[k]
-        ry += w[k] * py[k]
-    total = max(total, 1e-12)
-    rx /= total
-    ry /= total
+    rx, ry, total = _weighted_centroid(px, py, w, 1e-12)
     a = np.zeros((4, 4))
     b = np.zeros(4)
     d = np.zeros(4)
