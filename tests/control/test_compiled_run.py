@@ -139,9 +139,11 @@ def test_a_chattering_run_differs_between_engines_no_more_than_under_a_rounding_
     spread = np.abs(nudged.x - reference.x).max(axis=(1, 2))
     engines = np.abs(compiled.x - reference.x).max(axis=(1, 2))
     scale = np.abs(reference.x).max()
-    assert spread.max() > 1e-10 * scale  # it does chatter: rounding moves it far more than in the strict cases
-    # engine differences stay within what one rounding of the start causes (up to a factor 100)
-    assert np.all(engines <= 100 * np.maximum.accumulate(spread) + 1e-14 * scale)
+    # Engine differences stay within what one rounding of the start causes (up to a factor 100).
+    # How far rounding carries depends on the platform's libm and NumPy build: where this run
+    # happens not to amplify it, the strict tolerance of the other cases is the bound.
+    allowed = np.maximum(100 * np.maximum.accumulate(spread), RTOL * scale)
+    assert np.all(engines <= allowed)
     assert_same_run(*both_engines(lap, law, x0, **{**run, "t_end": 0.2}))  # and agree tightly before it chatters
 
 

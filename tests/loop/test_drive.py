@@ -92,5 +92,5 @@ def test_quantised_mapper_reports_the_rate_an_epuck1_runs():
     from testbed.loop.drive import epuck1_rates
 
     real = steps_to_vw(epuck1_rates(command.steps), RobotGeometry())
-    np.testing.assert_allclose(command.vw, real)
+    np.testing.assert_allclose(command.vw, real, atol=1e-12)  # a turn rate of 0 may come out as 4e-18
     assert abs(command.u_applied[0, 0] - 0.0465) < 0.0005
