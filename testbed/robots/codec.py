@@ -32,14 +32,36 @@ GET_AMBIENT = binary_code("O")      # 0xB1 -> 8 x uint16
 SET_LED = binary_code("L")          # 0xB4 + led, state
 GET_ACCEL = binary_code("A")        # 0xBF -> 3 x float32 (acceleration, orientation, inclination)
 GET_ACCEL_RAW = binary_code("a")    # 0x9F -> 3 x int16 (raw axes, as the ASCII ``A`` reply)
-GET_FLOOR = binary_code("M")        # 0xB3 -> 3 x uint16
+GET_FLOOR = binary_code("M")        # 0xB3 -> e-puck1: 5 x uint16 (ground 0-2, cliff 0-1); e-puck2: 4
+GET_BATTERY = binary_code("b")      # 0x9E -> 2 bytes
+GET_GYRO = binary_code("g")         # 0x99 -> 3 x int16
+GET_TEMPERATURE = binary_code("t")  # 0x8C -> 1 byte
+GET_MIC_VOLUME = binary_code("u")   # 0x8B -> 3 x uint16
+GET_MIC_BUFFER = binary_code("U")   # 0xAB -> e-puck1: 600 bytes at once + 1 byte; e-puck2: none
+GET_IMAGE = binary_code("I")        # 0xB7 -> mode, width, height, then the image J set
+I2C_WRITE = binary_code("W")        # 0xA9 + module, register, value
+I2C_READ = binary_code("Y")         # 0xA7 + module, register -> value (e-puck2)
+RGB_PANEL = binary_code("w")        # 0x89 + 35 bytes (RGB-panel extension)
 SET_ALL_ACTUATORS = 0xF7            # e-puck2: + 19 bytes, no reply
 GET_ALL_SENSORS = 0xF8              # e-puck2: -> 103 bytes
+SET_RGB_LEDS = 0xF6                 # e-puck2: + 12 bytes
+GET_BUTTON = 0xF5                   # e-puck2: -> 1 byte
+GET_FOUR_MICS = 0xF4                # e-puck2: -> 4 x uint16
+GET_TOF = 0xF3                      # e-puck2: -> uint16 mm
+GET_SD_STATE = 0xF2                 # e-puck2: -> 1 byte
+SET_MAGNETOMETER = 0xF1             # e-puck2: + 1 byte -> 1 byte
+SET_PROXIMITY_STATE = 0xF0          # e-puck2: + 1 byte -> 1 byte
+SET_TOF_STATE = 0xEF                # e-puck2: + 1 byte -> 1 byte
 
-#: Bytes of argument each binary command takes, and bytes of reply it produces.
-BINARY_ARGUMENTS = {SET_SPEED: 4, SET_STEPS: 4, SET_LED: 2, SET_ALL_ACTUATORS: 19}
+#: Bytes of argument each binary command takes, and bytes of reply it produces (e-puck1 factory
+#: firmware where the flavours differ; per flavour: :mod:`testbed.robots.protocol_table`).
+BINARY_ARGUMENTS = {SET_SPEED: 4, SET_STEPS: 4, SET_LED: 2, SET_ALL_ACTUATORS: 19, I2C_WRITE: 3,
+                    RGB_PANEL: 35, I2C_READ: 2, SET_RGB_LEDS: 12, SET_MAGNETOMETER: 1,
+                    SET_PROXIMITY_STATE: 1, SET_TOF_STATE: 1}
 BINARY_REPLY_SIZES = {GET_SPEED: 4, GET_STEPS: 4, GET_PROXIMITY: 16, GET_AMBIENT: 16,
-                      GET_ACCEL_RAW: 6, GET_ACCEL: 12, GET_FLOOR: 6, GET_ALL_SENSORS: 103}
+                      GET_ACCEL_RAW: 6, GET_ACCEL: 12, GET_FLOOR: 10, GET_ALL_SENSORS: 103,
+                      GET_BATTERY: 2, GET_GYRO: 6, GET_TEMPERATURE: 1, GET_MIC_VOLUME: 6,
+                      GET_BUTTON: 1, GET_FOUR_MICS: 8, GET_TOF: 2, GET_SD_STATE: 1}
 
 ACTUATOR_BLOCK_SIZE = 19
 SENSOR_BLOCK_SIZE = 103

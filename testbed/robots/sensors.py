@@ -95,3 +95,28 @@ def proximity_readings(world, robot: int, t: float) -> list[int]:
         else:
             values.append(int(NOISE_FLOOR + CONTACT_VALUE * math.exp(-free / DECAY_LENGTH)))
     return values
+
+
+# -- floor (ground and cliff) sensors ------------------------------------------------------
+
+#: Reading of a ground sensor over the arena's floor (a light floor reflects much infrared) and
+#: over nothing (past the arena's edge, as off a table): calibrated delta values.
+FLOOR_VALUE = 800
+CLIFF_VALUE = 30
+#: Where the five sensors look at the floor, in the body frame (m): ground left, centre, right
+#: under the front of the body, then the two cliff sensors further out on the front corners.
+FLOOR_SENSOR_POINTS = ((0.030, 0.010), (0.032, 0.0), (0.030, -0.010), (0.034, 0.018), (0.034, -0.018))
+
+
+def floor_readings(world, robot: int, t: float) -> list[int]:
+    """Five floor values (ground 0-2, cliff 0-1) of one robot at ``t``: the floor's value where
+    a sensor's spot is inside the arena, the cliff value where it is past the edge."""
+    x, y, th = world.pose_of(robot, t)
+    arena = world.arena
+    c, s = math.cos(th), math.sin(th)
+    values = []
+    for bx, by in FLOOR_SENSOR_POINTS:
+        px, py = x + c * bx - s * by, y + s * bx + c * by
+        inside = arena is None or (abs(px) <= 0.5 * arena.width and abs(py) <= 0.5 * arena.height)
+        values.append(FLOOR_VALUE if inside else CLIFF_VALUE)
+    return values

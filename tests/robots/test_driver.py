@@ -56,7 +56,8 @@ def test_speeds_steps_proximity_leds(emulated):
     assert robot.sensors().selector == 3
     assert robot.ascii("C") == ["c,3"]
     help_lines = robot.ascii("H")
-    assert len(help_lines) == 24 and help_lines[0].startswith('"A"') and help_lines[-1].startswith('"Y"')
+    # run_asercom2 on an e-puck 1.3-class robot: 24 commands plus the b, g and t lines
+    assert len(help_lines) == 27 and help_lines[0].startswith('"A"') and help_lines[-1].startswith('"Y"')
     assert robot.ascii("C") == ["c,3"]                     # and in step afterwards
     with pytest.raises(EPuckProtocolError, match="does not know"):
         robot.ascii("X")
@@ -265,16 +266,24 @@ def test_driver_survives_a_lossy_corrupting_link(emulated):
     clock, world, (url,) = emulated(1, link=LinkSettings(latency=0.01, jitter=0.002, loss=0.02,
                                                          corruption=0.02), seed=5)
     robot = EPuck(url, clock=clock, timeout=0.1, quiet_time=0.05, connect=False)
-    ok = failures = 0
+    ok = failures = misreads = 0
+    last = None
     for _ in range(200):
         try:
             if not robot.is_open:
                 robot.connect()
-            robot.set_speeds_and_read_steps(100, 100)
+            steps = robot.set_speeds_and_read_steps(100, 100)
             ok += 1
+            # A corrupted byte can be a real command with a long reply (-'Q' -> -'U' is one bit:
+            # 601 bytes), after which replies are stale or shifted: steps that jump far more than
+            # 100 steps/s allows are faults the client sees too.
+            if last is not None and max(abs(steps[0] - last[0]), abs(steps[1] - last[1])) > 200:
+                misreads += 1
+            last = steps
         except EPuckError:
             failures += 1
-    assert ok > 100 and failures > 0
+            last = None
+    assert ok > 100 and failures + misreads > 0
     link = world.links[0]
     link._faulty = False
     robot.resync()
@@ -379,7 +388,9 @@ def test_driver_gets_back_in_step_by_itself_after_garbage(emulated, junk, flavou
     emulated_port(url).link.host_write(junk, clock.now())
     fw = world.firmwares[0]
     correct_in_a_row = 0
-    for k in range(6):
+    # 12 ticks: one junk byte can be -'I', whose reply (header + a 3200-byte image) takes 0.28 s
+    # on the wire before the robot answers anything else, as on a real robot.
+    for k in range(12):
         clock.sleep(0.05)
         try:
             steps = robot.set_speeds_and_read_steps(100 + k, -50)

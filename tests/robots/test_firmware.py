@@ -38,7 +38,7 @@ def test_boot_banner_epuck1_twice_with_selector_epuck2_once():
 
 @pytest.mark.parametrize("flavour, version", [
     ("epuck1", b"v,Version 1.2.2 August 2008 GCtronic\r\nHW version: 1110\r\n"),
-    ("epuck2", b"v,Version 2.0 January 2018 GCtronic\r\nHW version: 2000\r\n"),
+    ("epuck2", b"v,Version 2.0 January 2018 GCtronic\r\nHW version: FFF7\r\n"),   # ReadEE() of e-puck2 DataEEPROM.c
 ])
 def test_version_two_lines(flavour, version):
     _, fw = make(flavour)
@@ -150,11 +150,8 @@ def test_unknown_command_and_case_rule(flavour):
     assert send(fw, b"B,1\r") == b"b\r\n" and fw.body_led == 1
     assert send(fw, b"b\r").startswith(b"b,")     # lower-case b: battery, not body LED
     assert fw.body_led == 1
-    gyro = send(fw, b"g\r")
-    if flavour == "epuck2":
-        assert gyro == b"g,0,0,0\r\n"
-    else:
-        assert gyro == b"z,Command not found\r\n"
+    # both sources have a lower-case ``g`` (gyro): run_asercom answers g,0,0,0 before e-puck 1.3
+    assert send(fw, b"g\r") == b"g,0,0,0\r\n"
     assert send(fw, b"G\r").startswith(b"g IR check")
 
 
@@ -256,7 +253,7 @@ def test_other_ascii_commands_answer_plausibly(flavour):
     assert len(send(fw, b"H\r").split(b"\r\n")) >= 21
     assert send(fw, b"K\r") == (b"k, Starting calibration - Remove any object in sensors range\r\n"
                                 b"k, Calibration finished\r\n")
-    for cmd, letter, n in ((b"A", b"a", 3), (b"M", b"m", 3), (b"U", b"u", 3), (b"I", b"i", 5)):
+    for cmd, letter, n in ((b"A", b"a", 3), (b"M", b"m", 5), (b"U", b"u", 3), (b"I", b"i", 5)):
         reply = codec.parse_ascii_reply(send(fw, cmd + b"\r"))
         assert reply.letter == letter.decode() and len(reply.ints()) == n
     for cmd, ack in ((b"J,1,40,40,8", b"j"), (b"T,1", b"t"), (b"W,1,2,3", b"w")):
@@ -283,8 +280,11 @@ def test_binary_sequence_replies_together_after_zero_little_endian(flavour):
 @pytest.mark.parametrize("flavour", FLAVOURS)
 def test_other_binary_queries_have_documented_sizes(flavour):
     _, fw = make(flavour)
-    for code in (codec.GET_AMBIENT, codec.GET_ACCEL_RAW, codec.GET_ACCEL, codec.GET_FLOOR):
-        assert len(send(fw, codec.sequence(codec.query(code)))) == codec.BINARY_REPLY_SIZES[code]
+    # floor sensors: e-puck1 factory 5 values (ground + cliff), e-puck2 4 (get_ground_prox(0..3))
+    sizes = {codec.GET_AMBIENT: 16, codec.GET_ACCEL_RAW: 6, codec.GET_ACCEL: 12,
+             codec.GET_FLOOR: 8 if flavour == "epuck2" else 10}
+    for code, size in sizes.items():
+        assert len(send(fw, codec.sequence(codec.query(code)))) == size
 
 
 def test_epuck2_set_all_actuators_and_get_all_sensors():
@@ -339,7 +339,8 @@ def test_receive_buffer_overflows_while_replying():
     assert t1 == pytest.approx(t0 + len(help_text) * BT)
 
 
-RESYNC = b"\x00" * 20 + b"\r"
+# Zeros enough to complete the longest binary argument list (-'w', 35 bytes) and end the sequence.
+RESYNC = b"\x00" * 36 + b"\r"
 
 
 @pytest.mark.parametrize("flavour", FLAVOURS)
