@@ -38,8 +38,10 @@ def register(subparsers) -> None:
                        help="e-puck2 Wi-Fi framing over TCP (default 127.0.0.1:1000: robot i on "
                             "address 127.0.0.(1+i), port 1000; with another port, robot i on PORT+i)")
     p.add_argument("--robots", type=int, default=1, metavar="N", help="number of robots (default 1)")
-    p.add_argument("--flavour", default=None, choices=("epuck1", "epuck2"),
-                   help="firmware: epuck1 (GCtronic 1.2.2, default) or epuck2 (2.0; implied by --wifi)")
+    p.add_argument("--flavour", default=None, metavar="NAME[,NAME...]",
+                   help="firmware: epuck1 (GCtronic 1.2.2 with floor sensors, default), epuck1-nofloor, "
+                        "epuck1-webots (the Webots remote-control banner) or epuck2 (2.0; implied by "
+                        "--wifi); a comma-separated list gives one per robot")
     p.add_argument("--latency", type=float, default=0.008, metavar="S",
                    help="mean one-way link latency in seconds (default 0.008)")
     p.add_argument("--jitter", type=float, default=0.002, metavar="S",
@@ -90,6 +92,19 @@ def register(subparsers) -> None:
     p.set_defaults(func=_drive)
 
 
+def parse_flavours(text: str | None, n_robots: int) -> list[str]:
+    """``--flavour``: one firmware name for every robot, or a comma-separated name per robot."""
+    from testbed.robots.firmware import flavour_by_name
+
+    names = [flavour_by_name(name.strip()).name for name in (text or "epuck1").split(",")]
+    if len(names) == 1:
+        return names * n_robots
+    if len(names) != n_robots:
+        raise ConfigurationError(f"--flavour: give one name for all robots or exactly {n_robots} "
+                                 f"(one per robot), got {len(names)}")
+    return names
+
+
 def parse_host_port(text: str, option: str) -> tuple[str, int]:
     host, sep, port = str(text).rpartition(":")
     if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
@@ -115,15 +130,15 @@ def _emulator(args) -> int:
         raise ConfigurationError(f"--duration must be positive seconds, got {args.duration}")
     link = LinkSettings(latency=args.latency, jitter=args.jitter)
     options = dict(link=link, seed=args.seed, allow_remote=args.allow_remote)
+    flavour = parse_flavours(args.flavour, args.robots)
     if args.pty:
-        emulator = RealTimeEmulator(args.robots, "pty", flavour=args.flavour or "epuck1", **options)
+        emulator = RealTimeEmulator(args.robots, "pty", flavour=flavour, **options)
     elif args.tcp:
         host, port = parse_host_port(args.tcp, "--tcp")
-        emulator = RealTimeEmulator(args.robots, "tcp", host=host, port=port,
-                                    flavour=args.flavour or "epuck1", **options)
+        emulator = RealTimeEmulator(args.robots, "tcp", host=host, port=port, flavour=flavour, **options)
     else:
-        if args.flavour == "epuck1":
-            raise ConfigurationError("--wifi serves the e-puck2 Wi-Fi framing; drop --flavour epuck1")
+        if args.flavour is not None and set(flavour) != {"epuck2"}:
+            raise ConfigurationError("--wifi serves the e-puck2 Wi-Fi framing; drop --flavour or give epuck2")
         host, port = parse_host_port(args.wifi, "--wifi")
         emulator = RealTimeEmulator(args.robots, "wifi", host=host, port=port, flavour="epuck2",
                                     per_address=(port == 1000), **options)

@@ -20,7 +20,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from testbed.errors import ConfigurationError
-from testbed.robots.firmware import EmulatedFirmware
+from testbed.robots.firmware import EmulatedFirmware, Flavour, flavour_by_name
 from testbed.robots.kinematics import RobotGeometry
 from testbed.robots.link import Link, LinkSettings
 from testbed.robots.urlhandler import register_url_handlers
@@ -93,7 +93,8 @@ def make_emulated_fleet(n_robots: int, initial_poses, clock, link: LinkSettings 
     initial_poses: (N, 3) [x, y, heading] in the arena frame (m, rad).
     clock: the clock the ports wait on (VirtualClock for fast runs, WallClock for real time).
     link: one :class:`LinkSettings` for every robot, or a sequence of N (per-robot latency).
-    flavour: "epuck1" or "epuck2" (or a sequence of N).
+    flavour: a firmware flavour ("epuck1", "epuck1-nofloor", "epuck1-webots", "epuck2"), or a
+        sequence of N (one per robot).
     seed: seeds wheel noise and link jitter/faults; a run is reproducible for a seed.
     name: prefix of the URLs (default: a fresh ``fleetK``); URLs are ``emu://<name>-<i>``.
     boot_banner: whether the robots print their boot banner at the clock's current time.
@@ -103,7 +104,7 @@ def make_emulated_fleet(n_robots: int, initial_poses, clock, link: LinkSettings 
     if not isinstance(n_robots, int) or n_robots < 1:
         raise ConfigurationError(f"n_robots must be a positive integer, got {n_robots!r}")
     links = _per_robot(link if link is not None else LinkSettings(), n_robots, "link", LinkSettings)
-    flavours = _per_robot(flavour, n_robots, "flavour", str)
+    flavours = [flavour_by_name(f) for f in _per_robot(flavour, n_robots, "flavour", (str, Flavour))]
     start = clock.now()
     world = World(initial_poses, geometry=geometry, arena=arena, noise=noise, seed=seed, start_time=start)
     if world.n_robots != n_robots:

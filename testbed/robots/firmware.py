@@ -567,6 +567,8 @@ class EmulatedFirmware:
         return bytes(6)                         # e_get_micro_volume(0..2) of a quiet room
 
     def _b_mic_buffer(self, args, t):
+        if self.flavour.epuck2_commands:
+            return b""                          # run_asercom2: the case's body is commented out
         # e_send_uart1_char(e_mic_scan, 600) goes out at once and the firmware reads on; the
         # last scan index (one byte) joins the sequence's reply.
         self._emit(t, MIC_SCAN, blocking=False)
@@ -794,9 +796,6 @@ class EmulatedFirmware:
             self._sound = self._int_arg(args[0])
         return b"t\r\n"
 
-    def _cmd_t(self, text, t):
-        return f"t,{TEMPERATURE if self.flavour.version13 else 0}\r\n".encode()
-
     def _cmd_U(self, text, t):
         return b"u,0,0,0\r\n"
 
@@ -831,11 +830,13 @@ class EmulatedFirmware:
             self._led_action = self._int_arg(args[0])
         return self._led_action
 
+    # No "t": the sources' ASCII case 't' (temperature) is unreachable, as toupper() makes the
+    # letter 'T' (only b and g keep their case), so "t" plays a sound and answers "t".
     _ASCII_HANDLERS = {
         "A": _cmd_A, "b": _cmd_b, "B": _cmd_B, "C": _cmd_C, "D": _cmd_D, "E": _cmd_E,
         "F": _cmd_F, "G": _cmd_G, "g": _cmd_g, "H": _cmd_H, "I": _cmd_I, "J": _cmd_J,
         "K": _cmd_K, "L": _cmd_L, "M": _cmd_M, "N": _cmd_N, "O": _cmd_O, "P": _cmd_P,
-        "Q": _cmd_Q, "R": _cmd_R, "S": _cmd_S, "T": _cmd_T, "t": _cmd_t, "U": _cmd_U,
+        "Q": _cmd_Q, "R": _cmd_R, "S": _cmd_S, "T": _cmd_T, "U": _cmd_U,
         "V": _cmd_V, "W": _cmd_W, "Y": _cmd_Y, "Z": _cmd_Z,
     }
 

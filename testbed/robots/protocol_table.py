@@ -135,7 +135,7 @@ ASCII_ROWS: tuple[AsciiRow, ...] = (
     AsciiRow("R", "r, then the boot banner", "nothing (reset commented out)"),
     AsciiRow("S", "s", "s"),
     AsciiRow("T,n", "t", "t"),
-    AsciiRow("t", "t,0 (before 1.3)", "t,temperature"),
+    AsciiRow("t", "t (toupper: case 'T'; case 't' unreachable)", "same"),
     AsciiRow("U", "u,v0,v1,v2", "u,v0,v1,v2"),
     AsciiRow("V", "v,Version 1.2.2 August 2008 GCtronic / HW version: %X", "v,Version 2.0 January 2018 GCtronic / HW version: FFF7"),
     AsciiRow("W,m,r,v", "w", "w"),

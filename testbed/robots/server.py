@@ -27,6 +27,7 @@ import numpy as np
 
 from testbed.clock import WallClock
 from testbed.errors import ConfigurationError, TestbedError
+from testbed.robots.firmware import flavour_by_name
 from testbed.robots.emulation import make_emulated_fleet, release_ports
 from testbed.robots.link import LinkSettings
 from testbed.robots.wifi import WifiFirmware
@@ -80,7 +81,8 @@ class RealTimeEmulator:
                  allow_remote: bool = False):
         if transport not in TRANSPORTS:
             raise ConfigurationError(f"transport must be one of {', '.join(TRANSPORTS)}, got {transport!r}")
-        if transport == "wifi" and str(flavour).lower().replace("-", "") != "epuck2":
+        names = [flavour] if isinstance(flavour, str) else list(flavour)
+        if transport == "wifi" and any(flavour_by_name(name).name != "epuck2" for name in names):
             raise ConfigurationError("the Wi-Fi framing exists only on the e-puck2: use --flavour epuck2")
         if transport != "pty":
             check_loopback(host, allow_remote)
