@@ -163,8 +163,8 @@ class LinkSpec:
                        choices=("send", "send-and-read"))
     loss: float = _f(0.0, "probability that a byte is lost on the link", minimum=0.0, maximum=0.99)
     flavour: str = _f("epuck1", "the robots' firmware: 'epuck1' (1000 steps/s, its step timer quantises "
-                      "rates; the host allows for it) or 'epuck2'",
-                      choices=("epuck1", "epuck2"))
+                      "rates; the host allows for it), 'epuck1-nofloor', 'epuck1-webots' or 'epuck2'; "
+                      "a comma-separated list gives one per robot, in robot order", choices=None)
 
 
 def link_latencies(link: "LinkSpec", n_robots: int) -> list[float]:
@@ -471,6 +471,11 @@ def _check_consistency(s: Scenario) -> None:
     if c.law not in ("fixed-time", "baseline") and ":" not in c.law:
         raise ScenarioError(src, "controller.law", f"{c.law!r} is not allowed: 'fixed-time', 'baseline' or "
                             "'module:attribute' naming a user controller")
+    flavours = [f.strip() for f in s.link.flavour.split(",")]
+    known = ("epuck1", "epuck1-nofloor", "epuck1-webots", "epuck2")
+    if any(f not in known for f in flavours) or len(flavours) not in (1, n):
+        raise ScenarioError(src, "link.flavour", f"{s.link.flavour!r} is not allowed: one of "
+                            f"{', '.join(map(repr, known))}, or a comma-separated list of {n} of them")
     if s.link.latency_per_robot and len(s.link.latency_per_robot) != n:
         raise ScenarioError(src, "link.latency_per_robot", f"must give one latency per robot ({n}), "
                             f"got {len(s.link.latency_per_robot)}")

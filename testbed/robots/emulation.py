@@ -94,7 +94,7 @@ def make_emulated_fleet(n_robots: int, initial_poses, clock, link: LinkSettings 
     clock: the clock the ports wait on (VirtualClock for fast runs, WallClock for real time).
     link: one :class:`LinkSettings` for every robot, or a sequence of N (per-robot latency).
     flavour: a firmware flavour ("epuck1", "epuck1-nofloor", "epuck1-webots", "epuck2"), or a
-        sequence of N (one per robot).
+        sequence of N (one per robot), or a comma-separated string of N names.
     seed: seeds wheel noise and link jitter/faults; a run is reproducible for a seed.
     name: prefix of the URLs (default: a fresh ``fleetK``); URLs are ``emu://<name>-<i>``.
     boot_banner: whether the robots print their boot banner at the clock's current time.
@@ -104,6 +104,8 @@ def make_emulated_fleet(n_robots: int, initial_poses, clock, link: LinkSettings 
     if not isinstance(n_robots, int) or n_robots < 1:
         raise ConfigurationError(f"n_robots must be a positive integer, got {n_robots!r}")
     links = _per_robot(link if link is not None else LinkSettings(), n_robots, "link", LinkSettings)
+    if isinstance(flavour, str) and "," in flavour:      # a scenario's per-robot list
+        flavour = [name.strip() for name in flavour.split(",")]
     flavours = [flavour_by_name(f) for f in _per_robot(flavour, n_robots, "flavour", (str, Flavour))]
     start = clock.now()
     world = World(initial_poses, geometry=geometry, arena=arena, noise=noise, seed=seed, start_time=start)

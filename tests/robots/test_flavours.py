@@ -39,3 +39,22 @@ def test_a_fleet_mixes_flavours_and_the_driver_reads_each_version():
         assert [fw.flavour.floor_sensors for fw in world.firmwares] == [True, False, True, True]
     finally:
         release_ports(urls)
+
+
+def test_a_scenario_picks_the_flavour_per_robot():
+    from testbed.loop.scenario import ScenarioError, load_scenario, scenario_from_dict, scenario_to_dict
+
+    base = scenario_to_dict(load_scenario())
+    n = load_scenario().robots.count
+    names = ",".join(["epuck1", "epuck2"] * (n // 2) + ["epuck1-webots"] * (n % 2))
+    base.setdefault("link", {})["flavour"] = names
+    scenario = scenario_from_dict(base, "test")
+    assert scenario.link.flavour == names
+    clock = VirtualClock()
+    world, urls = make_emulated_fleet(n, np.column_stack([np.linspace(-0.3, 0.3, n), np.zeros(n), np.zeros(n)]),
+                                      clock, flavour=scenario.link.flavour)
+    release_ports(urls)
+    assert [fw.flavour.name for fw in world.firmwares] == names.split(",")
+    base["link"]["flavour"] = "epuck1,epuck9"
+    with pytest.raises(ScenarioError, match="link.flavour"):
+        scenario_from_dict(base, "test")
