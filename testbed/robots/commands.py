@@ -51,6 +51,9 @@ def register(subparsers) -> None:
                    help="stop after S seconds (default: until Ctrl-C)")
     p.add_argument("--allow-remote", action="store_true",
                    help="allow a non-loopback listening address (exposes the robots on the network)")
+    p.add_argument("--allow-takeover", action="store_true",
+                   help="a new TCP client takes a robot from the one holding it (default: refused "
+                        "with a message naming the holder, as an open rfcomm port)")
     p.set_defaults(func=_emulator)
 
     p = subparsers.add_parser(
@@ -129,7 +132,8 @@ def _emulator(args) -> int:
     if args.duration is not None and args.duration <= 0:
         raise ConfigurationError(f"--duration must be positive seconds, got {args.duration}")
     link = LinkSettings(latency=args.latency, jitter=args.jitter)
-    options = dict(link=link, seed=args.seed, allow_remote=args.allow_remote)
+    options = dict(link=link, seed=args.seed, allow_remote=args.allow_remote,
+                   allow_takeover=args.allow_takeover)
     flavour = parse_flavours(args.flavour, args.robots)
     if args.pty:
         emulator = RealTimeEmulator(args.robots, "pty", flavour=flavour, **options)
@@ -155,8 +159,9 @@ def _emulator(args) -> int:
             emulator.run(args.duration)
         except KeyboardInterrupt:
             pass
-        for i, link in enumerate(emulator.world.links):
-            print(f"robot {i}: {link.bytes_to_robot} bytes received, {link.bytes_to_host} bytes sent")
+        for robot in emulator.robots:
+            refused = f", {robot.refused} connections refused" if robot.refused else ""
+            print(f"robot {robot.index}: {robot.bytes_in} bytes received, {robot.bytes_out} bytes sent{refused}")
     return 0
 
 

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import math
 import struct
+from collections import deque
 from dataclasses import dataclass
 
 from testbed.errors import ConfigurationError
@@ -236,6 +237,10 @@ class EmulatedFirmware:
         self._busy_until = -math.inf
         self._tx_free = -math.inf
         self._fifo: list[int] = []
+        # Times at which bytes already taken out of the receive buffer (read ahead at the end of
+        # a write, so that they need no later call) are really read: until then they still fill
+        # the buffer, so that it overflows the same way however the bytes were split in writes.
+        self._read_ahead: deque = deque()
         self._binary = self._binary_table()
         self._reset_state()
         self._state = _IDLE
@@ -353,13 +358,16 @@ class EmulatedFirmware:
             self._set_speeds(t_first + 4 * byte_interval, left, right)
             return
         cap = self.flavour.rx_buffer
+        read_ahead = self._read_ahead
         i = 0
         while i < n:
             t = t_first + i * byte_interval
             if fifo and t >= self._busy_until:
                 self._drain(t)
             if t < self._busy_until:
-                if len(fifo) < cap:
+                while read_ahead and read_ahead[0] <= t:
+                    read_ahead.popleft()
+                if len(fifo) + len(read_ahead) < cap:
                     fifo.append(data[i])
                 else:
                     self.dropped_bytes += 1
@@ -425,8 +433,10 @@ class EmulatedFirmware:
     def _drain(self, until: float) -> None:
         """Read buffered bytes once the firmware is free again (at its busy-until time)."""
         fifo = self._fifo
+        read_ahead = self._read_ahead
         while fifo and self._busy_until <= until:
             b = fifo.pop(0)
+            read_ahead.append(self._busy_until)
             self._byte(b, self._busy_until)
 
     def _emit(self, t: float, data: bytes, blocking: bool = True) -> None:
@@ -445,6 +455,7 @@ class EmulatedFirmware:
         """A new connection: drop bytes waiting in the receive buffer and any half-read command
         (a Bluetooth connection that drops loses them); the robot's state stays."""
         self._fifo.clear()
+        self._read_ahead.clear()
         self._state = _IDLE
         self._line = bytearray()
         self._reply = bytearray()

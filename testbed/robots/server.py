@@ -21,6 +21,8 @@ import math
 import os
 import selectors
 import socket
+import sys
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -41,7 +43,8 @@ def default_poses(n_robots: int, radius: float = 0.3) -> np.ndarray:
     return np.column_stack([radius * np.cos(angles), radius * np.sin(angles), angles + np.pi])
 
 
-def check_loopback(host: str, allow_remote: bool) -> None:
+def check_loopback(host: str, allow_remote: bool) -> bool:
+    """Whether ``host`` is a loopback address; raises unless it is or ``allow_remote``."""
     try:
         loopback = ipaddress.ip_address(host).is_loopback
     except ValueError:
@@ -51,6 +54,7 @@ def check_loopback(host: str, allow_remote: bool) -> None:
             f"address {host} is not a loopback address; the emulator serves 127.0.0.1 only "
             "unless you pass --allow-remote"
         )
+    return loopback
 
 
 @dataclass
@@ -64,6 +68,11 @@ class _Robot:
     client: socket.socket | None = None
     wifi: WifiFirmware | None = None
     pending: list | None = None      # Wi-Fi replies: [time, bytes]
+    peer: str = ""                   # who holds the robot (the client's address)
+    since: float = 0.0               # wall time the client connected
+    bytes_in: int = 0                # bytes received from clients / sent to them
+    bytes_out: int = 0
+    refused: int = 0                 # connections refused while another client held the robot
 
 
 class RealTimeEmulator:
@@ -78,14 +87,17 @@ class RealTimeEmulator:
     def __init__(self, n_robots: int, transport: str = "pty", *, host: str = "127.0.0.1",
                  port: int | None = None, per_address: bool = False, flavour: str = "epuck1",
                  link: LinkSettings | None = None, seed: int = 0, initial_poses=None,
-                 allow_remote: bool = False):
+                 allow_remote: bool = False, allow_takeover: bool = False):
         if transport not in TRANSPORTS:
             raise ConfigurationError(f"transport must be one of {', '.join(TRANSPORTS)}, got {transport!r}")
         names = [flavour] if isinstance(flavour, str) else list(flavour)
         if transport == "wifi" and any(flavour_by_name(name).name != "epuck2" for name in names):
             raise ConfigurationError("the Wi-Fi framing exists only on the e-puck2: use --flavour epuck2")
         if transport != "pty":
-            check_loopback(host, allow_remote)
+            if not check_loopback(host, allow_remote):
+                print(f"warning: the emulated robots listen on {host}, reachable from the network: "
+                      "anyone who can reach this computer can drive them", file=sys.stderr, flush=True)
+        self.allow_takeover = bool(allow_takeover)
         self.transport = transport
         self.host = host
         self.port = port if port is not None else (1000 if transport == "wifi" else 5000)
@@ -146,7 +158,9 @@ class RealTimeEmulator:
             else:
                 hint = ""
             raise TestbedError(f"cannot listen on {host}:{port} for robot {i}: {error.strerror}{hint}") from None
-        listener.listen(1)
+        # a deep backlog: a burst of connections is answered (or refused) at once instead of
+        # waiting in the kernel for SYN retries
+        listener.listen(128)
         listener.setblocking(False)
         scheme = "socket://" if self.transport == "tcp" else "tcp://"
         robot = _Robot(i, link, f"{scheme}{host}:{port}", listener=listener)
@@ -193,17 +207,81 @@ class RealTimeEmulator:
                     self._receive(robot, kind)
 
     def _accept(self, robot: _Robot) -> None:
-        try:
-            client, _ = robot.listener.accept()
-        except BlockingIOError:
-            return
-        if robot.client is not None:  # one client at a time, as the robot's radio
-            self._drop_client(robot)
-        client.settimeout(2.0)  # select says when to read; sends may wait for the reader
-        client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        robot.client = client
-        robot.link.take_arrived(math.inf)
-        self._selector.register(client, selectors.EVENT_READ, ("client", robot))
+        while True:
+            try:
+                client, address = robot.listener.accept()
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                return
+            peer = f"{address[0]}:{address[1]}"
+            if robot.client is not None and not self.allow_takeover:
+                self._read_holder(robot)             # it may have gone, its EOF not yet read
+            if robot.client is not None and not self.allow_takeover:
+                # one client at a time, as an open rfcomm port: say who holds the robot
+                held = time.monotonic() - robot.since
+                message = (f"robot {robot.index} is in use by {robot.peer} (connected {held:.0f} s ago); "
+                           "close that client, or start the emulator with --allow-takeover\r\n")
+                try:
+                    client.setblocking(False)
+                    client.send(message.encode())
+                except OSError:
+                    pass
+                client.close()
+                robot.refused += 1
+                continue
+            if robot.client is not None:        # --allow-takeover: the new client evicts the old
+                self._drop_client(robot)
+            client.settimeout(2.0)  # select says when to read; sends may wait for the reader
+            client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            robot.client = client
+            robot.peer = peer
+            robot.since = time.monotonic()
+            self._fresh_link(robot)
+            self._selector.register(client, selectors.EVENT_READ, ("client", robot))
+
+    def _read_holder(self, robot: _Robot) -> None:
+        """Take in what the holding client has sent, to see whether it has closed."""
+        import select
+
+        while robot.client is not None:
+            if not select.select([robot.client], [], [], 0)[0]:
+                return
+            try:
+                data = robot.client.recv(65536)
+            except (BlockingIOError, InterruptedError, TimeoutError):
+                return
+            except OSError:
+                data = b""
+            if not data:
+                self._drop_client(robot)
+                return
+            robot.bytes_in += len(data)
+            if robot.wifi is None:
+                robot.link.host_write(data, self.clock.now())
+            else:
+                robot.wifi.feed(data, self.clock.now())
+
+    def _fresh_link(self, robot: _Robot) -> None:
+        """A new connection starts from a clean link, as a new Bluetooth connection does: bytes
+        an earlier client sent that have not reached the robot, replies it has not read and a
+        half-parsed command or Wi-Fi packet are dropped (the robot keeps its state: speeds,
+        counters, LEDs, camera settings)."""
+        now = self.clock.now()
+        link = robot.link
+        self.world.process_events_until(now)     # what has arrived by now was delivered
+        reset = getattr(link, "reset", None)
+        if callable(reset):
+            reset(now)
+        else:
+            link._to_robot.clear()
+            link.next_time = math.inf
+            link._to_host.clear()
+            link.host_tx_free = link._robot_last = link._host_last = now
+        link.firmware.clear_link_state()
+        if robot.wifi is not None:
+            robot.wifi = WifiFirmware(link.firmware, robot.wifi.button)
+            robot.pending = []
 
     def _drop_client(self, robot: _Robot) -> None:
         try:
@@ -225,6 +303,7 @@ class RealTimeEmulator:
             if kind == "client":
                 self._drop_client(robot)
             return
+        robot.bytes_in += len(data)
         if robot.wifi is None:
             robot.link.host_write(data, now)
         else:
@@ -235,9 +314,10 @@ class RealTimeEmulator:
     def _send(self, robot: _Robot, data: bytes) -> None:
         try:
             if robot.fd is not None:
-                os.write(robot.fd, data)
+                robot.bytes_out += os.write(robot.fd, data)
             elif robot.client is not None:
                 robot.client.sendall(data)
+                robot.bytes_out += len(data)
         except (BlockingIOError, BrokenPipeError, ConnectionError, OSError):
             if robot.client is not None:
                 self._drop_client(robot)
