@@ -1,0 +1,64 @@
+"""The robot's own camera: -I renders what the robot sees, at the size, zoom and mode J set."""
+
+import numpy as np
+
+from testbed.robots.firmware import EmulatedFirmware
+from testbed.robots.onboard_camera import ROBOT_COLOURS, WALL_RGB, decode_rgb565, render_rgb
+from testbed.robots.world import World
+
+BT = 10 / 115200
+
+
+def image_of(fw, t=0.0):
+    fw.outputs.clear()
+    fw.feed(b"\xb7\x00", t, BT)
+    out = b"".join(d for _, d in fw.outputs)
+    mode, width, height = out[0], out[1], out[2]
+    if mode == 0:
+        return np.frombuffer(out[3:], np.uint8).reshape(height, width)
+    return decode_rgb565(out[3:], width, height)
+
+
+def test_a_robot_ahead_shows_in_its_colour_in_the_middle_and_the_wall_behind_it():
+    # robot 0 at the centre facing +x; robot 1 (green) 35 cm ahead; the arena wall 50 cm ahead
+    world = World(np.array([[0.0, 0.0, 0.0], [0.35, 0.0, 0.0]]))
+    fw = EmulatedFirmware(world, 0, "epuck1", byte_time=BT, power_on_time=None)
+    fw.feed(b"J,1,40,30,8\r", 0.0, BT)
+    img = image_of(fw).astype(int)
+    centre = img[15, 20]
+    assert np.abs(centre - np.array(ROBOT_COLOURS[1]) // 8 * 8).max() <= 8    # RGB565 rounding
+    # at the image's edge columns (off the other robot) the row above the horizon is wall
+    assert np.abs(img[13, 0] - np.array(WALL_RGB) // 8 * 8).max() <= 8
+    # the bottom row is floor, lighter the nearer
+    assert img[29, 20].sum() > 0 and not np.array_equal(img[29, 20], img[13, 0])
+
+
+def test_turning_away_changes_the_view_and_grey_mode_has_one_byte_per_pixel():
+    world = World(np.array([[0.0, 0.0, 0.0], [0.15, 0.0, 0.0]]))
+    facing = render_rgb(world, 0, 0.0, 40, 30, 4)
+    world2 = World(np.array([[0.0, 0.0, np.pi], [0.15, 0.0, 0.0]]))
+    away = render_rgb(world2, 0, 0.0, 40, 30, 4)
+    green = (facing == ROBOT_COLOURS[1]).all(axis=-1).sum()
+    assert green > 50 and (away == ROBOT_COLOURS[1]).all(axis=-1).sum() == 0
+    world3 = World(np.array([[0.0, 0.0, 0.0], [0.35, 0.0, 0.0]]))
+    fw = EmulatedFirmware(world3, 0, "epuck2", byte_time=BT, power_on_time=None)
+    fw.feed(b"J,0,60,50,8\r", 0.0, BT)
+    grey = image_of(fw)
+    assert grey.shape == (50, 60) and grey.std() > 0
+
+
+def test_zoom_narrows_the_field_of_view():
+    world = World(np.array([[0.0, 0.0, 0.0], [0.3, 0.0, 0.0]]))
+    wide = render_rgb(world, 0, 0.0, 40, 30, 8)
+    narrow = render_rgb(world, 0, 0.0, 40, 30, 2)
+    colour = ROBOT_COLOURS[1]
+    assert (narrow == colour).all(axis=-1).sum() > (wide == colour).all(axis=-1).sum()
+
+
+def test_nothing_is_rendered_unless_an_image_is_asked_for():
+    world = World(np.array([[0.0, 0.0, 0.0]]))
+    fw = EmulatedFirmware(world, 0, "epuck1", byte_time=BT, power_on_time=None)
+    fw.feed(b"\xbc\x10\x00\x10\x00\xaf\xb2\xb3\x00N\rJ,1,20,20,2\rI\r", 0.0, BT)
+    assert fw.images_sent == 0
+    image_of(fw)
+    assert fw.images_sent == 1
