@@ -2,12 +2,14 @@
 
 1. In-process ``emu://`` robots on the virtual clock: 4 robots, each round sends every robot
    set-speed + read-steps as one binary sequence (2 protocol commands), through the EPuck
-   driver, through the Fleet, and as two separate messages. Target: >= 50 000 commands/s,
-   so the protocol never limits the emulation.
+   driver, through the Fleet, and as two separate messages. Target: >= 100 000 commands per
+   CPU second through EPuck, so the protocol never limits the emulation.
 2. The cost of a closed-loop-sized run: 4 robots x 30 Hz x 60 s of Fleet rounds.
 3. Round-trip time of one set-speed + read-steps through a real pseudo-terminal in real
    time (emulator thread, zero link latency, so it is transport + 115200-baud pacing), and
    with the default Bluetooth-like latency.
+4. A connect storm: while one client holds a TCP robot, 100 clients connect at once; time
+   until the last has its answer (the refusal naming the holder). Target: < 1 s.
 
 Prints median, min and max over repeats. Usage:  python scripts/bench_protocol.py [--quick]
 """
@@ -136,6 +138,41 @@ def bench_pty(commands: int, link: LinkSettings) -> list[float]:
     return rtts
 
 
+def bench_connect_storm(clients: int = 100) -> float:
+    """Seconds from the first of ``clients`` connections until the last has been refused."""
+    import select
+    import socket
+
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    emulator = RealTimeEmulator(1, "tcp", port=port, link=LinkSettings(latency=0.001, jitter=0.0))
+    emulator.open()
+    thread = threading.Thread(target=emulator.run, daemon=True)
+    thread.start()
+    try:
+        holder = socket.create_connection(("127.0.0.1", port), timeout=5)
+        time.sleep(0.05)
+        t0 = time.perf_counter()
+        storm = [socket.create_connection(("127.0.0.1", port), timeout=5) for _ in range(clients)]
+        pending = set(storm)
+        while pending:
+            ready, _, _ = select.select(list(pending), [], [], 5)
+            if not ready:
+                raise RuntimeError(f"{len(pending)} of {clients} clients got no answer within 5 s")
+            for sock in ready:
+                if not sock.recv(4096):
+                    pending.discard(sock)
+        elapsed = time.perf_counter() - t0
+        for sock in storm + [holder]:
+            sock.close()
+        return elapsed
+    finally:
+        emulator.stop()
+        thread.join(5)
+        emulator.close()
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer repeats")
@@ -174,6 +211,10 @@ def main() -> None:
         print(f"pty round trip, set-speed + read-steps, {label} (expected pacing alone "
               f"{11 * 10 / 115200 * 1e3:.2f} ms)")
         print(f"  {summary(rtts, 'ms', '{:.3f}')}")
+
+    storms = [bench_connect_storm() for _ in range(repeats)]
+    print("connect storm, 100 clients while one holds the robot: every one refused within "
+          f"{summary(storms, 's', '{:.3f}')} (target < 1 s)")
 
 
 if __name__ == "__main__":
