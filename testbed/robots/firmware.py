@@ -448,8 +448,8 @@ class EmulatedFirmware:
         start = max(t, self._busy_until, self._tx_free)
         self.outputs.append((start, bytes(data)))
         self._tx_free = start + len(data) * self.byte_time
-        if blocking:
-            self._busy_until = self._tx_free
+        # e_send_uart1_char itself waits for the previous transmission to end (reading nothing)
+        self._busy_until = self._tx_free if blocking else start
 
     def clear_link_state(self) -> None:
         """A new connection: drop bytes waiting in the receive buffer and any half-read command
