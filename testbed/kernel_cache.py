@@ -1,65 +1,245 @@
 """Where numba keeps the compiled kernels: a folder named after the kernels' sources.
 
-numba's own cache is keyed by the file of each compiled function, but not by the files of the
-kernels it calls from other modules: after an update that changes only a called kernel, the
-caller would load stale machine code; nor does it follow module constants that a kernel reads
-(numba freezes globals at compile time), such as the marker radii of ``testbed.vision.markers``.
-So, unless ``NUMBA_CACHE_DIR`` is set, the cache goes to
-``$XDG_CACHE_HOME/epuck-formation-testbed/numba/<hash>`` (``~/.cache/...``), the hash taken over
-every module of the package: any change to the package compiles the kernels afresh (about a
-minute on 2 cores, only the kernels a run uses), and an unchanged tree loads them at once.
-The folders of all but the four most recent other trees are removed.
+numba's own cache checks the text of the file of each compiled function, but not of the kernels
+it calls from other modules: after an update that changes only a called kernel, the caller would
+load stale machine code; nor does it follow module constants that a kernel reads (numba freezes
+globals at compile time), such as the marker radii of ``testbed.vision.markers``. And it files
+kernels under a hash of their folder's absolute path, so a second checkout or a reinstall of the
+same sources compiles everything again.
+
+So the kernels of this package go to ``<base>/<digest>/<package folder>``: ``<base>`` is
+``NUMBA_CACHE_DIR`` when set, else ``$XDG_CACHE_HOME/epuck-formation-testbed/numba``
+(``~/.cache/...``); ``<digest>`` hashes the kernel modules (those that import numba) and every
+package module they import at module level, transitively (the callees and constants a kernel can
+freeze). An edit elsewhere (the command line, figures, reports) keeps the compiled kernels; any
+checkout or reinstall of the same kernel sources loads them at once; a change to a kernel or to
+what it reads compiles afresh (only the kernels a command calls, when it first calls them).
+The folders of all but the four most recent other digests are removed.
+
+The folder is chosen by a numba cache locator registered when numba's caching module is first
+imported (a hook on the import system), so ``import testbed`` stays free of numba's import time.
 """
 
 from __future__ import annotations
 
+import ast
 import hashlib
 import os
 import sys
 from pathlib import Path
 
 PACKAGE_ROOT = Path(__file__).resolve().parent
-#: Cache folders of other source trees kept (about 10 MB each).
+PACKAGE = PACKAGE_ROOT.name
+#: Cache folders of other kernel sources kept (about 10 MB each).
 KEEP_OTHER_TREES = 4
+#: Environment variable numba reads; when the user sets it, the digest folders go beneath it.
+CACHE_ENV = "NUMBA_CACHE_DIR"
+
+_state: dict = {"folder": None}
+
+
+def _module_name(root: Path, path: Path) -> str:
+    parts = list(path.relative_to(root).with_suffix("").parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join([root.name, *parts]) if parts else root.name
+
+
+def _top_level_imports(tree: ast.Module, module: str, is_package: bool) -> tuple[set[str], bool]:
+    """Package modules imported at module level (where a kernel's globals come from), and whether
+    the module imports numba."""
+    found, uses_numba = set(), False
+    package = module if is_package else module.rpartition(".")[0]
+
+    def visit(body):
+        nonlocal uses_numba
+        for node in body:
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+                continue
+            if isinstance(node, ast.Import):
+                for alias in node.names:
+                    uses_numba |= alias.name.split(".")[0] == "numba"
+                    found.add(alias.name)
+            elif isinstance(node, ast.ImportFrom):
+                if node.level:
+                    base = package.split(".")
+                    base = base[: len(base) - node.level + 1]
+                    target = ".".join(base + ([node.module] if node.module else []))
+                else:
+                    target = node.module or ""
+                    uses_numba |= target.split(".")[0] == "numba"
+                found.add(target)
+                found.update(f"{target}.{alias.name}" for alias in node.names)  # submodules
+            for field in ("body", "orelse", "finalbody", "handlers"):
+                inner = getattr(node, field, None)
+                if isinstance(inner, list):
+                    visit(inner)
+
+    visit(tree.body)
+    return found, uses_numba
+
+
+def kernel_modules(root: Path = PACKAGE_ROOT) -> dict[str, Path]:
+    """The modules under ``root`` a compiled kernel can depend on: those importing numba and,
+    transitively, the package modules they import at module level. {module name: path}."""
+    modules = {}
+    for path in sorted(root.rglob("*.py")):
+        modules[_module_name(root, path)] = path
+    imports, kernels = {}, []
+    for name, path in modules.items():
+        try:
+            tree = ast.parse(path.read_bytes())
+        except SyntaxError:  # hashed as a kernel module: its text decides
+            imports[name], uses_numba = set(), True
+        else:
+            imports[name], uses_numba = _top_level_imports(tree, name, path.name == "__init__.py")
+        if uses_numba:
+            kernels.append(name)
+    needed, todo = set(), list(kernels)
+    while todo:
+        name = todo.pop()
+        if name in needed:
+            continue
+        needed.add(name)
+        todo.extend(m for m in imports[name] if m in modules and m not in needed)
+    return {name: modules[name] for name in sorted(needed)}
 
 
 def kernel_sources_digest(root: Path = PACKAGE_ROOT) -> str:
-    """Hash (16 hex digits) of the path and text of every module under ``root``."""
+    """Hash (16 hex digits) of the path and text of every module :func:`kernel_modules` names."""
     digest = hashlib.sha1()
-    for path in sorted(root.rglob("*.py")):
+    for path in kernel_modules(root).values():
         digest.update(path.relative_to(root).as_posix().encode())
         digest.update(path.read_bytes())
     return digest.hexdigest()[:16]
 
 
-def default_cache_dir(digest: str) -> Path:
+def cache_base() -> Path:
+    """Where the digest folders live: ``NUMBA_CACHE_DIR`` if set, else the user's cache folder."""
+    if os.environ.get(CACHE_ENV):
+        return Path(os.environ[CACHE_ENV])
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "epuck-formation-testbed" / "numba" / digest
+    return Path(base) / "epuck-formation-testbed" / "numba"
+
+
+def default_cache_dir(digest: str) -> Path:
+    return cache_base() / digest
 
 
 def use_source_keyed_cache() -> str | None:
-    """Point numba's cache at :func:`default_cache_dir` unless ``NUMBA_CACHE_DIR`` is set.
+    """File this package's kernels under ``cache_base()/<digest>``; returns that folder, or None
+    when it cannot be made (numba then keeps its own default, next to the sources).
 
-    Returns the folder used, or None when the user's setting is kept or the folder cannot be
-    made (numba then keeps its own default, next to the sources)."""
-    if os.environ.get("NUMBA_CACHE_DIR"):
-        return None
+    Unless the user set ``NUMBA_CACHE_DIR``, it is set to the folder too, so that numba has a
+    writable cache for kernels of other packages as well."""
     try:
         folder = default_cache_dir(kernel_sources_digest())
-        if not folder.is_dir():
-            folder.mkdir(parents=True, exist_ok=True)
+        fresh = not folder.is_dir()
+        folder.mkdir(parents=True, exist_ok=True)
+        if fresh and not os.environ.get(CACHE_ENV):  # never prune in a folder the user chose
             _remove_other_trees(folder)
     except OSError:
         return None
-    os.environ["NUMBA_CACHE_DIR"] = str(folder)
-    config = sys.modules.get("numba.core.config")
-    if config is not None:  # numba imported before the package: its settings are already read
-        config.CACHE_DIR = str(folder)
+    _state["folder"] = str(folder)
+    if not os.environ.get(CACHE_ENV):
+        os.environ[CACHE_ENV] = str(folder)
+        config = sys.modules.get("numba.core.config")
+        if config is not None:  # numba imported before the package: its settings are already read
+            config.CACHE_DIR = str(folder)
+    _install_locator()
     return str(folder)
 
 
+def cache_is_empty() -> bool:
+    """True when no kernel of this package has been compiled into the current folder yet (the
+    first run on this machine, or after a change to the kernels): it compiles as it goes."""
+    folder = _state["folder"]
+    if folder is None:
+        return False
+    try:
+        return not any(Path(folder).rglob("*.nbi"))
+    except OSError:
+        return False
+
+
+# --- the numba cache locator --------------------------------------------------------------------
+
+def _make_locator_class():
+    from numba.core import caching
+
+    class PackageCacheLocator(caching.UserProvidedCacheLocator):
+        """Files a kernel of this package under the digest folder by its path inside the package,
+        so any checkout of the same sources finds it (numba's own stamp, a hash of the file's
+        text, still guards each file)."""
+
+        def __init__(self, py_func, py_file):
+            super().__init__(py_func, py_file)
+            relative = Path(py_file).resolve().parent.relative_to(PACKAGE_ROOT)
+            self._cache_path = os.path.join(_state["folder"], PACKAGE, *relative.parts)
+
+        @classmethod
+        def from_function(cls, py_func, py_file):
+            if _state["folder"] is None:
+                return None
+            try:
+                Path(py_file).resolve().relative_to(PACKAGE_ROOT)
+            except (ValueError, OSError):
+                return None
+            return super().from_function(py_func, py_file)
+
+    return PackageCacheLocator
+
+
+def _register_locator(caching_module) -> None:
+    impl = getattr(caching_module, "CacheImpl", None) or getattr(caching_module, "_CacheImpl", None)
+    if impl is None or not isinstance(getattr(impl, "_locator_classes", None), list):
+        return  # a numba without locator classes: its own cache folders are used
+    if any(getattr(c, "__name__", "") == "PackageCacheLocator" for c in impl._locator_classes):
+        return
+    impl._locator_classes.insert(0, _make_locator_class())
+
+
+class _CachingImportHook:
+    """Registers the locator right after ``numba.core.caching`` is imported, whoever imports it."""
+
+    target = "numba.core.caching"
+
+    def find_spec(self, name, path=None, target=None):
+        if name != self.target:
+            return None
+        import importlib.machinery
+
+        spec = importlib.machinery.PathFinder.find_spec(name, path)
+        if spec is None or spec.loader is None:
+            return spec
+        loader = spec.loader
+        original = loader.exec_module
+
+        def exec_module(module):
+            original(module)
+            _register_locator(module)
+            try:
+                sys.meta_path.remove(_HOOK)
+            except ValueError:
+                pass
+
+        loader.exec_module = exec_module
+        return spec
+
+
+_HOOK = _CachingImportHook()
+
+
+def _install_locator() -> None:
+    caching = sys.modules.get("numba.core.caching")
+    if caching is not None:
+        _register_locator(caching)
+    elif _HOOK not in sys.meta_path:
+        sys.meta_path.insert(0, _HOOK)
+
+
 def _remove_other_trees(keep: Path, spare: int = KEEP_OTHER_TREES) -> None:
-    """Delete the cache folders of earlier source trees beside ``keep``, but the ``spare`` most
+    """Delete the cache folders of earlier kernel sources beside ``keep``, but the ``spare`` most
     recently written (another checkout or version in use keeps its kernels). Best effort: a
     folder may be in use or not ours to delete."""
     import shutil

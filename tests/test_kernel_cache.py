@@ -8,8 +8,10 @@ from testbed import kernel_cache
 def _tree(root, kernel_text):
     (root / "sub").mkdir(parents=True, exist_ok=True)
     (root / "plain.py").write_text("x = 1\n")
+    (root / "unrelated.py").write_text("y = 1\n")
+    (root / "sub" / "__init__.py").write_text("")
     (root / "sub" / "called.py").write_text(kernel_text)
-    (root / "sub" / "caller.py").write_text("from numba import njit\nfrom .called import f\n")
+    (root / "sub" / "caller.py").write_text("from numba import njit\nfrom .called import f\nfrom .. import plain\n")
 
 
 def test_digest_changes_with_a_called_kernel_and_with_a_module_of_constants(tmp_path):
@@ -20,21 +22,50 @@ def test_digest_changes_with_a_called_kernel_and_with_a_module_of_constants(tmp_
     second = kernel_cache.kernel_sources_digest(tmp_path)
     assert second != first
     (tmp_path / "plain.py").write_text("x = 2\n")  # constants a kernel may have frozen in
-    assert kernel_cache.kernel_sources_digest(tmp_path) not in (first, second)
+    third = kernel_cache.kernel_sources_digest(tmp_path)
+    assert third not in (first, second)
+    # a module no kernel module imports (the command line, figures) keeps the compiled kernels
+    (tmp_path / "unrelated.py").write_text("y = 2\n")
+    assert kernel_cache.kernel_sources_digest(tmp_path) == third
+
+
+def test_the_package_kernels_depend_on_their_imports_not_on_the_command_line():
+    names = set(kernel_cache.kernel_modules())
+    assert {"testbed.vision.marker_measurement", "testbed.vision.markers", "testbed.camera.compositing"} <= names
+    assert not names & {"testbed.cli", "testbed.loop.figures", "testbed.loop.report", "testbed.kernel_cache"}
+
+
+def test_kernels_are_filed_by_their_path_inside_the_package(tmp_path, monkeypatch):
+    """Any checkout of the same sources finds the kernels another compiled."""
+    from numba.core import caching
+
+    from testbed.vision import search_mask
+
+    monkeypatch.setitem(kernel_cache._state, "folder", str(tmp_path / "digest"))
+    kernel_cache._install_locator()
+    locator_class = caching.CacheImpl._locator_classes[0]
+    py_func = search_mask.block_minimum.py_func
+    locator = locator_class.from_function(py_func, search_mask.__file__)
+    assert locator.get_cache_path() == str(tmp_path / "digest" / "testbed" / "vision")
+    # a function outside the package is left to numba's own locators
+    assert locator_class.from_function(_tree, __file__) is None
 
 
 def test_cache_folder_is_set_unless_the_user_chose_one(tmp_path, monkeypatch):
     from numba.core import config
 
-    monkeypatch.setattr(config, "CACHE_DIR", config.CACHE_DIR)  # restored after the test
+    monkeypatch.setattr(config, "CACHE_DIR", config.CACHE_DIR)
+    monkeypatch.setitem(kernel_cache._state, "folder", kernel_cache._state["folder"])  # restored after the test
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
     monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
     folder = kernel_cache.use_source_keyed_cache()
     assert folder is not None and os.environ["NUMBA_CACHE_DIR"] == folder
     assert folder.startswith(str(tmp_path)) and folder.endswith(kernel_cache.kernel_sources_digest())
     assert os.path.isdir(folder) and config.CACHE_DIR == folder
+    # a folder the user chose stays numba's folder; the package's kernels go beneath it, by digest
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "mine"))
-    assert kernel_cache.use_source_keyed_cache() is None
+    mine = kernel_cache.use_source_keyed_cache()
+    assert mine == str(tmp_path / "mine" / kernel_cache.kernel_sources_digest())
     assert os.environ["NUMBA_CACHE_DIR"] == str(tmp_path / "mine")
 
 
@@ -42,6 +73,7 @@ def test_a_new_tree_removes_all_but_the_newest_cache_folders_of_other_trees(tmp_
     from numba.core import config
 
     monkeypatch.setattr(config, "CACHE_DIR", config.CACHE_DIR)
+    monkeypatch.setitem(kernel_cache._state, "folder", kernel_cache._state["folder"])
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
     monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
     olds = [kernel_cache.default_cache_dir(f"{k:016d}") for k in range(kernel_cache.KEEP_OTHER_TREES + 2)]

@@ -34,6 +34,27 @@ INTEGRAL_KINDS = ("exact", "zhong", "naive")
 DEFAULT_SECTIONS = 50
 
 
+def _expm(matrix: np.ndarray) -> np.ndarray:
+    """Matrix exponential of a small square matrix by scaling and squaring of a Taylor series.
+
+    Here in NumPy rather than ``scipy.linalg.expm`` because importing SciPy's linear algebra
+    costs a fifth of a second at every start of the command line. The matrix is scaled by 2^-j
+    until its 1-norm is below 1/4; 18 Taylor terms then leave a truncation error below 1e-20,
+    and the j squarings keep the result within a few units of round-off of SciPy's."""
+    matrix = np.asarray(matrix, dtype=float)
+    norm = float(np.max(np.sum(np.abs(matrix), axis=0))) if matrix.size else 0.0
+    squarings = max(0, int(np.ceil(np.log2(norm / 0.25)))) if norm > 0.25 else 0
+    scaled = matrix / 2.0 ** squarings
+    result = np.eye(len(matrix))
+    term = np.eye(len(matrix))
+    for k in range(1, 19):
+        term = term @ scaled / k
+        result = result + term
+    for _ in range(squarings):
+        result = result @ result
+    return result
+
+
 def _check(h: float, dt: float, shape) -> tuple[float, float, tuple[int, ...]]:
     if not (np.isfinite(h) and h >= 0):
         raise ConfigurationError(f"the nominal delay h must be >= 0 s, got {h!r}")
@@ -204,14 +225,12 @@ class ZhongRationalIntegral:
         if self.h == 0:
             matrix = np.zeros((self.sections + 1, self.sections + 1))
         else:
-            from scipy.linalg import expm
-
             a = (np.eye(self.sections, k=-1) - np.eye(self.sections)) / self.tau
             augmented = np.zeros((self.sections + 1, self.sections + 1))
             augmented[: self.sections, : self.sections] = a
             augmented[0, self.sections] = 1.0 / self.tau
             # exp([[A, B], [0, 0]] T) = [[Phi, Gamma], [0, 1]]: the exact zero-order-hold step.
-            transition = expm(augmented * duration)[: self.sections]
+            transition = _expm(augmented * duration)[: self.sections]
             matrix = np.vstack([transition, np.full(self.sections, self.tau) @ transition])
         if len(self._step_matrices) < 256:  # jittery periods would otherwise grow it without end
             self._step_matrices[key] = matrix

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import glob
 import json
 import math
@@ -13,6 +14,13 @@ from testbed.errors import ConfigurationError
 def register(subparsers) -> None:
     cal = subparsers.add_parser(
         "calibrate", help="fit the floor homography from the landmarks in a frame",
+        epilog=("examples:\n"
+                "  testbed snapshot paper-static --out frame.png\n"
+                "  testbed calibrate --image frame.png --landmarks frame.json --out calib/snapshot.json\n"
+                "  testbed calibrate --synthetic --out calib/synthetic.json\n"
+                "  testbed calibrate --image arena.png --landmarks layout.json --intrinsics calib/lens.json "
+                "--out calib/mycam.json"),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
         description=(
             "Find the floor landmarks in one frame (an image file, a live camera, or the synthetic "
             "camera), match them by ID to the arena coordinates in a layout file, fit the homography "
@@ -28,12 +36,15 @@ def register(subparsers) -> None:
                      help="the synthetic camera (settings from --set); uses its lens model as intrinsics")
     cal.add_argument("--landmarks", metavar="LAYOUT",
                      help="layout file (JSON or TOML): landmarks = [{id, x, y}] in metres, arena frame "
-                          "(default with --synthetic: the synthetic scene's landmarks)")
+                          "(default with --synthetic: the synthetic scene's landmarks). The JSON that "
+                          "`testbed snapshot` writes beside its frame serves as a layout, and its camera "
+                          "model is then used as the intrinsics (unless --intrinsics or --focal-px is given)")
     cal.add_argument("--out", required=True, metavar="FILE", help="calibration to write (.json; a .yaml copy is written beside it)")
     cal.add_argument("--intrinsics", metavar="FILE", help="calibration file with the camera matrix and distortion "
                                                           "(from `testbed calibrate-intrinsics`)")
     cal.add_argument("--focal-px", type=float, help="focal length (px) when no intrinsics are given and the "
-                                                    "camera looks straight down")
+                                                    "camera looks straight down (principal point at the image "
+                                                    "centre, no distortion)")
     cal.add_argument("--marker-height", type=float, default=None,
                      help="height of the robot-marker plane above the floor (m; default 0.053)")
     cal.add_argument("--max-error-mm", type=float, default=None, help="largest accepted landmark residual (default 3 mm)")
@@ -107,6 +118,8 @@ def _yaml_path(path: str) -> str:
 
 # ------------------------------------------------------------------------------ calibrate
 def _calibrate(args) -> int:
+    import numpy as np
+
     from testbed.vision import calibrate as fit
     from testbed.vision.calibration import load_calibration, save_calibration
     from testbed.vision.markers import ROBOT_MARKER_HEIGHT
@@ -122,6 +135,12 @@ def _calibrate(args) -> int:
         k, dist = intr.camera_matrix, intr.distortion
         source = intr.intrinsics_source if intr.intrinsics_source != "estimated" else "given"
     layout = fit.load_layout(args.landmarks) if args.landmarks else None
+    snapshot_camera = _snapshot_camera(args.landmarks) if args.landmarks else None
+    if args.focal_px is not None:
+        if args.intrinsics:
+            raise ConfigurationError("give either --intrinsics or --focal-px, not both")
+        if not (np.isfinite(args.focal_px) and args.focal_px > 0):
+            raise ConfigurationError(f"--focal-px {args.focal_px:g}: a focal length is a positive number of pixels")
     if args.synthetic:
         from testbed.camera import camera_from_settings
 
@@ -153,6 +172,25 @@ def _calibrate(args) -> int:
         note = f"image {args.image}"
     if layout is None:
         raise ConfigurationError("give the landmark layout with --landmarks LAYOUT (JSON or TOML, see docs/vision.md)")
+    if k is None and args.focal_px is not None:
+        # Reported as given: the user stated f; principal point at the centre, no distortion.
+        h, w = image.shape[:2]
+        k = np.array([[args.focal_px, 0, (w - 1) / 2], [0, args.focal_px, (h - 1) / 2], [0, 0, 1.0]])
+        dist = np.zeros(5)
+        source = "given"
+        note = (note + "; " if note else "") + f"focal length {args.focal_px:g} px from --focal-px"
+    elif k is None and snapshot_camera is not None:
+        size = (int(snapshot_camera["width"]), int(snapshot_camera["height"]))
+        if size != (image.shape[1], image.shape[0]):
+            raise ConfigurationError(
+                f"{args.landmarks} describes a {size[0]}x{size[1]} camera but the frame is "
+                f"{image.shape[1]}x{image.shape[0]}; use the JSON written beside this frame")
+        k = np.array(snapshot_camera["camera_matrix"], dtype=float)
+        dist = np.array(snapshot_camera["distortion"], dtype=float)
+        source = "given"
+        note = (note + "; " if note else "") + f"intrinsics from the camera model in {args.landmarks}"
+        if args.marker_height is None and snapshot_camera.get("marker_height") is not None:
+            marker_height = float(snapshot_camera["marker_height"])
     calib = fit.calibrate_floor(
         image, layout, k, dist, marker_height=marker_height,
         max_error_mm=args.max_error_mm if args.max_error_mm is not None else fit.DEFAULT_MAX_ERROR_MM,
@@ -167,7 +205,7 @@ def _calibrate(args) -> int:
         print(f"{lm.landmark_id:8d} {lm.x:8.3f} {lm.y:8.3f} {lm.u:9.2f} {lm.v:9.2f} {lm.error_mm:11.3f}"
               + ("" if lm.inlier else "  (outlier)"))
     print(f"RMS error {calib.rms_error_mm:.3f} mm over {len(calib.landmarks)} landmarks "
-          f"(threshold {calib.max_error_mm:g} mm); intrinsics: {calib.intrinsics_source}")
+          f"(threshold {calib.max_error_mm:g} mm); intrinsics: {_intrinsics_text(args, calib, snapshot_camera)}")
     if len(calib.landmarks) == 4:
         print("note: with exactly 4 landmarks the homography fits them exactly, so these errors do not "
               "check it; place 5 or more landmarks for a checked calibration")
@@ -176,6 +214,34 @@ def _calibrate(args) -> int:
           f"{calib.marker_height:.3f} m above the floor")
     print("wrote " + ", ".join(written))
     return 0
+
+
+def _snapshot_camera(path: str) -> dict | None:
+    """The camera model (K, distortion, size, marker height) in a layout file written by
+    ``testbed snapshot``, or None for a plain layout."""
+    if not path.lower().endswith(".json"):
+        return None
+    try:
+        with open(path, encoding="utf-8") as handle:
+            data = json.load(handle)
+    except (OSError, ValueError):
+        return None
+    model = (data.get("camera") or {}).get("model") if isinstance(data, dict) else None
+    if not isinstance(model, dict) or not {"camera_matrix", "distortion", "width", "height"} <= set(model):
+        return None
+    return {**model, "marker_height": data["camera"].get("marker_height")}
+
+
+def _intrinsics_text(args, calib, snapshot_camera) -> str:
+    if args.intrinsics:
+        return f"{calib.intrinsics_source}, from {args.intrinsics}"
+    if args.focal_px is not None:
+        return f"given (--focal-px {args.focal_px:g}, principal point at the image centre, no distortion)"
+    if args.synthetic:
+        return "given (the synthetic camera's lens model)"
+    if snapshot_camera is not None:
+        return f"given (the camera model in {args.landmarks})"
+    return f"{calib.intrinsics_source} (focal length from the homography, no distortion)"
 
 
 def _calibrate_intrinsics(args) -> int:
