@@ -150,14 +150,16 @@ def use_source_keyed_cache() -> str | None:
     return str(folder)
 
 
-def cache_is_empty() -> bool:
-    """True when no kernel of this package has been compiled into the current folder yet (the
-    first run on this machine, or after a change to the kernels): it compiles as it goes."""
+def cache_is_empty(subpackage: str | None = None) -> bool:
+    """True when no kernel of this package (or of ``subpackage``, e.g. "camera") has been
+    compiled into the current folder yet (the first run on this machine, or after a change to
+    the kernels): a run then compiles them as it goes."""
     folder = _state["folder"]
     if folder is None:
         return False
+    where = Path(folder) / PACKAGE / subpackage if subpackage else Path(folder)
     try:
-        return not any(Path(folder).rglob("*.nbi"))
+        return not where.is_dir() or not any(where.rglob("*.nbi"))
     except OSError:
         return False
 

@@ -142,12 +142,33 @@ def emulate_command(args) -> int:
         raise ConfigurationError("--ports pty needs --realtime: pseudo-terminals carry bytes in real time")
     from testbed.loop.session import default_run_folder, emulate, print_summary
 
+    from testbed.warmup import CompileRecorder, precompile
+
     folder = args.out or default_run_folder(scenario)
-    result = emulate(scenario, folder, vision=args.vision, robots=args.robots, figures=not args.no_figures,
-                     video=args.video, progress=not args.no_progress and sys.stderr.isatty(),
-                     render_thread=not args.render_inline)
+    vision = scenario.vision.mode if args.vision == "auto" else args.vision
+    ahead = precompile(scenario) if vision == "localiser" else None
+    with CompileRecorder() as compiled:
+        result = emulate(scenario, folder, vision=args.vision, robots=args.robots, figures=not args.no_figures,
+                         video=args.video, progress=not args.no_progress and sys.stderr.isatty(),
+                         render_thread=not args.render_inline)
+    note_compilation(result, compiled, ahead)
     print_summary(result)
     return 0
+
+
+def note_compilation(result, compiled, ahead) -> None:
+    """Say in the report (and on the terminal) when the run's stage times include compiling kernels."""
+    if not compiled.count and not ahead:
+        return
+    from testbed.loop.report import write_report
+
+    result.report["compilation"] = {"during_run_kernels": compiled.count, "during_run_s": compiled.seconds,
+                                    "ahead_s": ahead["seconds"] if ahead else 0.0}
+    if result.folder is not None:
+        write_report(result.folder, result.report)
+    if compiled.count:
+        print(f"note: {compiled.count} kernel(s) compiled during the run ({compiled.seconds:.0f} s): its stage times "
+              "include compilation (report.md says so); later runs load them from the cache", file=sys.stderr)
 
 
 def run_command(args) -> int:

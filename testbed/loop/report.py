@@ -183,10 +183,27 @@ def report_markdown(report: dict) -> str:
         lines.append(f"- Processor time per frame (ms): {budget}."
                      + (f" Run on a worker thread, overlapped with the rest: {', '.join(report['overlapped_stages'])}."
                         if report.get("overlapped_stages") else ""))
+    lines += _compilation_lines(report.get("compilation"))
     if report.get("figures"):
         lines += ["", "## Figures", ""]
         lines += [f"![{name}]({path})" for name, path in report["figures"].items()]
     return "\n".join(lines) + "\n"
+
+
+def _compilation_lines(info: dict | None) -> list[str]:
+    """What the report says when the run's kernels were compiled on this run (first run on a
+    machine): ``info`` {"during_run_kernels", "during_run_s", "ahead_s"} from the command line."""
+    if not info:
+        return []
+    lines = []
+    if info.get("during_run_kernels"):
+        lines.append(f"- **These stage times and the real-time factor include compilation**: {info['during_run_kernels']} "
+                     f"numba kernel(s) were compiled during the run ({info['during_run_s']:.1f} s; the first run on "
+                     "this machine or after a change to the kernels). Later runs load them from the cache.")
+    if info.get("ahead_s"):
+        lines.append(f"- The kernels were compiled before the run started ({info['ahead_s']:.0f} s, in parallel "
+                     "processes), not in these times.")
+    return lines
 
 
 def write_report(folder: Path, report: dict) -> None:

@@ -74,6 +74,7 @@ class FrameRecorder:
 
     def __call__(self, now: float, obs, true_poses) -> None:
         want_snapshot = len(self.snapshots) < len(self.times) and obs.t_exposure >= self.times[len(self.snapshots)] - 1e-9
+        self._last = obs  # the final state is drawn from it if the last snapshot time is never reached
         if not want_snapshot and self.video_path is None:
             return
         image = self._picture(obs)
@@ -108,6 +109,11 @@ class FrameRecorder:
         self._writer.write(image)
 
     def close(self) -> None:
+        last = getattr(self, "_last", None)
+        if last is not None and len(self.snapshots) < len(self.times):
+            # the last snapshot time is the run's end, after its last frame: show that frame
+            self.snapshots.append((float(last.t_exposure), self._picture(last)))
+        self._last = None
         if self._writer is not None:
             self._writer.release()
             self._writer = None
@@ -229,28 +235,9 @@ def _finish_folder(scenario, folder, data, formation, adjacency, summary, record
 
 def write_figures(scenario: Scenario, folder: Path, data: LogData, formation, report: dict,
                   snapshots: list) -> dict:
-    """The paper-style figures of a run; returns {name: path relative to the folder}."""
-    out = folder / "figures"
-    out.mkdir(exist_ok=True)
-    made = {}
-    title = scenario.name
-    if snapshots:
-        fig.snapshot_grid(snapshots, out / "snapshots.png", f"{title}: camera view")
-        made["snapshots"] = "figures/snapshots.png"
-    marks = [10.0] if scenario.formation.shape == "polygon" else [10.0 * k for k in range(1, 7)]
-    fig.trajectories(data, out / "trajectories.png", (scenario.arena.width, scenario.arena.height),
-                     [m for m in marks if m < scenario.duration], f"{title}: positions")
-    made["trajectories"] = "figures/trajectories.png"
-    fig.states(data, out / "states.png", f"{title}: states against time")
-    made["states"] = "figures/states.png"
-    errors = formation_errors(data.table("truth"), formation, scenario.controller.control_point)
-    settle = settling_time(errors["t"], errors["worst_pair"], scenario.report.tolerance)
-    fig.formation_error(errors["t"], errors["worst_pair"], scenario.report.tolerance, report.get("bound"), settle,
-                        out / "error.png", f"{title}: formation error")
-    made["error"] = "figures/error.png"
-    fig.delays(data, scenario.delays.added, out / "delays.png", f"{title}: loop delay per robot")
-    made["delays"] = "figures/delays.png"
-    return made
+    """The paper-style figures of a run (:func:`testbed.loop.figures.write_run_figures`); returns
+    {name: path relative to the folder}."""
+    return fig.write_run_figures(scenario, folder, data, formation, report, snapshots)
 
 
 def print_summary(result: RunResult, stream=None) -> None:
