@@ -120,6 +120,13 @@ def _plt():
     return plt
 
 
+def _margins(fig, left: float, right: float, top: float, bottom: float, hspace: float = 0.2) -> None:
+    """Fixed margins in inches (instead of ``tight_layout``, which draws the figure once more to
+    measure it: a third of the time of writing these figures)."""
+    w, h = fig.get_size_inches()
+    fig.subplots_adjust(left=left / w, right=1 - right / w, top=1 - top / h, bottom=bottom / h, hspace=hspace)
+
+
 def _save(fig, path: Path) -> None:
     fig.savefig(path, dpi=DPI)
     import matplotlib.pyplot as plt
@@ -268,7 +275,7 @@ def trajectories(log: LogData, path: Path, arena: tuple[float, float], marks: li
     symbols += [Line2D([], [], ls="", marker=mark_symbols[k % len(mark_symbols)], color="k", mfc="none", ms=4.5,
                        label=f"t = {tm:g} s") for k, tm in enumerate(marks)]
     ax.legend(handles=symbols, loc="lower left", bbox_to_anchor=(1.02, 0.0), title="positions", frameon=False)
-    fig.tight_layout()
+    _margins(fig, left=0.6, right=1.55, top=0.3, bottom=0.45)
     _save(fig, path)
 
 
@@ -295,7 +302,7 @@ def states(log: LogData, path: Path, title: str, body_radius: float = 0.037) -> 
     handles = _robot_handles(plt, n) + list(extra.values())
     labels = [f"robot {i + 1}" for i in range(n)] + list(extra)
     fig.legend(handles, labels, loc="center right", frameon=False)
-    fig.tight_layout(rect=(0, 0, 0.8, 1))
+    _margins(fig, left=0.6, right=1.75, top=0.3, bottom=0.45, hspace=0.12)
     _save(fig, path)
 
 
@@ -316,7 +323,7 @@ def formation_error(t: np.ndarray, worst: np.ndarray, tolerance: float, bound: f
         if bound <= end:
             ax.axvline(bound, color="r", ls=":", lw=1.2, label=f"settling bound {bound:.1f} s")
         else:  # said, not drawn: stretching the axis to it would squeeze the run
-            ax.plot([], [], color="r", ls=":", lw=1.2, label=f"settling bound {bound:.1f} s (after the run)")
+            ax.plot([], [], color="r", ls=":", lw=1.2, label=f"bound {bound:.1f} s (after the end)")
     if settle is not None and np.isfinite(settle):
         ax.axvline(settle, color="g", ls="-", lw=0.8, label=f"reached {settle:.1f} s")
     ax.set_ylabel("error (mm)")
@@ -340,7 +347,7 @@ def formation_error(t: np.ndarray, worst: np.ndarray, tolerance: float, bound: f
         a.grid(alpha=0.3, which="major")
     axes[-1].set_xlabel("t (s)")
     axes[-1].set_xlim(t[0] if len(t) else 0, t[-1] if len(t) else 1)
-    fig.tight_layout()
+    _margins(fig, left=0.65, right=1.9, top=0.3, bottom=0.45, hspace=0.12)
     _save(fig, path)
 
 
@@ -397,7 +404,7 @@ def wheel_commands(log: LogData, path: Path, title: str, wheel_limit: float | No
                                   if isinstance(h, Line2D) else {"color": "0.6", "lw": 4}), label=name)
                 for name, h in extra.items()]
     fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), 5), frameon=False)
-    fig.tight_layout(rect=(0, 0.35 / fig.get_figheight(), 0.9, 1))
+    _margins(fig, left=0.75, right=0.8, top=0.3, bottom=0.75, hspace=0.18)
     _save(fig, path)
 
 
@@ -422,7 +429,7 @@ def delays(log: LogData, added: float, path: Path, title: str) -> None:
     ax.set_title(title)
     if drawn:
         ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
-    fig.tight_layout()
+    _margins(fig, left=0.6, right=0.9, top=0.3, bottom=0.45)
     _save(fig, path)
 
 
