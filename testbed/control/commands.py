@@ -28,7 +28,10 @@ def register(subparsers) -> None:
                         help="settling tolerance on the largest pairwise error (state units)")
     parser.add_argument("--integrals", default="zhong,exact,naive",
                         help="comma-separated implementations of the predictor's integral term")
-    parser.add_argument("--sections", type=int, default=None, help="sections of Zhong's chain (default: 50)")
+    # 50 is testbed.control.predictor.DEFAULT_SECTIONS (not imported here: --help stays light).
+    parser.add_argument("--sections", type=int, default=50,
+                        help="sections of Zhong's chain (the closed loop's scenarios default to 8: "
+                             "docs/scenarios.md)")
     parser.add_argument("--gamma", type=float, default=0.0, help="gain of the sgn term (not given in the paper)")
     parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     parser.set_defaults(func=run)

@@ -282,60 +282,129 @@ def report_tables(study: dict) -> tuple[str, dict]:
     return "\n".join(lines) + "\n", data
 
 
+#: Time span (s) of the state panels of Figs. 3-6: every state moves in the first 3 s.
+STATE_SPAN = 3.0
+
+
+def _limit_cycle_inset(ax, t: np.ndarray, x: np.ndarray, span: float) -> None:
+    """An inset with each state's offset from the mean over the last half second of the panel,
+    magnified: the chatter of a limit cycle that the panel's scale hides."""
+    from testbed.loop.figures import robot_colour
+
+    window = (t >= span - 0.5) & (t <= span)
+    offsets = x[window] - x[window].mean(axis=1, keepdims=True)
+    scale = float(np.abs(offsets).max()) if offsets.size else 0.0
+    if not scale > 0:
+        return
+    unit = 10.0 ** np.floor(np.log10(scale))
+    inset = ax.inset_axes([0.52, 0.1, 0.45, 0.45])
+    for i in range(x.shape[1]):
+        inset.plot(t[window], offsets[:, i] / unit, color=robot_colour(i), lw=0.7)
+    inset.set_title(f"x_i - mean(x), x {unit:.0e}, {span - 0.5:g}-{span:g} s", fontsize=6, pad=2)
+    inset.tick_params(labelsize=6)
+    inset.grid(alpha=0.3)
+
+
 def plot_section4(study: dict, out_dir: Path) -> list[Path]:
-    """States against time like the paper's Figs. 3-6, plus the error on a log scale against the bound."""
+    """Figs. 3-6 for print (7 in wide, 200 dpi): each has the states over the first
+    :data:`STATE_SPAN` s (where they move) and, below, the largest pairwise error on a log scale
+    over the whole run, against the tolerance and Tmax, which shows whether it settles, chatters
+    in a limit cycle or diverges. Plus ``errors_log.png``: every case's error together."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from testbed.loop.figures import robot_colour
+
+    plt.rcParams.update({"font.size": 8, "axes.titlesize": 9, "legend.fontsize": 7, "xtick.labelsize": 7,
+                         "ytick.labelsize": 7})
     out_dir = Path(out_dir)
     written = []
     t_max = study["bounds"]["t_max"]
-    panels = [("fig3_baseline_case1.png", "baseline-case 1", 0, "Baseline [25], h = 0.03, dh = 0 (case 1)"),
-              ("fig4_baseline_case2.png", "baseline-case 2", 0, "Baseline [25], h = 0.03, dh = 0 (case 2)"),
-              ("fig5_protocol_case1.png", "protocol-zhong", 0, "Protocol (5) with predictor, h = 0.3, dh_i = 0.05 sin(i t) (case 1)"),
-              ("fig6_protocol_case2.png", "protocol-zhong", 1, "Protocol (5) with predictor, h = 0.3, dh_i = 0.05 sin(i t) (case 2)")]
-    for name, key, column, title in panels:
+    tolerance = study["settings"]["tolerance"]
+    panels = [("fig3_baseline_case1.png", "baseline-case 1", 0, "case 1", "Baseline [25], h = 0.03 s, dh = 0 (case 1)"),
+              ("fig4_baseline_case2.png", "baseline-case 2", 0, "case 2", "Baseline [25], h = 0.03 s, dh = 0 (case 2)"),
+              ("fig5_protocol_case1.png", "protocol-zhong", 0, "case 1",
+               "Protocol (5) with predictor, h = 0.3 s, dh_i = 0.05 sin(i t) (case 1)"),
+              ("fig6_protocol_case2.png", "protocol-zhong", 1, "case 2",
+               "Protocol (5) with predictor, h = 0.3 s, dh_i = 0.05 sin(i t) (case 2)")]
+    for name, key, column, case, title in panels:
         result = study["results"].get(key)
         if result is None:
             continue
-        fig, ax = plt.subplots(figsize=(7, 4))
+        summary = (study["baseline"][case] if key.startswith("baseline")
+                   else study["protocol"][key.split("-", 1)[1]][case])
+        t = result.t
         x = result.x[:, :, column]
-        ok = np.isfinite(x).all(axis=1) & (np.abs(x).max(axis=1) < 1e6)
+        error = result.coordinate_errors()[:, column]
+        shown = np.isfinite(x).all(axis=1) & (np.abs(x).max(axis=1) < 1e12)  # the run stops beyond 1e12
+        fig, (top, bottom) = plt.subplots(2, 1, figsize=(7.0, 4.4), gridspec_kw={"height_ratios": [3, 2]})
+        span = STATE_SPAN
+        if summary.diverged:  # drawn up to where the run stopped, on a scale that shows the growth
+            span = float(summary.diverged_at)
+            top.set_yscale("symlog", linthresh=10.0)
+            top.set_yticks([-1e12, -1e8, -1e4, 0, 1e4, 1e8, 1e12])
+            top.set_ylim(-1e13, 1e13)
+            top.minorticks_off()
+        window = shown & (t <= span + 1e-9)
         for i in range(x.shape[1]):
-            ax.plot(result.t[ok], x[ok, i], label=f"x{i + 1}")
-        if result.diverged:
-            ax.set_title(title + f"\ndiverged at t = {result.t[-1]:.2f} s", fontsize=9)
-        else:
-            ax.set_title(title, fontsize=9)
+            top.plot(t[window], x[window, i], color=robot_colour(i), lw=1.0, label=f"x{i + 1}")
+        top.set_xlim(0, span)
+        if key.startswith("baseline") and not summary.diverged:
+            _limit_cycle_inset(top, t, x, span)
+        top.set_ylabel("x_i" + (" (symmetric log scale)" if summary.diverged else ""))
+        top.set_xlabel("t (s)", labelpad=1)
+        top.legend(ncol=6, loc="upper right", frameon=False)
+        top.grid(alpha=0.3)
+        ok = np.isfinite(error) & (error < 1e12)
+        bottom.semilogy(t[ok], np.maximum(error[ok], 1e-12), color="k", lw=0.9, label="max_ij |x_i - x_j|")
+        bottom.axhline(tolerance, color="g", ls="--", lw=0.8, label=f"tolerance {tolerance:g}")
         if key.startswith("protocol"):
-            ax.axvline(t_max, color="k", ls="--", lw=0.8, label=f"Tmax = {t_max:.2f} s")
-        ax.set_xlabel("t (s)")
-        ax.set_ylabel("x_i")
-        ax.legend(fontsize=7, ncol=4)
-        ax.grid(alpha=0.3)
-        fig.tight_layout()
-        fig.savefig(out_dir / name, dpi=120)
+            bottom.axvline(t_max, color="r", ls=":", lw=1.0, label=f"Tmax = {t_max:.2f} s")
+            if np.isfinite(summary.settling_time):
+                bottom.axvline(summary.settling_time, color="g", lw=0.8,
+                               label=f"settled at {summary.settling_time:.2f} s")
+        if summary.diverged:
+            verdict = f"diverged: states beyond 1e12 at t = {summary.diverged_at:.2f} s"
+        elif key.startswith("baseline"):
+            tail = error[t >= t[-1] - RESIDUAL_WINDOW]
+            verdict = (f"limit cycle: the error keeps oscillating between {tail.min():.1e} and {tail.max():.1e} "
+                       f"over the last {RESIDUAL_WINDOW:g} s")
+            bottom.axvspan(t[-1] - RESIDUAL_WINDOW, t[-1], color="0.85", lw=0, zorder=0,
+                           label=f"last {RESIDUAL_WINDOW:g} s")
+        else:
+            verdict = (f"settled at {summary.settling_time:.2f} s (Tmax {t_max:.2f} s)"
+                       if np.isfinite(summary.settling_time) else "did not settle within the run")
+        bottom.set_xlim(0, float(summary.diverged_at) if summary.diverged else float(t[-1]))
+        bottom.set_xlabel("t (s)", labelpad=1)
+        bottom.set_ylabel("largest pairwise error")
+        bottom.legend(loc="upper right", frameon=False, ncol=2)
+        bottom.grid(alpha=0.3)
+        top.set_title(f"{title}\n{verdict}")
+        fig.subplots_adjust(left=0.09, right=0.98, top=0.89, bottom=0.09, hspace=0.42)
+        fig.savefig(out_dir / name, dpi=200)
         plt.close(fig)
         written.append(out_dir / name)
-    fig, ax = plt.subplots(figsize=(7, 4))
-    for key, result in study["results"].items():
+    fig, ax = plt.subplots(figsize=(7.0, 3.6))
+    styles = ["-", "--", ":", "-."]
+    for k, (key, result) in enumerate(study["results"].items()):
         errors = result.coordinate_errors()
         for column in range(errors.shape[1]):
             label = f"{key}" + (f" case {column + 1}" if errors.shape[1] > 1 else "")
             e = errors[:, column]
-            ok = np.isfinite(e) & (e < 1e6)
-            ax.semilogy(result.t[ok], np.maximum(e[ok], 1e-12), label=label, lw=0.9)
-    ax.axvline(t_max, color="k", ls="--", lw=0.8, label="Tmax")
-    ax.axhline(study["settings"]["tolerance"], color="grey", ls=":", lw=0.8, label="tolerance")
+            ok = np.isfinite(e) & (e < 1e12)
+            ax.semilogy(result.t[ok], np.maximum(e[ok], 1e-12), label=label, lw=0.9, color=robot_colour(k),
+                        ls=styles[column % len(styles)])
+    ax.axvline(t_max, color="k", ls="--", lw=0.8, label=f"Tmax = {t_max:.2f} s")
+    ax.axhline(tolerance, color="grey", ls=":", lw=0.8, label=f"tolerance {tolerance:g}")
     ax.set_xlabel("t (s)")
     ax.set_ylabel("max_ij |x_i - x_j|")
-    ax.set_title("Largest pairwise error, every case", fontsize=9)
-    ax.legend(fontsize=6, ncol=2)
-    ax.grid(alpha=0.3, which="both")
-    fig.tight_layout()
-    fig.savefig(out_dir / "errors_log.png", dpi=120)
+    ax.set_title("Largest pairwise error, every case")
+    ax.legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
+    ax.grid(alpha=0.3, which="major")
+    fig.subplots_adjust(left=0.09, right=0.7, top=0.92, bottom=0.12)
+    fig.savefig(out_dir / "errors_log.png", dpi=200)
     plt.close(fig)
     written.append(out_dir / "errors_log.png")
     return written
