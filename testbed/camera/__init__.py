@@ -36,6 +36,9 @@ _EXPORTS = {
     "VideoCaptureSource": "testbed.camera.sources",
     "RecordedVideoSource": "testbed.camera.sources",
     "VideoRecorder": "testbed.camera.sources",
+    "RawRecorder": "testbed.camera.sources",
+    "FrameFolderSource": "testbed.camera.sources",
+    "open_recording": "testbed.camera.sources",
     "CameraOpenError": "testbed.camera.sources",
 }
 

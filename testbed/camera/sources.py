@@ -206,7 +206,8 @@ class VideoRecorder(_ContextMixin):
 
 
 class RecordedVideoSource(_ContextMixin):
-    """Replay a recorded video with its timestamps.
+    """Replay a recorded video with its timestamps (``replay`` True: a consumer should take every
+    frame, in order, rather than only the newest).
 
     Args:
         path: the video file; its timestamps are read from ``<path>.timestamps.csv`` (or
@@ -215,6 +216,8 @@ class RecordedVideoSource(_ContextMixin):
             WallClock, instant on a VirtualClock); None returns frames as fast as they decode.
         grey: deliver grey frames.
     """
+
+    replay = True
 
     def __init__(self, path: str | Path, clock=None, grey: bool = True, timestamps: str | Path | None = None,
                  fps: float | None = None) -> None:
@@ -240,9 +243,17 @@ class RecordedVideoSource(_ContextMixin):
             raise CameraOpenError(f"timestamps file {ts_path} does not exist: put the CSV written with the "
                                   "recording beside the video, or give none to replay at the video's frame rate")
         self._k = 0
+        # read() runs on the loop's camera thread and close() on the loop's own: FFmpeg aborts the
+        # process if a capture is released while it decodes, so the two take turns.
+        import threading
+
+        self._lock = threading.Lock()
 
     def read(self) -> Frame | None:
-        ok, image = self._cap.read()
+        with self._lock:
+            if self._cap is None:
+                return None
+            ok, image = self._cap.read()
         if not ok or image is None:
             return None
         if self._stamps is not None:
@@ -261,7 +272,10 @@ class RecordedVideoSource(_ContextMixin):
         return Frame(image, t_exposure, t_ready, index, exposure)
 
     def close(self) -> None:
-        self._cap.release()
+        with self._lock:
+            if self._cap is not None:
+                self._cap.release()
+                self._cap = None
 
 
 def _read_timestamps(path: Path) -> list[tuple[int, float, float, float]]:
@@ -279,3 +293,216 @@ def _read_timestamps(path: Path) -> list[tuple[int, float, float, float]]:
             except (TypeError, ValueError):
                 raise CameraOpenError(f"{path} line {line}: not a number in {row}") from None
     return rows
+
+
+# ----------------------------------------------------------------------------- raw recordings
+#: Lossless codec of raw recordings (FFmpeg's FFV1 in Matroska), when this OpenCV can write it;
+#: else the frames go to a folder of PNG files. Both keep every pixel, so a replay gives the
+#: localiser exactly the images the recording run saw.
+RAW_FOURCC = "FFV1"
+RAW_VIDEO_NAME = "camera.mkv"
+RAW_FOLDER_NAME = "camera"
+
+
+_LOSSLESS: dict = {}
+
+
+def lossless_video_available() -> bool:
+    """Whether this OpenCV writes :data:`RAW_FOURCC` video that decodes to the very pixels written
+    (checked once per process on a small noisy clip: a missing codec may silently fall back to a
+    lossy one)."""
+    if RAW_FOURCC in _LOSSLESS:
+        return _LOSSLESS[RAW_FOURCC]
+    import tempfile
+
+    import cv2
+
+    ok = False
+    probe = np.random.default_rng(0).integers(0, 256, (2, 32, 48), dtype=np.uint8)
+    with tempfile.TemporaryDirectory(prefix="testbed-codec-") as tmp:
+        path = str(Path(tmp) / ("probe" + Path(RAW_VIDEO_NAME).suffix))
+        try:
+            writer = cv2.VideoWriter(path, cv2.VideoWriter_fourcc(*RAW_FOURCC), 30.0, (48, 32), False)
+            if writer.isOpened():
+                for image in probe:
+                    writer.write(image)
+                writer.release()
+                cap = cv2.VideoCapture(path)
+                got = [cap.read()[1] for _ in probe]
+                cap.release()
+                ok = all(g is not None and np.array_equal(g if g.ndim == 2 else g[:, :, 0], p)
+                         for g, p in zip(got, probe))
+            else:
+                writer.release()
+        except cv2.error:
+            ok = False
+    _LOSSLESS[RAW_FOURCC] = ok
+    return ok
+
+
+class RawRecorder(_ContextMixin):
+    """Write the raw camera frames of a run losslessly, with each frame's timestamps beside them,
+    for replay with ``testbed run --camera RECORDING`` (:func:`open_recording`).
+
+    ``folder/camera.mkv`` (FFV1, lossless) and ``folder/camera.mkv.timestamps.csv``; or, where
+    OpenCV has no FFV1 writer, ``folder/camera/frame-000000.png ...`` and
+    ``folder/camera/timestamps.csv``. Frames are encoded on a worker thread (OpenCV releases the
+    interpreter while it encodes), so the loop is held up only by the copy of each image.
+    Sizes: a noisy 1280x720 grey frame takes about 0.4 MB either way (12 MB per second at 30 fps).
+    """
+
+    def __init__(self, folder: str | Path, width: int, height: int, fps: float = 30.0) -> None:
+        import queue
+        import threading
+
+        import cv2
+
+        self._cv2 = cv2
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        self.size = (int(width), int(height))
+        self._writer = None
+        video = folder / RAW_VIDEO_NAME
+        writer = None
+        if lossless_video_available():
+            writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*RAW_FOURCC), float(fps), self.size, False)
+        if writer is not None and writer.isOpened():
+            self._writer, self.path = writer, video
+            stamps = timestamps_path(video)
+        else:
+            if writer is not None:
+                writer.release()
+            video.unlink(missing_ok=True)
+            self.path = folder / RAW_FOLDER_NAME
+            self.path.mkdir(exist_ok=True)
+            stamps = self.path / "timestamps.csv"
+        self._times = open(stamps, "w", newline="")
+        self._csv = csv.writer(self._times)
+        self._csv.writerow(["index", "t_exposure", "t_ready", "exposure"])
+        self._queue: queue.Queue = queue.Queue(maxsize=64)
+        self.error: BaseException | None = None
+        self.frames = 0
+        self._thread = threading.Thread(target=self._drain, name="recorder", daemon=True)
+        self._thread.start()
+
+    def write(self, image: np.ndarray, index: int, t_exposure: float, t_ready: float, exposure: float = 0.0) -> None:
+        """Record one frame (H, W) grey or (H, W, 3) BGR uint8 and its times (s)."""
+        if self.error is not None:
+            raise CameraOpenError(f"recording to {self.path} failed: {self.error}")
+        if (image.shape[1], image.shape[0]) != self.size:
+            raise CameraOpenError(f"frame {index} is {image.shape[1]}x{image.shape[0]}, the recording "
+                                  f"{self.size[0]}x{self.size[1]}")
+        self._queue.put((np.array(image, copy=True), int(index)))
+        self._csv.writerow([int(index), repr(float(t_exposure)), repr(float(t_ready)), repr(float(exposure))])
+        self.frames += 1
+
+    def _drain(self) -> None:
+        cv2 = self._cv2
+        while True:
+            item = self._queue.get()
+            if item is None:
+                return
+            image, index = item
+            if self.error is not None:
+                continue
+            try:
+                grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
+                if self._writer is not None:
+                    self._writer.write(grey)
+                elif not cv2.imwrite(str(self.path / f"frame-{index:06d}.png"), grey,
+                                     [cv2.IMWRITE_PNG_COMPRESSION, 1]):
+                    raise OSError("cannot write a PNG file (disk full?)")
+            except BaseException as error:  # reported by the next write() or by close()
+                self.error = error
+
+    def close(self) -> None:
+        if self._thread.is_alive():
+            self._queue.put(None)
+            self._thread.join()
+        if self._writer is not None:
+            self._writer.release()
+            self._writer = None
+        if not self._times.closed:
+            self._times.close()
+        if self.error is not None:
+            raise CameraOpenError(f"recording to {self.path} failed: {self.error}")
+
+
+class FrameFolderSource(_ContextMixin):
+    """Replay a folder of frames (``frame-000000.png`` ...) with its ``timestamps.csv``, as
+    :class:`RawRecorder` writes them where OpenCV has no lossless video writer. Same
+    arguments and behaviour as :class:`RecordedVideoSource`."""
+
+    replay = True
+
+    def __init__(self, folder: str | Path, clock=None, grey: bool = True) -> None:
+        import cv2
+
+        self._cv2 = cv2
+        self.path = Path(folder)
+        stamps = self.path / "timestamps.csv"
+        if not stamps.is_file():
+            raise CameraOpenError(f"{self.path} has no timestamps.csv: give a recording folder written by "
+                                  "--record, or a video file")
+        self._stamps = _read_timestamps(stamps)
+        self.clock = clock
+        self.grey = grey
+        first = self._image(0) if self._stamps else None
+        self.height, self.width = first.shape[:2] if first is not None else (0, 0)
+        self.fps = 30.0
+        self._k = 0
+
+    def _image(self, k: int) -> np.ndarray:
+        index = self._stamps[k][0]
+        path = self.path / f"frame-{index:06d}.png"
+        image = self._cv2.imread(str(path), self._cv2.IMREAD_GRAYSCALE if self.grey else self._cv2.IMREAD_COLOR)
+        if image is None:
+            raise CameraOpenError(f"{path} is missing or unreadable; the recording is incomplete")
+        return image
+
+    def read(self) -> Frame | None:
+        if self._k >= len(self._stamps):
+            return None
+        index, t_exposure, t_ready, exposure = self._stamps[self._k]
+        image = self._image(self._k)
+        self._k += 1
+        if self.clock is not None:
+            self.clock.sleep_until(t_ready)
+        return Frame(image, t_exposure, t_ready, index, exposure)
+
+    def close(self) -> None:
+        pass
+
+
+def recording_in(path: str | Path) -> Path | None:
+    """The recording a path names: a video file, a frame folder, or a run folder holding either
+    (``camera.mkv`` or ``camera/``); None if it names none."""
+    path = Path(path)
+    if path.is_file():
+        return path
+    if path.is_dir():
+        if (path / "timestamps.csv").is_file():
+            return path
+        for inner in (path / RAW_VIDEO_NAME, path / RAW_FOLDER_NAME):
+            if inner.exists():
+                return recording_in(inner)
+    return None
+
+
+def open_recording(path: str | Path, clock=None, grey: bool = True):
+    """A source replaying the recording at ``path`` (see :func:`recording_in`)."""
+    found = recording_in(path)
+    if found is None:
+        raise CameraOpenError(f"{path} is not a recording: give a video file, a folder with timestamps.csv, "
+                              "or a run folder recorded with --record")
+    if found.is_dir():
+        return FrameFolderSource(found, clock=clock, grey=grey)
+    return RecordedVideoSource(found, clock=clock, grey=grey)
+
+
+def looks_like_a_file(source: str) -> bool:
+    """Whether a --camera argument names a file or folder rather than a device: it has a folder
+    part or a file extension (a camera is an index, /dev/videoN or a URL)."""
+    if source.isdigit() or "://" in source or source.startswith("/dev/"):
+        return False
+    return bool(Path(source).suffix) or "/" in source or Path(source).exists()

@@ -40,7 +40,13 @@ def register(subparsers) -> None:
     emulate.add_argument("--robots", choices=("auto", "emulated", "kinematic"), default="auto",
                          help="'emulated': protocol bytes through emulated firmware; 'kinematic': wheel speeds "
                               "applied directly (no serial stack); 'auto': emulated if available")
-    emulate.add_argument("--video", action="store_true", help="also write video.mp4 of the annotated camera view")
+    emulate.add_argument("--video", action="store_true",
+                         help="also write video.mp4, the annotated camera view (detections, targets and time drawn "
+                              "on the frames: to watch, not to replay; use --record for that)")
+    emulate.add_argument("--record", action="store_true",
+                         help="also record the raw camera frames losslessly (camera.mkv, or camera/*.png, with "
+                              "each frame's timestamps) and the camera's calib.json, to replay with "
+                              "`testbed run SCENARIO --camera RUN_FOLDER --calib RUN_FOLDER/calib.json ...`")
     emulate.add_argument("--realtime", action="store_true",
                          help="run on the wall clock (as with real robots) instead of the virtual clock")
     emulate.add_argument("--ports", choices=("inprocess", "pty"), default="inprocess",
@@ -59,14 +65,19 @@ def register(subparsers) -> None:
                     "on Ctrl-C, on any error, and whenever localisation is older than delays.stale_limit.")
     _add_common(run, default_scenario=False)
     run.add_argument("--camera", required=True, metavar="SOURCE",
-                     help="camera index (0), device path, or a video file to replay")
+                     help="camera index (0), device path (/dev/video0), or a recording to replay: a run folder "
+                          "written with --record, its camera.mkv, or another video file")
     run.add_argument("--calib", required=True, metavar="FILE", help="calibration file (calib/NAME.json)")
     run.add_argument("--robot", action="append", default=[], metavar="ID=PORT", required=True,
                      help="robot number (1..N, in scenario order) and its serial port, e.g. 1=/dev/rfcomm0; "
                           "repeat for each robot")
     run.add_argument("--dry-run", action="store_true",
                      help="show the detections and the commands it would send, without moving anything")
-    run.add_argument("--video", action="store_true", help="also write video.mp4 of the annotated camera view")
+    run.add_argument("--video", action="store_true",
+                     help="also write video.mp4, the annotated camera view (to watch; use --record to replay)")
+    run.add_argument("--record", action="store_true",
+                     help="also record the raw camera frames losslessly with their timestamps (camera.mkv or "
+                          "camera/*.png in the run folder), to replay the run with --camera RUN_FOLDER")
     run.set_defaults(func=run_command)
 
     measure = subparsers.add_parser(
@@ -150,7 +161,7 @@ def emulate_command(args) -> int:
     with CompileRecorder() as compiled:
         result = emulate(scenario, folder, vision=args.vision, robots=args.robots, figures=not args.no_figures,
                          video=args.video, progress=not args.no_progress and sys.stderr.isatty(),
-                         render_thread=not args.render_inline)
+                         render_thread=not args.render_inline, record=args.record)
     note_compilation(result, compiled, ahead)
     print_summary(result)
     return 0

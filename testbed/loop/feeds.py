@@ -134,14 +134,16 @@ class HardwareFeed:
 
     ``source.read()`` -> Frame (image, t_exposure, t_ready, index) or None at the end;
     ``locate(frame)`` -> Observation. The grabbing thread keeps only the newest frame, so a slow
-    localiser never works on stale images.
+    localiser never works on stale images; but from a recording (a source with ``replay`` true)
+    every frame is localised, in order, so a replay sees the frames the recording run saw.
     """
 
     def __init__(self, clock, source, locate) -> None:
         self.clock = clock
         self.source = source
         self.locate = locate
-        self._frames: queue.Queue = queue.Queue(maxsize=1)
+        self.keep_every_frame = bool(getattr(source, "replay", False))
+        self._frames: queue.Queue = queue.Queue(maxsize=8 if self.keep_every_frame else 1)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._grab, name="camera", daemon=True)
         self.error: BaseException | None = None
@@ -157,6 +159,14 @@ class HardwareFeed:
                 frame = self.source.read()
                 if frame is None:
                     break
+                if self.keep_every_frame:
+                    while not self._stop.is_set():
+                        try:
+                            self._frames.put(frame, timeout=0.1)
+                            break
+                        except queue.Full:
+                            continue
+                    continue
                 try:
                     self._frames.get_nowait()
                 except queue.Empty:

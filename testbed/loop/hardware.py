@@ -36,13 +36,17 @@ class _NoRobots:
 
 
 def open_camera(source: str, clock, scenario: Scenario):
-    from pathlib import Path
-
-    from testbed.camera.sources import RecordedVideoSource, VideoCaptureSource
+    """A live camera, or the replay of a recording (a run folder recorded with --record, a frame
+    folder or a video file) on the run's clock."""
+    from testbed.camera.sources import (CameraOpenError, VideoCaptureSource, looks_like_a_file, open_recording,
+                                        recording_in)
 
     c = scenario.camera
-    if Path(source).is_file():
-        return RecordedVideoSource(source, clock=clock)
+    if recording_in(source) is not None:
+        return open_recording(source, clock=clock)
+    if looks_like_a_file(source):
+        raise CameraOpenError(f"--camera {source}: no such recording; give the path of a run folder recorded "
+                              "with --record, its camera.mkv, or another video file (or a camera index such as 0)")
     return VideoCaptureSource(source, clock, width=c.width, height=c.height, fps=c.fps, latency=c.latency,
                               exposure=c.exposure)
 
@@ -55,17 +59,19 @@ def run_on_robots(scenario: Scenario, args) -> int:
     ports = parse_robot_ports(args.robot, scenario.n_robots)
     result = run_hardware(scenario, args.camera, args.calib, ports, args.out, dry_run=args.dry_run,
                           figures=not args.no_figures, video=args.video,
-                          progress=not args.no_progress and sys.stderr.isatty())
+                          progress=not args.no_progress and sys.stderr.isatty(),
+                          record=getattr(args, "record", False))
     print_summary(result)
     return 0
 
 
 def run_hardware(scenario: Scenario, camera_source: str, calib: str, ports: list[str], out=None, *,
                  dry_run: bool = False, figures: bool = True, controller=None, video: bool = False,
-                 progress: bool = False):
+                 progress: bool = False, record: bool = False):
     """Run the loop on real robots (ports in robot order) and a real camera; -> RunResult.
 
     ``controller`` overrides the scenario's law (a user controller, see docs/loop.md).
+    ``record``: also write the raw frames losslessly (:class:`testbed.camera.sources.RawRecorder`).
     """
     from pathlib import Path
 
@@ -87,6 +93,7 @@ def run_hardware(scenario: Scenario, camera_source: str, calib: str, ports: list
     fleet = None
     camera = None
     recorder = None
+    raw = None
     bar = ProgressBar(scenario.duration, label=scenario.name) if progress and not dry_run else None
     try:
         if not dry_run:
@@ -100,8 +107,14 @@ def run_hardware(scenario: Scenario, camera_source: str, calib: str, ports: list
         camera = open_camera(camera_source, clock, scenario)
         localiser = Localiser(calibration)
         log = RunLog(folder, scenario.n_robots)
+        if record:
+            from testbed.camera.sources import RawRecorder
+
+            raw = RawRecorder(folder, camera.width, camera.height, getattr(camera, "fps", None) or scenario.camera.fps)
 
         def locate(frame):
+            if raw is not None:
+                raw.write(frame.image, frame.index, frame.t_exposure, frame.t_ready, frame.exposure)
             obs = rows_from_detections(localiser.locate(frame), scenario.marker_ids, image=frame.image)
             # no ground truth on hardware: the truth table holds the detections (NaN when unseen)
             log.truth.add(np.concatenate(([obs.t_exposure], obs.poses.reshape(-1))))
@@ -137,6 +150,8 @@ def run_hardware(scenario: Scenario, camera_source: str, calib: str, ports: list
             bar.close()
         if recorder is not None:
             recorder.close()
+        if raw is not None:
+            raw.close()
         if camera is not None:
             closer = getattr(camera, "close", None) or getattr(camera, "release", None)
             if closer is not None:

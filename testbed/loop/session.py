@@ -8,7 +8,8 @@ stand-ins, the controller), runs the closed loop on a virtual clock, and leaves 
     log.npz           the same tables, compact, written when the run ends (also on errors)
     report.md, report.json
     figures/          snapshots.png, trajectories.png, states.png, error.png, delays.png
-    video.mp4         annotated camera view (with ``video=True``)
+    video.mp4         annotated camera view (with ``video=True``): detections drawn on the frames
+    camera.mkv (+ .timestamps.csv), calib.json   raw frames, lossless (with ``record=True``)
 """
 
 from __future__ import annotations
@@ -166,7 +167,7 @@ def make_robots(scenario: Scenario, mode: str, clock, initial: np.ndarray, rng: 
 
 def emulate(scenario: Scenario, folder: str | Path | None = None, *, vision: str = "auto", robots: str = "auto",
             figures: bool = True, video: bool = False, progress: bool = False, controller=None,
-            clock=None, render_thread: bool = True) -> RunResult:
+            clock=None, render_thread: bool = True, record: bool = False) -> RunResult:
     """Run one scenario on a virtual clock. ``folder`` None keeps everything in memory (no figures).
 
     ``controller`` overrides the scenario's law with a user controller object or function
@@ -174,6 +175,9 @@ def emulate(scenario: Scenario, folder: str | Path | None = None, *, vision: str
     virtual clock; ``clock=WallClock()`` runs the same emulation in real time.
     ``render_thread``: render each frame on a worker thread while the loop's thread localises
     and controls the frames before it (same results, less wall time on two or more cores).
+    ``record``: also write the raw frames losslessly with their timestamps
+    (:class:`testbed.camera.sources.RawRecorder`) and the camera's calibration (``calib.json``),
+    so ``testbed run --camera FOLDER --calib FOLDER/calib.json`` replays the run's images.
     """
     from testbed.loop.controllers import ControlStep
 
@@ -195,12 +199,14 @@ def emulate(scenario: Scenario, folder: str | Path | None = None, *, vision: str
     recorder = None
     if folder is not None and (figures or video):
         recorder = FrameRecorder(scenario, formation, to_pixels, folder / "video.mp4" if video else None)
+    raw = _raw_recorder(scenario, folder, vision_stage) if record and folder is not None else None
+    on_frame = recorder if raw is None else _tapped(recorder, raw, scenario.camera.exposure)
     bar = ProgressBar(scenario.duration, label=scenario.name, starting=FIRST_FRAME_NOTE) if progress else None
     clock = RunClock(clock)  # the run starts now that the robots are connected and the parts built
     if hasattr(robot_side, "set_time_origin"):
         robot_side.set_time_origin(clock.t0)
     feed = EmulatedFeed(scenario, clock, robot_side, vision_stage, timing, render_thread=render_thread)
-    loop = ClosedLoop(scenario, clock, robot_side, feed, step, log, on_frame=recorder,
+    loop = ClosedLoop(scenario, clock, robot_side, feed, step, log, on_frame=on_frame,
                       progress=bar.update if bar else None)
     try:
         summary = loop.run()
@@ -212,6 +218,8 @@ def emulate(scenario: Scenario, folder: str | Path | None = None, *, vision: str
             bar.close(clock.now())
         if recorder is not None:
             recorder.close()
+        if raw is not None:
+            raw.close()
         if folder is not None and loop.summary.interrupted:
             # the log is complete up to the interruption; a report says what happened
             _finish_folder(scenario, folder, read_log(folder), formation, adjacency, loop.summary, recorder,
@@ -220,6 +228,33 @@ def emulate(scenario: Scenario, folder: str | Path | None = None, *, vision: str
     report = _finish_folder(scenario, folder, data, formation, adjacency, summary, recorder,
                             {"vision_mode": vision_used, "robots_mode": robots_used}, figures=figures)
     return RunResult(folder=folder, report=report, log=data, summary=summary)
+
+
+def _raw_recorder(scenario: Scenario, folder: Path, vision_stage):
+    """The raw recording of an emulated run, and the calibration to replay it with."""
+    from testbed.errors import ConfigurationError
+
+    calibration = getattr(vision_stage, "calibration", None)
+    if calibration is None:
+        raise ConfigurationError("--record needs rendered frames: run with --vision localiser (ideal vision has "
+                                 "no images)")
+    from testbed.camera.sources import RawRecorder
+    from testbed.vision.calibration import save_calibration
+
+    save_calibration(calibration, str(folder / "calib.json"))
+    return RawRecorder(folder, scenario.camera.width, scenario.camera.height, scenario.camera.fps)
+
+
+def _tapped(recorder, raw, exposure: float):
+    """``on_frame`` that records each processed frame raw, then calls ``recorder`` (or nothing)."""
+
+    def on_frame(now, obs, true_poses):
+        if obs.image is not None:
+            raw.write(obs.image, obs.frame_index, obs.t_exposure, obs.t_ready, exposure)
+        if recorder is not None:
+            recorder(now, obs, true_poses)
+
+    return on_frame
 
 
 def _finish_folder(scenario, folder, data, formation, adjacency, summary, recorder, extra, figures: bool) -> dict:
