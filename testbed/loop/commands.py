@@ -9,14 +9,15 @@ import argparse
 import sys
 
 
-def _scenario_help() -> str:
-    return ("a scenario file (.toml) or the name of a shipped one (default: paper-static, the paper's "
-            "static formation; --list shows them all)")
+def _scenario_help(default: bool = True) -> str:
+    return ("a scenario file (.toml) or the name of a shipped one ("
+            + ("default: paper-static, the paper's static formation; " if default else "")
+            + "`testbed emulate --list` shows them all)")
 
 
 def _add_common(parser: argparse.ArgumentParser, default_scenario: bool) -> None:
     parser.add_argument("scenario", nargs="?" if default_scenario else None, default=None, metavar="SCENARIO",
-                        help=_scenario_help())
+                        help=_scenario_help(default_scenario))
     parser.add_argument("--out", metavar="DIR", help="run folder (default: runs/<scenario>-<date>-<time>)")
     parser.add_argument("--duration", type=float, metavar="S", help="override the scenario's duration (s)")
     parser.add_argument("--seed", type=int, help="override the scenario's seed")

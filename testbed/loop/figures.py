@@ -128,7 +128,8 @@ def _margins(fig, left: float, right: float, top: float, bottom: float, hspace: 
 
 
 def _save(fig, path: Path) -> None:
-    fig.savefig(path, dpi=DPI)
+    # zlib level 3 instead of 6: a fifth of the time to encode, files about 10 % larger
+    fig.savefig(path, dpi=DPI, pil_kwargs={"compress_level": 3})
     import matplotlib.pyplot as plt
 
     plt.close(fig)
@@ -434,31 +435,70 @@ def delays(log: LogData, added: float, path: Path, title: str) -> None:
 
 
 def write_run_figures(scenario, folder: Path, data: LogData, formation, report: dict, snapshots: list) -> dict:
-    """The figures of a run folder; returns {name: path relative to the folder}."""
+    """The figures of a run folder; returns {name: path relative to the folder}.
+
+    Drawn by two processes at once where the system can fork (half the wall time on two cores):
+    each figure is independent, and the child only draws and writes its files."""
     from testbed.loop.report import formation_errors, settling_time
 
     out = Path(folder) / "figures"
     out.mkdir(exist_ok=True)
-    made = {}
     title = scenario.name
     radius = scenario.robots.body_radius
-    if snapshots:
-        snapshot_grid(snapshots, out / "snapshots.png", f"{title}: camera view", scenario.n_robots)
-        made["snapshots"] = "figures/snapshots.png"
-    marks = [10.0] if scenario.formation.shape == "polygon" else [10.0 * k for k in range(1, 7)]
-    trajectories(data, out / "trajectories.png", (scenario.arena.width, scenario.arena.height),
-                 [m for m in marks if m < scenario.duration], f"{title}: positions")
-    made["trajectories"] = "figures/trajectories.png"
-    states(data, out / "states.png", f"{title}: states against time", radius)
-    made["states"] = "figures/states.png"
     errors = formation_errors(data.table("truth"), formation, scenario.controller.control_point)
     settle = settling_time(errors["t"], errors["worst_pair"], scenario.report.tolerance)
-    formation_error(errors["t"], errors["worst_pair"], scenario.report.tolerance, report.get("bound"), settle,
-                    out / "error.png", f"{title}: formation error", errors["deviation"], data, radius)
-    made["error"] = "figures/error.png"
-    limit = scenario.limits.max_wheel_steps
-    wheel_commands(data, out / "commands.png", f"{title}: wheel commands", limit, radius)
-    made["commands"] = "figures/commands.png"
-    delays(data, scenario.delays.added, out / "delays.png", f"{title}: loop delay per robot")
-    made["delays"] = "figures/delays.png"
-    return made
+    marks = [10.0] if scenario.formation.shape == "polygon" else [10.0 * k for k in range(1, 7)]
+    jobs = {}  # name -> drawing, heaviest first
+    if snapshots:
+        jobs["snapshots"] = lambda: snapshot_grid(snapshots, out / "snapshots.png", f"{title}: camera view",
+                                                  scenario.n_robots)
+    jobs["error"] = lambda: formation_error(errors["t"], errors["worst_pair"], scenario.report.tolerance,
+                                            report.get("bound"), settle, out / "error.png",
+                                            f"{title}: formation error", errors["deviation"], data, radius)
+    jobs["commands"] = lambda: wheel_commands(data, out / "commands.png", f"{title}: wheel commands",
+                                              scenario.limits.max_wheel_steps, radius)
+    jobs["states"] = lambda: states(data, out / "states.png", f"{title}: states against time", radius)
+    jobs["trajectories"] = lambda: trajectories(data, out / "trajectories.png",
+                                                (scenario.arena.width, scenario.arena.height),
+                                                [m for m in marks if m < scenario.duration], f"{title}: positions")
+    jobs["delays"] = lambda: delays(data, scenario.delays.added, out / "delays.png", f"{title}: loop delay per robot")
+    _plt()  # imported once, before a fork, so both processes have it
+    _draw_in_two_processes(list(jobs.values()))
+    order = ("snapshots", "trajectories", "states", "error", "commands", "delays")
+    return {name: f"figures/{name}.png" for name in order if name in jobs}
+
+
+def _draw_in_two_processes(jobs: list) -> None:
+    """Run the drawing jobs, every other one in a forked child; a job the child could not draw
+    is drawn here afterwards (so a failure to fork or in the child costs only time)."""
+    import os
+
+    mine, theirs = jobs[1::2], jobs[0::2]
+    pid = None
+    if hasattr(os, "fork") and len(jobs) > 1 and os.environ.get("TESTBED_SERIAL_FIGURES") != "1":
+        import sys
+
+        sys.stdout.flush()
+        sys.stderr.flush()
+        try:
+            pid = os.fork()
+        except OSError:
+            pid = None
+        if pid == 0:  # the child: draw, write, and leave without running the parent's exit handlers
+            code = 0
+            try:
+                for job in theirs:
+                    job()
+            except BaseException:
+                code = 1
+            finally:
+                os._exit(code)
+    if pid is None:
+        mine = jobs
+    for job in mine:
+        job()
+    if pid is not None:
+        _, status = os.waitpid(pid, 0)
+        if status != 0:
+            for job in theirs:
+                job()

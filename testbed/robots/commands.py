@@ -22,8 +22,8 @@ def register(subparsers) -> None:
         ),
         epilog=(
             "examples:\n"
-            "  testbed emulator --robots 4 --pty              # robot i: /dev/pts/N\n"
-            "  testbed emulator --robots 4 --tcp 127.0.0.1:5000  # robot i: socket://127.0.0.1:500i\n"
+            "  testbed emulator --robots 4 --pty              # robot k (1..4): /dev/pts/N\n"
+            "  testbed emulator --robots 4 --tcp 127.0.0.1:5000  # robot k: socket://127.0.0.1:5000+k-1\n"
             "  testbed emulator --robots 2 --wifi 127.0.0.1:11000  # e-puck2 Wi-Fi, ports 11000, 11001\n"
             "then, in another terminal or program:\n"
             "  testbed drive /dev/pts/N --speed 300,300       # or EPuck('/dev/pts/N') in Python\n"
@@ -33,10 +33,10 @@ def register(subparsers) -> None:
     )
     where = p.add_mutually_exclusive_group(required=True)
     where.add_argument("--pty", action="store_true", help="one pseudo-terminal per robot (prints its path)")
-    where.add_argument("--tcp", metavar="HOST:PORT", help="robot i on TCP port PORT+i (pyserial socket://)")
+    where.add_argument("--tcp", metavar="HOST:PORT", help="robot k (1..N) on TCP port PORT+k-1 (pyserial socket://)")
     where.add_argument("--wifi", metavar="HOST:PORT", nargs="?", const="127.0.0.1:1000",
                        help="e-puck2 Wi-Fi framing over TCP (default 127.0.0.1:1000: robot i on "
-                            "address 127.0.0.(1+i), port 1000; with another port, robot i on PORT+i)")
+                            "address 127.0.0.k, port 1000; with another port, robot k on PORT+k-1)")
     p.add_argument("--robots", type=int, default=1, metavar="N", help="number of robots (default 1)")
     p.add_argument("--flavour", default=None, choices=("epuck1", "epuck2"),
                    help="firmware: epuck1 (GCtronic 1.2.2, default) or epuck2 (2.0; implied by --wifi)")
@@ -134,14 +134,14 @@ def _emulator(args) -> int:
     signal.signal(signal.SIGTERM, lambda *_: emulator.stop())
     with emulator:
         for i, endpoint in enumerate(robot.endpoint for robot in emulator.robots):
-            print(f"robot {i}: {endpoint}", flush=True)
+            print(f"robot {i + 1}: {endpoint}", flush=True)  # robots are numbered 1..N everywhere
         print("emulated robots running in real time; Ctrl-C to stop", flush=True)
         try:
             emulator.run(args.duration)
         except KeyboardInterrupt:
             pass
         for i, link in enumerate(emulator.world.links):
-            print(f"robot {i}: {link.bytes_to_robot} bytes received, {link.bytes_to_host} bytes sent")
+            print(f"robot {i + 1}: {link.bytes_to_robot} bytes received, {link.bytes_to_host} bytes sent")
     return 0
 
 

@@ -66,7 +66,7 @@ def open_failure_advice(url: str, error: Exception) -> str:
                 "`testbed emulator --pty` and give the device path it prints.")
     if scheme == "socket":
         return ("Nothing answers at that address: start `testbed emulator --tcp HOST:PORT` first "
-                "(robot i listens on PORT+i), or check the host and port.")
+                "(robot k listens on PORT+k-1), or check the host and port.")
     if scheme and "protocol" in text and "not known" in text:
         return ("Give a port (/dev/rfcomm0, /dev/cu.e-puck2_04214-UART, COM5), socket://HOST:PORT "
                 "or 'emulated'.")
@@ -75,6 +75,9 @@ def open_failure_advice(url: str, error: Exception) -> str:
                 "(sudo usermod -aG dialout $USER, then log in again).")
     if "Is a directory" in text or "Inappropriate ioctl" in text:
         return "That is not a serial port; `testbed ports` lists the ports there are."
+    if "No such file" in text and url.startswith("/dev/pts/"):
+        return ("No such pseudo-terminal: a `testbed emulator --pty` serves its robots on new paths at each "
+                "start; give the paths it prints now (is it still running?).")
     if "No such file" in text:
         number = url[len("/dev/rfcomm"):] if url.startswith("/dev/rfcomm") else "0"
         number = number if number.isdigit() else "0"

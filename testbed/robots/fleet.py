@@ -69,7 +69,7 @@ class Fleet:
         robots = []
         try:
             for i, url in enumerate(urls):
-                robots.append(EPuck(url, clock=clock, name=str(i), **driver_options))
+                robots.append(EPuck(url, clock=clock, name=str(i + 1), **driver_options))  # robots are 1..N
         except EPuckError:
             for robot in robots:
                 robot.close()
@@ -153,7 +153,7 @@ class Fleet:
     def _event(self, i: int, what: str, detail: str) -> None:
         event = FleetEvent(self.clock.now(), i, what, detail)
         self.events.append(event)
-        (log.warning if what == "lost" else log.info)("fleet robot %d %s: %s", i, what, detail)
+        (log.warning if what == "lost" else log.info)("fleet robot %d %s: %s", i + 1, what, detail)  # 1..N
 
     def command(self, speeds) -> FleetReply:
         """Send (N, 2) wheel speeds (steps/s) one robot after another, reading each one's counters."""

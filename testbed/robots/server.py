@@ -138,12 +138,12 @@ class RealTimeEmulator:
                 hint = " (ports below 1024 need root: pass another port, e.g. --wifi 127.0.0.1:11000)"
             elif error.errno == errno.EADDRINUSE:
                 hint = (f"; another program (an emulator already running?) holds it: stop it or "
-                        f"pass another PORT (robot i listens on PORT+i)")
+                        f"pass another PORT (robot k listens on PORT+k-1)")
             elif error.errno == errno.EADDRNOTAVAIL:
                 hint = "; that address is not on this computer: use 127.0.0.1"
             else:
                 hint = ""
-            raise TestbedError(f"cannot listen on {host}:{port} for robot {i}: {error.strerror}{hint}") from None
+            raise TestbedError(f"cannot listen on {host}:{port} for robot {i + 1}: {error.strerror}{hint}") from None
         listener.listen(1)
         listener.setblocking(False)
         scheme = "socket://" if self.transport == "tcp" else "tcp://"

@@ -147,7 +147,7 @@ class World:
             for i, (x, y, _) in enumerate(poses):
                 if abs(x) > lim_x + 1e-12 or abs(y) > lim_y + 1e-12:
                     raise ConfigurationError(
-                        f"robot {i} starts at ({x:.3f}, {y:.3f}) m, outside the arena "
+                        f"robot {i + 1} starts at ({x:.3f}, {y:.3f}) m, outside the arena "
                         f"(its centre must satisfy |x| <= {lim_x:.3f}, |y| <= {lim_y:.3f}); "
                         "move it inside or enlarge the arena"
                     )

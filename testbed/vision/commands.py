@@ -256,14 +256,36 @@ def _calibrate_intrinsics(args) -> int:
     for pattern in args.images:
         hits = sorted(glob.glob(pattern))
         paths.extend(hits if hits else [pattern])
+    import cv2
+
+    from testbed.vision import detector
+
     images = [_read_image(p) for p in paths]
-    calib, rms = calibrate_intrinsics(images, (cols, rows), args.spacing, asymmetric=not args.symmetric)
+    # Which images show the grid, to say so (the fit itself uses only those).
+    flags = cv2.CALIB_CB_SYMMETRIC_GRID if args.symmetric else cv2.CALIB_CB_ASYMMETRIC_GRID
+    found = [cv2.findCirclesGrid(detector.to_gray(image), (cols, rows), flags=flags)[0] for image in images]
+    rejected = [p for p, ok in zip(paths, found) if not ok]
+    print(f"grid {cols}x{rows} found in {sum(found)} of {len(paths)} images"
+          + (f"; not found in (left out): {', '.join(rejected)}" if rejected else ""))
+    used = [image for image, ok in zip(images, found) if ok] if sum(found) >= 3 else images
+    calib, rms = calibrate_intrinsics(used, (cols, rows), args.spacing, asymmetric=not args.symmetric)
     save_calibration(calib, args.out)
     k = calib.camera_matrix
     print(f"fx {k[0, 0]:.2f} fy {k[1, 1]:.2f} cx {k[0, 2]:.2f} cy {k[1, 2]:.2f} px; distortion "
           + " ".join(f"{v:.5f}" for v in calib.distortion))
-    print(f"reprojection RMS {rms:.3f} px over {len(paths)} images; wrote {args.out}")
+    print(f"reprojection RMS {rms:.3f} px over the {sum(found)} images with the grid; wrote {args.out}")
     return 0
+
+
+def _json_ready(value):
+    """JSON has no NaN or infinity: unknown values are written as null."""
+    if isinstance(value, dict):
+        return {k: _json_ready(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_ready(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
 
 
 # ------------------------------------------------------------------------------ locate
@@ -275,7 +297,7 @@ def _locate(args) -> int:
     calib = load_calibration(args.calib) if args.calib else None
     detections = Localiser(calib, tracking=False).locate(image)
     if args.json:
-        print(json.dumps(detections.to_dict(), indent=2))
+        print(json.dumps(_json_ready(detections.to_dict()), indent=2, allow_nan=False))
         return 0
     unit = "m" if detections.in_arena_frame else "px"
     print(f"{len(detections.ids)} robot(s), {len(detections.landmark_ids)} landmark(s)"

@@ -121,7 +121,7 @@ def test_emulator_command_prints_paths_serves_and_ends_cleanly_on_sigterm():
     try:
         first = proc.stdout.readline()
         second = proc.stdout.readline()
-        assert first.startswith("robot 0: /dev/") and second.startswith("robot 1: /dev/")
+        assert first.startswith("robot 1: /dev/") and second.startswith("robot 2: /dev/")  # numbered 1..N
         path = second.split(": ", 1)[1].strip()
         with EPuck(path, quiet_time=0.05) as robot:
             assert robot.version.startswith("Version 1.2.2")
@@ -129,11 +129,12 @@ def test_emulator_command_prints_paths_serves_and_ends_cleanly_on_sigterm():
         proc.terminate()
         out, _ = proc.communicate(timeout=10)
     assert proc.returncode == 0                          # SIGTERM ends it as Ctrl-C does
-    assert re.search(r"robot 1: [1-9]\d* bytes received", out)
+    assert re.search(r"robot 2: [1-9]\d* bytes received", out)
 
 
 @pytest.mark.parametrize("url, advice", [
     ("/dev/rfcomm7", "sudo rfcomm bind 7 <MAC> 1"),
+    ("/dev/pts/90", "testbed emulator --pty"),
     ("/tmp", "not a serial port"),
     ("bogus://x", "socket://HOST:PORT or 'emulated'"),
     ("emu://elsewhere", "testbed emulator --pty"),
