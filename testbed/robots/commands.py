@@ -35,7 +35,7 @@ def register(subparsers) -> None:
     where.add_argument("--pty", action="store_true", help="one pseudo-terminal per robot (prints its path)")
     where.add_argument("--tcp", metavar="HOST:PORT", help="robot k (1..N) on TCP port PORT+k-1 (pyserial socket://)")
     where.add_argument("--wifi", metavar="HOST:PORT", nargs="?", const="127.0.0.1:1000",
-                       help="e-puck2 Wi-Fi framing over TCP (default 127.0.0.1:1000: robot i on "
+                       help="e-puck2 Wi-Fi framing over TCP (default 127.0.0.1:1000: robot k on "
                             "address 127.0.0.k, port 1000; with another port, robot k on PORT+k-1)")
     p.add_argument("--robots", type=int, default=1, metavar="N", help="number of robots (default 1)")
     p.add_argument("--flavour", default=None, choices=("epuck1", "epuck2"),
