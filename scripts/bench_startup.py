@@ -53,7 +53,7 @@ def main() -> int:
     args = parser.parse_args()
 
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    env.pop("NUMBA_CACHE_DIR", None)
+    # warm runs use the user's cache (NUMBA_CACHE_DIR if set); cold ones a fresh temporary folder
     testbed = [sys.executable, "-m", "testbed"]
     lines = []
     with tempfile.TemporaryDirectory(prefix="bench-startup-") as tmp:

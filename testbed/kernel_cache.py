@@ -105,13 +105,45 @@ def kernel_modules(root: Path = PACKAGE_ROOT) -> dict[str, Path]:
     return {name: modules[name] for name in sorted(needed)}
 
 
-def kernel_sources_digest(root: Path = PACKAGE_ROOT) -> str:
-    """Hash (16 hex digits) of the path and text of every module :func:`kernel_modules` names."""
+def kernel_sources_digest(root: Path = PACKAGE_ROOT, memo: Path | None = None) -> str:
+    """Hash (16 hex digits) of the path and text of every module :func:`kernel_modules` names.
+
+    Reading the imports of every module takes a fifth of a second, at every start; so the result
+    is kept in ``memo`` (a small JSON file in the cache base), under a key made of every module's
+    path, size and modification time, and read back while none of them changed."""
+    import json
+
+    stamp = hashlib.sha1()
+    for path in sorted(root.rglob("*.py")):
+        info = path.stat()
+        stamp.update(f"{path.relative_to(root).as_posix()}:{info.st_size}:{info.st_mtime_ns};".encode())
+    key = stamp.hexdigest()
+    if memo is not None:
+        try:
+            known = json.loads(memo.read_text())
+            if known.get("key") == key and isinstance(known.get("digest"), str):
+                return known["digest"]
+        except (OSError, ValueError, AttributeError):
+            pass
     digest = hashlib.sha1()
     for path in kernel_modules(root).values():
         digest.update(path.relative_to(root).as_posix().encode())
         digest.update(path.read_bytes())
-    return digest.hexdigest()[:16]
+    result = digest.hexdigest()[:16]
+    if memo is not None:
+        try:
+            memo.parent.mkdir(parents=True, exist_ok=True)
+            partial = memo.with_name(f"{memo.name}.{os.getpid()}")
+            partial.write_text(json.dumps({"key": key, "digest": result, "root": str(root)}))
+            partial.replace(memo)  # whole or not at all, with other processes starting at once
+        except OSError:
+            pass
+    return result
+
+
+def _memo_path(root: Path = PACKAGE_ROOT) -> Path:
+    """Where the digest of the sources under ``root`` is remembered (one file per checkout)."""
+    return cache_base() / f"digest-{hashlib.sha1(str(root).encode()).hexdigest()[:12]}.json"
 
 
 def cache_base() -> Path:
@@ -128,24 +160,19 @@ def default_cache_dir(digest: str) -> Path:
 
 def use_source_keyed_cache() -> str | None:
     """File this package's kernels under ``cache_base()/<digest>``; returns that folder, or None
-    when it cannot be made (numba then keeps its own default, next to the sources).
-
-    Unless the user set ``NUMBA_CACHE_DIR``, it is set to the folder too, so that numba has a
-    writable cache for kernels of other packages as well."""
+    when it cannot be made (numba then keeps its own default, next to the sources)."""
     try:
-        folder = default_cache_dir(kernel_sources_digest())
+        folder = default_cache_dir(kernel_sources_digest(PACKAGE_ROOT, _memo_path()))
         fresh = not folder.is_dir()
         folder.mkdir(parents=True, exist_ok=True)
         if fresh and not os.environ.get(CACHE_ENV):  # never prune in a folder the user chose
             _remove_other_trees(folder)
     except OSError:
         return None
+    # Only this package's kernels are filed there (by the locator); numba's own settings, and so
+    # the cache of any other package, are left as the user has them, and processes started from
+    # here (the parallel compilation) find the same folder by the same rule.
     _state["folder"] = str(folder)
-    if not os.environ.get(CACHE_ENV):
-        os.environ[CACHE_ENV] = str(folder)
-        config = sys.modules.get("numba.core.config")
-        if config is not None:  # numba imported before the package: its settings are already read
-            config.CACHE_DIR = str(folder)
     _install_locator()
     return str(folder)
 
@@ -175,7 +202,8 @@ def _make_locator_class():
         text, still guards each file)."""
 
         def __init__(self, py_func, py_file):
-            super().__init__(py_func, py_file)
+            self._py_file = py_file
+            self._lineno = py_func.__code__.co_firstlineno
             relative = Path(py_file).resolve().parent.relative_to(PACKAGE_ROOT)
             self._cache_path = os.path.join(_state["folder"], PACKAGE, *relative.parts)
 
@@ -187,7 +215,12 @@ def _make_locator_class():
                 Path(py_file).resolve().relative_to(PACKAGE_ROOT)
             except (ValueError, OSError):
                 return None
-            return super().from_function(py_func, py_file)
+            locator = cls(py_func, py_file)
+            try:
+                locator.ensure_cache_path()
+            except OSError:  # not writable: numba's other locators are tried
+                return None
+            return locator
 
     return PackageCacheLocator
 

@@ -51,22 +51,32 @@ def test_kernels_are_filed_by_their_path_inside_the_package(tmp_path, monkeypatc
     assert locator_class.from_function(_tree, __file__) is None
 
 
-def test_cache_folder_is_set_unless_the_user_chose_one(tmp_path, monkeypatch):
+def test_cache_folder_is_the_users_base_and_the_digest(tmp_path, monkeypatch):
     from numba.core import config
 
-    monkeypatch.setattr(config, "CACHE_DIR", config.CACHE_DIR)
-    monkeypatch.setitem(kernel_cache._state, "folder", kernel_cache._state["folder"])  # restored after the test
+    monkeypatch.setattr(config, "CACHE_DIR", config.CACHE_DIR)  # restored after the test
+    monkeypatch.setitem(kernel_cache._state, "folder", kernel_cache._state["folder"])
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
     monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
     folder = kernel_cache.use_source_keyed_cache()
-    assert folder is not None and os.environ["NUMBA_CACHE_DIR"] == folder
-    assert folder.startswith(str(tmp_path)) and folder.endswith(kernel_cache.kernel_sources_digest())
-    assert os.path.isdir(folder) and config.CACHE_DIR == folder
-    # a folder the user chose stays numba's folder; the package's kernels go beneath it, by digest
+    assert folder is not None and folder.startswith(str(tmp_path))
+    assert folder.endswith(kernel_cache.kernel_sources_digest()) and os.path.isdir(folder)
+    # numba's own settings stay the user's: only this package's kernels are filed there
+    assert "NUMBA_CACHE_DIR" not in os.environ
+    # a folder the user chose holds the digest folders
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "mine"))
     mine = kernel_cache.use_source_keyed_cache()
     assert mine == str(tmp_path / "mine" / kernel_cache.kernel_sources_digest())
     assert os.environ["NUMBA_CACHE_DIR"] == str(tmp_path / "mine")
+
+
+def test_the_digest_is_remembered_until_a_source_changes(tmp_path):
+    _tree(tmp_path / "pkg", "from numba import njit\n@njit\ndef f():\n    return 1\n")
+    memo = tmp_path / "memo.json"
+    first = kernel_cache.kernel_sources_digest(tmp_path / "pkg", memo)
+    assert memo.is_file() and kernel_cache.kernel_sources_digest(tmp_path / "pkg", memo) == first
+    (tmp_path / "pkg" / "sub" / "called.py").write_text("from numba import njit\n@njit\ndef f():\n    return 22\n")
+    assert kernel_cache.kernel_sources_digest(tmp_path / "pkg", memo) != first
 
 
 def test_a_new_tree_removes_all_but_the_newest_cache_folders_of_other_trees(tmp_path, monkeypatch):
