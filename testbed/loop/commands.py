@@ -185,8 +185,11 @@ def note_compilation(result, compiled, ahead) -> None:
 
 def run_command(args) -> int:
     from testbed.loop.hardware import run_on_robots
+    from testbed.warmup import precompile
 
-    return run_on_robots(load_for_command(args), args)
+    scenario = load_for_command(args)
+    precompile(scenario, parts=("localiser", "control"))  # on a fresh machine, before the robots move
+    return run_on_robots(scenario, args)
 
 
 def measure_delay_command(args) -> int:

@@ -35,9 +35,9 @@ from testbed.loop.standins import CameraTiming, IdealVision, KinematicRobots
 
 VISION_MODES = ("auto", "localiser", "ideal")
 ROBOT_MODES = ("auto", "emulated", "kinematic", "pty")
-#: Shown until the first frame is through: the first run on a machine compiles the numba
-#: kernels (about a minute on 2 cores); later runs load them from the cache.
-FIRST_FRAME_NOTE = "starting (the first run on this machine compiles the kernels, about a minute)"
+#: Shown until the first frame is through: loading the compiled kernels (a first run on a
+#: machine has compiled them before, saying so: testbed/warmup.py).
+FIRST_FRAME_NOTE = "starting (loading the compiled kernels)"
 
 
 @dataclass
