@@ -42,7 +42,7 @@ def register(subparsers) -> None:
                          help="'emulated': protocol bytes through emulated firmware; 'kinematic': wheel speeds "
                               "applied directly (no serial stack); 'auto': emulated if available")
     emulate.add_argument("--video", action="store_true",
-                         help="also write video.mp4, the annotated camera view (detections, targets and time drawn "
+                         help="also write annotated.mp4, the annotated camera view (detections, targets and time drawn "
                               "on the frames: to watch, not to replay; use --record for that)")
     emulate.add_argument("--record", action="store_true",
                          help="also record the raw camera frames losslessly (camera.mkv, or camera/*.png, with "
@@ -75,7 +75,7 @@ def register(subparsers) -> None:
     run.add_argument("--dry-run", action="store_true",
                      help="show the detections and the commands it would send, without moving anything")
     run.add_argument("--video", action="store_true",
-                     help="also write video.mp4, the annotated camera view (to watch; use --record to replay)")
+                     help="also write annotated.mp4, the annotated camera view (to watch; use --record to replay)")
     run.add_argument("--record", action="store_true",
                      help="also record the raw camera frames losslessly with their timestamps (camera.mkv or "
                           "camera/*.png in the run folder), to replay the run with --camera RUN_FOLDER")

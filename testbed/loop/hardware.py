@@ -125,7 +125,7 @@ def run_hardware(scenario: Scenario, camera_source: str, calib: str, ports: list
         marker_height = localiser.marker_height
         recorder = FrameRecorder(scenario, formation, lambda xy: calibration.plane_to_pixels(np.asarray(xy, dtype=float).reshape(-1, 2),
                                                                          marker_height),
-                                 folder / "video.mp4" if video else None) if (figures or video) else None
+                                 folder / "annotated.mp4" if video else None) if (figures or video) else None
 
         def show(now, obs, truth):
             if recorder is not None:

@@ -8,7 +8,7 @@ stand-ins, the controller), runs the closed loop on a virtual clock, and leaves 
     log.npz           the same tables, compact, written when the run ends (also on errors)
     report.md, report.json
     figures/          snapshots.png, trajectories.png, states.png, error.png, delays.png
-    video.mp4         annotated camera view (with ``video=True``): detections drawn on the frames
+    annotated.mp4     annotated camera view (with ``video=True``): detections drawn on the frames
     camera.mkv (+ .timestamps.csv), calib.json   raw frames, lossless (with ``record=True``)
 """
 
@@ -198,7 +198,7 @@ def emulate(scenario: Scenario, folder: str | Path | None = None, *, vision: str
     log = RunLog(folder, scenario.n_robots)
     recorder = None
     if folder is not None and (figures or video):
-        recorder = FrameRecorder(scenario, formation, to_pixels, folder / "video.mp4" if video else None)
+        recorder = FrameRecorder(scenario, formation, to_pixels, folder / "annotated.mp4" if video else None)
     raw = _raw_recorder(scenario, folder, vision_stage) if record and folder is not None else None
     on_frame = recorder if raw is None else _tapped(recorder, raw, scenario.camera.exposure)
     bar = ProgressBar(scenario.duration, label=scenario.name, starting=FIRST_FRAME_NOTE) if progress else None

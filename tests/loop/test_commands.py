@@ -61,7 +61,7 @@ def test_video_of_the_annotated_camera_view(tmp_path):
     out = tmp_path / "video"
     assert main(["emulate", "--vision", "localiser", "--duration", "1", "--out", str(out), "--video",
                  "--no-progress"]) == 0
-    capture = cv2.VideoCapture(str(out / "video.mp4"))
+    capture = cv2.VideoCapture(str(out / "annotated.mp4"))
     frames = 0
     while capture.read()[0]:
         frames += 1

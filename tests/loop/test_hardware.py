@@ -63,7 +63,7 @@ def test_run_drives_real_ports_and_stops_every_robot_when_localisation_goes_stal
     assert np.all(sent_after[:, 9:11] == 0)  # nothing computed before the stop restarts a robot
     rates = emulator.world.wheel_rates(emulator.clock.now() + 0.5)
     assert np.all(rates == 0)
-    assert (out / "video.mp4").stat().st_size > 0 and (out / "figures" / "snapshots.png").is_file()
+    assert (out / "annotated.mp4").stat().st_size > 0 and (out / "figures" / "snapshots.png").is_file()
 
 
 def test_dry_run_moves_nothing(recorded_setup, tmp_path, capsys):
