@@ -394,8 +394,10 @@ def plot_section4(study: dict, out_dir: Path) -> list[Path]:
             label = f"{key}" + (f" case {column + 1}" if errors.shape[1] > 1 else "")
             e = errors[:, column]
             ok = np.isfinite(e) & (e < 1e12)
-            ax.semilogy(result.t[ok], np.maximum(e[ok], 1e-12), label=label, lw=0.9, color=robot_colour(k),
-                        ls=styles[column % len(styles)])
+            baseline = key.startswith("baseline")  # its limit cycle is a band: drawn under the rest
+            ax.semilogy(result.t[ok], np.maximum(e[ok], 1e-12), label=label, lw=0.6 if baseline else 0.9,
+                        color=robot_colour(k), ls=styles[column % len(styles)], alpha=0.55 if baseline else 1.0,
+                        zorder=1 if baseline else 2)
     ax.axvline(t_max, color="k", ls="--", lw=0.8, label=f"Tmax = {t_max:.2f} s")
     ax.axhline(tolerance, color="grey", ls=":", lw=0.8, label=f"tolerance {tolerance:g}")
     ax.set_xlabel("t (s)")
