@@ -412,6 +412,17 @@ def plot_section4(study: dict, out_dir: Path) -> list[Path]:
     return written
 
 
+def _json_safe(value):
+    """JSON has no NaN or infinity: unknown values (a diverged run's residual) are written as null."""
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, (float, np.floating)):
+        return float(value) if math.isfinite(value) else None
+    return value
+
+
 def write_section4(out_dir, figures: bool = True, **kwargs) -> dict:
     """Run Section IV and write ``report.md``, ``report.json`` and the figures into ``out_dir``."""
     out_dir = Path(out_dir)
@@ -419,7 +430,7 @@ def write_section4(out_dir, figures: bool = True, **kwargs) -> dict:
     study = run_section4(**kwargs)
     markdown, data = report_tables(study)
     (out_dir / "report.md").write_text(markdown)
-    (out_dir / "report.json").write_text(json.dumps(data, indent=2, default=float))
+    (out_dir / "report.json").write_text(json.dumps(_json_safe(data), indent=2, default=float, allow_nan=False))
     files = [out_dir / "report.md", out_dir / "report.json"]
     if figures:
         files += plot_section4(study, out_dir)
