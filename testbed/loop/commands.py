@@ -9,14 +9,15 @@ import argparse
 import sys
 
 
-def _scenario_help() -> str:
-    return ("a scenario file (.toml) or the name of a shipped one (default: paper-static, the paper's "
-            "static formation; --list shows them all)")
+def _scenario_help(default: bool = True) -> str:
+    return ("a scenario file (.toml) or the name of a shipped one ("
+            + ("default: paper-static, the paper's static formation; " if default else "")
+            + "`testbed emulate --list` shows them all)")
 
 
 def _add_common(parser: argparse.ArgumentParser, default_scenario: bool) -> None:
     parser.add_argument("scenario", nargs="?" if default_scenario else None, default=None, metavar="SCENARIO",
-                        help=_scenario_help())
+                        help=_scenario_help(default_scenario))
     parser.add_argument("--out", metavar="DIR", help="run folder (default: runs/<scenario>-<date>-<time>)")
     parser.add_argument("--duration", type=float, metavar="S", help="override the scenario's duration (s)")
     parser.add_argument("--seed", type=int, help="override the scenario's seed")
@@ -40,7 +41,13 @@ def register(subparsers) -> None:
     emulate.add_argument("--robots", choices=("auto", "emulated", "kinematic"), default="auto",
                          help="'emulated': protocol bytes through emulated firmware; 'kinematic': wheel speeds "
                               "applied directly (no serial stack); 'auto': emulated if available")
-    emulate.add_argument("--video", action="store_true", help="also write video.mp4 of the annotated camera view")
+    emulate.add_argument("--video", action="store_true",
+                         help="also write annotated.mp4, the annotated camera view (detections, targets and time drawn "
+                              "on the frames: to watch, not to replay; use --record for that)")
+    emulate.add_argument("--record", action="store_true",
+                         help="also record the raw camera frames losslessly (camera.mkv, or camera/*.png, with "
+                              "each frame's timestamps) and the camera's calib.json, to replay with "
+                              "`testbed run SCENARIO --camera RUN_FOLDER --calib RUN_FOLDER/calib.json ...`")
     emulate.add_argument("--realtime", action="store_true",
                          help="run on the wall clock (as with real robots) instead of the virtual clock")
     emulate.add_argument("--ports", choices=("inprocess", "pty"), default="inprocess",
@@ -59,14 +66,19 @@ def register(subparsers) -> None:
                     "on Ctrl-C, on any error, and whenever localisation is older than delays.stale_limit.")
     _add_common(run, default_scenario=False)
     run.add_argument("--camera", required=True, metavar="SOURCE",
-                     help="camera index (0), device path, or a video file to replay")
+                     help="camera index (0), device path (/dev/video0), or a recording to replay: a run folder "
+                          "written with --record, its camera.mkv, or another video file")
     run.add_argument("--calib", required=True, metavar="FILE", help="calibration file (calib/NAME.json)")
     run.add_argument("--robot", action="append", default=[], metavar="ID=PORT", required=True,
                      help="robot number (1..N, in scenario order) and its serial port, e.g. 1=/dev/rfcomm0; "
                           "repeat for each robot")
     run.add_argument("--dry-run", action="store_true",
                      help="show the detections and the commands it would send, without moving anything")
-    run.add_argument("--video", action="store_true", help="also write video.mp4 of the annotated camera view")
+    run.add_argument("--video", action="store_true",
+                     help="also write annotated.mp4, the annotated camera view (to watch; use --record to replay)")
+    run.add_argument("--record", action="store_true",
+                     help="also record the raw camera frames losslessly with their timestamps (camera.mkv or "
+                          "camera/*.png in the run folder), to replay the run with --camera RUN_FOLDER")
     run.set_defaults(func=run_command)
 
     measure = subparsers.add_parser(
@@ -142,18 +154,42 @@ def emulate_command(args) -> int:
         raise ConfigurationError("--ports pty needs --realtime: pseudo-terminals carry bytes in real time")
     from testbed.loop.session import default_run_folder, emulate, print_summary
 
+    from testbed.warmup import CompileRecorder, precompile
+
     folder = args.out or default_run_folder(scenario)
-    result = emulate(scenario, folder, vision=args.vision, robots=args.robots, figures=not args.no_figures,
-                     video=args.video, progress=not args.no_progress and sys.stderr.isatty(),
-                     render_thread=not args.render_inline)
+    vision = scenario.vision.mode if args.vision == "auto" else args.vision
+    ahead = precompile(scenario) if vision == "localiser" else None
+    with CompileRecorder() as compiled:
+        result = emulate(scenario, folder, vision=args.vision, robots=args.robots, figures=not args.no_figures,
+                         video=args.video, progress=not args.no_progress and sys.stderr.isatty(),
+                         render_thread=not args.render_inline, record=args.record)
+    note_compilation(result, compiled, ahead)
     print_summary(result)
     return 0
 
 
+def note_compilation(result, compiled, ahead) -> None:
+    """Say in the report (and on the terminal) when the run's stage times include compiling kernels."""
+    if not compiled.count and not ahead:
+        return
+    from testbed.loop.report import write_report
+
+    result.report["compilation"] = {"during_run_kernels": compiled.count, "during_run_s": compiled.seconds,
+                                    "ahead_s": ahead["seconds"] if ahead else 0.0}
+    if result.folder is not None:
+        write_report(result.folder, result.report)
+    if compiled.count:
+        print(f"note: {compiled.count} kernel(s) compiled during the run ({compiled.seconds:.0f} s): its stage times "
+              "include compilation (report.md says so); later runs load them from the cache", file=sys.stderr)
+
+
 def run_command(args) -> int:
     from testbed.loop.hardware import run_on_robots
+    from testbed.warmup import precompile
 
-    return run_on_robots(load_for_command(args), args)
+    scenario = load_for_command(args)
+    precompile(scenario, parts=("localiser", "control"))  # on a fresh machine, before the robots move
+    return run_on_robots(scenario, args)
 
 
 def measure_delay_command(args) -> int:
