@@ -220,7 +220,7 @@ class RealTimeEmulator:
             if robot.client is not None and not self.allow_takeover:
                 # one client at a time, as an open rfcomm port: say who holds the robot
                 held = time.monotonic() - robot.since
-                message = (f"robot {robot.index} is in use by {robot.peer} (connected {held:.0f} s ago); "
+                message = (f"robot {robot.index + 1} is in use by {robot.peer} (connected {held:.0f} s ago); "
                            "close that client, or start the emulator with --allow-takeover\r\n")
                 try:
                     client.setblocking(False)

@@ -92,7 +92,7 @@ def test_a_second_client_is_refused_with_who_holds_the_robot(serve):
         second = connect(port)
         message = read_until_closed(second)
         second.close()
-        assert message.startswith(b"robot 0 is in use by " + holder.encode())
+        assert message.startswith(b"robot 1 is in use by " + holder.encode())
         assert b"--allow-takeover" in message
         assert ask_version(first) == VERSION          # the holder keeps the robot
         assert emulator.robots[0].refused == 1
@@ -171,7 +171,7 @@ def test_a_connect_storm_gets_every_client_an_answer_or_a_refusal(serve):
         answers = [read_until_closed(s) for s in storm]
         for s in storm:
             s.close()
-        assert all(a.startswith(b"robot 0 is in use by") for a in answers)
+        assert all(a.startswith(b"robot 1 is in use by") for a in answers)
         assert ask_version(holder) == VERSION
     finally:
         holder.close()
