@@ -22,6 +22,7 @@ COMMAND_MODULES = (
     "testbed.vision.commands",    # calibrate, locate
     "testbed.camera.commands",    # snapshot, patterns
     "testbed.robots.commands",    # emulator, ports, drive
+    "testbed.sweep.commands",     # sweep
 )
 
 

@@ -1,0 +1,312 @@
+"""Running a study's points on Dask distributed, and the task each worker runs.
+
+:func:`run_point` is the task: it rebuilds the point's scenario from the base scenario (sent as
+a plain dict, so a worker on another machine needs the package but not the scenario file),
+applies the point's overrides and seed, runs :func:`testbed.loop.session.emulate`, and returns
+the report's scalars, or the error if anything raised. It never raises itself, so a bad
+parameter combination is a result, not a crash.
+
+:func:`run_sweep` is the client: it starts a ``LocalCluster`` of worker processes (one thread
+each; the emulation holds the GIL) or connects to a scheduler, warms the numba kernel cache on
+one worker per host, then keeps a bounded number of points in flight (twice the worker threads)
+and takes results as they finish (``as_completed``), so the client's memory does not grow with
+the number of points. A point that failed (an exception in the task, or a worker that died:
+``KilledWorker``) is submitted once more; if it fails again its row records the error. Rows go
+to the :class:`~testbed.sweep.table.ResultsTable` at once; on Ctrl-C the table is consolidated
+and the cluster closed before the interruption propagates.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import json
+import logging
+import os
+import socket
+import time
+import traceback
+from contextlib import contextmanager
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Callable, Iterator
+
+from testbed.errors import ConfigurationError
+from testbed.sweep.progress import SweepProgress
+from testbed.sweep.study import Study, base_scenarios
+from testbed.sweep.table import ResultsTable, flatten_report
+
+#: Emulated length of the warm-up run that loads (or compiles once) the numba kernels.
+WARM_UP_DURATION_S = 0.3
+#: Columns of a row that are not parameters or report entries.
+META = ("point_id", "status", "error", "attempts", "scenario", "seed", "vision")
+
+
+@functools.lru_cache(maxsize=1)
+def code_version() -> dict:
+    """Package version and hash of the package's sources (the kernel cache's key)."""
+    from testbed import __version__
+    from testbed.kernel_cache import kernel_sources_digest
+
+    return {"version": __version__, "source_hash": kernel_sources_digest()}
+
+
+def _worker_name() -> str:
+    try:
+        from distributed import get_worker
+
+        return get_worker().address
+    except (ImportError, ValueError):
+        return f"{socket.gethostname()}:{os.getpid()}"
+
+
+def run_point(task: dict) -> dict:
+    """Run one point (on a worker); returns ``status``, ``report`` or ``error``, and where and how
+    long it ran. ``task``: base (scenario dict), source, overrides, seed, vision, robots, folder,
+    figures."""
+    t0 = time.perf_counter()
+    out = {"status": "ok", "report": {}, "error": ""}
+    try:
+        from testbed.loop.scenario import scenario_from_dict
+        from testbed.loop.session import emulate
+
+        scenario = scenario_from_dict(task["base"], source=task.get("source", "")).with_overrides(
+            {**task["overrides"], "seed": task["seed"]})
+        result = emulate(scenario, task.get("folder"), vision=task["vision"], robots=task["robots"],
+                         figures=bool(task.get("figures")) and task.get("folder") is not None)
+        out["report"] = flatten_report(result.report)
+    except Exception as error:  # every failure is a result: the sweep goes on
+        out["status"] = "error"
+        out["error"] = f"{type(error).__name__}: {error}"
+        out["traceback"] = "".join(traceback.format_exception(error)[-3:])[-2000:]
+    out.update(point_wall_s=time.perf_counter() - t0, worker=_worker_name(), **code_version(),
+               finished_at=datetime.now(timezone.utc).isoformat(timespec="seconds"))
+    return out
+
+
+def context_of(base: dict, study: Study) -> str:
+    """What besides overrides and seed decides a point's result: the base scenario, vision, robots."""
+    text = json.dumps({"base": base, "vision": study.vision, "robots": study.robots}, sort_keys=True, default=str)
+    return hashlib.sha1(text.encode()).hexdigest()[:16]
+
+
+def _cell(value):
+    """A parameter as a table cell: scalars as they are, anything else as JSON text."""
+    return value if value is None or isinstance(value, (bool, int, float, str)) else json.dumps(value)
+
+
+def make_row(task: dict, result: dict, attempts: int, axis_keys: list[str]) -> dict:
+    """A table row: meta, parameters, every report scalar, wall time, worker, version."""
+    row = {"point_id": task["point_id"], "status": result["status"], "error": result.get("error", ""),
+           "attempts": attempts, "scenario": task["scenario"], "seed": task["seed"], "vision": task["vision"]}
+    for key in axis_keys:
+        if key != "scenario":
+            row[key] = _cell(task["overrides"].get(key))
+    for key, value in result.get("report", {}).items():
+        if key in row:
+            if row[key] == value:
+                continue
+            key = f"report.{key}"
+        row[key] = value
+    for key in ("point_wall_s", "worker", "version", "source_hash", "finished_at"):
+        row[key] = result.get(key)
+    return row
+
+
+def default_workers() -> int:
+    """One worker process per core this process may use."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+def tasks_of(study: Study, folder: Path, bases: dict, skip: set[str], only: set[str] | None = None) -> Iterator[dict]:
+    """The study's points as tasks, lazily, leaving out the ids in ``skip`` (or keeping only
+    those in ``only``)."""
+    contexts = {name: context_of(base, study) for name, base in bases.items()}
+    for point in study.axes.points(study.scenario):
+        point_id = point.identity(contexts[point.scenario])
+        if point_id in skip or (only is not None and point_id not in only):
+            continue
+        yield {"point_id": point_id, "scenario": point.scenario, "base": bases[point.scenario],
+               "source": study.scenario_path(point.scenario), "overrides": point.overrides, "seed": point.seed,
+               "vision": study.vision, "robots": study.robots, "figures": study.figures,
+               "folder": str(folder / "runs" / point_id) if study.figures else None}
+
+
+@dataclass
+class SweepOutcome:
+    folder: Path
+    total: int
+    skipped: int
+    done: int
+    failed: int
+    wall_s: float
+    interrupted: bool = False
+
+
+def _bokeh_available() -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec("bokeh") is not None
+
+
+@contextmanager
+def dask_client(workers: int | None, scheduler: str | None, say: Callable[[str], None]):
+    """A Client on a new LocalCluster (closed at the end) or on the scheduler at ``scheduler``."""
+    try:
+        import dask
+        from dask.distributed import Client, LocalCluster
+    except ImportError:
+        raise ConfigurationError("testbed sweep needs Dask: pip install -e '.[sweep]' "
+                                 "(dask[distributed] and pyarrow)") from None
+    if scheduler:
+        try:
+            client = Client(scheduler, timeout="10s")
+        except (OSError, TimeoutError) as error:
+            raise ConfigurationError(f"--scheduler {scheduler}: no Dask scheduler answers there ({error}); start "
+                                     "one with 'dask scheduler' and workers with 'dask worker ADDRESS'") from None
+        say(f"scheduler {scheduler}: {len(client.scheduler_info()['workers'])} workers; "
+            f"dashboard {client.dashboard_link}")
+        try:
+            yield client
+        finally:
+            client.close()
+        return
+    n = workers or default_workers()
+    # A task that kills its worker is reported at once (KilledWorker) and retried by the client
+    # once, instead of the scheduler handing it to worker after worker.
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                               dashboard_address="127.0.0.1:0" if _bokeh_available() else None,
+                               silence_logs=logging.ERROR)
+        client = Client(cluster)
+        try:
+            dash = client.dashboard_link if _bokeh_available() else "none (pip install bokeh for one)"
+            say(f"local cluster: {n} worker processes; dashboard {dash}")
+            yield client
+        finally:
+            client.close()
+            cluster.close()
+
+
+def warm_up(client, task: dict) -> None:
+    """Run one short point on one worker per host before the others start, so the numba kernels
+    are compiled (or loaded) once per machine into the shared, source-keyed cache rather than
+    by every worker at once (testbed.kernel_cache)."""
+    short = {**task, "overrides": {**task["overrides"], "duration": WARM_UP_DURATION_S}, "folder": None,
+             "figures": False}
+    hosts = {}
+    for address, info in client.scheduler_info()["workers"].items():
+        hosts.setdefault(info.get("host", address), address)
+    futures = [client.submit(run_point, short, workers=[a], allow_other_workers=True, pure=False,
+                             key=f"sweep-warm-up-{i}") for i, a in enumerate(hosts.values())]
+    client.gather(futures, errors="skip")
+
+
+def run_sweep(study: Study, folder: str | Path, *, workers: int | None = None, scheduler: str | None = None,
+              retries: int = 1, in_flight_per_thread: int = 2, progress: bool = True,
+              on_row: Callable[[dict], None] | None = None, say: Callable[[str], None] = print,
+              flush_s: float = 5.0) -> SweepOutcome:
+    """Run the points of ``study`` not yet in the table of ``folder``; ``workers=0`` runs them one
+    after another in this process (no Dask), for comparison and debugging.
+
+    ``on_row(row)`` is called with each row as it is written (a KeyboardInterrupt raised there is
+    handled like Ctrl-C)."""
+    folder = Path(folder)
+    bases = base_scenarios(study)
+    version = code_version()
+    table = ResultsTable(folder, flush_s=flush_s)
+    (folder / "sweep.json").write_text(json.dumps({**study.to_dict(), **version}, indent=1, default=str) + "\n")
+    skip = table.done(version["source_hash"])
+    tasks = tasks_of(study, folder, bases, skip)
+    total = len(study.axes)
+    skipped = sum(1 for _ in tasks_of(study, folder, bases, set(), only=skip)) if skip else 0
+    bar = SweepProgress(total, skipped, enabled=progress)
+    counts = {"done": 0, "failed": 0}
+    axis_keys = study.axes.keys
+    t0 = time.perf_counter()
+
+    def record(task: dict, result: dict, attempts: int) -> None:
+        row = make_row(task, result, attempts, axis_keys)
+        table.add(row)
+        counts["done" if result["status"] == "ok" else "failed"] += 1
+        if on_row is not None:
+            on_row(row)
+
+    interrupted = False
+    try:
+        if workers == 0:
+            for task in tasks:
+                bar.update(running=1)
+                for attempt in range(1, retries + 2):
+                    result = run_point(task)
+                    if result["status"] == "ok":
+                        break
+                record(task, result, attempt)
+                bar.update(done=counts["done"], failed=counts["failed"], running=0)
+        else:
+            with dask_client(workers, scheduler, say) as client:
+                first = next(tasks, None)
+                if first is not None:
+                    warm_up(client, first)
+                    _stream(client, first, tasks, record, bar, counts, retries, in_flight_per_thread)
+    except KeyboardInterrupt:
+        interrupted = True
+        raise
+    finally:
+        table.consolidate()
+        bar.update(done=counts["done"], failed=counts["failed"], running=0)
+        bar.close()
+        outcome = SweepOutcome(folder, total, skipped, counts["done"], counts["failed"],
+                               time.perf_counter() - t0, interrupted)
+        if interrupted:
+            say(f"interrupted: {counts['done'] + counts['failed']} points of this run kept in {folder}; "
+                "run the same command again to go on")
+    return outcome
+
+
+def _stream(client, first: dict, tasks: Iterator[dict], record, bar: SweepProgress, counts: dict, retries: int,
+            per_thread: int) -> None:
+    """Keep at most ``per_thread`` points per worker thread in flight; take results as they finish."""
+    from dask.distributed import as_completed
+
+    in_flight: dict = {}
+    queue = as_completed([], with_results=False)
+
+    def submit(task: dict, attempt: int) -> None:
+        future = client.submit(run_point, task, pure=False, key=f"sweep-point-{task['point_id']}-{attempt}")
+        in_flight[future] = (task, attempt)
+        queue.add(future)
+
+    def limit() -> int:
+        return max(2, per_thread * sum(client.nthreads().values()))
+
+    def fill() -> None:
+        cap = limit()
+        while len(in_flight) < cap:
+            task = next(tasks, None)
+            if task is None:
+                return
+            submit(task, 1)
+
+    submit(first, 1)
+    fill()
+    try:
+        for future in queue:
+            task, attempt = in_flight.pop(future)
+            try:
+                result = future.result()
+            except Exception as error:  # the worker died (KilledWorker) or the task was lost
+                result = {"status": "error", "report": {}, "error": f"{type(error).__name__}: {error}",
+                          "worker": "", "point_wall_s": None, **code_version(),
+                          "finished_at": datetime.now(timezone.utc).isoformat(timespec="seconds")}
+            future.release()
+            if result["status"] != "ok" and attempt <= retries:
+                submit(task, attempt + 1)
+            else:
+                record(task, result, attempt)
+                fill()
+            bar.update(done=counts["done"], failed=counts["failed"], running=len(in_flight))
+    finally:
+        if in_flight:
+            client.cancel(list(in_flight))
