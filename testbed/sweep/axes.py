@@ -16,11 +16,9 @@ given sampling seed, so the same command gives the same points (resume depends o
 
 from __future__ import annotations
 
-import hashlib
 import itertools
-import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Iterator
 
 from testbed.errors import ConfigurationError
@@ -44,7 +42,8 @@ class GridAxis:
 
 @dataclass(frozen=True)
 class RandomAxis:
-    """A scenario entry drawn from ``[low, high]``; ``integer`` draws whole numbers."""
+    """A scenario entry drawn from ``[low, high]``; ``integer`` draws whole numbers (each with the
+    same chance), as for an entry whose value is a whole number (``robots.count``)."""
 
     key: str
     low: float
@@ -113,7 +112,8 @@ def parse_grid(key: str, text: str) -> GridAxis:
 
 
 def parse_random(key: str, text: str) -> RandomAxis:
-    """``lo..hi``; whole-number ends draw whole numbers."""
+    """``lo..hi``; whole-number ends draw whole numbers, until the study sets ``integer`` from the
+    scenario entry's type."""
     lo_text, sep, hi_text = text.partition("..")
     try:
         if not sep:
@@ -145,13 +145,6 @@ class Point:
     overrides: dict
     seed: int
     index: int = 0
-    extra: dict = field(default_factory=dict)
-
-    def identity(self, context: str) -> str:
-        """A stable id (16 hex digits) of the point within ``context`` (base scenario, vision...)."""
-        text = json.dumps({"scenario": self.scenario, "overrides": self.overrides, "seed": self.seed,
-                           "context": context}, sort_keys=True, default=str)
-        return hashlib.sha1(text.encode()).hexdigest()[:16]
 
 
 @dataclass(frozen=True)

@@ -85,9 +85,21 @@ def run_point(task: dict) -> dict:
     return out
 
 
-def context_of(base: dict, study: Study) -> str:
-    """What besides overrides and seed decides a point's result: the base scenario, vision, robots."""
-    text = json.dumps({"base": base, "vision": study.vision, "robots": study.robots}, sort_keys=True, default=str)
+def point_identity(base: dict, overrides: dict, seed: int, study: Study) -> str:
+    """A point's id (16 hex digits): a hash of the scenario it runs (the base with the overrides
+    written in, so an override equal to the base's value names the same point), its seed, and
+    the vision and robot stages. Unvalidated: a bad combination still gets an id (and a row)."""
+    import copy
+
+    data = copy.deepcopy(base)
+    for dotted, value in overrides.items():
+        target = data
+        *parents, last = dotted.split(".")
+        for part in parents:
+            target = target.setdefault(part, {}) if isinstance(target, dict) else {}
+        target[last] = value
+    data["seed"] = seed
+    text = json.dumps({"scenario": data, "vision": study.vision, "robots": study.robots}, sort_keys=True, default=str)
     return hashlib.sha1(text.encode()).hexdigest()[:16]
 
 
@@ -122,9 +134,8 @@ def default_workers() -> int:
 def tasks_of(study: Study, folder: Path, bases: dict, skip: set[str], only: set[str] | None = None) -> Iterator[dict]:
     """The study's points as tasks, lazily, leaving out the ids in ``skip`` (or keeping only
     those in ``only``)."""
-    contexts = {name: context_of(base, study) for name, base in bases.items()}
     for point in study.axes.points(study.scenario):
-        point_id = point.identity(contexts[point.scenario])
+        point_id = point_identity(bases[point.scenario], point.overrides, point.seed, study)
         if point_id in skip or (only is not None and point_id not in only):
             continue
         yield {"point_id": point_id, "scenario": point.scenario, "base": bases[point.scenario],
@@ -238,10 +249,14 @@ def run_sweep(study: Study, folder: str | Path, *, workers: int | None = None, s
         if workers == 0:
             for task in tasks:
                 bar.update(running=1)
+                errors = []
                 for attempt in range(1, retries + 2):
                     result = run_point(task)
                     if result["status"] == "ok":
                         break
+                    errors.append(result["error"])
+                if len(errors) > 1:
+                    result["error"] = _all_errors(errors)
                 record(task, result, attempt)
                 bar.update(done=counts["done"], failed=counts["failed"], running=0)
         else:
@@ -265,6 +280,13 @@ def run_sweep(study: Study, folder: str | Path, *, workers: int | None = None, s
     return outcome
 
 
+def _all_errors(errors) -> str:
+    """One error text for the attempts of a point: the error once if they agree, else each."""
+    if len(set(errors)) == 1:
+        return errors[0]
+    return "; ".join(f"attempt {i}: {e}" for i, e in enumerate(errors, start=1))
+
+
 def _stream(client, first: dict, tasks: Iterator[dict], record, bar: SweepProgress, counts: dict, retries: int,
             per_thread: int) -> None:
     """Keep at most ``per_thread`` points per worker thread in flight; take results as they finish."""
@@ -273,9 +295,9 @@ def _stream(client, first: dict, tasks: Iterator[dict], record, bar: SweepProgre
     in_flight: dict = {}
     queue = as_completed([], with_results=False)
 
-    def submit(task: dict, attempt: int) -> None:
+    def submit(task: dict, attempt: int, errors: tuple = ()) -> None:
         future = client.submit(run_point, task, pure=False, key=f"sweep-point-{task['point_id']}-{attempt}")
-        in_flight[future] = (task, attempt)
+        in_flight[future] = (task, attempt, errors)
         queue.add(future)
 
     def limit() -> int:
@@ -293,7 +315,7 @@ def _stream(client, first: dict, tasks: Iterator[dict], record, bar: SweepProgre
     fill()
     try:
         for future in queue:
-            task, attempt = in_flight.pop(future)
+            task, attempt, errors = in_flight.pop(future)
             try:
                 result = future.result()
             except Exception as error:  # the worker died (KilledWorker) or the task was lost
@@ -302,8 +324,10 @@ def _stream(client, first: dict, tasks: Iterator[dict], record, bar: SweepProgre
                           "finished_at": datetime.now(timezone.utc).isoformat(timespec="seconds")}
             future.release()
             if result["status"] != "ok" and attempt <= retries:
-                submit(task, attempt + 1)
+                submit(task, attempt + 1, (*errors, result["error"]))
             else:
+                if result["status"] != "ok" and errors:
+                    result["error"] = _all_errors((*errors, result["error"]))
                 record(task, result, attempt)
                 fill()
             bar.update(done=counts["done"], failed=counts["failed"], running=len(in_flight))

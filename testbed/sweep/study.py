@@ -24,6 +24,7 @@ Command-line axes and ``--set`` entries add to (and replace) the file's.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import sys
@@ -208,7 +209,11 @@ def make_study(scenario: str, *, grid=(), random=(), fixed=None, seeds=(1,), sam
                 sample_seed=int(sample_seed), seeds=tuple(seeds))
     study = Study(scenario=scenario, axes=axes, fixed=dict(fixed or {}), vision=vision, robots=robots,
                   figures=bool(figures), name=name, description=description, base_dir=base_dir)
-    check_keys(study)
+    types = check_keys(study)
+    # a random axis draws whole numbers when its entry is one (robots.count), whatever its ends look like
+    fitted = tuple(dataclasses.replace(a, integer=types.get(a.key) is int) for a in axes.random)
+    if fitted != axes.random:
+        study = dataclasses.replace(study, axes=dataclasses.replace(axes, random=fitted))
     return study
 
 
@@ -230,12 +235,14 @@ def base_scenarios(study: Study) -> dict:
     return out
 
 
-def check_keys(study: Study) -> None:
-    """Every axis key names a scenario entry (a typo is one error now, not a failure per point)."""
+def check_keys(study: Study) -> dict:
+    """Every axis key names a scenario entry (a typo is one error now, not a failure per point);
+    returns the type of each entry's value in the base scenario."""
     if any(isinstance(a, RandomAxis) and a.key == SCENARIO_AXIS for a in study.axes.random):
         raise ConfigurationError("'scenario' can only be a grid axis: --grid scenario=paper-static,paper-rotating")
     bases = base_scenarios(study)
     data = next(iter(bases.values()))
+    types: dict = {}
     for key in study.axes.keys:
         if key == SCENARIO_AXIS:
             continue
@@ -248,3 +255,5 @@ def check_keys(study: Study) -> None:
                     f"axis '{key}' is not a scenario entry; use a --set key such as controller.h, delays.added "
                     f"or duration (sections: {', '.join(SECTIONS)}; docs/scenarios.md lists the keys)")
             target = target[part]
+        types[key] = type(target)
+    return types

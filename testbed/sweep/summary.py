@@ -139,7 +139,7 @@ def _plot_axes(s: dict, path: Path) -> Path | None:
         return None
     cols = min(3, len(keys))
     rows_ = math.ceil(len(keys) / cols)
-    fig, axes = plt.subplots(rows_, cols, figsize=(4.4 * cols, 3.3 * rows_), squeeze=False)
+    fig, axes = plt.subplots(rows_, cols, figsize=(5.2 * cols, 3.4 * rows_), squeeze=False)
     for ax in axes.flat[len(keys):]:
         ax.set_visible(False)
     for ax, key in zip(axes.flat, keys):
@@ -157,6 +157,9 @@ def _plot_axes(s: dict, path: Path) -> Path | None:
         ax2 = ax.twinx()
         ax2.plot(xs, median, "s--", color="tab:red", ms=4)
         ax2.set_ylabel("median settling time (s)", color="tab:red")
+        finite = [m for m in median if math.isfinite(m)]
+        top = max(finite + ([s["bound"][1]] if s["bound"] else []) + [1.0])
+        ax2.set_ylim(0, 1.1 * top)
         if s["bound"]:
             ax2.axhline(s["bound"][1], color="tab:red", lw=0.7, ls=":")
         ax.grid(alpha=0.3)
@@ -199,8 +202,11 @@ def _plot_heatmap(s: dict, path: Path) -> Path | None:
         for i in range(grid.shape[0]):
             for j in range(grid.shape[1]):
                 if np.isfinite(grid[i, j]):
+                    # text in the colour that stands out from the cell's
+                    r, g, b, _ = mesh.cmap(mesh.norm(grid[i, j]))
                     ax.text(j, i, f"{grid[i, j]:.0f}" if title.startswith("reached") else f"{grid[i, j]:.1f}",
-                            ha="center", va="center", fontsize=7, color="w" if title.startswith("reached") else "k")
+                            ha="center", va="center", fontsize=7,
+                            color="k" if 0.299 * r + 0.587 * g + 0.114 * b > 0.5 else "w")
         fig.colorbar(mesh, ax=ax)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
