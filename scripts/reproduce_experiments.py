@@ -7,7 +7,12 @@ RMS tracking error after 30 s), the baseline without predictor under the same de
 undirected variant, and (static) the predictor over the inherent delay alone. Writes
 ``reproduction.md`` and ``reproduction.json`` to the output folder.
 
-    .venv/bin/python scripts/reproduce_experiments.py [--seeds 20] [--vision localiser|ideal] [--out runs/reproduction]
+Every run is a point of one sweep (``testbed.sweep``) on a Dask cluster, a local one of worker
+processes by default: the table, the resume and the summary figures of ``testbed sweep`` are in
+``OUT/sweep``; rerunning the script skips the runs already there.
+
+    python scripts/reproduce_experiments.py [--seeds 20] [--vision localiser|ideal] [--out runs/reproduction]
+                                            [--workers N | --scheduler tcp://HOST:8786]
 """
 
 from __future__ import annotations
@@ -20,8 +25,8 @@ import time
 from pathlib import Path
 
 from testbed.loop.report import _finite
-from testbed.loop.scenario import load_scenario
-from testbed.loop.session import emulate
+from testbed.sweep.axes import parse_grid
+from testbed.sweep.study import make_study
 
 PAPER = {
     "static": {"bound_s": 34.5951, "reached_before_s": 20.0, "inherent_delay_s": [0.15, 0.195]},
@@ -29,15 +34,28 @@ PAPER = {
 }
 
 
-def runs(name: str, seeds: list[int], vision: str, overrides: dict | None = None) -> list[dict]:
-    out = []
-    for seed in seeds:
-        s = load_scenario(name).with_overrides({**(overrides or {}), "seed": seed})
-        report = emulate(s, None, vision=vision, robots="emulated", figures=False).report
-        out.append(report)
-        print(f"  {name} seed {seed}: settling {report['settling_time_s']:.2f} s, "
-              f"RMS after {report['tracking_after_s']:g} s {report['rms_deviation_after_mm']:.1f} mm", flush=True)
-    return out
+def studies(seeds: list[int], few: list[int], vision: str) -> list:
+    """The reproduction's runs as sweep studies: the figure runs, then each experiment's main
+    scenario over every seed and its variants over a few."""
+    rot = {"duration": 45.0}
+    return [
+        make_study("paper-static", name="figures", vision=vision, robots="emulated", figures=True, seeds=(1,),
+                   grid=[parse_grid("scenario", "paper-static,paper-rotating")]),
+        make_study("paper-static", name="static-main", vision=vision, robots="emulated", seeds=seeds),
+        make_study("paper-static", name="static-variants", vision=vision, robots="emulated", seeds=few, grid=[
+            parse_grid("scenario", "paper-static-baseline,paper-static-undirected,paper-static-inherent")]),
+        make_study("paper-rotating", name="rotating-main", vision=vision, robots="emulated", seeds=seeds, fixed=rot),
+        make_study("paper-rotating", name="rotating-variants", vision=vision, robots="emulated", seeds=few, fixed=rot,
+                   grid=[parse_grid("scenario", "paper-rotating-baseline,paper-rotating-undirected")]),
+    ]
+
+
+def print_row(row: dict) -> None:
+    if row["status"] != "ok":
+        print(f"  {row['scenario']} seed {row['seed']}: FAILED {row['error']}", flush=True)
+        return
+    print(f"  {row['scenario']} seed {row['seed']}: settling {row['settling_time_s']:.2f} s, "
+          f"RMS after {row['tracking_after_s']:g} s {row['rms_deviation_after_mm']:.1f} mm", flush=True)
 
 
 def distribution(values: list[float]) -> dict:
@@ -48,23 +66,26 @@ def distribution(values: list[float]) -> dict:
             "median": statistics.median(finite), "max": max(finite), "values": values}
 
 
-def summarise(reports: list[dict]) -> dict:
-    settle = [r["settling_time_s"] for r in reports]
-    delays = [rb["inherent_delay_s"] for r in reports for rb in r["robots"] if rb["inherent_delay_s"].get("count")]
-    bound = reports[0].get("bound")
+def summarise(rows: list[dict]) -> dict:
+    """The distribution over a group of runs, from their table rows (report scalars)."""
+    ok = [r for r in rows if r["status"] == "ok"]
+    settle = [r["settling_time_s"] for r in ok]
+    delays = [(r[f"robots.{i}.inherent_delay_s.min"], r[f"robots.{i}.inherent_delay_s.max"]) for r in ok
+              for i in range(1, 65) if r.get(f"robots.{i}.inherent_delay_s.count")]
     return {
-        "runs": len(reports),
+        "runs": len(ok), "failed": len(rows) - len(ok),
         "settling_time_s": distribution(settle),
-        "reached_before_bound": sum(1 for r in reports if r.get("reached_before_bound")),
+        "reached_before_bound": sum(1 for r in ok if r.get("reached_before_bound")),
         "reached_before_20s": sum(1 for s in settle if math.isfinite(s) and s <= 20.0),
-        "bound_s": bound, "printed_theorem_bound_s": reports[0].get("printed_theorem_bound"),
-        "rms_after_mm": distribution([r["rms_deviation_after_mm"] for r in reports]),
-        "final_worst_pair_mm": distribution([r["final_worst_pair_error_mm"] for r in reports]),
-        "inherent_delay_s": [min(d["min"] for d in delays), max(d["max"] for d in delays)] if delays else [None, None],
-        "saturated_fraction": statistics.mean(r["saturated_fraction"] for r in reports),
-        "collisions": sum(r["collisions"] for r in reports),
-        "markers_lost": sum(r["markers_lost"] for r in reports),
-        "wall_time_s": sum(r["wall_time_s"] for r in reports),
+        "bound_s": ok[0].get("bound") if ok else None,
+        "printed_theorem_bound_s": ok[0].get("printed_theorem_bound") if ok else None,
+        "rms_after_mm": distribution([r["rms_deviation_after_mm"] for r in ok]),
+        "final_worst_pair_mm": distribution([r["final_worst_pair_error_mm"] for r in ok]),
+        "inherent_delay_s": [min(d[0] for d in delays), max(d[1] for d in delays)] if delays else [None, None],
+        "saturated_fraction": statistics.mean(r["saturated_fraction"] for r in ok) if ok else math.nan,
+        "collisions": sum(r["collisions"] for r in ok),
+        "markers_lost": sum(r["markers_lost"] for r in ok),
+        "wall_time_s": sum(r["wall_time_s"] for r in ok),
     }
 
 
@@ -112,38 +133,53 @@ def markdown(result: dict) -> str:
              "- Settling is measured on the robots' true control points (every pairwise error within 1 cm "
              "until the end of the run); the controller only ever saw the detections.",
              f"- Full runs with figures: {result['folders']['static']} and {result['folders']['rotating']}.",
-             f"- Total wall time {result['wall_time_s']:.0f} s."]
+             f"- Total wall time {result['wall_time_s']:.0f} s; every run is a point of the sweep in "
+             f"{Path(result['folders']['static']).parent.parent} (table, summary figures).",]
     return "\n".join(lines) + "\n"
 
 
 def main() -> None:
+    from testbed.sweep.execute import run_sweep
+    from testbed.sweep.summary import write_summary
+    from testbed.sweep.table import read_results
+
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seeds", type=int, default=20)
     parser.add_argument("--vision", choices=("localiser", "ideal"), default="localiser")
     parser.add_argument("--out", default="runs/reproduction")
+    parser.add_argument("--workers", type=int, help="worker processes (default one per core; 0: in this process)")
+    parser.add_argument("--scheduler", help="a running Dask scheduler, tcp://HOST:8786")
     args = parser.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     wall0 = time.perf_counter()
     seeds = list(range(1, args.seeds + 1))
     few = seeds[: max(3, args.seeds // 4)]
-    folders = {}
-    for key, name in (("static", "paper-static"), ("rotating", "paper-rotating")):
-        folder = out / name
-        emulate(load_scenario(name), folder, vision=args.vision, robots="emulated", figures=True)
-        folders[key] = str(folder)
+    parts = studies(seeds, few, args.vision)
+    folder = out / "sweep"
+    run_sweep(parts, folder, workers=args.workers, scheduler=args.scheduler, on_row=print_row,
+              progress=False)
+    write_summary(folder)
+    ids = {}  # the rows of this code version, by study and scenario
+    for row in read_results(folder).to_pylist():
+        ids.setdefault((row["study"], row["scenario"]), []).append(row)
+
+    def group(study: str, scenario: str) -> list[dict]:
+        return sorted(ids.get((study, scenario), []), key=lambda r: r["seed"])
+
+    folders = {key: str(folder / "runs" / group("figures", name)[0]["point_id"])
+               for key, name in (("static", "paper-static"), ("rotating", "paper-rotating"))}
     result = {"vision": args.vision, "seeds": args.seeds, "paper": PAPER, "folders": folders}
     result["static"] = {
-        "main": summarise(runs("paper-static", seeds, args.vision)),
-        "baseline": summarise(runs("paper-static-baseline", few, args.vision)),
-        "undirected": summarise(runs("paper-static-undirected", few, args.vision)),
-        "inherent": summarise(runs("paper-static-inherent", few, args.vision)),
+        "main": summarise(group("static-main", "paper-static")),
+        "baseline": summarise(group("static-variants", "paper-static-baseline")),
+        "undirected": summarise(group("static-variants", "paper-static-undirected")),
+        "inherent": summarise(group("static-variants", "paper-static-inherent")),
     }
-    rot = {"duration": 45.0}
     result["rotating"] = {
-        "main": summarise(runs("paper-rotating", seeds, args.vision, rot)),
-        "baseline": summarise(runs("paper-rotating-baseline", few, args.vision, rot)),
-        "undirected": summarise(runs("paper-rotating-undirected", few, args.vision, rot)),
+        "main": summarise(group("rotating-main", "paper-rotating")),
+        "baseline": summarise(group("rotating-variants", "paper-rotating-baseline")),
+        "undirected": summarise(group("rotating-variants", "paper-rotating-undirected")),
     }
     result["wall_time_s"] = time.perf_counter() - wall0
     (out / "reproduction.json").write_text(json.dumps(_finite(result), indent=2) + "\n")

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import itertools
 import json
 import logging
 import os
@@ -39,8 +40,6 @@ from testbed.sweep.table import ResultsTable, flatten_report
 
 #: Emulated length of the warm-up run that loads (or compiles once) the numba kernels.
 WARM_UP_DURATION_S = 0.3
-#: Columns of a row that are not parameters or report entries.
-META = ("point_id", "status", "error", "attempts", "scenario", "seed", "vision")
 
 
 @functools.lru_cache(maxsize=1)
@@ -99,7 +98,8 @@ def point_identity(base: dict, overrides: dict, seed: int, study: Study) -> str:
             target = target.setdefault(part, {}) if isinstance(target, dict) else {}
         target[last] = value
     data["seed"] = seed
-    text = json.dumps({"scenario": data, "vision": study.vision, "robots": study.robots}, sort_keys=True, default=str)
+    text = json.dumps({"scenario": data, "vision": study.vision, "robots": study.robots, "figures": study.figures},
+                      sort_keys=True, default=str)
     return hashlib.sha1(text.encode()).hexdigest()[:16]
 
 
@@ -111,7 +111,8 @@ def _cell(value):
 def make_row(task: dict, result: dict, attempts: int, axis_keys: list[str]) -> dict:
     """A table row: meta, parameters, every report scalar, wall time, worker, version."""
     row = {"point_id": task["point_id"], "status": result["status"], "error": result.get("error", ""),
-           "attempts": attempts, "scenario": task["scenario"], "seed": task["seed"], "vision": task["vision"]}
+           "attempts": attempts, "study": task["study"], "scenario": task["scenario"], "seed": task["seed"],
+           "vision": task["vision"]}
     for key in axis_keys:
         if key != "scenario":
             row[key] = _cell(task["overrides"].get(key))
@@ -138,7 +139,7 @@ def tasks_of(study: Study, folder: Path, bases: dict, skip: set[str], only: set[
         point_id = point_identity(bases[point.scenario], point.overrides, point.seed, study)
         if point_id in skip or (only is not None and point_id not in only):
             continue
-        yield {"point_id": point_id, "scenario": point.scenario, "base": bases[point.scenario],
+        yield {"point_id": point_id, "study": study.name, "scenario": point.scenario, "base": bases[point.scenario],
                "source": study.scenario_path(point.scenario), "overrides": point.overrides, "seed": point.seed,
                "vision": study.vision, "robots": study.robots, "figures": study.figures,
                "folder": str(folder / "runs" / point_id) if study.figures else None}
@@ -153,6 +154,8 @@ class SweepOutcome:
     failed: int
     wall_s: float
     interrupted: bool = False
+    startup_s: float = 0.0  # cluster start and kernel warm-up
+    worker_s: float = 0.0   # sum of the points' wall times on the workers
 
 
 def _bokeh_available() -> bool:
@@ -214,33 +217,38 @@ def warm_up(client, task: dict) -> None:
     client.gather(futures, errors="skip")
 
 
-def run_sweep(study: Study, folder: str | Path, *, workers: int | None = None, scheduler: str | None = None,
-              retries: int = 1, in_flight_per_thread: int = 2, progress: bool = True,
+def run_sweep(studies: Study | list[Study], folder: str | Path, *, workers: int | None = None,
+              scheduler: str | None = None, retries: int = 1, in_flight_per_thread: int = 2, progress: bool = True,
               on_row: Callable[[dict], None] | None = None, say: Callable[[str], None] = print,
               flush_s: float = 5.0) -> SweepOutcome:
-    """Run the points of ``study`` not yet in the table of ``folder``; ``workers=0`` runs them one
-    after another in this process (no Dask), for comparison and debugging.
+    """Run the points of one study (or of several, one after another on the same cluster, into
+    one table) not yet in the table of ``folder``; ``workers=0`` runs them one after another in
+    this process (no Dask), for comparison and debugging.
 
     ``on_row(row)`` is called with each row as it is written (a KeyboardInterrupt raised there is
     handled like Ctrl-C)."""
+    studies = [studies] if isinstance(studies, Study) else list(studies)
     folder = Path(folder)
-    bases = base_scenarios(study)
+    bases = [base_scenarios(study) for study in studies]
     version = code_version()
     table = ResultsTable(folder, flush_s=flush_s)
-    (folder / "sweep.json").write_text(json.dumps({**study.to_dict(), **version}, indent=1, default=str) + "\n")
+    described = studies[0].to_dict() if len(studies) == 1 else {"studies": [s.to_dict() for s in studies]}
+    (folder / "sweep.json").write_text(json.dumps({**described, **version}, indent=1, default=str) + "\n")
     skip = table.done(version["source_hash"])
-    tasks = tasks_of(study, folder, bases, skip)
-    total = len(study.axes)
-    skipped = sum(1 for _ in tasks_of(study, folder, bases, set(), only=skip)) if skip else 0
+    tasks = itertools.chain.from_iterable(tasks_of(s, folder, b, skip) for s, b in zip(studies, bases))
+    total = sum(len(s.axes) for s in studies)
+    skipped = sum(1 for s, b in zip(studies, bases) for _ in tasks_of(s, folder, b, set(), only=skip)) if skip else 0
     bar = SweepProgress(total, skipped, enabled=progress)
-    counts = {"done": 0, "failed": 0}
-    axis_keys = study.axes.keys
+    counts = {"done": 0, "failed": 0, "worker_s": 0.0}
+    axis_keys = list(dict.fromkeys(k for s in studies for k in s.axes.keys))
     t0 = time.perf_counter()
+    started = [t0]
 
     def record(task: dict, result: dict, attempts: int) -> None:
         row = make_row(task, result, attempts, axis_keys)
         table.add(row)
         counts["done" if result["status"] == "ok" else "failed"] += 1
+        counts["worker_s"] += result.get("point_wall_s") or 0.0
         if on_row is not None:
             on_row(row)
 
@@ -264,6 +272,7 @@ def run_sweep(study: Study, folder: str | Path, *, workers: int | None = None, s
                 first = next(tasks, None)
                 if first is not None:
                     warm_up(client, first)
+                    started[0] = time.perf_counter()
                     _stream(client, first, tasks, record, bar, counts, retries, in_flight_per_thread)
     except KeyboardInterrupt:
         interrupted = True
@@ -273,7 +282,7 @@ def run_sweep(study: Study, folder: str | Path, *, workers: int | None = None, s
         bar.update(done=counts["done"], failed=counts["failed"], running=0)
         bar.close()
         outcome = SweepOutcome(folder, total, skipped, counts["done"], counts["failed"],
-                               time.perf_counter() - t0, interrupted)
+                               time.perf_counter() - t0, interrupted, started[0] - t0, counts["worker_s"])
         if interrupted:
             say(f"interrupted: {counts['done'] + counts['failed']} points of this run kept in {folder}; "
                 "run the same command again to go on")

@@ -89,9 +89,17 @@ def summarise_table(folder: Path) -> dict:
     if not table.num_rows:
         raise ConfigurationError(f"{folder}: no results table ({RESULTS}); run the sweep first")
     meta = json.loads((folder / "sweep.json").read_text()) if (folder / "sweep.json").is_file() else {}
+    parts = meta.get("studies", [meta])
+    if len(parts) > 1:  # several studies in one table: their axes together, and the study as an axis
+        meta = {**meta, "name": folder.name, "scenario": ", ".join(dict.fromkeys(p["scenario"] for p in parts)),
+                "vision": parts[0].get("vision"), "robots": parts[0].get("robots"),
+                "seeds": sorted({x for p in parts for x in p.get("seeds", [])}), "set": {},
+                "grid": {"study": [p.get("name") for p in parts],
+                         **{k: v for p in parts for k, v in p.get("grid", {}).items()}},
+                "random": {k: v for p in parts for k, v in p.get("random", {}).items()}}
     axes = [(k, "grid") for k in meta.get("grid", {})] + [(k, "random") for k in meta.get("random", {})]
-    axes = [(k, kind) for k, kind in axes if k in table.column_names or k == "scenario"]
-    wanted = ["point_id", "status", "error", "scenario", "seed", "settling_time_s", "reached", "bound",
+    axes = [(k, kind) for k, kind in axes if k in table.column_names]
+    wanted = ["point_id", "status", "error", "study", "scenario", "seed", "settling_time_s", "reached", "bound",
               "reached_before_bound", "duration_s", "point_wall_s", "source_hash", "version", *(k for k, _ in axes)]
     rows = table_rows(table, wanted)
     ok = [r for r in rows if r.get("status") == "ok"]
