@@ -6,6 +6,10 @@ Section IV's network (Fig. 2, alpha = beta = 4, m = 7, n = 9, h = 0.3) from rand
 spread is 1e-2 .. 1e4 times that of the paper's case 1, with dh_i = A sin(i t) for several A.
 Every (integral, A) pair is one batched simulation whose columns are independent runs.
 
+Every pair, and every section count of the last table, is one task on the machinery of
+``testbed sweep`` (a local Dask cluster of worker processes by default, ``--scheduler`` for a
+running one, ``--workers 0`` in this process); the numbers do not depend on where a task runs.
+
 Writes ``study.md``, ``study.json`` and figures into ``--out`` (default ``runs/study``); the
 committed copies live in ``docs/study-fixed-time.md`` and ``docs/figures/``.
 
@@ -51,70 +55,103 @@ def uncertain_term_peak(result: simulation.SimulationResult, amplitude: float) -
         return np.nanmax(np.abs(diff), axis=(0, 1))
 
 
-def run(args) -> dict:
+def pair_rows(item: dict) -> dict:
+    """One (integral, A) pair: a batched simulation whose columns are independent runs, reduced
+    to one row per scale. A task of the sweep machinery (runs on a Dask worker)."""
+    t0 = time.perf_counter()
     lap = graphs.laplacian(graphs.paper_graph_fig2())
     law = paper.section4_protocol()
+    integral, amplitude, x0, scales = item["integral"], item["amplitude"], item["x0"], item["scales"]
+    scale_of_column = np.repeat(scales, item["repeats"])
+    t_max = item["t_max"]
+    result = simulation.simulate(lap, law, x0, item["duration"], item["dt"], plant.DelayModel(paper.SEC4_H, amplitude),
+                                 integral=integral, independent_columns=True)
+    settle = result.column_settling_times(item["tolerance"])
+    r2 = acceleration_bound(result)
+    u_tilde = uncertain_term_peak(result, amplitude)
+    spread0 = x0.max(axis=0) - x0.min(axis=0)
+    diverged = ~np.isnan(result.info["diverged_at"])
+    rows = []
+    for s in scales:
+        cols = scale_of_column == s
+        finite = settle[cols][np.isfinite(settle[cols])]
+        rows.append({
+            "integral": integral, "amplitude": amplitude, "scale": float(s),
+            "settling_max": float(settle[cols].max()) if np.isfinite(settle[cols]).all() else None,
+            "settling_median": float(np.median(finite)) if len(finite) else None,
+            "under_bound": int(np.sum(settle[cols] < t_max)),
+            "diverged": int(diverged[cols].sum()), "runs": int(cols.sum()),
+            "r1_r2": float(amplitude * np.nanmax(r2[cols])) if amplitude else 0.0,
+            "final_error": float(np.nanmax(result.coordinate_errors()[-1][cols])),
+            "uncertain_term_relative": float(np.nanmax(u_tilde[cols] / spread0[cols])),
+        })
+    return {"rows": rows, "diverged": int(diverged.sum()), "elapsed_s": time.perf_counter() - t0}
+
+
+def run(args) -> dict:
+    """Every (integral, A) pair as one task on the sweep's Dask machinery (``--workers``,
+    ``--scheduler``; ``--workers 0`` in this process), rows in the order of the pairs."""
+    from testbed.sweep.execute import cluster_map
+
+    lap = graphs.laplacian(graphs.paper_graph_fig2())
     t_max = bounds.settling_time_bound(4, 4, 7, 9, 6, graphs.algebraic_connectivity(lap), paper.SEC4_H)
     scales = np.logspace(-2, 4, args.scales)
     x0 = np.concatenate([paper.random_initial_conditions(s, s, args.repeats, seed=args.seed + i)
                          for i, s in enumerate(scales)], axis=1)
-    scale_of_column = np.repeat(scales, args.repeats)
-    rows = []
+    items = [{"index": i, "integral": integral, "amplitude": amplitude, "x0": x0, "scales": scales,
+              "repeats": args.repeats, "t_max": t_max, "duration": args.duration, "dt": args.dt,
+              "tolerance": args.tolerance}
+             for i, (integral, amplitude) in enumerate((g, a) for g in args.integrals for a in args.amplitudes)]
     started = time.perf_counter()
-    total = len(args.integrals) * len(args.amplitudes)
-    done = 0
-    for integral in args.integrals:
-        for amplitude in args.amplitudes:
-            t0 = time.perf_counter()
-            result = simulation.simulate(lap, law, x0, args.duration, args.dt, plant.DelayModel(paper.SEC4_H, amplitude),
-                                         integral=integral, independent_columns=True)
-            settle = result.column_settling_times(args.tolerance)
-            r2 = acceleration_bound(result)
-            u_tilde = uncertain_term_peak(result, amplitude)
-            spread0 = x0.max(axis=0) - x0.min(axis=0)
-            diverged = ~np.isnan(result.info["diverged_at"])
-            for s in scales:
-                cols = scale_of_column == s
-                finite = settle[cols][np.isfinite(settle[cols])]
-                rows.append({
-                    "integral": integral, "amplitude": amplitude, "scale": float(s),
-                    "settling_max": float(settle[cols].max()) if np.isfinite(settle[cols]).all() else None,
-                    "settling_median": float(np.median(finite)) if len(finite) else None,
-                    "under_bound": int(np.sum(settle[cols] < t_max)),
-                    "diverged": int(diverged[cols].sum()), "runs": int(cols.sum()),
-                    "r1_r2": float(amplitude * np.nanmax(r2[cols])) if amplitude else 0.0,
-                    "final_error": float(np.nanmax(result.coordinate_errors()[-1][cols])),
-                    "uncertain_term_relative": float(np.nanmax(u_tilde[cols] / spread0[cols])),
-                })
-            done += 1
-            print(f"[{done}/{total}] integral={integral:5s} dh amplitude={amplitude:<5g} "
-                  f"under bound {sum(r['under_bound'] for r in rows[-len(scales):])}/{x0.shape[1]}, "
-                  f"diverged {int(diverged.sum())}  ({time.perf_counter() - t0:.1f} s)", flush=True)
+    by_index = {}
+    with cluster_map(pair_rows, items, workers=args.workers, scheduler=args.scheduler) as results:
+        for item, result, _ in results:
+            if result.get("status") == "error":
+                raise SystemExit(f"integral={item['integral']} A={item['amplitude']} failed: {result['error']}")
+            by_index[item["index"]] = result
+            under = sum(r["under_bound"] for r in result["rows"])
+            print(f"[{len(by_index)}/{len(items)}] integral={item['integral']:5s} dh amplitude={item['amplitude']:<5g} "
+                  f"under bound {under}/{x0.shape[1]}, diverged {result['diverged']}  ({result['elapsed_s']:.1f} s)",
+                  flush=True)
+    rows = [row for i in range(len(items)) for row in by_index[i]["rows"]]
     return {"t_max": t_max, "tolerance": args.tolerance, "duration": args.duration, "dt": args.dt,
             "repeats": args.repeats, "scales": scales.tolist(), "rows": rows,
             "elapsed_s": time.perf_counter() - started}
 
 
-def sections_sweep(args, t_max: float) -> list[dict]:
-    """Zhong's chain with several section counts on 100 random starts up to 10x case 1, A = 0.05."""
+def section_row(item: dict) -> dict:
+    """Zhong's chain with one section count on the shared random starts (a sweep task)."""
+    t0 = time.perf_counter()
     lap = graphs.laplacian(graphs.paper_graph_fig2())
     law = paper.section4_protocol()
+    x0, sections, t_max = item["x0"], item["sections"], item["t_max"]
+    result = simulation.simulate(lap, law, x0, item["duration"], item["dt"],
+                                 plant.DelayModel(paper.SEC4_H, paper.SEC4_DELAY_AMPLITUDE), integral="zhong",
+                                 sections=sections, independent_columns=True)
+    settle = result.column_settling_times(item["tolerance"])
+    tail = result.coordinate_errors()[result.t >= result.t[-1] - paper.RESIDUAL_WINDOW]
+    return {"sections": sections, "tau_ms": 1e3 * paper.SEC4_H / sections,
+            "over_bound": int(np.sum(~(settle < t_max))), "starts": int(x0.shape[1]),
+            "worst": float(settle.max()), "median": float(np.median(settle)),
+            "residual": float(np.nanmax(tail)), "elapsed_s": time.perf_counter() - t0}
+
+
+def sections_sweep(args, t_max: float) -> list[dict]:
+    """Zhong's chain with several section counts on 100 random starts up to 10x case 1, A = 0.05."""
+    from testbed.sweep.execute import cluster_map
+
     x0 = paper.random_initial_conditions(0.1, 10, args.sweep_starts, seed=args.seed + 1000)
-    rows = []
-    for sections in args.sections:
-        t0 = time.perf_counter()
-        result = simulation.simulate(lap, law, x0, args.duration, args.dt,
-                                     plant.DelayModel(paper.SEC4_H, paper.SEC4_DELAY_AMPLITUDE), integral="zhong",
-                                     sections=sections, independent_columns=True)
-        settle = result.column_settling_times(args.tolerance)
-        tail = result.coordinate_errors()[result.t >= result.t[-1] - paper.RESIDUAL_WINDOW]
-        rows.append({"sections": sections, "tau_ms": 1e3 * paper.SEC4_H / sections,
-                     "over_bound": int(np.sum(~(settle < t_max))), "starts": int(x0.shape[1]),
-                     "worst": float(settle.max()), "median": float(np.median(settle)),
-                     "residual": float(np.nanmax(tail))})
-        print(f"sections={sections:4d}: over Tmax {rows[-1]['over_bound']}/{x0.shape[1]}, worst {settle.max():.2f} s "
-              f"({time.perf_counter() - t0:.1f} s)", flush=True)
-    return rows
+    items = [{"sections": n, "x0": x0, "t_max": t_max, "duration": args.duration, "dt": args.dt,
+              "tolerance": args.tolerance} for n in args.sections]
+    found = {}
+    with cluster_map(section_row, items, workers=args.workers, scheduler=args.scheduler) as results:
+        for item, row, _ in results:
+            if row.get("status") == "error":
+                raise SystemExit(f"sections={item['sections']} failed: {row['error']}")
+            found[item["sections"]] = row
+            print(f"sections={row['sections']:4d}: over Tmax {row['over_bound']}/{row['starts']}, worst "
+                  f"{row['worst']:.2f} s ({row.pop('elapsed_s'):.1f} s)", flush=True)
+    return [found[n] for n in args.sections]
 
 
 def verdict(row: dict, t_max: float) -> str:
@@ -247,6 +284,9 @@ def main(argv=None) -> int:
     parser.add_argument("--sections", default="10,20,50,100,200",
                         help="section counts of Zhong's chain to compare (empty to skip)")
     parser.add_argument("--sweep-starts", type=int, default=100)
+    parser.add_argument("--workers", type=int, help="Dask worker processes (default one per core; 0: in this "
+                                                 "process, no Dask)")
+    parser.add_argument("--scheduler", help="a running Dask scheduler, tcp://HOST:8786")
     args = parser.parse_args(argv)
     args.amplitudes = [float(a) for a in args.amplitudes.split(",")]
     args.integrals = [s.strip() for s in args.integrals.split(",")]

@@ -298,48 +298,94 @@ def _all_errors(errors) -> str:
 
 def _stream(client, first: dict, tasks: Iterator[dict], record, bar: SweepProgress, counts: dict, retries: int,
             per_thread: int) -> None:
-    """Keep at most ``per_thread`` points per worker thread in flight; take results as they finish."""
+    """The sweep's points through :func:`completed`, each recorded as it finishes."""
+    in_flight = [0]
+    for task, result, attempts in completed(client, run_point, itertools.chain([first], tasks), retries=retries,
+                                            per_thread=per_thread, key=lambda t: t["point_id"], in_flight=in_flight):
+        record(task, result, attempts)
+        bar.update(done=counts["done"], failed=counts["failed"], running=in_flight[0])
+
+
+def completed(client, fn: Callable, items, *, retries: int = 1, per_thread: int = 2, key=None,
+              in_flight: list | None = None) -> Iterator[tuple]:
+    """``fn(item)`` for every item on the cluster, as they finish: yields ``(item, result,
+    attempts)``. At most ``per_thread`` tasks per worker thread are in flight (the thread count
+    is read again as results come, so a cluster that grows gets more). A task that raised or
+    whose worker died, or whose result is a dict with ``status`` other than ``ok``, is submitted
+    again up to ``retries`` times; then its result is ``{"status": "error", "error": ...}`` (for
+    a dict result: that dict, its ``error`` naming each attempt's when they differ).
+    ``in_flight[0]`` is kept at the number of tasks in flight."""
     from dask.distributed import as_completed
 
-    in_flight: dict = {}
+    items = iter(items)
+    pending: dict = {}
     queue = as_completed([], with_results=False)
+    counter = itertools.count()
 
-    def submit(task: dict, attempt: int, errors: tuple = ()) -> None:
-        future = client.submit(run_point, task, pure=False, key=f"sweep-point-{task['point_id']}-{attempt}")
-        in_flight[future] = (task, attempt, errors)
+    def submit(item, attempt: int, errors: tuple = ()) -> None:
+        name = key(item) if key is not None else next(counter)
+        future = client.submit(fn, item, pure=False, key=f"sweep-{getattr(fn, '__name__', 'task')}-{name}-{attempt}")
+        pending[future] = (item, attempt, errors)
         queue.add(future)
 
-    def limit() -> int:
-        return max(2, per_thread * sum(client.nthreads().values()))
-
     def fill() -> None:
-        cap = limit()
-        while len(in_flight) < cap:
-            task = next(tasks, None)
-            if task is None:
+        cap = max(2, per_thread * sum(client.nthreads().values()))
+        while len(pending) < cap:
+            item = next(items, None)
+            if item is None:
                 return
-            submit(task, 1)
+            submit(item, 1)
 
-    submit(first, 1)
     fill()
     try:
         for future in queue:
-            task, attempt, errors = in_flight.pop(future)
+            item, attempt, errors = pending.pop(future)
             try:
                 result = future.result()
-            except Exception as error:  # the worker died (KilledWorker) or the task was lost
+            except Exception as error:  # the task raised, its worker died (KilledWorker), or it was lost
                 result = {"status": "error", "report": {}, "error": f"{type(error).__name__}: {error}",
                           "worker": "", "point_wall_s": None, **code_version(),
                           "finished_at": datetime.now(timezone.utc).isoformat(timespec="seconds")}
             future.release()
-            if result["status"] != "ok" and attempt <= retries:
-                submit(task, attempt + 1, (*errors, result["error"]))
+            failed = isinstance(result, dict) and result.get("status", "ok") != "ok"
+            if failed and attempt <= retries:
+                submit(item, attempt + 1, (*errors, result.get("error", "")))
             else:
-                if result["status"] != "ok" and errors:
-                    result["error"] = _all_errors((*errors, result["error"]))
-                record(task, result, attempt)
+                if failed and errors:
+                    result["error"] = _all_errors((*errors, result.get("error", "")))
+                if in_flight is not None:
+                    in_flight[0] = len(pending)
+                yield item, result, attempt
                 fill()
-            bar.update(done=counts["done"], failed=counts["failed"], running=len(in_flight))
+            if in_flight is not None:
+                in_flight[0] = len(pending)
     finally:
-        if in_flight:
-            client.cancel(list(in_flight))
+        if pending:
+            client.cancel(list(pending))
+
+
+@contextmanager
+def cluster_map(fn: Callable, items, *, workers: int | None = None, scheduler: str | None = None, retries: int = 1,
+                say: Callable[[str], None] = print):
+    """:func:`completed` on a cluster started (or joined) for the purpose:
+    ``with cluster_map(fn, items, workers=2) as results: for item, result, attempts in results: ...``.
+    ``workers=0`` maps in this process (no Dask), with the same retries."""
+    if workers == 0:
+        def serial():
+            for item in items:
+                errors = []
+                for attempt in range(1, retries + 2):
+                    try:
+                        result = fn(item)
+                    except Exception as error:
+                        result = {"status": "error", "error": f"{type(error).__name__}: {error}"}
+                    if not (isinstance(result, dict) and result.get("status", "ok") != "ok"):
+                        break
+                    errors.append(result.get("error", ""))
+                if len(errors) > 1:
+                    result["error"] = _all_errors(errors)
+                yield item, result, attempt
+        yield serial()
+        return
+    with dask_client(workers, scheduler, say) as client:
+        yield completed(client, fn, items, retries=retries)

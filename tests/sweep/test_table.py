@@ -33,3 +33,25 @@ def test_rows_with_different_columns_merge_and_resume_set(tmp_path):
     assert table.done("h1") == {"a", "b"}
     csv = (tmp_path / "results.csv").read_text().splitlines()
     assert len(csv) == 4 and "point_id" in csv[0]
+
+
+def test_cluster_map_in_process_retries_once_and_reports_each_error():
+    from testbed.sweep.execute import cluster_map
+
+    calls = []
+
+    def flaky(item):
+        calls.append(item)
+        if item == "always":
+            raise ValueError(f"bad {calls.count(item)}")
+        if item == "once" and calls.count(item) == 1:
+            raise RuntimeError("lost")
+        return {"value": item}
+
+    with cluster_map(flaky, ["ok", "once", "always"], workers=0) as results:
+        out = {item: (result, attempts) for item, result, attempts in results}
+    assert out["ok"] == ({"value": "ok"}, 1)
+    assert out["once"] == ({"value": "once"}, 2)
+    result, attempts = out["always"]
+    assert attempts == 2 and result["status"] == "error"
+    assert result["error"] == "attempt 1: ValueError: bad 1; attempt 2: ValueError: bad 2"
