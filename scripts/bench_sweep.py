@@ -5,7 +5,8 @@ Parts (``--part``, default all):
 - ``reproduction``: the 40 runs of the reproduction's main groups (paper-static and
   paper-rotating for 45 s, seeds 1..20, full vision: rendering and the localiser, emulated
   E-pucks), first one after another in this process as ``scripts/reproduce_experiments.py``
-  did (after one warm-up run), then as a sweep on a local cluster of ``--workers`` processes,
+  did (after one warm-up run; frames rendered on a thread of their own, as ``testbed emulate``
+  does), then as a sweep on a local cluster of ``--workers`` processes,
   cluster start and kernel warm-up included. Target: sweep wall <= 0.6 x serial wall. Also
   checks that both give the same settling time for every run (the emulation is deterministic
   for a seed).
@@ -18,7 +19,9 @@ Parts (``--part``, default all):
   the table ends with 1000 rows and no point twice, and samples the client process's resident
   memory (target < 300 MB).
 
-Prints the load average before and after each part (the machine may be shared).
+Prints the load average before and after each part (the machine may be shared). The numba
+kernels go to a cache folder of the benchmark's own (``--kernel-cache``), compiled by the first
+run there and loaded by every later process, so that no other checkout can evict them mid-run.
 
     python scripts/bench_sweep.py [--part reproduction|overhead|thousand] [--seeds 20] [--workers 2]
 """
@@ -53,22 +56,25 @@ def reproduction(seeds: int, workers: int, tmp: Path) -> dict:
     emulate(load_scenario("paper-static").with_overrides({"duration": 1.0}), None, vision="localiser",
             robots="emulated", figures=False)  # kernels loaded, as the sweep's warm-up does
     serial = {}
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     for name, extra in groups:
         for seed in range(1, seeds + 1):
             report = emulate(load_scenario(name).with_overrides({**extra, "seed": seed}), None, vision="localiser",
                              robots="emulated", figures=False).report
             serial[(name, seed)] = report["settling_time_s"]
-    serial_s = time.perf_counter() - t0
+    serial_s, serial_cpu_s = time.perf_counter() - t0, time.process_time() - cpu0
     load1 = load_average()
     studies = [make_study(name, name=name, vision="localiser", robots="emulated", fixed=extra,
                           seeds=tuple(range(1, seeds + 1))) for name, extra in groups]
     outcome = run_sweep(studies, tmp / "reproduction", workers=workers, progress=False, say=lambda text: None)
     rows = read_results(tmp / "reproduction").to_pylist()
     swept = {(r["scenario"], r["seed"]): r["settling_time_s"] for r in rows}
+    sweep_cpu_s = sum(r["point_cpu_s"] for r in rows)
     same = sum(1 for k, v in serial.items() if k in swept and (v == swept[k] or (v != v and swept[k] != swept[k])))
     return {"runs": len(serial), "serial_s": serial_s, "sweep_s": outcome.wall_s, "ratio": outcome.wall_s / serial_s,
             "sweep_startup_s": outcome.startup_s, "sweep_worker_s": outcome.worker_s, "failed": outcome.failed,
+            "serial_cpu_per_run_s": serial_cpu_s / len(serial), "serial_wall_per_run_s": serial_s / len(serial),
+            "sweep_cpu_per_run_s": sweep_cpu_s / len(rows), "sweep_wall_per_run_on_worker_s": outcome.worker_s / len(rows),
             "same_settling_time": same, "workers": workers, "load": [load0, load1, load_average()]}
 
 
@@ -140,6 +146,20 @@ def thousand(duration: float, interrupt_after: float, workers: int, tmp: Path) -
     return out
 
 
+def private_kernel_cache(root: Path) -> str:
+    """Point numba at a cache folder of this benchmark's own, so that other checkouts sharing
+    ~/.cache cannot evict the kernels mid-run; worker processes inherit the setting. Not keyed by
+    the package's sources (numba's own check of each kernel's file still applies): for timing a
+    tree whose kernels do not change, not for development."""
+    folder = root
+    folder.mkdir(parents=True, exist_ok=True)
+    os.environ["NUMBA_CACHE_DIR"] = str(folder)
+    config = sys.modules.get("numba.core.config")
+    if config is not None:
+        config.CACHE_DIR = str(folder)
+    return str(folder)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--part", choices=("all", "reproduction", "overhead", "thousand"), default="all")
@@ -149,7 +169,10 @@ def main() -> int:
     parser.add_argument("--duration", type=float, default=5.0, help="emulated seconds per point in 'thousand'")
     parser.add_argument("--interrupt-after", type=float, default=40.0, help="Ctrl-C after this many s in 'thousand'")
     parser.add_argument("--json", type=Path, help="also write the results here")
+    parser.add_argument("--kernel-cache", type=Path, default=Path(tempfile.gettempdir()) / "bench-sweep-numba",
+                        help="numba cache folder of the benchmark (kept between runs)")
     args = parser.parse_args()
+    print(f"kernel cache {private_kernel_cache(args.kernel_cache)}; load {load_average()}", flush=True)
     results = {}
     with tempfile.TemporaryDirectory(prefix="bench-sweep-") as tmp:
         tmp = Path(tmp)
@@ -165,7 +188,9 @@ def main() -> int:
             print(f"reproduction: {r['runs']} runs (full vision) serial {r['serial_s']:.1f} s, sweep on {r['workers']} "
                   f"workers {r['sweep_s']:.1f} s (start + warm-up {r['sweep_startup_s']:.1f} s) -> ratio "
                   f"{r['ratio']:.2f} (target <= 0.6); same settling time in {r['same_settling_time']}/{r['runs']}; "
-                  f"failed {r['failed']}; load {' -> '.join(r['load'])}", flush=True)
+                  f"failed {r['failed']}; per run: serial {r['serial_wall_per_run_s']:.2f} s wall, "
+                  f"{r['serial_cpu_per_run_s']:.2f} s CPU; on a worker {r['sweep_wall_per_run_on_worker_s']:.2f} s wall, "
+                  f"{r['sweep_cpu_per_run_s']:.2f} s CPU; load {' -> '.join(r['load'])}", flush=True)
         if args.part in ("all", "thousand"):
             results["thousand"] = r = thousand(args.duration, args.interrupt_after, args.workers, tmp)
             for i, run in enumerate(r["runs"]):

@@ -14,10 +14,10 @@ def register(subparsers) -> None:
     sweep = subparsers.add_parser(
         "sweep", help="parameter sweeps and Monte Carlo studies on a Dask cluster (needs the 'sweep' extra)",
         formatter_class=argparse.RawDescriptionHelpFormatter,
-        description="Run a scenario over axes of its entries and seeds, every point an independent emulation on a "
-                    "Dask cluster (a local one of worker processes by default), into one results table (Parquet "
-                    "and CSV) with a summary report and figures. Rerunning the same command skips the points "
-                    "already in the table.",
+        description="Run a scenario over axes of its entries and seeds, every point an independent emulation\n"
+                    "on a Dask cluster (a local one of worker processes by default), into one results table\n"
+                    "(Parquet and CSV) with a summary report and figures. Rerunning the same command skips\n"
+                    "the points already in the table.",
         epilog="examples:\n"
                "  testbed sweep paper-static --grid controller.h=0.3,0.5,0.7 --seeds 10 --vision ideal\n"
                "  testbed sweep paper-static --grid delays.added=0:0.6:7 --random camera.noise=0.5..3 "
@@ -32,7 +32,8 @@ def register(subparsers) -> None:
                       help="a grid axis: a list a,b,c or a range lo:hi:n (n values, ends included); KEY is any "
                            "--set key, or 'scenario' to sweep over scenarios")
     axes.add_argument("--random", action="append", default=[], metavar="KEY=LO..HI",
-                      help="a random axis drawn from the range (whole numbers if both ends are)")
+                      help="a random axis drawn from the range (whole numbers for an entry that is one, "
+                           "e.g. robots.count)")
     axes.add_argument("--samples", type=int, metavar="N", help="points drawn over the random axes")
     axes.add_argument("--lhs", action="store_true", help="Latin-hypercube sampling of the random axes")
     axes.add_argument("--sample-seed", type=int, metavar="S", help="seed of the sampling (default 0)")

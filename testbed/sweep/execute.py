@@ -62,9 +62,10 @@ def _worker_name() -> str:
 
 def run_point(task: dict) -> dict:
     """Run one point (on a worker); returns ``status``, ``report`` or ``error``, and where and how
-    long it ran. ``task``: base (scenario dict), source, overrides, seed, vision, robots, folder,
-    figures."""
-    t0 = time.perf_counter()
+    long it ran (``point_cpu_s``: processor time of the worker process meanwhile, all its
+    threads). ``task``: base (scenario dict), source, overrides, seed, vision, robots, folder,
+    figures, and ``render_thread`` (default False)."""
+    t0, cpu0 = time.perf_counter(), time.process_time()
     out = {"status": "ok", "report": {}, "error": ""}
     try:
         from testbed.loop.scenario import scenario_from_dict
@@ -72,14 +73,18 @@ def run_point(task: dict) -> dict:
 
         scenario = scenario_from_dict(task["base"], source=task.get("source", "")).with_overrides(
             {**task["overrides"], "seed": task["seed"]})
+        # Frames rendered on the point's own thread: the other cores are busy with other points,
+        # and a render thread per worker would only add hand-offs (same results either way).
         result = emulate(scenario, task.get("folder"), vision=task["vision"], robots=task["robots"],
-                         figures=bool(task.get("figures")) and task.get("folder") is not None)
+                         figures=bool(task.get("figures")) and task.get("folder") is not None,
+                         render_thread=bool(task.get("render_thread", False)))
         out["report"] = flatten_report(result.report)
     except Exception as error:  # every failure is a result: the sweep goes on
         out["status"] = "error"
         out["error"] = f"{type(error).__name__}: {error}"
         out["traceback"] = "".join(traceback.format_exception(error)[-3:])[-2000:]
-    out.update(point_wall_s=time.perf_counter() - t0, worker=_worker_name(), **code_version(),
+    out.update(point_wall_s=time.perf_counter() - t0, point_cpu_s=time.process_time() - cpu0,
+               worker=_worker_name(), **code_version(),
                finished_at=datetime.now(timezone.utc).isoformat(timespec="seconds"))
     return out
 
@@ -122,7 +127,7 @@ def make_row(task: dict, result: dict, attempts: int, axis_keys: list[str]) -> d
                 continue
             key = f"report.{key}"
         row[key] = value
-    for key in ("point_wall_s", "worker", "version", "source_hash", "finished_at"):
+    for key in ("point_wall_s", "point_cpu_s", "worker", "version", "source_hash", "finished_at"):
         row[key] = result.get(key)
     return row
 
