@@ -193,8 +193,10 @@ def dask_client(workers: int | None, scheduler: str | None, say: Callable[[str],
         return
     n = workers or default_workers()
     # A task that kills its worker is reported at once (KilledWorker) and retried by the client
-    # once, instead of the scheduler handing it to worker after worker.
-    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
+    # once, instead of the scheduler handing it to worker after worker. The workers' statistical
+    # profiler would take the GIL from the emulation every 10 ms; the dashboard does without it.
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0, "distributed.worker.profile.enabled": False,
+                          "distributed.admin.system-monitor.gil.enabled": False}):
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
                                dashboard_address="127.0.0.1:0" if _bokeh_available() else None,
                                silence_logs=logging.ERROR)
