@@ -156,14 +156,15 @@ def _plot_axes(s: dict, path: Path) -> Path | None:
         xs = [x for _, x, _ in levels] if numeric else list(range(len(levels)))
         rate = [100 * st["rate"] for _, _, st in levels]
         median = [st["median"] for _, _, st in levels]
-        ax.plot(xs, rate, "o-", color="tab:blue", ms=4)
+        # categories (scenarios, laws) are not a sequence: markers only
+        ax.plot(xs, rate, "o-" if numeric else "o", color="tab:blue", ms=4 if numeric else 6)
         ax.set_ylim(-5, 105)
         ax.set_ylabel("reached (%)", color="tab:blue")
         ax.set_xlabel(f"{key} ({s['per_axis'][key]['kind']})")
         if not numeric:
             ax.set_xticks(xs, [label for label, _, _ in levels], rotation=20, fontsize=8)
         ax2 = ax.twinx()
-        ax2.plot(xs, median, "s--", color="tab:red", ms=4)
+        ax2.plot(xs, median, "s--" if numeric else "s", color="tab:red", ms=4 if numeric else 6)
         ax2.set_ylabel("median settling time (s)", color="tab:red")
         finite = [m for m in median if math.isfinite(m)]
         top = max(finite + ([s["bound"][1]] if s["bound"] else []) + [1.0])
