@@ -122,7 +122,16 @@ def thousand(duration: float, interrupt_after: float, workers: int, tmp: Path) -
     command = [sys.executable, "-m", "testbed", "sweep", "paper-static", "--vision", "ideal", "--duration",
                str(duration), "--grid", "controller.h=0.3:0.7:10", "--grid", "delays.added=0.2:0.8:10", "--seeds", "10",
                "--workers", str(workers), "--out", str(folder), "--no-progress", "--no-summary"]
-    env = {**os.environ, "PYTHONPATH": str(HERE)}
+    # A copy of the package: an edit of the working tree meanwhile would change the source hash
+    # between the two runs, and the second would (rightly) run every point again.
+    import shutil
+
+    # Kept at one place (files copied with their times) so numba's cache, which follows the
+    # kernels' paths and times, is reused from one benchmark to the next.
+    src = Path(tempfile.gettempdir()) / "bench-sweep-src"
+    shutil.rmtree(src, ignore_errors=True)
+    shutil.copytree(HERE / "testbed", src / "testbed", ignore=shutil.ignore_patterns("__pycache__"))
+    env = {**os.environ, "PYTHONPATH": str(src)}
     out = {"command": " ".join(command[1:]), "load": [load_average()]}
     runs = []
     for stop in (interrupt_after, None):
@@ -133,7 +142,7 @@ def thousand(duration: float, interrupt_after: float, workers: int, tmp: Path) -
         code = _watch(process, samples, stop)
         text = process.stdout.read()
         kept = read_results(folder).num_rows if (folder / "results.parquet").is_file() else 0
-        rss = [m for _, m in samples]
+        rss = [m for _, m in samples if m > 0]  # 0 while the process exits
         runs.append({"exit": code, "wall_s": time.perf_counter() - t0, "rows_after": kept,
                      "rss_peak_mb": max(rss) if rss else None,
                      "rss_mb_at_quarter_half_end": [rss[len(rss) // 4], rss[len(rss) // 2], rss[-1]] if rss else None,
