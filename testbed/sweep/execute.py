@@ -25,6 +25,7 @@ import json
 import logging
 import os
 import socket
+import sys
 import time
 import traceback
 from contextlib import contextmanager
@@ -38,6 +39,8 @@ from testbed.sweep.progress import SweepProgress
 from testbed.sweep.study import Study, base_scenarios
 from testbed.sweep.table import ResultsTable, flatten_report
 
+#: How long a worker's thread holds the GIL before others may take it (Python's default: 5 ms).
+GIL_SWITCH_INTERVAL_S = 0.05
 #: Emulated length of the warm-up run that loads (or compiles once) the numba kernels.
 WARM_UP_DURATION_S = 0.3
 
@@ -66,6 +69,9 @@ def run_point(task: dict) -> dict:
     threads). ``task``: base (scenario dict), source, overrides, seed, vision, robots, folder,
     figures, and ``render_thread`` (default False)."""
     t0, cpu0 = time.perf_counter(), time.process_time()
+    # The worker's own threads (event loop, heartbeats) wait for the point's thread to give up the
+    # GIL; every 50 ms is often enough for them and spares the point most hand-offs.
+    sys.setswitchinterval(max(sys.getswitchinterval(), GIL_SWITCH_INTERVAL_S))
     out = {"status": "ok", "report": {}, "error": ""}
     try:
         from testbed.loop.scenario import scenario_from_dict
@@ -195,8 +201,18 @@ def dask_client(workers: int | None, scheduler: str | None, say: Callable[[str],
     # A task that kills its worker is reported at once (KilledWorker) and retried by the client
     # once, instead of the scheduler handing it to worker after worker. The workers' statistical
     # profiler would take the GIL from the emulation every 10 ms; the dashboard does without it.
+    # Dask's default MALLOC_TRIM_THRESHOLD_ for workers turns off glibc's adaptive mmap threshold,
+    # so every frame-sized array would be mapped and unmapped afresh (page faults each frame);
+    # the thread limits of the default environment are kept.
+    environ = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ", {}).items()
+               if k != "MALLOC_TRIM_THRESHOLD_"}
+    # The workers' periodic callbacks (event-loop tick, system and memory monitors) each take the
+    # GIL from the point being emulated; on a loaded machine every hand-off waits for a time slice.
     with dask.config.set({"distributed.scheduler.allowed-failures": 0, "distributed.worker.profile.enabled": False,
-                          "distributed.admin.system-monitor.gil.enabled": False}):
+                          "distributed.admin.system-monitor.gil.enabled": False,
+                          "distributed.admin.tick.interval": "500ms", "distributed.admin.system-monitor.interval": "2s",
+                          "distributed.worker.memory.monitor-interval": "1s",
+                          "distributed.nanny.pre-spawn-environ": environ}):
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
                                dashboard_address="127.0.0.1:0" if _bokeh_available() else None,
                                silence_logs=logging.ERROR)
