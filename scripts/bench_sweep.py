@@ -17,7 +17,8 @@ Parts (``--part``, default all):
   line in its own process group; Ctrl-C (SIGINT to the group) after ``--interrupt-after`` s, then
   the same command again. Checks that the second run skips every point the first kept, that
   the table ends with 1000 rows and no point twice, and samples the client process's resident
-  memory (target < 300 MB).
+  memory (target < 300 MB). ``--cell-seeds 100 --interrupt-after 0 --duration 0.2`` makes it
+  10 000 short points in one run, for the client's memory over a long sweep.
 
 Prints the load average before and after each part (the machine may be shared). The numba
 kernels go to a cache folder of the benchmark's own (``--kernel-cache``), compiled by the first
@@ -115,12 +116,12 @@ def _watch(process: subprocess.Popen, samples: list, stop_after: float | None) -
     return process.returncode
 
 
-def thousand(duration: float, interrupt_after: float, workers: int, tmp: Path) -> dict:
+def thousand(duration: float, interrupt_after: float, workers: int, tmp: Path, seeds: int = 10) -> dict:
     from testbed.sweep.table import read_results
 
     folder = tmp / "thousand"
     command = [sys.executable, "-m", "testbed", "sweep", "paper-static", "--vision", "ideal", "--duration",
-               str(duration), "--grid", "controller.h=0.3:0.7:10", "--grid", "delays.added=0.2:0.8:10", "--seeds", "10",
+               str(duration), "--grid", "controller.h=0.3:0.7:10", "--grid", "delays.added=0.2:0.8:10", "--seeds", str(seeds),
                "--workers", str(workers), "--out", str(folder), "--no-progress", "--no-summary"]
     # A copy of the package: an edit of the working tree meanwhile would change the source hash
     # between the two runs, and the second would (rightly) run every point again.
@@ -134,7 +135,7 @@ def thousand(duration: float, interrupt_after: float, workers: int, tmp: Path) -
     env = {**os.environ, "PYTHONPATH": str(src)}
     out = {"command": " ".join(command[1:]), "load": [load_average()]}
     runs = []
-    for stop in (interrupt_after, None):
+    for stop in ((interrupt_after, None) if interrupt_after > 0 else (None,)):
         samples: list = []
         t0 = time.perf_counter()
         process = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
@@ -176,7 +177,10 @@ def main() -> int:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--tasks", type=int, default=40, help="points in 'overhead'")
     parser.add_argument("--duration", type=float, default=5.0, help="emulated seconds per point in 'thousand'")
-    parser.add_argument("--interrupt-after", type=float, default=40.0, help="Ctrl-C after this many s in 'thousand'")
+    parser.add_argument("--interrupt-after", type=float, default=40.0,
+                        help="Ctrl-C after this many s in 'thousand' (0: no interruption, one run)")
+    parser.add_argument("--cell-seeds", type=int, default=10,
+                        help="seeds per cell of the 10 x 10 grid in 'thousand' (100 for 10 000 points)")
     parser.add_argument("--json", type=Path, help="also write the results here")
     parser.add_argument("--kernel-cache", type=Path, default=Path(tempfile.gettempdir()) / "bench-sweep-numba",
                         help="numba cache folder of the benchmark (kept between runs)")
@@ -201,7 +205,7 @@ def main() -> int:
                   f"{r['serial_cpu_per_run_s']:.2f} s CPU; on a worker {r['sweep_wall_per_run_on_worker_s']:.2f} s wall, "
                   f"{r['sweep_cpu_per_run_s']:.2f} s CPU; load {' -> '.join(r['load'])}", flush=True)
         if args.part in ("all", "thousand"):
-            results["thousand"] = r = thousand(args.duration, args.interrupt_after, args.workers, tmp)
+            results["thousand"] = r = thousand(args.duration, args.interrupt_after, args.workers, tmp, args.cell_seeds)
             for i, run in enumerate(r["runs"]):
                 print(f"thousand run {i + 1}: exit {run['exit']}, {run['wall_s']:.0f} s, {run['rows_after']} rows after, "
                       f"client RSS peak {run['rss_peak_mb']:.0f} MB (quarter/half/end "
