@@ -139,7 +139,8 @@ def markdown(result: dict) -> str:
 
 
 def main() -> None:
-    from testbed.sweep.execute import run_sweep
+    from testbed.sweep.execute import run_sweep, tasks_of
+    from testbed.sweep.study import base_scenarios
     from testbed.sweep.summary import write_summary
     from testbed.sweep.table import read_results
 
@@ -160,9 +161,13 @@ def main() -> None:
     run_sweep(parts, folder, workers=args.workers, scheduler=args.scheduler, on_row=print_row,
               progress=False)
     write_summary(folder)
-    ids = {}  # the rows of this code version, by study and scenario
+    # the rows of this run's points (a folder may hold more from earlier runs with other seeds)
+    wanted = {task["point_id"] for study in parts
+              for task in tasks_of(study, folder, base_scenarios(study), set())}
+    ids = {}
     for row in read_results(folder).to_pylist():
-        ids.setdefault((row["study"], row["scenario"]), []).append(row)
+        if row["point_id"] in wanted:
+            ids.setdefault((row["study"], row["scenario"]), []).append(row)
 
     def group(study: str, scenario: str) -> list[dict]:
         return sorted(ids.get((study, scenario), []), key=lambda r: r["seed"])
