@@ -1,0 +1,414 @@
+"""Running a study's points on Dask distributed, and the task each worker runs.
+
+:func:`run_point` is the task: it rebuilds the point's scenario from the base scenario (sent as
+a plain dict, so a worker on another machine needs the package but not the scenario file),
+applies the point's overrides and seed, runs :func:`testbed.loop.session.emulate`, and returns
+the report's scalars, or the error if anything raised. It never raises itself, so a bad
+parameter combination is a result, not a crash.
+
+:func:`run_sweep` is the client: it starts a ``LocalCluster`` of worker processes (one thread
+each; the emulation holds the GIL) or connects to a scheduler, warms the numba kernel cache on
+one worker per host, then keeps a bounded number of points in flight (twice the worker threads)
+and takes results as they finish (``as_completed``), so the client's memory does not grow with
+the number of points. A point that failed (an exception in the task, or a worker that died:
+``KilledWorker``) is submitted once more; if it fails again its row records the error. Rows go
+to the :class:`~testbed.sweep.table.ResultsTable` at once; on Ctrl-C the table is consolidated
+and the cluster closed before the interruption propagates.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import itertools
+import json
+import logging
+import os
+import socket
+import sys
+import time
+import traceback
+from contextlib import contextmanager
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Callable, Iterator
+
+from testbed.errors import ConfigurationError
+from testbed.sweep.progress import SweepProgress
+from testbed.sweep.study import Study, base_scenarios
+from testbed.sweep.table import ResultsTable, flatten_report
+
+#: How long a worker's thread holds the GIL before others may take it (Python's default: 5 ms).
+GIL_SWITCH_INTERVAL_S = 0.05
+#: Emulated length of the warm-up run that loads (or compiles once) the numba kernels.
+WARM_UP_DURATION_S = 0.3
+
+
+@functools.lru_cache(maxsize=1)
+def code_version() -> dict:
+    """Package version and hash of the package's sources (the kernel cache's key)."""
+    from testbed import __version__
+    from testbed.kernel_cache import kernel_sources_digest
+
+    return {"version": __version__, "source_hash": kernel_sources_digest()}
+
+
+def _worker_name() -> str:
+    try:
+        from distributed import get_worker
+
+        return get_worker().address
+    except (ImportError, ValueError):
+        return f"{socket.gethostname()}:{os.getpid()}"
+
+
+def run_point(task: dict) -> dict:
+    """Run one point (on a worker); returns ``status``, ``report`` or ``error``, and where and how
+    long it ran (``point_cpu_s``: processor time of the worker process meanwhile, all its
+    threads). ``task``: base (scenario dict), source, overrides, seed, vision, robots, folder,
+    figures, and ``render_thread`` (default False)."""
+    t0, cpu0 = time.perf_counter(), time.process_time()
+    # The worker's own threads (event loop, heartbeats) wait for the point's thread to give up the
+    # GIL; every 50 ms is often enough for them and spares the point most hand-offs.
+    sys.setswitchinterval(max(sys.getswitchinterval(), GIL_SWITCH_INTERVAL_S))
+    out = {"status": "ok", "report": {}, "error": ""}
+    try:
+        from testbed.loop.scenario import scenario_from_dict
+        from testbed.loop.session import emulate
+
+        scenario = scenario_from_dict(task["base"], source=task.get("source", "")).with_overrides(
+            {**task["overrides"], "seed": task["seed"]})
+        # Frames rendered on the point's own thread: the other cores are busy with other points,
+        # and a render thread per worker would only add hand-offs (same results either way).
+        result = emulate(scenario, task.get("folder"), vision=task["vision"], robots=task["robots"],
+                         figures=bool(task.get("figures")) and task.get("folder") is not None,
+                         render_thread=bool(task.get("render_thread", False)))
+        out["report"] = flatten_report(result.report)
+    except Exception as error:  # every failure is a result: the sweep goes on
+        out["status"] = "error"
+        out["error"] = f"{type(error).__name__}: {error}"
+        out["traceback"] = "".join(traceback.format_exception(error)[-3:])[-2000:]
+    out.update(point_wall_s=time.perf_counter() - t0, point_cpu_s=time.process_time() - cpu0,
+               worker=_worker_name(), **code_version(),
+               finished_at=datetime.now(timezone.utc).isoformat(timespec="seconds"))
+    return out
+
+
+def point_identity(base: dict, overrides: dict, seed: int, study: Study) -> str:
+    """A point's id (16 hex digits): a hash of the scenario it runs (the base with the overrides
+    written in, so an override equal to the base's value names the same point), its seed, and
+    the vision and robot stages. Unvalidated: a bad combination still gets an id (and a row)."""
+    import copy
+
+    data = copy.deepcopy(base)
+    for dotted, value in overrides.items():
+        target = data
+        *parents, last = dotted.split(".")
+        for part in parents:
+            target = target.setdefault(part, {}) if isinstance(target, dict) else {}
+        target[last] = value
+    data["seed"] = seed
+    text = json.dumps({"scenario": data, "vision": study.vision, "robots": study.robots, "figures": study.figures},
+                      sort_keys=True, default=str)
+    return hashlib.sha1(text.encode()).hexdigest()[:16]
+
+
+def _cell(value):
+    """A parameter as a table cell: scalars as they are, anything else as JSON text."""
+    return value if value is None or isinstance(value, (bool, int, float, str)) else json.dumps(value)
+
+
+def make_row(task: dict, result: dict, attempts: int, axis_keys: list[str]) -> dict:
+    """A table row: meta, parameters, every report scalar, wall time, worker, version."""
+    row = {"point_id": task["point_id"], "status": result["status"], "error": result.get("error", ""),
+           "attempts": attempts, "study": task["study"], "scenario": task["scenario"], "seed": task["seed"],
+           "vision": task["vision"]}
+    for key in axis_keys:
+        if key != "scenario":
+            row[key] = _cell(task["overrides"].get(key))
+    for key, value in result.get("report", {}).items():
+        if key in row:
+            if row[key] == value:
+                continue
+            key = f"report.{key}"
+        row[key] = value
+    for key in ("point_wall_s", "point_cpu_s", "worker", "version", "source_hash", "finished_at"):
+        row[key] = result.get(key)
+    return row
+
+
+def default_workers() -> int:
+    """One worker process per core this process may use."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+def tasks_of(study: Study, folder: Path, bases: dict, skip: set[str], only: set[str] | None = None) -> Iterator[dict]:
+    """The study's points as tasks, lazily, leaving out the ids in ``skip`` (or keeping only
+    those in ``only``)."""
+    for point in study.axes.points(study.scenario):
+        point_id = point_identity(bases[point.scenario], point.overrides, point.seed, study)
+        if point_id in skip or (only is not None and point_id not in only):
+            continue
+        yield {"point_id": point_id, "study": study.name, "scenario": point.scenario, "base": bases[point.scenario],
+               "source": study.scenario_path(point.scenario), "overrides": point.overrides, "seed": point.seed,
+               "vision": study.vision, "robots": study.robots, "figures": study.figures,
+               "folder": str(folder / "runs" / point_id) if study.figures else None}
+
+
+@dataclass
+class SweepOutcome:
+    folder: Path
+    total: int
+    skipped: int
+    done: int
+    failed: int
+    wall_s: float
+    interrupted: bool = False
+    startup_s: float = 0.0  # cluster start and kernel warm-up
+    worker_s: float = 0.0   # sum of the points' wall times on the workers
+
+
+def _bokeh_available() -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec("bokeh") is not None
+
+
+@contextmanager
+def dask_client(workers: int | None, scheduler: str | None, say: Callable[[str], None]):
+    """A Client on a new LocalCluster (closed at the end) or on the scheduler at ``scheduler``."""
+    try:
+        import dask
+        from dask.distributed import Client, LocalCluster
+    except ImportError:
+        raise ConfigurationError("testbed sweep needs Dask: pip install -e '.[sweep]' "
+                                 "(dask[distributed] and pyarrow)") from None
+    if scheduler:
+        try:
+            client = Client(scheduler, timeout="10s")
+        except (OSError, TimeoutError) as error:
+            raise ConfigurationError(f"--scheduler {scheduler}: no Dask scheduler answers there ({error}); start "
+                                     "one with 'dask scheduler' and workers with 'dask worker ADDRESS'") from None
+        say(f"scheduler {scheduler}: {len(client.scheduler_info()['workers'])} workers; "
+            f"dashboard {client.dashboard_link}")
+        try:
+            yield client
+        finally:
+            client.close()
+        return
+    n = workers or default_workers()
+    # A task that kills its worker is reported at once (KilledWorker) and retried by the client
+    # once, instead of the scheduler handing it to worker after worker. The workers' statistical
+    # profiler would take the GIL from the emulation every 10 ms; the dashboard does without it.
+    # Dask's default MALLOC_TRIM_THRESHOLD_ for workers turns off glibc's adaptive mmap threshold,
+    # so every frame-sized array would be mapped and unmapped afresh (page faults each frame);
+    # the thread limits of the default environment are kept.
+    environ = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ", {}).items()
+               if k != "MALLOC_TRIM_THRESHOLD_"}
+    # The workers' periodic callbacks (event-loop tick, system and memory monitors) each take the
+    # GIL from the point being emulated; on a loaded machine every hand-off waits for a time slice.
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0, "distributed.worker.profile.enabled": False,
+                          "distributed.admin.system-monitor.gil.enabled": False,
+                          "distributed.admin.tick.interval": "500ms", "distributed.admin.system-monitor.interval": "2s",
+                          "distributed.worker.memory.monitor-interval": "1s",
+                          "distributed.nanny.pre-spawn-environ": environ}):
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                               dashboard_address="127.0.0.1:0" if _bokeh_available() else None,
+                               silence_logs=logging.ERROR)
+        client = Client(cluster)
+        try:
+            dash = client.dashboard_link if _bokeh_available() else "none (pip install bokeh for one)"
+            say(f"local cluster: {n} worker processes; dashboard {dash}")
+            yield client
+        finally:
+            client.close()
+            cluster.close()
+
+
+def warm_up(client, task: dict) -> None:
+    """Run one short point on one worker per host before the others start, so the numba kernels
+    are compiled (or loaded) once per machine into the shared, source-keyed cache rather than
+    by every worker at once (testbed.kernel_cache)."""
+    short = {**task, "overrides": {**task["overrides"], "duration": WARM_UP_DURATION_S}, "folder": None,
+             "figures": False}
+    hosts = {}
+    for address, info in client.scheduler_info()["workers"].items():
+        hosts.setdefault(info.get("host", address), address)
+    futures = [client.submit(run_point, short, workers=[a], allow_other_workers=True, pure=False,
+                             key=f"sweep-warm-up-{i}") for i, a in enumerate(hosts.values())]
+    client.gather(futures, errors="skip")
+
+
+def run_sweep(studies: Study | list[Study], folder: str | Path, *, workers: int | None = None,
+              scheduler: str | None = None, retries: int = 1, in_flight_per_thread: int = 2, progress: bool = True,
+              on_row: Callable[[dict], None] | None = None, say: Callable[[str], None] = print,
+              flush_s: float = 5.0) -> SweepOutcome:
+    """Run the points of one study (or of several, one after another on the same cluster, into
+    one table) not yet in the table of ``folder``; ``workers=0`` runs them one after another in
+    this process (no Dask), for comparison and debugging.
+
+    ``on_row(row)`` is called with each row as it is written (a KeyboardInterrupt raised there is
+    handled like Ctrl-C)."""
+    studies = [studies] if isinstance(studies, Study) else list(studies)
+    folder = Path(folder)
+    bases = [base_scenarios(study) for study in studies]
+    version = code_version()
+    table = ResultsTable(folder, flush_s=flush_s)
+    described = studies[0].to_dict() if len(studies) == 1 else {"studies": [s.to_dict() for s in studies]}
+    (folder / "sweep.json").write_text(json.dumps({**described, **version}, indent=1, default=str) + "\n")
+    skip = table.done(version["source_hash"])
+    tasks = itertools.chain.from_iterable(tasks_of(s, folder, b, skip) for s, b in zip(studies, bases))
+    total = sum(len(s.axes) for s in studies)
+    skipped = sum(1 for s, b in zip(studies, bases) for _ in tasks_of(s, folder, b, set(), only=skip)) if skip else 0
+    bar = SweepProgress(total, skipped, enabled=progress)
+    counts = {"done": 0, "failed": 0, "worker_s": 0.0}
+    axis_keys = list(dict.fromkeys(k for s in studies for k in s.axes.keys))
+    t0 = time.perf_counter()
+    started = [t0]
+
+    def record(task: dict, result: dict, attempts: int) -> None:
+        row = make_row(task, result, attempts, axis_keys)
+        table.add(row)
+        counts["done" if result["status"] == "ok" else "failed"] += 1
+        counts["worker_s"] += result.get("point_wall_s") or 0.0
+        if on_row is not None:
+            on_row(row)
+
+    interrupted = False
+    try:
+        if workers == 0:
+            for task in tasks:
+                bar.update(running=1)
+                errors = []
+                for attempt in range(1, retries + 2):
+                    result = run_point(task)
+                    if result["status"] == "ok":
+                        break
+                    errors.append(result["error"])
+                if len(errors) > 1:
+                    result["error"] = _all_errors(errors)
+                record(task, result, attempt)
+                bar.update(done=counts["done"], failed=counts["failed"], running=0)
+        else:
+            with dask_client(workers, scheduler, say) as client:
+                first = next(tasks, None)
+                if first is not None:
+                    warm_up(client, first)
+                    started[0] = time.perf_counter()
+                    _stream(client, first, tasks, record, bar, counts, retries, in_flight_per_thread)
+    except KeyboardInterrupt:
+        interrupted = True
+        raise
+    finally:
+        table.consolidate()
+        bar.update(done=counts["done"], failed=counts["failed"], running=0)
+        bar.close()
+        outcome = SweepOutcome(folder, total, skipped, counts["done"], counts["failed"],
+                               time.perf_counter() - t0, interrupted, started[0] - t0, counts["worker_s"])
+        if interrupted:
+            say(f"interrupted: {counts['done'] + counts['failed']} points of this run kept in {folder}; "
+                "run the same command again to go on")
+    return outcome
+
+
+def _all_errors(errors) -> str:
+    """One error text for the attempts of a point: the error once if they agree, else each."""
+    if len(set(errors)) == 1:
+        return errors[0]
+    return "; ".join(f"attempt {i}: {e}" for i, e in enumerate(errors, start=1))
+
+
+def _stream(client, first: dict, tasks: Iterator[dict], record, bar: SweepProgress, counts: dict, retries: int,
+            per_thread: int) -> None:
+    """The sweep's points through :func:`completed`, each recorded as it finishes."""
+    in_flight = [0]
+    for task, result, attempts in completed(client, run_point, itertools.chain([first], tasks), retries=retries,
+                                            per_thread=per_thread, key=lambda t: t["point_id"], in_flight=in_flight):
+        record(task, result, attempts)
+        bar.update(done=counts["done"], failed=counts["failed"], running=in_flight[0])
+
+
+def completed(client, fn: Callable, items, *, retries: int = 1, per_thread: int = 2, key=None,
+              in_flight: list | None = None) -> Iterator[tuple]:
+    """``fn(item)`` for every item on the cluster, as they finish: yields ``(item, result,
+    attempts)``. At most ``per_thread`` tasks per worker thread are in flight (the thread count
+    is read again as results come, so a cluster that grows gets more). A task that raised or
+    whose worker died, or whose result is a dict with ``status`` other than ``ok``, is submitted
+    again up to ``retries`` times; then its result is ``{"status": "error", "error": ...}`` (for
+    a dict result: that dict, its ``error`` naming each attempt's when they differ).
+    ``in_flight[0]`` is kept at the number of tasks in flight."""
+    from dask.distributed import as_completed
+
+    items = iter(items)
+    pending: dict = {}
+    queue = as_completed([], with_results=False)
+    counter = itertools.count()
+
+    def submit(item, attempt: int, errors: tuple = ()) -> None:
+        name = key(item) if key is not None else next(counter)
+        future = client.submit(fn, item, pure=False, key=f"sweep-{getattr(fn, '__name__', 'task')}-{name}-{attempt}")
+        pending[future] = (item, attempt, errors)
+        queue.add(future)
+
+    def fill() -> None:
+        cap = max(2, per_thread * sum(client.nthreads().values()))
+        while len(pending) < cap:
+            item = next(items, None)
+            if item is None:
+                return
+            submit(item, 1)
+
+    fill()
+    try:
+        for future in queue:
+            item, attempt, errors = pending.pop(future)
+            try:
+                result = future.result()
+            except Exception as error:  # the task raised, its worker died (KilledWorker), or it was lost
+                result = {"status": "error", "report": {}, "error": f"{type(error).__name__}: {error}",
+                          "worker": "", "point_wall_s": None, **code_version(),
+                          "finished_at": datetime.now(timezone.utc).isoformat(timespec="seconds")}
+            future.release()
+            failed = isinstance(result, dict) and result.get("status", "ok") != "ok"
+            if failed and attempt <= retries:
+                submit(item, attempt + 1, (*errors, result.get("error", "")))
+            else:
+                if failed and errors:
+                    result["error"] = _all_errors((*errors, result.get("error", "")))
+                if in_flight is not None:
+                    in_flight[0] = len(pending)
+                yield item, result, attempt
+                fill()
+            if in_flight is not None:
+                in_flight[0] = len(pending)
+    finally:
+        if pending:
+            client.cancel(list(pending))
+
+
+@contextmanager
+def cluster_map(fn: Callable, items, *, workers: int | None = None, scheduler: str | None = None, retries: int = 1,
+                say: Callable[[str], None] = print):
+    """:func:`completed` on a cluster started (or joined) for the purpose:
+    ``with cluster_map(fn, items, workers=2) as results: for item, result, attempts in results: ...``.
+    ``workers=0`` maps in this process (no Dask), with the same retries."""
+    if workers == 0:
+        def serial():
+            for item in items:
+                errors = []
+                for attempt in range(1, retries + 2):
+                    try:
+                        result = fn(item)
+                    except Exception as error:
+                        result = {"status": "error", "error": f"{type(error).__name__}: {error}"}
+                    if not (isinstance(result, dict) and result.get("status", "ok") != "ok"):
+                        break
+                    errors.append(result.get("error", ""))
+                if len(errors) > 1:
+                    result["error"] = _all_errors(errors)
+                yield item, result, attempt
+        yield serial()
+        return
+    with dask_client(workers, scheduler, say) as client:
+        yield completed(client, fn, items, retries=retries)
