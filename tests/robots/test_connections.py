@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import select
 import socket
+import time
 import threading
 
 import pytest
@@ -159,6 +160,9 @@ def test_wifi_half_packet_of_an_old_client_is_dropped_and_byte_counts_are_real(s
     finally:
         second.close()
     robot = emulator.robots[0]
+    deadline = time.monotonic() + 2.0  # the server thread counts a send once sendall has returned
+    while robot.bytes_out < 1 + codec.WIFI_SENSOR_SIZE and time.monotonic() < deadline:
+        time.sleep(0.01)
     assert robot.bytes_in == 11 + codec.WIFI_PACKET_SIZE and robot.bytes_out == 1 + codec.WIFI_SENSOR_SIZE
 
 
