@@ -54,9 +54,9 @@ def main(argv: list[str] | None = None) -> int:
     except TestbedError as error:
         print(f"testbed {args.command}: error: {error}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print(f"testbed {args.command}: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as stop:  # Ctrl-C, or SIGTERM/SIGHUP during a run (exit_code 128 + signal)
+        print(f"testbed {args.command}: {str(stop) or 'interrupted'}", file=sys.stderr)
+        return getattr(stop, "exit_code", 130)
     return int(result or 0)
 
 

@@ -17,7 +17,10 @@ def _scenario_help() -> str:
 def _add_common(parser: argparse.ArgumentParser, default_scenario: bool) -> None:
     parser.add_argument("scenario", nargs="?" if default_scenario else None, default=None, metavar="SCENARIO",
                         help=_scenario_help())
-    parser.add_argument("--out", metavar="DIR", help="run folder (default: runs/<scenario>-<date>-<time>)")
+    parser.add_argument("--out", metavar="DIR", help="run folder (default: runs/<scenario>-<date>-<time>); "
+                        "must be new or empty unless --overwrite")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="empty the --out folder of a previous run first instead of refusing it")
     parser.add_argument("--duration", type=float, metavar="S", help="override the scenario's duration (s)")
     parser.add_argument("--seed", type=int, help="override the scenario's seed")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -145,9 +148,9 @@ def emulate_command(args) -> int:
     folder = args.out or default_run_folder(scenario)
     result = emulate(scenario, folder, vision=args.vision, robots=args.robots, figures=not args.no_figures,
                      video=args.video, progress=not args.no_progress and sys.stderr.isatty(),
-                     render_thread=not args.render_inline)
+                     render_thread=not args.render_inline, overwrite=args.overwrite)
     print_summary(result)
-    return 0
+    return 1 if result.report.get("failed") else 0
 
 
 def run_command(args) -> int:

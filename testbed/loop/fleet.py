@@ -24,14 +24,22 @@ def fleet_available() -> bool:
     return True
 
 
+#: The fleet's and driver's event words -> the run log's event names.
+FLEET_EVENT_NAMES = {"lost": "robot_unreachable", "back": "robot_back", "resync": "robot_resync",
+                     "restart": "robot_restarted", "stop_unacknowledged": "stop_unacknowledged"}
+
+
 class FleetRobots:
     """The loop's robot interface over a :class:`testbed.robots.fleet.Fleet`.
 
     ``send_all(steps (N, 2))`` -> (sent (N,), applied (N,)) times; applied stays NaN unless the
     emulation's hook fills it in when each firmware takes the command (the link keeps order).
+    ``new_events()`` -> the fleet's fault events since the last call, as
+    ``(t on the run's clock, robot 1..N, event name, detail)``.
     """
 
     name = "serial"
+    knows_apply_times = False
 
     def __init__(self, fleet, clock, read_back: bool = False) -> None:
         self.fleet = fleet
@@ -41,6 +49,8 @@ class FleetRobots:
         self._awaiting = [deque() for _ in range(self.n)]
         self.events_seen = 0
         self.t0 = 0.0
+        #: Robots that acknowledged the last stop (-1 before any).
+        self.stops_acknowledged = -1
 
     def set_time_origin(self, t0: float) -> None:
         """Report times on the run's clock (the clock's time minus ``t0``)."""
@@ -49,61 +59,94 @@ class FleetRobots:
     def send_all(self, steps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Times (sent (N,), applied (N,)); ``applied`` is filled in later, as commands arrive."""
         applied = np.full(self.n, np.nan)
-        for i in range(self.n):
-            self._awaiting[i].append(applied)
+        self._expect(steps, applied)
         reply = self.fleet.command(steps) if self.read_back else self.fleet.set_speeds(steps)
         return reply.sent_at - self.t0, applied
 
+    def _expect(self, steps, applied) -> None:
+        for i in range(self.n):
+            self._awaiting[i].append(applied)
+
     def stop_all(self, t: float) -> None:
-        self.fleet.stop()
+        acknowledged = self.fleet.stop()
+        self.stops_acknowledged = len(acknowledged) if acknowledged is not None else -1
 
     def new_events(self) -> list:
         events = self.fleet.events[self.events_seen:]
         self.events_seen = len(self.fleet.events)
-        return events
+        return [(e.time - self.t0, e.robot + 1, FLEET_EVENT_NAMES.get(e.what, "robot_" + e.what), e.detail)
+                for e in events]
 
     def close(self) -> None:
         self.fleet.close()
 
 
 class EmulatedRobots(FleetRobots):
-    """N emulated E-pucks (World + firmware + link each) driven through ``emu://`` ports."""
+    """N emulated E-pucks (World + firmware + link each) driven through ``emu://`` ports.
+
+    Each command's apply time is the moment its firmware set exactly those wheel rates: commands
+    the link lost or corrupted are passed over and keep a NaN apply time (a lost command).
+    """
 
     name = "emulated"
+    knows_apply_times = True
 
     def __init__(self, scenario: Scenario, clock, initial: np.ndarray, rng: np.random.Generator) -> None:
         from testbed.robots.emulation import make_emulated_fleet, release_ports
         from testbed.robots.fleet import Fleet
         from testbed.robots.kinematics import RobotGeometry
-        from testbed.robots.link import LinkSettings
         from testbed.robots.world import Arena
+        from testbed.loop.faults import link_settings_for
 
         link = scenario.link
-        settings = [LinkSettings(latency=latency, jitter=link.jitter, loss=link.loss)
-                    for latency in link_latencies(link, scenario.n_robots)]
+        settings = link_settings_for(scenario)
         geometry = RobotGeometry(body_radius=scenario.robots.body_radius)
         arena = Arena(scenario.arena.width, scenario.arena.height)
         seed = int(rng.integers(0, 2**31 - 1))
         self.world, self.urls = make_emulated_fleet(scenario.n_robots, initial, clock, settings,
                                                     flavour=link.flavour, seed=seed, geometry=geometry, arena=arena)
         self._release = release_ports
-        slowest = max(link_latencies(link, scenario.n_robots))
-        fleet = Fleet.connect(self.urls, clock=clock, timeout=max(0.05, 4 * (slowest + 3 * link.jitter)))
+        try:
+            slowest = max(s.latency for s in settings)
+            fleet = Fleet.connect(self.urls, clock=clock, timeout=max(0.05, 4 * (slowest + 3 * link.jitter)))
+        except BaseException:
+            release_ports(self.urls)
+            raise
         super().__init__(fleet, clock, read_back=link.exchange == "send-and-read")
+        self._rates = _rate_table(link.flavour)
         self._hook_apply_times()
         self._contacts_seen: set = set()
         self.collisions = 0
+        self.t_end = None
+
+    def set_time_origin(self, t0: float) -> None:
+        super().set_time_origin(t0)
+        for link in self.world.links:
+            link.set_fault_origin(t0)
+
+    def _expect(self, steps, applied) -> None:
+        table = self._rates
+        for i, (left, right) in enumerate(np.asarray(steps).tolist()):
+            self._awaiting[i].append((applied, table(int(round(left))), table(int(round(right)))))
 
     def _hook_apply_times(self) -> None:
         # The firmware sets the wheels through World.set_wheel_rates at the time the bytes arrive;
         # recording that time gives each command's true apply time (the loop delay's end).
         world = self.world
         original = world.set_wheel_rates
+        self._fleet_installed_at = None
 
         def recording(robot: int, t: float, left: float, right: float) -> float:
             used = original(robot, t, left, right)
-            if self._awaiting[robot]:
-                self._awaiting[robot].popleft()[robot] = used - self.t0
+            waiting = self._awaiting[robot]
+            if waiting:
+                # the first command waiting with exactly these rates; the ones before it were lost
+                for k, (_, l, r) in enumerate(waiting):
+                    if l == left and r == right:
+                        for _ in range(k):
+                            waiting.popleft()
+                        waiting.popleft()[0][robot] = used - self.t0
+                        break
             return used
 
         world.set_wheel_rates = recording
@@ -119,17 +162,37 @@ class EmulatedRobots(FleetRobots):
         return self.world.poses_at(t)
 
     def stop_all(self, t: float) -> None:
-        self.fleet.stop()
-        for waiting in self._awaiting:
-            waiting.clear()
-        # let the stop commands reach the robots before the run ends
-        self.world.advance_to(self.world.time + 0.2)
+        try:
+            super().stop_all(t)
+        finally:
+            for waiting in self._awaiting:
+                waiting.clear()
+            # let the stop commands reach the robots before the run ends
+            self.world.advance_to(self.world.time + 0.2)
+
+    def moving(self) -> int:
+        """How many robots have a wheel turning now (the emulation's ground truth)."""
+        return int(np.count_nonzero(np.any(self.world.wheel_rates() != 0, axis=1)))
 
     def close(self) -> None:
         try:
             self.fleet.close()
         finally:
             self._release(self.urls)
+
+
+def _rate_table(flavour: str):
+    """Steps/s command -> the motor rate the firmware sets (clamped; e-puck1 quantised)."""
+    from testbed.robots.firmware import flavour_by_name, quantised_rate
+
+    f = flavour_by_name(flavour)
+    limit = f.max_speed
+
+    def rate(v: int) -> float:
+        v = max(-limit, min(limit, v))
+        return quantised_rate(v) if f.quantised_steps else float(v)
+
+    return rate
 
 
 def parse_robot_ports(items: list[str], n_robots: int) -> list[str]:

@@ -55,38 +55,52 @@ def run_on_robots(scenario: Scenario, args) -> int:
     ports = parse_robot_ports(args.robot, scenario.n_robots)
     result = run_hardware(scenario, args.camera, args.calib, ports, args.out, dry_run=args.dry_run,
                           figures=not args.no_figures, video=args.video,
-                          progress=not args.no_progress and sys.stderr.isatty())
+                          progress=not args.no_progress and sys.stderr.isatty(),
+                          overwrite=getattr(args, "overwrite", False))
     print_summary(result)
-    return 0
+    return 1 if result.report.get("failed") else 0
 
 
 def run_hardware(scenario: Scenario, camera_source: str, calib: str, ports: list[str], out=None, *,
                  dry_run: bool = False, figures: bool = True, controller=None, video: bool = False,
-                 progress: bool = False):
+                 progress: bool = False, overwrite: bool = False):
     """Run the loop on real robots (ports in robot order) and a real camera; -> RunResult.
 
-    ``controller`` overrides the scenario's law (a user controller, see docs/loop.md).
+    ``controller`` overrides the scenario's law (a user controller, see docs/loop.md). SIGTERM
+    and SIGHUP end the run as Ctrl-C does: every robot stopped, log and report written.
     """
+    from testbed.loop.shutdown import run_guard
+
+    with run_guard():
+        return _run_hardware(scenario, camera_source, calib, ports, out, dry_run=dry_run, figures=figures,
+                             controller=controller, video=video, progress=progress, overwrite=overwrite)
+
+
+def _run_hardware(scenario, camera_source, calib, ports, out, *, dry_run, figures, controller, video, progress,
+                  overwrite):
     from pathlib import Path
 
     from testbed.loop.controllers import ControlStep
     from testbed.loop.fleet import FleetRobots
     from testbed.loop.progress import ProgressBar
+    from testbed.loop.runfolder import prepare_run_folder
     from testbed.loop.session import FrameRecorder, RunResult, default_run_folder, write_figures
+    from testbed.loop.shutdown import shielded
     from testbed.vision.calibration import load_calibration
     from testbed.vision.localiser import Localiser
 
     adjacency, formation = adjacency_of(scenario), formation_of(scenario)
     calibration = load_calibration(calib)
     base = WallClock()
-    folder = Path(default_run_folder(scenario) if out is None else out)
-    folder.mkdir(parents=True, exist_ok=True)
+    folder = prepare_run_folder(Path(default_run_folder(scenario) if out is None else out), overwrite)
     (folder / "scenario.toml").write_text(f"# Scenario as used on the robots (from {scenario.source}).\n"
                                           + scenario.to_toml())
     robots = _NoRobots()
     fleet = None
     camera = None
     recorder = None
+    loop = None
+    log = None
     bar = ProgressBar(scenario.duration, label=scenario.name) if progress and not dry_run else None
     try:
         if not dry_run:
@@ -130,17 +144,31 @@ def run_hardware(scenario: Scenario, camera_source: str, calib: str, ports: list
         loop = ClosedLoop(scenario, clock, robots, feed, step, log, on_frame=show, dry_run=dry_run)
         summary = loop.run()
     finally:
-        if fleet is not None:
-            fleet.stop()
-            fleet.close()
-        if bar is not None:
-            bar.close()
-        if recorder is not None:
-            recorder.close()
-        if camera is not None:
-            closer = getattr(camera, "close", None) or getattr(camera, "release", None)
-            if closer is not None:
-                closer()
+        with shielded():  # a second signal must not cut the stops short
+            if fleet is not None:
+                try:
+                    acknowledged = fleet.stop()  # never raises; the loop's end has stopped them already
+                    if loop is not None:
+                        loop.summary.stops_acknowledged = len(acknowledged)
+                finally:
+                    fleet.close()
+            if log is not None and not log.closed:
+                log.close()
+            if bar is not None:
+                bar.close()
+            if recorder is not None:
+                recorder.close()
+            if camera is not None:
+                closer = getattr(camera, "close", None) or getattr(camera, "release", None)
+                if closer is not None:
+                    try:
+                        closer()
+                    except Exception:  # noqa: BLE001 - the report still gets written
+                        pass
+            if loop is not None and loop.summary.interrupted:
+                extra = {"vision_mode": "webcam", "robots_mode": "dry run" if dry_run else "real"}
+                write_report(folder, build_report(scenario, read_log(folder), formation, adjacency, loop.summary,
+                                                  extra))
     data = read_log(folder)
     report = build_report(scenario, data, formation, adjacency, summary,
                           {"vision_mode": "webcam", "robots_mode": "dry run" if dry_run else "real",

@@ -18,13 +18,37 @@ from testbed.loop.fleet import FleetRobots
 from testbed.loop.scenario import Scenario, link_latencies
 
 PUBLISH_EVERY = 0.003  # s
+#: After a signal meant for the whole process group (Ctrl-C in a terminal, SIGTERM or SIGHUP to the
+#: group) the robot process keeps serving this long, so the loop's stops reach the robots.
+GRACE = 3.0  # s
+
+
+def _keep_serving_on_signals(grace: float) -> list:
+    """Signals to the robot process start a bounded grace period instead of killing it at once:
+    the loop in the parent stops the robots through the ports first. Returns a one-item list
+    holding the monotonic deadline (inf until a signal comes)."""
+    import signal
+
+    deadline = [float("inf")]
+
+    def later(number, frame):
+        deadline[0] = min(deadline[0], time.monotonic() + grace)
+
+    for name in ("SIGINT", "SIGTERM", "SIGHUP"):
+        number = getattr(signal, name, None)
+        if number is not None:
+            signal.signal(number, later)
+    return deadline
 
 
 def _serve(n: int, poses: list, latencies: list, jitter: float, flavour: str, seed: int,
-           conn, shared, applied, stop) -> None:
+           conn, shared, applied, stop, final=None, parent_pid: int | None = None) -> None:
+    import os
+
     from testbed.robots.link import LinkSettings
     from testbed.robots.server import RealTimeEmulator
 
+    deadline = _keep_serving_on_signals(GRACE)
     links = [LinkSettings(latency=latency, jitter=jitter) for latency in latencies]
     emulator = RealTimeEmulator(n, "pty", link=links, initial_poses=np.array(poses), seed=seed, flavour=flavour)
     # every wheel change the firmware makes: [count, time.monotonic() of the latest] per robot
@@ -44,19 +68,33 @@ def _serve(n: int, poses: list, latencies: list, jitter: float, flavour: str, se
     try:
         conn.send(emulator.open())
         view = np.frombuffer(shared.get_obj(), dtype=np.float64)
-        while not stop.is_set():
+        checked = time.monotonic()
+        while not stop.is_set() and time.monotonic() < deadline[0]:
             emulator.run(duration=PUBLISH_EVERY)
             now = emulator.clock.now()
             current = emulator.world.poses_at(now)
             with shared.get_lock():
                 view[0] = time.monotonic()
                 view[1:] = current.reshape(-1)
+            if parent_pid is not None and time.monotonic() - checked > 0.05:
+                checked = time.monotonic()
+                if os.getppid() != parent_pid:
+                    # the parent died (kill -9): nobody will stop the robots or close the ports
+                    deadline[0] = min(deadline[0], time.monotonic())
     except BaseException as error:  # the parent waits for the endpoints: tell it what went wrong
         try:
             conn.send(error)
         except Exception:
             pass
     finally:
+        if final is not None:
+            try:  # what the robots do as the process ends: the parent's check that all stopped
+                rates = emulator.world.wheel_rates(emulator.clock.now())
+                with final.get_lock():
+                    final[1:] = rates.reshape(-1).tolist()
+                    final[0] = 1.0
+            except Exception:
+                pass
         emulator.close()
 
 
@@ -78,12 +116,15 @@ class PtyRobots(FleetRobots):
         self._shared = context.Array("d", 1 + 3 * n)
         self._applied = context.Array("d", 2 * n)
         self._stop = context.Event()
+        self._final = context.Array("d", 1 + 2 * n)
         parent, child = context.Pipe()
+        import os
+
         self._process = context.Process(
             target=_serve, daemon=True,
             args=(n, initial.tolist(), link_latencies(scenario.link, n), scenario.link.jitter,
                   scenario.link.flavour, int(rng.integers(0, 2**31 - 1)), child, self._shared, self._applied,
-                  self._stop))
+                  self._stop, self._final, os.getpid()))
         self._process.start()
         if not parent.poll(20.0):
             self.close_process()
@@ -133,6 +174,14 @@ class PtyRobots(FleetRobots):
             poses = self._view[1:].reshape(-1, 3).copy()
         return poses if stamp > 0 else self._initial.copy()
 
+    def moving(self) -> int:
+        """Robots whose wheels turned as the robot process ended (-1 if it did not say)."""
+        with self._final.get_lock():
+            if self._final[0] != 1.0:
+                return -1
+            rates = np.array(self._final[1:]).reshape(-1, 2)
+        return int(np.count_nonzero(np.any(rates != 0, axis=1)))
+
     def close_process(self) -> None:
         self._stop.set()
         self._process.join(timeout=5.0)
@@ -147,7 +196,6 @@ class PtyRobots(FleetRobots):
 
     def close(self) -> None:
         try:
-            self.fleet.stop()
-            self.fleet.close()
+            self.fleet.close()  # stops every robot first
         finally:
             self.close_process()

@@ -25,6 +25,7 @@ def emulate_realtime(scenario, args) -> int:
     folder = args.out or default_run_folder(scenario)
     result = emulate(scenario, folder, vision=args.vision, robots=robots, figures=not args.no_figures,
                      video=args.video, progress=not args.no_progress and sys.stderr.isatty(), clock=WallClock(),
-                     render_thread=not getattr(args, "render_inline", False))
+                     render_thread=not getattr(args, "render_inline", False),
+                     overwrite=getattr(args, "overwrite", False))
     print_summary(result)
-    return 0
+    return 1 if result.report.get("failed") else 0

@@ -36,8 +36,9 @@ def formation_errors(truth: np.ndarray, formation, r: float) -> dict[str, np.nda
 
 
 def settling_time(t: np.ndarray, worst_pair: np.ndarray, tolerance: float) -> float:
-    """First time after which the worst pairwise error stays within tolerance (NaN if never)."""
-    outside = np.flatnonzero(worst_pair > tolerance)
+    """First time after which the worst pairwise error stays within tolerance (NaN if never).
+    An unknown error (NaN: a robot not seen, on hardware) is never within the tolerance."""
+    outside = np.flatnonzero(~(worst_pair <= tolerance))
     if len(t) == 0:
         return math.nan
     if outside.size == 0:
@@ -129,7 +130,103 @@ def build_report(scenario: Scenario, log: LogData, formation, adjacency: np.ndar
     if "bound" in report:
         report["reached_before_bound"] = bool(report["reached"] and settle <= report["bound"])
     report.update(extra or {})
+    report.update(fault_report(scenario, log, summary, report.get("robots_mode", "")))
     return report
+
+
+def _unreachable_windows(events: np.ndarray, robot: int, end: float) -> list[tuple[float, float]]:
+    """(start, end) intervals during which ``robot`` did not answer, from its events."""
+    lost, back = EVENT_CODES["robot_unreachable"], EVENT_CODES["robot_back"]
+    windows, since = [], None
+    for t, r, code in events[events[:, 1] == robot][:, :3]:
+        if code == lost and since is None:
+            since = float(t)
+        elif code == back and since is not None:
+            windows.append((since, float(t)))
+            since = None
+    if since is not None:
+        windows.append((since, end))
+    return windows
+
+
+def fault_report(scenario: Scenario, log: LogData, summary, robots_mode: str) -> dict:
+    """How the run ended, every fault per robot, and whether the run failed (and why).
+
+    A run *fails* when a robot was never seen by the camera, or never took a command
+    (unreachable, or none of its commands applied), or was unreachable for most of the run:
+    its numbers say nothing about the controller then.
+    """
+    n = scenario.n_robots
+    end = float(summary.sim_time) if getattr(summary, "sim_time", 0) else scenario.duration
+    events = log.table("events")
+    commands = log.table("commands")
+    col = {name: i for i, name in enumerate(log.columns["commands"])}
+    det = log.table("detections")
+    dcol = {name: i for i, name in enumerate(log.columns["detections"])}
+    apply_known = robots_mode in ("emulated", "kinematic")
+    faults, failures, per_robot = [], [], []
+    for i in range(1, n + 1):
+        rows = commands[commands[:, col["robot"]] == i]
+        sent = rows[np.isfinite(rows[:, col["t_send"]])]
+        applied = int(np.count_nonzero(np.isfinite(sent[:, col["t_apply"]]))) if apply_known else None
+        lost = (len(sent) - applied) if apply_known else None
+        mine = events[events[:, 1] == i] if len(events) else events
+        resyncs = int(np.count_nonzero(mine[:, 2] == EVENT_CODES["robot_resync"])) if len(mine) else 0
+        unacked = int(np.count_nonzero(mine[:, 2] == EVENT_CODES["stop_unacknowledged"])) if len(mine) else 0
+        windows = _unreachable_windows(events, i, end) if len(events) else []
+        seen_col = dcol.get(f"seen_{i}")
+        seen = int(np.count_nonzero(det[:, seen_col] > 0)) if seen_col is not None and len(det) else 0
+        entry = {"robot": i, "commands": int(len(rows)), "commands_sent": int(len(sent)),
+                 "commands_applied": applied, "commands_lost": lost,
+                 "commands_lost_fraction": (lost / len(sent)) if apply_known and len(sent) else None,
+                 "unreachable": [[a, b] for a, b in windows], "resyncs": resyncs,
+                 "stop_unacknowledged": unacked, "frames_seen": seen}
+        per_robot.append(entry)
+        words = []
+        for a, b in windows:
+            words.append(f"unreachable {a:.1f}-{b:.1f} s")
+        if apply_known and len(sent) and lost:
+            fraction = lost / len(sent)
+            if fraction >= 0.005:
+                words.append(f"{100 * fraction:.0f} % of its commands lost ({lost} of {len(sent)})")
+        if resyncs:
+            words.append(f"resynchronised {resyncs} time{'s' if resyncs != 1 else ''}")
+        if unacked:
+            words.append("its last stop was not acknowledged")
+        if words:
+            faults.append(f"robot {i} " + "; ".join(words))
+        if len(det) and seen == 0:
+            failures.append(f"robot {i} was never seen by the camera (check the markers, the calibration "
+                            "and that the robot is in view)")
+        elif len(det) == 0:
+            failures.append("no frame was localised: the camera delivered nothing")
+        if not len(sent) or (apply_known and applied == 0):
+            failures.append(f"robot {i} never took a command (it never answered: check it is on, in range "
+                            "and on the right port)")
+        elif sum(b - a for a, b in windows) > 0.5 * end:
+            failures.append(f"robot {i} was unreachable for {sum(b - a for a, b in windows):.1f} of {end:.1f} s")
+    failures = list(dict.fromkeys(failures))
+    if getattr(summary, "stop_failures", None):
+        faults.append("stopping the robots failed: " + "; ".join(summary.stop_failures))
+    moving = int(getattr(summary, "robots_moving_after_stop", -1))
+    if moving > 0:
+        faults.append(f"{moving} robot(s) still had their wheels turning after the final stop")
+    from testbed.loop.faults import describe_faults
+
+    ended = getattr(summary, "ended", "completed")
+    ended_at = float(getattr(summary, "ended_at", end))
+    ending = "completed" if ended == "completed" else f"{ended} at {ended_at:.1f} s"
+    verdict = ("FAILED: " + "; ".join(failures)) if failures else ("run " + ending)
+    if failures and ended != "completed":
+        verdict += f" (run {ending})"
+    if faults:
+        verdict += "; faults: " + "; ".join(faults)
+    return {"ended": ended, "ended_at_s": ended_at, "ending": ending,
+            "failed": bool(failures), "failures": failures, "faults": faults, "verdict": verdict,
+            "robot_faults": per_robot, "injected_faults": describe_faults(scenario),
+            "robots_moving_after_stop": moving,
+            "stops_acknowledged": int(getattr(summary, "stops_acknowledged", -1)),
+            "robot_events": list(getattr(summary, "robot_events", []))}
 
 
 def _fmt(value, unit: str = "", digits: int = 2) -> str:
@@ -141,6 +238,10 @@ def _fmt(value, unit: str = "", digits: int = 2) -> str:
 def report_markdown(report: dict) -> str:
     """The report as a short Markdown page."""
     lines = [f"# Run report: {report['scenario']}", "", report.get("description", ""), ""]
+    if "verdict" in report:
+        lines += [f"**Verdict:** {report['verdict']}.", ""]
+        if report.get("injected_faults"):
+            lines += ["Faults injected by the scenario: " + "; ".join(report["injected_faults"]) + ".", ""]
     settle = report["settling_time_s"]
     verdict = (f"reached at **{_fmt(settle, ' s')}**" if report["reached"]
                else "**not reached** within the run")

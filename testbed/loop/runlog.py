@@ -9,8 +9,13 @@ Tables (one row per frame or per command; times in s, lengths in m, angles in ra
 * ``commands``: one row per robot and control step: desired and applied control-point velocity,
   unicycle inputs, wheel steps/s, whether a limit was active or the robot was stopped, and the
   send and apply times with the resulting loop delay ``t_apply - t_exposure``.
-* ``events``: marker lost/found, robot stopped, frame dropped (``t, robot, code``; codes in
-  :data:`EVENT_CODES`).
+* ``events``: marker lost/found, robots stopped, unreachable and back, resynchronised, commands
+  lost, how the run started and ended (``t, robot, code``, robot 0 for the whole fleet; in
+  ``events.csv`` a fourth column ``event`` names each code, see :data:`EVENT_CODES`).
+
+CSV rows are flushed by time as well as by count (at least every :data:`FLUSH_WALL` s of wall
+time and every :data:`FLUSH_RUN` s of run time), so a process killed outright (``kill -9``)
+leaves at most about a second of rows unwritten; events are written at once.
 
 :func:`read_log` reads a run folder back (NPZ if present, else the CSV files).
 """
@@ -18,12 +23,34 @@ Tables (one row per frame or per command; times in s, lengths in m, angles in ra
 from __future__ import annotations
 
 import io
+import time
 from pathlib import Path
 
 import numpy as np
 
-EVENT_CODES = {"frame_dropped": 1, "marker_lost": 2, "marker_found": 3, "robot_stopped": 4,
-               "localisation_stale": 5, "command_lost": 6, "all_stopped": 7}
+#: Event name -> code. ``events.csv`` carries both (columns ``t, robot, code, event``); the
+#: in-memory table and ``log.npz`` keep the numbers (``log.npz`` also holds this legend).
+EVENT_CODES = {
+    "frame_dropped": 1,          # a camera frame never arrived (robot 0)
+    "marker_lost": 2,            # robot's marker not found in a frame after being seen
+    "marker_found": 3,           # ... found again
+    "robot_stopped": 4,          # robot stopped: marker unseen for delays.lost_timeout (or never seen)
+    "localisation_stale": 5,     # every robot stopped: no localisation for delays.stale_limit (robot 0)
+    "command_lost": 6,           # first of a streak of commands the robot's firmware never applied
+    "all_stopped": 7,            # the end of the run: every robot sent a stop (robot 0)
+    "run_started": 8,            # the run's clock starts (robot 0)
+    "run_terminated": 9,         # ended by SIGTERM or SIGHUP (robot 0)
+    "run_interrupted": 10,       # ended by Ctrl-C (robot 0)
+    "run_failed": 11,            # ended by an error (robot 0)
+    "robot_unreachable": 12,     # the robot stopped answering (port failed or time-outs); retried
+    "robot_back": 13,            # ... answers again
+    "robot_resync": 14,          # the driver found the robot had not heard and resynchronised it
+    "robot_restarted": 15,       # the robot's boot banner arrived (it reset; motors stopped)
+    "stop_unacknowledged": 16,   # a stop to the robot was not acknowledged
+    "stop_failed": 17,           # stopping the robots raised an error (robot 0)
+    "command_applied_again": 18, # the first command applied after a streak of lost ones
+}
+EVENT_NAMES = {code: name for name, code in EVENT_CODES.items()}
 
 COMMAND_COLUMNS = ("frame", "robot", "t_exposure", "u_x", "u_y", "u_applied_x", "u_applied_y", "v", "w",
                    "left", "right", "saturated", "stopped", "t_send", "t_apply", "delay")
@@ -38,24 +65,48 @@ def detection_columns(n: int) -> tuple[str, ...]:
         f"{c}_{i}" for i in range(1, n + 1) for c in ("seen", "x", "y", "heading"))
 
 
-class Table:
-    """Rows of floats, appended in memory and flushed to ``<name>.csv`` every ``flush_rows``."""
+#: CSV rows reach the disk at least this often in wall time (s) ...
+FLUSH_WALL = 0.25
+#: ... and in run time (s; the virtual clock runs many times faster than the wall clock).
+FLUSH_RUN = 0.5
 
-    def __init__(self, folder: Path | None, name: str, columns: tuple[str, ...], flush_rows: int = 256) -> None:
+
+class Table:
+    """Rows of floats, appended in memory and flushed to ``<name>.csv`` every ``flush_rows``, or
+    when the oldest unwritten row is :data:`FLUSH_WALL` s (wall) or :data:`FLUSH_RUN` s (run time,
+    read from column ``time_column``) old. ``legend``: a text column written after the numbers,
+    naming the code in column ``legend[0]`` through the dict ``legend[1]`` (events)."""
+
+    def __init__(self, folder: Path | None, name: str, columns: tuple[str, ...], flush_rows: int = 256,
+                 time_column: int = 0, legend: tuple | None = None) -> None:
         self.name = name
         self.columns = columns
         self.rows: list[np.ndarray] = []
         self._flushed = 0
         self.flush_rows = flush_rows
+        self.time_column = time_column
+        self.legend = legend
         self._file = None
+        self._wall_due = 0.0
+        self._run_due = -np.inf
         if folder is not None:
             self._file = open(folder / f"{name}.csv", "w", newline="")
-            self._file.write(",".join(columns) + "\n")
+            header = columns + ((legend[2],) if legend else ())
+            self._file.write(",".join(header) + "\n")
             self._file.flush()
 
     def add(self, row) -> None:
-        self.rows.append(np.asarray(row, dtype=float).reshape(-1, len(self.columns)))
-        if self._file is not None and len(self.rows) - self._flushed >= self.flush_rows:
+        block = np.asarray(row, dtype=float).reshape(-1, len(self.columns))
+        self.rows.append(block)
+        if self._file is None:
+            return
+        pending = len(self.rows) - self._flushed
+        if pending == 1:  # the first unwritten row: its deadlines
+            self._wall_due = time.monotonic() + FLUSH_WALL
+            t = block[0, self.time_column]
+            self._run_due = t + FLUSH_RUN if t == t else -np.inf
+        if (pending >= self.flush_rows or time.monotonic() >= self._wall_due
+                or block[-1, self.time_column] >= self._run_due):
             self.flush()
 
     def flush(self) -> None:
@@ -63,7 +114,12 @@ class Table:
             return
         block = np.vstack(self.rows[self._flushed:])
         buffer = io.StringIO()
-        np.savetxt(buffer, block, delimiter=",", fmt="%.9g")
+        if self.legend:
+            column, names = self.legend[0], self.legend[1]
+            for row in block:
+                buffer.write(",".join(f"{v:.9g}" for v in row) + "," + names.get(int(row[column]), "unknown") + "\n")
+        else:
+            np.savetxt(buffer, block, delimiter=",", fmt="%.9g")
         self._file.write(buffer.getvalue())
         self._file.flush()
         self._flushed = len(self.rows)
@@ -87,9 +143,11 @@ class RunLog:
             self.folder.mkdir(parents=True, exist_ok=True)
         self.n = n_robots
         self.truth = Table(self.folder, "truth", truth_columns(n_robots))
-        self.detections = Table(self.folder, "detections", detection_columns(n_robots))
-        self.commands = Table(self.folder, "commands", COMMAND_COLUMNS, flush_rows=1024)
-        self.events = Table(self.folder, "events", ("t", "robot", "code"), flush_rows=16)
+        self.detections = Table(self.folder, "detections", detection_columns(n_robots), time_column=1)
+        self.commands = Table(self.folder, "commands", COMMAND_COLUMNS, flush_rows=1024, time_column=2)
+        # events are rare and what a crash investigation needs first: written at once
+        self.events = Table(self.folder, "events", ("t", "robot", "code"), flush_rows=1,
+                            legend=(2, EVENT_NAMES, "event"))
         self.closed = False
 
     @property
@@ -117,6 +175,7 @@ class RunLog:
             for table in self.tables:
                 payload[table.name] = table.array()
                 payload[f"{table.name}_columns"] = np.array(table.columns)
+            payload["event_legend"] = np.array([f"{code}={name}" for name, code in EVENT_CODES.items()])
             np.savez_compressed(self.folder / "log.npz", **payload)
 
 
@@ -152,6 +211,9 @@ def read_log(folder: str | Path) -> LogData:
         with open(path) as handle:
             header = handle.readline().strip().split(",")
             body = handle.read()
+        if header[-1] == "event":  # the text column naming each code: the numbers are what is read
+            header = header[:-1]
+            body = "\n".join(line.rsplit(",", 1)[0] for line in body.splitlines() if line.count(",") == len(header))
         rows = [line for line in body.splitlines() if line.count(",") == len(header) - 1]
         block = np.loadtxt(io.StringIO("\n".join(rows)), delimiter=",", ndmin=2) if rows else np.empty((0, len(header)))
         arrays[name] = block.reshape(-1, len(header))

@@ -41,7 +41,14 @@ from testbed.loop.estimator import PoseEstimator
 from testbed.loop.observations import Observation
 from testbed.loop.runlog import COMMAND_COLUMNS, RunLog
 from testbed.loop.scenario import Scenario, link_latencies
+from testbed.loop.shutdown import RunTerminated, ending_of, shielded
 from testbed.loop.wheel_commands import control_point_poses
+
+
+#: How long a command row waits for its apply time before it is logged without one (s): short,
+#: so that a process killed outright loses at most about a second of rows (on hardware apply
+#: times never come; in emulation a command not applied by then was lost on the link).
+APPLY_WAIT = 0.5
 
 
 class RunClock:
@@ -127,10 +134,16 @@ class LoopSummary:
     robot_stops: int = 0
     stale_stops: int = 0
     collisions: int = 0
-    interrupted: str = ""
+    interrupted: str = ""       # how the run ended early ("terminated by SIGTERM at 12.4 s"), "" if it did not
+    ended: str = "completed"    # "completed", "interrupted (Ctrl-C)", "terminated by SIGTERM", "stopped by an error: ..."
+    ended_at: float = math.nan  # run time of the ending (s)
     wall_time: float = 0.0
     sim_time: float = 0.0
     stages_ms: dict = field(default_factory=dict)
+    stop_failures: list = field(default_factory=list)   # stops that could not be sent, in words
+    robot_events: list = field(default_factory=list)    # {"t", "robot", "event", "detail"} from the robots
+    robots_moving_after_stop: int = -1                   # emulation's ground truth at the end; -1 unknown
+    stops_acknowledged: int = -1                         # robots that acknowledged the final stop; -1 unknown
     overlapped: list = field(default_factory=list)   # stages run on a worker thread
 
 
@@ -176,6 +189,9 @@ class ClosedLoop:
         self._unlogged: deque = deque()
         self.last_command = None
         self._stops = 0  # commands computed before a stop are never sent after it
+        # apply times come back from emulated firmware only; on hardware a NaN is no loss
+        self._knows_apply = bool(getattr(robots, "knows_apply_times", False)) and not dry_run
+        self._losing = np.zeros(n, dtype=bool)
 
     # -- public ---------------------------------------------------------------------------------
 
@@ -183,18 +199,29 @@ class ClosedLoop:
         wall0 = time.perf_counter()
         end = self.s.duration
         try:
+            self.log.event(0.0, 0, "run_started")
             self.feed.start(self)
             self.queue.call_at(self.s.delays.stale_limit, self._watchdog)
             self.queue.run_until(end, self.feed.wait, self.handle_observation)
-        except KeyboardInterrupt:
-            self.summary.interrupted = "interrupted (Ctrl-C)"
-            raise
         except BaseException as error:
-            self.summary.interrupted = f"stopped by an error: {error!r}"
+            self._note_ending(error)
             raise
         finally:
-            self._finish(wall0)
+            with shielded():  # a second signal must not cut the stops or the log short
+                self._finish(wall0)
         return self.summary
+
+    def _note_ending(self, error: BaseException) -> None:
+        t = self.clock.now()
+        self.summary.ended = ending_of(error)
+        self.summary.ended_at = t
+        self.summary.interrupted = f"{self.summary.ended} at {t:.1f} s"
+        code = ("run_terminated" if isinstance(error, RunTerminated) else
+                "run_interrupted" if isinstance(error, KeyboardInterrupt) else "run_failed")
+        try:
+            self.log.event(t, 0, code)
+        except Exception:
+            pass  # the log itself may be what failed; the report still says how the run ended
 
     # -- frames ---------------------------------------------------------------------------------
 
@@ -292,20 +319,40 @@ class ClosedLoop:
                           command.steps, command.saturated, pending["stopped"], np.asarray(sent, dtype=float))
         self._unlogged.append((rows, applied, t_exp))
         self._log_commands(force=False)
+        self._collect_robot_events()
         self.timer.add("send", time.perf_counter() - tick)
 
     def _log_commands(self, force: bool) -> None:
         """Log command rows once their apply times are known (emulated firmware reports them as
-        the bytes arrive; on hardware they stay unknown), or at the latest 2 s after sending."""
+        the bytes arrive; on hardware they stay unknown), or at the latest :data:`APPLY_WAIT` after
+        sending."""
         now = self.clock.now()
         while self._unlogged:
             rows, applied, t_exp = self._unlogged[0]
-            if not (force or all(map(math.isfinite, applied.tolist())) or now - rows[0, 13] > 2.0):
+            if not (force or all(map(math.isfinite, applied.tolist())) or now - rows[0, 13] > APPLY_WAIT):
                 break
             self._unlogged.popleft()
             rows[:, 14] = applied
             rows[:, 15] = applied - t_exp
             self.log.commands.add(rows)
+            if self._knows_apply:
+                # a command the firmware never applied: an event at the start of each streak
+                lost = ~np.isfinite(applied)
+                if lost.any() or self._losing.any():
+                    for i in np.flatnonzero(lost & ~self._losing):
+                        self.log.event(rows[i, 13], i + 1, "command_lost")
+                    for i in np.flatnonzero(~lost & self._losing):
+                        self.log.event(applied[i], i + 1, "command_applied_again")
+                    self._losing = lost
+
+    def _collect_robot_events(self) -> None:
+        """The robots' own fault events (unreachable, back, resynchronised) into the log."""
+        take = getattr(self.robots, "new_events", None)
+        if take is None:
+            return
+        for t, robot, name, detail in take():
+            self.log.event(t, robot, name)
+            self.summary.robot_events.append({"t": float(t), "robot": int(robot), "event": name, "detail": detail})
 
     def stop_all(self, reason: str) -> None:
         t = self.clock.now()
@@ -328,8 +375,15 @@ class ClosedLoop:
             return
         self.finished = True
         self.summary.sim_time = self.clock.now()
+        if not math.isfinite(self.summary.ended_at):
+            self.summary.ended_at = self.summary.sim_time
         try:
-            self.stop_all("all_stopped")
+            try:
+                self.stop_all("all_stopped")
+            except Exception as error:  # the stop goes on to every robot whatever one port does
+                self.summary.stop_failures.append(f"{error}")
+                self.log.event(self.clock.now(), 0, "stop_failed")
+            self._collect_robot_events()
         finally:
             try:
                 self._log_commands(force=True)

@@ -162,6 +162,12 @@ class LinkSpec:
                        "trips stagger the robots (needs N round trips per frame)",
                        choices=("send", "send-and-read"))
     loss: float = _f(0.0, "probability that a byte is lost on the link", minimum=0.0, maximum=0.99)
+    corruption: float = _f(0.0, "probability that a byte has one bit flipped on the link", minimum=0.0,
+                           maximum=0.99)
+    faults: list = _f([], "fault windows, each a table { kind, robot, start, end, value }: kind 'mute' (the "
+                      "robot hears nothing), 'disconnect' (its port fails), 'loss' / 'corruption' (value: "
+                      "probability per byte), 'latency' / 'jitter' (value: extra seconds); robot 1..N or 0 "
+                      "for all; start and end in s of run time", shape="faults")
     flavour: str = _f("epuck1", "the robots' firmware: 'epuck1' (1000 steps/s, its step timer quantises "
                       "rates; the host allows for it) or 'epuck2'",
                       choices=("epuck1", "epuck2"))
@@ -454,7 +460,49 @@ def _check_list(source: str, key: str, meta: dict, value: Any) -> list:
         if rows and any(len(row) != len(rows) for row in rows):
             raise ScenarioError(source, key, "must be a square matrix (one row per robot, as many columns)")
         return rows
+    if shape == "faults":
+        return [_check_fault(source, f"{key}[{i}]", item) for i, item in enumerate(value)]
     raise AssertionError(shape)  # a field without a known shape is a programming error
+
+
+#: Fault kinds a scenario's ``link.faults`` may inject, and what their ``value`` means.
+FAULT_KINDS = {"mute": None, "disconnect": None, "loss": "probability per byte in [0, 0.99]",
+               "corruption": "probability per byte in [0, 0.99]", "latency": "extra one-way latency (s) >= 0",
+               "jitter": "extra latency standard deviation (s) >= 0"}
+
+
+def _check_fault(source: str, key: str, item: Any) -> dict:
+    example = "{ kind = \"mute\", robot = 2, start = 10.0, end = 15.0 }"
+    if not isinstance(item, dict):
+        raise ScenarioError(source, key, f"must be a table such as {example} (got {item!r})")
+    unknown = set(item) - {"kind", "robot", "start", "end", "value"}
+    if unknown:
+        raise ScenarioError(source, key, f"unknown entries {sorted(unknown)}; a fault has kind, robot, start, "
+                            f"end and value, e.g. {example}")
+    kind = item.get("kind")
+    if kind not in FAULT_KINDS:
+        raise ScenarioError(source, f"{key}.kind", f"{kind!r} is not allowed: one of "
+                            + ", ".join(repr(k) for k in FAULT_KINDS))
+    robot = _check_number(source, f"{key}.robot", item.get("robot", 0), int)
+    if robot < 0:
+        raise ScenarioError(source, f"{key}.robot", f"must be a robot number 1..N, or 0 for all (got {robot})")
+    start = _check_number(source, f"{key}.start", item.get("start", 0.0), float)
+    end = _check_number(source, f"{key}.end", item.get("end", 1e9), float)
+    if not 0 <= start < end:
+        raise ScenarioError(source, key, f"needs 0 <= start < end in s (got start {start}, end {end})")
+    out = {"kind": kind, "robot": robot, "start": start, "end": end}
+    meaning = FAULT_KINDS[kind]
+    if meaning is not None:
+        if "value" not in item:
+            raise ScenarioError(source, f"{key}.value", f"a {kind!r} fault needs a value: {meaning}")
+        value = _check_number(source, f"{key}.value", item["value"], float)
+        high = 0.99 if kind in ("loss", "corruption") else math.inf
+        if not 0 <= value <= high:
+            raise ScenarioError(source, f"{key}.value", f"must be {meaning} (got {value})")
+        out["value"] = value
+    elif "value" in item:
+        raise ScenarioError(source, f"{key}.value", f"a {kind!r} fault takes no value")
+    return out
 
 
 def _check_consistency(s: Scenario) -> None:
@@ -476,6 +524,10 @@ def _check_consistency(s: Scenario) -> None:
                             f"got {len(s.link.latency_per_robot)}")
     if any(v < 0 for v in s.link.latency_per_robot):
         raise ScenarioError(src, "link.latency_per_robot", "latencies must be >= 0 s")
+    for i, fault in enumerate(s.link.faults):
+        if fault["robot"] > n:
+            raise ScenarioError(src, f"link.faults[{i}].robot", f"robot {fault['robot']} does not exist: robots "
+                                f"are numbered 1..{n} (0 for all)")
     ids = s.marker_ids
     if len(ids) != n:
         raise ScenarioError(src, "robots.marker_ids", f"must list one id per robot ({n}), got {len(ids)}")

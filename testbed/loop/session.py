@@ -13,7 +13,6 @@ stand-ins, the controller), runs the closed loop on a virtual clock, and leaves 
 
 from __future__ import annotations
 
-import datetime as _dt
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,7 +28,9 @@ from testbed.loop.progress import ProgressBar
 from testbed.loop.report import build_report, formation_errors, settling_time, write_report
 from testbed.loop.runlog import LogData, RunLog, read_log
 from testbed.loop.runner import ClosedLoop, LoopSummary, RunClock
+from testbed.loop.runfolder import default_run_folder as _default_run_folder, prepare_run_folder
 from testbed.loop.scenario import Scenario
+from testbed.loop.shutdown import run_guard, shielded
 from testbed.loop.standins import CameraTiming, IdealVision, KinematicRobots
 
 VISION_MODES = ("auto", "localiser", "ideal")
@@ -50,13 +51,8 @@ class RunResult:
 
 
 def default_run_folder(scenario: Scenario, root: str | Path = "runs") -> Path:
-    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-    folder = Path(root) / f"{scenario.name}-{stamp}"
-    k = 1
-    while folder.exists():
-        k += 1
-        folder = Path(root) / f"{scenario.name}-{stamp}-{k}"
-    return folder
+    """``runs/<scenario name made safe for a path>-<date>-<time>``."""
+    return _default_run_folder(scenario.name, root)
 
 
 class FrameRecorder:
@@ -160,7 +156,7 @@ def make_robots(scenario: Scenario, mode: str, clock, initial: np.ndarray, rng: 
 
 def emulate(scenario: Scenario, folder: str | Path | None = None, *, vision: str = "auto", robots: str = "auto",
             figures: bool = True, video: bool = False, progress: bool = False, controller=None,
-            clock=None, render_thread: bool = True) -> RunResult:
+            clock=None, render_thread: bool = True, overwrite: bool = False) -> RunResult:
     """Run one scenario on a virtual clock. ``folder`` None keeps everything in memory (no figures).
 
     ``controller`` overrides the scenario's law with a user controller object or function
@@ -168,52 +164,91 @@ def emulate(scenario: Scenario, folder: str | Path | None = None, *, vision: str
     virtual clock; ``clock=WallClock()`` runs the same emulation in real time.
     ``render_thread``: render each frame on a worker thread while the loop's thread localises
     and controls the frames before it (same results, less wall time on two or more cores).
+    ``folder`` must be new or empty unless ``overwrite`` (which empties a previous run's folder).
+
+    SIGTERM and SIGHUP end the run as Ctrl-C does (:mod:`testbed.loop.shutdown`): every robot is
+    stopped, the log completed and a report written that says how the run ended; then the
+    exception (:class:`~testbed.loop.shutdown.RunTerminated`) goes on to the caller.
     """
+    with run_guard():
+        return _emulate(scenario, folder, vision=vision, robots=robots, figures=figures, video=video,
+                        progress=progress, controller=controller, clock=clock, render_thread=render_thread,
+                        overwrite=overwrite)
+
+
+def _emulate(scenario, folder, *, vision, robots, figures, video, progress, controller, clock, render_thread,
+             overwrite) -> RunResult:
     from testbed.loop.controllers import ControlStep
 
-    folder = Path(folder) if folder is not None else None
+    folder = prepare_run_folder(folder, overwrite) if folder is not None else None
     rng = np.random.default_rng(scenario.seed)
     clock = clock if clock is not None else VirtualClock()
     adjacency = adjacency_of(scenario)
     formation = formation_of(scenario)
     start = initial_poses(scenario)
-    robot_side, robots_used = make_robots(scenario, robots, clock, start, np.random.default_rng([scenario.seed, 1]))
-    vision_stage, to_pixels, vision_used = make_vision(scenario, vision, np.random.default_rng([scenario.seed, 2]))
-    timing = getattr(vision_stage, "timing", None) or CameraTiming.for_scenario(scenario, scenario.seed)
-    step = ControlStep(controller) if controller is not None else make_controller(scenario, adjacency, formation)
-    if folder is not None:
-        folder.mkdir(parents=True, exist_ok=True)
-        (folder / "scenario.toml").write_text(
-            f"# Scenario as used for this run (from {scenario.source or scenario.name}).\n" + scenario.to_toml())
-    log = RunLog(folder, scenario.n_robots)
-    recorder = None
-    if folder is not None and (figures or video):
-        recorder = FrameRecorder(scenario, formation, to_pixels, folder / "video.mp4" if video else None)
-    bar = ProgressBar(scenario.duration, label=scenario.name, starting=FIRST_FRAME_NOTE) if progress else None
-    clock = RunClock(clock)  # the run starts now that the robots are connected and the parts built
-    if hasattr(robot_side, "set_time_origin"):
-        robot_side.set_time_origin(clock.t0)
-    feed = EmulatedFeed(scenario, clock, robot_side, vision_stage, timing, render_thread=render_thread)
-    loop = ClosedLoop(scenario, clock, robot_side, feed, step, log, on_frame=recorder,
-                      progress=bar.update if bar else None)
+    robot_side = log = loop = recorder = bar = None
+    extra = {}
     try:
+        robot_side, robots_used = make_robots(scenario, robots, clock, start, np.random.default_rng([scenario.seed, 1]))
+        vision_stage, to_pixels, vision_used = make_vision(scenario, vision, np.random.default_rng([scenario.seed, 2]))
+        extra = {"vision_mode": vision_used, "robots_mode": robots_used}
+        timing = getattr(vision_stage, "timing", None) or CameraTiming.for_scenario(scenario, scenario.seed)
+        step = ControlStep(controller) if controller is not None else make_controller(scenario, adjacency, formation)
+        if folder is not None:
+            (folder / "scenario.toml").write_text(
+                f"# Scenario as used for this run (from {scenario.source or scenario.name}).\n" + scenario.to_toml())
+        log = RunLog(folder, scenario.n_robots)
+        if folder is not None and (figures or video):
+            recorder = FrameRecorder(scenario, formation, to_pixels, folder / "video.mp4" if video else None)
+        bar = ProgressBar(scenario.duration, label=scenario.name, starting=FIRST_FRAME_NOTE) if progress else None
+        clock = RunClock(clock)  # the run starts now that the robots are connected and the parts built
+        if hasattr(robot_side, "set_time_origin"):
+            robot_side.set_time_origin(clock.t0)
+        feed = EmulatedFeed(scenario, clock, robot_side, vision_stage, timing, render_thread=render_thread)
+        loop = ClosedLoop(scenario, clock, robot_side, feed, step, log, on_frame=recorder,
+                          progress=bar.update if bar else None)
         summary = loop.run()
     finally:
-        closer = getattr(robot_side, "close", None)
-        if closer is not None:
-            closer()
-        if bar is not None:
-            bar.close(clock.now())
-        if recorder is not None:
-            recorder.close()
-        if folder is not None and loop.summary.interrupted:
-            # the log is complete up to the interruption; a report says what happened
-            _finish_folder(scenario, folder, read_log(folder), formation, adjacency, loop.summary, recorder,
-                           {"vision_mode": vision_used, "robots_mode": robots_used}, figures=False)
+        with shielded():  # a second Ctrl-C or SIGTERM must not leave a robot or a file half done
+            _close_parts(robot_side, loop, log, bar, recorder, clock)
+            if folder is not None and loop is not None and loop.summary.interrupted:
+                # the log is complete up to the interruption; a report says what happened
+                _finish_folder(scenario, folder, read_log(folder), formation, adjacency, loop.summary, recorder,
+                               extra, figures=False)
     data = read_log(folder) if folder is not None else LogData(log.arrays(), {t.name: t.columns for t in log.tables})
-    report = _finish_folder(scenario, folder, data, formation, adjacency, summary, recorder,
-                            {"vision_mode": vision_used, "robots_mode": robots_used}, figures=figures)
+    report = _finish_folder(scenario, folder, data, formation, adjacency, summary, recorder, extra, figures=figures)
     return RunResult(folder=folder, report=report, log=data, summary=summary)
+
+
+def _close_parts(robot_side, loop, log, bar, recorder, clock) -> None:
+    """Close whatever of a run was built, each part whatever the others do."""
+    if robot_side is not None and loop is None and hasattr(robot_side, "stop_all"):
+        try:
+            robot_side.stop_all(0.0)  # built, but the loop (whose end stops them) never ran
+        except Exception as error:  # noqa: BLE001
+            print(f"warning: stopping the robots failed: {error}", file=sys.stderr)
+    if robot_side is not None:
+        try:
+            moving = getattr(robot_side, "moving", None)
+            if loop is not None and moving is not None and getattr(robot_side, "name", "") != "pty":
+                loop.summary.robots_moving_after_stop = moving()
+            if loop is not None:
+                loop.summary.stops_acknowledged = getattr(robot_side, "stops_acknowledged", -1)
+        finally:
+            closer = getattr(robot_side, "close", None)
+            if closer is not None:
+                try:
+                    closer()
+                except Exception as error:  # noqa: BLE001 - the log and report still get written
+                    print(f"warning: closing the robots failed: {error}", file=sys.stderr)
+            if loop is not None and getattr(robot_side, "name", "") == "pty" and moving is not None:
+                loop.summary.robots_moving_after_stop = moving()
+    if log is not None and not log.closed:
+        log.close()
+    if bar is not None:
+        bar.close(clock.now())
+    if recorder is not None:
+        recorder.close()
 
 
 def _finish_folder(scenario, folder, data, formation, adjacency, summary, recorder, extra, figures: bool) -> dict:
@@ -260,7 +295,13 @@ def print_summary(result: RunResult, stream=None) -> None:
     settle = r["settling_time_s"]
     lines = [f"scenario {r['scenario']}: {r['description']}"]
     lines.append(f"  robots: {r['robots_mode']}; vision: {r['vision_mode']}")
-    if r["reached"]:
+    if r.get("failed"):
+        lines.append("  RUN FAILED: " + "; ".join(r["failures"]))
+    if r.get("faults"):
+        lines.append("  faults: " + "; ".join(r["faults"]))
+    if r.get("failed"):
+        pass  # a formation verdict would mean nothing
+    elif r["reached"]:
         lines.append(f"  formation reached at {settle:.2f} s (every pairwise error within "
                      f"{r['tolerance_m'] * 100:g} cm)" + (f"; bound {r['bound']:.2f} s" if "bound" in r else ""))
     else:

@@ -38,6 +38,7 @@ _SET_SPEED = codec.SET_SPEED
 _GET_STEPS_END = bytes((codec.GET_STEPS, 0))
 _SET = struct.Struct("<BhhB")
 _SET_AND_GET = struct.Struct("<BhhBB")
+_SET_AND_GET_SPEED = _SET_AND_GET
 
 
 class EPuckError(TestbedError):
@@ -101,10 +102,21 @@ class EPuck:
     retries: extra attempts after a time-out (each preceded by a resynchronisation).
     quiet_time: a drain ends after this long without bytes.
     connect: open and resynchronise now (else call :meth:`connect`).
+    confirm_interval: in the send-only mode (:meth:`set_speeds`) one command in this many seconds
+        also reads the speeds back (binary -'E'), without waiting for the reply: a robot whose
+        reply is missing or differs by the next command after ``timeout`` has not heard (a lost
+        byte leaves the firmware in its ASCII line mode, deaf to every later binary command), and
+        is resynchronised at once with the speeds sent again in ASCII. ``None``: never.
+    max_unconfirmed: resynchronisations in a row without an answer before :meth:`set_speeds`
+        raises :class:`EPuckTimeout` (the fleet then marks the robot unreachable).
+
+    ``events``: ``(time, what, detail)`` of each resynchronisation ("resync") and restart
+    ("restart"), for the fleet to collect; ``confirmations``, ``confirmed``, ``resyncs`` count them.
     """
 
     def __init__(self, url: str, clock=None, *, name: str | None = None, timeout: float = 0.5,
-                 retries: int = 2, quiet_time: float = 0.3, connect: bool = True):
+                 retries: int = 2, quiet_time: float = 0.3, connect: bool = True,
+                 confirm_interval: float | None = 0.25, max_unconfirmed: int = 3):
         self.url = str(url)
         self.clock = clock if clock is not None else WallClock()
         self.name = name or self.url
@@ -118,6 +130,16 @@ class EPuck:
         self.last_sent_at = math.nan
         #: How many times the robot was seen restarting (boot banner) since the driver started.
         self.restarts = 0
+        self.confirm_interval = None if confirm_interval is None else float(confirm_interval)
+        self.max_unconfirmed = int(max_unconfirmed)
+        self.events: list[tuple[float, str, str]] = []
+        self.confirmations = 0      # read-backs sent with a send-only command
+        self.confirmed = 0          # ... and answered with the speeds sent
+        self.resyncs = 0            # resynchronisations after a robot did not hear
+        self._pending = None        # (kind "binary"/"ascii", expected bytes, deadline)
+        self._inbox = bytearray()
+        self._next_confirm = None   # time of the next read-back (None: one interval after the next command)
+        self._unconfirmed = 0       # resyncs in a row without an answer
         self._unwrap = codec.StepUnwrapper()
         self._port = None
         if connect:
@@ -141,10 +163,17 @@ class EPuck:
             raise EPuckDisconnected(
                 f"{self._where()}: cannot open the port ({error}). {open_failure_advice(self.url, error)}"
             ) from None
+        self._pending = None
+        self._inbox.clear()
+        self._unconfirmed = 0
+        self._next_confirm = None
         try:
             self._resync()
             self._unwrap.reset()
             self.stop()
+            # the acknowledged stop just showed the robot hears: the first read-back comes one
+            # interval after the first command
+            self._next_confirm = None
         except BaseException:  # KeyboardInterrupt too: never leave the port open behind
             self._close_port()
             raise
@@ -189,6 +218,7 @@ class EPuck:
         """Send a stop that works whatever the firmware was in the middle of: 20 zero bytes and
         a terminator end it (a set-speed cut short would eat a binary stop as its arguments),
         then ``S``. Does not wait: see :meth:`await_stop_acknowledgement`."""
+        self._pending = None  # the stop supersedes any read-back still awaited
         self._write(STOP_FROM_ANY_STATE)
 
     def await_stop_acknowledgement(self) -> None:
@@ -208,15 +238,27 @@ class EPuck:
                     return
         finally:
             if self._port is not None:
-                port.timeout = self.timeout
+                self._set_timeout(port, self.timeout)
 
     def _close_port(self) -> None:
         if self._port is not None:
             try:
                 self._port.close()
-            except (serial.SerialException, OSError):
+            except Exception:  # noqa: BLE001 - a port that fails while closing is closed for us
                 pass
             self._port = None
+
+    def reopen_port(self) -> None:
+        """Open the port again without the connect sequence (for a last stop to a robot whose
+        port had failed); raises :class:`EPuckDisconnected` if it does not open."""
+        self._close_port()
+        try:
+            self._port = serial.serial_for_url(self.url, baudrate=115200, timeout=self.timeout,
+                                               write_timeout=max(self.timeout, 1.0))
+        except (serial.SerialException, OSError, ValueError) as error:
+            raise EPuckDisconnected(f"{self._where()}: cannot reopen the port ({error})") from None
+        self._pending = None
+        self._inbox.clear()
 
     def __enter__(self) -> "EPuck":
         return self
@@ -251,7 +293,7 @@ class EPuck:
     def _drain(self) -> bytes:
         """Read until the robot has been quiet for ``quiet_time``; returns what was read."""
         port = self._require_port()
-        port.timeout = self.quiet_time
+        self._set_timeout(port, self.quiet_time)
         got = []
         try:
             start = self.clock.now()
@@ -267,7 +309,7 @@ class EPuck:
                     )
         finally:
             if self._port is not None:
-                self._port.timeout = self.timeout
+                self._set_timeout(self._port, self.timeout)
         return b"".join(got)
 
     def _read_line(self, deadline: float) -> bytes | None:
@@ -277,7 +319,7 @@ class EPuck:
         remaining = deadline - self.clock.now()
         if remaining <= 0:
             return None
-        port.timeout = remaining  # once per line: on real ports each change reconfigures the tty
+        self._set_timeout(port, remaining)  # once per line: on real ports each change reconfigures the tty
         while True:
             if self.clock.now() > deadline:
                 return None
@@ -325,6 +367,8 @@ class EPuck:
     def _ascii_exchange(self, command: bytes, letter: str, lines: int = 1) -> list[str]:
         """Send an ASCII command; return its reply line(s) (the first matched by letter)."""
         port = self._require_port()
+        if self._pending is not None:
+            self._settle()
         self._write(command + codec.TERMINATOR)
         deadline = self.clock.now() + self.timeout
         out: list[str] = []
@@ -347,7 +391,7 @@ class EPuck:
                 out.append(text)
         finally:
             if self._port is not None:
-                port.timeout = self.timeout
+                self._set_timeout(port, self.timeout)
         return out
 
     def _binary(self, message: bytes, reply_size: int) -> bytes:
@@ -355,6 +399,8 @@ class EPuck:
         port = self._port
         if port is None:
             self._require_port()
+        if self._pending is not None:
+            self._settle()
         try:
             if port.in_waiting:
                 self._discard_unsolicited(port)
@@ -387,6 +433,7 @@ class EPuck:
         stray = port.read(port.in_waiting)
         if b"WELCOME" in stray:
             self.restarts += 1
+            self.events.append((self.clock.now(), "restart", "the robot restarted (boot banner received)"))
             log.warning("%s: the robot restarted (boot banner received); its motors stopped and "
                         "its step counters restarted from 0", self._where())
         else:
@@ -395,6 +442,7 @@ class EPuck:
     def _recover(self) -> None:
         """One resynchronisation attempt before a retry (not ``retries`` of them, which would
         multiply the time a silent robot holds up the caller: see :attr:`give_up_after`)."""
+        self._note("resync", "short or missing reply; resynchronising")
         try:
             self._resync(attempts=1)
         except EPuckTimeout:
@@ -415,13 +463,139 @@ class EPuck:
         return l, r
 
     def set_speeds(self, left, right) -> None:
-        """Wheel speeds in steps/s (binary -'D'); returns once the bytes have left the host."""
+        """Wheel speeds in steps/s (binary -'D'); returns once the bytes have left the host.
+
+        Does not wait for the robot. Every ``confirm_interval`` the command also asks for the
+        speeds back; the answer is looked for at the following calls (see the class docstring):
+        a robot that did not hear is resynchronised and sent the speeds again, and after
+        ``max_unconfirmed`` resynchronisations without an answer this raises EPuckTimeout.
+        """
         l, r = self._speeds(left, right)
-        self._binary(_SET.pack(_SET_SPEED, l, r, 0), 0)
+        port = self._require_port()
         try:
-            self._port.flush()
-        except (serial.SerialException, OSError, AttributeError):
-            pass
+            self._set_speeds_unconfirmed(port, l, r)
+        finally:
+            try:
+                if self._port is not None:
+                    self._port.flush()  # returns once the bytes have left the host
+            except (serial.SerialException, OSError, AttributeError):
+                pass
+
+    def _set_speeds_unconfirmed(self, port, l: int, r: int) -> None:
+        now = self.clock.now()
+        if self._unconfirmed >= self.max_unconfirmed:
+            self._resync_and_set(l, r, wait=True)   # a robot given up on: one blocking attempt
+            return
+        if self._pending is not None and not self._check_confirmation(port, now):
+            if now <= self._pending[2]:
+                self._write(_SET.pack(_SET_SPEED, l, r, 0))  # answer not due yet
+                return
+            self._pending = None
+            self._unconfirmed += 1
+            self._note("resync", f"no read-back within {self.timeout:g} s: the robot did not hear "
+                                 f"(lost or corrupted bytes); resynchronising")
+            if self._unconfirmed >= self.max_unconfirmed:
+                raise EPuckTimeout(f"{self._where()}: {self._unconfirmed} resynchronisations in a row without "
+                                   "an answer; the robot does not hear (out of range, muted, switched off?)")
+            self._resync_and_set(l, r, wait=False)
+            return
+        if self._next_confirm is None:
+            self._next_confirm = now + (self.confirm_interval or 0.0)
+        if self.confirm_interval is not None and now >= self._next_confirm:
+            self._inbox.clear()
+            self._take_waiting(port)
+            self._inbox.clear()
+            self._write(_SET_AND_GET_SPEED.pack(_SET_SPEED, l, r, codec.GET_SPEED, 0))
+            self._pending = ("binary", _PAIR.pack(l, r), self.last_sent_at + self.timeout)
+            self._next_confirm = now + self.confirm_interval
+            self.confirmations += 1
+        else:
+            self._write(_SET.pack(_SET_SPEED, l, r, 0))
+
+    def _note(self, what: str, detail: str) -> None:
+        if what == "resync":
+            self.resyncs += 1
+        self.events.append((self.clock.now(), what, detail))
+        log.info("%s: %s", self._where(), detail)
+
+    def _take_waiting(self, port) -> None:
+        """Move the bytes that have arrived into the inbox (no waiting)."""
+        try:
+            waiting = port.in_waiting
+            if waiting:
+                self._inbox += port.read(waiting)
+        except (serial.SerialException, OSError) as error:
+            self._close_port()
+            raise EPuckDisconnected(f"{self._where()}: read failed, robot disconnected? ({error})") from None
+        if b"WELCOME" in self._inbox:
+            self.restarts += 1
+            self._note("restart", "the robot restarted (boot banner received); its motors stopped")
+            self._inbox.clear()
+
+    def _check_confirmation(self, port, now: float) -> bool:
+        """Whether the pending read-back has come in (then it is cleared)."""
+        self._take_waiting(port)
+        kind, expected, _ = self._pending
+        box = bytes(self._inbox)
+        if kind == "binary":
+            ok = expected in box
+        else:  # the ASCII "d" after a resynchronisation; a garbage line's reply ends in "\r\n" first
+            ok = box.startswith(expected) or (b"\n" + expected) in box
+        if ok:
+            self._pending = None
+            self._inbox.clear()
+            self._unconfirmed = 0
+            self.confirmed += 1
+        return ok
+
+    def _settle(self) -> None:
+        """Before a blocking exchange: wait (up to its deadline) for a pending read-back, so its
+        bytes do not pass for the exchange's reply."""
+        if self._pending is None or self._port is None:
+            return
+        port = self._port
+        while not self._check_confirmation(port, self.clock.now()):
+            remaining = self._pending[2] - self.clock.now()
+            if remaining <= 0:
+                self._pending = None
+                break
+            self._set_timeout(port, remaining)
+            chunk = self._read(1)
+            self._inbox += chunk
+        self._inbox.clear()
+        if self._port is not None:
+            self._set_timeout(self._port, self.timeout)
+
+    def _resync_and_set(self, l: int, r: int, wait: bool) -> None:
+        """End whatever the firmware was in (its ASCII line mode after a lost byte), then set the
+        speeds in ASCII (``D,l,r``), which also leaves it ready for binary commands again."""
+        self._inbox.clear()
+        self._take_waiting(self._require_port())
+        self._inbox.clear()
+        self._write(RESYNC + b"D,%d,%d" % (l, r) + codec.TERMINATOR)
+        self._pending = ("ascii", b"d\r\n", self.last_sent_at + self.timeout)
+        self._next_confirm = self.clock.now() + (self.confirm_interval or 0.0)
+        if wait:
+            self._settle_ascii()
+
+    def _settle_ascii(self) -> None:
+        port = self._require_port()
+        while self._pending is not None and not self._check_confirmation(port, self.clock.now()):
+            remaining = self._pending[2] - self.clock.now()
+            if remaining <= 0:
+                self._pending = None
+                raise EPuckTimeout(f"{self._where()}: no answer to a resynchronised 'D' within {self.timeout} s")
+            self._set_timeout(port, remaining)
+            self._inbox += self._read(1)
+        self._set_timeout(port, self.timeout)
+
+    def _set_timeout(self, port, value: float) -> None:
+        """Set the port's read time-out; a port that fails doing so has gone (EPuckDisconnected)."""
+        try:
+            port.timeout = value
+        except (serial.SerialException, OSError, ValueError) as error:
+            self._close_port()
+            raise EPuckDisconnected(f"{self._where()}: port failed, robot disconnected? ({error})") from None
 
     def read_steps(self) -> tuple[int, int]:
         """Step counters (left, right), unwrapped across the 16-bit wrap (binary -'Q')."""

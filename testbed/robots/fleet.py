@@ -41,7 +41,7 @@ class FleetReply:
 class FleetEvent:
     time: float
     robot: int
-    what: str       # "lost" or "back"
+    what: str       # "lost", "back", "resync", "restart" or "stop_unacknowledged"
     detail: str
 
 
@@ -122,7 +122,17 @@ class Fleet:
             else:
                 continue
             sent_at[i] = robot.last_sent_at
+        self._collect_robot_events()
         return results, np.array(sent_at), np.array(answered)
+
+    def _collect_robot_events(self) -> None:
+        """The drivers' own events (resynchronisations, restarts) into :attr:`events`."""
+        for i, robot in enumerate(self.robots):
+            events = getattr(robot, "events", None)
+            if events:
+                for t, what, detail in events:
+                    self.events.append(FleetEvent(t, i, what, detail))
+                events.clear()
 
     def _attempt(self, i: int, method: str, arguments, results: list, reopen: bool = False) -> bool:
         """One call on robot ``i`` (its result into ``results[i]``); False, and the robot marked
@@ -170,23 +180,35 @@ class Fleet:
         results, sent_at, answered = self._each("read_steps")
         return FleetReply(self._steps(results), sent_at, answered)
 
-    def stop(self) -> None:
-        """Stop every robot whose port is open (lost ones are tried too), whatever each was in
-        the middle of: the stops go out to all robots first, then each acknowledgement is
-        awaited (up to that robot's ``timeout``), so no robot waits for another's reply."""
+    def stop(self) -> list[int]:
+        """Stop every robot (lost ones too), whatever each was in the middle of; returns the
+        indices of the robots that acknowledged. Never raises for a port that fails or has
+        gone: the stops go out to all robots first (a robot whose port had failed gets it
+        reopened once), then each acknowledgement is awaited (up to that robot's ``timeout``),
+        so no robot waits for another's reply. A robot that did not acknowledge is an event
+        ("stop_unacknowledged") and a log warning."""
         sent = []
         for i, robot in enumerate(self.robots):
             try:
-                if robot.is_open:
-                    robot.send_stop()
-                    sent.append(i)
-            except EPuckError as error:
-                log.warning("fleet robot %d: could not stop: %s", i, error)
+                if not robot.is_open:
+                    robot.reopen_port()
+                robot.send_stop()
+                sent.append(i)
+            except Exception as error:  # noqa: BLE001 - a stop goes on to the next robot whatever happens
+                self._stop_failed(i, error)
+        acknowledged = []
         for i in sent:
             try:
                 self.robots[i].await_stop_acknowledgement()
-            except EPuckError as error:
-                log.warning("fleet robot %d: could not stop: %s", i, error)
+                acknowledged.append(i)
+            except Exception as error:  # noqa: BLE001
+                self._stop_failed(i, error)
+        self._collect_robot_events()
+        return acknowledged
+
+    def _stop_failed(self, i: int, error: Exception) -> None:
+        self.events.append(FleetEvent(self.clock.now(), i, "stop_unacknowledged", str(error)))
+        log.warning("fleet robot %d: could not stop: %s", i, error)
 
     def close(self) -> None:
         """Stop every robot (as :meth:`stop`) and close every port."""
@@ -194,7 +216,10 @@ class Fleet:
             self.stop()
         finally:
             for robot in self.robots:
-                robot.close(stop=False)
+                try:
+                    robot.close(stop=False)
+                except Exception as error:  # noqa: BLE001 - close every port whatever one does
+                    log.warning("fleet robot %s: closing its port failed: %s", robot.name, error)
 
     def __enter__(self) -> "Fleet":
         return self

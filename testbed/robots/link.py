@@ -39,6 +39,9 @@ class LinkSettings:
     loss, corruption: probability that a byte is lost / has one bit flipped (both directions).
     mute_at, unmute_at: interval during which the robot receives nothing (it stops answering).
     disconnect_at, reconnect_at: interval during which the port itself fails.
+    faults: windows ``(kind, start, end, value)`` on the fault clock (see :meth:`Link.set_fault_origin`):
+        kind "mute" or "disconnect" (value unused), "loss" or "corruption" (value: probability
+        per byte, added to the constant one), "latency" or "jitter" (value: extra seconds).
     """
 
     latency: float = 0.008
@@ -52,6 +55,7 @@ class LinkSettings:
     unmute_at: float | None = None
     disconnect_at: float | None = None
     reconnect_at: float | None = None
+    faults: tuple = ()
 
     def __post_init__(self) -> None:
         for name in ("latency", "jitter", "min_latency"):
@@ -64,6 +68,10 @@ class LinkSettings:
             value = getattr(self, name)
             if not 0 <= value <= 1:
                 raise ConfigurationError(f"link {name} is a probability per byte in [0, 1], got {value!r}")
+        for window in self.faults:
+            if len(window) != 4 or window[0] not in FAULT_KINDS or not window[1] < window[2]:
+                raise ConfigurationError(f"link fault window {window!r}: give (kind, start, end, value) with kind "
+                                         f"one of {', '.join(FAULT_KINDS)} and start < end")
 
     @property
     def byte_time(self) -> float:
@@ -71,6 +79,9 @@ class LinkSettings:
 
     def with_(self, **changes) -> "LinkSettings":
         return replace(self, **changes)
+
+
+FAULT_KINDS = ("mute", "disconnect", "loss", "corruption", "latency", "jitter")
 
 
 def _in(t: float, start: float | None, end: float | None) -> bool:
@@ -100,7 +111,12 @@ class Link:
         self.unmute_at = self.settings.unmute_at
         self.disconnect_at = self.settings.disconnect_at
         self.reconnect_at = self.settings.reconnect_at
-        self._faulty = self.settings.loss > 0 or self.settings.corruption > 0
+        self._windows = tuple(self.settings.faults)
+        self.fault_origin = 0.0
+        self._faulty = (self.settings.loss > 0 or self.settings.corruption > 0
+                        or any(w[0] in ("loss", "corruption") for w in self._windows))
+        self._timed = any(w[0] in ("latency", "jitter") for w in self._windows)
+        self._blocking = any(w[0] in ("mute", "disconnect") for w in self._windows)
         s = self.settings
         self._mean_latency, self._jitter, self._min_latency = s.latency, s.jitter, s.min_latency
         self._fixed_latency = max(s.min_latency, s.latency)
@@ -120,18 +136,50 @@ class Link:
         """Make the robot stop answering from ``t`` (until ``until``, or for good)."""
         self.mute_at, self.unmute_at = t, until
 
-    def is_down(self, t: float) -> bool:
-        return _in(t, self.disconnect_at, self.reconnect_at)
+    def set_fault_origin(self, t0: float) -> None:
+        """The settings' fault windows count from ``t0`` on the link's clock (the run's start)."""
+        self.fault_origin = float(t0)
 
-    def _latency(self) -> float:
+    def _extra(self, kind: str, t: float) -> float:
+        """Sum of the values of the ``kind`` windows open at ``t`` (0 if none)."""
+        t = t - self.fault_origin
+        return sum(w[3] for w in self._windows if w[0] == kind and w[1] <= t < w[2])
+
+    def _window_open(self, kind: str, t: float) -> bool:
+        t = t - self.fault_origin
+        return any(w[0] == kind and w[1] <= t < w[2] for w in self._windows)
+
+    def _window_starts(self, kind: str, t0: float, t1: float) -> float | None:
+        """The first start of a ``kind`` window within [t0, t1] (clock time), else None."""
+        o = self.fault_origin
+        starts = [w[1] + o for w in self._windows if w[0] == kind and t0 <= w[1] + o <= t1]
+        return min(starts) if starts else None
+
+    def is_down(self, t: float) -> bool:
+        return _in(t, self.disconnect_at, self.reconnect_at) or (self._blocking and self._window_open("disconnect", t))
+
+    def is_muted(self, t: float) -> bool:
+        return _in(t, self.mute_at, self.unmute_at) or (self._blocking and self._window_open("mute", t))
+
+    def _latency(self, t: float = 0.0) -> float:
+        if self._timed:
+            mean = self._mean_latency + self._extra("latency", t)
+            jitter = self._jitter + self._extra("jitter", t)
+            latency = self._gauss(mean, jitter) if jitter > 0 else mean
+            return latency if latency > self._min_latency else self._min_latency
         if self._jitter > 0:
             latency = self._gauss(self._mean_latency, self._jitter)
             return latency if latency > self._min_latency else self._min_latency
         return self._fixed_latency
 
-    def _damage(self, data: bytes) -> bytes:
+    def _damage(self, data: bytes, t: float = 0.0) -> bytes:
         rng = self._rng
         loss, corruption = self.settings.loss, self.settings.corruption
+        if self._windows:
+            loss = min(0.99, loss + self._extra("loss", t))
+            corruption = min(0.99, corruption + self._extra("corruption", t))
+            if not (loss or corruption):
+                return data
         out = bytearray()
         for b in data:
             if loss and rng.random() < loss:
@@ -145,7 +193,7 @@ class Link:
 
     def host_write(self, data: bytes, t: float) -> float:
         """Queue ``data`` written by the host at ``t``; returns when its last byte has left."""
-        if self.disconnect_at is not None and self.is_down(t):
+        if (self.disconnect_at is not None or self._blocking) and self.is_down(t):
             raise LinkDown(t)
         n = len(data)
         if n == 0:
@@ -153,15 +201,16 @@ class Link:
         bt = self.byte_time
         start = t if t > self.host_tx_free else self.host_tx_free
         self.host_tx_free = start + n * bt
-        first = start + bt + self._latency()
+        first = start + bt + self._latency(start)
         if first < self._robot_last + bt:
             first = self._robot_last + bt
         self._robot_last = first + (n - 1) * bt
         if ((self.mute_at is not None and _in(first, self.mute_at, self.unmute_at))
-                or (self.disconnect_at is not None and _in(first, self.disconnect_at, self.reconnect_at))):
+                or (self.disconnect_at is not None and _in(first, self.disconnect_at, self.reconnect_at))
+                or (self._blocking and (self.is_muted(first) or self.is_down(first)))):
             return self.host_tx_free  # lost in the air
         if self._faulty:
-            data = self._damage(data)
+            data = self._damage(data, first)
         queue = self._to_robot
         queue.append((first, bt, data if type(data) is bytes else bytes(data)))
         if len(queue) == 1:
@@ -188,14 +237,16 @@ class Link:
             return
         bt = self.byte_time
         for start, data in outputs:
-            first = start + bt + self._latency()
+            first = start + bt + self._latency(start)
             if first < self._host_last + bt:
                 first = self._host_last + bt
             self._host_last = first + (len(data) - 1) * bt
             if self.disconnect_at is not None and _in(first, self.disconnect_at, self.reconnect_at):
                 continue
+            if self._blocking and self.is_down(first):
+                continue
             if self._faulty:
-                data = self._damage(data)
+                data = self._damage(data, first)
             if data:
                 self._to_host.append([first, bt, data, 0])
                 self.bytes_to_host += len(data)
@@ -273,7 +324,7 @@ class Link:
         deadline. Raises :class:`LinkDown` (with the time it happened) if the connection is or
         goes down before the bytes arrive.
         """
-        if self.disconnect_at is not None and self.is_down(now):
+        if (self.disconnect_at is not None or self._blocking) and self.is_down(now):
             raise LinkDown(now)
         world = self.world
         while True:
@@ -285,6 +336,10 @@ class Link:
         t_end = t_n if t_n <= deadline else deadline
         if self.disconnect_at is not None and now <= self.disconnect_at <= t_end:
             raise LinkDown(self.disconnect_at)
+        if self._blocking:
+            down = self._window_starts("disconnect", now, t_end)
+            if down is not None:
+                raise LinkDown(down)
         return self._take(size, t_end), t_end
 
     def discard_host_input(self, t: float) -> int:

@@ -1,0 +1,129 @@
+"""How a run ends when the operating system asks it to: signals become exceptions, cleanup is shielded.
+
+A process manager sends SIGTERM, a closed terminal SIGHUP, Ctrl-C SIGINT (to the whole process
+group). Python's default for SIGTERM and SIGHUP is to die on the spot: no stop reaches the
+robots and no log is finished. Inside :func:`signals_end_the_run` each of them raises
+:class:`RunTerminated` (SIGINT: :class:`KeyboardInterrupt`, as usual) in the main thread, so the
+loop's ``finally`` blocks run: every robot is stopped, the log is flushed and closed, the report
+says how the run ended. A second signal while that cleanup runs is remembered but does not cut
+the cleanup short (a half-sent stop would leave a robot driving); the cleanup itself is bounded
+by the drivers' time-outs.
+
+``kill -9`` cannot be caught: for that the log is flushed by time (see :mod:`testbed.loop.runlog`)
+and the robot process behind ``--ports pty`` watches its parent (:mod:`testbed.loop.ptyrobots`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import threading
+
+#: Signals that end a run, with the exit status a shell reports for them (128 + number).
+HANDLED = ("SIGINT", "SIGTERM", "SIGHUP")
+
+
+class RunTerminated(KeyboardInterrupt):
+    """The run was ended by a signal (SIGTERM, SIGHUP); ``exit_code`` is 128 + its number.
+
+    A subclass of :class:`KeyboardInterrupt` so that every ``except Exception`` on the way lets it
+    through (as it does Ctrl-C) while every ``finally`` still runs.
+    """
+
+    def __init__(self, signal_name: str, number: int) -> None:
+        super().__init__(f"terminated by {signal_name}")
+        self.signal_name = signal_name
+        self.exit_code = 128 + number
+
+
+def ending_of(error: BaseException | None) -> str:
+    """How a run ended, in words: 'terminated by SIGTERM', 'interrupted (Ctrl-C)', ..."""
+    if error is None:
+        return "completed"
+    if isinstance(error, RunTerminated):
+        return f"terminated by {error.signal_name}"
+    if isinstance(error, KeyboardInterrupt):
+        return "interrupted (Ctrl-C)"
+    return f"stopped by an error: {error!r}"
+
+
+class _Guard:
+    """State of one :func:`signals_end_the_run` block."""
+
+    def __init__(self) -> None:
+        self.received: list[str] = []
+        self.shielded = False
+
+    def handler(self, number, frame) -> None:
+        name = signal.Signals(number).name
+        self.received.append(name)
+        if self.shielded or len(self.received) > 1:
+            return  # already ending: let the stops and the log finish
+        if number == signal.SIGINT:
+            raise KeyboardInterrupt
+        raise RunTerminated(name, number)
+
+    @contextlib.contextmanager
+    def shield(self):
+        """Signals arriving inside this block are remembered, not raised (cleanup runs whole)."""
+        before = self.shielded
+        self.shielded = True
+        try:
+            yield
+        finally:
+            self.shielded = before
+
+
+class _NoGuard:
+    received: list = []
+
+    @contextlib.contextmanager
+    def shield(self):
+        yield
+
+
+@contextlib.contextmanager
+def signals_end_the_run():
+    """Turn SIGTERM and SIGHUP into :class:`RunTerminated` and SIGINT into KeyboardInterrupt for
+    the block (main thread only; elsewhere, and if nested, a no-op). Yields an object whose
+    ``shield()`` protects cleanup from further signals and whose ``received`` lists them."""
+    if threading.current_thread() is not threading.main_thread():
+        yield _NoGuard()
+        return
+    guard = _Guard()
+    previous = {}
+    try:
+        for name in HANDLED:
+            number = getattr(signal, name, None)
+            if number is None:
+                continue  # SIGHUP does not exist on Windows
+            previous[number] = signal.signal(number, guard.handler)
+        yield guard
+    finally:
+        for number, old in previous.items():
+            try:
+                signal.signal(number, old)
+            except (ValueError, TypeError):
+                pass
+
+
+_current: list = []
+
+
+@contextlib.contextmanager
+def run_guard():
+    """:func:`signals_end_the_run`, shared by nested users (the outermost installs the handlers)."""
+    if _current:
+        yield _current[-1]
+        return
+    with signals_end_the_run() as guard:
+        _current.append(guard)
+        try:
+            yield guard
+        finally:
+            _current.pop()
+
+
+def shielded():
+    """A block in which signals do not interrupt (cleanup of the current run); no-op outside a run."""
+    return _current[-1].shield() if _current else contextlib.nullcontext()
