@@ -168,11 +168,13 @@ class EmulatedRobots(FleetRobots):
             for waiting in self._awaiting:
                 waiting.clear()
             # let the stop commands reach the robots before the run ends
-            self.world.advance_to(self.world.time + 0.2)
+            self.world.advance_to(max(self.world.time, self.clock.now()) + 0.2)
 
     def moving(self) -> int:
         """How many robots have a wheel turning now (the emulation's ground truth)."""
-        return int(np.count_nonzero(np.any(self.world.wheel_rates() != 0, axis=1)))
+        t = max(self.world.time, self.clock.now())
+        self.world.advance_to(t)
+        return int(np.count_nonzero(np.any(self.world.wheel_rates(t) != 0, axis=1)))
 
     def close(self) -> None:
         try:

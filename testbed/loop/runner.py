@@ -142,6 +142,7 @@ class LoopSummary:
     stages_ms: dict = field(default_factory=dict)
     stop_failures: list = field(default_factory=list)   # stops that could not be sent, in words
     robot_events: list = field(default_factory=list)    # {"t", "robot", "event", "detail"} from the robots
+    commands_superseded: int = 0                         # batches passed over for a newer one (slow rounds)
     robots_moving_after_stop: int = -1                   # emulation's ground truth at the end; -1 unknown
     stops_acknowledged: int = -1                         # robots that acknowledged the final stop; -1 unknown
     overlapped: list = field(default_factory=list)   # stages run on a worker thread
@@ -192,6 +193,7 @@ class ClosedLoop:
         # apply times come back from emulated firmware only; on hardware a NaN is no loss
         self._knows_apply = bool(getattr(robots, "knows_apply_times", False)) and not dry_run
         self._losing = np.zeros(n, dtype=bool)
+        self._send_times: deque = deque()  # scheduled times of the batches not yet sent, in order
 
     # -- public ---------------------------------------------------------------------------------
 
@@ -287,6 +289,7 @@ class ClosedLoop:
         frame_index = obs.frame_index if obs.frame_index >= 0 else self.summary.control_steps - 1
         pending = {"frame": frame_index, "t_exposure": t_exp, "u": u, "command": command,
                    "stopped": self.lost.copy(), "stops": self._stops}
+        self._send_times.append(send_time)
         self.queue.call_at(send_time, self._send_batch, pending)
         tock = time.perf_counter()
         self.timer.add("control", tock - tick)
@@ -306,8 +309,15 @@ class ClosedLoop:
     def _send_batch(self, pending: dict) -> None:
         tick = time.perf_counter()
         command = pending["command"]
+        self._send_times.popleft()
         if pending["stops"] != self._stops:
             return  # held back across a stop (stale localisation): it would restart the robots
+        if self._send_times and self._send_times[0] <= self.clock.now():
+            # A round over the robots outlasted the frame period (send-and-read waits for every
+            # reply): a newer command is already due, so this one is passed over instead of
+            # queueing behind it; the delay then stays bounded by one round.
+            self.summary.commands_superseded += 1
+            return
         if self.dry_run:
             sent = np.full(self.n, self.clock.now())
             applied = np.full(self.n, np.nan)

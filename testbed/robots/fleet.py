@@ -180,31 +180,42 @@ class Fleet:
         results, sent_at, answered = self._each("read_steps")
         return FleetReply(self._steps(results), sent_at, answered)
 
-    def stop(self) -> list[int]:
+    def stop(self, attempts: int = 3) -> list[int]:
         """Stop every robot (lost ones too), whatever each was in the middle of; returns the
         indices of the robots that acknowledged. Never raises for a port that fails or has
         gone: the stops go out to all robots first (a robot whose port had failed gets it
-        reopened once), then each acknowledgement is awaited (up to that robot's ``timeout``),
-        so no robot waits for another's reply. A robot that did not acknowledge is an event
+        reopened), then each acknowledgement is awaited (up to that robot's ``timeout``), so no
+        robot waits for another's reply; robots that did not acknowledge get the stop again, up
+        to ``attempts`` rounds in all. A robot that never acknowledged is an event
         ("stop_unacknowledged") and a log warning."""
-        sent = []
-        for i, robot in enumerate(self.robots):
-            try:
-                if not robot.is_open:
-                    robot.reopen_port()
-                robot.send_stop()
-                sent.append(i)
-            except Exception as error:  # noqa: BLE001 - a stop goes on to the next robot whatever happens
-                self._stop_failed(i, error)
-        acknowledged = []
-        for i in sent:
-            try:
-                self.robots[i].await_stop_acknowledgement()
-                acknowledged.append(i)
-            except Exception as error:  # noqa: BLE001
-                self._stop_failed(i, error)
+        acknowledged: list[int] = []
+        todo = list(range(self.n_robots))
+        errors: dict[int, Exception] = {}
+        for _ in range(max(1, attempts)):
+            sent = []
+            for i in todo:
+                robot = self.robots[i]
+                try:
+                    if not robot.is_open:
+                        robot.reopen_port()
+                    robot.send_stop()
+                    sent.append(i)
+                except Exception as error:  # noqa: BLE001 - a stop goes on to the next robot whatever happens
+                    errors[i] = error
+            for i in sent:
+                try:
+                    self.robots[i].await_stop_acknowledgement()
+                    acknowledged.append(i)
+                    errors.pop(i, None)
+                except Exception as error:  # noqa: BLE001
+                    errors[i] = error
+            todo = [i for i in todo if i not in acknowledged]
+            if not todo:
+                break
+        for i in todo:
+            self._stop_failed(i, errors.get(i, EPuckError("no acknowledgement")))
         self._collect_robot_events()
-        return acknowledged
+        return sorted(acknowledged)
 
     def _stop_failed(self, i: int, error: Exception) -> None:
         self.events.append(FleetEvent(self.clock.now(), i, "stop_unacknowledged", str(error)))
