@@ -112,7 +112,9 @@ class Link:
         self.disconnect_at = self.settings.disconnect_at
         self.reconnect_at = self.settings.reconnect_at
         self._windows = tuple(self.settings.faults)
-        self.fault_origin = 0.0
+        #: Fault windows count from here; until :meth:`set_fault_origin` is called they are
+        #: closed (connecting to the robots comes before the run's clock starts).
+        self.fault_origin = math.inf
         self._faulty = (self.settings.loss > 0 or self.settings.corruption > 0
                         or any(w[0] in ("loss", "corruption") for w in self._windows))
         self._timed = any(w[0] in ("latency", "jitter") for w in self._windows)
@@ -152,6 +154,8 @@ class Link:
     def _window_starts(self, kind: str, t0: float, t1: float) -> float | None:
         """The first start of a ``kind`` window within [t0, t1] (clock time), else None."""
         o = self.fault_origin
+        if o == math.inf:
+            return None
         starts = [w[1] + o for w in self._windows if w[0] == kind and t0 <= w[1] + o <= t1]
         return min(starts) if starts else None
 

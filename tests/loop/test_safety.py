@@ -1,0 +1,280 @@
+"""Every way out of a run stops every robot and leaves a complete log and a report saying how it
+ended; faults reach the log and the report; the driver notices a robot that did not hear.
+
+The signal tests start real ``python -m testbed emulate`` processes and send them real signals.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import serial
+
+from testbed.clock import VirtualClock
+from testbed.errors import ConfigurationError
+from testbed.loop import runlog
+from testbed.loop.runfolder import default_run_folder, prepare_run_folder, safe_name
+from testbed.loop.runlog import EVENT_CODES, RunLog, read_log
+from testbed.loop.scenario import load_scenario
+from testbed.loop.session import emulate
+from testbed.robots.driver import EPuck
+from testbed.robots.emulation import make_emulated_fleet, release_ports
+from testbed.robots.fleet import Fleet
+from testbed.robots.link import LinkSettings
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _spawn(args: list[str], folder: Path) -> subprocess.Popen:
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    return subprocess.Popen([sys.executable, "-m", "testbed", *args, "--out", str(folder), "--no-figures"],
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+
+
+def _wait_for_start(folder: Path, process: subprocess.Popen, limit: float = 60.0) -> None:
+    """Until the run's clock has started (its first event row is on disk)."""
+    events = folder / "events.csv"
+    deadline = time.monotonic() + limit
+    while time.monotonic() < deadline:
+        if events.is_file() and "run_started" in events.read_text():
+            return
+        assert process.poll() is None, process.stderr.read().decode()
+        time.sleep(0.05)
+    raise AssertionError("the run did not start")
+
+
+def _csv_rows(folder: Path, name: str) -> int:
+    return len((folder / f"{name}.csv").read_text().splitlines()) - 1
+
+
+@pytest.mark.parametrize("sig, code, words", [
+    (signal.SIGTERM, 143, "terminated by SIGTERM"),
+    (signal.SIGHUP, 129, "terminated by SIGHUP"),
+    (signal.SIGINT, 130, "interrupted (Ctrl-C)"),
+])
+def test_a_signal_stops_every_robot_and_keeps_the_whole_log(tmp_path, sig, code, words):
+    folder = tmp_path / "run"
+    process = _spawn(["emulate", "paper-static", "--vision", "ideal", "--duration", "3000"], folder)
+    _wait_for_start(folder, process)
+    time.sleep(0.5)
+    process.send_signal(sig)
+    _, err = process.communicate(timeout=30)
+    assert process.returncode == code, err.decode()
+    report = json.loads((folder / "report.json").read_text())
+    assert report["ended"] == words and report["ending"].startswith(words + " at ")
+    assert report["robots_moving_after_stop"] == 0
+    assert report["stops_acknowledged"] == 4
+    # every row logged is in the CSV files, the same as in log.npz
+    with np.load(folder / "log.npz") as npz:
+        for name in ("truth", "detections", "commands", "events"):
+            assert _csv_rows(folder, name) == len(npz[name]), name
+    events = (folder / "events.csv").read_text()
+    assert "run_started" in events and "all_stopped" in events
+    assert ("run_terminated" if sig != signal.SIGINT else "run_interrupted") in events
+
+
+def test_ctrl_c_to_the_process_group_stops_the_pty_robots_and_leaves_no_process(tmp_path):
+    folder = tmp_path / "run"
+    process = _spawn(["emulate", "paper-static", "--vision", "ideal", "--realtime", "--ports", "pty",
+                      "--duration", "60"], folder)
+    _wait_for_start(folder, process)
+    time.sleep(0.3)
+    os.killpg(process.pid, signal.SIGINT)  # what a terminal sends: the robot process gets it too
+    _, err = process.communicate(timeout=30)
+    assert process.returncode == 130, err.decode()
+    assert b"Traceback" not in err
+    report = json.loads((folder / "report.json").read_text())
+    assert report["stops_acknowledged"] == 4, report["robot_events"]
+    assert report["robots_moving_after_stop"] == 0
+    deadline = time.monotonic() + 5.0
+    while time.monotonic() < deadline:
+        left = subprocess.run(["pgrep", "-g", str(process.pid)], capture_output=True, text=True).stdout.split()
+        if not left:
+            break
+        time.sleep(0.1)
+    assert left == []
+
+
+def test_the_pty_robot_process_exits_when_its_parent_is_killed(tmp_path):
+    folder = tmp_path / "run"
+    process = _spawn(["emulate", "paper-static", "--vision", "ideal", "--realtime", "--ports", "pty",
+                      "--duration", "60"], folder)
+    _wait_for_start(folder, process)
+    # rows are flushed by time, not only every 256 rows (8.5 s of frames): some are on disk soon
+    deadline = time.monotonic() + 3.0
+    while _csv_rows(folder, "truth") == 0 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    process.kill()  # kill -9: nothing can be caught
+    process.communicate(timeout=10)
+    deadline = time.monotonic() + 5.0
+    while time.monotonic() < deadline:
+        left = subprocess.run(["pgrep", "-g", str(process.pid)], capture_output=True, text=True).stdout.split()
+        if not left:
+            break
+        time.sleep(0.1)
+    assert left == []
+    assert len(read_log(folder).table("truth")) > 0
+
+
+def test_rows_reach_the_disk_by_run_time_and_by_wall_time(tmp_path, monkeypatch):
+    log = RunLog(tmp_path, 1)
+    log.truth.add([0.0, 0.0, 0.0, 0.0])
+    log.truth.add([0.2, 0.0, 0.0, 0.0])
+    assert _csv_rows(tmp_path, "truth") == 0          # young rows wait for a bigger write ...
+    log.truth.add([runlog.FLUSH_RUN, 0.0, 0.0, 0.0])
+    assert _csv_rows(tmp_path, "truth") == 3          # ... until the oldest is FLUSH_RUN s old
+    log.truth.add([0.6, 0.0, 0.0, 0.0])
+    clock = [time.monotonic() + 10 * runlog.FLUSH_WALL]
+    monkeypatch.setattr(runlog.time, "monotonic", lambda: clock[0])
+    log.truth.add([0.61, 0.0, 0.0, 0.0])              # same run time, but wall time has passed
+    assert _csv_rows(tmp_path, "truth") == 5
+    log.event(0.7, 1, "robot_unreachable")            # events at once, named
+    assert (tmp_path / "events.csv").read_text().splitlines()[-1] == "0.7,1,12,robot_unreachable"
+    log.close()
+    assert read_log(tmp_path).table("events").tolist() == [[0.7, 1.0, 12.0]]
+
+
+def test_run_folders_are_never_mixed_nor_outside_runs(tmp_path):
+    folder = tmp_path / "old"
+    folder.mkdir()
+    (folder / "scenario.toml").write_text("")
+    (folder / "video.mp4").write_text("")
+    with pytest.raises(ConfigurationError, match="not empty.*--overwrite"):
+        prepare_run_folder(folder)
+    prepare_run_folder(folder, overwrite=True)
+    assert list(folder.iterdir()) == []
+    other = tmp_path / "not-a-run"
+    other.mkdir()
+    (other / "thesis.tex").write_text("")
+    with pytest.raises(ConfigurationError, match="does not look like a run folder"):
+        prepare_run_folder(other, overwrite=True)
+    assert (other / "thesis.tex").exists()
+    with pytest.raises(ConfigurationError, match="is a file"):
+        prepare_run_folder(other / "thesis.tex")
+    with pytest.raises(ConfigurationError, match="cannot create"):
+        prepare_run_folder(other / "thesis.tex" / "sub")
+    assert safe_name("../../etc/x") == "etc-x"
+    made = default_run_folder("../../../escape", tmp_path / "runs")
+    assert made.resolve().parent == (tmp_path / "runs").resolve()
+
+
+class _DyingPort:
+    """A port that fails on everything, as a pty whose other end went away."""
+
+    is_open = True
+    in_waiting = 0
+
+    def write(self, data):
+        raise serial.SerialException("write failed: [Errno 5] Input/output error")
+
+    def read(self, n):
+        raise serial.SerialException("device reports readiness to read but returned no data")
+
+    @property
+    def timeout(self):
+        return 0.1
+
+    @timeout.setter
+    def timeout(self, value):
+        raise serial.SerialException("Could not configure port: (5, 'Input/output error')")
+
+    def flush(self):
+        raise serial.SerialException("flush failed")
+
+    def close(self):
+        raise serial.SerialException("close failed")
+
+
+def test_fleet_stop_survives_ports_that_fail_and_stops_the_others():
+    clock = VirtualClock()
+    poses = np.array([[0.0, 0.0, 0.0], [0.2, 0.0, 0.0], [0.4, 0.0, 0.0]])
+    world, urls = make_emulated_fleet(3, poses, clock, LinkSettings(latency=0.01, jitter=0.0))
+    try:
+        fleet = Fleet.connect(urls, clock)
+        fleet.set_speeds(np.full((3, 2), 500.0))
+        fleet.robots[1]._port = _DyingPort()
+        fleet.robots[1].url = "emu://nothing-here"   # and it cannot be reopened either
+        acknowledged = fleet.stop()                  # must not raise
+        assert acknowledged == [0, 2]
+        assert [e.what for e in fleet.events if e.robot == 1] == ["stop_unacknowledged"]
+        world.advance_to(clock.now())
+        rates = world.wheel_rates(clock.now())
+        assert rates[0].tolist() == [0, 0] and rates[2].tolist() == [0, 0]
+        fleet.close()                                # nor this
+    finally:
+        release_ports(urls)
+
+
+@pytest.mark.parametrize("corrupt", [False, True])
+def test_a_robot_deaf_after_a_lost_byte_obeys_again_within_a_second(corrupt):
+    clock = VirtualClock()
+    world, urls = make_emulated_fleet(1, np.zeros((1, 3)), clock, LinkSettings(latency=0.01, jitter=0.0))
+    try:
+        robot = EPuck(urls[0], clock=clock, timeout=0.1)
+        robot.set_speeds(100, 100)
+        # the set-speed code byte lost (or corrupted): the rest starts an ASCII line the firmware
+        # never sees the end of, so it ignores every later binary command
+        robot._port.write(b"\x3c\x05\x00\x05\x00\x00" if corrupt else b"\x05\x00\x05\x00\x00")
+        t_fault = clock.now()
+        obeyed_at = None
+        for k in range(60):                          # 2 s of commands at 30 Hz
+            target = 300 + k
+            robot.set_speeds(target, -target)
+            clock.sleep(1 / 30)
+            world.advance_to(clock.now())
+            if world.wheel_rates(clock.now())[0].tolist() == [10000 / (10000 // target), -10000 / (10000 // target)]:
+                obeyed_at = clock.now()
+                break
+        assert obeyed_at is not None and obeyed_at - t_fault < 1.0
+        assert robot.resyncs >= 1
+        assert [e[1] for e in robot.events] == ["resync"] * robot.resyncs
+    finally:
+        release_ports(urls)
+
+
+def test_a_muted_robot_is_reported_unreachable_and_back_in_the_report(tmp_path):
+    s = load_scenario("paper-static").with_overrides({
+        "duration": 6.0, "vision.mode": "ideal",
+        "link.faults": [{"kind": "mute", "robot": 2, "start": 1.0, "end": 3.5}]})
+    result = emulate(s, tmp_path / "run", robots="emulated", figures=False)
+    r = result.report
+    faults = {f["robot"]: f for f in r["robot_faults"]}
+    assert faults[2]["resyncs"] >= 1 and faults[2]["commands_lost"] > 0
+    (start, end), = faults[2]["unreachable"]
+    assert 1.0 <= start < 2.0 and 3.5 <= end < 5.0
+    assert faults[1]["commands_lost"] == 0 and faults[1]["unreachable"] == []
+    assert "robot 2 unreachable" in r["verdict"] and "of its commands lost" in r["verdict"]
+    names = [line.split(",")[-1] for line in (tmp_path / "run" / "events.csv").read_text().splitlines()[1:]]
+    assert "robot_unreachable" in names and "robot_back" in names and "command_lost" in names
+    assert not r["failed"]
+
+
+def test_a_run_whose_camera_never_sees_the_robots_fails(tmp_path):
+    s = load_scenario("paper-static").with_overrides({"duration": 2.0, "vision.mode": "ideal",
+                                                      "vision.miss_rate": 1.0})
+    r = emulate(s, None, robots="emulated").report
+    assert r["failed"] and not r["reached"]
+    assert "robot 1 was never seen by the camera" in r["verdict"]
+
+
+@pytest.mark.parametrize("name", ["paper-static", "random-static-8"])
+def test_send_and_read_keeps_the_delay_bounded(name):
+    s = load_scenario(name).with_overrides({"duration": 12.0, "vision.mode": "ideal",
+                                            "link.exchange": "send-and-read"})
+    result = emulate(s, None, robots="emulated")
+    delays = result.log.column("commands", "delay")
+    delays = delays[np.isfinite(delays)]
+    t = result.log.column("commands", "t_exposure")[np.isfinite(result.log.column("commands", "delay"))]
+    # one round over the robots (N round trips) on top of the hold, never growing with time
+    round_time = 2 * sum(s.link.latency_per_robot or [s.link.latency] * s.n_robots) + 0.1
+    assert delays.max() < s.delays.added + 0.2 + 2 * round_time
+    assert delays[t > 8].mean() < delays[t < 4].mean() + 0.1
+    assert result.summary.commands_superseded > 0
