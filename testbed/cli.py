@@ -54,6 +54,11 @@ def main(argv: list[str] | None = None) -> int:
     except TestbedError as error:
         print(f"testbed {args.command}: error: {error}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # output piped into `head` or similar, which has stopped reading
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit
+        return 141
     except KeyboardInterrupt as stop:  # Ctrl-C, or SIGTERM/SIGHUP during a run (exit_code 128 + signal)
         print(f"testbed {args.command}: {str(stop) or 'interrupted'}", file=sys.stderr)
         return getattr(stop, "exit_code", 130)

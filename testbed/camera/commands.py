@@ -184,6 +184,14 @@ def _patterns(args: argparse.Namespace) -> int:
 
     if not 72 <= args.dpi <= 1200:
         raise ConfigurationError(f"--dpi {args.dpi}: use 72-1200 (300 is print quality)")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ConfigurationError(f"--out {out}: that is a file; give a folder for the sheets (created if missing)")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise ConfigurationError(f"--out {out}: cannot create the folder ({error.strerror}); give a path you can "
+                                 "write") from None
     written = write_patterns(args.out, png=args.png, dpi=args.dpi)
     for path in written:
         print(path)

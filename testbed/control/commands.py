@@ -43,8 +43,20 @@ def run(args) -> int:
     unknown = [s for s in integrals if s not in INTEGRAL_KINDS]
     if unknown or not integrals:
         raise ConfigurationError(f"--integrals: unknown {unknown or 'empty list'}; choose from {', '.join(INTEGRAL_KINDS)}")
-    if not args.duration > 0 or not 0 < args.dt < args.duration:
-        raise ConfigurationError("--duration must be > 0 and --dt between 0 and the duration")
+    if not 0 < args.duration <= 1000 or not 1e-6 <= args.dt < args.duration:
+        raise ConfigurationError("--duration must be in (0, 1000] s and --dt between 1e-6 s and the duration "
+                                 f"(got {args.duration}, {args.dt})")
+    if args.duration / args.dt > 2e7:
+        raise ConfigurationError(f"--duration {args.duration:g} s at --dt {args.dt:g} s is {args.duration / args.dt:.0f} "
+                                 "steps; use a larger --dt or a shorter --duration (at most 2e7 steps)")
+    if not 0 < args.tolerance < float("inf"):
+        raise ConfigurationError(f"--tolerance must be a positive finite number, got {args.tolerance}")
+    if not -1e6 < args.gamma < 1e6:
+        raise ConfigurationError(f"--gamma must be a finite number, got {args.gamma}")
+    if args.sections is not None and not 1 <= args.sections <= 100000:
+        raise ConfigurationError(f"--sections must be 1 to 100000, got {args.sections}")
+    if args.out.exists() and not args.out.is_dir():
+        raise ConfigurationError(f"--out {args.out}: that is a file; give a folder for the report")
     print(f"Simulating Section IV ({args.duration:g} s at {args.dt * 1e3:g} ms steps; integrals: {', '.join(integrals)}) ...",
           flush=True)
     written = write_section4(args.out, figures=not args.no_figures, integrals=integrals, duration=args.duration,

@@ -115,6 +115,14 @@ def summarise(per_robot: dict[int, list[float]], added: float) -> dict:
 def measure_delay_command(args) -> int:
     from testbed.loop.commands import load_for_command
 
+    if not 1 <= args.trials <= 1000:
+        raise TestbedError(f"--trials {args.trials}: give 1 to 1000 motions per robot (5 is the default)")
+    if args.json:
+        from pathlib import Path
+
+        target = Path(args.json)
+        if target.is_dir() or not target.parent.is_dir():
+            raise TestbedError(f"--json {args.json}: give a file name in an existing folder")
     scenario = load_for_command(args)
     if args.camera or args.robot or args.calib:
         from testbed.loop.fleet import parse_robot_ports

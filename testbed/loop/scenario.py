@@ -308,6 +308,9 @@ def _read_toml(path: Path) -> dict:
             return tomllib.load(handle)
     except tomllib.TOMLDecodeError as error:
         raise ScenarioError(str(path), "", f"is not valid TOML ({error})") from None
+    except UnicodeDecodeError as error:
+        raise ScenarioError(str(path), "", f"is not UTF-8 text (byte {error.start}: {error.reason}); "
+                            "save the scenario as UTF-8") from None
     except OSError as error:
         raise ScenarioError(str(path), "", f"cannot be read ({error.strerror})") from None
 
@@ -363,6 +366,8 @@ def scenario_from_dict(data: dict, source: str = "") -> Scenario:
     if not duration > 0:
         raise ScenarioError(source, "duration", f"must be a positive number of seconds (got {duration})")
     seed = _check_number(source, "seed", data.get("seed", 1), int)
+    if not 0 <= seed < 2**63:
+        raise ScenarioError(source, "seed", f"must be an integer from 0 to 2**63 - 1 (got {seed})")
     sections = {name_: _section(source, name_, cls, data.get(name_, {})) for name_, cls in SECTIONS.items()}
     scenario = Scenario(name=name, description=description, duration=duration, seed=seed, source=source,
                         **sections)

@@ -6,6 +6,7 @@ Imports of the robot stack happen inside the handlers so that ``testbed --help``
 from __future__ import annotations
 
 import argparse
+import math
 
 from testbed.errors import ConfigurationError
 
@@ -90,6 +91,10 @@ def register(subparsers) -> None:
     p.set_defaults(func=_drive)
 
 
+#: Longest ``testbed drive`` run (s): a smoke test, not a way to leave a robot driving.
+MAX_DRIVE = 600.0
+
+
 def parse_host_port(text: str, option: str) -> tuple[str, int]:
     host, sep, port = str(text).rpartition(":")
     if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
@@ -111,14 +116,18 @@ def _emulator(args) -> int:
 
     if args.robots < 1:
         raise ConfigurationError(f"--robots must be at least 1, got {args.robots}")
-    if args.duration is not None and args.duration <= 0:
-        raise ConfigurationError(f"--duration must be positive seconds, got {args.duration}")
+    if args.duration is not None and not 0 < args.duration < math.inf:
+        raise ConfigurationError(f"--duration must be a positive, finite number of seconds, got {args.duration}; "
+                                 "leave it out to run until Ctrl-C")
     link = LinkSettings(latency=args.latency, jitter=args.jitter)
     options = dict(link=link, seed=args.seed, allow_remote=args.allow_remote)
     if args.pty:
         emulator = RealTimeEmulator(args.robots, "pty", flavour=args.flavour or "epuck1", **options)
     elif args.tcp:
         host, port = parse_host_port(args.tcp, "--tcp")
+        if port + args.robots - 1 > 65535:
+            raise ConfigurationError(f"--tcp {args.tcp}: robot i listens on PORT+i, so {args.robots} robots need ports "
+                                     f"up to {port + args.robots - 1}, above 65535; give a lower PORT")
         emulator = RealTimeEmulator(args.robots, "tcp", host=host, port=port,
                                     flavour=args.flavour or "epuck1", **options)
     else:
@@ -170,8 +179,11 @@ def _drive(args) -> int:
     from testbed.robots.driver import EPuck
 
     left, right = parse_speeds(args.speed)
-    if args.duration <= 0:
-        raise ConfigurationError(f"--duration must be positive seconds, got {args.duration}")
+    if not 0 < args.duration <= MAX_DRIVE:
+        raise ConfigurationError(f"--duration must be a number of seconds in (0, {MAX_DRIVE:g}], got {args.duration}; "
+                                 "a smoke test needs a second or two")
+    if not 0 < args.timeout <= 60:
+        raise ConfigurationError(f"--timeout must be seconds in (0, 60], got {args.timeout}")
     if args.url == "emulated":
         from testbed.clock import VirtualClock
         from testbed.robots.emulation import make_emulated_fleet

@@ -193,6 +193,10 @@ class Calibration:
                                    f"\"{FORMAT_NAME}\"); make one with `testbed calibrate`")
         try:
             w, h = data["image_size"]
+            if len(data["distortion"]) not in (4, 5, 8, 12, 14):
+                raise CalibrationError(f"{source}: 'distortion' has {len(data['distortion'])} coefficients; OpenCV "
+                                       "takes 4, 5, 8, 12 or 14 (k1 k2 p1 p2 [k3 ...]); recreate it with "
+                                       "`testbed calibrate`")
             landmarks = [LandmarkResidual(int(d["id"]), float(d["x_m"]), float(d["y_m"]), float(d["u_px"]),
                                           float(d["v_px"]), float(d["error_mm"]), bool(d.get("inlier", True)))
                          for d in data.get("landmarks", [])]
@@ -202,7 +206,10 @@ class Calibration:
                        float(data.get("marker_height_m", ROBOT_MARKER_HEIGHT)),
                        str(data.get("intrinsics_source", "given")), landmarks,
                        float(data.get("max_error_threshold_mm") or float("nan")), str(data.get("note", "")))
-        except (KeyError, TypeError, ValueError) as error:
+        except (KeyError, TypeError, ValueError, IndexError, AttributeError, OverflowError,
+                np.linalg.LinAlgError) as error:
+            if isinstance(error, CalibrationError):
+                raise
             raise CalibrationError(f"{source} is damaged or incomplete ({error!r}); "
                                    "recreate it with `testbed calibrate`") from None
 
@@ -241,9 +248,33 @@ def load_calibration(path: str) -> Calibration:
     try:
         with open(path, encoding="utf-8") as handle:
             data = json.load(handle)
-    except json.JSONDecodeError as error:
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
         raise CalibrationError(f"{path} is not valid JSON ({error}); recreate it with `testbed calibrate`") from None
-    return Calibration.from_dict(data, path)
+    except OSError as error:
+        raise CalibrationError(f"{path} cannot be read ({error.strerror}); check the path and permissions") from None
+    if not isinstance(data, dict):
+        raise CalibrationError(f"{path} holds a JSON {type(data).__name__}, not a calibration object; "
+                               "recreate it with `testbed calibrate`")
+    return check_calibration(Calibration.from_dict(data, path), path)
+
+
+def check_calibration(calibration: "Calibration", source: str) -> "Calibration":
+    """Refuse a loaded calibration whose numbers cannot describe a camera (one line, with the fix)."""
+    fix = "recreate it with `testbed calibrate`"
+    c = calibration
+    if not (c.image_width >= 1 and c.image_height >= 1):
+        raise CalibrationError(f"{source}: image size {c.image_width}x{c.image_height} px is empty; {fix}")
+    k = c.camera_matrix
+    if not np.all(np.isfinite(k)) or not abs(np.linalg.det(k)) > 1e-12 or not (k[0, 0] > 0 and k[1, 1] > 0):
+        raise CalibrationError(f"{source}: the camera matrix is singular, not finite or has a focal length <= 0; {fix}")
+    if not np.all(np.isfinite(c.distortion)):
+        raise CalibrationError(f"{source}: the distortion coefficients are not finite; {fix}")
+    h = c.image_to_floor
+    if h is not None:
+        scale = float(np.abs(h).max()) if np.all(np.isfinite(h)) else 0.0
+        if not scale > 0 or not abs(np.linalg.det(h / scale)) > 1e-12:
+            raise CalibrationError(f"{source}: the floor homography (image_to_floor) is singular or not finite; {fix}")
+    return c
 
 
 def _save_yaml(calibration: Calibration, path: str) -> None:
@@ -281,7 +312,7 @@ def _load_yaml(path: str) -> Calibration:
 
     try:
         fs = cv2.FileStorage(path, cv2.FILE_STORAGE_READ)
-    except cv2.error:
+    except (cv2.error, SystemError):  # OpenCV's parser raises either on a broken file
         fs = None
     if fs is None or not fs.isOpened():
         raise CalibrationError(f"{path} is not readable OpenCV YAML; recreate it with `testbed calibrate`")
@@ -301,9 +332,19 @@ def _load_yaml(path: str) -> Calibration:
                 landmarks.append(LandmarkResidual(int(r[0]), r[1], r[2], r[3], r[4], r[5], bool(r[6])))
         thr = fs.getNode("max_error_threshold_mm")
         note = fs.getNode("note").string()
-        return Calibration(int(fs.getNode("image_width").real()), int(fs.getNode("image_height").real()),
-                           k, dist.reshape(-1), h_floor, fs.getNode("marker_height").real(),
-                           fs.getNode("intrinsics_source").string() or "given", landmarks,
-                           thr.real() if not thr.empty() else float("nan"), "" if note == "-" else note)
+        if k.size != 9 or dist.size not in (4, 5, 8, 12, 14) or (h_floor is not None and h_floor.size != 9):
+            raise CalibrationError(f"{path}: camera_matrix must be 3x3, distortion_coefficients 4, 5, 8, 12 or 14 "
+                                   "numbers and image_to_floor 3x3; recreate it with `testbed calibrate`")
+        try:
+            calibration = Calibration(int(fs.getNode("image_width").real()), int(fs.getNode("image_height").real()),
+                                      k, dist.reshape(-1), h_floor, fs.getNode("marker_height").real(),
+                                      fs.getNode("intrinsics_source").string() or "given", landmarks,
+                                      thr.real() if not thr.empty() else float("nan"), "" if note == "-" else note)
+        except (ValueError, OverflowError, np.linalg.LinAlgError) as error:
+            raise CalibrationError(f"{path} is damaged ({error}); recreate it with `testbed calibrate`") from None
+        return check_calibration(calibration, path)
+    except cv2.error as error:
+        raise CalibrationError(f"{path} is not readable OpenCV YAML ({str(error).strip().splitlines()[-1]}); "
+                               "recreate it with `testbed calibrate`") from None
     finally:
         fs.release()

@@ -81,7 +81,14 @@ def _read_image(path: str):
         image = image[:, :, :3]
     if image.dtype != "uint8":
         raise ConfigurationError(f"{path} has {image.dtype} pixels; save it as 8-bit")
+    if min(image.shape[:2]) < MIN_IMAGE_SIDE:
+        raise ConfigurationError(f"{path} is {image.shape[1]}x{image.shape[0]} px, too small to hold a marker; "
+                                 f"give a camera frame (at least {MIN_IMAGE_SIDE} px each way)")
     return image
+
+
+#: Smallest image side (px) the localiser is given: its downscaled search needs a few pixels.
+MIN_IMAGE_SIDE = 16
 
 
 def _parse_overrides(items):
@@ -157,6 +164,11 @@ def _calibrate(args) -> int:
         image, layout, k, dist, marker_height=marker_height,
         max_error_mm=args.max_error_mm if args.max_error_mm is not None else fit.DEFAULT_MAX_ERROR_MM,
         focal_px=args.focal_px, intrinsics_source=source, note=note)
+    if not calib.camera_centre()[2] > 0:
+        # a homography fits a mirror image as well as the floor: only the camera's side tells them apart
+        raise ConfigurationError("the fitted camera is below the floor: the landmark layout is mirrored (x or y "
+                                 "flipped, or ids swapped); check the layout's x and y against the arena frame "
+                                 "(docs/vision.md)")
     save_calibration(calib, args.out)
     written = [args.out]
     if not args.no_yaml and args.out.lower().endswith(".json"):
