@@ -278,3 +278,33 @@ def test_send_and_read_keeps_the_delay_bounded(name):
     assert delays.max() < s.delays.added + 0.2 + 2 * round_time
     assert delays[t > 8].mean() < delays[t < 4].mean() + 0.1
     assert result.summary.commands_superseded > 0
+
+
+def test_the_shipped_fault_scenario_names_every_fault_and_still_settles():
+    s = load_scenario("paper-static-faults").with_overrides({"vision.mode": "ideal"})
+    r = emulate(s, None, robots="emulated").report
+    assert not r["failed"] and r["reached"]
+    assert len(r["injected_faults"]) == 6
+    faults = {f["robot"]: f for f in r["robot_faults"]}
+    assert faults[1]["resyncs"] >= 1                           # corrupted commands noticed
+    assert faults[2]["unreachable"] and faults[3]["unreachable"]  # mute and disconnect windows
+    assert "robot 2 unreachable" in r["verdict"] and "robot 3 unreachable" in r["verdict"]
+
+
+def test_scenario_faults_are_checked():
+    base = load_scenario("paper-static")
+    with pytest.raises(ConfigurationError, match="kind.*not allowed"):
+        base.with_overrides({"link.faults": [{"kind": "fire", "robot": 1, "start": 0.0, "end": 1.0}]})
+    with pytest.raises(ConfigurationError, match="robot 9 does not exist"):
+        base.with_overrides({"link.faults": [{"kind": "mute", "robot": 9, "start": 0.0, "end": 1.0}]})
+    with pytest.raises(ConfigurationError, match="start < end"):
+        base.with_overrides({"link.faults": [{"kind": "mute", "robot": 1, "start": 2.0, "end": 1.0}]})
+    with pytest.raises(ConfigurationError, match="needs a value"):
+        base.with_overrides({"link.faults": [{"kind": "loss", "robot": 1, "start": 0.0, "end": 1.0}]})
+    ok = base.with_overrides({"link.faults": [{"kind": "latency", "robot": 0, "start": 1.0, "end": 2.0,
+                                               "value": 0.1}]})
+    assert load_scenario("paper-static").to_toml() != ok.to_toml()
+    from testbed.loop.scenario import scenario_from_dict, tomllib
+
+    again = scenario_from_dict(tomllib.loads(ok.to_toml()), "round trip")
+    assert again.link.faults == ok.link.faults
