@@ -125,7 +125,7 @@ class PtyRobots(FleetRobots):
             args=(n, initial.tolist(), link_latencies(scenario.link, n), scenario.link.jitter,
                   scenario.link.flavour, int(rng.integers(0, 2**31 - 1)), child, self._shared, self._applied,
                   self._stop, self._final, os.getpid()))
-        self._process.start()
+        self._start_ignoring_group_signals()
         if not parent.poll(20.0):
             self.close_process()
             raise TestbedError("the robot emulator process did not start within 20 s")
@@ -174,6 +174,24 @@ class PtyRobots(FleetRobots):
             poses = self._view[1:].reshape(-1, 3).copy()
         return poses if stamp > 0 else self._initial.copy()
 
+    def _start_ignoring_group_signals(self) -> None:
+        """Start the robot process with SIGINT and SIGHUP ignored (an ignored signal stays ignored
+        across exec), so a Ctrl-C to the process group while it is still importing cannot kill
+        it; once serving it installs its own bounded grace period (:func:`_keep_serving_on_signals`)."""
+        import signal
+        import threading
+
+        if threading.current_thread() is not threading.main_thread():
+            self._process.start()
+            return
+        names = [n for n in ("SIGINT", "SIGHUP") if hasattr(signal, n)]
+        saved = {n: signal.signal(getattr(signal, n), signal.SIG_IGN) for n in names}
+        try:
+            self._process.start()
+        finally:
+            for n, handler in saved.items():
+                signal.signal(getattr(signal, n), handler)
+
     def moving(self) -> int:
         """Robots whose wheels turned as the robot process ended (-1 if it did not say)."""
         with self._final.get_lock():
@@ -187,6 +205,9 @@ class PtyRobots(FleetRobots):
         self._process.join(timeout=5.0)
         if self._process.is_alive():
             self._process.terminate()
+            self._process.join(timeout=2.0)
+        if self._process.is_alive():
+            self._process.kill()
             self._process.join(timeout=2.0)
 
     def stop_all(self, t: float) -> None:

@@ -23,7 +23,9 @@ leaves at most about a second of rows unwritten; events are written at once.
 from __future__ import annotations
 
 import io
+import os
 import time
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -176,7 +178,11 @@ class RunLog:
                 payload[table.name] = table.array()
                 payload[f"{table.name}_columns"] = np.array(table.columns)
             payload["event_legend"] = np.array([f"{code}={name}" for name, code in EVENT_CODES.items()])
-            np.savez_compressed(self.folder / "log.npz", **payload)
+            # written beside and renamed: a process killed while writing leaves no half file
+            partial = self.folder / "log.npz.partial"
+            with open(partial, "wb") as handle:
+                np.savez_compressed(handle, **payload)
+            os.replace(partial, self.folder / "log.npz")
 
 
 class LogData:
@@ -203,8 +209,12 @@ def read_log(folder: str | Path) -> LogData:
     npz = folder / "log.npz"
     names = ("truth", "detections", "commands", "events")
     if npz.is_file():
-        with np.load(npz) as data:
-            return LogData({n: data[n] for n in names}, {n: tuple(str(c) for c in data[f"{n}_columns"]) for n in names})
+        try:
+            with np.load(npz) as data:
+                return LogData({n: data[n] for n in names},
+                               {n: tuple(str(c) for c in data[f"{n}_columns"]) for n in names})
+        except (zipfile.BadZipFile, KeyError, ValueError, OSError, EOFError):
+            pass  # damaged (a run killed while writing it, by an older version): the CSV files hold the rows
     arrays, columns = {}, {}
     for name in names:
         path = folder / f"{name}.csv"

@@ -39,6 +39,9 @@ _GET_STEPS_END = bytes((codec.GET_STEPS, 0))
 _SET = struct.Struct("<BhhB")
 _SET_AND_GET = struct.Struct("<BhhBB")
 _SET_AND_GET_SPEED = _SET_AND_GET
+#: Default read-back interval of :meth:`EPuck.set_speeds` (s): a deaf robot is noticed within
+#: this plus one time-out, and the read-back costs 5 bytes (1 out, 4 back) per interval.
+CONFIRM_INTERVAL = 0.25
 
 
 class EPuckError(TestbedError):
@@ -116,7 +119,7 @@ class EPuck:
 
     def __init__(self, url: str, clock=None, *, name: str | None = None, timeout: float = 0.5,
                  retries: int = 2, quiet_time: float = 0.3, connect: bool = True,
-                 confirm_interval: float | None = 0.25, max_unconfirmed: int = 3):
+                 confirm_interval: float | None | str = "default", max_unconfirmed: int = 3):
         self.url = str(url)
         self.clock = clock if clock is not None else WallClock()
         self.name = name or self.url
@@ -130,6 +133,8 @@ class EPuck:
         self.last_sent_at = math.nan
         #: How many times the robot was seen restarting (boot banner) since the driver started.
         self.restarts = 0
+        if confirm_interval == "default":
+            confirm_interval = CONFIRM_INTERVAL
         self.confirm_interval = None if confirm_interval is None else float(confirm_interval)
         self.max_unconfirmed = int(max_unconfirmed)
         self.events: list[tuple[float, str, str]] = []
