@@ -72,7 +72,7 @@ def signal_case(mode: str, signame: str, moment: float | None, folder: Path) -> 
             started = time.monotonic()
             break
         time.sleep(0.01)
-    if started is not None:
+    if started is not None and moment is not None:
         time.sleep(moment)
     t_signal = time.monotonic()
     t_signal_wall = time.time()

@@ -71,6 +71,11 @@ class FleetRobots:
         acknowledged = self.fleet.stop()
         self.stops_acknowledged = len(acknowledged) if acknowledged is not None else -1
 
+    def read_back_counts(self) -> list[dict]:
+        """Per robot: read-backs sent with send-only commands, answered, and resynchronisations."""
+        return [{"read_backs": getattr(r, "confirmations", 0), "answered": getattr(r, "confirmed", 0),
+                 "resyncs": getattr(r, "resyncs", 0)} for r in self.fleet.robots]
+
     def new_events(self) -> list:
         events = self.fleet.events[self.events_seen:]
         self.events_seen = len(self.fleet.events)

@@ -25,6 +25,8 @@ def formation_errors(truth: np.ndarray, formation, r: float) -> dict[str, np.nda
     deviation from the formation around its free centre (T, N), metres."""
     t = truth[:, 0]
     n = (truth.shape[1] - 1) // 3
+    if len(t) == 0:  # a run ended before its first frame
+        return {"t": t, "worst_pair": np.empty(0), "deviation": np.empty((0, n))}
     poses = truth[:, 1:].reshape(len(t), n, 3)
     cp = control_points(poses.reshape(-1, 3), r).reshape(len(t), n, 2)
     target = np.stack([formation.positions(float(ti)) for ti in t]) if len(t) else np.empty((0, n, 2))
@@ -181,10 +183,17 @@ def fault_report(scenario: Scenario, log: LogData, summary, robots_mode: str) ->
                  "commands_lost_fraction": (lost / len(sent)) if apply_known and len(sent) else None,
                  "unreachable": [[a, b] for a, b in windows], "resyncs": resyncs,
                  "stop_unacknowledged": unacked, "frames_seen": seen}
+        counts = getattr(summary, "read_backs", None) or []
+        if i <= len(counts):
+            entry["read_backs"] = counts[i - 1]["read_backs"]
+            entry["read_backs_answered"] = counts[i - 1]["answered"]
         per_robot.append(entry)
         words = []
         for a, b in windows:
             words.append(f"unreachable {a:.1f}-{b:.1f} s")
+        unanswered = entry.get("read_backs", 0) - entry.get("read_backs_answered", 0)
+        if not apply_known and unanswered > 0:  # on hardware the read-backs are what shows lost commands
+            words.append(f"{unanswered} of {entry['read_backs']} read-backs unanswered")
         if apply_known and len(sent) and lost:
             fraction = lost / len(sent)
             if fraction >= 0.005:
@@ -206,6 +215,8 @@ def fault_report(scenario: Scenario, log: LogData, summary, robots_mode: str) ->
         elif sum(b - a for a, b in windows) > 0.5 * end:
             failures.append(f"robot {i} was unreachable for {sum(b - a for a, b in windows):.1f} of {end:.1f} s")
     failures = list(dict.fromkeys(failures))
+    if getattr(summary, "ended", "completed") != "completed" and end < 2.0:
+        failures = []  # ended before the first commands could show anything: no verdict on the robots
     if getattr(summary, "stop_failures", None):
         faults.append("stopping the robots failed: " + "; ".join(summary.stop_failures))
     moving = int(getattr(summary, "robots_moving_after_stop", -1))

@@ -144,6 +144,7 @@ class LoopSummary:
     robot_events: list = field(default_factory=list)    # {"t", "robot", "event", "detail"} from the robots
     commands_superseded: int = 0                         # batches passed over for a newer one (slow rounds)
     robots_moving_after_stop: int = -1                   # emulation's ground truth at the end; -1 unknown
+    read_backs: list = field(default_factory=list)       # per robot, from the driver (see FleetRobots)
     stops_acknowledged: int = -1                         # robots that acknowledged the final stop; -1 unknown
     overlapped: list = field(default_factory=list)   # stages run on a worker thread
 
@@ -394,6 +395,9 @@ class ClosedLoop:
                 self.summary.stop_failures.append(f"{error}")
                 self.log.event(self.clock.now(), 0, "stop_failed")
             self._collect_robot_events()
+            counts = getattr(self.robots, "read_back_counts", None)
+            if counts is not None:
+                self.summary.read_backs = counts()
         finally:
             try:
                 self._log_commands(force=True)
