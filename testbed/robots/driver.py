@@ -138,7 +138,7 @@ class EPuck:
         self.confirm_interval = None if confirm_interval is None else float(confirm_interval)
         self.max_unconfirmed = int(max_unconfirmed)
         self.events: list[tuple[float, str, str]] = []
-        self.confirmations = 0      # read-backs sent with a send-only command
+        self.confirmations = 0      # read-backs sent (with a send-only command, or after a resync)
         self.confirmed = 0          # ... and answered with the speeds sent
         self.resyncs = 0            # resynchronisations after a robot did not hear
         self._pending = None        # (kind "binary"/"ascii", expected bytes, deadline)
@@ -175,10 +175,8 @@ class EPuck:
         try:
             self._resync()
             self._unwrap.reset()
-            self.stop()
-            # the acknowledged stop just showed the robot hears: the first read-back comes one
-            # interval after the first command
-            self._next_confirm = None
+            self.stop()  # acknowledged: the robot hears; the first read-back comes an interval
+                         # after the first command
         except BaseException:  # KeyboardInterrupt too: never leave the port open behind
             self._close_port()
             raise
@@ -579,6 +577,7 @@ class EPuck:
         self._inbox.clear()
         self._write(RESYNC + b"D,%d,%d" % (l, r) + codec.TERMINATOR)
         self._pending = ("ascii", b"d\r\n", self.last_sent_at + self.timeout)
+        self.confirmations += 1
         self._next_confirm = self.clock.now() + (self.confirm_interval or 0.0)
         if wait:
             self._settle_ascii()
