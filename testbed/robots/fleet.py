@@ -40,7 +40,7 @@ class FleetReply:
 @dataclass(frozen=True)
 class FleetEvent:
     time: float
-    robot: int
+    robot: int      # index into Fleet.robots (0..N-1); robot.name is its number 1..N
     what: str       # "lost", "back", "resync", "restart" or "stop_unacknowledged"
     detail: str
 
@@ -69,7 +69,7 @@ class Fleet:
         robots = []
         try:
             for i, url in enumerate(urls):
-                robots.append(EPuck(url, clock=clock, name=str(i), **driver_options))
+                robots.append(EPuck(url, clock=clock, name=str(i + 1), **driver_options))  # numbered 1..N
         except EPuckError:
             for robot in robots:
                 robot.close()
@@ -163,7 +163,7 @@ class Fleet:
     def _event(self, i: int, what: str, detail: str) -> None:
         event = FleetEvent(self.clock.now(), i, what, detail)
         self.events.append(event)
-        (log.warning if what == "lost" else log.info)("fleet robot %d %s: %s", i, what, detail)
+        (log.warning if what == "lost" else log.info)("fleet robot %s %s: %s", self.robots[i].name, what, detail)
 
     def command(self, speeds) -> FleetReply:
         """Send (N, 2) wheel speeds (steps/s) one robot after another, reading each one's counters."""
@@ -219,7 +219,7 @@ class Fleet:
 
     def _stop_failed(self, i: int, error: Exception) -> None:
         self.events.append(FleetEvent(self.clock.now(), i, "stop_unacknowledged", str(error)))
-        log.warning("fleet robot %d: could not stop: %s", i, error)
+        log.warning("fleet robot %s: could not stop: %s", self.robots[i].name, error)
 
     def close(self) -> None:
         """Stop every robot (as :meth:`stop`) and close every port."""
