@@ -111,7 +111,8 @@ class EPuck:
         byte leaves the firmware in its ASCII line mode, deaf to every later binary command), and
         is resynchronised at once with the speeds sent again in ASCII. ``None``: never.
     max_unconfirmed: resynchronisations in a row without an answer before :meth:`set_speeds`
-        raises :class:`EPuckTimeout` (the fleet then marks the robot unreachable).
+        raises :class:`EPuckTimeout` (the fleet then marks the robot unreachable; each later call
+        checks the answer to the previous one, resynchronises again, and raises until it answers).
 
     ``events``: ``(time, what, detail)`` of each resynchronisation ("resync") and restart
     ("restart"), for the fleet to collect; ``confirmations``, ``confirmed``, ``resyncs`` count them.
@@ -487,8 +488,14 @@ class EPuck:
     def _set_speeds_unconfirmed(self, port, l: int, r: int) -> None:
         now = self.clock.now()
         if self._unconfirmed >= self.max_unconfirmed:
-            self._resync_and_set(l, r, wait=True)   # a robot given up on: one blocking attempt
-            return
+            # A robot given up on (the fleet calls it once a retry interval): did it answer the
+            # last attempt? Never wait here, or every other robot would wait with it.
+            if self._pending is not None and self._check_confirmation(port, now):
+                self._write(_SET.pack(_SET_SPEED, l, r, 0))
+                return
+            self._resync_and_set(l, r, wait=False)
+            raise EPuckTimeout(f"{self._where()}: still no answer after {self._unconfirmed} resynchronisations; "
+                               "the robot does not hear (out of range, muted, switched off?)")
         if self._pending is not None and not self._check_confirmation(port, now):
             if now <= self._pending[2]:
                 self._write(_SET.pack(_SET_SPEED, l, r, 0))  # answer not due yet
@@ -514,6 +521,16 @@ class EPuck:
             self.confirmations += 1
         else:
             self._write(_SET.pack(_SET_SPEED, l, r, 0))
+
+    def heard_again(self) -> bool:
+        """Whether a robot given up on has answered the last resynchronisation (no waiting):
+        lets the fleet take it back at once instead of at its next retry."""
+        if self._pending is None or self._port is None:
+            return False
+        try:
+            return self._check_confirmation(self._port, self.clock.now())
+        except EPuckError:
+            return False
 
     def _note(self, what: str, detail: str) -> None:
         if what == "resync":

@@ -107,6 +107,9 @@ class Fleet:
         lost = self._lost_since
         for i, robot in enumerate(self.robots):
             arguments = args[i] if args is not None else ()
+            if i in lost and getattr(robot, "heard_again", None) is not None and robot.heard_again():
+                del self._lost_since[i], self._next_try[i]  # it answered the last retry: back now
+                self._event(i, "back", f"robot {robot.name} answers again")
             if i not in lost:
                 answered[i] = self._attempt(i, method, arguments, results)
             elif self.clock.now() >= self._next_try[i]:
