@@ -84,6 +84,10 @@ def _read_toml(path: Path) -> dict:
             return tomllib.load(handle)
     except tomllib.TOMLDecodeError as error:
         raise ConfigurationError(f"{path}: not valid TOML ({error})") from None
+    except UnicodeDecodeError as error:
+        raise ConfigurationError(f"{path}: not UTF-8 text ({error.reason}); save it as UTF-8") from None
+    except OSError as error:
+        raise ConfigurationError(f"{path}: cannot be read ({error.strerror}); check the path") from None
 
 
 def load_snapshot_setup(name: str) -> tuple[dict, list[int], list[list[float]]]:
@@ -197,6 +201,14 @@ def _patterns(args: argparse.Namespace) -> int:
 
     if not 72 <= args.dpi <= 1200:
         raise ConfigurationError(f"--dpi {args.dpi}: use 72-1200 (300 is print quality)")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ConfigurationError(f"--out {out}: that is a file; give a folder for the sheets (created if missing)")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise ConfigurationError(f"--out {out}: cannot create the folder ({error.strerror}); give a path you can "
+                                 "write") from None
     written = write_patterns(args.out, png=args.png, dpi=args.dpi)
     for path in written:
         print(path)

@@ -6,6 +6,7 @@ Imports of the robot stack happen inside the handlers so that ``testbed --help``
 from __future__ import annotations
 
 import argparse
+import math
 
 from testbed.errors import ConfigurationError
 
@@ -106,6 +107,8 @@ def parse_flavours(text: str | None, n_robots: int) -> list[str]:
         raise ConfigurationError(f"--flavour: give one name for all robots or exactly {n_robots} "
                                  f"(one per robot), got {len(names)}")
     return names
+#: Longest ``testbed drive`` run (s): a smoke test, not a way to leave a robot driving.
+MAX_DRIVE = 600.0
 
 
 def parse_host_port(text: str, option: str) -> tuple[str, int]:
@@ -129,8 +132,9 @@ def _emulator(args) -> int:
 
     if args.robots < 1:
         raise ConfigurationError(f"--robots must be at least 1, got {args.robots}")
-    if args.duration is not None and args.duration <= 0:
-        raise ConfigurationError(f"--duration must be positive seconds, got {args.duration}")
+    if args.duration is not None and not 0 < args.duration < math.inf:
+        raise ConfigurationError(f"--duration must be a positive, finite number of seconds, got {args.duration}; "
+                                 "leave it out to run until Ctrl-C")
     link = LinkSettings(latency=args.latency, jitter=args.jitter)
     options = dict(link=link, seed=args.seed, allow_remote=args.allow_remote,
                    allow_takeover=args.allow_takeover)
@@ -139,6 +143,9 @@ def _emulator(args) -> int:
         emulator = RealTimeEmulator(args.robots, "pty", flavour=flavour, **options)
     elif args.tcp:
         host, port = parse_host_port(args.tcp, "--tcp")
+        if port + args.robots - 1 > 65535:
+            raise ConfigurationError(f"--tcp {args.tcp}: robot k listens on PORT+k-1, so {args.robots} robots need "
+                                     f"ports up to {port + args.robots - 1}, above 65535; give a lower PORT")
         emulator = RealTimeEmulator(args.robots, "tcp", host=host, port=port, flavour=flavour, **options)
     else:
         if args.flavour is not None and set(flavour) != {"epuck2"}:
@@ -190,8 +197,11 @@ def _drive(args) -> int:
     from testbed.robots.driver import EPuck
 
     left, right = parse_speeds(args.speed)
-    if args.duration <= 0:
-        raise ConfigurationError(f"--duration must be positive seconds, got {args.duration}")
+    if not 0 < args.duration <= MAX_DRIVE:
+        raise ConfigurationError(f"--duration must be a number of seconds in (0, {MAX_DRIVE:g}], got {args.duration}; "
+                                 "a smoke test needs a second or two")
+    if not 0 < args.timeout <= 60:
+        raise ConfigurationError(f"--timeout must be seconds in (0, 60], got {args.timeout}")
     if args.url == "emulated":
         from testbed.clock import VirtualClock
         from testbed.robots.emulation import make_emulated_fleet

@@ -40,8 +40,8 @@ class FleetReply:
 @dataclass(frozen=True)
 class FleetEvent:
     time: float
-    robot: int
-    what: str       # "lost" or "back"
+    robot: int      # index into Fleet.robots (0..N-1); robot.name is its number 1..N
+    what: str       # "lost", "back", "resync", "restart" or "stop_unacknowledged"
     detail: str
 
 
@@ -107,6 +107,9 @@ class Fleet:
         lost = self._lost_since
         for i, robot in enumerate(self.robots):
             arguments = args[i] if args is not None else ()
+            if i in lost and getattr(robot, "heard_again", None) is not None and robot.heard_again():
+                del self._lost_since[i], self._next_try[i]  # it answered the last retry: back now
+                self._event(i, "back", f"robot {robot.name} answers again")
             if i not in lost:
                 answered[i] = self._attempt(i, method, arguments, results)
             elif self.clock.now() >= self._next_try[i]:
@@ -122,7 +125,17 @@ class Fleet:
             else:
                 continue
             sent_at[i] = robot.last_sent_at
+        self._collect_robot_events()
         return results, np.array(sent_at), np.array(answered)
+
+    def _collect_robot_events(self) -> None:
+        """The drivers' own events (resynchronisations, restarts) into :attr:`events`."""
+        for i, robot in enumerate(self.robots):
+            events = getattr(robot, "events", None)
+            if events:
+                for t, what, detail in events:
+                    self.events.append(FleetEvent(t, i, what, detail))
+                events.clear()
 
     def _attempt(self, i: int, method: str, arguments, results: list, reopen: bool = False) -> bool:
         """One call on robot ``i`` (its result into ``results[i]``); False, and the robot marked
@@ -153,7 +166,7 @@ class Fleet:
     def _event(self, i: int, what: str, detail: str) -> None:
         event = FleetEvent(self.clock.now(), i, what, detail)
         self.events.append(event)
-        (log.warning if what == "lost" else log.info)("fleet robot %d %s: %s", i + 1, what, detail)  # 1..N
+        (log.warning if what == "lost" else log.info)("fleet robot %s %s: %s", self.robots[i].name, what, detail)
 
     def command(self, speeds) -> FleetReply:
         """Send (N, 2) wheel speeds (steps/s) one robot after another, reading each one's counters."""
@@ -170,23 +183,46 @@ class Fleet:
         results, sent_at, answered = self._each("read_steps")
         return FleetReply(self._steps(results), sent_at, answered)
 
-    def stop(self) -> None:
-        """Stop every robot whose port is open (lost ones are tried too), whatever each was in
-        the middle of: the stops go out to all robots first, then each acknowledgement is
-        awaited (up to that robot's ``timeout``), so no robot waits for another's reply."""
-        sent = []
-        for i, robot in enumerate(self.robots):
-            try:
-                if robot.is_open:
+    def stop(self, attempts: int = 3) -> list[int]:
+        """Stop every robot (lost ones too), whatever each was in the middle of; returns the
+        indices of the robots that acknowledged. Never raises for a port that fails or has
+        gone: the stops go out to all robots first (a robot whose port had failed gets it
+        reopened), then each acknowledgement is awaited (up to that robot's ``timeout``), so no
+        robot waits for another's reply; robots that did not acknowledge get the stop again, up
+        to ``attempts`` rounds in all. A robot that never acknowledged is an event
+        ("stop_unacknowledged") and a log warning."""
+        acknowledged: list[int] = []
+        todo = list(range(self.n_robots))
+        errors: dict[int, Exception] = {}
+        for _ in range(max(1, attempts)):
+            sent = []
+            for i in todo:
+                robot = self.robots[i]
+                try:
+                    if not robot.is_open:
+                        robot.reopen_port()
                     robot.send_stop()
                     sent.append(i)
-            except EPuckError as error:
-                log.warning("fleet robot %d: could not stop: %s", i, error)
-        for i in sent:
-            try:
-                self.robots[i].await_stop_acknowledgement()
-            except EPuckError as error:
-                log.warning("fleet robot %d: could not stop: %s", i, error)
+                except Exception as error:  # noqa: BLE001 - a stop goes on to the next robot whatever happens
+                    errors[i] = error
+            for i in sent:
+                try:
+                    self.robots[i].await_stop_acknowledgement()
+                    acknowledged.append(i)
+                    errors.pop(i, None)
+                except Exception as error:  # noqa: BLE001
+                    errors[i] = error
+            todo = [i for i in todo if i not in acknowledged]
+            if not todo:
+                break
+        for i in todo:
+            self._stop_failed(i, errors.get(i, EPuckError("no acknowledgement")))
+        self._collect_robot_events()
+        return sorted(acknowledged)
+
+    def _stop_failed(self, i: int, error: Exception) -> None:
+        self.events.append(FleetEvent(self.clock.now(), i, "stop_unacknowledged", str(error)))
+        log.warning("fleet robot %s: could not stop: %s", self.robots[i].name, error)
 
     def close(self) -> None:
         """Stop every robot (as :meth:`stop`) and close every port."""
@@ -194,7 +230,10 @@ class Fleet:
             self.stop()
         finally:
             for robot in self.robots:
-                robot.close(stop=False)
+                try:
+                    robot.close(stop=False)
+                except Exception as error:  # noqa: BLE001 - close every port whatever one does
+                    log.warning("fleet robot %s: closing its port failed: %s", robot.name, error)
 
     def __enter__(self) -> "Fleet":
         return self
