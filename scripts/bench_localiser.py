@@ -20,8 +20,20 @@ wall time of each stage called alone on the same frame): the image passes, the c
 tests, the compiled per-marker measurement of the candidates a full search measures (the known
 landmarks are skipped between their readings), and the rest of ``locate`` (bookkeeping).
 
+Independent frames (``--conditions all`` or a comma-separated list of names of
+imagegen.conditions.CONDITIONS): ``--scenes`` random scenes per condition from the independent
+ray-cast generator (imagegen: the printed SVG sheets, real-lens and sensor effects), each
+calibrated with ``calibrate_floor`` and localised; the table gives per condition the robots
+found, wrong IDs, false detections (over both the full search and a tracking pass of the same
+frame), position RMS / max (all, and where the black disc is >= 30 px across), heading RMS,
+calibrations made and their reported against their true floor error, the robots found with the
+true calibration, and for the motion-blur and cable conditions the share of frames whose
+special marker was found. ``--cache DIR`` keeps the generated frames (keyed by a hash of the
+generator's sources) so that a second run only localises; ``--generate-only`` fills the cache.
+
 Usage: python scripts/bench_localiser.py [--frames 500] [--repeat 200] [--baseline REV]
            [--skip-accuracy] [--stages] [--json out.json]
+       python scripts/bench_localiser.py --conditions all [--scenes 100] [--cache DIR] [--markdown]
 """
 
 from __future__ import annotations
@@ -39,6 +51,8 @@ import time
 import numpy as np
 
 from benchutil import load_average
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from testbed.vision import benchset
 from testbed.vision.localiser import Localiser
@@ -183,6 +197,52 @@ def hundred_robot_frame():
     return calibration, image, poses
 
 
+def _fmt(value, digits=2):
+    return "-" if value is None or (isinstance(value, float) and not np.isfinite(value)) else f"{value:.{digits}f}"
+
+
+def independent_table(names: list[str], scenes: int, cache: str | None, first_seed: int = 0,
+                      generate_only: bool = False) -> dict:
+    """Run the conditions on the independent generator's frames; print the table, return the summaries."""
+    from imagegen import conditions as cond, evaluate
+
+    out = {}
+    header = ("| condition | frames | robots found | wrong IDs | false det. | pos RMS / max (mm) | "
+              "pos RMS / max, disc >= 30 px (mm) | heading RMS (deg) | calibrated | calib. error reported / true "
+              "(median mm) | found, true calib. | marker found (motion/cable) | tracking lost |")
+    rows = []
+    for name in names:
+        results = []
+        t = time.perf_counter()
+        for seed in range(first_seed, first_seed + scenes):
+            sample = evaluate.cached_draw(name, seed, cache)
+            if not generate_only:
+                results.append(evaluate.evaluate(sample))
+        if generate_only:
+            print(f"{name}: {scenes} scenes generated ({time.perf_counter() - t:.0f} s)", flush=True)
+            continue
+        s = evaluate.summarise(results)
+        s["seconds"] = time.perf_counter() - t
+        out[name] = s
+        rows.append(f"| {name} | {s['frames']} | {s['found_pct']:.1f} % of {s['robots']} | {s['wrong_ids']} | "
+                    f"{s['false_detections']} | {_fmt(s['pos_rms_mm'], 3)} / {_fmt(s['pos_max_mm'])} | "
+                    f"{_fmt(s['pos_rms_big_mm'], 3)} / {_fmt(s['pos_max_big_mm'])} | {_fmt(s['heading_rms_deg'], 3)} | "
+                    f"{s['calibrated']}/{s['frames']} | {_fmt(s['calib_reported_rms_mm'], 3)} / "
+                    f"{_fmt(s['calib_true_rms_mm'], 3)} | {s['found_true_calib_pct']:.1f} % | "
+                    f"{_fmt(s['special_found_pct'], 0)}{' %' if np.isfinite(s['special_found_pct']) else ''} | "
+                    f"{s['tracking_lost']} |")
+        print(rows[-1], flush=True)
+        for message in s["refusals"]:
+            print(f"    refused: {message}")
+    if rows:
+        print()
+        print(header)
+        print("|" + "---|" * (header.count("|") - 1))
+        for row in rows:
+            print(row)
+    return out
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--frames", type=int, default=500, help="accuracy set size (default 500)")
@@ -192,8 +252,25 @@ def main(argv=None) -> int:
     parser.add_argument("--skip-accuracy", action="store_true")
     parser.add_argument("--baseline", metavar="REV", help="also time the localiser of this git revision, in turn")
     parser.add_argument("--stages", action="store_true", help="also time the stages of the current localiser")
+    parser.add_argument("--conditions", help="'all' or names of imagegen conditions: the independent-frame table only")
+    parser.add_argument("--scenes", type=int, default=100, help="scenes per condition (default 100)")
+    parser.add_argument("--first-seed", type=int, default=0)
+    parser.add_argument("--cache", help="folder for the generated frames")
+    parser.add_argument("--generate-only", action="store_true", help="only fill the cache")
     args = parser.parse_args(argv)
     results = {}
+    if args.conditions:
+        from imagegen import conditions as cond
+
+        names = list(cond.CONDITIONS) if args.conditions == "all" else args.conditions.split(",")
+        unknown = [n for n in names if n not in cond.CONDITIONS]
+        if unknown:
+            parser.error(f"unknown condition(s) {unknown}; choose from {list(cond.CONDITIONS)}")
+        results["independent"] = independent_table(names, args.scenes, args.cache, args.first_seed, args.generate_only)
+        if args.json:
+            with open(args.json, "w", encoding="utf-8") as handle:
+                json.dump(results, handle, indent=2, default=float)
+        return 0
     if not args.skip_accuracy:
         t = time.perf_counter()
         results["accuracy"] = accuracy(args.frames, args.seed)
