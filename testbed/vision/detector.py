@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from testbed.vision import contour_measures, geometry, markers, search_mask
+from testbed.vision import contour_measures, geometry, marker_measurement, markers, search_mask
 
 #: Radii of the pattern, as fractions of the black disc's radius.
 _R = markers.ROBOT_GEOMETRY
@@ -75,6 +75,9 @@ class DetectorSettings:
     #: image region (cell size ``radius_map_step`` px), from a calibration; narrows the search.
     radius_map: np.ndarray | None = field(default=None, repr=False)
     radius_map_step: int = 40
+    #: With a calibration, also look for markers by their bright white centre where the
+    #: threshold's blobs found none (:func:`find_bright_centres`; blur, dark robot tops).
+    centre_search: bool = True
 
     def expected_radii(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
         """:meth:`expected_radius` at many pixels (arrays of one shape)."""
@@ -221,6 +224,71 @@ def find_candidates(gray: np.ndarray, settings: DetectorSettings,
     if with_reserve:
         return centres, shapes, e[:, 5] > 0, ~first
     return centres, shapes, e[:, 5] > 0
+
+
+def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: np.ndarray | None = None,
+                        limit: int = 32) -> tuple[np.ndarray, np.ndarray]:
+    """White-centre candidates found by brightness alone: centres (K, 2), shapes (K, 3) px.
+
+    The second way into a marker, for the cases where its black disc does not come out of the
+    local threshold as a blob of its own: blur or a dark robot top washing out the card's thin
+    white margin, so that the disc merges with the top and the robot's visible side. The white
+    centre, a bright disc inside the inner black ring, stays the sharpest part of a marker. A
+    centre-surround filter (mean of a box inside the white centre minus the mean of the
+    surrounding square, which lies in the inner black ring) at the expected marker size peaks
+    there; its local maxima above half the least marker contrast are returned, at most
+    ``limit``, strongest first, none within 2.3 expected disc radii of a point of ``exclude``
+    (M, 2) (markers already found). Needs ``settings.radius_map`` (a calibration).
+    """
+    if settings.radius_map is None:
+        return np.zeros((0, 2)), np.zeros((0, 3))
+    radius = float(np.median(settings.radius_map))
+    # half resolution (area mean, never the minimum: that would darken the centre) for markers
+    # large enough that the white centre stays >= 2 px across there
+    s = 2 if radius >= 12.0 else 1
+    small = gray if s == 1 else cv2.resize(gray, (gray.shape[1] // s, gray.shape[0] // s), interpolation=cv2.INTER_AREA)
+    r = radius / s
+    inner = max(1, int(round(0.2 * r)))  # half side of a box inside the white centre (0.3 r)
+    outer = max(inner + 1, int(round(0.46 * r)))  # half side of a box inside the inner ring (0.48 r)
+    a_in, a_out = (2 * inner + 1) ** 2, (2 * outer + 1) ** 2
+    # centre mean minus the mean of the square ring around it is a_out / (a_out - a_in) times
+    # the difference of the two box means (uint8, saturating at 0: only bright centres count)
+    response = cv2.subtract(cv2.blur(small, (2 * inner + 1, 2 * inner + 1)), cv2.blur(small, (2 * outer + 1, 2 * outer + 1)))
+    level = int(np.ceil(settings.min_contrast / 2 * (a_out - a_in) / a_out))
+    size = max(3, int(round(0.8 * r)) | 1)
+    peaks = cv2.compare(response, cv2.dilate(response, np.ones((size, size), np.uint8)), cv2.CMP_GE)
+    peaks &= cv2.compare(response, level, cv2.CMP_GT)
+    border = int(np.ceil(1.1 * r)) + 1
+    peaks[:border], peaks[-border:], peaks[:, :border], peaks[:, -border:] = 0, 0, 0, 0
+    points = cv2.findNonZero(peaks)
+    if points is None:
+        return np.zeros((0, 2)), np.zeros((0, 3))
+    points = points.reshape(-1, 2)
+    strength = response[points[:, 1], points[:, 0]]
+    order = np.argsort(-strength, kind="stable")[:4 * limit]
+    centres = points[order].astype(np.float64) * s + (s - 1) / 2.0
+    expected = settings.expected_radii(centres[:, 0], centres[:, 1]).astype(np.float64)
+    keep = np.ones(len(centres), bool)
+    if exclude is not None and len(exclude):
+        d = np.linalg.norm(centres[:, None, :] - np.asarray(exclude)[None, :, :], axis=2)
+        # (around a marker found, its card's white margin and the floor beside a dark robot
+        # also peak; two robots' centres are >= 2.6 disc radii apart, a landmark's card is
+        # 1.5 robot disc radii wide)
+        keep &= ~(d < 2.3 * expected[:, None]).any(axis=1)
+    centres, expected = centres[keep], expected[keep]
+    # strongest first, none within 0.8 disc radii of a stronger one (plateaus of equal values)
+    close = np.linalg.norm(centres[:, None, :] - centres[None, :, :], axis=2) < 0.8 * expected[:, None]
+    chosen = np.zeros(len(centres), bool)
+    free = np.ones(len(centres), bool)
+    for i in range(len(centres)):
+        if free[i]:
+            chosen[i] = True
+            free &= ~close[i]
+            if chosen.sum() == limit:
+                break
+    centres, expected = centres[chosen], expected[chosen]
+    r_centre = CENTRE_RHO * expected
+    return centres, geometry.shapes_from_axes(r_centre, r_centre, np.zeros(len(centres)))
 
 
 def _one_hole_per_marker(holes: np.ndarray, s: int, settings: DetectorSettings) -> np.ndarray:
@@ -525,7 +593,12 @@ def refine_edges(gray: np.ndarray, centres: np.ndarray, shapes: np.ndarray, sett
         ok2 = True
     rms = np.sqrt((res * res * outer_w).sum(axis=1) / np.maximum(outer_w.sum(axis=1), 1))
     inner_w = w[m:]
-    ok &= ok2 & (outer_w.sum(axis=1) >= 0.7 * p) & (inner_w.sum(axis=1) >= 0.6 * p)
+    # With too few outer points (a dark robot top and blur wash out the card's thin white
+    # margin) the inner edge alone places the marker; the outer points get no weight.
+    inner_only = outer_w.sum(axis=1) < marker_measurement.OUTER_SHARE * p
+    outer_w = np.where(inner_only[:, None], 0.0, outer_w)
+    ok &= ok2 & (inner_w.sum(axis=1) >= marker_measurement.INNER_SHARE * p)
+    ok &= ~inner_only | (inner_w.sum(axis=1) >= marker_measurement.INNER_ONLY_SHARE * p)
     return EdgeFit(np.stack([xo, yo], axis=2), outer_w, np.stack([x[m:], y[m:]], axis=2), inner_w, c, s, ok, rms)
 
 
@@ -653,7 +726,8 @@ def read_patterns(gray: np.ndarray, to_pixels, count: int, settings: DetectorSet
     expected = _ROTATED[code_idx, rot]
     errors = (hard != expected).sum(axis=1)
     ok &= errors <= settings.max_bit_errors
-    ok &= margin >= settings.min_code_margin
+    # (less margin for a reading with no misread sector: see marker_measurement.read_pattern)
+    ok &= margin >= np.where(errors > 0, 1.0, marker_measurement.EXACT_MARGIN_FRACTION) * settings.min_code_margin
     kind = _ALL_KINDS[code_idx]
     # The centre must agree with the code: white for a robot, the black dot for a landmark.
     ok &= np.where(kind == LANDMARK, centre_dark, ~centre_dark)

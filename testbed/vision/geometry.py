@@ -303,6 +303,7 @@ def fit_concentric_circles_joined(pts: np.ndarray, w: np.ndarray, n_out: int
     centre_local = -0.5 * sol[:, :2]
     c2 = (centre_local * centre_local).sum(axis=1)
     radii = np.sqrt(np.maximum(c2[:, None] - sol[:, 2:4], 0.0))  # (M, 2) outer, inner
+    radii[:, 0] = np.where(w[:, :n_out].sum(axis=1) > 0, radii[:, 0], 0.0)  # (0: no outer points)
     dist = np.sqrt(((p - centre_local[:, None, :]) ** 2).sum(axis=2))
     dist[:, :n_out] -= radii[:, 0:1]
     dist[:, n_out:] -= radii[:, 1:2]

@@ -313,6 +313,8 @@ class Localiser:
                 found = self._measure(gray, centres[first], shapes[first], from_centre[first])
                 if reserve.any():
                     found = self._try_reserve(gray, found, centres[reserve], shapes[reserve], from_centre[reserve])
+                if self.settings.centre_search:
+                    found = self._try_bright_centres(gray, found, None if known is None else known.pixels)
                 if known is not None:
                     found = _Found(*(np.concatenate([getattr(found, f), getattr(known, f)])
                                      for f in ("kind", "ids", "poses", "confidence", "pixels", "shapes")))
@@ -354,6 +356,19 @@ class Localiser:
         if not len(centres):
             return found
         more = self._measure(gray, centres, shapes, from_centre)
+        return _Found(*(np.concatenate([getattr(found, f), getattr(more, f)])
+                        for f in ("kind", "ids", "poses", "confidence", "pixels", "shapes")))
+
+    def _try_bright_centres(self, gray, found: "_Found", landmarks: np.ndarray | None) -> "_Found":
+        """``found`` plus the markers whose white centres :func:`detector.find_bright_centres`
+        finds away from ``found`` and the known ``landmarks`` (L, 2) px."""
+        taken = found.pixels if landmarks is None else np.concatenate([found.pixels, landmarks])
+        centres, shapes = detector.find_bright_centres(gray, self.settings, taken)
+        if not len(centres):
+            return found
+        more = self._measure(gray, centres, shapes, np.ones(len(centres), bool))
+        if not len(more.ids):
+            return found
         return _Found(*(np.concatenate([getattr(found, f), getattr(more, f)])
                         for f in ("kind", "ids", "poses", "confidence", "pixels", "shapes")))
 
@@ -454,7 +469,12 @@ class Localiser:
         edge_w = np.concatenate([e.outer_w, e.inner_w], axis=1)
         centres, radii, rms = geometry.fit_concentric_circles_joined(on_plane, edge_w, n_out)
         to_norm = calib.plane_to_normalised(z)
-        scale = radii[:, 0:1, None]
+        g = markers.ROBOT_GEOMETRY
+        inner_only = radii[:, 0] == 0.0
+        # (marker_measurement.pattern_radius: a robot marker's printed radius, else the fitted one)
+        r_pattern = np.where(inner_only, radii[:, 1] * (g.black_outer / g.centre), radii[:, 0])
+        r_pattern = np.where(np.abs(r_pattern / g.black_outer - 1) < 0.15, g.black_outer, r_pattern)
+        scale = r_pattern[:, None, None]
 
         def to_pixels(local):
             return calib.distort(geometry.apply_homography(to_norm, centres[:, None, :] + local[None] * scale))
@@ -464,8 +484,7 @@ class Localiser:
         if expected_ids is not None:
             ok &= (readings.kind == ROBOT) & (readings.ids == expected_ids)
         robot = ok & (readings.kind == ROBOT)
-        g = markers.ROBOT_GEOMETRY
-        robot &= (np.abs(radii[:, 0] / g.black_outer - 1) < 0.15) & (np.abs(radii[:, 1] / g.centre - 1) < 0.25)
+        robot &= _radii_match(radii, g, inner_only)
         landmark = ok & (readings.kind == LANDMARK)
         xy = centres.copy()
         if not self.bias_correction:
@@ -475,9 +494,7 @@ class Localiser:
             floor = calib.normalised_to_plane(0.0)
             on_floor = geometry.undistort_and_map(edge_pixels[lm], calib.camera_matrix, calib.distortion, floor)
             c0, r0, rms0 = geometry.fit_concentric_circles_joined(on_floor, edge_w[lm], n_out)
-            gl = markers.LANDMARK_GEOMETRY
-            good = (np.abs(r0[:, 0] / gl.black_outer - 1) < 0.15) & (np.abs(r0[:, 1] / gl.centre - 1) < 0.25)
-            landmark[lm] = good
+            landmark[lm] = _radii_match(r0, markers.LANDMARK_GEOMETRY, inner_only[lm])
             xy[lm] = c0 if self.bias_correction else geometry.apply_homography(floor, calib.undistort(e.centres[lm]))
             rms[lm] = rms0
         use = np.flatnonzero(robot | landmark)
@@ -486,6 +503,13 @@ class Localiser:
                 * np.where(readings.bit_errors > 0, 0.6, 1.0))
         poses = np.column_stack([xy, readings.rotation])
         return _Found(readings.kind[use], readings.ids[use], poses[use], conf[use], e.centres[use], e.shapes[use])
+
+
+def _radii_match(radii: np.ndarray, g: markers.MarkerGeometry, inner_only: np.ndarray) -> np.ndarray:
+    """(M,) bool: fitted radii (M, 2) [outer, inner] m are the printed ones
+    (marker_measurement.radii_match)."""
+    both = (np.abs(radii[:, 0] / g.black_outer - 1) < 0.15) & (np.abs(radii[:, 1] / g.centre - 1) < 0.25)
+    return np.where(inner_only, np.abs(radii[:, 1] / g.centre - 1) < 0.15, both)
 
 
 @dataclass

@@ -39,6 +39,14 @@ DOT_RHO = markers.DOT_FRACTION / markers.BLACK_OUTER_FRACTION
 INNER_LIMIT = 0.45 * (INNER_RING_RHO - CENTRE_RHO)
 #: Samples across each edge window (edge_round's ``steps``).
 EDGE_STEPS = 9
+#: Fraction of the code margin needed by a reading without misread sectors.
+EXACT_MARGIN_FRACTION = 0.5
+#: Least share of outer edge points of a marker; with fewer, the inner edge alone (at least
+#: INNER_ONLY_SHARE of its points) places it (a dark robot top and blur can wash out the
+#: card's thin white margin, while the white centre's edge stays sharp).
+OUTER_SHARE = 0.7
+INNER_SHARE = 0.6
+INNER_ONLY_SHARE = 0.85
 
 
 # ----------------------------------------------------------------------------- sampling
@@ -333,7 +341,12 @@ def refine_one(gray, e, from_centre, wide, ux, uy, min_step, outer, outer_w, inn
         inner[k, 0] = xs[k]
         inner[k, 1] = ys[k]
         inner_w[k] = ws[k]
-    ok = ok and n_out >= 0.7 * p and n_in >= 0.6 * p
+    if n_out < OUTER_SHARE * p:
+        # the inner edge alone: the outer points (few, likely biased) get no weight
+        ok = ok and n_in >= INNER_ONLY_SHARE * p
+        for k in range(p):
+            outer_w[k] = 0.0
+    ok = ok and n_in >= INNER_SHARE * p
     return ok, rms
 
 
@@ -442,10 +455,13 @@ def fit_concentric(px, py, w, n_out):
     a = np.zeros((4, 4))
     b = np.zeros(4)
     d = np.zeros(4)
+    w_out = 0.0
     for k in range(n):
         wk = w[k]
         if wk == 0.0:
             continue
+        if k < n_out:
+            w_out += wk
         x = px[k] - rx
         y = py[k] - ry
         d[0] = x
@@ -464,7 +480,7 @@ def fit_concentric(px, py, w, n_out):
     cx = -0.5 * sol[0]
     cy = -0.5 * sol[1]
     c2 = cx * cx + cy * cy
-    r_out = math.sqrt(max(c2 - sol[2], 0.0))
+    r_out = math.sqrt(max(c2 - sol[2], 0.0)) if w_out > 0.0 else 0.0  # (0: no outer points)
     r_in = math.sqrt(max(c2 - sol[3], 0.0))
     acc = 0.0
     for k in range(n):
@@ -485,6 +501,31 @@ def _fit_on_plane(outer, outer_w, inner, inner_w, k, dist, to_plane, qx, qy, qw)
         qx[p + j], qy[p + j] = undistort_and_map(inner[j, 0], inner[j, 1], k, dist, to_plane)
         qw[p + j] = inner_w[j]
     return fit_concentric(qx, qy, qw, p)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def pattern_radius(r_out, r_in, robot_radii):
+    """Black-disc radius (m) to scale the pattern reading by, from the fitted radii.
+
+    A fit within 15 % of the robot marker's printed radius is a robot marker's (a landmark's is
+    a third larger): its printed radius is exact, while blur and a dark surround bias the
+    fitted outer edge inwards by several per cent, which moves the reading of the thin outer
+    ring onto the code. Without outer points (r_out 0) the inner radius scales.
+    """
+    if r_out == 0.0:
+        r_out = r_in * (robot_radii[0] / robot_radii[1])
+    if abs(r_out / robot_radii[0] - 1.0) < 0.15:
+        return robot_radii[0]
+    return r_out
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def radii_match(r_out, r_in, printed, inner_only):
+    """Whether fitted radii (m) are the printed (black disc, white centre) ones: within 15 % and
+    25 %, or the inner one within 15 % when the outer edge was not used."""
+    if inner_only:
+        return abs(r_in / printed[1] - 1.0) < 0.15
+    return abs(r_out / printed[0] - 1.0) < 0.15 and abs(r_in / printed[1] - 1.0) < 0.25
 
 
 # ----------------------------------------------------------------------------- code reading
@@ -585,7 +626,9 @@ def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sec
         s = 1.0 if soft[b] > 0.0 else (-1.0 if soft[b] < 0.0 else 0.0)
         if s != rotated_t[b, best_row]:
             errors += 1
-    ok = ok and errors <= max_bit_errors and margin >= min_code_margin
+    # (a reading with no misread sector needs less margin: blur shrinks the narrow sectors'
+    # soft bits, and with every sector right another code is at least 3 flips away)
+    ok = ok and errors <= max_bit_errors and margin >= (min_code_margin if errors > 0 else EXACT_MARGIN_FRACTION * min_code_margin)
     rotation = phase + (best_row % n_bits) * (2.0 * math.pi / n_bits)
     rotation = math.atan2(math.sin(rotation), math.cos(rotation))
     return ok, best_row // n_bits, rotation, errors, margin, contrast, centre_dark
@@ -673,6 +716,8 @@ def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays
         if not valid:
             continue
         cx, cy, r_out, r_in, rms = _fit_on_plane(outer, outer_w, inner, inner_w, k, dist, to_plane, qx, qy, qw)
+        inner_only = r_out == 0.0
+        r_out = pattern_radius(r_out, r_in, robot_radii)
         _sample_pattern(gray, cx, cy, r_out, pattern_local, to_norm, k, dist, values)
         ok, row, rotation, errors, margin, _, centre_dark = read_pattern(
             values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sector_centres, rotated, min_contrast,
@@ -686,11 +731,11 @@ def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays
         if expected_ids[i] >= 0 and (kd != 0 or code_ids[row] != expected_ids[i]):
             continue
         if kd == 0:
-            if not (abs(r_out / robot_radii[0] - 1.0) < 0.15 and abs(r_in / robot_radii[1] - 1.0) < 0.25):
+            if not radii_match(r_out, r_in, robot_radii, inner_only):
                 continue
         else:
             cx, cy, r_out, r_in, rms = _fit_on_plane(outer, outer_w, inner, inner_w, k, dist, to_floor, qx, qy, qw)
-            if not (abs(r_out / landmark_radii[0] - 1.0) < 0.15 and abs(r_in / landmark_radii[1] - 1.0) < 0.25):
+            if not radii_match(r_out, r_in, landmark_radii, inner_only):
                 continue
         use[i] = True
         kind[i] = kd

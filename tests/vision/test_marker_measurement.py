@@ -132,8 +132,11 @@ def test_compiled_edges_match_refine_edges(candidates):
             both = ok[:, None] & (ref.outer_w > 0) & (outer_w > 0)
             diff = np.abs(outer - ref.outer)[both]
             assert diff.max() < 0.25 and np.sqrt(np.mean(diff ** 2)) < 0.015
-            assert np.abs(centres - ref.centres)[ok].max() < 0.02
-            assert np.abs(shapes - ref.shapes)[ok].max() < 0.02
+            # (rows placed by the inner edge alone, whose outer edge was washed out, keep the
+            # outer ellipse of the wide pass only as a search window)
+            full = ok & (outer_w.sum(axis=1) > 0) & (ref.outer_w.sum(axis=1) > 0)
+            assert np.abs(centres - ref.centres)[full].max() < 0.02
+            assert np.abs(shapes - ref.shapes)[full].max() < 0.02
             # at most a point or two per edge sits at the outlier limit and flips
             assert (np.abs(outer_w - ref.outer_w)[ok].sum(axis=1) <= 2).all()
             assert (np.abs(inner_w - ref.inner_w)[ok].sum(axis=1) <= 2).all()
