@@ -1,16 +1,20 @@
 """Making calibrations: the floor homography from landmarks, intrinsics from circle grids.
 
 Floor calibration (:func:`calibrate_floor`): the landmarks are found in one image, matched by ID
-to their arena coordinates in a layout file, and ``cv2.findHomography`` with RANSAC fits the
+to their arena coordinates in a layout file, and ``cv2.findHomography`` with RANSAC starts the
 homography from undistorted pixels to the floor. The landmark centres are then corrected for the
 perspective bias of ellipse centres (each landmark's edge points are mapped to the floor with
 the current homography and a circle pair is fitted there; its centre is mapped back) and the
-homography re-fitted, twice. Each landmark's residual in mm and the RMS are stored.
+homography re-fitted by least squares over every landmark found. Each landmark's residual in mm
+and the RMS over all of them are stored; with 5 or more landmarks the note also gives each
+landmark's error predicted from the others (leave one out), the figure for points the fit did
+not see.
 
 Refusals (:class:`CalibrationError`, each saying what to fix): fewer than 4 landmarks found; a
 landmark ID found twice; a landmark found that the layout does not list; the landmarks nearly
-collinear; a residual above the threshold; a focal length that cannot be estimated when no
-intrinsics are given.
+collinear, or no four of them in general position (three on one wall and one more); a residual
+above the threshold; without intrinsics, a focal length that cannot be estimated, or landmarks
+that a distortion-free lens does not fit (predicted from each other to more than 0.5 mm RMS).
 
 Intrinsic calibration (:func:`calibrate_intrinsics`): ``cv2.findCirclesGrid`` on each image and
 ``cv2.calibrateCamera``.
@@ -37,6 +41,12 @@ MIN_SPREAD_RATIO = 0.1
 #: Least camera tilt (deg) from the floor normal at which the focal length is estimated from
 #: the floor homography; a camera closer to straight down must be given its intrinsics.
 MIN_TILT_FOR_FOCAL_DEG = 2.5
+#: Least height of a triangle of landmarks over its longest side, relative to the layout's
+#: size, for the three to count as off one line.
+MIN_TRIANGLE_HEIGHT = 0.05
+#: Without intrinsics (no distortion model), the largest RMS error (mm) of landmarks predicted
+#: from the others that is accepted: more means the lens distorts.
+MAX_PREDICTED_MM_WITHOUT_INTRINSICS = 0.5
 
 
 # ----------------------------------------------------------------------------- layout files
@@ -134,6 +144,7 @@ def calibrate_floor(image: np.ndarray, layout: dict[int, tuple[float, float]],
     if sv[1] < MIN_SPREAD_RATIO * sv[0]:
         raise CalibrationError(f"landmarks {sorted(ids)} are nearly collinear (spread ratio {sv[1] / sv[0]:.3f} < "
                                f"{MIN_SPREAD_RATIO}); place them around the arena, e.g. in its four corners")
+    _check_general_position(ids, floor, layout)
     given = camera_matrix is not None
     if given:
         k = np.asarray(camera_matrix, float)
@@ -156,20 +167,25 @@ def calibrate_floor(image: np.ndarray, layout: dict[int, tuple[float, float]],
     inliers = inliers.reshape(-1).astype(bool)
     outer = ideal(lms.edges.outer)
     inner = ideal(lms.edges.inner)
-    for _ in range(2):
+    for pass_ in range(3):
         # Circle fit on the floor: the true landmark centres, free of the ellipse-centre bias.
         on_floor, radii, _ = geometry.fit_concentric_circles(
             geometry.apply_homography(homography, outer), lms.edges.outer_w,
             geometry.apply_homography(homography, inner), lms.edges.inner_w)
         centres = geometry.apply_homography(np.linalg.inv(homography), on_floor)
-        refit, _ = cv2.findHomography(centres[inliers], floor[inliers], 0)
+        # The RANSAC inliers only start the fit (a grossly misplaced landmark must not bend the
+        # first centres); the calibration is the least-squares fit over every landmark found,
+        # and its errors are those of every landmark.
+        first = inliers if pass_ == 0 else np.ones(len(ids), bool)
+        refit, _ = cv2.findHomography(centres[first], floor[first], 0)
         if refit is None:
             break
         homography = refit
     estimated = geometry.apply_homography(homography, centres)
     errors_mm = np.linalg.norm(estimated - floor, axis=1) * 1e3
-    residuals = [LandmarkResidual(i, float(x), float(y), float(u), float(v), float(e), bool(ok))
-                 for i, (x, y), (u, v), e, ok in zip(ids, floor, lms.centres, errors_mm, inliers)]
+    residuals = [LandmarkResidual(i, float(x), float(y), float(u), float(v), float(e), True)
+                 for i, (x, y), (u, v), e in zip(ids, floor, lms.centres, errors_mm)]
+    predicted_mm = leave_one_out_errors_mm(centres, floor)
     worst = int(np.argmax(errors_mm))
     if errors_mm[worst] > max_error_mm and len(ids) >= 6:
         # A projective fit can bend to a misplaced landmark and blame a good one; the culprit is
@@ -205,6 +221,16 @@ def calibrate_floor(image: np.ndarray, layout: dict[int, tuple[float, float]],
             f"({floor[worst, 0]:.3f}, {floor[worst, 1]:.3f}) m (threshold {max_error_mm:g} mm); measure its "
             "position again and fix the layout, or flatten the landmark"
             + ("" if given else "; a lens with visible distortion needs intrinsics (--intrinsics)"))
+    if not given and len(ids) >= 5 and np.sqrt(np.mean(predicted_mm ** 2)) > MAX_PREDICTED_MM_WITHOUT_INTRINSICS:
+        raise CalibrationError(
+            f"without intrinsics the landmarks fit a distortion-free lens only to "
+            f"{np.sqrt(np.mean(predicted_mm ** 2)):.1f} mm RMS (each predicted from the others; limit "
+            f"{MAX_PREDICTED_MM_WITHOUT_INTRINSICS:g} mm), so the lens distorts and positions inside the arena would "
+            "be off by millimetres: calibrate the lens with `testbed calibrate-intrinsics` and give --intrinsics FILE")
+    loo = (f"; each landmark predicted from the others: RMS {np.sqrt(np.mean(predicted_mm ** 2)):.3f} mm, "
+           f"max {predicted_mm.max():.3f} mm" if len(ids) >= 5 else
+           "; 4 landmarks: the fit passes through all of them, its error is unchecked")
+    note = (note + loo) if note else loo[2:]
     source = intrinsics_source if given else "estimated"
     if not given and focal_px is None:
         f = geometry.focal_from_homography(np.linalg.inv(homography), (k[0, 2], k[1, 2]))
@@ -224,6 +250,77 @@ def calibrate_floor(image: np.ndarray, layout: dict[int, tuple[float, float]],
         k = k_new
     calib = Calibration(w, h, k, dist, homography, marker_height, source, residuals, max_error_mm, note)
     return calib
+
+
+def leave_one_out_errors_mm(centres: np.ndarray, floor: np.ndarray) -> np.ndarray:
+    """(N,) mm: each landmark's distance from where the least-squares homography of the others
+    puts it (centres (N, 2) undistorted px, floor (N, 2) m); empty below 5 landmarks.
+
+    Unlike the residuals of a fit through all of them (zero with 4 landmarks, and shrunk by
+    the fit with a few more), this is what the calibration's error is at a point it was not
+    fitted to: the honest figure for the rest of the arena.
+    """
+    n = len(centres)
+    if n < 5:
+        return np.zeros(0)
+    out = np.empty(n)
+    for i in range(n):
+        rest = np.arange(n) != i
+        h_rest, _ = cv2.findHomography(centres[rest], floor[rest], 0)
+        if h_rest is None:
+            out[i] = np.inf
+            continue
+        out[i] = np.linalg.norm(geometry.apply_homography(h_rest, centres[i:i + 1]) - floor[i:i + 1]) * 1e3
+    return out
+
+
+def _check_general_position(ids: list[int], floor: np.ndarray, layout: dict) -> None:
+    """Refuse landmarks among which no four are in general position (no three on a line).
+
+    A homography needs four points no three of which are collinear; with three landmarks on one
+    wall and a fourth elsewhere the fit is degenerate (robots came out centimetres off) even
+    though the set as a whole is not collinear. The message names the line and says where to
+    add a landmark.
+    """
+    n = len(ids)
+    size = max(np.max(np.linalg.norm(floor[:, None] - floor[None], axis=2)), 1e-9)
+
+    def on_line(a, b, c):
+        # height of the triangle over its longest side, relative to the layout's size
+        p, q, r = floor[a], floor[b], floor[c]
+        area2 = abs((q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0]))
+        longest = max(np.hypot(*(q - p)), np.hypot(*(r - p)), np.hypot(*(r - q)), 1e-12)
+        return area2 / longest < MIN_TRIANGLE_HEIGHT * size
+
+    from itertools import combinations
+
+    for quad in combinations(range(n), 4):
+        if not any(on_line(*t) for t in combinations(quad, 3)):
+            return
+    # the largest group on one line
+    best = ()
+    for a, b in combinations(range(n), 2):
+        group = tuple(k for k in range(n) if k in (a, b) or on_line(a, b, k))
+        if len(group) > len(best):
+            best = group
+    line = sorted(ids[k] for k in best)
+    rest = sorted(ids[k] for k in range(n) if k not in best)
+    g = floor[list(best)]
+    mean = floor.mean(axis=0)
+    target = np.clip(2 * mean - g.mean(axis=0), -20, 20)
+    p0, p1 = floor[best[0]], floor[best[1]]
+    direction = (p1 - p0) / max(np.hypot(*(p1 - p0)), 1e-12)
+
+    def from_line(xy):
+        d = np.asarray(xy, float) - p0
+        return abs(d[0] * direction[1] - d[1] * direction[0])
+
+    off_line = [i for i, xy in layout.items() if i not in ids and from_line(xy) >= MIN_TRIANGLE_HEIGHT * size]
+    hint = (f"bring layout landmark(s) {sorted(off_line)} into view, or " if off_line else "")
+    raise CalibrationError(
+        f"landmarks {line} lie nearly on one line and {rest or 'no other'} cannot fix the view with them (a "
+        f"homography needs four landmarks, no three on a line); {hint}add a landmark away from that line, e.g. "
+        f"near ({target[0]:.2f}, {target[1]:.2f}) m")
 
 
 # ----------------------------------------------------------------------------- intrinsics

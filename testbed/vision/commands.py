@@ -166,8 +166,10 @@ def _calibrate(args) -> int:
     for lm in calib.landmarks:
         print(f"{lm.landmark_id:8d} {lm.x:8.3f} {lm.y:8.3f} {lm.u:9.2f} {lm.v:9.2f} {lm.error_mm:11.3f}"
               + ("" if lm.inlier else "  (outlier)"))
-    print(f"RMS error {calib.rms_error_mm:.3f} mm over {len(calib.landmarks)} landmarks "
+    print(f"RMS error {calib.rms_error_mm:.3f} mm over all {len(calib.landmarks)} landmarks "
           f"(threshold {calib.max_error_mm:g} mm); intrinsics: {calib.intrinsics_source}")
+    if calib.note:
+        print(f"note: {calib.note}")
     if len(calib.landmarks) == 4:
         print("note: with exactly 4 landmarks the homography fits them exactly, so these errors do not "
               "check it; place 5 or more landmarks for a checked calibration")

@@ -195,3 +195,38 @@ def test_too_few_grid_images_refused():
     blank = np.full((720, 1280), 200, np.uint8)
     with pytest.raises(CalibrationError, match="found in 0 image"):
         calibrate.calibrate_intrinsics([blank] * 3, (4, 11), 0.02)
+
+
+def test_three_landmarks_on_one_line_and_a_fourth_refused_with_where_to_add_one():
+    # three along the far wall and one corner: not collinear as a set, but no four in general
+    # position, so the homography is degenerate
+    camera = benchset.bench_camera(settings={"landmarks": [
+        {"id": 0, "x": 0.45, "y": 0.45}, {"id": 4, "x": 0.0, "y": 0.45}, {"id": 1, "x": -0.45, "y": 0.45},
+        {"id": 3, "x": 0.45, "y": -0.45}]})
+    frame, _ = camera.snapshot([], [], t=0.0)
+    layout = {lm.landmark_id: (lm.x, lm.y) for lm in camera.scene.landmarks}
+    with pytest.raises(CalibrationError, match=r"landmarks \[0, 1, 4\] lie nearly on one line") as refused:
+        _fit(frame.image, layout, camera.model)
+    assert "add a landmark away from that line" in str(refused.value)
+    # with the missing corner in the layout but out of view, the message asks for it
+    layout[2] = (-0.45, -0.45)
+    with pytest.raises(CalibrationError, match=r"bring layout landmark\(s\) \[2\] into view"):
+        _fit(frame.image, layout, camera.model)
+
+
+def test_reported_error_covers_every_landmark(landmark_frame, bench_camera):
+    layout = dict(LAYOUT6)
+    layout[4] = (0.0025, 0.45)  # 2.5 mm off: under the threshold, so accepted
+    calib = _fit(landmark_frame, layout, bench_camera.model, max_error_mm=3.0)
+    errors = np.array([lm.error_mm for lm in calib.landmarks])
+    assert all(lm.inlier for lm in calib.landmarks)  # a least-squares fit over all of them
+    assert calib.rms_error_mm == pytest.approx(np.sqrt(np.mean(errors ** 2)))
+    assert calib.rms_error_mm > 0.3  # the misplaced landmark shows in the reported error
+    assert "predicted from the others" in calib.note
+
+
+def test_distorting_lens_without_intrinsics_refused_plainly(landmark_frame):
+    # the benchmark camera has the C525's barrel distortion: without intrinsics positions inside
+    # the arena would be millimetres off, which the landmarks predicted from each other reveal
+    with pytest.raises(CalibrationError, match=r"lens distorts.*--intrinsics"):
+        calibrate.calibrate_floor(landmark_frame, LAYOUT6)
