@@ -122,7 +122,9 @@ def calibrate_floor(image: np.ndarray, layout: dict[int, tuple[float, float]],
     """
     gray = detector.to_gray(np.asarray(image))
     h, w = gray.shape
-    raw = detect_markers(gray, settings or DetectorSettings())
+    settings = settings or DetectorSettings()
+    raw = detect_markers(gray, settings)
+    raw = _more_landmarks(gray, settings, raw, len(layout))
     lms = raw.take(np.flatnonzero(raw.kind == LANDMARK))
     ids = [int(i) for i in lms.ids]
     found_text = f"found landmark(s) {sorted(ids)}" if ids else "found no landmark"
@@ -250,6 +252,38 @@ def calibrate_floor(image: np.ndarray, layout: dict[int, tuple[float, float]],
         k = k_new
     calib = Calibration(w, h, k, dist, homography, marker_height, source, residuals, max_error_mm, note)
     return calib
+
+
+def _more_landmarks(gray: np.ndarray, settings: DetectorSettings, raw, expected: int):
+    """``raw`` plus landmarks found by their white centres when fewer than ``expected`` were found.
+
+    On a dim, blurred or small view the card's thin white margin washes out and a landmark's
+    black disc merges with the floor around it, so the threshold gives it no blob of its own.
+    The landmarks found give the size of the others (all are within a few tens of per cent of
+    each other in the image); their white centres are then looked for as bright spots of that
+    size (:func:`testbed.vision.detector.find_bright_centres`) and read as usual.
+    """
+    from testbed.vision.localiser import RawMarkers
+
+    found = np.flatnonzero(raw.kind == LANDMARK)
+    if len(found) >= expected or not len(found):
+        return raw
+    # the robot-marker disc radius (px) that the landmarks' size corresponds to
+    radius = float(np.median(geometry.shape_size(raw.shapes[found]))) / detector.LANDMARK_SCALE
+    sized = DetectorSettings(**{**settings.__dict__, "radius_map": np.full((1, 1), radius)})
+    centres, shapes = detector.find_bright_centres(gray, sized, raw.centres, limit=48)
+    # (the landmark's white centre is larger than a robot marker's of that radius)
+    if not len(centres):
+        return raw
+    more = detect_markers(gray, settings, centres, shapes * detector.LANDMARK_SCALE, np.ones(len(centres), bool))
+    if not len(more.ids):
+        return raw
+    return RawMarkers(*(np.concatenate([getattr(raw, f), getattr(more, f)]) for f in
+                        ("kind", "ids", "centres", "shapes")),
+                      detector.EdgeFit(*(np.concatenate([getattr(raw.edges, f), getattr(more.edges, f)]) for f in
+                                         ("outer", "outer_w", "inner", "inner_w", "centres", "shapes", "valid", "rms"))),
+                      *(np.concatenate([getattr(raw, f), getattr(more, f)]) for f in
+                        ("margin", "bit_errors", "rms", "image_heading")))
 
 
 def leave_one_out_errors_mm(centres: np.ndarray, floor: np.ndarray) -> np.ndarray:

@@ -625,6 +625,15 @@ class Readings:
     contrast: np.ndarray
     valid: np.ndarray
 
+    def replaced(self, rows: np.ndarray, other: "Readings") -> "Readings":
+        """These readings with rows ``rows`` taken from ``other`` (len(rows) rows) where it is valid."""
+        rows = rows[other.valid]
+        fields = ("kind", "ids", "rotation", "bit_errors", "margin", "contrast", "valid")
+        out = {f: getattr(self, f).copy() for f in fields}
+        for f in fields:
+            out[f][rows] = getattr(other, f)[other.valid]
+        return Readings(**out)
+
 
 def _code_rotations(table: np.ndarray) -> np.ndarray:
     """(C, 14, 14) +-1: [c, r, j] = bit (j - r) mod 14 of code c, i.e. the code turned by r sectors."""

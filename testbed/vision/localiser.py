@@ -122,6 +122,18 @@ def detect_markers(gray: np.ndarray, settings: DetectorSettings, centres=None, s
     edges = edges.take(keep)
     readings = detector.read_patterns(gray, detector.ellipse_mapping(edges.centres, edges.shapes),
                                       len(keep), settings)
+    if (~readings.valid).any():
+        # Blur and a dark surround pull the outer ellipse inwards (the card's white margin is
+        # thin), which moves the reading of the thin outer ring onto the code: read those again
+        # scaled from the white centre's ellipse, whose edge stays sharp.
+        again = np.flatnonzero(~readings.valid)
+        c_in, s_in, ok_in = geometry.fit_ellipses(edges.inner[again, :, 0], edges.inner[again, :, 1],
+                                                  edges.inner_w[again])
+        again, c_in, s_in = again[ok_in], c_in[ok_in], s_in[ok_in]
+        if len(again):
+            second = detector.read_patterns(gray, detector.ellipse_mapping(c_in, s_in / detector.CENTRE_RHO),
+                                            len(again), settings)
+            readings = readings.replaced(again, second)
     ok = readings.valid
     c, s = edges.centres[ok], edges.shapes[ok]
     rot = readings.rotation[ok]
