@@ -27,7 +27,7 @@ def generator_version() -> str:
     """Hash of the generator's sources: cached frames are reused only by the same generator."""
     digest = hashlib.sha1()
     for path in sorted(glob.glob(os.path.join(os.path.dirname(__file__), "*.py"))):
-        if os.path.basename(path) != "evaluate.py":
+        if os.path.basename(path) not in ("evaluate.py", "tags.py"):  # (neither draws the cached frames)
             with open(path, "rb") as handle:
                 digest.update(handle.read())
     return digest.hexdigest()[:10]

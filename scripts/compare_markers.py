@@ -20,7 +20,15 @@ calibration (lens model intrinsics, floor homography from the landmarks, marker 
 Prints one table: time per frame (median, min, max of wall time; median process CPU time) and position / heading errors against
 ground truth (RMS, max) and the detection rate.
 
+``--independent all`` (or a comma-separated list of imagegen condition names) runs the three
+families instead on the independent generator's scenes (imagegen.tags: the same camera, lens,
+blur, light and sensor per scene for every family, 90 mm robot bodies carrying the project's
+printed card or a 54 mm tag on a 60 mm card), ``--scenes`` per condition, all located with the
+scene's true calibration, and prints per condition and method the detection rate, wrong IDs or
+positions, position and heading RMS, and the median time per frame.
+
 Usage: python scripts/compare_markers.py [--frames 60] [--markdown] [--opencv-threads N]
+       python scripts/compare_markers.py --independent all [--scenes 30]
 (pupil-apriltags is optional: pip install pupil-apriltags; without it the AprilTag row is skipped)
 """
 
@@ -35,6 +43,8 @@ import cv2
 import numpy as np
 
 from benchutil import load_average
+
+sys.path.insert(0, __import__("os").path.dirname(__import__("os").path.dirname(__import__("os").path.abspath(__file__))))
 
 from testbed.camera.scene import MarkerShapes, RobotBody
 from testbed.camera.synthetic import SyntheticCamera
@@ -130,8 +140,76 @@ def score(found_ids, centres, headings, truth, stats) -> None:
         stats["head"].append(np.angle(np.exp(1j * (h - truth.poses[hit[0], 2]))))
 
 
+def _tag_results(family, result):
+    if family == "aruco":
+        corners, ids, _ = result
+        ids = [] if ids is None else ids.reshape(-1).tolist()
+        return ids, [c.reshape(4, 2) for c in corners]
+    return [d.tag_id for d in result], [np.asarray(d.corners, float) - 0.5 for d in result]
+
+
+def independent(names: list[str], scenes: int) -> None:
+    """The three families on the independent generator's scenes of each condition (see the docstring)."""
+    from imagegen import evaluate, tags
+
+    aruco_params = cv2.aruco.DetectorParameters()
+    aruco_params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+    aruco = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50), aruco_params)
+    methods = {"ours": ("ours", None), "ArUco 4x4_50": ("aruco", aruco.detectMarkers)}
+    try:
+        import pupil_apriltags
+
+        april = pupil_apriltags.Detector(families="tag36h11", nthreads=1, quad_decimate=2.0, refine_edges=1)
+        methods["AprilTag 36h11"] = ("apriltag", april.detect)
+    except ImportError:
+        print("pupil-apriltags is not installed: skipping AprilTag (pip install pupil-apriltags)", file=sys.stderr)
+    families = tuple(f for f, _ in methods.values())
+    print("| condition | method | detected (%) | wrong ID/pos | pos RMS (mm) | heading RMS (deg) | time median (ms) |")
+    print("|---|---|---|---|---|---|---|")
+    for name in names:
+        stats = {m: {"visible": 0, "detected": 0, "wrong": 0, "pos": [], "head": [], "t": [], "offset": None}
+                 for m in methods}
+        for seed in range(scenes):
+            images, truth = tags.draw_families(name, seed, families)
+            calibration = evaluate.true_calibration(truth)
+            height = calibration.marker_height
+            for label, (family, detect) in methods.items():
+                st = stats[label]
+                image = images[family]
+                t = time.perf_counter()
+                if family == "ours":
+                    ours = Localiser(calibration, tracking=False, landmark_interval=10 ** 9)
+                    ours.locate(image)  # (the first call reads the landmarks, which tags need not find)
+                    t = time.perf_counter()
+                    found = ours.locate(image)
+                    st["t"].append(time.perf_counter() - t)
+                    score(found.ids, found.poses[:, :2], found.poses[:, 2], truth, st)
+                    continue
+                ids, corners = _tag_results(family, detect(image))
+                st["t"].append(time.perf_counter() - t)
+                centres, headings = tag_poses(corners, calibration, height)
+                if family == "apriltag" and len(ids):
+                    if st["offset"] is None:
+                        k = [truth.ids.tolist().index(i) for i in ids if i in truth.ids]
+                        j = [n for n, i in enumerate(ids) if i in truth.ids]
+                        if k:
+                            mean = np.angle(np.mean(np.exp(1j * (truth.poses[k, 2] - headings[j]))))
+                            st["offset"] = float(np.round(mean / (np.pi / 2)) * (np.pi / 2))
+                    headings = headings + (st["offset"] or 0.0)
+                score(ids, centres, headings, truth, st)
+        for label, st in stats.items():
+            pos = np.array(st["pos"]) * 1e3
+            head = np.degrees(np.array(st["head"]))
+            rms = lambda a: float(np.sqrt(np.mean(a ** 2))) if len(a) else float("nan")  # noqa: E731
+            print(f"| {name} | {label} | {100.0 * st['detected'] / max(st['visible'], 1):.1f} | {st['wrong']} | "
+                  f"{rms(pos):.3f} | {rms(head):.3f} | {np.median(st['t']) * 1e3:.2f} |", flush=True)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--independent", metavar="CONDITIONS",
+                        help="'all' or imagegen condition names: the families on the independent generator's scenes")
+    parser.add_argument("--scenes", type=int, default=30, help="scenes per condition with --independent")
     parser.add_argument("--frames", type=int, default=60)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--markdown", action="store_true", help="print the table as Markdown")
@@ -141,6 +219,15 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if args.opencv_threads is not None:
         cv2.setNumThreads(args.opencv_threads)
+    if args.independent:
+        from imagegen import conditions as cond
+
+        names = list(cond.CONDITIONS) if args.independent == "all" else args.independent.split(",")
+        unknown = [n for n in names if n not in cond.CONDITIONS]
+        if unknown:
+            parser.error(f"unknown condition(s) {unknown}; choose from {list(cond.CONDITIONS)}")
+        independent(names, args.scenes)
+        return 0
 
     base, cams = cameras(args.seed)
     calibration = benchset.calibrate_bench_camera(base)

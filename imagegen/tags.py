@@ -1,0 +1,123 @@
+"""Peer marker families on the independent generator's scenes: ArUco 4x4_50 and AprilTag 36h11.
+
+For scripts/compare_markers.py: the scene of a condition and seed is drawn as in
+:func:`imagegen.conditions.draw` (same camera, light, sensor and robot poses), but with robot
+bodies 90 mm across so that a 60 mm square card fits on them, and each robot carries either the
+project's printed card or a tag: a 54 mm black square (the project's black disc is 54 mm across)
+with the family's cells, on a 60 mm white square card. The textures here are made from OpenCV's
+own tag images, so the peers are read from exactly what their detectors expect.
+
+(Kept out of :func:`imagegen.evaluate.generator_version`: these frames are not cached.)
+"""
+
+from __future__ import annotations
+
+import contextlib
+
+import cv2
+import numpy as np
+
+from imagegen import conditions as cond, render, sheets
+
+BODY_RADIUS = 0.045
+CARD = 0.060
+BLACK = 0.054
+FAMILIES = {"aruco": (cv2.aruco.DICT_4X4_50, 6), "apriltag": (cv2.aruco.DICT_APRILTAG_36h11, 8)}
+
+
+class TagTexture:
+    """A square tag card with the :class:`imagegen.sheets.CardTexture` interface (``radius``,
+    ``sample``); outside the square (but inside ``radius``) it shows the robot's top."""
+
+    def __init__(self, family: str, marker_id: int, top_fraction: float):
+        dictionary_id, cells = FAMILIES[family]
+        dictionary = cv2.aruco.getPredefinedDictionary(dictionary_id)
+        self.cells = (cv2.aruco.generateImageMarker(dictionary, int(marker_id), cells) > 127).astype(np.float32)
+        self.n = cells
+        self.radius = BODY_RADIUS
+        self.top_fraction = top_fraction
+
+    def sample(self, local: np.ndarray) -> np.ndarray:
+        """Fraction (0 ink .. 1 paper) at points (..., 2) m of the card's frame (x forward)."""
+        x, y = local[..., 0], local[..., 1]
+        out = np.full(x.shape, self.top_fraction, np.float32)
+        card = (np.abs(x) <= CARD / 2) & (np.abs(y) <= CARD / 2)
+        out[card] = 1.0
+        half = BLACK / 2
+        tag = (np.abs(x) < half) & (np.abs(y) < half)
+        # image row r runs against marker y, column c along marker x (the heading)
+        c = np.clip(((x[tag] + half) / BLACK * self.n).astype(int), 0, self.n - 1)
+        r = np.clip(((half - y[tag]) / BLACK * self.n).astype(int), 0, self.n - 1)
+        out[tag] = self.cells[r, c]
+        return out
+
+
+@contextlib.contextmanager
+def drawn_as(family: str, robots: list[render.Robot], scene: render.Scene):
+    """Render with the robots' cards replaced by tags of ``family`` ("ours": the printed cards
+    within the larger top)."""
+    if family == "ours":
+        yield
+        return
+    original = sheets.card
+    textures = {r.marker_id: TagTexture(family, r.marker_id, (r.top_reflectance - scene.ink) / (scene.paper - scene.ink))
+                for r in robots}
+
+    def card(kind, marker_id):
+        return textures[int(marker_id)] if kind == "robot" else original(kind, marker_id)
+
+    sheets.card = card
+    try:
+        yield
+    finally:
+        sheets.card = original
+
+
+def _place(rng, count):
+    lms = np.array([(x, y) for _, x, y in cond.LANDMARKS])
+    poses = []
+    limit = 0.5 - 0.055
+    for _ in range(count * 2000):
+        p = rng.uniform(-limit, limit, 2)
+        if any(np.hypot(*(p - q[:2])) < 2 * BODY_RADIUS + 0.012 for q in poses):
+            continue
+        if np.min(np.hypot(*(lms - p).T)) < BODY_RADIUS + cond.LANDMARK_RADIUS + 0.01:
+            continue
+        poses.append((p[0], p[1], rng.uniform(-np.pi, np.pi)))
+        if len(poses) == count:
+            return np.array(poses)
+    raise RuntimeError(f"cannot place {count} robots apart")
+
+
+def draw_families(condition: str, seed: int, families=("ours", "aruco", "apriltag"), robots: int = 8):
+    """{family: image} of one scene of ``condition`` and its truth (a Sample whose image is ours)."""
+    c = cond.CONDITIONS[condition]
+    rng = np.random.default_rng([seed, 7, sum(map(ord, condition))])
+    lens, pose = cond.camera_for(c, rng)
+    count = min(robots, c.robots[1])
+    poses = _place(rng, count)
+    ids = rng.choice(cond.ROBOT_IDS, count, replace=False)
+    tops = np.array([cond._top_reflectance(rng) for _ in range(count)])
+    sides = rng.uniform(0.15, 0.6, count)
+    bots = [render.Robot(poses[i:i + 1], int(ids[i]), float(tops[i]), float(sides[i])) for i in range(count)]
+    g = rng.uniform(-1, 1, 2)
+    g = g / max(1e-9, np.hypot(*g)) * rng.uniform(0, c.gradient)
+    scene = render.Scene(
+        robots=bots, landmarks=[(lid, x, y, float(rng.uniform(-np.pi, np.pi))) for lid, x, y in cond.LANDMARKS],
+        floor_reflectance=float(rng.uniform(0.3, 0.6)), floor_texture=float(rng.uniform(0.02, 0.06)),
+        floor_seed=int(rng.integers(1 << 30)), paper=float(rng.uniform(0.82, 0.92)), ink=float(rng.uniform(0.03, 0.07)),
+        side_light=float(rng.uniform(0.3, 0.6)), shadow=float(rng.uniform(0.15, 0.4)),
+        light_gradient=(float(g[0]), float(g[1])), body_radius=BODY_RADIUS)
+    sensor = render.Sensor(blur_sigma=float(rng.uniform(*c.blur)), vignetting=float(rng.uniform(*c.vignetting)),
+                           light=float(rng.uniform(*c.light)), full_well=c.full_well, read_noise=c.read_noise,
+                           jpeg_quality=c.jpeg)
+    noise_seed = int(rng.integers(1 << 30))
+    images = {}
+    renderer = render.Renderer(lens, pose, 3 if c.size[0] >= 1920 else 4)
+    for family in families:
+        with drawn_as(family, bots, scene):
+            images[family] = renderer.render(scene, sensor, np.random.default_rng(noise_seed))
+    truth = cond.Sample(condition, seed, images[families[0]], ids.astype(int), poses, tops, np.zeros(count, bool),
+                        lens.camera_matrix, lens.distortion.copy(), pose.rotation, pose.centre,
+                        {lid: (x, y) for lid, x, y in cond.LANDMARKS})
+    return images, truth
