@@ -251,11 +251,31 @@ SETTINGS_KEYS: dict[str, str] = {
     "surround_reflectance": "grey level outside the arena (0-1)",
     "landmarks": "list of {id, x, y, heading} (m, rad), or 'corners' (IDs 0-3, 5 cm in from the walls)",
     "body_radius": "robot body radius (m)",
+    "top_reflectance": "grey level (0-1) of the robot's top around the marker card; default 0.30",
+    "side_reflectance": "grey level (0-1) of the robot's side; default 0.22",
+    "preset": "a named set of the settings above, overridden by any given with it: "
+              + ", ".join(f"'{k}'" for k in ("webcam-vga", "webcam-720p-hard")),
     "seed": "seed of noise, jitter and drops",
     "check_view": "true (default): arena and landmarks must be in view; 'strict': also the tops of "
                   "robots touching the walls; false: no check",
     "background_pool": "prepared noisy backgrounds cycled by frame index (1-256); the bare floor's noise "
                        "repeats with this period; default as many as fit in 4 MB (4 at 720p grey)",
+}
+
+#: Named cameras (``preset``): cheap USB webcams in a dim lab (docs/camera.md). "webcam-vga":
+#: 640x480, barrel distortion, 10 deg of tilt, a little focus blur, 60 % of the nominal light
+#: (white at 140 of 255 grey levels with the nominal noise: a lower signal-to-noise ratio),
+#: MJPEG at quality 80, a grey robot top. "webcam-720p-hard": the localiser's hard case at
+#: 1280x720 (k1 -0.25, 20 deg, blur 1.5 px, 40 % light, JPEG 70).
+PRESETS: dict[str, dict] = {
+    "webcam-vga": {"width": 640, "height": 480, "distortion": [-0.12, 0.03, 0.0, 0.0, 0.0],
+                   "height_above_floor": 1.5, "tilt_deg": 5.0, "psf_sigma": 0.9, "white_level": 150.0,
+                   "noise": 3.0, "jpeg_quality": 80, "illumination_gradient": [0.3, -0.2], "vignetting": 0.35,
+                   "top_reflectance": 0.4},
+    "webcam-720p-hard": {"width": 1280, "height": 720, "distortion": [-0.25, 0.06, 0.0, 0.0, 0.0],
+                         "height_above_floor": 1.7, "tilt_deg": 20.0, "psf_sigma": 1.5, "white_level": 100.0,
+                         "noise": 3.0, "jpeg_quality": 70, "illumination_gradient": [0.3, -0.2],
+                         "vignetting": 0.35, "top_reflectance": 0.4},
 }
 
 _EFFECT_KEYS = ("read_noise", "shot_noise", "white_level", "illumination_gradient", "vignetting",
@@ -269,6 +289,13 @@ def _number(settings: dict, key: str, default: float, kind=float) -> Any:
     if kind is int and float(value) != int(value):
         raise ConfigurationError(f"camera setting '{key}' must be an integer, got {value!r}")
     return kind(value)
+
+
+def _reflectance(settings: dict, key: str, default: float) -> float:
+    value = _number(settings, key, default)
+    if not 0.0 <= value <= 1.0:
+        raise ConfigurationError(f"camera setting '{key}' must be a reflectance in [0, 1], got {value}")
+    return value
 
 
 def _numbers(settings: dict, key: str, default, count: int) -> tuple:
@@ -318,6 +345,11 @@ def camera_from_settings(settings: dict | None = None, seed: int | None = None) 
     unknown = sorted(set(settings) - set(SETTINGS_KEYS))
     if unknown:
         raise ConfigurationError(f"unknown camera setting(s) {unknown}; allowed: {', '.join(SETTINGS_KEYS)}")
+    if "preset" in settings:
+        name = settings.pop("preset")
+        if name not in PRESETS:
+            raise ConfigurationError(f"camera setting 'preset' must be one of {sorted(PRESETS)}, got {name!r}")
+        settings = {**PRESETS[name], **settings}
     width = _number(settings, "width", DEFAULT_WIDTH, int)
     height = _number(settings, "height", DEFAULT_HEIGHT, int)
     if "focal_length" in settings:
@@ -372,7 +404,9 @@ def camera_from_settings(settings: dict | None = None, seed: int | None = None) 
 
     arena_w = _number(settings, "arena_width", 1.0)
     arena_d = _number(settings, "arena_depth", 1.0)
-    body = RobotBody(radius=_number(settings, "body_radius", RobotBody.radius))
+    body = RobotBody(radius=_number(settings, "body_radius", RobotBody.radius),
+                     top_reflectance=_reflectance(settings, "top_reflectance", RobotBody.top_reflectance),
+                     side_reflectance=_reflectance(settings, "side_reflectance", RobotBody.side_reflectance))
     scene = Scene(arena_width=arena_w, arena_depth=arena_d,
                   floor_reflectance=_number(settings, "floor_reflectance", Scene.floor_reflectance),
                   surround_reflectance=_number(settings, "surround_reflectance", Scene.surround_reflectance),
