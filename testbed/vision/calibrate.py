@@ -260,22 +260,27 @@ def _more_landmarks(gray: np.ndarray, settings: DetectorSettings, raw, expected:
     On a dim, blurred or small view the card's thin white margin washes out and a landmark's
     black disc merges with the floor around it, so the threshold gives it no blob of its own.
     The landmarks found give the size of the others (all are within a few tens of per cent of
-    each other in the image); their white centres are then looked for as bright spots of that
-    size (:func:`testbed.vision.detector.find_bright_centres`) and read as usual.
+    each other in the image), else a range of sizes is tried; their white centres are then
+    looked for as bright spots of that size (:func:`testbed.vision.detector.find_bright_centres`,
+    whose black-disc radius is here the landmark's) and read as usual.
     """
     from testbed.vision.localiser import RawMarkers
 
     found = np.flatnonzero(raw.kind == LANDMARK)
-    if len(found) >= expected or not len(found):
+    if len(found) >= expected:
         return raw
-    # the robot-marker disc radius (px) that the landmarks' size corresponds to
-    radius = float(np.median(geometry.shape_size(raw.shapes[found]))) / detector.LANDMARK_SCALE
-    sized = DetectorSettings(**{**settings.__dict__, "radius_map": np.full((1, 1), radius)})
-    centres, shapes = detector.find_bright_centres(gray, sized, raw.centres, limit=48)
-    # (the landmark's white centre is larger than a robot marker's of that radius)
+    # the landmarks' black-disc radius (px) from those found, else a range of sizes
+    radii = ([float(np.median(geometry.shape_size(raw.shapes[found])))] if len(found)
+             else [10.0 * 1.35 ** k for k in range(7)])
+    centres, shapes = np.zeros((0, 2)), np.zeros((0, 3))
+    for radius in radii:
+        sized = DetectorSettings(**{**settings.__dict__, "radius_map": np.full((1, 1), radius)})
+        c, sh = detector.find_bright_centres(gray, sized, np.concatenate([raw.centres, centres]), limit=24)
+        centres, shapes = np.concatenate([centres, c]), np.concatenate([shapes, sh])
     if not len(centres):
         return raw
-    more = detect_markers(gray, settings, centres, shapes * detector.LANDMARK_SCALE, np.ones(len(centres), bool))
+    more = detect_markers(gray, settings, centres, shapes, np.ones(len(centres), bool))
+    more = more.take(np.flatnonzero(more.kind == LANDMARK))
     if not len(more.ids):
         return raw
     return RawMarkers(*(np.concatenate([getattr(raw, f), getattr(more, f)]) for f in
