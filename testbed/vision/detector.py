@@ -718,6 +718,7 @@ def read_patterns(gray: np.ndarray, to_pixels, count: int, settings: DetectorSet
     # Soft bits at the sector centres, by linear interpolation around the ring.
     # (sample index of each sector centre: phase + (k + 0.5) sector, samples at (j + 0.5) K / 2 pi)
     pos = (phase[:, None] * (CODE_SAMPLES / (2 * np.pi)) + _SECTOR_CENTRE_SAMPLES) % CODE_SAMPLES
+    pos[pos >= CODE_SAMPLES] -= CODE_SAMPLES  # (a tiny negative position wraps to exactly CODE_SAMPLES)
     i0 = pos.astype(int)  # (pos >= 0)
     frac = pos - i0
     rows = np.arange(count)[:, None]

@@ -596,6 +596,8 @@ def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sec
     for b in range(n_bits):
         pos = phase * (samples / (2.0 * math.pi)) + sector_centres[b]
         pos -= math.floor(pos / samples) * samples
+        if pos >= samples:  # (a tiny negative position wraps to exactly ``samples``)
+            pos -= samples
         i0 = int(pos)
         if i0 >= samples:
             i0 -= samples
