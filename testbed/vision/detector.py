@@ -704,7 +704,6 @@ def read_patterns(gray: np.ndarray, to_pixels, count: int, settings: DetectorSet
     below = (rings < mid[:, None, None]).sum(axis=2)  # samples darker than mid, of 28 per ring
     n_ring = len(_RING_ANGLES)
     ok = contrast >= settings.min_contrast
-    ok &= below[:, 0] <= 0.1 * n_ring   # white centre
     ok &= below[:, 1] >= 0.9 * n_ring   # inner black ring
     ok &= below[:, 2] >= 0.9 * n_ring   # outer black ring
     centre_dark = dot < mid
@@ -738,6 +737,9 @@ def read_patterns(gray: np.ndarray, to_pixels, count: int, settings: DetectorSet
     ok &= errors <= settings.max_bit_errors
     # (less margin for a reading with no misread sector: see marker_measurement.read_pattern)
     ok &= margin >= np.where(errors > 0, 1.0, marker_measurement.EXACT_MARGIN_FRACTION) * settings.min_code_margin
+    # white centre (see marker_measurement.read_pattern: a cable across it, when the code is exact)
+    ok &= below[:, 0] <= np.where(errors == 0, marker_measurement.EXACT_CENTRE_DARK,
+                                  marker_measurement.CENTRE_DARK) * n_ring
     kind = _ALL_KINDS[code_idx]
     # The centre must agree with the code: white for a robot, the black dot for a landmark.
     ok &= np.where(kind == LANDMARK, centre_dark, ~centre_dark)

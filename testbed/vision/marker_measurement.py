@@ -41,6 +41,10 @@ INNER_LIMIT = 0.45 * (INNER_RING_RHO - CENTRE_RHO)
 EDGE_STEPS = 9
 #: Fraction of the code margin needed by a reading without misread sectors.
 EXACT_MARGIN_FRACTION = 0.5
+#: Largest share of dark samples on the white centre's test ring: of any reading, and of one
+#: without misread sectors (a 3 mm cable across the centre darkens about a quarter of them).
+CENTRE_DARK = 0.1
+EXACT_CENTRE_DARK = 0.3
 #: Least share of outer edge points of a marker; with fewer, the inner edge alone (at least
 #: INNER_ONLY_SHARE of its points) places it (a dark robot top and blur can wash out the
 #: card's thin white margin, while the white centre's edge stays sharp).
@@ -574,7 +578,7 @@ def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sec
             if values[r * ring_len + j] < mid:
                 below[r] += 1
     ok = contrast >= min_contrast
-    ok = ok and below[0] <= 0.1 * ring_len and below[1] >= 0.9 * ring_len and below[2] >= 0.9 * ring_len
+    ok = ok and below[1] >= 0.9 * ring_len and below[2] >= 0.9 * ring_len
     centre_dark = dot < mid
     base = n_rings * ring_len
     q = np.empty(samples)
@@ -631,6 +635,9 @@ def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sec
     # (a reading with no misread sector needs less margin: blur shrinks the narrow sectors'
     # soft bits, and with every sector right another code is at least 3 flips away)
     ok = ok and errors <= max_bit_errors and margin >= (min_code_margin if errors > 0 else EXACT_MARGIN_FRACTION * min_code_margin)
+    # the white centre must be white all round, but for a cable or a shadow across it when the
+    # code reads without a misread sector
+    ok = ok and below[0] <= (EXACT_CENTRE_DARK if errors == 0 else CENTRE_DARK) * ring_len
     rotation = phase + (best_row % n_bits) * (2.0 * math.pi / n_bits)
     rotation = math.atan2(math.sin(rotation), math.cos(rotation))
     return ok, best_row // n_bits, rotation, errors, margin, contrast, centre_dark
