@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from testbed.errors import ConfigurationError
 from testbed.loop.scenario import LimitsSpec
 from testbed.loop.wheel_commands import map_wheel_commands
 from testbed.robots.kinematics import RobotGeometry
@@ -67,19 +68,23 @@ def saturate(vw: np.ndarray, previous_vw: np.ndarray, dt: float, limits: LimitsS
     return previous_vw + np.clip(step, -max_step, max_step), speed_limited | accel_limited
 
 
-def wheel_steps(vw: np.ndarray, geometry: RobotGeometry, max_steps: int, quantised: bool = False) -> np.ndarray:
+def wheel_steps(vw: np.ndarray, geometry: RobotGeometry, max_steps: int,
+                quantised: bool | np.ndarray = False) -> np.ndarray:
     """Whole wheel speeds (N, 2) int [left, right] steps/s for vw (N, 2), within +-max_steps.
 
     When a wheel would exceed the limit both wheels are scaled, keeping the turning radius.
-    ``quantised``: pick the commands an e-puck1 runs closest to the wanted rates.
+    ``quantised`` (bool, or (N,) bool per robot): pick the commands an e-puck1 runs closest to
+    the wanted rates.
     """
     half_turn = (geometry.axle_length / 2.0) * vw[:, 1:2]
     wheels = (vw[:, 0:1] + np.array([-1.0, 1.0]) * half_turn) / geometry.metres_per_step
     peak = np.max(np.abs(wheels), axis=1, keepdims=True)
     wheels *= np.minimum(1.0, max_steps / np.maximum(peak, 1e-12))
-    if quantised:
-        return epuck1_commands(wheels, max_steps)
-    return np.clip(np.rint(wheels), -max_steps, max_steps).astype(np.int64)
+    plain = np.clip(np.rint(wheels), -max_steps, max_steps).astype(np.int64)
+    quantised = np.asarray(quantised, dtype=bool)
+    if not quantised.any():
+        return plain
+    return np.where(quantised.reshape(-1, 1), epuck1_commands(wheels, max_steps), plain)
 
 
 def epuck1_rates(steps: np.ndarray) -> np.ndarray:
@@ -119,16 +124,23 @@ class DriveCommand:
 
 class DriveMapper:
     """H mapping, saturation and steps conversion with the previous command kept for the
-    acceleration limit (one instance per run). ``quantised``: the robots are e-puck1s, whose
-    step timer runs a command at a slightly different rate; commands are chosen for it and the
-    applied velocity is the rate they really run.
+    acceleration limit (one instance per run). ``quantised``: bool for every robot or (N,) bool
+    per robot (see :func:`testbed.robots.firmware.quantised_per_robot`): the robot is of the
+    e-puck1 family, whose step timer runs a command at a slightly different rate; commands are
+    chosen for it and the applied velocity is the rate they really run.
 
     ``map(u, headings, dt, stopped)`` -> :class:`DriveCommand`; ``stopped`` (N,) bool robots get 0
     at once (a stop is never rate limited: it is the safe command).
     """
 
     def __init__(self, n_robots: int, limits: LimitsSpec, control_point: float,
-                 geometry: RobotGeometry | None = None, quantised: bool = False) -> None:
+                 geometry: RobotGeometry | None = None, quantised: bool | np.ndarray = False) -> None:
+        quantised = np.asarray(quantised, dtype=bool)
+        if quantised.ndim == 0:
+            quantised = np.full(n_robots, bool(quantised))
+        if quantised.shape != (n_robots,):
+            raise ConfigurationError(f"quantised: give one flag or one per robot ({n_robots}), got shape "
+                                     f"{quantised.shape}")
         self.quantised = quantised
         self.limits = limits
         self.r = control_point
@@ -166,7 +178,7 @@ class DriveMapper:
             vw[stopped] = 0.0
             saturated = saturated & ~stopped
         steps = wheel_steps(vw, self.geometry, self.limits.max_wheel_steps, self.quantised)
-        vw_real = steps_to_vw(epuck1_rates(steps) if self.quantised else steps, self.geometry)
+        vw_real = steps_to_vw(np.where(self.quantised[:, None], epuck1_rates(steps), steps), self.geometry)
         self.previous_vw = vw
         return DriveCommand(steps=steps, vw=vw_real, u_applied=inverse_h_mapping(vw_real, headings, self.r),
                             saturated=saturated)

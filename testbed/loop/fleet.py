@@ -118,7 +118,8 @@ class EmulatedRobots(FleetRobots):
             release_ports(self.urls)
             raise
         super().__init__(fleet, clock, read_back=link.exchange == "send-and-read")
-        self._rates = _rate_table(link.flavour)
+        # per robot: a scenario may give each robot its own firmware
+        self._rates = [_rate_table(fw.flavour) for fw in self.world.firmwares]
         self._hook_apply_times()
         self._contacts_seen: set = set()
         self.collisions = 0
@@ -130,8 +131,8 @@ class EmulatedRobots(FleetRobots):
             link.set_fault_origin(t0)
 
     def _expect(self, steps, applied) -> None:
-        table = self._rates
         for i, (left, right) in enumerate(np.asarray(steps).tolist()):
+            table = self._rates[i]
             self._awaiting[i].append((applied, table(int(round(left))), table(int(round(right)))))
 
     def _hook_apply_times(self) -> None:
@@ -188,8 +189,11 @@ class EmulatedRobots(FleetRobots):
             self._release(self.urls)
 
 
-def _rate_table(flavour: str):
-    """Steps/s command -> the motor rate the firmware sets (clamped; e-puck1 quantised)."""
+def _rate_table(flavour):
+    """Steps/s command -> the motor rate the firmware sets (clamped; e-puck1 quantised).
+
+    flavour: a :class:`~testbed.robots.firmware.Flavour` or its name (one robot's).
+    """
     from testbed.robots.firmware import flavour_by_name, quantised_rate
 
     f = flavour_by_name(flavour)

@@ -43,6 +43,7 @@ from testbed.loop.runlog import COMMAND_COLUMNS, RunLog
 from testbed.loop.scenario import Scenario, link_latencies
 from testbed.loop.shutdown import RunTerminated, ending_of, shielded
 from testbed.loop.wheel_commands import control_point_poses
+from testbed.robots.firmware import quantised_per_robot
 
 
 #: How long a command row waits for its apply time before it is logged without one (s): short,
@@ -174,7 +175,7 @@ class ClosedLoop:
         self.timer = StageTimer()
         self.summary = LoopSummary()
         self.drive = DriveMapper(n, scenario.limits, scenario.controller.control_point,
-                                 quantised=scenario.link.flavour == "epuck1")
+                                 quantised=quantised_per_robot(scenario.link.flavour, n))
         self.estimator = PoseEstimator(n)
         self.dt = 1.0 / scenario.camera.fps
         self.latencies = np.array(link_latencies(scenario.link, n))

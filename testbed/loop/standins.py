@@ -19,6 +19,7 @@ from testbed.loop.drive import epuck1_rates, steps_to_vw
 from testbed.loop.ideal_detections import ideal_detections
 from testbed.loop.observations import Observation
 from testbed.loop.scenario import Scenario, link_latencies
+from testbed.robots.firmware import quantised_per_robot
 from testbed.robots.kinematics import RobotGeometry, integrate_arcs
 
 #: A binary set-speed command: -'D', four bytes, the closing 0x00 (8N1 at 115200 baud).
@@ -104,6 +105,8 @@ class KinematicRobots:
         self.t0 = 0.0
         self.geometry = geometry or RobotGeometry(body_radius=scenario.robots.body_radius)
         self.link = scenario.link
+        # (N,) bool: the e-puck1 family's step timer runs each command at a quantised rate
+        self._quantised = quantised_per_robot(scenario.link.flavour, scenario.n_robots)
         self.latency = np.array(link_latencies(scenario.link, scenario.n_robots))
         self.rng = rng
         self.n = scenario.n_robots
@@ -156,7 +159,7 @@ class KinematicRobots:
         dt = t - self.t
         if dt <= 0:
             return
-        rates = epuck1_rates(self.steps) if self.link.flavour == "epuck1" else self.steps
+        rates = np.where(self._quantised[:, None], epuck1_rates(self.steps), self.steps)
         vw = steps_to_vw(rates, self.geometry)
         moved = integrate_arcs(self.poses, vw[:, 0], vw[:, 1], dt)
         clipped = np.clip(moved[:, :2], -self.half, self.half)

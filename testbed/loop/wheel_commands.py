@@ -67,7 +67,8 @@ def map_wheel_commands(u, headings, previous_vw, stopped, dt, limits, geometry, 
     """One drive step for every robot (see the module docstring); writes the four outputs.
 
     limits (5,): max_speed, max_angular_speed, max_acceleration, max_angular_acceleration,
-    max_wheel_steps; geometry (3,): control point r, axle length, metres per step.
+    max_wheel_steps; geometry (3,): control point r, axle length, metres per step; quantised
+    (N,) bool: the robot runs the e-puck1 step timer.
     ``previous_vw`` becomes this step's continuous (limited, unrounded) command.
     """
     max_v, max_w, acc_v, acc_w, max_steps = limits[0], limits[1], limits[2], limits[3], limits[4]
@@ -100,10 +101,10 @@ def map_wheel_commands(u, headings, previous_vw, stopped, dt, limits, geometry, 
         peak = max(abs(left), abs(right))
         fit = min(1.0, max_steps / max(peak, 1e-12))   # both wheels scaled: radius kept
         left, right = left * fit, right * fit
-        left = _whole_command(left, max_steps, quantised)
-        right = _whole_command(right, max_steps, quantised)
+        left = _whole_command(left, max_steps, quantised[i])
+        right = _whole_command(right, max_steps, quantised[i])
         steps[i, 0], steps[i, 1] = np.int64(left), np.int64(right)
-        if quantised:
+        if quantised[i]:
             left, right = _epuck1_rate(left), _epuck1_rate(right)
         v_real = left * v_per_step + right * v_per_step
         w_real = right * w_per_step - left * w_per_step

@@ -22,14 +22,17 @@ import serial
 from testbed.clock import WallClock
 from testbed.errors import TestbedError
 from testbed.robots import codec
+from testbed.robots.firmware import flavour_by_version
+from testbed.robots.protocol_table import longest_binary_args
 from testbed.robots.urlhandler import register_url_handlers
 
 register_url_handlers()
 log = logging.getLogger(__name__)
 
 #: Bytes that end whatever the firmware was in the middle of: enough zeros to complete the
-#: longest binary argument (19 bytes) and close the sequence, then one ASCII terminator.
-RESYNC = b"\x00" * 20 + codec.TERMINATOR
+#: longest binary argument of any flavour (e-puck2 ``-'w'``, 35 bytes, cut short right after
+#: its code) and one more to close the sequence, then one ASCII terminator.
+RESYNC = b"\x00" * (longest_binary_args() + 1) + codec.TERMINATOR
 #: A stop that works whatever the firmware was in the middle of (a binary argument cut short by
 #: an interrupted write, an open sequence, half an ASCII line): RESYNC ends it, then ``S``.
 STOP_FROM_ANY_STATE = RESYNC + b"S" + codec.TERMINATOR
@@ -364,12 +367,9 @@ class EPuck:
     def _set_version(self, lines: list[str]) -> None:
         self.version = lines[0][2:].strip()
         self.hardware = lines[1].strip() if len(lines) > 1 else ""
-        if "Webots" in self.version:
-            self.flavour, self.max_speed = "webots", 1200
-        elif "Version 2." in self.version:
-            self.flavour, self.max_speed = "epuck2", 1100
-        else:
-            self.flavour, self.max_speed = "epuck1", 1000
+        # the clamp is the firmware's own (the Webots remote-control build clamps at 1000 too)
+        flavour = flavour_by_version(lines[0])
+        self.flavour, self.max_speed = flavour.name, flavour.max_speed
 
     def _ascii_exchange(self, command: bytes, letter: str, lines: int = 1) -> list[str]:
         """Send an ASCII command; return its reply line(s) (the first matched by letter)."""

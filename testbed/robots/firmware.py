@@ -37,6 +37,8 @@ import struct
 from collections import deque
 from dataclasses import dataclass
 
+import numpy as np
+
 from testbed.errors import ConfigurationError
 from testbed.robots import codec
 from testbed.robots.sensors import AMBIENT_VALUE, floor_readings, proximity_readings, tof_distance_mm
@@ -104,6 +106,12 @@ class Flavour:
     description: str = ""
 
     @property
+    def family(self) -> str:
+        """``epuck1`` or ``epuck2``: the hardware the firmware runs on. The e-puck1 family's motor
+        step timer counts 0.1 ms ticks, so its step rates are quantised (``quantised_steps``)."""
+        return "epuck2" if self.epuck2_commands else "epuck1"
+
+    @property
     def help_text(self) -> bytes:
         battery = ('"b"               Battery value' if self.version13
                    else '"b"               Battery state (1=ok, 0=low)')
@@ -145,6 +153,42 @@ def flavour_by_name(name) -> Flavour:
             return flavour
     raise ConfigurationError(
         f"unknown firmware flavour {name!r}; choose one of: {', '.join(FLAVOURS)}")
+
+
+def flavour_by_version(version_line: str) -> Flavour:
+    """The flavour whose ``V`` reply starts with ``version_line`` (``v,`` optional); builds that
+    share a version line (with and without floor sensors) share their motor clamp, so the first
+    one is as good as any for the speed limit. An unknown line is taken as the e-puck1 factory
+    firmware, the most common one (and the lowest clamp)."""
+    text = version_line.strip()
+    if not text.startswith("v,"):
+        text = "v," + text
+    for flavour in FLAVOURS.values():
+        if text.startswith(flavour.version_line):
+            return flavour
+    if "Webots" in text:
+        return EPUCK1_WEBOTS
+    if "Version 2." in text:
+        return EPUCK2
+    return EPUCK1
+
+
+def quantised_per_robot(flavour, n_robots: int) -> np.ndarray:
+    """(N,) bool: which robots run the e-puck1 family's quantised step timer.
+
+    flavour: one name for all robots, a comma-separated name per robot (a scenario's
+    ``link.flavour``), or a list of names / :class:`Flavour`.
+    """
+    if isinstance(flavour, str) and "," in flavour:
+        flavour = [name.strip() for name in flavour.split(",")]
+    names = [flavour] if isinstance(flavour, (str, Flavour)) else list(flavour)
+    flavours = [flavour_by_name(name) for name in names]
+    if len(flavours) == 1:
+        flavours = flavours * n_robots
+    if len(flavours) != n_robots:
+        raise ConfigurationError(f"firmware flavour: give one name for all robots or exactly {n_robots} "
+                                 f"(one per robot), got {len(flavours)}")
+    return np.array([f.family == "epuck1" and f.quantised_steps for f in flavours], dtype=bool)
 
 
 def quantised_rate(speed: int) -> float:

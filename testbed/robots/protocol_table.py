@@ -84,6 +84,11 @@ BINARY_ROWS: tuple[BinaryRow, ...] = (
 )
 
 
+def longest_binary_args() -> int:
+    """The most argument bytes any binary command of any flavour reads (e-puck2 ``-'w'``: 35)."""
+    return max(row.args for row in BINARY_ROWS)
+
+
 def binary_table(flavour) -> list[BinaryRow]:
     """The rows the flavour's switch has (e-puck1 rows have an ``epuck1`` size)."""
     column = "epuck2" if flavour.epuck2_commands else "epuck1"

@@ -94,3 +94,84 @@ def test_quantised_mapper_reports_the_rate_an_epuck1_runs():
     real = steps_to_vw(epuck1_rates(command.steps), RobotGeometry())
     np.testing.assert_allclose(command.vw, real, atol=1e-12)  # a turn rate of 0 may come out as 4e-18
     assert abs(command.u_applied[0, 0] - 0.0465) < 0.0005
+
+
+def test_quantisation_follows_each_robots_flavour_family():
+    from testbed.robots.firmware import FLAVOURS, quantised_per_robot
+
+    assert {name: f.family for name, f in FLAVOURS.items()} == {
+        "epuck1": "epuck1", "epuck1-nofloor": "epuck1", "epuck1-webots": "epuck1", "epuck2": "epuck2"}
+    assert quantised_per_robot("epuck1-webots", 2).tolist() == [True, True]
+    assert quantised_per_robot("epuck2", 2).tolist() == [False, False]
+    assert quantised_per_robot("epuck1-nofloor, epuck2,epuck1-webots,epuck1", 4).tolist() == [True, False, True, True]
+
+
+def test_per_robot_quantisation_in_the_mapper_matches_one_mapper_per_kind():
+    rng = np.random.default_rng(3)
+    u = rng.uniform(-0.06, 0.06, (4, 2))
+    headings = rng.uniform(-np.pi, np.pi, 4)
+    flags = np.array([True, False, True, False])
+    mixed = DriveMapper(4, LimitsSpec(), 0.025, quantised=flags)
+    all_e1 = DriveMapper(4, LimitsSpec(), 0.025, quantised=True)
+    all_e2 = DriveMapper(4, LimitsSpec(), 0.025, quantised=False)
+    for _ in range(5):
+        got, e1, e2 = (m.map(u, headings, 10.0) for m in (mixed, all_e1, all_e2))
+        ref = DriveMapper(4, LimitsSpec(), 0.025, quantised=flags).map_reference(u, headings, 10.0)
+        np.testing.assert_array_equal(got.steps[flags], e1.steps[flags])
+        np.testing.assert_array_equal(got.steps[~flags], e2.steps[~flags])
+        np.testing.assert_array_equal(ref.steps, got.steps)
+        np.testing.assert_allclose(got.vw[flags], e1.vw[flags])
+        np.testing.assert_allclose(got.vw[~flags], e2.vw[~flags])
+    assert np.any(e1.steps != e2.steps)      # the inputs do tell the two kinds apart
+
+
+def test_runner_and_kinematic_robots_quantise_every_epuck1_family_robot():
+    from testbed.clock import VirtualClock
+    from testbed.loop.build import adjacency_of, formation_of, initial_poses
+    from testbed.loop.controllers import make_controller
+    from testbed.loop.drive import epuck1_rates
+    from testbed.loop.feeds import EmulatedFeed
+    from testbed.loop.runlog import RunLog
+    from testbed.loop.runner import ClosedLoop
+    from testbed.loop.scenario import load_scenario
+    from testbed.loop.standins import CameraTiming, IdealVision, KinematicRobots
+
+    s = load_scenario("paper-static")
+    n = s.n_robots
+    names = (["epuck1-webots", "epuck2", "epuck1-nofloor", "epuck1"] * n)[:n]
+    s = s.with_overrides({"link.flavour": ",".join(names)})
+    rng = np.random.default_rng(0)
+    clock = VirtualClock()
+    robots = KinematicRobots(s, clock, initial_poses(s), rng)
+    feed = EmulatedFeed(s, clock, robots, IdealVision(s, rng), CameraTiming.for_scenario(s, 0))
+    loop = ClosedLoop(s, clock, robots, feed, make_controller(s, adjacency_of(s), formation_of(s)), RunLog(None, n))
+    assert loop.drive.quantised.tolist() == [name != "epuck2" for name in names]
+    # the stand-in robots run a 700 steps/s command at the timer's rate on the e-puck1 family only
+    robots.send_all(np.full((n, 2), 700), t=0.0)
+    before = robots.poses_at(0.5)
+    moved = np.hypot(*(robots.poses_at(0.6)[:, :2] - before[:, :2]).T)   # 0.1 s: no wall reached
+    assert not robots.wall_contacts.any()
+    expected = np.where([name != "epuck2" for name in names], epuck1_rates(np.array([700]))[0], 700.0)
+    np.testing.assert_allclose(moved, 0.1 * expected * robots.geometry.metres_per_step, rtol=1e-9)
+
+
+def test_emulated_robots_record_apply_times_with_a_flavour_per_robot():
+    from testbed.clock import VirtualClock
+    from testbed.loop.build import initial_poses
+    from testbed.loop.fleet import EmulatedRobots
+    from testbed.loop.scenario import load_scenario
+
+    s = load_scenario("paper-static")
+    n = s.n_robots
+    names = (["epuck2", "epuck1-webots"] * n)[:n]
+    s = s.with_overrides({"link.flavour": ",".join(names), "link.jitter": 0.0})
+    clock = VirtualClock()
+    robots = EmulatedRobots(s, clock, initial_poses(s), np.random.default_rng(0))
+    try:
+        _, applied = robots.send_all(np.full((n, 2), 700))
+        robots.poses_at(clock.now() + 0.5)
+        # each robot's own firmware rate (714.3 on the e-puck1 timer, 700 on the e-puck2) is matched
+        assert np.all(np.isfinite(applied))
+        assert [fw.flavour.name for fw in robots.world.firmwares] == names
+    finally:
+        robots.close()

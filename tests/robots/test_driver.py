@@ -404,3 +404,55 @@ def test_driver_gets_back_in_step_by_itself_after_garbage(emulated, junk, flavou
                  and (fw.speed_left, fw.speed_right) == (100 + k, -50))
         correct_in_a_row = correct_in_a_row + 1 if right else 0
     assert correct_in_a_row >= 2
+
+
+def _long_commands():
+    from testbed.robots.firmware import FLAVOURS
+    from testbed.robots.protocol_table import binary_table
+
+    for name in ("epuck1", "epuck2"):
+        for row in binary_table(FLAVOURS[name]):
+            if row.args >= 2:
+                for given_args in (0, row.args - 1):
+                    yield pytest.param(name, row.code, given_args, id=f"{name}-{row.name}-{given_args}")
+
+
+@pytest.mark.parametrize("flavour, code, given_args", list(_long_commands()))
+def test_one_resync_completes_any_binary_command_left_half_sent(emulated, flavour, code, given_args):
+    # retries=0: one resync must do it (a second round of zeros would hide a short one)
+    clock, world, (url,) = emulated(1, flavour)
+    robot = EPuck(url, clock=clock, timeout=0.2, quiet_time=0.1, retries=0)
+    emulated_port(url).link.host_write(bytes([code]) + b"\x07" * given_args, clock.now())
+    robot.resync()
+    robot.set_speeds(321, -123)
+    assert robot.read_speeds() == (321, -123)
+    world.advance_to(clock.now() + 0.1)
+    rates = world.wheel_rates(clock.now())[0]
+    assert rates[0] > 0 > rates[1]
+
+
+def test_resync_is_longer_than_the_longest_binary_argument_list():
+    from testbed.robots.driver import RESYNC
+    from testbed.robots.protocol_table import BINARY_ROWS
+
+    assert RESYNC.count(0) >= max(row.args for row in BINARY_ROWS) + 1 == 36
+
+
+@pytest.mark.parametrize("flavour", ["epuck1", "epuck1-nofloor", "epuck1-webots", "epuck2"])
+def test_driver_takes_the_speed_clamp_from_the_flavour_table(emulated, flavour):
+    from testbed.robots.firmware import flavour_by_name
+
+    clock, world, (url,) = emulated(1, flavour)
+    robot = EPuck(url, clock=clock)
+    expected = flavour_by_name(flavour)
+    assert robot.max_speed == expected.max_speed
+    assert robot.flavour == ("epuck1" if flavour == "epuck1-nofloor" else flavour)
+    robot.set_speeds(5000, -5000)      # the firmware runs its clamp: what the driver says it is
+    assert robot.read_speeds() == (5000, -5000)    # E: as sent
+    assert tuple(world.wheel_rates(clock.now())[0]) == (robot.max_speed, -robot.max_speed)
+
+
+def test_webots_firmware_clamps_at_1000_and_the_driver_knows_it(emulated):
+    clock, world, (url,) = emulated(1, "epuck1-webots")
+    robot = EPuck(url, clock=clock)
+    assert robot.max_speed == 1000 == world.firmwares[0].flavour.max_speed
