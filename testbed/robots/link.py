@@ -128,6 +128,18 @@ class Link:
             self.world.add_event_source(self)
         self._collect()
 
+    def reset(self, t: float) -> None:
+        """A new connection at ``t``, as a new Bluetooth connection starts: bytes in flight either
+        way (sent by an earlier client and not yet at the robot, replies not yet read) are dropped,
+        the next bytes either way start from ``t``, and the firmware forgets a half-read command
+        (:meth:`EmulatedFirmware.clear_link_state`); the robot keeps its speeds, counters, LEDs
+        and camera settings. Call it after the World has processed the events up to ``t``."""
+        self._to_robot.clear()
+        self._to_host.clear()
+        self.next_time = math.inf
+        self.host_tx_free = self._robot_last = self._host_last = t
+        self.firmware.clear_link_state()
+
     # -- faults, at run time -----------------------------------------------------------------
 
     def disconnect(self, t: float, until: float | None = None) -> None:

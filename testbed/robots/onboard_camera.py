@@ -42,7 +42,7 @@ RGB_565_MODE = 1
 FLOOR_RGB = (200, 200, 190)
 WALL_RGB = (250, 250, 250)
 ROOM_RGB = (60, 60, 70)
-#: Body colours of robots 0, 1, 2, ... (repeating): red, green, blue, yellow, magenta, cyan.
+#: Body colours of robots 1, 2, 3, ... (list index k - 1, repeating): red, green, blue, yellow, magenta, cyan.
 ROBOT_COLOURS = ((220, 40, 40), (40, 180, 60), (40, 80, 220), (230, 200, 40), (200, 60, 200),
                  (40, 200, 200))
 

@@ -79,8 +79,8 @@ class RealTimeEmulator:
     """N emulated robots served in real time. Use :meth:`open`, then :meth:`run`, then :meth:`close`.
 
     transport: "pty", "tcp" or "wifi".
-    host, port: where TCP/Wi-Fi listen; robot i gets ``port + i`` (or, with
-        ``per_address=True``, address ``host + i`` on ``port``).
+    host, port: where TCP/Wi-Fi listen; robot k (1..N, list index k - 1) gets ``port + k - 1``
+        (or, with ``per_address=True``, address ``host + k - 1`` on ``port``: 127.0.0.k).
     link: :class:`LinkSettings` (or one per robot) for latency, jitter and pacing.
     """
 
@@ -270,15 +270,7 @@ class RealTimeEmulator:
         now = self.clock.now()
         link = robot.link
         self.world.process_events_until(now)     # what has arrived by now was delivered
-        reset = getattr(link, "reset", None)
-        if callable(reset):
-            reset(now)
-        else:
-            link._to_robot.clear()
-            link.next_time = math.inf
-            link._to_host.clear()
-            link.host_tx_free = link._robot_last = link._host_last = now
-        link.firmware.clear_link_state()
+        link.reset(now)
         if robot.wifi is not None:
             robot.wifi = WifiFirmware(link.firmware, robot.wifi.button)
             robot.pending = []

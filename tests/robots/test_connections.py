@@ -186,3 +186,27 @@ def test_allow_remote_warns_that_the_robots_are_reachable(capsys):
     emulator = RealTimeEmulator(1, "tcp", host="192.0.2.1", port=free_port(), allow_remote=True)
     emulator.close()
     assert "reachable from the network" in capsys.readouterr().err
+
+
+def test_link_reset_drops_what_is_in_flight_and_keeps_the_robots_state():
+    from testbed.robots.firmware import EmulatedFirmware
+    from testbed.robots.link import Link
+    from testbed.robots.world import World
+
+    world = World([[0.0, 0.0, 0.0]])
+    firmware = EmulatedFirmware(world, 0, "epuck1", power_on_time=None)
+    link = Link(firmware, LinkSettings(latency=0.01, jitter=0.0))
+    link.host_write(codec.sequence(codec.set_speed(300, -300)), 0.0)
+    link.host_write(b"E\r", 0.02)
+    link.host_write(bytes((codec.SET_SPEED, 0x10)), 0.03)    # half a command, read by the robot
+    world.process_events_until(0.09)
+    assert link.host_available(0.09) == len(b"e,300,-300\r\n")   # a reply nobody read
+    link.host_write(b"D,0,0\r", 0.09)                        # reaches the robot after 0.1 s
+    link.reset(0.095)
+    assert link.host_available(10.0) == 0 and link.next_event_time() == float("inf")
+    world.process_events_until(10.0)
+    assert (firmware.speed_left, firmware.speed_right) == (300, -300)   # the D,0,0 never arrived
+    # the half command was forgotten: E is a command again, answered as the first bytes
+    link.host_write(b"E\r", 10.0)
+    world.process_events_until(11.0)
+    assert link.host_read(64, 11.0, 11.0)[0] == b"e,300,-300\r\n"
