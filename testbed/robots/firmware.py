@@ -242,6 +242,8 @@ BATTERY_VOLTS = 3.9
 BATTERY_RAW = int(BATTERY_VOLTS * 4096 * (330 / 550) / 3.0)
 BATTERY_PERCENT = int((BATTERY_RAW / (4096 * (330 / 550) / 3.0) - 3.4) * 100 / (4.2 - 3.4))
 TEMPERATURE = 25                         # deg C, e-puck2 IMU temperature
+#: e-puck2 gyro digits per deg/s: int16 over +-250 deg/s (MPU-9250 / ICM-20948 at 250 dps).
+GYRO_RAW_PER_DPS = 32768 / 250
 #: e-puck1 -U: int e_mic_scan[3][MIC_SAMP_NB=100], raw 12-bit ADC samples; a quiet room holds
 #: them at the mid-scale offset (so e_get_micro_volume, highest - lowest, is 0).
 MIC_SCAN = struct.pack("<300h", *([2048] * 300))
@@ -602,8 +604,21 @@ class EmulatedFirmware:
             return struct.pack("<H", BATTERY_RAW)
         return b"\x01\x00"                      # BATT_LOW = 1 (battery ok), then a 0
 
+    def gyro_raw(self, t: float) -> tuple[int, int, int]:
+        """Gyro x, y, z at ``t`` in the firmware's raw units, offset-calibrated (getAllAxesGyro).
+
+        A level robot turns about z only. e-puck2: +-250 deg/s full scale on int16
+        (``GYRO_RAW2DPS = 250 / 32768`` in ``src/sensors/mpu9250.c``, the same 1/131 deg/s per
+        digit as ``RAW_TO_DPS`` in ``src/epuck1x/acc_gyro/e_lsm330.c``), z up, so a left
+        (counter-clockwise) turn reads positive. e-puck1 before 1.3 has no gyro: zeros.
+        """
+        if not self.flavour.version13:
+            return (0, 0, 0)
+        raw = round(math.degrees(self.world.turn_rate(self.robot, t)) * GYRO_RAW_PER_DPS)
+        return (0, 0, max(-32768, min(32767, raw)))
+
     def _b_gyro(self, args, t):
-        return bytes(6)                         # at rest (e-puck1 before 1.3: always zeros)
+        return struct.pack("<3h", *self.gyro_raw(t))
 
     def _b_temperature(self, args, t):
         # e-puck1 before 1.3: 0; e-puck2: the source's test is inverted (``gumstix_connected == 0``
@@ -710,7 +725,7 @@ class EmulatedFirmware:
         floor = self.floor_values(t)
         return codec.Sensors(
             accel_raw=self._accel_raw(), acceleration=0.0, orientation=0.0, inclination=0.0,
-            gyro_raw=(0, 0, 0), magnetometer=(0.0, 0.0, 0.0), temperature=TEMPERATURE,
+            gyro_raw=self.gyro_raw(t), magnetometer=(0.0, 0.0, 0.0), temperature=TEMPERATURE,
             proximity=tuple(proximity_readings(self.world, self.robot, t)),
             ambient=(AMBIENT_VALUE,) * 8, tof_mm=tof_distance_mm(self.world, self.robot, t),
             microphones=(0, 0, 0, 0), steps=steps, battery=BATTERY_RAW, sd_state=0,
@@ -771,7 +786,7 @@ class EmulatedFirmware:
         return b"g IR check : 0x0, address : 0x0, data : 0x0\r\n"
 
     def _cmd_g(self, text, t):
-        return b"g,0,0,0\r\n"
+        return b"g,%d,%d,%d\r\n" % self.gyro_raw(t)
 
     def _cmd_H(self, text, t):
         return self.flavour.help_text

@@ -57,7 +57,7 @@ BINARY_ROWS: tuple[BinaryRow, ...] = (
     _row("b", 0, 2, 2, "_b_battery", "e-puck1: BATT_LOW then 0; e-puck2: battery ADC uint16"),
     _row("D", 4, 0, 0, "_b_set_speed", "set speeds: int16 left, int16 right"),
     _row("E", 0, 4, 4, "_b_get_speed", "speeds as set: 2 x int16"),
-    _row("g", 0, 6, 6, "_b_gyro", "gyro x, y, z: 3 x int16 (e-puck1 before 1.3: zeros)"),
+    _row("g", 0, 6, 6, "_b_gyro", "gyro x, y, z: 3 x int16, z the turn rate (e-puck1 before 1.3: zeros)"),
     _row("I", 0, "3+size", "3+size", "_b_image", "mode, width, height (bytes), then the image"),
     _row("L", 2, 0, 0, "_b_set_led", "LED number (8 body, 9 front, other >7 all), state"),
     _row("M", 0, 10, 8, "_b_floor", "floor: e-puck1 ground 0-2 + cliff 0-1; e-puck2 get_ground_prox(0..3)"),

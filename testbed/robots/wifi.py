@@ -2,7 +2,10 @@
 
 The host sends 21-byte packets: ``0x80``, a request byte (bit0 image, bit1 sensors) and the
 19-byte actuator block of the 0xF7 command. The robot answers ``0x01`` + a 160x120 RGB565
-image (38400 bytes) if asked, ``0x02`` + 104 sensor bytes (the 103-byte block with the button
+image (38400 bytes) if asked (rendered by :mod:`testbed.robots.onboard_camera` only then: the
+selector-15 mode sets the camera to the whole 640 x 480 array sub-sampled by 4, RGB565, in
+``src/main.c``, ``cam_advanced_config(FORMAT_COLOR, 0, 0, 640, 480, SUBSAMPLING_X4,
+SUBSAMPLING_X4)``, the bytes in the camera's order, high byte first), ``0x02`` + 104 sensor bytes (the 103-byte block with the button
 at [102] and a spare byte at [103]) if asked, or ``0x03`` when nothing was requested.
 """
 
@@ -10,8 +13,8 @@ from __future__ import annotations
 
 from testbed.robots import codec
 
-#: Mid-grey RGB565 (0x8410), little-endian, for the emulated camera image.
-GREY_IMAGE = b"\x10\x84" * (codec.WIFI_IMAGE_SIZE // 2)
+#: The Wi-Fi mode's camera window: width, height, sub-sampling, origin (array pixels).
+WIFI_IMAGE_WIDTH, WIFI_IMAGE_HEIGHT, WIFI_IMAGE_ZOOM, WIFI_IMAGE_ORIGIN = 160, 120, 4, (0, 0)
 
 
 class WifiFirmware:
@@ -46,12 +49,22 @@ class WifiFirmware:
             replies.extend(self._packet(packet, t))
         return replies
 
+    def image(self, t: float) -> bytes:
+        """The 38400-byte RGB565 image the robot's camera takes at ``t`` (160 x 120)."""
+        from testbed.robots import onboard_camera
+
+        self.firmware.images_sent += 1
+        x1, y1 = WIFI_IMAGE_ORIGIN
+        return onboard_camera.image_bytes(
+            self.firmware.world, self.firmware.robot, t, onboard_camera.RGB_565_MODE,
+            WIFI_IMAGE_WIDTH, WIFI_IMAGE_HEIGHT, WIFI_IMAGE_ZOOM, x1, y1, size=codec.WIFI_IMAGE_SIZE)
+
     def _packet(self, packet: bytes, t: float) -> list[bytes]:
         request = packet[1]
         self.firmware.apply_actuators(codec.Actuators.decode(packet[2:]), t)
         out = []
         if request & 1:
-            out.append(bytes((codec.WIFI_IMAGE_REPLY,)) + GREY_IMAGE)
+            out.append(bytes((codec.WIFI_IMAGE_REPLY,)) + self.image(t))
         if request & 2:
             block = self.firmware.sensor_block(t)
             out.append(bytes((codec.WIFI_SENSORS_REPLY,)) + block[:102] + bytes((self.button & 0xFF, 0)))

@@ -247,6 +247,10 @@ class World:
         dt = t - seg.t0
         return seg.steps_l + seg.rate_l * dt, seg.steps_r + seg.rate_r * dt
 
+    def turn_rate(self, robot: int, t: float) -> float:
+        """One robot's heading rate (rad/s, counter-clockwise positive) at ``t`` (its gyro's z)."""
+        return self._segment(robot, t).w
+
     def wheel_rates(self, t: float | None = None) -> np.ndarray:
         """Motor rates (N, 2) in steps/s [left, right] in force at ``t`` (default: world time)."""
         t = self.time if t is None else t

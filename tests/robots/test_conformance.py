@@ -225,3 +225,26 @@ def test_a_sequence_is_answered_with_the_concatenated_replies(flavour, codes):
     assert together == single and len(together) == sum(
         protocol_table.reply_size(next(r for r in protocol_table.binary_table(fw.flavour) if r.code == c),
                                   fw.flavour) for c in codes)
+
+
+@pytest.mark.parametrize("flavour", EPUCK1S + (E2,))
+def test_gyro_z_reads_the_turn_rate_in_raw_digits(flavour):
+    # case 'g' (binary and ASCII) and case 0x8 (gyro at offset 18): getAllAxesGyro() of the
+    # calibrated IMU; e-puck2 full scale +-250 deg/s on int16 (mpu9250.c GYRO_RAW2DPS), so
+    # 32768 / 250 digits per deg/s. e-puck1 before 1.3 has no gyro: zeros whatever it does.
+    from testbed.robots.kinematics import RobotGeometry
+
+    world, fw = make(flavour)
+    g = RobotGeometry()
+    send(fw, seq(b"\xbc" + struct.pack("<hh", -300, 300)))          # spin left on the spot
+    turn = 600 * g.metres_per_step / g.axle_length                    # rad/s, counter-clockwise
+    z = round(np.degrees(turn) * 32768 / 250) if fw.flavour.version13 else 0
+    assert send(fw, seq(b"\x99"), t=1.0) == struct.pack("<3h", 0, 0, z)
+    assert send(fw, b"g\r", t=1.1) == b"g,0,0,%d\r\n" % z
+    if fw.flavour.epuck2_commands:
+        block = send(fw, seq(b"\xf8"), t=1.2)
+        assert struct.unpack_from("<3h", block, 18) == (0, 0, z)
+    send(fw, seq(b"\xbc" + struct.pack("<hh", 300, -300)), t=1.3)     # the other way: negative
+    assert send(fw, seq(b"\x99"), t=2.0) == struct.pack("<3h", 0, 0, -z)
+    if fw.flavour.version13:
+        assert 10000 < z < 12000      # about 84 deg/s: within the sensor's range

@@ -62,3 +62,34 @@ def test_nothing_is_rendered_unless_an_image_is_asked_for():
     assert fw.images_sent == 0
     image_of(fw)
     assert fw.images_sent == 1
+
+
+def test_wifi_image_shows_the_robot_in_view_and_costs_nothing_unless_asked(monkeypatch):
+    from testbed.robots import codec, onboard_camera
+    from testbed.robots.wifi import WifiFirmware
+
+    # robot 1 at the centre facing +x; robot 2 (green) 25 cm ahead, a little to the left
+    world = World(np.array([[0.0, 0.0, 0.0], [0.25, 0.05, 0.0]]))
+    fw = EmulatedFirmware(world, 0, "epuck2", byte_time=BT, power_on_time=None)
+    wifi = WifiFirmware(fw)
+    calls = []
+    real = onboard_camera.render_rgb
+    monkeypatch.setattr(onboard_camera, "render_rgb", lambda *a, **k: calls.append(a) or real(*a, **k))
+    stop = codec.Actuators(left=0, right=0)
+    replies = wifi.feed(codec.wifi_packet(stop, image=False, sensors=True), 0.0)
+    assert [r[0] for r in replies] == [codec.WIFI_SENSORS_REPLY] and calls == []
+    (reply,) = wifi.feed(codec.wifi_packet(stop, image=True, sensors=False), 0.1)
+    assert reply[0] == codec.WIFI_IMAGE_REPLY and len(reply) == 1 + codec.WIFI_IMAGE_SIZE == 1 + 160 * 120 * 2
+    # the selector-15 window: the whole 640 x 480 array sub-sampled by 4
+    assert calls and calls[-1][3:6] == (160, 120, 4)
+    img = decode_rgb565(reply[1:], 160, 120).astype(int)
+    green = (np.abs(img - np.array(ROBOT_COLOURS[1]) // 8 * 8).max(axis=-1) <= 8)
+    assert green.sum() > 100
+    columns = np.nonzero(green.any(axis=0))[0]
+    assert columns.mean() < 80                       # left of the image's centre, as it is of the robot
+    # the image follows the pose: robot 1 facing the other way does not see robot 2
+    world2 = World(np.array([[0.0, 0.0, np.pi], [0.25, 0.05, 0.0]]))
+    away = WifiFirmware(EmulatedFirmware(world2, 0, "epuck2", byte_time=BT, power_on_time=None))
+    (reply,) = away.feed(codec.wifi_packet(stop, image=True, sensors=False), 0.0)
+    img = decode_rgb565(reply[1:], 160, 120).astype(int)
+    assert (np.abs(img - np.array(ROBOT_COLOURS[1]) // 8 * 8).max(axis=-1) <= 8).sum() == 0
