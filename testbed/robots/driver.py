@@ -225,9 +225,9 @@ class EPuck:
         self.await_stop_acknowledgement()
 
     def send_stop(self) -> None:
-        """Send a stop that works whatever the firmware was in the middle of: 20 zero bytes and
-        a terminator end it (a set-speed cut short would eat a binary stop as its arguments),
-        then ``S``. Does not wait: see :meth:`await_stop_acknowledgement`."""
+        """Send a stop that works whatever the firmware was in the middle of: :data:`RESYNC`
+        (36 zero bytes and a terminator) ends it (a set-speed cut short would eat a binary stop
+        as its arguments), then ``S``. Does not wait: see :meth:`await_stop_acknowledgement`."""
         self._pending = None  # the stop supersedes any read-back still awaited
         self._write(STOP_FROM_ANY_STATE)
 
