@@ -167,6 +167,7 @@ def test_context_manager_stops_motors_on_keyboard_interrupt_mid_write(emulated):
     b"\xbc\x10\x01\x10\x01", # a whole one, its sequence still open
     b"D,300",              # half an ASCII line
     b"\r",                 # a terminator: the firmware is skipping line ends
+    bytes(((-ord("w")) & 0xFF,)),   # the RGB-panel command, 35 argument bytes still to come
 ])
 def test_close_stops_the_robot_whatever_it_was_in_the_middle_of(emulated, left_behind):
     clock, world, (url,) = emulated(1)
