@@ -10,10 +10,13 @@ from __future__ import annotations
 import argparse
 import importlib
 import importlib.util
+import signal
 import sys
+import threading
 
 from testbed import __version__
 from testbed.errors import TestbedError
+from testbed.loop.shutdown import RunTerminated
 
 #: Modules that contribute sub-commands, in the order ``--help`` lists them.
 COMMAND_MODULES = (
@@ -44,9 +47,41 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _signals_end_the_start_up() -> dict:
+    """From the first moment: SIGTERM and SIGHUP raise :class:`RunTerminated` (SIGINT, as ever,
+    KeyboardInterrupt), so a signal while the commands import (about 1 s) ends the process with
+    one line and 128 + the signal instead of killing it outright. A run installs its own handlers
+    (:mod:`testbed.loop.shutdown`) over these and puts these back when it ends. Returns the
+    handlers replaced, for :func:`main` to put back."""
+    def end(number, frame):
+        raise RunTerminated(signal.Signals(number).name, number)
+
+    replaced = {}
+    if threading.current_thread() is not threading.main_thread():
+        return replaced  # main() called from a thread: handlers can only be set in the main one
+    for name in ("SIGTERM", "SIGHUP"):
+        number = getattr(signal, name, None)  # no SIGHUP on Windows
+        if number is not None and signal.getsignal(number) is signal.SIG_DFL:  # not if ignored (nohup)
+            replaced[number] = signal.signal(number, end)
+    return replaced
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    replaced = _signals_end_the_start_up()
+    try:
+        return _main(argv)
+    finally:
+        for number, handler in replaced.items():
+            signal.signal(number, handler)
+
+
+def _main(argv: list[str] | None) -> int:
+    try:
+        parser = build_parser()
+        args = parser.parse_args(argv)
+    except KeyboardInterrupt as stop:
+        print(f"testbed: {str(stop) or 'interrupted'} while starting, before any run began", file=sys.stderr)
+        return getattr(stop, "exit_code", 130)
     if getattr(args, "func", None) is None:
         parser.print_help()
         return 2

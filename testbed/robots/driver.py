@@ -12,6 +12,7 @@ Speeds are in steps/s here (the protocol boundary): 1000 steps/s is about 12.9 c
 
 from __future__ import annotations
 
+import collections
 import logging
 import math
 import struct
@@ -42,6 +43,17 @@ _SET_AND_GET_SPEED = _SET_AND_GET
 #: Default read-back interval of :meth:`EPuck.set_speeds` (s): a deaf robot is noticed within
 #: this plus one time-out, and the read-back costs 5 bytes (1 out, 4 back) per interval.
 CONFIRM_INTERVAL = 0.25
+#: The read-back waits this many times a robust upper quantile (the 90th percentile) of the
+#: round times of the robot's recent answers (or the latest round time, if longer), never less than the driver's ``timeout`` and never
+#: more than ``READBACK_LIMIT``: a link that has become slow (a latency spike) is waited for, not
+#: taken for a deaf robot, while on a quick link a lost byte is still caught within
+#: ``CONFIRM_INTERVAL + timeout``.
+READBACK_FACTOR = 1.5
+#: Upper bound of the read-back wait (s): a robot that has not answered within this long is deaf
+#: whatever the link did before (with ``CONFIRM_INTERVAL`` it bounds the detection of a lost byte).
+READBACK_LIMIT = 1.0
+#: How many of a robot's latest round times the read-back wait is taken from (about 4 s of them).
+READBACK_SAMPLES = 16
 
 
 class EPuckError(TestbedError):
@@ -149,6 +161,10 @@ class EPuck:
         self._inbox = bytearray()
         self._next_confirm = None   # time of the next read-back (None: one interval after the next command)
         self._unconfirmed = 0       # resyncs in a row without an answer
+        self._rounds = collections.deque(maxlen=READBACK_SAMPLES)  # round times of answered read-backs (s)
+        # (expected bytes, sent at) of the latest read-backs given up on: if one still comes in,
+        # the link was slow, not the robot deaf
+        self._late = collections.deque(maxlen=4)
         self._unwrap = codec.StepUnwrapper()
         self._port = None
         if connect:
@@ -500,12 +516,16 @@ class EPuck:
             raise EPuckTimeout(f"{self._where()}: still no answer after {self._unconfirmed} resynchronisations; "
                                "the robot does not hear (out of range, muted, switched off?)")
         if self._pending is not None and not self._check_confirmation(port, now):
-            if now <= self._pending[2]:
+            # The wait is taken anew: a late answer to an earlier read-back that has come in
+            # meanwhile (the link slowed down) lengthens it for this one too.
+            wait = max(self._pending[2] - self._pending[3], self.readback_wait())
+            if now <= self._pending[3] + wait:
                 self._write(_SET.pack(_SET_SPEED, l, r, 0))  # answer not due yet
                 return
+            self._late.append((self._pending[1], self._pending[3]))
             self._pending = None
             self._unconfirmed += 1
-            self._note("resync", f"no read-back within {self.timeout:g} s: the robot did not hear "
+            self._note("resync", f"no read-back within {wait:.2g} s: the robot did not hear "
                                  f"(lost or corrupted bytes); resynchronising")
             if self._unconfirmed >= self.max_unconfirmed:
                 raise EPuckTimeout(f"{self._where()}: {self._unconfirmed} resynchronisations in a row without "
@@ -519,11 +539,24 @@ class EPuck:
             self._take_waiting(port)
             self._inbox.clear()
             self._write(_SET_AND_GET_SPEED.pack(_SET_SPEED, l, r, codec.GET_SPEED, 0))
-            self._pending = ("binary", _PAIR.pack(l, r), self.last_sent_at + self.timeout)
+            self._pending = ("binary", _PAIR.pack(l, r), self.last_sent_at + self.readback_wait(),
+                             self.last_sent_at)
             self._next_confirm = now + self.confirm_interval
             self.confirmations += 1
         else:
             self._write(_SET.pack(_SET_SPEED, l, r, 0))
+
+    def readback_wait(self) -> float:
+        """How long a read-back is waited for before the robot counts as not having heard (s):
+        ``READBACK_FACTOR`` times the 90th percentile of the robot's latest answered round times
+        (or the latest one, if longer), bounded below by ``timeout`` and above by ``max(timeout, READBACK_LIMIT)``."""
+        if len(self._rounds) < 2:
+            return self.timeout
+        # The latest round counts on its own too: the first slow answer of a spike lengthens the
+        # next wait at once instead of after the spike has filled a tenth of the samples.
+        upper = READBACK_FACTOR * max(float(np.quantile(np.fromiter(self._rounds, float), 0.9)),
+                                      self._rounds[-1])
+        return min(max(upper, self.timeout), max(self.timeout, READBACK_LIMIT))
 
     def heard_again(self) -> bool:
         """Whether a robot given up on has answered the last resynchronisation (no waiting):
@@ -550,6 +583,19 @@ class EPuck:
         except (serial.SerialException, OSError) as error:
             self._close_port()
             raise EPuckDisconnected(f"{self._where()}: read failed, robot disconnected? ({error})") from None
+        if self._late:
+            now = self.clock.now()
+            for late in list(self._late):
+                expected, sent_at = late
+                if expected in self._inbox:
+                    # A read-back given up on has come in after all: the robot heard, the link
+                    # was slow. Its round time lengthens the next waits; it is not deafness.
+                    self._late.remove(late)
+                    self._rounds.append(now - sent_at)
+                    self._unconfirmed = 0
+                    break
+                if now - sent_at > 2 * max(self.timeout, READBACK_LIMIT):
+                    self._late.remove(late)
         if b"WELCOME" in self._inbox:
             self.restarts += 1
             self._note("restart", "the robot restarted (boot banner received); its motors stopped")
@@ -558,13 +604,14 @@ class EPuck:
     def _check_confirmation(self, port, now: float) -> bool:
         """Whether the pending read-back has come in (then it is cleared)."""
         self._take_waiting(port)
-        kind, expected, _ = self._pending
+        kind, expected, _, sent_at = self._pending
         box = bytes(self._inbox)
         if kind == "binary":
             ok = expected in box
         else:  # the ASCII "d" after a resynchronisation; a garbage line's reply ends in "\r\n" first
             ok = box.startswith(expected) or (b"\n" + expected) in box
         if ok:
+            self._rounds.append(now - sent_at)
             self._pending = None
             self._inbox.clear()
             self._unconfirmed = 0
@@ -596,7 +643,7 @@ class EPuck:
         self._take_waiting(self._require_port())
         self._inbox.clear()
         self._write(RESYNC + b"D,%d,%d" % (l, r) + codec.TERMINATOR)
-        self._pending = ("ascii", b"d\r\n", self.last_sent_at + self.timeout)
+        self._pending = ("ascii", b"d\r\n", self.last_sent_at + self.readback_wait(), self.last_sent_at)
         self.confirmations += 1
         self._next_confirm = self.clock.now() + (self.confirm_interval or 0.0)
         if wait:

@@ -88,6 +88,34 @@ def test_a_signal_stops_every_robot_and_keeps_the_whole_log(tmp_path, sig, code,
     assert ("run_terminated" if sig != signal.SIGINT else "run_interrupted") in events
 
 
+def _catches(pid: int, sig: int) -> bool:
+    """Whether process ``pid`` has a handler for ``sig`` (Linux: the SigCgt mask in /proc)."""
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return False
+    mask = int(next(line.split()[1] for line in status.splitlines() if line.startswith("SigCgt:")), 16)
+    return bool(mask >> (sig - 1) & 1)
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGTERM, 143), (signal.SIGHUP, 129), (signal.SIGINT, 130)])
+def test_a_signal_while_the_command_starts_ends_it_with_one_line(tmp_path, sig, code):
+    folder = tmp_path / "run"
+    process = _spawn(["emulate", "paper-static", "--vision", "ideal"], folder)
+    deadline = time.monotonic() + 30.0
+    # the signal right after testbed's main has begun (its SIGTERM handler is the sign; SIGINT's
+    # is Python's own, there before any code runs): while the command modules import
+    while not _catches(process.pid, signal.SIGTERM) and process.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.002)
+    process.send_signal(sig)
+    out, err = process.communicate(timeout=60)
+    err = err.decode()
+    assert process.returncode in _exit_statuses(sig, code), err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert "while starting, before any run began" in err, err
+    assert not folder.exists()                       # no run folder half-made
+
+
 def test_ctrl_c_to_the_process_group_stops_the_pty_robots_and_leaves_no_process(tmp_path):
     folder = tmp_path / "run"
     process = _spawn(["emulate", "paper-static", "--vision", "ideal", "--realtime", "--ports", "pty",
@@ -245,6 +273,51 @@ def test_a_robot_deaf_after_a_lost_byte_obeys_again_within_a_second(corrupt):
         assert [e[1] for e in robot.events] == ["resync"] * robot.resyncs
     finally:
         release_ports(urls)
+
+
+def test_a_latency_spike_is_not_taken_for_a_deaf_robot_and_a_lost_byte_still_is():
+    # +0.3 s each way for 3 s: a round of about 0.63 s against the emulation's read-back time-out
+    # of 0.24 s (three of them in a row, 0.72 s, would give the robot up)
+    clock = VirtualClock()
+    spike = LinkSettings(latency=0.01, jitter=0.0, faults=(("latency", 1.0, 4.0, 0.3),))
+    world, urls = make_emulated_fleet(1, np.zeros((1, 3)), clock, spike)
+    try:
+        robot = EPuck(urls[0], clock=clock, timeout=0.24)
+        world.links[0].set_fault_origin(clock.now())
+        for k in range(int(10 * 30)):                # 10 s at 30 Hz; raises if taken for unreachable
+            robot.set_speeds(300 + k % 7, 300)
+            clock.sleep(1 / 30)
+            world.advance_to(clock.now())
+        # the first read-backs of the spike time out (nothing was known of it yet), then the
+        # late answers lengthen the wait: no run of resyncs, and the robot never given up on
+        assert 1 <= robot.resyncs <= 3
+        assert robot._unconfirmed == 0
+        assert robot.readback_wait() < 0.25          # the wait has come back down after the spike
+        # the wait is bounded: a lost byte right after the spike is still caught within 1 s
+        robot._port.write(b"\x05\x00\x05\x00\x00")
+        before, t_fault, obeyed_at = robot.resyncs, clock.now(), None
+        for k in range(60):
+            target = 400 + k
+            robot.set_speeds(target, -target)
+            clock.sleep(1 / 30)
+            world.advance_to(clock.now())
+            if world.wheel_rates(clock.now())[0].tolist() == [10000 / (10000 // target), -10000 / (10000 // target)]:
+                obeyed_at = clock.now()
+                break
+        assert obeyed_at is not None and obeyed_at - t_fault < 1.0 and robot.resyncs == before + 1
+    finally:
+        release_ports(urls)
+
+
+def test_the_read_back_wait_follows_the_round_times_within_bounds():
+    robot = EPuck("emu://unused", timeout=0.2, connect=False)
+    assert robot.readback_wait() == 0.2              # nothing measured yet: the time-out
+    robot._rounds.extend([0.02] * 15)
+    assert robot.readback_wait() == 0.2              # a quick link: never below the time-out
+    robot._rounds.append(0.3)                        # the latest answer took long
+    assert robot.readback_wait() == pytest.approx(0.45)
+    robot._rounds.extend([5.0] * 16)                 # never above the limit
+    assert robot.readback_wait() == 1.0
 
 
 def test_a_muted_robot_is_reported_unreachable_and_back_in_the_report(tmp_path):
