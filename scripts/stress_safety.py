@@ -10,7 +10,10 @@ clock starts (while connecting) and at two moments into the run, on the virtual 
   truth, from the report; the pty robot process reports its own); must be 0. "-" where the
   process was killed outright (the emulated robots die with it);
 * rows lost: CSV rows missing against ``log.npz`` for catchable endings (must be 0); after
-  SIGKILL on the wall clock, seconds of run time between the kill and the newest row on disk;
+  SIGKILL on the wall clock, seconds of run time between the kill and the newest row on disk,
+  less the time before the kill in which the loop made no row at all (behind the wall clock
+  under load: shown apart as "+X s the loop had not made yet", from the age of the newest write,
+  since the log writes every row it is given within 1.5 x FLUSH_WALL);
 * processes left: processes of the run's group alive 5 s after it ended (must be 0);
 * report: whether report.json says how the run ended ("terminated by SIGTERM at 2.1 s").
 
@@ -123,9 +126,18 @@ def rows_lost(folder: Path, number: int, started, t_signal: float, mode: str, t_
         with np.load(npz) as data:
             return sum(abs(len(data[name]) - csv_counts[name]) for name in csv_counts)
     if number == signal.SIGKILL and started is not None and mode != "virtual":
+        from testbed.loop.runlog import FLUSH_WALL
+
         truth = read_log(folder).table("truth")
         newest = truth[-1, 0] if len(truth) else 0.0
-        return f"{max(0.0, (t_signal - started) - newest):.2f} s"
+        gap = max(0.0, (t_signal - started) - newest)  # run time at the kill (wall) - newest row on disk
+        # The log's thread writes every row within 1.5 FLUSH_WALL of its making, stalled loop or
+        # not: a newest write older than that means the loop made no row since, i.e. it was
+        # behind the wall clock. Those rows were never made, not lost: say so.
+        idle = (t_signal_wall - (folder / "truth.csv").stat().st_mtime) - 1.5 * FLUSH_WALL
+        if idle > 0.05:
+            return f"{max(0.0, gap - idle):.2f} s (+{idle:.2f} s the loop had not made yet)"
+        return f"{gap:.2f} s"
     if number == signal.SIGKILL and started is not None:
         # the virtual clock runs ~50x real time: say how old (wall) the newest write was instead
         age = t_signal_wall - (folder / "truth.csv").stat().st_mtime

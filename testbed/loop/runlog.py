@@ -15,7 +15,9 @@ Tables (one row per frame or per command; times in s, lengths in m, angles in ra
 
 CSV rows are flushed by time as well as by count (at least every :data:`FLUSH_WALL` s of wall
 time and every :data:`FLUSH_RUN` s of run time), so a process killed outright (``kill -9``)
-leaves at most about a second of rows unwritten; events are written at once.
+leaves at most about a second of rows unwritten; events are written at once. A thread writes
+the rows that are due by wall time even while the loop adds none (a loop held up for seconds
+by a slow frame or a kernel compiling still has its rows on disk within :data:`FLUSH_WALL`).
 
 :func:`read_log` reads a run folder back (NPZ if present, else the CSV files).
 """
@@ -24,6 +26,7 @@ from __future__ import annotations
 
 import io
 import os
+import threading
 import time
 import zipfile
 from pathlib import Path
@@ -91,6 +94,7 @@ class Table:
         self._file = None
         self._wall_due = 0.0
         self._run_due = -np.inf
+        self._lock = threading.RLock()  # the loop adds, the flushing thread writes
         if folder is not None:
             self._file = open(folder / f"{name}.csv", "w", newline="")
             header = columns + ((legend[2],) if legend else ())
@@ -99,20 +103,32 @@ class Table:
 
     def add(self, row) -> None:
         block = np.asarray(row, dtype=float).reshape(-1, len(self.columns))
-        self.rows.append(block)
         if self._file is None:
+            self.rows.append(block)
             return
-        pending = len(self.rows) - self._flushed
-        if pending == 1:  # the first unwritten row: its deadlines
-            self._wall_due = time.monotonic() + FLUSH_WALL
-            t = block[0, self.time_column]
-            self._run_due = t + FLUSH_RUN if t == t else -np.inf
-        if (pending >= self.flush_rows or time.monotonic() >= self._wall_due
-                or block[-1, self.time_column] >= self._run_due):
-            self.flush()
+        with self._lock:
+            self.rows.append(block)
+            pending = len(self.rows) - self._flushed
+            if pending == 1:  # the first unwritten row: its deadlines
+                self._wall_due = time.monotonic() + FLUSH_WALL
+                t = block[0, self.time_column]
+                self._run_due = t + FLUSH_RUN if t == t else -np.inf
+            if (pending >= self.flush_rows or time.monotonic() >= self._wall_due
+                    or block[-1, self.time_column] >= self._run_due):
+                self.flush()
+
+    def flush_if_due(self) -> None:
+        """Write the unwritten rows if the oldest is :data:`FLUSH_WALL` s (wall) old."""
+        with self._lock:
+            if self._flushed < len(self.rows) and time.monotonic() >= self._wall_due:
+                self.flush()
 
     def flush(self) -> None:
-        if self._file is None or self._flushed == len(self.rows):
+        with self._lock:
+            self._flush()
+
+    def _flush(self) -> None:
+        if self._file is None or self._file.closed or self._flushed == len(self.rows):
             return
         block = np.vstack(self.rows[self._flushed:])
         buffer = io.StringIO()
@@ -130,9 +146,10 @@ class Table:
         return np.vstack(self.rows) if self.rows else np.empty((0, len(self.columns)))
 
     def close(self) -> None:
-        self.flush()
-        if self._file is not None:
-            self._file.close()
+        with self._lock:
+            self._flush()
+            if self._file is not None:
+                self._file.close()
             self._file = None
 
 
@@ -151,6 +168,19 @@ class RunLog:
         self.events = Table(self.folder, "events", ("t", "robot", "code"), flush_rows=1,
                             legend=(2, EVENT_NAMES, "event"))
         self.closed = False
+        self._stop = threading.Event()
+        self._flusher = None
+        if self.folder is not None:
+            self._flusher = threading.Thread(target=self._flush_when_due, name="runlog-flush", daemon=True)
+            self._flusher.start()
+
+    def _flush_when_due(self) -> None:
+        while not self._stop.wait(FLUSH_WALL / 2):
+            for table in self.tables:
+                try:
+                    table.flush_if_due()
+                except (OSError, ValueError):  # disk full, or closed under it: the loop's own
+                    return                      # writes and close() report it
 
     @property
     def tables(self) -> tuple[Table, ...]:
@@ -170,6 +200,9 @@ class RunLog:
         if self.closed:
             return
         self.closed = True
+        self._stop.set()
+        if self._flusher is not None and self._flusher is not threading.current_thread():
+            self._flusher.join(timeout=2.0)
         for table in self.tables:
             table.close()
         if self.folder is not None:
