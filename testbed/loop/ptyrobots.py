@@ -15,7 +15,8 @@ import numpy as np
 
 from testbed.errors import TestbedError
 from testbed.loop.fleet import FleetRobots
-from testbed.loop.scenario import Scenario, link_latencies
+from testbed.loop.faults import link_settings_for
+from testbed.loop.scenario import Scenario
 
 PUBLISH_EVERY = 0.003  # s
 #: After a signal meant for the whole process group (Ctrl-C in a terminal, SIGTERM or SIGHUP to the
@@ -41,15 +42,16 @@ def _keep_serving_on_signals(grace: float) -> list:
     return deadline
 
 
-def _serve(n: int, poses: list, latencies: list, jitter: float, flavour: str, seed: int,
-           conn, shared, applied, stop, final=None, parent_pid: int | None = None) -> None:
+def _serve(n: int, poses: list, links: list, flavour: str, seed: int,
+           conn, shared, applied, stop, final=None, parent_pid: int | None = None, origin=None) -> None:
+    """The robot process: ``links`` one LinkSettings per robot (the scenario's latencies, loss,
+    corruption and fault windows); ``origin`` a shared value the parent sets to the
+    ``time.monotonic()`` of the run's start, from which the fault windows count."""
     import os
 
-    from testbed.robots.link import LinkSettings
     from testbed.robots.server import RealTimeEmulator
 
     deadline = _keep_serving_on_signals(GRACE)
-    links = [LinkSettings(latency=latency, jitter=jitter) for latency in latencies]
     emulator = RealTimeEmulator(n, "pty", link=links, initial_poses=np.array(poses), seed=seed, flavour=flavour)
     # every wheel change the firmware makes: [count, time.monotonic() of the latest] per robot
     changes = np.frombuffer(applied.get_obj(), dtype=np.float64).reshape(n, 2)
@@ -69,7 +71,12 @@ def _serve(n: int, poses: list, latencies: list, jitter: float, flavour: str, se
         conn.send(emulator.open())
         view = np.frombuffer(shared.get_obj(), dtype=np.float64)
         checked = time.monotonic()
+        origin_set = False
         while not stop.is_set() and time.monotonic() < deadline[0]:
+            if not origin_set and origin is not None and origin.value > 0:
+                origin_set = True  # the run has started: its fault windows count from here
+                for link in world.links:
+                    link.set_fault_origin(origin.value - offset)
             emulator.run(duration=PUBLISH_EVERY)
             now = emulator.clock.now()
             current = emulator.world.poses_at(now)
@@ -117,14 +124,15 @@ class PtyRobots(FleetRobots):
         self._applied = context.Array("d", 2 * n)
         self._stop = context.Event()
         self._final = context.Array("d", 1 + 2 * n)
+        self._origin = context.Value("d", 0.0)  # time.monotonic() of the run's start, once known
         parent, child = context.Pipe()
         import os
 
         self._process = context.Process(
             target=_serve, daemon=True,
-            args=(n, initial.tolist(), link_latencies(scenario.link, n), scenario.link.jitter,
-                  scenario.link.flavour, int(rng.integers(0, 2**31 - 1)), child, self._shared, self._applied,
-                  self._stop, self._final, os.getpid()))
+            args=(n, initial.tolist(), link_settings_for(scenario), scenario.link.flavour,
+                  int(rng.integers(0, 2**31 - 1)), child, self._shared, self._applied,
+                  self._stop, self._final, os.getpid(), self._origin))
         self._start_ignoring_group_signals()
         if not parent.poll(20.0):
             self.close_process()
@@ -148,6 +156,12 @@ class PtyRobots(FleetRobots):
         with self._applied.get_lock():
             self._counted = self._changes[:, 0].copy()  # the stops sent while connecting
         self.collisions = 0
+
+    def set_time_origin(self, t0: float) -> None:
+        """Also tells the robot process when the run started, so that the scenario's fault
+        windows open on its links at the same run times as on the in-process ones."""
+        super().set_time_origin(t0)
+        self._origin.value = time.monotonic() - self._clock.now() + self.t0
 
     def send_all(self, steps):
         result = super().send_all(steps)

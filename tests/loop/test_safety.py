@@ -161,6 +161,8 @@ def test_the_pty_robot_process_exits_when_its_parent_is_killed(tmp_path):
 
 def test_rows_reach_the_disk_by_run_time_and_by_wall_time(tmp_path, monkeypatch):
     log = RunLog(tmp_path, 1)
+    log._stop.set()                                    # the rules of the loop's own writes, without
+    log._flusher.join()                                # the thread that writes during stalls
     log.truth.add([0.0, 0.0, 0.0, 0.0])
     log.truth.add([0.2, 0.0, 0.0, 0.0])
     assert _csv_rows(tmp_path, "truth") == 0          # young rows wait for a bigger write ...
@@ -175,6 +177,21 @@ def test_rows_reach_the_disk_by_run_time_and_by_wall_time(tmp_path, monkeypatch)
     assert (tmp_path / "events.csv").read_text().splitlines()[-1] == "0.7,1,12,robot_unreachable"
     log.close()
     assert read_log(tmp_path).table("events").tolist() == [[0.7, 1.0, 12.0]]
+
+
+def test_rows_reach_the_disk_while_the_loop_adds_none(tmp_path):
+    log = RunLog(tmp_path, 1)
+    try:
+        log.truth.add([0.0, 0.0, 0.0, 0.0])          # the run's first row, then the loop stalls
+        deadline = time.monotonic() + 10.0
+        while _csv_rows(tmp_path, "truth") == 0 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert _csv_rows(tmp_path, "truth") == 1
+        log.truth.add([0.1, 0.0, 0.0, 0.0])          # and the loop's own writes go on after it
+    finally:
+        log.close()
+    assert read_log(tmp_path).table("truth")[:, 0].tolist() == [0.0, 0.1]
+    assert (tmp_path / "truth.csv").read_text().splitlines()[1:] == ["0,0,0,0", "0.1,0,0,0"]
 
 
 def test_run_folders_are_never_mixed_nor_outside_runs(tmp_path):
@@ -335,6 +352,25 @@ def test_a_muted_robot_is_reported_unreachable_and_back_in_the_report(tmp_path):
     names = [line.split(",")[-1] for line in (tmp_path / "run" / "events.csv").read_text().splitlines()[1:]]
     assert "robot_unreachable" in names and "robot_back" in names and "command_lost" in names
     assert not r["failed"]
+
+
+def test_fault_windows_reach_the_robot_process_behind_pty_ports(tmp_path):
+    s = load_scenario("paper-static").with_overrides({
+        "name": "pty-mute", "link.faults": [{"kind": "mute", "robot": 2, "start": 1.0, "end": 3.5}]})
+    path = tmp_path / "pty-mute.toml"
+    path.write_text(s.to_toml())
+    folder = tmp_path / "run"
+    process = _spawn(["emulate", str(path), "--vision", "ideal", "--realtime", "--ports", "pty",
+                      "--duration", "5"], folder)
+    _, err = process.communicate(timeout=120)
+    assert process.returncode == 0, err.decode()
+    r = json.loads((folder / "report.json").read_text())
+    faults = {f["robot"]: f for f in r["robot_faults"]}
+    (start, end), = faults[2]["unreachable"]          # muted in the robot process, as in-process
+    assert 1.0 <= start < 3.5 and end >= 3.5
+    assert "robot 2 unreachable" in r["verdict"]
+    assert faults[1]["unreachable"] == [] and faults[3]["unreachable"] == []
+    assert r["robots_moving_after_stop"] == 0
 
 
 def test_a_run_whose_camera_never_sees_the_robots_fails(tmp_path):
