@@ -143,12 +143,18 @@ def test_the_pty_robot_process_exits_when_its_parent_is_killed(tmp_path):
     process = _spawn(["emulate", "paper-static", "--vision", "ideal", "--realtime", "--ports", "pty",
                       "--duration", "60"], folder)
     _wait_for_start(folder, process)
-    # rows are flushed by time, not only every 256 rows (8.5 s of frames): some are on disk soon
-    deadline = time.monotonic() + 3.0
-    while _csv_rows(folder, "truth") == 0 and time.monotonic() < deadline:
-        time.sleep(0.05)
-    process.kill()  # kill -9: nothing can be caught
+    started = time.monotonic()
+    time.sleep(2.0)
+    killed, killed_wall = time.monotonic(), time.time()
+    process.kill()  # kill -9 at 2 s: nothing can be caught
     process.communicate(timeout=10)
+    # rows are flushed by time (not only every 256 rows, 8.5 s of frames), by the loop and by the
+    # log's thread while the loop makes none: at most 1 s of run time lost. Run time the loop had
+    # not reached yet (behind the wall clock on a loaded machine; no row written for longer than
+    # the thread's 1.5 FLUSH_WALL) is not a lost row.
+    newest = read_log(folder).table("truth")[-1, 0]
+    idle = max(0.0, killed_wall - (folder / "truth.csv").stat().st_mtime - 1.5 * runlog.FLUSH_WALL)
+    assert (killed - started) - newest - idle <= 1.0
     deadline = time.monotonic() + 5.0
     while time.monotonic() < deadline:
         left = subprocess.run(["pgrep", "-g", str(process.pid)], capture_output=True, text=True).stdout.split()
