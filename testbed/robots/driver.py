@@ -122,7 +122,8 @@ class EPuck:
     connect: open and resynchronise now (else call :meth:`connect`).
     confirm_interval: in the send-only mode (:meth:`set_speeds`) one command in this many seconds
         also reads the speeds back (binary -'E'), without waiting for the reply: a robot whose
-        reply is missing or differs by the next command after ``timeout`` has not heard (a lost
+        reply is missing or differs by the next command after :meth:`readback_wait` (``timeout``
+        on a quick link, longer on a slow one) has not heard (a lost
         byte leaves the firmware in its ASCII line mode, deaf to every later binary command), and
         is resynchronised at once with the speeds sent again in ASCII. ``None``: never.
     max_unconfirmed: resynchronisations in a row without an answer before :meth:`set_speeds`
