@@ -1,3 +1,6 @@
+import socket
+import threading
+
 import numpy as np
 import pytest
 
@@ -6,6 +9,37 @@ from testbed.robots.emulation import make_emulated_fleet, release_ports
 from testbed.robots.link import LinkSettings
 
 BT = 10 / 115200
+
+
+def free_port() -> int:
+    """A TCP port on the loopback nobody listens on (for an emulator of a test's own)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def serve():
+    """Start real-time emulators of one robot on a free loopback port, in a thread each, for the
+    test; ``serve(transport="tcp", **options)`` -> (emulator, port). All are stopped and closed after."""
+    from testbed.robots.server import RealTimeEmulator
+
+    running = []
+
+    def start(transport="tcp", **kw):
+        port = free_port()
+        emulator = RealTimeEmulator(1, transport, port=port, link=LinkSettings(latency=0.001, jitter=0.0), **kw)
+        emulator.open()
+        thread = threading.Thread(target=emulator.run, daemon=True)
+        thread.start()
+        running.append((emulator, thread))
+        return emulator, port
+
+    yield start
+    for emulator, thread in running:
+        emulator.stop()
+        thread.join(5)
+        emulator.close()
 
 
 def square_poses(n):

@@ -18,43 +18,12 @@ from __future__ import annotations
 import select
 import socket
 import struct
-import threading
 import time
 
 import numpy as np
 import pytest
 
-from testbed.robots.link import LinkSettings
 from testbed.robots.onboard_camera import decode_rgb565
-from testbed.robots.server import RealTimeEmulator
-
-FAST = LinkSettings(latency=0.001, jitter=0.0)
-
-
-def free_port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-@pytest.fixture
-def robot_port():
-    running = []
-
-    def start(flavour):
-        port = free_port()
-        emulator = RealTimeEmulator(1, "tcp", port=port, link=FAST, flavour=flavour)
-        emulator.open()
-        thread = threading.Thread(target=emulator.run, daemon=True)
-        thread.start()
-        running.append((emulator, thread))
-        return emulator, port
-
-    yield start
-    for emulator, thread in running:
-        emulator.stop()
-        thread.join(5)
-        emulator.close()
 
 
 class Socket:
@@ -141,8 +110,8 @@ class RosDriverClient:
         self.io.write(b"".join(bytes((0xB4, i, s)) for i, s in enumerate(states)) + b"\x00")
 
 
-def test_ros_driver_default_launch_completes_every_cycle(robot_port):
-    emulator, port = robot_port("epuck1")
+def test_ros_driver_default_launch_completes_every_cycle(serve):
+    emulator, port = serve(flavour="epuck1")
     sensors = ["accelerometer", "motor_speed", "proximity", "motor_position", "microphone"]
     client = RosDriverClient(port, sensors)
     try:
@@ -164,8 +133,8 @@ def test_ros_driver_default_launch_completes_every_cycle(robot_port):
 
 
 @pytest.mark.parametrize("flavour", ["epuck1", "epuck1-nofloor"])
-def test_ros_driver_with_floor_and_camera(robot_port, flavour):
-    emulator, port = robot_port(flavour)
+def test_ros_driver_with_floor_and_camera(serve, flavour):
+    emulator, port = serve(flavour=flavour)
     sensors = ["accelerometer", "motor_speed", "floor", "proximity", "motor_position", "microphone"]
     client = RosDriverClient(port, sensors, camera=(1, 40, 30, 4))
     try:
@@ -218,8 +187,8 @@ class MonitorClient:
 
 
 @pytest.mark.parametrize("flavour, version", [("epuck1", 1), ("epuck1-webots", 1), ("epuck2", 2)])
-def test_monitor_sensor_cycle_completes(robot_port, flavour, version):
-    emulator, port = robot_port(flavour)
+def test_monitor_sensor_cycle_completes(serve, flavour, version):
+    emulator, port = serve(flavour=flavour)
     client = MonitorClient(port)
     try:
         assert client.version == version
@@ -295,8 +264,8 @@ class PyEpuckClient:
         return width, height, self.io.read_exactly(size + 3)
 
 
-def test_pyepuck_session(robot_port):
-    emulator, port = robot_port("epuck1-nofloor")       # pyePuck reads -M as 6 bytes
+def test_pyepuck_session(serve):
+    emulator, port = serve(flavour="epuck1-nofloor")       # pyePuck reads -M as 6 bytes
     client = PyEpuckClient(port)
     try:
         assert client.send_and_receive("v").startswith("v,Version 1.2.2 August 2008 GCtronic")

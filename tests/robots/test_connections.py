@@ -10,41 +10,13 @@ from __future__ import annotations
 import select
 import socket
 import time
-import threading
 
-import pytest
 
 from testbed.robots import codec
 from testbed.robots.link import LinkSettings
 from testbed.robots.server import RealTimeEmulator
 
-FAST = LinkSettings(latency=0.001, jitter=0.0)
-
-
-def free_port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-@pytest.fixture
-def serve():
-    running = []
-
-    def start(transport="tcp", **kw):
-        port = free_port()
-        emulator = RealTimeEmulator(1, transport, port=port, link=FAST, **kw)
-        emulator.open()
-        thread = threading.Thread(target=emulator.run, daemon=True)
-        thread.start()
-        running.append((emulator, thread))
-        return emulator, port
-
-    yield start
-    for emulator, thread in running:
-        emulator.stop()
-        thread.join(5)
-        emulator.close()
+from .conftest import free_port
 
 
 def connect(port):
