@@ -330,3 +330,86 @@ def one_hole_per_marker(holes, radius):
                 first[i] = False
                 break
     return first
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def bright_peaks(response, above, size, border, s, radius_map, step, exclude, exclude_factor, close_factor, limit):
+    """The peak selection of :func:`testbed.vision.detector.find_bright_centres`, compiled.
+
+    response (h, w) uint8: the centre-surround response at search scale ``s``; above (N, 2)
+    int32: its pixels (x, y) above the level, in row order (``cv2.findNonZero``). Of those, the
+    local maxima (no value larger within the ``size`` x ``size`` window) at least ``border`` px
+    from the edge, none within ``exclude_factor`` expected disc radii of a point of ``exclude``
+    (M, 2) full-resolution px, strongest first (ties in row order), none within
+    ``close_factor`` expected radii of a stronger one chosen, at most ``limit``: full-resolution
+    centres (K, 2) and their expected disc radii (K,). Same result as
+    ``detector._bright_peaks_numpy`` (the reference); one pass over the bright pixels instead
+    of a dilation of the whole image, a comparison and two distance matrices.
+    """
+    h, w = response.shape
+    half = size // 2
+    cap = 256
+    xs = np.empty(cap, np.float64)
+    ys = np.empty(cap, np.float64)
+    rs = np.empty(cap, np.float64)
+    vs = np.empty(cap, np.int64)
+    n = 0
+    m = exclude.shape[0]
+    offset = (s - 1) / 2.0
+    for p in range(above.shape[0]):
+        x, y = above[p, 0], above[p, 1]
+        if x < border or y < border or x >= w - border or y >= h - border:
+            continue
+        v = response[y, x]
+        # (the four neighbours first: most bright pixels are on the slope of a peak)
+        if (response[y, x - 1] > v or response[y, x + 1] > v or response[y - 1, x] > v
+                or response[y + 1, x] > v):
+            continue
+        peak = True
+        for yy in range(y - half, y + half + 1):
+            for xx in range(x - half, x + half + 1):
+                if response[yy, xx] > v:
+                    peak = False
+                    break
+            if not peak:
+                break
+        if not peak:
+            continue
+        cx = x * s + offset
+        cy = y * s + offset
+        r = _expected_radius(radius_map, step, cx, cy)
+        far = True
+        reach = exclude_factor * r
+        for k in range(m):
+            dx, dy = cx - exclude[k, 0], cy - exclude[k, 1]
+            if abs(dx) < reach and abs(dy) < reach and math.sqrt(dx ** 2 + dy ** 2) < reach:
+                far = False
+                break
+        if not far:
+            continue
+        if n == cap:
+            cap *= 2
+            xs2, ys2, rs2, vs2 = (np.empty(cap, np.float64), np.empty(cap, np.float64),
+                                  np.empty(cap, np.float64), np.empty(cap, np.int64))
+            xs2[:n], ys2[:n], rs2[:n], vs2[:n] = xs[:n], ys[:n], rs[:n], vs[:n]
+            xs, ys, rs, vs = xs2, ys2, rs2, vs2
+        xs[n], ys[n], rs[n], vs[n] = cx, cy, r, v
+        n += 1
+    order = np.argsort(-vs[:n], kind="mergesort")
+    centres = np.empty((min(n, limit), 2), np.float64)
+    radii = np.empty(min(n, limit), np.float64)
+    free = np.ones(n, np.bool_)
+    k = 0
+    for a in range(n):
+        if k == limit:
+            break
+        i = order[a]
+        if not free[a]:
+            continue
+        centres[k, 0], centres[k, 1], radii[k] = xs[i], ys[i], rs[i]
+        k += 1
+        for b in range(a + 1, n):
+            j = order[b]
+            if free[b] and math.sqrt((xs[i] - xs[j]) ** 2 + (ys[i] - ys[j]) ** 2) < close_factor * rs[i]:
+                free[b] = False
+    return centres[:k], radii[:k]

@@ -227,7 +227,7 @@ def find_candidates(gray: np.ndarray, settings: DetectorSettings,
 
 
 def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: np.ndarray | None = None,
-                        limit: int = 32) -> tuple[np.ndarray, np.ndarray]:
+                        limit: int = 32, compiled: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """White-centre candidates found by brightness alone: centres (K, 2), shapes (K, 3) px.
 
     The second way into a marker, for the cases where its black disc does not come out of the
@@ -239,6 +239,8 @@ def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: n
     there; its local maxima above half the least marker contrast are returned, at most
     ``limit``, strongest first, none within 2.3 expected disc radii of a point of ``exclude``
     (M, 2) (markers already found). Needs ``settings.radius_map`` (a calibration).
+    ``compiled`` selects the peak selection's kernel (:func:`contour_measures.bright_peaks`)
+    or its NumPy reference (``_bright_peaks_numpy``); both give the same result.
     """
     if settings.radius_map is None:
         return np.zeros((0, 2)), np.zeros((0, 3))
@@ -256,39 +258,59 @@ def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: n
     response = cv2.subtract(cv2.blur(small, (2 * inner + 1, 2 * inner + 1)), cv2.blur(small, (2 * outer + 1, 2 * outer + 1)))
     level = int(np.ceil(settings.min_contrast / 2 * (a_out - a_in) / a_out))
     size = max(3, int(round(0.8 * r)) | 1)
+    border = int(np.ceil(1.1 * r)) + 1
+    exclude = np.zeros((0, 2)) if exclude is None else np.ascontiguousarray(exclude, dtype=np.float64).reshape(-1, 2)
+    # (around a marker found, its card's white margin and the floor beside a dark robot also
+    # peak; two robots' centres are >= 2.6 disc radii apart, a landmark's card is 1.5 robot
+    # disc radii wide. The markers found are masked out before the strongest peaks are
+    # chosen: with a hundred robots, theirs would otherwise be all the strongest.)
+    args = (size, border, s, np.ascontiguousarray(settings.radius_map, dtype=np.float64),
+            float(settings.radius_map_step), exclude, 2.3, 0.8, int(limit))
+    if not compiled:
+        centres, expected = _bright_peaks_numpy(response, level, *args)
+    else:
+        above = cv2.findNonZero(cv2.compare(response, level, cv2.CMP_GT))
+        if above is None:
+            return np.zeros((0, 2)), np.zeros((0, 3))
+        centres, expected = contour_measures.bright_peaks(response, above.reshape(-1, 2), *args)
+    r_centre = CENTRE_RHO * expected
+    return centres, geometry.shapes_from_axes(r_centre, r_centre, np.zeros(len(centres)))
+
+
+def _bright_peaks_numpy(response, level, size, border, s, radius_map, step, exclude, exclude_factor,
+                        close_factor, limit):
+    """NumPy and OpenCV reference of :func:`contour_measures.bright_peaks`: centres (K, 2), radii (K,)."""
     peaks = cv2.compare(response, cv2.dilate(response, np.ones((size, size), np.uint8)), cv2.CMP_GE)
     peaks &= cv2.compare(response, level, cv2.CMP_GT)
-    border = int(np.ceil(1.1 * r)) + 1
     peaks[:border], peaks[-border:], peaks[:, :border], peaks[:, -border:] = 0, 0, 0, 0
     points = cv2.findNonZero(peaks)
     if points is None:
-        return np.zeros((0, 2)), np.zeros((0, 3))
+        return np.zeros((0, 2)), np.zeros(0)
     points = points.reshape(-1, 2)
-    strength = response[points[:, 1], points[:, 0]]
-    order = np.argsort(-strength, kind="stable")[:4 * limit]
-    centres = points[order].astype(np.float64) * s + (s - 1) / 2.0
-    expected = settings.expected_radii(centres[:, 0], centres[:, 1]).astype(np.float64)
+    centres = points.astype(np.float64) * s + (s - 1) / 2.0
+    gh, gw = radius_map.shape
+    j = np.minimum(np.maximum(np.floor(centres[:, 0] / step).astype(int), 0), gw - 1)
+    i = np.minimum(np.maximum(np.floor(centres[:, 1] / step).astype(int), 0), gh - 1)
+    expected = radius_map[i, j]
     keep = np.ones(len(centres), bool)
-    if exclude is not None and len(exclude):
-        d = np.linalg.norm(centres[:, None, :] - np.asarray(exclude)[None, :, :], axis=2)
-        # (around a marker found, its card's white margin and the floor beside a dark robot
-        # also peak; two robots' centres are >= 2.6 disc radii apart, a landmark's card is
-        # 1.5 robot disc radii wide)
-        keep &= ~(d < 2.3 * expected[:, None]).any(axis=1)
+    if len(exclude):
+        d = np.sqrt(((centres[:, None, :] - exclude[None, :, :]) ** 2).sum(axis=2))
+        keep &= ~(d < exclude_factor * expected[:, None]).any(axis=1)
+    strength = response[points[:, 1], points[:, 0]].astype(np.int64)[keep]
     centres, expected = centres[keep], expected[keep]
-    # strongest first, none within 0.8 disc radii of a stronger one (plateaus of equal values)
-    close = np.linalg.norm(centres[:, None, :] - centres[None, :, :], axis=2) < 0.8 * expected[:, None]
+    order = np.argsort(-strength, kind="stable")
+    centres, expected = centres[order], expected[order]
+    # strongest first, none within close_factor disc radii of a stronger one (plateaus of equal values)
+    close = np.sqrt(((centres[:, None, :] - centres[None, :, :]) ** 2).sum(axis=2)) < close_factor * expected[:, None]
     chosen = np.zeros(len(centres), bool)
     free = np.ones(len(centres), bool)
-    for i in range(len(centres)):
-        if free[i]:
-            chosen[i] = True
-            free &= ~close[i]
-            if chosen.sum() == limit:
-                break
-    centres, expected = centres[chosen], expected[chosen]
-    r_centre = CENTRE_RHO * expected
-    return centres, geometry.shapes_from_axes(r_centre, r_centre, np.zeros(len(centres)))
+    for a in range(len(centres)):
+        if chosen.sum() == limit:
+            break
+        if free[a]:
+            chosen[a] = True
+            free &= ~close[a]
+    return centres[chosen], expected[chosen]
 
 
 def _one_hole_per_marker(holes: np.ndarray, s: int, settings: DetectorSettings) -> np.ndarray:

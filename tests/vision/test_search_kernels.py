@@ -161,3 +161,41 @@ def test_fill_pinholes_word_skipping_and_padded_paths_agree():
     n_padded = search_mask.fill_pinholes(view)
     assert n_words == n_padded > 100
     assert np.array_equal(words, view) and not wide[:, 264:].any()
+
+
+def test_bright_peaks_kernel_matches_the_numpy_reference(bench_frames, bench_calibration):
+    """The compiled peak selection of the white-centre search against its NumPy reference:
+    bench frames with none, some and all of their markers excluded, and a response with flat
+    peaks (ties broken in row order) and points to exclude."""
+    loc = Localiser(bench_calibration, tracking=False)
+    st = loc.settings
+    kept = dropped = 0
+    for frame, _ in bench_frames[:4]:
+        gray = detector.to_gray(frame.image)
+        found = loc.locate(frame).pixels
+        everything = detector.find_bright_centres(gray, st, None, limit=1000, compiled=False)[0]
+        for exclude in (None, found[::2], found):
+            got = detector.find_bright_centres(gray, st, exclude, compiled=True)
+            ref = detector.find_bright_centres(gray, st, exclude, compiled=False)
+            assert np.array_equal(got[0], ref[0]) and np.array_equal(got[1], ref[1])
+            kept += len(ref[0])
+        dropped += len(everything) - len(detector.find_bright_centres(gray, st, found, limit=1000, compiled=False)[0])
+    assert kept > 20 and dropped > 0
+    rng = np.random.default_rng(4)
+    response = rng.integers(0, 20, (120, 160)).astype(np.uint8)
+    for _ in range(40):  # square plateaus of equal values, some touching
+        x, y, v = int(rng.integers(5, 150)), int(rng.integers(5, 110)), int(rng.integers(20, 60))
+        response[y:y + 3, x:x + 3] = v
+    radius_map = np.full((3, 4), 6.0)
+    exclude = rng.uniform(0, 300, (7, 2))
+    for limit in (5, 100):
+        args = (9, 6, 2, radius_map, 40.0, exclude, 2.3, 0.8, limit)
+        above = cv2.findNonZero(cv2.compare(response, 19, cv2.CMP_GT)).reshape(-1, 2)
+        got = contour_measures.bright_peaks(response, above, *args)
+        ref = detector._bright_peaks_numpy(response, 19, *args)
+        assert len(ref[0]) == min(limit, len(ref[0])) and len(ref[0]) >= 5
+        assert np.array_equal(got[0], ref[0]) and np.array_equal(got[1], ref[1])
+        # none chosen near an excluded point, none within 0.8 radii of another
+        assert (np.linalg.norm(ref[0][:, None] - exclude[None], axis=2) >= 2.3 * 6.0).all()
+        d = np.linalg.norm(ref[0][:, None] - ref[0][None], axis=2) + np.eye(len(ref[0])) * 1e9
+        assert (d >= 0.8 * 6.0).all()
