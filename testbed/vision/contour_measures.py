@@ -354,7 +354,11 @@ def bright_peaks(response, above, size, border, s, radius_map, step, exclude, ex
     rs = np.empty(cap, np.float64)
     vs = np.empty(cap, np.int64)
     n = 0
-    m = exclude.shape[0]
+    # (the points to exclude in x order: each peak looks only at those within its reach in x)
+    by_x = np.argsort(exclude[:, 0], kind="mergesort")
+    ex_x = np.ascontiguousarray(exclude[by_x, 0])
+    ex_y = np.ascontiguousarray(exclude[by_x, 1])
+    m = len(ex_x)
     offset = (s - 1) / 2.0
     for p in range(above.shape[0]):
         x, y = above[p, 0], above[p, 1]
@@ -380,9 +384,11 @@ def bright_peaks(response, above, size, border, s, radius_map, step, exclude, ex
         r = _expected_radius(radius_map, step, cx, cy)
         far = True
         reach = exclude_factor * r
-        for k in range(m):
-            dx, dy = cx - exclude[k, 0], cy - exclude[k, 1]
-            if abs(dx) < reach and abs(dy) < reach and math.sqrt(dx ** 2 + dy ** 2) < reach:
+        for k in range(np.searchsorted(ex_x, cx - reach), m):
+            dx, dy = cx - ex_x[k], cy - ex_y[k]
+            if -dx >= reach:
+                break
+            if abs(dy) < reach and math.sqrt(dx ** 2 + dy ** 2) < reach:
                 far = False
                 break
         if not far:

@@ -244,7 +244,7 @@ def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: n
     """
     if settings.radius_map is None:
         return np.zeros((0, 2)), np.zeros((0, 3))
-    radius = float(np.median(settings.radius_map))
+    radius = _median_radius(settings.radius_map)
     # half resolution (area mean, never the minimum: that would darken the centre) for markers
     # large enough that the white centre stays >= 2 px across there
     s = 2 if radius >= 12.0 else 1
@@ -269,12 +269,28 @@ def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: n
     if not compiled:
         centres, expected = _bright_peaks_numpy(response, level, *args)
     else:
-        above = cv2.findNonZero(cv2.compare(response, level, cv2.CMP_GT))
+        # (OpenCV's dilation finds the local maxima faster than a window test of every bright
+        # pixel; the kernel tests the window again, on the maxima only)
+        above = cv2.compare(response, cv2.dilate(response, np.ones((size, size), np.uint8)), cv2.CMP_GE)
+        above &= cv2.compare(response, level, cv2.CMP_GT)
+        above = cv2.findNonZero(above)
         if above is None:
             return np.zeros((0, 2)), np.zeros((0, 3))
         centres, expected = contour_measures.bright_peaks(response, above.reshape(-1, 2), *args)
     r_centre = CENTRE_RHO * expected
     return centres, geometry.shapes_from_axes(r_centre, r_centre, np.zeros(len(centres)))
+
+
+_MEDIAN_OF_MAP: list = [None, 0.0]  # the last radius map (the object itself) and its median
+
+
+def _median_radius(radius_map: np.ndarray) -> float:
+    """Median of a radius map (px), computed again only for another map object (a median of the
+    map costs as much as the rest of the white-centre search's bookkeeping; maps are not
+    changed in place)."""
+    if _MEDIAN_OF_MAP[0] is not radius_map:
+        _MEDIAN_OF_MAP[:] = [radius_map, float(np.median(radius_map))]
+    return _MEDIAN_OF_MAP[1]
 
 
 def _bright_peaks_numpy(response, level, size, border, s, radius_map, step, exclude, exclude_factor,

@@ -245,17 +245,22 @@ class Localiser:
         landmark_interval: landmarks do not move, so full searches skip the image regions of
             the landmarks last read and report those, reading them again every this many full
             searches (1: every time).
+        robot_ids: the IDs of the robots in the arena, when known: a full search then skips
+            the white-centre search (:func:`detector.find_bright_centres`, a third of a 720p
+            full search) once the threshold's candidates have found every one of them.
     """
 
     def __init__(self, calibration: Calibration | None = None, settings: DetectorSettings | None = None,
                  tracking: bool = True, full_search_interval: int = 15, bias_correction: bool = True,
-                 marker_height: float | None = None, unique_ids: bool = True, landmark_interval: int = 30):
+                 marker_height: float | None = None, unique_ids: bool = True, landmark_interval: int = 30,
+                 robot_ids=None):
         self.calibration = calibration
         self.settings = settings or self._default_settings(calibration)
         self.tracking = tracking
         self.full_search_interval = max(1, int(full_search_interval))
         self.bias_correction = bias_correction
         self.unique_ids = unique_ids
+        self.robot_ids = None if robot_ids is None else frozenset(int(i) for i in robot_ids)
         if calibration is not None and marker_height is None:
             marker_height = calibration.marker_height
         self.marker_height = markers.ROBOT_MARKER_HEIGHT if marker_height is None else float(marker_height)
@@ -325,7 +330,9 @@ class Localiser:
                 found = self._measure(gray, centres[first], shapes[first], from_centre[first])
                 if reserve.any():
                     found = self._try_reserve(gray, found, centres[reserve], shapes[reserve], from_centre[reserve])
-                if self.settings.centre_search:
+                if self.settings.centre_search and not (
+                        self.robot_ids is not None
+                        and self.robot_ids <= set(found.ids[found.kind == ROBOT].tolist())):
                     found = self._try_bright_centres(gray, found, None if known is None else known.pixels)
                 if known is not None:
                     found = _Found(*(np.concatenate([getattr(found, f), getattr(known, f)])

@@ -120,3 +120,21 @@ def test_image_size_mismatch_is_explained(bench_calibration):
 
     with pytest.raises(CalibrationError, match="calibrate this camera mode"):
         Localiser(bench_calibration).locate(np.zeros((480, 640), np.uint8))
+
+
+def test_known_robot_ids_skip_the_white_centre_search_only_when_all_are_found(bench_calibration, bench_frames,
+                                                                             monkeypatch):
+    from testbed.vision import detector
+
+    calls = []
+    real = detector.find_bright_centres
+    monkeypatch.setattr(detector, "find_bright_centres", lambda *a, **k: calls.append(1) or real(*a, **k))
+    frame, truth = bench_frames[0]
+    plain = Localiser(bench_calibration, tracking=False).locate(frame)
+    assert len(calls) == 1 and sorted(plain.ids) == sorted(truth.ids)
+    known = Localiser(bench_calibration, tracking=False, robot_ids=truth.ids).locate(frame)
+    assert len(calls) == 1  # every robot found by the threshold's candidates: no centre search
+    assert list(known.ids) == list(plain.ids) and np.array_equal(known.poses, plain.poses)
+    absent = max(truth.ids) + 1
+    more = Localiser(bench_calibration, tracking=False, robot_ids=list(truth.ids) + [absent]).locate(frame)
+    assert len(calls) == 2 and list(more.ids) == list(plain.ids)
