@@ -15,6 +15,9 @@ calls on the same frames):
 call in turn with the current one (so load changes from other jobs hit both alike), and prints
 the ratio of medians. The load average (/proc/loadavg) is printed before and after.
 
+The current localiser is also timed given the robot IDs of the frame (``Localiser(robot_ids=
+...)``: the white-centre search is skipped once every one is found), in turn with the others.
+
 ``--stages`` also prints where the time of the current localiser goes, stage by stage (median
 wall time of each stage called alone on the same frame): the image passes, the candidate
 tests, the compiled per-marker measurement of the candidates a full search measures (the known
@@ -167,11 +170,15 @@ def accuracy(frames: int, seed: int) -> dict:
     return out
 
 
-def four_robot_frames(count: int = 8):
-    """Frames of the default 720p camera (4 corner landmarks) with 4 robots each."""
+def four_robot_frames(count: int = 8, with_ids: bool = False):
+    """Frames of the default 720p camera (4 corner landmarks) with 4 robots each (and, with
+    ``with_ids``, each frame's sorted robot IDs)."""
     camera = benchset.bench_camera(3, {"landmarks": "corners"})
     calibration = benchset.calibrate_bench_camera(camera)
-    frames = [f for f, _ in benchset.generate(count, seed=5, robots=(4, 4), camera=camera)]
+    pairs = list(benchset.generate(count, seed=5, robots=(4, 4), camera=camera))
+    frames = [f for f, _ in pairs]
+    if with_ids:
+        return calibration, frames, [sorted(int(i) for i in truth.ids) for _, truth in pairs]
     return calibration, frames
 
 
@@ -287,7 +294,7 @@ def main(argv=None) -> int:
         variants[f"baseline {args.baseline}"] = baseline_localiser_class(args.baseline)
     results["load_average_before"] = load_average()
     print(f"load average before the speed cases: {results['load_average_before']}")
-    calibration, frames = four_robot_frames()
+    calibration, frames, ids720 = four_robot_frames(with_ids=True)
 
     def cycling(localiser):
         state = {"i": 0}
@@ -298,6 +305,16 @@ def main(argv=None) -> int:
         return call
 
     fns = {k: cycling(cls(calibration, tracking=False)) for k, cls in variants.items()}
+    # (the arena's robot IDs given: the white-centre search is skipped once all are found)
+    # (one localiser per frame, each given its frame's IDs: an arena whose robots are known)
+    knowing = [Localiser(calibration, tracking=False, robot_ids=ids) for ids in ids720]
+    state720 = {"i": 0}
+
+    def knowing_call():
+        i = state720["i"] % len(frames)
+        knowing[i].locate(frames[i])
+        state720["i"] += 1
+    fns["current, robot IDs given"] = knowing_call
     results["full_720p_4_robots_4_landmarks"] = timings(fns, args.repeat)
     still = frames[0]
     fns = {}
@@ -315,6 +332,9 @@ def main(argv=None) -> int:
         loc100 = cls(calibration100, tracking=False, unique_ids=False)
         found100[k] = loc100.locate(image100)
         fns[k] = (lambda t: (lambda: t.locate(image100)))(loc100)
+    loc100 = Localiser(calibration100, tracking=False, unique_ids=False, robot_ids=range(20))
+    found100["current, robot IDs given"] = loc100.locate(image100)
+    fns["current, robot IDs given"] = lambda: loc100.locate(image100)
     results["full_1080p_100_robots"] = timings(fns, max(20, args.repeat // 5))
     for k, found in found100.items():
         d = np.hypot(*(found.poses[:, None, :2] - poses100[None, :, :2]).transpose(2, 0, 1)).min(axis=1)
