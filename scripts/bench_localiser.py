@@ -11,9 +11,10 @@ calls on the same frames):
   * tracking (search windows only), same frames;
   * full-frame search, 1920x1080, 100 robots.
 
-``--baseline REV`` also times the localiser of git revision REV on the same frames, call by
-call in turn with the current one (so load changes from other jobs hit both alike), and prints
-the ratio of medians. The load average (/proc/loadavg) is printed before and after.
+``--baseline REV [REV ...]`` also times the localiser of each git revision REV on the same
+frames, call by call in turn with the current one (so load changes from other jobs hit all
+alike), and prints the ratio of medians (to the first REV). The load average (/proc/loadavg)
+is printed before and after.
 
 The current localiser is also timed given the robot IDs of the frame (``Localiser(robot_ids=
 ...)``: the white-centre search is skipped once every one is found), in turn with the others.
@@ -257,7 +258,8 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", help="also write the results to this JSON file")
     parser.add_argument("--skip-accuracy", action="store_true")
-    parser.add_argument("--baseline", metavar="REV", help="also time the localiser of this git revision, in turn")
+    parser.add_argument("--baseline", metavar="REV", nargs="+",
+                        help="also time the localiser of these git revisions, in turn")
     parser.add_argument("--stages", action="store_true", help="also time the stages of the current localiser")
     parser.add_argument("--conditions", help="'all' or names of imagegen conditions: the independent-frame table only")
     parser.add_argument("--scenes", type=int, default=100, help="scenes per condition (default 100)")
@@ -290,8 +292,8 @@ def main(argv=None) -> int:
               f"ID errors {a['id_errors']}, false detections {a['false_detections']}")
 
     variants = {"current": Localiser}
-    if args.baseline:
-        variants[f"baseline {args.baseline}"] = baseline_localiser_class(args.baseline)
+    for rev in args.baseline or ():
+        variants[f"baseline {rev}"] = baseline_localiser_class(rev)
     results["load_average_before"] = load_average()
     print(f"load average before the speed cases: {results['load_average_before']}")
     calibration, frames, ids720 = four_robot_frames(with_ids=True)
