@@ -281,16 +281,20 @@ def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: n
     return centres, geometry.shapes_from_axes(r_centre, r_centre, np.zeros(len(centres)))
 
 
-_MEDIAN_OF_MAP: list = [None, 0.0]  # the last radius map (the object itself) and its median
+#: The last radius map (the object itself) and its median, as one tuple (read and replaced
+#: whole, so that localisers on two threads never pair one map with the other's median).
+_MEDIAN_OF_MAP: list = [(None, 0.0)]
 
 
 def _median_radius(radius_map: np.ndarray) -> float:
     """Median of a radius map (px), computed again only for another map object (a median of the
     map costs as much as the rest of the white-centre search's bookkeeping; maps are not
     changed in place)."""
-    if _MEDIAN_OF_MAP[0] is not radius_map:
-        _MEDIAN_OF_MAP[:] = [radius_map, float(np.median(radius_map))]
-    return _MEDIAN_OF_MAP[1]
+    known, median = _MEDIAN_OF_MAP[0]
+    if known is not radius_map:
+        median = float(np.median(radius_map))
+        _MEDIAN_OF_MAP[0] = (radius_map, median)
+    return median
 
 
 def _bright_peaks_numpy(response, level, size, border, s, radius_map, step, exclude, exclude_factor,
