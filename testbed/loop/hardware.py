@@ -119,7 +119,7 @@ def _run_hardware(scenario, camera_source, calib, ports, out, *, dry_run, figure
         if hasattr(robots, "set_time_origin"):
             robots.set_time_origin(clock.t0)
         camera = open_camera(camera_source, clock, scenario)
-        localiser = Localiser(calibration)
+        localiser = Localiser(calibration, robot_ids=scenario.marker_ids)  # see RenderedVision
         log = RunLog(folder, scenario.n_robots)
         if record:
             from testbed.camera.sources import RawRecorder

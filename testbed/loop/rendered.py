@@ -81,8 +81,9 @@ class RenderedVision:
         self.camera = camera_from_settings(camera_settings(scenario), seed=int(rng.integers(0, 2**31 - 1)))
         self.model = self.camera.model
         self.calibration = calibration_of(self.model)
+        # the scenario's marker IDs let a full search skip the white-centre search once all are found
         self.localiser = Localiser(self.calibration, full_search_interval=LOOP_FULL_SEARCH_INTERVAL,
-                                   landmark_interval=LOOP_LANDMARK_INTERVAL)
+                                   landmark_interval=LOOP_LANDMARK_INTERVAL, robot_ids=self.marker_ids)
         self.timing = CameraTiming(self.camera.next_exposure, keep=True)
         self.marker_height = self.localiser.marker_height
         self._since_full_search = 0
