@@ -34,6 +34,18 @@ def test_events_are_named_and_kept_with_their_robots():
     assert "event 99" in events  # a code this version does not know is still shown
 
 
+def test_unreachable_periods_run_from_each_loss_to_the_robots_next_answer():
+    columns = {"events": ("t", "robot", "code"), "truth": ("t", "x_1", "y_1", "heading_1")}
+    lost, back = EVENT_CODES["robot_unreachable"], EVENT_CODES["robot_back"]
+    table = np.array([[2.0, 2, lost], [3.0, 2, lost], [5.0, 2, back], [7.0, 1, back], [8.0, 3, lost],
+                      [9.0, 2, lost]])
+    log = LogData({"events": table, "truth": np.zeros((1, 4))}, columns)
+    periods = figures.unreachable_intervals(figures.run_events(log), 12.0)
+    assert periods == [(2.0, 5.0, 2), (9.0, 12.0, 2), (8.0, 12.0, 3)]  # robot 3 never came back
+    names = [name for name, _, _ in figures.run_events(log)]
+    assert len({figures._EVENT_STYLE.get(n) for n in names}) == len(names)  # kinds told apart
+
+
 def test_a_run_leaves_every_figure_and_the_snapshots_end_with_the_final_state(tmp_path):
     from testbed.loop.scenario import load_scenario
     from testbed.loop.session import emulate

@@ -179,8 +179,29 @@ def contact_intervals(truth: np.ndarray, body_radius: float) -> list[tuple[float
     return out
 
 
+#: One symbol per kind of event (testbed.loop.runlog.EVENT_CODES), so every kind can be told apart.
 _EVENT_STYLE = {"marker lost": "v", "marker found": "^", "robot stopped": "s", "frame dropped": "|",
-                "localisation stale": "x", "command lost": "d", "all stopped": "X"}
+                "localisation stale": "x", "command lost": "d", "all stopped": "X", "run started": ">",
+                "run terminated": "P", "run interrupted": "P", "run failed": "P", "robot unreachable": "<",
+                "robot back": "o", "robot resync": "*", "robot restarted": "p", "stop unacknowledged": "8",
+                "stop failed": "H", "command applied again": "+"}
+
+
+def unreachable_intervals(events, t_end: float) -> list[tuple[float, float, int]]:
+    """Periods a robot was unreachable: from each ``robot unreachable`` to its next ``robot back``
+    (or ``t_end``), from :func:`run_events` output; [(start s, end s, robot 1..N)]."""
+    lost = {name: (t, r) for name, t, r in events}.get("robot unreachable", ((), ()))
+    back = {name: (t, r) for name, t, r in events}.get("robot back", ((), ()))
+    out = []
+    for robot in sorted(set(int(r) for r in lost[1])):
+        downs = sorted(float(t) for t, r in zip(*lost) if int(r) == robot)
+        ups = sorted(float(t) for t, r in zip(*back) if int(r) == robot)
+        for start in downs:
+            if out and out[-1][2] == robot and out[-1][1] > start:
+                continue  # still unreachable: a repeated report of the same period
+            end = next((u for u in ups if u >= start), t_end)
+            out.append((start, end, robot))
+    return out
 
 
 def mark_events(ax, events, contacts, handles: dict) -> None:
@@ -195,8 +216,16 @@ def mark_events(ax, events, contacts, handles: dict) -> None:
                 va="bottom", fontsize=6, color="0.3")
     if contacts:
         handles.setdefault("contact between robots", Patch(color="0.6", alpha=0.35, lw=0))
+    t_end = ax.get_xlim()[1]
+    for start, end, robot in unreachable_intervals(events, t_end):
+        ax.axvspan(start, max(end, start + 0.05), facecolor="none", edgecolor=robot_colour(robot - 1),
+                   hatch="////", lw=0, alpha=0.6, zorder=0)
+        handles.setdefault("robot unreachable",
+                           Patch(facecolor="none", edgecolor="0.3", hatch="////", lw=0))
     transform = ax.get_xaxis_transform()
     for name, times, robots in events:
+        if name in ("robot unreachable", "robot back"):
+            continue  # drawn as the hatched periods above
         marker = _EVENT_STYLE.get(name, "*")
         colours = [robot_colour(r - 1) if r > 0 else (0, 0, 0) for r in robots]
         ax.scatter(times, np.full(len(times), 0.97), marker=marker, s=14, c=colours, transform=transform,
