@@ -24,7 +24,7 @@ import statistics
 import time
 from pathlib import Path
 
-from testbed.loop.report import _finite
+from testbed.jsonout import json_ready
 from testbed.sweep.axes import parse_grid
 from testbed.sweep.study import make_study
 
@@ -187,7 +187,7 @@ def main() -> None:
         "undirected": summarise(group("rotating-variants", "paper-rotating-undirected")),
     }
     result["wall_time_s"] = time.perf_counter() - wall0
-    (out / "reproduction.json").write_text(json.dumps(_finite(result), indent=2) + "\n")
+    (out / "reproduction.json").write_text(json.dumps(json_ready(result), indent=2, allow_nan=False) + "\n")
     (out / "reproduction.md").write_text(markdown(result))
     print(markdown(result))
 

@@ -177,22 +177,12 @@ def _snapshot(args: argparse.Namespace) -> int:
     record = {"image": out.name, "scenario": args.scenario, "t_exposure": frame.t_exposure,
               "t_ready": frame.t_ready, "landmarks": landmarks, "camera": camera.describe(),
               "truth": truth.to_dict()}
-    truth_path.write_text(json.dumps(_json_safe(record), indent=2, allow_nan=False) + "\n")
+    from testbed import jsonout
+
+    truth_path.write_text(jsonout.dumps(record, indent=2) + "\n")
     print(f"wrote {out} ({frame.image.shape[1]}x{frame.image.shape[0]}) and its ground truth {truth_path}")
     return 0
 
-
-def _json_safe(value):
-    """JSON has no NaN: unknown values (the pixels of a marker out of view) are written as null."""
-    import math
-
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
 
 
 # ------------------------------------------------------------------------------ patterns

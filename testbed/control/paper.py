@@ -7,13 +7,13 @@ can print them side by side. Where the paper contradicts itself the report says 
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from testbed import jsonout
 from testbed.control.bounds import (initial_condition_estimate, lemma2_bound, printed_theorem_bound,
                                     settling_time_bound)
 from testbed.control.graphs import (algebraic_connectivity, laplacian, laplacian_eigenvalues,
@@ -412,16 +412,6 @@ def plot_section4(study: dict, out_dir: Path) -> list[Path]:
     return written
 
 
-def _json_safe(value):
-    """JSON has no NaN or infinity: unknown values (a diverged run's residual) are written as null."""
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
-    if isinstance(value, (float, np.floating)):
-        return float(value) if math.isfinite(value) else None
-    return value
-
 
 def write_section4(out_dir, figures: bool = True, **kwargs) -> dict:
     """Run Section IV and write ``report.md``, ``report.json`` and the figures into ``out_dir``."""
@@ -430,7 +420,7 @@ def write_section4(out_dir, figures: bool = True, **kwargs) -> dict:
     study = run_section4(**kwargs)
     markdown, data = report_tables(study)
     (out_dir / "report.md").write_text(markdown)
-    (out_dir / "report.json").write_text(json.dumps(_json_safe(data), indent=2, default=float, allow_nan=False))
+    (out_dir / "report.json").write_text(jsonout.dumps(data, indent=2, default=float))
     files = [out_dir / "report.md", out_dir / "report.json"]
     if figures:
         files += plot_section4(study, out_dir)

@@ -9,10 +9,10 @@ and the largest departure from it as the uncertainty bound |dh_i|.
 
 from __future__ import annotations
 
-import json
 
 import numpy as np
 
+from testbed import jsonout
 from testbed.errors import TestbedError
 
 TURN_RATE = 1.0     # rad/s, on the spot
@@ -145,5 +145,5 @@ def measure_delay_command(args) -> int:
     print("  frames are 1/fps apart, so each measurement is quantised to about one frame period")
     if args.json:
         with open(args.json, "w") as handle:
-            json.dump(result, handle, indent=2)
+            handle.write(jsonout.dumps(result, indent=2) + "\n")
     return 0

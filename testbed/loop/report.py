@@ -9,12 +9,12 @@ Theorem as printed beside it.
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
 import numpy as np
 
+from testbed import jsonout
 from testbed.loop.drive import control_points
 from testbed.loop.runlog import EVENT_CODES, LogData
 from testbed.loop.scenario import Scenario
@@ -320,19 +320,9 @@ def _compilation_lines(info: dict | None) -> list[str]:
 
 def write_report(folder: Path, report: dict) -> None:
     folder = Path(folder)
-    (folder / "report.json").write_text(json.dumps(_finite(report), indent=2, default=_json_default) + "\n")
+    (folder / "report.json").write_text(jsonout.dumps(report, indent=2, default=_json_default) + "\n")
     (folder / "report.md").write_text(report_markdown(report))
 
-
-def _finite(value):
-    """JSON has no NaN: unknown values are written as null."""
-    if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_finite(v) for v in value]
-    if isinstance(value, (float, np.floating)) and not math.isfinite(value):
-        return None
-    return value
 
 
 def _json_default(value):

@@ -291,16 +291,6 @@ def _calibrate_intrinsics(args) -> int:
     return 0
 
 
-def _json_ready(value):
-    """JSON has no NaN or infinity: unknown values are written as null."""
-    if isinstance(value, dict):
-        return {k: _json_ready(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_ready(v) for v in value]
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
-
 
 # ------------------------------------------------------------------------------ locate
 def _locate(args) -> int:
@@ -311,7 +301,9 @@ def _locate(args) -> int:
     calib = load_calibration(args.calib) if args.calib else None
     detections = Localiser(calib, tracking=False).locate(image)
     if args.json:
-        print(json.dumps(_json_ready(detections.to_dict()), indent=2, allow_nan=False))
+        from testbed import jsonout
+
+        print(jsonout.dumps(detections.to_dict(), indent=2))
         return 0
     unit = "m" if detections.in_arena_frame else "px"
     print(f"{len(detections.ids)} robot(s), {len(detections.landmark_ids)} landmark(s)"
