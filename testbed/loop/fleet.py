@@ -12,7 +12,7 @@ from collections import deque
 
 import numpy as np
 
-from testbed.loop.scenario import Scenario, link_latencies
+from testbed.loop.scenario import Scenario
 
 
 def fleet_available() -> bool:

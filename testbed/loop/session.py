@@ -26,7 +26,7 @@ from testbed.loop.build import adjacency_of, formation_of, initial_poses
 from testbed.loop.controllers import make_controller
 from testbed.loop.feeds import EmulatedFeed
 from testbed.loop.progress import ProgressBar
-from testbed.loop.report import build_report, formation_errors, settling_time, write_report
+from testbed.loop.report import build_report, write_report
 from testbed.loop.runlog import LogData, RunLog, read_log
 from testbed.loop.runner import ClosedLoop, LoopSummary, RunClock
 from testbed.loop.runfolder import default_run_folder as _default_run_folder, prepare_run_folder
@@ -191,7 +191,6 @@ def _emulate(scenario, folder, *, vision, robots, figures, video, progress, cont
     from testbed.loop.controllers import ControlStep
 
     folder = prepare_run_folder(folder, overwrite) if folder is not None else None
-    rng = np.random.default_rng(scenario.seed)
     clock = clock if clock is not None else VirtualClock()
     adjacency = adjacency_of(scenario)
     formation = formation_of(scenario)

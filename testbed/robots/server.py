@@ -151,8 +151,8 @@ class RealTimeEmulator:
             if error.errno == errno.EACCES:
                 hint = " (ports below 1024 need root: pass another port, e.g. --wifi 127.0.0.1:11000)"
             elif error.errno == errno.EADDRINUSE:
-                hint = (f"; another program (an emulator already running?) holds it: stop it or "
-                        f"pass another PORT (robot k listens on PORT+k-1)")
+                hint = ("; another program (an emulator already running?) holds it: stop it or "
+                        "pass another PORT (robot k listens on PORT+k-1)")
             elif error.errno == errno.EADDRNOTAVAIL:
                 hint = "; that address is not on this computer: use 127.0.0.1"
             else:

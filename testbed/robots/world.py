@@ -23,7 +23,6 @@ in time order before it answers for a later time: see :meth:`World.add_event_sou
 from __future__ import annotations
 
 import bisect
-import math
 import random
 from dataclasses import dataclass
 from typing import Protocol
