@@ -58,6 +58,16 @@ def _exit_statuses(sig: int, code: int) -> tuple[int, ...]:
     return (code, -sig) if sig == signal.SIGINT else (code,)
 
 
+def _processes_left_in_group(group: int, wait: float = 5.0) -> list[str]:
+    """PIDs still in the process group after up to ``wait`` s for them to end."""
+    deadline = time.monotonic() + wait
+    while True:
+        left = subprocess.run(["pgrep", "-g", str(group)], capture_output=True, text=True).stdout.split()
+        if not left or time.monotonic() >= deadline:
+            return left
+        time.sleep(0.1)
+
+
 def _csv_rows(folder: Path, name: str) -> int:
     return len((folder / f"{name}.csv").read_text().splitlines()) - 1
 
@@ -129,13 +139,7 @@ def test_ctrl_c_to_the_process_group_stops_the_pty_robots_and_leaves_no_process(
     report = json.loads((folder / "report.json").read_text())
     assert report["stops_acknowledged"] == 4, report["robot_events"]
     assert report["robots_moving_after_stop"] == 0
-    deadline = time.monotonic() + 5.0
-    while time.monotonic() < deadline:
-        left = subprocess.run(["pgrep", "-g", str(process.pid)], capture_output=True, text=True).stdout.split()
-        if not left:
-            break
-        time.sleep(0.1)
-    assert left == []
+    assert _processes_left_in_group(process.pid) == []
 
 
 def test_the_pty_robot_process_exits_when_its_parent_is_killed(tmp_path):
@@ -155,13 +159,7 @@ def test_the_pty_robot_process_exits_when_its_parent_is_killed(tmp_path):
     newest = read_log(folder).table("truth")[-1, 0]
     idle = max(0.0, killed_wall - (folder / "truth.csv").stat().st_mtime - 1.5 * runlog.FLUSH_WALL)
     assert (killed - started) - newest - idle <= 1.0
-    deadline = time.monotonic() + 5.0
-    while time.monotonic() < deadline:
-        left = subprocess.run(["pgrep", "-g", str(process.pid)], capture_output=True, text=True).stdout.split()
-        if not left:
-            break
-        time.sleep(0.1)
-    assert left == []
+    assert _processes_left_in_group(process.pid) == []
     assert len(read_log(folder).table("truth")) > 0
 
 
