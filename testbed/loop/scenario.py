@@ -525,7 +525,8 @@ def _check_consistency(s: Scenario) -> None:
         raise ScenarioError(src, "controller.law", f"{c.law!r} is not allowed: 'fixed-time', 'baseline' or "
                             "'module:attribute' naming a user controller")
     flavours = [f.strip() for f in s.link.flavour.split(",")]
-    known = ("epuck1", "epuck1-nofloor", "epuck1-webots", "epuck2")
+    from testbed.robots.firmware import FLAVOURS
+    known = tuple(FLAVOURS)
     if any(f not in known for f in flavours) or len(flavours) not in (1, n):
         raise ScenarioError(src, "link.flavour", f"{s.link.flavour!r} is not allowed: one of "
                             f"{', '.join(map(repr, known))}, or a comma-separated list of {n} of them")
