@@ -26,6 +26,7 @@ COMMAND_MODULES = (
     "testbed.camera.commands",    # snapshot, patterns
     "testbed.robots.commands",    # emulator, ports, drive
     "testbed.sweep.commands",     # sweep
+    "testbed.robotarium.commands",  # robotarium
 )
 
 

@@ -46,6 +46,11 @@ class ControllerContext:
     scenario: Scenario
 
 
+class EndRun(Exception):
+    """Raised by a controller's step to end the run now, as a normal end (every robot stopped,
+    the run reported as completed); ``str()`` says why, for the report."""
+
+
 class ControlStep:
     """The loop's single calling convention over both kinds of controller.
 
@@ -63,6 +68,8 @@ class ControlStep:
         else:
             raise ScenarioError("", "controller.law", f"{controller!r} is neither an object with compute(t, positions) "
                                 "nor a function f(t, poses)")
+        #: u is [v, w] of the axle instead of the control point's velocity (see the module's docstring)
+        self.unicycle = bool(getattr(controller, "outputs_unicycle", False))
         self._record = getattr(controller, "record_applied", None)
         self._record_takes_duration = self._record is not None and _takes_duration(self._record)
         if hasattr(controller, "compute"):

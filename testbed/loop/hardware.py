@@ -139,7 +139,8 @@ def _run_hardware(scenario, camera_source, calib, ports, out, *, dry_run, figure
         marker_height = localiser.marker_height
         recorder = FrameRecorder(scenario, formation, lambda xy: calibration.plane_to_pixels(np.asarray(xy, dtype=float).reshape(-1, 2),
                                                                          marker_height),
-                                 folder / "annotated.mp4" if video else None) if (figures or video) else None
+                                 folder / "annotated.mp4" if video else None,
+                                 targets=getattr(controller, "formation_targets", True)) if (figures or video) else None
 
         def show(now, obs, truth):
             if recorder is not None:

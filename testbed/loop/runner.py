@@ -35,8 +35,8 @@ from typing import Any, Callable
 import numpy as np
 
 from testbed.loop.log_rows import fill_command_rows, fill_detection_row
-from testbed.loop.controllers import ControlStep
-from testbed.loop.drive import DriveMapper
+from testbed.loop.controllers import ControlStep, EndRun
+from testbed.loop.drive import DriveMapper, inverse_h_mapping
 from testbed.loop.estimator import PoseEstimator
 from testbed.loop.observations import Observation
 from testbed.loop.runlog import COMMAND_COLUMNS, RunLog
@@ -165,6 +165,7 @@ class ClosedLoop:
         self.robots = robots
         self.feed = feed
         self.controller = controller
+        self._unicycle = bool(getattr(controller, "unicycle", False))  # see testbed.loop.controllers
         self.log = log
         self.on_frame = on_frame
         self.progress = progress
@@ -207,6 +208,8 @@ class ClosedLoop:
             self.feed.start(self)
             self.queue.call_at(self.s.delays.stale_limit, self._watchdog)
             self.queue.run_until(end, self.feed.wait, self.handle_observation)
+        except EndRun:  # the controller ended the run (a script that finished): a normal end
+            pass
         except BaseException as error:
             self._note_ending(error)
             raise
@@ -274,6 +277,8 @@ class ClosedLoop:
         send_time = now + s.delays.added
         expected_apply = send_time + self.latencies
         headings = self.estimator.predict_heading(expected_apply)  # NaN where never seen: 0 rad
+        if self._unicycle:  # [v, w] given: mapped so that H(headings) gives it back exactly
+            u = inverse_h_mapping(u, headings, s.controller.control_point)
         first_step = self.last_t_exposure == -np.inf
         elapsed = self.dt if first_step else t_exp - self.last_t_exposure
         command = self.drive.map(u, headings, elapsed, stopped=self.lost)

@@ -59,9 +59,11 @@ def default_run_folder(scenario: Scenario, root: str | Path = "runs") -> Path:
 class FrameRecorder:
     """Annotated pictures at the scenario's snapshot times, and optionally every frame to a video."""
 
-    def __init__(self, scenario: Scenario, formation, to_pixels=None, video_path: Path | None = None) -> None:
+    def __init__(self, scenario: Scenario, formation, to_pixels=None, video_path: Path | None = None,
+                 targets: bool = True) -> None:
         self.s = scenario
         self.formation = formation
+        self.targets = targets  # False: the controller has no formation (a Robotarium script), draw none
         self.view = fig.TopView(scenario.arena.width, scenario.arena.height)
         self.to_pixels = to_pixels
         self.times = sorted(t for t in scenario.report.snapshot_times if t <= scenario.duration + 1e-9)
@@ -85,7 +87,7 @@ class FrameRecorder:
 
         seen = obs.seen
         targets = None
-        if np.any(seen):
+        if np.any(seen) and self.targets:
             r = self.s.controller.control_point
             cp = control_points(np.nan_to_num(obs.poses), r)
             f = self.formation.positions(obs.t_exposure)
@@ -208,7 +210,8 @@ def _emulate(scenario, folder, *, vision, robots, figures, video, progress, cont
                 f"# Scenario as used for this run (from {scenario.source or scenario.name}).\n" + scenario.to_toml())
         log = RunLog(folder, scenario.n_robots)
         if folder is not None and (figures or video):
-            recorder = FrameRecorder(scenario, formation, to_pixels, folder / "annotated.mp4" if video else None)
+            recorder = FrameRecorder(scenario, formation, to_pixels, folder / "annotated.mp4" if video else None,
+                                     targets=getattr(controller, "formation_targets", True))
         raw = _raw_recorder(scenario, folder, vision_stage) if record and folder is not None else None
         on_frame = recorder if raw is None else _tapped(recorder, raw, scenario.camera.exposure)
         bar = ProgressBar(scenario.duration, label=scenario.name, starting=FIRST_FRAME_NOTE) if progress else None
