@@ -19,6 +19,7 @@ import math
 import runpy
 import sys
 import threading
+import time
 import types
 from dataclasses import dataclass
 from pathlib import Path
@@ -240,10 +241,14 @@ def run_script(script: str | Path, *, robots: str = "emulated", vision: str = "l
     runner = LoopRunner(link, name, robots=robots, vision=vision, pace=pace, max_steps=max_steps, duration=duration,
                         out=out, overwrite=overwrite, figures=figures, video=video, seed=seed, arena=arena_map,
                         camera=camera, calib=calib, ports=ports, progress=progress, overrides=overrides)
+    failed = False
     try:
         thread.start()
         setup = _wait_for_setup(link, thread, script)
         runner.run(setup)
+    except BaseException:
+        failed = True
+        raise
     finally:
         link.stop(runner.controller.ended if runner.controller is not None and runner.controller.ended
                   else "the run ended")
@@ -252,7 +257,9 @@ def run_script(script: str | Path, *, robots: str = "emulated", vision: str = "l
         sys.path[:] = saved_path
         sys.argv = saved_argv
         uninstall_rps(saved)
-    runner.compat = thread.compat
+        runner.compat = thread.compat
+        if failed:
+            runner.finish_after_failure()
     report = runner.finish()
     return RobotariumRun(runner.result.folder, report, runner.result, runner.controller)
 
@@ -283,7 +290,8 @@ class LoopRunner:
         if self.overrides:
             scenario = scenario.with_overrides(self.overrides)
         self.scenario = scenario
-        folder = Path(self.out) if self.out is not None else default_run_folder(self.name)
+        folder = self.folder = Path(self.out) if self.out is not None else default_run_folder(self.name)
+        self.started = time.time()
         self.controller = ScriptController(self.link, self.arena, scenario.controller.control_point, None,
                                            self.max_steps)
         if self.hardware:
@@ -305,9 +313,33 @@ class LoopRunner:
                                   video=self.video, controller=self.controller,
                                   clock=WallClock() if realtime else None, overwrite=self.overwrite)
 
-    def finish(self) -> dict:
+    def finish_after_failure(self) -> None:
+        """A run that ended by a signal or an error has its loop report (written by the loop's
+        own ending); add the Robotarium section to it, so the delays and checks are there too."""
+        folder = getattr(self, "folder", None)
+        report = None if folder is None else folder / "report.json"
+        if self.controller is None or report is None or not report.is_file() \
+                or report.stat().st_mtime < self.started:  # a previous run's folder, refused by this one
+            return
+        import json
+        from types import SimpleNamespace
+
+        from testbed.loop.runlog import read_log
+        from testbed.loop.shutdown import shielded
+
+        with shielded():
+            try:
+                self.result = SimpleNamespace(folder=folder, report=json.loads((folder / "report.json").read_text()),
+                                              log=read_log(folder))
+                self.finish(figures=False)
+            except Exception as error:  # noqa: BLE001 - the loop's own report stays
+                print(f"warning: the Robotarium section of the report could not be written: {error}",
+                      file=sys.stderr)
+
+    def finish(self, figures: bool | None = None) -> dict:
         from testbed.robotarium.report import finish_report
 
         return finish_report(self.result, self.scenario, self.controller, self.setup, self.arena,
                              clock_used=self.clock_used, pace=self.pace, max_steps=self.max_steps,
-                             hardware=self.hardware, figures=self.figures, compat=self.compat)
+                             hardware=self.hardware, figures=self.figures if figures is None else figures,
+                             compat=self.compat)
