@@ -85,9 +85,8 @@ class Robotarium:
         self._iterations = 0
         self._checks = g.ChecksCount()
         self._errors = {}
-        #: exposure time (s, run time) of the frame the last get_poses() came from, and its age then
+        #: exposure time (s of run time) of the frame the last get_poses() came from
         self.pose_time = math.nan
-        self.pose_age = math.nan
         setup = RobotariumSetup(number_of_robots, poses.copy(), sim_in_real_time, show_figure, given)
         link = _active_link
         if link is None:
@@ -105,10 +104,9 @@ class Robotarium:
         assert not self._checked_poses_already, "Can only call get_poses() once per call of step()."
         self._called_step_already = False
         self._checked_poses_already = True
-        poses, t_exposure, t_now = self._link.next_poses()
+        poses, t_exposure = self._link.next_poses()
         self.poses = poses
         self.pose_time = float(t_exposure)
-        self.pose_age = float(t_now - t_exposure)
         return self.poses
 
     def set_velocities(self, ids, velocities):

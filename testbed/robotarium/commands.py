@@ -62,12 +62,13 @@ def robotarium_command(args) -> int:
                          figures=not args.no_figures, video=args.video, seed=args.seed, arena=parse_arena(args.arena),
                          camera=args.camera, calib=args.calib, ports=args.robot or None,
                          script_args=args.script_args, overrides=parse_overrides(args.set))
-    except ScriptFailed as error:
+    except ScriptFailed as error:  # the run failed (every robot stopped): exit status 1, not bad input
         import traceback
 
         if error.__cause__ is not None:  # the script's own traceback, as python would print it
             traceback.print_exception(error.__cause__, file=sys.stderr)
-        raise
+        print(f"testbed robotarium: {error}", file=sys.stderr)
+        return 1
     print_summary(run.report, folder=run.folder)
     return 1 if run.report.get("failed") else 0
 

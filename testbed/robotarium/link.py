@@ -7,13 +7,12 @@ are exactly those of any other controller: the script's ``step()`` *is* the loop
 
 Messages, script -> loop: ``("setup", RobotariumSetup)`` once (the ``Robotarium`` constructor),
 ``("command", dxu 2xN)`` per ``step()``, ``("end", None)`` when the script returns,
-``("error", exception)`` when it raises. Loop -> script: ``("poses", poses 3xN, t_exposure,
-t_now)`` per control step, ``("stop", reason)`` when the run has ended.
+``("error", exception)`` when it raises. Loop -> script: ``("poses", poses 3xN, t_exposure)``
+per control step, ``("stop", reason)`` when the run has ended.
 """
 
 from __future__ import annotations
 
-import math
 import queue
 import threading
 from dataclasses import dataclass
@@ -64,7 +63,7 @@ class ScriptLink:
         self.to_loop.put(("setup", setup))
 
     def next_poses(self):
-        """Block until the loop's next control step: (poses 3xN, t_exposure, t_now)."""
+        """Block until the loop's next control step: (poses 3xN, t_exposure of their frame)."""
         if self.stopped.is_set():
             raise RunEnded(self.stop_reason)
         kind, *payload = self.to_script.get()
@@ -122,12 +121,10 @@ class ScriptController:
     outputs_unicycle = True
     formation_targets = False  # the scenario's formation is not the script's: none drawn on the pictures
 
-    def __init__(self, link: ScriptLink, arena: ArenaMap, control_point: float, clock=None,
-                 max_steps: int | None = None) -> None:
+    def __init__(self, link: ScriptLink, arena: ArenaMap, control_point: float, max_steps: int | None = None) -> None:
         self.link = link
         self.arena = arena
         self.r = control_point
-        self.clock = clock
         self.max_steps = max_steps
         self.steps = 0
         self.ended = ""               # why the run ended from here ("" if it did not)
@@ -143,8 +140,7 @@ class ScriptController:
         axle[:, 0] -= self.r * np.cos(axle[:, 2])
         axle[:, 1] -= self.r * np.sin(axle[:, 2])
         seen = self.arena.poses_to_robotarium(axle)
-        now = self.clock.now() if self.clock is not None else math.nan
-        self.link.to_script.put(("poses", seen.copy(), t, now))
+        self.link.to_script.put(("poses", seen.copy(), t))
         kind, payload = self._wait()
         if kind == "end":
             self.ended = "the script ended"

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import os
 import runpy
 import sys
 import threading
@@ -194,7 +195,8 @@ def _wait_for_setup(link: ScriptLink, thread: ScriptThread, script: Path):
             raise TestbedError(f"{script} ended without creating a Robotarium (robotarium.Robotarium(...)): "
                                "nothing to run")
         if kind == "error":
-            raise ScriptFailed(f"{script} raised {describe_error(payload)} before creating its Robotarium")
+            raise ScriptFailed(f"{script} raised {describe_error(payload)} before creating its Robotarium") \
+                from payload
 
 
 def run_script(script: str | Path, *, robots: str = "emulated", vision: str = "localiser", pace: str = "script",
@@ -231,6 +233,9 @@ def run_script(script: str | Path, *, robots: str = "emulated", vision: str = "l
     if api._active_link is not None:
         raise TestbedError("a Robotarium script is already running in this process")
 
+    # The script's thread may import pyplot: no window (the run folder has the figures), and no
+    # interactive backend driven from a thread that is not the main one.
+    os.environ.setdefault("MPLBACKEND", "Agg")
     link = ScriptLink()
     saved = install_rps(robotarium_module())
     api._active_link = link
@@ -292,13 +297,15 @@ class LoopRunner:
         self.scenario = scenario
         folder = self.folder = Path(self.out) if self.out is not None else default_run_folder(self.name)
         self.started = time.time()
-        self.controller = ScriptController(self.link, self.arena, scenario.controller.control_point, None,
-                                           self.max_steps)
+        self.controller = ScriptController(self.link, self.arena, scenario.controller.control_point, self.max_steps)
         if self.hardware:
             from testbed.loop.fleet import parse_robot_ports
             from testbed.loop.hardware import run_hardware
 
+            from testbed.warmup import precompile
+
             ports = parse_robot_ports(list(self.ports), scenario.n_robots)
+            precompile(scenario, parts=("localiser", "control"))  # on a fresh machine, before the robots move
             self.clock_used = "wall"
             self.result = run_hardware(scenario, self.camera, self.calib, ports, folder, figures=self.figures,
                                        controller=self.controller, video=self.video, progress=self.progress,

@@ -180,7 +180,7 @@ def test_a_script_that_raises_stops_every_robot_and_names_the_error(tmp_path, ca
     """))
     out = tmp_path / "run"
     code, report = run_cli(script, out, "--vision", "ideal", "--no-figures")
-    assert code == 2
+    assert code == 1  # a run that failed, not bad input
     err = capsys.readouterr().err
     assert "ZeroDivisionError: the script's own bug (broken.py line 9)" in err
     assert report["robots_moving_after_stop"] == 0 and report["ending"].startswith("stopped by an error")
