@@ -14,7 +14,8 @@ median (min-max) over the repeats, run one after another in turn:
   the compiled kernels loaded, the synthetic camera built, the report and folder written);
 * script ms/step: processor time per control step charged to control, i.e. the script's own
   computation between get_poses() and step() plus the exchange with its thread;
-* vision ms/frame: rendering and localisation.
+* vision ms/frame: processor time of rendering (on the render worker thread, overlapped) and
+  localisation per frame.
 
 A minimal script (``straight``: constant inputs, no computation) gives the cost of the
 exchange between the loop and the script's thread alone.
@@ -73,7 +74,8 @@ def run_once(script: Path, steps: int, vision: str, out: Path) -> dict:
     stages = report["stage_ms_per_frame"]
     return {"loop": report["speed_vs_realtime"], "process": wall, "run_s": report["sim_time_s"],
             "loop_wall": report["wall_time_s"], "script_ms": stages.get("control", float("nan")),
-            "vision_ms": stages.get("vision_total", stages.get("render", 0.0) + stages.get("locate", 0.0)),
+            # rendering (on its worker thread) and localisation; the ideal stand-in has neither
+            "vision_ms": (stages.get("render", 0.0) + stages.get("locate", 0.0)) if vision == "localiser" else None,
             "steps": report["robotarium"]["steps"]}
 
 
@@ -102,7 +104,7 @@ def main() -> int:
     for name, runs in results.items():
         print(f"| {name} | {runs[0]['run_s']:.1f} s | {fmt([r['loop'] for r in runs], 'x', 1)} | "
               f"{fmt([r['process'] for r in runs])} | {fmt([r['script_ms'] for r in runs])} | "
-              f"{fmt([r['vision_ms'] for r in runs])} |")
+              f"{fmt([r['vision_ms'] for r in runs]) if runs[0]['vision_ms'] is not None else '-'} |")
     print(f"load average at end: {load_average()}")
     return 0
 

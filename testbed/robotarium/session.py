@@ -269,6 +269,16 @@ def run_script(script: str | Path, *, robots: str = "emulated", vision: str = "l
     return RobotariumRun(runner.result.folder, report, runner.result, runner.controller)
 
 
+def warm_up(scenario, vision: str, robots: str) -> None:
+    """Load the compiled kernels and the loop's modules into this process with a short emulated
+    run (0.3 s of virtual time, nothing kept) before a run on the wall clock: otherwise its first
+    frame is late by as long as that takes (0.5-1 s), and the script's first steps get a burst of
+    stale frames."""
+    from testbed.loop.session import emulate
+
+    emulate(scenario.with_overrides({"duration": 0.3}), None, vision=vision, robots=robots, figures=False)
+
+
 class LoopRunner:
     """The testbed's side of a Robotarium run: the scenario from the script's setup, the loop
     (emulated or on real robots) with the script as its controller, and the report."""
@@ -298,6 +308,9 @@ class LoopRunner:
         folder = self.folder = Path(self.out) if self.out is not None else default_run_folder(self.name)
         self.started = time.time()
         self.controller = ScriptController(self.link, self.arena, scenario.controller.control_point, self.max_steps)
+        realtime = self.hardware or self.pace == "wall" or (self.pace == "script" and setup.sim_in_real_time)
+        if realtime:
+            warm_up(scenario, "localiser" if self.hardware else self.vision, "kinematic" if self.hardware else self.robots)
         if self.hardware:
             from testbed.loop.fleet import parse_robot_ports
             from testbed.loop.hardware import run_hardware
@@ -314,7 +327,6 @@ class LoopRunner:
             from testbed.clock import WallClock
             from testbed.loop.session import emulate
 
-            realtime = self.pace == "wall" or (self.pace == "script" and setup.sim_in_real_time)
             self.clock_used = "wall" if realtime else "virtual"
             self.result = emulate(scenario, folder, vision=self.vision, robots=self.robots, figures=self.figures,
                                   video=self.video, controller=self.controller,

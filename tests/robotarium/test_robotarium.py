@@ -292,3 +292,17 @@ def test_real_robot_path_drives_ports_and_stops_every_robot(tmp_path):
         emulator.stop()
         thread.join(timeout=5)
         emulator.close()
+
+
+def test_sim_in_real_time_runs_the_loop_on_the_wall_clock(tmp_path):
+    script = tmp_path / "realtime.py"
+    script.write_text(SCRIPT.replace("sim_in_real_time=False", "sim_in_real_time=True").replace("range(60)",
+                                                                                                "range(12)"))
+    out = tmp_path / "run"
+    # --pace script (the default) follows the script's sim_in_real_time
+    code = main(["robotarium", str(script), str(tmp_path / "facts.json"), "0.1", "0", "--out", str(out),
+                 "--vision", "ideal", "--no-figures"])
+    assert code == 0
+    report = json.loads((out / "report.json").read_text())
+    assert report["robotarium"]["clock"] == "wall" and report["robotarium"]["sim_in_real_time"] is True
+    assert report["wall_time_s"] >= 0.9 * report["sim_time_s"]  # paced: never ahead of the wall clock
