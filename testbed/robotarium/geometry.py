@@ -83,10 +83,11 @@ def parse_arena(text: str) -> tuple[float, float]:
 
 
 def uni_to_wheels(dxu: np.ndarray) -> np.ndarray:
-    """The Robotarium robot's wheel speeds 2xN (rad/s, left and right) for inputs 2xN [v, w]."""
+    """The Robotarium robot's wheel speeds 2xN (rad/s, left and right) for inputs 2xN [v, w],
+    computed in the order of operations of its simulator, so a check at the limit counts alike."""
     dxu = np.asarray(dxu, dtype=float)
-    return np.vstack(((2 * dxu[0] - BASE_LENGTH * dxu[1]) / (2 * WHEEL_RADIUS),
-                      (2 * dxu[0] + BASE_LENGTH * dxu[1]) / (2 * WHEEL_RADIUS)))
+    scale = 1 / (2 * WHEEL_RADIUS)
+    return np.vstack((scale * (2 * dxu[0] - BASE_LENGTH * dxu[1]), scale * (2 * dxu[0] + BASE_LENGTH * dxu[1])))
 
 
 @dataclass
@@ -106,12 +107,18 @@ class ChecksCount:
         x, y = poses[0], poses[1]
         b = BOUNDARIES
         self.boundary += int(np.count_nonzero((x < b[0]) | (x > b[0] + b[2]) | (y < b[1]) | (y > b[1] + b[3])))
-        n = poses.shape[1]
+        n = len(x)
         if n > 1:
-            d = np.hypot(x[:, None] - x[None, :], y[:, None] - y[None, :])
-            self.collision += int(np.count_nonzero(d[np.triu_indices(n, 1)] <= ROBOT_DIAMETER))
-        if dxu is not None and np.any(np.abs(uni_to_wheels(dxu)) > MAX_WHEEL_VELOCITY):
-            self.actuator += 1
+            dx = x[:, None] - x
+            dy = y[:, None] - y
+            # pairs j < k within the diameter (the diagonal, every robot with itself, is taken out)
+            self.collision += (int(np.count_nonzero(np.hypot(dx, dy) <= ROBOT_DIAMETER)) - n) // 2
+        if dxu is not None:
+            v, w = dxu[0], dxu[1]
+            scale = 1 / (2 * WHEEL_RADIUS)
+            if (np.abs(scale * (2 * v - BASE_LENGTH * w)) > MAX_WHEEL_VELOCITY).any() or \
+                    (np.abs(scale * (2 * v + BASE_LENGTH * w)) > MAX_WHEEL_VELOCITY).any():
+                self.actuator += 1
 
     def lines(self) -> list[str]:
         """The checks in the words of the Robotarium's ``call_at_scripts_end``."""

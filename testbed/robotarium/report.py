@@ -112,6 +112,10 @@ def robotarium_section(result, scenario, controller, setup, arena: g.ArenaMap, *
     return section
 
 
+def _percent(fraction) -> float | None:
+    return None if fraction is None else 100 * fraction
+
+
 def _f(value, digits: int = 3) -> str:
     return "-" if value is None or (isinstance(value, float) and not math.isfinite(value)) else f"{value:.{digits}f}"
 
@@ -129,7 +133,7 @@ def section_markdown(s: dict) -> list[str]:
              f"initial conditions: {s['initial_conditions']}.",
              f"- E-puck top speed {s['epuck_top_speed_m_s'] * 100:.2f} cm/s = {s['epuck_top_speed_robotarium_m_s']:.3f} "
              f"m/s in the Robotarium's units (its limit: {g.MAX_LINEAR_VELOCITY} m/s); inputs saturated by the "
-             f"wheels in {_f(100 * s['saturated_fraction'], 1)} % of the commands.",
+             f"wheels in {_f(_percent(s['saturated_fraction']), 1)} % of the commands.",
              ] + ([f"- For the script, NumPy names removed in NumPy 2 were put back: "
                    f"{', '.join(s['numpy_aliases_restored'])}."] if s.get("numpy_aliases_restored") else []) + [
              "", "## Delays the script ran with", "",

@@ -70,12 +70,14 @@ def scenario_for(setup, arena: g.ArenaMap, name: str, *, duration: float, seed: 
         raise ConfigurationError(f"the script asked for {n} robots: the testbed needs at least one")
     poses = arena.poses_to_testbed(setup.initial_conditions)
     snapshots = [t for t in (0.0, 3.0, 10.0, 30.0, 100.0, 300.0) if t <= duration] + [duration]
+    # markers 1..N as in every scenario; twenty robots take all the localiser's IDs, 0..19
+    ids = list(range(1, n + 1)) if n < 20 else list(range(n))
     overrides = {
         "name": name, "description": f"Robotarium script {name.removeprefix('robotarium-')}.py on E-pucks "
                                       f"(scale {arena.scale:g})",
         "duration": float(duration), "seed": int(seed),
         "arena.width": arena.width, "arena.height": arena.height,
-        "robots.count": n, "robots.placement": "given", "robots.poses": poses.tolist(),
+        "robots.count": n, "robots.marker_ids": ids, "robots.placement": "given", "robots.poses": poses.tolist(),
         "graph.topology": "complete", "graph.undirected": True,
         "formation.radius": float(min(0.3, 0.4 * min(arena.width, arena.height))),
         "delays.added": 0.0, "controller.h": 0.0,
@@ -311,6 +313,12 @@ class LoopRunner:
         realtime = self.hardware or self.pace == "wall" or (self.pace == "script" and setup.sim_in_real_time)
         if realtime:
             warm_up(scenario, "localiser" if self.hardware else self.vision, "kinematic" if self.hardware else self.robots)
+        if self.hardware or self.vision == "localiser":
+            from testbed.vision.markers import ROBOT_IDS
+
+            if setup.number_of_robots > len(ROBOT_IDS):
+                raise ConfigurationError(f"the script asks for {setup.number_of_robots} robots and the markers have "
+                                         f"{len(ROBOT_IDS)} IDs: run it with --vision ideal, or with fewer robots")
         if self.hardware:
             from testbed.loop.fleet import parse_robot_ports
             from testbed.loop.hardware import run_hardware
@@ -337,7 +345,7 @@ class LoopRunner:
         own ending); add the Robotarium section to it, so the delays and checks are there too."""
         folder = getattr(self, "folder", None)
         report = None if folder is None else folder / "report.json"
-        if self.controller is None or report is None or not report.is_file() \
+        if self.controller is None or not self.controller.steps or report is None or not report.is_file() \
                 or report.stat().st_mtime < self.started:  # a previous run's folder, refused by this one
             return
         import json
