@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import subprocess
 import sys
@@ -61,10 +62,7 @@ STRAIGHT = textwrap.dedent("""
 def run_once(script: Path, steps: int, vision: str, out: Path) -> dict:
     argv = [sys.executable, "-m", "testbed", "robotarium", str(script), "--pace", "virtual", "--max-steps", str(steps),
             "--vision", vision, "--no-figures", "--out", str(out), "--overwrite"]
-    env = {"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin", "HOME": str(Path.home())}
-    import os
-
-    env = dict(os.environ, **env)
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
     start = time.perf_counter()
     done = subprocess.run(argv, env=env, capture_output=True, text=True, cwd=ROOT)
     wall = time.perf_counter() - start
@@ -99,7 +97,7 @@ def main() -> int:
         for _ in range(args.repeats):
             for name, script in SCRIPTS.items():
                 results[name].append(run_once(script or straight, args.steps, args.vision, Path(tmp) / "run"))
-    print(f"| script | run time | loop: x real time | whole process (s) | script ms/step | vision ms/frame |")
+    print("| script | run time | loop: x real time | whole process (s) | script ms/step | vision ms/frame |")
     print("|---|---|---|---|---|---|")
     for name, runs in results.items():
         print(f"| {name} | {runs[0]['run_s']:.1f} s | {fmt([r['loop'] for r in runs], 'x', 1)} | "

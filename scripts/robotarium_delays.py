@@ -126,7 +126,6 @@ def main() -> int:
     dt = g.TIME_STEP
     sim = simulator_run(SCRIPT, args.steps, args.seed)
     curves = [("Robotarium simulator (no delay)", np.arange(len(sim)) * dt, sim, None)]
-    rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for added in (0.0, 0.25, 0.5):
             t, poses, report = testbed_run(SCRIPT, args.steps, added, args.vision, args.seed, Path(tmp) / f"r{added}")

@@ -15,7 +15,6 @@ the paths in the Robotarium's coordinates. Every way out stops every robot (the 
 from __future__ import annotations
 
 import contextlib
-import math
 import os
 import runpy
 import sys
@@ -176,7 +175,8 @@ class ScriptThread(threading.Thread):
                 self.error = stop
                 self.link.script_raised(stop)
         except BaseException as error:  # noqa: BLE001 - handed to the loop, which stops the robots
-            error._script_file = str(self.path)  # where describe_error looks for the script's own line
+            with contextlib.suppress(AttributeError):  # where describe_error looks for the script's own line
+                error._script_file = str(self.path)
             self.error = error
             self.link.script_raised(error)
         else:
