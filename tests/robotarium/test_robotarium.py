@@ -98,12 +98,14 @@ SCRIPT = textwrap.dedent("""
 """)
 
 
-def test_a_script_gets_the_testbeds_robotarium_and_the_installed_utilities(tmp_path, capsys):
+@pytest.mark.parametrize("robots", ["emulated", "kinematic"])
+def test_a_script_gets_the_testbeds_robotarium_and_the_installed_utilities(tmp_path, capsys, robots):
     script = tmp_path / "straight.py"
     script.write_text(SCRIPT)
     out, facts = tmp_path / "run", tmp_path / "facts.json"
-    code, report = run_cli(script, out, "--vision", "ideal", "--no-figures", args=(str(facts), "0.1", "0"))
-    assert code == 0
+    code, report = run_cli(script, out, "--vision", "ideal", "--robots", robots, "--no-figures",
+                           args=(str(facts), "0.1", "0"))
+    assert code == 0 and report["robots_mode"] == robots
     got = json.loads(facts.read_text())
     assert got["class"] == "testbed.robotarium.api"
     assert "testbed" not in Path(got["misc"]).parts  # rps.utilities: the installed Robotarium package
