@@ -68,6 +68,15 @@ def scenario_for(setup, arena: g.ArenaMap, name: str, *, duration: float, seed: 
     if n < 1:
         raise ConfigurationError(f"the script asked for {n} robots: the testbed needs at least one")
     poses = arena.poses_to_testbed(setup.initial_conditions)
+    body = load_scenario(base).robots.body_radius
+    room = np.array([arena.width / 2 - body, arena.height / 2 - body])
+    outside = np.flatnonzero(np.any(np.abs(poses[:, :2]) > room, axis=1))
+    if len(outside):
+        i = int(outside[0])
+        x, y = setup.initial_conditions[:2, i]
+        raise ConfigurationError(f"the initial conditions put robot {i + 1} at ({x:g}, {y:g}), where an E-puck's body "
+                                 f"({2 * body / arena.scale:.3f} m across in the Robotarium's units) leaves the arena: "
+                                 f"keep |x| <= {room[0] / arena.scale:.3f} and |y| <= {room[1] / arena.scale:.3f}")
     snapshots = [t for t in (0.0, 3.0, 10.0, 30.0, 100.0, 300.0) if t <= duration] + [duration]
     # markers 1..N as in every scenario; twenty robots take all the localiser's IDs, 0..19
     ids = list(range(1, n + 1)) if n < 20 else list(range(n))

@@ -193,6 +193,10 @@ def test_a_script_that_raises_stops_every_robot_and_names_the_error(tmp_path, ca
 def test_bad_input_is_one_line(tmp_path, capsys):
     assert main(["robotarium", str(tmp_path / "missing.py")]) == 2
     assert capsys.readouterr().err.strip().count("\n") == 0
+    edge = tmp_path / "edge.py"
+    edge.write_text(SCRIPT.replace("[[-0.5, 0.5], [0.0, 0.0], [0.0, 0.0]]", "[[-0.5, 0.5], [0.0, 0.98], [0.0, 0.0]]"))
+    assert main(["robotarium", str(edge), str(tmp_path / "f.json"), "0", "0", "--out", str(tmp_path / "e")]) == 2
+    assert "put robot 2 at (0.5, 0.98)" in capsys.readouterr().err
     empty = tmp_path / "empty.py"
     empty.write_text("print('no robotarium here')\n")
     assert main(["robotarium", str(empty), "--out", str(tmp_path / "run")]) == 2
