@@ -105,7 +105,7 @@ def stage_times(calibration, image, repeat: int, unique_ids: bool = True) -> dic
     loc = Localiser(calibration, tracking=False, unique_ids=unique_ids)
     settings = loc.settings
     gray = detector.to_gray(image)
-    s = settings.downscale or (2 if gray.shape[1] >= 960 else 1)
+    s = detector.search_scale(settings)
     small = search_mask.block_minimum(gray, s)
     block = max(3, (settings.threshold_block or int(min(61, 2 * (settings.max_radius_px / s) + 1))) | 1)
 

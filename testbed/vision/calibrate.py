@@ -255,20 +255,34 @@ def calibrate_floor(image: np.ndarray, layout: dict[int, tuple[float, float]],
 
 
 def _more_landmarks(gray: np.ndarray, settings: DetectorSettings, raw, expected: int):
-    """``raw`` plus landmarks found by their white centres when fewer than ``expected`` were found.
+    """``raw`` plus landmarks found through their cards or white centres when fewer than
+    ``expected`` were found.
 
-    On a dim, blurred or small view the card's thin white margin washes out and a landmark's
-    black disc merges with the floor around it, so the threshold gives it no blob of its own.
-    The landmarks found give the size of the others (all are within a few tens of per cent of
-    each other in the image), else a range of sizes is tried; their white centres are then
-    looked for as bright spots of that size (:func:`testbed.vision.detector.find_bright_centres`,
-    whose black-disc radius is here the landmark's) and read as usual.
+    On a dim, blurred or small view the thin outer black ring washes out between the card's
+    white margin and the code's white sectors, so the dark threshold gives a landmark no blob
+    of its own. The white margin then still rings the black disc: the holes of the image's
+    bright parts are tried first (:func:`testbed.vision.detector.find_card_candidates`). Where
+    the margin merges with the floor too, the landmarks found give the size of the others (all
+    are within a few tens of per cent of each other in the image), else a range of sizes is
+    tried; their white centres are then looked for as bright spots of that size
+    (:func:`testbed.vision.detector.find_bright_centres`, whose black-disc radius is here the
+    landmark's). Every candidate is read as usual.
     """
-    from testbed.vision.localiser import RawMarkers
-
     found = np.flatnonzero(raw.kind == LANDMARK)
     if len(found) >= expected:
         return raw
+    # First through the card's white margin (a small or blurred view washes out the thin outer
+    # black ring, not the margin), then by the white centres where still too few.
+    centres, shapes = detector.find_card_candidates(gray, settings)
+    if len(centres) and len(found):
+        d = np.linalg.norm(centres[:, None, :] - raw.centres[None, found, :], axis=2)
+        far = ~(d < geometry.shape_size(raw.shapes[found])[None, :]).any(axis=1)
+        centres, shapes = centres[far], shapes[far]
+    if len(centres):
+        raw = _with_landmarks(raw, detect_markers(gray, settings, centres, shapes, np.zeros(len(centres), bool)))
+        found = np.flatnonzero(raw.kind == LANDMARK)
+        if len(found) >= expected:
+            return raw
     # the landmarks' black-disc radius (px) from those found, else a range of sizes
     radii = ([float(np.median(geometry.shape_size(raw.shapes[found])))] if len(found)
              else [10.0 * 1.35 ** k for k in range(7)])
@@ -279,7 +293,13 @@ def _more_landmarks(gray: np.ndarray, settings: DetectorSettings, raw, expected:
         centres, shapes = np.concatenate([centres, c]), np.concatenate([shapes, sh])
     if not len(centres):
         return raw
-    more = detect_markers(gray, settings, centres, shapes, np.ones(len(centres), bool))
+    return _with_landmarks(raw, detect_markers(gray, settings, centres, shapes, np.ones(len(centres), bool)))
+
+
+def _with_landmarks(raw, more):
+    """``raw`` (RawMarkers) plus the landmarks of ``more``."""
+    from testbed.vision.localiser import RawMarkers
+
     more = more.take(np.flatnonzero(more.kind == LANDMARK))
     if not len(more.ids):
         return raw

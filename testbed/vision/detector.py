@@ -2,9 +2,12 @@
 
 Stages, each vectorised over all candidates of a frame:
 
-1. :func:`find_candidates`: a local threshold of a half-resolution minimum image and the outer contours of dark
+1. :func:`find_candidates`: a local threshold of a minimum image (half resolution where the
+   expected marker is large enough, :func:`search_scale`) and the outer contours of dark
    blobs; a blob is kept when its outline is a filled ellipse of plausible size that does not
-   touch the image border (markers cut by the border are dropped here).
+   touch the image border (markers cut by the border are dropped here). Two more ways in
+   where the disc is no blob of its own: the white centres (:func:`find_bright_centres`) and
+   the holes of the card's white margin (:func:`find_card_candidates`).
 2. :func:`refine_edges`: the outer edge (black disc to white card) and the inner edge (white
    centre to black ring) are located to sub-pixel precision along normals of the current
    ellipse, from the centroid of the squared intensity gradient of the expected polarity,
@@ -49,7 +52,8 @@ class DetectorSettings:
 
     Attributes:
         min_radius_px, max_radius_px: accepted radius of the black disc (px).
-        downscale: factor of the candidate search image (0: 2 when the image is >= 960 px wide).
+        downscale: factor of the candidate search image (0: from the expected marker size,
+            :func:`search_scale`).
         threshold_block: local-threshold window at the search scale (px, odd; 0: from
             max_radius_px, at most 61).
         threshold_offset: how much darker than its neighbourhood a pixel must be (grey levels);
@@ -143,7 +147,7 @@ def find_candidates(gray: np.ndarray, settings: DetectorSettings,
         x1, y1 = min(width, x0 + w), min(height, y0 + h)
         gray = gray[y0:y1, x0:x1]
         ox, oy = x0, y0
-    s = settings.downscale or (2 if width >= 960 else 1)
+    s = search_scale(settings)
     small = search_mask.block_minimum(gray, s) if s > 1 else gray
     block = settings.threshold_block or int(min(61, 2 * (settings.max_radius_px / s) + 1))
     block = max(3, block | 1)
@@ -281,20 +285,105 @@ def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: n
     return centres, geometry.shapes_from_axes(r_centre, r_centre, np.zeros(len(centres)))
 
 
-#: The last radius map (the object itself) and its median, as one tuple (read and replaced
-#: whole, so that localisers on two threads never pair one map with the other's median).
-_MEDIAN_OF_MAP: list = [(None, 0.0)]
+#: How much brighter than its neighbourhood the card's white margin must be in
+#: :func:`find_card_candidates` (grey levels): lower than the dark threshold's offset, since the
+#: margin is thin and blur takes half its contrast; 5-12 find the same landmarks.
+CARD_THRESHOLD_OFFSET = 8.0
+
+
+def find_card_candidates(gray: np.ndarray, settings: DetectorSettings, min_radius_px: float | None = None,
+                         max_radius_px: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Black-disc candidates found through the card's white margin: centres (K, 2), shapes (K, 3) px.
+
+    The third way into a marker, for a small or blurred view where the outer black ring (4.5 mm
+    of a robot marker's 27 mm radius, 1.6-2 px at 640x480) is blurred with the white margin
+    outside it and the white code sectors inside until it is no darker than the floor: the
+    dark threshold then gives no disc blob, only the black code sectors. The white margin
+    around the disc stays the brightest ring of the card, brighter than the floor and than
+    the washed-out ring, so a threshold of the bright parts (``CARD_THRESHOLD_OFFSET`` above
+    the local mean) makes it a closed bright ring whose hole is the black disc. Holes of
+    bright regions that are filled ellipses of a plausible radius (``min_radius_px`` to
+    ``max_radius_px``, default the settings'), away from the image border, are returned as
+    disc candidates (``from_centre`` False); the edge fit and the decoding then test them as
+    any other.
+    """
+    r_lo = settings.min_radius_px if min_radius_px is None else min_radius_px
+    r_hi = settings.max_radius_px if max_radius_px is None else max_radius_px
+    height, width = gray.shape
+    block = max(3, (settings.threshold_block or int(min(61, 2 * r_hi + 1))) | 1)
+    mask = cv2.adaptiveThreshold(gray, 255, cv2.ADAPTIVE_THRESH_MEAN_C, cv2.THRESH_BINARY, block,
+                                 -CARD_THRESHOLD_OFFSET)
+    contours, hierarchy = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
+    none = (np.zeros((0, 2)), np.zeros((0, 3)))
+    if hierarchy is None:
+        return none
+    lengths = np.array(list(map(len, contours)))
+    # holes only (the disc inside the margin), with about 2 pi r boundary pixels
+    keep = np.flatnonzero((hierarchy[0][:, 3] >= 0) & (lengths >= max(12, 4.0 * r_lo)) & (lengths <= 8.0 * r_hi))
+    if not len(keep):
+        return none
+    chosen = [contours[i] for i in keep]
+    x, y, w, h, areas = _contour_boxes_and_areas(chosen)
+    cx, cy, ea, eb, angle = _fit_contour_ellipses(chosen)
+    major, minor = 0.5 * np.maximum(ea, eb), 0.5 * np.minimum(ea, eb)
+    ok = (minor >= r_lo) & (major <= r_hi) & (minor >= 0.5 * major)
+    # a filled ellipse (not a crescent or a blob with bays), clear of the image border
+    ok &= np.abs(areas / np.maximum(np.pi * major * minor, 1e-9) - 1.0) < 0.2
+    ok &= (x >= 2) & (y >= 2) & (x + w <= width - 2) & (y + h <= height - 2)
+    if not ok.any():
+        return none
+    # (the hole's boundary pixels are the margin's, half a pixel outside the disc)
+    a, b = np.maximum(ea[ok] * 0.5 - 0.5, 1.0), np.maximum(eb[ok] * 0.5 - 0.5, 1.0)
+    return np.column_stack([cx[ok], cy[ok]]), geometry.shapes_from_axes(a, b, np.radians(angle[ok]))
+
+
+#: The last radius map (the object itself) with its median and its 10th percentile, as one
+#: tuple (read and replaced whole, so that localisers on two threads never pair one map with
+#: the other's figures).
+_STATS_OF_MAP: list = [(None, 0.0, 0.0)]
+
+
+def _map_stats(radius_map: np.ndarray) -> tuple[float, float]:
+    """Median and 10th percentile of a radius map (px), computed again only for another map
+    object (a median of the map costs as much as the rest of the white-centre search's
+    bookkeeping; maps are not changed in place)."""
+    known, median, low = _STATS_OF_MAP[0]
+    if known is not radius_map:
+        median, low = (float(v) for v in np.percentile(radius_map, [50.0, 10.0]))
+        _STATS_OF_MAP[0] = (radius_map, median, low)
+    return median, low
 
 
 def _median_radius(radius_map: np.ndarray) -> float:
-    """Median of a radius map (px), computed again only for another map object (a median of the
-    map costs as much as the rest of the white-centre search's bookkeeping; maps are not
-    changed in place)."""
-    known, median = _MEDIAN_OF_MAP[0]
-    if known is not radius_map:
-        median = float(np.median(radius_map))
-        _MEDIAN_OF_MAP[0] = (radius_map, median)
-    return median
+    """Median of a radius map (px) (see :func:`_map_stats`)."""
+    return _map_stats(radius_map)[0]
+
+
+#: Least expected black-disc radius (px, full resolution) for the candidate search to run at
+#: half resolution. The white centre's radius is 0.30 of the disc's, and a hole must keep
+#: about 2 px of radius in the half-resolution minimum image (which thins it by half a
+#: pixel) for its contour to pass the candidate tests: 13 px. Below it (640x480, 960x540, or
+#: a high camera) the search runs at full resolution.
+HALF_SCALE_MIN_RADIUS_PX = 13.0
+
+
+def search_scale(settings: DetectorSettings) -> int:
+    """Downscale factor (1 or 2) of the candidate search image, from the marker's expected size.
+
+    ``settings.downscale`` when set; else 2 when nine tenths of the image expect a robot
+    marker's black disc of at least ``HALF_SCALE_MIN_RADIUS_PX`` (the radius map of a
+    calibration), or, without a map, when even the smallest accepted disc
+    (``settings.min_radius_px``) is that large; else 1. (The image width says nothing about
+    the marker size: a 960x540 camera over a 1 m arena sees 11 px discs, which half
+    resolution loses.)
+    """
+    if settings.downscale:
+        return int(settings.downscale)
+    if settings.radius_map is not None:
+        smallest = _map_stats(settings.radius_map)[1]
+    else:
+        smallest = settings.min_radius_px
+    return 2 if smallest >= HALF_SCALE_MIN_RADIUS_PX else 1
 
 
 def _bright_peaks_numpy(response, level, size, border, s, radius_map, step, exclude, exclude_factor,
