@@ -332,8 +332,40 @@ def one_hole_per_marker(holes, radius):
     return first
 
 
+#: Directions (cos, sin) of the 16 samples of :func:`inner_ring_dark`.
+_RING_COS = np.cos(np.arange(16) * (np.pi / 8))
+_RING_SIN = np.sin(np.arange(16) * (np.pi / 8))
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
-def bright_peaks(response, above, size, border, s, radius_map, step, exclude, exclude_factor, close_factor, limit):
+def _inner_ring_dark_one(gray, cx, cy, radius, rho, drop):
+    """:func:`inner_ring_dark` of one point."""
+    level = bilinear(gray, cx, cy) - drop
+    for j in range(16):
+        if bilinear(gray, cx + rho * radius * _RING_COS[j], cy + rho * radius * _RING_SIN[j]) >= level:
+            return False
+    return True
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def inner_ring_dark(gray, cx, cy, radius, rho, drop):
+    """(K,) bool: at full-resolution pixels cx, cy (K,), the circle of ``rho`` expected disc
+    radii ``radius`` (K,) px (the middle of a robot marker's inner black ring) is darker all
+    round, by more than ``drop`` grey levels, than the point itself (bilinear samples).
+
+    A white centre passes even under blur that leaves the ring only a little darker; a white
+    code sector or the card's margin beside a dark robot top has white on some side and fails.
+    """
+    k = cx.shape[0]
+    ok = np.zeros(k, np.bool_)
+    for c in range(k):
+        ok[c] = _inner_ring_dark_one(gray, cx[c], cy[c], radius[c], rho, drop)
+    return ok
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def bright_peaks(response, above, size, border, s, radius_map, step, exclude, exclude_factor, close_factor, limit,
+                 gray, ring_rho, ring_drop):
     """The peak selection of :func:`testbed.vision.detector.find_bright_centres`, compiled.
 
     response (h, w) uint8: the centre-surround response at search scale ``s``; above (N, 2)
@@ -342,7 +374,10 @@ def bright_peaks(response, above, size, border, s, radius_map, step, exclude, ex
     from the edge, none within ``exclude_factor`` expected disc radii of a point of ``exclude``
     (M, 2) full-resolution px, strongest first (ties in row order), none within
     ``close_factor`` expected radii of a stronger one chosen, at most ``limit``: full-resolution
-    centres (K, 2) and their expected disc radii (K,). Same result as
+    centres (K, 2) and their expected disc radii (K,). Peaks ringed by a dark inner ring
+    (:func:`inner_ring_dark` of ``gray`` (H, W) uint8 with ``ring_rho``, ``ring_drop``) count as
+    stronger than any other: under blur a white code sector or the card's margin beside a
+    dark top can respond more than the white centre beside it and would suppress it. Same result as
     ``detector._bright_peaks_numpy`` (the reference); one pass over the bright pixels instead
     of a dilation of the whole image, a comparison and two distance matrices.
     """
@@ -399,7 +434,8 @@ def bright_peaks(response, above, size, border, s, radius_map, step, exclude, ex
                                   np.empty(cap, np.float64), np.empty(cap, np.int64))
             xs2[:n], ys2[:n], rs2[:n], vs2[:n] = xs[:n], ys[:n], rs[:n], vs[:n]
             xs, ys, rs, vs = xs2, ys2, rs2, vs2
-        xs[n], ys[n], rs[n], vs[n] = cx, cy, r, v
+        xs[n], ys[n], rs[n] = cx, cy, r
+        vs[n] = v + (1024 if _inner_ring_dark_one(gray, cx, cy, r, ring_rho, ring_drop) else 0)
         n += 1
     order = np.argsort(-vs[:n], kind="mergesort")
     centres = np.empty((min(n, limit), 2), np.float64)

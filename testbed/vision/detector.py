@@ -230,6 +230,13 @@ def find_candidates(gray: np.ndarray, settings: DetectorSettings,
     return centres, shapes, e[:, 5] > 0
 
 
+#: How much darker than a white-centre peak its inner black ring must be all round, as a fraction
+#: of the least marker contrast, for the peak to rank before the others in
+#: :func:`find_bright_centres` (under blur 1.5 px at 720p the ring is 60-100 grey levels below the
+#: centre; a white code sector has white neighbours).
+RING_DROP_FRACTION = 0.25
+
+
 def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: np.ndarray | None = None,
                         limit: int = 32, compiled: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """White-centre candidates found by brightness alone: centres (K, 2), shapes (K, 3) px.
@@ -241,8 +248,8 @@ def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: n
     centre-surround filter (mean of a box inside the white centre minus the mean of the
     surrounding square, which lies in the inner black ring) at the expected marker size peaks
     there; its local maxima above half the least marker contrast are returned, at most
-    ``limit``, strongest first, none within 2.3 expected disc radii of a point of ``exclude``
-    (M, 2) (markers already found). Needs ``settings.radius_map`` (a calibration).
+    ``limit``, strongest first (those ringed by a dark inner ring before all others), none
+    within 2.3 expected disc radii of a point of ``exclude`` (M, 2) (markers already found). Needs ``settings.radius_map`` (a calibration).
     ``compiled`` selects the peak selection's kernel (:func:`contour_measures.bright_peaks`)
     or its NumPy reference (``_bright_peaks_numpy``); both give the same result.
     """
@@ -269,7 +276,8 @@ def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: n
     # disc radii wide. The markers found are masked out before the strongest peaks are
     # chosen: with a hundred robots, theirs would otherwise be all the strongest.)
     args = (size, border, s, np.ascontiguousarray(settings.radius_map, dtype=np.float64),
-            float(settings.radius_map_step), exclude, 2.3, 0.8, int(limit))
+            float(settings.radius_map_step), exclude, 2.3, 0.8, int(limit), gray, _INNER_RING_MID,
+            RING_DROP_FRACTION * float(settings.min_contrast))
     if not compiled:
         centres, expected = _bright_peaks_numpy(response, level, *args)
     else:
@@ -387,7 +395,7 @@ def search_scale(settings: DetectorSettings) -> int:
 
 
 def _bright_peaks_numpy(response, level, size, border, s, radius_map, step, exclude, exclude_factor,
-                        close_factor, limit):
+                        close_factor, limit, gray, ring_rho, ring_drop):
     """NumPy and OpenCV reference of :func:`contour_measures.bright_peaks`: centres (K, 2), radii (K,)."""
     peaks = cv2.compare(response, cv2.dilate(response, np.ones((size, size), np.uint8)), cv2.CMP_GE)
     peaks &= cv2.compare(response, level, cv2.CMP_GT)
@@ -407,6 +415,9 @@ def _bright_peaks_numpy(response, level, size, border, s, radius_map, step, excl
         keep &= ~(d < exclude_factor * expected[:, None]).any(axis=1)
     strength = response[points[:, 1], points[:, 0]].astype(np.int64)[keep]
     centres, expected = centres[keep], expected[keep]
+    # (peaks ringed by a dark inner ring first)
+    strength += 1024 * contour_measures.inner_ring_dark(gray, centres[:, 0].copy(), centres[:, 1].copy(),
+                                                        expected.astype(np.float64), ring_rho, ring_drop)
     order = np.argsort(-strength, kind="stable")
     centres, expected = centres[order], expected[order]
     # strongest first, none within close_factor disc radii of a stronger one (plateaus of equal values)

@@ -188,8 +188,10 @@ def test_bright_peaks_kernel_matches_the_numpy_reference(bench_frames, bench_cal
         response[y:y + 3, x:x + 3] = v
     radius_map = np.full((3, 4), 6.0)
     exclude = rng.uniform(0, 300, (7, 2))
+    gray = rng.integers(0, 255, (240, 320)).astype(np.uint8)
     for limit in (5, 100):
-        args = (9, 6, 2, radius_map, 40.0, exclude, 2.3, 0.8, limit)
+        # (a grey image whose inner-ring test passes at some peaks and not at others)
+        args = (9, 6, 2, radius_map, 40.0, exclude, 2.3, 0.8, limit, gray, 0.39, 60.0)
         above = cv2.findNonZero(cv2.compare(response, 19, cv2.CMP_GT)).reshape(-1, 2)
         got = contour_measures.bright_peaks(response, above, *args)
         ref = detector._bright_peaks_numpy(response, 19, *args)
@@ -199,3 +201,6 @@ def test_bright_peaks_kernel_matches_the_numpy_reference(bench_frames, bench_cal
         assert (np.linalg.norm(ref[0][:, None] - exclude[None], axis=2) >= 2.3 * 6.0).all()
         d = np.linalg.norm(ref[0][:, None] - ref[0][None], axis=2) + np.eye(len(ref[0])) * 1e9
         assert (d >= 0.8 * 6.0).all()
+        # peaks ringed by a dark inner ring come first (strongest first within each group)
+        ringed = contour_measures.inner_ring_dark(gray, ref[0][:, 0].copy(), ref[0][:, 1].copy(), ref[1], 0.39, 60.0)
+        assert ringed.any() and not ringed.all() and not (~ringed[:-1] & ringed[1:]).any()
