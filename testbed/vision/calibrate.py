@@ -125,6 +125,10 @@ def calibrate_floor(image: np.ndarray, layout: dict[int, tuple[float, float]],
     settings = settings or DetectorSettings()
     raw = detect_markers(gray, settings)
     raw = _more_landmarks(gray, settings, raw, len(layout))
+    raw = _blurred_landmarks(gray, settings, raw, layout)
+    if camera_matrix is not None:
+        raw = _predicted_landmarks(gray, settings, raw, layout, np.asarray(camera_matrix, float),
+                                   np.zeros(5) if distortion is None else np.asarray(distortion, float))
     lms = raw.take(np.flatnonzero(raw.kind == LANDMARK))
     ids = [int(i) for i in lms.ids]
     found_text = f"found landmark(s) {sorted(ids)}" if ids else "found no landmark"
@@ -271,7 +275,15 @@ def _more_landmarks(gray: np.ndarray, settings: DetectorSettings, raw, expected:
     found = np.flatnonzero(raw.kind == LANDMARK)
     if len(found) >= expected:
         return raw
-    # First through the card's white margin (a small or blurred view washes out the thin outer
+    # The dark threshold at the other scale: the half-resolution minimum image closes a thin
+    # black ring that blur and dim light leave barely darker than its surround, and full
+    # resolution keeps the white margin of a small landmark open.
+    other = DetectorSettings(**{**settings.__dict__, "downscale": 3 - detector.search_scale(settings)})
+    raw = _with_landmarks(raw, _away_from(detect_markers(gray, other), raw.centres[found], raw.shapes[found]))
+    found = np.flatnonzero(raw.kind == LANDMARK)
+    if len(found) >= expected:
+        return raw
+    # Through the card's white margin (a small or blurred view washes out the thin outer
     # black ring, not the margin), then by the white centres where still too few.
     centres, shapes = detector.find_card_candidates(gray, settings)
     if len(centres) and len(found):
@@ -294,6 +306,140 @@ def _more_landmarks(gray: np.ndarray, settings: DetectorSettings, raw, expected:
     if not len(centres):
         return raw
     return _with_landmarks(raw, detect_markers(gray, settings, centres, shapes, np.ones(len(centres), bool)))
+
+
+#: Threshold offsets (grey levels) of the last landmark search: a dim view leaves the rings of a
+#: landmark only 10-20 grey levels below the floor around it.
+LOW_THRESHOLD_OFFSETS = (8.0, 4.0)
+#: Least number of landmarks for landmarks of the last search to be used: their agreement with
+#: the others is then checked (a fit through four passes through all of them).
+MIN_LANDMARKS_WITH_BLURRED = 5
+
+
+def _blurred_landmarks(gray: np.ndarray, settings: DetectorSettings, raw, layout: dict):
+    """``raw`` plus the layout's missing landmarks found by the last, most tolerant search.
+
+    The dark threshold at lower offsets (``LOW_THRESHOLD_OFFSETS``) and both scales, and the
+    card search, give the candidates; those that fail the usual readings are read as blurred
+    landmarks (:func:`testbed.vision.detector.read_patterns`: a thin outer ring and centre dot
+    washed out by blur or dim light). Only landmarks of the layout not found yet are taken, and
+    only when there are then at least ``MIN_LANDMARKS_WITH_BLURRED`` landmarks in all, so that
+    each is checked against the fit of the others (leave one out and the residual threshold).
+    """
+    found = np.flatnonzero(raw.kind == LANDMARK)
+    known = {int(i) for i in raw.ids[found]}
+    if not set(layout) - known:
+        return raw
+    cands_c, cands_s, cands_f = [], [], []
+    for offset in LOW_THRESHOLD_OFFSETS:
+        for scale in (1, 2):
+            low = DetectorSettings(**{**settings.__dict__, "threshold_offset": offset, "downscale": scale})
+            c, sh, fc = detector.find_candidates(gray, low)
+            cands_c.append(c), cands_s.append(sh), cands_f.append(fc)
+    c, sh = detector.find_card_candidates(gray, settings)
+    cands_c.append(c), cands_s.append(sh), cands_f.append(np.zeros(len(c), bool))
+    centres, shapes, from_centre = np.concatenate(cands_c), np.concatenate(cands_s), np.concatenate(cands_f)
+    if len(centres) and len(found):
+        d = np.linalg.norm(centres[:, None, :] - raw.centres[None, found, :], axis=2)
+        far = ~(d < geometry.shape_size(raw.shapes[found])[None, :]).any(axis=1)
+        centres, shapes, from_centre = centres[far], shapes[far], from_centre[far]
+    if not len(centres):
+        return raw
+    more = detect_markers(gray, settings, centres, shapes, from_centre, blurred_landmarks=True)
+    more = more.take(np.flatnonzero(more.kind == LANDMARK))
+    # (one row per ID, of the layout's missing landmarks; an ID read at two places is dropped)
+    ids = [int(i) for i in more.ids]
+    keep = [k for k, i in enumerate(ids) if i in layout and i not in known and ids.count(i) == 1]
+    if len(known) + len(keep) < MIN_LANDMARKS_WITH_BLURRED or not keep:
+        return raw
+    return _with_landmarks(raw, more.take(np.array(keep)))
+
+
+#: Least number of landmarks found from which the others are looked for where the camera pose
+#: (from those, with known intrinsics) puts them.
+MIN_LANDMARKS_FOR_PREDICTION = 3
+
+
+def _predicted_landmarks(gray: np.ndarray, settings: DetectorSettings, raw, layout: dict,
+                         camera_matrix: np.ndarray, distortion: np.ndarray):
+    """``raw`` plus the layout's landmarks found where the landmarks already found put them.
+
+    With the intrinsics known, three landmarks or more give the camera's pose (P3P, or SQPnP
+    from four on; three on one wall and one more are enough, where a homography is not), and
+    the pose gives each missing landmark's ellipse in the image: its centre and size, where a
+    blind search had to guess both (the far side of a tilted dim view has the smallest and
+    darkest landmarks). Each predicted ellipse, and the white-centre peaks of the predicted size
+    near it, are read as usual; a landmark is kept only when it reads as the ID predicted there.
+    The calibration itself is then fitted to the landmarks found, with its usual checks: the
+    pose only says where to look.
+    """
+    found = np.flatnonzero(raw.kind == LANDMARK)
+    ids = [int(i) for i in raw.ids[found]]
+    missing = sorted(set(layout) - set(ids))
+    if len(set(ids)) != len(ids) or not missing or len(ids) < MIN_LANDMARKS_FOR_PREDICTION \
+            or not set(ids) <= set(layout):
+        return raw
+    obj = np.array([[*layout[i], 0.0] for i in ids], np.float64)
+    img = raw.centres[found].astype(np.float64)
+    if len(ids) == 3:
+        n, rvecs, tvecs = cv2.solveP3P(obj, img, camera_matrix, distortion, flags=cv2.SOLVEPNP_P3P)
+        poses = list(zip(rvecs, tvecs))[:n]
+    else:
+        ok, rvec, tvec = cv2.solvePnP(obj, img, camera_matrix, distortion, flags=cv2.SOLVEPNP_SQPNP)
+        poses = [(rvec, tvec)] if ok else []
+    g = markers.LANDMARK_GEOMETRY
+    angles = np.linspace(0, 2 * np.pi, 24, endpoint=False)
+    h, w = gray.shape
+    for rvec, tvec in poses:
+        # (the same landmarks must come out where they were found, else the pose is a wrong root)
+        back = cv2.projectPoints(obj, rvec, tvec, camera_matrix, distortion)[0].reshape(-1, 2)
+        if np.max(np.linalg.norm(back - img, axis=1)) > 0.5 * np.median(geometry.shape_size(raw.shapes[found])):
+            continue
+        rows = []
+        for i in missing:
+            x, y = layout[i]
+            ring = np.column_stack([x + g.black_outer * np.cos(angles), y + g.black_outer * np.sin(angles),
+                                    np.zeros(len(angles))])
+            px = cv2.projectPoints(np.vstack([[x, y, 0.0], ring]), rvec, tvec, camera_matrix, distortion)[0].reshape(-1, 2)
+            if not (np.isfinite(px).all() and (px.min(axis=0) > 2).all() and (px[:, 0].max() < w - 2)
+                    and (px[:, 1].max() < h - 2)):
+                continue
+            c, shape, ok = geometry.fit_ellipses(px[None, 1:, 0], px[None, 1:, 1], np.ones((1, len(angles))))
+            if ok[0]:
+                rows.append((i, px[0], c[0], shape[0]))
+        if not rows:
+            continue
+        want = np.array([r[0] for r in rows])
+        centres = np.array([r[2] for r in rows])
+        shapes = np.array([r[3] for r in rows])
+        # white-centre peaks of the predicted size within half a disc radius of each prediction
+        radius = float(np.median(geometry.shape_size(shapes)))
+        sized = DetectorSettings(**{**settings.__dict__, "radius_map": np.full((1, 1), radius)})
+        peaks, peak_shapes = detector.find_bright_centres(gray, sized, raw.centres, limit=64)
+        near = np.linalg.norm(peaks[:, None, :] - centres[None, :, :], axis=2).min(axis=1) < 0.5 * radius \
+            if len(peaks) else np.zeros(0, bool)
+        cand_c = np.concatenate([centres, peaks[near]])
+        cand_s = np.concatenate([shapes, peak_shapes[near]])
+        from_centre = np.concatenate([np.zeros(len(centres), bool), np.ones(int(near.sum()), bool)])
+        more = detect_markers(gray, settings, cand_c, cand_s, from_centre, wide_first=True)
+        more = more.take(np.flatnonzero(more.kind == LANDMARK))
+        keep = []
+        for k in range(len(more.ids)):
+            hit = np.flatnonzero(want == int(more.ids[k]))
+            if len(hit) and np.linalg.norm(more.centres[k] - centres[hit[0]]) < 0.5 * radius:
+                keep.append(k)
+        if keep:
+            return _with_landmarks(raw, more.take(np.array(keep)))
+    return raw
+
+
+def _away_from(more, centres: np.ndarray, shapes: np.ndarray):
+    """The rows of ``more`` (RawMarkers) farther than a disc radius from every marker of
+    ``centres`` (K, 2), ``shapes`` (K, 3) px (the same landmark found twice is one landmark)."""
+    if not len(centres) or not len(more.ids):
+        return more
+    d = np.linalg.norm(more.centres[:, None, :] - centres[None, :, :], axis=2)
+    return more.take(np.flatnonzero(~(d < geometry.shape_size(shapes)[None, :]).any(axis=1)))
 
 
 def _with_landmarks(raw, more):

@@ -825,8 +825,26 @@ _EDGE_COS, _EDGE_SIN = np.cos(_EDGE_ANGLES), np.sin(_EDGE_ANGLES)
 _SECTOR_CENTRE_SAMPLES = (np.arange(markers.CODE_BITS) + 0.5) * (CODE_SAMPLES / markers.CODE_BITS) - 0.5
 
 
-def read_patterns(gray: np.ndarray, to_pixels, count: int, settings: DetectorSettings) -> Readings:
-    """Test and decode the patterns of ``count`` candidates through ``to_pixels`` (see :func:`pattern_points`)."""
+#: The blurred-landmark reading of :func:`read_patterns`: least share of the outer ring's
+#: samples darker than the middle level (a thin ring flanked by the card's thin margin keeps only
+#: part of its depth under blur), and how much darker than the white centre the centre dot
+#: must be, as a fraction of the contrast (a dot 2 px across is blurred to a shallow dip).
+BLURRED_OUTER_SHARE = 0.7
+BLURRED_DOT_DROP = 0.1
+
+
+def read_patterns(gray: np.ndarray, to_pixels, count: int, settings: DetectorSettings,
+                  blurred_landmarks: bool = False) -> Readings:
+    """Test and decode the patterns of ``count`` candidates through ``to_pixels`` (see :func:`pattern_points`).
+
+    ``blurred_landmarks`` reads landmarks only, with the tests that the thin parts of the
+    pattern fail under blur made to fit it (for the floor calibration, whose landmarks must
+    also be in the layout and agree with each other's fit): the outer black ring need be
+    darker than the middle level on ``BLURRED_OUTER_SHARE`` of its samples, the centre dot
+    darker than the white centre by ``BLURRED_DOT_DROP`` of the contrast, and the contrast is
+    the code ring's (its sectors are the widest parts of the pattern), while the code must be
+    read without a misread sector and with the full margin.
+    """
     if count == 0:
         z = np.zeros(0)
         return Readings(np.zeros(0, int), np.zeros(0, int), z, np.zeros(0, int), z, z, np.zeros(0, bool))
@@ -845,10 +863,20 @@ def read_patterns(gray: np.ndarray, to_pixels, count: int, settings: DetectorSet
     scale = np.maximum(contrast, 1e-6)
     below = (rings < mid[:, None, None]).sum(axis=2)  # samples darker than mid, of 28 per ring
     n_ring = len(_RING_ANGLES)
-    ok = contrast >= settings.min_contrast
-    ok &= below[:, 1] >= 0.9 * n_ring   # inner black ring
-    ok &= below[:, 2] >= 0.9 * n_ring   # outer black ring
-    centre_dark = dot < mid
+    if blurred_landmarks:
+        # (the code's darkest and lightest tenth: its black and white sectors)
+        ordered_code = np.sort(code, axis=1)
+        tenth = CODE_SAMPLES // 10
+        ok = (ordered_code[:, -tenth] - ordered_code[:, tenth]) >= settings.min_contrast
+        ok &= contrast > 0
+        ok &= below[:, 1] >= 0.9 * n_ring
+        ok &= below[:, 2] >= BLURRED_OUTER_SHARE * n_ring
+        centre_dark = dot < white - BLURRED_DOT_DROP * contrast
+    else:
+        ok = contrast >= settings.min_contrast
+        ok &= below[:, 1] >= 0.9 * n_ring   # inner black ring
+        ok &= below[:, 2] >= 0.9 * n_ring   # outer black ring
+        centre_dark = dot < mid
     q = (code - mid[:, None]) / scale[:, None]
     # Sector phase: sector edges lie at phase + k * sector, so 14 x edge angle is constant.
     grad = np.abs(np.concatenate([q[:, 1:], q[:, :1]], axis=1) - q)
@@ -879,6 +907,8 @@ def read_patterns(gray: np.ndarray, to_pixels, count: int, settings: DetectorSet
     ok &= errors <= settings.max_bit_errors
     # (less margin for a reading with no misread sector: see marker_measurement.read_pattern)
     ok &= margin >= np.where(errors > 0, 1.0, marker_measurement.EXACT_MARGIN_FRACTION) * settings.min_code_margin
+    if blurred_landmarks:
+        ok &= (errors == 0) & (margin >= settings.min_code_margin) & (_ALL_KINDS[code_idx] == LANDMARK)
     # white centre (see marker_measurement.read_pattern: a cable across it, when the code is exact)
     ok &= below[:, 0] <= np.where(errors == 0, marker_measurement.EXACT_CENTRE_DARK,
                                   marker_measurement.CENTRE_DARK) * n_ring

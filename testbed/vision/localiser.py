@@ -113,8 +113,12 @@ class RawMarkers:
 
 
 def detect_markers(gray: np.ndarray, settings: DetectorSettings, centres=None, shapes=None,
-                   from_centre=None, wide_first: bool = False) -> RawMarkers:
-    """All markers that pass every test, in pixels; candidates from a full search unless given."""
+                   from_centre=None, wide_first: bool = False, blurred_landmarks: bool = False) -> RawMarkers:
+    """All markers that pass every test, in pixels; candidates from a full search unless given.
+
+    ``blurred_landmarks``: the candidates that fail both readings are read a third time as
+    blurred landmarks (:func:`testbed.vision.detector.read_patterns`; for the floor calibration).
+    """
     if centres is None:
         centres, shapes, from_centre = detector.find_candidates(gray, settings)
     edges = detector.refine_edges(gray, centres, shapes, settings, from_centre, wide_first)
@@ -134,6 +138,11 @@ def detect_markers(gray: np.ndarray, settings: DetectorSettings, centres=None, s
             second = detector.read_patterns(gray, detector.ellipse_mapping(c_in, s_in / detector.CENTRE_RHO),
                                             len(again), settings)
             readings = readings.replaced(again, second)
+    if blurred_landmarks and (~readings.valid).any():
+        again = np.flatnonzero(~readings.valid)
+        third = detector.read_patterns(gray, detector.ellipse_mapping(edges.centres[again], edges.shapes[again]),
+                                       len(again), settings, blurred_landmarks=True)
+        readings = readings.replaced(again, third)
     ok = readings.valid
     c, s = edges.centres[ok], edges.shapes[ok]
     rot = readings.rotation[ok]
