@@ -45,6 +45,12 @@ EXACT_MARGIN_FRACTION = 0.5
 #: without misread sectors (a 3 mm cable across the centre darkens about a quarter of them).
 CENTRE_DARK = 0.1
 EXACT_CENTRE_DARK = 0.3
+#: Least share of dark samples on the inner and outer black rings' test circles; the outer ring
+#: of a reading without misread sectors may have fewer (EXACT_OUTER_RING_SHARE): motion blur of
+#: a few pixels smears the thin outer ring into the white margin on two sides, and a cable or
+#: another robot's edge can cover part of it, while every code sector still reads right.
+RING_SHARE = 0.9
+EXACT_OUTER_RING_SHARE = 0.75
 #: Least share of outer edge points of a marker; with fewer, the inner edge alone (at least
 #: INNER_ONLY_SHARE of its points) places it (a dark robot top and blur can wash out the
 #: card's thin white margin, while the white centre's edge stays sharp).
@@ -578,7 +584,7 @@ def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sec
             if values[r * ring_len + j] < mid:
                 below[r] += 1
     ok = contrast >= min_contrast
-    ok = ok and below[1] >= 0.9 * ring_len and below[2] >= 0.9 * ring_len
+    ok = ok and below[1] >= RING_SHARE * ring_len and below[2] >= EXACT_OUTER_RING_SHARE * ring_len
     centre_dark = dot < mid
     base = n_rings * ring_len
     q = np.empty(samples)
@@ -638,6 +644,7 @@ def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sec
     # the white centre must be white all round, but for a cable or a shadow across it when the
     # code reads without a misread sector
     ok = ok and below[0] <= (EXACT_CENTRE_DARK if errors == 0 else CENTRE_DARK) * ring_len
+    ok = ok and (errors == 0 or below[2] >= RING_SHARE * ring_len)
     rotation = phase + (best_row % n_bits) * (2.0 * math.pi / n_bits)
     rotation = math.atan2(math.sin(rotation), math.cos(rotation))
     return ok, best_row // n_bits, rotation, errors, margin, contrast, centre_dark
