@@ -103,6 +103,7 @@ class FrameResult:
     disc_radius_px: np.ndarray = field(default_factory=lambda: np.zeros(0))
     top_reflectance: np.ndarray = field(default_factory=lambda: np.zeros(0))
     special: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    expected_mm: float = float("nan")  # the calibration's expected floor error (nan: 4 landmarks or refused)
 
 
 def _score(detections, sample: cond.Sample):
@@ -171,7 +172,8 @@ def evaluate(sample: cond.Sample, intrinsics_given: bool | None = None, localise
                        float(np.sqrt(np.mean(floor_err ** 2))), float(np.max(floor_err)),
                        float(np.sqrt(np.mean(plane_err ** 2))), found, pos, head, wrong, false,
                        t_found, t_pos, t_head, t_wrong, t_false, lost, sample.disc_radius_px,
-                       sample.top_reflectance, sample.special)
+                       sample.top_reflectance, sample.special,
+                       float(calib.expected_error_mm) if calib is not None else float("nan"))
 
 
 def summarise(results: list[FrameResult]) -> dict:
@@ -200,6 +202,11 @@ def summarise(results: list[FrameResult]) -> dict:
         "calibrated": len(cal),
         "calib_reported_rms_mm": float(np.median([r.reported_rms_mm for r in cal])) if cal else float("nan"),
         "calib_true_rms_mm": float(np.median([r.true_floor_rms_mm for r in cal])) if cal else float("nan"),
+        # (over the calibrations with 5 or more landmarks, which have an expected error)
+        "calib_expected_rms_mm": float(np.median(e)) if len(e := [r.expected_mm for r in cal if np.isfinite(r.expected_mm)])
+        else float("nan"),
+        "calib_true_rms_checked_mm": float(np.median([r.true_floor_rms_mm for r in cal if np.isfinite(r.expected_mm)]))
+        if len(e) else float("nan"),
         "calib_true_max_mm": float(np.max([r.true_floor_max_mm for r in cal])) if cal else float("nan"),
         "found_true_calib_pct": 100.0 * tfound.mean() if len(tfound) else float("nan"),
         "pos_rms_true_calib_mm": float(np.sqrt(np.mean(tpos[tfound] ** 2))) if tfound.any() else float("nan"),

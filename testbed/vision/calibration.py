@@ -99,6 +99,19 @@ class Calibration:
         errors = [lm.error_mm for lm in self.landmarks if lm.inlier]
         return float(np.sqrt(np.mean(np.square(errors)))) if errors else float("nan")
 
+    @property
+    def expected_error_mm(self) -> float:
+        """The floor error to expect away from the landmarks (mm): the landmarks' RMS residual
+        scaled by sqrt(2n / (2n - 8)) for the homography's 8 parameters, which take 8 of the 2n
+        residual coordinates of n landmarks (the residuals of 6 landmarks show only 58 % of the
+        error of their centres, of 5 only 45 %); nan with 4 landmarks or fewer, where the fit
+        passes through all of them and its error is unchecked."""
+        errors = [lm.error_mm for lm in self.landmarks if lm.inlier]
+        n = len(errors)
+        if n <= 4:
+            return float("nan")
+        return float(np.sqrt(np.mean(np.square(errors)) * (2 * n) / (2 * n - 8)))
+
     def _floor_to_normalised(self) -> tuple[np.ndarray, np.ndarray]:
         """Floor -> normalised homography scaled so its columns 1, 2 are ~unit; and r3 (3,)."""
         if self.image_to_floor is None:
@@ -182,6 +195,7 @@ class Calibration:
                 {"id": lm.landmark_id, "x_m": lm.x, "y_m": lm.y, "u_px": lm.u, "v_px": lm.v,
                  "error_mm": lm.error_mm, "inlier": lm.inlier} for lm in self.landmarks],
             "rms_error_mm": _finite_or_none(self.rms_error_mm),
+            "expected_error_mm": _finite_or_none(self.expected_error_mm),
             "max_error_threshold_mm": _finite_or_none(self.max_error_mm),
             "note": self.note,
         }

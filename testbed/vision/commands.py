@@ -218,6 +218,9 @@ def _calibrate(args) -> int:
               + ("" if lm.inlier else "  (outlier)"))
     print(f"RMS error {calib.rms_error_mm:.3f} mm over all {len(calib.landmarks)} landmarks "
           f"(threshold {calib.max_error_mm:g} mm); intrinsics: {_intrinsics_text(args, calib, snapshot_camera)}")
+    if math.isfinite(calib.expected_error_mm):
+        print(f"expected floor error away from the landmarks about {calib.expected_error_mm:.3f} mm RMS (the "
+              f"RMS error scaled for the 8 parameters the fit took from {len(calib.landmarks)} landmarks)")
     if calib.note:
         print(f"note: {calib.note}")
     if len(calib.landmarks) == 4:

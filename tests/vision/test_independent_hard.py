@@ -1,0 +1,91 @@
+"""Frames of the independent generator (imagegen) that the detector and the floor calibration
+used to fail: small (640x480), blurred (sigma 1.5 px), dim (40 % light) and motion-blurred
+views. Each scene here was refused or missed before the card search, the blurred-landmark
+reading, the ranking of white-centre peaks by their inner ring and the outer-ring share of
+exact readings; the benchmark (scripts/bench_localiser.py --conditions all) measures the rates."""
+
+import numpy as np
+import pytest
+
+from imagegen import conditions, evaluate
+from testbed.vision import detector
+from testbed.vision.calibrate import calibrate_floor
+from testbed.vision.detector import LANDMARK, DetectorSettings
+from testbed.vision.localiser import Localiser, detect_markers
+
+
+@pytest.fixture(scope="module")
+def scenes():
+    """{(condition, seed): Sample}, rendered once per module."""
+    chosen = [("vga-4", 7), ("720p-hard", 1), ("720p-blur1.5", 4), ("720p-blur1.5", 8), ("720p-motion", 3),
+              ("720p-motion", 4)]
+    return {key: conditions.draw(*key) for key in chosen}
+
+
+def _landmark_pixels(sample):
+    return sample.project(np.array([[x, y, 0.0] for _, (x, y) in sorted(sample.layout.items())]))
+
+
+def test_landmarks_of_a_small_view_are_found_through_the_card_margin(scenes):
+    # 640x480: the outer black ring (1.6 px) is blurred into the floor's grey, so the dark
+    # threshold gives no landmark a disc of its own; the white margin still rings each disc
+    s = scenes[("vga-4", 7)]
+    gray = detector.to_gray(s.image)
+    settings = DetectorSettings()
+    assert not (detect_markers(gray, settings).kind == LANDMARK).any()
+    centres, shapes = detector.find_card_candidates(gray, settings)
+    raw = detect_markers(gray, settings, centres, shapes, np.zeros(len(centres), bool))
+    lm = raw.kind == LANDMARK
+    assert lm.sum() >= 5 and len(set(raw.ids[lm].tolist())) == lm.sum()
+    truth = _landmark_pixels(s)
+    assert np.linalg.norm(raw.centres[lm] - truth[raw.ids[lm]], axis=1).max() < 1.0
+
+
+@pytest.mark.parametrize("key", [("vga-4", 7), ("720p-hard", 1), ("720p-blur1.5", 4)])
+def test_calibration_from_small_dim_or_blurred_landmark_frames(scenes, key):
+    # each was refused before (640x480: one landmark found; hard: one wall's three; blur: none)
+    s = scenes[key]
+    calib = calibrate_floor(s.image, s.layout, s.camera_matrix, s.distortion, marker_height=conditions.MARKER_HEIGHT)
+    true_error = evaluate.calibration_true_error_mm(calib, s, 0.0)
+    assert len(calib.landmarks) >= 5
+    assert np.sqrt(np.mean(true_error ** 2)) < 1.0 and true_error.max() < 2.0
+    # the reported figures: the residual RMS over every landmark used, and the expected error
+    # scaled for the fit's parameters, within a factor of three of the truth
+    assert calib.rms_error_mm == pytest.approx(np.sqrt(np.mean([lm.error_mm ** 2 for lm in calib.landmarks])))
+    assert calib.expected_error_mm > calib.rms_error_mm
+    assert np.sqrt(np.mean(true_error ** 2)) / 3 < calib.expected_error_mm < 3 * np.sqrt(np.mean(true_error ** 2))
+
+
+def _found(sample, marker_ids):
+    loc = Localiser(evaluate.true_calibration(sample), tracking=False)
+    found, pos, _, wrong, false = evaluate._score(loc.locate(sample.image), sample)
+    rows = [int(np.flatnonzero(sample.ids == i)[0]) for i in marker_ids]
+    return found[rows], pos[rows], wrong, false
+
+
+def test_white_centres_under_blur_are_not_suppressed_by_brighter_sectors(scenes):
+    # blur 1.5 px: beside a grey top, a white code sector or the card's margin responds more
+    # than the white centre next to it; robots 18 and 12 were missed for that
+    found, pos, wrong, false = _found(scenes[("720p-blur1.5", 8)], [18, 12])
+    assert found.all() and pos.max() < 1.0 and wrong == 0 and false == 0
+
+
+@pytest.mark.parametrize("key", [("720p-motion", 3), ("720p-motion", 4)])
+def test_motion_blurred_marker_is_found(scenes, key):
+    # 3-6 px of motion in the exposure smears the thin outer ring into the margin on two sides
+    s = scenes[key]
+    found, pos, wrong, false = _found(s, s.ids[s.special])
+    assert found.all() and pos.max() < 1.5 and wrong == 0 and false == 0
+
+
+def test_search_scale_follows_the_expected_marker_size():
+    small = DetectorSettings(radius_map=np.full((12, 16), 11.0))  # a 960x540 camera over a 1 m arena
+    large = DetectorSettings(radius_map=np.full((12, 16), 16.0))
+    assert detector.search_scale(small) == 1 and detector.search_scale(large) == 2
+    # a map whose far tenth is small keeps full resolution
+    mixed = np.full((10, 10), 16.0)
+    mixed[:2] = 9.0
+    assert detector.search_scale(DetectorSettings(radius_map=mixed)) == 1
+    assert detector.search_scale(DetectorSettings()) == 1  # no map: the smallest disc accepted (5 px)
+    assert detector.search_scale(DetectorSettings(min_radius_px=20.0)) == 2
+    assert detector.search_scale(DetectorSettings(downscale=3, radius_map=mixed)) == 3
