@@ -82,6 +82,10 @@ class DetectorSettings:
     #: With a calibration, also look for markers by their bright white centre where the
     #: threshold's blobs found none (:func:`find_bright_centres`; blur, dark robot tops).
     centre_search: bool = True
+    #: Grey level of the frame's paper white (:func:`white_level`) at and above which
+    #: ``min_contrast`` and ``threshold_offset`` apply as set; a dimmer frame scales both by
+    #: its white level over this one (:func:`for_light`). 0 keeps them fixed.
+    light_reference: float = 170.0
 
     def expected_radii(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
         """:meth:`expected_radius` at many pixels (arrays of one shape)."""
@@ -99,6 +103,44 @@ class DetectorSettings:
         j = min(gw - 1, max(0, int(u // self.radius_map_step)))
         i = min(gh - 1, max(0, int(v // self.radius_map_step)))
         return float(self.radius_map[i, j])
+
+
+def white_level(gray: np.ndarray) -> float:
+    """The frame's paper white: the 99.5th percentile grey level of every 4th pixel of every
+    4th row (the white of the cards and landmarks, a few per cent of the frame; 0.1 ms at 720p)."""
+    hist = cv2.calcHist([np.ascontiguousarray(gray[::4, ::4])], [0], None, [256], [0, 256]).ravel()
+    counts = np.cumsum(hist)
+    return float(np.searchsorted(counts, 0.995 * counts[-1]))
+
+
+#: The last (settings, white level rounded) and the settings for it, as one tuple (see
+#: :func:`for_light`).
+_LIGHT_SETTINGS: list = [(None, 0, None)]
+
+
+def for_light(settings: DetectorSettings, white: float) -> DetectorSettings:
+    """``settings`` for a frame whose paper white is ``white`` (:func:`white_level`).
+
+    In dim light every contrast of a marker shrinks with its white (40 % light: the paper
+    white at 130 grey levels, not 200, and the rings 20 grey levels below the floor, not 35),
+    while the thresholds are fixed grey levels: a threshold offset of 16 then keeps few of a
+    dim marker's rings and a least contrast of 30 rejects its reading. Below
+    ``settings.light_reference`` both scale by ``white / light_reference`` (at most down to
+    half); at and above it ``settings`` itself is returned. The scaled copy is kept for the
+    next frame of the same settings and light (a copy costs more than the test).
+    """
+    ref = settings.light_reference
+    if not ref or white >= ref:
+        return settings
+    level = int(max(white, 0.5 * ref))
+    known, known_level, scaled = _LIGHT_SETTINGS[0]
+    if known is settings and known_level == level:
+        return scaled
+    factor = level / ref
+    scaled = DetectorSettings(**{**settings.__dict__, "min_contrast": settings.min_contrast * factor,
+                                 "threshold_offset": settings.threshold_offset * factor, "light_reference": 0.0})
+    _LIGHT_SETTINGS[0] = (settings, level, scaled)
+    return scaled
 
 
 def to_gray(image: np.ndarray) -> np.ndarray:

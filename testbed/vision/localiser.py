@@ -257,6 +257,10 @@ class Localiser:
         robot_ids: the IDs of the robots in the arena, when known: a full search then skips
             the white-centre search (:func:`detector.find_bright_centres`, a third of a 720p
             full search) once the threshold's candidates have found every one of them.
+
+    The detector's least contrast and threshold offset follow the frame's light: each full
+    search measures the paper white (:func:`detector.white_level`) and in a dim frame scales
+    both (:func:`detector.for_light`); tracking keeps the light of the last full search.
     """
 
     def __init__(self, calibration: Calibration | None = None, settings: DetectorSettings | None = None,
@@ -265,6 +269,8 @@ class Localiser:
                  robot_ids=None):
         self.calibration = calibration
         self.settings = settings or self._default_settings(calibration)
+        # (the settings of the current light, detector.for_light: set at each full search)
+        self._settings = self.settings
         self.tracking = tracking
         self.full_search_interval = max(1, int(full_search_interval))
         self.bias_correction = bias_correction
@@ -315,6 +321,9 @@ class Localiser:
         self._full_search_requested = False
         self._frames += 1
         found = None
+        if full:
+            # (the light is measured at each full search and kept while tracking)
+            self._settings = detector.for_light(self.settings, detector.white_level(gray))
         if not full:
             centres = tracks.centres + tracks.velocities
             if calibrated:
@@ -322,14 +331,14 @@ class Localiser:
                 found = self._measure(gray, centres, tracks.shapes, None, True, tracks.ids)
                 lost = len(found.ids) < len(tracks)
             else:
-                found = self._in_pixels(detect_markers(gray, self.settings, centres, tracks.shapes,
+                found = self._in_pixels(detect_markers(gray, self._settings, centres, tracks.shapes,
                                                        np.zeros(len(tracks), bool), wide_first=True))
                 lost = not set(tracks.ids.tolist()) <= set(found.ids[found.kind == ROBOT].tolist())
             if lost:
                 full = True  # a marker was lost: look everywhere
         if full:
             if calibrated:
-                centres, shapes, from_centre, reserve = detector.find_candidates(gray, self.settings,
+                centres, shapes, from_centre, reserve = detector.find_candidates(gray, self._settings,
                                                                                  with_reserve=True)
                 keep = self._off_known_landmarks(centres)
                 known = None if keep is None else self._landmarks
@@ -339,7 +348,7 @@ class Localiser:
                 found = self._measure(gray, centres[first], shapes[first], from_centre[first])
                 if reserve.any():
                     found = self._try_reserve(gray, found, centres[reserve], shapes[reserve], from_centre[reserve])
-                if self.settings.centre_search and not (
+                if self._settings.centre_search and not (
                         self.robot_ids is not None
                         and self.robot_ids <= set(found.ids[found.kind == ROBOT].tolist())):
                     found = self._try_bright_centres(gray, found, None if known is None else known.pixels)
@@ -349,7 +358,7 @@ class Localiser:
                 else:
                     self._remember_landmarks(found)
             else:
-                found = self._in_pixels(detect_markers(gray, self.settings))
+                found = self._in_pixels(detect_markers(gray, self._settings))
         elif self._landmarks is not None:
             found = _Found(*(np.concatenate([getattr(found, f), getattr(self._landmarks, f)])
                              for f in ("kind", "ids", "poses", "confidence", "pixels", "shapes")))
@@ -391,7 +400,7 @@ class Localiser:
         """``found`` plus the markers whose white centres :func:`detector.find_bright_centres`
         finds away from ``found`` and the known ``landmarks`` (L, 2) px."""
         taken = found.pixels if landmarks is None else np.concatenate([found.pixels, landmarks])
-        centres, shapes = detector.find_bright_centres(gray, self.settings, taken)
+        centres, shapes = detector.find_bright_centres(gray, self._settings, taken)
         if not len(centres):
             return found
         more = self._measure(gray, centres, shapes, np.ones(len(centres), bool))
@@ -449,7 +458,7 @@ class Localiser:
         without the bias correction, the NumPy stages, which also serve as its reference.
         """
         if not self.bias_correction:
-            edges = detector.refine_edges(gray, centres, shapes, self.settings, from_centre, wide_first=wide,
+            edges = detector.refine_edges(gray, centres, shapes, self._settings, from_centre, wide_first=wide,
                                           final_fit=False)
             return self._on_planes(gray, edges, expected_ids)
         calib = self.calibration
@@ -465,7 +474,7 @@ class Localiser:
                 calib.camera_matrix, calib.distortion, calib.normalised_to_plane(z), calib.plane_to_normalised(z),
                 calib.normalised_to_plane(0.0), self._metres_per_pixel(z))
         use, kind, ids, poses, conf, pixels, shapes = self._measurer(gray, centres, shapes, from_centre, wide,
-                                                                     expected_ids, self.settings)
+                                                                     expected_ids, self._settings)
         return _Found(kind[use], ids[use], poses[use], conf[use], pixels[use], shapes[use])
 
     def _in_pixels(self, raw: RawMarkers) -> "_Found":
@@ -507,7 +516,7 @@ class Localiser:
         def to_pixels(local):
             return calib.distort(geometry.apply_homography(to_norm, centres[:, None, :] + local[None] * scale))
 
-        readings = detector.read_patterns(gray, to_pixels, m, self.settings)
+        readings = detector.read_patterns(gray, to_pixels, m, self._settings)
         ok = readings.valid
         if expected_ids is not None:
             ok &= (readings.kind == ROBOT) & (readings.ids == expected_ids)

@@ -11,7 +11,7 @@ from imagegen import conditions, evaluate
 from testbed.vision import detector
 from testbed.vision.calibrate import calibrate_floor
 from testbed.vision.detector import LANDMARK, DetectorSettings
-from testbed.vision.localiser import Localiser, detect_markers
+from testbed.vision.localiser import Localiser, detect_markers, radius_settings
 
 
 @pytest.fixture(scope="module")
@@ -89,3 +89,23 @@ def test_search_scale_follows_the_expected_marker_size():
     assert detector.search_scale(DetectorSettings()) == 1  # no map: the smallest disc accepted (5 px)
     assert detector.search_scale(DetectorSettings(min_radius_px=20.0)) == 2
     assert detector.search_scale(DetectorSettings(downscale=3, radius_map=mixed)) == 3
+
+
+def test_thresholds_follow_the_light_of_a_dim_frame(scenes):
+    # 40 % light: the paper white is ~130 grey levels, and robot 2's reading has less contrast
+    # than the fixed least contrast of 30; scaled to the frame's light it is found
+    s = scenes[("720p-hard", 1)]
+    gray = detector.to_gray(s.image)
+    white = detector.white_level(gray)
+    assert 100 < white < 150
+    base = DetectorSettings()
+    dim = detector.for_light(base, white)
+    assert dim.min_contrast == pytest.approx(base.min_contrast * int(white) / base.light_reference)
+    assert dim.threshold_offset < base.threshold_offset
+    assert detector.for_light(base, 200.0) is base  # a well-lit frame keeps its settings
+    calib = evaluate.true_calibration(s)
+    fixed = Localiser(calib, DetectorSettings(**radius_settings(calib), light_reference=0.0), tracking=False)
+    found_fixed, _, _, _, _ = evaluate._score(fixed.locate(s.image), s)
+    found, pos, wrong, false = _found(s, [2])
+    assert not found_fixed[np.flatnonzero(s.ids == 2)[0]]
+    assert found.all() and pos.max() < 1.5 and wrong == 0 and false == 0
