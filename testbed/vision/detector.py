@@ -84,8 +84,9 @@ class DetectorSettings:
     centre_search: bool = True
     #: Grey level of the frame's paper white (:func:`white_level`) at and above which
     #: ``min_contrast`` and ``threshold_offset`` apply as set; a dimmer frame scales both by
-    #: its white level over this one (:func:`for_light`). 0 keeps them fixed.
-    light_reference: float = 170.0
+    #: its white level over this one (:func:`for_light`). 0 keeps them fixed. (Well-lit frames
+    #: have 165-225, 40 % light 115-145.)
+    light_reference: float = 160.0
 
     def expected_radii(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
         """:meth:`expected_radius` at many pixels (arrays of one shape)."""
@@ -106,9 +107,9 @@ class DetectorSettings:
 
 
 def white_level(gray: np.ndarray) -> float:
-    """The frame's paper white: the 99.5th percentile grey level of every 4th pixel of every
-    4th row (the white of the cards and landmarks, a few per cent of the frame; 0.1 ms at 720p)."""
-    hist = cv2.calcHist([np.ascontiguousarray(gray[::4, ::4])], [0], None, [256], [0, 256]).ravel()
+    """The frame's paper white: the 99.5th percentile grey level of every 8th pixel of every
+    8th row (the white of the cards and landmarks, a few per cent of the frame)."""
+    hist = cv2.calcHist([np.ascontiguousarray(gray[::8, ::8])], [0], None, [256], [0, 256]).ravel()
     counts = np.cumsum(hist)
     return float(np.searchsorted(counts, 0.995 * counts[-1]))
 
@@ -116,6 +117,11 @@ def white_level(gray: np.ndarray) -> float:
 #: The last (settings, white level rounded) and the settings for it, as one tuple (see
 #: :func:`for_light`).
 _LIGHT_SETTINGS: list = [(None, 0, None)]
+#: Power of the white level's ratio to the reference that scales the thresholds: the rings of a
+#: dim marker lose more depth than its white (they are thin, and noise does not dim), so the
+#: ratio alone (0.84 at 40 % light) left 92.5 % of the 720p hard condition's robots found,
+#: its power 1.5 (0.77) 95.7 %, 2 no more.
+LIGHT_EXPONENT = 1.5
 
 
 def for_light(settings: DetectorSettings, white: float) -> DetectorSettings:
@@ -125,9 +131,10 @@ def for_light(settings: DetectorSettings, white: float) -> DetectorSettings:
     white at 130 grey levels, not 200, and the rings 20 grey levels below the floor, not 35),
     while the thresholds are fixed grey levels: a threshold offset of 16 then keeps few of a
     dim marker's rings and a least contrast of 30 rejects its reading. Below
-    ``settings.light_reference`` both scale by ``white / light_reference`` (at most down to
-    half); at and above it ``settings`` itself is returned. The scaled copy is kept for the
-    next frame of the same settings and light (a copy costs more than the test).
+    ``settings.light_reference`` both scale by ``(white / light_reference) ** LIGHT_EXPONENT``
+    (the white taken as at least half the reference); at and above it ``settings`` itself is
+    returned. The scaled copy is kept for the next frame of the same settings and light (a
+    copy costs more than the test).
     """
     ref = settings.light_reference
     if not ref or white >= ref:
@@ -136,7 +143,7 @@ def for_light(settings: DetectorSettings, white: float) -> DetectorSettings:
     known, known_level, scaled = _LIGHT_SETTINGS[0]
     if known is settings and known_level == level:
         return scaled
-    factor = level / ref
+    factor = (level / ref) ** LIGHT_EXPONENT
     scaled = DetectorSettings(**{**settings.__dict__, "min_contrast": settings.min_contrast * factor,
                                  "threshold_offset": settings.threshold_offset * factor, "light_reference": 0.0})
     _LIGHT_SETTINGS[0] = (settings, level, scaled)

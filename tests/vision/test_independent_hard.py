@@ -100,7 +100,8 @@ def test_thresholds_follow_the_light_of_a_dim_frame(scenes):
     assert 100 < white < 150
     base = DetectorSettings()
     dim = detector.for_light(base, white)
-    assert dim.min_contrast == pytest.approx(base.min_contrast * int(white) / base.light_reference)
+    assert dim.min_contrast == pytest.approx(
+        base.min_contrast * (int(white) / base.light_reference) ** detector.LIGHT_EXPONENT)
     assert dim.threshold_offset < base.threshold_offset
     assert detector.for_light(base, 200.0) is base  # a well-lit frame keeps its settings
     calib = evaluate.true_calibration(s)
