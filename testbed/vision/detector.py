@@ -2,9 +2,12 @@
 
 Stages, each vectorised over all candidates of a frame:
 
-1. :func:`find_candidates`: a local threshold of a half-resolution minimum image and the outer contours of dark
+1. :func:`find_candidates`: a local threshold of a minimum image (half resolution where the
+   expected marker is large enough, :func:`search_scale`) and the outer contours of dark
    blobs; a blob is kept when its outline is a filled ellipse of plausible size that does not
-   touch the image border (markers cut by the border are dropped here).
+   touch the image border (markers cut by the border are dropped here). Two more ways in
+   where the disc is no blob of its own: the white centres (:func:`find_bright_centres`) and
+   the holes of the card's white margin (:func:`find_card_candidates`).
 2. :func:`refine_edges`: the outer edge (black disc to white card) and the inner edge (white
    centre to black ring) are located to sub-pixel precision along normals of the current
    ellipse, from the centroid of the squared intensity gradient of the expected polarity,
@@ -49,7 +52,8 @@ class DetectorSettings:
 
     Attributes:
         min_radius_px, max_radius_px: accepted radius of the black disc (px).
-        downscale: factor of the candidate search image (0: 2 when the image is >= 960 px wide).
+        downscale: factor of the candidate search image (0: from the expected marker size,
+            :func:`search_scale`).
         threshold_block: local-threshold window at the search scale (px, odd; 0: from
             max_radius_px, at most 61).
         threshold_offset: how much darker than its neighbourhood a pixel must be (grey levels);
@@ -78,6 +82,11 @@ class DetectorSettings:
     #: With a calibration, also look for markers by their bright white centre where the
     #: threshold's blobs found none (:func:`find_bright_centres`; blur, dark robot tops).
     centre_search: bool = True
+    #: Grey level of the frame's paper white (:func:`white_level`) at and above which
+    #: ``min_contrast`` and ``threshold_offset`` apply as set; a dimmer frame scales both by
+    #: its white level over this one (:func:`for_light`). 0 keeps them fixed. (Well-lit frames
+    #: have 165-225, 40 % light 115-145.)
+    light_reference: float = 160.0
 
     def expected_radii(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
         """:meth:`expected_radius` at many pixels (arrays of one shape)."""
@@ -95,6 +104,50 @@ class DetectorSettings:
         j = min(gw - 1, max(0, int(u // self.radius_map_step)))
         i = min(gh - 1, max(0, int(v // self.radius_map_step)))
         return float(self.radius_map[i, j])
+
+
+def white_level(gray: np.ndarray) -> float:
+    """The frame's paper white: the 99.5th percentile grey level of every 8th pixel of every
+    8th row (the white of the cards and landmarks, a few per cent of the frame)."""
+    hist = cv2.calcHist([np.ascontiguousarray(gray[::8, ::8])], [0], None, [256], [0, 256]).ravel()
+    counts = np.cumsum(hist)
+    return float(np.searchsorted(counts, 0.995 * counts[-1]))
+
+
+#: The last (settings, white level rounded) and the settings for it, as one tuple (see
+#: :func:`for_light`).
+_LIGHT_SETTINGS: list = [(None, 0, None)]
+#: Power of the white level's ratio to the reference that scales the thresholds: the rings of a
+#: dim marker lose more depth than its white (they are thin, and noise does not dim), so the
+#: ratio alone (0.84 at 40 % light) left 92.5 % of the 720p hard condition's robots found,
+#: its power 1.5 (0.77) 95.7 %, 2 no more.
+LIGHT_EXPONENT = 1.5
+
+
+def for_light(settings: DetectorSettings, white: float) -> DetectorSettings:
+    """``settings`` for a frame whose paper white is ``white`` (:func:`white_level`).
+
+    In dim light every contrast of a marker shrinks with its white (40 % light: the paper
+    white at 130 grey levels, not 200, and the rings 20 grey levels below the floor, not 35),
+    while the thresholds are fixed grey levels: a threshold offset of 16 then keeps few of a
+    dim marker's rings and a least contrast of 30 rejects its reading. Below
+    ``settings.light_reference`` both scale by ``(white / light_reference) ** LIGHT_EXPONENT``
+    (the white taken as at least half the reference); at and above it ``settings`` itself is
+    returned. The scaled copy is kept for the next frame of the same settings and light (a
+    copy costs more than the test).
+    """
+    ref = settings.light_reference
+    if not ref or white >= ref:
+        return settings
+    level = int(max(white, 0.5 * ref))
+    known, known_level, scaled = _LIGHT_SETTINGS[0]
+    if known is settings and known_level == level:
+        return scaled
+    factor = (level / ref) ** LIGHT_EXPONENT
+    scaled = DetectorSettings(**{**settings.__dict__, "min_contrast": settings.min_contrast * factor,
+                                 "threshold_offset": settings.threshold_offset * factor, "light_reference": 0.0})
+    _LIGHT_SETTINGS[0] = (settings, level, scaled)
+    return scaled
 
 
 def to_gray(image: np.ndarray) -> np.ndarray:
@@ -143,7 +196,7 @@ def find_candidates(gray: np.ndarray, settings: DetectorSettings,
         x1, y1 = min(width, x0 + w), min(height, y0 + h)
         gray = gray[y0:y1, x0:x1]
         ox, oy = x0, y0
-    s = settings.downscale or (2 if width >= 960 else 1)
+    s = search_scale(settings)
     small = search_mask.block_minimum(gray, s) if s > 1 else gray
     block = settings.threshold_block or int(min(61, 2 * (settings.max_radius_px / s) + 1))
     block = max(3, block | 1)
@@ -226,6 +279,13 @@ def find_candidates(gray: np.ndarray, settings: DetectorSettings,
     return centres, shapes, e[:, 5] > 0
 
 
+#: How much darker than a white-centre peak its inner black ring must be all round, as a fraction
+#: of the least marker contrast, for the peak to rank before the others in
+#: :func:`find_bright_centres` (under blur 1.5 px at 720p the ring is 60-100 grey levels below the
+#: centre; a white code sector has white neighbours).
+RING_DROP_FRACTION = 0.25
+
+
 def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: np.ndarray | None = None,
                         limit: int = 32, compiled: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """White-centre candidates found by brightness alone: centres (K, 2), shapes (K, 3) px.
@@ -237,8 +297,8 @@ def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: n
     centre-surround filter (mean of a box inside the white centre minus the mean of the
     surrounding square, which lies in the inner black ring) at the expected marker size peaks
     there; its local maxima above half the least marker contrast are returned, at most
-    ``limit``, strongest first, none within 2.3 expected disc radii of a point of ``exclude``
-    (M, 2) (markers already found). Needs ``settings.radius_map`` (a calibration).
+    ``limit``, strongest first (those ringed by a dark inner ring before all others), none
+    within 2.3 expected disc radii of a point of ``exclude`` (M, 2) (markers already found). Needs ``settings.radius_map`` (a calibration).
     ``compiled`` selects the peak selection's kernel (:func:`contour_measures.bright_peaks`)
     or its NumPy reference (``_bright_peaks_numpy``); both give the same result.
     """
@@ -265,7 +325,8 @@ def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: n
     # disc radii wide. The markers found are masked out before the strongest peaks are
     # chosen: with a hundred robots, theirs would otherwise be all the strongest.)
     args = (size, border, s, np.ascontiguousarray(settings.radius_map, dtype=np.float64),
-            float(settings.radius_map_step), exclude, 2.3, 0.8, int(limit))
+            float(settings.radius_map_step), exclude, 2.3, 0.8, int(limit), gray, _INNER_RING_MID,
+            RING_DROP_FRACTION * float(settings.min_contrast))
     if not compiled:
         centres, expected = _bright_peaks_numpy(response, level, *args)
     else:
@@ -281,24 +342,109 @@ def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: n
     return centres, geometry.shapes_from_axes(r_centre, r_centre, np.zeros(len(centres)))
 
 
-#: The last radius map (the object itself) and its median, as one tuple (read and replaced
-#: whole, so that localisers on two threads never pair one map with the other's median).
-_MEDIAN_OF_MAP: list = [(None, 0.0)]
+#: How much brighter than its neighbourhood the card's white margin must be in
+#: :func:`find_card_candidates` (grey levels): lower than the dark threshold's offset, since the
+#: margin is thin and blur takes half its contrast; 5-12 find the same landmarks.
+CARD_THRESHOLD_OFFSET = 8.0
+
+
+def find_card_candidates(gray: np.ndarray, settings: DetectorSettings, min_radius_px: float | None = None,
+                         max_radius_px: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Black-disc candidates found through the card's white margin: centres (K, 2), shapes (K, 3) px.
+
+    The third way into a marker, for a small or blurred view where the outer black ring (4.5 mm
+    of a robot marker's 27 mm radius, 1.6-2 px at 640x480) is blurred with the white margin
+    outside it and the white code sectors inside until it is no darker than the floor: the
+    dark threshold then gives no disc blob, only the black code sectors. The white margin
+    around the disc stays the brightest ring of the card, brighter than the floor and than
+    the washed-out ring, so a threshold of the bright parts (``CARD_THRESHOLD_OFFSET`` above
+    the local mean) makes it a closed bright ring whose hole is the black disc. Holes of
+    bright regions that are filled ellipses of a plausible radius (``min_radius_px`` to
+    ``max_radius_px``, default the settings'), away from the image border, are returned as
+    disc candidates (``from_centre`` False); the edge fit and the decoding then test them as
+    any other.
+    """
+    r_lo = settings.min_radius_px if min_radius_px is None else min_radius_px
+    r_hi = settings.max_radius_px if max_radius_px is None else max_radius_px
+    height, width = gray.shape
+    block = max(3, (settings.threshold_block or int(min(61, 2 * r_hi + 1))) | 1)
+    mask = cv2.adaptiveThreshold(gray, 255, cv2.ADAPTIVE_THRESH_MEAN_C, cv2.THRESH_BINARY, block,
+                                 -CARD_THRESHOLD_OFFSET)
+    contours, hierarchy = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
+    none = (np.zeros((0, 2)), np.zeros((0, 3)))
+    if hierarchy is None:
+        return none
+    lengths = np.array(list(map(len, contours)))
+    # holes only (the disc inside the margin), with about 2 pi r boundary pixels
+    keep = np.flatnonzero((hierarchy[0][:, 3] >= 0) & (lengths >= max(12, 4.0 * r_lo)) & (lengths <= 8.0 * r_hi))
+    if not len(keep):
+        return none
+    chosen = [contours[i] for i in keep]
+    x, y, w, h, areas = _contour_boxes_and_areas(chosen)
+    cx, cy, ea, eb, angle = _fit_contour_ellipses(chosen)
+    major, minor = 0.5 * np.maximum(ea, eb), 0.5 * np.minimum(ea, eb)
+    ok = (minor >= r_lo) & (major <= r_hi) & (minor >= 0.5 * major)
+    # a filled ellipse (not a crescent or a blob with bays), clear of the image border
+    ok &= np.abs(areas / np.maximum(np.pi * major * minor, 1e-9) - 1.0) < 0.2
+    ok &= (x >= 2) & (y >= 2) & (x + w <= width - 2) & (y + h <= height - 2)
+    if not ok.any():
+        return none
+    # (the hole's boundary pixels are the margin's, half a pixel outside the disc)
+    a, b = np.maximum(ea[ok] * 0.5 - 0.5, 1.0), np.maximum(eb[ok] * 0.5 - 0.5, 1.0)
+    return np.column_stack([cx[ok], cy[ok]]), geometry.shapes_from_axes(a, b, np.radians(angle[ok]))
+
+
+#: The last radius map (the object itself) with its median and its 10th percentile, as one
+#: tuple (read and replaced whole, so that localisers on two threads never pair one map with
+#: the other's figures).
+_STATS_OF_MAP: list = [(None, 0.0, 0.0)]
+
+
+def _map_stats(radius_map: np.ndarray) -> tuple[float, float]:
+    """Median and 10th percentile of a radius map (px), computed again only for another map
+    object (a median of the map costs as much as the rest of the white-centre search's
+    bookkeeping; maps are not changed in place)."""
+    known, median, low = _STATS_OF_MAP[0]
+    if known is not radius_map:
+        median, low = (float(v) for v in np.percentile(radius_map, [50.0, 10.0]))
+        _STATS_OF_MAP[0] = (radius_map, median, low)
+    return median, low
 
 
 def _median_radius(radius_map: np.ndarray) -> float:
-    """Median of a radius map (px), computed again only for another map object (a median of the
-    map costs as much as the rest of the white-centre search's bookkeeping; maps are not
-    changed in place)."""
-    known, median = _MEDIAN_OF_MAP[0]
-    if known is not radius_map:
-        median = float(np.median(radius_map))
-        _MEDIAN_OF_MAP[0] = (radius_map, median)
-    return median
+    """Median of a radius map (px) (see :func:`_map_stats`)."""
+    return _map_stats(radius_map)[0]
+
+
+#: Least expected black-disc radius (px, full resolution) for the candidate search to run at
+#: half resolution. The white centre's radius is 0.30 of the disc's, and a hole must keep
+#: about 2 px of radius in the half-resolution minimum image (which thins it by half a
+#: pixel) for its contour to pass the candidate tests: 13 px. Below it (640x480, 960x540, or
+#: a high camera) the search runs at full resolution.
+HALF_SCALE_MIN_RADIUS_PX = 13.0
+
+
+def search_scale(settings: DetectorSettings) -> int:
+    """Downscale factor (1 or 2) of the candidate search image, from the marker's expected size.
+
+    ``settings.downscale`` when set; else 2 when nine tenths of the image expect a robot
+    marker's black disc of at least ``HALF_SCALE_MIN_RADIUS_PX`` (the radius map of a
+    calibration), or, without a map, when even the smallest accepted disc
+    (``settings.min_radius_px``) is that large; else 1. (The image width says nothing about
+    the marker size: a 960x540 camera over a 1 m arena sees 11 px discs, which half
+    resolution loses.)
+    """
+    if settings.downscale:
+        return int(settings.downscale)
+    if settings.radius_map is not None:
+        smallest = _map_stats(settings.radius_map)[1]
+    else:
+        smallest = settings.min_radius_px
+    return 2 if smallest >= HALF_SCALE_MIN_RADIUS_PX else 1
 
 
 def _bright_peaks_numpy(response, level, size, border, s, radius_map, step, exclude, exclude_factor,
-                        close_factor, limit):
+                        close_factor, limit, gray, ring_rho, ring_drop):
     """NumPy and OpenCV reference of :func:`contour_measures.bright_peaks`: centres (K, 2), radii (K,)."""
     peaks = cv2.compare(response, cv2.dilate(response, np.ones((size, size), np.uint8)), cv2.CMP_GE)
     peaks &= cv2.compare(response, level, cv2.CMP_GT)
@@ -318,6 +464,9 @@ def _bright_peaks_numpy(response, level, size, border, s, radius_map, step, excl
         keep &= ~(d < exclude_factor * expected[:, None]).any(axis=1)
     strength = response[points[:, 1], points[:, 0]].astype(np.int64)[keep]
     centres, expected = centres[keep], expected[keep]
+    # (peaks ringed by a dark inner ring first)
+    strength += 1024 * contour_measures.inner_ring_dark(gray, centres[:, 0].copy(), centres[:, 1].copy(),
+                                                        expected.astype(np.float64), ring_rho, ring_drop)
     order = np.argsort(-strength, kind="stable")
     centres, expected = centres[order], expected[order]
     # strongest first, none within close_factor disc radii of a stronger one (plateaus of equal values)
@@ -725,8 +874,26 @@ _EDGE_COS, _EDGE_SIN = np.cos(_EDGE_ANGLES), np.sin(_EDGE_ANGLES)
 _SECTOR_CENTRE_SAMPLES = (np.arange(markers.CODE_BITS) + 0.5) * (CODE_SAMPLES / markers.CODE_BITS) - 0.5
 
 
-def read_patterns(gray: np.ndarray, to_pixels, count: int, settings: DetectorSettings) -> Readings:
-    """Test and decode the patterns of ``count`` candidates through ``to_pixels`` (see :func:`pattern_points`)."""
+#: The blurred-landmark reading of :func:`read_patterns`: least share of the outer ring's
+#: samples darker than the middle level (a thin ring flanked by the card's thin margin keeps only
+#: part of its depth under blur), and how much darker than the white centre the centre dot
+#: must be, as a fraction of the contrast (a dot 2 px across is blurred to a shallow dip).
+BLURRED_OUTER_SHARE = 0.7
+BLURRED_DOT_DROP = 0.1
+
+
+def read_patterns(gray: np.ndarray, to_pixels, count: int, settings: DetectorSettings,
+                  blurred_landmarks: bool = False) -> Readings:
+    """Test and decode the patterns of ``count`` candidates through ``to_pixels`` (see :func:`pattern_points`).
+
+    ``blurred_landmarks`` reads landmarks only, with the tests that the thin parts of the
+    pattern fail under blur made to fit it (for the floor calibration, whose landmarks must
+    also be in the layout and agree with each other's fit): the outer black ring need be
+    darker than the middle level on ``BLURRED_OUTER_SHARE`` of its samples, the centre dot
+    darker than the white centre by ``BLURRED_DOT_DROP`` of the contrast, and the contrast is
+    the code ring's (its sectors are the widest parts of the pattern), while the code must be
+    read without a misread sector and with the full margin.
+    """
     if count == 0:
         z = np.zeros(0)
         return Readings(np.zeros(0, int), np.zeros(0, int), z, np.zeros(0, int), z, z, np.zeros(0, bool))
@@ -745,10 +912,21 @@ def read_patterns(gray: np.ndarray, to_pixels, count: int, settings: DetectorSet
     scale = np.maximum(contrast, 1e-6)
     below = (rings < mid[:, None, None]).sum(axis=2)  # samples darker than mid, of 28 per ring
     n_ring = len(_RING_ANGLES)
-    ok = contrast >= settings.min_contrast
-    ok &= below[:, 1] >= 0.9 * n_ring   # inner black ring
-    ok &= below[:, 2] >= 0.9 * n_ring   # outer black ring
-    centre_dark = dot < mid
+    if blurred_landmarks:
+        # (the code's darkest and lightest tenth: its black and white sectors)
+        ordered_code = np.sort(code, axis=1)
+        tenth = CODE_SAMPLES // 10
+        ok = (ordered_code[:, -tenth] - ordered_code[:, tenth]) >= settings.min_contrast
+        ok &= contrast > 0
+        ok &= below[:, 1] >= 0.9 * n_ring
+        ok &= below[:, 2] >= BLURRED_OUTER_SHARE * n_ring
+        centre_dark = dot < white - BLURRED_DOT_DROP * contrast
+    else:
+        ok = contrast >= settings.min_contrast
+        ok &= below[:, 1] >= marker_measurement.RING_SHARE * n_ring   # inner black ring
+        # outer black ring (see marker_measurement.RING_SHARE: less of it when the code is exact)
+        ok &= below[:, 2] >= marker_measurement.EXACT_OUTER_RING_SHARE * n_ring
+        centre_dark = dot < mid
     q = (code - mid[:, None]) / scale[:, None]
     # Sector phase: sector edges lie at phase + k * sector, so 14 x edge angle is constant.
     grad = np.abs(np.concatenate([q[:, 1:], q[:, :1]], axis=1) - q)
@@ -779,9 +957,13 @@ def read_patterns(gray: np.ndarray, to_pixels, count: int, settings: DetectorSet
     ok &= errors <= settings.max_bit_errors
     # (less margin for a reading with no misread sector: see marker_measurement.read_pattern)
     ok &= margin >= np.where(errors > 0, 1.0, marker_measurement.EXACT_MARGIN_FRACTION) * settings.min_code_margin
+    if blurred_landmarks:
+        ok &= (errors == 0) & (margin >= settings.min_code_margin) & (_ALL_KINDS[code_idx] == LANDMARK)
     # white centre (see marker_measurement.read_pattern: a cable across it, when the code is exact)
     ok &= below[:, 0] <= np.where(errors == 0, marker_measurement.EXACT_CENTRE_DARK,
                                   marker_measurement.CENTRE_DARK) * n_ring
+    if not blurred_landmarks:
+        ok &= (errors == 0) | (below[:, 2] >= marker_measurement.RING_SHARE * n_ring)
     kind = _ALL_KINDS[code_idx]
     # The centre must agree with the code: white for a robot, the black dot for a landmark.
     ok &= np.where(kind == LANDMARK, centre_dark, ~centre_dark)
