@@ -180,16 +180,17 @@ def camera_for(condition: Condition, rng: np.random.Generator) -> tuple[render.L
     return render.Lens(w, h, f, fy, cx, cy, dist), pose
 
 
-def draw(condition: Condition | str, seed: int, supersample: int = 0) -> Sample:
+def draw(condition: Condition | str, seed: int, supersample: int = 0, ids: tuple = ROBOT_IDS) -> Sample:
     """The frame and truth of scene ``seed`` of ``condition`` (``supersample`` rays per pixel
-    side near objects; 0: 4, or 3 from 1920 px width where a pixel is under 1 mm)."""
+    side near objects; 0: 4, or 3 from 1920 px width where a pixel is under 1 mm); robot IDs
+    drawn from ``ids`` (any printed on the sheets; by default the one-ring IDs 0-19)."""
     if isinstance(condition, str):
         condition = CONDITIONS[condition]
     rng = np.random.default_rng([seed, sum(map(ord, condition.name))])
     lens, pose = camera_for(condition, rng)
     count = int(rng.integers(condition.robots[0], condition.robots[1] + 1))
     poses = _place_robots(rng, count)
-    ids = rng.choice(ROBOT_IDS, count, replace=False)
+    ids = rng.choice(ids, count, replace=False)
     tops = np.array([_top_reflectance(rng) for _ in range(count)])
     sides = rng.uniform(0.15, 0.6, count)
     special = np.zeros(count, bool)

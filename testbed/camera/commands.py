@@ -45,11 +45,14 @@ def register(subparsers) -> None:
         epilog=("examples:\n"
                 "  testbed patterns                      # into ./patterns\n"
                 "  testbed patterns --out sheets --png   # also 300-dpi PNG pages\n"
+                "  testbed patterns --out sheets --robot-ids 100-299   # more robot markers\n"
                 "print at 100 % (no 'fit to page') and check the 100 mm ruler with a real one."),
         formatter_class=argparse.RawDescriptionHelpFormatter)
     pat.add_argument("--out", default="patterns", help="output folder (default ./patterns)")
     pat.add_argument("--png", action="store_true", help="also write PNG pages")
     pat.add_argument("--dpi", type=int, default=300, help="PNG resolution (default 300)")
+    pat.add_argument("--robot-ids", default="0-99", metavar="A-B[,C...]",
+                     help="robot markers to print: ranges and single IDs (default 0-99)")
     pat.set_defaults(func=_patterns)
 
 
@@ -186,6 +189,23 @@ def _snapshot(args: argparse.Namespace) -> int:
 
 
 # ------------------------------------------------------------------------------ patterns
+def _id_list(text: str) -> list[int]:
+    """Robot IDs of ``--robot-ids`` ("0-99", "3,7,20-29"), each checked against the marker family."""
+    from testbed.vision import markers
+
+    ids: list[int] = []
+    for part in text.split(","):
+        first, _, last = part.strip().partition("-")
+        try:
+            lo, hi = int(first), int(last or first)
+        except ValueError:
+            raise ConfigurationError(f"--robot-ids {text!r}: use ranges and IDs such as 0-99 or 3,7,20-29") from None
+        if lo > hi or lo < 0 or hi > markers.ROBOT_IDS[-1]:
+            raise ConfigurationError(f"--robot-ids {text!r}: robot IDs run from 0 to {markers.ROBOT_IDS[-1]}")
+        ids.extend(range(lo, hi + 1))
+    return ids
+
+
 def _patterns(args: argparse.Namespace) -> int:
     from testbed.camera.patterns import write_patterns
 
@@ -199,7 +219,7 @@ def _patterns(args: argparse.Namespace) -> int:
     except OSError as error:
         raise ConfigurationError(f"--out {out}: cannot create the folder ({error.strerror}); give a path you can "
                                  "write") from None
-    written = write_patterns(args.out, png=args.png, dpi=args.dpi)
+    written = write_patterns(args.out, png=args.png, dpi=args.dpi, robot_ids=_id_list(args.robot_ids))
     for path in written:
         print(path)
     return 0

@@ -23,6 +23,9 @@ RULER_LENGTH = 100.0  # mm
 CIRCLE_GRID_SIZE = (4, 11)
 CIRCLE_GRID_SPACING = 20.0
 CIRCLE_GRID_DIAMETER = 13.0
+#: Robot IDs on the committed sheets (``testbed patterns --robot-ids`` prints any others): the
+#: first 100, enough for every shipped scenario, keep patterns/ a few megabytes.
+DEFAULT_ROBOT_IDS = tuple(range(100))
 
 
 def _ink(reflectance: float, black: float, white: float) -> float:
@@ -166,12 +169,13 @@ def circle_grid_sheet(size=CIRCLE_GRID_SIZE, spacing: float = CIRCLE_GRID_SPACIN
     return sheet
 
 
-def write_patterns(out_dir: str | Path, png: bool = False, dpi: int = 300) -> list[Path]:
-    """Write every sheet into ``out_dir`` (SVG per page, one PDF per set, optional PNG per page)."""
+def write_patterns(out_dir: str | Path, png: bool = False, dpi: int = 300, robot_ids=DEFAULT_ROBOT_IDS) -> list[Path]:
+    """Write every sheet into ``out_dir`` (SVG per page, one PDF per set, optional PNG per page):
+    the robot markers ``robot_ids``, every landmark, the circle grid."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
-    sets = [("robot-markers", robot_marker_sheets()), ("landmarks", landmark_sheets()),
+    sets = [("robot-markers", robot_marker_sheets(list(robot_ids))), ("landmarks", landmark_sheets()),
             ("circle-grid", [circle_grid_sheet()])]
     for name, pages in sets:
         pdf = out / f"{name}.pdf"
@@ -191,7 +195,7 @@ def write_patterns(out_dir: str | Path, png: bool = False, dpi: int = 300) -> li
 
 def sheets_per_set() -> dict[str, int]:
     """Number of pages in each set (for documentation and checks)."""
-    return {"robot-markers": len(robot_marker_sheets()), "landmarks": len(landmark_sheets()), "circle-grid": 1}
+    return {"robot-markers": len(robot_marker_sheets(list(DEFAULT_ROBOT_IDS))), "landmarks": len(landmark_sheets()), "circle-grid": 1}
 
 
 __all__ = ["robot_marker_sheets", "landmark_sheets", "circle_grid_sheet", "circle_grid_points", "write_patterns",

@@ -63,11 +63,12 @@ def random_poses(rng: np.random.Generator, count: int, obstacles: np.ndarray, ha
 
 
 def generate(n_frames: int, seed: int = 0, robots: tuple[int, int] = (4, 12), camera=None,
-             max_speed: float = 0.13, max_turn: float = 2.0):
+             max_speed: float = 0.13, max_turn: float = 2.0, ids: tuple[int, ...] = markers.LEGACY_ROBOT_IDS):
     """Yield ``(frame, truth)`` for ``n_frames`` independent random scenes.
 
     Each robot moves at up to ``max_speed`` m/s and turns at up to ``max_turn`` rad/s during
-    the exposure (motion blur); IDs are drawn at random from the robot IDs.
+    the exposure (motion blur); IDs are drawn at random from ``ids`` (by default the one-ring
+    IDs 0-19, so the scenes and the figures measured on them stay those of earlier versions).
     """
     camera = camera or bench_camera(seed)
     rng = np.random.default_rng(seed)
@@ -80,10 +81,10 @@ def generate(n_frames: int, seed: int = 0, robots: tuple[int, int] = (4, 12), ca
         turn = rng.uniform(-max_turn, max_turn, count)
         half = 0.5 * exposure
         delta = np.column_stack([speed * np.cos(mid[:, 2]) * half, speed * np.sin(mid[:, 2]) * half, turn * half])
-        ids = rng.choice(markers.ROBOT_IDS, count, replace=False)
+        drawn = rng.choice(ids, count, replace=False)
         t = index / camera.timing.fps
         exp = Exposure(index, t - half, t + half, t + half + camera.timing.latency, False)
-        frame, truth = camera.capture(exp, mid - delta, mid + delta, ids)
+        frame, truth = camera.capture(exp, mid - delta, mid + delta, drawn)
         yield frame, truth
 
 

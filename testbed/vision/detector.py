@@ -40,7 +40,11 @@ LANDMARK = 1
 LANDMARK_SCALE = markers.LANDMARK_DIAMETER / markers.ROBOT_MARKER_DIAMETER
 
 CODE_SAMPLES = markers.CODE_BITS * 8
-_CODE_RHOS = np.linspace(INNER_RING_RHO + 0.06, CODE_OUTER_RHO - 0.06, 3)
+SPLIT_RHO = _R.code_split / _R.black_outer
+#: Sampling radii of the code, two about the middle of each ring, the inner ring's first (a
+#: one-ring marker reads the same in both rings).
+_CODE_RHOS = np.concatenate([0.5 * (INNER_RING_RHO + SPLIT_RHO) + np.array([-0.03, 0.03]),
+                             0.5 * (SPLIT_RHO + CODE_OUTER_RHO) + np.array([-0.03, 0.03])])
 
 
 @dataclass
@@ -678,18 +682,19 @@ class Readings:
 
 
 def _code_rotations(table: np.ndarray) -> np.ndarray:
-    """(C, 14, 14) +-1: [c, r, j] = bit (j - r) mod 14 of code c, i.e. the code turned by r sectors."""
-    n = table.shape[1]
+    """(C, 14, 2 * 14) +-1: [c, r, ring * 14 + j] = cell (ring, (j - r) mod 14) of code c (C, 2, 14),
+    i.e. the code turned by r sectors, its rings one after the other."""
+    n = table.shape[2]
     signs = np.where(table, 1.0, -1.0)
     idx = (np.arange(n)[None, :] - np.arange(n)[:, None]) % n
-    return signs[:, idx]
+    return signs[:, :, idx].transpose(0, 2, 1, 3).reshape(len(table), n, -1)
 
 
 _ALL_CODES = np.vstack([markers.robot_code_table(), markers.landmark_code_table()])
 _ALL_KINDS = np.array([ROBOT] * len(markers.ROBOT_IDS) + [LANDMARK] * len(markers.LANDMARK_IDS))
 _ALL_IDS = np.concatenate([np.arange(len(markers.ROBOT_IDS)), np.arange(len(markers.LANDMARK_IDS))])
 _ROTATED = _code_rotations(_ALL_CODES)
-_ROTATED_FLAT_T = np.ascontiguousarray(_ROTATED.reshape(-1, markers.CODE_BITS).T)  # (14, C * 14)
+_ROTATED_FLAT_T = np.ascontiguousarray(_ROTATED.reshape(-1, _ROTATED.shape[2]).T)  # (2 * 14, C * 14)
 
 
 def pattern_points(to_pixels, rhos: np.ndarray, angles: np.ndarray) -> np.ndarray:
@@ -734,7 +739,8 @@ def read_patterns(gray: np.ndarray, to_pixels, count: int, settings: DetectorSet
     sector = 2 * np.pi / n_bits
     values = sample(gray, to_pixels(_PATTERN_LOCAL))  # (M, rings + code)
     rings = values[:, :_N_RING].reshape(count, len(_TEST_RHOS), len(_RING_ANGLES))
-    code = values[:, _N_RING:].reshape(count, len(_CODE_RHOS), CODE_SAMPLES).sum(axis=1) * (1.0 / len(_CODE_RHOS))
+    rings_n = markers.CODE_RINGS
+    code = values[:, _N_RING:].reshape(count, rings_n, -1, CODE_SAMPLES).mean(axis=2)  # (M, rings, S)
     # the median of the 28 samples of each ring (np.median costs several times more)
     half = len(_RING_ANGLES) // 2
     ordered = np.partition(rings, (half - 1, half), axis=2)
@@ -749,9 +755,9 @@ def read_patterns(gray: np.ndarray, to_pixels, count: int, settings: DetectorSet
     ok &= below[:, 1] >= 0.9 * n_ring   # inner black ring
     ok &= below[:, 2] >= 0.9 * n_ring   # outer black ring
     centre_dark = dot < mid
-    q = (code - mid[:, None]) / scale[:, None]
+    q = (code - mid[:, None, None]) / scale[:, None, None]
     # Sector phase: sector edges lie at phase + k * sector, so 14 x edge angle is constant.
-    grad = np.abs(np.concatenate([q[:, 1:], q[:, :1]], axis=1) - q)
+    grad = np.abs(np.concatenate([q[..., 1:], q[..., :1]], axis=2) - q).sum(axis=1)  # both rings
     # (element-wise products rather than a complex matrix product, which can be slow to start)
     pc, ps = (grad * _EDGE_COS).sum(axis=1), (grad * _EDGE_SIN).sum(axis=1)
     phase = np.arctan2(ps, pc) / n_bits
@@ -763,7 +769,10 @@ def read_patterns(gray: np.ndarray, to_pixels, count: int, settings: DetectorSet
     i0 = pos.astype(int)  # (pos >= 0)
     frac = pos - i0
     rows = np.arange(count)[:, None]
-    soft = q[rows, i0] * (1 - frac) + q[rows, (i0 + 1) % CODE_SAMPLES] * frac
+    rows3 = rows[:, :, None]
+    ring_idx = np.arange(rings_n)[None, :, None]
+    soft = (q[rows3, ring_idx, i0[:, None, :]] * (1 - frac[:, None, :])
+            + q[rows3, ring_idx, (i0[:, None, :] + 1) % CODE_SAMPLES] * frac[:, None, :]).reshape(count, -1)
     # einsum rather than a BLAS product: a threaded BLAS can take milliseconds on such small
     # matrices when the machine is busy
     scores = np.einsum("mj,jk->mk", soft, _ROTATED_FLAT_T) / np.maximum(np.abs(soft).sum(axis=1), 1e-9)[:, None]
@@ -775,7 +784,8 @@ def read_patterns(gray: np.ndarray, to_pixels, count: int, settings: DetectorSet
     margin = best_score - flat.max(axis=1)  # over the runner-up
     hard = np.sign(soft)
     expected = _ROTATED[code_idx, rot]
-    errors = (hard != expected).sum(axis=1)
+    # misread sectors: a sector is wrong when either of its cells is
+    errors = (hard != expected).reshape(count, rings_n, n_bits).any(axis=1).sum(axis=1)
     ok &= errors <= settings.max_bit_errors
     # (less margin for a reading with no misread sector: see marker_measurement.read_pattern)
     ok &= margin >= np.where(errors > 0, 1.0, marker_measurement.EXACT_MARGIN_FRACTION) * settings.min_code_margin

@@ -555,15 +555,18 @@ def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sec
 
     values: (n_rings * ring_len + n_code_rhos * S,) samples at detector._PATTERN_LOCAL (the test
     rings: white centre, inner ring, outer ring, dot; then the code ring at S angles and
-    ``n_code_rhos`` radii). edge_cos, edge_sin (S,): cos, sin of CODE_BITS times the angle of
-    each gap between code samples; sector_centres (CODE_BITS,): fractional code-sample index of
-    each sector centre at phase 0; rotated_t (CODE_BITS, C * CODE_BITS) +-1: every code under
-    every rotation, column c * CODE_BITS + r.
+    ``n_code_rhos`` radii, split evenly between the code rings, inner first). edge_cos, edge_sin
+    (S,): cos, sin of CODE_BITS times the angle of each gap between code samples; sector_centres
+    (CODE_BITS,): fractional code-sample index of each sector centre at phase 0; rotated_t
+    (CODE_RINGS * CODE_BITS, C * CODE_BITS) +-1: every code under every rotation, column
+    c * CODE_BITS + r, its rings one after the other. Bit errors count misread sectors.
 
     Returns (ok, code row, rotation rad in (-pi, pi], bit errors, margin, contrast, centre dark).
     """
     n_bits = sector_centres.shape[0]
     samples = edge_cos.shape[0]
+    code_rings = rotated_t.shape[0] // n_bits
+    rhos_per_ring = n_code_rhos // code_rings
     levels = np.empty(n_rings)
     scratch = np.empty(ring_len)
     for r in range(n_rings):
@@ -581,21 +584,25 @@ def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sec
     ok = ok and below[1] >= 0.9 * ring_len and below[2] >= 0.9 * ring_len
     centre_dark = dot < mid
     base = n_rings * ring_len
-    q = np.empty(samples)
-    for j in range(samples):
-        acc = 0.0
-        for r in range(n_code_rhos):
-            acc += values[base + r * samples + j]
-        q[j] = (acc * (1.0 / n_code_rhos) - mid) / scale
+    # code rings (inner first), each the mean of its sampling radii
+    q = np.empty((code_rings, samples))
+    for g in range(code_rings):
+        for j in range(samples):
+            acc = 0.0
+            for r in range(g * rhos_per_ring, (g + 1) * rhos_per_ring):
+                acc += values[base + r * samples + j]
+            q[g, j] = (acc * (1.0 / rhos_per_ring) - mid) / scale
     pc = 0.0
     ps = 0.0
-    for j in range(samples):
-        g = abs(q[(j + 1) % samples] - q[j])
-        pc += g * edge_cos[j]
-        ps += g * edge_sin[j]
+    for g in range(code_rings):  # edges of both rings
+        for j in range(samples):
+            d = abs(q[g, (j + 1) % samples] - q[g, j])
+            pc += d * edge_cos[j]
+            ps += d * edge_sin[j]
     phase = math.atan2(ps, pc) / n_bits
     ok = ok and math.hypot(pc, ps) > 0.5
-    soft = np.empty(n_bits)
+    n_cells = code_rings * n_bits
+    soft = np.empty(n_cells)
     norm = 0.0
     for b in range(n_bits):
         pos = phase * (samples / (2.0 * math.pi)) + sector_centres[b]
@@ -606,12 +613,14 @@ def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sec
         if i0 >= samples:
             i0 -= samples
         frac = pos - i0
-        soft[b] = q[i0] * (1.0 - frac) + q[(i0 + 1) % samples] * frac
-        norm += abs(soft[b])
+        for g in range(code_rings):
+            v = q[g, i0] * (1.0 - frac) + q[g, (i0 + 1) % samples] * frac
+            soft[g * n_bits + b] = v
+            norm += abs(v)
     norm = max(norm, 1e-9)
     rows = rotated_t.shape[1]
     scores = np.zeros(rows)
-    for b in range(n_bits):  # (rows innermost: independent sums, which the compiler vectorises)
+    for b in range(n_cells):  # (rows innermost: independent sums, which the compiler vectorises)
         sb = soft[b]
         for row in range(rows):
             scores[row] += sb * rotated_t[b, row]
@@ -627,10 +636,15 @@ def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sec
         elif score > second:
             second = score
     margin = best - second
-    errors = 0
+    errors = 0  # misread sectors: a sector is wrong when either of its cells is
     for b in range(n_bits):
-        s = 1.0 if soft[b] > 0.0 else (-1.0 if soft[b] < 0.0 else 0.0)
-        if s != rotated_t[b, best_row]:
+        wrong = False
+        for g in range(code_rings):
+            c = g * n_bits + b
+            s = 1.0 if soft[c] > 0.0 else (-1.0 if soft[c] < 0.0 else 0.0)
+            if s != rotated_t[c, best_row]:
+                wrong = True
+        if wrong:
             errors += 1
     # (a reading with no misread sector needs less margin: blur shrinks the narrow sectors'
     # soft bits, and with every sector right another code is at least 3 flips away)
@@ -769,7 +783,7 @@ class _PatternTables:
         self.edge_cos = np.ascontiguousarray(detector._EDGE_COS, dtype=np.float64)
         self.edge_sin = np.ascontiguousarray(detector._EDGE_SIN, dtype=np.float64)
         self.sector_centres = np.ascontiguousarray(detector._SECTOR_CENTRE_SAMPLES, dtype=np.float64)
-        self.rotated_t = np.ascontiguousarray(detector._ROTATED.reshape(-1, markers.CODE_BITS).T, dtype=np.float64)
+        self.rotated_t = np.ascontiguousarray(detector._ROTATED_FLAT_T, dtype=np.float64)
         self.kinds = np.ascontiguousarray(detector._ALL_KINDS, dtype=np.int64)
         self.ids = np.ascontiguousarray(detector._ALL_IDS, dtype=np.int64)
         g, gl = markers.ROBOT_GEOMETRY, markers.LANDMARK_GEOMETRY

@@ -1,25 +1,29 @@
 """The project's marker design: robot markers and floor landmarks.
 
 Both are circle patterns of the WhyCon family (a black disc with a white centre on a white card)
-with a ring of ``CODE_BITS`` angular sectors between the centre and the outer black ring, each
-sector white (bit 1) or black (bit 0). See docs/markers.md for the drawings and the reasoning
-behind the sizes.
+with a band of ``CODE_BITS`` angular sectors between the centre and the outer black ring, split
+into ``CODE_RINGS`` = 2 code rings (inner, outer): each cell white (bit 1) or black (bit 0). A
+one-ring code (IDs 0-19 of robots, 0-11 of landmarks: the markers printed before the split) has
+both rings equal. See docs/markers.md for the drawings and the reasoning behind the sizes.
 
 Layout of a robot marker, radii in metres (a landmark is the same drawing scaled by
 ``LANDMARK_DIAMETER / ROBOT_MARKER_DIAMETER`` with a black dot in its white centre)::
 
     0      .. 0.008   white centre            (landmark: black dot up to 0.00375 scaled)
     0.008  .. 0.013   inner black ring
-    0.013  .. 0.0225  code ring: 14 sectors of 360/14 deg, white = 1, black = 0
+    0.013  .. 0.01775 inner code ring: 14 cells of 360/14 deg, white = 1, black = 0
+    0.01775.. 0.0225  outer code ring: 14 cells
     0.0225 .. 0.027   outer black ring
     0.027  .. 0.030   white margin (the card)
 
-Code properties (checked by tests/vision/test_markers.py):
+Code properties (checked exhaustively by tests/vision/test_markers.py), under every rotation of
+the two rings together (a sector differs when either of its cells does):
 
-* every code is aperiodic and differs from each of its own non-trivial rotations in >= 4 bits,
-  so the rotation that matches best -- the heading -- is unambiguous even with a wrong bit;
-* any two codes, under any relative rotation, differ in >= 3 bits: one wrong bit still decodes
-  to the right ID and two wrong bits cannot produce another valid ID;
+* every code differs from each of its own non-trivial rotations in >= 4 sectors and >= 8 cells,
+  so the rotation that matches best -- the heading -- is unambiguous even with a wrong sector;
+* any two codes differ in >= 3 sectors and >= 6 cells (two-ring codes: >= 4 sectors from every
+  code, >= 8 cells from every one-ring code): one misread sector still decodes to the right ID
+  and two cannot produce another valid ID;
 * every rotation of a code is the same ID (the table stores one representative per necklace);
 * robot and landmark codes come from one table with these distances, and a landmark also has a
   black dot where a robot marker must be white, so the two can never be confused.
@@ -40,9 +44,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from testbed.errors import ConfigurationError
+from testbed.vision import code_table
 
 #: Number of angular code sectors.
 CODE_BITS = 14
+#: Number of radial code rings (inner, outer); a one-ring code has both rings equal.
+CODE_RINGS = 2
 
 #: Printed diameter of a robot marker (outer edge of the white card), m. Fits a 70 mm E-puck.
 ROBOT_MARKER_DIAMETER = 0.060
@@ -59,30 +66,39 @@ WHITE = 0.92
 CENTRE_FRACTION = 0.008 / 0.030
 INNER_RING_FRACTION = 0.013 / 0.030
 CODE_OUTER_FRACTION = 0.0225 / 0.030
+#: Border between the inner and the outer code ring (the middle of the code band).
+CODE_SPLIT_FRACTION = 0.01775 / 0.030
 BLACK_OUTER_FRACTION = 0.027 / 0.030
 #: Radius of the landmark's black centre dot, as a fraction of the card radius.
 DOT_FRACTION = 0.00375 / 0.030
 
-# 14-bit necklace representatives, min rotational Hamming distance 3 between codes and >= 4
-# between a code and its own rotations; sorted by number of black/white edges (more edges give a
-# finer heading), the richest ones go to the robots.
-_ROBOT_CODES = (
+# The one-ring codes (both rings equal), never to change: 14-bit necklace representatives, min
+# rotational Hamming distance 3 between codes and >= 4 between a code and its own rotations;
+# sorted by number of black/white edges (more edges give a finer heading).
+_LEGACY_ROBOT_CODES = (
     "00101010100111", "01010111011011", "00010110010101", "00100101001101",
     "01011010110111", "00000100110101", "00000101011001", "00000110101101",
     "00010001101101", "00011010111001", "00101001011111", "00101011110011",
     "00101100111101", "00000101010111", "00001011011011", "00001100101001",
     "00010010100011", "00010100110011", "00010111101011", "00100101111011",
 )
-_LANDMARK_CODES = (
+_LEGACY_LANDMARK_CODES = (
     "00100110110111", "00101111101011", "00000101100011", "00000110111011",
     "00001000010111", "00001001111101", "00011110010011", "00000111000101",
     "00001101001111", "00001110100011", "00010001110111", "00011011100111",
 )
 
+#: Two-ring codes after the one-ring ones (testbed/vision/code_table.py): IDs 20.. and 12..
+_ROBOT_CODES = _LEGACY_ROBOT_CODES + code_table.ROBOT_CODES
+_LANDMARK_CODES = _LEGACY_LANDMARK_CODES + code_table.LANDMARK_CODES
+
 #: Valid robot marker IDs.
 ROBOT_IDS = tuple(range(len(_ROBOT_CODES)))
 #: Valid landmark IDs (a separate numbering from the robots).
 LANDMARK_IDS = tuple(range(len(_LANDMARK_CODES)))
+#: Robot and landmark IDs printed before the second ring (their two rings are equal).
+LEGACY_ROBOT_IDS = tuple(range(len(_LEGACY_ROBOT_CODES)))
+LEGACY_LANDMARK_IDS = tuple(range(len(_LEGACY_LANDMARK_CODES)))
 
 #: Shortest polygon edge, as vertices per full circle (contract: >= 96).
 _VERTICES_PER_CIRCLE = 192
@@ -95,6 +111,7 @@ class MarkerGeometry:
     card: float
     black_outer: float
     code_outer: float
+    code_split: float
     code_inner: float
     centre: float
     dot: float
@@ -106,6 +123,7 @@ class MarkerGeometry:
             card=r,
             black_outer=r * BLACK_OUTER_FRACTION,
             code_outer=r * CODE_OUTER_FRACTION,
+            code_split=r * CODE_SPLIT_FRACTION,
             code_inner=r * INNER_RING_FRACTION,
             centre=r * CENTRE_FRACTION,
             dot=r * DOT_FRACTION if with_dot else 0.0,
@@ -117,28 +135,31 @@ LANDMARK_GEOMETRY = MarkerGeometry.for_diameter(LANDMARK_DIAMETER, with_dot=True
 
 
 def _bits(code: str) -> np.ndarray:
-    return np.array([c == "1" for c in code], dtype=bool)
+    """(CODE_RINGS, CODE_BITS) bool of a table entry: "inner:outer", or one ring for both."""
+    inner, _, outer = code.partition(":")
+    return np.array([[c == "1" for c in inner], [c == "1" for c in (outer or inner)]], dtype=bool)
 
 
 def robot_marker_code(marker_id: int) -> np.ndarray:
-    """Code bits (CODE_BITS,) bool of a robot marker; bit k covers [k, k+1) * 2 pi / CODE_BITS."""
+    """Code cells (CODE_RINGS, CODE_BITS) bool of a robot marker: row 0 the inner ring, row 1 the
+    outer; bit k covers [k, k+1) * 2 pi / CODE_BITS."""
     _check_id(marker_id, ROBOT_IDS, "robot marker")
     return _bits(_ROBOT_CODES[marker_id])
 
 
 def landmark_code(landmark_id: int) -> np.ndarray:
-    """Code bits (CODE_BITS,) bool of a landmark."""
+    """Code cells (CODE_RINGS, CODE_BITS) bool of a landmark."""
     _check_id(landmark_id, LANDMARK_IDS, "landmark")
     return _bits(_LANDMARK_CODES[landmark_id])
 
 
 def robot_code_table() -> np.ndarray:
-    """All robot codes, (len(ROBOT_IDS), CODE_BITS) bool; row i is robot ID i."""
+    """All robot codes, (len(ROBOT_IDS), CODE_RINGS, CODE_BITS) bool; row i is robot ID i."""
     return np.array([_bits(c) for c in _ROBOT_CODES])
 
 
 def landmark_code_table() -> np.ndarray:
-    """All landmark codes, (len(LANDMARK_IDS), CODE_BITS) bool; row i is landmark ID i."""
+    """All landmark codes, (len(LANDMARK_IDS), CODE_RINGS, CODE_BITS) bool; row i is landmark ID i."""
     return np.array([_bits(c) for c in _LANDMARK_CODES])
 
 
@@ -184,13 +205,20 @@ def _white_runs(bits: np.ndarray) -> list[tuple[int, int]]:
     return runs
 
 
-def _shapes(geometry: MarkerGeometry, bits: np.ndarray) -> list[tuple[np.ndarray, float]]:
+def _shapes(geometry: MarkerGeometry, cells: np.ndarray) -> list[tuple[np.ndarray, float]]:
     sector = 2.0 * np.pi / CODE_BITS
     shapes = [(_circle(geometry.card), WHITE), (_circle(geometry.black_outer), BLACK)]
-    # Adjacent white sectors are one polygon, so an anti-aliasing renderer leaves no seam.
-    for first, length in _white_runs(bits):
-        shapes.append((_annular_sector(geometry.code_inner, geometry.code_outer,
-                                       first * sector, (first + length) * sector), WHITE))
+    inner, outer = cells
+    # Adjacent white cells are one polygon, so an anti-aliasing renderer leaves no seam: each
+    # ring's white runs, then the runs white in both rings across the whole band, which covers
+    # the border between the rings (a one-ring code is drawn as the whole band alone, exactly as
+    # the markers printed before the second ring).
+    bands = [] if (inner == outer).all() else [(inner, geometry.code_inner, geometry.code_split),
+                                                (outer, geometry.code_split, geometry.code_outer)]
+    bands.append((inner & outer, geometry.code_inner, geometry.code_outer))
+    for bits, r_in, r_out in bands:
+        for first, length in _white_runs(bits):
+            shapes.append((_annular_sector(r_in, r_out, first * sector, (first + length) * sector), WHITE))
     shapes.append((_circle(geometry.centre), WHITE))
     if geometry.dot > 0:
         shapes.append((_circle(geometry.dot), BLACK))
@@ -211,6 +239,16 @@ def landmark_shapes(landmark_id: int) -> list[tuple[np.ndarray, float]]:
     return _shapes(LANDMARK_GEOMETRY, landmark_code(landmark_id))
 
 
+def _turned(a: np.ndarray) -> np.ndarray:
+    """(CODE_BITS, CODE_RINGS, CODE_BITS) code ``a`` (CODE_RINGS, CODE_BITS) turned by 0..CODE_BITS-1 sectors."""
+    return np.stack([np.roll(a, k, axis=-1) for k in range(a.shape[-1])])
+
+
 def rotational_distance(a: np.ndarray, b: np.ndarray) -> int:
-    """Fewest differing bits between code ``a`` under any rotation and code ``b`` (both (CODE_BITS,))."""
-    return int(min(np.count_nonzero(np.roll(a, k) != b) for k in range(len(a))))
+    """Fewest differing cells between code ``a`` under any rotation and code ``b`` (both (CODE_RINGS, CODE_BITS))."""
+    return int((_turned(a) != b[None]).sum(axis=(1, 2)).min())
+
+
+def rotational_sector_distance(a: np.ndarray, b: np.ndarray) -> int:
+    """Fewest differing sectors (either ring) between code ``a`` under any rotation and code ``b``."""
+    return int((_turned(a) != b[None]).any(axis=1).sum(axis=1).min())

@@ -44,20 +44,21 @@ def test_robot_marker_is_printed_at_its_design_diameter():
     assert "robot ID 7" in svg
 
 
-def test_marker_forward_points_up_the_page():
-    """Bit k of the code lies at angle (k + 0.5) sectors counter-clockwise from the arrow (up)."""
-    sheet = patterns.robot_marker_sheets(ids=[2])[0]
+@pytest.mark.parametrize("marker_id", [2, 57])
+def test_marker_forward_points_up_the_page(marker_id):
+    """Bit k of each code ring lies at angle (k + 0.5) sectors counter-clockwise from the arrow (up)."""
+    sheet = patterns.robot_marker_sheets(ids=[marker_id])[0]
     png = cv2.imdecode(np.frombuffer(sheet.to_png(300), np.uint8), cv2.IMREAD_GRAYSCALE)
     card = sheet.polygons[0][0]
     cx, cy = card[:, 0].mean(), card[:, 1].mean()
     g = markers.ROBOT_GEOMETRY
-    r = 500 * (g.code_inner + g.code_outer)
     angles = (np.arange(markers.CODE_BITS) + 0.5) * 2 * np.pi / markers.CODE_BITS
-    # Forward is page up (-y); counter-clockwise seen on the page turns towards page left (-x).
-    x = cx - r * np.sin(angles)
-    y = cy - r * np.cos(angles)
-    px = png[np.round(y * 300 / 25.4 - 0.5).astype(int), np.round(x * 300 / 25.4 - 0.5).astype(int)]
-    np.testing.assert_array_equal(px > 128, markers.robot_marker_code(2))
+    for ring, r in enumerate((500 * (g.code_inner + g.code_split), 500 * (g.code_split + g.code_outer))):
+        # Forward is page up (-y); counter-clockwise seen on the page turns towards page left (-x).
+        x = cx - r * np.sin(angles)
+        y = cy - r * np.cos(angles)
+        px = png[np.round(y * 300 / 25.4 - 0.5).astype(int), np.round(x * 300 / 25.4 - 0.5).astype(int)]
+        np.testing.assert_array_equal(px > 128, markers.robot_marker_code(marker_id)[ring])
 
 
 def test_pdf_pages_are_a4_at_true_scale():

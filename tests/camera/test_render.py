@@ -58,20 +58,21 @@ def test_rendered_centre_with_tilt_and_distortion_matches_projected_shape(disc_s
 
 
 def test_marker_code_and_heading_are_drawn_where_the_design_says():
-    """Sectors of the code ring read back as the design's bits, rotated by the heading."""
+    """Sectors of both code rings read back as the design's cells, rotated by the heading."""
     camera = SyntheticCamera(CameraModel.c525(height=1.5), Scene(landmarks=()), Effects.ideal())
     geometry = markers.ROBOT_GEOMETRY
-    mid = 0.5 * (geometry.code_inner + geometry.code_outer)
+    middles = (0.5 * (geometry.code_inner + geometry.code_split), 0.5 * (geometry.code_split + geometry.code_outer))
     sector = 2 * np.pi / markers.CODE_BITS
-    for marker_id, pose in [(3, [0.1, -0.2, 0.7]), (11, [-0.3, 0.25, -2.2])]:
+    for marker_id, pose in [(3, [0.1, -0.2, 0.7]), (11, [-0.3, 0.25, -2.2]), (150, [0.2, 0.1, 2.0])]:
         frame, _ = camera.snapshot(np.array([pose]), [marker_id])
         angles = pose[2] + (np.arange(markers.CODE_BITS) + 0.5) * sector
-        pts = np.column_stack([pose[0] + mid * np.cos(angles), pose[1] + mid * np.sin(angles),
-                               np.full(angles.size, markers.ROBOT_MARKER_HEIGHT)])
-        px = np.round(camera.model.project(pts)).astype(int)
-        values = frame.image[px[:, 1], px[:, 0]]
-        bits = values > 0.5 * WHITE * (markers.WHITE + markers.BLACK)
-        np.testing.assert_array_equal(bits, markers.robot_marker_code(marker_id))
+        for ring, mid in enumerate(middles):
+            pts = np.column_stack([pose[0] + mid * np.cos(angles), pose[1] + mid * np.sin(angles),
+                                   np.full(angles.size, markers.ROBOT_MARKER_HEIGHT)])
+            px = np.round(camera.model.project(pts)).astype(int)
+            values = frame.image[px[:, 1], px[:, 0]]
+            bits = values > 0.5 * WHITE * (markers.WHITE + markers.BLACK)
+            np.testing.assert_array_equal(bits, markers.robot_marker_code(marker_id)[ring])
 
 
 def test_marker_sits_at_its_height_parallax():

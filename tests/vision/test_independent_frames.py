@@ -14,14 +14,19 @@ from testbed.vision.localiser import Localiser
 def test_printed_sheets_carry_the_code_table():
     # the generator reads the SVG sheets only; their drawings must be the project's codes
     cards = sheets.all_cards()
-    assert len([k for k in cards if k[0] == "robot"]) == len(markers.ROBOT_IDS)
+    from testbed.camera.patterns import DEFAULT_ROBOT_IDS
+
+    assert sorted(k[1] for k in cards if k[0] == "robot") == list(DEFAULT_ROBOT_IDS)
     assert len([k for k in cards if k[0] == "landmark"]) == len(markers.LANDMARK_IDS)
     angles = (np.arange(markers.CODE_BITS) + 0.5) * 2 * np.pi / markers.CODE_BITS
+    middles = (0.5 * (markers.INNER_RING_FRACTION + markers.CODE_SPLIT_FRACTION),
+               0.5 * (markers.CODE_SPLIT_FRACTION + markers.CODE_OUTER_FRACTION))
     for (kind, marker_id), card in cards.items():
-        r = card.radius * (markers.INNER_RING_FRACTION + markers.CODE_OUTER_FRACTION) / 2
-        bits = card.sample(np.column_stack([r * np.cos(angles), r * np.sin(angles)])) > 0.5
         code = markers.robot_marker_code(marker_id) if kind == "robot" else markers.landmark_code(marker_id)
-        assert (bits == code).all(), (kind, marker_id)
+        for ring, fraction in enumerate(middles):  # inner, then outer code ring
+            r = card.radius * fraction
+            bits = card.sample(np.column_stack([r * np.cos(angles), r * np.sin(angles)])) > 0.5
+            assert (bits == code[ring]).all(), (kind, marker_id, ring)
         centre_white = card.sample(np.zeros((1, 2)))[0] > 0.5
         assert centre_white == (kind == "robot")
 
@@ -68,6 +73,16 @@ def test_detection_and_accuracy_floors(frames, name, rate, pos_rms_mm, heading_r
     assert found >= rate
     assert pos <= pos_rms_mm
     assert head <= heading_rms_deg
+
+
+def test_two_ring_markers_printed_on_the_sheets_are_read():
+    """Scenes drawn from the printed sheets of the two-ring IDs 20-99 (the generator reads only
+    patterns/): found with their IDs, as accurately as the one-ring ones."""
+    samples = [conditions.draw("720p-nominal", seed, ids=tuple(range(20, 100))) for seed in (5, 6)]
+    assert all(s.ids.min() >= 20 for s in samples)
+    found, wrong, false, pos, head = _located(samples)
+    assert wrong == 0 and false == 0
+    assert found == 1.0 and pos <= 0.3 and head <= 0.3
 
 
 def test_marker_under_a_cable_is_found(frames):

@@ -19,25 +19,102 @@ def _raster(shapes, size_m, px=600):
 
 
 def _read_bits(image, scale, geometry):
-    radius = 0.5 * (geometry.code_inner + geometry.code_outer)
+    """Cells (2, CODE_BITS) read at the middle of the inner and of the outer code ring."""
     angles = (np.arange(m.CODE_BITS) + 0.5) * 2 * np.pi / m.CODE_BITS
     c = image.shape[0] / 2
-    cols = np.round(c + radius * np.cos(angles) * scale).astype(int)
-    rows = np.round(c - radius * np.sin(angles) * scale).astype(int)
-    return image[rows, cols] > 0.5
+    out = []
+    for radius in (0.5 * (geometry.code_inner + geometry.code_split), 0.5 * (geometry.code_split + geometry.code_outer)):
+        cols = np.round(c + radius * np.cos(angles) * scale).astype(int)
+        rows = np.round(c - radius * np.sin(angles) * scale).astype(int)
+        out.append(image[rows, cols] > 0.5)
+    return np.array(out)
 
 
-def test_codes_are_far_apart_under_rotation():
-    table = np.vstack([m.robot_code_table(), m.landmark_code_table()])
-    assert len(m.ROBOT_IDS) >= 16
-    for a, b in itertools.combinations(table, 2):
-        assert m.rotational_distance(a, b) >= 3
-    for code in table:
-        own = min(np.count_nonzero(np.roll(code, k) != code) for k in range(1, m.CODE_BITS))
-        assert own >= 3  # heading never ambiguous
+def _all_codes():
+    return np.vstack([m.robot_code_table(), m.landmark_code_table()])
 
 
-@pytest.mark.parametrize("marker_id", list(m.ROBOT_IDS))
+def _turns(code):
+    return np.stack([np.roll(code, k, axis=1) for k in range(m.CODE_BITS)])  # (14, 2, 14)
+
+
+def test_enough_ids():
+    assert len(m.ROBOT_IDS) >= 100 and len(m.LANDMARK_IDS) >= 24
+
+
+def test_codes_are_far_apart_under_every_relative_rotation():
+    """Exhaustive over all pairs: >= 3 sectors (>= 4 for a two-ring code) and >= 6 cells apart."""
+    table = _all_codes()
+    turns = np.stack([_turns(c) for c in table])  # (C, 14, 2, 14)
+    legacy = np.zeros(len(table), bool)
+    legacy[list(m.LEGACY_ROBOT_IDS)] = True
+    legacy[len(m.ROBOT_IDS) + np.array(m.LEGACY_LANDMARK_IDS)] = True
+    for i, code in enumerate(table):
+        diff = turns[i + 1:] != code[None, None]  # (C - i - 1, 14, 2, 14)
+        cells = diff.sum(axis=(2, 3)).min(axis=1)
+        sectors = diff.any(axis=2).sum(axis=2).min(axis=1)
+        assert cells.min(initial=99) >= 6
+        assert sectors.min(initial=99) >= 3
+        both_legacy = legacy[i] & legacy[i + 1:]
+        assert sectors[~both_legacy].min(initial=99) >= 4
+    # the helpers agree with the exhaustive check on one pair
+    assert m.rotational_distance(table[0], table[1]) >= 6 and m.rotational_sector_distance(table[0], table[1]) >= 3
+
+
+def test_heading_is_unique_for_every_code():
+    """Every code differs from its own rotations in >= 4 sectors and >= 8 cells."""
+    for code in _all_codes():
+        diff = _turns(code)[1:] != code[None]
+        assert diff.any(axis=1).sum(axis=1).min() >= 4
+        assert diff.sum(axis=(1, 2)).min() >= 8
+
+
+def test_one_misread_sector_decodes_right_and_two_never_make_another_id():
+    """Exhaustive over every code, rotation and misread sector (any wrong pair of cells): the
+    nearest code within one sector is the true one; two misread sectors never give a valid code."""
+    table = _all_codes()
+    turns = np.stack([_turns(c) for c in table]).reshape(-1, 2, m.CODE_BITS)  # (C * 14, 2, 14)
+    words = turns.reshape(len(turns), -1) @ (1 << np.arange(2 * m.CODE_BITS, dtype=np.int64))
+    valid = set(words.tolist())
+    for idx, code in enumerate(table):
+        for s in range(m.CODE_BITS):
+            for flip in ((1, 0), (0, 1), (1, 1)):
+                read = code.copy()
+                read[:, s] ^= np.array(flip, bool)
+                sectors = (turns != read[None]).any(axis=1).sum(axis=1)
+                assert np.flatnonzero(sectors <= 1).tolist() == [idx * m.CODE_BITS]
+    # two misread sectors: any pair of sectors, both cells flipped or one, is not a code
+    rng = np.random.default_rng(3)
+    for idx, code in enumerate(table):
+        for s1, s2 in itertools.combinations(range(m.CODE_BITS), 2):
+            read = code.copy()
+            read[:, s1] ^= np.array([True, bool(rng.integers(2))])
+            read[:, s2] ^= np.array([bool(rng.integers(2)), True])
+            word = int(read.reshape(-1) @ (1 << np.arange(2 * m.CODE_BITS, dtype=np.int64)))
+            assert word not in valid
+
+
+def test_todays_one_ring_codes_keep_their_ids():
+    """The 20 robot and 12 landmark codes printed before the second ring read as the same IDs."""
+    legacy_robot = ("00101010100111", "01010111011011", "00010110010101")
+    for marker_id, text in enumerate(legacy_robot):
+        bits = np.array([c == "1" for c in text])
+        np.testing.assert_array_equal(m.robot_marker_code(marker_id), np.stack([bits, bits]))
+    assert len(m.LEGACY_ROBOT_IDS) == 20 and len(m.LEGACY_LANDMARK_IDS) == 12
+    for marker_id in m.LEGACY_ROBOT_IDS:
+        code = m.robot_marker_code(marker_id)
+        assert (code[0] == code[1]).all()
+    first_new = m.robot_marker_code(len(m.LEGACY_ROBOT_IDS))
+    assert (first_new[0] != first_new[1]).any()
+
+
+def test_black_part_stays_connected():
+    """Every code has a sector black in both rings, joining the inner and outer black rings."""
+    for code in _all_codes():
+        assert (~code[0] & ~code[1]).any()
+
+
+@pytest.mark.parametrize("marker_id", list(m.ROBOT_IDS[:24]) + list(m.ROBOT_IDS[-4:]))
 def test_robot_shapes_draw_their_code(marker_id):
     image, scale = _raster(m.robot_marker_shapes(marker_id), m.ROBOT_MARKER_DIAMETER)
     np.testing.assert_array_equal(_read_bits(image, scale, m.ROBOT_GEOMETRY), m.robot_marker_code(marker_id))
@@ -68,3 +145,39 @@ def test_bad_id_names_the_range():
         m.robot_marker_shapes(len(m.ROBOT_IDS))
     with pytest.raises(ConfigurationError):
         m.landmark_shapes(-1)
+
+
+def test_synthetic_frames_of_two_ring_ids_decode_right(bench_camera, bench_calibration):
+    """The benchmark's hard camera (tilt, lens, blur, noise, motion) with two-ring robot IDs only:
+    every visible robot found with its ID, as accurately as the one-ring IDs."""
+    from testbed.vision import benchset
+    from testbed.vision.localiser import Localiser
+
+    new_ids = tuple(i for i in m.ROBOT_IDS if i not in m.LEGACY_ROBOT_IDS)
+    frames = list(benchset.generate(10, seed=41, robots=(8, 12), camera=bench_camera, ids=new_ids))
+    assert any(max(t.ids) >= 150 for _, t in frames)
+    score = benchset.Score()
+    localiser = Localiser(bench_calibration, tracking=False)
+    for frame, truth in frames:
+        score.add(localiser.locate(frame), truth)
+    s = score.summary()
+    assert s["visible"] > 80
+    assert s["detected"] == s["visible"]
+    assert s["id_errors"] == 0 and s["false_detections"] == 0
+    assert s["position_rms_mm"] < 0.5 and s["heading_rms_deg"] < 0.5
+
+
+def test_two_ring_landmarks_calibrate_a_camera():
+    """A camera calibrated from landmarks 12-23 only: each is found, none mistaken for a robot."""
+    from testbed.vision import benchset
+    from testbed.vision.localiser import Localiser
+
+    spots = [(0.45, 0.45), (-0.45, 0.45), (-0.45, -0.45), (0.45, -0.45), (0.0, 0.45), (0.0, -0.45)]
+    ids = [i for i in m.LANDMARK_IDS if i not in m.LEGACY_LANDMARK_IDS][:6]
+    camera = benchset.bench_camera(seed=3, settings={"landmarks": [{"id": i, "x": x, "y": y}
+                                                                   for i, (x, y) in zip(ids, spots)]})
+    calibration = benchset.calibrate_bench_camera(camera)
+    frame, _ = camera.snapshot([], [], t=0.0)
+    d = Localiser(calibration, tracking=False).locate(frame)
+    assert sorted(d.landmark_ids) == sorted(ids)
+    assert len(d.ids) == 0
