@@ -34,6 +34,8 @@ def register(subparsers) -> None:
     snap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                       help="override a camera setting, e.g. --set tilt_deg=10 --set colour=true (repeatable)")
     snap.add_argument("--ideal", action="store_true", help="no noise, blur or shading (geometry only)")
+    snap.add_argument("--camera", type=int, default=1, metavar="K",
+                      help="with a scenario of several [[camera]] entries: the camera to render (1..C, default 1)")
     snap.set_defaults(func=_snapshot)
 
     pat = subparsers.add_parser(
@@ -93,7 +95,7 @@ def _read_toml(path: Path) -> dict:
         raise ConfigurationError(f"{path}: cannot be read ({error.strerror}); check the path") from None
 
 
-def load_snapshot_setup(name: str) -> tuple[dict, list[int], list[list[float]]]:
+def load_snapshot_setup(name: str, camera: int = 1) -> tuple[dict, list[int], list[list[float]]]:
     """Camera settings, marker IDs and poses (N,3) for ``testbed snapshot``.
 
     ``name`` is a camera snapshot file (``[camera]`` table of settings and ``[[robots]]`` entries
@@ -107,7 +109,7 @@ def load_snapshot_setup(name: str) -> tuple[dict, list[int], list[list[float]]]:
             return _snapshot_file(data, path)
     from testbed.loop.scenario import load_scenario
 
-    return _from_scenario(load_scenario(name))
+    return _from_scenario(load_scenario(name), camera)
 
 
 def _snapshot_file(data: dict, path: Path) -> tuple[dict, list[int], list[list[float]]]:
@@ -131,26 +133,37 @@ def _snapshot_file(data: dict, path: Path) -> tuple[dict, list[int], list[list[f
     return settings, ids, poses
 
 
-def scenario_camera_settings(scenario) -> dict:
-    """Camera settings (for :func:`~testbed.camera.synthetic.camera_from_settings`) of a loop scenario."""
+def scenario_camera_settings(scenario, camera: int = 1) -> dict:
+    """Camera settings (for :func:`~testbed.camera.synthetic.camera_from_settings`) of camera
+    ``camera`` (1..C) of a loop scenario."""
     import dataclasses
 
     from testbed.camera.synthetic import SETTINGS_KEYS
 
+    cameras = scenario.cameras
+    if not 1 <= camera <= len(cameras):
+        raise ConfigurationError(f"--camera {camera}: the scenario has {len(cameras)} camera(s), numbered 1..{len(cameras)}")
+    spec = cameras[camera - 1]
     # Only the keys the camera knows: a scenario section may carry entries for other parts.
-    settings = {k: v for k, v in dataclasses.asdict(scenario.camera).items() if k in SETTINGS_KEYS}
+    settings = {k: v for k, v in dataclasses.asdict(spec).items() if k in SETTINGS_KEYS}
     settings["arena_width"] = scenario.arena.width
     settings["arena_depth"] = scenario.arena.height
+    if spec.x or spec.y:
+        settings["target"] = [spec.x, spec.y]
+    if scenario.arena.landmarks:
+        settings["landmarks"] = [{"id": i, "x": x, "y": y} for i, x, y in scenario.arena.landmarks]
+    if len(cameras) > 1:
+        settings["check_view"] = False  # each camera sees its part of the arena
     settings["body_radius"] = scenario.robots.body_radius
     settings["seed"] = scenario.seed
     return settings
 
 
-def _from_scenario(scenario) -> tuple[dict, list[int], list[list[float]]]:
+def _from_scenario(scenario, camera: int = 1) -> tuple[dict, list[int], list[list[float]]]:
     from testbed.loop.build import initial_poses
 
     poses = initial_poses(scenario)
-    return scenario_camera_settings(scenario), list(scenario.marker_ids), poses.tolist()
+    return scenario_camera_settings(scenario, camera), list(scenario.marker_ids), poses.tolist()
 
 
 def _snapshot(args: argparse.Namespace) -> int:
@@ -165,7 +178,7 @@ def _snapshot(args: argparse.Namespace) -> int:
         raise ConfigurationError(f"--out {out}: use an image file name ending in .png (lossless) or .jpg")
     if not out.parent.exists():
         raise TestbedError(f"--out {out}: folder {out.parent} does not exist; create it first")
-    settings, ids, poses = load_snapshot_setup(args.scenario)
+    settings, ids, poses = load_snapshot_setup(args.scenario, args.camera)
     if args.ideal:
         settings["effects"] = "ideal"
         settings.pop("noise", None)

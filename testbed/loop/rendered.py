@@ -25,12 +25,20 @@ def vision_available() -> bool:
     return True
 
 
-def camera_settings(scenario: Scenario) -> dict:
-    c = scenario.camera
-    return {"width": c.width, "height": c.height, "height_above_floor": c.height_above_floor, "fps": c.fps,
-            "exposure": c.exposure, "latency": c.latency, "latency_jitter": c.latency_jitter,
-            "drop_rate": c.drop_rate, "noise": c.noise, "arena_width": scenario.arena.width,
-            "arena_depth": scenario.arena.height}
+def camera_settings(scenario: Scenario, camera=None) -> dict:
+    """Synthetic-camera settings of ``camera`` (a CameraSpec; default the scenario's first)."""
+    c = scenario.camera if camera is None else camera
+    settings = {"width": c.width, "height": c.height, "height_above_floor": c.height_above_floor, "fps": c.fps,
+                "exposure": c.exposure, "latency": c.latency, "latency_jitter": c.latency_jitter,
+                "drop_rate": c.drop_rate, "noise": c.noise, "arena_width": scenario.arena.width,
+                "arena_depth": scenario.arena.height}
+    if c.x or c.y:
+        settings["target"] = [c.x, c.y]
+    if c.yaw_deg:
+        settings["yaw_deg"] = c.yaw_deg
+    if scenario.arena.landmarks:
+        settings["landmarks"] = [{"id": i, "x": x, "y": y} for i, x, y in scenario.arena.landmarks]
+    return settings
 
 
 def calibration_of(model, marker_height: float | None = None):

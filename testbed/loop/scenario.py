@@ -59,11 +59,13 @@ def _f(default: Any, doc: str, **kw: Any) -> Any:
 class ArenaSpec:
     width: float = _f(1.0, "arena width along x (m); origin at the arena centre", minimum=0.05, exclusive_min=True)
     height: float = _f(1.0, "arena depth along y (m)", minimum=0.05, exclusive_min=True)
+    landmarks: list = _f([], "floor landmarks [[id, x, y], ...] (m), seen by the cameras and used to calibrate "
+                         "each one (default: IDs 0-3 in the corners)", shape="landmarks")
 
 
 @dataclass(frozen=True)
 class RobotsSpec:
-    count: int = _f(4, "number of robots", minimum=1, maximum=64)
+    count: int = _f(4, "number of robots", minimum=1, maximum=1000)
     marker_ids: list = _f([], "marker id of each robot, in robot order (default 1..count)", shape="ints")
     placement: str = _f("random", "initial poses: 'random' (seeded, non-overlapping) or 'given'",
                         choices=("random", "given"))
@@ -148,6 +150,9 @@ class CameraSpec:
     drop_rate: float = _f(0.0, "probability that a frame is lost", minimum=0.0, maximum=0.99)
     height_above_floor: float = _f(1.5, "camera height above the floor (m)", minimum=0.1)
     noise: float = _f(2.0, "image noise standard deviation (grey levels)", minimum=0.0)
+    x: float = _f(0.0, "floor point under the image centre, x (m); several cameras each look at their part")
+    y: float = _f(0.0, "floor point under the image centre, y (m)")
+    yaw_deg: float = _f(0.0, "turn of the image about the optical axis, counter-clockwise from above (deg)")
 
 
 @dataclass(frozen=True)
@@ -231,6 +236,13 @@ class Scenario:
     vision: VisionSpec
     report: ReportSpec
     source: str = ""
+    #: Cameras after the first (``camera``), from a ``[[camera]]`` list; empty for one camera.
+    extra_cameras: tuple = ()
+
+    @property
+    def cameras(self) -> tuple:
+        """Every camera, (CameraSpec, ...); the first is ``camera``."""
+        return (self.camera, *self.extra_cameras)
 
     @property
     def n_robots(self) -> int:
@@ -249,13 +261,17 @@ class Scenario:
         data = scenario_to_dict(self)
         for dotted, value in overrides.items():
             parts = dotted.split(".")
-            target = data
+            targets = [data]
             for part in parts[:-1]:
-                if not isinstance(target.get(part), dict):
+                inner = [t.get(part) for t in targets]
+                # (a [[camera]] list: the override applies to every camera)
+                inner = [x for item in inner for x in (item if isinstance(item, list) else [item])]
+                if not inner or not all(isinstance(t, dict) for t in inner):
                     raise ScenarioError(self.source or self.name, dotted, "no such section; sections are "
                                         + ", ".join(SECTIONS))
-                target = target[part]
-            target[parts[-1]] = value
+                targets = inner
+            for target in targets:
+                target[parts[-1]] = value
         source = f"{self.source or self.name} with overrides of {', '.join(overrides)}"
         return scenario_from_dict(data, source=source)
 
@@ -354,7 +370,10 @@ def scenario_from_dict(data: dict, source: str = "") -> Scenario:
     data = dict(data)
     data.pop("extends", None)
     for key, value in data.items():
-        if key in SECTIONS:
+        if key == "camera" and isinstance(value, list):
+            if not value or not all(isinstance(v, dict) for v in value):
+                raise ScenarioError(source, key, "must be a table [camera] or a list of [[camera]] tables")
+        elif key in SECTIONS:
             if not isinstance(value, dict):
                 raise ScenarioError(source, key, f"must be a table [{key}]")
         elif key not in TOP_KEYS:
@@ -368,9 +387,13 @@ def scenario_from_dict(data: dict, source: str = "") -> Scenario:
     seed = _check_number(source, "seed", data.get("seed", 1), int)
     if not 0 <= seed < 2**63:
         raise ScenarioError(source, "seed", f"must be an integer from 0 to 2**63 - 1 (got {seed})")
+    cameras = data.get("camera", {})
+    cameras = cameras if isinstance(cameras, list) else [cameras]
+    data["camera"] = cameras[0]
     sections = {name_: _section(source, name_, cls, data.get(name_, {})) for name_, cls in SECTIONS.items()}
+    extra = tuple(_section(source, f"camera[{k}]", CameraSpec, c) for k, c in enumerate(cameras[1:], start=1))
     scenario = Scenario(name=name, description=description, duration=duration, seed=seed, source=source,
-                        **sections)
+                        extra_cameras=extra, **sections)
     _check_consistency(scenario)
     return scenario
 
@@ -467,6 +490,13 @@ def _check_list(source: str, key: str, meta: dict, value: Any) -> list:
         return rows
     if shape == "faults":
         return [_check_fault(source, f"{key}[{i}]", item) for i, item in enumerate(value)]
+    if shape == "landmarks":
+        rows = [numbers(row, f"{key}[{i}]") for i, row in enumerate(value)]
+        for i, row in enumerate(rows):
+            if len(row) != 3 or row[0] != int(row[0]):
+                raise ScenarioError(source, f"{key}[{i}]", f"must be [id, x, y] with an integer landmark id "
+                                    f"(got {row!r})")
+        return [[int(r[0]), float(r[1]), float(r[2])] for r in rows]
     raise AssertionError(shape)  # a field without a known shape is a programming error
 
 
@@ -538,6 +568,7 @@ def _check_consistency(s: Scenario) -> None:
         if fault["robot"] > n:
             raise ScenarioError(src, f"link.faults[{i}].robot", f"robot {fault['robot']} does not exist: robots "
                                 f"are numbered 1..{n} (0 for all)")
+    _check_cameras(s, src)
     ids = s.marker_ids
     if len(ids) != n:
         raise ScenarioError(src, "robots.marker_ids", f"must list one id per robot ({n}), got {len(ids)}")
@@ -592,6 +623,26 @@ def _check_consistency(s: Scenario) -> None:
                                 f"apart, closer than two bodies ({2 * s.robots.body_radius:.3f} m): enlarge the radius")
 
 
+def _check_cameras(s: Scenario, src: str) -> None:
+    """Several cameras share the frame rate and the exposure (they expose together, each frame
+    slot gives one merged observation); landmark IDs exist and differ."""
+    from testbed.vision.markers import LANDMARK_IDS  # late: the marker tables
+
+    first = s.camera
+    for k, c in enumerate(s.extra_cameras, start=1):
+        for key in ("fps", "exposure"):
+            if getattr(c, key) != getattr(first, key):
+                raise ScenarioError(src, f"camera[{k}].{key}", f"is {getattr(c, key)}, the first camera's is "
+                                    f"{getattr(first, key)}: cameras expose together, so give them one {key}")
+    ids = [row[0] for row in s.arena.landmarks]
+    if len(set(ids)) != len(ids):
+        raise ScenarioError(src, "arena.landmarks", f"landmark ids must differ (got {ids})")
+    bad = [i for i in ids if i not in LANDMARK_IDS]
+    if bad:
+        raise ScenarioError(src, "arena.landmarks", f"landmark id(s) {bad} do not exist: use "
+                            f"{LANDMARK_IDS[0]}-{LANDMARK_IDS[-1]}")
+
+
 # ---------------------------------------------------------------------------------------------
 # Writing
 
@@ -600,6 +651,8 @@ def scenario_to_dict(s: Scenario) -> dict:
     data: dict[str, Any] = {"name": s.name, "description": s.description, "duration": s.duration, "seed": s.seed}
     for section in SECTIONS:
         data[section] = dataclasses.asdict(getattr(s, section))
+    if s.extra_cameras:
+        data["camera"] = [dataclasses.asdict(c) for c in s.cameras]
     return data
 
 
@@ -622,10 +675,13 @@ def _toml_value(value: Any) -> str:
 
 def dict_to_toml(data: dict) -> str:
     """Nested dict of scalars, lists and one level of tables as TOML text."""
-    lines = [f"{k} = {_toml_value(v)}" for k, v in data.items() if not isinstance(v, dict)]
+    def tables(value) -> bool:
+        return isinstance(value, list) and bool(value) and all(isinstance(v, dict) for v in value)
+
+    lines = [f"{k} = {_toml_value(v)}" for k, v in data.items() if not isinstance(v, dict) and not tables(v)]
     for key, value in data.items():
-        if isinstance(value, dict):
+        for table in [value] if isinstance(value, dict) else value if tables(value) else []:
             lines.append("")
-            lines.append(f"[{key}]")
-            lines.extend(f"{k} = {_toml_value(v)}" for k, v in value.items())
+            lines.append(f"[{key}]" if isinstance(value, dict) else f"[[{key}]]")
+            lines.extend(f"{k} = {_toml_value(v)}" for k, v in table.items())
     return "\n".join(lines) + "\n"

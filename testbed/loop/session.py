@@ -132,7 +132,12 @@ def make_vision(scenario: Scenario, mode: str, rng: np.random.Generator):
         from testbed.errors import TestbedError
 
         raise TestbedError("the synthetic camera or the localiser is not installed; run with --vision ideal")
-    vision = RenderedVision(scenario, rng)
+    if scenario.extra_cameras:
+        from testbed.loop.multicamera import MultiCameraVision
+
+        vision = MultiCameraVision(scenario, rng)
+    else:
+        vision = RenderedVision(scenario, rng)
     return vision, vision.to_pixels, "localiser"
 
 
@@ -236,6 +241,9 @@ def _raw_recorder(scenario: Scenario, folder: Path, vision_stage):
     from testbed.errors import ConfigurationError
 
     calibration = getattr(vision_stage, "calibration", None)
+    if len(getattr(vision_stage, "cameras", ())) > 1:
+        raise ConfigurationError("--record writes one camera's frames; this scenario has several [[camera]] "
+                                 "entries: record without --record, or keep one camera")
     if calibration is None:
         raise ConfigurationError("--record needs rendered frames: run with --vision localiser (ideal vision has "
                                  "no images)")

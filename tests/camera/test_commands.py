@@ -4,6 +4,7 @@ import json
 
 import cv2
 import numpy as np
+import pytest
 
 from testbed.cli import main
 
@@ -69,6 +70,9 @@ def test_every_shipped_scenario_gives_a_camera():
 
     for name in shipped_scenarios():
         scenario = load_scenario(name)
-        camera = camera_from_settings(scenario_camera_settings(scenario))
-        assert camera.timing.fps == scenario.camera.fps
-        assert camera.model.centre[2] == scenario.camera.height_above_floor
+        for k, spec in enumerate(scenario.cameras, start=1):
+            camera = camera_from_settings(scenario_camera_settings(scenario, k))
+            assert camera.timing.fps == spec.fps
+            # (a camera turned about its axis, yaw_deg, has its centre through a rotation: rounding)
+            assert camera.model.centre[2] == pytest.approx(spec.height_above_floor, abs=1e-12)
+            assert camera.model.centre[:2] == pytest.approx([spec.x, spec.y], abs=1e-12)
