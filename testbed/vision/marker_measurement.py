@@ -39,6 +39,8 @@ DOT_RHO = markers.DOT_FRACTION / markers.BLACK_OUTER_FRACTION
 INNER_LIMIT = 0.45 * (INNER_RING_RHO - CENTRE_RHO)
 #: Samples across each edge window (edge_round's ``steps``).
 EDGE_STEPS = 9
+#: Code cells per look-up chunk of the code scoring (read_pattern): 2**7 partial sums per chunk.
+CHUNK_CELLS = 7
 #: Fraction of the code margin needed by a reading without misread sectors.
 EXACT_MARGIN_FRACTION = 0.5
 #: Largest share of dark samples on the white centre's test ring: of any reading, and of one
@@ -550,7 +552,7 @@ def _median_of(values, scratch):
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sector_centres,
-                 rotated_t, min_contrast, max_bit_errors, min_code_margin):
+                 rotated_t, chunks, min_contrast, max_bit_errors, min_code_margin):
     """Test and decode one pattern from its grey values (one row of detector.read_patterns).
 
     values: (n_rings * ring_len + n_code_rhos * S,) samples at detector._PATTERN_LOCAL (the test
@@ -559,7 +561,9 @@ def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sec
     (S,): cos, sin of CODE_BITS times the angle of each gap between code samples; sector_centres
     (CODE_BITS,): fractional code-sample index of each sector centre at phase 0; rotated_t
     (CODE_RINGS * CODE_BITS, C * CODE_BITS) +-1: every code under every rotation, column
-    c * CODE_BITS + r, its rings one after the other. Bit errors count misread sectors.
+    c * CODE_BITS + r, its rings one after the other; chunks (K, C * CODE_BITS) int: the same
+    table as CHUNK_CELLS-bit words, bit i of chunks[k, row] set where rotated_t[k * CHUNK_CELLS + i,
+    row] is +1 (:func:`code_chunks`). Bit errors count misread sectors.
 
     Returns (ok, code row, rotation rad in (-pi, pi], bit errors, margin, contrast, centre dark).
     """
@@ -619,22 +623,41 @@ def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sec
             norm += abs(v)
     norm = max(norm, 1e-9)
     rows = rotated_t.shape[1]
-    scores = np.zeros(rows)
-    for b in range(n_cells):  # (rows innermost: independent sums, which the compiler vectorises)
-        sb = soft[b]
-        for row in range(rows):
-            scores[row] += sb * rotated_t[b, row]
+    # score of row = sum_b soft[b] rotated_t[b, row], by chunks of CHUNK_CELLS cells: the sum over
+    # a chunk depends only on its CHUNK_CELLS-bit word, so it is tabulated once per reading
+    # (128 entries per chunk) and each row is a few look-ups instead of 28 products, which with
+    # 200+ codes x 14 rotations is most of a reading's time
+    n_chunks = chunks.shape[0]
+    partial = np.empty((n_chunks, 1 << CHUNK_CELLS))
+    for k in range(n_chunks):
+        lo = k * CHUNK_CELLS
+        width = min(CHUNK_CELLS, n_cells - lo)
+        acc = 0.0
+        for i in range(width):
+            acc -= soft[lo + i]
+        partial[k, 0] = acc
+        for i in range(width):
+            step = 1 << i
+            twice = 2.0 * soft[lo + i]
+            for m in range(step):
+                partial[k, m + step] = partial[k, m] + twice
     best = -math.inf
     best_row = 0
     second = -math.inf
     for row in range(rows):
-        score = scores[row] / norm
-        if score > best:
-            second = best
-            best = score
-            best_row = row
-        elif score > second:
-            second = score
+        score = 0.0
+        for k in range(n_chunks):
+            score += partial[k, chunks[k, row]]
+        # (the first test fails for almost every row: no mispredicted branches)
+        if score > second:
+            if score > best:
+                second = best
+                best = score
+                best_row = row
+            else:
+                second = score
+    best /= norm
+    second /= norm
     margin = best - second
     errors = 0  # misread sectors: a sector is wrong when either of its cells is
     for b in range(n_bits):
@@ -659,7 +682,7 @@ def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sec
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def read_patterns_on_plane(gray, plane_centres, radii, pattern_local, to_norm, k, dist, n_rings, ring_len,
-                           n_code_rhos, edge_cos, edge_sin, sector_centres, rotated, min_contrast,
+                           n_code_rhos, edge_cos, edge_sin, sector_centres, rotated, chunks, min_contrast,
                            max_bit_errors, min_code_margin):
     """Patterns read around plane centres (M, 2) scaled by radii (M,), through to_norm and the lens.
 
@@ -678,7 +701,7 @@ def read_patterns_on_plane(gray, plane_centres, radii, pattern_local, to_norm, k
         _sample_pattern(gray, plane_centres[i, 0], plane_centres[i, 1], radii[i], pattern_local, to_norm, k, dist,
                         values)
         o, c, rot, err, mar, con, dark = read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin,
-                                                      sector_centres, rotated, min_contrast, max_bit_errors,
+                                                      sector_centres, rotated, chunks, min_contrast, max_bit_errors,
                                                       min_code_margin)
         ok[i], code[i], rotation[i], errors[i], margin[i], contrast[i] = o, c, rot, err, mar, con
     return ok, code, rotation, errors, margin, contrast
@@ -696,7 +719,7 @@ def _sample_pattern(gray, cx, cy, radius, pattern_local, to_norm, k, dist, value
 @njit(cache=True, nogil=True, error_model="numpy")
 def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays, min_step,
                     k, dist, to_plane, to_norm, to_floor, pattern_local, n_rings, ring_len, n_code_rhos,
-                    edge_cos, edge_sin, sector_centres, rotated, code_kinds, code_ids, min_contrast,
+                    edge_cos, edge_sin, sector_centres, rotated, chunks, code_kinds, code_ids, min_contrast,
                     max_bit_errors, min_code_margin, robot_radii, landmark_radii, m_per_px):
     """Candidates (M) to markers on their planes: Localiser._on_planes after refine_edges, compiled.
 
@@ -743,7 +766,7 @@ def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays
         r_out = pattern_radius(r_out, r_in, robot_radii)
         _sample_pattern(gray, cx, cy, r_out, pattern_local, to_norm, k, dist, values)
         ok, row, rotation, errors, margin, _, centre_dark = read_pattern(
-            values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sector_centres, rotated, min_contrast,
+            values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sector_centres, rotated, chunks, min_contrast,
             max_bit_errors, min_code_margin)
         if not ok:
             continue
@@ -770,6 +793,17 @@ def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays
 
 
 # ----------------------------------------------------------------------------- callers' entry
+def code_chunks(rotated_t: np.ndarray) -> np.ndarray:
+    """(K, R) int64 of a (cells, R) +-1 code table: bit i of [k, row] set where cell
+    k * CHUNK_CELLS + i of that row is +1 (the look-up form :func:`read_pattern` scores with)."""
+    cells, rows = rotated_t.shape
+    n_chunks = -(-cells // CHUNK_CELLS)
+    out = np.zeros((n_chunks, rows), np.int64)
+    for b in range(cells):
+        out[b // CHUNK_CELLS] |= (rotated_t[b] > 0).astype(np.int64) << (b % CHUNK_CELLS)
+    return out
+
+
 class _PatternTables:
     """The reading tables of testbed.vision.detector, in the dtypes and layout the kernels take."""
 
@@ -784,6 +818,7 @@ class _PatternTables:
         self.edge_sin = np.ascontiguousarray(detector._EDGE_SIN, dtype=np.float64)
         self.sector_centres = np.ascontiguousarray(detector._SECTOR_CENTRE_SAMPLES, dtype=np.float64)
         self.rotated_t = np.ascontiguousarray(detector._ROTATED_FLAT_T, dtype=np.float64)
+        self.chunks = code_chunks(self.rotated_t)
         self.kinds = np.ascontiguousarray(detector._ALL_KINDS, dtype=np.int64)
         self.ids = np.ascontiguousarray(detector._ALL_IDS, dtype=np.int64)
         g, gl = markers.ROBOT_GEOMETRY, markers.LANDMARK_GEOMETRY
@@ -833,6 +868,6 @@ class PlaneMeasurer:
             np.ascontiguousarray(expected_ids, dtype=np.int64), int(settings.rays),
             0.5 * float(settings.min_contrast), self.camera_matrix, self.distortion, self.to_plane, self.to_norm,
             self.to_floor, t.local, t.n_rings, t.ring_len, t.n_code_rhos, t.edge_cos, t.edge_sin,
-            t.sector_centres, t.rotated_t, t.kinds, t.ids, float(settings.min_contrast),
+            t.sector_centres, t.rotated_t, t.chunks, t.kinds, t.ids, float(settings.min_contrast),
             int(settings.max_bit_errors), float(settings.min_code_margin), t.robot_radii, t.landmark_radii,
             self.m_per_px)
