@@ -73,16 +73,21 @@ def test_one_misread_sector_decodes_right_and_two_never_make_another_id():
     """Exhaustive over every code, rotation and misread sector (any wrong pair of cells): the
     nearest code within one sector is the true one; two misread sectors never give a valid code."""
     table = _all_codes()
-    turns = np.stack([_turns(c) for c in table]).reshape(-1, 2, m.CODE_BITS)  # (C * 14, 2, 14)
-    words = turns.reshape(len(turns), -1) @ (1 << np.arange(2 * m.CODE_BITS, dtype=np.int64))
+    n = m.CODE_BITS
+    turns = np.stack([_turns(c) for c in table]).reshape(-1, 2, n)  # (C * 14, 2, 14)
+    weights = 1 << np.arange(2 * n, dtype=np.int64)  # inner ring bits 0-13, outer 14-27
+    words = turns.reshape(len(turns), -1) @ weights
     valid = set(words.tolist())
+    # every misread of one sector: its inner cell, its outer cell, or both
+    flips = np.array([(1 << s) * a + (1 << (s + n)) * b for s in range(n) for a, b in ((1, 0), (0, 1), (1, 1))])
+    sector_mask = (1 << n) - 1
     for idx, code in enumerate(table):
-        for s in range(m.CODE_BITS):
-            for flip in ((1, 0), (0, 1), (1, 1)):
-                read = code.copy()
-                read[:, s] ^= np.array(flip, bool)
-                sectors = (turns != read[None]).any(axis=1).sum(axis=1)
-                assert np.flatnonzero(sectors <= 1).tolist() == [idx * m.CODE_BITS]
+        reads = int(code.reshape(-1) @ weights) ^ flips  # (42,)
+        diff = reads[:, None] ^ words[None, :]  # (42, C * 14) differing cells
+        sectors = (diff | (diff >> n)) & sector_mask  # differing sectors
+        within_one = (sectors & (sectors - 1)) == 0  # at most one sector differs
+        assert (np.flatnonzero(within_one.any(axis=0)) == [idx * n]).all()
+        assert within_one[:, idx * n].all()
     # two misread sectors: any pair of sectors, both cells flipped or one, is not a code
     rng = np.random.default_rng(3)
     for idx, code in enumerate(table):
