@@ -66,9 +66,9 @@ class SlotTiming:
 
 def coverage_gaps(models, arena_width: float, arena_depth: float, height: float, margin: float,
                   step: float = 0.05) -> np.ndarray:
-    """Points (K, 2) of the arena (a ``step`` grid, ``margin`` from the walls) at the marker
-    plane ``height`` that no camera sees with a ``margin`` px border... (margin in m here: a
-    marker's radius around the point must be inside the image)."""
+    """Points (K, 2) m of the arena that no camera sees whole: a ``step`` grid ``margin`` m in
+    from the walls, at the marker plane ``height``, where the points ``margin`` m either side
+    (a robot's radius) must all fall inside one camera's image."""
     xs = np.arange(-arena_width / 2 + margin, arena_width / 2 - margin + 1e-9, step)
     ys = np.arange(-arena_depth / 2 + margin, arena_depth / 2 - margin + 1e-9, step)
     gx, gy = np.meshgrid(xs, ys)
