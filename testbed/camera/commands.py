@@ -34,6 +34,8 @@ def register(subparsers) -> None:
     snap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                       help="override a camera setting, e.g. --set tilt_deg=10 --set colour=true (repeatable)")
     snap.add_argument("--ideal", action="store_true", help="no noise, blur or shading (geometry only)")
+    snap.add_argument("--camera", type=int, default=1, metavar="K",
+                      help="with a scenario of several [[camera]] entries: the camera to render (1..C, default 1)")
     snap.set_defaults(func=_snapshot)
 
     pat = subparsers.add_parser(
@@ -45,11 +47,14 @@ def register(subparsers) -> None:
         epilog=("examples:\n"
                 "  testbed patterns                      # into ./patterns\n"
                 "  testbed patterns --out sheets --png   # also 300-dpi PNG pages\n"
+                "  testbed patterns --out sheets --robot-ids 100-299   # more robot markers\n"
                 "print at 100 % (no 'fit to page') and check the 100 mm ruler with a real one."),
         formatter_class=argparse.RawDescriptionHelpFormatter)
     pat.add_argument("--out", default="patterns", help="output folder (default ./patterns)")
     pat.add_argument("--png", action="store_true", help="also write PNG pages")
     pat.add_argument("--dpi", type=int, default=300, help="PNG resolution (default 300)")
+    pat.add_argument("--robot-ids", default="0-99", metavar="A-B[,C...]",
+                     help="robot markers to print: ranges and single IDs (default 0-99)")
     pat.set_defaults(func=_patterns)
 
 
@@ -90,7 +95,7 @@ def _read_toml(path: Path) -> dict:
         raise ConfigurationError(f"{path}: cannot be read ({error.strerror}); check the path") from None
 
 
-def load_snapshot_setup(name: str) -> tuple[dict, list[int], list[list[float]]]:
+def load_snapshot_setup(name: str, camera: int = 1) -> tuple[dict, list[int], list[list[float]]]:
     """Camera settings, marker IDs and poses (N,3) for ``testbed snapshot``.
 
     ``name`` is a camera snapshot file (``[camera]`` table of settings and ``[[robots]]`` entries
@@ -104,7 +109,7 @@ def load_snapshot_setup(name: str) -> tuple[dict, list[int], list[list[float]]]:
             return _snapshot_file(data, path)
     from testbed.loop.scenario import load_scenario
 
-    return _from_scenario(load_scenario(name))
+    return _from_scenario(load_scenario(name), camera)
 
 
 def _snapshot_file(data: dict, path: Path) -> tuple[dict, list[int], list[list[float]]]:
@@ -128,26 +133,37 @@ def _snapshot_file(data: dict, path: Path) -> tuple[dict, list[int], list[list[f
     return settings, ids, poses
 
 
-def scenario_camera_settings(scenario) -> dict:
-    """Camera settings (for :func:`~testbed.camera.synthetic.camera_from_settings`) of a loop scenario."""
+def scenario_camera_settings(scenario, camera: int = 1) -> dict:
+    """Camera settings (for :func:`~testbed.camera.synthetic.camera_from_settings`) of camera
+    ``camera`` (1..C) of a loop scenario."""
     import dataclasses
 
     from testbed.camera.synthetic import SETTINGS_KEYS
 
+    cameras = scenario.cameras
+    if not 1 <= camera <= len(cameras):
+        raise ConfigurationError(f"--camera {camera}: the scenario has {len(cameras)} camera(s), numbered 1..{len(cameras)}")
+    spec = cameras[camera - 1]
     # Only the keys the camera knows: a scenario section may carry entries for other parts.
-    settings = {k: v for k, v in dataclasses.asdict(scenario.camera).items() if k in SETTINGS_KEYS}
+    settings = {k: v for k, v in dataclasses.asdict(spec).items() if k in SETTINGS_KEYS}
     settings["arena_width"] = scenario.arena.width
     settings["arena_depth"] = scenario.arena.height
+    if spec.x or spec.y:
+        settings["target"] = [spec.x, spec.y]
+    if scenario.arena.landmarks:
+        settings["landmarks"] = [{"id": i, "x": x, "y": y} for i, x, y in scenario.arena.landmarks]
+    if len(cameras) > 1:
+        settings["check_view"] = False  # each camera sees its part of the arena
     settings["body_radius"] = scenario.robots.body_radius
     settings["seed"] = scenario.seed
     return settings
 
 
-def _from_scenario(scenario) -> tuple[dict, list[int], list[list[float]]]:
+def _from_scenario(scenario, camera: int = 1) -> tuple[dict, list[int], list[list[float]]]:
     from testbed.loop.build import initial_poses
 
     poses = initial_poses(scenario)
-    return scenario_camera_settings(scenario), list(scenario.marker_ids), poses.tolist()
+    return scenario_camera_settings(scenario, camera), list(scenario.marker_ids), poses.tolist()
 
 
 def _snapshot(args: argparse.Namespace) -> int:
@@ -162,7 +178,7 @@ def _snapshot(args: argparse.Namespace) -> int:
         raise ConfigurationError(f"--out {out}: use an image file name ending in .png (lossless) or .jpg")
     if not out.parent.exists():
         raise TestbedError(f"--out {out}: folder {out.parent} does not exist; create it first")
-    settings, ids, poses = load_snapshot_setup(args.scenario)
+    settings, ids, poses = load_snapshot_setup(args.scenario, args.camera)
     if args.ideal:
         settings["effects"] = "ideal"
         settings.pop("noise", None)
@@ -186,6 +202,23 @@ def _snapshot(args: argparse.Namespace) -> int:
 
 
 # ------------------------------------------------------------------------------ patterns
+def _id_list(text: str) -> list[int]:
+    """Robot IDs of ``--robot-ids`` ("0-99", "3,7,20-29"), each checked against the marker family."""
+    from testbed.vision import markers
+
+    ids: list[int] = []
+    for part in text.split(","):
+        first, _, last = part.strip().partition("-")
+        try:
+            lo, hi = int(first), int(last or first)
+        except ValueError:
+            raise ConfigurationError(f"--robot-ids {text!r}: use ranges and IDs such as 0-99 or 3,7,20-29") from None
+        if lo > hi or lo < 0 or hi > markers.ROBOT_IDS[-1]:
+            raise ConfigurationError(f"--robot-ids {text!r}: robot IDs run from 0 to {markers.ROBOT_IDS[-1]}")
+        ids.extend(range(lo, hi + 1))
+    return ids
+
+
 def _patterns(args: argparse.Namespace) -> int:
     from testbed.camera.patterns import write_patterns
 
@@ -199,7 +232,7 @@ def _patterns(args: argparse.Namespace) -> int:
     except OSError as error:
         raise ConfigurationError(f"--out {out}: cannot create the folder ({error.strerror}); give a path you can "
                                  "write") from None
-    written = write_patterns(args.out, png=args.png, dpi=args.dpi)
+    written = write_patterns(args.out, png=args.png, dpi=args.dpi, robot_ids=_id_list(args.robot_ids))
     for path in written:
         print(path)
     return 0

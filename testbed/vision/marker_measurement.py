@@ -39,6 +39,8 @@ DOT_RHO = markers.DOT_FRACTION / markers.BLACK_OUTER_FRACTION
 INNER_LIMIT = 0.45 * (INNER_RING_RHO - CENTRE_RHO)
 #: Samples across each edge window (edge_round's ``steps``).
 EDGE_STEPS = 9
+#: Code cells per look-up chunk of the code scoring (read_pattern): 2**7 partial sums per chunk.
+CHUNK_CELLS = 7
 #: Fraction of the code margin needed by a reading without misread sectors.
 EXACT_MARGIN_FRACTION = 0.5
 #: Largest share of dark samples on the white centre's test ring: of any reading, and of one
@@ -556,20 +558,25 @@ def _median_of(values, scratch):
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sector_centres,
-                 rotated_t, min_contrast, max_bit_errors, min_code_margin):
+                 rotated_t, chunks, min_contrast, max_bit_errors, min_code_margin):
     """Test and decode one pattern from its grey values (one row of detector.read_patterns).
 
     values: (n_rings * ring_len + n_code_rhos * S,) samples at detector._PATTERN_LOCAL (the test
     rings: white centre, inner ring, outer ring, dot; then the code ring at S angles and
-    ``n_code_rhos`` radii). edge_cos, edge_sin (S,): cos, sin of CODE_BITS times the angle of
-    each gap between code samples; sector_centres (CODE_BITS,): fractional code-sample index of
-    each sector centre at phase 0; rotated_t (CODE_BITS, C * CODE_BITS) +-1: every code under
-    every rotation, column c * CODE_BITS + r.
+    ``n_code_rhos`` radii, split evenly between the code rings, inner first). edge_cos, edge_sin
+    (S,): cos, sin of CODE_BITS times the angle of each gap between code samples; sector_centres
+    (CODE_BITS,): fractional code-sample index of each sector centre at phase 0; rotated_t
+    (CODE_RINGS * CODE_BITS, C * CODE_BITS) +-1: every code under every rotation, column
+    c * CODE_BITS + r, its rings one after the other; chunks (K, C * CODE_BITS) int: the same
+    table as CHUNK_CELLS-bit words, bit i of chunks[k, row] set where rotated_t[k * CHUNK_CELLS + i,
+    row] is +1 (:func:`code_chunks`). Bit errors count misread sectors.
 
     Returns (ok, code row, rotation rad in (-pi, pi], bit errors, margin, contrast, centre dark).
     """
     n_bits = sector_centres.shape[0]
     samples = edge_cos.shape[0]
+    code_rings = rotated_t.shape[0] // n_bits
+    rhos_per_ring = n_code_rhos // code_rings
     levels = np.empty(n_rings)
     scratch = np.empty(ring_len)
     for r in range(n_rings):
@@ -587,21 +594,25 @@ def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sec
     ok = ok and below[1] >= RING_SHARE * ring_len and below[2] >= EXACT_OUTER_RING_SHARE * ring_len
     centre_dark = dot < mid
     base = n_rings * ring_len
-    q = np.empty(samples)
-    for j in range(samples):
-        acc = 0.0
-        for r in range(n_code_rhos):
-            acc += values[base + r * samples + j]
-        q[j] = (acc * (1.0 / n_code_rhos) - mid) / scale
+    # code rings (inner first), each the mean of its sampling radii
+    q = np.empty((code_rings, samples))
+    for g in range(code_rings):
+        for j in range(samples):
+            acc = 0.0
+            for r in range(g * rhos_per_ring, (g + 1) * rhos_per_ring):
+                acc += values[base + r * samples + j]
+            q[g, j] = (acc * (1.0 / rhos_per_ring) - mid) / scale
     pc = 0.0
     ps = 0.0
-    for j in range(samples):
-        g = abs(q[(j + 1) % samples] - q[j])
-        pc += g * edge_cos[j]
-        ps += g * edge_sin[j]
+    for g in range(code_rings):  # edges of both rings
+        for j in range(samples):
+            d = abs(q[g, (j + 1) % samples] - q[g, j])
+            pc += d * edge_cos[j]
+            ps += d * edge_sin[j]
     phase = math.atan2(ps, pc) / n_bits
     ok = ok and math.hypot(pc, ps) > 0.5
-    soft = np.empty(n_bits)
+    n_cells = code_rings * n_bits
+    soft = np.empty(n_cells)
     norm = 0.0
     for b in range(n_bits):
         pos = phase * (samples / (2.0 * math.pi)) + sector_centres[b]
@@ -612,31 +623,57 @@ def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sec
         if i0 >= samples:
             i0 -= samples
         frac = pos - i0
-        soft[b] = q[i0] * (1.0 - frac) + q[(i0 + 1) % samples] * frac
-        norm += abs(soft[b])
+        for g in range(code_rings):
+            v = q[g, i0] * (1.0 - frac) + q[g, (i0 + 1) % samples] * frac
+            soft[g * n_bits + b] = v
+            norm += abs(v)
     norm = max(norm, 1e-9)
     rows = rotated_t.shape[1]
-    scores = np.zeros(rows)
-    for b in range(n_bits):  # (rows innermost: independent sums, which the compiler vectorises)
-        sb = soft[b]
-        for row in range(rows):
-            scores[row] += sb * rotated_t[b, row]
+    # score of row = sum_b soft[b] rotated_t[b, row], by chunks of CHUNK_CELLS cells: the sum over
+    # a chunk depends only on its CHUNK_CELLS-bit word, so it is tabulated once per reading
+    # (128 entries per chunk) and each row is a few look-ups instead of 28 products, which with
+    # 200+ codes x 14 rotations is most of a reading's time
+    n_chunks = chunks.shape[0]
+    partial = np.empty((n_chunks, 1 << CHUNK_CELLS))
+    for k in range(n_chunks):
+        lo = k * CHUNK_CELLS
+        width = min(CHUNK_CELLS, n_cells - lo)
+        acc = 0.0
+        for i in range(width):
+            acc -= soft[lo + i]
+        partial[k, 0] = acc
+        for i in range(width):
+            step = 1 << i
+            twice = 2.0 * soft[lo + i]
+            for m in range(step):
+                partial[k, m + step] = partial[k, m] + twice
     best = -math.inf
     best_row = 0
     second = -math.inf
     for row in range(rows):
-        score = scores[row] / norm
-        if score > best:
-            second = best
-            best = score
-            best_row = row
-        elif score > second:
-            second = score
+        score = 0.0
+        for k in range(n_chunks):
+            score += partial[k, chunks[k, row]]
+        # (the first test fails for almost every row: no mispredicted branches)
+        if score > second:
+            if score > best:
+                second = best
+                best = score
+                best_row = row
+            else:
+                second = score
+    best /= norm
+    second /= norm
     margin = best - second
-    errors = 0
+    errors = 0  # misread sectors: a sector is wrong when either of its cells is
     for b in range(n_bits):
-        s = 1.0 if soft[b] > 0.0 else (-1.0 if soft[b] < 0.0 else 0.0)
-        if s != rotated_t[b, best_row]:
+        wrong = False
+        for g in range(code_rings):
+            c = g * n_bits + b
+            s = 1.0 if soft[c] > 0.0 else (-1.0 if soft[c] < 0.0 else 0.0)
+            if s != rotated_t[c, best_row]:
+                wrong = True
+        if wrong:
             errors += 1
     # (a reading with no misread sector needs less margin: blur shrinks the narrow sectors'
     # soft bits, and with every sector right another code is at least 3 flips away)
@@ -652,7 +689,7 @@ def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sec
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def read_patterns_on_plane(gray, plane_centres, radii, pattern_local, to_norm, k, dist, n_rings, ring_len,
-                           n_code_rhos, edge_cos, edge_sin, sector_centres, rotated, min_contrast,
+                           n_code_rhos, edge_cos, edge_sin, sector_centres, rotated, chunks, min_contrast,
                            max_bit_errors, min_code_margin):
     """Patterns read around plane centres (M, 2) scaled by radii (M,), through to_norm and the lens.
 
@@ -671,7 +708,7 @@ def read_patterns_on_plane(gray, plane_centres, radii, pattern_local, to_norm, k
         _sample_pattern(gray, plane_centres[i, 0], plane_centres[i, 1], radii[i], pattern_local, to_norm, k, dist,
                         values)
         o, c, rot, err, mar, con, dark = read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin,
-                                                      sector_centres, rotated, min_contrast, max_bit_errors,
+                                                      sector_centres, rotated, chunks, min_contrast, max_bit_errors,
                                                       min_code_margin)
         ok[i], code[i], rotation[i], errors[i], margin[i], contrast[i] = o, c, rot, err, mar, con
     return ok, code, rotation, errors, margin, contrast
@@ -689,7 +726,7 @@ def _sample_pattern(gray, cx, cy, radius, pattern_local, to_norm, k, dist, value
 @njit(cache=True, nogil=True, error_model="numpy")
 def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays, min_step,
                     k, dist, to_plane, to_norm, to_floor, pattern_local, n_rings, ring_len, n_code_rhos,
-                    edge_cos, edge_sin, sector_centres, rotated, code_kinds, code_ids, min_contrast,
+                    edge_cos, edge_sin, sector_centres, rotated, chunks, code_kinds, code_ids, min_contrast,
                     max_bit_errors, min_code_margin, robot_radii, landmark_radii, m_per_px):
     """Candidates (M) to markers on their planes: Localiser._on_planes after refine_edges, compiled.
 
@@ -736,7 +773,7 @@ def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays
         r_out = pattern_radius(r_out, r_in, robot_radii)
         _sample_pattern(gray, cx, cy, r_out, pattern_local, to_norm, k, dist, values)
         ok, row, rotation, errors, margin, _, centre_dark = read_pattern(
-            values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sector_centres, rotated, min_contrast,
+            values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sector_centres, rotated, chunks, min_contrast,
             max_bit_errors, min_code_margin)
         if not ok:
             continue
@@ -763,6 +800,17 @@ def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays
 
 
 # ----------------------------------------------------------------------------- callers' entry
+def code_chunks(rotated_t: np.ndarray) -> np.ndarray:
+    """(K, R) int64 of a (cells, R) +-1 code table: bit i of [k, row] set where cell
+    k * CHUNK_CELLS + i of that row is +1 (the look-up form :func:`read_pattern` scores with)."""
+    cells, rows = rotated_t.shape
+    n_chunks = -(-cells // CHUNK_CELLS)
+    out = np.zeros((n_chunks, rows), np.int64)
+    for b in range(cells):
+        out[b // CHUNK_CELLS] |= (rotated_t[b] > 0).astype(np.int64) << (b % CHUNK_CELLS)
+    return out
+
+
 class _PatternTables:
     """The reading tables of testbed.vision.detector, in the dtypes and layout the kernels take."""
 
@@ -776,7 +824,8 @@ class _PatternTables:
         self.edge_cos = np.ascontiguousarray(detector._EDGE_COS, dtype=np.float64)
         self.edge_sin = np.ascontiguousarray(detector._EDGE_SIN, dtype=np.float64)
         self.sector_centres = np.ascontiguousarray(detector._SECTOR_CENTRE_SAMPLES, dtype=np.float64)
-        self.rotated_t = np.ascontiguousarray(detector._ROTATED.reshape(-1, markers.CODE_BITS).T, dtype=np.float64)
+        self.rotated_t = np.ascontiguousarray(detector._ROTATED_FLAT_T, dtype=np.float64)
+        self.chunks = code_chunks(self.rotated_t)
         self.kinds = np.ascontiguousarray(detector._ALL_KINDS, dtype=np.int64)
         self.ids = np.ascontiguousarray(detector._ALL_IDS, dtype=np.int64)
         g, gl = markers.ROBOT_GEOMETRY, markers.LANDMARK_GEOMETRY
@@ -826,6 +875,6 @@ class PlaneMeasurer:
             np.ascontiguousarray(expected_ids, dtype=np.int64), int(settings.rays),
             0.5 * float(settings.min_contrast), self.camera_matrix, self.distortion, self.to_plane, self.to_norm,
             self.to_floor, t.local, t.n_rings, t.ring_len, t.n_code_rhos, t.edge_cos, t.edge_sin,
-            t.sector_centres, t.rotated_t, t.kinds, t.ids, float(settings.min_contrast),
+            t.sector_centres, t.rotated_t, t.chunks, t.kinds, t.ids, float(settings.min_contrast),
             int(settings.max_bit_errors), float(settings.min_code_margin), t.robot_radii, t.landmark_radii,
             self.m_per_px)
