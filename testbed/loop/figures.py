@@ -161,16 +161,18 @@ def run_events(log: LogData) -> list[tuple[str, np.ndarray, np.ndarray]]:
     return out
 
 
-def contact_intervals(truth: np.ndarray, body_radius: float) -> list[tuple[float, float, int, int]]:
-    """Periods when two robots touch (centres closer than two body radii), from the true poses
-    (truth table (T, 1 + 3N)): [(start s, end s, robot a, robot b)], robots numbered from 1."""
+def contact_intervals(truth: np.ndarray, body_radius: float,
+                      tolerance: float = 0.0005) -> list[tuple[float, float, int, int]]:
+    """Periods when two robots touch (centres closer than two body radii plus ``tolerance``: the
+    contact engine holds touching bodies a few micrometres apart or overlapping), from the true
+    poses (truth table (T, 1 + 3N)): [(start s, end s, robot a, robot b)], robots numbered from 1."""
     t = truth[:, 0]
     n = (truth.shape[1] - 1) // 3
     xy = truth[:, 1:].reshape(len(t), n, 3)[:, :, :2]
     out = []
     for a in range(n):
         for b in range(a + 1, n):
-            touching = np.linalg.norm(xy[:, a] - xy[:, b], axis=1) < 2 * body_radius
+            touching = np.linalg.norm(xy[:, a] - xy[:, b], axis=1) < 2 * body_radius + tolerance
             if not touching.any():
                 continue
             edges = np.flatnonzero(np.diff(np.concatenate(([0], touching.astype(np.int8), [0]))))
@@ -184,7 +186,8 @@ _EVENT_STYLE = {"marker lost": "v", "marker found": "^", "robot stopped": "s", "
                 "localisation stale": "x", "command lost": "d", "all stopped": "X", "run started": ">",
                 "run terminated": "P", "run interrupted": "P", "run failed": "P", "robot unreachable": "<",
                 "robot back": "o", "robot resync": "*", "robot restarted": "p", "stop unacknowledged": "8",
-                "stop failed": "H", "command applied again": "+"}
+                "stop failed": "H", "command applied again": "+",
+                "robot contact": "D"}
 
 
 def unreachable_intervals(events, t_end: float) -> list[tuple[float, float, int]]:

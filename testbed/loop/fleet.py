@@ -108,8 +108,12 @@ class EmulatedRobots(FleetRobots):
         geometry = RobotGeometry(body_radius=scenario.robots.body_radius)
         arena = Arena(scenario.arena.width, scenario.arena.height)
         seed = int(rng.integers(0, 2**31 - 1))
+        from testbed.robots.contact_physics import ContactParameters
+
+        contact = ContactParameters() if scenario.robots.contacts == "rigid" else None
         self.world, self.urls = make_emulated_fleet(scenario.n_robots, initial, clock, settings,
-                                                    flavour=link.flavour, seed=seed, geometry=geometry, arena=arena)
+                                                    flavour=link.flavour, seed=seed, geometry=geometry, arena=arena,
+                                                    contact=contact)
         self._release = release_ports
         try:
             slowest = max(s.latency for s in settings)
@@ -122,8 +126,16 @@ class EmulatedRobots(FleetRobots):
         self._rates = [_rate_table(fw.flavour) for fw in self.world.firmwares]
         self._hook_apply_times()
         self._contacts_seen: set = set()
+        self._contacts_taken = 0
         self.collisions = 0
         self.t_end = None
+
+    def new_contacts(self) -> list[tuple[float, int, int]]:
+        """Robot-robot contacts begun since the last call: (t on the run's clock, robot a, robot b),
+        robots numbered 1..N, a < b."""
+        contacts = self.world.contacts[self._contacts_taken:]
+        self._contacts_taken = len(self.world.contacts)
+        return [(c.time - self.t0, c.robot + 1, c.other + 1) for c in contacts if c.kind == "robot"]
 
     def set_time_origin(self, t0: float) -> None:
         super().set_time_origin(t0)

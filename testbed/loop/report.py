@@ -122,6 +122,7 @@ def build_report(scenario: Scenario, log: LogData, formation, adjacency: np.ndar
         "control_steps": int(summary.control_steps),
         "markers_lost": counts["marker_lost"], "robot_stops": counts["robot_stopped"],
         "localisation_stale_stops": counts["localisation_stale"], "collisions": int(summary.collisions),
+        "contacts": list(getattr(summary, "contacts", [])),
         "interrupted": summary.interrupted, "wall_time_s": float(summary.wall_time),
         "sim_time_s": float(summary.sim_time),
         "speed_vs_realtime": float(summary.sim_time / summary.wall_time) if summary.wall_time else math.nan,
@@ -286,7 +287,11 @@ def report_markdown(report: dict) -> str:
               f"- Frames: {report['frames']} exposed, {report['frames_dropped']} dropped; control steps: "
               f"{report['control_steps']}; markers lost: {report['markers_lost']}; robots stopped for a lost "
               f"marker: {report['robot_stops']}; stops for stale localisation: {report['localisation_stale_stops']}.",
-              f"- Collisions between robots: {report['collisions']}.",
+              f"- Collisions between robots: {report['collisions']}"
+              + (" (" + ", ".join(f"robots {c['robots'][0]} and {c['robots'][1]} at {c['t']:.2f} s"
+                                  for c in report["contacts"][:5])
+                 + (f" and {len(report['contacts']) - 5} more" if len(report["contacts"]) > 5 else "") + ")"
+                 if report.get("contacts") else "") + ".",
               f"- {report['sim_time_s']:.1f} s of robot time in {report['wall_time_s']:.2f} s "
               f"({_fmt(report['speed_vs_realtime'], 'x', 1)} real time)."
               + (f" The run was {report['interrupted']}." if report["interrupted"] else "")]

@@ -54,6 +54,7 @@ EVENT_CODES = {
     "stop_unacknowledged": 16,   # a stop to the robot was not acknowledged
     "stop_failed": 17,           # stopping the robots raised an error (robot 0)
     "command_applied_again": 18, # the first command applied after a streak of lost ones
+    "robot_contact": 19,         # the robot's body touches another's (one row for each of the two)
 }
 EVENT_NAMES = {code: name for name, code in EVENT_CODES.items()}
 

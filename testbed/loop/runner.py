@@ -142,6 +142,7 @@ class LoopSummary:
     sim_time: float = 0.0
     stages_ms: dict = field(default_factory=dict)
     stop_failures: list = field(default_factory=list)   # stops that could not be sent, in words
+    contacts: list = field(default_factory=list)        # {"t", "robots": [a, b]}: robot-robot contacts begun
     robot_events: list = field(default_factory=list)    # {"t", "robot", "event", "detail"} from the robots
     commands_superseded: int = 0                         # batches passed over for a newer one (slow rounds)
     robots_moving_after_stop: int = -1                   # emulation's ground truth at the end; -1 unknown
@@ -358,7 +359,14 @@ class ClosedLoop:
                     self._losing = lost
 
     def _collect_robot_events(self) -> None:
-        """The robots' own fault events (unreachable, back, resynchronised) into the log."""
+        """The robots' own fault events (unreachable, back, resynchronised) and the contacts
+        between their bodies into the log."""
+        contacts = getattr(self.robots, "new_contacts", None)
+        if contacts is not None:
+            for t, a, b in contacts():
+                self.log.event(t, a, "robot_contact")
+                self.log.event(t, b, "robot_contact")
+                self.summary.contacts.append({"t": float(t), "robots": [int(a), int(b)]})
         take = getattr(self.robots, "new_events", None)
         if take is None:
             return

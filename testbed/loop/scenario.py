@@ -73,6 +73,9 @@ class RobotsSpec:
     min_separation: float = _f(0.12, "least distance between robot centres at the start (m)", minimum=0.0)
     wall_margin: float = _f(0.08, "least distance from a robot centre to a wall at the start (m)", minimum=0.0)
     body_radius: float = _f(0.037, "robot body radius (m); E-puck: 0.037", minimum=0.0, exclusive_min=True)
+    contacts: str = _f("rigid", "contacts between robots and with walls: 'rigid' (bodies push, slide and stall "
+                       "on their wheels' grip, never overlap) or 'none' (robots pass through each other; "
+                       "contacts are only counted)", choices=("rigid", "none"))
 
 
 @dataclass(frozen=True)

@@ -24,6 +24,7 @@ from testbed.robots.firmware import EmulatedFirmware, Flavour, flavour_by_name
 from testbed.robots.kinematics import RobotGeometry
 from testbed.robots.link import Link, LinkSettings
 from testbed.robots.urlhandler import register_url_handlers
+from testbed.robots.contact_physics import ContactParameters
 from testbed.robots.world import Arena, WheelNoise, World
 
 register_url_handlers()
@@ -86,7 +87,8 @@ def emulated_port(url: str) -> EmulatedPort:
 def make_emulated_fleet(n_robots: int, initial_poses, clock, link: LinkSettings | Sequence[LinkSettings] | None = None,
                         flavour: str = "epuck1", seed: int = 0, *, geometry: RobotGeometry | None = None,
                         arena: Arena | None = Arena(), noise: WheelNoise | None = None,
-                        name: str | None = None, boot_banner: bool = True) -> tuple[World, list[str]]:
+                        name: str | None = None, boot_banner: bool = True,
+                        contact: ContactParameters | None = ContactParameters()) -> tuple[World, list[str]]:
     """N emulated robots sharing one World; returns ``(world, urls)``.
 
     n_robots: N.
@@ -98,6 +100,8 @@ def make_emulated_fleet(n_robots: int, initial_poses, clock, link: LinkSettings 
     seed: seeds wheel noise and link jitter/faults; a run is reproducible for a seed.
     name: prefix of the URLs (default: a fresh ``fleetK``); URLs are ``emu://<name>-<i>``.
     boot_banner: whether the robots print their boot banner at the clock's current time.
+    contact: the rigid-body contacts' :class:`ContactParameters`; ``None``: robots pass through
+        each other.
 
     The world's ``firmwares`` and ``links`` lists hold robot i's firmware and link at index i.
     """
@@ -108,7 +112,8 @@ def make_emulated_fleet(n_robots: int, initial_poses, clock, link: LinkSettings 
         flavour = [name.strip() for name in flavour.split(",")]
     flavours = [flavour_by_name(f) for f in _per_robot(flavour, n_robots, "flavour", (str, Flavour))]
     start = clock.now()
-    world = World(initial_poses, geometry=geometry, arena=arena, noise=noise, seed=seed, start_time=start)
+    world = World(initial_poses, geometry=geometry, arena=arena, noise=noise, seed=seed, start_time=start,
+                  contact=contact)
     if world.n_robots != n_robots:
         raise ConfigurationError(
             f"initial_poses has {world.n_robots} rows but n_robots is {n_robots}; give one pose per robot"

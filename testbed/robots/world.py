@@ -13,8 +13,17 @@ a new segment at ``t``.
 
 Walls stop robots: a segment whose arc would take the body through a wall is integrated in
 small sub-steps with the body held inside the arena (it slides along the wall and keeps
-turning), and the contact is reported. Robot-robot contacts are detected and reported; there
-is no rigid-body response between robots.
+turning), and the contact is reported.
+
+Robots that come close to each other are handed to a rigid-body engine
+(:class:`~testbed.robots.contact_physics.ContactPhysics`, pymunk) for as long as they stay close:
+their bodies never overlap, a pushed robot slides or stalls against its wheels' grip on the
+floor, and walls act through the same engine. Their step counters keep counting what the motors
+turn, so a blocked robot's wheels slip on the floor as on the real robot. While no two robots
+are within a few millimetres of touching (checked from a bound on how fast the gaps can close,
+so at almost no cost) every robot stays on its exact arcs, and the world is the same, to the
+last bit, as without contact physics. During a contact the poses of the robots in it are those
+of the engine's steps (``ContactParameters.step``), interpolated between steps.
 
 Events from the outside (bytes arriving at a firmware over a link) are processed by the world
 in time order before it answers for a later time: see :meth:`World.add_event_source`.
@@ -23,6 +32,7 @@ in time order before it answers for a later time: see :meth:`World.add_event_sou
 from __future__ import annotations
 
 import bisect
+import math
 import random
 from dataclasses import dataclass
 from typing import Protocol
@@ -30,7 +40,17 @@ from typing import Protocol
 import numpy as np
 
 from testbed.errors import ConfigurationError
+from testbed.robots.contact_physics import ContactParameters, near_pairs
 from testbed.robots.kinematics import RobotGeometry, arc_bounding_box, integrate_arc
+
+#: A contact ends when the bodies' gap exceeds this (m): the engine keeps touching bodies a few
+#: micrometres apart or overlapping, and a pair rolling along each other must not flicker.
+CONTACT_RELEASE = 0.0005
+#: A contact starts at a gap below this (m): the engine's tolerated overlap is 0.01 mm.
+CONTACT_START = 0.00002
+#: Pairs further apart than two radii plus this (m) are bounded by the fastest robot's speed
+#: alone, so the check stays cheap for many robots.
+_LOOKOUT = 0.3
 
 
 @dataclass(frozen=True)
@@ -95,9 +115,9 @@ class _Segment:
     """Constant wheel speeds from ``t0`` on; pose and step counts at ``t0``."""
 
     __slots__ = ("t0", "x", "y", "th", "v", "w", "rate_l", "rate_r", "steps_l", "steps_r",
-                 "_safe_until", "_sub_t", "_sub_pose")
+                 "_safe_until", "_sub_t", "_sub_pose", "sample_t", "samples")
 
-    def __init__(self, t0, x, y, th, v, w, rate_l, rate_r, steps_l, steps_r):
+    def __init__(self, t0, x, y, th, v, w, rate_l, rate_r, steps_l, steps_r, physics=False):
         self.t0 = t0
         self.x, self.y, self.th = x, y, th
         self.v, self.w = v, w
@@ -106,6 +126,9 @@ class _Segment:
         self._safe_until = t0  # the arc up to here is known to stay inside the arena
         self._sub_t = None     # last sub-stepped time and pose (walls only)
         self._sub_pose = None
+        # in contact: the engine's poses at its step times, from t0 on (None: an exact arc)
+        self.sample_t = [t0] if physics else None
+        self.samples = [(x, y, th)] if physics else None
 
 
 class World:
@@ -121,11 +144,14 @@ class World:
     start_time: time of ``initial_poses`` (s).
     history: how far back (s) poses stay available for :meth:`poses_at`.
     wall_substep: sub-step (s) used only while a robot presses against a wall.
+    contact: :class:`ContactParameters` of the rigid-body contacts; ``None`` lets robots pass
+        through each other (contacts are still reported).
     """
 
     def __init__(self, initial_poses, geometry: RobotGeometry | None = None,
                  arena: Arena | None = Arena(), noise: WheelNoise | None = None, seed: int = 0,
-                 start_time: float = 0.0, history: float = 10.0, wall_substep: float = 0.005):
+                 start_time: float = 0.0, history: float = 10.0, wall_substep: float = 0.005,
+                 contact: ContactParameters | None = ContactParameters()):
         poses = np.asarray(initial_poses, dtype=float)
         if poses.ndim != 2 or poses.shape[1] != 3 or poses.shape[0] < 1:
             raise ConfigurationError(
@@ -174,7 +200,19 @@ class World:
         self.links: list = []
         self._active: set[tuple] = set()
         self._pose_cache: tuple | None = None  # (t, poses) of the last poses asked for
-        self._touch2 = (2.0 * self.geometry.body_radius) ** 2
+        self._touch2 = (2.0 * self.geometry.body_radius + CONTACT_START) ** 2
+        self._release2 = (2.0 * self.geometry.body_radius + CONTACT_RELEASE) ** 2
+        # contact physics: the engine is made on the first near contact (pymunk loads then)
+        self.contact = contact
+        self._physics = None
+        self._t_grid = self.time          # the engine's steps lie on t_grid + k * step
+        self._resolved = self.time        # contacts are resolved up to here
+        self._checked_at = self.time      # time of the last check of every pair's gap
+        self._safe_until = -math.inf      # no pair can come within the margin before this
+        self._speed_bound = np.zeros(self.n_robots)  # per robot: its fastest |v| since the check
+        self._pairs = (np.zeros(0, np.intp), np.zeros(0, np.intp), np.zeros(0))  # near pairs then
+        self._far_gap = _LOOKOUT          # gap of every pair not listed above, at least
+        self._resolving = False
 
     # -- events ------------------------------------------------------------------------------
 
@@ -211,6 +249,7 @@ class World:
         self.process_events_until(t)
         if t > self.time:
             self.time = t
+        self._resolve(self.time)
         self._detect_contacts(self.time)
 
     def poses(self) -> np.ndarray:
@@ -229,10 +268,12 @@ class World:
     def _poses_list(self, t: float) -> list:
         """Every robot's pose at ``t`` as tuples; the last answer is kept until a robot's wheels
         change (the loop asks for contacts and poses at the same time)."""
+        if t > self._resolved:
+            self._resolve(t)
         cached = self._pose_cache
         if cached is not None and cached[0] == t:
             return cached[1]
-        poses = [self._pose(i, t) for i in range(self.n_robots)]
+        poses = [self._pose_in(self._segment(i, t), t) for i in range(self.n_robots)]
         self._pose_cache = (t, poses)
         return poses
 
@@ -264,6 +305,14 @@ class World:
         before the robot's last change is moved to that change (commands never reorder).
         """
         self._pose_cache = None
+        if self.contact is not None:
+            if t < self._resolved:
+                if self._physics:
+                    t = self._resolved  # contacts are resolved up to here: act from now on
+                else:
+                    self._safe_until = -math.inf  # check every gap again at the next step
+            else:
+                self._resolve(t)
         track = self._tracks[robot]
         last = track[-1]
         if t < last.t0:
@@ -282,7 +331,12 @@ class World:
             v_r *= 1.0 + rng.gauss(0.0, std)
         v = 0.5 * (v_r + v_l)
         w = (v_r - v_l) * self._inverse_axle
-        seg = _Segment(t, x, y, th, v, w, float(left), float(right), steps_l, steps_r)
+        in_contact = self._physics is not None and robot in self._physics
+        seg = _Segment(t, x, y, th, v, w, float(left), float(right), steps_l, steps_r, physics=in_contact)
+        if in_contact:
+            self._physics.drive(robot, v, w)
+        elif self.contact is not None and abs(v) > self._speed_bound[robot]:
+            self._raise_speed_bound(robot, abs(v))
         if self.wheel_listeners:
             for listener in self.wheel_listeners:
                 listener(robot, t, left, right)
@@ -322,12 +376,15 @@ class World:
                 if abs(x) >= lim_x - 1e-9 or abs(y) >= lim_y - 1e-9:
                     active.add(("wall", i))
         touch2 = self._touch2
+        release2 = self._release2
+        was = self._active
         for i in range(self.n_robots):
             xi, yi, _ = poses[i]
             for j in range(i + 1, self.n_robots):
                 dx = poses[j][0] - xi
                 dy = poses[j][1] - yi
-                if dx * dx + dy * dy < touch2:
+                d2 = dx * dx + dy * dy
+                if d2 < touch2 or (d2 < release2 and ("robot", i, j) in was):
                     active.add(("robot", i, j))
         if active == self._active:
             return
@@ -337,6 +394,170 @@ class World:
             else:
                 self.contacts.append(Contact(t, "robot", key[1], key[2]))
         self._active = active
+
+    # -- contact physics ---------------------------------------------------------------------
+
+    @property
+    def in_contact_physics(self) -> list[int]:
+        """Robots (0-based) the rigid-body engine is moving now."""
+        return sorted(self._physics.members) if self._physics is not None else []
+
+    def _resolve(self, t: float) -> None:
+        """Resolve contacts up to ``t``: exact arcs while no pair can come close, engine steps
+        for the robots near a contact otherwise."""
+        if self.contact is None or t <= self._resolved or self._resolving:
+            return
+        self._resolving = True
+        try:
+            while self._resolved < t:
+                if not self._physics:
+                    if t <= self._safe_until:
+                        self._resolved = t
+                        return
+                    tc = max(self._resolved, self._safe_until)
+                    self._resolved = tc
+                    if self._check_gaps(tc):
+                        continue
+                self._physics_step(t)
+        finally:
+            self._resolving = False
+
+    def _state_at(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """Every robot's (N, 2) position and (N,) speed bound at ``t`` (t <= the last segment)."""
+        xy = np.empty((self.n_robots, 2))
+        speed = np.empty(self.n_robots)
+        physics = self._physics
+        for i, track in enumerate(self._tracks):
+            seg = track[-1]
+            if physics is not None and i in physics:
+                x, y, _ = physics.pose(i)
+                # a pushed robot may move faster than its wheels turn
+                speed[i] = max(abs(seg.v), physics.speed(i))
+            else:
+                x, y, _ = self._pose_in(seg, t)
+                speed[i] = abs(seg.v)
+            xy[i] = x, y
+        return xy, speed
+
+    def _near(self, xy: np.ndarray, speed: np.ndarray) -> tuple:
+        """Pairs within the look-out, their gaps beyond the margin and the time each needs to
+        close it at the robots' speed bounds."""
+        diameter = 2.0 * self.geometry.body_radius
+        i, j, d = near_pairs(xy, diameter + _LOOKOUT)
+        gap = d - diameter - self.contact.margin
+        closing = speed[i] + speed[j]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            reach = np.where(closing > 0, gap / closing, np.where(gap > 0, np.inf, -np.inf))
+        return i, j, gap, reach
+
+    def _check_gaps(self, tc: float) -> bool:
+        """Check every pair at ``tc`` (no robot in the engine); returns True when none can come
+        close within one engine step (then ``_safe_until`` says until when)."""
+        xy, speed = self._state_at(tc)
+        i, j, gap, reach = self._near(xy, speed)
+        h = self.contact.step
+        close = reach <= h
+        if np.any(close):
+            self._enter_physics(np.unique(np.concatenate([i[close], j[close]])), tc)
+            return False
+        self._checked_at = tc
+        self._speed_bound = speed
+        self._pairs = (i, j, gap)
+        fastest = float(speed.max()) if len(speed) else 0.0
+        far = (_LOOKOUT - self.contact.margin) / (2.0 * fastest) if fastest > 0 else math.inf
+        self._safe_until = tc + min(float(reach.min()) if len(reach) else math.inf, far)
+        return True
+
+    def _raise_speed_bound(self, robot: int, speed: float) -> None:
+        """Robot ``robot`` now moves faster than the bound of the last check: shorten the time
+        its pairs are known to stay apart."""
+        bound = self._speed_bound
+        bound[robot] = speed
+        i, j, gap = self._pairs
+        mine = (i == robot) | (j == robot)
+        tc = self._checked_at
+        until = self._safe_until
+        if np.any(mine):
+            closing = bound[i[mine]] + bound[j[mine]]
+            until = min(until, tc + float(np.min(gap[mine] / closing)))
+        far = (_LOOKOUT - self.contact.margin) / (2.0 * float(bound.max()))
+        self._safe_until = min(until, tc + far)
+
+    def _physics_engine(self):
+        if self._physics is None:
+            from testbed.robots.contact_physics import ContactPhysics
+
+            p = self.contact
+            if p.axle_length != self.geometry.axle_length:
+                p = ContactParameters(**{**p.__dict__, "axle_length": self.geometry.axle_length})
+            half = None if self.arena is None else (0.5 * self.arena.width, 0.5 * self.arena.height)
+            self._physics = ContactPhysics(self.geometry.body_radius, half, p)
+        return self._physics
+
+    def _enter_physics(self, robots, t: float) -> None:
+        physics = self._physics_engine()
+        for robot in robots:
+            robot = int(robot)
+            if robot in physics:
+                continue
+            track = self._tracks[robot]
+            last = track[-1]
+            x, y, th = self._pose_in(last, t)
+            dt = t - last.t0
+            seg = _Segment(t, x, y, th, last.v, last.w, last.rate_l, last.rate_r,
+                           last.steps_l + last.rate_l * dt, last.steps_r + last.rate_r * dt, physics=True)
+            self._replace_last(robot, seg)
+            physics.add(robot, (x, y, th), last.v, last.w)
+        self._pose_cache = None
+
+    def _leave_physics(self, robots, t: float) -> None:
+        physics = self._physics
+        for robot in robots:
+            track = self._tracks[robot]
+            last = track[-1]
+            x, y, th = physics.remove(robot)
+            dt = t - last.t0
+            seg = _Segment(t, x, y, th, last.v, last.w, last.rate_l, last.rate_r,
+                           last.steps_l + last.rate_l * dt, last.steps_r + last.rate_r * dt)
+            self._replace_last(robot, seg)
+        self._pose_cache = None
+
+    def _replace_last(self, robot: int, seg: _Segment) -> None:
+        track = self._tracks[robot]
+        if seg.t0 == track[-1].t0:
+            track[-1] = seg
+        else:
+            track.append(seg)
+            self._starts[robot].append(seg.t0)
+
+    def _physics_step(self, t: float) -> None:
+        """One engine step from the resolved time towards ``t`` (ending on the step grid or at
+        ``t``); robots join and leave the engine at its start."""
+        tk = self._resolved
+        h = self.contact.step
+        k = math.floor((tk - self._t_grid) / h + 1e-9) + 1
+        t_next = min(t, self._t_grid + k * h)
+        physics = self._physics
+        xy, speed = self._state_at(tk)
+        i, j, _, reach = self._near(xy, speed)
+        close = reach <= h
+        near = set(np.concatenate([i[close], j[close]]).tolist())
+        leaving = [r for r in physics.members if r not in near]
+        if leaving:
+            self._leave_physics(leaving, tk)
+        joining = [r for r in near if r not in physics]
+        if joining:
+            self._enter_physics(joining, tk)
+        if not physics.members:
+            self._safe_until = -math.inf  # every pair is checked again before the arcs go on
+            return
+        physics.step(t_next - tk)
+        for robot in physics.members:
+            seg = self._tracks[robot][-1]
+            seg.sample_t.append(t_next)
+            seg.samples.append(physics.pose(robot))
+        self._resolved = t_next
+        self._pose_cache = None
 
     # -- internals ---------------------------------------------------------------------------
 
@@ -354,12 +575,16 @@ class World:
         return track[k]
 
     def _pose(self, robot: int, t: float) -> tuple[float, float, float]:
+        if t > self._resolved:
+            self._resolve(t)
         return self._pose_in(self._segment(robot, t), t)
 
     def _pose_in(self, seg: _Segment, t: float) -> tuple[float, float, float]:
         dt = t - seg.t0
         if dt <= 0.0:
             return seg.x, seg.y, seg.th
+        if seg.sample_t is not None:
+            return _interpolate(seg, t)
         if self._limits is None or t <= seg._safe_until:
             return integrate_arc(seg.x, seg.y, seg.th, seg.v, seg.w, dt)
         lim_x, lim_y = self._limits
@@ -409,3 +634,15 @@ class World:
             x = min(max(x, -lim_x), lim_x)
             y = min(max(y, -lim_y), lim_y)
         return x, y, th
+
+
+def _interpolate(seg: _Segment, t: float) -> tuple[float, float, float]:
+    """Pose at ``t`` of a segment moved by the contact engine: linear between its steps."""
+    ts = seg.sample_t
+    if t >= ts[-1]:
+        return seg.samples[-1]
+    k = bisect.bisect_right(ts, t) - 1
+    t0, t1 = ts[k], ts[k + 1]
+    (x0, y0, a0), (x1, y1, a1) = seg.samples[k], seg.samples[k + 1]
+    f = (t - t0) / (t1 - t0)
+    return x0 + f * (x1 - x0), y0 + f * (y1 - y0), a0 + f * (a1 - a0)
