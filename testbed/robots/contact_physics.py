@@ -208,5 +208,8 @@ class ContactPhysics:
         vx, vy = self.members[robot][0].velocity
         return math.hypot(vx, vy) / _MM
 
-    def angular_velocity(self, robot: int) -> float:
-        return self.members[robot][0].angular_velocity
+    def velocity(self, robot: int) -> tuple[float, float, float]:
+        """(vx m/s, vy m/s, turn rate rad/s) of the robot's body."""
+        disc = self.members[robot][0]
+        vx, vy = disc.velocity
+        return vx / _MM, vy / _MM, disc.angular_velocity

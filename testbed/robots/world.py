@@ -115,7 +115,7 @@ class _Segment:
     """Constant wheel speeds from ``t0`` on; pose and step counts at ``t0``."""
 
     __slots__ = ("t0", "x", "y", "th", "v", "w", "rate_l", "rate_r", "steps_l", "steps_r",
-                 "_safe_until", "_sub_t", "_sub_pose", "sample_t", "samples")
+                 "_safe_until", "_sub_t", "_sub_pose", "sample_t", "samples", "sample_v")
 
     def __init__(self, t0, x, y, th, v, w, rate_l, rate_r, steps_l, steps_r, physics=False):
         self.t0 = t0
@@ -129,6 +129,7 @@ class _Segment:
         # in contact: the engine's poses at its step times, from t0 on (None: an exact arc)
         self.sample_t = [t0] if physics else None
         self.samples = [(x, y, th)] if physics else None
+        self.sample_v = [(0.0, 0.0, 0.0)] if physics else None  # velocity at the last sample
 
 
 class World:
@@ -332,8 +333,10 @@ class World:
         v = 0.5 * (v_r + v_l)
         w = (v_r - v_l) * self._inverse_axle
         in_contact = self._physics is not None and robot in self._physics
-        seg = _Segment(t, x, y, th, v, w, float(left), float(right), steps_l, steps_r, physics=in_contact)
+        seg = _Segment(t, x, y, th, v, w, float(left), float(right), steps_l, steps_r)
         if in_contact:
+            # the engine's poses go on in the same list: the new rates act from its next step
+            seg.sample_t, seg.samples, seg.sample_v = last.sample_t, last.samples, last.sample_v
             self._physics.drive(robot, v, w)
         elif self.contact is not None and abs(v) > self._speed_bound[robot]:
             self._raise_speed_bound(robot, abs(v))
@@ -418,7 +421,8 @@ class World:
                     self._resolved = tc
                     if self._check_gaps(tc):
                         continue
-                self._physics_step(t)
+                if not self._physics_step(t):
+                    return
         finally:
             self._resolving = False
 
@@ -506,6 +510,7 @@ class World:
             dt = t - last.t0
             seg = _Segment(t, x, y, th, last.v, last.w, last.rate_l, last.rate_r,
                            last.steps_l + last.rate_l * dt, last.steps_r + last.rate_r * dt, physics=True)
+            seg.sample_v[0] = (last.v * math.cos(th), last.v * math.sin(th), last.w)
             self._replace_last(robot, seg)
             physics.add(robot, (x, y, th), last.v, last.w)
         self._pose_cache = None
@@ -530,13 +535,20 @@ class World:
             track.append(seg)
             self._starts[robot].append(seg.t0)
 
-    def _physics_step(self, t: float) -> None:
-        """One engine step from the resolved time towards ``t`` (ending on the step grid or at
-        ``t``); robots join and leave the engine at its start."""
+    def _physics_step(self, t: float) -> bool:
+        """One engine step from the resolved time to the next point of the step grid, if that is
+        not after ``t`` (returns False otherwise); robots join and leave the engine at its start.
+
+        The engine only ever takes whole steps of the grid (its solver wants a steady step),
+        except the first step after robots join off the grid; so its result does not depend on
+        when poses are asked for. A command to a robot in the engine acts from the next step.
+        """
         tk = self._resolved
         h = self.contact.step
         k = math.floor((tk - self._t_grid) / h + 1e-9) + 1
-        t_next = min(t, self._t_grid + k * h)
+        t_next = self._t_grid + k * h
+        if t_next > t:
+            return False
         physics = self._physics
         xy, speed = self._state_at(tk)
         i, j, _, reach = self._near(xy, speed)
@@ -550,14 +562,16 @@ class World:
             self._enter_physics(joining, tk)
         if not physics.members:
             self._safe_until = -math.inf  # every pair is checked again before the arcs go on
-            return
+            return True
         physics.step(t_next - tk)
         for robot in physics.members:
             seg = self._tracks[robot][-1]
             seg.sample_t.append(t_next)
             seg.samples.append(physics.pose(robot))
+            seg.sample_v[0] = physics.velocity(robot)
         self._resolved = t_next
         self._pose_cache = None
+        return True
 
     # -- internals ---------------------------------------------------------------------------
 
@@ -640,7 +654,11 @@ def _interpolate(seg: _Segment, t: float) -> tuple[float, float, float]:
     """Pose at ``t`` of a segment moved by the contact engine: linear between its steps."""
     ts = seg.sample_t
     if t >= ts[-1]:
-        return seg.samples[-1]
+        # beyond the engine's last step (the next one is not due yet): at its last velocity
+        x, y, th = seg.samples[-1]
+        vx, vy, w = seg.sample_v[0]
+        dt = t - ts[-1]
+        return x + vx * dt, y + vy * dt, th + w * dt
     k = bisect.bisect_right(ts, t) - 1
     t0, t1 = ts[k], ts[k + 1]
     (x0, y0, a0), (x1, y1, a1) = seg.samples[k], seg.samples[k + 1]

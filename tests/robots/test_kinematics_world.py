@@ -107,7 +107,9 @@ def test_wall_stops_robot_and_contact_reported():
 
 
 def test_robot_robot_contact_reported_without_physics():
-    world = World([[-0.2, 0.0, 0.0], [0.2, 0.0, math.pi]])
+    # contact=None: the pass-through world (robots.contacts = "none"); the engine's own tests are
+    # in test_contact_physics.py
+    world = World([[-0.2, 0.0, 0.0], [0.2, 0.0, math.pi]], contact=None)
     world.set_wheel_rates(0, 0.0, 500, 500)
     world.set_wheel_rates(1, 0.0, 500, 500)
     for t in np.arange(0.0, 4.0, 0.05):
