@@ -108,3 +108,172 @@ class ConsensusFormation(Formation):
 
     def velocities(self, t: float) -> np.ndarray:
         return np.zeros((self.n_robots, self.dims))
+
+
+def _check_count(n_robots: int) -> int:
+    if int(n_robots) != n_robots or n_robots < 1:
+        raise ConfigurationError(f"a formation needs a whole number of robots >= 1, got {n_robots!r}")
+    return int(n_robots)
+
+
+def _check_spacing(spacing: float) -> float:
+    if not (np.isfinite(spacing) and spacing > 0):
+        raise ConfigurationError(f"formation spacing must be > 0 m, got {spacing!r}")
+    return float(spacing)
+
+
+def _rotated(points: np.ndarray, angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return points @ np.array([[c, s], [-s, c]])
+
+
+class StaticFormation(Formation):
+    """Any fixed set of offsets (N, 2) m, centred on their mean (the centre is free, eq. 2)."""
+
+    def __init__(self, points) -> None:
+        p = np.asarray(points, dtype=float)
+        if p.ndim != 2 or p.shape[1] != 2 or len(p) < 1:
+            raise ConfigurationError(f"formation points must be a list of [x, y] pairs, got shape {p.shape}")
+        if not np.all(np.isfinite(p)):
+            raise ConfigurationError("formation points must be finite numbers (m)")
+        self._points = p - p.mean(axis=0)
+        self.n_robots = len(p)
+
+    def positions(self, t: float) -> np.ndarray:
+        return self._points.copy()
+
+    def velocities(self, t: float) -> np.ndarray:
+        return np.zeros((self.n_robots, 2))
+
+
+class CircleFormation(StaticFormation):
+    """N robots evenly spaced on a circle: the polygon of Section V-C with its radius either
+    given or chosen so that neighbours are ``spacing`` apart along the chord."""
+
+    def __init__(self, n_robots: int, radius: float | None = None, phase: float = 0.0,
+                 spacing: float | None = None) -> None:
+        n = _check_count(n_robots)
+        if radius is None:
+            if spacing is None:
+                raise ConfigurationError("a circle formation needs its radius or the spacing between robots")
+            radius = _check_spacing(spacing) / (2 * np.sin(np.pi / n)) if n > 1 else 0.0
+        _check_polygon(n, radius)
+        super().__init__(PolygonFormation(n, radius, phase).positions(0.0))
+        self.radius = float(radius)
+
+
+class GridFormation(StaticFormation):
+    """N robots on a square grid of ``spacing`` m, ``columns`` per row (default ceil(sqrt N)),
+    filled row by row from the top; a partial last row is centred. Rotated by ``angle`` rad."""
+
+    def __init__(self, n_robots: int, spacing: float, columns: int = 0, angle: float = 0.0) -> None:
+        n = _check_count(n_robots)
+        spacing = _check_spacing(spacing)
+        cols = int(columns) if columns else int(np.ceil(np.sqrt(n)))
+        if cols < 1:
+            raise ConfigurationError(f"grid columns must be >= 1, got {columns!r}")
+        rows = -(-n // cols)
+        k = np.arange(n)
+        row, col = k // cols, k % cols
+        in_row = np.where(row == rows - 1, n - (rows - 1) * cols, cols)
+        x = (col - (in_row - 1) / 2.0) * spacing
+        y = ((rows - 1) / 2.0 - row) * spacing
+        super().__init__(_rotated(np.column_stack([x, y]), angle))
+        self.spacing, self.columns = spacing, cols
+
+
+class LineFormation(StaticFormation):
+    """N robots on a straight line, ``spacing`` m apart, at ``angle`` rad from the x axis."""
+
+    def __init__(self, n_robots: int, spacing: float, angle: float = 0.0) -> None:
+        n = _check_count(n_robots)
+        spacing = _check_spacing(spacing)
+        s = (np.arange(n) - (n - 1) / 2.0) * spacing
+        super().__init__(np.column_stack([s * np.cos(angle), s * np.sin(angle)]))
+        self.spacing = spacing
+
+
+class StrokeFormation(StaticFormation):
+    """N robots spread evenly by length along polylines (letters drawn as strokes).
+
+    strokes: a list of polylines, each a list of [x, y] points (m); a robot sits at each end
+    of every stroke, the rest evenly along the total length, so any N >= the number of
+    strokes draws the same letters. ``scale`` multiplies the coordinates.
+    """
+
+    def __init__(self, n_robots: int, strokes, scale: float = 1.0) -> None:
+        n = _check_count(n_robots)
+        lines = [np.asarray(s, dtype=float) * float(scale) for s in strokes]
+        if not lines or any(s.ndim != 2 or s.shape[1] != 2 or len(s) < 1 for s in lines):
+            raise ConfigurationError("formation strokes must be a list of polylines, each a list of [x, y] points")
+        lengths = [float(np.sum(np.hypot(*np.diff(s, axis=0).T))) for s in lines]
+        total = sum(lengths)
+        if n < len(lines) or (total == 0 and n > len(lines)):
+            raise ConfigurationError(f"{n} robots cannot draw {len(lines)} strokes of total length {total:.3f} m: "
+                                     "give at least one robot per stroke, and strokes of non-zero length")
+        # robots per stroke by length (largest remainders), at least one each
+        share = np.array(lengths) / total * (n - len(lines)) if total > 0 else np.zeros(len(lines))
+        extra = np.floor(share).astype(int)
+        order = np.argsort(-(share - extra), kind="stable")
+        extra[order[: (n - len(lines)) - int(extra.sum())]] += 1
+        points = []
+        for s, length, k in zip(lines, lengths, extra + 1):
+            if length == 0:
+                points.extend([s[0]] * k)  # a dot (its robots would coincide: the scenario refuses k > 1)
+                continue
+            along = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(s, axis=0).T))])
+            at = np.linspace(0.0, length, k) if k > 1 else np.array([0.5 * length])
+            points.extend(np.column_stack([np.interp(at, along, s[:, 0]), np.interp(at, along, s[:, 1])]))
+        super().__init__(np.array(points))
+
+
+def minimum_spacing(points: np.ndarray) -> float:
+    """Smallest distance between two formation places (m); inf for fewer than two."""
+    p = np.asarray(points, dtype=float)
+    if len(p) < 2:
+        return float("inf")
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(p).query(p, k=2)
+    return float(d[:, 1].min())
+
+
+class AssignedFormation(Formation):
+    """A formation whose places are handed to the robots by a permutation: robot i takes place
+    ``order[i]`` of ``base``. See :func:`nearest_assignment`."""
+
+    def __init__(self, base: Formation, order) -> None:
+        self.base = base
+        self.order = np.asarray(order, dtype=int)
+        self.n_robots = base.n_robots
+        if sorted(self.order.tolist()) != list(range(self.n_robots)):
+            raise ConfigurationError("a formation assignment must be a permutation of the robots")
+
+    def positions(self, t: float) -> np.ndarray:
+        return self.base.positions(t)[self.order]
+
+    def velocities(self, t: float) -> np.ndarray:
+        return self.base.velocities(t)[self.order]
+
+
+def nearest_assignment(start_xy, places) -> np.ndarray:
+    """The permutation (N,) giving robot i place ``order[i]`` that minimises the sum of squared
+    distances from each robot's start to its place, both taken about their centroids (the
+    formation's centre is free).
+
+    With every robot moving towards its place at a common pace this assignment makes paths
+    that do not cross (Turpin, Michael, Kumar: concurrent assignment and planning of
+    trajectories, 2014), which for many robots avoids most of the contacts a random
+    assignment causes.
+    """
+    from scipy.optimize import linear_sum_assignment
+
+    a = np.asarray(start_xy, dtype=float)
+    b = np.asarray(places, dtype=float)
+    a = a - a.mean(axis=0)
+    b = b - b.mean(axis=0)
+    cost = ((a[:, None, :] - b[None, :, :]) ** 2).sum(axis=2)
+    rows, cols = linear_sum_assignment(cost)
+    order = np.empty(len(a), dtype=int)
+    order[rows] = cols
+    return order

@@ -246,3 +246,72 @@ def sparse_laplacian(adjacency_csr):
 
     degree = np.asarray(adjacency_csr.sum(axis=1)).ravel()
     return (sp.diags(degree) - adjacency_csr).tocsr()
+
+
+def components(adjacency) -> np.ndarray:
+    """Connected component of each robot (N,) of the undirected version of a graph, numbered
+    0.. in order of their lowest robot."""
+    a = np.asarray(adjacency) > 0
+    a = a | a.T
+    label = np.full(len(a), -1)
+    k = 0
+    for start in range(len(a)):
+        if label[start] >= 0:
+            continue
+        label[start] = k
+        frontier = [start]
+        while frontier:
+            nxt = np.flatnonzero(a[frontier].any(axis=0) & (label < 0))
+            label[nxt] = k
+            frontier = list(nxt)
+        k += 1
+    return label
+
+
+def k_nearest(positions, k: int = 4) -> np.ndarray:
+    """Undirected graph joining each robot to its ``k`` nearest (by ``positions`` (N, 2), e.g. the
+    places of the formation), made connected if it is not: while it falls apart, the closest
+    pair of robots in different parts is joined (so a gap in the shape costs one edge)."""
+    p = np.asarray(positions, dtype=float)
+    n = _check_count(len(p))
+    if p.ndim != 2 or p.shape[1] != 2:
+        raise ConfigurationError(f"k_nearest needs (N, 2) positions, got shape {p.shape}")
+    if int(k) != k or k < 1:
+        raise ConfigurationError(f"k_nearest needs k >= 1 neighbours, got {k!r}")
+    k = min(int(k), n - 1)
+    d = np.hypot(p[:, None, 0] - p[None, :, 0], p[:, None, 1] - p[None, :, 1])
+    np.fill_diagonal(d, np.inf)
+    nearest = np.argsort(d, axis=1, kind="stable")[:, :k]
+    a = np.zeros((n, n))
+    a[np.repeat(np.arange(n), k), nearest.ravel()] = 1
+    a = np.maximum(a, a.T)
+    label = components(a)
+    while label.max() > 0:
+        apart = label[:, None] != label[None, :]
+        i, j = np.unravel_index(np.argmin(np.where(apart, d, np.inf)), d.shape)
+        a[i, j] = a[j, i] = 1
+        label = components(a)
+    return a
+
+
+def spanning_tree(n_robots: int, branching: int = 2, seed: int | None = None, closed: bool = True) -> np.ndarray:
+    """Directed spanning tree rooted at robot 1: each robot receives from its parent, robots
+    taken in order (or shuffled with ``seed``) and each parent has at most ``branching`` children.
+
+    The bare tree (``closed=False``) has a spanning tree but is not strongly connected, which the
+    paper's Theorem 2 requires (Assumption 5): no bound is claimed for it. ``closed=True`` also
+    lets the root receive from every leaf, which makes it strongly connected and keeps it sparse.
+    """
+    n = _check_count(n_robots)
+    if int(branching) != branching or branching < 1:
+        raise ConfigurationError(f"spanning_tree needs branching >= 1, got {branching!r}")
+    order = np.arange(n) if seed is None else np.concatenate(
+        [[0], 1 + np.random.default_rng(seed).permutation(n - 1)])
+    a = np.zeros((n, n))
+    for k in range(1, n):
+        child, parent = order[k], order[(k - 1) // int(branching)]
+        a[child, parent] = 1
+    if closed:
+        leaves = np.flatnonzero(a.sum(axis=0) == 0)  # nobody receives from them
+        a[0, leaves] = 1
+    return a

@@ -18,10 +18,16 @@ def adjacency_of(scenario: Scenario) -> np.ndarray:
     g, n = scenario.graph, scenario.n_robots
     if n < 2:
         return np.zeros((n, n))
+    seed = scenario.seed if g.seed < 0 else g.seed
     makers = {
         "paper-fig9": graphs.paper_graph_fig9, "paper-fig2": graphs.paper_graph_fig2,
         "ring": lambda: graphs.ring(n), "line": lambda: graphs.line(n), "star": lambda: graphs.star(n),
         "complete": lambda: graphs.complete(n), "custom": lambda: np.array(g.adjacency, dtype=float),
+        # neighbours in the formation each robot is to take (after any assignment)
+        "k-nearest": lambda: graphs.k_nearest(formation_of(scenario).positions(0.0), g.k),
+        "random": lambda: graphs.random_connected(n, g.edge_probability, seed=seed),
+        "spanning-tree": lambda: graphs.spanning_tree(n, g.branching, seed=None if g.seed < 0 else g.seed,
+                                                      closed=g.closed),
     }
     a = np.asarray(makers[g.topology](), dtype=float)
     if g.undirected:
@@ -29,14 +35,38 @@ def adjacency_of(scenario: Scenario) -> np.ndarray:
     return a
 
 
-def formation_of(scenario: Scenario):
-    """The scenario's formation: ``positions(t)`` (N, 2) and ``velocities(t)`` (N, 2)."""
-    from testbed.control.formations import PolygonFormation, RotatingFormation
+def base_formation_of(scenario: Scenario):
+    """The scenario's formation shape, place i for robot i: ``positions(t)`` (N, 2) and
+    ``velocities(t)`` (N, 2)."""
+    from testbed.control import formations as fm
 
     f, n = scenario.formation, scenario.n_robots
     if f.shape == "rotating":
-        return RotatingFormation(n, f.radius, f.period, f.phase)
-    return PolygonFormation(n, f.radius, f.phase)
+        return fm.RotatingFormation(n, f.radius, f.period, f.phase)
+    if f.shape == "circle":
+        return fm.CircleFormation(n, spacing=f.spacing, phase=f.phase)
+    if f.shape == "grid":
+        return fm.GridFormation(n, f.spacing, f.columns, f.phase)
+    if f.shape == "line":
+        return fm.LineFormation(n, f.spacing, f.phase)
+    if f.shape == "points":
+        return fm.StaticFormation(np.asarray(f.points, dtype=float) * f.scale)
+    if f.shape == "strokes":
+        return fm.StrokeFormation(n, f.strokes, f.scale)
+    return fm.PolygonFormation(n, f.radius, f.phase)
+
+
+def formation_of(scenario: Scenario, start: np.ndarray | None = None):
+    """The scenario's formation with its places handed to the robots (``formation.assignment``):
+    ``positions(t)`` (N, 2) and ``velocities(t)`` (N, 2). ``start`` (N, 3): the initial poses
+    a 'nearest' assignment is made from (default: :func:`initial_poses`)."""
+    base = base_formation_of(scenario)
+    if scenario.formation.assignment != "nearest" or scenario.n_robots < 2:
+        return base
+    from testbed.control.formations import AssignedFormation, nearest_assignment
+
+    start = initial_poses(scenario) if start is None else np.asarray(start, dtype=float)
+    return AssignedFormation(base, nearest_assignment(start[:, :2], base.positions(0.0)))
 
 
 def consensus_weights(adjacency: np.ndarray) -> np.ndarray:
@@ -67,11 +97,21 @@ def initial_poses(scenario: Scenario) -> np.ndarray:
     half_h = scenario.arena.height / 2 - r.wall_margin
     if half_w <= 0 or half_h <= 0:
         raise ScenarioError(scenario.source, "robots.wall_margin", "leaves no room in the arena for robots")
-    formation = formation_of(scenario).positions(0.0)
-    weights = consensus_weights(adjacency_of(scenario))
+    base = base_formation_of(scenario)
+    formation = base.positions(0.0)
+    if scenario.formation.assignment == "nearest" or scenario.graph.topology == "k-nearest":
+        # the graph or the places follow from these poses; the centre the protocol keeps is
+        # the plain mean for the undirected graphs used with them (a permutation leaves it)
+        weights = np.full(n, 1.0 / n)
+    else:
+        weights = consensus_weights(adjacency_of(scenario))
     # the centre drifts while robots saturate, so keep a margin from the walls
-    room_x = scenario.arena.width / 2 - scenario.formation.radius - r.body_radius - 0.06
-    room_y = scenario.arena.height / 2 - scenario.formation.radius - r.body_radius - 0.06
+    if scenario.formation.shape in ("polygon", "rotating"):
+        extent = np.array([scenario.formation.radius, scenario.formation.radius])
+    else:
+        extent = np.abs(formation).max(axis=0)
+    room_x = scenario.arena.width / 2 - extent[0] - r.body_radius - 0.06
+    room_y = scenario.arena.height / 2 - extent[1] - r.body_radius - 0.06
     for _ in range(2000):
         poses = np.empty((n, 3))
         placed = 0

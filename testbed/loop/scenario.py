@@ -63,7 +63,8 @@ class ArenaSpec:
 
 @dataclass(frozen=True)
 class RobotsSpec:
-    count: int = _f(4, "number of robots", minimum=1, maximum=64)
+    count: int = _f(4, "number of robots (with vision.mode = 'localiser' at most as many as the marker "
+                    "family has robot IDs)", minimum=1, maximum=10000)
     marker_ids: list = _f([], "marker id of each robot, in robot order (default 1..count)", shape="ints")
     placement: str = _f("random", "initial poses: 'random' (seeded, non-overlapping) or 'given'",
                         choices=("random", "given"))
@@ -80,8 +81,18 @@ class RobotsSpec:
 
 @dataclass(frozen=True)
 class GraphSpec:
-    topology: str = _f("paper-fig9", "communication graph", choices=(
-        "paper-fig9", "paper-fig2", "ring", "line", "star", "complete", "custom"))
+    topology: str = _f("paper-fig9", "communication graph: the paper's, ring, line, star, complete, "
+                       "'k-nearest' (each robot's k nearest places in the formation), 'random' (connected, "
+                       "seeded), 'spanning-tree' (directed, rooted at robot 1) or 'custom'", choices=(
+        "paper-fig9", "paper-fig2", "ring", "line", "star", "complete", "k-nearest", "random", "spanning-tree",
+        "custom"))
+    k: int = _f(4, "neighbours of each robot for topology = 'k-nearest'", minimum=1)
+    edge_probability: float = _f(0.1, "chance of each extra edge for topology = 'random' (a spanning ring is "
+                                 "always there)", minimum=0.0, maximum=1.0)
+    branching: int = _f(2, "children of each robot for topology = 'spanning-tree'", minimum=1)
+    closed: bool = _f(True, "'spanning-tree': the root also receives from every leaf (strongly connected, as "
+                      "Theorem 2 needs); false: the bare tree, which no theorem covers")
+    seed: int = _f(-1, "seed of a 'random' or shuffled 'spanning-tree' graph (-1: the scenario's seed)")
     adjacency: list = _f([], "adjacency matrix (a_ij = 1 when robot i receives from j) for topology = 'custom'",
                          shape="matrix")
     undirected: bool = _f(False, "make the graph undirected (a_ij = a_ji = 1 for every edge)")
@@ -89,11 +100,23 @@ class GraphSpec:
 
 @dataclass(frozen=True)
 class FormationSpec:
-    shape: str = _f("polygon", "'polygon' (static, Sec. V-C) or 'rotating' (time-varying, Sec. V-D)",
-                    choices=("polygon", "rotating"))
+    shape: str = _f("polygon", "'polygon' (static, Sec. V-C), 'rotating' (time-varying, Sec. V-D), 'circle' "
+                    "(a polygon, radius from spacing), 'grid', 'line', 'points' (given places) or 'strokes' "
+                    "(robots spread along polylines: letters)",
+                    choices=("polygon", "rotating", "circle", "grid", "line", "points", "strokes"))
     radius: float = _f(0.30, "formation radius R (m)", minimum=0.0, exclusive_min=True)
     phase: float = _f(math.pi / 4, "angle psi of robot 1 from the x axis (rad)")
     period: float = _f(50.2655, "rotation period T (s) of a rotating formation", minimum=0.0, exclusive_min=True)
+    spacing: float = _f(0.15, "distance between neighbours (m) of a 'grid', 'line' or 'circle' formation",
+                        minimum=0.0, exclusive_min=True)
+    columns: int = _f(0, "robots per row of a 'grid' (0: ceil(sqrt(count)))", minimum=0)
+    points: list = _f([], "places [[x, y], ...] (m) of a 'points' formation, one per robot", shape="points")
+    strokes: list = _f([], "polylines [[[x, y], ...], ...] (m) a 'strokes' formation spreads the robots along",
+                       shape="strokes")
+    scale: float = _f(1.0, "factor on the coordinates of 'points' and 'strokes'", minimum=0.0, exclusive_min=True)
+    assignment: str = _f("given", "which robot takes which place: 'given' (robot i the i-th) or 'nearest' (the "
+                         "assignment with the least total squared travel from the start, so paths do not cross)",
+                         choices=("given", "nearest"))
 
 
 @dataclass(frozen=True)
@@ -470,6 +493,15 @@ def _check_list(source: str, key: str, meta: dict, value: Any) -> list:
         return rows
     if shape == "faults":
         return [_check_fault(source, f"{key}[{i}]", item) for i, item in enumerate(value)]
+    if shape == "points":
+        rows = [numbers(row, f"{key}[{i}]") for i, row in enumerate(value)]
+        for i, row in enumerate(rows):
+            if len(row) != 2:
+                raise ScenarioError(source, f"{key}[{i}]", f"must be [x, y] in m (got {row!r})")
+        return rows
+    if shape == "strokes":
+        return [_check_list(source, f"{key}[{i}]", {**meta, "shape": "points"}, stroke)
+                for i, stroke in enumerate(value)]
     raise AssertionError(shape)  # a field without a known shape is a programming error
 
 
@@ -572,6 +604,14 @@ def _check_consistency(s: Scenario) -> None:
     elif g.topology == "paper-fig2" and n != 6:
         raise ScenarioError(src, "graph.topology", f"'paper-fig2' is the paper's 6-robot graph; robots.count "
                             f"is {n}")
+    f = s.formation
+    if f.shape == "points" and len(f.points) != n:
+        raise ScenarioError(src, "formation.points", f"must give one place [x, y] per robot ({n}), got {len(f.points)}")
+    if f.shape == "strokes" and not f.strokes:
+        raise ScenarioError(src, "formation.strokes", "a 'strokes' formation needs at least one polyline")
+    if f.shape not in ("points", "strokes") and (f.points or f.strokes):
+        raise ScenarioError(src, "formation.points" if f.points else "formation.strokes",
+                            f"is only used with formation.shape = 'points' or 'strokes' (the shape is {f.shape!r})")
     from testbed.control.graphs import check_connected  # late: pulls in the control core
     from testbed.loop.build import adjacency_of
 
@@ -580,10 +620,12 @@ def _check_consistency(s: Scenario) -> None:
             check_connected(adjacency_of(s))
         except ConfigurationError as error:
             raise ScenarioError(src, "graph", str(error)) from None
-    f = s.formation
     # Consensus on y = x - F leaves the formation's centre free; it settles near the robots'
     # starting centroid, which random placement keeps near the arena centre.
     room = min(s.arena.width, s.arena.height) / 2 - s.robots.body_radius
+    if f.shape not in ("polygon", "rotating"):
+        _check_places(s, src)
+        return
     if f.radius > room:
         raise ScenarioError(src, "formation.radius", f"a formation of radius {f.radius} m does not fit the "
                             f"{s.arena.width} x {s.arena.height} m arena with {s.robots.body_radius} m robots: "
@@ -593,6 +635,31 @@ def _check_consistency(s: Scenario) -> None:
         if spacing < 2 * s.robots.body_radius:
             raise ScenarioError(src, "formation.radius", f"{n} robots on radius {f.radius} m are {spacing:.3f} m "
                                 f"apart, closer than two bodies ({2 * s.robots.body_radius:.3f} m): enlarge the radius")
+
+
+def _check_places(s: Scenario, src: str) -> None:
+    """A static formation's places fit the arena and keep robots two bodies apart."""
+    import numpy as np
+
+    from testbed.control.formations import minimum_spacing
+    from testbed.loop.build import base_formation_of
+
+    try:
+        places = base_formation_of(s).positions(0.0)
+    except ConfigurationError as error:
+        raise ScenarioError(src, "formation", str(error)) from None
+    half = np.abs(places).max(axis=0) if len(places) else np.zeros(2)
+    room_x, room_y = s.arena.width / 2 - s.robots.body_radius, s.arena.height / 2 - s.robots.body_radius
+    if half[0] > room_x or half[1] > room_y:
+        raise ScenarioError(src, "formation", f"the {s.formation.shape} formation spans +-{half[0]:.3f} m x "
+                            f"+-{half[1]:.3f} m, more than the {s.arena.width} x {s.arena.height} m arena holds "
+                            f"(+-{room_x:.3f} x +-{room_y:.3f} m for the robots' centres): make it smaller or the "
+                            "arena larger")
+    gap = minimum_spacing(places)
+    if gap < 2 * s.robots.body_radius:
+        raise ScenarioError(src, "formation", f"two places of the {s.formation.shape} formation are {gap:.3f} m "
+                            f"apart, closer than two bodies ({2 * s.robots.body_radius:.3f} m): raise the spacing "
+                            "or scale")
 
 
 # ---------------------------------------------------------------------------------------------

@@ -116,6 +116,22 @@ class FrameRecorder:
             self._writer = None
 
 
+def check_marker_ids(scenario: Scenario) -> None:
+    """Refuse, in one line, a scenario whose robots need marker IDs the marker family lacks
+    (a rendered run would otherwise lose those robots without saying why)."""
+    from testbed.errors import ConfigurationError
+    from testbed.vision import markers
+
+    known = {int(i) for i in markers.ROBOT_IDS}
+    missing = [i for i in scenario.marker_ids if i not in known]
+    if missing:
+        shown = ", ".join(map(str, missing[:5])) + (f" and {len(missing) - 5} more" if len(missing) > 5 else "")
+        raise ConfigurationError(
+            f"scenario {scenario.name!r} has {scenario.n_robots} robots and needs marker IDs the marker family "
+            f"does not have ({shown}; the family has {len(known)} robot IDs, {min(known)}..{max(known)}): run it "
+            "with --vision ideal, or give robots.marker_ids from the family")
+
+
 def make_vision(scenario: Scenario, mode: str, rng: np.random.Generator):
     """The vision stage: ``(vision, to_pixels or None, mode used)``."""
     if mode not in VISION_MODES:
@@ -132,6 +148,7 @@ def make_vision(scenario: Scenario, mode: str, rng: np.random.Generator):
         from testbed.errors import TestbedError
 
         raise TestbedError("the synthetic camera or the localiser is not installed; run with --vision ideal")
+    check_marker_ids(scenario)
     vision = RenderedVision(scenario, rng)
     return vision, vision.to_pixels, "localiser"
 
@@ -193,8 +210,8 @@ def _emulate(scenario, folder, *, vision, robots, figures, video, progress, cont
     folder = prepare_run_folder(folder, overwrite) if folder is not None else None
     clock = clock if clock is not None else VirtualClock()
     adjacency = adjacency_of(scenario)
-    formation = formation_of(scenario)
     start = initial_poses(scenario)
+    formation = formation_of(scenario, start)
     robot_side = log = loop = recorder = raw = bar = None
     extra = {}
     try:
