@@ -42,6 +42,24 @@ def signal_laplacian(adjacency, signal: str) -> np.ndarray:
     raise ConfigurationError(f"unknown neighbourhood signal {signal!r}; choose one of {SIGNALS}")
 
 
+#: From this many robots a sparse graph's Laplacian is applied as a sparse matrix. Below it the
+#: dense product is as fast, and keeps the results of small runs as they were to the last bit.
+SPARSE_FROM = 64
+
+
+def laplacian_product(lap: np.ndarray):
+    """``y -> lap @ y`` for (N, d) arrays: a dense product for few robots or dense graphs, a
+    sparse one (CSR, O(edges)) for many robots over a sparse graph (a 1000-robot graph with
+    a dozen neighbours each: about 25 us instead of milliseconds)."""
+    n = lap.shape[0]
+    if n < SPARSE_FROM or np.count_nonzero(lap) > 0.2 * n * n:
+        return lap.__matmul__
+    import scipy.sparse as sp
+
+    sparse = sp.csr_matrix(lap)
+    return sparse.__matmul__
+
+
 class FormationController:
     """The paper's controller: predictor (eq. 3) + fixed-time protocol (eq. 5 / 11) + feed-forward.
 
@@ -62,6 +80,7 @@ class FormationController:
         self.formation, self.h, self.dt, self.signal = formation, float(h), float(dt), signal
         self.protocol = FixedTimeProtocol(alpha, beta, m, n, gamma, boundary_layer)
         self.integral = make_integral(integral, h, dt, (self.n_robots, 2), sections=sections)
+        self._lap_product = laplacian_product(self.lap)
 
     @property
     def bound(self) -> dict:
@@ -82,7 +101,7 @@ class FormationController:
 
     def compute(self, t: float, positions) -> np.ndarray:
         y = self.predict(t, positions)
-        u = self.protocol.control(self.lap @ y)
+        u = self.protocol.control(self._lap_product(y))
         u += self.formation.velocities(t + self.h)
         return u
 
@@ -100,10 +119,11 @@ class BaselineController:
         self.n_robots = self.lap.shape[0]
         self.formation = formation
         self.protocol = FixedTimeProtocol(alpha, beta, m, n, gamma, boundary_layer)
+        self._lap_product = laplacian_product(self.lap)
 
     def compute(self, t: float, positions) -> np.ndarray:
         e = np.asarray(positions, dtype=float) - self.formation.positions(t)
-        return self.protocol.control(self.lap @ e) + self.formation.velocities(t)
+        return self.protocol.control(self._lap_product(e)) + self.formation.velocities(t)
 
     def record_applied(self, u_applied, duration: float | None = None) -> None:
         """Nothing to record: the baseline has no predictor."""

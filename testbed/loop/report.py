@@ -31,10 +31,28 @@ def formation_errors(truth: np.ndarray, formation, r: float) -> dict[str, np.nda
     cp = control_points(poses.reshape(-1, 3), r).reshape(len(t), n, 2)
     target = np.stack([formation.positions(float(ti)) for ti in t]) if len(t) else np.empty((0, n, 2))
     offset = cp - target                                        # x_i - F_i, (T, N, 2)
-    pair = offset[:, :, None, :] - offset[:, None, :, :]
-    worst = np.max(np.linalg.norm(pair, axis=3).reshape(len(t), -1), axis=1) if n > 1 else np.zeros(len(t))
+    if n <= 64:
+        pair = offset[:, :, None, :] - offset[:, None, :, :]
+        worst = np.max(np.linalg.norm(pair, axis=3).reshape(len(t), -1), axis=1) if n > 1 else np.zeros(len(t))
+    else:
+        worst = np.array([_diameter(o) for o in offset])
     deviation = np.linalg.norm(offset - offset.mean(axis=1, keepdims=True), axis=2)
     return {"t": t, "worst_pair": worst, "deviation": deviation}
+
+
+def _diameter(points: np.ndarray) -> float:
+    """Largest distance between two of ``points`` (N, 2): attained by two corners of their convex
+    hull, so only those are compared (O(N log N) instead of the N^2 pairs); NaN if any is NaN."""
+    if not np.all(np.isfinite(points)):
+        return math.nan
+    try:
+        from scipy.spatial import ConvexHull, QhullError
+
+        corners = points[ConvexHull(points).vertices]
+    except QhullError:  # fewer than three points off one line: compare them all
+        corners = points
+    d = corners[:, None, :] - corners[None, :, :]
+    return float(np.sqrt((d ** 2).sum(axis=2)).max())
 
 
 def settling_time(t: np.ndarray, worst_pair: np.ndarray, tolerance: float) -> float:

@@ -139,6 +139,7 @@ class KinematicRobots:
         self._q_order = np.zeros(0, dtype=np.int64)
         self._q_robot = np.zeros(0, dtype=np.int64)
         self._q_steps = np.zeros((0, 2), dtype=np.int64)
+        self._q_first = math.inf  # the earliest of their times
         self._count = 0
         self.wall_contacts = np.zeros(self.n, dtype=bool)
         self.collisions = 0
@@ -169,6 +170,8 @@ class KinematicRobots:
         self._q_robot = np.concatenate([self._q_robot, keep])
         self._q_steps = np.concatenate([self._q_steps, whole])
         self._count += len(keep)
+        if len(keep):
+            self._q_first = min(self._q_first, float(applied[keep].min()))
         if self.contact is not None and len(keep):
             fastest = float(np.abs(self._rates(whole, keep)).max()) * self.geometry.metres_per_step
             if fastest > self._speed_cap:
@@ -187,6 +190,7 @@ class KinematicRobots:
         self._q_order = self._q_order[:0]
         self._q_robot = self._q_robot[:0]
         self._q_steps = self._q_steps[:0]
+        self._q_first = math.inf
         t = max(t, self.t)
         every = np.arange(self.n)
         self._apply(every, np.full(self.n, t), np.zeros((self.n, 2), dtype=np.int64))
@@ -242,6 +246,8 @@ class KinematicRobots:
 
     def _apply_due(self, t: float) -> None:
         """Apply every command due at or before ``t``, in order (a robot's commands one by one)."""
+        if t < self._q_first:
+            return
         due = self._q_t <= t
         if not due.any():
             return
@@ -259,6 +265,7 @@ class KinematicRobots:
         keep = ~due
         self._q_t, self._q_order = self._q_t[keep], self._q_order[keep]
         self._q_robot, self._q_steps = self._q_robot[keep], self._q_steps[keep]
+        self._q_first = float(self._q_t.min()) if len(self._q_t) else math.inf
 
     def _advance(self, t: float) -> None:
         if self.contact is None:
@@ -290,12 +297,14 @@ class KinematicRobots:
             return math.inf
         return (gap - self.contact.margin) / (2.0 * self._speed_cap)
 
-    def _gaps(self, xy: np.ndarray):
-        """Near pairs (i, j, gap) and each robot's gap to the nearest wall (N,), metres."""
+    def _gaps(self, xy: np.ndarray, look: float | None = None):
+        """Near pairs (i, j, gap) closer than ``look`` (default: what the fastest robots close in
+        half a second) and each robot's gap to the nearest wall (N,), metres."""
         from testbed.robots.contact_physics import near_pairs
 
         diameter = 2.0 * self.body
-        look = max(2.0 * self._speed_cap * 0.5, 4.0 * self.contact.margin)
+        if look is None:
+            look = max(2.0 * self._speed_cap * 0.5, 4.0 * self.contact.margin)
         i, j, d = near_pairs(xy, diameter + look)
         wall = np.min(self.half - np.abs(xy), axis=1)
         return i, j, d - diameter, wall, look
@@ -357,7 +366,8 @@ class KinematicRobots:
         xy = self._arc_poses(tk)[:, :2]
         for i in members.tolist():
             xy[i] = physics.pose(i)[:2]
-        i, j, gap, wall, _ = self._gaps(xy)
+        # only pairs that could touch within this step matter here
+        i, j, gap, wall, _ = self._gaps(xy, 2.0 * (2.0 * self._speed_cap * h + self.contact.margin))
         near = self._near_robots(i, j, gap, wall)
         near_set = set(near.tolist())
         leaving = [r for r in members.tolist() if r not in near_set]
