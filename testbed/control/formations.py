@@ -196,9 +196,10 @@ class LineFormation(StaticFormation):
 class StrokeFormation(StaticFormation):
     """N robots spread evenly by length along polylines (letters drawn as strokes).
 
-    strokes: a list of polylines, each a list of [x, y] points (m); a robot sits at each end
-    of every stroke, the rest evenly along the total length, so any N >= the number of
-    strokes draws the same letters. ``scale`` multiplies the coordinates.
+    strokes: a list of polylines, each a list of [x, y] points (m). Each stroke gets a share of
+    the robots in proportion to its length (at least one), placed at the middles of equal
+    parts of it, so strokes that meet (the bar of an H) never put two robots on one point and
+    any N >= the number of strokes draws the same letters. ``scale`` multiplies the coordinates.
     """
 
     def __init__(self, n_robots: int, strokes, scale: float = 1.0) -> None:
@@ -222,7 +223,7 @@ class StrokeFormation(StaticFormation):
                 points.extend([s[0]] * k)  # a dot (its robots would coincide: the scenario refuses k > 1)
                 continue
             along = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(s, axis=0).T))])
-            at = np.linspace(0.0, length, k) if k > 1 else np.array([0.5 * length])
+            at = (np.arange(k) + 0.5) * (length / k)
             points.extend(np.column_stack([np.interp(at, along, s[:, 0]), np.interp(at, along, s[:, 1])]))
         super().__init__(np.array(points))
 

@@ -130,3 +130,42 @@ def test_bad_contact_parameters_are_refused():
         ContactParameters(mass=0.0)
     with pytest.raises(ConfigurationError, match="floor_friction"):
         ContactParameters(floor_friction=-1.0)
+
+
+def _kinematic(poses, **overrides):
+    from testbed.clock import VirtualClock
+    from testbed.loop.build import initial_poses
+    from testbed.loop.scenario import load_scenario
+    from testbed.loop.standins import KinematicRobots
+
+    s = load_scenario("paper-static").with_overrides({
+        "robots.count": len(poses), "graph.topology": "ring", "link.latency_per_robot": [], "link.jitter": 0.0,
+        "robots.placement": "given", "robots.poses": poses, **overrides})
+    return KinematicRobots(s, VirtualClock(), initial_poses(s), np.random.default_rng(0))
+
+
+def test_kinematic_stand_in_pushes_without_overlap_and_logs_the_contact():
+    robots = _kinematic([[-0.25, 0.0, 0.0], [0.0, 0.0, math.pi / 2]])
+    robots.send_all(np.array([[500, 500], [0, 0]]), t=0.0)
+    d = []
+    for t in np.arange(0.0, 6.0, 0.005):
+        p = robots.poses_at(t)
+        d.append(math.hypot(*(p[0, :2] - p[1, :2])))
+    assert min(d) >= DIAMETER - TOLERANCE
+    assert robots.poses_at(6.0)[1, 0] > 0.03  # pushed along
+    contacts = robots.new_contacts()
+    assert [(a, b) for _, a, b in contacts] == [(1, 2)] and robots.collisions == 1
+    assert 2.6 < contacts[0][0] < 2.9  # (0.25 - 0.074) m at 6.45 cm/s, after the 1 ms link
+
+
+def test_kinematic_stand_in_without_contacts_is_the_same_with_and_without_the_engine():
+    poses = [[-0.3, -0.3, 0.0], [0.3, 0.3, 2.0], [0.3, -0.3, 1.0]]
+    rigid, none = _kinematic(poses), _kinematic(poses, **{"robots.contacts": "none"})
+    rng = np.random.default_rng(2)
+    for k in range(60):
+        steps = rng.integers(-200, 200, (3, 2))
+        for robots in (rigid, none):
+            robots.send_all(steps, t=0.05 * k)
+        for t in (0.05 * k + 0.01, 0.05 * k + 0.03):
+            np.testing.assert_array_equal(rigid.poses_at(t), none.poses_at(t))
+    assert rigid._physics is None  # never needed
