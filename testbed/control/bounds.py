@@ -109,6 +109,20 @@ def design_gains(t_max: float, m: int, n: int, n_robots: int, lambda2: float, h:
     return np.pi * n * _graph_factor(m, n, n_robots) / (2.0 * lambda2 * (n - m) * (t_max - h))
 
 
+def second_eigenvalue(lap: np.ndarray) -> float:
+    """lambda2 of a symmetric Laplacian (N, N). Dense for fewer than 200 robots; for more over a
+    sparse graph, the two eigenvalues nearest a small negative shift of the sparse matrix
+    (shift-invert Lanczos: milliseconds where the dense solver takes seconds for 1000 robots)."""
+    n = lap.shape[0]
+    if n < 200 or np.count_nonzero(lap) > 0.05 * n * n:
+        return float(np.linalg.eigvalsh(lap)[1])
+    import scipy.sparse as sp
+    from scipy.sparse.linalg import eigsh
+
+    values = eigsh(sp.csc_matrix(lap), k=2, sigma=-1e-3, which="LM", return_eigenvectors=False, tol=1e-12)
+    return float(np.sort(values)[1])
+
+
 def bound_for_signal(adjacency, signal: str, alpha: float, beta: float, m: int, n: int, h: float) -> dict:
     """Settling-time bound for a graph and neighbourhood signal, with whether a theorem covers it.
 
@@ -129,7 +143,7 @@ def bound_for_signal(adjacency, signal: str, alpha: float, beta: float, m: int, 
                 "note": "the in-neighbour signal on a directed graph is not covered by Theorem 2 (which "
                         "uses the mirror graph); no bound is claimed"}
     lap = signal_laplacian(a, signal)
-    lambda2 = float(np.linalg.eigvalsh(lap)[1])
+    lambda2 = second_eigenvalue(lap)
     theorem = "Theorem 1" if is_symmetric(a) else "Theorem 2"
     return {"lambda2": lambda2, "covered": True, "note": f"{theorem}, proof's form (eq. 10) + h",
             "bound": settling_time_bound(alpha, beta, m, n, n_robots, lambda2, h),

@@ -110,8 +110,9 @@ def build_report(scenario: Scenario, log: LogData, formation, adjacency: np.ndar
     commands = log.table("commands")
     col = {name: i for i, name in enumerate(log.columns["commands"])}
     per_robot = []
+    by_robot = rows_by_robot(commands, col["robot"], n)
     for i in range(1, n + 1):
-        rows = commands[commands[:, col["robot"]] == i]
+        rows = by_robot[i - 1]
         delay = rows[:, col["delay"]]
         per_robot.append({
             "robot": i, "marker_id": scenario.marker_ids[i - 1],
@@ -155,6 +156,15 @@ def build_report(scenario: Scenario, log: LogData, formation, adjacency: np.ndar
     return report
 
 
+def rows_by_robot(table: np.ndarray, column: int, n: int) -> list[np.ndarray]:
+    """The rows of ``table`` for robots 1..n (by its ``column``), each in the table's order: one
+    stable sort instead of a scan of the whole table per robot (1000 robots: seconds saved)."""
+    robots = table[:, column] if len(table) else np.zeros(0)
+    order = np.argsort(robots, kind="stable")
+    ends = np.searchsorted(robots[order], np.arange(1, n + 2) - 0.5)
+    return [table[order[ends[i]:ends[i + 1]]] for i in range(n)]
+
+
 def _unreachable_windows(events: np.ndarray, robot: int, end: float) -> list[tuple[float, float]]:
     """(start, end) intervals during which ``robot`` did not answer, from its events."""
     lost, back = EVENT_CODES["robot_unreachable"], EVENT_CODES["robot_back"]
@@ -186,17 +196,27 @@ def fault_report(scenario: Scenario, log: LogData, summary, robots_mode: str) ->
     dcol = {name: i for i, name in enumerate(log.columns["detections"])}
     apply_known = robots_mode in ("emulated", "kinematic")
     faults, failures, per_robot = [], [], []
+    commands_of = rows_by_robot(commands, col["robot"], n)
+    events_of = rows_by_robot(events, 1, n) if len(events) else None
+    seen_counts = {}
+    if len(det):
+        seen_cols = [dcol.get(f"seen_{i}") for i in range(1, n + 1)]
+        if all(c is not None for c in seen_cols):
+            seen_counts = dict(zip(range(1, n + 1), np.count_nonzero(det[:, seen_cols] > 0, axis=0).tolist()))
     for i in range(1, n + 1):
-        rows = commands[commands[:, col["robot"]] == i]
+        rows = commands_of[i - 1]
         sent = rows[np.isfinite(rows[:, col["t_send"]])]
         applied = int(np.count_nonzero(np.isfinite(sent[:, col["t_apply"]]))) if apply_known else None
         lost = (len(sent) - applied) if apply_known else None
-        mine = events[events[:, 1] == i] if len(events) else events
+        mine = events_of[i - 1] if len(events) else events
         resyncs = int(np.count_nonzero(mine[:, 2] == EVENT_CODES["robot_resync"])) if len(mine) else 0
         unacked = int(np.count_nonzero(mine[:, 2] == EVENT_CODES["stop_unacknowledged"])) if len(mine) else 0
-        windows = _unreachable_windows(events, i, end) if len(events) else []
-        seen_col = dcol.get(f"seen_{i}")
-        seen = int(np.count_nonzero(det[:, seen_col] > 0)) if seen_col is not None and len(det) else 0
+        windows = _unreachable_windows(mine, i, end) if len(mine) else []
+        if i in seen_counts:
+            seen = seen_counts[i]
+        else:
+            seen_col = dcol.get(f"seen_{i}")
+            seen = int(np.count_nonzero(det[:, seen_col] > 0)) if seen_col is not None and len(det) else 0
         entry = {"robot": i, "commands": int(len(rows)), "commands_sent": int(len(sent)),
                  "commands_applied": applied, "commands_lost": lost,
                  "commands_lost_fraction": (lost / len(sent)) if apply_known and len(sent) else None,

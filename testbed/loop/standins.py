@@ -22,6 +22,9 @@ from testbed.loop.scenario import Scenario, link_latencies
 from testbed.robots.firmware import quantised_per_robot
 from testbed.robots.kinematics import RobotGeometry, integrate_arcs
 
+#: Engine steps between two checks of which robots the contact engine must hold.
+CHECK_EVERY = 5
+
 #: A binary set-speed command: -'D', four bytes, the closing 0x00 (8N1 at 115200 baud).
 COMMAND_BYTES = 6
 BYTE_TIME = 10 / 115200
@@ -151,6 +154,7 @@ class KinematicRobots:
         self._checked_at = 0.0
         self._gap_at_check = math.inf   # smallest gap to another body or a wall then (m)
         self._safe_until = -math.inf
+        self._steps_to_check = 0
 
     def send_all(self, steps: np.ndarray, t: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Robot i's command leaves after the bytes of the ones before it (115200 baud) and acts
@@ -170,8 +174,11 @@ class KinematicRobots:
         self._q_robot = np.concatenate([self._q_robot, keep])
         self._q_steps = np.concatenate([self._q_steps, whole])
         self._count += len(keep)
-        if len(keep):
-            self._q_first = min(self._q_first, float(applied[keep].min()))
+        # kept in the order the commands act (then in the order they were sent)
+        order = np.lexsort((self._q_order, self._q_t))
+        self._q_t, self._q_order = self._q_t[order], self._q_order[order]
+        self._q_robot, self._q_steps = self._q_robot[order], self._q_steps[order]
+        self._q_first = float(self._q_t[0]) if len(self._q_t) else math.inf
         if self.contact is not None and len(keep):
             fastest = float(np.abs(self._rates(whole, keep)).max()) * self.geometry.metres_per_step
             if fastest > self._speed_cap:
@@ -248,11 +255,8 @@ class KinematicRobots:
         """Apply every command due at or before ``t``, in order (a robot's commands one by one)."""
         if t < self._q_first:
             return
-        due = self._q_t <= t
-        if not due.any():
-            return
-        idx = np.flatnonzero(due)
-        order = idx[np.lexsort((self._q_order[idx], self._q_t[idx]))]
+        k = int(np.searchsorted(self._q_t, t, side="right"))
+        order = np.arange(k)
         while len(order):
             robots = self._q_robot[order]
             _, first = np.unique(robots, return_index=True)
@@ -262,9 +266,8 @@ class KinematicRobots:
             rest = np.ones(len(order), dtype=bool)
             rest[first] = False
             order = order[rest]
-        keep = ~due
-        self._q_t, self._q_order = self._q_t[keep], self._q_order[keep]
-        self._q_robot, self._q_steps = self._q_robot[keep], self._q_steps[keep]
+        self._q_t, self._q_order = self._q_t[k:], self._q_order[k:]
+        self._q_robot, self._q_steps = self._q_robot[k:], self._q_steps[k:]
         self._q_first = float(self._q_t.min()) if len(self._q_t) else math.inf
 
     def _advance(self, t: float) -> None:
@@ -338,6 +341,7 @@ class KinematicRobots:
         return self._physics
 
     def _enter(self, robots: np.ndarray, t: float) -> None:
+        self._steps_to_check = 0  # the next engine step decides who it holds
         physics = self._engine()
         robots = np.array([r for r in robots.tolist() if r not in physics], dtype=np.int64)
         if not len(robots):
@@ -362,21 +366,27 @@ class KinematicRobots:
             return False
         self._apply_due(tk)
         physics = self._physics
-        members = np.fromiter(physics.members, dtype=np.int64, count=len(physics))
-        xy = self._arc_poses(tk)[:, :2]
-        for i in members.tolist():
-            xy[i] = physics.pose(i)[:2]
-        # only pairs that could touch within this step matter here
-        i, j, gap, wall, _ = self._gaps(xy, 2.0 * (2.0 * self._speed_cap * h + self.contact.margin))
-        near = self._near_robots(i, j, gap, wall)
-        near_set = set(near.tolist())
-        leaving = [r for r in members.tolist() if r not in near_set]
-        if leaving:
-            self._leave(leaving, tk)
-        self._enter(near, tk)
-        if not physics.members:
-            self._safe_until = -math.inf
-            return True
+        if self._steps_to_check <= 0:
+            # which robots the engine must hold for the next CHECK_EVERY steps: those that could
+            # touch a body or a wall within them at the speed bound
+            members = np.fromiter(physics.members, dtype=np.int64, count=len(physics))
+            xy = self._arc_poses(tk)[:, :2]
+            if len(members):
+                xy[members] = physics.states(members.tolist())[:, :2]
+            reach = 2.0 * self._speed_cap * h * CHECK_EVERY + self.contact.margin
+            i, j, gap, wall, _ = self._gaps(xy, 2.0 * reach)
+            close = gap <= reach
+            near = np.unique(np.concatenate([i[close], j[close], np.flatnonzero(wall <= 0.5 * reach)]))
+            near_set = set(near.tolist())
+            leaving = [r for r in members.tolist() if r not in near_set]
+            if leaving:
+                self._leave(leaving, tk)
+            self._enter(near, tk)
+            self._steps_to_check = CHECK_EVERY
+            if not physics.members:
+                self._safe_until = -math.inf
+                return True
+        self._steps_to_check -= 1
         # commands due inside the step act from its start for robots in the engine
         self._apply_due(t_next)
         physics.step(t_next - tk)
@@ -388,11 +398,9 @@ class KinematicRobots:
         poses = self._arc_poses(t)
         physics = self._physics
         if physics is not None and len(physics):
-            dt = t - self.t
-            for i in physics.members:
-                x, y, th = physics.pose(i)
-                vx, vy, w = physics.velocity(i)
-                poses[i] = (x + vx * dt, y + vy * dt, th + w * dt)
+            members = list(physics.members)
+            state = physics.states(members)
+            poses[members] = state[:, :3] + state[:, 3:6] * (t - self.t)
         self.poses = poses
         self.wall_contacts = np.any(np.abs(poses[:, :2]) >= self.half - 1e-9, axis=1)
         self.t = max(self.t, t)
@@ -406,7 +414,7 @@ class KinematicRobots:
             touching: set = set()
         else:
             if self._physics is not None and len(self._physics):
-                xy = np.array([self._physics.pose(i)[:2] for i in robots.tolist()])
+                xy = self._physics.states(robots.tolist())[:, :2]
             else:
                 xy = self._arc_poses(self.t, robots)[:, :2]
             i, j, d = near_pairs(xy, 2 * self.body + CONTACT_RELEASE)

@@ -125,6 +125,16 @@ class ContactPhysics:
         self._grip_torque = self._grip * 0.5 * p.axle_length * _MM     # kg mm^2 / s^2
         self.members: dict[int, tuple] = {}  # robot -> (disc body, drive body, shape, joints)
         self._drive: dict[int, tuple[float, float]] = {}
+        # the bodies' state is read and written for all at once (pymunk.batch), not body by body
+        from pymunk import batch
+
+        self._batch = batch
+        f = batch.BodyFields
+        self._all_fields = f.BODY_ID | f.ANGLE | f.POSITION | f.VELOCITY | f.ANGULAR_VELOCITY
+        self._buffer = batch.Buffer()
+        self._kind_of: dict[int, tuple[str, int]] = {}  # body id -> ("disc" or "drive", robot)
+        self._layout_ids = None     # body ids in the space's order when the index below was made
+        self._state: dict[int, np.ndarray] = {}  # robot -> [x, y, th, vx, vy, w] (SI) after the last step
         self.half_extent = half_extent
         if half_extent is not None:
             hx, hy = half_extent[0] * _MM, half_extent[1] * _MM
@@ -165,12 +175,18 @@ class ContactPhysics:
         self.space.add(disc, shape, drive, pivot, gear)
         self.members[robot] = (disc, drive, shape, pivot, gear)
         self._drive[robot] = (float(v), float(w))
+        self._kind_of[disc.id] = ("disc", robot)
+        self._kind_of[drive.id] = ("drive", robot)
+        self._state[robot] = np.array([x, y, th, v * math.cos(th), v * math.sin(th), w])
 
     def remove(self, robot: int) -> tuple[float, float, float]:
         """Take robot ``robot`` out of the space; returns its pose (x, y, heading)."""
         pose = self.pose(robot)
-        self.space.remove(*self.members.pop(robot))
+        parts = self.members.pop(robot)
+        self.space.remove(*parts)
         del self._drive[robot]
+        del self._kind_of[parts[0].id], self._kind_of[parts[1].id]
+        del self._state[robot]
         return pose
 
     def drive(self, robot: int, v: float, w: float) -> None:
@@ -181,35 +197,76 @@ class ContactPhysics:
         """Advance every member by ``dt`` s (one pymunk step; keep ``dt`` <= ``params.step``)."""
         if dt <= 0 or not self.members:
             return
-        for robot, (disc, drive, *_rest) in self.members.items():
-            v, w = self._drive[robot]
-            th = disc.angle
-            drive.velocity = (v * math.cos(th) * _MM, v * math.sin(th) * _MM)
-            drive.angular_velocity = w
+        batch, f = self._batch, self._batch.BodyFields
+        rows = self._read()
+        ids, state = rows
+        if self._layout_ids is None or not np.array_equal(ids, self._layout_ids):
+            self._index(ids)
+        # each drive body moves as its wheels command, along its disc's heading
+        v = np.array([self._drive[r][0] for r in self._drive_robots])
+        w = np.array([self._drive[r][1] for r in self._drive_robots])
+        th = state[self._drive_disc_rows, 0]
+        motion = np.ascontiguousarray(state[:, 3:6])
+        motion[self._drive_rows, 0] = v * np.cos(th) * _MM
+        motion[self._drive_rows, 1] = v * np.sin(th) * _MM
+        motion[self._drive_rows, 2] = w
+        self._write(f.VELOCITY | f.ANGULAR_VELOCITY, motion)
         self.space.step(dt)
+        ids, state = self._read()
+        discs = self._disc_rows
         if self.half_extent is not None:
             # the body's centre stays where a body touching the wall has it, as on the arcs
-            lx = self.half_extent[0] * _MM - self.radius * _MM
-            ly = self.half_extent[1] * _MM - self.radius * _MM
-            for disc, *_rest in self.members.values():
-                x, y = disc.position
-                cx = -lx if x < -lx else (lx if x > lx else x)
-                cy = -ly if y < -ly else (ly if y > ly else y)
-                if cx != x or cy != y:
-                    disc.position = (cx, cy)
+            limit = np.array(self.half_extent) * _MM - self.radius * _MM
+            xy = state[discs, 1:3]
+            clipped = np.clip(xy, -limit, limit)
+            if np.any(clipped != xy):
+                state[discs, 1:3] = clipped
+                self._write(f.POSITION, np.ascontiguousarray(state[:, 1:3]))
+        out = np.empty((len(discs), 6))
+        out[:, 0:2] = state[discs, 1:3] / _MM
+        out[:, 2] = state[discs, 0]
+        out[:, 3:5] = state[discs, 3:5] / _MM
+        out[:, 5] = state[discs, 5]
+        self._state = dict(zip(self._disc_robots, out))
+
+    def _read(self) -> tuple[np.ndarray, np.ndarray]:
+        """Every body's id (B,) and [angle, x, y, vx, vy, w] (B, 6), in the space's units."""
+        buffer = self._buffer
+        buffer.clear()
+        self._batch.get_space_bodies(self.space, self._all_fields, buffer)
+        ids = np.frombuffer(buffer.int_buf(), dtype=np.int64).copy()
+        return ids, np.frombuffer(buffer.float_buf(), dtype=np.float64).reshape(len(ids), 6).copy()
+
+    def _write(self, fields, values: np.ndarray) -> None:
+        buffer = self._batch.Buffer()
+        buffer.set_float_buf(values.ravel())
+        self._batch.set_space_bodies(self.space, fields, buffer)
+
+    def _index(self, ids: np.ndarray) -> None:
+        """Rows of the discs and drives in the space's order (it changes only when bodies come and go)."""
+        kinds = [self._kind_of.get(int(i), ("other", -1)) for i in ids]  # the static body too
+        disc_row = {robot: k for k, (kind, robot) in enumerate(kinds) if kind == "disc"}
+        self._disc_robots = [robot for kind, robot in kinds if kind == "disc"]
+        self._disc_rows = np.array([disc_row[r] for r in self._disc_robots], dtype=np.intp)
+        self._drive_robots = [robot for kind, robot in kinds if kind == "drive"]
+        self._drive_rows = np.array([k for k, (kind, _) in enumerate(kinds) if kind == "drive"], dtype=np.intp)
+        self._drive_disc_rows = np.array([disc_row[r] for r in self._drive_robots], dtype=np.intp)
+        self._layout_ids = ids
 
     def pose(self, robot: int) -> tuple[float, float, float]:
-        disc = self.members[robot][0]
-        x, y = disc.position
-        return x / _MM, y / _MM, disc.angle
+        x, y, th = self._state[robot][:3]
+        return float(x), float(y), float(th)
 
     def speed(self, robot: int) -> float:
         """Ground speed of the robot's centre (m/s)."""
-        vx, vy = self.members[robot][0].velocity
-        return math.hypot(vx, vy) / _MM
+        s = self._state[robot]
+        return math.hypot(s[3], s[4])
 
     def velocity(self, robot: int) -> tuple[float, float, float]:
         """(vx m/s, vy m/s, turn rate rad/s) of the robot's body."""
-        disc = self.members[robot][0]
-        vx, vy = disc.velocity
-        return vx / _MM, vy / _MM, disc.angular_velocity
+        s = self._state[robot]
+        return float(s[3]), float(s[4]), float(s[5])
+
+    def states(self, robots) -> np.ndarray:
+        """[x, y, heading, vx, vy, w] (K, 6) of ``robots`` (SI), as after the last step."""
+        return np.array([self._state[r] for r in robots]).reshape(-1, 6)

@@ -138,3 +138,12 @@ def test_the_100_robot_scenario_reaches_its_formation_before_its_bound():
     assert report["reached"], report["final_worst_pair_error_mm"]
     assert report["settling_time_s"] <= report["bound"]
     assert report["final_worst_pair_error_mm"] < 10.0
+
+
+def test_second_eigenvalue_of_large_sparse_graphs_matches_the_dense_solver():
+    from testbed.control.bounds import second_eigenvalue
+
+    for a in (graphs.random_connected(400, 0.01, seed=2), graphs.ring(300),
+              graphs.k_nearest(fm.GridFormation(400, 0.15).positions(0.0), 4)):
+        lap = graphs.laplacian(a)
+        assert second_eigenvalue(lap) == pytest.approx(np.linalg.eigvalsh(lap)[1], rel=1e-9)
