@@ -119,7 +119,7 @@ class ContactPhysics:
         # overlap the solver tolerates, and how fast it removes more (fraction left after 1 s)
         self.space.collision_slop = 0.01  # mm
         self.space.collision_bias = 1e-9
-        self.space.iterations = 20
+        self.space.iterations = 10
         p = self.params
         self._grip = p.floor_friction * p.mass * GRAVITY * _MM           # kg mm / s^2
         self._grip_torque = self._grip * 0.5 * p.axle_length * _MM     # kg mm^2 / s^2
