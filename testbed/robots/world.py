@@ -51,6 +51,8 @@ CONTACT_START = 0.00002
 #: Pairs further apart than two radii plus this (m) are bounded by the fastest robot's speed
 #: alone, so the check stays cheap for many robots.
 _LOOKOUT = 0.3
+#: Engine steps between two checks of which robots the contact engine must hold.
+CHECK_EVERY = 5
 
 
 @dataclass(frozen=True)
@@ -214,6 +216,7 @@ class World:
         self._pairs = (np.zeros(0, np.intp), np.zeros(0, np.intp), np.zeros(0))  # near pairs then
         self._far_gap = _LOOKOUT          # gap of every pair not listed above, at least
         self._resolving = False
+        self._steps_to_check = 0          # engine steps until the next check of who it holds
 
     # -- events ------------------------------------------------------------------------------
 
@@ -339,7 +342,10 @@ class World:
             seg.sample_t, seg.samples, seg.sample_v = last.sample_t, last.samples, last.sample_v
             self._physics.drive(robot, v, w)
         elif self.contact is not None and abs(v) > self._speed_bound[robot]:
-            self._raise_speed_bound(robot, abs(v))
+            if self._physics:
+                self._steps_to_check = 0  # faster than the engine's last check allowed for
+            else:
+                self._raise_speed_bound(robot, abs(v))
         if self.wheel_listeners:
             for listener in self.wheel_listeners:
                 listener(robot, t, left, right)
@@ -499,6 +505,7 @@ class World:
         return self._physics
 
     def _enter_physics(self, robots, t: float) -> None:
+        self._steps_to_check = 0
         physics = self._physics_engine()
         for robot in robots:
             robot = int(robot)
@@ -550,19 +557,25 @@ class World:
         if t_next > t:
             return False
         physics = self._physics
-        xy, speed = self._state_at(tk)
-        i, j, _, reach = self._near(xy, speed)
-        close = reach <= h
-        near = set(np.concatenate([i[close], j[close]]).tolist())
-        leaving = [r for r in physics.members if r not in near]
-        if leaving:
-            self._leave_physics(leaving, tk)
-        joining = [r for r in near if r not in physics]
-        if joining:
-            self._enter_physics(joining, tk)
-        if not physics.members:
-            self._safe_until = -math.inf  # every pair is checked again before the arcs go on
-            return True
+        if self._steps_to_check <= 0:
+            # the engine holds, for the next CHECK_EVERY steps, every robot that could come close
+            # to another within them at the speed bounds (a faster command checks again at once)
+            xy, speed = self._state_at(tk)
+            i, j, _, reach = self._near(xy, speed)
+            close = reach <= h * CHECK_EVERY
+            near = set(np.concatenate([i[close], j[close]]).tolist())
+            leaving = [r for r in physics.members if r not in near]
+            if leaving:
+                self._leave_physics(leaving, tk)
+            joining = [r for r in near if r not in physics]
+            if joining:
+                self._enter_physics(joining, tk)
+            self._speed_bound = speed
+            self._steps_to_check = CHECK_EVERY
+            if not physics.members:
+                self._safe_until = -math.inf  # every pair is checked again before the arcs go on
+                return True
+        self._steps_to_check -= 1
         physics.step(t_next - tk)
         for robot in physics.members:
             seg = self._tracks[robot][-1]
