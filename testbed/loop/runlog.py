@@ -137,8 +137,11 @@ class Table:
             column, names = self.legend[0], self.legend[1]
             for row in block:
                 buffer.write(",".join(f"{v:.9g}" for v in row) + "," + names.get(int(row[column]), "unknown") + "\n")
-        else:
-            np.savetxt(buffer, block, delimiter=",", fmt="%.9g")
+        elif block.size:
+            # the text np.savetxt(fmt="%.9g", delimiter=",") writes, formatted in one operation
+            # for the whole block instead of row by row (1000 robots: a third of the loop's time)
+            row = ",".join(["%.9g"] * block.shape[1]) + "\n"
+            buffer.write((row * len(block)) % tuple(block.ravel().tolist()))
         self._file.write(buffer.getvalue())
         self._file.flush()
         self._flushed = len(self.rows)
