@@ -31,10 +31,28 @@ def formation_errors(truth: np.ndarray, formation, r: float) -> dict[str, np.nda
     cp = control_points(poses.reshape(-1, 3), r).reshape(len(t), n, 2)
     target = np.stack([formation.positions(float(ti)) for ti in t]) if len(t) else np.empty((0, n, 2))
     offset = cp - target                                        # x_i - F_i, (T, N, 2)
-    pair = offset[:, :, None, :] - offset[:, None, :, :]
-    worst = np.max(np.linalg.norm(pair, axis=3).reshape(len(t), -1), axis=1) if n > 1 else np.zeros(len(t))
+    if n <= 64:
+        pair = offset[:, :, None, :] - offset[:, None, :, :]
+        worst = np.max(np.linalg.norm(pair, axis=3).reshape(len(t), -1), axis=1) if n > 1 else np.zeros(len(t))
+    else:
+        worst = np.array([_diameter(o) for o in offset])
     deviation = np.linalg.norm(offset - offset.mean(axis=1, keepdims=True), axis=2)
     return {"t": t, "worst_pair": worst, "deviation": deviation}
+
+
+def _diameter(points: np.ndarray) -> float:
+    """Largest distance between two of ``points`` (N, 2): attained by two corners of their convex
+    hull, so only those are compared (O(N log N) instead of the N^2 pairs); NaN if any is NaN."""
+    if not np.all(np.isfinite(points)):
+        return math.nan
+    try:
+        from scipy.spatial import ConvexHull, QhullError
+
+        corners = points[ConvexHull(points).vertices]
+    except QhullError:  # fewer than three points off one line: compare them all
+        corners = points
+    d = corners[:, None, :] - corners[None, :, :]
+    return float(np.sqrt((d ** 2).sum(axis=2)).max())
 
 
 def settling_time(t: np.ndarray, worst_pair: np.ndarray, tolerance: float) -> float:
@@ -92,8 +110,9 @@ def build_report(scenario: Scenario, log: LogData, formation, adjacency: np.ndar
     commands = log.table("commands")
     col = {name: i for i, name in enumerate(log.columns["commands"])}
     per_robot = []
+    by_robot = rows_by_robot(commands, col["robot"], n)
     for i in range(1, n + 1):
-        rows = commands[commands[:, col["robot"]] == i]
+        rows = by_robot[i - 1]
         delay = rows[:, col["delay"]]
         per_robot.append({
             "robot": i, "marker_id": scenario.marker_ids[i - 1],
@@ -122,6 +141,7 @@ def build_report(scenario: Scenario, log: LogData, formation, adjacency: np.ndar
         "control_steps": int(summary.control_steps),
         "markers_lost": counts["marker_lost"], "robot_stops": counts["robot_stopped"],
         "localisation_stale_stops": counts["localisation_stale"], "collisions": int(summary.collisions),
+        "contacts": list(getattr(summary, "contacts", [])),
         "interrupted": summary.interrupted, "wall_time_s": float(summary.wall_time),
         "sim_time_s": float(summary.sim_time),
         "speed_vs_realtime": float(summary.sim_time / summary.wall_time) if summary.wall_time else math.nan,
@@ -134,6 +154,15 @@ def build_report(scenario: Scenario, log: LogData, formation, adjacency: np.ndar
     report.update(extra or {})
     report.update(fault_report(scenario, log, summary, report.get("robots_mode", "")))
     return report
+
+
+def rows_by_robot(table: np.ndarray, column: int, n: int) -> list[np.ndarray]:
+    """The rows of ``table`` for robots 1..n (by its ``column``), each in the table's order: one
+    stable sort instead of a scan of the whole table per robot (1000 robots: seconds saved)."""
+    robots = table[:, column] if len(table) else np.zeros(0)
+    order = np.argsort(robots, kind="stable")
+    ends = np.searchsorted(robots[order], np.arange(1, n + 2) - 0.5)
+    return [table[order[ends[i]:ends[i + 1]]] for i in range(n)]
 
 
 def _unreachable_windows(events: np.ndarray, robot: int, end: float) -> list[tuple[float, float]]:
@@ -167,17 +196,27 @@ def fault_report(scenario: Scenario, log: LogData, summary, robots_mode: str) ->
     dcol = {name: i for i, name in enumerate(log.columns["detections"])}
     apply_known = robots_mode in ("emulated", "kinematic")
     faults, failures, per_robot = [], [], []
+    commands_of = rows_by_robot(commands, col["robot"], n)
+    events_of = rows_by_robot(events, 1, n) if len(events) else None
+    seen_counts = {}
+    if len(det):
+        seen_cols = [dcol.get(f"seen_{i}") for i in range(1, n + 1)]
+        if all(c is not None for c in seen_cols):
+            seen_counts = dict(zip(range(1, n + 1), np.count_nonzero(det[:, seen_cols] > 0, axis=0).tolist()))
     for i in range(1, n + 1):
-        rows = commands[commands[:, col["robot"]] == i]
+        rows = commands_of[i - 1]
         sent = rows[np.isfinite(rows[:, col["t_send"]])]
         applied = int(np.count_nonzero(np.isfinite(sent[:, col["t_apply"]]))) if apply_known else None
         lost = (len(sent) - applied) if apply_known else None
-        mine = events[events[:, 1] == i] if len(events) else events
+        mine = events_of[i - 1] if len(events) else events
         resyncs = int(np.count_nonzero(mine[:, 2] == EVENT_CODES["robot_resync"])) if len(mine) else 0
         unacked = int(np.count_nonzero(mine[:, 2] == EVENT_CODES["stop_unacknowledged"])) if len(mine) else 0
-        windows = _unreachable_windows(events, i, end) if len(events) else []
-        seen_col = dcol.get(f"seen_{i}")
-        seen = int(np.count_nonzero(det[:, seen_col] > 0)) if seen_col is not None and len(det) else 0
+        windows = _unreachable_windows(mine, i, end) if len(mine) else []
+        if i in seen_counts:
+            seen = seen_counts[i]
+        else:
+            seen_col = dcol.get(f"seen_{i}")
+            seen = int(np.count_nonzero(det[:, seen_col] > 0)) if seen_col is not None and len(det) else 0
         entry = {"robot": i, "commands": int(len(rows)), "commands_sent": int(len(sent)),
                  "commands_applied": applied, "commands_lost": lost,
                  "commands_lost_fraction": (lost / len(sent)) if apply_known and len(sent) else None,
@@ -286,7 +325,11 @@ def report_markdown(report: dict) -> str:
               f"- Frames: {report['frames']} exposed, {report['frames_dropped']} dropped; control steps: "
               f"{report['control_steps']}; markers lost: {report['markers_lost']}; robots stopped for a lost "
               f"marker: {report['robot_stops']}; stops for stale localisation: {report['localisation_stale_stops']}.",
-              f"- Collisions between robots: {report['collisions']}.",
+              f"- Collisions between robots: {report['collisions']}"
+              + (" (" + ", ".join(f"robots {c['robots'][0]} and {c['robots'][1]} at {c['t']:.2f} s"
+                                  for c in report["contacts"][:5])
+                 + (f" and {len(report['contacts']) - 5} more" if len(report["contacts"]) > 5 else "") + ")"
+                 if report.get("contacts") else "") + ".",
               f"- {report['sim_time_s']:.1f} s of robot time in {report['wall_time_s']:.2f} s "
               f"({_fmt(report['speed_vs_realtime'], 'x', 1)} real time)."
               + (f" The run was {report['interrupted']}." if report["interrupted"] else "")]

@@ -54,6 +54,7 @@ EVENT_CODES = {
     "stop_unacknowledged": 16,   # a stop to the robot was not acknowledged
     "stop_failed": 17,           # stopping the robots raised an error (robot 0)
     "command_applied_again": 18, # the first command applied after a streak of lost ones
+    "robot_contact": 19,         # the robot's body touches another's (one row for each of the two)
 }
 EVENT_NAMES = {code: name for name, code in EVENT_CODES.items()}
 
@@ -136,8 +137,11 @@ class Table:
             column, names = self.legend[0], self.legend[1]
             for row in block:
                 buffer.write(",".join(f"{v:.9g}" for v in row) + "," + names.get(int(row[column]), "unknown") + "\n")
-        else:
-            np.savetxt(buffer, block, delimiter=",", fmt="%.9g")
+        elif block.size:
+            # the text np.savetxt(fmt="%.9g", delimiter=",") writes, formatted in one operation
+            # for the whole block instead of row by row (1000 robots: a third of the loop's time)
+            row = ",".join(["%.9g"] * block.shape[1]) + "\n"
+            buffer.write((row * len(block)) % tuple(block.ravel().tolist()))
         self._file.write(buffer.getvalue())
         self._file.flush()
         self._flushed = len(self.rows)
