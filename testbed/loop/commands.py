@@ -8,6 +8,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from testbed.live.options import add_live_arguments
+
 
 def _scenario_help(default: bool = True) -> str:
     return ("a scenario file (.toml) or the name of a shipped one ("
@@ -61,6 +63,7 @@ def register(subparsers) -> None:
                               "slower on two or more cores)")
     emulate.add_argument("--list", action="store_true", help="list the shipped scenarios and exit")
     emulate.add_argument("--check", action="store_true", help="validate the scenario, print it as used, and exit")
+    add_live_arguments(emulate)
     emulate.set_defaults(func=emulate_command)
 
     run = subparsers.add_parser(
@@ -82,6 +85,7 @@ def register(subparsers) -> None:
     run.add_argument("--record", action="store_true",
                      help="also record the raw camera frames losslessly with their timestamps (camera.mkv or "
                           "camera/*.png in the run folder), to replay the run with --camera RUN_FOLDER")
+    add_live_arguments(run)
     run.set_defaults(func=run_command)
 
     measure = subparsers.add_parser(
@@ -100,6 +104,7 @@ def register(subparsers) -> None:
     measure.add_argument("--calib", metavar="FILE", help="calibration file for the real camera")
     measure.add_argument("--robot", action="append", default=[], metavar="ID=PORT", help="real robot ports")
     measure.add_argument("--json", metavar="FILE", help="also write the measurement as JSON")
+    add_live_arguments(measure)
     measure.set_defaults(func=measure_delay_command)
 
 
@@ -162,10 +167,13 @@ def emulate_command(args) -> int:
     folder = args.out or default_run_folder(scenario)
     vision = scenario.vision.mode if args.vision == "auto" else args.vision
     ahead = precompile(scenario) if vision == "localiser" else None
-    with CompileRecorder() as compiled:
+    from testbed.live.options import live_view_from_args
+
+    with live_view_from_args(args) as live, CompileRecorder() as compiled:
         result = emulate(scenario, folder, vision=args.vision, robots=args.robots, figures=not args.no_figures,
                          video=args.video, progress=not args.no_progress and sys.stderr.isatty(),
-                         render_thread=not args.render_inline, record=args.record, overwrite=args.overwrite)
+                         render_thread=not args.render_inline, record=args.record, overwrite=args.overwrite,
+                         live=live)
     note_compilation(result, compiled, ahead)
     print_summary(result)
     return 1 if result.report.get("failed") else 0

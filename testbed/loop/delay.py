@@ -59,22 +59,22 @@ def measurement_scenario(scenario, trials: int):
     return s, schedule
 
 
-def measure_emulated(scenario, trials: int, vision: str, robots: str) -> dict:
+def measure_emulated(scenario, trials: int, vision: str, robots: str, live=None) -> dict:
     from testbed.loop.session import emulate
 
     s, schedule = measurement_scenario(scenario, trials)
     result = emulate(s, None, vision=vision, robots=robots, figures=False,
-                     controller=make_turn_controller(schedule, s.controller.control_point))
+                     controller=make_turn_controller(schedule, s.controller.control_point), live=live)
     return delays_from_log(result.log, schedule, s)
 
 
-def measure_hardware(scenario, trials: int, camera: str, calib: str, ports: list[str]) -> dict:
+def measure_hardware(scenario, trials: int, camera: str, calib: str, ports: list[str], live=None) -> dict:
     """The same motions on real robots (each turns on the spot where it stands)."""
     from testbed.loop.hardware import run_hardware
 
     s, schedule = measurement_scenario(scenario, trials)
     result = run_hardware(s, camera, calib, ports, None, figures=False,
-                          controller=make_turn_controller(schedule, s.controller.control_point))
+                          controller=make_turn_controller(schedule, s.controller.control_point), live=live)
     return delays_from_log(result.log, schedule, s)
 
 
@@ -124,15 +124,19 @@ def measure_delay_command(args) -> int:
         if target.is_dir() or not target.parent.is_dir():
             raise TestbedError(f"--json {args.json}: give a file name in an existing folder")
     scenario = load_for_command(args)
+    from testbed.live.options import live_view_from_args
+
     if args.camera or args.robot or args.calib:
         from testbed.loop.fleet import parse_robot_ports
 
         if not (args.camera and args.calib and args.robot):
             raise TestbedError("to measure real robots give --camera, --calib and one --robot N=PORT per robot")
         ports = parse_robot_ports(args.robot, scenario.n_robots)
-        result = measure_hardware(scenario, args.trials, args.camera, args.calib, ports)
+        with live_view_from_args(args) as live:
+            result = measure_hardware(scenario, args.trials, args.camera, args.calib, ports, live=live)
     else:
-        result = measure_emulated(scenario, args.trials, args.vision, args.robots)
+        with live_view_from_args(args) as live:
+            result = measure_emulated(scenario, args.trials, args.vision, args.robots, live=live)
     print(f"loop delay per robot (command frame's exposure -> motion seen), {args.trials} motions each:")
     for r in result["robots"]:
         if r["trials"]:

@@ -56,34 +56,39 @@ def run_on_robots(scenario: Scenario, args) -> int:
     from testbed.loop.fleet import parse_robot_ports
     from testbed.loop.session import print_summary
 
+    from testbed.live.options import live_view_from_args
+
     ports = parse_robot_ports(args.robot, scenario.n_robots)
-    result = run_hardware(scenario, args.camera, args.calib, ports, args.out, dry_run=args.dry_run,
-                          figures=not args.no_figures, video=args.video,
-                          progress=not args.no_progress and sys.stderr.isatty(),
-                          record=getattr(args, "record", False), overwrite=getattr(args, "overwrite", False))
+    with live_view_from_args(args) as live:
+        result = run_hardware(scenario, args.camera, args.calib, ports, args.out, dry_run=args.dry_run,
+                              figures=not args.no_figures, video=args.video,
+                              progress=not args.no_progress and sys.stderr.isatty(),
+                              record=getattr(args, "record", False), overwrite=getattr(args, "overwrite", False),
+                              live=live)
     print_summary(result)
     return 1 if result.report.get("failed") else 0
 
 
 def run_hardware(scenario: Scenario, camera_source: str, calib: str, ports: list[str], out=None, *,
                  dry_run: bool = False, figures: bool = True, controller=None, video: bool = False,
-                 progress: bool = False, record: bool = False, overwrite: bool = False):
+                 progress: bool = False, record: bool = False, overwrite: bool = False, live=None):
     """Run the loop on real robots (ports in robot order) and a real camera; -> RunResult.
 
     ``controller`` overrides the scenario's law (a user controller, see docs/loop.md).
     ``record``: also write the raw frames losslessly (:class:`testbed.camera.sources.RawRecorder`).
     SIGTERM and SIGHUP end the run as Ctrl-C does: every robot stopped, log and report written.
+    ``live``: a started :class:`testbed.live.view.LiveView` that watches the run.
     """
     from testbed.loop.shutdown import run_guard
 
     with run_guard():
         return _run_hardware(scenario, camera_source, calib, ports, out, dry_run=dry_run, figures=figures,
                              controller=controller, video=video, progress=progress, record=record,
-                             overwrite=overwrite)
+                             overwrite=overwrite, live=live)
 
 
 def _run_hardware(scenario, camera_source, calib, ports, out, *, dry_run, figures, controller, video, progress,
-                  record, overwrite):
+                  record, overwrite, live=None):
     from pathlib import Path
 
     from testbed.loop.controllers import ControlStep
@@ -108,6 +113,7 @@ def _run_hardware(scenario, camera_source, calib, ports, out, *, dry_run, figure
     raw = None
     loop = None
     log = None
+    stopped_report = None
     bar = ProgressBar(scenario.duration, label=scenario.name) if progress and not dry_run else None
     try:
         if not dry_run:
@@ -141,7 +147,15 @@ def _run_hardware(scenario, camera_source, calib, ports, out, *, dry_run, figure
                                                                          marker_height),
                                  folder / "annotated.mp4" if video else None) if (figures or video) else None
 
+        if live is not None:
+            live.setup(scenario, formation, adjacency=adjacency, calibration=calibration,
+                       landmarks=[(lm.landmark_id, lm.x, lm.y) for lm in calibration.landmarks],
+                       mode="dry run: webcam, no robot moved" if dry_run else "real robots, webcam",
+                       image_size=(camera.width, camera.height))
+
         def show(now, obs, truth):
+            if live is not None:
+                live.frame(now, obs, truth)
             if recorder is not None:
                 recorder(now, obs, truth)
             if bar is not None:
@@ -154,7 +168,10 @@ def _run_hardware(scenario, camera_source, calib, ports, out, *, dry_run, figure
                 print(f"t={now:6.2f} s  {seen}{wheels}", flush=True)
 
         step = ControlStep(controller) if controller is not None else make_controller(scenario, adjacency, formation)
-        loop = ClosedLoop(scenario, clock, robots, feed, step, log, on_frame=show, dry_run=dry_run)
+        loop = ClosedLoop(scenario, clock, robots, feed, step, log, on_frame=show, dry_run=dry_run,
+                          on_commands=live.commands if live is not None else None)
+        if live is not None:
+            live.attach(loop)
         summary = loop.run()
     finally:
         with shielded():  # a second signal must not cut the stops short
@@ -182,8 +199,10 @@ def _run_hardware(scenario, camera_source, calib, ports, out, *, dry_run, figure
                         pass
             if loop is not None and loop.summary.interrupted:
                 extra = {"vision_mode": "webcam", "robots_mode": "dry run" if dry_run else "real"}
-                write_report(folder, build_report(scenario, read_log(folder), formation, adjacency, loop.summary,
-                                                  extra))
+                stopped_report = build_report(scenario, read_log(folder), formation, adjacency, loop.summary, extra)
+                write_report(folder, stopped_report)
+            if live is not None and loop is not None and loop.summary.interrupted:
+                live.finish(loop.summary.interrupted, stopped_report)
     data = read_log(folder)
     report = build_report(scenario, data, formation, adjacency, summary,
                           {"vision_mode": "webcam", "robots_mode": "dry run" if dry_run else "real",
@@ -192,4 +211,6 @@ def _run_hardware(scenario, camera_source, calib, ports, out, *, dry_run, figure
         report["figures"] = write_figures(scenario, folder, data, formation, report,
                                           recorder.snapshots if recorder is not None else [])
     write_report(folder, report)
+    if live is not None:
+        live.finish(summary.ended, report)
     return RunResult(folder, report, data, summary)

@@ -22,10 +22,13 @@ def emulate_realtime(scenario, args) -> int:
     from testbed.clock import WallClock
     from testbed.loop.session import default_run_folder, emulate, print_summary
 
+    from testbed.live.options import live_view_from_args
+
     folder = args.out or default_run_folder(scenario)
-    result = emulate(scenario, folder, vision=args.vision, robots=robots, figures=not args.no_figures,
-                     video=args.video, progress=not args.no_progress and sys.stderr.isatty(), clock=WallClock(),
-                     render_thread=not getattr(args, "render_inline", False),
-                     overwrite=getattr(args, "overwrite", False))
+    with live_view_from_args(args) as live:
+        result = emulate(scenario, folder, vision=args.vision, robots=robots, figures=not args.no_figures,
+                         video=args.video, progress=not args.no_progress and sys.stderr.isatty(), clock=WallClock(),
+                         render_thread=not getattr(args, "render_inline", False),
+                         overwrite=getattr(args, "overwrite", False), live=live)
     print_summary(result)
     return 1 if result.report.get("failed") else 0

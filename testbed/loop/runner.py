@@ -154,12 +154,14 @@ class ClosedLoop:
     """Runs one scenario's loop: ``run()`` -> :class:`LoopSummary`.
 
     ``on_frame(t, observation, true_poses)`` is called after every control step (snapshots,
-    video, progress); ``true_poses`` is None on hardware.
+    video, progress, the live view); ``true_poses`` is None on hardware. ``on_commands(rows)``
+    (optional) is handed each block of command rows (N, 16), :data:`COMMAND_COLUMNS`, as it is
+    logged (the live view's loop delays); neither may change what it is given.
     """
 
     def __init__(self, scenario: Scenario, clock, robots, feed, controller: ControlStep, log: RunLog,
                  on_frame: Callable | None = None, progress: Callable[[float], None] | None = None,
-                 dry_run: bool = False) -> None:
+                 dry_run: bool = False, on_commands: Callable | None = None) -> None:
         self.s = scenario
         self.clock = clock
         self.robots = robots
@@ -167,6 +169,7 @@ class ClosedLoop:
         self.controller = controller
         self.log = log
         self.on_frame = on_frame
+        self.on_commands = on_commands
         self.progress = progress
         self.dry_run = dry_run
         n = scenario.n_robots
@@ -347,6 +350,8 @@ class ClosedLoop:
             rows[:, 14] = applied
             rows[:, 15] = applied - t_exp
             self.log.commands.add(rows)
+            if self.on_commands is not None:
+                self.on_commands(rows)
             if self._knows_apply:
                 # a command the firmware never applied: an event at the start of each streak
                 lost = ~np.isfinite(applied)

@@ -163,7 +163,8 @@ def make_robots(scenario: Scenario, mode: str, clock, initial: np.ndarray, rng: 
 
 def emulate(scenario: Scenario, folder: str | Path | None = None, *, vision: str = "auto", robots: str = "auto",
             figures: bool = True, video: bool = False, progress: bool = False, controller=None,
-            clock=None, render_thread: bool = True, record: bool = False, overwrite: bool = False) -> RunResult:
+            clock=None, render_thread: bool = True, record: bool = False, overwrite: bool = False,
+            live=None) -> RunResult:
     """Run one scenario on a virtual clock. ``folder`` None keeps everything in memory (no figures).
 
     ``controller`` overrides the scenario's law with a user controller object or function
@@ -175,6 +176,8 @@ def emulate(scenario: Scenario, folder: str | Path | None = None, *, vision: str
     (:class:`testbed.camera.sources.RawRecorder`) and the camera's calibration (``calib.json``),
     so ``testbed run --camera FOLDER --calib FOLDER/calib.json`` replays the run's images.
     ``folder`` must be new or empty unless ``overwrite`` (which empties a previous run's folder).
+    ``live``: a started :class:`testbed.live.view.LiveView` that watches the run (the log is the
+    same with and without it).
 
     SIGTERM and SIGHUP end the run as Ctrl-C does (:mod:`testbed.loop.shutdown`): every robot is
     stopped, the log completed and a report written that says how the run ended; then the
@@ -183,11 +186,11 @@ def emulate(scenario: Scenario, folder: str | Path | None = None, *, vision: str
     with run_guard():
         return _emulate(scenario, folder, vision=vision, robots=robots, figures=figures, video=video,
                         progress=progress, controller=controller, clock=clock, render_thread=render_thread,
-                        record=record, overwrite=overwrite)
+                        record=record, overwrite=overwrite, live=live)
 
 
 def _emulate(scenario, folder, *, vision, robots, figures, video, progress, controller, clock, render_thread,
-             record, overwrite) -> RunResult:
+             record, overwrite, live=None) -> RunResult:
     from testbed.loop.controllers import ControlStep
 
     folder = prepare_run_folder(folder, overwrite) if folder is not None else None
@@ -195,7 +198,7 @@ def _emulate(scenario, folder, *, vision, robots, figures, video, progress, cont
     adjacency = adjacency_of(scenario)
     formation = formation_of(scenario)
     start = initial_poses(scenario)
-    robot_side = log = loop = recorder = raw = bar = None
+    robot_side = log = loop = recorder = raw = bar = stopped_report = None
     extra = {}
     try:
         robot_side, robots_used = make_robots(scenario, robots, clock, start, np.random.default_rng([scenario.seed, 1]))
@@ -212,23 +215,53 @@ def _emulate(scenario, folder, *, vision, robots, figures, video, progress, cont
         raw = _raw_recorder(scenario, folder, vision_stage) if record and folder is not None else None
         on_frame = recorder if raw is None else _tapped(recorder, raw, scenario.camera.exposure)
         bar = ProgressBar(scenario.duration, label=scenario.name, starting=FIRST_FRAME_NOTE) if progress else None
+        if live is not None:
+            live.setup(scenario, formation, adjacency=adjacency, calibration=getattr(vision_stage, "calibration", None),
+                       landmarks=_scene_landmarks(vision_stage),
+                       mode=f"emulation: {vision_used} vision, {robots_used} robots, "
+                            f"{'wall' if getattr(clock, 'realtime', False) else 'virtual'} clock")
+            on_frame = _both(on_frame, live.frame)
         clock = RunClock(clock)  # the run starts now that the robots are connected and the parts built
         if hasattr(robot_side, "set_time_origin"):
             robot_side.set_time_origin(clock.t0)
         feed = EmulatedFeed(scenario, clock, robot_side, vision_stage, timing, render_thread=render_thread)
         loop = ClosedLoop(scenario, clock, robot_side, feed, step, log, on_frame=on_frame,
-                          progress=bar.update if bar else None)
+                          progress=bar.update if bar else None, on_commands=live.commands if live else None)
+        if live is not None:
+            live.attach(loop)
         summary = loop.run()
     finally:
         with shielded():  # a second Ctrl-C or SIGTERM must not leave a robot or a file half done
             _close_parts(robot_side, loop, log, bar, recorder, raw, clock)
             if folder is not None and loop is not None and loop.summary.interrupted:
                 # the log is complete up to the interruption; a report says what happened
-                _finish_folder(scenario, folder, read_log(folder), formation, adjacency, loop.summary, recorder,
-                               extra, figures=False)
+                stopped_report = _finish_folder(scenario, folder, read_log(folder), formation, adjacency,
+                                                loop.summary, recorder, extra, figures=False)
+            if live is not None and loop is not None and loop.summary.interrupted:
+                live.finish(loop.summary.interrupted, stopped_report)
     data = read_log(folder) if folder is not None else LogData(log.arrays(), {t.name: t.columns for t in log.tables})
     report = _finish_folder(scenario, folder, data, formation, adjacency, summary, recorder, extra, figures=figures)
+    if live is not None:
+        live.finish(summary.ended, report)
     return RunResult(folder=folder, report=report, log=data, summary=summary)
+
+
+def _both(first, second):
+    """``on_frame`` calling ``first`` (if any), then ``second``."""
+    if first is None:
+        return second
+
+    def on_frame(now, obs, true_poses):
+        first(now, obs, true_poses)
+        second(now, obs, true_poses)
+
+    return on_frame
+
+
+def _scene_landmarks(vision_stage) -> list[tuple[int, float, float]]:
+    """``[(id, x, y)]`` of the synthetic scene's floor landmarks (none with ideal vision)."""
+    scene = getattr(getattr(vision_stage, "camera", None), "scene", None)
+    return [(lm.landmark_id, lm.x, lm.y) for lm in getattr(scene, "landmarks", ())]
 
 
 def _raw_recorder(scenario: Scenario, folder: Path, vision_stage):

@@ -36,10 +36,23 @@ class RunTerminated(KeyboardInterrupt):
         self.exit_code = 128 + number
 
 
+class StopRequested(KeyboardInterrupt):
+    """The run was stopped on request (:func:`request_stop`, e.g. the live view's stop button):
+    delivered as SIGINT, so it takes Ctrl-C's path; ``reason`` says who asked."""
+
+    exit_code = 130
+
+    def __init__(self, reason: str) -> None:
+        super().__init__(reason)
+        self.reason = reason
+
+
 def ending_of(error: BaseException | None) -> str:
     """How a run ended, in words: 'terminated by SIGTERM', 'interrupted (Ctrl-C)', ..."""
     if error is None:
         return "completed"
+    if isinstance(error, StopRequested):
+        return error.reason
     if isinstance(error, RunTerminated):
         return f"terminated by {error.signal_name}"
     if isinstance(error, KeyboardInterrupt):
@@ -53,6 +66,7 @@ class _Guard:
     def __init__(self) -> None:
         self.received: list[str] = []
         self.shielded = False
+        self.stop_reason = ""  # set by request_stop just before it sends SIGINT
 
     def handler(self, number, frame) -> None:
         name = signal.Signals(number).name
@@ -60,6 +74,8 @@ class _Guard:
         if self.shielded or len(self.received) > 1:
             return  # already ending: let the stops and the log finish
         if number == signal.SIGINT:
+            if self.stop_reason:
+                raise StopRequested(self.stop_reason)
             raise KeyboardInterrupt
         raise RunTerminated(name, number)
 
@@ -76,6 +92,7 @@ class _Guard:
 
 class _NoGuard:
     received: list = []
+    stop_reason = ""
 
     @contextlib.contextmanager
     def shield(self):
@@ -127,3 +144,21 @@ def run_guard():
 def shielded():
     """A block in which signals do not interrupt (cleanup of the current run); no-op outside a run."""
     return _current[-1].shield() if _current else contextlib.nullcontext()
+
+
+def request_stop(reason: str) -> bool:
+    """End the current run as Ctrl-C does, from any thread: SIGINT is sent to the main thread,
+    whose handler raises :class:`StopRequested` (``reason`` then names the ending in the log and
+    the report). Returns False when no run is guarded (nothing to stop) or when the run is
+    already ending; a second request while the first is handled is ignored like a second Ctrl-C.
+    """
+    if not _current:
+        return False
+    guard = _current[-1]
+    if isinstance(guard, _NoGuard) or guard.received or guard.stop_reason:
+        return False
+    guard.stop_reason = reason
+    # pthread_kill to the main thread (not os.kill to the process) so that a wait the main
+    # thread is blocked in is interrupted, as a Ctrl-C in the terminal interrupts it
+    signal.pthread_kill(threading.main_thread().ident, signal.SIGINT)
+    return True

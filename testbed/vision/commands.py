@@ -73,9 +73,19 @@ def register(subparsers) -> None:
         description=("Run the localiser on one image: robot IDs, positions (m) and headings (deg) in "
                      "the arena frame, with confidence, and the landmarks. Without --calib, pixel "
                      "positions are printed."))
-    loc.add_argument("frame", metavar="FRAME", help="image file")
+    loc.add_argument("frame", metavar="FRAME", nargs="?", help="image file (or --camera)")
     loc.add_argument("--calib", metavar="FILE", help="calibration file (.json or .yaml), e.g. calib/synthetic.json")
     loc.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    loc.add_argument("--camera", metavar="SOURCE",
+                     help="instead of one image: a camera (index, /dev/videoN) or a recording, localised frame "
+                          "after frame until it ends, --duration passes or Ctrl-C (a preview without robots; "
+                          "needs --calib; with --live in the browser)")
+    loc.add_argument("--scenario", metavar="SCENARIO", default=None,
+                     help="with --camera: the scenario whose robots' markers and arena to show (default paper-static)")
+    loc.add_argument("--duration", type=float, metavar="S", help="with --camera: stop after this many seconds")
+    from testbed.live.options import add_live_arguments
+
+    add_live_arguments(loc)
     loc.set_defaults(func=_locate)
 
 
@@ -297,6 +307,12 @@ def _locate(args) -> int:
     from testbed.vision.calibration import load_calibration
     from testbed.vision.localiser import Localiser
 
+    if args.camera is not None:
+        return _locate_camera(args)
+    if args.frame is None:
+        raise ConfigurationError("give an image file to locate the markers in, or --camera SOURCE for a camera")
+    if args.live or args.scenario or args.duration is not None:
+        raise ConfigurationError("--live, --scenario and --duration go with --camera SOURCE (a camera preview)")
     image = _read_image(args.frame)
     calib = load_calibration(args.calib) if args.calib else None
     detections = Localiser(calib, tracking=False).locate(image)
@@ -315,4 +331,26 @@ def _locate(args) -> int:
             print(f"{i:5d} {fmt.format(p[0])} {fmt.format(p[1])} {math.degrees(p[2]):13.2f} {c:11.2f}")
     for i, p in zip(detections.landmark_ids, detections.landmark_positions):
         print(f"landmark {i}: ({p[0]:.4f}, {p[1]:.4f}) {unit}")
+    return 0
+
+
+def _locate_camera(args) -> int:
+    """``locate --camera``: the preview of :mod:`testbed.live.preview`."""
+    if args.frame is not None:
+        raise ConfigurationError(f"give either an image ({args.frame}) or --camera {args.camera}, not both")
+    if not args.calib:
+        raise ConfigurationError("--camera needs --calib FILE: the preview shows the markers on the floor")
+    if args.json:
+        raise ConfigurationError("--json prints one image's detections; leave it out with --camera")
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        raise ConfigurationError(f"--duration {args.duration}: give a positive number of seconds")
+    from testbed.live.options import live_view_from_args
+    from testbed.live.preview import preview
+    from testbed.loop.scenario import DEFAULT_SCENARIO, load_scenario
+
+    scenario = load_scenario(args.scenario or DEFAULT_SCENARIO)
+    with live_view_from_args(args) as live:
+        counts = preview(scenario, args.camera, args.calib, live=live, duration=args.duration)
+    seen = ", ".join(f"{marker}: {k}" for marker, k in zip(scenario.marker_ids, counts["seen"]))
+    print(f"{counts['frames']} frame(s) localised; frames with each robot marker seen: {seen}")
     return 0

@@ -1,0 +1,491 @@
+"""The live view's observer: what the loop hands over, and the thread that turns it into messages.
+
+The loop's thread calls :meth:`LiveView.frame` after every control step and
+:meth:`LiveView.commands` with every block of command rows it logs. Both only copy a few small
+arrays into a queue (and, a few times a wall-clock second and only while a page is open, the
+frame's image), so the run does what it does without the view: the view never writes to
+anything the loop reads. A worker thread wakes :data:`STATE_RATE` times a second, computes the
+formation errors (as the report does: :func:`testbed.loop.report.formation_errors`, on the true
+poses in emulation and on the detections on hardware), the loop delays, saturation and link
+states, encodes the newest image as a reduced JPEG, and hands the messages to the server.
+
+Every position goes to the page in the camera image's pixels (through the calibration, so a bad
+calibration shows as markers, landmarks and floor grid off the printed ones); without an image
+(ideal vision) a top view of the arena stands in for the camera.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import threading
+import time
+from collections import deque
+
+import numpy as np
+
+from testbed import jsonout
+
+#: Worker wake-ups (state messages) per wall-clock second.
+STATE_RATE = 10.0
+#: Camera images encoded per wall-clock second (at most; only while a page is connected).
+IMAGE_RATE = 5.0
+#: Width (px) the JPEG is scaled down to (overlays stay in the camera's pixels).
+IMAGE_WIDTH = 960
+JPEG_QUALITY = 70
+#: The charts keep one point per this much run time (s) at most.
+HISTORY_STEP = 0.05
+#: Floor grid spacing (m).
+GRID_STEP = 0.1
+#: Size (px) of the top view that stands in for the camera image without one.
+TOP_VIEW_PX = 720
+#: Seconds the server stays up after the run ended, so open pages receive the ending.
+LINGER = 1.5
+
+
+class LiveView:
+    """Observer of one run (or a camera preview) and the server that shows it.
+
+    ``with LiveView(host, port) as live: emulate(..., live=live)``: the server starts on entry
+    (:attr:`url`), the session calls :meth:`setup`, :meth:`attach`, :meth:`frame`,
+    :meth:`commands` and :meth:`finish`; on exit the server lingers :data:`LINGER` s for open
+    pages to learn how the run ended, then closes.
+    """
+
+    def __init__(self, host: str = "127.0.0.1", port: int = 8765, *, image_rate: float = IMAGE_RATE,
+                 state_rate: float = STATE_RATE, image_width: int = IMAGE_WIDTH, stream=None) -> None:
+        self.host, self.port = host, port
+        self.image_period = 1.0 / image_rate
+        self.state_period = 1.0 / state_rate
+        self.image_width = image_width
+        self.stream = stream if stream is not None else sys.stderr
+        self.server = None
+        self.url = ""
+        self.loop = None
+        self.calibration = None
+        self.stop_requested = ""   # who asked, once the stop button was pressed
+        self._samples: deque = deque()
+        self._blocks: deque = deque()
+        self._image = None         # newest (sample, image) taken for encoding
+        self._image_due = 0.0
+        self._wake = threading.Event()
+        self._closing = threading.Event()
+        self._worker = None
+        self._lock = threading.Lock()
+        self._setup: dict | None = None
+        self._ended: dict | None = None
+        self._reset_history(0)
+        self.clients = 0           # pages connected (set by the server)
+        self.encoded = 0           # JPEG frames encoded
+        self.worker_seconds = 0.0  # processor time of the worker, for the cost benchmark
+
+    # -- life ----------------------------------------------------------------------------------
+
+    def start(self) -> str:
+        from testbed.live.server import LiveServer
+
+        self.server = LiveServer(self, self.host, self.port)
+        self.url = self.server.url
+        self._worker = threading.Thread(target=self._run, name="live-view", daemon=True)
+        self._worker.start()
+        print(f"live view: {self.url}  (the page's stop button stops every robot, as Ctrl-C does)",
+              file=self.stream, flush=True)
+        return self.url
+
+    def __enter__(self) -> "LiveView":
+        self.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self, linger: float | None = None) -> None:
+        """Send what is left, give open pages :data:`LINGER` s to read the ending, stop the server."""
+        if self._worker is None:
+            return
+        if self._ended is None:
+            self.finish("ended")
+        self._wake.set()
+        deadline = time.monotonic() + (LINGER if linger is None else linger)
+        while self.clients and time.monotonic() < deadline:
+            time.sleep(0.05)
+        self._closing.set()
+        self._wake.set()
+        self._worker.join(timeout=2.0)
+        self._worker = None
+        if self.server is not None:
+            self.server.close()
+
+    # -- what the session tells ---------------------------------------------------------------------
+
+    def setup(self, scenario, formation, *, adjacency=None, calibration=None, landmarks=(), mode: str = "",
+              image_size: tuple[int, int] | None = None, title: str = "") -> None:
+        """What does not change during the run: robots, the camera's geometry, landmarks, bound.
+
+        calibration: a :class:`testbed.vision.calibration.Calibration` (None: a top view is drawn);
+        landmarks: ``[(id, x, y)]`` in arena metres, drawn where the calibration puts them.
+        """
+        n = scenario.n_robots
+        self.scenario, self.formation, self.calibration = scenario, formation, calibration
+        self.marker_height = getattr(calibration, "marker_height", 0.053) if calibration is not None else 0.0
+        width, height = scenario.arena.width, scenario.arena.height
+        if calibration is not None:
+            size = image_size or (calibration.image_width, calibration.image_height)
+        else:
+            size = (TOP_VIEW_PX, int(round(TOP_VIEW_PX * height / width)))
+        self._size = size
+        bound = None
+        tolerance = scenario.report.tolerance
+        if adjacency is not None and n > 1 and scenario.controller.law in ("fixed-time", "baseline"):
+            from testbed.loop.report import bounds_for
+
+            bound = bounds_for(scenario, adjacency).get("bound")
+        self._reset_history(n)
+        lines = []
+        for x in np.arange(-width / 2, width / 2 + 1e-9, GRID_STEP):
+            lines.append(np.column_stack((np.full(21, x), np.linspace(-height / 2, height / 2, 21))))
+        for y in np.arange(-height / 2, height / 2 + 1e-9, GRID_STEP):
+            lines.append(np.column_stack((np.linspace(-width / 2, width / 2, 21), np.full(21, y))))
+        grid = [self._round(self._to_px(line, 0.0)) for line in lines]
+        axes = {"x": self._round(self._to_px(np.array([[0.0, 0.0], [0.1, 0.0]]), 0.0)),
+                "y": self._round(self._to_px(np.array([[0.0, 0.0], [0.0, 0.1]]), 0.0))}
+        marks = [{"id": int(i), "xy": [float(x), float(y)], "px": self._round(self._to_px(np.array([[x, y]]), 0.0))[0]}
+                 for i, x, y in landmarks]
+        setup = {"scenario": scenario.name, "title": title or scenario.name, "description": scenario.description,
+                 "mode": mode, "robots": n, "marker_ids": list(scenario.marker_ids), "duration": scenario.duration,
+                 "image": {"width": int(size[0]), "height": int(size[1]), "camera": calibration is not None},
+                 "grid": grid, "grid_step": GRID_STEP, "axes": axes, "landmarks": marks,
+                 "bound": bound, "tolerance": tolerance, "h": scenario.controller.h,
+                 "fps": scenario.camera.fps, "added_delay": scenario.delays.added}
+        with self._lock:
+            self._setup = setup
+        self._publish("setup", setup)
+
+    def attach(self, loop) -> None:
+        """The loop whose counts (frames, dropped, lost robots, saturation, link events) are shown."""
+        self.loop = loop
+
+    def frame(self, now: float, obs, true_poses=None) -> None:
+        """After every control step (the loop's thread): copy what the worker needs, nothing else."""
+        loop = self.loop
+        lost = loop.lost.copy() if loop is not None else None
+        sample = (now, obs.t_exposure, obs.frame_index, obs.poses.copy(), obs.seen.copy(),
+                  None if true_poses is None else np.array(true_poses, dtype=float), lost, time.monotonic())
+        self._samples.append(sample)
+        if self.clients and sample[7] >= self._image_due and (obs.image is not None or self.calibration is None):
+            # a copy: the camera may reuse its buffer for the next frame (no image: the top view)
+            self._image_due = sample[7] + self.image_period
+            self._image = (sample, None if obs.image is None else obs.image.copy())
+
+    def commands(self, rows: np.ndarray) -> None:
+        """Each block of command rows (N, 16) as logged (the loop's thread); kept as given."""
+        self._blocks.append(rows)
+
+    def finish(self, ending: str, report: dict | None = None) -> None:
+        """The run ended (``ending`` in words); ``report`` adds the verdict to the page."""
+        ended = {"ending": ending}
+        if report:
+            ended.update({"verdict": report.get("verdict", ""), "settling_time": report.get("settling_time_s"),
+                          "reached": report.get("reached")})
+        with self._lock:
+            self._ended = ended
+        self._wake.set()
+
+    def request_stop(self) -> bool:
+        """The stop button (the server's thread): end the run as Ctrl-C does. True if a run was told."""
+        from testbed.loop.shutdown import request_stop
+
+        if self.stop_requested:
+            return False
+        self.stop_requested = "stopped from the live view"
+        told = request_stop(self.stop_requested)
+        print(f"live view: stop requested from {self.url}", file=self.stream, flush=True)
+        return told
+
+    # -- the server's questions ---------------------------------------------------------------------
+
+    def greeting(self) -> list[tuple[str, str]]:
+        """Messages (event, JSON) a newly connected page gets first: setup, the history so far, the
+        last state and frame, the ending if it was sent."""
+        with self._lock:
+            out = []
+            if self._setup is not None:
+                out.append(("setup", self._setup))
+                out.append(("history", self._history_message()))
+            if self._last_state is not None:
+                out.append(("state", self._last_state))
+            if self._last_frame is not None:
+                out.append(("frame", self._last_frame))
+            if self._ended is not None and self._ended_sent:
+                out.append(("ended", self._ended))
+            return [(event, jsonout.dumps(data)) for event, data in out]
+
+    # -- worker --------------------------------------------------------------------------------------
+
+    def _reset_history(self, n: int) -> None:
+        self.n = n
+        self._hist_t: list[float] = []
+        self._hist_worst: list[float] = []
+        self._hist_robot: list[list[float]] = [[] for _ in range(n)]
+        self._delay_t: list[list[float]] = [[] for _ in range(n)]
+        self._delay_v: list[list[float]] = [[] for _ in range(n)]
+        self._delay_last = [math.nan] * n
+        self._delay_kind = "apply"
+        self._sat_total = np.zeros(n)
+        self._sat_count = 0
+        self._sat_recent: deque = deque(maxlen=30)
+        self._link = ["connected"] * n
+        self._resyncs = [0] * n
+        self._events_seen = 0
+        self._last_seen = np.full((n, 3), np.nan)
+        self._last_sample = None
+        self._last_state = None
+        self._last_frame = None
+        self._ended_sent = False
+        self._wall0 = time.monotonic()
+        self._rate_window: deque = deque()
+        self._frames_seen = 0
+        self._index_gaps = 0
+        self._last_index = -1
+
+    def _run(self) -> None:
+        cpu0 = time.thread_time()
+        while True:
+            self._wake.wait(self.state_period)
+            self._wake.clear()
+            closing = self._closing.is_set()
+            try:
+                self._tick()
+            except Exception as error:  # noqa: BLE001 - the view must never end the run
+                print(f"live view: {error!r}", file=self.stream, flush=True)
+            self.worker_seconds = time.thread_time() - cpu0
+            if closing:
+                return
+
+    def _tick(self) -> None:
+        if self._setup is None:
+            self._samples.clear()
+            self._blocks.clear()
+            return
+        samples = []
+        while self._samples:
+            samples.append(self._samples.popleft())
+        blocks = []
+        while self._blocks:
+            blocks.append(self._blocks.popleft())
+        fresh = self._take_samples(samples)
+        delays = self._take_commands(blocks)
+        self._take_events()
+        state = self._state(fresh, delays)
+        with self._lock:
+            self._last_state = state
+        self._publish("state", state)
+        image = self._image
+        if image is not None:
+            self._image = None
+            self._send_image(*image)
+        if self._ended is not None and not self._ended_sent:
+            with self._lock:
+                self._ended_sent = True
+            self._publish("ended", self._ended)
+
+    def _take_samples(self, samples: list) -> dict:
+        """Formation errors of the new samples (the truth in emulation, else the detections)."""
+        fresh = {"t": [], "worst": [], "robot": [[] for _ in range(self.n)]}
+        if not samples:
+            return fresh
+        from testbed.loop.report import formation_errors
+
+        for s in samples:
+            index = s[2]
+            if self._last_index >= 0 and index > self._last_index + 1:
+                self._index_gaps += index - self._last_index - 1
+            self._last_index = max(self._last_index, index)
+            seen = s[4]
+            self._last_seen[seen] = s[3][seen]
+        self._frames_seen += len(samples)
+        now = time.monotonic()
+        self._rate_window.append((now, self._frames_seen, samples[-1][0]))
+        while len(self._rate_window) > 2 and now - self._rate_window[0][0] > 2.0:
+            self._rate_window.popleft()
+        self._last_sample = samples[-1]
+        keep = []
+        last_t = self._hist_t[-1] if self._hist_t else -math.inf
+        for s in samples:
+            if s[1] >= last_t + HISTORY_STEP - 1e-9:
+                keep.append(s)
+                last_t = s[1]
+        if not keep:
+            return fresh
+        n = self.n
+        table = np.empty((len(keep), 1 + 3 * n))
+        for row, s in zip(table, keep):
+            row[0] = s[1]
+            row[1:] = (s[5] if s[5] is not None else s[3]).reshape(-1)
+        errors = formation_errors(table, self.formation, self.scenario.controller.control_point)
+        if n < 2:
+            errors["worst_pair"] = np.full(len(keep), np.nan)
+        t = self._round(errors["t"], 3)
+        worst = self._round(errors["worst_pair"], 5)
+        robot = self._round(errors["deviation"].T, 5)
+        with self._lock:  # a page connecting now gets the history whole
+            self._hist_t += t
+            self._hist_worst += worst
+            for i in range(n):
+                self._hist_robot[i] += robot[i]
+        return {"t": t, "worst": worst, "robot": robot}
+
+    def _take_commands(self, blocks: list) -> dict:
+        """Per robot: the newest loop delay (t_apply - t_exposure; on hardware, where apply times
+        are unknown, t_send - t_exposure), and saturation counts."""
+        n = self.n
+        fresh = {"t": [[] for _ in range(n)], "delay": [[] for _ in range(n)]}
+        for rows in blocks:
+            if rows.shape[0] != n:
+                continue
+            delay = rows[:, 15].copy()
+            unknown = ~np.isfinite(delay)
+            if unknown.all():
+                delay = rows[:, 13] - rows[:, 2]
+                self._delay_kind = "send"
+            saturated = rows[:, 11] > 0
+            self._sat_total += saturated
+            self._sat_count += 1
+            self._sat_recent.append(saturated)
+            t_exp = float(rows[0, 2])
+            for i in range(n):
+                if not math.isfinite(delay[i]):
+                    continue
+                self._delay_last[i] = float(delay[i])
+                times = self._delay_t[i]
+                if not times or t_exp >= times[-1] + HISTORY_STEP - 1e-9:
+                    with self._lock:
+                        times.append(round(t_exp, 3))
+                        self._delay_v[i].append(round(float(delay[i]), 4))
+                    fresh["t"][i].append(times[-1])
+                    fresh["delay"][i].append(self._delay_v[i][-1])
+        return fresh
+
+    def _take_events(self) -> None:
+        loop = self.loop
+        events = getattr(getattr(loop, "summary", None), "robot_events", None)
+        if not events:
+            return
+        new = events[self._events_seen:]
+        self._events_seen += len(new)
+        for e in new:
+            i = int(e.get("robot", 0)) - 1
+            if not 0 <= i < self.n:
+                continue
+            name = e.get("event", "")
+            if name == "robot_unreachable":
+                self._link[i] = "lost"
+            elif name in ("robot_back", "robot_restarted"):
+                self._link[i] = "connected"
+            elif name == "robot_resync":
+                self._resyncs[i] += 1
+
+    def _state(self, fresh: dict, delays: dict) -> dict:
+        loop = self.loop
+        summary = getattr(loop, "summary", None)
+        s = self._last_sample
+        n = self.n
+        robots_kind = getattr(getattr(loop, "robots", None), "name", "")
+        has_link = robots_kind not in ("", "kinematic") and loop is not None and not getattr(loop, "dry_run", False)
+        recent = np.mean(self._sat_recent, axis=0) if self._sat_recent else np.full(n, np.nan)
+        total = self._sat_total / self._sat_count if self._sat_count else np.full(n, np.nan)
+        robots = []
+        for i in range(n):
+            seen = bool(s[4][i]) if s is not None else False
+            lost = bool(s[6][i]) if s is not None and s[6] is not None else False
+            pose = s[3][i] if s is not None and seen else self._last_seen[i]
+            robots.append({"robot": i + 1, "marker": int(self.scenario.marker_ids[i]), "seen": seen, "lost": lost,
+                           "pose": self._round(pose, 4), "delay": self._delay_last[i],
+                           "saturated_recent": float(recent[i]), "saturated": float(total[i]),
+                           "link": self._link[i] if has_link else ("dry run" if getattr(loop, "dry_run", False)
+                                                                   else "no link"),
+                           "resyncs": self._resyncs[i]})
+        rate = self._rate_window
+        fps_wall = fps_run = math.nan
+        if len(rate) >= 2 and rate[-1][0] > rate[0][0]:
+            fps_wall = (rate[-1][1] - rate[0][1]) / (rate[-1][0] - rate[0][0])
+            if rate[-1][2] > rate[0][2]:
+                fps_run = (rate[-1][1] - rate[0][1]) / (rate[-1][2] - rate[0][2])
+        return {"t": s[0] if s is not None else 0.0, "wall": time.monotonic() - self._wall0,
+                "frames": self._frames_seen, "frames_exposed": int(getattr(summary, "frames", self._frames_seen)),
+                "dropped": int(getattr(summary, "frames_dropped", 0)), "skipped": self._index_gaps,
+                "fps_wall": fps_wall, "fps_run": fps_run, "delay_kind": self._delay_kind,
+                "stopping": self.stop_requested, "robots": robots,
+                "errors": fresh, "delays": delays}
+
+    def _send_image(self, sample, image: np.ndarray) -> None:
+        import cv2
+
+        if not self.clients:
+            return
+        index = int(sample[2])
+        if image is None:  # the top view: markers only
+            message = {"index": index, "t_exposure": sample[1], "jpeg": False, "markers": self._markers(sample)}
+            with self._lock:
+                self._last_frame = message
+            self._publish("frame", message)
+            return
+        height, width = image.shape[:2]
+        scale = min(1.0, self.image_width / width)
+        small = cv2.resize(image, (int(round(width * scale)), int(round(height * scale))),
+                           interpolation=cv2.INTER_AREA) if scale < 1.0 else image
+        ok, jpeg = cv2.imencode(".jpg", small, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+        if not ok:
+            return
+        self.encoded += 1
+        self.server.put_frame(index, jpeg.tobytes())
+        message = {"index": index, "t_exposure": sample[1], "jpeg": True, "markers": self._markers(sample)}
+        with self._lock:
+            self._last_frame = message
+        self._publish("frame", message)
+
+    def _markers(self, sample) -> list[dict]:
+        """Each robot's outline, heading arrow and label position in the image (px)."""
+        out = []
+        poses, seen, lost = sample[3], sample[4], sample[6]
+        radius = 0.03  # the robot marker's card (vision.markers.ROBOT_MARKER_DIAMETER / 2)
+        ring = np.linspace(0.0, 2 * np.pi, 17)
+        for i in range(self.n):
+            is_seen = bool(seen[i])
+            pose = poses[i] if is_seen else self._last_seen[i]
+            if not np.all(np.isfinite(pose)):
+                out.append({"robot": i + 1, "seen": False, "lost": bool(lost[i]) if lost is not None else False,
+                            "known": False})
+                continue
+            x, y, heading = (float(v) for v in pose)
+            outline = np.column_stack((x + radius * np.cos(ring), y + radius * np.sin(ring)))
+            tip = [[x, y], [x + 2.2 * radius * math.cos(heading), y + 2.2 * radius * math.sin(heading)]]
+            px = self._to_px(np.vstack((outline, tip)), self.marker_height)
+            out.append({"robot": i + 1, "marker": int(self.scenario.marker_ids[i]), "seen": is_seen,
+                        "lost": bool(lost[i]) if lost is not None else False, "known": True,
+                        "outline": self._round(px[:17], 1), "arrow": self._round(px[17:], 1),
+                        "xy": [round(x, 4), round(y, 4)], "heading_deg": round(math.degrees(heading), 1)})
+        return out
+
+    # -- helpers -------------------------------------------------------------------------------------
+
+    def _to_px(self, xy: np.ndarray, z: float) -> np.ndarray:
+        """Image pixels (M, 2) of arena points (M, 2) at height z (m): the calibration's, or the top view's."""
+        xy = np.asarray(xy, dtype=float).reshape(-1, 2)
+        if self.calibration is not None:
+            return np.asarray(self.calibration.plane_to_pixels(xy, z), dtype=float).reshape(-1, 2)
+        w, h = self.scenario.arena.width, self.scenario.arena.height
+        size = self._size
+        return np.column_stack(((xy[:, 0] / w + 0.5) * size[0], (0.5 - xy[:, 1] / h) * size[1]))
+
+    @staticmethod
+    def _round(values, digits: int = 1):
+        return np.round(np.asarray(values, dtype=float), digits).tolist()
+
+    def _history_message(self) -> dict:
+        return {"errors": {"t": self._hist_t, "worst": self._hist_worst, "robot": self._hist_robot},
+                "delays": {"t": self._delay_t, "delay": self._delay_v}}
+
+    def _publish(self, event: str, data: dict) -> None:
+        if self.server is not None:
+            self.server.broadcast(event, jsonout.dumps(data))
