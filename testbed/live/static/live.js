@@ -171,6 +171,7 @@
     }
     view.framesDrawn++;
     view.lastFrame = f.index;
+    view.lastMarkers = f.markers;
     view.markersDrawn = seen;
     view.lostDrawn = lost;
     document.body.dataset.framesDrawn = view.framesDrawn;
