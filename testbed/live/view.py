@@ -64,6 +64,7 @@ class LiveView:
         self.loop = None
         self.calibration = None
         self.stop_requested = ""   # who asked, once the stop button was pressed
+        self._stop_in_loop = False  # no run guarded when asked: the loop's thread raises at its next frame
         self._samples: deque = deque()
         self._blocks: deque = deque()
         self._image = None         # newest (sample, image) taken for encoding
@@ -167,6 +168,11 @@ class LiveView:
 
     def frame(self, now: float, obs, true_poses=None) -> None:
         """After every control step (the loop's thread): copy what the worker needs, nothing else."""
+        if self._stop_in_loop:
+            from testbed.loop.shutdown import StopRequested
+
+            self._stop_in_loop = False
+            raise StopRequested(self.stop_requested)  # the loop's own Ctrl-C path, from its thread
         loop = self.loop
         lost = loop.lost.copy() if loop is not None else None
         sample = (now, obs.t_exposure, obs.frame_index, obs.poses.copy(), obs.seen.copy(),
@@ -199,6 +205,10 @@ class LiveView:
             return False
         self.stop_requested = "stopped from the live view"
         told = request_stop(self.stop_requested)
+        if not told and self._ended is None:
+            # no run guarded in the main thread (still starting, or run from another thread):
+            # the loop raises the same interruption at its next frame, before any command is sent
+            self._stop_in_loop = True
         print(f"live view: stop requested from {self.url}", file=self.stream, flush=True)
         return told
 
@@ -487,5 +497,5 @@ class LiveView:
                 "delays": {"t": self._delay_t, "delay": self._delay_v}}
 
     def _publish(self, event: str, data: dict) -> None:
-        if self.server is not None:
+        if self.server is not None and self.clients:  # a page connecting later gets the greeting
             self.server.broadcast(event, jsonout.dumps(data))

@@ -120,3 +120,15 @@ def test_a_watched_run_logs_exactly_what_an_unwatched_one_does(view):
         assert a.shape == b.shape and np.array_equal(a, b, equal_nan=True), name
     assert "setup" in seen and "state" in seen and "jpeg" in seen and "not a jpeg" not in seen
     assert view.encoded > 0
+
+
+def test_a_stop_asked_outside_a_guarded_run_is_raised_at_the_loop_s_next_frame(view):
+    from testbed.loop.observations import Observation
+
+    assert view.request_stop() is False  # no run in the main thread to signal
+    obs = Observation(0.0, np.zeros((4, 3)), np.ones(4, dtype=bool))
+    with pytest.raises(StopRequested, match="stopped from the live view"):
+        view.frame(0.0, obs)
+    view.frame(0.1, obs)  # raised once; a second press is ignored like a second Ctrl-C
+    assert view.request_stop() is False
+    view.frame(0.2, obs)

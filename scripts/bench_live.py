@@ -1,0 +1,183 @@
+"""What the live view costs the loop (issue 17: under 10 % of the loop's time).
+
+    PYTHONPATH=$PWD python3 scripts/bench_live.py                 # virtual and wall clock
+    PYTHONPATH=$PWD python3 scripts/bench_live.py --rounds 5 --duration 20 --realtime 0
+
+Cases, each with the full vision stage (rendered frames, localiser) and emulated robots, on the
+shipped ``paper-static`` scenario:
+
+* virtual clock: the same run without ``live`` and with a started :class:`LiveView` watched by
+  a page (a separate process that reads the event stream and fetches every JPEG it announces,
+  as the browser does), in interleaved rounds so that a busy machine slows both alike. Printed:
+  wall time of the run (median, min, max), the ratio, the time the loop's thread spent in the
+  view's callbacks per frame, and the view's worker thread's processor time.
+* wall clock (``--realtime S``): the run keeps real time either way, so the cost is the
+  process's processor time per second of run, without and with the view (and its page), and
+  the loop delay's mean.
+
+The log of the watched virtual-clock run is compared with the unwatched one's (it must be the
+same, table for table).
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import statistics
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+from benchutil import load_average
+
+from testbed.clock import WallClock
+from testbed.live.view import LiveView
+from testbed.loop.scenario import load_scenario
+from testbed.loop.session import emulate
+
+PAGE = r"""
+import http.client, json, sys
+port = int(sys.argv[1])
+c = http.client.HTTPConnection("127.0.0.1", port, timeout=30)
+c.request("GET", "/events")
+r = c.getresponse()
+event = None
+frames = 0
+while True:
+    line = r.fp.readline().decode()
+    if not line:
+        break
+    if line.startswith("event: "):
+        event = line[7:].strip()
+    elif line.startswith("data: ") and event == "frame":
+        data = json.loads(line[6:])
+        if data.get("jpeg"):
+            f = http.client.HTTPConnection("127.0.0.1", port, timeout=5)
+            f.request("GET", "/frame.jpg?i=%d" % data["index"])
+            f.getresponse().read()
+            f.close()
+            frames += 1
+print(frames)
+"""
+
+
+def _cpu() -> float:
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
+
+
+class Timed:
+    """Wraps the view's loop-side callbacks to add up the time the loop's thread spends in them."""
+
+    def __init__(self, view: LiveView) -> None:
+        self.view = view
+        self.seconds = 0.0
+        self.calls = 0
+        frame, commands = view.frame, view.commands
+
+        def timed_frame(*args):
+            tick = time.perf_counter()
+            frame(*args)
+            self.seconds += time.perf_counter() - tick
+            self.calls += 1
+
+        def timed_commands(rows):
+            tick = time.perf_counter()
+            commands(rows)
+            self.seconds += time.perf_counter() - tick
+
+        view.frame, view.commands = timed_frame, timed_commands
+
+
+def _watched(scenario, clock=None):
+    """One run with a started view and a page in another process; -> (result, view, timed, frames fetched)."""
+    view = LiveView("127.0.0.1", 0, stream=open("/dev/null", "w"))
+    view.start()
+    page = subprocess.Popen([sys.executable, "-c", PAGE, str(view.server.port)], stdout=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 10
+    while not view.clients and time.monotonic() < deadline:
+        time.sleep(0.01)
+    timed = Timed(view)
+    try:
+        result = emulate(scenario, None, vision="localiser", figures=False, clock=clock, live=view)
+    finally:
+        view.close(linger=0.3)
+    fetched = int(page.communicate(timeout=10)[0].strip() or 0)
+    return result, view, timed, fetched
+
+
+def _same_log(a, b) -> bool:
+    return all(np.array_equal(a.log.table(name), b.log.table(name), equal_nan=True)
+               for name in ("truth", "detections", "commands", "events"))
+
+
+def _stats(values) -> str:
+    return f"median {statistics.median(values):.3f} (min {min(values):.3f}, max {max(values):.3f})"
+
+
+def virtual(duration: float, rounds: int) -> None:
+    scenario = load_scenario("paper-static").with_overrides({"duration": duration})
+    emulate(scenario.with_overrides({"duration": 1.0}), None, vision="localiser", figures=False)  # warm up
+    plain_s, live_s, in_loop_ms, worker_frac, encoded, fetched_all = [], [], [], [], [], []
+    same = True
+    for _ in range(rounds):
+        tick = time.perf_counter()
+        plain = emulate(scenario, None, vision="localiser", figures=False)
+        plain_s.append(time.perf_counter() - tick)
+        tick = time.perf_counter()
+        watched, view, timed, fetched = _watched(scenario)
+        live_s.append(time.perf_counter() - tick)
+        same &= _same_log(plain, watched)
+        in_loop_ms.append(1000 * timed.seconds / max(timed.calls, 1))
+        worker_frac.append(view.worker_seconds / watched.summary.wall_time)
+        encoded.append(view.encoded)
+        fetched_all.append(fetched)
+    frames = plain.summary.control_steps
+    ratio = [b / a for a, b in zip(plain_s, live_s)]
+    loop_ms = [1000 * s / frames for s in plain_s]
+    print(f"virtual clock, paper-static, localiser vision, {duration:g} s ({frames} frames), {rounds} rounds "
+          f"interleaved; load average {load_average()}")
+    print(f"  run without the view (s): {_stats(plain_s)}; {_stats(loop_ms)} ms per frame")
+    print(f"  run with the view and a page (s): {_stats(live_s)}")
+    print(f"  with / without: {_stats(ratio)}")
+    print(f"  loop's thread in the view's callbacks: {_stats(in_loop_ms)} ms per frame "
+          f"= {100 * statistics.median(in_loop_ms) / statistics.median(loop_ms):.2f} % of the loop's time per frame")
+    print(f"  view's worker thread, processor time / run's wall time: {_stats([100 * f for f in worker_frac])} %")
+    print(f"  JPEG frames encoded per run {encoded}, fetched by the page {fetched_all}")
+    print(f"  logs identical with and without the view: {same}")
+
+
+def realtime(duration: float) -> None:
+    scenario = load_scenario("paper-static").with_overrides({"duration": duration})
+    cpu0 = _cpu()
+    plain = emulate(scenario, None, vision="localiser", figures=False, clock=WallClock())
+    cpu_plain = _cpu() - cpu0
+    cpu0 = _cpu()
+    watched, view, timed, fetched = _watched(scenario, clock=WallClock())
+    cpu_live = _cpu() - cpu0
+    print(f"wall clock, paper-static, localiser vision, {duration:g} s; load average {load_average()}")
+    print(f"  processor time per run second: without the view {cpu_plain / duration:.3f} s, with the view and a "
+          f"page {cpu_live / duration:.3f} s (+{100 * (cpu_live / cpu_plain - 1):.1f} %)")
+    print(f"  loop's thread in the view's callbacks: {1000 * timed.seconds / max(timed.calls, 1):.3f} ms per frame; "
+          f"worker thread {100 * view.worker_seconds / duration:.1f} % of one core; {view.encoded} JPEGs encoded, "
+          f"{fetched} fetched")
+    print(f"  loop delay mean: without {plain.report['loop_delay_s']['mean']:.3f} s, with "
+          f"{watched.report['loop_delay_s']['mean']:.3f} s; frames dropped {plain.report['frames_dropped']} / "
+          f"{watched.report['frames_dropped']}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--duration", type=float, default=10.0, help="virtual-clock run length (s)")
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--realtime", type=float, default=10.0, help="wall-clock run length (s); 0 skips it")
+    args = parser.parse_args()
+    virtual(args.duration, args.rounds)
+    if args.realtime > 0:
+        realtime(args.realtime)
+
+
+if __name__ == "__main__":
+    main()
