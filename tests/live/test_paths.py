@@ -22,8 +22,11 @@ from tests.live.conftest import post_stop, read_events
 
 @pytest.fixture(scope="module")
 def recording(tmp_path_factory):
+    from testbed.loop.session import emulate
+
     folder = tmp_path_factory.mktemp("recorded") / "run"
-    assert main(["emulate", "--duration", "3", "--record", "--no-figures", "--no-progress", "--out", str(folder)]) == 0
+    emulate(load_scenario("paper-static").with_overrides({"duration": 2.0}), folder, vision="localiser",
+            figures=False, record=True)
     return folder
 
 

@@ -132,3 +132,37 @@ def test_a_stop_asked_outside_a_guarded_run_is_raised_at_the_loop_s_next_frame(v
     view.frame(0.1, obs)  # raised once; a second press is ignored like a second Ctrl-C
     assert view.request_stop() is False
     view.frame(0.2, obs)
+
+
+def test_a_marker_not_seen_is_drawn_at_its_last_position_and_flagged_lost_once_the_robot_is_stopped():
+    from types import SimpleNamespace
+
+    from testbed.loop.build import formation_of
+    from testbed.loop.observations import Observation
+    from testbed.loop.rendered import RenderedVision
+
+    scenario = load_scenario("paper-static")
+    vision = RenderedVision(scenario, np.random.default_rng(0))
+    live = LiveView("127.0.0.1", 0)  # not started: its messages are read directly
+    live.setup(scenario, formation_of(scenario), calibration=vision.calibration, landmarks=[(0, -0.45, 0.45)])
+    loop = SimpleNamespace(lost=np.zeros(4, dtype=bool))
+    live.attach(loop)
+    poses = np.array([[0.1, 0.2, 0.0], [-0.2, 0.1, 1.0], [0.0, -0.3, 2.0], [0.3, 0.0, -1.0]])
+    live.frame(0.0, Observation(0.0, poses, np.ones(4, dtype=bool)))
+    live._tick()
+    gone = poses.copy()
+    gone[1] = np.nan
+    loop.lost = np.array([False, True, False, False])
+    live.frame(0.5, Observation(0.5, gone, np.array([True, False, True, True])))
+    live._tick()
+    markers = live._markers(live._last_sample)
+    assert [m["seen"] for m in markers] == [True, False, True, True]
+    assert markers[1]["lost"] and markers[1]["known"] and markers[1]["xy"] == [-0.2, 0.1]  # last seen there
+    centre = vision.to_pixels(np.array([[-0.2, 0.1]]))[0]
+    assert np.allclose(np.mean(markers[1]["outline"][:16], axis=0), centre, atol=1.0)  # the calibration's pixels
+    state = live._last_state
+    assert state["robots"][1]["lost"] and not state["robots"][1]["seen"]
+    assert state["robots"][0]["link"] == "no link"  # a loop without robots
+    # the landmark is where the camera model puts it, on the floor
+    lm = live._setup["landmarks"][0]
+    assert np.allclose(lm["px"], vision.model.project(np.array([[-0.45, 0.45, 0.0]]))[0], atol=0.5)

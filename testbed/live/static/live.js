@@ -212,8 +212,8 @@
       cells[8].textContent = r.link;
       cells[8].className = r.link === "lost" ? "bad" : "";
       cells[9].textContent = r.resyncs;
-      cells[10].textContent = isFinite(r.saturated_recent) && r.saturated_recent !== null
-        ? Math.round(100 * r.saturated_recent) + " % now, " + Math.round(100 * r.saturated) + " % all" : "-";
+      cells[10].textContent = r.saturated_recent !== null && isFinite(r.saturated_recent)
+        ? Math.round(100 * r.saturated_recent) + " / " + Math.round(100 * r.saturated) + " %" : "-";
     }
   }
 
@@ -265,6 +265,7 @@
       for (var i = 0; i < s.t.length; i++) {
         var v = s.v[i];
         if (v === null || !isFinite(v)) { pen = false; continue; }
+        if (opts.gap && i > 0 && s.t[i] - s.t[i - 1] > opts.gap) pen = false;  // no line across a silence
         if (pen) g.lineTo(X(s.t[i]), Y(v)); else g.moveTo(X(s.t[i]), Y(v));
         pen = true;
       }
@@ -295,16 +296,19 @@
     chart($("errors"), {xmax: xmax, log: true, ymin: 1e-3, ymax: 2,
                         yticks: [[1e-3, "1 mm"], [1e-2, "1 cm"], [1e-1, "10 cm"], [1, "1 m"]],
                         series: series, marks: marks});
-    var top = 0.05, dseries = [];
+    // the axis follows the bulk of the delays (98th percentile), not a start-up outlier
+    var all = [], dseries = [];
     for (i = 0; i < D.t.length; i++) {
-      for (var k = 0; k < D.delay[i].length; k++) if (D.delay[i][k] > top) top = D.delay[i][k];
+      for (var k = 0; k < D.delay[i].length; k++) if (D.delay[i][k] !== null) all.push(D.delay[i][k]);
       dseries.push({t: D.t[i], v: D.delay[i], colour: colour(i), name: "robot " + (i + 1)});
     }
-    top = Math.ceil(top * 12) / 10;
+    all.sort(function (a, b) { return a - b; });
+    var top = Math.max(all.length ? all[Math.floor(0.98 * (all.length - 1))] : 0, s.h || 0, 0.05);
+    top = Math.ceil(top * 13) / 10;
     var yt = [];
     for (var q = 0; q <= 4; q++) yt.push([top * q / 4, (top * q / 4).toFixed(2) + " s"]);
     var dm = s.h > 0 ? [{y: s.h, colour: "#6a1b9a", text: "h = " + s.h + " s"}] : [];
-    chart($("delays"), {xmax: xmax, ymin: 0, ymax: top, yticks: yt, series: dseries, marks: dm});
+    chart($("delays"), {xmax: xmax, ymin: 0, ymax: top, yticks: yt, series: dseries, marks: dm, gap: 0.5});
     document.body.dataset.errorPoints = E.t.length;
   }
 
