@@ -92,7 +92,8 @@ class Timed:
 
 
 def _watched(scenario, clock=None):
-    """One run with a started view and a page in another process; -> (result, view, timed, frames fetched)."""
+    """One run with a started view and a page in another process; -> (result, view, timed, frames
+    fetched, wall time of the ``emulate`` call alone)."""
     view = LiveView("127.0.0.1", 0, stream=open("/dev/null", "w"))
     view.start()
     page = subprocess.Popen([sys.executable, "-c", PAGE, str(view.server.port)], stdout=subprocess.PIPE, text=True)
@@ -101,11 +102,23 @@ def _watched(scenario, clock=None):
         time.sleep(0.01)
     timed = Timed(view)
     try:
+        tick = time.perf_counter()
         result = emulate(scenario, None, vision="localiser", figures=False, clock=clock, live=view)
+        seconds = time.perf_counter() - tick
     finally:
         view.close(linger=0.3)
     fetched = int(page.communicate(timeout=10)[0].strip() or 0)
-    return result, view, timed, fetched
+    return result, view, timed, fetched, seconds
+
+
+#: Stages timed on the loop's thread (``vision_total`` holds the wait for the render thread and
+#: the localiser; ``log`` holds the ``on_frame`` callbacks, the view's among them).
+LOOP_STAGES = ("robots", "vision_total", "control", "log", "send")
+
+
+def _busy_ms(result) -> float:
+    """The loop's thread's busy time per frame (ms), from the run's stage times."""
+    return sum(result.summary.stages_ms.get(stage, 0.0) for stage in LOOP_STAGES)
 
 
 def _same_log(a, b) -> bool:
@@ -120,15 +133,19 @@ def _stats(values) -> str:
 def virtual(duration: float, rounds: int) -> None:
     scenario = load_scenario("paper-static").with_overrides({"duration": duration})
     emulate(scenario.with_overrides({"duration": 1.0}), None, vision="localiser", figures=False)  # warm up
-    plain_s, live_s, in_loop_ms, worker_frac, encoded, fetched_all = [], [], [], [], [], []
+    plain_s, live_s, plain_loop, live_loop, in_loop_ms, worker_frac, encoded, fetched_all = ([] for _ in range(8))
+    plain_busy, live_busy = [], []
     same = True
     for _ in range(rounds):
         tick = time.perf_counter()
         plain = emulate(scenario, None, vision="localiser", figures=False)
         plain_s.append(time.perf_counter() - tick)
-        tick = time.perf_counter()
-        watched, view, timed, fetched = _watched(scenario)
-        live_s.append(time.perf_counter() - tick)
+        plain_loop.append(plain.summary.wall_time)
+        watched, view, timed, fetched, seconds = _watched(scenario)
+        live_s.append(seconds)
+        live_loop.append(watched.summary.wall_time)
+        plain_busy.append(_busy_ms(plain))
+        live_busy.append(_busy_ms(watched))
         same &= _same_log(plain, watched)
         in_loop_ms.append(1000 * timed.seconds / max(timed.calls, 1))
         worker_frac.append(view.worker_seconds / watched.summary.wall_time)
@@ -136,12 +153,17 @@ def virtual(duration: float, rounds: int) -> None:
         fetched_all.append(fetched)
     frames = plain.summary.control_steps
     ratio = [b / a for a, b in zip(plain_s, live_s)]
-    loop_ms = [1000 * s / frames for s in plain_s]
+    loop_ratio = [b / a for a, b in zip(plain_loop, live_loop)]
+    loop_ms = [1000 * s / frames for s in plain_loop]
     print(f"virtual clock, paper-static, localiser vision, {duration:g} s ({frames} frames), {rounds} rounds "
           f"interleaved; load average {load_average()}")
-    print(f"  run without the view (s): {_stats(plain_s)}; {_stats(loop_ms)} ms per frame")
-    print(f"  run with the view and a page (s): {_stats(live_s)}")
-    print(f"  with / without: {_stats(ratio)}")
+    print(f"  emulate() without the view (s): {_stats(plain_s)}; with the view and a page: {_stats(live_s)}")
+    print(f"    with / without: {_stats(ratio)}")
+    print(f"  the loop alone (ClosedLoop.run, s): without {_stats(plain_loop)} ({_stats(loop_ms)} ms per frame); "
+          f"with {_stats(live_loop)}")
+    print(f"    with / without: {_stats(loop_ratio)}")
+    print(f"  the loop's thread busy per frame (ms, stage times): without {_stats(plain_busy)}; with {_stats(live_busy)}")
+    print(f"    with / without: {_stats([b / a for a, b in zip(plain_busy, live_busy)])}")
     print(f"  loop's thread in the view's callbacks: {_stats(in_loop_ms)} ms per frame "
           f"= {100 * statistics.median(in_loop_ms) / statistics.median(loop_ms):.2f} % of the loop's time per frame")
     print(f"  view's worker thread, processor time / run's wall time: {_stats([100 * f for f in worker_frac])} %")
@@ -155,7 +177,7 @@ def realtime(duration: float) -> None:
     plain = emulate(scenario, None, vision="localiser", figures=False, clock=WallClock())
     cpu_plain = _cpu() - cpu0
     cpu0 = _cpu()
-    watched, view, timed, fetched = _watched(scenario, clock=WallClock())
+    watched, view, timed, fetched, _ = _watched(scenario, clock=WallClock())
     cpu_live = _cpu() - cpu0
     print(f"wall clock, paper-static, localiser vision, {duration:g} s; load average {load_average()}")
     print(f"  processor time per run second: without the view {cpu_plain / duration:.3f} s, with the view and a "
@@ -163,6 +185,8 @@ def realtime(duration: float) -> None:
     print(f"  loop's thread in the view's callbacks: {1000 * timed.seconds / max(timed.calls, 1):.3f} ms per frame; "
           f"worker thread {100 * view.worker_seconds / duration:.1f} % of one core; {view.encoded} JPEGs encoded, "
           f"{fetched} fetched")
+    print(f"  the loop's thread busy per frame (ms, stage times): without {_busy_ms(plain):.3f}, with "
+          f"{_busy_ms(watched):.3f} ({100 * (_busy_ms(watched) / _busy_ms(plain) - 1):+.1f} %)")
     print(f"  loop delay mean: without {plain.report['loop_delay_s']['mean']:.3f} s, with "
           f"{watched.report['loop_delay_s']['mean']:.3f} s; frames dropped {plain.report['frames_dropped']} / "
           f"{watched.report['frames_dropped']}")
@@ -171,7 +195,7 @@ def realtime(duration: float) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--duration", type=float, default=10.0, help="virtual-clock run length (s)")
-    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--realtime", type=float, default=10.0, help="wall-clock run length (s); 0 skips it")
     args = parser.parse_args()
     virtual(args.duration, args.rounds)

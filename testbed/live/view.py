@@ -39,8 +39,18 @@ HISTORY_STEP = 0.05
 GRID_STEP = 0.1
 #: Size (px) of the top view that stands in for the camera image without one.
 TOP_VIEW_PX = 720
-#: Seconds the server stays up after the run ended, so open pages receive the ending.
+#: Seconds at most the server stays up after the run ended, so open pages receive the ending.
 LINGER = 1.5
+
+
+def _first_in_each_step(t: np.ndarray, last: float) -> tuple[np.ndarray, float]:
+    """Indices of the first of the times ``t`` (ascending) in each :data:`HISTORY_STEP` not yet
+    charted (after step number ``last``), and the last step number now charted."""
+    bucket = np.floor(np.asarray(t, dtype=float) / HISTORY_STEP + 1e-9)
+    new = bucket > last
+    new[1:] &= bucket[1:] != bucket[:-1]
+    keep = np.flatnonzero(new)
+    return keep, (float(bucket[keep[-1]]) if keep.size else last)
 
 
 class LiveView:
@@ -108,8 +118,10 @@ class LiveView:
             self.finish("ended")
         self._wake.set()
         deadline = time.monotonic() + (LINGER if linger is None else linger)
-        while self.clients and time.monotonic() < deadline:
-            time.sleep(0.05)
+        while self.clients and not self._ended_sent and time.monotonic() < deadline:
+            time.sleep(0.02)
+        if self.clients:
+            time.sleep(min(0.3, max(0.0, deadline - time.monotonic())))  # the servers' threads write it out
         self._closing.set()
         self._wake.set()
         self._worker.join(timeout=2.0)
@@ -240,6 +252,8 @@ class LiveView:
         self._delay_t: list[list[float]] = [[] for _ in range(n)]
         self._delay_v: list[list[float]] = [[] for _ in range(n)]
         self._delay_last = [math.nan] * n
+        self._hist_bucket = -math.inf             # the last HISTORY_STEP of run time charted
+        self._delay_bucket = [-math.inf] * n
         self._delay_kind = "apply"
         self._sat_total = np.zeros(n)
         self._sat_count = 0
@@ -300,80 +314,84 @@ class LiveView:
             self._publish("ended", self._ended)
 
     def _take_samples(self, samples: list) -> dict:
-        """Formation errors of the new samples (the truth in emulation, else the detections)."""
-        fresh = {"t": [], "worst": [], "robot": [[] for _ in range(self.n)]}
+        """Formation errors of the new samples (the truth in emulation, else the detections), one
+        per :data:`HISTORY_STEP` of run time; the counts and each robot's last seen pose."""
+        n = self.n
+        fresh = {"t": [], "worst": [], "robot": [[] for _ in range(n)]}
         if not samples:
             return fresh
         from testbed.loop.report import formation_errors
 
-        for s in samples:
-            index = s[2]
-            if self._last_index >= 0 and index > self._last_index + 1:
-                self._index_gaps += index - self._last_index - 1
-            self._last_index = max(self._last_index, index)
-            seen = s[4]
-            self._last_seen[seen] = s[3][seen]
+        index = np.array([s[2] for s in samples])
+        steps = np.diff(np.concatenate(([self._last_index], index))) if self._last_index >= 0 else np.diff(index)
+        self._index_gaps += int(np.sum(np.maximum(steps - 1, 0)))
+        self._last_index = max(self._last_index, int(index.max()))
+        need = np.ones(n, dtype=bool)
+        for s in reversed(samples):  # the newest pose of each robot seen: usually the last sample
+            take = need & s[4]
+            if take.any():
+                self._last_seen[take] = s[3][take]
+                need &= ~take
+                if not need.any():
+                    break
         self._frames_seen += len(samples)
         now = time.monotonic()
         self._rate_window.append((now, self._frames_seen, samples[-1][0]))
         while len(self._rate_window) > 2 and now - self._rate_window[0][0] > 2.0:
             self._rate_window.popleft()
         self._last_sample = samples[-1]
-        keep = []
-        last_t = self._hist_t[-1] if self._hist_t else -math.inf
-        for s in samples:
-            if s[1] >= last_t + HISTORY_STEP - 1e-9:
-                keep.append(s)
-                last_t = s[1]
-        if not keep:
+        t = np.array([s[1] for s in samples])
+        keep, self._hist_bucket = _first_in_each_step(t, self._hist_bucket)
+        if not keep.size:
             return fresh
-        n = self.n
-        table = np.empty((len(keep), 1 + 3 * n))
-        for row, s in zip(table, keep):
-            row[0] = s[1]
-            row[1:] = (s[5] if s[5] is not None else s[3]).reshape(-1)
+        kept = [samples[k] for k in keep]
+        table = np.empty((len(kept), 1 + 3 * n))
+        table[:, 0] = t[keep]
+        table[:, 1:] = np.stack([s[5] if s[5] is not None else s[3] for s in kept]).reshape(len(kept), -1)
         errors = formation_errors(table, self.formation, self.scenario.controller.control_point)
         if n < 2:
-            errors["worst_pair"] = np.full(len(keep), np.nan)
-        t = self._round(errors["t"], 3)
+            errors["worst_pair"] = np.full(len(kept), np.nan)
+        t_kept = self._round(errors["t"], 3)
         worst = self._round(errors["worst_pair"], 5)
         robot = self._round(errors["deviation"].T, 5)
         with self._lock:  # a page connecting now gets the history whole
-            self._hist_t += t
+            self._hist_t += t_kept
             self._hist_worst += worst
             for i in range(n):
                 self._hist_robot[i] += robot[i]
-        return {"t": t, "worst": worst, "robot": robot}
+        return {"t": t_kept, "worst": worst, "robot": robot}
 
     def _take_commands(self, blocks: list) -> dict:
         """Per robot: the newest loop delay (t_apply - t_exposure; on hardware, where apply times
-        are unknown, t_send - t_exposure), and saturation counts."""
+        are unknown, t_send - t_exposure) one per :data:`HISTORY_STEP`, and saturation counts."""
         n = self.n
         fresh = {"t": [[] for _ in range(n)], "delay": [[] for _ in range(n)]}
-        for rows in blocks:
-            if rows.shape[0] != n:
+        blocks = [b for b in blocks if b.shape[0] == n]
+        if not blocks:
+            return fresh
+        rows = np.stack(blocks)                       # (B, N, 16), COMMAND_COLUMNS
+        delay = rows[:, :, 15]
+        if not np.isfinite(delay).any():              # no apply times (hardware): the delay to send
+            delay = rows[:, :, 13] - rows[:, :, 2]
+            self._delay_kind = "send"
+        saturated = rows[:, :, 11] > 0
+        self._sat_total += saturated.sum(axis=0)
+        self._sat_count += len(rows)
+        self._sat_recent.extend(saturated[-self._sat_recent.maxlen:])
+        t_exp = rows[:, 0, 2]
+        for i in range(n):
+            ok = np.flatnonzero(np.isfinite(delay[:, i]))
+            if not ok.size:
                 continue
-            delay = rows[:, 15].copy()
-            unknown = ~np.isfinite(delay)
-            if unknown.all():
-                delay = rows[:, 13] - rows[:, 2]
-                self._delay_kind = "send"
-            saturated = rows[:, 11] > 0
-            self._sat_total += saturated
-            self._sat_count += 1
-            self._sat_recent.append(saturated)
-            t_exp = float(rows[0, 2])
-            for i in range(n):
-                if not math.isfinite(delay[i]):
-                    continue
-                self._delay_last[i] = float(delay[i])
-                times = self._delay_t[i]
-                if not times or t_exp >= times[-1] + HISTORY_STEP - 1e-9:
-                    with self._lock:
-                        times.append(round(t_exp, 3))
-                        self._delay_v[i].append(round(float(delay[i]), 4))
-                    fresh["t"][i].append(times[-1])
-                    fresh["delay"][i].append(self._delay_v[i][-1])
+            self._delay_last[i] = float(delay[ok[-1], i])
+            keep, self._delay_bucket[i] = _first_in_each_step(t_exp[ok], self._delay_bucket[i])
+            if keep.size:
+                times = self._round(t_exp[ok][keep], 3)
+                values = self._round(delay[ok[keep], i], 4)
+                with self._lock:
+                    self._delay_t[i] += times
+                    self._delay_v[i] += values
+                fresh["t"][i], fresh["delay"][i] = times, values
         return fresh
 
     def _take_events(self) -> None:
@@ -423,7 +441,9 @@ class LiveView:
                 fps_run = (rate[-1][1] - rate[0][1]) / (rate[-1][2] - rate[0][2])
         return {"t": s[0] if s is not None else 0.0, "wall": time.monotonic() - self._wall0,
                 "frames": self._frames_seen, "frames_exposed": int(getattr(summary, "frames", self._frames_seen)),
-                "dropped": int(getattr(summary, "frames_dropped", 0)), "skipped": self._index_gaps,
+                "dropped": int(getattr(summary, "frames_dropped", 0)),
+                # frame numbers the loop never saw, less those the camera dropped (emulation counts them)
+                "skipped": max(self._index_gaps - int(getattr(summary, "frames_dropped", 0)), 0),
                 "fps_wall": fps_wall, "fps_run": fps_run, "delay_kind": self._delay_kind,
                 "stopping": self.stop_requested, "robots": robots,
                 "errors": fresh, "delays": delays}
@@ -442,8 +462,10 @@ class LiveView:
             return
         height, width = image.shape[:2]
         scale = min(1.0, self.image_width / width)
+        # bilinear: INTER_AREA at a ratio that is not a whole number costs about three times more
+        # (7 ms against 2.6 ms for 1280 x 720 to 960 px, encoding included), for a preview
         small = cv2.resize(image, (int(round(width * scale)), int(round(height * scale))),
-                           interpolation=cv2.INTER_AREA) if scale < 1.0 else image
+                           interpolation=cv2.INTER_LINEAR) if scale < 1.0 else image
         ok, jpeg = cv2.imencode(".jpg", small, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
         if not ok:
             return
