@@ -158,7 +158,12 @@ def request_stop(reason: str) -> bool:
     if isinstance(guard, _NoGuard) or guard.received or guard.stop_reason:
         return False
     guard.stop_reason = reason
-    # pthread_kill to the main thread (not os.kill to the process) so that a wait the main
-    # thread is blocked in is interrupted, as a Ctrl-C in the terminal interrupts it
-    signal.pthread_kill(threading.main_thread().ident, signal.SIGINT)
+    if hasattr(signal, "pthread_kill"):
+        # to the main thread (not os.kill to the process) so that a wait the main thread is
+        # blocked in is interrupted, as a Ctrl-C in the terminal interrupts it
+        signal.pthread_kill(threading.main_thread().ident, signal.SIGINT)
+    else:  # Windows: the handler runs at the main thread's next bytecode
+        import _thread
+
+        _thread.interrupt_main(signal.SIGINT)
     return True

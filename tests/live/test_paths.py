@@ -125,3 +125,19 @@ def test_live_options_are_checked_and_a_public_address_is_warned_about():
     assert "warning" in warned.getvalue() and "stop every robot" in warned.getvalue()
     assert view.server is None
     assert main(["locate", "--camera", "0"]) == 2  # --camera needs --calib: one line, exit 2
+
+
+def test_run_on_the_real_robot_path_serves_the_live_view_from_the_command_line(recording, tmp_path, capsys):
+    robots = [a for i in range(1, 5) for a in ("--robot", f"{i}=/dev/null")]
+    assert main(["run", "paper-static", "--duration", "1", "--camera", str(recording), "--calib",
+                 str(recording / "calib.json"), *robots, "--dry-run", "--no-figures", "--no-progress",
+                 "--live", "--live-port", "0", "--out", str(tmp_path / "run")]) == 0
+    assert "live view: http://127.0.0.1:" in capsys.readouterr().err
+    assert json.loads((tmp_path / "run" / "report.json").read_text())["ending"] == "completed"
+
+
+def test_a_port_in_use_is_one_line_naming_the_fix(view, capsys):
+    assert main(["measure-delay", "--trials", "1", "--vision", "ideal", "--live", "--live-port",
+                 str(view.server.port)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"--live-port {view.server.port}" in err[0] and "--live-port 0" in err[0]
