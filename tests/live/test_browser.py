@@ -82,6 +82,25 @@ def test_every_marker_is_outlined_with_its_id_and_the_errors_are_charted(live_pa
     assert "connected" in table and "yes" in table
 
 
+LOST_OUTLINE = """
+const f = {index: -1, markers: window.liveView.lastMarkers.map(m => Object.assign({}, m))};
+f.markers[1].seen = false;
+f.markers[1].lost = true;
+window.liveView.draw(f);
+const g = document.getElementById('overlay').getContext('2d');
+return f.markers[1].outline.slice(0, 16).map(
+  p => Array.from(g.getImageData(Math.round(p[0]), Math.round(p[1]), 1, 1).data));
+"""
+
+
+def test_a_lost_marker_is_flagged_in_red(live_page):
+    browser, _, _ = live_page
+    vertices = browser.execute_script(LOST_OUTLINE)
+    red = [p for p in vertices if p[3] > 200 and p[0] > 200 and p[1] < 90]
+    assert len(red) >= 8, vertices
+    assert browser.execute_script("return window.liveView.lostDrawn") == 1
+
+
 def test_the_stop_button_stops_every_robot_as_ctrl_c_does(live_page):
     browser, process, folder = live_page
     browser.find_element("id", "stop").click()

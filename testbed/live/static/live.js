@@ -7,7 +7,7 @@
   var view = {setup: null, errors: {t: [], worst: [], robot: []}, delays: {t: [], delay: []},
               state: null, ended: null, framesDrawn: 0, lastFrame: -1, markersDrawn: 0, lostDrawn: 0,
               loading: false, pending: null};
-  window.liveView = view;  // read by the browser tests
+  window.liveView = view;  // read by the browser tests (view.draw draws a frame message's overlay)
   var $ = function (id) { return document.getElementById(id); };
   var camera = $("camera"), overlay = $("overlay");
 
@@ -176,6 +176,8 @@
     view.lostDrawn = lost;
     document.body.dataset.framesDrawn = view.framesDrawn;
   }
+
+  view.draw = drawOverlay;
 
   // -- robots table ----------------------------------------------------------------------------------
   function buildTable(s) {
