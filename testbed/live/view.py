@@ -107,7 +107,11 @@ class LiveView:
         self.start()
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, kind, error, trace) -> None:
+        if error is not None and self._ended is None:  # ended before the session could say how
+            from testbed.loop.shutdown import ending_of
+
+            self.finish(ending_of(error))
         self.close()
 
     def close(self, linger: float | None = None) -> None:
