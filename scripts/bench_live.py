@@ -1,7 +1,7 @@
 """What the live view costs the loop (issue 17: under 10 % of the loop's time).
 
     PYTHONPATH=$PWD python3 scripts/bench_live.py                 # virtual and wall clock
-    PYTHONPATH=$PWD python3 scripts/bench_live.py --rounds 5 --duration 20 --realtime 0
+    PYTHONPATH=$PWD python3 scripts/bench_live.py --rounds 3 --duration 20 --realtime 0   # shorter
 
 Cases, each with the full vision stage (rendered frames, localiser) and emulated robots, on the
 shipped ``paper-static`` scenario:
@@ -134,14 +134,17 @@ def virtual(duration: float, rounds: int) -> None:
     scenario = load_scenario("paper-static").with_overrides({"duration": duration})
     emulate(scenario.with_overrides({"duration": 1.0}), None, vision="localiser", figures=False)  # warm up
     plain_s, live_s, plain_loop, live_loop, in_loop_ms, worker_frac, encoded, fetched_all = ([] for _ in range(8))
-    plain_busy, live_busy = [], []
+    plain_busy, live_busy, plain_cpu, live_cpu = [], [], [], []
     same = True
     for _ in range(rounds):
-        tick = time.perf_counter()
+        tick, cpu0 = time.perf_counter(), _cpu()
         plain = emulate(scenario, None, vision="localiser", figures=False)
         plain_s.append(time.perf_counter() - tick)
+        plain_cpu.append(_cpu() - cpu0)
+        cpu0 = _cpu()
         plain_loop.append(plain.summary.wall_time)
         watched, view, timed, fetched, seconds = _watched(scenario)
+        live_cpu.append(_cpu() - cpu0)  # the view's start and close included (the page is another process)
         live_s.append(seconds)
         live_loop.append(watched.summary.wall_time)
         plain_busy.append(_busy_ms(plain))
@@ -164,6 +167,8 @@ def virtual(duration: float, rounds: int) -> None:
     print(f"    with / without: {_stats(loop_ratio)}")
     print(f"  the loop's thread busy per frame (ms, stage times): without {_stats(plain_busy)}; with {_stats(live_busy)}")
     print(f"    with / without: {_stats([b / a for a, b in zip(plain_busy, live_busy)])}")
+    print(f"  processor time of the process (s): without {_stats(plain_cpu)}; with {_stats(live_cpu)}")
+    print(f"    with / without: {_stats([b / a for a, b in zip(plain_cpu, live_cpu)])}")
     print(f"  loop's thread in the view's callbacks: {_stats(in_loop_ms)} ms per frame "
           f"= {100 * statistics.median(in_loop_ms) / statistics.median(loop_ms):.2f} % of the loop's time per frame")
     print(f"  view's worker thread, processor time / run's wall time: {_stats([100 * f for f in worker_frac])} %")
@@ -171,36 +176,48 @@ def virtual(duration: float, rounds: int) -> None:
     print(f"  logs identical with and without the view: {same}")
 
 
-def realtime(duration: float) -> None:
+def realtime(duration: float, rounds: int) -> None:
     scenario = load_scenario("paper-static").with_overrides({"duration": duration})
-    cpu0 = _cpu()
-    plain = emulate(scenario, None, vision="localiser", figures=False, clock=WallClock())
-    cpu_plain = _cpu() - cpu0
-    cpu0 = _cpu()
-    watched, view, timed, fetched, _ = _watched(scenario, clock=WallClock())
-    cpu_live = _cpu() - cpu0
-    print(f"wall clock, paper-static, localiser vision, {duration:g} s; load average {load_average()}")
-    print(f"  processor time per run second: without the view {cpu_plain / duration:.3f} s, with the view and a "
-          f"page {cpu_live / duration:.3f} s (+{100 * (cpu_live / cpu_plain - 1):.1f} %)")
-    print(f"  loop's thread in the view's callbacks: {1000 * timed.seconds / max(timed.calls, 1):.3f} ms per frame; "
-          f"worker thread {100 * view.worker_seconds / duration:.1f} % of one core; {view.encoded} JPEGs encoded, "
-          f"{fetched} fetched")
-    print(f"  the loop's thread busy per frame (ms, stage times): without {_busy_ms(plain):.3f}, with "
-          f"{_busy_ms(watched):.3f} ({100 * (_busy_ms(watched) / _busy_ms(plain) - 1):+.1f} %)")
-    print(f"  loop delay mean: without {plain.report['loop_delay_s']['mean']:.3f} s, with "
-          f"{watched.report['loop_delay_s']['mean']:.3f} s; frames dropped {plain.report['frames_dropped']} / "
-          f"{watched.report['frames_dropped']}")
+    cpu_plain, cpu_live, busy_plain, busy_live, in_loop, worker, delay_plain, delay_live = ([] for _ in range(8))
+    dropped, jpegs = [], []
+    for _ in range(rounds):
+        cpu0 = _cpu()
+        plain = emulate(scenario, None, vision="localiser", figures=False, clock=WallClock())
+        cpu_plain.append((_cpu() - cpu0) / duration)
+        cpu0 = _cpu()
+        watched, view, timed, fetched, _ = _watched(scenario, clock=WallClock())
+        cpu_live.append((_cpu() - cpu0) / duration)
+        busy_plain.append(_busy_ms(plain))
+        busy_live.append(_busy_ms(watched))
+        in_loop.append(1000 * timed.seconds / max(timed.calls, 1))
+        worker.append(100 * view.worker_seconds / duration)
+        delay_plain.append(plain.report["loop_delay_s"]["mean"])
+        delay_live.append(watched.report["loop_delay_s"]["mean"])
+        dropped.append((plain.report["frames_dropped"], watched.report["frames_dropped"]))
+        jpegs.append((view.encoded, fetched))
+    print(f"wall clock, paper-static, localiser vision, {duration:g} s, {rounds} rounds interleaved; "
+          f"load average {load_average()}")
+    print(f"  processor time per run second (s): without the view {_stats(cpu_plain)}; with the view and a page "
+          f"{_stats(cpu_live)}")
+    print(f"    with / without: {_stats([b / a for a, b in zip(cpu_plain, cpu_live)])}")
+    print(f"  the loop's thread busy per frame (ms, stage times): without {_stats(busy_plain)}; with {_stats(busy_live)}")
+    print(f"    with / without: {_stats([b / a for a, b in zip(busy_plain, busy_live)])}")
+    print(f"  loop's thread in the view's callbacks: {_stats(in_loop)} ms per frame; view's worker thread "
+          f"{_stats(worker)} % of one core; JPEGs encoded, fetched: {jpegs}")
+    print(f"  loop delay mean (s): without {_stats(delay_plain)}, with {_stats(delay_live)}; frames dropped "
+          f"(without, with): {dropped}")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--duration", type=float, default=10.0, help="virtual-clock run length (s)")
+    parser.add_argument("--duration", type=float, default=60.0, help="virtual-clock run length (s)")
     parser.add_argument("--rounds", type=int, default=5)
-    parser.add_argument("--realtime", type=float, default=10.0, help="wall-clock run length (s); 0 skips it")
+    parser.add_argument("--realtime", type=float, default=20.0, help="wall-clock run length (s); 0 skips it")
+    parser.add_argument("--realtime-rounds", type=int, default=3)
     args = parser.parse_args()
     virtual(args.duration, args.rounds)
     if args.realtime > 0:
-        realtime(args.realtime)
+        realtime(args.realtime, args.realtime_rounds)
 
 
 if __name__ == "__main__":

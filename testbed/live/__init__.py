@@ -7,7 +7,7 @@ link states as they happen, and one stop button.
   thread computes the errors, draws nothing (the page draws the overlays) and encodes the JPEGs.
 * :mod:`testbed.live.server`: the standard library's HTTP server on 127.0.0.1, one page, a
   Server-Sent Events stream, the newest JPEG frames and the only mutating endpoint, ``POST /stop``,
-  which ends the run through the same path as Ctrl-C (:func:`testbed.loop.shutdown.request_stop`).
+  which ends the run through the same path as Ctrl-C (:meth:`testbed.live.view.LiveView.request_stop`).
 * :mod:`testbed.live.options`: ``--live``, ``--live-port`` and ``--live-host`` for the commands.
 * ``static/``: the page (plain HTML, CSS and JavaScript; charts drawn on canvases by hand), so
   nothing is fetched from the network at run time.

@@ -16,6 +16,7 @@ calibration shows as markers, landmarks and floor grid off the printed ones); wi
 
 from __future__ import annotations
 
+import json
 import math
 import sys
 import threading
@@ -39,8 +40,14 @@ HISTORY_STEP = 0.05
 GRID_STEP = 0.1
 #: Size (px) of the top view that stands in for the camera image without one.
 TOP_VIEW_PX = 720
+#: Seconds a stop request waits for the loop's next frame before SIGINT is sent instead.
+SIGNAL_AFTER = 0.5
 #: Seconds at most the server stays up after the run ended, so open pages receive the ending.
 LINGER = 1.5
+
+
+def _finite(value: float):
+    return value if math.isfinite(value) else None
 
 
 def _first_in_each_step(t: np.ndarray, last: float) -> tuple[np.ndarray, float]:
@@ -74,7 +81,8 @@ class LiveView:
         self.loop = None
         self.calibration = None
         self.stop_requested = ""   # who asked, once the stop button was pressed
-        self._stop_in_loop = False  # no run guarded when asked: the loop's thread raises at its next frame
+        self._stop_in_loop = False  # the loop's thread raises StopRequested at its next frame
+        self._stop_raised = False
         self._samples: deque = deque()
         self._blocks: deque = deque()
         self._image = None         # newest (sample, image) taken for encoding
@@ -188,7 +196,8 @@ class LiveView:
             from testbed.loop.shutdown import StopRequested
 
             self._stop_in_loop = False
-            raise StopRequested(self.stop_requested)  # the loop's own Ctrl-C path, from its thread
+            self._stop_raised = True
+            raise StopRequested(self.stop_requested)  # Ctrl-C's exception, at a safe point of the loop
         loop = self.loop
         lost = loop.lost.copy() if loop is not None else None
         sample = (now, obs.t_exposure, obs.frame_index, obs.poses.copy(), obs.seen.copy(),
@@ -214,19 +223,31 @@ class LiveView:
         self._wake.set()
 
     def request_stop(self) -> bool:
-        """The stop button (the server's thread): end the run as Ctrl-C does. True if a run was told."""
-        from testbed.loop.shutdown import request_stop
+        """The stop button (the server's thread): end the run as Ctrl-C does. False if already asked.
 
+        The loop's thread raises :class:`~testbed.loop.shutdown.StopRequested` (Ctrl-C's
+        ``KeyboardInterrupt``, with the reason) at its next frame, between two control steps: a
+        signal raised at any bytecode can land inside a compiled kernel's dispatch, which then
+        fails with a SystemError instead. If no frame comes within :data:`SIGNAL_AFTER` s (the
+        run still starting, a camera that stalled), SIGINT goes to the main thread as from the
+        terminal (:func:`testbed.loop.shutdown.request_stop`).
+        """
         if self.stop_requested:
             return False
         self.stop_requested = "stopped from the live view"
-        told = request_stop(self.stop_requested)
-        if not told and self._ended is None:
-            # no run guarded in the main thread (still starting, or run from another thread):
-            # the loop raises the same interruption at its next frame, before any command is sent
-            self._stop_in_loop = True
+        self._stop_in_loop = True
+        timer = threading.Timer(SIGNAL_AFTER, self._signal_if_still_running)
+        timer.daemon = True
+        timer.start()
         print(f"live view: stop requested from {self.url}", file=self.stream, flush=True)
-        return told
+        return True
+
+    def _signal_if_still_running(self) -> None:
+        from testbed.loop.shutdown import request_stop
+
+        if self._stop_in_loop and not self._stop_raised and self._ended is None:
+            if request_stop(self.stop_requested):
+                self._stop_in_loop = False
 
     # -- the server's questions ---------------------------------------------------------------------
 
@@ -257,7 +278,7 @@ class LiveView:
         self._delay_v: list[list[float]] = [[] for _ in range(n)]
         self._delay_last = [math.nan] * n
         self._hist_bucket = -math.inf             # the last HISTORY_STEP of run time charted
-        self._delay_bucket = [-math.inf] * n
+        self._delay_bucket = -math.inf
         self._delay_kind = "apply"
         self._sat_total = np.zeros(n)
         self._sat_count = 0
@@ -367,7 +388,8 @@ class LiveView:
 
     def _take_commands(self, blocks: list) -> dict:
         """Per robot: the newest loop delay (t_apply - t_exposure; on hardware, where apply times
-        are unknown, t_send - t_exposure) one per :data:`HISTORY_STEP`, and saturation counts."""
+        are unknown, t_send - t_exposure) one per :data:`HISTORY_STEP` (None where a command was
+        never applied), and saturation counts."""
         n = self.n
         fresh = {"t": [[] for _ in range(n)], "delay": [[] for _ in range(n)]}
         blocks = [b for b in blocks if b.shape[0] == n]
@@ -382,20 +404,18 @@ class LiveView:
         self._sat_total += saturated.sum(axis=0)
         self._sat_count += len(rows)
         self._sat_recent.extend(saturated[-self._sat_recent.maxlen:])
-        t_exp = rows[:, 0, 2]
-        for i in range(n):
-            ok = np.flatnonzero(np.isfinite(delay[:, i]))
-            if not ok.size:
-                continue
-            self._delay_last[i] = float(delay[ok[-1], i])
-            keep, self._delay_bucket[i] = _first_in_each_step(t_exp[ok], self._delay_bucket[i])
-            if keep.size:
-                times = self._round(t_exp[ok][keep], 3)
-                values = self._round(delay[ok[keep], i], 4)
-                with self._lock:
+        for i in np.flatnonzero(np.isfinite(delay).any(axis=0)):
+            self._delay_last[i] = float(delay[np.flatnonzero(np.isfinite(delay[:, i]))[-1], i])
+        t_exp = rows[:, 0, 2]                         # every robot's row of a block: the same frame
+        keep, self._delay_bucket = _first_in_each_step(t_exp, self._delay_bucket)
+        if keep.size:
+            times = self._round(t_exp[keep], 3)
+            values = self._round(delay[keep].T, 4)    # (N, kept)
+            with self._lock:
+                for i in range(n):
                     self._delay_t[i] += times
-                    self._delay_v[i] += values
-                fresh["t"][i], fresh["delay"][i] = times, values
+                    self._delay_v[i] += values[i]
+            fresh = {"t": [times] * n, "delay": values}
         return fresh
 
     def _take_events(self) -> None:
@@ -432,8 +452,8 @@ class LiveView:
             lost = bool(s[6][i]) if s is not None and s[6] is not None else False
             pose = s[3][i] if s is not None and seen else self._last_seen[i]
             robots.append({"robot": i + 1, "marker": int(self.scenario.marker_ids[i]), "seen": seen, "lost": lost,
-                           "pose": self._round(pose, 4), "delay": self._delay_last[i],
-                           "saturated_recent": float(recent[i]), "saturated": float(total[i]),
+                           "pose": self._round(pose, 4), "delay": _finite(self._delay_last[i]),
+                           "saturated_recent": _finite(float(recent[i])), "saturated": _finite(float(total[i])),
                            "link": self._link[i] if has_link else ("dry run" if getattr(loop, "dry_run", False)
                                                                    else "no link"),
                            "resyncs": self._resyncs[i]})
@@ -443,12 +463,12 @@ class LiveView:
             fps_wall = (rate[-1][1] - rate[0][1]) / (rate[-1][0] - rate[0][0])
             if rate[-1][2] > rate[0][2]:
                 fps_run = (rate[-1][1] - rate[0][1]) / (rate[-1][2] - rate[0][2])
-        return {"t": s[0] if s is not None else 0.0, "wall": time.monotonic() - self._wall0,
+        return {"t": float(s[0]) if s is not None else 0.0, "wall": time.monotonic() - self._wall0,
                 "frames": self._frames_seen, "frames_exposed": int(getattr(summary, "frames", self._frames_seen)),
                 "dropped": int(getattr(summary, "frames_dropped", 0)),
                 # frame numbers the loop never saw, less those the camera dropped (emulation counts them)
                 "skipped": max(self._index_gaps - int(getattr(summary, "frames_dropped", 0)), 0),
-                "fps_wall": fps_wall, "fps_run": fps_run, "delay_kind": self._delay_kind,
+                "fps_wall": _finite(fps_wall), "fps_run": _finite(fps_run), "delay_kind": self._delay_kind,
                 "stopping": self.stop_requested, "robots": robots,
                 "errors": fresh, "delays": delays}
 
@@ -515,8 +535,14 @@ class LiveView:
         return np.column_stack(((xy[:, 0] / w + 0.5) * size[0], (0.5 - xy[:, 1] / h) * size[1]))
 
     @staticmethod
-    def _round(values, digits: int = 1):
-        return np.round(np.asarray(values, dtype=float), digits).tolist()
+    def _round(values, digits: int = 1) -> list:
+        """Rounded values as (nested) lists, None where unknown (JSON has no NaN)."""
+        values = np.round(np.asarray(values, dtype=float), digits)
+        if values.ndim == 0:
+            return _finite(float(values))
+        if np.isfinite(values).all():
+            return values.tolist()
+        return np.where(np.isfinite(values), values, None).tolist()
 
     def _history_message(self) -> dict:
         return {"errors": {"t": self._hist_t, "worst": self._hist_worst, "robot": self._hist_robot},
@@ -524,4 +550,8 @@ class LiveView:
 
     def _publish(self, event: str, data: dict) -> None:
         if self.server is not None and self.clients:  # a page connecting later gets the greeting
-            self.server.broadcast(event, jsonout.dumps(data))
+            try:  # the messages are built without NaN (see _round, _finite): the plain encoder
+                text = json.dumps(data, allow_nan=False)
+            except ValueError:
+                text = jsonout.dumps(data)
+            self.server.broadcast(event, text)

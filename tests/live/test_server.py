@@ -122,16 +122,27 @@ def test_a_watched_run_logs_exactly_what_an_unwatched_one_does(view):
     assert view.encoded > 0
 
 
-def test_a_stop_asked_outside_a_guarded_run_is_raised_at_the_loop_s_next_frame(view):
+def test_a_stop_is_raised_at_the_loop_s_next_frame(view):
     from testbed.loop.observations import Observation
 
-    assert view.request_stop() is False  # no run in the main thread to signal
+    assert view.request_stop() is True
     obs = Observation(0.0, np.zeros((4, 3)), np.ones(4, dtype=bool))
     with pytest.raises(StopRequested, match="stopped from the live view"):
         view.frame(0.0, obs)
     view.frame(0.1, obs)  # raised once; a second press is ignored like a second Ctrl-C
     assert view.request_stop() is False
     view.frame(0.2, obs)
+
+
+def test_a_stop_with_no_frame_coming_signals_the_main_thread():
+    live = LiveView("127.0.0.1", 0, stream=open("/dev/null", "w"))
+    with pytest.raises(StopRequested, match="stopped from the live view"):
+        with run_guard():
+            live.request_stop()
+            deadline = time.monotonic() + 5
+            while time.monotonic() < deadline:
+                time.sleep(0.01)  # a wait with no frame, as while the run starts
+    live.stream.close()
 
 
 def test_a_marker_not_seen_is_drawn_at_its_last_position_and_flagged_lost_once_the_robot_is_stopped():
