@@ -134,17 +134,19 @@ def virtual(duration: float, rounds: int) -> None:
     scenario = load_scenario("paper-static").with_overrides({"duration": duration})
     emulate(scenario.with_overrides({"duration": 1.0}), None, vision="localiser", figures=False)  # warm up
     plain_s, live_s, plain_loop, live_loop, in_loop_ms, worker_frac, encoded, fetched_all = ([] for _ in range(8))
-    plain_busy, live_busy, plain_cpu, live_cpu = [], [], [], []
+    plain_busy, live_busy, plain_cpu, live_cpu, plain_main, live_main = [], [], [], [], [], []
     same = True
     for _ in range(rounds):
-        tick, cpu0 = time.perf_counter(), _cpu()
+        tick, cpu0, main0 = time.perf_counter(), _cpu(), time.thread_time()
         plain = emulate(scenario, None, vision="localiser", figures=False)
         plain_s.append(time.perf_counter() - tick)
         plain_cpu.append(_cpu() - cpu0)
-        cpu0 = _cpu()
+        plain_main.append(time.thread_time() - main0)
+        cpu0, main0 = _cpu(), time.thread_time()
         plain_loop.append(plain.summary.wall_time)
         watched, view, timed, fetched, seconds = _watched(scenario)
         live_cpu.append(_cpu() - cpu0)  # the view's start and close included (the page is another process)
+        live_main.append(time.thread_time() - main0)
         live_s.append(seconds)
         live_loop.append(watched.summary.wall_time)
         plain_busy.append(_busy_ms(plain))
@@ -169,6 +171,8 @@ def virtual(duration: float, rounds: int) -> None:
     print(f"    with / without: {_stats([b / a for a, b in zip(plain_busy, live_busy)])}")
     print(f"  processor time of the process (s): without {_stats(plain_cpu)}; with {_stats(live_cpu)}")
     print(f"    with / without: {_stats([b / a for a, b in zip(plain_cpu, live_cpu)])}")
+    print(f"  processor time of the loop's (main) thread (s): without {_stats(plain_main)}; with {_stats(live_main)}")
+    print(f"    with / without: {_stats([b / a for a, b in zip(plain_main, live_main)])}")
     print(f"  loop's thread in the view's callbacks: {_stats(in_loop_ms)} ms per frame "
           f"= {100 * statistics.median(in_loop_ms) / statistics.median(loop_ms):.2f} % of the loop's time per frame")
     print(f"  view's worker thread, processor time / run's wall time: {_stats([100 * f for f in worker_frac])} %")
