@@ -37,8 +37,9 @@ class RunTerminated(KeyboardInterrupt):
 
 
 class StopRequested(KeyboardInterrupt):
-    """The run was stopped on request (:func:`request_stop`, e.g. the live view's stop button):
-    delivered as SIGINT, so it takes Ctrl-C's path; ``reason`` says who asked."""
+    """The run was stopped on request (the live view's stop button): Ctrl-C's exception, raised
+    by the loop's thread between two frames, or by the run's SIGINT handler after
+    :func:`request_stop`; ``reason`` says who asked and becomes the run's ending."""
 
     exit_code = 130
 
