@@ -131,7 +131,7 @@
 
   function unit() { return Math.max(1, overlay.width / 800); }
 
-  function drawOverlay(f) {
+  function drawOverlay(f, probe) {
     var s = view.setup;
     if (!s) return;
     var g = overlay.getContext("2d"), u = unit(), i;
@@ -149,35 +149,42 @@
       g.strokeRect(p[0] - r, p[1] - r, 2 * r, 2 * r);
       label(g, "L" + s.landmarks[i].id, p[0] + r + 2, p[1] - r, "#40c4ff", "rgba(0,0,0,0.55)");
     }
-    var seen = 0, lost = 0;
-    for (i = 0; i < f.markers.length; i++) {
-      var m = f.markers[i];
+    var seen = 0, lost = 0, m, c;
+    function colourOf(m) { return m.lost ? "#ff1744" : (m.seen ? "#00e676" : "#ffab00"); }
+    for (i = 0; i < f.markers.length; i++) {  // outlines and arrows first, the labels over them all
+      m = f.markers[i];
       if (m.lost) lost++;
       if (!m.known) continue;
-      var c = m.lost ? "#ff1744" : (m.seen ? "#00e676" : "#ffab00");
+      c = colourOf(m);
       g.strokeStyle = g.fillStyle = c;
       g.lineWidth = 3 * u;
-      g.setLineDash(m.seen ? [] : [6 * u, 4 * u]);
+      g.setLineDash(m.seen || m.lost ? [] : [6 * u, 4 * u]);  // dashed: not seen this frame; lost: solid and filled
       polyline(g, m.outline, true);
       if (m.lost) { g.fillStyle = "rgba(255,23,68,0.25)"; g.fill(); g.fillStyle = c; }
       g.setLineDash([]);
       g.lineWidth = 2.5 * u;
       arrow(g, m.arrow[0], m.arrow[1], 9 * u);
-      var top = m.outline[4], tag = "ID " + m.marker + (m.lost ? " LOST" : (m.seen ? "" : " not seen"));
-      label(g, tag, top[0] + 6 * u, top[1] - 4 * u, c, "rgba(0,0,0,0.6)");
-      label(g, "(" + m.xy[0].toFixed(3) + ", " + m.xy[1].toFixed(3) + ") m " + Math.round(m.heading_deg) + "\u00b0",
-            top[0] + 6 * u, top[1] + 12 * u, "#fff", "rgba(0,0,0,0.6)");
       if (m.seen) seen++;
     }
+    for (i = 0; i < f.markers.length; i++) {
+      m = f.markers[i];
+      if (!m.known) continue;
+      var top = m.outline[4], tag = "ID " + m.marker + (m.lost ? " LOST" : (m.seen ? "" : " not seen"));
+      label(g, tag, top[0] + 6 * u, top[1] - 4 * u, colourOf(m), "rgba(0,0,0,0.6)");
+      label(g, "(" + m.xy[0].toFixed(3) + ", " + m.xy[1].toFixed(3) + ") m " + Math.round(m.heading_deg) + "\u00b0",
+            top[0] + 6 * u, top[1] + 12 * u, "#fff", "rgba(0,0,0,0.6)");
+    }
+    if (probe) return {seen: seen, lost: lost};
     view.framesDrawn++;
     view.lastFrame = f.index;
     view.lastMarkers = f.markers;
     view.markersDrawn = seen;
     view.lostDrawn = lost;
     document.body.dataset.framesDrawn = view.framesDrawn;
+    return {seen: seen, lost: lost};
   }
 
-  view.draw = drawOverlay;
+  view.draw = function (f) { return drawOverlay(f, true); };  // a probe: the counters stay the live frames
 
   // -- robots table ----------------------------------------------------------------------------------
   function buildTable(s) {
