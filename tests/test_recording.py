@@ -48,7 +48,13 @@ def _detections(folder):
     return {int(row["frame"]): np.array([row[n] for n in names]) for row in table}
 
 
-def test_a_recorded_run_replays_through_the_real_robot_path_with_the_same_detections(tmp_path, capsys):
+def test_a_recorded_run_replays_through_the_real_robot_path_with_the_same_detections(tmp_path, capsys,
+                                                                                   monkeypatch):
+    from testbed.loop import rendered
+
+    # periodic full searches within the 1 s run (30 frames), so the replay must follow the emulated
+    # loop's search schedule, not only its tracking
+    monkeypatch.setattr(rendered, "LOOP_FULL_SEARCH_INTERVAL", 7)
     robots = [a for i in range(1, 5) for a in ("--robot", f"{i}=/dev/null")]
     emulated = tmp_path / "emulated"
     assert main(["emulate", "--duration", "1", "--record", "--no-figures", "--no-progress", "--out", str(emulated)]) == 0
@@ -70,5 +76,5 @@ def test_a_recorded_run_replays_through_the_real_robot_path_with_the_same_detect
     assert len(common) >= 5
     for k in common:  # the same localiser on the same pixels: the same detections
         np.testing.assert_array_equal(again[k], replay[k])
-    for k in sorted(replay)[:15]:  # and as in emulation until the real path's first periodic full search
+    for k in sorted(replay):  # and as in emulation, full searches included
         np.testing.assert_allclose(replay[k], original[k], rtol=0, atol=1e-9)

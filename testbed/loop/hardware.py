@@ -92,8 +92,8 @@ def _run_hardware(scenario, camera_source, calib, ports, out, *, dry_run, figure
     from testbed.loop.runfolder import prepare_run_folder
     from testbed.loop.session import FrameRecorder, RunResult, default_run_folder, write_figures
     from testbed.loop.shutdown import shielded
+    from testbed.loop.rendered import MissingMarkerRetry, loop_localiser
     from testbed.vision.calibration import load_calibration
-    from testbed.vision.localiser import Localiser
 
     adjacency, formation = adjacency_of(scenario), formation_of(scenario)
     calibration = load_calibration(calib)
@@ -119,7 +119,10 @@ def _run_hardware(scenario, camera_source, calib, ports, out, *, dry_run, figure
         if hasattr(robots, "set_time_origin"):
             robots.set_time_origin(clock.t0)
         camera = open_camera(camera_source, clock, scenario)
-        localiser = Localiser(calibration, robot_ids=scenario.marker_ids)  # see RenderedVision
+        # the localiser of the emulated loop, with its full-search schedule: a replay of an emulated
+        # run's recording then finds what the run found, frame by frame
+        localiser = loop_localiser(calibration, scenario.marker_ids)
+        retry = MissingMarkerRetry()
         log = RunLog(folder, scenario.n_robots)
         if record:
             from testbed.camera.sources import RawRecorder
@@ -129,7 +132,9 @@ def _run_hardware(scenario, camera_source, calib, ports, out, *, dry_run, figure
         def locate(frame):
             if raw is not None:
                 raw.write(frame.image, frame.index, frame.t_exposure, frame.t_ready, frame.exposure)
-            obs = rows_from_detections(localiser.locate(frame), scenario.marker_ids, image=frame.image)
+            detections = localiser.locate(frame)
+            obs = rows_from_detections(detections, scenario.marker_ids, image=frame.image)
+            retry.after(localiser, detections, obs)
             # no ground truth on hardware: the truth table holds the detections (NaN when unseen)
             log.truth.add(np.concatenate(([obs.t_exposure], obs.poses.reshape(-1))))
             return obs

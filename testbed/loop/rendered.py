@@ -63,6 +63,32 @@ LOOP_LANDMARK_INTERVAL = 12
 LOOP_MISSING_RETRY_FRAMES = 10
 
 
+def loop_localiser(calibration, marker_ids):
+    """The localiser as the loop uses it, in emulation and on real robots alike (so a replay of an
+    emulated run's recording localises its frames as the run did): full searches every
+    :data:`LOOP_FULL_SEARCH_INTERVAL` frames, landmarks read every :data:`LOOP_LANDMARK_INTERVAL`
+    of them, and the scenario's marker IDs to end a full search early."""
+    from testbed.vision.localiser import Localiser
+
+    return Localiser(calibration, full_search_interval=LOOP_FULL_SEARCH_INTERVAL,
+                     landmark_interval=LOOP_LANDMARK_INTERVAL, robot_ids=marker_ids)
+
+
+class MissingMarkerRetry:
+    """Asks the localiser for a full search of the next frame while a robot is missing, at most every
+    :data:`LOOP_MISSING_RETRY_FRAMES` frames (the loop knows which markers to expect)."""
+
+    def __init__(self) -> None:
+        self.since_full_search = 0
+
+    def after(self, localiser, detections, observation) -> None:
+        """Called with each frame's detections and the observation made from them."""
+        self.since_full_search = 0 if detections.full_search else self.since_full_search + 1
+        if not observation.seen.all() and self.since_full_search >= LOOP_MISSING_RETRY_FRAMES:
+            localiser.request_full_search()
+            self.since_full_search = 0
+
+
 class RenderedVision:
     """``observe(k, t_start, poses_start, poses_end, timer)`` -> Observation from a rendered image.
 
@@ -75,18 +101,16 @@ class RenderedVision:
 
     def __init__(self, scenario: Scenario, rng: np.random.Generator) -> None:
         from testbed.camera.synthetic import camera_from_settings
-        from testbed.vision.localiser import Localiser
 
         self.marker_ids = scenario.marker_ids
         self.camera = camera_from_settings(camera_settings(scenario), seed=int(rng.integers(0, 2**31 - 1)))
         self.model = self.camera.model
         self.calibration = calibration_of(self.model)
         # the scenario's marker IDs let a full search skip the white-centre search once all are found
-        self.localiser = Localiser(self.calibration, full_search_interval=LOOP_FULL_SEARCH_INTERVAL,
-                                   landmark_interval=LOOP_LANDMARK_INTERVAL, robot_ids=self.marker_ids)
+        self.localiser = loop_localiser(self.calibration, self.marker_ids)
         self.timing = CameraTiming(self.camera.next_exposure, keep=True)
         self.marker_height = self.localiser.marker_height
-        self._since_full_search = 0
+        self._retry = MissingMarkerRetry()
 
     def to_pixels(self, xy: np.ndarray) -> np.ndarray:
         xy = np.asarray(xy, dtype=float).reshape(-1, 2)
@@ -108,10 +132,7 @@ class RenderedVision:
         tick = time.perf_counter()
         detections = self.localiser.locate(frame)
         observation = rows_from_detections(detections, self.marker_ids, image=frame.image)
-        self._since_full_search = 0 if detections.full_search else self._since_full_search + 1
-        if not observation.seen.all() and self._since_full_search >= LOOP_MISSING_RETRY_FRAMES:
-            self.localiser.request_full_search()
-            self._since_full_search = 0
+        self._retry.after(self.localiser, detections, observation)
         if timer is not None:
             timer.add("locate", time.perf_counter() - tick)
         return observation
