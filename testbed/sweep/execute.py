@@ -8,7 +8,7 @@ parameter combination is a result, not a crash.
 
 :func:`run_sweep` is the client: it starts a ``LocalCluster`` of worker processes (one thread
 each; the emulation holds the GIL) or connects to a scheduler, warms the numba kernel cache on
-one worker per host, then keeps a bounded number of points in flight (twice the worker threads)
+one worker per host whose cache lacks the kernels (a warm host is only asked), then keeps a bounded number of points in flight (twice the worker threads)
 and takes results as they finish (``as_completed``), so the client's memory does not grow with
 the number of points. A point that failed (an exception in the task, or a worker that died:
 ``KilledWorker``) is submitted once more; if it fails again its row records the error. Rows go
@@ -226,18 +226,49 @@ def dask_client(workers: int | None, scheduler: str | None, say: Callable[[str],
             cluster.close()
 
 
-def warm_up(client, task: dict) -> None:
-    """Run one short point on one worker per host before the others start, so the numba kernels
-    are compiled (or loaded) once per machine into the shared, source-keyed cache rather than
-    by every worker at once (testbed.kernel_cache)."""
+def kernel_parts(task: dict) -> tuple[str, ...]:
+    """The subpackages whose numba kernels a point needs (as :mod:`testbed.warmup` names them):
+    the controller's always, the renderer's and the localiser's with rendered vision."""
+    vision = task.get("vision", "auto")
+    if vision == "auto":
+        vision = (task.get("base") or {}).get("vision", {}).get("mode", "localiser")
+    return ("loop",) if vision == "ideal" else ("loop", "camera", "vision")
+
+
+def kernels_cached(parts: tuple[str, ...]) -> bool:
+    """True when this machine's kernel cache holds compiled kernels of every subpackage in
+    ``parts`` (run on a worker: its host's cache)."""
+    from testbed import kernel_cache
+
+    return not any(kernel_cache.cache_is_empty(part) for part in parts)
+
+
+def warm_up(client, task: dict) -> int:
+    """Run one short point on one worker per host whose kernel cache lacks the point's kernels,
+    before the others start, so the numba kernels are compiled once per machine into the shared,
+    source-keyed cache rather than by every worker at once (testbed.kernel_cache). A host whose
+    cache is already warm is only asked (a few milliseconds), not made to run a point. Returns the
+    number of hosts warmed up."""
     short = {**task, "overrides": {**task["overrides"], "duration": WARM_UP_DURATION_S}, "folder": None,
              "figures": False}
     hosts = {}
     for address, info in client.scheduler_info()["workers"].items():
         hosts.setdefault(info.get("host", address), address)
+    parts = kernel_parts(task)
+    checks = [client.submit(kernels_cached, parts, workers=[a], allow_other_workers=True, pure=False,
+                            key=f"sweep-cache-check-{i}") for i, a in enumerate(hosts.values())]
+    cold = []
+    for address, check in zip(hosts.values(), checks):
+        try:
+            warm = bool(check.result())
+        except Exception:  # noqa: BLE001 - a worker that cannot tell is warmed up
+            warm = False
+        if not warm:
+            cold.append(address)
     futures = [client.submit(run_point, short, workers=[a], allow_other_workers=True, pure=False,
-                             key=f"sweep-warm-up-{i}") for i, a in enumerate(hosts.values())]
+                             key=f"sweep-warm-up-{i}") for i, a in enumerate(cold)]
     client.gather(futures, errors="skip")
+    return len(cold)
 
 
 def run_sweep(studies: Study | list[Study], folder: str | Path, *, workers: int | None = None,
