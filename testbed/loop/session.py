@@ -25,6 +25,7 @@ from testbed.loop import figures as fig
 from testbed.loop.build import adjacency_of, formation_of, initial_poses
 from testbed.loop.controllers import make_controller
 from testbed.loop.feeds import EmulatedFeed
+from testbed.loop.figure_process import FigureProcess
 from testbed.loop.progress import ProgressBar
 from testbed.loop.report import build_report, write_report
 from testbed.loop.runlog import LogData, RunLog, read_log
@@ -191,6 +192,8 @@ def _emulate(scenario, folder, *, vision, robots, figures, video, progress, cont
     from testbed.loop.controllers import ControlStep
 
     folder = prepare_run_folder(folder, overwrite) if folder is not None else None
+    # forked before any part of the run exists (no threads yet): imports matplotlib while the loop runs
+    painter = FigureProcess() if folder is not None and figures else None
     clock = clock if clock is not None else VirtualClock()
     adjacency = adjacency_of(scenario)
     formation = formation_of(scenario)
@@ -219,6 +222,10 @@ def _emulate(scenario, folder, *, vision, robots, figures, video, progress, cont
         loop = ClosedLoop(scenario, clock, robot_side, feed, step, log, on_frame=on_frame,
                           progress=bar.update if bar else None)
         summary = loop.run()
+    except BaseException:
+        if painter is not None:
+            painter.close()
+        raise
     finally:
         with shielded():  # a second Ctrl-C or SIGTERM must not leave a robot or a file half done
             _close_parts(robot_side, loop, log, bar, recorder, raw, clock)
@@ -226,8 +233,14 @@ def _emulate(scenario, folder, *, vision, robots, figures, video, progress, cont
                 # the log is complete up to the interruption; a report says what happened
                 _finish_folder(scenario, folder, read_log(folder), formation, adjacency, loop.summary, recorder,
                                extra, figures=False)
-    data = read_log(folder) if folder is not None else LogData(log.arrays(), {t.name: t.columns for t in log.tables})
-    report = _finish_folder(scenario, folder, data, formation, adjacency, summary, recorder, extra, figures=figures)
+    try:
+        data = read_log(folder) if folder is not None else LogData(log.arrays(),
+                                                                   {t.name: t.columns for t in log.tables})
+        report = _finish_folder(scenario, folder, data, formation, adjacency, summary, recorder, extra,
+                                figures=figures, painter=painter)
+    finally:
+        if painter is not None:
+            painter.close()
     return RunResult(folder=folder, report=report, log=data, summary=summary)
 
 
@@ -289,13 +302,16 @@ def _close_parts(robot_side, loop, log, bar, recorder, raw, clock) -> None:
         raw.close()
 
 
-def _finish_folder(scenario, folder, data, formation, adjacency, summary, recorder, extra, figures: bool) -> dict:
+def _finish_folder(scenario, folder, data, formation, adjacency, summary, recorder, extra, figures: bool,
+                   painter=None) -> dict:
     report = build_report(scenario, data, formation, adjacency, summary, extra)
     if folder is None:
         return report
     if figures:
-        report["figures"] = write_figures(scenario, folder, data, formation, report,
-                                          recorder.snapshots if recorder else [])
+        snapshots = recorder.snapshots if recorder else []
+        drawn = painter.draw(scenario, folder, data, formation, report, snapshots) if painter is not None else None
+        report["figures"] = drawn if drawn is not None else write_figures(scenario, folder, data, formation, report,
+                                                                          snapshots)
     write_report(folder, report)
     return report
 
