@@ -553,11 +553,18 @@ class EPuck:
         (or the latest one, if longer), bounded below by ``timeout`` and above by ``max(timeout, READBACK_LIMIT)``."""
         if len(self._rounds) < 2:
             return self.timeout
+        # Asked at nearly every command, while the samples change only with an answered
+        # read-back: the quantile is kept for the samples it was taken of.
+        samples = tuple(self._rounds)
+        memo = getattr(self, "_readback_memo", None)
+        if memo is not None and memo[0] == samples and memo[1] == self.timeout:
+            return memo[2]
         # The latest round counts on its own too: the first slow answer of a spike lengthens the
         # next wait at once instead of after the spike has filled a tenth of the samples.
-        upper = READBACK_FACTOR * max(float(np.quantile(np.fromiter(self._rounds, float), 0.9)),
-                                      self._rounds[-1])
-        return min(max(upper, self.timeout), max(self.timeout, READBACK_LIMIT))
+        upper = READBACK_FACTOR * max(float(np.quantile(np.array(samples, dtype=float), 0.9)), samples[-1])
+        wait = min(max(upper, self.timeout), max(self.timeout, READBACK_LIMIT))
+        self._readback_memo = (samples, self.timeout, wait)
+        return wait
 
     def heard_again(self) -> bool:
         """Whether a robot given up on has answered the last resynchronisation (no waiting):
