@@ -373,8 +373,13 @@ def formation_error(t: np.ndarray, worst: np.ndarray, tolerance: float, bound: f
         axes[1].set_ylabel("deviation (mm)")
         axes[1].legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False,
                        title="each robot's deviation\nfrom its place in the\nformation")
+    from matplotlib.ticker import LogLocator
+
     for a in axes:
         a.grid(alpha=0.3, which="major")
+        # minor ticks at 2 and 5 of each decade, not at 2..9: over the errors' six decades the
+        # default makes some ninety tick artists, two thirds of the time this figure takes
+        a.yaxis.set_minor_locator(LogLocator(base=10.0, subs=(2.0, 5.0)))
     axes[-1].set_xlabel("t (s)")
     axes[-1].set_xlim(t[0] if len(t) else 0, t[-1] if len(t) else 1)
     _margins(fig, left=0.65, right=1.9, top=0.3, bottom=0.45, hspace=0.12)
