@@ -13,18 +13,22 @@ process (a fork copies none of them, and locks they hold would stay held in the 
 died, the data could not be pickled), :meth:`FigureProcess.draw` returns None and the caller
 draws the figures itself: a failure here costs only time. The child ends when the parent closes
 its end of the pipe (also when the parent dies) and on the terminal's Ctrl-C or a SIGTERM, with
-the operating system's default action (it holds nothing that needs cleaning up).
+the operating system's default action (it holds nothing that needs cleaning up); a run that
+ends without figures sends it a SIGTERM.
 """
 
 from __future__ import annotations
 
 import os
 import pickle
+import signal
 import sys
 import threading
 
 #: Exit status of the child when it drew every figure (anything else: the parent draws them).
 _DRAWN = 0
+#: Signals that end a run (testbed.loop.shutdown); the child takes their default action.
+ENDING_SIGNALS = ("SIGINT", "SIGTERM", "SIGHUP")
 
 
 def _read_all(fd: int) -> bytes:
@@ -56,16 +60,28 @@ class FigureProcess:
         result_r, result_w = os.pipe()
         sys.stdout.flush()
         sys.stderr.flush()
+        # The ending signals are held back over the fork: the child must never run the parent's
+        # handlers (they raise into the run's code); it takes the default action before they are let in.
+        held = {getattr(signal, name) for name in ENDING_SIGNALS if hasattr(signal, name)}
+        previous = signal.pthread_sigmask(signal.SIG_BLOCK, held)
         try:
             pid = os.fork()
         except OSError:
+            signal.pthread_sigmask(signal.SIG_SETMASK, previous)
             for fd in (jobs_r, jobs_w, result_r, result_w):
                 os.close(fd)
             return
         if pid == 0:
-            os.close(jobs_w)
-            os.close(result_r)
-            _child(jobs_r, result_w)  # never returns
+            try:
+                for number in held:
+                    signal.signal(number, signal.SIG_DFL)
+                signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+                os.close(jobs_w)
+                os.close(result_r)
+                _child(jobs_r, result_w)  # never returns
+            finally:
+                os._exit(1)
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
         os.close(jobs_r)
         os.close(result_w)
         self.pid, self._to_child, self._from_child = pid, jobs_w, result_r
@@ -115,21 +131,20 @@ class FigureProcess:
         return os.waitstatus_to_exitcode(status)
 
     def close(self) -> None:
-        """End the child without drawing (a run with no figures after all, or an interrupted one)."""
+        """End the child without drawing (an interrupted or failed run): at once, even while it
+        is still importing matplotlib."""
         if self.pid is not None:
+            try:
+                os.kill(self.pid, signal.SIGTERM)  # the child has the default action: it ends
+            except OSError:
+                pass
             self._wait()
 
 
 def _child(jobs_r: int, result_w: int) -> None:
     """The forked process: import matplotlib, wait for the run's data, draw, answer, exit."""
-    import signal
-
     code = 1
     try:
-        for name in ("SIGINT", "SIGTERM", "SIGHUP"):
-            number = getattr(signal, name, None)
-            if number is not None:
-                signal.signal(number, signal.SIG_DFL)
         from testbed.loop import figures
 
         figures._plt()  # the import this process exists to take off the run's end

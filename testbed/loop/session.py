@@ -234,8 +234,8 @@ def _emulate(scenario, folder, *, vision, robots, figures, video, progress, cont
                 _finish_folder(scenario, folder, read_log(folder), formation, adjacency, loop.summary, recorder,
                                extra, figures=False)
     try:
-        data = read_log(folder) if folder is not None else LogData(log.arrays(),
-                                                                   {t.name: t.columns for t in log.tables})
+        # the tables as logged (log.npz holds the same arrays; reading it back would only decompress them)
+        data = LogData(log.arrays(), {t.name: t.columns for t in log.tables})
         report = _finish_folder(scenario, folder, data, formation, adjacency, summary, recorder, extra,
                                 figures=figures, painter=painter)
     finally:
