@@ -10,3 +10,7 @@ __version__ = "0.1.0"
 from testbed.kernel_cache import use_source_keyed_cache as _use_source_keyed_cache
 
 _use_source_keyed_cache()
+
+from testbed.lean_imports import install as _skip_scipy_linalg_at_start_up
+
+_skip_scipy_linalg_at_start_up()

@@ -1,0 +1,96 @@
+"""Start-up without SciPy's linear algebra package, which numba imports without need.
+
+When numba's NumPy support is first loaded (the first kernel a process calls or loads from the
+cache), ``numba.np.arraymath`` checks that BLAS is there by importing
+``scipy.linalg.cython_blas``, and that import runs all of ``scipy/linalg/__init__.py`` first:
+about 0.4 s on the reference machine, a quarter of the start-up of ``testbed emulate``, for a
+package no command of the testbed uses (no kernel calls ``np.dot`` or ``np.linalg``).
+
+So :func:`install` puts a hook on the import system that, when ``numba.np.linalg`` (which holds
+that check) is about to be imported, loads the compiled ``cython_blas`` extension by itself, from
+SciPy's folder, under its full name: numba's check then finds it in ``sys.modules``; the BLAS
+functions are the same (numba takes their addresses from the module's ``__pyx_capi__``, as it
+would). Loading it costs about 40 ms. If ``scipy.linalg`` is imported later, the extension is
+bound to it as its own attribute, as a normal import would have done. The hook does nothing if
+``scipy.linalg`` is already imported, and any failure leaves the normal import to happen.
+"""
+
+from __future__ import annotations
+
+import sys
+
+BLAS = "scipy.linalg.cython_blas"
+#: numba's module whose import checks for BLAS (numba.np.arraymath imports it first).
+TRIGGER = "numba.np.linalg"
+
+
+def preload_cython_blas() -> bool:
+    """Load ``scipy.linalg.cython_blas`` without its package; True if it is in ``sys.modules`` after."""
+    if BLAS in sys.modules:
+        return True
+    if "scipy.linalg" in sys.modules:
+        return False  # the package is there already: nothing to save
+    import importlib.machinery
+    import importlib.util
+    from pathlib import Path
+
+    try:
+        scipy = importlib.util.find_spec("scipy")
+        folders = list(scipy.submodule_search_locations or []) if scipy is not None else []
+        candidates = [Path(folder) / "linalg" / f"cython_blas{suffix}" for folder in folders
+                      for suffix in importlib.machinery.EXTENSION_SUFFIXES]
+        path = next((c for c in candidates if c.is_file()), None)
+        if path is None:
+            return False
+        spec = importlib.util.spec_from_file_location(BLAS, path)
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[BLAS] = module
+        spec.loader.exec_module(module)
+    except Exception:  # noqa: BLE001 - numba's own import then happens as ever
+        sys.modules.pop(BLAS, None)
+        return False
+    return True
+
+
+class _Hook:
+    """A meta-path finder that acts on two imports and otherwise finds nothing."""
+
+    def find_spec(self, name, path=None, target=None):
+        if name == TRIGGER:
+            preload_cython_blas()
+        elif name == "scipy.linalg" and BLAS in sys.modules:
+            return self._binding_spec(name, path)
+        return None
+
+    def _binding_spec(self, name, path):
+        """The normal spec of ``scipy.linalg``, whose module gets the preloaded extension as its
+        ``cython_blas`` attribute once it has run."""
+        import importlib.machinery
+
+        try:
+            sys.meta_path.remove(self)  # its last job
+        except ValueError:
+            pass
+        spec = importlib.machinery.PathFinder.find_spec(name, path)
+        if spec is None or spec.loader is None:
+            return spec
+        loader = spec.loader
+        original = loader.exec_module
+
+        def exec_module(module):
+            original(module)
+            if BLAS in sys.modules and not hasattr(module, "cython_blas"):
+                module.cython_blas = sys.modules[BLAS]
+
+        loader.exec_module = exec_module
+        return spec
+
+
+_HOOK = _Hook()
+
+
+def install() -> None:
+    """Put the hook in place (once; before numba's NumPy support is loaded for it to matter)."""
+    if "scipy.linalg" in sys.modules or any(isinstance(h, _Hook) for h in sys.meta_path):
+        return
+    sys.meta_path.insert(0, _HOOK)

@@ -1,0 +1,50 @@
+"""numba's NumPy support loads without SciPy's linear algebra package, and BLAS still works."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+SCRIPT = r'''
+import sys
+import testbed  # installs the hook
+import numba
+import numpy as np
+from numba.np import arraymath
+assert arraymath._HAVE_BLAS, "numba found no BLAS"
+assert "scipy.linalg" not in sys.modules, "scipy.linalg was imported"
+assert "scipy.linalg.cython_blas" in sys.modules
+
+@numba.njit(cache=False)
+def product(a, b):
+    return np.dot(a, b)
+
+a = np.arange(12.0).reshape(3, 4)
+b = np.arange(8.0).reshape(4, 2) - 3.0
+assert np.array_equal(product(a, b), a @ b)   # BLAS through the preloaded extension
+
+import scipy.linalg  # a later import of the package binds the same extension and works
+assert scipy.linalg.cython_blas is sys.modules["scipy.linalg.cython_blas"]
+assert np.allclose(scipy.linalg.solve(np.eye(2) * 2.0, np.ones(2)), 0.5)
+print("ok")
+'''
+
+
+def test_numba_loads_without_scipy_linalg_and_blas_still_works():
+    done = subprocess.run([sys.executable, "-c", SCRIPT], cwd=ROOT, capture_output=True, text=True,
+                          env=dict(os.environ, PYTHONPATH=str(ROOT)), timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.strip() == "ok"
+
+
+def test_nothing_is_preloaded_once_scipy_linalg_is_there():
+    script = ("import scipy.linalg, sys; from testbed import lean_imports; "
+              "assert lean_imports.preload_cython_blas() == ('scipy.linalg.cython_blas' in sys.modules); "
+              "before = sys.modules['scipy.linalg.cython_blas']; import numba.np.arraymath; "
+              "assert sys.modules['scipy.linalg.cython_blas'] is before; print('ok')")
+    done = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True,
+                          env=dict(os.environ, PYTHONPATH=str(ROOT)), timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.strip() == "ok"
