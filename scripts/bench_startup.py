@@ -9,6 +9,7 @@
   ``NUMBA_CACHE_DIR``, so the user's cache is untouched), default scenario, figures on;
 * warm, whole process: ``testbed emulate --duration 60 --no-figures`` and the default
   ``testbed emulate`` (30 s, figures), start-up included, as ``x real time`` = emulated / wall;
+  and ``--duration 1 --no-figures``: start-up, kernel loading and a run's end alone;
 * ``--baseline DIR``: the same warm commands from another checkout of the package (e.g. the main
   branch: ``git worktree add /tmp/base main``), run alternately with this one (old, new, old,
   new, ...) so that both meet the same load on a shared machine; prints both and new / old;
@@ -72,6 +73,8 @@ def main() -> int:
     parser.add_argument("--tests", action="store_true", help="also time the test suite with an empty cache")
     parser.add_argument("--baseline", type=Path, metavar="DIR",
                         help="another checkout of the package, timed alternately with this one")
+    parser.add_argument("--only", action="append", metavar="LABEL",
+                        help="time only this warm command (its label as printed; repeatable)")
     parser.add_argument("--kernel-cache", type=Path, default=Path(tempfile.gettempdir()) / "bench-startup-numba",
                         help="numba cache folder of the warm runs (kept between runs)")
     args = parser.parse_args()
@@ -100,7 +103,11 @@ def main() -> int:
                 timed(testbed + ["emulate", "--duration", "1", "--no-progress", "--out", str(tmp / f"fill-{name}")],
                       tree_env(warm_env, tree), tmp)
             commands = (("testbed emulate --duration 60 --no-figures", ["--duration", "60", "--no-figures"], 60.0),
-                        ("testbed emulate (30 s, figures)", [], 30.0))
+                        ("testbed emulate (30 s, figures)", [], 30.0),
+                        # start-up, kernel loading and the end of a run, with almost no loop
+                        ("testbed emulate --duration 1 --no-figures", ["--duration", "1", "--no-figures"], None))
+            if args.only:
+                commands = [c for c in commands if c[0] in args.only]
             for label, extra, emulated in commands:
                 walls = {name: [] for name, _ in trees}
                 cpus = {name: [] for name, _ in trees}
