@@ -190,8 +190,6 @@ def fault_case(kind: str, rate: float, read_back: bool = True, duration: float =
             worst = max(worst, ts[np.isfinite(ts)][-1] - lost_since)
     sent = sum(f["commands_sent"] for f in r["robot_faults"])
     lost = sum(f["commands_lost"] or 0 for f in r["robot_faults"])
-    if kind in ("loss", "corruption"):
-        overrides_text = f"link.{kind} = {rate}"
     return {"kind": kind, "rate": rate, "read_back": read_back, "moving": r["robots_moving_after_stop"],
             "lost_pct": 100.0 * lost / max(sent, 1), "resyncs": sum(f["resyncs"] for f in r["robot_faults"]),
             "worst_recovery_s": worst, "reached": r["reached"],

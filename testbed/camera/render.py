@@ -34,8 +34,7 @@ from testbed.camera.compositing import (SUBROWS, TEXTURE_PAD, composite_layers, 
 from testbed.camera.effects import Effects, NoiseSource, gain_map, gamma_lut, jpeg_roundtrip
 from testbed.camera.model import CameraModel
 from testbed.camera.raster import rasterise
-from testbed.camera.robot_geometry import (frame_geometry, frame_geometry_and_markers, mid_exposure_markers,
-                                           project_points)
+from testbed.camera.robot_geometry import frame_geometry, mid_exposure_markers, project_points
 from testbed.camera.scene import MarkerShapes, Scene, place
 
 #: Samples per pixel (per axis) of the static rasterisation.

@@ -197,7 +197,7 @@ class ContactPhysics:
         """Advance every member by ``dt`` s (one pymunk step; keep ``dt`` <= ``params.step``)."""
         if dt <= 0 or not self.members:
             return
-        batch, f = self._batch, self._batch.BodyFields
+        f = self._batch.BodyFields
         rows = self._read()
         ids, state = rows
         if self._layout_ids is None or not np.array_equal(ids, self._layout_ids):
