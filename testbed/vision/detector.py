@@ -286,8 +286,15 @@ def find_candidates(gray: np.ndarray, settings: DetectorSettings,
 RING_DROP_FRACTION = 0.25
 
 
+#: Side of the window in which a white-centre peak must be the largest response, in expected
+#: disc radii (at the search scale), and how far apart (expected disc radii) two peaks chosen
+#: must be. See find_bright_centres.
+BRIGHT_PEAK_WINDOW = 0.5
+BRIGHT_PEAK_APART = 0.5
+
+
 def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: np.ndarray | None = None,
-                        limit: int = 32, compiled: bool = True) -> tuple[np.ndarray, np.ndarray]:
+                        limit: int = 64, compiled: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """White-centre candidates found by brightness alone: centres (K, 2), shapes (K, 3) px.
 
     The second way into a marker, for the cases where its black disc does not come out of the
@@ -317,7 +324,7 @@ def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: n
     # the difference of the two box means (uint8, saturating at 0: only bright centres count)
     response = cv2.subtract(cv2.blur(small, (2 * inner + 1, 2 * inner + 1)), cv2.blur(small, (2 * outer + 1, 2 * outer + 1)))
     level = int(np.ceil(settings.min_contrast / 2 * (a_out - a_in) / a_out))
-    size = max(3, int(round(0.8 * r)) | 1)
+    size = max(3, int(round(BRIGHT_PEAK_WINDOW * r)) | 1)
     border = int(np.ceil(1.1 * r)) + 1
     exclude = np.zeros((0, 2)) if exclude is None else np.ascontiguousarray(exclude, dtype=np.float64).reshape(-1, 2)
     # (around a marker found, its card's white margin and the floor beside a dark robot also
@@ -325,7 +332,7 @@ def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: n
     # disc radii wide. The markers found are masked out before the strongest peaks are
     # chosen: with a hundred robots, theirs would otherwise be all the strongest.)
     args = (size, border, s, np.ascontiguousarray(settings.radius_map, dtype=np.float64),
-            float(settings.radius_map_step), exclude, 2.3, 0.8, int(limit), gray, _INNER_RING_MID,
+            float(settings.radius_map_step), exclude, 2.3, BRIGHT_PEAK_APART, int(limit), gray, _INNER_RING_MID,
             RING_DROP_FRACTION * float(settings.min_contrast))
     if not compiled:
         centres, expected = _bright_peaks_numpy(response, level, *args)

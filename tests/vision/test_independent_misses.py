@@ -1,0 +1,30 @@
+"""Markers of independent frames (imagegen) that the localiser once missed, each found now.
+
+Each case names the frame (condition, seed) and the robot (its index in the sample) with the
+cause of the miss; the localiser, given the frame's true calibration, must report that robot
+with its own ID within 1 mm, and nothing wrong or false in the frame."""
+
+import numpy as np
+import pytest
+
+from imagegen import conditions, evaluate
+from testbed.vision.localiser import Localiser
+
+CASES = [
+    # Lens blur 1.5 px, dark robot tops (reflectance 0.06 and 0.25): the disc merges with the
+    # top, so only the white-centre search can find the marker; its centre's response peak lay
+    # within 0.8 disc radii of a stronger peak of a white code sector or of the card's margin,
+    # which suppressed it (detector.BRIGHT_PEAK_WINDOW, BRIGHT_PEAK_APART).
+    ("720p-blur1.5", 8, 6),
+    ("720p-blur1.5", 1, 8),
+]
+
+
+@pytest.mark.parametrize("name, seed, robot", CASES)
+def test_once_missed_marker_is_found(name, seed, robot):
+    sample = conditions.draw(name, seed)
+    detections = Localiser(evaluate.true_calibration(sample), tracking=False).locate(sample.image)
+    found, position_mm, _, wrong, false = evaluate._score(detections, sample)
+    assert wrong == 0 and false == 0
+    assert found[robot], f"robot ID {sample.ids[robot]} not found"
+    assert position_mm[robot] < 1.0
