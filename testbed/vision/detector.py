@@ -930,7 +930,8 @@ def read_patterns(gray: np.ndarray, to_pixels, count: int, settings: DetectorSet
         centre_dark = dot < white - BLURRED_DOT_DROP * contrast
     else:
         ok = contrast >= settings.min_contrast
-        ok &= below[:, 1] >= marker_measurement.RING_SHARE * n_ring   # inner black ring
+        # inner black ring (less of it when the code is exact, see marker_measurement)
+        ok &= below[:, 1] >= marker_measurement.EXACT_INNER_RING_SHARE * n_ring
         # outer black ring (see marker_measurement.RING_SHARE: less of it when the code is exact)
         ok &= below[:, 2] >= marker_measurement.EXACT_OUTER_RING_SHARE * n_ring
         centre_dark = dot < mid
@@ -970,7 +971,8 @@ def read_patterns(gray: np.ndarray, to_pixels, count: int, settings: DetectorSet
     ok &= below[:, 0] <= np.where(errors == 0, marker_measurement.EXACT_CENTRE_DARK,
                                   marker_measurement.CENTRE_DARK) * n_ring
     if not blurred_landmarks:
-        ok &= (errors == 0) | (below[:, 2] >= marker_measurement.RING_SHARE * n_ring)
+        ok &= (errors == 0) | ((below[:, 1] >= marker_measurement.RING_SHARE * n_ring)
+                               & (below[:, 2] >= marker_measurement.RING_SHARE * n_ring))
     kind = _ALL_KINDS[code_idx]
     # The centre must agree with the code: white for a robot, the black dot for a landmark.
     ok &= np.where(kind == LANDMARK, centre_dark, ~centre_dark)

@@ -50,7 +50,13 @@ EXACT_CENTRE_DARK = 0.3
 #: a few pixels smears the thin outer ring into the white margin on two sides, and a cable or
 #: another robot's edge can cover part of it, while every code sector still reads right.
 RING_SHARE = 0.9
-EXACT_OUTER_RING_SHARE = 0.75
+EXACT_OUTER_RING_SHARE = 0.7
+#: The inner black ring's least share of dark samples for a reading without misread sectors:
+#: motion of 3-6 px during the exposure smears the 5 mm inner ring into the white centre and the
+#: code's white sectors on the two sides along the motion (20-26 of its 28 samples stay dark),
+#: while every code sector still reads right (independent frames: the motion-blurred marker was
+#: found in 76 % of frames with 90 % for both rings).
+EXACT_INNER_RING_SHARE = 0.7
 #: Least share of outer edge points of a marker; with fewer, the inner edge alone (at least
 #: INNER_ONLY_SHARE of its points) places it (a dark robot top and blur can wash out the
 #: card's thin white margin, while the white centre's edge stays sharp).
@@ -584,7 +590,7 @@ def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sec
             if values[r * ring_len + j] < mid:
                 below[r] += 1
     ok = contrast >= min_contrast
-    ok = ok and below[1] >= RING_SHARE * ring_len and below[2] >= EXACT_OUTER_RING_SHARE * ring_len
+    ok = ok and below[1] >= EXACT_INNER_RING_SHARE * ring_len and below[2] >= EXACT_OUTER_RING_SHARE * ring_len
     centre_dark = dot < mid
     base = n_rings * ring_len
     q = np.empty(samples)
@@ -644,7 +650,7 @@ def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sec
     # the white centre must be white all round, but for a cable or a shadow across it when the
     # code reads without a misread sector
     ok = ok and below[0] <= (EXACT_CENTRE_DARK if errors == 0 else CENTRE_DARK) * ring_len
-    ok = ok and (errors == 0 or below[2] >= RING_SHARE * ring_len)
+    ok = ok and (errors == 0 or (below[1] >= RING_SHARE * ring_len and below[2] >= RING_SHARE * ring_len))
     rotation = phase + (best_row % n_bits) * (2.0 * math.pi / n_bits)
     rotation = math.atan2(math.sin(rotation), math.cos(rotation))
     return ok, best_row // n_bits, rotation, errors, margin, contrast, centre_dark

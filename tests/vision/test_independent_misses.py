@@ -17,6 +17,12 @@ CASES = [
     # which suppressed it (detector.BRIGHT_PEAK_WINDOW, BRIGHT_PEAK_APART).
     ("720p-blur1.5", 8, 6),
     ("720p-blur1.5", 1, 8),
+    # The marker moved 3-6 px during the exposure: its code read without a misread sector, but
+    # the motion smeared the thin inner black ring into the white centre and the code's white
+    # sectors on two sides, so 22-25 of its 28 test samples were dark, under the 90 % asked
+    # (marker_measurement.EXACT_INNER_RING_SHARE).
+    ("720p-motion", 8, 3),
+    ("720p-motion", 24, 0),
 ]
 
 
