@@ -122,7 +122,9 @@ def calibrate_floor(image: np.ndarray, layout: dict[int, tuple[float, float]],
     """
     gray = detector.to_gray(np.asarray(image))
     h, w = gray.shape
-    settings = settings or DetectorSettings()
+    # (thresholds scaled to the frame's light, as the localiser's full search does: in a dim
+    # frame fixed grey levels keep few rings of a landmark and reject its reading)
+    settings = detector.for_light(settings or DetectorSettings(), detector.white_level(gray))
     raw = detect_markers(gray, settings)
     raw = _more_landmarks(gray, settings, raw, len(layout))
     raw = _blurred_landmarks(gray, settings, raw, layout)

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from imagegen import conditions, evaluate
+from testbed.vision.calibrate import calibrate_floor
 from testbed.vision.localiser import Localiser
 
 CASES = [
@@ -34,3 +35,16 @@ def test_once_missed_marker_is_found(name, seed, robot):
     assert wrong == 0 and false == 0
     assert found[robot], f"robot ID {sample.ids[robot]} not found"
     assert position_mm[robot] < 1.0
+
+
+def test_dim_landmark_frame_calibrates_with_an_honest_error():
+    # 720p hard (40 % light, blur 1.5, JPEG 70): with the thresholds of a well-lit frame only
+    # landmarks 3 and 5 were found and the calibration was refused; scaled to the frame's light
+    # (as the localiser's full search does) it finds enough, and its expected error must be
+    # within a factor of two of the true floor error
+    sample = conditions.draw("720p-hard", 25)
+    calib = calibrate_floor(sample.image, sample.layout, sample.camera_matrix, sample.distortion,
+                            marker_height=conditions.MARKER_HEIGHT)
+    true_rms = float(np.sqrt(np.mean(evaluate.calibration_true_error_mm(calib, sample, 0.0) ** 2)))
+    assert true_rms < 1.0
+    assert 0.5 * true_rms <= calib.expected_error_mm <= 2.0 * true_rms
