@@ -861,7 +861,7 @@ def pattern_points(to_pixels, rhos: np.ndarray, angles: np.ndarray) -> np.ndarra
 
 
 _CODE_ANGLES = (np.arange(CODE_SAMPLES) + 0.5) * (2 * np.pi / CODE_SAMPLES)
-_RING_ANGLES = np.arange(28) * (2 * np.pi / 28) + 0.05
+_RING_ANGLES = np.arange(28) * (2 * np.pi / 28) + marker_measurement.RING_ANGLE0
 #: Radii of the test rings: white centre (between dot and edge), inner ring, outer ring, dot.
 _TEST_RHOS = np.array([0.5 * (CENTRE_RHO + DOT_RHO), 0.5 * (CENTRE_RHO + INNER_RING_RHO),
                        0.5 * (CODE_OUTER_RHO + 1.0), 0.45 * DOT_RHO])
@@ -963,12 +963,19 @@ def read_patterns(gray: np.ndarray, to_pixels, count: int, settings: DetectorSet
     expected = _ROTATED[code_idx, rot]
     errors = (hard != expected).sum(axis=1)
     ok &= errors <= settings.max_bit_errors
+    # (a single misread sector under a cable across the white centre counts as exact: see
+    # marker_measurement.read_pattern and cable_explains)
+    exact = errors == 0
+    for i in np.flatnonzero(errors == 1):
+        b = int(np.flatnonzero(hard[i] != expected[i])[0])
+        exact[i] = marker_measurement.cable_explains(np.ascontiguousarray(rings[i, 0], dtype=np.float64),
+                                                     float(mid[i]), float(phase[i] + (b + 0.5) * sector))
     # (less margin for a reading with no misread sector: see marker_measurement.read_pattern)
-    ok &= margin >= np.where(errors > 0, 1.0, marker_measurement.EXACT_MARGIN_FRACTION) * settings.min_code_margin
+    ok &= margin >= np.where(exact, marker_measurement.EXACT_MARGIN_FRACTION, 1.0) * settings.min_code_margin
     if blurred_landmarks:
         ok &= (errors == 0) & (margin >= settings.min_code_margin) & (_ALL_KINDS[code_idx] == LANDMARK)
     # white centre (see marker_measurement.read_pattern: a cable across it, when the code is exact)
-    ok &= below[:, 0] <= np.where(errors == 0, marker_measurement.EXACT_CENTRE_DARK,
+    ok &= below[:, 0] <= np.where(exact, marker_measurement.EXACT_CENTRE_DARK,
                                   marker_measurement.CENTRE_DARK) * n_ring
     if not blurred_landmarks:
         ok &= (errors == 0) | ((below[:, 1] >= marker_measurement.RING_SHARE * n_ring)

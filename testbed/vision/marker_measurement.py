@@ -560,6 +560,72 @@ def _median_of(values, scratch):
     return 0.5 * (scratch[(n - 1) // 2] + scratch[n // 2])
 
 
+#: Angle of the first sample of each test ring (rad; detector._RING_ANGLES).
+RING_ANGLE0 = 0.05
+#: Radius of the white centre's test ring, and the code ring's middle radius, in disc radii.
+CENTRE_TEST_RHO = 0.5 * (CENTRE_RHO + DOT_RHO)
+CODE_MID_RHO = 0.5 * (INNER_RING_RHO + CODE_OUTER_RHO)
+#: Longest run of dark samples (of the white centre's 28) that a cable's crossing makes: a 3 mm
+#: cable crosses the 5.9 mm test ring over 2-4 samples, more where it runs nearly along it.
+CABLE_RUN = 7
+#: How near (in sectors) to a cable's crossing of the code ring a misread sector's centre must
+#: lie for the cable to explain it: within the sector, or at its edge, where the cable darkens
+#: part of it.
+CABLE_SECTOR_REACH = 0.75
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def cable_explains(centre_ring, mid, angle):
+    """Whether a dark line across the white centre (a cable) also crosses the code ring at
+    ``angle`` (rad, in the sampling frame): the explanation of a misread sector there.
+
+    centre_ring (ring_len,): the white centre's test ring (at CENTRE_TEST_RHO, sample k at
+    RING_ANGLE0 + k 2 pi / ring_len); ``mid``: the grey level between the marker's white and
+    black. A line crossing the centre makes exactly two runs of dark samples, each at most
+    CABLE_RUN long (a misplaced reading makes one run, on the side of the inner black ring).
+    The line through the two runs' middles crosses the code ring's middle circle at two angles;
+    ``angle`` must be within CABLE_SECTOR_REACH sectors of one.
+    """
+    n = len(centre_ring)
+    start = -1
+    for k in range(n):  # a light sample to start the circular scan from
+        if centre_ring[k] >= mid:
+            start = k
+            break
+    if start < 0:
+        return False
+    runs = 0
+    mids = np.zeros(2)
+    length = 0
+    step = 2.0 * math.pi / n
+    for i in range(1, n + 1):
+        k = (start + i) % n
+        if centre_ring[k] < mid:
+            length += 1
+            continue
+        if length:
+            if runs == 2 or length > CABLE_RUN:
+                return False
+            # middle of the run that ended at sample k - 1
+            mids[runs] = RING_ANGLE0 + (start + i - 1 - 0.5 * (length - 1)) * step
+            runs += 1
+            length = 0
+    if runs != 2:
+        return False
+    mx = 0.5 * CENTRE_TEST_RHO * (math.cos(mids[0]) + math.cos(mids[1]))
+    my = 0.5 * CENTRE_TEST_RHO * (math.sin(mids[0]) + math.sin(mids[1]))
+    d = math.hypot(mx, my)  # the line's distance from the centre, its normal along (mx, my)
+    normal = math.atan2(my, mx) if d > 1e-9 else mids[0] + 0.5 * math.pi
+    half = math.acos(min(1.0, d / CODE_MID_RHO))
+    sector = 2.0 * math.pi / 14.0
+    for sign in (-1.0, 1.0):
+        delta = angle - (normal + sign * half)
+        delta = math.atan2(math.sin(delta), math.cos(delta))
+        if abs(delta) <= CABLE_SECTOR_REACH * sector:
+            return True
+    return False
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
 def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sector_centres,
                  rotated_t, min_contrast, max_bit_errors, min_code_margin):
@@ -640,16 +706,23 @@ def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sec
             second = score
     margin = best - second
     errors = 0
+    misread = 0
     for b in range(n_bits):
         s = 1.0 if soft[b] > 0.0 else (-1.0 if soft[b] < 0.0 else 0.0)
         if s != rotated_t[b, best_row]:
             errors += 1
+            misread = b
+    # A single misread sector where a cable across the white centre also crosses the code ring
+    # is an erasure, not an error: the reading is then held to the tests of an exact one.
+    covered = errors == 1 and cable_explains(values[:ring_len], mid,
+                                             phase + (misread + 0.5) * (2.0 * math.pi / n_bits))
+    exact = errors == 0 or covered
     # (a reading with no misread sector needs less margin: blur shrinks the narrow sectors'
     # soft bits, and with every sector right another code is at least 3 flips away)
-    ok = ok and errors <= max_bit_errors and margin >= (min_code_margin if errors > 0 else EXACT_MARGIN_FRACTION * min_code_margin)
+    ok = ok and errors <= max_bit_errors and margin >= (EXACT_MARGIN_FRACTION * min_code_margin if exact else min_code_margin)
     # the white centre must be white all round, but for a cable or a shadow across it when the
-    # code reads without a misread sector
-    ok = ok and below[0] <= (EXACT_CENTRE_DARK if errors == 0 else CENTRE_DARK) * ring_len
+    # code reads without a misread sector (or with one, under that cable)
+    ok = ok and below[0] <= (EXACT_CENTRE_DARK if exact else CENTRE_DARK) * ring_len
     ok = ok and (errors == 0 or (below[1] >= RING_SHARE * ring_len and below[2] >= RING_SHARE * ring_len))
     rotation = phase + (best_row % n_bits) * (2.0 * math.pi / n_bits)
     rotation = math.atan2(math.sin(rotation), math.cos(rotation))

@@ -24,6 +24,13 @@ CASES = [
     # (marker_measurement.EXACT_INNER_RING_SHARE).
     ("720p-motion", 8, 3),
     ("720p-motion", 24, 0),
+    # A 3 mm cable across the marker: one code sector misread where the cable crosses the code
+    # ring, with too little margin for a reading with a misread sector, and the white centre
+    # split by the cable (3-5 dark samples of 28, over the 10 % allowed then). The cable's line,
+    # from the two dark runs on the white centre, explains the misread sector
+    # (marker_measurement.cable_explains).
+    ("720p-cable", 11, 6),
+    ("720p-cable", 19, 1),
 ]
 
 
@@ -48,3 +55,36 @@ def test_dim_landmark_frame_calibrates_with_an_honest_error():
     true_rms = float(np.sqrt(np.mean(evaluate.calibration_true_error_mm(calib, sample, 0.0) ** 2)))
     assert true_rms < 1.0
     assert 0.5 * true_rms <= calib.expected_error_mm <= 2.0 * true_rms
+
+
+def _centre_ring(dark_angles, width):
+    """28 test-ring samples (white 200) dark (40) within ``width`` rad of any of ``dark_angles``."""
+    from testbed.vision import marker_measurement as mm
+
+    angles = mm.RING_ANGLE0 + np.arange(28) * 2 * np.pi / 28
+    ring = np.full(28, 200.0)
+    for a in dark_angles:
+        ring[np.abs(np.angle(np.exp(1j * (angles - a)))) < width] = 40.0
+    return ring
+
+
+def test_cable_explains_only_a_sector_under_the_line():
+    from testbed.vision import marker_measurement as mm
+
+    # a line through the centre at 30 deg: dark at 30 and 210 deg on the centre ring; it crosses
+    # the code ring at 30 and 210 deg too, and nowhere else
+    ring = _centre_ring([np.radians(30), np.radians(210)], 0.2)
+    assert mm.cable_explains(ring, 120.0, np.radians(30))
+    assert mm.cable_explains(ring, 120.0, np.radians(215))
+    assert not mm.cable_explains(ring, 120.0, np.radians(120))
+    # one dark run (a reading centred off the white centre, the inner ring on one side): no cable
+    assert not mm.cable_explains(_centre_ring([np.radians(30)], 0.6), 120.0, np.radians(30))
+    # a line off the centre: dark at 0 and 90 deg, its normal at 45 deg, 0.154 disc radii out;
+    # it crosses the code ring's middle (0.655 radii) at 45 +- 76 deg
+    ring = _centre_ring([0.0, np.pi / 2], 0.2)
+    d = mm.CENTRE_TEST_RHO * np.cos(np.pi / 4)
+    half = np.arccos(d / mm.CODE_MID_RHO)
+    assert mm.cable_explains(ring, 120.0, np.pi / 4 + half)
+    assert mm.cable_explains(ring, 120.0, np.pi / 4 - half)
+    assert not mm.cable_explains(ring, 120.0, np.pi / 4)
+    assert not mm.cable_explains(ring, 120.0, np.pi / 4 + np.pi)
