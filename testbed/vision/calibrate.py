@@ -423,15 +423,29 @@ def _predicted_landmarks(gray: np.ndarray, settings: DetectorSettings, raw, layo
         cand_c = np.concatenate([centres, peaks[near]])
         cand_s = np.concatenate([shapes, peak_shapes[near]])
         from_centre = np.concatenate([np.zeros(len(centres), bool), np.ones(int(near.sum()), bool)])
-        more = detect_markers(gray, settings, cand_c, cand_s, from_centre, wide_first=True)
-        more = more.take(np.flatnonzero(more.kind == LANDMARK))
-        keep = []
-        for k in range(len(more.ids)):
-            hit = np.flatnonzero(want == int(more.ids[k]))
-            if len(hit) and np.linalg.norm(more.centres[k] - centres[hit[0]]) < 0.5 * radius:
-                keep.append(k)
-        if keep:
-            return _with_landmarks(raw, more.take(np.array(keep)))
+        def read(blurred):
+            more = detect_markers(gray, settings, cand_c, cand_s, from_centre, wide_first=True,
+                                  blurred_landmarks=blurred)
+            more = more.take(np.flatnonzero(more.kind == LANDMARK))
+            keep = []
+            for k in range(len(more.ids)):
+                hit = np.flatnonzero(want == int(more.ids[k]))
+                if len(hit) and np.linalg.norm(more.centres[k] - centres[hit[0]]) < 0.5 * radius \
+                        and int(more.ids[k]) not in [int(more.ids[j]) for j in keep]:
+                    keep.append(k)
+            return more.take(np.array(keep, int))
+
+        more = read(False)
+        if len(more.ids) < len(want) and len(ids) + len(want) >= MIN_LANDMARKS_WITH_BLURRED:
+            # Read as blurred landmarks (dim light and blur wash out the centre dot and the
+            # contrast of the far side's small cards, while the code still reads exactly),
+            # taken only when there are then enough landmarks in all for each to be checked
+            # against the others' fit, as in _blurred_landmarks.
+            blurred = read(True)
+            if len(ids) + len(blurred.ids) >= MIN_LANDMARKS_WITH_BLURRED and len(blurred.ids) > len(more.ids):
+                more = blurred
+        if len(more.ids):
+            return _with_landmarks(raw, more)
     return raw
 
 

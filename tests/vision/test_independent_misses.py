@@ -93,3 +93,17 @@ def test_cable_explains_only_a_sector_under_the_line():
     assert mm.cable_explains(ring, 120.0, np.pi / 4 - half)
     assert not mm.cable_explains(ring, 120.0, np.pi / 4)
     assert not mm.cable_explains(ring, 120.0, np.pi / 4 + np.pi)
+
+
+def test_far_dim_landmarks_found_where_the_pose_puts_them():
+    # 720p hard, every card >= 30 px across: landmarks 0, 2, 3 and 5 read, 1 and 4 on the far
+    # side did not (contrast 18 under the least 20; a centre dot the blur washed out), so the
+    # calibration was refused. Where the pose from the four puts them, they read as blurred
+    # landmark 1 reads as a blurred landmark (five in all, each checked against the others' fit).
+    sample = conditions.draw("720p-hard", 101)
+    calib = calibrate_floor(sample.image, sample.layout, sample.camera_matrix, sample.distortion,
+                            marker_height=conditions.MARKER_HEIGHT)
+    true_rms = float(np.sqrt(np.mean(evaluate.calibration_true_error_mm(calib, sample, 0.0) ** 2)))
+    used = {r.landmark_id for r in calib.landmarks}
+    assert {0, 1, 2, 3, 5} <= used
+    assert true_rms < 0.6
