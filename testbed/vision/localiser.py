@@ -143,6 +143,18 @@ def detect_markers(gray: np.ndarray, settings: DetectorSettings, centres=None, s
         third = detector.read_patterns(gray, detector.ellipse_mapping(edges.centres[again], edges.shapes[again]),
                                        len(again), settings, blurred_landmarks=True)
         readings = readings.replaced(again, third)
+        if (~readings.valid).any():
+            # and scaled from the white centre's ellipse, as the second reading: the outer edge
+            # of a blurred landmark is pulled inwards and off by a fraction of a pixel, which
+            # moves the test ring of its thin outer black ring onto the code and the margin
+            again = np.flatnonzero(~readings.valid)
+            c_in, s_in, ok_in = geometry.fit_ellipses(edges.inner[again, :, 0], edges.inner[again, :, 1],
+                                                      edges.inner_w[again])
+            again, c_in, s_in = again[ok_in], c_in[ok_in], s_in[ok_in]
+            if len(again):
+                fourth = detector.read_patterns(gray, detector.ellipse_mapping(c_in, s_in / detector.CENTRE_RHO),
+                                                len(again), settings, blurred_landmarks=True)
+                readings = readings.replaced(again, fourth)
     ok = readings.valid
     c, s = edges.centres[ok], edges.shapes[ok]
     rot = readings.rotation[ok]

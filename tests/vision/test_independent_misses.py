@@ -107,3 +107,16 @@ def test_far_dim_landmarks_found_where_the_pose_puts_them():
     used = {r.landmark_id for r in calib.landmarks}
     assert {0, 1, 2, 3, 5} <= used
     assert true_rms < 0.6
+
+
+def test_blurred_landmark_read_from_its_white_centre():
+    # 720p, blur 1.5 px: landmark 4's outer edge came out 4 % small and 0.3 px off, where the
+    # test ring of its thin outer black ring fell onto the margin, so neither reading passed and
+    # the calibration was refused (landmarks 0, 2, 3, 5: three on one wall). Read as a blurred
+    # landmark around its white centre's ellipse (localiser.detect_markers), it is found.
+    sample = conditions.draw("720p-blur1.5", 44)
+    calib = calibrate_floor(sample.image, sample.layout, sample.camera_matrix, sample.distortion,
+                            marker_height=conditions.MARKER_HEIGHT)
+    assert 4 in {r.landmark_id for r in calib.landmarks}
+    true_rms = float(np.sqrt(np.mean(evaluate.calibration_true_error_mm(calib, sample, 0.0) ** 2)))
+    assert true_rms < 1.0
