@@ -290,8 +290,15 @@ def find_candidates(gray: np.ndarray, settings: DetectorSettings,
 RING_DROP_FRACTION = 0.25
 
 
+#: Side of the window in which a white-centre peak must be the largest response, in expected
+#: disc radii (at the search scale), and how far apart (expected disc radii) two peaks chosen
+#: must be. See find_bright_centres.
+BRIGHT_PEAK_WINDOW = 0.5
+BRIGHT_PEAK_APART = 0.5
+
+
 def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: np.ndarray | None = None,
-                        limit: int = 32, compiled: bool = True) -> tuple[np.ndarray, np.ndarray]:
+                        limit: int = 64, compiled: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """White-centre candidates found by brightness alone: centres (K, 2), shapes (K, 3) px.
 
     The second way into a marker, for the cases where its black disc does not come out of the
@@ -321,7 +328,7 @@ def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: n
     # the difference of the two box means (uint8, saturating at 0: only bright centres count)
     response = cv2.subtract(cv2.blur(small, (2 * inner + 1, 2 * inner + 1)), cv2.blur(small, (2 * outer + 1, 2 * outer + 1)))
     level = int(np.ceil(settings.min_contrast / 2 * (a_out - a_in) / a_out))
-    size = max(3, int(round(0.8 * r)) | 1)
+    size = max(3, int(round(BRIGHT_PEAK_WINDOW * r)) | 1)
     border = int(np.ceil(1.1 * r)) + 1
     exclude = np.zeros((0, 2)) if exclude is None else np.ascontiguousarray(exclude, dtype=np.float64).reshape(-1, 2)
     # (around a marker found, its card's white margin and the floor beside a dark robot also
@@ -329,7 +336,7 @@ def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: n
     # disc radii wide. The markers found are masked out before the strongest peaks are
     # chosen: with a hundred robots, theirs would otherwise be all the strongest.)
     args = (size, border, s, np.ascontiguousarray(settings.radius_map, dtype=np.float64),
-            float(settings.radius_map_step), exclude, 2.3, 0.8, int(limit), gray, _INNER_RING_MID,
+            float(settings.radius_map_step), exclude, 2.3, BRIGHT_PEAK_APART, int(limit), gray, _INNER_RING_MID,
             RING_DROP_FRACTION * float(settings.min_contrast))
     if not compiled:
         centres, expected = _bright_peaks_numpy(response, level, *args)
@@ -859,7 +866,7 @@ def pattern_points(to_pixels, rhos: np.ndarray, angles: np.ndarray) -> np.ndarra
 
 
 _CODE_ANGLES = (np.arange(CODE_SAMPLES) + 0.5) * (2 * np.pi / CODE_SAMPLES)
-_RING_ANGLES = np.arange(28) * (2 * np.pi / 28) + 0.05
+_RING_ANGLES = np.arange(28) * (2 * np.pi / 28) + marker_measurement.RING_ANGLE0
 #: Radii of the test rings: white centre (between dot and edge), inner ring, outer ring, dot.
 _TEST_RHOS = np.array([0.5 * (CENTRE_RHO + DOT_RHO), 0.5 * (CENTRE_RHO + INNER_RING_RHO),
                        0.5 * (CODE_OUTER_RHO + 1.0), 0.45 * DOT_RHO])
@@ -929,7 +936,8 @@ def read_patterns(gray: np.ndarray, to_pixels, count: int, settings: DetectorSet
         centre_dark = dot < white - BLURRED_DOT_DROP * contrast
     else:
         ok = contrast >= settings.min_contrast
-        ok &= below[:, 1] >= marker_measurement.RING_SHARE * n_ring   # inner black ring
+        # inner black ring (less of it when the code is exact, see marker_measurement)
+        ok &= below[:, 1] >= marker_measurement.EXACT_INNER_RING_SHARE * n_ring
         # outer black ring (see marker_measurement.RING_SHARE: less of it when the code is exact)
         ok &= below[:, 2] >= marker_measurement.EXACT_OUTER_RING_SHARE * n_ring
         centre_dark = dot < mid
@@ -965,15 +973,23 @@ def read_patterns(gray: np.ndarray, to_pixels, count: int, settings: DetectorSet
     # misread sectors: a sector is wrong when either of its cells is
     errors = (hard != expected).reshape(count, rings_n, n_bits).any(axis=1).sum(axis=1)
     ok &= errors <= settings.max_bit_errors
+    # (a single misread sector under a cable across the white centre counts as exact: see
+    # marker_measurement.read_pattern and cable_explains)
+    exact = errors == 0
+    for i in np.flatnonzero(errors == 1):
+        b = int(np.flatnonzero((hard[i] != expected[i]).reshape(rings_n, n_bits).any(axis=0))[0])  # its sector
+        exact[i] = marker_measurement.cable_explains(np.ascontiguousarray(rings[i, 0], dtype=np.float64),
+                                                     float(mid[i]), float(phase[i] + (b + 0.5) * sector))
     # (less margin for a reading with no misread sector: see marker_measurement.read_pattern)
-    ok &= margin >= np.where(errors > 0, 1.0, marker_measurement.EXACT_MARGIN_FRACTION) * settings.min_code_margin
+    ok &= margin >= np.where(exact, marker_measurement.EXACT_MARGIN_FRACTION, 1.0) * settings.min_code_margin
     if blurred_landmarks:
         ok &= (errors == 0) & (margin >= settings.min_code_margin) & (_ALL_KINDS[code_idx] == LANDMARK)
     # white centre (see marker_measurement.read_pattern: a cable across it, when the code is exact)
-    ok &= below[:, 0] <= np.where(errors == 0, marker_measurement.EXACT_CENTRE_DARK,
+    ok &= below[:, 0] <= np.where(exact, marker_measurement.EXACT_CENTRE_DARK,
                                   marker_measurement.CENTRE_DARK) * n_ring
     if not blurred_landmarks:
-        ok &= (errors == 0) | (below[:, 2] >= marker_measurement.RING_SHARE * n_ring)
+        ok &= (errors == 0) | ((below[:, 1] >= marker_measurement.RING_SHARE * n_ring)
+                               & (below[:, 2] >= marker_measurement.RING_SHARE * n_ring))
     kind = _ALL_KINDS[code_idx]
     # The centre must agree with the code: white for a robot, the black dot for a landmark.
     ok &= np.where(kind == LANDMARK, centre_dark, ~centre_dark)
