@@ -31,11 +31,6 @@ CASES = [
     # (marker_measurement.cable_explains).
     ("720p-cable", 11, 6),
     ("720p-cable", 19, 1),
-    # 640x480, blur 1.5 px (black disc 19-20 px across): the code ring was read at 0.54-0.77
-    # disc radii, and at 0.54 a sector is 2.3 px wide, which the blur all but erases; read at
-    # 0.60-0.77 (detector._CODE_RHOS) the code comes out with no misread sector.
-    ("vga-blur1.5", 3, 1),
-    ("vga-blur1.5", 3, 5),
 ]
 
 
