@@ -112,6 +112,22 @@ class RawMarkers:
         return c * np.where(self.bit_errors > 0, 0.6, 1.0)
 
 
+
+def _read_again_from_centres(gray, edges, readings, settings, *, blurred_landmarks: bool):
+    """``readings`` with its failed rows read again through the white centre's ellipse (fitted
+    to ``edges.inner``), scaled out to the disc by ``detector.CENTRE_RHO``."""
+    if readings.valid.all():
+        return readings
+    again = np.flatnonzero(~readings.valid)
+    c_in, s_in, ok_in = geometry.fit_ellipses(edges.inner[again, :, 0], edges.inner[again, :, 1],
+                                              edges.inner_w[again])
+    again, c_in, s_in = again[ok_in], c_in[ok_in], s_in[ok_in]
+    if not len(again):
+        return readings
+    second = detector.read_patterns(gray, detector.ellipse_mapping(c_in, s_in / detector.CENTRE_RHO),
+                                    len(again), settings, blurred_landmarks=blurred_landmarks)
+    return readings.replaced(again, second)
+
 def detect_markers(gray: np.ndarray, settings: DetectorSettings, centres=None, shapes=None,
                    from_centre=None, wide_first: bool = False, blurred_landmarks: bool = False) -> RawMarkers:
     """All markers that pass every test, in pixels; candidates from a full search unless given.
@@ -126,35 +142,19 @@ def detect_markers(gray: np.ndarray, settings: DetectorSettings, centres=None, s
     edges = edges.take(keep)
     readings = detector.read_patterns(gray, detector.ellipse_mapping(edges.centres, edges.shapes),
                                       len(keep), settings)
-    if (~readings.valid).any():
-        # Blur and a dark surround pull the outer ellipse inwards (the card's white margin is
-        # thin), which moves the reading of the thin outer ring onto the code: read those again
-        # scaled from the white centre's ellipse, whose edge stays sharp.
-        again = np.flatnonzero(~readings.valid)
-        c_in, s_in, ok_in = geometry.fit_ellipses(edges.inner[again, :, 0], edges.inner[again, :, 1],
-                                                  edges.inner_w[again])
-        again, c_in, s_in = again[ok_in], c_in[ok_in], s_in[ok_in]
-        if len(again):
-            second = detector.read_patterns(gray, detector.ellipse_mapping(c_in, s_in / detector.CENTRE_RHO),
-                                            len(again), settings)
-            readings = readings.replaced(again, second)
+    # Blur and a dark surround pull the outer ellipse inwards (the card's white margin is thin),
+    # which moves the reading of the thin outer ring onto the code: read those again scaled from
+    # the white centre's ellipse, whose edge stays sharp.
+    readings = _read_again_from_centres(gray, edges, readings, settings, blurred_landmarks=False)
     if blurred_landmarks and (~readings.valid).any():
         again = np.flatnonzero(~readings.valid)
         third = detector.read_patterns(gray, detector.ellipse_mapping(edges.centres[again], edges.shapes[again]),
                                        len(again), settings, blurred_landmarks=True)
         readings = readings.replaced(again, third)
-        if (~readings.valid).any():
-            # and scaled from the white centre's ellipse, as the second reading: the outer edge
-            # of a blurred landmark is pulled inwards and off by a fraction of a pixel, which
-            # moves the test ring of its thin outer black ring onto the code and the margin
-            again = np.flatnonzero(~readings.valid)
-            c_in, s_in, ok_in = geometry.fit_ellipses(edges.inner[again, :, 0], edges.inner[again, :, 1],
-                                                      edges.inner_w[again])
-            again, c_in, s_in = again[ok_in], c_in[ok_in], s_in[ok_in]
-            if len(again):
-                fourth = detector.read_patterns(gray, detector.ellipse_mapping(c_in, s_in / detector.CENTRE_RHO),
-                                                len(again), settings, blurred_landmarks=True)
-                readings = readings.replaced(again, fourth)
+        # and scaled from the white centre's ellipse: the outer edge of a blurred landmark is
+        # pulled inwards and off by a fraction of a pixel, which moves the test ring of its thin
+        # outer black ring onto the code and the margin
+        readings = _read_again_from_centres(gray, edges, readings, settings, blurred_landmarks=True)
     ok = readings.valid
     c, s = edges.centres[ok], edges.shapes[ok]
     rot = readings.rotation[ok]
@@ -580,7 +580,7 @@ class _Found:
         # robots (kind 0) then landmarks, each by ID (stable: repeated IDs keep their order)
         order = np.lexsort((self.ids, self.kind))
         n = int(np.count_nonzero(self.kind == ROBOT))
-        r, lm = order[:n], order[n:]
+        r = order[:n]
         poses, pixels = self.poses[order], self.pixels[order]
         ids = self.ids[order]
         return Detections(ids[:n], poses[:n], self.confidence[r], t_exposure, pixels[:n],
