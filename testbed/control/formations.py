@@ -233,6 +233,12 @@ def minimum_spacing(points: np.ndarray) -> float:
     p = np.asarray(points, dtype=float)
     if len(p) < 2:
         return float("inf")
+    if len(p) <= 2000:
+        # all pairs at once (at most 32 MB): importing SciPy's spatial package would cost about
+        # half a second of every run's start-up
+        gaps = np.hypot(p[:, None, 0] - p[None, :, 0], p[:, None, 1] - p[None, :, 1])
+        gaps[np.diag_indices(len(p))] = np.inf
+        return float(gaps.min())
     from scipy.spatial import cKDTree
 
     d, _ = cKDTree(p).query(p, k=2)

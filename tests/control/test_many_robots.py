@@ -147,3 +147,12 @@ def test_second_eigenvalue_of_large_sparse_graphs_matches_the_dense_solver():
               graphs.k_nearest(fm.GridFormation(400, 0.15).positions(0.0), 4)):
         lap = graphs.laplacian(a)
         assert second_eigenvalue(lap) == pytest.approx(np.linalg.eigvalsh(lap)[1], rel=1e-9)
+
+
+@pytest.mark.parametrize("n", [3, 300, 2500])
+def test_minimum_spacing_is_the_nearest_pair_on_both_paths(n):
+    from scipy.spatial import cKDTree
+
+    p = np.random.default_rng(n).random((n, 2)) * 3.0
+    d, _ = cKDTree(p).query(p, k=2)  # (the all-pairs path below 2000 places, the tree above)
+    assert fm.minimum_spacing(p) == pytest.approx(float(d[:, 1].min()), rel=1e-12)
