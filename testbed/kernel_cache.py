@@ -242,24 +242,16 @@ class _CachingImportHook:
     def find_spec(self, name, path=None, target=None):
         if name != self.target:
             return None
-        import importlib.machinery
+        from testbed.lean_imports import spec_running_after
 
-        spec = importlib.machinery.PathFinder.find_spec(name, path)
-        if spec is None or spec.loader is None:
-            return spec
-        loader = spec.loader
-        original = loader.exec_module
-
-        def exec_module(module):
-            original(module)
+        def register(module):
             _register_locator(module)
             try:
                 sys.meta_path.remove(_HOOK)
             except ValueError:
                 pass
 
-        loader.exec_module = exec_module
-        return spec
+        return spec_running_after(name, path, register)
 
 
 _HOOK = _CachingImportHook()

@@ -52,6 +52,25 @@ def preload_cython_blas() -> bool:
     return True
 
 
+def spec_running_after(name: str, path, after):
+    """The import system's own spec of module ``name``, whose loader calls ``after(module)`` once
+    the module has run (for a meta-path hook that must act right after an import, whoever
+    imports it)."""
+    import importlib.machinery
+
+    spec = importlib.machinery.PathFinder.find_spec(name, path)
+    if spec is None or spec.loader is None:
+        return spec
+    original = spec.loader.exec_module
+
+    def exec_module(module):
+        original(module)
+        after(module)
+
+    spec.loader.exec_module = exec_module
+    return spec
+
+
 class _Hook:
     """A meta-path finder that acts on two imports and otherwise finds nothing."""
 
@@ -65,25 +84,16 @@ class _Hook:
     def _binding_spec(self, name, path):
         """The normal spec of ``scipy.linalg``, whose module gets the preloaded extension as its
         ``cython_blas`` attribute once it has run."""
-        import importlib.machinery
-
         try:
             sys.meta_path.remove(self)  # its last job
         except ValueError:
             pass
-        spec = importlib.machinery.PathFinder.find_spec(name, path)
-        if spec is None or spec.loader is None:
-            return spec
-        loader = spec.loader
-        original = loader.exec_module
 
-        def exec_module(module):
-            original(module)
+        def bind(module):
             if BLAS in sys.modules and not hasattr(module, "cython_blas"):
                 module.cython_blas = sys.modules[BLAS]
 
-        loader.exec_module = exec_module
-        return spec
+        return spec_running_after(name, path, bind)
 
 
 _HOOK = _Hook()
