@@ -86,7 +86,8 @@ def test_every_marker_is_outlined_with_its_id_and_the_errors_are_charted(live_pa
         green = [p for p in vertices if p[3] > 200 and p[1] > 150 and p[0] < 120]
         assert len(green) >= 6, vertices  # the outline is drawn in the 'seen' colour round the marker
     wait_for(lambda: int(browser.execute_script("return document.body.dataset.errorPoints || 0")) > 10)
-    assert browser.execute_script(COLOUR_COUNT, "errors", [0, 0, 0]) > 50        # worst pairwise error
+    # the worst pairwise error's curve (it grows as the run goes: a busy machine draws fewer points)
+    wait_for(lambda: browser.execute_script(COLOUR_COUNT, "errors", [0, 0, 0]) > 50)
     assert browser.execute_script(COLOUR_COUNT, "errors", [0xc6, 0x28, 0x28]) > 20  # the eq. 10 bound's line
     worst_text = browser.find_element("id", "worst-now").text
     assert float(worst_text) > 0
