@@ -1,6 +1,9 @@
 """The whole suite: on a fresh machine (empty kernel cache) the renderer's, localiser's and
 controller's kernels are compiled first, in parallel processes (testbed.warmup), instead of one
-after the other by the first tests that call them."""
+after the other by the first tests that call them; and fixtures the real-robot path's tests
+share (a recorded arena video with its calibration, robots behind pseudo-terminals)."""
+
+import pytest
 
 
 def pytest_sessionstart(session):
@@ -12,3 +15,55 @@ def pytest_sessionstart(session):
 
     if kernel_cache.cache_is_empty():
         precompile(load_scenario(DEFAULT_SCENARIO))
+
+
+
+@pytest.fixture
+def recorded_arena(tmp_path):
+    """``record(scenario, poses (N, 3), frames)`` -> (video, calibration file): a video of the
+    robots standing at ``poses``, seen by the scenario's synthetic camera at 30 fps, and that
+    camera's calibration, for the real-robot path (`--camera VIDEO --calib FILE`)."""
+    import numpy as np
+
+    from testbed.camera.sources import VideoRecorder
+    from testbed.loop.rendered import RenderedVision, calibration_of
+    from testbed.vision.calibration import save_calibration
+
+    def record(scenario, poses, frames: int):
+        vision = RenderedVision(scenario, np.random.default_rng(0))
+        video = tmp_path / "arena.avi"
+        recorder = VideoRecorder(video, scenario.camera.width, scenario.camera.height, fps=30.0)
+        for k in range(frames):
+            frame, _ = vision.camera.snapshot(poses, scenario.marker_ids, t=k / 30.0, index=k)
+            recorder.write(frame)
+        recorder.close()
+        calib = tmp_path / "calib.json"
+        save_calibration(calibration_of(vision.model), str(calib))
+        return video, calib
+
+    return record
+
+
+@pytest.fixture
+def pty_robots():
+    """``start(n, poses (n, 3))`` -> (ports, emulator): n emulated robots served behind
+    pseudo-terminals on the wall clock, stopped and closed when the test ends."""
+    import threading
+
+    from testbed.robots.server import RealTimeEmulator
+
+    started = []
+
+    def start(n: int, poses):
+        emulator = RealTimeEmulator(n, "pty", initial_poses=poses)
+        ports = emulator.open()
+        thread = threading.Thread(target=emulator.run, daemon=True)
+        thread.start()
+        started.append((emulator, thread))
+        return ports, emulator
+
+    yield start
+    for emulator, thread in started:
+        emulator.stop()
+        thread.join(timeout=5)
+        emulator.close()

@@ -1,44 +1,23 @@
 """The real-robot path (`testbed run`) against robots served behind pseudo-terminals and a
 recorded camera video: robots are driven through the OS serial path and stopped on every way out."""
 
-import threading
-
 import numpy as np
 import pytest
 
-from testbed.camera.sources import VideoRecorder
 from testbed.cli import main
 from testbed.loop.build import initial_poses
-from testbed.loop.rendered import RenderedVision, calibration_of
 from testbed.loop.runlog import EVENT_CODES, read_log
 from testbed.loop.scenario import load_scenario
-from testbed.vision.calibration import save_calibration
 
 
 @pytest.fixture
-def recorded_setup(tmp_path):
+def recorded_setup(recorded_arena, pty_robots):
     """A 1.5 s video of four robots standing still, its calibration, and robots behind ptys."""
-    from testbed.robots.server import RealTimeEmulator
-
     s = load_scenario("paper-static")
     poses = initial_poses(s)
-    vision = RenderedVision(s, np.random.default_rng(0))
-    video = tmp_path / "arena.avi"
-    recorder = VideoRecorder(video, s.camera.width, s.camera.height, fps=30.0)
-    for k in range(45):
-        frame, _ = vision.camera.snapshot(poses, s.marker_ids, t=k / 30.0, index=k)
-        recorder.write(frame)
-    recorder.close()
-    calib = tmp_path / "calib.json"
-    save_calibration(calibration_of(vision.model), str(calib))
-    emulator = RealTimeEmulator(4, "pty", initial_poses=poses)
-    ports = emulator.open()
-    thread = threading.Thread(target=emulator.run, daemon=True)
-    thread.start()
-    yield video, calib, ports, emulator
-    emulator.stop()
-    thread.join(timeout=5)
-    emulator.close()
+    video, calib = recorded_arena(s, poses, 45)
+    ports, emulator = pty_robots(4, poses)
+    return video, calib, ports, emulator
 
 
 def test_run_drives_real_ports_and_stops_every_robot_when_localisation_goes_stale(recorded_setup, tmp_path):

@@ -250,54 +250,32 @@ def test_a_signal_during_the_run_stops_every_robot_and_the_report_has_the_robota
     assert "get_poses()` returned poses" in (out / "report.md").read_text()
 
 
-def test_real_robot_path_drives_ports_and_stops_every_robot(tmp_path):
+def test_real_robot_path_drives_ports_and_stops_every_robot(tmp_path, recorded_arena, pty_robots):
     """``--camera --calib --robot``: the script drives robots behind pseudo-terminals (the OS serial
     path, as /dev/rfcommN) seen in a recorded video, on the wall clock; every robot ends stopped."""
-    import threading
-
-    from testbed.camera.sources import VideoRecorder
-    from testbed.loop.rendered import RenderedVision, calibration_of
     from testbed.robotarium.link import RobotariumSetup
     from testbed.robotarium.session import scenario_for
-    from testbed.robots.server import RealTimeEmulator
-    from testbed.vision.calibration import save_calibration
 
     initial = np.array([[-0.5, 0.5], [0.0, 0.0], [0.0, 0.0]])
     s = scenario_for(RobotariumSetup(2, initial, False, False, True), g.ArenaMap(1.6, 1.0), "robotarium-x",
                      duration=10.0, seed=1)
     poses = g.ArenaMap(1.6, 1.0).poses_to_testbed(initial)
-    vision = RenderedVision(s, np.random.default_rng(0))
-    video = tmp_path / "arena.avi"
-    recorder = VideoRecorder(video, s.camera.width, s.camera.height, fps=30.0)
-    for k in range(60):
-        frame, _ = vision.camera.snapshot(poses, s.marker_ids, t=k / 30.0, index=k)
-        recorder.write(frame)
-    recorder.close()
-    calib = tmp_path / "calib.json"
-    save_calibration(calibration_of(vision.model), str(calib))
-    emulator = RealTimeEmulator(2, "pty", initial_poses=poses)
-    ports = emulator.open()
-    thread = threading.Thread(target=emulator.run, daemon=True)
-    thread.start()
-    try:
-        script, facts, out = tmp_path / "straight.py", tmp_path / "facts.json", tmp_path / "run"
-        script.write_text(SCRIPT.replace("range(60)", "range(25)"))
-        code = main(["robotarium", str(script), str(facts), "0.1", "0", "--out", str(out), "--camera", str(video),
-                     "--calib", str(calib), "--robot", f"1={ports[0]}", "--robot", f"2={ports[1]}", "--no-figures"])
-        assert code == 0
-        report = json.loads((out / "report.json").read_text())
-        s = report["robotarium"]
-        assert report["robots_mode"] == "real" and s["clock"] == "wall" and s["steps"] == 26
-        assert s["initial_conditions"] == "where the robots stood" and s["checks_true"] is None
-        seen = np.array(json.loads(facts.read_text())["seen"])
-        assert np.allclose(seen[:, :2, 0], [-0.5, 0.0], atol=0.01)  # the video's robots stand still
-        commands = np.loadtxt(out / "commands.csv", delimiter=",", skiprows=1)
-        assert np.all(commands[2:, 9:11] > 0)  # both wheels forward: 0.05 m/s straight ahead
-        assert np.all(emulator.world.wheel_rates(emulator.clock.now() + 0.5) == 0)
-    finally:
-        emulator.stop()
-        thread.join(timeout=5)
-        emulator.close()
+    video, calib = recorded_arena(s, poses, 60)
+    ports, emulator = pty_robots(2, poses)
+    script, facts, out = tmp_path / "straight.py", tmp_path / "facts.json", tmp_path / "run"
+    script.write_text(SCRIPT.replace("range(60)", "range(25)"))
+    code = main(["robotarium", str(script), str(facts), "0.1", "0", "--out", str(out), "--camera", str(video),
+                 "--calib", str(calib), "--robot", f"1={ports[0]}", "--robot", f"2={ports[1]}", "--no-figures"])
+    assert code == 0
+    report = json.loads((out / "report.json").read_text())
+    s = report["robotarium"]
+    assert report["robots_mode"] == "real" and s["clock"] == "wall" and s["steps"] == 26
+    assert s["initial_conditions"] == "where the robots stood" and s["checks_true"] is None
+    seen = np.array(json.loads(facts.read_text())["seen"])
+    assert np.allclose(seen[:, :2, 0], [-0.5, 0.0], atol=0.01)  # the video's robots stand still
+    commands = np.loadtxt(out / "commands.csv", delimiter=",", skiprows=1)
+    assert np.all(commands[2:, 9:11] > 0)  # both wheels forward: 0.05 m/s straight ahead
+    assert np.all(emulator.world.wheel_rates(emulator.clock.now() + 0.5) == 0)
 
 
 def test_sim_in_real_time_runs_the_loop_on_the_wall_clock(tmp_path):
