@@ -13,6 +13,7 @@ from collections import deque
 import numpy as np
 
 from testbed.loop.scenario import Scenario
+from testbed.robot_sections import robot_section
 
 
 def fleet_available() -> bool:
@@ -170,7 +171,10 @@ class EmulatedRobots(FleetRobots):
         world.set_wheel_rates = recording
 
     def poses_at(self, t: float) -> np.ndarray:
-        t = t + self.t0
+        with robot_section:  # the World's advance runs whole, whatever signal comes
+            return self._poses_at(t + self.t0)
+
+    def _poses_at(self, t: float) -> np.ndarray:
         self.world.advance_to(t)
         active = self.world.active_contacts()
         if active or self._contacts_seen:
@@ -186,12 +190,14 @@ class EmulatedRobots(FleetRobots):
             for waiting in self._awaiting:
                 waiting.clear()
             # let the stop commands reach the robots before the run ends
-            self.world.advance_to(max(self.world.time, self.clock.now()) + 0.2)
+            with robot_section:
+                self.world.advance_to(max(self.world.time, self.clock.now()) + 0.2)
 
     def moving(self) -> int:
         """How many robots have a wheel turning now (the emulation's ground truth)."""
         t = max(self.world.time, self.clock.now())
-        self.world.advance_to(t)
+        with robot_section:
+            self.world.advance_to(t)
         return int(np.count_nonzero(np.any(self.world.wheel_rates(t) != 0, axis=1)))
 
     def close(self) -> None:

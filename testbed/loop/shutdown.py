@@ -7,7 +7,9 @@ robots and no log is finished. Inside :func:`signals_end_the_run` each of them r
 loop's ``finally`` blocks run: every robot is stopped, the log is flushed and closed, the report
 says how the run ended. A second signal while that cleanup runs is remembered but does not cut
 the cleanup short (a half-sent stop would leave a robot driving); the cleanup itself is bounded
-by the drivers' time-outs.
+by the drivers' time-outs. A signal that arrives while the host is inside an emulated robot (a
+port call, the World's advance) is raised when that call returns (:mod:`testbed.robot_sections`):
+a real robot cannot be cut off halfway through taking a byte either.
 
 ``kill -9`` cannot be caught: for that the log is flushed by time (see :mod:`testbed.loop.runlog`)
 and the robot process behind ``--ports pty`` watches its parent (:mod:`testbed.loop.ptyrobots`).
@@ -18,6 +20,8 @@ from __future__ import annotations
 import contextlib
 import signal
 import threading
+
+from testbed.robot_sections import raise_or_hold
 
 #: Signals that end a run, with the exit status a shell reports for them (128 + number).
 HANDLED = ("SIGINT", "SIGTERM", "SIGHUP")
@@ -75,10 +79,9 @@ class _Guard:
         if self.shielded or len(self.received) > 1:
             return  # already ending: let the stops and the log finish
         if number == signal.SIGINT:
-            if self.stop_reason:
-                raise StopRequested(self.stop_reason)
-            raise KeyboardInterrupt
-        raise RunTerminated(name, number)
+            raise_or_hold(StopRequested(self.stop_reason) if self.stop_reason else KeyboardInterrupt())
+        else:
+            raise_or_hold(RunTerminated(name, number))
 
     @contextlib.contextmanager
     def shield(self):

@@ -229,8 +229,9 @@ class Link:
             data = self._damage(data, first)
         queue = self._to_robot
         queue.append((first, bt, data if type(data) is bytes else bytes(data)))
-        if len(queue) == 1:
-            self.next_time = first
+        # from the queue's head, not only when this message is alone in it: an arrival time left
+        # unset would make the robot deaf to every later message
+        self.next_time = queue[0][0]
         self.bytes_to_robot += len(data)
         return self.host_tx_free
 

@@ -5,6 +5,8 @@ The port belongs to a :class:`~testbed.robots.link.Link` registered under NAME b
 time, paced at the link's baud rate; a read waits on that clock for the reply's arrival (or for
 the timeout): on a :class:`~testbed.clock.VirtualClock` the wait is a jump in virtual time, so
 a driver that sends to one robot after another sees its commands leave at staggered times.
+What the robot's side does in a call runs in a :data:`~testbed.robot_sections.robot_section`:
+a Ctrl-C or SIGTERM raises at the call's end, never halfway through the link's or firmware's work.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import urllib.parse
 
 from serial.serialutil import PortNotOpenError, SerialBase, SerialException
 
+from testbed.robot_sections import robot_section
 from testbed.robots.link import LinkDown
 
 SCHEME = "emu"
@@ -58,7 +61,8 @@ class Serial(SerialBase):
     def in_waiting(self) -> int:
         if not self.is_open:
             raise PortNotOpenError()
-        return self._link.host_available(self._clock.now())
+        with robot_section:
+            return self._link.host_available(self._clock.now())
 
     def read(self, size: int = 1) -> bytes:
         if not self.is_open:
@@ -70,7 +74,8 @@ class Serial(SerialBase):
         timeout = self._timeout
         deadline = math.inf if timeout is None else now + timeout
         try:
-            data, t_end = self._link.host_read(size, now, deadline)
+            with robot_section:  # the robots' side runs whole; the wait below stays interruptible
+                data, t_end = self._link.host_read(size, now, deadline)
         except LinkDown as error:
             raise self._down(error) from None
         if t_end == math.inf:
@@ -87,7 +92,8 @@ class Serial(SerialBase):
         if type(data) is not bytes:
             data = bytes(data)
         try:
-            self._link.host_write(data, self._clock.now())
+            with robot_section:
+                self._link.host_write(data, self._clock.now())
         except LinkDown as error:
             raise self._down(error) from None
         return len(data)
@@ -101,7 +107,8 @@ class Serial(SerialBase):
     def reset_input_buffer(self) -> None:
         if not self.is_open:
             raise PortNotOpenError()
-        self._link.discard_host_input(self._clock.now())
+        with robot_section:
+            self._link.discard_host_input(self._clock.now())
 
     def reset_output_buffer(self) -> None:
         if not self.is_open:
