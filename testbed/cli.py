@@ -67,6 +67,14 @@ def _signals_end_the_start_up() -> dict:
     return replaced
 
 
+def one_line(message: str) -> str:
+    """``message`` on one line: control characters (a newline in a file name the user typed)
+    shown as escapes, so an error stays the single line that scripts and logs expect."""
+    if message.isprintable():
+        return message
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in message)
+
+
 def main(argv: list[str] | None = None) -> int:
     replaced = _signals_end_the_start_up()
     try:
@@ -89,7 +97,7 @@ def _main(argv: list[str] | None) -> int:
     try:
         result = args.func(args)
     except TestbedError as error:
-        print(f"testbed {args.command}: error: {error}", file=sys.stderr)
+        print(f"testbed {args.command}: error: {one_line(str(error))}", file=sys.stderr)
         return 2
     except BrokenPipeError:  # output piped into `head` or similar, which has stopped reading
         import os

@@ -1,9 +1,18 @@
 """The whole suite: on a fresh machine (empty kernel cache) the renderer's, localiser's and
 controller's kernels are compiled first, in parallel processes (testbed.warmup), instead of one
 after the other by the first tests that call them; and fixtures the real-robot path's tests
-share (a recorded arena video with its calibration, robots behind pseudo-terminals)."""
+share (a recorded arena video with its calibration, robots behind pseudo-terminals).
+
+Property tests draw new examples on every run; with ``HYPOTHESIS_PROFILE=ci`` (set by
+``.ci/run``) they draw the same ones every time, so a CI result depends only on the code."""
+
+import os
 
 import pytest
+from hypothesis import settings
+
+settings.register_profile("ci", derandomize=True, print_blob=True)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
 
 
 def pytest_sessionstart(session):

@@ -201,3 +201,10 @@ def test_a_damaged_calibration_is_refused_or_usable(tmp_path_factory, fields):
     if c.image_to_floor is not None:
         assert np.all(np.isfinite(c.image_to_floor)) and abs(np.linalg.det(c.image_to_floor)) > 0
     assert math.isfinite(np.linalg.cond(c.camera_matrix))
+
+
+def test_a_value_with_a_newline_is_named_on_the_error_line(tmp_path):
+    result, err = _run(["snapshot", "paper-static", "--out", str(tmp_path / "frame\n")])
+    lines = err.splitlines()
+    assert result == 2 and len(lines) == 1, err
+    assert "frame\\n" in lines[0] and ".png" in lines[0]
