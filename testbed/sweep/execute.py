@@ -175,6 +175,30 @@ def _bokeh_available() -> bool:
     return importlib.util.find_spec("bokeh") is not None
 
 
+#: What a point imports (the emulation's parts and their libraries): the local cluster's fork
+#: server imports them once, and each worker starts with them instead of importing them again.
+POINT_MODULES = ("numpy", "scipy", "cv2", "numba", "serial", "distributed", "testbed.sweep.execute",
+                 "testbed.loop.session", "testbed.loop.build", "testbed.loop.rendered", "testbed.loop.fleet",
+                 "testbed.loop.runner", "testbed.loop.report", "testbed.robots.emulation",
+                 "testbed.vision.localiser", "testbed.camera.synthetic", "testbed.control.controller")
+
+
+def _worker_start_method() -> str:
+    """How the local cluster starts its workers: from a fork server that has imported
+    :data:`POINT_MODULES` (Linux, macOS), instead of fresh interpreters that import them each
+    (about 0.4 s of processor time per worker, and as much again for its nanny, all at the
+    sweep's start). The fork server only imports: no thread, no kernel, no run. A method the
+    user configured (``distributed.worker.multiprocessing-method``) is kept."""
+    import multiprocessing
+
+    import dask
+
+    configured = dask.config.get("distributed.worker.multiprocessing-method")
+    if configured != "spawn" or "forkserver" not in multiprocessing.get_all_start_methods():
+        return configured
+    return "forkserver"
+
+
 @contextmanager
 def dask_client(workers: int | None, scheduler: str | None, say: Callable[[str], None]):
     """A Client on a new LocalCluster (closed at the end) or on the scheduler at ``scheduler``."""
@@ -204,6 +228,7 @@ def dask_client(workers: int | None, scheduler: str | None, say: Callable[[str],
     # Dask's default MALLOC_TRIM_THRESHOLD_ for workers turns off glibc's adaptive mmap threshold,
     # so every frame-sized array would be mapped and unmapped afresh (page faults each frame);
     # the thread limits of the default environment are kept.
+    start_method = _worker_start_method()
     environ = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ", {}).items()
                if k != "MALLOC_TRIM_THRESHOLD_"}
     # The workers' periodic callbacks (event-loop tick, system and memory monitors) each take the
@@ -212,7 +237,12 @@ def dask_client(workers: int | None, scheduler: str | None, say: Callable[[str],
                           "distributed.admin.system-monitor.gil.enabled": False,
                           "distributed.admin.tick.interval": "500ms", "distributed.admin.system-monitor.interval": "2s",
                           "distributed.worker.memory.monitor-interval": "1s",
-                          "distributed.nanny.pre-spawn-environ": environ}):
+                          "distributed.nanny.pre-spawn-environ": environ,
+                          "distributed.worker.multiprocessing-method": start_method}):
+        if start_method == "forkserver":
+            from distributed.utils import get_mp_context
+
+            get_mp_context().set_forkserver_preload(list(POINT_MODULES))
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
                                dashboard_address="127.0.0.1:0" if _bokeh_available() else None,
                                silence_logs=logging.ERROR)
