@@ -16,7 +16,7 @@ import threading
 
 from testbed import __version__
 from testbed.errors import TestbedError
-from testbed.loop.shutdown import RunTerminated
+from testbed.loop.shutdown import RunTerminated, signal_behind
 
 #: Modules that contribute sub-commands, in the order ``--help`` lists them.
 COMMAND_MODULES = (
@@ -104,9 +104,12 @@ def _main(argv: list[str] | None) -> int:
 
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit
         return 141
-    except KeyboardInterrupt as stop:  # Ctrl-C, or SIGTERM/SIGHUP during a run (exit_code 128 + signal)
+    except (KeyboardInterrupt, SystemError) as error:  # Ctrl-C, or SIGTERM/SIGHUP during a run
+        stop = signal_behind(error)
+        if not isinstance(stop, KeyboardInterrupt):
+            raise  # a real SystemError
         print(f"testbed {args.command}: {str(stop) or 'interrupted'}", file=sys.stderr)
-        return getattr(stop, "exit_code", 130)
+        return getattr(stop, "exit_code", 130)  # 128 + the signal
     return int(result or 0)
 
 

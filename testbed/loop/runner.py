@@ -41,7 +41,7 @@ from testbed.loop.estimator import PoseEstimator
 from testbed.loop.observations import Observation
 from testbed.loop.runlog import COMMAND_COLUMNS, RunLog
 from testbed.loop.scenario import Scenario, link_latencies
-from testbed.loop.shutdown import RunTerminated, ending_of, shielded
+from testbed.loop.shutdown import RunTerminated, ending_of, shielded, signal_behind
 from testbed.loop.wheel_commands import control_point_poses
 from testbed.robots.firmware import quantised_per_robot
 
@@ -215,7 +215,10 @@ class ClosedLoop:
         except EndRun:  # the controller ended the run (a script that finished): a normal end
             pass
         except BaseException as error:
-            self._note_ending(error)
+            interrupt = signal_behind(error)
+            self._note_ending(interrupt)
+            if interrupt is not error:
+                raise interrupt from None  # the signal, as if it had arrived between two calls
             raise
         finally:
             with shielded():  # a second signal must not cut the stops or the log short

@@ -52,6 +52,21 @@ class StopRequested(KeyboardInterrupt):
         self.reason = reason
 
 
+def signal_behind(error: BaseException) -> BaseException:
+    """The signal's exception (a :class:`KeyboardInterrupt` or :class:`RunTerminated`) behind
+    ``error``, else ``error`` itself. A signal whose handler raises while compiled code runs (a
+    numba kernel's dispatcher) comes out as a ``SystemError: ... returned a result with an
+    exception set`` whose cause is the handler's exception: that run was interrupted, not broken."""
+    seen = error
+    for _ in range(8):  # a short chain; never loop on a cyclic one
+        if not isinstance(seen, SystemError) or seen.__cause__ is None:
+            break
+        seen = seen.__cause__
+        if isinstance(seen, KeyboardInterrupt):
+            return seen
+    return error
+
+
 def ending_of(error: BaseException | None) -> str:
     """How a run ended, in words: 'terminated by SIGTERM', 'interrupted (Ctrl-C)', ..."""
     if error is None:

@@ -108,3 +108,51 @@ def test_a_signal_on_a_line_inside_the_robots_still_stops_every_robot(tmp_path, 
     assert report["ended"] == "terminated by SIGTERM"
     assert report["stops_acknowledged"] == scenario.n_robots
     assert report["robots_moving_after_stop"] == 0
+
+
+def test_a_signal_that_compiled_code_reports_as_a_system_error_ends_the_run_as_that_signal(tmp_path):
+    # what CPython makes of a handler's exception raised while a C function (a numba kernel's
+    # dispatcher) runs: "SystemError: ... returned a result with an exception set", its cause the
+    # handler's exception
+    def interrupted_inside_a_kernel(t, poses):
+        if t > 1.0:
+            raise SystemError("<CPUDispatcher> returned a result with an exception set") from \
+                RunTerminated("SIGTERM", signal.SIGTERM)
+        return [[0.03, 0.0]] * len(poses)
+
+    scenario = load_scenario("paper-static").replace(duration=30.0)
+    with pytest.raises(RunTerminated):
+        emulate(scenario, tmp_path / "run", vision="ideal", figures=False, progress=False,
+                controller=interrupted_inside_a_kernel)
+    report = json.loads((tmp_path / "run" / "report.json").read_text())
+    assert report["ended"] == "terminated by SIGTERM"
+    assert report["robots_moving_after_stop"] == 0 and report["stops_acknowledged"] == scenario.n_robots
+    assert "run_terminated" in (tmp_path / "run" / "events.csv").read_text()
+
+
+def _with_func(parser, func):
+    """``parser`` whose ``emulate`` sub-command calls ``func(args)``."""
+    for action in parser._subparsers._group_actions:
+        action.choices["emulate"].set_defaults(func=func)
+    return parser
+
+
+def test_the_command_line_ends_such_a_run_with_the_signal_s_status_and_one_line(monkeypatch, capsys):
+    from testbed import cli
+
+    build = cli.build_parser
+
+    def interrupted_in_a_kernel(args):
+        raise SystemError("<CPUDispatcher> returned a result with an exception set") from KeyboardInterrupt()
+
+    monkeypatch.setattr(cli, "build_parser", lambda: _with_func(build(), interrupted_in_a_kernel))
+    assert cli.main(["emulate", "--vision", "ideal"]) == 130
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "interrupted" in err and "SystemError" not in err
+
+    def broken(args):
+        raise SystemError("bad internal call")
+
+    monkeypatch.setattr(cli, "build_parser", lambda: _with_func(build(), broken))
+    with pytest.raises(SystemError):  # a SystemError of its own is not taken for a signal
+        cli.main(["emulate"])
