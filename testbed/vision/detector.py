@@ -877,9 +877,15 @@ def _polar(rhos, angles):
     return np.stack([rr * np.cos(aa), rr * np.sin(aa)], axis=-1).reshape(-1, 2)
 
 
-#: All sampling points of a pattern reading in marker units: test rings, then the code ring.
-_PATTERN_LOCAL = np.vstack([_polar(_TEST_RHOS, _RING_ANGLES), _polar(_CODE_RHOS, _CODE_ANGLES)])
+#: Angles of the card margin's ring (marker_measurement.margin_chord: a cable across the card).
+_MARGIN_ANGLES = (np.arange(marker_measurement.MARGIN_SAMPLES) * (2 * np.pi / marker_measurement.MARGIN_SAMPLES)
+                  + marker_measurement.RING_ANGLE0)
+#: All sampling points of a pattern reading in marker units: test rings, the code ring, then the
+#: card margin's ring.
+_PATTERN_LOCAL = np.vstack([_polar(_TEST_RHOS, _RING_ANGLES), _polar(_CODE_RHOS, _CODE_ANGLES),
+                            _polar(np.array([marker_measurement.MARGIN_RHO]), _MARGIN_ANGLES)])
 _N_RING = len(_TEST_RHOS) * len(_RING_ANGLES)
+_N_CODE = len(_CODE_RHOS) * CODE_SAMPLES
 _EDGE_ANGLES = markers.CODE_BITS * (_CODE_ANGLES + 0.5 * (2 * np.pi / CODE_SAMPLES))
 _EDGE_COS, _EDGE_SIN = np.cos(_EDGE_ANGLES), np.sin(_EDGE_ANGLES)
 #: Code-ring sample index (fractional) of each sector centre at phase 0.
@@ -914,7 +920,8 @@ def read_patterns(gray: np.ndarray, to_pixels, count: int, settings: DetectorSet
     values = sample(gray, to_pixels(_PATTERN_LOCAL))  # (M, rings + code)
     rings = values[:, :_N_RING].reshape(count, len(_TEST_RHOS), len(_RING_ANGLES))
     rings_n = markers.CODE_RINGS
-    code = values[:, _N_RING:].reshape(count, rings_n, -1, CODE_SAMPLES).mean(axis=2)  # (M, rings, S)
+    code = values[:, _N_RING:_N_RING + _N_CODE].reshape(count, rings_n, -1, CODE_SAMPLES).mean(axis=2)  # (M, rings, S)
+    margin_ring = values[:, _N_RING + _N_CODE:]
     # the median of the 28 samples of each ring (np.median costs several times more)
     half = len(_RING_ANGLES) // 2
     ordered = np.partition(rings, (half - 1, half), axis=2)
@@ -935,7 +942,8 @@ def read_patterns(gray: np.ndarray, to_pixels, count: int, settings: DetectorSet
         ok &= below[:, 2] >= BLURRED_OUTER_SHARE * n_ring
         centre_dark = dot < white - BLURRED_DOT_DROP * contrast
     else:
-        ok = contrast >= settings.min_contrast
+        # (less contrast for a reading with no misread sector: see marker_measurement.read_pattern)
+        ok = contrast >= marker_measurement.EXACT_CONTRAST_FRACTION * settings.min_contrast
         # inner black ring (less of it when the code is exact, see marker_measurement)
         ok &= below[:, 1] >= marker_measurement.EXACT_INNER_RING_SHARE * n_ring
         # outer black ring (see marker_measurement.RING_SHARE: less of it when the code is exact)
@@ -972,7 +980,10 @@ def read_patterns(gray: np.ndarray, to_pixels, count: int, settings: DetectorSet
     expected = _ROTATED[code_idx, rot]
     # misread sectors: a sector is wrong when either of its cells is
     errors = (hard != expected).reshape(count, rings_n, n_bits).any(axis=1).sum(axis=1)
+    base_ok = ok.copy()
     ok &= errors <= settings.max_bit_errors
+    if not blurred_landmarks:
+        ok &= (contrast >= settings.min_contrast) | (errors == 0)
     # (a single misread sector under a cable across the white centre counts as exact: see
     # marker_measurement.read_pattern and cable_explains)
     exact = errors == 0
@@ -990,6 +1001,24 @@ def read_patterns(gray: np.ndarray, to_pixels, count: int, settings: DetectorSet
     if not blurred_landmarks:
         ok &= (errors == 0) | ((below[:, 1] >= marker_measurement.RING_SHARE * n_ring)
                                & (below[:, 2] >= marker_measurement.RING_SHARE * n_ring))
+    if not blurred_landmarks:
+        # a reading that fails may still read with the cells under a cable across the card left
+        # out (marker_measurement.read_under_cable)
+        again = base_ok & ~ok & (contrast >= settings.min_contrast) & (below[:, 1] >= marker_measurement.RING_SHARE * n_ring) \
+            & (below[:, 2] >= marker_measurement.RING_SHARE * n_ring)
+        t = marker_measurement.tables()
+        partial = np.empty((t.chunks.shape[0], 1 << marker_measurement.CHUNK_CELLS))
+        for i in np.flatnonzero(again):
+            row, m = marker_measurement.read_under_cable(
+                np.ascontiguousarray(soft[i], dtype=np.float64), float(phase[i]),
+                np.ascontiguousarray(rings[i, 0], dtype=np.float64), float(mid[i]),
+                np.ascontiguousarray(margin_ring[i], dtype=np.float64), float(black[i]), float(contrast[i]),
+                t.rotated_t, t.chunks, float(settings.min_code_margin), -1, t.no_neighbours, t.no_neighbours, partial)
+            if row >= 0:
+                ok[i] = True
+                code_idx[i], rot[i] = divmod(row, n_bits)
+                margin[i] = m
+                errors[i] = int((hard[i] != _ROTATED[code_idx[i], rot[i]]).reshape(rings_n, n_bits).any(axis=0).sum())
     kind = _ALL_KINDS[code_idx]
     # The centre must agree with the code: white for a robot, the black dot for a landmark.
     ok &= np.where(kind == LANDMARK, centre_dark, ~centre_dark)

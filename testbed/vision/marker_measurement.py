@@ -562,6 +562,29 @@ def _median_of(values, scratch):
     return 0.5 * (scratch[(n - 1) // 2] + scratch[n // 2])
 
 
+#: Code rings, and the middle radius of each (inner, outer; disc radii).
+CODE_RINGS = markers.CODE_RINGS
+SPLIT_RHO = _R.code_split / _R.black_outer
+CODE_RING_RHOS = np.array([0.5 * (INNER_RING_RHO + SPLIT_RHO), 0.5 * (SPLIT_RHO + CODE_OUTER_RHO)])
+#: A reading with no misread sector needs only this share of the least contrast: dim light, blur
+#: and JPEG at the dark side of a frame whose paper white sets min_contrast leave markers there
+#: 20-30 % below it (hard 720p: 12 of 45 misses, read exactly at margins 0.14-0.30).
+EXACT_CONTRAST_FRACTION = 0.6
+#: The card margin's ring (the white card outside the outer black ring, whatever the code):
+#: radius (disc radii), samples, longest dark run of a cable's crossing (a 3 mm cable is 1
+#: sample of 56 at the 28.5 mm ring, 2-4 with blur and an oblique crossing), and the share of
+#: the way from black to the ring's median below which a sample is dark; a ring whose median is
+#: less than MARGIN_LEAST x contrast above black (washed out, or a dark surround) shows nothing.
+MARGIN_RHO = 0.5 * (1.0 + _R.card / _R.black_outer)
+MARGIN_SAMPLES = 56
+MARGIN_RUN = 6
+MARGIN_DARK = 0.5
+MARGIN_LEAST = 0.4
+#: Half width (disc radii) of the band along a cable's line whose code cells are left out: the
+#: 3 mm cable (0.056), a blur of about 1 px at 720p (0.07) and the spread of a cell's sampling
+#: points about its middle (0.03).
+CABLE_HALF_WIDTH = 0.17
+
 #: Angle of the first sample of each test ring (rad; detector._RING_ANGLES).
 RING_ANGLE0 = 0.05
 #: Radius of the white centre's test ring, and the code ring's middle radius, in disc radii.
@@ -629,19 +652,271 @@ def cable_explains(centre_ring, mid, angle):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def margin_chord(margin, black, contrast, chord):
+    """Whether the card margin's ring shows a dark line across the marker (a cable), and where.
+
+    margin (MARGIN_SAMPLES,): the ring at MARGIN_RHO, sample k at RING_ANGLE0 + k 2 pi / n, in the
+    sampling frame; black, contrast: the marker's black level and white - black. The margin is
+    white whatever the code, so a line across the card darkens it in exactly two short runs (at
+    most MARGIN_RUN samples, darker than MARGIN_DARK of the way from black to the ring's own
+    median level); the line joins the two runs' middles. A ring whose median is within
+    MARGIN_LEAST x contrast of black (a washed-out margin, a dark surround) shows nothing.
+    On success chord[0], chord[1] = the line's normal angle (rad) and distance from the centre
+    (disc radii).
+    """
+    n = len(margin)
+    level = _median_of(margin, np.empty(n))
+    if level - black < MARGIN_LEAST * contrast:
+        return False
+    dark = black + MARGIN_DARK * (level - black)
+    start = -1
+    for k in range(n):
+        if margin[k] >= dark:
+            start = k
+            break
+    if start < 0:
+        return False
+    runs = 0
+    mids = np.zeros(2)
+    length = 0
+    step = 2.0 * math.pi / n
+    for i in range(1, n + 1):
+        k = (start + i) % n
+        if margin[k] < dark:
+            length += 1
+            continue
+        if length:
+            if runs == 2 or length > MARGIN_RUN:
+                return False
+            mids[runs] = RING_ANGLE0 + (start + i - 1 - 0.5 * (length - 1)) * step
+            runs += 1
+            length = 0
+    if runs != 2:
+        return False
+    mx = 0.5 * MARGIN_RHO * (math.cos(mids[0]) + math.cos(mids[1]))
+    my = 0.5 * MARGIN_RHO * (math.sin(mids[0]) + math.sin(mids[1]))
+    d = math.hypot(mx, my)
+    chord[0] = math.atan2(my, mx) if d > 1e-9 else mids[0] + 0.5 * math.pi
+    chord[1] = d
+    return True
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _near_chord(rho, angle, chord):
+    """Whether the point (rho, angle) (disc radii, rad) lies within CABLE_HALF_WIDTH of the chord."""
+    return abs(rho * math.cos(angle - chord[0]) - chord[1]) <= CABLE_HALF_WIDTH
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _best_two(soft, chunks, partial):
+    """(best score, its row, runner-up score) of soft (cells,) over every row of the chunked table.
+
+    score of row = sum_b soft[b] rotated_t[b, row], by chunks of CHUNK_CELLS cells: the sum over
+    a chunk depends only on its CHUNK_CELLS-bit word, so it is tabulated once per reading (128
+    entries per chunk, in partial (K, 128)) and each row is a few look-ups instead of 28 products,
+    which with 200+ codes x 14 rotations is most of a reading's time.
+    """
+    n_cells = soft.shape[0]
+    n_chunks = chunks.shape[0]
+    _chunk_sums(soft, n_cells, n_chunks, partial, True)
+    best = -math.inf
+    best_row = 0
+    second = -math.inf
+    for row in range(chunks.shape[1]):
+        score = 0.0
+        for k in range(n_chunks):
+            score += partial[k, chunks[k, row]]
+        # (the first test fails for almost every row: no mispredicted branches)
+        if score > second:
+            if score > best:
+                second = best
+                best = score
+                best_row = row
+            else:
+                second = score
+    return best, best_row, second
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _chunk_sums(cells, n_cells, n_chunks, partial, signed):
+    """partial[k, word] = sum over the CHUNK_CELLS cells of chunk k of cells[c] x (+1 where bit c of
+    word is set, else -1 when ``signed``, else 0)."""
+    for k in range(n_chunks):
+        lo = k * CHUNK_CELLS
+        width = min(CHUNK_CELLS, n_cells - lo)
+        acc = 0.0
+        if signed:
+            for i in range(width):
+                acc -= cells[lo + i]
+        partial[k, 0] = acc
+        for i in range(width):
+            step = 1 << i
+            add = (2.0 if signed else 1.0) * cells[lo + i]
+            for m in range(step):
+                partial[k, m + step] = partial[k, m] + add
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _best_two_expecting(soft, expected, rotated_t, nb_masks, nb_pop, partial):
+    """:func:`_best_two` when only code ``expected`` is acceptable (tracking), without scoring
+    every row: (best, its row, runner-up) as the full scan gives them when ``expected`` (at its
+    best rotation T) is the best code, else best_row -1.
+
+    Any other row R scores score(T) - 2 sum_{c in D(R, T)} a_c, a_c = soft_c T_c, D the cells where
+    R and T differ. nb_masks[expected] (R - 1,) holds D of every other row as a cell mask in
+    T's own frame, sorted by its size nb_pop; a mask of p cells cannot beat the sum of the p
+    smallest a_c, so the scan stops as soon as that bound (the least over all larger p) is no
+    better than the best runner-up found.
+    """
+    n_cells = soft.shape[0]
+    rings = CODE_RINGS
+    n_bits = n_cells // rings
+    base = expected * n_bits
+    best = -math.inf
+    best_r = 0
+    for r in range(n_bits):
+        s = 0.0
+        for c in range(n_cells):
+            s += soft[c] * rotated_t[c, base + r]
+        if s > best:
+            best = s
+            best_r = r
+    # a_c in T's unrotated frame: cell (g, j') of the code is cell (g, j' + r) of the reading
+    a = np.empty(n_cells)
+    for g in range(rings):
+        for j in range(n_bits):
+            c = g * n_bits + (j + best_r) % n_bits
+            a[g * n_bits + j] = soft[c] * rotated_t[c, base + best_r]
+    ordered = np.empty(n_cells)
+    _ = _median_of(a, ordered)  # (sorts a into ordered)
+    bound = np.empty(n_cells + 1)
+    acc = 0.0
+    bound[0] = 0.0
+    for k in range(n_cells):
+        acc += ordered[k]
+        bound[k + 1] = acc
+    for k in range(n_cells - 1, -1, -1):  # least over every larger mask size
+        bound[k] = min(bound[k], bound[k + 1])
+    n_chunks = partial.shape[0]
+    _chunk_sums(a, n_cells, n_chunks, partial, False)
+    least = math.inf
+    masks = nb_masks[expected]
+    pops = nb_pop[expected]
+    for i in range(masks.shape[0]):
+        if bound[pops[i]] >= least:
+            break
+        m = masks[i]
+        d = 0.0
+        for k in range(n_chunks):
+            d += partial[k, (m >> (k * CHUNK_CELLS)) & ((1 << CHUNK_CELLS) - 1)]
+        if d < least:
+            least = d
+    if not least > 0.0:  # another row scores as well or better: the full scan would not give T
+        return best, -1, best
+    return best, base + best_r, best - 2.0 * least
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _misread_sectors(soft, rotated_t, row, n_bits, skip):
+    """(misread sectors, the last of them) of soft against row: a sector is wrong when either of
+    its cells is (cells with skip[c] set are not counted)."""
+    code_rings = soft.shape[0] // n_bits
+    errors = 0
+    misread = 0
+    for b in range(n_bits):
+        wrong = False
+        for g in range(code_rings):
+            c = g * n_bits + b
+            if skip[c]:
+                continue
+            s = 1.0 if soft[c] > 0.0 else (-1.0 if soft[c] < 0.0 else 0.0)
+            if s != rotated_t[c, row]:
+                wrong = True
+        if wrong:
+            errors += 1
+            misread = b
+    return errors, misread
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def read_under_cable(soft, phase, centre_ring, mid, margin_ring, black, contrast, rotated_t, chunks, min_code_margin,
+                     expected, nb_masks, nb_pop, partial):
+    """The code row and margin of soft bits (cells,) read with the cells under a cable left out,
+    or (-1, 0) when there is no cable or the rest does not read exactly.
+
+    The cable is the line across the card margin's ring (:func:`margin_chord`; margin_ring, black,
+    contrast as there). A cable only darkens, so the code cells near the line (their sample
+    point within CABLE_HALF_WIDTH) that read dark carry no information and are left out (soft 0);
+    a cell that reads white under it keeps its value. The white centre's test ring (centre_ring,
+    mid: as in :func:`cable_explains`) may be dark only under the line (at most CENTRE_DARK of it
+    elsewhere), the other cells must read with no misread sector, and the margin over the
+    runner-up (over the cells kept) must be that of an exact reading. phase: the sector phase
+    (rad); expected, nb_masks, nb_pop, partial: as in :func:`read_pattern`.
+    """
+    n_cells = soft.shape[0]
+    n_bits = rotated_t.shape[0] // CODE_RINGS
+    chord = np.empty(2)
+    if not margin_chord(margin_ring, black, contrast, chord):
+        return -1, 0.0
+    ring_len = centre_ring.shape[0]
+    unexplained = 0
+    for j in range(ring_len):
+        if centre_ring[j] < mid and not _near_chord(CENTRE_TEST_RHO, RING_ANGLE0 + j * (2.0 * math.pi / ring_len),
+                                                    chord):
+            unexplained += 1
+    if unexplained > CENTRE_DARK * ring_len:
+        return -1, 0.0
+    erased = np.zeros(n_cells, np.bool_)
+    soft2 = soft.copy()
+    any_erased = False
+    for b in range(n_bits):
+        angle = phase + (b + 0.5) * (2.0 * math.pi / n_bits)
+        for g in range(n_cells // n_bits):
+            c = g * n_bits + b
+            if soft[c] < 0.0 and _near_chord(CODE_RING_RHOS[g], angle, chord):
+                erased[c] = True
+                soft2[c] = 0.0
+                any_erased = True
+    if not any_erased:
+        return -1, 0.0
+    norm = 0.0
+    for c in range(n_cells):
+        norm += abs(soft2[c])
+    norm = max(norm, 1e-9)
+    row = -1
+    if expected >= 0:
+        best, row, second = _best_two_expecting(soft2, expected, rotated_t, nb_masks, nb_pop, partial)
+    if row < 0:
+        best, row, second = _best_two(soft2, chunks, partial)
+    errors, _ = _misread_sectors(soft2, rotated_t, row, n_bits, erased)
+    margin = (best - second) / norm
+    if errors != 0 or margin < EXACT_MARGIN_FRACTION * min_code_margin:
+        return -1, 0.0
+    return row, margin
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sector_centres,
-                 rotated_t, chunks, min_contrast, max_bit_errors, min_code_margin):
+                 rotated_t, chunks, min_contrast, max_bit_errors, min_code_margin, expected, nb_masks, nb_pop):
     """Test and decode one pattern from its grey values (one row of detector.read_patterns).
 
-    values: (n_rings * ring_len + n_code_rhos * S,) samples at detector._PATTERN_LOCAL (the test
-    rings: white centre, inner ring, outer ring, dot; then the code ring at S angles and
-    ``n_code_rhos`` radii, split evenly between the code rings, inner first). edge_cos, edge_sin
-    (S,): cos, sin of CODE_BITS times the angle of each gap between code samples; sector_centres
-    (CODE_BITS,): fractional code-sample index of each sector centre at phase 0; rotated_t
-    (CODE_RINGS * CODE_BITS, C * CODE_BITS) +-1: every code under every rotation, column
-    c * CODE_BITS + r, its rings one after the other; chunks (K, C * CODE_BITS) int: the same
-    table as CHUNK_CELLS-bit words, bit i of chunks[k, row] set where rotated_t[k * CHUNK_CELLS + i,
-    row] is +1 (:func:`code_chunks`). Bit errors count misread sectors.
+    values: (n_rings * ring_len + n_code_rhos * S + MARGIN_SAMPLES,) samples at
+    detector._PATTERN_LOCAL (the test rings: white centre, inner ring, outer ring, dot; then the
+    code ring at S angles and ``n_code_rhos`` radii, split evenly between the code rings, inner
+    first; then the card margin's ring). edge_cos, edge_sin (S,): cos, sin of CODE_BITS times the
+    angle of each gap between code samples; sector_centres (CODE_BITS,): fractional code-sample
+    index of each sector centre at phase 0; rotated_t (CODE_RINGS * CODE_BITS, C * CODE_BITS) +-1:
+    every code under every rotation, column c * CODE_BITS + r, its rings one after the other;
+    chunks (K, C * CODE_BITS) int: the same table as CHUNK_CELLS-bit words, bit i of
+    chunks[k, row] set where rotated_t[k * CHUNK_CELLS + i, row] is +1 (:func:`code_chunks`).
+    Bit errors count misread sectors. With ``expected`` >= 0 (a code row // CODE_BITS) only that
+    code is accepted, and the runner-up is found from nb_masks, nb_pop
+    (:func:`_best_two_expecting`, :class:`_PatternTables`) instead of by scoring every row.
+
+    A reading that fails may still be read under a cable: when the card margin shows a line
+    across the marker (:func:`margin_chord`), the cells along it that read dark carry no
+    information (a cable only darkens) and are left out; the rest must then read with no misread
+    sector and the margin of an exact reading.
 
     Returns (ok, code row, rotation rad in (-pi, pi], bit errors, margin, contrast, centre dark).
     """
@@ -662,7 +937,7 @@ def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sec
         for j in range(ring_len):
             if values[r * ring_len + j] < mid:
                 below[r] += 1
-    ok = contrast >= min_contrast
+    ok = contrast >= EXACT_CONTRAST_FRACTION * min_contrast
     ok = ok and below[1] >= EXACT_INNER_RING_SHARE * ring_len and below[2] >= EXACT_OUTER_RING_SHARE * ring_len
     centre_dark = dot < mid
     base = n_rings * ring_len
@@ -700,70 +975,44 @@ def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sec
             soft[g * n_bits + b] = v
             norm += abs(v)
     norm = max(norm, 1e-9)
-    rows = rotated_t.shape[1]
-    # score of row = sum_b soft[b] rotated_t[b, row], by chunks of CHUNK_CELLS cells: the sum over
-    # a chunk depends only on its CHUNK_CELLS-bit word, so it is tabulated once per reading
-    # (128 entries per chunk) and each row is a few look-ups instead of 28 products, which with
-    # 200+ codes x 14 rotations is most of a reading's time
-    n_chunks = chunks.shape[0]
-    partial = np.empty((n_chunks, 1 << CHUNK_CELLS))
-    for k in range(n_chunks):
-        lo = k * CHUNK_CELLS
-        width = min(CHUNK_CELLS, n_cells - lo)
-        acc = 0.0
-        for i in range(width):
-            acc -= soft[lo + i]
-        partial[k, 0] = acc
-        for i in range(width):
-            step = 1 << i
-            twice = 2.0 * soft[lo + i]
-            for m in range(step):
-                partial[k, m + step] = partial[k, m] + twice
-    best = -math.inf
-    best_row = 0
-    second = -math.inf
-    for row in range(rows):
-        score = 0.0
-        for k in range(n_chunks):
-            score += partial[k, chunks[k, row]]
-        # (the first test fails for almost every row: no mispredicted branches)
-        if score > second:
-            if score > best:
-                second = best
-                best = score
-                best_row = row
-            else:
-                second = score
-    best /= norm
-    second /= norm
-    margin = best - second
-    errors = 0  # misread sectors: a sector is wrong when either of its cells is
-    misread = 0
-    for b in range(n_bits):
-        wrong = False
-        for g in range(code_rings):
-            c = g * n_bits + b
-            s = 1.0 if soft[c] > 0.0 else (-1.0 if soft[c] < 0.0 else 0.0)
-            if s != rotated_t[c, best_row]:
-                wrong = True
-        if wrong:
-            errors += 1
-            misread = b
+    partial = np.empty((chunks.shape[0], 1 << CHUNK_CELLS))
+    if expected >= 0:
+        best, best_row, second = _best_two_expecting(soft, expected, rotated_t, nb_masks, nb_pop, partial)
+    else:
+        best, best_row, second = _best_two(soft, chunks, partial)
+    if best_row < 0:  # (tracking: the expected code is not the best; read as the full search does)
+        best, best_row, second = _best_two(soft, chunks, partial)
+    margin = (best - second) / norm
+    none = np.zeros(n_cells, np.bool_)
+    errors, misread = _misread_sectors(soft, rotated_t, best_row, n_bits, none)
     # A single misread sector where a cable across the white centre also crosses the code ring
     # is an erasure, not an error: the reading is then held to the tests of an exact one.
     covered = errors == 1 and cable_explains(values[:ring_len], mid,
                                              phase + (misread + 0.5) * (2.0 * math.pi / n_bits))
     exact = errors == 0 or covered
-    # (a reading with no misread sector needs less margin: blur shrinks the narrow sectors'
-    # soft bits, and with every sector right another code is at least 3 flips away)
-    ok = ok and errors <= max_bit_errors and margin >= (EXACT_MARGIN_FRACTION * min_code_margin if exact else min_code_margin)
+    # (a reading with no misread sector needs less margin: blur shrinks the narrow sectors' soft
+    # bits, and with every sector right another code is at least 3 flips away; and less contrast:
+    # dim light and blur at the far side of a frame whose light sets min_contrast)
+    passed = ok and errors <= max_bit_errors
+    passed = passed and contrast >= (EXACT_CONTRAST_FRACTION * min_contrast if errors == 0 else min_contrast)
+    passed = passed and margin >= (EXACT_MARGIN_FRACTION * min_code_margin if exact else min_code_margin)
     # the white centre must be white all round, but for a cable or a shadow across it when the
     # code reads without a misread sector (or with one, under that cable)
-    ok = ok and below[0] <= (EXACT_CENTRE_DARK if exact else CENTRE_DARK) * ring_len
-    ok = ok and (errors == 0 or (below[1] >= RING_SHARE * ring_len and below[2] >= RING_SHARE * ring_len))
+    passed = passed and below[0] <= (EXACT_CENTRE_DARK if exact else CENTRE_DARK) * ring_len
+    passed = passed and (errors == 0 or (below[1] >= RING_SHARE * ring_len and below[2] >= RING_SHARE * ring_len))
+    margin_base = base + n_code_rhos * samples
+    if not passed and ok and values.shape[0] > margin_base and contrast >= min_contrast \
+            and below[1] >= RING_SHARE * ring_len and below[2] >= RING_SHARE * ring_len:
+        row2, margin2 = read_under_cable(soft, phase, values[:ring_len], mid, values[margin_base:], black, contrast,
+                                         rotated_t, chunks, min_code_margin, expected, nb_masks, nb_pop, partial)
+        if row2 >= 0:
+            passed = True
+            best_row = row2
+            margin = margin2
+            errors, _ = _misread_sectors(soft, rotated_t, row2, n_bits, none)
     rotation = phase + (best_row % n_bits) * (2.0 * math.pi / n_bits)
     rotation = math.atan2(math.sin(rotation), math.cos(rotation))
-    return ok, best_row // n_bits, rotation, errors, margin, contrast, centre_dark
+    return passed, best_row // n_bits, rotation, errors, margin, contrast, centre_dark
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -783,12 +1032,13 @@ def read_patterns_on_plane(gray, plane_centres, radii, pattern_local, to_norm, k
     margin = np.empty(m)
     contrast = np.empty(m)
     values = np.empty(pattern_local.shape[0])
+    no_nb = np.zeros((1, 1), np.int64)
     for i in range(m):
         _sample_pattern(gray, plane_centres[i, 0], plane_centres[i, 1], radii[i], pattern_local, to_norm, k, dist,
                         values)
         o, c, rot, err, mar, con, dark = read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin,
                                                       sector_centres, rotated, chunks, min_contrast, max_bit_errors,
-                                                      min_code_margin)
+                                                      min_code_margin, -1, no_nb, no_nb)
         ok[i], code[i], rotation[i], errors[i], margin[i], contrast[i] = o, c, rot, err, mar, con
     return ok, code, rotation, errors, margin, contrast
 
@@ -806,7 +1056,7 @@ def _sample_pattern(gray, cx, cy, radius, pattern_local, to_norm, k, dist, value
 def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays, min_step,
                     k, dist, to_plane, to_norm, to_floor, pattern_local, n_rings, ring_len, n_code_rhos,
                     edge_cos, edge_sin, sector_centres, rotated, chunks, code_kinds, code_ids, min_contrast,
-                    max_bit_errors, min_code_margin, robot_radii, landmark_radii, m_per_px):
+                    max_bit_errors, min_code_margin, robot_radii, landmark_radii, m_per_px, nb_masks, nb_pop):
     """Candidates (M) to markers on their planes: Localiser._on_planes after refine_edges, compiled.
 
     For each candidate ellipse (centres (M, 2), shapes (M, 3) px; from_centre (M,) bool; all
@@ -816,7 +1066,8 @@ def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays
     ``to_norm`` (plane -> normalised) and the lens, and for landmarks the circles fitted again on
     the floor (``to_floor``). Robots must have the printed radii ``robot_radii`` (black disc,
     white centre; m) within 15 % and 25 %, landmarks ``landmark_radii``; with expected_ids (M,)
-    >= 0 (tracking) a candidate must read as that robot.
+    >= 0 (tracking) a candidate must read as that robot (nb_masks, nb_pop: the neighbour tables
+    of :func:`read_pattern` for it, :meth:`_PatternTables.neighbours`).
 
     Returns use (M,) bool, kind (M,), ids (M,), poses (M, 3) [x, y, heading], confidence (M,),
     pixel centres (M, 2) and shapes (M, 3) of the outer ellipses.
@@ -853,7 +1104,7 @@ def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays
         _sample_pattern(gray, cx, cy, r_out, pattern_local, to_norm, k, dist, values)
         ok, row, rotation, errors, margin, _, centre_dark = read_pattern(
             values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sector_centres, rotated, chunks, min_contrast,
-            max_bit_errors, min_code_margin)
+            max_bit_errors, min_code_margin, expected_ids[i], nb_masks, nb_pop)
         if not ok:
             continue
         kd = code_kinds[row]
@@ -910,6 +1161,35 @@ class _PatternTables:
         g, gl = markers.ROBOT_GEOMETRY, markers.LANDMARK_GEOMETRY
         self.robot_radii = np.array([g.black_outer, g.centre])
         self.landmark_radii = np.array([gl.black_outer, gl.centre])
+        self.no_neighbours = np.zeros((1, 1), np.int64)
+        self._neighbours = None
+
+    def neighbours(self) -> tuple[np.ndarray, np.ndarray]:
+        """(masks, sizes), each (robot codes, rows - 1) int64, built on first use (tracking): for
+        robot code e, the cells in which every other row of rotated_t differs from e unrotated (a
+        bit mask, cell c at bit c), sorted by the number of cells (see :func:`_best_two_expecting`)."""
+        if self._neighbours is None:
+            from testbed.vision import detector
+
+            cells, rows = self.rotated_t.shape
+            n_bits = markers.CODE_BITS
+            words = ((self.rotated_t > 0).astype(np.int64) << np.arange(cells, dtype=np.int64)[:, None]).sum(axis=0)
+            robots = np.flatnonzero(self.kinds == detector.ROBOT)
+            masks = words[robots * n_bits][:, None] ^ words[None, :]  # (robots, rows)
+            sizes = np.zeros_like(masks)
+            for c in range(cells):
+                sizes += (masks >> c) & 1
+            keep = np.ones(rows, bool)
+            out_m = np.empty((len(robots), rows - 1), np.int64)
+            out_p = np.empty_like(out_m)
+            for i, e in enumerate(robots):
+                keep[:] = True
+                keep[e * n_bits] = False
+                m, p = masks[i, keep], sizes[i, keep]
+                order = np.argsort(p, kind="stable")
+                out_m[i], out_p[i] = m[order], p[order]
+            self._neighbours = (out_m, out_p)
+        return self._neighbours
 
 
 _TABLES: _PatternTables | None = None
@@ -948,12 +1228,14 @@ class PlaneMeasurer:
         """Markers of candidates: gray uint8 (H, W); centres (M, 2), shapes (M, 3) px; from_centre
         (M,) bool; expected_ids (M,) (-1: any). Returns what :func:`measure_markers` returns."""
         t = self.tables
+        expected_ids = np.ascontiguousarray(expected_ids, dtype=np.int64)
+        nb_masks, nb_pop = t.neighbours() if (expected_ids >= 0).any() else (t.no_neighbours, t.no_neighbours)
         return measure_markers(
             np.ascontiguousarray(gray), _f64(centres, (2,)), _f64(shapes, (3,)),
             np.ascontiguousarray(from_centre, dtype=np.bool_), bool(wide),
-            np.ascontiguousarray(expected_ids, dtype=np.int64), int(settings.rays),
+            expected_ids, int(settings.rays),
             0.5 * float(settings.min_contrast), self.camera_matrix, self.distortion, self.to_plane, self.to_norm,
             self.to_floor, t.local, t.n_rings, t.ring_len, t.n_code_rhos, t.edge_cos, t.edge_sin,
             t.sector_centres, t.rotated_t, t.chunks, t.kinds, t.ids, float(settings.min_contrast),
             int(settings.max_bit_errors), float(settings.min_code_margin), t.robot_radii, t.landmark_radii,
-            self.m_per_px)
+            self.m_per_px, nb_masks, nb_pop)
