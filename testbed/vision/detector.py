@@ -1019,6 +1019,16 @@ def read_patterns(gray: np.ndarray, to_pixels, count: int, settings: DetectorSet
                 code_idx[i], rot[i] = divmod(row, n_bits)
                 margin[i] = m
                 errors[i] = int((hard[i] != _ROTATED[code_idx[i], rot[i]]).reshape(rings_n, n_bits).any(axis=0).sum())
+        # and one that still fails, under blur (marker_measurement.read_blurred)
+        for i in np.flatnonzero(base_ok & ~ok & (below[:, 0] <= marker_measurement.CENTRE_DARK * n_ring)):
+            row, c1, c2 = marker_measurement.read_blurred(
+                np.ascontiguousarray(q[i], dtype=np.float64), float(phase[i]), t.blur_kernels, t.blur_inv_energy,
+                t.chunks, partial)
+            if row >= 0 and marker_measurement.blurred_accepted(c1, c2):
+                ok[i] = True
+                code_idx[i], rot[i] = divmod(row, n_bits)
+                margin[i] = c1 - c2
+                errors[i] = int((hard[i] != _ROTATED[code_idx[i], rot[i]]).reshape(rings_n, n_bits).any(axis=0).sum())
     kind = _ALL_KINDS[code_idx]
     # The centre must agree with the code: white for a robot, the black dot for a landmark.
     ok &= np.where(kind == LANDMARK, centre_dark, ~centre_dark)

@@ -584,6 +584,19 @@ MARGIN_LEAST = 0.4
 #: 3 mm cable (0.056), a blur of about 1 px at 720p (0.07) and the spread of a cell's sampling
 #: points about its middle (0.03).
 CABLE_HALF_WIDTH = 0.17
+#: The blur-aware reading (read_blurred), for readings that fail: the blurs tried (Gaussian
+#: sigma, disc radii: 0.5-2.1 px at 640x480's 10 px disc radius, 0.7-3 px at 720p), the window of
+#: samples (about a cell's middle, in code samples) over which a cell's blurred profile is
+#: kept, the least correlation of the best code with the rings, and how much more of the rings'
+#: variance it must explain than the runner-up, as a multiple of what it leaves unexplained
+#: ((c1^2 - c2^2) / (1 - c1^2)). At the true pose of every marker of 30 scenes of seven
+#: conditions, and 0.5-4 mm off it, no wrong code reached 1.7 (one-ring codes) or 1.2
+#: (two-ring codes).
+BLUR_SIGMAS = (0.05, 0.09, 0.13, 0.17, 0.21)
+BLUR_WINDOW_START = -24
+BLUR_WINDOW_END = 32
+BLUR_LEAST_CORRELATION = 0.8
+BLUR_LIKELIHOOD_RATIO = 3.0
 
 #: Angle of the first sample of each test ring (rad; detector._RING_ANGLES).
 RING_ANGLE0 = 0.05
@@ -896,8 +909,150 @@ def read_under_cable(soft, phase, centre_ring, mid, margin_ring, black, contrast
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def blurred_accepted(c1, c2):
+    """Whether a blur-aware reading of correlation c1 over a runner-up's c2 is accepted."""
+    return c1 >= BLUR_LEAST_CORRELATION and c1 * c1 - c2 * c2 >= BLUR_LIKELIHOOD_RATIO * (1.0 - c1 * c1)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def read_blurred(q, phase, kernels, inv_energy, chunks, partial):
+    """The code row that best explains the code rings q under blur: (row, correlation, the
+    runner-up's correlation); row -1 for a flat reading.
+
+    q (CODE_RINGS, S): the code rings' normalised samples (as in :func:`read_pattern`), phase:
+    the sector phase (rad). kernels (n_sigma, CODE_RINGS, CODE_RINGS, L): for each blur of
+    BLUR_SIGMAS, kernels[s, g, h, l] is what cell (h, b) adds to the sample of ring g at
+    b * S / CODE_BITS + l + BLUR_WINDOW_START of the phase-aligned ring (the printed cell, a
+    box in radius and angle, blurred by a Gaussian; :func:`blur_models`); inv_energy
+    (n_sigma, C): 1 / the norm of each code's blurred ring profile (after each ring's mean is
+    removed; the same for every rotation). Each code row's correlation with the aligned,
+    mean-removed rings is (f . row) inv_energy / |q|, f the kernels' matched filter of q: the
+    least-squares fit of gain and offset per ring, so a narrow cell that blur washes out counts
+    as little as it shows (a reading of soft bits at the sector centres treats it as a misread).
+    The blur that fits best (the highest correlation) is taken. chunks, partial: as in
+    :func:`_best_two`.
+    """
+    rings, samples = q.shape
+    n_sig, _, _, width = kernels.shape
+    rows = chunks.shape[1]
+    n_bits = rows // inv_energy.shape[1]
+    spc = samples // n_bits
+    n_cells = rings * n_bits
+    # the rings resampled from the sector phase on (sample i at phase + (i + 0.5) 2 pi / S), each
+    # less its mean, and extended by the window so that the filter needs no wrap-around
+    ext = np.empty((rings, samples + width))
+    qn = 0.0
+    aligned = np.empty(samples)
+    for g in range(rings):
+        mean = 0.0
+        for i in range(samples):
+            pos = phase * (samples / (2.0 * math.pi)) + i
+            pos -= math.floor(pos / samples) * samples
+            i0 = int(pos)
+            if i0 >= samples:
+                i0 -= samples
+            frac = pos - i0
+            v = q[g, i0] * (1.0 - frac) + q[g, (i0 + 1) % samples] * frac
+            aligned[i] = v
+            mean += v
+        mean /= samples
+        for i in range(samples):
+            aligned[i] -= mean
+            qn += aligned[i] * aligned[i]
+        for m in range(samples + width):
+            ext[g, m] = aligned[(m + BLUR_WINDOW_START + 2 * samples) % samples]
+    qn = math.sqrt(qn)
+    if qn < 1e-9:
+        return -1, 0.0, 0.0
+    f = np.empty(n_cells)
+    n_chunks = chunks.shape[0]
+    best_c = -math.inf
+    best_row = -1
+    best_second = -math.inf
+    for s in range(n_sig):
+        for h in range(rings):
+            for b in range(n_bits):
+                acc = 0.0
+                for g in range(rings):
+                    for l in range(width):
+                        acc += kernels[s, g, h, l] * ext[g, b * spc + l]
+                f[h * n_bits + b] = acc
+        _chunk_sums(f, n_cells, n_chunks, partial, True)
+        c1 = -math.inf
+        r1 = 0
+        c2 = -math.inf
+        for row in range(rows):
+            score = 0.0
+            for k in range(n_chunks):
+                score += partial[k, chunks[k, row]]
+            corr = score * inv_energy[s, row // n_bits]
+            if corr > c2:
+                if corr > c1:
+                    c2 = c1
+                    c1 = corr
+                    r1 = row
+                else:
+                    c2 = corr
+        if c1 > best_c:
+            best_c = c1
+            best_row = r1
+            best_second = c2
+    return best_row, best_c / qn, best_second / qn
+
+
+def blur_models(code_rhos: np.ndarray, samples: int, codes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(kernels (n_sigma, R, R, L), inv_energy (n_sigma, C)) of :func:`read_blurred` for the code
+    sampling radii code_rhos (R * per ring, inner ring's first; disc radii), S = ``samples`` per
+    ring and codes (C, R, CODE_BITS) bool.
+
+    A cell (ring h, sector b) is a box in radius (its ring's edges) and angle (b's); blurred by a
+    Gaussian of sigma (disc radii) it adds, at radius rho and angle offset t from the cell's
+    middle, 1/2 [Phi((r1 - rho) / sigma) - Phi((r0 - rho) / sigma)] x
+    [Phi((t + w / 2) / (sigma / rho)) - Phi((t - w / 2) / (sigma / rho))] (w the sector's
+    angle), averaged over the ring's sampling radii.
+    """
+    rings, n_bits = codes.shape[1], codes.shape[2]
+    per_ring = len(code_rhos) // rings
+    edges = [INNER_RING_RHO, SPLIT_RHO, CODE_OUTER_RHO]
+    spc = samples // n_bits
+    width = BLUR_WINDOW_END - BLUR_WINDOW_START
+    sector = 2.0 * math.pi / n_bits
+    step = 2.0 * math.pi / samples
+    erf = np.vectorize(math.erf)
+
+    def phi(x):
+        return 0.5 * (1.0 + erf(np.asarray(x) / math.sqrt(2.0)))
+
+    kernels = np.zeros((len(BLUR_SIGMAS), rings, rings, width))
+    # (sample i of the aligned ring lies at (i + 0.5) step, the middle of cell b at (b + 0.5) sector)
+    offsets = (np.arange(BLUR_WINDOW_START, BLUR_WINDOW_END) + 0.5 - 0.5 * spc) * step
+    for s, sigma in enumerate(BLUR_SIGMAS):
+        for g in range(rings):
+            for rho in code_rhos[g * per_ring:(g + 1) * per_ring]:
+                ang = phi((offsets + 0.5 * sector) * rho / sigma) - phi((offsets - 0.5 * sector) * rho / sigma)
+                for h in range(rings):
+                    rad = phi((edges[h + 1] - rho) / sigma) - phi((edges[h] - rho) / sigma)
+                    kernels[s, g, h] += 0.5 * rad * ang / per_ring
+    signs = np.where(codes, 1.0, -1.0).reshape(len(codes), -1)  # (C, cells), unrotated
+    inv_energy = np.empty((len(BLUR_SIGMAS), len(codes)))
+    for s in range(len(BLUR_SIGMAS)):
+        w = np.zeros((rings, samples, rings * n_bits))  # the whole blurred profile of each cell
+        for g in range(rings):
+            for h in range(rings):
+                for b in range(n_bits):
+                    idx = (b * spc + np.arange(BLUR_WINDOW_START, BLUR_WINDOW_END)) % samples
+                    np.add.at(w[g, :, h * n_bits + b], idx, kernels[s, g, h])
+        w -= w.mean(axis=1, keepdims=True)
+        w = w.reshape(rings * samples, -1)
+        profile = signs @ w.T  # (C, rings * samples)
+        inv_energy[s] = 1.0 / np.maximum(np.linalg.norm(profile, axis=1), 1e-12)
+    return kernels, inv_energy
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sector_centres,
-                 rotated_t, chunks, min_contrast, max_bit_errors, min_code_margin, expected, nb_masks, nb_pop):
+                 rotated_t, chunks, min_contrast, max_bit_errors, min_code_margin, expected, nb_masks, nb_pop,
+                 blur_kernels, blur_inv_energy):
     """Test and decode one pattern from its grey values (one row of detector.read_patterns).
 
     values: (n_rings * ring_len + n_code_rhos * S + MARGIN_SAMPLES,) samples at
@@ -916,7 +1071,11 @@ def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sec
     A reading that fails may still be read under a cable: when the card margin shows a line
     across the marker (:func:`margin_chord`), the cells along it that read dark carry no
     information (a cable only darkens) and are left out; the rest must then read with no misread
-    sector and the margin of an exact reading.
+    sector and the margin of an exact reading. One that fails still is read under blur
+    (:func:`read_blurred` with blur_kernels, blur_inv_energy; empty: not): the best code must
+    correlate with the rings by at least BLUR_LEAST_CORRELATION and explain BLUR_LIKELIHOOD_RATIO
+    times more than the runner-up (its margin is then the lead in correlation), with the white
+    centre white all round (CENTRE_DARK).
 
     Returns (ok, code row, rotation rad in (-pi, pi], bit errors, margin, contrast, centre dark).
     """
@@ -1010,6 +1169,13 @@ def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sec
             best_row = row2
             margin = margin2
             errors, _ = _misread_sectors(soft, rotated_t, row2, n_bits, none)
+    if not passed and ok and blur_kernels.shape[0] > 0 and below[0] <= CENTRE_DARK * ring_len:
+        row3, c1, c2 = read_blurred(q, phase, blur_kernels, blur_inv_energy, chunks, partial)
+        if row3 >= 0 and blurred_accepted(c1, c2):
+            passed = True
+            best_row = row3
+            margin = c1 - c2
+            errors, _ = _misread_sectors(soft, rotated_t, row3, n_bits, none)
     rotation = phase + (best_row % n_bits) * (2.0 * math.pi / n_bits)
     rotation = math.atan2(math.sin(rotation), math.cos(rotation))
     return passed, best_row // n_bits, rotation, errors, margin, contrast, centre_dark
@@ -1018,7 +1184,7 @@ def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sec
 @njit(cache=True, nogil=True, error_model="numpy")
 def read_patterns_on_plane(gray, plane_centres, radii, pattern_local, to_norm, k, dist, n_rings, ring_len,
                            n_code_rhos, edge_cos, edge_sin, sector_centres, rotated, chunks, min_contrast,
-                           max_bit_errors, min_code_margin):
+                           max_bit_errors, min_code_margin, blur_kernels, blur_inv_energy):
     """Patterns read around plane centres (M, 2) scaled by radii (M,), through to_norm and the lens.
 
     The batched form of :func:`read_pattern` for tests against detector.read_patterns. Returns
@@ -1038,7 +1204,8 @@ def read_patterns_on_plane(gray, plane_centres, radii, pattern_local, to_norm, k
                         values)
         o, c, rot, err, mar, con, dark = read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin,
                                                       sector_centres, rotated, chunks, min_contrast, max_bit_errors,
-                                                      min_code_margin, -1, no_nb, no_nb)
+                                                      min_code_margin, -1, no_nb, no_nb, blur_kernels,
+                                                      blur_inv_energy)
         ok[i], code[i], rotation[i], errors[i], margin[i], contrast[i] = o, c, rot, err, mar, con
     return ok, code, rotation, errors, margin, contrast
 
@@ -1056,7 +1223,8 @@ def _sample_pattern(gray, cx, cy, radius, pattern_local, to_norm, k, dist, value
 def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays, min_step,
                     k, dist, to_plane, to_norm, to_floor, pattern_local, n_rings, ring_len, n_code_rhos,
                     edge_cos, edge_sin, sector_centres, rotated, chunks, code_kinds, code_ids, min_contrast,
-                    max_bit_errors, min_code_margin, robot_radii, landmark_radii, m_per_px, nb_masks, nb_pop):
+                    max_bit_errors, min_code_margin, robot_radii, landmark_radii, m_per_px, nb_masks, nb_pop,
+                    blur_kernels, blur_inv_energy):
     """Candidates (M) to markers on their planes: Localiser._on_planes after refine_edges, compiled.
 
     For each candidate ellipse (centres (M, 2), shapes (M, 3) px; from_centre (M,) bool; all
@@ -1067,7 +1235,8 @@ def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays
     the floor (``to_floor``). Robots must have the printed radii ``robot_radii`` (black disc,
     white centre; m) within 15 % and 25 %, landmarks ``landmark_radii``; with expected_ids (M,)
     >= 0 (tracking) a candidate must read as that robot (nb_masks, nb_pop: the neighbour tables
-    of :func:`read_pattern` for it, :meth:`_PatternTables.neighbours`).
+    of :func:`read_pattern` for it, :meth:`_PatternTables.neighbours`; blur_kernels,
+    blur_inv_energy: its blur-aware reading, :func:`blur_models`).
 
     Returns use (M,) bool, kind (M,), ids (M,), poses (M, 3) [x, y, heading], confidence (M,),
     pixel centres (M, 2) and shapes (M, 3) of the outer ellipses.
@@ -1104,7 +1273,7 @@ def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays
         _sample_pattern(gray, cx, cy, r_out, pattern_local, to_norm, k, dist, values)
         ok, row, rotation, errors, margin, _, centre_dark = read_pattern(
             values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sector_centres, rotated, chunks, min_contrast,
-            max_bit_errors, min_code_margin, expected_ids[i], nb_masks, nb_pop)
+            max_bit_errors, min_code_margin, expected_ids[i], nb_masks, nb_pop, blur_kernels, blur_inv_energy)
         if not ok:
             continue
         kd = code_kinds[row]
@@ -1162,6 +1331,8 @@ class _PatternTables:
         self.robot_radii = np.array([g.black_outer, g.centre])
         self.landmark_radii = np.array([gl.black_outer, gl.centre])
         self.no_neighbours = np.zeros((1, 1), np.int64)
+        self.blur_kernels, self.blur_inv_energy = blur_models(
+            np.asarray(detector._CODE_RHOS, dtype=np.float64), detector.CODE_SAMPLES, detector._ALL_CODES)
         self._neighbours = None
 
     def neighbours(self) -> tuple[np.ndarray, np.ndarray]:
@@ -1238,4 +1409,4 @@ class PlaneMeasurer:
             self.to_floor, t.local, t.n_rings, t.ring_len, t.n_code_rhos, t.edge_cos, t.edge_sin,
             t.sector_centres, t.rotated_t, t.chunks, t.kinds, t.ids, float(settings.min_contrast),
             int(settings.max_bit_errors), float(settings.min_code_margin), t.robot_radii, t.landmark_radii,
-            self.m_per_px, nb_masks, nb_pop)
+            self.m_per_px, nb_masks, nb_pop, t.blur_kernels, t.blur_inv_energy)

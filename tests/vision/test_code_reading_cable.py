@@ -38,11 +38,13 @@ def pattern_values(code, heading, cables=(), margin_cables=None):
     return v
 
 
-def read(values):
+def read(values, blur=True):
+    """read_pattern of values; ``blur=False``: without the blur-aware reading of a failed one."""
     t = mm.tables()
+    kernels, energy = (t.blur_kernels, t.blur_inv_energy) if blur else (t.blur_kernels[:0], t.blur_inv_energy[:0])
     return mm.read_pattern(values, t.n_rings, t.ring_len, t.n_code_rhos, t.edge_cos, t.edge_sin, t.sector_centres,
                            t.rotated_t, t.chunks, SETTINGS.min_contrast, SETTINGS.max_bit_errors,
-                           SETTINGS.min_code_margin, -1, t.no_neighbours, t.no_neighbours)
+                           SETTINGS.min_code_margin, -1, t.no_neighbours, t.no_neighbours, kernels, energy)
 
 
 def without_margin(values):
@@ -62,8 +64,9 @@ def test_cable_off_the_white_centre_reads_with_its_cells_left_out(robot_id):
     ok, row, rotation, errors, margin, _, _ = read(values)
     assert ok and row == robot_id and errors >= 2
     assert abs(np.angle(np.exp(1j * (rotation - 0.7)))) < 0.05
-    # without the card margin's ring (the reading before it) the two misread sectors reject it
-    ok_old, _, _, errors_old, *_ = read(without_margin(values))
+    # without the card margin's ring (and without the blur-aware reading: the reading before
+    # either) the two misread sectors reject it
+    ok_old, _, _, errors_old, *_ = read(without_margin(values), blur=False)
     assert not ok_old and errors_old == 2
 
 

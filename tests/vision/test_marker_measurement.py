@@ -167,7 +167,7 @@ def test_compiled_pattern_reading_matches_read_patterns(candidates, bench_calibr
             gray, np.ascontiguousarray(centres), np.ascontiguousarray(radii[:, 0]), t.local, to_norm,
             calib.camera_matrix, calib.distortion, t.n_rings, t.ring_len, t.n_code_rhos, t.edge_cos, t.edge_sin,
             t.sector_centres, t.rotated_t, t.chunks, loc.settings.min_contrast, loc.settings.max_bit_errors,
-            loc.settings.min_code_margin)
+            loc.settings.min_code_margin, t.blur_kernels, t.blur_inv_energy)
         # the kernel leaves the centre-colour test to its caller; the reference applies it
         agree = ok & ref.valid
         assert (ref.valid <= ok).all()
