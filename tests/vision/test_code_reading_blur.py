@@ -1,0 +1,98 @@
+"""The blur-aware reading (marker_measurement.read_blurred, blur_models) of readings that fail.
+
+Synthetic markers drawn 4x super-sampled, blurred by a Gaussian and sampled at detector._PATTERN_LOCAL,
+and independent frames whose markers the reading once missed."""
+
+import cv2
+import numpy as np
+import pytest
+
+from imagegen import conditions, evaluate
+from testbed.vision import detector, markers
+from testbed.vision import marker_measurement as mm
+from testbed.vision.localiser import Localiser
+
+from tests.vision.test_code_reading_cable import read
+
+SIZE = 48  # px
+
+
+def blurred_values(code, heading, radius_px, sigma_px, noise=0.0, rng=None):
+    """Values (P,) at the pattern's sampling points of a robot marker of disc radius radius_px,
+    code (2, 14) bool turned by heading, blurred by sigma_px (white 200, black 40, a grey 100
+    surround outside the card)."""
+    ss = 4
+    n = SIZE * ss
+    c = (n - 1) / 2.0
+    y, x = np.mgrid[0:n, 0:n]
+    rho = np.hypot(x - c, y - c) / (radius_px * ss)
+    theta = np.arctan2(y - c, x - c)
+    sector = (np.floor(((theta - heading) % (2 * np.pi)) / (2 * np.pi / markers.CODE_BITS)).astype(int)
+              % markers.CODE_BITS)
+    img = np.full((n, n), 40.0)
+    img[rho < mm.CENTRE_RHO] = 200.0
+    for g, (a, b) in enumerate([(mm.INNER_RING_RHO, mm.SPLIT_RHO), (mm.SPLIT_RHO, mm.CODE_OUTER_RHO)]):
+        m = (rho >= a) & (rho < b)
+        img[m] = np.where(code[g, sector[m]], 200.0, 40.0)
+    img[(rho >= 1.0) & (rho < markers.ROBOT_GEOMETRY.card / markers.ROBOT_GEOMETRY.black_outer)] = 200.0
+    img[rho >= markers.ROBOT_GEOMETRY.card / markers.ROBOT_GEOMETRY.black_outer] = 100.0
+    img = img.reshape(SIZE, ss, SIZE, ss).mean(axis=(1, 3))
+    img = cv2.GaussianBlur(img, (0, 0), sigma_px)
+    if noise:
+        img = img + rng.normal(0, noise, img.shape)
+    gray = np.clip(np.rint(img), 0, 255).astype(np.uint8)
+    centre = (SIZE - 1) / 2.0
+    local = detector._PATTERN_LOCAL
+    return np.array([mm.bilinear(gray, centre + radius_px * p[0], centre + radius_px * p[1]) for p in local])
+
+
+@pytest.mark.parametrize("robot_id, radius_px", [(3, 10.0), (120, 12.0), (77, 14.0)])
+def test_small_blurred_marker_reads_under_blur(robot_id, radius_px):
+    # a disc of 10-14 px radius (640x480 to 720p) under a blur of 1.5 px: 2-4 sectors misread at
+    # their middles (a one-ring code at 10 px, two-ring codes at 12 and 14 px), so the soft-bit
+    # reading refuses it; its blurred profile still fits its own code best
+    code = markers.robot_code_table()[robot_id]
+    values = blurred_values(code, 0.4, radius_px, 1.5)
+    assert not read(values, blur=False)[0]
+    ok, row, rotation, _, margin, _, _ = read(values)
+    assert ok and row == robot_id and margin > 0
+    assert abs(np.angle(np.exp(1j * (rotation - 0.4)))) < 0.1
+
+
+def test_blurred_readings_never_give_a_wrong_id():
+    # every robot code, small and blurred (some beyond what can be read), with noise: its own ID or none
+    rng = np.random.default_rng(11)
+    table = markers.robot_code_table()
+    right = 0
+    for robot_id in range(len(table)):
+        for radius, sigma in ((10.0, 1.5), (8.0, 2.0)):
+            values = blurred_values(table[robot_id], rng.uniform(0, 2 * np.pi), radius, sigma, 3.0, rng)
+            ok, row, *_ = read(values)
+            assert not ok or row == robot_id, (robot_id, radius, sigma)
+            right += ok and radius == 10.0
+    assert right >= 0.7 * len(table)  # (159 of the 200 at 10 px)
+
+
+def test_blur_models_are_normalised_profiles():
+    t = mm.tables()
+    k, e = t.blur_kernels, t.blur_inv_energy
+    assert k.shape[:3] == (len(mm.BLUR_SIGMAS), 2, 2) and e.shape == (len(mm.BLUR_SIGMAS), len(detector._ALL_CODES))
+    # a ring's own cells weigh more on its samples than the other ring's, the more so the less blur
+    own = k[:, 0, 0].sum(axis=1)
+    other = k[:, 0, 1].sum(axis=1)
+    assert (own > other).all() and (np.diff(other / own) > 0).all()
+    # an all-white or all-black ring has no profile once its mean is removed: a code's norm comes
+    # from its black/white edges, and more edges give more of it at every blur
+    assert (e > 0).all()
+
+
+# 640x480, blur 1.5 px: the disc is about 21 px across and a code sector 2.3-3.3 px wide, so the
+# soft bits at the sector middles misread 1-3 sectors of robots 0, 2, 3 and 4 (only robot 1 was
+# found); their blurred profiles read them (true calibration).
+@pytest.mark.parametrize("name, seed, robots", [("vga-blur1.5", 1, [0, 2, 3, 4])])
+def test_once_missed_blurred_markers_are_found(name, seed, robots):
+    sample = conditions.draw(name, seed)
+    detections = Localiser(evaluate.true_calibration(sample), tracking=False).locate(sample.image)
+    found, position_mm, _, wrong, false = evaluate._score(detections, sample)
+    assert wrong == 0 and false == 0
+    assert found[robots].all() and position_mm[robots].max() < 2.5
