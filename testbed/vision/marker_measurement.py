@@ -833,6 +833,29 @@ def _best_two_expecting(soft, expected, rotated_t, nb_masks, nb_pop, partial):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def _exact_row(soft, word_index):
+    """The row whose cells have exactly the signs of soft (cells,) (-1: none, or a cell of 0):
+    word_index (2, R) from :meth:`_PatternTables.word_index`, searched by bisection."""
+    word = 0
+    for c in range(soft.shape[0]):
+        if soft[c] > 0.0:
+            word |= 1 << c
+        elif not soft[c] < 0.0:
+            return -1
+    lo = 0
+    hi = word_index.shape[1]
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if word_index[0, mid] < word:
+            lo = mid + 1
+        else:
+            hi = mid
+    if lo < word_index.shape[1] and word_index[0, lo] == word:
+        return word_index[1, lo]
+    return -1
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def _misread_sectors(soft, rotated_t, row, n_bits, skip):
     """(misread sectors, the last of them) of soft against row: a sector is wrong when either of
     its cells is (cells with skip[c] set are not counted)."""
@@ -1021,10 +1044,10 @@ def blur_models(code_rhos: np.ndarray, samples: int, codes: np.ndarray) -> tuple
     width = BLUR_WINDOW_END - BLUR_WINDOW_START
     sector = 2.0 * math.pi / n_bits
     step = 2.0 * math.pi / samples
-    erf = np.vectorize(math.erf)
 
     def phi(x):
-        return 0.5 * (1.0 + erf(np.asarray(x) / math.sqrt(2.0)))
+        x = np.asarray(x, dtype=np.float64)
+        return 0.5 * (1.0 + np.array([math.erf(v) for v in (x / math.sqrt(2.0)).ravel()]).reshape(x.shape))
 
     kernels = np.zeros((len(BLUR_SIGMAS), rings, rings, width))
     # (sample i of the aligned ring lies at (i + 0.5) step, the middle of cell b at (b + 0.5) sector)
@@ -1034,28 +1057,28 @@ def blur_models(code_rhos: np.ndarray, samples: int, codes: np.ndarray) -> tuple
             for rho in code_rhos[g * per_ring:(g + 1) * per_ring]:
                 ang = phi((offsets + 0.5 * sector) * rho / sigma) - phi((offsets - 0.5 * sector) * rho / sigma)
                 for h in range(rings):
-                    rad = phi((edges[h + 1] - rho) / sigma) - phi((edges[h] - rho) / sigma)
+                    rad = float(phi((edges[h + 1] - rho) / sigma) - phi((edges[h] - rho) / sigma))
                     kernels[s, g, h] += 0.5 * rad * ang / per_ring
     signs = np.where(codes, 1.0, -1.0).reshape(len(codes), -1)  # (C, cells), unrotated
     inv_energy = np.empty((len(BLUR_SIGMAS), len(codes)))
+    # sample rows of each cell's window (the window is shorter than the ring: no sample twice)
+    rows = (spc * np.arange(n_bits)[:, None] + np.arange(BLUR_WINDOW_START, BLUR_WINDOW_END)[None, :]) % samples
     for s in range(len(BLUR_SIGMAS)):
-        w = np.zeros((rings, samples, rings * n_bits))  # the whole blurred profile of each cell
+        w = np.zeros((rings, samples, rings, n_bits))  # the whole blurred profile of each cell
         for g in range(rings):
             for h in range(rings):
-                for b in range(n_bits):
-                    idx = (b * spc + np.arange(BLUR_WINDOW_START, BLUR_WINDOW_END)) % samples
-                    np.add.at(w[g, :, h * n_bits + b], idx, kernels[s, g, h])
+                w[g, rows, h, np.arange(n_bits)[:, None]] = kernels[s, g, h][None, :]
         w -= w.mean(axis=1, keepdims=True)
-        w = w.reshape(rings * samples, -1)
-        profile = signs @ w.T  # (C, rings * samples)
-        inv_energy[s] = 1.0 / np.maximum(np.linalg.norm(profile, axis=1), 1e-12)
+        # (einsum rather than a BLAS product, whose start can cost tens of milliseconds)
+        profile = np.einsum("ci,ri->cr", signs, w.reshape(rings * samples, -1))  # (C, rings * samples)
+        inv_energy[s] = 1.0 / np.maximum(np.sqrt((profile * profile).sum(axis=1)), 1e-12)
     return kernels, inv_energy
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sector_centres,
                  rotated_t, chunks, min_contrast, max_bit_errors, min_code_margin, expected, nb_masks, nb_pop,
-                 blur_kernels, blur_inv_energy):
+                 word_index, blur_kernels, blur_inv_energy):
     """Test and decode one pattern from its grey values (one row of detector.read_patterns).
 
     values: (n_rings * ring_len + n_code_rhos * S + MARGIN_SAMPLES,) samples at
@@ -1069,7 +1092,9 @@ def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sec
     chunks[k, row] set where rotated_t[k * CHUNK_CELLS + i, row] is +1 (:func:`code_chunks`).
     Bit errors count misread sectors. With ``expected`` >= 0 (a code row // CODE_BITS) only that
     code is accepted, and the runner-up is found from nb_masks, nb_pop
-    (:func:`_best_two_expecting`, :class:`_PatternTables`) instead of by scoring every row.
+    (:func:`_best_two_expecting`, :class:`_PatternTables`) instead of by scoring every row; so is
+    a reading whose signs are exactly a robot code's row (word_index (2, R): every row's cells as
+    a bit word, sorted, and its row; (2, 1): not looked up).
 
     A reading that fails may still be read under a cable: when the card margin shows a line
     across the marker (:func:`margin_chord`), the cells along it that read dark carry no
@@ -1138,8 +1163,15 @@ def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sec
             norm += abs(v)
     norm = max(norm, 1e-9)
     partial = np.empty((chunks.shape[0], 1 << CHUNK_CELLS))
-    if expected >= 0:
-        best, best_row, second = _best_two_expecting(soft, expected, rotated_t, nb_masks, nb_pop, partial)
+    expect = expected
+    if expect < 0 and word_index.shape[1] > 1:
+        # a reading whose signs are exactly a robot code's row: that row is the best, and only its
+        # runner-up need be found, as in tracking (most readings of a full search)
+        row = _exact_row(soft, word_index)
+        if row >= 0 and row // n_bits < nb_masks.shape[0]:
+            expect = row // n_bits
+    if expect >= 0:
+        best, best_row, second = _best_two_expecting(soft, expect, rotated_t, nb_masks, nb_pop, partial)
     else:
         best, best_row, second = _best_two(soft, chunks, partial)
     if best_row < 0:  # (tracking: the expected code is not the best; read as the full search does)
@@ -1202,13 +1234,14 @@ def read_patterns_on_plane(gray, plane_centres, radii, pattern_local, to_norm, k
     contrast = np.empty(m)
     values = np.empty(pattern_local.shape[0])
     no_nb = np.zeros((1, 1), np.int64)
+    no_words = np.zeros((2, 1), np.int64)
     for i in range(m):
         _sample_pattern(gray, plane_centres[i, 0], plane_centres[i, 1], radii[i], pattern_local, to_norm, k, dist,
                         values)
         o, c, rot, err, mar, con, dark = read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin,
                                                       sector_centres, rotated, chunks, min_contrast, max_bit_errors,
-                                                      min_code_margin, -1, no_nb, no_nb, blur_kernels,
-                                                      blur_inv_energy)
+                                                      min_code_margin, -1, no_nb, no_nb, no_words,
+                                                      blur_kernels, blur_inv_energy)
         ok[i], code[i], rotation[i], errors[i], margin[i], contrast[i] = o, c, rot, err, mar, con
     return ok, code, rotation, errors, margin, contrast
 
@@ -1254,7 +1287,7 @@ def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays
                     k, dist, to_plane, to_norm, to_floor, pattern_local, n_rings, ring_len, n_code_rhos,
                     edge_cos, edge_sin, sector_centres, rotated, chunks, code_kinds, code_ids, min_contrast,
                     max_bit_errors, min_code_margin, robot_radii, landmark_radii, m_per_px, nb_masks, nb_pop,
-                    blur_kernels, blur_inv_energy):
+                    word_index, blur_kernels, blur_inv_energy):
     """Candidates (M) to markers on their planes: Localiser._on_planes after refine_edges, compiled.
 
     For each candidate ellipse (centres (M, 2), shapes (M, 3) px; from_centre (M,) bool; all
@@ -1265,7 +1298,8 @@ def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays
     the floor (``to_floor``). Robots must have the printed radii ``robot_radii`` (black disc,
     white centre; m) within 15 % and 25 %, landmarks ``landmark_radii``; with expected_ids (M,)
     >= 0 (tracking) a candidate must read as that robot (nb_masks, nb_pop: the neighbour tables
-    of :func:`read_pattern` for it, :meth:`_PatternTables.neighbours`; blur_kernels,
+    of :func:`read_pattern` for it, :meth:`_PatternTables.neighbours`, and word_index its look-up
+    of exact readings, :meth:`_PatternTables.word_index`; blur_kernels,
     blur_inv_energy: its blur-aware reading, :func:`blur_models`).
 
     Returns use (M,) bool, kind (M,), ids (M,), poses (M, 3) [x, y, heading], confidence (M,),
@@ -1303,7 +1337,8 @@ def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays
         _sample_pattern(gray, cx, cy, r_out, pattern_local, to_norm, k, dist, values)
         ok, row, rotation, errors, margin, _, centre_dark = read_pattern(
             values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sector_centres, rotated, chunks, min_contrast,
-            max_bit_errors, min_code_margin, expected_ids[i], nb_masks, nb_pop, blur_kernels, blur_inv_energy)
+            max_bit_errors, min_code_margin, expected_ids[i], nb_masks, nb_pop, word_index, blur_kernels,
+            blur_inv_energy)
         if not ok:
             continue
         kd = code_kinds[row]
@@ -1326,6 +1361,40 @@ def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays
         t = rms / m_per_px / 0.6
         conf[i] = min(max(margin / 0.35, 0.0), 1.0) * math.exp(-t * t) * (0.6 if errors > 0 else 1.0)
     return use, kind, ids, poses, conf, pix, shp
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _neighbour_table(words, own_rows):
+    """(masks, sizes) (E, R - 1) of :meth:`_PatternTables.neighbours`: for the row own_rows[e] of
+    each code e, words[row] ^ words[own] of every other row (words (R,): cell c at bit c), sorted
+    by its bits set (a counting sort: stable)."""
+    rows = words.shape[0]
+    masks = np.empty((own_rows.shape[0], rows - 1), np.int64)
+    sizes = np.empty((own_rows.shape[0], rows - 1), np.int64)
+    pop = np.empty(rows, np.int64)
+    for e in range(own_rows.shape[0]):
+        own = words[own_rows[e]]
+        counts = np.zeros(66, np.int64)
+        for r in range(rows):
+            m = words[r] ^ own
+            c = 0
+            while m:
+                m &= m - 1
+                c += 1
+            pop[r] = c
+            counts[c + 1] += 1
+        counts[1] -= 1  # (the code itself, the only row of no differing cell, is left out)
+        for c in range(1, 66):
+            counts[c] += counts[c - 1]
+        for r in range(rows):
+            c = pop[r]
+            if c == 0:
+                continue
+            i = counts[c]
+            masks[e, i] = words[r] ^ own
+            sizes[e, i] = c
+            counts[c] += 1
+    return masks, sizes
 
 
 # ----------------------------------------------------------------------------- callers' entry
@@ -1361,6 +1430,8 @@ class _PatternTables:
         self.robot_radii = np.array([g.black_outer, g.centre])
         self.landmark_radii = np.array([gl.black_outer, gl.centre])
         self.no_neighbours = np.zeros((1, 1), np.int64)
+        self.no_word_index = np.zeros((2, 1), np.int64)
+        self._word_index = None
         self.blur_kernels, self.blur_inv_energy = blur_models(
             np.asarray(detector._CODE_RHOS, dtype=np.float64), detector.CODE_SAMPLES, detector._ALL_CODES)
         self._neighbours = None
@@ -1372,25 +1443,25 @@ class _PatternTables:
         if self._neighbours is None:
             from testbed.vision import detector
 
-            cells, rows = self.rotated_t.shape
             n_bits = markers.CODE_BITS
-            words = ((self.rotated_t > 0).astype(np.int64) << np.arange(cells, dtype=np.int64)[:, None]).sum(axis=0)
+            words = self.words()
             robots = np.flatnonzero(self.kinds == detector.ROBOT)
-            masks = words[robots * n_bits][:, None] ^ words[None, :]  # (robots, rows)
-            sizes = np.zeros_like(masks)
-            for c in range(cells):
-                sizes += (masks >> c) & 1
-            keep = np.ones(rows, bool)
-            out_m = np.empty((len(robots), rows - 1), np.int64)
-            out_p = np.empty_like(out_m)
-            for i, e in enumerate(robots):
-                keep[:] = True
-                keep[e * n_bits] = False
-                m, p = masks[i, keep], sizes[i, keep]
-                order = np.argsort(p, kind="stable")
-                out_m[i], out_p[i] = m[order], p[order]
+            out_m, out_p = _neighbour_table(words, robots * n_bits)
             self._neighbours = (out_m, out_p)
         return self._neighbours
+
+    def words(self) -> np.ndarray:
+        """(R,) int64: each row of rotated_t as a bit word (cell c at bit c, set where +1)."""
+        cells = self.rotated_t.shape[0]
+        return ((self.rotated_t > 0).astype(np.int64) << np.arange(cells, dtype=np.int64)[:, None]).sum(axis=0)
+
+    def word_index(self) -> np.ndarray:
+        """(2, R) int64: the rows' bit words sorted, and the row of each (:func:`_exact_row`)."""
+        if self._word_index is None:
+            words = self.words()
+            order = np.argsort(words, kind="stable")
+            self._word_index = np.ascontiguousarray(np.vstack([words[order], order]).astype(np.int64))
+        return self._word_index
 
 
 _TABLES: _PatternTables | None = None
@@ -1430,7 +1501,7 @@ class PlaneMeasurer:
         (M,) bool; expected_ids (M,) (-1: any). Returns what :func:`measure_markers` returns."""
         t = self.tables
         expected_ids = np.ascontiguousarray(expected_ids, dtype=np.int64)
-        nb_masks, nb_pop = t.neighbours() if (expected_ids >= 0).any() else (t.no_neighbours, t.no_neighbours)
+        nb_masks, nb_pop = t.neighbours()
         return measure_markers(
             np.ascontiguousarray(gray), _f64(centres, (2,)), _f64(shapes, (3,)),
             np.ascontiguousarray(from_centre, dtype=np.bool_), bool(wide),
@@ -1439,4 +1510,4 @@ class PlaneMeasurer:
             self.to_floor, t.local, t.n_rings, t.ring_len, t.n_code_rhos, t.edge_cos, t.edge_sin,
             t.sector_centres, t.rotated_t, t.chunks, t.kinds, t.ids, float(settings.min_contrast),
             int(settings.max_bit_errors), float(settings.min_code_margin), t.robot_radii, t.landmark_radii,
-            self.m_per_px, nb_masks, nb_pop, t.blur_kernels, t.blur_inv_energy)
+            self.m_per_px, nb_masks, nb_pop, t.word_index(), t.blur_kernels, t.blur_inv_energy)

@@ -44,7 +44,8 @@ def read(values, blur=True):
     kernels, energy = (t.blur_kernels, t.blur_inv_energy) if blur else (t.blur_kernels[:0], t.blur_inv_energy[:0])
     return mm.read_pattern(values, t.n_rings, t.ring_len, t.n_code_rhos, t.edge_cos, t.edge_sin, t.sector_centres,
                            t.rotated_t, t.chunks, SETTINGS.min_contrast, SETTINGS.max_bit_errors,
-                           SETTINGS.min_code_margin, -1, t.no_neighbours, t.no_neighbours, kernels, energy)
+                           SETTINGS.min_code_margin, -1, t.no_neighbours, t.no_neighbours, t.no_word_index, kernels,
+                           energy)
 
 
 def without_margin(values):

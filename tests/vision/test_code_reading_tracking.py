@@ -12,13 +12,13 @@ from testbed.vision.localiser import Localiser
 from tests.vision.test_code_reading_cable import BLACK, SETTINGS, WHITE, pattern_values
 
 
-def _read(values, expected, min_contrast=SETTINGS.min_contrast, blur=True):
+def _read(values, expected, min_contrast=SETTINGS.min_contrast, blur=True, look_up=False):
     t = mm.tables()
-    nb = t.neighbours() if expected >= 0 else (t.no_neighbours, t.no_neighbours)
+    nb = t.neighbours() if expected >= 0 or look_up else (t.no_neighbours, t.no_neighbours)
     kernels, energy = (t.blur_kernels, t.blur_inv_energy) if blur else (t.blur_kernels[:0], t.blur_inv_energy[:0])
     return mm.read_pattern(values, t.n_rings, t.ring_len, t.n_code_rhos, t.edge_cos, t.edge_sin, t.sector_centres,
                            t.rotated_t, t.chunks, min_contrast, SETTINGS.max_bit_errors, SETTINGS.min_code_margin,
-                           expected, *nb, kernels, energy)
+                           expected, *nb, t.word_index() if look_up else t.no_word_index, kernels, energy)
 
 
 def test_expected_code_reading_matches_the_full_reading():
@@ -38,6 +38,9 @@ def test_expected_code_reading_matches_the_full_reading():
         full = _read(values, -1)
         tracked = _read(values, expected)
         assert tracked[:4] == full[:4] and abs(tracked[4] - full[4]) < 1e-9
+        # (and so does a full reading that looks its exact signs up, as measure_markers does)
+        looked_up = _read(values, -1, look_up=True)
+        assert looked_up[:4] == full[:4] and abs(looked_up[4] - full[4]) < 1e-9
         if full[0] and full[1] == expected:
             accepted += 1
         else:
