@@ -88,8 +88,10 @@ def test_blur_models_are_normalised_profiles():
 
 # 640x480, blur 1.5 px: the disc is about 21 px across and a code sector 2.3-3.3 px wide, so the
 # soft bits at the sector middles misread 1-3 sectors of robots 0, 2, 3 and 4 (only robot 1 was
-# found); their blurred profiles read them (true calibration).
-@pytest.mark.parametrize("name, seed, robots", [("vga-blur1.5", 1, [0, 2, 3, 4])])
+# found); their blurred profiles read them (true calibration). Seed 3, robots 1 and 5: the two
+# markers that only the one-ring reading at 0.60-0.77 disc radii had found, before the two-ring
+# codes needed samples in the inner ring (found by none of the readings since).
+@pytest.mark.parametrize("name, seed, robots", [("vga-blur1.5", 1, [0, 2, 3, 4]), ("vga-blur1.5", 3, [1, 5])])
 def test_once_missed_blurred_markers_are_found(name, seed, robots):
     sample = conditions.draw(name, seed)
     detections = Localiser(evaluate.true_calibration(sample), tracking=False).locate(sample.image)
