@@ -179,7 +179,7 @@ def calibrate_floor(image: np.ndarray, layout: dict[int, tuple[float, float]],
         # Circle fit on the floor: the true landmark centres, free of the ellipse-centre bias.
         on_floor, radii, _ = geometry.fit_concentric_circles(
             geometry.apply_homography(homography, outer), lms.edges.outer_w,
-            geometry.apply_homography(homography, inner), lms.edges.inner_w)
+            geometry.apply_homography(homography, inner), lms.edges.inner_w, lms.edges.outer_g, lms.edges.inner_g)
         centres = geometry.apply_homography(np.linalg.inv(homography), on_floor)
         # The RANSAC inliers only start the fit (a grossly misplaced landmark must not bend the
         # first centres); the calibration is the least-squares fit over every landmark found,
@@ -468,7 +468,7 @@ def _with_landmarks(raw, more):
     return RawMarkers(*(np.concatenate([getattr(raw, f), getattr(more, f)]) for f in
                         ("kind", "ids", "centres", "shapes")),
                       detector.EdgeFit(*(np.concatenate([getattr(raw.edges, f), getattr(more.edges, f)]) for f in
-                                         ("outer", "outer_w", "inner", "inner_w", "centres", "shapes", "valid", "rms"))),
+                                         detector.EdgeFit.FIELDS)),
                       *(np.concatenate([getattr(raw, f), getattr(more, f)]) for f in
                         ("margin", "bit_errors", "rms", "image_heading")))
 

@@ -666,6 +666,9 @@ class EdgeFit:
         outer_w, inner_w: their weights (M, P); 0 for rejected points.
         centres, shapes: the fitted outer ellipses ((M, 2), (M, 3)).
         valid: (M,) bool; rms: outer edge RMS residual (M,) px.
+        outer_g, inner_g: (M, P) grey values of each edge point's neighbouring code cell
+            (marker_measurement.OUTER_NEIGHBOUR_RHO, INNER_NEIGHBOUR_RHO), for the plane fit
+            (geometry.fit_concentric_circles_joined).
     """
 
     outer: np.ndarray
@@ -676,10 +679,13 @@ class EdgeFit:
     shapes: np.ndarray
     valid: np.ndarray
     rms: np.ndarray
+    outer_g: np.ndarray
+    inner_g: np.ndarray
+
+    FIELDS = ("outer", "outer_w", "inner", "inner_w", "centres", "shapes", "valid", "rms", "outer_g", "inner_g")
 
     def take(self, keep: np.ndarray) -> "EdgeFit":
-        return EdgeFit(*(getattr(self, f)[keep] for f in
-                         ("outer", "outer_w", "inner", "inner_w", "centres", "shapes", "valid", "rms")))
+        return EdgeFit(*(getattr(self, f)[keep] for f in self.FIELDS))
 
 
 def _edge_round(gray, centres, shapes, ux, uy, half_widths, polarity, min_step, steps=9):
@@ -783,6 +789,9 @@ def refine_edges(gray: np.ndarray, centres: np.ndarray, shapes: np.ndarray, sett
     res = geometry.radial_residuals(both_c, both_s, x, y)
     w = _drop_outliers(res, w)
     xo, yo, outer_w = x[:m], y[:m], w[:m]
+    # the grey of each edge point's neighbouring code cell, along its ray from the centre
+    outer_g = sample(gray, c[:, None, :] + marker_measurement.OUTER_NEIGHBOUR_RHO
+                     * (np.stack([xo, yo], axis=2) - c[:, None, :]))
     if final_fit:
         new_c, new_s, ok2 = geometry.fit_ellipses(xo, yo, outer_w)
         ok2 &= outer_w.sum(axis=1) >= 0.7 * p
@@ -794,14 +803,31 @@ def refine_edges(gray: np.ndarray, centres: np.ndarray, shapes: np.ndarray, sett
         res = res[:m]
         ok2 = True
     rms = np.sqrt((res * res * outer_w).sum(axis=1) / np.maximum(outer_w.sum(axis=1), 1))
-    inner_w = w[m:]
+    xi, yi, inner_w = x[m:], y[m:], w[m:]
     # With too few outer points (a dark robot top and blur wash out the card's thin white
-    # margin) the inner edge alone places the marker; the outer points get no weight.
+    # margin) the inner edge alone places the marker; the outer points get no weight, and the
+    # inner edge is located again around its own ellipse (see marker_measurement.refine_one).
     inner_only = outer_w.sum(axis=1) < marker_measurement.OUTER_SHARE * p
     outer_w = np.where(inner_only[:, None], 0.0, outer_w)
+    sel = np.flatnonzero(inner_only)
+    if len(sel):
+        xi, yi, inner_w, c, s = xi.copy(), yi.copy(), inner_w.copy(), c.copy(), s.copy()
+        active = np.ones(len(sel), bool)
+        for _ in range(marker_measurement.INNER_ONLY_ROUNDS):
+            ci, si, fitted = geometry.fit_ellipses(xi[sel], yi[sel], inner_w[sel])
+            active &= fitted  # (a row whose fit fails keeps its points, as the kernel's)
+            with np.errstate(invalid="ignore", divide="ignore"):  # (the failed rows' nan)
+                nx, ny, nw = _edge_round(gray, ci, si, ux, uy, hw_in[sel], -1.0, min_step, 9)
+                nw = _drop_outliers(geometry.radial_residuals(ci, si, nx, ny), nw)
+            rows = sel[active]
+            xi[rows], yi[rows], inner_w[rows] = nx[active], ny[active], nw[active]
+            c[rows], s[rows] = ci[active], si[active] / CENTRE_RHO
+    inner_g = sample(gray, c[:, None, :] + marker_measurement.INNER_NEIGHBOUR_RHO
+                     * (np.stack([xi, yi], axis=2) - c[:, None, :]))
     ok &= ok2 & (inner_w.sum(axis=1) >= marker_measurement.INNER_SHARE * p)
     ok &= ~inner_only | (inner_w.sum(axis=1) >= marker_measurement.INNER_ONLY_SHARE * p)
-    return EdgeFit(np.stack([xo, yo], axis=2), outer_w, np.stack([x[m:], y[m:]], axis=2), inner_w, c, s, ok, rms)
+    return EdgeFit(np.stack([xo, yo], axis=2), outer_w, np.stack([xi, yi], axis=2), inner_w, c, s, ok, rms,
+                   outer_g, inner_g)
 
 
 # ----------------------------------------------------------------------------- stage 3

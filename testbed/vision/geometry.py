@@ -274,21 +274,32 @@ def shape_apply(shapes: np.ndarray, local: np.ndarray) -> np.ndarray:
 
 # ----------------------------------------------------------------------------- circles
 def fit_concentric_circles(outer: np.ndarray, outer_w: np.ndarray, inner: np.ndarray,
-                           inner_w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Common centre of two circles through two point sets, one fit per row (Kasa's linear fit).
+                           inner_w: np.ndarray, outer_g: np.ndarray | None = None,
+                           inner_g: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Common centre of two circles through two point sets, one fit per row.
 
-    outer, inner (M, P, 2) with weights (M, P). Solves x^2 + y^2 + D x + E y + F_k = 0 with a
-    shared (D, E) and one F per circle by weighted least squares. Returns centres (M, 2), radii
-    (M, 2) [outer, inner] and the RMS radial residual (M,).
+    outer, inner (M, P, 2) with weights (M, P) and, optionally, the grey values (M, P) of each
+    point's neighbouring code cell (detector.EdgeFit.outer_g, inner_g). Kasa's linear fit
+    (x^2 + y^2 + D x + E y + F_k = 0, a shared (D, E) and one F per circle) starts a geometric
+    least-squares fit in which each point's distance from the centre is its circle's radius
+    plus a term linear in its neighbour's grey (see marker_measurement.fit_concentric, the
+    compiled form). Returns centres (M, 2), radii (M, 2) [outer, inner] (at the mean neighbour
+    grey) and the RMS radial residual (M,).
     """
+    g = None
+    if outer_g is not None:
+        g = np.concatenate([outer_g, inner_g], axis=1)
     return fit_concentric_circles_joined(np.concatenate([outer, inner], axis=1),
-                                         np.concatenate([outer_w, inner_w], axis=1), outer.shape[1])
+                                         np.concatenate([outer_w, inner_w], axis=1), outer.shape[1], g)
 
 
-def fit_concentric_circles_joined(pts: np.ndarray, w: np.ndarray, n_out: int
+def fit_concentric_circles_joined(pts: np.ndarray, w: np.ndarray, n_out: int, g: np.ndarray | None = None
                                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`fit_concentric_circles` of points (M, P, 2) and weights (M, P) whose first
-    ``n_out`` columns are the outer circle's and the rest the inner circle's."""
+    """:func:`fit_concentric_circles` of points (M, P, 2), weights (M, P) and neighbour greys
+    (M, P) (none: all alike) whose first ``n_out`` columns are the outer circle's and the rest
+    the inner circle's."""
+    from testbed.vision.marker_measurement import CONCENTRIC_STEPS, NEIGHBOUR_RIDGE
+
     ref = (pts * w[..., None]).sum(axis=1) / np.maximum(w.sum(axis=1), 1e-12)[:, None]
     p = pts - ref[:, None, :]
     # columns x, y, [outer], [inner], then the right-hand side -(x^2 + y^2): one product
@@ -303,9 +314,39 @@ def fit_concentric_circles_joined(pts: np.ndarray, w: np.ndarray, n_out: int
     centre_local = -0.5 * sol[:, :2]
     c2 = (centre_local * centre_local).sum(axis=1)
     radii = np.sqrt(np.maximum(c2[:, None] - sol[:, 2:4], 0.0))  # (M, 2) outer, inner
-    radii[:, 0] = np.where(w[:, :n_out].sum(axis=1) > 0, radii[:, 0], 0.0)  # (0: no outer points)
-    dist = np.sqrt(((p - centre_local[:, None, :]) ** 2).sum(axis=2))
-    dist[:, :n_out] -= radii[:, 0:1]
-    dist[:, n_out:] -= radii[:, 1:2]
+    # Geometric steps: distance = radius + term * (neighbour grey - its circle's mean)
+    m, n = w.shape
+    is_out = np.arange(n) < n_out
+    w_out, w_in = w[:, :n_out].sum(axis=1), w[:, n_out:].sum(axis=1)
+    if g is None:
+        g = np.zeros(w.shape)
+    g_mean = np.where(is_out[None, :], ((w * g)[:, :n_out].sum(axis=1) / np.maximum(w_out, 1e-12))[:, None],
+                      ((w * g)[:, n_out:].sum(axis=1) / np.maximum(w_in, 1e-12))[:, None])
+    gc = g - g_mean
+    jac = np.zeros((m, n, 6))
+    jac[:, :n_out, 2] = 1.0
+    jac[:, n_out:, 4] = 1.0
+    jac[:, :n_out, 3] = gc[:, :n_out]
+    jac[:, n_out:, 5] = gc[:, n_out:]
+    beta = np.zeros((m, 2))
+    centre = centre_local
+    for _ in range(CONCENTRIC_STEPS):
+        d = p - centre[:, None, :]
+        r = np.sqrt((d * d).sum(axis=2))
+        good = r > 0
+        wk = np.where(good, w, 0.0)
+        jac[..., :2] = d / np.where(good, r, 1.0)[..., None]
+        normal = np.einsum("mp,mpi,mpj->mij", wk, jac, jac)
+        normal[:, 3, 3] += NEIGHBOUR_RIDGE ** 2 * w_out
+        normal[:, 5, 5] += NEIGHBOUR_RIDGE ** 2 * w_in
+        right = np.einsum("mp,mpi,mp->mi", wk, jac, r)
+        step = solve_batched(normal, right[..., None])[..., 0]
+        centre = centre + step[:, :2]
+        radii = step[:, [2, 4]]
+        beta = step[:, [3, 5]]
+    radii[:, 0] = np.where(w_out > 0, radii[:, 0], 0.0)  # (0: no outer points)
+    dist = np.sqrt(((p - centre[:, None, :]) ** 2).sum(axis=2))
+    dist[:, :n_out] -= radii[:, 0:1] + beta[:, 0:1] * gc[:, :n_out]
+    dist[:, n_out:] -= radii[:, 1:2] + beta[:, 1:2] * gc[:, n_out:]
     rms = np.sqrt((dist * dist * w).sum(axis=1) / np.maximum(w.sum(axis=1), 1e-12))
-    return centre_local + ref, radii, rms
+    return centre + ref, radii, rms

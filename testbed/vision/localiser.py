@@ -516,7 +516,8 @@ class Localiser:
         to_plane = calib.normalised_to_plane(z)
         on_plane = geometry.undistort_and_map(edge_pixels, calib.camera_matrix, calib.distortion, to_plane)
         edge_w = np.concatenate([e.outer_w, e.inner_w], axis=1)
-        centres, radii, rms = geometry.fit_concentric_circles_joined(on_plane, edge_w, n_out)
+        edge_g = np.concatenate([e.outer_g, e.inner_g], axis=1)
+        centres, radii, rms = geometry.fit_concentric_circles_joined(on_plane, edge_w, n_out, edge_g)
         to_norm = calib.plane_to_normalised(z)
         g = markers.ROBOT_GEOMETRY
         inner_only = radii[:, 0] == 0.0
@@ -542,7 +543,7 @@ class Localiser:
         if len(lm):
             floor = calib.normalised_to_plane(0.0)
             on_floor = geometry.undistort_and_map(edge_pixels[lm], calib.camera_matrix, calib.distortion, floor)
-            c0, r0, rms0 = geometry.fit_concentric_circles_joined(on_floor, edge_w[lm], n_out)
+            c0, r0, rms0 = geometry.fit_concentric_circles_joined(on_floor, edge_w[lm], n_out, edge_g[lm])
             landmark[lm] = _radii_match(r0, markers.LANDMARK_GEOMETRY, inner_only[lm])
             xy[lm] = c0 if self.bias_correction else geometry.apply_homography(floor, calib.undistort(e.centres[lm]))
             rms[lm] = rms0

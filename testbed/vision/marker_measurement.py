@@ -39,6 +39,21 @@ DOT_RHO = markers.DOT_FRACTION / markers.BLACK_OUTER_FRACTION
 INNER_LIMIT = 0.45 * (INNER_RING_RHO - CENTRE_RHO)
 #: Samples across each edge window (edge_round's ``steps``).
 EDGE_STEPS = 9
+#: Where each edge point's neighbouring code cell is sampled, along its ray from the ellipse's
+#: centre, as a multiple of the edge's radius: the middle of the outer code ring for the outer
+#: edge, of the inner code ring for the inner edge. Under blur the code cell next to an edge
+#: moves it: the black ring between them is 4.5-5 mm wide, under 3 px at 720p, so the
+#: opposite-polarity edge of a white cell overlaps the edge's own gradient and pushes the outer
+#: edge out (the inner edge in) by up to 0.5 mm against a black cell at blur 1.5 px; since no
+#: code is symmetric that moves the centre (see fit_concentric).
+OUTER_NEIGHBOUR_RHO = 0.5 * (_R.code_split + _R.code_outer) / _R.black_outer
+INNER_NEIGHBOUR_RHO = 0.5 * (_R.code_inner + _R.code_split) / _R.centre
+#: Gauss-Newton steps of the geometric concentric fit after Kasa's linear start (one is within
+#: 0.01 mm of converged on the independent frames).
+CONCENTRIC_STEPS = 2
+#: Ridge (grey levels) on each edge's neighbour term: a neighbour grey that varies by less than
+#: this round the ring (one colour all round) leaves the term near zero.
+NEIGHBOUR_RIDGE = 2.0
 #: Code cells per look-up chunk of the code scoring (read_pattern): 2**7 partial sums per chunk.
 CHUNK_CELLS = 7
 #: Fraction of the code margin needed by a reading without misread sectors.
@@ -65,6 +80,8 @@ EXACT_INNER_RING_SHARE = 0.7
 OUTER_SHARE = 0.7
 INNER_SHARE = 0.6
 INNER_ONLY_SHARE = 0.85
+#: Rounds of the inner edge around its own ellipse for a marker placed by it alone (refine_one).
+INNER_ONLY_ROUNDS = 2
 
 
 # ----------------------------------------------------------------------------- sampling
@@ -309,12 +326,15 @@ def _fit_round(gray, e, ux, uy, half_width, polarity, min_step, min_count, xs, y
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def refine_one(gray, e, from_centre, wide, ux, uy, min_step, outer, outer_w, inner, inner_w):
+def refine_one(gray, e, from_centre, wide, ux, uy, min_step, outer, outer_w, inner, inner_w, outer_g, inner_g):
     """Sub-pixel outer and inner edges of one candidate (detector.refine_edges, final_fit False).
 
     e: [cx, cy, s11, s12, s22] the approximate ellipse (of the black disc, or of the white
-    centre when ``from_centre``), replaced by the outer ellipse of the first pass. Writes the
-    outer and inner edge points (P, 2) and weights (P,). Returns (valid, outer RMS residual px).
+    centre when ``from_centre``), replaced by the outer ellipse of the first pass (for a marker
+    placed by its inner edge alone, by that edge's ellipse scaled out). Writes the
+    outer and inner edge points (P, 2), weights (P,) and the grey values of their neighbouring
+    code cells (P,) (OUTER_NEIGHBOUR_RHO, INNER_NEIGHBOUR_RHO). Returns (valid, outer RMS
+    residual px).
     """
     p = ux.shape[0]
     xs = np.empty(p)
@@ -349,18 +369,37 @@ def refine_one(gray, e, from_centre, wide, ux, uy, min_step, outer, outer_w, inn
         outer[k, 1] = ys[k]
         outer_w[k] = ws[k]
         acc += res[k] * res[k] * ws[k]
+        outer_g[k] = bilinear(gray, e[0] + OUTER_NEIGHBOUR_RHO * (xs[k] - e[0]),
+                              e[1] + OUTER_NEIGHBOUR_RHO * (ys[k] - e[1]))
     rms = math.sqrt(acc / max(n_out, 1.0))
     c = CENTRE_RHO
     _edge_round(gray, e[0], e[1], c * e[2], c * e[3], c * e[4], ux, uy, hw_in, -1.0, min_step, xs, ys, ws)
     for k in range(p):
         res[k] = _radial_residual(e[0], e[1], c * e[2], c * e[3], c * e[4], xs[k], ys[k])
     n_in = _drop_outliers(res, ws)
+    inner_only = n_out < OUTER_SHARE * p
+    if inner_only:
+        # The inner edge alone places the marker. Its window lay on the outer ellipse scaled
+        # down, which the washed-out margin leaves up to a pixel or more off, and the centroid
+        # of a blurred edge in a window that narrow is pulled towards the window's middle: the
+        # inner edge is located again around its own ellipse.
+        for _ in range(INNER_ONLY_ROUNDS):
+            icx, icy, i11, i12, i22, fitted = fit_ellipse(xs, ys, ws)
+            if not fitted:
+                break
+            _edge_round(gray, icx, icy, i11, i12, i22, ux, uy, hw_in, -1.0, min_step, xs, ys, ws)
+            for k in range(p):
+                res[k] = _radial_residual(icx, icy, i11, i12, i22, xs[k], ys[k])
+            n_in = _drop_outliers(res, ws)
+            e[0], e[1], e[2], e[3], e[4] = icx, icy, i11 / c, i12 / c, i22 / c
     for k in range(p):
         inner[k, 0] = xs[k]
         inner[k, 1] = ys[k]
         inner_w[k] = ws[k]
-    if n_out < OUTER_SHARE * p:
-        # the inner edge alone: the outer points (few, likely biased) get no weight
+        inner_g[k] = bilinear(gray, e[0] + INNER_NEIGHBOUR_RHO * (xs[k] - e[0]),
+                              e[1] + INNER_NEIGHBOUR_RHO * (ys[k] - e[1]))
+    if inner_only:
+        # the outer points (few, likely biased) get no weight
         ok = ok and n_in >= INNER_ONLY_SHARE * p
         for k in range(p):
             outer_w[k] = 0.0
@@ -373,7 +412,8 @@ def refine_edges(gray, centres, shapes, from_centre, wide, rays, min_step):
     """:func:`testbed.vision.detector.refine_edges` with ``final_fit=False``, compiled.
 
     centres (M, 2), shapes (M, 3), from_centre (M,) bool. Returns outer (M, P, 2), outer_w
-    (M, P), inner (M, P, 2), inner_w (M, P), centres (M, 2), shapes (M, 3), valid (M,), rms (M,).
+    (M, P), inner (M, P, 2), inner_w (M, P), centres (M, 2), shapes (M, 3), valid (M,), rms (M,),
+    outer_g (M, P), inner_g (M, P) (the neighbouring code cells' grey values).
     """
     m = centres.shape[0]
     ux, uy = _directions(rays)
@@ -381,6 +421,8 @@ def refine_edges(gray, centres, shapes, from_centre, wide, rays, min_step):
     inner = np.empty((m, rays, 2))
     outer_w = np.empty((m, rays))
     inner_w = np.empty((m, rays))
+    outer_g = np.empty((m, rays))
+    inner_g = np.empty((m, rays))
     out_c = np.empty((m, 2))
     out_s = np.empty((m, 3))
     valid = np.empty(m, np.bool_)
@@ -390,10 +432,10 @@ def refine_edges(gray, centres, shapes, from_centre, wide, rays, min_step):
         e[0], e[1] = centres[i, 0], centres[i, 1]
         e[2], e[3], e[4] = shapes[i, 0], shapes[i, 1], shapes[i, 2]
         valid[i], rms[i] = refine_one(gray, e, from_centre[i], wide, ux, uy, min_step,
-                                      outer[i], outer_w[i], inner[i], inner_w[i])
+                                      outer[i], outer_w[i], inner[i], inner_w[i], outer_g[i], inner_g[i])
         out_c[i, 0], out_c[i, 1] = e[0], e[1]
         out_s[i, 0], out_s[i, 1], out_s[i, 2] = e[2], e[3], e[4]
-    return outer, outer_w, inner, inner_w, out_c, out_s, valid, rms
+    return outer, outer_w, inner, inner_w, out_c, out_s, valid, rms, outer_g, inner_g
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -462,24 +504,35 @@ def map_and_distort(x, y, h, k, dist):
 
 # ----------------------------------------------------------------------------- circles
 @njit(cache=True, nogil=True, error_model="numpy")
-def fit_concentric(px, py, w, n_out):
-    """Common centre of two circles (Kasa's linear fit), as geometry.fit_concentric_circles_joined.
+def fit_concentric(px, py, w, n_out, g):
+    """Common centre of two circles, as geometry.fit_concentric_circles_joined.
 
-    px, py, w (P,): points and weights, the first ``n_out`` of the outer circle, the rest of the
-    inner one. Returns (cx, cy, r_outer, r_inner, rms).
+    px, py, w, g (P,): points, weights and their neighbouring code cells' grey values, the
+    first ``n_out`` of the outer circle, the rest of the inner one. Kasa's linear fit starts
+    CONCENTRIC_STEPS Gauss-Newton steps of the geometric fit: each point's distance from the
+    centre is its circle's radius plus that circle's term linear in the neighbour grey (its
+    circle's weighted mean taken off), which takes out the code's pull on the blurred edges
+    (OUTER_NEIGHBOUR_RHO). The geometric fit weighs both circles' points alike, where Kasa's
+    weighs each by its circle's squared radius (the outer, 27 mm against 8 mm, 11 times the
+    inner). Returns (cx, cy, r_outer, r_inner, rms): the radii at the mean neighbour grey.
     """
     n = px.shape[0]
     rx, ry, total = _weighted_centroid(px, py, w, 1e-12)
-    a = np.zeros((4, 4))
-    b = np.zeros(4)
+    a = np.zeros((6, 6))
+    b = np.zeros(6)
     d = np.zeros(4)
     w_out = 0.0
+    g_out = 0.0
+    g_in = 0.0
     for k in range(n):
         wk = w[k]
         if wk == 0.0:
             continue
         if k < n_out:
             w_out += wk
+            g_out += wk * g[k]
+        else:
+            g_in += wk * g[k]
         x = px[k] - rx
         y = py[k] - ry
         d[0] = x
@@ -492,33 +545,78 @@ def fit_concentric(px, py, w, n_out):
             b[i] += wi * rhs
             for j in range(4):
                 a[i, j] += wi * d[j]
-    sol, ok = _solve_ridged(a, b)
+    sol, ok = _solve_ridged(a[:4, :4], b[:4])
     if not ok:
         return rx, ry, 0.0, 0.0, math.inf
     cx = -0.5 * sol[0]
     cy = -0.5 * sol[1]
     c2 = cx * cx + cy * cy
-    r_out = math.sqrt(max(c2 - sol[2], 0.0)) if w_out > 0.0 else 0.0  # (0: no outer points)
+    r_out = math.sqrt(max(c2 - sol[2], 0.0))
     r_in = math.sqrt(max(c2 - sol[3], 0.0))
+    w_in = total - w_out
+    g_out /= max(w_out, 1e-12)
+    g_in /= max(w_in, 1e-12)
+    beta_out = 0.0
+    beta_in = 0.0
+    idx = np.zeros(4, np.int64)
+    for _ in range(CONCENTRIC_STEPS):
+        # unknowns: centre step (2), outer radius and term, inner radius and term
+        a[:, :] = 0.0
+        b[:] = 0.0
+        for k in range(n):
+            wk = w[k]
+            if wk == 0.0:
+                continue
+            dx = px[k] - rx - cx
+            dy = py[k] - ry - cy
+            r = math.sqrt(dx * dx + dy * dy)
+            if not r > 0.0:
+                continue
+            d[0] = dx / r
+            d[1] = dy / r
+            d[2] = 1.0
+            first = 2 if k < n_out else 4
+            d[3] = g[k] - (g_out if k < n_out else g_in)
+            idx[0], idx[1], idx[2], idx[3] = 0, 1, first, first + 1
+            for i in range(4):
+                wi = wk * d[i]
+                b[idx[i]] += wi * r
+                for j in range(4):
+                    a[idx[i], idx[j]] += wi * d[j]
+        a[3, 3] += NEIGHBOUR_RIDGE * NEIGHBOUR_RIDGE * w_out
+        a[5, 5] += NEIGHBOUR_RIDGE * NEIGHBOUR_RIDGE * w_in
+        step, ok = _solve_ridged(a, b)
+        if not ok:
+            break
+        cx += step[0]
+        cy += step[1]
+        r_out, beta_out, r_in, beta_in = step[2], step[3], step[4], step[5]
+    if not w_out > 0.0:
+        r_out = 0.0  # (0: no outer points)
     acc = 0.0
     for k in range(n):
         dx = px[k] - rx - cx
         dy = py[k] - ry - cy
-        dd = math.sqrt(dx * dx + dy * dy) - (r_out if k < n_out else r_in)
+        if k < n_out:
+            dd = math.sqrt(dx * dx + dy * dy) - r_out - beta_out * (g[k] - g_out)
+        else:
+            dd = math.sqrt(dx * dx + dy * dy) - r_in - beta_in * (g[k] - g_in)
         acc += dd * dd * w[k]
     return cx + rx, cy + ry, r_out, r_in, math.sqrt(acc / total)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _fit_on_plane(outer, outer_w, inner, inner_w, k, dist, to_plane, qx, qy, qw):
+def _fit_on_plane(outer, outer_w, inner, inner_w, outer_g, inner_g, k, dist, to_plane, qx, qy, qw, qg):
     """Both edges mapped onto a plane and the concentric fit there: (cx, cy, r_out, r_in, rms)."""
     p = outer.shape[0]
     for j in range(p):
         qx[j], qy[j] = undistort_and_map(outer[j, 0], outer[j, 1], k, dist, to_plane)
         qw[j] = outer_w[j]
+        qg[j] = outer_g[j]
         qx[p + j], qy[p + j] = undistort_and_map(inner[j, 0], inner[j, 1], k, dist, to_plane)
         qw[p + j] = inner_w[j]
-    return fit_concentric(qx, qy, qw, p)
+        qg[p + j] = inner_g[j]
+    return fit_concentric(qx, qy, qw, p, qg)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -827,9 +925,12 @@ def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays
     inner = np.empty((rays, 2))
     outer_w = np.empty(rays)
     inner_w = np.empty(rays)
+    outer_g = np.empty(rays)
+    inner_g = np.empty(rays)
     qx = np.empty(2 * rays)
     qy = np.empty(2 * rays)
     qw = np.empty(2 * rays)
+    qg = np.empty(2 * rays)
     values = np.empty(pattern_local.shape[0])
     e = np.empty(5)
     use = np.zeros(m, np.bool_)
@@ -842,12 +943,14 @@ def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays
     for i in range(m):
         e[0], e[1] = centres[i, 0], centres[i, 1]
         e[2], e[3], e[4] = shapes[i, 0], shapes[i, 1], shapes[i, 2]
-        valid, _ = refine_one(gray, e, from_centre[i], wide, ux, uy, min_step, outer, outer_w, inner, inner_w)
+        valid, _ = refine_one(gray, e, from_centre[i], wide, ux, uy, min_step, outer, outer_w, inner, inner_w,
+                              outer_g, inner_g)
         pix[i, 0], pix[i, 1] = e[0], e[1]
         shp[i, 0], shp[i, 1], shp[i, 2] = e[2], e[3], e[4]
         if not valid:
             continue
-        cx, cy, r_out, r_in, rms = _fit_on_plane(outer, outer_w, inner, inner_w, k, dist, to_plane, qx, qy, qw)
+        cx, cy, r_out, r_in, rms = _fit_on_plane(outer, outer_w, inner, inner_w, outer_g, inner_g, k, dist, to_plane,
+                                                 qx, qy, qw, qg)
         inner_only = r_out == 0.0
         r_out = pattern_radius(r_out, r_in, robot_radii)
         _sample_pattern(gray, cx, cy, r_out, pattern_local, to_norm, k, dist, values)
@@ -866,7 +969,8 @@ def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays
             if not radii_match(r_out, r_in, robot_radii, inner_only):
                 continue
         else:
-            cx, cy, r_out, r_in, rms = _fit_on_plane(outer, outer_w, inner, inner_w, k, dist, to_floor, qx, qy, qw)
+            cx, cy, r_out, r_in, rms = _fit_on_plane(outer, outer_w, inner, inner_w, outer_g, inner_g, k, dist,
+                                                     to_floor, qx, qy, qw, qg)
             if not radii_match(r_out, r_in, landmark_radii, inner_only):
                 continue
         use[i] = True

@@ -76,12 +76,19 @@ def test_concentric_circle_fit_matches_numpy():
     ring = np.stack([np.cos(t), np.sin(t)], -1)[None]
     pts = np.concatenate([c + r_out * ring, c + r_in * ring], axis=1) + rng.normal(0, 2e-5, (m, 2 * p, 2))
     w = (rng.uniform(0, 1, (m, 2 * p)) > 0.15).astype(float)
-    centres, radii, rms = geometry.fit_concentric_circles_joined(pts, w, p)
+    # neighbour greys: a code-like pattern that moves the points radially by 5e-6 m per 100 levels
+    g = rng.choice([30.0, 200.0], (m, 2 * p)) + rng.normal(0, 3, (m, 2 * p))
+    pts += (5e-8 * g)[..., None] * np.concatenate([ring, ring], axis=1)
+    w[1, :p] = 0.0  # no outer points (a marker placed by its inner edge alone)
+    centres, radii, rms = geometry.fit_concentric_circles_joined(pts, w, p, g)
     for i in range(m):
-        cx, cy, ro, ri, e = mm.fit_concentric(pts[i, :, 0].copy(), pts[i, :, 1].copy(), w[i], p)
+        cx, cy, ro, ri, e = mm.fit_concentric(pts[i, :, 0].copy(), pts[i, :, 1].copy(), w[i], p, g[i])
         assert np.abs([cx - centres[i, 0], cy - centres[i, 1]]).max() < 1e-10
         assert np.abs([ro - radii[i, 0], ri - radii[i, 1]]).max() < 1e-10
         assert abs(e - rms[i]) < 1e-10
+    assert radii[1, 0] == 0.0 and radii[1, 1] > 0.0
+    # the centre is the true one within the noise (2e-5 m per point) despite the grey's pull
+    assert np.abs(centres - c[:, 0]).max() < 1.5e-5
 
 
 def test_undistortion_and_projection_match_opencv_and_geometry():
@@ -119,7 +126,7 @@ def test_compiled_edges_match_refine_edges(candidates):
     for gray, c, s, fc in frames:
         for wide in (False, True):
             ref = detector.refine_edges(gray, c, s, loc.settings, fc, wide_first=wide, final_fit=False)
-            outer, outer_w, inner, inner_w, centres, shapes, valid, rms = mm.refine_edges(
+            outer, outer_w, inner, inner_w, centres, shapes, valid, rms, outer_g, inner_g = mm.refine_edges(
                 gray, c, s, fc, wide, loc.settings.rays, 0.5 * loc.settings.min_contrast)
             ok = ref.valid & valid
             # Validity may differ only on a candidate right at a threshold (none on these frames
@@ -137,6 +144,11 @@ def test_compiled_edges_match_refine_edges(candidates):
             full = ok & (outer_w.sum(axis=1) > 0) & (ref.outer_w.sum(axis=1) > 0)
             assert np.abs(centres - ref.centres)[full].max() < 0.02
             assert np.abs(shapes - ref.shapes)[full].max() < 0.02
+            # neighbour greys of the points both keep, on the rows whose ellipses agree: the same
+            # sampling points but for the edge points' differences (and cv2.remap's rounding)
+            go = (outer_g - ref.outer_g)[both & full[:, None]]
+            gi = (inner_g - ref.inner_g)[full[:, None] & (ref.inner_w > 0) & (inner_w > 0)]
+            assert np.sqrt(np.mean(go ** 2)) < 1.0 and np.sqrt(np.mean(gi ** 2)) < 1.0
             # at most a point or two per edge sits at the outlier limit and flips
             assert (np.abs(outer_w - ref.outer_w)[ok].sum(axis=1) <= 2).all()
             assert (np.abs(inner_w - ref.inner_w)[ok].sum(axis=1) <= 2).all()
@@ -157,7 +169,8 @@ def test_compiled_pattern_reading_matches_read_patterns(candidates, bench_calibr
         plane = geometry.undistort_and_map(edge_px, calib.camera_matrix, calib.distortion,
                                            calib.normalised_to_plane(z))
         centres, radii, _ = geometry.fit_concentric_circles_joined(
-            plane, np.concatenate([e.outer_w, e.inner_w], axis=1), e.outer.shape[1])
+            plane, np.concatenate([e.outer_w, e.inner_w], axis=1), e.outer.shape[1],
+            np.concatenate([e.outer_g, e.inner_g], axis=1))
 
         def to_pixels(local):
             return calib.distort(geometry.apply_homography(to_norm, centres[:, None, :] + local[None] * radii[:, 0:1, None]))
@@ -205,7 +218,7 @@ def test_degenerate_candidates_are_rejected_without_errors(candidates):
     shapes = np.array([[0.0, 0.0, 0.0], [5.0, 0.0, 5.0], [8.0, 0.0, 8.0], [1e9, 0.0, 1e9], [4.0, 4.0, 4.0]])
     found = loc._measure(gray, centres, shapes, np.array([True, False, False, True, False]))
     assert len(found.ids) == 0
-    outer, outer_w, inner, inner_w, c, s, valid, rms = mm.refine_edges(
+    outer, outer_w, inner, inner_w, c, s, valid, rms, outer_g, inner_g = mm.refine_edges(
         gray, centres, shapes, np.zeros(5, bool), True, 32, 15.0)
     assert not valid.any()
     assert mm.fit_ellipse(np.zeros(4), np.zeros(4), np.zeros(4))[5] is False
