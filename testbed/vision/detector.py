@@ -809,7 +809,7 @@ def refine_edges(gray: np.ndarray, centres: np.ndarray, shapes: np.ndarray, sett
     # inner edge is located again around its own ellipse (see marker_measurement.refine_one).
     inner_only = outer_w.sum(axis=1) < marker_measurement.OUTER_SHARE * p
     outer_w = np.where(inner_only[:, None], 0.0, outer_w)
-    sel = np.flatnonzero(inner_only)
+    sel = np.flatnonzero(inner_only & (inner_w.sum(axis=1) >= marker_measurement.INNER_SHARE * p))
     if len(sel):
         xi, yi, inner_w, c, s = xi.copy(), yi.copy(), inner_w.copy(), c.copy(), s.copy()
         active = np.ones(len(sel), bool)
@@ -828,6 +828,29 @@ def refine_edges(gray: np.ndarray, centres: np.ndarray, shapes: np.ndarray, sett
     ok &= ~inner_only | (inner_w.sum(axis=1) >= marker_measurement.INNER_ONLY_SHARE * p)
     return EdgeFit(np.stack([xo, yo], axis=2), outer_w, np.stack([xi, yi], axis=2), inner_w, c, s, ok, rms,
                    outer_g, inner_g)
+
+
+def refine_rotations(code: np.ndarray, rows: np.ndarray, rotation: np.ndarray) -> np.ndarray:
+    """Rotations (M,) rad of decoded patterns from the signed steps at their own codes' sector
+    edges (the NumPy reference of marker_measurement.refine_rotation).
+
+    code: (M, CODE_RINGS, S) grey values of each code ring (the mean over its sampling radii,
+    at read_patterns' code angles); rows: (M,) rows of the code table (robots, then landmarks);
+    rotation: (M,) the readings' rotations.
+    """
+    n_bits = markers.CODE_BITS
+    samples = code.shape[2]
+    sector, step = 2 * np.pi / n_bits, 2 * np.pi / samples
+    # each gap after a code sample, and its nearest sector boundary under the rotation
+    a = (np.arange(samples) + 0.5 - _SECTOR_CENTRE_SAMPLES[0]) * step + 0.5 * sector - rotation[:, None]
+    b = np.floor(a / sector + 0.5).astype(int) % n_bits  # (M, S)
+    cells = np.where(_ALL_CODES[rows], 1.0, -1.0)  # (M, rings, 14)
+    idx = np.broadcast_to(b[:, None, :], code.shape)
+    change = (np.take_along_axis(cells, idx, axis=2) - np.take_along_axis(cells, (idx - 1) % n_bits, axis=2))
+    steps = (change * (np.roll(code, -1, axis=2) - code)).sum(axis=1)  # (M, S)
+    pc, ps = (steps * _EDGE_COS).sum(axis=1), (steps * _EDGE_SIN).sum(axis=1)
+    delta = np.angle(np.exp(1j * (np.arctan2(ps, pc) - n_bits * rotation)))
+    return np.where(np.hypot(pc, ps) > 0, np.angle(np.exp(1j * (rotation + delta / n_bits))), rotation)
 
 
 # ----------------------------------------------------------------------------- stage 3

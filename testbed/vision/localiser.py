@@ -548,10 +548,18 @@ class Localiser:
             xy[lm] = c0 if self.bias_correction else geometry.apply_homography(floor, calib.undistort(e.centres[lm]))
             rms[lm] = rms0
         use = np.flatnonzero(robot | landmark)
+        # the heading from the signed steps at the decoded code's own sector edges
+        # (marker_measurement.refine_rotation)
+        rotation = readings.rotation.copy()
+        if len(use):
+            values = detector.sample(gray, to_pixels(detector._PATTERN_LOCAL)[use])
+            code = values[:, detector._N_RING:].reshape(len(use), markers.CODE_RINGS, -1, detector.CODE_SAMPLES)
+            rows = np.where(readings.kind[use] == LANDMARK, len(markers.ROBOT_IDS), 0) + readings.ids[use]
+            rotation[use] = detector.refine_rotations(code.mean(axis=2), rows, readings.rotation[use])
         m_per_px = self._metres_per_pixel(z)
         conf = (np.clip(readings.margin / 0.35, 0.0, 1.0) * np.exp(-((rms / m_per_px / 0.6) ** 2))
                 * np.where(readings.bit_errors > 0, 0.6, 1.0))
-        poses = np.column_stack([xy, readings.rotation])
+        poses = np.column_stack([xy, rotation])
         return _Found(readings.kind[use], readings.ids[use], poses[use], conf[use], e.centres[use], e.shapes[use])
 
 

@@ -50,7 +50,7 @@ OUTER_NEIGHBOUR_RHO = 0.5 * (_R.code_split + _R.code_outer) / _R.black_outer
 INNER_NEIGHBOUR_RHO = 0.5 * (_R.code_inner + _R.code_split) / _R.centre
 #: Gauss-Newton steps of the geometric concentric fit after Kasa's linear start (one is within
 #: 0.01 mm of converged on the independent frames).
-CONCENTRIC_STEPS = 2
+CONCENTRIC_STEPS = 1
 #: Ridge (grey levels) on each edge's neighbour term: a neighbour grey that varies by less than
 #: this round the ring (one colour all round) leaves the term near zero.
 NEIGHBOUR_RIDGE = 2.0
@@ -378,7 +378,7 @@ def refine_one(gray, e, from_centre, wide, ux, uy, min_step, outer, outer_w, inn
         res[k] = _radial_residual(e[0], e[1], c * e[2], c * e[3], c * e[4], xs[k], ys[k])
     n_in = _drop_outliers(res, ws)
     inner_only = n_out < OUTER_SHARE * p
-    if inner_only:
+    if inner_only and n_in >= INNER_SHARE * p:  # (not for the many candidates that are no marker)
         # The inner edge alone places the marker. Its window lay on the outer ellipse scaled
         # down, which the washed-out margin leaves up to a pixel or more off, and the centroid
         # of a blurred edge in a window that narrow is pulled towards the window's middle: the
@@ -901,6 +901,54 @@ def _sample_pattern(gray, cx, cy, radius, pattern_local, to_norm, k, dist, value
 
 # ----------------------------------------------------------------------------- whole markers
 @njit(cache=True, nogil=True, error_model="numpy")
+def refine_rotation(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sector_centres, rotated_t, row,
+                    rotation):
+    """The rotation (rad, in (-pi, pi]) of a decoded pattern, from the signed steps at its own
+    code's sector edges.
+
+    values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sector_centres, rotated_t: as
+    :func:`read_pattern`; row, rotation: its code row and rotation. The reading's phase is the
+    14-fold circular mean of every gap's absolute step, so each gap between code samples adds
+    its noise, always positive, where no sector edge is. Here each gap belongs to the sector
+    boundary nearest to it under ``rotation``; only the boundaries where the decoded code
+    changes colour count, each gap's step signed by the colour change expected there, so that
+    noise averages out (on the hard 720p frames the heading error at the true centre halves).
+    """
+    n_bits = sector_centres.shape[0]
+    samples = edge_cos.shape[0]
+    code_rings = rotated_t.shape[0] // n_bits
+    per_ring = n_code_rhos // code_rings
+    base = n_rings * ring_len
+    sector = 2.0 * math.pi / n_bits
+    step = 2.0 * math.pi / samples
+    col = row * n_bits  # (the code at rotation 0)
+    pc = 0.0
+    ps = 0.0
+    for j in range(samples):
+        # the gap after sample j (fractional sample index j + 0.5) and its nearest boundary b,
+        # between sectors b - 1 and b (sample index u lies at (u - sector_centres[0]) step + sector / 2)
+        a = (j + 0.5 - sector_centres[0]) * step + 0.5 * sector - rotation
+        b = int(math.floor(a / sector + 0.5)) % n_bits
+        before = (b - 1) % n_bits
+        nxt = (j + 1) % samples
+        for g in range(code_rings):
+            change = rotated_t[g * n_bits + b, col] - rotated_t[g * n_bits + before, col]
+            if change == 0.0:
+                continue
+            d = 0.0
+            for r in range(g * per_ring, (g + 1) * per_ring):
+                d += values[base + r * samples + nxt] - values[base + r * samples + j]
+            pc += change * d * edge_cos[j]
+            ps += change * d * edge_sin[j]
+    if not math.hypot(pc, ps) > 0.0:
+        return rotation
+    delta = math.atan2(ps, pc) - n_bits * rotation
+    delta = math.atan2(math.sin(delta), math.cos(delta))
+    out = rotation + delta / n_bits
+    return math.atan2(math.sin(out), math.cos(out))
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays, min_step,
                     k, dist, to_plane, to_norm, to_floor, pattern_local, n_rings, ring_len, n_code_rhos,
                     edge_cos, edge_sin, sector_centres, rotated, chunks, code_kinds, code_ids, min_contrast,
@@ -973,6 +1021,8 @@ def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays
                                                      to_floor, qx, qy, qw, qg)
             if not radii_match(r_out, r_in, landmark_radii, inner_only):
                 continue
+        rotation = refine_rotation(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sector_centres, rotated,
+                                   row, rotation)
         use[i] = True
         kind[i] = kd
         ids[i] = code_ids[row]
