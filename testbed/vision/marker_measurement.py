@@ -454,8 +454,8 @@ def _directions(rays):
 def undistort_and_map(u, v, k, dist, h):
     """Point on a plane (x, y) of distorted pixel (u, v): undistorted, then homography h (3, 3).
 
-    The normalised point whose distorted image is (u, v), found by Newton's method (three or
-    four steps where OpenCV's fixed-point iteration takes ten or more), to within 1e-10 px as
+    The normalised point whose distorted image is (u, v), found by Newton's method (two or
+    three steps where OpenCV's fixed-point iteration takes ten or more), to within 1e-10 px as
     with the criteria of :func:`testbed.vision.geometry.undistort_and_map`; skew is ignored, as
     ``cv2.undistortPoints`` does, so the numbers are the same to 1e-9.
     """
@@ -466,6 +466,13 @@ def undistort_and_map(u, v, k, dist, h):
     x = xd0
     y = yd0
     if k1 != 0.0 or k2 != 0.0 or p1 != 0.0 or p2 != 0.0 or k3 != 0.0:
+        # start from the radial model's first-order inverse: a step or two fewer than from the
+        # distorted point itself
+        r2 = x * x + y * y
+        start = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        if start > 0.1:
+            x /= start
+            y /= start
         for _ in range(20):
             r2 = x * x + y * y
             radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
@@ -558,11 +565,13 @@ def fit_concentric(px, py, w, n_out, g):
     g_in /= max(w_in, 1e-12)
     beta_out = 0.0
     beta_in = 0.0
-    idx = np.zeros(4, np.int64)
     for _ in range(CONCENTRIC_STEPS):
-        # unknowns: centre step (2), outer radius and term, inner radius and term
-        a[:, :] = 0.0
-        b[:] = 0.0
+        # unknowns: centre step (2), outer radius and term, inner radius and term; the normal
+        # equations from sums over each circle's points (unit vectors u from the centre,
+        # distances r, centred neighbour greys h)
+        sxx = sxy = syy = sxr = syr = 0.0
+        ow = ox = oy = oh = ohx = ohy = ohh = orr = ohr = 0.0
+        iw = ix = iy = ih = ihx = ihy = ihh = irr = ihr = 0.0
         for k in range(n):
             wk = w[k]
             if wk == 0.0:
@@ -572,19 +581,49 @@ def fit_concentric(px, py, w, n_out, g):
             r = math.sqrt(dx * dx + dy * dy)
             if not r > 0.0:
                 continue
-            d[0] = dx / r
-            d[1] = dy / r
-            d[2] = 1.0
-            first = 2 if k < n_out else 4
-            d[3] = g[k] - (g_out if k < n_out else g_in)
-            idx[0], idx[1], idx[2], idx[3] = 0, 1, first, first + 1
-            for i in range(4):
-                wi = wk * d[i]
-                b[idx[i]] += wi * r
-                for j in range(4):
-                    a[idx[i], idx[j]] += wi * d[j]
-        a[3, 3] += NEIGHBOUR_RIDGE * NEIGHBOUR_RIDGE * w_out
-        a[5, 5] += NEIGHBOUR_RIDGE * NEIGHBOUR_RIDGE * w_in
+            ux = dx / r
+            uy = dy / r
+            wx = wk * ux
+            wy = wk * uy
+            sxx += wx * ux
+            sxy += wx * uy
+            syy += wy * uy
+            sxr += wx * r
+            syr += wy * r
+            if k < n_out:
+                h = g[k] - g_out
+                wh = wk * h
+                ow += wk
+                ox += wx
+                oy += wy
+                oh += wh
+                ohx += wh * ux
+                ohy += wh * uy
+                ohh += wh * h
+                orr += wk * r
+                ohr += wh * r
+            else:
+                h = g[k] - g_in
+                wh = wk * h
+                iw += wk
+                ix += wx
+                iy += wy
+                ih += wh
+                ihx += wh * ux
+                ihy += wh * uy
+                ihh += wh * h
+                irr += wk * r
+                ihr += wh * r
+        a[0, 0], a[0, 1], a[1, 1] = sxx, sxy, syy
+        a[0, 2], a[1, 2], a[0, 3], a[1, 3] = ox, oy, ohx, ohy
+        a[0, 4], a[1, 4], a[0, 5], a[1, 5] = ix, iy, ihx, ihy
+        a[2, 2], a[2, 3], a[3, 3] = ow, oh, ohh + NEIGHBOUR_RIDGE * NEIGHBOUR_RIDGE * w_out
+        a[4, 4], a[4, 5], a[5, 5] = iw, ih, ihh + NEIGHBOUR_RIDGE * NEIGHBOUR_RIDGE * w_in
+        a[2, 4] = a[2, 5] = a[3, 4] = a[3, 5] = 0.0
+        for i in range(6):
+            for j in range(i):
+                a[i, j] = a[j, i]
+        b[0], b[1], b[2], b[3], b[4], b[5] = sxr, syr, orr, ohr, irr, ihr
         step, ok = _solve_ridged(a, b)
         if not ok:
             break
@@ -921,25 +960,29 @@ def refine_rotation(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, 
     base = n_rings * ring_len
     sector = 2.0 * math.pi / n_bits
     step = 2.0 * math.pi / samples
+    per_sector = samples / n_bits
     col = row * n_bits  # (the code at rotation 0)
     pc = 0.0
     ps = 0.0
-    for j in range(samples):
-        # the gap after sample j (fractional sample index j + 0.5) and its nearest boundary b,
-        # between sectors b - 1 and b (sample index u lies at (u - sector_centres[0]) step + sector / 2)
-        a = (j + 0.5 - sector_centres[0]) * step + 0.5 * sector - rotation
-        b = int(math.floor(a / sector + 0.5)) % n_bits
-        before = (b - 1) % n_bits
-        nxt = (j + 1) % samples
+    for b in range(n_bits):
+        # boundary b, between sectors b - 1 and b, at rotation + b sector; the gap after code
+        # sample j (fractional sample index j + 0.5) lies at (j + 0.5 - sector_centres[0]) step
+        # + sector / 2: the gaps nearest to the boundary are those within half a sector of it
+        at = (rotation + (b - 0.5) * sector) / step + sector_centres[0] - 0.5
+        first = int(math.ceil(at - 0.5 * per_sector))
+        last = int(math.ceil(at + 0.5 * per_sector))
         for g in range(code_rings):
-            change = rotated_t[g * n_bits + b, col] - rotated_t[g * n_bits + before, col]
+            change = rotated_t[g * n_bits + b, col] - rotated_t[g * n_bits + (b - 1) % n_bits, col]
             if change == 0.0:
                 continue
-            d = 0.0
-            for r in range(g * per_ring, (g + 1) * per_ring):
-                d += values[base + r * samples + nxt] - values[base + r * samples + j]
-            pc += change * d * edge_cos[j]
-            ps += change * d * edge_sin[j]
+            for jj in range(first, last):
+                j = jj % samples
+                nxt = (j + 1) % samples
+                d = 0.0
+                for r in range(g * per_ring, (g + 1) * per_ring):
+                    d += values[base + r * samples + nxt] - values[base + r * samples + j]
+                pc += change * d * edge_cos[j]
+                ps += change * d * edge_sin[j]
     if not math.hypot(pc, ps) > 0.0:
         return rotation
     delta = math.atan2(ps, pc) - n_bits * rotation
