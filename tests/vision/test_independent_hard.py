@@ -115,3 +115,21 @@ def test_thresholds_follow_the_light_of_a_dim_frame(scenes):
     found, pos, wrong, false = _found(s, [19, 11])
     assert not found_fixed[[np.flatnonzero(s.ids == i)[0] for i in (19, 11)]].any()
     assert found.all() and pos.max() < 1.5 and wrong == 0 and false == 0
+
+
+def test_positions_and_headings_under_blur_are_free_of_the_codes_pull(scenes):
+    # Under lens blur of 1.5 px the code cell beside each edge of the black ring moves it (a
+    # white cell's opposite edge, under 3 px away, overlaps the edge's gradient: up to 0.5 mm
+    # against a black cell), and no code is symmetric; the plane fit takes that out with a
+    # term in the neighbouring cell's grey, and the heading counts only the decoded code's own
+    # sector edges. Before, these frames had robots 0.7-1.0 mm off and headings 0.5-1.1 deg
+    # RMS with the true calibration.
+    heading = []
+    for key in [("720p-blur1.5", 4), ("720p-blur1.5", 8), ("720p-hard", 0), ("720p-hard", 1)]:
+        s = scenes[key]
+        found, pos, head, wrong, false = evaluate._score(
+            Localiser(evaluate.true_calibration(s), tracking=False).locate(s.image), s)
+        assert found.mean() >= 0.75 and wrong == 0 and false == 0
+        assert pos[found].max() < 0.5  # mm
+        heading.extend(head[found])
+    assert np.sqrt(np.mean(np.square(heading))) < 0.3  # deg
