@@ -809,19 +809,23 @@ def refine_edges(gray: np.ndarray, centres: np.ndarray, shapes: np.ndarray, sett
     # inner edge is located again around its own ellipse (see marker_measurement.refine_one).
     inner_only = outer_w.sum(axis=1) < marker_measurement.OUTER_SHARE * p
     outer_w = np.where(inner_only[:, None], 0.0, outer_w)
-    sel = np.flatnonzero(inner_only & (inner_w.sum(axis=1) >= marker_measurement.INNER_SHARE * p))
+    sel = np.flatnonzero(inner_only & (inner_w.sum(axis=1) >= marker_measurement.INNER_ONLY_SHARE * p)
+                         & (size >= marker_measurement.INNER_ONLY_RADIUS))
     if len(sel):
-        xi, yi, inner_w, c, s = xi.copy(), yi.copy(), inner_w.copy(), c.copy(), s.copy()
-        active = np.ones(len(sel), bool)
+        # (kept only where as many points pass as a marker needs, as in the kernel)
+        xs, ys, ws = xi[sel], yi[sel], inner_w[sel]
+        fitted = np.ones(len(sel), bool)
         for _ in range(marker_measurement.INNER_ONLY_ROUNDS):
-            ci, si, fitted = geometry.fit_ellipses(xi[sel], yi[sel], inner_w[sel])
-            active &= fitted  # (a row whose fit fails keeps its points, as the kernel's)
+            ci, si, ok_fit = geometry.fit_ellipses(xs, ys, ws)
+            fitted &= ok_fit
             with np.errstate(invalid="ignore", divide="ignore"):  # (the failed rows' nan)
-                nx, ny, nw = _edge_round(gray, ci, si, ux, uy, hw_in[sel], -1.0, min_step, 9)
-                nw = _drop_outliers(geometry.radial_residuals(ci, si, nx, ny), nw)
-            rows = sel[active]
-            xi[rows], yi[rows], inner_w[rows] = nx[active], ny[active], nw[active]
-            c[rows], s[rows] = ci[active], si[active] / CENTRE_RHO
+                xs, ys, ws = _edge_round(gray, ci, si, ux, uy, hw_in[sel], -1.0, min_step, 9)
+                ws = _drop_outliers(geometry.radial_residuals(ci, si, xs, ys), ws)
+        keep = fitted & (ws.sum(axis=1) >= marker_measurement.INNER_ONLY_SHARE * p)
+        rows = sel[keep]
+        xi, yi, inner_w, c, s = xi.copy(), yi.copy(), inner_w.copy(), c.copy(), s.copy()
+        xi[rows], yi[rows], inner_w[rows] = xs[keep], ys[keep], ws[keep]
+        c[rows], s[rows] = ci[keep], si[keep] / CENTRE_RHO
     inner_g = sample(gray, c[:, None, :] + marker_measurement.INNER_NEIGHBOUR_RHO
                      * (np.stack([xi, yi], axis=2) - c[:, None, :]))
     ok &= ok2 & (inner_w.sum(axis=1) >= marker_measurement.INNER_SHARE * p)

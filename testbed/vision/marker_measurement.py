@@ -80,8 +80,11 @@ EXACT_INNER_RING_SHARE = 0.7
 OUTER_SHARE = 0.7
 INNER_SHARE = 0.6
 INNER_ONLY_SHARE = 0.85
-#: Rounds of the inner edge around its own ellipse for a marker placed by it alone (refine_one).
+#: Rounds of the inner edge around its own ellipse for a marker placed by it alone (refine_one),
+#: from a black disc radius of INNER_ONLY_RADIUS px: below it the white centre, under 3.5 px in
+#: radius, gives no better window than the outer ellipse (640x480 under blur lost markers).
 INNER_ONLY_ROUNDS = 2
+INNER_ONLY_RADIUS = 12.0
 
 
 # ----------------------------------------------------------------------------- sampling
@@ -377,27 +380,38 @@ def refine_one(gray, e, from_centre, wide, ux, uy, min_step, outer, outer_w, inn
     for k in range(p):
         res[k] = _radial_residual(e[0], e[1], c * e[2], c * e[3], c * e[4], xs[k], ys[k])
     n_in = _drop_outliers(res, ws)
-    inner_only = n_out < OUTER_SHARE * p
-    if inner_only and n_in >= INNER_SHARE * p:  # (not for the many candidates that are no marker)
-        # The inner edge alone places the marker. Its window lay on the outer ellipse scaled
-        # down, which the washed-out margin leaves up to a pixel or more off, and the centroid
-        # of a blurred edge in a window that narrow is pulled towards the window's middle: the
-        # inner edge is located again around its own ellipse.
-        for _ in range(INNER_ONLY_ROUNDS):
-            icx, icy, i11, i12, i22, fitted = fit_ellipse(xs, ys, ws)
-            if not fitted:
-                break
-            _edge_round(gray, icx, icy, i11, i12, i22, ux, uy, hw_in, -1.0, min_step, xs, ys, ws)
-            for k in range(p):
-                res[k] = _radial_residual(icx, icy, i11, i12, i22, xs[k], ys[k])
-            n_in = _drop_outliers(res, ws)
-            e[0], e[1], e[2], e[3], e[4] = icx, icy, i11 / c, i12 / c, i22 / c
     for k in range(p):
         inner[k, 0] = xs[k]
         inner[k, 1] = ys[k]
         inner_w[k] = ws[k]
-        inner_g[k] = bilinear(gray, e[0] + INNER_NEIGHBOUR_RHO * (xs[k] - e[0]),
-                              e[1] + INNER_NEIGHBOUR_RHO * (ys[k] - e[1]))
+    inner_only = n_out < OUTER_SHARE * p
+    if inner_only and n_in >= INNER_ONLY_SHARE * p and size >= INNER_ONLY_RADIUS:
+        # The inner edge alone places the marker. Its window lay on the outer ellipse scaled
+        # down, which the washed-out margin leaves up to a pixel or more off, and the centroid
+        # of a blurred edge in a window that narrow is pulled towards the window's middle: the
+        # inner edge is located again around its own ellipse, and kept if as many of its points
+        # pass (a marker is never lost to the new rounds).
+        icx, icy, i11, i12, i22 = e[0], e[1], c * e[2], c * e[3], c * e[4]
+        n_new = n_in
+        for _ in range(INNER_ONLY_ROUNDS):
+            icx, icy, i11, i12, i22, fitted = fit_ellipse(xs, ys, ws)
+            if not fitted:
+                n_new = 0.0
+                break
+            _edge_round(gray, icx, icy, i11, i12, i22, ux, uy, hw_in, -1.0, min_step, xs, ys, ws)
+            for k in range(p):
+                res[k] = _radial_residual(icx, icy, i11, i12, i22, xs[k], ys[k])
+            n_new = _drop_outliers(res, ws)
+        if n_new >= INNER_ONLY_SHARE * p:
+            n_in = n_new
+            e[0], e[1], e[2], e[3], e[4] = icx, icy, i11 / c, i12 / c, i22 / c
+            for k in range(p):
+                inner[k, 0] = xs[k]
+                inner[k, 1] = ys[k]
+                inner_w[k] = ws[k]
+    for k in range(p):
+        inner_g[k] = bilinear(gray, e[0] + INNER_NEIGHBOUR_RHO * (inner[k, 0] - e[0]),
+                              e[1] + INNER_NEIGHBOUR_RHO * (inner[k, 1] - e[1]))
     if inner_only:
         # the outer points (few, likely biased) get no weight
         ok = ok and n_in >= INNER_ONLY_SHARE * p
