@@ -516,7 +516,8 @@ class Localiser:
         to_plane = calib.normalised_to_plane(z)
         on_plane = geometry.undistort_and_map(edge_pixels, calib.camera_matrix, calib.distortion, to_plane)
         edge_w = np.concatenate([e.outer_w, e.inner_w], axis=1)
-        centres, radii, rms = geometry.fit_concentric_circles_joined(on_plane, edge_w, n_out)
+        edge_g = np.concatenate([e.outer_g, e.inner_g], axis=1)
+        centres, radii, rms = geometry.fit_concentric_circles_joined(on_plane, edge_w, n_out, edge_g)
         to_norm = calib.plane_to_normalised(z)
         g = markers.ROBOT_GEOMETRY
         inner_only = radii[:, 0] == 0.0
@@ -542,15 +543,23 @@ class Localiser:
         if len(lm):
             floor = calib.normalised_to_plane(0.0)
             on_floor = geometry.undistort_and_map(edge_pixels[lm], calib.camera_matrix, calib.distortion, floor)
-            c0, r0, rms0 = geometry.fit_concentric_circles_joined(on_floor, edge_w[lm], n_out)
+            c0, r0, rms0 = geometry.fit_concentric_circles_joined(on_floor, edge_w[lm], n_out, edge_g[lm])
             landmark[lm] = _radii_match(r0, markers.LANDMARK_GEOMETRY, inner_only[lm])
             xy[lm] = c0 if self.bias_correction else geometry.apply_homography(floor, calib.undistort(e.centres[lm]))
             rms[lm] = rms0
         use = np.flatnonzero(robot | landmark)
+        # the heading from the signed steps at the decoded code's own sector edges
+        # (marker_measurement.refine_rotation)
+        rotation = readings.rotation.copy()
+        if len(use):
+            values = detector.sample(gray, to_pixels(detector._PATTERN_LOCAL)[use])
+            code = values[:, detector._N_RING:].reshape(len(use), markers.CODE_RINGS, -1, detector.CODE_SAMPLES)
+            rows = np.where(readings.kind[use] == LANDMARK, len(markers.ROBOT_IDS), 0) + readings.ids[use]
+            rotation[use] = detector.refine_rotations(code.mean(axis=2), rows, readings.rotation[use])
         m_per_px = self._metres_per_pixel(z)
         conf = (np.clip(readings.margin / 0.35, 0.0, 1.0) * np.exp(-((rms / m_per_px / 0.6) ** 2))
                 * np.where(readings.bit_errors > 0, 0.6, 1.0))
-        poses = np.column_stack([xy, readings.rotation])
+        poses = np.column_stack([xy, rotation])
         return _Found(readings.kind[use], readings.ids[use], poses[use], conf[use], e.centres[use], e.shapes[use])
 
 
