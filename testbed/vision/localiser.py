@@ -553,7 +553,7 @@ class Localiser:
         rotation = readings.rotation.copy()
         if len(use):
             values = detector.sample(gray, to_pixels(detector._PATTERN_LOCAL)[use])
-            code = values[:, detector._N_RING:].reshape(len(use), markers.CODE_RINGS, -1, detector.CODE_SAMPLES)
+            code = values[:, detector._N_RING:detector._N_RING + detector._N_CODE].reshape(len(use), markers.CODE_RINGS, -1, detector.CODE_SAMPLES)
             rows = np.where(readings.kind[use] == LANDMARK, len(markers.ROBOT_IDS), 0) + readings.ids[use]
             rotation[use] = detector.refine_rotations(code.mean(axis=2), rows, readings.rotation[use])
         m_per_px = self._metres_per_pixel(z)
