@@ -131,17 +131,30 @@ class NoiseSource:
     UNIT = 256  # int16 units per standard deviation
     SIGMA_SCALE = 8  # look-up table units per grey level
 
-    def __init__(self, shape: tuple[int, ...], effects: Effects, seed: int) -> None:
+    def __init__(self, shape: tuple[int, ...], effects: Effects, seed: int, buffer: np.ndarray | None = None) -> None:
         self.shape = shape
         self.size = int(np.prod(shape))
         self.seed = int(seed)
-        rng = np.random.default_rng(np.random.SeedSequence([self.seed, 0x5E55]))
-        unit = rng.standard_normal(2 * self.size, dtype=np.float32) * self.UNIT
-        self._buffer = np.clip(np.round(unit), -32767, 32767).astype(np.int16)
+        if buffer is not None:  # the samples of an earlier source of the same shape and seed (static_cache)
+            if buffer.shape != (2 * self.size,) or buffer.dtype != np.int16:
+                raise ValueError(f"noise buffer {buffer.shape} {buffer.dtype} does not fit shape {shape}")
+            self._buffer = buffer
+        else:
+            self._buffer = self.unit_samples(self.size, self.seed)
         sigma = effects.noise_sigma(np.arange(256)) * self.SIGMA_SCALE
         self._sigma_lut = np.clip(np.round(sigma), 0, 32767).astype(np.int16)
         self._scale = 1.0 / (self.UNIT * self.SIGMA_SCALE)
         self._work: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    @classmethod
+    def unit_samples(cls, size: int, seed: int) -> np.ndarray:
+        """The (2 * size,) int16 unit normal samples (UNIT per standard deviation) of ``seed``."""
+        rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5E55]))
+        unit = rng.standard_normal(2 * size, dtype=np.float32)
+        unit *= cls.UNIT  # in place: the same float32 products as ``unit * UNIT``
+        np.rint(unit, out=unit)
+        np.clip(unit, -32767, 32767, out=unit)
+        return unit.astype(np.int16)
 
     def offset(self, frame_index: int) -> int:
         """Window offset for a frame: a fixed hash of (seed, index), so any frame renders alike."""

@@ -161,7 +161,8 @@ class Renderer:
     """
 
     def __init__(self, camera: CameraModel, scene: Scene, effects: Effects, seed: int = 0,
-                 shapes: MarkerShapes | None = None, background_pool: int | None = None) -> None:
+                 shapes: MarkerShapes | None = None, background_pool: int | None = None,
+                 static_cache: bool = False) -> None:
         self.camera = camera
         self.scene = scene
         self.effects = effects
@@ -169,19 +170,20 @@ class Renderer:
         scene.check(self.shapes)
         self.channels = 3 if effects.colour else 1
         self.seed = int(seed)
-        self._gain = gain_map(camera, effects, seed)  # (H, W)
-        self._gain_white = (self._gain * np.float32(effects.white_level))[:, :, None]
-        self._gain_white2d = np.ascontiguousarray(self._gain_white[:, :, 0])
         body = scene.body
         self._side = np.asarray(self._colour(body.side_reflectance, body.side_colour), dtype=np.float32).reshape(-1)
-        self._background = self._blur_to_uint8(self._render_background())
+        stored = self._static_images(static_cache)
+        self._gain = stored["gain"]  # (H, W)
+        self._gain_white = (self._gain * np.float32(effects.white_level))[:, :, None]
+        self._gain_white2d = np.ascontiguousarray(self._gain_white[:, :, 0])
+        self._background = stored["background"]
         self._textures: dict[int, tuple[np.ndarray, float]] = {}
         top = scene.body.top_height
         self.marker_height = self.shapes.robot_marker_height
         self.top_height = self.marker_height if top is None else float(top)
         self._texel = camera.ground_sampling_distance(self.marker_height)
-        self._noise = NoiseSource(self._background.shape if self.channels == 3 else
-                                  self._background.shape[:2], effects, seed) if effects.has_noise else None
+        self._noise = NoiseSource(self._noise_shape(), effects, seed, buffer=stored.get("noise")) \
+            if effects.has_noise else None
         # Per-frame work runs on planes (C, H, W): each channel contiguous.
         shape3 = (camera.height, camera.width, self.channels)
         self._background16 = np.ascontiguousarray(self._background.astype(np.int16).reshape(shape3).transpose(2, 0, 1))
@@ -237,6 +239,39 @@ class Renderer:
         self._layer_alpha = np.empty(0, dtype=np.float32)
         self._layer_colour = np.empty((self.channels, 0), dtype=np.float32)
         self._last_slots: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    def _noise_shape(self) -> tuple[int, ...]:
+        h, w = self.camera.height, self.camera.width
+        return (h, w, 3) if self.channels == 3 else (h, w)
+
+    def _static_images(self, use_cache: bool) -> dict[str, np.ndarray]:
+        """{"gain": (H, W) float32, "background": (H, W[, 3]) uint8, "noise": unit samples if noisy}:
+        drawn, or with ``use_cache`` read back from :mod:`testbed.camera.static_cache` (the
+        same arrays: the key covers everything they are drawn from)."""
+        from testbed.camera import static_cache
+
+        cam, effects = self.camera, self.effects
+        shapes = {"gain": ((cam.height, cam.width), np.dtype(np.float32).str),
+                  "background": (self._noise_shape(), np.dtype(np.uint8).str)}
+        if effects.has_noise:
+            shapes["noise"] = ((2 * int(np.prod(self._noise_shape())),), np.dtype(np.int16).str)
+        stem = None
+        if use_cache and static_cache.enabled() and type(self.shapes) is MarkerShapes:
+            try:
+                stem = static_cache.key(cam, self.scene, effects, self.seed, self.shapes, (SUPERSAMPLE,))
+            except TypeError:  # a scene or effects object with fields the key cannot read: draw
+                stem = None
+            stored = static_cache.load(stem, shapes) if stem is not None else None
+            if stored is not None:
+                return stored
+        gain = gain_map(cam, effects, self.seed)
+        self._gain_white = (gain * np.float32(effects.white_level))[:, :, None]  # read by _render_background
+        drawn = {"gain": gain, "background": self._blur_to_uint8(self._render_background())}
+        if effects.has_noise:
+            drawn["noise"] = NoiseSource.unit_samples(int(np.prod(self._noise_shape())), self.seed)
+        if stem is not None:
+            static_cache.save(stem, drawn)
+        return drawn
 
     # ------------------------------------------------------------------ colours
     def _colour(self, grey: float, bgr: tuple[float, float, float] | None = None):

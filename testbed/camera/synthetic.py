@@ -44,11 +44,14 @@ class SyntheticCamera:
         background_pool: prepared noisy backgrounds (see
             :attr:`~testbed.camera.render.Renderer.background_pool_size`); default: as many as
             fit in 4 MB, 2-16.
+        static_cache: read the renderer's static images back from
+            :mod:`testbed.camera.static_cache` when an earlier camera drew the same ones.
     """
 
     def __init__(self, model: CameraModel, scene: Scene | None = None, effects: Effects | None = None,
                  timing: TimingModel | None = None, seed: int = 0, check_view: bool = True,
-                 shapes: MarkerShapes | None = None, background_pool: int | None = None) -> None:
+                 shapes: MarkerShapes | None = None, background_pool: int | None = None,
+                 static_cache: bool = False) -> None:
         self.model = model
         self.scene = scene or Scene()
         self.effects = effects or Effects()
@@ -58,11 +61,11 @@ class SyntheticCamera:
         self.scene.check(self.shapes)
         if check_view:
             self.check_view()
-        if background_pool is None:
+        if background_pool is None and not static_cache:
             self.renderer = Renderer(model, self.scene, self.effects, self.seed, self.shapes)
         else:
             self.renderer = Renderer(model, self.scene, self.effects, self.seed, self.shapes,
-                                     background_pool=background_pool)
+                                     background_pool=background_pool, static_cache=static_cache)
         self._schedule = FrameSchedule(self.timing, self.seed)
         # The landmarks' truth is the same in every frame (arrays shared by all frames, read-only).
         lms = self.scene.landmarks
@@ -333,13 +336,16 @@ def _landmarks(value, arena_width: float, arena_depth: float) -> tuple[Landmark,
     return tuple(out)
 
 
-def camera_from_settings(settings: dict | None = None, seed: int | None = None) -> SyntheticCamera:
+def camera_from_settings(settings: dict | None = None, seed: int | None = None,
+                         static_cache: bool = False) -> SyntheticCamera:
     """Build a :class:`SyntheticCamera` from a flat dictionary of settings (see ``SETTINGS_KEYS``).
 
     Every key is optional; defaults give a C525-class 1280x720 webcam 1.5 m above a 1 m x 1 m
     arena at 30 fps. ``seed`` overrides ``settings['seed']``. Unknown keys and bad values raise
     :class:`~testbed.errors.ConfigurationError` naming the key; a camera that cannot see the
     arena raises :class:`~testbed.camera.model.ViewError` with the height that would.
+    ``static_cache``: read the renderer's static images from :mod:`testbed.camera.static_cache`
+    (the loop's cameras: the same scenario draws the same background at every run).
     """
     settings = dict(settings or {})
     unknown = sorted(set(settings) - set(SETTINGS_KEYS))
@@ -438,4 +444,4 @@ def camera_from_settings(settings: dict | None = None, seed: int | None = None) 
         if not 1 <= pool <= 256:
             raise ConfigurationError(f"camera setting 'background_pool' must be 1-256 frames, got {pool}")
     return SyntheticCamera(model, scene, effects, timing, seed_value, check_view=False, shapes=shapes,
-                           background_pool=pool)
+                           background_pool=pool, static_cache=static_cache)

@@ -111,7 +111,8 @@ class RenderedVision:
         from testbed.camera.synthetic import camera_from_settings
 
         self.marker_ids = scenario.marker_ids
-        self.camera = camera_from_settings(camera_settings(scenario), seed=int(rng.integers(0, 2**31 - 1)))
+        self.camera = camera_from_settings(camera_settings(scenario), seed=int(rng.integers(0, 2**31 - 1)),
+                                           static_cache=True)
         self.model = self.camera.model
         self.calibration = calibration_of(self.model)
         # the scenario's marker IDs let a full search skip the white-centre search once all are found
