@@ -104,7 +104,7 @@ class MultiCameraVision:
             settings = camera_settings(scenario, spec)
             settings["check_view"] = False  # each camera sees a part; the union is checked below
             self.cameras.append(camera_from_settings(settings, seed=int(rng.integers(0, 2**31 - 1)),
-                                                     static_cache=True)))
+                                                     static_cache=True))
         self.models = [c.model for c in self.cameras]
         self.model = self.models[0]
         self.calibrations = [calibration_of(m) for m in self.models]
