@@ -59,6 +59,26 @@ READBACK_LIMIT = 1.0
 READBACK_SAMPLES = 16
 
 
+
+def quantile_linear(samples, q: float) -> float:
+    """``float(np.quantile(samples, q))`` (the default, linear method) of a few finite floats,
+    computed as NumPy does it, step for step, so the value is the same to the last bit; without
+    NumPy's per-call set-up (about 70 microseconds, at nearly every command of every robot).
+    Samples with a NaN, or q outside [0, 1], go to NumPy."""
+    values = sorted(float(x) for x in samples)
+    n = len(values)
+    if n == 0 or not 0.0 <= q <= 1.0 or any(x != x for x in values):
+        return float(np.quantile(np.array(samples, dtype=float), q))
+    virtual = (n - 1) * q
+    if virtual >= n - 1:
+        return values[-1]
+    previous = math.floor(virtual)
+    a, b = values[previous], values[previous + 1]
+    gamma = virtual - previous
+    diff = b - a
+    # numpy's _lerp: from below under one half, from above at or over it
+    return b - diff * (1 - gamma) if gamma >= 0.5 else a + diff * gamma
+
 class EPuckError(TestbedError):
     """A robot did not do what was asked; the message names the robot and its port."""
 
@@ -561,7 +581,7 @@ class EPuck:
             return memo[2]
         # The latest round counts on its own too: the first slow answer of a spike lengthens the
         # next wait at once instead of after the spike has filled a tenth of the samples.
-        upper = READBACK_FACTOR * max(float(np.quantile(np.array(samples, dtype=float), 0.9)), samples[-1])
+        upper = READBACK_FACTOR * max(quantile_linear(samples, 0.9), samples[-1])
         wait = min(max(upper, self.timeout), max(self.timeout, READBACK_LIMIT))
         self._readback_memo = (samples, self.timeout, wait)
         return wait

@@ -48,6 +48,9 @@ from testbed.robots.kinematics import RobotGeometry, arc_bounding_box, integrate
 CONTACT_RELEASE = 0.0005
 #: A contact starts at a gap below this (m): the engine's tolerated overlap is 0.01 mm.
 CONTACT_START = 0.00002
+#: Robots from which the robot-robot contact check runs over arrays (the same pairs as the loop,
+#: which is faster for a few robots).
+VECTOR_PAIRS = 10
 #: Pairs further apart than two radii plus this (m) are bounded by the fastest robot's speed
 #: alone, so the check stays cheap for many robots.
 _LOOKOUT = 0.3
@@ -205,6 +208,7 @@ class World:
         self._pose_cache: tuple | None = None  # (t, poses) of the last poses asked for
         self._touch2 = (2.0 * self.geometry.body_radius + CONTACT_START) ** 2
         self._release2 = (2.0 * self.geometry.body_radius + CONTACT_RELEASE) ** 2
+        self._pair_indices = None  # (N, i, j) of every pair, for the vectorised contact check
         # contact physics: the engine is made on the first near contact (pymunk loads then)
         self.contact = contact
         self._physics = None
@@ -387,14 +391,17 @@ class World:
         touch2 = self._touch2
         release2 = self._release2
         was = self._active
-        for i in range(self.n_robots):
-            xi, yi, _ = poses[i]
-            for j in range(i + 1, self.n_robots):
-                dx = poses[j][0] - xi
-                dy = poses[j][1] - yi
-                d2 = dx * dx + dy * dy
-                if d2 < touch2 or (d2 < release2 and ("robot", i, j) in was):
-                    active.add(("robot", i, j))
+        if self.n_robots >= VECTOR_PAIRS:
+            self._robot_contacts_vectorised(poses, was, active)
+        else:
+            for i in range(self.n_robots):
+                xi, yi, _ = poses[i]
+                for j in range(i + 1, self.n_robots):
+                    dx = poses[j][0] - xi
+                    dy = poses[j][1] - yi
+                    d2 = dx * dx + dy * dy
+                    if d2 < touch2 or (d2 < release2 and ("robot", i, j) in was):
+                        active.add(("robot", i, j))
         if active == self._active:
             return
         for key in sorted(active - self._active):
@@ -403,6 +410,25 @@ class World:
             else:
                 self.contacts.append(Contact(t, "robot", key[1], key[2]))
         self._active = active
+
+    def _robot_contacts_vectorised(self, poses: list, was: set, active: set) -> None:
+        """The pair loop of :meth:`_detect_contacts` over NumPy arrays (many robots): the same
+        differences and squared distances, element by element, so the same pairs."""
+        n = self.n_robots
+        if self._pair_indices is None or self._pair_indices[0] != n:
+            self._pair_indices = (n, *np.triu_indices(n, 1))  # (i, j) in the loop's order
+        _, i, j = self._pair_indices
+        xy = np.array(poses)  # (N, 3)
+        dx = xy[j, 0] - xy[i, 0]
+        dy = xy[j, 1] - xy[i, 1]
+        d2 = dx * dx + dy * dy
+        for k in np.flatnonzero(d2 < self._touch2).tolist():
+            active.add(("robot", int(i[k]), int(j[k])))
+        if was:
+            for k in np.flatnonzero((d2 >= self._touch2) & (d2 < self._release2)).tolist():
+                key = ("robot", int(i[k]), int(j[k]))
+                if key in was:
+                    active.add(key)
 
     # -- contact physics ---------------------------------------------------------------------
 

@@ -457,3 +457,19 @@ def test_webots_firmware_clamps_at_1000_and_the_driver_knows_it(emulated):
     clock, world, (url,) = emulated(1, "epuck1-webots")
     robot = EPuck(url, clock=clock)
     assert robot.max_speed == 1000 == world.firmwares[0].flavour.max_speed
+
+
+def test_readback_quantile_is_numpys_to_the_last_bit():
+    import random
+
+    import numpy as np
+
+    from testbed.robots.driver import quantile_linear
+
+    rng = random.Random(7)
+    for _ in range(3000):
+        samples = [rng.choice((rng.random() * 0.1, rng.expovariate(20.0), round(rng.random(), 2)))
+                   for _ in range(rng.randint(1, 30))]
+        for q in (0.0, 0.1, 0.5, 0.9, 1.0, rng.random()):
+            assert quantile_linear(samples, q) == float(np.quantile(np.array(samples), q))
+    assert np.isnan(quantile_linear([0.1, float("nan")], 0.9))

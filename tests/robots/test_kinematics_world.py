@@ -160,3 +160,30 @@ def test_package_exports_the_main_names():
     assert robots.EPuck is EPuck
     with pytest.raises(AttributeError):
         robots.NoSuchThing
+
+
+def test_many_robots_contact_check_over_arrays_finds_the_loops_pairs(monkeypatch):
+    import testbed.robots.world as world_module
+
+    # 24 robots in a row, converging pairwise at different speeds: touches, holds within the
+    # release gap, and releases, checked at every step with the loop and with the arrays
+    d = 2 * GEOM.body_radius
+    start = [[-1.2 + k * (d + 0.002 + 0.0005 * (k % 3)), 0.0, 0.0] for k in range(24)]
+
+    def contacts(threshold):
+        monkeypatch.setattr(world_module, "VECTOR_PAIRS", threshold)
+        world = World(start, arena=Arena(3.0, 3.0), contact=None)
+        for k in range(24):
+            world.set_wheel_rates(k, 0.0, 30 * (k % 4), 30 * (k % 4))
+        seen = []
+        for t in np.arange(0.0, 3.0, 0.02):
+            if abs(t - 1.5) < 1e-9:
+                for k in range(0, 24, 3):
+                    world.set_wheel_rates(k, t, -60, -60)
+            world.advance_to(t)
+            seen.append(sorted(world.active_contacts()))
+        return seen, [(c.time, c.kind, c.robot, c.other) for c in world.contacts]
+
+    by_loop, by_arrays = contacts(10 ** 9), contacts(2)
+    assert by_loop == by_arrays
+    assert sum(1 for c in by_loop[1] if c[1] == "robot") >= 3  # the case covers touching pairs
