@@ -13,6 +13,15 @@ functions are the same (numba takes their addresses from the module's ``__pyx_ca
 would). Loading it costs about 40 ms. If ``scipy.linalg`` is imported later, the extension is
 bound to it as its own attribute, as a normal import would have done. The hook does nothing if
 ``scipy.linalg`` is already imported, and any failure leaves the normal import to happen.
+
+Two more optional packages numba imports at start-up are left out the same way, while the numba
+module that tries them runs (each ``import`` then fails as if the package were not installed,
+which numba handles; a later import of either by anyone else works as usual):
+
+* ``yaml`` (about 15 ms), tried by ``numba.core.config`` to read a ``.numba_config.yaml`` in the
+  current folder: skipped only when there is no such file;
+* ``cffi`` with its C parser (about 25 ms), tried by ``numba.core.typing.cffi_utils`` so that
+  kernels can call CFFI functions: no kernel of the testbed takes a CFFI object.
 """
 
 from __future__ import annotations
@@ -71,14 +80,56 @@ def spec_running_after(name: str, path, after):
     return spec
 
 
+#: numba's modules that try an optional package the testbed does not need -> that package, and
+#: when to leave it out (see the module docstring).
+OPTIONAL = {"numba.core.config": "yaml", "numba.core.typing.cffi_utils": "cffi"}
+
+
+def _skip_optional(module_name: str) -> bool:
+    if module_name == "numba.core.config":
+        import os
+
+        return not os.path.exists(".numba_config.yaml")
+    return True
+
+
+def spec_without(name: str, path, missing: str):
+    """The import system's own spec of module ``name``, run while ``import missing`` fails (as if
+    the package were not installed); afterwards ``missing`` imports as usual."""
+    import importlib.machinery
+
+    spec = importlib.machinery.PathFinder.find_spec(name, path)
+    if spec is None or spec.loader is None:
+        return spec
+    original = spec.loader.exec_module
+
+    def exec_module(module):
+        blocked = missing not in sys.modules
+        if blocked:
+            sys.modules[missing] = None  # ``import missing`` raises ImportError
+        try:
+            original(module)
+        finally:
+            if blocked and sys.modules.get(missing, 0) is None:
+                del sys.modules[missing]
+
+    spec.loader.exec_module = exec_module
+    return spec
+
+
 class _Hook:
-    """A meta-path finder that acts on two imports and otherwise finds nothing."""
+    """A meta-path finder that acts on a few imports and otherwise finds nothing."""
 
     def find_spec(self, name, path=None, target=None):
         if name == TRIGGER:
             preload_cython_blas()
         elif name == "scipy.linalg" and BLAS in sys.modules:
             return self._binding_spec(name, path)
+        elif name in OPTIONAL and OPTIONAL[name] not in sys.modules and _skip_optional(name):
+            try:
+                return spec_without(name, path, OPTIONAL[name])
+            except Exception:  # noqa: BLE001 - the normal import then happens
+                return None
         return None
 
     def _binding_spec(self, name, path):

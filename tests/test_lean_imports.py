@@ -48,3 +48,39 @@ def test_nothing_is_preloaded_once_scipy_linalg_is_there():
                           env=dict(os.environ, PYTHONPATH=str(ROOT)), timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
     assert done.stdout.strip() == "ok"
+
+
+OPTIONAL_SCRIPT = r'''
+import os, sys
+import testbed  # installs the hook
+import numba
+import numpy as np
+
+@numba.njit(cache=False)
+def twice(a):
+    return 2.0 * a
+
+assert twice(np.ones(3)).sum() == 6.0
+from numba.core import config
+from numba.core.typing import cffi_utils
+has_file = os.path.exists(".numba_config.yaml")
+assert ("yaml" in sys.modules) == has_file and config._HAVE_YAML == has_file
+assert "cffi" not in sys.modules and not cffi_utils.SUPPORTED
+if has_file:
+    assert int(config.OPT) == 1, config.OPT   # the file was read
+import yaml, cffi  # later imports by anyone else work
+assert yaml.safe_load("a: 1") == {"a": 1} and cffi.FFI() is not None
+print("ok")
+'''
+
+
+def test_numba_starts_without_yaml_and_cffi_unless_a_config_file_asks(tmp_path):
+    for with_file in (False, True):
+        folder = tmp_path / ("with" if with_file else "without")
+        folder.mkdir()
+        if with_file:
+            (folder / ".numba_config.yaml").write_text("opt: '1'\n")
+        done = subprocess.run([sys.executable, "-c", OPTIONAL_SCRIPT], cwd=folder, capture_output=True, text=True,
+                              env=dict(os.environ, PYTHONPATH=str(ROOT)), timeout=300)
+        assert done.returncode == 0, done.stderr[-2000:]
+        assert done.stdout.strip() == "ok"
