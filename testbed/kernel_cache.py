@@ -18,6 +18,15 @@ The folders of all but the four most recent other digests are removed.
 
 The folder is chosen by a numba cache locator registered when numba's caching module is first
 imported (a hook on the import system), so ``import testbed`` stays free of numba's import time.
+
+Loading a kernel of this package from that folder skips numba's compiler set-up: before every
+load numba refreshes its target context, and the first refresh imports and registers every
+typing and lowering rule it has (NumPy, random numbers, typed containers, jitclass, ...): about
+0.16 s, half the kernel loading of a run, spent on rules that only compiling needs; a cached
+kernel is finished machine code that needs only numba's runtime (the allocator functions its
+code calls). So such a load initialises the runtime alone (:func:`_lean_load_overload`); the
+first kernel that must be compiled (a cache miss), or any load that fails this way, goes
+through numba's own path, refresh included, as always.
 """
 
 from __future__ import annotations
@@ -231,7 +240,42 @@ def _register_locator(caching_module) -> None:
         return  # a numba without locator classes: its own cache folders are used
     if any(getattr(c, "__name__", "") == "PackageCacheLocator" for c in impl._locator_classes):
         return
-    impl._locator_classes.insert(0, _make_locator_class())
+    locator = _make_locator_class()
+    impl._locator_classes.insert(0, locator)
+    _install_lean_loading(caching_module, locator)
+
+
+def _install_lean_loading(caching_module, locator_class) -> None:
+    """Make ``Cache.load_overload`` load this package's kernels without the compiler set-up
+    (see the module docstring); other packages' kernels load as numba loads them."""
+    cache_class = getattr(caching_module, "Cache", None)
+    original = getattr(cache_class, "load_overload", None)
+    if original is None or getattr(original, "lean", False) or not hasattr(cache_class, "_load_overload"):
+        return
+
+    def load_overload(self, sig, target_context):
+        if not isinstance(getattr(getattr(self, "_impl", None), "locator", None), locator_class):
+            return original(self, sig, target_context)
+        try:
+            return _lean_load_overload(self, sig, target_context)
+        except Exception:  # noqa: BLE001 - numba's own path: the full refresh, then the load again
+            return original(self, sig, target_context)
+
+    load_overload.lean = True
+    cache_class.load_overload = load_overload
+
+
+def _lean_load_overload(cache, sig, target_context):
+    """numba's ``Cache.load_overload`` with only the runtime initialised in place of the target
+    context's refresh (which numba repeats before each load and a compile does anyway)."""
+    if not getattr(target_context, "_runtime_ready", False):
+        from numba.core.runtime import rtsys
+
+        rtsys.initialize(target_context)  # the allocator a kernel's code calls (idempotent)
+        target_context._runtime_ready = True
+    with cache._guard_against_spurious_io_errors():
+        return cache._load_overload(sig, target_context)
+    return None  # the guard swallowed an I/O error: numba then compiles, as it would
 
 
 class _CachingImportHook:

@@ -94,3 +94,45 @@ def test_a_new_tree_removes_all_but_the_newest_cache_folders_of_other_trees(tmp_
     assert os.path.isdir(folder)
     kept = [old.exists() for old in olds]
     assert kept == [False] * 2 + [True] * kernel_cache.KEEP_OTHER_TREES
+
+
+LEAN_SCRIPT = r'''
+import sys
+import numpy as np
+import testbed
+from testbed import kernel_cache
+
+mode = sys.argv[1]
+if mode == "failing":
+    def broken(*args):
+        raise RuntimeError("lean load failed")
+
+    kernel_cache._lean_load_overload = broken
+from testbed.camera.compositing import texture_reach
+
+plane = np.zeros((9, 9), dtype=np.float32)
+plane[4, 7] = 1.0
+assert texture_reach(plane) == 3.0 + 1.5
+rules = "numba.np.polynomial.polynomial_functions" in sys.modules  # imported by numba's full set-up
+if mode in ("compile", "failing"):
+    assert rules  # a first compile, or a load that failed the lean way, sets numba up in full
+else:
+    assert not rules, "a cached kernel was loaded with numba's compiler set-up"
+    assert texture_reach(plane.astype(np.float64)) == 4.5  # a cache miss compiles, set-up and all
+    assert "numba.np.polynomial.polynomial_functions" in sys.modules
+print("ok")
+'''
+
+
+def test_cached_kernels_load_without_numbas_compiler_set_up_and_a_miss_still_compiles(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, PYTHONPATH=str(root), NUMBA_CACHE_DIR=str(tmp_path))
+    for mode in ("compile", "load", "failing"):
+        done = subprocess.run([sys.executable, "-c", LEAN_SCRIPT, mode], cwd=root, capture_output=True, text=True,
+                              env=env, timeout=600)
+        assert done.returncode == 0, (mode, done.stderr[-2000:])
+        assert done.stdout.strip() == "ok"
