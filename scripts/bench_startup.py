@@ -4,12 +4,15 @@
     python scripts/bench_startup.py --cold 0 --warm 3
     python scripts/bench_startup.py --cold 0 --warm 5 --baseline /tmp/base   # against another checkout
     python scripts/bench_startup.py --tests         # also the fresh test suite (cold cache)
+    python scripts/bench_startup.py --cold 0 --warm 5 --swarm --baseline /tmp/base   # and 30 robots, 2 cameras
 
 * cold: the first ``testbed emulate`` on a machine: an empty kernel cache (a temporary
   ``NUMBA_CACHE_DIR``, so the user's cache is untouched), default scenario, figures on;
 * warm, whole process: ``testbed emulate --duration 60 --no-figures`` and the default
   ``testbed emulate`` (30 s, figures), start-up included, as ``x real time`` = emulated / wall;
   and ``--duration 1 --no-figures``: start-up, kernel loading and a run's end alone;
+* ``--swarm``: also ``testbed emulate swarm-30-two-cameras --no-figures`` (30 robots on 2 m x 2 m
+  under two 720p cameras, 40 s), the same way;
 * ``--baseline DIR``: the same warm commands from another checkout of the package (e.g. the main
   branch: ``git worktree add /tmp/base main``), run alternately with this one (old, new, old,
   new, ...) so that both meet the same load on a shared machine; prints both and new / old;
@@ -35,6 +38,8 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+#: 30 robots on 2 m x 2 m under two 720p cameras, 40 s (issue 15's target: 5x real time or faster)
+SWARM = "swarm-30-two-cameras"
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from benchutil import load_average  # noqa: E402
 
@@ -71,6 +76,8 @@ def main() -> int:
     parser.add_argument("--cold", type=int, default=1, help="cold runs (empty kernel cache each; default 1)")
     parser.add_argument("--warm", type=int, default=5, help="warm runs of each command (default 5)")
     parser.add_argument("--tests", action="store_true", help="also time the test suite with an empty cache")
+    parser.add_argument("--swarm", action="store_true",
+                        help="also time the 30-robot, two-camera scenario (swarm-30-two-cameras, 40 s)")
     parser.add_argument("--baseline", type=Path, metavar="DIR",
                         help="another checkout of the package, timed alternately with this one")
     parser.add_argument("--only", action="append", metavar="LABEL",
@@ -99,13 +106,17 @@ def main() -> int:
                 print(f"cold run {k + 1}: {wall:.1f} s; report notes compilation: {note}", flush=True)
             lines.append(summary("cold: testbed emulate (empty kernel cache)", walls))
         if args.warm:
+            fills = [["--duration", "1"]] + ([[SWARM, "--duration", "2", "--no-figures"]] if args.swarm else [])
             for name, tree in trees:  # fills the cache (and the bytecode caches) if empty
-                timed(testbed + ["emulate", "--duration", "1", "--no-progress", "--out", str(tmp / f"fill-{name}")],
-                      tree_env(warm_env, tree), tmp)
+                for k, fill in enumerate(fills):
+                    timed(testbed + ["emulate", *fill, "--no-progress", "--out", str(tmp / f"fill-{name}-{k}")],
+                          tree_env(warm_env, tree), tmp)
             commands = (("testbed emulate --duration 60 --no-figures", ["--duration", "60", "--no-figures"], 60.0),
                         ("testbed emulate (30 s, figures)", [], 30.0),
                         # start-up, kernel loading and the end of a run, with almost no loop
                         ("testbed emulate --duration 1 --no-figures", ["--duration", "1", "--no-figures"], None))
+            if args.swarm:
+                commands += ((f"testbed emulate {SWARM} --no-figures", [SWARM, "--no-figures"], 40.0),)
             if args.only:
                 commands = [c for c in commands if c[0] in args.only]
             for label, extra, emulated in commands:
