@@ -216,6 +216,16 @@ def _make_locator_class():
             relative = Path(py_file).resolve().parent.relative_to(PACKAGE_ROOT)
             self._cache_path = os.path.join(_state["folder"], PACKAGE, *relative.parts)
 
+        #: Folders found writable in this process: numba checks each kernel's by creating and
+        #: deleting a temporary file in it, a hundred times at a start for a handful of folders.
+        _writable: set = set()
+
+        def ensure_cache_path(self):
+            path = self.get_cache_path()
+            if path not in self._writable:
+                super().ensure_cache_path()
+                self._writable.add(path)
+
         @classmethod
         def from_function(cls, py_func, py_file):
             if _state["folder"] is None:
