@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import importlib.util
+import os
 import signal
 import sys
 import threading
@@ -67,6 +68,41 @@ def _signals_end_the_start_up() -> dict:
     return replaced
 
 
+#: Commands whose process ends without the interpreter's teardown once they have returned (see
+#: :func:`finish_process`): they close every file they write before returning.
+FAST_EXIT_COMMANDS = frozenset({"emulate"})
+_last_command: list[str] = []
+
+
+def entry() -> None:
+    """The ``testbed`` program (``python -m testbed`` and the console script): :func:`main`, then
+    :func:`finish_process`."""
+    code = main()
+    finish_process(code, fast=bool(_last_command) and _last_command[-1] in FAST_EXIT_COMMANDS)
+
+
+def finish_process(code: int, fast: bool = True) -> None:
+    """End the process with ``code``. With ``fast``, once the command is done: the interpreter's
+    teardown (freeing every module and object one by one, numba's compiled code and LLVM's
+    included) takes 0.2-0.35 s after ``testbed emulate``, a tenth of a one-minute run, and does
+    nothing a finished command needs. So the threads that would be waited for are checked
+    (any still running: the normal exit, which waits for them), the ``atexit`` handlers run
+    (log handlers, child processes, temporary folders), the standard streams are flushed, and
+    the process exits at once. ``TESTBED_FULL_EXIT=1`` keeps the normal exit."""
+    if not fast or os.environ.get("TESTBED_FULL_EXIT") == "1" or any(
+            t.is_alive() and not t.daemon for t in threading.enumerate() if t is not threading.current_thread()):
+        raise SystemExit(code)
+    import atexit
+
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # closed, or a reader that has gone (a pipe into `head`)
+            pass
+    os._exit(code)
+
+
 def main(argv: list[str] | None = None) -> int:
     replaced = _signals_end_the_start_up()
     try:
@@ -86,6 +122,7 @@ def _main(argv: list[str] | None) -> int:
     if getattr(args, "func", None) is None:
         parser.print_help()
         return 2
+    _last_command.append(getattr(args, "command", ""))
     try:
         result = args.func(args)
     except TestbedError as error:
@@ -103,4 +140,4 @@ def _main(argv: list[str] | None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    entry()
