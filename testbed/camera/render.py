@@ -15,7 +15,8 @@ anti-aliasing. Speed comes from doing once what does not change:
   projection, distortion included), and for motion blur both are averaged over sub-poses
   spread over the exposure; the robot's layer is then lens-blurred and laid over the frame, far
   robots before near ones where they overlap (see :func:`painter_order`), and the patch gets
-  fresh noise. A robot whose poses repeat is laid again from its kept layer.
+  fresh noise. A robot whose poses repeat is laid again from its kept layer (crowded frames
+  too).
 * the per-frame work is compiled code that releases the GIL
   (:mod:`testbed.camera.robot_geometry`, :mod:`testbed.camera.compositing`): a frame of
   separate robots is one call; crowded frames draw their layers on two threads.
@@ -239,6 +240,8 @@ class Renderer:
         self._layer_alpha = np.empty(0, dtype=np.float32)
         self._layer_colour = np.empty((self.channels, 0), dtype=np.float32)
         self._last_slots: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        # The last crowded frame's robots and layers: (ids, start, end, offsets, alpha, colour).
+        self._crowd_last: tuple | None = None
 
     def _noise_shape(self) -> tuple[int, ...]:
         h, w = self.camera.height, self.camera.width
@@ -604,11 +607,23 @@ class Renderer:
         np.cumsum(sizes, out=offsets[1:])
         alpha = np.empty(offsets[-1], dtype=np.float32)
         colour = np.empty((self.channels, offsets[-1]), dtype=np.float32)
+        # A robot whose ID and start and end poses are those of the last crowded frame has the
+        # layer it had then (a layer is a function of these alone): it is copied, not drawn.
+        robots = np.arange(len(ids), dtype=np.int64)
+        last = self._crowd_last
+        if last is not None and last[0].shape == ids.shape:
+            last_ids, last_start, last_end, last_offsets, last_alpha, last_colour = last
+            reuse = (last_ids == ids) & (last_start == start).all(axis=1) & (last_end == end).all(axis=1)
+            for i in np.flatnonzero(reuse).tolist():
+                a, b, a0 = offsets[i], offsets[i + 1], last_offsets[i]
+                alpha[a:b] = last_alpha[a0:a0 + b - a]
+                colour[:, a:b] = last_colour[:, a0:a0 + b - a]
+            robots = robots[~reuse]
         common = (self._texture_stack, self._texture_reach, slots, counts, lo, hi, hulls, hull_sizes, maps,
                   self._blur_taps, SUBROWS, offsets, alpha, colour)
-        robots = np.arange(len(ids), dtype=np.int64)
         other = _layer_pool().submit(robot_layers, robots[1::2], *common)
         robot_layers(robots[0::2], *common)
         other.result()
+        self._crowd_last = (ids.copy(), start.copy(), end.copy(), offsets, alpha, colour)
         composite_layers(self._work16, self._side, self._gain_white2d, order, lo, hi, offsets, alpha, colour)
         return rects

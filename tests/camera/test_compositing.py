@@ -264,6 +264,38 @@ def test_crowded_frames_drawn_on_two_threads_equal_one_thread(monkeypatch):
 
 
 
+def test_crowded_frames_reuse_the_layers_of_robots_standing_still_with_the_same_image(monkeypatch):
+    """Robots whose poses repeat get their last layer again; every frame equals one drawn afresh."""
+    import testbed.camera.render as render
+
+    drawn = []
+    original = render.robot_layers
+    monkeypatch.setattr(render, "robot_layers", lambda robots, *rest: (drawn.append(len(robots)),
+                                                                        original(robots, *rest)))
+    camera = camera_from_settings({}, seed=6)
+    xs = np.linspace(-0.4, 0.4, 5)
+    start = np.array([[x, y, x - 2 * y] for x in xs for y in xs[:4]])  # 20 robots: the crowded path
+    ids = np.arange(len(start))
+    moving = np.zeros(len(start), dtype=bool)
+    moving[::3] = True
+    poses = start.copy()
+    for k in range(4):
+        step = np.where(moving[:, None], [0.002 * (k + 1), -0.001, 0.03], 0.0)
+        end = poses + step
+        if k == 2:
+            ids = ids.copy()
+            ids[4] = 25  # another marker at the same pose: drawn afresh
+        drawn.clear()
+        kept = camera.renderer.render(poses, end, ids, k)
+        # drawn afresh: the still robots from the second frame on, and robot 4 with its new marker
+        assert sum(drawn) == (20 if k == 0 else 7 + (k == 2)), (k, drawn)
+        fresh = camera_from_settings({}, seed=6).renderer.render(poses, end, ids, k)
+        assert np.array_equal(kept, fresh), k
+        poses = end
+    last = camera.renderer._crowd_last
+    assert last is not None and np.array_equal(last[0], ids)
+
+
 def test_background_pool_setting():
     from testbed.errors import ConfigurationError
     assert camera_from_settings({}).renderer.background_pool_size == 4  # 720p grey: 4 frames in 4 MB
