@@ -28,8 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
-#: Files kept (about 8 MB each at 1280x720 grey, 25 MB at 1920x1080 colour).
-KEEP_FILES = 12
+#: Files kept (about 8 MB each at 1280x720 grey, 27 MB at 1920x1080 colour): the scenes of the last few runs.
+KEEP_FILES = 8
 #: Bump when what is stored changes.
 FORMAT = b"renderer-static-1"
 #: Environment variable that turns the cache off when set to 0 (benchmarks of the drawing).
