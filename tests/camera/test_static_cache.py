@@ -41,7 +41,8 @@ def test_read_back_images_and_frames_equal_drawn_ones(cache_dir):
     assert same_static(drawn, first) and same_static(drawn, again)
     poses = np.array([[0.1, 0.1, 0.3], [-0.2, 0.1, 1.0]])
     for k in (0, 5):
-        assert np.array_equal(drawn.render(poses, poses + 0.004, [0, 1], k), again.render(poses, poses + 0.004, [0, 1], k))
+        end = poses + 0.004
+        assert np.array_equal(drawn.render(poses, end, [0, 1], k), again.render(poses, end, [0, 1], k))
 
 
 def test_another_scene_seed_or_effect_is_filed_apart(cache_dir):
