@@ -15,7 +15,8 @@ anti-aliasing. Speed comes from doing once what does not change:
   projection, distortion included), and for motion blur both are averaged over sub-poses
   spread over the exposure; the robot's layer is then lens-blurred and laid over the frame, far
   robots before near ones where they overlap (see :func:`painter_order`), and the patch gets
-  fresh noise. A robot whose poses repeat is laid again from its kept layer.
+  fresh noise. A robot whose poses repeat is laid again from its kept layer (crowded frames
+  too).
 * the per-frame work is compiled code that releases the GIL
   (:mod:`testbed.camera.robot_geometry`, :mod:`testbed.camera.compositing`): a frame of
   separate robots is one call; crowded frames draw their layers on two threads.
@@ -161,7 +162,8 @@ class Renderer:
     """
 
     def __init__(self, camera: CameraModel, scene: Scene, effects: Effects, seed: int = 0,
-                 shapes: MarkerShapes | None = None, background_pool: int | None = None) -> None:
+                 shapes: MarkerShapes | None = None, background_pool: int | None = None,
+                 static_cache: bool = False) -> None:
         self.camera = camera
         self.scene = scene
         self.effects = effects
@@ -169,19 +171,20 @@ class Renderer:
         scene.check(self.shapes)
         self.channels = 3 if effects.colour else 1
         self.seed = int(seed)
-        self._gain = gain_map(camera, effects, seed)  # (H, W)
-        self._gain_white = (self._gain * np.float32(effects.white_level))[:, :, None]
-        self._gain_white2d = np.ascontiguousarray(self._gain_white[:, :, 0])
         body = scene.body
         self._side = np.asarray(self._colour(body.side_reflectance, body.side_colour), dtype=np.float32).reshape(-1)
-        self._background = self._blur_to_uint8(self._render_background())
+        stored = self._static_images(static_cache)
+        self._gain = stored["gain"]  # (H, W)
+        self._gain_white = (self._gain * np.float32(effects.white_level))[:, :, None]
+        self._gain_white2d = np.ascontiguousarray(self._gain_white[:, :, 0])
+        self._background = stored["background"]
         self._textures: dict[int, tuple[np.ndarray, float]] = {}
         top = scene.body.top_height
         self.marker_height = self.shapes.robot_marker_height
         self.top_height = self.marker_height if top is None else float(top)
         self._texel = camera.ground_sampling_distance(self.marker_height)
-        self._noise = NoiseSource(self._background.shape if self.channels == 3 else
-                                  self._background.shape[:2], effects, seed) if effects.has_noise else None
+        self._noise = NoiseSource(self._noise_shape(), effects, seed, buffer=stored.get("noise")) \
+            if effects.has_noise else None
         # Per-frame work runs on planes (C, H, W): each channel contiguous.
         shape3 = (camera.height, camera.width, self.channels)
         self._background16 = np.ascontiguousarray(self._background.astype(np.int16).reshape(shape3).transpose(2, 0, 1))
@@ -237,6 +240,41 @@ class Renderer:
         self._layer_alpha = np.empty(0, dtype=np.float32)
         self._layer_colour = np.empty((self.channels, 0), dtype=np.float32)
         self._last_slots: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        # The last crowded frame's robots and layers: (ids, start, end, offsets, alpha, colour).
+        self._crowd_last: tuple | None = None
+
+    def _noise_shape(self) -> tuple[int, ...]:
+        h, w = self.camera.height, self.camera.width
+        return (h, w, 3) if self.channels == 3 else (h, w)
+
+    def _static_images(self, use_cache: bool) -> dict[str, np.ndarray]:
+        """{"gain": (H, W) float32, "background": (H, W[, 3]) uint8, "noise": unit samples if noisy}:
+        drawn, or with ``use_cache`` read back from :mod:`testbed.camera.static_cache` (the
+        same arrays: the key covers everything they are drawn from)."""
+        from testbed.camera import static_cache
+
+        cam, effects = self.camera, self.effects
+        shapes = {"gain": ((cam.height, cam.width), np.dtype(np.float32).str),
+                  "background": (self._noise_shape(), np.dtype(np.uint8).str)}
+        if effects.has_noise:
+            shapes["noise"] = ((2 * int(np.prod(self._noise_shape())),), np.dtype(np.int16).str)
+        stem = None
+        if use_cache and static_cache.enabled() and type(self.shapes) is MarkerShapes:
+            try:
+                stem = static_cache.key(cam, self.scene, effects, self.seed, self.shapes, (SUPERSAMPLE,))
+            except TypeError:  # a scene or effects object with fields the key cannot read: draw
+                stem = None
+            stored = static_cache.load(stem, shapes) if stem is not None else None
+            if stored is not None:
+                return stored
+        gain = gain_map(cam, effects, self.seed)
+        self._gain_white = (gain * np.float32(effects.white_level))[:, :, None]  # read by _render_background
+        drawn = {"gain": gain, "background": self._blur_to_uint8(self._render_background())}
+        if effects.has_noise:
+            drawn["noise"] = NoiseSource.unit_samples(int(np.prod(self._noise_shape())), self.seed)
+        if stem is not None:
+            static_cache.save(stem, drawn)
+        return drawn
 
     # ------------------------------------------------------------------ colours
     def _colour(self, grey: float, bgr: tuple[float, float, float] | None = None):
@@ -569,11 +607,23 @@ class Renderer:
         np.cumsum(sizes, out=offsets[1:])
         alpha = np.empty(offsets[-1], dtype=np.float32)
         colour = np.empty((self.channels, offsets[-1]), dtype=np.float32)
+        # A robot whose ID and start and end poses are those of the last crowded frame has the
+        # layer it had then (a layer is a function of these alone): it is copied, not drawn.
+        robots = np.arange(len(ids), dtype=np.int64)
+        last = self._crowd_last
+        if last is not None and last[0].shape == ids.shape:
+            last_ids, last_start, last_end, last_offsets, last_alpha, last_colour = last
+            reuse = (last_ids == ids) & (last_start == start).all(axis=1) & (last_end == end).all(axis=1)
+            for i in np.flatnonzero(reuse).tolist():
+                a, b, a0 = offsets[i], offsets[i + 1], last_offsets[i]
+                alpha[a:b] = last_alpha[a0:a0 + b - a]
+                colour[:, a:b] = last_colour[:, a0:a0 + b - a]
+            robots = robots[~reuse]
         common = (self._texture_stack, self._texture_reach, slots, counts, lo, hi, hulls, hull_sizes, maps,
                   self._blur_taps, SUBROWS, offsets, alpha, colour)
-        robots = np.arange(len(ids), dtype=np.int64)
         other = _layer_pool().submit(robot_layers, robots[1::2], *common)
         robot_layers(robots[0::2], *common)
         other.result()
+        self._crowd_last = (ids.copy(), start.copy(), end.copy(), offsets, alpha, colour)
         composite_layers(self._work16, self._side, self._gain_white2d, order, lo, hi, offsets, alpha, colour)
         return rects
