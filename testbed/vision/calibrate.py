@@ -23,6 +23,7 @@ Intrinsic calibration (:func:`calibrate_intrinsics`): ``cv2.findCirclesGrid`` on
 from __future__ import annotations
 
 import json
+import math
 import os
 
 import cv2
@@ -47,6 +48,9 @@ MIN_TRIANGLE_HEIGHT = 0.05
 #: Without intrinsics (no distortion model), the largest RMS error (mm) of landmarks predicted
 #: from the others that is accepted: more means the lens distorts.
 MAX_PREDICTED_MM_WITHOUT_INTRINSICS = 0.5
+#: Without intrinsics, the largest displacement (mm) of the robots' marker plane between the
+#: focal length estimated from all landmarks and from all but one (see marker_plane_spread_mm).
+MAX_MARKER_PLANE_SPREAD_MM_WITHOUT_INTRINSICS = 0.5
 
 
 # ----------------------------------------------------------------------------- layout files
@@ -254,10 +258,60 @@ def calibrate_floor(image: np.ndarray, layout: dict[int, tuple[float, float]],
                 "the focal length cannot be estimated from this view (the camera looks almost straight "
                 "down); give it with --focal-px or calibrate the intrinsics (--intrinsics FILE)")
         k_new = np.array([[f, 0, k[0, 2]], [0, f, k[1, 2]], [0, 0, 1.0]])
+        if len(ids) >= 5:
+            spread_mm = marker_plane_spread_mm(centres, floor, homography, (k[0, 2], k[1, 2]), marker_height)
+            if not spread_mm <= MAX_MARKER_PLANE_SPREAD_MM_WITHOUT_INTRINSICS:
+                raise CalibrationError(
+                    f"without intrinsics the focal length is estimated from the landmarks' perspective, and "
+                    f"with each landmark left out in turn that estimate moves the robots' markers "
+                    f"({marker_height * 1e3:.0f} mm above the floor) by up to {spread_mm:.1f} mm (limit "
+                    f"{MAX_MARKER_PLANE_SPREAD_MM_WITHOUT_INTRINSICS:g} mm): calibrate the lens with "
+                    "`testbed calibrate-intrinsics` and give --intrinsics FILE, or give --focal-px")
+            note = (note + "; " if note else "") + (
+                f"focal length {f:.0f} px estimated; each landmark left out moves the marker plane "
+                f"by at most {spread_mm:.2f} mm")
         # Ideal pixels do not depend on f when there is no distortion: the homography stands.
         k = k_new
     calib = Calibration(w, h, k, dist, homography, marker_height, source, residuals, max_error_mm, note)
     return calib
+
+
+def marker_plane_spread_mm(centres: np.ndarray, floor: np.ndarray, homography: np.ndarray,
+                           principal_point: tuple[float, float], marker_height: float) -> float:
+    """How far (mm) the robots' marker plane moves when the focal length is estimated with each
+    landmark left out in turn: the largest displacement, over the landmarks' own positions, of
+    a marker seen at the same pixel. inf when a subset gives no focal length.
+
+    centres: (L, 2) ideal pixels of the landmarks (L >= 5); floor: (L, 2) their layout (m);
+    homography: pixels -> floor of all of them. Without intrinsics the focal length, hence the
+    camera's height, comes from the perspective of the landmarks alone; an error in the height
+    leaves the floor in place but moves the plane 53 mm above it, sideways by the distance from
+    the camera's nadir times (marker height / camera height) times the relative error.
+    """
+    def marker_points(h):
+        f = geometry.focal_from_homography(np.linalg.inv(h), principal_point)
+        if not np.isfinite(f) or f <= 0:
+            return None
+        k = np.array([[f, 0, principal_point[0]], [0, f, principal_point[1]], [0, 0, 1.0]])
+        rotation, t = geometry.pose_from_homography(np.linalg.inv(k) @ np.linalg.inv(h))
+        centre = -rotation.T @ t
+        if not centre[2] > marker_height:
+            return None
+        on_floor = geometry.apply_homography(h, centres)
+        return centre[:2] + (on_floor - centre[:2]) * (1.0 - marker_height / centre[2])
+
+    reference = marker_points(homography)
+    if reference is None:
+        return math.inf
+    worst = 0.0
+    for j in range(len(centres)):
+        others = np.arange(len(centres)) != j
+        h_j, _ = cv2.findHomography(centres[others], floor[others], 0)
+        moved = marker_points(h_j) if h_j is not None else None
+        if moved is None:
+            return math.inf
+        worst = max(worst, float(np.max(np.linalg.norm(moved - reference, axis=1))) * 1e3)
+    return worst
 
 
 def _more_landmarks(gray: np.ndarray, settings: DetectorSettings, raw, expected: int):

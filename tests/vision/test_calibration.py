@@ -230,3 +230,32 @@ def test_distorting_lens_without_intrinsics_refused_plainly(landmark_frame):
     # the arena would be millimetres off, which the landmarks predicted from each other reveal
     with pytest.raises(CalibrationError, match=r"lens distorts.*--intrinsics"):
         calibrate.calibrate_floor(landmark_frame, LAYOUT6)
+
+
+def _pinhole_view(f: float, tilt_deg: float, layout: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Ideal pixels (L, 2), floor points (L, 2) and the pixels -> floor homography of a pinhole
+    camera 1.5 m over the arena, tilted about x, looking at the landmarks of ``layout``."""
+    import cv2
+
+    floor = np.array(list(layout.values()), float)
+    a = np.radians(tilt_deg)
+    rotation = np.array([[1, 0, 0], [0, -np.cos(a), -np.sin(a)], [0, np.sin(a), -np.cos(a)]])
+    centre = np.array([0.0, -1.5 * np.sin(a), 1.5 * np.cos(a)])
+    k = np.array([[f, 0, 639.5], [0, f, 359.5], [0, 0, 1.0]])
+    points = np.column_stack([floor, np.zeros(len(floor))])
+    cam = (points - centre) @ rotation.T
+    pixels = (cam[:, :2] / cam[:, 2:]) * f + k[:2, 2]
+    homography, _ = cv2.findHomography(pixels, floor, 0)
+    return pixels, floor, homography
+
+
+def test_the_marker_plane_spread_of_an_estimated_focal_length_grows_with_a_misplaced_landmark():
+    pixels, floor, homography = _pinhole_view(1000.0, 15.0, LAYOUT6)
+    exact = calibrate.marker_plane_spread_mm(pixels, floor, homography, (639.5, 359.5), 0.053)
+    assert exact < 0.01
+    pixels[2] += (1.5, -1.0)  # one landmark's centre 1.8 px off
+    import cv2
+
+    bent, _ = cv2.findHomography(pixels, floor, 0)
+    moved = calibrate.marker_plane_spread_mm(pixels, floor, bent, (639.5, 359.5), 0.053)
+    assert moved > 20 * max(exact, 1e-4) and moved > 0.05
