@@ -416,6 +416,24 @@ class Localiser:
         if not len(centres):
             return found
         more = self._measure(gray, centres, shapes, np.ones(len(centres), bool))
+        # Small markers (disc radius under detector.HALF_SCALE_MIN_RADIUS_PX): a white centre
+        # of 2-3 px radius is too small a start for the edge fit under blur (the inner edge's
+        # gradient then spans the whole centre), so a peak that gave nothing is tried again
+        # as a black disc of the radius the calibration expects there, centred on the peak:
+        # the outer edge, the card's margin, is the wider and sharper start. (Where markers
+        # are larger, the centre start works and this costs nothing.)
+        radius = self._settings.expected_radii(centres[:, 0], centres[:, 1])
+        again = radius < detector.HALF_SCALE_MIN_RADIUS_PX
+        if again.any() and len(more.ids):
+            d = np.linalg.norm(centres[:, None, :] - more.pixels[None, :, :], axis=2)
+            again &= ~(d < radius[:, None]).any(axis=1)
+        if again.any():
+            r = radius[again].astype(np.float64)
+            discs = self._measure(gray, centres[again], geometry.shapes_from_axes(r, r, np.zeros(len(r))),
+                                  np.zeros(len(r), bool))
+            if len(discs.ids):
+                more = _Found(*(np.concatenate([getattr(more, f), getattr(discs, f)])
+                                for f in ("kind", "ids", "poses", "confidence", "pixels", "shapes")))
         if not len(more.ids):
             return found
         return _Found(*(np.concatenate([getattr(found, f), getattr(more, f)])
