@@ -419,8 +419,10 @@ class Localiser:
         # Small markers (disc radius under detector.HALF_SCALE_MIN_RADIUS_PX): a white centre
         # of 2-3 px radius is too small a start for the edge fit under blur (the inner edge's
         # gradient then spans the whole centre), so a peak that gave nothing is tried again
-        # as a black disc of the radius the calibration expects there, centred on the peak:
-        # the outer edge, the card's margin, is the wider and sharper start. (Where markers
+        # as a black disc of the radius the calibration expects there, centred on the bright
+        # centre's centroid (detector.bright_centroids; the peak pixel is up to a tenth of the
+        # radius off), with the edge fit's wide first window: the outer edge, the card's
+        # margin, is the wider and sharper start. (Where markers
         # are larger, the centre start works and this costs nothing.)
         radius = self._settings.expected_radii(centres[:, 0], centres[:, 1])
         again = radius < detector.HALF_SCALE_MIN_RADIUS_PX
@@ -429,8 +431,9 @@ class Localiser:
             again &= ~(d < radius[:, None]).any(axis=1)
         if again.any():
             r = radius[again].astype(np.float64)
-            discs = self._measure(gray, centres[again], geometry.shapes_from_axes(r, r, np.zeros(len(r))),
-                                  np.zeros(len(r), bool))
+            start = detector.bright_centroids(gray, centres[again], r)
+            discs = self._measure(gray, start, geometry.shapes_from_axes(r, r, np.zeros(len(r))),
+                                  np.zeros(len(r), bool), True)
             if len(discs.ids):
                 more = _Found(*(np.concatenate([getattr(more, f), getattr(discs, f)])
                                 for f in ("kind", "ids", "poses", "confidence", "pixels", "shapes")))
