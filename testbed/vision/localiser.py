@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from testbed.vision import detection_merging, detector, geometry, marker_measurement, markers, track_update
+from testbed.vision import contour_measures, detection_merging, detector, geometry, marker_measurement, markers, track_update
 from testbed.vision.calibration import Calibration
 from testbed.vision.detector import LANDMARK, ROBOT, DetectorSettings
 
@@ -424,15 +424,28 @@ class Localiser:
         # radius off), with the edge fit's wide first window: the outer edge, the card's
         # margin, is the wider and sharper start. (Where markers
         # are larger, the centre start works and this costs nothing.)
-        radius = self._settings.expected_radii(centres[:, 0], centres[:, 1])
-        again = radius < detector.HALF_SCALE_MIN_RADIUS_PX
-        if again.any() and len(more.ids):
+        radius = self._settings.expected_radii(centres[:, 0], centres[:, 1]).astype(np.float64)
+        again = np.ones(len(centres), bool)
+        if len(more.ids):
             d = np.linalg.norm(centres[:, None, :] - more.pixels[None, :, :], axis=2)
             again &= ~(d < radius[:, None]).any(axis=1)
+        start = centres.astype(np.float64)
         if again.any():
-            r = radius[again].astype(np.float64)
-            start = detector.bright_centroids(gray, centres[again], r)
-            discs = self._measure(gray, start, geometry.shapes_from_axes(r, r, np.zeros(len(r))),
+            start[again] = detector.bright_centroids(gray, centres[again], radius[again])
+        large = again & (radius >= detector.HALF_SCALE_MIN_RADIUS_PX)
+        if large.any():
+            # Larger markers: the peak of the half-resolution response is up to a quarter of
+            # the radius off a blurred centre, and the centre start then fails the same way;
+            # retried only where a dark inner ring surrounds the centroid all round (the
+            # floor's and the card margins' peaks have none), so that a frame whose peaks are
+            # all found or plainly no marker costs little more.
+            rows = np.flatnonzero(large)
+            again[rows] = contour_measures.inner_ring_dark(
+                gray, start[rows, 0].copy(), start[rows, 1].copy(), radius[rows], detector._INNER_RING_MID,
+                detector.RING_DROP_FRACTION * float(self._settings.min_contrast))
+        if again.any():
+            r = radius[again]
+            discs = self._measure(gray, start[again], geometry.shapes_from_axes(r, r, np.zeros(len(r))),
                                   np.zeros(len(r), bool), True)
             if len(discs.ids):
                 more = _Found(*(np.concatenate([getattr(more, f), getattr(discs, f)])
