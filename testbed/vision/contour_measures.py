@@ -455,3 +455,40 @@ def bright_peaks(response, above, size, border, s, radius_map, step, exclude, ex
             if free[b] and math.sqrt((xs[i] - xs[j]) ** 2 + (ys[i] - ys[j]) ** 2) < close_factor * rs[i]:
                 free[b] = False
     return centres[:k], radii[:k]
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def bright_centroids(gray, cx, cy, radius, grid, rounds):
+    """:func:`testbed.vision.detector.bright_centroids` compiled: centres (K, 2) from peaks
+    cx, cy (K,) px of expected disc radius ``radius`` (K,) px, with ``grid`` (P, 2) the sample
+    offsets in disc radii; ``rounds`` times the centroid of the bilinear grey values above their
+    mean (a round with no value above it keeps the point)."""
+    k = cx.shape[0]
+    p = grid.shape[0]
+    out = np.empty((k, 2))
+    values = np.empty(p)
+    xs = np.empty(p)
+    ys = np.empty(p)
+    for c in range(k):
+        qx, qy, r = cx[c], cy[c], radius[c]
+        for _ in range(rounds):
+            for j in range(p):
+                xs[j] = qx + r * grid[j, 0]
+                ys[j] = qy + r * grid[j, 1]
+                values[j] = bilinear(gray, xs[j], ys[j])
+            med = 0.0
+            for j in range(p):
+                med += values[j]
+            med /= p
+            total = sx = sy = 0.0
+            for j in range(p):
+                w = values[j] - med
+                if w > 0.0:
+                    total += w
+                    sx += w * xs[j]
+                    sy += w * ys[j]
+            if total > 0.0:
+                qx, qy = sx / total, sy / total
+        out[c, 0] = qx
+        out[c, 1] = qy
+    return out

@@ -354,30 +354,39 @@ def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: n
 
 
 #: Sample grid of :func:`bright_centroids` (P, 2), in units of the black disc's radius: the
-#: points of a 0.05-spaced square grid within 1.5 white-centre radii (the centre and the
-#: inner side of the inner black ring, so that the weights fall to 0 on both sides of the edge).
+#: points of a 0.075-spaced square grid within 1.5 white-centre radii (the centre and the
+#: inner side of the inner black ring, so that the weights fall to 0 on both sides of the edge;
+#: 0.75-1.1 px apart at the disc radii that need it).
 _CENTROID_GRID = (lambda g: g[np.hypot(g[:, 0], g[:, 1]) <= 1.5 * CENTRE_RHO])(
-    np.stack(np.meshgrid(np.arange(-9, 10) * 0.05, np.arange(-9, 10) * 0.05), axis=-1).reshape(-1, 2))
+    np.stack(np.meshgrid(np.arange(-6, 7) * 0.075, np.arange(-6, 7) * 0.075), axis=-1).reshape(-1, 2))
 
 
-def bright_centroids(gray: np.ndarray, centres: np.ndarray, radii: np.ndarray, rounds: int = 3) -> np.ndarray:
+def bright_centroids(gray: np.ndarray, centres: np.ndarray, radii: np.ndarray, rounds: int = 3,
+                     compiled: bool = True) -> np.ndarray:
     """Sub-pixel white-centre positions (K, 2) px from peaks ``centres`` (K, 2) of markers of
     expected black-disc radius ``radii`` (K,) px.
 
     :func:`find_bright_centres` gives the peak pixel of a box filter, at the search scale: on a
     small blurred marker (disc radius 8-11 px) it is up to 0.9 px, a tenth of the radius, off
     the centre, enough for the edge fit started from there to settle on the code ring in about
-    a third of the markers. The centroid of the grey values above their median, within 1.5
-    white-centre radii, is the bright centre's middle; a few rounds bring it there.
+    a third of the markers. The centroid of the grey values above their mean, within 1.5
+    white-centre radii (the centre and the inner ring's inner half), is the bright centre's
+    middle; a few rounds bring it there.
+    ``compiled`` selects the kernel (:func:`contour_measures.bright_centroids`) or this NumPy
+    reference; both give the same result.
     """
     q = np.asarray(centres, np.float64).copy()
     if not len(q):
         return q
+    if compiled:
+        return contour_measures.bright_centroids(gray, np.ascontiguousarray(q[:, 0]), np.ascontiguousarray(q[:, 1]),
+                                                 np.ascontiguousarray(radii, dtype=np.float64), _CENTROID_GRID,
+                                                 int(rounds))
     grid = _CENTROID_GRID[None, :, :] * np.asarray(radii, np.float64)[:, None, None]  # (K, P, 2)
     for _ in range(rounds):
         pts = q[:, None, :] + grid
         v = sample(gray, pts.astype(np.float32))
-        w = np.maximum(v - np.median(v, axis=1, keepdims=True), 0.0)
+        w = np.maximum(v - v.mean(axis=1, keepdims=True), 0.0)
         total = w.sum(axis=1)
         ok = total > 0
         q[ok] = (w[ok, :, None] * pts[ok]).sum(axis=1) / total[ok, None]
