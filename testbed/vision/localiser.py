@@ -443,10 +443,20 @@ class Localiser:
             again[rows] = contour_measures.inner_ring_dark(
                 gray, start[rows, 0].copy(), start[rows, 1].copy(), radius[rows], detector._INNER_RING_MID,
                 detector.RING_DROP_FRACTION * float(self._settings.min_contrast))
-        if again.any():
-            r = radius[again]
-            discs = self._measure(gray, start[again], geometry.shapes_from_axes(r, r, np.zeros(len(r))),
-                                  np.zeros(len(r), bool), True)
+        # (then, for small markers only, the peak pixel itself with a disc a tenth larger and
+        # a tenth smaller, the edge fit's usual window: under blur and a tilt of the view the
+        # centroid start still fails for some, and each of these starts finds others)
+        for rows, centred, scale, wide in ((again, True, 1.0, True),
+                                           (again & (radius < detector.HALF_SCALE_MIN_RADIUS_PX), False, 1.1, False),
+                                           (again & (radius < detector.HALF_SCALE_MIN_RADIUS_PX), False, 0.9, False)):
+            if len(more.ids) and rows.any():
+                d = np.linalg.norm(centres[:, None, :] - more.pixels[None, :, :], axis=2)
+                rows = rows & ~(d < radius[:, None]).any(axis=1)
+            if not rows.any():
+                continue
+            r = scale * radius[rows]
+            discs = self._measure(gray, (start if centred else centres)[rows].astype(np.float64),
+                                  geometry.shapes_from_axes(r, r, np.zeros(len(r))), np.zeros(len(r), bool), wide)
             if len(discs.ids):
                 more = _Found(*(np.concatenate([getattr(more, f), getattr(discs, f)])
                                 for f in ("kind", "ids", "poses", "confidence", "pixels", "shapes")))

@@ -95,7 +95,7 @@ def test_search_scale_follows_the_expected_marker_size():
 
 
 def test_thresholds_follow_the_light_of_a_dim_frame(scenes):
-    # 40 % light: the paper white is ~130 grey levels, and the readings of robots 19 and 11 have
+    # 40 % light: the paper white is ~130 grey levels, and the readings of robots 19 and 11 had
     # less contrast than the fixed least contrast of 30; scaled to the frame's light they are
     # found (robot 2 of scene 1 was the case here until the plane fit's centres improved its
     # reading enough to pass the fixed contrast too)
@@ -119,7 +119,9 @@ def test_thresholds_follow_the_light_of_a_dim_frame(scenes):
                                               / marker_measurement.EXACT_CONTRAST_FRACTION), tracking=False)
     found_fixed, _, _, _, _ = evaluate._score(fixed.locate(s.image), s)
     found, pos, wrong, false = _found(s, [19, 11])
-    assert not found_fixed[[np.flatnonzero(s.ids == i)[0] for i in (19, 11)]].any()
+    # (robot 19's white centre, retried as a disc from its centroid (Localiser._try_bright_centres),
+    # now reads with the fixed contrast too; robot 11 still needs the frame's light)
+    assert not found_fixed[np.flatnonzero(s.ids == 11)[0]]
     assert found.all() and pos.max() < 1.5 and wrong == 0 and false == 0
 
 
