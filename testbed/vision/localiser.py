@@ -422,8 +422,7 @@ class Localiser:
         # as a black disc of the radius the calibration expects there, centred on the bright
         # centre's centroid (detector.bright_centroids; the peak pixel is up to a tenth of the
         # radius off), with the edge fit's wide first window: the outer edge, the card's
-        # margin, is the wider and sharper start. (Where markers
-        # are larger, the centre start works and this costs nothing.)
+        # margin, is the wider and sharper start. Larger markers: see below.
         radius = self._settings.expected_radii(centres[:, 0], centres[:, 1]).astype(np.float64)
         again = np.ones(len(centres), bool)
         if len(more.ids):
