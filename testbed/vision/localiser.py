@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from testbed.vision import detection_merging, detector, geometry, marker_measurement, markers, track_update
+from testbed.vision import contour_measures, detection_merging, detector, geometry, marker_measurement, markers, track_update
 from testbed.vision.calibration import Calibration
 from testbed.vision.detector import LANDMARK, ROBOT, DetectorSettings
 
@@ -416,6 +416,49 @@ class Localiser:
         if not len(centres):
             return found
         more = self._measure(gray, centres, shapes, np.ones(len(centres), bool))
+        # Small markers (disc radius under detector.HALF_SCALE_MIN_RADIUS_PX): a white centre
+        # of 2-3 px radius is too small a start for the edge fit under blur (the inner edge's
+        # gradient then spans the whole centre), so a peak that gave nothing is tried again
+        # as a black disc of the radius the calibration expects there, centred on the bright
+        # centre's centroid (detector.bright_centroids; the peak pixel is up to a tenth of the
+        # radius off), with the edge fit's wide first window: the outer edge, the card's
+        # margin, is the wider and sharper start. Larger markers: see below.
+        radius = self._settings.expected_radii(centres[:, 0], centres[:, 1]).astype(np.float64)
+        again = np.ones(len(centres), bool)
+        if len(more.ids):
+            d = np.linalg.norm(centres[:, None, :] - more.pixels[None, :, :], axis=2)
+            again &= ~(d < radius[:, None]).any(axis=1)
+        start = centres.astype(np.float64)
+        if again.any():
+            start[again] = detector.bright_centroids(gray, centres[again], radius[again])
+        large = again & (radius >= detector.HALF_SCALE_MIN_RADIUS_PX)
+        if large.any():
+            # Larger markers: the peak of the half-resolution response is up to a quarter of
+            # the radius off a blurred centre, and the centre start then fails the same way;
+            # retried only where a dark inner ring surrounds the centroid all round (the
+            # floor's and the card margins' peaks have none), so that a frame whose peaks are
+            # all found or plainly no marker costs little more.
+            rows = np.flatnonzero(large)
+            again[rows] = contour_measures.inner_ring_dark(
+                gray, start[rows, 0].copy(), start[rows, 1].copy(), radius[rows], detector._INNER_RING_MID,
+                detector.RING_DROP_FRACTION * float(self._settings.min_contrast))
+        # (then, for small markers only, the peak pixel itself with a disc a tenth larger and
+        # a tenth smaller, the edge fit's usual window: under blur and a tilt of the view the
+        # centroid start still fails for some, and each of these starts finds others)
+        for rows, centred, scale, wide in ((again, True, 1.0, True),
+                                           (again & (radius < detector.HALF_SCALE_MIN_RADIUS_PX), False, 1.1, False),
+                                           (again & (radius < detector.HALF_SCALE_MIN_RADIUS_PX), False, 0.9, False)):
+            if len(more.ids) and rows.any():
+                d = np.linalg.norm(centres[:, None, :] - more.pixels[None, :, :], axis=2)
+                rows = rows & ~(d < radius[:, None]).any(axis=1)
+            if not rows.any():
+                continue
+            r = scale * radius[rows]
+            discs = self._measure(gray, (start if centred else centres)[rows].astype(np.float64),
+                                  geometry.shapes_from_axes(r, r, np.zeros(len(r))), np.zeros(len(r), bool), wide)
+            if len(discs.ids):
+                more = _Found(*(np.concatenate([getattr(more, f), getattr(discs, f)])
+                                for f in ("kind", "ids", "poses", "confidence", "pixels", "shapes")))
         if not len(more.ids):
             return found
         return _Found(*(np.concatenate([getattr(found, f), getattr(more, f)])
