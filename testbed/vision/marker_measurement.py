@@ -767,6 +767,46 @@ CABLE_SECTOR_REACH = 0.75
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def _two_run_chord(ring, dark, max_run, rho, chord):
+    """Whether ``ring`` (n samples at radius ``rho`` disc radii, sample k at RING_ANGLE0 +
+    k 2 pi / n) is darker than ``dark`` in exactly two runs of at most ``max_run`` samples, as
+    where a line (a cable) crosses it. On success chord[0], chord[1] = the normal angle (rad) and
+    the distance from the centre (disc radii) of the line through the two runs' middles."""
+    n = len(ring)
+    start = -1
+    for k in range(n):  # a light sample to start the circular scan from
+        if ring[k] >= dark:
+            start = k
+            break
+    if start < 0:
+        return False
+    runs = 0
+    mids = np.zeros(2)
+    length = 0
+    step = 2.0 * math.pi / n
+    for i in range(1, n + 1):
+        k = (start + i) % n
+        if ring[k] < dark:
+            length += 1
+            continue
+        if length:
+            if runs == 2 or length > max_run:
+                return False
+            # middle of the run that ended at sample k - 1
+            mids[runs] = RING_ANGLE0 + (start + i - 1 - 0.5 * (length - 1)) * step
+            runs += 1
+            length = 0
+    if runs != 2:
+        return False
+    mx = 0.5 * rho * (math.cos(mids[0]) + math.cos(mids[1]))
+    my = 0.5 * rho * (math.sin(mids[0]) + math.sin(mids[1]))
+    d = math.hypot(mx, my)
+    chord[0] = math.atan2(my, mx) if d > 1e-9 else mids[0] + 0.5 * math.pi
+    chord[1] = d
+    return True
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def cable_explains(centre_ring, mid, angle):
     """Whether a dark line across the white centre (a cable) also crosses the code ring at
     ``angle`` (rad, in the sampling frame): the explanation of a misread sector there.
@@ -778,36 +818,10 @@ def cable_explains(centre_ring, mid, angle):
     The line through the two runs' middles crosses the code ring's middle circle at two angles;
     ``angle`` must be within CABLE_SECTOR_REACH sectors of one.
     """
-    n = len(centre_ring)
-    start = -1
-    for k in range(n):  # a light sample to start the circular scan from
-        if centre_ring[k] >= mid:
-            start = k
-            break
-    if start < 0:
+    chord = np.empty(2)
+    if not _two_run_chord(centre_ring, mid, CABLE_RUN, CENTRE_TEST_RHO, chord):
         return False
-    runs = 0
-    mids = np.zeros(2)
-    length = 0
-    step = 2.0 * math.pi / n
-    for i in range(1, n + 1):
-        k = (start + i) % n
-        if centre_ring[k] < mid:
-            length += 1
-            continue
-        if length:
-            if runs == 2 or length > CABLE_RUN:
-                return False
-            # middle of the run that ended at sample k - 1
-            mids[runs] = RING_ANGLE0 + (start + i - 1 - 0.5 * (length - 1)) * step
-            runs += 1
-            length = 0
-    if runs != 2:
-        return False
-    mx = 0.5 * CENTRE_TEST_RHO * (math.cos(mids[0]) + math.cos(mids[1]))
-    my = 0.5 * CENTRE_TEST_RHO * (math.sin(mids[0]) + math.sin(mids[1]))
-    d = math.hypot(mx, my)  # the line's distance from the centre, its normal along (mx, my)
-    normal = math.atan2(my, mx) if d > 1e-9 else mids[0] + 0.5 * math.pi
+    normal, d = chord[0], chord[1]  # the line's normal angle and distance from the centre
     half = math.acos(min(1.0, d / CODE_MID_RHO))
     sector = 2.0 * math.pi / 14.0
     for sign in (-1.0, 1.0):
@@ -835,37 +849,7 @@ def margin_chord(margin, black, contrast, chord):
     level = _median_of(margin, np.empty(n))
     if level - black < MARGIN_LEAST * contrast:
         return False
-    dark = black + MARGIN_DARK * (level - black)
-    start = -1
-    for k in range(n):
-        if margin[k] >= dark:
-            start = k
-            break
-    if start < 0:
-        return False
-    runs = 0
-    mids = np.zeros(2)
-    length = 0
-    step = 2.0 * math.pi / n
-    for i in range(1, n + 1):
-        k = (start + i) % n
-        if margin[k] < dark:
-            length += 1
-            continue
-        if length:
-            if runs == 2 or length > MARGIN_RUN:
-                return False
-            mids[runs] = RING_ANGLE0 + (start + i - 1 - 0.5 * (length - 1)) * step
-            runs += 1
-            length = 0
-    if runs != 2:
-        return False
-    mx = 0.5 * MARGIN_RHO * (math.cos(mids[0]) + math.cos(mids[1]))
-    my = 0.5 * MARGIN_RHO * (math.sin(mids[0]) + math.sin(mids[1]))
-    d = math.hypot(mx, my)
-    chord[0] = math.atan2(my, mx) if d > 1e-9 else mids[0] + 0.5 * math.pi
-    chord[1] = d
-    return True
+    return _two_run_chord(margin, black + MARGIN_DARK * (level - black), MARGIN_RUN, MARGIN_RHO, chord)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
