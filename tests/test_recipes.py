@@ -139,3 +139,29 @@ def test_calibrate_intrinsics_counts_the_images_with_the_grid_and_names_the_othe
     out = capsys.readouterr().out
     assert code == 0, out
     assert "found in 4 of 5 images" in out and "blank.png" in out and "over the 4 images" in out
+
+
+def test_calibrate_without_intrinsics_asks_for_them_or_for_the_estimate(tmp_path, monkeypatch, capsys):
+    import cv2
+
+    from testbed.vision import benchset
+    from testbed.vision.calibrate import layout_from_scene
+
+    monkeypatch.chdir(tmp_path)
+    camera = benchset.bench_camera(seed=0, settings={"distortion": [0, 0, 0, 0, 0]})  # tilted, a pinhole
+    frame, _ = camera.snapshot([], [], t=0.0)
+    cv2.imwrite("frame.png", frame.image)
+    layout = [{"id": i, "x": x, "y": y} for i, (x, y) in layout_from_scene(camera.scene).items()]
+    (tmp_path / "layout.json").write_text(json.dumps({"landmarks": layout}))  # no camera model
+    assert main(["calibrate", "--image", "frame.png", "--landmarks", "layout.json", "--out", "c.json"]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1
+    assert "--intrinsics" in err and "--focal-px" in err and "--estimate-focal" in err
+    assert not (tmp_path / "c.json").exists()
+    assert main(["calibrate", "--image", "frame.png", "--landmarks", "layout.json", "--estimate-focal",
+                 "--out", "c.json"]) == 0
+    assert "intrinsics: estimated" in capsys.readouterr().out
+    calib = json.loads((tmp_path / "c.json").read_text())
+    assert calib["intrinsics_source"] == "estimated"
+    f_true = camera.model.camera_matrix[0, 0]
+    assert abs(calib["camera_matrix"][0][0] - f_true) < 0.01 * f_true

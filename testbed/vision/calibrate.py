@@ -112,7 +112,7 @@ def calibrate_floor(image: np.ndarray, layout: dict[int, tuple[float, float]],
                     marker_height: float = markers.ROBOT_MARKER_HEIGHT,
                     max_error_mm: float = DEFAULT_MAX_ERROR_MM, focal_px: float | None = None,
                     settings: DetectorSettings | None = None, intrinsics_source: str = "given",
-                    note: str = "") -> Calibration:
+                    note: str = "", estimate_focal: bool = True) -> Calibration:
     """Calibration from one image of the landmarks (see the module docstring for the method).
 
     Args:
@@ -123,6 +123,9 @@ def calibrate_floor(image: np.ndarray, layout: dict[int, tuple[float, float]],
             point at the image centre).
         marker_height: robot-marker plane height above the floor (m).
         max_error_mm: largest accepted landmark residual.
+        estimate_focal: without intrinsics and ``focal_px``, estimate the focal length from the
+            homography (else refuse: a lens's distortion biases that estimate, and the robots'
+            marker plane moves with it).
     """
     gray = detector.to_gray(np.asarray(image))
     h, w = gray.shape
@@ -245,6 +248,12 @@ def calibrate_floor(image: np.ndarray, layout: dict[int, tuple[float, float]],
     note = (note + loo) if note else loo[2:]
     source = intrinsics_source if given else "estimated"
     if not given and focal_px is None:
+        if not estimate_focal:
+            raise CalibrationError(
+                "no intrinsics: the focal length would have to be estimated from the landmarks' perspective, "
+                "which a lens's distortion biases (robots 1-3 mm off with a typical webcam); calibrate the lens "
+                "with `testbed calibrate-intrinsics` and give --intrinsics FILE, or give --focal-px, or "
+                "accept the estimate with --estimate-focal")
         f = geometry.focal_from_homography(np.linalg.inv(homography), (k[0, 2], k[1, 2]))
         tilt_deg = 0.0
         if np.isfinite(f):

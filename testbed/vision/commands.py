@@ -45,6 +45,10 @@ def register(subparsers) -> None:
     cal.add_argument("--focal-px", type=float, help="focal length (px) when no intrinsics are given and the "
                                                     "camera looks straight down (principal point at the image "
                                                     "centre, no distortion)")
+    cal.add_argument("--estimate-focal", action="store_true",
+                     help="without --intrinsics or --focal-px, estimate the focal length from the landmarks' "
+                          "perspective (no distortion model): with a typical webcam lens the robots then come "
+                          "out 1-3 mm off, so this has to be asked for")
     cal.add_argument("--marker-height", type=float, default=None,
                      help="height of the robot-marker plane above the floor (m; default 0.053)")
     cal.add_argument("--max-error-mm", type=float, default=None, help="largest accepted landmark residual (default 3 mm)")
@@ -211,7 +215,8 @@ def _calibrate(args) -> int:
     calib = fit.calibrate_floor(
         image, layout, k, dist, marker_height=marker_height,
         max_error_mm=args.max_error_mm if args.max_error_mm is not None else fit.DEFAULT_MAX_ERROR_MM,
-        focal_px=args.focal_px, intrinsics_source=source, note=note)
+        focal_px=args.focal_px, intrinsics_source=source, note=note,
+        estimate_focal=bool(getattr(args, "estimate_focal", False)))
     if not calib.camera_centre()[2] > 0:
         # a homography fits a mirror image as well as the floor: only the camera's side tells them apart
         raise ConfigurationError("the fitted camera is below the floor: the landmark layout is mirrored (x or y "
