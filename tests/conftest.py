@@ -54,25 +54,38 @@ def recorded_arena(tmp_path):
 
 
 @pytest.fixture
-def pty_robots():
-    """``start(n, poses (n, 3))`` -> (ports, emulator): n emulated robots served behind
-    pseudo-terminals on the wall clock, stopped and closed when the test ends."""
+def emulators_in_threads():
+    """``start(n, transport, **options)`` -> (emulator, endpoints): a
+    :class:`testbed.robots.server.RealTimeEmulator` of n robots, opened and run on a thread of its
+    own; every one started is stopped, joined and closed when the test ends."""
     import threading
 
     from testbed.robots.server import RealTimeEmulator
 
     started = []
 
-    def start(n: int, poses):
-        emulator = RealTimeEmulator(n, "pty", initial_poses=poses)
-        ports = emulator.open()
+    def start(n: int, transport: str, **options):
+        emulator = RealTimeEmulator(n, transport, **options)
+        endpoints = emulator.open()
         thread = threading.Thread(target=emulator.run, daemon=True)
         thread.start()
         started.append((emulator, thread))
-        return ports, emulator
+        return emulator, endpoints
 
     yield start
     for emulator, thread in started:
         emulator.stop()
         thread.join(timeout=5)
         emulator.close()
+
+
+@pytest.fixture
+def pty_robots(emulators_in_threads):
+    """``start(n, poses (n, 3))`` -> (ports, emulator): n emulated robots served behind
+    pseudo-terminals on the wall clock, stopped and closed when the test ends."""
+
+    def start(n: int, poses):
+        emulator, ports = emulators_in_threads(n, "pty", initial_poses=poses)
+        return ports, emulator
+
+    return start

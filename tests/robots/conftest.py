@@ -1,5 +1,4 @@
 import socket
-import threading
 
 import numpy as np
 import pytest
@@ -19,27 +18,17 @@ def free_port() -> int:
 
 
 @pytest.fixture
-def serve():
+def serve(emulators_in_threads):
     """Start real-time emulators of one robot on a free loopback port, in a thread each, for the
     test; ``serve(transport="tcp", **options)`` -> (emulator, port). All are stopped and closed after."""
-    from testbed.robots.server import RealTimeEmulator
-
-    running = []
 
     def start(transport="tcp", **kw):
         port = free_port()
-        emulator = RealTimeEmulator(1, transport, port=port, link=LinkSettings(latency=0.001, jitter=0.0), **kw)
-        emulator.open()
-        thread = threading.Thread(target=emulator.run, daemon=True)
-        thread.start()
-        running.append((emulator, thread))
+        emulator, _ = emulators_in_threads(1, transport, port=port, link=LinkSettings(latency=0.001, jitter=0.0),
+                                           **kw)
         return emulator, port
 
-    yield start
-    for emulator, thread in running:
-        emulator.stop()
-        thread.join(5)
-        emulator.close()
+    return start
 
 
 def square_poses(n):

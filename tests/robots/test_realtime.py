@@ -4,7 +4,6 @@ import re
 import socket
 import subprocess
 import sys
-import threading
 import time
 
 import pytest
@@ -13,7 +12,6 @@ from testbed.cli import main
 from testbed.robots import codec
 from testbed.robots.driver import EPuck
 from testbed.robots.link import LinkSettings
-from testbed.robots.server import RealTimeEmulator
 
 FAST = LinkSettings(latency=0.001, jitter=0.0)
 
@@ -52,22 +50,13 @@ def free_port(count=1):
 
 
 @pytest.fixture
-def serve():
-    running = []
+def serve(emulators_in_threads):
+    """``serve(n, transport, **options)`` -> (emulator, endpoints) on the fast test link."""
 
     def start(n, transport, **kw):
-        emulator = RealTimeEmulator(n, transport, link=FAST, **kw)
-        endpoints = emulator.open()
-        thread = threading.Thread(target=emulator.run, daemon=True)
-        thread.start()
-        running.append((emulator, thread))
-        return emulator, endpoints
+        return emulators_in_threads(n, transport, link=FAST, **kw)
 
-    yield start
-    for emulator, thread in running:
-        emulator.stop()
-        thread.join(5)
-        emulator.close()
+    return start
 
 
 @pytest.mark.parametrize("transport", ["pty", "tcp"])
