@@ -42,6 +42,13 @@ class PoseEstimator:
             self.pose[seen] = poses[seen]
             self.seen_at[seen] = t
 
+    def observe_each(self, t_seen: np.ndarray, poses: np.ndarray, seen: np.ndarray) -> None:
+        """Detections exposed at their own times ``t_seen`` (N,) (cameras with their own timing):
+        a seen row replaces the estimate unless the estimate is from a later exposure."""
+        take = seen & (t_seen >= self.seen_at)
+        self.pose[take] = poses[take]
+        self.seen_at[take] = t_seen[take]
+
     def command(self, t_apply: np.ndarray, vw: np.ndarray) -> None:
         if self._end == len(self._t):
             kept = self._end - self._start

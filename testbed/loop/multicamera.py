@@ -1,19 +1,35 @@
-"""Several overhead cameras over one arena: each renders and localises its own frames, and one
-observation per frame slot gives every robot one pose, from the camera that sees it best.
+"""Several overhead cameras over one arena: each renders and localises its own frames, and every
+robot gets one pose, from the camera that sees it best or saw it last.
 
-Cameras expose together (one frame rate and exposure, see ``Scenario.cameras``) and each
-delivers its frames with its own latency, jitter and drops; the slot is processed when the last
-delivered frame of it is ready. Each camera's localiser uses the calibration of that camera's
-own model to the one floor frame (a perfect landmark calibration; `testbed snapshot --camera K`
-then `testbed calibrate` calibrates a camera of the scenario from the landmarks it sees).
+Each camera's localiser uses the calibration of that camera's own model to the one floor frame
+(a perfect landmark calibration; `testbed snapshot --camera K` then `testbed calibrate`
+calibrates a camera of the scenario from the landmarks it sees).
 
-Merging (:func:`merge_observations`): where views overlap a robot is found by two cameras; the
-pose kept is the one of higher confidence (code margin, edge residual, misread sectors), which
-favours the view where the marker is whole and sharp, e.g. away from an image border.
+Two timings:
+
+* **Cameras that expose together** (every camera has the first one's ``fps``, ``exposure`` and
+  ``phase``): one observation per frame slot (:class:`MultiCameraVision`, :class:`SlotTiming`).
+  Each camera delivers its frames with its own latency, jitter and drops; the slot is processed
+  when the last delivered frame of it is ready, and :func:`merge_observations` keeps, for each
+  robot, the pose of higher confidence (code margin, edge residual, misread sectors), which
+  favours the view where the marker is whole and sharp, e.g. away from an image border.
+* **Cameras with their own timing** (any of ``fps``, ``exposure``, ``phase`` differs: a 30 fps and
+  a 25 fps webcam, or two 30 fps cameras not in sync): each camera's frames are rendered at
+  their own exposure times and localised when each is ready (:class:`MultiRateFeed`); the
+  newest frame of every camera is kept (:class:`CameraViews`). The control period stays the
+  first camera's frame period: each frame of the first camera makes one control step, with
+  each robot's newest pose from any camera (:func:`merge_newest`; of two frames of one exposure
+  time the more confident view, as above) and that pose's own exposure time
+  (``Observation.t_seen``), so the loop's predictor carries an older pose to the step's time
+  through the commands sent since (``PoseEstimator.observe_each``). `testbed run` with several
+  ``--camera`` does the same with real cameras (:class:`MultiCameraHardwareFeed`).
 """
 
 from __future__ import annotations
 
+import queue
+import sys
+import threading
 import time
 
 import numpy as np
@@ -28,6 +44,13 @@ from testbed.loop.scenario import Scenario
 #: robot driving into its view is found while the camera it leaves still tracks it: an overlap
 #: of 10 cm takes a robot at 10 cm/s a second to cross. (A full 720p search costs 2-3 ms.)
 MULTI_FULL_SEARCH_INTERVAL = 30
+
+
+def cameras_expose_together(scenario: Scenario) -> bool:
+    """Whether every camera has the first one's fps, exposure and phase (one frame slot for all)."""
+    first = scenario.camera
+    return all((c.fps, c.exposure, c.phase) == (first.fps, first.exposure, first.phase)
+               for c in scenario.extra_cameras)
 
 
 def merge_observations(observations: list[Observation]) -> Observation:
@@ -165,3 +188,273 @@ class MultiCameraVision:
         if timer is not None:
             timer.add("render", seconds)
         return self.locate(frames, timer)
+
+
+def merge_newest(observations: list[Observation]) -> Observation:
+    """One observation (N rows) from C cameras' newest frames (N rows each, each frame at its own
+    t_exposure): each robot's row from the newest frame that saw it, and of frames with one
+    exposure time the most confident view (as :func:`merge_observations`). ``t_exposure`` is the
+    newest frame's, ``t_seen`` (N,) each row's own exposure time (NaN where no frame saw the
+    robot), ``image`` the first frame's."""
+    first = observations[0]
+    t = np.array([o.t_exposure for o in observations])  # (C,)
+    seen = np.stack([o.seen for o in observations])  # (C, N)
+    when = np.where(seen, t[:, None], -np.inf)
+    newest = when.max(axis=0)  # (N,)
+    conf = np.stack([o.confidence if o.confidence is not None else np.ones(len(o.seen)) for o in observations])
+    score = np.where(seen & (when == newest), conf, -1.0)
+    best = np.argmax(score, axis=0)
+    rows = np.arange(seen.shape[1])
+    found = seen.any(axis=0)
+    poses = np.stack([o.poses for o in observations])[best, rows]
+    poses[~found] = np.nan
+    return Observation(t_exposure=float(t.max()), poses=poses, seen=found, image=first.image,
+                       confidence=np.where(found, conf[best, rows], 0.0), t_seen=np.where(found, newest, np.nan))
+
+
+def view_localiser(calibration):
+    """The localiser of one camera among several, in emulation and on real cameras alike (a replay
+    of an emulated run's recordings then finds what the run found): full searches every
+    :data:`MULTI_FULL_SEARCH_INTERVAL` frames, landmarks as the single camera's."""
+    from testbed.vision.localiser import Localiser
+
+    return Localiser(calibration, full_search_interval=min(LOOP_FULL_SEARCH_INTERVAL, MULTI_FULL_SEARCH_INTERVAL),
+                     landmark_interval=LOOP_LANDMARK_INTERVAL)
+
+
+class CameraViews:
+    """Each camera's newest localised frame, and the one pose per robot made from them.
+
+    ``add(c, frame)`` localises camera c's frame (with camera c's localiser) and keeps it as that
+    camera's newest; ``merged()`` -> :class:`Observation` over the newest frames
+    (:func:`merge_newest`), leaving out a camera whose newest frame is more than
+    ``stale_limit`` s older than the newest of all (a camera that stopped delivering: the robots
+    only it saw are then unseen, and the loop stops them after ``delays.lost_timeout``).
+    """
+
+    def __init__(self, localisers: list, marker_ids: list[int], stale_limit: float) -> None:
+        self.localisers = localisers
+        self.marker_ids = marker_ids
+        self.stale_limit = float(stale_limit)
+        self.newest: list[Observation | None] = [None] * len(localisers)
+        self.record = None  # optional ``record(c, frame)``: each camera's frames, raw (``--record``)
+        self._since_full_search = [0] * len(localisers)
+
+    def _current(self) -> list[Observation]:
+        views = [o for o in self.newest if o is not None]
+        if not views:
+            return []
+        t_newest = max(o.t_exposure for o in views)
+        return [o for o in self.newest if o is not None and t_newest - o.t_exposure <= self.stale_limit]
+
+    def add(self, c: int, frame, timer=None) -> Observation:
+        """Localise camera c's frame (a :class:`~testbed.camera.frame.Frame`); -> its observation."""
+        tick = time.perf_counter()
+        if self.record is not None:
+            self.record(c, frame)
+        detections = self.localisers[c].locate(frame)
+        since = self._since_full_search
+        since[c] = 0 if detections.full_search else since[c] + 1
+        obs = rows_from_detections(detections, self.marker_ids, image=frame.image)
+        obs.t_ready, obs.frame_index = frame.t_ready, frame.index
+        self.newest[c] = obs
+        seen = np.zeros(len(self.marker_ids), bool)
+        for view in self._current():
+            seen |= view.seen
+        if not seen.all():
+            # a robot no camera has now: every camera that has not searched in full lately does
+            for k, localiser in enumerate(self.localisers):
+                if since[k] >= LOOP_MISSING_RETRY_FRAMES:
+                    localiser.request_full_search()
+                    since[k] = 0
+        if timer is not None:
+            timer.add("locate", time.perf_counter() - tick)
+        return obs
+
+    def merged(self) -> Observation:
+        """Each robot's newest pose over the cameras' current frames, with its exposure time;
+        the image is the first camera's newest (snapshots and video show its view)."""
+        views = self._current()
+        obs = merge_newest(views)
+        if self.newest[0] is not None:
+            obs.image = self.newest[0].image
+        return obs
+
+
+class MultiRateVision(MultiCameraVision):
+    """The rendered vision stage of cameras with their own timing (run by :class:`MultiRateFeed`):
+    the cameras, their models, calibrations and coverage check as :class:`MultiCameraVision`;
+    :meth:`render` renders one camera's frame (on the render worker), ``views`` localises them."""
+
+    def __init__(self, scenario: Scenario, rng: np.random.Generator) -> None:
+        super().__init__(scenario, rng)
+        self.timing = None  # each camera keeps its own schedule
+        self.views = CameraViews(self.localisers, self.marker_ids, scenario.delays.stale_limit)
+
+    def render(self, c: int, exposure, poses_start: np.ndarray, poses_end: np.ndarray):
+        """``(frame, seconds)``: camera c's frame of ``exposure``, and the processor time it took."""
+        tick = time.perf_counter()
+        frame = self.cameras[c].capture(exposure, poses_start, poses_end, self.marker_ids)[0]
+        return frame, time.perf_counter() - tick
+
+
+class MultiRateFeed:
+    """Frames of cameras with their own fps, exposure and phase on the loop's (virtual) clock.
+
+    Each camera's frame k is exposed from its own ``t_start`` (phase + k / fps) for its own
+    exposure; the true poses are taken at its start and end, the frame is rendered (on one worker
+    thread with ``render_thread``, as :class:`~testbed.loop.feeds.EmulatedFeed` does) and
+    localised at its ready time plus ``delays.processing``. A frame of the first camera then
+    makes one control step from every camera's newest frame (:meth:`CameraViews.merged`); a
+    dropped frame of the first camera makes none (as with one camera), and frames of the others
+    only update their camera's view. The truth table follows the first camera's exposures.
+    """
+
+    def __init__(self, scenario: Scenario, clock, robots, vision: MultiRateVision, render_thread: bool = False) -> None:
+        from testbed.loop.feeds import RENDER_SWITCH_INTERVAL
+
+        self.s = scenario
+        self.clock = clock
+        self.robots = robots
+        self.vision = vision
+        self.loop = None
+        self._switch = RENDER_SWITCH_INTERVAL
+        self._switch_interval: float | None = None
+        self._worker = None
+        self._rendering: dict = {}  # (camera, frame index) -> Future of (frame, seconds)
+        if render_thread:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="render")
+
+    @property
+    def overlapped(self) -> bool:
+        return self._worker is not None
+
+    def start(self, loop) -> None:
+        self.loop = loop
+        if self._worker is not None and self._switch_interval is None:
+            self._switch_interval = sys.getswitchinterval()  # see EmulatedFeed.start
+            sys.setswitchinterval(min(self._switch_interval, self._switch))
+        for c in range(len(self.vision.cameras)):
+            self._next_frame(c)
+
+    def wait(self, until: float) -> list:
+        self.clock.advance_to(until)
+        return []
+
+    def _next_frame(self, c: int) -> None:
+        exposure = self.vision.cameras[c].next_exposure()
+        self.loop.queue.call_at(exposure.t_start, self._exposure_start, c, exposure)
+
+    def _exposure_start(self, c: int, exposure) -> None:
+        loop = self.loop
+        self._next_frame(c)
+        tick = time.perf_counter()
+        poses_start = self.robots.poses_at(exposure.t_start)
+        loop.timer.add("robots", time.perf_counter() - tick)
+        if c == 0:
+            truth = np.empty(1 + poses_start.size)
+            truth[0] = exposure.t_start
+            truth[1:] = poses_start.reshape(-1)
+            loop.log.truth.add(truth)
+        loop.summary.frames += 1
+        loop.queue.call_at(exposure.t_end, self._exposure_end, c, exposure, poses_start)
+
+    def _exposure_end(self, c: int, exposure, poses_start: np.ndarray) -> None:
+        loop = self.loop
+        tick = time.perf_counter()
+        poses_end = self.robots.poses_at(exposure.t_end) if exposure.t_end > exposure.t_start else poses_start
+        loop.timer.add("robots", time.perf_counter() - tick)
+        if exposure.dropped:
+            loop.summary.frames_dropped += 1
+            loop.log.event(exposure.t_ready, 0, "frame_dropped")
+            return
+        if self._worker is not None:
+            self._rendering[c, exposure.index] = self._worker.submit(self.vision.render, c, exposure, poses_start,
+                                                                     poses_end)
+        loop.queue.call_at(exposure.t_ready + self.s.delays.processing, self._processed, c, exposure, poses_start,
+                           poses_end)
+
+    def _processed(self, c: int, exposure, poses_start: np.ndarray, poses_end: np.ndarray) -> None:
+        loop = self.loop
+        tick = time.perf_counter()
+        rendering = self._rendering.pop((c, exposure.index), None)
+        if rendering is not None:
+            frame, seconds = rendering.result()
+            loop.timer.add("render_wait", time.perf_counter() - tick)
+        else:
+            frame, seconds = self.vision.render(c, exposure, poses_start, poses_end)
+        loop.timer.add("render", seconds)
+        views = self.vision.views
+        views.add(c, frame, loop.timer)
+        loop.timer.add("vision_total", time.perf_counter() - tick)
+        if c == 0:
+            obs = views.merged()
+            obs.t_ready, obs.frame_index = exposure.t_ready, exposure.index
+            loop.handle_observation(obs, true_poses=poses_start)
+
+    def close(self) -> None:
+        if self._worker is not None:
+            self._worker.shutdown(wait=True, cancel_futures=True)
+            self._worker = None
+            self._rendering.clear()
+        if self._switch_interval is not None:
+            sys.setswitchinterval(self._switch_interval)
+            self._switch_interval = None
+
+
+#: Camera K's recording in a run folder (``--record`` with several cameras), K from 0 as in the
+#: scenario's ``camera[K]`` and in the order of `testbed run`'s ``--camera`` options.
+CAMERA_FOLDER = "camera-{k}"
+
+
+class CameraRecordings:
+    """One raw recording per camera: ``RUN/camera-K/camera.mkv`` (+ its timestamps; a PNG folder
+    where OpenCV has no lossless writer, see :class:`~testbed.camera.sources.RawRecorder`) and
+    ``RUN/camera-K/calib.json``. A run replays with ``testbed run --camera RUN/camera-0 --calib
+    RUN/camera-0/calib.json --camera RUN/camera-1 --calib RUN/camera-1/calib.json ...``.
+
+    ``calibrations`` one per camera; ``sizes`` [(width, height)]; ``fps`` one per camera.
+    ``write(c, frame)`` records camera c's frame; ``close()`` finishes every recording.
+    """
+
+    cameras = True  # (the emulated session then records through CameraViews, not per step)
+
+    def __init__(self, folder, calibrations: list, sizes: list, fps: list) -> None:
+        from pathlib import Path
+
+        from testbed.camera.sources import RawRecorder
+        from testbed.vision.calibration import save_calibration
+
+        self.recorders = []
+        try:
+            for k, (calibration, (width, height), rate) in enumerate(zip(calibrations, sizes, fps)):
+                inner = Path(folder) / CAMERA_FOLDER.format(k=k)
+                inner.mkdir(parents=True, exist_ok=True)
+                save_calibration(calibration, str(inner / "calib.json"))
+                self.recorders.append(RawRecorder(inner, width, height, rate))
+        except BaseException:
+            self.close()
+            raise
+
+    @classmethod
+    def of_vision(cls, folder, vision: "MultiRateVision") -> "CameraRecordings":
+        """The recordings of an emulated run's cameras, fed by ``vision.views`` as frames are localised."""
+        recordings = cls(folder, vision.calibrations, [(m.width, m.height) for m in vision.models],
+                         [camera.timing.fps for camera in vision.cameras])
+        vision.views.record = recordings.write
+        return recordings
+
+    def write(self, c: int, frame) -> None:
+        self.recorders[c].write(frame.image, frame.index, frame.t_exposure, frame.t_ready, frame.exposure)
+
+    def close(self) -> None:
+        first = None
+        for recorder in self.recorders:
+            try:
+                recorder.close()
+            except Exception as error:  # noqa: BLE001 - every recording is closed; the first error is raised
+                first = first or error
+        if first is not None:
+            raise first

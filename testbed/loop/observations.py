@@ -14,6 +14,9 @@ class Observation:
 
     poses (N, 3) [x, y, heading] in arena metres/rad (NaN rows for robots not seen);
     seen (N,) bool; t_exposure (s); image the frame (for snapshots and video), or None.
+    t_seen (N,) s, or None: each row's own exposure time where the rows come from frames of
+    cameras with their own timing (:func:`testbed.loop.multicamera.merge_newest`); ``t_exposure``
+    is then the newest of them. None: every row was exposed at ``t_exposure``.
     """
 
     t_exposure: float
@@ -23,6 +26,7 @@ class Observation:
     confidence: np.ndarray | None = None
     t_ready: float = float("nan")
     frame_index: int = -1
+    t_seen: np.ndarray | None = None
 
 
 def rows_from_detections(detections, marker_ids: list[int], image=None) -> Observation:

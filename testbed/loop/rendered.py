@@ -36,6 +36,8 @@ def camera_settings(scenario: Scenario, camera=None) -> dict:
         settings["target"] = [c.x, c.y]
     if c.yaw_deg:
         settings["yaw_deg"] = c.yaw_deg
+    if c.phase:
+        settings["start_time"] = c.phase
     if scenario.arena.landmarks:
         settings["landmarks"] = [{"id": i, "x": x, "y": y} for i, x, y in scenario.arena.landmarks]
     return settings

@@ -201,6 +201,7 @@ class ClosedLoop:
         self._knows_apply = bool(getattr(robots, "knows_apply_times", False)) and not dry_run
         self._losing = np.zeros(n, dtype=bool)
         self._send_times: deque = deque()  # scheduled times of the batches not yet sent, in order
+        self._last_tick = -1  # the first camera's frame of the last step (cameras with their own timing)
 
     # -- public ---------------------------------------------------------------------------------
 
@@ -243,8 +244,12 @@ class ClosedLoop:
         """One control step from one frame's detections (called at the time the frame is processed)."""
         tick = time.perf_counter()
         s = self.s
-        if obs.t_exposure <= self.last_t_exposure:
-            return  # a frame overtaken by a newer one carries nothing new
+        t_seen = obs.t_seen
+        if t_seen is None:
+            if obs.t_exposure <= self.last_t_exposure:
+                return  # a frame overtaken by a newer one carries nothing new
+        elif obs.frame_index <= self._last_tick or obs.t_exposure < self.last_t_exposure:
+            return  # cameras with their own timing: one step per frame of the first camera
         self.summary.control_steps += 1
         self.last_observation_at = self.clock.now()
         if self.stale:
@@ -262,7 +267,10 @@ class ClosedLoop:
             self.prev_seen = seen.copy()
             self._prev_seen_flags = seen_flags
         all_seen = all(seen_flags)
-        self.estimator.observe(t_exp, obs.poses, seen)
+        if t_seen is None:
+            self.estimator.observe(t_exp, obs.poses, seen)
+        else:
+            self.estimator.observe_each(t_seen, obs.poses, seen)
         if self._any_never_seen:
             self.never_seen &= ~seen
             self._any_never_seen = bool(self.never_seen.any())
@@ -274,7 +282,13 @@ class ClosedLoop:
                 self.log.event(t_exp, i + 1, "robot_stopped")
                 self.summary.robot_stops += 1
         poses = obs.poses
-        if not all_seen:
+        if t_seen is not None:
+            # each row from its own exposure: a pose older than t_exp is carried to it through
+            # the commands sent since (as an unseen robot's is), so every row is at t_exp
+            current = seen & (t_seen >= t_exp)
+            if not current.all():
+                poses = np.where(current[:, None], obs.poses, self.estimator.predict(t_exp, ~current))
+        elif not all_seen:
             poses = np.where(seen[:, None], obs.poses, self.estimator.predict(t_exp, ~seen))
         cp = np.empty((self.n, 3))
         control_point_poses(poses, s.controller.control_point, cp)  # robots never seen: at 0, stopped anyway
@@ -287,7 +301,11 @@ class ClosedLoop:
         if self._unicycle:  # [v, w] given: mapped so that H(headings) gives it back exactly
             u = inverse_h_mapping(u, headings, s.controller.control_point)
         first_step = self.last_t_exposure == -np.inf
-        elapsed = self.dt if first_step else t_exp - self.last_t_exposure
+        if t_seen is None:
+            elapsed = self.dt if first_step else t_exp - self.last_t_exposure
+        else:  # steps follow the first camera's frames, whatever exposure the newest row had
+            elapsed = self.dt if first_step else self.dt * (obs.frame_index - self._last_tick)
+            self._last_tick = obs.frame_index
         command = self.drive.map(u, headings, elapsed, stopped=self.lost)
         # The predictor's integral counts what the robots executed: with dropped frames the
         # previous command was held for the missed periods too (capped at 30 periods; with the

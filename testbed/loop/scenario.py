@@ -179,6 +179,8 @@ class CameraSpec:
     x: float = _f(0.0, "floor point under the image centre, x (m); several cameras each look at their part")
     y: float = _f(0.0, "floor point under the image centre, y (m)")
     yaw_deg: float = _f(0.0, "turn of the image about the optical axis, counter-clockwise from above (deg)")
+    phase: float = _f(0.0, "start of the camera's first exposure after the run's (s): cameras of one fps that are "
+                      "not in sync; the first camera's is 0", minimum=0.0)
 
 
 @dataclass(frozen=True)
@@ -670,16 +672,22 @@ def _check_consistency(s: Scenario) -> None:
 
 
 def _check_cameras(s: Scenario, src: str) -> None:
-    """Several cameras share the frame rate and the exposure (they expose together, each frame
-    slot gives one merged observation); landmark IDs exist and differ."""
+    """Each camera's exposure fits its frame period, the first camera starts the run's clock
+    (phase 0: the control period is its frame period), landmark IDs exist and differ. Cameras
+    may each have their own fps, exposure and phase (:mod:`testbed.loop.multicamera`)."""
     from testbed.vision.markers import LANDMARK_IDS  # late: the marker tables
 
-    first = s.camera
-    for k, c in enumerate(s.extra_cameras, start=1):
-        for key in ("fps", "exposure"):
-            if getattr(c, key) != getattr(first, key):
-                raise ScenarioError(src, f"camera[{k}].{key}", f"is {getattr(c, key)}, the first camera's is "
-                                    f"{getattr(first, key)}: cameras expose together, so give them one {key}")
+    for k, c in enumerate(s.cameras):
+        key = "camera" if not s.extra_cameras else f"camera[{k}]"
+        if c.exposure > 1.0 / c.fps:
+            raise ScenarioError(src, f"{key}.exposure", f"is {c.exposure} s, longer than the frame period "
+                                f"1/fps = {1.0 / c.fps:.4f} s: shorten it or lower fps")
+        if k == 0 and c.phase != 0.0:
+            raise ScenarioError(src, f"{key}.phase", f"is {c.phase} s: the first camera's frames set the control "
+                                "period and start at 0; give the other cameras a phase instead")
+        if k and c.phase >= 1.0 / c.fps:
+            raise ScenarioError(src, f"{key}.phase", f"is {c.phase} s, not less than its frame period "
+                                f"1/fps = {1.0 / c.fps:.4f} s: give a phase within one frame period")
     ids = [row[0] for row in s.arena.landmarks]
     if len(set(ids)) != len(ids):
         raise ScenarioError(src, "arena.landmarks", f"landmark ids must differ (got {ids})")
@@ -724,6 +732,9 @@ def scenario_to_dict(s: Scenario) -> dict:
         data[section] = dataclasses.asdict(getattr(s, section))
     if s.extra_cameras:
         data["camera"] = [dataclasses.asdict(c) for c in s.cameras]
+    for camera in data["camera"] if isinstance(data["camera"], list) else [data["camera"]]:
+        if camera["phase"] == 0.0:
+            del camera["phase"]  # cameras in sync write what they wrote before phases existed
     return data
 
 

@@ -153,9 +153,9 @@ def make_vision(scenario: Scenario, mode: str, rng: np.random.Generator):
         raise TestbedError("the synthetic camera or the localiser is not installed; run with --vision ideal")
     check_marker_ids(scenario)
     if scenario.extra_cameras:
-        from testbed.loop.multicamera import MultiCameraVision
+        from testbed.loop.multicamera import MultiCameraVision, MultiRateVision, cameras_expose_together
 
-        vision = MultiCameraVision(scenario, rng)
+        vision = (MultiCameraVision if cameras_expose_together(scenario) else MultiRateVision)(scenario, rng)
     else:
         vision = RenderedVision(scenario, rng)
     return vision, vision.to_pixels, "localiser"
@@ -241,7 +241,8 @@ def _emulate(scenario, folder, *, vision, robots, figures, video, progress, cont
             recorder = FrameRecorder(scenario, formation, to_pixels, folder / "annotated.mp4" if video else None,
                                      targets=getattr(controller, "formation_targets", True))
         raw = _raw_recorder(scenario, folder, vision_stage) if record and folder is not None else None
-        on_frame = recorder if raw is None else _tapped(recorder, raw, scenario.camera.exposure)
+        on_frame = recorder if raw is None or hasattr(raw, "cameras") else _tapped(recorder, raw,
+                                                                                  scenario.camera.exposure)
         bar = ProgressBar(scenario.duration, label=scenario.name, starting=FIRST_FRAME_NOTE) if progress else None
         if live is not None:
             live.setup(scenario, formation, adjacency=adjacency, calibration=getattr(vision_stage, "calibration", None),
@@ -252,7 +253,12 @@ def _emulate(scenario, folder, *, vision, robots, figures, video, progress, cont
         clock = RunClock(clock)  # the run starts now that the robots are connected and the parts built
         if hasattr(robot_side, "set_time_origin"):
             robot_side.set_time_origin(clock.t0)
-        feed = EmulatedFeed(scenario, clock, robot_side, vision_stage, timing, render_thread=render_thread)
+        if hasattr(vision_stage, "views"):  # cameras with their own timing
+            from testbed.loop.multicamera import MultiRateFeed
+
+            feed = MultiRateFeed(scenario, clock, robot_side, vision_stage, render_thread=render_thread)
+        else:
+            feed = EmulatedFeed(scenario, clock, robot_side, vision_stage, timing, render_thread=render_thread)
         loop = ClosedLoop(scenario, clock, robot_side, feed, step, log, on_frame=on_frame,
                           progress=bar.update if bar else None, on_commands=live.commands if live else None)
         if live is not None:
@@ -307,9 +313,15 @@ def _raw_recorder(scenario: Scenario, folder: Path, vision_stage):
     from testbed.errors import ConfigurationError
 
     calibration = getattr(vision_stage, "calibration", None)
+    if hasattr(vision_stage, "views"):  # cameras with their own timing: one recording per camera
+        from testbed.loop.multicamera import CameraRecordings
+
+        return CameraRecordings.of_vision(folder, vision_stage)
     if len(getattr(vision_stage, "cameras", ())) > 1:
-        raise ConfigurationError("--record writes one camera's frames; this scenario has several [[camera]] "
-                                 "entries: record without --record, or keep one camera")
+        raise ConfigurationError("--record cannot record cameras that expose together (one fps, exposure and "
+                                 "phase: their frames are merged per slot, which a replay cannot repeat): give "
+                                 "each [[camera]] table after the first a phase (e.g. phase = 0.001), or run "
+                                 "without --record")
     if calibration is None:
         raise ConfigurationError("--record needs rendered frames: run with --vision localiser (ideal vision has "
                                  "no images)")
