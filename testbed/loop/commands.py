@@ -52,7 +52,9 @@ def register(subparsers) -> None:
     emulate.add_argument("--record", action="store_true",
                          help="also record the raw camera frames losslessly (camera.mkv, or camera/*.png, with "
                               "each frame's timestamps) and the camera's calib.json, to replay with "
-                              "`testbed run SCENARIO --camera RUN_FOLDER --calib RUN_FOLDER/calib.json ...`")
+                              "`testbed run SCENARIO --camera RUN_FOLDER --calib RUN_FOLDER/calib.json ...`; cameras "
+                              "with their own timing: one recording per camera in RUN_FOLDER/camera-K/ (replay with "
+                              "--camera RUN_FOLDER/camera-K --calib RUN_FOLDER/camera-K/calib.json per camera)")
     emulate.add_argument("--realtime", action="store_true",
                          help="run on the wall clock (as with real robots) instead of the virtual clock")
     emulate.add_argument("--ports", choices=("inprocess", "pty"), default="inprocess",
@@ -71,10 +73,16 @@ def register(subparsers) -> None:
         description="Run the same closed loop on real robots on the wall clock. Every robot is stopped at the end, "
                     "on Ctrl-C, on any error, and whenever localisation is older than delays.stale_limit.")
     _add_common(run, default_scenario=False)
-    run.add_argument("--camera", required=True, metavar="SOURCE",
+    run.add_argument("--camera", required=True, action="append", metavar="SOURCE",
                      help="camera index (0), device path (/dev/video0), or a recording to replay: a run folder "
-                          "written with --record, its camera.mkv, or another video file")
-    run.add_argument("--calib", required=True, metavar="FILE", help="calibration file (calib/NAME.json)")
+                          "written with --record, its camera.mkv, or another video file. Several cameras: give "
+                          "--camera once per camera, each followed by its --calib (--camera /dev/video0 --calib "
+                          "calib/cam0.json --camera /dev/video2 --calib calib/cam1.json); each is read with its "
+                          "own timing, and each frame of the first makes one control step from every robot's "
+                          "newest pose from any camera. A recording of several cameras replays with --camera "
+                          "RUN/camera-0 --calib RUN/camera-0/calib.json --camera RUN/camera-1 ...")
+    run.add_argument("--calib", required=True, action="append", metavar="FILE",
+                     help="calibration file (calib/NAME.json) of the --camera before it; one per --camera")
     run.add_argument("--robot", action="append", default=[], metavar="ID=PORT", required=True,
                      help="robot number (1..N, in scenario order) and its serial port, e.g. 1=/dev/rfcomm0; "
                           "repeat for each robot")
@@ -84,7 +92,9 @@ def register(subparsers) -> None:
                      help="also write annotated.mp4, the annotated camera view (to watch; use --record to replay)")
     run.add_argument("--record", action="store_true",
                      help="also record the raw camera frames losslessly with their timestamps (camera.mkv or "
-                          "camera/*.png in the run folder), to replay the run with --camera RUN_FOLDER")
+                          "camera/*.png in the run folder), to replay the run with --camera RUN_FOLDER; with "
+                          "several cameras one recording per camera, RUN_FOLDER/camera-K/ (K from 0, in --camera "
+                          "order, each with a copy of its calib.json)")
     add_live_arguments(run)
     run.set_defaults(func=run_command)
 

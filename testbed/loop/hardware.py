@@ -35,13 +35,16 @@ class _NoRobots:
         pass
 
 
-def open_camera(source: str, clock, scenario: Scenario):
+def open_camera(source: str, clock, scenario: Scenario, index: int = 0):
     """A live camera, or the replay of a recording (a run folder recorded with --record, a frame
-    folder or a video file) on the run's clock."""
+    folder or a video file) on the run's clock (a recording with ``clock`` None is read as fast
+    as it decodes). ``index``: the camera's place among several (its size, rate and latency are
+    the scenario's ``camera[index]``, or the first camera's where the scenario has fewer)."""
     from testbed.camera.sources import (CameraOpenError, VideoCaptureSource, looks_like_a_file, open_recording,
                                         recording_in)
 
-    c = scenario.camera
+    cameras = scenario.cameras
+    c = cameras[index] if index < len(cameras) else cameras[0]
     if recording_in(source) is not None:
         return open_recording(source, clock=clock)
     if looks_like_a_file(source):
@@ -59,8 +62,9 @@ def run_on_robots(scenario: Scenario, args) -> int:
     from testbed.live.options import live_view_from_args
 
     ports = parse_robot_ports(args.robot, scenario.n_robots)
+    cameras, calibs = camera_options(args.camera, args.calib)
     with live_view_from_args(args) as live:
-        result = run_hardware(scenario, args.camera, args.calib, ports, args.out, dry_run=args.dry_run,
+        result = run_hardware(scenario, cameras, calibs, ports, args.out, dry_run=args.dry_run,
                               figures=not args.no_figures, video=args.video,
                               progress=not args.no_progress and sys.stderr.isatty(),
                               record=getattr(args, "record", False), overwrite=getattr(args, "overwrite", False),
@@ -69,10 +73,28 @@ def run_on_robots(scenario: Scenario, args) -> int:
     return 1 if result.report.get("failed") else 0
 
 
-def run_hardware(scenario: Scenario, camera_source: str, calib: str, ports: list[str], out=None, *,
+def camera_options(cameras, calibs) -> tuple[list[str], list[str]]:
+    """``--camera`` and ``--calib``, given once per camera, paired in order (a single value each
+    may also come as a plain string)."""
+    from testbed.errors import ConfigurationError
+
+    cameras = [cameras] if isinstance(cameras, str) else list(cameras or [])
+    calibs = [calibs] if isinstance(calibs, str) else list(calibs or [])
+    if not cameras or len(cameras) != len(calibs):
+        raise ConfigurationError(f"{len(cameras)} --camera and {len(calibs)} --calib given: give one --calib after "
+                                 "each --camera (--camera /dev/video0 --calib calib/cam0.json --camera /dev/video2 "
+                                 "--calib calib/cam1.json)")
+    return cameras, calibs
+
+
+def run_hardware(scenario: Scenario, camera_source, calib, ports: list[str], out=None, *,
                  dry_run: bool = False, figures: bool = True, controller=None, video: bool = False,
                  progress: bool = False, record: bool = False, overwrite: bool = False, live=None):
     """Run the loop on real robots (ports in robot order) and a real camera; -> RunResult.
+
+    ``camera_source`` and ``calib``: one camera and its calibration file, or lists of them, one
+    per camera, in the same order (several cameras: :class:`testbed.loop.multicamera.MultiCameraHardwareFeed`;
+    with ``record`` each camera's frames go to ``camera-K/`` of the run folder, K from 0).
 
     ``controller`` overrides the scenario's law (a user controller, see docs/loop.md).
     ``record``: also write the raw frames losslessly (:class:`testbed.camera.sources.RawRecorder`).
@@ -101,7 +123,9 @@ def _run_hardware(scenario, camera_source, calib, ports, out, *, dry_run, figure
     from testbed.vision.calibration import load_calibration
 
     adjacency, formation = adjacency_of(scenario), formation_of(scenario)
-    calibration = load_calibration(calib)
+    camera_sources, calibs = camera_options(camera_source, calib)
+    calibrations = [load_calibration(c) for c in calibs]
+    calibration = calibrations[0]  # the first camera's view is the one drawn and shown
     base = WallClock()
     folder = prepare_run_folder(Path(default_run_folder(scenario) if out is None else out), overwrite)
     (folder / "scenario.toml").write_text(f"# Scenario as used on the robots (from {scenario.source}).\n"
@@ -109,6 +133,7 @@ def _run_hardware(scenario, camera_source, calib, ports, out, *, dry_run, figure
     robots = _NoRobots()
     fleet = None
     camera = None
+    cameras = None  # several cameras: every source, to close
     recorder = None
     raw = None
     loop = None
@@ -124,13 +149,17 @@ def _run_hardware(scenario, camera_source, calib, ports, out, *, dry_run, figure
         clock = RunClock(base)  # the run's time starts once the robots are connected
         if hasattr(robots, "set_time_origin"):
             robots.set_time_origin(clock.t0)
-        camera = open_camera(camera_source, clock, scenario)
+        if len(camera_sources) > 1:
+            feed, cameras, raw = _multi_camera_feed(scenario, clock, camera_sources, calibrations, folder, record)
+            camera = cameras[0]
+        else:
+            camera = open_camera(camera_sources[0], clock, scenario)
         # the localiser of the emulated loop, with its full-search schedule: a replay of an emulated
         # run's recording then finds what the run found, frame by frame
         localiser = loop_localiser(calibration, scenario.marker_ids)
         retry = MissingMarkerRetry()
         log = RunLog(folder, scenario.n_robots)
-        if record:
+        if record and raw is None:
             from testbed.camera.sources import RawRecorder
 
             raw = RawRecorder(folder, camera.width, camera.height, getattr(camera, "fps", None) or scenario.camera.fps)
@@ -145,7 +174,8 @@ def _run_hardware(scenario, camera_source, calib, ports, out, *, dry_run, figure
             log.truth.add(np.concatenate(([obs.t_exposure], obs.poses.reshape(-1))))
             return obs
 
-        feed = HardwareFeed(clock, camera, locate)
+        if len(camera_sources) == 1:
+            feed = HardwareFeed(clock, camera, locate)
 
         marker_height = localiser.marker_height
         recorder = FrameRecorder(scenario, formation, lambda xy: calibration.plane_to_pixels(np.asarray(xy, dtype=float).reshape(-1, 2),
@@ -196,7 +226,9 @@ def _run_hardware(scenario, camera_source, calib, ports, out, *, dry_run, figure
                 recorder.close()
             if raw is not None:
                 raw.close()
-            if camera is not None:
+            for camera in cameras if cameras is not None else [camera]:
+                if camera is None:
+                    continue
                 closer = getattr(camera, "close", None) or getattr(camera, "release", None)
                 if closer is not None:
                     try:
@@ -220,3 +252,34 @@ def _run_hardware(scenario, camera_source, calib, ports, out, *, dry_run, figure
     if live is not None:
         live.finish(summary.ended, report)
     return RunResult(folder, report, data, summary)
+
+
+def _multi_camera_feed(scenario, clock, sources: list[str], calibrations: list, folder, record: bool):
+    """``(feed, opened sources, CameraRecordings or None)`` of several cameras."""
+    from testbed.camera.sources import recording_in
+    from testbed.errors import ConfigurationError
+    from testbed.loop.multicamera import CameraRecordings, CameraViews, MultiCameraHardwareFeed, view_localiser
+
+    recorded = [recording_in(source) is not None for source in sources]
+    if any(recorded) and not all(recorded):
+        raise ConfigurationError("--camera: give either live cameras or recordings, not both (recordings are "
+                                 "replayed in the order of their own timestamps)")
+    opened = []
+    try:
+        for k, source in enumerate(sources):
+            # a replay is paced by the feed, over all recordings at once: its sources must not wait
+            opened.append(open_camera(source, None if all(recorded) else clock, scenario, index=k))
+        views = CameraViews([view_localiser(c) for c in calibrations], scenario.marker_ids,
+                            scenario.delays.stale_limit)
+        raw = None
+        if record:
+            rates = [getattr(camera, "fps", None) or scenario.camera.fps for camera in opened]
+            raw = CameraRecordings(folder, calibrations, [(camera.width, camera.height) for camera in opened], rates)
+            views.record = raw.write
+    except BaseException:
+        for camera in opened:
+            closer = getattr(camera, "close", None) or getattr(camera, "release", None)
+            if closer is not None:
+                closer()
+        raise
+    return MultiCameraHardwareFeed(clock, opened, list(sources), views, scenario.delays.stale_limit), opened, raw

@@ -458,3 +458,163 @@ class CameraRecordings:
                 first = first or error
         if first is not None:
             raise first
+
+
+class MultiCameraHardwareFeed:
+    """Frames from several real cameras, or recordings of them, on the wall clock (`testbed run`
+    with ``--camera`` given once per camera).
+
+    Each source is read on its own thread and carries its own timestamps; camera c's frames are
+    localised with camera c's localiser (``views``, :class:`CameraViews`), and each frame of the
+    first camera makes one control step from every camera's newest frame, as in emulation
+    (:class:`MultiRateFeed`). From live cameras only each camera's newest frame is kept (a slow
+    localiser never works on stale images). From recordings (every source ``replay``) every frame
+    is taken, in the order of their ready times over all cameras (equal times: camera order),
+    each when the run's clock reaches its ready time, so a replay localises the frames in the
+    order the recording run did; give such sources no clock (they must not wait themselves).
+
+    A camera whose source ends is logged (``camera_ended``) and reported; one silent for
+    ``stale_limit`` s is logged once (``camera_stalled``). Robots only it saw are then unseen and
+    stopped after ``delays.lost_timeout``; without the first camera no step is made, so every
+    robot is stopped when localisation goes stale. A camera that fails (its read raises) ends
+    the run with an error naming it; the loop stops every robot on the way out.
+    """
+
+    def __init__(self, clock, sources: list, names: list[str], views: CameraViews, stale_limit: float) -> None:
+        self.clock = clock
+        self.sources = sources
+        self.names = names
+        self.views = views
+        self.stale_limit = float(stale_limit)
+        self.replay = all(getattr(s, "replay", False) for s in sources)
+        n = len(sources)
+        self._queues = [queue.Queue(maxsize=8 if self.replay else 1) for _ in range(n)]
+        self._heads: list = [None] * n
+        self._ended = [False] * n
+        self._errors: list = [None] * n
+        self._reported = [False] * n
+        self._stalled = [False] * n
+        self._last_arrival = [0.0] * n  # run time each camera's thread last had a frame (set at start)
+        self._arrived = threading.Event()
+        self._stop = threading.Event()
+        self._threads = [threading.Thread(target=self._grab, args=(c,), name=f"camera-{c}", daemon=True)
+                         for c in range(n)]
+        self.loop = None
+
+    def start(self, loop) -> None:
+        self.loop = loop
+        self._last_arrival = [self.clock.now()] * len(self.sources)
+        for thread in self._threads:
+            thread.start()
+
+    def _grab(self, c: int) -> None:
+        source, frames = self.sources[c], self._queues[c]
+        try:
+            while not self._stop.is_set():
+                frame = source.read()
+                if frame is None:
+                    break
+                if self.replay:
+                    while not self._stop.is_set():
+                        try:
+                            frames.put(frame, timeout=0.1)
+                            break
+                        except queue.Full:
+                            continue
+                else:
+                    try:
+                        frames.get_nowait()  # only the newest frame is worth localising
+                    except queue.Empty:
+                        pass
+                    frames.put(frame)
+                self._last_arrival[c] = self.clock.now()
+                self._arrived.set()
+        except BaseException as error:  # handed to the loop's thread, which stops the robots
+            self._errors[c] = error
+        finally:
+            self._ended[c] = True
+            self._arrived.set()
+
+    def _check(self) -> None:
+        from testbed.camera.sources import CameraOpenError
+
+        now = self.clock.now()
+        for c, error in enumerate(self._errors):
+            if error is not None:
+                raise CameraOpenError(f"camera {c} ({self.names[c]}) failed: {error}") from error
+        for c in range(len(self.sources)):
+            event = None
+            if self._ended[c] and not self._reported[c] and self._queues[c].empty() and self._heads[c] is None:
+                self._reported[c] = True
+                event = "camera_ended"
+            elif not self._ended[c] and now - self._last_arrival[c] > self.stale_limit:
+                if not self._stalled[c]:
+                    self._stalled[c] = True
+                    event = "camera_stalled"
+            else:
+                self._stalled[c] = False  # frames again: a later silence is reported again
+            if event is not None:
+                self.loop.log.event(now, c, event)
+                self.loop.summary.camera_events.append({"t": float(now), "camera": c, "source": self.names[c],
+                                                        "event": event})
+
+    def _take_replay(self, until: float) -> list:
+        for c, frames in enumerate(self._queues):
+            while self._heads[c] is None and not (self._ended[c] and frames.empty()):
+                try:
+                    self._heads[c] = frames.get(timeout=0.05)
+                except queue.Empty:
+                    continue
+        waiting = [(head.t_ready, c) for c, head in enumerate(self._heads) if head is not None]
+        if not waiting or min(waiting)[0] > until:
+            self.clock.sleep_until(until)
+            return []
+        t_ready, c = min(waiting)
+        self.clock.sleep_until(t_ready)
+        frame, self._heads[c] = self._heads[c], None
+        return [(c, frame)]
+
+    def _take_live(self, until: float) -> list:
+        while True:
+            self._arrived.clear()
+            taken = []
+            for c, frames in enumerate(self._queues):
+                try:
+                    taken.append((c, frames.get_nowait()))
+                except queue.Empty:
+                    pass
+            if taken:
+                return sorted(taken, key=lambda item: (item[1].t_ready, item[0]))
+            if any(self._errors):
+                return []
+            timeout = until - self.clock.now()
+            if timeout <= 0:
+                return []
+            self._arrived.wait(timeout)
+
+    def wait(self, until: float) -> list:
+        self._check()
+        taken = self._take_replay(until) if self.replay else self._take_live(until)
+        loop, out = self.loop, []
+        for c, frame in taken:
+            loop.summary.frames += 1
+            tick = time.perf_counter()
+            self.views.add(c, frame)
+            loop.timer.add("vision", time.perf_counter() - tick)
+            if c == 0:
+                obs = self.views.merged()
+                obs.t_ready, obs.frame_index = frame.t_ready, frame.index
+                # no ground truth on hardware: the truth table holds the detections (NaN when unseen)
+                loop.log.truth.add(np.concatenate(([obs.t_exposure], obs.poses.reshape(-1))))
+                out.append(obs)
+        return out[-1:]
+
+    def close(self) -> None:
+        self._stop.set()
+        for source in self.sources:
+            closer = getattr(source, "close", None) or getattr(source, "release", None)
+            if closer is not None:
+                try:
+                    closer()
+                except Exception:  # noqa: BLE001 - every source is closed; the report still gets written
+                    pass

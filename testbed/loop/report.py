@@ -258,6 +258,9 @@ def fault_report(scenario: Scenario, log: LogData, summary, robots_mode: str) ->
         failures = []  # ended before the first commands could show anything: no verdict on the robots
     if getattr(summary, "stop_failures", None):
         faults.append("stopping the robots failed: " + "; ".join(summary.stop_failures))
+    for e in getattr(summary, "camera_events", []):
+        what = "delivered no more frames" if e["event"] == "camera_ended" else "delivered no frame for a while"
+        faults.append(f"camera {e['camera']} ({e['source']}) {what} from {e['t']:.1f} s")
     moving = int(getattr(summary, "robots_moving_after_stop", -1))
     if moving > 0:
         faults.append(f"{moving} robot(s) still had their wheels turning after the final stop")

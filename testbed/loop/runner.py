@@ -149,6 +149,7 @@ class LoopSummary:
     read_backs: list = field(default_factory=list)       # per robot, from the driver (see FleetRobots)
     stops_acknowledged: int = -1                         # robots that acknowledged the final stop; -1 unknown
     overlapped: list = field(default_factory=list)   # stages run on a worker thread
+    camera_events: list = field(default_factory=list)    # {"t", "camera", "source", "event"}: several real cameras
 
 
 class ClosedLoop:

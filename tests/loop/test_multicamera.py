@@ -51,8 +51,15 @@ def test_camera_list_is_read_checked_and_written_back(tmp_path):
     # an override of a camera key applies to every camera
     noisy = s.with_overrides({"camera.noise": 5.0})
     assert [c.noise for c in noisy.cameras] == [5.0, 5.0]
-    with pytest.raises(ScenarioError, match=r"camera\[1\].fps.*give them one fps"):
-        load_scenario(write(tmp_path, TWO_CAMERAS.replace("latency = 0.13", "fps = 15.0"), "bad.toml"))
+    # cameras may have their own fps, exposure and phase; what cannot be is refused in one line
+    own = load_scenario(write(tmp_path, TWO_CAMERAS.replace("latency = 0.13", "fps = 15.0\nphase = 0.01"), "own.toml"))
+    assert (own.cameras[1].fps, own.cameras[1].phase, own.camera.fps) == (15.0, 0.01, 30.0)
+    assert load_scenario(write(tmp_path, own.to_toml(), "own-again.toml")).cameras == own.cameras
+    for bad, match in ((("x = -0.5", "x = -0.5\nphase = 0.01"), r"camera\[0\].phase.*first camera"),
+                       (("latency = 0.13", "phase = 0.04"), r"camera\[1\].phase.*within one frame period"),
+                       (("latency = 0.13", "exposure = 0.05"), r"camera\[1\].exposure.*longer than the frame")):
+        with pytest.raises(ScenarioError, match=match):
+            load_scenario(write(tmp_path, TWO_CAMERAS.replace(*bad), "bad.toml"))
     with pytest.raises(ScenarioError, match="landmark id"):
         load_scenario(write(tmp_path, TWO_CAMERAS.replace("[5, 0.0, -0.45]", "[500, 0.0, -0.45]"), "bad2.toml"))
 
