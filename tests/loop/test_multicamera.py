@@ -7,7 +7,7 @@ import pytest
 from testbed.errors import ConfigurationError
 from testbed.loop.multicamera import MultiCameraVision, merge_observations
 from testbed.loop.observations import Observation
-from testbed.loop.scenario import ScenarioError, load_scenario
+from testbed.loop.scenario import ScenarioError, load_scenario, scenario_to_dict
 
 #: Two 720p cameras over a 2 m x 1 m floor, the long image side along x, each over its half,
 #: 1.55 m up (about 1.4 mm per pixel); the views overlap for |x| < 0.39 m.
@@ -112,3 +112,145 @@ def test_robots_are_followed_across_the_overlap_of_two_views(tmp_path):
         if all(delivered):
             assert obs.seen.all()  # robot 1 handed over without a gap
     assert 0 < seen_by[:, 1].sum() < frames  # the second camera drops frames of its own
+
+
+# -- cameras with their own timing ----------------------------------------------------------------
+
+#: TWO_CAMERAS with a 25 fps second camera, 7 ms out of phase and with its own exposure, the
+#: robots given: robot 1 in the left view only, robot 2 in the overlap, robot 3 in the right only.
+OWN_TIMING = TWO_CAMERAS.replace("latency = 0.13\ndrop_rate = 0.1", "latency = 0.09\nfps = 25.0\nphase = 0.007\n"
+                                 "exposure = 0.012\ndrop_rate = 0.1").replace(
+    "[robots]\ncount = 3", "[robots]\ncount = 3\nplacement = \"given\"\n"
+    "poses = [[-0.6, 0.1, 0.3], [0.0, -0.2, 2.0], [0.6, 0.25, -1.0]]")
+
+
+def _own_timing(tmp_path, duration=1.0):
+    return load_scenario(write(tmp_path, OWN_TIMING, "own.toml")).with_overrides({"duration": duration})
+
+
+def test_shared_rate_cameras_keep_the_slot_path_and_others_get_their_own_timing(tmp_path):
+    from testbed.loop.multicamera import MultiRateVision, cameras_expose_together
+    from testbed.loop.session import make_vision
+
+    shared, own = load_scenario(write(tmp_path, TWO_CAMERAS)), _own_timing(tmp_path)
+    assert cameras_expose_together(shared) and not cameras_expose_together(own)
+    assert type(make_vision(shared, "localiser", np.random.default_rng(0))[0]) is MultiCameraVision
+    assert type(make_vision(own, "localiser", np.random.default_rng(0))[0]) is MultiRateVision
+    # a camera in sync writes no phase: run folders of today's scenarios keep their scenario.toml
+    assert all("phase" not in c for c in scenario_to_dict(shared)["camera"])
+    assert [c.get("phase") for c in scenario_to_dict(own)["camera"]] == [None, 0.007]
+
+
+def test_newest_merge_of_frames_of_one_exposure_time_is_the_slot_merge():
+    """The merge of cameras with their own timing reduces to the slot merge where frames share one
+    exposure time (random views: who sees whom, confidences)."""
+    from testbed.loop.multicamera import merge_newest
+
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        cameras, n = rng.integers(1, 4), rng.integers(1, 7)
+        views = []
+        for _ in range(cameras):
+            seen = rng.random(n) < 0.6
+            poses = np.where(seen[:, None], rng.normal(size=(n, 3)), np.nan)
+            views.append(Observation(2.5, poses, seen, confidence=np.where(seen, rng.random(n), 0.0)))
+        slot, newest = merge_observations(views), merge_newest(views)
+        np.testing.assert_array_equal(newest.seen, slot.seen)
+        np.testing.assert_array_equal(newest.poses[slot.seen], slot.poses[slot.seen])
+        np.testing.assert_array_equal(newest.t_seen[slot.seen], 2.5)
+        assert np.isnan(newest.t_seen[~slot.seen]).all()
+
+
+def test_newest_merge_gives_each_robot_one_pose_from_the_newest_frame_that_saw_it():
+    from testbed.loop.multicamera import merge_newest
+
+    nan = np.nan
+    older = Observation(1.00, np.array([[0.1, 0, 0], [0.2, 0, 0], [nan, nan, nan]]), np.array([True, True, False]),
+                        confidence=np.array([0.9, 0.9, 0.0]))
+    newer = Observation(1.02, np.array([[nan, nan, nan], [0.21, 0, 0], [0.3, 0, 0]]), np.array([False, True, True]),
+                        confidence=np.array([0.0, 0.1, 0.5]))
+    m = merge_newest([older, newer])
+    assert m.t_exposure == 1.02
+    np.testing.assert_allclose(m.poses[:, 0], [0.1, 0.21, 0.3])  # the overlap robot: the newer view, not the surer
+    np.testing.assert_allclose(m.t_seen, [1.00, 1.02, 1.02])
+
+
+def test_cameras_at_their_own_rates_expose_at_their_own_times_and_each_pose_reaches_the_loop_with_its_own_age(
+        tmp_path, monkeypatch):
+    """A 30 fps and a 25 fps camera out of phase: each frame is exposed at its camera's own times
+    and localised at its ready time plus processing; every control step (one per delivered frame
+    of the first camera) has, per robot, the newest detection of any camera with that frame's
+    exposure time, and the loop's estimator holds it with that time."""
+    from testbed.loop.multicamera import CameraViews
+    from testbed.loop.runner import ClosedLoop
+    from testbed.loop.session import emulate
+
+    s = _own_timing(tmp_path)
+    processed, steps = [], []  # (camera, index, t_exposure, t_ready, clock time, observation)
+    add, handle = CameraViews.add, ClosedLoop.handle_observation
+    clock = {}
+
+    def spy_add(self, c, frame, timer=None):
+        obs = add(self, c, frame, timer)
+        processed.append((c, frame.index, frame.t_exposure, frame.t_ready, clock["loop"].clock.now(), obs))
+        return obs
+
+    def spy_handle(self, obs, true_poses=None):
+        clock["loop"] = self
+        handle(self, obs, true_poses)
+        steps.append((obs, self.estimator.seen_at.copy(), list(processed)))
+
+    monkeypatch.setattr(CameraViews, "add", spy_add)
+    monkeypatch.setattr(ClosedLoop, "handle_observation", spy_handle)
+    original_start = ClosedLoop.run
+
+    def run(self):
+        clock["loop"] = self
+        return original_start(self)
+
+    monkeypatch.setattr(ClosedLoop, "run", run)
+    result = emulate(s, None, vision="localiser", robots="kinematic", figures=False)
+    for c, rate, phase, exposure in ((0, 30.0, 0.0, 0.008), (1, 25.0, 0.007, 0.012)):
+        mine = [p for p in processed if p[0] == c]
+        assert len(mine) > 0.6 * rate * s.duration  # minus drops and the frames still in flight at the end
+        for _, k, t_exposure, t_ready, now, _ in mine:
+            assert abs(t_exposure - (phase + k / rate + exposure / 2)) < 1e-9
+            assert abs(now - (t_ready + s.delays.processing)) < 1e-9
+    assert len({p[1] for p in processed if p[0] == 1}) < len({p[1] for p in processed if p[0] == 0})
+    assert len(steps) == result.summary.control_steps == sum(p[0] == 0 for p in processed)
+    both = 0
+    for obs, seen_at, so_far in steps:
+        newest = {}
+        for c, _, t_exposure, _, _, view in so_far:
+            newest[c] = (t_exposure, view)
+        for robot in range(3):
+            times = [t for t, view in newest.values() if view.seen[robot]]
+            if not times:
+                continue
+            assert obs.seen[robot] and obs.t_seen[robot] == max(times)
+            assert seen_at[robot] == obs.t_seen[robot]  # the estimator holds it with its own exposure time
+        both += obs.seen.all() and len(set(obs.t_seen)) > 1
+    assert both > 5  # steps that used each camera's own, differently timed, frame
+    assert steps[-1][0].seen.all()  # the overlap robot (and every other) has one pose
+
+
+def test_a_shared_rate_run_gives_the_same_commands_with_the_newest_merge_as_with_the_slot_merge(tmp_path,
+                                                                                              monkeypatch):
+    """Cameras that expose together stay on the slot path; putting the merge of cameras with
+    their own timing in the slot merge's place changes no command, no detection."""
+    from testbed.loop import multicamera
+    from testbed.loop.session import emulate
+
+    s = load_scenario(write(tmp_path, TWO_CAMERAS)).with_overrides({"duration": 1.0})
+    slot = emulate(s, None, vision="localiser", robots="kinematic", figures=False).log
+
+    def newest(observations):
+        merged = multicamera.merge_newest(observations)
+        merged.t_seen = None  # one exposure time: the loop takes it as one frame, as before
+        return merged
+
+    monkeypatch.setattr(multicamera, "merge_observations", newest)
+    again = emulate(s, None, vision="localiser", robots="kinematic", figures=False).log
+    assert len(slot.table("commands")) > 20 and len(slot.table("detections")) > 20
+    for table in ("commands", "detections", "truth", "events"):
+        np.testing.assert_array_equal(again.table(table), slot.table(table))
