@@ -53,8 +53,8 @@ def register(subparsers) -> None:
                          help="also record the raw camera frames losslessly (camera.mkv, or camera/*.png, with "
                               "each frame's timestamps) and the camera's calib.json, to replay with "
                               "`testbed run SCENARIO --camera RUN_FOLDER --calib RUN_FOLDER/calib.json ...`; cameras "
-                              "with their own timing: one recording per camera in RUN_FOLDER/camera-K/ (replay with "
-                              "--camera RUN_FOLDER/camera-K --calib RUN_FOLDER/camera-K/calib.json per camera)")
+                              "with their own timing: one recording per camera in RUN_FOLDER/camera-K/, K = 1, 2, ... (replay "
+                              "with --camera RUN_FOLDER/camera-K --calib RUN_FOLDER/camera-K/calib.json per camera)")
     emulate.add_argument("--realtime", action="store_true",
                          help="run on the wall clock (as with real robots) instead of the virtual clock")
     emulate.add_argument("--ports", choices=("inprocess", "pty"), default="inprocess",
@@ -80,7 +80,7 @@ def register(subparsers) -> None:
                           "calib/cam0.json --camera /dev/video2 --calib calib/cam1.json); each is read with its "
                           "own timing, and each frame of the first makes one control step from every robot's "
                           "newest pose from any camera. A recording of several cameras replays with --camera "
-                          "RUN/camera-0 --calib RUN/camera-0/calib.json --camera RUN/camera-1 ...")
+                          "RUN/camera-1 --calib RUN/camera-1/calib.json --camera RUN/camera-2 ...")
     run.add_argument("--calib", required=True, action="append", metavar="FILE",
                      help="calibration file (calib/NAME.json) of the --camera before it; one per --camera")
     run.add_argument("--robot", action="append", default=[], metavar="ID=PORT", required=True,
@@ -93,7 +93,7 @@ def register(subparsers) -> None:
     run.add_argument("--record", action="store_true",
                      help="also record the raw camera frames losslessly with their timestamps (camera.mkv or "
                           "camera/*.png in the run folder), to replay the run with --camera RUN_FOLDER; with "
-                          "several cameras one recording per camera, RUN_FOLDER/camera-K/ (K from 0, in --camera "
+                          "several cameras one recording per camera, RUN_FOLDER/camera-K/ (K = 1, 2, ... in --camera "
                           "order, each with a copy of its calib.json)")
     add_live_arguments(run)
     run.set_defaults(func=run_command)

@@ -94,7 +94,7 @@ def run_hardware(scenario: Scenario, camera_source, calib, ports: list[str], out
 
     ``camera_source`` and ``calib``: one camera and its calibration file, or lists of them, one
     per camera, in the same order (several cameras: :class:`testbed.loop.multicamera.MultiCameraHardwareFeed`;
-    with ``record`` each camera's frames go to ``camera-K/`` of the run folder, K from 0).
+    with ``record`` each camera's frames go to ``camera-K/`` of the run folder, K = 1, 2, ...).
 
     ``controller`` overrides the scenario's law (a user controller, see docs/loop.md).
     ``record``: also write the raw frames losslessly (:class:`testbed.camera.sources.RawRecorder`).

@@ -404,16 +404,17 @@ class MultiRateFeed:
             self._switch_interval = None
 
 
-#: Camera K's recording in a run folder (``--record`` with several cameras), K from 0 as in the
-#: scenario's ``camera[K]`` and in the order of `testbed run`'s ``--camera`` options.
+#: Camera K's recording in a run folder (``--record`` with several cameras). Cameras are numbered
+#: 1..C, in the order of the scenario's [[camera]] tables and of `testbed run`'s ``--camera``
+#: options, as `testbed snapshot --camera K` numbers them.
 CAMERA_FOLDER = "camera-{k}"
 
 
 class CameraRecordings:
     """One raw recording per camera: ``RUN/camera-K/camera.mkv`` (+ its timestamps; a PNG folder
     where OpenCV has no lossless writer, see :class:`~testbed.camera.sources.RawRecorder`) and
-    ``RUN/camera-K/calib.json``. A run replays with ``testbed run --camera RUN/camera-0 --calib
-    RUN/camera-0/calib.json --camera RUN/camera-1 --calib RUN/camera-1/calib.json ...``.
+    ``RUN/camera-K/calib.json``. A run replays with ``testbed run --camera RUN/camera-1 --calib
+    RUN/camera-1/calib.json --camera RUN/camera-2 --calib RUN/camera-2/calib.json ...``.
 
     ``calibrations`` one per camera; ``sizes`` [(width, height)]; ``fps`` one per camera.
     ``write(c, frame)`` records camera c's frame; ``close()`` finishes every recording.
@@ -430,7 +431,7 @@ class CameraRecordings:
         self.recorders = []
         try:
             for k, (calibration, (width, height), rate) in enumerate(zip(calibrations, sizes, fps)):
-                inner = Path(folder) / CAMERA_FOLDER.format(k=k)
+                inner = Path(folder) / CAMERA_FOLDER.format(k=k + 1)
                 inner.mkdir(parents=True, exist_ok=True)
                 save_calibration(calibration, str(inner / "calib.json"))
                 self.recorders.append(RawRecorder(inner, width, height, rate))
@@ -541,7 +542,7 @@ class MultiCameraHardwareFeed:
         now = self.clock.now()
         for c, error in enumerate(self._errors):
             if error is not None:
-                raise CameraOpenError(f"camera {c} ({self.names[c]}) failed: {error}") from error
+                raise CameraOpenError(f"camera {c + 1} ({self.names[c]}) failed: {error}") from error
         for c in range(len(self.sources)):
             event = None
             if self._ended[c] and not self._reported[c] and self._queues[c].empty() and self._heads[c] is None:
@@ -554,8 +555,8 @@ class MultiCameraHardwareFeed:
             else:
                 self._stalled[c] = False  # frames again: a later silence is reported again
             if event is not None:
-                self.loop.log.event(now, c, event)
-                self.loop.summary.camera_events.append({"t": float(now), "camera": c, "source": self.names[c],
+                self.loop.log.event(now, c + 1, event)
+                self.loop.summary.camera_events.append({"t": float(now), "camera": c + 1, "source": self.names[c],
                                                         "event": event})
 
     def _take_replay(self, until: float) -> list:

@@ -55,8 +55,8 @@ EVENT_CODES = {
     "stop_failed": 17,           # stopping the robots raised an error (robot 0)
     "command_applied_again": 18, # the first command applied after a streak of lost ones
     "robot_contact": 19,         # the robot's body touches another's (one row for each of the two)
-    "camera_ended": 20,          # one of several cameras delivers no more frames (its source ended); robot column: K of camera[K]
-    "camera_stalled": 21,        # one of several cameras delivered no frame for delays.stale_limit; robot column: K
+    "camera_ended": 20,          # one of several cameras delivers no more frames (its source ended); robot column: the camera, 1..C
+    "camera_stalled": 21,        # one of several cameras delivered no frame for delays.stale_limit; robot column: the camera
 }
 EVENT_NAMES = {code: name for name, code in EVENT_CODES.items()}
 

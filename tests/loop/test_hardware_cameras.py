@@ -64,8 +64,9 @@ def recording(tmp_path_factory):
 
 
 def _cameras(folder, count=2):
-    return [a for k in range(count) for a in ("--camera", str(folder / f"camera-{k}"),
-                                              "--calib", str(folder / f"camera-{k}" / "calib.json"))]
+    """--camera and --calib of cameras 1..count of a recording's folder."""
+    return [a for k in range(1, count + 1) for a in ("--camera", str(folder / f"camera-{k}"),
+                                                     "--calib", str(folder / f"camera-{k}" / "calib.json"))]
 
 
 def _detections(folder):
@@ -81,7 +82,7 @@ def _events(folder):
 
 def test_a_two_camera_recording_replays_through_testbed_run_with_the_same_detections(recording, tmp_path, capsys):
     scenario, emulated = recording
-    for k in range(2):
+    for k in (1, 2):
         assert (emulated / f"camera-{k}" / "calib.json").is_file()
         assert sources.recording_in(emulated / f"camera-{k}") is not None
     replay = tmp_path / "replay"
@@ -92,7 +93,7 @@ def test_a_two_camera_recording_replays_through_testbed_run_with_the_same_detect
     # one step per frame of the first camera, from the first one on, every frame localised in order
     assert sorted(again) == sorted(original)[: len(again)] and len(again) >= 40
     seen = np.array([again[k][:12:4] for k in sorted(again)])
-    assert seen.all(axis=0).any() and seen[-1].all()  # robot 3 from the second camera's frames only
+    assert (seen.mean(axis=0) > 0.8).all()  # robot 1 from the first camera's frames, 3 from the second's
     for k in sorted(again):
         np.testing.assert_allclose(again[k], original[k], rtol=0, atol=1e-9)
 
@@ -105,7 +106,7 @@ def test_a_camera_that_stops_delivering_is_reported_and_its_robots_then_all_are_
     scenario, emulated = recording
     cut = tmp_path / "cut"
     shutil.copytree(emulated, cut)
-    for k, end in ((0, 2.3), (1, 0.8)):
+    for k, end in ((1, 2.3), (2, 0.8)):
         stamps = cut / f"camera-{k}" / "camera" / "timestamps.csv"
         lines = stamps.read_text().splitlines()
         stamps.write_text("\n".join([lines[0]] + [l for l in lines[1:] if float(l.split(",")[2]) < end]) + "\n")
@@ -114,13 +115,13 @@ def test_a_camera_that_stops_delivering_is_reported_and_its_robots_then_all_are_
     printed = capsys.readouterr().out
     events = _events(out)
     ended = {robot: t for t, robot, code in events if code == EVENT_CODES["camera_ended"]}
-    assert set(ended) == {0, 1} and 0.7 < ended[1] < 1.0 and 2.2 < ended[0] < 2.5
+    assert set(ended) == {1, 2} and 0.7 < ended[2] < 1.0 and 2.2 < ended[1] < 2.5
     stopped = [(t, robot) for t, robot, code in events if code == EVENT_CODES["robot_stopped"] and t > 0.1]
     assert any(robot == 3 and 1.0 < t < 2.3 for t, robot in stopped)
     assert not any(robot == 1 and t < 2.3 for t, robot in stopped)
     stale = [t for t, _, code in events if code == EVENT_CODES["localisation_stale"]]
     assert stale and 2.3 < stale[0] < 3.3
-    assert "camera 1 (" in printed and "delivered no more frames" in printed
+    assert "camera 2 (" in printed and "delivered no more frames" in printed
 
 
 def test_a_camera_that_fails_ends_the_run_naming_it(recording, tmp_path, capsys, monkeypatch):
@@ -151,7 +152,7 @@ def test_a_camera_that_fails_ends_the_run_naming_it(recording, tmp_path, capsys,
     assert main(["run", str(scenario), "--duration", "3", *_cameras(emulated), *ROBOTS, *QUIET,
                  "--out", str(out)]) == 2
     err = capsys.readouterr().err
-    assert "camera 1 (" in err and "the device was unplugged" in err and len(err.strip().splitlines()) == 1
+    assert "camera 2 (" in err and "the device was unplugged" in err and len(err.strip().splitlines()) == 1
     codes = [code for _, _, code in _events(out)]
     assert EVENT_CODES["run_failed"] in codes and codes[-1] == EVENT_CODES["all_stopped"]
     assert (out / "report.md").is_file()
