@@ -271,6 +271,13 @@ class CameraViews:
             timer.add("locate", time.perf_counter() - tick)
         return obs
 
+    def started(self, t_exposure: float) -> bool:
+        """Whether steps may start, at the first camera's frame exposed at ``t_exposure``: once
+        every camera has delivered a frame (a robot only a later camera sees is not taken for
+        lost at the first step), or without the silent ones from ``stale_limit`` s of frame time
+        on. Frame times, not the clock, decide, so a replay starts at the same frame."""
+        return all(o is not None for o in self.newest) or t_exposure >= self.stale_limit
+
     def merged(self) -> Observation:
         """Each robot's newest pose over the cameras' current frames, with its exposure time;
         the image is the first camera's newest (snapshots and video show its view)."""
@@ -305,7 +312,8 @@ class MultiRateFeed:
     exposure; the true poses are taken at its start and end, the frame is rendered (on one worker
     thread with ``render_thread``, as :class:`~testbed.loop.feeds.EmulatedFeed` does) and
     localised at its ready time plus ``delays.processing``. A frame of the first camera then
-    makes one control step from every camera's newest frame (:meth:`CameraViews.merged`); a
+    makes one control step from every camera's newest frame (:meth:`CameraViews.merged`), from
+    the first one after every camera has delivered a frame (:meth:`CameraViews.started`); a
     dropped frame of the first camera makes none (as with one camera), and frames of the others
     only update their camera's view. The truth table follows the first camera's exposures.
     """
@@ -389,7 +397,7 @@ class MultiRateFeed:
         views = self.vision.views
         views.add(c, frame, loop.timer)
         loop.timer.add("vision_total", time.perf_counter() - tick)
-        if c == 0:
+        if c == 0 and views.started(frame.t_exposure):
             obs = views.merged()
             obs.t_ready, obs.frame_index = exposure.t_ready, exposure.index
             loop.handle_observation(obs, true_poses=poses_start)
@@ -602,7 +610,7 @@ class MultiCameraHardwareFeed:
             tick = time.perf_counter()
             self.views.add(c, frame)
             loop.timer.add("vision", time.perf_counter() - tick)
-            if c == 0:
+            if c == 0 and self.views.started(frame.t_exposure):
                 obs = self.views.merged()
                 obs.t_ready, obs.frame_index = frame.t_ready, frame.index
                 # no ground truth on hardware: the truth table holds the detections (NaN when unseen)

@@ -7,6 +7,7 @@ import pytest
 from testbed.errors import ConfigurationError
 from testbed.loop.multicamera import MultiCameraVision, merge_observations
 from testbed.loop.observations import Observation
+from testbed.loop.runlog import EVENT_CODES
 from testbed.loop.scenario import ScenarioError, load_scenario, scenario_to_dict
 
 #: Two 720p cameras over a 2 m x 1 m floor, the long image side along x, each over its half,
@@ -217,7 +218,11 @@ def test_cameras_at_their_own_rates_expose_at_their_own_times_and_each_pose_reac
             assert abs(t_exposure - (phase + k / rate + exposure / 2)) < 1e-9
             assert abs(now - (t_ready + s.delays.processing)) < 1e-9
     assert len({p[1] for p in processed if p[0] == 1}) < len({p[1] for p in processed if p[0] == 0})
-    assert len(steps) == result.summary.control_steps == sum(p[0] == 0 for p in processed)
+    # steps start at the first camera's first frame after the second camera's first frame
+    first = next(k for k, p in enumerate(processed) if p[0] == 1)
+    assert len(steps) == result.summary.control_steps == sum(p[0] == 0 for p in processed[first:])
+    assert steps[0][0].seen.all()  # robot 3, in the second camera's view only, is not taken for lost
+    assert EVENT_CODES["robot_stopped"] not in result.log.table("events")[:, 2]
     both = 0
     for obs, seen_at, so_far in steps:
         newest = {}
