@@ -69,15 +69,16 @@ def register(subparsers) -> None:
     emulate.set_defaults(func=emulate_command)
 
     run = subparsers.add_parser(
-        "run", help="run a scenario on real E-pucks with a webcam",
-        description="Run the same closed loop on real robots on the wall clock. Every robot is stopped at the end, "
+        "run", help="run a scenario on real E-pucks with one or more webcams",
+        description="Run the same closed loop on real robots and one or more cameras on the wall clock. Every robot "
+                    "is stopped at the end, "
                     "on Ctrl-C, on any error, and whenever localisation is older than delays.stale_limit.")
     _add_common(run, default_scenario=False)
     run.add_argument("--camera", required=True, action="append", metavar="SOURCE",
                      help="camera index (0), device path (/dev/video0), or a recording to replay: a run folder "
                           "written with --record, its camera.mkv, or another video file. Several cameras: give "
                           "--camera once per camera, each followed by its --calib (--camera /dev/video0 --calib "
-                          "calib/cam0.json --camera /dev/video2 --calib calib/cam1.json); each is read with its "
+                          "calib/cam1.json --camera /dev/video2 --calib calib/cam2.json); each is read with its "
                           "own timing, and each frame of the first makes one control step from every robot's "
                           "newest pose from any camera. A recording of several cameras replays with --camera "
                           "RUN/camera-1 --calib RUN/camera-1/calib.json --camera RUN/camera-2 ...")
