@@ -259,3 +259,12 @@ def test_a_shared_rate_run_gives_the_same_commands_with_the_newest_merge_as_with
     assert len(slot.table("commands")) > 20 and len(slot.table("detections")) > 20
     for table in ("commands", "detections", "truth", "events"):
         np.testing.assert_array_equal(again.table(table), slot.table(table))
+
+
+def test_record_of_cameras_that_expose_together_is_refused_in_one_line(tmp_path):
+    from testbed.loop.session import emulate
+
+    s = load_scenario(write(tmp_path, TWO_CAMERAS)).with_overrides({"duration": 0.2})
+    with pytest.raises(ConfigurationError, match="expose together.*phase") as info:
+        emulate(s, tmp_path / "run", robots="kinematic", figures=False, record=True)
+    assert "\n" not in str(info.value)
