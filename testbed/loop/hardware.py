@@ -82,8 +82,8 @@ def camera_options(cameras, calibs) -> tuple[list[str], list[str]]:
     calibs = [calibs] if isinstance(calibs, str) else list(calibs or [])
     if not cameras or len(cameras) != len(calibs):
         raise ConfigurationError(f"{len(cameras)} --camera and {len(calibs)} --calib given: give one --calib after "
-                                 "each --camera (--camera /dev/video0 --calib calib/cam0.json --camera /dev/video2 "
-                                 "--calib calib/cam1.json)")
+                                 "each --camera (--camera /dev/video0 --calib calib/cam1.json --camera /dev/video2 "
+                                 "--calib calib/cam2.json)")
     return cameras, calibs
 
 
