@@ -1,5 +1,6 @@
-"""Search the two-ring marker codes and write testbed/vision/code_table.py (run once; the table is
-committed, so printed markers keep their IDs whatever a later search would give).
+"""Search the two-ring marker codes and write testbed/vision/code_table.py (the table is committed,
+so printed markers keep their IDs; this script reproduces it exactly, and refuses to write a table
+that would change or reorder a committed code).
 
 A code is 14 angular sectors x 2 radial rings (inner, outer) of cells, white = 1. Today's
 one-ring codes (testbed.vision.markers._LEGACY_*) are the codes whose two rings are equal, so a
@@ -14,12 +15,21 @@ random order, when, under every rotation of the two rings together:
 * one sector at least is black in both rings (a spoke: the inner and outer black rings stay one
   connected black region, as with the one-ring codes) and the two rings differ somewhere.
 
-Usage: PYTHONPATH=$PWD python3 scripts/make_marker_codes.py [--robots 300] [--landmarks 24]
+The random words come from one seeded generator, a million at a time. The first million gave the
+first version of the table: robot IDs 20-199 (its first 180 codes), then landmark IDs 12-23 (the
+next 12). The greedy search then goes on over further millions of the same stream, with every
+code chosen so far taken, and its codes are robot IDs 200 and up (then landmarks 24 and up, if
+asked). A greedy search is order-dependent, not exhaustive: the first million simply ran out of
+words far enough from the 192 codes it had, and fresh words still find codes.
+
+Usage: PYTHONPATH=$PWD python3 scripts/make_marker_codes.py [--robots 320] [--landmarks 24] [--check]
 """
 
 from __future__ import annotations
 
 import argparse
+import ast
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +42,20 @@ NEW_SECTOR_DISTANCE, NEW_CELL_DISTANCE = 4, 6
 #: must not come near a two-ring code.
 LEGACY_CELL_DISTANCE = 8
 OWN_SECTOR_DISTANCE, OWN_CELL_DISTANCE = 4, 8
+SEED = 15
+#: Random words per draw from the generator (the first draw is the first version's whole pool).
+POOL_WORDS = 1_000_000
+#: Words per call of the generator (POOL_WORDS is a multiple).
+DRAW_WORDS = 50_000
+#: Draws before the search gives up.
+MAX_POOLS = 10
+#: The first version's table: (kind, count) blocks of the greedy order; later codes follow.
+FIRST_BLOCKS = (("robot", 180), ("landmark", 12))
+#: Words compared against the taken table at once (memory: CHUNK x taken rows int64).
+CHUNK = 512
+
+TABLE = Path(__file__).resolve().parents[1] / "testbed" / "vision" / "code_table.py"
+_RING_MASK = (1 << SECTORS) - 1
 
 
 def rotations(code: np.ndarray) -> np.ndarray:
@@ -48,48 +72,95 @@ def isolated_cells(pool: np.ndarray) -> np.ndarray:
     return (left & right & across).sum(axis=(1, 2))
 
 
-def search(robots: int, landmarks: int, seed: int = 15) -> tuple[list[str], list[str]]:
-    legacy = [np.array([c == "1" for c in s]) for s in markers._LEGACY_ROBOT_CODES + markers._LEGACY_LANDMARK_CODES]
-    taken = np.concatenate([rotations(np.stack([a, a])) for a in legacy])
-    n_legacy_rows = len(taken)
-    rng = np.random.default_rng(seed)
-    pool = rng.random((1_000_000, 2, SECTORS)) < 0.5
+def words(codes: np.ndarray) -> np.ndarray:
+    """(...,) int64 28-bit words of codes (..., 2, 14): inner ring bits 0-13, outer 14-27."""
+    weights = 1 << np.arange(2 * SECTORS, dtype=np.int64)
+    return codes.reshape(*codes.shape[:-2], 2 * SECTORS).astype(np.int64) @ weights
+
+
+def distances(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(cells, sectors) differing between words a (...) and b (...) (broadcast), int."""
+    d = a ^ b
+    return np.bitwise_count(d), np.bitwise_count((d | (d >> SECTORS)) & _RING_MASK)
+
+
+def candidates(rng: np.random.Generator) -> np.ndarray:
+    """(P, 2, 14) bool: one draw of POOL_WORDS random words, those that pass the filters that do
+    not depend on the other codes, in draw order."""
+    # drawn and filtered in slices to keep the memory small: the same stream as one draw
+    return np.concatenate([_own_filters(rng.random((DRAW_WORDS, 2, SECTORS)) < 0.5)
+                           for _ in range(POOL_WORDS // DRAW_WORDS)])
+
+
+def _own_filters(pool: np.ndarray) -> np.ndarray:
+    """The codes of pool (P, 2, 14) bool that pass the filters on a code alone, in pool order."""
     # No isolated cell (blur), and >= 4 black/white edges in each ring (the sector phase).
     ring_edges = (pool != np.roll(pool, 1, axis=2)).sum(axis=2).min(axis=1)
     pool = pool[(isolated_cells(pool) == 0) & (ring_edges >= 4)]
-    need = robots - len(markers._LEGACY_ROBOT_CODES) + landmarks - len(markers._LEGACY_LANDMARK_CODES)
+    spoke = (~pool[:, 0] & ~pool[:, 1]).any(axis=1)
+    two_ring = (pool[:, 0] != pool[:, 1]).any(axis=1)
+    pool = pool[spoke & two_ring]
+    w = words(pool)
+    turned = words(np.stack([np.roll(pool, k, axis=2) for k in range(1, SECTORS)], axis=1))  # (P, 13)
+    cells, sectors = distances(turned, w[:, None])
+    return pool[(cells.min(axis=1) >= OWN_CELL_DISTANCE) & (sectors.min(axis=1) >= OWN_SECTOR_DISTANCE)]
+
+
+def greedy(need: int, seed: int = SEED) -> list[np.ndarray]:
+    """The first ``need`` codes (2, 14) bool of the greedy search, in the order it finds them.
+
+    Same result as testing each word in turn against every code taken before it; the words of a
+    chunk are first tested together against the codes taken before the chunk, and the few that
+    pass are then tested in turn against the codes taken within the chunk."""
+    legacy = [np.array([c == "1" for c in s]) for s in markers._LEGACY_ROBOT_CODES + markers._LEGACY_LANDMARK_CODES]
+    taken = words(np.concatenate([rotations(np.stack([a, a])) for a in legacy]))
+    n_legacy_rows = len(taken)
+    rng = np.random.default_rng(seed)
     chosen: list[np.ndarray] = []
-    for code in pool:
-        if len(chosen) == need:
-            break
-        if not (~code[0] & ~code[1]).any() or (code[0] == code[1]).all():
-            continue
-        rot = rotations(code)
-        own = rot[1:] != code[None]
-        if own.sum(axis=(1, 2)).min() < OWN_CELL_DISTANCE or own.any(axis=1).sum(axis=1).min() < OWN_SECTOR_DISTANCE:
-            continue
-        d = taken != code[None]
-        cells = d.sum(axis=(1, 2))
-        if cells.min() < NEW_CELL_DISTANCE or d.any(axis=1).sum(axis=1).min() < NEW_SECTOR_DISTANCE:
-            continue
-        if cells[:n_legacy_rows].min() < LEGACY_CELL_DISTANCE:
-            continue
-        chosen.append(code)
-        taken = np.concatenate([taken, rot])
-    if len(chosen) < need:
-        raise SystemExit(f"found only {len(chosen)} of {need} codes; enlarge the pool")
+    for _ in range(MAX_POOLS):
+        pool = candidates(rng)
+        pool_words = words(pool)
+        for lo in range(0, len(pool), CHUNK):
+            w = pool_words[lo:lo + CHUNK]
+            cells, sectors = distances(w[:, None], taken[None, :])
+            ok = ((cells.min(axis=1) >= NEW_CELL_DISTANCE) & (sectors.min(axis=1) >= NEW_SECTOR_DISTANCE)
+                  & (cells[:, :n_legacy_rows].min(axis=1) >= LEGACY_CELL_DISTANCE))
+            fresh = np.empty(0, np.int64)  # rotations of the codes taken within this chunk
+            for i in np.flatnonzero(ok):
+                if len(fresh):
+                    c, s = distances(w[i], fresh)
+                    if c.min() < NEW_CELL_DISTANCE or s.min() < NEW_SECTOR_DISTANCE:
+                        continue
+                code = pool[lo + i]
+                chosen.append(code)
+                if len(chosen) == need:
+                    return chosen
+                fresh = np.concatenate([fresh, words(rotations(code))])
+            taken = np.concatenate([taken, fresh])
+    raise SystemExit(f"found only {len(chosen)} of {need} codes in {MAX_POOLS} x {POOL_WORDS} words; raise MAX_POOLS")
+
+
+def search(robots: int, landmarks: int, seed: int = SEED) -> tuple[list[str], list[str]]:
+    """Two-ring robot and landmark codes (``inner:outer`` text) after the one-ring ones, so that
+    there are ``robots`` robot and ``landmarks`` landmark IDs in all."""
+    first_robots = len(markers._LEGACY_ROBOT_CODES) + FIRST_BLOCKS[0][1]
+    first_landmarks = len(markers._LEGACY_LANDMARK_CODES) + FIRST_BLOCKS[1][1]
+    if robots < first_robots or landmarks < first_landmarks:
+        raise SystemExit(f"--robots must be >= {first_robots} and --landmarks >= {first_landmarks}: "
+                         "the committed codes are never removed")
+    blocks = list(FIRST_BLOCKS) + [("robot", robots - first_robots), ("landmark", landmarks - first_landmarks)]
+    chosen = greedy(sum(n for _, n in blocks), seed)
     text = ["".join("1" if b else "0" for b in c[0]) + ":" + "".join("1" if b else "0" for b in c[1]) for c in chosen]
-    n_robot = robots - len(markers._LEGACY_ROBOT_CODES)
-    return text[:n_robot], text[n_robot:]
+    out: dict[str, list[str]] = {"robot": [], "landmark": []}
+    at = 0
+    for kind, n in blocks:
+        out[kind] += text[at:at + n]
+        at += n
+    return out["robot"], out["landmark"]
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--robots", type=int, default=200)
-    parser.add_argument("--landmarks", type=int, default=24)
-    args = parser.parse_args()
-    robot, landmark = search(args.robots, args.landmarks)
-    out = Path(__file__).resolve().parents[1] / "testbed" / "vision" / "code_table.py"
+def render(robot: list[str], landmark: list[str]) -> str:
+    """The text of code_table.py."""
     lines = ['"""Two-ring marker codes beyond the one-ring family, written by scripts/make_marker_codes.py.',
              "",
              "Each entry is ``inner:outer``, 14 cells per ring, bit k of a ring covering the angles",
@@ -98,8 +169,37 @@ def main() -> None:
              '"""', "", "ROBOT_CODES = ("]
     lines += [f'    "{c}",' for c in robot] + [")", "", "LANDMARK_CODES = ("]
     lines += [f'    "{c}",' for c in landmark] + [")", ""]
-    out.write_text("\n".join(lines))
-    print(f"wrote {out}: {len(robot)} robot and {len(landmark)} landmark codes")
+    return "\n".join(lines)
+
+
+def committed() -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """(robot, landmark) codes of the committed code_table.py, read as text (no import)."""
+    found = {}
+    for node in ast.parse(TABLE.read_text()).body:
+        if isinstance(node, ast.Assign) and isinstance(node.targets[0], ast.Name):
+            found[node.targets[0].id] = ast.literal_eval(node.value)
+    return found["ROBOT_CODES"], found["LANDMARK_CODES"]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--robots", type=int, default=320, help="robot IDs in all (default 320)")
+    parser.add_argument("--landmarks", type=int, default=24, help="landmark IDs in all (default 24)")
+    parser.add_argument("--check", action="store_true",
+                        help="only compare the search with the committed table (exit 1 if they differ)")
+    args = parser.parse_args()
+    robot, landmark = search(args.robots, args.landmarks)
+    text = render(robot, landmark)
+    if args.check:
+        same = TABLE.read_text() == text
+        print(f"{TABLE}: {'reproduced byte for byte' if same else 'DIFFERS from the search'}")
+        sys.exit(0 if same else 1)
+    old_robot, old_landmark = committed()
+    if tuple(robot[:len(old_robot)]) != old_robot or tuple(landmark[:len(old_landmark)]) != old_landmark:
+        raise SystemExit(f"the search does not start with the committed codes of {TABLE}; refusing to "
+                         "change printed IDs (the table is never edited or reordered)")
+    TABLE.write_text(text)
+    print(f"wrote {TABLE}: {len(robot)} robot and {len(landmark)} landmark codes")
 
 
 if __name__ == "__main__":

@@ -1,4 +1,6 @@
-import itertools
+import hashlib
+import importlib.util
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -88,15 +90,14 @@ def test_one_misread_sector_decodes_right_and_two_never_make_another_id():
         within_one = (sectors & (sectors - 1)) == 0  # at most one sector differs
         assert (np.flatnonzero(within_one.any(axis=0)) == [idx * n]).all()
         assert within_one[:, idx * n].all()
-    # two misread sectors: any pair of sectors, both cells flipped or one, is not a code
-    rng = np.random.default_rng(3)
-    for idx, code in enumerate(table):
-        for s1, s2 in itertools.combinations(range(m.CODE_BITS), 2):
-            read = code.copy()
-            read[:, s1] ^= np.array([True, bool(rng.integers(2))])
-            read[:, s2] ^= np.array([bool(rng.integers(2)), True])
-            word = int(read.reshape(-1) @ (1 << np.arange(2 * m.CODE_BITS, dtype=np.int64)))
-            assert word not in valid
+    # two misread sectors: every pair of sectors, each with its inner cell, its outer cell or both
+    # wrong (91 pairs x 9 = 819 readings of every code, all at once), is not a code
+    one = np.array([(1 << s) * a + (1 << (s + n)) * b for s in range(n) for a, b in ((1, 0), (0, 1), (1, 1))])
+    sector_of = np.repeat(np.arange(n), 3)
+    pairs = sector_of[:, None] < sector_of[None, :]
+    two = (one[:, None] ^ one[None, :])[pairs]  # (819,)
+    reads = (table.reshape(len(table), -1).astype(np.int64) @ weights)[:, None] ^ two[None, :]
+    assert not np.isin(reads, words).any()
 
 
 def test_todays_one_ring_codes_keep_their_ids():
@@ -111,6 +112,47 @@ def test_todays_one_ring_codes_keep_their_ids():
         assert (code[0] == code[1]).all()
     first_new = m.robot_marker_code(len(m.LEGACY_ROBOT_IDS))
     assert (first_new[0] != first_new[1]).any()
+
+
+def test_printed_ids_keep_their_codes():
+    """Robot IDs 0-199 and landmark IDs 0-23 (the table before its extension, on printed cards)
+    keep their codes and order: the table only ever grows at its end."""
+    robots = ",".join(m._ROBOT_CODES[:200]).encode()
+    landmarks = ",".join(m._LANDMARK_CODES[:24]).encode()
+    assert hashlib.sha256(robots).hexdigest()[:16] == "6b05c9b6ed1f2913"
+    assert hashlib.sha256(landmarks).hexdigest()[:16] == "51d337da2db24535"
+
+
+def test_search_script_reproduces_the_table():
+    """scripts/make_marker_codes.py gives the committed code_table.py byte for byte, so the
+    extension is the same greedy search continued, not a hand-made list."""
+    path = Path(__file__).resolve().parents[2] / "scripts" / "make_marker_codes.py"
+    spec = importlib.util.spec_from_file_location("make_marker_codes", path)
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    robot, landmark = script.search(len(m.ROBOT_IDS), len(m.LANDMARK_IDS))
+    assert script.render(robot, landmark) == script.TABLE.read_text()
+
+
+def test_two_ring_codes_pass_the_search_filters():
+    """Every two-ring code: no isolated cell (blur washes it out first), >= 4 black/white edges in
+    each ring (the sector phase), rings that differ, and >= 8 cells from every one-ring code under
+    every rotation (a damaged one-ring reading must not come near it)."""
+    table = _all_codes()
+    legacy = np.zeros(len(table), bool)
+    legacy[list(m.LEGACY_ROBOT_IDS)] = True
+    legacy[len(m.ROBOT_IDS) + np.array(m.LEGACY_LANDMARK_IDS)] = True
+    new = table[~legacy]
+    assert len(new) == len(table) - 32
+    left = new != np.roll(new, 1, axis=2)
+    right = new != np.roll(new, -1, axis=2)
+    across = new != new[:, ::-1]
+    assert not (left & right & across).any()
+    assert left.sum(axis=2).min() >= 4
+    assert (new[:, 0] != new[:, 1]).any(axis=1).all()
+    old_turns = np.stack([_turns(c) for c in table[legacy]]).reshape(-1, 2, m.CODE_BITS)  # (32 * 14, 2, 14)
+    cells = (new[:, None] != old_turns[None]).sum(axis=(2, 3))
+    assert cells.min() >= 8
 
 
 def test_black_part_stays_connected():
@@ -160,7 +202,7 @@ def test_synthetic_frames_of_two_ring_ids_decode_right(bench_camera, bench_calib
 
     new_ids = tuple(i for i in m.ROBOT_IDS if i not in m.LEGACY_ROBOT_IDS)
     frames = list(benchset.generate(10, seed=41, robots=(8, 12), camera=bench_camera, ids=new_ids))
-    assert any(max(t.ids) >= 150 for _, t in frames)
+    assert sum(int(i) >= 200 for _, t in frames for i in t.ids) > 30  # the codes added last, too
     score = benchset.Score()
     localiser = Localiser(bench_calibration, tracking=False)
     for frame, truth in frames:
