@@ -16,7 +16,12 @@ detector._PATTERN_LOCAL, as tests/vision/test_code_reading_cable.py draws them),
 * and the one-off cost of building the tables (ms): the pattern tables with the blur models, and
   the neighbour masks built at the first tracking.
 
-Usage: PYTHONPATH=$PWD python3 scripts/bench_marker_decoding.py [--robot-codes 200,320] [--rounds 3]
+``--wrong-ids K`` also reads every code of each table 5 K times, small (8-14 px disc radius),
+blurred (1-2.5 px) and noisy, in the first round, and prints how many readings were accepted and
+how many of those gave a wrong ID (the blur-aware reading's guarantee is statistical: a lead
+ratio of 3 over the runner-up).
+
+Usage: PYTHONPATH=$PWD python3 scripts/bench_marker_decoding.py [--robot-codes 200,320] [--rounds 3] [--wrong-ids 4]
 """
 
 from __future__ import annotations
@@ -33,7 +38,7 @@ import numpy as np
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def one_count(count: int, repeat: int) -> dict:
+def one_count(count: int, repeat: int, wrong_draws: int = 0) -> dict:
     """Times (us per reading; table builds in ms) with the robot table cut to ``count`` codes."""
     sys.path.insert(0, ROOT)
     from testbed.vision import code_table, markers as m0
@@ -93,7 +98,18 @@ def one_count(count: int, repeat: int) -> dict:
 
     ok_exact = sum(read(v)[0] for v in exact)
     ok_blur = sum(read(v)[0] for v in blurred)
-    return {"codes": count, "tables_ms": build_ms, "neighbours_ms": neighbours_ms,
+    stress = {"read": 0, "wrong": 0, "readings": 0}
+    if wrong_draws:
+        # every code of the table, small, blurred (some beyond reading) and noisy: read or wrong
+        srng = np.random.default_rng(17)
+        for i in range(count):
+            for radius, sigma in ((8.0, 2.0), (10.0, 1.5), (10.0, 2.5), (12.0, 2.0), (14.0, 1.0)):
+                for _ in range(wrong_draws):
+                    ok, row, *_ = read(blurred_values(table[i], srng.uniform(0, 2 * np.pi), radius, sigma, 3.0, srng))
+                    stress["readings"] += 1
+                    stress["read"] += bool(ok)
+                    stress["wrong"] += bool(ok) and row != i
+    return {"codes": count, "tables_ms": build_ms, "neighbours_ms": neighbours_ms, "stress": stress,
             "exact_us": per_reading(read, exact), "misread_us": per_reading(read, misread),
             "blurred_us": per_reading(read, blurred), "tracking_us": per_reading(track, exact, [int(i) for i in ids]),
             "read_exact": int(ok_exact), "read_blurred": int(ok_blur), "readings": len(ids)}
@@ -104,17 +120,21 @@ def main(argv=None) -> int:
     parser.add_argument("--robot-codes", default="200,320", help="robot table sizes to compare (default 200,320)")
     parser.add_argument("--rounds", type=int, default=3, help="processes per size, alternately (default 3)")
     parser.add_argument("--repeat", type=int, default=30, help="timed passes over the readings per process")
+    parser.add_argument("--wrong-ids", type=int, default=0, metavar="K",
+                        help="also read every code K x 5 times small, blurred and noisy (8-14 px radius, blur "
+                             "1-2.5 px, noise 3 grey levels) and count the readings given a wrong ID")
     parser.add_argument("--one", type=int, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.one:
-        print(json.dumps(one_count(args.one, args.repeat)))
+        print(json.dumps(one_count(args.one, args.repeat, args.wrong_ids)))
         return 0
     counts = [int(c) for c in args.robot_codes.split(",")]
     runs: dict[int, list[dict]] = {c: [] for c in counts}
     env = dict(os.environ, PYTHONPATH=ROOT)
     for _ in range(args.rounds):
         for c in counts:
-            out = subprocess.run([sys.executable, __file__, "--one", str(c), "--repeat", str(args.repeat)],
+            out = subprocess.run([sys.executable, __file__, "--one", str(c), "--repeat", str(args.repeat),
+                                  "--wrong-ids", str(args.wrong_ids if not runs[c] else 0)],
                                  capture_output=True, text=True, env=env, check=True).stdout
             runs[c].append(json.loads(out.strip().splitlines()[-1]))
     keys = ("exact_us", "misread_us", "blurred_us", "tracking_us", "tables_ms", "neighbours_ms")
@@ -128,6 +148,11 @@ def main(argv=None) -> int:
             cells.append(f"{np.median(v):.2f} ({v.min():.2f}-{v.max():.2f})")
         r = runs[c][0]
         print(f"| {c} | " + " | ".join(cells) + f" | {r['read_exact']}/{r['readings']}, {r['read_blurred']}/{r['readings']} |")
+    if args.wrong_ids:
+        for c in counts:
+            st = runs[c][0]["stress"]
+            print(f"{c} robot codes: {st['readings']} small blurred noisy readings of every code, {st['read']} read, "
+                  f"{st['wrong']} with a wrong ID")
     return 0
 
 

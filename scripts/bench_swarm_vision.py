@@ -17,7 +17,12 @@ wall clock, and on two free cores the loop's wall time per frame is at least hal
     PYTHONPATH=$PWD python3 scripts/bench_swarm_vision.py --layout 3m --counts 100 --duration 10
 
 Layouts: 2m = swarm-30-two-cameras (two 1280x720 over 2 m x 2 m), 3m = swarm-100-two-cameras
-(two 1920x1080 over 3 m x 3 m). (200 robots, the size of the marker family, do not fit a polygon on 3 m x 3 m.)
+(two 1920x1080 over 3 m x 3 m), both into a polygon; 4m = random-static-300 (two 1920x1080, 3.5 m
+up, over 4 m x 4 m: 2.15 mm per pixel, a 25 px black disc) from a random start into a grid over a
+random graph of about 12 neighbours per robot. (300 robots do not fit a polygon 12 cm apart on
+4 m x 4 m: its radius would be 5.7 m.)
+
+    PYTHONPATH=$PWD python3 scripts/bench_swarm_vision.py --layout 4m --counts 4 16 30 100 300
 """
 
 from __future__ import annotations
@@ -31,12 +36,18 @@ from benchutil import load_average
 from testbed.loop.scenario import load_scenario
 from testbed.loop.session import emulate
 
-LAYOUTS = {"2m": ("swarm-30-two-cameras", (4, 16, 30, 60)), "3m": ("swarm-100-two-cameras", (4, 16, 30, 100))}
+LAYOUTS = {"2m": ("swarm-30-two-cameras", (4, 16, 30, 60)), "3m": ("swarm-100-two-cameras", (4, 16, 30, 100)),
+           "4m": ("random-static-300", (4, 16, 30, 100, 300))}
 STAGES = ("render", "render_wait", "locate", "control", "send", "robots")
 
 
 def scenario_for(base: str, count: int, duration: float):
     s = load_scenario(base)
+    if s.formation.shape == "grid":
+        # a grid fits any count; the random graph keeps about 12 neighbours per robot; rendered
+        # vision (the scenario's own mode is "ideal")
+        return s.with_overrides({"robots.count": count, "graph.edge_probability": min(1.0, 12.0 / count),
+                                 "vision.mode": "localiser", "duration": duration})
     room = min(s.arena.width, s.arena.height) / 2 - 0.2
     # the polygon's neighbours at least 12 cm apart, within the arena
     radius = min(room, max(0.3, 0.12 / (2 * math.sin(math.pi / count))))

@@ -13,14 +13,20 @@ random order, when, under every rotation of the two rings together:
 * no cell has the other colour on its two angular sides and in the other ring (blur would wash
   it out first), and each ring has >= 4 black/white edges (they give the sector phase);
 * one sector at least is black in both rings (a spoke: the inner and outer black rings stay one
-  connected black region, as with the one-ring codes) and the two rings differ somewhere.
+  connected black region, as with the one-ring codes) and the two rings differ somewhere;
+* under a Gaussian blur of each of the widths the localiser's blur-aware reading models (BLUR:
+  0.05-0.21 disc radii), its two rings' profile correlates with every code's, under every
+  rotation, by at most what the two most alike codes of the first version (IDs 0-199, landmarks
+  0-23) reach at that blur: a new code is no easier to take for another under blur than the
+  old ones were.
 
 The random words come from one seeded generator, a million at a time. The first million gave the
 first version of the table: robot IDs 20-199 (its first 180 codes), then landmark IDs 12-23 (the
 next 12). The greedy search then goes on over further millions of the same stream, with every
 code chosen so far taken, and its codes are robot IDs 200 and up (then landmarks 24 and up, if
-asked). A greedy search is order-dependent, not exhaustive: the first million simply ran out of
-words far enough from the 192 codes it had, and fresh words still find codes.
+asked). The first version stopped at the 192 codes it asked for, not because the words ran out:
+with every filter above the same million words hold 289 codes, and the next millions give more
+(the greedy search is order-dependent, not exhaustive).
 
 Usage: PYTHONPATH=$PWD python3 scripts/make_marker_codes.py [--robots 320] [--landmarks 24] [--check]
 """
@@ -29,6 +35,7 @@ from __future__ import annotations
 
 import argparse
 import ast
+import functools
 import sys
 from pathlib import Path
 
@@ -51,6 +58,12 @@ DRAW_WORDS = 50_000
 MAX_POOLS = 10
 #: The first version's table: (kind, count) blocks of the greedy order; later codes follow.
 FIRST_BLOCKS = (("robot", 180), ("landmark", 12))
+#: (blur sigma in disc radii, the most that a code's blurred ring profile may correlate with
+#: another's under any rotation): the blurs of marker_measurement.BLUR_SIGMAS, each with the
+#: first version's largest correlation (0.7206, 0.7714, 0.8441, 0.9044, 0.9436) rounded up.
+BLUR = ((0.05, 0.721), (0.09, 0.772), (0.13, 0.845), (0.17, 0.905), (0.21, 0.944))
+#: Samples per sector of the blurred ring profiles.
+PROFILE_SAMPLES = 8
 #: Words compared against the taken table at once (memory: CHUNK x taken rows int64).
 CHUNK = 512
 
@@ -84,6 +97,41 @@ def distances(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.bitwise_count(d), np.bitwise_count((d | (d >> SECTORS)) & _RING_MASK)
 
 
+def blur_profiles(codes: np.ndarray, sigma: float) -> np.ndarray:
+    """(C, 2 S) unit vectors: each code (C, 2, 14) bool printed (white +1, black -1), blurred by a
+    Gaussian of ``sigma`` disc radii (the black disc's outer radius) and sampled at the middle of
+    each ring at S = 14 PROFILE_SAMPLES angles, each ring less its mean.
+
+    A cell (ring h, sector b) adds at radius rho and angle t the product of
+    Phi((r1 - rho) / sigma) - Phi((r0 - rho) / sigma) (its ring's edges r0, r1) and
+    Phi(d / s) - Phi((d - w) / s), d the angle from the cell's start, w its width, s = sigma / rho:
+    the model of the localiser's blur-aware reading (marker_measurement.blur_models), frozen
+    here so that the table does not follow the reader's tuning."""
+    p = np.einsum("ci,ip->cp", np.where(codes, 1.0, -1.0).reshape(len(codes), -1), _blur_basis(sigma))
+    return p / np.linalg.norm(p, axis=1, keepdims=True)
+
+
+@functools.lru_cache(maxsize=None)
+def _blur_basis(sigma: float) -> np.ndarray:
+    """(2 x 14 cells, 2 S): what each cell, white, adds to each sample of :func:`blur_profiles`."""
+    from scipy.special import ndtr
+
+    g = markers.ROBOT_GEOMETRY
+    edges = np.array([g.code_inner, g.code_split, g.code_outer]) / g.black_outer
+    middles = 0.5 * (edges[:-1] + edges[1:])
+    samples = SECTORS * PROFILE_SAMPLES
+    angle = (np.arange(samples) + 0.5) * 2 * np.pi / samples
+    start = np.arange(SECTORS) * 2 * np.pi / SECTORS
+    w = np.zeros((2, samples, 2, SECTORS))
+    for ring, rho in enumerate(middles):
+        d = (angle[:, None] - start[None, :] + np.pi) % (2 * np.pi) - np.pi
+        along = ndtr(d / (sigma / rho)) - ndtr((d - 2 * np.pi / SECTORS) / (sigma / rho))
+        for h in range(2):
+            w[ring, :, h] = (ndtr((edges[h + 1] - rho) / sigma) - ndtr((edges[h] - rho) / sigma)) * along
+    w -= w.mean(axis=1, keepdims=True)
+    return np.ascontiguousarray(w.reshape(2 * samples, -1).T)
+
+
 def candidates(rng: np.random.Generator) -> np.ndarray:
     """(P, 2, 14) bool: one draw of POOL_WORDS random words, those that pass the filters that do
     not depend on the other codes, in draw order."""
@@ -113,7 +161,11 @@ def greedy(need: int, seed: int = SEED) -> list[np.ndarray]:
     chunk are first tested together against the codes taken before the chunk, and the few that
     pass are then tested in turn against the codes taken within the chunk."""
     legacy = [np.array([c == "1" for c in s]) for s in markers._LEGACY_ROBOT_CODES + markers._LEGACY_LANDMARK_CODES]
-    taken = words(np.concatenate([rotations(np.stack([a, a])) for a in legacy]))
+    legacy_turns = np.concatenate([rotations(np.stack([a, a])) for a in legacy])
+    taken = words(legacy_turns)
+    # per blur, (taken codes, 2 S), unrotated: a candidate's rotations are compared with them
+    legacy_codes = np.stack([np.stack([a, a]) for a in legacy])
+    profiles = [blur_profiles(legacy_codes, sigma) for sigma, _ in BLUR]
     n_legacy_rows = len(taken)
     rng = np.random.default_rng(seed)
     chosen: list[np.ndarray] = []
@@ -132,10 +184,16 @@ def greedy(need: int, seed: int = SEED) -> list[np.ndarray]:
                     if c.min() < NEW_CELL_DISTANCE or s.min() < NEW_SECTOR_DISTANCE:
                         continue
                 code = pool[lo + i]
+                turns = rotations(code)
+                # (einsum: a BLAS product's threads cost more than these small products on a busy machine)
+                if any(np.einsum("rp,cp->rc", blur_profiles(turns, sigma), p).max() > most
+                       for p, (sigma, most) in zip(profiles, BLUR)):
+                    continue
                 chosen.append(code)
                 if len(chosen) == need:
                     return chosen
-                fresh = np.concatenate([fresh, words(rotations(code))])
+                fresh = np.concatenate([fresh, words(turns)])
+                profiles = [np.vstack([p, blur_profiles(code[None], sigma)]) for p, (sigma, _) in zip(profiles, BLUR)]
             taken = np.concatenate([taken, fresh])
     raise SystemExit(f"found only {len(chosen)} of {need} codes in {MAX_POOLS} x {POOL_WORDS} words; raise MAX_POOLS")
 

@@ -78,7 +78,8 @@ def scenario_for(setup, arena: g.ArenaMap, name: str, *, duration: float, seed: 
                                  f"({2 * body / arena.scale:.3f} m across in the Robotarium's units) leaves the arena: "
                                  f"keep |x| <= {room[0] / arena.scale:.3f} and |y| <= {room[1] / arena.scale:.3f}")
     snapshots = [t for t in (0.0, 3.0, 10.0, 30.0, 100.0, 300.0) if t <= duration] + [duration]
-    # markers 1..N as in every scenario; twenty robots take all the localiser's IDs, 0..19
+    # markers 1..N as in every scenario below 20 robots (the one-ring markers' count: those runs
+    # keep their IDs); from 20 robots on 0..N-1, which the marker family has up to N = len(ROBOT_IDS)
     ids = list(range(1, n + 1)) if n < 20 else list(range(n))
     overrides = {
         "name": name, "description": f"Robotarium script {name.removeprefix('robotarium-')}.py on E-pucks "

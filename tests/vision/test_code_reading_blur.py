@@ -70,7 +70,7 @@ def test_blurred_readings_never_give_a_wrong_id():
             ok, row, *_ = read(values)
             assert not ok or row == robot_id, (robot_id, radius, sigma)
             right += ok and radius == 10.0
-    assert right >= 0.7 * len(table)  # (234 of the 320 at 10 px)
+    assert right >= 0.7 * len(table)  # (243 of the 320 at 10 px)
 
 
 def test_blur_models_are_normalised_profiles():

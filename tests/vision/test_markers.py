@@ -1,3 +1,4 @@
+import functools
 import hashlib
 import importlib.util
 from pathlib import Path
@@ -123,15 +124,40 @@ def test_printed_ids_keep_their_codes():
     assert hashlib.sha256(landmarks).hexdigest()[:16] == "51d337da2db24535"
 
 
-def test_search_script_reproduces_the_table():
-    """scripts/make_marker_codes.py gives the committed code_table.py byte for byte, so the
-    extension is the same greedy search continued, not a hand-made list."""
+@functools.lru_cache(maxsize=1)
+def _search_script():
     path = Path(__file__).resolve().parents[2] / "scripts" / "make_marker_codes.py"
     spec = importlib.util.spec_from_file_location("make_marker_codes", path)
     script = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(script)
+    return script
+
+
+def test_search_script_reproduces_the_table():
+    """scripts/make_marker_codes.py gives the committed code_table.py byte for byte, so the
+    extension is the same greedy search continued, not a hand-made list."""
+    script = _search_script()
     robot, landmark = script.search(len(m.ROBOT_IDS), len(m.LANDMARK_IDS))
     assert script.render(robot, landmark) == script.TABLE.read_text()
+
+
+def test_no_code_is_more_alike_under_blur_than_the_first_version_allowed():
+    """Under each blur the blur-aware reading models, the blurred ring profile of every code added
+    after the first version correlates with every other code's, under every rotation, no more than
+    the first version's two most alike codes do; and those reach the search's bounds within 0.001."""
+    script = _search_script()
+    table = _all_codes()
+    first = np.zeros(len(table), bool)
+    first[:200] = True
+    first[len(m.ROBOT_IDS):] = True
+    turns = np.stack([_turns(c) for c in table]).reshape(-1, 2, m.CODE_BITS)  # (C * 14, 2, 14)
+    for sigma, most in script.BLUR:
+        p = script.blur_profiles(table, sigma)
+        corr = np.einsum("ip,jkp->ijk", p, script.blur_profiles(turns, sigma).reshape(len(table), m.CODE_BITS, -1))
+        corr = corr.max(axis=2)
+        np.fill_diagonal(corr, -1.0)
+        assert corr[~first].max() <= most
+        assert most - 0.001 <= corr[np.ix_(first, first)].max() <= most
 
 
 def test_two_ring_codes_pass_the_search_filters():
