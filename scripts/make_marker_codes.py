@@ -25,7 +25,7 @@ first version of the table: robot IDs 20-199 (its first 180 codes), then landmar
 next 12). The greedy search then goes on over further millions of the same stream, with every
 code chosen so far taken, and its codes are robot IDs 200 and up (then landmarks 24 and up, if
 asked). The first version stopped at the 192 codes it asked for, not because the words ran out:
-with every filter above the same million words hold 289 codes, and the next millions give more
+with every filter above the same million words hold 290 codes, two millions 335, three 359
 (the greedy search is order-dependent, not exhaustive).
 
 Usage: PYTHONPATH=$PWD python3 scripts/make_marker_codes.py [--robots 320] [--landmarks 24] [--check]
