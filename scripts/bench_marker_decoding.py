@@ -98,7 +98,7 @@ def one_count(count: int, repeat: int, wrong_draws: int = 0) -> dict:
 
     ok_exact = sum(read(v)[0] for v in exact)
     ok_blur = sum(read(v)[0] for v in blurred)
-    stress = {"read": 0, "wrong": 0, "readings": 0}
+    stress = {"read": 0, "wrong": 0, "readings": 0, "read_below_200": 0}
     if wrong_draws:
         # every code of the table, small, blurred (some beyond reading) and noisy: read or wrong
         srng = np.random.default_rng(17)
@@ -109,6 +109,7 @@ def one_count(count: int, repeat: int, wrong_draws: int = 0) -> dict:
                     stress["readings"] += 1
                     stress["read"] += bool(ok)
                     stress["wrong"] += bool(ok) and row != i
+                    stress["read_below_200"] += bool(ok) and row == i < 200  # the same draws at every count
     return {"codes": count, "tables_ms": build_ms, "neighbours_ms": neighbours_ms, "stress": stress,
             "exact_us": per_reading(read, exact), "misread_us": per_reading(read, misread),
             "blurred_us": per_reading(read, blurred), "tracking_us": per_reading(track, exact, [int(i) for i in ids]),
@@ -152,7 +153,7 @@ def main(argv=None) -> int:
         for c in counts:
             st = runs[c][0]["stress"]
             print(f"{c} robot codes: {st['readings']} small blurred noisy readings of every code, {st['read']} read, "
-                  f"{st['wrong']} with a wrong ID")
+                  f"{st['wrong']} with a wrong ID; of IDs 0-199 (the same readings at every count) {st['read_below_200']} read")
     return 0
 
 
