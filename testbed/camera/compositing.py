@@ -475,19 +475,33 @@ def draw_robots_reusing(work, side, gain_white, textures, reaches, slots, order,
 
 
 @njit(cache=True, nogil=True)
-def draw_frame(out, pool_frame, cards, card_rects, card_offsets, work, background, side, gain_white, textures,
-               reaches, slots, order, counts, lo, hi, hulls, hull_sizes, maps, taps, subrows, reuse, capacity,
-               alpha_store, colour_store, rects, unit, offset, variance_read, variance_shot, output_lut):
+def draw_frame(out, pool_frame, whole, restore, cards, card_rects, card_offsets, work, background, side, gain_white,
+               textures, reaches, slots, order, counts, lo, hi, hulls, hull_sizes, maps, taps, subrows, reuse,
+               capacity, alpha_store, colour_store, rects, unit, offset, variance_read, variance_shot, output_lut):
     """A whole frame in one call (one release of the GIL): ``out`` (H, W * C) becomes the prepared
     background ``pool_frame``, then the landmark cards (``cards`` flat uint8; card r, rows x
     cols * C, at ``card_offsets[r]``, placed at ``card_rects[r]`` [row0, row1, col0, col1)), then
     the robots (:func:`draw_robots_reusing`, into the noise-free ``work``), then their noise in
-    ``rects`` (:func:`finish_patches`). Arguments as there."""
-    flat_out = out.ravel()
-    flat_pool = pool_frame.ravel()
-    for q in range(flat_out.shape[0]):  # a flat loop: as fast as memcpy (a 2-D slice copy is not)
-        flat_out[q] = flat_pool[q]
+    ``rects`` (:func:`finish_patches`). Arguments as there.
+
+    ``whole``: copy all of ``pool_frame``; else ``out`` already holds it everywhere but in the
+    landmark cards and in ``restore`` (R, 4) [row0, row1, col0, col1) px (a frame drawn earlier
+    over the same pool frame: its robots' patches), and only those rectangles are copied, which
+    spares the copy of a whole frame (the largest cost of a frame of a few robots)."""
     channels = work.shape[0]
+    if whole:
+        flat_out = out.ravel()
+        flat_pool = pool_frame.ravel()
+        for q in range(flat_out.shape[0]):  # a flat loop: as fast as memcpy (a 2-D slice copy is not)
+            flat_out[q] = flat_pool[q]
+    else:
+        for r in range(restore.shape[0]):
+            r0, r1, c0, c1 = restore[r, 0], restore[r, 1], restore[r, 2] * channels, restore[r, 3] * channels
+            for i in range(r0, r1):
+                dst = out[i, c0:c1]
+                src = pool_frame[i, c0:c1]
+                for q in range(c1 - c0):
+                    dst[q] = src[q]
     for r in range(card_rects.shape[0]):
         r0, r1, c0, c1 = card_rects[r, 0], card_rects[r, 1], card_rects[r, 2] * channels, card_rects[r, 3] * channels
         card = cards[card_offsets[r]:card_offsets[r + 1]]
@@ -505,8 +519,8 @@ def draw_frame(out, pool_frame, cards, card_rects, card_offsets, work, backgroun
 
 
 @njit(cache=True, nogil=True)
-def render_frame(out, pool_frame, cards, card_rects, card_offsets, work, background, side, gain_white, textures,
-                 reaches, slots, list_order, start, end, ids, half_sizes, camera_matrix, distortion, rotation, tvec,
+def render_frame(out, pool_frame, whole, restore, cards, card_rects, card_offsets, work, background, side,
+                 gain_white, textures, reaches, slots, list_order, start, end, ids, half_sizes, camera_matrix, distortion, rotation, tvec,
                  circle, marker_height, top_height, texel, margin, width, height, motion_blur, radius_px,
                  blur_step_px, max_subposes, taps, subrows, last_start, last_end, last_ids, last_valid, capacity,
                  alpha_store, colour_store, unit, offset, variance_read, variance_shot, output_lut):
@@ -539,7 +553,7 @@ def render_frame(out, pool_frame, cards, card_rects, card_offsets, work, backgro
             last_end[i, k] = end[i, k]
         last_ids[i] = ids[i]
         reuse[i] = same
-    draw_frame(out, pool_frame, cards, card_rects, card_offsets, work, background, side, gain_white, textures,
-               reaches, slots, list_order, counts, lo, hi, hulls, hull_sizes, maps, taps, subrows, reuse, capacity,
+    draw_frame(out, pool_frame, whole, restore, cards, card_rects, card_offsets, work, background, side, gain_white,
+               textures, reaches, slots, list_order, counts, lo, hi, hulls, hull_sizes, maps, taps, subrows, reuse, capacity,
                alpha_store, colour_store, rects, unit, offset, variance_read, variance_shot, output_lut)
     return True, overlap, counts, lo, hi, hulls, hull_sizes, maps, rects, mid, centres, inside

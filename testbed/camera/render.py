@@ -25,6 +25,7 @@ anti-aliasing. Speed comes from doing once what does not change:
 from __future__ import annotations
 
 import math
+import sys
 from concurrent.futures import ThreadPoolExecutor
 
 import cv2
@@ -57,6 +58,10 @@ BACKGROUND_POOL_BYTES = 4 * 2 ** 20
 #: modulo this prime, so a landmark looked at every n frames (n not a multiple of 61) cycles
 #: through all of them.
 LANDMARK_POOL_FRAMES = 61
+
+#: Output frames a renderer keeps to draw into again when :attr:`Renderer.recycle_frames` is on
+#: (a frame is reused only once nothing else holds it; the loop holds one or two at a time).
+RECYCLED_FRAMES = 6
 
 #: Robots in a frame from which their layers are drawn on two threads.
 PARALLEL_MIN_ROBOTS = 16
@@ -219,6 +224,13 @@ class Renderer:
         self._landmark_rects = self._card_rects()  # (L, 4)
         self._landmark_pool: list[list[np.ndarray] | None] = [None] * LANDMARK_POOL_FRAMES
         self._no_rects = np.zeros((0, 4), dtype=np.int64)
+        #: Draw into a frame returned earlier once nothing else holds it (no array, view or
+        #: buffer of it is alive: its reference count says so), copying back only the pixels it
+        #: differs from its pool frame by, instead of a new frame copied whole from the pool.
+        #: Same images; only for callers that never write into the frames they are given (the
+        #: loop's vision stage).
+        self.recycle_frames = False
+        self._frames: list[list] = []  # [frame (H, W * C), pool slot or -1 if unknown, rects drawn (R, 4)]
         self._landmark_rect_list = self._landmark_rects.tolist()
         sizes = [(r1 - r0) * (c1 - c0) * self.channels for r0, r1, c0, c1 in self._landmark_rect_list]
         self._card_offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
@@ -475,7 +487,8 @@ class Renderer:
         The frame is a copy of a prepared noisy background (pool frame ``frame_index`` modulo
         :attr:`background_pool_size`), the landmark cards of landmark pool frame ``frame_index``
         modulo LANDMARK_POOL_FRAMES, and fresh noise drawn for this frame index in every robot's
-        patch: whole-frame work per frame is that one copy.
+        patch: whole-frame work per frame is that one copy (none with :attr:`recycle_frames`:
+        only the last robots' patches are copied back).
         """
         return self.render_with_markers(poses_start, poses_end, ids, frame_index)[0]
 
@@ -495,11 +508,13 @@ class Renderer:
                              "must describe the same N robots")
         pool_frame = self.noisy_background(frame_index)
         cards = self._landmark_cards(frame_index)
-        out = np.empty(self._out_shape, dtype=np.uint8)
+        slot = int(frame_index) % self.background_pool_size
+        out, whole, restore, kept = self._output_frame(slot)
         unit, offset, read, shot = self._noise_arguments(frame_index)
         n = len(ids)
         if n >= PARALLEL_MIN_ROBOTS:
-            mid, centres, inside = self._draw_crowded(out, pool_frame, cards, start, end, ids, frame_index)
+            mid, centres, inside, rects = self._draw_crowded(out, pool_frame, whole, restore, cards, start, end, ids,
+                                                             frame_index)
         elif n:
             slots, half, list_order = self._robot_slots(ids)
             k_mat, dist, rot, tvec = self._camera_arrays
@@ -508,8 +523,8 @@ class Renderer:
                 self._last_ids_array, self._last_valid = np.empty_like(ids), False
             (drawn, overlap, counts, lo, hi, hulls, hull_sizes, maps, rects, mid, centres,
              inside) = render_frame(
-                out, pool_frame, cards, self._landmark_rects, self._card_offsets, self._work16, self._background16,
-                self._side, self._gain_white2d, self._texture_stack, self._texture_reach, slots, list_order,
+                out, pool_frame, whole, restore, cards, self._landmark_rects, self._card_offsets, self._work16,
+                self._background16, self._side, self._gain_white2d, self._texture_stack, self._texture_reach, slots, list_order,
                 start, end, ids, half, k_mat, dist, rot, tvec, self._body_circle, self.marker_height,
                 self.top_height, self._texel, self._margin, self.camera.width, self.camera.height,
                 self.effects.motion_blur, self.scene.body.radius / self._texel, BLUR_STEP_PX, MAX_SUBPOSES,
@@ -521,21 +536,43 @@ class Renderer:
             else:  # overlapping patches (painter's order first), or a patch larger than the layer store
                 order = self._painter_order(start, end, lo, hi) if overlap else list_order
                 reuse, capacity = self._reusable_layers(start, end, ids, lo, hi)
-                self._draw_frame(out, pool_frame, cards, slots, order, counts, lo, hi, hulls, hull_sizes, maps,
-                                 reuse, capacity, rects, unit, offset, read, shot)
+                self._draw_frame(out, pool_frame, whole, restore, cards, slots, order, counts, lo, hi, hulls,
+                                 hull_sizes, maps, reuse, capacity, rects, unit, offset, read, shot)
         else:
             slots, order, counts, lo, hi, hulls, hull_sizes, maps, rects, reuse = self._no_robots
             mid, centres, inside = np.zeros((0, 3)), np.zeros((0, 2)), np.zeros(0, dtype=bool)
-            self._draw_frame(out, pool_frame, cards, slots, order, counts, lo, hi, hulls, hull_sizes, maps, reuse, 0,
-                             rects, unit, offset, read, shot)
+            self._draw_frame(out, pool_frame, whole, restore, cards, slots, order, counts, lo, hi, hulls, hull_sizes,
+                             maps, reuse, 0, rects, unit, offset, read, shot)
+        if kept is not None:  # the frame is now its pool frame but in the cards and these rects
+            kept[1], kept[2] = slot, rects
         image = out.reshape(self.camera.height, self.camera.width, 3) if self.channels == 3 else out
         if self.effects.jpeg_quality > 0:
             image = jpeg_roundtrip(image, self.effects.jpeg_quality)
         return image, mid, centres, inside
 
-    def _draw_frame(self, out, pool_frame, cards, slots, order, counts, lo, hi, hulls, hull_sizes, maps, reuse,
-                    capacity, rects, unit, offset, read, shot) -> None:
-        draw_frame(out, pool_frame, cards, self._landmark_rects, self._card_offsets, self._work16, self._background16,
+    def _output_frame(self, slot: int) -> tuple[np.ndarray, bool, np.ndarray, list | None]:
+        """``(out, whole, restore, kept)``: the frame (H, W * C) uint8 to draw pool slot ``slot``'s
+        frame into, whether it must be copied whole from the pool frame, else the rectangles
+        (R, 4) to copy back, and its entry in the kept frames (None if not kept)."""
+        if not self.recycle_frames:
+            return np.empty(self._out_shape, dtype=np.uint8), True, self._no_rects, None
+        frames = self._frames
+        for kept in frames:
+            # 2: the list's reference and the call's own; any array, view or buffer of the
+            # frame still alive elsewhere holds one more.
+            if kept[1] == slot and sys.getrefcount(kept[0]) == 2:
+                restore = kept[2]
+                kept[1] = -1  # unknown until drawn (a failed draw leaves it so)
+                return kept[0], False, restore, kept
+        if len(frames) >= RECYCLED_FRAMES:  # all held (e.g. snapshots keep frames): the oldest is let go
+            frames.pop(0)
+        kept = [np.empty(self._out_shape, dtype=np.uint8), -1, self._no_rects]
+        frames.append(kept)
+        return kept[0], True, self._no_rects, kept
+
+    def _draw_frame(self, out, pool_frame, whole, restore, cards, slots, order, counts, lo, hi, hulls, hull_sizes,
+                    maps, reuse, capacity, rects, unit, offset, read, shot) -> None:
+        draw_frame(out, pool_frame, whole, restore, cards, self._landmark_rects, self._card_offsets, self._work16, self._background16,
                    self._side, self._gain_white2d, self._texture_stack, self._texture_reach, slots, order, counts, lo,
                    hi, hulls, hull_sizes, maps, self._blur_taps, SUBROWS, reuse, capacity, self._layer_alpha,
                    self._layer_colour, rects, unit, offset, read, shot, self._output_lut)
@@ -554,10 +591,15 @@ class Renderer:
         mid = start[:, :2] + 0.5 * (end[:, :2] - start[:, :2])
         return np.asarray(painter_order(self._camera_centre, mid, lo, hi), dtype=np.int64)
 
-    def _draw_crowded(self, out, pool_frame, cards, start, end, ids, frame_index):
-        """Many robots: their layers drawn on two threads (see :meth:`_draw_robots`)."""
-        out[:] = pool_frame
+    def _draw_crowded(self, out, pool_frame, whole, restore, cards, start, end, ids, frame_index):
+        """Many robots: their layers drawn on two threads (see :meth:`_draw_robots`); returns the
+        markers' truth (:func:`mid_exposure_markers`) and the rects (R, 4) drawn."""
         c = self.channels
+        if whole:
+            out[:] = pool_frame
+        else:
+            for r0, r1, c0, c1 in restore.tolist():
+                out[r0:r1, c0 * c:c1 * c] = pool_frame[r0:r1, c0 * c:c1 * c]
         for r, (r0, r1, c0, c1) in enumerate(self._landmark_rect_list):
             a, b = self._card_offsets[r], self._card_offsets[r + 1]
             out[r0:r1, c0 * c:c1 * c] = cards[a:b].reshape(r1 - r0, (c1 - c0) * c)
@@ -565,8 +607,8 @@ class Renderer:
         if len(rects):
             self._finish(out, self._work16, rects, frame_index)
         k_mat, dist, rot, tvec = self._camera_arrays
-        return mid_exposure_markers(start, end, k_mat, dist, rot, tvec, self.marker_height, self.camera.width,
-                                    self.camera.height)
+        return (*mid_exposure_markers(start, end, k_mat, dist, rot, tvec, self.marker_height, self.camera.width,
+                                      self.camera.height), rects)
 
     def _reusable_layers(self, start, end, ids, lo, hi) -> tuple[np.ndarray, int]:
         """Which robots' layers (N,) bool can be laid again as drawn last frame (same ID at the same

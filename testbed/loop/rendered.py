@@ -113,6 +113,9 @@ class RenderedVision:
         self.marker_ids = scenario.marker_ids
         self.camera = camera_from_settings(camera_settings(scenario), seed=int(rng.integers(0, 2**31 - 1)),
                                            static_cache=True)
+        # The loop never writes into a frame (the localiser reads it; snapshots, video and the live
+        # view copy it or hold it, which keeps it from being drawn into again).
+        self.camera.renderer.recycle_frames = True
         self.model = self.camera.model
         self.calibration = calibration_of(self.model)
         # the scenario's marker IDs let a full search skip the white-centre search once all are found

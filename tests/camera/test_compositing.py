@@ -335,3 +335,41 @@ def test_robots_standing_still_are_laid_again_from_their_kept_layers():
     assert reuse.all()
     reuse, _ = r._reusable_layers(moved, moved_end, ids, np.zeros((4, 2), int), np.ones((4, 2), int))
     assert reuse.tolist() == [True, False, True, True]
+
+
+def test_recycled_frames_equal_fresh_ones_and_a_held_frame_is_never_drawn_into(monkeypatch):
+    """With ``recycle_frames`` a frame is drawn into an earlier one that nothing holds, copying back
+    only its robots' patches: every image equals a fresh renderer's (moving, overlapping,
+    vanishing and crowded robots, both pool slots), and a frame still held is left as it was."""
+    import testbed.camera.render as render
+
+    settings = {"seed": 5, "colour": True}
+    camera = camera_from_settings(settings)
+    r = camera.renderer
+    r.recycle_frames = True
+    assert r.background_pool_size >= 2
+    copied_whole = []
+    output_frame = r._output_frame
+    monkeypatch.setattr(r, "_output_frame", lambda slot: (lambda got: (copied_whole.append(got[1]), got)[1])(
+        output_frame(slot)))
+    poses = np.array([[0.1, 0.1, 0.3], [-0.2, 0.05, 2.0], [0.3, -0.3, -1.0], [0.0, 0.0, 0.0]])
+    ids = np.array([2, 5, 8, 11])
+    touching = poses.copy()
+    touching[1, :2] = touching[0, :2] + [0.06, 0.01]  # overlapping patches: the painter's-order path
+    held = []
+    for k in range(12):
+        if k == 7:
+            monkeypatch.setattr(render, "PARALLEL_MIN_ROBOTS", 2)  # the crowded path from here on
+        p = (touching if k in (3, 4) else poses) + [0.01 * k, -0.004 * k, 0.2 * k]
+        e = p + [0.003, 0.001, 0.05]
+        n = 0 if k == 5 else 3 if k == 6 else 4
+        image = r.render(p[:n], e[:n], ids[:n], k)
+        fresh = camera_from_settings(settings).renderer.render(p[:n], e[:n], ids[:n], k)
+        assert np.array_equal(image, fresh), k
+        if k in (1, 8):
+            held.append((image, image.copy()))  # kept by the caller: never drawn into again
+        del image
+    assert len(r._frames) <= render.RECYCLED_FRAMES
+    assert copied_whole.count(False) >= 6  # frames were drawn into again, on each path
+    for image, copy in held:
+        assert np.array_equal(image, copy)
