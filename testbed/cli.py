@@ -84,7 +84,11 @@ _last_command: list[str] = []
 
 def entry() -> None:
     """The ``testbed`` program (``python -m testbed`` and the console script): :func:`main`, then
-    :func:`finish_process`."""
+    :func:`finish_process`. The garbage collector is paused while the command starts (see
+    :mod:`testbed.startup_gc`)."""
+    from testbed import startup_gc
+
+    startup_gc.pause()
     code = main()
     finish_process(code, fast=bool(_last_command) and _last_command[-1] in FAST_EXIT_COMMANDS)
 
@@ -116,11 +120,21 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return _main(argv)
     finally:
+        from testbed import startup_gc
+
+        startup_gc.resume()  # however the command ended (main may be called again in this process)
         for number, handler in replaced.items():
             signal.signal(number, handler)
 
 
+#: Commands whose run's loop turns the garbage collector back on (see :mod:`testbed.startup_gc`);
+#: for every other command it is turned on just before the command runs.
+LOOP_RESUMES_GC = frozenset({"emulate", "run"})
+
+
 def _main(argv: list[str] | None) -> int:
+    from testbed import startup_gc
+
     try:
         parser = build_parser()
         args = parser.parse_args(argv)
@@ -131,6 +145,8 @@ def _main(argv: list[str] | None) -> int:
         parser.print_help()
         return 2
     _last_command.append(getattr(args, "command", ""))
+    if getattr(args, "command", "") not in LOOP_RESUMES_GC:
+        startup_gc.resume()
     try:
         result = args.func(args)
     except TestbedError as error:

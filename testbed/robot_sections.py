@@ -19,6 +19,10 @@ from __future__ import annotations
 import threading
 
 _main = threading.main_thread()
+#: Compared with ``threading.get_ident()`` (a C call) rather than ``current_thread()`` (a Python
+#: function and a dict lookup): sections open and close a dozen times per frame.
+_main_ident = _main.ident
+_get_ident = threading.get_ident
 
 
 class _State:
@@ -38,11 +42,11 @@ class _RobotSection:
     __slots__ = ()
 
     def __enter__(self) -> None:
-        if threading.current_thread() is _main:
+        if _get_ident() == _main_ident:
             _state.depth += 1
 
     def __exit__(self, kind, value, traceback) -> bool:
-        if threading.current_thread() is not _main:
+        if _get_ident() != _main_ident:
             return False
         _state.depth -= 1
         if _state.depth == 0 and _state.held is not None:
@@ -58,7 +62,7 @@ robot_section = _RobotSection()
 def raise_or_hold(error: BaseException) -> None:
     """For a signal handler: raise ``error`` now, or, inside a :data:`robot_section` of the main
     thread, keep it for that section's end."""
-    if _state.depth > 0 and threading.current_thread() is _main:
+    if _state.depth > 0 and _get_ident() == _main_ident:
         if _state.held is None:
             _state.held = error
         return

@@ -218,8 +218,24 @@ class RunLog:
             # written beside and renamed: a process killed while writing leaves no half file
             partial = self.folder / "log.npz.partial"
             with open(partial, "wb") as handle:
-                np.savez_compressed(handle, **payload)
+                write_npz(handle, payload)
             os.replace(partial, self.folder / "log.npz")
+
+
+#: zlib level of ``log.npz``: the fastest. NumPy's ``savez_compressed`` takes the default (6),
+#: which costs about 4 times as long (30-40 ms at the end of a 60 s run) for a file about 1.2 times
+#: smaller.
+NPZ_LEVEL = 1
+
+
+def write_npz(handle, arrays: dict[str, np.ndarray]) -> None:
+    """``arrays`` as a compressed ``.npz`` (what ``np.savez_compressed`` writes, read back by
+    ``np.load`` the same) at zlib level :data:`NPZ_LEVEL`."""
+    with zipfile.ZipFile(handle, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=NPZ_LEVEL,
+                         allowZip64=True) as archive:
+        for name, array in arrays.items():
+            with archive.open(name + ".npy", "w", force_zip64=True) as member:
+                np.lib.format.write_array(member, np.asanyarray(array), allow_pickle=False)
 
 
 class LogData:

@@ -43,6 +43,7 @@ from testbed.loop.runlog import COMMAND_COLUMNS, RunLog
 from testbed.loop.scenario import Scenario, link_latencies
 from testbed.loop.shutdown import RunTerminated, ending_of, shielded, signal_behind
 from testbed.loop.wheel_commands import control_point_poses
+from testbed import startup_gc
 from testbed.robots.firmware import quantised_per_robot
 
 
@@ -205,6 +206,7 @@ class ClosedLoop:
     # -- public ---------------------------------------------------------------------------------
 
     def run(self) -> LoopSummary:
+        startup_gc.resume()  # the start-up is over (if the command line paused the collector)
         wall0 = time.perf_counter()
         end = self.s.duration
         try:
