@@ -106,7 +106,7 @@ class SyntheticCamera:
         return self._schedule.next_delivered()
 
     def capture(self, exposure: Exposure, poses_start: np.ndarray, poses_end: np.ndarray,
-                ids) -> tuple[Frame, FrameTruth]:
+                ids, truth: bool = True) -> tuple[Frame, FrameTruth | None]:
         """Render the frame of ``exposure`` and its ground truth.
 
         Args:
@@ -115,12 +115,14 @@ class SyntheticCamera:
             poses_start, poses_end: the robots' true poses (N,3) [x m, y m, heading rad] in the
                 arena frame at ``exposure.t_start`` and ``exposure.t_end``.
             ids: their marker IDs (N,).
+            truth: False for a caller that needs only the frame (the truth is then None; its
+                record costs about a tenth of a small frame's rendering).
 
         Returns:
             ``(Frame, FrameTruth)``; hand only the frame to the vision side.
         """
         start, end, ids = self._check_robots(poses_start, poses_end, ids)
-        image, truth = self._render(exposure.index, exposure.t_exposure, start, end, ids)
+        image, truth = self._render(exposure.index, exposure.t_exposure, start, end, ids, truth)
         return Frame(image, exposure.t_exposure, exposure.t_ready, exposure.index, exposure.duration), truth
 
     def snapshot(self, poses: np.ndarray, ids, t: float = 0.0, index: int = 0) -> tuple[Frame, FrameTruth]:
@@ -131,12 +133,17 @@ class SyntheticCamera:
         half = self.timing.exposure / 2
         return Frame(image, t, t + half + latency, index, self.timing.exposure), truth
 
-    def _render(self, index: int, t_exposure: float, start: np.ndarray, end: np.ndarray, ids: np.ndarray):
-        """The image and its truth; the renderer computes the markers' truth in its own pass."""
+    def _render(self, index: int, t_exposure: float, start: np.ndarray, end: np.ndarray, ids: np.ndarray,
+                with_truth: bool = True):
+        """The image and its truth (None without ``with_truth``); the renderer computes the
+        markers' truth in its own pass."""
         with_markers = getattr(self.renderer, "render_with_markers", None)
         if with_markers is None:  # a renderer without it (e.g. an earlier version, for comparisons)
-            return self.renderer.render(start, end, ids, index), self.truth(index, t_exposure, start, end, ids)
+            image = self.renderer.render(start, end, ids, index)
+            return image, self.truth(index, t_exposure, start, end, ids) if with_truth else None
         image, mid, centres, in_view = with_markers(start, end, ids, index)
+        if not with_truth:
+            return image, None
         lm_ids, lm_poses, lm_px = self._landmark_truth
         # start and end are this call's own arrays (copies made by _check_robots).
         return image, FrameTruth(

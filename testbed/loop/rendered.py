@@ -136,7 +136,7 @@ class RenderedVision:
     def render(self, exposure, poses_start: np.ndarray, poses_end: np.ndarray):
         """``(frame, seconds)``: the rendered frame of ``exposure`` and the processor time it took."""
         tick = time.perf_counter()
-        frame, _truth = self.camera.capture(exposure, poses_start, poses_end, self.marker_ids)
+        frame, _ = self.camera.capture(exposure, poses_start, poses_end, self.marker_ids, truth=False)
         return frame, time.perf_counter() - tick
 
     def locate(self, frame, timer=None):

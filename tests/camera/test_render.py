@@ -364,3 +364,15 @@ def test_painter_order_on_random_layouts():
             for j in range(n):
                 if i != j and np.all(lo[i] < hi[j]) and np.all(lo[j] < hi[i]) and d2[i] > d2[j]:
                     assert place[i] < place[j]
+
+
+def test_capture_without_truth_gives_the_same_frame_and_no_truth():
+    poses = np.array([[0.1, 0.1, 0.3], [-0.2, 0.05, 2.0]])
+    end = poses + [0.002, 0.001, 0.04]
+    a, b = camera_from_settings({}, seed=2), camera_from_settings({}, seed=2)
+    exposure_a, exposure_b = a.next_exposure(), b.next_exposure()
+    frame, truth = a.capture(exposure_a, poses, end, [3, 4])
+    bare, none = b.capture(exposure_b, poses, end, [3, 4], truth=False)
+    assert none is None and truth is not None
+    assert np.array_equal(frame.image, bare.image) and frame.image.any()
+    assert (frame.t_exposure, frame.t_ready, frame.index) == (bare.t_exposure, bare.t_ready, bare.index)
