@@ -520,10 +520,10 @@ def draw_frame(out, pool_frame, whole, restore, cards, card_rects, card_offsets,
 
 @njit(cache=True, nogil=True)
 def render_frame(out, pool_frame, whole, restore, cards, card_rects, card_offsets, work, background, side,
-                 gain_white, textures, reaches, slots, list_order, start, end, ids, half_sizes, camera_matrix, distortion, rotation, tvec,
-                 circle, marker_height, top_height, texel, margin, width, height, motion_blur, radius_px,
-                 blur_step_px, max_subposes, taps, subrows, last_start, last_end, last_ids, last_valid, capacity,
-                 alpha_store, colour_store, unit, offset, variance_read, variance_shot, output_lut):
+                 gain_white, textures, reaches, slots, list_order, start, end, ids, half_sizes, camera_matrix,
+                 distortion, rotation, tvec, circle, marker_height, top_height, texel, margin, width, height,
+                 motion_blur, radius_px, blur_step_px, max_subposes, taps, subrows, last_start, last_end, last_ids,
+                 last_valid, capacity, alpha_store, colour_store, unit, offset, variance_read, variance_shot, output_lut):
     """A frame of robots in one call (one release of the GIL): the geometry and the markers' truth
     (:func:`~testbed.camera.robot_geometry.frame_geometry_and_markers`), which robots stand where
     they stood in the last frame drawn here (``last_start``, ``last_end`` (N, 3), ``last_ids``

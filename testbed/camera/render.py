@@ -230,7 +230,7 @@ class Renderer:
         #: Same images; only for callers that never write into the frames they are given (the
         #: loop's vision stage).
         self.recycle_frames = False
-        self._frames: list[list] = []  # [frame (H, W * C), pool slot or -1 if unknown, rects drawn (R, 4)]
+        self._frames: list[list] = []  # [frame (H, W * C), pool slot or -1, rects drawn (R, 4), free count]
         self._landmark_rect_list = self._landmark_rects.tolist()
         sizes = [(r1 - r0) * (c1 - c0) * self.channels for r0, r1, c0, c1 in self._landmark_rect_list]
         self._card_offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
@@ -524,8 +524,8 @@ class Renderer:
             (drawn, overlap, counts, lo, hi, hulls, hull_sizes, maps, rects, mid, centres,
              inside) = render_frame(
                 out, pool_frame, whole, restore, cards, self._landmark_rects, self._card_offsets, self._work16,
-                self._background16, self._side, self._gain_white2d, self._texture_stack, self._texture_reach, slots, list_order,
-                start, end, ids, half, k_mat, dist, rot, tvec, self._body_circle, self.marker_height,
+                self._background16, self._side, self._gain_white2d, self._texture_stack, self._texture_reach, slots,
+                list_order, start, end, ids, half, k_mat, dist, rot, tvec, self._body_circle, self.marker_height,
                 self.top_height, self._texel, self._margin, self.camera.width, self.camera.height,
                 self.effects.motion_blur, self.scene.body.radius / self._texel, BLUR_STEP_PX, MAX_SUBPOSES,
                 self._blur_taps, SUBROWS, self._last_start, self._last_end, self._last_ids_array,
@@ -558,24 +558,25 @@ class Renderer:
             return np.empty(self._out_shape, dtype=np.uint8), True, self._no_rects, None
         frames = self._frames
         for kept in frames:
-            # 2: the list's reference and the call's own; any array, view or buffer of the
-            # frame still alive elsewhere holds one more.
-            if kept[1] == slot and sys.getrefcount(kept[0]) == 2:
+            # kept[3]: the count when only the list holds the frame (taken when it was made, the
+            # same way); any array, view or buffer of the frame alive elsewhere adds to it.
+            if kept[1] == slot and sys.getrefcount(kept[0]) == kept[3]:
                 restore = kept[2]
                 kept[1] = -1  # unknown until drawn (a failed draw leaves it so)
                 return kept[0], False, restore, kept
         if len(frames) >= RECYCLED_FRAMES:  # all held (e.g. snapshots keep frames): the oldest is let go
             frames.pop(0)
-        kept = [np.empty(self._out_shape, dtype=np.uint8), -1, self._no_rects]
+        kept = [np.empty(self._out_shape, dtype=np.uint8), -1, self._no_rects, 0]
+        kept[3] = sys.getrefcount(kept[0])
         frames.append(kept)
         return kept[0], True, self._no_rects, kept
 
     def _draw_frame(self, out, pool_frame, whole, restore, cards, slots, order, counts, lo, hi, hulls, hull_sizes,
                     maps, reuse, capacity, rects, unit, offset, read, shot) -> None:
-        draw_frame(out, pool_frame, whole, restore, cards, self._landmark_rects, self._card_offsets, self._work16, self._background16,
-                   self._side, self._gain_white2d, self._texture_stack, self._texture_reach, slots, order, counts, lo,
-                   hi, hulls, hull_sizes, maps, self._blur_taps, SUBROWS, reuse, capacity, self._layer_alpha,
-                   self._layer_colour, rects, unit, offset, read, shot, self._output_lut)
+        draw_frame(out, pool_frame, whole, restore, cards, self._landmark_rects, self._card_offsets, self._work16,
+                   self._background16, self._side, self._gain_white2d, self._texture_stack, self._texture_reach, slots,
+                   order, counts, lo, hi, hulls, hull_sizes, maps, self._blur_taps, SUBROWS, reuse, capacity,
+                   self._layer_alpha, self._layer_colour, rects, unit, offset, read, shot, self._output_lut)
 
     def _robot_slots(self, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Texture slots (N,), texture centre indices (N,) and list order (N,) of the robots ``ids``."""
