@@ -126,8 +126,10 @@ class MultiCameraVision:
         for k, spec in enumerate(scenario.cameras):
             settings = camera_settings(scenario, spec)
             settings["check_view"] = False  # each camera sees a part; the union is checked below
-            self.cameras.append(camera_from_settings(settings, seed=int(rng.integers(0, 2**31 - 1)),
-                                                     static_cache=True))
+            camera = camera_from_settings(settings, seed=int(rng.integers(0, 2**31 - 1)), static_cache=True)
+            # (as RenderedVision: the loop never writes into a frame, so one nothing holds is redrawn)
+            camera.renderer.recycle_frames = True
+            self.cameras.append(camera)
         self.models = [c.model for c in self.cameras]
         self.model = self.models[0]
         self.calibrations = [calibration_of(m) for m in self.models]
@@ -157,7 +159,7 @@ class MultiCameraVision:
     def render(self, exposures: list, poses_start: np.ndarray, poses_end: np.ndarray):
         """``(frames, seconds)``: each camera's frame of the slot (None where dropped), and the time."""
         tick = time.perf_counter()
-        frames = [None if e is None else camera.capture(e, poses_start, poses_end, self.marker_ids)[0]
+        frames = [None if e is None else camera.capture(e, poses_start, poses_end, self.marker_ids, truth=False)[0]
                   for camera, e in zip(self.cameras, exposures)]
         return frames, time.perf_counter() - tick
 
@@ -301,7 +303,7 @@ class MultiRateVision(MultiCameraVision):
     def render(self, c: int, exposure, poses_start: np.ndarray, poses_end: np.ndarray):
         """``(frame, seconds)``: camera c's frame of ``exposure``, and the processor time it took."""
         tick = time.perf_counter()
-        frame = self.cameras[c].capture(exposure, poses_start, poses_end, self.marker_ids)[0]
+        frame = self.cameras[c].capture(exposure, poses_start, poses_end, self.marker_ids, truth=False)[0]
         return frame, time.perf_counter() - tick
 
 
