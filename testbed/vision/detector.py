@@ -869,7 +869,11 @@ def refine_edges(gray: np.ndarray, centres: np.ndarray, shapes: np.ndarray, sett
     inner_g = sample(gray, c[:, None, :] + marker_measurement.INNER_NEIGHBOUR_RHO
                      * (np.stack([xi, yi], axis=2) - c[:, None, :]))
     ok &= ok2 & (inner_w.sum(axis=1) >= marker_measurement.INNER_SHARE * p)
-    ok &= ~inner_only | (inner_w.sum(axis=1) >= marker_measurement.INNER_ONLY_SHARE * p)
+    # (below INNER_ONLY_RADIUS the inner edge alone needs only INNER_SHARE: see
+    # marker_measurement.refine_one)
+    ok &= ~inner_only | (inner_w.sum(axis=1) >= np.where(size >= marker_measurement.INNER_ONLY_RADIUS,
+                                                          marker_measurement.INNER_ONLY_SHARE,
+                                                          marker_measurement.INNER_SHARE) * p)
     return EdgeFit(np.stack([xo, yo], axis=2), outer_w, np.stack([xi, yi], axis=2), inner_w, c, s, ok, rms,
                    outer_g, inner_g)
 
@@ -1049,6 +1053,11 @@ def read_patterns(gray: np.ndarray, to_pixels, count: int, settings: DetectorSet
     pc, ps = (grad * _EDGE_COS).sum(axis=1), (grad * _EDGE_SIN).sum(axis=1)
     phase = np.arctan2(ps, pc) / n_bits
     ok &= np.hypot(pc, ps) > 0.5  # there are edges at all
+    # (the blur-aware reading's own, looser tests of the centre and rings: see
+    # marker_measurement.BLUR_CONTRAST_FRACTION)
+    blur_ok = (np.hypot(pc, ps) > 0.5) & (contrast >= marker_measurement.BLUR_CONTRAST_FRACTION * settings.min_contrast) \
+        & (below[:, 1] >= marker_measurement.BLUR_RING_SHARE * n_ring) \
+        & (below[:, 2] >= marker_measurement.BLUR_RING_SHARE * n_ring)
     # Soft bits at the sector centres, by linear interpolation around the ring.
     # (sample index of each sector centre: phase + (k + 0.5) sector, samples at (j + 0.5) K / 2 pi)
     pos = (phase[:, None] * (CODE_SAMPLES / (2 * np.pi)) + _SECTOR_CENTRE_SAMPLES) % CODE_SAMPLES
@@ -1113,7 +1122,7 @@ def read_patterns(gray: np.ndarray, to_pixels, count: int, settings: DetectorSet
                 margin[i] = m
                 errors[i] = int((hard[i] != _ROTATED[code_idx[i], rot[i]]).reshape(rings_n, n_bits).any(axis=0).sum())
         # and one that still fails, under blur (marker_measurement.read_blurred)
-        for i in np.flatnonzero(base_ok & ~ok & (below[:, 0] <= marker_measurement.CENTRE_DARK * n_ring)):
+        for i in np.flatnonzero(blur_ok & ~ok & (below[:, 0] <= marker_measurement.CENTRE_DARK * n_ring)):
             row, c1, c2 = marker_measurement.read_blurred(
                 np.ascontiguousarray(q[i], dtype=np.float64), float(phase[i]), t.blur_kernels, t.blur_inv_energy,
                 t.chunks, partial)

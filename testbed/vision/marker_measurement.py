@@ -413,8 +413,12 @@ def refine_one(gray, e, from_centre, wide, ux, uy, min_step, outer, outer_w, inn
         inner_g[k] = bilinear(gray, e[0] + INNER_NEIGHBOUR_RHO * (inner[k, 0] - e[0]),
                               e[1] + INNER_NEIGHBOUR_RHO * (inner[k, 1] - e[1]))
     if inner_only:
-        # the outer points (few, likely biased) get no weight
-        ok = ok and n_in >= INNER_ONLY_SHARE * p
+        # the outer points (few, likely biased) get no weight; below INNER_ONLY_RADIUS the
+        # inner edge is held only to the share of any marker's (INNER_SHARE): there the card's
+        # white margin is a pixel wide and any blur washes it out, so a small marker is placed by
+        # its inner edge as a rule, not as an exception, and its white centre (2.5-3.5 px in
+        # radius) under 1.5 px of blur gives a step above min_step on only 20-27 of 32 rays
+        ok = ok and n_in >= (INNER_ONLY_SHARE if size >= INNER_ONLY_RADIUS else INNER_SHARE) * p
         for k in range(p):
             outer_w[k] = 0.0
     ok = ok and n_in >= INNER_SHARE * p
@@ -748,6 +752,15 @@ BLUR_WINDOW_START = -24
 BLUR_WINDOW_END = 32
 BLUR_LEAST_CORRELATION = 0.8
 BLUR_LIKELIHOOD_RATIO = 3.0
+#: The blur-aware reading's own tests of the white centre and the two black rings, looser than
+#: an exact reading's (EXACT_CONTRAST_FRACTION, EXACT_INNER_RING_SHARE, EXACT_OUTER_RING_SHARE):
+#: on a small disc (radius 8-10 px at 640x480) a blur of 1.5 px takes half the white centre's
+#: contrast (its radius is 2.7 px) and leaves only 16-19 of each thin black ring's 28 samples
+#: (1.5-1.7 px wide) below the middle grey. The code's correlation with its blurred profile
+#: (BLUR_LEAST_CORRELATION, BLUR_LIKELIHOOD_RATIO) is what tells the code, and a pattern without
+#: the rings does not reach it.
+BLUR_CONTRAST_FRACTION = 0.4
+BLUR_RING_SHARE = 0.55
 
 #: Step (disc radii) of the exact points from which _sample_pattern expands the plane -> pixel map.
 SAMPLE_STEP = 0.05
@@ -1279,7 +1292,10 @@ def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sec
             pc += d * edge_cos[j]
             ps += d * edge_sin[j]
     phase = math.atan2(ps, pc) / n_bits
-    ok = ok and math.hypot(pc, ps) > 0.5
+    edges_seen = math.hypot(pc, ps) > 0.5  # there are edges at all
+    ok = ok and edges_seen
+    ok_blur = edges_seen and contrast >= BLUR_CONTRAST_FRACTION * min_contrast \
+        and below[1] >= BLUR_RING_SHARE * ring_len and below[2] >= BLUR_RING_SHARE * ring_len
     n_cells = code_rings * n_bits
     soft = np.empty(n_cells)
     norm = 0.0
@@ -1339,7 +1355,7 @@ def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sec
             best_row = row2
             margin = margin2
             errors, _ = _misread_sectors(soft, rotated_t, row2, n_bits, none)
-    if not passed and ok and blur_kernels.shape[0] > 0 and below[0] <= CENTRE_DARK * ring_len:
+    if not passed and ok_blur and blur_kernels.shape[0] > 0 and below[0] <= CENTRE_DARK * ring_len:
         row3, c1, c2 = read_blurred(q, phase, blur_kernels, blur_inv_energy, chunks, partial)
         if row3 >= 0 and blurred_accepted(c1, c2):
             passed = True

@@ -53,7 +53,11 @@ def test_exact_reading_needs_less_contrast_than_one_with_a_misread_sector():
     values = pattern_values(code, 0.3)
     dim = BLACK + (values - BLACK) * 0.16  # contrast 25.6 grey levels, below the least of 30
     assert _read(dim, -1)[0] and _read(dim, -1)[1] == 7
-    assert not _read(dim, -1, min_contrast=25.6 / mm.EXACT_CONTRAST_FRACTION + 1.0)[0]
+    assert not _read(dim, -1, min_contrast=25.6 / mm.EXACT_CONTRAST_FRACTION + 1.0, blur=False)[0]
+    # (the blur-aware reading, tried when the exact one fails, has its own least contrast)
+    blurred = _read(dim, -1, min_contrast=25.6 / mm.EXACT_CONTRAST_FRACTION + 1.0)
+    assert blurred[0] and blurred[1] == 7
+    assert not _read(dim, -1, min_contrast=25.6 / mm.BLUR_CONTRAST_FRACTION + 1.0)[0]
     # one misread sector (a white cell printed black) needs the full contrast
     broken_code = code.copy()
     broken_code[0, np.flatnonzero(code[0])[0]] = False

@@ -110,13 +110,14 @@ def test_thresholds_follow_the_light_of_a_dim_frame(scenes):
     assert dim.threshold_offset < base.threshold_offset
     assert detector.for_light(base, 200.0) is base  # a well-lit frame keeps its settings
     calib = evaluate.true_calibration(s)
-    # (an exact reading needs only EXACT_CONTRAST_FRACTION of the least contrast: the fixed
-    # setting is scaled up by it, so that this reading is held to the fixed 30 grey levels)
+    # (an exact reading needs only EXACT_CONTRAST_FRACTION of the least contrast, and the
+    # blur-aware reading BLUR_CONTRAST_FRACTION: the fixed setting is scaled up by the smaller,
+    # so that every reading is held to the fixed 30 grey levels)
     from testbed.vision import marker_measurement
 
+    least = min(marker_measurement.EXACT_CONTRAST_FRACTION, marker_measurement.BLUR_CONTRAST_FRACTION)
     fixed = Localiser(calib, DetectorSettings(**radius_settings(calib), light_reference=0.0,
-                                              min_contrast=base.min_contrast
-                                              / marker_measurement.EXACT_CONTRAST_FRACTION), tracking=False)
+                                              min_contrast=base.min_contrast / least), tracking=False)
     found_fixed, _, _, _, _ = evaluate._score(fixed.locate(s.image), s)
     found, pos, wrong, false = _found(s, [19, 11])
     # (robot 19's white centre, retried as a disc from its centroid (Localiser._try_bright_centres),

@@ -1,0 +1,74 @@
+"""Small markers under blur (640x480, black disc 16-21 px across, lens blur 1.5 px) that the
+localiser once missed with the frame's true calibration, each found now.
+
+The data are 120 x 120 px crops of independent frames (imagegen; made by
+scripts/crop_independent_markers.py, the crop's corner on the radius map's 40 px grid), with the
+frame's true camera shifted to the crop and the frame's paper white. Each crop holds one robot;
+the localiser must report exactly that robot, with its own ID, within 1 mm.
+
+Two causes, one per half of the cases:
+
+* The blur-aware reading (marker_measurement.read_blurred) read the right code with a
+  correlation of 0.98-0.99 and a lead of 6-18 (the test asks 3), but was never tried: the
+  reading's tests of the white centre and the thin black rings, made for a sharp marker, failed
+  first (contrast 9-15 grey levels of a least 19-30, or 17-19 of a black ring's 28 samples
+  below the middle grey, of the 20 asked). It now has its own looser tests
+  (BLUR_CONTRAST_FRACTION, BLUR_RING_SHARE).
+* The edge fit: the card's white margin (a pixel wide) washed out, so the white centre's edge
+  alone places the marker, and it held 24-27 of 32 points, under the 28 asked of a marker
+  placed so (INNER_ONLY_SHARE); below INNER_ONLY_RADIUS it is now held to the share of any
+  marker (INNER_SHARE).
+"""
+
+import dataclasses
+import os
+
+import numpy as np
+import pytest
+
+from testbed.vision import detector
+from testbed.vision.calibration import Calibration
+from testbed.vision.detector import DetectorSettings
+from testbed.vision.localiser import Localiser, radius_settings
+
+DATA = os.path.join(os.path.dirname(__file__), "data", "small_blurred_markers.npz")
+
+# (the crops' sources, condition:seed:robot index, in the file's order, with the cause)
+CASES = [
+    ("vga-hard:10:2", "inner black ring 19 of 28 samples dark"),
+    ("vga-hard:25:8", "contrast 9 of a least 19"),
+    ("vga-blur1.5:28:4", "outer black ring 17 of 28 samples dark"),
+    ("vga-blur1.5:13:6", "contrast 15 of a least 30"),
+    ("vga-hard:11:0", "placed by the inner edge, 26 of 32 points"),
+    ("vga-hard:14:4", "placed by the inner edge, 26 of 32 points"),
+    ("vga-blur1.5:4:7", "placed by the inner edge, 27 of 32 points"),
+    ("vga-blur1.5:5:0", "placed by the inner edge, 26 of 32 points"),
+]
+
+
+def _crop(i):
+    with np.load(DATA) as data:
+        return {key[: -len(f"_{i}")]: data[key] for key in data.files if key.endswith(f"_{i}")}
+
+
+def _calibration(c) -> Calibration:
+    """The crop's true camera: as imagegen.evaluate.true_calibration, the principal point moved."""
+    r_wc = c["rotation"].T
+    m = np.column_stack([r_wc[:, 0], r_wc[:, 1], -r_wc @ c["centre"]])
+    image_to_floor = np.linalg.inv(m) @ np.linalg.inv(c["camera_matrix"])
+    h, w = c["image"].shape
+    return Calibration(w, h, c["camera_matrix"], c["distortion"], image_to_floor / image_to_floor[2, 2], 0.053,
+                       "given", note="true camera of a crop of a generated frame")
+
+
+@pytest.mark.parametrize("i", range(len(CASES)), ids=[c[0] for c in CASES])
+def test_once_missed_small_blurred_marker_is_found(i):
+    c = _crop(i)
+    assert str(c["source"]) == CASES[i][0]
+    calib = _calibration(c)
+    # the thresholds of the whole frame's light, kept (the crop's own white is another)
+    settings = dataclasses.replace(detector.for_light(DetectorSettings(**radius_settings(calib)), float(c["white"])),
+                                   light_reference=0.0)
+    detections = Localiser(calib, settings, tracking=False).locate(c["image"])
+    assert detections.ids.tolist() == [int(c["robot_id"])], CASES[i][1]
+    assert np.hypot(*(detections.poses[0, :2] - c["pose"][:2])) < 1e-3
