@@ -2,8 +2,8 @@
 
 Each crop is 120 x 120 px, its corner on the 40 px grid of the localiser's radius map (so that
 the expected radii in the crop are the frame's), with the frame's true camera shifted to the
-crop, the frame's paper white (the crop's own would set other thresholds), and the robot's ID
-and true pose. tests/vision/test_small_blurred_markers.py reads them.
+crop, the frame's paper white (the crop's own would set other thresholds), the robot's ID and
+true pose, and every robot's of the frame (a crop can show a neighbour's marker). tests/vision/test_small_blurred_markers.py reads them.
 
        python scripts/crop_independent_markers.py OUT.npz CONDITION:SEED:ROBOT ... [--cache DIR]
 """
@@ -33,7 +33,8 @@ def crop(sample: cond.Sample, robot: int) -> dict:
     gray = detector.to_gray(np.asarray(sample.image))
     return dict(image=gray[y0:y0 + SIZE, x0:x0 + SIZE].copy(), camera_matrix=k, distortion=sample.distortion,
                 rotation=sample.rotation, centre=sample.centre, white=detector.white_level(gray),
-                robot_id=int(sample.ids[robot]), pose=sample.poses[robot].copy(), origin=np.array([x0, y0]),
+                robot_id=int(sample.ids[robot]), pose=sample.poses[robot].copy(), ids=sample.ids.copy(),
+                poses=sample.poses.copy(), origin=np.array([x0, y0]),
                 source=f"{sample.condition}:{sample.seed}:{robot}")
 
 

@@ -442,20 +442,29 @@ class Localiser:
             again[rows] = contour_measures.inner_ring_dark(
                 gray, start[rows, 0].copy(), start[rows, 1].copy(), radius[rows], detector._INNER_RING_MID,
                 detector.RING_DROP_FRACTION * float(self._settings.min_contrast))
-        # (then, for small markers only, the peak pixel itself with a disc a tenth larger and
-        # a tenth smaller, the edge fit's usual window: under blur and a tilt of the view the
-        # centroid start still fails for some, and each of these starts finds others)
-        for rows, centred, scale, wide in ((again, True, 1.0, True),
-                                           (again & (radius < detector.HALF_SCALE_MIN_RADIUS_PX), False, 1.1, False),
-                                           (again & (radius < detector.HALF_SCALE_MIN_RADIUS_PX), False, 0.9, False)):
+        # Small markers are first tried from the centre of the rings' template about the peak
+        # (detector.ring_centres): under blur their white centre's edge holds the edge fit
+        # where it starts, and this start is the nearest (a median 0.17 px off, against 0.9 px
+        # for the peak pixel and the centroid). (Then, for small markers only, the peak pixel
+        # itself with a disc a tenth larger and a tenth smaller, the edge fit's usual window:
+        # under blur and a tilt of the view the centroid start still fails for some, and each
+        # of these starts finds others.)
+        small = again & (radius < detector.HALF_SCALE_MIN_RADIUS_PX)
+        starts = {"ring": None, "centroid": start, "peak": centres}
+        for rows, how, scale, wide in ((small, "ring", 1.0, True), (again, "centroid", 1.0, True),
+                                       (small, "peak", 1.1, False), (small, "peak", 0.9, False)):
             if len(more.ids) and rows.any():
                 d = np.linalg.norm(centres[:, None, :] - more.pixels[None, :, :], axis=2)
                 rows = rows & ~(d < radius[:, None]).any(axis=1)
             if not rows.any():
                 continue
             r = scale * radius[rows]
-            discs = self._measure(gray, (start if centred else centres)[rows].astype(np.float64),
-                                  geometry.shapes_from_axes(r, r, np.zeros(len(r))), np.zeros(len(r), bool), wide)
+            if how == "ring":
+                at = detector.ring_centres(gray, centres[rows], radius[rows])
+            else:
+                at = starts[how][rows].astype(np.float64)
+            discs = self._measure(gray, at, geometry.shapes_from_axes(r, r, np.zeros(len(r))), np.zeros(len(r), bool),
+                                  wide)
             if len(discs.ids):
                 more = _Found(*(np.concatenate([getattr(more, f), getattr(discs, f)])
                                 for f in ("kind", "ids", "poses", "confidence", "pixels", "shapes")))

@@ -3,10 +3,11 @@ localiser once missed with the frame's true calibration, each found now.
 
 The data are 120 x 120 px crops of independent frames (imagegen; made by
 scripts/crop_independent_markers.py, the crop's corner on the radius map's 40 px grid), with the
-frame's true camera shifted to the crop and the frame's paper white. Each crop holds one robot;
-the localiser must report exactly that robot, with its own ID, within 1 mm.
+frame's true camera shifted to the crop and the frame's paper white. The localiser must report that
+robot with its own ID within 1 mm, and any other detection (a neighbour at the crop's edge) must
+be another robot of the frame, with its ID, within 20 mm (no wrong ID, no false detection).
 
-Two causes, one per half of the cases:
+Three causes:
 
 * The blur-aware reading (marker_measurement.read_blurred) read the right code with a
   correlation of 0.98-0.99 and a lead of 6-18 (the test asks 3), but was never tried: the
@@ -18,6 +19,10 @@ Two causes, one per half of the cases:
   alone places the marker, and it held 24-27 of 32 points, under the 28 asked of a marker
   placed so (INNER_ONLY_SHARE); below INNER_ONLY_RADIUS it is now held to the share of any
   marker (INNER_SHARE).
+* The start: with the white centre's edge a step on only part of its rays, the edge fit of a
+  small marker stays near where it starts, and every start of the white-centre search (the
+  peak pixel 0.5-0.9 px, the bright centroid 0.4-1.2 px) was too far off for the code to read. Small
+  markers are now first tried from the centre of the rings' template (detector.ring_centres).
 """
 
 import dataclasses
@@ -43,6 +48,10 @@ CASES = [
     ("vga-hard:14:4", "placed by the inner edge, 26 of 32 points"),
     ("vga-blur1.5:4:7", "placed by the inner edge, 27 of 32 points"),
     ("vga-blur1.5:5:0", "placed by the inner edge, 26 of 32 points"),
+    ("vga-hard:10:0", "peak and centroid 0.4-1.2 px off the centre"),
+    ("vga-hard:34:3", "peak and centroid 0.4-1.2 px off the centre"),
+    ("vga-blur1.5:8:1", "peak and centroid 0.4-1.2 px off the centre"),
+    ("vga-blur1.5:17:1", "peak and centroid 0.4-1.2 px off the centre"),
 ]
 
 
@@ -70,5 +79,45 @@ def test_once_missed_small_blurred_marker_is_found(i):
     settings = dataclasses.replace(detector.for_light(DetectorSettings(**radius_settings(calib)), float(c["white"])),
                                    light_reference=0.0)
     detections = Localiser(calib, settings, tracking=False).locate(c["image"])
-    assert detections.ids.tolist() == [int(c["robot_id"])], CASES[i][1]
-    assert np.hypot(*(detections.poses[0, :2] - c["pose"][:2])) < 1e-3
+    assert int(c["robot_id"]) in detections.ids.tolist(), CASES[i][1]
+    for marker_id, pose in zip(detections.ids, detections.poses):
+        d = np.hypot(*(c["poses"][:, :2] - pose[:2]).T)
+        nearest = int(np.argmin(d))
+        assert d[nearest] < 0.02 and int(c["ids"][nearest]) == int(marker_id)
+        if marker_id == c["robot_id"]:
+            assert d[nearest] < 1e-3
+
+
+def _blurred_marker(centre, radius, size=(60, 70), sigma=1.5):
+    """A robot marker of ``radius`` px on white paper with its code ring white on the right half
+    and black on the left (the most lopsided code), 4x super-sampled, then blurred: uint8 (H, W)."""
+    import cv2
+
+    k = 4
+    h, w = size
+    yy, xx = np.mgrid[:h * k, :w * k]
+    dx = (xx + 0.5) / k - 0.5 - centre[0]
+    dy = (yy + 0.5) / k - 0.5 - centre[1]
+    rho = np.hypot(dx, dy) / radius
+    img = np.full(rho.shape, 200.0)
+    img[rho < 1.0] = 40.0
+    img[(rho < detector.CODE_OUTER_RHO) & (dx > 0)] = 200.0
+    img[rho < detector.INNER_RING_RHO] = 40.0
+    img[rho < detector.CENTRE_RHO] = 200.0
+    img = img.reshape(h, k, w, k).mean(axis=(1, 3))
+    return np.clip(cv2.GaussianBlur(img, (0, 0), sigma), 0, 255).astype(np.uint8)
+
+
+@pytest.mark.parametrize("offset", [(1.0, -0.6), (-1.2, 0.4), (0.3, 0.3)])
+def test_ring_centre_of_a_small_blurred_marker_ignores_its_code(offset):
+    # a 9 px disc under 1.5 px of blur, started up to 1.3 px off (as the bright peak is): the
+    # rings' template lands on the centre, where the white centroid is pulled towards the white
+    # half of the code ring
+    centre = np.array([35.3, 29.6])
+    gray = _blurred_marker(centre, 9.0)
+    start = centre + np.array(offset)
+    found = detector.ring_centres(gray, start[None], np.array([9.0]))[0]
+    assert np.linalg.norm(found - centre) < 0.15
+    assert np.linalg.norm(detector.bright_centroids(gray, start[None], np.array([9.0]))[0] - centre) > 1.0
+    # (a radius under 2 px, or none, leaves the start as it is)
+    assert np.allclose(detector.ring_centres(gray, start[None], np.array([np.nan])), start[None])
