@@ -465,6 +465,21 @@ class Localiser:
                 at = starts[how][rows].astype(np.float64)
             discs = self._measure(gray, at, geometry.shapes_from_axes(r, r, np.zeros(len(r))), np.zeros(len(r), bool),
                                   wide)
+            if how == "ring":
+                # what the edge fit did not place is read at the template's centre itself: the
+                # edge fit of a small blurred marker moves it by the noise of a faint inner edge
+                # (the template's centre is the nearer: of the markers read from their true pose
+                # and missed from this start, a third more read there)
+                left = np.ones(len(at), bool)
+                if len(discs.ids):
+                    left = ~(np.linalg.norm(at[:, None, :] - discs.pixels[None, :, :], axis=2) < r[:, None]).any(axis=1)
+                if left.any() and self._measurer is not None:  # (the compiled path: bias_correction)
+                    use, kind, ids, poses, conf, pixels, _ = self._measurer.read_robots_at(gray, at[left], self._settings)
+                    rl = r[left][use]
+                    read = _Found(kind[use], ids[use], poses[use], conf[use], pixels[use],
+                                  geometry.shapes_from_axes(rl, rl, np.zeros(len(rl))))
+                    discs = _Found(*(np.concatenate([getattr(discs, f), getattr(read, f)])
+                                     for f in ("kind", "ids", "poses", "confidence", "pixels", "shapes")))
             if len(discs.ids):
                 more = _Found(*(np.concatenate([getattr(more, f), getattr(discs, f)])
                                 for f in ("kind", "ids", "poses", "confidence", "pixels", "shapes")))

@@ -1575,6 +1575,49 @@ def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def read_robots_at(gray, pixels, k, dist, to_plane, to_norm, pattern_local, n_rings, ring_len, n_code_rhos,
+                   edge_cos, edge_sin, sector_centres, rotated, chunks, code_kinds, code_ids, min_contrast,
+                   max_bit_errors, min_code_margin, robot_radius, nb_masks, nb_pop, word_index, blur_kernels,
+                   blur_inv_energy):
+    """Robot markers read about given centres, without an edge fit: pixels (M, 2) px.
+
+    Each pixel is undistorted and mapped onto the robot-marker plane (``to_plane``), and the
+    pattern read there at the printed black-disc radius ``robot_radius`` (m) as
+    :func:`measure_markers` reads it (the same tests: a robot code, its white centre white);
+    for centres placed by the rings' template (detector.ring_centres), whose white centre's edge
+    is too faint to fit. Returns what :func:`measure_markers` returns (pixel centres as given,
+    shapes zero); the confidence counts as that of a reading with a misread sector (no edge
+    residual vouches for the centre).
+    """
+    m = pixels.shape[0]
+    values = np.empty(pattern_local.shape[0])
+    use = np.zeros(m, np.bool_)
+    kind = np.full(m, -1, np.int64)
+    ids = np.full(m, -1, np.int64)
+    poses = np.zeros((m, 3))
+    conf = np.zeros(m)
+    pix = np.zeros((m, 2))
+    shp = np.zeros((m, 3))
+    for i in range(m):
+        pix[i, 0], pix[i, 1] = pixels[i, 0], pixels[i, 1]
+        cx, cy = undistort_and_map(pixels[i, 0], pixels[i, 1], k, dist, to_plane)
+        _sample_pattern(gray, cx, cy, robot_radius, pattern_local, to_norm, k, dist, values)
+        ok, row, rotation, errors, margin, _, centre_dark = read_pattern(
+            values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sector_centres, rotated, chunks, min_contrast,
+            max_bit_errors, min_code_margin, -1, nb_masks, nb_pop, word_index, blur_kernels, blur_inv_energy)
+        if not ok or code_kinds[row] != 0 or centre_dark:
+            continue
+        rotation = refine_rotation(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sector_centres, rotated,
+                                   row, rotation)
+        use[i] = True
+        kind[i] = 0
+        ids[i] = code_ids[row]
+        poses[i, 0], poses[i, 1], poses[i, 2] = cx, cy, rotation
+        conf[i] = min(max(margin / 0.35, 0.0), 1.0) * 0.6
+    return use, kind, ids, poses, conf, pix, shp
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def _neighbour_table(words, own_rows):
     """(masks, sizes) (E, R - 1) of :meth:`_PatternTables.neighbours`: for the row own_rows[e] of
     each code e, words[row] ^ words[own] of every other row (words (R,): cell c at bit c), sorted
@@ -1722,3 +1765,15 @@ class PlaneMeasurer:
             t.sector_centres, t.rotated_t, t.chunks, t.kinds, t.ids, float(settings.min_contrast),
             int(settings.max_bit_errors), float(settings.min_code_margin), t.robot_radii, t.landmark_radii,
             self.m_per_px, nb_masks, nb_pop, t.word_index(), t.blur_kernels, t.blur_inv_energy)
+
+    def read_robots_at(self, gray, pixels, settings):
+        """Robot markers read about pixel centres (M, 2) without an edge fit
+        (:func:`read_robots_at`); returns what :func:`measure_markers` returns."""
+        t = self.tables
+        nb_masks, nb_pop = t.neighbours()
+        return read_robots_at(
+            np.ascontiguousarray(gray), _f64(pixels, (2,)), self.camera_matrix, self.distortion, self.to_plane,
+            self.to_norm, t.local, t.n_rings, t.ring_len, t.n_code_rhos, t.edge_cos, t.edge_sin, t.sector_centres,
+            t.rotated_t, t.chunks, t.kinds, t.ids, float(settings.min_contrast), int(settings.max_bit_errors),
+            float(settings.min_code_margin), float(t.robot_radii[0]), nb_masks, nb_pop, t.word_index(),
+            t.blur_kernels, t.blur_inv_energy)

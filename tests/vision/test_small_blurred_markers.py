@@ -7,7 +7,7 @@ frame's true camera shifted to the crop and the frame's paper white. The localis
 robot with its own ID within 1 mm, and any other detection (a neighbour at the crop's edge) must
 be another robot of the frame, with its ID, within 20 mm (no wrong ID, no false detection).
 
-Three causes:
+Four causes:
 
 * The blur-aware reading (marker_measurement.read_blurred) read the right code with a
   correlation of 0.98-0.99 and a lead of 6-18 (the test asks 3), but was never tried: the
@@ -23,6 +23,9 @@ Three causes:
   small marker stays near where it starts, and every start of the white-centre search (the
   peak pixel 0.5-0.9 px, the bright centroid 0.4-1.2 px) was too far off for the code to read. Small
   markers are now first tried from the centre of the rings' template (detector.ring_centres).
+* From that start the edge fit, on a faint inner edge, still moved the centre off: what it
+  does not place is read at the template's centre itself
+  (marker_measurement.read_robots_at).
 """
 
 import dataclasses
@@ -31,7 +34,7 @@ import os
 import numpy as np
 import pytest
 
-from testbed.vision import detector
+from testbed.vision import detector, geometry
 from testbed.vision.calibration import Calibration
 from testbed.vision.detector import DetectorSettings
 from testbed.vision.localiser import Localiser, radius_settings
@@ -52,6 +55,9 @@ CASES = [
     ("vga-hard:34:3", "peak and centroid 0.4-1.2 px off the centre"),
     ("vga-blur1.5:8:1", "peak and centroid 0.4-1.2 px off the centre"),
     ("vga-blur1.5:17:1", "peak and centroid 0.4-1.2 px off the centre"),
+    ("vga-hard:25:9", "the edge fit moved the template's centre"),
+    ("vga-hard:31:3", "the edge fit moved the template's centre"),
+    ("vga-hard:32:4", "the edge fit moved the template's centre"),
 ]
 
 
@@ -121,3 +127,32 @@ def test_ring_centre_of_a_small_blurred_marker_ignores_its_code(offset):
     assert np.linalg.norm(detector.bright_centroids(gray, start[None], np.array([9.0]))[0] - centre) > 1.0
     # (a radius under 2 px, or none, leaves the start as it is)
     assert np.allclose(detector.ring_centres(gray, start[None], np.array([np.nan])), start[None])
+
+
+def test_reading_without_an_edge_fit_finds_nothing_off_the_markers():
+    # read_robots_at trusts the reading alone: about every crop's robot, at 25 points 1.5-4
+    # disc radii off its centre (its robot's body and the floor, the card's edge, a neighbour's
+    # rim), no robot is read; at the robot's true centre its own ID is
+    from testbed.vision import marker_measurement as mm
+
+    rng = np.random.default_rng(3)
+    read = 0
+    for i in range(len(CASES)):
+        c = _crop(i)
+        calib = _calibration(c)
+        settings = detector.for_light(DetectorSettings(**radius_settings(calib)), float(c["white"]))
+        z = calib.marker_height
+        measurer = mm.PlaneMeasurer(calib.camera_matrix, calib.distortion, calib.normalised_to_plane(z),
+                                    calib.plane_to_normalised(z), calib.normalised_to_plane(0.0),
+                                    calib.metres_per_pixel(z))
+        centre = calib.distort(geometry.apply_homography(calib.plane_to_normalised(z), c["pose"][None, :2]))[0]
+        radius = settings.expected_radius(*centre)
+        a = rng.uniform(0, 2 * np.pi, 25)
+        off = centre + rng.uniform(1.5, 4.0, 25)[:, None] * radius * np.column_stack([np.cos(a), np.sin(a)])
+        use = measurer.read_robots_at(c["image"], off, settings)[0]
+        assert not use.any()
+        use, _, ids, poses, _, _, _ = measurer.read_robots_at(c["image"], centre[None], settings)
+        if use[0]:  # (some read only from the template's centre, a fraction of a pixel away)
+            assert ids[0] == c["robot_id"] and np.hypot(*(poses[0, :2] - c["pose"][:2])) < 1e-3
+            read += 1
+    assert read >= len(CASES) // 2
