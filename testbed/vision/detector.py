@@ -1110,7 +1110,7 @@ def read_patterns(gray: np.ndarray, to_pixels, count: int, settings: DetectorSet
     ok &= np.hypot(pc, ps) > 0.5  # there are edges at all
     # (the blur-aware reading's own, looser tests of the centre and rings: see
     # marker_measurement.BLUR_CONTRAST_FRACTION)
-    blur_ok = (np.hypot(pc, ps) > 0.5) & (contrast >= marker_measurement.BLUR_CONTRAST_FRACTION * settings.min_contrast) \
+    blur_ok = (np.hypot(pc, ps) > marker_measurement.BLUR_LEAST_PHASE_STRENGTH) & (contrast >= marker_measurement.BLUR_CONTRAST_FRACTION * settings.min_contrast) \
         & (below[:, 1] >= marker_measurement.BLUR_RING_SHARE * n_ring) \
         & (below[:, 2] >= marker_measurement.BLUR_RING_SHARE * n_ring)
     # Soft bits at the sector centres, by linear interpolation around the ring.

@@ -761,6 +761,12 @@ BLUR_LIKELIHOOD_RATIO = 3.0
 #: the rings does not reach it.
 BLUR_CONTRAST_FRACTION = 0.4
 BLUR_RING_SHARE = 0.55
+#: ... and its least strength of the sector phase (the 14-fold circular sum of the code rings'
+#: absolute steps, in contrasts; 0.5 for the other readings): a blur of 1.5 px spreads each
+#: sector edge of a 9 px disc's code ring over most of a sector (2.4 px there), so that the
+#: steps of the rings all but fill the circle evenly and the sum falls to 0.13-0.5 on markers
+#: that the blur-aware reading reads with a lead of 3-15 at that phase.
+BLUR_LEAST_PHASE_STRENGTH = 0.1
 
 #: Step (disc radii) of the exact points from which _sample_pattern expands the plane -> pixel map.
 SAMPLE_STEP = 0.05
@@ -1292,9 +1298,9 @@ def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sec
             pc += d * edge_cos[j]
             ps += d * edge_sin[j]
     phase = math.atan2(ps, pc) / n_bits
-    edges_seen = math.hypot(pc, ps) > 0.5  # there are edges at all
-    ok = ok and edges_seen
-    ok_blur = edges_seen and contrast >= BLUR_CONTRAST_FRACTION * min_contrast \
+    edges_seen = math.hypot(pc, ps)  # (how much of the code's steps fall on a 14-fold grid)
+    ok = ok and edges_seen > 0.5  # there are edges at all
+    ok_blur = edges_seen > BLUR_LEAST_PHASE_STRENGTH and contrast >= BLUR_CONTRAST_FRACTION * min_contrast \
         and below[1] >= BLUR_RING_SHARE * ring_len and below[2] >= BLUR_RING_SHARE * ring_len
     n_cells = code_rings * n_bits
     soft = np.empty(n_cells)

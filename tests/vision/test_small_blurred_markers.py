@@ -7,7 +7,7 @@ frame's true camera shifted to the crop and the frame's paper white. The localis
 robot with its own ID within 1 mm, and any other detection (a neighbour at the crop's edge) must
 be another robot of the frame, with its ID, within 20 mm (no wrong ID, no false detection).
 
-Four causes:
+Five causes:
 
 * The blur-aware reading (marker_measurement.read_blurred) read the right code with a
   correlation of 0.98-0.99 and a lead of 6-18 (the test asks 3), but was never tried: the
@@ -26,6 +26,9 @@ Four causes:
 * From that start the edge fit, on a faint inner edge, still moved the centre off: what it
   does not place is read at the template's centre itself
   (marker_measurement.read_robots_at).
+* The sector phase: under 1.5 px of blur the code ring's steps spread over most of a sector,
+  and their 14-fold sum fell under the 0.5 asked of any reading (robot 17, whose code has the
+  fewest steps); the blur-aware reading now asks BLUR_LEAST_PHASE_STRENGTH.
 """
 
 import dataclasses
@@ -58,6 +61,9 @@ CASES = [
     ("vga-hard:25:9", "the edge fit moved the template's centre"),
     ("vga-hard:31:3", "the edge fit moved the template's centre"),
     ("vga-hard:32:4", "the edge fit moved the template's centre"),
+    ("vga-hard:11:7", "sector phase strength under 0.5"),
+    ("vga-blur1.5:25:3", "sector phase strength under 0.5"),
+    ("vga-blur1.5:39:4", "sector phase strength under 0.5"),
 ]
 
 
