@@ -210,6 +210,9 @@ def summarise(results: list[FrameResult]) -> dict:
         "calib_true_max_mm": float(np.max([r.true_floor_max_mm for r in cal])) if cal else float("nan"),
         "found_true_calib_pct": 100.0 * tfound.mean() if len(tfound) else float("nan"),
         "pos_rms_true_calib_mm": float(np.sqrt(np.mean(tpos[tfound] ** 2))) if tfound.any() else float("nan"),
+        "pos_max_true_calib_mm": float(tpos[tfound].max()) if tfound.any() else float("nan"),
+        "heading_rms_true_calib_deg": float(np.sqrt(np.mean(cat("heading_error_true_deg")[tfound] ** 2)))
+        if tfound.any() else float("nan"),
         "wrong_ids_true_calib": int(sum(r.wrong_ids_true for r in results)),
         "false_true_calib": int(sum(r.false_true for r in results)),
         "tracking_lost": int(sum(r.tracking_lost for r in results)),

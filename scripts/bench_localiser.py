@@ -31,7 +31,8 @@ calibrated with ``calibrate_floor`` and localised; the table gives per condition
 found, wrong IDs, false detections (over both the full search and a tracking pass of the same
 frame), position RMS / max (all, and where the black disc is >= 30 px across), heading RMS,
 calibrations made and their reported (and expected, Calibration.expected_error_mm) against
-their true floor error, the robots found with the true calibration, and for the motion-blur and
+their true floor error, the robots found with the true calibration (with its wrong IDs, false
+detections, position and heading errors), and for the motion-blur and
 cable conditions the share of frames whose special marker was found. ``--cache DIR`` keeps the generated frames (keyed by a hash of the
 generator's sources) so that a second run only localises; ``--generate-only`` fills the cache.
 
@@ -217,7 +218,9 @@ def independent_table(names: list[str], scenes: int, cache: str | None, first_se
     out = {}
     header = ("| condition | frames | robots found | wrong IDs | false det. | pos RMS / max (mm) | "
               "pos RMS / max, disc >= 30 px (mm) | heading RMS (deg) | calibrated | calib. error reported / true "
-              "(median mm) | calib. error expected / true, >= 5 landmarks (median mm) | found, true calib. | marker found (motion/cable) | tracking lost |")
+              "(median mm) | calib. error expected / true, >= 5 landmarks (median mm) | found, true calib. | "
+              "wrong IDs / false det., true calib. | pos RMS / max, true calib. (mm) | heading RMS, true calib. (deg) | "
+              "marker found (motion/cable) | tracking lost |")
     rows = []
     for name in names:
         results = []
@@ -238,6 +241,9 @@ def independent_table(names: list[str], scenes: int, cache: str | None, first_se
                     f"{s['calibrated']}/{s['frames']} | {_fmt(s['calib_reported_rms_mm'], 3)} / "
                     f"{_fmt(s['calib_true_rms_mm'], 3)} | {_fmt(s['calib_expected_rms_mm'], 3)} / "
                     f"{_fmt(s['calib_true_rms_checked_mm'], 3)} | {s['found_true_calib_pct']:.1f} % | "
+                    f"{s['wrong_ids_true_calib']} / {s['false_true_calib']} | "
+                    f"{_fmt(s['pos_rms_true_calib_mm'], 3)} / {_fmt(s['pos_max_true_calib_mm'])} | "
+                    f"{_fmt(s['heading_rms_true_calib_deg'], 3)} | "
                     f"{_fmt(s['special_found_pct'], 0)}{' %' if np.isfinite(s['special_found_pct']) else ''} | "
                     f"{s['tracking_lost']} |")
         print(rows[-1], flush=True)
