@@ -396,35 +396,21 @@ def bright_centroids(gray: np.ndarray, centres: np.ndarray, radii: np.ndarray, r
 #: :func:`ring_centres`: the pattern's bands (inner and outer radius in disc radii, sign): the
 #: white centre, the inner black ring, the outer black ring (the code ring, whose cells differ
 #: by code, is left out); the radial and angular spacing of the sample points (px); the reach of
-#: the search about the start (px) and its coarse and fine steps.
-RING_TEMPLATE_BANDS = ((0.0, CENTRE_RHO, 1.0), (CENTRE_RHO, INNER_RING_RHO, -1.0), (CODE_OUTER_RHO, 1.0, -1.0))
+#: the search about the start (px) and its steps (px): a climb on the first, then one 3 x 3 grid
+#: of each of the others.
+RING_TEMPLATE_BANDS = np.array([(0.0, CENTRE_RHO, 1.0), (CENTRE_RHO, INNER_RING_RHO, -1.0), (CODE_OUTER_RHO, 1.0, -1.0)])
 RING_TEMPLATE_SPACING = 0.5
 RING_TEMPLATE_REACH = 1.5
-RING_TEMPLATE_STEPS = (0.5, 0.125)
-
-
-def _ring_template(radius: float) -> tuple[np.ndarray, np.ndarray]:
-    """Sample points (P, 2) px about a centre and their weights (P,) of :func:`ring_centres`'s
-    template for a disc of ``radius`` px: each band's weights sum to its sign."""
-    pts, weights = [], []
-    for lo, hi, sign in RING_TEMPLATE_BANDS:
-        band = [np.zeros((1, 2))] if lo == 0.0 else []
-        rhos = np.arange(lo * radius + 0.5 * RING_TEMPLATE_SPACING, hi * radius, RING_TEMPLATE_SPACING)
-        for rho in rhos if len(rhos) else [0.5 * (lo + hi) * radius]:  # (a band thinner than the spacing)
-            n = max(6, int(2.0 * np.pi * rho / RING_TEMPLATE_SPACING))
-            a = np.arange(n) * (2.0 * np.pi / n)
-            band.append(np.column_stack([rho * np.cos(a), rho * np.sin(a)]))
-        band = np.concatenate(band)
-        pts.append(band)
-        weights.append(np.full(len(band), sign / len(band)))
-    return np.concatenate(pts), np.concatenate(weights)
+RING_TEMPLATE_STEPS = np.array([0.5, 0.25, 0.125])
 
 
 def ring_centres(gray: np.ndarray, starts: np.ndarray, radii: np.ndarray) -> np.ndarray:
     """Centres (K, 2) px of small robot markers near ``starts`` (K, 2) px, of expected black-disc
     radius ``radii`` (K,) px: where the grey of the white centre less that of the two black
-    rings, each ring averaged over its area, is largest (within RING_TEMPLATE_REACH px of the
-    start, on a grid of RING_TEMPLATE_STEPS[0] px, then of [1] px about the best).
+    rings, each ring averaged over its area, is largest. From the start a climb on a 3 x 3 grid
+    of RING_TEMPLATE_STEPS[0] px (within RING_TEMPLATE_REACH px of the start, on a template of
+    points twice as far apart), then one 3 x 3 grid of each finer step
+    (:func:`marker_measurement.ring_centres`, compiled).
 
     On a small marker under blur (disc radius 8-10 px, blur 1.5 px, 640x480) the white centre is
     2.5-3 px in radius: the peak pixel of :func:`find_bright_centres` is 0.3-1.3 px off its
@@ -434,18 +420,10 @@ def ring_centres(gray: np.ndarray, starts: np.ndarray, radii: np.ndarray) -> np.
     once-missed markers of the 640x480 hard condition it lands a median 0.17 px from the true
     centre (98 % within 0.5 px).
     """
-    q = np.asarray(starts, np.float64).copy()
-    for k in range(len(q)):
-        if not radii[k] >= 2.0:  # (no pattern to match in under 2 px; a nan radius too)
-            continue
-        pts, weights = _ring_template(float(radii[k]))
-        for step in RING_TEMPLATE_STEPS:
-            reach = RING_TEMPLATE_REACH if step == RING_TEMPLATE_STEPS[0] else RING_TEMPLATE_STEPS[0]
-            offs = np.arange(-reach, reach + 1e-9, step)
-            grid = np.stack(np.meshgrid(offs, offs), axis=-1).reshape(-1, 2) + q[k]
-            response = sample(gray, (grid[:, None, :] + pts[None, :, :]).astype(np.float32)) @ weights
-            q[k] = grid[int(np.argmax(response))]
-    return q
+    return marker_measurement.ring_centres(
+        np.ascontiguousarray(gray), np.ascontiguousarray(starts, dtype=np.float64).reshape(-1, 2),
+        np.ascontiguousarray(radii, dtype=np.float64), RING_TEMPLATE_BANDS, RING_TEMPLATE_SPACING,
+        RING_TEMPLATE_REACH, RING_TEMPLATE_STEPS)
 
 
 #: How much brighter than its neighbourhood the card's white margin must be in

@@ -1581,6 +1581,82 @@ def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def _ring_response(gray, x, y, px, py, pw, n):
+    """The rings' template (points px, py (n,) about (x, y), weights pw) on gray."""
+    acc = 0.0
+    for j in range(n):
+        acc += pw[j] * bilinear(gray, x + px[j], y + py[j])
+    return acc
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _ring_points(radius, bands, spacing, px, py, pw):
+    """Fills px, py, pw (>= P,) with the template points of detector.ring_centres for a disc of
+    ``radius`` px, ``spacing`` px apart, each band's weights summing to its sign; returns P."""
+    n = 0
+    for b in range(bands.shape[0]):
+        lo, hi, sign = bands[b, 0] * radius, bands[b, 1] * radius, bands[b, 2]
+        first = n
+        if bands[b, 0] == 0.0:
+            px[n], py[n] = 0.0, 0.0
+            n += 1
+        rho = lo + 0.5 * spacing
+        if rho >= hi:
+            rho = 0.5 * (lo + hi)  # (a band thinner than the spacing: its middle circle)
+        while rho < hi or n == first:
+            m = max(6, int(2.0 * math.pi * rho / spacing))
+            for a in range(m):
+                t = a * (2.0 * math.pi / m)
+                px[n], py[n] = rho * math.cos(t), rho * math.sin(t)
+                n += 1
+            rho += spacing
+        for j in range(first, n):
+            pw[j] = sign / (n - first)
+    return n
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def ring_centres(gray, starts, radii, bands, spacing, reach, steps):
+    """Compiled search of detector.ring_centres: for each start (K, 2) px of radius radii (K,)
+    px (skipped under 2 px), a climb on a 3 x 3 grid of steps[0] px (template points 2 spacing
+    apart) while the best is not the middle, at most ``reach`` px from the start, then one 3 x 3
+    grid of each finer step (points ``spacing`` apart). Returns the centres (K, 2)."""
+    k = starts.shape[0]
+    out = starts.copy()
+    cap = 4096
+    px = np.empty(cap)
+    py = np.empty(cap)
+    pw = np.empty(cap)
+    for i in range(k):
+        r = radii[i]
+        if not r >= 2.0 or r > 60.0:
+            continue
+        x, y = starts[i, 0], starts[i, 1]
+        for stage in range(steps.shape[0]):
+            n = _ring_points(r, bands, 2.0 * spacing if stage == 0 else spacing, px, py, pw)
+            step = steps[stage]
+            rounds = int(2.0 * reach / step) + 1 if stage == 0 else 1
+            best = _ring_response(gray, x, y, px, py, pw, n)
+            for _ in range(rounds):
+                bx, by = x, y
+                for dj in range(-1, 2):
+                    for di in range(-1, 2):
+                        if di == 0 and dj == 0:
+                            continue
+                        cx, cy = x + di * step, y + dj * step
+                        if stage == 0 and (cx - starts[i, 0]) ** 2 + (cy - starts[i, 1]) ** 2 > reach * reach + 1e-9:
+                            continue
+                        v = _ring_response(gray, cx, cy, px, py, pw, n)
+                        if v > best:
+                            best, bx, by = v, cx, cy
+                if bx == x and by == y:
+                    break
+                x, y = bx, by
+        out[i, 0], out[i, 1] = x, y
+    return out
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def read_robots_at(gray, pixels, k, dist, to_plane, to_norm, pattern_local, n_rings, ring_len, n_code_rhos,
                    edge_cos, edge_sin, sector_centres, rotated, chunks, code_kinds, code_ids, min_contrast,
                    max_bit_errors, min_code_margin, robot_radius, nb_masks, nb_pop, word_index, blur_kernels,
