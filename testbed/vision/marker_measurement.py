@@ -413,8 +413,12 @@ def refine_one(gray, e, from_centre, wide, ux, uy, min_step, outer, outer_w, inn
         inner_g[k] = bilinear(gray, e[0] + INNER_NEIGHBOUR_RHO * (inner[k, 0] - e[0]),
                               e[1] + INNER_NEIGHBOUR_RHO * (inner[k, 1] - e[1]))
     if inner_only:
-        # the outer points (few, likely biased) get no weight
-        ok = ok and n_in >= INNER_ONLY_SHARE * p
+        # the outer points (few, likely biased) get no weight; below INNER_ONLY_RADIUS the
+        # inner edge is held only to the share of any marker's (INNER_SHARE): there the card's
+        # white margin is a pixel wide and any blur washes it out, so a small marker is placed by
+        # its inner edge as a rule, not as an exception, and its white centre (2.5-3.5 px in
+        # radius) under 1.5 px of blur gives a step above min_step on only 20-27 of 32 rays
+        ok = ok and n_in >= (INNER_ONLY_SHARE if size >= INNER_ONLY_RADIUS else INNER_SHARE) * p
         for k in range(p):
             outer_w[k] = 0.0
     ok = ok and n_in >= INNER_SHARE * p
@@ -748,6 +752,21 @@ BLUR_WINDOW_START = -24
 BLUR_WINDOW_END = 32
 BLUR_LEAST_CORRELATION = 0.8
 BLUR_LIKELIHOOD_RATIO = 3.0
+#: The blur-aware reading's own tests of the white centre and the two black rings, looser than
+#: an exact reading's (EXACT_CONTRAST_FRACTION, EXACT_INNER_RING_SHARE, EXACT_OUTER_RING_SHARE):
+#: on a small disc (radius 8-10 px at 640x480) a blur of 1.5 px takes half the white centre's
+#: contrast (its radius is 2.7 px) and leaves only 16-19 of each thin black ring's 28 samples
+#: (1.5-1.7 px wide) below the middle grey. The code's correlation with its blurred profile
+#: (BLUR_LEAST_CORRELATION, BLUR_LIKELIHOOD_RATIO) is what tells the code, and a pattern without
+#: the rings does not reach it.
+BLUR_CONTRAST_FRACTION = 0.4
+BLUR_RING_SHARE = 0.55
+#: ... and its least strength of the sector phase (the 14-fold circular sum of the code rings'
+#: absolute steps, in contrasts; 0.5 for the other readings): a blur of 1.5 px spreads each
+#: sector edge of a 9 px disc's code ring over most of a sector (2.4 px there), so that the
+#: steps of the rings all but fill the circle evenly and the sum falls to 0.13-0.5 on markers
+#: that the blur-aware reading reads with a lead of 3-15 at that phase.
+BLUR_LEAST_PHASE_STRENGTH = 0.1
 
 #: Step (disc radii) of the exact points from which _sample_pattern expands the plane -> pixel map.
 SAMPLE_STEP = 0.05
@@ -1279,7 +1298,10 @@ def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sec
             pc += d * edge_cos[j]
             ps += d * edge_sin[j]
     phase = math.atan2(ps, pc) / n_bits
-    ok = ok and math.hypot(pc, ps) > 0.5
+    edges_seen = math.hypot(pc, ps)  # (how much of the code's steps fall on a 14-fold grid)
+    ok = ok and edges_seen > 0.5  # there are edges at all
+    ok_blur = edges_seen > BLUR_LEAST_PHASE_STRENGTH and contrast >= BLUR_CONTRAST_FRACTION * min_contrast \
+        and below[1] >= BLUR_RING_SHARE * ring_len and below[2] >= BLUR_RING_SHARE * ring_len
     n_cells = code_rings * n_bits
     soft = np.empty(n_cells)
     norm = 0.0
@@ -1339,7 +1361,7 @@ def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sec
             best_row = row2
             margin = margin2
             errors, _ = _misread_sectors(soft, rotated_t, row2, n_bits, none)
-    if not passed and ok and blur_kernels.shape[0] > 0 and below[0] <= CENTRE_DARK * ring_len:
+    if not passed and ok_blur and blur_kernels.shape[0] > 0 and below[0] <= CENTRE_DARK * ring_len:
         row3, c1, c2 = read_blurred(q, phase, blur_kernels, blur_inv_energy, chunks, partial)
         if row3 >= 0 and blurred_accepted(c1, c2):
             passed = True
@@ -1559,6 +1581,125 @@ def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def _ring_response(gray, x, y, px, py, pw, n):
+    """The rings' template (points px, py (n,) about (x, y), weights pw) on gray."""
+    acc = 0.0
+    for j in range(n):
+        acc += pw[j] * bilinear(gray, x + px[j], y + py[j])
+    return acc
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _ring_points(radius, bands, spacing, px, py, pw):
+    """Fills px, py, pw (>= P,) with the template points of detector.ring_centres for a disc of
+    ``radius`` px, ``spacing`` px apart, each band's weights summing to its sign; returns P."""
+    n = 0
+    for b in range(bands.shape[0]):
+        lo, hi, sign = bands[b, 0] * radius, bands[b, 1] * radius, bands[b, 2]
+        first = n
+        if bands[b, 0] == 0.0:
+            px[n], py[n] = 0.0, 0.0
+            n += 1
+        rho = lo + 0.5 * spacing
+        if rho >= hi:
+            rho = 0.5 * (lo + hi)  # (a band thinner than the spacing: its middle circle)
+        while rho < hi or n == first:
+            m = max(6, int(2.0 * math.pi * rho / spacing))
+            for a in range(m):
+                t = a * (2.0 * math.pi / m)
+                px[n], py[n] = rho * math.cos(t), rho * math.sin(t)
+                n += 1
+            rho += spacing
+        for j in range(first, n):
+            pw[j] = sign / (n - first)
+    return n
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def ring_centres(gray, starts, radii, bands, spacing, reach, steps):
+    """Compiled search of detector.ring_centres: for each start (K, 2) px of radius radii (K,)
+    px (skipped under 2 px), a climb on a 3 x 3 grid of steps[0] px (template points 2 spacing
+    apart) while the best is not the middle, at most ``reach`` px from the start, then one 3 x 3
+    grid of each finer step (points ``spacing`` apart). Returns the centres (K, 2)."""
+    k = starts.shape[0]
+    out = starts.copy()
+    cap = 4096
+    px = np.empty(cap)
+    py = np.empty(cap)
+    pw = np.empty(cap)
+    for i in range(k):
+        r = radii[i]
+        if not r >= 2.0 or r > 60.0:
+            continue
+        x, y = starts[i, 0], starts[i, 1]
+        for stage in range(steps.shape[0]):
+            n = _ring_points(r, bands, 2.0 * spacing if stage == 0 else spacing, px, py, pw)
+            step = steps[stage]
+            rounds = int(2.0 * reach / step) + 1 if stage == 0 else 1
+            best = _ring_response(gray, x, y, px, py, pw, n)
+            for _ in range(rounds):
+                bx, by = x, y
+                for dj in range(-1, 2):
+                    for di in range(-1, 2):
+                        if di == 0 and dj == 0:
+                            continue
+                        cx, cy = x + di * step, y + dj * step
+                        if stage == 0 and (cx - starts[i, 0]) ** 2 + (cy - starts[i, 1]) ** 2 > reach * reach + 1e-9:
+                            continue
+                        v = _ring_response(gray, cx, cy, px, py, pw, n)
+                        if v > best:
+                            best, bx, by = v, cx, cy
+                if bx == x and by == y:
+                    break
+                x, y = bx, by
+        out[i, 0], out[i, 1] = x, y
+    return out
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def read_robots_at(gray, pixels, k, dist, to_plane, to_norm, pattern_local, n_rings, ring_len, n_code_rhos,
+                   edge_cos, edge_sin, sector_centres, rotated, chunks, code_kinds, code_ids, min_contrast,
+                   max_bit_errors, min_code_margin, robot_radius, nb_masks, nb_pop, word_index, blur_kernels,
+                   blur_inv_energy):
+    """Robot markers read about given centres, without an edge fit: pixels (M, 2) px.
+
+    Each pixel is undistorted and mapped onto the robot-marker plane (``to_plane``), and the
+    pattern read there at the printed black-disc radius ``robot_radius`` (m) as
+    :func:`measure_markers` reads it (the same tests: a robot code, its white centre white);
+    for centres placed by the rings' template (detector.ring_centres), whose white centre's edge
+    is too faint to fit. Returns what :func:`measure_markers` returns (pixel centres as given,
+    shapes zero); the confidence counts as that of a reading with a misread sector (no edge
+    residual vouches for the centre).
+    """
+    m = pixels.shape[0]
+    values = np.empty(pattern_local.shape[0])
+    use = np.zeros(m, np.bool_)
+    kind = np.full(m, -1, np.int64)
+    ids = np.full(m, -1, np.int64)
+    poses = np.zeros((m, 3))
+    conf = np.zeros(m)
+    pix = np.zeros((m, 2))
+    shp = np.zeros((m, 3))
+    for i in range(m):
+        pix[i, 0], pix[i, 1] = pixels[i, 0], pixels[i, 1]
+        cx, cy = undistort_and_map(pixels[i, 0], pixels[i, 1], k, dist, to_plane)
+        _sample_pattern(gray, cx, cy, robot_radius, pattern_local, to_norm, k, dist, values)
+        ok, row, rotation, errors, margin, _, centre_dark = read_pattern(
+            values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sector_centres, rotated, chunks, min_contrast,
+            max_bit_errors, min_code_margin, -1, nb_masks, nb_pop, word_index, blur_kernels, blur_inv_energy)
+        if not ok or code_kinds[row] != 0 or centre_dark:
+            continue
+        rotation = refine_rotation(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sector_centres, rotated,
+                                   row, rotation)
+        use[i] = True
+        kind[i] = 0
+        ids[i] = code_ids[row]
+        poses[i, 0], poses[i, 1], poses[i, 2] = cx, cy, rotation
+        conf[i] = min(max(margin / 0.35, 0.0), 1.0) * 0.6
+    return use, kind, ids, poses, conf, pix, shp
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def _neighbour_table(words, own_rows):
     """(masks, sizes) (E, R - 1) of :meth:`_PatternTables.neighbours`: for the row own_rows[e] of
     each code e, words[row] ^ words[own] of every other row (words (R,): cell c at bit c), sorted
@@ -1706,3 +1847,15 @@ class PlaneMeasurer:
             t.sector_centres, t.rotated_t, t.chunks, t.kinds, t.ids, float(settings.min_contrast),
             int(settings.max_bit_errors), float(settings.min_code_margin), t.robot_radii, t.landmark_radii,
             self.m_per_px, nb_masks, nb_pop, t.word_index(), t.blur_kernels, t.blur_inv_energy)
+
+    def read_robots_at(self, gray, pixels, settings):
+        """Robot markers read about pixel centres (M, 2) without an edge fit
+        (:func:`read_robots_at`); returns what :func:`measure_markers` returns."""
+        t = self.tables
+        nb_masks, nb_pop = t.neighbours()
+        return read_robots_at(
+            np.ascontiguousarray(gray), _f64(pixels, (2,)), self.camera_matrix, self.distortion, self.to_plane,
+            self.to_norm, t.local, t.n_rings, t.ring_len, t.n_code_rhos, t.edge_cos, t.edge_sin, t.sector_centres,
+            t.rotated_t, t.chunks, t.kinds, t.ids, float(settings.min_contrast), int(settings.max_bit_errors),
+            float(settings.min_code_margin), float(t.robot_radii[0]), nb_masks, nb_pop, t.word_index(),
+            t.blur_kernels, t.blur_inv_energy)
