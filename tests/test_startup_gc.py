@@ -15,7 +15,7 @@ def collector_restored():
     gc.enable()
 
 
-def test_resume_freezes_what_the_start_up_made_and_turns_the_collector_on(collector_restored):
+def test_resume_freezes_what_the_start_up_made_and_turns_the_collector_on(collector_restored, monkeypatch):
     frozen = gc.get_freeze_count()
     startup_gc.pause()
     assert not gc.isenabled()
@@ -23,9 +23,11 @@ def test_resume_freezes_what_the_start_up_made_and_turns_the_collector_on(collec
     startup_gc.resume()
     assert gc.isenabled()
     assert gc.get_freeze_count() >= frozen + len(made)
-    after = gc.get_freeze_count()
-    startup_gc.resume()  # a second resume does nothing more
-    assert gc.get_freeze_count() == after
+    # a second resume does nothing more (the freeze count itself may fall: frozen objects die)
+    froze = []
+    monkeypatch.setattr(gc, "freeze", lambda: froze.append(True))
+    startup_gc.resume()
+    assert not froze and gc.isenabled()
 
 
 def test_resume_without_pause_leaves_the_collector_alone(collector_restored):

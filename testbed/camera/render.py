@@ -60,7 +60,8 @@ BACKGROUND_POOL_BYTES = 4 * 2 ** 20
 LANDMARK_POOL_FRAMES = 61
 
 #: Output frames a renderer keeps to draw into again when :attr:`Renderer.recycle_frames` is on
-#: (a frame is reused only once nothing else holds it; the loop holds one or two at a time).
+#: (a frame is reused only once nothing else holds it; the loop holds one or two at a time), and
+#: beyond the background pool's size: a frame is drawn again only for its own pool slot.
 RECYCLED_FRAMES = 6
 
 #: Robots in a frame from which their layers are drawn on two threads.
@@ -564,7 +565,7 @@ class Renderer:
                 restore = kept[2]
                 kept[1] = -1  # unknown until drawn (a failed draw leaves it so)
                 return kept[0], False, restore, kept
-        if len(frames) >= RECYCLED_FRAMES:  # all held (e.g. snapshots keep frames): the oldest is let go
+        if len(frames) >= max(RECYCLED_FRAMES, self.background_pool_size + 2):  # all held (e.g. snapshots keep frames): the oldest is let go
             frames.pop(0)
         kept = [np.empty(self._out_shape, dtype=np.uint8), -1, self._no_rects, 0]
         kept[3] = sys.getrefcount(kept[0])

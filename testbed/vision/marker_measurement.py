@@ -1616,6 +1616,17 @@ def _ring_points(radius, bands, spacing, px, py, pw):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def _ring_points_bound(radius, bands, spacing):
+    """An upper bound of the points :func:`_ring_points` gives for ``radius`` and ``spacing``."""
+    total = 0
+    for b in range(bands.shape[0]):
+        lo, hi = bands[b, 0] * radius, bands[b, 1] * radius
+        circles = int((hi - lo) / spacing) + 2
+        total += circles * (max(6, int(2.0 * math.pi * hi / spacing)) + 1) + 1
+    return total
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def ring_centres(gray, starts, radii, bands, spacing, reach, steps):
     """Compiled search of detector.ring_centres: for each start (K, 2) px of radius radii (K,)
     px (skipped under 2 px), a climb on a 3 x 3 grid of steps[0] px (template points 2 spacing
@@ -1631,6 +1642,11 @@ def ring_centres(gray, starts, radii, bands, spacing, reach, steps):
         r = radii[i]
         if not r >= 2.0 or r > 60.0:
             continue
+        need = _ring_points_bound(r, bands, spacing)
+        if need > px.shape[0]:
+            px = np.empty(need)
+            py = np.empty(need)
+            pw = np.empty(need)
         x, y = starts[i, 0], starts[i, 1]
         for stage in range(steps.shape[0]):
             n = _ring_points(r, bands, 2.0 * spacing if stage == 0 else spacing, px, py, pw)

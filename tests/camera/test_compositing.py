@@ -373,3 +373,29 @@ def test_recycled_frames_equal_fresh_ones_and_a_held_frame_is_never_drawn_into(m
     assert copied_whole.count(False) >= 6  # frames were drawn into again, on each path
     for image, copy in held:
         assert np.array_equal(image, copy)
+
+
+def test_recycled_frames_are_drawn_again_with_a_pool_of_many_backgrounds(monkeypatch):
+    """A small grey camera keeps many noisy backgrounds (one per pool slot); a frame is drawn
+    again only for its own slot, so enough frames are kept for every slot to come round."""
+    settings = {"seed": 5, "width": 640, "height": 480}
+    camera = camera_from_settings(settings)
+    r = camera.renderer
+    r.recycle_frames = True
+    assert r.background_pool_size > 6
+    copied_whole = []
+    output_frame = r._output_frame
+    monkeypatch.setattr(r, "_output_frame", lambda slot: (lambda got: (copied_whole.append(got[1]), got)[1])(
+        output_frame(slot)))
+    poses = np.array([[0.1, 0.1, 0.3], [-0.2, 0.05, 2.0]])
+    ids = np.array([2, 5])
+    rounds = 3
+    for k in range(rounds * r.background_pool_size):
+        p = poses + [0.01 * k, -0.004 * k, 0.2 * k]
+        image = r.render(p, p + [0.003, 0.001, 0.05], ids, k)
+        if k % 7 == 0:
+            fresh = camera_from_settings(settings).renderer.render(p, p + [0.003, 0.001, 0.05], ids, k)
+            assert np.array_equal(image, fresh), k
+        del image
+    # after the first round every frame is drawn into the one of its slot
+    assert copied_whole.count(False) >= (rounds - 1) * r.background_pool_size

@@ -135,6 +135,16 @@ def test_ring_centre_of_a_small_blurred_marker_ignores_its_code(offset):
     assert np.allclose(detector.ring_centres(gray, start[None], np.array([np.nan])), start[None])
 
 
+def test_ring_centre_of_a_large_disc_fits_its_template_in_memory():
+    # the template's points grow with the square of the radius (about 6000 at 30 px): the buffers
+    # must hold them, and a large disc's template still lands on its centre
+    for radius in (30.0, 55.0):
+        centre = np.array([70.4, 66.7])
+        gray = _blurred_marker(centre, radius, size=(140, 150), sigma=1.0)
+        found = detector.ring_centres(gray, (centre + [0.8, -0.5])[None], np.array([radius]))[0]
+        assert np.linalg.norm(found - centre) < 0.3, radius
+
+
 def test_reading_without_an_edge_fit_finds_nothing_off_the_markers():
     # read_robots_at trusts the reading alone: about every crop's robot, at 25 points 1.5-4
     # disc radii off its centre (its robot's body and the floor, the card's edge, a neighbour's
