@@ -91,10 +91,19 @@ def words(codes: np.ndarray) -> np.ndarray:
     return codes.reshape(*codes.shape[:-2], 2 * SECTORS).astype(np.int64) @ weights
 
 
+#: Bits set in every 14-bit number (np.bitwise_count needs NumPy 2; the project allows 1.24).
+_POPCOUNT14 = np.array([bin(v).count("1") for v in range(1 << SECTORS)], dtype=np.int64)
+
+
+def _bits_set(d: np.ndarray) -> np.ndarray:
+    """Bits set in each 28-bit word of d (...)."""
+    return _POPCOUNT14[d & _RING_MASK] + _POPCOUNT14[(d >> SECTORS) & _RING_MASK]
+
+
 def distances(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(cells, sectors) differing between words a (...) and b (...) (broadcast), int."""
     d = a ^ b
-    return np.bitwise_count(d), np.bitwise_count((d | (d >> SECTORS)) & _RING_MASK)
+    return _bits_set(d), _POPCOUNT14[(d | (d >> SECTORS)) & _RING_MASK]
 
 
 def blur_profiles(codes: np.ndarray, sigma: float) -> np.ndarray:

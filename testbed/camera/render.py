@@ -565,7 +565,8 @@ class Renderer:
                 restore = kept[2]
                 kept[1] = -1  # unknown until drawn (a failed draw leaves it so)
                 return kept[0], False, restore, kept
-        if len(frames) >= max(RECYCLED_FRAMES, self.background_pool_size + 2):  # all held (e.g. snapshots keep frames): the oldest is let go
+        if len(frames) >= max(RECYCLED_FRAMES, self.background_pool_size + 2):
+            # all held (e.g. snapshots keep frames): the oldest is let go
             frames.pop(0)
         kept = [np.empty(self._out_shape, dtype=np.uint8), -1, self._no_rects, 0]
         kept[3] = sys.getrefcount(kept[0])

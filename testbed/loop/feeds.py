@@ -129,6 +129,19 @@ class EmulatedFeed:
             self._switch_interval = None
 
 
+#: How long closing a camera feed waits for its reading thread to leave ``source.read()`` (a live
+#: camera's read returns within a frame period; a source is not closed under a read).
+CAMERA_JOIN_TIMEOUT = 1.0
+
+
+def join_camera_threads(threads) -> None:
+    """Wait (at most CAMERA_JOIN_TIMEOUT s in all) for the started camera-reading threads to end."""
+    deadline = time.monotonic() + CAMERA_JOIN_TIMEOUT
+    for thread in threads:
+        if thread.ident is not None and thread is not threading.current_thread():
+            thread.join(max(0.0, deadline - time.monotonic()))
+
+
 class HardwareFeed:
     """Frames from a real camera source, localised as they come (wall clock).
 
@@ -193,6 +206,7 @@ class HardwareFeed:
 
     def close(self) -> None:
         self._stop.set()
+        join_camera_threads([self._thread])
         closer = getattr(self.source, "close", None) or getattr(self.source, "release", None)
         if closer is not None:
             closer()

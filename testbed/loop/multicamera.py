@@ -35,6 +35,7 @@ import time
 import numpy as np
 
 from testbed.errors import ConfigurationError
+from testbed.loop.feeds import join_camera_threads
 from testbed.loop.observations import Observation, rows_from_detections
 from testbed.loop.rendered import (LOOP_FULL_SEARCH_INTERVAL, LOOP_LANDMARK_INTERVAL, LOOP_MISSING_RETRY_FRAMES,
                                    calibration_of, camera_settings)
@@ -118,7 +119,6 @@ class MultiCameraVision:
 
     def __init__(self, scenario: Scenario, rng: np.random.Generator) -> None:
         from testbed.camera.synthetic import camera_from_settings
-        from testbed.vision.localiser import Localiser
         from testbed.vision.markers import ROBOT_GEOMETRY
 
         self.marker_ids = scenario.marker_ids
@@ -134,8 +134,7 @@ class MultiCameraVision:
         self.model = self.models[0]
         self.calibrations = [calibration_of(m) for m in self.models]
         self.calibration = self.calibrations[0]
-        self.localisers = [Localiser(c, full_search_interval=min(LOOP_FULL_SEARCH_INTERVAL, MULTI_FULL_SEARCH_INTERVAL),
-                                     landmark_interval=LOOP_LANDMARK_INTERVAL) for c in self.calibrations]
+        self.localisers = [view_localiser(c) for c in self.calibrations]
         self.marker_height = self.localisers[0].marker_height
         gaps = coverage_gaps(self.models, scenario.arena.width, scenario.arena.height, self.marker_height,
                              margin=max(scenario.robots.body_radius, ROBOT_GEOMETRY.card))
@@ -575,6 +574,8 @@ class MultiCameraHardwareFeed:
                 try:
                     self._heads[c] = frames.get(timeout=0.05)
                 except queue.Empty:
+                    if self.clock.now() >= until:  # a source that hangs: the loop's stale check acts
+                        return []
                     continue
         waiting = [(head.t_ready, c) for c, head in enumerate(self._heads) if head is not None]
         if not waiting or min(waiting)[0] > until:
@@ -622,6 +623,7 @@ class MultiCameraHardwareFeed:
 
     def close(self) -> None:
         self._stop.set()
+        join_camera_threads(self._threads)
         for source in self.sources:
             closer = getattr(source, "close", None) or getattr(source, "release", None)
             if closer is not None:
