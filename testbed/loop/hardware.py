@@ -154,10 +154,6 @@ def _run_hardware(scenario, camera_source, calib, ports, out, *, dry_run, figure
             camera = cameras[0]
         else:
             camera = open_camera(camera_sources[0], clock, scenario)
-        # the localiser of the emulated loop, with its full-search schedule: a replay of an emulated
-        # run's recording then finds what the run found, frame by frame
-        localiser = loop_localiser(calibration, scenario.marker_ids)
-        retry = MissingMarkerRetry()
         log = RunLog(folder, scenario.n_robots)
         if record and raw is None:
             from testbed.camera.sources import RawRecorder
@@ -175,9 +171,14 @@ def _run_hardware(scenario, camera_source, calib, ports, out, *, dry_run, figure
             return obs
 
         if len(camera_sources) == 1:
+            # the localiser of the emulated loop, with its full-search schedule: a replay of an
+            # emulated run's recording then finds what the run found, frame by frame
+            localiser = loop_localiser(calibration, scenario.marker_ids)
+            retry = MissingMarkerRetry()
             feed = HardwareFeed(clock, camera, locate)
-
-        marker_height = localiser.marker_height
+            marker_height = localiser.marker_height
+        else:
+            marker_height = feed.views.localisers[0].marker_height
         recorder = FrameRecorder(scenario, formation, lambda xy: calibration.plane_to_pixels(np.asarray(xy, dtype=float).reshape(-1, 2),
                                                                          marker_height),
                                  folder / "annotated.mp4" if video else None,
