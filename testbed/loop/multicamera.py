@@ -70,6 +70,16 @@ def merge_observations(observations: list[Observation]) -> Observation:
                        confidence=np.where(seen, conf[best, rows], 0.0))
 
 
+def request_full_searches(localisers: list, since_full_search: list[int]) -> None:
+    """A robot no camera has: every camera that has not searched its whole image for
+    LOOP_MISSING_RETRY_FRAMES frames does at its next frame (``since_full_search`` (C,) frames
+    since each camera's last full search, reset here)."""
+    for c, localiser in enumerate(localisers):
+        if since_full_search[c] >= LOOP_MISSING_RETRY_FRAMES:
+            localiser.request_full_search()
+            since_full_search[c] = 0
+
+
 class SlotTiming:
     """``frame(k)`` -> (t_start, t_end, t_ready, dropped) of frame slot k over C cameras: the
     common exposure, the latest delivered frame's ready time, dropped when every camera dropped."""
@@ -175,11 +185,7 @@ class MultiCameraVision:
             observations.append(rows_from_detections(detections, self.marker_ids, image=frame.image))
         observation = merge_observations(observations)
         if not observation.seen.all():
-            # a robot no camera found: every camera that has not searched in full lately does
-            for c, localiser in enumerate(self.localisers):
-                if since[c] >= LOOP_MISSING_RETRY_FRAMES:
-                    localiser.request_full_search()
-                    since[c] = 0
+            request_full_searches(self.localisers, since)
         if timer is not None:
             timer.add("locate", time.perf_counter() - tick)
         return observation
@@ -263,11 +269,7 @@ class CameraViews:
         for view in self._current():
             seen |= view.seen
         if not seen.all():
-            # a robot no camera has now: every camera that has not searched in full lately does
-            for k, localiser in enumerate(self.localisers):
-                if since[k] >= LOOP_MISSING_RETRY_FRAMES:
-                    localiser.request_full_search()
-                    since[k] = 0
+            request_full_searches(self.localisers, since)
         if timer is not None:
             timer.add("locate", time.perf_counter() - tick)
         return obs
