@@ -23,7 +23,45 @@ from testbed.loop.standins import CameraTiming
 RENDER_SWITCH_INTERVAL = 0.0001
 
 
-class EmulatedFeed:
+class RenderWorkerFeed:
+    """What a feed that renders on one worker thread needs (:class:`EmulatedFeed`, and
+    :class:`testbed.loop.multicamera.MultiRateFeed`): the worker, the frames being rendered, and
+    the interpreter's thread switch interval lowered while the worker runs."""
+
+    def _init_render_worker(self, enabled: bool) -> None:
+        self._worker = None
+        self._switch_interval: float | None = None  # the interpreter's, while the worker runs
+        self._rendering: dict = {}  # frame key -> Future of (frame, seconds)
+        if enabled:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="render")
+
+    @property
+    def overlapped(self) -> bool:
+        """Whether frames are rendered on the worker thread."""
+        return self._worker is not None
+
+    def _lower_switch_interval(self) -> None:
+        if self._worker is not None and self._switch_interval is None:
+            # The renderer takes the GIL back after each of its compiled (GIL-free) stages; with
+            # the default 5 ms switch interval it can wait that long behind the loop's Python
+            # (measured: render_wait 0.3-0.4 ms per frame at 5 ms, 0.2 ms at 0.1 ms).
+            self._switch_interval = sys.getswitchinterval()
+            sys.setswitchinterval(min(self._switch_interval, RENDER_SWITCH_INTERVAL))
+
+    def close(self) -> None:
+        """Stop the render worker (frames not yet collected are dropped with it)."""
+        if self._worker is not None:
+            self._worker.shutdown(wait=True, cancel_futures=True)
+            self._worker = None
+            self._rendering.clear()
+        if self._switch_interval is not None:
+            sys.setswitchinterval(self._switch_interval)
+            self._switch_interval = None
+
+
+class EmulatedFeed(RenderWorkerFeed):
     """Synthetic frames on the loop's clock: ``vision.observe(k, t_exposure, poses_start, poses_end,
     stage_times)`` -> Observation.
 
@@ -44,27 +82,11 @@ class EmulatedFeed:
         self.timing = timing
         self.loop = None
         self._fps = scenario.camera.fps
-        self._worker = None
-        self._switch_interval: float | None = None  # the interpreter's, while the worker runs
-        self._rendering: dict = {}  # frame index -> Future of (frame, seconds)
-        if render_thread and getattr(vision, "overlappable", False):
-            from concurrent.futures import ThreadPoolExecutor
-
-            self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="render")
-
-    @property
-    def overlapped(self) -> bool:
-        """Whether frames are rendered on the worker thread."""
-        return self._worker is not None
+        self._init_render_worker(render_thread and getattr(vision, "overlappable", False))
 
     def start(self, loop) -> None:
         self.loop = loop
-        if self._worker is not None and self._switch_interval is None:
-            # The renderer takes the GIL back after each of its compiled (GIL-free) stages; with
-            # the default 5 ms switch interval it can wait that long behind the loop's Python
-            # (measured: render_wait 0.3-0.4 ms per frame at 5 ms, 0.2 ms at 0.1 ms).
-            self._switch_interval = sys.getswitchinterval()
-            sys.setswitchinterval(min(self._switch_interval, RENDER_SWITCH_INTERVAL))
+        self._lower_switch_interval()
         loop.queue.call_at(0.0, self._exposure_start, 0)
 
     def wait(self, until: float) -> list:
@@ -118,15 +140,6 @@ class EmulatedFeed:
         obs.frame_index = k
         loop.handle_observation(obs, true_poses=poses_start)
 
-    def close(self) -> None:
-        """Stop the render worker (frames not yet collected are dropped with it)."""
-        if self._worker is not None:
-            self._worker.shutdown(wait=True, cancel_futures=True)
-            self._worker = None
-            self._rendering.clear()
-        if self._switch_interval is not None:
-            sys.setswitchinterval(self._switch_interval)
-            self._switch_interval = None
 
 
 #: How long closing a camera feed waits for its reading thread to leave ``source.read()`` (a live

@@ -28,14 +28,13 @@ Two timings:
 from __future__ import annotations
 
 import queue
-import sys
 import threading
 import time
 
 import numpy as np
 
 from testbed.errors import ConfigurationError
-from testbed.loop.feeds import join_camera_threads
+from testbed.loop.feeds import RenderWorkerFeed, join_camera_threads
 from testbed.loop.observations import Observation, rows_from_detections
 from testbed.loop.rendered import (LOOP_FULL_SEARCH_INTERVAL, LOOP_LANDMARK_INTERVAL, LOOP_MISSING_RETRY_FRAMES,
                                    calibration_of, camera_settings)
@@ -308,7 +307,7 @@ class MultiRateVision(MultiCameraVision):
         return frame, time.perf_counter() - tick
 
 
-class MultiRateFeed:
+class MultiRateFeed(RenderWorkerFeed):
     """Frames of cameras with their own fps, exposure and phase on the loop's (virtual) clock.
 
     Each camera's frame k is exposed from its own ``t_start`` (phase + k / fps) for its own
@@ -322,31 +321,16 @@ class MultiRateFeed:
     """
 
     def __init__(self, scenario: Scenario, clock, robots, vision: MultiRateVision, render_thread: bool = False) -> None:
-        from testbed.loop.feeds import RENDER_SWITCH_INTERVAL
-
         self.s = scenario
         self.clock = clock
         self.robots = robots
         self.vision = vision
         self.loop = None
-        self._switch = RENDER_SWITCH_INTERVAL
-        self._switch_interval: float | None = None
-        self._worker = None
-        self._rendering: dict = {}  # (camera, frame index) -> Future of (frame, seconds)
-        if render_thread:
-            from concurrent.futures import ThreadPoolExecutor
-
-            self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="render")
-
-    @property
-    def overlapped(self) -> bool:
-        return self._worker is not None
+        self._init_render_worker(render_thread)  # frames keyed by (camera, frame index)
 
     def start(self, loop) -> None:
         self.loop = loop
-        if self._worker is not None and self._switch_interval is None:
-            self._switch_interval = sys.getswitchinterval()  # see EmulatedFeed.start
-            sys.setswitchinterval(min(self._switch_interval, self._switch))
+        self._lower_switch_interval()
         for c in range(len(self.vision.cameras)):
             self._next_frame(c)
 
@@ -404,15 +388,6 @@ class MultiRateFeed:
             obs = views.merged()
             obs.t_ready, obs.frame_index = exposure.t_ready, exposure.index
             loop.handle_observation(obs, true_poses=poses_start)
-
-    def close(self) -> None:
-        if self._worker is not None:
-            self._worker.shutdown(wait=True, cancel_futures=True)
-            self._worker = None
-            self._rendering.clear()
-        if self._switch_interval is not None:
-            sys.setswitchinterval(self._switch_interval)
-            self._switch_interval = None
 
 
 #: Camera K's recording in a run folder (``--record`` with several cameras). Cameras are numbered
