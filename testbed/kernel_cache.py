@@ -44,7 +44,7 @@ KEEP_OTHER_TREES = 4
 #: Environment variable numba reads; when the user sets it, the digest folders go beneath it.
 CACHE_ENV = "NUMBA_CACHE_DIR"
 
-_state: dict = {"folder": None}
+_state: dict = {"folder": None, "lean_unserialize": False}
 
 
 def _module_name(root: Path, path: Path) -> str:
@@ -277,15 +277,128 @@ def _install_lean_loading(caching_module, locator_class) -> None:
 
 def _lean_load_overload(cache, sig, target_context):
     """numba's ``Cache.load_overload`` with only the runtime initialised in place of the target
-    context's refresh (which numba repeats before each load and a compile does anyway)."""
+    context's refresh (which numba repeats before each load and a compile does anyway), and the
+    kernel's machine code made ready without reading its LLVM module (:func:`_lean_unserialize`)."""
     if not getattr(target_context, "_runtime_ready", False):
         from numba.core.runtime import rtsys
 
         rtsys.initialize(target_context)  # the allocator a kernel's code calls (idempotent)
         target_context._runtime_ready = True
-    with cache._guard_against_spurious_io_errors():
-        return cache._load_overload(sig, target_context)
+    _install_lean_unserialize(target_context.codegen())
+    previous, _state["lean_unserialize"] = _state["lean_unserialize"], True  # under numba's compiler lock
+    try:
+        with cache._guard_against_spurious_io_errors():
+            return cache._load_overload(sig, target_context)
+    finally:
+        _state["lean_unserialize"] = previous
     return None  # the guard swallowed an I/O error: numba then compiles, as it would
+
+
+# --- a cached kernel's machine code without its LLVM module ------------------------------------
+#
+# A cached kernel is its object code (machine code, linked by LLVM's JIT at load) and the bitcode
+# of its LLVM module. numba parses that bitcode at every load for two things only: the names the
+# library defines (a set its JIT engine checks before it hands out a function's address), and a
+# module to link into another kernel that calls this one and must itself be compiled (a cache
+# miss). Parsing it, and listing its symbols one foreign call at a time, is half the time of
+# loading a kernel: about 0.1 s of a start-up that loads twenty. So a load of this package's
+# kernels takes the names from a small file written beside the cache the first time that bitcode
+# was parsed (named by the bitcode's checksum and length: the same bitcode, the same names), and
+# parses the bitcode only when a compile asks for the module to link.
+
+#: Folder, inside the cache folder, of the symbol lists (one JSON file per bitcode).
+SYMBOLS_FOLDER = "defined-symbols"
+
+
+def _install_lean_unserialize(codegen) -> None:
+    """Give ``codegen`` (numba's CPU code generator) an ``unserialize_library`` that, during a
+    lean load (:func:`_lean_load_overload`) of a library cached as object code, uses
+    :func:`_lean_unserialize`; any other library, or a failure, goes numba's own way."""
+    original = codegen.unserialize_library
+    if getattr(original, "lean", False):
+        return
+
+    def unserialize_library(serialized):
+        if _state.get("lean_unserialize"):
+            try:
+                return _lean_unserialize(codegen, serialized)
+            except Exception:  # noqa: BLE001 - numba's own path: parse the bitcode, as ever
+                pass
+        return original(serialized)
+
+    unserialize_library.lean = True
+    codegen.unserialize_library = unserialize_library
+
+
+def _symbols_file(bitcode: bytes) -> Path | None:
+    import zlib
+
+    folder = _state["folder"]
+    if folder is None:
+        return None
+    return Path(folder) / SYMBOLS_FOLDER / f"{zlib.crc32(bitcode):08x}-{len(bitcode)}.json"
+
+
+def defined_symbols(bitcode: bytes) -> set[str]:
+    """The names of the functions and global variables that the LLVM module ``bitcode`` defines
+    (what numba's ``JitEngine._load_defined_symbols`` collects), from the file of a previous
+    parse if there is one; else by parsing it, and the file is written for the next time."""
+    import json
+
+    path = _symbols_file(bitcode)
+    if path is not None:
+        try:
+            names = json.loads(path.read_text())
+            if isinstance(names, list):
+                return set(names)
+        except (OSError, ValueError):
+            pass
+    from llvmlite import binding as ll
+
+    module = ll.parse_bitcode(bitcode)
+    names = {value.name for values in (module.functions, module.global_variables) for value in values
+             if not value.is_declaration}
+    if path is not None:
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            partial = path.with_name(f"{path.name}.{os.getpid()}")
+            partial.write_text(json.dumps(sorted(names)))
+            partial.replace(path)  # whole or not at all, with other processes loading at once
+        except OSError:
+            pass
+    return names
+
+
+def _lean_unserialize(codegen, serialized):
+    """numba's ``CPUCodeLibrary._unserialize`` of a library cached as object code, with the
+    library's defined names from :func:`defined_symbols` and its module for linking parsed only
+    when a compile asks for it."""
+    name, kind, data = serialized
+    if kind != "object":
+        raise ValueError(kind)  # numba's own path
+    object_code, shared_bitcode = data
+    names = defined_symbols(shared_bitcode)
+    engine = codegen._engine
+    if not isinstance(getattr(engine, "_defined_symbols", None), set):
+        raise TypeError("numba's JIT engine keeps no set of defined symbols")
+    library = codegen.create_library(name)
+    if not hasattr(library, "_shared_module"):
+        raise TypeError("numba's code library keeps no module for linking")
+    library.enable_object_caching()
+    library._set_compiled_object(object_code)
+    library._finalize_final_module()
+    engine._defined_symbols |= names
+    linking_module = type(library)._get_module_for_linking
+
+    def module_for_linking():
+        if library._shared_module is None:
+            from llvmlite import binding as ll
+
+            library._shared_module = ll.parse_bitcode(shared_bitcode)
+        return linking_module(library)
+
+    library._get_module_for_linking = module_for_linking
+    return library
 
 
 class _CachingImportHook:

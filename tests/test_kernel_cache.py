@@ -98,6 +98,7 @@ def test_a_new_tree_removes_all_but_the_newest_cache_folders_of_other_trees(tmp_
 
 LEAN_SCRIPT = r'''
 import sys
+from pathlib import Path
 import numpy as np
 import testbed
 from testbed import kernel_cache
@@ -118,7 +119,20 @@ if mode in ("compile", "failing"):
     assert rules  # a first compile, or a load that failed the lean way, sets numba up in full
 else:
     assert not rules, "a cached kernel was loaded with numba's compiler set-up"
+    library = texture_reach.overloads[texture_reach.signatures[0]].library
+    assert library._shared_module is None  # loaded from its machine code, its LLVM module not read
+    symbols = list((Path(kernel_cache._state["folder"]) / kernel_cache.SYMBOLS_FOLDER).glob("*.json"))
+    assert symbols, "no list of a kernel's defined names was kept beside the cache"
     assert texture_reach(plane.astype(np.float64)) == 4.5  # a cache miss compiles, set-up and all
+
+    from numba import njit
+
+    @njit
+    def twice(p):  # compiled here, so it links in the loaded kernel's LLVM module, read on demand
+        return 2.0 * texture_reach(p)
+
+    assert twice(plane) == 9.0
+    assert library._shared_module is not None
     assert "numba.np.polynomial.polynomial_functions" in sys.modules
 print("ok")
 '''
@@ -136,3 +150,21 @@ def test_cached_kernels_load_without_numbas_compiler_set_up_and_a_miss_still_com
                               env=env, timeout=600)
         assert done.returncode == 0, (mode, done.stderr[-2000:])
         assert done.stdout.strip() == "ok"
+
+
+def test_the_kept_list_of_a_kernels_defined_names_is_what_parsing_its_bitcode_gives(tmp_path, monkeypatch):
+    import numpy as np
+    from llvmlite import binding as ll
+
+    from testbed.camera.compositing import texture_reach
+
+    texture_reach(np.zeros((3, 3), dtype=np.float32))
+    monkeypatch.setitem(kernel_cache._state, "folder", str(tmp_path))  # where the list is kept
+    library = texture_reach.overloads[texture_reach.signatures[0]].library
+    bitcode = library._get_module_for_linking().as_bitcode()
+    module = ll.parse_bitcode(bitcode)
+    parsed = {v.name for vs in (module.functions, module.global_variables) for v in vs if not v.is_declaration}
+    assert parsed and kernel_cache.defined_symbols(bitcode) == parsed  # parsed, and kept
+    assert list((tmp_path / kernel_cache.SYMBOLS_FOLDER).glob("*.json"))
+    monkeypatch.setattr(ll, "parse_bitcode", None)  # a second call must not parse
+    assert kernel_cache.defined_symbols(bitcode) == parsed
