@@ -328,6 +328,18 @@ def _install_lean_unserialize(codegen) -> None:
 
     unserialize_library.lean = True
     codegen.unserialize_library = unserialize_library
+    host_cpu_name = getattr(codegen, "_get_host_cpu_name", None)
+    if host_cpu_name is not None:
+        # Asked for the cache index key of every kernel loaded (a call into LLVM each time);
+        # the host's processor does not change while the process runs.
+        known = []
+
+        def get_host_cpu_name():
+            if not known:
+                known.append(host_cpu_name())
+            return known[0]
+
+        codegen._get_host_cpu_name = get_host_cpu_name
 
 
 def _symbols_file(bitcode: bytes) -> Path | None:
