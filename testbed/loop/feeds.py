@@ -13,6 +13,7 @@ import queue
 import sys
 import threading
 import time
+from collections import deque
 
 import numpy as np
 
@@ -23,6 +24,135 @@ from testbed.loop.standins import CameraTiming
 RENDER_SWITCH_INTERVAL = 0.0001
 
 
+class _RenderJob:
+    """One render handed to a :class:`RenderWorker`: ``result()`` gives what the call returned
+    (or raises what it raised)."""
+
+    __slots__ = ("call", "args", "value", "error", "finished", "worker")
+
+    def __init__(self, worker: "RenderWorker", call, args: tuple) -> None:
+        self.worker = worker
+        self.call = call
+        self.args = args
+        self.value = None
+        self.error: BaseException | None = None
+        self.finished = threading.Event()
+
+    def run(self) -> None:
+        try:
+            self.value = self.call(*self.args)
+        except BaseException as error:  # noqa: BLE001 - handed to whoever collects the result
+            self.error = error
+        finally:
+            self.call = self.args = None
+            self.finished.set()
+
+    def done(self) -> bool:
+        return self.finished.is_set()
+
+    def result(self):
+        if not self.finished.is_set():
+            self.worker.run_or_wait(self)
+        if self.error is not None:
+            raise self.error
+        return self.value
+
+
+class RenderWorker:
+    """Renders on one worker thread, one call at a time, in the order they were submitted; a
+    call whose result is asked for before the worker has begun it runs on the asking thread.
+
+    The loop collects a frame about the camera latency after handing it over, so the worker has
+    normally finished it. On a busy machine, though, the woken worker can wait several
+    milliseconds for a processor (measured at a load of 6 on 2 cores: a sixth of the frames not
+    yet begun when needed, each waited for 4-5 ms, a second in all of a 60 s run), while the
+    loop's thread, which would only wait, can render the frame in 0.3-0.4 ms. Such a call is
+    taken back from the queue and run by the asking thread (with any submitted before it that
+    have not begun either). Calls still start in queue order and
+    never overlap: either thread takes only the head of the queue, and only while no call is
+    running. What a call computes does not depend on the thread that runs it. Neither thread
+    holds the queue's lock while it waits, so the loop's thread never waits for a worker that
+    has no processor, except for a call that worker has begun.
+
+    The interface is the part of ``concurrent.futures.ThreadPoolExecutor`` the feeds use:
+    ``submit(call, *args)`` -> a job with ``result()`` and ``done()``; ``shutdown()``.
+    """
+
+    def __init__(self, name: str = "render") -> None:
+        self._queue: deque = deque()
+        self._cond = threading.Condition(threading.Lock())
+        self._running: _RenderJob | None = None
+        self._closed = False
+        #: Calls run by the asking thread because the worker had not begun them (a count).
+        self.taken_back = 0
+        self._thread = threading.Thread(target=self._work, name=f"{name}_0", daemon=True)
+        self._thread.start()
+
+    def submit(self, call, *args) -> _RenderJob:
+        job = _RenderJob(self, call, args)
+        with self._cond:
+            if self._closed:
+                raise RuntimeError("the render worker has been shut down")
+            self._queue.append(job)
+            self._cond.notify_all()
+        return job
+
+    def _take(self) -> _RenderJob:
+        """The head of the queue, as the running call (the queue's lock held, nothing running)."""
+        job = self._queue.popleft()
+        self._running = job
+        return job
+
+    def _finish(self, job: _RenderJob) -> None:
+        try:
+            job.run()
+        finally:
+            with self._cond:
+                self._running = None
+                self._cond.notify_all()
+
+    def _work(self) -> None:
+        while True:
+            with self._cond:
+                while not self._closed and (not self._queue or self._running is not None):
+                    self._cond.wait()
+                if self._closed:
+                    return
+                job = self._take()
+            self._finish(job)
+
+    def run_or_wait(self, job: _RenderJob) -> None:
+        """Return once ``job`` has finished: while it waits in the queue and nothing runs, this
+        thread runs the head of the queue (``job`` itself, or a call submitted before it, which
+        must run first), unless the worker begins it first."""
+        while True:
+            with self._cond:
+                while not job.finished.is_set():
+                    if self._running is None and self._queue and job in self._queue:
+                        head = self._take()
+                        break
+                    self._cond.wait()
+                else:
+                    return
+            self.taken_back += 1
+            self._finish(head)
+
+    def shutdown(self, wait: bool = True, cancel_futures: bool = False) -> None:
+        """Stop the worker once the call it is running has returned. Calls not begun are
+        dropped (their ``result()`` then raises); ``cancel_futures`` is accepted for the
+        executor's interface, the feeds always drop them."""
+        with self._cond:
+            self._closed = True
+            while self._queue:
+                job = self._queue.popleft()
+                job.error = RuntimeError("the render was dropped: the render worker was shut down")
+                job.call = job.args = None
+                job.finished.set()
+            self._cond.notify_all()
+        if wait and self._thread is not threading.current_thread():
+            self._thread.join()
+
+
 class RenderWorkerFeed:
     """What a feed that renders on one worker thread needs (:class:`EmulatedFeed`, and
     :class:`testbed.loop.multicamera.MultiRateFeed`): the worker, the frames being rendered, and
@@ -31,11 +161,9 @@ class RenderWorkerFeed:
     def _init_render_worker(self, enabled: bool) -> None:
         self._worker = None
         self._switch_interval: float | None = None  # the interpreter's, while the worker runs
-        self._rendering: dict = {}  # frame key -> Future of (frame, seconds)
+        self._rendering: dict = {}  # frame key -> job of (frame, seconds) (RenderWorker.submit)
         if enabled:
-            from concurrent.futures import ThreadPoolExecutor
-
-            self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="render")
+            self._worker = RenderWorker("render")
 
     @property
     def overlapped(self) -> bool:
