@@ -303,8 +303,8 @@ def _lean_load_overload(cache, sig, target_context):
 # miss). Parsing it, and listing its symbols one foreign call at a time, is half the time of
 # loading a kernel: about 0.1 s of a start-up that loads twenty. So a load of this package's
 # kernels takes the names from a small file written beside the cache the first time that bitcode
-# was parsed (named by the bitcode's checksum and length: the same bitcode, the same names), and
-# parses the bitcode only when a compile asks for the module to link.
+# was parsed (named by two checksums of the bitcode and its length: the same bitcode, the same
+# names), and parses the bitcode only when a compile asks for the module to link.
 
 #: Folder, inside the cache folder, of the symbol lists (one JSON file per bitcode).
 SYMBOLS_FOLDER = "defined-symbols"
@@ -348,7 +348,9 @@ def _symbols_file(bitcode: bytes) -> Path | None:
     folder = _state["folder"]
     if folder is None:
         return None
-    return Path(folder) / SYMBOLS_FOLDER / f"{zlib.crc32(bitcode):08x}-{len(bitcode)}.json"
+    # two fast checksums and the length (a few MB are checked at a start: a cryptographic hash
+    # would cost more than it saves)
+    return Path(folder) / SYMBOLS_FOLDER / f"{zlib.crc32(bitcode):08x}{zlib.adler32(bitcode):08x}-{len(bitcode)}.json"
 
 
 def defined_symbols(bitcode: bytes) -> set[str]:
