@@ -9,6 +9,8 @@ the stop that follows never reaches the robot. So every call from the host side 
 robot (a port's read and write, the World's advance) runs inside :data:`robot_section`; a signal
 arriving inside one is held (:func:`raise_or_hold`) and raised when the outermost section ends,
 at the port call's boundary, as a real port raises it from its system call.
+The run log's flush runs in one too: a write of rows cut off before they are counted as
+written would be written again by the close that follows.
 
 Only the main thread's sections hold signals (handlers run there); other threads' sections count
 nothing.

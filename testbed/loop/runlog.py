@@ -33,6 +33,8 @@ from pathlib import Path
 
 import numpy as np
 
+from testbed.robot_sections import robot_section
+
 #: Event name -> code. ``events.csv`` carries both (columns ``t, robot, code, event``); the
 #: in-memory table and ``log.npz`` keep the numbers (``log.npz`` also holds this legend).
 EVENT_CODES = {
@@ -127,7 +129,9 @@ class Table:
                 self.flush()
 
     def flush(self) -> None:
-        with self._lock:
+        # a signal's exception raised between the write and the count of rows written would
+        # make the close that follows write those rows again: it waits for the section's end
+        with self._lock, robot_section:
             self._flush()
 
     def _flush(self) -> None:
@@ -152,7 +156,7 @@ class Table:
         return np.vstack(self.rows) if self.rows else np.empty((0, len(self.columns)))
 
     def close(self) -> None:
-        with self._lock:
+        with self._lock, robot_section:
             self._flush()
             if self._file is not None:
                 self._file.close()
