@@ -254,8 +254,10 @@ def test_crowded_frames_drawn_on_two_threads_equal_one_thread(monkeypatch):
     end = poses + [0.003, -0.002, 0.1]
     monkeypatch.setattr(render, "PARALLEL_MIN_ROBOTS", 2)
     threaded = camera.renderer.render(poses, end, ids, 3)
+    # the same robots listed in reverse order (copied: the loop's pose arrays are contiguous, and a
+    # reversed view would compile second specialisations of the geometry kernels for this test alone)
     reverse = slice(None, None, -1)
-    threaded_reversed = camera.renderer.render(poses[reverse], end[reverse], ids[reverse], 3)
+    threaded_reversed = camera.renderer.render(*(np.ascontiguousarray(a[reverse]) for a in (poses, end, ids)), 3)
     monkeypatch.setattr(render, "PARALLEL_MIN_ROBOTS", 10 ** 6)
     single = camera.renderer.render(poses, end, ids, 3)
     assert np.array_equal(threaded, single)
