@@ -1,7 +1,9 @@
 """The whole suite: on a fresh machine (empty kernel cache) the renderer's, localiser's and
 controller's kernels are compiled first, in parallel processes (testbed.warmup), instead of one
-after the other by the first tests that call them; and fixtures the real-robot path's tests
-share (a recorded arena video with its calibration, robots behind pseudo-terminals).
+after the other by the first tests that call them; with pytest-xdist (``-n 2`` in the pytest
+config) that is done once, by the controlling process, before its workers start. And fixtures
+the real-robot path's tests share (a recorded arena video with its calibration, robots behind
+pseudo-terminals).
 
 Property tests draw new examples on every run; with ``HYPOTHESIS_PROFILE=ci`` (set by
 ``.ci/run``) they draw the same ones every time, so a CI result depends only on the code."""
@@ -16,8 +18,8 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
 
 
 def pytest_sessionstart(session):
-    if session.config.getoption("collectonly", False):
-        return
+    if session.config.getoption("collectonly", False) or hasattr(session.config, "workerinput"):
+        return  # an xdist worker: the controlling process has compiled them
     from testbed import kernel_cache
     from testbed.loop.scenario import DEFAULT_SCENARIO, load_scenario
     from testbed.warmup import precompile
