@@ -10,8 +10,14 @@ Property tests draw new examples on every run; with ``HYPOTHESIS_PROFILE=ci`` (s
 
 import os
 
-import pytest
-from hypothesis import settings
+# One BLAS thread per process: the suite's two workers already take both cores, and OpenBLAS's
+# threads spinning for a core that another process holds made a NumPy simulation of 100 starts
+# take 11.5 s instead of 2 s. Set before NumPy loads OpenBLAS, which reads it once; the workers
+# and the commands the tests start inherit it.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import pytest  # noqa: E402 (after the BLAS setting)
+from hypothesis import settings  # noqa: E402
 
 settings.register_profile("ci", derandomize=True, print_blob=True)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
