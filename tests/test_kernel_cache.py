@@ -58,15 +58,16 @@ def test_cache_folder_is_the_users_base_and_the_digest(tmp_path, monkeypatch):
     monkeypatch.setitem(kernel_cache._state, "folder", kernel_cache._state["folder"])
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
     monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    digest = kernel_cache.kernel_sources_digest()  # read from the sources (no memo): half a second, once
     folder = kernel_cache.use_source_keyed_cache()
     assert folder is not None and folder.startswith(str(tmp_path))
-    assert folder.endswith(kernel_cache.kernel_sources_digest()) and os.path.isdir(folder)
+    assert folder.endswith(digest) and os.path.isdir(folder)
     # numba's own settings stay the user's: only this package's kernels are filed there
     assert "NUMBA_CACHE_DIR" not in os.environ
     # a folder the user chose holds the digest folders
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "mine"))
     mine = kernel_cache.use_source_keyed_cache()
-    assert mine == str(tmp_path / "mine" / kernel_cache.kernel_sources_digest())
+    assert mine == str(tmp_path / "mine" / digest)
     assert os.environ["NUMBA_CACHE_DIR"] == str(tmp_path / "mine")
 
 

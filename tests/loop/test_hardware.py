@@ -24,7 +24,7 @@ def test_run_drives_real_ports_and_stops_every_robot_when_localisation_goes_stal
     video, calib, ports, emulator = recorded_setup
     out = tmp_path / "run"
     args = ["run", "paper-static", "--camera", str(video), "--calib", str(calib), "--out", str(out),
-            "--duration", "4.0", "--set", "delays.added=0", "--no-progress", "--video",
+            "--duration", "3.0", "--set", "delays.added=0", "--no-progress", "--video",
             "--set", "report.snapshot_times=[0.0, 1.0]"]
     for i, port in enumerate(ports, start=1):
         args += ["--robot", f"{i}={port}"]
@@ -35,7 +35,8 @@ def test_run_drives_real_ports_and_stops_every_robot_when_localisation_goes_stal
     commands = log.table("commands")
     assert np.any(commands[:, 9:11] != 0)  # they were commanded to move
     events = log.table("events")[:, 2]
-    # the video ends after 1.5 s: localisation goes stale and every robot is stopped, then again at the end
+    # the video ends after 1.5 s: localisation goes stale (0.5 s later) and every robot is stopped,
+    # then again at the end (3 s: a second after the stop)
     assert EVENT_CODES["localisation_stale"] in events and EVENT_CODES["all_stopped"] in events
     t_stale = log.table("events")[events == EVENT_CODES["localisation_stale"], 0][0]
     sent_after = commands[commands[:, log.columns["commands"].index("t_send")] > t_stale]
