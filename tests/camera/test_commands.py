@@ -68,10 +68,17 @@ def test_every_shipped_scenario_gives_a_camera():
     from testbed.camera.synthetic import camera_from_settings
     from testbed.loop.scenario import load_scenario, shipped_scenarios
 
+    # cameras built once per distinct settings (9 scenarios share paper-static's): the same settings
+    # build the same camera, and each scenario's own camera spec is still checked against it
+    built = {}
     for name in shipped_scenarios():
         scenario = load_scenario(name)
         for k, spec in enumerate(scenario.cameras, start=1):
-            camera = camera_from_settings(scenario_camera_settings(scenario, k))
+            settings = scenario_camera_settings(scenario, k)
+            key = repr(sorted(settings.items()))
+            if key not in built:
+                built[key] = camera_from_settings(settings)
+            camera = built[key]
             assert camera.timing.fps == spec.fps
             # (a camera turned about its axis, yaw_deg, has its centre through a rotation: rounding)
             assert camera.model.centre[2] == pytest.approx(spec.height_above_floor, abs=1e-12)
