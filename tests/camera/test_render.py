@@ -140,10 +140,10 @@ def test_noise_grows_with_the_signal():
     camera = SyntheticCamera(CameraModel.c525(), Scene(landmarks=(), floor_reflectance=0.8,
                                                         surround_reflectance=0.1), effects, seed=3,
                              background_pool=40)
-    frames = np.stack([camera.renderer.render(np.zeros((0, 3)), np.zeros((0, 3)), [], k).astype(float)
-                       for k in range(40)])
-    bright = frames[:, 300:420, 560:720]  # arena floor
-    dark = frames[:, 300:420, 0:120]  # surround
+    frames = np.stack([camera.renderer.render(np.zeros((0, 3)), np.zeros((0, 3)), [], k) for k in range(40)])
+    # the regions in floating point (not the whole 40 frames: 300 MB of float64 to fill)
+    bright = frames[:, 300:420, 560:720].astype(float)  # arena floor
+    dark = frames[:, 300:420, 0:120].astype(float)  # surround
     for region, reflectance in ((bright, 0.8), (dark, 0.1)):
         level = reflectance * 235.0
         measured = region.std(axis=0).mean() / np.sqrt(39.0 / 40.0)
