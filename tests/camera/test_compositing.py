@@ -204,12 +204,12 @@ def test_noise_statistics_in_robot_patches_and_background_follow_the_model():
     clean_camera = _noise_free_twin(settings)
     pose = np.array([[0.1, -0.05, 0.7]])
     clean = clean_camera.renderer.render(pose, pose, [3], 0).astype(float)
-    frames = np.stack([camera.renderer.render(pose, pose, [3], k).astype(float) for k in range(32)])
+    frames = np.stack([camera.renderer.render(pose, pose, [3], k) for k in range(32)])  # float per region below
     c = camera.renderer.marker_centres(pose)[0].round().astype(int)
     robot = (slice(c[1] - 20, c[1] + 20), slice(c[0] - 20, c[0] + 20))
     floor = (slice(300, 420), slice(200, 320))
     for region in (robot, floor):
-        diff = frames[(slice(None),) + region] - clean[region]
+        diff = frames[(slice(None),) + region].astype(float) - clean[region]
         # The model's variance plus that of rounding to whole grey levels (1/12).
         variance = effects.noise_sigma(clean[region]) ** 2 + 1.0 / 12.0
         assert abs(diff.mean()) < 0.05
