@@ -16,6 +16,20 @@ def _camera_arrays(camera):
     return camera.renderer._camera_arrays
 
 
+@pytest.fixture
+def fresh_renderer(tmp_path, monkeypatch):
+    """``fresh_renderer(settings, seed=None)`` -> a new camera's renderer, to draw a reference frame
+    with no state of earlier frames. Its static images (gain, background, noise buffer: pure
+    functions of the settings, the same arrays drawn or read back, tests/camera/test_static_cache.py)
+    are drawn by the first one and read back from this test's own folder by the others, so a test
+    that wants a fresh renderer per frame does not draw the same background a dozen times."""
+    from testbed.camera import static_cache
+
+    monkeypatch.setattr(static_cache, "folder", lambda: tmp_path / "images")
+    monkeypatch.setenv(static_cache.ENV, "1")
+    return lambda settings, seed=None: camera_from_settings(settings, seed=seed, static_cache=True).renderer
+
+
 @pytest.mark.parametrize("settings", [{}, {"tilt_deg": 15.0, "height_above_floor": 1.7, "yaw_deg": 30.0, "check_view": False}])
 def test_project_points_matches_opencv(settings):
     camera = camera_from_settings(settings)
@@ -266,7 +280,7 @@ def test_crowded_frames_drawn_on_two_threads_equal_one_thread(monkeypatch):
 
 
 
-def test_crowded_frames_reuse_the_layers_of_robots_standing_still_with_the_same_image(monkeypatch):
+def test_crowded_frames_reuse_the_layers_of_robots_standing_still_with_the_same_image(monkeypatch, fresh_renderer):
     """Robots whose poses repeat get their last layer again; every frame equals one drawn afresh."""
     import testbed.camera.render as render
 
@@ -291,7 +305,7 @@ def test_crowded_frames_reuse_the_layers_of_robots_standing_still_with_the_same_
         kept = camera.renderer.render(poses, end, ids, k)
         # drawn afresh: the still robots from the second frame on, and robot 4 with its new marker
         assert sum(drawn) == (20 if k == 0 else 7 + (k == 2)), (k, drawn)
-        fresh = camera_from_settings({}, seed=6).renderer.render(poses, end, ids, k)
+        fresh = fresh_renderer({}, seed=6).render(poses, end, ids, k)
         assert np.array_equal(kept, fresh), k
         poses = end
     last = camera.renderer._crowd_last
@@ -314,7 +328,7 @@ def test_background_pool_setting():
             camera_from_settings({"background_pool": bad})
 
 
-def test_robots_standing_still_are_laid_again_from_their_kept_layers():
+def test_robots_standing_still_are_laid_again_from_their_kept_layers(fresh_renderer):
     """Layers reused for robots whose poses did not change give the frame a fresh renderer draws."""
     poses = np.array([[0.1, 0.1, 0.3], [-0.2, 0.05, 2.0], [0.3, -0.3, -1.0], [0.0, 0.0, 0.0]])
     end = poses + [0.002, -0.001, 0.05]
@@ -329,7 +343,7 @@ def test_robots_standing_still_are_laid_again_from_their_kept_layers():
               (moved[:3], moved_end[:3], ids[:3], 4), (moved, moved_end, ids, 5)]
     for p, e, i, k in frames:
         image = r.render(p, e, i, k)
-        fresh = camera_from_settings({"seed": 9}).renderer.render(p, e, i, k)
+        fresh = fresh_renderer({"seed": 9}).render(p, e, i, k)
         assert np.array_equal(image, fresh)
     # The still robots were not drawn again in the second frame: their kept layers were used.
     r.render(poses, end, ids, 6)
@@ -339,7 +353,7 @@ def test_robots_standing_still_are_laid_again_from_their_kept_layers():
     assert reuse.tolist() == [True, False, True, True]
 
 
-def test_recycled_frames_equal_fresh_ones_and_a_held_frame_is_never_drawn_into(monkeypatch):
+def test_recycled_frames_equal_fresh_ones_and_a_held_frame_is_never_drawn_into(monkeypatch, fresh_renderer):
     """With ``recycle_frames`` a frame is drawn into an earlier one that nothing holds, copying back
     only its robots' patches: every image equals a fresh renderer's (moving, overlapping,
     vanishing and crowded robots, both pool slots), and a frame still held is left as it was."""
@@ -366,7 +380,7 @@ def test_recycled_frames_equal_fresh_ones_and_a_held_frame_is_never_drawn_into(m
         e = p + [0.003, 0.001, 0.05]
         n = 0 if k == 5 else 3 if k == 6 else 4
         image = r.render(p[:n], e[:n], ids[:n], k)
-        fresh = camera_from_settings(settings).renderer.render(p[:n], e[:n], ids[:n], k)
+        fresh = fresh_renderer(settings).render(p[:n], e[:n], ids[:n], k)
         assert np.array_equal(image, fresh), k
         if k in (1, 8):
             held.append((image, image.copy()))  # kept by the caller: never drawn into again
@@ -377,7 +391,7 @@ def test_recycled_frames_equal_fresh_ones_and_a_held_frame_is_never_drawn_into(m
         assert np.array_equal(image, copy)
 
 
-def test_recycled_frames_are_drawn_again_with_a_pool_of_many_backgrounds(monkeypatch):
+def test_recycled_frames_are_drawn_again_with_a_pool_of_many_backgrounds(monkeypatch, fresh_renderer):
     """A small grey camera keeps many noisy backgrounds (one per pool slot); a frame is drawn
     again only for its own slot, so enough frames are kept for every slot to come round."""
     settings = {"seed": 5, "width": 640, "height": 480}
@@ -396,7 +410,7 @@ def test_recycled_frames_are_drawn_again_with_a_pool_of_many_backgrounds(monkeyp
         p = poses + [0.01 * k, -0.004 * k, 0.2 * k]
         image = r.render(p, p + [0.003, 0.001, 0.05], ids, k)
         if k % 7 == 0:
-            fresh = camera_from_settings(settings).renderer.render(p, p + [0.003, 0.001, 0.05], ids, k)
+            fresh = fresh_renderer(settings).render(p, p + [0.003, 0.001, 0.05], ids, k)
             assert np.array_equal(image, fresh), k
         del image
     # after the first round every frame is drawn into the one of its slot
