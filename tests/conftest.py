@@ -23,6 +23,55 @@ settings.register_profile("ci", derandomize=True, print_blob=True)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
 
 
+#: Environment variable naming the folder of the workers' lock files (set by the controlling process).
+LOCKS_ENV = "TESTBED_TEST_LOCKS"
+
+
+def pytest_configure(config):
+    # The controlling process of an xdist run makes the lock folder; its workers, started after
+    # this, inherit the variable. A run without workers needs no locks.
+    if not hasattr(config, "workerinput") and config.getoption("numprocesses", None) and not os.environ.get(LOCKS_ENV):
+        import tempfile
+
+        os.environ[LOCKS_ENV] = tempfile.mkdtemp(prefix="testbed-test-locks-")
+
+
+def pytest_unconfigure(config):
+    folder = os.environ.get(LOCKS_ENV)
+    if folder and not hasattr(config, "workerinput") and os.path.basename(folder).startswith("testbed-test-locks-"):
+        import shutil
+
+        shutil.rmtree(folder, ignore_errors=True)
+        del os.environ[LOCKS_ENV]
+
+
+@pytest.fixture(autouse=True)
+def _wall_clock_tests_run_alone(request):
+    """A test marked ``wall_clock`` (its assertions need a run on the wall clock to keep up, with
+    small margins) runs while the other xdist worker waits between two tests: it then shares the
+    machine as it would in a run without workers. Every other test holds a shared lock for its
+    duration, a ``wall_clock`` test the exclusive one; the turnstile lets no new shared holder in
+    while an exclusive one waits. Without xdist this does nothing."""
+    folder = os.environ.get(LOCKS_ENV)
+    if not folder or not hasattr(request.config, "workerinput"):
+        yield
+        return
+    import fcntl
+
+    alone = request.node.get_closest_marker("wall_clock") is not None
+    with open(os.path.join(folder, "turnstile"), "a") as turnstile, open(os.path.join(folder, "tests"), "a") as tests:
+        fcntl.flock(turnstile, fcntl.LOCK_EX)
+        fcntl.flock(tests, fcntl.LOCK_EX if alone else fcntl.LOCK_SH)
+        if not alone:
+            fcntl.flock(turnstile, fcntl.LOCK_UN)
+        try:
+            yield
+        finally:
+            fcntl.flock(tests, fcntl.LOCK_UN)
+            if alone:
+                fcntl.flock(turnstile, fcntl.LOCK_UN)
+
+
 def pytest_sessionstart(session):
     if session.config.getoption("collectonly", False) or hasattr(session.config, "workerinput"):
         return  # an xdist worker: the controlling process has compiled them

@@ -48,6 +48,7 @@ def _detections(folder):
     return {int(row["frame"]): np.array([row[n] for n in names]) for row in table}
 
 
+@pytest.mark.wall_clock  # 1 s replays: the first commands leave at about 0.6 s
 def test_a_recorded_run_replays_through_the_real_robot_path_with_the_same_detections(tmp_path, capsys,
                                                                                    monkeypatch):
     from testbed.loop import rendered

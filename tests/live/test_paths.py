@@ -61,6 +61,7 @@ def _wait_for_client(view):
     assert view.clients
 
 
+@pytest.mark.wall_clock
 def test_the_stop_button_ends_a_run_on_the_real_robot_path_and_its_report_says_so(recording, view, tmp_path):
     from testbed.loop.hardware import run_hardware
 
@@ -127,6 +128,7 @@ def test_live_options_are_checked_and_a_public_address_is_warned_about():
     assert main(["locate", "--camera", "0"]) == 2  # --camera needs --calib: one line, exit 2
 
 
+@pytest.mark.wall_clock
 def test_run_on_the_real_robot_path_serves_the_live_view_from_the_command_line(recording, tmp_path, capsys):
     robots = [a for i in range(1, 5) for a in ("--robot", f"{i}=/dev/null")]
     assert main(["run", "paper-static", "--duration", "1", "--camera", str(recording), "--calib",

@@ -80,6 +80,7 @@ def _events(folder):
     return [(t, int(robot), int(code)) for t, robot, code in events]
 
 
+@pytest.mark.wall_clock
 def test_a_two_camera_recording_replays_through_testbed_run_with_the_same_detections(recording, tmp_path, capsys):
     scenario, emulated = recording
     for k in (1, 2):
@@ -98,6 +99,7 @@ def test_a_two_camera_recording_replays_through_testbed_run_with_the_same_detect
         np.testing.assert_allclose(again[k], original[k], rtol=0, atol=1e-9)
 
 
+@pytest.mark.wall_clock
 def test_a_camera_that_stops_delivering_is_reported_and_its_robots_then_all_are_stopped(recording, tmp_path,
                                                                                        capsys):
     """The second camera's recording ends at 0.8 s, the first's at 2.3 s: robot 3 (seen by the

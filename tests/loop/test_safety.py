@@ -108,6 +108,7 @@ def _catches(pid: int, sig: int) -> bool:
     return bool(mask >> (sig - 1) & 1)
 
 
+@pytest.mark.wall_clock  # the signal must land while the command imports
 @pytest.mark.parametrize("sig, code", [(signal.SIGTERM, 143), (signal.SIGHUP, 129), (signal.SIGINT, 130)])
 def test_a_signal_while_the_command_starts_ends_it_with_one_line(tmp_path, sig, code):
     folder = tmp_path / "run"
