@@ -1,23 +1,80 @@
 """The whole suite: on a fresh machine (empty kernel cache) the renderer's, localiser's and
 controller's kernels are compiled first, in parallel processes (testbed.warmup), instead of one
-after the other by the first tests that call them; and fixtures the real-robot path's tests
-share (a recorded arena video with its calibration, robots behind pseudo-terminals).
+after the other by the first tests that call them; with pytest-xdist (``-n 2`` in the pytest
+config) that is done once, by the controlling process, before its workers start. And fixtures
+the real-robot path's tests share (a recorded arena video with its calibration, robots behind
+pseudo-terminals).
 
 Property tests draw new examples on every run; with ``HYPOTHESIS_PROFILE=ci`` (set by
 ``.ci/run``) they draw the same ones every time, so a CI result depends only on the code."""
 
 import os
 
-import pytest
-from hypothesis import settings
+# One BLAS thread per process: the suite's two workers already take both cores, and OpenBLAS's
+# threads spinning for a core that another process holds made a NumPy simulation of 100 starts
+# take 11.5 s instead of 2 s. Set before NumPy loads OpenBLAS, which reads it once; the workers
+# and the commands the tests start inherit it.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import pytest  # noqa: E402 (after the BLAS setting)
+from hypothesis import settings  # noqa: E402
 
 settings.register_profile("ci", derandomize=True, print_blob=True)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
 
 
-def pytest_sessionstart(session):
-    if session.config.getoption("collectonly", False):
+#: Environment variable naming the folder of the workers' lock files (set by the controlling process).
+LOCKS_ENV = "TESTBED_TEST_LOCKS"
+
+
+def pytest_configure(config):
+    # The controlling process of an xdist run makes the lock folder; its workers, started after
+    # this, inherit the variable. A run without workers needs no locks.
+    if not hasattr(config, "workerinput") and config.getoption("numprocesses", None) and not os.environ.get(LOCKS_ENV):
+        import tempfile
+
+        os.environ[LOCKS_ENV] = tempfile.mkdtemp(prefix="testbed-test-locks-")
+
+
+def pytest_unconfigure(config):
+    folder = os.environ.get(LOCKS_ENV)
+    if folder and not hasattr(config, "workerinput") and os.path.basename(folder).startswith("testbed-test-locks-"):
+        import shutil
+
+        shutil.rmtree(folder, ignore_errors=True)
+        del os.environ[LOCKS_ENV]
+
+
+@pytest.fixture(autouse=True)
+def _wall_clock_tests_run_alone(request):
+    """A test marked ``wall_clock`` (its assertions need a run on the wall clock to keep up, with
+    small margins) runs while the other xdist worker waits between two tests: it then shares the
+    machine as it would in a run without workers. Every other test holds a shared lock for its
+    duration, a ``wall_clock`` test the exclusive one; the turnstile lets no new shared holder in
+    while an exclusive one waits. Without xdist this does nothing."""
+    folder = os.environ.get(LOCKS_ENV)
+    if not folder or not hasattr(request.config, "workerinput"):
+        yield
         return
+    import fcntl
+
+    alone = request.node.get_closest_marker("wall_clock") is not None
+    with open(os.path.join(folder, "turnstile"), "a") as turnstile, open(os.path.join(folder, "tests"), "a") as tests:
+        fcntl.flock(turnstile, fcntl.LOCK_EX)
+        fcntl.flock(tests, fcntl.LOCK_EX if alone else fcntl.LOCK_SH)
+        if not alone:
+            fcntl.flock(turnstile, fcntl.LOCK_UN)
+        try:
+            yield
+        finally:
+            fcntl.flock(tests, fcntl.LOCK_UN)
+            if alone:
+                fcntl.flock(turnstile, fcntl.LOCK_UN)
+
+
+def pytest_sessionstart(session):
+    if session.config.getoption("collectonly", False) or hasattr(session.config, "workerinput"):
+        return  # an xdist worker: the controlling process has compiled them
     from testbed import kernel_cache
     from testbed.loop.scenario import DEFAULT_SCENARIO, load_scenario
     from testbed.warmup import precompile
