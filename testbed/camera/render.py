@@ -179,6 +179,7 @@ class Renderer:
         self.seed = int(seed)
         body = scene.body
         self._side = np.asarray(self._colour(body.side_reflectance, body.side_colour), dtype=np.float32).reshape(-1)
+        self._scene_key: str | None = None  # set by _static_images when the static images are cached
         stored = self._static_images(static_cache)
         self._gain = stored["gain"]  # (H, W)
         self._gain_white = (self._gain * np.float32(effects.white_level))[:, :, None]
@@ -275,6 +276,9 @@ class Renderer:
         if use_cache and static_cache.enabled() and type(self.shapes) is MarkerShapes:
             try:
                 stem = static_cache.key(cam, self.scene, effects, self.seed, self.shapes, (SUPERSAMPLE,))
+                # The seed-free parts (the rasterised floor, the robots' textures) are kept in this
+                # process for the next renderer of the same camera and scene (another seed).
+                self._scene_key = static_cache.scene_key(cam, self.scene, effects, self.shapes, (SUPERSAMPLE,))
             except TypeError:  # a scene or effects object with fields the key cannot read: draw
                 stem = None
             stored = static_cache.load(stem, shapes) if stem is not None else None
@@ -282,7 +286,7 @@ class Renderer:
                 return stored
         gain = gain_map(cam, effects, self.seed)
         self._gain_white = (gain * np.float32(effects.white_level))[:, :, None]  # read by _render_background
-        drawn = {"gain": gain, "background": self._blur_to_uint8(self._render_background())}
+        drawn = {"gain": gain, "background": self._blur_to_uint8(self._render_background(self._scene_key))}
         if effects.has_noise:
             drawn["noise"] = NoiseSource.unit_samples(int(np.prod(self._noise_shape())), self.seed)
         if stem is not None:
@@ -321,7 +325,21 @@ class Renderer:
         cam_pts[:, 2] = np.maximum(cam_pts[:, 2], 1e-3)
         return self.camera.distort_normalised(cam_pts[:, :2] / cam_pts[:, 2:3])
 
-    def _render_background(self) -> np.ndarray:
+    def _render_background(self, scene_key: str | None = None) -> np.ndarray:
+        """The noise-free background (H, W, C) float32 before the lens blur: the rasterised floor
+        times the gain. With ``scene_key`` (:func:`testbed.camera.static_cache.scene_key`) the
+        rasterised floor, which no seed changes, comes from this process's memo when an earlier
+        renderer of the same key drew it."""
+        if scene_key is None:
+            floor = self._rasterise_floor()
+        else:
+            from testbed.camera import static_cache
+
+            floor = static_cache.memo(("floor", scene_key), self._rasterise_floor)
+        return floor * self._gain_white  # a new array: the memo's stays as drawn
+
+    def _rasterise_floor(self) -> np.ndarray:
+        """Floor, surround and landmarks (H, W, C) float32, before gain and blur."""
         cam = self.camera
         layers = self._floor_layers()
         out = np.empty((cam.height, cam.width, self.channels), dtype=np.float32)
@@ -330,7 +348,6 @@ class Renderer:
             rows = min(tile, cam.height - v0)
             colour, _ = rasterise(layers, (0.0, float(v0)), (rows, cam.width), self.channels, SUPERSAMPLE)
             out[v0:v0 + rows] = colour
-        out *= self._gain_white
         return out
 
     def _blur_to_uint8(self, image: np.ndarray) -> np.ndarray:
@@ -356,33 +373,45 @@ class Renderer:
         c = (n - 1) / 2 and t the texel size; u is the robot's heading, v its left.
         """
         marker_id = int(marker_id)
+        if marker_id not in self._textures and self._scene_key is not None:
+            from testbed.camera import static_cache
+
+            # No seed changes a texture: a renderer of the same camera and scene in this process drew it.
+            self._textures[marker_id] = static_cache.memo(
+                ("texture", self._scene_key, marker_id, static_cache.digest_of(self.shapes.robot(marker_id))),
+                lambda: self._draw_texture(marker_id))
         if marker_id not in self._textures:
-            texel = self._texel
-            radius = self.scene.body.radius
-            half = int(math.ceil(radius / texel)) + 2 + int(math.ceil(3.0 * self.effects.psf_sigma))
-            n = 2 * half + 1
-            c = float(half)
-            body = self.scene.body
-            layers = [(self._body_circle / texel + c, self._colour(body.top_reflectance, body.top_colour))]
-            for polygon, reflectance in self.shapes.robot(marker_id):
-                layers.append((np.asarray(polygon, dtype=float) / texel + c, self._colour(reflectance)))
-            colour, alpha = rasterise(layers, (0.0, 0.0), (n, n), self.channels, SUPERSAMPLE)
-            if self.effects.psf_sigma > 0:
-                # The lens blur of the robot's top, applied in its own plane where a texel is about
-                # a pixel: per frame only the warp remains.
-                sigma = self.effects.psf_sigma * self.camera.ground_sampling_distance(self.marker_height) / texel
-                colour = cv2.GaussianBlur(colour, (0, 0), sigma, borderType=cv2.BORDER_CONSTANT)
-                if colour.ndim == 2:
-                    colour = colour[:, :, None]
-                alpha = cv2.GaussianBlur(alpha, (0, 0), sigma, borderType=cv2.BORDER_CONSTANT)
-            # Stored relative to the body side's colour (see _composite): c - side * alpha.
-            colour = colour - self._side.reshape(1, 1, -1) * alpha[:, :, None]
-            if self.channels == 1:
-                texture = np.ascontiguousarray(colour[:, :, 0], dtype=np.float32)
-            else:
-                texture = np.ascontiguousarray(colour, dtype=np.float32)
-            self._textures[marker_id] = (texture, c)
+            self._textures[marker_id] = self._draw_texture(marker_id)
         return self._textures[marker_id]
+
+    def _draw_texture(self, marker_id: int) -> tuple[np.ndarray, float]:
+        """The texture of :meth:`marker_texture`, rasterised."""
+        texel = self._texel
+        radius = self.scene.body.radius
+        half = int(math.ceil(radius / texel)) + 2 + int(math.ceil(3.0 * self.effects.psf_sigma))
+        n = 2 * half + 1
+        c = float(half)
+        body = self.scene.body
+        layers = [(self._body_circle / texel + c, self._colour(body.top_reflectance, body.top_colour))]
+        for polygon, reflectance in self.shapes.robot(marker_id):
+            layers.append((np.asarray(polygon, dtype=float) / texel + c, self._colour(reflectance)))
+        colour, alpha = rasterise(layers, (0.0, 0.0), (n, n), self.channels, SUPERSAMPLE)
+        if self.effects.psf_sigma > 0:
+            # The lens blur of the robot's top, applied in its own plane where a texel is about
+            # a pixel: per frame only the warp remains.
+            sigma = self.effects.psf_sigma * self.camera.ground_sampling_distance(self.marker_height) / texel
+            colour = cv2.GaussianBlur(colour, (0, 0), sigma, borderType=cv2.BORDER_CONSTANT)
+            if colour.ndim == 2:
+                colour = colour[:, :, None]
+            alpha = cv2.GaussianBlur(alpha, (0, 0), sigma, borderType=cv2.BORDER_CONSTANT)
+        # Stored relative to the body side's colour (see _composite): c - side * alpha.
+        colour = colour - self._side.reshape(1, 1, -1) * alpha[:, :, None]
+        if self.channels == 1:
+            texture = np.ascontiguousarray(colour[:, :, 0], dtype=np.float32)
+        else:
+            texture = np.ascontiguousarray(colour, dtype=np.float32)
+        texture.flags.writeable = False  # shared by the renderers of this process (static_cache.memo)
+        return texture, c
 
     def _card_rects(self) -> np.ndarray:
         """Regions (L, 4) [row0, row1, col0, col1) of the landmarks' cards, lens blur included."""

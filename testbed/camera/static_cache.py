@@ -18,6 +18,13 @@ and the code that draws them, so they are filed under a hash of all of these and
 
 Only the loop's synthetic camera uses it (``Renderer(..., static_cache=True)``); the arrays are
 the same either way (``tests/camera/test_static_cache.py``).
+
+A study runs the same camera over many seeds, and every seed has static images of its own (the
+fixed-pattern noise and the noise samples depend on it), so each run of a new seed draws them.
+Most of that drawing is the same for every seed: the rasterised floor (about 0.1 s at 1280x720)
+and the robots' textures. Those are kept in the process (:func:`memo`, at most
+:data:`MEMO_ENTRIES`) under :func:`scene_key`, the key above without the seed, and an
+uncached renderer draws the same arrays (``tests/sweep/test_setup_cache.py``).
 """
 
 from __future__ import annotations
@@ -99,6 +106,62 @@ def key(camera, scene, effects, seed: int, shapes, extra=()) -> str:
     _feed(digest, landmarks)
     _feed(digest, tuple(extra))
     return digest.hexdigest()[:24]
+
+
+def scene_key(camera, scene, effects, shapes, extra=()) -> str:
+    """:func:`key` without the seed (and with the robot markers' height): what every seed of a
+    camera over a scene shares."""
+    digest = hashlib.sha1(FORMAT + b":seedless")
+    _feed(digest, (camera.camera_matrix, camera.distortion, camera.rvec, camera.tvec, camera.width, camera.height))
+    _feed(digest, scene)
+    _feed(digest, effects)
+    _feed(digest, float(shapes.robot_marker_height))
+    landmarks = [[(np.asarray(polygon, dtype=float), float(reflectance)) for polygon, reflectance in
+                  shapes.landmark(lm.landmark_id)] for lm in scene.landmarks]
+    _feed(digest, landmarks)
+    _feed(digest, tuple(extra))
+    return digest.hexdigest()[:24]
+
+
+def digest_of(shapes) -> str:
+    """Hash of a marker drawing (list of ((K, 2) m polygon, reflectance))."""
+    digest = hashlib.sha1()
+    _feed(digest, [(np.asarray(polygon, dtype=float), float(reflectance)) for polygon, reflectance in shapes])
+    return digest.hexdigest()[:24]
+
+
+#: Seed-free static parts kept in the process (:func:`memo`): a few cameras' worth (a rasterised
+#: 1280x720 grey floor is 3.7 MB, a 1920x1080 colour one 25 MB; a texture a few kB).
+MEMO_ENTRIES = 64
+MEMO_BYTES = 64 * 2**20
+_memo: dict = {}
+
+
+def memo(key: tuple, draw):
+    """``draw()``, kept under ``key`` (a tuple naming the part and its :func:`scene_key`) for the
+    next renderer of this process with the same key; the oldest go beyond :data:`MEMO_ENTRIES`
+    entries or :data:`MEMO_BYTES`. The arrays kept are shared: read-only for every caller."""
+    if key in _memo:
+        value = _memo.pop(key)
+        _memo[key] = value  # most recently used last
+        return value
+    value = draw()
+    for array in _arrays(value):
+        array.flags.writeable = False
+    _memo[key] = value
+    while len(_memo) > MEMO_ENTRIES or (len(_memo) > 1 and sum(a.nbytes for v in _memo.values()
+                                                               for a in _arrays(v)) > MEMO_BYTES):
+        _memo.pop(next(iter(_memo)))
+    return value
+
+
+def _arrays(value) -> list:
+    return [value] if isinstance(value, np.ndarray) else [v for v in value if isinstance(v, np.ndarray)]
+
+
+def clear_memo() -> None:
+    """Forget the parts kept by :func:`memo`."""
+    _memo.clear()
 
 
 def load(stem: str, shapes: dict[str, tuple[tuple[int, ...], str]]) -> dict[str, np.ndarray] | None:
