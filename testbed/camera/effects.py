@@ -89,8 +89,19 @@ class Effects:
         return np.sqrt(self.read_noise ** 2 + self.shot_noise ** 2 * np.asarray(level, dtype=float) / 255.0)
 
 
-def gain_map(camera, effects: Effects, seed: int) -> np.ndarray:
-    """Relative gain (H, W) float32 of illumination, vignetting and fixed-pattern noise."""
+def gain_map(camera, effects: Effects, seed: int, smooth: np.ndarray | None = None) -> np.ndarray:
+    """Relative gain (H, W) float32 of illumination, vignetting and fixed-pattern noise;
+    ``smooth``: :func:`smooth_gain` of the same camera and effects, if already drawn."""
+    gain = smooth_gain(camera, effects) if smooth is None else smooth.copy()
+    if effects.fixed_pattern > 0:
+        h, w = gain.shape
+        rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xF1ED]))
+        gain *= (1.0 + effects.fixed_pattern * rng.standard_normal((h, w))).astype(np.float32)
+    return np.maximum(gain, 0.0).astype(np.float32)
+
+
+def smooth_gain(camera, effects: Effects) -> np.ndarray:
+    """The seed-free part (H, W) float32 of :func:`gain_map`: illumination and vignetting."""
     w, h = camera.width, camera.height
     step = 8
     us = np.arange(0, w + step, step, dtype=float)
@@ -109,12 +120,8 @@ def gain_map(camera, effects: Effects, seed: int) -> np.ndarray:
     coarse = (illum * (1.0 - effects.vignetting * r2)).reshape(uu.shape).astype(np.float32)
     # Sample (i, j) of the coarse grid sits at pixel (step*j, step*i); map it onto the full grid.
     m = np.array([[1.0 / step, 0, 0], [0, 1.0 / step, 0]], dtype=np.float64)
-    gain = cv2.warpAffine(coarse, m, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+    return cv2.warpAffine(coarse, m, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                           borderMode=cv2.BORDER_REPLICATE)
-    if effects.fixed_pattern > 0:
-        rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xF1ED]))
-        gain *= (1.0 + effects.fixed_pattern * rng.standard_normal((h, w))).astype(np.float32)
-    return np.maximum(gain, 0.0).astype(np.float32)
 
 
 class NoiseSource:

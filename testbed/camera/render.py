@@ -33,7 +33,7 @@ import numpy as np
 
 from testbed.camera.compositing import (SUBROWS, TEXTURE_PAD, composite_layers, draw_frame, finish_patches,
                                         pad_texture, render_frame, robot_layers, texture_reach)
-from testbed.camera.effects import Effects, NoiseSource, gain_map, gamma_lut, jpeg_roundtrip
+from testbed.camera.effects import Effects, NoiseSource, gain_map, gamma_lut, jpeg_roundtrip, smooth_gain
 from testbed.camera.model import CameraModel
 from testbed.camera.raster import rasterise
 from testbed.camera.robot_geometry import frame_geometry, mid_exposure_markers, project_points
@@ -284,7 +284,9 @@ class Renderer:
             stored = static_cache.load(stem, shapes) if stem is not None else None
             if stored is not None:
                 return stored
-        gain = gain_map(cam, effects, self.seed)
+        smooth = None if self._scene_key is None else static_cache.memo(("gain", self._scene_key),
+                                                                         lambda: smooth_gain(cam, effects))
+        gain = gain_map(cam, effects, self.seed, smooth)
         self._gain_white = (gain * np.float32(effects.white_level))[:, :, None]  # read by _render_background
         drawn = {"gain": gain, "background": self._blur_to_uint8(self._render_background(self._scene_key))}
         if effects.has_noise:

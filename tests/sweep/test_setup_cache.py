@@ -45,7 +45,7 @@ def test_another_seed_reuses_the_floor_and_textures_and_draws_the_same(fresh):
     first = renderer(cache=True, seed=1)
     first.render(np.zeros((2, 3)), np.zeros((2, 3)), [0, 1])
     kept = dict(fresh)
-    assert {k[0] for k in kept} == {"floor", "texture"} and len(kept) == 3
+    assert {k[0] for k in kept} == {"floor", "gain", "texture"} and len(kept) == 4
     second = renderer(cache=True, seed=2)  # a new seed: not on disk, its floor from the memo
     assert second._background is not first._background
     assert same_images(second, renderer(cache=False, seed=2))
