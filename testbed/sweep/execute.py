@@ -47,11 +47,17 @@ WARM_UP_DURATION_S = 0.3
 
 @functools.lru_cache(maxsize=1)
 def code_version() -> dict:
-    """Package version and hash of the package's sources (the kernel cache's key)."""
+    """Package version and hash of the package's sources (the kernel cache's key). The hash is
+    read back from the kernel cache's memo while no module changed (hashing the sources again
+    takes about 0.3 s, which every worker paid on its first point, after its timing)."""
     from testbed import __version__
-    from testbed.kernel_cache import kernel_sources_digest
+    from testbed.kernel_cache import PACKAGE_ROOT, _memo_path, kernel_sources_digest
 
-    return {"version": __version__, "source_hash": kernel_sources_digest()}
+    try:
+        memo = _memo_path()
+    except (OSError, RuntimeError):  # no home folder to keep it in: hash the sources
+        memo = None
+    return {"version": __version__, "source_hash": kernel_sources_digest(PACKAGE_ROOT, memo)}
 
 
 def _worker_name() -> str:

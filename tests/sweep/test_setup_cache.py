@@ -80,3 +80,17 @@ def test_the_memo_lets_the_oldest_go(fresh, monkeypatch):
     static_cache.memo(("b",), lambda: pytest.fail("b was kept"))  # a hit refreshes b
     static_cache.memo(("d",), lambda: np.zeros(3))
     assert list(fresh) == [("b",), ("d",)]
+
+
+def test_code_version_reads_the_source_hash_the_kernel_cache_keeps(tmp_path, monkeypatch):
+    from testbed import kernel_cache
+    from testbed.sweep.execute import code_version
+
+    monkeypatch.setenv(kernel_cache.CACHE_ENV, str(tmp_path))
+    full = kernel_cache.kernel_sources_digest()  # every kernel module hashed afresh
+    memo = kernel_cache._memo_path()
+    assert code_version.__wrapped__()["source_hash"] == full and memo.is_file()  # hashed, and kept
+    memo.write_text(memo.read_text().replace(full, "0" * 16))
+    assert code_version.__wrapped__()["source_hash"] == "0" * 16  # read back, not hashed again
+    memo.write_text('{"key": "stale", "digest": "' + "0" * 16 + '"}')
+    assert code_version.__wrapped__()["source_hash"] == full  # a memo of other sources is not used
