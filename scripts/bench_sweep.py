@@ -13,6 +13,13 @@ Parts (``--part``, default all):
 - ``overhead``: ``--tasks`` short points (ideal vision, 0.2 s emulated) on one worker; the
   per-task overhead is (streaming wall - sum of the points' wall on the worker) / tasks.
   Target <= 0.2 s.
+- ``accounting``: where a worker's run goes: ``--seeds`` seeds of each of the reproduction's
+  two experiments run as a worker runs them (:func:`testbed.sweep.execute.run_point`: frames
+  rendered inline), in this process after one warm-up run, new seeds each time (so the renderer's
+  per-seed static images are drawn, as in a sweep of many seeds); processor time of the point's
+  thread split into set-up (scenario, robots, camera and its static images, localiser), frames
+  rendered, frames localised, the rest of the loop (robots, controller, log) and the end (report).
+  Not part of ``all``.
 - ``thousand``: 1000 points with ``--vision ideal`` (``--duration`` s each) through the command
   line in its own process group; Ctrl-C (SIGINT to the group) after ``--interrupt-after`` s, then
   the same command again. Checks that the second run skips every point the first kept, that
@@ -98,6 +105,59 @@ def overhead(tasks: int, tmp: Path) -> dict:
             "load": [load0, load_average()]}
 
 
+def accounting(seeds: int, first_seed: int = 1000) -> dict:
+    """Processor time of a worker-style run by part (see the module docstring); per run, seconds."""
+    from testbed.loop import rendered, runner
+    from testbed.sweep.execute import run_point, tasks_of
+    from testbed.sweep.study import base_scenarios, make_study
+
+    spent: dict = {}
+    patched = []
+
+    def timed(owner, name, part):
+        original = getattr(owner, name)
+
+        def wrapper(*args, **kwargs):
+            t = time.thread_time()
+            try:
+                return original(*args, **kwargs)
+            finally:
+                spent[part] = spent.get(part, 0.0) + time.thread_time() - t
+
+        patched.append((owner, name, original))
+        setattr(owner, name, wrapper)
+
+    timed(rendered.RenderedVision, "render", "render")
+    timed(rendered.RenderedVision, "locate", "locate")
+    timed(runner.ClosedLoop, "run", "loop")
+    out = {"load": [load_average()]}
+    try:
+        for name, extra in (("paper-static", {}), ("paper-rotating", {"duration": 45.0})):
+            study = make_study(name, name=name, vision="localiser", robots="emulated", fixed=extra,
+                               seeds=tuple(range(first_seed, first_seed + seeds + 1)))
+            tasks = list(tasks_of(study, Path(tempfile.gettempdir()), base_scenarios(study), set()))
+            run_point({**tasks[0], "overrides": {**tasks[0]["overrides"], "duration": 1.0}})  # kernels loaded
+            totals: dict = {}
+            for task in tasks[1:]:
+                spent.clear()
+                t = time.thread_time()
+                result = run_point(task)
+                thread = time.thread_time() - t
+                loop = spent.get("loop", 0.0)
+                parts = {"thread_cpu": thread, "process_cpu": result["point_cpu_s"], "wall": result["point_wall_s"],
+                         "render": spent.get("render", 0.0), "locate": spent.get("locate", 0.0),
+                         "loop_rest": loop - spent.get("render", 0.0) - spent.get("locate", 0.0),
+                         "setup_and_end": thread - loop}
+                for key, value in parts.items():
+                    totals[key] = totals.get(key, 0.0) + value
+            out[name] = {key: value / seeds for key, value in totals.items()}
+    finally:
+        for owner, name, original in patched:
+            setattr(owner, name, original)
+    out["load"].append(load_average())
+    return out
+
+
 def _watch(process: subprocess.Popen, samples: list, stop_after: float | None) -> int:
     import psutil
 
@@ -172,8 +232,9 @@ def private_kernel_cache(root: Path) -> str:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--part", choices=("all", "reproduction", "overhead", "thousand"), default="all")
-    parser.add_argument("--seeds", type=int, default=20, help="seeds per experiment in 'reproduction'")
+    parser.add_argument("--part", choices=("all", "reproduction", "overhead", "thousand", "accounting"), default="all")
+    parser.add_argument("--seeds", type=int, default=20,
+                        help="seeds per experiment in 'reproduction' (and in 'accounting', default 5 there)")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--tasks", type=int, default=40, help="points in 'overhead'")
     parser.add_argument("--duration", type=float, default=5.0, help="emulated seconds per point in 'thousand'")
@@ -204,6 +265,16 @@ def main() -> int:
                   f"failed {r['failed']}; per run: serial {r['serial_wall_per_run_s']:.2f} s wall, "
                   f"{r['serial_cpu_per_run_s']:.2f} s CPU; on a worker {r['sweep_wall_per_run_on_worker_s']:.2f} s wall, "
                   f"{r['sweep_cpu_per_run_s']:.2f} s CPU; load {' -> '.join(r['load'])}", flush=True)
+        if args.part == "accounting":
+            seeds = 5 if "--seeds" not in sys.argv else args.seeds
+            results["accounting"] = r = accounting(seeds)
+            for name in ("paper-static", "paper-rotating"):
+                a = r[name]
+                print(f"accounting {name} ({seeds} runs, frames rendered inline): thread CPU {a['thread_cpu']:.3f} s "
+                      f"(process {a['process_cpu']:.3f} s, wall {a['wall']:.3f} s) = set-up and end "
+                      f"{a['setup_and_end']:.3f} + render {a['render']:.3f} + localise {a['locate']:.3f} + rest of "
+                      f"the loop {a['loop_rest']:.3f} s per run", flush=True)
+            print(f"accounting: load {' -> '.join(r['load'])}", flush=True)
         if args.part in ("all", "thousand"):
             results["thousand"] = r = thousand(args.duration, args.interrupt_after, args.workers, tmp, args.cell_seeds)
             for i, run in enumerate(r["runs"]):

@@ -209,6 +209,9 @@ def warp_texture_into(padded, maps, count, out, reach):
     flat_out = out.ravel()
     for q in range(flat_out.shape[0]):
         flat_out[q] = 0.0
+    fus = np.empty(pw, dtype=np.float32)
+    fvs = np.empty(pw, dtype=np.float32)
+    cells = np.empty(pw, dtype=np.int32)
     for j in range(count):
         h = maps[j]
         # Affine where the third row changes w by less than 1e-9 over the patch (a camera looking
@@ -239,11 +242,29 @@ def warp_texture_into(padded, maps, count, out, reach):
                 if xb <= xa:
                     continue
                 span = row[xa:xb]
-                for x in range(xb - xa):
+                # Two passes, the same arithmetic as _bilinear: the sample positions, their cells and
+                # fractions first (a loop that vectorises), then the texel reads and blends.
+                # Positions are clamped to >= 0, so int32 truncation is _bilinear's uint32 one.
+                m = xb - xa
+                for x in range(m):
                     step = np.float32(xa + x)
                     u = min(max(u0 + du * step, zero), top)
                     v = min(max(v0 + dv * step, zero), top)
-                    span[x] += _bilinear(flat, n, u, v)
+                    j0 = np.int32(u)
+                    i0 = np.int32(v)
+                    fus[x] = u - np.float32(j0)
+                    fvs[x] = v - np.float32(i0)
+                    cells[x] = i0 * np.int32(n) + j0
+                for x in range(m):
+                    k = cells[x]
+                    fu = fus[x]
+                    a0 = flat[k]
+                    a1 = flat[k + 1]
+                    b0 = flat[k + n]
+                    b1 = flat[k + n + 1]
+                    a = a0 + fu * (a1 - a0)
+                    b = b0 + fu * (b1 - b0)
+                    span[x] += a + fvs[x] * (b - a)
             else:
                 for x in range(pw):
                     w = 1.0 / (sw + h[2, 0] * x)
