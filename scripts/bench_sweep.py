@@ -15,8 +15,8 @@ Parts (``--part``, default all):
   Target <= 0.2 s.
 - ``accounting``: where a worker's run goes: ``--seeds`` seeds of each of the reproduction's
   two experiments run as a worker runs them (:func:`testbed.sweep.execute.run_point`: frames
-  rendered inline), in this process after one warm-up run, new seeds each time (so the renderer's
-  per-seed static images are drawn, as in a sweep of many seeds); processor time of the point's
+  rendered inline), in this process after one warm-up run, with an empty disk cache of the renderer's
+  static images (each seed's are drawn, as in a sweep of more seeds than it keeps); processor time of the point's
   thread split into set-up (scenario, robots, camera and its static images, localiser), frames
   rendered, frames localised, the rest of the loop (robots, controller, log) and the end (report).
   Not part of ``all``.
@@ -127,14 +127,22 @@ def accounting(seeds: int, first_seed: int = 1000) -> dict:
         patched.append((owner, name, original))
         setattr(owner, name, wrapper)
 
+    # A disk cache of the renderer's static images of its own, empty: every run draws its seed's
+    # images, as in a sweep of more seeds than that cache keeps (static_cache.KEEP_FILES).
+    from testbed.camera import static_cache
+
+    images = Path(tempfile.mkdtemp(prefix="bench-sweep-images-"))
+    patched.append((static_cache, "folder", static_cache.folder))
+    static_cache.folder = lambda: images
     timed(rendered.RenderedVision, "render", "render")
     timed(rendered.RenderedVision, "locate", "locate")
     timed(runner.ClosedLoop, "run", "loop")
     out = {"load": [load_average()]}
     try:
-        for name, extra in (("paper-static", {}), ("paper-rotating", {"duration": 45.0})):
+        for index, (name, extra) in enumerate((("paper-static", {}), ("paper-rotating", {"duration": 45.0}))):
+            first = first_seed + 500 * index  # seeds of their own: the two share a camera
             study = make_study(name, name=name, vision="localiser", robots="emulated", fixed=extra,
-                               seeds=tuple(range(first_seed, first_seed + seeds + 1)))
+                               seeds=tuple(range(first, first + seeds + 1)))
             tasks = list(tasks_of(study, Path(tempfile.gettempdir()), base_scenarios(study), set()))
             run_point({**tasks[0], "overrides": {**tasks[0]["overrides"], "duration": 1.0}})  # kernels loaded
             totals: dict = {}
@@ -154,6 +162,9 @@ def accounting(seeds: int, first_seed: int = 1000) -> dict:
     finally:
         for owner, name, original in patched:
             setattr(owner, name, original)
+        import shutil
+
+        shutil.rmtree(images, ignore_errors=True)
     out["load"].append(load_average())
     return out
 
