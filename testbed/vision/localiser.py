@@ -13,7 +13,9 @@
    marker centre in arena coordinates: because the fit is done on the plane, the centre is free
    of the ellipse-centre bias of perspective (the centre of a circle's image is not the centre
    of the image ellipse) and of the parallax of the raised marker. The heading is read from the
-   code ring sampled on the same plane, so it is in the arena frame.
+   code ring sampled on the same plane, so it is in the arena frame; the fit of the decoded
+   code's blurred profile (marker_measurement.fit_code_pose) then gives the heading and moves a
+   robot's centre by the offset its code's edges show.
 
 Without a floor homography the localiser reports pixel coordinates (ellipse centres) and the
 heading in the image (counter-clockwise as displayed).
@@ -616,13 +618,27 @@ class Localiser:
             rms[lm] = rms0
         use = np.flatnonzero(robot | landmark)
         # the heading from the signed steps at the decoded code's own sector edges
-        # (marker_measurement.refine_rotation)
+        # (marker_measurement.refine_rotation), then from the fit of the blurred code
         rotation = readings.rotation.copy()
         if len(use):
             values = detector.sample(gray, to_pixels(detector._PATTERN_LOCAL)[use])
             code = values[:, detector._N_RING:detector._N_RING + detector._N_CODE].reshape(len(use), markers.CODE_RINGS, -1, detector.CODE_SAMPLES)
             rows = np.where(readings.kind[use] == LANDMARK, len(markers.ROBOT_IDS), 0) + readings.ids[use]
-            rotation[use] = detector.refine_rotations(code.mean(axis=2), rows, readings.rotation[use])
+            rings = code.mean(axis=2)
+            stride = marker_measurement.CODE_FIT_STRIDE
+            fit_rings = rings.reshape(len(use), markers.CODE_RINGS, -1, stride).mean(axis=3)
+            rotation[use] = detector.refine_rotations(rings, rows, readings.rotation[use])
+            # then the rotation and centre that best explain the blurred code (robots' centres only)
+            for k, i in enumerate(use):
+                fit_ok, rot, dx, dy = marker_measurement.fit_code_pose(
+                    np.ascontiguousarray(fit_rings[k], dtype=np.float64), marker_measurement.CODE_RING_RHOS,
+                    marker_measurement.CODE_RING_EDGES, marker_measurement.tables().rotated_t, int(rows[k]),
+                    float(rotation[i]), marker_measurement.PHI_TABLE, marker_measurement.PDF_TABLE,
+                    np.full(2, np.nan))
+                if fit_ok:
+                    rotation[i] = rot
+                    if readings.kind[i] == ROBOT and self.bias_correction:
+                        xy[i] -= np.array([dx, dy]) * r_pattern[i]
         m_per_px = self._metres_per_pixel(z)
         conf = (np.clip(readings.margin / 0.35, 0.0, 1.0) * np.exp(-((rms / m_per_px / 0.6) ** 2))
                 * np.where(readings.bit_errors > 0, 0.6, 1.0))

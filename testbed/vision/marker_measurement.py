@@ -1491,6 +1491,322 @@ def refine_rotation(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, 
     return math.atan2(math.sin(out), math.cos(out))
 
 
+# ----------------------------------------------------------------------------- code pose fit
+#: The matched fit of the decoded code (fit_code_pose): Gauss-Newton steps, the blur it starts
+#: from (Gaussian sigma, disc radii; 1.3 px at 640x480's 10 px disc) and the range it may take,
+#: the prior on the centre offset (disc radii; the edge fit's error is 0.02 at 640x480 under
+#: blur, 0.003 at 720p: wide enough that the code decides), the largest centre offset and
+#: rotation change it may apply (beyond them the fit is taken as lost: a cable, another robot's
+#: edge or a motion smear across the code), and the factor on the residual variance for the
+#: correlation of neighbouring samples (112 a ring, 2-3 a pixel at 640x480).
+CODE_FIT_STEPS = 4
+#: Neighbouring code samples averaged into one sample of the fit (112 a ring is 2-3 a pixel at
+#: 640x480, about 1.2 at 1080p: pairs halve the fit's time for no measurable loss).
+CODE_FIT_STRIDE = 2
+#: A step below this (rad; disc radii) in the rotation and both offsets ends the fit early.
+CODE_FIT_CONVERGED = 2e-4
+CODE_FIT_SIGMA = 0.13
+CODE_FIT_SIGMA_RANGE = (0.03, 0.3)
+CODE_FIT_CENTRE_PRIOR = 0.03
+CODE_FIT_MAX_OFFSET = 0.06
+CODE_FIT_MAX_TURN = 0.1
+CODE_FIT_CORRELATED = 3.0
+#: Residuals beyond this many times the fit's RMS residual count less (Huber weights).
+CODE_FIT_HUBER = 2.0
+#: Tables of the standard normal's distribution and density for the fit (x from -PHI_RANGE to
+#: PHI_RANGE in PHI_STEPS steps, read with linear interpolation: within 1e-5 of math.erf).
+PHI_RANGE = 6.0
+PHI_STEPS = 1536
+_PHI_X = np.linspace(-PHI_RANGE, PHI_RANGE, PHI_STEPS + 1)
+PHI_TABLE = np.array([0.5 * (1.0 + math.erf(x / math.sqrt(2.0))) for x in _PHI_X])
+PDF_TABLE = np.exp(-0.5 * _PHI_X * _PHI_X) / math.sqrt(2.0 * math.pi)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _normal(x, cdf, pdf):
+    """(Phi(x), phi(x)) of the standard normal, from the tables cdf, pdf (PHI_TABLE, PDF_TABLE)."""
+    pos = (x + PHI_RANGE) * (PHI_STEPS / (2.0 * PHI_RANGE))
+    if pos <= 0.0:
+        return 0.0, 0.0
+    if pos >= PHI_STEPS:
+        return 1.0, 0.0
+    i = int(pos)
+    f = pos - i
+    return cdf[i] + f * (cdf[i + 1] - cdf[i]), pdf[i] + f * (pdf[i + 1] - pdf[i])
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _solve_small(a, b):
+    """x of a x = b for a small symmetric positive definite a (n, n), by Cholesky; nan if not."""
+    n = b.shape[0]
+    low = np.zeros((n, n))
+    for i in range(n):
+        for j in range(i + 1):
+            s = a[i, j]
+            for k in range(j):
+                s -= low[i, k] * low[j, k]
+            if i == j:
+                if not s > 0.0:
+                    return np.full(n, np.nan)
+                low[i, i] = math.sqrt(s)
+            else:
+                low[i, j] = s / low[j, j]
+    y = np.empty(n)
+    for i in range(n):
+        s = b[i]
+        for k in range(i):
+            s -= low[i, k] * y[k]
+        y[i] = s / low[i, i]
+    x = np.empty(n)
+    for i in range(n - 1, -1, -1):
+        s = y[i]
+        for k in range(i + 1, n):
+            s -= low[k, i] * x[k]
+        x[i] = s / low[i, i]
+    return x
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def fit_code_pose(q, ring_rhos, ring_edges, rotated_t, row, rotation, cdf, pdf, chord):
+    """The rotation (rad, in (-pi, pi]) and centre offset (dx, dy; disc radii, on the marker
+    plane: where the sampling centre lies from the printed one) of a decoded pattern that best
+    explain its code rings: (ok, rotation, dx, dy).
+
+    q (CODE_RINGS, S): each code ring's grey values (the mean over its sampling radii) at the
+    angles (j + 0.5) 2 pi / S from the sampling centre; ring_rhos (CODE_RINGS,): the rings'
+    middle radii, ring_edges (CODE_RINGS + 1,): their edges (disc radii); rotated_t, row: the
+    code table and the decoded row (:func:`read_pattern`); rotation: the start (rad, e.g.
+    :func:`refine_rotation`'s); cdf, pdf: PHI_TABLE, PDF_TABLE; chord (2,): a cable's line across
+    the marker (:func:`margin_chord`), whose samples within CABLE_HALF_WIDTH are left out (a
+    distance of nan: no cable).
+
+    The model of ring g is a_g + b_g M_g: M_g the decoded code, each cell a box in radius and
+    angle, blurred by a Gaussian of sigma s (disc radii) as in :func:`blur_models` (the other
+    ring's cells reach it through the radial blur), and seen from a centre off by (dx, dy): a
+    sample at angle t then sees the printed angle t + (-dx sin t + dy cos t) / rho. Gauss-Newton
+    on (a_g, b_g, rotation, dx, dy, s) from the start, with a weak prior (CODE_FIT_CENTRE_PRIOR)
+    on the offset. Against the signed steps at the sector edges (refine_rotation) this is the
+    least-squares fit of the whole blurred profile, so every sample counts by how much it tells;
+    and it takes out the centre's error, which leaks into the edge angles as
+    (d x edge direction) / rho and, with the few colour changes of one code, does not cancel:
+    at 640x480 under blur that leak was most of the heading error, while the code's edges place
+    the centre 3x better than the disc's edge fit there. ok is False where the fit moves the
+    centre by more than CODE_FIT_MAX_OFFSET or the rotation by more than CODE_FIT_MAX_TURN, or
+    fails.
+    """
+    rings, samples = q.shape
+    if rings != 2:
+        return False, rotation, 0.0, 0.0  # (the model below is written out for two code rings)
+    n_bits = rotated_t.shape[0] // rings
+    col = row * n_bits
+    sector = 2.0 * math.pi / n_bits
+    step = 2.0 * math.pi / samples
+    n_par = 2 * rings + 4  # a_g, b_g per ring, then rotation, dx, dy, sigma
+    # colour changes: delta[h, k] at boundary k (between sectors k - 1 and k), cells[h, b]
+    cells = np.empty((rings, n_bits))
+    delta = np.empty((rings, n_bits))
+    for h in range(rings):
+        for b in range(n_bits):
+            cells[h, b] = rotated_t[h * n_bits + b, col]
+    for h in range(rings):
+        for b in range(n_bits):
+            delta[h, b] = cells[h, b] - cells[h, (b - 1) % n_bits]
+    sin_t = np.empty(samples)
+    cos_t = np.empty(samples)
+    for j in range(samples):
+        sin_t[j] = math.sin((j + 0.5) * step)
+        cos_t[j] = math.cos((j + 0.5) * step)
+    cable = np.zeros((rings, samples), np.bool_)
+    kept = rings * samples
+    if chord[1] == chord[1]:
+        for g in range(rings):
+            for j in range(samples):
+                cable[g, j] = _near_chord(ring_rhos[g], (j + 0.5) * step, chord)
+                kept -= cable[g, j]
+    psi, dx, dy, sigma = rotation, 0.0, 0.0, CODE_FIT_SIGMA
+    spread = math.inf
+    a = np.zeros(rings)
+    b = np.zeros(rings)
+    rad = np.empty((rings, rings))
+    drad = np.empty((rings, rings))
+    model = np.empty((rings, samples))
+    d_t = np.empty((rings, samples))  # dM / d(printed angle)
+    d_s = np.empty((rings, samples))  # dM / d sigma
+    jtj = np.empty((n_par, n_par))
+    jtr = np.empty(n_par)
+    jac = np.empty(6)
+    cols = np.empty(6, np.int64)
+    for p1 in range(4):
+        cols[2 + p1] = 2 * rings + p1
+    for it in range(CODE_FIT_STEPS + 1):
+        for g in range(rings):
+            for h in range(rings):
+                u1 = (ring_edges[h + 1] - ring_rhos[g]) / sigma
+                u0 = (ring_edges[h] - ring_rhos[g]) / sigma
+                p1, f1 = _normal(u1, cdf, pdf)
+                p0, f0 = _normal(u0, cdf, pdf)
+                rad[g, h] = p1 - p0
+                drad[g, h] = -(f1 * u1 - f0 * u0) / sigma
+        for g in range(rings):
+            rho = ring_rhos[g]
+            scale = rho / sigma
+            for j in range(samples):
+                ta = (j + 0.5) * step + (-dx * sin_t[j] + dy * cos_t[j]) / rho - psi
+                ta -= math.floor(ta / (2.0 * math.pi)) * (2.0 * math.pi)
+                sb = int(ta / sector)
+                if sb >= n_bits:
+                    sb = n_bits - 1
+                # each ring's cells: the sector's colour, then the blurred steps at the four
+                # nearest boundaries (each Phi and phi once for both rings: the boundaries are
+                # the same angles)
+                v0 = cells[0, sb]
+                v1 = cells[1, sb]
+                dv0 = dv1 = sv0 = sv1 = 0.0
+                for kk in range(sb - 1, sb + 3):
+                    kb = kk + n_bits if kk < 0 else (kk - n_bits if kk >= n_bits else kk)
+                    d0 = delta[0, kb]
+                    d1 = delta[1, kb]
+                    if d0 == 0.0 and d1 == 0.0:
+                        continue
+                    x = (ta - kk * sector) * scale
+                    p, f = _normal(x, cdf, pdf)
+                    p -= 1.0 if kk <= sb else 0.0
+                    fs = f * scale
+                    fx = -f * x / sigma
+                    v0 += d0 * p
+                    v1 += d1 * p
+                    dv0 += d0 * fs
+                    dv1 += d1 * fs
+                    sv0 += d0 * fx
+                    sv1 += d1 * fx
+                model[g, j] = rad[g, 0] * v0 + rad[g, 1] * v1
+                d_t[g, j] = rad[g, 0] * dv0 + rad[g, 1] * dv1
+                d_s[g, j] = drad[g, 0] * v0 + drad[g, 1] * v1 + rad[g, 0] * sv0 + rad[g, 1] * sv1
+        if it == 0:
+            # the gains and offsets alone at the start (a linear fit per ring)
+            for g in range(rings):
+                s0 = s1 = s2 = t0 = t1 = 0.0
+                for j in range(samples):
+                    if cable[g, j]:
+                        continue
+                    s0 += 1.0
+                    s1 += model[g, j]
+                    s2 += model[g, j] * model[g, j]
+                    t0 += q[g, j]
+                    t1 += q[g, j] * model[g, j]
+                det = s0 * s2 - s1 * s1
+                if not det > 1e-9:
+                    return False, rotation, 0.0, 0.0
+                b[g] = (s0 * t1 - s1 * t0) / det
+                a[g] = (t0 - b[g] * s1) / s0
+            continue
+        jtj[:, :] = 0.0
+        jtr[:] = 0.0
+        sse = 0.0
+        # Huber weights from the last step's residual scale (none in the first): a cable or
+        # another body across the code ring leaves a band of samples far off the model
+        cut = CODE_FIT_HUBER * spread if it > 1 else math.inf
+        for g in range(rings):
+            rho = ring_rhos[g]
+            for j in range(samples):
+                if cable[g, j]:
+                    continue
+                r = q[g, j] - a[g] - b[g] * model[g, j]
+                sse += r * r
+                w = 1.0 if abs(r) <= cut else cut / abs(r)
+                # (the Jacobian's row is zero but for ring g's gain and offset and the four shared
+                # parameters: only those products are summed)
+                bd = b[g] * d_t[g, j]
+                jac[0] = 1.0
+                jac[1] = model[g, j]
+                jac[2] = -bd
+                jac[3] = -bd * sin_t[j] / rho
+                jac[4] = bd * cos_t[j] / rho
+                jac[5] = b[g] * d_s[g, j]
+                cols[0] = 2 * g
+                cols[1] = 2 * g + 1
+                for p1 in range(6):
+                    wj = w * jac[p1]
+                    c1 = cols[p1]
+                    jtr[c1] += wj * r
+                    for p2 in range(p1 + 1):
+                        jtj[c1, cols[p2]] += wj * jac[p2]
+        for p1 in range(n_par):
+            for p2 in range(p1):
+                jtj[p2, p1] = jtj[p1, p2]  # (the columns are in ascending order: the lower triangle is summed)
+        spread = math.sqrt(sse / max(kept, 1))
+        # the prior on the offset, against the residual variance (neighbouring samples correlate)
+        var = CODE_FIT_CORRELATED * sse / max(kept - n_par, 1)
+        lam = var / (CODE_FIT_CENTRE_PRIOR * CODE_FIT_CENTRE_PRIOR)
+        jtj[2 * rings + 1, 2 * rings + 1] += lam
+        jtj[2 * rings + 2, 2 * rings + 2] += lam
+        jtr[2 * rings + 1] -= lam * dx
+        jtr[2 * rings + 2] -= lam * dy
+        jtj[2 * rings + 3, 2 * rings + 3] += 1e-9 + 1e-6 * jtj[2 * rings + 3, 2 * rings + 3]
+        x = _solve_small(jtj, jtr)
+        if not np.isfinite(x).all():
+            return False, rotation, 0.0, 0.0
+        for g in range(rings):
+            a[g] += x[2 * g]
+            b[g] += x[2 * g + 1]
+        psi += x[2 * rings]
+        dx += x[2 * rings + 1]
+        dy += x[2 * rings + 2]
+        sigma = min(max(sigma + x[2 * rings + 3], CODE_FIT_SIGMA_RANGE[0]), CODE_FIT_SIGMA_RANGE[1])
+        turn = math.atan2(math.sin(psi - rotation), math.cos(psi - rotation))
+        if abs(turn) > CODE_FIT_MAX_TURN or math.hypot(dx, dy) > CODE_FIT_MAX_OFFSET:
+            return False, rotation, 0.0, 0.0
+        if abs(x[2 * rings]) < CODE_FIT_CONVERGED and abs(x[2 * rings + 1]) < CODE_FIT_CONVERGED \
+                and abs(x[2 * rings + 2]) < CODE_FIT_CONVERGED:
+            break
+    ok = True
+    for g in range(rings):
+        ok = ok and b[g] > 0.0  # (the code's own colours, not their inverse)
+    if not ok:
+        return False, rotation, 0.0, 0.0
+    return True, math.atan2(math.sin(psi), math.cos(psi)), dx, dy
+
+
+#: Edges of the code rings (disc radii): inner ring from the first to the second, outer from the
+#: second to the third.
+CODE_RING_EDGES = np.array([INNER_RING_RHO, SPLIT_RHO, CODE_OUTER_RHO])
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def code_rings(values, base, n_code_rhos, rings, samples, q):
+    """Fill q (rings, samples // CODE_FIT_STRIDE) with each code ring's grey values, the mean
+    over its sampling radii and over each CODE_FIT_STRIDE neighbouring angles, from a pattern's
+    values (``samples`` a ring, the code's from ``base`` on, inner ring's radii first;
+    :func:`read_pattern`)."""
+    per_ring = n_code_rhos // rings
+    for g in range(rings):
+        for j in range(samples // CODE_FIT_STRIDE):
+            acc = 0.0
+            for r in range(g * per_ring, (g + 1) * per_ring):
+                for i in range(CODE_FIT_STRIDE):
+                    acc += values[base + r * samples + j * CODE_FIT_STRIDE + i]
+            q[g, j] = acc / (per_ring * CODE_FIT_STRIDE)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def fitted_pose(values, n_rings, ring_len, n_code_rhos, rotated_t, row, rotation, q):
+    """(ok, rotation, dx, dy) of :func:`fit_code_pose` on a pattern's values (:func:`read_pattern`'s
+    layout), q (CODE_RINGS, S) its scratch."""
+    base = n_rings * ring_len
+    samples = q.shape[1] * CODE_FIT_STRIDE
+    code_rings(values, base, n_code_rhos, q.shape[0], samples, q)
+    # a cable across the card (margin_chord): its samples are left out of the fit
+    chord = np.full(2, np.nan)
+    margin_base = base + n_code_rhos * samples
+    if values.shape[0] > margin_base:
+        scratch = np.empty(ring_len)
+        white = _median_of(values[:ring_len], scratch)
+        black = _median_of(values[2 * ring_len:3 * ring_len], scratch)
+        if not margin_chord(values[margin_base:], black, white - black, chord):
+            chord[1] = np.nan
+    return fit_code_pose(q, CODE_RING_RHOS, CODE_RING_EDGES, rotated_t, row, rotation, PHI_TABLE, PDF_TABLE, chord)
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
 def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays, min_step,
                     k, dist, to_plane, to_norm, to_floor, pattern_local, n_rings, ring_len, n_code_rhos,
@@ -1527,6 +1843,7 @@ def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays
     qw = np.empty(2 * rays)
     qg = np.empty(2 * rays)
     values = np.empty(pattern_local.shape[0])
+    q = np.empty((rotated.shape[0] // sector_centres.shape[0], edge_cos.shape[0] // CODE_FIT_STRIDE))
     e = np.empty(5)
     use = np.zeros(m, np.bool_)
     kind = np.full(m, -1, np.int64)
@@ -1571,6 +1888,14 @@ def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays
                 continue
         rotation = refine_rotation(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sector_centres, rotated,
                                    row, rotation)
+        # the rotation and the centre that best explain the blurred code (fit_code_pose); a
+        # landmark's centre stays its floor fit's
+        fit_ok, fit_rotation, dx, dy = fitted_pose(values, n_rings, ring_len, n_code_rhos, rotated, row, rotation, q)
+        if fit_ok:
+            rotation = fit_rotation
+            if kd == 0:
+                cx -= dx * r_out
+                cy -= dy * r_out
         use[i] = True
         kind[i] = kd
         ids[i] = code_ids[row]
@@ -1689,6 +2014,7 @@ def read_robots_at(gray, pixels, k, dist, to_plane, to_norm, pattern_local, n_ri
     """
     m = pixels.shape[0]
     values = np.empty(pattern_local.shape[0])
+    q = np.empty((rotated.shape[0] // sector_centres.shape[0], edge_cos.shape[0] // CODE_FIT_STRIDE))
     use = np.zeros(m, np.bool_)
     kind = np.full(m, -1, np.int64)
     ids = np.full(m, -1, np.int64)
@@ -1707,6 +2033,11 @@ def read_robots_at(gray, pixels, k, dist, to_plane, to_norm, pattern_local, n_ri
             continue
         rotation = refine_rotation(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sector_centres, rotated,
                                    row, rotation)
+        fit_ok, fit_rotation, dx, dy = fitted_pose(values, n_rings, ring_len, n_code_rhos, rotated, row, rotation, q)
+        if fit_ok:
+            rotation = fit_rotation
+            cx -= dx * robot_radius
+            cy -= dy * robot_radius
         use[i] = True
         kind[i] = 0
         ids[i] = code_ids[row]

@@ -172,3 +172,79 @@ def test_reading_without_an_edge_fit_finds_nothing_off_the_markers():
             assert ids[0] == c["robot_id"] and np.hypot(*(poses[0, :2] - c["pose"][:2])) < 1e-3
             read += 1
     assert read >= len(CASES) // 2
+
+
+def test_heading_of_small_blurred_markers_comes_from_the_fitted_code():
+    """Over the crops' markers the heading error is at most 0.45 deg RMS and 0.25 deg in median
+    (0.35 and 0.16 measured).
+
+    The heading comes from marker_measurement.fit_code_pose, the least-squares fit of the
+    decoded code's blurred profile with the centre's offset. The signed steps at the sector
+    edges (refine_rotation), read about the edge fit's centre, gave 0.80 deg RMS and 0.42 deg
+    in median on these crops: at a 10 px disc 0.5 mm of centre error moves an edge of the code
+    ring by about 2 deg, and the few colour changes of one code do not cancel it.
+    """
+    heading = []
+    for i in range(len(CASES)):
+        c = _crop(i)
+        calib = _calibration(c)
+        settings = dataclasses.replace(detector.for_light(DetectorSettings(**radius_settings(calib)),
+                                                          float(c["white"])), light_reference=0.0)
+        detections = Localiser(calib, settings, tracking=False).locate(c["image"])
+        k = int(np.flatnonzero(c["ids"] == c["robot_id"])[0])
+        pose = detections.poses[detections.ids.tolist().index(int(c["robot_id"]))]
+        heading.append(np.degrees(np.angle(np.exp(1j * (pose[2] - c["poses"][k, 2])))))
+    assert np.sqrt(np.mean(np.square(heading))) <= 0.45, heading
+    assert np.median(np.abs(heading)) <= 0.25, heading
+
+
+def _coded_marker(centre, radius, cells, rotation, size=(48, 48), sigma=1.5, noise=2.0, seed=0):
+    """A robot marker of ``radius`` px with the code cells (CODE_RINGS, CODE_BITS) +-1 (+1
+    white), sector b of each ring from rotation + b 2 pi / CODE_BITS (rad, counter-clockwise in
+    (x, y) pixels), 4x super-sampled, blurred and with noise: float (H, W)."""
+    import cv2
+
+    k = 4
+    h, w = size
+    yy, xx = np.mgrid[:h * k, :w * k]
+    dx = (xx + 0.5) / k - 0.5 - centre[0]
+    dy = (yy + 0.5) / k - 0.5 - centre[1]
+    rho = np.hypot(dx, dy) / radius
+    n_bits = cells.shape[1]
+    sector = (np.floor((np.arctan2(dy, dx) - rotation) / (2 * np.pi / n_bits)) % n_bits).astype(int)
+    img = np.full(rho.shape, 200.0)
+    img[rho < 1.0] = 40.0
+    for ring, (lo, hi) in enumerate([(detector.INNER_RING_RHO, detector.SPLIT_RHO),
+                                     (detector.SPLIT_RHO, detector.CODE_OUTER_RHO)]):
+        band = (rho >= lo) & (rho < hi)
+        img[band] = np.where(cells[ring][sector[band]] > 0, 200.0, 40.0)
+    img[rho < detector.CENTRE_RHO] = 200.0
+    img = cv2.GaussianBlur(img.reshape(h, k, w, k).mean(axis=(1, 3)), (0, 0), sigma)
+    return img + np.random.default_rng(seed).normal(0.0, noise, img.shape)
+
+
+@pytest.mark.parametrize("robot_id, offset", [(17, (0.2, 0.5)), (0, (0.5, -0.3)), (0, (0.2, 0.5)), (4, (0.2, 0.5))])
+def test_fitted_code_gives_rotation_and_centre_of_a_small_blurred_marker(robot_id, offset):
+    # a 10 px disc (640x480) under 1.5 px of blur with noise, read about a centre 0.5-0.6 px off
+    # (the edge fit's error there): the fit of the blurred code finds the offset within 0.1 px
+    # and the rotation within 0.45 deg (0.0-0.37 measured), where the signed steps at the
+    # sector edges, read about that centre, are 0.9-1.8 deg off (robot 17 has the fewest
+    # colour changes)
+    from testbed.vision import marker_measurement as mm
+
+    t = mm.tables()
+    row = int(np.flatnonzero((t.kinds == detector.ROBOT) & (t.ids == robot_id))[0])
+    n_bits = t.sector_centres.shape[0]
+    cells = t.rotated_t[:, row * n_bits].reshape(-1, n_bits)
+    radius, rotation, centre = 10.0, 0.7, np.array([23.4, 24.1])
+    gray = _coded_marker(centre, radius, cells, rotation)
+    start = centre + np.array(offset)
+    values = mm.sample_points(gray, start + t.local * radius)
+    stepped = mm.refine_rotation(values, t.n_rings, t.ring_len, t.n_code_rhos, t.edge_cos, t.edge_sin,
+                                 t.sector_centres, t.rotated_t, row, rotation + 0.01)
+    q = np.empty((t.rotated_t.shape[0] // n_bits, t.edge_cos.shape[0] // mm.CODE_FIT_STRIDE))
+    ok, fitted, dx, dy = mm.fitted_pose(values, t.n_rings, t.ring_len, t.n_code_rhos, t.rotated_t, row, stepped, q)
+    assert ok
+    assert abs(np.degrees(fitted - rotation)) < 0.45
+    assert np.hypot(dx * radius - offset[0], dy * radius - offset[1]) < 0.1  # px
+    assert abs(np.degrees(stepped - rotation)) > 0.8
