@@ -634,7 +634,8 @@ class Localiser:
                     np.ascontiguousarray(fit_rings[k], dtype=np.float64), marker_measurement.CODE_RING_RHOS,
                     marker_measurement.CODE_RING_EDGES, marker_measurement.tables().rotated_t, int(rows[k]),
                     float(rotation[i]), marker_measurement.PHI_TABLE, marker_measurement.PDF_TABLE,
-                    np.full(2, np.nan))
+                    np.full(2, np.nan), max(marker_measurement.CODE_FIT_PRIOR_LEAST,
+                                            marker_measurement.CODE_FIT_PRIOR_PER_RMS * rms[i] / r_pattern[i]))
                 if fit_ok:
                     rotation[i] = rot
                     if readings.kind[i] == ROBOT and self.bias_correction:

@@ -1494,11 +1494,15 @@ def refine_rotation(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, 
 # ----------------------------------------------------------------------------- code pose fit
 #: The matched fit of the decoded code (fit_code_pose): Gauss-Newton steps, the blur it starts
 #: from (Gaussian sigma, disc radii; 1.3 px at 640x480's 10 px disc) and the range it may take,
-#: the prior on the centre offset (disc radii; the edge fit's error is 0.02 at 640x480 under
-#: blur, 0.003 at 720p: wide enough that the code decides), the largest centre offset and
-#: rotation change it may apply (beyond them the fit is taken as lost: a cable, another robot's
-#: edge or a motion smear across the code), and the factor on the residual variance for the
-#: correlation of neighbouring samples (112 a ring, 2-3 a pixel at 640x480).
+#: the prior on the centre offset (disc radii): CODE_FIT_CENTRE_PRIOR for a centre placed
+#: without an edge fit (read_robots_at), else CODE_FIT_PRIOR_PER_RMS times the edge fit's RMS
+#: residual (in disc radii), at least CODE_FIT_PRIOR_LEAST. (The edge fit's residual understates
+#: its error under blur, where the error is a bias: on the independent 640x480 frames a prior
+#: of half the residual kept 0.43 mm of the 0.60 mm RMS, three times it lets the code's edges
+#: take it to 0.23 mm.) Then the largest centre offset and rotation change the fit may apply
+#: (beyond them it is taken as lost: a cable, another robot's edge or a motion smear across
+#: the code), and the factor on the residual variance for the correlation of neighbouring
+#: samples.
 CODE_FIT_STEPS = 4
 #: Neighbouring code samples averaged into one sample of the fit (112 a ring is 2-3 a pixel at
 #: 640x480, about 1.2 at 1080p: pairs halve the fit's time for no measurable loss).
@@ -1508,6 +1512,8 @@ CODE_FIT_CONVERGED = 2e-4
 CODE_FIT_SIGMA = 0.13
 CODE_FIT_SIGMA_RANGE = (0.03, 0.3)
 CODE_FIT_CENTRE_PRIOR = 0.03
+CODE_FIT_PRIOR_PER_RMS = 3.0
+CODE_FIT_PRIOR_LEAST = 0.003
 CODE_FIT_MAX_OFFSET = 0.06
 CODE_FIT_MAX_TURN = 0.1
 CODE_FIT_CORRELATED = 3.0
@@ -1567,7 +1573,7 @@ def _solve_small(a, b):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def fit_code_pose(q, ring_rhos, ring_edges, rotated_t, row, rotation, cdf, pdf, chord):
+def fit_code_pose(q, ring_rhos, ring_edges, rotated_t, row, rotation, cdf, pdf, chord, prior):
     """The rotation (rad, in (-pi, pi]) and centre offset (dx, dy; disc radii, on the marker
     plane: where the sampling centre lies from the printed one) of a decoded pattern that best
     explain its code rings: (ok, rotation, dx, dy).
@@ -1584,8 +1590,8 @@ def fit_code_pose(q, ring_rhos, ring_edges, rotated_t, row, rotation, cdf, pdf, 
     angle, blurred by a Gaussian of sigma s (disc radii) as in :func:`blur_models` (the other
     ring's cells reach it through the radial blur), and seen from a centre off by (dx, dy): a
     sample at angle t then sees the printed angle t + (-dx sin t + dy cos t) / rho. Gauss-Newton
-    on (a_g, b_g, rotation, dx, dy, s) from the start, with a weak prior (CODE_FIT_CENTRE_PRIOR)
-    on the offset. Against the signed steps at the sector edges (refine_rotation) this is the
+    on (a_g, b_g, rotation, dx, dy, s) from the start, with a prior of ``prior`` (disc radii,
+    one standard deviation) on the offset. Against the signed steps at the sector edges (refine_rotation) this is the
     least-squares fit of the whole blurred profile, so every sample counts by how much it tells;
     and it takes out the centre's error, which leaks into the edge angles as
     (d x edge direction) / rho and, with the few colour changes of one code, does not cancel:
@@ -1737,7 +1743,7 @@ def fit_code_pose(q, ring_rhos, ring_edges, rotated_t, row, rotation, cdf, pdf, 
         spread = math.sqrt(sse / max(kept, 1))
         # the prior on the offset, against the residual variance (neighbouring samples correlate)
         var = CODE_FIT_CORRELATED * sse / max(kept - n_par, 1)
-        lam = var / (CODE_FIT_CENTRE_PRIOR * CODE_FIT_CENTRE_PRIOR)
+        lam = var / (prior * prior)
         jtj[2 * rings + 1, 2 * rings + 1] += lam
         jtj[2 * rings + 2, 2 * rings + 2] += lam
         jtr[2 * rings + 1] -= lam * dx
@@ -1789,7 +1795,7 @@ def code_rings(values, base, n_code_rhos, rings, samples, q):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def fitted_pose(values, n_rings, ring_len, n_code_rhos, rotated_t, row, rotation, q):
+def fitted_pose(values, n_rings, ring_len, n_code_rhos, rotated_t, row, rotation, q, prior):
     """(ok, rotation, dx, dy) of :func:`fit_code_pose` on a pattern's values (:func:`read_pattern`'s
     layout), q (CODE_RINGS, S) its scratch."""
     base = n_rings * ring_len
@@ -1804,7 +1810,8 @@ def fitted_pose(values, n_rings, ring_len, n_code_rhos, rotated_t, row, rotation
         black = _median_of(values[2 * ring_len:3 * ring_len], scratch)
         if not margin_chord(values[margin_base:], black, white - black, chord):
             chord[1] = np.nan
-    return fit_code_pose(q, CODE_RING_RHOS, CODE_RING_EDGES, rotated_t, row, rotation, PHI_TABLE, PDF_TABLE, chord)
+    return fit_code_pose(q, CODE_RING_RHOS, CODE_RING_EDGES, rotated_t, row, rotation, PHI_TABLE, PDF_TABLE, chord,
+                         prior)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -1890,7 +1897,9 @@ def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays
                                    row, rotation)
         # the rotation and the centre that best explain the blurred code (fit_code_pose); a
         # landmark's centre stays its floor fit's
-        fit_ok, fit_rotation, dx, dy = fitted_pose(values, n_rings, ring_len, n_code_rhos, rotated, row, rotation, q)
+        prior = max(CODE_FIT_PRIOR_LEAST, CODE_FIT_PRIOR_PER_RMS * rms / r_out)
+        fit_ok, fit_rotation, dx, dy = fitted_pose(values, n_rings, ring_len, n_code_rhos, rotated, row, rotation, q,
+                                                   prior)
         if fit_ok:
             rotation = fit_rotation
             if kd == 0:
@@ -2033,7 +2042,8 @@ def read_robots_at(gray, pixels, k, dist, to_plane, to_norm, pattern_local, n_ri
             continue
         rotation = refine_rotation(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sector_centres, rotated,
                                    row, rotation)
-        fit_ok, fit_rotation, dx, dy = fitted_pose(values, n_rings, ring_len, n_code_rhos, rotated, row, rotation, q)
+        fit_ok, fit_rotation, dx, dy = fitted_pose(values, n_rings, ring_len, n_code_rhos, rotated, row, rotation, q,
+                                                   CODE_FIT_CENTRE_PRIOR)
         if fit_ok:
             rotation = fit_rotation
             cx -= dx * robot_radius

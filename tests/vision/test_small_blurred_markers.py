@@ -243,7 +243,8 @@ def test_fitted_code_gives_rotation_and_centre_of_a_small_blurred_marker(robot_i
     stepped = mm.refine_rotation(values, t.n_rings, t.ring_len, t.n_code_rhos, t.edge_cos, t.edge_sin,
                                  t.sector_centres, t.rotated_t, row, rotation + 0.01)
     q = np.empty((t.rotated_t.shape[0] // n_bits, t.edge_cos.shape[0] // mm.CODE_FIT_STRIDE))
-    ok, fitted, dx, dy = mm.fitted_pose(values, t.n_rings, t.ring_len, t.n_code_rhos, t.rotated_t, row, stepped, q)
+    ok, fitted, dx, dy = mm.fitted_pose(values, t.n_rings, t.ring_len, t.n_code_rhos, t.rotated_t, row, stepped, q,
+                                        mm.CODE_FIT_CENTRE_PRIOR)
     assert ok
     assert abs(np.degrees(fitted - rotation)) < 0.45
     assert np.hypot(dx * radius - offset[0], dy * radius - offset[1]) < 0.1  # px
