@@ -1503,12 +1503,12 @@ def refine_rotation(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, 
 #: (beyond them it is taken as lost: a cable, another robot's edge or a motion smear across
 #: the code), and the factor on the residual variance for the correlation of neighbouring
 #: samples.
-CODE_FIT_STEPS = 4
+CODE_FIT_STEPS = 3
 #: Neighbouring code samples averaged into one sample of the fit (112 a ring is 2-3 a pixel at
 #: 640x480, about 1.2 at 1080p: pairs halve the fit's time for no measurable loss).
 CODE_FIT_STRIDE = 2
 #: A step below this (rad; disc radii) in the rotation and both offsets ends the fit early.
-CODE_FIT_CONVERGED = 2e-4
+CODE_FIT_CONVERGED = 5e-4
 CODE_FIT_SIGMA = 0.13
 CODE_FIT_SIGMA_RANGE = (0.03, 0.3)
 CODE_FIT_CENTRE_PRIOR = 0.03
