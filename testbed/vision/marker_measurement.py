@@ -1507,8 +1507,6 @@ CODE_FIT_STEPS = 3
 #: Neighbouring code samples averaged into one sample of the fit (112 a ring is 2-3 a pixel at
 #: 640x480, about 1.2 at 1080p: pairs halve the fit's time for no measurable loss).
 CODE_FIT_STRIDE = 2
-#: A step below this (rad; disc radii) in the rotation and both offsets ends the fit early.
-CODE_FIT_CONVERGED = 5e-4
 CODE_FIT_SIGMA = 0.13
 CODE_FIT_SIGMA_RANGE = (0.03, 0.3)
 CODE_FIT_CENTRE_PRIOR = 0.03
@@ -1762,9 +1760,6 @@ def fit_code_pose(q, ring_rhos, ring_edges, rotated_t, row, rotation, cdf, pdf, 
         turn = math.atan2(math.sin(psi - rotation), math.cos(psi - rotation))
         if abs(turn) > CODE_FIT_MAX_TURN or math.hypot(dx, dy) > CODE_FIT_MAX_OFFSET:
             return False, rotation, 0.0, 0.0
-        if abs(x[2 * rings]) < CODE_FIT_CONVERGED and abs(x[2 * rings + 1]) < CODE_FIT_CONVERGED \
-                and abs(x[2 * rings + 2]) < CODE_FIT_CONVERGED:
-            break
     ok = True
     for g in range(rings):
         ok = ok and b[g] > 0.0  # (the code's own colours, not their inverse)
