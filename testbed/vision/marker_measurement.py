@@ -1524,6 +1524,11 @@ PHI_STEPS = 1536
 _PHI_X = np.linspace(-PHI_RANGE, PHI_RANGE, PHI_STEPS + 1)
 PHI_TABLE = np.array([0.5 * (1.0 + math.erf(x / math.sqrt(2.0))) for x in _PHI_X])
 PDF_TABLE = np.exp(-0.5 * _PHI_X * _PHI_X) / math.sqrt(2.0 * math.pi)
+#: sin and cos of the fit's sample angles (8 code samples a sector, CODE_FIT_STRIDE of them a
+#: fit sample), computed once.
+_FIT_ANGLES = (np.arange(markers.CODE_BITS * 8 // CODE_FIT_STRIDE) + 0.5) * (2.0 * math.pi * CODE_FIT_STRIDE
+                                                                          / (markers.CODE_BITS * 8))
+FIT_SIN, FIT_COS = np.sin(_FIT_ANGLES), np.cos(_FIT_ANGLES)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -1615,11 +1620,14 @@ def fit_code_pose(q, ring_rhos, ring_edges, rotated_t, row, rotation, cdf, pdf, 
     for h in range(rings):
         for b in range(n_bits):
             delta[h, b] = cells[h, b] - cells[h, (b - 1) % n_bits]
-    sin_t = np.empty(samples)
-    cos_t = np.empty(samples)
-    for j in range(samples):
-        sin_t[j] = math.sin((j + 0.5) * step)
-        cos_t[j] = math.cos((j + 0.5) * step)
+    if samples == FIT_SIN.shape[0]:
+        sin_t, cos_t = FIT_SIN, FIT_COS
+    else:
+        sin_t = np.empty(samples)
+        cos_t = np.empty(samples)
+        for j in range(samples):
+            sin_t[j] = math.sin((j + 0.5) * step)
+            cos_t[j] = math.cos((j + 0.5) * step)
     cable = np.zeros((rings, samples), np.bool_)
     kept = rings * samples
     if chord[1] == chord[1]:
