@@ -1650,7 +1650,7 @@ def fit_code_pose(q, ring_rhos, ring_edges, rotated_t, row, rotation, cdf, pdf, 
     cols = np.empty(6, np.int64)
     for p1 in range(4):
         cols[2 + p1] = 2 * rings + p1
-    for it in range(CODE_FIT_STEPS + 1):
+    for it in range(CODE_FIT_STEPS):
         for g in range(rings):
             for h in range(rings):
                 u1 = (ring_edges[h + 1] - ring_rhos[g]) / sigma
@@ -1711,13 +1711,13 @@ def fit_code_pose(q, ring_rhos, ring_edges, rotated_t, row, rotation, cdf, pdf, 
                     return False, rotation, 0.0, 0.0
                 b[g] = (s0 * t1 - s1 * t0) / det
                 a[g] = (t0 - b[g] * s1) / s0
-            continue
+            # (and the first step from the same model: the start's parameters are unchanged)
         jtj[:, :] = 0.0
         jtr[:] = 0.0
         sse = 0.0
         # Huber weights from the last step's residual scale (none in the first): a cable or
         # another body across the code ring leaves a band of samples far off the model
-        cut = CODE_FIT_HUBER * spread if it > 1 else math.inf
+        cut = CODE_FIT_HUBER * spread if it > 0 else math.inf
         for g in range(rings):
             rho = ring_rhos[g]
             for j in range(samples):
