@@ -17,6 +17,7 @@ from collections import deque
 
 import numpy as np
 
+from testbed.loop.shutdown import signal_behind
 from testbed.loop.standins import CameraTiming
 
 #: Thread switch interval (s) while frames are rendered on the worker thread (the interpreter's
@@ -136,9 +137,18 @@ class RenderWorker:
                     return
             self.taken_back += 1
             self._finish(head)
+            if head is not job and head.error is not None:
+                interrupt = signal_behind(head.error)
+                if isinstance(interrupt, KeyboardInterrupt):
+                    # a signal's exception, raised in this thread while it rendered an earlier
+                    # frame than the one asked for: the run ends now, not when (or if) that
+                    # frame is collected
+                    head.error = RuntimeError("the render was cut short by a signal")
+                    raise interrupt
 
     def shutdown(self, wait: bool = True, cancel_futures: bool = False) -> None:
-        """Stop the worker once the call it is running has returned. Calls not begun are
+        """Stop the worker once the call it is running has returned (a call the asking thread
+        runs is not waited for: that thread is the one returning from it). Calls not begun are
         dropped (their ``result()`` then raises); ``cancel_futures`` is accepted for the
         executor's interface, the feeds always drop them."""
         with self._cond:

@@ -95,3 +95,25 @@ def test_an_error_reaches_whoever_collects_and_shutdown_drops_calls_not_begun():
         dropped.result()
     with pytest.raises(RuntimeError, match="shut down"):
         worker.submit(lambda: 1)
+
+
+def test_a_signal_while_the_asking_thread_renders_an_earlier_frame_ends_the_run_at_once():
+    # frames of two cameras are collected out of submission order: asking for the second makes
+    # this thread render the first, and a signal's exception raised there must not wait in that
+    # frame's result, which the ending run may never collect
+    worker = _StarvedWorker("test-render")
+
+    def interrupted():
+        raise KeyboardInterrupt()
+
+    try:
+        first = worker.submit(interrupted)
+        second = worker.submit(lambda: 2)
+        with pytest.raises(KeyboardInterrupt):
+            second.result()
+        with pytest.raises(RuntimeError, match="cut short by a signal"):
+            first.result()  # raised once only: a later collection does not end the run again
+        assert not second.done()  # the run ended before the frame asked for was drawn
+    finally:
+        worker.wake.set()
+        worker.shutdown()
