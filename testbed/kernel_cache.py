@@ -307,7 +307,7 @@ def _lean_load_overload(cache, sig, target_context):
 # names), and parses the bitcode only when a compile asks for the module to link.
 
 #: Folder, inside the cache folder, of the symbol lists (one JSON file per bitcode).
-SYMBOLS_FOLDER = "defined-symbols"
+SYMBOLS_FOLDER = "defined-symbols-2"  # (the format's version: a new format never reads an old file)
 
 
 def _install_lean_unserialize(codegen) -> None:
@@ -342,15 +342,36 @@ def _install_lean_unserialize(codegen) -> None:
         codegen._get_host_cpu_name = get_host_cpu_name
 
 
-def _symbols_file(bitcode: bytes) -> Path | None:
-    import zlib
+def _bitcode_digest(bitcode: bytes) -> str:
+    import hashlib
 
+    # (a kernel's bitcode is 7-24 KB: its SHA-1 costs microseconds)
+    return f"{hashlib.sha1(bitcode).hexdigest()}-{len(bitcode)}"
+
+
+def _symbols_file(digest: str) -> Path | None:
     folder = _state["folder"]
     if folder is None:
         return None
-    # two fast checksums and the length (a few MB are checked at a start: a cryptographic hash
-    # would cost more than it saves)
-    return Path(folder) / SYMBOLS_FOLDER / f"{zlib.crc32(bitcode):08x}{zlib.adler32(bitcode):08x}-{len(bitcode)}.json"
+    return Path(folder) / SYMBOLS_FOLDER / f"{digest}.json"
+
+
+def _read_symbols(path: Path, digest: str) -> set[str] | None:
+    """The names kept in ``path`` for the bitcode of ``digest``, or None unless the file is whole
+    and names that bitcode: a wrong list would hand out a null function address (a crash), so
+    anything else is parsed again."""
+    import json
+
+    try:
+        kept = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(kept, dict) or kept.get("bitcode") != digest:
+        return None
+    names = kept.get("names")
+    if not isinstance(names, list) or not names or not all(isinstance(name, str) and name for name in names):
+        return None
+    return set(names)
 
 
 def defined_symbols(bitcode: bytes) -> set[str]:
@@ -359,24 +380,22 @@ def defined_symbols(bitcode: bytes) -> set[str]:
     parse if there is one; else by parsing it, and the file is written for the next time."""
     import json
 
-    path = _symbols_file(bitcode)
+    digest = _bitcode_digest(bitcode)
+    path = _symbols_file(digest)
     if path is not None:
-        try:
-            names = json.loads(path.read_text())
-            if isinstance(names, list):
-                return set(names)
-        except (OSError, ValueError):
-            pass
+        names = _read_symbols(path, digest)
+        if names is not None:
+            return names
     from llvmlite import binding as ll
 
     module = ll.parse_bitcode(bitcode)
     names = {value.name for values in (module.functions, module.global_variables) for value in values
              if not value.is_declaration}
-    if path is not None:
+    if path is not None and names:
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
             partial = path.with_name(f"{path.name}.{os.getpid()}")
-            partial.write_text(json.dumps(sorted(names)))
+            partial.write_text(json.dumps({"bitcode": digest, "names": sorted(names)}))
             partial.replace(path)  # whole or not at all, with other processes loading at once
         except OSError:
             pass

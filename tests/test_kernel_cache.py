@@ -2,6 +2,8 @@
 
 import os
 
+import pytest
+
 from testbed import kernel_cache
 
 
@@ -169,3 +171,30 @@ def test_the_kept_list_of_a_kernels_defined_names_is_what_parsing_its_bitcode_gi
     assert list((tmp_path / kernel_cache.SYMBOLS_FOLDER).glob("*.json"))
     monkeypatch.setattr(ll, "parse_bitcode", None)  # a second call must not parse
     assert kernel_cache.defined_symbols(bitcode) == parsed
+
+
+@pytest.mark.parametrize("kept", ["[]", '{"bitcode": "other-1", "names": ["a"]}', "{\"names\": [\"a\"]",
+                                  "WRONG_DIGEST_EMPTY"])
+def test_a_kept_list_that_is_not_whole_or_names_other_bitcode_is_parsed_again(tmp_path, monkeypatch, kept):
+    # a wrong list of names would hand out a null function address: it must never be believed
+    import json
+
+    import numpy as np
+    from llvmlite import binding as ll
+
+    from testbed.camera.compositing import texture_reach
+
+    texture_reach(np.zeros((3, 3), dtype=np.float32))
+    monkeypatch.setitem(kernel_cache._state, "folder", str(tmp_path))
+    bitcode = texture_reach.overloads[texture_reach.signatures[0]].library._get_module_for_linking().as_bitcode()
+    parsed = kernel_cache.defined_symbols(bitcode)
+    (path,) = (tmp_path / kernel_cache.SYMBOLS_FOLDER).glob("*.json")
+    if kept == "WRONG_DIGEST_EMPTY":
+        kept = json.dumps({"bitcode": json.loads(path.read_text())["bitcode"], "names": []})
+    path.write_text(kept)
+    calls = []
+    real_parse = ll.parse_bitcode
+    monkeypatch.setattr(ll, "parse_bitcode", lambda code: calls.append(1) or real_parse(code))
+    assert kernel_cache.defined_symbols(bitcode) == parsed
+    assert calls == [1]
+    assert json.loads(path.read_text())["names"] == sorted(parsed)  # written whole again
