@@ -33,32 +33,34 @@ def pytest_configure(config):
     if not hasattr(config, "workerinput") and config.getoption("numprocesses", None) and not os.environ.get(LOCKS_ENV):
         import tempfile
 
-        os.environ[LOCKS_ENV] = tempfile.mkdtemp(prefix="testbed-test-locks-")
+        os.environ[LOCKS_ENV] = config._testbed_locks = tempfile.mkdtemp(prefix="testbed-test-locks-")
 
 
 def pytest_unconfigure(config):
-    folder = os.environ.get(LOCKS_ENV)
-    if folder and not hasattr(config, "workerinput") and os.path.basename(folder).startswith("testbed-test-locks-"):
+    folder = getattr(config, "_testbed_locks", None)  # only the folder this process made
+    if folder:
         import shutil
 
         shutil.rmtree(folder, ignore_errors=True)
-        del os.environ[LOCKS_ENV]
+        os.environ.pop(LOCKS_ENV, None)
 
 
-@pytest.fixture(autouse=True)
-def _wall_clock_tests_run_alone(request):
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
     """A test marked ``wall_clock`` (its assertions need a run on the wall clock to keep up, with
     small margins) runs while the other xdist worker waits between two tests: it then shares the
     machine as it would in a run without workers. Every other test holds a shared lock for its
-    duration, a ``wall_clock`` test the exclusive one; the turnstile lets no new shared holder in
-    while an exclusive one waits. Without xdist this does nothing."""
+    whole protocol, a ``wall_clock`` test the exclusive one; the turnstile lets no new shared
+    holder in while an exclusive one waits. The protocol includes the set-up and tear-down of
+    the module fixtures that the first and last test of a module make (an emulated run, a
+    recording), so those are covered too. Without xdist this does nothing."""
     folder = os.environ.get(LOCKS_ENV)
-    if not folder or not hasattr(request.config, "workerinput"):
+    if not folder or not hasattr(item.config, "workerinput"):
         yield
         return
     import fcntl
 
-    alone = request.node.get_closest_marker("wall_clock") is not None
+    alone = item.get_closest_marker("wall_clock") is not None
     with open(os.path.join(folder, "turnstile"), "a") as turnstile, open(os.path.join(folder, "tests"), "a") as tests:
         fcntl.flock(turnstile, fcntl.LOCK_EX)
         fcntl.flock(tests, fcntl.LOCK_EX if alone else fcntl.LOCK_SH)
