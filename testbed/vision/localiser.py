@@ -629,7 +629,10 @@ class Localiser:
             fit_rings = rings.reshape(len(use), markers.CODE_RINGS, -1, stride).mean(axis=3)
             rotation[use] = detector.refine_rotations(rings, rows, readings.rotation[use])
             # then the rotation and centre that best explain the blurred code (robots' centres only)
+            small = r_pattern < marker_measurement.CODE_FIT_BELOW_PX * self._metres_per_pixel(z)
             for k, i in enumerate(use):
+                if not small[i]:
+                    continue
                 fit_ok, rot, dx, dy = marker_measurement.fit_code_pose(
                     np.ascontiguousarray(fit_rings[k], dtype=np.float64), marker_measurement.CODE_RING_RHOS,
                     marker_measurement.CODE_RING_EDGES, marker_measurement.tables().rotated_t, int(rows[k]),

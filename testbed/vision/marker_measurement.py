@@ -1504,6 +1504,11 @@ def refine_rotation(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, 
 #: the code), and the factor on the residual variance for the correlation of neighbouring
 #: samples.
 CODE_FIT_STEPS = 3
+#: The fit runs on markers whose pattern (the robot marker's disc radius in the image) is under
+#: this many pixels. Above it the signed steps of refine_rotation already place the heading
+#: within 0.1 deg on the independent frames, and the fit's 23 us a marker would be most of a
+#: tracked frame's time.
+CODE_FIT_BELOW_PX = 13.0
 #: Neighbouring code samples averaged into one sample of the fit (112 a ring is 2-3 a pixel at
 #: 640x480, about 1.2 at 1080p: pairs halve the fit's time for no measurable loss).
 CODE_FIT_STRIDE = 2
@@ -1901,8 +1906,10 @@ def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays
         # the rotation and the centre that best explain the blurred code (fit_code_pose); a
         # landmark's centre stays its floor fit's
         prior = max(CODE_FIT_PRIOR_LEAST, CODE_FIT_PRIOR_PER_RMS * rms / r_out)
-        fit_ok, fit_rotation, dx, dy = fitted_pose(values, n_rings, ring_len, n_code_rhos, rotated, row, rotation, q,
-                                                   prior)
+        fit_ok = False
+        if r_out < CODE_FIT_BELOW_PX * m_per_px:
+            fit_ok, fit_rotation, dx, dy = fitted_pose(values, n_rings, ring_len, n_code_rhos, rotated, row, rotation,
+                                                       q, prior)
         if fit_ok:
             rotation = fit_rotation
             if kd == 0:
