@@ -100,23 +100,28 @@ def test_once_missed_small_blurred_marker_is_found(i):
             assert d[nearest] < 1e-3
 
 
+def _supersampled_offsets(centre, size, k):
+    """(dx, dy) (H k, W k) of each of k x k sub-pixels of an image of ``size`` (H, W) from
+    ``centre`` (x, y) px."""
+    h, w = size
+    yy, xx = np.mgrid[:h * k, :w * k]
+    return (xx + 0.5) / k - 0.5 - centre[0], (yy + 0.5) / k - 0.5 - centre[1]
+
+
 def _blurred_marker(centre, radius, size=(60, 70), sigma=1.5):
     """A robot marker of ``radius`` px on white paper with its code ring white on the right half
     and black on the left (the most lopsided code), 4x super-sampled, then blurred: uint8 (H, W)."""
     import cv2
 
     k = 4
-    h, w = size
-    yy, xx = np.mgrid[:h * k, :w * k]
-    dx = (xx + 0.5) / k - 0.5 - centre[0]
-    dy = (yy + 0.5) / k - 0.5 - centre[1]
+    dx, dy = _supersampled_offsets(centre, size, k)
     rho = np.hypot(dx, dy) / radius
     img = np.full(rho.shape, 200.0)
     img[rho < 1.0] = 40.0
     img[(rho < detector.CODE_OUTER_RHO) & (dx > 0)] = 200.0
     img[rho < detector.INNER_RING_RHO] = 40.0
     img[rho < detector.CENTRE_RHO] = 200.0
-    img = img.reshape(h, k, w, k).mean(axis=(1, 3))
+    img = img.reshape(size[0], k, size[1], k).mean(axis=(1, 3))
     return np.clip(cv2.GaussianBlur(img, (0, 0), sigma), 0, 255).astype(np.uint8)
 
 
@@ -205,10 +210,7 @@ def _coded_marker(centre, radius, cells, rotation, size=(48, 48), sigma=1.5, noi
     import cv2
 
     k = 4
-    h, w = size
-    yy, xx = np.mgrid[:h * k, :w * k]
-    dx = (xx + 0.5) / k - 0.5 - centre[0]
-    dy = (yy + 0.5) / k - 0.5 - centre[1]
+    dx, dy = _supersampled_offsets(centre, size, k)
     rho = np.hypot(dx, dy) / radius
     n_bits = cells.shape[1]
     sector = (np.floor((np.arctan2(dy, dx) - rotation) / (2 * np.pi / n_bits)) % n_bits).astype(int)
@@ -219,7 +221,7 @@ def _coded_marker(centre, radius, cells, rotation, size=(48, 48), sigma=1.5, noi
         band = (rho >= lo) & (rho < hi)
         img[band] = np.where(cells[ring][sector[band]] > 0, 200.0, 40.0)
     img[rho < detector.CENTRE_RHO] = 200.0
-    img = cv2.GaussianBlur(img.reshape(h, k, w, k).mean(axis=(1, 3)), (0, 0), sigma)
+    img = cv2.GaussianBlur(img.reshape(size[0], k, size[1], k).mean(axis=(1, 3)), (0, 0), sigma)
     return img + np.random.default_rng(seed).normal(0.0, noise, img.shape)
 
 
