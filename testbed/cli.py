@@ -17,7 +17,8 @@ import threading
 
 from testbed import __version__
 from testbed.errors import TestbedError
-from testbed.loop.shutdown import RunTerminated, signal_behind
+from testbed.loop.shutdown import (raise_swallowed_start_up_signal, signal_behind, start_up_signal_handler,
+                                    start_up_unraisable_hook)
 
 #: Modules that contribute sub-commands, in the order ``--help`` lists them.
 COMMAND_MODULES = (
@@ -52,19 +53,25 @@ def build_parser() -> argparse.ArgumentParser:
 def _signals_end_the_start_up() -> dict:
     """From the first moment: SIGTERM and SIGHUP raise :class:`RunTerminated` (SIGINT, as ever,
     KeyboardInterrupt), so a signal while the commands import (about 1 s) ends the process with
-    one line and 128 + the signal instead of killing it outright. A run installs its own handlers
-    (:mod:`testbed.loop.shutdown`) over these and puts these back when it ends. Returns the
-    handlers replaced, for :func:`main` to put back."""
-    def end(number, frame):
-        raise RunTerminated(signal.Signals(number).name, number)
-
+    one line and 128 + the signal instead of killing it outright. An exception that Python
+    drops because it came while a finaliser ran (:func:`testbed.loop.shutdown.start_up_unraisable_hook`)
+    is raised again once the parser is built, or when a run installs its own handlers
+    (:mod:`testbed.loop.shutdown`) over these; they are put back when the run ends. Returns the
+    handlers replaced, for :func:`main` to put back (the unraisable hook under ``"hook"``)."""
     replaced = {}
     if threading.current_thread() is not threading.main_thread():
         return replaced  # main() called from a thread: handlers can only be set in the main one
-    for name in ("SIGTERM", "SIGHUP"):
+    for name in ("SIGINT", "SIGTERM", "SIGHUP"):
         number = getattr(signal, name, None)  # no SIGHUP on Windows
-        if number is not None and signal.getsignal(number) is signal.SIG_DFL:  # not if ignored (nohup)
-            replaced[number] = signal.signal(number, end)
+        if number is None:
+            continue
+        current = signal.getsignal(number)
+        # not if ignored (nohup) or the embedding program has its own
+        if current is (signal.default_int_handler if name == "SIGINT" else signal.SIG_DFL):
+            replaced[number] = signal.signal(number, start_up_signal_handler)
+    if replaced:
+        replaced["hook"] = sys.unraisablehook
+        sys.unraisablehook = start_up_unraisable_hook(sys.unraisablehook)
     return replaced
 
 
@@ -124,7 +131,10 @@ def main(argv: list[str] | None = None) -> int:
 
         startup_gc.resume()  # however the command ended (main may be called again in this process)
         for number, handler in replaced.items():
-            signal.signal(number, handler)
+            if number == "hook":
+                sys.unraisablehook = handler
+            else:
+                signal.signal(number, handler)
 
 
 #: Commands whose run's loop turns the garbage collector back on (see :mod:`testbed.startup_gc`);
@@ -138,6 +148,7 @@ def _main(argv: list[str] | None) -> int:
     try:
         parser = build_parser()
         args = parser.parse_args(argv)
+        raise_swallowed_start_up_signal()
     except KeyboardInterrupt as stop:
         print(f"testbed: {str(stop) or 'interrupted'} while starting, before any run began", file=sys.stderr)
         return getattr(stop, "exit_code", 130)

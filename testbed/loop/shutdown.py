@@ -122,10 +122,13 @@ class _NoGuard:
 def signals_end_the_run():
     """Turn SIGTERM and SIGHUP into :class:`RunTerminated` and SIGINT into KeyboardInterrupt for
     the block (main thread only; elsewhere, and if nested, a no-op). Yields an object whose
-    ``shield()`` protects cleanup from further signals and whose ``received`` lists them."""
+    ``shield()`` protects cleanup from further signals and whose ``received`` lists them. A
+    signal of the command's start that was swallowed (:func:`raise_swallowed_start_up_signal`)
+    is raised here, before the run begins."""
     if threading.current_thread() is not threading.main_thread():
         yield _NoGuard()
         return
+    raise_swallowed_start_up_signal()
     guard = _Guard()
     previous = {}
     try:
@@ -141,6 +144,47 @@ def signals_end_the_run():
                 signal.signal(number, old)
             except (ValueError, TypeError):
                 pass
+
+
+class _StartUp:
+    """What the start-up handlers raised, and which of it Python dropped."""
+
+    raised: BaseException | None = None
+    swallowed: list = []
+
+
+def start_up_signal_handler(number, frame) -> None:
+    """The handler of SIGINT, SIGTERM and SIGHUP while a command starts (testbed.cli): it raises
+    KeyboardInterrupt, as Python's own SIGINT handler does, or :class:`RunTerminated`, and
+    remembers what it raised for :func:`start_up_unraisable_hook`."""
+    if number == signal.SIGINT:
+        error: BaseException = KeyboardInterrupt()
+    else:
+        error = RunTerminated(signal.Signals(number).name, number)
+    _StartUp.raised = error
+    raise error
+
+
+def start_up_unraisable_hook(previous):
+    """A ``sys.unraisablehook`` for a command's start: an exception raised while the main thread
+    runs a finaliser or a weak reference's callback (the import system runs some) cannot
+    propagate; Python prints "Exception ignored" and goes on, and the command would run as if
+    no signal had come. The start-up signal's exception is kept instead, for
+    :func:`raise_swallowed_start_up_signal`, and not printed; any other goes to ``previous``."""
+    def hook(info) -> None:
+        if _StartUp.raised is not None and info.exc_value is _StartUp.raised:
+            _StartUp.swallowed.append(info.exc_value)
+            return
+        previous(info)
+    return hook
+
+
+def raise_swallowed_start_up_signal() -> None:
+    """Raise the start-up signal's exception that Python dropped, if there is one."""
+    if _StartUp.swallowed:
+        error = _StartUp.swallowed.pop()
+        _StartUp.swallowed.clear()
+        raise error
 
 
 _current: list = []
