@@ -248,13 +248,7 @@ def dask_client(workers: int | None, scheduler: str | None, say: Callable[[str],
         if start_method == "forkserver":
             from distributed.utils import get_mp_context
 
-            from multiprocessing import forkserver
-
             get_mp_context().set_forkserver_preload(list(POINT_MODULES))
-            # started now, the fork server imports those while this process starts the
-            # scheduler and its dashboard (0.3-0.5 s), instead of after them: the cluster is
-            # up in a median 1.26 s instead of 1.47 s (12 starts alternating, 2 workers)
-            forkserver.ensure_running()
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
                                dashboard_address="127.0.0.1:0" if _bokeh_available() else None,
                                silence_logs=logging.ERROR)
