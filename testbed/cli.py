@@ -17,8 +17,8 @@ import threading
 
 from testbed import __version__
 from testbed.errors import TestbedError
-from testbed.loop.shutdown import (raise_swallowed_start_up_signal, signal_behind, start_up_signal_handler,
-                                    start_up_unraisable_hook)
+from testbed.loop.shutdown import (forget_start_up_signals, raise_swallowed_start_up_signal, signal_behind,
+                                    start_up_signal_handler, start_up_unraisable_hook)
 
 #: Modules that contribute sub-commands, in the order ``--help`` lists them.
 COMMAND_MODULES = (
@@ -130,6 +130,7 @@ def main(argv: list[str] | None = None) -> int:
         from testbed import startup_gc
 
         startup_gc.resume()  # however the command ended (main may be called again in this process)
+        forget_start_up_signals()
         for number, handler in replaced.items():
             if number == "hook":
                 sys.unraisablehook = handler
@@ -160,6 +161,9 @@ def _main(argv: list[str] | None) -> int:
         startup_gc.resume()
     try:
         result = args.func(args)
+        # a signal dropped while the command ran outside a run's own handlers (a command
+        # without a run, or the figures after one) ends it now, not with success
+        raise_swallowed_start_up_signal()
     except TestbedError as error:
         print(f"testbed {args.command}: error: {one_line(str(error))}", file=sys.stderr)
         return 2

@@ -58,3 +58,25 @@ def test_the_start_up_hook_passes_every_other_dropped_exception_on():
     hook(Info)
     assert seen == [Info]
     shutdown.raise_swallowed_start_up_signal()  # nothing kept: nothing raised
+
+
+def test_a_signal_dropped_while_a_command_without_a_run_works_ends_it_and_is_then_forgotten(monkeypatch, capsys):
+    def command(args):
+        _SignalledWhileFinalised(signal.SIGTERM)  # dropped while the command works
+        return 0
+
+    real_build_parser = cli.build_parser
+
+    def build_parser_with_command():
+        parser = real_build_parser()
+        sub = next(a for a in parser._actions if a.dest == "command")
+        sub.add_parser("dropped-signal-test").set_defaults(func=command)
+        return parser
+
+    monkeypatch.setattr(cli, "build_parser", build_parser_with_command)
+    assert cli.main(["dropped-signal-test"]) == 143
+    err = capsys.readouterr().err
+    assert "testbed dropped-signal-test: " in err and "Exception ignored" not in err
+    # nothing of it is left for the next command of this process
+    assert shutdown._StartUp.raised is None and not shutdown._StartUp.swallowed
+    shutdown.raise_swallowed_start_up_signal()

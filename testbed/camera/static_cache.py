@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -135,23 +136,26 @@ def digest_of(shapes) -> str:
 MEMO_ENTRIES = 64
 MEMO_BYTES = 64 * 2**20
 _memo: dict = {}
+_memo_lock = threading.Lock()
 
 
 def memo(key: tuple, draw):
     """``draw()``, kept under ``key`` (a tuple naming the part and its :func:`scene_key`) for the
     next renderer of this process with the same key; the oldest go beyond :data:`MEMO_ENTRIES`
     entries or :data:`MEMO_BYTES`. The arrays kept are shared: read-only for every caller."""
-    if key in _memo:
-        value = _memo.pop(key)
-        _memo[key] = value  # most recently used last
-        return value
-    value = draw()
+    with _memo_lock:  # (cameras' renderers may be built on several threads at once)
+        if key in _memo:
+            value = _memo.pop(key)
+            _memo[key] = value  # most recently used last
+            return value
+    value = draw()  # (outside the lock: two threads drawing one key keep the same images)
     for array in _arrays(value):
         array.flags.writeable = False
-    _memo[key] = value
-    while len(_memo) > MEMO_ENTRIES or (len(_memo) > 1 and sum(a.nbytes for v in _memo.values()
-                                                               for a in _arrays(v)) > MEMO_BYTES):
-        _memo.pop(next(iter(_memo)))
+    with _memo_lock:
+        _memo[key] = value
+        while len(_memo) > MEMO_ENTRIES or (len(_memo) > 1 and sum(a.nbytes for v in _memo.values()
+                                                                   for a in _arrays(v)) > MEMO_BYTES):
+            _memo.pop(next(iter(_memo)))
     return value
 
 

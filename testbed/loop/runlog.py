@@ -207,6 +207,12 @@ class RunLog:
         return {table.name: table.array() for table in self.tables}
 
     def close(self) -> None:
+        # whole: a signal held until a table's close ended would skip the others and log.npz,
+        # and a second close() would then do nothing
+        with robot_section:
+            self._close()
+
+    def _close(self) -> None:
         if self.closed:
             return
         self.closed = True

@@ -183,8 +183,14 @@ def raise_swallowed_start_up_signal() -> None:
     """Raise the start-up signal's exception that Python dropped, if there is one."""
     if _StartUp.swallowed:
         error = _StartUp.swallowed.pop()
-        _StartUp.swallowed.clear()
+        forget_start_up_signals()
         raise error
+
+
+def forget_start_up_signals() -> None:
+    """Forget what the start-up handlers raised (a command has ended: the next starts afresh)."""
+    _StartUp.raised = None
+    _StartUp.swallowed.clear()
 
 
 _current: list = []

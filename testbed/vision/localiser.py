@@ -13,9 +13,10 @@
    marker centre in arena coordinates: because the fit is done on the plane, the centre is free
    of the ellipse-centre bias of perspective (the centre of a circle's image is not the centre
    of the image ellipse) and of the parallax of the raised marker. The heading is read from the
-   code ring sampled on the same plane, so it is in the arena frame; the fit of the decoded
-   code's blurred profile (marker_measurement.fit_code_pose) then gives the heading and moves a
-   robot's centre by the offset its code's edges show.
+   code ring sampled on the same plane, so it is in the arena frame; on markers under
+   marker_measurement.CODE_FIT_BELOW_PX of disc radius, the fit of the decoded code's blurred
+   profile (marker_measurement.fit_code_pose) then gives the heading and moves a robot's
+   centre by the offset its code's edges show.
 
 Without a floor homography the localiser reports pixel coordinates (ellipse centres) and the
 heading in the image (counter-clockwise as displayed).

@@ -1880,6 +1880,7 @@ def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays
                                                  qx, qy, qw, qg)
         inner_only = r_out == 0.0
         r_out = pattern_radius(r_out, r_in, robot_radii)
+        r_pattern = r_out  # (the landmark's floor fit below replaces r_out)
         _sample_pattern(gray, cx, cy, r_out, pattern_local, to_norm, k, dist, values)
         ok, row, rotation, errors, margin, _, centre_dark = read_pattern(
             values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sector_centres, rotated, chunks, min_contrast,
@@ -1904,10 +1905,12 @@ def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays
         rotation = refine_rotation(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sector_centres, rotated,
                                    row, rotation)
         # the rotation and the centre that best explain the blurred code (fit_code_pose); a
-        # landmark's centre stays its floor fit's
-        prior = max(CODE_FIT_PRIOR_LEAST, CODE_FIT_PRIOR_PER_RMS * rms / r_out)
+        # landmark's centre stays its floor fit's. Gate and prior take the pattern's radius on
+        # the marker plane, as m_per_px is (a landmark's floor fit has r_out 0 without outer
+        # edge points)
+        prior = max(CODE_FIT_PRIOR_LEAST, CODE_FIT_PRIOR_PER_RMS * rms / r_pattern)
         fit_ok = False
-        if r_out < CODE_FIT_BELOW_PX * m_per_px:
+        if r_pattern < CODE_FIT_BELOW_PX * m_per_px:
             fit_ok, fit_rotation, dx, dy = fitted_pose(values, n_rings, ring_len, n_code_rhos, rotated, row, rotation,
                                                        q, prior)
         if fit_ok:
