@@ -1088,7 +1088,8 @@ def read_patterns(gray: np.ndarray, to_pixels, count: int, settings: DetectorSet
     ok &= np.hypot(pc, ps) > 0.5  # there are edges at all
     # (the blur-aware reading's own, looser tests of the centre and rings: see
     # marker_measurement.BLUR_CONTRAST_FRACTION)
-    blur_ok = (np.hypot(pc, ps) > marker_measurement.BLUR_LEAST_PHASE_STRENGTH) & (contrast >= marker_measurement.BLUR_CONTRAST_FRACTION * settings.min_contrast) \
+    # (its least contrast is tested once its code is fitted: marker_measurement.blurred_contrast)
+    blur_ok = (np.hypot(pc, ps) > marker_measurement.BLUR_LEAST_PHASE_STRENGTH) \
         & (below[:, 1] >= marker_measurement.BLUR_RING_SHARE * n_ring) \
         & (below[:, 2] >= marker_measurement.BLUR_RING_SHARE * n_ring)
     # Soft bits at the sector centres, by linear interpolation around the ring.
@@ -1156,10 +1157,12 @@ def read_patterns(gray: np.ndarray, to_pixels, count: int, settings: DetectorSet
                 errors[i] = int((hard[i] != _ROTATED[code_idx[i], rot[i]]).reshape(rings_n, n_bits).any(axis=0).sum())
         # and one that still fails, under blur (marker_measurement.read_blurred)
         for i in np.flatnonzero(blur_ok & ~ok & (below[:, 0] <= marker_measurement.CENTRE_DARK * n_ring)):
-            row, c1, c2 = marker_measurement.read_blurred(
-                np.ascontiguousarray(q[i], dtype=np.float64), float(phase[i]), t.blur_kernels, t.blur_inv_energy,
-                t.chunks, partial)
-            if row >= 0 and marker_measurement.blurred_accepted(c1, c2):
+            qi = np.ascontiguousarray(q[i], dtype=np.float64)
+            row, c1, c2 = marker_measurement.read_blurred(qi, float(phase[i]), t.blur_kernels, t.blur_inv_energy,
+                                                          t.chunks, partial)
+            if row >= 0 and marker_measurement.blurred_accepted(c1, c2) and marker_measurement.blurred_contrast(
+                    float(contrast[i]), marker_measurement.code_spread(qi) * float(scale[i])) \
+                    >= marker_measurement.BLUR_CONTRAST_FRACTION * settings.min_contrast:
                 ok[i] = True
                 code_idx[i], rot[i] = divmod(row, n_bits)
                 margin[i] = c1 - c2

@@ -1095,6 +1095,28 @@ def blurred_accepted(c1, c2):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def code_spread(q):
+    """The code rings' own contrast, in q's units: their lightest tenth's least value less
+    their darkest tenth's greatest (q (rings, S); the widest parts of the pattern, its code
+    sectors, as detector.read_patterns measures a blurred landmark's contrast)."""
+    ordered = np.sort(q.ravel())
+    tenth = ordered.shape[0] // 10
+    return ordered[ordered.shape[0] - tenth] - ordered[tenth]
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def blurred_contrast(rings, code):
+    """The contrast (grey levels) a blur-aware reading is held to: the larger of the test
+    rings' (the white centre's median less the outer black ring's) and the code rings'
+    (:func:`code_spread`, in grey levels). On a small disc (radius 8-10 px at 640x480) a blur
+    of 1.5 px takes most of the white centre's and the thin black rings' contrast (1.5-3 px
+    wide) and much less of the code sectors' (3.5-4 px): in dim light the rings then fall
+    below BLUR_CONTRAST_FRACTION of the least contrast while the code reads with a
+    correlation of 0.95-0.99."""
+    return max(rings, code)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def read_blurred(q, phase, kernels, inv_energy, chunks, partial):
     """The code row that best explains the code rings q under blur: (row, correlation, the
     runner-up's correlation); row -1 for a flat reading.
@@ -1300,7 +1322,8 @@ def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sec
     phase = math.atan2(ps, pc) / n_bits
     edges_seen = math.hypot(pc, ps)  # (how much of the code's steps fall on a 14-fold grid)
     ok = ok and edges_seen > 0.5  # there are edges at all
-    ok_blur = edges_seen > BLUR_LEAST_PHASE_STRENGTH and contrast >= BLUR_CONTRAST_FRACTION * min_contrast \
+    # (the blur-aware reading's least contrast is tested once its code is fitted: see below)
+    ok_blur = edges_seen > BLUR_LEAST_PHASE_STRENGTH \
         and below[1] >= BLUR_RING_SHARE * ring_len and below[2] >= BLUR_RING_SHARE * ring_len
     n_cells = code_rings * n_bits
     soft = np.empty(n_cells)
@@ -1363,7 +1386,8 @@ def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sec
             errors, _ = _misread_sectors(soft, rotated_t, row2, n_bits, none)
     if not passed and ok_blur and blur_kernels.shape[0] > 0 and below[0] <= CENTRE_DARK * ring_len:
         row3, c1, c2 = read_blurred(q, phase, blur_kernels, blur_inv_energy, chunks, partial)
-        if row3 >= 0 and blurred_accepted(c1, c2):
+        if row3 >= 0 and blurred_accepted(c1, c2) \
+                and blurred_contrast(contrast, code_spread(q) * scale) >= BLUR_CONTRAST_FRACTION * min_contrast:
             passed = True
             best_row = row3
             margin = c1 - c2

@@ -1,0 +1,67 @@
+"""Small dim blurred markers (640x480, lens blur 1.5 px, some at 40 % light and JPEG 70) whose
+code read right under blur while the test rings' contrast was too low; each was once missed with
+the frame's true calibration and is found now.
+
+At the true pose the blur-aware reading (marker_measurement.read_blurred) read each one's code
+with a correlation of 0.97-0.99 and a lead of 4-30 (3 asked), but its least contrast was
+tested on the white centre's and the outer black ring's medians: on a disc of 8-9 px radius the
+blur takes most of the contrast of the white centre (2.7 px radius) and of the 1.5 px black
+rings, and these came to 0.24-0.44 of the frame's least contrast, under the 0.4 asked
+(BLUR_CONTRAST_FRACTION). The code sectors, the widest parts of the pattern, kept 1.2-2.9 of it;
+the blur-aware reading is now held to the larger of the two (marker_measurement.blurred_contrast,
+code_spread).
+
+The crops are made by scripts/crop_independent_markers.py (see test_small_blurred_markers.py).
+"""
+
+import dataclasses
+import os
+
+import numpy as np
+import pytest
+
+from testbed.vision import detector, marker_measurement as mm
+from testbed.vision.detector import DetectorSettings
+from testbed.vision.localiser import Localiser, radius_settings
+from tests.vision.test_small_blurred_markers import _calibration
+
+DATA = os.path.join(os.path.dirname(__file__), "data", "dim_blurred_code_markers.npz")
+
+# (the crops' sources, condition:seed:robot index, in the file's order)
+CASES = ["vga-blur1.5:44:1", "vga-blur1.5:59:1", "vga-blur1.5:80:4", "vga-hard:20:0", "vga-hard:34:7",
+         "vga-hard:63:2", "vga-hard:67:3", "vga-hard:26:1"]
+
+
+def _crop(i):
+    with np.load(DATA) as data:
+        return {key[: -len(f"_{i}")]: data[key] for key in data.files if key.endswith(f"_{i}")}
+
+
+def _settings(calib, c):
+    # the thresholds of the whole frame's light, kept (the crop's own white is another)
+    return dataclasses.replace(detector.for_light(DetectorSettings(**radius_settings(calib)), float(c["white"])),
+                               light_reference=0.0)
+
+
+@pytest.mark.parametrize("i", range(len(CASES)), ids=CASES)
+def test_once_missed_dim_blurred_marker_is_found(i):
+    c = _crop(i)
+    assert str(c["source"]) == CASES[i]
+    calib = _calibration(c)
+    detections = Localiser(calib, _settings(calib, c), tracking=False).locate(c["image"])
+    assert int(c["robot_id"]) in detections.ids.tolist()
+    for marker_id, pose in zip(detections.ids, detections.poses):
+        d = np.hypot(*(c["poses"][:, :2] - pose[:2]).T)
+        nearest = int(np.argmin(d))
+        assert d[nearest] < 0.02 and int(c["ids"][nearest]) == int(marker_id)
+        if marker_id == c["robot_id"]:
+            assert d[nearest] < 1e-3
+
+
+def test_code_spread_is_the_code_rings_contrast_not_their_extremes():
+    # a ring of +-0.5 with a few outliers: the spread is 1, not what the outliers span
+    q = np.tile(np.where(np.arange(112) % 16 < 8, 0.5, -0.5), (2, 1))
+    q[0, :5] = 3.0
+    q[1, :5] = -3.0
+    assert mm.code_spread(np.ascontiguousarray(q)) == pytest.approx(1.0)
+    assert mm.blurred_contrast(0.3, 1.0) == 1.0 and mm.blurred_contrast(2.0, 1.0) == 2.0
