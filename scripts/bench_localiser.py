@@ -33,7 +33,9 @@ frame), position RMS / max (all, and where the black disc is >= 30 px across), h
 calibrations made and their reported (and expected, Calibration.expected_error_mm) against
 their true floor error, the robots found with the true calibration (with its wrong IDs, false
 detections, position and heading errors), and for the motion-blur and
-cable conditions the share of frames whose special marker was found. ``--cache DIR`` keeps the generated frames (keyed by a hash of the
+cable conditions the share of frames whose special marker was found. A second table gives the
+same figures with the scene's robot IDs given to the localiser (``Localiser(robot_ids=...)``, as
+a run gives them; ``--open-only`` skips it). ``--cache DIR`` keeps the generated frames (keyed by a hash of the
 generator's sources) so that a second run only localises; ``--generate-only`` fills the cache.
 
 Usage: python scripts/bench_localiser.py [--frames 500] [--repeat 200] [--baseline REV]
@@ -210,9 +212,19 @@ def _fmt(value, digits=2):
     return "-" if value is None or (isinstance(value, float) and not np.isfinite(value)) else f"{value:.{digits}f}"
 
 
+def _arena_factory(sample):
+    """A localiser factory for imagegen.evaluate.evaluate that gives the localiser the scene's robot IDs."""
+    ids = [int(i) for i in sample.ids]
+    return lambda calib, tracking: Localiser(calib, tracking=tracking, robot_ids=ids)
+
+
 def independent_table(names: list[str], scenes: int, cache: str | None, first_seed: int = 0,
-                      generate_only: bool = False) -> dict:
-    """Run the conditions on the independent generator's frames; print the table, return the summaries."""
+                      generate_only: bool = False, arena: bool = True) -> dict:
+    """Run the conditions on the independent generator's frames; print the table, return the summaries.
+
+    With ``arena`` each frame is localised a second time with the scene's robot IDs given
+    (``Localiser(robot_ids=...)``, as a run does), and a second table gives those figures
+    (summaries under ``NAME (arena IDs)``)."""
     from imagegen import conditions as cond, evaluate
 
     out = {}
@@ -222,39 +234,49 @@ def independent_table(names: list[str], scenes: int, cache: str | None, first_se
               "wrong IDs / false det., true calib. | pos RMS / max, true calib. (mm) | heading RMS, true calib. (deg) | "
               "marker found (motion/cable) | tracking lost |")
     rows = []
+    arena_rows = []
     for name in names:
         results = []
+        known = []
         t = time.perf_counter()
         for seed in range(first_seed, first_seed + scenes):
             sample = evaluate.cached_draw(name, seed, cache)
             if not generate_only:
                 results.append(evaluate.evaluate(sample))
+                if arena:
+                    known.append(evaluate.evaluate(sample, localiser_factory=_arena_factory(sample)))
         if generate_only:
             print(f"{name}: {scenes} scenes generated ({time.perf_counter() - t:.0f} s)", flush=True)
             continue
-        s = evaluate.summarise(results)
-        s["seconds"] = time.perf_counter() - t
-        out[name] = s
-        rows.append(f"| {name} | {s['frames']} | {s['found_pct']:.1f} % of {s['robots']} | {s['wrong_ids']} | "
-                    f"{s['false_detections']} | {_fmt(s['pos_rms_mm'], 3)} / {_fmt(s['pos_max_mm'])} | "
-                    f"{_fmt(s['pos_rms_big_mm'], 3)} / {_fmt(s['pos_max_big_mm'])} | {_fmt(s['heading_rms_deg'], 3)} | "
-                    f"{s['calibrated']}/{s['frames']} | {_fmt(s['calib_reported_rms_mm'], 3)} / "
-                    f"{_fmt(s['calib_true_rms_mm'], 3)} | {_fmt(s['calib_expected_rms_mm'], 3)} / "
-                    f"{_fmt(s['calib_true_rms_checked_mm'], 3)} | {s['found_true_calib_pct']:.1f} % | "
-                    f"{s['wrong_ids_true_calib']} / {s['false_true_calib']} | "
-                    f"{_fmt(s['pos_rms_true_calib_mm'], 3)} / {_fmt(s['pos_max_true_calib_mm'])} | "
-                    f"{_fmt(s['heading_rms_true_calib_deg'], 3)} | "
-                    f"{_fmt(s['special_found_pct'], 0)}{' %' if np.isfinite(s['special_found_pct']) else ''} | "
-                    f"{s['tracking_lost']} |")
-        print(rows[-1], flush=True)
-        for message in s["refusals"]:
-            print(f"    refused: {message}")
-    if rows:
-        print()
-        print(header)
-        print("|" + "---|" * (header.count("|") - 1))
-        for row in rows:
-            print(row)
+        for label, res, table in ((name, results, rows), (f"{name} (arena IDs)", known, arena_rows)):
+            if not res:
+                continue
+            s = evaluate.summarise(res)
+            s["seconds"] = time.perf_counter() - t
+            out[label] = s
+            table.append(f"| {label} | {s['frames']} | {s['found_pct']:.1f} % of {s['robots']} | {s['wrong_ids']} | "
+                         f"{s['false_detections']} | {_fmt(s['pos_rms_mm'], 3)} / {_fmt(s['pos_max_mm'])} | "
+                         f"{_fmt(s['pos_rms_big_mm'], 3)} / {_fmt(s['pos_max_big_mm'])} | {_fmt(s['heading_rms_deg'], 3)} | "
+                         f"{s['calibrated']}/{s['frames']} | {_fmt(s['calib_reported_rms_mm'], 3)} / "
+                         f"{_fmt(s['calib_true_rms_mm'], 3)} | {_fmt(s['calib_expected_rms_mm'], 3)} / "
+                         f"{_fmt(s['calib_true_rms_checked_mm'], 3)} | {s['found_true_calib_pct']:.1f} % | "
+                         f"{s['wrong_ids_true_calib']} / {s['false_true_calib']} | "
+                         f"{_fmt(s['pos_rms_true_calib_mm'], 3)} / {_fmt(s['pos_max_true_calib_mm'])} | "
+                         f"{_fmt(s['heading_rms_true_calib_deg'], 3)} | "
+                         f"{_fmt(s['special_found_pct'], 0)}{' %' if np.isfinite(s['special_found_pct']) else ''} | "
+                         f"{s['tracking_lost']} |")
+            print(table[-1], flush=True)
+            if table is rows:  # (the same calibrations in both passes)
+                for message in s["refusals"]:
+                    print(f"    refused: {message}")
+    for title, table in (("no robot IDs given (open set)", rows), ("the arena's robot IDs given", arena_rows)):
+        if table:
+            print()
+            print(f"{title}:")
+            print(header)
+            print("|" + "---|" * (header.count("|") - 1))
+            for row in table:
+                print(row)
     return out
 
 
@@ -273,6 +295,8 @@ def main(argv=None) -> int:
     parser.add_argument("--first-seed", type=int, default=0)
     parser.add_argument("--cache", help="folder for the generated frames")
     parser.add_argument("--generate-only", action="store_true", help="only fill the cache")
+    parser.add_argument("--open-only", action="store_true",
+                        help="independent frames: skip the second pass with the arena's robot IDs given")
     args = parser.parse_args(argv)
     results = {}
     if args.conditions:
@@ -282,7 +306,8 @@ def main(argv=None) -> int:
         unknown = [n for n in names if n not in cond.CONDITIONS]
         if unknown:
             parser.error(f"unknown condition(s) {unknown}; choose from {list(cond.CONDITIONS)}")
-        results["independent"] = independent_table(names, args.scenes, args.cache, args.first_seed, args.generate_only)
+        results["independent"] = independent_table(names, args.scenes, args.cache, args.first_seed, args.generate_only,
+                                                 not args.open_only)
         if args.json:
             with open(args.json, "w", encoding="utf-8") as handle:
                 json.dump(results, handle, indent=2, default=float)

@@ -77,7 +77,7 @@ def one_count(count: int, repeat: int, wrong_draws: int = 0) -> dict:
             return mm.read_pattern(values, tables.n_rings, tables.ring_len, tables.n_code_rhos, tables.edge_cos,
                                    tables.edge_sin, tables.sector_centres, tables.rotated_t, tables.chunks,
                                    SETTINGS.min_contrast, SETTINGS.max_bit_errors, SETTINGS.min_code_margin,
-                                   expected, nb, pop, tables.no_word_index, kernels, energy)
+                                   expected, nb, pop, tables.no_word_index, kernels, energy, *tables.no_arena)
         return read
 
     read = reader()

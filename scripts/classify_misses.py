@@ -53,7 +53,7 @@ def read_at_truth(gray, calib, xy, settings, arena_rows=None):
     ok, row, _, _, _, _, dark = mm.read_pattern(
         values, t.n_rings, t.ring_len, t.n_code_rhos, t.edge_cos, t.edge_sin, t.sector_centres, t.rotated_t,
         t.chunks, float(settings.min_contrast), int(settings.max_bit_errors), float(settings.min_code_margin), -1,
-        nb_masks, nb_pop, t.word_index(), t.blur_kernels, t.blur_inv_energy)
+        nb_masks, nb_pop, t.word_index(), t.blur_kernels, t.blur_inv_energy, *t.no_arena)
     n_bits = len(t.sector_centres)
     ring_len = t.ring_len
     levels = [np.median(values[r * ring_len:(r + 1) * ring_len]) for r in range(t.n_rings)]

@@ -271,7 +271,11 @@ class Localiser:
             searches (1: every time).
         robot_ids: the IDs of the robots in the arena, when known: a full search then skips
             the white-centre search (:func:`detector.find_bright_centres`, a third of a 720p
-            full search) once the threshold's candidates have found every one of them.
+            full search) once the threshold's candidates have found every one of them; and a
+            blur-aware reading whose best code is one of theirs but leads the runner-up of
+            every code too little is judged against the runner-up among their codes (and the
+            landmarks') only (marker_measurement.read_pattern; the compiled path, with a
+            calibration).
 
     The detector's least contrast and threshold offset follow the frame's light: each full
     search measures the paper white (:func:`detector.white_level`) and in a dim frame scales
@@ -554,7 +558,7 @@ class Localiser:
             self._measurer_for = (calib, z)
             self._measurer = marker_measurement.PlaneMeasurer(
                 calib.camera_matrix, calib.distortion, calib.normalised_to_plane(z), calib.plane_to_normalised(z),
-                calib.normalised_to_plane(0.0), self._metres_per_pixel(z))
+                calib.normalised_to_plane(0.0), self._metres_per_pixel(z), self.robot_ids)
         use, kind, ids, poses, conf, pixels, shapes = self._measurer(gray, centres, shapes, from_centre, wide,
                                                                      expected_ids, self._settings)
         return _Found(kind[use], ids[use], poses[use], conf[use], pixels[use], shapes[use])

@@ -1254,7 +1254,7 @@ def blur_models(code_rhos: np.ndarray, samples: int, codes: np.ndarray) -> tuple
 @njit(cache=True, nogil=True, error_model="numpy")
 def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sector_centres,
                  rotated_t, chunks, min_contrast, max_bit_errors, min_code_margin, expected, nb_masks, nb_pop,
-                 word_index, blur_kernels, blur_inv_energy):
+                 word_index, blur_kernels, blur_inv_energy, arena_codes, arena_chunks, arena_inv_energy):
     """Test and decode one pattern from its grey values (one row of detector.read_patterns).
 
     values: (n_rings * ring_len + n_code_rhos * S + MARGIN_SAMPLES,) samples at
@@ -1279,7 +1279,11 @@ def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sec
     (:func:`read_blurred` with blur_kernels, blur_inv_energy; empty: not): the best code must
     correlate with the rings by at least BLUR_LEAST_CORRELATION and explain BLUR_LIKELIHOOD_RATIO
     times more than the runner-up (its margin is then the lead in correlation), with the white
-    centre white all round (CENTRE_DARK).
+    centre white all round (CENTRE_DARK). When the arena's codes are given (arena_codes (A,) code
+    rows: its robots' and every landmark's; arena_chunks, arena_inv_energy: chunks' and
+    blur_inv_energy's columns of those codes, :meth:`_PatternTables.arena`; (0,): none), a
+    blur-aware reading whose best code is one of them and whose lead over the runner-up of all
+    codes falls short is judged again against the runner-up among the arena's codes only.
 
     Returns (ok, code row, rotation rad in (-pi, pi], bit errors, margin, contrast, centre dark).
     """
@@ -1386,8 +1390,13 @@ def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sec
             errors, _ = _misread_sectors(soft, rotated_t, row2, n_bits, none)
     if not passed and ok_blur and blur_kernels.shape[0] > 0 and below[0] <= CENTRE_DARK * ring_len:
         row3, c1, c2 = read_blurred(q, phase, blur_kernels, blur_inv_energy, chunks, partial)
-        if row3 >= 0 and blurred_accepted(c1, c2) \
-                and blurred_contrast(contrast, code_spread(q) * scale) >= BLUR_CONTRAST_FRACTION * min_contrast:
+        accepted = row3 >= 0 and blurred_accepted(c1, c2)
+        if row3 >= 0 and not accepted and arena_codes.shape[0] > 0:
+            # (the runner-up among the codes that can be there: the same best code, at the same
+            # blur and rotation, when it is one of them)
+            row_a, c1a, c2a = read_blurred(q, phase, blur_kernels, arena_inv_energy, arena_chunks, partial)
+            accepted = row_a >= 0 and arena_codes[row_a // n_bits] == row3 // n_bits and blurred_accepted(c1a, c2a)
+        if accepted and blurred_contrast(contrast, code_spread(q) * scale) >= BLUR_CONTRAST_FRACTION * min_contrast:
             passed = True
             best_row = row3
             margin = c1 - c2
@@ -1416,13 +1425,15 @@ def read_patterns_on_plane(gray, plane_centres, radii, pattern_local, to_norm, k
     values = np.empty(pattern_local.shape[0])
     no_nb = np.zeros((1, 1), np.int64)
     no_words = np.zeros((2, 1), np.int64)
+    no_arena = np.zeros(0, np.int64)
     for i in range(m):
         _sample_pattern(gray, plane_centres[i, 0], plane_centres[i, 1], radii[i], pattern_local, to_norm, k, dist,
                         values)
         o, c, rot, err, mar, con, dark = read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin,
                                                       sector_centres, rotated, chunks, min_contrast, max_bit_errors,
                                                       min_code_margin, -1, no_nb, no_nb, no_words,
-                                                      blur_kernels, blur_inv_energy)
+                                                      blur_kernels, blur_inv_energy, no_arena, chunks[:, :0],
+                                                      blur_inv_energy[:, :0])
         ok[i], code[i], rotation[i], errors[i], margin[i], contrast[i] = o, c, rot, err, mar, con
     return ok, code, rotation, errors, margin, contrast
 
@@ -1851,7 +1862,7 @@ def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays
                     k, dist, to_plane, to_norm, to_floor, pattern_local, n_rings, ring_len, n_code_rhos,
                     edge_cos, edge_sin, sector_centres, rotated, chunks, code_kinds, code_ids, min_contrast,
                     max_bit_errors, min_code_margin, robot_radii, landmark_radii, m_per_px, nb_masks, nb_pop,
-                    word_index, blur_kernels, blur_inv_energy):
+                    word_index, blur_kernels, blur_inv_energy, arena_codes, arena_chunks, arena_inv_energy):
     """Candidates (M) to markers on their planes: Localiser._on_planes after refine_edges, compiled.
 
     For each candidate ellipse (centres (M, 2), shapes (M, 3) px; from_centre (M,) bool; all
@@ -1864,7 +1875,8 @@ def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays
     >= 0 (tracking) a candidate must read as that robot (nb_masks, nb_pop: the neighbour tables
     of :func:`read_pattern` for it, :meth:`_PatternTables.neighbours`, and word_index its look-up
     of exact readings, :meth:`_PatternTables.word_index`; blur_kernels,
-    blur_inv_energy: its blur-aware reading, :func:`blur_models`).
+    blur_inv_energy: its blur-aware reading, :func:`blur_models`; arena_codes, arena_chunks,
+    arena_inv_energy: the arena's codes, :meth:`_PatternTables.arena`, or empty).
 
     Returns use (M,) bool, kind (M,), ids (M,), poses (M, 3) [x, y, heading], confidence (M,),
     pixel centres (M, 2) and shapes (M, 3) of the outer ellipses.
@@ -1909,7 +1921,7 @@ def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays
         ok, row, rotation, errors, margin, _, centre_dark = read_pattern(
             values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sector_centres, rotated, chunks, min_contrast,
             max_bit_errors, min_code_margin, expected_ids[i], nb_masks, nb_pop, word_index, blur_kernels,
-            blur_inv_energy)
+            blur_inv_energy, arena_codes, arena_chunks, arena_inv_energy)
         if not ok:
             continue
         kd = code_kinds[row]
@@ -2047,7 +2059,7 @@ def ring_centres(gray, starts, radii, bands, spacing, reach, steps):
 def read_robots_at(gray, pixels, k, dist, to_plane, to_norm, pattern_local, n_rings, ring_len, n_code_rhos,
                    edge_cos, edge_sin, sector_centres, rotated, chunks, code_kinds, code_ids, min_contrast,
                    max_bit_errors, min_code_margin, robot_radius, nb_masks, nb_pop, word_index, blur_kernels,
-                   blur_inv_energy):
+                   blur_inv_energy, arena_codes, arena_chunks, arena_inv_energy):
     """Robot markers read about given centres, without an edge fit: pixels (M, 2) px.
 
     Each pixel is undistorted and mapped onto the robot-marker plane (``to_plane``), and the
@@ -2074,7 +2086,8 @@ def read_robots_at(gray, pixels, k, dist, to_plane, to_norm, pattern_local, n_ri
         _sample_pattern(gray, cx, cy, robot_radius, pattern_local, to_norm, k, dist, values)
         ok, row, rotation, errors, margin, _, centre_dark = read_pattern(
             values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sector_centres, rotated, chunks, min_contrast,
-            max_bit_errors, min_code_margin, -1, nb_masks, nb_pop, word_index, blur_kernels, blur_inv_energy)
+            max_bit_errors, min_code_margin, -1, nb_masks, nb_pop, word_index, blur_kernels, blur_inv_energy,
+            arena_codes, arena_chunks, arena_inv_energy)
         if not ok or code_kinds[row] != 0 or centre_dark:
             continue
         rotation = refine_rotation(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sector_centres, rotated,
@@ -2165,6 +2178,25 @@ class _PatternTables:
         self.blur_kernels, self.blur_inv_energy = blur_models(
             np.asarray(detector._CODE_RHOS, dtype=np.float64), detector.CODE_SAMPLES, detector._ALL_CODES)
         self._neighbours = None
+        self.no_arena = (np.zeros(0, np.int64), np.ascontiguousarray(self.chunks[:, :0]),
+                         np.ascontiguousarray(self.blur_inv_energy[:, :0]))
+
+    def arena(self, robot_ids) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(codes (A,), chunks (K, A CODE_BITS), inv_energy (n_sigma, A)) of :func:`read_pattern` for
+        the arena's robot IDs ``robot_ids`` (the robot codes of those IDs and every landmark code;
+        IDs without a code are left out), or :attr:`no_arena` for None."""
+        if robot_ids is None:
+            return self.no_arena
+        from testbed.vision import detector
+
+        robots = np.flatnonzero(self.kinds == detector.ROBOT)
+        wanted = {int(i) for i in robot_ids}
+        codes = np.concatenate([robots[np.isin(self.ids[robots], sorted(wanted))],
+                                np.flatnonzero(self.kinds != detector.ROBOT)]).astype(np.int64)
+        n_bits = len(self.sector_centres)
+        rows = (codes[:, None] * n_bits + np.arange(n_bits)[None, :]).ravel()
+        return (np.ascontiguousarray(codes), np.ascontiguousarray(self.chunks[:, rows]),
+                np.ascontiguousarray(self.blur_inv_energy[:, codes]))
 
     def neighbours(self) -> tuple[np.ndarray, np.ndarray]:
         """(masks, sizes), each (robot codes, rows - 1) int64, built on first use (tracking): for
@@ -2214,10 +2246,10 @@ class PlaneMeasurer:
 
     camera_matrix (3, 3), distortion (5,); to_plane, to_norm, to_floor (3, 3) (normalised ->
     marker plane, marker plane -> normalised, normalised -> floor); m_per_px: metres per pixel
-    on the marker plane.
+    on the marker plane; robot_ids: the arena's robot IDs, when known (:meth:`_PatternTables.arena`).
     """
 
-    def __init__(self, camera_matrix, distortion, to_plane, to_norm, to_floor, m_per_px):
+    def __init__(self, camera_matrix, distortion, to_plane, to_norm, to_floor, m_per_px, robot_ids=None):
         self.camera_matrix = _f64(camera_matrix, (3,))
         self.distortion = _f64(distortion, ())[:5].copy()
         self.to_plane = _f64(to_plane, (3,))
@@ -2225,6 +2257,8 @@ class PlaneMeasurer:
         self.to_floor = _f64(to_floor, (3,))
         self.m_per_px = float(m_per_px)
         self.tables = tables()
+        # (the arena's robot IDs, when known: read_pattern's runner-up among their codes)
+        self.arena = self.tables.arena(robot_ids)
 
     def __call__(self, gray, centres, shapes, from_centre, wide, expected_ids, settings):
         """Markers of candidates: gray uint8 (H, W); centres (M, 2), shapes (M, 3) px; from_centre
@@ -2240,7 +2274,7 @@ class PlaneMeasurer:
             self.to_floor, t.local, t.n_rings, t.ring_len, t.n_code_rhos, t.edge_cos, t.edge_sin,
             t.sector_centres, t.rotated_t, t.chunks, t.kinds, t.ids, float(settings.min_contrast),
             int(settings.max_bit_errors), float(settings.min_code_margin), t.robot_radii, t.landmark_radii,
-            self.m_per_px, nb_masks, nb_pop, t.word_index(), t.blur_kernels, t.blur_inv_energy)
+            self.m_per_px, nb_masks, nb_pop, t.word_index(), t.blur_kernels, t.blur_inv_energy, *self.arena)
 
     def read_robots_at(self, gray, pixels, settings):
         """Robot markers read about pixel centres (M, 2) without an edge fit
@@ -2252,4 +2286,4 @@ class PlaneMeasurer:
             self.to_norm, t.local, t.n_rings, t.ring_len, t.n_code_rhos, t.edge_cos, t.edge_sin, t.sector_centres,
             t.rotated_t, t.chunks, t.kinds, t.ids, float(settings.min_contrast), int(settings.max_bit_errors),
             float(settings.min_code_margin), float(t.robot_radii[0]), nb_masks, nb_pop, t.word_index(),
-            t.blur_kernels, t.blur_inv_energy)
+            t.blur_kernels, t.blur_inv_energy, *self.arena)

@@ -45,7 +45,7 @@ def read(values, blur=True):
     return mm.read_pattern(values, t.n_rings, t.ring_len, t.n_code_rhos, t.edge_cos, t.edge_sin, t.sector_centres,
                            t.rotated_t, t.chunks, SETTINGS.min_contrast, SETTINGS.max_bit_errors,
                            SETTINGS.min_code_margin, -1, t.no_neighbours, t.no_neighbours, t.no_word_index, kernels,
-                           energy)
+                           energy, *t.no_arena)
 
 
 def without_margin(values):

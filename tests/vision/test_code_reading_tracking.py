@@ -18,7 +18,8 @@ def _read(values, expected, min_contrast=SETTINGS.min_contrast, blur=True, look_
     kernels, energy = (t.blur_kernels, t.blur_inv_energy) if blur else (t.blur_kernels[:0], t.blur_inv_energy[:0])
     return mm.read_pattern(values, t.n_rings, t.ring_len, t.n_code_rhos, t.edge_cos, t.edge_sin, t.sector_centres,
                            t.rotated_t, t.chunks, min_contrast, SETTINGS.max_bit_errors, SETTINGS.min_code_margin,
-                           expected, *nb, t.word_index() if look_up else t.no_word_index, kernels, energy)
+                           expected, *nb, t.word_index() if look_up else t.no_word_index, kernels, energy,
+                           *t.no_arena)
 
 
 def test_expected_code_reading_matches_the_full_reading():

@@ -65,3 +65,53 @@ def test_code_spread_is_the_code_rings_contrast_not_their_extremes():
     q[1, :5] = -3.0
     assert mm.code_spread(np.ascontiguousarray(q)) == pytest.approx(1.0)
     assert mm.blurred_contrast(0.3, 1.0) == 1.0 and mm.blurred_contrast(2.0, 1.0) == 2.0
+
+
+# Markers whose blur-aware reading at 640x480 reads the right code with a lead over the runner-up
+# of all 344 codes short of the 3 asked (BLUR_LIKELIHOOD_RATIO), and enough over the runner-up
+# among the arena's robot codes and the landmarks' (Localiser(robot_ids=...), as a run gives
+# them; marker_measurement.read_pattern, _PatternTables.arena).
+ARENA_DATA = os.path.join(os.path.dirname(__file__), "data", "arena_judged_markers.npz")
+ARENA_CASES = ["vga-hard:8:1", "vga-hard:45:6", "vga-hard:68:6", "vga-hard:76:1", "vga-blur1.5:13:1"]
+
+
+@pytest.mark.parametrize("i", range(len(ARENA_CASES)), ids=ARENA_CASES)
+def test_marker_judged_among_the_arenas_codes_is_found_only_with_its_ids(i):
+    with np.load(ARENA_DATA) as data:
+        c = {key[: -len(f"_{i}")]: data[key] for key in data.files if key.endswith(f"_{i}")}
+    assert str(c["source"]) == ARENA_CASES[i]
+    calib = _calibration(c)
+    settings = _settings(calib, c)
+    robot = int(c["robot_id"])
+    arena = [int(x) for x in c["ids"]]
+
+    def located(robot_ids):
+        detections = Localiser(calib, settings, tracking=False, robot_ids=robot_ids).locate(c["image"])
+        for marker_id, pose in zip(detections.ids, detections.poses):
+            d = np.hypot(*(c["poses"][:, :2] - pose[:2]).T)
+            nearest = int(np.argmin(d))
+            assert d[nearest] < 0.02 and int(c["ids"][nearest]) == int(marker_id)  # no wrong ID, no false one
+            if marker_id == robot:
+                assert d[nearest] < 1e-3
+        return detections.ids.tolist()
+
+    assert robot not in located(None)  # (the open set: the lead over all codes is short)
+    assert robot in located(arena)
+    # an arena without this robot: its code is not among the arena's, and nothing else is read there
+    assert robot not in located([x for x in arena if x != robot])
+    # (and tracking's next frame reports it too, as imagegen.evaluate counts a tracking loss)
+    tracker = Localiser(calib, settings, tracking=True, robot_ids=arena)
+    assert robot in tracker.locate(c["image"]).ids.tolist()
+    assert robot in tracker.locate(c["image"]).ids.tolist()
+
+
+def test_arena_tables_hold_the_arenas_robot_codes_and_every_landmark():
+    t = mm.tables()
+    codes, chunks, energy = t.arena([5, 2, 2, 10 ** 6])  # (an ID without a code is left out)
+    robots = np.flatnonzero(t.kinds == detector.ROBOT)
+    landmarks = np.flatnonzero(t.kinds != detector.ROBOT)
+    assert codes.tolist() == [robots[t.ids[robots] == 2][0], robots[t.ids[robots] == 5][0]] + landmarks.tolist()
+    n_bits = len(t.sector_centres)
+    assert np.array_equal(chunks[:, n_bits:2 * n_bits], t.chunks[:, codes[1] * n_bits:(codes[1] + 1) * n_bits])
+    assert np.array_equal(energy, t.blur_inv_energy[:, codes])
+    assert all(a.size == 0 for a in t.arena(None))
