@@ -295,6 +295,14 @@ RING_DROP_FRACTION = 0.25
 #: must be. See find_bright_centres.
 BRIGHT_PEAK_WINDOW = 0.5
 BRIGHT_PEAK_APART = 0.5
+#: How far a white-centre peak of find_bright_centres must rise above its surround, as a share of
+#: the least marker contrast: half of it, and for markers under 12 px of disc radius (searched at
+#: full resolution) a third. On a 8-9 px disc under 1.5 px of blur at 40 % light the white
+#: centre's box (2.5 px across) rises 6-9 grey levels above the surrounding square, whose
+#: corners reach into the code ring, against the 7-11 that half the least contrast asks (640x480
+#: hard: 13 of 14 robots that read at their true pose and had no candidate).
+BRIGHT_PEAK_LEVEL = 0.5
+BRIGHT_PEAK_LEVEL_SMALL = 0.33
 
 
 def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: np.ndarray | None = None,
@@ -327,7 +335,10 @@ def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: n
     # centre mean minus the mean of the square ring around it is a_out / (a_out - a_in) times
     # the difference of the two box means (uint8, saturating at 0: only bright centres count)
     response = cv2.subtract(cv2.blur(small, (2 * inner + 1, 2 * inner + 1)), cv2.blur(small, (2 * outer + 1, 2 * outer + 1)))
-    level = int(np.ceil(settings.min_contrast / 2 * (a_out - a_in) / a_out))
+    # (a peak must rise BRIGHT_PEAK_LEVEL of the least contrast above its surround; less for
+    # small markers searched at full resolution: see BRIGHT_PEAK_LEVEL_SMALL)
+    share = BRIGHT_PEAK_LEVEL if s > 1 else BRIGHT_PEAK_LEVEL_SMALL
+    level = int(np.ceil(settings.min_contrast * share * (a_out - a_in) / a_out))
     size = max(3, int(round(BRIGHT_PEAK_WINDOW * r)) | 1)
     border = int(np.ceil(1.1 * r)) + 1
     exclude = np.zeros((0, 2)) if exclude is None else np.ascontiguousarray(exclude, dtype=np.float64).reshape(-1, 2)

@@ -20,7 +20,7 @@ import os
 import numpy as np
 import pytest
 
-from testbed.vision import detector, marker_measurement as mm
+from testbed.vision import detector, geometry, marker_measurement as mm
 from testbed.vision.detector import DetectorSettings
 from testbed.vision.localiser import Localiser, radius_settings
 from tests.vision.test_small_blurred_markers import _calibration
@@ -115,3 +115,33 @@ def test_arena_tables_hold_the_arenas_robot_codes_and_every_landmark():
     assert np.array_equal(chunks[:, n_bits:2 * n_bits], t.chunks[:, codes[1] * n_bits:(codes[1] + 1) * n_bits])
     assert np.array_equal(energy, t.blur_inv_energy[:, codes])
     assert all(a.size == 0 for a in t.arena(None))
+
+
+# Markers that read at their true pose but gave no candidate: the white-centre search's peak at
+# the white centre rose 6-9 grey levels above its surround, under the half of the least contrast
+# asked (7-11); markers under 12 px of disc radius are now asked a third
+# (detector.BRIGHT_PEAK_LEVEL_SMALL).
+FAINT_DATA = os.path.join(os.path.dirname(__file__), "data", "faint_centre_markers.npz")
+FAINT_CASES = ["vga-hard:6:6", "vga-hard:30:2", "vga-hard:59:2", "vga-hard:97:1", "vga-blur1.5:44:2"]
+
+
+@pytest.mark.parametrize("i", range(len(FAINT_CASES)), ids=FAINT_CASES)
+def test_marker_with_a_faint_white_centre_is_found(i):
+    with np.load(FAINT_DATA) as data:
+        c = {key[: -len(f"_{i}")]: data[key] for key in data.files if key.endswith(f"_{i}")}
+    assert str(c["source"]) == FAINT_CASES[i]
+    calib = _calibration(c)
+    settings = _settings(calib, c)
+    detections = Localiser(calib, settings, tracking=False).locate(c["image"])
+    assert int(c["robot_id"]) in detections.ids.tolist()
+    for marker_id, pose in zip(detections.ids, detections.poses):
+        d = np.hypot(*(c["poses"][:, :2] - pose[:2]).T)
+        nearest = int(np.argmin(d))
+        assert d[nearest] < 0.02 and int(c["ids"][nearest]) == int(marker_id)
+        if marker_id == c["robot_id"]:
+            assert d[nearest] < 1e-3
+    # (a white-centre peak there now, none before)
+    peaks, _ = detector.find_bright_centres(c["image"], settings)
+    pixel = calib.distort(geometry.apply_homography(calib.plane_to_normalised(calib.marker_height),
+                                                    c["pose"][None, :2]))[0]
+    assert len(peaks) and np.linalg.norm(peaks - pixel, axis=1).min() < 2.0
