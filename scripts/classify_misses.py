@@ -76,7 +76,7 @@ def read_at_truth(gray, calib, xy, settings, arena_rows=None):
     ok_blur = (strength > mm.BLUR_LEAST_PHASE_STRENGTH
                and mm.blurred_contrast(contrast, code_contrast) >= mm.BLUR_CONTRAST_FRACTION * settings.min_contrast
                and below[1] >= mm.BLUR_RING_SHARE * ring_len and below[2] >= mm.BLUR_RING_SHARE * ring_len
-               and below[0] <= mm.CENTRE_DARK * ring_len)
+               and below[0] <= mm.BLUR_CENTRE_DARK * ring_len)
     detail = {"ok": bool(ok), "row": int(row), "c1": c1, "c2": c2, "contrast": contrast,
               "contrast_rel": contrast / settings.min_contrast,
               "code_contrast_rel": code_contrast / settings.min_contrast, "below": below, "strength": strength,

@@ -1167,7 +1167,7 @@ def read_patterns(gray: np.ndarray, to_pixels, count: int, settings: DetectorSet
                 margin[i] = m
                 errors[i] = int((hard[i] != _ROTATED[code_idx[i], rot[i]]).reshape(rings_n, n_bits).any(axis=0).sum())
         # and one that still fails, under blur (marker_measurement.read_blurred)
-        for i in np.flatnonzero(blur_ok & ~ok & (below[:, 0] <= marker_measurement.CENTRE_DARK * n_ring)):
+        for i in np.flatnonzero(blur_ok & ~ok & (below[:, 0] <= marker_measurement.BLUR_CENTRE_DARK * n_ring)):
             qi = np.ascontiguousarray(q[i], dtype=np.float64)
             row, c1, c2 = marker_measurement.read_blurred(qi, float(phase[i]), t.blur_kernels, t.blur_inv_energy,
                                                           t.chunks, partial)

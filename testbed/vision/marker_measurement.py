@@ -62,6 +62,12 @@ EXACT_MARGIN_FRACTION = 0.5
 #: without misread sectors (a 3 mm cable across the centre darkens about a quarter of them).
 CENTRE_DARK = 0.1
 EXACT_CENTRE_DARK = 0.3
+#: ... and of a blur-aware reading (read_blurred): on a 8-9 px disc under 1.5 px of blur in dim
+#: light the white centre's test ring (1.2 px from the white centre's edge) sits 10-15 grey
+#: levels above the middle grey, and JPEG and sensor noise take 3-6 of its 28 samples below it
+#: (640x480 hard: 6 of 8 robots whose code reads at their true pose and fail only a test of
+#: the rings).
+BLUR_CENTRE_DARK = 0.25
 #: Least share of dark samples on the inner and outer black rings' test circles; the outer ring
 #: of a reading without misread sectors may have fewer (EXACT_OUTER_RING_SHARE): motion blur of
 #: a few pixels smears the thin outer ring into the white margin on two sides, and a cable or
@@ -1279,7 +1285,7 @@ def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sec
     (:func:`read_blurred` with blur_kernels, blur_inv_energy; empty: not): the best code must
     correlate with the rings by at least BLUR_LEAST_CORRELATION and explain BLUR_LIKELIHOOD_RATIO
     times more than the runner-up (its margin is then the lead in correlation), with the white
-    centre white all round (CENTRE_DARK). When the arena's codes are given (arena_codes (A,) code
+    centre white all round (BLUR_CENTRE_DARK). When the arena's codes are given (arena_codes (A,) code
     rows: its robots' and every landmark's; arena_chunks, arena_inv_energy: chunks' and
     blur_inv_energy's columns of those codes, :meth:`_PatternTables.arena`; (0,): none), a
     blur-aware reading whose best code is one of them and whose lead over the runner-up of all
@@ -1388,7 +1394,7 @@ def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sec
             best_row = row2
             margin = margin2
             errors, _ = _misread_sectors(soft, rotated_t, row2, n_bits, none)
-    if not passed and ok_blur and blur_kernels.shape[0] > 0 and below[0] <= CENTRE_DARK * ring_len:
+    if not passed and ok_blur and blur_kernels.shape[0] > 0 and below[0] <= BLUR_CENTRE_DARK * ring_len:
         row3, c1, c2 = read_blurred(q, phase, blur_kernels, blur_inv_energy, chunks, partial)
         accepted = row3 >= 0 and blurred_accepted(c1, c2)
         if row3 >= 0 and not accepted and arena_codes.shape[0] > 0:

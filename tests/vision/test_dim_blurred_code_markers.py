@@ -11,7 +11,8 @@ rings, and these came to 0.24-0.44 of the frame's least contrast, under the 0.4 
 the blur-aware reading is now held to the larger of the two (marker_measurement.blurred_contrast,
 code_spread).
 
-The crops are made by scripts/crop_independent_markers.py (see test_small_blurred_markers.py).
+The crops are made by scripts/crop_independent_markers.py (see test_small_blurred_markers.py);
+scripts/classify_misses.py classifies the misses they come from.
 """
 
 import dataclasses
@@ -25,16 +26,9 @@ from testbed.vision.detector import DetectorSettings
 from testbed.vision.localiser import Localiser, radius_settings
 from tests.vision.test_small_blurred_markers import _calibration
 
-DATA = os.path.join(os.path.dirname(__file__), "data", "dim_blurred_code_markers.npz")
-
 # (the crops' sources, condition:seed:robot index, in the file's order)
 CASES = ["vga-blur1.5:44:1", "vga-blur1.5:59:1", "vga-blur1.5:80:4", "vga-hard:20:0", "vga-hard:34:7",
          "vga-hard:63:2", "vga-hard:67:3", "vga-hard:26:1"]
-
-
-def _crop(i):
-    with np.load(DATA) as data:
-        return {key[: -len(f"_{i}")]: data[key] for key in data.files if key.endswith(f"_{i}")}
 
 
 def _settings(calib, c):
@@ -43,10 +37,19 @@ def _settings(calib, c):
                                light_reference=0.0)
 
 
-@pytest.mark.parametrize("i", range(len(CASES)), ids=CASES)
-def test_once_missed_dim_blurred_marker_is_found(i):
-    c = _crop(i)
-    assert str(c["source"]) == CASES[i]
+# ... and markers whose white centre's test ring had 3-6 of its 28 samples below the middle grey
+# (noise on a blurred, dim centre), over the blur-aware reading's 2 of old (CENTRE_DARK; now
+# BLUR_CENTRE_DARK, 7)
+NOISY_CASES = ["vga-hard:10:8", "vga-hard:23:4", "vga-hard:69:0", "vga-hard:71:4", "vga-hard:86:4"]
+ALL_CASES = [("dim_blurred_code_markers.npz", i, name) for i, name in enumerate(CASES)] + \
+    [("noisy_centre_markers.npz", i, name) for i, name in enumerate(NOISY_CASES)]
+
+
+@pytest.mark.parametrize("data, i, name", ALL_CASES, ids=[c[2] for c in ALL_CASES])
+def test_once_missed_dim_blurred_marker_is_found(data, i, name):
+    with np.load(os.path.join(os.path.dirname(__file__), "data", data)) as stored:
+        c = {key[: -len(f"_{i}")]: stored[key] for key in stored.files if key.endswith(f"_{i}")}
+    assert str(c["source"]) == name
     calib = _calibration(c)
     detections = Localiser(calib, _settings(calib, c), tracking=False).locate(c["image"])
     assert int(c["robot_id"]) in detections.ids.tolist()
@@ -122,7 +125,7 @@ def test_arena_tables_hold_the_arenas_robot_codes_and_every_landmark():
 # asked (7-11); markers under 12 px of disc radius are now asked a third
 # (detector.BRIGHT_PEAK_LEVEL_SMALL).
 FAINT_DATA = os.path.join(os.path.dirname(__file__), "data", "faint_centre_markers.npz")
-FAINT_CASES = ["vga-hard:6:6", "vga-hard:30:2", "vga-hard:59:2", "vga-hard:97:1", "vga-blur1.5:44:2"]
+FAINT_CASES = ["vga-hard:6:6", "vga-hard:30:2", "vga-hard:59:2", "vga-hard:97:1", "vga-hard:41:0", "vga-hard:70:4"]
 
 
 @pytest.mark.parametrize("i", range(len(FAINT_CASES)), ids=FAINT_CASES)
