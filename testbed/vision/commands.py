@@ -80,6 +80,10 @@ def register(subparsers) -> None:
     loc.add_argument("frame", metavar="FRAME", nargs="?", help="image file (or --camera)")
     loc.add_argument("--calib", metavar="FILE", help="calibration file (.json or .yaml), e.g. calib/synthetic.json")
     loc.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    loc.add_argument("--robot-ids", metavar="A-B[,C...]",
+                     help="the IDs of the robots in the arena (e.g. 0-3,7), as a run knows them: a blurred "
+                          "marker's code is then told from the others among these and the landmarks' "
+                          "(see docs/vision.md)")
     loc.add_argument("--camera", metavar="SOURCE",
                      help="instead of one image: a camera (index, /dev/videoN) or a recording, localised frame "
                           "after frame until it ends, --duration passes or Ctrl-C (a preview without robots; "
@@ -321,9 +325,12 @@ def _locate(args) -> int:
         raise ConfigurationError("give an image file to locate the markers in, or --camera SOURCE for a camera")
     if args.live or args.scenario or args.duration is not None:
         raise ConfigurationError("--live, --scenario and --duration go with --camera SOURCE (a camera preview)")
+    from testbed.camera.commands import _id_list
+
+    robot_ids = _id_list(args.robot_ids) if args.robot_ids else None
     image = _read_image(args.frame)
     calib = load_calibration(args.calib) if args.calib else None
-    detections = Localiser(calib, tracking=False).locate(image)
+    detections = Localiser(calib, tracking=False, robot_ids=robot_ids).locate(image)
     if args.json:
         from testbed import jsonout
 
@@ -350,6 +357,9 @@ def _locate_camera(args) -> int:
         raise ConfigurationError("--camera needs --calib FILE: the preview shows the markers on the floor")
     if args.json:
         raise ConfigurationError("--json prints one image's detections; leave it out with --camera")
+    if args.robot_ids:
+        raise ConfigurationError("--robot-ids goes with an image; with --camera the scenario's robots are used "
+                                 "(--scenario)")
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise ConfigurationError(f"--duration {args.duration}: give a positive number of seconds")
     from testbed.live.options import live_view_from_args

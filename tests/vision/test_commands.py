@@ -42,3 +42,33 @@ def test_calibrate_refusal_is_an_error_message(tmp_path, capsys):
 def test_locate_missing_file_is_explained(capsys):
     assert main(["locate", "/nonexistent/frame.png"]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_locate_with_the_arenas_robot_ids(tmp_path, capsys):
+    # a blurred 640x480 marker (tests/vision/test_dim_blurred_code_markers.py) whose code leads
+    # the runner-up of every code too little and enough among its arena's: found with --robot-ids
+    import os
+
+    from testbed.vision.calibration import save_calibration
+    from tests.vision.test_small_blurred_markers import _calibration
+
+    with np.load(os.path.join(os.path.dirname(__file__), "data", "arena_judged_markers.npz")) as data:
+        c = {key[:-2]: data[key] for key in data.files if key.endswith("_3")}
+    # the crop in the corner of a 640x480 frame of the whole frame's paper white (its light sets the
+    # thresholds; a crop's own white is another), with the crop's camera
+    frame = np.full((480, 640), int(c["white"]), np.uint8)
+    frame[:120, :120] = c["image"]
+    calib = tmp_path / "frame.json"
+    save_calibration(_calibration({**c, "image": frame}), str(calib))
+    image = tmp_path / "frame.png"
+    cv2.imwrite(str(image), frame)
+    arena = ",".join(str(int(i)) for i in c["ids"])
+    robot = int(c["robot_id"])
+    assert main(["locate", str(image), "--calib", str(calib), "--json"]) == 0
+    assert robot not in [r["id"] for r in json.loads(capsys.readouterr().out)["robots"]]
+    assert main(["locate", str(image), "--calib", str(calib), "--json", "--robot-ids", arena]) == 0
+    robots = {r["id"]: r for r in json.loads(capsys.readouterr().out)["robots"]}
+    assert robot in robots
+    assert np.hypot(robots[robot]["x"] - c["pose"][0], robots[robot]["y"] - c["pose"][1]) < 1e-3
+    assert main(["locate", str(image), "--calib", str(calib), "--robot-ids", "3-x"]) == 2
+    assert "--robot-ids '3-x'" in capsys.readouterr().err
