@@ -1169,11 +1169,12 @@ def read_patterns(gray: np.ndarray, to_pixels, count: int, settings: DetectorSet
         # and one that still fails, under blur (marker_measurement.read_blurred)
         for i in np.flatnonzero(blur_ok & ~ok & (below[:, 0] <= marker_measurement.BLUR_CENTRE_DARK * n_ring)):
             qi = np.ascontiguousarray(q[i], dtype=np.float64)
+            if marker_measurement.blurred_contrast(float(contrast[i]), marker_measurement.code_spread(qi) * float(scale[i])) \
+                    < marker_measurement.BLUR_CONTRAST_FRACTION * settings.min_contrast:
+                continue
             row, c1, c2 = marker_measurement.read_blurred(qi, float(phase[i]), t.blur_kernels, t.blur_inv_energy,
                                                           t.chunks, partial)
-            if row >= 0 and marker_measurement.blurred_accepted(c1, c2) and marker_measurement.blurred_contrast(
-                    float(contrast[i]), marker_measurement.code_spread(qi) * float(scale[i])) \
-                    >= marker_measurement.BLUR_CONTRAST_FRACTION * settings.min_contrast:
+            if row >= 0 and marker_measurement.blurred_accepted(c1, c2):
                 ok[i] = True
                 code_idx[i], rot[i] = divmod(row, n_bits)
                 margin[i] = c1 - c2

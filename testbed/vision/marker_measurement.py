@@ -1394,7 +1394,11 @@ def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sec
             best_row = row2
             margin = margin2
             errors, _ = _misread_sectors(soft, rotated_t, row2, n_bits, none)
-    if not passed and ok_blur and blur_kernels.shape[0] > 0 and below[0] <= BLUR_CENTRE_DARK * ring_len:
+    # (the contrast before the code is fitted, which costs most: the rings' first, the code's
+    # only when they fall short)
+    if not passed and ok_blur and blur_kernels.shape[0] > 0 and below[0] <= BLUR_CENTRE_DARK * ring_len \
+            and (contrast >= BLUR_CONTRAST_FRACTION * min_contrast
+                 or blurred_contrast(contrast, code_spread(q) * scale) >= BLUR_CONTRAST_FRACTION * min_contrast):
         row3, c1, c2 = read_blurred(q, phase, blur_kernels, blur_inv_energy, chunks, partial)
         accepted = row3 >= 0 and blurred_accepted(c1, c2)
         if row3 >= 0 and not accepted and arena_codes.shape[0] > 0:
@@ -1402,7 +1406,7 @@ def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sec
             # blur and rotation, when it is one of them)
             row_a, c1a, c2a = read_blurred(q, phase, blur_kernels, arena_inv_energy, arena_chunks, partial)
             accepted = row_a >= 0 and arena_codes[row_a // n_bits] == row3 // n_bits and blurred_accepted(c1a, c2a)
-        if accepted and blurred_contrast(contrast, code_spread(q) * scale) >= BLUR_CONTRAST_FRACTION * min_contrast:
+        if accepted:
             passed = True
             best_row = row3
             margin = c1 - c2
