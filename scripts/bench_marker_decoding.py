@@ -19,7 +19,8 @@ detector._PATTERN_LOCAL, as tests/vision/test_code_reading_cable.py draws them),
 ``--wrong-ids K`` also reads every code of each table 5 K times, small (8-14 px disc radius),
 blurred (1-2.5 px) and noisy, in the first round, and prints how many readings were accepted and
 how many of those gave a wrong ID (the blur-aware reading's guarantee is statistical: a lead
-ratio of 3 over the runner-up).
+ratio of 3 over the runner-up); and the same readings with an arena of 20 robot IDs given
+(``_PatternTables.arena``), one with the code's own ID and one without.
 
 Usage: PYTHONPATH=$PWD python3 scripts/bench_marker_decoding.py [--robot-codes 200,320] [--rounds 3] [--wrong-ids 4]
 """
@@ -69,15 +70,16 @@ def one_count(count: int, repeat: int, wrong_draws: int = 0) -> dict:
         misread.append(pattern_values(code, 0.3))
     blurred = [blurred_values(table[i], rng.uniform(0, 2 * np.pi), 12.0, 1.5, 2.0, rng) for i in ids]
 
-    def reader(expected_row=-1, masks=None):
+    def reader(expected_row=-1, masks=None, arena=None):
         kernels, energy = tables.blur_kernels, tables.blur_inv_energy
         nb, pop = masks if masks is not None else (tables.no_neighbours, tables.no_neighbours)
+        arena_tables = tables.arena(arena)
 
         def read(values, expected=-1):
             return mm.read_pattern(values, tables.n_rings, tables.ring_len, tables.n_code_rhos, tables.edge_cos,
                                    tables.edge_sin, tables.sector_centres, tables.rotated_t, tables.chunks,
                                    SETTINGS.min_contrast, SETTINGS.max_bit_errors, SETTINGS.min_code_margin,
-                                   expected, nb, pop, tables.no_word_index, kernels, energy, *tables.no_arena)
+                                   expected, nb, pop, tables.no_word_index, kernels, energy, *arena_tables)
         return read
 
     read = reader()
@@ -98,18 +100,32 @@ def one_count(count: int, repeat: int, wrong_draws: int = 0) -> dict:
 
     ok_exact = sum(read(v)[0] for v in exact)
     ok_blur = sum(read(v)[0] for v in blurred)
-    stress = {"read": 0, "wrong": 0, "readings": 0, "read_below_200": 0}
+    stress = {"read": 0, "wrong": 0, "readings": 0, "read_below_200": 0,
+              "arena_read": 0, "arena_wrong": 0, "outside_read": 0, "outside_wrong": 0}
     if wrong_draws:
-        # every code of the table, small, blurred (some beyond reading) and noisy: read or wrong
+        # every code of the table, small, blurred (some beyond reading) and noisy: read or wrong;
+        # and each reading again with an arena of ARENA robot IDs given, one with its own ID
+        # among them and one without (read_pattern's runner-up among the arena's codes: an
+        # arena without it must not read it as one of its own)
         srng = np.random.default_rng(17)
+        arena_size = 20
         for i in range(count):
+            others = np.delete(np.arange(count), i)
+            arena = srng.choice(others, arena_size - 1, replace=False).tolist()
+            inside = reader(arena=arena + [i])
+            outside = reader(arena=srng.choice(others, arena_size, replace=False).tolist())
             for radius, sigma in ((8.0, 2.0), (10.0, 1.5), (10.0, 2.5), (12.0, 2.0), (14.0, 1.0)):
                 for _ in range(wrong_draws):
-                    ok, row, *_ = read(blurred_values(table[i], srng.uniform(0, 2 * np.pi), radius, sigma, 3.0, srng))
+                    values = blurred_values(table[i], srng.uniform(0, 2 * np.pi), radius, sigma, 3.0, srng)
+                    ok, row, *_ = read(values)
                     stress["readings"] += 1
                     stress["read"] += bool(ok)
                     stress["wrong"] += bool(ok) and row != i
                     stress["read_below_200"] += bool(ok) and row == i < 200  # the same draws at every count
+                    for key, fn in (("arena", inside), ("outside", outside)):
+                        ok, row, *_ = fn(values)
+                        stress[f"{key}_read"] += bool(ok) and row == i
+                        stress[f"{key}_wrong"] += bool(ok) and row != i
     return {"codes": count, "tables_ms": build_ms, "neighbours_ms": neighbours_ms, "stress": stress,
             "exact_us": per_reading(read, exact), "misread_us": per_reading(read, misread),
             "blurred_us": per_reading(read, blurred), "tracking_us": per_reading(track, exact, [int(i) for i in ids]),
@@ -154,6 +170,9 @@ def main(argv=None) -> int:
             st = runs[c][0]["stress"]
             print(f"{c} robot codes: {st['readings']} small blurred noisy readings of every code, {st['read']} read, "
                   f"{st['wrong']} with a wrong ID; of IDs 0-199 (the same readings at every count) {st['read_below_200']} read")
+            print(f"  the same with an arena of 20 robot IDs given: with its own ID {st['arena_read']} read right, "
+                  f"{st['arena_wrong']} wrong; without it {st['outside_read']} read right (on the open set's terms), "
+                  f"{st['outside_wrong']} wrong")
     return 0
 
 
