@@ -295,6 +295,14 @@ RING_DROP_FRACTION = 0.25
 #: must be. See find_bright_centres.
 BRIGHT_PEAK_WINDOW = 0.5
 BRIGHT_PEAK_APART = 0.5
+#: How far a white-centre peak of find_bright_centres must rise above its surround, as a share of
+#: the least marker contrast: half of it, and for markers under 12 px of disc radius (searched at
+#: full resolution) a third. On a 8-9 px disc under 1.5 px of blur at 40 % light the white
+#: centre's box (2.5 px across) rises 6-9 grey levels above the surrounding square, whose
+#: corners reach into the code ring, against the 7-11 that half the least contrast asks (640x480
+#: hard: 13 of 14 robots that read at their true pose and had no candidate).
+BRIGHT_PEAK_LEVEL = 0.5
+BRIGHT_PEAK_LEVEL_SMALL = 0.33
 
 
 def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: np.ndarray | None = None,
@@ -327,7 +335,10 @@ def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: n
     # centre mean minus the mean of the square ring around it is a_out / (a_out - a_in) times
     # the difference of the two box means (uint8, saturating at 0: only bright centres count)
     response = cv2.subtract(cv2.blur(small, (2 * inner + 1, 2 * inner + 1)), cv2.blur(small, (2 * outer + 1, 2 * outer + 1)))
-    level = int(np.ceil(settings.min_contrast / 2 * (a_out - a_in) / a_out))
+    # (a peak must rise BRIGHT_PEAK_LEVEL of the least contrast above its surround; less for
+    # small markers searched at full resolution: see BRIGHT_PEAK_LEVEL_SMALL)
+    share = BRIGHT_PEAK_LEVEL if s > 1 else BRIGHT_PEAK_LEVEL_SMALL
+    level = int(np.ceil(settings.min_contrast * share * (a_out - a_in) / a_out))
     size = max(3, int(round(BRIGHT_PEAK_WINDOW * r)) | 1)
     border = int(np.ceil(1.1 * r)) + 1
     exclude = np.zeros((0, 2)) if exclude is None else np.ascontiguousarray(exclude, dtype=np.float64).reshape(-1, 2)
@@ -1088,7 +1099,8 @@ def read_patterns(gray: np.ndarray, to_pixels, count: int, settings: DetectorSet
     ok &= np.hypot(pc, ps) > 0.5  # there are edges at all
     # (the blur-aware reading's own, looser tests of the centre and rings: see
     # marker_measurement.BLUR_CONTRAST_FRACTION)
-    blur_ok = (np.hypot(pc, ps) > marker_measurement.BLUR_LEAST_PHASE_STRENGTH) & (contrast >= marker_measurement.BLUR_CONTRAST_FRACTION * settings.min_contrast) \
+    # (its least contrast is tested once its code is fitted: marker_measurement.blurred_contrast)
+    blur_ok = (np.hypot(pc, ps) > marker_measurement.BLUR_LEAST_PHASE_STRENGTH) \
         & (below[:, 1] >= marker_measurement.BLUR_RING_SHARE * n_ring) \
         & (below[:, 2] >= marker_measurement.BLUR_RING_SHARE * n_ring)
     # Soft bits at the sector centres, by linear interpolation around the ring.
@@ -1155,10 +1167,13 @@ def read_patterns(gray: np.ndarray, to_pixels, count: int, settings: DetectorSet
                 margin[i] = m
                 errors[i] = int((hard[i] != _ROTATED[code_idx[i], rot[i]]).reshape(rings_n, n_bits).any(axis=0).sum())
         # and one that still fails, under blur (marker_measurement.read_blurred)
-        for i in np.flatnonzero(blur_ok & ~ok & (below[:, 0] <= marker_measurement.CENTRE_DARK * n_ring)):
-            row, c1, c2 = marker_measurement.read_blurred(
-                np.ascontiguousarray(q[i], dtype=np.float64), float(phase[i]), t.blur_kernels, t.blur_inv_energy,
-                t.chunks, partial)
+        for i in np.flatnonzero(blur_ok & ~ok & (below[:, 0] <= marker_measurement.BLUR_CENTRE_DARK * n_ring)):
+            qi = np.ascontiguousarray(q[i], dtype=np.float64)
+            if marker_measurement.blurred_contrast(float(contrast[i]), marker_measurement.code_spread(qi) * float(scale[i])) \
+                    < marker_measurement.BLUR_CONTRAST_FRACTION * settings.min_contrast:
+                continue
+            row, c1, c2 = marker_measurement.read_blurred(qi, float(phase[i]), t.blur_kernels, t.blur_inv_energy,
+                                                          t.chunks, partial)
             if row >= 0 and marker_measurement.blurred_accepted(c1, c2):
                 ok[i] = True
                 code_idx[i], rot[i] = divmod(row, n_bits)
