@@ -81,7 +81,8 @@ def register(subparsers) -> None:
     loc.add_argument("--calib", metavar="FILE", help="calibration file (.json or .yaml), e.g. calib/synthetic.json")
     loc.add_argument("--json", action="store_true", help="print JSON instead of a table")
     loc.add_argument("--robot-ids", metavar="A-B[,C...]",
-                     help="the IDs of the robots in the arena (e.g. 0-3,7), as a run knows them: a blurred "
+                     help="the marker IDs of the robots in the arena (e.g. 1-4, a scenario's default robots.marker_ids "
+                          "for four robots; needs --calib), as a run knows them: a blurred "
                           "marker's code is then told from the others among these and the landmarks' "
                           "(see docs/vision.md)")
     loc.add_argument("--camera", metavar="SOURCE",
@@ -327,7 +328,14 @@ def _locate(args) -> int:
         raise ConfigurationError("--live, --scenario and --duration go with --camera SOURCE (a camera preview)")
     from testbed.camera.commands import _id_list
 
-    robot_ids = _id_list(args.robot_ids) if args.robot_ids else None
+    robot_ids = None
+    if args.robot_ids is not None:
+        if not args.robot_ids.strip():
+            raise ConfigurationError("--robot-ids is empty: give the arena's marker IDs, e.g. --robot-ids 1-4")
+        if not args.calib:
+            raise ConfigurationError("--robot-ids needs --calib FILE: the arena's codes are judged on the marker "
+                                     "plane, which only a calibration gives")
+        robot_ids = _id_list(args.robot_ids)
     image = _read_image(args.frame)
     calib = load_calibration(args.calib) if args.calib else None
     detections = Localiser(calib, tracking=False, robot_ids=robot_ids).locate(image)
@@ -357,7 +365,7 @@ def _locate_camera(args) -> int:
         raise ConfigurationError("--camera needs --calib FILE: the preview shows the markers on the floor")
     if args.json:
         raise ConfigurationError("--json prints one image's detections; leave it out with --camera")
-    if args.robot_ids:
+    if args.robot_ids is not None:
         raise ConfigurationError("--robot-ids goes with an image; with --camera the scenario's robots are used "
                                  "(--scenario)")
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):

@@ -296,8 +296,8 @@ RING_DROP_FRACTION = 0.25
 BRIGHT_PEAK_WINDOW = 0.5
 BRIGHT_PEAK_APART = 0.5
 #: How far a white-centre peak of find_bright_centres must rise above its surround, as a share of
-#: the least marker contrast: half of it, and for markers under 12 px of disc radius (searched at
-#: full resolution) a third. On a 8-9 px disc under 1.5 px of blur at 40 % light the white
+#: the least marker contrast: half of it, and a third when the frame's median expected disc
+#: radius is under 12 px (searched at full resolution). On a 8-9 px disc under 1.5 px of blur at 40 % light the white
 #: centre's box (2.5 px across) rises 6-9 grey levels above the surrounding square, whose
 #: corners reach into the code ring, against the 7-11 that half the least contrast asks (640x480
 #: hard: 13 of 14 robots that read at their true pose and had no candidate).
@@ -315,7 +315,9 @@ def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: n
     centre, a bright disc inside the inner black ring, stays the sharpest part of a marker. A
     centre-surround filter (mean of a box inside the white centre minus the mean of the
     surrounding square, which lies in the inner black ring) at the expected marker size peaks
-    there; its local maxima above half the least marker contrast are returned, at most
+    there; its local maxima above :data:`BRIGHT_PEAK_LEVEL` of the least marker contrast (a
+    third, :data:`BRIGHT_PEAK_LEVEL_SMALL`, when the frame's median expected disc radius is under
+    12 px) are returned, at most
     ``limit``, strongest first (those ringed by a dark inner ring before all others), none
     within 2.3 expected disc radii of a point of ``exclude`` (M, 2) (markers already found). Needs ``settings.radius_map`` (a calibration).
     ``compiled`` selects the peak selection's kernel (:func:`contour_measures.bright_peaks`)

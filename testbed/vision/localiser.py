@@ -554,8 +554,9 @@ class Localiser:
             from_centre = np.zeros(m, bool)
         if expected_ids is None:
             expected_ids = np.full(m, -1, np.int64)
-        if self._measurer is None or self._measurer_for[0] is not calib or self._measurer_for[1] != z:
-            self._measurer_for = (calib, z)
+        if (self._measurer is None or self._measurer_for[0] is not calib or self._measurer_for[1] != z
+                or self._measurer_for[2] != self.robot_ids):
+            self._measurer_for = (calib, z, self.robot_ids)
             self._measurer = marker_measurement.PlaneMeasurer(
                 calib.camera_matrix, calib.distortion, calib.normalised_to_plane(z), calib.plane_to_normalised(z),
                 calib.normalised_to_plane(0.0), self._metres_per_pixel(z), self.robot_ids)

@@ -1,4 +1,5 @@
 import json
+import os
 
 import cv2
 import numpy as np
@@ -47,13 +48,11 @@ def test_locate_missing_file_is_explained(capsys):
 def test_locate_with_the_arenas_robot_ids(tmp_path, capsys):
     # a blurred 640x480 marker (tests/vision/test_dim_blurred_code_markers.py) whose code leads
     # the runner-up of every code too little and enough among its arena's: found with --robot-ids
-    import os
-
     from testbed.vision.calibration import save_calibration
     from tests.vision.test_small_blurred_markers import _calibration
 
     with np.load(os.path.join(os.path.dirname(__file__), "data", "arena_judged_markers.npz")) as data:
-        c = {key[:-2]: data[key] for key in data.files if key.endswith("_3")}
+        c = {key.rsplit("_", 1)[0]: data[key] for key in data.files if key.rsplit("_", 1)[1] == "3"}
     # the crop in the corner of a 640x480 frame of the whole frame's paper white (its light sets the
     # thresholds; a crop's own white is another), with the crop's camera
     frame = np.full((480, 640), int(c["white"]), np.uint8)
@@ -72,3 +71,30 @@ def test_locate_with_the_arenas_robot_ids(tmp_path, capsys):
     assert np.hypot(robots[robot]["x"] - c["pose"][0], robots[robot]["y"] - c["pose"][1]) < 1e-3
     assert main(["locate", str(image), "--calib", str(calib), "--robot-ids", "3-x"]) == 2
     assert "--robot-ids '3-x'" in capsys.readouterr().err
+
+
+def test_locate_robot_ids_refused_where_they_would_do_nothing(tmp_path, capsys):
+    image = tmp_path / "frame.png"
+    cv2.imwrite(str(image), np.full((48, 64), 200, np.uint8))
+    assert main(["locate", str(image), "--robot-ids", "1-4"]) == 2
+    assert "--robot-ids needs --calib" in capsys.readouterr().err
+    assert main(["locate", str(image), "--calib", "x.json", "--robot-ids", " "]) == 2
+    assert "--robot-ids is empty" in capsys.readouterr().err
+    assert main(["locate", "--camera", "0", "--calib", "x.json", "--robot-ids", "1-4"]) == 2
+    assert "--robot-ids goes with an image" in capsys.readouterr().err
+
+
+def test_a_localisers_arena_can_change():
+    # the compiled measurer holds the arena it was built with: a new robot_ids builds another
+    from testbed.vision.localiser import Localiser
+    from tests.vision.test_small_blurred_markers import _calibration
+
+    with np.load(os.path.join(os.path.dirname(__file__), "data", "arena_judged_markers.npz")) as data:
+        c = {key.rsplit("_", 1)[0]: data[key] for key in data.files if key.rsplit("_", 1)[1] == "3"}
+    frame = np.full((480, 640), int(c["white"]), np.uint8)
+    frame[:120, :120] = c["image"]
+    loc = Localiser(_calibration({**c, "image": frame}), tracking=False)
+    robot = int(c["robot_id"])
+    assert robot not in loc.locate(frame).ids
+    loc.robot_ids = frozenset(int(i) for i in c["ids"])
+    assert robot in loc.locate(frame).ids
