@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 import serial
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, example, given, settings, strategies as st
 
 from testbed.clock import VirtualClock
 from testbed.robots import codec
@@ -381,17 +381,32 @@ def test_stop_acknowledgement_is_not_fooled_by_text_ending_in_s(emulated):
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(junk=st.binary(max_size=120), flavour=st.sampled_from(["epuck1", "epuck2"]))
+@example(junk=b"\xb7\xb7", flavour="epuck1")
+@example(junk=b"H\rH\rH\r\xb7", flavour="epuck2")
 def test_driver_gets_back_in_step_by_itself_after_garbage(emulated, junk, flavour):
     # No explicit resync: the driver's own retries and its discarding of unasked bytes must
     # bring a control loop (one command per 50 ms tick) back to correct answers within a few ticks.
+    # The robot answers the junk first, as a real one does: a -'I' in it with a header and an
+    # image (6410 bytes on an e-puck1, 0.56 s on the wire) once the driver's next command ends
+    # the binary sequence with its 0, a text command with a line or a help page. A twin robot given
+    # the junk and that 0, read as it replies, says when those replies are in; the driver then
+    # has 12 ticks.
+    twin_clock, twin_world, (twin_url,) = emulated(1, flavour)
+    twin_link = emulated_port(twin_url).link
+    t_junk = t = last = twin_clock.now()
+    twin_link.host_write(junk + b"\x00", t_junk)
+    while t - last < 0.5:
+        t += 0.01
+        twin_world.advance_to(t)
+        if twin_link.take_arrived(t):
+            last = t
+    replies_s = last - t_junk
     clock, world, (url,) = emulated(1, flavour)
     robot = EPuck(url, clock=clock, timeout=0.2, quiet_time=0.1)
     emulated_port(url).link.host_write(junk, clock.now())
     fw = world.firmwares[0]
     correct_in_a_row = 0
-    # 12 ticks: one junk byte can be -'I', whose reply (header + a 3200-byte image) takes 0.28 s
-    # on the wire before the robot answers anything else, as on a real robot.
-    for k in range(12):
+    for k in range(12 + math.ceil(replies_s / 0.05)):
         clock.sleep(0.05)
         try:
             steps = robot.set_speeds_and_read_steps(100 + k, -50)
