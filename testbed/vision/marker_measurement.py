@@ -2104,6 +2104,54 @@ def _neighbour_table(words, own_rows):
 
 
 # ----------------------------------------------------------------------------- callers' entry
+def stored_neighbour_table(words: np.ndarray, own_rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_neighbour_table` (words (R,), own_rows (E,) int64), kept on disk beside the kernels.
+
+    Building it takes 35-45 ms of a run's start (plus loading its kernel), for a table that
+    depends only on the code table; so it is kept in the kernel cache folder
+    (:mod:`testbed.kernel_cache`) under a hash of its inputs, and read back (a few ms) by later
+    processes. Any failure to read or write the file computes the table as before; a file that
+    does not hold a table of the expected shapes and dtypes is not used.
+    """
+    import hashlib
+    import os
+    from pathlib import Path
+
+    from testbed import kernel_cache
+
+    words = np.ascontiguousarray(words, dtype=np.int64)
+    own_rows = np.ascontiguousarray(own_rows, dtype=np.int64)
+    folder = kernel_cache._state.get("folder")
+    shape = (own_rows.shape[0], words.shape[0] - 1)
+    path = None
+    if folder:
+        key = hashlib.sha1(words.tobytes() + b"|" + own_rows.tobytes()).hexdigest()[:20]
+        path = Path(folder) / "tables" / f"neighbours-{key}.bin"
+        try:
+            # the masks (int64) then the sizes (bit counts of the masks: a byte each), raw: the
+            # shapes follow from the inputs, and a file of any other length is not used
+            raw = np.fromfile(path, dtype=np.uint8)
+            cells = shape[0] * shape[1]
+            if raw.size == 9 * cells:
+                masks = raw[:8 * cells].view(np.int64).reshape(shape)
+                sizes = raw[8 * cells:].astype(np.int64).reshape(shape)
+                return masks, sizes
+        except (OSError, ValueError):
+            pass
+    masks, sizes = _neighbour_table(words, own_rows)
+    if path is not None:
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            partial = path.with_name(f"{path.name}.{os.getpid()}")
+            with open(partial, "wb") as out:
+                out.write(masks.tobytes())
+                out.write(sizes.astype(np.uint8).tobytes())
+            partial.replace(path)  # whole or not at all, with other processes starting at once
+        except OSError:
+            pass
+    return masks, sizes
+
+
 def code_chunks(rotated_t: np.ndarray) -> np.ndarray:
     """(K, R) int64 of a (cells, R) +-1 code table: bit i of [k, row] set where cell
     k * CHUNK_CELLS + i of that row is +1 (the look-up form :func:`read_pattern` scores with)."""
@@ -2152,8 +2200,7 @@ class _PatternTables:
             n_bits = markers.CODE_BITS
             words = self.words()
             robots = np.flatnonzero(self.kinds == detector.ROBOT)
-            out_m, out_p = _neighbour_table(words, robots * n_bits)
-            self._neighbours = (out_m, out_p)
+            self._neighbours = stored_neighbour_table(words, np.ascontiguousarray(robots * n_bits, dtype=np.int64))
         return self._neighbours
 
     def words(self) -> np.ndarray:
