@@ -125,6 +125,7 @@ class EmulatedRobots(FleetRobots):
         super().__init__(fleet, clock, read_back=link.exchange == "send-and-read")
         # per robot: a scenario may give each robot its own firmware
         self._rates = [_rate_table(fw.flavour) for fw in self.world.firmwares]
+        self._rate_memo: list[dict] = [{} for _ in self._rates]
         self._hook_apply_times()
         self._contacts_seen: set = set()
         self._contacts_taken = 0
@@ -144,9 +145,19 @@ class EmulatedRobots(FleetRobots):
             link.set_fault_origin(t0)
 
     def _expect(self, steps, applied) -> None:
+        awaiting = self._awaiting
         for i, (left, right) in enumerate(np.asarray(steps).tolist()):
-            table = self._rates[i]
-            self._awaiting[i].append((applied, table(int(round(left))), table(int(round(right)))))
+            # each robot's rates by commanded speed, kept as they are met (a few hundred
+            # distinct speeds in a run; the table's call costs more than the look-up)
+            known = self._rate_memo[i]
+            left, right = int(round(left)), int(round(right))
+            rate_l = known.get(left)
+            if rate_l is None:
+                rate_l = known[left] = self._rates[i](left)
+            rate_r = known.get(right)
+            if rate_r is None:
+                rate_r = known[right] = self._rates[i](right)
+            awaiting[i].append((applied, rate_l, rate_r))
 
     def _hook_apply_times(self) -> None:
         # The firmware sets the wheels through World.set_wheel_rates at the time the bytes arrive;

@@ -105,6 +105,19 @@ class Fleet:
         sent_at = [math.nan] * n
         answered = [False] * n
         lost = self._lost_since
+        if not lost:
+            # every robot answering (a run's usual round): the loop below without its branches
+            # for lost robots; one that fails now is marked lost as there
+            call_args = args if args is not None else [()] * n
+            for i, robot in enumerate(self.robots):
+                try:
+                    results[i] = getattr(robot, method)(*call_args[i])
+                    answered[i] = True
+                except EPuckError as error:
+                    self._mark_lost(i, error)
+                sent_at[i] = robot.last_sent_at
+            self._collect_robot_events()
+            return results, np.array(sent_at), np.array(answered)
         for i, robot in enumerate(self.robots):
             arguments = args[i] if args is not None else ()
             if i in lost and getattr(robot, "heard_again", None) is not None and robot.heard_again():

@@ -88,7 +88,13 @@ def integrate_arc(x: float, y: float, heading: float, v: float, w: float, dt: fl
     wrapped, so that it stays continuous across many turns.
     """
     half = 0.5 * w * dt
-    chord = v * dt * _sinc(half)
+    # _sinc(half) written out: the world's hottest line, called for every robot at every time
+    # asked (the same operations in the same order, so the same bits)
+    if abs(half) < 1e-4:
+        a2 = half * half
+        chord = v * dt * (1.0 - a2 / 6.0 + a2 * a2 / 120.0)
+    else:
+        chord = v * dt * (math.sin(half) / half)
     mid = heading + half
     return x + chord * math.cos(mid), y + chord * math.sin(mid), heading + w * dt
 

@@ -216,8 +216,10 @@ class World:
         self._resolved = self.time        # contacts are resolved up to here
         self._checked_at = self.time      # time of the last check of every pair's gap
         self._safe_until = -math.inf      # no pair can come within the margin before this
-        self._speed_bound = np.zeros(self.n_robots)  # per robot: its fastest |v| since the check
-        self._pairs = (np.zeros(0, np.intp), np.zeros(0, np.intp), np.zeros(0))  # near pairs then
+        # per robot: its fastest |v| since the check; and the near pairs (i, j, gap) then. Plain
+        # lists: read for a robot at a time at every command, where NumPy's per-call cost is the most
+        self._speed_bound: list[float] = [0.0] * self.n_robots
+        self._pairs: tuple[list, list, list] = ([], [], [])
         self._far_gap = _LOOKOUT          # gap of every pair not listed above, at least
         self._resolving = False
         self._steps_to_check = 0          # engine steps until the next check of who it holds
@@ -243,8 +245,17 @@ class World:
 
     def process_events_until(self, t: float) -> None:
         """Process every pending event due at or before ``t``, in time order."""
-        while self.process_next_event(t):
-            pass
+        sources = self._sources
+        while True:  # process_next_event(t) written out: called for every byte message
+            best = None
+            best_t = t
+            for source in sources:
+                te = source.next_time
+                if te <= best_t:
+                    best, best_t = source, te
+            if best is None:
+                return
+            best.process_next_event()
 
     # -- time --------------------------------------------------------------------------------
 
@@ -319,8 +330,11 @@ class World:
                     t = self._resolved  # contacts are resolved up to here: act from now on
                 else:
                     self._safe_until = -math.inf  # check every gap again at the next step
-            else:
-                self._resolve(t)
+            elif t > self._resolved:
+                if not self._physics and t <= self._safe_until and not self._resolving:
+                    self._resolved = t  # what _resolve(t) does while no pair can come close
+                else:
+                    self._resolve(t)
         track = self._tracks[robot]
         last = track[-1]
         if t < last.t0:
@@ -497,8 +511,8 @@ class World:
             self._enter_physics(np.unique(np.concatenate([i[close], j[close]])), tc)
             return False
         self._checked_at = tc
-        self._speed_bound = speed
-        self._pairs = (i, j, gap)
+        self._speed_bound = speed.tolist()
+        self._pairs = (i.tolist(), j.tolist(), gap.tolist())
         fastest = float(speed.max()) if len(speed) else 0.0
         far = (_LOOKOUT - self.contact.margin) / (2.0 * fastest) if fastest > 0 else math.inf
         self._safe_until = tc + min(float(reach.min()) if len(reach) else math.inf, far)
@@ -509,14 +523,19 @@ class World:
         its pairs are known to stay apart."""
         bound = self._speed_bound
         bound[robot] = speed
-        i, j, gap = self._pairs
-        mine = (i == robot) | (j == robot)
         tc = self._checked_at
         until = self._safe_until
-        if np.any(mine):
-            closing = bound[i[mine]] + bound[j[mine]]
-            until = min(until, tc + float(np.min(gap[mine] / closing)))
-        far = (_LOOKOUT - self.contact.margin) / (2.0 * float(bound.max()))
+        # the pairs of this robot: the least time to close their gaps at the bounds (the same
+        # divisions as over arrays, so the same bits)
+        least = None
+        for a, b, gap in zip(*self._pairs):
+            if a == robot or b == robot:
+                reach = gap / (bound[a] + bound[b])
+                if least is None or reach < least:
+                    least = reach
+        if least is not None:
+            until = min(until, tc + least)
+        far = (_LOOKOUT - self.contact.margin) / (2.0 * max(bound))
         self._safe_until = min(until, tc + far)
 
     def _physics_engine(self):
@@ -596,7 +615,7 @@ class World:
             joining = [r for r in near if r not in physics]
             if joining:
                 self._enter_physics(joining, tk)
-            self._speed_bound = speed
+            self._speed_bound = speed.tolist()
             self._steps_to_check = CHECK_EVERY
             if not physics.members:
                 self._safe_until = -math.inf  # every pair is checked again before the arcs go on

@@ -375,8 +375,11 @@ class Localiser:
             else:
                 found = self._in_pixels(detect_markers(gray, self._settings))
         elif self._landmarks is not None:
-            found = _Found(*(np.concatenate([getattr(found, f), getattr(self._landmarks, f)])
-                             for f in ("kind", "ids", "poses", "confidence", "pixels", "shapes")))
+            lm = self._landmarks
+            concatenate = np.concatenate
+            found = _Found(concatenate((found.kind, lm.kind)), concatenate((found.ids, lm.ids)),
+                           concatenate((found.poses, lm.poses)), concatenate((found.confidence, lm.confidence)),
+                           concatenate((found.pixels, lm.pixels)), concatenate((found.shapes, lm.shapes)))
         if len(found.ids) > 1:
             keep = detection_merging.most_confident_apart(found.pixels, found.shapes, found.confidence)
             if not keep.all():
@@ -557,6 +560,8 @@ class Localiser:
                 calib.normalised_to_plane(0.0), self._metres_per_pixel(z))
         use, kind, ids, poses, conf, pixels, shapes = self._measurer(gray, centres, shapes, from_centre, wide,
                                                                      expected_ids, self._settings)
+        if use.all():  # (tracking: every window found its marker) the kernel's own arrays
+            return _Found(kind, ids, poses, conf, pixels, shapes)
         return _Found(kind[use], ids[use], poses[use], conf[use], pixels[use], shapes[use])
 
     def _in_pixels(self, raw: RawMarkers) -> "_Found":

@@ -2252,18 +2252,32 @@ class PlaneMeasurer:
     def __call__(self, gray, centres, shapes, from_centre, wide, expected_ids, settings):
         """Markers of candidates: gray uint8 (H, W); centres (M, 2), shapes (M, 3) px; from_centre
         (M,) bool; expected_ids (M,) (-1: any). Returns what :func:`measure_markers` returns."""
-        t = self.tables
-        expected_ids = np.ascontiguousarray(expected_ids, dtype=np.int64)
-        nb_masks, nb_pop = t.neighbours()
+        fixed = self._fixed
+        if fixed is None:
+            fixed = self._fixed = self._fixed_arguments()
+        calib, tables_args, tail = fixed
+        # (the kernel's 36 arguments: those of the calibration and of the tables are put together
+        # once, the settings' read at every call, as a caller may change them between frames)
         return measure_markers(
             np.ascontiguousarray(gray), _f64(centres, (2,)), _f64(shapes, (3,)),
             np.ascontiguousarray(from_centre, dtype=np.bool_), bool(wide),
-            expected_ids, int(settings.rays),
-            0.5 * float(settings.min_contrast), self.camera_matrix, self.distortion, self.to_plane, self.to_norm,
-            self.to_floor, t.local, t.n_rings, t.ring_len, t.n_code_rhos, t.edge_cos, t.edge_sin,
-            t.sector_centres, t.rotated_t, t.chunks, t.kinds, t.ids, float(settings.min_contrast),
-            int(settings.max_bit_errors), float(settings.min_code_margin), t.robot_radii, t.landmark_radii,
-            self.m_per_px, nb_masks, nb_pop, t.word_index(), t.blur_kernels, t.blur_inv_energy)
+            np.ascontiguousarray(expected_ids, dtype=np.int64), int(settings.rays),
+            0.5 * float(settings.min_contrast), *calib, *tables_args, float(settings.min_contrast),
+            int(settings.max_bit_errors), float(settings.min_code_margin), *tail)
+
+    _fixed = None
+
+    def _fixed_arguments(self) -> tuple:
+        """The arguments of :func:`measure_markers` that do not change between calls, in three runs
+        (before the settings' least contrast, between it and the code margin, after it)."""
+        t = self.tables
+        nb_masks, nb_pop = t.neighbours()
+        calib = (self.camera_matrix, self.distortion, self.to_plane, self.to_norm, self.to_floor)
+        tables_args = (t.local, t.n_rings, t.ring_len, t.n_code_rhos, t.edge_cos, t.edge_sin, t.sector_centres,
+                       t.rotated_t, t.chunks, t.kinds, t.ids)
+        tail = (t.robot_radii, t.landmark_radii, self.m_per_px, nb_masks, nb_pop, t.word_index(), t.blur_kernels,
+                t.blur_inv_energy)
+        return calib, tables_args, tail
 
     def read_robots_at(self, gray, pixels, settings):
         """Robot markers read about pixel centres (M, 2) without an edge fit
