@@ -286,11 +286,14 @@ def _lean_load_overload(cache, sig, target_context):
         target_context._runtime_ready = True
     _install_lean_unserialize(target_context.codegen())
     previous, _state["lean_unserialize"] = _state["lean_unserialize"], True  # under numba's compiler lock
+    environment, numbas_rebuild = _lean_environments()
     try:
         with cache._guard_against_spurious_io_errors():
             return cache._load_overload(sig, target_context)
     finally:
         _state["lean_unserialize"] = previous
+        if environment is not None:
+            environment._rebuild_env = numbas_rebuild
     return None  # the guard swallowed an I/O error: numba then compiles, as it would
 
 
@@ -432,6 +435,92 @@ def _lean_unserialize(codegen, serialized):
 
     library._get_module_for_linking = module_for_linking
     return library
+
+
+# --- a cached kernel's environments without importing numba's lowering modules ---------------
+#
+# A cached library carries the "environments" of its functions: a module's globals and a list of
+# constants, rebuilt at load by importing the module the function came from. For the functions
+# numba itself supplies (array allocation, array maths, number conversions) that module is one of
+# numba's lowering modules (numba.np.arrayobj, numba.np.arraymath, numba.np.npyimpl, ...), which
+# register every implementation of their kind as they are imported: about a third of the time of
+# loading a run's kernels, for globals that only object-mode code reads (nopython code reads the
+# constants alone; pylowering is the one reader of an environment's globals). So, during a lean
+# load, an environment of a numba module not imported yet gets a dictionary of its own (the
+# module's name only) and the constants; the dictionary is filled with the module's globals if
+# that module is imported later (a compile imports them all), so that nothing differs then.
+
+#: numba module name -> the environments' globals waiting for that module's import.
+_deferred_globals: dict[str, list] = {}
+
+
+def _lean_environments():
+    """Put :func:`_lean_rebuild_env` in the place of numba's ``_rebuild_env`` for one lean load;
+    returns (numba's environment module, its own function) to put back after it, or (None, None).
+
+    Only for the load: the unpickler finds the function by its module and name, while a kernel
+    compiled and saved later must name numba's own (a cache file names what ``__reduce__`` finds
+    at saving time)."""
+    try:
+        from numba.core import environment
+
+        original = environment._rebuild_env
+    except (ImportError, AttributeError):
+        return None, None
+    if original is _lean_rebuild_env:
+        return None, None  # (a load inside a load: the outer one puts it back)
+    _numba_rebuild[0] = original
+    environment._rebuild_env = _lean_rebuild_env
+    return environment, original
+
+
+#: numba's own ``_rebuild_env`` while :func:`_lean_rebuild_env` stands in for it.
+_numba_rebuild: list = [None]
+
+
+def _lean_rebuild_env(modname, consts, env_name):
+    """numba's ``_rebuild_env``, but for an environment of a numba module not imported yet: its
+    globals are a dictionary of their own, filled when that module is imported."""
+    from numba.core import environment
+
+    if not (isinstance(modname, str) and modname.startswith("numba.") and modname not in sys.modules):
+        return _numba_rebuild[0](modname, consts, env_name)
+    env = environment.lookup_environment(env_name)
+    if env is not None:
+        return env
+    globals_ = {"__name__": modname}
+    env = environment.Environment(globals_)
+    env.consts[:] = consts
+    env.env_name = env_name
+    environment.Environment._memo[env_name] = env
+    waiting = _deferred_globals.setdefault(modname, [])
+    waiting.append(globals_)
+    if len(waiting) == 1 and _ENVIRONMENT_HOOK not in sys.meta_path:
+        sys.meta_path.insert(0, _ENVIRONMENT_HOOK)
+    return env
+
+
+class _DeferredGlobalsHook:
+    """Fills the environments' globals of a numba module once that module is imported."""
+
+    def find_spec(self, name, path=None, target=None):
+        if name not in _deferred_globals:
+            return None
+        from testbed.lean_imports import spec_running_after
+
+        def fill(module):
+            for globals_ in _deferred_globals.pop(name, []):
+                globals_.update(module.__dict__)
+            if not _deferred_globals:
+                try:
+                    sys.meta_path.remove(_ENVIRONMENT_HOOK)
+                except ValueError:
+                    pass
+
+        return spec_running_after(name, path, fill)
+
+
+_ENVIRONMENT_HOOK = _DeferredGlobalsHook()
 
 
 class _CachingImportHook:

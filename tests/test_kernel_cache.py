@@ -198,3 +198,44 @@ def test_a_kept_list_that_is_not_whole_or_names_other_bitcode_is_parsed_again(tm
     assert kernel_cache.defined_symbols(bitcode) == parsed
     assert calls == [1]
     assert json.loads(path.read_text())["names"] == sorted(parsed)  # written whole again
+
+
+_LEAN_ENVIRONMENTS = r"""
+import sys
+import numpy as np
+from testbed import kernel_cache
+kernel_cache.use_source_keyed_cache()
+from testbed.vision import track_update
+ids = np.array([3, 1], np.int64)
+centres = np.array([[1.0, 2.0], [3.0, 4.0]])
+out = track_update.updated_tracks(ids, centres, np.zeros((2, 2)), ids, centres + 1.0, np.ones((2, 3)))
+assert out[0].tolist() == [1, 3], out
+if sys.argv[1] == "check":
+    from numba.core import environment
+    # a cached load: the argsort's environment without importing numba's array lowering
+    assert "numba.np.arrayobj" not in sys.modules
+    waiting = kernel_cache._deferred_globals.get("numba.np.arrayobj")
+    assert waiting and all(g == {"__name__": "numba.np.arrayobj"} for g in waiting)
+    # a compile imports it: the environments then hold the module's globals, as numba's own load gives
+    track_update.updated_tracks(ids, centres.astype(np.float32), np.zeros((2, 2)), ids, centres, np.ones((2, 3)))
+    import numba.np.arrayobj as arrayobj
+    assert not kernel_cache._deferred_globals
+    assert all(g["make_array"] is arrayobj.make_array and len(g) > 100 for g in waiting)
+    assert any(e.globals is g for e in environment.Environment._memo.values() for g in waiting)
+    # and what that compile saved names numba's own function, never the stand-in of a load
+    from pathlib import Path
+    saved = [p.read_bytes() for p in Path(kernel_cache._state["folder"]).rglob("track_update*.nbc")]
+    assert saved and not any(b"_lean_rebuild_env" in b or b"kernel_cache" in b for b in saved)
+print("ok")
+"""
+
+
+def test_cached_kernels_load_without_numbas_lowering_modules_and_get_their_globals_on_import(tmp_path):
+    import subprocess
+    import sys
+
+    env = dict(os.environ, NUMBA_CACHE_DIR=os.environ.get("NUMBA_CACHE_DIR") or str(tmp_path))
+    for step in ("fill", "check"):  # the first may compile; the second loads from the cache
+        done = subprocess.run([sys.executable, "-c", _LEAN_ENVIRONMENTS, step], env=env, capture_output=True,
+                              text=True, timeout=300)
+        assert done.returncode == 0 and done.stdout.strip() == "ok", done.stderr[-3000:]
