@@ -2109,11 +2109,15 @@ def stored_neighbour_table(words: np.ndarray, own_rows: np.ndarray) -> tuple[np.
 
     Building it takes 35-45 ms of a run's start (plus loading its kernel), for a table that
     depends only on the code table; so it is kept in the kernel cache folder
-    (:mod:`testbed.kernel_cache`) under a hash of its inputs, and read back (a few ms) by later
-    processes. Any failure to read or write the file computes the table as before; a file that
-    does not hold a table of the expected shapes and dtypes is not used.
+    (:mod:`testbed.kernel_cache`) under a hash of its inputs, and mapped from there by later
+    processes (a private, copy-on-write mapping: the arrays are ordinary writeable int64 arrays,
+    so the kernels keep their signatures). Its 25 MB are then read from the file only where a
+    reading looks (the rows of the codes it expects), instead of being written in fresh memory
+    at every start, which this machine's page faults made cost 3 to 170 ms. Any failure to read
+    or write the file computes the table as before; a file of another length is not used.
     """
     import hashlib
+    import mmap
     import os
     from pathlib import Path
 
@@ -2123,19 +2127,18 @@ def stored_neighbour_table(words: np.ndarray, own_rows: np.ndarray) -> tuple[np.
     own_rows = np.ascontiguousarray(own_rows, dtype=np.int64)
     folder = kernel_cache._state.get("folder")
     shape = (own_rows.shape[0], words.shape[0] - 1)
+    cells = shape[0] * shape[1]
     path = None
     if folder:
         key = hashlib.sha1(words.tobytes() + b"|" + own_rows.tobytes()).hexdigest()[:20]
-        path = Path(folder) / "tables" / f"neighbours-{key}.bin"
+        # the masks then the sizes, raw int64: the shapes follow from the inputs
+        path = Path(folder) / "tables" / f"neighbours-{key}.int64"
         try:
-            # the masks (int64) then the sizes (bit counts of the masks: a byte each), raw: the
-            # shapes follow from the inputs, and a file of any other length is not used
-            raw = np.fromfile(path, dtype=np.uint8)
-            cells = shape[0] * shape[1]
-            if raw.size == 9 * cells:
-                masks = raw[:8 * cells].view(np.int64).reshape(shape)
-                sizes = raw[8 * cells:].astype(np.int64).reshape(shape)
-                return masks, sizes
+            with open(path, "rb") as file:
+                if cells and os.fstat(file.fileno()).st_size == 16 * cells:
+                    mapped = mmap.mmap(file.fileno(), 16 * cells, access=mmap.ACCESS_COPY)
+                    both = np.frombuffer(mapped, dtype=np.int64).reshape(2, *shape)
+                    return both[0], both[1]
         except (OSError, ValueError):
             pass
     masks, sizes = _neighbour_table(words, own_rows)
@@ -2145,7 +2148,7 @@ def stored_neighbour_table(words: np.ndarray, own_rows: np.ndarray) -> tuple[np.
             partial = path.with_name(f"{path.name}.{os.getpid()}")
             with open(partial, "wb") as out:
                 out.write(masks.tobytes())
-                out.write(sizes.astype(np.uint8).tobytes())
+                out.write(sizes.tobytes())
             partial.replace(path)  # whole or not at all, with other processes starting at once
         except OSError:
             pass
