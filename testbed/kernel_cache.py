@@ -26,7 +26,10 @@ typing and lowering rule it has (NumPy, random numbers, typed containers, jitcla
 kernel is finished machine code that needs only numba's runtime (the allocator functions its
 code calls). So such a load initialises the runtime alone (:func:`_lean_load_overload`); the
 first kernel that must be compiled (a cache miss), or any load that fails this way, goes
-through numba's own path, refresh included, as always.
+through numba's own path, refresh included, as always. Such a load also rebuilds the
+environments of numba's own functions in a kernel without importing numba's lowering modules
+(see :func:`_lean_rebuild_env`), and takes the names a kernel defines from a small file instead
+of parsing its LLVM bitcode (see :func:`_lean_unserialize`).
 """
 
 from __future__ import annotations
