@@ -14,14 +14,18 @@ would). Loading it costs about 40 ms. If ``scipy.linalg`` is imported later, the
 bound to it as its own attribute, as a normal import would have done. The hook does nothing if
 ``scipy.linalg`` is already imported, and any failure leaves the normal import to happen.
 
-Two more optional packages numba imports at start-up are left out the same way, while the numba
-module that tries them runs (each ``import`` then fails as if the package were not installed,
-which numba handles; a later import of either by anyone else works as usual):
+Three more optional packages numba imports at start-up are left out the same way, while the
+numba module that tries them runs (each ``import`` then fails as if the package were not
+installed, which numba handles; a later import of any of them by anyone else works as usual):
 
 * ``yaml`` (about 15 ms), tried by ``numba.core.config`` to read a ``.numba_config.yaml`` in the
   current folder: skipped only when there is no such file;
 * ``cffi`` with its C parser (about 25 ms), tried by ``numba.core.typing.cffi_utils`` so that
-  kernels can call CFFI functions: no kernel of the testbed takes a CFFI object.
+  kernels can call CFFI functions: no kernel of the testbed takes a CFFI object;
+* ``scipy`` itself (15-20 ms: its ``__init__`` imports its test utilities, ``subprocess`` and
+  ``sysconfig``), imported by ``numba``'s own ``__init__`` only to refuse a SciPy older than 1.0
+  (the testbed's dependencies need a newer one); a BLAS check that needs it later imports it
+  as usual. ``testbed emulate`` then never imports SciPy.
 """
 
 from __future__ import annotations
@@ -82,7 +86,7 @@ def spec_running_after(name: str, path, after):
 
 #: numba's modules that try an optional package the testbed does not need -> that package, and
 #: when to leave it out (see the module docstring).
-OPTIONAL = {"numba.core.config": "yaml", "numba.core.typing.cffi_utils": "cffi"}
+OPTIONAL = {"numba.core.config": "yaml", "numba.core.typing.cffi_utils": "cffi", "numba": "scipy"}
 
 
 def _skip_optional(module_name: str) -> bool:

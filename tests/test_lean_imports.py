@@ -55,6 +55,7 @@ import os, sys
 import testbed  # installs the hook
 import numba
 import numpy as np
+assert "scipy" not in sys.modules  # numba's version check of SciPy was left out (a compile's BLAS check imports it)
 
 @numba.njit(cache=False)
 def twice(a):
@@ -68,8 +69,8 @@ assert ("yaml" in sys.modules) == has_file and config._HAVE_YAML == has_file
 assert "cffi" not in sys.modules and not cffi_utils.SUPPORTED
 if has_file:
     assert int(config.OPT) == 1, config.OPT   # the file was read
-import yaml, cffi  # later imports by anyone else work
-assert yaml.safe_load("a: 1") == {"a": 1} and cffi.FFI() is not None
+import yaml, cffi, scipy.special  # later imports by anyone else work
+assert yaml.safe_load("a: 1") == {"a": 1} and cffi.FFI() is not None and scipy.special.erf(0.0) == 0.0
 print("ok")
 '''
 
