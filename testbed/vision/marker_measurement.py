@@ -2151,6 +2151,57 @@ def _neighbour_table(words, own_rows):
 
 
 # ----------------------------------------------------------------------------- callers' entry
+def stored_neighbour_table(words: np.ndarray, own_rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_neighbour_table` (words (R,), own_rows (E,) int64), kept on disk beside the kernels.
+
+    Building it takes 35-45 ms of a run's start (plus loading its kernel), for a table that
+    depends only on the code table; so it is kept in the kernel cache folder
+    (:mod:`testbed.kernel_cache`) under a hash of its inputs, and mapped from there by later
+    processes (a private, copy-on-write mapping: the arrays are ordinary writeable int64 arrays,
+    so the kernels keep their signatures). Its 25 MB are then read from the file only where a
+    reading looks (the rows of the codes it expects), instead of being written in fresh memory
+    at every start, which this machine's page faults made cost 3 to 170 ms. Any failure to read
+    or write the file computes the table as before; a file of another length is not used.
+    """
+    import hashlib
+    import mmap
+    import os
+    from pathlib import Path
+
+    from testbed import kernel_cache
+
+    words = np.ascontiguousarray(words, dtype=np.int64)
+    own_rows = np.ascontiguousarray(own_rows, dtype=np.int64)
+    folder = kernel_cache._state.get("folder")
+    shape = (own_rows.shape[0], words.shape[0] - 1)
+    cells = shape[0] * shape[1]
+    path = None
+    if folder:
+        key = hashlib.sha1(words.tobytes() + b"|" + own_rows.tobytes()).hexdigest()[:20]
+        # the masks then the sizes, raw int64: the shapes follow from the inputs
+        path = Path(folder) / "tables" / f"neighbours-{key}.int64"
+        try:
+            with open(path, "rb") as file:
+                if cells and os.fstat(file.fileno()).st_size == 16 * cells:
+                    mapped = mmap.mmap(file.fileno(), 16 * cells, access=mmap.ACCESS_COPY)
+                    both = np.frombuffer(mapped, dtype=np.int64).reshape(2, *shape)
+                    return both[0], both[1]
+        except (OSError, ValueError):
+            pass
+    masks, sizes = _neighbour_table(words, own_rows)
+    if path is not None:
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            partial = path.with_name(f"{path.name}.{os.getpid()}")
+            with open(partial, "wb") as out:
+                out.write(masks.tobytes())
+                out.write(sizes.tobytes())
+            partial.replace(path)  # whole or not at all, with other processes starting at once
+        except OSError:
+            pass
+    return masks, sizes
+
+
 def code_chunks(rotated_t: np.ndarray) -> np.ndarray:
     """(K, R) int64 of a (cells, R) +-1 code table: bit i of [k, row] set where cell
     k * CHUNK_CELLS + i of that row is +1 (the look-up form :func:`read_pattern` scores with)."""
@@ -2218,8 +2269,7 @@ class _PatternTables:
             n_bits = markers.CODE_BITS
             words = self.words()
             robots = np.flatnonzero(self.kinds == detector.ROBOT)
-            out_m, out_p = _neighbour_table(words, robots * n_bits)
-            self._neighbours = (out_m, out_p)
+            self._neighbours = stored_neighbour_table(words, np.ascontiguousarray(robots * n_bits, dtype=np.int64))
         return self._neighbours
 
     def words(self) -> np.ndarray:
@@ -2273,18 +2323,32 @@ class PlaneMeasurer:
     def __call__(self, gray, centres, shapes, from_centre, wide, expected_ids, settings):
         """Markers of candidates: gray uint8 (H, W); centres (M, 2), shapes (M, 3) px; from_centre
         (M,) bool; expected_ids (M,) (-1: any). Returns what :func:`measure_markers` returns."""
-        t = self.tables
-        expected_ids = np.ascontiguousarray(expected_ids, dtype=np.int64)
-        nb_masks, nb_pop = t.neighbours()
+        fixed = self._fixed
+        if fixed is None:
+            fixed = self._fixed = self._fixed_arguments()
+        calib, tables_args, tail = fixed
+        # (the kernel's 36 arguments: those of the calibration and of the tables are put together
+        # once, the settings' read at every call, as a caller may change them between frames)
         return measure_markers(
             np.ascontiguousarray(gray), _f64(centres, (2,)), _f64(shapes, (3,)),
             np.ascontiguousarray(from_centre, dtype=np.bool_), bool(wide),
-            expected_ids, int(settings.rays),
-            0.5 * float(settings.min_contrast), self.camera_matrix, self.distortion, self.to_plane, self.to_norm,
-            self.to_floor, t.local, t.n_rings, t.ring_len, t.n_code_rhos, t.edge_cos, t.edge_sin,
-            t.sector_centres, t.rotated_t, t.chunks, t.kinds, t.ids, float(settings.min_contrast),
-            int(settings.max_bit_errors), float(settings.min_code_margin), t.robot_radii, t.landmark_radii,
-            self.m_per_px, nb_masks, nb_pop, t.word_index(), t.blur_kernels, t.blur_inv_energy, *self.arena)
+            np.ascontiguousarray(expected_ids, dtype=np.int64), int(settings.rays),
+            0.5 * float(settings.min_contrast), *calib, *tables_args, float(settings.min_contrast),
+            int(settings.max_bit_errors), float(settings.min_code_margin), *tail)
+
+    _fixed = None
+
+    def _fixed_arguments(self) -> tuple:
+        """The arguments of :func:`measure_markers` that do not change between calls, in three runs
+        (before the settings' least contrast, between it and the code margin, after it)."""
+        t = self.tables
+        nb_masks, nb_pop = t.neighbours()
+        calib = (self.camera_matrix, self.distortion, self.to_plane, self.to_norm, self.to_floor)
+        tables_args = (t.local, t.n_rings, t.ring_len, t.n_code_rhos, t.edge_cos, t.edge_sin, t.sector_centres,
+                       t.rotated_t, t.chunks, t.kinds, t.ids)
+        tail = (t.robot_radii, t.landmark_radii, self.m_per_px, nb_masks, nb_pop, t.word_index(), t.blur_kernels,
+                t.blur_inv_energy, *self.arena)
+        return calib, tables_args, tail
 
     def read_robots_at(self, gray, pixels, settings):
         """Robot markers read about pixel centres (M, 2) without an edge fit
