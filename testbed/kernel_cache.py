@@ -487,7 +487,12 @@ def _lean_rebuild_env(modname, consts, env_name):
     from numba.core import environment
 
     if not (isinstance(modname, str) and modname.startswith("numba.") and modname not in sys.modules):
-        return _numba_rebuild[0](modname, consts, env_name)
+        own = _numba_rebuild[0]
+        if own is None:  # (outside any lean load: numba's own, which is in its place then)
+            own = environment._rebuild_env
+            if own is _lean_rebuild_env:
+                raise RuntimeError("numba's _rebuild_env is not known")
+        return own(modname, consts, env_name)
     env = environment.lookup_environment(env_name)
     if env is not None:
         return env
@@ -501,6 +506,12 @@ def _lean_rebuild_env(modname, consts, env_name):
     if len(waiting) == 1 and _ENVIRONMENT_HOOK not in sys.meta_path:
         sys.meta_path.insert(0, _ENVIRONMENT_HOOK)
     return env
+
+
+# A kernel compiled and saved while it stands in (a compile during a load) names numba's own:
+# the pickler names a function by these, and the unpickler finds whichever is in place then.
+_lean_rebuild_env.__module__ = "numba.core.environment"
+_lean_rebuild_env.__qualname__ = _lean_rebuild_env.__name__ = "_rebuild_env"
 
 
 class _DeferredGlobalsHook:

@@ -108,17 +108,40 @@ def spec_without(name: str, path, missing: str):
     original = spec.loader.exec_module
 
     def exec_module(module):
-        blocked = missing not in sys.modules
-        if blocked:
-            sys.modules[missing] = None  # ``import missing`` raises ImportError
+        blocker = None
+        if missing not in sys.modules:
+            # (only this thread's ``import missing`` fails: another thread importing it meanwhile
+            # gets the package, and this one then finds it in sys.modules)
+            blocker = _Missing(missing)
+            sys.meta_path.insert(0, blocker)
         try:
             original(module)
         finally:
-            if blocked and sys.modules.get(missing, 0) is None:
-                del sys.modules[missing]
+            if blocker is not None:
+                try:
+                    sys.meta_path.remove(blocker)
+                except ValueError:
+                    pass
 
     spec.loader.exec_module = exec_module
     return spec
+
+
+class _Missing:
+    """A meta-path finder for which package ``name`` is not installed, in the thread that made it."""
+
+    def __init__(self, name: str):
+        import _thread
+
+        self.name = name
+        self.thread = _thread.get_ident()
+
+    def find_spec(self, fullname, path=None, target=None):
+        import _thread
+
+        if (fullname == self.name or fullname.startswith(self.name + ".")) and _thread.get_ident() == self.thread:
+            raise ModuleNotFoundError(f"No module named {fullname!r}", name=fullname)
+        return None
 
 
 class _Hook:

@@ -234,8 +234,9 @@ def test_cached_kernels_load_without_numbas_lowering_modules_and_get_their_globa
     import subprocess
     import sys
 
-    env = dict(os.environ, NUMBA_CACHE_DIR=os.environ.get("NUMBA_CACHE_DIR") or str(tmp_path))
-    for step in ("fill", "check"):  # the first may compile; the second loads from the cache
+    # a cache of its own: the check's float32 call must compile (a shared cache may hold it)
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path))
+    for step in ("fill", "check"):  # the first compiles; the second loads from the cache
         done = subprocess.run([sys.executable, "-c", _LEAN_ENVIRONMENTS, step], env=env, capture_output=True,
                               text=True, timeout=300)
         assert done.returncode == 0 and done.stdout.strip() == "ok", done.stderr[-3000:]

@@ -85,3 +85,34 @@ def test_numba_starts_without_yaml_and_cffi_unless_a_config_file_asks(tmp_path):
                               env=dict(os.environ, PYTHONPATH=str(ROOT)), timeout=300)
         assert done.returncode == 0, done.stderr[-2000:]
         assert done.stdout.strip() == "ok"
+
+
+RACE = r'''
+import sys, threading, time
+import testbed  # installs the hook
+errors = []
+
+def other():
+    # imports SciPy while the main thread's numba start leaves it out
+    while "numba" not in sys.modules:
+        time.sleep(0.0001)
+    try:
+        import scipy.special  # noqa: F401
+    except Exception as e:  # noqa: BLE001
+        errors.append(repr(e))
+
+thread = threading.Thread(target=other)
+thread.start()
+import numba  # noqa: F401,E402
+thread.join()
+assert not errors, errors
+assert "scipy.special" in sys.modules
+print("ok")
+'''
+
+
+def test_scipy_left_out_of_numbas_start_only_in_the_importing_thread():
+    done = subprocess.run([sys.executable, "-c", RACE], cwd=ROOT, capture_output=True, text=True,
+                          env=dict(os.environ, PYTHONPATH=str(ROOT)), timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.strip() == "ok"

@@ -23,6 +23,7 @@ prepares the constant tables once.
 from __future__ import annotations
 
 import math
+import threading
 
 import numpy as np
 from numba import njit
@@ -2151,6 +2152,9 @@ def _neighbour_table(words, own_rows):
 
 
 # ----------------------------------------------------------------------------- callers' entry
+_NEIGHBOURS_LOCK = threading.Lock()
+
+
 def stored_neighbour_table(words: np.ndarray, own_rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """:func:`_neighbour_table` (words (R,), own_rows (E,) int64), kept on disk beside the kernels.
 
@@ -2192,13 +2196,28 @@ def stored_neighbour_table(words: np.ndarray, own_rows: np.ndarray) -> tuple[np.
     if path is not None:
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
-            partial = path.with_name(f"{path.name}.{os.getpid()}")
-            with open(partial, "wb") as out:
+        except OSError:
+            return masks, sizes
+        import tempfile
+
+        partial = None
+        try:
+            # a file of its own (two writers of one pid in other namespaces, or two threads, never
+            # share it), on disk before it takes the table's name: whole or not at all
+            handle, name = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".")
+            partial = Path(name)
+            with os.fdopen(handle, "wb") as out:
                 out.write(masks.tobytes())
                 out.write(sizes.tobytes())
-            partial.replace(path)  # whole or not at all, with other processes starting at once
+                out.flush()
+                os.fsync(out.fileno())
+            partial.replace(path)
+            partial = None
         except OSError:
             pass
+        finally:
+            if partial is not None:
+                partial.unlink(missing_ok=True)
     return masks, sizes
 
 
@@ -2264,12 +2283,15 @@ class _PatternTables:
         robot code e, the cells in which every other row of rotated_t differs from e unrotated (a
         bit mask, cell c at bit c), sorted by the number of cells (see :func:`_best_two_expecting`)."""
         if self._neighbours is None:
-            from testbed.vision import detector
+            with _NEIGHBOURS_LOCK:  # (one build or file read, whichever thread asks first)
+                if self._neighbours is None:
+                    from testbed.vision import detector
 
-            n_bits = markers.CODE_BITS
-            words = self.words()
-            robots = np.flatnonzero(self.kinds == detector.ROBOT)
-            self._neighbours = stored_neighbour_table(words, np.ascontiguousarray(robots * n_bits, dtype=np.int64))
+                    n_bits = markers.CODE_BITS
+                    words = self.words()
+                    robots = np.flatnonzero(self.kinds == detector.ROBOT)
+                    self._neighbours = stored_neighbour_table(
+                        words, np.ascontiguousarray(robots * n_bits, dtype=np.int64))
         return self._neighbours
 
     def words(self) -> np.ndarray:
