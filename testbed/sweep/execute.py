@@ -7,7 +7,8 @@ the report's scalars, or the error if anything raised. It never raises itself, s
 parameter combination is a result, not a crash.
 
 :func:`run_sweep` is the client: it starts a ``LocalCluster`` of worker processes (one thread
-each; the emulation holds the GIL) or connects to a scheduler, warms the numba kernel cache on
+each; the emulation holds the GIL; forked from a fork server that has run the first point once,
+:mod:`testbed.sweep.preload`) or connects to a scheduler, warms the numba kernel cache on
 one worker per host whose cache lacks the kernels (a warm host is only asked), then keeps a bounded number of points in flight (twice the worker threads)
 and takes results as they finish (``as_completed``), so the client's memory does not grow with
 the number of points. A point that failed (an exception in the task, or a worker that died:
@@ -193,25 +194,189 @@ def _worker_start_method() -> str:
     """How the local cluster starts its workers: from a fork server that has imported
     :data:`POINT_MODULES` (Linux, macOS), instead of fresh interpreters that import them each
     (about 0.4 s of processor time per worker, and as much again for its nanny, all at the
-    sweep's start). The fork server only imports: no thread, no kernel, no run. A method the
-    user configured (``distributed.worker.multiprocessing-method``) is kept."""
+    sweep's start). A method the user configured (``distributed.worker.multiprocessing-method``)
+    is kept. Read before ``distributed`` is imported (its defaults are not registered yet, so an
+    unset key reads as its default, ``spawn``)."""
     import multiprocessing
 
     import dask
 
-    configured = dask.config.get("distributed.worker.multiprocessing-method")
+    configured = dask.config.get("distributed.worker.multiprocessing-method", default="spawn")
     if configured != "spawn" or "forkserver" not in multiprocessing.get_all_start_methods():
         return configured
     return "forkserver"
 
 
+def _pre_spawn_environ() -> dict[str, str]:
+    """The environment a worker process must start with (``distributed.nanny.pre-spawn-environ``:
+    the thread limits of NumPy's BLAS and OpenMP, read when they load), without
+    ``MALLOC_TRIM_THRESHOLD_``: that one turns off glibc's adaptive mmap threshold, so every
+    frame-sized array would be mapped and unmapped afresh (page faults each frame).
+
+    Distributed's defaults are read from its configuration file, so this works before
+    ``distributed`` is imported (it registers them on import); what the user configured wins,
+    as it does there."""
+    import importlib.util
+
+    import dask
+
+    key = "distributed.nanny.pre-spawn-environ"
+    defaults: dict = {}
+    spec = importlib.util.find_spec("distributed")
+    if spec is not None and spec.origin:
+        import yaml
+
+        try:
+            with open(Path(spec.origin).parent / "distributed.yaml") as handle:
+                defaults = yaml.safe_load(handle)["distributed"]["nanny"]["pre-spawn-environ"] or {}
+        except (OSError, KeyError, TypeError, yaml.YAMLError):
+            defaults = {}
+    merged = {**defaults, **(dask.config.get(key, default=None) or {})}
+    return {k: str(v) for k, v in merged.items() if k != "MALLOC_TRIM_THRESHOLD_"}
+
+
+#: The module the fork server imports before it forks a worker (:mod:`testbed.sweep.preload`).
+PRELOAD_MODULE = "testbed.sweep.preload"
+
+
+def start_fork_server(environ: dict[str, str], warm_task: dict | None = None) -> bool:
+    """Start the fork server the local cluster's workers are forked from, now (before
+    ``distributed`` is imported and the scheduler and its dashboard start, about 1 s that the
+    fork server's imports and warm-up then overlap). It starts with ``environ`` (the workers'
+    pre-spawn environment: a worker forked from it has NumPy's BLAS as the fork server loaded
+    it, so the limits must be in the fork server's environment, not only set by the nanny just
+    before the fork) and imports :mod:`testbed.sweep.preload`, which runs ``warm_task`` (a task
+    of :func:`run_point`) once if given. Returns False when a fork server was already running
+    in this process (it is kept as it is: an earlier cluster's)."""
+    import multiprocessing
+    import tempfile
+    from multiprocessing import forkserver
+
+    if getattr(forkserver._forkserver, "_forkserver_pid", None) is not None:
+        return False  # (the one this module starts is stopped with its cluster: someone else's)
+    multiprocessing.get_context("forkserver").set_forkserver_preload([PRELOAD_MODULE])
+    extra = dict(environ)
+    path = None
+    if warm_task is not None:
+        import pickle
+
+        from testbed.sweep.preload import ENV
+
+        handle, path = tempfile.mkstemp(prefix="testbed-sweep-preload-", suffix=".pickle")
+        with os.fdopen(handle, "wb") as out:
+            pickle.dump(warm_task, out)
+        extra[ENV] = path
+    saved = {k: os.environ.get(k) for k in extra}
+    try:
+        os.environ.update(extra)
+        forkserver.ensure_running()  # the new process takes this environment; it is put back below
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    # The fork server opens the file once it has imported the point's modules (about a second
+    # from now); it is removed when the cluster closes (stop_fork_server).
+    _started_fork_server.append((getattr(forkserver._forkserver, "_forkserver_pid", None), path))
+    return True
+
+
+_started_fork_server: list[tuple] = []
+
+
+def stop_fork_server() -> None:
+    """Stop the fork server :func:`start_fork_server` started (its cluster is closed), so that
+    the next local cluster of this process gets one that has run its own first point, and
+    remove its warm-up task's file."""
+    from multiprocessing import forkserver
+
+    while _started_fork_server:
+        pid, path = _started_fork_server.pop()
+        if path is not None:
+            try:
+                os.unlink(path)
+            except OSError:
+                pass
+        server = forkserver._forkserver
+        if pid is not None and getattr(server, "_forkserver_pid", None) == pid:
+            try:
+                server._stop()  # closes its "alive" pipe: it exits; the workers forked from it are gone
+            except (AttributeError, OSError):  # another Python's internals: it exits with this process
+                pass
+
+
+def warm_up_task(task: dict) -> dict:
+    """``task`` cut to the warm-up's length, without folder or figures, frames rendered inline."""
+    return {**task, "overrides": {**task["overrides"], "duration": WARM_UP_DURATION_S}, "folder": None,
+            "figures": False, "render_thread": False}
+
+
+def worker_start_state() -> dict:
+    """What this process holds before it runs a point (run on a worker: what it started with):
+    ``blas_threads`` (the thread count of NumPy's OpenBLAS, None if it cannot be asked),
+    ``preload`` (:data:`testbed.sweep.preload.warm_status`, None if not imported), ``kernels``
+    (numba kernels of this package loaded or compiled in this process) and ``static_images``
+    (entries of the renderer's seed-free memo)."""
+    import sys
+
+    preload = sys.modules.get(PRELOAD_MODULE)
+    kernels = 0
+    dispatcher_type = getattr(sys.modules.get("numba.core.registry"), "CPUDispatcher", None)
+    if dispatcher_type is not None:
+        for name, module in list(sys.modules.items()):
+            if name.startswith("testbed.") and module is not None:
+                kernels += sum(1 for value in list(vars(module).values())
+                               if isinstance(value, dispatcher_type) and value.overloads)
+    memo = getattr(sys.modules.get("testbed.camera.static_cache"), "_memo", {})
+    return {"blas_threads": blas_threads(), "preload": None if preload is None else preload.warm_status,
+            "kernels": kernels, "static_images": len(memo), "pid": os.getpid()}
+
+
+def blas_threads() -> int | None:
+    """Threads NumPy's OpenBLAS runs with in this process (None when it cannot be asked)."""
+    import ctypes
+    import glob
+
+    import numpy
+
+    root = Path(numpy.__file__).resolve().parent
+    names = ("scipy_openblas_get_num_threads64_", "scipy_openblas_get_num_threads", "openblas_get_num_threads64_",
+             "openblas_get_num_threads")
+    for path in sorted(glob.glob(str(root.parent / "numpy.libs" / "*openblas*"))) + \
+            sorted(glob.glob(str(root / ".dylibs" / "*openblas*"))):
+        try:
+            library = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for name in names:
+            function = getattr(library, name, None)
+            if function is not None:
+                function.restype = ctypes.c_int
+                return int(function())
+    return None
+
+
 @contextmanager
-def dask_client(workers: int | None, scheduler: str | None, say: Callable[[str], None]):
-    """A Client on a new LocalCluster (closed at the end) or on the scheduler at ``scheduler``."""
+def dask_client(workers: int | None, scheduler: str | None, say: Callable[[str], None],
+                warm_task: dict | None = None):
+    """A Client on a new LocalCluster (closed at the end) or on the scheduler at ``scheduler``.
+    A local cluster's workers are forked from a fork server started first
+    (:func:`start_fork_server`), which runs ``warm_task`` (see :func:`warm_up_task`) once before
+    the first fork when given."""
     try:
         import dask
+    except ImportError:
+        dask = None
+    start_method = None
+    if dask is not None and not scheduler:
+        start_method = _worker_start_method()
+        if start_method == "forkserver":
+            start_fork_server(_pre_spawn_environ(), warm_task)
+    try:
         from dask.distributed import Client, LocalCluster
     except ImportError:
+        stop_fork_server()
         raise ConfigurationError("testbed sweep needs Dask: pip install -e '.[sweep]' "
                                  "(dask[distributed] and pyarrow)") from None
     if scheduler:
@@ -231,12 +396,7 @@ def dask_client(workers: int | None, scheduler: str | None, say: Callable[[str],
     # A task that kills its worker is reported at once (KilledWorker) and retried by the client
     # once, instead of the scheduler handing it to worker after worker. The workers' statistical
     # profiler would take the GIL from the emulation every 10 ms; the dashboard does without it.
-    # Dask's default MALLOC_TRIM_THRESHOLD_ for workers turns off glibc's adaptive mmap threshold,
-    # so every frame-sized array would be mapped and unmapped afresh (page faults each frame);
-    # the thread limits of the default environment are kept.
-    start_method = _worker_start_method()
-    environ = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ", {}).items()
-               if k != "MALLOC_TRIM_THRESHOLD_"}
+    environ = _pre_spawn_environ()
     # The workers' periodic callbacks (event-loop tick, system and memory monitors) each take the
     # GIL from the point being emulated; on a loaded machine every hand-off waits for a time slice.
     with dask.config.set({"distributed.scheduler.allowed-failures": 0, "distributed.worker.profile.enabled": False,
@@ -245,21 +405,20 @@ def dask_client(workers: int | None, scheduler: str | None, say: Callable[[str],
                           "distributed.worker.memory.monitor-interval": "1s",
                           "distributed.nanny.pre-spawn-environ": environ,
                           "distributed.worker.multiprocessing-method": start_method}):
-        if start_method == "forkserver":
-            from distributed.utils import get_mp_context
-
-            get_mp_context().set_forkserver_preload(list(POINT_MODULES))
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                               dashboard_address="127.0.0.1:0" if _bokeh_available() else None,
-                               silence_logs=logging.ERROR)
-        client = Client(cluster)
         try:
-            dash = client.dashboard_link if _bokeh_available() else "none (pip install bokeh for one)"
-            say(f"local cluster: {n} worker processes; dashboard {dash}")
-            yield client
+            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                   dashboard_address="127.0.0.1:0" if _bokeh_available() else None,
+                                   silence_logs=logging.ERROR)
+            client = Client(cluster)
+            try:
+                dash = client.dashboard_link if _bokeh_available() else "none (pip install bokeh for one)"
+                say(f"local cluster: {n} worker processes; dashboard {dash}")
+                yield client
+            finally:
+                client.close()
+                cluster.close()
         finally:
-            client.close()
-            cluster.close()
+            stop_fork_server()
 
 
 def kernel_parts(task: dict) -> tuple[str, ...]:
@@ -285,8 +444,7 @@ def warm_up(client, task: dict) -> int:
     source-keyed cache rather than by every worker at once (testbed.kernel_cache). A host whose
     cache is already warm is only asked (a few milliseconds), not made to run a point. Returns the
     number of hosts warmed up."""
-    short = {**task, "overrides": {**task["overrides"], "duration": WARM_UP_DURATION_S}, "folder": None,
-             "figures": False}
+    short = warm_up_task(task)
     hosts = {}
     for address, info in client.scheduler_info()["workers"].items():
         hosts.setdefault(info.get("host", address), address)
@@ -312,8 +470,9 @@ def run_sweep(studies: Study | list[Study], folder: str | Path, *, workers: int 
               on_row: Callable[[dict], None] | None = None, say: Callable[[str], None] = print,
               flush_s: float = 5.0) -> SweepOutcome:
     """Run the points of one study (or of several, one after another on the same cluster, into
-    one table) not yet in the table of ``folder``; ``workers=0`` runs them one after another in
-    this process (no Dask), for comparison and debugging.
+    one table; the studies with the longest emulated runs first) not yet in the table of
+    ``folder``; ``workers=0`` runs them one after another in this process (no Dask), for
+    comparison and debugging.
 
     ``on_row(row)`` is called with each row as it is written (a KeyboardInterrupt raised there is
     handled like Ctrl-C)."""
@@ -325,7 +484,10 @@ def run_sweep(studies: Study | list[Study], folder: str | Path, *, workers: int 
     described = studies[0].to_dict() if len(studies) == 1 else {"studies": [s.to_dict() for s in studies]}
     (folder / "sweep.json").write_text(json.dumps({**described, **version}, indent=1, default=str) + "\n")
     skip = table.done(version["source_hash"])
-    tasks = itertools.chain.from_iterable(tasks_of(s, folder, b, skip) for s, b in zip(studies, bases))
+    # The studies with the longest runs go first: the last points then are short ones, and a
+    # worker that has no point left waits for the others less at the sweep's end.
+    longest_first = sorted(zip(studies, bases), key=lambda pair: -emulated_length(pair[1]))
+    tasks = itertools.chain.from_iterable(tasks_of(s, folder, b, skip) for s, b in longest_first)
     total = sum(len(s.axes) for s in studies)
     skipped = sum(1 for s, b in zip(studies, bases) for _ in tasks_of(s, folder, b, set(), only=skip)) if skip else 0
     bar = SweepProgress(total, skipped, enabled=progress)
@@ -358,8 +520,12 @@ def run_sweep(studies: Study | list[Study], folder: str | Path, *, workers: int 
                 record(task, result, attempt)
                 bar.update(done=counts["done"], failed=counts["failed"], running=0)
         else:
-            with dask_client(workers, scheduler, say) as client:
-                first = next(tasks, None)
+            first = next(tasks, None)
+            # The local cluster's fork server runs the first point once, shortened, before it forks
+            # the workers, when this machine's kernel cache holds that point's kernels (see
+            # testbed.sweep.preload); with a cold cache the warm-up below compiles them on a worker.
+            warm = warm_up_task(first) if first is not None and kernels_cached(kernel_parts(first)) else None
+            with dask_client(workers, scheduler, say, warm_task=warm) as client:
                 if first is not None:
                     warm_up(client, first)
                     started[0] = time.perf_counter()
@@ -377,6 +543,18 @@ def run_sweep(studies: Study | list[Study], folder: str | Path, *, workers: int 
             say(f"interrupted: {counts['done'] + counts['failed']} points of this run kept in {folder}; "
                 "run the same command again to go on")
     return outcome
+
+
+def emulated_length(bases: dict) -> float:
+    """The longest emulated duration (s) of a study's base scenarios (``{name: dict}``, as
+    :func:`~testbed.sweep.study.base_scenarios` gives them; 0 where a scenario names none)."""
+    lengths = []
+    for base in bases.values():
+        try:
+            lengths.append(float(base.get("duration", 0.0)))
+        except (TypeError, ValueError):
+            lengths.append(0.0)
+    return max(lengths, default=0.0)
 
 
 def _all_errors(errors) -> str:

@@ -1,0 +1,84 @@
+"""The local cluster's workers are forked from a fork server that has the thread limits in its
+environment and has run the sweep's first point (kernels loaded) before the first fork; the
+studies with the longest runs go first."""
+
+import os
+import pickle
+from multiprocessing import forkserver
+
+import pytest
+
+from testbed.sweep import execute
+from testbed.sweep.study import base_scenarios, make_study
+
+dask = pytest.importorskip("dask")
+pytest.importorskip("distributed")
+
+
+def _quiet(text):
+    pass
+
+
+def _first_task(tmp_path, **fixed):
+    study = make_study("paper-static", vision="ideal", fixed={"duration": 1.0, **fixed}, seeds=(3,))
+    return next(execute.tasks_of(study, tmp_path, base_scenarios(study), set()))
+
+
+def test_workers_start_with_one_blas_thread_and_the_first_point_loaded(tmp_path, monkeypatch):
+    # Only the cluster's own settings may give the fork server its thread limits (the suite
+    # sets one for every process it starts).
+    for name in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+        monkeypatch.delenv(name, raising=False)
+    warm = execute.warm_up_task(_first_task(tmp_path))
+    assert execute.run_point(warm)["status"] == "ok"  # kernels in the cache: the fork server only loads them
+    with execute.dask_client(2, None, _quiet, warm_task=warm) as client:
+        states = client.run(execute.worker_start_state)
+        assert forkserver._forkserver._forkserver_pid is not None
+    assert len(states) == 2 and len({s["pid"] for s in states.values()}) == 2
+    for state in states.values():
+        # NumPy's BLAS was loaded by the fork server: one thread only if the limits were in its
+        # environment when it started (the nannies set them just before the first fork: too late).
+        assert state["blas_threads"] == 1, state
+        assert state["preload"] == "ok", state  # the first point ran before the fork ...
+        assert state["kernels"] > 0, state      # ... so the worker starts with its kernels
+    # The fork server went with its cluster: the next one runs that cluster's own first point.
+    assert forkserver._forkserver._forkserver_pid is None
+    assert not execute._started_fork_server
+
+
+def test_the_preload_never_raises(tmp_path, monkeypatch):
+    from testbed.sweep import preload
+
+    monkeypatch.delenv(preload.ENV, raising=False)
+    assert preload._preload() == ""
+    bad = tmp_path / "bad.pickle"
+    bad.write_bytes(b"not a pickle")
+    monkeypatch.setenv(preload.ENV, str(bad))
+    assert preload._preload().startswith("UnpicklingError")
+    assert preload.ENV not in os.environ  # read once: the workers forked later do not see it
+    failing = execute.warm_up_task(_first_task(tmp_path))
+    failing["overrides"]["controller.h"] = "not a number"
+    path = tmp_path / "failing.pickle"
+    path.write_bytes(pickle.dumps(failing))
+    monkeypatch.setenv(preload.ENV, str(path))
+    status = preload._preload()
+    assert status and status != "ok"
+
+
+def test_pre_spawn_environ_has_the_thread_limits_without_the_malloc_trim():
+    environ = execute._pre_spawn_environ()
+    assert environ["OMP_NUM_THREADS"] == "1" and environ["OPENBLAS_NUM_THREADS"] == "1"
+    assert "MALLOC_TRIM_THRESHOLD_" not in environ
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": {"OMP_NUM_THREADS": 3, "EXTRA": "x"}}):
+        environ = execute._pre_spawn_environ()
+    assert environ["OMP_NUM_THREADS"] == "3" and environ["EXTRA"] == "x" and environ["MKL_NUM_THREADS"] == "1"
+
+
+def test_studies_with_the_longest_runs_go_first(tmp_path):
+    studies = [make_study("paper-static", name=name, vision="ideal", fixed={"duration": duration}, seeds=(1, 2))
+               for name, duration in (("short", 0.2), ("long", 0.4), ("middle", 0.3))]
+    order = []
+    outcome = execute.run_sweep(studies, tmp_path / "sweep", workers=0, progress=False, say=_quiet,
+                                on_row=lambda row: order.append(row["study"]))
+    assert outcome.done == 6
+    assert order == ["long", "long", "middle", "middle", "short", "short"]
