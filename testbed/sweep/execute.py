@@ -235,8 +235,11 @@ def _pre_spawn_environ() -> dict[str, str]:
     return {k: str(v) for k, v in merged.items() if k != "MALLOC_TRIM_THRESHOLD_"}
 
 
-#: The module the fork server imports before it forks a worker (:mod:`testbed.sweep.preload`).
+#: The module the fork server imports before it forks a worker (:mod:`testbed.sweep.preload`;
+#: never imported by the client: its import runs the preload).
 PRELOAD_MODULE = "testbed.sweep.preload"
+#: Environment variable naming the pickled warm-up task the fork server runs (set only for its start).
+PRELOAD_TASK_ENV = "TESTBED_SWEEP_PRELOAD_TASK"
 
 
 def start_fork_server(environ: dict[str, str], warm_task: dict | None = None) -> bool:
@@ -260,12 +263,10 @@ def start_fork_server(environ: dict[str, str], warm_task: dict | None = None) ->
     if warm_task is not None:
         import pickle
 
-        from testbed.sweep.preload import ENV
-
         handle, path = tempfile.mkstemp(prefix="testbed-sweep-preload-", suffix=".pickle")
         with os.fdopen(handle, "wb") as out:
             pickle.dump(warm_task, out)
-        extra[ENV] = path
+        extra[PRELOAD_TASK_ENV] = path
     saved = {k: os.environ.get(k) for k in extra}
     try:
         os.environ.update(extra)

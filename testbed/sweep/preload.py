@@ -4,7 +4,8 @@ The fork server (``multiprocessing``'s ``forkserver`` start method) imports this
 every worker process is then a fork of it, so each starts with what it holds:
 
 * the modules a point imports (:data:`testbed.sweep.execute.POINT_MODULES`);
-* when :data:`ENV` names a file, one short point run from it (the sweep's first point, cut to
+* when :data:`ENV` (``testbed.sweep.execute.PRELOAD_TASK_ENV``) names a file, one short point
+  run from it (the sweep's first point, cut to
   :data:`~testbed.sweep.execute.WARM_UP_DURATION_S`, no folder, frames rendered inline): that
   loads the numba kernels a point calls from the kernel cache, and leaves in this process's
   memo (:func:`testbed.camera.static_cache.memo`) the seed-free static images of the sweep's
@@ -27,8 +28,7 @@ import importlib
 import os
 import pickle
 
-#: Environment variable naming the pickled warm-up task (set only for the fork server's start).
-ENV = "TESTBED_SWEEP_PRELOAD_TASK"
+from testbed.sweep.execute import PRELOAD_TASK_ENV as ENV  # the pickled warm-up task's file
 
 #: "ok" after a warm-up point ran here, the error if it failed, "" if none was asked for.
 warm_status = ""
