@@ -25,6 +25,7 @@ import itertools
 import json
 import logging
 import os
+import signal
 import socket
 import sys
 import time
@@ -226,9 +227,10 @@ def _pre_spawn_environ() -> dict[str, str]:
     if spec is not None and spec.origin:
         import yaml
 
+        loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # the compiled parser: 20 ms less
         try:
             with open(Path(spec.origin).parent / "distributed.yaml") as handle:
-                defaults = yaml.safe_load(handle)["distributed"]["nanny"]["pre-spawn-environ"] or {}
+                defaults = yaml.load(handle, Loader=loader)["distributed"]["nanny"]["pre-spawn-environ"] or {}
         except (OSError, KeyError, TypeError, yaml.YAMLError):
             defaults = {}
     merged = {**defaults, **(dask.config.get(key, default=None) or {})}
@@ -302,7 +304,11 @@ def stop_fork_server() -> None:
         server = forkserver._forkserver
         if pid is not None and getattr(server, "_forkserver_pid", None) == pid:
             try:
-                server._stop()  # closes its "alive" pipe: it exits; the workers forked from it are gone
+                # It holds nothing to save (its workers are gone with the cluster), and its
+                # interpreter's orderly exit (numba, LLVM, the point's modules) takes 0.3-0.8 s
+                # that the sweep would wait for: it is killed, then reaped and forgotten.
+                os.kill(pid, signal.SIGKILL)
+                server._stop()  # closes its "alive" pipe, reaps it, removes its socket
             except (AttributeError, OSError):  # another Python's internals: it exits with this process
                 pass
 
