@@ -303,6 +303,18 @@ BRIGHT_PEAK_APART = 0.5
 #: hard: 13 of 14 robots that read at their true pose and had no candidate).
 BRIGHT_PEAK_LEVEL = 0.5
 BRIGHT_PEAK_LEVEL_SMALL = 0.33
+#: How near a marker already found (expected disc radii) find_bright_centres drops a white-centre
+#: peak (its card's margin, its code sectors, its robot's top; two robots' centres are >= 2.6
+#: disc radii apart).
+BRIGHT_PEAK_TAKEN = 2.3
+#: How near a marker that the white-centre search found (expected disc radii) the localiser
+#: does not retry a peak that gave no marker (Localiser._try_bright_centres): a peak this near
+#: lies on that marker's card (its margin ends at 1.11 radii) or on its robot's top (1.3). No
+#: other marker's centre does: two robots' are >= 2.6 radii apart, and a landmark's is as far
+#: from a robot's in the arena, but nearer in the image where the raised marker's parallax
+#: moves a robot towards a landmark at the edge of the view (2.3 radii was seen to lose a
+#: landmark there).
+BRIGHT_RETRY_TAKEN = 1.5
 
 
 def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: np.ndarray | None = None,
@@ -317,7 +329,7 @@ def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: n
     surrounding square, which lies in the inner black ring) at the expected marker size peaks
     there; its local maxima above half the least marker contrast are returned, at most
     ``limit``, strongest first (those ringed by a dark inner ring before all others), none
-    within 2.3 expected disc radii of a point of ``exclude`` (M, 2) (markers already found). Needs ``settings.radius_map`` (a calibration).
+    within BRIGHT_PEAK_TAKEN expected disc radii of a point of ``exclude`` (M, 2) (markers already found). Needs ``settings.radius_map`` (a calibration).
     ``compiled`` selects the peak selection's kernel (:func:`contour_measures.bright_peaks`)
     or its NumPy reference (``_bright_peaks_numpy``); both give the same result.
     """
@@ -347,7 +359,7 @@ def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: n
     # disc radii wide. The markers found are masked out before the strongest peaks are
     # chosen: with a hundred robots, theirs would otherwise be all the strongest.)
     args = (size, border, s, np.ascontiguousarray(settings.radius_map, dtype=np.float64),
-            float(settings.radius_map_step), exclude, 2.3, BRIGHT_PEAK_APART, int(limit), gray, _INNER_RING_MID,
+            float(settings.radius_map_step), exclude, BRIGHT_PEAK_TAKEN, BRIGHT_PEAK_APART, int(limit), gray, _INNER_RING_MID,
             RING_DROP_FRACTION * float(settings.min_contrast))
     if not compiled:
         centres, expected = _bright_peaks_numpy(response, level, *args)

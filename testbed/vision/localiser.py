@@ -431,10 +431,14 @@ class Localiser:
         # radius off), with the edge fit's wide first window: the outer edge, the card's
         # margin, is the wider and sharper start. Larger markers: see below.
         radius = self._settings.expected_radii(centres[:, 0], centres[:, 1]).astype(np.float64)
+        # (a peak within detector.BRIGHT_RETRY_TAKEN radii of a marker found is part of that
+        # marker: its card's margin, its code sectors or its robot's top; each would otherwise be
+        # retried from up to four starts below)
+        taken = detector.BRIGHT_RETRY_TAKEN * radius[:, None]
         again = np.ones(len(centres), bool)
         if len(more.ids):
             d = np.linalg.norm(centres[:, None, :] - more.pixels[None, :, :], axis=2)
-            again &= ~(d < radius[:, None]).any(axis=1)
+            again &= ~(d < taken).any(axis=1)
         start = centres.astype(np.float64)
         if again.any():
             start[again] = detector.bright_centroids(gray, centres[again], radius[again])
@@ -462,7 +466,7 @@ class Localiser:
                                        (small, "peak", 1.1, False), (small, "peak", 0.9, False)):
             if len(more.ids) and rows.any():
                 d = np.linalg.norm(centres[:, None, :] - more.pixels[None, :, :], axis=2)
-                rows = rows & ~(d < radius[:, None]).any(axis=1)
+                rows = rows & ~(d < taken).any(axis=1)
             if not rows.any():
                 continue
             r = scale * radius[rows]

@@ -1174,9 +1174,10 @@ def read_blurred(q, phase, kernels, inv_energy, chunks, partial):
         return -1, 0.0, 0.0
     f = np.empty(n_cells)
     n_chunks = chunks.shape[0]
-    best_c = -math.inf
-    best_row = -1
-    best_second = -math.inf
+    # every blur's chunk sums first, then one pass over the rows scoring each under every blur:
+    # the table of rows (most of the reading's memory traffic) is read once, not once per blur
+    # (the same sums in the same order as one pass per blur: the same result to the last bit)
+    parts = np.empty((n_sig, n_chunks, partial.shape[1]))
     for s in range(n_sig):
         for h in range(rings):
             for b in range(n_bits):
@@ -1185,26 +1186,32 @@ def read_blurred(q, phase, kernels, inv_energy, chunks, partial):
                     for l in range(width):
                         acc += kernels[s, g, h, l] * ext[g, b * spc + l]
                 f[h * n_bits + b] = acc
-        _chunk_sums(f, n_cells, n_chunks, partial, True)
-        c1 = -math.inf
-        r1 = 0
-        c2 = -math.inf
-        for row in range(rows):
+        _chunk_sums(f, n_cells, n_chunks, parts[s], True)
+    c1 = np.full(n_sig, -math.inf)
+    r1 = np.zeros(n_sig, np.int64)
+    c2 = np.full(n_sig, -math.inf)
+    for row in range(rows):
+        code = row // n_bits
+        for s in range(n_sig):
             score = 0.0
             for k in range(n_chunks):
-                score += partial[k, chunks[k, row]]
-            corr = score * inv_energy[s, row // n_bits]
-            if corr > c2:
-                if corr > c1:
-                    c2 = c1
-                    c1 = corr
-                    r1 = row
+                score += parts[s, k, chunks[k, row]]
+            corr = score * inv_energy[s, code]
+            if corr > c2[s]:
+                if corr > c1[s]:
+                    c2[s] = c1[s]
+                    c1[s] = corr
+                    r1[s] = row
                 else:
-                    c2 = corr
-        if c1 > best_c:
-            best_c = c1
-            best_row = r1
-            best_second = c2
+                    c2[s] = corr
+    best_c = -math.inf
+    best_row = -1
+    best_second = -math.inf
+    for s in range(n_sig):
+        if c1[s] > best_c:
+            best_c = c1[s]
+            best_row = r1[s]
+            best_second = c2[s]
     return best_row, best_c / qn, best_second / qn
 
 
@@ -1353,27 +1360,36 @@ def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sec
             norm += abs(v)
     norm = max(norm, 1e-9)
     partial = np.empty((chunks.shape[0], 1 << CHUNK_CELLS))
-    expect = expected
-    if expect < 0 and word_index.shape[1] > 1:
-        # a reading whose signs are exactly a robot code's row: that row is the best, and only its
-        # runner-up need be found, as in tracking (most readings of a full search)
-        row = _exact_row(soft, word_index)
-        if row >= 0 and row // n_bits < nb_masks.shape[0]:
-            expect = row // n_bits
-    if expect >= 0:
-        best, best_row, second = _best_two_expecting(soft, expect, rotated_t, nb_masks, nb_pop, partial)
-    else:
-        best, best_row, second = _best_two(soft, chunks, partial)
-    if best_row < 0:  # (tracking: the expected code is not the best; read as the full search does)
-        best, best_row, second = _best_two(soft, chunks, partial)
-    margin = (best - second) / norm
     none = np.zeros(n_cells, np.bool_)
-    errors, misread = _misread_sectors(soft, rotated_t, best_row, n_bits, none)
-    # A single misread sector where a cable across the white centre also crosses the code ring
-    # is an erasure, not an error: the reading is then held to the tests of an exact one.
-    covered = errors == 1 and cable_explains(values[:ring_len], mid,
-                                             phase + (misread + 0.5) * (2.0 * math.pi / n_bits))
-    exact = errors == 0 or covered
+    # The exact reading (and the reading under a cable, which needs its tests too) can pass only
+    # when the rings' tests above did: a pattern that fails them skips the scoring of every code,
+    # most of a reading's time, and is left to the blur-aware reading below. (A reading that does
+    # not pass reports code row 0, no misread sector and no margin.)
+    best_row = 0
+    margin = 0.0
+    errors = 0
+    exact = False
+    if ok:
+        expect = expected
+        if expect < 0 and word_index.shape[1] > 1:
+            # a reading whose signs are exactly a robot code's row: that row is the best, and only
+            # its runner-up need be found, as in tracking (most readings of a full search)
+            row = _exact_row(soft, word_index)
+            if row >= 0 and row // n_bits < nb_masks.shape[0]:
+                expect = row // n_bits
+        if expect >= 0:
+            best, best_row, second = _best_two_expecting(soft, expect, rotated_t, nb_masks, nb_pop, partial)
+        else:
+            best, best_row, second = _best_two(soft, chunks, partial)
+        if best_row < 0:  # (tracking: the expected code is not the best; read as the full search does)
+            best, best_row, second = _best_two(soft, chunks, partial)
+        margin = (best - second) / norm
+        errors, misread = _misread_sectors(soft, rotated_t, best_row, n_bits, none)
+        # A single misread sector where a cable across the white centre also crosses the code
+        # ring is an erasure, not an error: the reading is then held to the tests of an exact one.
+        covered = errors == 1 and cable_explains(values[:ring_len], mid,
+                                                 phase + (misread + 0.5) * (2.0 * math.pi / n_bits))
+        exact = errors == 0 or covered
     # (a reading with no misread sector needs less margin: blur shrinks the narrow sectors' soft
     # bits, and with every sector right another code is at least 3 flips away; and less contrast:
     # dim light and blur at the far side of a frame whose light sets min_contrast)

@@ -98,3 +98,54 @@ def test_once_missed_blurred_markers_are_found(name, seed, robots):
     found, position_mm, _, wrong, false = evaluate._score(detections, sample)
     assert wrong == 0 and false == 0
     assert found[robots].all() and position_mm[robots].max() < 2.5
+
+
+def _read_blurred_reference(q, phase, kernels, inv_energy, rotated_t):
+    """read_blurred in array operations: each blur's correlation of every row, then the best blur's
+    best row, its correlation and the runner-up's."""
+    rings, samples = q.shape
+    n_sig, _, _, width = kernels.shape
+    n_bits = rotated_t.shape[1] // inv_energy.shape[1]
+    spc = samples // n_bits
+    pos = phase * samples / (2 * np.pi) + np.arange(samples)
+    pos -= np.floor(pos / samples) * samples
+    i0 = np.floor(pos).astype(int) % samples
+    frac = pos - np.floor(pos)
+    aligned = q[:, i0] * (1 - frac) + q[:, (i0 + 1) % samples] * frac
+    aligned -= aligned.mean(axis=1, keepdims=True)
+    qn = np.linalg.norm(aligned)
+    window = (spc * np.arange(n_bits)[:, None] + np.arange(width)[None, :] + mm.BLUR_WINDOW_START) % samples
+    best = (-np.inf, -1, -np.inf)
+    for s in range(n_sig):
+        # f[h, b] = sum over g, l of kernels[s, g, h, l] aligned[g, window[b, l]]
+        f = np.einsum("ghl,gbl->hb", kernels[s], aligned[:, window]).ravel()
+        corr = (f @ rotated_t) * np.repeat(inv_energy[s], n_bits)
+        order = np.argsort(-corr, kind="stable")
+        if corr[order[0]] > best[0]:
+            best = (corr[order[0]], int(order[0]), corr[order[1]])
+    return best[1], best[0] / qn, best[2] / qn
+
+
+def test_blurred_reading_scores_every_row_under_every_blur():
+    # the compiled reading scores all blurs in one pass over the rows: the same best row and
+    # correlations as scoring each blur's rows on their own, for marker readings and for noise
+    t = mm.tables()
+    rng = np.random.default_rng(3)
+    partial = np.empty((t.chunks.shape[0], 1 << mm.CHUNK_CELLS))
+    samples = t.edge_cos.shape[0]
+    table = markers.robot_code_table()
+    for trial in range(12):
+        if trial % 2:
+            q = rng.normal(0, 1, (markers.CODE_RINGS, samples))
+        else:
+            values = blurred_values(table[int(rng.integers(len(table)))], rng.uniform(0, 2 * np.pi),
+                                    rng.uniform(9, 14), rng.uniform(0.8, 2.0), 4.0, rng)
+            base = t.n_rings * t.ring_len
+            code = values[base:base + t.n_code_rhos * samples].reshape(markers.CODE_RINGS, -1, samples).mean(axis=1)
+            q = (code - 120.0) / 160.0
+        phase = rng.uniform(-np.pi / 14, np.pi / 14)
+        row, c1, c2 = mm.read_blurred(np.ascontiguousarray(q), phase, t.blur_kernels, t.blur_inv_energy, t.chunks, partial)
+        ref_row, ref_c1, ref_c2 = _read_blurred_reference(q, phase, t.blur_kernels, t.blur_inv_energy, t.rotated_t)
+        assert row == ref_row
+        assert abs(c1 - ref_c1) < 1e-9 and abs(c2 - ref_c2) < 1e-9
+        assert c1 > c2
