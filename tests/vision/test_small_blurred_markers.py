@@ -251,3 +251,51 @@ def test_fitted_code_gives_rotation_and_centre_of_a_small_blurred_marker(robot_i
     assert abs(np.degrees(fitted - rotation)) < 0.45
     assert np.hypot(dx * radius - offset[0], dy * radius - offset[1]) < 0.1  # px
     assert abs(np.degrees(stepped - rotation)) > 0.8
+
+
+def test_peaks_on_a_found_markers_card_are_not_retried(monkeypatch):
+    # the peaks of the white-centre search within detector.BRIGHT_RETRY_TAKEN expected radii of
+    # a marker it found (that marker's card margin and code sectors) are not tried again from
+    # the rings' template; each crop's robot is still found
+    calls = {"bright": [], "peaks": [], "ring": []}
+    measure, ring_centres, bright = Localiser._measure, detector.ring_centres, detector.find_bright_centres
+
+    def recording_measure(self, gray, centres, shapes, from_centre=None, *args, **kwargs):
+        found = measure(self, gray, centres, shapes, from_centre, *args, **kwargs)
+        if from_centre is not None and len(from_centre) and np.all(from_centre):
+            calls["bright"].append(found.pixels)
+        return found
+
+    def recording_peaks(*args, **kwargs):
+        centres, shapes = bright(*args, **kwargs)
+        calls["peaks"].append(centres)
+        return centres, shapes
+
+    def recording_ring(gray, starts, radii):
+        calls["ring"].append((np.array(starts), np.array(radii)))
+        return ring_centres(gray, starts, radii)
+
+    monkeypatch.setattr(Localiser, "_measure", recording_measure)
+    monkeypatch.setattr(detector, "find_bright_centres", recording_peaks)
+    monkeypatch.setattr(detector, "ring_centres", recording_ring)
+    near_peaks = 0
+    for i in range(len(CASES)):
+        for key in calls:
+            calls[key].clear()
+        c = _crop(i)
+        calib = _calibration(c)
+        settings = dataclasses.replace(detector.for_light(DetectorSettings(**radius_settings(calib)), float(c["white"])),
+                                       light_reference=0.0)
+        detections = Localiser(calib, settings, tracking=False).locate(c["image"])
+        assert int(c["robot_id"]) in detections.ids.tolist()
+        if not calls["bright"] or not len(calls["bright"][0]):
+            continue
+        found = calls["bright"][0]
+        radius = settings.expected_radii(found[:, 0], found[:, 1])
+        peaks = calls["peaks"][0]
+        d = np.linalg.norm(peaks[:, None, :] - found[None, :, :], axis=2)
+        near_peaks += int(((d > 0.5 * radius[None, :]) & (d < detector.BRIGHT_RETRY_TAKEN * radius[None, :])).sum())
+        for starts, radii in calls["ring"]:
+            d = np.linalg.norm(starts[:, None, :] - found[None, :, :], axis=2)
+            assert (d >= detector.BRIGHT_RETRY_TAKEN * radii[:, None]).all()
+    assert near_peaks > 0  # (the crops have such peaks)
