@@ -380,42 +380,60 @@ def dask_client(workers: int | None, scheduler: str | None, say: Callable[[str],
         start_method = _worker_start_method()
         if start_method == "forkserver":
             start_fork_server(_pre_spawn_environ(), warm_task)
+    # Everything after the fork server's start is in this try: an interruption (Ctrl-C, or
+    # SIGTERM raised as RunTerminated) during the imports or the cluster's start still stops it.
     try:
-        from dask.distributed import Client, LocalCluster
-    except ImportError:
-        stop_fork_server()
-        raise ConfigurationError("testbed sweep needs Dask: pip install -e '.[sweep]' "
-                                 "(dask[distributed] and pyarrow)") from None
-    if scheduler:
         try:
-            client = Client(scheduler, timeout="10s")
-        except (OSError, TimeoutError) as error:
-            raise ConfigurationError(f"--scheduler {scheduler}: no Dask scheduler answers there ({error}); start "
-                                     "one with 'dask scheduler' and workers with 'dask worker ADDRESS'") from None
-        say(f"scheduler {scheduler}: {len(client.scheduler_info()['workers'])} workers; "
-            f"dashboard {client.dashboard_link}")
-        try:
-            yield client
-        finally:
-            client.close()
-        return
-    n = workers or default_workers()
-    # A task that kills its worker is reported at once (KilledWorker) and retried by the client
-    # once, instead of the scheduler handing it to worker after worker. The workers' statistical
-    # profiler would take the GIL from the emulation every 10 ms; the dashboard does without it.
-    environ = _pre_spawn_environ()
-    # The workers' periodic callbacks (event-loop tick, system and memory monitors) each take the
-    # GIL from the point being emulated; on a loaded machine every hand-off waits for a time slice.
-    with dask.config.set({"distributed.scheduler.allowed-failures": 0, "distributed.worker.profile.enabled": False,
-                          "distributed.admin.system-monitor.gil.enabled": False,
-                          "distributed.admin.tick.interval": "500ms", "distributed.admin.system-monitor.interval": "2s",
-                          "distributed.worker.memory.monitor-interval": "1s",
-                          "distributed.nanny.pre-spawn-environ": environ,
-                          "distributed.worker.multiprocessing-method": start_method}):
-        try:
-            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                   dashboard_address="127.0.0.1:0" if _bokeh_available() else None,
-                                   silence_logs=logging.ERROR)
+            from dask.distributed import Client, LocalCluster
+        except ImportError:
+            raise ConfigurationError("testbed sweep needs Dask: pip install -e '.[sweep]' "
+                                     "(dask[distributed] and pyarrow)") from None
+        if scheduler:
+            try:
+                client = Client(scheduler, timeout="10s")
+            except (OSError, TimeoutError) as error:
+                raise ConfigurationError(f"--scheduler {scheduler}: no Dask scheduler answers there ({error}); "
+                                         "start one with 'dask scheduler' and workers with "
+                                         "'dask worker ADDRESS'") from None
+            say(f"scheduler {scheduler}: {len(client.scheduler_info()['workers'])} workers; "
+                f"dashboard {client.dashboard_link}")
+            try:
+                yield client
+            finally:
+                client.close()
+            return
+        n = workers or default_workers()
+        # A task that kills its worker is reported at once (KilledWorker) and retried by the client
+        # once, instead of the scheduler handing it to worker after worker. The workers' statistical
+        # profiler would take the GIL from the emulation every 10 ms; the dashboard does without it.
+        environ = _pre_spawn_environ()
+        # The workers' periodic callbacks (event-loop tick, system and memory monitors) each take
+        # the GIL from the point being emulated; on a loaded machine every hand-off waits for a
+        # time slice.
+        with dask.config.set({"distributed.scheduler.allowed-failures": 0,
+                              "distributed.worker.profile.enabled": False,
+                              "distributed.admin.system-monitor.gil.enabled": False,
+                              "distributed.admin.tick.interval": "500ms",
+                              "distributed.admin.system-monitor.interval": "2s",
+                              "distributed.worker.memory.monitor-interval": "1s",
+                              "distributed.nanny.pre-spawn-environ": environ,
+                              "distributed.worker.multiprocessing-method": start_method}):
+            def start() -> "LocalCluster":
+                return LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                    dashboard_address="127.0.0.1:0" if _bokeh_available() else None,
+                                    silence_logs=logging.ERROR)
+
+            try:
+                cluster = start()
+            except Exception:
+                if warm_task is None or start_method != "forkserver" or not _started_fork_server:
+                    raise
+                # The warm-up point took the fork server down (or held it past the nannies'
+                # patience): the workers are forked from a fork server without it instead, and
+                # the point fails on a worker like any other.
+                stop_fork_server()
+                start_fork_server(environ, None)
+                cluster = start()
             client = Client(cluster)
             try:
                 dash = client.dashboard_link if _bokeh_available() else "none (pip install bokeh for one)"
@@ -424,8 +442,35 @@ def dask_client(workers: int | None, scheduler: str | None, say: Callable[[str],
             finally:
                 client.close()
                 cluster.close()
-        finally:
-            stop_fork_server()
+    finally:
+        stop_fork_server()
+
+
+#: The controller laws the package ships (any other ``controller.law`` names a user's file or module).
+BUILT_IN_LAWS = ("fixed-time", "baseline")
+
+
+def names_user_code(task: dict) -> bool:
+    """True when the point runs anything of the user's: a controller law other than the built-in
+    ones (``path/file.py:name`` or ``package.module:name``), or a scenario file that is not one
+    the package ships. Such a point may end or hang its process."""
+    base = task.get("base") or {}
+    law = task.get("overrides", {}).get("controller.law", (base.get("controller") or {}).get("law", "fixed-time"))
+    if law not in BUILT_IN_LAWS:
+        return True
+    source = str(task.get("source") or "")
+    if not source:
+        return False
+    from importlib import resources
+
+    from testbed.loop.scenario import resolve_scenario_path
+
+    try:
+        path = resolve_scenario_path(source).resolve()
+    except Exception:  # noqa: BLE001 - a scenario that cannot be found is not the package's
+        return True
+    shipped = Path(str(resources.files("testbed.scenarios"))).resolve()
+    return shipped not in path.parents
 
 
 def kernel_parts(task: dict) -> tuple[str, ...]:
@@ -531,7 +576,10 @@ def run_sweep(studies: Study | list[Study], folder: str | Path, *, workers: int 
             # The local cluster's fork server runs the first point once, shortened, before it forks
             # the workers, when this machine's kernel cache holds that point's kernels (see
             # testbed.sweep.preload); with a cold cache the warm-up below compiles them on a worker.
-            warm = warm_up_task(first) if first is not None and kernels_cached(kernel_parts(first)) else None
+            # Only a point made of the package's own parts is run there: a user's law (a file or
+            # a module) that ends its process or hangs would take the fork server down with it.
+            warm = warm_up_task(first) if (first is not None and not names_user_code(first)
+                                           and kernels_cached(kernel_parts(first))) else None
             with dask_client(workers, scheduler, say, warm_task=warm) as client:
                 if first is not None:
                     warm_up(client, first)

@@ -82,3 +82,38 @@ def test_studies_with_the_longest_runs_go_first(tmp_path):
                                 on_row=lambda row: order.append(row["study"]))
     assert outcome.done == 6
     assert order == ["long", "long", "middle", "middle", "short", "short"]
+
+
+EXITING_LAW = '''
+import os
+os._exit(3)  # the process ends as the law is loaded
+'''
+
+
+def test_a_first_point_that_ends_its_process_is_a_failed_row(tmp_path):
+    from testbed.sweep.axes import parse_grid
+    from testbed.sweep.table import read_results
+
+    law = tmp_path / "exiting_law.py"
+    law.write_text(EXITING_LAW)
+    study = make_study("paper-static", vision="ideal", fixed={"duration": 0.2}, seeds=(1,),
+                       grid=[parse_grid("controller.law", f"{law}:control,fixed-time")])
+    first = next(execute.tasks_of(study, tmp_path, base_scenarios(study), set()))
+    assert execute.names_user_code(first)  # so the fork server does not run it
+    outcome = execute.run_sweep(study, tmp_path / "sweep", workers=2, progress=False, say=_quiet)
+    rows = read_results(tmp_path / "sweep")
+    status = dict(zip(rows["controller.law"].to_pylist(), rows["status"].to_pylist()))
+    assert status == {f"{law}:control": "error", "fixed-time": "ok"}, status
+    assert (outcome.done, outcome.failed) == (1, 1)
+    assert forkserver._forkserver._forkserver_pid is None
+
+
+def test_a_cluster_whose_warm_up_ends_the_fork_server_starts_without_it(tmp_path):
+    law = tmp_path / "exiting_law.py"
+    law.write_text(EXITING_LAW)
+    warm = execute.warm_up_task(_first_task(tmp_path, **{"controller.law": f"{law}:control"}))
+    with execute.dask_client(2, None, _quiet, warm_task=warm) as client:
+        states = client.run(execute.worker_start_state)
+    assert len(states) == 2
+    assert all(state["preload"] == "" for state in states.values()), states  # no warm-up the second time
+    assert not execute._started_fork_server and forkserver._forkserver._forkserver_pid is None
