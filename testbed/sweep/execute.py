@@ -212,7 +212,8 @@ def _pre_spawn_environ() -> dict[str, str]:
     """The environment a worker process must start with (``distributed.nanny.pre-spawn-environ``:
     the thread limits of NumPy's BLAS and OpenMP, read when they load), without
     ``MALLOC_TRIM_THRESHOLD_``: that one turns off glibc's adaptive mmap threshold, so every
-    frame-sized array would be mapped and unmapped afresh (page faults each frame).
+    frame-sized array would be mapped and unmapped afresh (page faults each frame); with
+    ``PYTHONHASHSEED`` as the nanny sets it.
 
     Distributed's defaults are read from its configuration file, so this works before
     ``distributed`` is imported (it registers them on import); what the user configured wins,
@@ -234,7 +235,16 @@ def _pre_spawn_environ() -> dict[str, str]:
         except (OSError, KeyError, TypeError, yaml.YAMLError):
             defaults = {}
     merged = {**defaults, **(dask.config.get(key, default=None) or {})}
-    return {k: str(v) for k, v in merged.items() if k != "MALLOC_TRIM_THRESHOLD_"}
+    # As distributed's nanny builds it (nanny._get_env_variables): a value of None unsets the
+    # entry, and a variable of this process's environment wins over the configuration.
+    environ = {k: os.environ.get(k, str(v)) for k, v in merged.items()
+               if v is not None and k != "MALLOC_TRIM_THRESHOLD_"}
+    # Python's hash seed is read when the interpreter starts: the nanny fixes it (6640 when unset
+    # or 0, so every worker hashes alike) but its setting no longer reaches a worker forked from
+    # a fork server that is already running, so the fork server starts with it.
+    if environ.get("PYTHONHASHSEED") in (None, "0"):
+        environ["PYTHONHASHSEED"] = "6640"
+    return environ
 
 
 #: The module the fork server imports before it forks a worker (:mod:`testbed.sweep.preload`;
@@ -248,9 +258,9 @@ def start_fork_server(environ: dict[str, str], warm_task: dict | None = None) ->
     """Start the fork server the local cluster's workers are forked from, now (before
     ``distributed`` is imported and the scheduler and its dashboard start, about 1 s that the
     fork server's imports and warm-up then overlap). It starts with ``environ`` (the workers'
-    pre-spawn environment: a worker forked from it has NumPy's BLAS as the fork server loaded
-    it, so the limits must be in the fork server's environment, not only set by the nanny just
-    before the fork) and imports :mod:`testbed.sweep.preload`, which runs ``warm_task`` (a task
+    pre-spawn environment: a worker forked from it takes the fork server's environment, and its
+    NumPy's BLAS as the fork server loaded it; what the nanny sets in its own environment just
+    before the fork never reaches the worker) and imports :mod:`testbed.sweep.preload`, which runs ``warm_task`` (a task
     of :func:`run_point`) once if given. Returns False when a fork server was already running
     in this process (it is kept as it is: an earlier cluster's)."""
     import multiprocessing

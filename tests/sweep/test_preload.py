@@ -37,7 +37,8 @@ def test_workers_start_with_one_blas_thread_and_the_first_point_loaded(tmp_path,
     assert len(states) == 2 and len({s["pid"] for s in states.values()}) == 2
     for state in states.values():
         # NumPy's BLAS was loaded by the fork server: one thread only if the limits were in its
-        # environment when it started (the nannies set them just before the first fork: too late).
+        # environment when it started (what the nannies set in their own environment just before
+        # the fork never reaches a worker forked from it).
         assert state["blas_threads"] == 1, state
         assert state["preload"] == "ok", state  # the first point ran before the fork ...
         assert state["kernels"] > 0, state      # ... so the worker starts with its kernels
@@ -65,13 +66,53 @@ def test_the_preload_never_raises(tmp_path, monkeypatch):
     assert status and status != "ok"
 
 
-def test_pre_spawn_environ_has_the_thread_limits_without_the_malloc_trim():
+def test_pre_spawn_environ_has_the_thread_limits_without_the_malloc_trim(monkeypatch):
+    # Unset in this process (a nanny of an earlier cluster leaves its pre-spawn environment in
+    # it), so the configuration's values are those taken.
+    for name in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "EXTRA"):
+        monkeypatch.delenv(name, raising=False)
     environ = execute._pre_spawn_environ()
     assert environ["OMP_NUM_THREADS"] == "1" and environ["OPENBLAS_NUM_THREADS"] == "1"
     assert "MALLOC_TRIM_THRESHOLD_" not in environ
     with dask.config.set({"distributed.nanny.pre-spawn-environ": {"OMP_NUM_THREADS": 3, "EXTRA": "x"}}):
         environ = execute._pre_spawn_environ()
     assert environ["OMP_NUM_THREADS"] == "3" and environ["EXTRA"] == "x" and environ["MKL_NUM_THREADS"] == "1"
+
+
+def test_pre_spawn_environ_is_built_as_the_nanny_builds_it(monkeypatch):
+    monkeypatch.setenv("OPENBLAS_NUM_THREADS", "2")  # the shell's value wins over the configuration
+    monkeypatch.delenv("PYTHONHASHSEED", raising=False)
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": {"OMP_NUM_THREADS": None, "EXTRA": 4}}):
+        environ = execute._pre_spawn_environ()
+    assert environ["OPENBLAS_NUM_THREADS"] == "2" and environ["EXTRA"] == "4"
+    assert "OMP_NUM_THREADS" not in environ  # None unsets it, not the string 'None'
+    assert environ["PYTHONHASHSEED"] == "6640"
+    monkeypatch.setenv("PYTHONHASHSEED", "0")
+    assert execute._pre_spawn_environ()["PYTHONHASHSEED"] == "6640"
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": {"PYTHONHASHSEED": 12}}):
+        assert execute._pre_spawn_environ()["PYTHONHASHSEED"] == "6640"  # "0" in the shell wins, then 6640
+        monkeypatch.delenv("PYTHONHASHSEED")
+        assert execute._pre_spawn_environ()["PYTHONHASHSEED"] == "12"
+
+
+def _hash_and_seed():
+    return hash("testbed-sweep"), os.environ.get("PYTHONHASHSEED")
+
+
+def test_workers_keep_the_shells_thread_limit_and_the_nannys_hash_seed(monkeypatch):
+    import subprocess
+    import sys
+
+    for name in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "PYTHONHASHSEED"):
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.setenv("OPENBLAS_NUM_THREADS", "2")
+    with execute.dask_client(2, None, _quiet) as client:
+        states = client.run(execute.worker_start_state)
+        hashes = client.run(_hash_and_seed)
+    assert [state["blas_threads"] for state in states.values()] == [2, 2], states
+    expected = subprocess.run([sys.executable, "-c", "print(hash('testbed-sweep'))"], capture_output=True,
+                              text=True, check=True, env={**os.environ, "PYTHONHASHSEED": "6640"}).stdout
+    assert set(hashes.values()) == {(int(expected), "6640")}, hashes
 
 
 def test_studies_with_the_longest_runs_go_first(tmp_path):
