@@ -283,14 +283,18 @@ def start_fork_server(environ: dict[str, str], warm_task: dict | None = None) ->
     try:
         os.environ.update(extra)
         forkserver.ensure_running()  # the new process takes this environment; it is put back below
+    except BaseException:  # (Ctrl-C included) no fork server to read the file
+        if path is not None:
+            os.unlink(path)
+        raise
     finally:
         for k, v in saved.items():
             if v is None:
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
-    # The fork server opens the file once it has imported the point's modules (about a second
-    # from now); it is removed when the cluster closes (stop_fork_server).
+    # The fork server removes the file as it reads it, once it has imported the point's modules
+    # (about a second from now); if it never gets there, stop_fork_server removes it.
     _started_fork_server.append((getattr(forkserver._forkserver, "_forkserver_pid", None), path))
     return True
 

@@ -24,11 +24,19 @@ any other exception would stop it and with it the cluster's start; a failed run 
 
 from __future__ import annotations
 
-import importlib
-import os
-import pickle
+import signal
 
-from testbed.sweep.execute import PRELOAD_TASK_ENV as ENV  # the pickled warm-up task's file
+# The fork server shares the terminal's process group: a Ctrl-C at the sweep's start reaches it
+# too, and would print a KeyboardInterrupt traceback from the middle of these imports or of the
+# point (the client stops it anyway). The handler is put back at the end, so the workers forked
+# later get the one they had (the fork server's own loop ignores SIGINT by itself).
+_sigint = signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+import importlib  # noqa: E402
+import os  # noqa: E402
+import pickle  # noqa: E402
+
+from testbed.sweep.execute import PRELOAD_TASK_ENV as ENV  # noqa: E402 - the pickled warm-up task's file
 
 #: "ok" after a warm-up point ran here, the error if it failed, "" if none was asked for.
 warm_status = ""
@@ -46,12 +54,22 @@ def _preload() -> str:
     if not path:
         return ""
     try:
-        with open(path, "rb") as handle:
-            task = pickle.load(handle)
+        try:
+            with open(path, "rb") as handle:
+                task = pickle.load(handle)
+        finally:
+            try:  # read once: gone at once, even if the client is stopped before it could remove it
+                os.unlink(path)
+            except OSError:
+                pass
         result = execute.run_point(task)
-    except Exception as error:  # noqa: BLE001 - see the module docstring: never raise here
+    except (Exception, KeyboardInterrupt) as error:  # noqa: BLE001 - see the module docstring: never raise
+        # (the point's run has a SIGINT handler of its own while it runs: a Ctrl-C then stops it)
         return f"{type(error).__name__}: {error}"
     return "ok" if result.get("status") == "ok" else result.get("error", "failed")
 
 
-warm_status = _preload()
+try:
+    warm_status = _preload()
+finally:
+    signal.signal(signal.SIGINT, _sigint)

@@ -57,6 +57,7 @@ def test_the_preload_never_raises(tmp_path, monkeypatch):
     monkeypatch.setenv(preload.ENV, str(bad))
     assert preload._preload().startswith("UnpicklingError")
     assert preload.ENV not in os.environ  # read once: the workers forked later do not see it
+    assert not bad.exists()  # and removed as it is read
     failing = execute.warm_up_task(_first_task(tmp_path))
     failing["overrides"]["controller.h"] = "not a number"
     path = tmp_path / "failing.pickle"
@@ -64,6 +65,50 @@ def test_the_preload_never_raises(tmp_path, monkeypatch):
     monkeypatch.setenv(preload.ENV, str(path))
     status = preload._preload()
     assert status and status != "ok"
+    assert not path.exists()
+
+
+INTERRUPTING_LAW = '''
+import os, signal
+os.kill(os.getpid(), signal.SIGINT)  # a Ctrl-C in the terminal while the fork server warms up
+'''
+
+
+def test_the_preload_ignores_ctrl_c_and_gives_the_workers_their_handler_back(tmp_path):
+    import subprocess
+    import sys
+
+    law = tmp_path / "interrupting_law.py"
+    law.write_text(INTERRUPTING_LAW)
+    path = tmp_path / "task.pickle"
+    path.write_bytes(pickle.dumps(execute.warm_up_task(_first_task(tmp_path, **{"controller.law": f"{law}:f"}))))
+    code = ("import signal; from testbed.sweep import preload; "
+            "print(preload.warm_status.split(':')[0], signal.getsignal(signal.SIGINT) is signal.default_int_handler)")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                          env={**os.environ, execute.PRELOAD_TASK_ENV: str(path)})
+    assert done.returncode == 0 and "KeyboardInterrupt" not in done.stderr, done.stderr
+    # The point's run stops (its own SIGINT handler, while it runs), quietly; the handler is back.
+    assert done.stdout.split() == ["KeyboardInterrupt", "True"], done.stdout
+    assert not path.exists()
+
+
+def test_an_interruption_during_the_clusters_start_stops_the_fork_server(tmp_path, monkeypatch):
+    real = execute._pre_spawn_environ
+    calls = []
+
+    def interrupted_the_second_time():
+        calls.append(1)
+        if len(calls) > 1:
+            raise KeyboardInterrupt
+        return real()
+
+    monkeypatch.setattr(execute, "_pre_spawn_environ", interrupted_the_second_time)
+    warm = execute.warm_up_task(_first_task(tmp_path))
+    with pytest.raises(KeyboardInterrupt):
+        with execute.dask_client(2, None, _quiet, warm_task=warm):
+            pass
+    assert len(calls) == 2
+    assert forkserver._forkserver._forkserver_pid is None and not execute._started_fork_server
 
 
 def test_pre_spawn_environ_has_the_thread_limits_without_the_malloc_trim(monkeypatch):
