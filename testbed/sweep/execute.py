@@ -267,7 +267,11 @@ def start_fork_server(environ: dict[str, str], warm_task: dict | None = None) ->
     import tempfile
     from multiprocessing import forkserver
 
-    if getattr(forkserver._forkserver, "_forkserver_pid", None) is not None:
+    server = forkserver._forkserver
+    pid = getattr(server, "_forkserver_pid", None)
+    if pid is not None and _forget_dead_fork_server(server, pid):
+        pid = None
+    if pid is not None:
         return False  # (the one this module starts is stopped with its cluster: someone else's)
     multiprocessing.get_context("forkserver").set_forkserver_preload([PRELOAD_MODULE])
     extra = dict(environ)
@@ -302,6 +306,33 @@ def start_fork_server(environ: dict[str, str], warm_task: dict | None = None) ->
 _started_fork_server: list[tuple] = []
 
 
+def _forget_dead_fork_server(server, pid: int, killed: bool = False) -> bool:
+    """True (and ``server``'s record of it cleared, as ``ensure_running`` would) when the fork
+    server ``pid`` is no longer running: it died during a sweep, or was killed (``killed``: it is
+    waited for) and not reaped."""
+    try:
+        done, _ = os.waitpid(pid, 0 if killed else os.WNOHANG)
+    except ChildProcessError:  # reaped already
+        done = pid
+    except OSError:
+        return False
+    if not done:
+        return False
+    try:
+        if getattr(server, "_forkserver_alive_fd", None) is not None:
+            os.close(server._forkserver_alive_fd)
+    except OSError:
+        pass
+    address = getattr(server, "_forkserver_address", None)
+    if address:
+        try:
+            os.unlink(address)
+        except (OSError, TypeError):
+            pass
+    server._forkserver_alive_fd = server._forkserver_address = server._forkserver_pid = None
+    return True
+
+
 def stop_fork_server() -> None:
     """Stop the fork server :func:`start_fork_server` started (its cluster is closed), so that
     the next local cluster of this process gets one that has run its own first point, and
@@ -325,6 +356,8 @@ def stop_fork_server() -> None:
                 server._stop()  # closes its "alive" pipe, reaps it, removes its socket
             except (AttributeError, OSError):  # another Python's internals: it exits with this process
                 pass
+            if getattr(server, "_forkserver_pid", None) == pid:  # _stop failed part-way: not to be reused
+                _forget_dead_fork_server(server, pid, killed=True)
 
 
 def warm_up_task(task: dict) -> dict:
@@ -498,9 +531,13 @@ def kernel_parts(task: dict) -> tuple[str, ...]:
 
 def kernels_cached(parts: tuple[str, ...]) -> bool:
     """True when this machine's kernel cache holds compiled kernels of every subpackage in
-    ``parts`` (run on a worker: its host's cache)."""
+    ``parts`` (run on a worker: its host's cache); False when there is no kernel cache folder
+    (numba's own cache, next to the sources, cannot be told warm: the kernels may all need
+    compiling)."""
     from testbed import kernel_cache
 
+    if kernel_cache._state["folder"] is None:
+        return False
     return not any(kernel_cache.cache_is_empty(part) for part in parts)
 
 

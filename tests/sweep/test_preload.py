@@ -203,3 +203,29 @@ def test_a_cluster_whose_warm_up_ends_the_fork_server_starts_without_it(tmp_path
     assert len(states) == 2
     assert all(state["preload"] == "" for state in states.values()), states  # no warm-up the second time
     assert not execute._started_fork_server and forkserver._forkserver._forkserver_pid is None
+
+
+def test_a_fork_server_that_died_is_replaced_not_reused(monkeypatch):
+    server = forkserver._forkserver
+    assert execute.start_fork_server(execute._pre_spawn_environ())
+    first = server._forkserver_pid
+
+    def failing_stop():
+        raise OSError("stopping failed")
+
+    monkeypatch.setattr(server, "_stop", failing_stop)
+    execute.stop_fork_server()  # killed, but not reaped nor forgotten by multiprocessing
+    monkeypatch.undo()
+    try:
+        assert execute.start_fork_server(execute._pre_spawn_environ())  # a new one, not the dead one
+        assert server._forkserver_pid not in (None, first)
+    finally:
+        execute.stop_fork_server()
+    assert server._forkserver_pid is None
+
+
+def test_no_kernel_cache_folder_is_not_a_warm_cache(monkeypatch):
+    from testbed import kernel_cache
+
+    monkeypatch.setitem(kernel_cache._state, "folder", None)
+    assert not execute.kernels_cached(("loop",))
