@@ -589,7 +589,8 @@ def run_sweep(studies: Study | list[Study], folder: str | Path, *, workers: int 
     skip = table.done(version["source_hash"])
     # The studies with the longest runs go first: the last points then are short ones, and a
     # worker that has no point left waits for the others less at the sweep's end.
-    longest_first = sorted(zip(studies, bases), key=lambda pair: -emulated_length(pair[1]))
+    # (The summary lists the studies in the order given, whatever order they ran in.)
+    longest_first = sorted(zip(studies, bases), key=lambda pair: -emulated_length(pair[1], pair[0]))
     tasks = itertools.chain.from_iterable(tasks_of(s, folder, b, skip) for s, b in longest_first)
     total = sum(len(s.axes) for s in studies)
     skipped = sum(1 for s, b in zip(studies, bases) for _ in tasks_of(s, folder, b, set(), only=skip)) if skip else 0
@@ -651,16 +652,25 @@ def run_sweep(studies: Study | list[Study], folder: str | Path, *, workers: int 
     return outcome
 
 
-def emulated_length(bases: dict) -> float:
-    """The longest emulated duration (s) of a study's base scenarios (``{name: dict}``, as
-    :func:`~testbed.sweep.study.base_scenarios` gives them; 0 where a scenario names none)."""
-    lengths = []
-    for base in bases.values():
+def emulated_length(bases: dict, study: Study | None = None) -> float:
+    """The longest emulated duration (s) of a study's points: of its base scenarios
+    (``{name: dict}``, as :func:`~testbed.sweep.study.base_scenarios` gives them; 0 where a
+    scenario names none), or, when ``duration`` is one of the ``study``'s axes, of that axis's
+    values (a grid's largest, a random axis's upper end)."""
+    def seconds(value) -> float:
         try:
-            lengths.append(float(base.get("duration", 0.0)))
+            return float(value)
         except (TypeError, ValueError):
-            lengths.append(0.0)
-    return max(lengths, default=0.0)
+            return 0.0
+
+    if study is not None:
+        for axis in study.axes.grid:
+            if axis.key == "duration":
+                return max((seconds(v) for v in axis.values), default=0.0)
+        for axis in study.axes.random:
+            if axis.key == "duration":
+                return seconds(axis.high)
+    return max((seconds(base.get("duration", 0.0)) for base in bases.values()), default=0.0)
 
 
 def _all_errors(errors) -> str:

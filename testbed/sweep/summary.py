@@ -48,8 +48,16 @@ def _stats(points: list[dict]) -> dict:
             "min": min(reached) if reached else math.nan, "max": max(reached) if reached else math.nan}
 
 
-def _levels(key: str, points: list[dict], kind: str) -> list[tuple]:
-    """(label, x, rows) per level of an axis: each grid value, or bins of a random axis."""
+def _cell(value):
+    """A grid value as the table holds it (scalars as they are, anything else as JSON text)."""
+    return value if value is None or isinstance(value, (bool, int, float, str)) else json.dumps(value)
+
+
+def _levels(key: str, points: list[dict], kind: str, defined: list | None = None) -> list[tuple]:
+    """(label, x, rows) per level of an axis: each grid value, or bins of a random axis.
+    Numeric levels go in increasing order, others in the order the sweep defines them
+    (``defined``: the axis's values; the table's rows come in the order the points ran, the
+    longest studies first), any value it does not name after them."""
     import numpy as np
 
     values = [p.get(key) for p in points]
@@ -64,7 +72,11 @@ def _levels(key: str, points: list[dict], kind: str) -> list[tuple]:
                 centre = float(np.median([_num(p.get(key)) for p in members]))
                 out.append((f"{edges[b]:.3g}-{edges[b + 1]:.3g}", centre, members))
         return out
-    order = sorted(set(values), key=lambda v: (_num(v), str(v))) if _is_numeric(values) else list(dict.fromkeys(values))
+    if _is_numeric(values):
+        order = sorted(set(values), key=lambda v: (_num(v), str(v)))
+    else:
+        present = set(values)
+        order = list(dict.fromkeys([*(v for v in map(_cell, defined or ()) if v in present), *values]))
     return [(f"{v:g}" if isinstance(v, float) else str(v), v, [p for p in points if p.get(key) == v]) for v in order]
 
 
@@ -83,6 +95,21 @@ def _spearman(key: str, points: list[dict]) -> float:
     return float(spearmanr(x, y).statistic)
 
 
+def _merged_grids(parts: list[dict]) -> dict:
+    """The grid axes of several studies: each key's values in the order the studies list them."""
+    out: dict = {}
+    for part in parts:
+        for key, values in part.get("grid", {}).items():
+            merged = out.setdefault(key, [])
+            seen = {json.dumps(v, sort_keys=True, default=str) for v in merged}
+            for value in values:
+                text = json.dumps(value, sort_keys=True, default=str)
+                if text not in seen:
+                    seen.add(text)
+                    merged.append(value)
+    return out
+
+
 def summarise_table(folder: Path) -> dict:
     """The numbers behind report.md: counts, settling times, per-axis levels and sensitivity."""
     table = read_results(folder)
@@ -94,8 +121,7 @@ def summarise_table(folder: Path) -> dict:
         meta = {**meta, "name": folder.name, "scenario": ", ".join(dict.fromkeys(p["scenario"] for p in parts)),
                 "vision": parts[0].get("vision"), "robots": parts[0].get("robots"),
                 "seeds": sorted({x for p in parts for x in p.get("seeds", [])}), "set": {},
-                "grid": {"study": [p.get("name") for p in parts],
-                         **{k: v for p in parts for k, v in p.get("grid", {}).items()}},
+                "grid": {"study": [p.get("name") for p in parts], **_merged_grids(parts)},
                 "random": {k: v for p in parts for k, v in p.get("random", {}).items()}}
     axes = [(k, "grid") for k in meta.get("grid", {})] + [(k, "random") for k in meta.get("random", {})]
     axes = [(k, kind) for k, kind in axes if k in table.column_names]
@@ -109,7 +135,7 @@ def summarise_table(folder: Path) -> dict:
     per_axis = {}
     for key, kind in axes:
         levels = []
-        for label, x, members in _levels(key, rows, kind):
+        for label, x, members in _levels(key, rows, kind, meta.get("grid", {}).get(key) if kind == "grid" else None):
             st = _stats([r for r in members if r.get("status") == "ok"])
             st["failed"] = sum(1 for r in members if r.get("status") != "ok")
             levels.append((label, x, st))

@@ -168,6 +168,21 @@ def test_studies_with_the_longest_runs_go_first(tmp_path):
                                 on_row=lambda row: order.append(row["study"]))
     assert outcome.done == 6
     assert order == ["long", "long", "middle", "middle", "short", "short"]
+    # The summary (report.md) lists the studies in the order given, not the order they ran in.
+    from testbed.sweep.summary import summarise_table
+
+    levels = summarise_table(tmp_path / "sweep")["per_axis"]["study"]["levels"]
+    assert [label for label, _, _ in levels] == ["short", "long", "middle"]
+
+
+def test_a_duration_axis_counts_in_the_emulated_length():
+    from testbed.sweep.axes import parse_grid
+
+    swept = make_study("paper-static", vision="ideal", fixed={"duration": 0.3}, seeds=(1,),
+                       grid=[parse_grid("duration", "0.1,0.5")])
+    fixed = make_study("paper-static", vision="ideal", fixed={"duration": 0.3}, seeds=(1,))
+    assert execute.emulated_length(base_scenarios(swept), swept) == 0.5
+    assert execute.emulated_length(base_scenarios(fixed), fixed) == 0.3
 
 
 EXITING_LAW = '''
