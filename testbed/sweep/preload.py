@@ -15,9 +15,10 @@ every worker process is then a fork of it, so each starts with what it holds:
   cache already holds the point's kernels: compiling them here would hold back the workers'
   start past the nannies' patience.
 
-The point's run starts no thread and leaves no signal handler behind (no folder: no log
-flusher; ``render_thread=False``), so the fork server stays a single-threaded process that can
-be forked safely. Nothing here may raise: the fork server only forgives an ``ImportError``, and
+The point's run starts no thread of its own and leaves no signal handler behind (no folder: no
+log flusher; ``render_thread=False``); OpenCV's thread pool, which the localiser's filters
+start, is ended after it (``cv2.setNumThreads(1)``), so the fork server forks its workers as a
+single-threaded process (with the workers' thread limits, which keep OpenBLAS to one thread). Nothing here may raise: the fork server only forgives an ``ImportError``, and
 any other exception would stop it and with it the cluster's start; a failed run is recorded in
 :data:`warm_status` and the workers load what they need themselves, as before.
 """
@@ -66,7 +67,24 @@ def _preload() -> str:
     except (Exception, KeyboardInterrupt) as error:  # noqa: BLE001 - see the module docstring: never raise
         # (the point's run has a SIGINT handler of its own while it runs: a Ctrl-C then stops it)
         return f"{type(error).__name__}: {error}"
+    finally:
+        _one_opencv_thread()
     return "ok" if result.get("status") == "ok" else result.get("error", "failed")
+
+
+def _one_opencv_thread() -> None:
+    """End the thread pool OpenCV started for the point (the localiser's filters): a fork copies
+    only the forking thread, so a worker would start with a pool OpenCV believes it has. Each
+    worker runs one point per core, so it needs none; the point's results are the same either
+    way (only its timings differ)."""
+    import sys
+
+    cv2 = sys.modules.get("cv2")
+    if cv2 is not None:
+        try:
+            cv2.setNumThreads(1)
+        except Exception:  # noqa: BLE001 - never raise here
+            pass
 
 
 try:

@@ -244,3 +244,20 @@ def test_no_kernel_cache_folder_is_not_a_warm_cache(monkeypatch):
 
     monkeypatch.setitem(kernel_cache._state, "folder", None)
     assert not execute.kernels_cached(("loop",))
+
+
+def test_the_fork_server_is_single_threaded_after_a_localiser_point(tmp_path):
+    import subprocess
+    import sys
+
+    study = make_study("paper-static", vision="localiser", fixed={"duration": 1.0}, seeds=(3,))
+    path = tmp_path / "task.pickle"
+    path.write_bytes(pickle.dumps(execute.warm_up_task(next(execute.tasks_of(study, tmp_path, base_scenarios(study),
+                                                                              set())))))
+    code = ("import os; from testbed.sweep import preload; "
+            "print(preload.warm_status, len(os.listdir(f'/proc/{os.getpid()}/task')))")
+    limits = {name: "1" for name in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")}
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+                          env={**os.environ, **limits, execute.PRELOAD_TASK_ENV: str(path)})
+    # OpenCV's pool (started by the localiser's filters) is gone: only the thread that forks.
+    assert done.stdout.split() == ["ok", "1"], (done.stdout, done.stderr[-2000:])
