@@ -12,15 +12,18 @@ every worker process is then a fork of it, so each starts with what it holds:
   camera and scene (the rasterised floor, the robots' textures). Without it every worker
   loaded the kernels and drew those images during its first point, all workers at once (about
   0.45 s of processor time each on two cores). The client asks for it only when the kernel
-  cache already holds the point's kernels: compiling them here would hold back the workers'
-  start past the nannies' patience.
+  cache already holds the point's kernels (compiling them here would hold back the workers'
+  start past the nannies' patience) and the point names nothing of the user's
+  (:func:`~testbed.sweep.execute.names_user_code`: a user's law that ends its process would
+  end the fork server). The task's file is removed as it is read.
 
 The point's run starts no thread of its own and leaves no signal handler behind (no folder: no
 log flusher; ``render_thread=False``); OpenCV's thread pool, which the localiser's filters
 start, is ended after it (``cv2.setNumThreads(1)``), so the fork server forks its workers as a
-single-threaded process (with the workers' thread limits, which keep OpenBLAS to one thread). Nothing here may raise: the fork server only forgives an ``ImportError``, and
-any other exception would stop it and with it the cluster's start; a failed run is recorded in
-:data:`warm_status` and the workers load what they need themselves, as before.
+single-threaded process (with the workers' thread limits, which keep OpenBLAS to one thread).
+Nothing here may raise: the fork server only forgives an ``ImportError``, and any other
+exception would stop it and with it the cluster's start; a failed run (a Ctrl-C included) is
+recorded in :data:`warm_status` and the workers load what they need themselves, as before.
 """
 
 from __future__ import annotations
