@@ -201,6 +201,7 @@ def test_a_first_point_that_ends_its_process_is_a_failed_row(tmp_path):
                        grid=[parse_grid("controller.law", f"{law}:control,fixed-time")])
     first = next(execute.tasks_of(study, tmp_path, base_scenarios(study), set()))
     assert execute.names_user_code(first)  # so the fork server does not run it
+    assert not execute.names_user_code(_first_task(tmp_path))  # a shipped scenario and law: it does
     outcome = execute.run_sweep(study, tmp_path / "sweep", workers=2, progress=False, say=_quiet)
     rows = read_results(tmp_path / "sweep")
     status = dict(zip(rows["controller.law"].to_pylist(), rows["status"].to_pylist()))
