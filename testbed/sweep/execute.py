@@ -212,7 +212,8 @@ def _pre_spawn_environ() -> dict[str, str]:
     """The environment a worker process must start with (``distributed.nanny.pre-spawn-environ``:
     the thread limits of NumPy's BLAS and OpenMP, read when they load), without
     ``MALLOC_TRIM_THRESHOLD_``: that one turns off glibc's adaptive mmap threshold, so every
-    frame-sized array would be mapped and unmapped afresh (page faults each frame).
+    frame-sized array would be mapped and unmapped afresh (page faults each frame); with
+    ``PYTHONHASHSEED`` as the nanny sets it.
 
     Distributed's defaults are read from its configuration file, so this works before
     ``distributed`` is imported (it registers them on import); what the user configured wins,
@@ -234,7 +235,16 @@ def _pre_spawn_environ() -> dict[str, str]:
         except (OSError, KeyError, TypeError, yaml.YAMLError):
             defaults = {}
     merged = {**defaults, **(dask.config.get(key, default=None) or {})}
-    return {k: str(v) for k, v in merged.items() if k != "MALLOC_TRIM_THRESHOLD_"}
+    # As distributed's nanny builds it (nanny._get_env_variables): a value of None unsets the
+    # entry, and a variable of this process's environment wins over the configuration.
+    environ = {k: os.environ.get(k, str(v)) for k, v in merged.items()
+               if v is not None and k != "MALLOC_TRIM_THRESHOLD_"}
+    # Python's hash seed is read when the interpreter starts: the nanny fixes it (6640 when unset
+    # or 0, so every worker hashes alike) but its setting no longer reaches a worker forked from
+    # a fork server that is already running, so the fork server starts with it.
+    if environ.get("PYTHONHASHSEED") in (None, "0"):
+        environ["PYTHONHASHSEED"] = "6640"
+    return environ
 
 
 #: The module the fork server imports before it forks a worker (:mod:`testbed.sweep.preload`;
@@ -248,16 +258,20 @@ def start_fork_server(environ: dict[str, str], warm_task: dict | None = None) ->
     """Start the fork server the local cluster's workers are forked from, now (before
     ``distributed`` is imported and the scheduler and its dashboard start, about 1 s that the
     fork server's imports and warm-up then overlap). It starts with ``environ`` (the workers'
-    pre-spawn environment: a worker forked from it has NumPy's BLAS as the fork server loaded
-    it, so the limits must be in the fork server's environment, not only set by the nanny just
-    before the fork) and imports :mod:`testbed.sweep.preload`, which runs ``warm_task`` (a task
+    pre-spawn environment: a worker forked from it takes the fork server's environment, and its
+    NumPy's BLAS as the fork server loaded it; what the nanny sets in its own environment just
+    before the fork never reaches the worker) and imports :mod:`testbed.sweep.preload`, which runs ``warm_task`` (a task
     of :func:`run_point`) once if given. Returns False when a fork server was already running
     in this process (it is kept as it is: an earlier cluster's)."""
     import multiprocessing
     import tempfile
     from multiprocessing import forkserver
 
-    if getattr(forkserver._forkserver, "_forkserver_pid", None) is not None:
+    server = forkserver._forkserver
+    pid = getattr(server, "_forkserver_pid", None)
+    if pid is not None and _forget_dead_fork_server(server, pid):
+        pid = None
+    if pid is not None:
         return False  # (the one this module starts is stopped with its cluster: someone else's)
     multiprocessing.get_context("forkserver").set_forkserver_preload([PRELOAD_MODULE])
     extra = dict(environ)
@@ -273,19 +287,50 @@ def start_fork_server(environ: dict[str, str], warm_task: dict | None = None) ->
     try:
         os.environ.update(extra)
         forkserver.ensure_running()  # the new process takes this environment; it is put back below
+    except BaseException:  # (Ctrl-C included) no fork server to read the file
+        if path is not None:
+            os.unlink(path)
+        raise
     finally:
         for k, v in saved.items():
             if v is None:
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
-    # The fork server opens the file once it has imported the point's modules (about a second
-    # from now); it is removed when the cluster closes (stop_fork_server).
+    # The fork server removes the file as it reads it, once it has imported the point's modules
+    # (about a second from now); if it never gets there, stop_fork_server removes it.
     _started_fork_server.append((getattr(forkserver._forkserver, "_forkserver_pid", None), path))
     return True
 
 
 _started_fork_server: list[tuple] = []
+
+
+def _forget_dead_fork_server(server, pid: int, killed: bool = False) -> bool:
+    """True (and ``server``'s record of it cleared, as ``ensure_running`` would) when the fork
+    server ``pid`` is no longer running: it died during a sweep, or was killed (``killed``: it is
+    waited for) and not reaped."""
+    try:
+        done, _ = os.waitpid(pid, 0 if killed else os.WNOHANG)
+    except ChildProcessError:  # reaped already
+        done = pid
+    except OSError:
+        return False
+    if not done:
+        return False
+    try:
+        if getattr(server, "_forkserver_alive_fd", None) is not None:
+            os.close(server._forkserver_alive_fd)
+    except OSError:
+        pass
+    address = getattr(server, "_forkserver_address", None)
+    if address:
+        try:
+            os.unlink(address)
+        except (OSError, TypeError):
+            pass
+    server._forkserver_alive_fd = server._forkserver_address = server._forkserver_pid = None
+    return True
 
 
 def stop_fork_server() -> None:
@@ -311,6 +356,8 @@ def stop_fork_server() -> None:
                 server._stop()  # closes its "alive" pipe, reaps it, removes its socket
             except (AttributeError, OSError):  # another Python's internals: it exits with this process
                 pass
+            if getattr(server, "_forkserver_pid", None) == pid:  # _stop failed part-way: not to be reused
+                _forget_dead_fork_server(server, pid, killed=True)
 
 
 def warm_up_task(task: dict) -> dict:
@@ -380,42 +427,60 @@ def dask_client(workers: int | None, scheduler: str | None, say: Callable[[str],
         start_method = _worker_start_method()
         if start_method == "forkserver":
             start_fork_server(_pre_spawn_environ(), warm_task)
+    # Everything after the fork server's start is in this try: an interruption (Ctrl-C, or
+    # SIGTERM raised as RunTerminated) during the imports or the cluster's start still stops it.
     try:
-        from dask.distributed import Client, LocalCluster
-    except ImportError:
-        stop_fork_server()
-        raise ConfigurationError("testbed sweep needs Dask: pip install -e '.[sweep]' "
-                                 "(dask[distributed] and pyarrow)") from None
-    if scheduler:
         try:
-            client = Client(scheduler, timeout="10s")
-        except (OSError, TimeoutError) as error:
-            raise ConfigurationError(f"--scheduler {scheduler}: no Dask scheduler answers there ({error}); start "
-                                     "one with 'dask scheduler' and workers with 'dask worker ADDRESS'") from None
-        say(f"scheduler {scheduler}: {len(client.scheduler_info()['workers'])} workers; "
-            f"dashboard {client.dashboard_link}")
-        try:
-            yield client
-        finally:
-            client.close()
-        return
-    n = workers or default_workers()
-    # A task that kills its worker is reported at once (KilledWorker) and retried by the client
-    # once, instead of the scheduler handing it to worker after worker. The workers' statistical
-    # profiler would take the GIL from the emulation every 10 ms; the dashboard does without it.
-    environ = _pre_spawn_environ()
-    # The workers' periodic callbacks (event-loop tick, system and memory monitors) each take the
-    # GIL from the point being emulated; on a loaded machine every hand-off waits for a time slice.
-    with dask.config.set({"distributed.scheduler.allowed-failures": 0, "distributed.worker.profile.enabled": False,
-                          "distributed.admin.system-monitor.gil.enabled": False,
-                          "distributed.admin.tick.interval": "500ms", "distributed.admin.system-monitor.interval": "2s",
-                          "distributed.worker.memory.monitor-interval": "1s",
-                          "distributed.nanny.pre-spawn-environ": environ,
-                          "distributed.worker.multiprocessing-method": start_method}):
-        try:
-            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                   dashboard_address="127.0.0.1:0" if _bokeh_available() else None,
-                                   silence_logs=logging.ERROR)
+            from dask.distributed import Client, LocalCluster
+        except ImportError:
+            raise ConfigurationError("testbed sweep needs Dask: pip install -e '.[sweep]' "
+                                     "(dask[distributed] and pyarrow)") from None
+        if scheduler:
+            try:
+                client = Client(scheduler, timeout="10s")
+            except (OSError, TimeoutError) as error:
+                raise ConfigurationError(f"--scheduler {scheduler}: no Dask scheduler answers there ({error}); "
+                                         "start one with 'dask scheduler' and workers with "
+                                         "'dask worker ADDRESS'") from None
+            say(f"scheduler {scheduler}: {len(client.scheduler_info()['workers'])} workers; "
+                f"dashboard {client.dashboard_link}")
+            try:
+                yield client
+            finally:
+                client.close()
+            return
+        n = workers or default_workers()
+        # A task that kills its worker is reported at once (KilledWorker) and retried by the client
+        # once, instead of the scheduler handing it to worker after worker. The workers' statistical
+        # profiler would take the GIL from the emulation every 10 ms; the dashboard does without it.
+        environ = _pre_spawn_environ()
+        # The workers' periodic callbacks (event-loop tick, system and memory monitors) each take
+        # the GIL from the point being emulated; on a loaded machine every hand-off waits for a
+        # time slice.
+        with dask.config.set({"distributed.scheduler.allowed-failures": 0,
+                              "distributed.worker.profile.enabled": False,
+                              "distributed.admin.system-monitor.gil.enabled": False,
+                              "distributed.admin.tick.interval": "500ms",
+                              "distributed.admin.system-monitor.interval": "2s",
+                              "distributed.worker.memory.monitor-interval": "1s",
+                              "distributed.nanny.pre-spawn-environ": environ,
+                              "distributed.worker.multiprocessing-method": start_method}):
+            def start() -> "LocalCluster":
+                return LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                    dashboard_address="127.0.0.1:0" if _bokeh_available() else None,
+                                    silence_logs=logging.ERROR)
+
+            try:
+                cluster = start()
+            except Exception:
+                if warm_task is None or start_method != "forkserver" or not _started_fork_server:
+                    raise
+                # The warm-up point took the fork server down (or held it past the nannies'
+                # patience): the workers are forked from a fork server without it instead, and
+                # the point fails on a worker like any other.
+                stop_fork_server()
+                start_fork_server(environ, None)
+                cluster = start()
             client = Client(cluster)
             try:
                 dash = client.dashboard_link if _bokeh_available() else "none (pip install bokeh for one)"
@@ -424,8 +489,35 @@ def dask_client(workers: int | None, scheduler: str | None, say: Callable[[str],
             finally:
                 client.close()
                 cluster.close()
-        finally:
-            stop_fork_server()
+    finally:
+        stop_fork_server()
+
+
+#: The controller laws the package ships (any other ``controller.law`` names a user's file or module).
+BUILT_IN_LAWS = ("fixed-time", "baseline")
+
+
+def names_user_code(task: dict) -> bool:
+    """True when the point runs anything of the user's: a controller law other than the built-in
+    ones (``path/file.py:name`` or ``package.module:name``), or a scenario file that is not one
+    the package ships. Such a point may end or hang its process."""
+    base = task.get("base") or {}
+    law = task.get("overrides", {}).get("controller.law", (base.get("controller") or {}).get("law", "fixed-time"))
+    if law not in BUILT_IN_LAWS:
+        return True
+    source = str(task.get("source") or "")
+    if not source:
+        return False
+    from importlib import resources
+
+    from testbed.loop.scenario import resolve_scenario_path
+
+    try:
+        path = resolve_scenario_path(source).resolve()
+    except Exception:  # noqa: BLE001 - a scenario that cannot be found is not the package's
+        return True
+    shipped = Path(str(resources.files("testbed.scenarios"))).resolve()
+    return shipped not in path.parents
 
 
 def kernel_parts(task: dict) -> tuple[str, ...]:
@@ -439,9 +531,13 @@ def kernel_parts(task: dict) -> tuple[str, ...]:
 
 def kernels_cached(parts: tuple[str, ...]) -> bool:
     """True when this machine's kernel cache holds compiled kernels of every subpackage in
-    ``parts`` (run on a worker: its host's cache)."""
+    ``parts`` (run on a worker: its host's cache); False when there is no kernel cache folder
+    (numba's own cache, next to the sources, cannot be told warm: the kernels may all need
+    compiling)."""
     from testbed import kernel_cache
 
+    if kernel_cache._state["folder"] is None:
+        return False
     return not any(kernel_cache.cache_is_empty(part) for part in parts)
 
 
@@ -493,7 +589,8 @@ def run_sweep(studies: Study | list[Study], folder: str | Path, *, workers: int 
     skip = table.done(version["source_hash"])
     # The studies with the longest runs go first: the last points then are short ones, and a
     # worker that has no point left waits for the others less at the sweep's end.
-    longest_first = sorted(zip(studies, bases), key=lambda pair: -emulated_length(pair[1]))
+    # (The summary lists the studies in the order given, whatever order they ran in.)
+    longest_first = sorted(zip(studies, bases), key=lambda pair: -emulated_length(pair[1], pair[0]))
     tasks = itertools.chain.from_iterable(tasks_of(s, folder, b, skip) for s, b in longest_first)
     total = sum(len(s.axes) for s in studies)
     skipped = sum(1 for s, b in zip(studies, bases) for _ in tasks_of(s, folder, b, set(), only=skip)) if skip else 0
@@ -531,7 +628,10 @@ def run_sweep(studies: Study | list[Study], folder: str | Path, *, workers: int 
             # The local cluster's fork server runs the first point once, shortened, before it forks
             # the workers, when this machine's kernel cache holds that point's kernels (see
             # testbed.sweep.preload); with a cold cache the warm-up below compiles them on a worker.
-            warm = warm_up_task(first) if first is not None and kernels_cached(kernel_parts(first)) else None
+            # Only a point made of the package's own parts is run there: a user's law (a file or
+            # a module) that ends its process or hangs would take the fork server down with it.
+            warm = warm_up_task(first) if (first is not None and not names_user_code(first)
+                                           and kernels_cached(kernel_parts(first))) else None
             with dask_client(workers, scheduler, say, warm_task=warm) as client:
                 if first is not None:
                     warm_up(client, first)
@@ -552,16 +652,25 @@ def run_sweep(studies: Study | list[Study], folder: str | Path, *, workers: int 
     return outcome
 
 
-def emulated_length(bases: dict) -> float:
-    """The longest emulated duration (s) of a study's base scenarios (``{name: dict}``, as
-    :func:`~testbed.sweep.study.base_scenarios` gives them; 0 where a scenario names none)."""
-    lengths = []
-    for base in bases.values():
+def emulated_length(bases: dict, study: Study | None = None) -> float:
+    """The longest emulated duration (s) of a study's points: of its base scenarios
+    (``{name: dict}``, as :func:`~testbed.sweep.study.base_scenarios` gives them; 0 where a
+    scenario names none), or, when ``duration`` is one of the ``study``'s axes, of that axis's
+    values (a grid's largest, a random axis's upper end)."""
+    def seconds(value) -> float:
         try:
-            lengths.append(float(base.get("duration", 0.0)))
+            return float(value)
         except (TypeError, ValueError):
-            lengths.append(0.0)
-    return max(lengths, default=0.0)
+            return 0.0
+
+    if study is not None:
+        for axis in study.axes.grid:
+            if axis.key == "duration":
+                return max((seconds(v) for v in axis.values), default=0.0)
+        for axis in study.axes.random:
+            if axis.key == "duration":
+                return seconds(axis.high)
+    return max((seconds(base.get("duration", 0.0)) for base in bases.values()), default=0.0)
 
 
 def _all_errors(errors) -> str:
