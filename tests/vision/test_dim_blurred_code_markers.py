@@ -24,7 +24,7 @@ import pytest
 from testbed.vision import detector, geometry, marker_measurement as mm
 from testbed.vision.detector import DetectorSettings
 from testbed.vision.localiser import Localiser, radius_settings
-from tests.vision.test_small_blurred_markers import _calibration
+from tests.vision.test_small_blurred_markers import _calibration, assert_every_marker_is_right
 
 # (the crops' sources, condition:seed:robot index, in the file's order)
 CASES = ["vga-blur1.5:44:1", "vga-blur1.5:59:1", "vga-blur1.5:80:4", "vga-hard:20:0", "vga-hard:34:7",
@@ -53,12 +53,7 @@ def test_once_missed_dim_blurred_marker_is_found(data, i, name):
     calib = _calibration(c)
     detections = Localiser(calib, _settings(calib, c), tracking=False).locate(c["image"])
     assert int(c["robot_id"]) in detections.ids.tolist()
-    for marker_id, pose in zip(detections.ids, detections.poses):
-        d = np.hypot(*(c["poses"][:, :2] - pose[:2]).T)
-        nearest = int(np.argmin(d))
-        assert d[nearest] < 0.02 and int(c["ids"][nearest]) == int(marker_id)
-        if marker_id == c["robot_id"]:
-            assert d[nearest] < 1e-3
+    assert_every_marker_is_right(detections, c)
 
 
 def test_code_spread_is_the_code_rings_contrast_not_their_extremes():
@@ -137,12 +132,7 @@ def test_marker_with_a_faint_white_centre_is_found(i):
     settings = _settings(calib, c)
     detections = Localiser(calib, settings, tracking=False).locate(c["image"])
     assert int(c["robot_id"]) in detections.ids.tolist()
-    for marker_id, pose in zip(detections.ids, detections.poses):
-        d = np.hypot(*(c["poses"][:, :2] - pose[:2]).T)
-        nearest = int(np.argmin(d))
-        assert d[nearest] < 0.02 and int(c["ids"][nearest]) == int(marker_id)
-        if marker_id == c["robot_id"]:
-            assert d[nearest] < 1e-3
+    assert_every_marker_is_right(detections, c)
     # (a white-centre peak there now, none before)
     peaks, _ = detector.find_bright_centres(c["image"], settings)
     pixel = calib.distort(geometry.apply_homography(calib.plane_to_normalised(calib.marker_height),

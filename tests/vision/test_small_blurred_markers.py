@@ -82,6 +82,17 @@ def _calibration(c) -> Calibration:
                        "given", note="true camera of a crop of a generated frame")
 
 
+def assert_every_marker_is_right(detections, c) -> None:
+    """Each detected marker is the stored case's nearest true marker (its ID, within 2 cm), the
+    case's robot within 1 mm."""
+    for marker_id, pose in zip(detections.ids, detections.poses):
+        d = np.hypot(*(c["poses"][:, :2] - pose[:2]).T)
+        nearest = int(np.argmin(d))
+        assert d[nearest] < 0.02 and int(c["ids"][nearest]) == int(marker_id)
+        if marker_id == c["robot_id"]:
+            assert d[nearest] < 1e-3
+
+
 @pytest.mark.parametrize("i", range(len(CASES)), ids=[c[0] for c in CASES])
 def test_once_missed_small_blurred_marker_is_found(i):
     c = _crop(i)
@@ -92,12 +103,7 @@ def test_once_missed_small_blurred_marker_is_found(i):
                                    light_reference=0.0)
     detections = Localiser(calib, settings, tracking=False).locate(c["image"])
     assert int(c["robot_id"]) in detections.ids.tolist(), CASES[i][1]
-    for marker_id, pose in zip(detections.ids, detections.poses):
-        d = np.hypot(*(c["poses"][:, :2] - pose[:2]).T)
-        nearest = int(np.argmin(d))
-        assert d[nearest] < 0.02 and int(c["ids"][nearest]) == int(marker_id)
-        if marker_id == c["robot_id"]:
-            assert d[nearest] < 1e-3
+    assert_every_marker_is_right(detections, c)
 
 
 def _supersampled_offsets(centre, size, k):
