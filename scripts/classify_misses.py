@@ -40,15 +40,20 @@ from testbed.vision import detector, marker_measurement as mm  # noqa: E402
 from testbed.vision.localiser import Localiser  # noqa: E402
 
 
+def _sampled_pattern(gray, calib, xy, t):
+    """The pattern's samples about plane point xy (2,) m on the robots' marker plane."""
+    values = np.empty(t.local.shape[0])
+    mm._sample_pattern(gray, float(xy[0]), float(xy[1]), float(t.robot_radii[0]), t.local,
+                       np.ascontiguousarray(calib.plane_to_normalised(calib.marker_height), dtype=np.float64),
+                       np.ascontiguousarray(calib.camera_matrix, dtype=np.float64),
+                       np.ascontiguousarray(calib.distortion, dtype=np.float64)[:5].copy(), values)
+    return values
+
+
 def read_at_truth(gray, calib, xy, settings, arena_rows=None):
     """What the reading gives about plane point xy (2,) m: (class, detail dict)."""
     t = mm.tables()
-    z = calib.marker_height
-    values = np.empty(t.local.shape[0])
-    mm._sample_pattern(gray, float(xy[0]), float(xy[1]), float(t.robot_radii[0]), t.local,
-                       np.ascontiguousarray(calib.plane_to_normalised(z), dtype=np.float64),
-                       np.ascontiguousarray(calib.camera_matrix, dtype=np.float64),
-                       np.ascontiguousarray(calib.distortion, dtype=np.float64)[:5].copy(), values)
+    values = _sampled_pattern(gray, calib, xy, t)
     nb_masks, nb_pop = t.neighbours()
     ok, row, _, _, _, _, dark = mm.read_pattern(
         values, t.n_rings, t.ring_len, t.n_code_rhos, t.edge_cos, t.edge_sin, t.sector_centres, t.rotated_t,
@@ -90,12 +95,7 @@ def arena_runner_up(gray, calib, xy, settings, arena_codes, true_code):
     n_bits = len(t.sector_centres)
     rows = np.concatenate([np.arange(c * n_bits, (c + 1) * n_bits) for c in arena_codes])
     chunks = np.ascontiguousarray(t.chunks[:, rows])
-    z = calib.marker_height
-    values = np.empty(t.local.shape[0])
-    mm._sample_pattern(gray, float(xy[0]), float(xy[1]), float(t.robot_radii[0]), t.local,
-                       np.ascontiguousarray(calib.plane_to_normalised(z), dtype=np.float64),
-                       np.ascontiguousarray(calib.camera_matrix, dtype=np.float64),
-                       np.ascontiguousarray(calib.distortion, dtype=np.float64)[:5].copy(), values)
+    values = _sampled_pattern(gray, calib, xy, t)
     ring_len = t.ring_len
     levels = [np.median(values[r * ring_len:(r + 1) * ring_len]) for r in range(t.n_rings)]
     white, black = levels[0], levels[2]

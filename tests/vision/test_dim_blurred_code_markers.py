@@ -31,6 +31,12 @@ CASES = ["vga-blur1.5:44:1", "vga-blur1.5:59:1", "vga-blur1.5:80:4", "vga-hard:2
          "vga-hard:63:2", "vga-hard:67:3", "vga-hard:26:1"]
 
 
+def _stored_case(path, i) -> dict:
+    """Case i of a file of stored crops: its arrays by name (the file's keys end in _i)."""
+    with np.load(path) as stored:
+        return {key[: -len(f"_{i}")]: stored[key] for key in stored.files if key.endswith(f"_{i}")}
+
+
 def _settings(calib, c):
     # the thresholds of the whole frame's light, kept (the crop's own white is another)
     return dataclasses.replace(detector.for_light(DetectorSettings(**radius_settings(calib)), float(c["white"])),
@@ -47,8 +53,7 @@ ALL_CASES = [("dim_blurred_code_markers.npz", i, name) for i, name in enumerate(
 
 @pytest.mark.parametrize("data, i, name", ALL_CASES, ids=[c[2] for c in ALL_CASES])
 def test_once_missed_dim_blurred_marker_is_found(data, i, name):
-    with np.load(os.path.join(os.path.dirname(__file__), "data", data)) as stored:
-        c = {key[: -len(f"_{i}")]: stored[key] for key in stored.files if key.endswith(f"_{i}")}
+    c = _stored_case(os.path.join(os.path.dirname(__file__), "data", data), i)
     assert str(c["source"]) == name
     calib = _calibration(c)
     detections = Localiser(calib, _settings(calib, c), tracking=False).locate(c["image"])
@@ -75,8 +80,7 @@ ARENA_CASES = ["vga-hard:8:1", "vga-hard:45:6", "vga-hard:68:6", "vga-hard:76:1"
 
 @pytest.mark.parametrize("i", range(len(ARENA_CASES)), ids=ARENA_CASES)
 def test_marker_judged_among_the_arenas_codes_is_found_only_with_its_ids(i):
-    with np.load(ARENA_DATA) as data:
-        c = {key[: -len(f"_{i}")]: data[key] for key in data.files if key.endswith(f"_{i}")}
+    c = _stored_case(ARENA_DATA, i)
     assert str(c["source"]) == ARENA_CASES[i]
     calib = _calibration(c)
     settings = _settings(calib, c)
@@ -125,8 +129,7 @@ FAINT_CASES = ["vga-hard:6:6", "vga-hard:30:2", "vga-hard:59:2", "vga-hard:97:1"
 
 @pytest.mark.parametrize("i", range(len(FAINT_CASES)), ids=FAINT_CASES)
 def test_marker_with_a_faint_white_centre_is_found(i):
-    with np.load(FAINT_DATA) as data:
-        c = {key[: -len(f"_{i}")]: data[key] for key in data.files if key.endswith(f"_{i}")}
+    c = _stored_case(FAINT_DATA, i)
     assert str(c["source"]) == FAINT_CASES[i]
     calib = _calibration(c)
     settings = _settings(calib, c)
