@@ -8,7 +8,8 @@ compiled in a process of its own, at the same time, into the shared cache
 (:mod:`testbed.kernel_cache`); the run then starts and loads them all, so it is the same run
 (same results, same stage times) as any later one:
 
-* ``render``: the synthetic camera renders two frames of the scenario (robots still, then moving);
+* ``render``: the synthetic camera renders two frames of the scenario (robots still, then moving),
+  and a third through the render server (:mod:`testbed.camera.render_server`);
 * ``localiser``: the localiser finds the markers, in full and then tracked, in a frame shipped
   with the package (``testbed/data/warmup-frame.jpg``, the default scenario's first frame),
   so it does not wait for the renderer;
@@ -42,9 +43,17 @@ def _render(scenario) -> None:
     vision = RenderedVision(scenario, np.random.default_rng(0))
     start = initial_poses(scenario)
     moved = start + np.array([0.01, 0.005, 0.05])
-    kept = [k for k in range(10) if not vision.timing.frame(k)[3]][:2]  # frames not dropped
+    kept = [k for k in range(10) if not vision.timing.frame(k)[3]][:3]  # frames not dropped
     for k, end in zip(kept, (start, moved)):
         vision.render(vision.take_exposure(k), start, end)
+    from testbed.camera.render_server import RenderServer
+
+    server = RenderServer.for_vision(vision)  # the compiled loop that renders a run's frames
+    if server is not None:
+        try:
+            server.submit(vision.render, vision.take_exposure(kept[2]), start, moved).result()
+        finally:
+            server.shutdown()
 
 
 def _localiser(scenario) -> None:

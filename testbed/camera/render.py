@@ -644,6 +644,19 @@ class Renderer:
         return (*mid_exposure_markers(start, end, k_mat, dist, rot, tvec, self.marker_height, self.camera.width,
                                       self.camera.height), rects)
 
+    def reserve_layer_store(self, robots: int) -> None:
+        """Room in the layer store for ``robots`` patches of a robot seen from straight above,
+        with its lens blur and some 24 px of motion in the exposure: a store that must grow is a
+        frame the compiled frame (:func:`render_frame`) does not draw. The images are the same
+        whatever the store's size."""
+        side = int(math.ceil(2.5 * self.scene.body.radius / self._texel)) + 2 * self._margin + 28
+        capacity = side * side
+        if capacity > self._layer_capacity or robots * capacity > self._layer_alpha.size:
+            self._layer_capacity = max(capacity, self._layer_capacity)
+            self._layer_alpha = np.empty(robots * self._layer_capacity, dtype=np.float32)
+            self._layer_colour = np.empty((self.channels, robots * self._layer_capacity), dtype=np.float32)
+            self._last_valid = False  # (the layers kept are gone with the old store)
+
     def _reusable_layers(self, start, end, ids, lo, hi) -> tuple[np.ndarray, int]:
         """Which robots' layers (N,) bool can be laid again as drawn last frame (same ID at the same
         place in the list, the same start and end poses: the layer is a function of these), and

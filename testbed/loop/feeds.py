@@ -168,12 +168,14 @@ class RenderWorkerFeed:
     :class:`testbed.loop.multicamera.MultiRateFeed`): the worker, the frames being rendered, and
     the interpreter's thread switch interval lowered while the worker runs."""
 
-    def _init_render_worker(self, enabled: bool) -> None:
+    def _init_render_worker(self, enabled: bool, server=None) -> None:
+        """``server``: a worker with :class:`RenderWorker`'s interface to use instead (a
+        :class:`~testbed.camera.render_server.RenderServer`), or None."""
         self._worker = None
         self._switch_interval: float | None = None  # the interpreter's, while the worker runs
         self._rendering: dict = {}  # frame key -> job of (frame, seconds) (RenderWorker.submit)
         if enabled:
-            self._worker = RenderWorker("render")
+            self._worker = server if server is not None else RenderWorker("render")
 
     @property
     def overlapped(self) -> bool:
@@ -181,7 +183,8 @@ class RenderWorkerFeed:
         return self._worker is not None
 
     def _lower_switch_interval(self) -> None:
-        if self._worker is not None and self._switch_interval is None:
+        # (a render server never takes the GIL: the interval stays the interpreter's)
+        if isinstance(self._worker, RenderWorker) and self._switch_interval is None:
             # The renderer takes the GIL back after each of its compiled (GIL-free) stages; with
             # the default 5 ms switch interval it can wait that long behind the loop's Python
             # (measured: render_wait 0.3-0.4 ms per frame at 5 ms, 0.2 ms at 0.1 ms).
@@ -220,7 +223,13 @@ class EmulatedFeed(RenderWorkerFeed):
         self.timing = timing
         self.loop = None
         self._fps = scenario.camera.fps
-        self._init_render_worker(render_thread and getattr(vision, "overlappable", False))
+        enabled = render_thread and getattr(vision, "overlappable", False)
+        server = None
+        if enabled:
+            from testbed.camera.render_server import RenderServer
+
+            server = RenderServer.for_vision(vision)
+        self._init_render_worker(enabled, server)
 
     def start(self, loop) -> None:
         self.loop = loop

@@ -14,8 +14,8 @@ Tables (one row per frame or per command; times in s, lengths in m, angles in ra
   ``events.csv`` a fourth column ``event`` names each code, see :data:`EVENT_CODES`).
 
 CSV rows are flushed by time as well as by count (at least every :data:`FLUSH_WALL` s of wall
-time and every :data:`FLUSH_RUN` s of run time), so a process killed outright (``kill -9``)
-leaves at most about a second of rows unwritten; events are written at once. A thread writes
+time), so a process killed outright (``kill -9``) leaves at most about a quarter of a second
+(wall) of rows unwritten; events are written at once. A thread writes
 the rows that are due by wall time even while the loop adds none (a loop held up for seconds
 by a slow frame or a kernel compiling still has its rows on disk within :data:`FLUSH_WALL`).
 
@@ -75,30 +75,28 @@ def detection_columns(n: int) -> tuple[str, ...]:
         f"{c}_{i}" for i in range(1, n + 1) for c in ("seen", "x", "y", "heading"))
 
 
-#: CSV rows reach the disk at least this often in wall time (s) ...
+#: CSV rows reach the disk at least this often in wall time (s): a process killed outright loses
+#: at most this much of its log. (Only wall time counts: in an emulation run time goes 30-40 times
+#: faster, and a write every 0.5 s of it was 340 writes in a 60 s run, 5 % of the loop's time.)
 FLUSH_WALL = 0.25
-#: ... and in run time (s; the virtual clock runs many times faster than the wall clock).
-FLUSH_RUN = 0.5
 
 
 class Table:
     """Rows of floats, appended in memory and flushed to ``<name>.csv`` every ``flush_rows``, or
-    when the oldest unwritten row is :data:`FLUSH_WALL` s (wall) or :data:`FLUSH_RUN` s (run time,
-    read from column ``time_column``) old. ``legend``: a text column written after the numbers,
-    naming the code in column ``legend[0]`` through the dict ``legend[1]`` (events)."""
+    when the oldest unwritten row is :data:`FLUSH_WALL` s (wall) old. ``legend``: a text column
+    written after the numbers, naming the code in column ``legend[0]`` through the dict
+    ``legend[1]`` (events)."""
 
     def __init__(self, folder: Path | None, name: str, columns: tuple[str, ...], flush_rows: int = 256,
-                 time_column: int = 0, legend: tuple | None = None) -> None:
+                 legend: tuple | None = None) -> None:
         self.name = name
         self.columns = columns
         self.rows: list[np.ndarray] = []
         self._flushed = 0
         self.flush_rows = flush_rows
-        self.time_column = time_column
         self.legend = legend
         self._file = None
         self._wall_due = 0.0
-        self._run_due = -np.inf
         self._lock = threading.RLock()  # the loop adds, the flushing thread writes
         if folder is not None:
             self._file = open(folder / f"{name}.csv", "w", newline="")
@@ -114,12 +112,9 @@ class Table:
         with self._lock:
             self.rows.append(block)
             pending = len(self.rows) - self._flushed
-            if pending == 1:  # the first unwritten row: its deadlines
+            if pending == 1:  # the first unwritten row: its deadline
                 self._wall_due = time.monotonic() + FLUSH_WALL
-                t = block[0, self.time_column]
-                self._run_due = t + FLUSH_RUN if t == t else -np.inf
-            if (pending >= self.flush_rows or time.monotonic() >= self._wall_due
-                    or block[-1, self.time_column] >= self._run_due):
+            if pending >= self.flush_rows or time.monotonic() >= self._wall_due:
                 self.flush()
 
     def flush_if_due(self) -> None:
@@ -172,8 +167,8 @@ class RunLog:
             self.folder.mkdir(parents=True, exist_ok=True)
         self.n = n_robots
         self.truth = Table(self.folder, "truth", truth_columns(n_robots))
-        self.detections = Table(self.folder, "detections", detection_columns(n_robots), time_column=1)
-        self.commands = Table(self.folder, "commands", COMMAND_COLUMNS, flush_rows=1024, time_column=2)
+        self.detections = Table(self.folder, "detections", detection_columns(n_robots))
+        self.commands = Table(self.folder, "commands", COMMAND_COLUMNS, flush_rows=1024)
         # events are rare and what a crash investigation needs first: written at once
         self.events = Table(self.folder, "events", ("t", "robot", "code"), flush_rows=1,
                             legend=(2, EVENT_NAMES, "event"))

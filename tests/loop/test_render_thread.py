@@ -27,9 +27,11 @@ def _folder_contents(folder):
     return files, arrays, report
 
 
-@pytest.mark.parametrize("seed", [1, 4])
-def test_the_render_worker_leaves_the_same_run_folder(tmp_path, seed):
+@pytest.mark.parametrize("seed, server", [(1, True), (4, True), (4, False)])
+def test_the_render_worker_leaves_the_same_run_folder(tmp_path, monkeypatch, seed, server):
     # 1.5 s: the first control steps, a dropped frame or two and the first commands applied
+    if not server:
+        _without_render_server(monkeypatch)
     s = load_scenario("paper-static").with_overrides({"duration": 1.5, "seed": seed, "camera.drop_rate": 0.05})
     inline = emulate(s, tmp_path / "inline", vision="localiser", robots="emulated", figures=False,
                      render_thread=False)
@@ -46,18 +48,39 @@ def test_the_render_worker_leaves_the_same_run_folder(tmp_path, seed):
     assert np.isfinite(arrays_b["detections"][:, 5]).any()  # the localiser did find robots
 
 
+def _without_render_server(monkeypatch):
+    """Feeds render on a Python worker thread (as for frames the render server cannot draw)."""
+    from testbed.camera import render_server
+
+    monkeypatch.setattr(render_server.RenderServer, "for_vision", classmethod(lambda cls, vision: None))
+
+
 def test_a_render_error_on_the_worker_stops_the_run_and_the_robots(monkeypatch):
     from testbed.loop import rendered
 
     def broken(self, exposure, poses_start, poses_end):
         raise RuntimeError("renderer broke")
 
+    _without_render_server(monkeypatch)
     monkeypatch.setattr(rendered.RenderedVision, "render", broken)
     s = load_scenario("paper-static").with_overrides({"duration": 1.0})
     before = sys.getswitchinterval()
     with pytest.raises(RuntimeError, match="renderer broke"):
         emulate(s, None, vision="localiser", robots="emulated", figures=False, render_thread=True)
     assert sys.getswitchinterval() == before
+    assert not [t for t in threading.enumerate() if t.name.startswith("render")]
+
+
+def test_a_render_server_error_stops_the_run_and_leaves_no_thread(monkeypatch):
+    from testbed.camera import render_server
+
+    def broken(*args):
+        raise RuntimeError("server broke")
+
+    monkeypatch.setattr(render_server, "serve", broken)
+    s = load_scenario("paper-static").with_overrides({"duration": 1.0})
+    with pytest.raises(render_server.ServerError, match="server broke"):
+        emulate(s, None, vision="localiser", robots="emulated", figures=False, render_thread=True)
     assert not [t for t in threading.enumerate() if t.name.startswith("render")]
 
 
@@ -146,27 +169,32 @@ def test_a_missing_marker_makes_the_loop_search_the_next_frame_in_full():
     assert not any(seen[:39]) and all(seen[39:])
 
 
-def test_the_switch_interval_is_lowered_while_the_worker_renders_and_restored_after():
-    import sys
-
+@pytest.mark.parametrize("server", [True, False])
+def test_the_switch_interval_is_lowered_only_for_a_python_render_worker(monkeypatch, server):
+    # (a render server never takes the GIL: the interpreter's interval stays)
     from testbed.loop import feeds
 
+    if not server:
+        _without_render_server(monkeypatch)
     seen = []
+    workers = []
     original = feeds.EmulatedFeed._processed
 
     def spy(self, *args):
         seen.append(sys.getswitchinterval())
+        workers.append(type(self._worker).__name__)
         return original(self, *args)
 
     before = sys.getswitchinterval()
     s = load_scenario("paper-static").with_overrides({"duration": 0.5})
-    try:
-        feeds.EmulatedFeed._processed = spy
-        emulate(s, None, vision="localiser", robots="emulated", figures=False, render_thread=True)
+    monkeypatch.setattr(feeds.EmulatedFeed, "_processed", spy)
+    emulate(s, None, vision="localiser", robots="emulated", figures=False, render_thread=True)
+    assert set(workers) == {"RenderServer" if server else "RenderWorker"}
+    if server:
+        assert seen and min(seen) == max(seen) == before
+    else:
         assert seen and max(seen) <= feeds.RENDER_SWITCH_INTERVAL
-        assert sys.getswitchinterval() == before
-        seen.clear()
-        emulate(s, None, vision="localiser", robots="emulated", figures=False, render_thread=False)
-        assert seen and min(seen) == before
-    finally:
-        feeds.EmulatedFeed._processed = original
+    assert sys.getswitchinterval() == before
+    seen.clear()
+    emulate(s, None, vision="localiser", robots="emulated", figures=False, render_thread=False)
+    assert seen and min(seen) == before

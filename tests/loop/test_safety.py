@@ -153,8 +153,8 @@ def test_the_pty_robot_process_exits_when_its_parent_is_killed(tmp_path):
     killed, killed_wall = time.monotonic(), time.time()
     process.kill()  # kill -9 at 2 s: nothing can be caught
     process.communicate(timeout=10)
-    # rows are flushed by time (not only every 256 rows, 8.5 s of frames), by the loop and by the
-    # log's thread while the loop makes none: at most 1 s of run time lost. Run time the loop had
+    # rows are flushed by wall time (not only every 256 rows, 8.5 s of frames), by the loop and by
+    # the log's thread while the loop makes none: at most 1 s of run time lost. Run time the loop had
     # not reached yet (behind the wall clock on a loaded machine; no row written for longer than
     # the thread's 1.5 FLUSH_WALL) is not a lost row.
     newest = read_log(folder).table("truth")[-1, 0]
@@ -164,20 +164,26 @@ def test_the_pty_robot_process_exits_when_its_parent_is_killed(tmp_path):
     assert len(read_log(folder).table("truth")) > 0
 
 
-def test_rows_reach_the_disk_by_run_time_and_by_wall_time(tmp_path, monkeypatch):
+def test_rows_reach_the_disk_by_wall_time_and_by_count(tmp_path, monkeypatch):
     log = RunLog(tmp_path, 1)
     log._stop.set()                                    # the rules of the loop's own writes, without
     log._flusher.join()                                # the thread that writes during stalls
-    log.truth.add([0.0, 0.0, 0.0, 0.0])
-    log.truth.add([0.2, 0.0, 0.0, 0.0])
-    assert _csv_rows(tmp_path, "truth") == 0          # young rows wait for a bigger write ...
-    log.truth.add([runlog.FLUSH_RUN, 0.0, 0.0, 0.0])
-    assert _csv_rows(tmp_path, "truth") == 3          # ... until the oldest is FLUSH_RUN s old
-    log.truth.add([0.6, 0.0, 0.0, 0.0])
-    clock = [time.monotonic() + 10 * runlog.FLUSH_WALL]
+    clock = [time.monotonic()]
     monkeypatch.setattr(runlog.time, "monotonic", lambda: clock[0])
-    log.truth.add([0.61, 0.0, 0.0, 0.0])              # same run time, but wall time has passed
-    assert _csv_rows(tmp_path, "truth") == 5
+    log.truth.add([0.0, 0.0, 0.0, 0.0])
+    log.truth.add([5.0, 0.0, 0.0, 0.0])
+    assert _csv_rows(tmp_path, "truth") == 0          # young rows wait for a bigger write, however
+    clock[0] += 0.5 * runlog.FLUSH_WALL                # far apart in run time (an emulation's clock) ...
+    log.truth.add([10.0, 0.0, 0.0, 0.0])
+    assert _csv_rows(tmp_path, "truth") == 0
+    clock[0] += 0.5 * runlog.FLUSH_WALL
+    log.truth.add([10.1, 0.0, 0.0, 0.0])               # ... until the oldest is FLUSH_WALL s old (wall)
+    assert _csv_rows(tmp_path, "truth") == 4
+    for k in range(log.truth.flush_rows - 1):
+        log.truth.add([11.0 + k, 0.0, 0.0, 0.0])
+    assert _csv_rows(tmp_path, "truth") == 4
+    log.truth.add([0.0, 0.0, 0.0, 0.0])               # or once flush_rows have gathered
+    assert _csv_rows(tmp_path, "truth") == 4 + log.truth.flush_rows
     log.event(0.7, 1, "robot_unreachable")            # events at once, named
     assert (tmp_path / "events.csv").read_text().splitlines()[-1] == "0.7,1,12,robot_unreachable"
     log.close()

@@ -1,0 +1,670 @@
+"""A renderer thread that runs without the interpreter: frames of a few robots drawn by one
+compiled loop that never takes the GIL.
+
+A render worker thread of Python (:class:`testbed.loop.feeds.RenderWorker`) takes the GIL at
+least twice per frame: to pick up its job and to call the compiled frame, and again to box the
+result. While the loop's thread runs Python, each of those hand-overs puts one thread to sleep
+and wakes the other, and on a virtual machine a wake-up across processors costs 30-60 us of
+processor time on each side (measured on the 2-core reference machine: 60 us per round trip of
+two pipe wake-ups). At four of them per frame, rendering on a second thread saved nothing over
+rendering inline: the loop's thread spent the render's time in hand-overs.
+
+Here the worker thread enters :func:`serve` once and stays there. The loop's thread prepares a
+frame's arguments as the renderer would (pool frame, landmark cards, the recycled output frame,
+the noise offset), writes them into a job row and one byte (the row's number) into a pipe; the
+compiled loop reads the byte with the ``read`` system call, draws the frame with
+:func:`~testbed.camera.compositing.render_frame`, writes its result row and the byte back. The
+loop's thread collects a frame, usually finished by then, with one ``read`` that does not block.
+
+The frames are those of :meth:`Renderer.render_with_markers`, bit for bit: the same compiled
+frame with the same arguments. A frame the compiled path does not draw (overlapping patches),
+and the frames after it until the server is idle, are drawn by the loop's thread through the
+renderer's own path, which is why a frame's pixels depend only on its poses and index
+(:class:`~testbed.loop.feeds.RenderWorker` relies on the same).
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+
+import numpy as np
+from llvmlite import ir
+from numba import carray, njit, types
+from numba.core import cgutils
+from numba.core.imputils import impl_ret_borrowed
+from numba.extending import intrinsic
+
+from testbed.camera.compositing import SUBROWS, draw_frame, render_frame
+from testbed.camera.frame import Frame
+from testbed.camera.render import BLUR_STEP_PX, MAX_SUBPOSES, PARALLEL_MIN_ROBOTS
+
+#: Job rows: frames handed over and not yet collected (the loop holds two or three).
+JOB_ROWS = 8
+#: Restore rectangles a job row holds (a frame's patches: one per robot).
+MAX_RECTS = PARALLEL_MIN_ROBOTS
+#: How long (ns) the server waits for the next frame without sleeping: frames come every
+#: 0.5-1 ms of a run, and a wake-up across processors costs tens of microseconds on each side.
+#: It yields the processor meanwhile to any other thread ready to run.
+SPIN_NS = 5_000_000
+# The control words (int64): frames posted by the loop's thread, whether the server sleeps (on
+# the wake pipe), whether it must stop.
+POSTED, SLEEPING, STOP = range(3)
+
+# Job row (int64): what the loop's thread fills before it hands a frame over.
+_J_INDEX, _J_OUT, _J_POOL, _J_CARDS, _J_WHOLE, _J_VALID, _J_RESUME, _J_OFFSET, _J_RESTORES = range(9)
+_J_FIELDS = 9
+# Result row (int64).
+_R_STATUS, _R_RECTS, _R_T0, _R_T1 = range(4)
+_R_FIELDS = 4
+#: Result statuses: drawn; not drawn (the renderer's own path must draw it); skipped (not looked
+#: at, as every frame after one not drawn until a job marked resume).
+DRAWN, NOT_DRAWN, SKIPPED = 1, 2, 3
+
+
+def _syscall_codegen(name):
+    def codegen(context, builder, signature, args):
+        fnty = ir.FunctionType(ir.IntType(64), [ir.IntType(32), ir.IntType(8).as_pointer(), ir.IntType(64)])
+        fn = cgutils.get_or_insert_function(builder.module, fnty, name)
+        return builder.call(fn, [builder.trunc(args[0], ir.IntType(32)),
+                                 builder.inttoptr(args[1], ir.IntType(8).as_pointer()), args[2]])
+    return codegen
+
+
+@intrinsic
+def _read(typingctx, fd, address, count):
+    """``read(fd, address, count)``, by the C library's name (resolved when a kernel is loaded,
+    so a cached kernel holds no address of this process)."""
+    return types.int64(types.int64, types.int64, types.int64), _syscall_codegen("read")
+
+
+@intrinsic
+def _write(typingctx, fd, address, count):
+    """``write(fd, address, count)``, as :func:`_read`."""
+    return types.int64(types.int64, types.int64, types.int64), _syscall_codegen("write")
+
+
+@intrinsic
+def _clock(typingctx, clock_id, address):
+    """``clock_gettime(clock_id, address)`` (a struct timespec: two int64)."""
+    def codegen(context, builder, signature, args):
+        fnty = ir.FunctionType(ir.IntType(32), [ir.IntType(32), ir.IntType(8).as_pointer()])
+        fn = cgutils.get_or_insert_function(builder.module, fnty, "clock_gettime")
+        result = builder.call(fn, [builder.trunc(args[0], ir.IntType(32)),
+                                   builder.inttoptr(args[1], ir.IntType(8).as_pointer())])
+        return builder.sext(result, ir.IntType(64))
+    return types.int64(types.int64, types.int64), codegen
+
+
+@intrinsic
+def _atomic_load(typingctx, address):
+    """The int64 at ``address``, loaded sequentially consistent (an atomic load)."""
+    def codegen(context, builder, signature, args):
+        ptr = builder.inttoptr(args[0], ir.IntType(64).as_pointer())
+        return builder.load_atomic(ptr, "seq_cst", 8)
+    return types.int64(types.int64), codegen
+
+
+@intrinsic
+def _atomic_store(typingctx, address, value):
+    """Store the int64 ``value`` at ``address``, sequentially consistent (an atomic store)."""
+    def codegen(context, builder, signature, args):
+        ptr = builder.inttoptr(args[0], ir.IntType(64).as_pointer())
+        builder.store_atomic(args[1], ptr, "seq_cst", 8)
+        return context.get_dummy_value()
+    return types.none(types.int64, types.int64), codegen
+
+
+@intrinsic
+def _sched_yield(typingctx):
+    """``sched_yield()``: the processor to any other thread that is ready to run."""
+    def codegen(context, builder, signature, args):
+        fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.IntType(32), []), "sched_yield")
+        return builder.sext(builder.call(fn, []), ir.IntType(64))
+    return types.int64(), codegen
+
+
+@njit(cache=True)
+def publish(control, posted):
+    """``control[POSTED] = posted`` and then whether the server sleeps (``control[SLEEPING]``),
+    both sequentially consistent: a server that is going to sleep either sees the new job or is
+    seen sleeping (and is woken)."""
+    _atomic_store(control.ctypes.data + 8 * POSTED, posted)
+    return _atomic_load(control.ctypes.data + 8 * SLEEPING)
+
+
+@njit(cache=True)
+def load_at(values, index):
+    """``values[index]`` (int64), loaded sequentially consistent (what the server stored before
+    it is visible after)."""
+    return _atomic_load(values.ctypes.data + 8 * index)
+
+
+@njit(cache=True)
+def store_at(values, index, value):
+    """``values[index] = value`` (int64), stored sequentially consistent."""
+    _atomic_store(values.ctypes.data + 8 * index, value)
+
+
+@intrinsic
+def _bytes_at(typingctx, address):
+    """The uint8 pointer at an address (for ``numba.carray``)."""
+    def codegen(context, builder, signature, args):
+        return builder.inttoptr(args[0], context.get_value_type(types.CPointer(types.uint8)))
+    return types.CPointer(types.uint8)(types.int64), codegen
+
+
+@intrinsic
+def _int64s_at(typingctx, address):
+    """The int64 pointer at an address (for ``numba.carray``)."""
+    def codegen(context, builder, signature, args):
+        return builder.inttoptr(args[0], context.get_value_type(types.CPointer(types.int64)))
+    return types.CPointer(types.int64)(types.int64), codegen
+
+
+@intrinsic
+def _read_only(typingctx, array):
+    """``array`` typed read-only: the renderer's pool frames are read-only arrays, and a kernel
+    called with the types it was compiled for is not compiled again."""
+    def codegen(context, builder, signature, args):
+        return impl_ret_borrowed(context, builder, signature.return_type, args[0])
+    return array.copy(readonly=True)(array), codegen
+
+
+@njit(cache=True, nogil=True)
+def _monotonic_ns(timespec):
+    _clock(1, timespec.ctypes.data)  # CLOCK_MONOTONIC, the clock of time.perf_counter on Linux
+    return timespec[0] * 1_000_000_000 + timespec[1]
+
+
+@njit(cache=True, nogil=True)
+def painter_order_of(camera_centre, robots_xy, lo, hi):
+    """:func:`testbed.camera.render.painter_order` compiled (the same permutation, (N,) int64),
+    for the server's frames whose patches overlap. The ties are broken the same way: depth rank
+    by distance, the later in the list nearer at equal distance; overlapping pairs in row-major
+    order, taken by the depth of their far robot, stably; the final order by place, then farther
+    first."""
+    n = robots_xy.shape[0]
+    order = np.arange(n)
+    pairs_far = np.empty(n * n, dtype=np.int64)
+    pairs_near = np.empty(n * n, dtype=np.int64)
+    d2 = np.empty(n)
+    for i in range(n):
+        dx = robots_xy[i, 0] - camera_centre[0]
+        dy = robots_xy[i, 1] - camera_centre[1]
+        d2[i] = dx * dx + dy * dy
+    count = 0
+    farther = False
+    for i in range(n):
+        for j in range(i + 1, n):
+            if (lo[i, 0] < hi[j, 0] and lo[j, 0] < hi[i, 0] and lo[i, 1] < hi[j, 1] and lo[j, 1] < hi[i, 1]):
+                if d2[j] > d2[i]:
+                    pairs_far[count], pairs_near[count] = j, i
+                    farther = True
+                else:
+                    pairs_far[count], pairs_near[count] = i, j
+                count += 1
+    if count == 0 or not farther:
+        return order
+    # Depth rank: 0 for the nearest; at equal distance the later in the list is nearer.
+    by_distance = np.arange(n)
+    for a in range(1, n):  # insertion sort by (d2, -index): stable and exact
+        b = by_distance[a]
+        c = a - 1
+        while c >= 0 and (d2[by_distance[c]] > d2[b] or (d2[by_distance[c]] == d2[b] and by_distance[c] < b)):
+            by_distance[c + 1] = by_distance[c]
+            c -= 1
+        by_distance[c + 1] = b
+    rank = np.empty(n, dtype=np.int64)
+    for k in range(n):
+        rank[by_distance[k]] = k
+    # Pairs by the depth of their far robot, stably (near before far).
+    by_depth = np.arange(count)
+    for a in range(1, count):
+        b = by_depth[a]
+        c = a - 1
+        while c >= 0 and rank[pairs_far[by_depth[c]]] > rank[pairs_far[b]]:
+            by_depth[c + 1] = by_depth[c]
+            c -= 1
+        by_depth[c + 1] = b
+    place = np.arange(n)
+    for k in range(count):
+        f = pairs_far[by_depth[k]]
+        m = pairs_near[by_depth[k]]
+        if place[m] < place[f]:
+            place[f] = place[m]
+    # By place, then farther (higher rank) first.
+    for a in range(1, n):
+        b = order[a]
+        c = a - 1
+        while c >= 0 and (place[order[c]] > place[b] or (place[order[c]] == place[b] and rank[order[c]] < rank[b])):
+            order[c + 1] = order[c]
+            c -= 1
+        order[c + 1] = b
+    return order
+
+
+@njit(cache=True, nogil=True)
+def serve(wake_fd, control, queue, done, jobs, restores, poses, results, result_rects, n, height, row_length,
+          card_bytes, card_rects, card_offsets, work, background, side, gain_white, textures, reaches, slots,
+          list_order, ids, half_sizes, camera_matrix, distortion, rotation, tvec, circle, marker_height, top_height,
+          texel, margin, width, height_px, motion_blur, radius_px, taps, last_start, last_end, last_ids, capacity,
+          alpha_store, colour_store, unit, variance_read, variance_shot, output_lut, max_subposes, subrows,
+          camera_centre, spin_ns):
+    """Serve frames until ``control[STOP]`` (returns the number of frames drawn) or a closed
+    wake pipe (-1).
+
+    The q-th frame posted (``control[POSTED]`` > q) is job j = ``queue[q % J]``: its row of
+    ``jobs`` (J, K) int64, its restore rectangles ``restores[j]`` (MAX_RECTS, 4) and its poses
+    ``poses[j]`` (2, n, 3) float64 (start, end). The frame is drawn by
+    :func:`~testbed.camera.compositing.render_frame` into the output frame at the row's address
+    ((``height``, ``row_length``) uint8) over its pool frame, with its landmark cards
+    (``card_bytes`` uint8); its row of ``results`` (J, 4) int64 and the rectangles drawn
+    ``result_rects[j]`` (MAX_RECTS, 4) are written, then ``done[j] = q + 1``. The other
+    arguments are the renderer's, as :meth:`~testbed.camera.render.Renderer.render_with_markers`
+    passes them (``max_subposes`` and ``subrows`` as arguments, not constants: with the types of
+    that call, the frame's kernels are the ones compiled for it).
+
+    Between frames the server yields the processor for up to ``spin_ns``, then sleeps on a read
+    of ``wake_fd`` with ``control[SLEEPING]`` set (the loop's thread writes a byte when it posts
+    a frame and sees it set).
+
+    A frame whose patches overlap is drawn as the renderer's own path draws it: its robots in
+    painter's order (:func:`painter_order_of`, about ``camera_centre`` (3,)), the layers of robots
+    standing where they stood reused. Once a frame is not drawn (its patches need a larger layer
+    store than ``capacity``), every later frame is skipped until a job marked resume: the
+    renderer's own path draws them, on the loop's thread, while this waits.
+    """
+    buffer = np.zeros(64, dtype=np.uint8)
+    timespec = np.zeros(2, dtype=np.int64)
+    words = control.ctypes.data
+    valid = False
+    stopped = False
+    drawn_count = 0
+    taken = 0
+    rows = queue.shape[0]
+    idle_since = _monotonic_ns(timespec)
+    while True:
+        if _atomic_load(words + 8 * POSTED) <= taken:
+            if _atomic_load(words + 8 * STOP) != 0:
+                return drawn_count
+            if _monotonic_ns(timespec) - idle_since < spin_ns:
+                _sched_yield()
+                continue
+            _atomic_store(words + 8 * SLEEPING, 1)
+            if _atomic_load(words + 8 * POSTED) <= taken and _atomic_load(words + 8 * STOP) == 0:
+                if _read(wake_fd, buffer.ctypes.data, 64) <= 0:
+                    return -1
+            _atomic_store(words + 8 * SLEEPING, 0)
+            idle_since = _monotonic_ns(timespec)
+            continue
+        j = queue[taken % rows]
+        taken += 1
+        job = jobs[j]
+        result = results[j]
+        result[_R_T0] = _monotonic_ns(timespec)
+        if job[_J_RESUME] != 0:
+            stopped = False
+            valid = job[_J_VALID] != 0
+        if stopped:
+            result[_R_STATUS] = SKIPPED
+            result[_R_RECTS] = 0
+        else:
+            out = carray(_bytes_at(job[_J_OUT]), (height, row_length))
+            pool = _read_only(carray(_bytes_at(job[_J_POOL]), (height, row_length)))
+            cards = carray(_bytes_at(job[_J_CARDS]), (card_bytes,))
+            restore = carray(_int64s_at(restores.ctypes.data + 8 * 4 * MAX_RECTS * j), (job[_J_RESTORES], 4))
+            rendered = render_frame(
+                out, pool, job[_J_WHOLE] != 0, restore, cards, card_rects, card_offsets, work, background, side,
+                gain_white, textures, reaches, slots, list_order, poses[j, 0], poses[j, 1], ids, half_sizes,
+                camera_matrix, distortion, rotation, tvec, circle, marker_height, top_height, texel, margin, width,
+                height_px, motion_blur, radius_px, BLUR_STEP_PX, max_subposes, taps, subrows, last_start, last_end,
+                last_ids, valid, capacity, alpha_store, colour_store, unit, job[_J_OFFSET], variance_read,
+                variance_shot, output_lut)
+            if rendered[0]:
+                rects = rendered[8]
+                m = min(rects.shape[0], MAX_RECTS)
+                for r in range(m):
+                    for q in range(4):
+                        result_rects[j, r, q] = rects[r, q]
+                result[_R_RECTS] = m if rects.shape[0] <= MAX_RECTS else -1
+                result[_R_STATUS] = DRAWN
+                valid = True
+                drawn_count += 1
+            else:
+                counts, lo, hi, hulls, hull_sizes, maps, rects = rendered[2:9]
+                need = 0
+                for i in range(n):
+                    need = max(need, max(hi[i, 0] - lo[i, 0], 0) * max(hi[i, 1] - lo[i, 1], 0))
+                if rendered[1] and need <= capacity and n * capacity <= alpha_store.shape[0] \
+                        and rects.shape[0] <= MAX_RECTS:
+                    start, end = poses[j, 0], poses[j, 1]
+                    mid = np.empty((n, 2))
+                    for i in range(n):
+                        for q in range(2):
+                            mid[i, q] = start[i, q] + 0.5 * (end[i, q] - start[i, q])
+                    order = painter_order_of(camera_centre, mid, lo, hi)
+                    reuse = np.zeros(n, dtype=np.bool_)
+                    for i in range(n):
+                        same = valid and last_ids[i] == ids[i]
+                        for q in range(3):
+                            same = same and last_start[i, q] == start[i, q] and last_end[i, q] == end[i, q]
+                            last_start[i, q] = start[i, q]
+                            last_end[i, q] = end[i, q]
+                        last_ids[i] = ids[i]
+                        reuse[i] = same
+                    draw_frame(out, pool, job[_J_WHOLE] != 0, restore, cards, card_rects, card_offsets, work,
+                               background, side, gain_white, textures, reaches, slots, order, counts, lo, hi, hulls,
+                               hull_sizes, maps, taps, subrows, reuse, capacity, alpha_store, colour_store, rects,
+                               unit, job[_J_OFFSET], variance_read, variance_shot, output_lut)
+                    for r in range(rects.shape[0]):
+                        for q in range(4):
+                            result_rects[j, r, q] = rects[r, q]
+                    result[_R_RECTS] = rects.shape[0]
+                    result[_R_STATUS] = DRAWN
+                    valid = True
+                    drawn_count += 1
+                else:
+                    result[_R_STATUS] = NOT_DRAWN
+                    result[_R_RECTS] = 0
+                    stopped = True
+        idle_since = _monotonic_ns(timespec)
+        result[_R_T1] = idle_since
+        _atomic_store(done.ctypes.data + 8 * j, taken)
+
+
+class ServerError(RuntimeError):
+    """The render server's compiled loop raised: the frames it had are lost."""
+
+
+class _Job:
+    """A frame handed to a :class:`RenderServer`; ``result()`` gives ``(Frame, seconds)``."""
+
+    __slots__ = ("server", "call", "exposure", "poses_start", "poses_end", "row", "sequence", "out", "kept", "slot",
+                 "keep", "value", "error", "collected")
+
+    def __init__(self, server, call, exposure, poses_start, poses_end) -> None:
+        self.server = server
+        self.call = call
+        self.exposure = exposure
+        self.poses_start = poses_start
+        self.poses_end = poses_end
+        self.row = -1  # the job row, or -1: drawn by the asking thread when collected
+        self.sequence = 0  # the server's count of frames taken once it has taken this one
+        self.out = self.kept = self.keep = None
+        self.slot = -1
+        self.value = None
+        self.error: BaseException | None = None
+        self.collected = False
+
+    def done(self) -> bool:
+        return self.row < 0 or self.server._is_finished(self)
+
+    def result(self):
+        if not self.collected:
+            self.collected = True
+            try:
+                self.value = self.server._collect(self)
+            except BaseException as error:  # noqa: BLE001 - kept for a second call, as a future does
+                self.error = error
+        if self.error is not None:
+            raise self.error
+        return self.value
+
+
+class RenderServer:
+    """Renders a :class:`~testbed.loop.rendered.RenderedVision`'s frames on a thread that runs
+    compiled code only (see the module's docstring).
+
+    The interface is :class:`~testbed.loop.feeds.RenderWorker`'s: ``submit(call, exposure,
+    poses_start, poses_end)`` -> a job with ``result()`` -> ``(Frame, seconds)`` and ``done()``;
+    ``shutdown()``. ``call`` is the vision's ``render``: the asking thread runs it at collection
+    for a frame the server could not take (no free job row, a frame the compiled path did not
+    draw, the renderer's arrays replaced), once the server is idle.
+
+    Use :meth:`for_vision`, which gives None where the server cannot draw the frames (JPEG
+    output, crowded frames, a renderer without the compiled frame).
+    """
+
+    def __init__(self, vision) -> None:
+        self.vision = vision
+        self.renderer = vision.camera.renderer
+        self.ids = np.asarray(vision.marker_ids, dtype=np.int64).reshape(-1)
+        self.n = len(self.ids)
+        r = self.renderer
+        self._shape = ((r.camera.height, r.camera.width) if r.channels == 1
+                       else (r.camera.height, r.camera.width, r.channels))
+        self._control = np.zeros(3, dtype=np.int64)
+        self._queue = np.zeros(JOB_ROWS, dtype=np.int64)
+        self._done = np.zeros(JOB_ROWS, dtype=np.int64)
+        self._jobs = np.zeros((JOB_ROWS, _J_FIELDS), dtype=np.int64)
+        self._restores = np.zeros((JOB_ROWS, MAX_RECTS, 4), dtype=np.int64)
+        self._poses = np.zeros((JOB_ROWS, 2, self.n, 3))
+        self._results = np.zeros((JOB_ROWS, _R_FIELDS), dtype=np.int64)
+        self._result_rects = np.zeros((JOB_ROWS, MAX_RECTS, 4), dtype=np.int64)
+        self._posted = 0
+        self._free = list(range(JOB_ROWS - 1, -1, -1))
+        self._outstanding: dict[int, _Job] = {}
+        self._addresses: dict[int, tuple] = {}  # id(array) -> (array, address) of the kept pool frames and cards
+        self._stopped = False  # a frame came back not drawn or skipped: no new jobs until idle
+        self._resume = True
+        self._thread: threading.Thread | None = None
+        self._arrays: tuple | None = None  # the renderer's arrays the running server was given
+        self._wake: tuple[int, int] | None = None  # the wake pipe (read end, write end)
+        self._failure: BaseException | None = None
+        self._closed = False
+        #: Frames drawn by the asking thread (the server could not take them).
+        self.taken_back = 0
+
+    @classmethod
+    def for_vision(cls, vision) -> "RenderServer | None":
+        camera = getattr(vision, "camera", None)
+        renderer = getattr(camera, "renderer", None)
+        ids = getattr(vision, "marker_ids", None)
+        if renderer is None or ids is None or not hasattr(renderer, "render_with_markers"):
+            return None
+        n = len(ids)
+        if not (0 < n < PARALLEL_MIN_ROBOTS) or renderer.effects.jpeg_quality > 0 or not renderer.recycle_frames:
+            return None
+        return cls(vision)
+
+    # -- the loop's side ----------------------------------------------------------------------
+
+    def submit(self, call, exposure, poses_start, poses_end) -> _Job:
+        if self._closed:
+            raise RuntimeError("the render server has been shut down")
+        job = _Job(self, call, exposure, poses_start, poses_end)
+        if self._failure is None:
+            self._hand_over(job)
+        return job
+
+    def _renderer_arrays(self) -> tuple:
+        """The renderer's arrays that its own path may replace (new robots' textures, a larger
+        layer store, the last poses' arrays): the server holds those it started with."""
+        r = self.renderer
+        return (r._texture_stack, r._texture_reach, r._last_start, r._last_end, r._last_ids_array,
+                r._layer_alpha, r._layer_colour, r._layer_capacity, r._last_slots)
+
+    def _address(self, array: np.ndarray) -> int:
+        kept = self._addresses.get(id(array))
+        if kept is None or kept[0] is not array:
+            kept = (array, array.ctypes.data)
+            self._addresses[id(array)] = kept
+        return kept[1]
+
+    def _hand_over(self, job: _Job) -> None:
+        """Give ``job`` a job row and post it, or leave it to be drawn at collection."""
+        if self._stopped:
+            if self._outstanding:
+                return
+            self._stopped = False
+            self._resume = True
+        if not self._free:
+            return
+        r = self.renderer
+        n = self.n
+        start = np.asarray(job.poses_start, dtype=float)
+        end = np.asarray(job.poses_end, dtype=float)
+        if start.shape != (n, 3) or end.shape != (n, 3):
+            return
+        k = job.exposure.index
+        if r._last_slots is None or r._last_start.shape != start.shape:
+            if self._outstanding:
+                return
+            self._prepare_renderer()
+        arrays = self._renderer_arrays()
+        if self._arrays is None or any(a is not b for a, b in zip(arrays, self._arrays)):
+            if self._outstanding:
+                return
+            self._restart(arrays)
+        pool = r.noisy_background(k)
+        cards = r._landmark_cards(k)
+        slot = int(k) % r.background_pool_size
+        out, whole, restore, kept = r._output_frame(slot)
+        if len(restore) > MAX_RECTS:
+            return  # (the frame stays unknown to the renderer: it is drawn whole next time)
+        row = self._free.pop()
+        values = self._jobs[row]
+        values[_J_INDEX] = k
+        values[_J_OUT] = out.ctypes.data
+        values[_J_POOL] = self._address(pool)
+        values[_J_CARDS] = self._address(cards)
+        values[_J_WHOLE] = whole
+        values[_J_VALID] = r._last_valid
+        values[_J_RESUME] = self._resume
+        values[_J_OFFSET] = r._noise_arguments(k)[1]
+        values[_J_RESTORES] = len(restore)
+        if len(restore):
+            self._restores[row, :len(restore)] = restore
+        self._poses[row, 0] = start
+        self._poses[row, 1] = end
+        self._resume = False
+        job.row, job.out, job.kept, job.slot, job.keep = row, out, kept, slot, (pool, cards)
+        self._outstanding[row] = job
+        self._queue[self._posted % JOB_ROWS] = row
+        self._posted += 1
+        job.sequence = self._posted
+        if publish(self._control, self._posted):
+            os.write(self._wake[1], b"\0")
+
+    def _prepare_renderer(self) -> None:
+        """What :meth:`Renderer.render_with_markers` sets up before the first compiled frame."""
+        r = self.renderer
+        r._robot_slots(self.ids)
+        if r._last_start.shape != (self.n, 3):
+            r._last_start, r._last_end = np.empty((self.n, 3)), np.empty((self.n, 3))
+            r._last_ids_array, r._last_valid = np.empty(self.n, dtype=int), False
+        r.reserve_layer_store(self.n)
+
+    def _restart(self, arrays: tuple) -> None:
+        """(Re)start the server thread with the renderer's current arrays (nothing outstanding)."""
+        self._stop_thread()
+        r = self.renderer
+        if self._wake is None:
+            self._wake = os.pipe()
+        store_at(self._control, STOP, 0)
+        slots, half, list_order = r._last_slots
+        k_mat, dist, rot, tvec = r._camera_arrays
+        unit, _, variance_read, variance_shot = r._noise_arguments(0)
+        height, row_length = r._out_shape
+        args = (self._wake[0], self._control, self._queue, self._done, self._jobs, self._restores, self._poses,
+                self._results, self._result_rects, self.n, height, row_length, int(r._card_offsets[-1]),
+                r._landmark_rects, r._card_offsets, r._work16, r._background16, r._side, r._gain_white2d,
+                r._texture_stack, r._texture_reach, slots, list_order, self.ids, half, k_mat, dist, rot, tvec,
+                r._body_circle, r.marker_height, r.top_height, r._texel, r._margin, r.camera.width, r.camera.height,
+                r.effects.motion_blur, r.scene.body.radius / r._texel, r._blur_taps, r._last_start, r._last_end,
+                r._last_ids_array, r._layer_capacity, r._layer_alpha, r._layer_colour, unit, variance_read,
+                variance_shot, r._output_lut, MAX_SUBPOSES, SUBROWS,
+                np.asarray(r._camera_centre, dtype=float).reshape(-1), SPIN_NS)
+        # The server counts the frames it takes from zero.
+        self._posted = 0
+        store_at(self._control, POSTED, 0)
+        self._done[:] = 0
+        self._arrays = arrays
+        self._resume = True
+        self._thread = threading.Thread(target=self._serve, args=args, name="render-server", daemon=True)
+        self._thread.start()
+
+    def _serve(self, *args) -> None:
+        try:
+            serve(*args)
+        except BaseException as error:  # noqa: BLE001 - reported to the loop's thread, which raises it
+            self._failure = error
+
+    def _is_finished(self, job: _Job) -> bool:
+        return load_at(self._done, job.row) == job.sequence
+
+    def _wait_for(self, job: _Job) -> None:
+        """Wait until the server has drawn ``job`` (yielding the processor meanwhile)."""
+        done, row, sequence = self._done, job.row, job.sequence
+        woken = False
+        while load_at(done, row) != sequence:
+            if self._failure is not None or self._thread is None or not self._thread.is_alive():
+                raise ServerError(f"the render server stopped before drawing frame {job.exposure.index}: "
+                                  f"{self._failure!r}") from self._failure
+            if not woken:
+                # (a server asleep is woken by the post; this covers a server put to sleep meanwhile)
+                os.write(self._wake[1], b"\0")
+                woken = True
+            os.sched_yield()
+
+    def _wait_idle(self) -> None:
+        for job in list(self._outstanding.values()):
+            self._wait_for(job)
+
+    def _collect(self, job: _Job):
+        if job.row < 0:
+            return self._draw_here(job)
+        row = job.row
+        self._wait_for(job)
+        del self._outstanding[row]
+        self._free.append(row)
+        values = self._results[row]
+        status = int(values[_R_STATUS])
+        out, kept, slot = job.out, job.kept, job.slot
+        job.out = job.kept = job.keep = None
+        if status != DRAWN or values[_R_RECTS] < 0:
+            self._stopped = True
+            return self._draw_here(job)
+        m = int(values[_R_RECTS])
+        rects = self._result_rects[row, :m].copy()
+        if kept is not None:
+            kept[1], kept[2] = slot, rects
+        self.renderer._last_valid = True
+        exposure = job.exposure
+        frame = Frame(out.reshape(self._shape), exposure.t_exposure, exposure.t_ready, exposure.index,
+                      exposure.duration)
+        return frame, (values[_R_T1] - values[_R_T0]) * 1e-9
+
+    def _draw_here(self, job: _Job):
+        """Draw ``job`` on this thread by the renderer's own path, once the server is idle."""
+        self._wait_idle()
+        self.taken_back += 1
+        call, job.call = job.call, None
+        return call(job.exposure, job.poses_start, job.poses_end)
+
+    def _stop_thread(self) -> None:
+        thread, self._thread = self._thread, None
+        if thread is not None and thread.is_alive():
+            store_at(self._control, STOP, 1)
+            os.write(self._wake[1], b"\0")
+            thread.join()
+
+    def shutdown(self, wait: bool = True, cancel_futures: bool = False) -> None:
+        """Stop the server once the frame it is drawing is done; frames not collected are
+        dropped (their ``result()`` raises). ``wait`` and ``cancel_futures`` are accepted for
+        the executor's interface."""
+        if self._closed:
+            return
+        self._closed = True
+        self._stop_thread()
+        for job in self._outstanding.values():
+            if not job.collected:
+                job.collected = True
+                job.error = RuntimeError("the render was dropped: the render server was shut down")
+            job.out = job.kept = job.keep = None
+        self._outstanding.clear()
+        if self._wake is not None:
+            for fd in self._wake:
+                os.close(fd)
+            self._wake = None

@@ -1,0 +1,153 @@
+"""The render server (compiled loop on its own thread) draws the renderer's frames bit for bit."""
+
+import threading
+
+import numpy as np
+import pytest
+
+from testbed.camera import render_server
+from testbed.camera.render import painter_order
+from testbed.camera.render_server import RenderServer, painter_order_of
+from testbed.loop.build import initial_poses
+from testbed.loop.rendered import RenderedVision
+from testbed.loop.scenario import load_scenario
+
+
+def test_the_compiled_painter_order_is_the_renderers():
+    rng = np.random.default_rng(7)
+    overlapping = 0
+    for case in range(400):
+        n = int(rng.integers(2, 12))
+        centre = np.array([rng.uniform(-0.2, 0.2), rng.uniform(-0.2, 0.2), 1.5])
+        xy = rng.uniform(-0.15, 0.15, size=(n, 2))
+        if case % 4 == 0:  # equal distances from the camera's foot: the ties must break alike
+            xy[1] = 2 * centre[:2] - xy[0]
+            if n > 3:
+                xy[3] = xy[2]
+        lo = np.round(xy * 400 + 600).astype(np.int64)
+        size = rng.integers(20, 70, size=(n, 1))
+        hi = lo + size
+        expected = painter_order(centre, xy, lo, hi)
+        got = painter_order_of(centre, xy, lo, hi).tolist()
+        assert got == expected, (case, xy, lo, hi)
+        overlapping += expected != list(range(n))
+    assert overlapping > 100  # most cases reorder, not only the list order
+
+
+def _vision(seed=0):
+    scenario = load_scenario("paper-static")
+    return scenario, RenderedVision(scenario, np.random.default_rng(seed))
+
+
+def _frames_kept(vision, count):
+    return [k for k in range(3 * count) if not vision.timing.frame(k)[3]][:count]
+
+
+def _poses(scenario, count):
+    """(start, end) per frame: robots 1 and 2 meet (their patches overlap), robot 3 stands still
+    (its layer reused), robot 4 turns and at frame 12 moves fast (a patch stretched by motion blur,
+    a larger layer store than the server was given)."""
+    base = initial_poses(scenario)
+    out = []
+    meet = 0.5 * (base[0, :2] + base[1, :2])
+    for k in range(count):
+        start = base.copy()
+        f = min(k / 10, 1.0)
+        start[0, :2] = base[0, :2] + f * (meet - base[0, :2]) + np.array([-0.045, 0.0]) * f
+        start[1, :2] = base[1, :2] + f * (meet - base[1, :2]) + np.array([0.045, 0.0]) * f
+        start[3, 2] = base[3, 2] + 0.1 * k
+        end = start.copy()
+        end[0, 0] += 0.002
+        end[3, 2] += 0.05
+        if k == 12:
+            end[3, :2] += np.array([0.25, 0.2])
+        out.append((start, end))
+    return out
+
+
+def _patches_overlap(renderer, start, end):
+    from testbed.camera.render import BLUR_STEP_PX, MAX_SUBPOSES
+    from testbed.camera.robot_geometry import frame_geometry
+
+    r = renderer
+    half = np.full(len(start), (r._texture_stack.shape[2] - 5) / 2.0)
+    return frame_geometry(start, end, half, *r.camera_arrays, r._body_circle, r.marker_height, r.top_height,
+                          r._texel, r._margin, r.camera.width, r.camera.height, r.effects.motion_blur,
+                          r.scene.body.radius / r._texel, BLUR_STEP_PX, MAX_SUBPOSES, r._no_rects)[7]
+
+
+def test_server_frames_are_the_renderers_own_path_bit_for_bit():
+    scenario, served = _vision()
+    _, inline = _vision()
+    count = 24
+    kept = _frames_kept(served, count)
+    assert kept == _frames_kept(inline, count)
+    poses = _poses(scenario, count)
+    server = RenderServer.for_vision(served)
+    assert server is not None
+    try:
+        jobs = []
+        for k, (start, end) in zip(kept, poses):
+            jobs.append(server.submit(served.render, served.take_exposure(k), start, end))
+            if len(jobs) > 2:  # three frames in flight, as the loop has them
+                frame, seconds = jobs.pop(0).result()
+                expected, _ = inline.render(inline.take_exposure(frame.index), *poses[kept.index(frame.index)])
+                np.testing.assert_array_equal(frame.image, expected.image)
+                assert frame.t_exposure == expected.t_exposure and frame.t_ready == expected.t_ready
+                assert seconds > 0
+        for job in jobs:
+            frame, _ = job.result()
+            expected, _ = inline.render(inline.take_exposure(frame.index), *poses[kept.index(frame.index)])
+            np.testing.assert_array_equal(frame.image, expected.image)
+    finally:
+        server.shutdown()
+    assert sum(_patches_overlap(served.camera.renderer, start, end) for start, end in poses) >= 5
+    # the fast frame needed a larger layer store: drawn by the renderer's own path, then the
+    # server started again with the new store
+    assert server.taken_back >= 1
+    assert server.taken_back < count // 2
+
+
+def test_shutdown_drops_frames_not_collected_and_ends_the_thread():
+    scenario, vision = _vision()
+    kept = _frames_kept(vision, 3)
+    server = RenderServer.for_vision(vision)
+    start = initial_poses(scenario)
+    jobs = [server.submit(vision.render, vision.take_exposure(k), start, start) for k in kept]
+    server.shutdown()
+    assert not [t for t in threading.enumerate() if t.name == "render-server"]
+    for job in jobs:
+        with pytest.raises(RuntimeError, match="dropped"):
+            job.result()
+    with pytest.raises(RuntimeError, match="shut down"):
+        server.submit(vision.render, None, start, start)
+
+
+def test_a_failed_server_raises_at_collection_instead_of_waiting(monkeypatch):
+    def broken(*args):
+        raise ValueError("compiled loop broke")
+
+    monkeypatch.setattr(render_server, "serve", broken)
+    scenario, vision = _vision()
+    server = RenderServer.for_vision(vision)
+    start = initial_poses(scenario)
+    job = server.submit(vision.render, vision.take_exposure(_frames_kept(vision, 1)[0]), start, start)
+    with pytest.raises(render_server.ServerError, match="compiled loop broke"):
+        job.result()
+    server.shutdown()
+
+
+def test_no_server_for_frames_it_cannot_draw():
+    import dataclasses
+    from types import SimpleNamespace
+
+    _, vision = _vision()
+    assert RenderServer.for_vision(vision) is not None
+    renderer = vision.camera.renderer
+    renderer.effects = dataclasses.replace(renderer.effects, jpeg_quality=80)
+    assert RenderServer.for_vision(vision) is None  # JPEG is encoded by OpenCV, in Python
+    renderer.effects = dataclasses.replace(renderer.effects, jpeg_quality=0)
+    crowded = SimpleNamespace(camera=vision.camera, marker_ids=list(range(1, render_server.PARALLEL_MIN_ROBOTS + 1)))
+    assert RenderServer.for_vision(crowded) is None  # crowded frames draw their layers on two threads
+    renderer.recycle_frames = False
+    assert RenderServer.for_vision(vision) is None  # callers that may write into their frames
