@@ -46,7 +46,7 @@ MAX_RECTS = PARALLEL_MIN_ROBOTS
 #: How long (ns) the server waits for the next frame without sleeping: frames come every
 #: 0.5-1 ms of a run, and a wake-up across processors costs tens of microseconds on each side.
 #: It yields the processor meanwhile to any other thread ready to run.
-SPIN_NS = 5_000_000
+SPIN_NS = 2_000_000
 # The control words (int64): frames posted by the loop's thread, whether the server sleeps (on
 # the wake pipe), whether it must stop.
 POSTED, SLEEPING, STOP = range(3)
@@ -445,7 +445,7 @@ class RenderServer:
         self._posted = 0
         self._free = list(range(JOB_ROWS - 1, -1, -1))
         self._outstanding: dict[int, _Job] = {}
-        self._addresses: dict[int, tuple] = {}  # id(array) -> (array, address) of the kept pool frames and cards
+        self._addresses: dict[int, tuple] = {}  # id(array) -> (array, address) of the pool frames and cards
         self._stopped = False  # a frame came back not drawn or skipped: no new jobs until idle
         self._resume = True
         self._thread: threading.Thread | None = None
@@ -526,7 +526,7 @@ class RenderServer:
         row = self._free.pop()
         values = self._jobs[row]
         values[_J_INDEX] = k
-        values[_J_OUT] = out.ctypes.data
+        values[_J_OUT] = out.ctypes.data  # (not kept: a reference held here would keep the frame from reuse)
         values[_J_POOL] = self._address(pool)
         values[_J_CARDS] = self._address(cards)
         values[_J_WHOLE] = whole

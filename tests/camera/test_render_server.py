@@ -85,6 +85,16 @@ def test_server_frames_are_the_renderers_own_path_bit_for_bit():
     poses = _poses(scenario, count)
     server = RenderServer.for_vision(served)
     assert server is not None
+    renderer = served.camera.renderer
+    wholes = []
+    output_frame = renderer._output_frame
+
+    def recorded(slot):
+        out = output_frame(slot)
+        wholes.append(out[1])
+        return out
+
+    renderer._output_frame = recorded
     try:
         jobs = []
         for k, (start, end) in zip(kept, poses):
@@ -102,6 +112,8 @@ def test_server_frames_are_the_renderers_own_path_bit_for_bit():
     finally:
         server.shutdown()
     assert sum(_patches_overlap(served.camera.renderer, start, end) for start, end in poses) >= 5
+    # frames are drawn again once collected and let go: only their robots' patches copied back
+    assert wholes.count(False) >= count // 2
     # the fast frame needed a larger layer store: drawn by the renderer's own path, then the
     # server started again with the new store
     assert server.taken_back >= 1
