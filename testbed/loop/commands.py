@@ -61,8 +61,8 @@ def register(subparsers) -> None:
                          help="with --realtime: 'pty' runs the emulated robots in another process behind "
                               "pseudo-terminals, so the operating system's serial path is used")
     emulate.add_argument("--render-inline", action="store_true",
-                         help="render each frame on the loop's thread instead of a worker thread (same results; "
-                              "slower on two or more cores)")
+                         help="render each frame on the loop's thread instead of the render server's thread "
+                              "(same results; slower on two or more cores)")
     emulate.add_argument("--list", action="store_true", help="list the shipped scenarios and exit")
     emulate.add_argument("--check", action="store_true", help="validate the scenario, print it as used, and exit")
     add_live_arguments(emulate)

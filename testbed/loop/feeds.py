@@ -25,6 +25,13 @@ from testbed.loop.standins import CameraTiming
 RENDER_SWITCH_INTERVAL = 0.0001
 
 
+def _set_switch_interval(seconds: float) -> None:
+    """``sys.setswitchinterval`` to the microsecond ``sys.getswitchinterval`` gave: the interpreter
+    truncates ``1e6 * seconds`` to whole microseconds, and 49999 us read back as 0.049999 s would
+    be set back as 49998 us."""
+    sys.setswitchinterval((round(seconds * 1e6) + 0.5) * 1e-6)
+
+
 class _RenderJob:
     """One render handed to a :class:`RenderWorker`: ``result()`` gives what the call returned
     (or raises what it raised)."""
@@ -189,7 +196,7 @@ class RenderWorkerFeed:
             # the default 5 ms switch interval it can wait that long behind the loop's Python
             # (measured: render_wait 0.3-0.4 ms per frame at 5 ms, 0.2 ms at 0.1 ms).
             self._switch_interval = sys.getswitchinterval()
-            sys.setswitchinterval(min(self._switch_interval, RENDER_SWITCH_INTERVAL))
+            _set_switch_interval(min(self._switch_interval, RENDER_SWITCH_INTERVAL))
 
     def close(self) -> None:
         """Stop the render worker (frames not yet collected are dropped with it)."""
@@ -198,7 +205,7 @@ class RenderWorkerFeed:
             self._worker = None
             self._rendering.clear()
         if self._switch_interval is not None:
-            sys.setswitchinterval(self._switch_interval)
+            _set_switch_interval(self._switch_interval)
             self._switch_interval = None
 
 
