@@ -43,13 +43,13 @@ def _render(scenario) -> None:
     vision = RenderedVision(scenario, np.random.default_rng(0))
     start = initial_poses(scenario)
     moved = start + np.array([0.01, 0.005, 0.05])
-    kept = [k for k in range(10) if not vision.timing.frame(k)[3]][:3]  # frames not dropped
+    kept = [k for k in range(60) if not vision.timing.frame(k)[3]][:3]  # frames not dropped
     for k, end in zip(kept, (start, moved)):
         vision.render(vision.take_exposure(k), start, end)
     from testbed.camera.render_server import RenderServer
 
     server = RenderServer.for_vision(vision)  # the compiled loop that renders a run's frames
-    if server is not None:
+    if server is not None and len(kept) == 3:
         try:
             server.submit(vision.render, vision.take_exposure(kept[2]), start, moved).result()
         finally:

@@ -11,21 +11,30 @@ rendering inline: the loop's thread spent the render's time in hand-overs.
 
 Here the worker thread enters :func:`serve` once and stays there. The loop's thread prepares a
 frame's arguments as the renderer would (pool frame, landmark cards, the recycled output frame,
-the noise offset), writes them into a job row and one byte (the row's number) into a pipe; the
-compiled loop reads the byte with the ``read`` system call, draws the frame with
-:func:`~testbed.camera.compositing.render_frame`, writes its result row and the byte back. The
-loop's thread collects a frame, usually finished by then, with one ``read`` that does not block.
+the noise offset), writes them into a job row and raises the count of frames posted (an atomic
+store, :func:`publish`); the compiled loop, which yields its processor between frames and
+sleeps on a pipe only after :data:`SPIN_NS` without one, draws the frame with
+:func:`~testbed.camera.compositing.render_frame`, writes its result row and marks the row done
+(an atomic store the loop's thread reads with :func:`load_at`). Neither side makes a system
+call per frame while frames keep coming.
 
 The frames are those of :meth:`Renderer.render_with_markers`, bit for bit: the same compiled
-frame with the same arguments. A frame the compiled path does not draw (overlapping patches),
-and the frames after it until the server is idle, are drawn by the loop's thread through the
-renderer's own path, which is why a frame's pixels depend only on its poses and index
-(:class:`~testbed.loop.feeds.RenderWorker` relies on the same).
+frame with the same arguments, and overlapping patches in the same painter's order. A frame
+the compiled loop does not draw (its layers need a larger store), and the frames after it
+until the server is idle, are drawn by the loop's thread through the renderer's own path, which
+is why a frame's pixels depend only on its poses and index (:class:`~testbed.loop.feeds.RenderWorker`
+relies on the same).
+
+The server runs on Linux only (it calls the C library's ``read``, ``clock_gettime`` and
+``sched_yield`` by name); elsewhere :meth:`RenderServer.for_vision` gives None and the frames go
+to the Python worker thread.
 """
 
 from __future__ import annotations
 
 import os
+import signal
+import sys
 import threading
 
 import numpy as np
@@ -373,6 +382,13 @@ def serve(wake_fd, control, queue, done, jobs, restores, poses, results, result_
         _atomic_store(done.ctypes.data + 8 * j, taken)
 
 
+def _keep_as_it_was(kept, whole: bool, slot: int, restore) -> None:
+    """Give a recycled frame back the state :meth:`Renderer._output_frame` found it in (it was
+    not drawn into): its pool slot and the patches it differs from that pool frame by."""
+    if kept is not None and not whole:
+        kept[1], kept[2] = slot, restore
+
+
 class ServerError(RuntimeError):
     """The render server's compiled loop raised: the frames it had are lost."""
 
@@ -381,7 +397,7 @@ class _Job:
     """A frame handed to a :class:`RenderServer`; ``result()`` gives ``(Frame, seconds)``."""
 
     __slots__ = ("server", "call", "exposure", "poses_start", "poses_end", "row", "sequence", "out", "kept", "slot",
-                 "keep", "value", "error", "collected")
+                 "restore", "keep", "value", "error", "collected")
 
     def __init__(self, server, call, exposure, poses_start, poses_end) -> None:
         self.server = server
@@ -391,14 +407,14 @@ class _Job:
         self.poses_end = poses_end
         self.row = -1  # the job row, or -1: drawn by the asking thread when collected
         self.sequence = 0  # the server's count of frames taken once it has taken this one
-        self.out = self.kept = self.keep = None
+        self.out = self.kept = self.keep = self.restore = None
         self.slot = -1
         self.value = None
         self.error: BaseException | None = None
         self.collected = False
 
     def done(self) -> bool:
-        return self.row < 0 or self.server._is_finished(self)
+        return self.collected or self.row < 0 or self.server._is_finished(self)
 
     def result(self):
         if not self.collected:
@@ -430,6 +446,7 @@ class RenderServer:
         self.vision = vision
         self.renderer = vision.camera.renderer
         self.ids = np.asarray(vision.marker_ids, dtype=np.int64).reshape(-1)
+        self._ids_key = self.ids.tobytes()  # (the renderer's key of its texture slots for these robots)
         self.n = len(self.ids)
         r = self.renderer
         self._shape = ((r.camera.height, r.camera.width) if r.channels == 1
@@ -461,6 +478,8 @@ class RenderServer:
         camera = getattr(vision, "camera", None)
         renderer = getattr(camera, "renderer", None)
         ids = getattr(vision, "marker_ids", None)
+        if not sys.platform.startswith("linux"):
+            return None
         if renderer is None or ids is None or not hasattr(renderer, "render_with_markers"):
             return None
         n = len(ids)
@@ -505,10 +524,10 @@ class RenderServer:
         n = self.n
         start = np.asarray(job.poses_start, dtype=float)
         end = np.asarray(job.poses_end, dtype=float)
-        if start.shape != (n, 3) or end.shape != (n, 3):
-            return
+        if start.shape != (n, 3) or end.shape != (n, 3) or not (np.isfinite(start).all() and np.isfinite(end).all()):
+            return  # (the renderer's own path checks the poses and says what is wrong)
         k = job.exposure.index
-        if r._last_slots is None or r._last_start.shape != start.shape:
+        if r._last_slots is None or r._last_ids != self._ids_key or r._last_start.shape != start.shape:
             if self._outstanding:
                 return
             self._prepare_renderer()
@@ -522,7 +541,8 @@ class RenderServer:
         slot = int(k) % r.background_pool_size
         out, whole, restore, kept = r._output_frame(slot)
         if len(restore) > MAX_RECTS:
-            return  # (the frame stays unknown to the renderer: it is drawn whole next time)
+            _keep_as_it_was(kept, whole, slot, restore)
+            return
         row = self._free.pop()
         values = self._jobs[row]
         values[_J_INDEX] = k
@@ -540,12 +560,13 @@ class RenderServer:
         self._poses[row, 1] = end
         self._resume = False
         job.row, job.out, job.kept, job.slot, job.keep = row, out, kept, slot, (pool, cards)
-        self._outstanding[row] = job
+        job.restore = restore if not whole else None
+        job.sequence = self._posted + 1
+        self._outstanding[row] = job  # (before the post: the job holds the frames the server draws into)
         self._queue[self._posted % JOB_ROWS] = row
         self._posted += 1
-        job.sequence = self._posted
         if publish(self._control, self._posted):
-            os.write(self._wake[1], b"\0")
+            self._wake_up()
 
     def _prepare_renderer(self) -> None:
         """What :meth:`Renderer.render_with_markers` sets up before the first compiled frame."""
@@ -562,6 +583,7 @@ class RenderServer:
         r = self.renderer
         if self._wake is None:
             self._wake = os.pipe()
+            os.set_blocking(self._wake[1], False)  # a full pipe wakes the server as well as one more byte
         store_at(self._control, STOP, 0)
         slots, half, list_order = r._last_slots
         k_mat, dist, rot, tvec = r._camera_arrays
@@ -585,9 +607,18 @@ class RenderServer:
         self._thread = threading.Thread(target=self._serve, args=args, name="render-server", daemon=True)
         self._thread.start()
 
-    def _serve(self, *args) -> None:
+    def _wake_up(self) -> None:
         try:
-            serve(*args)
+            os.write(self._wake[1], b"\0")
+        except BlockingIOError:
+            pass
+
+    def _serve(self, *args) -> None:
+        # Signals are for the main thread: one delivered here would cut the server's sleep short.
+        signal.pthread_sigmask(signal.SIG_BLOCK, signal.valid_signals())
+        try:
+            if serve(*args) < 0:
+                self._failure = ServerError("the render server's wake pipe was closed")
         except BaseException as error:  # noqa: BLE001 - reported to the loop's thread, which raises it
             self._failure = error
 
@@ -597,15 +628,13 @@ class RenderServer:
     def _wait_for(self, job: _Job) -> None:
         """Wait until the server has drawn ``job`` (yielding the processor meanwhile)."""
         done, row, sequence = self._done, job.row, job.sequence
-        woken = False
+        if load_at(self._control, POSTED) < sequence:
+            raise ServerError(f"frame {job.exposure.index} was never handed to the render server "
+                              "(its hand-over was interrupted)")
         while load_at(done, row) != sequence:
             if self._failure is not None or self._thread is None or not self._thread.is_alive():
                 raise ServerError(f"the render server stopped before drawing frame {job.exposure.index}: "
                                   f"{self._failure!r}") from self._failure
-            if not woken:
-                # (a server asleep is woken by the post; this covers a server put to sleep meanwhile)
-                os.write(self._wake[1], b"\0")
-                woken = True
             os.sched_yield()
 
     def _wait_idle(self) -> None:
@@ -621,9 +650,12 @@ class RenderServer:
         self._free.append(row)
         values = self._results[row]
         status = int(values[_R_STATUS])
-        out, kept, slot = job.out, job.kept, job.slot
-        job.out = job.kept = job.keep = None
+        out, kept, slot, restore = job.out, job.kept, job.slot, job.restore
+        job.out = job.kept = job.keep = job.restore = None
         if status != DRAWN or values[_R_RECTS] < 0:
+            if status != DRAWN:  # the server did not touch the frame: it can be drawn into again
+                _keep_as_it_was(kept, restore is None, slot, restore)
+            del out
             self._stopped = True
             return self._draw_here(job)
         m = int(values[_R_RECTS])
@@ -647,7 +679,7 @@ class RenderServer:
         thread, self._thread = self._thread, None
         if thread is not None and thread.is_alive():
             store_at(self._control, STOP, 1)
-            os.write(self._wake[1], b"\0")
+            self._wake_up()
             thread.join()
 
     def shutdown(self, wait: bool = True, cancel_futures: bool = False) -> None:

@@ -163,3 +163,26 @@ def test_no_server_for_frames_it_cannot_draw():
     assert RenderServer.for_vision(crowded) is None  # crowded frames draw their layers on two threads
     renderer.recycle_frames = False
     assert RenderServer.for_vision(vision) is None  # callers that may write into their frames
+
+
+def test_a_sleeping_server_wakes_for_the_next_frame():
+    import time
+
+    scenario, vision = _vision()
+    kept = _frames_kept(vision, 2)
+    server = RenderServer.for_vision(vision)
+    start = initial_poses(scenario)
+    try:
+        server.submit(vision.render, vision.take_exposure(kept[0]), start, start).result()
+        deadline = time.monotonic() + 5.0
+        while not render_server.load_at(server._control, render_server.SLEEPING):
+            assert time.monotonic() < deadline, "the server never went to sleep between frames"
+            time.sleep(0.005)
+        job = server.submit(vision.render, vision.take_exposure(kept[1]), start, start)
+        while not job.done():  # the post alone must wake it: nothing else writes to its pipe
+            assert time.monotonic() < deadline + 5.0, "the server slept through a posted frame"
+            time.sleep(0.001)
+        frame, _ = job.result()
+        assert frame.index == kept[1]
+    finally:
+        server.shutdown()
