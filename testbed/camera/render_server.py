@@ -32,10 +32,12 @@ to the Python worker thread.
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import sys
 import threading
+import weakref
 
 import numpy as np
 from llvmlite import ir
@@ -315,9 +317,17 @@ def serve(wake_fd, control, queue, done, jobs, restores, poses, results, result_
         if job[_J_RESUME] != 0:
             stopped = False
             valid = job[_J_VALID] != 0
+        finite = True
+        for i in range(n):
+            for q in range(3):
+                finite = finite and math.isfinite(poses[j, 0, i, q]) and math.isfinite(poses[j, 1, i, q])
         if stopped:
             result[_R_STATUS] = SKIPPED
             result[_R_RECTS] = 0
+        elif not finite:  # the renderer's own path says what is wrong with the poses
+            result[_R_STATUS] = NOT_DRAWN
+            result[_R_RECTS] = 0
+            stopped = True
         else:
             out = carray(_bytes_at(job[_J_OUT]), (height, row_length))
             pool = _read_only(carray(_bytes_at(job[_J_POOL]), (height, row_length)))
@@ -463,7 +473,9 @@ class RenderServer:
         self._free = list(range(JOB_ROWS - 1, -1, -1))
         self._outstanding: dict[int, _Job] = {}
         self._addresses: dict[int, tuple] = {}  # id(array) -> (array, address) of the pool frames and cards
+        self._frame_addresses: dict[int, tuple] = {}  # id(frame) -> (weak reference, address)
         self._stopped = False  # a frame came back not drawn or skipped: no new jobs until idle
+        self._renderer_used = True  # the renderer's own path ran (or nothing yet): check its arrays
         self._resume = True
         self._thread: threading.Thread | None = None
         self._arrays: tuple | None = None  # the renderer's arrays the running server was given
@@ -504,6 +516,19 @@ class RenderServer:
         return (r._texture_stack, r._texture_reach, r._last_start, r._last_end, r._last_ids_array,
                 r._layer_alpha, r._layer_colour, r._layer_capacity, r._last_slots)
 
+    def _frame_address(self, frame: np.ndarray) -> int:
+        """An output frame's address, kept beside a weak reference: a reference held here would
+        keep the renderer from drawing into the frame again (it counts references)."""
+        addresses = self._frame_addresses
+        kept = addresses.get(id(frame))
+        if kept is None or kept[0]() is not frame:
+            if len(addresses) >= 64:  # (frames held elsewhere make new ones: forget those gone)
+                for key in [key for key, (ref, _) in addresses.items() if ref() is None]:
+                    del addresses[key]
+            kept = (weakref.ref(frame), frame.ctypes.data)
+            addresses[id(frame)] = kept
+        return kept[1]
+
     def _address(self, array: np.ndarray) -> int:
         kept = self._addresses.get(id(array))
         if kept is None or kept[0] is not array:
@@ -524,18 +549,21 @@ class RenderServer:
         n = self.n
         start = np.asarray(job.poses_start, dtype=float)
         end = np.asarray(job.poses_end, dtype=float)
-        if start.shape != (n, 3) or end.shape != (n, 3) or not (np.isfinite(start).all() and np.isfinite(end).all()):
-            return  # (the renderer's own path checks the poses and says what is wrong)
+        if start.shape != (n, 3) or end.shape != (n, 3):
+            return  # (the renderer's own path checks the poses and says what is wrong; the server
+            #          leaves it poses that are not finite)
         k = job.exposure.index
-        if r._last_slots is None or r._last_ids != self._ids_key or r._last_start.shape != start.shape:
-            if self._outstanding:
-                return
-            self._prepare_renderer()
-        arrays = self._renderer_arrays()
-        if self._arrays is None or any(a is not b for a, b in zip(arrays, self._arrays)):
-            if self._outstanding:
-                return
-            self._restart(arrays)
+        if self._renderer_used:  # only the renderer's own path changes its arrays
+            if r._last_slots is None or r._last_ids != self._ids_key or r._last_start.shape != start.shape:
+                if self._outstanding:
+                    return
+                self._prepare_renderer()
+            arrays = self._renderer_arrays()
+            if self._arrays is None or any(a is not b for a, b in zip(arrays, self._arrays)):
+                if self._outstanding:
+                    return
+                self._restart(arrays)
+            self._renderer_used = False
         pool = r.noisy_background(k)
         cards = r._landmark_cards(k)
         slot = int(k) % r.background_pool_size
@@ -546,13 +574,13 @@ class RenderServer:
         row = self._free.pop()
         values = self._jobs[row]
         values[_J_INDEX] = k
-        values[_J_OUT] = out.ctypes.data  # (not kept: a reference held here would keep the frame from reuse)
+        values[_J_OUT] = self._frame_address(out)
         values[_J_POOL] = self._address(pool)
         values[_J_CARDS] = self._address(cards)
         values[_J_WHOLE] = whole
         values[_J_VALID] = r._last_valid
         values[_J_RESUME] = self._resume
-        values[_J_OFFSET] = r._noise_arguments(k)[1]
+        values[_J_OFFSET] = r._noise.offset(k) if r._noise is not None else 0
         values[_J_RESTORES] = len(restore)
         if len(restore):
             self._restores[row, :len(restore)] = restore
@@ -672,6 +700,7 @@ class RenderServer:
         """Draw ``job`` on this thread by the renderer's own path, once the server is idle."""
         self._wait_idle()
         self.taken_back += 1
+        self._renderer_used = True
         call, job.call = job.call, None
         return call(job.exposure, job.poses_start, job.poses_end)
 

@@ -186,3 +186,23 @@ def test_a_sleeping_server_wakes_for_the_next_frame():
         assert frame.index == kept[1]
     finally:
         server.shutdown()
+
+
+def test_poses_that_are_not_finite_get_the_renderers_own_error():
+    from testbed.errors import ConfigurationError
+
+    scenario, vision = _vision()
+    kept = _frames_kept(vision, 3)
+    server = RenderServer.for_vision(vision)
+    start = initial_poses(scenario)
+    bad = start.copy()
+    bad[2, 1] = np.nan
+    try:
+        server.submit(vision.render, vision.take_exposure(kept[0]), start, start).result()
+        job = server.submit(vision.render, vision.take_exposure(kept[1]), start, bad)
+        with pytest.raises(ConfigurationError, match="NaN or infinity"):
+            job.result()
+        frame, _ = server.submit(vision.render, vision.take_exposure(kept[2]), start, start).result()
+        assert frame.index == kept[2]  # the server takes frames again after it
+    finally:
+        server.shutdown()
