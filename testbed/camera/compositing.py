@@ -540,6 +540,33 @@ def draw_frame(out, pool_frame, whole, restore, cards, card_rects, card_offsets,
 
 
 @njit(cache=True, nogil=True)
+def largest_patch(lo, hi):
+    """Pixels (int) of the largest of the patches [lo, hi) (N, 2)."""
+    need = 0
+    for i in range(lo.shape[0]):
+        need = max(need, max(hi[i, 0] - lo[i, 0], 0) * max(hi[i, 1] - lo[i, 1], 0))
+    return need
+
+
+@njit(cache=True, nogil=True)
+def standing_still(ids, start, end, last_ids, last_start, last_end, last_valid):
+    """Which robots (N,) bool have the ID and the start and end poses (N, 3) they had in the last
+    frame drawn (``last_*``, valid if ``last_valid``): their layers are reused. The ``last_*``
+    arrays become this frame's."""
+    n = start.shape[0]
+    reuse = np.zeros(n, dtype=np.bool_)
+    for i in range(n):
+        same = last_valid and last_ids[i] == ids[i]
+        for k in range(3):
+            same = same and last_start[i, k] == start[i, k] and last_end[i, k] == end[i, k]
+            last_start[i, k] = start[i, k]
+            last_end[i, k] = end[i, k]
+        last_ids[i] = ids[i]
+        reuse[i] = same
+    return reuse
+
+
+@njit(cache=True, nogil=True)
 def render_frame(out, pool_frame, whole, restore, cards, card_rects, card_offsets, work, background, side,
                  gain_white, textures, reaches, slots, list_order, start, end, ids, half_sizes, camera_matrix,
                  distortion, rotation, tvec, circle, marker_height, top_height, texel, margin, width, height,
@@ -560,20 +587,9 @@ def render_frame(out, pool_frame, whole, restore, cards, card_rects, card_offset
                                           marker_height, top_height, texel, margin, width, height, motion_blur,
                                           radius_px, blur_step_px, max_subposes, np.zeros((0, 4), dtype=np.int64))
     n = start.shape[0]
-    need = 0
-    for i in range(n):
-        need = max(need, max(hi[i, 0] - lo[i, 0], 0) * max(hi[i, 1] - lo[i, 1], 0))
-    if overlap or need > capacity or n * capacity > alpha_store.shape[0]:
+    if overlap or largest_patch(lo, hi) > capacity or n * capacity > alpha_store.shape[0]:
         return False, overlap, counts, lo, hi, hulls, hull_sizes, maps, rects, mid, centres, inside
-    reuse = np.zeros(n, dtype=np.bool_)
-    for i in range(n):
-        same = last_valid and last_ids[i] == ids[i]
-        for k in range(3):
-            same = same and last_start[i, k] == start[i, k] and last_end[i, k] == end[i, k]
-            last_start[i, k] = start[i, k]
-            last_end[i, k] = end[i, k]
-        last_ids[i] = ids[i]
-        reuse[i] = same
+    reuse = standing_still(ids, start, end, last_ids, last_start, last_end, last_valid)
     draw_frame(out, pool_frame, whole, restore, cards, card_rects, card_offsets, work, background, side, gain_white,
                textures, reaches, slots, list_order, counts, lo, hi, hulls, hull_sizes, maps, taps, subrows, reuse, capacity,
                alpha_store, colour_store, rects, unit, offset, variance_read, variance_shot, output_lut)

@@ -46,7 +46,7 @@ from numba.core import cgutils
 from numba.core.imputils import impl_ret_borrowed
 from numba.extending import intrinsic
 
-from testbed.camera.compositing import SUBROWS, draw_frame, render_frame
+from testbed.camera.compositing import SUBROWS, draw_frame, largest_patch, render_frame, standing_still
 from testbed.camera.frame import Frame
 from testbed.camera.render import BLUR_STEP_PX, MAX_SUBPOSES, PARALLEL_MIN_ROBOTS
 
@@ -352,10 +352,7 @@ def serve(wake_fd, control, queue, done, jobs, restores, poses, results, result_
                 drawn_count += 1
             else:
                 counts, lo, hi, hulls, hull_sizes, maps, rects = rendered[2:9]
-                need = 0
-                for i in range(n):
-                    need = max(need, max(hi[i, 0] - lo[i, 0], 0) * max(hi[i, 1] - lo[i, 1], 0))
-                if rendered[1] and need <= capacity and n * capacity <= alpha_store.shape[0] \
+                if rendered[1] and largest_patch(lo, hi) <= capacity and n * capacity <= alpha_store.shape[0] \
                         and rects.shape[0] <= MAX_RECTS:
                     start, end = poses[j, 0], poses[j, 1]
                     mid = np.empty((n, 2))
@@ -363,15 +360,7 @@ def serve(wake_fd, control, queue, done, jobs, restores, poses, results, result_
                         for q in range(2):
                             mid[i, q] = start[i, q] + 0.5 * (end[i, q] - start[i, q])
                     order = painter_order_of(camera_centre, mid, lo, hi)
-                    reuse = np.zeros(n, dtype=np.bool_)
-                    for i in range(n):
-                        same = valid and last_ids[i] == ids[i]
-                        for q in range(3):
-                            same = same and last_start[i, q] == start[i, q] and last_end[i, q] == end[i, q]
-                            last_start[i, q] = start[i, q]
-                            last_end[i, q] = end[i, q]
-                        last_ids[i] = ids[i]
-                        reuse[i] = same
+                    reuse = standing_still(ids, start, end, last_ids, last_start, last_end, valid)
                     draw_frame(out, pool, job[_J_WHOLE] != 0, restore, cards, card_rects, card_offsets, work,
                                background, side, gain_white, textures, reaches, slots, order, counts, lo, hi, hulls,
                                hull_sizes, maps, taps, subrows, reuse, capacity, alpha_store, colour_store, rects,
