@@ -50,6 +50,24 @@ def _sampled_pattern(gray, calib, xy, t):
     return values
 
 
+def _code_rings(values, t):
+    """The blur-aware reading's view of a sampled pattern: (contrast, middle grey, the two code
+    rings normalised (2, samples), their phase (rad) and its strength)."""
+    ring_len = t.ring_len
+    levels = [np.median(values[r * ring_len:(r + 1) * ring_len]) for r in range(t.n_rings)]
+    white, black = levels[0], levels[2]
+    contrast = white - black
+    mid = 0.5 * (white + black)
+    base = t.n_rings * ring_len
+    samples = len(t.edge_cos)
+    per = t.n_code_rhos // 2
+    code = values[base:base + t.n_code_rhos * samples].reshape(t.n_code_rhos, samples)
+    q = np.stack([(code[g * per:(g + 1) * per].mean(axis=0) - mid) / max(contrast, 1e-6) for g in range(2)])
+    d = np.abs(np.roll(q, -1, axis=1) - q).sum(axis=0)
+    pc, ps = float((d * t.edge_cos).sum()), float((d * t.edge_sin).sum())
+    return contrast, mid, q, math.atan2(ps, pc) / len(t.sector_centres), math.hypot(pc, ps)
+
+
 def read_at_truth(gray, calib, xy, settings, arena_rows=None):
     """What the reading gives about plane point xy (2,) m: (class, detail dict)."""
     t = mm.tables()
@@ -59,22 +77,9 @@ def read_at_truth(gray, calib, xy, settings, arena_rows=None):
         values, t.n_rings, t.ring_len, t.n_code_rhos, t.edge_cos, t.edge_sin, t.sector_centres, t.rotated_t,
         t.chunks, float(settings.min_contrast), int(settings.max_bit_errors), float(settings.min_code_margin), -1,
         nb_masks, nb_pop, t.word_index(), t.blur_kernels, t.blur_inv_energy, *t.no_arena)
-    n_bits = len(t.sector_centres)
     ring_len = t.ring_len
-    levels = [np.median(values[r * ring_len:(r + 1) * ring_len]) for r in range(t.n_rings)]
-    white, black = levels[0], levels[2]
-    contrast = white - black
-    mid = 0.5 * (white + black)
+    contrast, mid, q, phase, strength = _code_rings(values, t)
     below = [(values[r * ring_len:(r + 1) * ring_len] < mid).sum() for r in range(3)]
-    base = t.n_rings * ring_len
-    samples = len(t.edge_cos)
-    per = t.n_code_rhos // 2
-    code = values[base:base + t.n_code_rhos * samples].reshape(t.n_code_rhos, samples)
-    q = np.stack([(code[g * per:(g + 1) * per].mean(axis=0) - mid) / max(contrast, 1e-6) for g in range(2)])
-    d = np.abs(np.roll(q, -1, axis=1) - q).sum(axis=0)
-    pc, ps = float((d * t.edge_cos).sum()), float((d * t.edge_sin).sum())
-    phase = math.atan2(ps, pc) / n_bits
-    strength = math.hypot(pc, ps)
     partial = np.empty((t.chunks.shape[0], 1 << mm.CHUNK_CELLS))
     r3, c1, c2 = mm.read_blurred(np.ascontiguousarray(q), phase, t.blur_kernels, t.blur_inv_energy, t.chunks, partial)
     code_contrast = mm.code_spread(np.ascontiguousarray(q)) * max(contrast, 1e-6)
@@ -96,18 +101,7 @@ def arena_runner_up(gray, calib, xy, settings, arena_codes, true_code):
     rows = np.concatenate([np.arange(c * n_bits, (c + 1) * n_bits) for c in arena_codes])
     chunks = np.ascontiguousarray(t.chunks[:, rows])
     values = _sampled_pattern(gray, calib, xy, t)
-    ring_len = t.ring_len
-    levels = [np.median(values[r * ring_len:(r + 1) * ring_len]) for r in range(t.n_rings)]
-    white, black = levels[0], levels[2]
-    contrast = white - black
-    mid = 0.5 * (white + black)
-    base = t.n_rings * ring_len
-    samples = len(t.edge_cos)
-    per = t.n_code_rhos // 2
-    code = values[base:base + t.n_code_rhos * samples].reshape(t.n_code_rhos, samples)
-    q = np.stack([(code[g * per:(g + 1) * per].mean(axis=0) - mid) / max(contrast, 1e-6) for g in range(2)])
-    d = np.abs(np.roll(q, -1, axis=1) - q).sum(axis=0)
-    phase = math.atan2(float((d * t.edge_sin).sum()), float((d * t.edge_cos).sum())) / n_bits
+    _, _, q, phase, _ = _code_rings(values, t)
     inv = np.ascontiguousarray(t.blur_inv_energy[:, arena_codes])
     partial = np.empty((t.chunks.shape[0], 1 << mm.CHUNK_CELLS))
     r, c1, c2 = mm.read_blurred(np.ascontiguousarray(q), phase, t.blur_kernels, inv, chunks, partial)
