@@ -218,8 +218,11 @@ class EmulatedFeed(RenderWorkerFeed):
     known then), while the loop's thread localises and controls the frames before it; the frame
     is collected when it is processed, about the camera latency later. Frames are rendered one
     at a time in frame order, and the render depends only on the poses and the frame index, so
-    the run is the same with and without the worker. While the worker runs, the interpreter's
-    thread switch interval is lowered to :data:`RENDER_SWITCH_INTERVAL` (restored on close).
+    the run is the same with and without the worker. The worker is the render server
+    (:class:`~testbed.camera.render_server.RenderServer`, a compiled loop that never takes the
+    GIL) where it can draw the frames, else a :class:`RenderWorker`; while a RenderWorker runs,
+    the interpreter's thread switch interval is lowered to :data:`RENDER_SWITCH_INTERVAL`
+    (restored on close).
     """
 
     def __init__(self, scenario, clock, robots, vision, timing: CameraTiming, render_thread: bool = False) -> None:
