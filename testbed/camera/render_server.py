@@ -63,8 +63,8 @@ SPIN_NS = 2_000_000
 POSTED, SLEEPING, STOP = range(3)
 
 # Job row (int64): what the loop's thread fills before it hands a frame over.
-_J_INDEX, _J_OUT, _J_POOL, _J_CARDS, _J_WHOLE, _J_VALID, _J_RESUME, _J_OFFSET, _J_RESTORES = range(9)
-_J_FIELDS = 9
+_J_OUT, _J_POOL, _J_CARDS, _J_WHOLE, _J_VALID, _J_RESUME, _J_OFFSET, _J_RESTORES = range(8)
+_J_FIELDS = 8
 # Result row (int64).
 _R_STATUS, _R_RECTS, _R_T0, _R_T1 = range(4)
 _R_FIELDS = 4
@@ -562,7 +562,6 @@ class RenderServer:
             return
         row = self._free.pop()
         values = self._jobs[row]
-        values[_J_INDEX] = k
         values[_J_OUT] = self._frame_address(out)
         values[_J_POOL] = self._address(pool)
         values[_J_CARDS] = self._address(cards)
