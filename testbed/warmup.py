@@ -48,7 +48,9 @@ def _render(scenario) -> None:
         vision.render(vision.take_exposure(k), start, end)
     from testbed.camera.render_server import RenderServer
 
-    server = RenderServer.for_vision(vision)  # the compiled loop that renders a run's frames
+    # the compiled loop that renders a run's frames (its measurements' arguments stand-ins of the
+    # same kinds: the localiser's part compiles the kernel they are for)
+    server = RenderServer.for_vision(vision, measure=False)
     if server is not None and len(kept) == 3:
         try:
             server.submit(vision.render, vision.take_exposure(kept[2]), start, moved).result()

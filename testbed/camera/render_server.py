@@ -25,6 +25,16 @@ until the server is idle, are drawn by the loop's thread through the renderer's 
 is why a frame's pixels depend only on its poses and index (:class:`~testbed.loop.feeds.RenderWorker`
 relies on the same).
 
+The server also measures a frame's tracked markers, when the loop's thread asks for it ahead
+(:meth:`RenderServer.measure`): the localiser's compiled per-marker kernel
+(:func:`testbed.vision.marker_measurement.measure_markers`) on the frame it drew, with the
+tracking windows the localiser will use for it. It calls the very kernel the loop's thread
+would call, through its address (:func:`_measure_at`), so its results are those of the
+localiser's own call bit for bit, and nothing of it is compiled a second time into the server.
+The loop's thread asks as soon as the frame before it has been located (the frames are drawn
+about the camera latency earlier), and the localiser uses the result only if nothing it
+depends on has changed since (:meth:`~testbed.vision.localiser.Localiser.locate`).
+
 The server runs on Linux only (it calls the C library's ``read``, ``clock_gettime`` and
 ``sched_yield`` by name); elsewhere :meth:`RenderServer.for_vision` gives None and the frames go
 to the Python worker thread.
@@ -59,8 +69,9 @@ MAX_RECTS = PARALLEL_MIN_ROBOTS
 #: It yields the processor meanwhile to any other thread ready to run.
 SPIN_NS = 2_000_000
 # The control words (int64): frames posted by the loop's thread, whether the server sleeps (on
-# the wake pipe), whether it must stop.
-POSTED, SLEEPING, STOP = range(3)
+# the wake pipe), whether it must stop, measurements posted and measurements done.
+POSTED, SLEEPING, STOP, MEASURE_POSTED, MEASURE_DONE = range(5)
+_CONTROL_WORDS = 5
 
 # Job row (int64): what the loop's thread fills before it hands a frame over.
 _J_OUT, _J_POOL, _J_CARDS, _J_WHOLE, _J_VALID, _J_RESUME, _J_OFFSET, _J_RESTORES = range(8)
@@ -71,6 +82,37 @@ _R_FIELDS = 4
 #: Result statuses: drawn; not drawn (the renderer's own path must draw it); skipped (not looked
 #: at, as every frame after one not drawn until a job marked resume).
 DRAWN, NOT_DRAWN, SKIPPED = 1, 2, 3
+
+#: Tracked markers one measurement holds at most (a frame's robots, and a few more).
+MAX_MEASURED = 32
+# The measurement's integers (int64): the kernel's address, the job row and count of the frame
+# it measures, its markers, the edge fit's rays, the code's bit errors allowed, the wide first
+# windows, its status, its start and end (ns).
+_M_ADDRESS, _M_ROW, _M_SEQUENCE, _M_COUNT, _M_RAYS, _M_BITS, _M_WIDE, _M_STATUS, _M_T0, _M_T1 = range(10)
+_M_FIELDS = 10
+# Its floats: the edge fit's least step, the least contrast, the least code margin.
+_MF_STEP, _MF_CONTRAST, _MF_MARGIN = range(3)
+#: Measurement statuses: measured; not measured (its frame was not drawn here).
+MEASURED, NOT_MEASURED = 1, 2
+
+_F8 = np.float64
+_I8 = np.int64
+#: The kinds (dtype, dimensions; 0 for a number) of the unchanging arguments of
+#: :func:`~testbed.vision.marker_measurement.measure_markers`, as
+#: :meth:`~testbed.vision.marker_measurement.PlaneMeasurer._fixed_arguments` gives them: the
+#: calibration's, the pattern tables', and those after the least code margin. The server is
+#: compiled for these (its arrays typed read-only), whatever arrays a run has; a run whose
+#: arguments differ in kind measures on the loop's thread.
+MEASURE_CALIBRATION = ((_F8, 2), (_F8, 1), (_F8, 2), (_F8, 2), (_F8, 2))
+MEASURE_TABLES = ((_F8, 2), (_I8, 0), (_I8, 0), (_I8, 0), (_F8, 1), (_F8, 1), (_F8, 1), (_F8, 2), (_I8, 2),
+                  (_I8, 1), (_I8, 1))
+MEASURE_TAIL = ((_F8, 1), (_F8, 1), (_F8, 0), (_I8, 2), (_I8, 2), (_I8, 2), (_F8, 4), (_F8, 2), (_I8, 1),
+                (_I8, 2), (_F8, 2))
+#: What :func:`~testbed.vision.marker_measurement.measure_markers` returns.
+MEASURE_RESULT = types.Tuple((types.Array(types.boolean, 1, "C"), types.Array(types.int64, 1, "C"),
+                              types.Array(types.int64, 1, "C"), types.Array(types.float64, 2, "C"),
+                              types.Array(types.float64, 1, "C"), types.Array(types.float64, 2, "C"),
+                              types.Array(types.float64, 2, "C")))
 
 
 def _syscall_codegen(name):
@@ -136,12 +178,31 @@ def _sched_yield(typingctx):
 
 
 @njit(cache=True)
-def publish(control, posted):
-    """``control[POSTED] = posted`` and then whether the server sleeps (``control[SLEEPING]``),
-    both sequentially consistent: a server that is going to sleep either sees the new job or is
-    seen sleeping (and is woken)."""
-    _atomic_store(control.ctypes.data + 8 * POSTED, posted)
+def publish(control, index, posted):
+    """``control[index] = posted`` (a count of jobs posted) and then whether the server sleeps
+    (``control[SLEEPING]``), both sequentially consistent: a server that is going to sleep either
+    sees the new job or is seen sleeping (and is woken)."""
+    _atomic_store(control.ctypes.data + 8 * index, posted)
     return _atomic_load(control.ctypes.data + 8 * SLEEPING)
+
+
+@intrinsic
+def _measure_at(typingctx, address, arguments):
+    """The compiled :func:`~testbed.vision.marker_measurement.measure_markers` at ``address``
+    called with the tuple ``arguments`` (:data:`MEASURE_RESULT`). The address is given when the
+    server runs, so a cached server holds none, and the kernel is not compiled again into it. The
+    arguments' kinds must be those the kernel at the address was compiled for (read-only arrays
+    pass as the same structure as writable ones): :func:`measure_address` checks them."""
+    def codegen(context, builder, signature, args):
+        argument_types = signature.args[1].types
+        function_type = context.call_conv.get_function_type(MEASURE_RESULT, argument_types)
+        function = builder.inttoptr(args[0], function_type.as_pointer())
+        values = [builder.extract_value(args[1], i) for i in range(len(argument_types))]
+        status, result = context.call_conv.call_function(builder, function, MEASURE_RESULT, argument_types, values)
+        with cgutils.if_unlikely(builder, status.is_error):
+            context.call_conv.return_status_propagate(builder, status)
+        return result
+    return MEASURE_RESULT(address, arguments), codegen
 
 
 @njit(cache=True)
@@ -256,12 +317,46 @@ def painter_order_of(camera_centre, robots_xy, lo, hi):
 
 
 @njit(cache=True, nogil=True)
+def _measure(gray, ints, floats, inputs, outputs, calibration, tables, tail):
+    """One measurement: :func:`~testbed.vision.marker_measurement.measure_markers` at
+    ``ints[_M_ADDRESS]`` on ``gray`` for the ``ints[_M_COUNT]`` windows of ``inputs`` (centres
+    (K, 2), shapes (K, 3), from_centre (K,), expected IDs (K,)), its results into ``outputs``
+    (use, kind, ids, poses, confidence, pixels, shapes; K rows each)."""
+    count = ints[_M_COUNT]
+    centres_in, shapes_in, from_in, expected_in = inputs
+    centres = np.empty((count, 2))
+    shapes = np.empty((count, 3))
+    from_centre = np.empty(count, dtype=np.bool_)
+    expected = np.empty(count, dtype=np.int64)
+    for i in range(count):
+        centres[i, 0], centres[i, 1] = centres_in[i, 0], centres_in[i, 1]
+        shapes[i, 0], shapes[i, 1], shapes[i, 2] = shapes_in[i, 0], shapes_in[i, 1], shapes_in[i, 2]
+        from_centre[i] = from_in[i]
+        expected[i] = expected_in[i]
+    head = (gray, centres, shapes, from_centre, ints[_M_WIDE] != 0, expected, ints[_M_RAYS], floats[_MF_STEP])
+    settings = (floats[_MF_CONTRAST], ints[_M_BITS], floats[_MF_MARGIN])
+    use, kind, ids, found_poses, confidence, pixels, found_shapes = _measure_at(
+        ints[_M_ADDRESS], head + calibration + tables + settings + tail)
+    use_out, kind_out, ids_out, poses_out, confidence_out, pixels_out, shapes_out = outputs
+    for i in range(count):
+        use_out[i] = use[i]
+        kind_out[i] = kind[i]
+        ids_out[i] = ids[i]
+        confidence_out[i] = confidence[i]
+        for q in range(3):
+            poses_out[i, q] = found_poses[i, q]
+            shapes_out[i, q] = found_shapes[i, q]
+        pixels_out[i, 0], pixels_out[i, 1] = pixels[i, 0], pixels[i, 1]
+
+
+@njit(cache=True, nogil=True)
 def serve(wake_fd, control, queue, done, jobs, restores, poses, results, result_rects, n, height, row_length,
           card_bytes, card_rects, card_offsets, work, background, side, gain_white, textures, reaches, slots,
           list_order, ids, half_sizes, camera_matrix, distortion, rotation, tvec, circle, marker_height, top_height,
           texel, margin, width, height_px, motion_blur, radius_px, taps, last_start, last_end, last_ids, capacity,
           alpha_store, colour_store, unit, variance_read, variance_shot, output_lut, max_subposes, subrows,
-          camera_centre, spin_ns):
+          camera_centre, spin_ns, measure_calibration, measure_tables, measure_tail, measure_ints, measure_floats,
+          measure_inputs, measure_outputs):
     """Serve frames until ``control[STOP]`` (returns the number of frames drawn) or a closed
     wake pipe (-1).
 
@@ -285,6 +380,12 @@ def serve(wake_fd, control, queue, done, jobs, restores, poses, results, result_
     standing where they stood reused. Once a frame is not drawn (its patches need a larger layer
     store than ``capacity``), every later frame is skipped until a job marked resume: the
     renderer's own path draws them, on the loop's thread, while this waits.
+
+    The m-th measurement posted (``control[MEASURE_POSTED]`` >= m) is taken before the next
+    frame once its frame (the ``measure_ints[_M_SEQUENCE]``-th posted) is drawn: :func:`_measure`
+    with the unchanging arguments ``measure_calibration``, ``measure_tables`` and
+    ``measure_tail``; then ``measure_ints[_M_STATUS]`` and ``control[MEASURE_DONE] = m``. A
+    frame not drawn here is not measured (:data:`NOT_MEASURED`).
     """
     buffer = np.zeros(64, dtype=np.uint8)
     timespec = np.zeros(2, dtype=np.int64)
@@ -294,8 +395,24 @@ def serve(wake_fd, control, queue, done, jobs, restores, poses, results, result_
     drawn_count = 0
     taken = 0
     rows = queue.shape[0]
+    measured = 0
     idle_since = _monotonic_ns(timespec)
     while True:
+        if _atomic_load(words + 8 * MEASURE_POSTED) > measured and taken >= measure_ints[_M_SEQUENCE]:
+            measured += 1
+            measure_ints[_M_T0] = _monotonic_ns(timespec)
+            row = measure_ints[_M_ROW]
+            if results[row, _R_STATUS] == DRAWN and done[row] == measure_ints[_M_SEQUENCE]:
+                gray = carray(_bytes_at(jobs[row, _J_OUT]), (height, row_length))
+                _measure(gray, measure_ints, measure_floats, measure_inputs, measure_outputs, measure_calibration,
+                         measure_tables, measure_tail)
+                measure_ints[_M_STATUS] = MEASURED
+            else:
+                measure_ints[_M_STATUS] = NOT_MEASURED
+            idle_since = _monotonic_ns(timespec)
+            measure_ints[_M_T1] = idle_since
+            _atomic_store(words + 8 * MEASURE_DONE, measured)
+            continue
         if _atomic_load(words + 8 * POSTED) <= taken:
             if _atomic_load(words + 8 * STOP) != 0:
                 return drawn_count
@@ -303,7 +420,8 @@ def serve(wake_fd, control, queue, done, jobs, restores, poses, results, result_
                 _sched_yield()
                 continue
             _atomic_store(words + 8 * SLEEPING, 1)
-            if _atomic_load(words + 8 * POSTED) <= taken and _atomic_load(words + 8 * STOP) == 0:
+            if (_atomic_load(words + 8 * POSTED) <= taken and _atomic_load(words + 8 * MEASURE_POSTED) <= measured
+                    and _atomic_load(words + 8 * STOP) == 0):
                 if _read(wake_fd, buffer.ctypes.data, 64) <= 0:
                     return -1
             _atomic_store(words + 8 * SLEEPING, 0)
@@ -392,11 +510,84 @@ class ServerError(RuntimeError):
     """The render server's compiled loop raised: the frames it had are lost."""
 
 
+class Measurement:
+    """A frame's tracked markers measured by the server: ``request`` (the
+    :class:`~testbed.vision.localiser.TrackingRequest` it answers), ``arrays`` (what
+    :func:`~testbed.vision.marker_measurement.measure_markers` returned, K rows each) and
+    ``seconds`` (its processor time)."""
+
+    __slots__ = ("request", "arrays", "seconds")
+
+    def __init__(self, request, arrays: tuple, seconds: float) -> None:
+        self.request, self.arrays, self.seconds = request, arrays, seconds
+
+
+def _stand_in(kind):
+    dtype, ndim = kind
+    if ndim == 0:
+        return dtype(0).item()
+    array = np.zeros((0,) * ndim, dtype=dtype)
+    array.flags.writeable = False
+    return array
+
+
+def served_arguments(fixed: tuple) -> tuple | None:
+    """A measurer's unchanging arguments (calibration, tables, tail) as the server is compiled for
+    them: arrays as read-only views, numbers as Python numbers; None if any is not of its kind."""
+    served = []
+    for values, spec in zip(fixed, (MEASURE_CALIBRATION, MEASURE_TABLES, MEASURE_TAIL)):
+        if len(values) != len(spec):
+            return None
+        part = []
+        for value, (dtype, ndim) in zip(values, spec):
+            if ndim == 0:
+                if isinstance(value, np.ndarray) or not np.isscalar(value):
+                    return None
+                part.append(int(value) if dtype is _I8 else float(value))
+                continue
+            if (not isinstance(value, np.ndarray) or value.dtype != dtype or value.ndim != ndim
+                    or not value.flags.c_contiguous):
+                return None
+            view = value.view()
+            view.flags.writeable = False
+            part.append(view)
+        served.append(tuple(part))
+    return tuple(served)
+
+
+def measure_address(measurer, served: tuple) -> int:
+    """The address of the compiled :func:`~testbed.vision.marker_measurement.measure_markers` that
+    ``measurer`` calls when tracking (arguments of the kinds it passes), or -1 if it has not been
+    compiled or loaded yet or takes arguments that the server's call would not pass as it does."""
+    from numba import typeof
+
+    from testbed.vision.marker_measurement import measure_markers
+
+    calibration, tables_arguments, tail = measurer._fixed_arguments()
+    head = (typeof(np.zeros((1, 1), np.uint8)), typeof(np.zeros((1, 2))), typeof(np.zeros((1, 3))),
+            typeof(np.zeros(1, np.bool_)), types.boolean, typeof(np.zeros(1, np.int64)), types.int64,
+            types.float64)
+    settings = (types.float64, types.int64, types.float64)
+    own = (head + tuple(typeof(v) for v in calibration) + tuple(typeof(v) for v in tables_arguments) + settings
+           + tuple(typeof(v) for v in tail))
+    served_types = (head + tuple(typeof(v) for v in served[0]) + tuple(typeof(v) for v in served[1]) + settings
+                    + tuple(typeof(v) for v in served[2]))
+    compiled = measure_markers.overloads.get(own)
+    if compiled is None or compiled.signature.return_type != MEASURE_RESULT or len(own) != len(served_types):
+        return -1
+    for a, b in zip(own, served_types):
+        same = (a.dtype == b.dtype and a.ndim == b.ndim and a.layout == b.layout if isinstance(a, types.Array)
+                and isinstance(b, types.Array) else a == b)
+        if not same:
+            return -1
+    return int(compiled.library.get_pointer_to_function(compiled.fndesc.llvm_func_name))
+
+
 class _Job:
     """A frame handed to a :class:`RenderServer`; ``result()`` gives ``(Frame, seconds)``."""
 
     __slots__ = ("server", "call", "exposure", "poses_start", "poses_end", "row", "sequence", "out", "kept", "slot",
-                 "restore", "keep", "value", "error", "collected")
+                 "restore", "keep", "value", "error", "collected", "measure_request")
 
     def __init__(self, server, call, exposure, poses_start, poses_end) -> None:
         self.server = server
@@ -411,6 +602,7 @@ class _Job:
         self.value = None
         self.error: BaseException | None = None
         self.collected = False
+        self.measure_request = None
 
     def done(self) -> bool:
         return self.collected or self.row < 0 or self.server._is_finished(self)
@@ -441,7 +633,7 @@ class RenderServer:
     output, crowded frames, a renderer without the compiled frame).
     """
 
-    def __init__(self, vision) -> None:
+    def __init__(self, vision, measure: bool = True) -> None:
         self.vision = vision
         self.renderer = vision.camera.renderer
         self.ids = np.asarray(vision.marker_ids, dtype=np.int64).reshape(-1)
@@ -450,7 +642,7 @@ class RenderServer:
         r = self.renderer
         self._shape = ((r.camera.height, r.camera.width) if r.channels == 1
                        else (r.camera.height, r.camera.width, r.channels))
-        self._control = np.zeros(3, dtype=np.int64)
+        self._control = np.zeros(_CONTROL_WORDS, dtype=np.int64)
         self._queue = np.zeros(JOB_ROWS, dtype=np.int64)
         self._done = np.zeros(JOB_ROWS, dtype=np.int64)
         self._jobs = np.zeros((JOB_ROWS, _J_FIELDS), dtype=np.int64)
@@ -473,9 +665,27 @@ class RenderServer:
         self._closed = False
         #: Frames drawn by the asking thread (the server could not take them).
         self.taken_back = 0
+        # The measurements (see measure()): the localiser whose tracked markers are measured,
+        # its measurer and the kernel's address (0: not known yet, -1: none for it), the
+        # buffers the server reads and writes, and the job whose frame is being measured.
+        self._localiser = getattr(vision, "localiser", None) if measure else None
+        self._measurer = None
+        self._measure_address = 0
+        self._measure_fixed: tuple | None = None
+        self._measure_ints = np.zeros(_M_FIELDS, dtype=np.int64)
+        self._measure_floats = np.zeros(3)
+        self._measure_inputs = (np.zeros((MAX_MEASURED, 2)), np.zeros((MAX_MEASURED, 3)),
+                                np.zeros(MAX_MEASURED, dtype=np.bool_), np.zeros(MAX_MEASURED, dtype=np.int64))
+        self._measure_outputs = (np.zeros(MAX_MEASURED, dtype=np.bool_), np.zeros(MAX_MEASURED, dtype=np.int64),
+                                 np.zeros(MAX_MEASURED, dtype=np.int64), np.zeros((MAX_MEASURED, 3)),
+                                 np.zeros(MAX_MEASURED), np.zeros((MAX_MEASURED, 2)), np.zeros((MAX_MEASURED, 3)))
+        self._measures_posted = 0
+        self._measuring: _Job | None = None
+        #: Measurements the server made (:meth:`measure`).
+        self.measured_here = 0
 
     @classmethod
-    def for_vision(cls, vision) -> "RenderServer | None":
+    def for_vision(cls, vision, measure: bool = True) -> "RenderServer | None":
         camera = getattr(vision, "camera", None)
         renderer = getattr(camera, "renderer", None)
         ids = getattr(vision, "marker_ids", None)
@@ -486,7 +696,7 @@ class RenderServer:
         n = len(ids)
         if not (0 < n < PARALLEL_MIN_ROBOTS) or renderer.effects.jpeg_quality > 0 or not renderer.recycle_frames:
             return None
-        return cls(vision)
+        return cls(vision, measure)
 
     # -- the loop's side ----------------------------------------------------------------------
 
@@ -581,8 +791,87 @@ class RenderServer:
         self._outstanding[row] = job  # (before the post: the job holds the frames the server draws into)
         self._queue[self._posted % JOB_ROWS] = row
         self._posted += 1
-        if publish(self._control, self._posted):
+        if publish(self._control, POSTED, self._posted):
             self._wake_up()
+
+    # -- measurements -------------------------------------------------------------------------
+
+    def measure(self, job: _Job, request) -> bool:
+        """Have the server measure ``job``'s frame for ``request`` (a
+        :class:`~testbed.vision.localiser.TrackingRequest`) once it has drawn it; the result is
+        taken with :meth:`measured`. One measurement at a time. Returns whether it was posted:
+        not when the server does not hold the frame, measures for another calibration, or the
+        kernel for these arguments is not compiled yet (the localiser then measures itself)."""
+        if (self._measuring is not None or job.row < 0 or job.collected or self._failure is not None
+                or self._closed or self._thread is None or request.measurer is not self._measurer):
+            return False
+        count = len(request.centres)
+        if not 0 < count <= MAX_MEASURED:
+            return False
+        if self._measure_address == 0:
+            self._measure_address = measure_address(self._measurer, self._measure_fixed)
+        if self._measure_address < 0:
+            return False
+        ints, floats = self._measure_ints, self._measure_floats
+        centres, shapes, from_centre, expected = self._measure_inputs
+        centres[:count] = request.centres
+        shapes[:count] = request.shapes
+        from_centre[:count] = False
+        expected[:count] = request.expected_ids
+        settings = request.settings
+        ints[_M_ADDRESS] = self._measure_address
+        ints[_M_ROW], ints[_M_SEQUENCE], ints[_M_COUNT] = job.row, job.sequence, count
+        ints[_M_RAYS], ints[_M_BITS], ints[_M_WIDE] = int(settings.rays), int(settings.max_bit_errors), 1
+        ints[_M_STATUS] = 0
+        floats[_MF_STEP] = 0.5 * float(settings.min_contrast)
+        floats[_MF_CONTRAST] = float(settings.min_contrast)
+        floats[_MF_MARGIN] = float(settings.min_code_margin)
+        self._measuring = job
+        job.measure_request = request
+        self._measures_posted += 1
+        if publish(self._control, MEASURE_POSTED, self._measures_posted):
+            self._wake_up()
+        return True
+
+    def measured(self, job: _Job):
+        """The measurement of ``job``'s frame (a :class:`Measurement`), or None if none was
+        posted for it or its frame was not drawn by the server."""
+        if self._measuring is not job:
+            return None
+        self._measuring = None
+        self._wait_measured()
+        ints = self._measure_ints
+        if ints[_M_STATUS] != MEASURED:
+            return None
+        count = int(ints[_M_COUNT])
+        self.measured_here += 1
+        request, job.measure_request = job.measure_request, None
+        return Measurement(request, tuple(a[:count].copy() for a in self._measure_outputs),
+                           (ints[_M_T1] - ints[_M_T0]) * 1e-9)
+
+    def _wait_measured(self) -> None:
+        while load_at(self._control, MEASURE_DONE) != self._measures_posted:
+            if self._failure is not None or self._thread is None or not self._thread.is_alive():
+                raise ServerError(f"the render server stopped before its measurement: {self._failure!r}") \
+                    from self._failure
+            os.sched_yield()
+
+    def _measure_arguments(self) -> tuple:
+        """The unchanging arguments the server is started with: the localiser's measurer's, typed
+        as :data:`MEASURE_CALIBRATION`, :data:`MEASURE_TABLES` and :data:`MEASURE_TAIL` (read-only
+        arrays), or stand-ins of those kinds when it has none (no measurements then)."""
+        self._measurer = None
+        self._measure_address = -1
+        plane_measurer = getattr(self._localiser, "plane_measurer", None)
+        # (a frame of one channel is the image the localiser reads: its own array)
+        gray = self.renderer.channels == 1 and self.renderer._out_shape[1] == self.renderer.camera.width
+        measurer = plane_measurer() if plane_measurer is not None and gray else None
+        fixed = None if measurer is None else served_arguments(measurer._fixed_arguments())
+        if fixed is None:
+            return tuple(tuple(_stand_in(kind) for kind in spec)
+                         for spec in (MEASURE_CALIBRATION, MEASURE_TABLES, MEASURE_TAIL))
+        self._measurer, self._measure_fixed, self._measure_address = measurer, fixed, 0
+        return fixed
 
     def _prepare_renderer(self) -> None:
         """What :meth:`Renderer.render_with_markers` sets up before the first compiled frame."""
@@ -613,11 +902,16 @@ class RenderServer:
                 r.effects.motion_blur, r.scene.body.radius / r._texel, r._blur_taps, r._last_start, r._last_end,
                 r._last_ids_array, r._layer_capacity, r._layer_alpha, r._layer_colour, unit, variance_read,
                 variance_shot, r._output_lut, MAX_SUBPOSES, SUBROWS,
-                np.asarray(r._camera_centre, dtype=float).reshape(-1), SPIN_NS)
-        # The server counts the frames it takes from zero.
+                np.asarray(r._camera_centre, dtype=float).reshape(-1), SPIN_NS, *self._measure_arguments(),
+                self._measure_ints, self._measure_floats, self._measure_inputs, self._measure_outputs)
+        # The server counts the frames it takes, and its measurements, from zero.
         self._posted = 0
         store_at(self._control, POSTED, 0)
         self._done[:] = 0
+        self._measures_posted = 0
+        store_at(self._control, MEASURE_POSTED, 0)
+        store_at(self._control, MEASURE_DONE, 0)
+        self._measuring = None
         self._arrays = arrays
         self._resume = True
         self._thread = threading.Thread(target=self._serve, args=args, name="render-server", daemon=True)
@@ -656,6 +950,8 @@ class RenderServer:
     def _wait_idle(self) -> None:
         for job in list(self._outstanding.values()):
             self._wait_for(job)
+        if self._thread is not None:
+            self._wait_measured()
 
     def _collect(self, job: _Job):
         if job.row < 0:

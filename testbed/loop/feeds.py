@@ -240,6 +240,8 @@ class EmulatedFeed(RenderWorkerFeed):
 
             server = RenderServer.for_vision(vision)
         self._init_render_worker(enabled, server)
+        # (the server measures the next frame's tracked markers ahead: RenderServer.measure)
+        self._measures = server is not None and hasattr(vision, "tracking_request")
 
     def start(self, loop) -> None:
         self.loop = loop
@@ -287,9 +289,19 @@ class EmulatedFeed(RenderWorkerFeed):
         rendering = self._rendering.pop(k, None)
         if rendering is not None:
             frame, seconds = rendering.result()
-            loop.timer.add("render_wait", time.perf_counter() - tick)
             loop.timer.add("render", seconds)
-            obs = self.vision.locate(frame, loop.timer)
+            measured = self._worker.measured(rendering) if self._measures else None
+            loop.timer.add("render_wait", time.perf_counter() - tick)
+            if measured is not None:
+                loop.timer.add("measure", measured.seconds)
+            obs = (self.vision.locate(frame, loop.timer) if measured is None
+                   else self.vision.locate(frame, loop.timer, measured))
+            if self._measures and self._rendering:
+                # The next frame's tracked markers are measured by the server while this thread
+                # controls this frame's robots (the next frame was drawn a camera latency ago).
+                request = self.vision.tracking_request()
+                if request is not None:
+                    self._worker.measure(next(iter(self._rendering.values())), request)
         else:
             obs = self.vision.observe(k, t_exposure, poses_start, poses_end, loop.timer)
         loop.timer.add("vision_total", time.perf_counter() - tick)

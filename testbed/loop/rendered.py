@@ -141,15 +141,22 @@ class RenderedVision:
         frame, _ = self.camera.capture(exposure, poses_start, poses_end, self.marker_ids, truth=False)
         return frame, time.perf_counter() - tick
 
-    def locate(self, frame, timer=None):
-        """Observation from a rendered frame."""
+    def locate(self, frame, timer=None, measured=None):
+        """Observation from a rendered frame (``measured``: its tracked markers measured ahead, see
+        :meth:`testbed.vision.localiser.Localiser.locate`)."""
         tick = time.perf_counter()
-        detections = self.localiser.locate(frame)
+        detections = self.localiser.locate(frame) if measured is None else self.localiser.locate(frame, measured)
         observation = rows_from_detections(detections, self.marker_ids, image=frame.image)
         self._retry.after(self.localiser, detections, observation)
         if timer is not None:
             timer.add("locate", time.perf_counter() - tick)
         return observation
+
+    def tracking_request(self):
+        """What the next frame's localisation will measure if it tracks, or None
+        (:meth:`testbed.vision.localiser.Localiser.tracking_request`)."""
+        request = getattr(self.localiser, "tracking_request", None)
+        return request() if request is not None else None
 
     def observe(self, k: int, t_exposure: float, poses_start: np.ndarray, poses_end: np.ndarray, timer=None):
         frame, seconds = self.render(self.take_exposure(k), poses_start, poses_end)

@@ -449,7 +449,7 @@ class ClosedLoop:
                 self.timer.frames = max(self.summary.frames, self.summary.control_steps, 1)
                 self.summary.stages_ms = self.timer.per_frame_ms()
                 if getattr(self.feed, "overlapped", False):
-                    self.summary.overlapped = ["render"]
+                    self.summary.overlapped = ["render"] + (["measure"] if "measure" in self.timer.totals else [])
                 self.log.close()
             finally:
                 # The render worker and the interpreter's switch interval go back however this ends.

@@ -324,9 +324,29 @@ class Localiser:
         landmarks already read; e.g. when a marker that should be in view was not reported."""
         self._full_search_requested = True
 
+    def tracking_request(self) -> "TrackingRequest | None":
+        """What the next :meth:`locate` will measure if it tracks (a :class:`TrackingRequest`), so
+        that another thread can measure it ahead (:meth:`locate`'s ``measured``); None if the
+        next frame will be searched in full, or measured otherwise than by the compiled kernel."""
+        tracks = self._tracks
+        if (not self.tracking or not len(tracks) or self._frames % self.full_search_interval == 0
+                or self._full_search_requested or not self.bias_correction or self.calibration is None
+                or not self.calibration.has_floor):
+            return None
+        return TrackingRequest(tracks, self._settings, self.plane_measurer(),
+                               _f64(tracks.centres + tracks.velocities, 2), _f64(tracks.shapes, 3),
+                               np.ascontiguousarray(tracks.ids, dtype=np.int64))
+
     # ------------------------------------------------------------------ main entry
-    def locate(self, frame) -> Detections:
-        """Detections of one frame: an object with ``image`` (and ``t_exposure``, ``index``) or an image array."""
+    def locate(self, frame, measured=None) -> Detections:
+        """Detections of one frame: an object with ``image`` (and ``t_exposure``, ``index``) or an image array.
+
+        ``measured``: this frame's tracked markers measured ahead, on another thread, for a
+        :meth:`tracking_request` (an object with ``request`` and ``arrays``, what the compiled
+        kernel returned for it). It is used only if this frame is tracked and nothing the
+        measurement depends on has changed since the request (the tracks, the light's settings,
+        the calibration); otherwise the frame is measured here as always.
+        """
         image = getattr(frame, "image", frame)
         t_exposure = float(getattr(frame, "t_exposure", float("nan")))
         index = int(getattr(frame, "index", -1))
@@ -347,7 +367,12 @@ class Localiser:
             centres = tracks.centres + tracks.velocities
             if calibrated:
                 # (every row found decodes to its own track's ID, so none was lost if all are found)
-                found = self._measure(gray, centres, tracks.shapes, None, True, tracks.ids)
+                request = None if measured is None else measured.request
+                if (request is not None and request.tracks is tracks and request.settings is self._settings
+                        and self.bias_correction and request.measurer is self.plane_measurer()):
+                    found = self._found_of(*measured.arrays)
+                else:
+                    found = self._measure(gray, centres, tracks.shapes, None, True, tracks.ids)
                 lost = len(found.ids) < len(tracks)
             else:
                 found = self._in_pixels(detect_markers(gray, self._settings, centres, tracks.shapes,
@@ -554,21 +579,32 @@ class Localiser:
             edges = detector.refine_edges(gray, centres, shapes, self._settings, from_centre, wide_first=wide,
                                           final_fit=False)
             return self._on_planes(gray, edges, expected_ids)
-        calib = self.calibration
-        z = self.marker_height
         m = len(centres)
         if from_centre is None:
             from_centre = np.zeros(m, bool)
         if expected_ids is None:
             expected_ids = np.full(m, -1, np.int64)
+        return self._found_of(*self.plane_measurer()(gray, centres, shapes, from_centre, wide, expected_ids,
+                                                     self._settings))
+
+    def plane_measurer(self) -> "marker_measurement.PlaneMeasurer | None":
+        """The compiled measurer of the current calibration, marker height and arena (made when
+        any of them changes), or None without a floor calibration."""
+        calib = self.calibration
+        if calib is None or not calib.has_floor:
+            return None
+        z = self.marker_height
         if (self._measurer is None or self._measurer_for[0] is not calib or self._measurer_for[1] != z
                 or self._measurer_for[2] != self.robot_ids):
             self._measurer_for = (calib, z, self.robot_ids)
             self._measurer = marker_measurement.PlaneMeasurer(
                 calib.camera_matrix, calib.distortion, calib.normalised_to_plane(z), calib.plane_to_normalised(z),
                 calib.normalised_to_plane(0.0), self._metres_per_pixel(z), self.robot_ids)
-        use, kind, ids, poses, conf, pixels, shapes = self._measurer(gray, centres, shapes, from_centre, wide,
-                                                                     expected_ids, self._settings)
+        return self._measurer
+
+    @staticmethod
+    def _found_of(use, kind, ids, poses, conf, pixels, shapes) -> "_Found":
+        """The markers of the compiled kernel's result."""
         if use.all():  # (tracking: every window found its marker) the kernel's own arrays
             return _Found(kind, ids, poses, conf, pixels, shapes)
         return _Found(kind[use], ids[use], poses[use], conf[use], pixels[use], shapes[use])
@@ -670,6 +706,25 @@ def _radii_match(radii: np.ndarray, g: markers.MarkerGeometry, inner_only: np.nd
     (marker_measurement.radii_match)."""
     both = (np.abs(radii[:, 0] / g.black_outer - 1) < 0.15) & (np.abs(radii[:, 1] / g.centre - 1) < 0.25)
     return np.where(inner_only, np.abs(radii[:, 1] / g.centre - 1) < 0.15, both)
+
+
+def _f64(values, columns: int) -> np.ndarray:
+    return np.ascontiguousarray(values, dtype=np.float64).reshape(-1, columns)
+
+
+@dataclass(frozen=True, eq=False)
+class TrackingRequest:
+    """The measurement the next tracked frame needs (:meth:`Localiser.tracking_request`): with
+    ``measurer`` (a :class:`~testbed.vision.marker_measurement.PlaneMeasurer`) and ``settings``,
+    the windows at ``centres`` (K, 2) px of outer ellipse ``shapes`` (K, 3), each to read as
+    ``expected_ids`` (K,), wide first windows and no centre start, as for ``tracks``."""
+
+    tracks: "_Tracks"
+    settings: DetectorSettings
+    measurer: object
+    centres: np.ndarray
+    shapes: np.ndarray
+    expected_ids: np.ndarray
 
 
 @dataclass

@@ -206,3 +206,107 @@ def test_poses_that_are_not_finite_get_the_renderers_own_error():
         assert frame.index == kept[2]  # the server takes frames again after it
     finally:
         server.shutdown()
+
+
+def _same_detections(got, expected):
+    for name in ("ids", "poses", "confidence", "pixels", "landmark_ids", "landmark_positions"):
+        np.testing.assert_array_equal(getattr(got, name), getattr(expected, name), err_msg=name)
+    assert got.full_search == expected.full_search
+
+
+def test_server_measurements_are_the_localisers_own_bit_for_bit():
+    # The loop's order: three frames in flight; once a frame is located, the server measures the
+    # next one for the localiser's tracking request. Frame 12's fast robot needs a larger layer
+    # store: that frame (and those drawn with it) are drawn on this thread, and not measured there.
+    scenario, served = _vision()
+    _, inline = _vision()
+    count = 24
+    kept = _frames_kept(served, count)
+    assert kept == _frames_kept(inline, count)
+    poses = _poses(scenario, count)
+    server = RenderServer.for_vision(served)
+    posted = not_measured = all_found = 0
+    try:
+        jobs = [server.submit(served.render, served.take_exposure(k), *poses[i]) for i, k in enumerate(kept[:3])]
+        following = 3
+        while jobs:
+            job = jobs.pop(0)
+            frame, _ = job.result()
+            measured = server.measured(job)
+            not_measured += measured is None
+            got = served.localiser.locate(frame, measured)
+            i = kept.index(frame.index)
+            expected = inline.localiser.locate(inline.render(inline.take_exposure(frame.index), *poses[i])[0])
+            _same_detections(got, expected)
+            all_found += len(got.ids) == 4
+            if following < count:
+                jobs.append(server.submit(served.render, served.take_exposure(kept[following]), *poses[following]))
+                following += 1
+            request = served.localiser.tracking_request()
+            if request is not None and jobs:
+                posted += server.measure(jobs[0], request)
+    finally:
+        server.shutdown()
+    assert server.taken_back >= 1
+    assert posted >= count - 4  # every frame but the first (a full search) and the last
+    assert server.measured_here >= count // 2
+    assert not_measured >= 2 and server.measured_here + not_measured - 1 >= posted
+    assert all_found >= count - 3  # (the fast robot's blurred marker is missed in a frame or two)
+
+
+def test_a_measurement_is_used_only_for_the_request_it_answers():
+    from testbed.vision.localiser import TrackingRequest
+
+    scenario, vision = _vision()
+    kept = _frames_kept(vision, 3)
+    start = initial_poses(scenario)
+    frames = [vision.render(vision.take_exposure(k), start, start)[0] for k in kept]
+    localiser = vision.localiser
+    first = localiser.locate(frames[0])
+    assert first.full_search and len(first.ids) == 4
+    request = localiser.tracking_request()
+    assert isinstance(request, TrackingRequest) and len(request.centres) == 4
+    np.testing.assert_array_equal(request.expected_ids, first.ids)
+    measurer = localiser.plane_measurer()
+    assert request.measurer is measurer
+    own = measurer(frames[1].image, request.centres, request.shapes, np.zeros(4, bool), True,
+                   request.expected_ids, request.settings)
+    moved = tuple(a.copy() for a in own)
+    moved[3][:, 0] += 0.25  # a result no measurement of this frame gives: seen if it is used
+
+    class Measured:
+        def __init__(self, request, arrays):
+            self.request, self.arrays = request, arrays
+
+    used = localiser.locate(frames[1], Measured(request, moved))
+    assert not used.full_search
+    np.testing.assert_array_equal(used.poses[:, 0], own[3][np.argsort(own[2]), 0] + 0.25)
+    # the tracks have moved on since that request: the frame is measured here
+    stale = localiser.locate(frames[2], Measured(request, moved))
+    assert np.abs(stale.poses[:, 0] - used.poses[:, 0]).max() > 0.2
+    # a full search asked for in between: no request, and a measurement is not used
+    localiser.request_full_search()
+    assert localiser.tracking_request() is None
+
+
+def test_measurement_arguments_of_another_kind_are_refused():
+    _, vision = _vision()
+    measurer = vision.localiser.plane_measurer()
+    fixed = measurer._fixed_arguments()
+    served = render_server.served_arguments(fixed)
+    assert served is not None and all(not a.flags.writeable for part in served for a in part
+                                       if isinstance(a, np.ndarray))
+    calibration = list(fixed[0])
+    calibration[1] = calibration[1].astype(np.float32)
+    assert render_server.served_arguments((tuple(calibration),) + fixed[1:]) is None
+    assert render_server.served_arguments((fixed[0][:4],) + fixed[1:]) is None
+    # a kernel not compiled for the measurer's arguments yet: no address (the loop's thread measures)
+    other = render_server.served_arguments(fixed)
+    tables = list(fixed[1])
+    tables[0] = np.asfortranarray(np.tile(tables[0], (1, 3)))[:, :2]  # not C-contiguous: another kernel
+
+    class Other:
+        def _fixed_arguments(self):
+            return (fixed[0], tuple(tables), fixed[2])
+
+    assert render_server.measure_address(Other(), other) == -1

@@ -37,7 +37,9 @@ def test_the_render_worker_leaves_the_same_run_folder(tmp_path, monkeypatch, see
                      render_thread=False)
     worker = emulate(s, tmp_path / "worker", vision="localiser", robots="emulated", figures=False,
                      render_thread=True)
-    assert inline.report["overlapped_stages"] == [] and worker.report["overlapped_stages"] == ["render"]
+    # (the render server also measures the tracked frames' markers, on its thread)
+    assert inline.report["overlapped_stages"] == []
+    assert worker.report["overlapped_stages"] == (["render", "measure"] if server else ["render"])
     assert worker.report["frames_dropped"] > 0 and worker.report["control_steps"] > 30
     files_a, arrays_a, report_a = _folder_contents(tmp_path / "inline")
     files_b, arrays_b, report_b = _folder_contents(tmp_path / "worker")
