@@ -514,7 +514,7 @@ class Measurement:
     """A frame's tracked markers measured by the server: ``request`` (the
     :class:`~testbed.vision.localiser.TrackingRequest` it answers), ``arrays`` (what
     :func:`~testbed.vision.marker_measurement.measure_markers` returned, K rows each) and
-    ``seconds`` (its processor time)."""
+    ``seconds`` (how long the server took, wall time on its thread)."""
 
     __slots__ = ("request", "arrays", "seconds")
 
@@ -580,7 +580,8 @@ def measure_address(measurer, served: tuple) -> int:
                 and isinstance(b, types.Array) else a == b)
         if not same:
             return -1
-    return int(compiled.library.get_pointer_to_function(compiled.fndesc.llvm_func_name))
+    address = int(compiled.library.get_pointer_to_function(compiled.fndesc.llvm_func_name) or 0)
+    return address if address > 0 else -1
 
 
 class _Job:
@@ -670,7 +671,7 @@ class RenderServer:
         # buffers the server reads and writes, and the job whose frame is being measured.
         self._localiser = getattr(vision, "localiser", None) if measure else None
         self._measurer = None
-        self._measure_address = 0
+        self._measure_address: int | None = None
         self._measure_fixed: tuple | None = None
         self._measure_ints = np.zeros(_M_FIELDS, dtype=np.int64)
         self._measure_floats = np.zeros(3)
@@ -803,14 +804,15 @@ class RenderServer:
         not when the server does not hold the frame, measures for another calibration, or the
         kernel for these arguments is not compiled yet (the localiser then measures itself)."""
         if (self._measuring is not None or job.row < 0 or job.collected or self._failure is not None
-                or self._closed or self._thread is None or request.measurer is not self._measurer):
+                or self._closed or self._stopped or self._thread is None or request.measurer is not self._measurer
+                or load_at(self._control, POSTED) < job.sequence):  # (a hand-over cut short)
             return False
         count = len(request.centres)
         if not 0 < count <= MAX_MEASURED:
             return False
-        if self._measure_address == 0:
+        if self._measure_address is None:
             self._measure_address = measure_address(self._measurer, self._measure_fixed)
-        if self._measure_address < 0:
+        if self._measure_address <= 0:
             return False
         ints, floats = self._measure_ints, self._measure_floats
         centres, shapes, from_centre, expected = self._measure_inputs
@@ -818,14 +820,14 @@ class RenderServer:
         shapes[:count] = request.shapes
         from_centre[:count] = False
         expected[:count] = request.expected_ids
-        settings = request.settings
+        rays, min_contrast, max_bit_errors, min_code_margin = request.measured_with
         ints[_M_ADDRESS] = self._measure_address
         ints[_M_ROW], ints[_M_SEQUENCE], ints[_M_COUNT] = job.row, job.sequence, count
-        ints[_M_RAYS], ints[_M_BITS], ints[_M_WIDE] = int(settings.rays), int(settings.max_bit_errors), 1
+        ints[_M_RAYS], ints[_M_BITS], ints[_M_WIDE] = rays, max_bit_errors, 1
         ints[_M_STATUS] = 0
-        floats[_MF_STEP] = 0.5 * float(settings.min_contrast)
-        floats[_MF_CONTRAST] = float(settings.min_contrast)
-        floats[_MF_MARGIN] = float(settings.min_code_margin)
+        floats[_MF_STEP] = 0.5 * min_contrast
+        floats[_MF_CONTRAST] = min_contrast
+        floats[_MF_MARGIN] = min_code_margin
         self._measuring = job
         job.measure_request = request
         self._measures_posted += 1
@@ -838,14 +840,14 @@ class RenderServer:
         posted for it or its frame was not drawn by the server."""
         if self._measuring is not job:
             return None
-        self._measuring = None
         self._wait_measured()
+        self._measuring = None  # (only now: the server has read the inputs)
+        request, job.measure_request = job.measure_request, None
         ints = self._measure_ints
         if ints[_M_STATUS] != MEASURED:
             return None
         count = int(ints[_M_COUNT])
         self.measured_here += 1
-        request, job.measure_request = job.measure_request, None
         return Measurement(request, tuple(a[:count].copy() for a in self._measure_outputs),
                            (ints[_M_T1] - ints[_M_T0]) * 1e-9)
 
@@ -870,7 +872,7 @@ class RenderServer:
         if fixed is None:
             return tuple(tuple(_stand_in(kind) for kind in spec)
                          for spec in (MEASURE_CALIBRATION, MEASURE_TABLES, MEASURE_TAIL))
-        self._measurer, self._measure_fixed, self._measure_address = measurer, fixed, 0
+        self._measurer, self._measure_fixed, self._measure_address = measurer, fixed, None
         return fixed
 
     def _prepare_renderer(self) -> None:
@@ -958,6 +960,8 @@ class RenderServer:
             return self._draw_here(job)
         row = job.row
         self._wait_for(job)
+        if self._measuring is job:  # (the server reads the frame's row and pixels until it is done)
+            self._wait_measured()
         del self._outstanding[row]
         self._free.append(row)
         values = self._results[row]

@@ -333,7 +333,7 @@ class Localiser:
                 or self._full_search_requested or not self.bias_correction or self.calibration is None
                 or not self.calibration.has_floor):
             return None
-        return TrackingRequest(tracks, self._settings, self.plane_measurer(),
+        return TrackingRequest(tracks, self._settings, _measured_with(self._settings), self.plane_measurer(),
                                _f64(tracks.centres + tracks.velocities, 2), _f64(tracks.shapes, 3),
                                np.ascontiguousarray(tracks.ids, dtype=np.int64))
 
@@ -369,7 +369,8 @@ class Localiser:
                 # (every row found decodes to its own track's ID, so none was lost if all are found)
                 request = None if measured is None else measured.request
                 if (request is not None and request.tracks is tracks and request.settings is self._settings
-                        and self.bias_correction and request.measurer is self.plane_measurer()):
+                        and request.measured_with == _measured_with(self._settings) and self.bias_correction
+                        and request.measurer is self.plane_measurer()):
                     found = self._found_of(*measured.arrays)
                 else:
                     found = self._measure(gray, centres, tracks.shapes, None, True, tracks.ids)
@@ -712,15 +713,24 @@ def _f64(values, columns: int) -> np.ndarray:
     return np.ascontiguousarray(values, dtype=np.float64).reshape(-1, columns)
 
 
+def _measured_with(settings: DetectorSettings) -> tuple:
+    """The settings the compiled measurement reads: rays, least contrast, bit errors allowed,
+    least code margin (as :meth:`marker_measurement.PlaneMeasurer.__call__` passes them)."""
+    return (int(settings.rays), float(settings.min_contrast), int(settings.max_bit_errors),
+            float(settings.min_code_margin))
+
+
 @dataclass(frozen=True, eq=False)
 class TrackingRequest:
     """The measurement the next tracked frame needs (:meth:`Localiser.tracking_request`): with
-    ``measurer`` (a :class:`~testbed.vision.marker_measurement.PlaneMeasurer`) and ``settings``,
-    the windows at ``centres`` (K, 2) px of outer ellipse ``shapes`` (K, 3), each to read as
-    ``expected_ids`` (K,), wide first windows and no centre start, as for ``tracks``."""
+    ``measurer`` (a :class:`~testbed.vision.marker_measurement.PlaneMeasurer`) and ``settings``
+    (whose values the measurement reads, ``measured_with``: rays, least contrast, bit errors, code
+    margin), the windows at ``centres`` (K, 2) px of outer ellipse ``shapes`` (K, 3), each to read
+    as ``expected_ids`` (K,), wide first windows and no centre start, as for ``tracks``."""
 
     tracks: "_Tracks"
     settings: DetectorSettings
+    measured_with: tuple
     measurer: object
     centres: np.ndarray
     shapes: np.ndarray

@@ -226,6 +226,15 @@ def test_server_measurements_are_the_localisers_own_bit_for_bit():
     poses = _poses(scenario, count)
     server = RenderServer.for_vision(served)
     posted = not_measured = all_found = 0
+    tracked_here = []  # frames whose tracked markers the localiser measured itself
+    own_measure = served.localiser._measure
+
+    def measure_here(gray, centres, shapes, from_centre=None, wide=False, expected_ids=None):
+        if expected_ids is not None:
+            tracked_here.append(1)
+        return own_measure(gray, centres, shapes, from_centre, wide, expected_ids)
+
+    served.localiser._measure = measure_here
     try:
         jobs = [server.submit(served.render, served.take_exposure(k), *poses[i]) for i, k in enumerate(kept[:3])]
         following = 3
@@ -248,17 +257,39 @@ def test_server_measurements_are_the_localisers_own_bit_for_bit():
     finally:
         server.shutdown()
     assert server.taken_back >= 1
-    assert posted >= count - 4  # every frame but the first (a full search) and the last
+    # every frame but the first (a full search), the last, and those the server left to this
+    # thread after the fast one (it is not asked to measure frames it does not draw)
+    assert posted >= count - 2 - server.taken_back
     assert server.measured_here >= count // 2
     assert not_measured >= 2 and server.measured_here + not_measured - 1 >= posted
     assert all_found >= count - 3  # (the fast robot's blurred marker is missed in a frame or two)
+    # the server's measurements were used: the localiser measured only the other tracked frames
+    assert len(tracked_here) <= count - server.measured_here
+
+
+class _Measured:
+    def __init__(self, request, arrays):
+        self.request, self.arrays = request, arrays
+
+
+def _shifted_measurement(localiser, frame):
+    """A measurement of ``frame`` for the localiser's request, its x moved by 0.25 m (no
+    measurement of the frame gives that: seen in the detections if it is used)."""
+    request = localiser.tracking_request()
+    own = localiser.plane_measurer()(frame.image, request.centres, request.shapes, np.zeros(len(request.centres), bool),
+                                     True, request.expected_ids, request.settings)
+    moved = tuple(a.copy() for a in own)
+    moved[3][:, 0] += 0.25
+    return _Measured(request, moved), own
 
 
 def test_a_measurement_is_used_only_for_the_request_it_answers():
+    import dataclasses
+
     from testbed.vision.localiser import TrackingRequest
 
     scenario, vision = _vision()
-    kept = _frames_kept(vision, 3)
+    kept = _frames_kept(vision, 8)
     start = initial_poses(scenario)
     frames = [vision.render(vision.take_exposure(k), start, start)[0] for k in kept]
     localiser = vision.localiser
@@ -267,26 +298,65 @@ def test_a_measurement_is_used_only_for_the_request_it_answers():
     request = localiser.tracking_request()
     assert isinstance(request, TrackingRequest) and len(request.centres) == 4
     np.testing.assert_array_equal(request.expected_ids, first.ids)
-    measurer = localiser.plane_measurer()
-    assert request.measurer is measurer
-    own = measurer(frames[1].image, request.centres, request.shapes, np.zeros(4, bool), True,
-                   request.expected_ids, request.settings)
-    moved = tuple(a.copy() for a in own)
-    moved[3][:, 0] += 0.25  # a result no measurement of this frame gives: seen if it is used
-
-    class Measured:
-        def __init__(self, request, arrays):
-            self.request, self.arrays = request, arrays
-
-    used = localiser.locate(frames[1], Measured(request, moved))
+    assert request.measurer is localiser.plane_measurer()
+    measured, own = _shifted_measurement(localiser, frames[1])
+    used = localiser.locate(frames[1], measured)
     assert not used.full_search
     np.testing.assert_array_equal(used.poses[:, 0], own[3][np.argsort(own[2]), 0] + 0.25)
     # the tracks have moved on since that request: the frame is measured here
-    stale = localiser.locate(frames[2], Measured(request, moved))
+    stale = localiser.locate(frames[2], measured)
     assert np.abs(stale.poses[:, 0] - used.poses[:, 0]).max() > 0.2
-    # a full search asked for in between: no request, and a measurement is not used
+    # a full search asked for after the request: the measurement is not used
+    measured, _ = _shifted_measurement(localiser, frames[3])
     localiser.request_full_search()
     assert localiser.tracking_request() is None
+    searched = localiser.locate(frames[3], measured)
+    assert searched.full_search and np.abs(searched.poses[:, 0] - stale.poses[:, 0]).max() < 0.01
+    # the light's settings changed in place after the request: not used
+    measured, _ = _shifted_measurement(localiser, frames[4])
+    localiser._settings.min_code_margin *= 1.01
+    changed = localiser.locate(frames[4], measured)
+    assert not changed.full_search and np.abs(changed.poses[:, 0] - stale.poses[:, 0]).max() < 0.01
+    # another marker height (another measurer) after the request: not used
+    measured, _ = _shifted_measurement(localiser, frames[5])
+    localiser.marker_height += 0.001
+    higher = localiser.locate(frames[5], measured)
+    assert localiser.plane_measurer() is not measured.request.measurer
+    assert not higher.full_search and np.abs(higher.poses[:, 0] - stale.poses[:, 0]).max() < 0.01
+    # and a current one is used again
+    measured, own = _shifted_measurement(localiser, frames[6])
+    again = localiser.locate(frames[6], measured)
+    np.testing.assert_array_equal(again.poses[:, 0], own[3][np.argsort(own[2]), 0] + 0.25)
+    assert dataclasses.is_dataclass(request)
+
+
+def test_a_sleeping_server_wakes_for_a_measurement():
+    import time
+
+    scenario, vision = _vision()
+    kept = _frames_kept(vision, 2)
+    server = RenderServer.for_vision(vision)
+    start = initial_poses(scenario)
+    localiser = vision.localiser
+    try:
+        localiser.locate(server.submit(vision.render, vision.take_exposure(kept[0]), start, start).result()[0])
+        job = server.submit(vision.render, vision.take_exposure(kept[1]), start, start)
+        deadline = time.monotonic() + 5.0
+        while not (job.done() and render_server.load_at(server._control, render_server.SLEEPING)):
+            assert time.monotonic() < deadline, "the server never went to sleep after the frame"
+            time.sleep(0.005)
+        assert server.measure(job, localiser.tracking_request())
+        while render_server.load_at(server._control, render_server.MEASURE_DONE) != 1:
+            assert time.monotonic() < deadline + 5.0, "the server slept through a posted measurement"
+            time.sleep(0.001)
+        frame, _ = job.result()
+        measured = server.measured(job)
+        assert measured is not None and server.measured_here == 1 and measured.seconds > 0
+        assert server.measured(job) is None  # taken once
+        located = localiser.locate(frame, measured)
+        assert not located.full_search and len(located.ids) == 4
+    finally:
+        server.shutdown()
 
 
 def test_measurement_arguments_of_another_kind_are_refused():
