@@ -667,7 +667,7 @@ class RenderServer:
         #: Frames drawn by the asking thread (the server could not take them).
         self.taken_back = 0
         # The measurements (see measure()): the localiser whose tracked markers are measured,
-        # its measurer and the kernel's address (0: not known yet, -1: none for it), the
+        # its measurer and the kernel's address (None: not looked up yet, -1: none for it), the
         # buffers the server reads and writes, and the job whose frame is being measured.
         self._localiser = getattr(vision, "localiser", None) if measure else None
         self._measurer = None

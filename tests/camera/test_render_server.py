@@ -76,13 +76,19 @@ def _patches_overlap(renderer, start, end):
                           r.scene.body.radius / r._texel, BLUR_STEP_PX, MAX_SUBPOSES, r._no_rects)[7]
 
 
-def test_server_frames_are_the_renderers_own_path_bit_for_bit():
+def _served_and_inline(count):
+    """Two visions of the same scenario (one for the server, one drawing in line), the frames
+    kept in both and the poses of :func:`_poses`."""
     scenario, served = _vision()
     _, inline = _vision()
-    count = 24
     kept = _frames_kept(served, count)
     assert kept == _frames_kept(inline, count)
-    poses = _poses(scenario, count)
+    return served, inline, kept, _poses(scenario, count)
+
+
+def test_server_frames_are_the_renderers_own_path_bit_for_bit():
+    count = 24
+    served, inline, kept, poses = _served_and_inline(count)
     server = RenderServer.for_vision(served)
     assert server is not None
     renderer = served.camera.renderer
@@ -218,12 +224,8 @@ def test_server_measurements_are_the_localisers_own_bit_for_bit():
     # The loop's order: three frames in flight; once a frame is located, the server measures the
     # next one for the localiser's tracking request. Frame 12's fast robot needs a larger layer
     # store: that frame (and those drawn with it) are drawn on this thread, and not measured there.
-    scenario, served = _vision()
-    _, inline = _vision()
     count = 24
-    kept = _frames_kept(served, count)
-    assert kept == _frames_kept(inline, count)
-    poses = _poses(scenario, count)
+    served, inline, kept, poses = _served_and_inline(count)
     server = RenderServer.for_vision(served)
     posted = not_measured = all_found = 0
     tracked_here = []  # frames whose tracked markers the localiser measured itself
