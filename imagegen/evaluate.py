@@ -57,15 +57,21 @@ def cached_draw(condition: str, seed: int, cache: str | None) -> cond.Sample:
 
 
 def true_calibration(sample: cond.Sample):
-    """The testbed Calibration of the sample's true camera."""
-    from testbed.vision.calibration import Calibration
+    """The testbed Calibration of the sample's true camera, as a faultless calibration from the
+    sample's landmarks would be: with the landmarks in view at their true pixels, error 0."""
+    from testbed.vision.calibration import Calibration, LandmarkResidual
 
     r_wc = sample.rotation.T
     m = np.column_stack([r_wc[:, 0], r_wc[:, 1], -r_wc @ sample.centre])  # floor (x, y, 1) -> normalised
     image_to_floor = np.linalg.inv(m) @ np.linalg.inv(sample.camera_matrix)
     h, w = sample.image.shape[:2]
+    landmarks = []
+    for landmark_id, (x, y) in sorted(sample.layout.items()):
+        u, v = sample.project(np.array([x, y, 0.0]))
+        if 0 <= u < w and 0 <= v < h:
+            landmarks.append(LandmarkResidual(int(landmark_id), float(x), float(y), float(u), float(v), 0.0))
     return Calibration(w, h, sample.camera_matrix, sample.distortion, image_to_floor / image_to_floor[2, 2],
-                       cond.MARKER_HEIGHT, "given", note="true camera of a generated frame")
+                       cond.MARKER_HEIGHT, "given", landmarks, note="true camera of a generated frame")
 
 
 def calibration_true_error_mm(calibration, sample: cond.Sample, z: float) -> np.ndarray:

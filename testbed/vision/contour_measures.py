@@ -364,15 +364,16 @@ def inner_ring_dark(gray, cx, cy, radius, rho, drop):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def bright_peaks(response, above, size, border, s, radius_map, step, exclude, exclude_factor, close_factor, limit,
-                 gray, ring_rho, ring_drop):
+def bright_peaks(response, above, size, border, s, radius_map, step, exclude, exclude_factors, unringed_factors,
+                 close_factor, limit, gray, ring_rho, ring_drop):
     """The peak selection of :func:`testbed.vision.detector.find_bright_centres`, compiled.
 
     response (h, w) uint8: the centre-surround response at search scale ``s``; above (N, 2)
     int32: its pixels (x, y) above the level, in row order (``cv2.findNonZero``). Of those, the
     local maxima (no value larger within the ``size`` x ``size`` window) at least ``border`` px
-    from the edge, none within ``exclude_factor`` expected disc radii of a point of ``exclude``
-    (M, 2) full-resolution px, strongest first (ties in row order), none within
+    from the edge, none within ``exclude_factors`` (M,) expected disc radii of its point of
+    ``exclude`` (M, 2) full-resolution px, nor within ``unringed_factors`` (M,) of it unless
+    ringed by a dark inner ring (below), strongest first (ties in row order), none within
     ``close_factor`` expected radii of a stronger one chosen, at most ``limit``: full-resolution
     centres (K, 2) and their expected disc radii (K,). Peaks ringed by a dark inner ring
     (:func:`inner_ring_dark` of ``gray`` (H, W) uint8 with ``ring_rho``, ``ring_drop``) count as
@@ -393,7 +394,10 @@ def bright_peaks(response, above, size, border, s, radius_map, step, exclude, ex
     by_x = np.argsort(exclude[:, 0], kind="mergesort")
     ex_x = np.ascontiguousarray(exclude[by_x, 0])
     ex_y = np.ascontiguousarray(exclude[by_x, 1])
+    ex_f = np.ascontiguousarray(exclude_factors[by_x])
+    ex_u = np.ascontiguousarray(np.maximum(unringed_factors[by_x], ex_f))
     m = len(ex_x)
+    widest = ex_u.max() if m else 0.0
     offset = (s - 1) / 2.0
     for p in range(above.shape[0]):
         x, y = above[p, 0], above[p, 1]
@@ -418,15 +422,24 @@ def bright_peaks(response, above, size, border, s, radius_map, step, exclude, ex
         cy = y * s + offset
         r = _expected_radius(radius_map, step, cx, cy)
         far = True
-        reach = exclude_factor * r
+        ringed_only = False
+        reach = widest * r
         for k in range(np.searchsorted(ex_x, cx - reach), m):
             dx, dy = cx - ex_x[k], cy - ex_y[k]
             if -dx >= reach:
                 break
-            if abs(dy) < reach and math.sqrt(dx ** 2 + dy ** 2) < reach:
+            if abs(dy) >= ex_u[k] * r:
+                continue
+            d = math.sqrt(dx ** 2 + dy ** 2)
+            if d < ex_f[k] * r:
                 far = False
                 break
+            if d < ex_u[k] * r:
+                ringed_only = True
         if not far:
+            continue
+        ringed = _inner_ring_dark_one(gray, cx, cy, r, ring_rho, ring_drop)
+        if ringed_only and not ringed:
             continue
         if n == cap:
             cap *= 2
@@ -435,7 +448,7 @@ def bright_peaks(response, above, size, border, s, radius_map, step, exclude, ex
             xs2[:n], ys2[:n], rs2[:n], vs2[:n] = xs[:n], ys[:n], rs[:n], vs[:n]
             xs, ys, rs, vs = xs2, ys2, rs2, vs2
         xs[n], ys[n], rs[n] = cx, cy, r
-        vs[n] = v + (1024 if _inner_ring_dark_one(gray, cx, cy, r, ring_rho, ring_drop) else 0)
+        vs[n] = v + (1024 if ringed else 0)
         n += 1
     order = np.argsort(-vs[:n], kind="mergesort")
     centres = np.empty((min(n, limit), 2), np.float64)

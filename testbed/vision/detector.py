@@ -315,10 +315,21 @@ BRIGHT_PEAK_TAKEN = 2.3
 #: moves a robot towards a landmark at the edge of the view (2.3 radii was seen to lose a
 #: landmark there).
 BRIGHT_RETRY_TAKEN = 1.5
+#: How near a landmark (expected robot disc radii) find_bright_centres drops every white-centre
+#: peak (``landmarks``), and how near it drops those that no dark inner ring surrounds: a
+#: landmark's card is the robot marker's drawing scaled by 80/60, so its white parts (the ring
+#: about its black dot, its white code cells, its margin) reach 1.48 robot disc radii from its
+#: centre, and each peaks; under blur its margin still peaks out to 1.8 radii, never ringed (11
+#: of 402 peaks at 1.5-1.8 radii at 640x480 hard). A robot's centre is never on the card, but
+#: comes as near as 1.63 radii in the image, where the raised marker's parallax moves it towards
+#: a landmark at the edge of the view; its white centre is ringed.
+LANDMARK_PEAK_TAKEN = 1.5
+LANDMARK_UNRINGED_TAKEN = BRIGHT_PEAK_TAKEN
 
 
 def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: np.ndarray | None = None,
-                        limit: int = 64, compiled: bool = True) -> tuple[np.ndarray, np.ndarray]:
+                        limit: int = 64, compiled: bool = True,
+                        landmarks: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """White-centre candidates found by brightness alone: centres (K, 2), shapes (K, 3) px.
 
     The second way into a marker, for the cases where its black disc does not come out of the
@@ -331,7 +342,10 @@ def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: n
     third, :data:`BRIGHT_PEAK_LEVEL_SMALL`, when the frame's median expected disc radius is under
     12 px) are returned, at most
     ``limit``, strongest first (those ringed by a dark inner ring before all others), none
-    within BRIGHT_PEAK_TAKEN expected disc radii of a point of ``exclude`` (M, 2) (markers already found). Needs ``settings.radius_map`` (a calibration).
+    within BRIGHT_PEAK_TAKEN expected disc radii of a point of ``exclude`` (M, 2) (markers already
+    found) or LANDMARK_PEAK_TAKEN of a point of ``landmarks`` (L, 2) (landmarks' centres, read or
+    known from the calibration: an unread landmark's white parts give a dozen peaks, each of them
+    otherwise tried as a robot). Needs ``settings.radius_map`` (a calibration).
     ``compiled`` selects the peak selection's kernel (:func:`contour_measures.bright_peaks`)
     or its NumPy reference (``_bright_peaks_numpy``); both give the same result.
     """
@@ -355,13 +369,17 @@ def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: n
     level = int(np.ceil(settings.min_contrast * share * (a_out - a_in) / a_out))
     size = max(3, int(round(BRIGHT_PEAK_WINDOW * r)) | 1)
     border = int(np.ceil(1.1 * r)) + 1
-    exclude = np.zeros((0, 2)) if exclude is None else np.ascontiguousarray(exclude, dtype=np.float64).reshape(-1, 2)
+    exclude = np.zeros((0, 2)) if exclude is None else np.asarray(exclude, dtype=np.float64).reshape(-1, 2)
+    landmarks = np.zeros((0, 2)) if landmarks is None else np.asarray(landmarks, dtype=np.float64).reshape(-1, 2)
+    factors = np.concatenate([np.full(len(exclude), BRIGHT_PEAK_TAKEN), np.full(len(landmarks), LANDMARK_PEAK_TAKEN)])
+    unringed = np.concatenate([np.zeros(len(exclude)), np.full(len(landmarks), LANDMARK_UNRINGED_TAKEN)])
+    exclude = np.ascontiguousarray(np.concatenate([exclude, landmarks]))
     # (around a marker found, its card's white margin and the floor beside a dark robot also
     # peak; two robots' centres are >= 2.6 disc radii apart, a landmark's card is 1.5 robot
     # disc radii wide. The markers found are masked out before the strongest peaks are
     # chosen: with a hundred robots, theirs would otherwise be all the strongest.)
     args = (size, border, s, np.ascontiguousarray(settings.radius_map, dtype=np.float64),
-            float(settings.radius_map_step), exclude, BRIGHT_PEAK_TAKEN, BRIGHT_PEAK_APART, int(limit), gray, _INNER_RING_MID,
+            float(settings.radius_map_step), exclude, factors, unringed, BRIGHT_PEAK_APART, int(limit), gray, _INNER_RING_MID,
             RING_DROP_FRACTION * float(settings.min_contrast))
     if not compiled:
         centres, expected = _bright_peaks_numpy(response, level, *args)
@@ -552,8 +570,8 @@ def search_scale(settings: DetectorSettings) -> int:
     return 2 if smallest >= HALF_SCALE_MIN_RADIUS_PX else 1
 
 
-def _bright_peaks_numpy(response, level, size, border, s, radius_map, step, exclude, exclude_factor,
-                        close_factor, limit, gray, ring_rho, ring_drop):
+def _bright_peaks_numpy(response, level, size, border, s, radius_map, step, exclude, exclude_factors,
+                        unringed_factors, close_factor, limit, gray, ring_rho, ring_drop):
     """NumPy and OpenCV reference of :func:`contour_measures.bright_peaks`: centres (K, 2), radii (K,)."""
     peaks = cv2.compare(response, cv2.dilate(response, np.ones((size, size), np.uint8)), cv2.CMP_GE)
     peaks &= cv2.compare(response, level, cv2.CMP_GT)
@@ -568,14 +586,18 @@ def _bright_peaks_numpy(response, level, size, border, s, radius_map, step, excl
     i = np.minimum(np.maximum(np.floor(centres[:, 1] / step).astype(int), 0), gh - 1)
     expected = radius_map[i, j]
     keep = np.ones(len(centres), bool)
+    ringed_only = np.zeros(len(centres), bool)
     if len(exclude):
         d = np.sqrt(((centres[:, None, :] - exclude[None, :, :]) ** 2).sum(axis=2))
-        keep &= ~(d < exclude_factor * expected[:, None]).any(axis=1)
+        keep &= ~(d < np.asarray(exclude_factors)[None, :] * expected[:, None]).any(axis=1)
+        ringed_only = (d < np.maximum(unringed_factors, exclude_factors)[None, :] * expected[:, None]).any(axis=1)
+    ringed = contour_measures.inner_ring_dark(gray, centres[:, 0].copy(), centres[:, 1].copy(),
+                                              expected.astype(np.float64), ring_rho, ring_drop)
+    keep &= ringed | ~ringed_only
     strength = response[points[:, 1], points[:, 0]].astype(np.int64)[keep]
     centres, expected = centres[keep], expected[keep]
     # (peaks ringed by a dark inner ring first)
-    strength += 1024 * contour_measures.inner_ring_dark(gray, centres[:, 0].copy(), centres[:, 1].copy(),
-                                                        expected.astype(np.float64), ring_rho, ring_drop)
+    strength += 1024 * ringed[keep]
     order = np.argsort(-strength, kind="stable")
     centres, expected = centres[order], expected[order]
     # strongest first, none within close_factor disc radii of a stronger one (plateaus of equal values)

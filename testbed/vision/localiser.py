@@ -268,14 +268,16 @@ class Localiser:
             then follows one of each).
         landmark_interval: landmarks do not move, so full searches skip the image regions of
             the landmarks last read and report those, reading them again every this many full
-            searches (1: every time).
+            searches (1: every time). The white-centre search also leaves out the places where
+            the calibration saw its landmarks (``Calibration.landmarks``), read or not.
         robot_ids: the IDs of the robots in the arena, when known: a full search then skips
             the white-centre search (:func:`detector.find_bright_centres`, a third of a 720p
-            full search) once the threshold's candidates have found every one of them; and a
-            blur-aware reading whose best code is one of theirs but leads the runner-up of
-            every code too little is judged against the runner-up among their codes (and the
-            landmarks') only (marker_measurement.read_pattern; the compiled path, with a
-            calibration).
+            full search) once the threshold's candidates have found every one of them; and
+            where a full search by the open set's tests leaves some of them unfound, it looks
+            again where it found nothing, now judging a blur-aware reading whose best code is
+            one of theirs but leads the runner-up of every code too little against the
+            runner-up among their codes (and the landmarks') only (marker_measurement.read_pattern;
+            the compiled path, with a calibration). Tracking judges its readings so at once.
 
     The detector's least contrast and threshold offset follow the frame's light: each full
     search measures the paper white (:func:`detector.white_level`) and in a dim frame scales
@@ -306,6 +308,8 @@ class Localiser:
         self._full_search_requested = False
         self._measurer = None  # the compiled measurer of (calibration, marker height) in _measurer_for
         self._measurer_for: tuple = (None, None)
+        self._open_measurer = None  # the same without the arena's codes (_plane_measurer)
+        self._calibration_landmarks_of: tuple = (None, np.zeros((0, 2)))
 
     @staticmethod
     def _default_settings(calibration: Calibration | None) -> DetectorSettings:
@@ -390,13 +394,20 @@ class Localiser:
                 if keep is not None:
                     centres, shapes, from_centre, reserve = centres[keep], shapes[keep], from_centre[keep], reserve[keep]
                 first = ~reserve
-                found = self._measure(gray, centres[first], shapes[first], from_centre[first])
+                # (the arena's IDs judge a reading only where no start reads a marker by the open
+                # set's test: a reading that leads the other arena codes only, from a poor start,
+                # would otherwise keep a later start from reading the marker better)
+                found = self._measure(gray, centres[first], shapes[first], from_centre[first], arena=False)
                 if reserve.any():
-                    found = self._try_reserve(gray, found, centres[reserve], shapes[reserve], from_centre[reserve])
-                if self._settings.centre_search and not (
-                        self.robot_ids is not None
-                        and self.robot_ids <= set(found.ids[found.kind == ROBOT].tolist())):
-                    found = self._try_bright_centres(gray, found, None if known is None else known.pixels)
+                    found = self._try_reserve(gray, found, centres[reserve], shapes[reserve], from_centre[reserve],
+                                              arena=False)
+                landmarks = None if known is None else known.pixels
+                if self._settings.centre_search and not self._arena_found(found):
+                    found = self._try_bright_centres(gray, found, landmarks, arena=False)
+                if self.robot_ids is not None and self.bias_correction and not self._arena_found(found):
+                    found = self._try_reserve(gray, found, centres, shapes, from_centre)
+                    if self._settings.centre_search and not self._arena_found(found):
+                        found = self._try_bright_centres(gray, found, landmarks)
                 if known is not None:
                     found = _Found(*(np.concatenate([getattr(found, f), getattr(known, f)])
                                      for f in ("kind", "ids", "poses", "confidence", "pixels", "shapes")))
@@ -432,7 +443,11 @@ class Localiser:
         d = np.linalg.norm(centres[:, None, :] - lm.pixels[None, :, :], axis=2)
         return ~(d < geometry.shape_size(lm.shapes)[None, :]).any(axis=1)
 
-    def _try_reserve(self, gray, found: "_Found", centres, shapes, from_centre) -> "_Found":
+    def _arena_found(self, found: "_Found") -> bool:
+        """Whether ``found`` holds every robot of the arena (False when it is not known)."""
+        return self.robot_ids is not None and self.robot_ids <= set(found.ids[found.kind == ROBOT].tolist())
+
+    def _try_reserve(self, gray, found: "_Found", centres, shapes, from_centre, arena: bool = True) -> "_Found":
         """``found`` plus what the reserve candidates give where ``found`` has no marker."""
         if len(found.ids):
             d = np.linalg.norm(centres[:, None, :] - found.pixels[None, :, :], axis=2)
@@ -440,18 +455,23 @@ class Localiser:
             centres, shapes, from_centre = centres[~near], shapes[~near], from_centre[~near]
         if not len(centres):
             return found
-        more = self._measure(gray, centres, shapes, from_centre)
+        more = self._measure(gray, centres, shapes, from_centre, arena=arena)
         return _Found(*(np.concatenate([getattr(found, f), getattr(more, f)])
                         for f in ("kind", "ids", "poses", "confidence", "pixels", "shapes")))
 
-    def _try_bright_centres(self, gray, found: "_Found", landmarks: np.ndarray | None) -> "_Found":
+    def _try_bright_centres(self, gray, found: "_Found", landmarks: np.ndarray | None, arena: bool = True) -> "_Found":
         """``found`` plus the markers whose white centres :func:`detector.find_bright_centres`
-        finds away from ``found`` and the known ``landmarks`` (L, 2) px."""
-        taken = found.pixels if landmarks is None else np.concatenate([found.pixels, landmarks])
-        centres, shapes = detector.find_bright_centres(gray, self._settings, taken)
+        finds away from the robots of ``found`` and from every landmark: those of ``found``, the
+        known ``landmarks`` (L, 2) px and the calibration's (:meth:`_calibration_landmarks`)."""
+        is_landmark = found.kind == LANDMARK
+        known = [found.pixels[is_landmark], self._calibration_landmarks()]
+        if landmarks is not None:
+            known.append(landmarks)
+        centres, shapes = detector.find_bright_centres(gray, self._settings, found.pixels[~is_landmark],
+                                                       landmarks=np.concatenate(known))
         if not len(centres):
             return found
-        more = self._measure(gray, centres, shapes, np.ones(len(centres), bool))
+        more = self._measure(gray, centres, shapes, np.ones(len(centres), bool), arena=arena)
         # Small markers (disc radius under detector.HALF_SCALE_MIN_RADIUS_PX): a white centre
         # of 2-3 px radius is too small a start for the edge fit under blur (the inner edge's
         # gradient then spans the whole centre), so a peak that gave nothing is tried again
@@ -504,7 +524,7 @@ class Localiser:
             else:
                 at = starts[how][rows].astype(np.float64)
             discs = self._measure(gray, at, geometry.shapes_from_axes(r, r, np.zeros(len(r))), np.zeros(len(r), bool),
-                                  wide)
+                                  wide, arena=arena)
             if how == "ring":
                 # what the edge fit did not place is read at the template's centre itself: the
                 # edge fit of a small blurred marker moves it by the noise of a faint inner edge
@@ -513,8 +533,9 @@ class Localiser:
                 left = np.ones(len(at), bool)
                 if len(discs.ids):
                     left = ~(np.linalg.norm(at[:, None, :] - discs.pixels[None, :, :], axis=2) < r[:, None]).any(axis=1)
-                if left.any() and self._measurer is not None:  # (the compiled path: bias_correction)
-                    use, kind, ids, poses, conf, pixels, _ = self._measurer.read_robots_at(gray, at[left], self._settings)
+                if left.any() and self.bias_correction and self.plane_measurer() is not None:  # (the compiled path)
+                    use, kind, ids, poses, conf, pixels, _ = self._plane_measurer(arena).read_robots_at(
+                        gray, at[left], self._settings)
                     rl = r[left][use]
                     read = _Found(kind[use], ids[use], poses[use], conf[use], pixels[use],
                                   geometry.shapes_from_axes(rl, rl, np.zeros(len(rl))))
@@ -527,6 +548,18 @@ class Localiser:
             return found
         return _Found(*(np.concatenate([getattr(found, f), getattr(more, f)])
                         for f in ("kind", "ids", "poses", "confidence", "pixels", "shapes")))
+
+    def _calibration_landmarks(self) -> np.ndarray:
+        """(L, 2) px: where the calibration saw its landmarks (none without one). They do not
+        move, so they stay landmarks in every frame, read or not: at 640x480 under blur their
+        cards are too small to read, and their white parts would each be tried as a robot."""
+        calibration = self.calibration
+        if self._calibration_landmarks_of[0] is not calibration:
+            pixels = np.zeros((0, 2))
+            if calibration is not None and calibration.landmarks:
+                pixels = np.array([(lm.u, lm.v) for lm in calibration.landmarks], float)
+            self._calibration_landmarks_of = (calibration, pixels)
+        return self._calibration_landmarks_of[1]
 
     def _remember_landmarks(self, found: "_Found") -> None:
         rows = np.flatnonzero(found.kind == LANDMARK)
@@ -570,10 +603,11 @@ class Localiser:
         return self._scale
 
     def _measure(self, gray: np.ndarray, centres: np.ndarray, shapes: np.ndarray, from_centre=None,
-                 wide: bool = False, expected_ids: np.ndarray | None = None) -> "_Found":
+                 wide: bool = False, expected_ids: np.ndarray | None = None, arena: bool = True) -> "_Found":
         """Candidate ellipses (M, 2), (M, 3) px to markers on their planes (see :meth:`_on_planes`).
 
-        The compiled per-marker kernel (:func:`testbed.vision.marker_measurement.measure_markers`);
+        The compiled per-marker kernel (:func:`testbed.vision.marker_measurement.measure_markers`),
+        judging short-lead readings against the arena's codes when ``arena`` (and they are known);
         without the bias correction, the NumPy stages, which also serve as its reference.
         """
         if not self.bias_correction:
@@ -585,8 +619,8 @@ class Localiser:
             from_centre = np.zeros(m, bool)
         if expected_ids is None:
             expected_ids = np.full(m, -1, np.int64)
-        return self._found_of(*self.plane_measurer()(gray, centres, shapes, from_centre, wide, expected_ids,
-                                                     self._settings))
+        return self._found_of(*self._plane_measurer(arena)(gray, centres, shapes, from_centre, wide, expected_ids,
+                                                           self._settings))
 
     def plane_measurer(self) -> "marker_measurement.PlaneMeasurer | None":
         """The compiled measurer of the current calibration, marker height and arena (made when
@@ -601,7 +635,20 @@ class Localiser:
             self._measurer = marker_measurement.PlaneMeasurer(
                 calib.camera_matrix, calib.distortion, calib.normalised_to_plane(z), calib.plane_to_normalised(z),
                 calib.normalised_to_plane(0.0), self._metres_per_pixel(z), self.robot_ids)
+            self._open_measurer = None
         return self._measurer
+
+    def _plane_measurer(self, arena: bool) -> "marker_measurement.PlaneMeasurer | None":
+        """:meth:`plane_measurer`, or when not ``arena`` the same one judging every reading by the
+        open set of codes."""
+        measurer = self.plane_measurer()
+        if arena or self.robot_ids is None or measurer is None:
+            return measurer
+        if self._open_measurer is None:
+            m = measurer
+            self._open_measurer = marker_measurement.PlaneMeasurer(m.camera_matrix, m.distortion, m.to_plane, m.to_norm,
+                                                                   m.to_floor, m.m_per_px)
+        return self._open_measurer
 
     @staticmethod
     def _found_of(use, kind, ids, poses, conf, pixels, shapes) -> "_Found":

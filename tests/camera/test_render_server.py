@@ -231,10 +231,10 @@ def test_server_measurements_are_the_localisers_own_bit_for_bit():
     tracked_here = []  # frames whose tracked markers the localiser measured itself
     own_measure = served.localiser._measure
 
-    def measure_here(gray, centres, shapes, from_centre=None, wide=False, expected_ids=None):
+    def measure_here(gray, centres, shapes, from_centre=None, wide=False, expected_ids=None, **kwargs):
         if expected_ids is not None:
             tracked_here.append(1)
-        return own_measure(gray, centres, shapes, from_centre, wide, expected_ids)
+        return own_measure(gray, centres, shapes, from_centre, wide, expected_ids, **kwargs)
 
     served.localiser._measure = measure_here
     try:

@@ -4,6 +4,8 @@ views. Each scene here was refused or missed before the card search, the blurred
 reading, the ranking of white-centre peaks by their inner ring and the outer-ring share of
 exact readings; the benchmark (scripts/bench_localiser.py --conditions all) measures the rates."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -142,3 +144,49 @@ def test_positions_and_headings_under_blur_are_free_of_the_codes_pull(scenes):
         assert pos[found].max() < 0.5  # mm
         heading.extend(head[found])
     assert np.sqrt(np.mean(np.square(heading))) < 0.3  # deg
+
+
+def test_landmarks_known_from_the_calibration_are_not_tried_as_robots():
+    # 640x480 hard: the landmark cards are too small to read, and each white part of an unread
+    # card peaked as a white centre and was tried as a robot from five starts. The calibration
+    # says where its landmarks are. Scene 56 has a robot 1.63 disc radii from a landmark in the
+    # image (the raised marker's parallax at the edge of the view): it is still found.
+    measured = {True: 0, False: 0}
+    for seed in (0, 56):
+        s = conditions.draw("vga-hard", seed)
+        with_landmarks = evaluate.true_calibration(s)
+        assert len(with_landmarks.landmarks) == 6
+        found = {}
+        for known in (True, False):
+            calib = with_landmarks if known else dataclasses.replace(with_landmarks, landmarks=[])
+            loc = Localiser(calib, tracking=False, robot_ids=s.ids.tolist())
+            measure = loc._measure
+
+            def counted(gray, centres, *args, **kwargs):
+                measured[known] += len(centres)
+                return measure(gray, centres, *args, **kwargs)
+
+            loc._measure = counted
+            found[known], _, _, wrong, false = evaluate._score(loc.locate(s.image), s)
+            assert wrong == false == 0
+        assert np.array_equal(found[True], found[False]) and found[True].mean() > 0.8
+        if seed == 56:
+            assert found[True][2]
+    assert measured[True] < 0.5 * measured[False]
+
+
+@pytest.mark.parametrize("seed, marker_id", [(42, 13), (21, 7)])
+def test_the_arenas_ids_do_not_change_a_marker_the_open_set_reads(seed, marker_id):
+    # 640x480 hard: with the arena's IDs a first start's short-lead reading was accepted
+    # against the arena's codes (2.6 and 1.5 deg, 1.8 and 1.6 mm off) and kept the later start
+    # that reads the marker by the open set's test (0.08 and 0.01 deg) from trying
+    s = conditions.draw("vga-hard", seed)
+    calib = evaluate.true_calibration(s)
+    open_set = Localiser(calib, tracking=False).locate(s.image)
+    arena = Localiser(calib, tracking=False, robot_ids=s.ids.tolist()).locate(s.image)
+    assert open_set.pose_of(marker_id) is not None
+    assert np.array_equal(arena.pose_of(marker_id), open_set.pose_of(marker_id))
+    found, _, head, wrong, false = evaluate._score(arena, s)
+    assert abs(head[np.flatnonzero(s.ids == marker_id)[0]]) < 0.3 and wrong == false == 0
+    # the arena's IDs still find the robots that only they read
+    assert found.sum() >= evaluate._score(open_set, s)[0].sum()

@@ -137,4 +137,5 @@ def test_known_robot_ids_skip_the_white_centre_search_only_when_all_are_found(be
     assert list(known.ids) == list(plain.ids) and np.array_equal(known.poses, plain.poses)
     absent = max(truth.ids) + 1
     more = Localiser(bench_calibration, tracking=False, robot_ids=list(truth.ids) + [absent]).locate(frame)
-    assert len(calls) == 2 and list(more.ids) == list(plain.ids)
+    # (a robot still missing: searched by the open set's test, then again judged by the arena's codes)
+    assert len(calls) == 3 and list(more.ids) == list(plain.ids)

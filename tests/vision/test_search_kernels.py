@@ -187,20 +187,49 @@ def test_bright_peaks_kernel_matches_the_numpy_reference(bench_frames, bench_cal
         x, y, v = int(rng.integers(5, 150)), int(rng.integers(5, 110)), int(rng.integers(20, 60))
         response[y:y + 3, x:x + 3] = v
     radius_map = np.full((3, 4), 6.0)
-    exclude = rng.uniform(0, 300, (7, 2))
+    found = rng.uniform(0, 300, (7, 2))
     gray = rng.integers(0, 255, (240, 320)).astype(np.uint8)
+    above = cv2.findNonZero(cv2.compare(response, 19, cv2.CMP_GT)).reshape(-1, 2)
+    def everywhere_peaks():
+        return detector._bright_peaks_numpy(response, 19, 9, 6, 2, radius_map, 40.0, np.zeros((0, 2)), np.zeros(0),
+                                            np.zeros(0), 0.8, 1000, gray, 0.39, 60.0)[0]
+    yy, xx = np.mgrid[:240, :320]
+    for x, y in everywhere_peaks()[10:13]:  # three more ringed by a dark inner ring
+        d = np.hypot(xx - x, yy - y)
+        gray[d < 1.3] = 255
+        gray[(d > 1.6) & (d < 3.2)] = 0
+    everywhere = everywhere_peaks()
+    ringed_all = contour_measures.inner_ring_dark(gray, everywhere[:, 0].copy(), everywhere[:, 1].copy(),
+                                                  np.full(len(everywhere), 6.0), 0.39, 60.0)
+    # landmarks 2.5 radii from two ringed peaks and two others, and one on a peak: every peak is
+    # dropped within 1.5 radii of a landmark, and those not ringed within 4 (found markers:
+    # every peak within 2.3)
+    on = everywhere[np.r_[np.flatnonzero(ringed_all)[:2], np.flatnonzero(~ringed_all)[:3]]]
+    landmarks = on + np.array([15.0, 0.0]) * np.r_[1, 1, 1, 1, 0][:, None]
+    exclude = np.concatenate([found, landmarks])
+    factors = np.r_[np.full(7, 2.3), np.full(5, 1.5)]
+    unringed = np.r_[np.zeros(7), np.full(5, 4.0)]
     for limit in (5, 100):
         # (a grey image whose inner-ring test passes at some peaks and not at others)
-        args = (9, 6, 2, radius_map, 40.0, exclude, 2.3, 0.8, limit, gray, 0.39, 60.0)
-        above = cv2.findNonZero(cv2.compare(response, 19, cv2.CMP_GT)).reshape(-1, 2)
+        args = (9, 6, 2, radius_map, 40.0, exclude, factors, unringed, 0.8, limit, gray, 0.39, 60.0)
         got = contour_measures.bright_peaks(response, above, *args)
         ref = detector._bright_peaks_numpy(response, 19, *args)
         assert len(ref[0]) == min(limit, len(ref[0])) and len(ref[0]) >= 5
         assert np.array_equal(got[0], ref[0]) and np.array_equal(got[1], ref[1])
         # none chosen near an excluded point, none within 0.8 radii of another
-        assert (np.linalg.norm(ref[0][:, None] - exclude[None], axis=2) >= 2.3 * 6.0).all()
+        d = np.linalg.norm(ref[0][:, None] - exclude[None], axis=2)
+        assert (d >= factors * 6.0).all()
+        ringed = contour_measures.inner_ring_dark(gray, ref[0][:, 0].copy(), ref[0][:, 1].copy(), ref[1], 0.39, 60.0)
+        assert ringed[(d < unringed * 6.0).any(axis=1)].all()
         d = np.linalg.norm(ref[0][:, None] - ref[0][None], axis=2) + np.eye(len(ref[0])) * 1e9
         assert (d >= 0.8 * 6.0).all()
         # peaks ringed by a dark inner ring come first (strongest first within each group)
-        ringed = contour_measures.inner_ring_dark(gray, ref[0][:, 0].copy(), ref[0][:, 1].copy(), ref[1], 0.39, 60.0)
         assert ringed.any() and not ringed.all() and not (~ringed[:-1] & ringed[1:]).any()
+    # the ringed peaks 2.5 radii from a landmark are kept, the others there and the one on a landmark dropped
+    for compiled in (True, False):
+        kept = (contour_measures.bright_peaks(response, above, 9, 6, 2, radius_map, 40.0, exclude, factors, unringed,
+                                              0.8, 1000, gray, 0.39, 60.0) if compiled else
+                detector._bright_peaks_numpy(response, 19, 9, 6, 2, radius_map, 40.0, exclude, factors, unringed,
+                                             0.8, 1000, gray, 0.39, 60.0))[0]
+        present = [bool((np.linalg.norm(kept - p, axis=1) < 1e-9).any()) for p in on]
+        assert present == [True, True, False, False, False]
