@@ -146,6 +146,8 @@ def scenario_camera_settings(scenario, camera: int = 1) -> dict:
     spec = cameras[camera - 1]
     # Only the keys the camera knows: a scenario section may carry entries for other parts.
     settings = {k: v for k, v in dataclasses.asdict(spec).items() if k in SETTINGS_KEYS}
+    if not spec.preset:
+        del settings["preset"]  # (none named; its keys' values are the spec's own)
     settings["arena_width"] = scenario.arena.width
     settings["arena_depth"] = scenario.arena.height
     if spec.x or spec.y:

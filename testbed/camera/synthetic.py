@@ -22,6 +22,7 @@ from testbed.camera.frame import Frame, FrameTruth
 from testbed.camera.model import (C525_DIAGONAL_FOV_DEG, C525_DISTORTION, DEFAULT_HEIGHT, DEFAULT_MOUNT_HEIGHT,
                                   DEFAULT_WIDTH, CameraModel, ViewError, focal_from_diagonal_fov,
                                   overhead_pose, required_height)
+from testbed.camera.presets import PRESETS
 from testbed.camera.render import Renderer
 from testbed.camera.robot_geometry import mid_exposure_markers
 from testbed.camera.scene import Landmark, MarkerShapes, RobotBody, Scene, default_landmarks, place
@@ -270,22 +271,6 @@ SETTINGS_KEYS: dict[str, str] = {
                   "robots touching the walls; false: no check",
     "background_pool": "prepared noisy backgrounds cycled by frame index (1-256); the bare floor's noise "
                        "repeats with this period; default as many as fit in 4 MB (4 at 720p grey)",
-}
-
-#: Named cameras (``preset``): cheap USB webcams in a dim lab (docs/camera.md). "webcam-vga":
-#: 640x480, barrel distortion, 10 deg of tilt, a little focus blur, 60 % of the nominal light
-#: (white at 140 of 255 grey levels with the nominal noise: a lower signal-to-noise ratio),
-#: MJPEG at quality 80, a grey robot top. "webcam-720p-hard": the localiser's hard case at
-#: 1280x720 (k1 -0.25, 20 deg, blur 1.5 px, 40 % light, JPEG 70).
-PRESETS: dict[str, dict] = {
-    "webcam-vga": {"width": 640, "height": 480, "distortion": [-0.12, 0.03, 0.0, 0.0, 0.0],
-                   "height_above_floor": 1.5, "tilt_deg": 5.0, "psf_sigma": 0.9, "white_level": 150.0,
-                   "noise": 3.0, "jpeg_quality": 80, "illumination_gradient": [0.3, -0.2], "vignetting": 0.35,
-                   "top_reflectance": 0.4},
-    "webcam-720p-hard": {"width": 1280, "height": 720, "distortion": [-0.25, 0.06, 0.0, 0.0, 0.0],
-                         "height_above_floor": 1.7, "tilt_deg": 20.0, "psf_sigma": 1.5, "white_level": 100.0,
-                         "noise": 3.0, "jpeg_quality": 70, "illumination_gradient": [0.3, -0.2],
-                         "vignetting": 0.35, "top_reflectance": 0.4},
 }
 
 _EFFECT_KEYS = ("read_noise", "shot_noise", "white_level", "illumination_gradient", "vignetting",

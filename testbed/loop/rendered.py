@@ -2,7 +2,8 @@
 true poses at exposure start and end, and the localiser finds the markers in the image.
 
 The localiser is given the calibration of the synthetic camera's own model (intrinsics,
-distortion and the exact floor homography), as a perfect landmark calibration would give it.
+distortion, the exact floor homography and where the landmarks are in the image), as a perfect
+landmark calibration would give it.
 """
 
 from __future__ import annotations
@@ -38,23 +39,34 @@ def camera_settings(scenario: Scenario, camera=None) -> dict:
         settings["yaw_deg"] = c.yaw_deg
     if c.phase:
         settings["start_time"] = c.phase
+    if c.preset:
+        settings["preset"] = c.preset  # (its image size, mount height and noise are c's already)
     if scenario.arena.landmarks:
         settings["landmarks"] = [{"id": i, "x": x, "y": y} for i, x, y in scenario.arena.landmarks]
     return settings
 
 
-def calibration_of(model, marker_height: float | None = None):
+def calibration_of(model, marker_height: float | None = None, landmarks=()):
     """A :class:`testbed.vision.calibration.Calibration` of a known camera model: the floor
-    homography is ``inv(K [r1 r2 t])`` on undistorted pixels."""
-    from testbed.vision.calibration import Calibration
+    homography is ``inv(K [r1 r2 t])`` on undistorted pixels; with the ``landmarks`` (objects
+    with ``landmark_id``, ``x``, ``y``, m) in view at their true pixels, as a faultless
+    calibration from them would hold them (the localiser's white-centre search leaves them out)."""
+    from testbed.vision.calibration import Calibration, LandmarkResidual
 
     rotation = model.rotation
     floor_to_pixels = model.camera_matrix @ np.column_stack((rotation[:, 0], rotation[:, 1], model.tvec))
     kwargs = {} if marker_height is None else {"marker_height": marker_height}
+    seen = []
+    if len(landmarks):
+        points = np.array([(lm.x, lm.y, 0.0) for lm in landmarks], float)
+        ahead = model.to_camera(points)[:, 2] > 0.0  # (a camera of several may not face every landmark)
+        for lm, (u, v), z_ok in zip(landmarks, model.project(points), ahead):
+            if z_ok and 0 <= u < model.width and 0 <= v < model.height:
+                seen.append(LandmarkResidual(int(lm.landmark_id), float(lm.x), float(lm.y), float(u), float(v), 0.0))
     return Calibration(image_width=model.width, image_height=model.height, camera_matrix=model.camera_matrix,
                        distortion=np.asarray(model.distortion, dtype=float),
                        image_to_floor=np.linalg.inv(floor_to_pixels), intrinsics_source="given",
-                       note="from the synthetic camera's model", **kwargs)
+                       landmarks=seen, note="from the synthetic camera's model", **kwargs)
 
 
 #: The loop's localiser searches the whole image every this many frames (5 s at 30 fps). A
@@ -119,7 +131,7 @@ class RenderedVision:
         # view copy it or hold it, which keeps it from being drawn into again).
         self.camera.renderer.recycle_frames = True
         self.model = self.camera.model
-        self.calibration = calibration_of(self.model)
+        self.calibration = calibration_of(self.model, landmarks=self.camera.scene.landmarks)
         # the scenario's marker IDs let a full search skip the white-centre search once all are found
         self.localiser = loop_localiser(self.calibration, self.marker_ids)
         self.timing = CameraTiming(self.camera.next_exposure, keep=True)

@@ -26,6 +26,7 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
+from testbed.camera.presets import PRESETS
 from testbed.errors import ConfigurationError
 
 #: Name of the scenario ``testbed emulate`` runs when none is given.
@@ -181,6 +182,10 @@ class CameraSpec:
     yaw_deg: float = _f(0.0, "turn of the image about the optical axis, counter-clockwise from above (deg)")
     phase: float = _f(0.0, "start of the camera's first exposure after the run's (s): cameras of one fps that are "
                       "not in sync; the first camera's is 0", minimum=0.0)
+    preset: str = _f("", "a named bad webcam for the synthetic camera (lens, tilt, blur, dim light, JPEG, grey "
+                     "robot tops: docs/camera.md); the keys of [camera] given with it override its values. A "
+                     "real camera (testbed run) takes only width, height, fps and latency from [camera]",
+                     choices=("", *PRESETS))
 
 
 @dataclass(frozen=True)
@@ -300,6 +305,12 @@ class Scenario:
                 targets = inner
             for target in targets:
                 target[parts[-1]] = value
+            if parts == ["camera", "preset"]:
+                given = {d.split(".", 1)[1] for d in overrides if d.startswith("camera.")}
+                for target in targets:
+                    kept = _without_preset_keys(target, value, given)
+                    target.clear()
+                    target.update(kept)
         source = f"{self.source or self.name} with overrides of {', '.join(overrides)}"
         return scenario_from_dict(data, source=source)
 
@@ -376,7 +387,18 @@ def _read_with_extends(path: Path, seen: tuple) -> dict:
     base = _read_with_extends(parent_path, seen=(*seen, path.resolve()))
     base.pop("name", None)
     base.pop("description", None)
+    if isinstance(base.get("camera"), dict) and isinstance(data.get("camera"), dict):
+        base["camera"] = _without_preset_keys(base["camera"], data["camera"].get("preset"), data["camera"])
     return _deep_merge(base, data)
+
+
+def _without_preset_keys(camera: dict, preset: Any, given) -> dict:
+    """``camera`` without the keys a valid ``preset`` sets, but for those in ``given``: a preset
+    named in a file that extends another, or in an override, replaces the camera's own values of
+    its keys (:func:`_with_preset` then fills them from it), and what is given with it overrides it."""
+    if not isinstance(preset, str) or preset not in PRESETS:
+        return camera
+    return {k: v for k, v in camera.items() if k not in PRESETS[preset] or k in given}
 
 
 def _deep_merge(base: dict, override: dict) -> dict:
@@ -416,7 +438,7 @@ def scenario_from_dict(data: dict, source: str = "") -> Scenario:
     if not 0 <= seed < 2**63:
         raise ScenarioError(source, "seed", f"must be an integer from 0 to 2**63 - 1 (got {seed})")
     cameras = data.get("camera", {})
-    cameras = cameras if isinstance(cameras, list) else [cameras]
+    cameras = [_with_preset(c) for c in (cameras if isinstance(cameras, list) else [cameras])]
     data["camera"] = cameras[0]
     sections = {name_: _section(source, name_, cls, data.get(name_, {})) for name_, cls in SECTIONS.items()}
     extra = tuple(_section(source, f"camera[{k}]", CameraSpec, c) for k, c in enumerate(cameras[1:], start=1))
@@ -424,6 +446,15 @@ def scenario_from_dict(data: dict, source: str = "") -> Scenario:
                         extra_cameras=extra, **sections)
     _check_consistency(scenario)
     return scenario
+
+
+def _with_preset(camera: Any) -> Any:
+    """A [camera] table with its preset's image size, mount height and noise where it gives none (the
+    preset's other settings go to the synthetic camera as the preset: rendered.camera_settings)."""
+    if not isinstance(camera, dict) or not isinstance(camera.get("preset"), str) or camera["preset"] not in PRESETS:
+        return camera  # (a bad preset is refused with the other keys' checks)
+    own = {f.name for f in fields(CameraSpec)}
+    return {**{k: v for k, v in PRESETS[camera["preset"]].items() if k in own}, **camera}
 
 
 def _check_str(source: str, key: str, value: Any) -> str:
@@ -735,6 +766,8 @@ def scenario_to_dict(s: Scenario) -> dict:
     for camera in data["camera"] if isinstance(data["camera"], list) else [data["camera"]]:
         if camera["phase"] == 0.0:
             del camera["phase"]  # cameras in sync write what they wrote before phases existed
+        if not camera["preset"]:
+            del camera["preset"]
     return data
 
 

@@ -91,3 +91,29 @@ def test_random_placements_are_seeded_and_do_not_overlap():
         d = np.hypot(*(p[:, None, :2] - p[None, :, :2]).transpose(2, 0, 1))
         assert np.min(d[~np.eye(4, dtype=bool)]) >= s.robots.min_separation
         assert np.all(np.abs(p[:, :2]) <= 0.5 - s.robots.wall_margin)
+
+
+def test_a_camera_preset_sets_the_loops_camera_and_what_is_given_with_it_overrides_it(tmp_path):
+    from testbed.camera.synthetic import PRESETS, camera_from_settings
+    from testbed.loop.rendered import camera_settings
+
+    preset = PRESETS["webcam-vga"]
+    own = load_scenario(write(tmp_path, '[camera]\npreset = "webcam-vga"\nnoise = 1.0\n'))
+    assert (own.camera.width, own.camera.height, own.camera.noise) == (640, 480, 1.0)
+    camera = camera_from_settings(camera_settings(own))
+    assert (camera.model.width, camera.model.height) == (640, 480)
+    assert camera.effects.psf_sigma == preset["psf_sigma"] and camera.scene.body.top_reflectance == 0.4
+    # paper-static gives width and height itself: a preset named over it, by a file that extends
+    # it or by an override, replaces them; what is given with the preset overrides it
+    extending = load_scenario(write(tmp_path, 'extends = "paper-static"\n[camera]\npreset = "webcam-vga"\n', "e.toml"))
+    overridden = load_scenario("paper-static").with_overrides({"camera.preset": "webcam-vga"})
+    for s in (extending, overridden):
+        assert (s.camera.width, s.camera.height, s.camera.fps) == (640, 480, 30.0)
+    wide = load_scenario("paper-static").with_overrides({"camera.preset": "webcam-vga", "camera.width": 800})
+    assert (wide.camera.width, wide.camera.height) == (800, 480)
+    # the preset is written with the run's scenario and read back; no preset, nothing written
+    again = load_scenario(write(tmp_path, overridden.to_toml(), "again.toml"))
+    assert again.replace(source="", name=overridden.name) == overridden.replace(source="")
+    assert "preset" not in load_scenario("paper-static").to_toml()
+    with pytest.raises(ScenarioError, match="camera.preset.*one of '', 'webcam-vga', 'webcam-720p-hard'"):
+        load_scenario(write(tmp_path, '[camera]\npreset = "webcam-4k"\n', "bad.toml"))
