@@ -309,8 +309,9 @@ class Scenario:
                 given = {d.split(".", 1)[1] for d in overrides if d.startswith("camera.")}
                 for target in targets:
                     kept = _without_preset_keys(target, value, given)
-                    target.clear()
-                    target.update(kept)
+                    if kept is not target:
+                        target.clear()
+                        target.update(kept)
         source = f"{self.source or self.name} with overrides of {', '.join(overrides)}"
         return scenario_from_dict(data, source=source)
 

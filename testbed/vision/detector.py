@@ -345,7 +345,8 @@ def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: n
     within BRIGHT_PEAK_TAKEN expected disc radii of a point of ``exclude`` (M, 2) (markers already
     found) or LANDMARK_PEAK_TAKEN of a point of ``landmarks`` (L, 2) (landmarks' centres, read or
     known from the calibration: an unread landmark's white parts give a dozen peaks, each of them
-    otherwise tried as a robot). Needs ``settings.radius_map`` (a calibration).
+    otherwise tried as a robot), nor within LANDMARK_UNRINGED_TAKEN of one unless ringed by a dark
+    inner ring. Needs ``settings.radius_map`` (a calibration).
     ``compiled`` selects the peak selection's kernel (:func:`contour_measures.bright_peaks`)
     or its NumPy reference (``_bright_peaks_numpy``); both give the same result.
     """

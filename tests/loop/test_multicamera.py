@@ -268,3 +268,29 @@ def test_record_of_cameras_that_expose_together_is_refused_in_one_line(tmp_path)
     with pytest.raises(ConfigurationError, match="expose together.*phase") as info:
         emulate(s, tmp_path / "run", robots="kinematic", figures=False, record=True)
     assert "\n" not in str(info.value)
+
+
+def test_the_loops_calibrations_hold_the_landmarks_each_camera_sees(tmp_path):
+    # as a faultless calibration from them would: the localiser's white-centre search leaves
+    # them out (Localiser._calibration_landmarks)
+    from testbed.loop.rendered import RenderedVision
+
+    single = RenderedVision(load_scenario("paper-static"), np.random.default_rng(0))
+    multi = MultiCameraVision(load_scenario(write(tmp_path, TWO_CAMERAS)), np.random.default_rng(1))
+    views = [(single.camera, single.calibration, single.localiser)]
+    views += list(zip(multi.cameras, multi.calibrations, multi.localisers))
+    held = []
+    for camera, calibration, localiser in views:
+        model, ids = camera.model, []
+        for lm in camera.scene.landmarks:
+            u, v = model.project(np.array([[lm.x, lm.y, 0.0]]))[0]
+            if 0 <= u < model.width and 0 <= v < model.height:
+                ids.append(lm.landmark_id)
+                mine = [r for r in calibration.landmarks if r.landmark_id == lm.landmark_id]
+                assert len(mine) == 1 and np.hypot(mine[0].u - u, mine[0].v - v) < 1e-9
+                assert (mine[0].x, mine[0].y, mine[0].error_mm) == (lm.x, lm.y, 0.0)
+        assert sorted(r.landmark_id for r in calibration.landmarks) == sorted(ids) and ids
+        assert np.array_equal(localiser._calibration_landmarks(),
+                              np.array([(r.u, r.v) for r in calibration.landmarks]))
+        held.append(len(ids))
+    assert held[0] == len(single.camera.scene.landmarks)  # one camera sees every landmark

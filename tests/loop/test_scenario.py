@@ -117,3 +117,10 @@ def test_a_camera_preset_sets_the_loops_camera_and_what_is_given_with_it_overrid
     assert "preset" not in load_scenario("paper-static").to_toml()
     with pytest.raises(ScenarioError, match="camera.preset.*one of '', 'webcam-vga', 'webcam-720p-hard'"):
         load_scenario(write(tmp_path, '[camera]\npreset = "webcam-4k"\n', "bad.toml"))
+    # an override naming no preset, or a bad one, leaves the camera's other keys alone
+    fast = load_scenario("paper-static").with_overrides({"camera.fps": 60.0, "camera.latency": 0.05})
+    plain = fast.with_overrides({"camera.preset": ""})
+    assert plain.camera == fast.camera
+    for bad in ("webcam-4k", 1):
+        with pytest.raises(ScenarioError, match="camera.preset"):
+            fast.with_overrides({"camera.preset": bad})
