@@ -327,6 +327,9 @@ LANDMARK_PEAK_TAKEN = 1.5
 LANDMARK_UNRINGED_TAKEN = BRIGHT_PEAK_TAKEN
 
 
+_EMPTY_POINTS = np.zeros((0, 2))
+
+
 def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: np.ndarray | None = None,
                         limit: int = 64, compiled: bool = True,
                         landmarks: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -370,11 +373,14 @@ def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: n
     level = int(np.ceil(settings.min_contrast * share * (a_out - a_in) / a_out))
     size = max(3, int(round(BRIGHT_PEAK_WINDOW * r)) | 1)
     border = int(np.ceil(1.1 * r)) + 1
-    exclude = np.zeros((0, 2)) if exclude is None else np.asarray(exclude, dtype=np.float64).reshape(-1, 2)
-    landmarks = np.zeros((0, 2)) if landmarks is None else np.asarray(landmarks, dtype=np.float64).reshape(-1, 2)
-    factors = np.concatenate([np.full(len(exclude), BRIGHT_PEAK_TAKEN), np.full(len(landmarks), LANDMARK_PEAK_TAKEN)])
-    unringed = np.concatenate([np.zeros(len(exclude)), np.full(len(landmarks), LANDMARK_UNRINGED_TAKEN)])
-    exclude = np.ascontiguousarray(np.concatenate([exclude, landmarks]))
+    exclude = _EMPTY_POINTS if exclude is None else np.asarray(exclude, dtype=np.float64).reshape(-1, 2)
+    landmarks = _EMPTY_POINTS if landmarks is None else np.asarray(landmarks, dtype=np.float64).reshape(-1, 2)
+    m = len(exclude)
+    points = np.empty((m + len(landmarks), 2))
+    points[:m], points[m:] = exclude, landmarks
+    factors, unringed = np.empty(len(points)), np.zeros(len(points))
+    factors[:m], factors[m:], unringed[m:] = BRIGHT_PEAK_TAKEN, LANDMARK_PEAK_TAKEN, LANDMARK_UNRINGED_TAKEN
+    exclude = points
     # (around a marker found, its card's white margin and the floor beside a dark robot also
     # peak; two robots' centres are >= 2.6 disc radii apart, a landmark's card is 1.5 robot
     # disc radii wide. The markers found are masked out before the strongest peaks are

@@ -464,11 +464,11 @@ class Localiser:
         finds away from the robots of ``found`` and from every landmark: those of ``found``, the
         known ``landmarks`` (L, 2) px and the calibration's (:meth:`_calibration_landmarks`)."""
         is_landmark = found.kind == LANDMARK
-        known = [found.pixels[is_landmark], self._calibration_landmarks()]
-        if landmarks is not None:
-            known.append(landmarks)
+        known = self._calibration_landmarks()
+        if landmarks is not None or is_landmark.any():
+            known = np.concatenate([found.pixels[is_landmark], known, np.zeros((0, 2)) if landmarks is None else landmarks])
         centres, shapes = detector.find_bright_centres(gray, self._settings, found.pixels[~is_landmark],
-                                                       landmarks=np.concatenate(known))
+                                                       landmarks=known)
         if not len(centres):
             return found
         more = self._measure(gray, centres, shapes, np.ones(len(centres), bool), arena=arena)
