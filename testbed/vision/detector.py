@@ -386,8 +386,8 @@ def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: n
     # disc radii wide. The markers found are masked out before the strongest peaks are
     # chosen: with a hundred robots, theirs would otherwise be all the strongest.)
     args = (size, border, s, np.ascontiguousarray(settings.radius_map, dtype=np.float64),
-            float(settings.radius_map_step), exclude, factors, unringed, BRIGHT_PEAK_APART, int(limit), gray, _INNER_RING_MID,
-            RING_DROP_FRACTION * float(settings.min_contrast))
+            float(settings.radius_map_step), exclude, factors, unringed, BRIGHT_PEAK_APART, int(limit), gray,
+            _INNER_RING_MID, RING_DROP_FRACTION * float(settings.min_contrast))
     if not compiled:
         centres, expected = _bright_peaks_numpy(response, level, *args)
     else:

@@ -466,7 +466,8 @@ class Localiser:
         is_landmark = found.kind == LANDMARK
         known = self._calibration_landmarks()
         if landmarks is not None or is_landmark.any():
-            known = np.concatenate([found.pixels[is_landmark], known, np.zeros((0, 2)) if landmarks is None else landmarks])
+            remembered = np.zeros((0, 2)) if landmarks is None else landmarks
+            known = np.concatenate([found.pixels[is_landmark], known, remembered])
         centres, shapes = detector.find_bright_centres(gray, self._settings, found.pixels[~is_landmark],
                                                        landmarks=known)
         if not len(centres):
