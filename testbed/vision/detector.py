@@ -332,7 +332,7 @@ _EMPTY_POINTS = np.zeros((0, 2))
 
 def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: np.ndarray | None = None,
                         limit: int = 64, compiled: bool = True,
-                        landmarks: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                        landmarks: np.ndarray | None = None, ringed_only: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """White-centre candidates found by brightness alone: centres (K, 2), shapes (K, 3) px.
 
     The second way into a marker, for the cases where its black disc does not come out of the
@@ -349,7 +349,13 @@ def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: n
     found) or LANDMARK_PEAK_TAKEN of a point of ``landmarks`` (L, 2) (landmarks' centres, read or
     known from the calibration: an unread landmark's white parts give a dozen peaks, each of them
     otherwise tried as a robot), nor within LANDMARK_UNRINGED_TAKEN of one unless ringed by a dark
-    inner ring. Needs ``settings.radius_map`` (a calibration).
+    inner ring. With ``ringed_only``, only the peaks that a dark inner ring surrounds, at the
+    peak pixel or at its white centre's centroid (:func:`bright_centroids`; a large blurred
+    marker's peak is up to a quarter of its radius off): the box filter answers as well to the
+    straight edge of a bright floor sheet or a lit patch of floor, which no ring surrounds, and
+    those were most peaks of a frame (84 % at 640x480, against 7 markers in 5,600 on the
+    independent frames that only an unringed peak led to). Needs ``settings.radius_map`` (a
+    calibration).
     ``compiled`` selects the peak selection's kernel (:func:`contour_measures.bright_peaks`)
     or its NumPy reference (``_bright_peaks_numpy``); both give the same result.
     """
@@ -399,6 +405,16 @@ def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: n
         if above is None:
             return np.zeros((0, 2)), np.zeros((0, 3))
         centres, expected = contour_measures.bright_peaks(response, above.reshape(-1, 2), *args)
+    if ringed_only and len(centres):
+        drop = RING_DROP_FRACTION * float(settings.min_contrast)
+        ringed = contour_measures.inner_ring_dark(gray, centres[:, 0].copy(), centres[:, 1].copy(), expected,
+                                                  _INNER_RING_MID, drop)
+        if not ringed.all():
+            rows = np.flatnonzero(~ringed)
+            at = bright_centroids(gray, centres[rows], expected[rows])
+            ringed[rows] = contour_measures.inner_ring_dark(gray, at[:, 0].copy(), at[:, 1].copy(), expected[rows],
+                                                            _INNER_RING_MID, drop)
+            centres, expected = centres[ringed], expected[ringed]
     r_centre = CENTRE_RHO * expected
     return centres, geometry.shapes_from_axes(r_centre, r_centre, np.zeros(len(centres)))
 

@@ -469,7 +469,7 @@ class Localiser:
             remembered = np.zeros((0, 2)) if landmarks is None else landmarks
             known = np.concatenate([found.pixels[is_landmark], known, remembered])
         centres, shapes = detector.find_bright_centres(gray, self._settings, found.pixels[~is_landmark],
-                                                       landmarks=known)
+                                                       landmarks=known, ringed_only=True)
         if not len(centres):
             return found
         more = self._measure(gray, centres, shapes, np.ones(len(centres), bool), arena=arena)

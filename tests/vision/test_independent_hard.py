@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from imagegen import conditions, evaluate
-from testbed.vision import detector
+from testbed.vision import contour_measures, detector
 from testbed.vision.calibrate import calibrate_floor
 from testbed.vision.detector import LANDMARK, DetectorSettings
 from testbed.vision.localiser import Localiser, detect_markers, radius_settings
@@ -190,3 +190,34 @@ def test_the_arenas_ids_do_not_change_a_marker_the_open_set_reads(seed, marker_i
     assert abs(head[np.flatnonzero(s.ids == marker_id)[0]]) < 0.3 and wrong == false == 0
     # the arena's IDs still find the robots that only they read
     assert found.sum() >= evaluate._score(open_set, s)[0].sum()
+
+
+def test_white_centre_search_measures_only_ringed_peaks():
+    # The centre-surround filter of the white-centre search also peaks along the floor sheet's
+    # straight edge (most of a 640x480 frame's peaks, none ringed by a dark inner ring). Only
+    # ringed peaks are measured, ringed at the peak pixel or at the white centre's centroid: in
+    # scene 66 of the dim 640x480 frames robot 6 has the second kind only, and is found.
+    for condition, seed, marker_id in (("vga-4", 3, None), ("vga-light40", 66, 12)):
+        s = conditions.draw(condition, seed)
+        calib = evaluate.true_calibration(s)
+        loc = Localiser(calib, tracking=False)
+        gray = detector.to_gray(s.image)
+        settings = detector.for_light(loc.settings, detector.white_level(gray))
+        every, _ = detector.find_bright_centres(gray, settings)
+        ringed, _ = detector.find_bright_centres(gray, settings, ringed_only=True)
+        radius = settings.expected_radii(every[:, 0], every[:, 1]).astype(np.float64)
+        drop = detector.RING_DROP_FRACTION * float(settings.min_contrast)
+        at_peak = contour_measures.inner_ring_dark(gray, every[:, 0].copy(), every[:, 1].copy(), radius,
+                                                   detector._INNER_RING_MID, drop)
+        centroids = detector.bright_centroids(gray, every, radius)
+        at_centroid = contour_measures.inner_ring_dark(gray, centroids[:, 0].copy(), centroids[:, 1].copy(), radius,
+                                                       detector._INNER_RING_MID, drop)
+        assert np.array_equal(ringed, every[at_peak | at_centroid])
+        if marker_id is None:
+            assert len(ringed) < 0.5 * len(every)
+        else:
+            truth = s.project(np.column_stack([s.poses[:, :2], np.full(len(s.ids), conditions.MARKER_HEIGHT)]))
+            near = np.linalg.norm(every - truth[list(s.ids).index(marker_id)], axis=1) < 0.4 * radius
+            assert near.any() and not at_peak[near].any() and at_centroid[near].any()
+        found, _, _, wrong, false = evaluate._score(loc.locate(s.image), s)
+        assert wrong == false == 0 and (found.all() if marker_id is None else found[list(s.ids).index(marker_id)])
