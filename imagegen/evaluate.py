@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from imagegen import conditions as cond
+from imagegen import render
 
 #: A detection farther than this from every true robot is a false detection (m).
 MATCH_RADIUS = 0.02
@@ -58,7 +59,8 @@ def cached_draw(condition: str, seed: int, cache: str | None) -> cond.Sample:
 
 def true_calibration(sample: cond.Sample):
     """The testbed Calibration of the sample's true camera, as a faultless calibration from the
-    sample's landmarks would be: with the landmarks in view at their true pixels, error 0."""
+    sample's landmarks would be: with the landmarks in view at their true pixels, error 0, and
+    the sensor's gamma (every condition's)."""
     from testbed.vision.calibration import Calibration, LandmarkResidual
 
     r_wc = sample.rotation.T
@@ -71,7 +73,8 @@ def true_calibration(sample: cond.Sample):
         if 0 <= u < w and 0 <= v < h:
             landmarks.append(LandmarkResidual(int(landmark_id), float(x), float(y), float(u), float(v), 0.0))
     return Calibration(w, h, sample.camera_matrix, sample.distortion, image_to_floor / image_to_floor[2, 2],
-                       cond.MARKER_HEIGHT, "given", landmarks, note="true camera of a generated frame")
+                       cond.MARKER_HEIGHT, "given", landmarks, note="true camera of a generated frame",
+                       gamma=render.Sensor.gamma)
 
 
 def calibration_true_error_mm(calibration, sample: cond.Sample, z: float) -> np.ndarray:
@@ -145,9 +148,10 @@ def evaluate(sample: cond.Sample, intrinsics_given: bool | None = None, localise
     try:
         if intrinsics_given:
             calib = calibrate_floor(sample.image, sample.layout, sample.camera_matrix, sample.distortion,
-                                    marker_height=cond.MARKER_HEIGHT)
+                                    marker_height=cond.MARKER_HEIGHT, gamma=render.Sensor.gamma)
         else:
-            calib = calibrate_floor(sample.image, sample.layout, marker_height=cond.MARKER_HEIGHT)
+            calib = calibrate_floor(sample.image, sample.layout, marker_height=cond.MARKER_HEIGHT,
+                                    gamma=render.Sensor.gamma)
     except CalibrationError as error:
         message = str(error)
     n = len(sample.ids)

@@ -163,7 +163,7 @@ def touching(renderers: dict, count: int) -> None:
         m = camera.model
         floor_to_px = m.camera_matrix @ np.column_stack([m.rotation[:, 0], m.rotation[:, 1], m.tvec])
         calibration = Calibration(m.width, m.height, m.camera_matrix, m.distortion, np.linalg.inv(floor_to_px),
-                                  camera.renderer.marker_height)
+                                  camera.renderer.marker_height, gamma=camera.effects.gamma)
         localiser = Localiser(calibration, tracking=False)
         errors, confidence, missed = [], [], 0
         for poses, pair_ids in zip(pairs, ids):

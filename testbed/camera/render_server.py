@@ -107,7 +107,7 @@ MEASURE_CALIBRATION = ((_F8, 2), (_F8, 1), (_F8, 2), (_F8, 2), (_F8, 2))
 MEASURE_TABLES = ((_F8, 2), (_I8, 0), (_I8, 0), (_I8, 0), (_F8, 1), (_F8, 1), (_F8, 1), (_F8, 2), (_I8, 2),
                   (_I8, 1), (_I8, 1))
 MEASURE_TAIL = ((_F8, 1), (_F8, 1), (_F8, 0), (_I8, 2), (_I8, 2), (_I8, 2), (_F8, 4), (_F8, 2), (_I8, 1),
-                (_I8, 2), (_F8, 2))
+                (_I8, 2), (_F8, 2), (_F8, 1))
 #: What :func:`~testbed.vision.marker_measurement.measure_markers` returns.
 MEASURE_RESULT = types.Tuple((types.Array(types.boolean, 1, "C"), types.Array(types.int64, 1, "C"),
                               types.Array(types.int64, 1, "C"), types.Array(types.float64, 2, "C"),

@@ -141,7 +141,8 @@ class MultiCameraVision:
             self.cameras.append(camera)
         self.models = [c.model for c in self.cameras]
         self.model = self.models[0]
-        self.calibrations = [calibration_of(c.model, landmarks=c.scene.landmarks) for c in self.cameras]
+        self.calibrations = [calibration_of(c.model, landmarks=c.scene.landmarks, gamma=c.effects.gamma)
+                             for c in self.cameras]
         self.calibration = self.calibrations[0]
         self.localisers = [view_localiser(c) for c in self.calibrations]
         self.marker_height = self.localisers[0].marker_height

@@ -37,6 +37,8 @@ def camera_settings(scenario: Scenario, camera=None) -> dict:
         settings["target"] = [c.x, c.y]
     if c.yaw_deg:
         settings["yaw_deg"] = c.yaw_deg
+    if c.gamma != 1.0:
+        settings["gamma"] = c.gamma
     if c.phase:
         settings["start_time"] = c.phase
     if c.preset:
@@ -46,11 +48,12 @@ def camera_settings(scenario: Scenario, camera=None) -> dict:
     return settings
 
 
-def calibration_of(model, marker_height: float | None = None, landmarks=()):
+def calibration_of(model, marker_height: float | None = None, landmarks=(), gamma: float = 1.0):
     """A :class:`testbed.vision.calibration.Calibration` of a known camera model: the floor
     homography is ``inv(K [r1 r2 t])`` on undistorted pixels; with the ``landmarks`` (objects
     with ``landmark_id``, ``x``, ``y``, m) in view at their true pixels, as a faultless
-    calibration from them would hold them (the localiser's white-centre search leaves them out)."""
+    calibration from them would hold them (the localiser's white-centre search leaves them out),
+    and the camera's output ``gamma`` (its effects' gamma)."""
     from testbed.vision.calibration import Calibration, LandmarkResidual
 
     rotation = model.rotation
@@ -66,7 +69,7 @@ def calibration_of(model, marker_height: float | None = None, landmarks=()):
     return Calibration(image_width=model.width, image_height=model.height, camera_matrix=model.camera_matrix,
                        distortion=np.asarray(model.distortion, dtype=float),
                        image_to_floor=np.linalg.inv(floor_to_pixels), intrinsics_source="given",
-                       landmarks=seen, note="from the synthetic camera's model", **kwargs)
+                       landmarks=seen, note="from the synthetic camera's model", gamma=float(gamma), **kwargs)
 
 
 #: The loop's localiser searches the whole image every this many frames (5 s at 30 fps). A
@@ -131,7 +134,8 @@ class RenderedVision:
         # view copy it or hold it, which keeps it from being drawn into again).
         self.camera.renderer.recycle_frames = True
         self.model = self.camera.model
-        self.calibration = calibration_of(self.model, landmarks=self.camera.scene.landmarks)
+        self.calibration = calibration_of(self.model, landmarks=self.camera.scene.landmarks,
+                                          gamma=self.camera.effects.gamma)
         # the scenario's marker IDs let a full search skip the white-centre search once all are found
         self.localiser = loop_localiser(self.calibration, self.marker_ids)
         self.timing = CameraTiming(self.camera.next_exposure, keep=True)

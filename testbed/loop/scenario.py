@@ -177,6 +177,8 @@ class CameraSpec:
     drop_rate: float = _f(0.0, "probability that a frame is lost", minimum=0.0, maximum=0.99)
     height_above_floor: float = _f(1.5, "camera height above the floor (m)", minimum=0.1)
     noise: float = _f(2.0, "image noise standard deviation (grey levels)", minimum=0.0)
+    gamma: float = _f(1.0, "output gamma of the synthetic camera (1: linear frames; 2.2: sRGB, as webcams deliver); "
+                      "the loop's calibration holds it for the localiser", minimum=0.2, maximum=5.0)
     x: float = _f(0.0, "floor point under the image centre, x (m); several cameras each look at their part")
     y: float = _f(0.0, "floor point under the image centre, y (m)")
     yaw_deg: float = _f(0.0, "turn of the image about the optical axis, counter-clockwise from above (deg)")

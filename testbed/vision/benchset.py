@@ -141,4 +141,4 @@ def calibrate_bench_camera(camera):
     frame, _ = camera.snapshot([], [], t=0.0)
     return calibrate_floor(frame.image, layout_from_scene(camera.scene), camera.model.camera_matrix,
                            camera.model.distortion, marker_height=camera.renderer.marker_height,
-                           note="benchmark camera")
+                           note="benchmark camera", gamma=camera.effects.gamma)

@@ -112,7 +112,7 @@ def calibrate_floor(image: np.ndarray, layout: dict[int, tuple[float, float]],
                     marker_height: float = markers.ROBOT_MARKER_HEIGHT,
                     max_error_mm: float = DEFAULT_MAX_ERROR_MM, focal_px: float | None = None,
                     settings: DetectorSettings | None = None, intrinsics_source: str = "given",
-                    note: str = "", estimate_focal: bool = True) -> Calibration:
+                    note: str = "", estimate_focal: bool = True, gamma: float = 1.0) -> Calibration:
     """Calibration from one image of the landmarks (see the module docstring for the method).
 
     Args:
@@ -126,6 +126,7 @@ def calibrate_floor(image: np.ndarray, layout: dict[int, tuple[float, float]],
         estimate_focal: without intrinsics and ``focal_px``, estimate the focal length from the
             homography (else refuse: a lens's distortion biases that estimate, and the robots'
             marker plane moves with it).
+        gamma: the camera's output gamma, kept in the calibration (:attr:`Calibration.gamma`).
     """
     gray = detector.to_gray(np.asarray(image))
     h, w = gray.shape
@@ -281,7 +282,7 @@ def calibrate_floor(image: np.ndarray, layout: dict[int, tuple[float, float]],
                 f"by at most {spread_mm:.2f} mm")
         # Ideal pixels do not depend on f when there is no distortion: the homography stands.
         k = k_new
-    calib = Calibration(w, h, k, dist, homography, marker_height, source, residuals, max_error_mm, note)
+    calib = Calibration(w, h, k, dist, homography, marker_height, source, residuals, max_error_mm, note, gamma)
     return calib
 
 

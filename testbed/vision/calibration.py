@@ -30,6 +30,11 @@ from testbed.errors import ConfigurationError, TestbedError
 from testbed.vision import geometry
 from testbed.vision.markers import ROBOT_MARKER_HEIGHT
 
+#: The output gammas a camera may have (Calibration.gamma), and the one of the sRGB frames that
+#: webcams deliver (``testbed calibrate``'s default for a frame from a file or a camera).
+GAMMA_RANGE = (0.2, 5.0)
+SRGB_GAMMA = 2.2
+
 FORMAT_NAME = "testbed-calibration"
 FORMAT_VERSION = 1
 
@@ -65,6 +70,10 @@ class Calibration:
         landmarks: the landmarks of the floor fit with their errors.
         max_error_mm: the threshold the fit was checked against.
         note: free text (where the calibration came from).
+        gamma: the camera's output gamma (grey = 255 (light / 255) ** (1 / gamma)): 1 for linear
+            frames (the synthetic camera's default), about 2.2 for a webcam's sRGB frames. The
+            localiser reads a marker's heading from its code's grey values linearised by it
+            (:func:`testbed.vision.marker_measurement.tone_table`).
     """
 
     image_width: int
@@ -77,6 +86,7 @@ class Calibration:
     landmarks: list[LandmarkResidual] = field(default_factory=list)
     max_error_mm: float = float("nan")
     note: str = ""
+    gamma: float = 1.0
 
     def __post_init__(self) -> None:
         self.camera_matrix = np.asarray(self.camera_matrix, dtype=float).reshape(3, 3)
@@ -197,6 +207,7 @@ class Calibration:
             "rms_error_mm": _finite_or_none(self.rms_error_mm),
             "expected_error_mm": _finite_or_none(self.expected_error_mm),
             "max_error_threshold_mm": _finite_or_none(self.max_error_mm),
+            "gamma": self.gamma,
             "note": self.note,
         }
 
@@ -219,7 +230,8 @@ class Calibration:
                        None if h_floor is None else np.array(h_floor, float),
                        float(data.get("marker_height_m", ROBOT_MARKER_HEIGHT)),
                        str(data.get("intrinsics_source", "given")), landmarks,
-                       float(data.get("max_error_threshold_mm") or float("nan")), str(data.get("note", "")))
+                       float(data.get("max_error_threshold_mm") or float("nan")), str(data.get("note", "")),
+                       float(data.get("gamma", 1.0)))
         except (KeyError, TypeError, ValueError, IndexError, AttributeError, OverflowError,
                 np.linalg.LinAlgError) as error:
             if isinstance(error, CalibrationError):
@@ -288,6 +300,10 @@ def check_calibration(calibration: "Calibration", source: str) -> "Calibration":
         scale = float(np.abs(h).max()) if np.all(np.isfinite(h)) else 0.0
         if not scale > 0 or not abs(np.linalg.det(h / scale)) > 1e-12:
             raise CalibrationError(f"{source}: the floor homography (image_to_floor) is singular or not finite; {fix}")
+    low, high = GAMMA_RANGE
+    if not low <= c.gamma <= high:
+        raise CalibrationError(f"{source}: gamma {c.gamma:g} is outside [{low:g}, {high:g}]; set it to the camera's "
+                               "output gamma (1 for linear frames, about 2.2 for a webcam's sRGB frames) or " + fix)
     return c
 
 
@@ -316,6 +332,7 @@ def _save_yaml(calibration: Calibration, path: str) -> None:
             fs.write("rms_error_mm", calibration.rms_error_mm)
         if math.isfinite(calibration.max_error_mm):
             fs.write("max_error_threshold_mm", float(calibration.max_error_mm))
+        fs.write("gamma", float(calibration.gamma))
         fs.write("note", calibration.note or "-")
     finally:
         fs.release()
@@ -345,6 +362,7 @@ def _load_yaml(path: str) -> Calibration:
             for r in np.atleast_2d(rows.mat()):
                 landmarks.append(LandmarkResidual(int(r[0]), r[1], r[2], r[3], r[4], r[5], bool(r[6])))
         thr = fs.getNode("max_error_threshold_mm")
+        gamma = fs.getNode("gamma")
         note = fs.getNode("note").string()
         if k.size != 9 or dist.size not in (4, 5, 8, 12, 14) or (h_floor is not None and h_floor.size != 9):
             raise CalibrationError(f"{path}: camera_matrix must be 3x3, distortion_coefficients 4, 5, 8, 12 or 14 "
@@ -353,7 +371,8 @@ def _load_yaml(path: str) -> Calibration:
             calibration = Calibration(int(fs.getNode("image_width").real()), int(fs.getNode("image_height").real()),
                                       k, dist.reshape(-1), h_floor, fs.getNode("marker_height").real(),
                                       fs.getNode("intrinsics_source").string() or "given", landmarks,
-                                      thr.real() if not thr.empty() else float("nan"), "" if note == "-" else note)
+                                      thr.real() if not thr.empty() else float("nan"), "" if note == "-" else note,
+                                      gamma.real() if not gamma.empty() else 1.0)
         except (ValueError, OverflowError, np.linalg.LinAlgError) as error:
             raise CalibrationError(f"{path} is damaged ({error}); recreate it with `testbed calibrate`") from None
         return check_calibration(calibration, path)

@@ -52,6 +52,10 @@ def register(subparsers) -> None:
     cal.add_argument("--marker-height", type=float, default=None,
                      help="height of the robot-marker plane above the floor (m; default 0.053)")
     cal.add_argument("--max-error-mm", type=float, default=None, help="largest accepted landmark residual (default 3 mm)")
+    cal.add_argument("--gamma", type=float, default=None,
+                     help="the camera's output gamma, kept in the calibration: the localiser reads the markers' "
+                          "headings from grey values linearised by it (default 2.2, the sRGB that webcams deliver; "
+                          "with --synthetic or a `testbed snapshot` layout, that camera's own; 1 for linear frames)")
     cal.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                      help="synthetic camera setting (with --synthetic), e.g. --set tilt_deg=15")
     cal.add_argument("--width", type=int, default=1280, help="live camera mode width (default 1280)")
@@ -147,7 +151,7 @@ def _calibrate(args) -> int:
     import numpy as np
 
     from testbed.vision import calibrate as fit
-    from testbed.vision.calibration import load_calibration, save_calibration
+    from testbed.vision.calibration import GAMMA_RANGE, SRGB_GAMMA, load_calibration, save_calibration
     from testbed.vision.markers import ROBOT_MARKER_HEIGHT
 
     if not args.out.lower().endswith((".json", ".yaml", ".yml")):
@@ -155,6 +159,7 @@ def _calibrate(args) -> int:
     k = dist = None
     source = "given"
     note = ""
+    gamma = SRGB_GAMMA
     marker_height = args.marker_height if args.marker_height is not None else ROBOT_MARKER_HEIGHT
     if args.intrinsics:
         intr = load_calibration(args.intrinsics)
@@ -182,6 +187,7 @@ def _calibrate(args) -> int:
             layout = fit.layout_from_scene(camera.scene)
         if args.marker_height is None:
             marker_height = camera.renderer.marker_height
+        gamma = camera.effects.gamma
     elif args.camera is not None:
         from testbed.camera import VideoCaptureSource
         from testbed.clock import WallClock
@@ -217,11 +223,19 @@ def _calibrate(args) -> int:
         note = (note + "; " if note else "") + f"intrinsics from the camera model in {args.landmarks}"
         if args.marker_height is None and snapshot_camera.get("marker_height") is not None:
             marker_height = float(snapshot_camera["marker_height"])
+    if snapshot_camera is not None and snapshot_camera.get("gamma") is not None and not args.synthetic:
+        gamma = float(snapshot_camera["gamma"])
+    if args.gamma is not None:
+        gamma = args.gamma
+    low, high = GAMMA_RANGE
+    if not (np.isfinite(gamma) and low <= gamma <= high):
+        raise ConfigurationError(f"--gamma {gamma:g}: give the camera's output gamma, in [{low:g}, {high:g}] "
+                                 "(1 for linear frames, about 2.2 for a webcam's sRGB frames)")
     calib = fit.calibrate_floor(
         image, layout, k, dist, marker_height=marker_height,
         max_error_mm=args.max_error_mm if args.max_error_mm is not None else fit.DEFAULT_MAX_ERROR_MM,
         focal_px=args.focal_px, intrinsics_source=source, note=note,
-        estimate_focal=bool(getattr(args, "estimate_focal", False)))
+        estimate_focal=bool(getattr(args, "estimate_focal", False)), gamma=float(gamma))
     if not calib.camera_centre()[2] > 0:
         # a homography fits a mirror image as well as the floor: only the camera's side tells them apart
         raise ConfigurationError("the fitted camera is below the floor: the landmark layout is mirrored (x or y "
@@ -248,7 +262,8 @@ def _calibrate(args) -> int:
               "check it; place 5 or more landmarks for a checked calibration")
     centre = calib.camera_centre()
     print(f"camera centre ({centre[0]:.3f}, {centre[1]:.3f}, {centre[2]:.3f}) m; marker plane "
-          f"{calib.marker_height:.3f} m above the floor")
+          f"{calib.marker_height:.3f} m above the floor; camera gamma {calib.gamma:g}"
+          + ("" if args.gamma is not None else " (--gamma to change)"))
     print("wrote " + ", ".join(written))
     return 0
 
@@ -266,7 +281,9 @@ def _snapshot_camera(path: str) -> dict | None:
     model = (data.get("camera") or {}).get("model") if isinstance(data, dict) else None
     if not isinstance(model, dict) or not {"camera_matrix", "distortion", "width", "height"} <= set(model):
         return None
-    return {**model, "marker_height": data["camera"].get("marker_height")}
+    effects = data["camera"].get("effects")
+    return {**model, "marker_height": data["camera"].get("marker_height"),
+            "gamma": effects.get("gamma") if isinstance(effects, dict) else None}
 
 
 def _intrinsics_text(args, calib, snapshot_camera) -> str:

@@ -631,11 +631,11 @@ class Localiser:
             return None
         z = self.marker_height
         if (self._measurer is None or self._measurer_for[0] is not calib or self._measurer_for[1] != z
-                or self._measurer_for[2] != self.robot_ids):
-            self._measurer_for = (calib, z, self.robot_ids)
+                or self._measurer_for[2] != self.robot_ids or self._measurer_for[3] != calib.gamma):
+            self._measurer_for = (calib, z, self.robot_ids, calib.gamma)
             self._measurer = marker_measurement.PlaneMeasurer(
                 calib.camera_matrix, calib.distortion, calib.normalised_to_plane(z), calib.plane_to_normalised(z),
-                calib.normalised_to_plane(0.0), self._metres_per_pixel(z), self.robot_ids)
+                calib.normalised_to_plane(0.0), self._metres_per_pixel(z), self.robot_ids, calib.gamma)
             self._open_measurer = None
         return self._measurer
 
@@ -648,7 +648,7 @@ class Localiser:
         if self._open_measurer is None:
             m = measurer
             self._open_measurer = marker_measurement.PlaneMeasurer(m.camera_matrix, m.distortion, m.to_plane, m.to_norm,
-                                                                   m.to_floor, m.m_per_px)
+                                                                   m.to_floor, m.m_per_px, gamma=m.gamma)
         return self._open_measurer
 
     @staticmethod

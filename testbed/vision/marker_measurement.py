@@ -29,6 +29,7 @@ import numpy as np
 from numba import njit
 
 from testbed.vision import markers
+from testbed.vision.calibration import GAMMA_RANGE
 
 _R = markers.ROBOT_GEOMETRY
 CENTRE_RHO = _R.centre / _R.black_outer
@@ -1500,6 +1501,44 @@ def _sample_pattern(gray, cx, cy, radius, pattern_local, to_norm, k, dist, value
         values[j] = bilinear(gray, u, v)
 
 
+# ----------------------------------------------------------------------------- tone curve
+def tone_table(gamma: float) -> np.ndarray:
+    """(256,) float64: the linear light, in grey levels, of each grey level of a camera whose
+    output gamma is ``gamma`` (grey = 255 (light / 255) ** (1 / gamma)), or an empty array for
+    gamma 1 (linear frames, nothing to undo).
+
+    :func:`refine_rotation` and :func:`fit_code_pose` take the blur as linear: the step at a
+    sector edge is the printed one blurred. A camera's gamma bends each blurred step towards
+    its dark side, and where a code's edges lie close together the bends no longer cancel in
+    pairs: with gamma 2.2 (sRGB, as webcams deliver) and 1.5 px of blur at 720p the heading
+    RMS on our own renderer's frames went from 0.08 to 0.19 deg, some codes 0.2 deg off on
+    average. The code's values are linearised before those fits (:func:`linearised`).
+    """
+    gamma = float(gamma)
+    if not GAMMA_RANGE[0] <= gamma <= GAMMA_RANGE[1]:
+        raise ValueError(f"camera gamma {gamma:g} is outside [{GAMMA_RANGE[0]:g}, {GAMMA_RANGE[1]:g}]: give the "
+                         "camera's output gamma (1 for linear frames, about 2.2 for a webcam's sRGB frames)")
+    if gamma == 1.0:
+        return np.zeros(0)
+    return 255.0 * (np.arange(256) / 255.0) ** gamma
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def linearised(values, tone, out):
+    """``values`` (N,) grey levels (bilinear samples, 0-255) through ``tone`` (:func:`tone_table`,
+    read with linear interpolation) into ``out`` (N,), which is returned; ``values`` itself when
+    ``tone`` is empty."""
+    if tone.shape[0] == 0:
+        return values
+    last = tone.shape[0] - 1
+    for j in range(values.shape[0]):
+        v = min(max(values[j], 0.0), float(last))
+        i = min(int(v), last - 1)
+        f = v - i
+        out[j] = tone[i] + f * (tone[i + 1] - tone[i])
+    return out
+
+
 # ----------------------------------------------------------------------------- whole markers
 @njit(cache=True, nogil=True, error_model="numpy")
 def refine_rotation(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sector_centres, rotated_t, row,
@@ -1889,7 +1928,7 @@ def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays
                     k, dist, to_plane, to_norm, to_floor, pattern_local, n_rings, ring_len, n_code_rhos,
                     edge_cos, edge_sin, sector_centres, rotated, chunks, code_kinds, code_ids, min_contrast,
                     max_bit_errors, min_code_margin, robot_radii, landmark_radii, m_per_px, nb_masks, nb_pop,
-                    word_index, blur_kernels, blur_inv_energy, arena_codes, arena_chunks, arena_inv_energy):
+                    word_index, blur_kernels, blur_inv_energy, arena_codes, arena_chunks, arena_inv_energy, tone):
     """Candidates (M) to markers on their planes: Localiser._on_planes after refine_edges, compiled.
 
     For each candidate ellipse (centres (M, 2), shapes (M, 3) px; from_centre (M,) bool; all
@@ -1903,7 +1942,9 @@ def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays
     of :func:`read_pattern` for it, :meth:`_PatternTables.neighbours`, and word_index its look-up
     of exact readings, :meth:`_PatternTables.word_index`; blur_kernels,
     blur_inv_energy: its blur-aware reading, :func:`blur_models`; arena_codes, arena_chunks,
-    arena_inv_energy: the arena's codes, :meth:`_PatternTables.arena`, or empty).
+    arena_inv_energy: the arena's codes, :meth:`_PatternTables.arena`, or empty; tone: the
+    camera's tone curve, :func:`tone_table`, through which the code's values are linearised for
+    the rotation and the code's fit).
 
     Returns use (M,) bool, kind (M,), ids (M,), poses (M, 3) [x, y, heading], confidence (M,),
     pixel centres (M, 2) and shapes (M, 3) of the outer ellipses.
@@ -1921,6 +1962,7 @@ def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays
     qw = np.empty(2 * rays)
     qg = np.empty(2 * rays)
     values = np.empty(pattern_local.shape[0])
+    linear = np.empty(pattern_local.shape[0])
     q = np.empty((rotated.shape[0] // sector_centres.shape[0], edge_cos.shape[0] // CODE_FIT_STRIDE))
     e = np.empty(5)
     use = np.zeros(m, np.bool_)
@@ -1965,7 +2007,8 @@ def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays
                                                      to_floor, qx, qy, qw, qg)
             if not radii_match(r_out, r_in, landmark_radii, inner_only):
                 continue
-        rotation = refine_rotation(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sector_centres, rotated,
+        lin = linearised(values, tone, linear)
+        rotation = refine_rotation(lin, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sector_centres, rotated,
                                    row, rotation)
         # the rotation and the centre that best explain the blurred code (fit_code_pose); a
         # landmark's centre stays its floor fit's. Gate and prior take the pattern's radius on
@@ -1974,7 +2017,7 @@ def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays
         prior = max(CODE_FIT_PRIOR_LEAST, CODE_FIT_PRIOR_PER_RMS * rms / r_pattern)
         fit_ok = False
         if r_pattern < CODE_FIT_BELOW_PX * m_per_px:
-            fit_ok, fit_rotation, dx, dy = fitted_pose(values, n_rings, ring_len, n_code_rhos, rotated, row, rotation,
+            fit_ok, fit_rotation, dx, dy = fitted_pose(lin, n_rings, ring_len, n_code_rhos, rotated, row, rotation,
                                                        q, prior)
         if fit_ok:
             rotation = fit_rotation
@@ -2086,7 +2129,7 @@ def ring_centres(gray, starts, radii, bands, spacing, reach, steps):
 def read_robots_at(gray, pixels, k, dist, to_plane, to_norm, pattern_local, n_rings, ring_len, n_code_rhos,
                    edge_cos, edge_sin, sector_centres, rotated, chunks, code_kinds, code_ids, min_contrast,
                    max_bit_errors, min_code_margin, robot_radius, nb_masks, nb_pop, word_index, blur_kernels,
-                   blur_inv_energy, arena_codes, arena_chunks, arena_inv_energy):
+                   blur_inv_energy, arena_codes, arena_chunks, arena_inv_energy, tone):
     """Robot markers read about given centres, without an edge fit: pixels (M, 2) px.
 
     Each pixel is undistorted and mapped onto the robot-marker plane (``to_plane``), and the
@@ -2095,10 +2138,11 @@ def read_robots_at(gray, pixels, k, dist, to_plane, to_norm, pattern_local, n_ri
     for centres placed by the rings' template (detector.ring_centres), whose white centre's edge
     is too faint to fit. Returns what :func:`measure_markers` returns (pixel centres as given,
     shapes zero); the confidence counts as that of a reading with a misread sector (no edge
-    residual vouches for the centre).
+    residual vouches for the centre). tone: as :func:`measure_markers`.
     """
     m = pixels.shape[0]
     values = np.empty(pattern_local.shape[0])
+    linear = np.empty(pattern_local.shape[0])
     q = np.empty((rotated.shape[0] // sector_centres.shape[0], edge_cos.shape[0] // CODE_FIT_STRIDE))
     use = np.zeros(m, np.bool_)
     kind = np.full(m, -1, np.int64)
@@ -2117,9 +2161,10 @@ def read_robots_at(gray, pixels, k, dist, to_plane, to_norm, pattern_local, n_ri
             arena_codes, arena_chunks, arena_inv_energy)
         if not ok or code_kinds[row] != 0 or centre_dark:
             continue
-        rotation = refine_rotation(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sector_centres, rotated,
+        lin = linearised(values, tone, linear)
+        rotation = refine_rotation(lin, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sector_centres, rotated,
                                    row, rotation)
-        fit_ok, fit_rotation, dx, dy = fitted_pose(values, n_rings, ring_len, n_code_rhos, rotated, row, rotation, q,
+        fit_ok, fit_rotation, dx, dy = fitted_pose(lin, n_rings, ring_len, n_code_rhos, rotated, row, rotation, q,
                                                    CODE_FIT_CENTRE_PRIOR)
         if fit_ok:
             rotation = fit_rotation
@@ -2344,16 +2389,20 @@ class PlaneMeasurer:
 
     camera_matrix (3, 3), distortion (5,); to_plane, to_norm, to_floor (3, 3) (normalised ->
     marker plane, marker plane -> normalised, normalised -> floor); m_per_px: metres per pixel
-    on the marker plane; robot_ids: the arena's robot IDs, when known (:meth:`_PatternTables.arena`).
+    on the marker plane; robot_ids: the arena's robot IDs, when known (:meth:`_PatternTables.arena`);
+    gamma: the camera's output gamma (:func:`tone_table`).
     """
 
-    def __init__(self, camera_matrix, distortion, to_plane, to_norm, to_floor, m_per_px, robot_ids=None):
+    def __init__(self, camera_matrix, distortion, to_plane, to_norm, to_floor, m_per_px, robot_ids=None,
+                 gamma: float = 1.0):
         self.camera_matrix = _f64(camera_matrix, (3,))
         self.distortion = _f64(distortion, ())[:5].copy()
         self.to_plane = _f64(to_plane, (3,))
         self.to_norm = _f64(to_norm, (3,))
         self.to_floor = _f64(to_floor, (3,))
         self.m_per_px = float(m_per_px)
+        self.gamma = float(gamma)
+        self.tone = tone_table(gamma)
         self.tables = tables()
         # (the arena's robot IDs, when known: read_pattern's runner-up among their codes)
         self.arena = self.tables.arena(robot_ids)
@@ -2385,7 +2434,7 @@ class PlaneMeasurer:
         tables_args = (t.local, t.n_rings, t.ring_len, t.n_code_rhos, t.edge_cos, t.edge_sin, t.sector_centres,
                        t.rotated_t, t.chunks, t.kinds, t.ids)
         tail = (t.robot_radii, t.landmark_radii, self.m_per_px, nb_masks, nb_pop, t.word_index(), t.blur_kernels,
-                t.blur_inv_energy, *self.arena)
+                t.blur_inv_energy, *self.arena, self.tone)
         return calib, tables_args, tail
 
     def read_robots_at(self, gray, pixels, settings):
@@ -2398,4 +2447,4 @@ class PlaneMeasurer:
             self.to_norm, t.local, t.n_rings, t.ring_len, t.n_code_rhos, t.edge_cos, t.edge_sin, t.sector_centres,
             t.rotated_t, t.chunks, t.kinds, t.ids, float(settings.min_contrast), int(settings.max_bit_errors),
             float(settings.min_code_margin), float(t.robot_radii[0]), nb_masks, nb_pop, t.word_index(),
-            t.blur_kernels, t.blur_inv_energy, *self.arena)
+            t.blur_kernels, t.blur_inv_energy, *self.arena, self.tone)

@@ -131,6 +131,25 @@ def test_file_round_trip(tmp_path, landmark_frame, bench_camera, ext):
     assert np.allclose(back.pixels_to_plane(px, 0.05), calib.pixels_to_plane(px, 0.05))
 
 
+@pytest.mark.parametrize("ext", [".json", ".yaml"])
+def test_the_cameras_gamma_is_kept_and_checked(tmp_path, landmark_frame, bench_camera, ext):
+    calib = _fit(landmark_frame, LAYOUT6, bench_camera.model, gamma=2.2)
+    assert calib.gamma == 2.2
+    path = str(tmp_path / f"cam{ext}")
+    save_calibration(calib, path)
+    assert load_calibration(path).gamma == pytest.approx(2.2)
+    # a file written before the camera's gamma was kept reads as linear, as it was measured
+    if ext == ".json":
+        data = json.loads(open(path).read())
+        del data["gamma"]
+        open(path, "w").write(json.dumps(data))
+        assert load_calibration(path).gamma == 1.0
+    calib.gamma = 9.0
+    save_calibration(calib, path)
+    with pytest.raises(CalibrationError, match="gamma 9 is outside"):
+        load_calibration(path)
+
+
 def test_yaml_is_readable_by_opencv(tmp_path, landmark_frame, bench_camera):
     calib = _fit(landmark_frame, LAYOUT6, bench_camera.model)
     path = str(tmp_path / "cam.yaml")

@@ -98,3 +98,31 @@ def test_a_localisers_arena_can_change():
     assert robot not in loc.locate(frame).ids
     loc.robot_ids = frozenset(int(i) for i in c["ids"])
     assert robot in loc.locate(frame).ids
+
+
+def test_calibrate_keeps_the_cameras_gamma(tmp_path, capsys):
+    # the synthetic camera's own, a frame file's sRGB by default, or --gamma; a gamma no camera
+    # has is refused before anything is written
+    out = tmp_path / "syn.json"
+    assert main(["calibrate", "--synthetic", "--set", "gamma=2.2", "--out", str(out)]) == 0
+    assert json.loads(out.read_text())["gamma"] == 2.2 and "camera gamma 2.2" in capsys.readouterr().out
+    assert main(["calibrate", "--synthetic", "--out", str(out)]) == 0
+    assert json.loads(out.read_text())["gamma"] == 1.0
+    camera = benchset.bench_camera(settings={"tilt_deg": 0.0, "yaw_deg": 0.0})
+    frame, _ = camera.snapshot(np.zeros((0, 3)), [])
+    image = tmp_path / "frame.png"
+    cv2.imwrite(str(image), frame.image)
+    layout = tmp_path / "layout.json"
+    layout.write_text(json.dumps({"landmarks": [{"id": lm.landmark_id, "x": lm.x, "y": lm.y}
+                                                for lm in camera.scene.landmarks]}))
+    k = tmp_path / "k.json"
+    assert main(["calibrate", "--synthetic", "--set", "tilt_deg=0", "--set", "yaw_deg=0", "--out", str(k)]) == 0
+    for extra, gamma in (([], 2.2), (["--gamma", "1"], 1.0)):
+        assert main(["calibrate", "--image", str(image), "--landmarks", str(layout), "--intrinsics", str(k),
+                     "--out", str(out)] + extra) == 0
+        assert json.loads(out.read_text())["gamma"] == gamma
+    assert "(--gamma to change)" not in capsys.readouterr().out.splitlines()[-2]
+    os.remove(out)
+    assert main(["calibrate", "--image", str(image), "--landmarks", str(layout), "--intrinsics", str(k),
+                 "--out", str(out), "--gamma", "0"]) == 2
+    assert "--gamma 0" in capsys.readouterr().err and not out.exists()

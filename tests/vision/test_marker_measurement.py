@@ -224,3 +224,45 @@ def test_degenerate_candidates_are_rejected_without_errors(candidates):
     assert mm.fit_ellipse(np.zeros(4), np.zeros(4), np.zeros(4))[5] is False
     empty = loc.locate(np.zeros_like(gray))
     assert len(empty.ids) == 0 and len(empty.landmark_ids) == 0
+
+
+def test_tone_table_linearises_a_gamma():
+    rng = np.random.default_rng(3)
+    v = rng.uniform(0.0, 255.0, 500)
+    tone = mm.tone_table(2.2)
+    out = mm.linearised(v, tone, np.empty_like(v))
+    assert np.allclose(out, 255.0 * (v / 255.0) ** 2.2, atol=0.2)
+    assert np.all(np.diff(out[np.argsort(v)]) >= 0)
+    assert mm.tone_table(1.0).size == 0
+    assert mm.linearised(v, mm.tone_table(1.0), np.empty_like(v)) is v
+    with pytest.raises(ValueError, match="camera gamma 0.1 is outside"):
+        mm.tone_table(0.1)
+
+
+def test_headings_of_gamma_encoded_frames_read_from_linearised_values():
+    # With gamma 2.2 and blur, each blurred step of a code bends towards its dark side and the
+    # bends of close edges do not cancel: read at their true centres, the markers' headings are
+    # a quarter worse unless the code's values are linearised first, and then as good as on
+    # linear frames.
+    from testbed.loop.rendered import calibration_of
+    from testbed.vision import benchset
+
+    rms = {}
+    for frame_gamma in (1.0, 2.2):
+        camera = benchset.bench_camera(3, {"psf_sigma": 1.2, "width": 640, "height": 480, "noise": 0.0,
+                                           "gamma": frame_gamma})
+        frames = list(benchset.generate(20, seed=5, robots=(8, 8), camera=camera))
+        z = camera.renderer.marker_height
+        for read_gamma in (1.0, 2.2):
+            loc = Localiser(calibration_of(camera.model, z, gamma=read_gamma), tracking=False)
+            measurer, errors = loc.plane_measurer(), []
+            assert measurer.gamma == read_gamma
+            for frame, truth in frames:
+                pixels = camera.model.project(np.column_stack([truth.poses[:, :2], np.full(len(truth.ids), z)]))
+                use, _, ids, poses, _, _, _ = measurer.read_robots_at(detector.to_gray(frame.image), pixels,
+                                                                       loc.settings)
+                assert np.array_equal(ids[use], truth.ids[use]) and use.mean() > 0.9
+                errors += list(np.angle(np.exp(1j * (poses[use, 2] - truth.poses[use, 2]))))
+            rms[frame_gamma, read_gamma] = np.sqrt(np.mean(np.square(np.degrees(errors))))
+    assert rms[2.2, 2.2] < 0.85 * rms[2.2, 1.0]
+    assert rms[2.2, 2.2] < 1.05 * rms[1.0, 1.0]
