@@ -283,16 +283,21 @@ def _drop_outliers(res, w):
 
 # ----------------------------------------------------------------------------- sub-pixel edges
 @njit(cache=True, nogil=True, error_model="numpy")
-def _edge_round(gray, cx, cy, s11, s12, s22, ux, uy, half_width, polarity, min_step, xs, ys, ws):
+def _edge_round(gray, cx, cy, s11, s12, s22, ux, uy, half_width, polarity, min_step, xs, ys, ws, tone):
     """Edge points along the normals of one ellipse (one pass of detector._edge_round).
 
     Writes the points into xs, ys (P,) and their weights (1 when the step of the expected
     polarity across the window exceeds ``min_step``, else 0) into ws (P,). The edge is the
     centroid of the squared positive gradient (polarity +1: dark inside) over the sample
-    midpoints of a window of ``EDGE_STEPS`` samples spanning +-half_width px.
+    midpoints of a window of ``EDGE_STEPS`` samples spanning +-half_width px, the gradient of
+    the grey values linearised by ``tone`` (:func:`tone_table`, or empty; the step's test stays
+    in grey levels). A camera's gamma bends a blurred edge's gradient towards its dark side,
+    by a share of a pixel that the marker's perspective turns into a shift of its centre on the
+    marker plane.
     """
     steps = EDGE_STEPS
     profile = np.empty(steps)
+    linear = np.empty(steps)
     for k in range(ux.shape[0]):
         px = cx + s11 * ux[k] + s12 * uy[k]
         py = cy + s12 * ux[k] + s22 * uy[k]
@@ -305,14 +310,17 @@ def _edge_round(gray, cx, cy, s11, s12, s22, ux, uy, half_width, polarity, min_s
             f = -1.0 + 2.0 * j / (steps - 1)
             off = f * half_width
             profile[j] = bilinear(gray, px + off * nx, py + off * ny)
+        lin = linearised(profile, tone, linear)
         g2_sum = 0.0
         g_sum = 0.0
         moment = 0.0
         for j in range(steps - 1):
             g = (profile[j + 1] - profile[j]) * polarity
             if g > 0.0:
-                g2 = g * g
                 g_sum += g
+            gl = (lin[j + 1] - lin[j]) * polarity
+            if gl > 0.0:
+                g2 = gl * gl
                 g2_sum += g2
                 moment += g2 * (-1.0 + (2.0 * j + 1.0) / (steps - 1))
         shift = moment * (half_width / max(g2_sum, 1e-12))
@@ -322,10 +330,10 @@ def _edge_round(gray, cx, cy, s11, s12, s22, ux, uy, half_width, polarity, min_s
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _fit_round(gray, e, ux, uy, half_width, polarity, min_step, min_count, xs, ys, ws, res):
+def _fit_round(gray, e, ux, uy, half_width, polarity, min_step, min_count, xs, ys, ws, res, tone):
     """One round of edge location and ellipse fit on ellipse e = [cx, cy, s11, s12, s22] (updated
     in place when the fit succeeds); returns whether it did."""
-    _edge_round(gray, e[0], e[1], e[2], e[3], e[4], ux, uy, half_width, polarity, min_step, xs, ys, ws)
+    _edge_round(gray, e[0], e[1], e[2], e[3], e[4], ux, uy, half_width, polarity, min_step, xs, ys, ws, tone)
     for k in range(xs.shape[0]):
         res[k] = _radial_residual(e[0], e[1], e[2], e[3], e[4], xs[k], ys[k])
     count = _drop_outliers(res, ws)
@@ -337,15 +345,21 @@ def _fit_round(gray, e, ux, uy, half_width, polarity, min_step, min_count, xs, y
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def refine_one(gray, e, from_centre, wide, ux, uy, min_step, outer, outer_w, inner, inner_w, outer_g, inner_g):
+def refine_one(gray, e, from_centre, wide, ux, uy, min_step, outer, outer_w, inner, inner_w, outer_g, inner_g,
+               tone):
     """Sub-pixel outer and inner edges of one candidate (detector.refine_edges, final_fit False).
 
     e: [cx, cy, s11, s12, s22] the approximate ellipse (of the black disc, or of the white
     centre when ``from_centre``), replaced by the outer ellipse of the first pass (for a marker
     placed by its inner edge alone, by that edge's ellipse scaled out). Writes the
     outer and inner edge points (P, 2), weights (P,) and the grey values of their neighbouring
-    code cells (P,) (OUTER_NEIGHBOUR_RHO, INNER_NEIGHBOUR_RHO). Returns (valid, outer RMS
-    residual px).
+    code cells (P,) (OUTER_NEIGHBOUR_RHO, INNER_NEIGHBOUR_RHO). The outer edge is located on
+    the grey values linearised by ``tone`` (:func:`tone_table`), the inner edge, the white
+    centre's, on the grey values as they are: linearised, a blurred white centre comes out
+    smaller than the size tests allow for (6.5 % of the robots refused at 720p hard on the
+    independent frames) and its position noisier under blur (0.15 to 0.17 mm RMS at 720p blur
+    1.5), though sharper where there is little blur (720p nominal 0.075 to 0.041 mm).
+    Returns (valid, outer RMS residual px).
     """
     p = ux.shape[0]
     xs = np.empty(p)
@@ -356,7 +370,7 @@ def refine_one(gray, e, from_centre, wide, ux, uy, min_step, outer, outer_w, inn
     if from_centre:
         size = math.sqrt(abs(e[2] * e[4] - e[3] * e[3])) / CENTRE_RHO
         ok = _fit_round(gray, e, ux, uy, min(2.0, INNER_LIMIT * size + 0.3), -1.0, min_step, 0.6 * p,
-                        xs, ys, ws, res)
+                        xs, ys, ws, res, tone[:0])
         e[2] /= CENTRE_RHO
         e[3] /= CENTRE_RHO
         e[4] /= CENTRE_RHO
@@ -366,11 +380,11 @@ def refine_one(gray, e, from_centre, wide, ux, uy, min_step, outer, outer_w, inn
         hw = min(5.0, 0.25 * size + 0.3)
     else:
         hw = min(3.0, 0.2 * size + 0.3)
-    _fit_round(gray, e, ux, uy, hw, 1.0, min_step, 0.6 * p, xs, ys, ws, res)
+    _fit_round(gray, e, ux, uy, hw, 1.0, min_step, 0.6 * p, xs, ys, ws, res, tone)
     # narrow outer edge, then the inner edge on the outer ellipse scaled down
     hw_out = min(1.5, 0.1 * size + 0.3)
     hw_in = min(1.5, INNER_LIMIT * size + 0.3)
-    _edge_round(gray, e[0], e[1], e[2], e[3], e[4], ux, uy, hw_out, 1.0, min_step, xs, ys, ws)
+    _edge_round(gray, e[0], e[1], e[2], e[3], e[4], ux, uy, hw_out, 1.0, min_step, xs, ys, ws, tone)
     for k in range(p):
         res[k] = _radial_residual(e[0], e[1], e[2], e[3], e[4], xs[k], ys[k])
     n_out = _drop_outliers(res, ws)
@@ -384,7 +398,8 @@ def refine_one(gray, e, from_centre, wide, ux, uy, min_step, outer, outer_w, inn
                               e[1] + OUTER_NEIGHBOUR_RHO * (ys[k] - e[1]))
     rms = math.sqrt(acc / max(n_out, 1.0))
     c = CENTRE_RHO
-    _edge_round(gray, e[0], e[1], c * e[2], c * e[3], c * e[4], ux, uy, hw_in, -1.0, min_step, xs, ys, ws)
+    _edge_round(gray, e[0], e[1], c * e[2], c * e[3], c * e[4], ux, uy, hw_in, -1.0, min_step, xs, ys, ws,
+                tone[:0])
     for k in range(p):
         res[k] = _radial_residual(e[0], e[1], c * e[2], c * e[3], c * e[4], xs[k], ys[k])
     n_in = _drop_outliers(res, ws)
@@ -406,7 +421,7 @@ def refine_one(gray, e, from_centre, wide, ux, uy, min_step, outer, outer_w, inn
             if not fitted:
                 n_new = 0.0
                 break
-            _edge_round(gray, icx, icy, i11, i12, i22, ux, uy, hw_in, -1.0, min_step, xs, ys, ws)
+            _edge_round(gray, icx, icy, i11, i12, i22, ux, uy, hw_in, -1.0, min_step, xs, ys, ws, tone[:0])
             for k in range(p):
                 res[k] = _radial_residual(icx, icy, i11, i12, i22, xs[k], ys[k])
             n_new = _drop_outliers(res, ws)
@@ -443,6 +458,7 @@ def refine_edges(gray, centres, shapes, from_centre, wide, rays, min_step):
     """
     m = centres.shape[0]
     ux, uy = _directions(rays)
+    no_tone = np.zeros(0)  # (the NumPy reference's edges: grey values as they are)
     outer = np.empty((m, rays, 2))
     inner = np.empty((m, rays, 2))
     outer_w = np.empty((m, rays))
@@ -458,7 +474,7 @@ def refine_edges(gray, centres, shapes, from_centre, wide, rays, min_step):
         e[0], e[1] = centres[i, 0], centres[i, 1]
         e[2], e[3], e[4] = shapes[i, 0], shapes[i, 1], shapes[i, 2]
         valid[i], rms[i] = refine_one(gray, e, from_centre[i], wide, ux, uy, min_step,
-                                      outer[i], outer_w[i], inner[i], inner_w[i], outer_g[i], inner_g[i])
+                                      outer[i], outer_w[i], inner[i], inner_w[i], outer_g[i], inner_g[i], no_tone)
         out_c[i, 0], out_c[i, 1] = e[0], e[1]
         out_s[i, 0], out_s[i, 1], out_s[i, 2] = e[2], e[3], e[4]
     return outer, outer_w, inner, inner_w, out_c, out_s, valid, rms, outer_g, inner_g
@@ -1976,7 +1992,7 @@ def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays
         e[0], e[1] = centres[i, 0], centres[i, 1]
         e[2], e[3], e[4] = shapes[i, 0], shapes[i, 1], shapes[i, 2]
         valid, _ = refine_one(gray, e, from_centre[i], wide, ux, uy, min_step, outer, outer_w, inner, inner_w,
-                              outer_g, inner_g)
+                              outer_g, inner_g, tone)
         pix[i, 0], pix[i, 1] = e[0], e[1]
         shp[i, 0], shp[i, 1], shp[i, 2] = e[2], e[3], e[4]
         if not valid:

@@ -221,3 +221,20 @@ def test_white_centre_search_measures_only_ringed_peaks():
             assert near.any() and not at_peak[near].any() and at_centroid[near].any()
         found, _, _, wrong, false = evaluate._score(loc.locate(s.image), s)
         assert wrong == false == 0 and (found.all() if marker_id is None else found[list(s.ids).index(marker_id)])
+
+
+def test_the_disc_edge_is_located_in_linear_light():
+    # The independent renderer encodes its frames with gamma 2.2. Its bend of each blurred edge
+    # towards the dark side moves the black disc's edge by a share of a pixel, which the view's
+    # perspective turns into a shift of the centre on the marker plane: on two 1080p scenes
+    # (disc radius about 20 px, where the code's fit does not move the centre) the edges located
+    # in linear light place the robots at half the error.
+    for seed in (1, 2):
+        s = conditions.draw("1080p-20", seed)
+        calib = evaluate.true_calibration(s)
+        assert calib.gamma == 2.2
+        scores = [evaluate._score(Localiser(dataclasses.replace(calib, gamma=gamma), tracking=False).locate(s.image), s)
+                  for gamma in (1.0, 2.2)]
+        (found_as_is, pos_as_is, *_), (found, pos, _, wrong, false) = scores
+        assert found.all() and np.array_equal(found, found_as_is) and wrong == false == 0
+        assert np.sqrt(np.mean(pos ** 2)) < 0.6 * np.sqrt(np.mean(pos_as_is ** 2))
