@@ -310,19 +310,27 @@ def _edge_round(gray, cx, cy, s11, s12, s22, ux, uy, half_width, polarity, min_s
             f = -1.0 + 2.0 * j / (steps - 1)
             off = f * half_width
             profile[j] = bilinear(gray, px + off * nx, py + off * ny)
-        lin = linearised(profile, tone, linear)
         g2_sum = 0.0
         g_sum = 0.0
         moment = 0.0
-        for j in range(steps - 1):
-            g = (profile[j + 1] - profile[j]) * polarity
-            if g > 0.0:
-                g_sum += g
-            gl = (lin[j + 1] - lin[j]) * polarity
-            if gl > 0.0:
-                g2 = gl * gl
-                g2_sum += g2
-                moment += g2 * (-1.0 + (2.0 * j + 1.0) / (steps - 1))
+        if tone.shape[0] == 0:
+            for j in range(steps - 1):
+                g = (profile[j + 1] - profile[j]) * polarity
+                if g > 0.0:
+                    g2 = g * g
+                    g_sum += g
+                    g2_sum += g2
+                    moment += g2 * (-1.0 + (2.0 * j + 1.0) / (steps - 1))
+        else:
+            lin = linearised(profile, tone, linear)
+            for j in range(steps - 1):
+                g = (profile[j + 1] - profile[j]) * polarity
+                if g > 0.0:
+                    g_sum += g
+                    gl = (lin[j + 1] - lin[j]) * polarity  # (the tone curve rises: gl > 0 too)
+                    g2 = gl * gl
+                    g2_sum += g2
+                    moment += g2 * (-1.0 + (2.0 * j + 1.0) / (steps - 1))
         shift = moment * (half_width / max(g2_sum, 1e-12))
         xs[k] = px + shift * nx
         ys[k] = py + shift * ny
