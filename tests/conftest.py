@@ -106,7 +106,7 @@ def recorded_arena(tmp_path):
             recorder.write(frame)
         recorder.close()
         calib = tmp_path / "calib.json"
-        save_calibration(calibration_of(vision.model), str(calib))
+        save_calibration(calibration_of(vision.model, gamma=vision.camera.effects.gamma), str(calib))
         return video, calib
 
     return record

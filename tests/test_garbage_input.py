@@ -66,7 +66,7 @@ COMMANDS = {
     "measure-delay": ["--trials", "--set", "--json", "--calib", "--robot", "--camera"],
     "simulate": ["--duration", "--dt", "--tolerance", "--sections", "--gamma", "--integrals", "--out"],
     "locate": ["--calib"],
-    "calibrate": ["--image", "--landmarks", "--out", "--intrinsics", "--focal-px", "--max-error-mm"],
+    "calibrate": ["--image", "--landmarks", "--out", "--intrinsics", "--focal-px", "--max-error-mm", "--gamma"],
     "snapshot": ["--out", "--set"],
     "patterns": ["--out", "--dpi"],
     "emulator": ["--robots", "--latency", "--jitter", "--seed", "--duration", "--tcp", "--wifi"],

@@ -178,7 +178,8 @@ class CameraSpec:
     height_above_floor: float = _f(1.5, "camera height above the floor (m)", minimum=0.1)
     noise: float = _f(2.0, "image noise standard deviation (grey levels)", minimum=0.0)
     gamma: float = _f(1.0, "output gamma of the synthetic camera (1: linear frames; 2.2: sRGB, as webcams deliver); "
-                      "the loop's calibration holds it for the localiser", minimum=0.2, maximum=5.0)
+                      "the loop's calibration holds it, and the localiser locates the markers' edges and reads "
+                      "their headings on grey values linearised by it", minimum=0.2, maximum=5.0)
     x: float = _f(0.0, "floor point under the image centre, x (m); several cameras each look at their part")
     y: float = _f(0.0, "floor point under the image centre, y (m)")
     yaw_deg: float = _f(0.0, "turn of the image about the optical axis, counter-clockwise from above (deg)")
@@ -771,6 +772,8 @@ def scenario_to_dict(s: Scenario) -> dict:
             del camera["phase"]  # cameras in sync write what they wrote before phases existed
         if not camera["preset"]:
             del camera["preset"]
+        if camera["gamma"] == 1.0:
+            del camera["gamma"]  # (a linear camera writes what it wrote before the key existed)
     return data
 
 

@@ -72,8 +72,9 @@ class Calibration:
         note: free text (where the calibration came from).
         gamma: the camera's output gamma (grey = 255 (light / 255) ** (1 / gamma)): 1 for linear
             frames (the synthetic camera's default), about 2.2 for a webcam's sRGB frames. The
-            localiser reads a marker's heading from its code's grey values linearised by it
-            (:func:`testbed.vision.marker_measurement.tone_table`).
+            localiser's compiled measurement locates a marker's outer edge and reads its heading
+            on grey values linearised by it (:func:`testbed.vision.marker_measurement.tone_table`;
+            the NumPy reference, ``bias_correction=False``, reads them as they are).
     """
 
     image_width: int

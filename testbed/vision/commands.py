@@ -53,9 +53,10 @@ def register(subparsers) -> None:
                      help="height of the robot-marker plane above the floor (m; default 0.053)")
     cal.add_argument("--max-error-mm", type=float, default=None, help="largest accepted landmark residual (default 3 mm)")
     cal.add_argument("--gamma", type=float, default=None,
-                     help="the camera's output gamma, kept in the calibration: the localiser reads the markers' "
-                          "headings from grey values linearised by it (default 2.2, the sRGB that webcams deliver; "
-                          "with --synthetic or a `testbed snapshot` layout, that camera's own; 1 for linear frames)")
+                     help="the camera's output gamma, kept in the calibration: the localiser locates the markers' "
+                          "edges and reads their headings on grey values linearised by it (default 2.2, the sRGB "
+                          "that webcams deliver; with --synthetic, or --image with a `testbed snapshot` layout, "
+                          "that camera's own; 1 for linear frames)")
     cal.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                      help="synthetic camera setting (with --synthetic), e.g. --set tilt_deg=15")
     cal.add_argument("--width", type=int, default=1280, help="live camera mode width (default 1280)")
@@ -223,13 +224,21 @@ def _calibrate(args) -> int:
         note = (note + "; " if note else "") + f"intrinsics from the camera model in {args.landmarks}"
         if args.marker_height is None and snapshot_camera.get("marker_height") is not None:
             marker_height = float(snapshot_camera["marker_height"])
-    if snapshot_camera is not None and snapshot_camera.get("gamma") is not None and not args.synthetic:
-        gamma = float(snapshot_camera["gamma"])
+    where = "--gamma"
+    if (snapshot_camera is not None and snapshot_camera.get("gamma") is not None and args.image
+            and args.gamma is None):
+        # (a frame that `testbed snapshot` wrote has that camera's gamma; a live camera has its own)
+        where = f"the camera's gamma in {args.landmarks}"
+        try:
+            gamma = float(snapshot_camera["gamma"])
+        except (TypeError, ValueError):
+            raise ConfigurationError(f"{where} is {snapshot_camera['gamma']!r}, not a number; give --gamma, or "
+                                     "use the JSON that `testbed snapshot` wrote beside the frame") from None
     if args.gamma is not None:
         gamma = args.gamma
     low, high = GAMMA_RANGE
     if not (np.isfinite(gamma) and low <= gamma <= high):
-        raise ConfigurationError(f"--gamma {gamma:g}: give the camera's output gamma, in [{low:g}, {high:g}] "
+        raise ConfigurationError(f"{where} {gamma:g}: give the camera's output gamma, in [{low:g}, {high:g}] "
                                  "(1 for linear frames, about 2.2 for a webcam's sRGB frames)")
     calib = fit.calibrate_floor(
         image, layout, k, dist, marker_height=marker_height,

@@ -306,7 +306,7 @@ class Localiser:
         self._landmarks: _Found | None = None
         self._landmark_age = 0
         self._full_search_requested = False
-        self._measurer = None  # the compiled measurer of (calibration, marker height) in _measurer_for
+        self._measurer = None  # the compiled measurer of (calibration, marker height, arena, gamma) in _measurer_for
         self._measurer_for: tuple = (None, None)
         self._open_measurer = None  # the same without the arena's codes (_plane_measurer)
         self._calibration_landmarks_of: tuple = (None, np.zeros((0, 2)))

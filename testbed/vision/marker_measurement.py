@@ -297,7 +297,7 @@ def _edge_round(gray, cx, cy, s11, s12, s22, ux, uy, half_width, polarity, min_s
     """
     steps = EDGE_STEPS
     profile = np.empty(steps)
-    linear = np.empty(steps)
+    linear = np.empty(steps if tone.shape[0] else 0)
     for k in range(ux.shape[0]):
         px = cx + s11 * ux[k] + s12 * uy[k]
         py = cy + s12 * ux[k] + s22 * uy[k]
@@ -1536,7 +1536,8 @@ def tone_table(gamma: float) -> np.ndarray:
     its dark side, and where a code's edges lie close together the bends no longer cancel in
     pairs: with gamma 2.2 (sRGB, as webcams deliver) and 1.5 px of blur at 720p the heading
     RMS on our own renderer's frames went from 0.08 to 0.19 deg, some codes 0.2 deg off on
-    average. The code's values are linearised before those fits (:func:`linearised`).
+    average. The code's values are linearised before those fits (:func:`linearised`), and the
+    disc's outer edge is located on linearised values (:func:`_edge_round`, :func:`refine_one`).
     """
     gamma = float(gamma)
     if not GAMMA_RANGE[0] <= gamma <= GAMMA_RANGE[1]:
@@ -1967,8 +1968,8 @@ def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays
     of exact readings, :meth:`_PatternTables.word_index`; blur_kernels,
     blur_inv_energy: its blur-aware reading, :func:`blur_models`; arena_codes, arena_chunks,
     arena_inv_energy: the arena's codes, :meth:`_PatternTables.arena`, or empty; tone: the
-    camera's tone curve, :func:`tone_table`, through which the code's values are linearised for
-    the rotation and the code's fit).
+    camera's tone curve, :func:`tone_table`, through which the grey values are linearised for
+    the disc's outer edge (:func:`refine_one`), the rotation and the code's fit).
 
     Returns use (M,) bool, kind (M,), ids (M,), poses (M, 3) [x, y, heading], confidence (M,),
     pixel centres (M, 2) and shapes (M, 3) of the outer ellipses.
@@ -2438,7 +2439,7 @@ class PlaneMeasurer:
         if fixed is None:
             fixed = self._fixed = self._fixed_arguments()
         calib, tables_args, tail = fixed
-        # (the kernel's 36 arguments: those of the calibration and of the tables are put together
+        # (the kernel's 39 arguments: those of the calibration and of the tables are put together
         # once, the settings' read at every call, as a caller may change them between frames)
         return measure_markers(
             np.ascontiguousarray(gray), _f64(centres, (2,)), _f64(shapes, (3,)),

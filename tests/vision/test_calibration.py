@@ -144,6 +144,11 @@ def test_the_cameras_gamma_is_kept_and_checked(tmp_path, landmark_frame, bench_c
         del data["gamma"]
         open(path, "w").write(json.dumps(data))
         assert load_calibration(path).gamma == 1.0
+    else:
+        lines = open(path).read().splitlines(keepends=True)
+        assert sum(line.startswith("gamma: 2.2") for line in lines) == 1
+        open(path, "w").write("".join(line for line in lines if not line.startswith("gamma:")))
+        assert load_calibration(path).gamma == 1.0
     calib.gamma = 9.0
     save_calibration(calib, path)
     with pytest.raises(CalibrationError, match="gamma 9 is outside"):

@@ -105,7 +105,7 @@ def test_calibrate_keeps_the_cameras_gamma(tmp_path, capsys):
     # has is refused before anything is written
     out = tmp_path / "syn.json"
     assert main(["calibrate", "--synthetic", "--set", "gamma=2.2", "--out", str(out)]) == 0
-    assert json.loads(out.read_text())["gamma"] == 2.2 and "camera gamma 2.2" in capsys.readouterr().out
+    assert json.loads(out.read_text())["gamma"] == 2.2 and "camera gamma 2.2 (--gamma to change)" in capsys.readouterr().out
     assert main(["calibrate", "--synthetic", "--out", str(out)]) == 0
     assert json.loads(out.read_text())["gamma"] == 1.0
     camera = benchset.bench_camera(settings={"tilt_deg": 0.0, "yaw_deg": 0.0})
@@ -122,6 +122,16 @@ def test_calibrate_keeps_the_cameras_gamma(tmp_path, capsys):
                      "--out", str(out)] + extra) == 0
         assert json.loads(out.read_text())["gamma"] == gamma
     assert "(--gamma to change)" not in capsys.readouterr().out.splitlines()[-2]
+    # a layout that `testbed snapshot` wrote gives its camera's gamma to its frame, not to a live camera
+    snapshot = json.loads(layout.read_text())
+    snapshot["camera"] = {"model": camera.model.to_dict(), "effects": {"gamma": 1.7}, "marker_height": 0.053}
+    layout.write_text(json.dumps(snapshot))
+    assert main(["calibrate", "--image", str(image), "--landmarks", str(layout), "--out", str(out)]) == 0
+    assert json.loads(out.read_text())["gamma"] == 1.7
+    snapshot["camera"]["effects"]["gamma"] = "bright"
+    layout.write_text(json.dumps(snapshot))
+    assert main(["calibrate", "--image", str(image), "--landmarks", str(layout), "--out", str(out)]) == 2
+    assert "'bright', not a number" in capsys.readouterr().err
     os.remove(out)
     assert main(["calibrate", "--image", str(image), "--landmarks", str(layout), "--intrinsics", str(k),
                  "--out", str(out), "--gamma", "0"]) == 2

@@ -196,7 +196,7 @@ def test_white_centre_search_measures_only_ringed_peaks():
     # The centre-surround filter of the white-centre search also peaks along the floor sheet's
     # straight edge (most of a 640x480 frame's peaks, none ringed by a dark inner ring). Only
     # ringed peaks are measured, ringed at the peak pixel or at the white centre's centroid: in
-    # scene 66 of the dim 640x480 frames robot 6 has the second kind only, and is found.
+    # scene 66 of the dim 640x480 frames robot 12 has the second kind only, and is found.
     for condition, seed, marker_id in (("vga-4", 3, None), ("vga-light40", 66, 12)):
         s = conditions.draw(condition, seed)
         calib = evaluate.true_calibration(s)

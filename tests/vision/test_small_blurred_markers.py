@@ -37,6 +37,7 @@ import os
 import numpy as np
 import pytest
 
+from imagegen import render
 from testbed.vision import detector, geometry
 from testbed.vision.calibration import Calibration
 from testbed.vision.detector import DetectorSettings
@@ -79,7 +80,7 @@ def _calibration(c) -> Calibration:
     image_to_floor = np.linalg.inv(m) @ np.linalg.inv(c["camera_matrix"])
     h, w = c["image"].shape
     return Calibration(w, h, c["camera_matrix"], c["distortion"], image_to_floor / image_to_floor[2, 2], 0.053,
-                       "given", note="true camera of a crop of a generated frame")
+                       "given", note="true camera of a crop of a generated frame", gamma=render.Sensor.gamma)
 
 
 def assert_every_marker_is_right(detections, c) -> None:
