@@ -1997,9 +1997,15 @@ def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays
     conf = np.zeros(m)
     pix = np.zeros((m, 2))
     shp = np.zeros((m, 3))
+    found = np.empty(m, np.int64)
+    n_found = 0
     for i in range(m):
         e[0], e[1] = centres[i, 0], centres[i, 1]
         e[2], e[3], e[4] = shapes[i, 0], shapes[i, 1], shapes[i, 2]
+        pix[i, 0], pix[i, 1] = e[0], e[1]
+        shp[i, 0], shp[i, 1], shp[i, 2] = e[2], e[3], e[4]
+        if _inside_found(e[0], e[1], found, n_found, pix, shp):
+            continue
         valid, _ = refine_one(gray, e, from_centre[i], wide, ux, uy, min_step, outer, outer_w, inner, inner_w,
                               outer_g, inner_g, tone)
         pix[i, 0], pix[i, 1] = e[0], e[1]
@@ -2050,12 +2056,26 @@ def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays
                 cx -= dx * r_out
                 cy -= dy * r_out
         use[i] = True
+        found[n_found] = i
+        n_found += 1
         kind[i] = kd
         ids[i] = code_ids[row]
         poses[i, 0], poses[i, 1], poses[i, 2] = cx, cy, rotation
         t = rms / m_per_px / 0.6
         conf[i] = min(max(margin / 0.35, 0.0), 1.0) * math.exp(-t * t) * (0.6 if errors > 0 else 1.0)
     return use, kind, ids, poses, conf, pix, shp
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _inside_found(x, y, found, n_found, pix, shp):
+    """Whether pixel (x, y) lies within the black disc (the geometric-mean radius of its outer
+    ellipse, rows of pix (M, 2), shp (M, 3)) of one of the first ``n_found`` markers ``found``."""
+    for a in range(n_found):
+        j = found[a]
+        dx, dy = x - pix[j, 0], y - pix[j, 1]
+        if dx * dx + dy * dy < abs(shp[j, 0] * shp[j, 2] - shp[j, 1] * shp[j, 1]):
+            return True
+    return False
 
 
 @njit(cache=True, nogil=True, error_model="numpy")

@@ -211,6 +211,27 @@ def test_compiled_measurement_matches_the_numpy_stages(candidates):
     assert n >= 20
 
 
+def test_a_marker_is_measured_once_per_batch(candidates):
+    """A start inside a marker the same batch has already read (a white code sector's or the
+    card margin's peak) is skipped: the markers and their poses are those of the batch without it."""
+    loc, frames = candidates
+    n = m = 0
+    for gray, c, s, fc in frames:
+        alone = loc._measure(gray, c, s, fc)
+        r = geometry.shape_size(s)
+        again = c + 0.1 * r[:, None] * np.array([1.0, 0.0])
+        both = loc._measure(gray, np.concatenate([c, again]), np.concatenate([s, s]), np.concatenate([fc, fc]))
+        assert len(both.ids) == len(alone.ids)
+        assert (both.ids == alone.ids).all() and (both.kind == alone.kind).all()
+        assert np.abs(both.poses - alone.poses).max() < 1e-12
+        # (the shifted starts alone read most of the same markers: they were skipped, not unreadable)
+        shifted = loc._measure(gray, again, s, fc)
+        assert set(shifted.ids.tolist()) <= set(alone.ids.tolist())
+        n += len(alone.ids)
+        m += len(shifted.ids)
+    assert n >= 20 and m >= 0.8 * n
+
+
 def test_degenerate_candidates_are_rejected_without_errors(candidates):
     loc, frames = candidates
     gray = frames[0][0]
