@@ -330,6 +330,20 @@ LANDMARK_UNRINGED_TAKEN = BRIGHT_PEAK_TAKEN
 _EMPTY_POINTS = np.zeros((0, 2))
 
 
+#: Least median expected black-disc radius (px, full resolution) for the white-centre search
+#: (:func:`find_bright_centres`) to run at half resolution: its white centre then stays >= 2 px
+#: across there.
+BRIGHT_HALF_SCALE_MIN_RADIUS_PX = 12.0
+
+
+def bright_search_scale(settings: DetectorSettings) -> int:
+    """Downscale factor (1 or 2) of :func:`find_bright_centres`' search image: 2 (an area
+    mean, never the minimum, which would darken the centre) when the frame's median expected
+    disc radius (``settings.radius_map``, which must be set) is at least
+    :data:`BRIGHT_HALF_SCALE_MIN_RADIUS_PX`."""
+    return 2 if _median_radius(settings.radius_map) >= BRIGHT_HALF_SCALE_MIN_RADIUS_PX else 1
+
+
 def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: np.ndarray | None = None,
                         limit: int = 64, compiled: bool = True,
                         landmarks: np.ndarray | None = None, ringed_only: bool = False) -> tuple[np.ndarray, np.ndarray]:
@@ -362,9 +376,7 @@ def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: n
     if settings.radius_map is None:
         return np.zeros((0, 2)), np.zeros((0, 3))
     radius = _median_radius(settings.radius_map)
-    # half resolution (area mean, never the minimum: that would darken the centre) for markers
-    # large enough that the white centre stays >= 2 px across there
-    s = 2 if radius >= 12.0 else 1
+    s = bright_search_scale(settings)
     small = gray if s == 1 else cv2.resize(gray, (gray.shape[1] // s, gray.shape[0] // s), interpolation=cv2.INTER_AREA)
     r = radius / s
     inner = max(1, int(round(0.2 * r)))  # half side of a box inside the white centre (0.3 r)

@@ -387,27 +387,10 @@ class Localiser:
                 full = True  # a marker was lost: look everywhere
         if full:
             if calibrated:
-                centres, shapes, from_centre, reserve = detector.find_candidates(gray, self._settings,
-                                                                                 with_reserve=True)
-                keep = self._off_known_landmarks(centres)
-                known = None if keep is None else self._landmarks
-                if keep is not None:
-                    centres, shapes, from_centre, reserve = centres[keep], shapes[keep], from_centre[keep], reserve[keep]
-                first = ~reserve
-                # (the arena's IDs judge a reading only where no start reads a marker by the open
-                # set's test: a reading that leads the other arena codes only, from a poor start,
-                # would otherwise keep a later start from reading the marker better)
-                found = self._measure(gray, centres[first], shapes[first], from_centre[first], arena=False)
-                if reserve.any():
-                    found = self._try_reserve(gray, found, centres[reserve], shapes[reserve], from_centre[reserve],
-                                              arena=False)
-                landmarks = None if known is None else known.pixels
-                if self._settings.centre_search and not self._arena_found(found):
-                    found = self._try_bright_centres(gray, found, landmarks, arena=False)
-                if self.robot_ids is not None and self.bias_correction and not self._arena_found(found):
-                    found = self._try_reserve(gray, found, centres, shapes, from_centre)
-                    if self._settings.centre_search and not self._arena_found(found):
-                        found = self._try_bright_centres(gray, found, landmarks)
+                if self._white_centres_first():
+                    found, known = self._search_small_markers(gray)
+                else:
+                    found, known = self._search(gray)
                 if known is not None:
                     found = _Found(*(np.concatenate([getattr(found, f), getattr(known, f)])
                                      for f in ("kind", "ids", "poses", "confidence", "pixels", "shapes")))
@@ -429,6 +412,84 @@ class Localiser:
             found = self._unique_ids(found)
         self._update_tracks(found)
         return found.detections(t_exposure, index, calibrated, full)
+
+    def _search(self, gray) -> "tuple[_Found, _Found | None]":
+        """The full search of a calibrated frame: the markers found and the landmarks last read
+        that it left out (None when it read them again; see :meth:`_off_known_landmarks`).
+
+        The local threshold's candidates first (:func:`detector.find_candidates`), then the
+        white centres away from what they gave (:meth:`_try_bright_centres`)."""
+        centres, shapes, from_centre, reserve = detector.find_candidates(gray, self._settings, with_reserve=True)
+        keep = self._off_known_landmarks(centres)
+        known = None if keep is None else self._landmarks
+        if keep is not None:
+            centres, shapes, from_centre, reserve = centres[keep], shapes[keep], from_centre[keep], reserve[keep]
+        first = ~reserve
+        # (the arena's IDs judge a reading only where no start reads a marker by the open
+        # set's test: a reading that leads the other arena codes only, from a poor start,
+        # would otherwise keep a later start from reading the marker better)
+        found = self._measure(gray, centres[first], shapes[first], from_centre[first], arena=False)
+        if reserve.any():
+            found = self._try_reserve(gray, found, centres[reserve], shapes[reserve], from_centre[reserve],
+                                      arena=False)
+        landmarks = None if known is None else known.pixels
+        if self._settings.centre_search and not self._arena_found(found):
+            found = self._try_bright_centres(gray, found, landmarks, arena=False)
+        if self.robot_ids is not None and self.bias_correction and not self._arena_found(found):
+            found = self._try_reserve(gray, found, centres, shapes, from_centre)
+            if self._settings.centre_search and not self._arena_found(found):
+                found = self._try_bright_centres(gray, found, landmarks)
+        return found, known
+
+    def _white_centres_first(self) -> bool:
+        """Whether full searches start from the white centres (:meth:`_search_small_markers`):
+        where the white-centre search runs at full resolution (small markers,
+        :func:`detector.bright_search_scale`), with the compiled measurement."""
+        return (self._settings.centre_search and self.bias_correction and self._settings.radius_map is not None
+                and detector.bright_search_scale(self._settings) == 1)
+
+    def _search_small_markers(self, gray) -> "tuple[_Found, _Found | None]":
+        """:meth:`_search` for small markers (a disc radius under
+        :data:`detector.BRIGHT_HALF_SCALE_MIN_RADIUS_PX`, as at 640x480): the white centres first,
+        the local threshold's candidates only where they can add something.
+
+        Searched at full resolution, the white centres lead to every robot the local threshold's
+        candidates lead to (over 500 independent scenes at 640x480, blur, dim light and the hard
+        condition included), and the readings from a white centre are the better ones (20 robots
+        at 640x480: 0.062 mm RMS against 0.135). The local threshold's search, most of the time
+        of a frame, then runs only when the landmarks are to be read again, when a robot of the
+        last frame, or of the arena, was not found, or when the white centres found no robot."""
+        reread = self._landmarks is None or self._landmark_age >= self.landmark_interval
+        known = None if reread else self._landmarks
+        if not reread:
+            self._landmark_age += 1
+        landmarks = None if known is None else known.pixels
+        found = _Found.empty()
+        found = self._try_bright_centres(gray, found, landmarks, arena=False)
+        robots = set(found.ids[found.kind == ROBOT].tolist())
+        if self.robot_ids is not None:
+            missed = not self.robot_ids <= robots
+        else:
+            missed = not robots or not set(self._tracks.ids.tolist()) <= robots
+        if not (reread or missed):
+            return found, known
+        if reread:
+            self._landmark_age = 0
+        centres, shapes, from_centre, reserve = detector.find_candidates(gray, self._settings, with_reserve=True)
+        if known is not None and len(known.ids) and len(centres):
+            d = np.linalg.norm(centres[:, None, :] - known.pixels[None, :, :], axis=2)
+            keep = ~(d < geometry.shape_size(known.shapes)[None, :]).any(axis=1)
+            centres, shapes, from_centre, reserve = centres[keep], shapes[keep], from_centre[keep], reserve[keep]
+        first = ~reserve
+        found = self._try_reserve(gray, found, centres[first], shapes[first], from_centre[first], arena=False)
+        if reserve.any() and not self._arena_found(found):
+            found = self._try_reserve(gray, found, centres[reserve], shapes[reserve], from_centre[reserve],
+                                      arena=False)
+        if self.robot_ids is not None and not self._arena_found(found):
+            found = self._try_reserve(gray, found, centres, shapes, from_centre)
+            if not self._arena_found(found):
+                found = self._try_bright_centres(gray, found, landmarks)
+        return found, known
 
     def _off_known_landmarks(self, centres: np.ndarray) -> np.ndarray | None:
         """(M,) bool: candidates away from the landmarks seen recently (they do not move), or
@@ -795,6 +856,11 @@ class _Found:
     confidence: np.ndarray
     pixels: np.ndarray
     shapes: np.ndarray
+
+    @staticmethod
+    def empty() -> "_Found":
+        return _Found(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0), np.zeros((0, 2)),
+                      np.zeros((0, 3)))
 
     def take(self, rows) -> "_Found":
         return _Found(self.kind[rows], self.ids[rows], self.poses[rows], self.confidence[rows], self.pixels[rows],
