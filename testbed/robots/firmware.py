@@ -467,6 +467,10 @@ class EmulatedFirmware:
                 i += need + 1
             else:
                 return i
+            if self._busy_until > t_first + i * byte_interval:
+                # (a handler that sends, as -U's second scan waiting for the first to go out:
+                # the next bytes wait in the receive buffer, which the byte-by-byte path keeps)
+                return i
         return i
 
     def _end_sequence(self, t: float) -> None:

@@ -133,3 +133,17 @@ def test_any_connect_and_disconnect_pattern_leaves_the_robot_answering(clients):
         assert _read(good, 4) == struct.pack("<hh", 77, 78)
     finally:
         good.close()
+
+
+def test_bytes_after_a_sending_binary_command_wait_in_the_receive_buffer():
+    # Two -U (microphone buffer) commands: the second waits for the first scan to go out
+    # (~52 ms), reading nothing, so the 65 zeros sent right behind them queue in the 64-byte
+    # receive buffer and one is lost, whether they come in the same write or in a later one.
+    data = b"\x00" * 44 + bytes([0xAB, 0xAB]) + b"\x00" * 65
+    for cut in (None, 45, 46, 47):
+        fw = make("epuck1")
+        parts = [(0, len(data))] if cut is None else [(0, cut), (cut, len(data))]
+        for a, b in parts:
+            fw.feed(data[a:b], 0.001 + a * BT, BT)
+        assert fw.dropped_bytes == 1, cut
+        assert [len(d) for _, d in fw.outputs] == [600, 600, 2]

@@ -1,0 +1,90 @@
+"""The full search from the white centres first, the local threshold's candidates only when
+they can add something (Localiser._search_from_white_centres)."""
+
+import numpy as np
+import pytest
+
+from imagegen import conditions, evaluate
+from testbed.vision import detector
+from testbed.vision.localiser import Localiser
+
+
+@pytest.fixture(scope="module", params=[("vga-20", 1), ("720p-nominal", 0)], ids=["640x480", "720p"])
+def sample(request):
+    return conditions.draw(*request.param)
+
+
+@pytest.fixture
+def counted(monkeypatch):
+    """The number of calls of detector.find_candidates, as a one-element list."""
+    calls = [0]
+    real = detector.find_candidates
+
+    def counting(*args, **kwargs):
+        calls[0] += 1
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(detector, "find_candidates", counting)
+    return calls
+
+
+def _found(det, sample):
+    found, pos, _, wrong, false = evaluate._score(det, sample)
+    assert wrong == 0 and false == 0
+    return found, pos
+
+
+def test_markers_are_searched_from_their_white_centres(sample, counted):
+    loc = Localiser(evaluate.true_calibration(sample), tracking=False)
+    assert loc._white_centres_first()
+    first = loc.locate(sample.image)
+    # the first frame reads the landmarks: both searches run
+    assert counted[0] == 1 and len(first.landmark_ids) >= 4
+    found, pos = _found(first, sample)
+    assert found.all()
+    # the next frames find every robot again from the white centres alone, and report the
+    # landmarks read on the first
+    for _ in range(3):
+        again = loc.locate(sample.image)
+        assert counted[0] == 1
+        f, p = _found(again, sample)
+        assert f.all() and np.abs(p - pos).max() < 1e-9
+        assert sorted(again.landmark_ids.tolist()) == sorted(first.landmark_ids.tolist())
+    # the landmarks are read again every landmark_interval full searches
+    loc.landmark_interval = 1
+    loc.locate(sample.image)
+    assert counted[0] == 2
+
+
+def test_a_robot_the_white_centres_miss_is_looked_for_by_the_local_threshold(sample, counted):
+    loc = Localiser(evaluate.true_calibration(sample), tracking=False)
+    loc.locate(sample.image)
+    assert counted[0] == 1
+    # one robot's white centre painted black: the white-centre search cannot find it, so the
+    # robot of the last frame is missing and the local threshold's search runs
+    k = 0
+    u, v = sample.project(np.array([[*sample.poses[k, :2], conditions.MARKER_HEIGHT]]))[0]
+    r = float(sample.disc_radius_px[k])
+    image = sample.image.copy()
+    yy, xx = np.mgrid[:image.shape[0], :image.shape[1]]
+    image[np.hypot(xx - u, yy - v) < 0.45 * r] = 20
+    det = loc.locate(image)
+    assert counted[0] == 2
+    found, _ = _found(det, sample)
+    assert found[1:].all() and not found[0]
+    # the arena's IDs: a robot of the arena not found also calls for it
+    arena = Localiser(evaluate.true_calibration(sample), tracking=False, robot_ids=[int(i) for i in sample.ids])
+    arena.locate(sample.image)
+    before = counted[0]
+    arena.locate(sample.image)
+    assert counted[0] == before
+    arena.locate(image)
+    assert counted[0] == before + 1
+
+
+def test_without_the_white_centre_search_the_local_threshold_searches_every_frame(sample, counted):
+    loc = Localiser(evaluate.true_calibration(sample), tracking=False, bias_correction=False)
+    assert not loc._white_centres_first()
+    for _ in range(2):
+        loc.locate(sample.image)
+    assert counted[0] == 2
