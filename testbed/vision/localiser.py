@@ -388,7 +388,7 @@ class Localiser:
         if full:
             if calibrated:
                 if self._white_centres_first():
-                    found, known = self._search_small_markers(gray)
+                    found, known = self._search_from_white_centres(gray)
                 else:
                     found, known = self._search(gray)
                 if known is not None:
@@ -442,23 +442,27 @@ class Localiser:
         return found, known
 
     def _white_centres_first(self) -> bool:
-        """Whether full searches start from the white centres (:meth:`_search_small_markers`):
-        where the white-centre search runs at full resolution (small markers,
-        :func:`detector.bright_search_scale`), with the compiled measurement."""
-        return (self._settings.centre_search and self.bias_correction and self._settings.radius_map is not None
-                and detector.bright_search_scale(self._settings) == 1)
+        """Whether full searches start from the white centres (:meth:`_search_from_white_centres`):
+        with the compiled measurement and the white-centre search on (it needs the radius map of
+        a calibration)."""
+        return self._settings.centre_search and self.bias_correction and self._settings.radius_map is not None
 
-    def _search_small_markers(self, gray) -> "tuple[_Found, _Found | None]":
-        """:meth:`_search` for small markers (a disc radius under
-        :data:`detector.BRIGHT_HALF_SCALE_MIN_RADIUS_PX`, as at 640x480): the white centres first,
-        the local threshold's candidates only where they can add something.
+    def _search_from_white_centres(self, gray) -> "tuple[_Found, _Found | None]":
+        """:meth:`_search` from the white centres first, the local threshold's candidates only
+        where they can add something.
 
-        Searched at full resolution, the white centres lead to every robot the local threshold's
-        candidates lead to (over 500 independent scenes at 640x480, blur, dim light and the hard
-        condition included), and the readings from a white centre are the better ones (20 robots
-        at 640x480: 0.062 mm RMS against 0.135). The local threshold's search, most of the time
-        of a frame, then runs only when the landmarks are to be read again, when a robot of the
-        last frame, or of the arena, was not found, or when the white centres found no robot."""
+        On the independent frames (100 scenes in each of 14 conditions, 640x480 to 1080p) the
+        white centres lead to nearly every robot (all at 640x480, 99.4-100 % at 720p and 1080p), and the
+        readings from a white centre are the better ones (720p nominal 0.053 mm RMS against
+        0.075 from the local threshold's candidates, 1080p 0.029 against 0.046, 640x480 with 20
+        robots 0.062 against 0.135): a white centre is a start the edge fit reaches the disc's
+        both edges from. The local threshold's search, half a frame's time or more, runs only
+        when the landmarks are to be read again (every ``landmark_interval`` full searches), when
+        a robot of the last frame, or of the arena, was not found, or when no robot was; its
+        candidates away from the markers found are measured then. A robot that only the local
+        threshold leads to is so found in the frame where it is first seen with the landmarks,
+        or in the one after it is lost to the white centres.
+        """
         reread = self._landmarks is None or self._landmark_age >= self.landmark_interval
         known = None if reread else self._landmarks
         if not reread:

@@ -228,13 +228,19 @@ def test_the_disc_edge_is_located_in_linear_light():
     # towards the dark side moves the black disc's edge by a share of a pixel, which the view's
     # perspective turns into a shift of the centre on the marker plane: on two 1080p scenes
     # (disc radius about 20 px, where the code's fit does not move the centre) the edges located
-    # in linear light place the robots at half the error.
+    # in linear light place the robots at half the error when the edge fit starts from the
+    # local threshold's discs, and at less than 0.8 of it from the white centres (the default
+    # search, whose start the tone curve bends less).
     for seed in (1, 2):
         s = conditions.draw("1080p-20", seed)
         calib = evaluate.true_calibration(s)
         assert calib.gamma == 2.2
-        scores = [evaluate._score(Localiser(dataclasses.replace(calib, gamma=gamma), tracking=False).locate(s.image), s)
-                  for gamma in (1.0, 2.2)]
-        (found_as_is, pos_as_is, *_), (found, pos, _, wrong, false) = scores
-        assert found.all() and np.array_equal(found, found_as_is) and wrong == false == 0
-        assert np.sqrt(np.mean(pos ** 2)) < 0.6 * np.sqrt(np.mean(pos_as_is ** 2))
+        for centre_search, share in ((False, 0.6), (True, 0.8)):
+            scores = []
+            for gamma in (1.0, 2.2):
+                loc = Localiser(dataclasses.replace(calib, gamma=gamma), tracking=False)
+                loc.settings = dataclasses.replace(loc.settings, centre_search=centre_search)
+                scores.append(evaluate._score(loc.locate(s.image), s))
+            (found_as_is, pos_as_is, *_), (found, pos, _, wrong, false) = scores
+            assert found.all() and np.array_equal(found, found_as_is) and wrong == false == 0
+            assert np.sqrt(np.mean(pos ** 2)) < share * np.sqrt(np.mean(pos_as_is ** 2))

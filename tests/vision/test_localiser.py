@@ -122,20 +122,38 @@ def test_image_size_mismatch_is_explained(bench_calibration):
         Localiser(bench_calibration).locate(np.zeros((480, 640), np.uint8))
 
 
-def test_known_robot_ids_skip_the_white_centre_search_only_when_all_are_found(bench_calibration, bench_frames,
-                                                                             monkeypatch):
+def test_known_robot_ids_skip_the_threshold_search_only_when_all_are_found(bench_calibration, bench_frames,
+                                                                          monkeypatch):
     from testbed.vision import detector
 
-    calls = []
-    real = detector.find_bright_centres
-    monkeypatch.setattr(detector, "find_bright_centres", lambda *a, **k: calls.append(1) or real(*a, **k))
+    calls = {"centres": 0, "threshold": 0}
+    real_centres, real_threshold = detector.find_bright_centres, detector.find_candidates
+
+    def centres(*a, **k):
+        calls["centres"] += 1
+        return real_centres(*a, **k)
+
+    def threshold(*a, **k):
+        calls["threshold"] += 1
+        return real_threshold(*a, **k)
+
+    monkeypatch.setattr(detector, "find_bright_centres", centres)
+    monkeypatch.setattr(detector, "find_candidates", threshold)
     frame, truth = bench_frames[0]
     plain = Localiser(bench_calibration, tracking=False).locate(frame)
-    assert len(calls) == 1 and sorted(plain.ids) == sorted(truth.ids)
-    known = Localiser(bench_calibration, tracking=False, robot_ids=truth.ids).locate(frame)
-    assert len(calls) == 1  # every robot found by the threshold's candidates: no centre search
-    assert list(known.ids) == list(plain.ids) and np.array_equal(known.poses, plain.poses)
+    assert calls == {"centres": 1, "threshold": 1} and sorted(plain.ids) == sorted(truth.ids)
+    known = Localiser(bench_calibration, tracking=False, robot_ids=truth.ids)
+    first = known.locate(frame)  # (the landmarks are read: both searches)
+    assert calls == {"centres": 2, "threshold": 2}
+    again = known.locate(frame)
+    assert calls == {"centres": 3, "threshold": 2}  # every robot found from its white centre
+    for found in (first, again):
+        assert list(found.ids) == list(plain.ids) and np.array_equal(found.poses, plain.poses)
     absent = max(truth.ids) + 1
-    more = Localiser(bench_calibration, tracking=False, robot_ids=list(truth.ids) + [absent]).locate(frame)
-    # (a robot still missing: searched by the open set's test, then again judged by the arena's codes)
-    assert len(calls) == 3 and list(more.ids) == list(plain.ids)
+    more = Localiser(bench_calibration, tracking=False, robot_ids=list(truth.ids) + [absent])
+    more.locate(frame)
+    calls.update(centres=0, threshold=0)
+    found = more.locate(frame)
+    # (a robot still missing: the threshold's candidates by the open set's test, then everything
+    # again judged by the arena's codes)
+    assert calls == {"centres": 2, "threshold": 1} and list(found.ids) == list(plain.ids)
