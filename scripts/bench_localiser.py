@@ -16,8 +16,12 @@ frames, call by call in turn with the current one (so load changes from other jo
 alike), and prints the ratio of medians (to the first REV). The load average (/proc/loadavg)
 is printed before and after.
 
-The current localiser is also timed given the robot IDs of the frame (``Localiser(robot_ids=
-...)``: the white-centre search is skipped once every one is found), in turn with the others.
+Each of the 720p full-search frames has a localiser of its own, called in turn: a localiser
+sees one scene, whose robots stay from one full search to the next, as in a run. The current
+localiser is also timed given the robot IDs of the frame (``Localiser(robot_ids=...)``), and as
+one localiser through the unrelated frames in turn (each frame then misses the robots of the
+one before, so the local threshold's search runs as well as the white centres'), in turn with
+the others.
 
 ``--stages`` also prints where the time of the current localiser goes, stage by stage (median
 wall time of each stage called alone on the same frame): the image passes, the candidate
@@ -330,25 +334,24 @@ def main(argv=None) -> int:
     print(f"load average before the speed cases: {results['load_average_before']}")
     calibration, frames, ids720 = four_robot_frames(with_ids=True)
 
-    def cycling(localiser):
+    def per_frame(localisers):
+        # (one localiser per frame, the frames in turn: each localiser sees one scene, whose
+        # robots stay from one full search to the next, as in a run)
         state = {"i": 0}
 
         def call():
-            localiser.locate(frames[state["i"] % len(frames)])
+            i = state["i"] % len(frames)
+            localisers[i].locate(frames[i])
             state["i"] += 1
         return call
 
-    fns = {k: cycling(cls(calibration, tracking=False)) for k, cls in variants.items()}
-    # (the arena's robot IDs given: the white-centre search is skipped once all are found)
-    # (one localiser per frame, each given its frame's IDs: an arena whose robots are known)
-    knowing = [Localiser(calibration, tracking=False, robot_ids=ids) for ids in ids720]
-    state720 = {"i": 0}
-
-    def knowing_call():
-        i = state720["i"] % len(frames)
-        knowing[i].locate(frames[i])
-        state720["i"] += 1
-    fns["current, robot IDs given"] = knowing_call
+    fns = {k: per_frame([cls(calibration, tracking=False) for _ in frames]) for k, cls in variants.items()}
+    # (the arena's robot IDs given: no search of the local threshold once all are found)
+    fns["current, robot IDs given"] = per_frame([Localiser(calibration, tracking=False, robot_ids=ids)
+                                                 for ids in ids720])
+    # (one localiser through the unrelated scenes in turn: every frame then misses the robots of
+    # the one before, so both searches run in each)
+    fns["current, unrelated scenes in turn"] = per_frame([Localiser(calibration, tracking=False)] * len(frames))
     results["full_720p_4_robots_4_landmarks"] = timings(fns, args.repeat)
     still = frames[0]
     fns = {}
@@ -394,7 +397,7 @@ def main(argv=None) -> int:
     results["load_average_after"] = load_average()
     print(f"load average after the speed cases: {load_average()}")
 
-    targets = {"full_720p_4_robots_4_landmarks": 3.0, "tracking_720p_4_robots": 0.5, "full_1080p_100_robots": 15.0}
+    targets = {"full_720p_4_robots_4_landmarks": 2.5, "tracking_720p_4_robots": 0.35, "full_1080p_100_robots": 13.0}
     for name, target in targets.items():
         print(f"{name} (target {target} ms):")
         for k, r in results[name].items():

@@ -559,17 +559,23 @@ def find_card_candidates(gray: np.ndarray, settings: DetectorSettings, min_radiu
 #: The last radius map (the object itself) with its median and its 10th percentile, as one
 #: tuple (read and replaced whole, so that localisers on two threads never pair one map with
 #: the other's figures).
-_STATS_OF_MAP: list = [(None, 0.0, 0.0)]
+_STATS_OF_MAP: list = []  # (radius_map, median, 10th percentile), the latest first
+_STATS_KEPT = 32
 
 
 def _map_stats(radius_map: np.ndarray) -> tuple[float, float]:
-    """Median and 10th percentile of a radius map (px), computed again only for another map
-    object (a median of the map costs as much as the rest of the white-centre search's
-    bookkeeping; maps are not changed in place)."""
-    known, median, low = _STATS_OF_MAP[0]
-    if known is not radius_map:
-        median, low = (float(v) for v in np.percentile(radius_map, [50.0, 10.0]))
-        _STATS_OF_MAP[0] = (radius_map, median, low)
+    """Median and 10th percentile of a radius map (px), computed again only for a map object
+    not among the last :data:`_STATS_KEPT` (a median of the map costs as much as the rest of
+    the white-centre search's bookkeeping; maps are not changed in place; several localisers,
+    one per camera or scene, each keep their own)."""
+    for k, (known, median, low) in enumerate(_STATS_OF_MAP):
+        if known is radius_map:
+            if k:
+                _STATS_OF_MAP.insert(0, _STATS_OF_MAP.pop(k))
+            return median, low
+    median, low = (float(v) for v in np.percentile(radius_map, [50.0, 10.0]))
+    _STATS_OF_MAP.insert(0, (radius_map, median, low))
+    del _STATS_OF_MAP[_STATS_KEPT:]
     return median, low
 
 

@@ -2,6 +2,7 @@
 
 import cv2
 import numpy as np
+import pytest
 
 from testbed.vision import detector
 
@@ -39,3 +40,16 @@ def test_batched_contour_ellipses_match_opencv_on_round_blobs():
         assert abs(max(ea[k], eb[k]) - max(ra, rb)) < 0.5 and abs(min(ea[k], eb[k]) - min(ra, rb)) < 0.5
         compared += 1
     assert compared >= 10
+
+
+def test_radius_map_statistics_follow_each_map():
+    # several localisers (one per camera or scene) alternate their maps: each gets its own
+    from testbed.vision import detector as det
+
+    maps = [np.full((4, 6), float(r)) for r in range(5, 5 + 2 * det._STATS_KEPT)]
+    for _ in range(2):
+        for m in maps:
+            assert det._map_stats(m) == (float(m[0, 0]), float(m[0, 0]))
+    ramp = np.arange(100, dtype=float).reshape(10, 10)
+    assert det._map_stats(ramp) == pytest.approx((49.5, 9.9))
+    assert det._map_stats(maps[0])[0] == 5.0 and det._map_stats(ramp)[1] == pytest.approx(9.9)
