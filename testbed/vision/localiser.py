@@ -301,6 +301,7 @@ class Localiser:
             marker_height = calibration.marker_height
         self.marker_height = markers.ROBOT_MARKER_HEIGHT if marker_height is None else float(marker_height)
         self._tracks = _Tracks()
+        self._robots_seen = 0  # robots of the last frame, repeated IDs included
         self._frames = 0
         self.landmark_interval = max(1, int(landmark_interval))
         self._landmarks: _Found | None = None
@@ -320,6 +321,7 @@ class Localiser:
     def reset(self) -> None:
         """Forget the tracks (the next frame is searched in full)."""
         self._tracks = _Tracks()
+        self._robots_seen = 0
         self._frames = 0
         self._landmarks = None
 
@@ -468,8 +470,12 @@ class Localiser:
         if not reread:
             self._landmark_age += 1
         landmarks = None if known is None else known.pixels
-        found = _Found.empty()
-        found = self._try_bright_centres(gray, found, landmarks, arena=False)
+        # (at most 64 peaks, or three times the robots of the last frame: with a hundred robots,
+        # 64 would leave a third of them to the local threshold's search in every frame, and
+        # the limit is on the peaks before the ring test, where a large blurred marker's peak
+        # ringed only at its centroid ranks among the unringed: 216 left one of the hundred out)
+        found = self._try_bright_centres(gray, _Found.empty(), landmarks, arena=False,
+                                         limit=max(64, 3 * self._robots_seen))
         robots = set(found.ids[found.kind == ROBOT].tolist())
         if self.robot_ids is not None:
             missed = not self.robot_ids <= robots
@@ -524,7 +530,8 @@ class Localiser:
         return _Found(*(np.concatenate([getattr(found, f), getattr(more, f)])
                         for f in ("kind", "ids", "poses", "confidence", "pixels", "shapes")))
 
-    def _try_bright_centres(self, gray, found: "_Found", landmarks: np.ndarray | None, arena: bool = True) -> "_Found":
+    def _try_bright_centres(self, gray, found: "_Found", landmarks: np.ndarray | None, arena: bool = True,
+                            limit: int = 64) -> "_Found":
         """``found`` plus the markers whose white centres :func:`detector.find_bright_centres`
         finds away from the robots of ``found`` and from every landmark: those of ``found``, the
         known ``landmarks`` (L, 2) px and the calibration's (:meth:`_calibration_landmarks`)."""
@@ -534,7 +541,7 @@ class Localiser:
             remembered = np.zeros((0, 2)) if landmarks is None else landmarks
             known = np.concatenate([found.pixels[is_landmark], known, remembered])
         centres, shapes = detector.find_bright_centres(gray, self._settings, found.pixels[~is_landmark],
-                                                       landmarks=known, ringed_only=True)
+                                                       limit=limit, landmarks=known, ringed_only=True)
         if not len(centres):
             return found
         more = self._measure(gray, centres, shapes, np.ones(len(centres), bool), arena=arena)
@@ -634,6 +641,7 @@ class Localiser:
 
     def _update_tracks(self, found: "_Found") -> None:
         robots = np.flatnonzero(found.kind == ROBOT)
+        self._robots_seen = len(robots)
         if not self.unique_ids and len(robots) > 1:
             # (scenes that repeat IDs: follow the last row of each)
             _, last = np.unique(found.ids[robots][::-1], return_index=True)
