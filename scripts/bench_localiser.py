@@ -367,9 +367,11 @@ def main(argv=None) -> int:
     found100 = {}
     for k, cls in variants.items():
         loc100 = cls(calibration100, tracking=False, unique_ids=False)
-        found100[k] = loc100.locate(image100)
+        loc100.locate(image100)
+        found100[k] = loc100.locate(image100)  # (the second call, as the timed ones)
         fns[k] = (lambda t: (lambda: t.locate(image100)))(loc100)
     loc100 = Localiser(calibration100, tracking=False, unique_ids=False, robot_ids=range(20))
+    loc100.locate(image100)
     found100["current, robot IDs given"] = loc100.locate(image100)
     fns["current, robot IDs given"] = lambda: loc100.locate(image100)
     results["full_1080p_100_robots"] = timings(fns, max(20, args.repeat // 5))

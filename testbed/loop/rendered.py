@@ -136,7 +136,8 @@ class RenderedVision:
         self.model = self.camera.model
         self.calibration = calibration_of(self.model, landmarks=self.camera.scene.landmarks,
                                           gamma=self.camera.effects.gamma)
-        # the scenario's marker IDs let a full search skip the white-centre search once all are found
+        # the scenario's marker IDs let a full search skip the local threshold's search once the white
+        # centres have found them all, and judge readings against the arena's codes
         self.localiser = loop_localiser(self.calibration, self.marker_ids)
         self.timing = CameraTiming(self.camera.next_exposure, keep=True)
         self.marker_height = self.localiser.marker_height

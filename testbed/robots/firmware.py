@@ -435,8 +435,11 @@ class EmulatedFirmware:
         """Whole binary commands from ``data[start]`` on, the firmware being free; returns
         where it stopped (``start`` if the first command is not complete in ``data``).
 
-        The firmware only becomes busy when it sends, at the sequence's 0x00, so up to there
-        no byte has to wait in the receive buffer and no byte-by-byte state is needed.
+        The firmware becomes busy when it sends: at the sequence's 0x00, or in a handler that
+        sends at once (-U's microphone scan waits for the one before to go out). Up to there no
+        byte has to wait in the receive buffer and no byte-by-byte state is needed; after such a
+        handler it stops, and the next bytes take the buffered path of :meth:`feed` (the state
+        stays binary, the sequence's reply kept).
         """
         table = self._binary
         if self._state == _IDLE:

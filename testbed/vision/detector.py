@@ -83,8 +83,10 @@ class DetectorSettings:
     #: image region (cell size ``radius_map_step`` px), from a calibration; narrows the search.
     radius_map: np.ndarray | None = field(default=None, repr=False)
     radius_map_step: int = 40
-    #: With a calibration, also look for markers by their bright white centre where the
-    #: threshold's blobs found none (:func:`find_bright_centres`; blur, dark robot tops).
+    #: With a calibration, also look for markers by their bright white centre
+    #: (:func:`find_bright_centres`; blur, dark robot tops): the localiser's full search then
+    #: starts from them (``Localiser._search_from_white_centres``); off, it runs the threshold's
+    #: blobs alone.
     centre_search: bool = True
     #: Grey level of the frame's paper white (:func:`white_level`) at and above which
     #: ``min_contrast`` and ``threshold_offset`` apply as set; a dimmer frame scales both by
@@ -556,10 +558,10 @@ def find_card_candidates(gray: np.ndarray, settings: DetectorSettings, min_radiu
     return np.column_stack([cx[ok], cy[ok]]), geometry.shapes_from_axes(a, b, np.radians(angle[ok]))
 
 
-#: The last radius map (the object itself) with its median and its 10th percentile, as one
-#: tuple (read and replaced whole, so that localisers on two threads never pair one map with
-#: the other's figures).
-_STATS_OF_MAP: list = []  # (radius_map, median, 10th percentile), the latest first
+#: The last radius maps (the objects themselves), each with its median and its 10th
+#: percentile as one tuple (appended whole and dropped oldest first, never reordered, so that
+#: localisers on two threads never pair one map with another's figures).
+_STATS_OF_MAP: list = []  # (radius_map, median, 10th percentile), the oldest first
 _STATS_KEPT = 32
 
 
@@ -568,14 +570,13 @@ def _map_stats(radius_map: np.ndarray) -> tuple[float, float]:
     not among the last :data:`_STATS_KEPT` (a median of the map costs as much as the rest of
     the white-centre search's bookkeeping; maps are not changed in place; several localisers,
     one per camera or scene, each keep their own)."""
-    for k, (known, median, low) in enumerate(_STATS_OF_MAP):
+    for known, median, low in list(_STATS_OF_MAP):
         if known is radius_map:
-            if k:
-                _STATS_OF_MAP.insert(0, _STATS_OF_MAP.pop(k))
             return median, low
     median, low = (float(v) for v in np.percentile(radius_map, [50.0, 10.0]))
-    _STATS_OF_MAP.insert(0, (radius_map, median, low))
-    del _STATS_OF_MAP[_STATS_KEPT:]
+    _STATS_OF_MAP.append((radius_map, median, low))
+    if len(_STATS_OF_MAP) > _STATS_KEPT:
+        del _STATS_OF_MAP[:-_STATS_KEPT]
     return median, low
 
 

@@ -3,8 +3,10 @@
 ``Localiser(calibration).locate(frame) -> Detections`` (see docs/vision.md). Per frame:
 
 1. candidates: the predicted ellipses of the tracked markers (tracking), or a full search of
-   the image (:func:`testbed.vision.detector.find_candidates`) on the first frame, every
-   ``full_search_interval`` frames, and whenever a tracked marker is not found again;
+   the image on the first frame, every ``full_search_interval`` frames, and whenever a tracked
+   marker is not found again: the markers' white centres
+   (:func:`testbed.vision.detector.find_bright_centres`), and the local threshold's blobs
+   (:func:`testbed.vision.detector.find_candidates`) where those can add something;
 2. sub-pixel edges and pattern decoding (:mod:`testbed.vision.detector`); duplicates of one
    marker (found as a disc and as a white centre) are merged;
 3. geometry, with a calibration: the edge points are undistorted and mapped onto the marker's
@@ -266,14 +268,18 @@ class Localiser:
         unique_ids: keep one detection per ID (the one nearest its track, else the most
             confident); False reports every marker, for test scenes that repeat IDs (tracking
             then follows one of each).
+        threshold_interval: full searches start from the white centres and run the local
+            threshold's search only where it can add something, and at least every this many
+            frames (:meth:`_search_from_white_centres`), so that a robot only it finds is found
+            that soon after coming into view.
         landmark_interval: landmarks do not move, so full searches skip the image regions of
             the landmarks last read and report those, reading them again every this many full
             searches (1: every time). The white-centre search also leaves out the places where
             the calibration saw its landmarks (``Calibration.landmarks``), read or not.
-        robot_ids: the IDs of the robots in the arena, when known: a full search then skips
-            the white-centre search (:func:`detector.find_bright_centres`, a third of a 720p
-            full search) once the threshold's candidates have found every one of them; and
-            where a full search by the open set's tests leaves some of them unfound, it looks
+        robot_ids: the IDs of the robots in the arena, when known: a full search then runs the
+            local threshold's search (:func:`detector.find_candidates`) in every frame where the
+            white centres leave one of them unfound (see :meth:`_search_from_white_centres`);
+            and where a full search by the open set's tests leaves some of them unfound, it looks
             again where it found nothing, now judging a blur-aware reading whose best code is
             one of theirs but leads the runner-up of every code too little against the
             runner-up among their codes (and the landmarks') only (marker_measurement.read_pattern;
@@ -287,7 +293,7 @@ class Localiser:
     def __init__(self, calibration: Calibration | None = None, settings: DetectorSettings | None = None,
                  tracking: bool = True, full_search_interval: int = 15, bias_correction: bool = True,
                  marker_height: float | None = None, unique_ids: bool = True, landmark_interval: int = 30,
-                 robot_ids=None):
+                 robot_ids=None, threshold_interval: int = 15):
         self.calibration = calibration
         self.settings = settings or self._default_settings(calibration)
         # (the settings of the current light, detector.for_light: set at each full search)
@@ -304,6 +310,9 @@ class Localiser:
         self._robots_seen = 0  # robots of the last frame, repeated IDs included
         self._frames = 0
         self.landmark_interval = max(1, int(landmark_interval))
+        self.threshold_interval = max(1, int(threshold_interval))
+        self._threshold_frame = -self.threshold_interval  # the frame of the last threshold search
+        self._threshold_requested = False
         self._landmarks: _Found | None = None
         self._landmark_age = 0
         self._full_search_requested = False
@@ -323,12 +332,15 @@ class Localiser:
         self._tracks = _Tracks()
         self._robots_seen = 0
         self._frames = 0
+        self._threshold_frame = -self.threshold_interval
         self._landmarks = None
 
     def request_full_search(self) -> None:
         """Search the next frame in full, keeping the tracks (IDs stay matched to them) and the
-        landmarks already read; e.g. when a marker that should be in view was not reported."""
+        landmarks already read; e.g. when a marker that should be in view was not reported.
+        That search runs the local threshold's candidates as well as the white centres'."""
         self._full_search_requested = True
+        self._threshold_requested = True
 
     def tracking_request(self) -> "TrackingRequest | None":
         """What the next :meth:`locate` will measure if it tracks (a :class:`TrackingRequest`), so
@@ -460,10 +472,13 @@ class Localiser:
         robots 0.062 against 0.135): a white centre is a start the edge fit reaches the disc's
         both edges from. The local threshold's search, half a frame's time or more, runs only
         when the landmarks are to be read again (every ``landmark_interval`` full searches), when
-        a robot of the last frame, or of the arena, was not found, or when no robot was; its
-        candidates away from the markers found are measured then. A robot that only the local
-        threshold leads to is so found in the frame where it is first seen with the landmarks,
-        or in the one after it is lost to the white centres.
+        a robot of the last frame, or of the arena, was not found (or fewer robots than in the
+        last frame: repeated IDs), when no robot was, when :meth:`request_full_search` asked for
+        it, and at least every ``threshold_interval`` frames; its candidates away from the markers
+        found are measured then. A robot that only the local threshold leads to is so found
+        within ``threshold_interval`` frames of coming into view (at the next scheduled full
+        search when tracking: ``full_search_interval`` is as long), and in the frame after it is
+        lost to the white centres.
         """
         reread = self._landmarks is None or self._landmark_age >= self.landmark_interval
         known = None if reread else self._landmarks
@@ -476,13 +491,19 @@ class Localiser:
         # ringed only at its centroid ranks among the unringed: 216 left one of the hundred out)
         found = self._try_bright_centres(gray, _Found.empty(), landmarks, arena=False,
                                          limit=max(64, 3 * self._robots_seen))
-        robots = set(found.ids[found.kind == ROBOT].tolist())
+        is_robot = found.kind == ROBOT
+        robots = set(found.ids[is_robot].tolist())
         if self.robot_ids is not None:
             missed = not self.robot_ids <= robots
         else:
-            missed = not robots or not set(self._tracks.ids.tolist()) <= robots
-        if not (reread or missed):
+            missed = (not robots or int(is_robot.sum()) < self._robots_seen
+                      or not set(self._tracks.ids.tolist()) <= robots)
+        frame = self._frames - 1
+        due = frame - self._threshold_frame >= self.threshold_interval or self._threshold_requested
+        if not (reread or missed or due):
             return found, known
+        self._threshold_frame = frame
+        self._threshold_requested = False
         if reread:
             self._landmark_age = 0
         centres, shapes, from_centre, reserve = detector.find_candidates(gray, self._settings, with_reserve=True)
@@ -492,7 +513,7 @@ class Localiser:
             centres, shapes, from_centre, reserve = centres[keep], shapes[keep], from_centre[keep], reserve[keep]
         first = ~reserve
         found = self._try_reserve(gray, found, centres[first], shapes[first], from_centre[first], arena=False)
-        if reserve.any() and not self._arena_found(found):
+        if reserve.any():
             found = self._try_reserve(gray, found, centres[reserve], shapes[reserve], from_centre[reserve],
                                       arena=False)
         if self.robot_ids is not None and not self._arena_found(found):

@@ -1971,6 +1971,10 @@ def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays
     camera's tone curve, :func:`tone_table`, through which the grey values are linearised for
     the disc's outer edge (:func:`refine_one`), the rotation and the code's fit).
 
+    A candidate whose start lies within the black disc of a marker read from an earlier
+    candidate of the same call is skipped (not used): it is that marker's code sector, card
+    margin or top (two markers' centres are never that close).
+
     Returns use (M,) bool, kind (M,), ids (M,), poses (M, 3) [x, y, heading], confidence (M,),
     pixel centres (M, 2) and shapes (M, 3) of the outer ellipses.
     """

@@ -42,14 +42,27 @@ def test_batched_contour_ellipses_match_opencv_on_round_blobs():
     assert compared >= 10
 
 
-def test_radius_map_statistics_follow_each_map():
+def test_radius_map_statistics_follow_each_map(monkeypatch):
     # several localisers (one per camera or scene) alternate their maps: each gets its own
+    # figures, computed once while it is among the last _STATS_KEPT maps
     from testbed.vision import detector as det
 
-    maps = [np.full((4, 6), float(r)) for r in range(5, 5 + 2 * det._STATS_KEPT)]
-    for _ in range(2):
+    calls = [0]
+    percentile = np.percentile
+
+    def counting(*args, **kwargs):
+        calls[0] += 1
+        return percentile(*args, **kwargs)
+
+    monkeypatch.setattr(np, "percentile", counting)
+    maps = [np.full((4, 6), float(r)) for r in range(5, 5 + det._STATS_KEPT)]
+    for _ in range(3):
         for m in maps:
             assert det._map_stats(m) == (float(m[0, 0]), float(m[0, 0]))
+    assert calls[0] == len(maps)
     ramp = np.arange(100, dtype=float).reshape(10, 10)
     assert det._map_stats(ramp) == pytest.approx((49.5, 9.9))
-    assert det._map_stats(maps[0])[0] == 5.0 and det._map_stats(ramp)[1] == pytest.approx(9.9)
+    assert calls[0] == len(maps) + 1
+    # the oldest map was dropped for it, the others are kept
+    assert det._map_stats(maps[1])[0] == 6.0 and calls[0] == len(maps) + 1
+    assert det._map_stats(maps[0])[0] == 5.0 and calls[0] == len(maps) + 2

@@ -92,7 +92,7 @@ def test_without_the_white_centre_search_the_local_threshold_searches_every_fram
 
 def test_a_hundred_robots_are_all_found_from_their_white_centres(counted):
     # 100 robots at 1920x1080: more than the white-centre search's usual 64 peaks, so it takes
-    # twice the robots of the last frame, and the local threshold's search is not needed again
+    # three times the robots of the last frame, and the local threshold's search is not needed again
     from testbed.vision import benchset
 
     settings = {"width": 1920, "height": 1080, "arena_width": 1.6, "arena_depth": 1.6, "height_above_floor": 2.6,
@@ -113,3 +113,49 @@ def test_a_hundred_robots_are_all_found_from_their_white_centres(counted):
     assert sorted(again.ids.tolist()) == list(range(100))
     d = np.hypot(*(again.poses[:, :2] - poses[again.ids, :2]).T)
     assert d.max() < 0.5e-3
+
+
+def _hide_from_white_centres(monkeypatch, pixel, radius):
+    """Make the white-centre search miss the marker at ``pixel`` (its peaks dropped)."""
+    real = detector.find_bright_centres
+
+    def missing(*args, **kwargs):
+        centres, shapes = real(*args, **kwargs)
+        keep = np.hypot(*(centres - pixel).T) > radius
+        return centres[keep], shapes[keep]
+
+    monkeypatch.setattr(detector, "find_bright_centres", missing)
+
+
+def test_a_robot_only_the_threshold_finds_is_found_soon_after_it_comes_into_view(monkeypatch):
+    s = conditions.draw("720p-nominal", 0)
+    k = 0
+    pixel = s.project(np.array([[*s.poses[k, :2], conditions.MARKER_HEIGHT]]))[0]
+    r = float(s.disc_radius_px[k])
+    hidden = s.image.copy()
+    yy, xx = np.mgrid[:hidden.shape[0], :hidden.shape[1]]
+    hidden[np.hypot(xx - pixel[0], yy - pixel[1]) < 1.6 * r] = int(np.median(s.image))
+    _hide_from_white_centres(monkeypatch, pixel, r)
+    for interval in (4, 7):
+        loc = Localiser(evaluate.true_calibration(s), tracking=False, threshold_interval=interval)
+        assert not _found(loc.locate(hidden), s)[0][k]  # out of view
+        seen = [bool(_found(loc.locate(s.image), s)[0][k]) for _ in range(interval)]
+        # (frame 0 read the landmarks with the threshold's search; the next is due at frame `interval`)
+        assert seen == [False] * (interval - 1) + [True]
+    # asked for, a full search runs the threshold's search at once
+    loc = Localiser(evaluate.true_calibration(s), tracking=False)
+    loc.locate(hidden)
+    assert not _found(loc.locate(s.image), s)[0][k]
+    loc.request_full_search()
+    assert _found(loc.locate(s.image), s)[0][k]
+
+
+def test_fewer_robots_than_in_the_last_frame_call_for_the_threshold(sample, counted):
+    # (with repeated IDs, unique_ids=False, a copy missed leaves the set of IDs whole)
+    loc = Localiser(evaluate.true_calibration(sample), tracking=False)
+    loc.locate(sample.image)
+    loc.locate(sample.image)
+    before = counted[0]
+    loc._robots_seen += 1
+    loc.locate(sample.image)
+    assert counted[0] == before + 1
