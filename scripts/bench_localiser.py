@@ -192,14 +192,7 @@ def four_robot_frames(count: int = 8, with_ids: bool = False):
 
 def hundred_robot_frame():
     """One 1920x1080 frame with 100 robots on a jittered grid over a 1.6 m x 1.6 m arena."""
-    settings = {"width": 1920, "height": 1080, "arena_width": 1.6, "arena_depth": 1.6, "height_above_floor": 2.6,
-                "tilt_deg": 10.0, "landmarks": "corners"}
-    camera = benchset.bench_camera(4, settings)
-    calibration = benchset.calibrate_bench_camera(camera)
-    rng = np.random.default_rng(9)
-    g = (np.arange(10) - 4.5) * 0.132
-    xy = np.array([(x, y) for x in g for y in g]) + rng.uniform(-0.012, 0.012, (100, 2))
-    poses = np.column_stack([xy, rng.uniform(-np.pi, np.pi, 100)])
+    camera, calibration, poses = benchset.hundred_robot_scene()
     ids = np.arange(100) % 20  # 20 IDs: each appears five times, so positions are scored, not IDs
     # The camera refuses repeated IDs in one frame: render five groups of 20 distinct IDs with
     # the same frame index (the same noise) and paste each group's robots onto the empty scene.

@@ -142,3 +142,16 @@ def calibrate_bench_camera(camera):
     return calibrate_floor(frame.image, layout_from_scene(camera.scene), camera.model.camera_matrix,
                            camera.model.distortion, marker_height=camera.renderer.marker_height,
                            note="benchmark camera", gamma=camera.effects.gamma)
+
+
+def hundred_robot_scene():
+    """(camera, calibration, poses (100, 3)) of the 100-robot benchmark scene: a 1920x1080 camera
+    2.6 m over a 1.6 m x 1.6 m arena (4 corner landmarks), robots on a jittered 10 x 10 grid."""
+    settings = {"width": 1920, "height": 1080, "arena_width": 1.6, "arena_depth": 1.6, "height_above_floor": 2.6,
+                "tilt_deg": 10.0, "landmarks": "corners"}
+    camera = bench_camera(4, settings)
+    calibration = calibrate_bench_camera(camera)
+    rng = np.random.default_rng(9)
+    g = (np.arange(10) - 4.5) * 0.132
+    xy = np.array([(x, y) for x in g for y in g]) + rng.uniform(-0.012, 0.012, (100, 2))
+    return camera, calibration, np.column_stack([xy, rng.uniform(-np.pi, np.pi, 100)])

@@ -95,14 +95,7 @@ def test_a_hundred_robots_are_all_found_from_their_white_centres(counted):
     # three times the robots of the last frame, and the local threshold's search is not needed again
     from testbed.vision import benchset
 
-    settings = {"width": 1920, "height": 1080, "arena_width": 1.6, "arena_depth": 1.6, "height_above_floor": 2.6,
-                "tilt_deg": 10.0, "landmarks": "corners"}
-    camera = benchset.bench_camera(4, settings)
-    calibration = benchset.calibrate_bench_camera(camera)
-    rng = np.random.default_rng(9)
-    g = (np.arange(10) - 4.5) * 0.132
-    xy = np.array([(x, y) for x in g for y in g]) + rng.uniform(-0.012, 0.012, (100, 2))
-    poses = np.column_stack([xy, rng.uniform(-np.pi, np.pi, 100)])
+    camera, calibration, poses = benchset.hundred_robot_scene()
     frame, _ = camera.snapshot(poses, np.arange(100), index=0)
     loc = Localiser(calibration, tracking=False)
     before = counted[0]  # (the calibration's own searches)
