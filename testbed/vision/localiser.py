@@ -466,12 +466,11 @@ class Localiser:
         where they can add something.
 
         On the independent frames (100 scenes in each of 14 conditions, 640x480 to 1080p) the
-        white centres lead to nearly every robot (all at 640x480, 99.4-100 % at 720p and 1080p), and the
-        readings from a white centre are the better ones (720p nominal 0.053 mm RMS against
-        0.075 from the local threshold's candidates, 1080p 0.029 against 0.046, 640x480 with 20
-        robots 0.062 against 0.135): a white centre is a start the edge fit reaches the disc's
-        both edges from. The local threshold's search, half a frame's time or more, runs only
-        when the landmarks are to be read again (every ``landmark_interval`` full searches), when
+        white centres lead to nearly every robot (all at 640x480, 99.4-100 % at 720p and
+        1080p), and the readings from a white centre are the better ones (720p nominal 0.053 mm
+        RMS against 0.075 from the local threshold's candidates, 1080p 0.029 against 0.046,
+        640x480 with 20 robots 0.062 against 0.135). The local threshold's search, half a
+        frame's time or more, runs only when the landmarks are to be read again (every ``landmark_interval`` full searches), when
         a robot of the last frame, or of the arena, was not found (or fewer robots than in the
         last frame: repeated IDs), when no robot was, when :meth:`request_full_search` asked for
         it, and at least every ``threshold_interval`` frames; its candidates away from the markers
@@ -507,9 +506,8 @@ class Localiser:
         if reread:
             self._landmark_age = 0
         centres, shapes, from_centre, reserve = detector.find_candidates(gray, self._settings, with_reserve=True)
-        if known is not None and len(known.ids) and len(centres):
-            d = np.linalg.norm(centres[:, None, :] - known.pixels[None, :, :], axis=2)
-            keep = ~(d < geometry.shape_size(known.shapes)[None, :]).any(axis=1)
+        if known is not None:
+            keep = _away_from(centres, known)
             centres, shapes, from_centre, reserve = centres[keep], shapes[keep], from_centre[keep], reserve[keep]
         first = ~reserve
         found = self._try_reserve(gray, found, centres[first], shapes[first], from_centre[first], arena=False)
@@ -529,11 +527,7 @@ class Localiser:
             self._landmark_age = 0
             return None
         self._landmark_age += 1
-        lm = self._landmarks
-        if not len(lm.ids):
-            return np.ones(len(centres), bool)
-        d = np.linalg.norm(centres[:, None, :] - lm.pixels[None, :, :], axis=2)
-        return ~(d < geometry.shape_size(lm.shapes)[None, :]).any(axis=1)
+        return _away_from(centres, self._landmarks)
 
     def _arena_found(self, found: "_Found") -> bool:
         """Whether ``found`` holds every robot of the arena (False when it is not known)."""
@@ -877,6 +871,14 @@ class TrackingRequest:
     centres: np.ndarray
     shapes: np.ndarray
     expected_ids: np.ndarray
+
+
+def _away_from(centres: np.ndarray, markers_found: "_Found") -> np.ndarray:
+    """(M,) bool: the pixels ``centres`` (M, 2) outside the black discs of ``markers_found``."""
+    if not len(markers_found.ids) or not len(centres):
+        return np.ones(len(centres), bool)
+    d = np.linalg.norm(centres[:, None, :] - markers_found.pixels[None, :, :], axis=2)
+    return ~(d < geometry.shape_size(markers_found.shapes)[None, :]).any(axis=1)
 
 
 @dataclass
