@@ -375,7 +375,7 @@ def bright_peaks(response, above, size, border, s, radius_map, step, exclude, ex
     ``exclude`` (M, 2) full-resolution px, nor within ``unringed_factors`` (M,) of it unless
     ringed by a dark inner ring (below), strongest first (ties in row order), none within
     ``close_factor`` expected radii of a stronger one chosen, at most ``limit``: full-resolution
-    centres (K, 2) and their expected disc radii (K,). Peaks ringed by a dark inner ring
+    centres (K, 2), their expected disc radii (K,) and whether each is ringed (K,). Peaks ringed by a dark inner ring
     (:func:`inner_ring_dark` of ``gray`` (H, W) uint8 with ``ring_rho``, ``ring_drop``) count as
     stronger than any other: under blur a white code sector or the card's margin beside a
     dark top can respond more than the white centre beside it and would suppress it. Same result as
@@ -453,6 +453,7 @@ def bright_peaks(response, above, size, border, s, radius_map, step, exclude, ex
     order = np.argsort(-vs[:n], kind="mergesort")
     centres = np.empty((min(n, limit), 2), np.float64)
     radii = np.empty(min(n, limit), np.float64)
+    ringed_out = np.empty(min(n, limit), np.bool_)
     free = np.ones(n, np.bool_)
     k = 0
     for a in range(n):
@@ -462,12 +463,94 @@ def bright_peaks(response, above, size, border, s, radius_map, step, exclude, ex
         if not free[a]:
             continue
         centres[k, 0], centres[k, 1], radii[k] = xs[i], ys[i], rs[i]
+        ringed_out[k] = vs[i] >= 1024
         k += 1
         for b in range(a + 1, n):
             j = order[b]
             if free[b] and math.sqrt((xs[i] - xs[j]) ** 2 + (ys[i] - ys[j]) ** 2) < close_factor * rs[i]:
                 free[b] = False
-    return centres[:k], radii[:k]
+    return centres[:k], radii[:k], ringed_out[:k]
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _grid_axes(grid):
+    """(x offsets (U,), y offsets (V,), column (P,), row (P,)) of a sample grid (P, 2): its
+    distinct offsets along each axis, in order of first use, and each point's index into them."""
+    p = grid.shape[0]
+    ux = np.empty(p)
+    uy = np.empty(p)
+    col = np.empty(p, np.int64)
+    row = np.empty(p, np.int64)
+    nx = ny = 0
+    for j in range(p):
+        a = 0
+        while a < nx and ux[a] != grid[j, 0]:
+            a += 1
+        if a == nx:
+            ux[nx] = grid[j, 0]
+            nx += 1
+        b = 0
+        while b < ny and uy[b] != grid[j, 1]:
+            b += 1
+        if b == ny:
+            uy[ny] = grid[j, 1]
+            ny += 1
+        col[j], row[j] = a, b
+    return ux[:nx], uy[:ny], col, row
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _axis_cells(origin, scale, offsets, size, at, cell, frac):
+    """Fills at, cell, frac (U,) with the coordinates origin + scale offsets (U,) px along an
+    image axis of ``size`` pixels, the pixel each lies in and its fraction of the way to the next
+    (as :func:`bilinear` takes them); returns whether every one has both neighbours in the image."""
+    inside = True
+    for a in range(offsets.shape[0]):
+        v = origin + scale * offsets[a]
+        at[a] = v
+        if not (v > -1.0 and v < size):
+            inside = False
+            continue
+        i = int(v + 1.0) - 1
+        cell[a] = i
+        frac[a] = v - i
+        if i < 0 or i + 1 >= size:
+            inside = False
+    return inside
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _centroid(gray, qx, qy, r, rounds, ux, uy, col, row, xs, js, fxs, ys, is_, fys, values):
+    """:func:`bright_centroids` of one peak (qx, qy) px of radius r px: the grid's axes from
+    :func:`_grid_axes`, the rest scratch."""
+    h, w = gray.shape
+    p = col.shape[0]
+    for _ in range(rounds):
+        inside = _axis_cells(qx, r, ux, w, xs, js, fxs)
+        inside = _axis_cells(qy, r, uy, h, ys, is_, fys) and inside
+        if inside:
+            for j in range(p):
+                i0, j0, fx, fy = is_[row[j]], js[col[j]], fxs[col[j]], fys[row[j]]
+                top = gray[i0, j0] * (1.0 - fx) + gray[i0, j0 + 1] * fx
+                bottom = gray[i0 + 1, j0] * (1.0 - fx) + gray[i0 + 1, j0 + 1] * fx
+                values[j] = top * (1.0 - fy) + bottom * fy
+        else:  # (near the border: each point as bilinear takes it)
+            for j in range(p):
+                values[j] = bilinear(gray, xs[col[j]], ys[row[j]])
+        med = 0.0
+        for j in range(p):
+            med += values[j]
+        med /= p
+        total = sx = sy = 0.0
+        for j in range(p):
+            wgt = values[j] - med
+            if wgt > 0.0:
+                total += wgt
+                sx += wgt * xs[col[j]]
+                sy += wgt * ys[row[j]]
+        if total > 0.0:
+            qx, qy = sx / total, sy / total
+    return qx, qy
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -475,33 +558,39 @@ def bright_centroids(gray, cx, cy, radius, grid, rounds):
     """:func:`testbed.vision.detector.bright_centroids` compiled: centres (K, 2) from peaks
     cx, cy (K,) px of expected disc radius ``radius`` (K,) px, with ``grid`` (P, 2) the sample
     offsets in disc radii; ``rounds`` times the centroid of the bilinear grey values above their
-    mean (a round with no value above it keeps the point)."""
+    mean (a round with no value above it keeps the point).
+
+    The grid is square: each of its columns and rows is placed once per round, and a point's
+    bilinear weights come from its column's and its row's (the same values as :func:`bilinear`
+    of each point; a third of the time).
+    """
     k = cx.shape[0]
-    p = grid.shape[0]
+    ux, uy, col, row = _grid_axes(grid)
+    xs, fxs, js = np.empty(ux.shape[0]), np.empty(ux.shape[0]), np.zeros(ux.shape[0], np.int64)
+    ys, fys, is_ = np.empty(uy.shape[0]), np.empty(uy.shape[0]), np.zeros(uy.shape[0], np.int64)
+    values = np.empty(grid.shape[0])
     out = np.empty((k, 2))
-    values = np.empty(p)
-    xs = np.empty(p)
-    ys = np.empty(p)
     for c in range(k):
-        qx, qy, r = cx[c], cy[c], radius[c]
-        for _ in range(rounds):
-            for j in range(p):
-                xs[j] = qx + r * grid[j, 0]
-                ys[j] = qy + r * grid[j, 1]
-                values[j] = bilinear(gray, xs[j], ys[j])
-            med = 0.0
-            for j in range(p):
-                med += values[j]
-            med /= p
-            total = sx = sy = 0.0
-            for j in range(p):
-                w = values[j] - med
-                if w > 0.0:
-                    total += w
-                    sx += w * xs[j]
-                    sy += w * ys[j]
-            if total > 0.0:
-                qx, qy = sx / total, sy / total
-        out[c, 0] = qx
-        out[c, 1] = qy
+        out[c, 0], out[c, 1] = _centroid(gray, cx[c], cy[c], radius[c], rounds, ux, uy, col, row, xs, js, fxs, ys,
+                                         is_, fys, values)
+    return out
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def ringed_at_centroids(gray, centres, radius, ringed, grid, rounds, rho, drop):
+    """(K,) bool: peaks centres (K, 2) px of expected disc radius ``radius`` (K,) px that are
+    ``ringed`` (K,) at the peak pixel, or whose :func:`bright_centroids` (``grid``, ``rounds``)
+    is (:func:`inner_ring_dark` with ``rho``, ``drop``): the ring test of
+    detector.find_bright_centres with ``ringed_only``, in one call."""
+    k = centres.shape[0]
+    ux, uy, col, row = _grid_axes(grid)
+    xs, fxs, js = np.empty(ux.shape[0]), np.empty(ux.shape[0]), np.zeros(ux.shape[0], np.int64)
+    ys, fys, is_ = np.empty(uy.shape[0]), np.empty(uy.shape[0]), np.zeros(uy.shape[0], np.int64)
+    values = np.empty(grid.shape[0])
+    out = ringed.copy()
+    for c in range(k):
+        if not out[c]:
+            qx, qy = _centroid(gray, centres[c, 0], centres[c, 1], radius[c], rounds, ux, uy, col, row, xs, js, fxs,
+                               ys, is_, fys, values)
+            out[c] = _inner_ring_dark_one(gray, qx, qy, radius[c], rho, drop)
     return out

@@ -23,6 +23,7 @@ Stages, each vectorised over all candidates of a frame:
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import cv2
@@ -116,8 +117,8 @@ def white_level(gray: np.ndarray) -> float:
     """The frame's paper white: the 99.5th percentile grey level of every 8th pixel of every
     8th row (the white of the cards and landmarks, a few per cent of the frame)."""
     hist = cv2.calcHist([np.ascontiguousarray(gray[::8, ::8])], [0], None, [256], [0, 256]).ravel()
-    counts = np.cumsum(hist)
-    return float(np.searchsorted(counts, 0.995 * counts[-1]))
+    counts = hist.cumsum()
+    return float(counts.searchsorted(0.995 * counts[-1]))
 
 
 #: The last (settings, white level rounded) and the settings for it, as one tuple (see
@@ -346,6 +347,12 @@ def bright_search_scale(settings: DetectorSettings) -> int:
     return 2 if _median_radius(settings.radius_map) >= BRIGHT_HALF_SCALE_MIN_RADIUS_PX else 1
 
 
+@functools.lru_cache(maxsize=16)
+def _square(size: int) -> np.ndarray:
+    """A (size, size) uint8 structuring element of ones (for cv2.dilate; not to be written)."""
+    return np.ones((size, size), np.uint8)
+
+
 def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: np.ndarray | None = None,
                         limit: int = 64, compiled: bool = True,
                         landmarks: np.ndarray | None = None, ringed_only: bool = False) -> tuple[np.ndarray, np.ndarray]:
@@ -409,28 +416,30 @@ def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: n
             float(settings.radius_map_step), exclude, factors, unringed, BRIGHT_PEAK_APART, int(limit), gray,
             _INNER_RING_MID, RING_DROP_FRACTION * float(settings.min_contrast))
     if not compiled:
-        centres, expected = _bright_peaks_numpy(response, level, *args)
+        centres, expected, ringed = _bright_peaks_numpy(response, level, *args)
     else:
         # (OpenCV's dilation finds the local maxima faster than a window test of every bright
         # pixel; the kernel tests the window again, on the maxima only)
-        above = cv2.compare(response, cv2.dilate(response, np.ones((size, size), np.uint8)), cv2.CMP_GE)
+        above = cv2.compare(response, cv2.dilate(response, _square(size)), cv2.CMP_GE)
         above &= cv2.compare(response, level, cv2.CMP_GT)
         above = cv2.findNonZero(above)
         if above is None:
             return np.zeros((0, 2)), np.zeros((0, 3))
-        centres, expected = contour_measures.bright_peaks(response, above.reshape(-1, 2), *args)
+        centres, expected, ringed = contour_measures.bright_peaks(response, above.reshape(-1, 2), *args)
     if ringed_only and len(centres):
         drop = RING_DROP_FRACTION * float(settings.min_contrast)
-        ringed = contour_measures.inner_ring_dark(gray, centres[:, 0].copy(), centres[:, 1].copy(), expected,
-                                                  _INNER_RING_MID, drop)
-        if not ringed.all():
+        if compiled:
+            ringed = contour_measures.ringed_at_centroids(gray, centres, expected, ringed, _CENTROID_GRID,
+                                                          _CENTROID_ROUNDS, _INNER_RING_MID, drop)
+        elif not ringed.all():
             rows = np.flatnonzero(~ringed)
             at = bright_centroids(gray, centres[rows], expected[rows])
             ringed[rows] = contour_measures.inner_ring_dark(gray, at[:, 0].copy(), at[:, 1].copy(), expected[rows],
                                                             _INNER_RING_MID, drop)
+        if not ringed.all():
             centres, expected = centres[ringed], expected[ringed]
     r_centre = CENTRE_RHO * expected
-    return centres, geometry.shapes_from_axes(r_centre, r_centre, np.zeros(len(centres)))
+    return centres, geometry.circle_shapes(r_centre)
 
 
 #: Sample grid of :func:`bright_centroids` (P, 2), in units of the black disc's radius: the
@@ -441,7 +450,11 @@ _CENTROID_GRID = (lambda g: g[np.hypot(g[:, 0], g[:, 1]) <= 1.5 * CENTRE_RHO])(
     np.stack(np.meshgrid(np.arange(-6, 7) * 0.075, np.arange(-6, 7) * 0.075), axis=-1).reshape(-1, 2))
 
 
-def bright_centroids(gray: np.ndarray, centres: np.ndarray, radii: np.ndarray, rounds: int = 3,
+#: Rounds of :func:`bright_centroids`.
+_CENTROID_ROUNDS = 3
+
+
+def bright_centroids(gray: np.ndarray, centres: np.ndarray, radii: np.ndarray, rounds: int = _CENTROID_ROUNDS,
                      compiled: bool = True) -> np.ndarray:
     """Sub-pixel white-centre positions (K, 2) px from peaks ``centres`` (K, 2) of markers of
     expected black-disc radius ``radii`` (K,) px.
@@ -614,13 +627,14 @@ def search_scale(settings: DetectorSettings) -> int:
 
 def _bright_peaks_numpy(response, level, size, border, s, radius_map, step, exclude, exclude_factors,
                         unringed_factors, close_factor, limit, gray, ring_rho, ring_drop):
-    """NumPy and OpenCV reference of :func:`contour_measures.bright_peaks`: centres (K, 2), radii (K,)."""
+    """NumPy and OpenCV reference of :func:`contour_measures.bright_peaks`: centres (K, 2), radii (K,),
+    ringed (K,)."""
     peaks = cv2.compare(response, cv2.dilate(response, np.ones((size, size), np.uint8)), cv2.CMP_GE)
     peaks &= cv2.compare(response, level, cv2.CMP_GT)
     peaks[:border], peaks[-border:], peaks[:, :border], peaks[:, -border:] = 0, 0, 0, 0
     points = cv2.findNonZero(peaks)
     if points is None:
-        return np.zeros((0, 2)), np.zeros(0)
+        return np.zeros((0, 2)), np.zeros(0), np.zeros(0, bool)
     points = points.reshape(-1, 2)
     centres = points.astype(np.float64) * s + (s - 1) / 2.0
     gh, gw = radius_map.shape
@@ -639,9 +653,10 @@ def _bright_peaks_numpy(response, level, size, border, s, radius_map, step, excl
     strength = response[points[:, 1], points[:, 0]].astype(np.int64)[keep]
     centres, expected = centres[keep], expected[keep]
     # (peaks ringed by a dark inner ring first)
-    strength += 1024 * ringed[keep]
+    ringed = ringed[keep]
+    strength += 1024 * ringed
     order = np.argsort(-strength, kind="stable")
-    centres, expected = centres[order], expected[order]
+    centres, expected, ringed = centres[order], expected[order], ringed[order]
     # strongest first, none within close_factor disc radii of a stronger one (plateaus of equal values)
     close = np.sqrt(((centres[:, None, :] - centres[None, :, :]) ** 2).sum(axis=2)) < close_factor * expected[:, None]
     chosen = np.zeros(len(centres), bool)
@@ -652,7 +667,7 @@ def _bright_peaks_numpy(response, level, size, border, s, radius_map, step, excl
         if free[a]:
             chosen[a] = True
             free &= ~close[a]
-    return centres[chosen], expected[chosen]
+    return centres[chosen], expected[chosen], ringed[chosen]
 
 
 def _one_hole_per_marker(holes: np.ndarray, s: int, settings: DetectorSettings) -> np.ndarray:

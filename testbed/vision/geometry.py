@@ -157,6 +157,22 @@ def shapes_from_axes(a: np.ndarray, b: np.ndarray, angle: np.ndarray) -> np.ndar
     return np.stack([a * c * c + b * s * s, (a - b) * c * s, a * s * s + b * c * c], axis=1)
 
 
+def distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distances (N, M) between points a (N, 2) and b (M, 2): the values of
+    ``np.linalg.norm(a[:, None] - b[None], axis=2)``, without its generic path's cost."""
+    dx = a[:, None, 0] - b[None, :, 0]
+    dy = a[:, None, 1] - b[None, :, 1]
+    return np.sqrt(dx * dx + dy * dy)
+
+
+def circle_shapes(radius: np.ndarray) -> np.ndarray:
+    """Shapes (M, 3) of circles of radius (M,): :func:`shapes_from_axes` (radius, radius, 0)."""
+    radius = np.asarray(radius, dtype=np.float64)
+    out = np.zeros((len(radius), 3))
+    out[:, 0] = out[:, 2] = radius
+    return out
+
+
 def shape_size(shapes: np.ndarray) -> np.ndarray:
     """Geometric-mean radius sqrt(a b) (M,) of shapes (M, 3)."""
     return np.sqrt(np.abs(shapes[:, 0] * shapes[:, 2] - shapes[:, 1] ** 2))

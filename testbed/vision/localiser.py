@@ -177,7 +177,7 @@ def _merge_duplicates(raw: RawMarkers) -> RawMarkers:
     if m < 2:
         return raw
     size = geometry.shape_size(raw.shapes)
-    d = np.linalg.norm(raw.centres[:, None, :] - raw.centres[None, :, :], axis=2)
+    d = geometry.distances(raw.centres, raw.centres)
     overlap = d < 0.5 * np.maximum(size[:, None], size[None, :])
     order = np.argsort(-raw.confidence(), kind="stable")
     taken = np.zeros(m, bool)
@@ -536,7 +536,7 @@ class Localiser:
     def _try_reserve(self, gray, found: "_Found", centres, shapes, from_centre, arena: bool = True) -> "_Found":
         """``found`` plus what the reserve candidates give where ``found`` has no marker."""
         if len(found.ids):
-            d = np.linalg.norm(centres[:, None, :] - found.pixels[None, :, :], axis=2)
+            d = geometry.distances(centres, found.pixels)
             near = (d < geometry.shape_size(found.shapes)[None, :]).any(axis=1)
             centres, shapes, from_centre = centres[~near], shapes[~near], from_centre[~near]
         if not len(centres):
@@ -574,7 +574,7 @@ class Localiser:
         taken = detector.BRIGHT_RETRY_TAKEN * radius[:, None]
         again = np.ones(len(centres), bool)
         if len(more.ids):
-            d = np.linalg.norm(centres[:, None, :] - more.pixels[None, :, :], axis=2)
+            d = geometry.distances(centres, more.pixels)
             again &= ~(d < taken).any(axis=1)
         start = centres.astype(np.float64)
         if again.any():
@@ -602,7 +602,7 @@ class Localiser:
         for rows, how, scale, wide in ((small, "ring", 1.0, True), (again, "centroid", 1.0, True),
                                        (small, "peak", 1.1, False), (small, "peak", 0.9, False)):
             if len(more.ids) and rows.any():
-                d = np.linalg.norm(centres[:, None, :] - more.pixels[None, :, :], axis=2)
+                d = geometry.distances(centres, more.pixels)
                 rows = rows & ~(d < taken).any(axis=1)
             if not rows.any():
                 continue
@@ -611,7 +611,7 @@ class Localiser:
                 at = detector.ring_centres(gray, centres[rows], radius[rows])
             else:
                 at = starts[how][rows].astype(np.float64)
-            discs = self._measure(gray, at, geometry.shapes_from_axes(r, r, np.zeros(len(r))), np.zeros(len(r), bool),
+            discs = self._measure(gray, at, geometry.circle_shapes(r), np.zeros(len(r), bool),
                                   wide, arena=arena)
             if how == "ring":
                 # what the edge fit did not place is read at the template's centre itself: the
@@ -620,13 +620,13 @@ class Localiser:
                 # and missed from this start, a third more read there)
                 left = np.ones(len(at), bool)
                 if len(discs.ids):
-                    left = ~(np.linalg.norm(at[:, None, :] - discs.pixels[None, :, :], axis=2) < r[:, None]).any(axis=1)
+                    left = ~(geometry.distances(at, discs.pixels) < r[:, None]).any(axis=1)
                 if left.any() and self.bias_correction and self.plane_measurer() is not None:  # (the compiled path)
                     use, kind, ids, poses, conf, pixels, _ = self._plane_measurer(arena).read_robots_at(
                         gray, at[left], self._settings)
                     rl = r[left][use]
                     read = _Found(kind[use], ids[use], poses[use], conf[use], pixels[use],
-                                  geometry.shapes_from_axes(rl, rl, np.zeros(len(rl))))
+                                  geometry.circle_shapes(rl))
                     discs = _Found(*(np.concatenate([getattr(discs, f), getattr(read, f)])
                                      for f in ("kind", "ids", "poses", "confidence", "pixels", "shapes")))
             if len(discs.ids):
@@ -877,7 +877,7 @@ def _away_from(centres: np.ndarray, markers_found: "_Found") -> np.ndarray:
     """(M,) bool: the pixels ``centres`` (M, 2) outside the black discs of ``markers_found``."""
     if not len(markers_found.ids) or not len(centres):
         return np.ones(len(centres), bool)
-    d = np.linalg.norm(centres[:, None, :] - markers_found.pixels[None, :, :], axis=2)
+    d = geometry.distances(centres, markers_found.pixels)
     return ~(d < geometry.shape_size(markers_found.shapes)[None, :]).any(axis=1)
 
 
@@ -923,7 +923,7 @@ def _merge_overlapping(found: _Found) -> _Found:
     if m < 2:
         return found
     size = geometry.shape_size(found.shapes)
-    d = np.linalg.norm(found.pixels[:, None, :] - found.pixels[None, :, :], axis=2)
+    d = geometry.distances(found.pixels, found.pixels)
     overlap = d < 0.5 * np.maximum(size[:, None], size[None, :])
     if not (overlap.sum(axis=1) > 1).any():
         return found

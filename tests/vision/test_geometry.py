@@ -84,3 +84,17 @@ def test_undistort_and_map_is_undistort_then_homography():
     assert np.abs(geometry.undistort_and_map(px, k, dist, h) - expected).max() < 1e-9
     no_lens = geometry.undistort_and_map(px, k, np.zeros(5), h)
     assert np.abs(no_lens - geometry.apply_homography(h, geometry.undistort(px, k, np.zeros(5)))).max() < 1e-12
+
+
+def test_distances_and_circle_shapes_give_the_general_paths_values():
+    """The localiser's shortcuts must change no result: pairwise distances bit for bit those of
+    np.linalg.norm, circle shapes those of shapes_from_axes with equal axes."""
+    rng = np.random.default_rng(11)
+    for n, m in ((0, 3), (5, 0), (40, 7), (1, 1)):
+        a = rng.uniform(-1e3, 1e3, (n, 2)) * rng.uniform(1e-3, 10.0)
+        b = rng.uniform(-1e3, 1e3, (m, 2))
+        d = geometry.distances(a, b)
+        assert d.shape == (n, m) and np.array_equal(d, np.linalg.norm(a[:, None, :] - b[None, :, :], axis=2))
+    r = rng.uniform(0.5, 40.0, 25)
+    assert np.array_equal(geometry.circle_shapes(r), geometry.shapes_from_axes(r, r, np.zeros(len(r))))
+    assert geometry.circle_shapes(np.zeros(0)).shape == (0, 3)

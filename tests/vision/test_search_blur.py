@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from imagegen import conditions, evaluate
-from testbed.vision import detector
+from testbed.vision import detector, marker_measurement
 from testbed.vision.localiser import Localiser
 
 TWO_RING_IDS = tuple(range(20, 100))
@@ -76,3 +76,40 @@ def test_bright_centroid_keeps_a_point_on_a_flat_image():
     gray = np.full((40, 40), 128, np.uint8)
     start = np.array([[20.25, 19.5]])
     assert np.allclose(detector.bright_centroids(gray, start, np.array([9.0])), start)
+
+
+def _centroids_point_by_point(gray, centres, radii, rounds=3):
+    """bright_centroids as its docstring says, one bilinear sample at a time."""
+    out = []
+    for (qx, qy), r in zip(centres, radii):
+        for _ in range(rounds):
+            xs = qx + r * detector._CENTROID_GRID[:, 0]
+            ys = qy + r * detector._CENTROID_GRID[:, 1]
+            v = np.array([marker_measurement.bilinear(gray, x, y) for x, y in zip(xs, ys)])
+            med = 0.0
+            for value in v:
+                med += value
+            w = v - med / len(v)
+            total = sx = sy = 0.0
+            for wj, x, y in zip(w, xs, ys):
+                if wj > 0.0:
+                    total += wj
+                    sx += wj * x
+                    sy += wj * y
+            if total > 0.0:
+                qx, qy = sx / total, sy / total
+        out.append((qx, qy))
+    return np.array(out)
+
+
+def test_bright_centroids_kernel_samples_as_bilinear_does_inside_and_at_the_border():
+    """The kernel places the grid's columns and rows once a round: it must give the very values
+    of a sample-by-sample centroid, within the image and where the grid crosses its border."""
+    rng = np.random.default_rng(7)
+    gray = cv2.GaussianBlur(rng.integers(0, 256, (90, 120), dtype=np.uint8), (0, 0), 1.5)
+    centres = np.column_stack([rng.uniform(-3, 123, 60), rng.uniform(-3, 93, 60)])
+    centres[:30] = np.column_stack([rng.uniform(15, 105, 30), rng.uniform(15, 75, 30)])
+    radii = rng.uniform(2.0, 25.0, 60)
+    compiled = detector.bright_centroids(gray, centres, radii)
+    assert np.array_equal(compiled, _centroids_point_by_point(gray, centres, radii))
+    assert (np.linalg.norm(compiled - centres, axis=1) > 0.1).sum() > 30

@@ -179,6 +179,18 @@ def test_bright_peaks_kernel_matches_the_numpy_reference(bench_frames, bench_cal
             ref = detector.find_bright_centres(gray, st, exclude, compiled=False)
             assert np.array_equal(got[0], ref[0]) and np.array_equal(got[1], ref[1])
             kept += len(ref[0])
+        # the ring test with ringed_only: the kernel's against the peak and its centroid, tested apart
+        got = detector.find_bright_centres(gray, st, found[::2], ringed_only=True)[0]
+        ref = detector.find_bright_centres(gray, st, found[::2], ringed_only=True, compiled=False)[0]
+        every, shapes = detector.find_bright_centres(gray, st, found[::2])
+        radius = shapes[:, 0] / detector.CENTRE_RHO
+        drop = detector.RING_DROP_FRACTION * float(st.min_contrast)
+        at = detector.bright_centroids(gray, every, radius)
+        ringed = (contour_measures.inner_ring_dark(gray, every[:, 0].copy(), every[:, 1].copy(), radius,
+                                                   detector._INNER_RING_MID, drop)
+                  | contour_measures.inner_ring_dark(gray, at[:, 0].copy(), at[:, 1].copy(), radius,
+                                                     detector._INNER_RING_MID, drop))
+        assert np.array_equal(got, ref) and np.array_equal(got, every[ringed]) and 0 < len(got) < len(every)
         dropped += len(everything) - len(detector.find_bright_centres(gray, st, found, limit=1000, compiled=False)[0])
     assert kept > 20 and dropped > 0
     rng = np.random.default_rng(4)
@@ -215,11 +227,12 @@ def test_bright_peaks_kernel_matches_the_numpy_reference(bench_frames, bench_cal
         got = contour_measures.bright_peaks(response, above, *args)
         ref = detector._bright_peaks_numpy(response, 19, *args)
         assert len(ref[0]) == min(limit, len(ref[0])) and len(ref[0]) >= 5
-        assert np.array_equal(got[0], ref[0]) and np.array_equal(got[1], ref[1])
+        assert all(np.array_equal(a, b) for a, b in zip(got, ref))
         # none chosen near an excluded point, none within 0.8 radii of another
         d = np.linalg.norm(ref[0][:, None] - exclude[None], axis=2)
         assert (d >= factors * 6.0).all()
         ringed = contour_measures.inner_ring_dark(gray, ref[0][:, 0].copy(), ref[0][:, 1].copy(), ref[1], 0.39, 60.0)
+        assert np.array_equal(ringed, ref[2])  # (the ring flags returned are the ring test's)
         assert ringed[(d < unringed * 6.0).any(axis=1)].all()
         d = np.linalg.norm(ref[0][:, None] - ref[0][None], axis=2) + np.eye(len(ref[0])) * 1e9
         assert (d >= 0.8 * 6.0).all()
