@@ -780,6 +780,7 @@ CABLE_HALF_WIDTH = 0.17
 #: conditions, and 0.5-4 mm off it, no wrong code reached 1.7 (one-ring codes) or 1.2
 #: (two-ring codes).
 BLUR_SIGMAS = (0.05, 0.09, 0.13, 0.17, 0.21)
+assert len(BLUR_SIGMAS) == 5, "read_blurred scores a row under five blurs at once"
 BLUR_WINDOW_START = -24
 BLUR_WINDOW_END = 32
 BLUR_LEAST_CORRELATION = 0.8
@@ -1154,8 +1155,8 @@ def read_blurred(q, phase, kernels, inv_energy, chunks, partial):
     runner-up's correlation); row -1 for a flat reading.
 
     q (CODE_RINGS, S): the code rings' normalised samples (as in :func:`read_pattern`), phase:
-    the sector phase (rad). kernels (n_sigma, CODE_RINGS, CODE_RINGS, L): for each blur of
-    BLUR_SIGMAS, kernels[s, g, h, l] is what cell (h, b) adds to the sample of ring g at
+    the sector phase (rad). kernels (n_sigma, CODE_RINGS, CODE_RINGS, L): for each of the five blurs
+    of BLUR_SIGMAS, kernels[s, g, h, l] is what cell (h, b) adds to the sample of ring g at
     b * S / CODE_BITS + l + BLUR_WINDOW_START of the phase-aligned ring (the printed cell, a
     box in radius and angle, blurred by a Gaussian; :func:`blur_models`); inv_energy
     (n_sigma, C): 1 / the norm of each code's blurred ring profile (after each ring's mean is
@@ -1200,10 +1201,12 @@ def read_blurred(q, phase, kernels, inv_energy, chunks, partial):
         return -1, 0.0, 0.0
     f = np.empty(n_cells)
     n_chunks = chunks.shape[0]
-    # every blur's chunk sums first, then one pass over the rows scoring each under every blur:
-    # the table of rows (most of the reading's memory traffic) is read once, not once per blur
-    # (the same sums in the same order as one pass per blur: the same result to the last bit)
-    parts = np.empty((n_sig, n_chunks, partial.shape[1]))
+    n_words = partial.shape[1]
+    # every blur's chunk sums, then side by side ([chunk, word, blur]), so that one pass over the
+    # rows scores each under the five blurs at once (the same sums in the same order as one
+    # pass per blur: the same result to the last bit)
+    parts = np.empty((n_chunks, n_words))
+    lanes = np.empty((n_chunks, n_words, 5))
     for s in range(n_sig):
         for h in range(rings):
             for b in range(n_bits):
@@ -1212,24 +1215,47 @@ def read_blurred(q, phase, kernels, inv_energy, chunks, partial):
                     for l in range(width):
                         acc += kernels[s, g, h, l] * ext[g, b * spc + l]
                 f[h * n_bits + b] = acc
-        _chunk_sums(f, n_cells, n_chunks, parts[s], True)
+        _chunk_sums(f, n_cells, n_chunks, parts, True)
+        for k in range(n_chunks):
+            for w in range(n_words):
+                lanes[k, w, s] = parts[k, w]
     c1 = np.full(n_sig, -math.inf)
     r1 = np.zeros(n_sig, np.int64)
     c2 = np.full(n_sig, -math.inf)
+    e0 = e1 = e2 = e3 = e4 = 0.0
+    code = -1
+    next_code = 0
     for row in range(rows):
-        code = row // n_bits
-        for s in range(n_sig):
-            score = 0.0
-            for k in range(n_chunks):
-                score += parts[s, k, chunks[k, row]]
-            corr = score * inv_energy[s, code]
-            if corr > c2[s]:
-                if corr > c1[s]:
-                    c2[s] = c1[s]
-                    c1[s] = corr
-                    r1[s] = row
-                else:
-                    c2[s] = corr
+        if row == next_code:  # (a code's rows are consecutive; no division per row)
+            code += 1
+            next_code += n_bits
+            e0, e1, e2, e3, e4 = (inv_energy[0, code], inv_energy[1, code], inv_energy[2, code],
+                                  inv_energy[3, code], inv_energy[4, code])
+        s0 = s1 = s2 = s3 = s4 = 0.0
+        for k in range(n_chunks):
+            w = chunks[k, row]
+            s0 += lanes[k, w, 0]
+            s1 += lanes[k, w, 1]
+            s2 += lanes[k, w, 2]
+            s3 += lanes[k, w, 3]
+            s4 += lanes[k, w, 4]
+        s0 *= e0
+        s1 *= e1
+        s2 *= e2
+        s3 *= e3
+        s4 *= e4
+        # (almost every row is below every blur's runner-up: one test, rarely taken)
+        if (s0 > c2[0]) | (s1 > c2[1]) | (s2 > c2[2]) | (s3 > c2[3]) | (s4 > c2[4]):
+            scores = (s0, s1, s2, s3, s4)
+            for s in range(n_sig):
+                corr = scores[s]
+                if corr > c2[s]:
+                    if corr > c1[s]:
+                        c2[s] = c1[s]
+                        c1[s] = corr
+                        r1[s] = row
+                    else:
+                        c2[s] = corr
     best_c = -math.inf
     best_row = -1
     best_second = -math.inf

@@ -149,3 +149,9 @@ def test_blurred_reading_scores_every_row_under_every_blur():
         assert row == ref_row
         assert abs(c1 - ref_c1) < 1e-9 and abs(c2 - ref_c2) < 1e-9
         assert c1 > c2
+        # the arena's codes only (a table of other length, as read_pattern passes it)
+        codes, arena_chunks, arena_inv_energy = t.arena([int(i) for i in rng.choice(40, 6, replace=False)])
+        columns = (codes[:, None] * markers.CODE_BITS + np.arange(markers.CODE_BITS)[None, :]).ravel()
+        got = mm.read_blurred(np.ascontiguousarray(q), phase, t.blur_kernels, arena_inv_energy, arena_chunks, partial)
+        ref = _read_blurred_reference(q, phase, t.blur_kernels, arena_inv_energy, t.rotated_t[:, columns])
+        assert got[0] == ref[0] and abs(got[1] - ref[1]) < 1e-9 and abs(got[2] - ref[2]) < 1e-9
