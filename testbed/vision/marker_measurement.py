@@ -2176,8 +2176,10 @@ def ring_centres(gray, starts, radii, bands, spacing, reach, steps):
             py = np.empty(need)
             pw = np.empty(need)
         x, y = starts[i, 0], starts[i, 1]
+        n = 0
         for stage in range(steps.shape[0]):
-            n = _ring_points(r, bands, 2.0 * spacing if stage == 0 else spacing, px, py, pw)
+            if stage <= 1:  # (the finer stages share one template: its points are most of their cost)
+                n = _ring_points(r, bands, 2.0 * spacing if stage == 0 else spacing, px, py, pw)
             step = steps[stage]
             rounds = int(2.0 * reach / step) + 1 if stage == 0 else 1
             best = _ring_response(gray, x, y, px, py, pw, n)
