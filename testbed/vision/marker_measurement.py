@@ -1187,15 +1187,18 @@ def read_blurred(q, phase, kernels, inv_energy, chunks, partial):
             if i0 >= samples:
                 i0 -= samples
             frac = pos - i0
-            v = q[g, i0] * (1.0 - frac) + q[g, (i0 + 1) % samples] * frac
+            i1 = i0 + 1 if i0 + 1 < samples else 0  # (no division a sample)
+            v = q[g, i0] * (1.0 - frac) + q[g, i1] * frac
             aligned[i] = v
             mean += v
         mean /= samples
         for i in range(samples):
             aligned[i] -= mean
             qn += aligned[i] * aligned[i]
+        src = (BLUR_WINDOW_START + 2 * samples) % samples
         for m in range(samples + width):
-            ext[g, m] = aligned[(m + BLUR_WINDOW_START + 2 * samples) % samples]
+            ext[g, m] = aligned[src]
+            src = src + 1 if src + 1 < samples else 0
     qn = math.sqrt(qn)
     if qn < 1e-9:
         return -1, 0.0, 0.0
@@ -1385,7 +1388,7 @@ def read_pattern(values, n_rings, ring_len, n_code_rhos, edge_cos, edge_sin, sec
     ps = 0.0
     for g in range(code_rings):  # edges of both rings
         for j in range(samples):
-            d = abs(q[g, (j + 1) % samples] - q[g, j])
+            d = abs(q[g, j + 1 if j + 1 < samples else 0] - q[g, j])
             pc += d * edge_cos[j]
             ps += d * edge_sin[j]
     phase = math.atan2(ps, pc) / n_bits
