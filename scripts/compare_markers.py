@@ -25,10 +25,11 @@ families instead on the independent generator's scenes (imagegen.tags: the same 
 blur, light and sensor per scene for every family, 90 mm robot bodies carrying the project's
 printed card or a 54 mm tag on a 60 mm card), ``--scenes`` per condition, all located with the
 scene's true calibration, and prints per condition and method the detection rate, wrong IDs or
-positions, position and heading RMS, and the median time per frame.
+positions, position and heading RMS, and the median time per frame (``--repeat`` calls of each
+method per scene, the methods in turn).
 
 Usage: python scripts/compare_markers.py [--frames 60] [--markdown] [--opencv-threads N]
-       python scripts/compare_markers.py --independent all [--scenes 30]
+       python scripts/compare_markers.py --independent all [--scenes 30] [--repeat 3]
 (pupil-apriltags is optional: pip install pupil-apriltags; without it the AprilTag row is skipped)
 """
 
@@ -148,8 +149,10 @@ def _tag_results(family, result):
     return [d.tag_id for d in result], [np.asarray(d.corners, float) - 0.5 for d in result]
 
 
-def independent(names: list[str], scenes: int) -> None:
-    """The three families on the independent generator's scenes of each condition (see the docstring)."""
+def independent(names: list[str], scenes: int, repeat: int = 3) -> None:
+    """The three families on the independent generator's scenes of each condition (see the docstring):
+    each scene's frame located ``repeat`` times by each method, the methods in turn, the first
+    call of each scored."""
     from imagegen import evaluate, tags
 
     aruco_params = cv2.aruco.DetectorParameters()
@@ -173,30 +176,31 @@ def independent(names: list[str], scenes: int) -> None:
             images, truth = tags.draw_families(name, seed, families)
             calibration = evaluate.true_calibration(truth)
             height = calibration.marker_height
-            for label, (family, detect) in methods.items():
-                st = stats[label]
-                image = images[family]
-                t = time.perf_counter()
-                if family == "ours":
-                    ours = Localiser(calibration, tracking=False, landmark_interval=10 ** 9)
-                    ours.locate(image)  # (the first call reads the landmarks, which tags need not find)
+            ours = Localiser(calibration, tracking=False, landmark_interval=10 ** 9)
+            ours.locate(images["ours"])  # (the first call reads the landmarks, which tags need not find)
+            for round_ in range(repeat):
+                for label, (family, detect) in methods.items():
+                    st = stats[label]
+                    image = images[family]
                     t = time.perf_counter()
-                    found = ours.locate(image)
+                    result = ours.locate(image) if family == "ours" else detect(image)
                     st["t"].append(time.perf_counter() - t)
-                    score(found.ids, found.poses[:, :2], found.poses[:, 2], truth, st)
-                    continue
-                ids, corners = _tag_results(family, detect(image))
-                st["t"].append(time.perf_counter() - t)
-                centres, headings = tag_poses(corners, calibration, height)
-                if family == "apriltag" and len(ids):
-                    if st["offset"] is None:
-                        k = [truth.ids.tolist().index(i) for i in ids if i in truth.ids]
-                        j = [n for n, i in enumerate(ids) if i in truth.ids]
-                        if k:
-                            mean = np.angle(np.mean(np.exp(1j * (truth.poses[k, 2] - headings[j]))))
-                            st["offset"] = float(np.round(mean / (np.pi / 2)) * (np.pi / 2))
-                    headings = headings + (st["offset"] or 0.0)
-                score(ids, centres, headings, truth, st)
+                    if round_:
+                        continue
+                    if family == "ours":
+                        score(result.ids, result.poses[:, :2], result.poses[:, 2], truth, st)
+                        continue
+                    ids, corners = _tag_results(family, result)
+                    centres, headings = tag_poses(corners, calibration, height)
+                    if family == "apriltag" and len(ids):
+                        if st["offset"] is None:
+                            k = [truth.ids.tolist().index(i) for i in ids if i in truth.ids]
+                            j = [n for n, i in enumerate(ids) if i in truth.ids]
+                            if k:
+                                mean = np.angle(np.mean(np.exp(1j * (truth.poses[k, 2] - headings[j]))))
+                                st["offset"] = float(np.round(mean / (np.pi / 2)) * (np.pi / 2))
+                        headings = headings + (st["offset"] or 0.0)
+                    score(ids, centres, headings, truth, st)
         for label, st in stats.items():
             pos = np.array(st["pos"]) * 1e3
             head = np.degrees(np.array(st["head"]))
@@ -210,6 +214,9 @@ def main(argv=None) -> int:
     parser.add_argument("--independent", metavar="CONDITIONS",
                         help="'all' or imagegen condition names: the families on the independent generator's scenes")
     parser.add_argument("--scenes", type=int, default=30, help="scenes per condition with --independent")
+    parser.add_argument("--repeat", type=int, default=3,
+                        help="with --independent: calls of each method per scene, the methods in turn (the time "
+                             "is the median over all of them; the first call is scored)")
     parser.add_argument("--frames", type=int, default=60)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--markdown", action="store_true", help="print the table as Markdown")
@@ -226,7 +233,9 @@ def main(argv=None) -> int:
         unknown = [n for n in names if n not in cond.CONDITIONS]
         if unknown:
             parser.error(f"unknown condition(s) {unknown}; choose from {list(cond.CONDITIONS)}")
-        independent(names, args.scenes)
+        if args.repeat < 1:
+            parser.error("--repeat must be at least 1")
+        independent(names, args.scenes, args.repeat)
         return 0
 
     base, cams = cameras(args.seed)

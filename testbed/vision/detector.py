@@ -350,7 +350,9 @@ def bright_search_scale(settings: DetectorSettings) -> int:
 @functools.lru_cache(maxsize=16)
 def _square(size: int) -> np.ndarray:
     """A (size, size) uint8 structuring element of ones (for cv2.dilate; not to be written)."""
-    return np.ones((size, size), np.uint8)
+    square = np.ones((size, size), np.uint8)
+    square.flags.writeable = False
+    return square
 
 
 def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: np.ndarray | None = None,
@@ -380,7 +382,8 @@ def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: n
     independent frames that only an unringed peak led to). Needs ``settings.radius_map`` (a
     calibration).
     ``compiled`` selects the peak selection's kernel (:func:`contour_measures.bright_peaks`)
-    or its NumPy reference (``_bright_peaks_numpy``); both give the same result.
+    and the ring test's (:func:`contour_measures.ringed_at_centroids`), or their NumPy references
+    (``_bright_peaks_numpy``, the ring test peak by peak); both give the same result.
     """
     if settings.radius_map is None:
         return np.zeros((0, 2)), np.zeros((0, 3))

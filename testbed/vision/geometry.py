@@ -166,7 +166,7 @@ def distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def circle_shapes(radius: np.ndarray) -> np.ndarray:
-    """Shapes (M, 3) of circles of radius (M,): :func:`shapes_from_axes` (radius, radius, 0)."""
+    """Shapes (M, 3) of circles of finite radius (M,): :func:`shapes_from_axes` (radius, radius, 0)."""
     radius = np.asarray(radius, dtype=np.float64)
     out = np.zeros((len(radius), 3))
     out[:, 0] = out[:, 2] = radius

@@ -780,7 +780,6 @@ CABLE_HALF_WIDTH = 0.17
 #: conditions, and 0.5-4 mm off it, no wrong code reached 1.7 (one-ring codes) or 1.2
 #: (two-ring codes).
 BLUR_SIGMAS = (0.05, 0.09, 0.13, 0.17, 0.21)
-assert len(BLUR_SIGMAS) == 5, "read_blurred scores a row under five blurs at once"
 BLUR_WINDOW_START = -24
 BLUR_WINDOW_END = 32
 BLUR_LEAST_CORRELATION = 0.8
@@ -1155,11 +1154,11 @@ def read_blurred(q, phase, kernels, inv_energy, chunks, partial):
     runner-up's correlation); row -1 for a flat reading.
 
     q (CODE_RINGS, S): the code rings' normalised samples (as in :func:`read_pattern`), phase:
-    the sector phase (rad). kernels (n_sigma, CODE_RINGS, CODE_RINGS, L): for each of the five blurs
+    the sector phase (rad). kernels (5, CODE_RINGS, CODE_RINGS, L): for each of the five blurs
     of BLUR_SIGMAS, kernels[s, g, h, l] is what cell (h, b) adds to the sample of ring g at
     b * S / CODE_BITS + l + BLUR_WINDOW_START of the phase-aligned ring (the printed cell, a
     box in radius and angle, blurred by a Gaussian; :func:`blur_models`); inv_energy
-    (n_sigma, C): 1 / the norm of each code's blurred ring profile (after each ring's mean is
+    (5, C): 1 / the norm of each code's blurred ring profile (after each ring's mean is
     removed; the same for every rotation). Each code row's correlation with the aligned,
     mean-removed rings is (f . row) inv_energy / |q|, f the kernels' matched filter of q: the
     least-squares fit of gain and offset per ring, so a narrow cell that blur washes out counts
@@ -1169,6 +1168,8 @@ def read_blurred(q, phase, kernels, inv_energy, chunks, partial):
     """
     rings, samples = q.shape
     n_sig, _, _, width = kernels.shape
+    if n_sig != 5 or inv_energy.shape[0] != 5:
+        raise ValueError("read_blurred scores a row under five blurs at once")
     rows = chunks.shape[1]
     n_bits = rows // inv_energy.shape[1]
     spc = samples // n_bits

@@ -3,9 +3,12 @@
 Synthetic markers drawn 4x super-sampled, blurred by a Gaussian and sampled at detector._PATTERN_LOCAL,
 and independent frames whose markers the reading once missed."""
 
+import math
+
 import cv2
 import numpy as np
 import pytest
+from numba import njit
 
 from imagegen import conditions, evaluate
 from testbed.vision import detector, markers
@@ -155,3 +158,111 @@ def test_blurred_reading_scores_every_row_under_every_blur():
         got = mm.read_blurred(np.ascontiguousarray(q), phase, t.blur_kernels, arena_inv_energy, arena_chunks, partial)
         ref = _read_blurred_reference(q, phase, t.blur_kernels, arena_inv_energy, t.rotated_t[:, columns])
         assert got[0] == ref[0] and abs(got[1] - ref[1]) < 1e-9 and abs(got[2] - ref[2]) < 1e-9
+
+
+@njit(cache=False)
+def _read_blurred_blur_by_blur(q, phase, kernels, inv_energy, chunks, partial):
+    """read_blurred as it was first written: each row scored blur by blur, in a loop over the
+    blurs (the reference of the one-pass scan, to the last bit)."""
+    rings, samples = q.shape
+    n_sig, _, _, width = kernels.shape
+    rows = chunks.shape[1]
+    n_bits = rows // inv_energy.shape[1]
+    spc = samples // n_bits
+    n_cells = rings * n_bits
+    # the rings resampled from the sector phase on (sample i at phase + (i + 0.5) 2 pi / S), each
+    # less its mean, and extended by the window so that the filter needs no wrap-around
+    ext = np.empty((rings, samples + width))
+    qn = 0.0
+    aligned = np.empty(samples)
+    for g in range(rings):
+        mean = 0.0
+        for i in range(samples):
+            pos = phase * (samples / (2.0 * math.pi)) + i
+            pos -= math.floor(pos / samples) * samples
+            i0 = int(pos)
+            if i0 >= samples:
+                i0 -= samples
+            frac = pos - i0
+            v = q[g, i0] * (1.0 - frac) + q[g, (i0 + 1) % samples] * frac
+            aligned[i] = v
+            mean += v
+        mean /= samples
+        for i in range(samples):
+            aligned[i] -= mean
+            qn += aligned[i] * aligned[i]
+        for m in range(samples + width):
+            ext[g, m] = aligned[(m + mm.BLUR_WINDOW_START + 2 * samples) % samples]
+    qn = math.sqrt(qn)
+    if qn < 1e-9:
+        return -1, 0.0, 0.0
+    f = np.empty(n_cells)
+    n_chunks = chunks.shape[0]
+    parts = np.empty((n_sig, n_chunks, partial.shape[1]))
+    for s in range(n_sig):
+        for h in range(rings):
+            for b in range(n_bits):
+                acc = 0.0
+                for g in range(rings):
+                    for l in range(width):
+                        acc += kernels[s, g, h, l] * ext[g, b * spc + l]
+                f[h * n_bits + b] = acc
+        mm._chunk_sums(f, n_cells, n_chunks, parts[s], True)
+    c1 = np.full(n_sig, -math.inf)
+    r1 = np.zeros(n_sig, np.int64)
+    c2 = np.full(n_sig, -math.inf)
+    for row in range(rows):
+        code = row // n_bits
+        for s in range(n_sig):
+            score = 0.0
+            for k in range(n_chunks):
+                score += parts[s, k, chunks[k, row]]
+            corr = score * inv_energy[s, code]
+            if corr > c2[s]:
+                if corr > c1[s]:
+                    c2[s] = c1[s]
+                    c1[s] = corr
+                    r1[s] = row
+                else:
+                    c2[s] = corr
+    best_c = -math.inf
+    best_row = -1
+    best_second = -math.inf
+    for s in range(n_sig):
+        if c1[s] > best_c:
+            best_c = c1[s]
+            best_row = r1[s]
+            best_second = c2[s]
+    return best_row, best_c / qn, best_second / qn
+
+
+def test_blurred_reading_is_to_the_last_bit_the_blur_by_blur_scan():
+    # readings, noise and half-turn symmetric patterns of whole cells at the sector phase (a
+    # code's rotations half a turn apart then score alike: a runner-up equal to the best), on the
+    # whole table and on an arena's
+    t = mm.tables()
+    rng = np.random.default_rng(9)
+    partial = np.empty((t.chunks.shape[0], 1 << mm.CHUNK_CELLS))
+    samples = t.edge_cos.shape[0]
+    spc = samples // markers.CODE_BITS
+    codes, arena_chunks, arena_inv_energy = t.arena([2, 7, 11, 23, 31])
+    ties = 0
+    for trial in range(30):
+        if trial % 3 == 0:
+            q = rng.normal(0, 1, (markers.CODE_RINGS, samples))
+            phase = rng.uniform(-np.pi / 14, np.pi / 14)
+        elif trial % 3 == 1:
+            half = rng.choice([-1.0, 1.0], (markers.CODE_RINGS, markers.CODE_BITS // 2))
+            q, phase = np.repeat(np.concatenate([half, half], axis=1), spc, axis=1), 0.0
+        else:
+            cells = t.rotated_t[:, int(rng.integers(t.rotated_t.shape[1]))].reshape(markers.CODE_RINGS, -1)
+            q = np.repeat(cells, spc, axis=1) * rng.uniform(0.3, 1.0) + rng.normal(0, 0.2, (markers.CODE_RINGS, samples))
+            phase = rng.uniform(-np.pi / 14, np.pi / 14)
+        q = np.ascontiguousarray(q)
+        for inv_energy, chunks in ((t.blur_inv_energy, t.chunks), (arena_inv_energy, arena_chunks)):
+            got = mm.read_blurred(q, phase, t.blur_kernels, inv_energy, chunks, partial)
+            assert got == _read_blurred_blur_by_blur(q, phase, t.blur_kernels, inv_energy, chunks, partial)
+            ties += got[0] >= 0 and got[1] == got[2]
+    assert ties > 0
+    with pytest.raises(ValueError, match="five blurs"):
+        mm.read_blurred(q, 0.0, t.blur_kernels[:4], t.blur_inv_energy[:4], t.chunks, partial)

@@ -182,8 +182,9 @@ def test_bright_peaks_kernel_matches_the_numpy_reference(bench_frames, bench_cal
         # the ring test with ringed_only: the kernel's against the peak and its centroid, tested apart
         got = detector.find_bright_centres(gray, st, found[::2], ringed_only=True)[0]
         ref = detector.find_bright_centres(gray, st, found[::2], ringed_only=True, compiled=False)[0]
-        every, shapes = detector.find_bright_centres(gray, st, found[::2])
-        radius = shapes[:, 0] / detector.CENTRE_RHO
+        every, _ = detector.find_bright_centres(gray, st, found[::2])
+        radius = np.array([contour_measures._expected_radius(st.radius_map, float(st.radius_map_step), x, y)
+                           for x, y in every])  # (the peak selection's own look-up)
         drop = detector.RING_DROP_FRACTION * float(st.min_contrast)
         at = detector.bright_centroids(gray, every, radius)
         ringed = (contour_measures.inner_ring_dark(gray, every[:, 0].copy(), every[:, 1].copy(), radius,
