@@ -473,10 +473,21 @@ def bright_peaks(response, above, size, border, s, radius_map, step, exclude, ex
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _grid_axes(grid):
-    """(x offsets (U,), y offsets (V,), column (P,), row (P,)) of a sample grid (P, 2): its
-    distinct offsets along each axis, in order of first use, and each point's index into them."""
+def bright_centroids(gray, cx, cy, radius, grid, rounds):
+    """:func:`testbed.vision.detector.bright_centroids` compiled: centres (K, 2) from peaks
+    cx, cy (K,) px of expected disc radius ``radius`` (K,) px, with ``grid`` (P, 2) the sample
+    offsets in disc radii; ``rounds`` times the centroid of the bilinear grey values above their
+    mean (a round with no value above it keeps the point).
+
+    The grid's points lie on a few columns and rows: each is placed once per round, and a point's
+    bilinear weights come from its column's and its row's (the same values as :func:`bilinear`
+    of each point; 40 centroids of the 109-point grid took 71 instead of 98 us). (One function,
+    its steps written out: each compiled function adds to a first run's compile time.)
+    """
+    h, w = gray.shape
+    k = cx.shape[0]
     p = grid.shape[0]
+    # the grid's distinct offsets along each axis, in order of first use, and each point's
     ux = np.empty(p)
     uy = np.empty(p)
     col = np.empty(p, np.int64)
@@ -496,101 +507,60 @@ def _grid_axes(grid):
             uy[ny] = grid[j, 1]
             ny += 1
         col[j], row[j] = a, b
-    return ux[:nx], uy[:ny], col, row
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def _axis_cells(origin, scale, offsets, size, at, cell, frac):
-    """Fills at, cell, frac (U,) with the coordinates origin + scale offsets (U,) px along an
-    image axis of ``size`` pixels, the pixel each lies in and its fraction of the way to the next
-    (as :func:`bilinear` takes them); returns whether every one has both neighbours in the image."""
-    inside = True
-    for a in range(offsets.shape[0]):
-        v = origin + scale * offsets[a]
-        at[a] = v
-        if not (v > -1.0 and v < size):
-            inside = False
-            continue
-        i = int(v + 1.0) - 1
-        cell[a] = i
-        frac[a] = v - i
-        if i < 0 or i + 1 >= size:
-            inside = False
-    return inside
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def _centroid(gray, qx, qy, r, rounds, ux, uy, col, row, xs, js, fxs, ys, is_, fys, values):
-    """:func:`bright_centroids` of one peak (qx, qy) px of radius r px: the grid's axes from
-    :func:`_grid_axes`, the rest scratch."""
-    h, w = gray.shape
-    p = col.shape[0]
-    for _ in range(rounds):
-        inside = _axis_cells(qx, r, ux, w, xs, js, fxs)
-        inside = _axis_cells(qy, r, uy, h, ys, is_, fys) and inside
-        if inside:
-            for j in range(p):
-                i0, j0, fx, fy = is_[row[j]], js[col[j]], fxs[col[j]], fys[row[j]]
-                top = gray[i0, j0] * (1.0 - fx) + gray[i0, j0 + 1] * fx
-                bottom = gray[i0 + 1, j0] * (1.0 - fx) + gray[i0 + 1, j0 + 1] * fx
-                values[j] = top * (1.0 - fy) + bottom * fy
-        else:  # (near the border: each point as bilinear takes it)
-            for j in range(p):
-                values[j] = bilinear(gray, xs[col[j]], ys[row[j]])
-        med = 0.0
-        for j in range(p):
-            med += values[j]
-        med /= p
-        total = sx = sy = 0.0
-        for j in range(p):
-            wgt = values[j] - med
-            if wgt > 0.0:
-                total += wgt
-                sx += wgt * xs[col[j]]
-                sy += wgt * ys[row[j]]
-        if total > 0.0:
-            qx, qy = sx / total, sy / total
-    return qx, qy
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def bright_centroids(gray, cx, cy, radius, grid, rounds):
-    """:func:`testbed.vision.detector.bright_centroids` compiled: centres (K, 2) from peaks
-    cx, cy (K,) px of expected disc radius ``radius`` (K,) px, with ``grid`` (P, 2) the sample
-    offsets in disc radii; ``rounds`` times the centroid of the bilinear grey values above their
-    mean (a round with no value above it keeps the point).
-
-    The grid's points lie on a few columns and rows: each is placed once per round, and a point's
-    bilinear weights come from its column's and its row's (the same values as :func:`bilinear`
-    of each point; 40 centroids of the 109-point grid took 71 instead of 98 us).
-    """
-    k = cx.shape[0]
-    ux, uy, col, row = _grid_axes(grid)
-    xs, fxs, js = np.empty(ux.shape[0]), np.empty(ux.shape[0]), np.zeros(ux.shape[0], np.int64)
-    ys, fys, is_ = np.empty(uy.shape[0]), np.empty(uy.shape[0]), np.zeros(uy.shape[0], np.int64)
-    values = np.empty(grid.shape[0])
+    xs, fxs, js = np.empty(nx), np.empty(nx), np.zeros(nx, np.int64)
+    ys, fys, is_ = np.empty(ny), np.empty(ny), np.zeros(ny, np.int64)
+    values = np.empty(p)
     out = np.empty((k, 2))
     for c in range(k):
-        out[c, 0], out[c, 1] = _centroid(gray, cx[c], cy[c], radius[c], rounds, ux, uy, col, row, xs, js, fxs, ys,
-                                         is_, fys, values)
-    return out
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def ringed_at_centroids(gray, centres, radius, ringed, grid, rounds, rho, drop):
-    """(K,) bool: peaks centres (K, 2) px of expected disc radius ``radius`` (K,) px that are
-    ``ringed`` (K,) at the peak pixel, or whose :func:`bright_centroids` (``grid``, ``rounds``)
-    is (:func:`inner_ring_dark` with ``rho``, ``drop``): the ring test of
-    detector.find_bright_centres with ``ringed_only``, in one call."""
-    k = centres.shape[0]
-    ux, uy, col, row = _grid_axes(grid)
-    xs, fxs, js = np.empty(ux.shape[0]), np.empty(ux.shape[0]), np.zeros(ux.shape[0], np.int64)
-    ys, fys, is_ = np.empty(uy.shape[0]), np.empty(uy.shape[0]), np.zeros(uy.shape[0], np.int64)
-    values = np.empty(grid.shape[0])
-    out = ringed.copy()
-    for c in range(k):
-        if not out[c]:
-            qx, qy = _centroid(gray, centres[c, 0], centres[c, 1], radius[c], rounds, ux, uy, col, row, xs, js, fxs,
-                               ys, is_, fys, values)
-            out[c] = _inner_ring_dark_one(gray, qx, qy, radius[c], rho, drop)
+        qx, qy, r = cx[c], cy[c], radius[c]
+        for _ in range(rounds):
+            # each column's and row's coordinate, pixel and fraction as bilinear takes them, and
+            # whether every point has its four neighbours in the image
+            inside = True
+            for a in range(nx):
+                v = qx + r * ux[a]
+                xs[a] = v
+                if not (v > -1.0 and v < w):
+                    inside = False
+                    continue
+                i = int(v + 1.0) - 1
+                js[a] = i
+                fxs[a] = v - i
+                if i < 0 or i + 1 >= w:
+                    inside = False
+            for b in range(ny):
+                v = qy + r * uy[b]
+                ys[b] = v
+                if not (v > -1.0 and v < h):
+                    inside = False
+                    continue
+                i = int(v + 1.0) - 1
+                is_[b] = i
+                fys[b] = v - i
+                if i < 0 or i + 1 >= h:
+                    inside = False
+            if inside:
+                for j in range(p):
+                    i0, j0, fx, fy = is_[row[j]], js[col[j]], fxs[col[j]], fys[row[j]]
+                    top = gray[i0, j0] * (1.0 - fx) + gray[i0, j0 + 1] * fx
+                    bottom = gray[i0 + 1, j0] * (1.0 - fx) + gray[i0 + 1, j0 + 1] * fx
+                    values[j] = top * (1.0 - fy) + bottom * fy
+            else:  # (near the border: each point as bilinear takes it)
+                for j in range(p):
+                    values[j] = bilinear(gray, xs[col[j]], ys[row[j]])
+            med = 0.0
+            for j in range(p):
+                med += values[j]
+            med /= p
+            total = sx = sy = 0.0
+            for j in range(p):
+                wgt = values[j] - med
+                if wgt > 0.0:
+                    total += wgt
+                    sx += wgt * xs[col[j]]
+                    sy += wgt * ys[row[j]]
+            if total > 0.0:
+                qx, qy = sx / total, sy / total
+        out[c, 0] = qx
+        out[c, 1] = qy
     return out

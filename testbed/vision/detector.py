@@ -382,8 +382,7 @@ def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: n
     independent frames that only an unringed peak led to). Needs ``settings.radius_map`` (a
     calibration).
     ``compiled`` selects the peak selection's kernel (:func:`contour_measures.bright_peaks`)
-    and the ring test's (:func:`contour_measures.ringed_at_centroids`), or their NumPy references
-    (``_bright_peaks_numpy``, the ring test peak by peak); both give the same result.
+    or its NumPy reference (``_bright_peaks_numpy``); both give the same result.
     """
     if settings.radius_map is None:
         return np.zeros((0, 2)), np.zeros((0, 3))
@@ -431,10 +430,7 @@ def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: n
         centres, expected, ringed = contour_measures.bright_peaks(response, above.reshape(-1, 2), *args)
     if ringed_only and len(centres):
         drop = RING_DROP_FRACTION * float(settings.min_contrast)
-        if compiled:
-            ringed = contour_measures.ringed_at_centroids(gray, centres, expected, ringed, _CENTROID_GRID,
-                                                          _CENTROID_ROUNDS, _INNER_RING_MID, drop)
-        elif not ringed.all():
+        if not ringed.all():
             rows = np.flatnonzero(~ringed)
             at = bright_centroids(gray, centres[rows], expected[rows])
             ringed[rows] = contour_measures.inner_ring_dark(gray, at[:, 0].copy(), at[:, 1].copy(), expected[rows],
@@ -453,11 +449,7 @@ _CENTROID_GRID = (lambda g: g[np.hypot(g[:, 0], g[:, 1]) <= 1.5 * CENTRE_RHO])(
     np.stack(np.meshgrid(np.arange(-6, 7) * 0.075, np.arange(-6, 7) * 0.075), axis=-1).reshape(-1, 2))
 
 
-#: Rounds of :func:`bright_centroids`.
-_CENTROID_ROUNDS = 3
-
-
-def bright_centroids(gray: np.ndarray, centres: np.ndarray, radii: np.ndarray, rounds: int = _CENTROID_ROUNDS,
+def bright_centroids(gray: np.ndarray, centres: np.ndarray, radii: np.ndarray, rounds: int = 3,
                      compiled: bool = True) -> np.ndarray:
     """Sub-pixel white-centre positions (K, 2) px from peaks ``centres`` (K, 2) of markers of
     expected black-disc radius ``radii`` (K,) px.
