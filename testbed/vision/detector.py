@@ -430,12 +430,11 @@ def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: n
         centres, expected, ringed = contour_measures.bright_peaks(response, above.reshape(-1, 2), *args)
     if ringed_only and len(centres):
         drop = RING_DROP_FRACTION * float(settings.min_contrast)
-        if not ringed.all():
-            rows = np.flatnonzero(~ringed)
+        rows = np.flatnonzero(~ringed)
+        if len(rows):
             at = bright_centroids(gray, centres[rows], expected[rows])
             ringed[rows] = contour_measures.inner_ring_dark(gray, at[:, 0].copy(), at[:, 1].copy(), expected[rows],
                                                             _INNER_RING_MID, drop)
-        if not ringed.all():
             centres, expected = centres[ringed], expected[ringed]
     r_centre = CENTRE_RHO * expected
     return centres, geometry.circle_shapes(r_centre)
