@@ -376,7 +376,10 @@ def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: n
     otherwise tried as a robot), nor within LANDMARK_UNRINGED_TAKEN of one unless ringed by a dark
     inner ring. With ``ringed_only``, only the peaks that a dark inner ring surrounds, at the
     peak pixel or at its white centre's centroid (:func:`bright_centroids`; a large blurred
-    marker's peak is up to a quarter of its radius off): the box filter answers as well to the
+    marker's peak is up to a quarter of its radius off; one round of the centroid at full
+    resolution, where the peak is at most about a pixel off: on 100 scenes of each 640x480
+    condition every detection is the same as with three rounds, and 431 fewer peaks in 500
+    frames are measured, at a third of the centroid's time): the box filter answers as well to the
     straight edge of a bright floor sheet or a lit patch of floor, which no ring surrounds, and
     those were most peaks of a frame (84 % at 640x480, against 7 markers in 5,600 on the
     independent frames that only an unringed peak led to). Needs ``settings.radius_map`` (a
@@ -432,10 +435,10 @@ def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: n
         drop = RING_DROP_FRACTION * float(settings.min_contrast)
         rows = np.flatnonzero(~ringed)
         if len(rows):
-            at = bright_centroids(gray, centres[rows], expected[rows])
+            at = bright_centroids(gray, centres[rows], expected[rows], rounds=1 if s == 1 else 3)
             ringed[rows] = contour_measures.inner_ring_dark(gray, at[:, 0].copy(), at[:, 1].copy(), expected[rows],
                                                             _INNER_RING_MID, drop)
-            centres, expected = centres[ringed], expected[ringed]
+        centres, expected = centres[ringed], expected[ringed]
     r_centre = CENTRE_RHO * expected
     return centres, geometry.circle_shapes(r_centre)
 

@@ -598,8 +598,16 @@ class Localiser:
         # under blur and a tilt of the view the centroid start still fails for some, and each
         # of these starts finds others.)
         small = again & (radius < detector.HALF_SCALE_MIN_RADIUS_PX)
+        # (the rings' template from the strongest peak of each marker first, then from the others
+        # away from what that found: the rest of a marker's peaks are its white code cells,
+        # further from its centre than the template's reach, and the strongest peak is the white
+        # centre's for 94 % of the markers; on the 640x480 hard and blur frames no start from a
+        # code cell found a marker, 0 of 257, against 75 of 137 from white centres)
+        stronger = np.tril(geometry.distances(centres, centres) < taken, k=-1) & small[None, :]
+        strongest = small & ~stronger.any(axis=1)
         starts = {"ring": None, "centroid": start, "peak": centres}
-        for rows, how, scale, wide in ((small, "ring", 1.0, True), (again, "centroid", 1.0, True),
+        for rows, how, scale, wide in ((strongest, "ring", 1.0, True), (small & ~strongest, "ring", 1.0, True),
+                                       (again, "centroid", 1.0, True),
                                        (small, "peak", 1.1, False), (small, "peak", 0.9, False)):
             if len(more.ids) and rows.any():
                 d = geometry.distances(centres, more.pixels)

@@ -196,7 +196,8 @@ def test_white_centre_search_measures_only_ringed_peaks():
     # The centre-surround filter of the white-centre search also peaks along the floor sheet's
     # straight edge (most of a 640x480 frame's peaks, none ringed by a dark inner ring). Only
     # ringed peaks are measured, ringed at the peak pixel or at the white centre's centroid: in
-    # scene 66 of the dim 640x480 frames robot 12 has the second kind only, and is found.
+    # scene 66 of the dim 640x480 frames robot 12 has the second kind only, and is found (also
+    # with the centroid's single round at full resolution; with no centroid test it is lost).
     for condition, seed, marker_id in (("vga-4", 3, None), ("vga-light40", 66, 12)):
         s = conditions.draw(condition, seed)
         calib = evaluate.true_calibration(s)
@@ -209,7 +210,10 @@ def test_white_centre_search_measures_only_ringed_peaks():
         drop = detector.RING_DROP_FRACTION * float(settings.min_contrast)
         at_peak = contour_measures.inner_ring_dark(gray, every[:, 0].copy(), every[:, 1].copy(), radius,
                                                    detector._INNER_RING_MID, drop)
-        centroids = detector.bright_centroids(gray, every, radius)
+        # (one round of the centroid at full resolution, three at half)
+        rounds = 1 if detector.bright_search_scale(settings) == 1 else 3
+        assert rounds == 1
+        centroids = detector.bright_centroids(gray, every, radius, rounds=rounds)
         at_centroid = contour_measures.inner_ring_dark(gray, centroids[:, 0].copy(), centroids[:, 1].copy(), radius,
                                                        detector._INNER_RING_MID, drop)
         assert np.array_equal(ringed, every[at_peak | at_centroid])
@@ -221,6 +225,43 @@ def test_white_centre_search_measures_only_ringed_peaks():
             assert near.any() and not at_peak[near].any() and at_centroid[near].any()
         found, _, _, wrong, false = evaluate._score(loc.locate(s.image), s)
         assert wrong == false == 0 and (found.all() if marker_id is None else found[list(s.ids).index(marker_id)])
+
+
+def test_the_rings_template_starts_from_each_markers_strongest_peak_first(monkeypatch):
+    # 640x480 hard: a marker's white code cells peak too, weaker than its white centre and
+    # further from it than the template's reach. The template runs first from the strongest peak
+    # among those near each other, then from the others away from every marker found so far.
+    s = conditions.draw("vga-hard", 4)
+    loc = Localiser(evaluate.true_calibration(s), tracking=False)
+    found_so_far, rounds = [], []
+    measure, ring_centres = Localiser._measure, detector.ring_centres
+
+    def recording_measure(self, *args, **kwargs):
+        result = measure(self, *args, **kwargs)
+        found_so_far.append(result.pixels)
+        return result
+
+    def recording_ring_centres(gray, starts, radii):
+        rounds.append((np.array(starts, float), np.concatenate(found_so_far) if found_so_far else np.zeros((0, 2))))
+        return ring_centres(gray, starts, radii)
+
+    monkeypatch.setattr(Localiser, "_measure", recording_measure)
+    monkeypatch.setattr(detector, "ring_centres", recording_ring_centres)
+    found, _, _, wrong, false = evaluate._score(loc.locate(s.image), s)
+    assert wrong == false == 0 and found.sum() >= len(found) - 2
+    assert len(rounds) == 2
+    (first, _), (second, before) = rounds
+    settings = loc._settings
+    taken = lambda pts: detector.BRIGHT_RETRY_TAKEN * settings.expected_radii(pts[:, 0], pts[:, 1])
+    # the first round's starts are apart (each the strongest of its neighbours) ...
+    d = np.linalg.norm(first[:, None] - first[None], axis=2)
+    t = taken(first)
+    assert len(first) > 1 and all(d[i, j] >= t[i] for i in range(len(first)) for j in range(i))
+    # ... every start of the second is near a stronger one of the first, and away from every
+    # marker found before it
+    near_first = np.linalg.norm(second[:, None] - first[None], axis=2) < taken(second)[:, None]
+    assert near_first.any(axis=1).all()
+    assert len(before) and not (np.linalg.norm(second[:, None] - before[None], axis=2) < taken(second)[:, None]).any()
 
 
 def test_the_disc_edge_is_located_in_linear_light():
