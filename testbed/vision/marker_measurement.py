@@ -1807,10 +1807,6 @@ def fit_code_pose(q, ring_rhos, ring_edges, rotated_t, row, rotation, cdf, pdf, 
     d_s = np.empty((rings, samples))  # dM / d sigma
     jtj = np.empty((n_par, n_par))
     jtr = np.empty(n_par)
-    jac = np.empty(6)
-    cols = np.empty(6, np.int64)
-    for p1 in range(4):
-        cols[2 + p1] = 2 * rings + p1
     for it in range(CODE_FIT_STEPS):
         for g in range(rings):
             for h in range(rings):
@@ -1879,31 +1875,80 @@ def fit_code_pose(q, ring_rhos, ring_edges, rotated_t, row, rotation, cdf, pdf, 
         # Huber weights from the last step's residual scale (none in the first): a cable or
         # another body across the code ring leaves a band of samples far off the model
         cut = CODE_FIT_HUBER * spread if it > 0 else math.inf
+        # The normal equations' sums, one variable each (the Jacobian's row is zero but for ring
+        # g's gain and offset, 0 and 1, and the four shared parameters, 2-5: only those products
+        # are summed). Each adds the same products in the same order as jtj's entry would, so the
+        # fit is the same to the last bit, at a third less of its time than with the entries
+        # indexed in the loop.
+        h22 = h32 = h33 = h42 = h43 = h44 = h52 = h53 = h54 = h55 = 0.0
+        e2 = e3 = e4 = e5 = 0.0
         for g in range(rings):
             rho = ring_rhos[g]
+            h00 = h10 = h11 = h20 = h21 = h30 = h31 = h40 = h41 = h50 = h51 = 0.0
+            e0 = e1 = 0.0
+            ag, bg = a[g], b[g]
             for j in range(samples):
                 if cable[g, j]:
                     continue
-                r = q[g, j] - a[g] - b[g] * model[g, j]
+                mj = model[g, j]
+                r = q[g, j] - ag - bg * mj
                 sse += r * r
                 w = 1.0 if abs(r) <= cut else cut / abs(r)
-                # (the Jacobian's row is zero but for ring g's gain and offset and the four shared
-                # parameters: only those products are summed)
-                bd = b[g] * d_t[g, j]
-                jac[0] = 1.0
-                jac[1] = model[g, j]
-                jac[2] = -bd
-                jac[3] = -bd * sin_t[j] / rho
-                jac[4] = bd * cos_t[j] / rho
-                jac[5] = b[g] * d_s[g, j]
-                cols[0] = 2 * g
-                cols[1] = 2 * g + 1
-                for p1 in range(6):
-                    wj = w * jac[p1]
-                    c1 = cols[p1]
-                    jtr[c1] += wj * r
-                    for p2 in range(p1 + 1):
-                        jtj[c1, cols[p2]] += wj * jac[p2]
+                bd = bg * d_t[g, j]
+                j2 = -bd
+                j3 = -bd * sin_t[j] / rho
+                j4 = bd * cos_t[j] / rho
+                j5 = bg * d_s[g, j]
+                w0 = w * 1.0
+                w1 = w * mj
+                w2 = w * j2
+                w3 = w * j3
+                w4 = w * j4
+                w5 = w * j5
+                e0 += w0 * r
+                e1 += w1 * r
+                e2 += w2 * r
+                e3 += w3 * r
+                e4 += w4 * r
+                e5 += w5 * r
+                h00 += w0 * 1.0
+                h10 += w1 * 1.0
+                h11 += w1 * mj
+                h20 += w2 * 1.0
+                h21 += w2 * mj
+                h22 += w2 * j2
+                h30 += w3 * 1.0
+                h31 += w3 * mj
+                h32 += w3 * j2
+                h33 += w3 * j3
+                h40 += w4 * 1.0
+                h41 += w4 * mj
+                h42 += w4 * j2
+                h43 += w4 * j3
+                h44 += w4 * j4
+                h50 += w5 * 1.0
+                h51 += w5 * mj
+                h52 += w5 * j2
+                h53 += w5 * j3
+                h54 += w5 * j4
+                h55 += w5 * j5
+            c0, c1 = 2 * g, 2 * g + 1
+            jtr[c0] = e0
+            jtr[c1] = e1
+            jtj[c0, c0] = h00
+            jtj[c1, c0] = h10
+            jtj[c1, c1] = h11
+            base = 2 * rings
+            jtj[base, c0], jtj[base, c1] = h20, h21
+            jtj[base + 1, c0], jtj[base + 1, c1] = h30, h31
+            jtj[base + 2, c0], jtj[base + 2, c1] = h40, h41
+            jtj[base + 3, c0], jtj[base + 3, c1] = h50, h51
+        base = 2 * rings
+        jtr[base], jtr[base + 1], jtr[base + 2], jtr[base + 3] = e2, e3, e4, e5
+        jtj[base, base] = h22
+        jtj[base + 1, base], jtj[base + 1, base + 1] = h32, h33
+        jtj[base + 2, base], jtj[base + 2, base + 1], jtj[base + 2, base + 2] = h42, h43, h44
+        jtj[base + 3, base], jtj[base + 3, base + 1], jtj[base + 3, base + 2], jtj[base + 3, base + 3] = h52, h53, h54, h55
         for p1 in range(n_par):
             for p2 in range(p1):
                 jtj[p2, p1] = jtj[p1, p2]  # (the columns are in ascending order: the lower triangle is summed)
