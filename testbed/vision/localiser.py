@@ -603,8 +603,10 @@ class Localiser:
         # further from its centre than the template's reach, and the strongest peak is the white
         # centre's for 94 % of the markers; on the 640x480 hard and blur frames no start from a
         # code cell found a marker, 0 of 257, against 75 of 137 from white centres)
-        stronger = np.tril(geometry.distances(centres, centres) < taken, k=-1) & small[None, :]
-        strongest = small & ~stronger.any(axis=1)
+        strongest = small
+        if small.sum() > 1:
+            stronger = np.tril(geometry.distances(centres, centres) < taken, k=-1) & small[None, :]
+            strongest = small & ~stronger.any(axis=1)
         starts = {"ring": None, "centroid": start, "peak": centres}
         for rows, how, scale, wide in ((strongest, "ring", 1.0, True), (small & ~strongest, "ring", 1.0, True),
                                        (again, "centroid", 1.0, True),
