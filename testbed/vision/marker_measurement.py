@@ -920,14 +920,21 @@ def _best_two(soft, chunks, partial):
     """
     n_cells = soft.shape[0]
     n_chunks = chunks.shape[0]
+    if n_chunks != 4:
+        raise ValueError("_best_two scores rows of four chunks")
     _chunk_sums(soft, n_cells, n_chunks, partial, True)
     best = -math.inf
     best_row = 0
     second = -math.inf
+    # (the four look-ups written out, each chunk's words and sums one row of their own: a loop
+    # over the chunks took twice the time; the sum adds them in the same order)
+    p0, p1, p2, p3 = partial[0], partial[1], partial[2], partial[3]
+    w0, w1, w2, w3 = chunks[0], chunks[1], chunks[2], chunks[3]
     for row in range(chunks.shape[1]):
-        score = 0.0
-        for k in range(n_chunks):
-            score += partial[k, chunks[k, row]]
+        score = 0.0 + p0[w0[row]]
+        score += p1[w1[row]]
+        score += p2[w2[row]]
+        score += p3[w3[row]]
         # (the first test fails for almost every row: no mispredicted branches)
         if score > second:
             if score > best:
@@ -1171,6 +1178,8 @@ def read_blurred(q, phase, kernels, inv_energy, chunks, partial):
     if n_sig != 5 or inv_energy.shape[0] != 5:
         raise ValueError("read_blurred scores a row under five blurs at once")
     rows = chunks.shape[1]
+    if chunks.shape[0] != 4:
+        raise ValueError("read_blurred scores rows of four chunks")
     n_bits = rows // inv_energy.shape[1]
     spc = samples // n_bits
     n_cells = rings * n_bits
@@ -1229,20 +1238,36 @@ def read_blurred(q, phase, kernels, inv_energy, chunks, partial):
     e0 = e1 = e2 = e3 = e4 = 0.0
     code = -1
     next_code = 0
+    # (the four chunks written out, as in _best_two; each blur's sum adds them in order)
+    l0, l1, l2, l3 = lanes[0], lanes[1], lanes[2], lanes[3]
+    w0, w1, w2, w3 = chunks[0], chunks[1], chunks[2], chunks[3]
     for row in range(rows):
         if row == next_code:  # (a code's rows are consecutive; no division per row)
             code += 1
             next_code += n_bits
             e0, e1, e2, e3, e4 = (inv_energy[0, code], inv_energy[1, code], inv_energy[2, code],
                                   inv_energy[3, code], inv_energy[4, code])
-        s0 = s1 = s2 = s3 = s4 = 0.0
-        for k in range(n_chunks):
-            w = chunks[k, row]
-            s0 += lanes[k, w, 0]
-            s1 += lanes[k, w, 1]
-            s2 += lanes[k, w, 2]
-            s3 += lanes[k, w, 3]
-            s4 += lanes[k, w, 4]
+        a, b, c, d = l0[w0[row]], l1[w1[row]], l2[w2[row]], l3[w3[row]]
+        s0 = 0.0 + a[0]
+        s0 += b[0]
+        s0 += c[0]
+        s0 += d[0]
+        s1 = 0.0 + a[1]
+        s1 += b[1]
+        s1 += c[1]
+        s1 += d[1]
+        s2 = 0.0 + a[2]
+        s2 += b[2]
+        s2 += c[2]
+        s2 += d[2]
+        s3 = 0.0 + a[3]
+        s3 += b[3]
+        s3 += c[3]
+        s3 += d[3]
+        s4 = 0.0 + a[4]
+        s4 += b[4]
+        s4 += c[4]
+        s4 += d[4]
         s0 *= e0
         s1 *= e1
         s2 *= e2
@@ -2409,13 +2434,14 @@ def stored_neighbour_table(words: np.ndarray, own_rows: np.ndarray) -> tuple[np.
 
 
 def code_chunks(rotated_t: np.ndarray) -> np.ndarray:
-    """(K, R) int64 of a (cells, R) +-1 code table: bit i of [k, row] set where cell
-    k * CHUNK_CELLS + i of that row is +1 (the look-up form :func:`read_pattern` scores with)."""
+    """(K, R) uint8 of a (cells, R) +-1 code table: bit i of [k, row] set where cell
+    k * CHUNK_CELLS + i of that row is +1 (the look-up form :func:`read_pattern` scores with;
+    a byte a word keeps the table, 19 KB for 344 codes, in the first-level cache)."""
     cells, rows = rotated_t.shape
     n_chunks = -(-cells // CHUNK_CELLS)
-    out = np.zeros((n_chunks, rows), np.int64)
+    out = np.zeros((n_chunks, rows), np.uint8)
     for b in range(cells):
-        out[b // CHUNK_CELLS] |= (rotated_t[b] > 0).astype(np.int64) << (b % CHUNK_CELLS)
+        out[b // CHUNK_CELLS] |= (rotated_t[b] > 0).astype(np.uint8) << (b % CHUNK_CELLS)
     return out
 
 

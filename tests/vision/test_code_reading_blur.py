@@ -266,3 +266,25 @@ def test_blurred_reading_is_to_the_last_bit_the_blur_by_blur_scan():
     assert ties > 0
     with pytest.raises(ValueError, match="five blurs"):
         mm.read_blurred(q, 0.0, t.blur_kernels[:4], t.blur_inv_energy[:4], t.chunks, partial)
+    with pytest.raises(ValueError, match="four chunks"):
+        mm.read_blurred(q, 0.0, t.blur_kernels, t.blur_inv_energy, np.ascontiguousarray(t.chunks[:3]), partial)
+
+
+def test_the_exact_reading_scores_every_row_as_the_code_table_does():
+    # _best_two scores each row by four look-ups of chunk sums: the same best row, score and
+    # runner-up as the products of the soft bits with every row of the +-1 table
+    t = mm.tables()
+    rng = np.random.default_rng(5)
+    partial = np.empty((t.chunks.shape[0], 1 << mm.CHUNK_CELLS))
+    assert t.chunks.dtype == np.uint8 and t.chunks.shape[0] == 4
+    for _ in range(200):
+        if rng.uniform() < 0.5:
+            soft = rng.normal(size=t.rotated_t.shape[0])
+        else:  # (a code's row with noise: a clear best)
+            soft = t.rotated_t[:, int(rng.integers(t.rotated_t.shape[1]))] + rng.normal(0, 0.3, t.rotated_t.shape[0])
+        scores = soft @ t.rotated_t
+        order = np.argsort(-scores, kind="stable")
+        best, row, second = mm._best_two(soft, t.chunks, partial)
+        assert row == order[0] and np.isclose(best, scores[order[0]]) and np.isclose(second, scores[order[1]])
+    with pytest.raises(ValueError, match="four chunks"):
+        mm._best_two(soft, np.ascontiguousarray(t.chunks[:3]), partial)
