@@ -600,9 +600,9 @@ class Localiser:
         small = again & (radius < detector.HALF_SCALE_MIN_RADIUS_PX)
         # (the rings' template from the strongest peak of each marker first, then from the others
         # away from what that found: the rest of a marker's peaks are its white code cells,
-        # further from its centre than the template's reach, and the strongest peak is the white
-        # centre's for 94 % of the markers; on the 640x480 hard and blur frames no start from a
-        # code cell found a marker, 0 of 257, against 75 of 137 from white centres)
+        # further from its centre than the template's reach. On the 640x480 hard and blur frames
+        # the strongest peak is the white centre's for 94 % of the markers, and no start from a
+        # code cell found a marker, 0 of 257, against 75 of 123 from white centres)
         strongest = small
         if small.sum() > 1:
             stronger = np.tril(geometry.distances(centres, centres) < taken, k=-1) & small[None, :]

@@ -927,7 +927,7 @@ def _best_two(soft, chunks, partial):
     best_row = 0
     second = -math.inf
     # (the four look-ups written out, each chunk's words and sums one row of their own: a loop
-    # over the chunks took twice the time; the sum adds them in the same order)
+    # over the chunks took more than twice the time; the sum adds them in the same order)
     p0, p1, p2, p3 = partial[0], partial[1], partial[2], partial[3]
     w0, w1, w2, w3 = chunks[0], chunks[1], chunks[2], chunks[3]
     for row in range(chunks.shape[1]):
@@ -1903,8 +1903,8 @@ def fit_code_pose(q, ring_rhos, ring_edges, rotated_t, row, rotation, cdf, pdf, 
         # The normal equations' sums, one variable each (the Jacobian's row is zero but for ring
         # g's gain and offset, 0 and 1, and the four shared parameters, 2-5: only those products
         # are summed). Each adds the same products in the same order as jtj's entry would, so the
-        # fit is the same to the last bit, at a third less of its time than with the entries
-        # indexed in the loop.
+        # fit is the same to the last bit, in a seventh less time than with the entries indexed
+        # in the loop.
         h22 = h32 = h33 = h42 = h43 = h44 = h52 = h53 = h54 = h55 = 0.0
         e2 = e3 = e4 = e5 = 0.0
         for g in range(rings):
