@@ -97,6 +97,7 @@ MEASURED, NOT_MEASURED = 1, 2
 
 _F8 = np.float64
 _I8 = np.int64
+_U1 = np.uint8
 #: The kinds (dtype, dimensions; 0 for a number) of the unchanging arguments of
 #: :func:`~testbed.vision.marker_measurement.measure_markers`, as
 #: :meth:`~testbed.vision.marker_measurement.PlaneMeasurer._fixed_arguments` gives them: the
@@ -104,10 +105,10 @@ _I8 = np.int64
 #: compiled for these (its arrays typed read-only), whatever arrays a run has; a run whose
 #: arguments differ in kind measures on the loop's thread.
 MEASURE_CALIBRATION = ((_F8, 2), (_F8, 1), (_F8, 2), (_F8, 2), (_F8, 2))
-MEASURE_TABLES = ((_F8, 2), (_I8, 0), (_I8, 0), (_I8, 0), (_F8, 1), (_F8, 1), (_F8, 1), (_F8, 2), (_I8, 2),
+MEASURE_TABLES = ((_F8, 2), (_I8, 0), (_I8, 0), (_I8, 0), (_F8, 1), (_F8, 1), (_F8, 1), (_F8, 2), (_U1, 2),
                   (_I8, 1), (_I8, 1))
 MEASURE_TAIL = ((_F8, 1), (_F8, 1), (_F8, 0), (_I8, 2), (_I8, 2), (_I8, 2), (_F8, 4), (_F8, 2), (_I8, 1),
-                (_I8, 2), (_F8, 2), (_F8, 1))
+                (_U1, 2), (_F8, 2), (_F8, 1))
 #: What :func:`~testbed.vision.marker_measurement.measure_markers` returns.
 MEASURE_RESULT = types.Tuple((types.Array(types.boolean, 1, "C"), types.Array(types.int64, 1, "C"),
                               types.Array(types.int64, 1, "C"), types.Array(types.float64, 2, "C"),
