@@ -120,6 +120,27 @@ def bilinear(gray, x, y):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def bilinear_inside(gray, x, y):
+    """:func:`bilinear` at a point known to lie in ``0 <= x < w - 1``, ``0 <= y < h - 1`` (see
+    :func:`box_inside`): the same arithmetic as its interior case, without its tests, which took
+    half of a sample's time in the loops that sample a few hundred points about one place."""
+    j = int(x + 1.0) - 1
+    i = int(y + 1.0) - 1
+    fx = x - j
+    fy = y - i
+    top = gray[i, j] * (1.0 - fx) + gray[i, j + 1] * fx
+    bottom = gray[i + 1, j] * (1.0 - fx) + gray[i + 1, j + 1] * fx
+    return top * (1.0 - fy) + bottom * fy
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def box_inside(gray, x0, x1, y0, y1):
+    """Whether every point of the box [x0, x1] x [y0, y1] px may be sampled by
+    :func:`bilinear_inside` (a pixel's margin kept; false for nan)."""
+    return x0 >= 1.0 and y0 >= 1.0 and x1 < gray.shape[1] - 2.0 and y1 < gray.shape[0] - 2.0
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def sample_points(gray, points):
     """Bilinear grey values (K,) at pixel coordinates (K, 2); 0 outside the image."""
     out = np.empty(points.shape[0])
@@ -298,6 +319,10 @@ def _edge_round(gray, cx, cy, s11, s12, s22, ux, uy, half_width, polarity, min_s
     steps = EDGE_STEPS
     profile = np.empty(steps)
     linear = np.empty(steps if tone.shape[0] else 0)
+    # (every sample lies within the ellipse's bounding box widened by the window)
+    rx = math.sqrt(s11 * s11 + s12 * s12) + half_width
+    ry = math.sqrt(s12 * s12 + s22 * s22) + half_width
+    inside = box_inside(gray, cx - rx, cx + rx, cy - ry, cy + ry)
     for k in range(ux.shape[0]):
         px = cx + s11 * ux[k] + s12 * uy[k]
         py = cy + s12 * ux[k] + s22 * uy[k]
@@ -309,7 +334,10 @@ def _edge_round(gray, cx, cy, s11, s12, s22, ux, uy, half_width, polarity, min_s
         for j in range(steps):
             f = -1.0 + 2.0 * j / (steps - 1)
             off = f * half_width
-            profile[j] = bilinear(gray, px + off * nx, py + off * ny)
+            if inside and nn > 0.0:  # (a degenerate ellipse's normal is nan: bilinear takes it)
+                profile[j] = bilinear_inside(gray, px + off * nx, py + off * ny)
+            else:
+                profile[j] = bilinear(gray, px + off * nx, py + off * ny)
         g2_sum = 0.0
         g_sum = 0.0
         moment = 0.0
@@ -802,6 +830,9 @@ BLUR_LEAST_PHASE_STRENGTH = 0.1
 
 #: Step (disc radii) of the exact points from which _sample_pattern expands the plane -> pixel map.
 SAMPLE_STEP = 0.05
+#: Bound (disc radii) on either coordinate of the pattern's sample points (detector._PATTERN_LOCAL,
+#: the outermost at 1.054: the card's white margin).
+PATTERN_REACH = 1.1
 
 #: Angle of the first sample of each test ring (rad; detector._RING_ANGLES).
 RING_ANGLE0 = 0.05
@@ -1572,6 +1603,19 @@ def _sample_pattern(gray, cx, cy, radius, pattern_local, to_norm, k, dist, value
     uxx, vxx = 0.5 * (u1 - 2.0 * u0 + u2) * f * f, 0.5 * (v1 - 2.0 * v0 + v2) * f * f
     uyy, vyy = 0.5 * (u3 - 2.0 * u0 + u4) * f * f, 0.5 * (v3 - 2.0 * v0 + v4) * f * f
     uxy, vxy = 0.25 * (u5 - u6 - u7 + u8) * f * f, 0.25 * (v5 - v6 - v7 + v8) * f * f
+    # (the pattern's points lie within PATTERN_REACH disc radii of the centre in each coordinate;
+    # a pixel's margin more than the expansion's terms can add up to)
+    c = PATTERN_REACH
+    du = c * (abs(ux) + c * (abs(uxx) + abs(uxy))) + c * (abs(uy) + c * abs(uyy)) + 1.0
+    dv = c * (abs(vx) + c * (abs(vxx) + abs(vxy))) + c * (abs(vy) + c * abs(vyy)) + 1.0
+    if box_inside(gray, u0 - du, u0 + du, v0 - dv, v0 + dv):
+        for j in range(pattern_local.shape[0]):
+            a = pattern_local[j, 0]
+            b = pattern_local[j, 1]
+            u = u0 + a * (ux + a * uxx + b * uxy) + b * (uy + b * uyy)
+            v = v0 + a * (vx + a * vxx + b * vxy) + b * (vy + b * vyy)
+            values[j] = bilinear_inside(gray, u, v)
+        return
     for j in range(pattern_local.shape[0]):
         a = pattern_local[j, 0]
         b = pattern_local[j, 1]
@@ -2183,9 +2227,14 @@ def _inside_found(x, y, found, n_found, pix, shp):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _ring_response(gray, x, y, px, py, pw, n):
-    """The rings' template (points px, py (n,) about (x, y), weights pw) on gray."""
+def _ring_response(gray, x, y, px, py, pw, n, inside):
+    """The rings' template (points px, py (n,) about (x, y), weights pw) on gray (``inside``:
+    every point may be sampled by :func:`bilinear_inside`)."""
     acc = 0.0
+    if inside:
+        for j in range(n):
+            acc += pw[j] * bilinear_inside(gray, x + px[j], y + py[j])
+        return acc
     for j in range(n):
         acc += pw[j] * bilinear(gray, x + px[j], y + py[j])
     return acc
@@ -2240,6 +2289,10 @@ def ring_centres(gray, starts, radii, bands, spacing, reach, steps):
     px = np.empty(cap)
     py = np.empty(cap)
     pw = np.empty(cap)
+    climb = 8 * (int(2.0 * reach / steps[0]) + 1) + 1  # (the points a climb can take)
+    seen_x = np.empty(climb)
+    seen_y = np.empty(climb)
+    seen_v = np.empty(climb)
     for i in range(k):
         r = radii[i]
         if not r >= 2.0 or r > 60.0:
@@ -2250,13 +2303,23 @@ def ring_centres(gray, starts, radii, bands, spacing, reach, steps):
             py = np.empty(need)
             pw = np.empty(need)
         x, y = starts[i, 0], starts[i, 1]
+        # (every point sampled lies within the disc's radius of a centre within the reach and
+        # the finer steps of the start)
+        d = r + reach + steps[1:].sum()
+        inside = box_inside(gray, x - d, x + d, y - d, y + d)
         n = 0
+        best = 0.0
         for stage in range(steps.shape[0]):
             if stage <= 1:  # (the finer stages share one template: its points are most of their cost)
                 n = _ring_points(r, bands, 2.0 * spacing if stage == 0 else spacing, px, py, pw)
             step = steps[stage]
             rounds = int(2.0 * reach / step) + 1 if stage == 0 else 1
-            best = _ring_response(gray, x, y, px, py, pw, n)
+            if stage <= 1:  # (later stages start where the last ended, on the same template: at its best)
+                best = _ring_response(gray, x, y, px, py, pw, n, inside)
+            n_seen = 0
+            if stage == 0:  # (the climb's grids overlap: each point is taken once)
+                seen_x[0], seen_y[0], seen_v[0] = x, y, best
+                n_seen = 1
             for _ in range(rounds):
                 bx, by = x, y
                 for dj in range(-1, 2):
@@ -2266,7 +2329,18 @@ def ring_centres(gray, starts, radii, bands, spacing, reach, steps):
                         cx, cy = x + di * step, y + dj * step
                         if stage == 0 and (cx - starts[i, 0]) ** 2 + (cy - starts[i, 1]) ** 2 > reach * reach + 1e-9:
                             continue
-                        v = _ring_response(gray, cx, cy, px, py, pw, n)
+                        at = -1
+                        for a in range(n_seen):
+                            if seen_x[a] == cx and seen_y[a] == cy:
+                                at = a
+                                break
+                        if at >= 0:
+                            v = seen_v[at]
+                        else:
+                            v = _ring_response(gray, cx, cy, px, py, pw, n, inside)
+                            if stage == 0:
+                                seen_x[n_seen], seen_y[n_seen], seen_v[n_seen] = cx, cy, v
+                                n_seen += 1
                         if v > best:
                             best, bx, by = v, cx, cy
                 if bx == x and by == y:

@@ -39,6 +39,80 @@ def test_bilinear_matches_exact_interpolation_and_opencv_inside_and_at_the_borde
     assert np.abs(mm.sample_points(smooth, pts) - ref).max() < 1.0
 
 
+def test_sampling_without_the_border_tests_is_bilinear_and_kept_off_the_border():
+    rng = np.random.default_rng(3)
+    gray = rng.integers(0, 256, (37, 53), dtype=np.uint8)
+    pts = np.column_stack([rng.uniform(0, 52, 4000), rng.uniform(0, 36, 4000)])
+    pts[:4] = [[0.0, 0.0], [51.999, 35.999], [0.0, 35.5], [51.5, 0.0]]
+    inside = np.array([mm.bilinear_inside(gray, x, y) for x, y in pts])
+    assert np.array_equal(inside, mm.sample_points(gray, pts))
+    assert mm.box_inside(gray, 1.0, 50.9, 1.0, 34.9)
+    for box in ([0.9, 10, 5, 10], [5, 51.0, 5, 10], [5, 10, 0.99, 10], [5, 10, 5, 35.0], [np.nan, 10, 5, 10],
+                [5, 10, 5, np.inf]):
+        assert not mm.box_inside(gray, *box), box
+
+
+def _blobs(h=120, w=160, seed=5):
+    """A smooth frame of bright and dark blobs (any grey at the border, where the tests matter)."""
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[0:h, 0:w]
+    img = np.full((h, w), 128.0)
+    for _ in range(25):
+        cx, cy, r, a = rng.uniform(0, w), rng.uniform(0, h), rng.uniform(3, 15), rng.uniform(-120, 120)
+        img += a * np.exp(-((xx - cx) ** 2 + (yy - cy) ** 2) / (2 * r * r))
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+PAD = 40
+
+
+def test_kernels_near_the_frame_border_sample_it_as_inside_a_larger_frame():
+    # Near the border the kernels sample with bilinear's tests (0 outside); inside, without
+    # them (bilinear_inside). A frame padded with zeros is read the same, everywhere inside it:
+    # a bound that let a sample past the border would read a neighbouring row or column there.
+    gray = _blobs()
+    big = np.zeros((gray.shape[0] + 2 * PAD, gray.shape[1] + 2 * PAD), np.uint8)
+    big[PAD:-PAD, PAD:-PAD] = gray
+    rng = np.random.default_rng(8)
+    h, w = gray.shape
+    starts = np.column_stack([rng.uniform(-4, w + 4, 300), rng.uniform(-4, h + 4, 300)])
+    starts[:150:2, 0] = rng.uniform(-3, 25, 75)  # (near the left and top borders)
+    starts[1:150:2, 1] = rng.uniform(h - 25, h + 3, 75)
+    radii = rng.uniform(2.5, 20.0, 300)
+    fixed = (detector.RING_TEMPLATE_BANDS, detector.RING_TEMPLATE_SPACING, detector.RING_TEMPLATE_REACH,
+             detector.RING_TEMPLATE_STEPS)
+    near = mm.ring_centres(gray, starts, radii, *fixed)
+    far = mm.ring_centres(big, starts + PAD, radii, *fixed) - PAD
+    assert np.abs(near - far).max() < 1e-6
+    assert (np.abs(near - starts) > 0).any()  # (the searches moved)
+    ux, uy = mm._directions(32)
+    tone = mm.tone_table(2.2)
+    for k in range(300):
+        cx, cy = starts[k]
+        s11, s22 = radii[k], radii[k] * rng.uniform(0.6, 1.0)
+        s12 = rng.uniform(-0.3, 0.3) * radii[k]
+        out = [np.empty(32) for _ in range(3)]
+        ref = [np.empty(32) for _ in range(3)]
+        for t in (tone, tone[:0]):
+            mm._edge_round(gray, cx, cy, s11, s12, s22, ux, uy, 3.0, 1.0, 4.0, *out, t)
+            mm._edge_round(big, cx + PAD, cy + PAD, s11, s12, s22, ux, uy, 3.0, 1.0, 4.0, *ref, t)
+            assert np.allclose(out[0], ref[0] - PAD, atol=1e-6) and np.allclose(out[1], ref[1] - PAD, atol=1e-6)
+            assert np.array_equal(out[2], ref[2])
+    camera = np.array([[150.0, 0, w / 2], [0, 150.0, h / 2], [0, 0, 1]])
+    moved = camera.copy()
+    moved[:2, 2] += PAD
+    dist = np.array([-0.2, 0.05, 0.001, -0.001, 0.0])
+    local = np.ascontiguousarray(detector._PATTERN_LOCAL, dtype=np.float64)
+    assert np.abs(local).max() <= mm.PATTERN_REACH
+    to_norm = np.eye(3)
+    values, ref = np.empty(len(local)), np.empty(len(local))
+    for k in range(300):
+        x, y = (starts[k] - camera[:2, 2]) / 150.0
+        mm._sample_pattern(gray, x, y, radii[k] / 150.0, local, to_norm, camera, dist, values)
+        mm._sample_pattern(big, x, y, radii[k] / 150.0, local, to_norm, moved, dist, ref)
+        assert np.allclose(values, ref, atol=1e-6), k
+
+
 def _noisy_ellipses(rng, m, p=32):
     t = np.linspace(0, 2 * np.pi, p, endpoint=False)[None, :] + rng.uniform(0, 0.2, (m, 1))
     a, b = rng.uniform(5, 40, (m, 1)), rng.uniform(3, 30, (m, 1))
