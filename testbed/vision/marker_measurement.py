@@ -1608,20 +1608,13 @@ def _sample_pattern(gray, cx, cy, radius, pattern_local, to_norm, k, dist, value
     c = PATTERN_REACH
     du = c * (abs(ux) + c * (abs(uxx) + abs(uxy))) + c * (abs(uy) + c * abs(uyy)) + 1.0
     dv = c * (abs(vx) + c * (abs(vxx) + abs(vxy))) + c * (abs(vy) + c * abs(vyy)) + 1.0
-    if box_inside(gray, u0 - du, u0 + du, v0 - dv, v0 + dv):
-        for j in range(pattern_local.shape[0]):
-            a = pattern_local[j, 0]
-            b = pattern_local[j, 1]
-            u = u0 + a * (ux + a * uxx + b * uxy) + b * (uy + b * uyy)
-            v = v0 + a * (vx + a * vxx + b * vxy) + b * (vy + b * vyy)
-            values[j] = bilinear_inside(gray, u, v)
-        return
+    inside = box_inside(gray, u0 - du, u0 + du, v0 - dv, v0 + dv)
     for j in range(pattern_local.shape[0]):
         a = pattern_local[j, 0]
         b = pattern_local[j, 1]
         u = u0 + a * (ux + a * uxx + b * uxy) + b * (uy + b * uyy)
         v = v0 + a * (vx + a * vxx + b * vxy) + b * (vy + b * vyy)
-        values[j] = bilinear(gray, u, v)
+        values[j] = bilinear_inside(gray, u, v) if inside else bilinear(gray, u, v)
 
 
 # ----------------------------------------------------------------------------- tone curve
