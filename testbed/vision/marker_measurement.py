@@ -2224,12 +2224,9 @@ def _ring_response(gray, x, y, px, py, pw, n, inside):
     """The rings' template (points px, py (n,) about (x, y), weights pw) on gray (``inside``:
     every point may be sampled by :func:`bilinear_inside`)."""
     acc = 0.0
-    if inside:
-        for j in range(n):
-            acc += pw[j] * bilinear_inside(gray, x + px[j], y + py[j])
-        return acc
     for j in range(n):
-        acc += pw[j] * bilinear(gray, x + px[j], y + py[j])
+        u, v = x + px[j], y + py[j]
+        acc += pw[j] * (bilinear_inside(gray, u, v) if inside else bilinear(gray, u, v))
     return acc
 
 
