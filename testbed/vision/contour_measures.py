@@ -364,6 +364,41 @@ def inner_ring_dark(gray, cx, cy, radius, rho, drop):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def centre_surround(integral, pad, inner, outer, response):
+    """The centre-surround response of :func:`testbed.vision.detector.find_bright_centres`.
+
+    integral (h + 2 pad + 1, w + 2 pad + 1) int32: ``cv2.integral`` of the search image
+    bordered by ``pad`` >= ``outer`` px (``cv2.BORDER_REFLECT_101``, OpenCV's box filter's
+    border). Writes into ``response`` (h, w) uint8 the mean of the (2 inner + 1)-px box about
+    each pixel minus the mean of the (2 outer + 1)-px box, each rounded to the nearest integer
+    (no half-way case: the boxes' areas are odd), saturating at 0: the same as
+    ``cv2.subtract(cv2.blur(.., inner box), cv2.blur(.., outer box))`` to the last bit, in
+    about half its time.
+    """
+    h, w = response.shape
+    to_inner = np.float32(1.0 / (2 * inner + 1) ** 2)
+    to_outer = np.float32(1.0 / (2 * outer + 1) ** 2)
+    half = np.float32(0.5)
+    zero = np.int32(0)
+    a, b = pad - inner, pad + inner + 1
+    c, d = pad - outer, pad + outer + 1
+    for y in range(h):
+        # (row slices that start at the boxes' corners, so that the loop below indexes from 0 and
+        # vectorises; float32 is exact here: a box's sum is at most 255 x 29^2 < 2^24)
+        i0, i1 = integral[y + a], integral[y + b]
+        o0, o1 = integral[y + c], integral[y + d]
+        i0a, i0b, i1a, i1b = i0[a:a + w], i0[b:b + w], i1[a:a + w], i1[b:b + w]
+        o0c, o0d, o1c, o1d = o0[c:c + w], o0[d:d + w], o1[c:c + w], o1[d:d + w]
+        row = response[y]
+        for x in range(w):
+            box_in = np.int32(i1b[x] - i0b[x] - i1a[x] + i0a[x])
+            box_out = np.int32(o1d[x] - o0d[x] - o1c[x] + o0c[x])
+            v = (np.int32(np.float32(box_in) * to_inner + half)
+                 - np.int32(np.float32(box_out) * to_outer + half))
+            row[x] = np.uint8(max(v, zero))
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def bright_peaks(response, above, size, border, s, radius_map, step, exclude, exclude_factors, unringed_factors,
                  close_factor, limit, gray, ring_rho, ring_drop):
     """The peak selection of :func:`testbed.vision.detector.find_bright_centres`, compiled.

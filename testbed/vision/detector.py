@@ -23,7 +23,6 @@ Stages, each vectorised over all candidates of a frame:
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass, field
 
 import cv2
@@ -333,6 +332,12 @@ LANDMARK_UNRINGED_TAKEN = BRIGHT_PEAK_TAKEN
 _EMPTY_POINTS = np.zeros((0, 2))
 
 
+#: Largest half side (px) of the surround's box that :func:`find_bright_centres` takes from an
+#: integral image (:func:`contour_measures.centre_surround`, in float32: exact up to this
+#: size, a disc of about 87 px radius at the search scale); OpenCV's box filters beyond it.
+CENTRE_SURROUND_MAX_HALF = 40
+
+
 #: Least median expected black-disc radius (px, full resolution) for the white-centre search
 #: (:func:`find_bright_centres`) to run at half resolution: its white centre then stays >= 2 px
 #: across there.
@@ -345,14 +350,6 @@ def bright_search_scale(settings: DetectorSettings) -> int:
     disc radius (``settings.radius_map``, which must be set) is at least
     :data:`BRIGHT_HALF_SCALE_MIN_RADIUS_PX`."""
     return 2 if _median_radius(settings.radius_map) >= BRIGHT_HALF_SCALE_MIN_RADIUS_PX else 1
-
-
-@functools.lru_cache(maxsize=16)
-def _square(size: int) -> np.ndarray:
-    """A (size, size) uint8 structuring element of ones (for cv2.dilate; not to be written)."""
-    square = np.ones((size, size), np.uint8)
-    square.flags.writeable = False
-    return square
 
 
 def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: np.ndarray | None = None,
@@ -398,7 +395,6 @@ def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: n
     a_in, a_out = (2 * inner + 1) ** 2, (2 * outer + 1) ** 2
     # centre mean minus the mean of the square ring around it is a_out / (a_out - a_in) times
     # the difference of the two box means (uint8, saturating at 0: only bright centres count)
-    response = cv2.subtract(cv2.blur(small, (2 * inner + 1, 2 * inner + 1)), cv2.blur(small, (2 * outer + 1, 2 * outer + 1)))
     # (a peak must rise BRIGHT_PEAK_LEVEL of the least contrast above its surround; less for
     # small markers searched at full resolution: see BRIGHT_PEAK_LEVEL_SMALL)
     share = BRIGHT_PEAK_LEVEL if s > 1 else BRIGHT_PEAK_LEVEL_SMALL
@@ -420,14 +416,21 @@ def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: n
     args = (size, border, s, np.ascontiguousarray(settings.radius_map, dtype=np.float64),
             float(settings.radius_map_step), exclude, factors, unringed, BRIGHT_PEAK_APART, int(limit), gray,
             _INNER_RING_MID, RING_DROP_FRACTION * float(settings.min_contrast))
+    if compiled and outer <= CENTRE_SURROUND_MAX_HALF:
+        # (the same response from one integral image, in about half the time of the two box
+        # filters)
+        integral = cv2.integral(cv2.copyMakeBorder(small, outer, outer, outer, outer, cv2.BORDER_REFLECT_101))
+        response = np.empty(small.shape, np.uint8)
+        contour_measures.centre_surround(integral, outer, inner, outer, response)
+    else:
+        response = cv2.subtract(cv2.blur(small, (2 * inner + 1, 2 * inner + 1)),
+                                cv2.blur(small, (2 * outer + 1, 2 * outer + 1)))
     if not compiled:
         centres, expected, ringed = _bright_peaks_numpy(response, level, *args)
     else:
-        # (OpenCV's dilation finds the local maxima faster than a window test of every bright
-        # pixel; the kernel tests the window again, on the maxima only)
-        above = cv2.compare(response, cv2.dilate(response, _square(size)), cv2.CMP_GE)
-        above &= cv2.compare(response, level, cv2.CMP_GT)
-        above = cv2.findNonZero(above)
+        # (every pixel above the level: the kernel tests each against its four neighbours, then
+        # its window, faster than a dilation of the whole response)
+        above = cv2.findNonZero(cv2.compare(response, level, cv2.CMP_GT))
         if above is None:
             return np.zeros((0, 2)), np.zeros((0, 3))
         centres, expected, ringed = contour_measures.bright_peaks(response, above.reshape(-1, 2), *args)

@@ -163,6 +163,44 @@ def test_fill_pinholes_word_skipping_and_padded_paths_agree():
     assert np.array_equal(words, view) and not wide[:, 264:].any()
 
 
+def test_centre_surround_from_the_integral_image_is_opencvs_two_box_filters_to_the_bit():
+    """The white-centre search's response from one integral image against OpenCV's two box
+    filters (each mean rounded, reflect-101 borders, the difference saturating at 0): random,
+    smooth and flat frames, narrow ones, and every surround up to the largest taken this way,
+    where float32's rounding is nearest to a half-way sum."""
+    rng = np.random.default_rng(7)
+    smooth = cv2.GaussianBlur(rng.integers(0, 256, (90, 120), dtype=np.uint8), (0, 0), 3)
+    frames = [rng.integers(0, 256, (61, 83), dtype=np.uint8), smooth, np.full((40, 50), 255, np.uint8),
+              rng.integers(0, 256, (7, 300), dtype=np.uint8), rng.integers(200, 256, (150, 170), dtype=np.uint8)]
+    sizes = [(1, 2), (2, 5), (3, 7), (5, 11), (9, 20), (1, 3)]
+    sizes += [(16, detector.CENTRE_SURROUND_MAX_HALF - 1), (18, detector.CENTRE_SURROUND_MAX_HALF)]
+    differing = 0
+    for gray in frames:
+        for inner, outer in sizes:
+            if outer >= min(gray.shape):
+                continue  # (OpenCV's reflect-101 border needs the frame wider than the box's half)
+            integral = cv2.integral(cv2.copyMakeBorder(gray, outer, outer, outer, outer, cv2.BORDER_REFLECT_101))
+            got = np.full(gray.shape, 77, np.uint8)
+            contour_measures.centre_surround(integral, outer, inner, outer, got)
+            ref = cv2.subtract(cv2.blur(gray, (2 * inner + 1,) * 2), cv2.blur(gray, (2 * outer + 1,) * 2))
+            assert np.array_equal(got, ref), (gray.shape, inner, outer)
+            differing += int((cv2.blur(gray, (2 * inner + 1,) * 2) != cv2.blur(gray, (2 * outer + 1,) * 2)).any())
+    assert differing > 20  # (the two boxes' means differ: the comparison is not of zeros)
+    # a sum at each side of every half-way point of the largest box: its mean of 255 x 81^2 values
+    box = 2 * detector.CENTRE_SURROUND_MAX_HALF + 1
+    area = box * box
+    for k in (0, 1, 127, 254):
+        for extra in ((area - 1) // 2, (area + 1) // 2):
+            flat = np.full(area, k, np.int64)
+            flat[:extra] += 1
+            gray = rng.permutation(flat).reshape(box, box).astype(np.uint8)
+            integral = cv2.integral(cv2.copyMakeBorder(gray, box, box, box, box, cv2.BORDER_REFLECT_101))
+            got = np.zeros((box, box), np.uint8)
+            contour_measures.centre_surround(integral, box, 0, detector.CENTRE_SURROUND_MAX_HALF, got)
+            centre = int(gray[box // 2, box // 2]) - (k + (1 if extra > area / 2 else 0))
+            assert got[box // 2, box // 2] == max(centre, 0)
+
+
 def test_bright_peaks_kernel_matches_the_numpy_reference(bench_frames, bench_calibration):
     """The compiled peak selection of the white-centre search against its NumPy reference:
     bench frames with none, some and all of their markers excluded, and a response with flat
