@@ -500,9 +500,13 @@ def bright_peaks(response, above, size, border, s, radius_map, step, exclude, ex
         centres[k, 0], centres[k, 1], radii[k] = xs[i], ys[i], rs[i]
         ringed_out[k] = vs[i] >= 1024  # (the response is uint8: a ringed peak's strength is 1024 more)
         k += 1
+        reach = close_factor * rs[i]
         for b in range(a + 1, n):
             j = order[b]
-            if free[b] and math.sqrt((xs[i] - xs[j]) ** 2 + (ys[i] - ys[j]) ** 2) < close_factor * rs[i]:
+            # (|dx| >= reach puts the distance at or beyond it too, as computed: sqrt of the
+            # rounded dx^2 plus dy^2 is never below |dx|)
+            dx = xs[i] - xs[j]
+            if free[b] and abs(dx) < reach and math.sqrt(dx ** 2 + (ys[i] - ys[j]) ** 2) < reach:
                 free[b] = False
     return centres[:k], radii[:k], ringed_out[:k]
 
