@@ -166,19 +166,18 @@ def test_fill_pinholes_word_skipping_and_padded_paths_agree():
 def test_centre_surround_from_the_integral_image_is_opencvs_two_box_filters_to_the_bit():
     """The white-centre search's response from one integral image against OpenCV's two box
     filters (each mean rounded, reflect-101 borders, the difference saturating at 0): random,
-    smooth and flat frames, narrow ones, and every surround up to the largest taken this way,
-    where float32's rounding is nearest to a half-way sum."""
+    smooth and flat frames, narrow ones and ones smaller than the boxes, and surrounds up to the
+    largest taken this way, where float32's rounding is nearest to a half-way sum."""
     rng = np.random.default_rng(7)
     smooth = cv2.GaussianBlur(rng.integers(0, 256, (90, 120), dtype=np.uint8), (0, 0), 3)
     frames = [rng.integers(0, 256, (61, 83), dtype=np.uint8), smooth, np.full((40, 50), 255, np.uint8),
-              rng.integers(0, 256, (7, 300), dtype=np.uint8), rng.integers(200, 256, (150, 170), dtype=np.uint8)]
+              rng.integers(0, 256, (7, 300), dtype=np.uint8), rng.integers(200, 256, (150, 170), dtype=np.uint8),
+              rng.integers(0, 256, (3, 3), dtype=np.uint8), rng.integers(0, 256, (1, 12), dtype=np.uint8)]
     sizes = [(1, 2), (2, 5), (3, 7), (5, 11), (9, 20), (1, 3)]
     sizes += [(16, detector.CENTRE_SURROUND_MAX_HALF - 1), (18, detector.CENTRE_SURROUND_MAX_HALF)]
     differing = 0
     for gray in frames:
         for inner, outer in sizes:
-            if outer >= min(gray.shape):
-                continue  # (OpenCV's reflect-101 border needs the frame wider than the box's half)
             integral = cv2.integral(cv2.copyMakeBorder(gray, outer, outer, outer, outer, cv2.BORDER_REFLECT_101))
             got = np.full(gray.shape, 77, np.uint8)
             contour_measures.centre_surround(integral, outer, inner, outer, got)
