@@ -373,7 +373,8 @@ def centre_surround(integral, pad, inner, outer, response):
     each pixel minus the mean of the (2 outer + 1)-px box, each rounded to the nearest integer
     (no half-way case: the boxes' areas are odd), saturating at 0: the same as
     ``cv2.subtract(cv2.blur(.., inner box), cv2.blur(.., outer box))`` to the last bit, in
-    about half its time.
+    about half their time (the integral image aside), for an ``outer`` of at most
+    ``detector.CENTRE_SURROUND_MAX_HALF``.
     """
     h, w = response.shape
     to_inner = np.float32(1.0 / (2 * inner + 1) ** 2)
@@ -384,7 +385,9 @@ def centre_surround(integral, pad, inner, outer, response):
     c, d = pad - outer, pad + outer + 1
     for y in range(h):
         # (row slices that start at the boxes' corners, so that the loop below indexes from 0 and
-        # vectorises; float32 is exact here: a box's sum is at most 255 x 29^2 < 2^24)
+        # vectorises. float32 is exact for boxes up to detector.CENTRE_SURROUND_MAX_HALF: a sum
+        # of 81^2 values stays below 2^24, and its mean at least 1 / (2 x 81^2) from a half-way
+        # point, several times float32's rounding of a mean up to 255)
         i0, i1 = integral[y + a], integral[y + b]
         o0, o1 = integral[y + c], integral[y + d]
         i0a, i0b, i1a, i1b = i0[a:a + w], i0[b:b + w], i1[a:a + w], i1[b:b + w]
