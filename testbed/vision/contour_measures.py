@@ -387,7 +387,7 @@ def centre_surround(integral, pad, inner, outer, response):
         # (row slices that start at the boxes' corners, so that the loop below indexes from 0 and
         # vectorises. float32 is exact for boxes up to detector.CENTRE_SURROUND_MAX_HALF: a sum
         # of 81^2 values stays below 2^24, and its mean at least 1 / (2 x 81^2) from a half-way
-        # point, several times float32's rounding of a mean up to 255)
+        # point, twice the most that float32 rounds a mean up to 255 by)
         i0, i1 = integral[y + a], integral[y + b]
         o0, o1 = integral[y + c], integral[y + d]
         i0a, i0b, i1a, i1b = i0[a:a + w], i0[b:b + w], i1[a:a + w], i1[b:b + w]
