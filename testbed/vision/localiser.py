@@ -253,6 +253,13 @@ class _Tracks:
         return _Tracks(ids, centres, shapes, velocities)
 
 
+#: Where :meth:`Localiser._read_template_centres` reads again about a template centre that did
+#: not read (px): a quarter of a pixel off along x and along y. (The eight points of the 3 x 3
+#: grid about it found 94.1 % of the 640x480 hard condition's robots, at twice the reads of
+#: these four, which find 93.9 %; four a third of a pixel off, 93.6 %.)
+TEMPLATE_READ_OFFSETS = 0.25 * np.array([(1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0)])
+
+
 class Localiser:
     """Robot poses from frames, with tracking windows and a full-search fallback.
 
@@ -406,8 +413,7 @@ class Localiser:
                 else:
                     found, known = self._search(gray)
                 if known is not None:
-                    found = _Found(*(np.concatenate([getattr(found, f), getattr(known, f)])
-                                     for f in ("kind", "ids", "poses", "confidence", "pixels", "shapes")))
+                    found = found.plus(known)
                 else:
                     self._remember_landmarks(found)
             else:
@@ -541,9 +547,7 @@ class Localiser:
             centres, shapes, from_centre = centres[~near], shapes[~near], from_centre[~near]
         if not len(centres):
             return found
-        more = self._measure(gray, centres, shapes, from_centre, arena=arena)
-        return _Found(*(np.concatenate([getattr(found, f), getattr(more, f)])
-                        for f in ("kind", "ids", "poses", "confidence", "pixels", "shapes")))
+        return found.plus(self._measure(gray, centres, shapes, from_centre, arena=arena))
 
     def _try_bright_centres(self, gray, found: "_Found", landmarks: np.ndarray | None, arena: bool = True,
                             limit: int = 64) -> "_Found":
@@ -632,20 +636,40 @@ class Localiser:
                 if len(discs.ids):
                     left = ~(geometry.distances(at, discs.pixels) < r[:, None]).any(axis=1)
                 if left.any() and self.bias_correction and self.plane_measurer() is not None:  # (the compiled path)
-                    use, kind, ids, poses, conf, pixels, _ = self._plane_measurer(arena).read_robots_at(
-                        gray, at[left], self._settings)
-                    rl = r[left][use]
-                    read = _Found(kind[use], ids[use], poses[use], conf[use], pixels[use],
-                                  geometry.circle_shapes(rl))
-                    discs = _Found(*(np.concatenate([getattr(discs, f), getattr(read, f)])
-                                     for f in ("kind", "ids", "poses", "confidence", "pixels", "shapes")))
+                    discs = discs.plus(self._read_template_centres(gray, at[left], r[left], arena))
             if len(discs.ids):
-                more = _Found(*(np.concatenate([getattr(more, f), getattr(discs, f)])
-                                for f in ("kind", "ids", "poses", "confidence", "pixels", "shapes")))
+                more = more.plus(discs)
         if not len(more.ids):
             return found
-        return _Found(*(np.concatenate([getattr(found, f), getattr(more, f)])
-                        for f in ("kind", "ids", "poses", "confidence", "pixels", "shapes")))
+        return found.plus(more)
+
+    def _read_template_centres(self, gray, centres: np.ndarray, radii: np.ndarray, arena: bool) -> "_Found":
+        """Robot markers read without an edge fit about the rings' template's centres (K, 2) px
+        of expected disc radii (K,) px (:func:`detector.ring_centres`), and where one does not
+        read, at the points TEMPLATE_READ_OFFSETS off it (the most confident reading of them).
+
+        Read at its true centre, a small blurred marker reads where a point a few tenths of a
+        pixel off does not, and the template lands that far off: of the robots missed at 640x480
+        hard (100 independent scenes), 19 read at their true centre, and for 17 of them the
+        template from a white-centre peak lay 0.1-0.55 px off, where none read; the four points
+        a quarter of a pixel off read 14 of them. With them 93.9 % of that condition's robots
+        are found instead of 90.4 % (95.7 against 94.0 % with the arena's IDs), no wrong ID.
+        """
+        measurer = self._plane_measurer(arena)
+        use, kind, ids, poses, conf, pixels, _ = measurer.read_robots_at(gray, centres, self._settings)
+        read = _Found(kind[use], ids[use], poses[use], conf[use], pixels[use], geometry.circle_shapes(radii[use]))
+        rest = np.flatnonzero(~use)
+        if not len(rest):
+            return read
+        n = len(TEMPLATE_READ_OFFSETS)
+        around = (centres[rest, None, :] + TEMPLATE_READ_OFFSETS[None, :, :]).reshape(-1, 2)
+        use, kind, ids, poses, conf, pixels, _ = measurer.read_robots_at(gray, around, self._settings)
+        score = np.where(use, conf, -np.inf).reshape(len(rest), n)
+        best = np.argmax(score, axis=1)  # (ties: the first)
+        ok = np.isfinite(score[np.arange(len(rest)), best])
+        rows = (np.arange(len(rest)) * n + best)[ok]
+        return read.plus(_Found(kind[rows], ids[rows], poses[rows], conf[rows], pixels[rows],
+                                geometry.circle_shapes(radii[rest[ok]])))
 
     def _calibration_landmarks(self) -> np.ndarray:
         """(L, 2) px: where the calibration saw its landmarks (none without one). They do not
@@ -910,6 +934,11 @@ class _Found:
     def take(self, rows) -> "_Found":
         return _Found(self.kind[rows], self.ids[rows], self.poses[rows], self.confidence[rows], self.pixels[rows],
                       self.shapes[rows])
+
+    def plus(self, other: "_Found") -> "_Found":
+        """These markers, then ``other``'s."""
+        return _Found(*(np.concatenate([getattr(self, f), getattr(other, f)])
+                        for f in ("kind", "ids", "poses", "confidence", "pixels", "shapes")))
 
     def detections(self, t_exposure: float, index: int, arena: bool, full: bool) -> Detections:
         # robots (kind 0) then landmarks, each by ID (stable: repeated IDs keep their order)

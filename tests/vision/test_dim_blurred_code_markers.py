@@ -75,13 +75,22 @@ def test_code_spread_is_the_code_rings_contrast_not_their_extremes():
 # among the arena's robot codes and the landmarks' (Localiser(robot_ids=...), as a run gives
 # them; marker_measurement.read_pattern, _PatternTables.arena).
 ARENA_DATA = os.path.join(os.path.dirname(__file__), "data", "arena_judged_markers.npz")
-ARENA_CASES = ["vga-hard:8:1", "vga-hard:45:6", "vga-hard:68:6", "vga-hard:76:1", "vga-blur1.5:13:1"]
+# (the file's crops in its order; two of them are now read in the open set as well, a quarter
+# of a pixel off the rings' template's centre: see below)
+ARENA_FILE = ["vga-hard:8:1", "vga-hard:45:6", "vga-hard:68:6", "vga-hard:76:1", "vga-blur1.5:13:1"]
+ARENA_CASES = ["vga-hard:45:6", "vga-hard:76:1", "vga-blur1.5:13:1"]
+OFF_CENTRE_CASES = ["vga-hard:8:1", "vga-hard:68:6"]
 
 
-@pytest.mark.parametrize("i", range(len(ARENA_CASES)), ids=ARENA_CASES)
-def test_marker_judged_among_the_arenas_codes_is_found_only_with_its_ids(i):
-    c = _stored_case(ARENA_DATA, i)
-    assert str(c["source"]) == ARENA_CASES[i]
+def _arena_case(source):
+    c = _stored_case(ARENA_DATA, ARENA_FILE.index(source))
+    assert str(c["source"]) == source
+    return c
+
+
+@pytest.mark.parametrize("source", ARENA_CASES)
+def test_marker_judged_among_the_arenas_codes_is_found_only_with_its_ids(source):
+    c = _arena_case(source)
     calib = _calibration(c)
     settings = _settings(calib, c)
     robot = int(c["robot_id"])
@@ -105,6 +114,31 @@ def test_marker_judged_among_the_arenas_codes_is_found_only_with_its_ids(i):
     tracker = Localiser(calib, settings, tracking=True, robot_ids=arena)
     assert robot in tracker.locate(c["image"]).ids.tolist()
     assert robot in tracker.locate(c["image"]).ids.tolist()
+
+
+@pytest.mark.parametrize("source", OFF_CENTRE_CASES)
+def test_marker_read_a_quarter_pixel_off_the_template_centre_is_found_in_the_open_set(source, monkeypatch):
+    """Markers that read at their true pose but not at the rings' template's centre, a few tenths
+    of a pixel off it: the open set of codes finds them at one of the four points a quarter of a
+    pixel off the template's centre (localiser.TEMPLATE_READ_OFFSETS), right, and not without."""
+    from testbed.vision import localiser
+
+    c = _arena_case(source)
+    calib = _calibration(c)
+    settings = _settings(calib, c)
+    robot = int(c["robot_id"])
+    arena = [int(x) for x in c["ids"]]
+
+    def located(robot_ids=None):
+        detections = Localiser(calib, settings, tracking=False, robot_ids=robot_ids).locate(c["image"])
+        assert_every_marker_is_right(detections, c)
+        return detections.ids.tolist()
+
+    assert robot in located()
+    assert robot in located(arena)
+    # read again at the template's centre only: not found
+    monkeypatch.setattr(localiser, "TEMPLATE_READ_OFFSETS", np.zeros((1, 2)))
+    assert robot not in located()
 
 
 def test_arena_tables_hold_the_arenas_robot_codes_and_every_landmark():
