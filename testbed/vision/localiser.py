@@ -419,11 +419,7 @@ class Localiser:
             else:
                 found = self._in_pixels(detect_markers(gray, self._settings))
         elif self._landmarks is not None:
-            lm = self._landmarks
-            concatenate = np.concatenate
-            found = _Found(concatenate((found.kind, lm.kind)), concatenate((found.ids, lm.ids)),
-                           concatenate((found.poses, lm.poses)), concatenate((found.confidence, lm.confidence)),
-                           concatenate((found.pixels, lm.pixels)), concatenate((found.shapes, lm.shapes)))
+            found = found.plus(self._landmarks)
         if len(found.ids) > 1:
             keep = detection_merging.most_confident_apart(found.pixels, found.shapes, found.confidence)
             if not keep.all():
@@ -936,9 +932,11 @@ class _Found:
                       self.shapes[rows])
 
     def plus(self, other: "_Found") -> "_Found":
-        """These markers, then ``other``'s."""
-        return _Found(*(np.concatenate([getattr(self, f), getattr(other, f)])
-                        for f in ("kind", "ids", "poses", "confidence", "pixels", "shapes")))
+        """These markers, then ``other``'s (written out: tracking joins the landmarks every frame)."""
+        concatenate = np.concatenate
+        return _Found(concatenate((self.kind, other.kind)), concatenate((self.ids, other.ids)),
+                      concatenate((self.poses, other.poses)), concatenate((self.confidence, other.confidence)),
+                      concatenate((self.pixels, other.pixels)), concatenate((self.shapes, other.shapes)))
 
     def detections(self, t_exposure: float, index: int, arena: bool, full: bool) -> Detections:
         # robots (kind 0) then landmarks, each by ID (stable: repeated IDs keep their order)
