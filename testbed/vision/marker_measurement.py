@@ -2109,8 +2109,9 @@ def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays
     the disc's outer edge (:func:`refine_one`), the rotation and the code's fit).
 
     A candidate whose start lies within the black disc of a marker read from an earlier
-    candidate of the same call is skipped (not used): it is that marker's code sector, card
-    margin or top (two markers' centres are never that close).
+    candidate of the same call is skipped (not used): it is that marker's code sector (two
+    markers' centres are never that close); so is a white-centre start (``from_centre``) within
+    FOUND_ROBOT_REACH disc radii of a robot read: that robot's card margin or top.
 
     Returns use (M,) bool, kind (M,), ids (M,), poses (M, 3) [x, y, heading], confidence (M,),
     pixel centres (M, 2) and shapes (M, 3) of the outer ellipses.
@@ -2145,7 +2146,7 @@ def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays
         e[2], e[3], e[4] = shapes[i, 0], shapes[i, 1], shapes[i, 2]
         pix[i, 0], pix[i, 1] = e[0], e[1]
         shp[i, 0], shp[i, 1], shp[i, 2] = e[2], e[3], e[4]
-        if _inside_found(e[0], e[1], found, n_found, pix, shp):
+        if _inside_found(e[0], e[1], found, n_found, pix, shp, kind, FOUND_ROBOT_REACH if from_centre[i] else 1.0):
             continue
         valid, _ = refine_one(gray, e, from_centre[i], wide, ux, uy, min_step, outer, outer_w, inner, inner_w,
                               outer_g, inner_g, tone)
@@ -2207,14 +2208,25 @@ def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays
     return use, kind, ids, poses, conf, pix, shp
 
 
+#: How near a robot read (its disc radii) :func:`measure_markers` skips a white-centre start: the
+#: robot's card margin ends at 1.11 radii and its top at 1.3, where the white margin and a light
+#: top give peaks of their own (at 640x480 with 20 robots, six a frame, each measured and failed
+#: at about a robot's reading's time), and another robot's centre is at least 2.6 radii away
+#: (detector.BRIGHT_RETRY_TAKEN, the same reach between the localiser's calls).
+FOUND_ROBOT_REACH = 1.5
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
-def _inside_found(x, y, found, n_found, pix, shp):
+def _inside_found(x, y, found, n_found, pix, shp, kind, robot_reach):
     """Whether pixel (x, y) lies within the black disc (the geometric-mean radius of its outer
-    ellipse, rows of pix (M, 2), shp (M, 3)) of one of the first ``n_found`` markers ``found``."""
+    ellipse, rows of pix (M, 2), shp (M, 3)) of one of the first ``n_found`` markers ``found``,
+    or within ``robot_reach`` such radii of one whose ``kind`` (M,) is a robot's (0)."""
+    reach2 = robot_reach * robot_reach
     for a in range(n_found):
         j = found[a]
         dx, dy = x - pix[j, 0], y - pix[j, 1]
-        if dx * dx + dy * dy < abs(shp[j, 0] * shp[j, 2] - shp[j, 1] * shp[j, 1]):
+        r2 = abs(shp[j, 0] * shp[j, 2] - shp[j, 1] * shp[j, 1])
+        if dx * dx + dy * dy < (reach2 * r2 if kind[j] == 0 else r2):
             return True
     return False
 

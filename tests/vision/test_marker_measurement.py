@@ -361,3 +361,53 @@ def test_headings_of_gamma_encoded_frames_read_from_linearised_values():
             rms[frame_gamma, read_gamma] = np.sqrt(np.mean(np.square(np.degrees(errors))))
     assert rms[2.2, 2.2] < 0.85 * rms[2.2, 1.0]
     assert rms[2.2, 2.2] < 1.05 * rms[1.0, 1.0]
+
+
+def test_found_robots_reach_covers_their_card_margin_and_top_for_white_centre_starts_only():
+    found = np.array([0, 1])
+    pix = np.array([[50.0, 50.0], [150.0, 50.0], [0.0, 0.0]])
+    shp = np.array([[10.0, 0.0, 10.0], [10.0, 0.0, 10.0], [0.0, 0.0, 0.0]])  # disc radius 10 px
+    kind = np.array([0, 1, -1])  # a robot, a landmark
+    reach = mm.FOUND_ROBOT_REACH
+    assert 1.3 < reach < 2.6 / 2 + 0.3  # (beyond the robot's top, 1.3 radii; short of another robot's centre)
+    for x, y, inside_wide, inside_disc in ((59.0, 50.0, True, True), (50.0, 63.0, True, False),
+                                           (50.0 + 10 * reach + 0.5, 50.0, False, False),
+                                           (163.0, 50.0, False, False), (159.0, 50.0, True, True)):
+        assert mm._inside_found(x, y, found, 2, pix, shp, kind, reach) == inside_wide
+        assert mm._inside_found(x, y, found, 2, pix, shp, kind, 1.0) == inside_disc
+    assert not mm._inside_found(59.0, 50.0, found, 0, pix, shp, kind, reach)  # (none found yet)
+
+
+def test_white_centre_starts_on_a_read_robots_card_margin_are_not_measured(candidates, monkeypatch):
+    """A white-centre start 1.2 disc radii from a robot the same batch has read (where its card's
+    white margin gives a peak) is skipped before its edge fit; the same start as a disc candidate
+    is measured. (The measurement runs as Python here, its edge fit counted.)"""
+    loc, frames = candidates
+    measurer = loc.plane_measurer()
+    starts = []
+    refine = mm.refine_one
+
+    def counted(gray, e, *args):
+        starts.append((e[0], e[1]))
+        return refine(gray, e, *args)
+
+    monkeypatch.setattr(mm, "measure_markers", mm.measure_markers.py_func)
+    monkeypatch.setattr(mm, "refine_one", counted)
+    skipped = 0
+    for gray, c, s, fc in frames[:2]:
+        use, kind, ids, _, _, pix, shp = measurer(gray, c, s, fc, False, np.full(len(c), -1), loc.settings)
+        robots = use & (kind == 0)
+        r = geometry.shape_size(shp[robots])
+        margin = pix[robots] + 1.2 * r[:, None] * np.array([0.6, 0.8])
+        centres = np.concatenate([c, margin])
+        shapes = np.concatenate([s, geometry.circle_shapes(r)])
+        for white in (True, False):
+            starts.clear()
+            from_centre = np.concatenate([fc, np.full(len(margin), white)])
+            use2, _, ids2, _, _, _, _ = measurer(gray, centres, shapes, from_centre, False,
+                                                 np.full(len(centres), -1), loc.settings)
+            assert (use2[:len(c)] == use).all() and (ids2[:len(c)] == ids).all()
+            tried = {tuple(m) for m in margin} & set(starts)
+            assert len(tried) == (0 if white else len(margin))
+        skipped += len(margin)
+    assert skipped >= 10
