@@ -290,7 +290,10 @@ class Localiser:
             again where it found nothing, now judging a blur-aware reading whose best code is
             one of theirs but leads the runner-up of every code too little against the
             runner-up among their codes (and the landmarks') only (marker_measurement.read_pattern;
-            the compiled path, with a calibration). Tracking judges its readings so at once.
+            the compiled path, with a calibration). Tracking judges its readings so at once. The
+            white-centre search's retries (:meth:`_try_bright_centres`) stop once every one of
+            them is found: a robot outside the arena that only a retry would find is then not
+            looked for.
 
     The detector's least contrast and threshold offset follow the frame's light: each full
     search measures the paper white (:func:`detector.white_level`) and in a dim frame scales
@@ -531,9 +534,15 @@ class Localiser:
         self._landmark_age += 1
         return _away_from(centres, self._landmarks)
 
-    def _arena_found(self, found: "_Found") -> bool:
-        """Whether ``found`` holds every robot of the arena (False when it is not known)."""
-        return self.robot_ids is not None and self.robot_ids <= set(found.ids[found.kind == ROBOT].tolist())
+    def _arena_found(self, *found: "_Found") -> bool:
+        """Whether the markers ``found`` (one _Found or more) hold every robot of the arena (False
+        when it is not known)."""
+        if self.robot_ids is None:
+            return False
+        seen = set()
+        for part in found:
+            seen.update(part.ids[part.kind == ROBOT].tolist())
+        return self.robot_ids <= seen
 
     def _try_reserve(self, gray, found: "_Found", centres, shapes, from_centre, arena: bool = True) -> "_Found":
         """``found`` plus what the reserve candidates give where ``found`` has no marker."""
@@ -560,6 +569,10 @@ class Localiser:
         if not len(centres):
             return found
         more = self._measure(gray, centres, shapes, np.ones(len(centres), bool), arena=arena)
+        if self._arena_found(found, more):
+            # (the retries below look where nothing was found: with every robot of the arena
+            # found they could only add one that is not in it)
+            return found.plus(more)
         # Small markers (disc radius under detector.HALF_SCALE_MIN_RADIUS_PX): a white centre
         # of 2-3 px radius is too small a start for the edge fit under blur (the inner edge's
         # gradient then spans the whole centre), so a peak that gave nothing is tried again
@@ -616,6 +629,8 @@ class Localiser:
                 rows = rows & ~(d < taken).any(axis=1)
             if not rows.any():
                 continue
+            if self._arena_found(found, more):
+                break
             r = scale * radius[rows]
             if how == "ring":
                 at = detector.ring_centres(gray, centres[rows], radius[rows])

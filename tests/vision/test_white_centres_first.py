@@ -1,6 +1,7 @@
 """The full search from the white centres first, the local threshold's candidates only when
 they can add something (Localiser._search_from_white_centres)."""
 
+import cv2
 import numpy as np
 import pytest
 
@@ -152,3 +153,52 @@ def test_fewer_robots_than_in_the_last_frame_call_for_the_threshold(sample, coun
     loc._robots_seen += 1
     loc.locate(sample.image)
     assert counted[0] == before + 1
+
+
+def _with_a_ringed_spot(sample, radius):
+    """The sample's frame with a white spot in a dark disc (a white centre's peak that a dark ring
+    surrounds, and no marker) on the floor, at least five disc radii from every robot and landmark."""
+    robots = sample.project(np.column_stack([sample.poses[:, :2], np.full(len(sample.poses), 0.053)]))
+    layout = np.array(list(sample.layout.values())).reshape(-1, 2)
+    marks = np.concatenate([robots, sample.project(np.column_stack([layout, np.zeros(len(layout))]))])
+    h, w = sample.image.shape
+    rng = np.random.default_rng(0)
+    while True:
+        spot = rng.uniform([0.2 * w, 0.2 * h], [0.8 * w, 0.8 * h])
+        if np.hypot(*(marks - spot).T).min() > 5 * radius:
+            break
+    image = sample.image.copy()
+    at = (int(spot[0]), int(spot[1]))
+    cv2.circle(image, at, int(round(0.9 * radius)), 20, -1)
+    cv2.circle(image, at, int(round(0.3 * radius)), 230, -1)
+    return image
+
+
+def test_with_the_arena_all_found_the_white_centres_retries_are_not_run(sample, monkeypatch):
+    """Given the arena's robot IDs, a full search whose first white-centre pass finds all of them
+    skips the retries of the peaks that gave nothing (from their centroids and the rings'
+    template, Localiser._try_bright_centres): they could only add a robot outside the arena.
+    The robots found are the same."""
+    calibration = evaluate.true_calibration(sample)
+    open_set = Localiser(calibration, tracking=False)
+    radius = float(np.median(open_set.settings.expected_radii(*sample.project(
+        np.column_stack([sample.poses[:, :2], np.full(len(sample.poses), 0.053)])).T)))
+    image = _with_a_ringed_spot(sample, radius)
+    open_set.locate(image)  # (the landmarks read)
+    arena = Localiser(calibration, tracking=False, robot_ids=sample.ids.tolist())
+    arena.locate(image)
+    calls = [0]
+    real = detector.bright_centroids
+
+    def counting(*args, **kwargs):
+        calls[0] += 1
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(detector, "bright_centroids", counting)
+    seen = open_set.locate(image)
+    assert calls[0] == 2  # (the peaks' ring test, then the retry of the spot from its centroid)
+    calls[0] = 0
+    known = arena.locate(image)
+    assert calls[0] == 1  # (the ring test only)
+    assert set(known.ids.tolist()) == set(seen.ids.tolist()) == set(sample.ids.tolist())
+    assert np.abs(known.poses - seen.poses).max() == 0.0
