@@ -489,6 +489,8 @@ def bright_peaks(response, above, size, border, s, radius_map, step, exclude, ex
         vs[n] = v + (1024 if ringed else 0)
         n += 1
     order = np.argsort(-vs[:n], kind="mergesort")
+    rank = np.empty(n, np.int64)  # (each peak's place in the order)
+    rank[order] = np.arange(n)
     centres = np.empty((min(n, limit), 2), np.float64)
     radii = np.empty(min(n, limit), np.float64)
     ringed_out = np.empty(min(n, limit), np.bool_)
@@ -504,12 +506,16 @@ def bright_peaks(response, above, size, border, s, radius_map, step, exclude, ex
         ringed_out[k] = vs[i] >= 1024  # (the response is uint8: a ringed peak's strength is 1024 more)
         k += 1
         reach = close_factor * rs[i]
-        for b in range(a + 1, n):
-            j = order[b]
-            # (|dx| >= reach puts the distance at or beyond it too, as computed: sqrt of the
-            # rounded dx^2 plus dy^2 is never below |dx|)
+        # (the peaks are in row order, ys rising: only those within the reach in y are looked at,
+        # and |dx| or |dy| >= reach puts the distance at or beyond it too, as computed: sqrt of
+        # the rounded dx^2 plus dy^2 is never below either)
+        for j in range(np.searchsorted(ys[:n], ys[i] - reach, side="right"), n):
+            dy = ys[i] - ys[j]
+            if -dy >= reach:
+                break
+            b = rank[j]
             dx = xs[i] - xs[j]
-            if free[b] and abs(dx) < reach and math.sqrt(dx ** 2 + (ys[i] - ys[j]) ** 2) < reach:
+            if b > a and free[b] and abs(dx) < reach and math.sqrt(dx ** 2 + dy ** 2) < reach:
                 free[b] = False
     return centres[:k], radii[:k], ringed_out[:k]
 
