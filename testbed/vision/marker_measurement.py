@@ -1251,14 +1251,26 @@ def read_blurred(q, phase, kernels, inv_energy, chunks, partial):
     # pass per blur: the same result to the last bit)
     parts = np.empty((n_chunks, n_words))
     lanes = np.empty((n_chunks, n_words, 5))
+    # (the ext samples each sector's filter takes, sector last: every sector's sum then gains a
+    # term in one pass, fourteen independent sums instead of one chain of additions, each in the
+    # same order as its own chain)
+    taps = np.empty((rings, width, n_bits))
+    for g in range(rings):
+        for l in range(width):
+            for b in range(n_bits):
+                taps[g, l, b] = ext[g, b * spc + l]
+    acc = np.empty(n_bits)
     for s in range(n_sig):
         for h in range(rings):
+            acc[:] = 0.0
+            for g in range(rings):
+                for l in range(width):
+                    kv = kernels[s, g, h, l]
+                    row_taps = taps[g, l]
+                    for b in range(n_bits):
+                        acc[b] += kv * row_taps[b]
             for b in range(n_bits):
-                acc = 0.0
-                for g in range(rings):
-                    for l in range(width):
-                        acc += kernels[s, g, h, l] * ext[g, b * spc + l]
-                f[h * n_bits + b] = acc
+                f[h * n_bits + b] = acc[b]
         _chunk_sums(f, n_cells, n_chunks, parts, True)
         for k in range(n_chunks):
             for w in range(n_words):
