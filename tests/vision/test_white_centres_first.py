@@ -15,18 +15,23 @@ def sample(request):
     return conditions.draw(*request.param)
 
 
-@pytest.fixture
-def counted(monkeypatch):
-    """The number of calls of detector.find_candidates, as a one-element list."""
+def _count_calls(monkeypatch, name: str) -> list:
+    """The number of calls of ``detector.<name>`` from now on, as a one-element list."""
     calls = [0]
-    real = detector.find_candidates
+    real = getattr(detector, name)
 
     def counting(*args, **kwargs):
         calls[0] += 1
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(detector, "find_candidates", counting)
+    monkeypatch.setattr(detector, name, counting)
     return calls
+
+
+@pytest.fixture
+def counted(monkeypatch):
+    """The number of calls of detector.find_candidates, as a one-element list."""
+    return _count_calls(monkeypatch, "find_candidates")
 
 
 def _found(det, sample):
@@ -187,14 +192,7 @@ def test_with_the_arena_all_found_the_white_centres_retries_are_not_run(sample, 
     open_set.locate(image)  # (the landmarks read)
     arena = Localiser(calibration, tracking=False, robot_ids=sample.ids.tolist())
     arena.locate(image)
-    calls = [0]
-    real = detector.bright_centroids
-
-    def counting(*args, **kwargs):
-        calls[0] += 1
-        return real(*args, **kwargs)
-
-    monkeypatch.setattr(detector, "bright_centroids", counting)
+    calls = _count_calls(monkeypatch, "bright_centroids")
     seen = open_set.locate(image)
     assert calls[0] == 2  # (the peaks' ring test, then the retry of the spot from its centroid)
     calls[0] = 0
