@@ -1,6 +1,9 @@
 """Making calibrations: the floor homography from landmarks, intrinsics from circle grids.
 
-Floor calibration (:func:`calibrate_floor`): the landmarks are found in one image, matched by ID
+Floor calibration (:func:`calibrate_floor`): the landmarks are found in one image (the
+detector's searches, the card search and a tolerant reading of blurred landmarks; with the
+intrinsics known, where the landmarks found put the others, and where fewer than four are
+found, the localiser's blur-aware reading under assumed camera poses), matched by ID
 to their arena coordinates in a layout file, and ``cv2.findHomography`` with RANSAC starts the
 homography from undistorted pixels to the floor. The landmark centres are then corrected for the
 perspective bias of ellipse centres (each landmark's edge points are mapped to the floor with
@@ -136,9 +139,13 @@ def calibrate_floor(image: np.ndarray, layout: dict[int, tuple[float, float]],
     raw = detect_markers(gray, settings)
     raw = _more_landmarks(gray, settings, raw, len(layout))
     raw = _blurred_landmarks(gray, settings, raw, layout)
+    lens = np.zeros(5) if distortion is None else np.asarray(distortion, float)
     if camera_matrix is not None:
-        raw = _predicted_landmarks(gray, settings, raw, layout, np.asarray(camera_matrix, float),
-                                   np.zeros(5) if distortion is None else np.asarray(distortion, float))
+        raw = _predicted_landmarks(gray, settings, raw, layout, np.asarray(camera_matrix, float), lens)
+        raw = _searched_landmarks(gray, settings, raw, layout, np.asarray(camera_matrix, float), lens, gamma)
+    elif focal_px:
+        straight_down = np.array([[focal_px, 0, (w - 1) / 2], [0, focal_px, (h - 1) / 2], [0, 0, 1.0]])
+        raw = _searched_landmarks(gray, settings, raw, layout, straight_down, np.zeros(5), gamma)
     lms = raw.take(np.flatnonzero(raw.kind == LANDMARK))
     ids = [int(i) for i in lms.ids]
     found_text = f"found landmark(s) {sorted(ids)}" if ids else "found no landmark"
@@ -152,8 +159,12 @@ def calibrate_floor(image: np.ndarray, layout: dict[int, tuple[float, float]],
                                f"{sorted(layout)}); add their positions to the layout or remove them")
     if len(ids) < 4:
         missing = sorted(set(layout) - set(ids))
+        hint = ("" if camera_matrix is not None or focal_px else
+                "; with the lens's intrinsics (--intrinsics) small and blurred landmarks are also looked for "
+                "under assumed camera poses")
         raise CalibrationError(f"{found_text}, need at least 4 (layout lists {sorted(layout)}; not found: "
-                               f"{missing}); make sure they are in view, lit evenly, in focus and not covered")
+                               f"{missing}); make sure they are in view, lit evenly, in focus and not covered"
+                               + hint)
     floor = np.array([layout[i] for i in ids], float)
     centred = floor - floor.mean(axis=0)
     sv = np.linalg.svd(centred, compute_uv=False)
@@ -396,15 +407,7 @@ def _blurred_landmarks(gray: np.ndarray, settings: DetectorSettings, raw, layout
     known = {int(i) for i in raw.ids[found]}
     if not set(layout) - known:
         return raw
-    cands_c, cands_s, cands_f = [], [], []
-    for offset in LOW_THRESHOLD_OFFSETS:
-        for scale in (1, 2):
-            low = DetectorSettings(**{**settings.__dict__, "threshold_offset": offset, "downscale": scale})
-            c, sh, fc = detector.find_candidates(gray, low)
-            cands_c.append(c), cands_s.append(sh), cands_f.append(fc)
-    c, sh = detector.find_card_candidates(gray, settings)
-    cands_c.append(c), cands_s.append(sh), cands_f.append(np.zeros(len(c), bool))
-    centres, shapes, from_centre = np.concatenate(cands_c), np.concatenate(cands_s), np.concatenate(cands_f)
+    centres, shapes, from_centre = _tolerant_candidates(gray, settings)
     if len(centres) and len(found):
         d = np.linalg.norm(centres[:, None, :] - raw.centres[None, found, :], axis=2)
         far = ~(d < geometry.shape_size(raw.shapes[found])[None, :]).any(axis=1)
@@ -421,9 +424,44 @@ def _blurred_landmarks(gray: np.ndarray, settings: DetectorSettings, raw, layout
     return _with_landmarks(raw, more.take(np.array(keep)))
 
 
+def _tolerant_candidates(gray: np.ndarray, settings: DetectorSettings) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The last searches' disc candidates: centres (K, 2), shapes (K, 3) px, from_centre (K,).
+
+    The dark threshold at the lower offsets ``LOW_THRESHOLD_OFFSETS`` and at both scales, and
+    the card search (:func:`testbed.vision.detector.find_card_candidates`)."""
+    cands_c, cands_s, cands_f = [], [], []
+    for offset in LOW_THRESHOLD_OFFSETS:
+        for scale in (1, 2):
+            low = DetectorSettings(**{**settings.__dict__, "threshold_offset": offset, "downscale": scale})
+            c, sh, fc = detector.find_candidates(gray, low)
+            cands_c.append(c), cands_s.append(sh), cands_f.append(fc)
+    c, sh = detector.find_card_candidates(gray, settings)
+    cands_c.append(c), cands_s.append(sh), cands_f.append(np.zeros(len(c), bool))
+    return np.concatenate(cands_c), np.concatenate(cands_s), np.concatenate(cands_f)
+
+
 #: Least number of landmarks found from which the others are looked for where the camera pose
 #: (from those, with known intrinsics) puts them.
 MIN_LANDMARKS_FOR_PREDICTION = 3
+
+
+def _poses_of(raw, found: np.ndarray, layout: dict, camera_matrix: np.ndarray, distortion: np.ndarray) -> list:
+    """The camera poses [(rvec, tvec)] that the landmarks ``found`` (rows of ``raw``, three or
+    more, IDs of ``layout``) give with known intrinsics: P3P's roots for three, SQPnP from four
+    on; only those that put every one of them back within half a disc radius of where it was found
+    (a wrong root does not)."""
+    obj = np.array([[*layout[int(i)], 0.0] for i in raw.ids[found]], np.float64)
+    img = raw.centres[found].astype(np.float64)
+    if len(found) == 3:
+        n, rvecs, tvecs = cv2.solveP3P(obj, img, camera_matrix, distortion, flags=cv2.SOLVEPNP_P3P)
+        poses = list(zip(rvecs, tvecs))[:n]
+    else:
+        ok, rvec, tvec = cv2.solvePnP(obj, img, camera_matrix, distortion, flags=cv2.SOLVEPNP_SQPNP)
+        poses = [(rvec, tvec)] if ok else []
+    reach = 0.5 * np.median(geometry.shape_size(raw.shapes[found]))
+    return [(rvec, tvec) for rvec, tvec in poses
+            if np.max(np.linalg.norm(cv2.projectPoints(obj, rvec, tvec, camera_matrix, distortion)[0].reshape(-1, 2)
+                                     - img, axis=1)) <= reach]
 
 
 def _predicted_landmarks(gray: np.ndarray, settings: DetectorSettings, raw, layout: dict,
@@ -445,22 +483,10 @@ def _predicted_landmarks(gray: np.ndarray, settings: DetectorSettings, raw, layo
     if len(set(ids)) != len(ids) or not missing or len(ids) < MIN_LANDMARKS_FOR_PREDICTION \
             or not set(ids) <= set(layout):
         return raw
-    obj = np.array([[*layout[i], 0.0] for i in ids], np.float64)
-    img = raw.centres[found].astype(np.float64)
-    if len(ids) == 3:
-        n, rvecs, tvecs = cv2.solveP3P(obj, img, camera_matrix, distortion, flags=cv2.SOLVEPNP_P3P)
-        poses = list(zip(rvecs, tvecs))[:n]
-    else:
-        ok, rvec, tvec = cv2.solvePnP(obj, img, camera_matrix, distortion, flags=cv2.SOLVEPNP_SQPNP)
-        poses = [(rvec, tvec)] if ok else []
     g = markers.LANDMARK_GEOMETRY
     angles = np.linspace(0, 2 * np.pi, 24, endpoint=False)
     h, w = gray.shape
-    for rvec, tvec in poses:
-        # (the same landmarks must come out where they were found, else the pose is a wrong root)
-        back = cv2.projectPoints(obj, rvec, tvec, camera_matrix, distortion)[0].reshape(-1, 2)
-        if np.max(np.linalg.norm(back - img, axis=1)) > 0.5 * np.median(geometry.shape_size(raw.shapes[found])):
-            continue
+    for rvec, tvec in _poses_of(raw, found, layout, camera_matrix, distortion):
         rows = []
         for i in missing:
             x, y = layout[i]
@@ -511,6 +537,142 @@ def _predicted_landmarks(gray: np.ndarray, settings: DetectorSettings, raw, layo
         if len(more.ids):
             return _with_landmarks(raw, more)
     return raw
+
+
+#: The camera poses under which :func:`_searched_landmarks` reads the landmarks: distances (m)
+#: from the camera to the floor along its optical axis, 0.9-2.8 m in steps of a tenth (a
+#: landmark's radius is then at most 5 % off the one a pose gives, inside the reading's 15 %);
+#: tilts of the optical axis from the floor normal (deg); and the directions of a tilt, 45 deg
+#: apart.
+SEARCH_DISTANCES_M = tuple(0.9 * 1.1 ** k for k in range(13))
+SEARCH_TILTS_DEG = (0.0, 10.0, 20.0)
+SEARCH_TILT_DIRECTIONS = 8
+#: How far apart (px) two readings of one landmark under different poses may lie and count as
+#: the same place.
+SEARCH_SAME_PLACE_PX = 3.0
+
+
+def assumed_floor_homography(camera_matrix: np.ndarray, distance: float, tilt_deg: float,
+                             direction_deg: float) -> np.ndarray:
+    """Undistorted pixels -> floor (3, 3) of a camera whose optical axis meets the floor at the
+    origin, ``distance`` m away, tilted by ``tilt_deg`` from the floor normal towards
+    ``direction_deg`` (the floor's x axis at 0). The floor's orientation about the normal is
+    arbitrary: a pose to read markers under, not a calibration."""
+    t, p = math.radians(tilt_deg), math.radians(direction_deg)
+    axis = np.array([math.sin(t) * math.cos(p), math.sin(t) * math.sin(p), -math.cos(t)])
+    x = np.cross(axis, [0.0, 0.0, 1.0]) if tilt_deg else np.array([1.0, 0.0, 0.0])
+    x /= np.linalg.norm(x)
+    world_to_camera = np.vstack([x, np.cross(axis, x), axis])
+    floor_to_normalised = np.column_stack([world_to_camera[:, 0], world_to_camera[:, 1],
+                                           world_to_camera @ (distance * axis)])
+    h = np.linalg.inv(floor_to_normalised) @ np.linalg.inv(camera_matrix)
+    return h / h[2, 2]
+
+
+def _searched_landmarks(gray: np.ndarray, settings: DetectorSettings, raw, layout: dict,
+                        camera_matrix: np.ndarray, distortion: np.ndarray, gamma: float):
+    """``raw`` plus the layout's missing landmarks that the compiled reading finds under assumed
+    camera poses, when the other searches left fewer than four.
+
+    Where the landmark cards are small and blurred (under 30 px across at 640x480, blur 1.5 px)
+    the searches above find almost none, while the localiser's reading, on a marker plane and
+    blur-aware, reads their codes. It needs the plane: each of the poses of
+    SEARCH_DISTANCES_M x SEARCH_TILTS_DEG x SEARCH_TILT_DIRECTIONS (:func:`assumed_floor_homography`)
+    serves as one, and the tolerant candidates (:func:`_tolerant_candidates`) are measured under
+    it as landmarks (:class:`marker_measurement.PlaneMeasurer`; without the centre-dot test, which
+    a 2-px dot fails under blur: a landmark's radii, 36 mm against a robot's 27 mm, must fit that
+    pose). A landmark of the layout is taken where every reading of its ID, under every pose, lies
+    within SEARCH_SAME_PLACE_PX of one place and no other ID is read there. With three or more
+    landmarks then, the camera pose they give (:func:`_poses_of`) is the plane for one more
+    reading, of the landmarks still missing, each kept only within half a disc radius of where
+    that pose puts it. Their edges are fitted as any other landmark's, and the calibration is
+    fitted to them with its usual checks.
+    """
+    found = np.flatnonzero(raw.kind == LANDMARK)
+    known = {int(i) for i in raw.ids[found]}
+    if len(known) >= 4 or not set(layout) - known:
+        return raw
+    centres, shapes, from_centre = _tolerant_candidates(gray, settings)
+    if not len(centres):
+        return raw
+    k = np.asarray(camera_matrix, float)
+    dist = np.asarray(distortion, float)
+    readings: dict[int, list] = {}
+    for distance in SEARCH_DISTANCES_M:
+        for tilt in SEARCH_TILTS_DEG:
+            for direction in np.arange(SEARCH_TILT_DIRECTIONS if tilt else 1) * (360.0 / SEARCH_TILT_DIRECTIONS):
+                homography = assumed_floor_homography(k, distance, tilt, direction)
+                for landmark_id, row, pixel in _landmark_readings(gray, settings, centres, shapes, from_centre, k,
+                                                                  dist, homography, gamma):
+                    readings.setdefault(landmark_id, []).append((row, pixel))
+    places = {}
+    for landmark_id, seen in readings.items():
+        at = np.array([p for _, p in seen])
+        if landmark_id in layout and landmark_id not in known \
+                and (np.linalg.norm(at - at.mean(axis=0), axis=1) <= SEARCH_SAME_PLACE_PX).all():
+            places[landmark_id] = (at.mean(axis=0), seen[0][0])
+    # (a place where two IDs read, or where a landmark was found already, is no landmark's)
+    others = [p for p, _ in places.values()] + list(raw.centres[found])
+    rows = {i: row for i, (p, row) in places.items()
+            if sum(np.linalg.norm(q - p) <= SEARCH_SAME_PLACE_PX for q in others) == 1}
+    raw = _with_landmarks(raw, _landmark_rows(gray, settings, centres, shapes, from_centre, rows))
+    found = np.flatnonzero(raw.kind == LANDMARK)
+    ids = [int(i) for i in raw.ids[found]]
+    missing = set(layout) - set(ids)
+    if len(found) < MIN_LANDMARKS_FOR_PREDICTION or not missing or len(set(ids)) != len(ids) \
+            or not set(ids) <= set(layout):
+        return raw
+    reach = 0.5 * float(np.median(geometry.shape_size(raw.shapes[found])))
+    for rvec, tvec in _poses_of(raw, found, layout, k, dist):
+        rotation = cv2.Rodrigues(rvec)[0]
+        floor_to_normalised = np.column_stack([rotation[:, 0], rotation[:, 1], np.asarray(tvec, float).reshape(3)])
+        homography = np.linalg.inv(floor_to_normalised) @ np.linalg.inv(k)
+        rows = {}
+        for landmark_id, row, pixel in _landmark_readings(gray, settings, centres, shapes, from_centre, k, dist,
+                                                          homography / homography[2, 2], gamma):
+            if landmark_id in missing and landmark_id not in rows:
+                there = cv2.projectPoints(np.array([[*layout[landmark_id], 0.0]]), rvec, tvec, k, dist)[0].reshape(2)
+                if np.linalg.norm(pixel - there) <= reach:
+                    rows[landmark_id] = row
+        if rows:
+            return _with_landmarks(raw, _landmark_rows(gray, settings, centres, shapes, from_centre, rows))
+    return raw
+
+
+
+def _landmark_readings(gray, settings, centres, shapes, from_centre, camera_matrix, distortion, homography,
+                       gamma) -> list:
+    """[(landmark ID, candidate row, pixel centre)] of the candidates (centres (K, 2), shapes
+    (K, 3) px, from_centre (K,)) that the compiled measurement reads as landmarks on the floor of
+    ``homography`` (undistorted px -> floor), without the centre-dot test."""
+    from testbed.vision import marker_measurement
+
+    h, w = gray.shape
+    floor = Calibration(w, h, camera_matrix, distortion, homography, gamma=gamma)
+    measurer = marker_measurement.PlaneMeasurer(
+        camera_matrix, distortion, floor.normalised_to_plane(0.0), floor.plane_to_normalised(0.0),
+        floor.normalised_to_plane(0.0), floor.metres_per_pixel(0.0), None, gamma, landmark_dot=False)
+    use, kind, ids, _, _, pixels, _ = measurer(gray, centres, shapes, from_centre, True, np.full(len(centres), -1),
+                                               settings)
+    return [(int(ids[i]), int(i), pixels[i]) for i in np.flatnonzero(use & (kind == LANDMARK))]
+
+
+def _landmark_rows(gray, settings, centres, shapes, from_centre, rows: dict):
+    """RawMarkers of the landmarks {ID: candidate row} with their edges fitted from those
+    candidates (those whose edge fit fails left out)."""
+    from testbed.vision import marker_measurement
+    from testbed.vision.localiser import RawMarkers
+
+    ids = np.array(sorted(rows), int)
+    pick = np.array([rows[i] for i in ids], int)
+    edges = detector.EdgeFit(*marker_measurement.refine_edges(
+        np.ascontiguousarray(gray), np.ascontiguousarray(centres[pick]), np.ascontiguousarray(shapes[pick]),
+        np.ascontiguousarray(from_centre[pick]), True, int(settings.rays), 0.5 * float(settings.min_contrast)))
+    ok = np.flatnonzero(edges.valid)
+    edges = edges.take(ok)
+    n = len(ok)
+    return RawMarkers(np.full(n, LANDMARK), ids[ok], edges.centres, edges.shapes, edges, np.zeros(n),
+                      np.zeros(n, int), edges.rms, np.zeros(n))
 
 
 def _away_from(more, centres: np.ndarray, shapes: np.ndarray):

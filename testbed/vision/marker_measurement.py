@@ -2102,7 +2102,8 @@ def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays
                     k, dist, to_plane, to_norm, to_floor, pattern_local, n_rings, ring_len, n_code_rhos,
                     edge_cos, edge_sin, sector_centres, rotated, chunks, code_kinds, code_ids, min_contrast,
                     max_bit_errors, min_code_margin, robot_radii, landmark_radii, m_per_px, nb_masks, nb_pop,
-                    word_index, blur_kernels, blur_inv_energy, arena_codes, arena_chunks, arena_inv_energy, tone):
+                    word_index, blur_kernels, blur_inv_energy, arena_codes, arena_chunks, arena_inv_energy, tone,
+                    landmark_dot):
     """Candidates (M) to markers on their planes: Localiser._on_planes after refine_edges, compiled.
 
     For each candidate ellipse (centres (M, 2), shapes (M, 3) px; from_centre (M,) bool; all
@@ -2118,7 +2119,10 @@ def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays
     blur_inv_energy: its blur-aware reading, :func:`blur_models`; arena_codes, arena_chunks,
     arena_inv_energy: the arena's codes, :meth:`_PatternTables.arena`, or empty; tone: the
     camera's tone curve, :func:`tone_table`, through which the grey values are linearised for
-    the disc's outer edge (:func:`refine_one`), the rotation and the code's fit).
+    the disc's outer edge (:func:`refine_one`), the rotation and the code's fit). A landmark's
+    centre dot must read dark only with ``landmark_dot``: without it the code and the landmark's
+    radii alone make a landmark (a dot 2 px across washes out under blur, where the code still
+    reads; the radii tell a landmark from a robot, 36 mm against 27 mm).
 
     A candidate whose start lies within the black disc of a marker read from an earlier
     candidate of the same call is skipped (not used): it is that marker's code sector (two
@@ -2180,7 +2184,7 @@ def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays
             continue
         kd = code_kinds[row]
         # the centre must agree with the code: white for a robot, the black dot for a landmark
-        if centre_dark != (kd == 1):
+        if centre_dark != (kd == 1) and (kd == 0 or landmark_dot):
             continue
         if expected_ids[i] >= 0 and (kd != 0 or code_ids[row] != expected_ids[i]):
             continue
@@ -2630,11 +2634,12 @@ class PlaneMeasurer:
     camera_matrix (3, 3), distortion (5,); to_plane, to_norm, to_floor (3, 3) (normalised ->
     marker plane, marker plane -> normalised, normalised -> floor); m_per_px: metres per pixel
     on the marker plane; robot_ids: the arena's robot IDs, when known (:meth:`_PatternTables.arena`);
-    gamma: the camera's output gamma (:func:`tone_table`).
+    gamma: the camera's output gamma (:func:`tone_table`); landmark_dot: whether a landmark's centre
+    dot must read dark (:func:`measure_markers`).
     """
 
     def __init__(self, camera_matrix, distortion, to_plane, to_norm, to_floor, m_per_px, robot_ids=None,
-                 gamma: float = 1.0):
+                 gamma: float = 1.0, landmark_dot: bool = True):
         self.camera_matrix = _f64(camera_matrix, (3,))
         self.distortion = _f64(distortion, ())[:5].copy()
         self.to_plane = _f64(to_plane, (3,))
@@ -2642,6 +2647,7 @@ class PlaneMeasurer:
         self.to_floor = _f64(to_floor, (3,))
         self.m_per_px = float(m_per_px)
         self.gamma = float(gamma)
+        self.landmark_dot = bool(landmark_dot)
         self.tone = tone_table(gamma)
         self.tables = tables()
         # (the arena's robot IDs, when known: read_pattern's runner-up among their codes)
@@ -2654,7 +2660,7 @@ class PlaneMeasurer:
         if fixed is None:
             fixed = self._fixed = self._fixed_arguments()
         calib, tables_args, tail = fixed
-        # (the kernel's 39 arguments: those of the calibration and of the tables are put together
+        # (the kernel's 40 arguments: those of the calibration and of the tables are put together
         # once, the settings' read at every call, as a caller may change them between frames)
         return measure_markers(
             np.ascontiguousarray(gray), _f64(centres, (2,)), _f64(shapes, (3,)),
@@ -2674,7 +2680,7 @@ class PlaneMeasurer:
         tables_args = (t.local, t.n_rings, t.ring_len, t.n_code_rhos, t.edge_cos, t.edge_sin, t.sector_centres,
                        t.rotated_t, t.chunks, t.kinds, t.ids)
         tail = (t.robot_radii, t.landmark_radii, self.m_per_px, nb_masks, nb_pop, t.word_index(), t.blur_kernels,
-                t.blur_inv_energy, *self.arena, self.tone)
+                t.blur_inv_energy, *self.arena, self.tone, self.landmark_dot)
         return calib, tables_args, tail
 
     def read_robots_at(self, gray, pixels, settings):

@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 
 from imagegen import conditions, evaluate
-from testbed.vision import contour_measures, detector
+from testbed.vision import calibrate, contour_measures, detector, geometry, marker_measurement, markers
 from testbed.vision.calibrate import calibrate_floor
+from testbed.vision.calibration import CalibrationError
 from testbed.vision.detector import LANDMARK, DetectorSettings
 from testbed.vision.localiser import Localiser, detect_markers, radius_settings
 
@@ -285,3 +286,76 @@ def test_the_disc_edge_is_located_in_linear_light():
             (found_as_is, pos_as_is, *_), (found, pos, _, wrong, false) = scores
             assert found.all() and np.array_equal(found, found_as_is) and wrong == false == 0
             assert np.sqrt(np.mean(pos ** 2)) < share * np.sqrt(np.mean(pos_as_is ** 2))
+
+
+@pytest.fixture(scope="module")
+def blurred_small():
+    """A 640x480 frame under 1.5 px of blur whose landmarks the other searches do not find."""
+    return conditions.draw("vga-blur1.5", 1)
+
+
+def test_a_blurred_landmarks_code_reads_where_its_centre_dot_has_washed_out(blurred_small):
+    # the dot is 2 px across at 640x480: under blur the code reads, the dot is no darker than
+    # the middle grey; without the dot test the radii alone tell a landmark from a robot
+    s = blurred_small
+    calib = evaluate.true_calibration(s)
+    loc = Localiser(calib, tracking=False)
+    gray = detector.to_gray(s.image)
+    ids = sorted(s.layout)
+    at = _landmark_pixels(s)
+    radius = loc.settings.expected_radii(at[:, 0], at[:, 1]) * (
+        markers.LANDMARK_GEOMETRY.black_outer / markers.ROBOT_GEOMETRY.black_outer)
+    shapes = geometry.circle_shapes(marker_measurement.CENTRE_RHO * radius)
+    read = {}
+    for dot in (True, False):
+        measurer = marker_measurement.PlaneMeasurer(
+            calib.camera_matrix, calib.distortion, calib.normalised_to_plane(calib.marker_height),
+            calib.plane_to_normalised(calib.marker_height), calib.normalised_to_plane(0.0),
+            calib.metres_per_pixel(calib.marker_height), None, calib.gamma, landmark_dot=dot)
+        use, kind, got, *_ = measurer(gray, at, shapes, np.ones(len(at), bool), True, np.full(len(at), -1),
+                                      loc.settings)
+        assert (got[use] == np.array(ids)[use]).all() and (kind[use] == LANDMARK).all()
+        read[dot] = int(use.sum())
+    assert read[False] >= 5 and read[False] >= read[True] + 3
+
+
+def test_assumed_camera_poses_map_the_floor_as_a_pinhole_camera_would():
+    k = np.array([[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]])
+    for distance, tilt, direction in ((1.5, 0.0, 0.0), (1.2, 20.0, 135.0), (2.4, 10.0, 300.0)):
+        h = calibrate.assumed_floor_homography(k, distance, tilt, direction)
+        # the principal point looks at the floor's origin, from ``distance`` along the axis
+        origin = geometry.apply_homography(h, np.array([[320.0, 240.0]]))[0]
+        assert np.abs(origin).max() < 1e-9
+        t, p = np.radians(tilt), np.radians(direction)
+        axis = np.array([np.sin(t) * np.cos(p), np.sin(t) * np.sin(p), -np.cos(t)])
+        centre = -distance * axis
+        # every pixel's ray from the camera's centre meets the floor where the homography puts it
+        pixels = np.array([[0.0, 0.0], [639.0, 0.0], [100.0, 400.0], [639.0, 479.0]])
+        floor = np.column_stack([geometry.apply_homography(h, pixels), np.zeros(4)])
+        rays = floor - centre
+        # (the rays' angles from the axis are the pixels' angles from the principal point)
+        off_axis = np.degrees(np.arccos(rays @ axis / np.linalg.norm(rays, axis=1)))
+        expected = np.degrees(np.arctan(np.hypot(pixels[:, 0] - 320.0, pixels[:, 1] - 240.0) / 600.0))
+        assert np.abs(off_axis - expected).max() < 1e-6
+
+
+def test_a_blurred_small_landmark_frame_calibrates_from_assumed_camera_poses(blurred_small, monkeypatch):
+    # every other search finds fewer than four of its six landmarks; read under assumed camera
+    # poses, on a marker plane and blur-aware, all six are found and the fit's checks hold
+    s = blurred_small
+    monkeypatch.setattr(calibrate, "SEARCH_DISTANCES_M", ())
+    with pytest.raises(CalibrationError, match="need at least 4"):
+        calibrate_floor(s.image, s.layout, s.camera_matrix, s.distortion, marker_height=conditions.MARKER_HEIGHT,
+                        gamma=2.2)
+    monkeypatch.undo()
+    calib = calibrate_floor(s.image, s.layout, s.camera_matrix, s.distortion, marker_height=conditions.MARKER_HEIGHT,
+                            gamma=2.2)
+    true_error = evaluate.calibration_true_error_mm(calib, s, 0.0)
+    assert len(calib.landmarks) >= 5
+    assert np.sqrt(np.mean(true_error ** 2)) < 0.5 and true_error.max() < 1.0
+    assert calib.expected_error_mm > calib.rms_error_mm
+    assert np.sqrt(np.mean(true_error ** 2)) / 3 < calib.expected_error_mm < 5 * np.sqrt(np.mean(true_error ** 2))
+    # and the robots are then found as with the true camera
+    found, pos, _, wrong, false = evaluate._score(Localiser(calib, tracking=False).locate(s.image), s)
+    truth, *_ = evaluate._score(Localiser(evaluate.true_calibration(s), tracking=False).locate(s.image), s)
+    assert wrong == 0 and false == 0 and found.sum() >= truth.sum() - 1 and np.nanmax(pos[found]) < 1.5
