@@ -98,6 +98,7 @@ MEASURED, NOT_MEASURED = 1, 2
 _F8 = np.float64
 _I8 = np.int64
 _U1 = np.uint8
+_B1 = np.bool_
 #: The kinds (dtype, dimensions; 0 for a number) of the unchanging arguments of
 #: :func:`~testbed.vision.marker_measurement.measure_markers`, as
 #: :meth:`~testbed.vision.marker_measurement.PlaneMeasurer._fixed_arguments` gives them: the
@@ -108,7 +109,7 @@ MEASURE_CALIBRATION = ((_F8, 2), (_F8, 1), (_F8, 2), (_F8, 2), (_F8, 2))
 MEASURE_TABLES = ((_F8, 2), (_I8, 0), (_I8, 0), (_I8, 0), (_F8, 1), (_F8, 1), (_F8, 1), (_F8, 2), (_U1, 2),
                   (_I8, 1), (_I8, 1))
 MEASURE_TAIL = ((_F8, 1), (_F8, 1), (_F8, 0), (_I8, 2), (_I8, 2), (_I8, 2), (_F8, 4), (_F8, 2), (_I8, 1),
-                (_U1, 2), (_F8, 2), (_F8, 1))
+                (_U1, 2), (_F8, 2), (_F8, 1), (_B1, 0))
 #: What :func:`~testbed.vision.marker_measurement.measure_markers` returns.
 MEASURE_RESULT = types.Tuple((types.Array(types.boolean, 1, "C"), types.Array(types.int64, 1, "C"),
                               types.Array(types.int64, 1, "C"), types.Array(types.float64, 2, "C"),
@@ -544,7 +545,7 @@ def served_arguments(fixed: tuple) -> tuple | None:
             if ndim == 0:
                 if isinstance(value, np.ndarray) or not np.isscalar(value):
                     return None
-                part.append(int(value) if dtype is _I8 else float(value))
+                part.append(int(value) if dtype is _I8 else bool(value) if dtype is _B1 else float(value))
                 continue
             if (not isinstance(value, np.ndarray) or value.dtype != dtype or value.ndim != ndim
                     or not value.flags.c_contiguous):
