@@ -550,6 +550,10 @@ SEARCH_TILT_DIRECTIONS = 8
 #: How far apart (px) two readings of one landmark under different poses may lie and count as
 #: the same place.
 SEARCH_SAME_PLACE_PX = 3.0
+#: Most tolerant candidates for which the poses are searched: each costs about 40 us a pose, 9 ms
+#: over all of them, and a frame of noise gives thousands (4,626 at 640x480: 42 s). The frames
+#: that reach the search gave at most 317 (640x480 to 1280x720, blurred and hard conditions).
+SEARCH_MAX_CANDIDATES = 400
 
 
 def assumed_floor_homography(camera_matrix: np.ndarray, distance: float, tilt_deg: float,
@@ -582,7 +586,8 @@ def _searched_landmarks(gray: np.ndarray, settings: DetectorSettings, raw, layou
     it as landmarks (:class:`marker_measurement.PlaneMeasurer`; without the centre-dot test, which
     a 2-px dot fails under blur: a landmark's radii, 36 mm against a robot's 27 mm, must fit that
     pose). A landmark of the layout is taken where every reading of its ID, under every pose, lies
-    within SEARCH_SAME_PLACE_PX of one place and no other ID is read there. With three or more
+    within SEARCH_SAME_PLACE_PX of one place and no other ID is read there (a frame of more than
+    SEARCH_MAX_CANDIDATES candidates, clutter or noise, is not searched). With three or more
     landmarks then, the camera pose they give (:func:`_poses_of`) is the plane for one more
     reading, of the landmarks still missing, each kept only within half a disc radius of where
     that pose puts it. Their edges are fitted as any other landmark's, and the calibration is
@@ -593,7 +598,7 @@ def _searched_landmarks(gray: np.ndarray, settings: DetectorSettings, raw, layou
     if len(known) >= 4 or not set(layout) - known:
         return raw
     centres, shapes, from_centre = _tolerant_candidates(gray, settings)
-    if not len(centres):
+    if not len(centres) or len(centres) > SEARCH_MAX_CANDIDATES:
         return raw
     k = np.asarray(camera_matrix, float)
     dist = np.asarray(distortion, float)

@@ -359,3 +359,19 @@ def test_a_blurred_small_landmark_frame_calibrates_from_assumed_camera_poses(blu
     found, pos, _, wrong, false = evaluate._score(Localiser(calib, tracking=False).locate(s.image), s)
     truth, *_ = evaluate._score(Localiser(evaluate.true_calibration(s), tracking=False).locate(s.image), s)
     assert wrong == 0 and false == 0 and found.sum() >= truth.sum() - 1 and np.nanmax(pos[found]) < 1.5
+
+
+def test_a_frame_of_noise_is_refused_without_the_search_under_assumed_poses(blurred_small, monkeypatch):
+    # thousands of tolerant candidates would take the search most of a minute
+    s = blurred_small
+    noise = np.random.default_rng(0).integers(0, 256, s.image.shape).astype(np.uint8)
+    searched = []
+    real = calibrate._landmark_readings
+    monkeypatch.setattr(calibrate, "_landmark_readings", lambda *a: searched.append(1) or real(*a))
+    with pytest.raises(CalibrationError, match="found no landmark"):
+        calibrate_floor(noise, s.layout, s.camera_matrix, s.distortion, gamma=2.2)
+    assert not searched
+    calibrate_floor(s.image, s.layout, s.camera_matrix, s.distortion, gamma=2.2)
+    # (a frame under the limit is read under every assumed pose)
+    assert len(searched) >= len(calibrate.SEARCH_DISTANCES_M) * (
+        1 + (len(calibrate.SEARCH_TILTS_DEG) - 1) * calibrate.SEARCH_TILT_DIRECTIONS)
