@@ -567,8 +567,14 @@ def assumed_floor_homography(camera_matrix: np.ndarray, distance: float, tilt_de
     x = np.cross(axis, [0.0, 0.0, 1.0]) if tilt_deg else np.array([1.0, 0.0, 0.0])
     x /= np.linalg.norm(x)
     world_to_camera = np.vstack([x, np.cross(axis, x), axis])
+    return _pose_floor_homography(world_to_camera, world_to_camera @ (distance * axis), camera_matrix)
+
+
+def _pose_floor_homography(world_to_camera: np.ndarray, translation: np.ndarray, camera_matrix: np.ndarray):
+    """Undistorted pixels -> floor (3, 3) of a camera pose (world -> camera rotation (3, 3) and
+    translation (3,)), scaled to 1 in its last entry."""
     floor_to_normalised = np.column_stack([world_to_camera[:, 0], world_to_camera[:, 1],
-                                           world_to_camera @ (distance * axis)])
+                                           np.asarray(translation, float).reshape(3)])
     h = np.linalg.inv(floor_to_normalised) @ np.linalg.inv(camera_matrix)
     return h / h[2, 2]
 
@@ -620,7 +626,8 @@ def _searched_landmarks(gray: np.ndarray, settings: DetectorSettings, raw, layou
     others = [p for p, _ in places.values()] + list(raw.centres[found])
     rows = {i: row for i, (p, row) in places.items()
             if sum(np.linalg.norm(q - p) <= SEARCH_SAME_PLACE_PX for q in others) == 1}
-    raw = _with_landmarks(raw, _landmark_rows(gray, settings, centres, shapes, from_centre, rows))
+    if rows:
+        raw = _with_landmarks(raw, _landmark_rows(gray, settings, centres, shapes, from_centre, rows))
     found = np.flatnonzero(raw.kind == LANDMARK)
     ids = [int(i) for i in raw.ids[found]]
     missing = set(layout) - set(ids)
@@ -629,12 +636,10 @@ def _searched_landmarks(gray: np.ndarray, settings: DetectorSettings, raw, layou
         return raw
     reach = 0.5 * float(np.median(geometry.shape_size(raw.shapes[found])))
     for rvec, tvec in _poses_of(raw, found, layout, k, dist):
-        rotation = cv2.Rodrigues(rvec)[0]
-        floor_to_normalised = np.column_stack([rotation[:, 0], rotation[:, 1], np.asarray(tvec, float).reshape(3)])
-        homography = np.linalg.inv(floor_to_normalised) @ np.linalg.inv(k)
+        homography = _pose_floor_homography(cv2.Rodrigues(rvec)[0], tvec, k)
         rows = {}
         for landmark_id, row, pixel in _landmark_readings(gray, settings, centres, shapes, from_centre, k, dist,
-                                                          homography / homography[2, 2], gamma):
+                                                          homography, gamma):
             if landmark_id in missing and landmark_id not in rows:
                 there = cv2.projectPoints(np.array([[*layout[landmark_id], 0.0]]), rvec, tvec, k, dist)[0].reshape(2)
                 if np.linalg.norm(pixel - there) <= reach:
@@ -642,7 +647,6 @@ def _searched_landmarks(gray: np.ndarray, settings: DetectorSettings, raw, layou
         if rows:
             return _with_landmarks(raw, _landmark_rows(gray, settings, centres, shapes, from_centre, rows))
     return raw
-
 
 
 def _landmark_readings(gray, settings, centres, shapes, from_centre, camera_matrix, distortion, homography,
