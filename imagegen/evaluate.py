@@ -113,6 +113,7 @@ class FrameResult:
     top_reflectance: np.ndarray = field(default_factory=lambda: np.zeros(0))
     special: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
     expected_mm: float = float("nan")  # the calibration's expected floor error (nan: 4 landmarks or refused)
+    bound_mm: float = float("nan")  # its 95 % upper bound (Calibration.error_bound_mm)
 
 
 def _score(detections, sample: cond.Sample):
@@ -183,7 +184,8 @@ def evaluate(sample: cond.Sample, intrinsics_given: bool | None = None, localise
                        float(np.sqrt(np.mean(plane_err ** 2))), found, pos, head, wrong, false,
                        t_found, t_pos, t_head, t_wrong, t_false, lost, sample.disc_radius_px,
                        sample.top_reflectance, sample.special,
-                       float(calib.expected_error_mm) if calib is not None else float("nan"))
+                       float(calib.expected_error_mm) if calib is not None else float("nan"),
+                       float(calib.error_bound_mm) if calib is not None else float("nan"))
 
 
 def summarise(results: list[FrameResult]) -> dict:
@@ -217,6 +219,9 @@ def summarise(results: list[FrameResult]) -> dict:
         else float("nan"),
         "calib_true_rms_checked_mm": float(np.median([r.true_floor_rms_mm for r in cal if np.isfinite(r.expected_mm)]))
         if len(e) else float("nan"),
+        # (calibrations whose true floor error exceeds their 95 % bound, of those that have one)
+        "calib_above_bound": int(sum(r.true_floor_rms_mm > r.bound_mm for r in cal if np.isfinite(r.bound_mm))),
+        "calib_with_bound": int(sum(np.isfinite(r.bound_mm) for r in cal)),
         "calib_true_max_mm": float(np.max([r.true_floor_max_mm for r in cal])) if cal else float("nan"),
         "found_true_calib_pct": 100.0 * tfound.mean() if len(tfound) else float("nan"),
         "pos_rms_true_calib_mm": float(np.sqrt(np.mean(tpos[tfound] ** 2))) if tfound.any() else float("nan"),

@@ -227,7 +227,8 @@ def independent_table(names: list[str], scenes: int, cache: str | None, first_se
     out = {}
     header = ("| condition | frames | robots found | wrong IDs | false det. | pos RMS / max (mm) | "
               "pos RMS / max, disc >= 30 px (mm) | heading RMS (deg) | calibrated | calib. error reported / true "
-              "(median mm) | calib. error expected / true, >= 5 landmarks (median mm) | found, true calib. | "
+              "(median mm) | calib. error expected / true, >= 5 landmarks (median mm) | true above 95 % bound | "
+              "found, true calib. | "
               "wrong IDs / false det., true calib. | pos RMS / max, true calib. (mm) | heading RMS, true calib. (deg) | "
               "marker found (motion/cable) | tracking lost |")
     rows = []
@@ -256,7 +257,8 @@ def independent_table(names: list[str], scenes: int, cache: str | None, first_se
                          f"{_fmt(s['pos_rms_big_mm'], 3)} / {_fmt(s['pos_max_big_mm'])} | {_fmt(s['heading_rms_deg'], 3)} | "
                          f"{s['calibrated']}/{s['frames']} | {_fmt(s['calib_reported_rms_mm'], 3)} / "
                          f"{_fmt(s['calib_true_rms_mm'], 3)} | {_fmt(s['calib_expected_rms_mm'], 3)} / "
-                         f"{_fmt(s['calib_true_rms_checked_mm'], 3)} | {s['found_true_calib_pct']:.1f} % | "
+                         f"{_fmt(s['calib_true_rms_checked_mm'], 3)} | {s['calib_above_bound']} of "
+                         f"{s['calib_with_bound']} | {s['found_true_calib_pct']:.1f} % | "
                          f"{s['wrong_ids_true_calib']} / {s['false_true_calib']} | "
                          f"{_fmt(s['pos_rms_true_calib_mm'], 3)} / {_fmt(s['pos_max_true_calib_mm'])} | "
                          f"{_fmt(s['heading_rms_true_calib_deg'], 3)} | "

@@ -214,16 +214,19 @@ def calibrate_floor(image: np.ndarray, layout: dict[int, tuple[float, float]],
                  for i, (x, y), (u, v), e in zip(ids, floor, lms.centres, errors_mm)]
     predicted_mm = leave_one_out_errors_mm(centres, floor)
     worst = int(np.argmax(errors_mm))
+    spreads = []
     if errors_mm[worst] > max_error_mm and len(ids) >= 6:
         # A projective fit can bend to a misplaced landmark and blame a good one; the culprit is
         # the one whose removal lets all the others agree best.
-        spreads = []
         for i in range(len(ids)):
             rest = np.arange(len(ids)) != i
-            h_rest, _ = cv2.findHomography(centres[rest], floor[rest], 0)
+            h_rest = cv2.findHomography(centres[rest], floor[rest], 0)[0] if _general_quad(floor[rest]) else None
+            if h_rest is None:
+                continue  # (the others do not determine a homography: this one is no culprit to test)
             res = np.linalg.norm(geometry.apply_homography(h_rest, centres[rest]) - floor[rest], axis=1)
             pred = np.linalg.norm(geometry.apply_homography(h_rest, centres[i:i + 1]) - floor[i:i + 1]) * 1e3
             spreads.append((float(np.sqrt(np.mean(res ** 2))), pred, i))
+    if spreads:
         spreads.sort()
         _, predicted, culprit = spreads[0]
         # Landmarks on one line leave a shift along that line undetermined: several removals
@@ -248,15 +251,24 @@ def calibrate_floor(image: np.ndarray, layout: dict[int, tuple[float, float]],
             f"({floor[worst, 0]:.3f}, {floor[worst, 1]:.3f}) m (threshold {max_error_mm:g} mm); measure its "
             "position again and fix the layout, or flatten the landmark"
             + ("" if given else "; a lens with visible distortion needs intrinsics (--intrinsics)"))
-    if not given and len(ids) >= 5 and np.sqrt(np.mean(predicted_mm ** 2)) > MAX_PREDICTED_MM_WITHOUT_INTRINSICS:
+    predictable = np.isfinite(predicted_mm)
+    predicted_rms = float(np.sqrt(np.mean(predicted_mm[predictable] ** 2))) if predictable.any() else math.nan
+    if not given and predicted_rms > MAX_PREDICTED_MM_WITHOUT_INTRINSICS:
         raise CalibrationError(
             f"without intrinsics the landmarks fit a distortion-free lens only to "
-            f"{np.sqrt(np.mean(predicted_mm ** 2)):.1f} mm RMS (each predicted from the others; limit "
+            f"{predicted_rms:.1f} mm RMS (each predicted from the others; limit "
             f"{MAX_PREDICTED_MM_WITHOUT_INTRINSICS:g} mm), so the lens distorts and positions inside the arena would "
             "be off by millimetres: calibrate the lens with `testbed calibrate-intrinsics` and give --intrinsics FILE")
-    loo = (f"; each landmark predicted from the others: RMS {np.sqrt(np.mean(predicted_mm ** 2)):.3f} mm, "
-           f"max {predicted_mm.max():.3f} mm" if len(ids) >= 5 else
-           "; 4 landmarks: the fit passes through all of them, its error is unchecked")
+    unpredictable = sorted(ids[i] for i in np.flatnonzero(~predictable))
+    if len(ids) < 5:
+        loo = "; 4 landmarks: the fit passes through all of them, its error is unchecked"
+    elif not predictable.any():
+        loo = "; no landmark can be predicted from the others (no four of them in general position)"
+    else:
+        loo = (f"; each landmark predicted from the others: RMS {predicted_rms:.3f} mm, "
+               f"max {predicted_mm[predictable].max():.3f} mm"
+               + (f" (not {unpredictable}: without one of them no four of the others are in general position)"
+                  if unpredictable else ""))
     note = (note + loo) if note else loo[2:]
     source = intrinsics_source if given else "estimated"
     if not given and focal_px is None:
@@ -447,21 +459,40 @@ MIN_LANDMARKS_FOR_PREDICTION = 3
 
 def _poses_of(raw, found: np.ndarray, layout: dict, camera_matrix: np.ndarray, distortion: np.ndarray) -> list:
     """The camera poses [(rvec, tvec)] that the landmarks ``found`` (rows of ``raw``, three or
-    more, IDs of ``layout``) give with known intrinsics: P3P's roots for three, SQPnP from four
-    on; only those that put every one of them back within half a disc radius of where it was found
-    (a wrong root does not)."""
+    more, IDs of ``layout``) give with known intrinsics: P3P's roots for three; from four on,
+    SQPnP's pose and P3P's roots from the three landmarks of the largest triangle, each refined
+    over all of them (three landmarks on one wall and one more fix the pose only up to two
+    mirror-image tilts, which put the fourth on its ray alike: SQPnP returns one of them, not
+    always the true one). Only those that put every landmark back within half a disc radius of
+    where it was found (a wrong root of three does not), without repeats."""
     obj = np.array([[*layout[int(i)], 0.0] for i in raw.ids[found]], np.float64)
     img = raw.centres[found].astype(np.float64)
-    if len(found) == 3:
-        n, rvecs, tvecs = cv2.solveP3P(obj, img, camera_matrix, distortion, flags=cv2.SOLVEPNP_P3P)
-        poses = list(zip(rvecs, tvecs))[:n]
-    else:
+    triple = np.arange(3)
+    if len(found) > 3:
+        from itertools import combinations
+
+        def area(t):
+            p, q, r = obj[list(t), :2]
+            return abs((q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0]))
+
+        triple = np.array(max(combinations(range(len(found)), 3), key=area))
+    n, rvecs, tvecs = cv2.solveP3P(obj[triple], img[triple], camera_matrix, distortion, flags=cv2.SOLVEPNP_P3P)
+    poses = list(zip(rvecs, tvecs))[:n]
+    if len(found) > 3:
         ok, rvec, tvec = cv2.solvePnP(obj, img, camera_matrix, distortion, flags=cv2.SOLVEPNP_SQPNP)
-        poses = [(rvec, tvec)] if ok else []
+        poses = ([(rvec, tvec)] if ok else []) + poses
+        poses = [cv2.solvePnPRefineLM(obj, img, camera_matrix, distortion, r.copy(), t.copy()) for r, t in poses]
     reach = 0.5 * np.median(geometry.shape_size(raw.shapes[found]))
-    return [(rvec, tvec) for rvec, tvec in poses
-            if np.max(np.linalg.norm(cv2.projectPoints(obj, rvec, tvec, camera_matrix, distortion)[0].reshape(-1, 2)
-                                     - img, axis=1)) <= reach]
+    kept = []
+    for rvec, tvec in poses:
+        back = cv2.projectPoints(obj, rvec, tvec, camera_matrix, distortion)[0].reshape(-1, 2)
+        if not np.max(np.linalg.norm(back - img, axis=1)) <= reach:
+            continue
+        if any(np.linalg.norm(np.asarray(tvec).ravel() - np.asarray(t).ravel()) < 1e-3
+               and np.linalg.norm(np.asarray(rvec).ravel() - np.asarray(r).ravel()) < 1e-3 for r, t in kept):
+            continue
+        kept.append((rvec, tvec))
+    return kept
 
 
 def _predicted_landmarks(gray: np.ndarray, settings: DetectorSettings, raw, layout: dict,
@@ -483,27 +514,10 @@ def _predicted_landmarks(gray: np.ndarray, settings: DetectorSettings, raw, layo
     if len(set(ids)) != len(ids) or not missing or len(ids) < MIN_LANDMARKS_FOR_PREDICTION \
             or not set(ids) <= set(layout):
         return raw
-    g = markers.LANDMARK_GEOMETRY
-    angles = np.linspace(0, 2 * np.pi, 24, endpoint=False)
-    h, w = gray.shape
     for rvec, tvec in _poses_of(raw, found, layout, camera_matrix, distortion):
-        rows = []
-        for i in missing:
-            x, y = layout[i]
-            ring = np.column_stack([x + g.black_outer * np.cos(angles), y + g.black_outer * np.sin(angles),
-                                    np.zeros(len(angles))])
-            px = cv2.projectPoints(np.vstack([[x, y, 0.0], ring]), rvec, tvec, camera_matrix, distortion)[0].reshape(-1, 2)
-            if not (np.isfinite(px).all() and (px.min(axis=0) > 2).all() and (px[:, 0].max() < w - 2)
-                    and (px[:, 1].max() < h - 2)):
-                continue
-            c, shape, ok = geometry.fit_ellipses(px[None, 1:, 0], px[None, 1:, 1], np.ones((1, len(angles))))
-            if ok[0]:
-                rows.append((i, px[0], c[0], shape[0]))
-        if not rows:
+        want, centres, shapes = _predicted_ellipses(layout, missing, rvec, tvec, camera_matrix, distortion, gray.shape)
+        if not len(want):
             continue
-        want = np.array([r[0] for r in rows])
-        centres = np.array([r[2] for r in rows])
-        shapes = np.array([r[3] for r in rows])
         # white-centre peaks of the predicted size within half a disc radius of each prediction
         radius = float(np.median(geometry.shape_size(shapes)))
         sized = DetectorSettings(**{**settings.__dict__, "radius_map": np.full((1, 1), radius)})
@@ -537,6 +551,32 @@ def _predicted_landmarks(gray: np.ndarray, settings: DetectorSettings, raw, layo
         if len(more.ids):
             return _with_landmarks(raw, more)
     return raw
+
+
+def _predicted_ellipses(layout: dict, ids, rvec, tvec, camera_matrix: np.ndarray, distortion: np.ndarray,
+                        image_shape: tuple) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where the camera pose (rvec, tvec) puts the black discs of the layout's landmarks ``ids``:
+    the IDs (K,) of those wholly inside the image (H, W), their ellipses' centres (K, 2) and
+    shapes (K, 3) px."""
+    g = markers.LANDMARK_GEOMETRY
+    angles = np.linspace(0, 2 * np.pi, 24, endpoint=False)
+    h, w = image_shape[:2]
+    rows = []
+    for i in sorted(ids):
+        x, y = layout[i]
+        ring = np.column_stack([x + g.black_outer * np.cos(angles), y + g.black_outer * np.sin(angles),
+                                np.zeros(len(angles))])
+        px = cv2.projectPoints(ring, rvec, tvec, camera_matrix, distortion)[0].reshape(-1, 2)
+        if not (np.isfinite(px).all() and (px.min(axis=0) > 2).all() and (px[:, 0].max() < w - 2)
+                and (px[:, 1].max() < h - 2)):
+            continue
+        c, shape, ok = geometry.fit_ellipses(px[None, :, 0], px[None, :, 1], np.ones((1, len(angles))))
+        if ok[0]:
+            rows.append((i, c[0], shape[0]))
+    if not rows:
+        return np.zeros(0, int), np.zeros((0, 2)), np.zeros((0, 3))
+    return (np.array([r[0] for r in rows], int), np.array([r[1] for r in rows], float),
+            np.array([r[2] for r in rows], float))
 
 
 #: The camera poses under which :func:`_searched_landmarks` reads the landmarks: distances (m)
@@ -601,13 +641,28 @@ def _searched_landmarks(gray: np.ndarray, settings: DetectorSettings, raw, layou
     """
     found = np.flatnonzero(raw.kind == LANDMARK)
     known = {int(i) for i in raw.ids[found]}
-    if len(known) >= 4 or not set(layout) - known:
-        return raw
-    centres, shapes, from_centre = _tolerant_candidates(gray, settings)
-    if not len(centres) or len(centres) > SEARCH_MAX_CANDIDATES:
+    if not set(layout) - known:
         return raw
     k = np.asarray(camera_matrix, float)
     dist = np.asarray(distortion, float)
+    candidates = None
+    if len(known) < 4:
+        candidates = _tolerant_candidates(gray, settings)
+        raw = _assumed_pose_landmarks(gray, settings, raw, layout, k, dist, gamma, candidates)
+    raw = _line_swept_landmarks(gray, settings, raw, layout, k, dist, gamma)
+    return _posed_landmarks(gray, settings, raw, layout, k, dist, gamma, candidates)
+
+
+def _assumed_pose_landmarks(gray: np.ndarray, settings: DetectorSettings, raw, layout: dict,
+                            k: np.ndarray, dist: np.ndarray, gamma: float, candidates: tuple):
+    """``raw`` plus the landmarks the tolerant ``candidates`` (centres, shapes, from_centre) read
+    as under every assumed camera pose, at one place (the first stage of
+    :func:`_searched_landmarks`); none from a frame of more than SEARCH_MAX_CANDIDATES."""
+    centres, shapes, from_centre = candidates
+    if not len(centres) or len(centres) > SEARCH_MAX_CANDIDATES:
+        return raw
+    found = np.flatnonzero(raw.kind == LANDMARK)
+    known = {int(i) for i in raw.ids[found]}
     readings: dict[int, list] = {}
     for distance in SEARCH_DISTANCES_M:
         for tilt in SEARCH_TILTS_DEG:
@@ -628,24 +683,159 @@ def _searched_landmarks(gray: np.ndarray, settings: DetectorSettings, raw, layou
             if sum(np.linalg.norm(q - p) <= SEARCH_SAME_PLACE_PX for q in others) == 1}
     if rows:
         raw = _with_landmarks(raw, _landmark_rows(gray, settings, centres, shapes, from_centre, rows))
+    return raw
+
+
+#: Step (deg) of the rotation about the line of landmarks found all on one line
+#: (:func:`_line_poses`): the far row of the default layout then moves 2-5 px a step at
+#: 640x480, within the edge fit's reach of a start.
+LINE_SWEEP_STEP_DEG = 0.5
+#: Largest tilt (deg) of the camera's optical axis from straight down among those poses.
+LINE_SWEEP_MAX_TILT_DEG = 45.0
+
+
+def _line_poses(raw, found: np.ndarray, layout: dict, camera_matrix: np.ndarray, distortion: np.ndarray) -> list:
+    """The camera poses [(world -> camera rotation (3, 3), translation (3,))] that landmarks
+    ``found`` (rows of ``raw``, three or more, IDs of ``layout``) all on one floor line give
+    with known intrinsics, every LINE_SWEEP_STEP_DEG of the rotation about that line that looks
+    down on the floor within LINE_SWEEP_MAX_TILT_DEG.
+
+    The landmarks' rays and their spacing along the line fix the line in the camera's frame
+    (the depths lam_i of the rays r_i with lam_i r_i = C + a_i v, a_i the landmarks' distances
+    along the line: a null vector of a 3 x 3 system, scaled so that |v| = 1); any rotation of
+    the floor about that line then puts them at the same pixels, and only the other landmarks
+    tell those poses apart."""
+    floor = np.array([layout[int(i)] for i in raw.ids[found]], float)
+    rays = cv2.undistortPoints(raw.centres[found].reshape(-1, 1, 2).astype(np.float64), camera_matrix,
+                               distortion).reshape(-1, 2)
+    rays = np.column_stack([rays, np.ones(len(rays))])
+    rays /= np.linalg.norm(rays, axis=1)[:, None]
+    ends = np.argsort(np.linalg.norm(floor - floor[0], axis=1))
+    first, last = ends[0], ends[-1]
+    w = floor[last] - floor[first]
+    span = float(np.linalg.norm(w))
+    if span < 1e-6:
+        return []
+    w = np.array([*(w / span), 0.0])
+    a = (floor - floor[first]) @ w[:2]
+    others = [i for i in range(len(found)) if i not in (first, last)]
+    # lam_i r_i - lam_first r_first = a_i v for every i: v eliminated with the last landmark
+    rows = []
+    for i in others:
+        for c in range(3):
+            row = np.zeros(len(found))
+            row[i] += a[last] * rays[i, c]
+            row[last] -= a[i] * rays[last, c]
+            row[first] += (a[i] - a[last]) * rays[first, c]
+            rows.append(row)
+    lam = np.linalg.svd(np.array(rows))[2][-1]
+    if lam[first] < 0:
+        lam = -lam
+    v = (lam[last] * rays[last] - lam[first] * rays[first]) / a[last]
+    scale = float(np.linalg.norm(v))
+    if not scale > 0 or (lam <= 0).any():
+        return []
+    lam, v = lam / scale, v / scale
+    centre = lam[first] * rays[first]  # the first landmark in the camera's frame
+    up = np.array([0.0, 0.0, 1.0])
+    perpendicular = np.cross(v, [1.0, 0.0, 0.0] if abs(v[0]) < 0.9 else [0.0, 1.0, 0.0])
+    perpendicular /= np.linalg.norm(perpendicular)
+    base = np.column_stack([v, perpendicular, np.cross(v, perpendicular)]) @ np.vstack([w, up, np.cross(w, up)])
+    origin = np.array([*floor[first], 0.0])
+    poses = []
+    for angle in np.radians(np.arange(0.0, 360.0, LINE_SWEEP_STEP_DEG)):
+        about = math.cos(angle) * np.eye(3) + math.sin(angle) * np.array(
+            [[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]]) + (1 - math.cos(angle)) * np.outer(w, w)
+        rotation = base @ about
+        translation = centre - rotation @ origin
+        optical_axis = rotation[2]  # the camera's z axis in the floor's frame
+        camera = -rotation.T @ translation
+        if camera[2] > 0 and -optical_axis[2] >= math.cos(math.radians(LINE_SWEEP_MAX_TILT_DEG)):
+            poses.append((rotation, translation))
+    return poses
+
+
+def _line_swept_landmarks(gray: np.ndarray, settings: DetectorSettings, raw, layout: dict,
+                          k: np.ndarray, dist: np.ndarray, gamma: float):
+    """``raw`` plus the layout's missing landmarks read where the poses that landmarks found all
+    on one line allow (:func:`_line_poses`), when three or more were found and no three off one
+    line: where each pose puts a missing landmark's disc, the compiled reading (without the
+    centre-dot test) starts, and a landmark is kept where it reads as that ID within half a disc
+    radius of the place predicted (its reading nearest that place). The pose the landmarks then
+    give (:func:`_posed_landmarks`) reads the rest."""
+    found = np.flatnonzero(raw.kind == LANDMARK)
+    ids = [int(i) for i in raw.ids[found]]
+    missing = set(layout) - set(ids)
+    if len(found) < 3 or not missing or len(set(ids)) != len(ids) or not set(ids) <= set(layout):
+        return raw
+    floor = np.array([layout[i] for i in ids], float)
+    size = max(np.max(np.linalg.norm(floor[:, None] - floor[None], axis=2)), 1e-9)
+    from itertools import combinations
+
+    if not all(_on_line(floor, *t, size) for t in combinations(range(len(ids)), 3)):
+        return raw
+    reach = 0.5 * float(np.median(geometry.shape_size(raw.shapes[found])))
+    best: dict[int, tuple] = {}
+    for rotation, translation in _line_poses(raw, found, layout, k, dist):
+        rvec = cv2.Rodrigues(rotation)[0]
+        want, at, ellipses = _predicted_ellipses(layout, missing, rvec, translation, k, dist, gray.shape)
+        if not len(want):
+            continue
+        homography = _pose_floor_homography(rotation, translation, k)
+        for landmark_id, row, pixel in _landmark_readings(gray, settings, at, ellipses, np.zeros(len(at), bool), k,
+                                                          dist, homography, gamma):
+            off = float(np.linalg.norm(pixel - at[row]))
+            if landmark_id == want[row] and off <= reach and off < best.get(landmark_id, (np.inf,))[0]:
+                best[landmark_id] = (off, at[row], ellipses[row])
+    if not best:
+        return raw
+    chosen = sorted(best)
+    centres = np.array([best[i][1] for i in chosen])
+    shapes = np.array([best[i][2] for i in chosen])
+    return _with_landmarks(raw, _landmark_rows(gray, settings, centres, shapes, np.zeros(len(chosen), bool),
+                                               {i: n for n, i in enumerate(chosen)}))
+
+
+def _posed_landmarks(gray: np.ndarray, settings: DetectorSettings, raw, layout: dict, camera_matrix: np.ndarray,
+                     distortion: np.ndarray, gamma: float, candidates: tuple | None = None):
+    """``raw`` plus the layout's missing landmarks that the compiled reading finds on the floor of
+    the camera pose the landmarks of ``raw`` give (three or more; :func:`_poses_of`), each kept
+    only within half a disc radius of where that pose puts it.
+
+    The reading is the localiser's, without the centre-dot test (as in :func:`_searched_landmarks`),
+    from the tolerant candidates (``candidates``: centres, shapes, from_centre; found here when
+    None). It runs however many landmarks were found: with four, three of them on one wall, the
+    homography is undetermined while the pose is not, and a fifth or sixth landmark is what
+    checks the fit (with four it passes through all of them).
+    """
     found = np.flatnonzero(raw.kind == LANDMARK)
     ids = [int(i) for i in raw.ids[found]]
     missing = set(layout) - set(ids)
     if len(found) < MIN_LANDMARKS_FOR_PREDICTION or not missing or len(set(ids)) != len(ids) \
             or not set(ids) <= set(layout):
         return raw
+    k, dist = camera_matrix, distortion
+    poses = _poses_of(raw, found, layout, k, dist)
+    if not poses:
+        return raw
+    centres, shapes, from_centre = candidates if candidates is not None else _tolerant_candidates(gray, settings)
     reach = 0.5 * float(np.median(geometry.shape_size(raw.shapes[found])))
-    for rvec, tvec in _poses_of(raw, found, layout, k, dist):
+    for rvec, tvec in poses:
         homography = _pose_floor_homography(cv2.Rodrigues(rvec)[0], tvec, k)
+        # (the predicted discs themselves start readings too: the tolerant candidates miss some
+        # landmarks that read from where the pose puts them)
+        _, at, ellipses = _predicted_ellipses(layout, missing, rvec, tvec, k, dist, gray.shape)
+        c = np.concatenate([centres, at])
+        sh = np.concatenate([shapes, ellipses])
+        fc = np.concatenate([from_centre, np.zeros(len(at), bool)])
         rows = {}
-        for landmark_id, row, pixel in _landmark_readings(gray, settings, centres, shapes, from_centre, k, dist,
-                                                          homography, gamma):
+        for landmark_id, row, pixel in _landmark_readings(gray, settings, c, sh, fc, k, dist, homography, gamma):
             if landmark_id in missing and landmark_id not in rows:
                 there = cv2.projectPoints(np.array([[*layout[landmark_id], 0.0]]), rvec, tvec, k, dist)[0].reshape(2)
                 if np.linalg.norm(pixel - there) <= reach:
                     rows[landmark_id] = row
         if rows:
-            return _with_landmarks(raw, _landmark_rows(gray, settings, centres, shapes, from_centre, rows))
+            return _with_landmarks(raw, _landmark_rows(gray, settings, c, sh, fc, rows))
     return raw
 
 
@@ -710,7 +900,10 @@ def _with_landmarks(raw, more):
 
 def leave_one_out_errors_mm(centres: np.ndarray, floor: np.ndarray) -> np.ndarray:
     """(N,) mm: each landmark's distance from where the least-squares homography of the others
-    puts it (centres (N, 2) undistorted px, floor (N, 2) m); empty below 5 landmarks.
+    puts it (centres (N, 2) undistorted px, floor (N, 2) m); empty below 5 landmarks. NaN for a
+    landmark without which no four of the others are in general position
+    (:func:`_general_quad`): they do not determine a homography (of five landmarks in the
+    default layout's two rows of three, either of the two in the shorter row).
 
     Unlike the residuals of a fit through all of them (zero with 4 landmarks, and shrunk by
     the fit with a few more), this is what the calibration's error is at a point it was not
@@ -722,12 +915,35 @@ def leave_one_out_errors_mm(centres: np.ndarray, floor: np.ndarray) -> np.ndarra
     out = np.empty(n)
     for i in range(n):
         rest = np.arange(n) != i
-        h_rest, _ = cv2.findHomography(centres[rest], floor[rest], 0)
+        h_rest = None
+        if _general_quad(floor[rest]) is not None:
+            h_rest, _ = cv2.findHomography(centres[rest], floor[rest], 0)
         if h_rest is None:
-            out[i] = np.inf
+            out[i] = np.nan
             continue
         out[i] = np.linalg.norm(geometry.apply_homography(h_rest, centres[i:i + 1]) - floor[i:i + 1]) * 1e3
     return out
+
+
+def _general_quad(floor: np.ndarray) -> tuple | None:
+    """Four rows of ``floor`` (N, 2) m no three of which are on one line (a triangle's height
+    over its longest side under MIN_TRIANGLE_HEIGHT of the points' extent), or None."""
+    from itertools import combinations
+
+    size = max(np.max(np.linalg.norm(floor[:, None] - floor[None], axis=2)), 1e-9) if len(floor) else 1e-9
+    for quad in combinations(range(len(floor)), 4):
+        if not any(_on_line(floor, *t, size) for t in combinations(quad, 3)):
+            return quad
+    return None
+
+
+def _on_line(floor: np.ndarray, a: int, b: int, c: int, size: float) -> bool:
+    """Whether points a, b, c of ``floor`` (N, 2) are nearly on one line: the height of their
+    triangle over its longest side under MIN_TRIANGLE_HEIGHT of ``size``."""
+    p, q, r = floor[a], floor[b], floor[c]
+    area2 = abs((q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0]))
+    longest = max(np.hypot(*(q - p)), np.hypot(*(r - p)), np.hypot(*(r - q)), 1e-12)
+    return area2 / longest < MIN_TRIANGLE_HEIGHT * size
 
 
 def _check_general_position(ids: list[int], floor: np.ndarray, layout: dict) -> None:
@@ -742,17 +958,12 @@ def _check_general_position(ids: list[int], floor: np.ndarray, layout: dict) -> 
     size = max(np.max(np.linalg.norm(floor[:, None] - floor[None], axis=2)), 1e-9)
 
     def on_line(a, b, c):
-        # height of the triangle over its longest side, relative to the layout's size
-        p, q, r = floor[a], floor[b], floor[c]
-        area2 = abs((q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0]))
-        longest = max(np.hypot(*(q - p)), np.hypot(*(r - p)), np.hypot(*(r - q)), 1e-12)
-        return area2 / longest < MIN_TRIANGLE_HEIGHT * size
+        return _on_line(floor, a, b, c, size)
 
     from itertools import combinations
 
-    for quad in combinations(range(n), 4):
-        if not any(on_line(*t) for t in combinations(quad, 3)):
-            return
+    if _general_quad(floor) is not None:
+        return
     # the largest group on one line
     best = ()
     for a, b in combinations(range(n), 2):

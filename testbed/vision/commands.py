@@ -262,8 +262,11 @@ def _calibrate(args) -> int:
     print(f"RMS error {calib.rms_error_mm:.3f} mm over all {len(calib.landmarks)} landmarks "
           f"(threshold {calib.max_error_mm:g} mm); intrinsics: {_intrinsics_text(args, calib, snapshot_camera)}")
     if math.isfinite(calib.expected_error_mm):
+        n = len(calib.landmarks)
         print(f"expected floor error away from the landmarks about {calib.expected_error_mm:.3f} mm RMS (the "
-              f"RMS error scaled for the 8 parameters the fit took from {len(calib.landmarks)} landmarks)")
+              f"RMS error scaled for the 8 parameters the fit took from {n} landmarks), at most "
+              f"{calib.error_bound_mm:.3f} mm at 95 % confidence ({2 * n - 8} degrees of freedom"
+              + ("; more landmarks narrow it" if n < 8 else "") + ")")
     if calib.note:
         print(f"note: {calib.note}")
     if len(calib.landmarks) == 4:

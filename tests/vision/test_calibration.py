@@ -283,3 +283,88 @@ def test_the_marker_plane_spread_of_an_estimated_focal_length_grows_with_a_mispl
     bent, _ = cv2.findHomography(pixels, floor, 0)
     moved = calibrate.marker_plane_spread_mm(pixels, floor, bent, (639.5, 359.5), 0.053)
     assert moved > 20 * max(exact, 1e-4) and moved > 0.05
+
+
+def _without_centre_dots(image, model, landmark_ids):
+    """The frame with the centre dots of ``landmark_ids`` painted over in their white centre's
+    grey: the dot test fails for them as under blur, while their codes still read."""
+    from testbed.vision import markers
+
+    image = image.copy()
+    for lid in landmark_ids:
+        x, y = LAYOUT6[lid]
+        u, v = model.project(np.array([[x, y, 0.0]]))[0]
+        edge = model.project(np.array([[x + markers.LANDMARK_GEOMETRY.dot, y, 0.0]]))[0]
+        r = int(np.ceil(np.hypot(*(edge - (u, v))))) + 1
+        white = int(np.percentile(image[int(v) - 3:int(v) + 4, int(u) - 3:int(u) + 4], 95))
+        cv2.circle(image, (int(round(u)), int(round(v))), r, white, -1)
+    return image
+
+
+def test_a_wall_of_three_and_one_more_give_the_pose_that_finds_the_rest(landmark_frame, bench_camera, monkeypatch):
+    # only 2, 3, 5 (one wall) and 4 pass the dot test: no homography, but with the intrinsics a
+    # camera pose (two mirror-image tilts, from P3P of the widest three) that says where 0 and 1
+    # are, and the reading without the dot test there finds them
+    model = bench_camera.model
+    image = _without_centre_dots(landmark_frame, model, (0, 1))
+    monkeypatch.setattr(calibrate, "_posed_landmarks", lambda gray, settings, raw, *a, **k: raw)
+    with pytest.raises(CalibrationError, match=r"landmarks \[2, 3, 5\] lie nearly on one line"):
+        _fit(image, LAYOUT6, model)
+    monkeypatch.undo()
+    calib = _fit(image, LAYOUT6, model)
+    assert sorted(lm.landmark_id for lm in calib.landmarks) == [0, 1, 2, 3, 4, 5]
+    assert calib.rms_error_mm < 0.2
+    assert np.allclose(calib.camera_centre(), model.centre, atol=3e-3)
+
+
+def test_the_poses_of_a_wall_of_three_and_one_more_hold_the_true_one(landmark_frame, bench_camera):
+    from testbed.vision import detector
+    from testbed.vision.localiser import detect_markers
+
+    model = bench_camera.model
+    gray = detector.to_gray(_without_centre_dots(landmark_frame, model, (0, 1)))
+    raw = detect_markers(gray, detector.for_light(detector.DetectorSettings(), detector.white_level(gray)))
+    found = np.flatnonzero(raw.kind == detector.LANDMARK)
+    assert sorted(raw.ids[found].tolist()) == [2, 3, 4, 5]
+    poses = calibrate._poses_of(raw, found, LAYOUT6, model.camera_matrix, model.distortion)
+    centres = [(-cv2.Rodrigues(r)[0].T @ np.asarray(t).reshape(3)) for r, t in poses]
+    # every pose puts the four back where they were found; one of them is the camera's
+    assert min(np.linalg.norm(c - model.centre) for c in centres) < 5e-3
+    assert len(poses) >= 2
+
+
+def test_leave_one_out_skips_a_landmark_the_others_cannot_predict():
+    # five of the two rows of three: without 0 or 1 (the short row) the rest are a row of three
+    # and one more, which fix no homography; before, their "predictions" were 1e5 mm and more
+    five = {i: LAYOUT6[i] for i in (0, 1, 2, 3, 5)}
+    pixels, floor, _ = _pinhole_view(1000.0, 15.0, five)
+    loo = calibrate.leave_one_out_errors_mm(pixels, floor)
+    assert np.isnan(loo[:2]).all()
+    assert np.isfinite(loo[2:]).all() and loo[2:].max() < 1e-3
+    six = calibrate.leave_one_out_errors_mm(*_pinhole_view(1000.0, 15.0, LAYOUT6)[:2])
+    assert np.isfinite(six).all() and six.max() < 1e-3
+
+
+def test_a_five_landmark_note_names_the_landmarks_it_cannot_predict(landmark_frame, bench_camera):
+    image = landmark_frame.copy()
+    u, v = bench_camera.model.project(np.array([[*LAYOUT6[4], 0.0]]))[0]
+    cv2.circle(image, (int(u), int(v)), 45, 150, -1)
+    calib = _fit(image, LAYOUT6, bench_camera.model)
+    assert sorted(lm.landmark_id for lm in calib.landmarks) == [0, 1, 2, 3, 5]
+    assert "not [0, 1]: without one of them" in calib.note
+    rms = float(calib.note.split("from the others: RMS ")[1].split(" mm")[0])
+    assert rms < 0.5
+
+
+def test_the_error_bound_is_the_chi_square_bound_of_the_expected_error(landmark_frame, bench_camera):
+    from testbed.vision.calibration import chi_square_quantile
+
+    # dof 2: 1 - exp(-x / 2) = p in closed form; dof 4 and 8: the tables' 5 % points
+    assert chi_square_quantile(0.05, 2) == pytest.approx(-2.0 * np.log(0.95), rel=1e-9)
+    assert chi_square_quantile(0.05, 4) == pytest.approx(0.7107, abs=1e-4)
+    assert chi_square_quantile(0.95, 8) == pytest.approx(15.507, abs=1e-3)
+    with pytest.raises(ValueError):
+        chi_square_quantile(0.05, 3)
+    calib = _fit(landmark_frame, LAYOUT6, bench_camera.model)
+    assert calib.error_bound_mm == pytest.approx(calib.expected_error_mm * np.sqrt(4 / 0.71072), rel=1e-4)
+    assert calib.to_dict()["error_bound_95_mm"] == pytest.approx(calib.error_bound_mm)

@@ -375,3 +375,47 @@ def test_a_frame_of_noise_is_refused_without_the_search_under_assumed_poses(blur
     # (a frame under the limit is read under every assumed pose)
     assert len(searched) >= len(calibrate.SEARCH_DISTANCES_M) * (
         1 + (len(calibrate.SEARCH_TILTS_DEG) - 1) * calibrate.SEARCH_TILT_DIRECTIONS)
+
+
+def test_line_poses_turn_the_floor_about_the_landmarks_line_and_hold_the_true_pose():
+    # a pinhole camera 1.6 m up, tilted 15 deg; three landmarks on the far wall
+    from types import SimpleNamespace
+
+    k = np.array([[560.0, 0.0, 319.5], [0.0, 560.0, 239.5], [0.0, 0.0, 1.0]])
+    a = np.radians(15.0)
+    rotation = np.array([[1, 0, 0], [0, -np.cos(a), -np.sin(a)], [0, np.sin(a), -np.cos(a)]])
+    centre = np.array([0.05, -1.6 * np.sin(a), 1.6 * np.cos(a)])
+    layout = {0: (0.45, 0.45), 4: (0.0, 0.45), 1: (-0.45, 0.45), 2: (-0.45, -0.45)}
+    ids = np.array([0, 4, 1])
+    points = np.array([[*layout[i], 0.0] for i in ids])
+    cam = (points - centre) @ rotation.T
+    pixels = cam[:, :2] / cam[:, 2:] * 560.0 + k[:2, 2]
+    raw = SimpleNamespace(ids=ids, centres=pixels)
+    poses = calibrate._line_poses(raw, np.arange(3), layout, k, np.zeros(5))
+    assert len(poses) > 100  # (a sweep, not one pose)
+    for r, t in poses:
+        back = (points @ r.T + t)
+        assert np.abs(back[:, :2] / back[:, 2:] * 560.0 + k[:2, 2] - pixels).max() < 1e-6
+        assert (-r.T @ t)[2] > 0  # the camera above the floor
+    # the true pose is within half a step of one of them
+    turn = [np.degrees(np.arccos(np.clip((np.trace(r @ rotation.T) - 1) / 2, -1, 1))) for r, _ in poses]
+    assert min(turn) <= 0.5 * calibrate.LINE_SWEEP_STEP_DEG + 1e-6
+
+
+def test_landmarks_found_on_one_line_find_the_rest_by_the_rotation_about_it(monkeypatch):
+    # a hard 640x480 frame: the searches find only the near wall's three landmarks, 0, 4 and 1,
+    # which leave the camera's rotation about their line open; swept through it, the far wall's
+    # landmarks read where one of the rotations puts them
+    s = conditions.draw("vga-hard", 9)
+    args = (s.image, s.layout, s.camera_matrix, s.distortion)
+    monkeypatch.setattr(calibrate, "_line_swept_landmarks", lambda gray, settings, raw, *a: raw)
+    with pytest.raises(CalibrationError, match=r"found landmark\(s\) \[0, 1, 4\], need at least 4"):
+        calibrate_floor(*args, marker_height=conditions.MARKER_HEIGHT, gamma=2.2)
+    monkeypatch.undo()
+    calib = calibrate_floor(*args, marker_height=conditions.MARKER_HEIGHT, gamma=2.2)
+    assert sorted(lm.landmark_id for lm in calib.landmarks) == [0, 1, 2, 3, 4, 5]
+    true_error = evaluate.calibration_true_error_mm(calib, s, 0.0)
+    assert np.sqrt(np.mean(true_error ** 2)) < 0.5 and true_error.max() < 1.0
+    assert calib.error_bound_mm > np.sqrt(np.mean(true_error ** 2))
+    found, pos, _, wrong, false = evaluate._score(Localiser(calib, tracking=False).locate(s.image), s)
+    assert wrong == 0 and false == 0 and found.all() and np.nanmax(pos[found]) < 1.5
