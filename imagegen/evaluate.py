@@ -112,7 +112,7 @@ class FrameResult:
     disc_radius_px: np.ndarray = field(default_factory=lambda: np.zeros(0))
     top_reflectance: np.ndarray = field(default_factory=lambda: np.zeros(0))
     special: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
-    expected_mm: float = float("nan")  # the calibration's expected floor error (nan: 4 landmarks or refused)
+    expected_mm: float = float("nan")  # the calibration's expected floor error (nan: unchecked or refused)
     bound_mm: float = float("nan")  # its 95 % upper bound (Calibration.error_bound_mm)
 
 
@@ -214,7 +214,7 @@ def summarise(results: list[FrameResult]) -> dict:
         "calibrated": len(cal),
         "calib_reported_rms_mm": float(np.median([r.reported_rms_mm for r in cal])) if cal else float("nan"),
         "calib_true_rms_mm": float(np.median([r.true_floor_rms_mm for r in cal])) if cal else float("nan"),
-        # (over the calibrations with 5 or more landmarks, which have an expected error)
+        # (over the checked calibrations, which have an expected error: Calibration.unchecked_landmarks)
         "calib_expected_rms_mm": float(np.median(e)) if len(e := [r.expected_mm for r in cal if np.isfinite(r.expected_mm)])
         else float("nan"),
         "calib_true_rms_checked_mm": float(np.median([r.true_floor_rms_mm for r in cal if np.isfinite(r.expected_mm)]))

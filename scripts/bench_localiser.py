@@ -35,7 +35,8 @@ calibrated with ``calibrate_floor`` and localised; the table gives per condition
 found, wrong IDs, false detections (over both the full search and a tracking pass of the same
 frame), position RMS / max (all, and where the black disc is >= 30 px across), heading RMS,
 calibrations made and their reported (and expected, Calibration.expected_error_mm) against
-their true floor error, the robots found with the true calibration (with its wrong IDs, false
+their true floor error, how many calibrations' true error is above their 95 % bound
+(Calibration.error_bound_mm), the robots found with the true calibration (with its wrong IDs, false
 detections, position and heading errors), and for the motion-blur and
 cable conditions the share of frames whose special marker was found. A second table gives the
 same figures with the scene's robot IDs given to the localiser (``Localiser(robot_ids=...)``, as
@@ -227,7 +228,7 @@ def independent_table(names: list[str], scenes: int, cache: str | None, first_se
     out = {}
     header = ("| condition | frames | robots found | wrong IDs | false det. | pos RMS / max (mm) | "
               "pos RMS / max, disc >= 30 px (mm) | heading RMS (deg) | calibrated | calib. error reported / true "
-              "(median mm) | calib. error expected / true, >= 5 landmarks (median mm) | true above 95 % bound | "
+              "(median mm) | calib. error expected / true, checked calib. (median mm) | true above 95 % bound | "
               "found, true calib. | "
               "wrong IDs / false det., true calib. | pos RMS / max, true calib. (mm) | heading RMS, true calib. (deg) | "
               "marker found (motion/cable) | tracking lost |")

@@ -34,7 +34,7 @@ import numpy as np
 
 from testbed.errors import ConfigurationError
 from testbed.vision import detector, geometry, markers
-from testbed.vision.calibration import Calibration, CalibrationError, LandmarkResidual
+from testbed.vision.calibration import MIN_TRIANGLE_HEIGHT, Calibration, CalibrationError, LandmarkResidual
 from testbed.vision.detector import LANDMARK, DetectorSettings
 from testbed.vision.localiser import detect_markers
 
@@ -45,9 +45,6 @@ MIN_SPREAD_RATIO = 0.1
 #: Least camera tilt (deg) from the floor normal at which the focal length is estimated from
 #: the floor homography; a camera closer to straight down must be given its intrinsics.
 MIN_TILT_FOR_FOCAL_DEG = 2.5
-#: Least height of a triangle of landmarks over its longest side, relative to the layout's
-#: size, for the three to count as off one line.
-MIN_TRIANGLE_HEIGHT = 0.05
 #: Without intrinsics (no distortion model), the largest RMS error (mm) of landmarks predicted
 #: from the others that is accepted: more means the lens distorts.
 MAX_PREDICTED_MM_WITHOUT_INTRINSICS = 0.5
@@ -220,7 +217,9 @@ def calibrate_floor(image: np.ndarray, layout: dict[int, tuple[float, float]],
         # the one whose removal lets all the others agree best.
         for i in range(len(ids)):
             rest = np.arange(len(ids)) != i
-            h_rest = cv2.findHomography(centres[rest], floor[rest], 0)[0] if _general_quad(floor[rest]) else None
+            h_rest = None
+            if geometry.general_quad(floor[rest], MIN_TRIANGLE_HEIGHT) is not None:
+                h_rest = cv2.findHomography(centres[rest], floor[rest], 0)[0]
             if h_rest is None:
                 continue  # (the others do not determine a homography: this one is no culprit to test)
             res = np.linalg.norm(geometry.apply_homography(h_rest, centres[rest]) - floor[rest], axis=1)
@@ -772,7 +771,8 @@ def _line_swept_landmarks(gray: np.ndarray, settings: DetectorSettings, raw, lay
     size = max(np.max(np.linalg.norm(floor[:, None] - floor[None], axis=2)), 1e-9)
     from itertools import combinations
 
-    if not all(_on_line(floor, *t, size) for t in combinations(range(len(ids)), 3)):
+    if not all(geometry.on_line(floor, *t, MIN_TRIANGLE_HEIGHT * size)
+               for t in combinations(range(len(ids)), 3)):
         return raw
     reach = 0.5 * float(np.median(geometry.shape_size(raw.shapes[found])))
     best: dict[int, tuple] = {}
@@ -902,7 +902,7 @@ def leave_one_out_errors_mm(centres: np.ndarray, floor: np.ndarray) -> np.ndarra
     """(N,) mm: each landmark's distance from where the least-squares homography of the others
     puts it (centres (N, 2) undistorted px, floor (N, 2) m); empty below 5 landmarks. NaN for a
     landmark without which no four of the others are in general position
-    (:func:`_general_quad`): they do not determine a homography (of five landmarks in the
+    (:func:`geometry.general_quad`): they do not determine a homography (of five landmarks in the
     default layout's two rows of three, either of the two in the shorter row).
 
     Unlike the residuals of a fit through all of them (zero with 4 landmarks, and shrunk by
@@ -916,34 +916,13 @@ def leave_one_out_errors_mm(centres: np.ndarray, floor: np.ndarray) -> np.ndarra
     for i in range(n):
         rest = np.arange(n) != i
         h_rest = None
-        if _general_quad(floor[rest]) is not None:
+        if geometry.general_quad(floor[rest], MIN_TRIANGLE_HEIGHT) is not None:
             h_rest, _ = cv2.findHomography(centres[rest], floor[rest], 0)
         if h_rest is None:
             out[i] = np.nan
             continue
         out[i] = np.linalg.norm(geometry.apply_homography(h_rest, centres[i:i + 1]) - floor[i:i + 1]) * 1e3
     return out
-
-
-def _general_quad(floor: np.ndarray) -> tuple | None:
-    """Four rows of ``floor`` (N, 2) m no three of which are on one line (a triangle's height
-    over its longest side under MIN_TRIANGLE_HEIGHT of the points' extent), or None."""
-    from itertools import combinations
-
-    size = max(np.max(np.linalg.norm(floor[:, None] - floor[None], axis=2)), 1e-9) if len(floor) else 1e-9
-    for quad in combinations(range(len(floor)), 4):
-        if not any(_on_line(floor, *t, size) for t in combinations(quad, 3)):
-            return quad
-    return None
-
-
-def _on_line(floor: np.ndarray, a: int, b: int, c: int, size: float) -> bool:
-    """Whether points a, b, c of ``floor`` (N, 2) are nearly on one line: the height of their
-    triangle over its longest side under MIN_TRIANGLE_HEIGHT of ``size``."""
-    p, q, r = floor[a], floor[b], floor[c]
-    area2 = abs((q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0]))
-    longest = max(np.hypot(*(q - p)), np.hypot(*(r - p)), np.hypot(*(r - q)), 1e-12)
-    return area2 / longest < MIN_TRIANGLE_HEIGHT * size
 
 
 def _check_general_position(ids: list[int], floor: np.ndarray, layout: dict) -> None:
@@ -958,11 +937,11 @@ def _check_general_position(ids: list[int], floor: np.ndarray, layout: dict) -> 
     size = max(np.max(np.linalg.norm(floor[:, None] - floor[None], axis=2)), 1e-9)
 
     def on_line(a, b, c):
-        return _on_line(floor, a, b, c, size)
+        return geometry.on_line(floor, a, b, c, MIN_TRIANGLE_HEIGHT * size)
 
     from itertools import combinations
 
-    if _general_quad(floor) is not None:
+    if geometry.general_quad(floor, MIN_TRIANGLE_HEIGHT) is not None:
         return
     # the largest group on one line
     best = ()

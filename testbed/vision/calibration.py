@@ -43,6 +43,11 @@ class CalibrationError(TestbedError):
     """A calibration could not be made or read; the message says what to fix."""
 
 
+#: Least height of a triangle of landmarks over its longest side, relative to the layout's
+#: size, for the three to count as off one line.
+MIN_TRIANGLE_HEIGHT = 0.05
+
+
 @dataclass
 class LandmarkResidual:
     """One landmark used by the floor calibration (arena m, image px, error mm)."""
@@ -111,15 +116,37 @@ class Calibration:
         return float(np.sqrt(np.mean(np.square(errors)))) if errors else float("nan")
 
     @property
+    def unchecked_landmarks(self) -> list[int]:
+        """IDs of the landmarks (inliers) without which no four of the others are in general
+        position (:func:`geometry.general_quad`): the fit follows them wherever they are, so
+        their errors do not show in the residuals (all of them with 4 landmarks; of 5 in the
+        default layout's two rows of three, the two of the shorter row)."""
+        used = [lm for lm in self.landmarks if lm.inlier]
+        if len(used) <= 4:
+            return [lm.landmark_id for lm in used]
+        floor = np.array([(lm.x, lm.y) for lm in used])
+        keep = np.ones(len(used), bool)
+        out = []
+        for i, lm in enumerate(used):
+            keep[i] = False
+            if geometry.general_quad(floor[keep], MIN_TRIANGLE_HEIGHT) is None:
+                out.append(lm.landmark_id)
+            keep[i] = True
+        return out
+
+    @property
     def expected_error_mm(self) -> float:
         """The floor error to expect away from the landmarks (mm): the landmarks' RMS residual
         scaled by sqrt(2n / (2n - 8)) for the homography's 8 parameters, which take 8 of the 2n
         residual coordinates of n landmarks (the residuals of 6 landmarks show only 58 % of the
-        error of their centres, of 5 only 45 %); nan with 4 landmarks or fewer, where the fit
-        passes through all of them and its error is unchecked."""
+        error of their centres, of 5 only 45 %); nan where the error is unchecked: with 4
+        landmarks or fewer, where the fit passes through all of them, and where some landmark's
+        error does not show in the residuals (:attr:`unchecked_landmarks`; on the independent
+        frames a 640x480 calibration from such five, under blur, reported 0.04 mm and was
+        1.2 mm off: one of those two landmarks was read a pixel off)."""
         errors = [lm.error_mm for lm in self.landmarks if lm.inlier]
         n = len(errors)
-        if n <= 4:
+        if n <= 4 or self.unchecked_landmarks:
             return float("nan")
         return float(np.sqrt(np.mean(np.square(errors)) * (2 * n) / (2 * n - 8)))
 
@@ -132,7 +159,7 @@ class Calibration:
         quantile). Over 261 calibrations of the independent frames (14 conditions, 5 or 6
         landmarks) the true floor error was above it in 4.6 %. NaN with 4 landmarks or fewer."""
         n = sum(1 for lm in self.landmarks if lm.inlier)
-        if n <= 4:
+        if n <= 4 or self.unchecked_landmarks:
             return float("nan")
         dof = 2 * n - 8
         return self.expected_error_mm * math.sqrt(dof / chi_square_quantile(0.05, dof))

@@ -272,6 +272,10 @@ def _calibrate(args) -> int:
     if len(calib.landmarks) == 4:
         print("note: with exactly 4 landmarks the homography fits them exactly, so these errors do not "
               "check it; place 5 or more landmarks for a checked calibration")
+    elif calib.unchecked_landmarks:
+        print(f"note: without one of landmarks {calib.unchecked_landmarks} no four of the others are in general "
+              "position, so the fit follows them wherever they are and their errors do not show: the calibration "
+              "is unchecked there; bring another landmark into view, off the lines of the others")
     centre = calib.camera_centre()
     print(f"camera centre ({centre[0]:.3f}, {centre[1]:.3f}, {centre[2]:.3f}) m; marker plane "
           f"{calib.marker_height:.3f} m above the floor; camera gamma {calib.gamma:g}"

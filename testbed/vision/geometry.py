@@ -366,3 +366,28 @@ def fit_concentric_circles_joined(pts: np.ndarray, w: np.ndarray, n_out: int, g:
     dist[:, n_out:] -= radii[:, 1:2] + beta[:, 1:2] * gc[:, n_out:]
     rms = np.sqrt((dist * dist * w).sum(axis=1) / np.maximum(w.sum(axis=1), 1e-12))
     return centre + ref, radii, rms
+
+
+def on_line(points: np.ndarray, a: int, b: int, c: int, least_height: float) -> bool:
+    """Whether points a, b, c of ``points`` (N, 2) are nearly on one line: their triangle's
+    height over its longest side is under ``least_height`` (in the points' units)."""
+    p, q, r = points[a], points[b], points[c]
+    area2 = abs((q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0]))
+    longest = max(np.hypot(*(q - p)), np.hypot(*(r - p)), np.hypot(*(r - q)), 1e-12)
+    return area2 / longest < least_height
+
+
+def general_quad(points: np.ndarray, least_height_fraction: float) -> tuple | None:
+    """Four rows of ``points`` (N, 2) no three of which are nearly on one line (:func:`on_line`,
+    with ``least_height_fraction`` of the points' extent), or None: four such points, and only
+    they, determine a homography."""
+    from itertools import combinations
+
+    points = np.asarray(points, float)
+    if len(points) < 4:
+        return None
+    size = max(float(np.max(np.linalg.norm(points[:, None] - points[None], axis=2))), 1e-9)
+    for quad in combinations(range(len(points)), 4):
+        if not any(on_line(points, *t, least_height_fraction * size) for t in combinations(quad, 3)):
+            return quad
+    return None

@@ -354,6 +354,11 @@ def test_a_five_landmark_note_names_the_landmarks_it_cannot_predict(landmark_fra
     assert "not [0, 1]: without one of them" in calib.note
     rms = float(calib.note.split("from the others: RMS ")[1].split(" mm")[0])
     assert rms < 0.5
+    # the fit follows 0 and 1 wherever they are: no expected error, and no bound, is claimed
+    assert sorted(calib.unchecked_landmarks) == [0, 1]
+    assert np.isnan(calib.expected_error_mm) and np.isnan(calib.error_bound_mm)
+    full = _fit(landmark_frame, LAYOUT6, bench_camera.model)
+    assert full.unchecked_landmarks == [] and np.isfinite(full.expected_error_mm)
 
 
 def test_the_error_bound_is_the_chi_square_bound_of_the_expected_error(landmark_frame, bench_camera):

@@ -3,6 +3,7 @@ import os
 
 import cv2
 import numpy as np
+import pytest
 
 from testbed.cli import main
 from testbed.vision import benchset
@@ -25,6 +26,32 @@ def test_calibrate_synthetic_then_locate_json(tmp_path, capsys):
     assert abs(robots[4]["x"] - 0.1) < 1e-3 and abs(robots[4]["y"] + 0.2) < 1e-3
     assert main(["locate", str(image), "--calib", str(out)]) == 0
     assert "2 robot(s)" in capsys.readouterr().out
+
+
+ROWS_OF_THREE = [[0, 0.45, 0.45], [1, -0.45, 0.45], [2, -0.45, -0.45], [3, 0.45, -0.45], [4, 0.0, 0.45],
+                 [5, 0.0, -0.45]]
+
+
+def test_calibrate_prints_the_expected_error_bound_or_says_it_is_unchecked(tmp_path, capsys):
+    out = tmp_path / "six.json"
+    assert main(["calibrate", "--synthetic", "--set", "tilt_deg=12", "--set", "height_above_floor=1.6",
+                 "--set", "landmarks=" + json.dumps(ROWS_OF_THREE),
+                 "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    stored = json.loads(out.read_text())
+    # six landmarks: an expected error, and its 95 % bound with 4 degrees of freedom
+    assert stored["error_bound_95_mm"] == pytest.approx(stored["expected_error_mm"] * np.sqrt(4 / 0.71072), rel=1e-4)
+    assert f"at most {stored['error_bound_95_mm']:.3f} mm at 95 % confidence (4 degrees of freedom" in text
+    # five: the fit follows the shorter row's two wherever they are, and says so
+    five = [lm for lm in ROWS_OF_THREE if lm[0] != 4]
+    assert main(["calibrate", "--synthetic", "--set", "tilt_deg=12", "--set", "height_above_floor=1.6",
+                 "--set", "landmarks=" + json.dumps(five),
+                 "--out", str(tmp_path / "five.json")]) == 0
+    text = capsys.readouterr().out
+    stored = json.loads((tmp_path / "five.json").read_text())
+    assert stored["expected_error_mm"] is None and stored["error_bound_95_mm"] is None
+    assert "without one of landmarks [0, 1] no four of the others are in general position" in text
+    assert "95 % confidence" not in text
 
 
 def test_calibrate_refusal_is_an_error_message(tmp_path, capsys):
