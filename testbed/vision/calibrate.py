@@ -2,8 +2,9 @@
 
 Floor calibration (:func:`calibrate_floor`): the landmarks are found in one image (the
 detector's searches, the card search and a tolerant reading of blurred landmarks; with the
-intrinsics known, where the landmarks found put the others, and where fewer than four are
-found, the localiser's blur-aware reading under assumed camera poses), matched by ID
+intrinsics known, where the landmarks found put the others, where fewer than four are found the
+localiser's blur-aware reading under assumed camera poses, and where all found lie on one line
+under the camera's rotations about it), matched by ID
 to their arena coordinates in a layout file, and ``cv2.findHomography`` with RANSAC starts the
 homography from undistorted pixels to the floor. The landmark centres are then corrected for the
 perspective bias of ellipse centres (each landmark's edge points are mapped to the floor with
@@ -11,7 +12,8 @@ the current homography and a circle pair is fitted there; its centre is mapped b
 homography re-fitted by least squares over every landmark found. Each landmark's residual in mm
 and the RMS over all of them are stored; with 5 or more landmarks the note also gives each
 landmark's error predicted from the others (leave one out), the figure for points the fit did
-not see.
+not see (not for a landmark without which the others fix no homography: the calibration then
+claims no expected error, :attr:`Calibration.unchecked_landmarks`).
 
 Refusals (:class:`CalibrationError`, each saying what to fix): fewer than 4 landmarks found; a
 landmark ID found twice; a landmark found that the layout does not list; the landmarks nearly
