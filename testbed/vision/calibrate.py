@@ -658,7 +658,11 @@ def _assumed_pose_landmarks(gray: np.ndarray, settings: DetectorSettings, raw, l
                             k: np.ndarray, dist: np.ndarray, gamma: float, candidates: tuple):
     """``raw`` plus the landmarks the tolerant ``candidates`` (centres, shapes, from_centre) read
     as under every assumed camera pose, at one place (the first stage of
-    :func:`_searched_landmarks`); none from a frame of more than SEARCH_MAX_CANDIDATES."""
+    :func:`_searched_landmarks`); none from a frame of more than SEARCH_MAX_CANDIDATES.
+
+    Under each pose every candidate also starts a reading as a disc of the landmark's radius there
+    (:func:`_pose_sized`): the tolerant searches' blob of a small blurred landmark is often its
+    code ring's, a quarter smaller than the disc, and the edge fit from that size fails."""
     centres, shapes, from_centre = candidates
     if not len(centres) or len(centres) > SEARCH_MAX_CANDIDATES:
         return raw
@@ -669,9 +673,10 @@ def _assumed_pose_landmarks(gray: np.ndarray, settings: DetectorSettings, raw, l
         for tilt in SEARCH_TILTS_DEG:
             for direction in np.arange(SEARCH_TILT_DIRECTIONS if tilt else 1) * (360.0 / SEARCH_TILT_DIRECTIONS):
                 homography = assumed_floor_homography(k, distance, tilt, direction)
-                for landmark_id, row, pixel in _landmark_readings(gray, settings, centres, shapes, from_centre, k,
-                                                                  dist, homography, gamma):
-                    readings.setdefault(landmark_id, []).append((row, pixel))
+                c, sh, fc = _pose_sized(centres, shapes, from_centre, homography)
+                for landmark_id, row, pixel in _landmark_readings(gray, settings, c, sh, fc, k, dist, homography,
+                                                                  gamma):
+                    readings.setdefault(landmark_id, []).append(((c[row], sh[row], fc[row]), pixel))
     places = {}
     for landmark_id, seen in readings.items():
         at = np.array([p for _, p in seen])
@@ -680,11 +685,47 @@ def _assumed_pose_landmarks(gray: np.ndarray, settings: DetectorSettings, raw, l
             places[landmark_id] = (at.mean(axis=0), seen[0][0])
     # (a place where two IDs read, or where a landmark was found already, is no landmark's)
     others = [p for p, _ in places.values()] + list(raw.centres[found])
-    rows = {i: row for i, (p, row) in places.items()
-            if sum(np.linalg.norm(q - p) <= SEARCH_SAME_PLACE_PX for q in others) == 1}
-    if rows:
-        raw = _with_landmarks(raw, _landmark_rows(gray, settings, centres, shapes, from_centre, rows))
+    starts = {i: start for i, (p, start) in places.items()
+              if sum(np.linalg.norm(q - p) <= SEARCH_SAME_PLACE_PX for q in others) == 1}
+    if starts:
+        ids = sorted(starts)
+        raw = _with_landmarks(raw, _landmark_rows(
+            gray, settings, np.array([starts[i][0] for i in ids]), np.array([starts[i][1] for i in ids]),
+            np.array([starts[i][2] for i in ids], bool), {i: n for n, i in enumerate(ids)}))
     return raw
+
+
+#: How far (a fraction) a candidate's size may be from the landmark disc's radius that a pose gives
+#: there for :func:`_pose_sized` to add no start of that radius (the edge fit's first window
+#: reaches about as far).
+POSE_SIZED_WITHIN = 0.15
+#: The sizes, as fractions of that radius, of the candidates :func:`_pose_sized` gives a start
+#: of the disc's radius: of the 846 such starts that read a landmark in 40 blurred 640x480
+#: frames, half were 0.66-0.81 (the code ring's blob) and 90 % 0.23-1.15; of the 867,127 starts
+#: added without a limit half were under 0.24 (specks of noise and texture). In 40 hard frames
+#: this range calibrates 18, as many as no limit, in 60 % of its time; 0.5-1.6 calibrates 17.
+POSE_SIZED_RANGE = (0.2, 1.8)
+
+
+def _pose_sized(centres: np.ndarray, shapes: np.ndarray, from_centre: np.ndarray, homography: np.ndarray):
+    """The candidates (centres (K, 2), shapes (K, 3) px, from_centre (K,)) and, after them, a
+    disc start at each candidate's centre of the radius a landmark's black disc has there on the
+    floor of ``homography`` (undistorted px -> floor; the local scale from its Jacobian, the
+    lens's distortion left out), for those whose own size is more than POSE_SIZED_WITHIN off it
+    and within POSE_SIZED_RANGE of it."""
+    g = markers.LANDMARK_GEOMETRY
+    here = geometry.apply_homography(homography, centres)
+    dx = geometry.apply_homography(homography, centres + [1.0, 0.0]) - here
+    dy = geometry.apply_homography(homography, centres + [0.0, 1.0]) - here
+    area = np.abs(dx[:, 0] * dy[:, 1] - dx[:, 1] * dy[:, 0])  # floor m^2 per pixel
+    radius = g.black_outer / np.sqrt(np.maximum(area, 1e-18))
+    size = geometry.shape_size(shapes)
+    ratio = size / radius
+    add = (np.abs(ratio - 1.0) > POSE_SIZED_WITHIN) & (ratio >= POSE_SIZED_RANGE[0]) & (ratio <= POSE_SIZED_RANGE[1])
+    if not add.any():
+        return centres, shapes, from_centre
+    return (np.concatenate([centres, centres[add]]), np.concatenate([shapes, geometry.circle_shapes(radius[add])]),
+            np.concatenate([from_centre, np.zeros(int(add.sum()), bool)]))
 
 
 #: Step (deg) of the rotation about the line of landmarks found all on one line

@@ -419,3 +419,30 @@ def test_landmarks_found_on_one_line_find_the_rest_by_the_rotation_about_it(monk
     assert calib.error_bound_mm > np.sqrt(np.mean(true_error ** 2))
     found, pos, _, wrong, false = evaluate._score(Localiser(calib, tracking=False).locate(s.image), s)
     assert wrong == 0 and false == 0 and found.all() and np.nanmax(pos[found]) < 1.5
+
+
+def test_pose_sized_starts_have_the_landmark_discs_radius_under_the_pose():
+    k = np.array([[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]])
+    h = calibrate.assumed_floor_homography(k, 1.5, 0.0, 0.0)
+    radius = markers.LANDMARK_GEOMETRY.black_outer * 600.0 / 1.5  # 14.4 px straight down
+    centres = np.array([[320.0, 240.0], [100.0, 100.0], [400.0, 300.0], [500.0, 50.0]])
+    sizes = np.array([0.7, 1.05, 0.1, 1.3]) * radius  # a code ring's blob, the disc, a speck, a card
+    c, sh, fc = calibrate._pose_sized(centres, geometry.circle_shapes(sizes), np.ones(4, bool), h)
+    assert len(c) == 6 and np.array_equal(c[:4], centres) and fc[:4].all() and not fc[4:].any()
+    assert np.allclose(c[4:], centres[[0, 3]])
+    assert np.allclose(geometry.shape_size(sh[4:]), radius, rtol=1e-6)
+
+
+def test_a_blurred_landmark_whose_blob_is_its_code_ring_reads_from_a_start_of_the_poses_size(monkeypatch):
+    # 640x480 under blur 1.5: the tolerant searches' blobs of five landmarks are a quarter
+    # smaller than their discs, and the edge fit from that size fails under every assumed pose
+    s = conditions.draw("vga-blur1.5", 27)
+    args = (s.image, s.layout, s.camera_matrix, s.distortion)
+    monkeypatch.setattr(calibrate, "_pose_sized", lambda c, sh, fc, h: (c, sh, fc))
+    with pytest.raises(CalibrationError, match=r"found landmark\(s\) \[2\], need at least 4"):
+        calibrate_floor(*args, marker_height=conditions.MARKER_HEIGHT, gamma=2.2)
+    monkeypatch.undo()
+    calib = calibrate_floor(*args, marker_height=conditions.MARKER_HEIGHT, gamma=2.2)
+    assert len(calib.landmarks) == 6
+    true_error = evaluate.calibration_true_error_mm(calib, s, 0.0)
+    assert np.sqrt(np.mean(true_error ** 2)) < 0.3 and true_error.max() < 0.6
