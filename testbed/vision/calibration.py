@@ -156,8 +156,8 @@ class Calibration:
         residuals leave 2n - 8 degrees of freedom, too few for their RMS to say much (with 5
         landmarks the expected error is the true one to within a factor of 4.4 only at that
         confidence; with 6, 2.4); the factor is sqrt(dof / the chi-square distribution's 5 %
-        quantile). Over 1,260 checked calibrations of the independent frames (16 conditions, 100
-        scenes each) the true floor error was above it in 3.5 %; at 1080p in 14 %, where the
+        quantile). Over 1,265 checked calibrations of the independent frames (16 conditions, 100
+        scenes each) the true floor error was above it in 3.4 %; at 1080p in 14 %, where the
         true errors are a few hundredths of a mm (at most 0.07). NaN where unchecked."""
         n = sum(1 for lm in self.landmarks if lm.inlier)
         if n <= 4 or self.unchecked_landmarks:
