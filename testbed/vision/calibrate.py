@@ -458,14 +458,33 @@ def _tolerant_candidates(gray: np.ndarray, settings: DetectorSettings) -> tuple[
 MIN_LANDMARKS_FOR_PREDICTION = 3
 
 
+#: Pixel shifts (S, 3, 2) of the three landmarks P3P is solved from in :func:`_poses_of`: none,
+#: then each landmark alone moved 1 px in eight directions.
+def _p3p_shifts() -> np.ndarray:
+    shifts = [np.zeros((3, 2))]
+    for landmark in range(3):
+        for angle in np.arange(8) * (math.pi / 4):
+            shift = np.zeros((3, 2))
+            shift[landmark] = math.cos(angle), math.sin(angle)
+            shifts.append(shift)
+    return np.array(shifts)
+
+
+P3P_SHIFTS_PX = _p3p_shifts()
+
+
 def _poses_of(raw, found: np.ndarray, layout: dict, camera_matrix: np.ndarray, distortion: np.ndarray) -> list:
     """The camera poses [(rvec, tvec)] that the landmarks ``found`` (rows of ``raw``, three or
     more, IDs of ``layout``) give with known intrinsics: P3P's roots for three; from four on,
     SQPnP's pose and P3P's roots from the three landmarks of the largest triangle, each refined
     over all of them (three landmarks on one wall and one more fix the pose only up to two
     mirror-image tilts, which put the fourth on its ray alike: SQPnP returns one of them, not
-    always the true one). Only those that put every landmark back within half a disc radius of
-    where it was found (a wrong root of three does not), without repeats."""
+    always the true one). P3P is solved for the three as found and with each of them moved by
+    P3P_SHIFTS_PX: where two of its roots nearly coincide, half a pixel of noise in a landmark's
+    centre makes both complex, and the true pose is lost (a hard 640x480 frame: two roots left,
+    their predictions 35 and 108 px off the fourth landmark; from the true pixels four, one of
+    them exact). Only those that put every landmark back within half a disc radius of where it was
+    found (a wrong root of three does not), without repeats."""
     obj = np.array([[*layout[int(i)], 0.0] for i in raw.ids[found]], np.float64)
     img = raw.centres[found].astype(np.float64)
     triple = np.arange(3)
@@ -477,12 +496,17 @@ def _poses_of(raw, found: np.ndarray, layout: dict, camera_matrix: np.ndarray, d
             return abs((q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0]))
 
         triple = np.array(max(combinations(range(len(found)), 3), key=area))
-    n, rvecs, tvecs = cv2.solveP3P(obj[triple], img[triple], camera_matrix, distortion, flags=cv2.SOLVEPNP_P3P)
-    poses = list(zip(rvecs, tvecs))[:n]
+    poses = []
+    for shift in P3P_SHIFTS_PX:
+        moved = img[triple] + shift
+        n, rvecs, tvecs = cv2.solveP3P(obj[triple], moved, camera_matrix, distortion, flags=cv2.SOLVEPNP_P3P)
+        poses += list(zip(rvecs, tvecs))[:n]
     if len(found) > 3:
         ok, rvec, tvec = cv2.solvePnP(obj, img, camera_matrix, distortion, flags=cv2.SOLVEPNP_SQPNP)
         poses = ([(rvec, tvec)] if ok else []) + poses
-        poses = [cv2.solvePnPRefineLM(obj, img, camera_matrix, distortion, r.copy(), t.copy()) for r, t in poses]
+    # (each refined on the landmarks as found: the shifted pixels' roots converge to the unshifted
+    # ones, and to a root that the found pixels' noise made complex)
+    poses = [cv2.solvePnPRefineLM(obj, img, camera_matrix, distortion, r.copy(), t.copy()) for r, t in poses]
     reach = 0.5 * np.median(geometry.shape_size(raw.shapes[found]))
     kept = []
     for rvec, tvec in poses:

@@ -6,6 +6,7 @@ exact readings; the benchmark (scripts/bench_localiser.py --conditions all) meas
 
 import dataclasses
 
+import cv2
 import numpy as np
 import pytest
 
@@ -446,3 +447,30 @@ def test_a_blurred_landmark_whose_blob_is_its_code_ring_reads_from_a_start_of_th
     assert len(calib.landmarks) == 6
     true_error = evaluate.calibration_true_error_mm(calib, s, 0.0)
     assert np.sqrt(np.mean(true_error ** 2)) < 0.3 and true_error.max() < 0.6
+
+
+def test_p3p_from_shifted_pixels_recovers_the_root_noise_made_complex(monkeypatch):
+    # a hard 640x480 frame's three landmarks as the searches found them: from those pixels P3P has
+    # two roots, 35 and 108 px off the fourth landmark; the true pose's root, with its twin, has
+    # turned complex under half a pixel of noise. Solved again with one landmark moved a pixel,
+    # and refined on the pixels as found, it is back.
+    from types import SimpleNamespace
+
+    from imagegen import render
+
+    condition = conditions.CONDITIONS["vga-hard"]
+    lens, pose = conditions.camera_for(condition, np.random.default_rng([33, sum(map(ord, condition.name))]))
+    layout = {lid: (x, y) for lid, x, y in conditions.LANDMARKS}
+    raw = SimpleNamespace(ids=np.array([3, 4, 5]), centres=np.array(
+        [[462.682, 413.048], [315.688, 97.954], [297.255, 402.567]]), shapes=geometry.circle_shapes(np.full(3, 13.0)))
+    k, dist = lens.camera_matrix, lens.distortion
+    true_0 = render.project(lens, pose, np.array([[*layout[0], 0.0]]))[0]
+
+    def off_0(poses):
+        return [np.linalg.norm(cv2.projectPoints(np.array([[*layout[0], 0.0]]), r, t, k, dist)[0].reshape(2) - true_0)
+                for r, t in poses]
+
+    monkeypatch.setattr(calibrate, "P3P_SHIFTS_PX", np.zeros((1, 3, 2)))
+    assert min(off_0(calibrate._poses_of(raw, np.arange(3), layout, k, dist))) > 30.0
+    monkeypatch.undo()
+    assert min(off_0(calibrate._poses_of(raw, np.arange(3), layout, k, dist))) < 6.0
