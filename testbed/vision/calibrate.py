@@ -646,8 +646,10 @@ def _pose_floor_homography(world_to_camera: np.ndarray, translation: np.ndarray,
 
 def _searched_landmarks(gray: np.ndarray, settings: DetectorSettings, raw, layout: dict,
                         camera_matrix: np.ndarray, distortion: np.ndarray, gamma: float):
-    """``raw`` plus the layout's missing landmarks that the compiled reading finds under assumed
-    camera poses, when the other searches left fewer than four.
+    """``raw`` plus the layout's missing landmarks that the compiled reading finds: under assumed
+    camera poses when the other searches left fewer than four (:func:`_assumed_pose_landmarks`),
+    under the rotations about their line when all found lie on one (:func:`_line_swept_landmarks`),
+    and on the floor of the pose the landmarks found give (:func:`_posed_landmarks`).
 
     Where the landmark cards are small and blurred (under 30 px across at 640x480, blur 1.5 px)
     the searches above find almost none, while the localiser's reading, on a marker plane and
@@ -661,8 +663,9 @@ def _searched_landmarks(gray: np.ndarray, settings: DetectorSettings, raw, layou
     SEARCH_MAX_CANDIDATES candidates, clutter or noise, is not searched). With three or more
     landmarks then, the camera pose they give (:func:`_poses_of`) is the plane for one more
     reading, of the landmarks still missing, each kept only within half a disc radius of where
-    that pose puts it. Their edges are fitted as any other landmark's, and the calibration is
-    fitted to them with its usual checks.
+    that pose puts it; with three or more all on one line, the poses about that line are first.
+    Their edges are fitted as any other landmark's, and the calibration is fitted to them with its
+    usual checks.
     """
     found = np.flatnonzero(raw.kind == LANDMARK)
     known = {int(i) for i in raw.ids[found]}
