@@ -219,9 +219,7 @@ def calibrate_floor(image: np.ndarray, layout: dict[int, tuple[float, float]],
         # the one whose removal lets all the others agree best.
         for i in range(len(ids)):
             rest = np.arange(len(ids)) != i
-            h_rest = None
-            if geometry.general_quad(floor[rest], MIN_TRIANGLE_HEIGHT) is not None:
-                h_rest = cv2.findHomography(centres[rest], floor[rest], 0)[0]
+            h_rest = _homography_of_others(centres, floor, i)
             if h_rest is None:
                 continue  # (the others do not determine a homography: this one is no culprit to test)
             res = np.linalg.norm(geometry.apply_homography(h_rest, centres[rest]) - floor[rest], axis=1)
@@ -984,15 +982,20 @@ def leave_one_out_errors_mm(centres: np.ndarray, floor: np.ndarray) -> np.ndarra
         return np.zeros(0)
     out = np.empty(n)
     for i in range(n):
-        rest = np.arange(n) != i
-        h_rest = None
-        if geometry.general_quad(floor[rest], MIN_TRIANGLE_HEIGHT) is not None:
-            h_rest, _ = cv2.findHomography(centres[rest], floor[rest], 0)
-        if h_rest is None:
-            out[i] = np.nan
-            continue
-        out[i] = np.linalg.norm(geometry.apply_homography(h_rest, centres[i:i + 1]) - floor[i:i + 1]) * 1e3
+        h_rest = _homography_of_others(centres, floor, i)
+        out[i] = np.nan if h_rest is None else \
+            np.linalg.norm(geometry.apply_homography(h_rest, centres[i:i + 1]) - floor[i:i + 1]) * 1e3
     return out
+
+
+def _homography_of_others(centres: np.ndarray, floor: np.ndarray, i: int) -> np.ndarray | None:
+    """The least-squares homography (3, 3) of all landmarks but row ``i`` (centres (N, 2)
+    undistorted px -> floor (N, 2) m), or None where no four of them are in general position
+    (:func:`geometry.general_quad`) and they determine none."""
+    rest = np.arange(len(centres)) != i
+    if geometry.general_quad(floor[rest], MIN_TRIANGLE_HEIGHT) is None:
+        return None
+    return cv2.findHomography(centres[rest], floor[rest], 0)[0]
 
 
 def _check_general_position(ids: list[int], floor: np.ndarray, layout: dict) -> None:
