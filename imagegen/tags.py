@@ -13,6 +13,7 @@ own tag images, so the peers are read from exactly what their detectors expect.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 
 import cv2
 import numpy as np
@@ -89,8 +90,9 @@ def _place(rng, count):
     raise RuntimeError(f"cannot place {count} robots apart")
 
 
-def draw_families(condition: str, seed: int, families=("ours", "aruco", "apriltag"), robots: int = 8):
-    """{family: image} of one scene of ``condition`` and its truth (a Sample whose image is ours)."""
+def _scene_of(condition: str, seed: int, robots: int):
+    """The camera, robots and light of a scene of ``condition`` and ``seed`` (the draws of
+    :func:`draw_families`, in its order), with the noise seed of its sensor."""
     c = cond.CONDITIONS[condition]
     rng = np.random.default_rng([seed, 7, sum(map(ord, condition))])
     lens, pose = cond.camera_for(c, rng)
@@ -112,12 +114,59 @@ def draw_families(condition: str, seed: int, families=("ours", "aruco", "aprilta
                            light=float(rng.uniform(*c.light)), full_well=c.full_well, read_noise=c.read_noise,
                            jpeg_quality=c.jpeg)
     noise_seed = int(rng.integers(1 << 30))
-    images = {}
     renderer = render.Renderer(lens, pose, 3 if c.size[0] >= 1920 else 4)
+    return lens, pose, ids, poses, tops, bots, scene, sensor, noise_seed, renderer
+
+
+def _truth(condition, seed, image, ids, poses, tops, lens, pose) -> cond.Sample:
+    return cond.Sample(condition, seed, image, ids.astype(int), poses, tops, np.zeros(len(ids), bool),
+                       lens.camera_matrix, lens.distortion.copy(), pose.rotation, pose.centre,
+                       {lid: (x, y) for lid, x, y in cond.LANDMARKS})
+
+
+def draw_families(condition: str, seed: int, families=("ours", "aruco", "apriltag"), robots: int = 8):
+    """{family: image} of one scene of ``condition`` and its truth (a Sample whose image is ours)."""
+    lens, pose, ids, poses, tops, bots, scene, sensor, noise_seed, renderer = _scene_of(condition, seed, robots)
+    images = {}
     for family in families:
         with drawn_as(family, bots, scene):
             images[family] = renderer.render(scene, sensor, np.random.default_rng(noise_seed))
-    truth = cond.Sample(condition, seed, images[families[0]], ids.astype(int), poses, tops, np.zeros(count, bool),
-                        lens.camera_matrix, lens.distortion.copy(), pose.rotation, pose.centre,
-                        {lid: (x, y) for lid, x, y in cond.LANDMARKS})
-    return images, truth
+    return images, _truth(condition, seed, images[families[0]], ids, poses, tops, lens, pose)
+
+
+#: The motion between two frames of :func:`draw_next_frame`: an E-puck at its top speed
+#: (0.129 m/s, 7.7 rad/s on the spot) seen at 30 frames/s moves 4.3 mm or turns 0.26 rad a
+#: frame; a formation's robots move and turn together at a fraction of that.
+NEXT_FRAME_STEP = 0.004
+NEXT_FRAME_TURN = float(np.radians(3.0))
+#: The share of the frame interval the exposure takes (the motion blur of the next frame).
+NEXT_FRAME_EXPOSURE = 0.3
+
+
+def draw_next_frame(condition: str, seed: int, step: float = NEXT_FRAME_STEP, turn: float = NEXT_FRAME_TURN,
+                    exposure: float = NEXT_FRAME_EXPOSURE, robots: int = 8):
+    """The scene of :func:`draw_families` (the project's cards), one frame later: each robot
+    ``step`` m forward or backward along its heading and turned ``turn`` rad either way (both
+    signs drawn per robot), blurred over ``exposure`` of that motion, with new sensor noise.
+
+    Returns the image and its truth (a Sample; poses at mid-exposure)."""
+    lens, pose, ids, poses, tops, bots, scene, sensor, noise_seed, renderer = _scene_of(condition, seed, robots)
+    rng = np.random.default_rng([seed, 11, sum(map(ord, condition))])
+    signs = rng.choice([-1.0, 1.0], (len(ids), 2))
+    fraction = np.linspace(1.0 - exposure, 1.0, 5)  # (the exposure ends at the frame's time)
+    moved = []
+    for i, robot in enumerate(bots):
+        x, y, heading = poses[i]
+        headings = heading + signs[i, 1] * turn * fraction
+        mean = 0.5 * (heading + headings)  # (a turn while driving: along the mean heading)
+        path = np.column_stack([x + signs[i, 0] * step * fraction * np.cos(mean),
+                                y + signs[i, 0] * step * fraction * np.sin(mean), headings])
+        moved.append(render.Robot(path, robot.marker_id, robot.top_reflectance, robot.side_reflectance))
+    middle = 0.5 * (1.0 - exposure) + 0.5
+    mid_heading = poses[:, 2] + signs[:, 1] * turn * middle
+    mean = 0.5 * (poses[:, 2] + mid_heading)
+    truth_poses = np.column_stack([poses[:, 0] + signs[:, 0] * step * middle * np.cos(mean),
+                                   poses[:, 1] + signs[:, 0] * step * middle * np.sin(mean), mid_heading])
+    scene = dataclasses.replace(scene, robots=moved)
+    image = renderer.render(scene, sensor, np.random.default_rng(noise_seed + 1))
+    return image, _truth(condition, seed, image, ids, truth_poses, tops, lens, pose)

@@ -149,10 +149,16 @@ def _tag_results(family, result):
     return [d.tag_id for d in result], [np.asarray(d.corners, float) - 0.5 for d in result]
 
 
-def independent(names: list[str], scenes: int, repeat: int = 3) -> None:
+TRACKED = "ours, next frame tracked"
+
+
+def independent(names: list[str], scenes: int, repeat: int = 3, next_frame: bool = True) -> None:
     """The three families on the independent generator's scenes of each condition (see the docstring):
     each scene's frame located ``repeat`` times by each method, the methods in turn, the first
-    call of each scored."""
+    call of each scored. With ``next_frame``, also the scene one frame later
+    (:func:`imagegen.tags.draw_next_frame`: every robot moved and turned, with motion blur) located
+    by ours tracking from the first frame (a new tracker for each call, which searches the first
+    frame in full; the time is that of the tracked frame alone)."""
     from imagegen import evaluate, tags
 
     aruco_params = cv2.aruco.DetectorParameters()
@@ -169,16 +175,30 @@ def independent(names: list[str], scenes: int, repeat: int = 3) -> None:
     families = tuple(f for f, _ in methods.values())
     print("| condition | method | detected (%) | wrong ID/pos | pos RMS (mm) | heading RMS (deg) | time median (ms) |")
     print("|---|---|---|---|---|---|---|")
+    labels = list(methods) + ([TRACKED] if next_frame else [])
     for name in names:
-        stats = {m: {"visible": 0, "detected": 0, "wrong": 0, "pos": [], "head": [], "t": [], "offset": None}
-                 for m in methods}
+        stats = {m: {"visible": 0, "detected": 0, "wrong": 0, "pos": [], "head": [], "t": [], "offset": None,
+                     "full": 0} for m in labels}
         for seed in range(scenes):
             images, truth = tags.draw_families(name, seed, families)
             calibration = evaluate.true_calibration(truth)
             height = calibration.marker_height
             ours = Localiser(calibration, tracking=False, landmark_interval=10 ** 9)
             ours.locate(images["ours"])  # (the first call reads the landmarks, which tags need not find)
+            if next_frame:
+                later, later_truth = tags.draw_next_frame(name, seed)
             for round_ in range(repeat):
+                if next_frame:
+                    st = stats[TRACKED]
+                    tracker = Localiser(calibration, tracking=True, full_search_interval=10 ** 9,
+                                        landmark_interval=10 ** 9)
+                    tracker.locate(images["ours"])
+                    t = time.perf_counter()
+                    result = tracker.locate(later)
+                    st["t"].append(time.perf_counter() - t)
+                    if not round_:
+                        st["full"] += bool(result.full_search)
+                        score(result.ids, result.poses[:, :2], result.poses[:, 2], later_truth, st)
                 for label, (family, detect) in methods.items():
                     st = stats[label]
                     image = images[family]
@@ -205,6 +225,8 @@ def independent(names: list[str], scenes: int, repeat: int = 3) -> None:
             pos = np.array(st["pos"]) * 1e3
             head = np.degrees(np.array(st["head"]))
             rms = lambda a: float(np.sqrt(np.mean(a ** 2))) if len(a) else float("nan")  # noqa: E731
+            if label == TRACKED:
+                label = f"{TRACKED} ({st['full']} of {scenes} searched in full)"
             print(f"| {name} | {label} | {100.0 * st['detected'] / max(st['visible'], 1):.1f} | {st['wrong']} | "
                   f"{rms(pos):.3f} | {rms(head):.3f} | {np.median(st['t']) * 1e3:.2f} |", flush=True)
 
@@ -217,6 +239,9 @@ def main(argv=None) -> int:
     parser.add_argument("--repeat", type=int, default=3,
                         help="with --independent: calls of each method per scene, the methods in turn (the time "
                              "is the median over all of them; the first call is scored)")
+    parser.add_argument("--no-next-frame", action="store_true",
+                        help="with --independent: leave out the row of ours tracking each scene's next frame "
+                             "(its robots moved and turned; one more frame drawn per scene)")
     parser.add_argument("--frames", type=int, default=60)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--markdown", action="store_true", help="print the table as Markdown")
@@ -235,7 +260,7 @@ def main(argv=None) -> int:
             parser.error(f"unknown condition(s) {unknown}; choose from {list(cond.CONDITIONS)}")
         if args.repeat < 1:
             parser.error("--repeat must be at least 1")
-        independent(names, args.scenes, args.repeat)
+        independent(names, args.scenes, args.repeat, not args.no_next_frame)
         return 0
 
     base, cams = cameras(args.seed)

@@ -26,6 +26,7 @@ heading in the image (counter-clockwise as displayed).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -259,6 +260,13 @@ class _Tracks:
 #: these four, which find 93.9 %; four a third of a pixel off, 93.6 %.)
 TEMPLATE_READ_OFFSETS = 0.25 * np.array([(1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0)])
 
+#: How many frames a tracked robot that was lost (and that the full search after it did not find
+#: either) is still looked for where it was last seen, by the tracked frames' reading
+#: (:meth:`Localiser._reread`): a marker blurred out of one frame by a fast turn, or covered for a
+#: moment, is back in the next frame instead of at the next periodic full search. One second at
+#: 30 frames/s; later, only the full searches look for it.
+COAST_FRAMES = 30
+
 
 class Localiser:
     """Robot poses from frames, with tracking windows and a full-search fallback.
@@ -317,6 +325,9 @@ class Localiser:
             marker_height = calibration.marker_height
         self.marker_height = markers.ROBOT_MARKER_HEIGHT if marker_height is None else float(marker_height)
         self._tracks = _Tracks()
+        # (robots lost from the tracks, where they were last seen, and the frames since: COAST_FRAMES)
+        self._coasting = _Tracks()
+        self._coast_age = np.zeros(0, np.int64)
         self._robots_seen = 0  # robots of the last frame, repeated IDs included
         self._frames = 0
         self.landmark_interval = max(1, int(landmark_interval))
@@ -340,6 +351,8 @@ class Localiser:
     def reset(self) -> None:
         """Forget the tracks (the next frame is searched in full)."""
         self._tracks = _Tracks()
+        self._coasting = _Tracks()
+        self._coast_age = np.zeros(0, np.int64)
         self._robots_seen = 0
         self._frames = 0
         self._threshold_frame = -self.threshold_interval
@@ -403,6 +416,12 @@ class Localiser:
                 else:
                     found = self._measure(gray, centres, tracks.shapes, None, True, tracks.ids)
                 lost = len(found.ids) < len(tracks)
+                rereads = self.bias_correction and self._settings.radius_map is not None
+                if lost and rereads:
+                    found = found.plus(self._recovered_tracks(gray, found, centres, tracks))
+                    lost = len(found.ids) < len(tracks)
+                if not lost and rereads and len(self._coasting):
+                    found = found.plus(self._reread(gray, self._coasting, self._coast_age + 2))
             else:
                 found = self._in_pixels(detect_markers(gray, self._settings, centres, tracks.shapes,
                                                        np.zeros(len(tracks), bool), wide_first=True))
@@ -654,6 +673,59 @@ class Localiser:
             return found
         return found.plus(more)
 
+    def _reread(self, gray, lost: "_Tracks", frames: np.ndarray) -> "_Found":
+        """The robots ``lost`` from the tracks, looked for where they were last seen: their
+        windows moved on by their velocity for ``frames`` (N,), the frames since, then
+        :meth:`_recovered_tracks`, each only as its own ID."""
+        centres = lost.centres + lost.velocities * frames[:, None]
+        found = self._measure(gray, centres, lost.shapes, None, True, lost.ids)
+        if len(found.ids) < len(lost):
+            found = found.plus(self._recovered_tracks(gray, found, centres, lost))
+        return found
+
+    def _recovered_tracks(self, gray, found: "_Found", centres: np.ndarray, tracks: "_Tracks") -> "_Found":
+        """The tracked robots that the tracking windows (predicted ``centres`` (N, 2) px of
+        ``tracks``) did not read and ``found`` lacks, read about their predicted centres the ways
+        the full search reads small blurred markers, each only as its own track's ID: from the
+        white centre's centroid (:func:`detector.bright_centroids`; a white-centre start), then
+        from the rings' template (:func:`detector.ring_centres`) as a disc and, where that does
+        not read, without an edge fit (:meth:`_read_template_centres`).
+
+        A window's edge fit starts from the last frame's outer ellipse. On a small blurred marker
+        the outer edge hardly shows, and a start a pixel off fails: on the independent frames of
+        640x480 under blur 1.5 and the hard condition, every robot moved by 3.4 mm and turned by
+        2.6 deg (1-2 px; :func:`imagegen.tags.draw_next_frame`), the windows lost 75 of 159 and
+        86 of 144 tracked robots, and every such frame fell back to a full search. These starts
+        read 73 and 80 of them again.
+        """
+        rows = np.flatnonzero(~np.isin(tracks.ids, found.ids[found.kind == ROBOT]))
+        at, ids = centres[rows], tracks.ids[rows]
+        radius = self._settings.expected_radii(at[:, 0], at[:, 1]).astype(np.float64)
+        recovered = _Found.empty()
+        for how in ("centroid", "ring", "template"):
+            if not len(ids):
+                break
+            if how == "centroid":
+                more = self._measure(gray, detector.bright_centroids(gray, at, radius),
+                                     geometry.circle_shapes(detector.CENTRE_RHO * radius), np.ones(len(ids), bool),
+                                     False, ids)
+            elif how == "ring":
+                at = detector.ring_centres(gray, at, radius)
+                more = self._measure(gray, at, geometry.circle_shapes(radius), np.zeros(len(ids), bool), True, ids)
+            else:
+                more = self._read_template_centres(gray, at, radius, True)
+            # (only a track's own ID, within its disc of where it was looked for)
+            keep = np.zeros(len(more.ids), bool)
+            for k in range(len(more.ids)):
+                j = np.flatnonzero(ids == more.ids[k])
+                keep[k] = (more.kind[k] == ROBOT and len(j) > 0
+                           and math.hypot(*(more.pixels[k] - at[j[0]])) < radius[j[0]])
+            more = more.take(np.flatnonzero(keep))
+            recovered = recovered.plus(more)
+            left = ~np.isin(ids, more.ids)
+            at, ids, radius = at[left], ids[left], radius[left]
+        return recovered
+
     def _read_template_centres(self, gray, centres: np.ndarray, radii: np.ndarray, arena: bool) -> "_Found":
         """Robot markers read without an edge fit about the rings' template's centres (K, 2) px
         of expected disc radii (K,) px (:func:`detector.ring_centres`), and where one does not
@@ -706,7 +778,27 @@ class Localiser:
             # (scenes that repeat IDs: follow the last row of each)
             _, last = np.unique(found.ids[robots][::-1], return_index=True)
             robots = robots[len(robots) - 1 - last]
-        self._tracks = self._tracks.updated(found.ids[robots], found.pixels[robots], found.shapes[robots])
+        before = self._tracks
+        self._tracks = before.updated(found.ids[robots], found.pixels[robots], found.shapes[robots])
+        if self.tracking and self.unique_ids:
+            self._update_coasting(before, found.ids[robots])
+
+    def _update_coasting(self, before: "_Tracks", seen: np.ndarray) -> None:
+        """The robots to look for where they were last seen (:data:`COAST_FRAMES`): the tracks of
+        ``before`` this frame that it did not see (IDs ``seen``), and those still coasting, a
+        frame older; none that was seen."""
+        gone = ~np.isin(before.ids, seen)
+        keep = ~np.isin(self._coasting.ids, seen) & (self._coast_age + 1 < COAST_FRAMES) \
+            & ~np.isin(self._coasting.ids, before.ids[gone])
+        if not gone.any() and keep.all():
+            self._coast_age = self._coast_age + 1
+            return
+        c = self._coasting
+        self._coasting = _Tracks(np.concatenate([c.ids[keep], before.ids[gone]]),
+                                 np.concatenate([c.centres[keep], before.centres[gone]]),
+                                 np.concatenate([c.shapes[keep], before.shapes[gone]]),
+                                 np.concatenate([c.velocities[keep], before.velocities[gone]]))
+        self._coast_age = np.concatenate([self._coast_age[keep] + 1, np.zeros(int(gone.sum()), np.int64)])
 
     def _unique_ids(self, found: "_Found") -> "_Found":
         """One detection per ID: the one nearest its track, else the most confident."""

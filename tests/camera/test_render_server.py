@@ -228,11 +228,15 @@ def test_server_measurements_are_the_localisers_own_bit_for_bit():
     served, inline, kept, poses = _served_and_inline(count)
     server = RenderServer.for_vision(served)
     posted = not_measured = all_found = 0
-    tracked_here = []  # frames whose tracked markers the localiser measured itself
+    tracked_here = []  # frames whose tracking windows the localiser measured itself
     own_measure = served.localiser._measure
 
     def measure_here(gray, centres, shapes, from_centre=None, wide=False, expected_ids=None, **kwargs):
-        if expected_ids is not None:
+        tracks = served.localiser._tracks
+        # (the windows of the tracks; a track it lost is then also read in other ways, and a robot
+        # lost earlier where it was last seen)
+        if expected_ids is not None and np.array_equal(expected_ids, tracks.ids) \
+                and np.array_equal(centres, tracks.centres + tracks.velocities):
             tracked_here.append(1)
         return own_measure(gray, centres, shapes, from_centre, wide, expected_ids, **kwargs)
 
