@@ -417,8 +417,15 @@ class Localiser:
                     found = self._measure(gray, centres, tracks.shapes, None, True, tracks.ids)
                 lost = len(found.ids) < len(tracks)
                 rereads = self.bias_correction and self._settings.radius_map is not None
-                if lost and rereads:
-                    found = found.plus(self._recovered_tracks(gray, found, centres, tracks))
+                stuck = _stuck_windows(found, tracks, centres) if rereads else None
+                if rereads and (lost or stuck is not None):
+                    windows = found
+                    kept = windows if stuck is None else windows.take(np.flatnonzero(~stuck))
+                    recovered = self._recovered_tracks(gray, kept, centres, tracks)
+                    found = kept.plus(recovered)
+                    if stuck is not None:
+                        # (a window that read without moving, where no other start read: kept)
+                        found = found.plus(windows.take(np.flatnonzero(stuck & ~np.isin(windows.ids, recovered.ids))))
                     lost = len(found.ids) < len(tracks)
                 if not lost and rereads and len(self._coasting):
                     found = found.plus(self._reread(gray, self._coasting, self._coast_age + 2))
@@ -1008,6 +1015,23 @@ class TrackingRequest:
     centres: np.ndarray
     shapes: np.ndarray
     expected_ids: np.ndarray
+
+
+def _stuck_windows(found: "_Found", tracks: "_Tracks", centres: np.ndarray) -> np.ndarray | None:
+    """(M,) bool: the robots ``found`` by the tracking windows (at ``centres`` (N, 2) px, the
+    predictions of ``tracks``) whose edge fit did not move, the window's ellipse returned as it
+    was given; None when there is none.
+
+    Such a reading is the code read where the marker was: on a small blurred marker whose outer
+    edge hardly shows the fit stays at its start, and the code still reads a pixel or two off.
+    On the independent frames of 640x480 under blur 1.5, the robots moved by 3.4 mm, 3 of the 7
+    such readings were 1.9-2.1 mm off; read again from the white centre they are 0.05-0.3 mm off.
+    """
+    if not len(found.ids):
+        return None
+    rows = np.searchsorted(tracks.ids, found.ids)  # (the tracks' IDs ascend; every window reads its own)
+    stuck = (np.all(found.pixels == centres[rows], axis=1) & np.all(found.shapes == tracks.shapes[rows], axis=1))
+    return stuck if stuck.any() else None
 
 
 def _away_from(centres: np.ndarray, markers_found: "_Found") -> np.ndarray:
