@@ -700,10 +700,10 @@ class Localiser:
 
         A window's edge fit starts from the last frame's outer ellipse. On a small blurred marker
         the outer edge hardly shows, and a start a pixel off fails: on the independent frames of
-        640x480 under blur 1.5 and the hard condition, every robot moved by 3.4 mm and turned by
-        2.6 deg (1-2 px; :func:`imagegen.tags.draw_next_frame`), the windows lost 75 of 159 and
-        86 of 144 tracked robots, and every such frame fell back to a full search. These starts
-        read 73 and 80 of them again.
+        640x480 under blur 1.5 and the hard condition (20 scenes each), every robot moved by
+        3.4 mm and turned by 2.6 deg (1-2 px; :func:`imagegen.tags.draw_next_frame`), the windows
+        lost 75 of 159 and 86 of 144 tracked robots, and every frame fell back to a full search.
+        These starts read 73 and 80 of them again: 2 and 4 of the 20 frames are searched in full.
         """
         rows = np.flatnonzero(~np.isin(tracks.ids, found.ids[found.kind == ROBOT]))
         at, ids = centres[rows], tracks.ids[rows]
@@ -794,7 +794,7 @@ class Localiser:
         """The robots to look for where they were last seen (:data:`COAST_FRAMES`): the tracks of
         ``before`` this frame that it did not see (IDs ``seen``), and those still coasting, a
         frame older; none that was seen."""
-        gone = ~np.isin(before.ids, seen)
+        gone = ~np.isin(before.ids, seen) & (COAST_FRAMES > 0)
         keep = ~np.isin(self._coasting.ids, seen) & (self._coast_age + 1 < COAST_FRAMES) \
             & ~np.isin(self._coasting.ids, before.ids[gone])
         if not gone.any() and keep.all():
@@ -1024,8 +1024,9 @@ def _stuck_windows(found: "_Found", tracks: "_Tracks", centres: np.ndarray) -> n
 
     Such a reading is the code read where the marker was: on a small blurred marker whose outer
     edge hardly shows the fit stays at its start, and the code still reads a pixel or two off.
-    On the independent frames of 640x480 under blur 1.5, the robots moved by 3.4 mm, 3 of the 7
-    such readings were 1.9-2.1 mm off; read again from the white centre they are 0.05-0.3 mm off.
+    On the independent frames of 640x480 under blur 1.5 (20 scenes), the robots moved by 3.4 mm,
+    3 of the 7 such readings were 1.9-2.1 mm off; read again from the white centre they are
+    0.01-0.07 mm off (in the hard condition one of 5, 1.98 mm off, then 0.25 mm).
     """
     if not len(found.ids):
         return None

@@ -1,0 +1,119 @@
+"""Tracking on the independent generator's frames with the robots moving between frames
+(imagegen.tags.draw_next_frame: every robot 3.4 mm on and 2.6 deg turned at mid-exposure, 1-2 px
+at 640x480, with motion blur): the windows' misses read again without a full search, a window
+that read without moving read again from the white centre, and a robot lost for a frame looked
+for where it was last seen."""
+
+import numpy as np
+import pytest
+
+from imagegen import evaluate, tags
+from testbed.vision import localiser as localiser_module
+from testbed.vision.localiser import Localiser
+
+
+@pytest.fixture(scope="module")
+def moving():
+    """{(condition, seed): (first frame, its truth, next frame, its truth)}."""
+    out = {}
+    for key in (("vga-blur1.5", 0), ("vga-blur1.5", 3)):
+        images, truth = tags.draw_families(*key, families=("ours",))
+        later, later_truth = tags.draw_next_frame(*key)
+        out[key] = (images["ours"], truth, later, later_truth)
+    return out
+
+
+def _tracker(truth):
+    return Localiser(evaluate.true_calibration(truth), tracking=True, full_search_interval=10 ** 9,
+                     landmark_interval=10 ** 9)
+
+
+def _errors_mm(detections, truth) -> dict:
+    out = {}
+    for marker_id, pose in zip(detections.ids, detections.poses):
+        k = np.flatnonzero(truth.ids == marker_id)
+        assert len(k), f"ID {marker_id} is not in the scene"
+        out[int(marker_id)] = 1e3 * float(np.hypot(*(pose[:2] - truth.poses[k[0], :2])))
+    return out
+
+
+def test_the_windows_misses_are_read_again_without_a_full_search(moving, monkeypatch):
+    first, truth, later, later_truth = moving[("vga-blur1.5", 0)]
+    tracker = _tracker(truth)
+    seen = tracker.locate(first)
+    assert len(seen.ids) == 8
+    tracks = tracker._tracks
+    windows = tracker._measure(later, tracks.centres + tracks.velocities, tracks.shapes, None, True, tracks.ids)
+    assert len(windows.ids) <= 5  # (the windows alone lose three or more of the eight)
+    tracked = tracker.locate(later)
+    assert not tracked.full_search
+    errors = _errors_mm(tracked, later_truth)
+    assert sorted(errors) == sorted(seen.ids.tolist())
+    assert max(errors.values()) < 0.5
+    # without the second readings the frame falls back to a full search
+    before = _tracker(truth)
+    before.locate(first)
+    monkeypatch.setattr(Localiser, "_recovered_tracks", lambda self, gray, found, centres, tracks:
+                        localiser_module._Found.empty())
+    assert before.locate(later).full_search
+
+
+def test_a_window_that_read_without_moving_is_read_again(moving):
+    first, truth, later, later_truth = moving[("vga-blur1.5", 3)]
+    tracker = _tracker(truth)
+    tracker.locate(first)
+    tracks = tracker._tracks
+    centres = tracks.centres + tracks.velocities
+    windows = tracker._measure(later, centres, tracks.shapes, None, True, tracks.ids)
+    stuck = localiser_module._stuck_windows(windows, tracks, centres)
+    assert stuck is not None
+    window_errors = _errors_mm(windows, later_truth)
+    off = [i for i in windows.ids[stuck].tolist() if window_errors[i] > 1.5]
+    assert off  # (a window read a pixel from where the marker now is)
+    tracked = tracker.locate(later)
+    assert not tracked.full_search
+    errors = _errors_mm(tracked, later_truth)
+    for marker_id in off:
+        assert errors[marker_id] < 0.5, (marker_id, window_errors[marker_id], errors[marker_id])
+    # the other windows' readings stand as they were
+    for marker_id in windows.ids[~stuck].tolist():
+        assert errors[marker_id] == pytest.approx(window_errors[marker_id], abs=1e-9)
+
+
+def _covered(image, centre, radius):
+    """``image`` with the disc of ``radius`` px about ``centre`` painted the grey around it."""
+    out = image.copy()
+    v, u = np.mgrid[:image.shape[0], :image.shape[1]]
+    d = np.hypot(u - centre[0], v - centre[1])
+    out[d < radius] = np.median(image[(d > 1.1 * radius) & (d < 1.4 * radius)])
+    return out
+
+
+def test_a_robot_lost_for_a_frame_is_looked_for_where_it_was(moving, monkeypatch):
+    first, truth, _, _ = moving[("vga-blur1.5", 0)]
+    gone = int(truth.ids[2])
+
+    def run(frames_covered):
+        tracker = _tracker(truth)
+        seen = tracker.locate(first)
+        k = int(np.argmax(seen.ids == gone))
+        radius = 2.0 * float(tracker._settings.expected_radii(seen.pixels[k:k + 1, 0], seen.pixels[k:k + 1, 1])[0])
+        covered = _covered(first, seen.pixels[k], radius)
+        for _ in range(frames_covered):
+            hidden = tracker.locate(covered)
+            assert gone not in hidden.ids.tolist()
+        return tracker, tracker.locate(first)
+
+    tracker, back = run(1)
+    assert not back.full_search
+    assert gone in back.ids.tolist() and len(back.ids) == 8
+    assert not len(tracker._coasting)
+    # a robot that stays gone is looked for in the COAST_FRAMES frames after the one that lost it
+    tracker, back = run(localiser_module.COAST_FRAMES)
+    assert not back.full_search and gone in back.ids.tolist()
+    tracker, back = run(localiser_module.COAST_FRAMES + 1)
+    assert not back.full_search and gone not in back.ids.tolist()
+    # and without coasting it is not looked for at all until the next full search
+    monkeypatch.setattr(localiser_module, "COAST_FRAMES", 0)
+    tracker, back = run(1)
+    assert not back.full_search and gone not in back.ids.tolist()
