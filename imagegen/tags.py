@@ -144,29 +144,36 @@ NEXT_FRAME_EXPOSURE = 0.3
 
 
 def draw_next_frame(condition: str, seed: int, step: float = NEXT_FRAME_STEP, turn: float = NEXT_FRAME_TURN,
-                    exposure: float = NEXT_FRAME_EXPOSURE, robots: int = 8):
-    """The scene of :func:`draw_families` (the project's cards), one frame later: each robot
-    ``step`` m forward or backward along its heading and turned ``turn`` rad either way (both
-    signs drawn per robot), blurred over ``exposure`` of that motion, with new sensor noise.
+                    exposure: float = NEXT_FRAME_EXPOSURE, robots: int = 8, frames: int = 1):
+    """The scene of :func:`draw_families` (the project's cards), ``frames`` frames later: each
+    robot driving ``step`` m a frame forward or backward and turning ``turn`` rad a frame either
+    way (both signs drawn per robot, kept over the frames; each frame's step along the mean of its
+    headings), blurred over the last ``exposure`` of the last frame's motion, with new sensor
+    noise. The robots are not kept apart: a few frames' motion does not bring them together.
 
     Returns the image and its truth (a Sample; poses at mid-exposure)."""
+    if frames < 1:
+        raise ValueError(f"frames must be at least 1, not {frames}")
     lens, pose, ids, poses, tops, bots, scene, sensor, noise_seed, renderer = _scene_of(condition, seed, robots)
     rng = np.random.default_rng([seed, 11, sum(map(ord, condition))])
     signs = rng.choice([-1.0, 1.0], (len(ids), 2))
-    fraction = np.linspace(1.0 - exposure, 1.0, 5)  # (the exposure ends at the frame's time)
-    moved = []
-    for i, robot in enumerate(bots):
-        x, y, heading = poses[i]
-        headings = heading + signs[i, 1] * turn * fraction
-        mean = 0.5 * (heading + headings)  # (a turn while driving: along the mean heading)
-        path = np.column_stack([x + signs[i, 0] * step * fraction * np.cos(mean),
-                                y + signs[i, 0] * step * fraction * np.sin(mean), headings])
-        moved.append(render.Robot(path, robot.marker_id, robot.top_reflectance, robot.side_reflectance))
-    middle = 0.5 * (1.0 - exposure) + 0.5
-    mid_heading = poses[:, 2] + signs[:, 1] * turn * middle
-    mean = 0.5 * (poses[:, 2] + mid_heading)
-    truth_poses = np.column_stack([poses[:, 0] + signs[:, 0] * step * middle * np.cos(mean),
-                                   poses[:, 1] + signs[:, 0] * step * middle * np.sin(mean), mid_heading])
+
+    def after(fraction):
+        """(N, 3) poses ``frames - 1 + fraction`` frames on."""
+        out = poses.copy()
+        for k in range(frames):
+            share = fraction if k == frames - 1 else 1.0
+            heading = out[:, 2] + signs[:, 1] * turn * share
+            mean = 0.5 * (out[:, 2] + heading)  # (a turn while driving: along the mean heading)
+            out[:, 0] += signs[:, 0] * step * share * np.cos(mean)
+            out[:, 1] += signs[:, 0] * step * share * np.sin(mean)
+            out[:, 2] = heading
+        return out
+
+    shares = np.linspace(1.0 - exposure, 1.0, 5)  # (the exposure ends at the frame's time)
+    path = np.stack([after(f) for f in shares], axis=1)  # (N, 5, 3)
+    moved = [render.Robot(path[i], robot.marker_id, robot.top_reflectance, robot.side_reflectance)
+             for i, robot in enumerate(bots)]
     scene = dataclasses.replace(scene, robots=moved)
-    image = renderer.render(scene, sensor, np.random.default_rng(noise_seed + 1))
-    return image, _truth(condition, seed, image, ids, truth_poses, tops, lens, pose)
+    image = renderer.render(scene, sensor, np.random.default_rng([noise_seed, frames]))
+    return image, _truth(condition, seed, image, ids, after(1.0 - 0.5 * exposure), tops, lens, pose)

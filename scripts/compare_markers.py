@@ -26,7 +26,12 @@ blur, light and sensor per scene for every family, 90 mm robot bodies carrying t
 printed card or a 54 mm tag on a 60 mm card), ``--scenes`` per condition, all located with the
 scene's true calibration, and prints per condition and method the detection rate, wrong IDs or
 positions, position and heading RMS, and the median time per frame (``--repeat`` calls of each
-method per scene, the methods in turn).
+method per scene, the methods in turn). A further row per condition (unless ``--no-next-frame``)
+is ours tracking: each scene drawn again one frame later (imagegen.tags.draw_next_frame: every
+robot 4 mm on or back and 3 deg turned over the frame, blurred over the exposure), located by a
+tracking localiser that searched the first frame in full; its time is that of the tracked frame,
+and the row says how many of those frames fell back to a full search. The peers have no
+tracking: their time per frame is that of their detection.
 
 Usage: python scripts/compare_markers.py [--frames 60] [--markdown] [--opencv-threads N]
        python scripts/compare_markers.py --independent all [--scenes 30] [--repeat 3]
