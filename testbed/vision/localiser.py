@@ -425,7 +425,7 @@ class Localiser:
                     found = kept.plus(recovered)
                     if stuck is not None:
                         # (a window that read without moving, where no other start read: kept)
-                        found = found.plus(windows.take(np.flatnonzero(stuck & ~np.isin(windows.ids, recovered.ids))))
+                        found = found.plus(windows.take(np.flatnonzero(stuck & ~_among(windows.ids, recovered.ids))))
                     lost = len(found.ids) < len(tracks)
                 if not lost and rereads and len(self._coasting):
                     found = found.plus(self._reread(gray, self._coasting, self._coast_age + 2))
@@ -705,7 +705,7 @@ class Localiser:
         lost 75 of 159 and 86 of 144 tracked robots, and every frame fell back to a full search.
         These starts read 73 and 80 of them again: 2 and 4 of the 20 frames are searched in full.
         """
-        rows = np.flatnonzero(~np.isin(tracks.ids, found.ids[found.kind == ROBOT]))
+        rows = np.flatnonzero(~_among(tracks.ids, found.ids[found.kind == ROBOT]))
         at, ids = centres[rows], tracks.ids[rows]
         radius = self._settings.expected_radii(at[:, 0], at[:, 1]).astype(np.float64)
         recovered = _Found.empty()
@@ -729,7 +729,7 @@ class Localiser:
                            and math.hypot(*(more.pixels[k] - at[j[0]])) < radius[j[0]])
             more = more.take(np.flatnonzero(keep))
             recovered = recovered.plus(more)
-            left = ~np.isin(ids, more.ids)
+            left = ~_among(ids, more.ids)
             at, ids, radius = at[left], ids[left], radius[left]
         return recovered
 
@@ -794,9 +794,11 @@ class Localiser:
         """The robots to look for where they were last seen (:data:`COAST_FRAMES`): the tracks of
         ``before`` this frame that it did not see (IDs ``seen``), and those still coasting, a
         frame older; none that was seen."""
-        gone = ~np.isin(before.ids, seen) & (COAST_FRAMES > 0)
-        keep = ~np.isin(self._coasting.ids, seen) & (self._coast_age + 1 < COAST_FRAMES) \
-            & ~np.isin(self._coasting.ids, before.ids[gone])
+        if not len(self._coasting) and len(seen) == len(before.ids) and (seen == before.ids).all():
+            return  # (every track seen again, none coasting: most frames)
+        gone = ~_among(before.ids, seen) & (COAST_FRAMES > 0)
+        keep = ~_among(self._coasting.ids, seen) & (self._coast_age + 1 < COAST_FRAMES) \
+            & ~_among(self._coasting.ids, before.ids[gone])
         if not gone.any() and keep.all():
             self._coast_age = self._coast_age + 1
             return
@@ -1015,6 +1017,14 @@ class TrackingRequest:
     centres: np.ndarray
     shapes: np.ndarray
     expected_ids: np.ndarray
+
+
+def _among(values: np.ndarray, of: np.ndarray) -> np.ndarray:
+    """(N,) bool: which of the IDs ``values`` (N,) are among ``of`` (M,) (np.isin, for the few
+    IDs of a frame: np.isin costs about 50 us a call, this a few)."""
+    if not len(values) or not len(of):
+        return np.zeros(len(values), bool)
+    return (values[:, None] == of[None, :]).any(axis=1)
 
 
 def _stuck_windows(found: "_Found", tracks: "_Tracks", centres: np.ndarray) -> np.ndarray | None:
