@@ -1040,8 +1040,7 @@ def _stuck_windows(found: "_Found", tracks: "_Tracks", centres: np.ndarray) -> n
     """
     if not len(found.ids):
         return None
-    rows = np.searchsorted(tracks.ids, found.ids)  # (the tracks' IDs ascend; every window reads its own)
-    stuck = (np.all(found.pixels == centres[rows], axis=1) & np.all(found.shapes == tracks.shapes[rows], axis=1))
+    stuck = track_update.unmoved_windows(found.ids, found.pixels, found.shapes, tracks.ids, centres, tracks.shapes)
     return stuck if stuck.any() else None
 
 

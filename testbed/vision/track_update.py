@@ -39,3 +39,20 @@ def updated_tracks(old_ids, old_centres, old_velocities, ids, centres, shapes):
             for a in range(2):
                 out_v[r, a] = 0.5 * (centres[i, a] - old_centres[row, a]) + 0.5 * old_velocities[row, a]
     return out_ids, out_c, out_s, out_v
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def unmoved_windows(ids, pixels, shapes, track_ids, centres, track_shapes):
+    """(K,) bool: the readings of tracking windows (ids (K,), pixel centres (K, 2), outer
+    ellipses (K, 3)) that are exactly the window they started from: the track's of the same ID
+    (track_ids (N,) ascending, predicted centres (N, 2), shapes (N, 3)), its edge fit unmoved
+    (see ``testbed.vision.localiser._stuck_windows``)."""
+    k = ids.shape[0]
+    out = np.zeros(k, np.bool_)
+    for i in range(k):
+        j = np.searchsorted(track_ids, ids[i])
+        if j < track_ids.shape[0] and track_ids[j] == ids[i]:
+            out[i] = (pixels[i, 0] == centres[j, 0] and pixels[i, 1] == centres[j, 1]
+                      and shapes[i, 0] == track_shapes[j, 0] and shapes[i, 1] == track_shapes[j, 1]
+                      and shapes[i, 2] == track_shapes[j, 2])
+    return out

@@ -117,3 +117,23 @@ def test_a_robot_lost_for_a_frame_is_looked_for_where_it_was(moving, monkeypatch
     monkeypatch.setattr(localiser_module, "COAST_FRAMES", 0)
     tracker, back = run(1)
     assert not back.full_search and gone not in back.ids.tolist()
+
+
+def test_unmoved_windows_kernel_matches_its_array_form():
+    from testbed.vision import track_update
+
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        n = int(rng.integers(1, 12))
+        track_ids = np.sort(rng.choice(100, n, replace=False)).astype(np.int64)
+        centres, shapes = rng.uniform(0, 640, (n, 2)), rng.uniform(5, 15, (n, 3))
+        rows = rng.choice(n, int(rng.integers(0, n + 1)), replace=False)
+        pixels, found_shapes = centres[rows].copy(), shapes[rows].copy()
+        moved = rng.uniform(size=len(rows)) < 0.5
+        pixels[moved, int(rng.integers(2))] += rng.choice([1e-9, 0.3])
+        found_shapes[rng.uniform(size=len(rows)) < 0.2, 2] += 1e-6
+        ids = track_ids[rows]
+        got = track_update.unmoved_windows(ids, pixels, found_shapes, track_ids, centres, shapes)
+        k = np.searchsorted(track_ids, ids)
+        expected = np.all(pixels == centres[k], axis=1) & np.all(found_shapes == shapes[k], axis=1)
+        np.testing.assert_array_equal(got, expected)
