@@ -137,3 +137,20 @@ def test_unmoved_windows_kernel_matches_its_array_form():
         k = np.searchsorted(track_ids, ids)
         expected = np.all(pixels == centres[k], axis=1) & np.all(found_shapes == shapes[k], axis=1)
         np.testing.assert_array_equal(got, expected)
+
+
+def test_the_next_frames_move_every_robot_by_the_step_and_turn(moving):
+    _, truth, _, later = moving[("vga-blur1.5", 0)]
+    mid = 1.0 - 0.5 * tags.NEXT_FRAME_EXPOSURE  # (the truth is at mid-exposure)
+    moved = np.hypot(*(later.poses[:, :2] - truth.poses[:, :2]).T)
+    np.testing.assert_allclose(moved, tags.NEXT_FRAME_STEP * mid, rtol=1e-3)
+    turned = np.abs(np.angle(np.exp(1j * (later.poses[:, 2] - truth.poses[:, 2]))))
+    np.testing.assert_allclose(turned, tags.NEXT_FRAME_TURN * mid, rtol=1e-9)
+    _, two = tags.draw_next_frame("vga-blur1.5", 0, frames=2)
+    turned = np.abs(np.angle(np.exp(1j * (two.poses[:, 2] - truth.poses[:, 2]))))
+    np.testing.assert_allclose(turned, tags.NEXT_FRAME_TURN * (1 + mid), rtol=1e-9)
+    # (each robot keeps its direction: the second frame's step continues the first's)
+    onward = np.hypot(*(two.poses[:, :2] - truth.poses[:, :2]).T)
+    assert np.all(onward > moved + 0.9 * tags.NEXT_FRAME_STEP)
+    with pytest.raises(ValueError, match="at least 1"):
+        tags.draw_next_frame("vga-blur1.5", 0, frames=0)
