@@ -267,6 +267,8 @@ TEMPLATE_READ_OFFSETS = 0.25 * np.array([(1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0
 #: 30 frames/s; later, only the full searches look for it.
 COAST_FRAMES = 30
 
+CONFIDENCE_DROP = 0.7
+
 
 class Localiser:
     """Robot poses from frames, with tracking windows and a full-search fallback.
@@ -328,6 +330,7 @@ class Localiser:
         # (robots lost from the tracks, where they were last seen, and the frames since: COAST_FRAMES)
         self._coasting = _Tracks()
         self._coast_age = np.zeros(0, np.int64)
+        self._track_confidence = np.zeros(0)
         self._robots_seen = 0  # robots of the last frame, repeated IDs included
         self._frames = 0
         self.landmark_interval = max(1, int(landmark_interval))
@@ -353,6 +356,7 @@ class Localiser:
         self._tracks = _Tracks()
         self._coasting = _Tracks()
         self._coast_age = np.zeros(0, np.int64)
+        self._track_confidence = np.zeros(0)
         self._robots_seen = 0
         self._frames = 0
         self._threshold_frame = -self.threshold_interval
@@ -418,14 +422,9 @@ class Localiser:
                 lost = len(found.ids) < len(tracks)
                 rereads = self.bias_correction and self._settings.radius_map is not None
                 stuck = _stuck_windows(found, tracks, centres) if rereads else None
-                if rereads and (lost or stuck is not None):
-                    windows = found
-                    kept = windows if stuck is None else windows.take(np.flatnonzero(~stuck))
-                    recovered = self._recovered_tracks(gray, kept, centres, tracks)
-                    found = kept.plus(recovered)
-                    if stuck is not None:
-                        # (a window that read without moving, where no other start read: kept)
-                        found = found.plus(windows.take(np.flatnonzero(stuck & ~_among(windows.ids, recovered.ids))))
+                doubtful = self._doubtful_windows(found, tracks) if rereads else None
+                if rereads and (lost or stuck is not None or doubtful is not None):
+                    found = self._windows_read_again(gray, found, centres, tracks, stuck, doubtful)
                     lost = len(found.ids) < len(tracks)
                 if not lost and rereads and len(self._coasting):
                     found = found.plus(self._reread(gray, self._coasting, self._coast_age + 2))
@@ -680,6 +679,36 @@ class Localiser:
             return found
         return found.plus(more)
 
+    def _doubtful_windows(self, found: "_Found", tracks: "_Tracks") -> np.ndarray | None:
+        """(M,) bool: the tracking windows' readings ``found`` whose confidence is below
+        CONFIDENCE_DROP of their track's in the last frame; None when there is none."""
+        last = self._track_confidence
+        if len(last) != len(tracks) or not len(found.ids):
+            return None
+        doubtful = found.confidence < CONFIDENCE_DROP * last[np.searchsorted(tracks.ids, found.ids)]
+        return doubtful if doubtful.any() else None
+
+    def _windows_read_again(self, gray, windows: "_Found", centres: np.ndarray, tracks: "_Tracks",
+                            stuck: np.ndarray | None, doubtful: np.ndarray | None) -> "_Found":
+        """The tracked robots of the windows' readings ``windows``, with the tracks they did not
+        read, those that read without moving (``stuck``, :func:`_stuck_windows`) and those far less
+        confident than their track was (``doubtful``, :meth:`_doubtful_windows`) read again by
+        :meth:`_recovered_tracks`. A stuck window's reading gives way to any other; a doubtful
+        one to a more confident one; either stays where no other start read."""
+        none = np.zeros(len(windows.ids), bool)
+        stuck = none if stuck is None else stuck
+        doubtful = none if doubtful is None else doubtful & ~stuck
+        again = stuck | doubtful
+        kept = windows.take(np.flatnonzero(~again))
+        recovered = self._recovered_tracks(gray, kept, centres, tracks)
+        if doubtful.any() and len(recovered.ids):
+            worse = np.zeros(len(recovered.ids), bool)
+            for k in np.flatnonzero(doubtful):
+                worse |= (recovered.ids == windows.ids[k]) & (recovered.confidence < windows.confidence[k])
+            recovered = recovered.take(np.flatnonzero(~worse))
+        found = kept.plus(recovered)
+        return found.plus(windows.take(np.flatnonzero(again & ~_among(windows.ids, recovered.ids))))
+
     def _reread(self, gray, lost: "_Tracks", frames: np.ndarray) -> "_Found":
         """The robots ``lost`` from the tracks, looked for where they were last seen: their
         windows moved on by their velocity for ``frames`` (N,), the frames since, then
@@ -787,6 +816,8 @@ class Localiser:
             robots = robots[len(robots) - 1 - last]
         before = self._tracks
         self._tracks = before.updated(found.ids[robots], found.pixels[robots], found.shapes[robots])
+        # (each track's confidence, in the tracks' order: IDs ascending)
+        self._track_confidence = found.confidence[robots][np.argsort(found.ids[robots], kind="stable")]
         if self.tracking and self.unique_ids:
             self._update_coasting(before, found.ids[robots])
 
