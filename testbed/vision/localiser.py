@@ -421,8 +421,9 @@ class Localiser:
                     found = self._measure(gray, centres, tracks.shapes, None, True, tracks.ids)
                 lost = len(found.ids) < len(tracks)
                 rereads = self.bias_correction and self._settings.radius_map is not None
-                stuck = _stuck_windows(found, tracks, centres) if rereads else None
-                doubtful = self._doubtful_windows(found, tracks) if rereads else None
+                stuck = doubtful = None
+                if rereads and len(found.ids):
+                    stuck, doubtful = self._window_checks(found, tracks, centres)
                 if rereads and (lost or stuck is not None or doubtful is not None):
                     found = self._windows_read_again(gray, found, centres, tracks, stuck, doubtful)
                     lost = len(found.ids) < len(tracks)
@@ -679,20 +680,31 @@ class Localiser:
             return found
         return found.plus(more)
 
-    def _doubtful_windows(self, found: "_Found", tracks: "_Tracks") -> np.ndarray | None:
-        """(M,) bool: the tracking windows' readings ``found`` whose confidence is below
-        CONFIDENCE_DROP of their track's in the last frame; None when there is none."""
-        last = self._track_confidence
-        if len(last) != len(tracks) or not len(found.ids):
-            return None
-        doubtful = found.confidence < CONFIDENCE_DROP * last[np.searchsorted(tracks.ids, found.ids)]
-        return doubtful if doubtful.any() else None
+    def _window_checks(self, found: "_Found", tracks: "_Tracks", centres: np.ndarray) -> tuple:
+        """Of the tracking windows' readings ``found`` (at ``centres`` (N, 2) px, the predictions
+        of ``tracks``): those whose edge fit did not move, the window's ellipse returned as it was
+        given, and those whose confidence is below CONFIDENCE_DROP of their track's in the last
+        frame; each (M,) bool, or None where there is none.
+
+        An unmoved reading is the code read where the marker was: on a small blurred marker whose
+        outer edge hardly shows the fit stays at its start, and the code still reads a pixel or
+        two off. On the independent frames of 640x480 under blur 1.5 (20 scenes), the robots
+        moved by 3.4 mm, 3 of the 7 such readings were 1.9-2.1 mm off; read again from the white
+        centre they are 0.01-0.07 mm off (in the hard condition one of 5, 1.98 mm off, then
+        0.25 mm). A reading far less confident than its track was is one whose fit settled a
+        pixel off: one of 480 in the sharp 640x480 frames with 20 robots, 1.72 mm off at
+        confidence 0.44 (0.87 the median there); read again from the white centre, 0.03 mm.
+        """
+        stuck, doubtful = track_update.window_checks(found.ids, found.pixels, found.shapes, found.confidence,
+                                                     tracks.ids, centres, tracks.shapes, self._track_confidence,
+                                                     CONFIDENCE_DROP)
+        return (stuck if stuck.any() else None), (doubtful if doubtful.any() else None)
 
     def _windows_read_again(self, gray, windows: "_Found", centres: np.ndarray, tracks: "_Tracks",
                             stuck: np.ndarray | None, doubtful: np.ndarray | None) -> "_Found":
         """The tracked robots of the windows' readings ``windows``, with the tracks they did not
-        read, those that read without moving (``stuck``, :func:`_stuck_windows`) and those far less
-        confident than their track was (``doubtful``, :meth:`_doubtful_windows`) read again by
+        read, those that read without moving (``stuck``) and those far less confident than their track
+        was (``doubtful``; both :meth:`_window_checks`) read again by
         :meth:`_recovered_tracks`. A stuck window's reading gives way to any other; a doubtful
         one to a more confident one; either stays where no other start read."""
         none = np.zeros(len(windows.ids), bool)
@@ -817,7 +829,7 @@ class Localiser:
         before = self._tracks
         self._tracks = before.updated(found.ids[robots], found.pixels[robots], found.shapes[robots])
         # (each track's confidence, in the tracks' order: IDs ascending)
-        self._track_confidence = found.confidence[robots][np.argsort(found.ids[robots], kind="stable")]
+        self._track_confidence = track_update.in_id_order(found.ids[robots], found.confidence[robots])
         if self.tracking and self.unique_ids:
             self._update_coasting(before, found.ids[robots])
 
@@ -1056,23 +1068,6 @@ def _among(values: np.ndarray, of: np.ndarray) -> np.ndarray:
     if not len(values) or not len(of):
         return np.zeros(len(values), bool)
     return (values[:, None] == of[None, :]).any(axis=1)
-
-
-def _stuck_windows(found: "_Found", tracks: "_Tracks", centres: np.ndarray) -> np.ndarray | None:
-    """(M,) bool: the robots ``found`` by the tracking windows (at ``centres`` (N, 2) px, the
-    predictions of ``tracks``) whose edge fit did not move, the window's ellipse returned as it
-    was given; None when there is none.
-
-    Such a reading is the code read where the marker was: on a small blurred marker whose outer
-    edge hardly shows the fit stays at its start, and the code still reads a pixel or two off.
-    On the independent frames of 640x480 under blur 1.5 (20 scenes), the robots moved by 3.4 mm,
-    3 of the 7 such readings were 1.9-2.1 mm off; read again from the white centre they are
-    0.01-0.07 mm off (in the hard condition one of 5, 1.98 mm off, then 0.25 mm).
-    """
-    if not len(found.ids):
-        return None
-    stuck = track_update.unmoved_windows(found.ids, found.pixels, found.shapes, tracks.ids, centres, tracks.shapes)
-    return stuck if stuck.any() else None
 
 
 def _away_from(centres: np.ndarray, markers_found: "_Found") -> np.ndarray:

@@ -42,17 +42,28 @@ def updated_tracks(old_ids, old_centres, old_velocities, ids, centres, shapes):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def unmoved_windows(ids, pixels, shapes, track_ids, centres, track_shapes):
-    """(K,) bool: the readings of tracking windows (ids (K,), pixel centres (K, 2), outer
-    ellipses (K, 3)) that are exactly the window they started from: the track's of the same ID
-    (track_ids (N,) ascending, predicted centres (N, 2), shapes (N, 3)), its edge fit unmoved
-    (see ``testbed.vision.localiser._stuck_windows``)."""
+def window_checks(ids, pixels, shapes, confidence, track_ids, centres, track_shapes, track_confidence, drop):
+    """Two (K,) bool arrays over the readings of tracking windows (ids (K,), pixel centres (K, 2),
+    outer ellipses (K, 3), confidence (K,)), each of the track of its ID (track_ids (N,)
+    ascending, predicted centres (N, 2), shapes (N, 3), last frame's track_confidence (N,), or
+    empty): whether the reading is exactly the window it started from (its edge fit unmoved), and
+    whether its confidence is below ``drop`` times the track's (see
+    ``testbed.vision.localiser.Localiser._window_checks``)."""
     k = ids.shape[0]
-    out = np.zeros(k, np.bool_)
+    stuck = np.zeros(k, np.bool_)
+    doubtful = np.zeros(k, np.bool_)
+    known = track_confidence.shape[0] == track_ids.shape[0]
     for i in range(k):
         j = np.searchsorted(track_ids, ids[i])
         if j < track_ids.shape[0] and track_ids[j] == ids[i]:
-            out[i] = (pixels[i, 0] == centres[j, 0] and pixels[i, 1] == centres[j, 1]
-                      and shapes[i, 0] == track_shapes[j, 0] and shapes[i, 1] == track_shapes[j, 1]
-                      and shapes[i, 2] == track_shapes[j, 2])
-    return out
+            stuck[i] = (pixels[i, 0] == centres[j, 0] and pixels[i, 1] == centres[j, 1]
+                        and shapes[i, 0] == track_shapes[j, 0] and shapes[i, 1] == track_shapes[j, 1]
+                        and shapes[i, 2] == track_shapes[j, 2])
+            doubtful[i] = known and confidence[i] < drop * track_confidence[j]
+    return stuck, doubtful
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def in_id_order(ids, values):
+    """``values`` (K,) of robots ``ids`` (K,, distinct), in ascending order of ID (as the tracks)."""
+    return values[np.argsort(ids, kind="mergesort")]

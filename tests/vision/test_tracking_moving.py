@@ -65,7 +65,7 @@ def test_a_window_that_read_without_moving_is_read_again(moving):
     tracks = tracker._tracks
     centres = tracks.centres + tracks.velocities
     windows = tracker._measure(later, centres, tracks.shapes, None, True, tracks.ids)
-    stuck = localiser_module._stuck_windows(windows, tracks, centres)
+    stuck, _ = tracker._window_checks(windows, tracks, centres)
     assert stuck is not None
     window_errors = _errors_mm(windows, later_truth)
     off = [i for i in windows.ids[stuck].tolist() if window_errors[i] > 1.5]
@@ -119,7 +119,7 @@ def test_a_robot_lost_for_a_frame_is_looked_for_where_it_was(moving, monkeypatch
     assert not back.full_search and gone not in back.ids.tolist()
 
 
-def test_unmoved_windows_kernel_matches_its_array_form():
+def test_window_checks_kernel_matches_its_array_form():
     from testbed.vision import track_update
 
     rng = np.random.default_rng(3)
@@ -127,16 +127,24 @@ def test_unmoved_windows_kernel_matches_its_array_form():
         n = int(rng.integers(1, 12))
         track_ids = np.sort(rng.choice(100, n, replace=False)).astype(np.int64)
         centres, shapes = rng.uniform(0, 640, (n, 2)), rng.uniform(5, 15, (n, 3))
+        track_confidence = rng.uniform(0.1, 1.0, n) if rng.uniform() < 0.8 else np.zeros(0)
         rows = rng.choice(n, int(rng.integers(0, n + 1)), replace=False)
         pixels, found_shapes = centres[rows].copy(), shapes[rows].copy()
         moved = rng.uniform(size=len(rows)) < 0.5
         pixels[moved, int(rng.integers(2))] += rng.choice([1e-9, 0.3])
         found_shapes[rng.uniform(size=len(rows)) < 0.2, 2] += 1e-6
+        confidence = rng.uniform(0.05, 1.0, len(rows))
         ids = track_ids[rows]
-        got = track_update.unmoved_windows(ids, pixels, found_shapes, track_ids, centres, shapes)
+        stuck, doubtful = track_update.window_checks(ids, pixels, found_shapes, confidence, track_ids, centres,
+                                                     shapes, track_confidence, 0.7)
         k = np.searchsorted(track_ids, ids)
-        expected = np.all(pixels == centres[k], axis=1) & np.all(found_shapes == shapes[k], axis=1)
-        np.testing.assert_array_equal(got, expected)
+        np.testing.assert_array_equal(stuck, np.all(pixels == centres[k], axis=1)
+                                      & np.all(found_shapes == shapes[k], axis=1))
+        expected = (confidence < 0.7 * track_confidence[k] if len(track_confidence)
+                    else np.zeros(len(rows), bool))
+        np.testing.assert_array_equal(doubtful, expected)
+        order = track_update.in_id_order(ids, confidence)
+        np.testing.assert_array_equal(order, confidence[np.argsort(ids)])
 
 
 def test_the_next_frames_move_every_robot_by_the_step_and_turn(moving):
