@@ -135,8 +135,9 @@ def draw_families(condition: str, seed: int, families=("ours", "aruco", "aprilta
 
 
 #: The motion between two frames of :func:`draw_next_frame`: an E-puck at its top speed
-#: (0.129 m/s, 7.7 rad/s on the spot) seen at 30 frames/s moves 4.3 mm or turns 0.26 rad a
-#: frame; a formation's robots move and turn together at a fraction of that.
+#: (0.129 m/s; 4.9 rad/s turning on the spot, its wheels 53 mm apart) seen at 30 frames/s moves
+#: 4.3 mm or turns 0.16 rad a frame; a formation's robots move and turn together at a fraction
+#: of that.
 NEXT_FRAME_STEP = 0.004
 NEXT_FRAME_TURN = float(np.radians(3.0))
 #: The share of the frame interval the exposure takes (the motion blur of the next frame).

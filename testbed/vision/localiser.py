@@ -267,6 +267,9 @@ TEMPLATE_READ_OFFSETS = 0.25 * np.array([(1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0
 #: 30 frames/s; later, only the full searches look for it.
 COAST_FRAMES = 30
 
+#: A tracking window's reading less confident than this share of its track's in the last frame
+#: is read again from the white centre (:meth:`Localiser._window_checks`), and the more confident
+#: reading kept. Under motion a window's fit can settle a pixel off and still read the code.
 CONFIDENCE_DROP = 0.7
 
 
@@ -276,7 +279,10 @@ class Localiser:
     Args:
         calibration: a :class:`Calibration` with a floor homography, or None for pixel output.
         settings: detector tuning (defaults sized from the calibration when given).
-        tracking: search only around the markers of the previous frame when possible.
+        tracking: search only around the markers of the previous frame when possible (a
+            robot those windows miss, or read doubtfully, is read again about its predicted
+            centre before the whole frame is searched; one lost is looked for where it was last
+            seen for :data:`COAST_FRAMES` frames).
         full_search_interval: search the whole image at least every this many frames (to find
             markers that came into view); 1 disables tracking.
         bias_correction: fit the circles on the marker plane (True) or map the image ellipse
