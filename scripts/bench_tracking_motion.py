@@ -4,8 +4,9 @@
 Each scene of a condition (imagegen.tags: 8 robots, the project's cards) is drawn at frames
 0, 1, ..., ``--frames`` (imagegen.tags.draw_next_frame: every robot 4 mm a frame on or back and
 3 deg a frame turned, blurred over the exposure, new sensor noise each frame). A tracking
-localiser (the true calibration; no periodic full search) searches frame 0 in full and tracks
-the rest; a second localiser searches every frame in full. Per condition:
+localiser (the true calibration; no periodic full search unless ``--full-search-interval``)
+searches frame 0 in full and tracks the rest; a second localiser searches every frame in full.
+Per condition:
 
 * tracked frames that fell back to a full search;
 * robots found over the tracked frames, by tracking and by the full search of the same frames;
@@ -14,7 +15,7 @@ the rest; a second localiser searches every frame in full. Per condition:
 * the median time of a tracked frame and of a full search of the same frames.
 
 Usage: python scripts/bench_tracking_motion.py [--conditions vga-4,vga-blur1.5,vga-hard]
-       [--scenes 10] [--frames 6] [--json FILE]
+       [--scenes 10] [--frames 6] [--full-search-interval N] [--json FILE]
 """
 
 from __future__ import annotations
@@ -50,7 +51,7 @@ def _score(detections, truth, stats, key):
     return right
 
 
-def run_condition(name: str, scenes: int, frames: int, progress) -> dict:
+def run_condition(name: str, scenes: int, frames: int, progress, interval: int = 10 ** 9) -> dict:
     from imagegen import evaluate, tags
     from testbed.vision.localiser import Localiser
 
@@ -60,7 +61,7 @@ def run_condition(name: str, scenes: int, frames: int, progress) -> dict:
     for seed in range(scenes):
         images, truth = tags.draw_families(name, seed, families=("ours",))
         calibration = evaluate.true_calibration(truth)
-        tracker = Localiser(calibration, tracking=True, full_search_interval=10 ** 9, landmark_interval=10 ** 9)
+        tracker = Localiser(calibration, tracking=True, full_search_interval=interval, landmark_interval=10 ** 9)
         searcher = Localiser(calibration, tracking=False, landmark_interval=10 ** 9)
         searcher.locate(images["ours"])  # (reads the landmarks once)
         previous = {int(i) for i in tracker.locate(images["ours"]).ids}
@@ -109,6 +110,9 @@ def main(argv=None) -> int:
                         help=f"comma-separated imagegen condition names (default {DEFAULT_CONDITIONS})")
     parser.add_argument("--scenes", type=int, default=10, help="scenes per condition (default 10)")
     parser.add_argument("--frames", type=int, default=6, help="tracked frames after the first (default 6)")
+    parser.add_argument("--full-search-interval", type=int, default=0, metavar="N",
+                        help="the tracker's periodic full search every N frames, as the localiser's "
+                             "full_search_interval (default 0: none, tracking alone)")
     parser.add_argument("--json", metavar="FILE", help="also write the summaries as JSON")
     args = parser.parse_args(argv)
     from imagegen import conditions as cond
@@ -119,6 +123,8 @@ def main(argv=None) -> int:
         parser.error(f"unknown condition(s) {unknown}; choose from {list(cond.CONDITIONS)}")
     if args.scenes < 1 or args.frames < 1:
         parser.error("--scenes and --frames must be at least 1")
+    if args.full_search_interval < 0:
+        parser.error("--full-search-interval must be 0 (none) or a number of frames")
     print(f"load average {load_average()}; {args.scenes} scenes x {args.frames} tracked frames per condition",
           file=sys.stderr)
     print("| condition | tracked frames (fell back to a full search) | robots found: tracking / full search "
@@ -128,7 +134,8 @@ def main(argv=None) -> int:
     out = []
     for name in names:
         r = summary(name, run_condition(name, args.scenes, args.frames,
-                                        lambda text: print(text, file=sys.stderr, flush=True)))
+                                        lambda text: print(text, file=sys.stderr, flush=True),
+                                        args.full_search_interval or 10 ** 9))
         out.append(r)
         v = r["visible"]
         print(f"| {name} | {r['tracked_frames']} ({r['fell_back']}) | "
