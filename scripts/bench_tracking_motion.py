@@ -6,6 +6,10 @@ Each scene of a condition (imagegen.tags: 8 robots, the project's cards) is draw
 3 deg a frame turned, blurred over the exposure, new sensor noise each frame). A tracking
 localiser (the true calibration; no periodic full search unless ``--full-search-interval``)
 searches frame 0 in full and tracks the rest; a second localiser searches every frame in full.
+With ``--robot-ids`` both are given the scene's robot IDs, as the closed loop gives the
+scenario's (``Localiser(robot_ids=...)``); ``--sweep`` sets the tracker's sweep of a band of the
+frame a tracked frame (``Localiser(sweep=...)``: by default only while a robot of the given IDs
+is not tracked, so never without ``--robot-ids``).
 Per condition:
 
 * tracked frames that fell back to a full search;
@@ -15,7 +19,8 @@ Per condition:
 * the median time of a tracked frame and of a full search of the same frames.
 
 Usage: python scripts/bench_tracking_motion.py [--conditions vga-4,vga-blur1.5,vga-hard]
-       [--scenes 10] [--frames 6] [--full-search-interval N] [--json FILE]
+       [--scenes 10] [--frames 6] [--full-search-interval N] [--robot-ids]
+       [--sweep missing|always|off] [--sweep-bands N] [--json FILE]
 """
 
 from __future__ import annotations
@@ -51,7 +56,8 @@ def _score(detections, truth, stats, key):
     return right
 
 
-def run_condition(name: str, scenes: int, frames: int, progress, interval: int = 10 ** 9) -> dict:
+def run_condition(name: str, scenes: int, frames: int, progress, interval: int = 10 ** 9,
+                  robot_ids: bool = False, sweep: str = "missing", sweep_bands: int = 2) -> dict:
     from imagegen import evaluate, tags
     from testbed.vision.localiser import Localiser
 
@@ -61,8 +67,10 @@ def run_condition(name: str, scenes: int, frames: int, progress, interval: int =
     for seed in range(scenes):
         images, truth = tags.draw_families(name, seed, families=("ours",))
         calibration = evaluate.true_calibration(truth)
-        tracker = Localiser(calibration, tracking=True, full_search_interval=interval, landmark_interval=10 ** 9)
-        searcher = Localiser(calibration, tracking=False, landmark_interval=10 ** 9)
+        ids = truth.ids if robot_ids else None
+        tracker = Localiser(calibration, tracking=True, full_search_interval=interval, landmark_interval=10 ** 9,
+                            robot_ids=ids, sweep=sweep, sweep_bands=sweep_bands)
+        searcher = Localiser(calibration, tracking=False, landmark_interval=10 ** 9, robot_ids=ids)
         searcher.locate(images["ours"])  # (reads the landmarks once)
         previous = {int(i) for i in tracker.locate(images["ours"]).ids}
         for k in range(1, frames + 1):
@@ -113,6 +121,13 @@ def main(argv=None) -> int:
     parser.add_argument("--full-search-interval", type=int, default=0, metavar="N",
                         help="the tracker's periodic full search every N frames, as the localiser's "
                              "full_search_interval (default 0: none, tracking alone)")
+    parser.add_argument("--robot-ids", action="store_true",
+                        help="give both localisers the scene's robot IDs, as the closed loop does")
+    parser.add_argument("--sweep", choices=("missing", "always", "off"), default="missing",
+                        help="the tracker's sweep of one band of the frame a tracked frame: while a robot "
+                             "of the given IDs is not tracked (default), in every tracked frame, or never")
+    parser.add_argument("--sweep-bands", type=int, default=2, metavar="N",
+                        help="bands of the frame's rows the sweep searches in turn (default 2)")
     parser.add_argument("--json", metavar="FILE", help="also write the summaries as JSON")
     args = parser.parse_args(argv)
     from imagegen import conditions as cond
@@ -123,9 +138,12 @@ def main(argv=None) -> int:
         parser.error(f"unknown condition(s) {unknown}; choose from {list(cond.CONDITIONS)}")
     if args.scenes < 1 or args.frames < 1:
         parser.error("--scenes and --frames must be at least 1")
+    if args.sweep_bands < 1:
+        parser.error("--sweep-bands must be at least 1")
     if args.full_search_interval < 0:
         parser.error("--full-search-interval must be 0 (none) or a number of frames")
-    print(f"load average {load_average()}; {args.scenes} scenes x {args.frames} tracked frames per condition",
+    print(f"load average {load_average()}; {args.scenes} scenes x {args.frames} tracked frames per condition; "
+          f"robot IDs {'given' if args.robot_ids else 'not given'}, sweep {args.sweep} ({args.sweep_bands} bands)",
           file=sys.stderr)
     print("| condition | tracked frames (fell back to a full search) | robots found: tracking / full search "
           "| tracked robots lost | wrong IDs or false: tracking / full | pos RMS / max (mm): tracking / full "
@@ -135,7 +153,8 @@ def main(argv=None) -> int:
     for name in names:
         r = summary(name, run_condition(name, args.scenes, args.frames,
                                         lambda text: print(text, file=sys.stderr, flush=True),
-                                        args.full_search_interval or 10 ** 9))
+                                        args.full_search_interval or 10 ** 9, args.robot_ids, args.sweep,
+                                        args.sweep_bands))
         out.append(r)
         v = r["visible"]
         print(f"| {name} | {r['tracked_frames']} ({r['fell_back']}) | "

@@ -866,7 +866,9 @@ class RenderServer:
         arrays), or stand-ins of those kinds when it has none (no measurements then)."""
         self._measurer = None
         self._measure_address = -1
-        plane_measurer = getattr(self._localiser, "plane_measurer", None)
+        # (the windows' measurer: tracking_measurer where the localiser has one)
+        plane_measurer = getattr(self._localiser, "tracking_measurer", None) or getattr(self._localiser,
+                                                                                          "plane_measurer", None)
         # (a frame of one channel is the image the localiser reads: its own array)
         gray = self.renderer.channels == 1 and self.renderer._out_shape[1] == self.renderer.camera.width
         measurer = plane_measurer() if plane_measurer is not None and gray else None

@@ -354,7 +354,8 @@ def bright_search_scale(settings: DetectorSettings) -> int:
 
 def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: np.ndarray | None = None,
                         limit: int = 64, compiled: bool = True,
-                        landmarks: np.ndarray | None = None, ringed_only: bool = False) -> tuple[np.ndarray, np.ndarray]:
+                        landmarks: np.ndarray | None = None, ringed_only: bool = False,
+                        rows: tuple[int, int] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """White-centre candidates found by brightness alone: centres (K, 2), shapes (K, 3) px.
 
     The second way into a marker, for the cases where its black disc does not come out of the
@@ -381,6 +382,12 @@ def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: n
     those were most peaks of a frame (84 % at 640x480, against 7 markers in 5,600 on the
     independent frames that only an unringed peak led to). Needs ``settings.radius_map`` (a
     calibration).
+    ``rows`` (top, bottom) px: only the peaks of that band of the frame's rows (at the search
+    scale, the rows from ``top // s`` to ``bottom // s``, the last band to the frame's foot), the
+    same peaks as the whole frame's there when ``limit`` leaves none out (the response is
+    computed over the band and a margin that holds every window and neighbour a peak in the band
+    is compared with). Bands that split the frame's rows between them split its peaks; a
+    tracking localiser searches one band a frame (:meth:`Localiser._sweep_band`).
     ``compiled`` selects the peak selection's kernel (:func:`contour_measures.bright_peaks`)
     or its NumPy reference (``_bright_peaks_numpy``); both give the same result.
     """
@@ -416,24 +423,44 @@ def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: n
     args = (size, border, s, np.ascontiguousarray(settings.radius_map, dtype=np.float64),
             float(settings.radius_map_step), exclude, factors, unringed, BRIGHT_PEAK_APART, int(limit), gray,
             _INNER_RING_MID, RING_DROP_FRACTION * float(settings.min_contrast))
+    h = small.shape[0]
+    top, bottom, p0, p1, a0, a1 = 0, h, 0, h, 0, h
+    if rows is not None:
+        top = min(h, max(0, int(rows[0]) // s))
+        bottom = h if int(rows[1]) >= gray.shape[0] else min(h, max(top, int(rows[1]) // s))
+        # (a peak's nearest stronger one may lie outside the band, up to BRIGHT_PEAK_APART radii
+        # off; the response there needs its boxes, and the local-maximum test its window)
+        reach = int(np.ceil(BRIGHT_PEAK_APART * float(np.max(settings.radius_map)) / s)) + 1
+        a0, a1 = max(0, top - reach), min(h, bottom + reach)
+        margin = size // 2 + 2 * outer + 2
+        p0, p1 = max(0, a0 - margin), min(h, a1 + margin)
+    part = small[p0:p1]
     if compiled and outer <= CENTRE_SURROUND_MAX_HALF:
         # (the same response from one integral image, in about half the time of the two box
         # filters)
-        integral = cv2.integral(cv2.copyMakeBorder(small, outer, outer, outer, outer, cv2.BORDER_REFLECT_101))
-        response = np.empty(small.shape, np.uint8)
-        contour_measures.centre_surround(integral, outer, inner, outer, response)
+        integral = cv2.integral(cv2.copyMakeBorder(part, outer, outer, outer, outer, cv2.BORDER_REFLECT_101))
+        response = np.empty(small.shape, np.uint8) if rows is None else np.zeros(small.shape, np.uint8)
+        contour_measures.centre_surround(integral, outer, inner, outer, response[p0:p1])
     else:
-        response = cv2.subtract(cv2.blur(small, (2 * inner + 1, 2 * inner + 1)),
-                                cv2.blur(small, (2 * outer + 1, 2 * outer + 1)))
+        response = np.zeros(small.shape, np.uint8)
+        response[p0:p1] = cv2.subtract(cv2.blur(part, (2 * inner + 1, 2 * inner + 1)),
+                                       cv2.blur(part, (2 * outer + 1, 2 * outer + 1)))
     if not compiled:
         centres, expected, ringed = _bright_peaks_numpy(response, level, *args)
     else:
         # (every pixel above the level: the kernel tests each against its four neighbours, then
         # its window, faster than a dilation of the whole response)
-        above = cv2.findNonZero(cv2.compare(response, level, cv2.CMP_GT))
+        above = cv2.findNonZero(cv2.compare(response[a0:a1], level, cv2.CMP_GT))
         if above is None:
             return np.zeros((0, 2)), np.zeros((0, 3))
-        centres, expected, ringed = contour_measures.bright_peaks(response, above.reshape(-1, 2), *args)
+        above = above.reshape(-1, 2)
+        if a0:
+            above = above + np.array([0, a0], above.dtype)
+        centres, expected, ringed = contour_measures.bright_peaks(response, above, *args)
+    if rows is not None and len(centres):
+        row = np.round((centres[:, 1] - (s - 1) / 2.0) / s)
+        inside = (row >= top) & (row < bottom)
+        centres, expected, ringed = centres[inside], expected[inside], ringed[inside]
     if ringed_only and len(centres):
         drop = RING_DROP_FRACTION * float(settings.min_contrast)
         rows = np.flatnonzero(~ringed)

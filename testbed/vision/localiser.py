@@ -272,6 +272,9 @@ COAST_FRAMES = 30
 #: reading kept. Under motion a window's fit can settle a pixel off and still read the code.
 CONFIDENCE_DROP = 0.7
 
+#: The choices of Localiser's ``sweep``.
+SWEEP_MODES = ("missing", "always", "off")
+
 
 class Localiser:
     """Robot poses from frames, with tracking windows and a full-search fallback.
@@ -306,10 +309,17 @@ class Localiser:
             again where it found nothing, now judging a blur-aware reading whose best code is
             one of theirs but leads the runner-up of every code too little against the
             runner-up among their codes (and the landmarks') only (marker_measurement.read_pattern;
-            the compiled path, with a calibration). Tracking judges its readings so at once. The
+            the compiled path, with a calibration). Tracking judges its windows' readings by the
+            open set first, and reads the rest so (:meth:`_arena_only_windows`). The
             white-centre search's retries (:meth:`_try_bright_centres`) stop once every one of
             them is found: a robot outside the arena that only a retry would find is then not
             looked for.
+        sweep: when a tracked frame searches one band of the frame for robots it does not track
+            (:meth:`_sweep_band`): ``"missing"`` (the default) while a robot of ``robot_ids`` is
+            not tracked (never without them), ``"always"`` in every tracked frame, ``"off"``.
+        sweep_bands: the bands, of the frame's rows, that the sweep searches in turn, one a
+            frame (at least 1): a robot that the white centres lead to is found within this
+            many tracked frames.
 
     The detector's least contrast and threshold offset follow the frame's light: each full
     search measures the paper white (:func:`detector.white_level`) and in a dim frame scales
@@ -319,7 +329,14 @@ class Localiser:
     def __init__(self, calibration: Calibration | None = None, settings: DetectorSettings | None = None,
                  tracking: bool = True, full_search_interval: int = 15, bias_correction: bool = True,
                  marker_height: float | None = None, unique_ids: bool = True, landmark_interval: int = 30,
-                 robot_ids=None, threshold_interval: int = 15):
+                 robot_ids=None, threshold_interval: int = 15, sweep: str = "missing", sweep_bands: int = 2):
+        if sweep not in SWEEP_MODES:
+            raise ValueError(f"sweep must be one of {SWEEP_MODES}, not {sweep!r}")
+        if int(sweep_bands) < 1:
+            raise ValueError(f"sweep_bands must be at least 1 (one band: the whole frame), not {sweep_bands}")
+        self.sweep = sweep
+        self.sweep_bands = int(sweep_bands)
+        self._swept = 0  # (sweeps so far: the next band is this modulo sweep_bands)
         self.calibration = calibration
         self.settings = settings or self._default_settings(calibration)
         # (the settings of the current light, detector.for_light: set at each full search)
@@ -367,6 +384,7 @@ class Localiser:
         self._frames = 0
         self._threshold_frame = -self.threshold_interval
         self._landmarks = None
+        self._swept = 0
 
     def request_full_search(self) -> None:
         """Search the next frame in full, keeping the tracks (IDs stay matched to them) and the
@@ -384,7 +402,7 @@ class Localiser:
                 or self._full_search_requested or not self.bias_correction or self.calibration is None
                 or not self.calibration.has_floor):
             return None
-        return TrackingRequest(tracks, self._settings, _measured_with(self._settings), self.plane_measurer(),
+        return TrackingRequest(tracks, self._settings, _measured_with(self._settings), self.tracking_measurer(),
                                _f64(tracks.centres + tracks.velocities, 2), _f64(tracks.shapes, 3),
                                np.ascontiguousarray(tracks.ids, dtype=np.int64))
 
@@ -421,20 +439,27 @@ class Localiser:
                 request = None if measured is None else measured.request
                 if (request is not None and request.tracks is tracks and request.settings is self._settings
                         and request.measured_with == _measured_with(self._settings) and self.bias_correction
-                        and request.measurer is self.plane_measurer()):
+                        and request.measurer is self.tracking_measurer()):
                     found = self._found_of(*measured.arrays)
                 else:
-                    found = self._measure(gray, centres, tracks.shapes, None, True, tracks.ids)
+                    found = self._measure(gray, centres, tracks.shapes, None, True, tracks.ids, arena=False)
+                arena_only = None
+                if self.robot_ids is not None and len(found.ids) < len(tracks):
+                    found, arena_only = self._arena_only_windows(gray, found, centres, tracks)
                 lost = len(found.ids) < len(tracks)
                 rereads = self.bias_correction and self._settings.radius_map is not None
                 stuck = doubtful = None
                 if rereads and len(found.ids):
                     stuck, doubtful = self._window_checks(found, tracks, centres)
+                    if arena_only is not None:
+                        stuck = arena_only if stuck is None else stuck | arena_only
                 if rereads and (lost or stuck is not None or doubtful is not None):
                     found = self._windows_read_again(gray, found, centres, tracks, stuck, doubtful)
                     lost = len(found.ids) < len(tracks)
                 if not lost and rereads and len(self._coasting):
                     found = found.plus(self._reread(gray, self._coasting, self._coast_age + 2))
+                if not lost and rereads and self._sweeping(found):
+                    found = self._sweep_band(gray, found)
             else:
                 found = self._in_pixels(detect_markers(gray, self._settings, centres, tracks.shapes,
                                                        np.zeros(len(tracks), bool), wide_first=True))
@@ -587,17 +612,18 @@ class Localiser:
         return found.plus(self._measure(gray, centres, shapes, from_centre, arena=arena))
 
     def _try_bright_centres(self, gray, found: "_Found", landmarks: np.ndarray | None, arena: bool = True,
-                            limit: int = 64) -> "_Found":
+                            limit: int = 64, rows: tuple[int, int] | None = None) -> "_Found":
         """``found`` plus the markers whose white centres :func:`detector.find_bright_centres`
         finds away from the robots of ``found`` and from every landmark: those of ``found``, the
-        known ``landmarks`` (L, 2) px and the calibration's (:meth:`_calibration_landmarks`)."""
+        known ``landmarks`` (L, 2) px and the calibration's (:meth:`_calibration_landmarks`); in
+        the band ``rows`` (top, bottom) px of the frame only, when given."""
         is_landmark = found.kind == LANDMARK
         known = self._calibration_landmarks()
         if landmarks is not None or is_landmark.any():
             remembered = np.zeros((0, 2)) if landmarks is None else landmarks
             known = np.concatenate([found.pixels[is_landmark], known, remembered])
         centres, shapes = detector.find_bright_centres(gray, self._settings, found.pixels[~is_landmark],
-                                                       limit=limit, landmarks=known, ringed_only=True)
+                                                       limit=limit, landmarks=known, ringed_only=True, rows=rows)
         if not len(centres):
             return found
         more = self._measure(gray, centres, shapes, np.ones(len(centres), bool), arena=arena)
@@ -685,6 +711,53 @@ class Localiser:
         if not len(more.ids):
             return found
         return found.plus(more)
+
+    def _arena_only_windows(self, gray, windows: "_Found", centres: np.ndarray, tracks: "_Tracks") -> tuple:
+        """The windows' readings ``windows`` (by the open set of codes, at ``centres`` (N, 2) px,
+        the predictions of ``tracks``) with those of the windows they lack read as the arena's
+        codes judge (``robot_ids``), and which rows are those, (M,) bool, or None if none read.
+
+        Such a reading is kept only where no other start reads its robot (``locate`` marks it
+        as an unmoved one for :meth:`_windows_read_again`). It leads the runner-up of every code
+        too little for the open set: under blur a window's edge fit can settle off the marker and
+        still read the right code. On the independent frames of 640x480 under blur 1.5 (10
+        scenes, robots moving, 60 tracked frames, the scenes' IDs given) one such reading came
+        out 1.82 mm off, at confidence 0.25. Read from the white centres instead, that
+        condition's tracked readings are at most 0.64 mm off (0.093 mm RMS, against 0.125), as
+        without the IDs.
+        """
+        unread = np.flatnonzero(~_among(tracks.ids, windows.ids))
+        more = self._measure(gray, centres[unread], tracks.shapes[unread], None, True, tracks.ids[unread])
+        if not len(more.ids):
+            return windows, None
+        return windows.plus(more), np.r_[np.zeros(len(windows.ids), bool), np.ones(len(more.ids), bool)]
+
+    def _sweeping(self, found: "_Found") -> bool:
+        """Whether this tracked frame, its robots ``found``, is swept (``sweep``; :meth:`_sweep_band`)."""
+        if self.sweep == "off" or not self._settings.centre_search:
+            return False
+        if self.sweep == "always":
+            return True
+        return self.robot_ids is not None and not self._arena_found(found)
+
+    def _sweep_band(self, gray, found: "_Found") -> "_Found":
+        """``found`` plus the markers that the white centres lead to in the next band of the
+        frame's rows (``sweep_bands`` of them, in turn), away from those ``found`` and the
+        landmarks, read as a full search reads them (:meth:`_try_bright_centres`, the open set).
+
+        Tracking looks only where it has seen a robot: one that the full search missed waits
+        for the next full search, which, judged on the independent frames at 640x480 in the hard
+        condition (10 scenes of 8 robots, moving, 6 tracked frames each, the scenes' IDs given),
+        left tracking at 87.9 % of the robots where a full search of every frame finds 95.0 %.
+        Sweeping two bands it finds 94.6 %, for 0.5 ms more a frame (3.0 against 4.0 ms for a full
+        search). With the IDs given it costs nothing while every robot is tracked.
+        """
+        band = self._swept % self.sweep_bands
+        self._swept += 1
+        h = gray.shape[0]
+        rows = (band * h // self.sweep_bands, (band + 1) * h // self.sweep_bands)
+        landmarks = None if self._landmarks is None else self._landmarks.pixels
+        return self._try_bright_centres(gray, found, landmarks, arena=False, rows=rows)
 
     def _window_checks(self, found: "_Found", tracks: "_Tracks", centres: np.ndarray) -> tuple:
         """Of the tracking windows' readings ``found`` (at ``centres`` (N, 2) px, the predictions
@@ -921,6 +994,13 @@ class Localiser:
                 calib.normalised_to_plane(0.0), self._metres_per_pixel(z), self.robot_ids, calib.gamma)
             self._open_measurer = None
         return self._measurer
+
+    def tracking_measurer(self) -> "marker_measurement.PlaneMeasurer | None":
+        """The compiled measurer of the tracking windows (:meth:`tracking_request`): the
+        :meth:`plane_measurer` judging every reading by the open set of codes (the same one
+        without ``robot_ids``; see :meth:`_arena_only_windows`), or None without a floor
+        calibration."""
+        return self._plane_measurer(False)
 
     def _plane_measurer(self, arena: bool) -> "marker_measurement.PlaneMeasurer | None":
         """:meth:`plane_measurer`, or when not ``arena`` the same one judging every reading by the

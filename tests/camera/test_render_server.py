@@ -282,7 +282,7 @@ def _shifted_measurement(localiser, frame):
     """A measurement of ``frame`` for the localiser's request, its x moved by 0.25 m (no
     measurement of the frame gives that: seen in the detections if it is used)."""
     request = localiser.tracking_request()
-    own = localiser.plane_measurer()(frame.image, request.centres, request.shapes, np.zeros(len(request.centres), bool),
+    own = localiser.tracking_measurer()(frame.image, request.centres, request.shapes, np.zeros(len(request.centres), bool),
                                      True, request.expected_ids, request.settings)
     moved = tuple(a.copy() for a in own)
     moved[3][:, 0] += 0.25
@@ -304,7 +304,7 @@ def test_a_measurement_is_used_only_for_the_request_it_answers():
     request = localiser.tracking_request()
     assert isinstance(request, TrackingRequest) and len(request.centres) == 4
     np.testing.assert_array_equal(request.expected_ids, first.ids)
-    assert request.measurer is localiser.plane_measurer()
+    assert request.measurer is localiser.tracking_measurer()
     measured, own = _shifted_measurement(localiser, frames[1])
     used = localiser.locate(frames[1], measured)
     assert not used.full_search
@@ -327,7 +327,7 @@ def test_a_measurement_is_used_only_for_the_request_it_answers():
     measured, _ = _shifted_measurement(localiser, frames[5])
     localiser.marker_height += 0.001
     higher = localiser.locate(frames[5], measured)
-    assert localiser.plane_measurer() is not measured.request.measurer
+    assert localiser.tracking_measurer() is not measured.request.measurer
     assert not higher.full_search and np.abs(higher.poses[:, 0] - stale.poses[:, 0]).max() < 0.01
     # and a current one is used again
     measured, own = _shifted_measurement(localiser, frames[6])
