@@ -466,6 +466,9 @@ class Localiser:
                 lost = not set(tracks.ids.tolist()) <= set(found.ids[found.kind == ROBOT].tolist())
             if lost:
                 full = True  # a marker was lost: look everywhere
+                # (a full search measures the light, this one too: in the light of an earlier
+                # frame it reads otherwise than a full search of this frame would)
+                self._settings = detector.for_light(self.settings, detector.white_level(gray))
         if full:
             if calibrated:
                 if self._white_centres_first():
