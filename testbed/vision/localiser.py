@@ -827,23 +827,54 @@ class Localiser:
         3.4 mm and turned by 2.6 deg (1-2 px; :func:`imagegen.tags.draw_next_frame`), the windows
         lost 75 of 159 and 86 of 144 tracked robots, and every frame fell back to a full search.
         These starts read 73 and 80 of them again: 2 and 4 of the 20 frames are searched in full.
+
+        With the arena's IDs (``robot_ids``) every start is judged by the open set of codes
+        first, and only the reading without an edge fit, about the predicted centre, then by the
+        arena's codes, as the full
+        search judges its starts: judged by the arena's codes at once, a poor start's reading
+        that leads only them was kept. On the independent frames of 640x480 in the hard
+        condition (10 scenes of 8 robots moving, 60 tracked frames, the IDs given) two such
+        readings were 1.4 and 2.0 mm off; now the tracked readings are at most 0.60 mm off
+        (0.188 mm RMS, against 0.218), as a full search of each frame, and tracking finds 95.0 %
+        of the robots, as that full search does (94.4 % before), for 0.3 ms more a frame.
         """
         rows = np.flatnonzero(~_among(tracks.ids, found.ids[found.kind == ROBOT]))
-        at, ids = centres[rows], tracks.ids[rows]
-        radius = self._settings.expected_radii(at[:, 0], at[:, 1]).astype(np.float64)
+        predicted, wanted = centres[rows], tracks.ids[rows]
         recovered = _Found.empty()
-        for how in ("centroid", "ring", "template"):
+        every = ("centroid", "ring", "template")
+        # (with the arena's IDs: each start by the open set of codes first, then the reading
+        # without an edge fit about the predicted centre by the arena's codes; about the rings'
+        # template's centre it found 94.6 % instead of 95.0 in the hard 640x480 condition)
+        passes = ((False, every), (True, ("template",))) if self.robot_ids is not None else ((True, every),)
+        for arena, stages in passes:
+            left = ~_among(wanted, recovered.ids)
+            at, ids = predicted[left], wanted[left]
+            radius = self._settings.expected_radii(at[:, 0], at[:, 1]).astype(np.float64)
+            recovered = recovered.plus(self._recovered_by(gray, at, ids, radius, arena, stages))
+        return recovered
+
+    def _recovered_by(self, gray, at: np.ndarray, ids: np.ndarray, radius: np.ndarray, arena: bool,
+                      stages: tuple) -> "_Found":
+        """Robots ``ids`` (K,) read about ``at`` (K, 2) px, of expected disc radii ``radius`` (K,)
+        px, by ``stages`` in turn (of "centroid", "ring", "template"; see
+        :meth:`_recovered_tracks`), each only as its own ID, judged by the arena's codes when
+        ``arena`` (and they are given)."""
+        recovered = _Found.empty()
+        for how in stages:
             if not len(ids):
                 break
             if how == "centroid":
                 more = self._measure(gray, detector.bright_centroids(gray, at, radius),
                                      geometry.circle_shapes(detector.CENTRE_RHO * radius), np.ones(len(ids), bool),
-                                     False, ids)
+                                     False, ids, arena=arena)
             elif how == "ring":
                 at = detector.ring_centres(gray, at, radius)
-                more = self._measure(gray, at, geometry.circle_shapes(radius), np.zeros(len(ids), bool), True, ids)
+                more = self._measure(gray, at, geometry.circle_shapes(radius), np.zeros(len(ids), bool), True, ids,
+                                     arena=arena)
             else:
-                more = self._read_template_centres(gray, at, radius, True)
+                # (about the rings' template's centre after the ring stage; in a pass of this
+                # stage alone, about the predicted centre itself)
+                more = self._read_template_centres(gray, at, radius, arena)
             # (only a track's own ID, within its disc of where it was looked for)
             keep = np.zeros(len(more.ids), bool)
             for k in range(len(more.ids)):

@@ -122,3 +122,18 @@ def test_a_window_only_the_arenas_codes_read_gives_way_to_its_white_centre():
     assert Localiser(evaluate.true_calibration(truth)).tracking_measurer() is not None
     plain = Localiser(evaluate.true_calibration(truth))
     assert plain.tracking_measurer() is plain.plane_measurer()
+
+
+def test_a_track_read_again_is_judged_by_the_open_set_first():
+    """640x480 hard, scene 9: its robot 9, lost by its window in the next frame, was read again
+    2.0 mm off when every start was judged by the arena's codes at once."""
+    condition, seed, robot = "vga-hard", 9, 9
+    images, truth = tags.draw_families(condition, seed, families=("ours",))
+    later, later_truth = tags.draw_next_frame(condition, seed)
+    tracker = Localiser(evaluate.true_calibration(truth), tracking=True, full_search_interval=10 ** 9,
+                        landmark_interval=10 ** 9, robot_ids=truth.ids)
+    assert robot in tracker.locate(images["ours"]).ids
+    tracked = tracker.locate(later)
+    assert not tracked.full_search
+    errors = _errors_mm(tracked, later_truth)
+    assert robot in errors and errors[robot] < 0.7, errors
