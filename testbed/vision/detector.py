@@ -463,10 +463,10 @@ def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: n
         centres, expected, ringed = centres[inside], expected[inside], ringed[inside]
     if ringed_only and len(centres):
         drop = RING_DROP_FRACTION * float(settings.min_contrast)
-        rows = np.flatnonzero(~ringed)
-        if len(rows):
-            at = bright_centroids(gray, centres[rows], expected[rows], rounds=1 if s == 1 else 3)
-            ringed[rows] = contour_measures.inner_ring_dark(gray, at[:, 0].copy(), at[:, 1].copy(), expected[rows],
+        unringed = np.flatnonzero(~ringed)
+        if len(unringed):
+            at = bright_centroids(gray, centres[unringed], expected[unringed], rounds=1 if s == 1 else 3)
+            ringed[unringed] = contour_measures.inner_ring_dark(gray, at[:, 0].copy(), at[:, 1].copy(), expected[unringed],
                                                             _INNER_RING_MID, drop)
         centres, expected = centres[ringed], expected[ringed]
     r_centre = CENTRE_RHO * expected

@@ -752,8 +752,9 @@ class Localiser:
         for the next full search, which, judged on the independent frames at 640x480 in the hard
         condition (10 scenes of 8 robots, moving, 6 tracked frames each, the scenes' IDs given),
         left tracking at 87.9 % of the robots where a full search of every frame finds 95.0 %.
-        Sweeping two bands it finds 94.6 %, for 0.5 ms more a frame (3.0 against 4.0 ms for a full
-        search). With the IDs given it costs nothing while every robot is tracked.
+        Sweeping two bands (and the windows read by the open set first) it found 94.6 %, for
+        0.8 ms more a frame (3.18 against 3.91 ms for a full search; some robot of the arena is
+        untracked in most frames there). It costs nothing while every robot is tracked.
         """
         band = self._swept % self.sweep_bands
         self._swept += 1
