@@ -466,8 +466,8 @@ def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: n
         unringed = np.flatnonzero(~ringed)
         if len(unringed):
             at = bright_centroids(gray, centres[unringed], expected[unringed], rounds=1 if s == 1 else 3)
-            ringed[unringed] = contour_measures.inner_ring_dark(gray, at[:, 0].copy(), at[:, 1].copy(), expected[unringed],
-                                                            _INNER_RING_MID, drop)
+            ringed[unringed] = contour_measures.inner_ring_dark(gray, at[:, 0].copy(), at[:, 1].copy(),
+                                                                expected[unringed], _INNER_RING_MID, drop)
         centres, expected = centres[ringed], expected[ringed]
     r_centre = CENTRE_RHO * expected
     return centres, geometry.circle_shapes(r_centre)
