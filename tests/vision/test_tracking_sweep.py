@@ -9,24 +9,7 @@ import pytest
 from imagegen import evaluate, tags
 from testbed.vision import detector
 from testbed.vision.localiser import Localiser
-
-
-def _errors_mm(detections, truth) -> dict:
-    out = {}
-    for marker_id, pose in zip(detections.ids, detections.poses):
-        k = np.flatnonzero(truth.ids == marker_id)
-        assert len(k), f"ID {marker_id} is not in the scene"
-        out[int(marker_id)] = 1e3 * float(np.hypot(*(pose[:2] - truth.poses[k[0], :2])))
-    return out
-
-
-def _covered(image, centre, radius):
-    """``image`` with the disc of ``radius`` px about ``centre`` painted the grey around it."""
-    out = image.copy()
-    v, u = np.mgrid[:image.shape[0], :image.shape[1]]
-    d = np.hypot(u - centre[0], v - centre[1])
-    out[d < radius] = np.median(image[(d > 1.1 * radius) & (d < 1.4 * radius)])
-    return out
+from tests.vision.test_tracking_moving import _covered, _errors_mm
 
 
 @pytest.mark.parametrize("condition, seed", [("vga-hard", 0), ("720p-nominal", 2), ("1080p-20", 0)])
