@@ -79,13 +79,20 @@ def test_the_sweep_arguments_are_checked():
         Localiser(sweep_bands=0)
 
 
-def test_a_window_only_the_arenas_codes_read_gives_way_to_its_white_centre():
-    condition, seed, robot = "vga-blur1.5", 8, 19
+def _tracking_with_ids(condition, seed, robot):
+    """A tracker given the scene's IDs after its first frame (which finds ``robot``), the scene's
+    truth, and its next frame with that frame's truth."""
     images, truth = tags.draw_families(condition, seed, families=("ours",))
     later, later_truth = tags.draw_next_frame(condition, seed)
     tracker = Localiser(evaluate.true_calibration(truth), tracking=True, full_search_interval=10 ** 9,
                         landmark_interval=10 ** 9, robot_ids=truth.ids)
     assert robot in tracker.locate(images["ours"]).ids
+    return tracker, truth, later, later_truth
+
+
+def test_a_window_only_the_arenas_codes_read_gives_way_to_its_white_centre():
+    condition, seed, robot = "vga-blur1.5", 8, 19
+    tracker, truth, later, later_truth = _tracking_with_ids(condition, seed, robot)
     assert tracker.tracking_measurer() is not tracker.plane_measurer()
     tracks = tracker._tracks
     centres = tracks.centres + tracks.velocities
@@ -111,11 +118,7 @@ def test_a_track_read_again_is_judged_by_the_open_set_first():
     """640x480 hard, scene 9: its robot 9, lost by its window in the next frame, was read again
     2.0 mm off when every start was judged by the arena's codes at once."""
     condition, seed, robot = "vga-hard", 9, 9
-    images, truth = tags.draw_families(condition, seed, families=("ours",))
-    later, later_truth = tags.draw_next_frame(condition, seed)
-    tracker = Localiser(evaluate.true_calibration(truth), tracking=True, full_search_interval=10 ** 9,
-                        landmark_interval=10 ** 9, robot_ids=truth.ids)
-    assert robot in tracker.locate(images["ours"]).ids
+    tracker, truth, later, later_truth = _tracking_with_ids(condition, seed, robot)
     tracked = tracker.locate(later)
     assert not tracked.full_search
     errors = _errors_mm(tracked, later_truth)
