@@ -9,10 +9,10 @@ searches frame 0 in full and tracks the rest; a second localiser searches every 
 With ``--robot-ids`` both are given the scene's robot IDs, as the closed loop gives the
 scenario's (``Localiser(robot_ids=...)``); ``--sweep`` sets the tracker's sweep of a band of the
 frame a tracked frame (``Localiser(sweep=...)``: by default only while a robot of the given IDs
-is not tracked, so never without ``--robot-ids``).
+is not tracked, or, without ``--robot-ids``, while a ringed white centre was left unread).
 Per condition:
 
-* tracked frames that fell back to a full search;
+* tracked frames that fell back to a full search, and tracked frames swept;
 * robots found over the tracked frames, by tracking and by the full search of the same frames;
 * tracked robots lost (found in a frame, not in the next) and wrong IDs or false detections;
 * position and heading RMS / max of both;
@@ -61,7 +61,7 @@ def run_condition(name: str, scenes: int, frames: int, progress, interval: int =
     from imagegen import evaluate, tags
     from testbed.vision.localiser import Localiser
 
-    stats = {"frames": 0, "visible": 0, "fell_back": 0, "lost": 0, "t_track": [], "t_full": []}
+    stats = {"frames": 0, "visible": 0, "fell_back": 0, "swept": 0, "lost": 0, "t_track": [], "t_full": []}
     for key in ("track", "full"):
         stats.update({key + "_found": 0, key + "_wrong": 0, key + "_pos": [], key + "_head": []})
     for seed in range(scenes):
@@ -91,6 +91,7 @@ def run_condition(name: str, scenes: int, frames: int, progress, interval: int =
             _score(full, later, stats, "full")
             stats["lost"] += len(previous - now)
             previous = now
+        stats["swept"] += tracker.frames_swept
         progress(f"{name}: scene {seed + 1} of {scenes}")
     return stats
 
@@ -101,7 +102,7 @@ def summary(name: str, s: dict) -> dict:
         return (float(np.sqrt(np.mean(a ** 2))), float(a.max())) if len(a) else (float("nan"), float("nan"))
 
     return {
-        "condition": name, "tracked_frames": s["frames"], "fell_back": s["fell_back"],
+        "condition": name, "tracked_frames": s["frames"], "fell_back": s["fell_back"], "swept": s["swept"],
         "found_tracking": s["track_found"], "found_full_search": s["full_found"], "visible": s["visible"],
         "tracked_lost": s["lost"], "wrong_tracking": s["track_wrong"], "wrong_full_search": s["full_wrong"],
         "pos_mm_tracking": rms_max(s["track_pos"], 1e3), "pos_mm_full_search": rms_max(s["full_pos"], 1e3),
@@ -125,7 +126,8 @@ def main(argv=None) -> int:
                         help="give both localisers the scene's robot IDs, as the closed loop does")
     parser.add_argument("--sweep", choices=("missing", "always", "off"), default="missing",
                         help="the tracker's sweep of one band of the frame a tracked frame: while a robot "
-                             "of the given IDs is not tracked (default), in every tracked frame, or never")
+                             "of the given IDs is not tracked, or without them while a ringed white centre "
+                             "was left unread (default), in every tracked frame, or never")
     parser.add_argument("--sweep-bands", type=int, default=2, metavar="N",
                         help="bands of the frame's rows the sweep searches in turn (default 2)")
     parser.add_argument("--json", metavar="FILE", help="also write the summaries as JSON")
@@ -145,7 +147,7 @@ def main(argv=None) -> int:
     print(f"load average {load_average()}; {args.scenes} scenes x {args.frames} tracked frames per condition; "
           f"robot IDs {'given' if args.robot_ids else 'not given'}, sweep {args.sweep} ({args.sweep_bands} bands)",
           file=sys.stderr)
-    print("| condition | tracked frames (fell back to a full search) | robots found: tracking / full search "
+    print("| condition | tracked frames (fell back to a full search; swept) | robots found: tracking / full search "
           "| tracked robots lost | wrong IDs or false: tracking / full | pos RMS / max (mm): tracking / full "
           "| heading RMS (deg): tracking / full | time median (ms): tracked frame / full search |")
     print("|---|---|---|---|---|---|---|---|")
@@ -157,7 +159,7 @@ def main(argv=None) -> int:
                                         args.sweep_bands))
         out.append(r)
         v = r["visible"]
-        print(f"| {name} | {r['tracked_frames']} ({r['fell_back']}) | "
+        print(f"| {name} | {r['tracked_frames']} ({r['fell_back']}; {r['swept']}) | "
               f"{100 * r['found_tracking'] / v:.1f} / {100 * r['found_full_search'] / v:.1f} % of {v} | "
               f"{r['tracked_lost']} | {r['wrong_tracking']} / {r['wrong_full_search']} | "
               f"{r['pos_mm_tracking'][0]:.3f} / {r['pos_mm_tracking'][1]:.2f}, "

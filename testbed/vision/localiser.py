@@ -29,6 +29,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
 from testbed.vision import contour_measures, detection_merging, detector, geometry, marker_measurement, markers, track_update
@@ -272,6 +273,11 @@ COAST_FRAMES = 30
 #: reading kept. Under motion a window's fit can settle a pixel off and still read the code.
 CONFIDENCE_DROP = 0.7
 
+#: How far beyond its landmarks the arena reaches, for the sweep's unread white centres
+#: (:meth:`Localiser._in_arena`): the landmarks' convex hull grown by this factor about its
+#: centroid (the landmarks mark the arena's edge; a robot at the edge lies a little beyond).
+ARENA_REACH = 1.25
+
 #: The choices of Localiser's ``sweep``.
 SWEEP_MODES = ("missing", "always", "off")
 
@@ -316,7 +322,9 @@ class Localiser:
             looked for.
         sweep: when a tracked frame searches one band of the frame for robots it does not track
             (:meth:`_sweep_band`): ``"missing"`` (the default) while a robot of ``robot_ids`` is
-            not tracked (never without them), ``"always"`` in every tracked frame, ``"off"``.
+            not tracked, or, without them, while the searches before left a ringed white centre
+            in the arena unread (:meth:`_sweeping`), ``"always"`` in every tracked frame,
+            ``"off"``.
         sweep_bands: the bands, of the frame's rows, that the sweep searches in turn, one a
             frame (at least 1): a robot that the white centres lead to is found within this
             many tracked frames.
@@ -337,6 +345,11 @@ class Localiser:
         self.sweep = sweep
         self.sweep_bands = int(sweep_bands)
         self._swept = 0  # (sweeps so far: the next band is this modulo sweep_bands)
+        # (ringed white-centre peaks that the last searches left unread, (U, 2) px: see
+        # _sweeping; _peaks_left holds those of the last _try_bright_centres call)
+        self._unread = np.zeros((0, 2))
+        self._peaks_left = np.zeros((0, 2))
+        self.frames_swept = 0  # (tracked frames swept since construction: for benchmarks)
         self.calibration = calibration
         self.settings = settings or self._default_settings(calibration)
         # (the settings of the current light, detector.for_light: set at each full search)
@@ -367,6 +380,7 @@ class Localiser:
         self._measurer_for: tuple = (None, None)
         self._open_measurer = None  # the same without the arena's codes (_plane_measurer)
         self._calibration_landmarks_of: tuple = (None, np.zeros((0, 2)))
+        self._arena_of: tuple = (None, None)  # (calibration, the arena's hull: _in_arena)
 
     @staticmethod
     def _default_settings(calibration: Calibration | None) -> DetectorSettings:
@@ -385,6 +399,7 @@ class Localiser:
         self._threshold_frame = -self.threshold_interval
         self._landmarks = None
         self._swept = 0
+        self._unread = np.zeros((0, 2))
 
     def request_full_search(self) -> None:
         """Search the next frame in full, keeping the tracks (IDs stay matched to them) and the
@@ -471,10 +486,12 @@ class Localiser:
                 self._settings = detector.for_light(self.settings, detector.white_level(gray))
         if full:
             if calibrated:
+                self._peaks_left = np.zeros((0, 2))
                 if self._white_centres_first():
                     found, known = self._search_from_white_centres(gray)
                 else:
                     found, known = self._search(gray)
+                self._unread = self._in_arena(self._peaks_left)
                 if known is not None:
                     found = found.plus(known)
                 else:
@@ -489,6 +506,8 @@ class Localiser:
                 found = found.take(np.flatnonzero(keep))
         if self.unique_ids:
             found = self._unique_ids(found)
+        if len(self._unread):
+            self._unread = self._left_unread(self._unread, found)
         self._update_tracks(found)
         return found.detections(t_exposure, index, calibrated, full)
 
@@ -627,12 +646,14 @@ class Localiser:
             known = np.concatenate([found.pixels[is_landmark], known, remembered])
         centres, shapes = detector.find_bright_centres(gray, self._settings, found.pixels[~is_landmark],
                                                        limit=limit, landmarks=known, ringed_only=True, rows=rows)
+        self._peaks_left = centres
         if not len(centres):
             return found
         more = self._measure(gray, centres, shapes, np.ones(len(centres), bool), arena=arena)
         if self._arena_found(found, more):
             # (the retries below look where nothing was found: with every robot of the arena
             # found they could only add one that is not in it)
+            self._peaks_left = self._left_unread(centres, more)
             return found.plus(more)
         # Small markers (disc radius under detector.HALF_SCALE_MIN_RADIUS_PX): a white centre
         # of 2-3 px radius is too small a start for the edge fit under blur (the inner edge's
@@ -711,9 +732,21 @@ class Localiser:
                     discs = discs.plus(self._read_template_centres(gray, at[left], r[left], arena))
             if len(discs.ids):
                 more = more.plus(discs)
+        self._peaks_left = self._left_unread(centres, more)
         if not len(more.ids):
             return found
         return found.plus(more)
+
+    def _left_unread(self, peaks: np.ndarray, found: "_Found") -> np.ndarray:
+        """Of the white-centre peaks ``peaks`` (K, 2) px, those (U, 2) that no marker of ``found``
+        explains: none within detector.BRIGHT_RETRY_TAKEN expected disc radii of one (as in
+        :meth:`_try_bright_centres`, a peak that near is the marker's own: its code cells, its
+        card's margin)."""
+        if not len(peaks) or not len(found.ids):
+            return peaks
+        radius = self._settings.expected_radii(peaks[:, 0], peaks[:, 1]).astype(np.float64)
+        d = geometry.distances(peaks, found.pixels)
+        return peaks[~(d < detector.BRIGHT_RETRY_TAKEN * radius[:, None]).any(axis=1)]
 
     def _arena_only_windows(self, gray, windows: "_Found", centres: np.ndarray, tracks: "_Tracks") -> tuple:
         """The windows' readings ``windows`` (by the open set of codes, at ``centres`` (N, 2) px,
@@ -736,12 +769,32 @@ class Localiser:
         return windows.plus(more), np.r_[np.zeros(len(windows.ids), bool), np.ones(len(more.ids), bool)]
 
     def _sweeping(self, found: "_Found") -> bool:
-        """Whether this tracked frame, its robots ``found``, is swept (``sweep``; :meth:`_sweep_band`)."""
+        """Whether this tracked frame, its robots ``found``, is swept (``sweep``; :meth:`_sweep_band`):
+        in ``"missing"`` mode, with ``robot_ids`` while one of them is not tracked; without them
+        while the searches before left a ringed white-centre peak unread (``_unread``: a marker
+        they saw and could not read, which the next frame's noise and motion may let through)."""
         if self.sweep == "off" or not self._settings.centre_search:
             return False
         if self.sweep == "always":
             return True
-        return self.robot_ids is not None and not self._arena_found(found)
+        if self.robot_ids is not None:
+            return not self._arena_found(found)
+        return len(self._left_unread(self._unread, found)) > 0
+
+    def _band_rows(self, band: int, height: int) -> tuple[int, int]:
+        """The rows (top, bottom) px of the sweep's band ``band`` of a frame ``height`` px high."""
+        return band * height // self.sweep_bands, (band + 1) * height // self.sweep_bands
+
+    def _in_band(self, points: np.ndarray, band: int, height: int) -> np.ndarray:
+        """(K,) bool: which peaks ``points`` (K, 2) px a search of band ``band`` looks at (the rows
+        of :func:`detector.find_bright_centres` with ``rows``, at its search scale)."""
+        s = detector.bright_search_scale(self._settings)
+        top, bottom = self._band_rows(band, height)
+        row = np.round((points[:, 1] - (s - 1) / 2.0) / s)
+        inside = row >= top // s
+        if bottom < height:
+            inside &= row < bottom // s
+        return inside
 
     def _sweep_band(self, gray, found: "_Found") -> "_Found":
         """``found`` plus the markers that the white centres lead to in the next band of the
@@ -755,13 +808,57 @@ class Localiser:
         Sweeping two bands (and the windows read by the open set first) it found 94.6 %, for
         0.8 ms more a frame (3.18 against 3.91 ms for a full search; some robot of the arena is
         untracked in most frames there). It costs nothing while every robot is tracked.
+
+        Without the IDs the band is the next, in turn, that holds a white centre left unread
+        (``_unread``), and the band's unread centres are then those this search leaves. On the
+        same frames without the IDs tracking found 87.3 % where a full search of each frame
+        finds 94.0; so it finds 94.6 %, sweeping 10 of the 42 tracked frames that did not fall
+        back to a full search (3.45 against 2.70 ms a tracked frame, 3.84 and 3.69 ms for a
+        full search, one run each). Sharp frames leave nothing unread: 1 and 3 of 60 tracked
+        frames swept at 640x480 with 4 and 20 robots.
         """
-        band = self._swept % self.sweep_bands
-        self._swept += 1
         h = gray.shape[0]
-        rows = (band * h // self.sweep_bands, (band + 1) * h // self.sweep_bands)
+        band = self._swept % self.sweep_bands
+        if self.sweep == "missing" and self.robot_ids is None:
+            # (the next band, in turn, that holds a peak left unread)
+            held = [b for b in range(self.sweep_bands) if self._in_band(self._unread, b, h).any()]
+            if held:
+                band = min(held, key=lambda b: (b - band) % self.sweep_bands)
+        self._swept = band + 1
+        self.frames_swept += 1
         landmarks = None if self._landmarks is None else self._landmarks.pixels
-        return self._try_bright_centres(gray, found, landmarks, arena=False, rows=rows)
+        self._peaks_left = np.zeros((0, 2))
+        found = self._try_bright_centres(gray, found, landmarks, arena=False, rows=self._band_rows(band, h))
+        left = self._in_arena(self._peaks_left)
+        if len(self._unread):
+            left = np.concatenate([self._unread[~self._in_band(self._unread, band, h)], left])
+        self._unread = left
+        return found
+
+    def _in_arena(self, points: np.ndarray) -> np.ndarray:
+        """Those of ``points`` (K, 2) px within the arena's reach: the convex hull of the
+        calibration's landmarks, grown by :data:`ARENA_REACH` about its centroid (all of them when
+        the calibration has fewer than three landmarks).
+
+        Beyond the arena the floor's clutter leaves ringed white peaks that no search reads; on
+        the independent frames of 720p in the hard condition, 1 to 19 in half the scenes, at the
+        frame's edges, each of them would keep tracking sweeping (:meth:`_sweeping`)."""
+        calibration = self.calibration
+        if self._arena_of[0] is not calibration:
+            hull = None
+            corners = self._calibration_landmarks()
+            if len(corners) >= 3:
+                centre = corners.mean(axis=0)
+                grown = centre + ARENA_REACH * (corners - centre)
+                hull = cv2.convexHull(grown.astype(np.float32))
+                if cv2.contourArea(hull) <= 0.0:
+                    hull = None
+            self._arena_of = (calibration, hull)
+        hull = self._arena_of[1]
+        if hull is None or not len(points):
+            return points
+        inside = [cv2.pointPolygonTest(hull, (float(u), float(v)), False) >= 0 for u, v in points]
+        return points[np.array(inside, bool)]
 
     def _window_checks(self, found: "_Found", tracks: "_Tracks", centres: np.ndarray) -> tuple:
         """Of the tracking windows' readings ``found`` (at ``centres`` (N, 2) px, the predictions

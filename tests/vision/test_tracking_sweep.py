@@ -123,3 +123,56 @@ def test_a_track_read_again_is_judged_by_the_open_set_first():
     assert not tracked.full_search
     errors = _errors_mm(tracked, later_truth)
     assert robot in errors and errors[robot] < 0.7, errors
+
+
+def _code_ring_blacked(image, centre, radius):
+    """``image`` with the code ring of the marker of disc ``radius`` px about ``centre`` painted
+    black: its white centre and inner ring stay, its code cannot be read."""
+    out = image.copy()
+    v, u = np.mgrid[:image.shape[0], :image.shape[1]]
+    d = np.hypot(u - centre[0], v - centre[1])
+    out[(d > detector.INNER_RING_RHO * radius) & (d < detector.CODE_OUTER_RHO * radius)] = 0
+    return out
+
+
+def _unread_run(sweep, frames=3, blacked=True):
+    """A sharp 640x480 scene tracked without the IDs from a first frame in which one robot's code
+    ring is black (``blacked``): the IDs each next frame (moving) reports, the tracker and the
+    blacked robot's ID."""
+    condition, seed = "vga-4", 0
+    images, truth = tags.draw_families(condition, seed, families=("ours",))
+    calibration = evaluate.true_calibration(truth)
+    seen = Localiser(calibration, tracking=False).locate(images["ours"])
+    k = int(np.argmin(seen.pixels[:, 1]))
+    tracker = Localiser(calibration, tracking=True, full_search_interval=10 ** 9, landmark_interval=10 ** 9,
+                        sweep=sweep)
+    first = images["ours"]
+    if blacked:
+        radius = float(tracker.settings.expected_radii(seen.pixels[k:k + 1, 0], seen.pixels[k:k + 1, 1])[0])
+        first = _code_ring_blacked(first, seen.pixels[k], radius)
+    assert (seen.ids[k] in tracker.locate(first).ids) != blacked
+    out = []
+    for n in range(1, frames + 1):
+        image, later = tags.draw_next_frame(condition, seed, frames=n)
+        found = tracker.locate(image)
+        assert not found.full_search
+        assert max(_errors_mm(found, later).values()) < 0.5
+        out.append(set(found.ids.tolist()))
+    return out, tracker, int(seen.ids[k])
+
+
+def test_without_the_ids_the_sweep_reads_a_white_centre_the_search_left_unread():
+    frames, tracker, blacked = _unread_run("missing")
+    assert blacked in frames[0] and all(len(ids) == 4 for ids in frames)
+    # one band swept, the one that held the unread centre; none once it was read
+    assert tracker.frames_swept == 1
+    frames, tracker, _ = _unread_run("off")
+    assert all(blacked not in ids and len(ids) == 3 for ids in frames)
+    assert tracker.frames_swept == 0
+
+
+def test_without_the_ids_a_frame_left_nothing_unread_is_not_swept():
+    frames, tracker, _ = _unread_run("missing", blacked=False)
+    assert all(len(ids) == 4 for ids in frames)
+    assert tracker.frames_swept == 0
+    assert not len(tracker._unread)
