@@ -491,7 +491,7 @@ class Localiser:
                     found, known = self._search_from_white_centres(gray)
                 else:
                     found, known = self._search(gray)
-                self._unread = self._in_arena(self._peaks_left)
+                self._unread = self._in_arena(self._peaks_left) if self._keeps_unread() else self._peaks_left[:0]
                 if known is not None:
                     found = found.plus(known)
                 else:
@@ -653,7 +653,8 @@ class Localiser:
         if self._arena_found(found, more):
             # (the retries below look where nothing was found: with every robot of the arena
             # found they could only add one that is not in it)
-            self._peaks_left = self._left_unread(centres, more)
+            if self._keeps_unread():
+                self._peaks_left = self._left_unread(centres, more)
             return found.plus(more)
         # Small markers (disc radius under detector.HALF_SCALE_MIN_RADIUS_PX): a white centre
         # of 2-3 px radius is too small a start for the edge fit under blur (the inner edge's
@@ -732,10 +733,18 @@ class Localiser:
                     discs = discs.plus(self._read_template_centres(gray, at[left], r[left], arena))
             if len(discs.ids):
                 more = more.plus(discs)
-        self._peaks_left = self._left_unread(centres, more)
+        if self._keeps_unread():
+            self._peaks_left = centres
+            if len(more.ids):
+                self._peaks_left = centres[~(geometry.distances(centres, more.pixels) < taken).any(axis=1)]
         if not len(more.ids):
             return found
         return found.plus(more)
+
+    def _keeps_unread(self) -> bool:
+        """Whether the searches keep the white centres they leave unread (``_unread``): only the
+        sweep without the IDs needs them (:meth:`_sweeping`)."""
+        return self.robot_ids is None and self.sweep == "missing"
 
     def _left_unread(self, peaks: np.ndarray, found: "_Found") -> np.ndarray:
         """Of the white-centre peaks ``peaks`` (K, 2) px, those (U, 2) that no marker of ``found``
@@ -829,7 +838,7 @@ class Localiser:
         landmarks = None if self._landmarks is None else self._landmarks.pixels
         self._peaks_left = np.zeros((0, 2))
         found = self._try_bright_centres(gray, found, landmarks, arena=False, rows=self._band_rows(band, h))
-        left = self._in_arena(self._peaks_left)
+        left = self._in_arena(self._peaks_left) if self._keeps_unread() else self._peaks_left[:0]
         if len(self._unread):
             left = np.concatenate([self._unread[~self._in_band(self._unread, band, h)], left])
         self._unread = left
