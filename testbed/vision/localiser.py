@@ -734,6 +734,7 @@ class Localiser:
             if len(discs.ids):
                 more = more.plus(discs)
         if self._keeps_unread():
+            # (_left_unread, with the radii at hand)
             self._peaks_left = centres
             if len(more.ids):
                 self._peaks_left = centres[~(geometry.distances(centres, more.pixels) < taken).any(axis=1)]
@@ -788,7 +789,8 @@ class Localiser:
             return True
         if self.robot_ids is not None:
             return not self._arena_found(found)
-        return len(self._left_unread(self._unread, found)) > 0
+        self._unread = self._left_unread(self._unread, found)
+        return len(self._unread) > 0
 
     def _band_rows(self, band: int, height: int) -> tuple[int, int]:
         """The rows (top, bottom) px of the sweep's band ``band`` of a frame ``height`` px high."""

@@ -176,3 +176,43 @@ def test_without_the_ids_a_frame_left_nothing_unread_is_not_swept():
     assert all(len(ids) == 4 for ids in frames)
     assert tracker.frames_swept == 0
     assert not len(tracker._unread)
+
+
+def test_white_centres_left_unread_beyond_the_arena_start_no_sweep(monkeypatch):
+    """720p hard, scene 6: the clutter at the frame's edges, beyond the landmarks, leaves ringed
+    white centres that no search reads; they are not kept, and tracking does not sweep."""
+    from testbed.vision import localiser
+
+    condition, seed = "720p-hard", 6
+    images, truth = tags.draw_families(condition, seed, families=("ours",))
+    calibration = evaluate.true_calibration(truth)
+
+    def run():
+        tracker = Localiser(calibration, tracking=True, full_search_interval=10 ** 9, landmark_interval=10 ** 9)
+        assert set(tracker.locate(images["ours"]).ids.tolist()) == set(truth.ids.tolist())
+        left = len(tracker._unread)
+        for n in (1, 2):
+            image, later = tags.draw_next_frame(condition, seed, frames=n)
+            assert set(tracker.locate(image).ids.tolist()) == set(later.ids.tolist())
+        return left, tracker.frames_swept
+
+    assert run() == (0, 0)
+    monkeypatch.setattr(localiser, "ARENA_REACH", 10.0)  # (the whole frame)
+    left, swept = run()
+    assert left >= 5 and swept == 2
+
+
+def test_the_arena_reaches_a_little_beyond_the_calibrations_landmarks():
+    images, truth = tags.draw_families("vga-4", 0, families=("ours",))
+    calibration = evaluate.true_calibration(truth)
+    tracker = Localiser(calibration)
+    corners = tracker._calibration_landmarks()
+    assert len(corners) >= 3
+    centre = corners.mean(axis=0)
+    points = np.array([centre, centre + 1.2 * (corners[0] - centre), centre + 1.3 * (corners[0] - centre),
+                       (0.0, 0.0)])
+    inside = tracker._in_arena(points)
+    assert len(inside) == 2 and np.allclose(inside, points[:2])
+    # without landmarks (a calibration from intrinsics and a homography alone), no arena is known
+    calibration.landmarks = []
+    assert len(Localiser(calibration)._in_arena(points)) == len(points)
