@@ -426,8 +426,7 @@ def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: n
     h = small.shape[0]
     top, bottom, p0, p1, a0, a1 = 0, h, 0, h, 0, h
     if rows is not None:
-        top = min(h, max(0, int(rows[0]) // s))
-        bottom = h if int(rows[1]) >= gray.shape[0] else min(h, max(top, int(rows[1]) // s))
+        top, bottom = _band_at_scale(rows, s, gray.shape[0])
         # (a peak's nearest stronger one may lie outside the band, up to BRIGHT_PEAK_APART radii
         # off; the response there needs its boxes, and the local-maximum test its window)
         reach = int(np.ceil(BRIGHT_PEAK_APART * float(np.max(settings.radius_map)) / s)) + 1
@@ -458,8 +457,7 @@ def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: n
             above = above + np.array([0, a0], above.dtype)
         centres, expected, ringed = contour_measures.bright_peaks(response, above, *args)
     if rows is not None and len(centres):
-        row = np.round((centres[:, 1] - (s - 1) / 2.0) / s)
-        inside = (row >= top) & (row < bottom)
+        inside = in_band(centres, rows, s, gray.shape[0])
         centres, expected, ringed = centres[inside], expected[inside], ringed[inside]
     if ringed_only and len(centres):
         drop = RING_DROP_FRACTION * float(settings.min_contrast)
@@ -471,6 +469,24 @@ def find_bright_centres(gray: np.ndarray, settings: DetectorSettings, exclude: n
         centres, expected = centres[ringed], expected[ringed]
     r_centre = CENTRE_RHO * expected
     return centres, geometry.circle_shapes(r_centre)
+
+
+def _band_at_scale(rows: tuple[int, int], scale: int, height: int) -> tuple[int, int]:
+    """The rows (top, bottom) of the search image at ``scale`` that the band ``rows`` (top,
+    bottom) px of a frame ``height`` px high covers (the last band to the image's foot)."""
+    h = height // scale
+    top = min(h, max(0, int(rows[0]) // scale))
+    bottom = h if int(rows[1]) >= height else min(h, max(top, int(rows[1]) // scale))
+    return top, bottom
+
+
+def in_band(points: np.ndarray, rows: tuple[int, int], scale: int, height: int) -> np.ndarray:
+    """(K,) bool: which peaks ``points`` (K, 2) px, found at the search ``scale``
+    (:func:`bright_search_scale`) in a frame ``height`` px high, :func:`find_bright_centres`
+    gives for the band ``rows`` (top, bottom) px."""
+    top, bottom = _band_at_scale(rows, scale, height)
+    row = np.round((np.asarray(points, np.float64).reshape(-1, 2)[:, 1] - (scale - 1) / 2.0) / scale)
+    return (row >= top) & (row < bottom)
 
 
 #: Sample grid of :func:`bright_centroids` (P, 2), in units of the black disc's radius: the

@@ -346,7 +346,8 @@ class Localiser:
         self.sweep_bands = int(sweep_bands)
         self._swept = 0  # (sweeps so far: the next band is this modulo sweep_bands)
         # (ringed white-centre peaks that the last searches left unread, (U, 2) px: see
-        # _sweeping; _peaks_left holds those of the last _try_bright_centres call)
+        # _sweeping; _peaks_left holds those of the last _try_bright_centres call, none unless
+        # _keeps_unread)
         self._unread = np.zeros((0, 2))
         self._peaks_left = np.zeros((0, 2))
         self.frames_swept = 0  # (tracked frames swept since construction: for benchmarks)
@@ -491,7 +492,7 @@ class Localiser:
                     found, known = self._search_from_white_centres(gray)
                 else:
                     found, known = self._search(gray)
-                self._unread = self._in_arena(self._peaks_left) if self._keeps_unread() else self._peaks_left[:0]
+                self._unread = self._in_arena(self._peaks_left)
                 if known is not None:
                     found = found.plus(known)
                 else:
@@ -646,7 +647,7 @@ class Localiser:
             known = np.concatenate([found.pixels[is_landmark], known, remembered])
         centres, shapes = detector.find_bright_centres(gray, self._settings, found.pixels[~is_landmark],
                                                        limit=limit, landmarks=known, ringed_only=True, rows=rows)
-        self._peaks_left = centres
+        self._peaks_left = centres[:0]
         if not len(centres):
             return found
         more = self._measure(gray, centres, shapes, np.ones(len(centres), bool), arena=arena)
@@ -734,10 +735,7 @@ class Localiser:
             if len(discs.ids):
                 more = more.plus(discs)
         if self._keeps_unread():
-            # (_left_unread, with the radii at hand)
-            self._peaks_left = centres
-            if len(more.ids):
-                self._peaks_left = centres[~(geometry.distances(centres, more.pixels) < taken).any(axis=1)]
+            self._peaks_left = self._left_unread(centres, more, radius)
         if not len(more.ids):
             return found
         return found.plus(more)
@@ -747,14 +745,15 @@ class Localiser:
         sweep without the IDs needs them (:meth:`_sweeping`)."""
         return self.robot_ids is None and self.sweep == "missing"
 
-    def _left_unread(self, peaks: np.ndarray, found: "_Found") -> np.ndarray:
+    def _left_unread(self, peaks: np.ndarray, found: "_Found", radius: np.ndarray | None = None) -> np.ndarray:
         """Of the white-centre peaks ``peaks`` (K, 2) px, those (U, 2) that no marker of ``found``
         explains: none within detector.BRIGHT_RETRY_TAKEN expected disc radii of one (as in
         :meth:`_try_bright_centres`, a peak that near is the marker's own: its code cells, its
-        card's margin)."""
+        card's margin). ``radius`` (K,): the peaks' expected disc radii, when already known."""
         if not len(peaks) or not len(found.ids):
             return peaks
-        radius = self._settings.expected_radii(peaks[:, 0], peaks[:, 1]).astype(np.float64)
+        if radius is None:
+            radius = self._settings.expected_radii(peaks[:, 0], peaks[:, 1]).astype(np.float64)
         d = geometry.distances(peaks, found.pixels)
         return peaks[~(d < detector.BRIGHT_RETRY_TAKEN * radius[:, None]).any(axis=1)]
 
@@ -782,7 +781,8 @@ class Localiser:
         """Whether this tracked frame, its robots ``found``, is swept (``sweep``; :meth:`_sweep_band`):
         in ``"missing"`` mode, with ``robot_ids`` while one of them is not tracked; without them
         while the searches before left a ringed white-centre peak unread (``_unread``: a marker
-        they saw and could not read, which the next frame's noise and motion may let through)."""
+        they saw and could not read, which the next frame's noise and motion may let through;
+        those that ``found`` now explains are dropped from it here)."""
         if self.sweep == "off" or not self._settings.centre_search:
             return False
         if self.sweep == "always":
@@ -799,13 +799,8 @@ class Localiser:
     def _in_band(self, points: np.ndarray, band: int, height: int) -> np.ndarray:
         """(K,) bool: which peaks ``points`` (K, 2) px a search of band ``band`` looks at (the rows
         of :func:`detector.find_bright_centres` with ``rows``, at its search scale)."""
-        s = detector.bright_search_scale(self._settings)
-        top, bottom = self._band_rows(band, height)
-        row = np.round((points[:, 1] - (s - 1) / 2.0) / s)
-        inside = row >= top // s
-        if bottom < height:
-            inside &= row < bottom // s
-        return inside
+        return detector.in_band(points, self._band_rows(band, height), detector.bright_search_scale(self._settings),
+                                height)
 
     def _sweep_band(self, gray, found: "_Found") -> "_Found":
         """``found`` plus the markers that the white centres lead to in the next band of the
@@ -838,9 +833,8 @@ class Localiser:
         self._swept = band + 1
         self.frames_swept += 1
         landmarks = None if self._landmarks is None else self._landmarks.pixels
-        self._peaks_left = np.zeros((0, 2))
         found = self._try_bright_centres(gray, found, landmarks, arena=False, rows=self._band_rows(band, h))
-        left = self._in_arena(self._peaks_left) if self._keeps_unread() else self._peaks_left[:0]
+        left = self._in_arena(self._peaks_left)
         if len(self._unread):
             left = np.concatenate([self._unread[~self._in_band(self._unread, band, h)], left])
         self._unread = left
