@@ -282,6 +282,18 @@ ARENA_REACH = 1.25
 SWEEP_MODES = ("missing", "always", "off")
 
 
+def _first_pass_peaks(radius: np.ndarray, near_stronger: np.ndarray | None) -> np.ndarray:
+    """(K,) bool: the white-centre peaks the first edge fit of :meth:`Localiser._try_bright_centres`
+    starts from, of expected disc radii ``radius`` (K,) px, strongest first: every peak of a large
+    marker, and of the small ones (under detector.HALF_SCALE_MIN_RADIUS_PX) those with no stronger
+    small peak near (``near_stronger`` (K, K) bool, [i, j] for j < i within
+    detector.BRIGHT_RETRY_TAKEN radii; None for a single peak)."""
+    if near_stronger is None:
+        return np.ones(len(radius), bool)
+    small = radius < detector.HALF_SCALE_MIN_RADIUS_PX
+    return ~(small & (near_stronger & small[None, :]).any(axis=1))
+
+
 class Localiser:
     """Robot poses from frames, with tracking windows and a full-search fallback.
 
@@ -650,7 +662,24 @@ class Localiser:
         self._peaks_left = centres[:0]
         if not len(centres):
             return found
-        more = self._measure(gray, centres, shapes, np.ones(len(centres), bool), arena=arena)
+        radius = self._settings.expected_radii(centres[:, 0], centres[:, 1]).astype(np.float64)
+        # (a peak within detector.BRIGHT_RETRY_TAKEN radii of a marker found is part of that
+        # marker: its card's margin, its code sectors or its robot's top; each would otherwise be
+        # retried from up to four starts below)
+        taken = detector.BRIGHT_RETRY_TAKEN * radius[:, None]
+        # (each peak against the stronger ones: centres come strongest first)
+        near_stronger = np.tril(geometry.distances(centres, centres) < taken, k=-1) if len(centres) > 1 else None
+        # The edge fit starts from the strongest peak of each small marker only (disc radius under
+        # detector.HALF_SCALE_MIN_RADIUS_PX), and from every peak of the larger ones: a small
+        # marker's other peaks are its white code cells and its card's margin, which the kernel
+        # skips once the marker is read from its white centre, but where that fails (the small
+        # blurred markers that only the retries below read) each is measured and fails in turn.
+        # The retries take them up (the rings' template from each), so a marker loses only the
+        # edge fit from a code cell: at 640x480 in the hard condition 8 peaks a frame are
+        # measured here instead of 22, reading 5.0 markers instead of 5.2 (the retries the other
+        # 0.2), the same robots found in all.
+        first = _first_pass_peaks(radius, near_stronger)
+        more = self._measure(gray, centres[first], shapes[first], np.ones(int(first.sum()), bool), arena=arena)
         if self._arena_found(found, more):
             # (the retries below look where nothing was found: with every robot of the arena
             # found they could only add one that is not in it)
@@ -664,11 +693,6 @@ class Localiser:
         # centre's centroid (detector.bright_centroids; the peak pixel is up to a tenth of the
         # radius off), with the edge fit's wide first window: the outer edge, the card's
         # margin, is the wider and sharper start. Larger markers: see below.
-        radius = self._settings.expected_radii(centres[:, 0], centres[:, 1]).astype(np.float64)
-        # (a peak within detector.BRIGHT_RETRY_TAKEN radii of a marker found is part of that
-        # marker: its card's margin, its code sectors or its robot's top; each would otherwise be
-        # retried from up to four starts below)
-        taken = detector.BRIGHT_RETRY_TAKEN * radius[:, None]
         again = np.ones(len(centres), bool)
         if len(more.ids):
             d = geometry.distances(centres, more.pixels)
@@ -702,8 +726,7 @@ class Localiser:
         # code cell found a marker, 0 of 257, against 75 of 123 from white centres)
         strongest = small
         if small.sum() > 1:
-            stronger = np.tril(geometry.distances(centres, centres) < taken, k=-1) & small[None, :]
-            strongest = small & ~stronger.any(axis=1)
+            strongest = small & ~(near_stronger & small[None, :]).any(axis=1)
         starts = {"ring": None, "centroid": start, "peak": centres}
         for rows, how, scale, wide in ((strongest, "ring", 1.0, True), (small & ~strongest, "ring", 1.0, True),
                                        (again, "centroid", 1.0, True),

@@ -200,3 +200,60 @@ def test_with_the_arena_all_found_the_white_centres_retries_are_not_run(sample, 
     assert calls[0] == 1  # (the ring test only)
     assert set(known.ids.tolist()) == set(seen.ids.tolist()) == set(sample.ids.tolist())
     assert np.abs(known.poses - seen.poses).max() == 0.0
+
+
+@pytest.fixture(scope="module")
+def hard_small():
+    """Three 640x480 frames of the hard condition (small blurred markers: disc radius 8-10 px)."""
+    return [conditions.draw("vga-hard", seed) for seed in (2, 17, 56)]
+
+
+def _starts_measured(monkeypatch) -> list:
+    """The starts (M, 2) px of each Localiser._measure call from now on."""
+    starts = []
+    real = Localiser._measure
+
+    def spying(self, gray, centres, *args, **kwargs):
+        starts.append(np.array(centres, float).reshape(-1, 2))
+        return real(self, gray, centres, *args, **kwargs)
+
+    monkeypatch.setattr(Localiser, "_measure", spying)
+    return starts
+
+
+def test_the_first_edge_fit_starts_from_each_small_markers_strongest_peak_only(hard_small, monkeypatch):
+    # a small marker's other white peaks (its code cells, its card's margin) are left to the
+    # retries: fewer edge fits, the same robots found as when every peak is measured first
+    from testbed.vision import localiser as localiser_module
+
+    def run(sample):
+        starts = _starts_measured(monkeypatch)
+        det = Localiser(evaluate.true_calibration(sample), tracking=False).locate(sample.image)
+        monkeypatch.undo()
+        return det, starts
+
+    fewer = 0
+    for sample in hard_small:
+        peaks = []
+        real_peaks = detector.find_bright_centres
+        monkeypatch.setattr(detector, "find_bright_centres",
+                            lambda *a, **k: peaks.append(real_peaks(*a, **k)) or peaks[-1])
+        det, starts = run(sample)
+        centres = peaks[0][0]
+        first = next(s for s in starts if len(s) and np.isin(s[:, 0], centres[:, 0]).all())
+        calibration = evaluate.true_calibration(sample)
+        settings = Localiser(calibration)._settings
+        radius = settings.expected_radii(first[:, 0], first[:, 1])
+        small = radius < detector.HALF_SCALE_MIN_RADIUS_PX
+        d = np.hypot(*(first[:, None, :] - first[None, :, :]).transpose(2, 0, 1))
+        close = (d < detector.BRIGHT_RETRY_TAKEN * radius[:, None]) & small[:, None] & small[None, :]
+        np.fill_diagonal(close, False)
+        assert not close.any()  # (no two small peaks of one marker among the first starts)
+        assert len(first) <= len(centres)
+        monkeypatch.setattr(localiser_module, "_first_pass_peaks", lambda radius, near: np.ones(len(radius), bool))
+        every, every_starts = run(sample)
+        found, _ = _found(det, sample)
+        found_every, _ = _found(every, sample)
+        assert (found == found_every).all()
+        fewer += sum(map(len, starts)) < sum(map(len, every_starts))
+    assert fewer >= 2
