@@ -261,6 +261,16 @@ class _Tracks:
 #: these four, which find 93.9 %; four a third of a pixel off, 93.6 %.)
 TEMPLATE_READ_OFFSETS = 0.25 * np.array([(1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0)])
 
+#: (64, 64) bool, True below the diagonal: [i, j] for j < i, the pairs of a peak and a stronger one
+#: (:func:`_lower`)
+_LOWER = np.tri(64, 64, -1, dtype=bool)
+
+
+def _lower(n: int) -> np.ndarray:
+    """(n, n) bool, True below the diagonal (a view of :data:`_LOWER` for up to 64)."""
+    return _LOWER[:n, :n] if n <= len(_LOWER) else np.tri(n, n, -1, dtype=bool)
+
+
 #: How many frames a tracked robot that was lost (and that the full search after it did not find
 #: either) is still looked for where it was last seen, by the tracked frames' reading
 #: (:meth:`Localiser._reread`): a marker blurred out of one frame by a fast turn, or covered for a
@@ -282,16 +292,24 @@ ARENA_REACH = 1.25
 SWEEP_MODES = ("missing", "always", "off")
 
 
-def _first_pass_peaks(radius: np.ndarray, near_stronger: np.ndarray | None) -> np.ndarray:
+def _first_pass_peaks(small: np.ndarray, near_stronger: np.ndarray) -> np.ndarray:
     """(K,) bool: the white-centre peaks the first edge fit of :meth:`Localiser._try_bright_centres`
-    starts from, of expected disc radii ``radius`` (K,) px, strongest first: every peak of a large
-    marker, and of the small ones (under detector.HALF_SCALE_MIN_RADIUS_PX) those with no stronger
-    small peak near (``near_stronger`` (K, K) bool, [i, j] for j < i within
-    detector.BRIGHT_RETRY_TAKEN radii; None for a single peak)."""
-    if near_stronger is None:
-        return np.ones(len(radius), bool)
-    small = radius < detector.HALF_SCALE_MIN_RADIUS_PX
-    return ~(small & (near_stronger & small[None, :]).any(axis=1))
+    starts from, strongest first: every peak of a large marker, and of the small ones (``small``
+    (K,): disc radius under detector.HALF_SCALE_MIN_RADIUS_PX) those with no stronger small peak
+    near (``near_stronger`` (S, S) bool over the S small peaks in order, [i, j] for j < i within
+    detector.BRIGHT_RETRY_TAKEN radii)."""
+    first = np.ones(len(small), bool)
+    first[small] = ~near_stronger.any(axis=1)
+    return first
+
+
+def _strongest_near(near_stronger: np.ndarray, small: np.ndarray, of: np.ndarray) -> np.ndarray:
+    """(K,) bool: the peaks ``of`` (K,) bool, all small (``small`` (K,)), with no stronger peak of
+    ``of`` near (``near_stronger`` (S, S) over the small peaks, as in :func:`_first_pass_peaks`)."""
+    sub = of[small]
+    strongest = np.zeros(len(small), bool)
+    strongest[small] = sub & ~(near_stronger & sub[None, :]).any(axis=1)
+    return strongest
 
 
 class Localiser:
@@ -667,8 +685,13 @@ class Localiser:
         # marker: its card's margin, its code sectors or its robot's top; each would otherwise be
         # retried from up to four starts below)
         taken = detector.BRIGHT_RETRY_TAKEN * radius[:, None]
-        # (each peak against the stronger ones: centres come strongest first)
-        near_stronger = np.tril(geometry.distances(centres, centres) < taken, k=-1) if len(centres) > 1 else None
+        # (each small peak against the stronger small ones: centres come strongest first)
+        small_peak = radius < detector.HALF_SCALE_MIN_RADIUS_PX
+        near_stronger = None
+        if np.count_nonzero(small_peak) > 1:
+            at_small = centres[small_peak]
+            near_stronger = ((geometry.distances(at_small, at_small) < taken[small_peak])
+                             & _lower(len(at_small)))
         # The edge fit starts from the strongest peak of each small marker only (disc radius under
         # detector.HALF_SCALE_MIN_RADIUS_PX), and from every peak of the larger ones: a small
         # marker's other peaks are its white code cells and its card's margin, which the kernel
@@ -678,8 +701,11 @@ class Localiser:
         # edge fit from a code cell: at 640x480 in the hard condition 8 peaks a frame are
         # measured here instead of 22, reading 5.0 markers instead of 5.2 (the retries the other
         # 0.2), the same robots found in all.
-        first = _first_pass_peaks(radius, near_stronger)
-        more = self._measure(gray, centres[first], shapes[first], np.ones(int(first.sum()), bool), arena=arena)
+        first_starts, first_shapes = centres, shapes
+        if near_stronger is not None:
+            first = _first_pass_peaks(small_peak, near_stronger)
+            first_starts, first_shapes = centres[first], shapes[first]
+        more = self._measure(gray, first_starts, first_shapes, np.ones(len(first_starts), bool), arena=arena)
         if self._arena_found(found, more):
             # (the retries below look where nothing was found: with every robot of the arena
             # found they could only add one that is not in it)
@@ -726,7 +752,7 @@ class Localiser:
         # code cell found a marker, 0 of 257, against 75 of 123 from white centres)
         strongest = small
         if small.sum() > 1:
-            strongest = small & ~(near_stronger & small[None, :]).any(axis=1)
+            strongest = _strongest_near(near_stronger, small_peak, small)
         starts = {"ring": None, "centroid": start, "peak": centres}
         for rows, how, scale, wide in ((strongest, "ring", 1.0, True), (small & ~strongest, "ring", 1.0, True),
                                        (again, "centroid", 1.0, True),

@@ -250,7 +250,7 @@ def test_the_first_edge_fit_starts_from_each_small_markers_strongest_peak_only(h
         np.fill_diagonal(close, False)
         assert not close.any()  # (no two small peaks of one marker among the first starts)
         assert len(first) <= len(centres)
-        monkeypatch.setattr(localiser_module, "_first_pass_peaks", lambda radius, near: np.ones(len(radius), bool))
+        monkeypatch.setattr(localiser_module, "_first_pass_peaks", lambda small, near: np.ones(len(small), bool))
         every, every_starts = run(sample)
         found, _ = _found(det, sample)
         found_every, _ = _found(every, sample)
