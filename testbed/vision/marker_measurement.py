@@ -1778,6 +1778,14 @@ CODE_FIT_PRIOR_PER_RMS = 3.0
 CODE_FIT_PRIOR_LEAST = 0.003
 CODE_FIT_MAX_OFFSET = 0.06
 CODE_FIT_MAX_TURN = 0.1
+#: A full search's robot reading whose code fit moved the centre beyond CODE_FIT_MAX_OFFSET, but
+#: within this many disc radii, is sampled again about the centre the fit reached and fitted once
+#: more from there (:func:`measure_markers`). An edge fit that stayed where a small blurred
+#: marker's start put it (0.6 px off at 8 px radius) leaves the code's fit too far to take in one
+#: go: the reading then kept the edge fit's centre and its heading, 2.1 mm and 3.9 deg off.
+#: Tracking windows are left as they were: a window that stayed put is read again from the white
+#: centre (Localiser._window_checks).
+CODE_FIT_RETRY_OFFSET = 0.2
 CODE_FIT_CORRELATED = 3.0
 #: Residuals beyond this many times the fit's RMS residual count less (Huber weights).
 CODE_FIT_HUBER = 2.0
@@ -1865,7 +1873,8 @@ def fit_code_pose(q, ring_rhos, ring_edges, rotated_t, row, rotation, cdf, pdf, 
     at 640x480 under blur that leak was most of the heading error, while the code's edges place
     the centre 3x better than the disc's edge fit there. ok is False where the fit moves the
     centre by more than CODE_FIT_MAX_OFFSET or the rotation by more than CODE_FIT_MAX_TURN, or
-    fails.
+    fails; dx, dy are then 0, but for a centre moved too far: then the offset it had reached
+    (:func:`measure_markers` may sample the code again there).
     """
     rings, samples = q.shape
     if rings != 2:
@@ -2075,8 +2084,10 @@ def fit_code_pose(q, ring_rhos, ring_edges, rotated_t, row, rotation, cdf, pdf, 
         dy += x[2 * rings + 2]
         sigma = min(max(sigma + x[2 * rings + 3], CODE_FIT_SIGMA_RANGE[0]), CODE_FIT_SIGMA_RANGE[1])
         turn = math.atan2(math.sin(psi - rotation), math.cos(psi - rotation))
-        if abs(turn) > CODE_FIT_MAX_TURN or math.hypot(dx, dy) > CODE_FIT_MAX_OFFSET:
+        if abs(turn) > CODE_FIT_MAX_TURN:
             return False, rotation, 0.0, 0.0
+        if math.hypot(dx, dy) > CODE_FIT_MAX_OFFSET:
+            return False, rotation, dx, dy
     ok = True
     for g in range(rings):
         ok = ok and b[g] > 0.0  # (the code's own colours, not their inverse)
@@ -2237,6 +2248,16 @@ def measure_markers(gray, centres, shapes, from_centre, wide, expected_ids, rays
         if r_pattern < CODE_FIT_BELOW_PX * m_per_px:
             fit_ok, fit_rotation, dx, dy = fitted_pose(lin, n_rings, ring_len, n_code_rhos, rotated, row, rotation,
                                                        q, prior)
+            offset = math.hypot(dx, dy)
+            # (CODE_FIT_RETRY_OFFSET: once more about the centre the fit reached)
+            if not fit_ok and kd == 0 and expected_ids[i] < 0 and 0.0 < offset <= CODE_FIT_RETRY_OFFSET:
+                cx2, cy2 = cx - dx * r_out, cy - dy * r_out
+                _sample_pattern(gray, cx2, cy2, r_out, pattern_local, to_norm, k, dist, values)
+                lin = linearised(values, tone, linear)
+                fit_ok, fit_rotation, dx2, dy2 = fitted_pose(lin, n_rings, ring_len, n_code_rhos, rotated, row,
+                                                             rotation, q, prior)
+                if fit_ok:
+                    dx, dy = dx + dx2, dy + dy2
         if fit_ok:
             rotation = fit_rotation
             if kd == 0:
