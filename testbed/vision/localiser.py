@@ -298,9 +298,7 @@ def _first_pass_peaks(small: np.ndarray, near_stronger: np.ndarray) -> np.ndarra
     (K,): disc radius under detector.HALF_SCALE_MIN_RADIUS_PX) those with no stronger small peak
     near (``near_stronger`` (S, S) bool over the S small peaks in order, [i, j] for j < i within
     detector.BRIGHT_RETRY_TAKEN radii)."""
-    first = np.ones(len(small), bool)
-    first[small] = ~near_stronger.any(axis=1)
-    return first
+    return ~small | _strongest_near(near_stronger, small, small)
 
 
 def _strongest_near(near_stronger: np.ndarray, small: np.ndarray, of: np.ndarray) -> np.ndarray:
