@@ -533,13 +533,9 @@ def bright_centroids(gray: np.ndarray, centres: np.ndarray, radii: np.ndarray, r
 #: white centre, the inner black ring, the outer black ring (the code ring, whose cells differ
 #: by code, is left out); the radial and angular spacing of the sample points (px); the reach of
 #: the search about the start (px) and its steps (px): a climb on the first, then one 3 x 3 grid
-#: of each of the others. (A spacing of 0.7 px rather than 0.5 takes half the points: on the
-#: hard 640x480 frames the template from a marker's white-centre peak lands as near its centre,
-#: a median 0.129 against 0.125 px, 99.4 against 99.2 % within 0.5 px; the template search
-#: takes 47 instead of 95 us a start, and as many robots are found: 1,500 against 1,499 of the
-#: 1,598 of two sets of 100 scenes, the benchmark's and compare_markers.py's.)
+#: of each of the others.
 RING_TEMPLATE_BANDS = np.array([(0.0, CENTRE_RHO, 1.0), (CENTRE_RHO, INNER_RING_RHO, -1.0), (CODE_OUTER_RHO, 1.0, -1.0)])
-RING_TEMPLATE_SPACING = 0.7
+RING_TEMPLATE_SPACING = 0.5
 RING_TEMPLATE_REACH = 1.5
 RING_TEMPLATE_STEPS = np.array([0.5, 0.25, 0.125])
 
