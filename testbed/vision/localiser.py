@@ -706,9 +706,8 @@ class Localiser:
         more = self._measure(gray, first_starts, first_shapes, np.ones(len(first_starts), bool), arena=arena)
         if self._arena_found(found, more):
             # (the retries below look where nothing was found: with every robot of the arena
-            # found they could only add one that is not in it)
-            if self._keeps_unread():
-                self._peaks_left = self._left_unread(centres, more)
+            # found they could only add one that is not in it; the unread peaks are kept only
+            # without the IDs, _keeps_unread)
             return found.plus(more)
         # Small markers (disc radius under detector.HALF_SCALE_MIN_RADIUS_PX): a white centre
         # of 2-3 px radius is too small a start for the edge fit under blur (the inner edge's
